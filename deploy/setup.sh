@@ -1,0 +1,41 @@
+#!/usr/bin/env bash
+# Installs the system packages dualcam needs (only those missing) and builds the workspace.
+# Idempotent: a second run installs nothing and only rebuilds what changed.
+# Usage: deploy/setup.sh [--no-build]
+set -euo pipefail
+
+packages=(libopencv-dev clang libclang-dev libudev-dev pkg-config)
+
+missing=()
+for p in "${packages[@]}"; do
+  if ! dpkg-query -W -f='${Status}' "$p" 2>/dev/null | grep -q "install ok installed"; then
+    missing+=("$p")
+  fi
+done
+
+if [ "${#missing[@]}" -gt 0 ]; then
+  echo "setup: installing missing system packages: ${missing[*]}"
+  if [ "$(id -u)" -eq 0 ]; then
+    sudo_cmd=()
+  elif command -v sudo >/dev/null 2>&1; then
+    sudo_cmd=(sudo)
+  else
+    echo "setup: need root or sudo to install ${missing[*]}; install them and re-run" >&2
+    exit 1
+  fi
+  export DEBIAN_FRONTEND=noninteractive
+  "${sudo_cmd[@]}" apt-get update -q
+  "${sudo_cmd[@]}" apt-get install -y -q --no-install-recommends "${missing[@]}"
+else
+  echo "setup: system packages present: ${packages[*]}"
+fi
+
+if ! command -v cargo >/dev/null 2>&1; then
+  echo "setup: cargo not found; install Rust (https://rustup.rs) and re-run" >&2
+  exit 1
+fi
+
+if [ "${1:-}" != "--no-build" ]; then
+  cd "$(dirname "$0")/.."
+  cargo build --release --workspace --bins
+fi

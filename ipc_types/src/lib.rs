@@ -1,0 +1,572 @@
+//! The messages every dualcam process exchanges, as plain `#[repr(C)]` zero-copy types.
+//!
+//! Each type derives iceoryx2's [`ZeroCopySend`] with an explicit, versioned type name, has a
+//! fixed capacity, and holds no pointers and no heap. Units are SI (m, rad, s, N, kg) and time
+//! stamps are `u64` nanoseconds of `CLOCK_MONOTONIC`, the same clock in every process on a host.
+//! Simulated time, where there is one, is a separate field.
+//!
+//! Service names live in [`names`], namespaced per deployment so that two deployments (or two
+//! tests) never collide.
+//!
+//! ```
+//! use dualcam_ipc::{names, Trace};
+//! let t = Trace { seq: 7, capture_ns: 100, transmitted_ns: 2_100, ..Trace::default() };
+//! assert_eq!(t.end_to_end_ns(), Some(2_000));
+//! assert_eq!(names::service("test-1", names::FRAMES_GROUND), "dualcam/test-1/frames/ground");
+//! ```
+
+use iceoryx2::prelude::*;
+
+pub mod names;
+
+/// Frame width every camera in the system delivers, in pixels.
+pub const FRAME_WIDTH: u32 = 640;
+/// Frame height every camera in the system delivers, in pixels.
+pub const FRAME_HEIGHT: u32 = 480;
+/// Bytes per pixel of YUYV (4:2:2): two pixels share one U and one V.
+pub const YUYV_BYTES_PER_PIXEL: u32 = 2;
+/// The largest payload a [`Frame`] holds: 640 × 480 × 2 = 614 400 bytes.
+pub const FRAME_MAX_BYTES: usize = (FRAME_WIDTH * FRAME_HEIGHT * YUYV_BYTES_PER_PIXEL) as usize;
+/// Capacity of a [`BlobList`].
+pub const MAX_BLOBS: usize = 8;
+/// Capacity of the controller's exported internal state, in f64 slots.
+pub const CONTROLLER_STATE_SLOTS: usize = 32;
+/// Bytes of a fixed-size name field (service, instance) in a [`Heartbeat`].
+pub const NAME_BYTES: usize = 32;
+
+/// FOURCC of the YUYV (YUY2) pixel format, as V4L2 spells it.
+pub const PIXEL_FORMAT_YUYV: u32 = u32::from_le_bytes(*b"YUYV");
+
+/// Which camera a message comes from.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+#[repr(u8)]
+pub enum CameraId {
+    /// The camera on the ground, looking up at the quadrotor (the paper's camera 1, A1).
+    #[default]
+    Ground = 0,
+    /// The camera on the quadrotor, looking down at the ground camera (camera 2, A2).
+    Onboard = 1,
+}
+
+impl CameraId {
+    /// Decodes the wire byte, `None` for a value no camera has.
+    pub fn from_u8(v: u8) -> Option<Self> {
+        match v {
+            0 => Some(Self::Ground),
+            1 => Some(Self::Onboard),
+            _ => None,
+        }
+    }
+    /// The short name used in service names and instance names.
+    pub fn as_str(self) -> &'static str {
+        match self {
+            Self::Ground => "ground",
+            Self::Onboard => "onboard",
+        }
+    }
+}
+
+/// The life of one frame through the loop: its sequence number and a CLOCK_MONOTONIC
+/// nanosecond stamp at each stage. A stamp of 0 means "not reached yet".
+///
+/// End-to-end latency is `transmitted_ns − capture_ns`; every stage is the difference of two
+/// consecutive stamps.
+///
+/// **Merging the two cameras' traces** (the estimator does this, see [`Trace::merge`]): both
+/// cameras are triggered together, so the two traces carry the same `seq`. The merged trace
+/// keeps that `seq`, the *earliest* capture stamp (so end-to-end latency is the age of the
+/// oldest data that went into the pose, the conservative reading), and the *latest* publish and
+/// tracked stamps (the pose cannot be computed before both inputs exist).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, ZeroCopySend)]
+#[type_name("dualcam::Trace@1")]
+#[repr(C)]
+pub struct Trace {
+    /// Frame sequence number from the common trigger; the same for both cameras' frames.
+    pub seq: u64,
+    /// Exposure (or trigger) instant of the frame.
+    pub capture_ns: u64,
+    /// Frame published by the camera service.
+    pub publish_ns: u64,
+    /// Blob list published by the tracker.
+    pub tracked_ns: u64,
+    /// Pose published by the estimator.
+    pub estimated_ns: u64,
+    /// Command published by the controller.
+    pub controlled_ns: u64,
+    /// Command written to the vehicle link (after the write returned).
+    pub transmitted_ns: u64,
+}
+
+impl Trace {
+    /// A trace for a new frame captured at `capture_ns`.
+    pub fn new(seq: u64, capture_ns: u64) -> Self {
+        Self {
+            seq,
+            capture_ns,
+            ..Self::default()
+        }
+    }
+
+    /// Merges the traces of the two cameras' observations of the same trigger, by the rule
+    /// documented on [`Trace`]. Returns `None` when the sequence numbers differ.
+    pub fn merge(&self, other: &Trace) -> Option<Trace> {
+        if self.seq != other.seq {
+            return None;
+        }
+        let earliest = |a: u64, b: u64| match (a, b) {
+            (0, x) | (x, 0) => x,
+            (a, b) => a.min(b),
+        };
+        Some(Trace {
+            seq: self.seq,
+            capture_ns: earliest(self.capture_ns, other.capture_ns),
+            publish_ns: self.publish_ns.max(other.publish_ns),
+            tracked_ns: self.tracked_ns.max(other.tracked_ns),
+            estimated_ns: self.estimated_ns.max(other.estimated_ns),
+            controlled_ns: self.controlled_ns.max(other.controlled_ns),
+            transmitted_ns: self.transmitted_ns.max(other.transmitted_ns),
+        })
+    }
+
+    /// The stamps in pipeline order, with their stage names.
+    pub fn stamps(&self) -> [(&'static str, u64); 6] {
+        [
+            ("capture", self.capture_ns),
+            ("publish", self.publish_ns),
+            ("tracked", self.tracked_ns),
+            ("estimated", self.estimated_ns),
+            ("controlled", self.controlled_ns),
+            ("transmitted", self.transmitted_ns),
+        ]
+    }
+
+    /// transmitted − capture, when both stamps are set and ordered.
+    pub fn end_to_end_ns(&self) -> Option<u64> {
+        stage(self.capture_ns, self.transmitted_ns)
+    }
+}
+
+/// `to − from` when both stamps are set and `to` is not earlier.
+pub fn stage(from: u64, to: u64) -> Option<u64> {
+    (from != 0 && to != 0 && to >= from).then(|| to - from)
+}
+
+/// One camera image: 640×480 YUYV, written in place into shared memory by the camera service.
+///
+/// This type is 614 KB: never build it on the stack; loan it from the publisher and fill it
+/// in place.
+#[derive(Debug, ZeroCopySend)]
+#[type_name("dualcam::Frame@1")]
+#[repr(C)]
+pub struct Frame {
+    /// Which camera took it ([`CameraId`] as u8; decode with [`CameraId::from_u8`]).
+    pub camera: u8,
+    /// FOURCC of the pixel format ([`PIXEL_FORMAT_YUYV`]).
+    pub pixel_format: u32,
+    /// Width in pixels (≤ [`FRAME_WIDTH`]).
+    pub width: u32,
+    /// Height in pixels (≤ [`FRAME_HEIGHT`]).
+    pub height: u32,
+    /// Bytes per row.
+    pub stride: u32,
+    /// Bytes of `data` in use (`stride × height`).
+    pub len: u32,
+    /// Sequence number and stamps; `trace.seq` is the frame's sequence number.
+    pub trace: Trace,
+    /// Simulated time of the capture in ns (0 for real cameras).
+    pub sim_time_ns: u64,
+    /// Pixel bytes, row-major, `len` of them used.
+    pub data: [u8; FRAME_MAX_BYTES],
+}
+
+impl Frame {
+    /// The used part of the payload, bounded by the capacity whatever `len` says.
+    pub fn pixels(&self) -> &[u8] {
+        &self.data[..(self.len as usize).min(FRAME_MAX_BYTES)]
+    }
+}
+
+/// One colour blob found by a tracker.
+#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
+#[type_name("dualcam::Blob@1")]
+#[repr(C)]
+pub struct Blob {
+    /// Colour class index (0..32) of the colour table.
+    pub class: u8,
+    /// Sub-pixel centroid column, pixels from the left edge of the image.
+    pub u: f32,
+    /// Sub-pixel centroid row, pixels from the top edge.
+    pub v: f32,
+    /// Area in pixels.
+    pub area: u32,
+    /// Bounding box: first column, first row, last column, last row (inclusive), pixels.
+    pub bbox: [u16; 4],
+}
+
+/// The blobs one tracker found in one frame, at most [`MAX_BLOBS`], ordered by colour class.
+#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
+#[type_name("dualcam::BlobList@1")]
+#[repr(C)]
+pub struct BlobList {
+    /// Which camera's frame these come from ([`CameraId`] as u8).
+    pub camera: u8,
+    /// Number of valid entries in `blobs`.
+    pub count: u8,
+    /// The frame's trace, with `tracked_ns` set.
+    pub trace: Trace,
+    /// Simulated capture time in ns (0 for real cameras).
+    pub sim_time_ns: u64,
+    /// The blobs; entries at and after `count` are unused.
+    pub blobs: [Blob; MAX_BLOBS],
+}
+
+impl BlobList {
+    /// The valid blobs.
+    pub fn blobs(&self) -> &[Blob] {
+        &self.blobs[..(self.count as usize).min(MAX_BLOBS)]
+    }
+}
+
+/// Which pose-estimation method produced a [`PoseEstimate`].
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+#[repr(u8)]
+pub enum PoseMethod {
+    /// No method ran (invalid estimate).
+    #[default]
+    None = 0,
+    /// The paper's two-camera method (§4.1).
+    TwoCamera = 1,
+    /// Depth from blob area and a rigid fit, ground camera only (§4.2).
+    Direct = 2,
+    /// Linear N-point method (Ansar & Daniilidis 2001).
+    FourPoint = 3,
+    /// Homography of the coplanar blobs (Sharp, Shakernia & Sastry 2001).
+    Linear = 4,
+    /// Two ground cameras and triangulation.
+    Stereo = 5,
+    /// Joint non-linear least squares over both cameras.
+    JointRefine = 6,
+    /// Plant truth passed through (simulation diagnostics only).
+    Truth = 7,
+}
+
+/// A 6-DOF pose of the quadrotor in the world frame W (z up, origin at the ground camera).
+#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
+#[type_name("dualcam::PoseEstimate@1")]
+#[repr(C)]
+pub struct PoseEstimate {
+    /// The merged trace of the observations, `estimated_ns` set.
+    pub trace: Trace,
+    /// Simulated capture time in ns (0 for real cameras).
+    pub sim_time_ns: u64,
+    /// The method that produced this estimate ([`PoseMethod`] as u8).
+    pub method: u8,
+    /// 1 when the estimate may be flown on, 0 when it must not (missing blobs, degenerate
+    /// geometry, NaN). An invalid estimate's numbers are zero, never garbage.
+    pub valid: u8,
+    /// 1 when the estimator fell back to a ground-only method because the on-board stream
+    /// was stale.
+    pub fallback: u8,
+    /// Quality in [0, 1]: 1 − normalised reprojection residual; 0 when invalid.
+    pub quality: f32,
+    /// Rotation body → world, row-major 3×3.
+    pub rotation: [f64; 9],
+    /// Position of the centre of gravity in W, metres.
+    pub position: [f64; 3],
+    /// Linear velocity in W, m/s.
+    pub velocity: [f64; 3],
+    /// Euler-angle rates (roll, pitch, yaw rates), rad/s.
+    pub angular_velocity: [f64; 3],
+    /// Yaw, pitch, roll of eq. (1), rad.
+    pub yaw_pitch_roll: [f64; 3],
+}
+
+/// Flight mode of the mode-based scheme of §3.1.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+#[repr(u8)]
+pub enum FlightMode {
+    /// On the ground, motors at idle.
+    #[default]
+    Idle = 0,
+    /// Climbing to the take-off altitude.
+    TakeOff = 1,
+    /// Holding position and heading.
+    Hover = 2,
+    /// Changing altitude.
+    ClimbDescend = 3,
+    /// Moving along y.
+    LeftRight = 4,
+    /// Moving along x.
+    ForwardReverse = 5,
+    /// Descending to the ground.
+    Land = 6,
+    /// Transmitter failsafe (not produced by a controller).
+    Failsafe = 7,
+}
+
+/// A command from a controller: the inputs u1..u4 of eq. (18) and the rotor forces they mean.
+#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
+#[type_name("dualcam::ControlCommand@1")]
+#[repr(C)]
+pub struct ControlCommand {
+    /// The pose's trace, `controlled_ns` set.
+    pub trace: Trace,
+    /// Controller process generation; the transmitter forwards only the active one.
+    pub generation: u32,
+    /// Flight mode that produced this command ([`FlightMode`] as u8).
+    pub mode: u8,
+    /// 1 when the command came from a valid pose.
+    pub valid: u8,
+    /// u1 = T/m (m/s²), u2 = Tx/J1, u3 = Ty/J2, u4 = Tz/J3 of eq. (18), limited by eq. (32).
+    pub u: [f64; 4],
+    /// Rotor forces F1..F4 (N), eq. (18) inverted through the mixing matrix of eq. (13).
+    pub forces: [f64; 4],
+}
+
+/// Kind of controller, for [`ControllerState`].
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+#[repr(u8)]
+pub enum ControllerKind {
+    /// PD of §3.3.
+    #[default]
+    Pd = 0,
+    /// Backstepping of §3.4.
+    Backstepping = 1,
+    /// Feedback linearisation of §3.2.
+    FeedbackLinearising = 2,
+}
+
+/// Everything a new controller process needs to take over from a running one without a bump:
+/// mission progress, mode and its timer, the setpoint being tracked, the last command, and
+/// the controller's own filter and integrator states.
+#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
+#[type_name("dualcam::ControllerState@1")]
+#[repr(C)]
+pub struct ControllerState {
+    /// Generation of the process that published this.
+    pub generation: u32,
+    /// Which controller produced `slots` ([`ControllerKind`] as u8).
+    pub kind: u8,
+    /// Current flight mode ([`FlightMode`] as u8).
+    pub mode: u8,
+    /// Sequence number of the last pose processed.
+    pub last_seq: u64,
+    /// Index of the mission step being flown.
+    pub mission_step: u32,
+    /// Seconds spent in the current mission step.
+    pub step_elapsed_s: f64,
+    /// Setpoint: x, y, z (m), yaw (rad).
+    pub setpoint: [f64; 4],
+    /// The last command's u1..u4.
+    pub last_u: [f64; 4],
+    /// Number of valid entries of `slots`.
+    pub slot_count: u32,
+    /// Controller-specific internal state (filters, previous errors), documented per controller.
+    pub slots: [f64; CONTROLLER_STATE_SLOTS],
+}
+
+/// Implements a checked `from_u8` for a `#[repr(u8)]` wire enum: bytes from a peer are
+/// decoded, never transmuted.
+macro_rules! wire_enum {
+    ($ty:ident { $($variant:ident),+ $(,)? }) => {
+        impl $ty {
+            /// Decodes the wire byte, `None` for a value the enum does not have.
+            pub fn from_u8(v: u8) -> Option<Self> {
+                $(if v == Self::$variant as u8 { return Some(Self::$variant); })+
+                None
+            }
+        }
+    };
+}
+wire_enum!(PoseMethod {
+    None,
+    TwoCamera,
+    Direct,
+    FourPoint,
+    Linear,
+    Stereo,
+    JointRefine,
+    Truth
+});
+wire_enum!(FlightMode {
+    Idle,
+    TakeOff,
+    Hover,
+    ClimbDescend,
+    LeftRight,
+    ForwardReverse,
+    Land,
+    Failsafe
+});
+wire_enum!(ControllerKind {
+    Pd,
+    Backstepping,
+    FeedbackLinearising
+});
+
+/// Simulated truth published by the plant process.
+#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
+#[type_name("dualcam::PlantState@1")]
+#[repr(C)]
+pub struct PlantState {
+    /// Simulated time in ns since the start of the simulation.
+    pub sim_time_ns: u64,
+    /// CLOCK_MONOTONIC stamp at publication.
+    pub stamp_ns: u64,
+    /// Position of the centre of gravity in W, metres.
+    pub position: [f64; 3],
+    /// Velocity in W, m/s.
+    pub velocity: [f64; 3],
+    /// Yaw, pitch, roll of eq. (1), rad.
+    pub yaw_pitch_roll: [f64; 3],
+    /// Body rates p, q, r, rad/s.
+    pub body_rates: [f64; 3],
+    /// Rotor forces being applied, N.
+    pub forces: [f64; 4],
+}
+
+/// A service's sign of life, published a few times per second.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ZeroCopySend)]
+#[type_name("dualcam::Heartbeat@1")]
+#[repr(C)]
+pub struct Heartbeat {
+    /// Service kind, NUL-padded UTF-8 (e.g. "camera").
+    pub service: [u8; NAME_BYTES],
+    /// Instance name, NUL-padded UTF-8 (e.g. "camera@ground").
+    pub instance: [u8; NAME_BYTES],
+    /// Process id.
+    pub pid: u32,
+    /// Generation (controllers; 0 for other services).
+    pub generation: u32,
+    /// Loop iterations that processed input or a tick.
+    pub cycles: u64,
+    /// Deadlines missed since start.
+    pub deadline_misses: u64,
+    /// Core asked for, −1 when none.
+    pub core_requested: i32,
+    /// Core actually pinned to, −1 when not pinned (refused or not asked).
+    pub core_applied: i32,
+    /// SCHED_FIFO priority asked for, 0 when none.
+    pub priority_requested: i32,
+    /// SCHED_FIFO priority actually applied, 0 when normal scheduling.
+    pub priority_applied: i32,
+    /// CLOCK_MONOTONIC stamp at publication.
+    pub stamp_ns: u64,
+    /// Service-specific counter (frames published, commands transmitted…).
+    pub produced: u64,
+    /// Service-specific loss counter (frames dropped, invalid inputs…).
+    pub dropped: u64,
+}
+
+impl Default for Heartbeat {
+    fn default() -> Self {
+        Self {
+            service: [0; NAME_BYTES],
+            instance: [0; NAME_BYTES],
+            pid: 0,
+            generation: 0,
+            cycles: 0,
+            deadline_misses: 0,
+            core_requested: -1,
+            core_applied: -1,
+            priority_requested: 0,
+            priority_applied: 0,
+            stamp_ns: 0,
+            produced: 0,
+            dropped: 0,
+        }
+    }
+}
+
+/// Copies `s` into a NUL-padded fixed field, truncated at a character boundary.
+pub fn fixed_name(s: &str) -> [u8; NAME_BYTES] {
+    let mut out = [0u8; NAME_BYTES];
+    let mut end = s.len().min(NAME_BYTES);
+    while !s.is_char_boundary(end) {
+        end -= 1;
+    }
+    out[..end].copy_from_slice(&s.as_bytes()[..end]);
+    out
+}
+
+/// Reads a NUL-padded fixed field; invalid UTF-8 is replaced, never trusted.
+pub fn name_str(field: &[u8; NAME_BYTES]) -> String {
+    let end = field.iter().position(|&b| b == 0).unwrap_or(NAME_BYTES);
+    String::from_utf8_lossy(&field[..end]).into_owned()
+}
+
+impl Heartbeat {
+    /// The instance name.
+    pub fn instance_name(&self) -> String {
+        name_str(&self.instance)
+    }
+    /// The service kind.
+    pub fn service_name(&self) -> String {
+        name_str(&self.service)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn frame_holds_a_full_vga_yuyv_image() {
+        assert_eq!(FRAME_MAX_BYTES, 614_400);
+        assert!(core::mem::size_of::<Frame>() >= FRAME_MAX_BYTES);
+        assert!(core::mem::size_of::<Frame>() < FRAME_MAX_BYTES + 256);
+    }
+
+    #[test]
+    fn merge_takes_earliest_capture_and_latest_tracked() {
+        let a = Trace {
+            seq: 3,
+            capture_ns: 100,
+            publish_ns: 150,
+            tracked_ns: 400,
+            ..Trace::default()
+        };
+        let b = Trace {
+            seq: 3,
+            capture_ns: 90,
+            publish_ns: 200,
+            tracked_ns: 300,
+            ..Trace::default()
+        };
+        let m = a.merge(&b).unwrap();
+        assert_eq!(m.capture_ns, 90);
+        assert_eq!(m.publish_ns, 200);
+        assert_eq!(m.tracked_ns, 400);
+        assert!(a.merge(&Trace { seq: 4, ..b }).is_none());
+        // an unset capture stamp does not win the minimum
+        let c = Trace { capture_ns: 0, ..b };
+        assert_eq!(a.merge(&c).unwrap().capture_ns, 100);
+    }
+
+    #[test]
+    fn stages_need_both_stamps_in_order() {
+        assert_eq!(stage(10, 25), Some(15));
+        assert_eq!(stage(0, 25), None);
+        assert_eq!(stage(30, 25), None);
+    }
+
+    #[test]
+    fn names_round_trip_and_truncate_on_char_boundary() {
+        assert_eq!(name_str(&fixed_name("camera@ground")), "camera@ground");
+        let long = "é".repeat(40);
+        let s = name_str(&fixed_name(&long));
+        assert_eq!(s.chars().count(), 16);
+    }
+
+    #[test]
+    fn camera_ids_decode() {
+        assert_eq!(CameraId::from_u8(1), Some(CameraId::Onboard));
+        assert_eq!(CameraId::from_u8(9), None);
+        assert_eq!(FlightMode::from_u8(6), Some(FlightMode::Land));
+        assert_eq!(FlightMode::from_u8(200), None);
+        assert_eq!(
+            ControllerKind::from_u8(1),
+            Some(ControllerKind::Backstepping)
+        );
+    }
+}

@@ -1,0 +1,47 @@
+//! Service names, in one place. Every name is `dualcam/<deployment>/<topic>`, so two
+//! deployments on one host (or two tests) never share a service even with the same iceoryx2
+//! prefix; tests additionally use their own prefix and root.
+
+/// Frames of the ground camera.
+pub const FRAMES_GROUND: &str = "frames/ground";
+/// Frames of the on-board camera.
+pub const FRAMES_ONBOARD: &str = "frames/onboard";
+/// Blob lists of the ground camera's tracker.
+pub const BLOBS_GROUND: &str = "blobs/ground";
+/// Blob lists of the on-board camera's tracker.
+pub const BLOBS_ONBOARD: &str = "blobs/onboard";
+/// Pose estimates.
+pub const POSE: &str = "pose";
+/// Controller commands (all generations; the transmitter arbitrates).
+pub const COMMAND: &str = "command";
+/// Controller internal state for hot swap.
+pub const CONTROLLER_STATE: &str = "controller/state";
+/// Rotor forces from the transmitter's sim link to the plant.
+pub const ACTUATION: &str = "actuation";
+/// Plant truth.
+pub const PLANT: &str = "plant";
+/// Heartbeats of every service.
+pub const HEARTBEAT: &str = "heartbeat";
+/// The two-process frame relay of the foundation demo.
+pub const RELAY_FRAMES: &str = "relay/frames";
+
+/// The full service name of `topic` in `deployment`.
+pub fn service(deployment: &str, topic: &str) -> String {
+    format!("dualcam/{deployment}/{topic}")
+}
+
+/// The frames topic of a camera.
+pub fn frames(camera: crate::CameraId) -> &'static str {
+    match camera {
+        crate::CameraId::Ground => FRAMES_GROUND,
+        crate::CameraId::Onboard => FRAMES_ONBOARD,
+    }
+}
+
+/// The blobs topic of a camera.
+pub fn blobs(camera: crate::CameraId) -> &'static str {
+    match camera {
+        crate::CameraId::Ground => BLOBS_GROUND,
+        crate::CameraId::Onboard => BLOBS_ONBOARD,
+    }
+}

@@ -1,0 +1,453 @@
+//! Flight physics of the quadrotor of the paper (§2): the full Newton–Euler model of
+//! eqs. (3)–(13) with drag (eq. 9), rotor forces and the mixing matrix N (eq. 13), integrated
+//! by fixed-step RK4; and the simplified model of eqs. (17)/(19) the controllers are derived
+//! on.
+//!
+//! One implementation, two drivers: [`Plant::step`] advances the truth by one fixed step, so
+//! the offline simulator calls it in lock-step and the live plant process calls it from its
+//! clock.
+//!
+//! ```
+//! use dualcam_plant::{Plant, QuadParams, State};
+//! let p = QuadParams::PAPER;
+//! let mut plant = Plant::new(p, State::at(0.0, 0.0, 1.0), 0.001);
+//! let hover = [p.hover_force(); 4];
+//! for _ in 0..1000 { plant.step(hover); }
+//! assert!((plant.state().position.z - 1.0).abs() < 1e-9);
+//! ```
+//!
+//! ## Inputs: a fix to eq. (18)
+//! Eq. (13) (kept here, and in `DESIGN.md`) makes −F1−F2+F3+F4 the moment about body *x*
+//! (roll) and −F1+F2+F3−F4 the moment about *y* (pitch). Eq. (18) as printed calls
+//! u2 = (−F1−F2+F3+F4)/J1 the *pitch* input, and eq. (19) lets u2 drive θ, the rotation about
+//! y: the two cannot both hold. We keep the plant of eq. (13) and the control design of
+//! eq. (19), and pair each input with the moment that really drives its angle:
+//! u2 = My/(l·Iy) drives pitch (θ̈ = l·u2), u3 = Mx/(l·Ix) drives roll (ψ̈ = l·u3),
+//! u4 = Mz/Iz drives yaw (φ̈ = u4), u1 = T/m.
+
+use nalgebra::{Matrix3, Vector3};
+
+pub mod frames;
+pub mod params;
+
+pub use frames::{euler_rates, rotation, yaw_pitch_roll};
+pub use params::QuadParams;
+
+/// Total thrust and body moments [T, Mx, My, Mz] from rotor forces, eq. (13).
+pub fn mix(p: &QuadParams, f: [f64; 4]) -> [f64; 4] {
+    let l = p.arm;
+    [
+        f[0] + f[1] + f[2] + f[3],
+        l * (-f[0] - f[1] + f[2] + f[3]),
+        l * (-f[0] + f[1] + f[2] - f[3]),
+        p.c * (f[0] - f[1] + f[2] - f[3]),
+    ]
+}
+
+/// Rotor forces from [T, Mx, My, Mz]: N⁻¹ of eq. (13) in closed form (N is full rank for
+/// l, C ≠ 0). Not saturated.
+pub fn unmix(p: &QuadParams, w: [f64; 4]) -> [f64; 4] {
+    let t = w[0];
+    let a = w[1] / p.arm;
+    let b = w[2] / p.arm;
+    let c = w[3] / p.c;
+    [
+        (t - a - b + c) / 4.0,
+        (t - a + b - c) / 4.0,
+        (t + a + b + c) / 4.0,
+        (t + a - b - c) / 4.0,
+    ]
+}
+
+/// [T, Mx, My, Mz] from the inputs u1..u4 (see the crate docs for the pairing).
+pub fn wrench_from_inputs(p: &QuadParams, u: [f64; 4]) -> [f64; 4] {
+    [
+        p.mass * u[0],
+        p.arm * p.ix * u[2],
+        p.arm * p.iy * u[1],
+        p.iz * u[3],
+    ]
+}
+
+/// u1..u4 from [T, Mx, My, Mz].
+pub fn inputs_from_wrench(p: &QuadParams, w: [f64; 4]) -> [f64; 4] {
+    [
+        w[0] / p.mass,
+        w[2] / (p.arm * p.iy),
+        w[1] / (p.arm * p.ix),
+        w[3] / p.iz,
+    ]
+}
+
+/// Rotor forces for inputs u1..u4 (eq. 18 inverted), not saturated.
+pub fn forces_from_inputs(p: &QuadParams, u: [f64; 4]) -> [f64; 4] {
+    unmix(p, wrench_from_inputs(p, u))
+}
+
+/// Clamps each rotor force to what a rotor can produce, [0, Fmax].
+pub fn saturate_forces(p: &QuadParams, f: [f64; 4]) -> [f64; 4] {
+    f.map(|x| {
+        if x.is_finite() {
+            x.clamp(0.0, p.fmax)
+        } else {
+            0.0
+        }
+    })
+}
+
+/// The rigid-body state of the full model.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct State {
+    /// Position of the centre of gravity in W, m.
+    pub position: Vector3<f64>,
+    /// Velocity in the body frame V^b, m/s (eq. 3).
+    pub body_velocity: Vector3<f64>,
+    /// Euler angles (roll ψ, pitch θ, yaw φ), rad (eq. 5).
+    pub euler: Vector3<f64>,
+    /// Body rates ω^b = (p, q, r), rad/s (eq. 4).
+    pub body_rates: Vector3<f64>,
+}
+
+impl State {
+    /// At rest, level, at (x, y, z).
+    pub fn at(x: f64, y: f64, z: f64) -> Self {
+        Self {
+            position: Vector3::new(x, y, z),
+            body_velocity: Vector3::zeros(),
+            euler: Vector3::zeros(),
+            body_rates: Vector3::zeros(),
+        }
+    }
+
+    /// The same state with yaw, pitch, roll set.
+    pub fn with_attitude(mut self, yaw: f64, pitch: f64, roll: f64) -> Self {
+        self.euler = Vector3::new(roll, pitch, yaw);
+        self
+    }
+
+    /// Roll ψ.
+    pub fn roll(&self) -> f64 {
+        self.euler.x
+    }
+    /// Pitch θ.
+    pub fn pitch(&self) -> f64 {
+        self.euler.y
+    }
+    /// Yaw φ.
+    pub fn yaw(&self) -> f64 {
+        self.euler.z
+    }
+
+    /// R of eq. (1), body → world.
+    pub fn rotation(&self) -> Matrix3<f64> {
+        rotation(self.yaw(), self.pitch(), self.roll())
+    }
+
+    /// Velocity in W, m/s.
+    pub fn world_velocity(&self) -> Vector3<f64> {
+        self.rotation() * self.body_velocity
+    }
+
+    /// Euler-angle rates (roll, pitch, yaw rates), eq. (2).
+    pub fn euler_rates(&self) -> Vector3<f64> {
+        euler_rates(self.roll(), self.pitch(), &self.body_rates)
+    }
+
+    /// True when every component is finite.
+    pub fn is_finite(&self) -> bool {
+        self.position.iter().all(|v| v.is_finite())
+            && self.body_velocity.iter().all(|v| v.is_finite())
+            && self.euler.iter().all(|v| v.is_finite())
+            && self.body_rates.iter().all(|v| v.is_finite())
+    }
+
+    fn axpy(&self, k: f64, d: &State) -> State {
+        State {
+            position: self.position + d.position * k,
+            body_velocity: self.body_velocity + d.body_velocity * k,
+            euler: self.euler + d.euler * k,
+            body_rates: self.body_rates + d.body_rates * k,
+        }
+    }
+}
+
+/// Time derivative of the full model, eqs. (3)–(9), for rotor forces `f` (already
+/// saturated by the caller).
+pub fn derivative(p: &QuadParams, s: &State, f: [f64; 4]) -> State {
+    let [t, mx, my, mz] = mix(p, f);
+    let r = s.rotation();
+    let v = s.body_velocity;
+    let w = s.body_rates;
+    // eq. (9): drag = C·V², opposing the motion along each body axis
+    let drag = Vector3::new(
+        p.drag[0] * v.x * v.x.abs(),
+        p.drag[1] * v.y * v.y.abs(),
+        p.drag[2] * v.z * v.z.abs(),
+    );
+    // eq. (6): gravity enters the body frame through Rᵀ (R maps body to world here)
+    let gravity_body = r.transpose() * Vector3::new(0.0, 0.0, -p.mass * p.g);
+    let f_ext = Vector3::new(0.0, 0.0, t) - drag + gravity_body;
+    // eq. (3)
+    let dv = f_ext / p.mass - w.cross(&v);
+    // eq. (4) with a diagonal inertia
+    let inertia = Vector3::new(p.ix, p.iy, p.iz);
+    let iw = w.component_mul(&inertia);
+    let dw = (Vector3::new(mx, my, mz) - w.cross(&iw)).component_div(&inertia);
+    State {
+        position: r * v,
+        body_velocity: dv,
+        euler: s.euler_rates(), // eq. (5)
+        body_rates: dw,
+    }
+}
+
+/// One classical RK4 step of length `dt` with the forces held over the step.
+pub fn rk4(p: &QuadParams, s: &State, f: [f64; 4], dt: f64) -> State {
+    let k1 = derivative(p, s, f);
+    let k2 = derivative(p, &s.axpy(dt / 2.0, &k1), f);
+    let k3 = derivative(p, &s.axpy(dt / 2.0, &k2), f);
+    let k4 = derivative(p, &s.axpy(dt, &k3), f);
+    State {
+        position: s.position
+            + (k1.position + k2.position * 2.0 + k3.position * 2.0 + k4.position) * (dt / 6.0),
+        body_velocity: s.body_velocity
+            + (k1.body_velocity
+                + k2.body_velocity * 2.0
+                + k3.body_velocity * 2.0
+                + k4.body_velocity)
+                * (dt / 6.0),
+        euler: s.euler + (k1.euler + k2.euler * 2.0 + k3.euler * 2.0 + k4.euler) * (dt / 6.0),
+        body_rates: s.body_rates
+            + (k1.body_rates + k2.body_rates * 2.0 + k3.body_rates * 2.0 + k4.body_rates)
+                * (dt / 6.0),
+    }
+}
+
+/// Accelerations of the simplified model, eq. (19) with drag zero and the input pairing of
+/// the crate docs: (ẍ, ÿ, z̈) and (ψ̈ roll, θ̈ pitch, φ̈ yaw).
+pub fn simplified_accel(
+    p: &QuadParams,
+    euler: &Vector3<f64>,
+    u: [f64; 4],
+) -> (Vector3<f64>, Vector3<f64>) {
+    let (roll, pitch, yaw) = (euler.x, euler.y, euler.z);
+    let (sf, cf) = yaw.sin_cos();
+    let (st, ct) = pitch.sin_cos();
+    let (sp, cp) = roll.sin_cos();
+    let lin = Vector3::new(
+        u[0] * (cf * st * cp + sf * sp),
+        u[0] * (sf * st * cp - cf * sp),
+        u[0] * ct * cp - p.g,
+    );
+    let ang = Vector3::new(u[2] * p.arm, u[1] * p.arm, u[3]);
+    (lin, ang)
+}
+
+/// The simulated vehicle: state, parameters and a fixed step.
+#[derive(Debug, Clone)]
+pub struct Plant {
+    params: QuadParams,
+    state: State,
+    dt: f64,
+    time: f64,
+    forces: [f64; 4],
+    /// When true the vehicle rests on the ground plane z = `ground` (it cannot sink below).
+    pub ground: Option<f64>,
+}
+
+impl Plant {
+    /// A plant at `state` stepping `dt` seconds (≤ 1 ms for the paper's dynamics).
+    pub fn new(params: QuadParams, state: State, dt: f64) -> Self {
+        Self {
+            params,
+            state,
+            dt,
+            time: 0.0,
+            forces: [0.0; 4],
+            ground: None,
+        }
+    }
+
+    /// Advances one step with rotor forces `f` (saturated to [0, Fmax] here).
+    pub fn step(&mut self, f: [f64; 4]) {
+        let f = saturate_forces(&self.params, f);
+        self.forces = f;
+        self.state = rk4(&self.params, &self.state, f, self.dt);
+        if let Some(g) = self.ground
+            && self.state.position.z < g
+        {
+            // resting contact: no penetration, no vertical speed into the ground, no rates
+            let v = self.state.world_velocity();
+            if v.z < 0.0 {
+                let mut vw = v;
+                vw.z = 0.0;
+                vw *= 0.5; // friction while in contact
+                self.state.body_velocity = self.state.rotation().transpose() * vw;
+            }
+            self.state.position.z = g;
+        }
+        self.time += self.dt;
+    }
+
+    /// The current state.
+    pub fn state(&self) -> &State {
+        &self.state
+    }
+    /// Simulated time, s.
+    pub fn time(&self) -> f64 {
+        self.time
+    }
+    /// The step, s.
+    pub fn dt(&self) -> f64 {
+        self.dt
+    }
+    /// The parameters.
+    pub fn params(&self) -> &QuadParams {
+        &self.params
+    }
+    /// The forces applied during the last step (after saturation).
+    pub fn forces(&self) -> [f64; 4] {
+        self.forces
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    const P: QuadParams = QuadParams::PAPER;
+
+    #[test]
+    fn hover_holds_with_thrust_equal_to_weight() {
+        let mut plant = Plant::new(P, State::at(0.3, -0.2, 1.0), 0.001);
+        let f = [P.hover_force(); 4];
+        assert!((mix(&P, f)[0] - P.mass * P.g).abs() < 1e-12);
+        for _ in 0..10_000 {
+            plant.step(f);
+        }
+        let s = plant.state();
+        assert!(
+            (s.position - Vector3::new(0.3, -0.2, 1.0)).norm() < 1e-9,
+            "{s:?}"
+        );
+        assert!(s.body_velocity.norm() < 1e-9 && s.euler.norm() < 1e-12);
+    }
+
+    #[test]
+    fn free_fall_without_drag_follows_half_g_t_squared() {
+        let p = P.without_drag();
+        let mut plant = Plant::new(p, State::at(0.0, 0.0, 100.0), 0.001);
+        for _ in 0..2000 {
+            plant.step([0.0; 4]);
+        }
+        let t = plant.time();
+        let expect = 100.0 - 0.5 * p.g * t * t;
+        assert!((plant.state().position.z - expect).abs() < 1e-9);
+        assert!((plant.state().world_velocity().z + p.g * t).abs() < 1e-9);
+    }
+
+    #[test]
+    fn free_fall_with_drag_approaches_terminal_velocity() {
+        let mut plant = Plant::new(P, State::at(0.0, 0.0, 1000.0), 0.001);
+        for _ in 0..20_000 {
+            plant.step([0.0; 4]);
+        }
+        // m g = Cz v² → v = sqrt(m g / Cz)
+        let terminal = (P.mass * P.g / P.drag[2]).sqrt();
+        assert!((plant.state().world_velocity().z + terminal).abs() < 1e-3);
+    }
+
+    #[test]
+    fn pure_yaw_torque_spins_about_z_only() {
+        let mut plant = Plant::new(P, State::at(0.0, 0.0, 1.0), 0.001);
+        let h = P.hover_force();
+        let d = 0.01;
+        // F1 + F3 up, F2 + F4 down: Mz = 4 C d, T unchanged, Mx = My = 0
+        let f = [h + d, h - d, h + d, h - d];
+        let w = mix(&P, f);
+        assert!((w[0] - 4.0 * h).abs() < 1e-12 && w[1].abs() < 1e-12 && w[2].abs() < 1e-12);
+        for _ in 0..500 {
+            plant.step(f);
+        }
+        let s = plant.state();
+        let t = plant.time();
+        let expect_yaw = 0.5 * (4.0 * P.c * d / P.iz) * t * t;
+        assert!(
+            (s.yaw() - expect_yaw).abs() < 1e-6,
+            "{} vs {expect_yaw}",
+            s.yaw()
+        );
+        assert!(s.roll().abs() < 1e-12 && s.pitch().abs() < 1e-12);
+        assert!((s.position - Vector3::new(0.0, 0.0, 1.0)).norm() < 1e-9);
+    }
+
+    #[test]
+    fn mixing_inverts() {
+        let f = [1.0, 2.0, 3.5, 0.25];
+        let back = unmix(&P, mix(&P, f));
+        for i in 0..4 {
+            assert!((back[i] - f[i]).abs() < 1e-12);
+        }
+        let u = [9.0, 3.0, -2.0, 0.5];
+        let back = inputs_from_wrench(&P, wrench_from_inputs(&P, u));
+        for i in 0..4 {
+            assert!((back[i] - u[i]).abs() < 1e-12);
+        }
+    }
+
+    #[test]
+    fn full_and_simplified_models_agree_at_small_angles() {
+        let p = P.without_drag();
+        let s = State::at(0.0, 0.0, 1.0).with_attitude(0.3, 0.02, -0.015);
+        let u = [p.g * 1.01, 2.0, -1.5, 0.3];
+        let f = forces_from_inputs(&p, u);
+        let d = derivative(&p, &s, f);
+        let world_acc = s.rotation() * d.body_velocity; // at rest: no ω×V, no Ṙ V term
+        let (lin, ang) = simplified_accel(&p, &s.euler, u);
+        assert!((world_acc - lin).norm() < 1e-9, "{world_acc} vs {lin}");
+        // at rest ω = 0 so ζ̈ = J ω̇ ≈ ω̇ at small angles
+        let euler_acc = euler_rates(s.roll(), s.pitch(), &d.body_rates);
+        assert!(
+            (euler_acc - ang).norm() / ang.norm() < 0.03,
+            "{euler_acc} vs {ang}"
+        );
+    }
+
+    #[test]
+    fn halving_the_step_changes_a_10s_trajectory_by_less_than_a_micrometre() {
+        // a manoeuvring input, held on a 10 ms grid that both step sizes hit exactly, so the
+        // difference is the integrator's alone (RK4: O(dt⁴))
+        let run = |dt: f64| {
+            let mut plant = Plant::new(P, State::at(0.0, 0.0, 1.0), dt);
+            let steps = (10.0 / dt).round() as usize;
+            let per_hold = (0.01 / dt).round() as usize;
+            for i in 0..steps {
+                let t = (i / per_hold) as f64 * 0.01;
+                let u = [
+                    P.g * 1.02,
+                    0.5 * (1.3 * t).sin(),
+                    0.4 * (0.7 * t).cos(),
+                    0.2 * (0.5 * t).sin(),
+                ];
+                plant.step(forces_from_inputs(&P, u));
+            }
+            *plant.state()
+        };
+        let a = run(0.001);
+        let b = run(0.0005);
+        let dp = (a.position - b.position).norm();
+        let de = (a.euler - b.euler).norm();
+        assert!(
+            a.position.norm() > 1.0,
+            "the manoeuvre moves the vehicle: {a:?}"
+        );
+        assert!(dp < 1e-6, "position differs by {dp} m");
+        assert!(de < 1e-6, "attitude differs by {de} rad");
+    }
+
+    #[test]
+    fn forces_saturate_to_what_a_rotor_can_do() {
+        let f = saturate_forces(&P, [-1.0, 5.0, 20.0, f64::NAN]);
+        assert_eq!(f, [0.0, 5.0, 10.0, 0.0]);
+    }
+}

@@ -1,0 +1,684 @@
+//! The actor harness every dualcam service runs on.
+//!
+//! A service is one process with one loop: build from its arguments, open its ports, then
+//! *wait → process → publish* until termination is requested. This crate gives that loop its
+//! shape:
+//!
+//! - [`IpcArgs`]: the iceoryx2 deployment, prefix and root from the command line or the
+//!   environment, so that runs and tests are isolated from each other;
+//! - [`RtArgs`] and [`realtime`]: pinning to a core and SCHED_FIFO priority, with a refusal
+//!   logged once and carried in the heartbeat, never hidden;
+//! - [`Actor`]: the node, the heartbeat, and [`Actor::run`], a WaitSet-driven loop over
+//!   inputs (event + deadline), a periodic tick and the heartbeat, that ends cleanly on
+//!   SIGINT/SIGTERM;
+//! - [`EventPublisher`] / [`EventSubscriber`]: a publish-subscribe service paired with its event
+//!   service, so that a subscriber is woken by the publisher instead of polling;
+//! - [`now_ns`]: the CLOCK_MONOTONIC stamp every `Trace` uses.
+//!
+//! ```no_run
+//! use dualcam_runtime::{Actor, ActorSpec, Flow, Wake, IpcArgs, RtArgs, Qos};
+//! # fn main() -> anyhow::Result<()> {
+//! let ipc = IpcArgs::default();
+//! let mut actor = Actor::new(ActorSpec::new("sink", "sink@demo"), &ipc, &RtArgs::default())?;
+//! let input = actor.subscriber::<u64>("demo/numbers", Qos::STREAM, None)?;
+//! actor.run(&[&input], None, |ctx, wake| {
+//!     if let Wake::Input(0) = wake {
+//!         input.drain(|n| { ctx.produced += *n; });
+//!     }
+//!     Flow::Continue
+//! })?;
+//! # Ok(()) }
+//! ```
+
+use std::fmt::Debug;
+use std::mem::MaybeUninit;
+use std::time::Duration;
+
+use dualcam_ipc::{Heartbeat, fixed_name, names};
+use iceoryx2::port::listener::Listener;
+use iceoryx2::port::notifier::Notifier;
+use iceoryx2::port::publisher::Publisher;
+use iceoryx2::port::subscriber::Subscriber;
+use iceoryx2::prelude::*;
+use iceoryx2::waitset::WaitSetRunResult;
+
+pub mod args;
+pub mod child;
+pub mod cleanup;
+pub mod realtime;
+
+pub use args::{IpcArgs, RtArgs, validate_name};
+pub use realtime::RtApplied;
+
+/// Errors of the harness. Each says what was being done and with which input.
+#[derive(Debug, thiserror::Error)]
+pub enum RuntimeError {
+    /// An argument is outside what is allowed.
+    #[error("{0}")]
+    InvalidArgument(String),
+    /// iceoryx2 refused an operation.
+    #[error("iceoryx2: {what}: {detail}")]
+    Ipc {
+        /// What was being done.
+        what: String,
+        /// iceoryx2's error.
+        detail: String,
+    },
+}
+
+fn ipc_err(what: impl Into<String>, e: impl Debug) -> RuntimeError {
+    RuntimeError::Ipc {
+        what: what.into(),
+        detail: format!("{e:?}"),
+    }
+}
+
+/// The CLOCK_MONOTONIC time in nanoseconds: the clock of every `Trace` stamp.
+pub fn now_ns() -> u64 {
+    let mut ts = libc::timespec {
+        tv_sec: 0,
+        tv_nsec: 0,
+    };
+    // SAFETY: clock_gettime writes into the timespec we own; CLOCK_MONOTONIC always exists.
+    unsafe { libc::clock_gettime(libc::CLOCK_MONOTONIC, &mut ts) };
+    ts.tv_sec as u64 * 1_000_000_000 + ts.tv_nsec as u64
+}
+
+/// Starts structured logging (tracing) to stderr; the filter comes from `RUST_LOG`
+/// (default `info`). Safe to call more than once.
+pub fn init_logging() {
+    let filter = tracing_subscriber::EnvFilter::try_from_default_env()
+        .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info"));
+    let _ = tracing_subscriber::fmt()
+        .with_env_filter(filter)
+        .with_writer(std::io::stderr)
+        .with_target(false)
+        .try_init();
+    // iceoryx2 logs its own failures; keep it to warnings so ours stay readable.
+    iceoryx2::prelude::set_log_level(LogLevel::Warn);
+}
+
+/// Queue and port sizes of a publish-subscribe service. Every opener of a service must ask
+/// for the same values, so services use these named constants.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Qos {
+    /// Samples a subscriber can hold before the oldest is overwritten.
+    pub buffer: usize,
+    /// Samples a late subscriber receives on connection.
+    pub history: usize,
+    /// Publishers the service admits (room for a restarted process beside a dying one).
+    pub max_publishers: usize,
+    /// Subscribers the service admits.
+    pub max_subscribers: usize,
+}
+
+impl Qos {
+    /// Per-frame streams (frames, blobs, poses): a short queue, newest wins.
+    pub const STREAM: Qos = Qos {
+        buffer: 4,
+        history: 0,
+        max_publishers: 2,
+        max_subscribers: 8,
+    };
+    /// Streams with several publishers at once (commands of two controller generations).
+    pub const MULTI: Qos = Qos {
+        buffer: 8,
+        history: 0,
+        max_publishers: 6,
+        max_subscribers: 8,
+    };
+    /// Heartbeats: every service publishes.
+    pub const HEARTBEAT: Qos = Qos {
+        buffer: 64,
+        history: 0,
+        max_publishers: 32,
+        max_subscribers: 8,
+    };
+    /// State a late joiner needs (the latest controller state).
+    pub const LATEST: Qos = Qos {
+        buffer: 2,
+        history: 1,
+        max_publishers: 6,
+        max_subscribers: 8,
+    };
+}
+
+/// A publish-subscribe publisher paired with a notifier on the event service of the same
+/// name: every send wakes the subscribers' WaitSets.
+pub struct EventPublisher<T: Debug + ZeroCopySend + 'static> {
+    publisher: Publisher<ipc::Service, T, ()>,
+    notifier: Notifier<ipc::Service>,
+    name: String,
+}
+
+impl<T: Debug + ZeroCopySend + 'static> EventPublisher<T> {
+    /// Publishes a copy of `value` and notifies. Use for small messages.
+    pub fn send_copy(&self, value: T) -> Result<(), RuntimeError> {
+        let sample = self
+            .publisher
+            .loan_uninit()
+            .map_err(|e| ipc_err(format!("loaning a sample on {}", self.name), e))?;
+        let sample = sample.write_payload(value);
+        sample
+            .send()
+            .map_err(|e| ipc_err(format!("sending on {}", self.name), e))?;
+        self.notify()
+    }
+
+    /// Loans a sample, lets `fill` write it in place, publishes it and notifies. Use for
+    /// large messages (frames) that must never be built on the stack.
+    ///
+    /// # Safety
+    /// `fill` must initialise every field of the payload. (Shared-memory chunks are zeroed by
+    /// the OS on first mapping and otherwise hold a previous sample's bytes, so a byte array
+    /// that `fill` only partly writes is stale, not undefined, in practice; the types in
+    /// `dualcam_ipc` make `fill` write the used part and record its length.)
+    pub unsafe fn send_in_place(
+        &self,
+        fill: impl FnOnce(&mut MaybeUninit<T>),
+    ) -> Result<(), RuntimeError> {
+        let mut sample = self
+            .publisher
+            .loan_uninit()
+            .map_err(|e| ipc_err(format!("loaning a sample on {}", self.name), e))?;
+        fill(sample.payload_mut());
+        // SAFETY: the caller guarantees `fill` initialised the payload.
+        let sample = unsafe { sample.assume_init() };
+        sample
+            .send()
+            .map_err(|e| ipc_err(format!("sending on {}", self.name), e))?;
+        self.notify()
+    }
+
+    fn notify(&self) -> Result<(), RuntimeError> {
+        self.notifier
+            .notify()
+            .map(|_| ())
+            .map_err(|e| ipc_err(format!("notifying on {}", self.name), e))
+    }
+
+    /// The full service name.
+    pub fn name(&self) -> &str {
+        &self.name
+    }
+}
+
+/// Something the WaitSet of [`Actor::run`] can wait on.
+pub trait Input {
+    /// The listener whose events wake the loop.
+    fn listener(&self) -> &Listener<ipc::Service>;
+    /// The longest gap between events before a deadline miss is counted.
+    fn deadline(&self) -> Option<Duration>;
+}
+
+/// A publish-subscribe subscriber paired with a listener on the event service of the same
+/// name, optionally with a deadline.
+pub struct EventSubscriber<T: Debug + ZeroCopySend + 'static> {
+    subscriber: Subscriber<ipc::Service, T, ()>,
+    listener: Listener<ipc::Service>,
+    deadline: Option<Duration>,
+    name: String,
+}
+
+impl<T: Debug + ZeroCopySend + 'static> EventSubscriber<T> {
+    /// Calls `f` on every sample waiting, oldest first, and returns how many there were.
+    /// Receive errors (a publisher gone mid-read) end the drain; they are not fatal.
+    pub fn drain(&self, mut f: impl FnMut(&T)) -> usize {
+        let mut n = 0;
+        while let Ok(Some(sample)) = self.subscriber.receive() {
+            f(sample.payload());
+            n += 1;
+        }
+        n
+    }
+
+    /// The newest waiting sample, dropping older ones; `None` if nothing waits.
+    pub fn latest(&self) -> Option<T>
+    where
+        T: Copy,
+    {
+        let mut last = None;
+        self.drain(|s| last = Some(*s));
+        last
+    }
+
+    /// The full service name.
+    pub fn name(&self) -> &str {
+        &self.name
+    }
+}
+
+impl<T: Debug + ZeroCopySend + 'static> Input for EventSubscriber<T> {
+    fn listener(&self) -> &Listener<ipc::Service> {
+        &self.listener
+    }
+    fn deadline(&self) -> Option<Duration> {
+        self.deadline
+    }
+}
+
+/// Why the loop of [`Actor::run`] woke the handler.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Wake {
+    /// The input at this index of the `inputs` slice has new data.
+    Input(usize),
+    /// The input at this index missed its deadline (the miss is already counted).
+    Missed(usize),
+    /// The periodic tick is due.
+    Tick,
+}
+
+/// What the handler asks the loop to do next.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Flow {
+    /// Keep running.
+    Continue,
+    /// Leave the loop (the service is done).
+    Stop,
+}
+
+/// Why [`Actor::run`] returned.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Exit {
+    /// SIGTERM.
+    Terminated,
+    /// SIGINT.
+    Interrupted,
+    /// The handler returned [`Flow::Stop`].
+    Stopped,
+}
+
+/// Counters the handler updates; they travel in the heartbeat.
+#[derive(Debug, Default, Clone, Copy)]
+pub struct LoopCtx {
+    /// Loop iterations that did work.
+    pub cycles: u64,
+    /// Deadlines missed: input deadlines and ticks that came late.
+    pub deadline_misses: u64,
+    /// Service-specific production counter.
+    pub produced: u64,
+    /// Service-specific loss counter.
+    pub dropped: u64,
+    /// CLOCK_MONOTONIC time the tick was due (for a `Wake::Tick`), so producers can stamp the
+    /// trigger instant rather than the wake-up.
+    pub tick_due_ns: u64,
+}
+
+/// Identity of an actor.
+#[derive(Debug, Clone)]
+pub struct ActorSpec {
+    /// Service kind ("camera", "tracker", …).
+    pub service: String,
+    /// Instance name, unique in a deployment ("camera@ground").
+    pub instance: String,
+    /// Generation (controllers; 0 otherwise).
+    pub generation: u32,
+    /// Heartbeat period.
+    pub heartbeat: Duration,
+}
+
+impl ActorSpec {
+    /// A spec with generation 0 and a 100 ms heartbeat.
+    pub fn new(service: &str, instance: &str) -> Self {
+        Self {
+            service: service.into(),
+            instance: instance.into(),
+            generation: 0,
+            heartbeat: Duration::from_millis(100),
+        }
+    }
+}
+
+/// One service process: its iceoryx2 node, its heartbeat, and its loop.
+pub struct Actor {
+    node: Node<ipc::Service>,
+    deployment: String,
+    spec: ActorSpec,
+    rt: RtApplied,
+    heartbeat: EventPublisher<Heartbeat>,
+    /// Counters of the loop (also readable after [`Actor::run`] returns).
+    pub ctx: LoopCtx,
+}
+
+impl Actor {
+    /// Creates the node from `ipc`, applies pinning and priority from `rt` (a refusal is
+    /// logged and recorded, not fatal), removes the resources of dead nodes, opens the
+    /// heartbeat, and installs iceoryx2's SIGINT/SIGTERM handling.
+    pub fn new(spec: ActorSpec, ipc: &IpcArgs, rt: &RtArgs) -> Result<Self, RuntimeError> {
+        rt.validate()?;
+        let config = ipc.config()?;
+        let node_name = NodeName::new(&spec.instance)
+            .map_err(|e| ipc_err(format!("node name {:?}", spec.instance), e))?;
+        let node = NodeBuilder::new()
+            .name(&node_name)
+            .config(&config)
+            .create::<ipc::Service>()
+            .map_err(|e| {
+                ipc_err(
+                    format!(
+                        "creating node {} (root {}, prefix {})",
+                        spec.instance,
+                        ipc.root_path(),
+                        ipc.prefix()
+                    ),
+                    e,
+                )
+            })?;
+        let cleaned = node.try_cleanup_dead_nodes();
+        if cleaned.cleanups > 0 || cleaned.failed_cleanups > 0 {
+            tracing::info!(
+                cleaned = cleaned.cleanups,
+                failed = cleaned.failed_cleanups,
+                "removed resources of dead iceoryx2 nodes"
+            );
+        }
+        // The first wait registers iceoryx2's signal handler: from here SIGTERM/SIGINT
+        // become termination requests that the loop acts on, instead of killing the process
+        // with its shared memory in place.
+        let _ = node.wait(Duration::ZERO);
+        let rt = realtime::apply(rt);
+        let deployment = ipc.deployment.clone();
+        let heartbeat = open_publisher(&node, &deployment, names::HEARTBEAT, Qos::HEARTBEAT)?;
+        tracing::info!(
+            instance = %spec.instance,
+            pid = std::process::id(),
+            core = ?rt.core_applied,
+            priority = rt.priority_applied,
+            "actor ready"
+        );
+        Ok(Self {
+            node,
+            deployment,
+            spec,
+            rt,
+            heartbeat,
+            ctx: LoopCtx::default(),
+        })
+    }
+
+    /// The deployment this actor belongs to.
+    pub fn deployment(&self) -> &str {
+        &self.deployment
+    }
+
+    /// What pinning and priority were actually applied.
+    pub fn rt(&self) -> &RtApplied {
+        &self.rt
+    }
+
+    /// The iceoryx2 node, for services that need more than pub-sub with events.
+    pub fn node(&self) -> &Node<ipc::Service> {
+        &self.node
+    }
+
+    /// Opens a publisher on `topic` of this deployment, paired with its event service.
+    pub fn publisher<T: Debug + ZeroCopySend + 'static>(
+        &self,
+        topic: &str,
+        qos: Qos,
+    ) -> Result<EventPublisher<T>, RuntimeError> {
+        open_publisher(&self.node, &self.deployment, topic, qos)
+    }
+
+    /// Opens a subscriber on `topic` of this deployment, paired with a listener; with a
+    /// `deadline`, a gap longer than it is counted as a miss.
+    pub fn subscriber<T: Debug + ZeroCopySend + 'static>(
+        &self,
+        topic: &str,
+        qos: Qos,
+        deadline: Option<Duration>,
+    ) -> Result<EventSubscriber<T>, RuntimeError> {
+        open_subscriber(&self.node, &self.deployment, topic, qos, deadline)
+    }
+
+    /// Publishes one heartbeat now.
+    pub fn beat(&self) {
+        let hb = Heartbeat {
+            service: fixed_name(&self.spec.service),
+            instance: fixed_name(&self.spec.instance),
+            pid: std::process::id(),
+            generation: self.spec.generation,
+            cycles: self.ctx.cycles,
+            deadline_misses: self.ctx.deadline_misses,
+            core_requested: self.rt.core_requested.map_or(-1, |c| c as i32),
+            core_applied: self.rt.core_applied.map_or(-1, |c| c as i32),
+            priority_requested: self.rt.priority_requested.map_or(0, i32::from),
+            priority_applied: self.rt.priority_applied,
+            stamp_ns: now_ns(),
+            produced: self.ctx.produced,
+            dropped: self.ctx.dropped,
+        };
+        if let Err(e) = self.heartbeat.send_copy(hb) {
+            tracing::warn!("heartbeat not sent: {e}");
+        }
+    }
+
+    /// Tells SIGTERM from SIGINT after a wait was interrupted: any signal interrupts the
+    /// wait and is first reported as an interrupt; a zero-length wait on the node reports a
+    /// pending termination request as such.
+    fn signal_exit(&self) -> Exit {
+        match self.node.wait(Duration::ZERO) {
+            Err(iceoryx2::node::NodeWaitFailure::TerminationRequest) => Exit::Terminated,
+            _ => Exit::Interrupted,
+        }
+    }
+
+    /// Runs the loop until SIGTERM/SIGINT or until `handler` returns [`Flow::Stop`].
+    ///
+    /// The loop blocks in a WaitSet on every input's listener (with its deadline), wakes at
+    /// the periodic `tick` if one is given, and publishes the heartbeat on its period. The
+    /// harness consumes each input's events before calling `handler`, so a handler that
+    /// reads nothing cannot cause a busy loop. A tick that comes more than half a period
+    /// late, or is skipped, counts as a deadline miss.
+    pub fn run<F>(
+        &mut self,
+        inputs: &[&dyn Input],
+        tick: Option<Duration>,
+        mut handler: F,
+    ) -> Result<Exit, RuntimeError>
+    where
+        F: FnMut(&mut LoopCtx, Wake) -> Flow,
+    {
+        let waitset = WaitSetBuilder::new()
+            .create::<ipc::Service>()
+            .map_err(|e| ipc_err("creating the WaitSet", e))?;
+        let mut guards = Vec::with_capacity(inputs.len());
+        for input in inputs {
+            let guard = match input.deadline() {
+                Some(d) => waitset.attach_deadline(input.listener(), d),
+                None => waitset.attach_notification(input.listener()),
+            }
+            .map_err(|e| ipc_err("attaching an input to the WaitSet", e))?;
+            guards.push(guard);
+        }
+
+        let hb_period = self.spec.heartbeat.as_nanos() as u64;
+        let mut next_beat = now_ns();
+        let tick_period = tick.map(|t| (t.as_nanos() as u64).max(1));
+        let mut next_tick = now_ns() + tick_period.unwrap_or(0);
+        let mut stop = false;
+        let mut ctx = self.ctx;
+        // a deadline is the longest gap between events: it is armed by an input's first event,
+        // so the wait for a publisher that has not started yet is not counted as a miss
+        let mut armed = vec![false; inputs.len()];
+
+        let exit = loop {
+            let now = now_ns();
+            if now >= next_beat {
+                self.ctx = ctx;
+                self.beat();
+                next_beat = now + hb_period;
+            }
+            if let Some(period) = tick_period
+                && now >= next_tick
+            {
+                let late = now - next_tick;
+                if late > period / 2 {
+                    ctx.deadline_misses += 1 + late / period;
+                }
+                ctx.tick_due_ns = next_tick;
+                ctx.cycles += 1;
+                if handler(&mut ctx, Wake::Tick) == Flow::Stop {
+                    break Exit::Stopped;
+                }
+                // stay on the original schedule; skip the ticks already counted as missed
+                next_tick += period * (1 + late / period);
+                continue;
+            }
+            let wake_at = tick_period.map_or(next_beat, |_| next_beat.min(next_tick));
+            let timeout = Duration::from_nanos(wake_at.saturating_sub(now_ns()));
+
+            if inputs.is_empty() {
+                // a WaitSet refuses to wait with nothing attached; sleep on the node instead,
+                // which acts on termination requests the same way
+                use iceoryx2::node::NodeWaitFailure;
+                match self.node.wait(timeout) {
+                    Ok(()) => continue,
+                    Err(NodeWaitFailure::TerminationRequest) => break Exit::Terminated,
+                    // any signal interrupts the sleep; a second, zero-length wait tells a
+                    // pending SIGTERM from another signal
+                    Err(NodeWaitFailure::Interrupt) => break self.signal_exit(),
+                }
+            }
+            let result = waitset.wait_and_process_once_with_timeout(
+                |id: WaitSetAttachmentId<ipc::Service>| {
+                    for (i, guard) in guards.iter().enumerate() {
+                        let wake = if id.has_event_from(guard) {
+                            // consume the notifications so the WaitSet does not wake again
+                            let _ = inputs[i].listener().try_wait(|_| {});
+                            armed[i] = true;
+                            Wake::Input(i)
+                        } else if id.has_missed_deadline(guard) {
+                            if !armed[i] {
+                                continue;
+                            }
+                            ctx.deadline_misses += 1;
+                            Wake::Missed(i)
+                        } else {
+                            continue;
+                        };
+                        ctx.cycles += 1;
+                        if handler(&mut ctx, wake) == Flow::Stop {
+                            stop = true;
+                            return CallbackProgression::Stop;
+                        }
+                    }
+                    CallbackProgression::Continue
+                },
+                timeout,
+            );
+            match result {
+                Ok(WaitSetRunResult::TerminationRequest) => break Exit::Terminated,
+                Ok(WaitSetRunResult::Interrupt) => break self.signal_exit(),
+                Ok(WaitSetRunResult::StopRequest) if stop => break Exit::Stopped,
+                Ok(_) => {}
+                Err(e) => return Err(ipc_err("waiting on the WaitSet", e)),
+            }
+        };
+        self.ctx = ctx;
+        // a last heartbeat so the supervisor sees the final counters
+        self.beat();
+        tracing::info!(
+            instance = %self.spec.instance,
+            ?exit,
+            cycles = ctx.cycles,
+            misses = ctx.deadline_misses,
+            "actor loop ended"
+        );
+        Ok(exit)
+    }
+}
+
+/// Opens (or creates) `topic` of `deployment` as pub-sub plus event and returns a publisher.
+pub fn open_publisher<T: Debug + ZeroCopySend + 'static>(
+    node: &Node<ipc::Service>,
+    deployment: &str,
+    topic: &str,
+    qos: Qos,
+) -> Result<EventPublisher<T>, RuntimeError> {
+    let name = names::service(deployment, topic);
+    let (pubsub, event) = open_pair::<T>(node, &name, qos)?;
+    let publisher = pubsub
+        .publisher_builder()
+        .create()
+        .map_err(|e| ipc_err(format!("creating a publisher on {name}"), e))?;
+    let notifier = event
+        .notifier_builder()
+        .create()
+        .map_err(|e| ipc_err(format!("creating a notifier on {name}"), e))?;
+    Ok(EventPublisher {
+        publisher,
+        notifier,
+        name,
+    })
+}
+
+/// Opens (or creates) `topic` of `deployment` as pub-sub plus event and returns a subscriber.
+pub fn open_subscriber<T: Debug + ZeroCopySend + 'static>(
+    node: &Node<ipc::Service>,
+    deployment: &str,
+    topic: &str,
+    qos: Qos,
+    deadline: Option<Duration>,
+) -> Result<EventSubscriber<T>, RuntimeError> {
+    let name = names::service(deployment, topic);
+    let (pubsub, event) = open_pair::<T>(node, &name, qos)?;
+    let subscriber = pubsub
+        .subscriber_builder()
+        .buffer_size(qos.buffer)
+        .create()
+        .map_err(|e| ipc_err(format!("creating a subscriber on {name}"), e))?;
+    let listener = event
+        .listener_builder()
+        .create()
+        .map_err(|e| ipc_err(format!("creating a listener on {name}"), e))?;
+    Ok(EventSubscriber {
+        subscriber,
+        listener,
+        deadline,
+        name,
+    })
+}
+
+type PubSubFactory<T> =
+    iceoryx2::service::port_factory::publish_subscribe::PortFactory<ipc::Service, T, ()>;
+type EventFactory = iceoryx2::service::port_factory::event::PortFactory<ipc::Service>;
+
+fn open_pair<T: Debug + ZeroCopySend + 'static>(
+    node: &Node<ipc::Service>,
+    name: &str,
+    qos: Qos,
+) -> Result<(PubSubFactory<T>, EventFactory), RuntimeError> {
+    let service_name =
+        ServiceName::new(name).map_err(|e| ipc_err(format!("service name {name:?}"), e))?;
+    let pubsub = node
+        .service_builder(&service_name)
+        .publish_subscribe::<T>()
+        .subscriber_max_buffer_size(qos.buffer)
+        .history_size(qos.history)
+        .max_publishers(qos.max_publishers)
+        .max_subscribers(qos.max_subscribers)
+        .enable_safe_overflow(true)
+        .open_or_create()
+        .map_err(|e| ipc_err(format!("opening pub-sub service {name}"), e))?;
+    let event = node
+        .service_builder(&service_name)
+        .event()
+        .max_notifiers(qos.max_publishers + 2)
+        .max_listeners(qos.max_subscribers + 2)
+        .open_or_create()
+        .map_err(|e| ipc_err(format!("opening event service {name}"), e))?;
+    Ok((pubsub, event))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn monotonic_clock_advances() {
+        let a = now_ns();
+        let b = now_ns();
+        assert!(a > 0 && b >= a);
+    }
+}

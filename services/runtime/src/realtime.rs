@@ -1,0 +1,95 @@
+//! Pinning to a core and SCHED_FIFO priority. The OS may refuse either (no permission, a
+//! cgroup without real-time budget, a core outside the cpuset); a refusal is logged once
+//! and recorded in [`RtApplied`], which travels in every heartbeat. What is reported is read
+//! back from the kernel, not assumed from the request.
+
+use thread_priority::{
+    RealtimeThreadSchedulePolicy, ThreadPriority, ThreadSchedulePolicy,
+    set_thread_priority_and_policy, thread_native_id,
+};
+
+use crate::RtArgs;
+
+/// What was asked for and what the kernel actually applied.
+#[derive(Debug, Clone, Default, PartialEq, Eq)]
+pub struct RtApplied {
+    /// Core asked for.
+    pub core_requested: Option<usize>,
+    /// Core the process is confined to, read back from the affinity mask (`None` when the
+    /// mask holds more than one core).
+    pub core_applied: Option<usize>,
+    /// SCHED_FIFO priority asked for.
+    pub priority_requested: Option<u8>,
+    /// SCHED_FIFO priority in force, read back (0 under normal scheduling).
+    pub priority_applied: i32,
+    /// Why a request was refused, if one was.
+    pub refusals: Vec<String>,
+}
+
+/// Applies `rt` to the calling thread (services are single-threaded) and reports what holds.
+pub fn apply(rt: &RtArgs) -> RtApplied {
+    let mut out = RtApplied {
+        core_requested: rt.core,
+        priority_requested: rt.priority,
+        ..RtApplied::default()
+    };
+    if let Some(core) = rt.core
+        && !core_affinity::set_for_current(core_affinity::CoreId { id: core })
+    {
+        out.refusals.push(format!(
+            "pinning to core {core} was refused: {}",
+            std::io::Error::last_os_error()
+        ));
+    }
+    if let Some(p) = rt.priority {
+        let result = p.try_into().map_err(|e: String| e).and_then(|value| {
+            set_thread_priority_and_policy(
+                thread_native_id(),
+                ThreadPriority::Crossplatform(value),
+                ThreadSchedulePolicy::Realtime(RealtimeThreadSchedulePolicy::Fifo),
+            )
+            .map_err(|e| format!("{e:?}"))
+        });
+        if let Err(e) = result {
+            out.refusals.push(format!(
+                "SCHED_FIFO priority {p} was refused ({e}); running under normal scheduling"
+            ));
+        }
+    }
+    out.core_applied = single_core_of_mask();
+    out.priority_applied = fifo_priority();
+    for r in &out.refusals {
+        tracing::warn!("{r}");
+    }
+    out
+}
+
+/// The one core of this thread's affinity mask, `None` when it holds several.
+fn single_core_of_mask() -> Option<usize> {
+    // SAFETY: cpu_set_t is plain data; sched_getaffinity writes into the set we own.
+    unsafe {
+        let mut set: libc::cpu_set_t = std::mem::zeroed();
+        if libc::sched_getaffinity(0, std::mem::size_of::<libc::cpu_set_t>(), &mut set) != 0 {
+            return None;
+        }
+        let cores: Vec<usize> = (0..libc::CPU_SETSIZE as usize)
+            .filter(|&c| libc::CPU_ISSET(c, &set))
+            .collect();
+        (cores.len() == 1).then(|| cores[0])
+    }
+}
+
+/// The SCHED_FIFO priority of this thread, 0 when it runs under another policy.
+fn fifo_priority() -> i32 {
+    // SAFETY: both calls only read the calling thread's scheduling parameters.
+    unsafe {
+        if libc::sched_getscheduler(0) != libc::SCHED_FIFO {
+            return 0;
+        }
+        let mut param: libc::sched_param = std::mem::zeroed();
+        if libc::sched_getparam(0, &mut param) != 0 {
+            return 0;
+        }
+        param.sched_priority
+    }
+}

@@ -1,0 +1,8 @@
+//! Integration tests: they start the real binaries, each test on its own iceoryx2 prefix and
+//! root, and leave no process and no shared memory behind.
+//!
+//! The service binaries must be built in the same profile first:
+//! `cargo build --release --workspace --bins && cargo test --release --workspace`.
+
+mod relay;
+mod util;

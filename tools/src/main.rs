@@ -1,0 +1,48 @@
+//! `dualcam`: the one command line of the project, a subcommand per job.
+
+use std::process::ExitCode;
+
+use clap::{Parser, Subcommand};
+
+mod bench_ipc;
+mod relay;
+mod util;
+
+/// Vision-based control of a quadrotor from two cameras that see each other.
+#[derive(Debug, Parser)]
+#[command(name = "dualcam", version, about)]
+struct Cli {
+    #[command(subcommand)]
+    command: Cmd,
+}
+
+#[derive(Debug, Subcommand)]
+enum Cmd {
+    /// Run the two-process 30 Hz frame relay and print its latency summary.
+    Relay(relay::RelayArgs),
+    /// Benchmarks that print ratios against a baseline measured in the same run.
+    #[command(subcommand)]
+    Bench(BenchCmd),
+}
+
+#[derive(Debug, Subcommand)]
+enum BenchCmd {
+    /// One hop (publish → woken by event → receive) through the harness and raw iceoryx2.
+    Ipc(bench_ipc::BenchIpcArgs),
+}
+
+fn main() -> ExitCode {
+    dualcam_runtime::init_logging();
+    let cli = Cli::parse();
+    let result = match cli.command {
+        Cmd::Relay(a) => relay::run(a),
+        Cmd::Bench(BenchCmd::Ipc(a)) => bench_ipc::run(a),
+    };
+    match result {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("dualcam: {e:#}");
+            ExitCode::FAILURE
+        }
+    }
+}
