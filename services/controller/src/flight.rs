@@ -1,0 +1,353 @@
+//! The mode-based flight controller of §3.1: a mission executor that moves the setpoint
+//! mode by mode, with explicit switching conditions, in front of one of the controllers.
+//!
+//! Switching conditions:
+//! - `take-off`, `climb-descend`, `left-right`, `forward-reverse`: the setpoint ramps to the
+//!   target at the mission's rate; the step is done when the ramp has arrived and the error on
+//!   the axis is below `position-tolerance` with the speed below `speed-tolerance`.
+//! - `hover`: done after `duration` seconds.
+//! - `land`: the z setpoint descends at `land-rate`; done (motors stopped, mode Idle) when the
+//!   vehicle is within 5 cm of the ground and slower than 0.2 m/s.
+//! - any step: past its `timeout`, the mission skips to its landing.
+//!
+//! Everything the executor and its controller know is exported as a `ControllerState`; a
+//! fresh executor restored from it continues with the same commands.
+
+use dualcam_ipc::{CONTROLLER_STATE_SLOTS, ControllerKind, ControllerState, FlightMode};
+use dualcam_plant::QuadParams;
+use nalgebra::Vector3;
+
+use crate::mission::{Mission, StepKind};
+use crate::{Controller, Estimate, Setpoint};
+
+/// Ground contact height of the landing condition, m.
+const GROUND_Z: f64 = 0.05;
+
+/// One step's output.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct FlightOutput {
+    /// u1..u4, inside eq. (32).
+    pub u: [f64; 4],
+    /// Rotor forces for `u`, saturated to [0, Fmax].
+    pub forces: [f64; 4],
+    /// The mode that produced them.
+    pub mode: FlightMode,
+}
+
+/// Mission executor plus controller.
+pub struct Flight {
+    p: QuadParams,
+    mission: Mission,
+    controller: Box<dyn Controller + Send>,
+    step: usize,
+    elapsed: f64,
+    setpoint: Setpoint,
+    mode: FlightMode,
+    last_u: [f64; 4],
+    started: bool,
+}
+
+impl Flight {
+    /// A flight of `mission` flown by `controller`.
+    pub fn new(p: QuadParams, mission: Mission, controller: Box<dyn Controller + Send>) -> Self {
+        Self {
+            p,
+            mission,
+            controller,
+            step: 0,
+            elapsed: 0.0,
+            setpoint: Setpoint::default(),
+            mode: FlightMode::Idle,
+            last_u: [0.0; 4],
+            started: false,
+        }
+    }
+
+    /// The current flight mode.
+    pub fn mode(&self) -> FlightMode {
+        self.mode
+    }
+    /// The current (ramped) setpoint.
+    pub fn setpoint(&self) -> &Setpoint {
+        &self.setpoint
+    }
+    /// Index of the step being flown (= number of steps when done).
+    pub fn step_index(&self) -> usize {
+        self.step
+    }
+    /// True when the mission has ended (landed, motors off).
+    pub fn done(&self) -> bool {
+        self.step >= self.mission.steps.len()
+    }
+    /// Which controller flies.
+    pub fn controller_kind(&self) -> ControllerKind {
+        self.controller.kind()
+    }
+
+    fn mode_of(kind: &StepKind) -> FlightMode {
+        match kind {
+            StepKind::TakeOff { .. } => FlightMode::TakeOff,
+            StepKind::Hover { .. } => FlightMode::Hover,
+            StepKind::ClimbDescend { .. } => FlightMode::ClimbDescend,
+            StepKind::LeftRight { .. } => FlightMode::LeftRight,
+            StepKind::ForwardReverse { .. } => FlightMode::ForwardReverse,
+            StepKind::Land => FlightMode::Land,
+        }
+    }
+
+    fn next_step(&mut self) {
+        self.step += 1;
+        self.elapsed = 0.0;
+    }
+
+    /// Moves `cur` towards `target` by at most `rate·dt`; true when it has arrived.
+    fn ramp(cur: &mut f64, target: f64, rate: f64, dt: f64) -> bool {
+        let d = target - *cur;
+        let max = rate * dt;
+        if d.abs() <= max {
+            *cur = target;
+            true
+        } else {
+            *cur += max.copysign(d);
+            false
+        }
+    }
+
+    /// One control step on estimate `est` taken `dt` after the previous one.
+    pub fn step(&mut self, est: &Estimate, dt: f64) -> FlightOutput {
+        if !self.started {
+            // the mission starts from where the vehicle is
+            self.setpoint = Setpoint::hold(est.position.x, est.position.y, est.position.z, est.euler.z);
+            self.started = true;
+        }
+        let s = self.mission.settings;
+        let dt = if dt.is_finite() && dt > 0.0 { dt } else { 0.0 };
+        if let Some(step) = self.mission.steps.get(self.step).copied() {
+            self.mode = Self::mode_of(&step.kind);
+            self.elapsed += dt;
+            if let Some(yaw) = step.yaw {
+                let rate = s.yaw_rate_deg.to_radians();
+                Self::ramp(&mut self.setpoint.yaw, yaw, rate, dt);
+            }
+            let settled = |axis: usize, target: f64| {
+                (est.position[axis] - target).abs() < s.position_tolerance
+                    && est.velocity[axis].abs() < s.speed_tolerance
+            };
+            let done = match step.kind {
+                StepKind::TakeOff { z } | StepKind::ClimbDescend { z } => {
+                    Self::ramp(&mut self.setpoint.position.z, z, s.climb_rate, dt) && settled(2, z)
+                }
+                StepKind::LeftRight { y } => {
+                    Self::ramp(&mut self.setpoint.position.y, y, s.move_rate, dt) && settled(1, y)
+                }
+                StepKind::ForwardReverse { x } => {
+                    Self::ramp(&mut self.setpoint.position.x, x, s.move_rate, dt) && settled(0, x)
+                }
+                StepKind::Hover { duration } => self.elapsed >= duration,
+                StepKind::Land => {
+                    // aim a little below the ground so the vehicle settles onto it
+                    Self::ramp(&mut self.setpoint.position.z, -0.2, s.land_rate, dt);
+                    est.position.z < GROUND_Z && est.velocity.z.abs() < 0.2
+                }
+            };
+            if done {
+                self.next_step();
+            } else if self.elapsed > step.timeout && step.kind != StepKind::Land {
+                // a move that does not converge: go straight to the landing
+                let land = self.mission.steps.iter().rposition(|st| st.kind == StepKind::Land);
+                match land {
+                    Some(i) if i > self.step => {
+                        self.step = i;
+                        self.elapsed = 0.0;
+                    }
+                    _ => self.next_step(),
+                }
+            }
+        }
+        if self.done() {
+            self.mode = FlightMode::Idle;
+            self.last_u = [0.0; 4];
+            return FlightOutput { u: [0.0; 4], forces: [0.0; 4], mode: FlightMode::Idle };
+        }
+        let u = self.controller.step(est, &self.setpoint, dt);
+        self.last_u = u;
+        let forces = dualcam_plant::saturate_forces(&self.p, dualcam_plant::forces_from_inputs(&self.p, u));
+        FlightOutput { u, forces, mode: self.mode }
+    }
+
+    /// Everything a successor needs, as a `ControllerState`.
+    pub fn export(&self, generation: u32, last_seq: u64) -> ControllerState {
+        let mut slots = [0.0; CONTROLLER_STATE_SLOTS];
+        // slot 0: started flag; 1..: the controller's own
+        slots[0] = if self.started { 1.0 } else { 0.0 };
+        let n = self.controller.export(&mut slots[1..]);
+        ControllerState {
+            generation,
+            kind: self.controller.kind() as u8,
+            mode: self.mode as u8,
+            last_seq,
+            mission_step: self.step as u32,
+            step_elapsed_s: self.elapsed,
+            setpoint: [
+                self.setpoint.position.x,
+                self.setpoint.position.y,
+                self.setpoint.position.z,
+                self.setpoint.yaw,
+            ],
+            last_u: self.last_u,
+            slot_count: (n + 1) as u32,
+            slots,
+        }
+    }
+
+    /// Takes over from `state` (exported by this or another kind of controller). The
+    /// controller's own slots are used when the kinds match; otherwise it is seeded with the
+    /// last command. Refuses states with non-finite numbers or an out-of-range step.
+    pub fn restore(&mut self, state: &ControllerState) -> Result<(), String> {
+        let finite = state.setpoint.iter().chain(&state.last_u).all(|v| v.is_finite())
+            && state.step_elapsed_s.is_finite();
+        if !finite {
+            return Err("controller state holds a non-finite number".into());
+        }
+        if state.mission_step as usize > self.mission.steps.len() {
+            return Err(format!(
+                "controller state is at mission step {} but the mission has {}",
+                state.mission_step,
+                self.mission.steps.len()
+            ));
+        }
+        let count = (state.slot_count as usize).clamp(1, CONTROLLER_STATE_SLOTS);
+        let own = &state.slots[1..count];
+        if ControllerKind::from_u8(state.kind) == Some(self.controller.kind()) {
+            self.controller.restore(own).map_err(|e| e.to_string())?;
+        } else {
+            self.controller.seed(&state.last_u);
+        }
+        self.started = state.slots[0] != 0.0;
+        self.step = state.mission_step as usize;
+        self.elapsed = state.step_elapsed_s;
+        self.setpoint = Setpoint {
+            position: Vector3::new(state.setpoint[0], state.setpoint[1], state.setpoint[2]),
+            yaw: state.setpoint[3],
+            ..Setpoint::default()
+        };
+        self.mode = FlightMode::from_u8(state.mode).unwrap_or(FlightMode::Hover);
+        self.last_u = state.last_u;
+        Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use dualcam_plant::{Plant, State};
+
+    const MISSION: &str = r#"
+[[step]]
+mode = "take-off"
+z = 1.0
+[[step]]
+mode = "hover"
+duration = 1.0
+[[step]]
+mode = "forward-reverse"
+x = 0.4
+[[step]]
+mode = "left-right"
+y = -0.3
+[[step]]
+mode = "land"
+"#;
+
+    fn flight(kind: ControllerKind) -> Flight {
+        let p = QuadParams::PAPER;
+        Flight::new(p, Mission::parse(MISSION, "t").unwrap(), crate::make(kind, p))
+    }
+
+    fn fly(kind: ControllerKind, max_s: f64) -> (Flight, Plant, f64) {
+        let p = QuadParams::PAPER;
+        let mut plant = Plant::new(p, State::at(0.0, 0.0, 0.0), 0.001);
+        plant.ground = Some(0.0);
+        let mut f = flight(kind);
+        let mut max_err: f64 = 0.0;
+        let dt = 1.0 / 200.0;
+        let mut out = f.step(&Estimate::from_state(plant.state()), dt);
+        let mut t = 0.0;
+        while t < max_s && !f.done() {
+            for _ in 0..5 {
+                plant.step(out.forces);
+            }
+            t += dt;
+            out = f.step(&Estimate::from_state(plant.state()), dt);
+            max_err = max_err.max((plant.state().position - f.setpoint().position).norm());
+        }
+        (f, plant, max_err)
+    }
+
+    #[test]
+    fn backstepping_flies_the_whole_mission_and_lands() {
+        let (f, plant, max_err) = fly(ControllerKind::Backstepping, 120.0);
+        assert!(f.done(), "mission unfinished at step {} ({:?})", f.step_index(), plant.state());
+        assert!(plant.state().position.z < 0.06);
+        // landed near the last horizontal setpoint
+        assert!((plant.state().position.x - 0.4).abs() < 0.1 && (plant.state().position.y + 0.3).abs() < 0.1);
+        assert!(max_err < 0.5, "tracking error reached {max_err} m");
+    }
+
+    #[test]
+    fn pd_flies_the_whole_mission_and_lands() {
+        let (f, _, _) = fly(ControllerKind::Pd, 120.0);
+        assert!(f.done(), "PD mission unfinished at step {}", f.step_index());
+    }
+
+    #[test]
+    fn restored_controller_continues_without_a_jump() {
+        for kind in [ControllerKind::Pd, ControllerKind::Backstepping] {
+            let p = QuadParams::PAPER;
+            let mut plant = Plant::new(p, State::at(0.0, 0.0, 0.0), 0.001);
+            plant.ground = Some(0.0);
+            let mut a = flight(kind);
+            let dt = 1.0 / 30.0;
+            let mut out = a.step(&Estimate::from_state(plant.state()), dt);
+            for _ in 0..150 {
+                for _ in 0..33 {
+                    plant.step(out.forces);
+                }
+                out = a.step(&Estimate::from_state(plant.state()), dt);
+            }
+            assert!(a.mode() != FlightMode::Idle && plant.state().position.z > 0.5, "mid-flight");
+            // stop A mid-flight; B takes over from A's exported state
+            let state = a.export(1, 150);
+            let mut b = flight(kind);
+            b.restore(&state).unwrap();
+            for _ in 0..33 {
+                plant.step(out.forces);
+            }
+            let est = Estimate::from_state(plant.state());
+            let ua = a.clone_step(&est, dt);
+            let ub = b.step(&est, dt);
+            for i in 0..4 {
+                assert!((ua.u[i] - ub.u[i]).abs() < 1e-9, "{kind:?}: u{} jumps {} → {}", i + 1, ua.u[i], ub.u[i]);
+            }
+            assert_eq!(ua.mode, ub.mode);
+        }
+    }
+
+    #[test]
+    fn restore_refuses_garbage() {
+        let mut f = flight(ControllerKind::Pd);
+        let mut s = f.export(1, 0);
+        s.setpoint[0] = f64::NAN;
+        assert!(f.restore(&s).is_err());
+        let mut s = f.export(1, 0);
+        s.mission_step = 99;
+        assert!(f.restore(&s).is_err());
+    }
+
+    impl Flight {
+        /// Steps a copy (A keeps its own state for the comparison).
+        fn clone_step(&mut self, est: &Estimate, dt: f64) -> FlightOutput {
+            self.step(est, dt)
+        }
+    }
+}

@@ -1,0 +1,202 @@
+//! The paper's controllers (§3), each a pure step *(estimate, setpoint, dt) → u1..u4* limited
+//! by eq. (32), with its internal state exported to and restored from
+//! [`dualcam_ipc::ControllerState`] so another process can take over mid-flight; and the
+//! mode-based scheme of §3.1 ([`mission`], [`flight`]).
+//!
+//! - [`pd`]: PD controllers of §3.3 (eqs. 21–27), desired tilt through arcsin, bounded by
+//!   TiltMax.
+//! - [`backstepping`]: backstepping for x–θ and y–ψ (eqs. 29–30, re-derived; the fixes to the
+//!   printed formula are documented there), with PD altitude and yaw (eq. 27).
+//! - [`feedback_lin`]: feedback linearisation with outputs z, θ, ψ, φ (§3.2), whose zero
+//!   dynamics (eq. 20) let x and y drift.
+//!
+//! The inputs follow the pairing documented in `dualcam_plant` (u2 drives pitch θ̈ = l·u2,
+//! u3 drives roll ψ̈ = l·u3, u4 drives yaw φ̈ = u4, u1 = T/m).
+//!
+//! ```
+//! use dualcam_controller::{Controller, Estimate, Setpoint, backstepping::Backstepping};
+//! use dualcam_plant::QuadParams;
+//! let mut c = Backstepping::new(QuadParams::PAPER, Default::default());
+//! let est = Estimate::at_rest(0.2, 0.1, 1.0);
+//! let u = c.step(&est, &Setpoint::hold(0.0, 0.0, 1.0, 0.0), 0.001);
+//! assert!(u[0] > 9.0 && u[0] < 10.5); // about g: hover thrust
+//! assert!(u[1] < 0.0);                // pitch back towards x = 0
+//! ```
+
+use nalgebra::Vector3;
+use serde::{Deserialize, Serialize};
+
+pub mod backstepping;
+pub mod feedback_lin;
+pub mod flight;
+pub mod limits;
+pub mod mission;
+pub mod pd;
+
+pub use dualcam_ipc::ControllerKind;
+pub use limits::InputLimits;
+
+/// What a controller knows of the vehicle: pose and its rates, in W, SI units.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct Estimate {
+    /// Position, m.
+    pub position: Vector3<f64>,
+    /// Velocity, m/s.
+    pub velocity: Vector3<f64>,
+    /// (roll ψ, pitch θ, yaw φ), rad.
+    pub euler: Vector3<f64>,
+    /// (roll, pitch, yaw) rates, rad/s.
+    pub euler_rates: Vector3<f64>,
+}
+
+impl Estimate {
+    /// Level and at rest at (x, y, z).
+    pub fn at_rest(x: f64, y: f64, z: f64) -> Self {
+        Self {
+            position: Vector3::new(x, y, z),
+            ..Self::default()
+        }
+    }
+
+    /// From the plant's truth.
+    pub fn from_state(s: &dualcam_plant::State) -> Self {
+        Self {
+            position: s.position,
+            velocity: s.world_velocity(),
+            euler: s.euler,
+            euler_rates: s.euler_rates(),
+        }
+    }
+
+    /// True when every component is finite.
+    pub fn is_finite(&self) -> bool {
+        [self.position, self.velocity, self.euler, self.euler_rates]
+            .iter()
+            .all(|v| v.iter().all(|x| x.is_finite()))
+    }
+
+    fn roll(&self) -> f64 {
+        self.euler.x
+    }
+    fn pitch(&self) -> f64 {
+        self.euler.y
+    }
+    fn yaw(&self) -> f64 {
+        self.euler.z
+    }
+}
+
+/// Where the controller should take the vehicle.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct Setpoint {
+    /// Desired position, m.
+    pub position: Vector3<f64>,
+    /// Desired velocity (feed-forward), m/s.
+    pub velocity: Vector3<f64>,
+    /// Desired yaw φd, rad.
+    pub yaw: f64,
+    /// Desired yaw rate, rad/s.
+    pub yaw_rate: f64,
+}
+
+impl Setpoint {
+    /// Hold position (x, y, z) and `yaw`.
+    pub fn hold(x: f64, y: f64, z: f64, yaw: f64) -> Self {
+        Self {
+            position: Vector3::new(x, y, z),
+            yaw,
+            ..Self::default()
+        }
+    }
+}
+
+/// Gains of the altitude and yaw PD controllers of eq. (27), shared by every controller.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, rename_all = "kebab-case", default)]
+pub struct AltitudeYawGains {
+    /// Kp of z, 1/s².
+    pub kp_z: f64,
+    /// Kd of z, 1/s.
+    pub kd_z: f64,
+    /// Kp of yaw, 1/s².
+    pub kp_yaw: f64,
+    /// Kd of yaw, 1/s.
+    pub kd_yaw: f64,
+}
+
+impl Default for AltitudeYawGains {
+    fn default() -> Self {
+        // ωn = 2 rad/s, ζ = 0.9 for z; ωn = 2 rad/s, ζ = 1 for yaw
+        Self {
+            kp_z: 4.0,
+            kd_z: 3.6,
+            kp_yaw: 4.0,
+            kd_yaw: 4.0,
+        }
+    }
+}
+
+/// u1 and u4 of eq. (27): u1 = (g + Kp(zd − z) + Kd(żd − ż)) / (cos θ cos ψ),
+/// u4 = Kp(φd − φ) + Kd(φ̇d − φ̇). The tilt compensation is bounded (cos θ cos ψ ≥ 0.5) so a
+/// large tilt cannot ask for unbounded thrust.
+pub fn altitude_yaw(g: f64, k: &AltitudeYawGains, est: &Estimate, sp: &Setpoint) -> (f64, f64) {
+    let tilt = (est.pitch().cos() * est.roll().cos()).max(0.5);
+    let u1 = (g
+        + k.kp_z * (sp.position.z - est.position.z)
+        + k.kd_z * (sp.velocity.z - est.velocity.z))
+        / tilt;
+    let yaw_err = dualcam_plant::frames::wrap_angle(sp.yaw - est.yaw());
+    let u4 = k.kp_yaw * yaw_err + k.kd_yaw * (sp.yaw_rate - est.euler_rates.z);
+    (u1, u4)
+}
+
+/// Errors restoring a controller from exported state.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum RestoreError {
+    /// The state was exported by another kind of controller (that is fine for a swap: the
+    /// new controller then starts from its own initial state and the mission state).
+    #[error("state of a {found:?} controller cannot restore a {expected:?} controller")]
+    WrongKind {
+        /// Kind of the controller being restored.
+        expected: ControllerKind,
+        /// Kind recorded in the state.
+        found: Option<ControllerKind>,
+    },
+    /// A slot holds NaN or infinity.
+    #[error("exported state slot {0} is not finite")]
+    NotFinite(usize),
+}
+
+/// A controller: a pure step plus exportable internal state.
+pub trait Controller {
+    /// Which controller this is.
+    fn kind(&self) -> ControllerKind;
+    /// One step: u1..u4, always inside eq. (32). `dt` is the time since the previous step.
+    fn step(&mut self, est: &Estimate, sp: &Setpoint, dt: f64) -> [f64; 4];
+    /// Writes the internal state into `slots`; returns how many were written.
+    fn export(&self, slots: &mut [f64]) -> usize;
+    /// Restores the internal state written by [`Controller::export`].
+    fn restore(&mut self, slots: &[f64]) -> Result<(), RestoreError>;
+    /// Takes over from a controller of another kind, knowing only its last command.
+    fn seed(&mut self, _last_u: &[f64; 4]) {}
+}
+
+/// Creates a controller of `kind` with default gains.
+pub fn make(kind: ControllerKind, p: dualcam_plant::QuadParams) -> Box<dyn Controller + Send> {
+    match kind {
+        ControllerKind::Pd => Box::new(pd::Pd::new(p, Default::default())),
+        ControllerKind::Backstepping => {
+            Box::new(backstepping::Backstepping::new(p, Default::default()))
+        }
+        ControllerKind::FeedbackLinearising => {
+            Box::new(feedback_lin::FeedbackLinearising::new(p, Default::default()))
+        }
+    }
+}
+
+fn check_finite(slots: &[f64]) -> Result<(), RestoreError> {
+    match slots.iter().position(|v| !v.is_finite()) {
+        Some(i) => Err(RestoreError::NotFinite(i)),
+        None => Ok(()),
+    }
+}

@@ -1,0 +1,325 @@
+//! Missions: the mode-based scheme of §3.1 as a TOML file of steps.
+//!
+//! ```toml
+//! [settings]                 # optional; these are the defaults
+//! position-tolerance = 0.05  # m: a move is done when the error is below this …
+//! speed-tolerance = 0.1      # m/s: … and the speed too
+//! climb-rate = 0.5           # m/s: the z setpoint moves no faster than this
+//! move-rate = 0.3            # m/s: the x, y setpoints move no faster than this
+//! land-rate = 0.3            # m/s: descent rate of `land`
+//! yaw-rate-deg = 30.0        # deg/s: the yaw setpoint moves no faster than this
+//! bounds-x = [-3.0, 3.0]     # m: setpoints outside the working volume are refused
+//! bounds-y = [-3.0, 3.0]
+//! bounds-z = [0.0, 3.0]
+//!
+//! [[step]]
+//! mode = "take-off"          # climb from the ground to z
+//! z = 1.0
+//! [[step]]
+//! mode = "hover"             # hold for `duration` seconds
+//! duration = 2.0
+//! [[step]]
+//! mode = "forward-reverse"   # move along x to `x` (also: left-right with y,
+//! x = 0.5                    # climb-descend with z)
+//! yaw-deg = 0.0              # optional on any step: the heading to hold
+//! [[step]]
+//! mode = "land"              # descend at land-rate and stop the motors on the ground
+//! ```
+//!
+//! Every step may also give `timeout` (s, default 60): a move that has not converged by then
+//! ends the mission with a landing. Errors name the file, the line and the field.
+
+use std::path::Path;
+
+use serde::Deserialize;
+use toml::Spanned;
+
+/// One step of a mission.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum StepKind {
+    /// Climb from the ground to `z`.
+    TakeOff { z: f64 },
+    /// Hold the current setpoint for `duration` s.
+    Hover { duration: f64 },
+    /// Change altitude to `z`.
+    ClimbDescend { z: f64 },
+    /// Move along y to `y`.
+    LeftRight { y: f64 },
+    /// Move along x to `x`.
+    ForwardReverse { x: f64 },
+    /// Descend and stop on the ground.
+    Land,
+}
+
+/// A step with its optional heading and timeout.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Step {
+    /// What to do.
+    pub kind: StepKind,
+    /// Heading to hold from this step on, rad (None: keep the current one).
+    pub yaw: Option<f64>,
+    /// Longest time the step may take, s.
+    pub timeout: f64,
+}
+
+/// Mission-wide settings.
+#[derive(Debug, Clone, Copy, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields, rename_all = "kebab-case", default)]
+pub struct Settings {
+    pub position_tolerance: f64,
+    pub speed_tolerance: f64,
+    pub climb_rate: f64,
+    pub move_rate: f64,
+    pub land_rate: f64,
+    pub yaw_rate_deg: f64,
+    pub bounds_x: [f64; 2],
+    pub bounds_y: [f64; 2],
+    pub bounds_z: [f64; 2],
+}
+
+impl Default for Settings {
+    fn default() -> Self {
+        Self {
+            position_tolerance: 0.05,
+            speed_tolerance: 0.1,
+            climb_rate: 0.5,
+            move_rate: 0.3,
+            land_rate: 0.3,
+            yaw_rate_deg: 30.0,
+            bounds_x: [-3.0, 3.0],
+            bounds_y: [-3.0, 3.0],
+            bounds_z: [0.0, 3.0],
+        }
+    }
+}
+
+/// A validated mission.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Mission {
+    /// The settings.
+    pub settings: Settings,
+    /// The steps, in order.
+    pub steps: Vec<Step>,
+}
+
+/// A mission file that cannot be flown.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+#[error("{file}:{line}: {message}")]
+pub struct MissionError {
+    /// The file (or "<string>").
+    pub file: String,
+    /// 1-based line, 0 when unknown.
+    pub line: usize,
+    /// What is wrong and with which field.
+    pub message: String,
+}
+
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields, rename_all = "kebab-case")]
+struct RawMission {
+    #[serde(default)]
+    settings: Option<Spanned<Settings>>,
+    step: Vec<Spanned<RawStep>>,
+}
+
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields, rename_all = "kebab-case")]
+struct RawStep {
+    mode: Spanned<String>,
+    x: Option<Spanned<f64>>,
+    y: Option<Spanned<f64>>,
+    z: Option<Spanned<f64>>,
+    duration: Option<Spanned<f64>>,
+    yaw_deg: Option<Spanned<f64>>,
+    timeout: Option<Spanned<f64>>,
+}
+
+fn line_of(text: &str, offset: usize) -> usize {
+    text[..offset.min(text.len())].matches('\n').count() + 1
+}
+
+impl Mission {
+    /// Reads and validates a mission file.
+    pub fn load(path: &Path) -> Result<Self, MissionError> {
+        let text = std::fs::read_to_string(path).map_err(|e| MissionError {
+            file: path.display().to_string(),
+            line: 0,
+            message: format!("cannot read the mission: {e}"),
+        })?;
+        Self::parse(&text, &path.display().to_string())
+    }
+
+    /// Parses and validates mission text; `file` names it in errors.
+    pub fn parse(text: &str, file: &str) -> Result<Self, MissionError> {
+        let err = |line: usize, message: String| MissionError {
+            file: file.to_string(),
+            line,
+            message,
+        };
+        let raw: RawMission = toml::from_str(text).map_err(|e| {
+            let line = e.span().map_or(0, |s| line_of(text, s.start));
+            err(line, e.message().to_string())
+        })?;
+        let settings = raw.settings.as_ref().map(|s| *s.get_ref()).unwrap_or_default();
+        if let Some(s) = &raw.settings {
+            let line = line_of(text, s.span().start);
+            let positive = [
+                ("position-tolerance", settings.position_tolerance),
+                ("speed-tolerance", settings.speed_tolerance),
+                ("climb-rate", settings.climb_rate),
+                ("move-rate", settings.move_rate),
+                ("land-rate", settings.land_rate),
+                ("yaw-rate-deg", settings.yaw_rate_deg),
+            ];
+            for (name, v) in positive {
+                if !(v.is_finite() && v > 0.0) {
+                    return Err(err(line, format!("settings field {name:?}: {v} must be a positive number")));
+                }
+            }
+            for (name, b) in [("bounds-x", settings.bounds_x), ("bounds-y", settings.bounds_y), ("bounds-z", settings.bounds_z)] {
+                if !(b[0].is_finite() && b[1].is_finite() && b[0] < b[1]) {
+                    return Err(err(line, format!("settings field {name:?}: {b:?} must be [low, high] with low < high")));
+                }
+            }
+        }
+        if raw.step.is_empty() {
+            return Err(err(1, "a mission needs at least one [[step]]".into()));
+        }
+        let mut steps = Vec::with_capacity(raw.step.len());
+        for (i, s) in raw.step.iter().enumerate() {
+            let n = i + 1;
+            let step_line = line_of(text, s.span().start);
+            let s = s.get_ref();
+            let num = |name: &str, v: &Option<Spanned<f64>>| -> Result<Option<f64>, MissionError> {
+                match v {
+                    None => Ok(None),
+                    Some(sp) => {
+                        let x = *sp.get_ref();
+                        if !x.is_finite() {
+                            return Err(err(line_of(text, sp.span().start), format!("step {n} field {name:?}: {x} is not a finite number")));
+                        }
+                        Ok(Some(x))
+                    }
+                }
+            };
+            let within = |name: &str, v: &Option<Spanned<f64>>, b: [f64; 2]| -> Result<Option<f64>, MissionError> {
+                let x = num(name, v)?;
+                if let (Some(x), Some(sp)) = (x, v)
+                    && !(b[0]..=b[1]).contains(&x)
+                {
+                    return Err(err(line_of(text, sp.span().start), format!(
+                        "step {n} field {name:?}: {x} m is outside the working volume [{}, {}] (unreachable setpoint; widen bounds-{name} in [settings] if it is really reachable)",
+                        b[0], b[1]
+                    )));
+                }
+                Ok(x)
+            };
+            let x = within("x", &s.x, settings.bounds_x)?;
+            let y = within("y", &s.y, settings.bounds_y)?;
+            let z = within("z", &s.z, settings.bounds_z)?;
+            let duration = num("duration", &s.duration)?;
+            let timeout = num("timeout", &s.timeout)?;
+            let yaw = num("yaw-deg", &s.yaw_deg)?.map(f64::to_radians);
+            for (name, v, sp) in [("duration", duration, &s.duration), ("timeout", timeout, &s.timeout)] {
+                if let (Some(v), Some(sp)) = (v, sp)
+                    && v < 0.0
+                {
+                    return Err(err(line_of(text, sp.span().start), format!("step {n} field {name:?}: negative duration {v} s")));
+                }
+            }
+            let mode_line = line_of(text, s.mode.span().start);
+            let need = |name: &str, v: Option<f64>| {
+                v.ok_or_else(|| err(step_line, format!("step {n}: mode {:?} needs field {name:?}", s.mode.get_ref())))
+            };
+            let kind = match s.mode.get_ref().as_str() {
+                "take-off" => StepKind::TakeOff { z: need("z", z)? },
+                "hover" => StepKind::Hover { duration: need("duration", duration)? },
+                "climb-descend" => StepKind::ClimbDescend { z: need("z", z)? },
+                "left-right" => StepKind::LeftRight { y: need("y", y)? },
+                "forward-reverse" => StepKind::ForwardReverse { x: need("x", x)? },
+                "land" => StepKind::Land,
+                other => {
+                    return Err(err(mode_line, format!(
+                        "step {n} field \"mode\": unknown mode {other:?} (take-off, hover, climb-descend, left-right, forward-reverse, land)"
+                    )));
+                }
+            };
+            // a field the mode does not use is a mistake, not something to ignore silently
+            let used: &[&str] = match kind {
+                StepKind::TakeOff { .. } | StepKind::ClimbDescend { .. } => &["z"],
+                StepKind::Hover { .. } => &["duration"],
+                StepKind::LeftRight { .. } => &["y"],
+                StepKind::ForwardReverse { .. } => &["x"],
+                StepKind::Land => &[],
+            };
+            for (name, present) in [("x", x.is_some()), ("y", y.is_some()), ("z", z.is_some()), ("duration", duration.is_some())] {
+                if present && !used.contains(&name) {
+                    return Err(err(step_line, format!("step {n}: field {name:?} does not apply to mode {:?}", s.mode.get_ref())));
+                }
+            }
+            steps.push(Step { kind, yaw, timeout: timeout.unwrap_or(60.0) });
+        }
+        Ok(Self { settings, steps })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    const GOOD: &str = r#"
+[[step]]
+mode = "take-off"
+z = 1.0
+[[step]]
+mode = "hover"
+duration = 2.0
+[[step]]
+mode = "forward-reverse"
+x = 0.5
+yaw-deg = 10
+[[step]]
+mode = "land"
+"#;
+
+    #[test]
+    fn a_good_mission_parses() {
+        let m = Mission::parse(GOOD, "m.toml").unwrap();
+        assert_eq!(m.steps.len(), 4);
+        assert_eq!(m.steps[0].kind, StepKind::TakeOff { z: 1.0 });
+        assert!((m.steps[2].yaw.unwrap() - 10f64.to_radians()).abs() < 1e-12);
+    }
+
+    fn error_of(text: &str) -> MissionError {
+        Mission::parse(text, "bad.toml").unwrap_err()
+    }
+
+    #[test]
+    fn errors_name_file_line_and_field() {
+        let e = error_of("[[step]]\nmode = \"hover\"\nduration = -1.0\n");
+        assert_eq!((e.file.as_str(), e.line), ("bad.toml", 3), "{e}");
+        assert!(e.message.contains("duration") && e.message.contains("negative"), "{e}");
+
+        let e = error_of("[[step]]\nmode = \"take-off\"\nz = nan\n");
+        assert_eq!(e.line, 3, "{e}");
+        assert!(e.message.contains("\"z\"") && e.message.contains("finite"), "{e}");
+
+        let e = error_of("[[step]]\nmode = \"take-off\"\nz = 40.0\n");
+        assert!(e.message.contains("outside the working volume"), "{e}");
+
+        let e = error_of("[[step]]\nmode = \"take-off\"\nzz = 1.0\n");
+        assert_eq!(e.line, 3, "{e}");
+        assert!(e.message.contains("zz"), "{e}");
+
+        let e = error_of("[[step]]\nmode = \"barrel-roll\"\n");
+        assert_eq!(e.line, 2);
+        assert!(e.message.contains("unknown mode"), "{e}");
+
+        let e = error_of("[[step]]\nmode = \"hover\"\n");
+        assert!(e.message.contains("needs field \"duration\""), "{e}");
+
+        let e = error_of("[settings]\nclimb-rate = -2\n[[step]]\nmode = \"land\"\n");
+        assert!(e.message.contains("climb-rate"), "{e}");
+        assert!(error_of("[[step]]\nmode = \"land\"\nx = 1\n").message.contains("does not apply"));
+    }
+}
