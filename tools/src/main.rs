@@ -5,7 +5,10 @@ use std::process::ExitCode;
 use clap::{Parser, Subcommand};
 
 mod bench_ipc;
+mod bench_sim;
+mod plot;
 mod relay;
+mod sim;
 mod util;
 
 /// Vision-based control of a quadrotor from two cameras that see each other.
@@ -20,6 +23,8 @@ struct Cli {
 enum Cmd {
     /// Run the two-process 30 Hz frame relay and print its latency summary.
     Relay(relay::RelayArgs),
+    /// Offline lock-step simulation of the paper's scenarios (CSV + PNG).
+    Sim(sim::SimArgs),
     /// Benchmarks that print ratios against a baseline measured in the same run.
     #[command(subcommand)]
     Bench(BenchCmd),
@@ -29,6 +34,8 @@ enum Cmd {
 enum BenchCmd {
     /// One hop (publish → woken by event → receive) through the harness and raw iceoryx2.
     Ipc(bench_ipc::BenchIpcArgs),
+    /// Plant and controller step cost, and simulator throughput against real time.
+    Sim(bench_sim::BenchSimArgs),
 }
 
 fn main() -> ExitCode {
@@ -37,6 +44,8 @@ fn main() -> ExitCode {
     let result = match cli.command {
         Cmd::Relay(a) => relay::run(a),
         Cmd::Bench(BenchCmd::Ipc(a)) => bench_ipc::run(a),
+        Cmd::Bench(BenchCmd::Sim(a)) => bench_sim::run(a),
+        Cmd::Sim(a) => sim::main(a),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

@@ -29,7 +29,8 @@
 //!   the whole ξ̈ term; as printed the y loop would be unstable.
 //! - Eqs. (29)/(30) give θ̈ as "u2"; with θ̈ = l·u2 (eq. 19) the input is u2 = θ̈/l.
 //! - φ̈ is taken as u4 of the same step (the printed formula drops it).
-//! All four are exercised by the tests below on the model the controller was derived for.
+//!
+//! The tests below exercise these fixes on the model the controller was derived for.
 
 use dualcam_plant::QuadParams;
 use serde::{Deserialize, Serialize};
@@ -94,12 +95,21 @@ pub fn tilt_acceleration(
     let (sf, cf) = yaw.sin_cos();
     let (sa, ca) = tilt.sin_cos();
     let (x, xd) = xi(s, u1, yaw, yaw_rate, tilt, tilt_rate);
-    let xi_dd = -5.0 * k.powi(4) * pos_err - 10.0 * k.powi(3) * vel_err - 9.0 * k * k * x - 4.0 * k * xd;
+    let xi_dd =
+        -5.0 * k.powi(4) * pos_err - 10.0 * k.powi(3) * vel_err - 9.0 * k * k * x - 4.0 * k * xd;
     // keep away from the singular u1 cφ cα = 0 (free fall, 90° tilt or yaw): the bound
     // only matters far outside the flight envelope
-    let u1_safe = if u1.abs() < 0.5 { 0.5f64.copysign(u1 + f64::MIN_POSITIVE) } else { u1 };
+    let u1_safe = if u1.abs() < 0.5 {
+        0.5f64.copysign(u1 + f64::MIN_POSITIVE)
+    } else {
+        u1
+    };
     let den = cf * ca;
-    let den = if den.abs() < 0.2 { 0.2f64.copysign(den) } else { den };
+    let den = if den.abs() < 0.2 {
+        0.2f64.copysign(den)
+    } else {
+        den
+    };
     (xi_dd / (s * u1_safe)
         + cf * sa * tilt_rate * tilt_rate
         + 2.0 * yaw_rate * tilt_rate * sf * ca
@@ -141,13 +151,33 @@ impl Controller for Backstepping {
         let ed = est.velocity - sp.velocity;
         let (yaw, yaw_rate) = (est.euler.z, est.euler_rates.z);
         let pitch_acc = tilt_acceleration(
-            k, 1.0, u1, e.x, ed.x, yaw, yaw_rate, u4, est.euler.y, est.euler_rates.y,
+            k,
+            1.0,
+            u1,
+            e.x,
+            ed.x,
+            yaw,
+            yaw_rate,
+            u4,
+            est.euler.y,
+            est.euler_rates.y,
         );
         let roll_acc = tilt_acceleration(
-            k, -1.0, u1, e.y, ed.y, yaw, yaw_rate, u4, est.euler.x, est.euler_rates.x,
+            k,
+            -1.0,
+            u1,
+            e.y,
+            ed.y,
+            yaw,
+            yaw_rate,
+            u4,
+            est.euler.x,
+            est.euler_rates.x,
         );
-        self.limits
-            .apply([u1, pitch_acc / self.p.arm, roll_acc / self.p.arm, u4], self.p.g)
+        self.limits.apply(
+            [u1, pitch_acc / self.p.arm, roll_acc / self.p.arm, u4],
+            self.p.g,
+        )
     }
 
     fn export(&self, _slots: &mut [f64]) -> usize {
@@ -166,13 +196,27 @@ mod tests {
 
     /// The design model of one axis: ẍ = s u1 cφ sin α, α̈ = commanded, with u1 constant and
     /// yaw moving at a constant rate. Integrates by RK4 and returns V(t) of eq. (67).
-    fn lyapunov_trace(k: f64, s: f64, x0: f64, v0: f64, a0: f64, yaw0: f64, yaw_rate: f64) -> Vec<f64> {
+    fn lyapunov_trace(
+        k: f64,
+        s: f64,
+        x0: f64,
+        v0: f64,
+        a0: f64,
+        yaw0: f64,
+        yaw_rate: f64,
+    ) -> Vec<f64> {
         let u1 = 9.81;
         let dt = 1e-3;
         // state: x, ẋ, α, α̇, φ
         let f = |st: [f64; 5]| -> [f64; 5] {
             let acc = tilt_acceleration(k, s, u1, st[0], st[1], st[4], yaw_rate, 0.0, st[2], st[3]);
-            [st[1], s * u1 * st[4].cos() * st[2].sin(), st[3], acc, yaw_rate]
+            [
+                st[1],
+                s * u1 * st[4].cos() * st[2].sin(),
+                st[3],
+                acc,
+                yaw_rate,
+            ]
         };
         let mut st = [x0, v0, a0, 0.0, yaw0];
         let mut vs = Vec::new();
@@ -185,7 +229,9 @@ mod tests {
             let k2 = f(add(st, k1, dt / 2.0));
             let k3 = f(add(st, k2, dt / 2.0));
             let k4 = f(add(st, k3, dt));
-            st = std::array::from_fn(|i| st[i] + dt / 6.0 * (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i]));
+            st = std::array::from_fn(|i| {
+                st[i] + dt / 6.0 * (k1[i] + 2.0 * k2[i] + 2.0 * k3[i] + k4[i])
+            });
         }
         vs
     }
@@ -193,9 +239,19 @@ mod tests {
     fn assert_decreasing(vs: &[f64]) {
         for w in vs.windows(2) {
             // strictly decreasing until numerically zero
-            assert!(w[1] < w[0] || w[0] < 1e-14, "V rose from {} to {}", w[0], w[1]);
+            assert!(
+                w[1] < w[0] || w[0] < 1e-14,
+                "V rose from {} to {}",
+                w[0],
+                w[1]
+            );
         }
-        assert!(vs.last().unwrap() < &(vs[0] * 1e-4), "V did not converge: {} → {}", vs[0], vs.last().unwrap());
+        assert!(
+            vs.last().unwrap() < &(vs[0] * 1e-4),
+            "V did not converge: {} → {}",
+            vs[0],
+            vs.last().unwrap()
+        );
     }
 
     #[test]

@@ -66,8 +66,10 @@ impl Controller for FeedbackLinearising {
         let (u1, u4) = altitude_yaw(self.p.g, &g.altitude_yaw, est, sp);
         let pitch_acc = -g.kp_tilt * est.euler.y - g.kd_tilt * est.euler_rates.y;
         let roll_acc = -g.kp_tilt * est.euler.x - g.kd_tilt * est.euler_rates.x;
-        self.limits
-            .apply([u1, pitch_acc / self.p.arm, roll_acc / self.p.arm, u4], self.p.g)
+        self.limits.apply(
+            [u1, pitch_acc / self.p.arm, roll_acc / self.p.arm, u4],
+            self.p.g,
+        )
     }
 
     fn export(&self, _slots: &mut [f64]) -> usize {

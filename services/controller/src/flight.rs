@@ -117,7 +117,8 @@ impl Flight {
     pub fn step(&mut self, est: &Estimate, dt: f64) -> FlightOutput {
         if !self.started {
             // the mission starts from where the vehicle is
-            self.setpoint = Setpoint::hold(est.position.x, est.position.y, est.position.z, est.euler.z);
+            self.setpoint =
+                Setpoint::hold(est.position.x, est.position.y, est.position.z, est.euler.z);
             self.started = true;
         }
         let s = self.mission.settings;
@@ -154,7 +155,11 @@ impl Flight {
                 self.next_step();
             } else if self.elapsed > step.timeout && step.kind != StepKind::Land {
                 // a move that does not converge: go straight to the landing
-                let land = self.mission.steps.iter().rposition(|st| st.kind == StepKind::Land);
+                let land = self
+                    .mission
+                    .steps
+                    .iter()
+                    .rposition(|st| st.kind == StepKind::Land);
                 match land {
                     Some(i) if i > self.step => {
                         self.step = i;
@@ -167,12 +172,21 @@ impl Flight {
         if self.done() {
             self.mode = FlightMode::Idle;
             self.last_u = [0.0; 4];
-            return FlightOutput { u: [0.0; 4], forces: [0.0; 4], mode: FlightMode::Idle };
+            return FlightOutput {
+                u: [0.0; 4],
+                forces: [0.0; 4],
+                mode: FlightMode::Idle,
+            };
         }
         let u = self.controller.step(est, &self.setpoint, dt);
         self.last_u = u;
-        let forces = dualcam_plant::saturate_forces(&self.p, dualcam_plant::forces_from_inputs(&self.p, u));
-        FlightOutput { u, forces, mode: self.mode }
+        let forces =
+            dualcam_plant::saturate_forces(&self.p, dualcam_plant::forces_from_inputs(&self.p, u));
+        FlightOutput {
+            u,
+            forces,
+            mode: self.mode,
+        }
     }
 
     /// Everything a successor needs, as a `ControllerState`.
@@ -204,7 +218,11 @@ impl Flight {
     /// controller's own slots are used when the kinds match; otherwise it is seeded with the
     /// last command. Refuses states with non-finite numbers or an out-of-range step.
     pub fn restore(&mut self, state: &ControllerState) -> Result<(), String> {
-        let finite = state.setpoint.iter().chain(&state.last_u).all(|v| v.is_finite())
+        let finite = state
+            .setpoint
+            .iter()
+            .chain(&state.last_u)
+            .all(|v| v.is_finite())
             && state.step_elapsed_s.is_finite();
         if !finite {
             return Err("controller state holds a non-finite number".into());
@@ -261,7 +279,11 @@ mode = "land"
 
     fn flight(kind: ControllerKind) -> Flight {
         let p = QuadParams::PAPER;
-        Flight::new(p, Mission::parse(MISSION, "t").unwrap(), crate::make(kind, p))
+        Flight::new(
+            p,
+            Mission::parse(MISSION, "t").unwrap(),
+            crate::make(kind, p),
+        )
     }
 
     fn fly(kind: ControllerKind, max_s: f64) -> (Flight, Plant, f64) {
@@ -287,10 +309,18 @@ mode = "land"
     #[test]
     fn backstepping_flies_the_whole_mission_and_lands() {
         let (f, plant, max_err) = fly(ControllerKind::Backstepping, 120.0);
-        assert!(f.done(), "mission unfinished at step {} ({:?})", f.step_index(), plant.state());
+        assert!(
+            f.done(),
+            "mission unfinished at step {} ({:?})",
+            f.step_index(),
+            plant.state()
+        );
         assert!(plant.state().position.z < 0.06);
         // landed near the last horizontal setpoint
-        assert!((plant.state().position.x - 0.4).abs() < 0.1 && (plant.state().position.y + 0.3).abs() < 0.1);
+        assert!(
+            (plant.state().position.x - 0.4).abs() < 0.1
+                && (plant.state().position.y + 0.3).abs() < 0.1
+        );
         assert!(max_err < 0.5, "tracking error reached {max_err} m");
     }
 
@@ -315,7 +345,10 @@ mode = "land"
                 }
                 out = a.step(&Estimate::from_state(plant.state()), dt);
             }
-            assert!(a.mode() != FlightMode::Idle && plant.state().position.z > 0.5, "mid-flight");
+            assert!(
+                a.mode() != FlightMode::Idle && plant.state().position.z > 0.5,
+                "mid-flight"
+            );
             // stop A mid-flight; B takes over from A's exported state
             let state = a.export(1, 150);
             let mut b = flight(kind);
@@ -327,7 +360,13 @@ mode = "land"
             let ua = a.clone_step(&est, dt);
             let ub = b.step(&est, dt);
             for i in 0..4 {
-                assert!((ua.u[i] - ub.u[i]).abs() < 1e-9, "{kind:?}: u{} jumps {} → {}", i + 1, ua.u[i], ub.u[i]);
+                assert!(
+                    (ua.u[i] - ub.u[i]).abs() < 1e-9,
+                    "{kind:?}: u{} jumps {} → {}",
+                    i + 1,
+                    ua.u[i],
+                    ub.u[i]
+                );
             }
             assert_eq!(ua.mode, ub.mode);
         }

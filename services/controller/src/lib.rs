@@ -141,10 +141,9 @@ impl Default for AltitudeYawGains {
 /// large tilt cannot ask for unbounded thrust.
 pub fn altitude_yaw(g: f64, k: &AltitudeYawGains, est: &Estimate, sp: &Setpoint) -> (f64, f64) {
     let tilt = (est.pitch().cos() * est.roll().cos()).max(0.5);
-    let u1 = (g
-        + k.kp_z * (sp.position.z - est.position.z)
-        + k.kd_z * (sp.velocity.z - est.velocity.z))
-        / tilt;
+    let u1 =
+        (g + k.kp_z * (sp.position.z - est.position.z) + k.kd_z * (sp.velocity.z - est.velocity.z))
+            / tilt;
     let yaw_err = dualcam_plant::frames::wrap_angle(sp.yaw - est.yaw());
     let u4 = k.kp_yaw * yaw_err + k.kd_yaw * (sp.yaw_rate - est.euler_rates.z);
     (u1, u4)
@@ -188,9 +187,10 @@ pub fn make(kind: ControllerKind, p: dualcam_plant::QuadParams) -> Box<dyn Contr
         ControllerKind::Backstepping => {
             Box::new(backstepping::Backstepping::new(p, Default::default()))
         }
-        ControllerKind::FeedbackLinearising => {
-            Box::new(feedback_lin::FeedbackLinearising::new(p, Default::default()))
-        }
+        ControllerKind::FeedbackLinearising => Box::new(feedback_lin::FeedbackLinearising::new(
+            p,
+            Default::default(),
+        )),
     }
 }
 

@@ -160,7 +160,11 @@ impl Mission {
             let line = e.span().map_or(0, |s| line_of(text, s.start));
             err(line, e.message().to_string())
         })?;
-        let settings = raw.settings.as_ref().map(|s| *s.get_ref()).unwrap_or_default();
+        let settings = raw
+            .settings
+            .as_ref()
+            .map(|s| *s.get_ref())
+            .unwrap_or_default();
         if let Some(s) = &raw.settings {
             let line = line_of(text, s.span().start);
             let positive = [
@@ -173,12 +177,24 @@ impl Mission {
             ];
             for (name, v) in positive {
                 if !(v.is_finite() && v > 0.0) {
-                    return Err(err(line, format!("settings field {name:?}: {v} must be a positive number")));
+                    return Err(err(
+                        line,
+                        format!("settings field {name:?}: {v} must be a positive number"),
+                    ));
                 }
             }
-            for (name, b) in [("bounds-x", settings.bounds_x), ("bounds-y", settings.bounds_y), ("bounds-z", settings.bounds_z)] {
+            for (name, b) in [
+                ("bounds-x", settings.bounds_x),
+                ("bounds-y", settings.bounds_y),
+                ("bounds-z", settings.bounds_z),
+            ] {
                 if !(b[0].is_finite() && b[1].is_finite() && b[0] < b[1]) {
-                    return Err(err(line, format!("settings field {name:?}: {b:?} must be [low, high] with low < high")));
+                    return Err(err(
+                        line,
+                        format!(
+                            "settings field {name:?}: {b:?} must be [low, high] with low < high"
+                        ),
+                    ));
                 }
             }
         }
@@ -196,21 +212,30 @@ impl Mission {
                     Some(sp) => {
                         let x = *sp.get_ref();
                         if !x.is_finite() {
-                            return Err(err(line_of(text, sp.span().start), format!("step {n} field {name:?}: {x} is not a finite number")));
+                            return Err(err(
+                                line_of(text, sp.span().start),
+                                format!("step {n} field {name:?}: {x} is not a finite number"),
+                            ));
                         }
                         Ok(Some(x))
                     }
                 }
             };
-            let within = |name: &str, v: &Option<Spanned<f64>>, b: [f64; 2]| -> Result<Option<f64>, MissionError> {
+            let within = |name: &str,
+                          v: &Option<Spanned<f64>>,
+                          b: [f64; 2]|
+             -> Result<Option<f64>, MissionError> {
                 let x = num(name, v)?;
                 if let (Some(x), Some(sp)) = (x, v)
                     && !(b[0]..=b[1]).contains(&x)
                 {
-                    return Err(err(line_of(text, sp.span().start), format!(
-                        "step {n} field {name:?}: {x} m is outside the working volume [{}, {}] (unreachable setpoint; widen bounds-{name} in [settings] if it is really reachable)",
-                        b[0], b[1]
-                    )));
+                    return Err(err(
+                        line_of(text, sp.span().start),
+                        format!(
+                            "step {n} field {name:?}: {x} m is outside the working volume [{}, {}] (unreachable setpoint; widen bounds-{name} in [settings] if it is really reachable)",
+                            b[0], b[1]
+                        ),
+                    ));
                 }
                 Ok(x)
             };
@@ -220,28 +245,44 @@ impl Mission {
             let duration = num("duration", &s.duration)?;
             let timeout = num("timeout", &s.timeout)?;
             let yaw = num("yaw-deg", &s.yaw_deg)?.map(f64::to_radians);
-            for (name, v, sp) in [("duration", duration, &s.duration), ("timeout", timeout, &s.timeout)] {
+            for (name, v, sp) in [
+                ("duration", duration, &s.duration),
+                ("timeout", timeout, &s.timeout),
+            ] {
                 if let (Some(v), Some(sp)) = (v, sp)
                     && v < 0.0
                 {
-                    return Err(err(line_of(text, sp.span().start), format!("step {n} field {name:?}: negative duration {v} s")));
+                    return Err(err(
+                        line_of(text, sp.span().start),
+                        format!("step {n} field {name:?}: negative duration {v} s"),
+                    ));
                 }
             }
             let mode_line = line_of(text, s.mode.span().start);
             let need = |name: &str, v: Option<f64>| {
-                v.ok_or_else(|| err(step_line, format!("step {n}: mode {:?} needs field {name:?}", s.mode.get_ref())))
+                v.ok_or_else(|| {
+                    err(
+                        step_line,
+                        format!("step {n}: mode {:?} needs field {name:?}", s.mode.get_ref()),
+                    )
+                })
             };
             let kind = match s.mode.get_ref().as_str() {
                 "take-off" => StepKind::TakeOff { z: need("z", z)? },
-                "hover" => StepKind::Hover { duration: need("duration", duration)? },
+                "hover" => StepKind::Hover {
+                    duration: need("duration", duration)?,
+                },
                 "climb-descend" => StepKind::ClimbDescend { z: need("z", z)? },
                 "left-right" => StepKind::LeftRight { y: need("y", y)? },
                 "forward-reverse" => StepKind::ForwardReverse { x: need("x", x)? },
                 "land" => StepKind::Land,
                 other => {
-                    return Err(err(mode_line, format!(
-                        "step {n} field \"mode\": unknown mode {other:?} (take-off, hover, climb-descend, left-right, forward-reverse, land)"
-                    )));
+                    return Err(err(
+                        mode_line,
+                        format!(
+                            "step {n} field \"mode\": unknown mode {other:?} (take-off, hover, climb-descend, left-right, forward-reverse, land)"
+                        ),
+                    ));
                 }
             };
             // a field the mode does not use is a mistake, not something to ignore silently
@@ -252,12 +293,27 @@ impl Mission {
                 StepKind::ForwardReverse { .. } => &["x"],
                 StepKind::Land => &[],
             };
-            for (name, present) in [("x", x.is_some()), ("y", y.is_some()), ("z", z.is_some()), ("duration", duration.is_some())] {
+            for (name, present) in [
+                ("x", x.is_some()),
+                ("y", y.is_some()),
+                ("z", z.is_some()),
+                ("duration", duration.is_some()),
+            ] {
                 if present && !used.contains(&name) {
-                    return Err(err(step_line, format!("step {n}: field {name:?} does not apply to mode {:?}", s.mode.get_ref())));
+                    return Err(err(
+                        step_line,
+                        format!(
+                            "step {n}: field {name:?} does not apply to mode {:?}",
+                            s.mode.get_ref()
+                        ),
+                    ));
                 }
             }
-            steps.push(Step { kind, yaw, timeout: timeout.unwrap_or(60.0) });
+            steps.push(Step {
+                kind,
+                yaw,
+                timeout: timeout.unwrap_or(60.0),
+            });
         }
         Ok(Self { settings, steps })
     }
@@ -298,11 +354,17 @@ mode = "land"
     fn errors_name_file_line_and_field() {
         let e = error_of("[[step]]\nmode = \"hover\"\nduration = -1.0\n");
         assert_eq!((e.file.as_str(), e.line), ("bad.toml", 3), "{e}");
-        assert!(e.message.contains("duration") && e.message.contains("negative"), "{e}");
+        assert!(
+            e.message.contains("duration") && e.message.contains("negative"),
+            "{e}"
+        );
 
         let e = error_of("[[step]]\nmode = \"take-off\"\nz = nan\n");
         assert_eq!(e.line, 3, "{e}");
-        assert!(e.message.contains("\"z\"") && e.message.contains("finite"), "{e}");
+        assert!(
+            e.message.contains("\"z\"") && e.message.contains("finite"),
+            "{e}"
+        );
 
         let e = error_of("[[step]]\nmode = \"take-off\"\nz = 40.0\n");
         assert!(e.message.contains("outside the working volume"), "{e}");
@@ -320,6 +382,10 @@ mode = "land"
 
         let e = error_of("[settings]\nclimb-rate = -2\n[[step]]\nmode = \"land\"\n");
         assert!(e.message.contains("climb-rate"), "{e}");
-        assert!(error_of("[[step]]\nmode = \"land\"\nx = 1\n").message.contains("does not apply"));
+        assert!(
+            error_of("[[step]]\nmode = \"land\"\nx = 1\n")
+                .message
+                .contains("does not apply")
+        );
     }
 }

@@ -96,18 +96,26 @@ impl Controller for Pd {
         let xdd = u1p * (yaw.cos() * pitch.sin() * roll.cos() + yaw.sin() * roll.sin());
         let ydd = u1p * (yaw.sin() * pitch.sin() * roll.cos() - yaw.cos() * roll.sin());
         // eq. (26)
-        let (pitch_d, pitch_d_rate) =
-            desired_tilt(-g.kp * e.x - g.kd * ed.x, -g.kp * ed.x - g.kd * xdd, g.tilt_max);
+        let (pitch_d, pitch_d_rate) = desired_tilt(
+            -g.kp * e.x - g.kd * ed.x,
+            -g.kp * ed.x - g.kd * xdd,
+            g.tilt_max,
+        );
         // eqs. (22), (24)
-        let (roll_d, roll_d_rate) =
-            desired_tilt(g.kp * e.y + g.kd * ed.y, g.kp * ed.y + g.kd * ydd, g.tilt_max);
+        let (roll_d, roll_d_rate) = desired_tilt(
+            g.kp * e.y + g.kd * ed.y,
+            g.kp * ed.y + g.kd * ydd,
+            g.tilt_max,
+        );
         // eqs. (25), (23), as angular accelerations, then u = θ̈ / l
-        let pitch_acc = g.kp_tilt * (pitch_d - pitch) + g.kd_tilt * (pitch_d_rate - est.euler_rates.y);
+        let pitch_acc =
+            g.kp_tilt * (pitch_d - pitch) + g.kd_tilt * (pitch_d_rate - est.euler_rates.y);
         let roll_acc = g.kp_tilt * (roll_d - roll) + g.kd_tilt * (roll_d_rate - est.euler_rates.x);
         let (u1, u4) = altitude_yaw(self.p.g, &g.altitude_yaw, est, sp);
-        let u = self
-            .limits
-            .apply([u1, pitch_acc / self.p.arm, roll_acc / self.p.arm, u4], self.p.g);
+        let u = self.limits.apply(
+            [u1, pitch_acc / self.p.arm, roll_acc / self.p.arm, u4],
+            self.p.g,
+        );
         self.last_u1 = u[0];
         u
     }
@@ -148,9 +156,19 @@ mod tests {
     #[test]
     fn signs_drive_back_towards_the_setpoint() {
         let mut c = Pd::new(QuadParams::PAPER, PdGains::default());
-        let u = c.step(&Estimate::at_rest(0.4, 0.2, 0.6), &Setpoint::hold(0.0, 0.0, 0.0, 0.0), 0.001);
+        let u = c.step(
+            &Estimate::at_rest(0.4, 0.2, 0.6),
+            &Setpoint::hold(0.0, 0.0, 0.0, 0.0),
+            0.001,
+        );
         assert!(u[1] < 0.0, "x > 0 asks for negative pitch: {u:?}");
-        assert!(u[2] > 0.0, "y > 0 asks for positive roll (ÿ = −u1 sin ψ): {u:?}");
-        assert!(u[0] < QuadParams::PAPER.g, "above the setpoint asks for less than hover thrust");
+        assert!(
+            u[2] > 0.0,
+            "y > 0 asks for positive roll (ÿ = −u1 sin ψ): {u:?}"
+        );
+        assert!(
+            u[0] < QuadParams::PAPER.g,
+            "above the setpoint asks for less than hover thrust"
+        );
     }
 }

@@ -27,6 +27,7 @@
 
 use nalgebra::{Matrix3, Vector3};
 
+pub mod filter;
 pub mod frames;
 pub mod params;
 

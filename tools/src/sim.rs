@@ -1,0 +1,922 @@
+//! `dualcam sim`: plant + measurement model + controller in lock-step, in one process,
+//! faster than real time. One named scenario per figure of the paper; `--all` regenerates
+//! every one and writes the table of our figures beside the paper's into `docs/`.
+//!
+//! Measurement model: the vision system measures x, y, z and yaw. Those channels are sampled
+//! at `position-rate` (0: at every control step), delayed by `delay`, and disturbed by white
+//! Gaussian noise of the given standard deviations (the paper's Fig. 7 "variances" are in cm
+//! and degrees, so we read them as standard deviations). Their velocities are either the
+//! truth at the sample instant (`velocity-filter = false`, the paper's continuous figures) or
+//! an α–β filter over the sampled measurements (`true`, what the live estimator does). Roll,
+//! pitch and the body rates come from the vehicle's own gyros (the attitude loop of every
+//! flight controller), continuous and noise-free.
+
+use std::fmt::Write as _;
+use std::path::{Path, PathBuf};
+
+use anyhow::{Context, bail};
+use dualcam_controller::{
+    Controller, ControllerKind, Estimate, InputLimits, Setpoint,
+    backstepping::{Backstepping, BacksteppingGains},
+    feedback_lin::FeedbackLinearising,
+    pd::{Pd, PdGains},
+};
+use dualcam_plant::{
+    Plant, QuadParams, State, filter::AlphaBeta, forces_from_inputs, frames::wrap_angle,
+    saturate_forces,
+};
+use nalgebra::Vector3;
+use rand::SeedableRng;
+use rand_distr::{Distribution, Normal};
+use serde::Deserialize;
+
+/// Measurement noise, standard deviations.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields, rename_all = "kebab-case", default)]
+pub struct Noise {
+    pub x: f64,
+    pub y: f64,
+    pub z: f64,
+    pub yaw_deg: f64,
+}
+
+/// A simulation scenario (a TOML file, or one of the built-in ones).
+#[derive(Debug, Clone, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields, rename_all = "kebab-case")]
+pub struct Scenario {
+    pub name: String,
+    #[serde(default)]
+    pub description: String,
+    /// pd, backstepping or feedback-linearising.
+    pub controller: String,
+    /// Initial position, m.
+    pub start: [f64; 3],
+    #[serde(default)]
+    pub start_yaw_deg: f64,
+    #[serde(default)]
+    pub start_pitch_deg: f64,
+    #[serde(default)]
+    pub start_roll_deg: f64,
+    /// Target position, m.
+    pub target: [f64; 3],
+    #[serde(default)]
+    pub target_yaw_deg: f64,
+    /// Simulated seconds.
+    pub duration: f64,
+    #[serde(default = "default_plant_rate")]
+    pub plant_rate: f64,
+    #[serde(default = "default_plant_rate")]
+    pub control_rate: f64,
+    #[serde(default)]
+    pub position_rate: f64,
+    #[serde(default)]
+    pub delay: f64,
+    #[serde(default)]
+    pub noise: Noise,
+    #[serde(default)]
+    pub velocity_filter: bool,
+    #[serde(default)]
+    pub seed: u64,
+    /// Backstepping bandwidth k (1/s).
+    #[serde(default = "default_k")]
+    pub backstepping_k: f64,
+    /// PD TiltMax, degrees (< 90).
+    #[serde(default = "default_tilt")]
+    pub tilt_max_deg: f64,
+}
+
+fn default_plant_rate() -> f64 {
+    1000.0
+}
+fn default_k() -> f64 {
+    1.0
+}
+fn default_tilt() -> f64 {
+    20.0
+}
+
+/// The line of `key = …` in `text`, for error messages (0 when absent).
+fn line_of_key(text: &str, key: &str) -> usize {
+    text.lines()
+        .position(|l| {
+            let l = l.trim_start();
+            l.strip_prefix(key)
+                .is_some_and(|r| r.trim_start().starts_with('='))
+        })
+        .map_or(0, |i| i + 1)
+}
+
+impl Scenario {
+    /// Parses and validates a scenario; `file` names it in errors.
+    pub fn parse(text: &str, file: &str) -> anyhow::Result<Self> {
+        let s: Scenario = toml::from_str(text).map_err(|e| {
+            let line = e.span().map_or(0, |sp| {
+                text[..sp.start.min(text.len())].matches('\n').count() + 1
+            });
+            anyhow::anyhow!("{file}:{line}: {}", e.message())
+        })?;
+        s.validate().map_err(|(key, msg)| {
+            anyhow::anyhow!("{file}:{}: field {key:?}: {msg}", line_of_key(text, key))
+        })?;
+        Ok(s)
+    }
+
+    fn validate(&self) -> Result<(), (&'static str, String)> {
+        self.kind().map_err(|e| ("controller", e))?;
+        let finite3 = |v: &[f64; 3]| v.iter().all(|x| x.is_finite());
+        if !finite3(&self.start) {
+            return Err((
+                "start",
+                format!("{:?} holds a non-finite number", self.start),
+            ));
+        }
+        if !finite3(&self.target) {
+            return Err((
+                "target",
+                format!("{:?} holds a non-finite number", self.target),
+            ));
+        }
+        if self.target.iter().any(|v| v.abs() > 100.0) {
+            return Err((
+                "target",
+                format!("{:?} m is unreachable (beyond 100 m)", self.target),
+            ));
+        }
+        for (k, v) in [
+            ("start-yaw-deg", self.start_yaw_deg),
+            ("start-pitch-deg", self.start_pitch_deg),
+            ("start-roll-deg", self.start_roll_deg),
+            ("target-yaw-deg", self.target_yaw_deg),
+        ] {
+            if !v.is_finite() {
+                return Err((k, format!("{v} is not a finite number")));
+            }
+        }
+        if !(self.duration.is_finite() && self.duration > 0.0 && self.duration <= 3600.0) {
+            return Err((
+                "duration",
+                format!("{} s: a duration must be in (0, 3600]", self.duration),
+            ));
+        }
+        if !(self.plant_rate >= 100.0 && self.plant_rate <= 100_000.0) {
+            return Err((
+                "plant-rate",
+                format!(
+                    "{} Hz: use 100..=100000 (≥ 1000 for the paper's dynamics)",
+                    self.plant_rate
+                ),
+            ));
+        }
+        if !(self.control_rate > 0.0 && self.control_rate <= self.plant_rate) {
+            return Err((
+                "control-rate",
+                format!(
+                    "{} Hz: must be positive and at most plant-rate",
+                    self.control_rate
+                ),
+            ));
+        }
+        if !(self.position_rate >= 0.0 && self.position_rate <= self.control_rate) {
+            return Err((
+                "position-rate",
+                format!("{} Hz: must be in [0, control-rate]", self.position_rate),
+            ));
+        }
+        if !(self.delay >= 0.0 && self.delay < 10.0) {
+            return Err((
+                "delay",
+                format!("{} s: a delay must be in [0, 10)", self.delay),
+            ));
+        }
+        let n = self.noise;
+        if [n.x, n.y, n.z, n.yaw_deg]
+            .iter()
+            .any(|v| !(v.is_finite() && *v >= 0.0))
+        {
+            return Err((
+                "noise",
+                format!("{n:?}: standard deviations must be finite and ≥ 0"),
+            ));
+        }
+        if !(self.backstepping_k.is_finite() && self.backstepping_k > 0.0) {
+            return Err((
+                "backstepping-k",
+                format!("{} must be positive", self.backstepping_k),
+            ));
+        }
+        if !(self.tilt_max_deg > 0.0 && self.tilt_max_deg < 90.0) {
+            return Err((
+                "tilt-max-deg",
+                format!("{}°: a tilt limit must be in (0, 90)", self.tilt_max_deg),
+            ));
+        }
+        Ok(())
+    }
+
+    fn kind(&self) -> Result<ControllerKind, String> {
+        match self.controller.as_str() {
+            "pd" => Ok(ControllerKind::Pd),
+            "backstepping" => Ok(ControllerKind::Backstepping),
+            "feedback-linearising" => Ok(ControllerKind::FeedbackLinearising),
+            other => Err(format!(
+                "unknown controller {other:?} (pd, backstepping, feedback-linearising)"
+            )),
+        }
+    }
+
+    fn controller(&self, p: QuadParams) -> Box<dyn Controller> {
+        match self.kind().unwrap_or(ControllerKind::Backstepping) {
+            ControllerKind::Pd => Box::new(Pd::new(
+                p,
+                PdGains {
+                    tilt_max: self.tilt_max_deg.to_radians(),
+                    ..PdGains::default()
+                },
+            )),
+            ControllerKind::Backstepping => Box::new(Backstepping::new(
+                p,
+                BacksteppingGains {
+                    k: self.backstepping_k,
+                    ..Default::default()
+                },
+            )),
+            ControllerKind::FeedbackLinearising => {
+                Box::new(FeedbackLinearising::new(p, Default::default()))
+            }
+        }
+    }
+}
+
+/// The built-in scenarios, one per figure of the paper.
+pub const BUILTIN: &[(&str, &str)] = &[
+    (
+        "fig3",
+        r#"
+name = "fig3"
+description = "PD from (40, 20, 60) cm to the origin, zero initial yaw and tilt (Fig. 3)"
+controller = "pd"
+start = [0.40, 0.20, 0.60]
+target = [0.0, 0.0, 0.0]
+duration = 20.0
+"#,
+    ),
+    (
+        "fig5",
+        r#"
+name = "fig5"
+description = "backstepping from (20, 10, 100) cm to the origin, yaw -20 deg to 0 (Figs. 5, 6)"
+controller = "backstepping"
+start = [0.20, 0.10, 1.00]
+start-yaw-deg = -20.0
+target = [0.0, 0.0, 0.0]
+duration = 20.0
+"#,
+    ),
+    (
+        "fig7",
+        r#"
+name = "fig7"
+description = "backstepping with noise (x, y 0.5 cm; z 2 cm; yaw 1.5 deg), 100 -> 150 cm, yaw 30 deg to 0 (Fig. 7)"
+controller = "backstepping"
+start = [0.0, 0.0, 1.00]
+start-yaw-deg = 30.0
+target = [0.0, 0.0, 1.50]
+duration = 30.0
+position-rate = 30.0
+velocity-filter = true
+noise = { x = 0.005, y = 0.005, z = 0.02, yaw-deg = 1.5 }
+seed = 7
+"#,
+    ),
+    (
+        "fig8",
+        r#"
+name = "fig8"
+description = "backstepping as Fig. 5 with x, y, z (and yaw) sampled at 15 Hz, velocities from the samples (Fig. 8)"
+controller = "backstepping"
+start = [0.20, 0.10, 1.00]
+start-yaw-deg = -20.0
+target = [0.0, 0.0, 0.0]
+duration = 20.0
+position-rate = 15.0
+velocity-filter = true
+"#,
+    ),
+    (
+        "fl-drift",
+        r#"
+name = "fl-drift"
+description = "feedback linearisation (outputs z, pitch, roll, yaw) from a 3 deg pitch, -2 deg roll: x-y drift of the zero dynamics (eq. 20, section 3.2)"
+controller = "feedback-linearising"
+start = [0.0, 0.0, 1.00]
+start-pitch-deg = 3.0
+start-roll-deg = -2.0
+target = [0.0, 0.0, 1.00]
+duration = 10.0
+"#,
+    ),
+];
+
+/// Looks up a built-in scenario.
+pub fn builtin(name: &str) -> anyhow::Result<Scenario> {
+    let Some((_, text)) = BUILTIN.iter().find(|(n, _)| *n == name) else {
+        let names: Vec<_> = BUILTIN.iter().map(|(n, _)| *n).collect();
+        bail!(
+            "unknown scenario {name:?}; the built-in ones are {}",
+            names.join(", ")
+        );
+    };
+    Scenario::parse(text, &format!("<built-in {name}>"))
+}
+
+/// One recorded sample of a run.
+#[derive(Debug, Clone, Copy)]
+pub struct Sample {
+    pub t: f64,
+    pub position: Vector3<f64>,
+    /// yaw, pitch, roll, rad.
+    pub ypr: [f64; 3],
+    pub measured: [f64; 4],
+    pub u: [f64; 4],
+}
+
+/// What a run measured.
+#[derive(Debug, Clone)]
+pub struct RunResult {
+    pub scenario: Scenario,
+    pub samples: Vec<Sample>,
+    /// Plant steps taken.
+    pub plant_steps: u64,
+    /// Wall time of the simulation loop, s.
+    pub wall_s: f64,
+    /// Largest |u_i| / limit_i over the run (≤ 1 means eq. 32 was respected).
+    pub max_limit_ratio: f64,
+}
+
+impl RunResult {
+    fn target(&self) -> Vector3<f64> {
+        Vector3::from(self.scenario.target)
+    }
+
+    /// Position error at the end, m.
+    pub fn final_error(&self) -> f64 {
+        self.samples
+            .last()
+            .map_or(f64::NAN, |s| (s.position - self.target()).norm())
+    }
+
+    /// Yaw error at the end, rad.
+    pub fn final_yaw_error(&self) -> f64 {
+        self.samples.last().map_or(f64::NAN, |s| {
+            wrap_angle(s.ypr[0] - self.scenario.target_yaw_deg.to_radians()).abs()
+        })
+    }
+
+    /// First time after which the position error stays below `band` m (None: never).
+    pub fn settling_time(&self, band: f64) -> Option<f64> {
+        let target = self.target();
+        let last_out = self
+            .samples
+            .iter()
+            .rposition(|s| (s.position - target).norm() >= band);
+        match last_out {
+            None => Some(0.0),
+            Some(i) if i + 1 < self.samples.len() => Some(self.samples[i + 1].t),
+            Some(_) => None,
+        }
+    }
+
+    /// Mean and standard deviation of `f` over the second half of the run.
+    pub fn steady(&self, f: impl Fn(&Sample) -> f64) -> (f64, f64) {
+        let half = &self.samples[self.samples.len() / 2..];
+        let n = half.len() as f64;
+        let mean = half.iter().map(&f).sum::<f64>() / n;
+        let var = half.iter().map(|s| (f(s) - mean).powi(2)).sum::<f64>() / n;
+        (mean, var.sqrt())
+    }
+
+    /// Largest tilt (angle of the body z axis from vertical), rad.
+    pub fn max_tilt(&self) -> f64 {
+        self.samples
+            .iter()
+            .map(|s| (s.ypr[1].cos() * s.ypr[2].cos()).clamp(-1.0, 1.0).acos())
+            .fold(0.0, f64::max)
+    }
+
+    /// Horizontal distance from the start at the end, m.
+    pub fn horizontal_drift(&self) -> f64 {
+        let s = self.samples.last().map_or(Vector3::zeros(), |s| s.position);
+        ((s.x - self.scenario.start[0]).powi(2) + (s.y - self.scenario.start[1]).powi(2)).sqrt()
+    }
+
+    /// Simulated seconds per wall second.
+    pub fn speedup(&self) -> f64 {
+        self.scenario.duration / self.wall_s.max(1e-9)
+    }
+}
+
+/// Runs a scenario.
+pub fn run(sc: &Scenario) -> RunResult {
+    let p = QuadParams::PAPER;
+    let limits = InputLimits::eq32(&p);
+    let dt = 1.0 / sc.plant_rate;
+    let state = State::at(sc.start[0], sc.start[1], sc.start[2]).with_attitude(
+        sc.start_yaw_deg.to_radians(),
+        sc.start_pitch_deg.to_radians(),
+        sc.start_roll_deg.to_radians(),
+    );
+    let mut plant = Plant::new(p, state, dt);
+    let mut controller = sc.controller(p);
+    let setpoint = Setpoint::hold(
+        sc.target[0],
+        sc.target[1],
+        sc.target[2],
+        sc.target_yaw_deg.to_radians(),
+    );
+    let mut rng = rand::rngs::StdRng::seed_from_u64(sc.seed);
+    let gauss = |sd: f64| Normal::new(0.0, sd.max(0.0)).unwrap_or(Normal::new(0.0, 0.0).unwrap());
+    let noise = [
+        gauss(sc.noise.x),
+        gauss(sc.noise.y),
+        gauss(sc.noise.z),
+        gauss(sc.noise.yaw_deg.to_radians()),
+    ];
+
+    let steps_per_control = (sc.plant_rate / sc.control_rate).round().max(1.0) as u64;
+    let control_dt = steps_per_control as f64 * dt;
+    let sample_period = if sc.position_rate > 0.0 {
+        1.0 / sc.position_rate
+    } else {
+        0.0
+    };
+    // measurements in flight: (available at, x, y, z, yaw, true velocities at the sample)
+    let mut pipeline: std::collections::VecDeque<(f64, [f64; 4], [f64; 4])> = Default::default();
+    let mut current: Option<([f64; 4], [f64; 4])> = None;
+    let mut next_sample = 0.0;
+    let mut last_sample_t: Option<f64> = None;
+    let mut filters = [
+        AlphaBeta::new(0.5, 0.15),
+        AlphaBeta::new(0.5, 0.15),
+        AlphaBeta::new(0.5, 0.15),
+        AlphaBeta::new(0.5, 0.15).angular(),
+    ];
+    let mut forces = [p.hover_force(); 4];
+    let mut u = [p.g, 0.0, 0.0, 0.0];
+    let mut samples = Vec::with_capacity((sc.duration * 100.0) as usize + 2);
+    let mut max_ratio: f64 = 0.0;
+    let total = (sc.duration / dt).round() as u64;
+    let record_every = (sc.plant_rate / 100.0).round().max(1.0) as u64;
+    let start = std::time::Instant::now();
+    for i in 0..=total {
+        let t = i as f64 * dt;
+        let s = *plant.state();
+        if i % steps_per_control == 0 {
+            // the camera samples the truth
+            if t + 1e-12 >= next_sample {
+                let v = s.world_velocity();
+                let er = s.euler_rates();
+                let mut m = [s.position.x, s.position.y, s.position.z, s.yaw()];
+                for (k, mk) in m.iter_mut().enumerate() {
+                    *mk += noise[k].sample(&mut rng);
+                }
+                pipeline.push_back((t + sc.delay, m, [v.x, v.y, v.z, er.z]));
+                next_sample = if sample_period > 0.0 {
+                    next_sample + sample_period
+                } else {
+                    t
+                };
+            }
+            while pipeline.front().is_some_and(|(at, _, _)| *at <= t + 1e-12) {
+                let (at, m, v) = pipeline.pop_front().unwrap_or_default();
+                let vel = if sc.velocity_filter {
+                    let sdt = last_sample_t.map_or(0.0, |lt| at - lt);
+                    let mut out = [0.0; 4];
+                    for k in 0..4 {
+                        out[k] = filters[k].update(m[k], sdt).1;
+                    }
+                    out
+                } else {
+                    v
+                };
+                last_sample_t = Some(at);
+                current = Some((m, vel));
+            }
+            if let Some((m, vel)) = current {
+                let est = Estimate {
+                    position: Vector3::new(m[0], m[1], m[2]),
+                    velocity: Vector3::new(vel[0], vel[1], vel[2]),
+                    euler: Vector3::new(s.roll(), s.pitch(), m[3]),
+                    euler_rates: {
+                        let er = s.euler_rates();
+                        Vector3::new(er.x, er.y, vel[3])
+                    },
+                };
+                u = controller.step(&est, &setpoint, control_dt);
+                for (k, uk) in u.iter().enumerate() {
+                    let bound = if *uk >= 0.0 {
+                        limits.hi[k]
+                    } else {
+                        limits.lo[k]
+                    };
+                    max_ratio = max_ratio.max(uk / bound);
+                }
+                forces = saturate_forces(&p, forces_from_inputs(&p, u));
+            }
+        }
+        if i % record_every == 0 {
+            samples.push(Sample {
+                t,
+                position: s.position,
+                ypr: [s.yaw(), s.pitch(), s.roll()],
+                measured: current.map_or([f64::NAN; 4], |c| c.0),
+                u,
+            });
+        }
+        if i < total {
+            plant.step(forces);
+        }
+    }
+    RunResult {
+        scenario: sc.clone(),
+        samples,
+        plant_steps: total,
+        wall_s: start.elapsed().as_secs_f64(),
+        max_limit_ratio: max_ratio,
+    }
+}
+
+/// Writes the run's CSV (SI units) and PNG.
+pub fn write_outputs(r: &RunResult, dir: &Path) -> anyhow::Result<(PathBuf, PathBuf)> {
+    std::fs::create_dir_all(dir).with_context(|| format!("creating {}", dir.display()))?;
+    let csv = dir.join(format!("{}.csv", r.scenario.name));
+    let mut out = String::from(
+        "t_s,x_m,y_m,z_m,yaw_rad,pitch_rad,roll_rad,meas_x_m,meas_y_m,meas_z_m,meas_yaw_rad,u1,u2,u3,u4\n",
+    );
+    for s in &r.samples {
+        let _ = writeln!(
+            out,
+            "{:.3},{:.6},{:.6},{:.6},{:.6},{:.6},{:.6},{:.6},{:.6},{:.6},{:.6},{:.5},{:.5},{:.5},{:.5}",
+            s.t,
+            s.position.x,
+            s.position.y,
+            s.position.z,
+            s.ypr[0],
+            s.ypr[1],
+            s.ypr[2],
+            s.measured[0],
+            s.measured[1],
+            s.measured[2],
+            s.measured[3],
+            s.u[0],
+            s.u[1],
+            s.u[2],
+            s.u[3]
+        );
+    }
+    std::fs::write(&csv, out).with_context(|| format!("writing {}", csv.display()))?;
+    let png = dir.join(format!("{}.png", r.scenario.name));
+    let series =
+        |f: &dyn Fn(&Sample) -> f64| r.samples.iter().map(|s| (s.t, f(s))).collect::<Vec<_>>();
+    crate::plot::panels(
+        &png,
+        &format!("{}: {}", r.scenario.name, r.scenario.description),
+        "t (s)",
+        &[
+            crate::plot::Panel {
+                y_label: "position (cm)",
+                series: vec![
+                    ("x", series(&|s| s.position.x * 100.0)),
+                    ("y", series(&|s| s.position.y * 100.0)),
+                    ("z", series(&|s| s.position.z * 100.0)),
+                ],
+            },
+            crate::plot::Panel {
+                y_label: "angles (deg)",
+                series: vec![
+                    ("yaw", series(&|s| s.ypr[0].to_degrees())),
+                    ("pitch", series(&|s| s.ypr[1].to_degrees())),
+                    ("roll", series(&|s| s.ypr[2].to_degrees())),
+                ],
+            },
+            crate::plot::Panel {
+                y_label: "inputs u1..u4",
+                series: vec![
+                    ("u1 (m/s2)", series(&|s| s.u[0])),
+                    ("u2", series(&|s| s.u[1])),
+                    ("u3", series(&|s| s.u[2])),
+                    ("u4", series(&|s| s.u[3])),
+                ],
+            },
+        ],
+    )?;
+    Ok((csv, png))
+}
+
+/// Arguments of `dualcam sim`.
+#[derive(Debug, clap::Args)]
+pub struct SimArgs {
+    /// A built-in scenario (fig3, fig5, fig7, fig8, fl-drift).
+    #[arg(long, conflicts_with_all = ["file", "all"])]
+    pub scenario: Option<String>,
+    /// A scenario TOML file.
+    #[arg(long, conflicts_with = "all")]
+    pub file: Option<PathBuf>,
+    /// Every built-in scenario, and the comparison table in docs/.
+    #[arg(long)]
+    pub all: bool,
+    /// Directory for CSV and PNG outputs.
+    #[arg(long, default_value = "runs/sim")]
+    pub out: PathBuf,
+    /// Directory of the generated comparison table (with --all).
+    #[arg(long, default_value = "docs")]
+    pub docs: PathBuf,
+}
+
+fn cm(v: f64) -> String {
+    format!("{:.2} cm", v * 100.0)
+}
+
+fn settle(r: &RunResult) -> String {
+    r.settling_time(0.02)
+        .map_or("never (2 cm band)".into(), |t| format!("{t:.2} s"))
+}
+
+/// The lines of the comparison table for one scenario: (what, ours, paper).
+fn table_rows(r: &RunResult, all: &[RunResult]) -> Vec<(String, String, String)> {
+    let mut v = Vec::new();
+    let name = r.scenario.name.as_str();
+    let limits = format!("{:.2} of the limit", r.max_limit_ratio);
+    match name {
+        "fig7" => {
+            let (zm, zs) = r.steady(|s| s.position.z);
+            let (ym, ys) = r.steady(|s| s.ypr[0].to_degrees());
+            v.push((
+                "z steady-state mean / std".into(),
+                format!("{:.1} / {:.2} cm", zm * 100.0, zs * 100.0),
+                "150 / 1.7 cm".into(),
+            ));
+            v.push((
+                "yaw steady-state mean / std".into(),
+                format!("{ym:.2} / {ys:.2} deg"),
+                "2.4 / 10.1 deg".into(),
+            ));
+        }
+        "fig8" => {
+            let cont = all.iter().find(|o| o.scenario.name == "fig5");
+            v.push((
+                "settling time, 15 Hz sampling".into(),
+                settle(r),
+                "longer than continuous (figure only)".into(),
+            ));
+            if let Some(c) = cont {
+                v.push((
+                    "settling time, continuous (fig5)".into(),
+                    settle(c),
+                    "(figure only)".into(),
+                ));
+            }
+            v.push((
+                "final position error".into(),
+                cm(r.final_error()),
+                "converges".into(),
+            ));
+        }
+        "fl-drift" => {
+            v.push((
+                "horizontal drift after 10 s".into(),
+                cm(r.horizontal_drift()),
+                "drifts (eq. 20, no figure)".into(),
+            ));
+            v.push((
+                "max tilt".into(),
+                format!("{:.2} deg", r.max_tilt().to_degrees()),
+                "-".into(),
+            ));
+        }
+        _ => {
+            v.push((
+                "settling time (2 cm band)".into(),
+                settle(r),
+                "converges (figure only)".into(),
+            ));
+            v.push((
+                "final position / yaw error".into(),
+                format!(
+                    "{} / {:.3} deg",
+                    cm(r.final_error()),
+                    r.final_yaw_error().to_degrees()
+                ),
+                "0 (figure only)".into(),
+            ));
+            v.push((
+                "max tilt".into(),
+                format!("{:.2} deg", r.max_tilt().to_degrees()),
+                "-".into(),
+            ));
+        }
+    }
+    v.push((
+        "largest input / eq. (32) limit".into(),
+        limits,
+        "<= 1".into(),
+    ));
+    v
+}
+
+fn print_summary(r: &RunResult, all: &[RunResult]) {
+    println!("{}: {}", r.scenario.name, r.scenario.description);
+    for (what, ours, paper) in table_rows(r, all) {
+        println!("  {what:<36} ours {ours:<28} paper {paper}");
+    }
+    println!(
+        "  {} plant steps at {} Hz in {:.3} s wall: {:.0}x real time",
+        r.plant_steps,
+        r.scenario.plant_rate,
+        r.wall_s,
+        r.speedup()
+    );
+}
+
+pub fn main(a: SimArgs) -> anyhow::Result<()> {
+    let scenarios: Vec<Scenario> = if a.all {
+        BUILTIN
+            .iter()
+            .map(|(n, _)| builtin(n))
+            .collect::<anyhow::Result<_>>()?
+    } else if let Some(path) = &a.file {
+        let text = std::fs::read_to_string(path)
+            .with_context(|| format!("reading scenario {}", path.display()))?;
+        vec![Scenario::parse(&text, &path.display().to_string())?]
+    } else if let Some(name) = &a.scenario {
+        vec![builtin(name)?]
+    } else {
+        bail!(
+            "say which: --scenario NAME, --file PATH or --all (built-in: fig3, fig5, fig7, fig8, fl-drift)"
+        );
+    };
+    let results: Vec<RunResult> = scenarios.iter().map(run).collect();
+    for r in &results {
+        let (csv, png) = write_outputs(r, &a.out)?;
+        print_summary(r, &results);
+        println!("  wrote {} and {}", csv.display(), png.display());
+    }
+    if a.all {
+        std::fs::create_dir_all(&a.docs)
+            .with_context(|| format!("creating {}", a.docs.display()))?;
+        let path = a.docs.join("sim-results.md");
+        let mut md = String::from(
+            "# Simulations of §3 against the paper\n\n\
+             Generated by `dualcam sim --all`; do not edit by hand. Plant: the full model of \
+             eqs. (3)–(13) with the §3.4 parameters, RK4 at 1 kHz. Measurement model and \
+             choices: see `tools/src/sim.rs`. The paper gives most results as figures only; \
+             where it prints a number it is in the paper column.\n\n\
+             | scenario | quantity | ours | paper |\n| --- | --- | --- | --- |\n",
+        );
+        for r in &results {
+            for (what, ours, paper) in table_rows(r, &results) {
+                let _ = writeln!(md, "| {} | {what} | {ours} | {paper} |", r.scenario.name);
+            }
+        }
+        std::fs::write(&path, md).with_context(|| format!("writing {}", path.display()))?;
+        println!("wrote {}", path.display());
+    }
+    Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn scenario(name: &str) -> RunResult {
+        run(&builtin(name).unwrap())
+    }
+
+    #[test]
+    fn fig3_pd_converges() {
+        let r = scenario("fig3");
+        // 2 cm: well under the 2.5 cm radius of a blob, i.e. below what the cameras resolve
+        assert!(r.final_error() < 0.02, "final error {}", r.final_error());
+        assert!(
+            r.settling_time(0.02).is_some_and(|t| t < 15.0),
+            "{:?}",
+            r.settling_time(0.02)
+        );
+        assert!(r.max_limit_ratio <= 1.0 + 1e-12);
+    }
+
+    #[test]
+    fn fig5_backstepping_converges_with_yaw() {
+        let r = scenario("fig5");
+        assert!(r.final_error() < 0.01, "final error {}", r.final_error());
+        assert!(r.final_yaw_error() < 0.5f64.to_radians());
+        assert!(r.max_limit_ratio <= 1.0 + 1e-12);
+    }
+
+    #[test]
+    fn fig7_noisy_flight_stays_bounded_near_the_target() {
+        let r = scenario("fig7");
+        let (zm, zs) = r.steady(|s| s.position.z);
+        let (ym, ys) = r.steady(|s| s.ypr[0]);
+        // bounded: the mean within 2 cm of 150 cm, the spread below the paper's 1.7 cm x 3
+        assert!((zm - 1.5).abs() < 0.02 && zs < 0.05, "z {zm} ± {zs}");
+        assert!(
+            ym.abs() < 3f64.to_radians() && ys < 5f64.to_radians(),
+            "yaw {ym} ± {ys}"
+        );
+        let (xm, xs) = r.steady(|s| s.position.x);
+        assert!(xm.abs() < 0.05 && xs < 0.05, "x {xm} ± {xs}");
+        assert!(r.max_limit_ratio <= 1.0 + 1e-12);
+    }
+
+    #[test]
+    fn fig8_sampling_at_15hz_converges_but_settles_later() {
+        let sampled = scenario("fig8");
+        let continuous = scenario("fig5");
+        assert!(sampled.final_error() < 0.02, "{}", sampled.final_error());
+        let (ts, tc) = (sampled.settling_time(0.01), continuous.settling_time(0.01));
+        assert!(
+            ts.unwrap() >= tc.unwrap(),
+            "15 Hz {ts:?} vs continuous {tc:?}"
+        );
+    }
+
+    #[test]
+    fn feedback_linearisation_drifts_and_backstepping_does_not() {
+        let fl = scenario("fl-drift");
+        assert!(
+            fl.horizontal_drift() > 0.3,
+            "drift {}",
+            fl.horizontal_drift()
+        );
+        // same start under backstepping returns to the target
+        let mut sc = builtin("fl-drift").unwrap();
+        sc.controller = "backstepping".into();
+        sc.duration = 20.0;
+        let bs = run(&sc);
+        assert!(
+            bs.final_error() < 0.02,
+            "backstepping error {}",
+            bs.final_error()
+        );
+    }
+
+    proptest::proptest! {
+        #![proptest_config(proptest::prelude::ProptestConfig::with_cases(24))]
+        #[test]
+        fn backstepping_converges_from_random_starts(
+            x in -0.5f64..0.5, y in -0.5f64..0.5, z in 0.3f64..1.5,
+            yaw in -30.0f64..30.0, pitch in -5.0f64..5.0, roll in -5.0f64..5.0,
+        ) {
+            // the region: within 50 cm horizontally and 20..150 cm of the target altitude,
+            // yaw within ±30°, tilt within ±5°
+            let mut sc = builtin("fig5").unwrap();
+            sc.start = [x, y, z];
+            sc.start_yaw_deg = yaw;
+            sc.start_pitch_deg = pitch;
+            sc.start_roll_deg = roll;
+            sc.target = [0.0, 0.0, 1.0];
+            sc.duration = 25.0;
+            let r = run(&sc);
+            proptest::prop_assert!(r.final_error() < 0.02, "final error {}", r.final_error());
+            proptest::prop_assert!(r.max_limit_ratio <= 1.0 + 1e-12);
+        }
+    }
+
+    #[test]
+    fn bad_scenarios_name_file_line_and_field() {
+        let cases = [
+            (
+                "name = \"a\"\ncontroller = \"pd\"\nstart = [0,0,1]\ntarget = [0,0,1]\nduration = -3\n",
+                "duration",
+            ),
+            (
+                "name = \"a\"\ncontroller = \"pd\"\nstart = [0,0,1]\ntarget = [0,0,nan]\nduration = 3\n",
+                "target",
+            ),
+            (
+                "name = \"a\"\ncontroller = \"pd\"\nstart = [0,0,1]\ntarget = [0,0,1]\nduration = 3\ntilt-max-deg = 90\n",
+                "tilt-max-deg",
+            ),
+            (
+                "name = \"a\"\ncontroller = \"pd\"\nstart = [0,0,1]\ntarget = [0,0,1e6]\nduration = 3\n",
+                "unreachable",
+            ),
+            (
+                "name = \"a\"\ncontroller = \"pid\"\nstart = [0,0,1]\ntarget = [0,0,1]\nduration = 3\n",
+                "unknown controller",
+            ),
+            (
+                "name = \"a\"\ncontroller = \"pd\"\nstart = [0,0,1]\ntarget = [0,0,1]\nduration = 3\nspeed = 4\n",
+                "speed",
+            ),
+        ];
+        for (text, expect) in cases {
+            let e = Scenario::parse(text, "s.toml").unwrap_err().to_string();
+            assert!(e.starts_with("s.toml:") && e.contains(expect), "{e}");
+        }
+        let e = Scenario::parse(cases[0].0, "s.toml")
+            .unwrap_err()
+            .to_string();
+        assert!(e.starts_with("s.toml:5:"), "{e}");
+    }
+}
