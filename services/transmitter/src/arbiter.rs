@@ -1,0 +1,354 @@
+//! The arbiter: which commands reach the vehicle.
+//!
+//! - Only the **active generation**'s commands are forwarded; every other generation's are
+//!   counted as shadow and never emitted. A switch is requested for a named frame seq
+//!   ([`Arbiter::switch_at`]): from that seq on, the new generation's commands are forwarded
+//!   and the old one's become shadow, so exactly one command per pose is emitted across the
+//!   switch.
+//! - Commands with NaN or infinite numbers are dropped and counted; the previous safe
+//!   command stands.
+//! - Every forwarded command is clamped to eq. (32) and rate limited.
+//! - **Watchdog**: no valid command for `watchdog_s` → failsafe: hold hover thrust level for
+//!   `hold_s`, then descend open-loop (a thrust deficit whose drag-limited sink rate is
+//!   `descend_rate`, eq. 9), then cut the motors after `max_descend_s` or when the last known
+//!   altitude is below `ground_z`. Valid commands end the failsafe; the rate limit carries
+//!   the vehicle from the failsafe command to the new one without a jump.
+//! - Disarmed, nothing but the disarmed channel values is emitted (the caller asks
+//!   [`Arbiter::armed`]).
+
+use dualcam_controller::InputLimits;
+use dualcam_ipc::ControlCommand;
+use dualcam_plant::QuadParams;
+
+/// Arbiter settings.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ArbiterConfig {
+    /// Longest gap between valid commands before the failsafe, s (default 3 frames at 30 Hz).
+    pub watchdog_s: f64,
+    /// Failsafe: time to hold hover thrust, s.
+    pub hold_s: f64,
+    /// Failsafe: sink rate while descending, m/s.
+    pub descend_rate: f64,
+    /// Failsafe: longest descent before the cut, s.
+    pub max_descend_s: f64,
+    /// Altitude under which the descent is cut, m.
+    pub ground_z: f64,
+    /// Largest change per second of u1..u4.
+    pub rate_limit: [f64; 4],
+}
+
+impl Default for ArbiterConfig {
+    fn default() -> Self {
+        Self {
+            watchdog_s: 3.0 / 30.0,
+            hold_s: 1.0,
+            descend_rate: 0.3,
+            max_descend_s: 10.0,
+            ground_z: 0.05,
+            rate_limit: [80.0, 600.0, 600.0, 200.0],
+        }
+    }
+}
+
+/// What the arbiter is doing.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Phase {
+    /// No command yet.
+    Waiting,
+    /// Forwarding the active generation.
+    Forwarding,
+    /// Failsafe, holding hover thrust.
+    FailsafeHold,
+    /// Failsafe, descending.
+    FailsafeDescend,
+    /// Failsafe, motors cut.
+    FailsafeCut,
+}
+
+/// Counters.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
+pub struct Counters {
+    pub forwarded: u64,
+    pub shadow: u64,
+    pub dropped_invalid: u64,
+    pub failsafe_entries: u64,
+    pub stale_seq: u64,
+}
+
+/// The arbiter state machine. Time is CLOCK_MONOTONIC seconds given by the caller.
+#[derive(Debug, Clone)]
+pub struct Arbiter {
+    p: QuadParams,
+    cfg: ArbiterConfig,
+    limits: InputLimits,
+    active: u32,
+    pending: Option<(u32, u64)>,
+    last_seq: Option<u64>,
+    last_valid_t: Option<f64>,
+    failsafe_since: Option<f64>,
+    phase: Phase,
+    out: [f64; 4],
+    out_t: Option<f64>,
+    altitude: Option<f64>,
+    armed: bool,
+    /// Counters.
+    pub counters: Counters,
+}
+
+impl Arbiter {
+    /// An arbiter forwarding generation `active`, disarmed.
+    pub fn new(p: QuadParams, cfg: ArbiterConfig, active: u32) -> Self {
+        Self {
+            p,
+            cfg,
+            limits: InputLimits::eq32(&p),
+            active,
+            pending: None,
+            last_seq: None,
+            last_valid_t: None,
+            failsafe_since: None,
+            phase: Phase::Waiting,
+            out: [0.0; 4],
+            out_t: None,
+            altitude: None,
+            armed: false,
+            counters: Counters::default(),
+        }
+    }
+
+    /// Arms or disarms.
+    pub fn set_armed(&mut self, armed: bool) {
+        self.armed = armed;
+    }
+    /// True when armed.
+    pub fn armed(&self) -> bool {
+        self.armed
+    }
+    /// The active generation.
+    pub fn active(&self) -> u32 {
+        self.active
+    }
+    /// The phase.
+    pub fn phase(&self) -> Phase {
+        self.phase
+    }
+    /// The last emitted u.
+    pub fn output(&self) -> [f64; 4] {
+        self.out
+    }
+    /// The input limits in force.
+    pub fn limits(&self) -> &InputLimits {
+        &self.limits
+    }
+
+    /// The latest known altitude (from the pose stream), for the failsafe's cut.
+    pub fn set_altitude(&mut self, z: f64) {
+        if z.is_finite() {
+            self.altitude = Some(z);
+        }
+    }
+
+    /// Makes `generation` active from frame `from_seq` on.
+    pub fn switch_at(&mut self, generation: u32, from_seq: u64) {
+        if generation != self.active {
+            self.pending = Some((generation, from_seq));
+        }
+    }
+
+    fn is_active_for(&mut self, generation: u32, seq: u64) -> bool {
+        if let Some((g, from)) = self.pending
+            && seq >= from
+        {
+            if generation == g {
+                self.active = g;
+                self.pending = None;
+                return true;
+            }
+            return false; // the old generation past the switch: shadow
+        }
+        generation == self.active
+    }
+
+    fn rate_limited(&mut self, target: [f64; 4], t: f64) -> [f64; 4] {
+        let dt = self.out_t.map_or(f64::INFINITY, |t0| (t - t0).max(0.0));
+        let mut u = [0.0; 4];
+        for i in 0..4 {
+            let max = self.cfg.rate_limit[i] * dt;
+            let d = target[i] - self.out[i];
+            u[i] = if d.abs() <= max {
+                target[i]
+            } else {
+                self.out[i] + max.copysign(d)
+            };
+        }
+        let u = self.limits.apply(u, self.p.g);
+        self.out = u;
+        self.out_t = Some(t);
+        u
+    }
+
+    /// Takes a command at time `t`; returns the u to emit now, if any.
+    pub fn on_command(&mut self, cmd: &ControlCommand, t: f64) -> Option<[f64; 4]> {
+        let finite = cmd.u.iter().all(|v| v.is_finite());
+        if !finite || cmd.valid == 0 {
+            self.counters.dropped_invalid += 1;
+            return None;
+        }
+        if !self.is_active_for(cmd.generation, cmd.trace.seq) {
+            self.counters.shadow += 1;
+            return None;
+        }
+        if self.last_seq.is_some_and(|s| cmd.trace.seq <= s) {
+            // a repeat or an older command of the active generation: never emit twice
+            self.counters.stale_seq += 1;
+            return None;
+        }
+        self.last_seq = Some(cmd.trace.seq);
+        self.last_valid_t = Some(t);
+        self.failsafe_since = None;
+        self.phase = Phase::Forwarding;
+        self.counters.forwarded += 1;
+        Some(self.rate_limited(cmd.u, t))
+    }
+
+    /// Advances the watchdog at time `t`; returns the failsafe u to emit when it is engaged.
+    pub fn tick(&mut self, t: f64) -> Option<[f64; 4]> {
+        // nothing flown yet: nothing to save
+        let last = self.last_valid_t?;
+        if t - last < self.cfg.watchdog_s {
+            return None;
+        }
+        let since = *self.failsafe_since.get_or_insert_with(|| {
+            self.counters.failsafe_entries += 1;
+            t
+        });
+        let in_fs = t - since;
+        let hover = self.p.g;
+        let descend = hover - self.p.drag[2] * self.cfg.descend_rate.powi(2) / self.p.mass;
+        let below_ground = self.altitude.is_some_and(|z| z < self.cfg.ground_z);
+        let target = if in_fs < self.cfg.hold_s && !below_ground {
+            self.phase = Phase::FailsafeHold;
+            [hover, 0.0, 0.0, 0.0]
+        } else if in_fs < self.cfg.hold_s + self.cfg.max_descend_s && !below_ground {
+            self.phase = Phase::FailsafeDescend;
+            [descend, 0.0, 0.0, 0.0]
+        } else {
+            self.phase = Phase::FailsafeCut;
+            self.out = [0.0; 4];
+            self.out_t = Some(t);
+            return Some(self.out);
+        };
+        Some(self.rate_limited(target, t))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use dualcam_ipc::Trace;
+
+    fn cmd(generation: u32, seq: u64, u: [f64; 4]) -> ControlCommand {
+        ControlCommand {
+            trace: Trace::new(seq, 1),
+            generation,
+            valid: 1,
+            u,
+            ..Default::default()
+        }
+    }
+
+    const P: QuadParams = QuadParams::PAPER;
+
+    #[test]
+    fn only_the_active_generation_is_forwarded_and_the_switch_is_exact() {
+        let mut a = Arbiter::new(P, ArbiterConfig::default(), 1);
+        let u = [9.81, 0.0, 0.0, 0.0];
+        let mut emitted = Vec::new();
+        a.switch_at(2, 10);
+        for seq in 0..20u64 {
+            let t = seq as f64 / 30.0;
+            // both generations answer every pose
+            for g in [1, 2] {
+                if a.on_command(&cmd(g, seq, u), t).is_some() {
+                    emitted.push((seq, g));
+                }
+            }
+        }
+        let want: Vec<(u64, u32)> = (0..20).map(|s| (s, if s < 10 { 1 } else { 2 })).collect();
+        assert_eq!(
+            emitted, want,
+            "exactly one command per pose, switching at seq 10"
+        );
+        assert_eq!(a.active(), 2);
+        assert_eq!(a.counters.shadow, 20);
+        // generation 3 was never made active: never emitted
+        assert!(a.on_command(&cmd(3, 21, u), 1.0).is_none());
+    }
+
+    #[test]
+    fn nan_commands_are_dropped_and_the_previous_one_stands() {
+        let mut a = Arbiter::new(P, ArbiterConfig::default(), 1);
+        a.on_command(&cmd(1, 0, [9.0, 1.0, 0.0, 0.0]), 0.0).unwrap();
+        assert!(
+            a.on_command(&cmd(1, 1, [f64::NAN, 0.0, 0.0, 0.0]), 0.03)
+                .is_none()
+        );
+        assert!(
+            a.on_command(&cmd(1, 2, [9.0, f64::INFINITY, 0.0, 0.0]), 0.06)
+                .is_none()
+        );
+        assert_eq!(a.counters.dropped_invalid, 2);
+        assert_eq!(a.output(), [9.0, 1.0, 0.0, 0.0]);
+    }
+
+    #[test]
+    fn limits_and_rate_limit_apply() {
+        let mut a = Arbiter::new(P, ArbiterConfig::default(), 1);
+        let out = a
+            .on_command(&cmd(1, 0, [1e6, -1e6, 0.0, 0.0]), 0.0)
+            .unwrap();
+        assert!(a.limits().contains(&out));
+        let out2 = a
+            .on_command(&cmd(1, 1, [0.0, 0.0, 0.0, 0.0]), 1.0 / 30.0)
+            .unwrap();
+        assert!(
+            (out[0] - out2[0] - 80.0 / 30.0).abs() < 1e-9,
+            "u1 moved by its rate limit: {out:?} → {out2:?}"
+        );
+    }
+
+    #[test]
+    fn watchdog_engages_descends_cuts_and_recovers() {
+        let cfg = ArbiterConfig::default();
+        let mut a = Arbiter::new(P, cfg, 1);
+        let hover = [P.g, 0.0, 0.0, 0.0];
+        a.on_command(&cmd(1, 0, hover), 0.0);
+        assert!(a.tick(0.05).is_none(), "within the watchdog");
+        let hold = a.tick(0.2).unwrap();
+        assert_eq!(a.phase(), Phase::FailsafeHold);
+        assert!((hold[0] - P.g).abs() < 1e-9);
+        let desc = a.tick(0.2 + cfg.hold_s + 0.5).unwrap();
+        assert_eq!(a.phase(), Phase::FailsafeDescend);
+        assert!(desc[0] < P.g && desc[0] > P.g * 0.9);
+        a.set_altitude(0.01);
+        assert_eq!(a.tick(2.0).unwrap(), [0.0; 4]);
+        assert_eq!(a.phase(), Phase::FailsafeCut);
+        // commands come back: forwarding again, rate limited from the cut
+        let back = a.on_command(&cmd(1, 1, hover), 2.0 + 1.0 / 30.0).unwrap();
+        assert_eq!(a.phase(), Phase::Forwarding);
+        assert!(
+            back[0] <= 80.0 / 30.0 + 1e-9,
+            "no jump out of the failsafe: {back:?}"
+        );
+        assert_eq!(a.counters.failsafe_entries, 1);
+    }
+
+    #[test]
+    fn repeated_seq_is_never_emitted_twice() {
+        let mut a = Arbiter::new(P, ArbiterConfig::default(), 1);
+        assert!(a.on_command(&cmd(1, 5, [9.0; 4]), 0.0).is_some());
+        assert!(a.on_command(&cmd(1, 5, [9.0; 4]), 0.01).is_none());
+        assert!(a.on_command(&cmd(1, 4, [9.0; 4]), 0.02).is_none());
+        assert_eq!(a.counters.stale_seq, 2);
+    }
+}

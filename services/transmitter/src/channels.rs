@@ -1,0 +1,239 @@
+//! From u1..u4 to RC channels: the channel map (which stick or switch each output channel
+//! carries, e.g. "AETR1234": aileron = roll, elevator = pitch, throttle, rudder = yaw, then
+//! AUX1..AUX4) and per-channel calibration in microseconds.
+//!
+//! Sticks are proportional to the inputs' eq. (32) envelope: throttle spans
+//! [0, u1max] over [min, max]; roll (u3), pitch (u2) and yaw (u4) span ±limit over
+//! [min, max] around the centre. AUX1 is the arm switch (max armed, min disarmed); the other
+//! AUX channels sit at min.
+
+use dualcam_controller::InputLimits;
+use serde::Deserialize;
+
+/// What an output channel carries.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Role {
+    /// Roll stick (aileron), from u3.
+    Roll,
+    /// Pitch stick (elevator), from u2.
+    Pitch,
+    /// Throttle, from u1.
+    Throttle,
+    /// Yaw stick (rudder), from u4.
+    Yaw,
+    /// AUX n (1-based); AUX1 is the arm switch.
+    Aux(u8),
+}
+
+/// Calibration of one channel, µs.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize)]
+#[serde(deny_unknown_fields, rename_all = "kebab-case", default)]
+pub struct Calibration {
+    pub min: u16,
+    pub center: u16,
+    pub max: u16,
+    pub reversed: bool,
+}
+
+impl Default for Calibration {
+    fn default() -> Self {
+        Self {
+            min: 1000,
+            center: 1500,
+            max: 2000,
+            reversed: false,
+        }
+    }
+}
+
+/// A channel map with calibrations.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ChannelMap {
+    /// Role of each output channel, in order.
+    pub roles: Vec<Role>,
+    /// Calibration of each output channel.
+    pub calibration: Vec<Calibration>,
+}
+
+/// A channel map or calibration that cannot be used.
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+pub enum MapError {
+    /// A letter that is none of A, E, T, R, 1–8.
+    #[error(
+        "channel map {map:?}: {c:?} is not a channel (use A E T R for the sticks and 1-8 for AUX)"
+    )]
+    Unknown { map: String, c: char },
+    /// The same role twice.
+    #[error("channel map {map:?}: {c:?} appears twice")]
+    Duplicate { map: String, c: char },
+    /// A stick missing.
+    #[error("channel map {map:?}: needs all of A, E, T and R")]
+    MissingStick { map: String },
+    /// More channels than a frame carries.
+    #[error("channel map {map:?}: at most 16 channels")]
+    TooMany { map: String },
+    /// Calibration out of order or out of 800..=2200 µs.
+    #[error(
+        "calibration of channel {channel}: need 800 <= min < center < max <= 2200 µs, got {min}/{center}/{max}"
+    )]
+    Calibration {
+        channel: usize,
+        min: u16,
+        center: u16,
+        max: u16,
+    },
+    /// Calibration list length differs from the map.
+    #[error("{got} calibrations for a map of {want} channels")]
+    CalibrationCount { got: usize, want: usize },
+}
+
+impl ChannelMap {
+    /// Parses a map such as "AETR1234" with default calibrations.
+    pub fn parse(map: &str) -> Result<Self, MapError> {
+        let mut roles = Vec::new();
+        for c in map.chars() {
+            let role = match c.to_ascii_uppercase() {
+                'A' => Role::Roll,
+                'E' => Role::Pitch,
+                'T' => Role::Throttle,
+                'R' => Role::Yaw,
+                d @ '1'..='8' => Role::Aux(d as u8 - b'0'),
+                _ => return Err(MapError::Unknown { map: map.into(), c }),
+            };
+            if roles.contains(&role) {
+                return Err(MapError::Duplicate { map: map.into(), c });
+            }
+            roles.push(role);
+        }
+        if roles.len() > 16 {
+            return Err(MapError::TooMany { map: map.into() });
+        }
+        for r in [Role::Roll, Role::Pitch, Role::Throttle, Role::Yaw] {
+            if !roles.contains(&r) {
+                return Err(MapError::MissingStick { map: map.into() });
+            }
+        }
+        let calibration = vec![Calibration::default(); roles.len()];
+        Ok(Self { roles, calibration })
+    }
+
+    /// Replaces the calibrations, checking each.
+    pub fn with_calibration(mut self, cal: Vec<Calibration>) -> Result<Self, MapError> {
+        if cal.len() != self.roles.len() {
+            return Err(MapError::CalibrationCount {
+                got: cal.len(),
+                want: self.roles.len(),
+            });
+        }
+        for (channel, c) in cal.iter().enumerate() {
+            if !(800 <= c.min && c.min < c.center && c.center < c.max && c.max <= 2200) {
+                return Err(MapError::Calibration {
+                    channel,
+                    min: c.min,
+                    center: c.center,
+                    max: c.max,
+                });
+            }
+        }
+        self.calibration = cal;
+        Ok(self)
+    }
+
+    /// The channel values (µs) for inputs `u` (already limited), armed or not. Disarmed:
+    /// throttle at min, sticks centred, arm switch off, whatever `u` says.
+    pub fn channels(&self, u: &[f64; 4], limits: &InputLimits, armed: bool) -> Vec<u16> {
+        self.roles
+            .iter()
+            .zip(&self.calibration)
+            .map(|(role, cal)| {
+                // position in [-1, 1] (sticks) or [0, 1] (throttle, switches)
+                let (pos, unipolar) = match role {
+                    Role::Throttle if armed => ((u[0] / limits.hi[0]).clamp(0.0, 1.0), true),
+                    Role::Throttle => (0.0, true),
+                    Role::Pitch if armed => ((u[1] / limits.hi[1]).clamp(-1.0, 1.0), false),
+                    Role::Roll if armed => ((u[2] / limits.hi[2]).clamp(-1.0, 1.0), false),
+                    Role::Yaw if armed => ((u[3] / limits.hi[3]).clamp(-1.0, 1.0), false),
+                    Role::Pitch | Role::Roll | Role::Yaw => (0.0, false),
+                    Role::Aux(1) => (if armed { 1.0 } else { 0.0 }, true),
+                    Role::Aux(_) => (0.0, true),
+                };
+                let pos = if pos.is_finite() { pos } else { 0.0 };
+                let (lo, mid, hi) = (
+                    f64::from(cal.min),
+                    f64::from(cal.center),
+                    f64::from(cal.max),
+                );
+                let us = if unipolar {
+                    let p = if cal.reversed { 1.0 - pos } else { pos };
+                    lo + (hi - lo) * p
+                } else {
+                    let p = if cal.reversed { -pos } else { pos };
+                    if p >= 0.0 {
+                        mid + (hi - mid) * p
+                    } else {
+                        mid + (mid - lo) * p
+                    }
+                };
+                us.round() as u16
+            })
+            .collect()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use dualcam_plant::QuadParams;
+
+    #[test]
+    fn maps_are_checked() {
+        assert!(ChannelMap::parse("AETR1234").is_ok());
+        assert!(matches!(
+            ChannelMap::parse("AETRA"),
+            Err(MapError::Duplicate { c: 'A', .. })
+        ));
+        assert!(matches!(
+            ChannelMap::parse("AETX"),
+            Err(MapError::Unknown { c: 'X', .. })
+        ));
+        assert!(matches!(
+            ChannelMap::parse("AET1"),
+            Err(MapError::MissingStick { .. })
+        ));
+        let bad = Calibration {
+            min: 1600,
+            ..Calibration::default()
+        };
+        let e = ChannelMap::parse("AETR")
+            .unwrap()
+            .with_calibration(vec![bad; 4])
+            .unwrap_err();
+        assert!(e.to_string().contains("channel 0"), "{e}");
+    }
+
+    #[test]
+    fn sticks_follow_the_inputs_and_disarmed_is_safe() {
+        let p = QuadParams::PAPER;
+        let lim = InputLimits::eq32(&p);
+        let m = ChannelMap::parse("AETR1").unwrap();
+        let u = [lim.hi[0] / 2.0, lim.hi[1], -lim.hi[2] / 2.0, 0.0];
+        assert_eq!(
+            m.channels(&u, &lim, true),
+            vec![1250, 2000, 1500, 1500, 2000]
+        );
+        assert_eq!(
+            m.channels(&u, &lim, false),
+            vec![1500, 1500, 1000, 1500, 1000]
+        );
+        let rev = m
+            .with_calibration(vec![
+                Calibration {
+                    reversed: true,
+                    ..Default::default()
+                };
+                5
+            ])
+            .unwrap();
+        assert_eq!(rev.channels(&u, &lim, true)[1], 1000);
+    }
+}

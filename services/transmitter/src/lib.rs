@@ -1,0 +1,14 @@
+//! The transmitter's domain code: the one process that touches the vehicle.
+//!
+//! - [`arbiter`]: active-generation forwarding with an exact switch at a frame seq, eq. (32)
+//!   limits, a rate limit, NaN rejection, the watchdog failsafe and arming;
+//! - [`channels`]: u1..u4 to RC channels through a channel map and calibrations;
+//! - [`msp`]: MultiWii Serial Protocol v1 and v2, MSP_SET_RAW_RC;
+//! - [`crsf`]: CRSF RC-channels frames;
+//! - [`crc`]: CRC-8/DVB-S2, shared by MSP v2 and CRSF.
+
+pub mod arbiter;
+pub mod channels;
+pub mod crc;
+pub mod crsf;
+pub mod msp;
