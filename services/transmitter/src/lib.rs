@@ -12,3 +12,4 @@ pub mod channels;
 pub mod crc;
 pub mod crsf;
 pub mod msp;
+pub mod serial;

@@ -1,0 +1,251 @@
+//! The serial link to a flight controller (MSP) or a radio module (CRSF), through
+//! `serialport`. A fault (device gone, EIO, write timeout) closes the port and reports the
+//! error once; [`SerialLink::write_frame`] then reconnects with exponential backoff
+//! (100 ms doubling to 5 s) and never panics, so the caller can stay in failsafe meanwhile.
+
+use std::io::Write;
+use std::time::{Duration, Instant};
+
+use crate::{crsf, msp};
+
+/// The protocol spoken on the link.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Protocol {
+    /// MSP v1 MSP_SET_RAW_RC.
+    MspV1,
+    /// MSP v2 MSP_SET_RAW_RC.
+    MspV2,
+    /// CRSF RC channels (16 channels; those the map does not use sit at centre).
+    Crsf,
+}
+
+impl std::str::FromStr for Protocol {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, String> {
+        match s {
+            "msp-v1" => Ok(Self::MspV1),
+            "msp-v2" => Ok(Self::MspV2),
+            "crsf" => Ok(Self::Crsf),
+            other => Err(format!("unknown protocol {other:?} (msp-v1, msp-v2, crsf)")),
+        }
+    }
+}
+
+/// Encodes one frame of `channels` (µs) in `protocol` into `out`.
+pub fn encode(protocol: Protocol, channels: &[u16], out: &mut Vec<u8>) {
+    match protocol {
+        Protocol::MspV1 | Protocol::MspV2 => {
+            let mut payload = Vec::with_capacity(32);
+            msp::raw_rc_payload(channels, &mut payload);
+            if protocol == Protocol::MspV1 {
+                msp::encode_v1(msp::MSP_SET_RAW_RC as u8, &payload, out);
+            } else {
+                msp::encode_v2(msp::MSP_SET_RAW_RC, &payload, out);
+            }
+        }
+        Protocol::Crsf => {
+            let mut ticks = [crsf::ticks_from_us(1500); 16];
+            for (t, &c) in ticks.iter_mut().zip(channels) {
+                *t = crsf::ticks_from_us(c);
+            }
+            out.clear();
+            out.extend_from_slice(&crsf::encode(&ticks));
+        }
+    }
+}
+
+/// State of the link.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub enum LinkState {
+    /// Open and writing.
+    Up,
+    /// Closed after a fault; the next attempt is due at the given instant.
+    Down {
+        since: Instant,
+        next_try: Instant,
+        reason: String,
+    },
+}
+
+/// A serial port that survives faults.
+pub struct SerialLink {
+    path: String,
+    baud: u32,
+    timeout: Duration,
+    port: Option<Box<dyn serialport::SerialPort>>,
+    backoff: Duration,
+    state: LinkState,
+    /// Frames written.
+    pub written: u64,
+    /// Faults seen.
+    pub faults: u64,
+    buf: Vec<u8>,
+}
+
+impl SerialLink {
+    /// Opens `path` at `baud`; a refusal (no such device, busy, a baud rate the port
+    /// refuses) is returned as a clear error so the process can fail at start-up.
+    pub fn open(path: &str, baud: u32, timeout: Duration) -> Result<Self, String> {
+        let port = Self::connect(path, baud, timeout)?;
+        Ok(Self {
+            path: path.into(),
+            baud,
+            timeout,
+            port: Some(port),
+            backoff: Duration::from_millis(100),
+            state: LinkState::Up,
+            written: 0,
+            faults: 0,
+            buf: Vec::with_capacity(64),
+        })
+    }
+
+    fn connect(
+        path: &str,
+        baud: u32,
+        timeout: Duration,
+    ) -> Result<Box<dyn serialport::SerialPort>, String> {
+        serialport::new(path, baud)
+            .timeout(timeout)
+            .open()
+            .map_err(|e| format!("opening serial port {path} at {baud} baud: {e}"))
+    }
+
+    /// The link's state.
+    pub fn state(&self) -> &LinkState {
+        &self.state
+    }
+
+    /// Writes one frame of `channels`. On a fault the port is closed and `Err` says why; while
+    /// down, calls retry the connection on the backoff schedule and return `Err` until it is
+    /// back.
+    pub fn write_frame(&mut self, protocol: Protocol, channels: &[u16]) -> Result<(), String> {
+        let now = Instant::now();
+        if self.port.is_none() {
+            let LinkState::Down { next_try, .. } = &self.state else {
+                unreachable!("no port means the link is down")
+            };
+            if now < *next_try {
+                return Err(format!("serial port {} is down", self.path));
+            }
+            match Self::connect(&self.path, self.baud, self.timeout) {
+                Ok(p) => {
+                    self.port = Some(p);
+                    self.state = LinkState::Up;
+                    self.backoff = Duration::from_millis(100);
+                }
+                Err(e) => {
+                    self.backoff = (self.backoff * 2).min(Duration::from_secs(5));
+                    if let LinkState::Down { next_try, .. } = &mut self.state {
+                        *next_try = now + self.backoff;
+                    }
+                    return Err(e);
+                }
+            }
+        }
+        encode(protocol, channels, &mut self.buf);
+        let result = match self.port.as_mut() {
+            Some(port) => port.write_all(&self.buf).and_then(|_| port.flush()),
+            None => return Err("serial port closed".into()),
+        };
+        match result {
+            Ok(()) => {
+                self.written += 1;
+                Ok(())
+            }
+            Err(e) => {
+                self.faults += 1;
+                self.port = None;
+                let reason = format!("writing to serial port {}: {e}; reconnecting", self.path);
+                self.state = LinkState::Down {
+                    since: now,
+                    next_try: now + self.backoff,
+                    reason: reason.clone(),
+                };
+                Err(reason)
+            }
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use serialport::SerialPort;
+    use std::io::Read;
+
+    fn read_some(master: &mut serialport::TTYPort, n: usize) -> Vec<u8> {
+        let mut out = Vec::new();
+        let mut buf = [0u8; 256];
+        let start = Instant::now();
+        while out.len() < n && start.elapsed() < Duration::from_secs(5) {
+            match master.read(&mut buf) {
+                Ok(k) => out.extend_from_slice(&buf[..k]),
+                Err(e) if e.kind() == std::io::ErrorKind::TimedOut => {}
+                Err(e) => panic!("reading the pty: {e}"),
+            }
+        }
+        out
+    }
+
+    #[test]
+    fn every_protocol_decodes_on_a_pseudo_terminal() {
+        let (mut master, slave) = serialport::TTYPort::pair().expect("a pty pair");
+        master.set_timeout(Duration::from_millis(100)).unwrap();
+        let name = slave.name().expect("the pty has a name");
+        let mut link = SerialLink::open(&name, 115_200, Duration::from_millis(200)).unwrap();
+        let channels = [1500u16, 1600, 1100, 1400, 2000, 1000, 1000, 1000];
+        for proto in [Protocol::MspV1, Protocol::MspV2] {
+            link.write_frame(proto, &channels).unwrap();
+            let mut want = Vec::new();
+            encode(proto, &channels, &mut want);
+            let got = read_some(&mut master, want.len());
+            let (cmd, payload, n) = msp::decode(&got).expect("a valid MSP frame");
+            assert_eq!((cmd, n), (msp::MSP_SET_RAW_RC, want.len()));
+            assert_eq!(msp::raw_rc_channels(&payload), channels);
+        }
+        link.write_frame(Protocol::Crsf, &channels).unwrap();
+        let got = read_some(&mut master, crsf::FRAME_LEN);
+        let ticks = crsf::decode(&got).expect("a valid CRSF frame");
+        for (i, &c) in channels.iter().enumerate() {
+            let back = crsf::us_from_ticks(ticks[i]);
+            assert!(back.abs_diff(c) <= 1, "channel {i}: {c} → {back}");
+        }
+        assert_eq!(ticks[8], 992, "unused channels at centre");
+        drop(slave);
+    }
+
+    #[test]
+    fn a_missing_device_is_a_clear_error() {
+        let e = SerialLink::open("/dev/no-such-tty", 115_200, Duration::from_millis(50))
+            .err()
+            .unwrap();
+        assert!(e.contains("/dev/no-such-tty"), "{e}");
+        assert!(
+            "rs485"
+                .parse::<Protocol>()
+                .unwrap_err()
+                .contains("unknown protocol")
+        );
+    }
+
+    #[test]
+    fn closing_the_peer_faults_the_link_and_retries_without_panicking() {
+        let (master, slave) = serialport::TTYPort::pair().expect("a pty pair");
+        let name = slave.name().unwrap();
+        let mut link = SerialLink::open(&name, 115_200, Duration::from_millis(50)).unwrap();
+        drop(master); // the other end goes away: writes fail with EIO
+        let mut failed = false;
+        for _ in 0..50 {
+            if link.write_frame(Protocol::MspV1, &[1500; 8]).is_err() {
+                failed = true;
+                break;
+            }
+        }
+        assert!(failed, "writing to a pty without a master must fail");
+        assert!(matches!(link.state(), LinkState::Down { .. }));
+        assert_eq!(link.faults, 1);
+        // while the device is gone, retries fail without panicking
+        assert!(link.write_frame(Protocol::MspV1, &[1500; 8]).is_err());
+    }
+}
