@@ -621,6 +621,12 @@ pub struct SimArgs {
     /// A scenario TOML file.
     #[arg(long, conflicts_with = "all")]
     pub file: Option<PathBuf>,
+    /// Fly a mission TOML file (modes and waypoints, §3.1) from the ground, with --controller.
+    #[arg(long, conflicts_with_all = ["scenario", "file", "all"])]
+    pub mission: Option<PathBuf>,
+    /// Controller for --mission: pd, backstepping or feedback-linearising.
+    #[arg(long, default_value = "backstepping")]
+    pub controller: String,
     /// Every built-in scenario, and the comparison table in docs/.
     #[arg(long)]
     pub all: bool,
@@ -738,6 +744,9 @@ fn print_summary(r: &RunResult, all: &[RunResult]) {
 }
 
 pub fn main(a: SimArgs) -> anyhow::Result<()> {
+    if let Some(path) = &a.mission {
+        return fly_mission(path, &a.controller, &a.out);
+    }
     let scenarios: Vec<Scenario> = if a.all {
         BUILTIN
             .iter()
@@ -783,9 +792,121 @@ pub fn main(a: SimArgs) -> anyhow::Result<()> {
     Ok(())
 }
 
+/// Flies a mission file from the ground in lock-step (plant 1 kHz, controller 30 Hz on the
+/// truth, the live loop's rate) and writes its CSV and PNG.
+fn fly_mission(path: &Path, controller: &str, out: &Path) -> anyhow::Result<()> {
+    use dualcam_controller::{flight::Flight, mission::Mission};
+    let mission = Mission::load(path)?;
+    let probe = Scenario {
+        name: "mission".into(),
+        description: String::new(),
+        controller: controller.into(),
+        start: [0.0; 3],
+        start_yaw_deg: 0.0,
+        start_pitch_deg: 0.0,
+        start_roll_deg: 0.0,
+        target: [0.0; 3],
+        target_yaw_deg: 0.0,
+        duration: 1.0,
+        plant_rate: 1000.0,
+        control_rate: 30.0,
+        position_rate: 0.0,
+        delay: 0.0,
+        noise: Noise::default(),
+        velocity_filter: false,
+        seed: 0,
+        backstepping_k: 1.0,
+        tilt_max_deg: 20.0,
+    };
+    let kind = probe
+        .kind()
+        .map_err(|e| anyhow::anyhow!("--controller: {e}"))?;
+    let p = QuadParams::PAPER;
+    let mut plant = Plant::new(p, State::at(0.0, 0.0, 0.0), 0.001);
+    plant.ground = Some(0.0);
+    let mut flight = Flight::new(p, mission.clone(), dualcam_controller::make(kind, p));
+    let dt = 1.0 / 30.0;
+    let mut samples = Vec::new();
+    let mut max_err: f64 = 0.0;
+    let wall = std::time::Instant::now();
+    let limit_s = mission.steps.iter().map(|s| s.timeout).sum::<f64>() + 10.0;
+    let mut t = 0.0;
+    while !flight.done() && t < limit_s {
+        let out = flight.step(&Estimate::from_state(plant.state()), dt);
+        for _ in 0..33 {
+            plant.step(out.forces);
+        }
+        t += 0.033;
+        let s = *plant.state();
+        if flight.step_index() > 0 {
+            max_err = max_err.max((s.position - flight.setpoint().position).norm());
+        }
+        samples.push(Sample {
+            t,
+            position: s.position,
+            ypr: [s.yaw(), s.pitch(), s.roll()],
+            measured: [s.position.x, s.position.y, s.position.z, s.yaw()],
+            u: out.u,
+        });
+    }
+    let name = path
+        .file_stem()
+        .map_or("mission".into(), |n| n.to_string_lossy().into_owned());
+    let r = RunResult {
+        scenario: Scenario {
+            name: name.clone(),
+            description: format!("mission {} flown by {controller}", path.display()),
+            duration: t,
+            ..probe
+        },
+        samples,
+        plant_steps: (t * 1000.0) as u64,
+        wall_s: wall.elapsed().as_secs_f64(),
+        max_limit_ratio: 0.0,
+    };
+    let (csv, png) = write_outputs(&r, out)?;
+    let end = plant.state().position;
+    println!(
+        "mission {}: {} ({} steps) in {t:.1} s simulated; landed at ({:.1}, {:.1}, {:.1}) cm; largest distance from the setpoint {:.1} cm",
+        path.display(),
+        if flight.done() {
+            "completed"
+        } else {
+            "NOT completed"
+        },
+        mission.steps.len(),
+        end.x * 100.0,
+        end.y * 100.0,
+        end.z * 100.0,
+        max_err * 100.0
+    );
+    println!("  wrote {} and {}", csv.display(), png.display());
+    if !flight.done() {
+        bail!(
+            "the mission did not complete within {limit_s:.0} s (step {})",
+            flight.step_index() + 1
+        );
+    }
+    Ok(())
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn the_demo_mission_flies_to_the_end() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("../deploy/missions/demo.toml");
+        for controller in ["backstepping", "pd"] {
+            fly_mission(&path, controller, dir.path()).unwrap();
+        }
+        assert!(dir.path().join("demo.csv").is_file() && dir.path().join("demo.png").is_file());
+        let e = fly_mission(&path, "pid", dir.path())
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("--controller"), "{e}");
+    }
 
     fn scenario(name: &str) -> RunResult {
         run(&builtin(name).unwrap())
