@@ -238,7 +238,6 @@ pub fn run_sink(args: SinkArgs) -> anyhow::Result<SinkSummary> {
     s.capture_to_receive_us = Percentiles::of(&c2r);
     s.exit = match exit {
         Exit::Terminated => "terminated",
-        Exit::Interrupted => "interrupted",
         Exit::Stopped => "completed",
     }
     .into();

@@ -280,10 +280,8 @@ pub enum Flow {
 /// Why [`Actor::run`] returned.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum Exit {
-    /// SIGTERM.
+    /// A termination request: SIGTERM or SIGINT (iceoryx2 reports both alike).
     Terminated,
-    /// SIGINT.
-    Interrupted,
     /// The handler returned [`Flow::Stop`].
     Stopped,
 }
@@ -453,14 +451,14 @@ impl Actor {
         }
     }
 
-    /// Tells SIGTERM from SIGINT after a wait was interrupted: any signal interrupts the
-    /// wait and is first reported as an interrupt; a zero-length wait on the node reports a
-    /// pending termination request as such.
-    fn signal_exit(&self) -> Exit {
-        match self.node.wait(Duration::ZERO) {
-            Err(iceoryx2::node::NodeWaitFailure::TerminationRequest) => Exit::Terminated,
-            _ => Exit::Interrupted,
-        }
+    /// After a wait was interrupted by a signal: true when it was a termination request
+    /// (SIGTERM or SIGINT). Any other signal (SIGCHLD, SIGWINCH, …) also interrupts the wait,
+    /// and the loop must go on then; a zero-length wait on the node tells the two apart.
+    fn termination_requested(&self) -> bool {
+        matches!(
+            self.node.wait(Duration::ZERO),
+            Err(iceoryx2::node::NodeWaitFailure::TerminationRequest)
+        )
     }
 
     /// Runs the loop until SIGTERM/SIGINT or until `handler` returns [`Flow::Stop`].
@@ -537,7 +535,10 @@ impl Actor {
                     Err(NodeWaitFailure::TerminationRequest) => break Exit::Terminated,
                     // any signal interrupts the sleep; a second, zero-length wait tells a
                     // pending SIGTERM from another signal
-                    Err(NodeWaitFailure::Interrupt) => break self.signal_exit(),
+                    Err(NodeWaitFailure::Interrupt) if self.termination_requested() => {
+                        break Exit::Terminated;
+                    }
+                    Err(NodeWaitFailure::Interrupt) => continue,
                 }
             }
             let result = waitset.wait_and_process_once_with_timeout(
@@ -569,7 +570,10 @@ impl Actor {
             );
             match result {
                 Ok(WaitSetRunResult::TerminationRequest) => break Exit::Terminated,
-                Ok(WaitSetRunResult::Interrupt) => break self.signal_exit(),
+                Ok(WaitSetRunResult::Interrupt) if self.termination_requested() => {
+                    break Exit::Terminated;
+                }
+                Ok(WaitSetRunResult::Interrupt) => {}
                 Ok(WaitSetRunResult::StopRequest) if stop => break Exit::Stopped,
                 Ok(_) => {}
                 Err(e) => return Err(ipc_err("waiting on the WaitSet", e)),
