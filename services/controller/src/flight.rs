@@ -357,7 +357,7 @@ mode = "land"
                 plant.step(out.forces);
             }
             let est = Estimate::from_state(plant.state());
-            let ua = a.clone_step(&est, dt);
+            let ua = a.step(&est, dt);
             let ub = b.step(&est, dt);
             for i in 0..4 {
                 assert!(
@@ -381,12 +381,5 @@ mode = "land"
         let mut s = f.export(1, 0);
         s.mission_step = 99;
         assert!(f.restore(&s).is_err());
-    }
-
-    impl Flight {
-        /// Steps a copy (A keeps its own state for the comparison).
-        fn clone_step(&mut self, est: &Estimate, dt: f64) -> FlightOutput {
-            self.step(est, dt)
-        }
     }
 }
