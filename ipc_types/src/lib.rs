@@ -398,6 +398,19 @@ wire_enum!(FlightMode {
     Land,
     Failsafe
 });
+wire_enum!(TransmitterPhase {
+    Waiting,
+    Forwarding,
+    FailsafeHold,
+    FailsafeDescend,
+    FailsafeCut
+});
+wire_enum!(ControlOp {
+    None,
+    Arm,
+    Disarm,
+    SwitchAt
+});
 wire_enum!(ControllerKind {
     Pd,
     Backstepping,
@@ -423,6 +436,113 @@ pub struct PlantState {
     pub body_rates: [f64; 3],
     /// Rotor forces being applied, N.
     pub forces: [f64; 4],
+}
+
+/// What the transmitter applies to the vehicle: published on the sim link for the plant
+/// process (and for observers), once per emitted command or failsafe tick.
+#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
+#[type_name("dualcam::Actuation@1")]
+#[repr(C)]
+pub struct Actuation {
+    /// The command's trace with `transmitted_ns` set (for a failsafe tick: seq of the last
+    /// forwarded command, capture 0).
+    pub trace: Trace,
+    /// Generation whose command this is (the active one).
+    pub generation: u32,
+    /// 1 when armed; disarmed, `forces` are zero.
+    pub armed: u8,
+    /// [`TransmitterPhase`] as u8.
+    pub phase: u8,
+    /// u1..u4 after eq. (32) and the rate limit.
+    pub u: [f64; 4],
+    /// Rotor forces F1..F4, N (eq. 18 inverted, saturated to the rotor range).
+    pub forces: [f64; 4],
+}
+
+/// The transmitter's state machine, as it travels on the wire.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+#[repr(u8)]
+pub enum TransmitterPhase {
+    /// No command received yet.
+    #[default]
+    Waiting = 0,
+    /// Forwarding the active generation.
+    Forwarding = 1,
+    /// Failsafe: holding hover thrust.
+    FailsafeHold = 2,
+    /// Failsafe: descending.
+    FailsafeDescend = 3,
+    /// Failsafe: motors cut.
+    FailsafeCut = 4,
+}
+
+/// A request on the transmitter's control channel (`transmitter/control`). The supervisor (or
+/// `dualcam`) sends it; the transmitter acknowledges by echoing `request_id` in its
+/// [`TransmitterStatus`].
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, ZeroCopySend)]
+#[type_name("dualcam::TransmitterControl@1")]
+#[repr(C)]
+pub struct TransmitterControl {
+    /// Chosen by the sender, echoed in the status once applied (0 is never acknowledged).
+    pub request_id: u64,
+    /// [`ControlOp`] as u8.
+    pub op: u8,
+    /// For [`ControlOp::SwitchAt`]: the generation to make active.
+    pub generation: u32,
+    /// For [`ControlOp::SwitchAt`]: the first frame seq whose command comes from `generation`.
+    pub from_seq: u64,
+}
+
+/// Operations of the transmitter's control channel.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+#[repr(u8)]
+pub enum ControlOp {
+    /// Nothing (a zeroed message).
+    #[default]
+    None = 0,
+    /// Arm the vehicle.
+    Arm = 1,
+    /// Disarm: only the disarmed channel values are emitted.
+    Disarm = 2,
+    /// Forward `generation` from frame `from_seq` on.
+    SwitchAt = 3,
+}
+
+/// The transmitter's state, published on every change and a few times per second
+/// (`transmitter/status`, history 1 so a late reader gets the latest).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, ZeroCopySend)]
+#[type_name("dualcam::TransmitterStatus@1")]
+#[repr(C)]
+pub struct TransmitterStatus {
+    /// CLOCK_MONOTONIC stamp.
+    pub stamp_ns: u64,
+    /// The `request_id` of the last control request applied.
+    pub last_request_id: u64,
+    /// 1 when the last request was refused (a bad op or generation).
+    pub last_request_refused: u8,
+    /// 1 when armed.
+    pub armed: u8,
+    /// [`TransmitterPhase`] as u8.
+    pub phase: u8,
+    /// Active generation.
+    pub active_generation: u32,
+    /// Pending switch: generation (0 when none) and its first seq.
+    pub pending_generation: u32,
+    pub pending_from_seq: u64,
+    /// Seq of the last forwarded command.
+    pub last_seq: u64,
+    /// Commands forwarded, of other generations (shadow), dropped (NaN/invalid), older than
+    /// the last forwarded (stale), and failsafe entries.
+    pub forwarded: u64,
+    pub shadow: u64,
+    pub dropped_invalid: u64,
+    pub stale: u64,
+    pub failsafe_entries: u64,
+    /// Serial frames written and serial faults, summed over the outputs.
+    pub serial_written: u64,
+    pub serial_faults: u64,
+    /// Outputs whose serial link is down now.
+    pub serial_down: u32,
 }
 
 /// A service's sign of life, published a few times per second.

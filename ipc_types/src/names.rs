@@ -18,7 +18,11 @@ pub const COMMAND: &str = "command";
 pub const CONTROLLER_STATE: &str = "controller/state";
 /// Rotor forces from the transmitter's sim link to the plant.
 pub const ACTUATION: &str = "actuation";
-/// Plant truth.
+/// The transmitter's control channel: [`crate::TransmitterControl`].
+pub const TRANSMITTER_CONTROL: &str = "transmitter/control";
+/// The transmitter's status: [`crate::TransmitterStatus`].
+pub const TRANSMITTER_STATUS: &str = "transmitter/status";
+/// Plant truth: [`crate::PlantState`].
 pub const PLANT: &str = "plant";
 /// Heartbeats of every service.
 pub const HEARTBEAT: &str = "heartbeat";

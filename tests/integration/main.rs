@@ -5,4 +5,5 @@
 //! `cargo build --release --workspace --bins && cargo test --release --workspace`.
 
 mod relay;
+mod transmitter;
 mod util;

@@ -76,6 +76,19 @@ impl TestWorld {
         out
     }
 
+    /// [`wait_until`], with every child log in the failure message.
+    pub fn wait(&self, timeout: Duration, what: &str, mut cond: impl FnMut() -> bool) {
+        let start = Instant::now();
+        while !cond() {
+            assert!(
+                start.elapsed() < timeout,
+                "timed out after {timeout:?} waiting for {what}\n{}",
+                self.logs()
+            );
+            std::thread::sleep(Duration::from_millis(10));
+        }
+    }
+
     /// /dev/shm files of this world's prefix.
     pub fn shm(&self) -> Vec<String> {
         dualcam_runtime::cleanup::shm_files(self.ipc.prefix())

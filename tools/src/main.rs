@@ -9,6 +9,7 @@ mod bench_sim;
 mod plot;
 mod relay;
 mod sim;
+mod tx;
 mod util;
 
 /// Vision-based control of a quadrotor from two cameras that see each other.
@@ -25,6 +26,8 @@ enum Cmd {
     Relay(relay::RelayArgs),
     /// Offline lock-step simulation of the paper's scenarios (CSV + PNG).
     Sim(sim::SimArgs),
+    /// Talk to the transmitter: arm, disarm, switch generation, status.
+    Tx(tx::TxArgs),
     /// Benchmarks that print ratios against a baseline measured in the same run.
     #[command(subcommand)]
     Bench(BenchCmd),
@@ -46,6 +49,7 @@ fn main() -> ExitCode {
         Cmd::Bench(BenchCmd::Ipc(a)) => bench_ipc::run(a),
         Cmd::Bench(BenchCmd::Sim(a)) => bench_sim::run(a),
         Cmd::Sim(a) => sim::main(a),
+        Cmd::Tx(a) => tx::run(a),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

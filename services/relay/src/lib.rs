@@ -10,6 +10,7 @@ use anyhow::Context;
 use dualcam_ipc::{
     CameraId, FRAME_HEIGHT, FRAME_MAX_BYTES, FRAME_WIDTH, Frame, PIXEL_FORMAT_YUYV, Trace, names,
 };
+use dualcam_runtime::latency::Percentiles;
 use dualcam_runtime::{Actor, ActorSpec, Exit, Flow, IpcArgs, Qos, RtArgs, Wake, now_ns};
 use hdrhistogram::Histogram;
 use serde::{Deserialize, Serialize};
@@ -154,28 +155,6 @@ pub struct SinkSummary {
     pub capture_to_receive_us: Percentiles,
     /// How the sink ended.
     pub exit: String,
-}
-
-/// Latency percentiles in µs.
-#[derive(Debug, Clone, Copy, Default, Serialize, Deserialize)]
-pub struct Percentiles {
-    pub p50: f64,
-    pub p99: f64,
-    pub max: f64,
-}
-
-impl Percentiles {
-    /// Reads p50/p99/max of a histogram of nanoseconds, in µs.
-    pub fn of(h: &Histogram<u64>) -> Self {
-        if h.is_empty() {
-            return Self::default();
-        }
-        Self {
-            p50: h.value_at_quantile(0.5) as f64 / 1e3,
-            p99: h.value_at_quantile(0.99) as f64 / 1e3,
-            max: h.max() as f64 / 1e3,
-        }
-    }
 }
 
 /// Receives frames until SIGTERM or `args.frames`, then prints the summary.

@@ -45,6 +45,7 @@ use iceoryx2::waitset::WaitSetRunResult;
 pub mod args;
 pub mod child;
 pub mod cleanup;
+pub mod latency;
 pub mod realtime;
 
 pub use args::{IpcArgs, RtArgs, validate_name};
@@ -96,6 +97,27 @@ pub fn init_logging() {
         .try_init();
     // iceoryx2 logs its own failures; keep it to warnings so ours stay readable.
     iceoryx2::prelude::set_log_level(LogLevel::Warn);
+}
+
+/// The end of a service's `main`: on success prints `summary` as one JSON line on stdout and
+/// exits 0; on failure prints `<binary>: <error chain>` on stderr and exits 1.
+pub fn finish<T: serde::Serialize>(
+    binary: &str,
+    result: anyhow::Result<T>,
+) -> std::process::ExitCode {
+    match result {
+        Ok(summary) => {
+            match serde_json::to_string(&summary) {
+                Ok(line) => println!("{line}"),
+                Err(e) => eprintln!("{binary}: the summary does not serialise: {e}"),
+            }
+            std::process::ExitCode::SUCCESS
+        }
+        Err(e) => {
+            eprintln!("{binary}: {e:#}");
+            std::process::ExitCode::FAILURE
+        }
+    }
 }
 
 /// Queue and port sizes of a publish-subscribe service. Every opener of a service must ask

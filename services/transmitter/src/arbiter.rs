@@ -50,20 +50,8 @@ impl Default for ArbiterConfig {
     }
 }
 
-/// What the arbiter is doing.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-pub enum Phase {
-    /// No command yet.
-    Waiting,
-    /// Forwarding the active generation.
-    Forwarding,
-    /// Failsafe, holding hover thrust.
-    FailsafeHold,
-    /// Failsafe, descending.
-    FailsafeDescend,
-    /// Failsafe, motors cut.
-    FailsafeCut,
-}
+/// What the arbiter is doing (the wire enum, so the status message carries it unchanged).
+pub use dualcam_ipc::TransmitterPhase as Phase;
 
 /// Counters.
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
@@ -116,8 +104,17 @@ impl Arbiter {
         }
     }
 
-    /// Arms or disarms.
+    /// Arms or disarms. Arming restarts the watchdog: it engages only after the first valid
+    /// command since arming stops coming, so arming on the ground with no controller running
+    /// never spins the motors up to the failsafe's hover thrust.
     pub fn set_armed(&mut self, armed: bool) {
+        if armed && !self.armed {
+            self.last_valid_t = None;
+            self.failsafe_since = None;
+            self.phase = Phase::Waiting;
+            self.out = [0.0; 4];
+            self.out_t = None;
+        }
         self.armed = armed;
     }
     /// True when armed.
@@ -148,11 +145,32 @@ impl Arbiter {
         }
     }
 
-    /// Makes `generation` active from frame `from_seq` on.
-    pub fn switch_at(&mut self, generation: u32, from_seq: u64) {
-        if generation != self.active {
-            self.pending = Some((generation, from_seq));
+    /// The pending switch: (generation, first seq).
+    pub fn pending(&self) -> Option<(u32, u64)> {
+        self.pending
+    }
+    /// Seq of the last forwarded command.
+    pub fn last_seq(&self) -> Option<u64> {
+        self.last_seq
+    }
+
+    /// Makes `generation` active from frame `from_seq` on. Refused (and nothing changes) when
+    /// `generation` is already active or `from_seq` is not after the last forwarded frame:
+    /// a switch in the past could not be exact, so the requester must name a later frame.
+    pub fn switch_at(&mut self, generation: u32, from_seq: u64) -> Result<(), String> {
+        if generation == self.active {
+            return Err(format!("generation {generation} is already active"));
         }
+        if let Some(last) = self.last_seq
+            && from_seq <= last
+        {
+            return Err(format!(
+                "switch to generation {generation} at seq {from_seq}: frame {last} was already \
+                 forwarded; name a later seq"
+            ));
+        }
+        self.pending = Some((generation, from_seq));
+        Ok(())
     }
 
     fn is_active_for(&mut self, generation: u32, seq: u64) -> bool {
@@ -212,8 +230,12 @@ impl Arbiter {
     }
 
     /// Advances the watchdog at time `t`; returns the failsafe u to emit when it is engaged.
+    /// Disarmed, the watchdog is idle: there is no flight to save.
     pub fn tick(&mut self, t: f64) -> Option<[f64; 4]> {
-        // nothing flown yet: nothing to save
+        if !self.armed {
+            return None;
+        }
+        // nothing flown since arming: nothing to save
         let last = self.last_valid_t?;
         if t - last < self.cfg.watchdog_s {
             return None;
@@ -264,7 +286,7 @@ mod tests {
         let mut a = Arbiter::new(P, ArbiterConfig::default(), 1);
         let u = [9.81, 0.0, 0.0, 0.0];
         let mut emitted = Vec::new();
-        a.switch_at(2, 10);
+        a.switch_at(2, 10).unwrap();
         for seq in 0..20u64 {
             let t = seq as f64 / 30.0;
             // both generations answer every pose
@@ -283,6 +305,19 @@ mod tests {
         assert_eq!(a.counters.shadow, 20);
         // generation 3 was never made active: never emitted
         assert!(a.on_command(&cmd(3, 21, u), 1.0).is_none());
+    }
+
+    #[test]
+    fn a_switch_in_the_past_or_to_the_active_generation_is_refused() {
+        let mut a = Arbiter::new(P, ArbiterConfig::default(), 1);
+        let u = [9.81, 0.0, 0.0, 0.0];
+        a.on_command(&cmd(1, 7, u), 0.0).unwrap();
+        let e = a.switch_at(2, 7).unwrap_err();
+        assert!(e.contains("seq 7") && e.contains("later"), "{e}");
+        assert!(a.switch_at(1, 100).is_err());
+        assert_eq!(a.pending(), None);
+        a.switch_at(2, 8).unwrap();
+        assert_eq!(a.pending(), Some((2, 8)));
     }
 
     #[test]
@@ -321,6 +356,7 @@ mod tests {
     fn watchdog_engages_descends_cuts_and_recovers() {
         let cfg = ArbiterConfig::default();
         let mut a = Arbiter::new(P, cfg, 1);
+        a.set_armed(true);
         let hover = [P.g, 0.0, 0.0, 0.0];
         a.on_command(&cmd(1, 0, hover), 0.0);
         assert!(a.tick(0.05).is_none(), "within the watchdog");
@@ -341,6 +377,24 @@ mod tests {
             "no jump out of the failsafe: {back:?}"
         );
         assert_eq!(a.counters.failsafe_entries, 1);
+    }
+
+    #[test]
+    fn the_watchdog_sleeps_while_disarmed_and_restarts_at_arming() {
+        let mut a = Arbiter::new(P, ArbiterConfig::default(), 1);
+        a.on_command(&cmd(1, 0, [P.g, 0.0, 0.0, 0.0]), 0.0);
+        assert!(a.tick(5.0).is_none(), "disarmed: no failsafe thrust");
+        a.set_armed(true);
+        assert!(
+            a.tick(10.0).is_none(),
+            "armed, no command since: nothing to save"
+        );
+        assert_eq!(a.phase(), Phase::Waiting);
+        a.on_command(&cmd(1, 1, [P.g, 0.0, 0.0, 0.0]), 10.0);
+        assert!(
+            a.tick(10.5).is_some(),
+            "armed and commands stopped: failsafe"
+        );
     }
 
     #[test]

@@ -5,11 +5,16 @@
 //! - [`channels`]: u1..u4 to RC channels through a channel map and calibrations;
 //! - [`msp`]: MultiWii Serial Protocol v1 and v2, MSP_SET_RAW_RC;
 //! - [`crsf`]: CRSF RC-channels frames;
-//! - [`crc`]: CRC-8/DVB-S2, shared by MSP v2 and CRSF.
+//! - [`crc`]: CRC-8/DVB-S2, shared by MSP v2 and CRSF;
+//! - [`serial`]: the serial link with fault handling and reconnect;
+//! - [`config`]: the TOML configuration, checked;
+//! - [`service`]: the `dualcam-transmitter` process.
 
 pub mod arbiter;
 pub mod channels;
+pub mod config;
 pub mod crc;
 pub mod crsf;
 pub mod msp;
 pub mod serial;
+pub mod service;

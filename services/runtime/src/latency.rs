@@ -1,0 +1,353 @@
+//! Per-stage and end-to-end latency of the loop, from the [`Trace`] stamps, in HdrHistograms.
+//!
+//! [`Latency`] keeps two sets of histograms: the whole run, and the current interval. At each
+//! [`Latency::end_interval`] the interval's histograms are handed to a writer thread that
+//! appends them to an HdrHistogram **interval log** (the format of HdrHistogram's
+//! `HistogramLogWriter`: one line per histogram, `Tag=<stage>,start,duration,max,<base64 V2
+//! deflate>`), so that HdrHistogram's own tools (HistogramLogProcessor, HdrHistogram
+//! plotters) read the file. Values are nanoseconds, and so is the max column. The per-frame path only records into
+//! preallocated histograms; serialisation and file I/O happen on the writer thread.
+//!
+//! [`read_log`] merges an interval log back into one histogram per stage.
+
+use std::collections::BTreeMap;
+use std::io::Write;
+use std::path::{Path, PathBuf};
+use std::sync::mpsc;
+use std::time::{Duration, SystemTime};
+
+use dualcam_ipc::{Trace, stage};
+use hdrhistogram::Histogram;
+use hdrhistogram::serialization::interval_log::{
+    IntervalLogIterator, IntervalLogWriterBuilder, LogEntry, Tag,
+};
+use hdrhistogram::serialization::{Deserializer, V2DeflateSerializer};
+use serde::{Deserialize, Serialize};
+
+/// The stages, in pipeline order, then end to end; these are the tags of the interval log.
+pub const STAGES: [&str; 6] = [
+    "capture-publish",
+    "publish-tracked",
+    "tracked-estimated",
+    "estimated-controlled",
+    "controlled-transmitted",
+    "end-to-end",
+];
+
+/// The largest latency recorded (60 s); longer values saturate.
+const MAX_NS: u64 = 60_000_000_000;
+
+fn histogram() -> Histogram<u64> {
+    Histogram::new_with_bounds(1, MAX_NS, 3).expect("constant bounds are valid")
+}
+
+/// The latencies of one trace, per stage of [`STAGES`] (`None` where a stamp is missing).
+pub fn stages_of(t: &Trace) -> [Option<u64>; 6] {
+    [
+        stage(t.capture_ns, t.publish_ns),
+        stage(t.publish_ns, t.tracked_ns),
+        stage(t.tracked_ns, t.estimated_ns),
+        stage(t.estimated_ns, t.controlled_ns),
+        stage(t.controlled_ns, t.transmitted_ns),
+        t.end_to_end_ns(),
+    ]
+}
+
+/// The writer thread's inbox and handle.
+type LogWriter = (
+    mpsc::Sender<Interval>,
+    std::thread::JoinHandle<Result<(), String>>,
+);
+
+struct Interval {
+    start: Duration,
+    length: Duration,
+    hists: Vec<Histogram<u64>>,
+}
+
+/// Latency histograms of a run, optionally logged per interval.
+pub struct Latency {
+    total: Vec<Histogram<u64>>,
+    interval: Vec<Histogram<u64>>,
+    interval_start_ns: u64,
+    run_start_ns: u64,
+    log: Option<LogWriter>,
+    log_path: Option<PathBuf>,
+}
+
+impl Latency {
+    /// Histograms without a log; `now_ns` is the CLOCK_MONOTONIC start of the run.
+    pub fn new(now_ns: u64) -> Self {
+        Self {
+            total: (0..STAGES.len()).map(|_| histogram()).collect(),
+            interval: (0..STAGES.len()).map(|_| histogram()).collect(),
+            interval_start_ns: now_ns,
+            run_start_ns: now_ns,
+            log: None,
+            log_path: None,
+        }
+    }
+
+    /// Histograms with an interval log at `path` (created or truncated).
+    pub fn with_log(now_ns: u64, path: &Path, comment: &str) -> Result<Self, String> {
+        let mut file = std::fs::File::create(path)
+            .map_err(|e| format!("creating latency log {}: {e}", path.display()))?;
+        let (tx, rx) = mpsc::channel::<Interval>();
+        let shown = path.display().to_string();
+        let start = SystemTime::now()
+            .duration_since(SystemTime::UNIX_EPOCH)
+            .unwrap_or_default();
+        let comment = comment.to_string();
+        let thread = std::thread::Builder::new()
+            .name("latency-log".into())
+            .spawn(move || -> Result<(), String> {
+                let io = |e: std::io::Error| format!("writing latency log {shown}: {e}");
+                let mut ser = V2DeflateSerializer::new();
+                let mut buf = Vec::new();
+                {
+                    let when = SystemTime::UNIX_EPOCH + start;
+                    let mut w = IntervalLogWriterBuilder::new()
+                        .add_comment(&comment)
+                        .add_comment("values in nanoseconds; tags are the loop's stages")
+                        .with_start_time(when)
+                        .with_base_time(when)
+                        .begin_log_with(&mut buf, &mut ser)
+                        .map_err(io)?;
+                    w.write_comment("\"StartTimestamp\",\"Interval_Length\",\"Interval_Max\",\"Interval_Compressed_Histogram\"")
+                        .map_err(io)?;
+                }
+                file.write_all(&buf).map_err(io)?;
+                while let Ok(iv) = rx.recv() {
+                    buf.clear();
+                    {
+                        // a writer per batch: the builder writes no header lines when none
+                        // are configured, so batches append cleanly
+                        let mut w = IntervalLogWriterBuilder::new()
+                            .begin_log_with(&mut buf, &mut ser)
+                            .map_err(io)?;
+                        for (h, tag) in iv.hists.iter().zip(STAGES) {
+                            if h.is_empty() {
+                                continue;
+                            }
+                            w.write_histogram(h, iv.start, iv.length, Tag::new(tag))
+                                .map_err(|e| format!("writing latency log {shown}: {e:?}"))?;
+                        }
+                    }
+                    file.write_all(&buf).map_err(io)?;
+                }
+                file.flush().map_err(io)
+            })
+            .map_err(|e| format!("starting the latency log writer: {e}"))?;
+        let mut l = Self::new(now_ns);
+        l.log = Some((tx, thread));
+        l.log_path = Some(path.to_path_buf());
+        Ok(l)
+    }
+
+    /// Records every stage of `t` that has both stamps.
+    pub fn record(&mut self, t: &Trace) {
+        for (i, v) in stages_of(t).into_iter().enumerate() {
+            if let Some(v) = v {
+                let v = v.clamp(1, MAX_NS);
+                self.total[i].saturating_record(v);
+                self.interval[i].saturating_record(v);
+            }
+        }
+    }
+
+    /// Closes the current interval at `now_ns`: logs it (when logging) and starts the next.
+    pub fn end_interval(&mut self, now_ns: u64) {
+        if let Some((tx, _)) = &self.log
+            && self.interval.iter().any(|h| !h.is_empty())
+        {
+            let iv = Interval {
+                start: Duration::from_nanos(self.interval_start_ns - self.run_start_ns),
+                length: Duration::from_nanos(now_ns.saturating_sub(self.interval_start_ns)),
+                hists: self.interval.clone(),
+            };
+            let _ = tx.send(iv);
+        }
+        self.interval_start_ns = now_ns;
+        for h in &mut self.interval {
+            h.reset();
+        }
+    }
+
+    /// The last completed-or-current interval's histogram of a stage (index into [`STAGES`]).
+    pub fn interval(&self, i: usize) -> &Histogram<u64> {
+        &self.interval[i]
+    }
+
+    /// The run's histogram of a stage (index into [`STAGES`]).
+    pub fn total(&self, i: usize) -> &Histogram<u64> {
+        &self.total[i]
+    }
+
+    /// The run's percentiles per stage.
+    pub fn summary(&self) -> BTreeMap<String, Percentiles> {
+        STAGES
+            .iter()
+            .zip(&self.total)
+            .map(|(s, h)| (s.to_string(), Percentiles::of(h)))
+            .collect()
+    }
+
+    /// Logs the last interval, waits for the writer and returns the log's path.
+    pub fn finish(mut self, now_ns: u64) -> Result<Option<PathBuf>, String> {
+        self.end_interval(now_ns);
+        if let Some((tx, thread)) = self.log.take() {
+            drop(tx);
+            thread
+                .join()
+                .map_err(|_| "the latency log writer panicked".to_string())??;
+        }
+        Ok(self.log_path.take())
+    }
+}
+
+/// Percentiles of a histogram of nanoseconds, in µs.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize, Deserialize)]
+pub struct Percentiles {
+    pub count: u64,
+    pub p50: f64,
+    pub p90: f64,
+    pub p99: f64,
+    pub p999: f64,
+    pub max: f64,
+}
+
+impl Percentiles {
+    /// Reads the percentiles of `h` (ns) in µs; all zero for an empty histogram.
+    pub fn of(h: &Histogram<u64>) -> Self {
+        if h.is_empty() {
+            return Self::default();
+        }
+        let us = |q: f64| h.value_at_quantile(q) as f64 / 1e3;
+        Self {
+            count: h.len(),
+            p50: us(0.5),
+            p90: us(0.9),
+            p99: us(0.99),
+            p999: us(0.999),
+            max: h.max() as f64 / 1e3,
+        }
+    }
+}
+
+/// Reads an interval log and merges its histograms per tag. Errors name the file and line.
+pub fn read_log(path: &Path) -> Result<BTreeMap<String, Histogram<u64>>, String> {
+    let bytes =
+        std::fs::read(path).map_err(|e| format!("reading latency log {}: {e}", path.display()))?;
+    let mut out: BTreeMap<String, Histogram<u64>> = BTreeMap::new();
+    let mut de = Deserializer::new();
+    for (n, entry) in IntervalLogIterator::new(&bytes).enumerate() {
+        let entry = entry.map_err(|e| {
+            format!(
+                "latency log {}: entry {} is not an interval-log line: {e:?}",
+                path.display(),
+                n + 1
+            )
+        })?;
+        let LogEntry::Interval(iv) = entry else {
+            continue;
+        };
+        let tag = iv.tag().map_or("untagged", |t| t.as_str()).to_string();
+        let raw = base64_decode(iv.encoded_histogram()).ok_or_else(|| {
+            format!(
+                "latency log {}: histogram of tag {tag} is not base64",
+                path.display()
+            )
+        })?;
+        let h: Histogram<u64> = de.deserialize(&mut raw.as_slice()).map_err(|e| {
+            format!(
+                "latency log {}: histogram of tag {tag} does not decode: {e:?}",
+                path.display()
+            )
+        })?;
+        let merged = out.entry(tag).or_insert_with(histogram);
+        merged
+            .add(&h)
+            .map_err(|e| format!("latency log {}: {e:?}", path.display()))?;
+    }
+    Ok(out)
+}
+
+/// Standard base64 (with padding) to bytes; `None` on a character outside the alphabet.
+fn base64_decode(s: &str) -> Option<Vec<u8>> {
+    use base64::Engine;
+    base64::engine::general_purpose::STANDARD.decode(s).ok()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn trace(seq: u64, base: u64) -> Trace {
+        Trace {
+            seq,
+            capture_ns: base,
+            publish_ns: base + 1_000,
+            tracked_ns: base + 3_000,
+            estimated_ns: base + 6_000,
+            controlled_ns: base + 10_000,
+            transmitted_ns: base + 15_000,
+        }
+    }
+
+    #[test]
+    fn stages_are_the_differences_and_missing_stamps_are_skipped() {
+        let t = trace(1, 1_000_000);
+        let s = stages_of(&t);
+        assert_eq!(
+            s,
+            [
+                Some(1_000),
+                Some(2_000),
+                Some(3_000),
+                Some(4_000),
+                Some(5_000),
+                Some(15_000)
+            ]
+        );
+        let partial = Trace { tracked_ns: 0, ..t };
+        let s = stages_of(&partial);
+        assert_eq!((s[1], s[2], s[5]), (None, None, Some(15_000)));
+    }
+
+    #[test]
+    fn the_interval_log_reads_back_with_every_value() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("latency.hlog");
+        let mut l = Latency::with_log(1_000, &path, "test run").unwrap();
+        for i in 0..100u64 {
+            l.record(&trace(i, 1_000_000 + i));
+            if i % 30 == 29 {
+                l.end_interval(1_000 + (i + 1) * 1_000_000);
+            }
+        }
+        let summary = l.summary();
+        assert_eq!(summary["end-to-end"].count, 100);
+        assert!((summary["end-to-end"].p50 - 15.0).abs() < 0.1);
+        l.finish(200_000_000).unwrap();
+        let text = std::fs::read_to_string(&path).unwrap();
+        assert!(
+            text.contains("#[StartTime:") && text.contains("Tag=end-to-end,"),
+            "{text}"
+        );
+        // four intervals (30, 30, 30, 10 records), six tags each
+        assert_eq!(text.lines().filter(|l| l.starts_with("Tag=")).count(), 24);
+        let back = read_log(&path).unwrap();
+        assert_eq!(back.len(), 6);
+        assert_eq!(back["end-to-end"].len(), 100);
+        assert_eq!(back["publish-tracked"].value_at_quantile(0.5), 2_000);
+    }
+
+    #[test]
+    fn a_corrupt_log_is_an_error_naming_the_file() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("bad.hlog");
+        std::fs::write(&path, "Tag=x,0.0,1.0,2.0,!!!notbase64!!!\n").unwrap();
+        let e = read_log(&path).unwrap_err();
+        assert!(e.contains("bad.hlog"), "{e}");
+    }
+}

@@ -1,0 +1,356 @@
+//! The transmitter's configuration file (TOML). Every key is optional; unknown keys are
+//! errors. Example:
+//!
+//! ```toml
+//! [arbiter]
+//! watchdog_ms = 100          # no valid command for this long → failsafe (3 frames at 30 Hz)
+//! hold_s = 1.0               # failsafe: hold hover thrust this long,
+//! descend_rate = 0.3         # then sink at this rate (m/s),
+//! max_descend_s = 10.0       # then cut, or earlier below ground_z (m)
+//! ground_z = 0.05
+//! rate_limit = [80.0, 600.0, 600.0, 200.0]   # largest change per second of u1..u4
+//! active_generation = 1      # the controller generation forwarded at start
+//! armed = false              # arming is explicit (the control channel, or this)
+//!
+//! [sim_link]
+//! enabled = true             # publish rotor forces to the plant process
+//!
+//! [[serial]]                 # as many outputs as wanted
+//! port = "/dev/ttyACM0"
+//! protocol = "msp-v2"        # msp-v1 | msp-v2 | crsf
+//! baud = 115200              # default 115200 (MSP) or 420000 (CRSF)
+//! rate_hz = 30.0             # frames per second, 5..=500; commands between are sent at once
+//! map = "AETR1234"           # A E T R sticks, 1-8 AUX (AUX1 is the arm switch)
+//! write_timeout_ms = 20
+//! calibration = [ { min = 1000, center = 1500, max = 2000, reversed = false }, … ]
+//! ```
+
+use std::path::Path;
+
+use serde::Deserialize;
+
+use crate::arbiter::ArbiterConfig;
+use crate::channels::{Calibration, ChannelMap};
+use crate::serial::Protocol;
+
+/// Baud rates accepted (the standard termios rates plus the CRSF and ELRS rates).
+pub const BAUD_RATES: [u32; 16] = [
+    9600, 19200, 38400, 57600, 115_200, 230_400, 250_000, 400_000, 416_666, 420_000, 460_800,
+    500_000, 921_600, 1_000_000, 1_500_000, 2_000_000,
+];
+
+/// The file as written.
+#[derive(Debug, Clone, Default, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ConfigFile {
+    #[serde(default)]
+    pub arbiter: ArbiterSection,
+    #[serde(default)]
+    pub sim_link: SimLinkSection,
+    #[serde(default)]
+    pub serial: Vec<SerialSection>,
+}
+
+/// `[arbiter]`.
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct ArbiterSection {
+    pub watchdog_ms: f64,
+    pub hold_s: f64,
+    pub descend_rate: f64,
+    pub max_descend_s: f64,
+    pub ground_z: f64,
+    pub rate_limit: [f64; 4],
+    pub active_generation: u32,
+    pub armed: bool,
+}
+
+impl Default for ArbiterSection {
+    fn default() -> Self {
+        let a = ArbiterConfig::default();
+        Self {
+            watchdog_ms: a.watchdog_s * 1e3,
+            hold_s: a.hold_s,
+            descend_rate: a.descend_rate,
+            max_descend_s: a.max_descend_s,
+            ground_z: a.ground_z,
+            rate_limit: a.rate_limit,
+            active_generation: 1,
+            armed: false,
+        }
+    }
+}
+
+/// `[sim_link]`.
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct SimLinkSection {
+    pub enabled: bool,
+}
+
+impl Default for SimLinkSection {
+    fn default() -> Self {
+        Self { enabled: true }
+    }
+}
+
+/// One `[[serial]]` output.
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct SerialSection {
+    pub port: String,
+    pub protocol: String,
+    pub baud: Option<u32>,
+    #[serde(default = "default_rate")]
+    pub rate_hz: f64,
+    #[serde(default = "default_map")]
+    pub map: String,
+    #[serde(default = "default_timeout")]
+    pub write_timeout_ms: u64,
+    pub calibration: Option<Vec<Calibration>>,
+}
+
+fn default_rate() -> f64 {
+    30.0
+}
+fn default_map() -> String {
+    "AETR1234".into()
+}
+fn default_timeout() -> u64 {
+    20
+}
+
+/// A serial output, checked.
+#[derive(Debug, Clone)]
+pub struct SerialOutput {
+    pub port: String,
+    pub protocol: Protocol,
+    pub baud: u32,
+    pub rate_hz: f64,
+    pub map: ChannelMap,
+    pub write_timeout_ms: u64,
+}
+
+/// The configuration, checked.
+#[derive(Debug, Clone)]
+pub struct Config {
+    pub arbiter: ArbiterConfig,
+    pub active_generation: u32,
+    pub armed: bool,
+    pub sim_link: bool,
+    pub serial: Vec<SerialOutput>,
+}
+
+impl Default for Config {
+    fn default() -> Self {
+        ConfigFile::default()
+            .check()
+            .expect("the default configuration is valid")
+    }
+}
+
+/// Reads and checks `path`. The error names the file, and the key or line.
+pub fn load(path: &Path) -> Result<Config, String> {
+    let text = std::fs::read_to_string(path)
+        .map_err(|e| format!("reading transmitter config {}: {e}", path.display()))?;
+    parse(&text).map_err(|e| format!("transmitter config {}: {e}", path.display()))
+}
+
+/// Parses and checks a configuration text.
+pub fn parse(text: &str) -> Result<Config, String> {
+    let file: ConfigFile = toml::from_str(text).map_err(|e| e.to_string())?;
+    file.check()
+}
+
+fn positive(field: &str, v: f64) -> Result<f64, String> {
+    if v.is_finite() && v > 0.0 {
+        Ok(v)
+    } else {
+        Err(format!("{field} = {v}: must be a positive number"))
+    }
+}
+
+impl ConfigFile {
+    /// Checks every value; the error names the key.
+    pub fn check(self) -> Result<Config, String> {
+        let a = &self.arbiter;
+        let watchdog_ms = positive("arbiter.watchdog_ms", a.watchdog_ms)?;
+        if watchdog_ms > 10_000.0 {
+            return Err(format!(
+                "arbiter.watchdog_ms = {watchdog_ms}: at most 10000 ms (a longer watchdog does not protect the vehicle)"
+            ));
+        }
+        let mut rate_limit = [0.0; 4];
+        for (i, v) in a.rate_limit.iter().enumerate() {
+            rate_limit[i] = positive(&format!("arbiter.rate_limit[{i}]"), *v)?;
+        }
+        if !(a.ground_z.is_finite()) {
+            return Err(format!(
+                "arbiter.ground_z = {}: must be a number",
+                a.ground_z
+            ));
+        }
+        let arbiter = ArbiterConfig {
+            watchdog_s: watchdog_ms / 1e3,
+            hold_s: positive("arbiter.hold_s", a.hold_s)?,
+            descend_rate: positive("arbiter.descend_rate", a.descend_rate)?,
+            max_descend_s: positive("arbiter.max_descend_s", a.max_descend_s)?,
+            ground_z: a.ground_z,
+            rate_limit,
+        };
+        let mut serial = Vec::new();
+        for (i, s) in self.serial.into_iter().enumerate() {
+            let at = format!("serial[{i}] ({})", s.port);
+            let protocol: Protocol = s
+                .protocol
+                .parse()
+                .map_err(|e| format!("{at}.protocol: {e}"))?;
+            let baud = s.baud.unwrap_or(match protocol {
+                Protocol::Crsf => 420_000,
+                _ => 115_200,
+            });
+            if !BAUD_RATES.contains(&baud) {
+                return Err(format!(
+                    "{at}.baud = {baud}: not a rate serial ports accept; use one of {BAUD_RATES:?}"
+                ));
+            }
+            if !(s.rate_hz.is_finite() && (5.0..=500.0).contains(&s.rate_hz)) {
+                return Err(format!(
+                    "{at}.rate_hz = {}: must be between 5 and 500 frames per second",
+                    s.rate_hz
+                ));
+            }
+            if s.write_timeout_ms == 0 || s.write_timeout_ms > 1000 {
+                return Err(format!(
+                    "{at}.write_timeout_ms = {}: must be 1..=1000",
+                    s.write_timeout_ms
+                ));
+            }
+            let mut map = ChannelMap::parse(&s.map).map_err(|e| format!("{at}.map: {e}"))?;
+            if let Some(cal) = s.calibration {
+                map = map
+                    .with_calibration(cal)
+                    .map_err(|e| format!("{at}.calibration: {e}"))?;
+            }
+            if protocol != Protocol::Crsf && map.roles.len() > 16 {
+                return Err(format!("{at}.map: MSP carries at most 16 channels"));
+            }
+            serial.push(SerialOutput {
+                port: s.port,
+                protocol,
+                baud,
+                rate_hz: s.rate_hz,
+                map,
+                write_timeout_ms: s.write_timeout_ms,
+            });
+        }
+        let mut ports: Vec<&str> = serial.iter().map(|s| s.port.as_str()).collect();
+        ports.sort_unstable();
+        if let Some(w) = ports.windows(2).find(|w| w[0] == w[1]) {
+            return Err(format!("serial port {} is listed twice", w[0]));
+        }
+        Ok(Config {
+            arbiter,
+            active_generation: a.active_generation,
+            armed: a.armed,
+            sim_link: self.sim_link.enabled,
+            serial,
+        })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn an_empty_file_is_the_default() {
+        let c = parse("").unwrap();
+        assert!(c.sim_link && !c.armed && c.serial.is_empty());
+        assert_eq!(c.active_generation, 1);
+        assert!((c.arbiter.watchdog_s - 0.1).abs() < 1e-12);
+    }
+
+    #[test]
+    fn a_full_file_parses() {
+        let c = parse(
+            r#"
+            [arbiter]
+            watchdog_ms = 150
+            armed = true
+            [sim_link]
+            enabled = false
+            [[serial]]
+            port = "/dev/ttyACM0"
+            protocol = "msp-v2"
+            map = "AETR12"
+            calibration = [{ min = 1100 }, {}, {}, {}, {}, { reversed = true }]
+            [[serial]]
+            port = "/dev/ttyUSB0"
+            protocol = "crsf"
+            rate_hz = 150
+            "#,
+        )
+        .unwrap();
+        assert!(c.armed && !c.sim_link);
+        assert_eq!(c.serial.len(), 2);
+        assert_eq!(c.serial[0].baud, 115_200);
+        assert_eq!(c.serial[0].map.calibration[0].min, 1100);
+        assert!(c.serial[0].map.calibration[5].reversed);
+        assert_eq!(c.serial[1].baud, 420_000);
+        assert_eq!(c.serial[1].protocol, Protocol::Crsf);
+    }
+
+    #[test]
+    fn bad_values_name_the_key() {
+        let cases = [
+            ("[arbiter]\nwatchdog_ms = -1", "arbiter.watchdog_ms"),
+            (
+                "[arbiter]\nrate_limit = [1, 1, nan, 1]",
+                "arbiter.rate_limit[2]",
+            ),
+            ("[arbiter]\nwatchdgo_ms = 5", "unknown field `watchdgo_ms`"),
+            (
+                "[[serial]]\nport = \"/dev/x\"\nprotocol = \"rs485\"",
+                "serial[0] (/dev/x).protocol: unknown protocol",
+            ),
+            (
+                "[[serial]]\nport = \"/dev/x\"\nprotocol = \"msp-v1\"\nbaud = 12345",
+                "serial[0] (/dev/x).baud = 12345",
+            ),
+            (
+                "[[serial]]\nport = \"/dev/x\"\nprotocol = \"msp-v1\"\nmap = \"AETRA\"",
+                "appears twice",
+            ),
+            (
+                "[[serial]]\nport = \"/dev/x\"\nprotocol = \"msp-v1\"\nrate_hz = 2",
+                "between 5 and 500",
+            ),
+            (
+                "[[serial]]\nport = \"/dev/x\"\nprotocol = \"crsf\"\n[[serial]]\nport = \"/dev/x\"\nprotocol = \"crsf\"",
+                "listed twice",
+            ),
+            ("[arbiter]\nhold_s = \"long\"", "line 2"),
+        ];
+        for (text, want) in cases {
+            let e = parse(text).unwrap_err();
+            assert!(e.contains(want), "{text:?}: {e}");
+        }
+    }
+
+    #[test]
+    fn the_shipped_configs_are_valid() {
+        let dir = Path::new(env!("CARGO_MANIFEST_DIR")).join("../../deploy/transmitter");
+        let sim = load(&dir.join("sim.toml")).unwrap();
+        assert!(sim.sim_link && sim.armed && sim.serial.is_empty());
+        let hw = load(&dir.join("hardware.toml")).unwrap();
+        assert!(!hw.sim_link && !hw.armed);
+        assert_eq!(hw.serial.len(), 2);
+    }
+
+    #[test]
+    fn a_missing_file_is_named() {
+        let e = load(Path::new("/no/such/tx.toml")).unwrap_err();
+        assert!(e.contains("/no/such/tx.toml"), "{e}");
+    }
+}

@@ -1,0 +1,445 @@
+//! The transmitter process: commands in, the vehicle link out.
+//!
+//! Inputs (one WaitSet): `command` (every controller generation), `transmitter/control`
+//! (arming, the generation switch), and `pose` (the altitude, for the failsafe's cut). A
+//! periodic tick drives the watchdog, keeps each serial output at its frame rate when
+//! commands pause, publishes the status, and closes latency intervals.
+//!
+//! Every command the [`Arbiter`] forwards is written at once to every output (sim link first,
+//! it is the cheapest, then each serial port). After the last write returns the trace gets its
+//! `transmitted_ns` and goes into the latency histograms. A serial fault puts that output in
+//! its failsafe state: the flight controller stops receiving RC frames and applies its own
+//! failsafe, this process logs the fault once, retries with backoff, and resumes the current
+//! command when the port is back. It never crashes on a fault.
+
+use std::path::PathBuf;
+use std::time::Duration;
+
+use anyhow::Context;
+use dualcam_ipc::{
+    Actuation, ControlCommand, ControlOp, PoseEstimate, Trace, TransmitterControl,
+    TransmitterStatus, names,
+};
+use dualcam_plant::{QuadParams, forces_from_inputs, saturate_forces};
+use dualcam_runtime::latency::{Latency, Percentiles};
+use dualcam_runtime::{Actor, ActorSpec, Exit, Flow, IpcArgs, Qos, RtArgs, Wake, now_ns};
+use serde::Serialize;
+
+use crate::arbiter::{Arbiter, Phase};
+use crate::config::{self, Config, SerialOutput};
+use crate::serial::{LinkState, SerialLink};
+
+/// Arguments of `dualcam-transmitter`.
+#[derive(Debug, clap::Parser)]
+#[command(
+    name = "dualcam-transmitter",
+    about = "Forwards the active controller's commands to the vehicle (sim link, MSP, CRSF)"
+)]
+pub struct TransmitterArgs {
+    #[command(flatten)]
+    pub ipc: IpcArgs,
+    #[command(flatten)]
+    pub rt: RtArgs,
+    /// Configuration file (TOML); without one, the defaults: sim link only, disarmed.
+    #[arg(long)]
+    pub config: Option<PathBuf>,
+    /// Instance name.
+    #[arg(long, default_value = "transmitter")]
+    pub instance: String,
+    /// Arm at start (otherwise arming waits for the control channel or the config).
+    #[arg(long)]
+    pub armed: bool,
+    /// The generation forwarded at start (overrides the config).
+    #[arg(long)]
+    pub active_generation: Option<u32>,
+    /// Append latency intervals to this HdrHistogram interval log.
+    #[arg(long)]
+    pub latency_log: Option<PathBuf>,
+    /// Length of a latency interval, s.
+    #[arg(long, default_value_t = 1.0)]
+    pub latency_interval_s: f64,
+}
+
+/// What the transmitter did, printed as one JSON line when it ends.
+#[derive(Debug, Clone, Default, Serialize)]
+pub struct TransmitterSummary {
+    pub exit: String,
+    pub active_generation: u32,
+    pub forwarded: u64,
+    pub shadow: u64,
+    pub dropped_invalid: u64,
+    pub stale: u64,
+    pub failsafe_entries: u64,
+    pub failsafe_frames: u64,
+    pub actuations: u64,
+    pub serial_written: u64,
+    pub serial_faults: u64,
+    pub control_requests: u64,
+    pub control_refused: u64,
+    pub latency_us: std::collections::BTreeMap<String, Percentiles>,
+    pub latency_log: Option<PathBuf>,
+}
+
+struct Output {
+    cfg: SerialOutput,
+    link: SerialLink,
+    period_ns: u64,
+    last_write_ns: u64,
+    was_down: Option<u64>,
+}
+
+struct Tx {
+    p: QuadParams,
+    arbiter: Arbiter,
+    outputs: Vec<Output>,
+    last_trace: Trace,
+    actuations: u64,
+    failsafe_frames: u64,
+    control_requests: u64,
+    control_refused: u64,
+    last_request_id: u64,
+    last_refused: bool,
+    status_dirty: bool,
+}
+
+impl Tx {
+    fn serial_totals(&self) -> (u64, u64, u32) {
+        let mut t = (0, 0, 0);
+        for o in &self.outputs {
+            t.0 += o.link.written;
+            t.1 += o.link.faults;
+            t.2 += u32::from(matches!(o.link.state(), LinkState::Down { .. }));
+        }
+        t
+    }
+
+    fn status(&self) -> TransmitterStatus {
+        let c = self.arbiter.counters;
+        let (written, faults, down) = self.serial_totals();
+        let (pg, ps) = self.arbiter.pending().unwrap_or((0, 0));
+        TransmitterStatus {
+            stamp_ns: now_ns(),
+            last_request_id: self.last_request_id,
+            last_request_refused: u8::from(self.last_refused),
+            armed: u8::from(self.arbiter.armed()),
+            phase: self.arbiter.phase() as u8,
+            active_generation: self.arbiter.active(),
+            pending_generation: pg,
+            pending_from_seq: ps,
+            last_seq: self.arbiter.last_seq().unwrap_or(0),
+            forwarded: c.forwarded,
+            shadow: c.shadow,
+            dropped_invalid: c.dropped_invalid,
+            stale: c.stale_seq,
+            failsafe_entries: c.failsafe_entries,
+            serial_written: written,
+            serial_faults: faults,
+            serial_down: down,
+        }
+    }
+
+    fn control(&mut self, req: &TransmitterControl) {
+        self.status_dirty = true;
+        if req.request_id != 0 && req.request_id == self.last_request_id {
+            // a resend of the request just applied: acknowledge again, apply once
+            return;
+        }
+        self.control_requests += 1;
+        let result = match ControlOp::from_u8(req.op) {
+            Some(ControlOp::Arm) => {
+                self.arbiter.set_armed(true);
+                tracing::info!(request = req.request_id, "armed");
+                Ok(())
+            }
+            Some(ControlOp::Disarm) => {
+                self.arbiter.set_armed(false);
+                tracing::info!(request = req.request_id, "disarmed");
+                Ok(())
+            }
+            Some(ControlOp::SwitchAt) => self
+                .arbiter
+                .switch_at(req.generation, req.from_seq)
+                .inspect(|()| {
+                    tracing::info!(
+                        request = req.request_id,
+                        generation = req.generation,
+                        from_seq = req.from_seq,
+                        "generation switch scheduled"
+                    );
+                }),
+            Some(ControlOp::None) | None => Err(format!("unknown control op {}", req.op)),
+        };
+        self.last_request_id = req.request_id;
+        self.last_refused = result.is_err();
+        if let Err(e) = result {
+            self.control_refused += 1;
+            tracing::warn!(request = req.request_id, "control request refused: {e}");
+        }
+    }
+
+    /// Writes `u` to every output; returns the stamp after the last write.
+    fn emit(
+        &mut self,
+        u: [f64; 4],
+        trace: Trace,
+        actuation: Option<&dualcam_runtime::EventPublisher<Actuation>>,
+    ) -> u64 {
+        let armed = self.arbiter.armed();
+        let forces = if armed {
+            saturate_forces(&self.p, forces_from_inputs(&self.p, u))
+        } else {
+            [0.0; 4]
+        };
+        if let Some(publisher) = actuation {
+            let mut t = trace;
+            t.transmitted_ns = now_ns();
+            let msg = Actuation {
+                trace: t,
+                generation: self.arbiter.active(),
+                armed: u8::from(armed),
+                phase: self.arbiter.phase() as u8,
+                u,
+                forces,
+            };
+            match publisher.send_copy(msg) {
+                Ok(()) => self.actuations += 1,
+                Err(e) => tracing::warn!("sim link: {e}"),
+            }
+        }
+        let now = now_ns();
+        let limits = *self.arbiter.limits();
+        for o in &mut self.outputs {
+            let channels = o.cfg.map.channels(&u, &limits, armed);
+            write_output(o, &channels, now);
+        }
+        now_ns()
+    }
+
+    /// Keeps every serial output at its rate while no command comes.
+    fn keep_alive(&mut self, now: u64) {
+        let armed = self.arbiter.armed();
+        let u = self.arbiter.output();
+        let limits = *self.arbiter.limits();
+        for o in &mut self.outputs {
+            if now.saturating_sub(o.last_write_ns) >= o.period_ns {
+                let channels = o.cfg.map.channels(&u, &limits, armed);
+                write_output(o, &channels, now);
+            }
+        }
+    }
+}
+
+fn write_output(o: &mut Output, channels: &[u16], now: u64) {
+    match o.link.write_frame(o.cfg.protocol, channels) {
+        Ok(()) => {
+            o.last_write_ns = now;
+            if let Some(since) = o.was_down.take() {
+                tracing::warn!(
+                    port = %o.cfg.port,
+                    down_s = (now - since) as f64 / 1e9,
+                    "serial link up again; sending the current command"
+                );
+            }
+        }
+        Err(e) => {
+            // retries follow the link's backoff; log the fault once per outage
+            o.last_write_ns = now;
+            if o.was_down.is_none() {
+                o.was_down = Some(now);
+                tracing::error!(
+                    port = %o.cfg.port,
+                    "serial link fault: {e}; this output is in failsafe (no RC frames reach the \
+                     flight controller) until it reconnects"
+                );
+            }
+        }
+    }
+}
+
+/// Runs the transmitter until SIGTERM/SIGINT.
+pub fn run(args: TransmitterArgs) -> anyhow::Result<TransmitterSummary> {
+    let mut cfg: Config = match &args.config {
+        Some(path) => config::load(path).map_err(anyhow::Error::msg)?,
+        None => Config::default(),
+    };
+    if args.armed {
+        cfg.armed = true;
+    }
+    if let Some(g) = args.active_generation {
+        cfg.active_generation = g;
+    }
+    if !(args.latency_interval_s.is_finite() && (0.1..=3600.0).contains(&args.latency_interval_s)) {
+        anyhow::bail!(
+            "--latency-interval-s {}: must be between 0.1 and 3600 s",
+            args.latency_interval_s
+        );
+    }
+    let mut outputs = Vec::new();
+    for s in &cfg.serial {
+        let link = SerialLink::open(&s.port, s.baud, Duration::from_millis(s.write_timeout_ms))
+            .map_err(|e| {
+                anyhow::anyhow!("{e} (check the port and baud in the transmitter config)")
+            })?;
+        outputs.push(Output {
+            period_ns: (1e9 / s.rate_hz) as u64,
+            cfg: s.clone(),
+            link,
+            last_write_ns: 0,
+            was_down: None,
+        });
+    }
+
+    let mut actor = Actor::new(
+        ActorSpec::new("transmitter", &args.instance),
+        &args.ipc,
+        &args.rt,
+    )
+    .context("starting the transmitter")?;
+    let commands = actor.subscriber::<ControlCommand>(names::COMMAND, Qos::MULTI, None)?;
+    let control =
+        actor.subscriber::<TransmitterControl>(names::TRANSMITTER_CONTROL, Qos::MULTI, None)?;
+    let pose = actor.subscriber::<PoseEstimate>(names::POSE, Qos::STREAM, None)?;
+    let status_pub =
+        actor.publisher::<TransmitterStatus>(names::TRANSMITTER_STATUS, Qos::LATEST)?;
+    let actuation = if cfg.sim_link {
+        Some(actor.publisher::<Actuation>(names::ACTUATION, Qos::STREAM)?)
+    } else {
+        None
+    };
+
+    let p = QuadParams::PAPER;
+    let mut arbiter = Arbiter::new(p, cfg.arbiter, cfg.active_generation);
+    arbiter.set_armed(cfg.armed);
+    let mut tx = Tx {
+        p,
+        arbiter,
+        outputs,
+        last_trace: Trace::default(),
+        actuations: 0,
+        failsafe_frames: 0,
+        control_requests: 0,
+        control_refused: 0,
+        last_request_id: 0,
+        last_refused: false,
+        status_dirty: true,
+    };
+    let start = now_ns();
+    let mut latency = match &args.latency_log {
+        Some(path) => Latency::with_log(
+            start,
+            path,
+            &format!("dualcam transmitter {}", args.instance),
+        )
+        .map_err(anyhow::Error::msg)?,
+        None => Latency::new(start),
+    };
+    let interval_ns = (args.latency_interval_s * 1e9) as u64;
+    let mut next_interval = start + interval_ns;
+    let mut next_status = start;
+
+    // the tick: fast enough for the watchdog (a third of it) and for the fastest serial rate
+    let mut tick_s = cfg.arbiter.watchdog_s / 3.0;
+    for s in &cfg.serial {
+        tick_s = tick_s.min(1.0 / s.rate_hz);
+    }
+    let tick = Duration::from_secs_f64(tick_s.clamp(0.002, 0.05));
+    tracing::info!(
+        armed = cfg.armed,
+        generation = cfg.active_generation,
+        sim_link = cfg.sim_link,
+        serial = cfg.serial.len(),
+        tick_ms = tick.as_secs_f64() * 1e3,
+        "transmitter configured"
+    );
+
+    let exit = actor.run(&[&commands, &control, &pose], Some(tick), |ctx, wake| {
+        let now = now_ns();
+        let t = now as f64 * 1e-9;
+        match wake {
+            Wake::Input(0) => {
+                commands.drain(|cmd| {
+                    let before = tx.arbiter.counters;
+                    if let Some(u) = tx.arbiter.on_command(cmd, t) {
+                        let mut trace = cmd.trace;
+                        trace.transmitted_ns = tx.emit(u, trace, actuation.as_ref());
+                        latency.record(&trace);
+                        tx.last_trace = trace;
+                        ctx.produced += 1;
+                    } else if tx.arbiter.counters.dropped_invalid > before.dropped_invalid {
+                        ctx.dropped += 1;
+                    }
+                });
+            }
+            Wake::Input(1) => {
+                control.drain(|req| tx.control(req));
+            }
+            Wake::Input(2) => {
+                if let Some(pose) = pose.latest()
+                    && pose.valid == 1
+                {
+                    tx.arbiter.set_altitude(pose.position[2]);
+                }
+            }
+            Wake::Tick => {
+                let phase_before = tx.arbiter.phase();
+                if let Some(u) = tx.arbiter.tick(t) {
+                    let trace = Trace::new(tx.last_trace.seq, 0);
+                    tx.emit(u, trace, actuation.as_ref());
+                    tx.failsafe_frames += 1;
+                } else {
+                    tx.keep_alive(now);
+                }
+                if tx.arbiter.phase() != phase_before {
+                    tx.status_dirty = true;
+                    if matches!(
+                        tx.arbiter.phase(),
+                        Phase::FailsafeHold | Phase::FailsafeDescend | Phase::FailsafeCut
+                    ) {
+                        tracing::warn!(phase = ?tx.arbiter.phase(), "watchdog failsafe");
+                    } else {
+                        tracing::info!(phase = ?tx.arbiter.phase(), "commands flowing");
+                    }
+                }
+                if now >= next_interval {
+                    latency.end_interval(now);
+                    next_interval = now + interval_ns;
+                }
+            }
+            _ => {}
+        }
+        if tx.status_dirty || now >= next_status {
+            if let Err(e) = status_pub.send_copy(tx.status()) {
+                tracing::warn!("status not published: {e}");
+            }
+            tx.status_dirty = false;
+            next_status = now + 200_000_000;
+        }
+        Flow::Continue
+    })?;
+    // the final status, so a reader sees the last counters
+    let _ = status_pub.send_copy(tx.status());
+    let c = tx.arbiter.counters;
+    let (serial_written, serial_faults, _) = tx.serial_totals();
+    let latency_us = latency.summary();
+    let latency_log = latency.finish(now_ns()).map_err(anyhow::Error::msg)?;
+    Ok(TransmitterSummary {
+        exit: match exit {
+            Exit::Terminated => "terminated".into(),
+            Exit::Stopped => "stopped".into(),
+        },
+        active_generation: tx.arbiter.active(),
+        forwarded: c.forwarded,
+        shadow: c.shadow,
+        dropped_invalid: c.dropped_invalid,
+        stale: c.stale_seq,
+        failsafe_entries: c.failsafe_entries,
+        failsafe_frames: tx.failsafe_frames,
+        actuations: tx.actuations,
+        serial_written,
+        serial_faults,
+        control_requests: tx.control_requests,
+        control_refused: tx.control_refused,
+        latency_us,
+        latency_log,
+    })
+}

@@ -1,0 +1,192 @@
+//! `dualcam tx`: the transmitter's control channel from the command line: arm, disarm,
+//! schedule a generation switch, show the status. Each request carries an id and the command
+//! waits until the transmitter's status acknowledges it (or says it refused it).
+
+use std::time::{Duration, Instant};
+
+use anyhow::{Context, bail};
+use clap::{Args, Subcommand};
+use dualcam_ipc::{ControlOp, TransmitterControl, TransmitterPhase, TransmitterStatus, names};
+use dualcam_runtime::{
+    EventPublisher, EventSubscriber, IpcArgs, Qos, open_publisher, open_subscriber,
+};
+use iceoryx2::prelude::*;
+
+/// Arguments of `dualcam tx`.
+#[derive(Debug, Args)]
+pub struct TxArgs {
+    #[command(flatten)]
+    pub ipc: IpcArgs,
+    /// How long to wait for the transmitter's answer, s.
+    #[arg(long, default_value_t = 3.0)]
+    pub timeout_s: f64,
+    #[command(subcommand)]
+    pub op: TxOp,
+}
+
+/// What to ask the transmitter.
+#[derive(Debug, Subcommand)]
+pub enum TxOp {
+    /// Print the transmitter's status as JSON.
+    Status,
+    /// Arm the vehicle.
+    Arm,
+    /// Disarm: only disarmed channel values are emitted.
+    Disarm,
+    /// Forward GENERATION's commands from frame FROM_SEQ on.
+    Switch {
+        /// The generation to make active.
+        #[arg(long)]
+        generation: u32,
+        /// The first frame seq whose command comes from that generation.
+        #[arg(long)]
+        from_seq: u64,
+    },
+}
+
+/// A connection to the transmitter's control and status services.
+pub struct TxClient {
+    _node: Node<ipc::Service>,
+    control: EventPublisher<TransmitterControl>,
+    status: EventSubscriber<TransmitterStatus>,
+    last: Option<TransmitterStatus>,
+}
+
+impl TxClient {
+    /// Opens both services of `ipc`'s deployment.
+    pub fn connect(ipc: &IpcArgs) -> anyhow::Result<Self> {
+        let node = NodeBuilder::new()
+            .config(&ipc.config()?)
+            .create::<ipc::Service>()
+            .map_err(|e| anyhow::anyhow!("creating an iceoryx2 node: {e:?}"))?;
+        let control = open_publisher(
+            &node,
+            &ipc.deployment,
+            names::TRANSMITTER_CONTROL,
+            Qos::MULTI,
+        )?;
+        let status = open_subscriber(
+            &node,
+            &ipc.deployment,
+            names::TRANSMITTER_STATUS,
+            Qos::LATEST,
+            None,
+        )?;
+        Ok(Self {
+            _node: node,
+            control,
+            status,
+            last: None,
+        })
+    }
+
+    /// The newest status within `timeout`.
+    pub fn status(&mut self, timeout: Duration) -> anyhow::Result<TransmitterStatus> {
+        let start = Instant::now();
+        loop {
+            if let Some(s) = self.status.latest() {
+                self.last = Some(s);
+            }
+            if let Some(s) = self.last {
+                return Ok(s);
+            }
+            if start.elapsed() > timeout {
+                bail!(
+                    "no status from the transmitter within {timeout:?}: is it running in this deployment?"
+                );
+            }
+            std::thread::sleep(Duration::from_millis(10));
+        }
+    }
+
+    /// Sends a request and waits until the status acknowledges it.
+    pub fn request(
+        &mut self,
+        op: ControlOp,
+        generation: u32,
+        from_seq: u64,
+        timeout: Duration,
+    ) -> anyhow::Result<TransmitterStatus> {
+        let request_id =
+            (u64::from(std::process::id()) << 32) | u64::from(rand::random::<u32>() | 1);
+        let msg = TransmitterControl {
+            request_id,
+            op: op as u8,
+            generation,
+            from_seq,
+        };
+        let start = Instant::now();
+        // the transmitter may not have connected to the control service yet: resend until
+        // the answer comes
+        let mut next_send = start;
+        loop {
+            if Instant::now() >= next_send {
+                self.control.send_copy(msg)?;
+                next_send = Instant::now() + Duration::from_millis(250);
+            }
+            let mut answer = None;
+            self.status.drain(|s| {
+                if s.last_request_id == request_id {
+                    answer = Some(*s);
+                }
+            });
+            if let Some(s) = answer {
+                if s.last_request_refused == 1 {
+                    bail!(
+                        "the transmitter refused {op:?} (generation {generation}, from seq {from_seq}); its log says why"
+                    );
+                }
+                return Ok(s);
+            }
+            if start.elapsed() > timeout {
+                bail!(
+                    "the transmitter did not acknowledge {op:?} within {timeout:?}: is it running in this deployment?"
+                );
+            }
+            std::thread::sleep(Duration::from_millis(5));
+        }
+    }
+}
+
+/// Status as JSON.
+pub fn status_json(s: &TransmitterStatus) -> serde_json::Value {
+    serde_json::json!({
+        "armed": s.armed == 1,
+        "phase": format!("{:?}", TransmitterPhase::from_u8(s.phase)),
+        "active_generation": s.active_generation,
+        "pending_generation": (s.pending_generation != 0).then_some(s.pending_generation),
+        "pending_from_seq": (s.pending_generation != 0).then_some(s.pending_from_seq),
+        "last_seq": s.last_seq,
+        "forwarded": s.forwarded,
+        "shadow": s.shadow,
+        "dropped_invalid": s.dropped_invalid,
+        "stale": s.stale,
+        "failsafe_entries": s.failsafe_entries,
+        "serial_written": s.serial_written,
+        "serial_faults": s.serial_faults,
+        "serial_down": s.serial_down,
+    })
+}
+
+/// Runs `dualcam tx`.
+pub fn run(args: TxArgs) -> anyhow::Result<()> {
+    if !(args.timeout_s.is_finite() && args.timeout_s > 0.0) {
+        bail!(
+            "--timeout-s {}: must be a positive number of seconds",
+            args.timeout_s
+        );
+    }
+    let timeout = Duration::from_secs_f64(args.timeout_s);
+    let mut client = TxClient::connect(&args.ipc).context("connecting to the transmitter")?;
+    let status = match args.op {
+        TxOp::Status => client.status(timeout)?,
+        TxOp::Arm => client.request(ControlOp::Arm, 0, 0, timeout)?,
+        TxOp::Disarm => client.request(ControlOp::Disarm, 0, 0, timeout)?,
+        TxOp::Switch {
+            generation,
+            from_seq,
+        } => client.request(ControlOp::SwitchAt, generation, from_seq, timeout)?,
+    };
+    println!("{}", status_json(&status));
+    Ok(())
+}
