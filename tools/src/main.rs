@@ -6,6 +6,7 @@ use clap::{Parser, Subcommand};
 
 mod bench_ipc;
 mod bench_sim;
+mod colortable;
 mod plot;
 mod relay;
 mod sim;
@@ -26,6 +27,8 @@ enum Cmd {
     Relay(relay::RelayArgs),
     /// Offline lock-step simulation of the paper's scenarios (CSV + PNG).
     Sim(sim::SimArgs),
+    /// Build a colour table from labelled samples (simulated frames or image rectangles).
+    Colortable(colortable::ColortableArgs),
     /// Talk to the transmitter: arm, disarm, switch generation, status.
     Tx(tx::TxArgs),
     /// Benchmarks that print ratios against a baseline measured in the same run.
@@ -50,6 +53,7 @@ fn main() -> ExitCode {
         Cmd::Bench(BenchCmd::Sim(a)) => bench_sim::run(a),
         Cmd::Sim(a) => sim::main(a),
         Cmd::Tx(a) => tx::run(a),
+        Cmd::Colortable(a) => colortable::run(a),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

@@ -1,0 +1,7 @@
+//! Cameras: the one definition of the geometry ([`model`]: intrinsics, distortion,
+//! extrinsics, the blob layout), the YUV conversions ([`yuv`]), the simulated camera
+//! ([`render`]), and the frame sources of the camera process ([`source`]: sim, V4L2, file).
+
+pub mod model;
+pub mod render;
+pub mod yuv;

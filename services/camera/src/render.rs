@@ -1,0 +1,688 @@
+//! The simulated camera: renders what a camera of the [`Rig`] sees as a 640×480 YUYV frame.
+//!
+//! - Each blob is a 3-D disc; its image is found per pixel by casting the pixel's ray (the
+//!   lens distortion removed through a per-pixel map built once) onto the disc's plane, with
+//!   `supersample`² rays per pixel, so the blob's outline is the exact perspective ellipse
+//!   (bent by the lens) and its area follows the distance. Discs are drawn far to near, so a
+//!   nearer one occludes a farther one.
+//! - The background is a fixed texture per camera (a tiled ceiling for the ground camera
+//!   looking up, a mottled floor for the on-board camera looking down), low in saturation.
+//! - Blur widens each disc's edge into a linear ramp `blur_px` wide (defocus); the lighting
+//!   gain scales luma and chroma about their neutral points (light on a coloured surface);
+//!   sensor noise is Gaussian, per byte, drawn from a precomputed table.
+//!
+//! [`Renderer::render`] also returns the truth: every blob's projected centre, rendered area
+//! and coverage-weighted centroid, and whether it is visible, clipped by the border,
+//! occluded, or not in view at all.
+
+use nalgebra::{Matrix2, Vector2, Vector3};
+use serde::Serialize;
+
+use crate::model::{BLOB_RADIUS, CameraId, Intrinsics, Rig, Rigid};
+use crate::yuv::rgb_to_yuv;
+
+/// Settings of the simulated sensor.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct RenderConfig {
+    /// Standard deviation of the sensor noise, in 8-bit code values (0: none).
+    pub noise_std: f64,
+    /// Width of the blurred edge, px (0: a sharp edge).
+    pub blur_px: f64,
+    /// Lighting gain on luma and chroma (1: nominal).
+    pub lighting: f64,
+    /// Rays per pixel along each axis.
+    pub supersample: u32,
+    /// Seed of the background texture and the noise.
+    pub seed: u64,
+}
+
+impl Default for RenderConfig {
+    fn default() -> Self {
+        Self {
+            noise_std: 2.0,
+            blur_px: 0.0,
+            lighting: 1.0,
+            supersample: 4,
+            seed: 1,
+        }
+    }
+}
+
+/// A disc to draw, in the camera frame.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Disc {
+    /// Paper number of the blob (or any tag).
+    pub number: u8,
+    /// Colour class.
+    pub class: u8,
+    /// Colour.
+    pub yuv: (u8, u8, u8),
+    /// Centre, m, camera frame.
+    pub centre: Vector3<f64>,
+    /// Normal of the coloured side, camera frame.
+    pub normal: Vector3<f64>,
+    /// Radius, m.
+    pub radius: f64,
+}
+
+/// What became of a blob in a frame.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum BlobState {
+    /// Entirely in the image and not occluded.
+    Visible,
+    /// Cut by the image border (its outline leaves the image by more than a pixel).
+    Clipped,
+    /// Whole, or cut by less than a pixel, but within two pixels of the border: a tracker
+    /// that drops blobs touching the border may drop it (YUYV pairs share chroma, so an
+    /// edge pixel's class depends on its neighbour).
+    NearBorder,
+    /// Partly or wholly behind a nearer disc.
+    Occluded,
+    /// Behind the camera, facing away, or outside the image.
+    Hidden,
+}
+
+/// The truth about one blob in a rendered frame.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize)]
+pub struct TruthBlob {
+    pub number: u8,
+    pub class: u8,
+    pub state: BlobState,
+    /// Projection of the disc's centre, px (NaN when hidden).
+    pub u: f64,
+    pub v: f64,
+    /// Rendered area before occlusion, px² (the sum of the coverage).
+    pub area: f64,
+    /// Coverage-weighted centroid, px (NaN when hidden).
+    pub cu: f64,
+    pub cv: f64,
+}
+
+struct Footprint {
+    disc: Disc,
+    x0: usize,
+    y0: usize,
+    w: usize,
+    h: usize,
+    coverage: Vec<f32>,
+    clipped: Option<BlobState>,
+}
+
+/// A simulated camera.
+pub struct Renderer {
+    camera: CameraId,
+    rig: Rig,
+    k: Intrinsics,
+    cfg: RenderConfig,
+    background: Vec<u8>,
+    /// Undistorted normalised coordinates of each pixel centre.
+    norm: Vec<[f32; 2]>,
+    noise: Vec<i8>,
+    rng: u64,
+}
+
+fn xorshift(s: &mut u64) -> u64 {
+    *s ^= *s << 13;
+    *s ^= *s >> 7;
+    *s ^= *s << 17;
+    *s
+}
+
+/// Value noise: a random lattice of `cell` px, bilinearly interpolated, in [0, 1).
+fn value_noise(seed: u64, cell: f64, x: f64, y: f64) -> f64 {
+    let lattice = |i: i64, j: i64| {
+        let mut h = seed
+            ^ (i as u64).wrapping_mul(0x9E37_79B9_7F4A_7C15)
+            ^ (j as u64).wrapping_mul(0xC2B2_AE3D_27D4_EB4F);
+        xorshift(&mut h);
+        xorshift(&mut h);
+        (h >> 11) as f64 / (1u64 << 53) as f64
+    };
+    let (fx, fy) = (x / cell, y / cell);
+    let (i, j) = (fx.floor() as i64, fy.floor() as i64);
+    let (tx, ty) = (fx - fx.floor(), fy - fy.floor());
+    let s = |t: f64| t * t * (3.0 - 2.0 * t);
+    let (sx, sy) = (s(tx), s(ty));
+    let a = lattice(i, j) + (lattice(i + 1, j) - lattice(i, j)) * sx;
+    let b = lattice(i, j + 1) + (lattice(i + 1, j + 1) - lattice(i, j + 1)) * sx;
+    a + (b - a) * sy
+}
+
+impl Renderer {
+    /// A renderer for `camera` of `rig`.
+    pub fn new(camera: CameraId, rig: Rig, cfg: RenderConfig) -> Self {
+        let k = *rig.intrinsics(camera);
+        let (w, h) = (k.width as usize, k.height as usize);
+        let mut norm = Vec::with_capacity(w * h);
+        for y in 0..h {
+            for x in 0..w {
+                let n = k.normalised(x as f64, y as f64).unwrap_or(Vector3::new(
+                    f64::NAN,
+                    f64::NAN,
+                    1.0,
+                ));
+                norm.push([n.x as f32, n.y as f32]);
+            }
+        }
+        let mut r = Self {
+            camera,
+            rig,
+            k,
+            cfg,
+            background: vec![0; w * h * 2],
+            norm,
+            noise: Vec::new(),
+            rng: cfg.seed.wrapping_mul(0x2545_F491_4F6C_DD1D) | 1,
+        };
+        r.paint_background();
+        r.set_noise(cfg.noise_std);
+        r
+    }
+
+    /// The camera.
+    pub fn camera(&self) -> CameraId {
+        self.camera
+    }
+
+    /// The intrinsics.
+    pub fn intrinsics(&self) -> &Intrinsics {
+        &self.k
+    }
+
+    /// Bytes of a frame.
+    pub fn frame_len(&self) -> usize {
+        self.background.len()
+    }
+
+    /// Changes the lighting gain (from the next frame).
+    pub fn set_lighting(&mut self, gain: f64) {
+        self.cfg.lighting = gain.clamp(0.05, 4.0);
+    }
+
+    /// Changes the sensor noise (from the next frame).
+    pub fn set_noise(&mut self, std: f64) {
+        self.cfg.noise_std = std.max(0.0);
+        let mut s = self.cfg.seed ^ 0xD1B5_4A32_D192_ED03 | 1;
+        self.noise = (0..65_536)
+            .map(|_| {
+                // Box–Muller from two uniforms
+                let u1 = ((xorshift(&mut s) >> 11) as f64 + 1.0) / (1u64 << 53) as f64;
+                let u2 = (xorshift(&mut s) >> 11) as f64 / (1u64 << 53) as f64;
+                let z = (-2.0 * u1.ln()).sqrt() * (std::f64::consts::TAU * u2).cos();
+                (z * self.cfg.noise_std).round().clamp(-127.0, 127.0) as i8
+            })
+            .collect();
+    }
+
+    fn paint_background(&mut self) {
+        let (w, h) = (self.k.width as usize, self.k.height as usize);
+        let seed = self.cfg.seed ^ (self.camera as u64 + 1) * 0x51_7CC1_B727_220A;
+        for y in 0..h {
+            for x in (0..w).step_by(2) {
+                let mut px = [0u8; 4];
+                for (i, xx) in [x, x + 1].into_iter().enumerate() {
+                    let (fx, fy) = (xx as f64, y as f64);
+                    let n = 0.6 * value_noise(seed, 48.0, fx, fy)
+                        + 0.3 * value_noise(seed ^ 1, 12.0, fx, fy)
+                        + 0.1 * value_noise(seed ^ 2, 3.0, fx, fy);
+                    let luma = match self.camera {
+                        // ceiling tiles: bright, with darker seams every 80 px
+                        CameraId::Ground => {
+                            let seam = (xx % 80 < 3) || (y % 80 < 3);
+                            170.0 + 30.0 * n - if seam { 50.0 } else { 0.0 }
+                        }
+                        // a mottled floor
+                        CameraId::Onboard => 70.0 + 80.0 * n,
+                    };
+                    px[i * 2] = luma.round().clamp(16.0, 235.0) as u8;
+                }
+                let c = value_noise(seed ^ 3, 64.0, x as f64, y as f64);
+                px[1] = (124.0 + 8.0 * c).round() as u8;
+                px[3] = (130.0 - 6.0 * c).round() as u8;
+                let at = (y * w + x) * 2;
+                self.background[at..at + 4].copy_from_slice(&px);
+            }
+        }
+    }
+
+    /// The discs this camera can see for a body pose (`body` maps B into W), in its frame.
+    pub fn discs(&self, body: &Rigid) -> Vec<Disc> {
+        let cam = self.rig.camera_in_world(self.camera, body).inverse();
+        self.rig
+            .world_blobs(self.camera, body)
+            .into_iter()
+            .map(|(b, c, n)| Disc {
+                number: b.number,
+                class: b.class,
+                yuv: rgb_to_yuv(b.rgb),
+                centre: cam.apply(&c),
+                normal: cam.apply_dir(&n),
+                radius: BLOB_RADIUS,
+            })
+            .collect()
+    }
+
+    /// Renders the scene for a body pose into `out` (at least [`Self::frame_len`] bytes).
+    pub fn render(&mut self, body: &Rigid, out: &mut [u8]) -> Vec<TruthBlob> {
+        let discs = self.discs(body);
+        self.render_discs(&discs, out)
+    }
+
+    /// Renders arbitrary discs (camera frame) over the background into `out`.
+    pub fn render_discs(&mut self, discs: &[Disc], out: &mut [u8]) -> Vec<TruthBlob> {
+        self.render_labelled(discs, out, None)
+    }
+
+    /// [`Self::render_discs`], also writing per pixel `class + 1` of the disc that wholly
+    /// covers it (0 for background and mixed edge pixels) into `labels`, one byte per pixel:
+    /// the ground truth colour tables are built from.
+    pub fn render_labelled(
+        &mut self,
+        discs: &[Disc],
+        out: &mut [u8],
+        mut labels: Option<&mut [u8]>,
+    ) -> Vec<TruthBlob> {
+        if let Some(l) = labels.as_deref_mut() {
+            l.fill(0);
+        }
+        let n = self.background.len();
+        out[..n].copy_from_slice(&self.background);
+        let mut order: Vec<usize> = (0..discs.len()).collect();
+        order.sort_by(|&a, &b| discs[b].centre.norm().total_cmp(&discs[a].centre.norm()));
+        let mut truth: Vec<TruthBlob> = discs.iter().map(|d| self.hidden(d)).collect();
+        let mut prints: Vec<(usize, Footprint)> = Vec::new();
+        for &i in &order {
+            if let Some(fp) = self.footprint(&discs[i]) {
+                self.composite(&fp, out);
+                if let Some(l) = labels.as_deref_mut() {
+                    let width = self.k.width as usize;
+                    for yy in 0..fp.h {
+                        for xx in 0..fp.w {
+                            let c = fp.coverage[yy * fp.w + xx];
+                            let at = (fp.y0 + yy) * width + fp.x0 + xx;
+                            if c >= 0.999 {
+                                l[at] = fp.disc.class + 1;
+                            } else if c > 0.0 {
+                                l[at] = 0;
+                            }
+                        }
+                    }
+                }
+                let (mut area, mut su, mut sv) = (0.0, 0.0, 0.0);
+                for yy in 0..fp.h {
+                    for xx in 0..fp.w {
+                        let c = f64::from(fp.coverage[yy * fp.w + xx]);
+                        area += c;
+                        su += c * (fp.x0 + xx) as f64;
+                        sv += c * (fp.y0 + yy) as f64;
+                    }
+                }
+                let t = &mut truth[i];
+                if area > 0.0 {
+                    t.area = area;
+                    t.cu = su / area;
+                    t.cv = sv / area;
+                    t.state = fp.clipped.unwrap_or(BlobState::Visible);
+                }
+                prints.push((i, fp));
+            }
+        }
+        // occlusion: a drawn disc covered anywhere by a disc drawn after it (nearer)
+        for a in 0..prints.len() {
+            for b in a + 1..prints.len() {
+                if overlap(&prints[a].1, &prints[b].1) {
+                    let i = prints[a].0;
+                    if matches!(truth[i].state, BlobState::Visible | BlobState::NearBorder) {
+                        truth[i].state = BlobState::Occluded;
+                    }
+                }
+            }
+        }
+        self.finish(out);
+        truth
+    }
+
+    fn hidden(&self, d: &Disc) -> TruthBlob {
+        let uv = self.k.project(&d.centre);
+        TruthBlob {
+            number: d.number,
+            class: d.class,
+            state: BlobState::Hidden,
+            u: uv.map_or(f64::NAN, |p| p.x),
+            v: uv.map_or(f64::NAN, |p| p.y),
+            area: 0.0,
+            cu: f64::NAN,
+            cv: f64::NAN,
+        }
+    }
+
+    /// The disc's coverage over its bounding box, or `None` when it shows no pixel.
+    fn footprint(&self, d: &Disc) -> Option<Footprint> {
+        let c = d.centre;
+        let nrm = d.normal.try_normalize(1e-12)?;
+        // the coloured side must face the camera
+        if nrm.dot(&(-c)) <= 0.0 || c.z <= 0.0 {
+            return None;
+        }
+        // the rim, projected, bounds the ellipse
+        let e1 = nrm
+            .cross(&Vector3::z())
+            .try_normalize(1e-9)
+            .unwrap_or_else(|| Vector3::x());
+        let e2 = nrm.cross(&e1);
+        let (mut umin, mut vmin, mut umax, mut vmax) = (f64::MAX, f64::MAX, f64::MIN, f64::MIN);
+        for s in 0..48 {
+            let a = f64::from(s) / 48.0 * std::f64::consts::TAU;
+            let p = c + d.radius * (a.cos() * e1 + a.sin() * e2);
+            let uv = self.k.project(&p)?;
+            umin = umin.min(uv.x);
+            umax = umax.max(uv.x);
+            vmin = vmin.min(uv.y);
+            vmax = vmax.max(uv.y);
+        }
+        let pad = self.cfg.blur_px / 2.0 + 1.5;
+        let (w, h) = (f64::from(self.k.width), f64::from(self.k.height));
+        let x0 = (umin - pad).floor().max(0.0);
+        let y0 = (vmin - pad).floor().max(0.0);
+        let x1 = (umax + pad).ceil().min(w - 1.0);
+        let y1 = (vmax + pad).ceil().min(h - 1.0);
+        if x1 < x0 || y1 < y0 {
+            return None;
+        }
+        let (x0, y0) = (x0 as usize, y0 as usize);
+        let (bw, bh) = (x1 as usize - x0 + 1, y1 as usize - y0 + 1);
+        // normalised coordinates vary almost linearly over a blob: d(norm)/d(pixel) at its
+        // centre carries the sub-pixel ray offsets
+        let uv0 = self.k.project(&c)?;
+        let j = self.jacobian(&uv0)?;
+        let ss = self.cfg.supersample.max(1) as usize;
+        let offsets: Vec<Vector2<f64>> = (0..ss * ss)
+            .map(|i| {
+                let (a, b) = ((i % ss) as f64, (i / ss) as f64);
+                j * Vector2::new((a + 0.5) / ss as f64 - 0.5, (b + 0.5) / ss as f64 - 0.5)
+            })
+            .collect();
+        let nc = nrm.dot(&c);
+        let r2 = d.radius * d.radius;
+        let px_per_m = self.k.fx / c.z;
+        let blur = self.cfg.blur_px;
+        let mut coverage = vec![0f32; bw * bh];
+        let width = self.k.width as usize;
+        for yy in 0..bh {
+            for xx in 0..bw {
+                let [nx, ny] = self.norm[(y0 + yy) * width + x0 + xx];
+                if !nx.is_finite() {
+                    continue;
+                }
+                let mut sum = 0.0;
+                for o in &offsets {
+                    let ray = Vector3::new(f64::from(nx) + o.x, f64::from(ny) + o.y, 1.0);
+                    let den = nrm.dot(&ray);
+                    if den >= 0.0 {
+                        continue;
+                    }
+                    let q = ray * (nc / den);
+                    let d2 = (q - c).norm_squared();
+                    if blur > 0.0 {
+                        let sd = (d.radius - d2.sqrt()) * px_per_m;
+                        sum += (0.5 + sd / blur).clamp(0.0, 1.0);
+                    } else if d2 <= r2 {
+                        sum += 1.0;
+                    }
+                }
+                coverage[yy * bw + xx] = (sum / offsets.len() as f64) as f32;
+            }
+        }
+        if coverage.iter().all(|&v| v == 0.0) {
+            return None;
+        }
+        // the outline against the image's edges (pixel centres run 0..w−1, so the image
+        // spans −0.5..w−0.5)
+        let edge = [umin + 0.5, vmin + 0.5, w - 0.5 - umax, h - 0.5 - vmax]
+            .into_iter()
+            .fold(f64::INFINITY, f64::min);
+        let clipped = if edge < -1.0 {
+            Some(BlobState::Clipped)
+        } else if edge < 2.0 + self.cfg.blur_px / 2.0 {
+            Some(BlobState::NearBorder)
+        } else {
+            None
+        };
+        Some(Footprint {
+            disc: *d,
+            x0,
+            y0,
+            w: bw,
+            h: bh,
+            coverage,
+            clipped,
+        })
+    }
+
+    /// d(normalised)/d(pixel) at a pixel.
+    fn jacobian(&self, uv: &Vector2<f64>) -> Option<Matrix2<f64>> {
+        let h = 0.5;
+        let a = self.k.normalised(uv.x - h, uv.y)?;
+        let b = self.k.normalised(uv.x + h, uv.y)?;
+        let c = self.k.normalised(uv.x, uv.y - h)?;
+        let d = self.k.normalised(uv.x, uv.y + h)?;
+        Some(Matrix2::new(b.x - a.x, d.x - c.x, b.y - a.y, d.y - c.y))
+    }
+
+    fn composite(&self, fp: &Footprint, out: &mut [u8]) {
+        let width = self.k.width as usize;
+        let (yb, ub, vb) = (
+            f32::from(fp.disc.yuv.0),
+            f32::from(fp.disc.yuv.1),
+            f32::from(fp.disc.yuv.2),
+        );
+        let cov = |xx: isize, yy: usize| -> f32 {
+            if xx < 0 || xx as usize >= fp.w {
+                0.0
+            } else {
+                fp.coverage[yy * fp.w + xx as usize]
+            }
+        };
+        for yy in 0..fp.h {
+            let y = fp.y0 + yy;
+            let start = fp.x0 & !1;
+            let end = (fp.x0 + fp.w).min(width);
+            for x in (start..end).step_by(2) {
+                let c0 = cov(x as isize - fp.x0 as isize, yy);
+                let c1 = cov(x as isize + 1 - fp.x0 as isize, yy);
+                if c0 == 0.0 && c1 == 0.0 {
+                    continue;
+                }
+                let at = (y * width + x) * 2;
+                let px = &mut out[at..at + 4];
+                let mix = |bg: u8, fg: f32, c: f32| {
+                    (f32::from(bg) + (fg - f32::from(bg)) * c).round() as u8
+                };
+                let cm = (c0 + c1) / 2.0;
+                px[0] = mix(px[0], yb, c0);
+                px[1] = mix(px[1], ub, cm);
+                px[2] = mix(px[2], yb, c1);
+                px[3] = mix(px[3], vb, cm);
+            }
+        }
+    }
+
+    /// Lighting gain and sensor noise over the whole frame.
+    fn finish(&mut self, out: &mut [u8]) {
+        let gain = self.cfg.lighting;
+        let noisy = self.cfg.noise_std > 0.0;
+        if (gain - 1.0).abs() < 1e-9 && !noisy {
+            return;
+        }
+        // per code value: neutral + (v − neutral)·gain, as lookup tables
+        let mut luma = [0u8; 256];
+        let mut chroma = [0u8; 256];
+        for v in 0..256 {
+            let f = v as f64;
+            luma[v] = (16.0 + (f - 16.0) * gain).round().clamp(0.0, 255.0) as u8;
+            chroma[v] = (128.0 + (f - 128.0) * gain).round().clamp(0.0, 255.0) as u8;
+        }
+        let n = self.background.len();
+        let mut bits = 0u64;
+        for (i, px) in out[..n].iter_mut().enumerate() {
+            let lit = if i % 2 == 0 {
+                luma[*px as usize]
+            } else {
+                chroma[*px as usize]
+            };
+            *px = if noisy {
+                if i % 4 == 0 {
+                    bits = xorshift(&mut self.rng);
+                }
+                let idx = ((bits >> ((i % 4) * 16)) & 0xFFFF) as usize;
+                (i16::from(lit) + i16::from(self.noise[idx])).clamp(0, 255) as u8
+            } else {
+                lit
+            };
+        }
+    }
+}
+
+fn overlap(a: &Footprint, b: &Footprint) -> bool {
+    let x0 = a.x0.max(b.x0);
+    let x1 = (a.x0 + a.w).min(b.x0 + b.w);
+    let y0 = a.y0.max(b.y0);
+    let y1 = (a.y0 + a.h).min(b.y0 + b.h);
+    for y in y0..y1 {
+        for x in x0..x1 {
+            let ca = a.coverage[(y - a.y0) * a.w + x - a.x0];
+            let cb = b.coverage[(y - b.y0) * b.w + x - b.x0];
+            if ca > 0.0 && cb > 0.0 {
+                return true;
+            }
+        }
+    }
+    false
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::model::body_pose;
+
+    fn clean() -> RenderConfig {
+        RenderConfig {
+            noise_std: 0.0,
+            ..RenderConfig::default()
+        }
+    }
+
+    #[test]
+    fn a_fronto_parallel_disc_has_the_pinhole_area_and_centre() {
+        let rig = Rig {
+            ground: Intrinsics::pinhole(640, 480, 48.8),
+            ..Rig::default()
+        };
+        let mut r = Renderer::new(CameraId::Ground, rig, clean());
+        let mut out = vec![0u8; r.frame_len()];
+        for (x, y, z) in [(0.0, 0.0, 1.0), (0.13, -0.07, 1.5), (-0.2, 0.1, 2.0)] {
+            let d = Disc {
+                number: 1,
+                class: 0,
+                yuv: (81, 90, 240),
+                centre: Vector3::new(x, y, z),
+                normal: Vector3::new(0.0, 0.0, -1.0),
+                radius: 0.025,
+            };
+            let t = r.render_discs(&[d], &mut out)[0];
+            assert_eq!(t.state, BlobState::Visible);
+            let f = rig.ground.fx;
+            // a disc parallel to the image plane projects by a pure scaling f/z: a circle of
+            // radius f·r/z centred on the projection of its centre, wherever it is
+            let want = std::f64::consts::PI * (0.025 * f / z).powi(2);
+            assert!(
+                (t.area / want - 1.0).abs() < 0.02,
+                "area {} vs {want}",
+                t.area
+            );
+            assert!(
+                (t.cu - t.u).abs() < 0.05 && (t.cv - t.v).abs() < 0.05,
+                "{t:?}"
+            );
+        }
+    }
+
+    #[test]
+    fn the_hover_scene_shows_five_blobs_up_and_one_down() {
+        let rig = Rig::default();
+        let body = body_pose([0.25, 0.2, 1.3], [0.4, 0.05, -0.03]);
+        let mut g = Renderer::new(CameraId::Ground, rig, RenderConfig::default());
+        let mut out = vec![0u8; g.frame_len()];
+        let t = g.render(&body, &mut out);
+        assert_eq!(t.len(), 5);
+        assert!(t.iter().all(|b| b.state == BlobState::Visible), "{t:?}");
+        // area follows distance: at 1.3 m a 2.5 cm disc is about π(0.025·705/1.3)² px²
+        assert!(t.iter().all(|b| b.area > 400.0 && b.area < 800.0), "{t:?}");
+        let mut o = Renderer::new(CameraId::Onboard, rig, RenderConfig::default());
+        let t = o.render(&body, &mut out);
+        assert_eq!(t.len(), 1);
+        assert_eq!((t[0].number, t[0].state), (2, BlobState::Visible));
+    }
+
+    #[test]
+    fn nearer_discs_occlude_and_the_border_clips() {
+        let mut r = Renderer::new(CameraId::Ground, Rig::default(), clean());
+        let mut out = vec![0u8; r.frame_len()];
+        let disc = |n, x: f64, z: f64| Disc {
+            number: n,
+            class: n - 1,
+            yuv: (100, 200, 60),
+            centre: Vector3::new(x, 0.0, z),
+            normal: Vector3::new(0.0, 0.0, -1.0),
+            radius: 0.025,
+        };
+        let t = r.render_discs(
+            &[
+                disc(1, 0.0, 1.5),
+                disc(2, 0.01, 1.0),
+                disc(3, 0.44, 1.0),
+                disc(4, 5.0, 1.0),
+            ],
+            &mut out,
+        );
+        assert_eq!(t[0].state, BlobState::Occluded);
+        assert_eq!(t[1].state, BlobState::Visible);
+        assert_eq!(t[2].state, BlobState::Clipped);
+        assert_eq!(t[3].state, BlobState::Hidden);
+    }
+
+    #[test]
+    fn lighting_scales_about_neutral_and_noise_has_its_spread() {
+        let mut r = Renderer::new(
+            CameraId::Onboard,
+            Rig::default(),
+            RenderConfig {
+                noise_std: 3.0,
+                ..RenderConfig::default()
+            },
+        );
+        let mut a = vec![0u8; r.frame_len()];
+        let mut b = vec![0u8; r.frame_len()];
+        r.render_discs(&[], &mut a);
+        r.render_discs(&[], &mut b);
+        let diffs: Vec<f64> = a
+            .iter()
+            .zip(&b)
+            .map(|(x, y)| f64::from(*x) - f64::from(*y))
+            .collect();
+        let var = diffs.iter().map(|d| d * d).sum::<f64>() / diffs.len() as f64;
+        // the difference of two independent noises has twice the variance
+        assert!(
+            (var / 2.0).sqrt() > 2.7 && (var / 2.0).sqrt() < 3.3,
+            "noise std {}",
+            (var / 2.0).sqrt()
+        );
+        r.set_noise(0.0);
+        r.render_discs(&[], &mut a);
+        r.set_lighting(0.5);
+        r.render_discs(&[], &mut b);
+        let (ya, yb) = (f64::from(a[1000]), f64::from(b[1000]));
+        assert!(((yb - 16.0) - (ya - 16.0) * 0.5).abs() <= 1.0);
+    }
+}

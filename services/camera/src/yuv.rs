@@ -1,0 +1,84 @@
+//! Colour conversions, BT.601 limited range ("studio swing": Y 16–235, U and V 16–240), the
+//! encoding V4L2 cameras deliver in YUYV and the one OpenCV's `COLOR_YUV2BGR_YUYV` decodes.
+//! YUYV packs two pixels in four bytes: Y0 U Y1 V, the pair sharing U and V.
+
+use crate::model::Rgb;
+
+/// RGB to (Y, U, V), BT.601 limited range, rounded.
+pub fn rgb_to_yuv(c: Rgb) -> (u8, u8, u8) {
+    let (r, g, b) = (f64::from(c.0), f64::from(c.1), f64::from(c.2));
+    let y = 16.0 + (65.481 * r + 128.553 * g + 24.966 * b) / 255.0;
+    let u = 128.0 + (-37.797 * r - 74.203 * g + 112.0 * b) / 255.0;
+    let v = 128.0 + (112.0 * r - 93.786 * g - 18.214 * b) / 255.0;
+    let q = |x: f64| x.round().clamp(0.0, 255.0) as u8;
+    (q(y), q(u), q(v))
+}
+
+/// (Y, U, V) BT.601 limited range to RGB, rounded and clamped.
+pub fn yuv_to_rgb(y: u8, u: u8, v: u8) -> Rgb {
+    let y = (f64::from(y) - 16.0) * 1.164_383;
+    let u = f64::from(u) - 128.0;
+    let v = f64::from(v) - 128.0;
+    let q = |x: f64| x.round().clamp(0.0, 255.0) as u8;
+    Rgb(
+        q(y + 1.596_027 * v),
+        q(y - 0.391_762 * u - 0.812_968 * v),
+        q(y + 2.017_232 * u),
+    )
+}
+
+/// Converts a packed BGR image (`width`×`height`, rows of `3·width` bytes) to YUYV in `out`
+/// (`2·width·height` bytes). `width` must be even.
+pub fn bgr_to_yuyv(bgr: &[u8], width: usize, height: usize, out: &mut [u8]) {
+    debug_assert!(
+        width % 2 == 0 && bgr.len() >= width * height * 3 && out.len() >= width * height * 2
+    );
+    for (src, dst) in bgr
+        .chunks_exact(6)
+        .zip(out.chunks_exact_mut(4))
+        .take(width * height / 2)
+    {
+        let (y0, u0, v0) = rgb_to_yuv(Rgb(src[2], src[1], src[0]));
+        let (y1, u1, v1) = rgb_to_yuv(Rgb(src[5], src[4], src[3]));
+        dst[0] = y0;
+        dst[1] = ((u16::from(u0) + u16::from(u1) + 1) / 2) as u8;
+        dst[2] = y1;
+        dst[3] = ((u16::from(v0) + u16::from(v1) + 1) / 2) as u8;
+    }
+}
+
+/// Converts YUYV to packed RGB (for writing images people look at).
+pub fn yuyv_to_rgb(yuyv: &[u8], out: &mut Vec<u8>) {
+    out.clear();
+    for px in yuyv.chunks_exact(4) {
+        for y in [px[0], px[2]] {
+            let c = yuv_to_rgb(y, px[1], px[3]);
+            out.extend_from_slice(&[c.0, c.1, c.2]);
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn known_values_and_round_trip() {
+        assert_eq!(rgb_to_yuv(Rgb(0, 0, 0)), (16, 128, 128));
+        assert_eq!(rgb_to_yuv(Rgb(255, 255, 255)), (235, 128, 128));
+        // pure red: the BT.601 reference values
+        assert_eq!(rgb_to_yuv(Rgb(255, 0, 0)), (81, 90, 240));
+        for c in [
+            Rgb(215, 35, 35),
+            Rgb(40, 175, 50),
+            Rgb(35, 70, 215),
+            Rgb(128, 128, 128),
+        ] {
+            let (y, u, v) = rgb_to_yuv(c);
+            let back = yuv_to_rgb(y, u, v);
+            for (a, b) in [(c.0, back.0), (c.1, back.1), (c.2, back.2)] {
+                assert!(a.abs_diff(b) <= 2, "{c:?} → {back:?}");
+            }
+        }
+    }
+}
