@@ -438,6 +438,25 @@ pub struct PlantState {
     pub forces: [f64; 4],
 }
 
+/// The common camera trigger of the simulation: the plant publishes one per frame period,
+/// with the truth at that instant, and both simulated cameras render from it, so both
+/// frames of a seq show the same instant.
+#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
+#[type_name("dualcam::Trigger@1")]
+#[repr(C)]
+pub struct Trigger {
+    /// Frame sequence number (the seq of both frames).
+    pub seq: u64,
+    /// CLOCK_MONOTONIC instant of the trigger: the frames' capture stamp.
+    pub capture_ns: u64,
+    /// Simulated time of the trigger, ns.
+    pub sim_time_ns: u64,
+    /// Position of the centre of gravity in W, m.
+    pub position: [f64; 3],
+    /// Yaw, pitch, roll of eq. (1), rad.
+    pub yaw_pitch_roll: [f64; 3],
+}
+
 /// What the transmitter applies to the vehicle: published on the sim link for the plant
 /// process (and for observers), once per emitted command or failsafe tick.
 #[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]

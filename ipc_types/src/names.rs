@@ -2,6 +2,8 @@
 //! deployments on one host (or two tests) never share a service even with the same iceoryx2
 //! prefix; tests additionally use their own prefix and root.
 
+/// The simulation's common camera trigger: [`crate::Trigger`].
+pub const TRIGGER: &str = "trigger";
 /// Frames of the ground camera.
 pub const FRAMES_GROUND: &str = "frames/ground";
 /// Frames of the on-board camera.

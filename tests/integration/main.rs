@@ -7,3 +7,4 @@
 mod relay;
 mod transmitter;
 mod util;
+mod vision;

@@ -162,7 +162,7 @@ fn image_samples(specs: &[String]) -> anyhow::Result<Vec<ClassSamples>> {
 
 /// Runs `dualcam colortable`.
 pub fn run(a: ColortableArgs) -> anyhow::Result<()> {
-    if a.sim == !a.sample.is_empty() {
+    if a.sim != a.sample.is_empty() {
         bail!("give either --sim or one or more --sample CLASS:IMAGE:X,Y,W,H");
     }
     if a.lighting.iter().any(|g| !(g.is_finite() && *g > 0.0)) {

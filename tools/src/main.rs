@@ -6,10 +6,12 @@ use clap::{Parser, Subcommand};
 
 mod bench_ipc;
 mod bench_sim;
+mod bench_tracker;
 mod colortable;
 mod plot;
 mod relay;
 mod sim;
+mod track;
 mod tx;
 mod util;
 
@@ -29,6 +31,8 @@ enum Cmd {
     Sim(sim::SimArgs),
     /// Build a colour table from labelled samples (simulated frames or image rectangles).
     Colortable(colortable::ColortableArgs),
+    /// Track colour blobs in videos or images; one JSON line per frame.
+    Track(track::TrackArgs),
     /// Talk to the transmitter: arm, disarm, switch generation, status.
     Tx(tx::TxArgs),
     /// Benchmarks that print ratios against a baseline measured in the same run.
@@ -42,6 +46,8 @@ enum BenchCmd {
     Ipc(bench_ipc::BenchIpcArgs),
     /// Plant and controller step cost, and simulator throughput against real time.
     Sim(bench_sim::BenchSimArgs),
+    /// Our tracker against the OpenCV baseline and the memory-bandwidth bound.
+    Tracker(bench_tracker::BenchTrackerArgs),
 }
 
 fn main() -> ExitCode {
@@ -51,8 +57,10 @@ fn main() -> ExitCode {
         Cmd::Relay(a) => relay::run(a),
         Cmd::Bench(BenchCmd::Ipc(a)) => bench_ipc::run(a),
         Cmd::Bench(BenchCmd::Sim(a)) => bench_sim::run(a),
+        Cmd::Bench(BenchCmd::Tracker(a)) => bench_tracker::run(a),
         Cmd::Sim(a) => sim::main(a),
         Cmd::Tx(a) => tx::run(a),
+        Cmd::Track(a) => track::run(a),
         Cmd::Colortable(a) => colortable::run(a),
     };
     match result {

@@ -4,4 +4,8 @@
 
 pub mod model;
 pub mod render;
+#[cfg(feature = "capture")]
+pub mod service;
+#[cfg(feature = "capture")]
+pub mod source;
 pub mod yuv;

@@ -217,7 +217,7 @@ impl Renderer {
 
     fn paint_background(&mut self) {
         let (w, h) = (self.k.width as usize, self.k.height as usize);
-        let seed = self.cfg.seed ^ (self.camera as u64 + 1) * 0x51_7CC1_B727_220A;
+        let seed = self.cfg.seed ^ ((self.camera as u64 + 1) * 0x51_7CC1_B727_220A);
         for y in 0..h {
             for x in (0..w).step_by(2) {
                 let mut px = [0u8; 4];
@@ -369,7 +369,7 @@ impl Renderer {
         let e1 = nrm
             .cross(&Vector3::z())
             .try_normalize(1e-9)
-            .unwrap_or_else(|| Vector3::x());
+            .unwrap_or_else(Vector3::x);
         let e2 = nrm.cross(&e1);
         let (mut umin, mut vmin, mut umax, mut vmax) = (f64::MAX, f64::MAX, f64::MIN, f64::MIN);
         for s in 0..48 {

@@ -31,7 +31,9 @@ pub fn yuv_to_rgb(y: u8, u: u8, v: u8) -> Rgb {
 /// (`2·width·height` bytes). `width` must be even.
 pub fn bgr_to_yuyv(bgr: &[u8], width: usize, height: usize, out: &mut [u8]) {
     debug_assert!(
-        width % 2 == 0 && bgr.len() >= width * height * 3 && out.len() >= width * height * 2
+        width.is_multiple_of(2)
+            && bgr.len() >= width * height * 3
+            && out.len() >= width * height * 2
     );
     for (src, dst) in bgr
         .chunks_exact(6)
@@ -41,9 +43,9 @@ pub fn bgr_to_yuyv(bgr: &[u8], width: usize, height: usize, out: &mut [u8]) {
         let (y0, u0, v0) = rgb_to_yuv(Rgb(src[2], src[1], src[0]));
         let (y1, u1, v1) = rgb_to_yuv(Rgb(src[5], src[4], src[3]));
         dst[0] = y0;
-        dst[1] = ((u16::from(u0) + u16::from(u1) + 1) / 2) as u8;
+        dst[1] = (u16::from(u0) + u16::from(u1)).div_ceil(2) as u8;
         dst[2] = y1;
-        dst[3] = ((u16::from(v0) + u16::from(v1) + 1) / 2) as u8;
+        dst[3] = (u16::from(v0) + u16::from(v1)).div_ceil(2) as u8;
     }
 }
 

@@ -224,3 +224,21 @@ mod tests {
         assert_eq!(c.global.root_path().as_bytes(), b"/tmp/dc-test-root/");
     }
 }
+
+/// Which camera a process serves, as written on the command line (`ground`, `onboard`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum CameraArg {
+    /// The ground camera (A1).
+    Ground,
+    /// The on-board camera (A2).
+    Onboard,
+}
+
+impl From<CameraArg> for dualcam_ipc::CameraId {
+    fn from(c: CameraArg) -> Self {
+        match c {
+            CameraArg::Ground => Self::Ground,
+            CameraArg::Onboard => Self::Onboard,
+        }
+    }
+}

@@ -48,7 +48,7 @@ pub mod cleanup;
 pub mod latency;
 pub mod realtime;
 
-pub use args::{IpcArgs, RtArgs, validate_name};
+pub use args::{CameraArg, IpcArgs, RtArgs, validate_name};
 pub use realtime::RtApplied;
 
 /// Errors of the harness. Each says what was being done and with which input.
@@ -210,6 +210,30 @@ impl<T: Debug + ZeroCopySend + 'static> EventPublisher<T> {
             .send()
             .map_err(|e| ipc_err(format!("sending on {}", self.name), e))?;
         self.notify()
+    }
+
+    /// Like [`Self::send_in_place`], but `fill` may decline (return false): the loan is then
+    /// returned unsent, and the result is `Ok(false)`.
+    ///
+    /// # Safety
+    /// When `fill` returns true it must have initialised every field of the payload.
+    pub unsafe fn send_in_place_if(
+        &self,
+        fill: impl FnOnce(&mut MaybeUninit<T>) -> bool,
+    ) -> Result<bool, RuntimeError> {
+        let mut sample = self
+            .publisher
+            .loan_uninit()
+            .map_err(|e| ipc_err(format!("loaning a sample on {}", self.name), e))?;
+        if !fill(sample.payload_mut()) {
+            return Ok(false);
+        }
+        // SAFETY: the caller guarantees `fill` initialised the payload when it said true.
+        let sample = unsafe { sample.assume_init() };
+        sample
+            .send()
+            .map_err(|e| ipc_err(format!("sending on {}", self.name), e))?;
+        self.notify().map(|()| true)
     }
 
     fn notify(&self) -> Result<(), RuntimeError> {

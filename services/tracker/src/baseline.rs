@@ -170,7 +170,7 @@ impl Baseline {
                     fill: f64::NAN,
                 });
             }
-            found.sort_by(|a, b| b.area.cmp(&a.area));
+            found.sort_by_key(|r| std::cmp::Reverse(r.area));
             found.truncate(self.max_per_class);
             out.extend(found);
         }

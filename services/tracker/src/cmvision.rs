@@ -172,7 +172,8 @@ impl Tracker {
         if pixel_format != PIXEL_FORMAT_YUYV {
             return Err(FrameError::Format(pixel_format));
         }
-        if width % 2 != 0 || !(2..=4096).contains(&width) || !(2..=4096).contains(&height) {
+        if !width.is_multiple_of(2) || !(2..=4096).contains(&width) || !(2..=4096).contains(&height)
+        {
             return Err(FrameError::Size { width, height });
         }
         if stride < width * 2 {

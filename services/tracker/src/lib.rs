@@ -5,4 +5,5 @@
 #[cfg(feature = "opencv-baseline")]
 pub mod baseline;
 pub mod cmvision;
+pub mod service;
 pub mod table;

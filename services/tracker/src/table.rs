@@ -388,8 +388,8 @@ pub fn build(
         }
         let floor = (s.yuv.len() as f64 * opt.outlier_fraction).ceil() as u32;
         for (ch, target) in [&mut t.y, &mut t.u, &mut t.v].into_iter().enumerate() {
-            for v in 0..256usize {
-                if hist[ch][v] >= floor.max(1) {
+            for (v, &count) in hist[ch].iter().enumerate() {
+                if count >= floor.max(1) {
                     let lo = v.saturating_sub(opt.margin as usize);
                     let hi = (v + opt.margin as usize).min(255);
                     for w in &mut target[lo..=hi] {

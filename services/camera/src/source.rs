@@ -1,0 +1,378 @@
+//! Frame sources of the camera process other than the simulator: a V4L2 device and a file
+//! (a video, or a directory of images), both through OpenCV, both delivering 640×480 (or
+//! smaller) YUYV.
+//!
+//! - `v4l2:/dev/videoN` asks the driver for YUYV 640×480 at the rate given and for raw frames
+//!   (`CAP_PROP_CONVERT_RGB` off); when the driver delivers something else, OpenCV's BGR is
+//!   converted. The capture stamp is the driver's buffer timestamp (`CAP_PROP_POS_MSEC`, which
+//!   OpenCV's V4L2 backend takes from the buffer's CLOCK_MONOTONIC time) when it is within a
+//!   second of now, else the time the read returned.
+//! - `file:PATH` plays a video at its own frame rate (or the one given), or the images of a
+//!   directory in name order (any format OpenCV reads) at 30 Hz or the rate given; `--loop`
+//!   starts again at the end.
+
+use std::path::{Path, PathBuf};
+
+use opencv::core::Mat;
+use opencv::prelude::*;
+use opencv::{imgcodecs, imgproc, videoio};
+
+use crate::yuv::bgr_to_yuyv;
+
+/// Where frames come from.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub enum SourceSpec {
+    /// The simulated camera.
+    Sim,
+    /// A V4L2 device.
+    V4l2(PathBuf),
+    /// A video file or a directory of images.
+    File(PathBuf),
+}
+
+impl std::str::FromStr for SourceSpec {
+    type Err = String;
+    fn from_str(s: &str) -> Result<Self, String> {
+        if s == "sim" {
+            return Ok(Self::Sim);
+        }
+        if let Some(dev) = s.strip_prefix("v4l2:").filter(|d| !d.is_empty()) {
+            return Ok(Self::V4l2(dev.into()));
+        }
+        if let Some(path) = s.strip_prefix("file:").filter(|p| !p.is_empty()) {
+            return Ok(Self::File(path.into()));
+        }
+        Err(format!(
+            "source {s:?}: use sim, v4l2:/dev/videoN or file:PATH"
+        ))
+    }
+}
+
+/// One frame read from a source.
+#[derive(Debug, Clone, Copy)]
+pub struct Captured {
+    pub width: u32,
+    pub height: u32,
+    /// CLOCK_MONOTONIC capture stamp, ns.
+    pub capture_ns: u64,
+}
+
+/// A V4L2 camera or a file, yielding YUYV.
+pub struct Capture {
+    what: String,
+    inner: Inner,
+    bgr: Mat,
+    scratch: Vec<u8>,
+    /// Frames per second the source plays at.
+    pub rate: f64,
+    looping: bool,
+    /// Frames delivered.
+    pub frames: u64,
+}
+
+enum Inner {
+    Device(videoio::VideoCapture),
+    Video(videoio::VideoCapture, PathBuf),
+    Images(Vec<PathBuf>, usize),
+}
+
+fn ocv(what: &str, e: opencv::Error) -> String {
+    format!("{what}: OpenCV: {e}")
+}
+
+impl Capture {
+    /// Opens a V4L2 device for YUYV 640×480 at `rate`.
+    pub fn v4l2(device: &Path, rate: f64) -> Result<Self, String> {
+        let what = device.display().to_string();
+        if !device.exists() {
+            return Err(format!(
+                "camera device {what} does not exist (the cameras here: `ls /dev/video*`)"
+            ));
+        }
+        let mut cap = videoio::VideoCapture::from_file(device.as_os_str(), videoio::CAP_V4L2)
+            .map_err(|e| ocv(&what, e))?;
+        if !cap.is_opened().map_err(|e| ocv(&what, e))? {
+            return Err(format!(
+                "camera device {what} cannot be opened: busy (another program has it), not a capture device, or no permission"
+            ));
+        }
+        let fourcc = videoio::VideoWriter::fourcc('Y', 'U', 'Y', 'V').map_err(|e| ocv(&what, e))?;
+        for (prop, value) in [
+            (videoio::CAP_PROP_FOURCC, f64::from(fourcc)),
+            (videoio::CAP_PROP_FRAME_WIDTH, 640.0),
+            (videoio::CAP_PROP_FRAME_HEIGHT, 480.0),
+            (videoio::CAP_PROP_FPS, rate),
+            (videoio::CAP_PROP_CONVERT_RGB, 0.0),
+        ] {
+            // a driver may refuse a setting; the frames then say what it delivers
+            let _ = cap.set(prop, value);
+        }
+        Ok(Self {
+            what,
+            inner: Inner::Device(cap),
+            bgr: Mat::default(),
+            scratch: Vec::new(),
+            rate,
+            looping: false,
+            frames: 0,
+        })
+    }
+
+    /// Opens a video file or a directory of images; `rate` overrides the file's own.
+    pub fn file(path: &Path, rate: Option<f64>, looping: bool) -> Result<Self, String> {
+        let what = path.display().to_string();
+        if !path.exists() {
+            return Err(format!("{what} does not exist"));
+        }
+        let (inner, own_rate) = if path.is_dir() {
+            let mut images: Vec<PathBuf> = std::fs::read_dir(path)
+                .map_err(|e| format!("reading directory {what}: {e}"))?
+                .flatten()
+                .map(|e| e.path())
+                .filter(|p| p.is_file())
+                .collect();
+            images.sort();
+            if images.is_empty() {
+                return Err(format!("directory {what} holds no images"));
+            }
+            (Inner::Images(images, 0), 30.0)
+        } else {
+            let cap = videoio::VideoCapture::from_file(path.as_os_str(), videoio::CAP_ANY)
+                .map_err(|e| ocv(&what, e))?;
+            if !cap.is_opened().map_err(|e| ocv(&what, e))? {
+                return Err(format!("{what} is not a video OpenCV can play"));
+            }
+            let fps = cap.get(videoio::CAP_PROP_FPS).unwrap_or(0.0);
+            let fps = if fps.is_finite() && fps > 0.0 && fps <= 1000.0 {
+                fps
+            } else {
+                30.0
+            };
+            (Inner::Video(cap, path.to_path_buf()), fps)
+        };
+        Ok(Self {
+            what,
+            inner,
+            bgr: Mat::default(),
+            scratch: Vec::new(),
+            rate: rate.unwrap_or(own_rate),
+            looping,
+            frames: 0,
+        })
+    }
+
+    /// Plays image files in the order given.
+    pub fn images(paths: Vec<PathBuf>) -> Result<Self, String> {
+        if let Some(missing) = paths.iter().find(|p| !p.is_file()) {
+            return Err(format!("{} does not exist", missing.display()));
+        }
+        Ok(Self {
+            what: paths
+                .first()
+                .map(|p| p.display().to_string())
+                .unwrap_or_default(),
+            inner: Inner::Images(paths, 0),
+            bgr: Mat::default(),
+            scratch: Vec::new(),
+            rate: 30.0,
+            looping: false,
+            frames: 0,
+        })
+    }
+
+    /// True for a path whose extension is an image format.
+    pub fn is_image(path: &Path) -> bool {
+        path.extension().and_then(|e| e.to_str()).is_some_and(|e| {
+            matches!(
+                e.to_ascii_lowercase().as_str(),
+                "png" | "jpg" | "jpeg" | "bmp" | "tif" | "tiff" | "ppm" | "pgm" | "webp"
+            )
+        })
+    }
+
+    /// Reads the next frame as YUYV into `out` (at least 640·480·2 bytes). `Ok(None)` at the
+    /// end of a file that does not loop.
+    pub fn read(&mut self, out: &mut [u8], now_ns: u64) -> Result<Option<Captured>, String> {
+        let what = self.what.clone();
+        let mut capture_ns = now_ns;
+        match &mut self.inner {
+            Inner::Device(cap) => {
+                if !cap.read(&mut self.bgr).map_err(|e| ocv(&what, e))? {
+                    return Err(format!("camera {what} delivered no frame (unplugged?)"));
+                }
+                let ms = cap.get(videoio::CAP_PROP_POS_MSEC).unwrap_or(0.0);
+                let stamp = (ms * 1e6) as u64;
+                if ms > 0.0 && stamp.abs_diff(now_ns) < 1_000_000_000 {
+                    capture_ns = stamp;
+                }
+            }
+            Inner::Video(cap, path) => {
+                let mut ok = cap.read(&mut self.bgr).map_err(|e| ocv(&what, e))?;
+                if !ok && self.looping && self.frames > 0 {
+                    *cap = videoio::VideoCapture::from_file(path.as_os_str(), videoio::CAP_ANY)
+                        .map_err(|e| ocv(&what, e))?;
+                    ok = cap.read(&mut self.bgr).map_err(|e| ocv(&what, e))?;
+                }
+                if !ok {
+                    return Ok(None);
+                }
+            }
+            Inner::Images(list, next) => {
+                if *next >= list.len() {
+                    if !self.looping {
+                        return Ok(None);
+                    }
+                    *next = 0;
+                }
+                let p = &list[*next];
+                *next += 1;
+                self.bgr = imgcodecs::imread(p.as_os_str(), imgcodecs::IMREAD_COLOR)
+                    .map_err(|e| ocv(&p.display().to_string(), e))?;
+                if self.bgr.empty() {
+                    return Err(format!("{} is not an image OpenCV can read", p.display()));
+                }
+            }
+        }
+        let c = self.convert_into(out)?;
+        self.frames += 1;
+        Ok(Some(Captured { capture_ns, ..c }))
+    }
+
+    fn convert_into(&mut self, out: &mut [u8]) -> Result<Captured, String> {
+        let (w, h) = (self.bgr.cols(), self.bgr.rows());
+        if w <= 0 || h <= 0 || w > 640 || h > 480 || w % 2 != 0 {
+            return Err(format!(
+                "{}: frames are {w}x{h}; the camera service carries at most 640x480 with an even width",
+                self.what
+            ));
+        }
+        let (wu, hu) = (w as usize, h as usize);
+        let need = wu * hu * 2;
+        match (self.bgr.typ(), self.bgr.channels()) {
+            // raw YUYV from the driver
+            (t, 2) if t == opencv::core::CV_8UC2 => {
+                let bytes = self.bgr.data_bytes().map_err(|e| ocv(&self.what, e))?;
+                out[..need].copy_from_slice(&bytes[..need]);
+            }
+            (t, 3) if t == opencv::core::CV_8UC3 => {
+                let bytes = if self.bgr.is_continuous() {
+                    self.bgr.data_bytes().map_err(|e| ocv(&self.what, e))?
+                } else {
+                    self.scratch = self
+                        .bgr
+                        .data_bytes()
+                        .map(<[u8]>::to_vec)
+                        .unwrap_or_default();
+                    &self.scratch
+                };
+                bgr_to_yuyv(bytes, wu, hu, out);
+            }
+            (_, 1) => {
+                let mut colour = Mat::default();
+                imgproc::cvt_color(&self.bgr, &mut colour, imgproc::COLOR_GRAY2BGR, 0)
+                    .map_err(|e| ocv(&self.what, e))?;
+                self.bgr = colour;
+                return self.convert_into(out);
+            }
+            (t, c) => {
+                return Err(format!(
+                    "{}: unsupported frame type {t} with {c} channels",
+                    self.what
+                ));
+            }
+        }
+        Ok(Captured {
+            width: w as u32,
+            height: h as u32,
+            capture_ns: 0,
+        })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn specs_parse_and_bad_ones_say_what_to_write() {
+        assert_eq!("sim".parse::<SourceSpec>().unwrap(), SourceSpec::Sim);
+        assert_eq!(
+            "v4l2:/dev/video2".parse::<SourceSpec>().unwrap(),
+            SourceSpec::V4l2("/dev/video2".into())
+        );
+        assert_eq!(
+            "file:a.avi".parse::<SourceSpec>().unwrap(),
+            SourceSpec::File("a.avi".into())
+        );
+        for bad in ["", "v4l2:", "usb", "file:"] {
+            assert!(bad.parse::<SourceSpec>().unwrap_err().contains("sim, v4l2"));
+        }
+    }
+
+    #[test]
+    fn an_absent_device_is_a_clear_error() {
+        let e = Capture::v4l2(Path::new("/dev/video-none"), 30.0)
+            .err()
+            .unwrap();
+        assert!(
+            e.contains("/dev/video-none") && e.contains("does not exist"),
+            "{e}"
+        );
+        let e = Capture::file(Path::new("/no/clip.avi"), None, false)
+            .err()
+            .unwrap();
+        assert!(e.contains("/no/clip.avi"), "{e}");
+    }
+
+    #[test]
+    fn a_written_video_plays_back_as_yuyv_and_loops() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("clip.avi");
+        let fourcc = videoio::VideoWriter::fourcc('M', 'J', 'P', 'G').unwrap();
+        let mut w = videoio::VideoWriter::new(
+            path.to_str().unwrap(),
+            fourcc,
+            25.0,
+            opencv::core::Size::new(640, 480),
+            true,
+        )
+        .unwrap();
+        assert!(w.is_opened().unwrap());
+        for i in 0..5 {
+            let v = 40.0 + 30.0 * f64::from(i);
+            let m = Mat::new_rows_cols_with_default(
+                480,
+                640,
+                opencv::core::CV_8UC3,
+                opencv::core::Scalar::new(v, v, v, 0.0),
+            )
+            .unwrap();
+            w.write(&m).unwrap();
+        }
+        w.release().unwrap();
+        let mut c = Capture::file(&path, None, true).unwrap();
+        assert!((c.rate - 25.0).abs() < 1e-6);
+        let mut out = vec![0u8; 640 * 480 * 2];
+        let mut lumas = Vec::new();
+        for _ in 0..7 {
+            let f = c.read(&mut out, 1).unwrap().expect("a frame (looping)");
+            assert_eq!((f.width, f.height), (640, 480));
+            lumas.push(out[640 * 240 + 100]);
+        }
+        // grey v maps to Y = 16 + 219·v/255; MJPG is lossy, so within a few codes
+        for (i, y) in lumas.iter().enumerate() {
+            let v = 40.0 + 30.0 * (i % 5) as f64;
+            let want = 16.0 + 219.0 * v / 255.0;
+            assert!(
+                (f64::from(*y) - want).abs() < 4.0,
+                "frame {i}: Y {y} vs {want}"
+            );
+        }
+        let mut once = Capture::file(&path, None, false).unwrap();
+        let mut n = 0;
+        while once.read(&mut out, 1).unwrap().is_some() {
+            n += 1;
+        }
+        assert_eq!(n, 5);
+    }
+}

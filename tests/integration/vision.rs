@@ -1,0 +1,347 @@
+//! Cameras and trackers as processes: two simulated cameras on the plant's common trigger
+//! and two trackers find the blobs where the camera model says; a recorded video plays
+//! through the file source and `dualcam track`; bad sources and tables are refused clearly.
+
+use std::collections::BTreeMap;
+use std::io::Read;
+use std::path::PathBuf;
+use std::time::{Duration, Instant};
+
+use dualcam_camera::model::{CameraId, Rig, body_pose};
+use dualcam_camera::render::{BlobState, RenderConfig, Renderer};
+use dualcam_camera::yuv::yuyv_to_rgb;
+use dualcam_ipc::{BlobList, Trigger, names};
+use dualcam_runtime::{Qos, open_publisher, open_subscriber};
+use iceoryx2::prelude::*;
+use opencv::prelude::*;
+
+use crate::util::{TestWorld, run_to_end};
+
+fn table() -> PathBuf {
+    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../deploy/colors/sim.txt")
+}
+
+/// The pose of the quadrotor at trigger `seq`: a slow circle at 1.2 m with some tilt.
+fn pose(seq: u64) -> ([f64; 3], [f64; 3]) {
+    let t = seq as f64 / 30.0;
+    (
+        [
+            0.2 + 0.1 * t.cos(),
+            0.15 + 0.1 * t.sin(),
+            1.2 + 0.1 * (0.5 * t).sin(),
+        ],
+        [0.3 * t, 0.05 * t.sin(), -0.04 * t.cos()],
+    )
+}
+
+#[test]
+fn two_cameras_on_one_trigger_and_two_trackers_find_every_blob() {
+    let w = TestWorld::new("vision");
+    let node = NodeBuilder::new()
+        .config(&w.ipc.config().unwrap())
+        .create::<ipc::Service>()
+        .unwrap();
+    let d = &w.ipc.deployment;
+    let trig = open_publisher::<Trigger>(&node, d, names::TRIGGER, Qos::STREAM).unwrap();
+    let ground =
+        open_subscriber::<BlobList>(&node, d, names::BLOBS_GROUND, Qos::STREAM, None).unwrap();
+    let onboard =
+        open_subscriber::<BlobList>(&node, d, names::BLOBS_ONBOARD, Qos::STREAM, None).unwrap();
+    let t = table();
+    let t = t.to_str().unwrap();
+    let _tg = w.spawn(
+        "tracker-ground",
+        "dualcam-tracker",
+        &["--camera", "ground", "--table", t],
+    );
+    let _to = w.spawn(
+        "tracker-onboard",
+        "dualcam-tracker",
+        &["--camera", "onboard", "--table", t],
+    );
+    let _cg = w.spawn("camera-ground", "dualcam-camera", &["--camera", "ground"]);
+    let _co = w.spawn("camera-onboard", "dualcam-camera", &["--camera", "onboard"]);
+
+    let rig = Rig::default();
+    let mut sent: BTreeMap<u64, Trigger> = BTreeMap::new();
+    let mut got: BTreeMap<(u8, u64), BlobList> = BTreeMap::new();
+    let start = Instant::now();
+    let mut seq = 0u64;
+    let mut next = Instant::now();
+    // trigger at 30 Hz until 60 seqs have both lists, or 20 s
+    while start.elapsed() < Duration::from_secs(20) {
+        if Instant::now() >= next {
+            let (p, ypr) = pose(seq);
+            let tr = Trigger {
+                seq,
+                capture_ns: dualcam_runtime::now_ns(),
+                sim_time_ns: seq * 33_333_333,
+                position: p,
+                yaw_pitch_roll: ypr,
+            };
+            trig.send_copy(tr).unwrap();
+            sent.insert(seq, tr);
+            seq += 1;
+            next += Duration::from_millis(33);
+        }
+        for sub in [&ground, &onboard] {
+            sub.drain(|l| {
+                got.insert((l.camera, l.trace.seq), *l);
+            });
+        }
+        let both = sent
+            .keys()
+            .filter(|s| got.contains_key(&(0, **s)) && got.contains_key(&(1, **s)))
+            .count();
+        if both >= 60 {
+            break;
+        }
+        std::thread::sleep(Duration::from_millis(2));
+    }
+    let both: Vec<u64> = sent
+        .keys()
+        .copied()
+        .filter(|s| got.contains_key(&(0, *s)) && got.contains_key(&(1, *s)))
+        .collect();
+    assert!(
+        both.len() >= 60,
+        "only {} seqs have both blob lists\n{}",
+        both.len(),
+        w.logs()
+    );
+    let mut checked = 0;
+    for s in &both {
+        let tr = sent[s];
+        let body = body_pose(tr.position, tr.yaw_pitch_roll);
+        for cam in [CameraId::Ground, CameraId::Onboard] {
+            let list = got[&(cam as u8, *s)];
+            // the frame carries the trigger's instant; every stage stamp follows it
+            assert_eq!(list.trace.capture_ns, tr.capture_ns);
+            assert!(
+                list.trace.publish_ns >= list.trace.capture_ns
+                    && list.trace.tracked_ns >= list.trace.publish_ns
+            );
+            // the truth of this instant: render it here with the same model (noise aside)
+            let mut r = Renderer::new(
+                cam,
+                rig,
+                RenderConfig {
+                    noise_std: 0.0,
+                    ..RenderConfig::default()
+                },
+            );
+            let mut frame = vec![0u8; r.frame_len()];
+            let truth = r.render(&body, &mut frame);
+            for t in truth.iter().filter(|t| t.state == BlobState::Visible) {
+                let b = list
+                    .blobs()
+                    .iter()
+                    .find(|b| b.class == t.class)
+                    .unwrap_or_else(|| {
+                        panic!(
+                            "seq {s} {cam:?}: blob {} missing from {:?}",
+                            t.number,
+                            list.blobs()
+                        )
+                    });
+                let err = ((f64::from(b.u) - t.u).powi(2) + (f64::from(b.v) - t.v).powi(2)).sqrt();
+                assert!(
+                    err < 0.5,
+                    "seq {s} {cam:?} blob {}: {err:.2} px off",
+                    t.number
+                );
+                checked += 1;
+            }
+            assert!(list.blobs().len() <= truth.len(), "nothing invented");
+        }
+    }
+    assert!(checked >= 60 * 4, "only {checked} visible blobs checked");
+}
+
+#[test]
+fn a_recorded_video_plays_through_the_file_camera_and_dualcam_track() {
+    let w = TestWorld::new("video");
+    // record 20 rendered frames with OpenCV's VideoWriter (lossless FFV1 if present, else MJPG)
+    let rig = Rig::default();
+    let mut r = Renderer::new(
+        CameraId::Ground,
+        rig,
+        RenderConfig {
+            noise_std: 0.0,
+            ..RenderConfig::default()
+        },
+    );
+    let mut frame = vec![0u8; r.frame_len()];
+    let mut rgb = Vec::new();
+    let path = w.dir.path().join("clip.avi");
+    let fourcc = opencv::videoio::VideoWriter::fourcc('M', 'J', 'P', 'G').unwrap();
+    let mut vw = opencv::videoio::VideoWriter::new(
+        path.to_str().unwrap(),
+        fourcc,
+        30.0,
+        opencv::core::Size::new(640, 480),
+        true,
+    )
+    .unwrap();
+    assert!(vw.is_opened().unwrap());
+    let mut truths = Vec::new();
+    for i in 0..20u64 {
+        let (p, ypr) = pose(i * 5);
+        truths.push(r.render(&body_pose(p, ypr), &mut frame));
+        yuyv_to_rgb(&frame, &mut rgb);
+        let mut bgr: Vec<u8> = rgb
+            .chunks_exact(3)
+            .flat_map(|c| [c[2], c[1], c[0]])
+            .collect();
+        // SAFETY: the Mat borrows `bgr` (480·640·3 bytes) only for the write below.
+        let m = unsafe {
+            opencv::core::Mat::new_rows_cols_with_data_unsafe(
+                480,
+                640,
+                opencv::core::CV_8UC3,
+                bgr.as_mut_ptr().cast(),
+                640 * 3,
+            )
+        }
+        .unwrap();
+        vw.write(&m).unwrap();
+    }
+    vw.release().unwrap();
+
+    // dualcam track prints one line per frame with the blobs near the truth (MJPG is lossy)
+    let out = std::process::Command::new(crate::util::bin("dualcam"))
+        .args([
+            "track",
+            path.to_str().unwrap(),
+            "--table",
+            table().to_str().unwrap(),
+        ])
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let lines: Vec<serde_json::Value> = String::from_utf8_lossy(&out.stdout)
+        .lines()
+        .map(|l| serde_json::from_str(l).unwrap())
+        .collect();
+    assert_eq!(lines.len(), 20);
+    for (line, truth) in lines.iter().zip(&truths) {
+        for t in truth.iter().filter(|t| t.state == BlobState::Visible) {
+            let b = line["blobs"]
+                .as_array()
+                .unwrap()
+                .iter()
+                .find(|b| b["class_index"] == t.class)
+                .unwrap_or_else(|| {
+                    panic!("frame {}: blob {} missing: {line}", line["frame"], t.number)
+                });
+            let (u, v) = (b["u"].as_f64().unwrap(), b["v"].as_f64().unwrap());
+            assert!(
+                ((u - t.u).powi(2) + (v - t.v).powi(2)).sqrt() < 1.0,
+                "{line}"
+            );
+        }
+    }
+
+    // the file camera publishes every frame once and stops at the end; the tracker sees them
+    let node = NodeBuilder::new()
+        .config(&w.ipc.config().unwrap())
+        .create::<ipc::Service>()
+        .unwrap();
+    let blobs = open_subscriber::<BlobList>(
+        &node,
+        &w.ipc.deployment,
+        names::BLOBS_GROUND,
+        Qos::STREAM,
+        None,
+    )
+    .unwrap();
+    let _tracker = w.spawn(
+        "tracker",
+        "dualcam-tracker",
+        &["--camera", "ground", "--table", table().to_str().unwrap()],
+    );
+    std::thread::sleep(Duration::from_millis(500));
+    let src = format!("file:{}", path.display());
+    let mut cam = w.spawn(
+        "camera",
+        "dualcam-camera",
+        &["--camera", "ground", "--source", &src],
+    );
+    let mut cam_out = cam.inner().unwrap().stdout.take().unwrap();
+    let mut seqs = Vec::new();
+    w.wait(
+        Duration::from_secs(10),
+        "20 blob lists from the file",
+        || {
+            blobs.drain(|l| seqs.push(l.trace.seq));
+            seqs.len() >= 20
+        },
+    );
+    let status = cam
+        .wait_timeout(Duration::from_secs(5))
+        .expect("the camera ends with the file");
+    assert!(status.success(), "{}", w.logs());
+    let mut s = String::new();
+    cam_out.read_to_string(&mut s).unwrap();
+    let summary: serde_json::Value = serde_json::from_str(s.trim()).unwrap();
+    assert_eq!(summary["published"], 20, "{summary}");
+    assert_eq!(seqs, (0..20).collect::<Vec<u64>>());
+}
+
+#[test]
+fn bad_sources_and_tables_are_refused_clearly() {
+    let w = TestWorld::new("visionbad");
+    let ipc = w.ipc.to_args();
+    fn with<'a>(ipc: &'a [String], extra: &[&'a str]) -> Vec<&'a str> {
+        let mut v: Vec<&str> = ipc.iter().map(String::as_str).collect();
+        v.extend(extra);
+        v
+    }
+    let (code, err) = run_to_end(
+        "dualcam-camera",
+        &with(
+            &ipc,
+            &["--camera", "ground", "--source", "v4l2:/dev/video99"],
+        ),
+    );
+    assert_eq!(code, Some(1));
+    assert!(
+        err.contains("/dev/video99") && err.contains("does not exist"),
+        "{err}"
+    );
+    let (code, err) = run_to_end(
+        "dualcam-camera",
+        &with(&ipc, &["--camera", "ground", "--source", "usb0"]),
+    );
+    assert_eq!(code, Some(2));
+    assert!(err.contains("sim, v4l2:/dev/videoN or file:PATH"), "{err}");
+    let (code, err) = run_to_end(
+        "dualcam-camera",
+        &with(&ipc, &["--camera", "ground", "--pose", "1,2,3"]),
+    );
+    assert_eq!(code, Some(1));
+    assert!(err.contains("six numbers"), "{err}");
+    let bad = w.dir.path().join("bad.txt");
+    std::fs::write(&bad, "dualcam-colortable 1\nclass red y=1-2 u=3\n").unwrap();
+    let (code, err) = run_to_end(
+        "dualcam-tracker",
+        &with(
+            &ipc,
+            &["--camera", "ground", "--table", bad.to_str().unwrap()],
+        ),
+    );
+    assert_eq!(code, Some(1));
+    assert!(
+        err.contains("bad.txt:2:") && err.contains("v= is missing"),
+        "{err}"
+    );
+    assert!(
+        w.shm().is_empty(),
+        "refused starts leave nothing: {:?}",
+        w.shm()
+    );
+}
