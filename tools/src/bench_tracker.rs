@@ -129,6 +129,28 @@ pub fn run(a: BenchTrackerArgs) -> anyhow::Result<()> {
         om / bound_us,
         bw / 1e9
     );
+    // the simulated cameras: a frame rendered from a pose, noise on, against the frame period
+    let body = dualcam_camera::model::body_pose([0.25, 0.2, 1.2], [0.3, 0.05, -0.03]);
+    for cam in [CameraId::Ground, CameraId::Onboard] {
+        let mut r = Renderer::new(cam, Rig::default(), RenderConfig::default());
+        let mut times = Vec::new();
+        for i in 0..(a.iterations / 4).max(10) + 5 {
+            let t0 = Instant::now();
+            std::hint::black_box(r.render(&body, &mut frame).len());
+            if i >= 5 {
+                times.push(t0.elapsed().as_secs_f64() * 1e6);
+            }
+        }
+        times.sort_by(f64::total_cmp);
+        let (m, p) = (percentile(&times, 0.5), percentile(&times, 0.99));
+        println!(
+            "render {:<8} median {:>7.1} µs, p99 {:>7.1} µs = {:.3} of the 33.3 ms frame period",
+            cam.as_str(),
+            m,
+            p,
+            p / 33_333.3
+        );
+    }
     Ok(())
 }
 
