@@ -345,3 +345,80 @@ fn bad_sources_and_tables_are_refused_clearly() {
         w.shm()
     );
 }
+
+#[test]
+fn a_colour_table_is_built_from_labelled_image_rectangles() {
+    let w = TestWorld::new("ctable");
+    // an image of two blobs, written with OpenCV, labelled by rectangles inside them
+    let mut r = Renderer::new(CameraId::Ground, Rig::default(), RenderConfig::default());
+    let mut frame = vec![0u8; r.frame_len()];
+    let truth = r.render(&body_pose([0.0, 0.0, 1.0], [0.0, 0.0, 0.0]), &mut frame);
+    let mut rgb = Vec::new();
+    yuyv_to_rgb(&frame, &mut rgb);
+    let mut bgr: Vec<u8> = rgb
+        .chunks_exact(3)
+        .flat_map(|c| [c[2], c[1], c[0]])
+        .collect();
+    let png = w.dir.path().join("blobs.png");
+    // SAFETY: the Mat borrows `bgr` (480·640·3 bytes) only for the write below.
+    let m = unsafe {
+        opencv::core::Mat::new_rows_cols_with_data_unsafe(
+            480,
+            640,
+            opencv::core::CV_8UC3,
+            bgr.as_mut_ptr().cast(),
+            640 * 3,
+        )
+    }
+    .unwrap();
+    assert!(
+        opencv::imgcodecs::imwrite(png.to_str().unwrap(), &m, &opencv::core::Vector::new())
+            .unwrap()
+    );
+    let rect = |n: u8| {
+        let t = truth.iter().find(|t| t.number == n).unwrap();
+        format!(
+            "{}:{}:{},{},8,8",
+            if n == 1 { "red" } else { "green" },
+            png.display(),
+            t.u as i32 - 4,
+            t.v as i32 - 4
+        )
+    };
+    let out = w.dir.path().join("table.txt");
+    let (code, err) = run_to_end(
+        "dualcam",
+        &[
+            "colortable",
+            "--sample",
+            &rect(1),
+            "--sample",
+            &rect(3),
+            "-o",
+            out.to_str().unwrap(),
+        ],
+    );
+    assert_eq!(code, Some(0), "{err}");
+    let table = dualcam_tracker::table::ColorTable::load(&out).unwrap();
+    assert_eq!(table.classes.len(), 2);
+    let mut tracker = dualcam_tracker::cmvision::Tracker::new(table, Default::default());
+    let found = tracker.track(&frame, 640, 480, 1280).unwrap();
+    assert_eq!(
+        found.iter().map(|b| b.class).collect::<Vec<_>>(),
+        vec![0, 1],
+        "{found:?}"
+    );
+    // a rectangle outside the image is refused with the spec named
+    let (code, err) = run_to_end(
+        "dualcam",
+        &[
+            "colortable",
+            "--sample",
+            &format!("red:{}:630,470,20,20", png.display()),
+            "-o",
+            out.to_str().unwrap(),
+        ],
+    );
+    assert_eq!(code, Some(1));
+    assert!(err.contains("outside the 640x480 image"), "{err}");
+}
