@@ -328,6 +328,7 @@ fn forwards_only_the_active_generation_switches_exactly_and_fails_safe() {
     let mut out = String::new();
     tx_out.read_to_string(&mut out).unwrap();
     let summary: serde_json::Value = serde_json::from_str(out.trim()).expect(&out);
+    eprintln!("transmitter summary: {summary}");
     assert_eq!(summary["dropped_invalid"], 1, "{summary}");
     assert_eq!(summary["failsafe_entries"], 1, "{summary}");
     assert_eq!(summary["active_generation"], 2, "{summary}");

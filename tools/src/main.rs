@@ -9,6 +9,7 @@ mod bench_sim;
 mod bench_tracker;
 mod colortable;
 mod plot;
+mod pose_compare;
 mod relay;
 mod sim;
 mod track;
@@ -33,6 +34,8 @@ enum Cmd {
     Colortable(colortable::ColortableArgs),
     /// Track colour blobs in videos or images; one JSON line per frame.
     Track(track::TrackArgs),
+    /// Reproduce Table 1 and Fig. 12: every pose method on the same noisy observations.
+    PoseCompare(pose_compare::PoseCompareArgs),
     /// Talk to the transmitter: arm, disarm, switch generation, status.
     Tx(tx::TxArgs),
     /// Benchmarks that print ratios against a baseline measured in the same run.
@@ -48,6 +51,8 @@ enum BenchCmd {
     Sim(bench_sim::BenchSimArgs),
     /// Our tracker against the OpenCV baseline and the memory-bandwidth bound.
     Tracker(bench_tracker::BenchTrackerArgs),
+    /// µs per estimate of every pose method.
+    Pose(pose_compare::BenchPoseArgs),
 }
 
 fn main() -> ExitCode {
@@ -58,8 +63,10 @@ fn main() -> ExitCode {
         Cmd::Bench(BenchCmd::Ipc(a)) => bench_ipc::run(a),
         Cmd::Bench(BenchCmd::Sim(a)) => bench_sim::run(a),
         Cmd::Bench(BenchCmd::Tracker(a)) => bench_tracker::run(a),
+        Cmd::Bench(BenchCmd::Pose(a)) => pose_compare::bench(a),
         Cmd::Sim(a) => sim::main(a),
         Cmd::Tx(a) => tx::run(a),
+        Cmd::PoseCompare(a) => pose_compare::run(a),
         Cmd::Track(a) => track::run(a),
         Cmd::Colortable(a) => colortable::run(a),
     };

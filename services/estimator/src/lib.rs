@@ -1,0 +1,353 @@
+//! Pose estimation of the quadrotor from blob observations (§4 of the paper).
+//!
+//! Every method takes [`Observations`] (blob centroids and areas per camera, by the paper's
+//! blob numbers) and the [`Setup`] (the rig of `dualcam_camera::model`: one definition of
+//! intrinsics, extrinsics and blob layout) and returns a [`Pose`] of the body in W, or an
+//! [`EstimateError`] saying why not (missing blobs, degenerate geometry, non-finite input),
+//! never a made-up pose.
+//!
+//! - [`two_camera`]: the paper's method, §4.1 (eqs. 33–45), derived again (see the module);
+//! - [`direct`]: depth of each blob from its area, back-projection, rigid fit (§4.2);
+//! - [`four_point`]: the linear N-point method of Ansar & Daniilidis (2001);
+//! - [`linear`]: homography of the coplanar blobs (Sharp, Shakernia & Sastry 2001);
+//! - [`stereo`]: two ground cameras a baseline apart, triangulation and a rigid fit;
+//! - [`joint`]: ours: non-linear least squares over both cameras' observations, started from
+//!   the two-camera solution;
+//! - [`pnp`]: OpenCV `solvePnP` (IPPE, SQPnP) as an independent reference;
+//! - [`compare`]: the simulations of Table 1 and Fig. 12.
+
+use dualcam_camera::model::{BlobSpec, Intrinsics, Rig, Rigid, blobs};
+use nalgebra::{Matrix3, Vector3};
+use serde::{Deserialize, Serialize};
+
+pub mod compare;
+pub mod direct;
+pub mod four_point;
+pub mod joint;
+pub mod linear;
+#[cfg(feature = "opencv-pnp")]
+pub mod pnp;
+pub mod service;
+pub mod stereo;
+pub mod two_camera;
+
+/// One blob seen by one camera.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize)]
+pub struct Obs {
+    /// Paper number of the blob, 1..=6.
+    pub number: u8,
+    /// Centroid, px.
+    pub u: f64,
+    pub v: f64,
+    /// Area, px².
+    pub area: f64,
+}
+
+/// What the cameras saw at one instant.
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+pub struct Observations {
+    /// The ground camera (blobs 1, 3–6).
+    pub ground: Vec<Obs>,
+    /// The on-board camera (blob 2).
+    pub onboard: Vec<Obs>,
+    /// The second ground camera of the stereo pair (blobs 1, 3–6), when there is one.
+    pub stereo: Vec<Obs>,
+}
+
+/// The rig and the stereo baseline.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Setup {
+    pub rig: Rig,
+    /// The second ground camera of the stereo method sits at (baseline, 0, 0) in W from the
+    /// first.
+    pub stereo_baseline: f64,
+    /// Where both stereo cameras look (a verging pair), or `None` for the second camera
+    /// parallel to the first.
+    pub stereo_aim: Option<Vector3<f64>>,
+}
+
+impl Default for Setup {
+    fn default() -> Self {
+        Self {
+            rig: Rig::default(),
+            stereo_baseline: 0.6,
+            stereo_aim: None,
+        }
+    }
+}
+
+/// A camera at `position` looking at `target`, its x axis as near x_W as the aim allows.
+pub fn camera_looking_at(position: Vector3<f64>, target: Vector3<f64>) -> Rigid {
+    let aim = (target - position).normalize();
+    let x = (Vector3::x() - aim * aim.x).normalize();
+    let y = aim.cross(&x);
+    Rigid {
+        rotation: Matrix3::from_columns(&[x, y, aim]),
+        translation: position,
+    }
+}
+
+impl Setup {
+    /// The set-up of Table 1: the ground camera turned toward the middle of the paper's path
+    /// (the paper's EVI-D30 is a pan/tilt camera that follows the vehicle; fixed straight up,
+    /// ours would lose the arm blobs over much of the path). W stays at its optical centre.
+    pub fn table1() -> Self {
+        let target = Vector3::new(0.41, 0.41, 1.42);
+        let mut s = Self::default();
+        s.rig.ground_in_world = camera_looking_at(Vector3::zeros(), target);
+        s.stereo_aim = Some(target);
+        s
+    }
+
+    /// The second stereo camera's frame into W.
+    pub fn stereo_camera(&self) -> Rigid {
+        let g = self.rig.ground_in_world;
+        let position = g.translation + Vector3::new(self.stereo_baseline, 0.0, 0.0);
+        match self.stereo_aim {
+            Some(target) => camera_looking_at(position, target),
+            None => Rigid {
+                rotation: g.rotation,
+                translation: position,
+            },
+        }
+    }
+}
+
+/// A pose of the body: `rotation` maps B into W, `position` is the centre of gravity in W.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Pose {
+    pub rotation: Matrix3<f64>,
+    pub position: Vector3<f64>,
+}
+
+impl Pose {
+    /// As a rigid transform B → W.
+    pub fn rigid(&self) -> Rigid {
+        Rigid {
+            rotation: self.rotation,
+            translation: self.position,
+        }
+    }
+
+    /// Eq. (46): the angle of R⁻¹·R_est (rad) and the position distance (m).
+    pub fn errors(&self, truth: &Pose) -> (f64, f64) {
+        (
+            dualcam_plant::frames::rotation_angle_between(&truth.rotation, &self.rotation),
+            (self.position - truth.position).norm(),
+        )
+    }
+}
+
+/// The methods.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, Serialize, Deserialize, clap::ValueEnum)]
+#[serde(rename_all = "kebab-case")]
+pub enum Method {
+    /// The paper's two-camera method.
+    TwoCamera,
+    /// Depth from blob area.
+    Direct,
+    /// Ansar & Daniilidis linear N-point.
+    FourPoint,
+    /// Homography of the coplanar blobs.
+    Linear,
+    /// Two ground cameras.
+    Stereo,
+    /// Ours: joint least squares over both cameras.
+    Joint,
+    /// OpenCV solvePnP, IPPE.
+    PnpIppe,
+    /// OpenCV solvePnP, SQPnP.
+    PnpSqpnp,
+}
+
+impl Method {
+    /// The wire value of `PoseEstimate::method`.
+    pub fn wire(self) -> dualcam_ipc::PoseMethod {
+        use dualcam_ipc::PoseMethod as P;
+        match self {
+            Self::TwoCamera => P::TwoCamera,
+            Self::Direct => P::Direct,
+            Self::FourPoint | Self::PnpIppe | Self::PnpSqpnp => P::FourPoint,
+            Self::Linear => P::Linear,
+            Self::Stereo => P::Stereo,
+            Self::Joint => P::JointRefine,
+        }
+    }
+
+    /// Name as printed.
+    pub fn name(self) -> &'static str {
+        match self {
+            Self::TwoCamera => "two-camera",
+            Self::Direct => "direct",
+            Self::FourPoint => "four-point",
+            Self::Linear => "linear",
+            Self::Stereo => "stereo",
+            Self::Joint => "joint (ours)",
+            Self::PnpIppe => "OpenCV IPPE",
+            Self::PnpSqpnp => "OpenCV SQPnP",
+        }
+    }
+}
+
+/// Why there is no pose.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum EstimateError {
+    /// A blob the method needs was not seen.
+    #[error("blob {number} not seen by the {camera} camera")]
+    Missing { camera: &'static str, number: u8 },
+    /// An input is NaN, infinite or outside the image.
+    #[error("observation of blob {number} by the {camera} camera is not usable: {why}")]
+    BadInput { camera: &'static str, number: u8, why: String },
+    /// The geometry does not determine a pose (collinear rays, points behind a camera…).
+    #[error("degenerate geometry: {0}")]
+    Degenerate(String),
+    /// The method is not available in this build.
+    #[error("{0}")]
+    Unavailable(String),
+}
+
+/// The largest RMS reprojection error, over the ground camera's blobs, of an accepted pose, px.
+pub const MAX_RMS_PX: f64 = 40.0;
+
+/// Runs `method`.
+pub fn estimate(method: Method, obs: &Observations, setup: &Setup) -> Result<Pose, EstimateError> {
+    let pose = match method {
+        Method::TwoCamera => two_camera::estimate(obs, &setup.rig)?,
+        Method::Direct => direct::estimate(obs, &setup.rig)?,
+        Method::FourPoint => four_point::estimate(obs, &setup.rig)?,
+        Method::Linear => linear::estimate(obs, &setup.rig)?,
+        Method::Stereo => stereo::estimate(obs, setup)?,
+        Method::Joint => joint::estimate(obs, &setup.rig)?,
+        #[cfg(feature = "opencv-pnp")]
+        Method::PnpIppe => pnp::estimate(obs, &setup.rig, pnp::Solver::Ippe)?,
+        #[cfg(feature = "opencv-pnp")]
+        Method::PnpSqpnp => pnp::estimate(obs, &setup.rig, pnp::Solver::Sqpnp)?,
+        #[cfg(not(feature = "opencv-pnp"))]
+        Method::PnpIppe | Method::PnpSqpnp => {
+            return Err(EstimateError::Unavailable("built without OpenCV solvePnP".into()));
+        }
+    };
+    if !(pose.rotation.iter().all(|v| v.is_finite()) && pose.position.iter().all(|v| v.is_finite())) {
+        return Err(EstimateError::Degenerate("the solution is not finite".into()));
+    }
+    // never garbage: the pose must explain what the ground camera saw (every method uses it;
+    // the on-board camera's one blob moves far with a small rotation error, so a
+    // ground-only method is not judged by it)
+    let ground = Observations {
+        ground: obs.ground.clone(),
+        ..Observations::default()
+    };
+    let rms = joint::rms_reprojection(&ground, &setup.rig, &pose)
+        .ok_or_else(|| EstimateError::Degenerate("the solution puts a blob behind a camera".into()))?;
+    if rms > MAX_RMS_PX {
+        return Err(EstimateError::Degenerate(format!(
+            "the solution misses the blobs by {rms:.1} px (RMS); more than {MAX_RMS_PX} px is no pose"
+        )));
+    }
+    Ok(pose)
+}
+
+/// The body-frame position of a blob on the body (numbers 1, 3–6).
+pub fn body_point(number: u8) -> Option<Vector3<f64>> {
+    blobs().into_iter().find(|b| b.number == number && b.on_body).map(|b| b.centre)
+}
+
+/// The layout's blob specs of the body, in paper order (1, 3, 4, 5, 6).
+pub fn body_blobs() -> Vec<BlobSpec> {
+    blobs().into_iter().filter(|b| b.on_body).collect()
+}
+
+/// Checks an observation and returns its unit ray (camera frame).
+pub fn ray(k: &Intrinsics, o: &Obs, camera: &'static str) -> Result<Vector3<f64>, EstimateError> {
+    let bad = |why: &str| EstimateError::BadInput {
+        camera,
+        number: o.number,
+        why: why.into(),
+    };
+    if !(o.u.is_finite() && o.v.is_finite() && o.area.is_finite()) {
+        return Err(bad("not a finite number"));
+    }
+    let margin = 0.25 * f64::from(k.width);
+    if o.u < -margin || o.v < -margin || o.u > f64::from(k.width) + margin || o.v > f64::from(k.height) + margin {
+        return Err(bad("far outside the image"));
+    }
+    k.ray(o.u, o.v).ok_or_else(|| bad("the lens model cannot undistort it"))
+}
+
+/// The observations of `numbers` by one camera, as rays, in that order.
+pub fn rays_of(k: &Intrinsics, seen: &[Obs], numbers: &[u8], camera: &'static str) -> Result<Vec<(Obs, Vector3<f64>)>, EstimateError> {
+    numbers
+        .iter()
+        .map(|&n| {
+            let o = seen
+                .iter()
+                .find(|o| o.number == n)
+                .ok_or(EstimateError::Missing { camera, number: n })?;
+            Ok((*o, ray(k, o, camera)?))
+        })
+        .collect()
+}
+
+/// The image area of a blob disc (px²) at `c` with normal `n`, both in the camera frame: its
+/// solid angle π r² |n·ĉ| / |c|² times f²/cos³γ px² per steradian γ off the optical axis.
+pub fn predicted_area(k: &Intrinsics, c: &Vector3<f64>, n: &Vector3<f64>) -> f64 {
+    let d = c.norm();
+    let dir = c / d;
+    let facing = (-n.dot(&dir)).max(0.0);
+    let f2 = k.fx * k.fy;
+    std::f64::consts::PI * dualcam_camera::model::BLOB_RADIUS.powi(2) * f2 * facing / (d * d * dir.z.powi(3))
+}
+
+/// The numbers of the body blobs.
+pub const BODY_NUMBERS: [u8; 5] = [1, 3, 4, 5, 6];
+/// The numbers of the arm blobs.
+pub const ARM_NUMBERS: [u8; 4] = [3, 4, 5, 6];
+
+/// The rotation nearest to `m` (Frobenius), by SVD, with det = +1.
+pub fn closest_rotation(m: &Matrix3<f64>) -> Matrix3<f64> {
+    let svd = m.svd(true, true);
+    let (u, vt) = (svd.u.expect("asked for U"), svd.v_t.expect("asked for Vᵀ"));
+    let d = (u * vt).determinant().signum();
+    u * Matrix3::from_diagonal(&Vector3::new(1.0, 1.0, d)) * vt
+}
+
+/// The rigid transform that best maps `from` onto `to` (least squares, Kabsch): `to ≈ R·from
+/// + t`. Needs three points not on a line.
+pub fn rigid_fit(from: &[Vector3<f64>], to: &[Vector3<f64>]) -> Result<Rigid, EstimateError> {
+    if from.len() != to.len() || from.len() < 3 {
+        return Err(EstimateError::Degenerate("a rigid fit needs three points or more".into()));
+    }
+    let n = from.len() as f64;
+    let cf: Vector3<f64> = from.iter().sum::<Vector3<f64>>() / n;
+    let ct: Vector3<f64> = to.iter().sum::<Vector3<f64>>() / n;
+    let mut h = Matrix3::zeros();
+    for (a, b) in from.iter().zip(to) {
+        h += (b - ct) * (a - cf).transpose();
+    }
+    let svd = h.svd(false, false);
+    if svd.singular_values[1] < 1e-12 * svd.singular_values[0].max(1e-300) {
+        return Err(EstimateError::Degenerate("the points of the rigid fit are collinear".into()));
+    }
+    let r = closest_rotation(&h);
+    Ok(Rigid {
+        rotation: r,
+        translation: ct - r * cf,
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use dualcam_camera::model::body_pose;
+
+    #[test]
+    fn rigid_fit_recovers_a_transform_and_refuses_a_line() {
+        let t = body_pose([0.3, -0.2, 1.4], [0.5, 0.1, -0.2]);
+        let from: Vec<Vector3<f64>> = body_blobs().iter().map(|b| b.centre).collect();
+        let to: Vec<Vector3<f64>> = from.iter().map(|p| t.apply(p)).collect();
+        let fit = rigid_fit(&from, &to).unwrap();
+        assert!((fit.rotation - t.rotation).norm() < 1e-12 && (fit.translation - t.translation).norm() < 1e-12);
+        let line: Vec<Vector3<f64>> = (0..4).map(|i| Vector3::new(f64::from(i), 0.0, 0.0)).collect();
+        assert!(rigid_fit(&line, &line).is_err());
+    }
+}

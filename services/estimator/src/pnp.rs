@@ -1,0 +1,70 @@
+//! OpenCV's `solvePnP` on the ground camera's body blobs, as an independent reference:
+//! IPPE (planar targets, which the coplanar blobs are) and SQPnP. Object points are the
+//! blobs' body coordinates, image points the centroids, with the ground camera's matrix A₁
+//! and distortion; the result maps B into the camera, composed into W.
+
+use dualcam_camera::model::Rig;
+use nalgebra::{Matrix3, Vector3};
+use opencv::calib3d;
+use opencv::core::{Mat, Point2d, Point3d, Vector};
+use opencv::prelude::*;
+
+use crate::{BODY_NUMBERS, EstimateError, Observations, Pose, body_point};
+
+/// Which solver.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Solver {
+    Ippe,
+    Sqpnp,
+}
+
+fn cv(e: opencv::Error) -> EstimateError {
+    EstimateError::Degenerate(format!("OpenCV solvePnP: {e}"))
+}
+
+/// The solvePnP estimate.
+pub fn estimate(obs: &Observations, rig: &Rig, solver: Solver) -> Result<Pose, EstimateError> {
+    let mut object = Vector::<Point3d>::new();
+    let mut image = Vector::<Point2d>::new();
+    for &n in &BODY_NUMBERS {
+        if let Some(o) = obs.ground.iter().find(|o| o.number == n) {
+            crate::ray(&rig.ground, o, "ground")?;
+            // IPPE wants the plane at z = 0: the blobs' plane shifted up, undone below
+            let l = body_point(n).expect("a body blob");
+            object.push(Point3d::new(l.x, l.y, 0.0));
+            image.push(Point2d::new(o.u, o.v));
+        }
+    }
+    if object.len() < 4 {
+        return Err(EstimateError::Missing { camera: "ground", number: 1 });
+    }
+    let k = &rig.ground;
+    let a = Mat::from_slice_2d(&[[k.fx, 0.0, k.cx], [0.0, k.fy, k.cy], [0.0, 0.0, 1.0]]).map_err(cv)?;
+    let dist = Mat::from_slice(&k.dist).map_err(cv)?;
+    let mut rvec = Mat::default();
+    let mut tvec = Mat::default();
+    let flag = match solver {
+        Solver::Ippe => calib3d::SOLVEPNP_IPPE,
+        Solver::Sqpnp => calib3d::SOLVEPNP_SQPNP,
+    };
+    let ok = calib3d::solve_pnp(&object, &image, &a, &dist, &mut rvec, &mut tvec, false, flag).map_err(cv)?;
+    if !ok {
+        return Err(EstimateError::Degenerate("OpenCV solvePnP found no solution".into()));
+    }
+    let mut rm = Mat::default();
+    calib3d::rodrigues_def(&rvec, &mut rm).map_err(cv)?;
+    let at = |m: &Mat, r: i32, c: i32| m.at_2d::<f64>(r, c).copied().map_err(cv);
+    let mut r = Matrix3::zeros();
+    for i in 0..3 {
+        for j in 0..3 {
+            r[(i, j)] = at(&rm, i as i32, j as i32)?;
+        }
+    }
+    let plane_z = body_point(1).expect("blob 1").z;
+    let t = Vector3::new(at(&tvec, 0, 0)?, at(&tvec, 1, 0)?, at(&tvec, 2, 0)?) - plane_z * r.column(2);
+    let g = rig.ground_in_world;
+    Ok(Pose {
+        rotation: g.rotation * r,
+        position: g.apply(&t),
+    })
+}
