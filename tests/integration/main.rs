@@ -4,6 +4,7 @@
 //! The service binaries must be built in the same profile first:
 //! `cargo build --release --workspace --bins && cargo test --release --workspace`.
 
+mod estimator;
 mod relay;
 mod transmitter;
 mod util;

@@ -1,1 +1,371 @@
-//! service
+//! The estimator process: both cameras' blob lists in, `PoseEstimate`s out.
+//!
+//! **Pairing.** In simulation both cameras are triggered together, so their lists carry the
+//! same seq and are paired by seq. With real cameras (`--pairing capture`) a ground list is
+//! paired with the on-board list of nearest capture time within `--tolerance-ms`, or with
+//! none. A ground list waits for its partner at most `--pair-timeout-ms`; the on-board stream
+//! is *stale* when nothing came for `--stale-ms` (three frames by default). A ground list
+//! without a partner is estimated from the ground camera alone (the linear method refined on
+//! the ground camera's residuals) and flagged `fallback`; the heartbeat counts it.
+//!
+//! **Validity.** Missing blobs, a degenerate geometry or non-finite input give an estimate
+//! with `valid = 0` and every number zero, never garbage ([`crate::estimate`] also refuses a
+//! pose that misses the ground camera's blobs by more than [`crate::MAX_RMS_PX`] RMS).
+//! `quality` is 1 − RMS reprojection / MAX_RMS_PX.
+//!
+//! **Velocity.** An α–β filter per position axis and per Euler angle (α = 0.5, β = 0.15, the
+//! filter the controllers were tuned with in the simulator): the steady-state Kalman filter
+//! of a constant-velocity model, cheap, with no matrix to tune, and it bridges a missed
+//! frame by prediction. It restarts after a gap of half a second or an invalid estimate.
+
+use std::collections::VecDeque;
+use std::time::Duration;
+
+use anyhow::Context;
+use dualcam_ipc::{BlobList, CameraId, PoseEstimate, PoseMethod, names};
+use dualcam_plant::filter::AlphaBeta;
+use dualcam_runtime::{Actor, ActorSpec, Exit, Flow, IpcArgs, Qos, RtArgs, Wake, now_ns};
+use serde::Serialize;
+
+use crate::joint::{self, Weights};
+use crate::{MAX_RMS_PX, Method, Obs, Observations, Pose, Setup, estimate};
+
+/// How lists are paired.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum Pairing {
+    /// Same seq (simulation: one trigger).
+    Seq,
+    /// Nearest capture time within the tolerance (real cameras).
+    Capture,
+}
+
+/// Arguments of `dualcam-estimator`.
+#[derive(Debug, clap::Parser)]
+#[command(name = "dualcam-estimator", about = "Estimates the quadrotor's pose from both cameras' blobs")]
+pub struct EstimatorArgs {
+    #[command(flatten)]
+    pub ipc: IpcArgs,
+    #[command(flatten)]
+    pub rt: RtArgs,
+    /// The method for paired lists.
+    #[arg(long, value_enum, default_value = "two-camera")]
+    pub method: Method,
+    #[arg(long, value_enum, default_value = "seq")]
+    pub pairing: Pairing,
+    /// Capture-time tolerance for --pairing capture, ms.
+    #[arg(long, default_value_t = 8.0)]
+    pub tolerance_ms: f64,
+    /// Longest wait of a ground list for its partner, ms.
+    #[arg(long, default_value_t = 15.0)]
+    pub pair_timeout_ms: f64,
+    /// The on-board stream is stale after this long without a list, ms.
+    #[arg(long, default_value_t = 100.0)]
+    pub stale_ms: f64,
+}
+
+/// What the estimator did, printed as one JSON line at the end.
+#[derive(Debug, Default, Clone, Serialize)]
+pub struct EstimatorSummary {
+    pub exit: String,
+    pub published: u64,
+    pub valid: u64,
+    pub invalid: u64,
+    pub paired: u64,
+    pub fallback: u64,
+    pub estimate_us_max: f64,
+}
+
+/// Blob list → observations of one camera.
+pub fn observations_of(list: &BlobList) -> Vec<Obs> {
+    list.blobs()
+        .iter()
+        .filter(|b| b.class < 6)
+        .map(|b| Obs {
+            number: b.class + 1,
+            u: f64::from(b.u),
+            v: f64::from(b.v),
+            area: f64::from(b.area),
+        })
+        .collect()
+}
+
+/// The pure part of the estimator: pairing, the estimate, the filters.
+pub struct Estimator {
+    setup: Setup,
+    method: Method,
+    pairing: Pairing,
+    tolerance_ns: u64,
+    pair_timeout_ns: u64,
+    stale_ns: u64,
+    onboard: VecDeque<(BlobList, u64)>,
+    waiting: Option<(BlobList, u64)>,
+    last_onboard_ns: Option<u64>,
+    filters: Option<([AlphaBeta; 3], [AlphaBeta; 3], u64)>,
+    /// Counters.
+    pub summary: EstimatorSummary,
+}
+
+impl Estimator {
+    /// An estimator.
+    pub fn new(setup: Setup, method: Method, pairing: Pairing, tolerance: Duration, pair_timeout: Duration, stale: Duration) -> Self {
+        Self {
+            setup,
+            method,
+            pairing,
+            tolerance_ns: tolerance.as_nanos() as u64,
+            pair_timeout_ns: pair_timeout.as_nanos() as u64,
+            stale_ns: stale.as_nanos() as u64,
+            onboard: VecDeque::with_capacity(16),
+            waiting: None,
+            last_onboard_ns: None,
+            filters: None,
+            summary: EstimatorSummary::default(),
+        }
+    }
+
+    fn partner(&mut self, g: &BlobList) -> Option<BlobList> {
+        let idx = match self.pairing {
+            Pairing::Seq => self.onboard.iter().position(|(o, _)| o.trace.seq == g.trace.seq),
+            Pairing::Capture => self
+                .onboard
+                .iter()
+                .enumerate()
+                .filter(|(_, (o, _))| o.trace.capture_ns.abs_diff(g.trace.capture_ns) <= self.tolerance_ns)
+                .min_by_key(|(_, (o, _))| o.trace.capture_ns.abs_diff(g.trace.capture_ns))
+                .map(|(i, _)| i),
+        }?;
+        self.onboard.remove(idx).map(|(o, _)| o)
+    }
+
+    fn onboard_stale(&self, now: u64) -> bool {
+        self.last_onboard_ns.is_none_or(|t| now.saturating_sub(t) > self.stale_ns)
+    }
+
+    /// Takes an on-board list; returns an estimate when it completes a waiting ground list.
+    pub fn on_onboard(&mut self, list: &BlobList, now: u64) -> Option<PoseEstimate> {
+        if list.camera != CameraId::Onboard as u8 {
+            return None;
+        }
+        self.last_onboard_ns = Some(now);
+        self.onboard.push_back((*list, now));
+        while self.onboard.len() > 8 {
+            self.onboard.pop_front();
+        }
+        let (g, _) = self.waiting.take()?;
+        match self.partner(&g) {
+            Some(o) => Some(self.make(&g, Some(&o))),
+            None => {
+                self.waiting = Some((g, now));
+                None
+            }
+        }
+    }
+
+    /// Takes a ground list; returns the estimates now due (a parked list overtaken, and this
+    /// one when its partner is here or the on-board stream is stale).
+    pub fn on_ground(&mut self, list: &BlobList, now: u64) -> Vec<PoseEstimate> {
+        let mut out = Vec::new();
+        if list.camera != CameraId::Ground as u8 {
+            return out;
+        }
+        if let Some((old, _)) = self.waiting.take() {
+            out.push(self.make(&old, None));
+        }
+        if let Some(o) = self.partner(list) {
+            out.push(self.make(list, Some(&o)));
+        } else if self.onboard_stale(now) {
+            out.push(self.make(list, None));
+        } else {
+            self.waiting = Some((*list, now));
+        }
+        out
+    }
+
+    /// Expires a ground list that waited too long.
+    pub fn on_tick(&mut self, now: u64) -> Option<PoseEstimate> {
+        let (_, since) = self.waiting?;
+        if now.saturating_sub(since) < self.pair_timeout_ns {
+            return None;
+        }
+        let (g, _) = self.waiting.take()?;
+        Some(self.make(&g, None))
+    }
+
+    fn make(&mut self, ground: &BlobList, onboard: Option<&BlobList>) -> PoseEstimate {
+        let t0 = now_ns();
+        let obs = Observations {
+            ground: observations_of(ground),
+            onboard: onboard.map(observations_of).unwrap_or_default(),
+            stereo: Vec::new(),
+        };
+        let trace = onboard.and_then(|o| ground.trace.merge(&o.trace)).unwrap_or(ground.trace);
+        let (method, result) = match onboard {
+            Some(_) => {
+                self.summary.paired += 1;
+                let r = if self.method == Method::Joint {
+                    joint::estimate_with(&obs, &self.setup.rig, &Weights::TRACKER)
+                } else {
+                    estimate(self.method, &obs, &self.setup)
+                };
+                (self.method.wire(), r)
+            }
+            None => {
+                self.summary.fallback += 1;
+                let r = joint::ground_only(&obs, &self.setup.rig, &Weights::TRACKER).and_then(|p| {
+                    // the same sanity check as every method
+                    estimate_check(&obs, &self.setup, p)
+                });
+                (PoseMethod::Linear, r)
+            }
+        };
+        let mut est = PoseEstimate {
+            trace,
+            sim_time_ns: ground.sim_time_ns,
+            method: method as u8,
+            fallback: u8::from(onboard.is_none()),
+            ..PoseEstimate::default()
+        };
+        match result {
+            Ok(pose) => {
+                self.summary.valid += 1;
+                let rms = joint::rms_reprojection(&Observations { ground: obs.ground.clone(), ..Default::default() }, &self.setup.rig, &pose)
+                    .unwrap_or(MAX_RMS_PX);
+                est.valid = 1;
+                est.quality = (1.0 - rms / MAX_RMS_PX).clamp(0.0, 1.0) as f32;
+                self.fill(&mut est, &pose, ground.trace.capture_ns);
+            }
+            Err(e) => {
+                self.summary.invalid += 1;
+                self.filters = None;
+                tracing::debug!(seq = ground.trace.seq, "invalid estimate: {e}");
+            }
+        }
+        est.trace.estimated_ns = now_ns();
+        self.summary.published += 1;
+        self.summary.estimate_us_max = self.summary.estimate_us_max.max((now_ns() - t0) as f64 / 1e3);
+        est
+    }
+
+    fn fill(&mut self, est: &mut PoseEstimate, pose: &Pose, capture_ns: u64) {
+        let r = pose.rotation;
+        for i in 0..3 {
+            for j in 0..3 {
+                est.rotation[3 * i + j] = r[(i, j)];
+            }
+        }
+        let (yaw, pitch, roll) = dualcam_plant::frames::yaw_pitch_roll(&r);
+        est.yaw_pitch_roll = [yaw, pitch, roll];
+        est.position = [pose.position.x, pose.position.y, pose.position.z];
+        let fresh = || {
+            (
+                [AlphaBeta::new(0.5, 0.15), AlphaBeta::new(0.5, 0.15), AlphaBeta::new(0.5, 0.15)],
+                [AlphaBeta::new(0.5, 0.15).angular(), AlphaBeta::new(0.5, 0.15).angular(), AlphaBeta::new(0.5, 0.15).angular()],
+                capture_ns,
+            )
+        };
+        let filters = self.filters.get_or_insert_with(fresh);
+        let dt = capture_ns.saturating_sub(filters.2) as f64 * 1e-9;
+        if dt > 0.5 {
+            *filters = fresh();
+        }
+        let dt = capture_ns.saturating_sub(filters.2) as f64 * 1e-9;
+        filters.2 = capture_ns;
+        for k in 0..3 {
+            let (_, v) = filters.0[k].update(est.position[k], dt);
+            est.velocity[k] = v;
+        }
+        // Euler rates in (roll, pitch, yaw) order
+        for (k, a) in [roll, pitch, yaw].into_iter().enumerate() {
+            let (_, w) = filters.1[k].update(a, dt);
+            est.angular_velocity[k] = w;
+        }
+    }
+}
+
+fn estimate_check(obs: &Observations, setup: &Setup, pose: Pose) -> Result<Pose, crate::EstimateError> {
+    let ground = Observations {
+        ground: obs.ground.clone(),
+        ..Observations::default()
+    };
+    match joint::rms_reprojection(&ground, &setup.rig, &pose) {
+        Some(rms) if rms <= MAX_RMS_PX => Ok(pose),
+        Some(rms) => Err(crate::EstimateError::Degenerate(format!("ground-only pose misses by {rms:.1} px"))),
+        None => Err(crate::EstimateError::Degenerate("ground-only pose puts a blob behind the camera".into())),
+    }
+}
+
+/// Runs the estimator until SIGTERM.
+pub fn run(a: EstimatorArgs) -> anyhow::Result<EstimatorSummary> {
+    for (name, v) in [("--tolerance-ms", a.tolerance_ms), ("--pair-timeout-ms", a.pair_timeout_ms), ("--stale-ms", a.stale_ms)] {
+        if !(v.is_finite() && v > 0.0 && v <= 10_000.0) {
+            anyhow::bail!("{name} {v}: must be between 0 and 10000 ms");
+        }
+    }
+    if matches!(a.method, Method::Stereo) {
+        anyhow::bail!("--method stereo needs a second ground camera, which the live set does not have; use two-camera or joint");
+    }
+    let mut est = Estimator::new(
+        Setup::default(),
+        a.method,
+        a.pairing,
+        Duration::from_secs_f64(a.tolerance_ms / 1e3),
+        Duration::from_secs_f64(a.pair_timeout_ms / 1e3),
+        Duration::from_secs_f64(a.stale_ms / 1e3),
+    );
+    let mut actor = Actor::new(ActorSpec::new("estimator", "estimator"), &a.ipc, &a.rt).context("starting the estimator")?;
+    let ground = actor.subscriber::<BlobList>(names::BLOBS_GROUND, Qos::STREAM, Some(Duration::from_millis(100)))?;
+    let onboard = actor.subscriber::<BlobList>(names::BLOBS_ONBOARD, Qos::STREAM, None)?;
+    let out = actor.publisher::<PoseEstimate>(names::POSE, Qos::STREAM)?;
+    let mut error = None;
+    let tick = Duration::from_secs_f64((a.pair_timeout_ms / 3.0).clamp(1.0, 50.0) / 1e3);
+    let exit = actor.run(&[&ground, &onboard], Some(tick), |ctx, wake| {
+        let now = now_ns();
+        let mut publish = |e: PoseEstimate, ctx: &mut dualcam_runtime::LoopCtx| {
+            if e.fallback == 1 {
+                ctx.dropped += 1;
+            }
+            ctx.produced += 1;
+            if let Err(err) = out.send_copy(e) {
+                error = Some(err);
+            }
+        };
+        match wake {
+            Wake::Input(0) => {
+                // on-board lists first, so a pair that arrived together is paired
+                onboard.drain(|l| {
+                    if let Some(e) = est.on_onboard(l, now) {
+                        publish(e, ctx);
+                    }
+                });
+                ground.drain(|l| {
+                    for e in est.on_ground(l, now) {
+                        publish(e, ctx);
+                    }
+                });
+            }
+            Wake::Input(1) => {
+                onboard.drain(|l| {
+                    if let Some(e) = est.on_onboard(l, now) {
+                        publish(e, ctx);
+                    }
+                });
+            }
+            Wake::Tick => {
+                if let Some(e) = est.on_tick(now) {
+                    publish(e, ctx);
+                }
+            }
+            _ => {}
+        }
+        if error.is_some() { Flow::Stop } else { Flow::Continue }
+    })?;
+    if let Some(e) = error {
+        return Err(anyhow::Error::from(e).context("publishing a pose"));
+    }
+    let mut s = est.summary.clone();
+    s.exit = match exit {
+        Exit::Terminated => "terminated".into(),
+        Exit::Stopped => "stopped".into(),
+    };
+    Ok(s)
+}
