@@ -16,7 +16,11 @@ use crate::util::TestWorld;
 fn pose(seq: u64) -> ([f64; 3], [f64; 3]) {
     let t = seq as f64 / 30.0;
     (
-        [0.2 + 0.1 * t.cos(), 0.15 + 0.1 * t.sin(), 1.2 + 0.1 * (0.5 * t).sin()],
+        [
+            0.2 + 0.1 * t.cos(),
+            0.15 + 0.1 * t.sin(),
+            1.2 + 0.1 * (0.5 * t).sin(),
+        ],
         [0.3 * t, 0.05 * t.sin(), -0.04 * t.cos()],
     )
 }
@@ -69,7 +73,10 @@ impl Rig {
 #[test]
 fn the_estimator_follows_the_truth_and_falls_back_when_the_onboard_stream_stops() {
     let w = TestWorld::new("est");
-    let node = NodeBuilder::new().config(&w.ipc.config().unwrap()).create::<ipc::Service>().unwrap();
+    let node = NodeBuilder::new()
+        .config(&w.ipc.config().unwrap())
+        .create::<ipc::Service>()
+        .unwrap();
     let d = &w.ipc.deployment;
     let mut rig = Rig {
         trig: open_publisher(&node, d, names::TRIGGER, Qos::STREAM).unwrap(),
@@ -77,55 +84,116 @@ fn the_estimator_follows_the_truth_and_falls_back_when_the_onboard_stream_stops(
         sent: BTreeMap::new(),
         seq: 0,
     };
-    let table = std::path::PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../deploy/colors/sim.txt");
+    let table =
+        std::path::PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../deploy/colors/sim.txt");
     let t = table.to_str().unwrap();
     let _est = w.spawn("estimator", "dualcam-estimator", &[]);
-    let _tg = w.spawn("tracker-ground", "dualcam-tracker", &["--camera", "ground", "--table", t]);
-    let mut to = w.spawn("tracker-onboard", "dualcam-tracker", &["--camera", "onboard", "--table", t]);
+    let _tg = w.spawn(
+        "tracker-ground",
+        "dualcam-tracker",
+        &["--camera", "ground", "--table", t],
+    );
+    let mut to = w.spawn(
+        "tracker-onboard",
+        "dualcam-tracker",
+        &["--camera", "onboard", "--table", t],
+    );
     let _cg = w.spawn("camera-ground", "dualcam-camera", &["--camera", "ground"]);
     let _co = w.spawn("camera-onboard", "dualcam-camera", &["--camera", "onboard"]);
 
     // warm up until paired estimates flow, then measure 3 s of them
     let start = Instant::now();
-    while !rig.run(Duration::from_millis(200)).iter().any(|e| e.valid == 1 && e.fallback == 0) {
-        assert!(start.elapsed() < Duration::from_secs(20), "no paired estimate\n{}", w.logs());
+    while !rig
+        .run(Duration::from_millis(200))
+        .iter()
+        .any(|e| e.valid == 1 && e.fallback == 0)
+    {
+        assert!(
+            start.elapsed() < Duration::from_secs(20),
+            "no paired estimate\n{}",
+            w.logs()
+        );
     }
     let paired = rig.run(Duration::from_secs(3));
-    let good: Vec<&PoseEstimate> = paired.iter().filter(|e| e.valid == 1 && e.fallback == 0).collect();
-    assert!(good.len() >= 80, "{} paired estimates of {}\n{}", good.len(), paired.len(), w.logs());
+    let good: Vec<&PoseEstimate> = paired
+        .iter()
+        .filter(|e| e.valid == 1 && e.fallback == 0)
+        .collect();
+    assert!(
+        good.len() >= 80,
+        "{} paired estimates of {}\n{}",
+        good.len(),
+        paired.len(),
+        w.logs()
+    );
     let mut worst = (0.0f64, 0.0f64);
     for e in &good {
         assert_eq!(e.method, PoseMethod::TwoCamera as u8);
-        assert!(e.trace.estimated_ns >= e.trace.tracked_ns && e.trace.tracked_ns >= e.trace.capture_ns);
+        assert!(
+            e.trace.estimated_ns >= e.trace.tracked_ns && e.trace.tracked_ns >= e.trace.capture_ns
+        );
         let (a, p) = rig.error(e);
         worst = (worst.0.max(a), worst.1.max(p));
     }
-    assert!(worst.0 < 2.0 && worst.1 < 2.0, "worst error {worst:?} (deg, cm)");
+    assert!(
+        worst.0 < 2.0 && worst.1 < 2.0,
+        "worst error {worst:?} (deg, cm)"
+    );
     // the velocity follows the circle (about 0.1 m/s·(1/30 s⁻¹)… a few mm/s to cm/s), finite
-    assert!(good.iter().all(|e| e.velocity.iter().all(|v| v.is_finite() && v.abs() < 1.0)));
+    assert!(
+        good.iter()
+            .all(|e| e.velocity.iter().all(|v| v.is_finite() && v.abs() < 1.0))
+    );
 
     // the on-board tracker stops: estimates go on from the ground camera, flagged
     let (status, _) = to.stop(Duration::from_secs(5)).unwrap();
     assert!(status.success());
     rig.run(Duration::from_millis(300));
     let alone = rig.run(Duration::from_secs(2));
-    assert!(alone.len() >= 40, "{} estimates without the on-board camera", alone.len());
-    assert!(alone.iter().all(|e| e.fallback == 1), "every estimate says it fell back");
+    assert!(
+        alone.len() >= 40,
+        "{} estimates without the on-board camera",
+        alone.len()
+    );
+    assert!(
+        alone.iter().all(|e| e.fallback == 1),
+        "every estimate says it fell back"
+    );
     let valid: Vec<&PoseEstimate> = alone.iter().filter(|e| e.valid == 1).collect();
-    assert!(valid.len() * 10 >= alone.len() * 9, "{} of {} valid", valid.len(), alone.len());
+    assert!(
+        valid.len() * 10 >= alone.len() * 9,
+        "{} of {} valid",
+        valid.len(),
+        alone.len()
+    );
     for e in &valid {
         let (a, p) = rig.error(e);
         assert!(a < 5.0 && p < 5.0, "ground-only error {a:.2}° {p:.2} cm");
     }
     for e in alone.iter().filter(|e| e.valid == 0) {
-        assert!(e.position == [0.0; 3] && e.rotation == [0.0; 9], "an invalid estimate carries zeros");
+        assert!(
+            e.position == [0.0; 3] && e.rotation == [0.0; 9],
+            "an invalid estimate carries zeros"
+        );
     }
 
     // the tracker returns: pairs return
-    let _to2 = w.spawn("tracker-onboard-2", "dualcam-tracker", &["--camera", "onboard", "--table", t]);
+    let _to2 = w.spawn(
+        "tracker-onboard-2",
+        "dualcam-tracker",
+        &["--camera", "onboard", "--table", t],
+    );
     let start = Instant::now();
-    while !rig.run(Duration::from_millis(200)).iter().any(|e| e.valid == 1 && e.fallback == 0) {
-        assert!(start.elapsed() < Duration::from_secs(10), "pairs did not return\n{}", w.logs());
+    while !rig
+        .run(Duration::from_millis(200))
+        .iter()
+        .any(|e| e.valid == 1 && e.fallback == 0)
+    {
+        assert!(
+            start.elapsed() < Duration::from_secs(10),
+            "pairs did not return\n{}",
+            w.logs()
+        );
     }
 }
 

@@ -34,6 +34,28 @@ fn pose(seq: u64) -> ([f64; 3], [f64; 3]) {
     )
 }
 
+/// A rendered YUYV frame as an owned BGR Mat, for OpenCV's writers.
+fn bgr_mat(frame: &[u8]) -> opencv::core::Mat {
+    let mut rgb = Vec::new();
+    yuyv_to_rgb(frame, &mut rgb);
+    let mut m = opencv::core::Mat::new_rows_cols_with_default(
+        480,
+        640,
+        opencv::core::CV_8UC3,
+        opencv::core::Scalar::all(0.0),
+    )
+    .unwrap();
+    for (dst, c) in m
+        .data_bytes_mut()
+        .unwrap()
+        .chunks_exact_mut(3)
+        .zip(rgb.chunks_exact(3))
+    {
+        dst.copy_from_slice(&[c[2], c[1], c[0]]);
+    }
+    m
+}
+
 #[test]
 fn two_cameras_on_one_trigger_and_two_trackers_find_every_blob() {
     let w = TestWorld::new("vision");
@@ -172,7 +194,6 @@ fn a_recorded_video_plays_through_the_file_camera_and_dualcam_track() {
         },
     );
     let mut frame = vec![0u8; r.frame_len()];
-    let mut rgb = Vec::new();
     let path = w.dir.path().join("clip.avi");
     let fourcc = opencv::videoio::VideoWriter::fourcc('M', 'J', 'P', 'G').unwrap();
     let mut vw = opencv::videoio::VideoWriter::new(
@@ -188,23 +209,7 @@ fn a_recorded_video_plays_through_the_file_camera_and_dualcam_track() {
     for i in 0..20u64 {
         let (p, ypr) = pose(i * 5);
         truths.push(r.render(&body_pose(p, ypr), &mut frame));
-        yuyv_to_rgb(&frame, &mut rgb);
-        let mut bgr: Vec<u8> = rgb
-            .chunks_exact(3)
-            .flat_map(|c| [c[2], c[1], c[0]])
-            .collect();
-        // SAFETY: the Mat borrows `bgr` (480·640·3 bytes) only for the write below.
-        let m = unsafe {
-            opencv::core::Mat::new_rows_cols_with_data_unsafe(
-                480,
-                640,
-                opencv::core::CV_8UC3,
-                bgr.as_mut_ptr().cast(),
-                640 * 3,
-            )
-        }
-        .unwrap();
-        vw.write(&m).unwrap();
+        vw.write(&bgr_mat(&frame)).unwrap();
     }
     vw.release().unwrap();
 
@@ -353,24 +358,8 @@ fn a_colour_table_is_built_from_labelled_image_rectangles() {
     let mut r = Renderer::new(CameraId::Ground, Rig::default(), RenderConfig::default());
     let mut frame = vec![0u8; r.frame_len()];
     let truth = r.render(&body_pose([0.0, 0.0, 1.0], [0.0, 0.0, 0.0]), &mut frame);
-    let mut rgb = Vec::new();
-    yuyv_to_rgb(&frame, &mut rgb);
-    let mut bgr: Vec<u8> = rgb
-        .chunks_exact(3)
-        .flat_map(|c| [c[2], c[1], c[0]])
-        .collect();
     let png = w.dir.path().join("blobs.png");
-    // SAFETY: the Mat borrows `bgr` (480·640·3 bytes) only for the write below.
-    let m = unsafe {
-        opencv::core::Mat::new_rows_cols_with_data_unsafe(
-            480,
-            640,
-            opencv::core::CV_8UC3,
-            bgr.as_mut_ptr().cast(),
-            640 * 3,
-        )
-    }
-    .unwrap();
+    let m = bgr_mat(&frame);
     assert!(
         opencv::imgcodecs::imwrite(png.to_str().unwrap(), &m, &opencv::core::Vector::new())
             .unwrap()
@@ -421,4 +410,83 @@ fn a_colour_table_is_built_from_labelled_image_rectangles() {
     );
     assert_eq!(code, Some(1));
     assert!(err.contains("outside the 640x480 image"), "{err}");
+}
+
+/// Writes a YUYV frame as a PNG through OpenCV.
+fn write_png(frame: &[u8], path: &std::path::Path) {
+    let m = bgr_mat(frame);
+    assert!(
+        opencv::imgcodecs::imwrite(path.to_str().unwrap(), &m, &opencv::core::Vector::new())
+            .unwrap()
+    );
+}
+
+#[test]
+fn dualcam_track_and_dualcam_estimate_recover_a_pose_from_two_images() {
+    let w = TestWorld::new("estimatecli");
+    let (p, ypr) = ([0.25, 0.15, 1.25], [0.4, 0.05, -0.03]);
+    let body = body_pose(p, ypr);
+    let mut lines = String::new();
+    for (cam, name) in [(CameraId::Ground, "ground"), (CameraId::Onboard, "onboard")] {
+        let mut r = Renderer::new(cam, Rig::default(), RenderConfig::default());
+        let mut frame = vec![0u8; r.frame_len()];
+        r.render(&body, &mut frame);
+        let png = w.dir.path().join(format!("{name}.png"));
+        write_png(&frame, &png);
+        let out = std::process::Command::new(crate::util::bin("dualcam"))
+            .args([
+                "track",
+                png.to_str().unwrap(),
+                "--camera",
+                name,
+                "--table",
+                table().to_str().unwrap(),
+            ])
+            .output()
+            .unwrap();
+        assert!(
+            out.status.success(),
+            "{}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+        lines += &String::from_utf8_lossy(&out.stdout);
+    }
+    let input = w.dir.path().join("blobs.jsonl");
+    std::fs::write(&input, &lines).unwrap();
+    let out = std::process::Command::new(crate::util::bin("dualcam"))
+        .args(["estimate", "--input", input.to_str().unwrap()])
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let line: serde_json::Value =
+        serde_json::from_str(String::from_utf8_lossy(&out.stdout).trim()).unwrap();
+    assert_eq!(line["valid"], true, "{line}");
+    assert_eq!(line["fallback"], false, "{line}");
+    let pos: Vec<f64> = line["position_m"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|v| v.as_f64().unwrap())
+        .collect();
+    for k in 0..3 {
+        assert!((pos[k] - p[k]).abs() < 0.01, "{line}");
+    }
+    let ang: Vec<f64> = line["yaw_pitch_roll_deg"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|v| v.as_f64().unwrap())
+        .collect();
+    for k in 0..3 {
+        assert!((ang[k] - ypr[k].to_degrees()).abs() < 1.0, "{line}");
+    }
+    // a malformed line is refused with its number
+    std::fs::write(&input, format!("{lines}{{\"frame\": 1}}\n")).unwrap();
+    let (code, err) = run_to_end("dualcam", &["estimate", "--input", input.to_str().unwrap()]);
+    assert_eq!(code, Some(1));
+    assert!(err.contains("blobs.jsonl:3"), "{err}");
 }

@@ -8,6 +8,7 @@ mod bench_ipc;
 mod bench_sim;
 mod bench_tracker;
 mod colortable;
+mod estimate;
 mod plot;
 mod pose_compare;
 mod relay;
@@ -36,6 +37,8 @@ enum Cmd {
     Track(track::TrackArgs),
     /// Reproduce Table 1 and Fig. 12: every pose method on the same noisy observations.
     PoseCompare(pose_compare::PoseCompareArgs),
+    /// Estimate poses from `dualcam track` lines of both cameras; one JSON line per frame.
+    Estimate(estimate::EstimateArgs),
     /// Talk to the transmitter: arm, disarm, switch generation, status.
     Tx(tx::TxArgs),
     /// Benchmarks that print ratios against a baseline measured in the same run.
@@ -66,6 +69,7 @@ fn main() -> ExitCode {
         Cmd::Bench(BenchCmd::Pose(a)) => pose_compare::bench(a),
         Cmd::Sim(a) => sim::main(a),
         Cmd::Tx(a) => tx::run(a),
+        Cmd::Estimate(a) => estimate::run(a),
         Cmd::PoseCompare(a) => pose_compare::run(a),
         Cmd::Track(a) => track::run(a),
         Cmd::Colortable(a) => colortable::run(a),

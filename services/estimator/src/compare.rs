@@ -25,9 +25,15 @@ pub struct Noise {
 
 impl Noise {
     /// The paper's: 5 px, ±2 px².
-    pub const PAPER: Noise = Noise { pixel: 5.0, area: 2.0 };
+    pub const PAPER: Noise = Noise {
+        pixel: 5.0,
+        area: 2.0,
+    };
     /// None.
-    pub const NONE: Noise = Noise { pixel: 0.0, area: 0.0 };
+    pub const NONE: Noise = Noise {
+        pixel: 0.0,
+        area: 0.0,
+    };
 }
 
 /// What a camera at `cam` (its frame into W) with intrinsics `k` sees of blob discs given in W.
@@ -61,7 +67,12 @@ fn view(
         if noise.area > 0.0 {
             a += rng.gen_range(-noise.area..=noise.area);
         }
-        out.push(Obs { number: *number, u, v, area: a });
+        out.push(Obs {
+            number: *number,
+            u,
+            v,
+            area: a,
+        });
     }
     out
 }
@@ -71,13 +82,22 @@ pub fn observe(setup: &Setup, truth: &Pose, noise: Noise, rng: &mut impl Rng) ->
     let rig = &setup.rig;
     let body = truth.rigid();
     let world = |camera| -> Vec<(u8, Vector3<f64>, Vector3<f64>)> {
-        rig.world_blobs(camera, &body).into_iter().map(|(b, c, n)| (b.number, c, n)).collect()
+        rig.world_blobs(camera, &body)
+            .into_iter()
+            .map(|(b, c, n)| (b.number, c, n))
+            .collect()
     };
     let ground_discs = world(CameraId::Ground);
     let stereo_cam = setup.stereo_camera();
     Observations {
         ground: view(&rig.ground, &rig.ground_in_world, &ground_discs, noise, rng),
-        onboard: view(&rig.onboard, &rig.camera_in_world(CameraId::Onboard, &body), &world(CameraId::Onboard), noise, rng),
+        onboard: view(
+            &rig.onboard,
+            &rig.camera_in_world(CameraId::Onboard, &body),
+            &world(CameraId::Onboard),
+            noise,
+            rng,
+        ),
         stereo: view(&rig.ground, &stereo_cam, &ground_discs, noise, rng),
     }
 }
@@ -85,7 +105,11 @@ pub fn observe(setup: &Setup, truth: &Pose, noise: Noise, rng: &mut impl Rng) ->
 /// The paper's path at step `i` of `steps`: (22, 22, 104) → (60, 60, 180) cm while pitch,
 /// roll and yaw go from (0.7, 0.9, 2)° to (14, 18, 40)° (the paper's θ, ψ, φ).
 pub fn path_pose(i: usize, steps: usize) -> Pose {
-    let s = if steps > 1 { i as f64 / (steps - 1) as f64 } else { 0.0 };
+    let s = if steps > 1 {
+        i as f64 / (steps - 1) as f64
+    } else {
+        0.0
+    };
     let lerp = |a: f64, b: f64| a + (b - a) * s;
     let p = [lerp(0.22, 0.60), lerp(0.22, 0.60), lerp(1.04, 1.80)];
     let (pitch, roll, yaw) = (lerp(0.7, 14.0), lerp(0.9, 18.0), lerp(2.0, 40.0));
@@ -120,7 +144,14 @@ pub const PAPER_TABLE_1: [(Method, f64, f64); 5] = [
 
 /// Runs `methods` on the same observations: `steps` poses along the path, each observed
 /// `repeats` times with fresh noise.
-pub fn table(setup: &Setup, methods: &[Method], steps: usize, repeats: usize, noise: Noise, rng: &mut impl Rng) -> Vec<Row> {
+pub fn table(
+    setup: &Setup,
+    methods: &[Method],
+    steps: usize,
+    repeats: usize,
+    noise: Noise,
+    rng: &mut impl Rng,
+) -> Vec<Row> {
     let mut sums = vec![(0.0, 0.0, 0usize, 0usize); methods.len()];
     for i in 0..steps {
         let truth = path_pose(i, steps);
@@ -153,11 +184,21 @@ pub fn table(setup: &Setup, methods: &[Method], steps: usize, repeats: usize, no
 }
 
 /// Fig. 12: the stereo method's mean errors for each baseline (m).
-pub fn stereo_sweep(setup: &Setup, baselines: &[f64], steps: usize, repeats: usize, noise: Noise, rng: &mut impl Rng) -> Vec<(f64, Row)> {
+pub fn stereo_sweep(
+    setup: &Setup,
+    baselines: &[f64],
+    steps: usize,
+    repeats: usize,
+    noise: Noise,
+    rng: &mut impl Rng,
+) -> Vec<(f64, Row)> {
     baselines
         .iter()
         .map(|&d| {
-            let s = Setup { stereo_baseline: d, ..*setup };
+            let s = Setup {
+                stereo_baseline: d,
+                ..*setup
+            };
             let row = table(&s, &[Method::Stereo], steps, repeats, noise, rng).remove(0);
             (d, row)
         })
@@ -167,7 +208,10 @@ pub fn stereo_sweep(setup: &Setup, baselines: &[f64], steps: usize, repeats: usi
 /// The layout's blob separation L, m (the distance from the centre to an arm blob; opposite
 /// blobs are 2L apart).
 pub fn blob_separation() -> f64 {
-    blobs().iter().find(|b| b.number == 3).map_or(0.0, |b| (b.centre.x.powi(2) + b.centre.y.powi(2)).sqrt())
+    blobs()
+        .iter()
+        .find(|b| b.number == 3)
+        .map_or(0.0, |b| (b.centre.x.powi(2) + b.centre.y.powi(2)).sqrt())
 }
 
 #[cfg(test)]
@@ -178,7 +222,14 @@ mod tests {
     use rand::SeedableRng;
 
     fn methods() -> Vec<Method> {
-        let mut m = vec![Method::TwoCamera, Method::Direct, Method::FourPoint, Method::Linear, Method::Stereo, Method::Joint];
+        let mut m = vec![
+            Method::TwoCamera,
+            Method::Direct,
+            Method::FourPoint,
+            Method::Linear,
+            Method::Stereo,
+            Method::Joint,
+        ];
         if cfg!(feature = "opencv-pnp") {
             m.extend([Method::PnpIppe, Method::PnpSqpnp]);
         }
@@ -220,15 +271,41 @@ mod tests {
             assert!(two.angle_deg < get(other).angle_deg, "{rows:?}");
         }
         // ours beats it on both, and beats the paper's two-camera figures (1.22°, 1.27 cm)
-        assert!(joint.angle_deg < two.angle_deg && joint.position_cm < two.position_cm, "{rows:?}");
-        assert!(joint.angle_deg < 1.2232 && joint.position_cm < 1.2668, "{rows:?}");
+        assert!(
+            joint.angle_deg < two.angle_deg && joint.position_cm < two.position_cm,
+            "{rows:?}"
+        );
+        assert!(
+            joint.angle_deg < 1.2232 && joint.position_cm < 1.2668,
+            "{rows:?}"
+        );
         // the two-camera method is within a factor two of the paper's figures
-        assert!(two.angle_deg < 2.0 * 1.2232 && two.angle_deg > 1.2232 / 2.0, "{rows:?}");
-        assert!(two.position_cm < 2.0 * 1.2668 && two.position_cm > 1.2668 / 2.0, "{rows:?}");
+        assert!(
+            two.angle_deg < 2.0 * 1.2232 && two.angle_deg > 1.2232 / 2.0,
+            "{rows:?}"
+        );
+        assert!(
+            two.position_cm < 2.0 * 1.2668 && two.position_cm > 1.2668 / 2.0,
+            "{rows:?}"
+        );
         // the ground-only linear methods lose the most in angle
-        assert!(get("linear").angle_deg > direct.angle_deg && get("four-point").angle_deg > two.angle_deg, "{rows:?}");
+        assert!(
+            get("linear").angle_deg > direct.angle_deg
+                && get("four-point").angle_deg > two.angle_deg,
+            "{rows:?}"
+        );
         // more noise, more error
-        let calm = table(&setup, &[Method::TwoCamera], 40, 5, Noise { pixel: 1.0, area: 0.5 }, &mut rng);
+        let calm = table(
+            &setup,
+            &[Method::TwoCamera],
+            40,
+            5,
+            Noise {
+                pixel: 1.0,
+                area: 0.5,
+            },
+            &mut rng,
+        );
         assert!(calm[0].angle_deg < two.angle_deg / 2.0);
     }
 
@@ -241,7 +318,10 @@ mod tests {
         let mut no_onboard = good.clone();
         no_onboard.onboard.clear();
         assert!(estimate(Method::TwoCamera, &no_onboard, &setup).is_err());
-        assert!(estimate(Method::Linear, &no_onboard, &setup).is_ok(), "ground-only methods go on");
+        assert!(
+            estimate(Method::Linear, &no_onboard, &setup).is_ok(),
+            "ground-only methods go on"
+        );
         let mut nan = good.clone();
         nan.ground[2].u = f64::NAN;
         let mut inf = good.clone();
@@ -253,7 +333,11 @@ mod tests {
         let mut zero_area = good.clone();
         zero_area.ground[1].area = 0.0;
         for m in methods() {
-            for (what, o) in [("NaN", &nan), ("far", &far), ("empty", &Observations::default())] {
+            for (what, o) in [
+                ("NaN", &nan),
+                ("far", &far),
+                ("empty", &Observations::default()),
+            ] {
                 assert!(estimate(m, o, &setup).is_err(), "{m:?} accepted {what}");
             }
             // blob 1 and one arm blob, with the on-board camera's blob, are enough for the
@@ -275,7 +359,10 @@ mod tests {
             o.v = 240.0;
         }
         for m in methods() {
-            assert!(estimate(m, &same, &setup).is_err(), "{m:?} made a pose of five coincident blobs");
+            assert!(
+                estimate(m, &same, &setup).is_err(),
+                "{m:?} made a pose of five coincident blobs"
+            );
         }
     }
 }

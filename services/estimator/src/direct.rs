@@ -24,7 +24,7 @@ pub fn estimate(obs: &Observations, rig: &Rig) -> Result<Pose, EstimateError> {
             continue;
         };
         let r = ray(k, o, "ground")?;
-        if !(o.area > 0.0) {
+        if o.area.is_nan() || o.area <= 0.0 {
             return Err(EstimateError::BadInput {
                 camera: "ground",
                 number: n,
@@ -36,11 +36,18 @@ pub fn estimate(obs: &Observations, rig: &Rig) -> Result<Pose, EstimateError> {
     if seen.len() < 3 {
         return Err(EstimateError::Missing {
             camera: "ground",
-            number: BODY_NUMBERS.iter().copied().find(|n| !obs.ground.iter().any(|o| o.number == *n)).unwrap_or(1),
+            number: BODY_NUMBERS
+                .iter()
+                .copied()
+                .find(|n| !obs.ground.iter().any(|o| o.number == *n))
+                .unwrap_or(1),
         });
     }
     let g = rig.ground_in_world;
-    let body: Vec<Vector3<f64>> = seen.iter().map(|(n, _, _)| body_point(*n).expect("a body blob")).collect();
+    let body: Vec<Vector3<f64>> = seen
+        .iter()
+        .map(|(n, _, _)| body_point(*n).expect("a body blob"))
+        .collect();
     let mut normal_cam: Option<Vector3<f64>> = None;
     let mut fit = None;
     for _ in 0..40 {
@@ -49,7 +56,9 @@ pub fn estimate(obs: &Observations, rig: &Rig) -> Result<Pose, EstimateError> {
             .map(|(_, r, area)| {
                 let cos_g = r.z;
                 let facing = normal_cam.map_or(cos_g, |n| n.dot(r).abs().max(1e-3));
-                let d = (std::f64::consts::PI * (BLOB_RADIUS * f).powi(2) * facing / (area * cos_g.powi(3))).sqrt();
+                let d = (std::f64::consts::PI * (BLOB_RADIUS * f).powi(2) * facing
+                    / (area * cos_g.powi(3)))
+                .sqrt();
                 g.apply(&(r * d))
             })
             .collect();

@@ -32,7 +32,12 @@ fn null_space(m: &DMatrix<f64>, dim: usize) -> (DMatrix<f64>, bool) {
     idx.sort_by(|&x, &y| sv[x].total_cmp(&sv[y]));
     let largest = sv.max().max(1e-300);
     let clear = idx.get(dim).is_none_or(|&i| sv[i] > 1e-7 * largest);
-    let basis = DMatrix::from_columns(&idx[..dim].iter().map(|&i| vt.row(i).transpose()).collect::<Vec<_>>());
+    let basis = DMatrix::from_columns(
+        &idx[..dim]
+            .iter()
+            .map(|&i| vt.row(i).transpose())
+            .collect::<Vec<_>>(),
+    );
     (basis, clear)
 }
 
@@ -41,14 +46,21 @@ pub fn estimate(obs: &Observations, rig: &Rig) -> Result<Pose, EstimateError> {
     let mut pts: Vec<(Vector3<f64>, Vector3<f64>)> = Vec::new();
     for &n in &BODY_NUMBERS {
         if let Some(o) = obs.ground.iter().find(|o| o.number == n) {
-            pts.push((body_point(n).expect("a body blob"), ray(&rig.ground, o, "ground")?));
+            pts.push((
+                body_point(n).expect("a body blob"),
+                ray(&rig.ground, o, "ground")?,
+            ));
         }
     }
     let n = pts.len();
     if n < 4 {
         return Err(EstimateError::Missing {
             camera: "ground",
-            number: BODY_NUMBERS.iter().copied().find(|k| !obs.ground.iter().any(|o| o.number == *k)).unwrap_or(1),
+            number: BODY_NUMBERS
+                .iter()
+                .copied()
+                .find(|k| !obs.ground.iter().any(|o| o.number == *k))
+                .unwrap_or(1),
         });
     }
     // index of λᵢλⱼ (i ≤ j) in x̄; ρ is last
@@ -71,7 +83,9 @@ pub fn estimate(obs: &Observations, rig: &Rig) -> Result<Pose, EstimateError> {
     }
     let (v, clear) = null_space(&m, n + 1);
     if !clear {
-        return Err(EstimateError::Degenerate("the distance equations leave more than N + 1 freedoms".into()));
+        return Err(EstimateError::Degenerate(
+            "the distance equations leave more than N + 1 freedoms".into(),
+        ));
     }
     let k = n + 1;
     // relinearisation: x_a x_b − x_c x_d = 0 for index quadruples of equal products
@@ -97,7 +111,11 @@ pub fn estimate(obs: &Observations, rig: &Rig) -> Result<Pose, EstimateError> {
         for b in a..n {
             for c in b..n {
                 for d in c..n {
-                    let splits = [(pair(a, b), pair(c, d)), (pair(a, c), pair(b, d)), (pair(a, d), pair(b, c))];
+                    let splits = [
+                        (pair(a, b), pair(c, d)),
+                        (pair(a, c), pair(b, d)),
+                        (pair(a, d), pair(b, c)),
+                    ];
                     for x in 0..3 {
                         for y in x + 1..3 {
                             let ((p1, p2), (q1, q2)) = (splits[x], splits[y]);
@@ -114,7 +132,9 @@ pub fn estimate(obs: &Observations, rig: &Rig) -> Result<Pose, EstimateError> {
     let kmat = DMatrix::from_row_slice(rows.len(), nw, &rows.concat());
     let (basis, clear) = null_space(&kmat, 1);
     if !clear {
-        return Err(EstimateError::Degenerate("the relinearised constraints do not fix the solution (three blobs on a line?)".into()));
+        return Err(EstimateError::Degenerate(
+            "the relinearised constraints do not fix the solution (three blobs on a line?)".into(),
+        ));
     }
     let wbar = basis.column(0).into_owned();
     let mut om = DMatrix::zeros(k, k);
@@ -136,14 +156,18 @@ pub fn estimate(obs: &Observations, rig: &Rig) -> Result<Pose, EstimateError> {
     let xbar = &v * omega;
     let rho = xbar[nt];
     if rho.abs() < 1e-12 || !rho.is_finite() {
-        return Err(EstimateError::Degenerate("the lifted solution has no scale".into()));
+        return Err(EstimateError::Degenerate(
+            "the lifted solution has no scale".into(),
+        ));
     }
     let xbar = xbar / rho;
     let (mut body, mut world) = (Vec::new(), Vec::new());
     for (i, (l, p)) in pts.iter().enumerate() {
         let l2 = xbar[pair(i, i)];
-        if !(l2 > 0.0) {
-            return Err(EstimateError::Degenerate(format!("blob {i}: no positive depth")));
+        if l2.is_nan() || l2 <= 0.0 {
+            return Err(EstimateError::Degenerate(format!(
+                "blob {i}: no positive depth"
+            )));
         }
         body.push(*l);
         world.push(rig.ground_in_world.apply(&(p * l2.sqrt())));

@@ -55,7 +55,12 @@ fn residuals(rig: &Rig, obs: &Observations, pose: &Pose) -> Option<DVector<f64>>
     weighted_residuals(rig, obs, pose, &Weights::REPROJECTION)
 }
 
-fn weighted_residuals(rig: &Rig, obs: &Observations, pose: &Pose, w: &Weights) -> Option<DVector<f64>> {
+fn weighted_residuals(
+    rig: &Rig,
+    obs: &Observations,
+    pose: &Pose,
+    w: &Weights,
+) -> Option<DVector<f64>> {
     let body = pose.rigid();
     let mut r = Vec::with_capacity(12);
     for camera in [CameraId::Ground, CameraId::Onboard] {
@@ -65,7 +70,10 @@ fn weighted_residuals(rig: &Rig, obs: &Observations, pose: &Pose, w: &Weights) -
         };
         let cam = rig.camera_in_world(camera, &body).inverse();
         let k = rig.intrinsics(camera);
-        for b in blobs().iter().filter(|b| b.on_body == (camera == CameraId::Ground)) {
+        for b in blobs()
+            .iter()
+            .filter(|b| b.on_body == (camera == CameraId::Ground))
+        {
             let Some(o) = seen.iter().find(|o| o.number == b.number) else {
                 continue;
             };
@@ -106,12 +114,23 @@ fn perturb(p: &Pose, d: &[f64]) -> Pose {
 }
 
 /// Refines `start` by Levenberg–Marquardt on the weighted residuals of `obs`.
-pub fn refine(obs: &Observations, rig: &Rig, start: Pose, w: &Weights) -> Result<Pose, EstimateError> {
-    let residuals = |rig: &Rig, obs: &Observations, pose: &Pose| weighted_residuals(rig, obs, pose, w);
+pub fn refine(
+    obs: &Observations,
+    rig: &Rig,
+    start: Pose,
+    w: &Weights,
+) -> Result<Pose, EstimateError> {
+    let residuals =
+        |rig: &Rig, obs: &Observations, pose: &Pose| weighted_residuals(rig, obs, pose, w);
     let mut pose = start;
-    let mut r = residuals(rig, obs, &pose).ok_or_else(|| EstimateError::Degenerate("the start pose puts a blob behind a camera".into()))?;
+    let mut r = residuals(rig, obs, &pose).ok_or_else(|| {
+        EstimateError::Degenerate("the start pose puts a blob behind a camera".into())
+    })?;
     if r.len() < 6 {
-        return Err(EstimateError::Degenerate(format!("{} residuals for six unknowns", r.len())));
+        return Err(EstimateError::Degenerate(format!(
+            "{} residuals for six unknowns",
+            r.len()
+        )));
     }
     let mut cost = r.norm_squared();
     let mut mu = 1e-3;
@@ -121,7 +140,9 @@ pub fn refine(obs: &Observations, rig: &Rig, start: Pose, w: &Weights) -> Result
             let mut d = [0.0; 6];
             d[c] = 1e-7;
             let Some(rp) = residuals(rig, obs, &perturb(&pose, &d)) else {
-                return Err(EstimateError::Degenerate("a blob crosses behind a camera".into()));
+                return Err(EstimateError::Degenerate(
+                    "a blob crosses behind a camera".into(),
+                ));
             };
             j.set_column(c, &((rp - &r) / 1e-7));
         }

@@ -197,7 +197,11 @@ pub enum EstimateError {
     Missing { camera: &'static str, number: u8 },
     /// An input is NaN, infinite or outside the image.
     #[error("observation of blob {number} by the {camera} camera is not usable: {why}")]
-    BadInput { camera: &'static str, number: u8, why: String },
+    BadInput {
+        camera: &'static str,
+        number: u8,
+        why: String,
+    },
     /// The geometry does not determine a pose (collinear rays, points behind a camera…).
     #[error("degenerate geometry: {0}")]
     Degenerate(String),
@@ -224,11 +228,16 @@ pub fn estimate(method: Method, obs: &Observations, setup: &Setup) -> Result<Pos
         Method::PnpSqpnp => pnp::estimate(obs, &setup.rig, pnp::Solver::Sqpnp)?,
         #[cfg(not(feature = "opencv-pnp"))]
         Method::PnpIppe | Method::PnpSqpnp => {
-            return Err(EstimateError::Unavailable("built without OpenCV solvePnP".into()));
+            return Err(EstimateError::Unavailable(
+                "built without OpenCV solvePnP".into(),
+            ));
         }
     };
-    if !(pose.rotation.iter().all(|v| v.is_finite()) && pose.position.iter().all(|v| v.is_finite())) {
-        return Err(EstimateError::Degenerate("the solution is not finite".into()));
+    if !(pose.rotation.iter().all(|v| v.is_finite()) && pose.position.iter().all(|v| v.is_finite()))
+    {
+        return Err(EstimateError::Degenerate(
+            "the solution is not finite".into(),
+        ));
     }
     // never garbage: the pose must explain what the ground camera saw (every method uses it;
     // the on-board camera's one blob moves far with a small rotation error, so a
@@ -237,8 +246,9 @@ pub fn estimate(method: Method, obs: &Observations, setup: &Setup) -> Result<Pos
         ground: obs.ground.clone(),
         ..Observations::default()
     };
-    let rms = joint::rms_reprojection(&ground, &setup.rig, &pose)
-        .ok_or_else(|| EstimateError::Degenerate("the solution puts a blob behind a camera".into()))?;
+    let rms = joint::rms_reprojection(&ground, &setup.rig, &pose).ok_or_else(|| {
+        EstimateError::Degenerate("the solution puts a blob behind a camera".into())
+    })?;
     if rms > MAX_RMS_PX {
         return Err(EstimateError::Degenerate(format!(
             "the solution misses the blobs by {rms:.1} px (RMS); more than {MAX_RMS_PX} px is no pose"
@@ -249,7 +259,10 @@ pub fn estimate(method: Method, obs: &Observations, setup: &Setup) -> Result<Pos
 
 /// The body-frame position of a blob on the body (numbers 1, 3–6).
 pub fn body_point(number: u8) -> Option<Vector3<f64>> {
-    blobs().into_iter().find(|b| b.number == number && b.on_body).map(|b| b.centre)
+    blobs()
+        .into_iter()
+        .find(|b| b.number == number && b.on_body)
+        .map(|b| b.centre)
 }
 
 /// The layout's blob specs of the body, in paper order (1, 3, 4, 5, 6).
@@ -268,14 +281,24 @@ pub fn ray(k: &Intrinsics, o: &Obs, camera: &'static str) -> Result<Vector3<f64>
         return Err(bad("not a finite number"));
     }
     let margin = 0.25 * f64::from(k.width);
-    if o.u < -margin || o.v < -margin || o.u > f64::from(k.width) + margin || o.v > f64::from(k.height) + margin {
+    if o.u < -margin
+        || o.v < -margin
+        || o.u > f64::from(k.width) + margin
+        || o.v > f64::from(k.height) + margin
+    {
         return Err(bad("far outside the image"));
     }
-    k.ray(o.u, o.v).ok_or_else(|| bad("the lens model cannot undistort it"))
+    k.ray(o.u, o.v)
+        .ok_or_else(|| bad("the lens model cannot undistort it"))
 }
 
 /// The observations of `numbers` by one camera, as rays, in that order.
-pub fn rays_of(k: &Intrinsics, seen: &[Obs], numbers: &[u8], camera: &'static str) -> Result<Vec<(Obs, Vector3<f64>)>, EstimateError> {
+pub fn rays_of(
+    k: &Intrinsics,
+    seen: &[Obs],
+    numbers: &[u8],
+    camera: &'static str,
+) -> Result<Vec<(Obs, Vector3<f64>)>, EstimateError> {
     numbers
         .iter()
         .map(|&n| {
@@ -295,7 +318,8 @@ pub fn predicted_area(k: &Intrinsics, c: &Vector3<f64>, n: &Vector3<f64>) -> f64
     let dir = c / d;
     let facing = (-n.dot(&dir)).max(0.0);
     let f2 = k.fx * k.fy;
-    std::f64::consts::PI * dualcam_camera::model::BLOB_RADIUS.powi(2) * f2 * facing / (d * d * dir.z.powi(3))
+    std::f64::consts::PI * dualcam_camera::model::BLOB_RADIUS.powi(2) * f2 * facing
+        / (d * d * dir.z.powi(3))
 }
 
 /// The numbers of the body blobs.
@@ -315,7 +339,9 @@ pub fn closest_rotation(m: &Matrix3<f64>) -> Matrix3<f64> {
 /// + t`. Needs three points not on a line.
 pub fn rigid_fit(from: &[Vector3<f64>], to: &[Vector3<f64>]) -> Result<Rigid, EstimateError> {
     if from.len() != to.len() || from.len() < 3 {
-        return Err(EstimateError::Degenerate("a rigid fit needs three points or more".into()));
+        return Err(EstimateError::Degenerate(
+            "a rigid fit needs three points or more".into(),
+        ));
     }
     let n = from.len() as f64;
     let cf: Vector3<f64> = from.iter().sum::<Vector3<f64>>() / n;
@@ -326,7 +352,9 @@ pub fn rigid_fit(from: &[Vector3<f64>], to: &[Vector3<f64>]) -> Result<Rigid, Es
     }
     let svd = h.svd(false, false);
     if svd.singular_values[1] < 1e-12 * svd.singular_values[0].max(1e-300) {
-        return Err(EstimateError::Degenerate("the points of the rigid fit are collinear".into()));
+        return Err(EstimateError::Degenerate(
+            "the points of the rigid fit are collinear".into(),
+        ));
     }
     let r = closest_rotation(&h);
     Ok(Rigid {
@@ -346,8 +374,13 @@ mod tests {
         let from: Vec<Vector3<f64>> = body_blobs().iter().map(|b| b.centre).collect();
         let to: Vec<Vector3<f64>> = from.iter().map(|p| t.apply(p)).collect();
         let fit = rigid_fit(&from, &to).unwrap();
-        assert!((fit.rotation - t.rotation).norm() < 1e-12 && (fit.translation - t.translation).norm() < 1e-12);
-        let line: Vec<Vector3<f64>> = (0..4).map(|i| Vector3::new(f64::from(i), 0.0, 0.0)).collect();
+        assert!(
+            (fit.rotation - t.rotation).norm() < 1e-12
+                && (fit.translation - t.translation).norm() < 1e-12
+        );
+        let line: Vec<Vector3<f64>> = (0..4)
+            .map(|i| Vector3::new(f64::from(i), 0.0, 0.0))
+            .collect();
         assert!(rigid_fit(&line, &line).is_err());
     }
 }

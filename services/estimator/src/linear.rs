@@ -22,7 +22,11 @@ pub fn estimate(obs: &Observations, rig: &Rig) -> Result<Pose, EstimateError> {
     if pts.len() < 4 {
         return Err(EstimateError::Missing {
             camera: "ground",
-            number: BODY_NUMBERS.iter().copied().find(|n| !obs.ground.iter().any(|o| o.number == *n)).unwrap_or(1),
+            number: BODY_NUMBERS
+                .iter()
+                .copied()
+                .find(|n| !obs.ground.iter().any(|o| o.number == *n))
+                .unwrap_or(1),
         });
     }
     let mut a = DMatrix::zeros(2 * pts.len(), 9);
@@ -51,12 +55,16 @@ pub fn estimate(obs: &Observations, rig: &Rig) -> Result<Pose, EstimateError> {
     let mut sorted: Vec<f64> = eig.eigenvalues.iter().copied().collect();
     sorted.sort_by(f64::total_cmp);
     if sorted[1] < 1e-9 * sorted[8] {
-        return Err(EstimateError::Degenerate("the blobs seen do not fix a homography (three on a line?)".into()));
+        return Err(EstimateError::Degenerate(
+            "the blobs seen do not fix a homography (three on a line?)".into(),
+        ));
     }
     let mut hm = Matrix3::new(h[0], h[1], h[2], h[3], h[4], h[5], h[6], h[7], h[8]);
     let (n1, n2) = (hm.column(0).norm(), hm.column(1).norm());
     if n1 < 1e-12 || n2 < 1e-12 {
-        return Err(EstimateError::Degenerate("the homography is singular".into()));
+        return Err(EstimateError::Degenerate(
+            "the homography is singular".into(),
+        ));
     }
     hm *= 2.0 / (n1 + n2);
     if hm[(2, 2)] < 0.0 {

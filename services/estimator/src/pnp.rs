@@ -36,10 +36,14 @@ pub fn estimate(obs: &Observations, rig: &Rig, solver: Solver) -> Result<Pose, E
         }
     }
     if object.len() < 4 {
-        return Err(EstimateError::Missing { camera: "ground", number: 1 });
+        return Err(EstimateError::Missing {
+            camera: "ground",
+            number: 1,
+        });
     }
     let k = &rig.ground;
-    let a = Mat::from_slice_2d(&[[k.fx, 0.0, k.cx], [0.0, k.fy, k.cy], [0.0, 0.0, 1.0]]).map_err(cv)?;
+    let a =
+        Mat::from_slice_2d(&[[k.fx, 0.0, k.cx], [0.0, k.fy, k.cy], [0.0, 0.0, 1.0]]).map_err(cv)?;
     let dist = Mat::from_slice(&k.dist).map_err(cv)?;
     let mut rvec = Mat::default();
     let mut tvec = Mat::default();
@@ -47,9 +51,14 @@ pub fn estimate(obs: &Observations, rig: &Rig, solver: Solver) -> Result<Pose, E
         Solver::Ippe => calib3d::SOLVEPNP_IPPE,
         Solver::Sqpnp => calib3d::SOLVEPNP_SQPNP,
     };
-    let ok = calib3d::solve_pnp(&object, &image, &a, &dist, &mut rvec, &mut tvec, false, flag).map_err(cv)?;
+    let ok = calib3d::solve_pnp(
+        &object, &image, &a, &dist, &mut rvec, &mut tvec, false, flag,
+    )
+    .map_err(cv)?;
     if !ok {
-        return Err(EstimateError::Degenerate("OpenCV solvePnP found no solution".into()));
+        return Err(EstimateError::Degenerate(
+            "OpenCV solvePnP found no solution".into(),
+        ));
     }
     let mut rm = Mat::default();
     calib3d::rodrigues_def(&rvec, &mut rm).map_err(cv)?;
@@ -61,7 +70,8 @@ pub fn estimate(obs: &Observations, rig: &Rig, solver: Solver) -> Result<Pose, E
         }
     }
     let plane_z = body_point(1).expect("blob 1").z;
-    let t = Vector3::new(at(&tvec, 0, 0)?, at(&tvec, 1, 0)?, at(&tvec, 2, 0)?) - plane_z * r.column(2);
+    let t =
+        Vector3::new(at(&tvec, 0, 0)?, at(&tvec, 1, 0)?, at(&tvec, 2, 0)?) - plane_z * r.column(2);
     let g = rig.ground_in_world;
     Ok(Pose {
         rotation: g.rotation * r,

@@ -41,7 +41,10 @@ pub enum Pairing {
 
 /// Arguments of `dualcam-estimator`.
 #[derive(Debug, clap::Parser)]
-#[command(name = "dualcam-estimator", about = "Estimates the quadrotor's pose from both cameras' blobs")]
+#[command(
+    name = "dualcam-estimator",
+    about = "Estimates the quadrotor's pose from both cameras' blobs"
+)]
 pub struct EstimatorArgs {
     #[command(flatten)]
     pub ipc: IpcArgs,
@@ -107,7 +110,14 @@ pub struct Estimator {
 
 impl Estimator {
     /// An estimator.
-    pub fn new(setup: Setup, method: Method, pairing: Pairing, tolerance: Duration, pair_timeout: Duration, stale: Duration) -> Self {
+    pub fn new(
+        setup: Setup,
+        method: Method,
+        pairing: Pairing,
+        tolerance: Duration,
+        pair_timeout: Duration,
+        stale: Duration,
+    ) -> Self {
         Self {
             setup,
             method,
@@ -125,12 +135,17 @@ impl Estimator {
 
     fn partner(&mut self, g: &BlobList) -> Option<BlobList> {
         let idx = match self.pairing {
-            Pairing::Seq => self.onboard.iter().position(|(o, _)| o.trace.seq == g.trace.seq),
+            Pairing::Seq => self
+                .onboard
+                .iter()
+                .position(|(o, _)| o.trace.seq == g.trace.seq),
             Pairing::Capture => self
                 .onboard
                 .iter()
                 .enumerate()
-                .filter(|(_, (o, _))| o.trace.capture_ns.abs_diff(g.trace.capture_ns) <= self.tolerance_ns)
+                .filter(|(_, (o, _))| {
+                    o.trace.capture_ns.abs_diff(g.trace.capture_ns) <= self.tolerance_ns
+                })
                 .min_by_key(|(_, (o, _))| o.trace.capture_ns.abs_diff(g.trace.capture_ns))
                 .map(|(i, _)| i),
         }?;
@@ -138,7 +153,8 @@ impl Estimator {
     }
 
     fn onboard_stale(&self, now: u64) -> bool {
-        self.last_onboard_ns.is_none_or(|t| now.saturating_sub(t) > self.stale_ns)
+        self.last_onboard_ns
+            .is_none_or(|t| now.saturating_sub(t) > self.stale_ns)
     }
 
     /// Takes an on-board list; returns an estimate when it completes a waiting ground list.
@@ -198,7 +214,9 @@ impl Estimator {
             onboard: onboard.map(observations_of).unwrap_or_default(),
             stereo: Vec::new(),
         };
-        let trace = onboard.and_then(|o| ground.trace.merge(&o.trace)).unwrap_or(ground.trace);
+        let trace = onboard
+            .and_then(|o| ground.trace.merge(&o.trace))
+            .unwrap_or(ground.trace);
         let (method, result) = match onboard {
             Some(_) => {
                 self.summary.paired += 1;
@@ -211,10 +229,11 @@ impl Estimator {
             }
             None => {
                 self.summary.fallback += 1;
-                let r = joint::ground_only(&obs, &self.setup.rig, &Weights::TRACKER).and_then(|p| {
-                    // the same sanity check as every method
-                    estimate_check(&obs, &self.setup, p)
-                });
+                let r =
+                    joint::ground_only(&obs, &self.setup.rig, &Weights::TRACKER).and_then(|p| {
+                        // the same sanity check as every method
+                        estimate_check(&obs, &self.setup, p)
+                    });
                 (PoseMethod::Linear, r)
             }
         };
@@ -228,8 +247,15 @@ impl Estimator {
         match result {
             Ok(pose) => {
                 self.summary.valid += 1;
-                let rms = joint::rms_reprojection(&Observations { ground: obs.ground.clone(), ..Default::default() }, &self.setup.rig, &pose)
-                    .unwrap_or(MAX_RMS_PX);
+                let rms = joint::rms_reprojection(
+                    &Observations {
+                        ground: obs.ground.clone(),
+                        ..Default::default()
+                    },
+                    &self.setup.rig,
+                    &pose,
+                )
+                .unwrap_or(MAX_RMS_PX);
                 est.valid = 1;
                 est.quality = (1.0 - rms / MAX_RMS_PX).clamp(0.0, 1.0) as f32;
                 self.fill(&mut est, &pose, ground.trace.capture_ns);
@@ -242,7 +268,10 @@ impl Estimator {
         }
         est.trace.estimated_ns = now_ns();
         self.summary.published += 1;
-        self.summary.estimate_us_max = self.summary.estimate_us_max.max((now_ns() - t0) as f64 / 1e3);
+        self.summary.estimate_us_max = self
+            .summary
+            .estimate_us_max
+            .max((now_ns() - t0) as f64 / 1e3);
         est
     }
 
@@ -258,8 +287,16 @@ impl Estimator {
         est.position = [pose.position.x, pose.position.y, pose.position.z];
         let fresh = || {
             (
-                [AlphaBeta::new(0.5, 0.15), AlphaBeta::new(0.5, 0.15), AlphaBeta::new(0.5, 0.15)],
-                [AlphaBeta::new(0.5, 0.15).angular(), AlphaBeta::new(0.5, 0.15).angular(), AlphaBeta::new(0.5, 0.15).angular()],
+                [
+                    AlphaBeta::new(0.5, 0.15),
+                    AlphaBeta::new(0.5, 0.15),
+                    AlphaBeta::new(0.5, 0.15),
+                ],
+                [
+                    AlphaBeta::new(0.5, 0.15).angular(),
+                    AlphaBeta::new(0.5, 0.15).angular(),
+                    AlphaBeta::new(0.5, 0.15).angular(),
+                ],
                 capture_ns,
             )
         };
@@ -282,27 +319,41 @@ impl Estimator {
     }
 }
 
-fn estimate_check(obs: &Observations, setup: &Setup, pose: Pose) -> Result<Pose, crate::EstimateError> {
+fn estimate_check(
+    obs: &Observations,
+    setup: &Setup,
+    pose: Pose,
+) -> Result<Pose, crate::EstimateError> {
     let ground = Observations {
         ground: obs.ground.clone(),
         ..Observations::default()
     };
     match joint::rms_reprojection(&ground, &setup.rig, &pose) {
         Some(rms) if rms <= MAX_RMS_PX => Ok(pose),
-        Some(rms) => Err(crate::EstimateError::Degenerate(format!("ground-only pose misses by {rms:.1} px"))),
-        None => Err(crate::EstimateError::Degenerate("ground-only pose puts a blob behind the camera".into())),
+        Some(rms) => Err(crate::EstimateError::Degenerate(format!(
+            "ground-only pose misses by {rms:.1} px"
+        ))),
+        None => Err(crate::EstimateError::Degenerate(
+            "ground-only pose puts a blob behind the camera".into(),
+        )),
     }
 }
 
 /// Runs the estimator until SIGTERM.
 pub fn run(a: EstimatorArgs) -> anyhow::Result<EstimatorSummary> {
-    for (name, v) in [("--tolerance-ms", a.tolerance_ms), ("--pair-timeout-ms", a.pair_timeout_ms), ("--stale-ms", a.stale_ms)] {
+    for (name, v) in [
+        ("--tolerance-ms", a.tolerance_ms),
+        ("--pair-timeout-ms", a.pair_timeout_ms),
+        ("--stale-ms", a.stale_ms),
+    ] {
         if !(v.is_finite() && v > 0.0 && v <= 10_000.0) {
             anyhow::bail!("{name} {v}: must be between 0 and 10000 ms");
         }
     }
     if matches!(a.method, Method::Stereo) {
-        anyhow::bail!("--method stereo needs a second ground camera, which the live set does not have; use two-camera or joint");
+        anyhow::bail!(
+            "--method stereo needs a second ground camera, which the live set does not have; use two-camera or joint"
+        );
     }
     let mut est = Estimator::new(
         Setup::default(),
@@ -312,8 +363,13 @@ pub fn run(a: EstimatorArgs) -> anyhow::Result<EstimatorSummary> {
         Duration::from_secs_f64(a.pair_timeout_ms / 1e3),
         Duration::from_secs_f64(a.stale_ms / 1e3),
     );
-    let mut actor = Actor::new(ActorSpec::new("estimator", "estimator"), &a.ipc, &a.rt).context("starting the estimator")?;
-    let ground = actor.subscriber::<BlobList>(names::BLOBS_GROUND, Qos::STREAM, Some(Duration::from_millis(100)))?;
+    let mut actor = Actor::new(ActorSpec::new("estimator", "estimator"), &a.ipc, &a.rt)
+        .context("starting the estimator")?;
+    let ground = actor.subscriber::<BlobList>(
+        names::BLOBS_GROUND,
+        Qos::STREAM,
+        Some(Duration::from_millis(100)),
+    )?;
     let onboard = actor.subscriber::<BlobList>(names::BLOBS_ONBOARD, Qos::STREAM, None)?;
     let out = actor.publisher::<PoseEstimate>(names::POSE, Qos::STREAM)?;
     let mut error = None;
@@ -357,7 +413,11 @@ pub fn run(a: EstimatorArgs) -> anyhow::Result<EstimatorSummary> {
             }
             _ => {}
         }
-        if error.is_some() { Flow::Stop } else { Flow::Continue }
+        if error.is_some() {
+            Flow::Stop
+        } else {
+            Flow::Continue
+        }
     })?;
     if let Some(e) = error {
         return Err(anyhow::Error::from(e).context("publishing a pose"));

@@ -8,7 +8,12 @@ use crate::{BODY_NUMBERS, EstimateError, Observations, Pose, Setup, body_point, 
 
 /// The midpoint of the shortest segment between rays o₁ + s·d₁ and o₂ + t·d₂; `None` for
 /// parallel rays or a point behind either camera.
-pub fn triangulate(o1: &Vector3<f64>, d1: &Vector3<f64>, o2: &Vector3<f64>, d2: &Vector3<f64>) -> Option<Vector3<f64>> {
+pub fn triangulate(
+    o1: &Vector3<f64>,
+    d1: &Vector3<f64>,
+    o2: &Vector3<f64>,
+    d2: &Vector3<f64>,
+) -> Option<Vector3<f64>> {
     let w = o1 - o2;
     let (a, b, c) = (d1.dot(d1), d1.dot(d2), d2.dot(d2));
     let (d, e) = (d1.dot(&w), d2.dot(&w));

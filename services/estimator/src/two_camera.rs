@@ -54,7 +54,11 @@ pub fn rotation_between(a: &Vector3<f64>, b: &Vector3<f64>) -> Matrix3<f64> {
             return Matrix3::identity();
         }
         // opposite: a half turn about any axis perpendicular to a
-        let p = if a.x.abs() < 0.9 { Vector3::x() } else { Vector3::y() };
+        let p = if a.x.abs() < 0.9 {
+            Vector3::x()
+        } else {
+            Vector3::y()
+        };
         let axis = Unit::new_normalize(a.cross(&p));
         return *Rotation3::from_axis_angle(&axis, std::f64::consts::PI).matrix();
     }
@@ -108,13 +112,21 @@ pub fn estimate(obs: &Observations, rig: &Rig) -> Result<Pose, EstimateError> {
         used += 1;
     }
     if used == 0 {
-        return Err(EstimateError::Degenerate("every arm blob is on the line of sight of blob 1".into()));
+        return Err(EstimateError::Degenerate(
+            "every arm blob is on the line of sight of blob 1".into(),
+        ));
     }
     let eig = m.symmetric_eigen();
-    let k = if eig.eigenvalues[0] <= eig.eigenvalues[1] { 0 } else { 1 };
+    let k = if eig.eigenvalues[0] <= eig.eigenvalues[1] {
+        0
+    } else {
+        1
+    };
     let e = eig.eigenvectors.column(k).into_owned();
     if e.norm() < 1e-12 || !e.iter().all(|v| v.is_finite()) {
-        return Err(EstimateError::Degenerate("the turn about the line of sight is undetermined".into()));
+        return Err(EstimateError::Degenerate(
+            "the turn about the line of sight is undetermined".into(),
+        ));
     }
     let mut best: Option<(f64, Pose)> = None;
     for sign in [1.0, -1.0] {
@@ -136,7 +148,7 @@ pub fn estimate(obs: &Observations, rig: &Rig) -> Result<Pose, EstimateError> {
         let Ok(x) = a.clone().svd(true, true).solve(&b, 1e-12) else {
             continue;
         };
-        if x.iter().any(|l| !(*l > 0.0)) {
+        if x.iter().any(|l| l.is_nan() || *l <= 0.0) {
             continue;
         }
         let residual = (a * &x - &b).norm();
@@ -154,6 +166,9 @@ pub fn estimate(obs: &Observations, rig: &Rig) -> Result<Pose, EstimateError> {
             best = Some((residual, pose));
         }
     }
-    best.map(|(_, p)| p)
-        .ok_or_else(|| EstimateError::Degenerate("no turn about the line of sight puts every blob in front of the ground camera".into()))
+    best.map(|(_, p)| p).ok_or_else(|| {
+        EstimateError::Degenerate(
+            "no turn about the line of sight puts every blob in front of the ground camera".into(),
+        )
+    })
 }
