@@ -429,3 +429,121 @@ pub fn run(a: EstimatorArgs) -> anyhow::Result<EstimatorSummary> {
     };
     Ok(s)
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::compare::{Noise, observe, path_pose};
+    use dualcam_ipc::{Blob, MAX_BLOBS, Trace};
+    use rand::SeedableRng;
+
+    fn lists(seq: u64, capture_ns: u64, jitter_ns: u64) -> (BlobList, BlobList) {
+        let setup = Setup::default();
+        let mut rng = rand::rngs::StdRng::seed_from_u64(seq);
+        let mut truth = path_pose(0, 10);
+        truth.position = nalgebra::Vector3::new(0.2, 0.1, 1.2);
+        let obs = observe(&setup, &truth, Noise::NONE, &mut rng);
+        let pack = |camera: CameraId, seen: &[Obs], capture: u64| {
+            let mut blobs = [Blob::default(); MAX_BLOBS];
+            for (b, o) in blobs.iter_mut().zip(seen) {
+                *b = Blob {
+                    class: o.number - 1,
+                    u: o.u as f32,
+                    v: o.v as f32,
+                    area: o.area.round() as u32,
+                    bbox: [0; 4],
+                };
+            }
+            BlobList {
+                camera: camera as u8,
+                count: seen.len() as u8,
+                trace: Trace::new(seq, capture),
+                sim_time_ns: 0,
+                blobs,
+            }
+        };
+        (
+            pack(CameraId::Ground, &obs.ground, capture_ns),
+            pack(CameraId::Onboard, &obs.onboard, capture_ns + jitter_ns),
+        )
+    }
+
+    fn estimator(pairing: Pairing) -> Estimator {
+        Estimator::new(
+            Setup::default(),
+            Method::TwoCamera,
+            pairing,
+            Duration::from_millis(8),
+            Duration::from_millis(15),
+            Duration::from_millis(100),
+        )
+    }
+
+    #[test]
+    fn lists_pair_by_seq_in_either_order() {
+        let mut e = estimator(Pairing::Seq);
+        let (g, o) = lists(1, 1_000_000_000, 0);
+        assert!(e.on_onboard(&o, 1_000_000_000).is_none());
+        let out = e.on_ground(&g, 1_000_100_000);
+        assert_eq!(out.len(), 1);
+        assert_eq!(
+            (out[0].valid, out[0].fallback, out[0].method),
+            (1, 0, PoseMethod::TwoCamera as u8)
+        );
+        // ground first: it waits, and the on-board list completes it
+        let (g, o) = lists(2, 1_033_000_000, 0);
+        assert!(e.on_ground(&g, 1_033_000_000).is_empty());
+        let est = e.on_onboard(&o, 1_033_200_000).expect("the pair completes");
+        assert_eq!((est.trace.seq, est.fallback), (2, 0));
+    }
+
+    #[test]
+    fn capture_pairing_respects_the_tolerance() {
+        let mut e = estimator(Pairing::Capture);
+        // on-board frame 3 ms later, different seq numbering: paired
+        let (g, mut o) = lists(5, 2_000_000_000, 3_000_000);
+        o.trace.seq = 900;
+        e.on_onboard(&o, 2_003_000_000);
+        let out = e.on_ground(&g, 2_004_000_000);
+        assert_eq!(out.len(), 1);
+        assert_eq!(out[0].fallback, 0);
+        // 20 ms apart: not a pair; the ground list waits, then times out to the fallback
+        let (g, mut o) = lists(6, 3_000_000_000, 20_000_000);
+        o.trace.seq = 901;
+        e.on_onboard(&o, 3_020_000_000);
+        assert!(e.on_ground(&g, 3_021_000_000).is_empty());
+        assert!(
+            e.on_tick(3_025_000_000).is_none(),
+            "within the pair timeout"
+        );
+        let est = e.on_tick(3_040_000_000).expect("expired");
+        assert_eq!((est.fallback, est.valid), (1, 1));
+    }
+
+    #[test]
+    fn a_stale_onboard_stream_falls_back_at_once_and_bad_input_is_zeroed() {
+        let mut e = estimator(Pairing::Seq);
+        let (g, o) = lists(1, 1_000_000_000, 0);
+        e.on_onboard(&o, 1_000_000_000);
+        e.on_ground(&g, 1_000_000_000);
+        // 200 ms later, no on-board list since: stale
+        let (g, _) = lists(7, 1_200_000_000, 0);
+        let out = e.on_ground(&g, 1_200_000_000);
+        assert_eq!(out.len(), 1);
+        assert_eq!(
+            (out[0].fallback, out[0].valid, out[0].method),
+            (1, 1, PoseMethod::Linear as u8)
+        );
+        // NaN centroids: invalid, and every number zero
+        let (mut g, _) = lists(8, 1_233_000_000, 0);
+        g.blobs[0].u = f32::NAN;
+        g.blobs[1].u = f32::NAN;
+        let out = e.on_ground(&g, 1_233_000_000);
+        assert_eq!(out[0].valid, 0);
+        assert_eq!(
+            (out[0].position, out[0].rotation, out[0].velocity),
+            ([0.0; 3], [0.0; 9], [0.0; 3])
+        );
+        assert_eq!(e.summary.invalid, 1);
+    }
+}
