@@ -5,6 +5,7 @@
 //! `cargo build --release --workspace --bins && cargo test --release --workspace`.
 
 mod estimator;
+mod live;
 mod relay;
 mod transmitter;
 mod util;

@@ -32,6 +32,7 @@ pub mod flight;
 pub mod limits;
 pub mod mission;
 pub mod pd;
+pub mod service;
 
 pub use dualcam_ipc::ControllerKind;
 pub use limits::InputLimits;

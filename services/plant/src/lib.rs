@@ -30,6 +30,7 @@ use nalgebra::{Matrix3, Vector3};
 pub mod filter;
 pub mod frames;
 pub mod params;
+pub mod service;
 
 pub use frames::{euler_rates, rotation, yaw_pitch_roll};
 pub use params::QuadParams;

@@ -1,0 +1,161 @@
+//! The controller process: poses in, commands out, one generation of a hot-swappable set.
+//!
+//! Each valid `PoseEstimate` is turned into the controller's `Estimate` (position, velocity,
+//! Euler angles and their rates), stepped through the mission ([`Flight`]) with the time
+//! since the previous pose's capture (1/30 s for the first), and answered by one
+//! `ControlCommand` carrying the pose's trace (`controlled_ns` set) and this process's
+//! generation; the transmitter forwards only the active generation. The flight's state
+//! (`ControllerState`: mission step, mode, setpoint, the controller's own filter states) is
+//! published after every command, for a successor to take over from. An invalid pose gets no
+//! command: the transmitter's watchdog decides what the vehicle does without one.
+
+use std::path::PathBuf;
+
+use anyhow::Context;
+use dualcam_ipc::{ControlCommand, ControllerKind, ControllerState, PoseEstimate, names};
+use dualcam_plant::QuadParams;
+use dualcam_runtime::{Actor, ActorSpec, Exit, Flow, IpcArgs, Qos, RtArgs, Wake, now_ns};
+use nalgebra::Vector3;
+use serde::Serialize;
+
+use crate::Estimate;
+use crate::flight::Flight;
+use crate::mission::Mission;
+
+/// Which controller, from the command line.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum KindArg {
+    Pd,
+    Backstepping,
+    FeedbackLinearising,
+}
+
+impl From<KindArg> for ControllerKind {
+    fn from(k: KindArg) -> Self {
+        match k {
+            KindArg::Pd => Self::Pd,
+            KindArg::Backstepping => Self::Backstepping,
+            KindArg::FeedbackLinearising => Self::FeedbackLinearising,
+        }
+    }
+}
+
+/// Arguments of `dualcam-controller`.
+#[derive(Debug, clap::Parser)]
+#[command(
+    name = "dualcam-controller",
+    about = "Flies a mission from the pose estimates; one controller generation"
+)]
+pub struct ControllerArgs {
+    #[command(flatten)]
+    pub ipc: IpcArgs,
+    #[command(flatten)]
+    pub rt: RtArgs,
+    /// The controller.
+    #[arg(long, value_enum, default_value = "backstepping")]
+    pub controller: KindArg,
+    /// The mission file (TOML, see `services/controller/src/mission.rs`).
+    #[arg(long)]
+    pub mission: PathBuf,
+    /// This process's generation (the transmitter forwards the active one).
+    #[arg(long, default_value_t = 1)]
+    pub generation: u32,
+}
+
+/// What the controller did, printed as one JSON line at the end.
+#[derive(Debug, Default, Serialize)]
+pub struct ControllerSummary {
+    pub exit: String,
+    pub commands: u64,
+    pub invalid_poses: u64,
+    pub mission_step: usize,
+    pub mission_done: bool,
+}
+
+/// The controller's estimate from a pose.
+pub fn estimate_of(pose: &PoseEstimate) -> Estimate {
+    let [yaw, pitch, roll] = pose.yaw_pitch_roll;
+    Estimate {
+        position: Vector3::from(pose.position),
+        velocity: Vector3::from(pose.velocity),
+        euler: Vector3::new(roll, pitch, yaw),
+        euler_rates: Vector3::from(pose.angular_velocity),
+    }
+}
+
+/// Runs the controller until SIGTERM.
+pub fn run(a: ControllerArgs) -> anyhow::Result<ControllerSummary> {
+    if a.generation == 0 {
+        anyhow::bail!("--generation 0: generations start at 1");
+    }
+    let mission = Mission::load(&a.mission).map_err(|e| anyhow::anyhow!("{e}"))?;
+    let p = QuadParams::PAPER;
+    let kind: ControllerKind = a.controller.into();
+    let mut flight = Flight::new(p, mission, crate::make(kind, p));
+    let mut spec = ActorSpec::new("controller", &format!("controller@{}", a.generation));
+    spec.generation = a.generation;
+    let mut actor = Actor::new(spec, &a.ipc, &a.rt).context("starting the controller")?;
+    let poses = actor.subscriber::<PoseEstimate>(
+        names::POSE,
+        Qos::STREAM,
+        Some(std::time::Duration::from_millis(100)),
+    )?;
+    let commands = actor.publisher::<ControlCommand>(names::COMMAND, Qos::MULTI)?;
+    let state = actor.publisher::<ControllerState>(names::CONTROLLER_STATE, Qos::LATEST)?;
+    let mut s = ControllerSummary::default();
+    let mut last_capture: Option<u64> = None;
+    let mut error = None;
+    let exit = actor.run(&[&poses], None, |ctx, wake| {
+        if wake != Wake::Input(0) {
+            return Flow::Continue;
+        }
+        poses.drain(|pose| {
+            let est = estimate_of(pose);
+            if pose.valid != 1 || !est.is_finite() {
+                s.invalid_poses += 1;
+                ctx.dropped += 1;
+                return;
+            }
+            let dt = last_capture
+                .map(|t| pose.trace.capture_ns.saturating_sub(t) as f64 * 1e-9)
+                .filter(|dt| *dt > 0.0 && *dt < 0.5)
+                .unwrap_or(1.0 / 30.0);
+            last_capture = Some(pose.trace.capture_ns);
+            let out = flight.step(&est, dt);
+            let mut trace = pose.trace;
+            trace.controlled_ns = now_ns();
+            let cmd = ControlCommand {
+                trace,
+                generation: a.generation,
+                mode: out.mode as u8,
+                valid: 1,
+                u: out.u,
+                forces: out.forces,
+            };
+            if let Err(e) = commands.send_copy(cmd) {
+                error = Some(e);
+                return;
+            }
+            if let Err(e) = state.send_copy(flight.export(a.generation, pose.trace.seq)) {
+                tracing::warn!("controller state not published: {e}");
+            }
+            s.commands += 1;
+            ctx.produced += 1;
+        });
+        if error.is_some() {
+            Flow::Stop
+        } else {
+            Flow::Continue
+        }
+    })?;
+    if let Some(e) = error {
+        return Err(anyhow::Error::from(e).context("publishing a command"));
+    }
+    s.mission_step = flight.step_index();
+    s.mission_done = flight.done();
+    s.exit = match exit {
+        Exit::Terminated => "terminated".into(),
+        Exit::Stopped => "stopped".into(),
+    };
+    Ok(s)
+}
