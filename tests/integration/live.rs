@@ -91,7 +91,7 @@ fn the_loop_flies_the_vehicle_to_a_hover_from_the_cameras_alone() {
         w.logs()
     );
     assert!(
-        worst_after_climb < 0.10,
+        worst_after_climb < 0.05,
         "worst distance from (0, 0, 1) m after 8 s: {worst_after_climb:.3} m; last {s:?}\n{}",
         w.logs()
     );

@@ -61,7 +61,7 @@ pub fn run(a: PlantArgs) -> anyhow::Result<PlantSummary> {
             a.start
         );
     }
-    if a.trigger_rate == 0 || a.rate == 0 || a.rate % a.trigger_rate != 0 || a.rate > 2000 {
+    if a.trigger_rate == 0 || a.rate == 0 || !a.rate.is_multiple_of(a.trigger_rate) || a.rate > 2000 {
         bail!(
             "--rate {} must be a multiple of --trigger-rate {} and at most 2000 Hz",
             a.rate,
@@ -139,7 +139,7 @@ pub fn run(a: PlantArgs) -> anyhow::Result<PlantSummary> {
                         error = Some(e);
                         return Flow::Stop;
                     }
-                    if ticks % u64::from(every) == 0 {
+                    if ticks.is_multiple_of(u64::from(every)) {
                         let tr = Trigger {
                             seq: s.triggers,
                             capture_ns: due,
