@@ -7,6 +7,7 @@
 mod estimator;
 mod live;
 mod relay;
+mod supervisor;
 mod transmitter;
 mod util;
 mod vision;

@@ -15,6 +15,7 @@ mod relay;
 mod sim;
 mod track;
 mod tx;
+mod up;
 mod util;
 
 /// Vision-based control of a quadrotor from two cameras that see each other.
@@ -27,6 +28,8 @@ struct Cli {
 
 #[derive(Debug, Subcommand)]
 enum Cmd {
+    /// Start the service set of a manifest (default deploy/sim.toml) and watch it.
+    Up(up::UpArgs),
     /// Run the two-process 30 Hz frame relay and print its latency summary.
     Relay(relay::RelayArgs),
     /// Offline lock-step simulation of the paper's scenarios (CSV + PNG).
@@ -69,6 +72,7 @@ fn main() -> ExitCode {
         Cmd::Bench(BenchCmd::Pose(a)) => pose_compare::bench(a),
         Cmd::Sim(a) => sim::main(a),
         Cmd::Tx(a) => tx::run(a),
+        Cmd::Up(a) => up::run(a),
         Cmd::Estimate(a) => estimate::run(a),
         Cmd::PoseCompare(a) => pose_compare::run(a),
         Cmd::Track(a) => track::run(a),

@@ -61,7 +61,8 @@ pub fn run(a: PlantArgs) -> anyhow::Result<PlantSummary> {
             a.start
         );
     }
-    if a.trigger_rate == 0 || a.rate == 0 || !a.rate.is_multiple_of(a.trigger_rate) || a.rate > 2000 {
+    if a.trigger_rate == 0 || a.rate == 0 || !a.rate.is_multiple_of(a.trigger_rate) || a.rate > 2000
+    {
         bail!(
             "--rate {} must be a multiple of --trigger-rate {} and at most 2000 Hz",
             a.rate,

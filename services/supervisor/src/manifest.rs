@@ -1,0 +1,358 @@
+//! The launch manifest (TOML), checked whole before anything starts.
+//!
+//! ```toml
+//! [deployment]
+//! name = "sim"                  # iceoryx2 deployment: the namespace of every service name
+//! heartbeat_deadline_ms = 1000  # default for every service
+//! shutdown_timeout_ms = 3000    # SIGTERM, then SIGKILL after this
+//! ready_timeout_ms = 10000      # longest wait for a service's first heartbeat
+//!
+//! [[service]]
+//! name = "camera-ground"        # unique; also the log file's name
+//! binary = "dualcam-camera"     # a bare name is looked up beside `dualcam`
+//! args = ["--camera", "ground"] # relative paths in args are relative to the repository
+//! instance = "camera@ground"    # the heartbeat instance that says the service is alive
+//! core = 0                      # optional: pin to this core
+//! priority = 40                 # optional: SCHED_FIFO priority 1–99
+//! restart = "on-failure"        # always | on-failure | never
+//! max_restarts = 5
+//! backoff_ms = 200              # first restart delay, doubling each time
+//! after = ["tracker-ground"]    # start after these are ready
+//! heartbeat_deadline_ms = 500   # optional: overrides the deployment's
+//! ```
+//!
+//! Errors name the file, the service and the field: unknown keys, a missing binary, a
+//! dependency cycle, a duplicate name, an `after` naming no service, a core this machine does
+//! not have, a priority outside 1–99.
+
+use std::collections::{BTreeMap, BTreeSet};
+use std::path::{Path, PathBuf};
+
+use serde::Deserialize;
+
+/// `[deployment]`.
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct Deployment {
+    pub name: String,
+    #[serde(default = "default_deadline")]
+    pub heartbeat_deadline_ms: u64,
+    #[serde(default = "default_shutdown")]
+    pub shutdown_timeout_ms: u64,
+    #[serde(default = "default_ready")]
+    pub ready_timeout_ms: u64,
+}
+
+fn default_deadline() -> u64 {
+    1000
+}
+fn default_shutdown() -> u64 {
+    3000
+}
+fn default_ready() -> u64 {
+    10_000
+}
+fn default_max_restarts() -> u32 {
+    5
+}
+fn default_backoff() -> u64 {
+    200
+}
+
+/// Restart policy.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum Restart {
+    Always,
+    OnFailure,
+    Never,
+}
+
+/// One `[[service]]` as written.
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct ServiceSpec {
+    pub name: String,
+    pub binary: String,
+    #[serde(default)]
+    pub args: Vec<String>,
+    pub instance: Option<String>,
+    pub core: Option<usize>,
+    pub priority: Option<u8>,
+    #[serde(default = "default_restart")]
+    pub restart: Restart,
+    #[serde(default = "default_max_restarts")]
+    pub max_restarts: u32,
+    #[serde(default = "default_backoff")]
+    pub backoff_ms: u64,
+    #[serde(default)]
+    pub after: Vec<String>,
+    pub heartbeat_deadline_ms: Option<u64>,
+}
+
+fn default_restart() -> Restart {
+    Restart::OnFailure
+}
+
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields)]
+struct File {
+    deployment: Deployment,
+    #[serde(default)]
+    service: Vec<ServiceSpec>,
+}
+
+/// A service, checked and resolved.
+#[derive(Debug, Clone)]
+pub struct Service {
+    pub spec: ServiceSpec,
+    /// The binary's absolute path.
+    pub binary: PathBuf,
+    /// The heartbeat instance to watch.
+    pub instance: String,
+    /// The heartbeat deadline, ms.
+    pub deadline_ms: u64,
+}
+
+/// A checked manifest: services in start order.
+#[derive(Debug, Clone)]
+pub struct Manifest {
+    pub path: PathBuf,
+    pub text: String,
+    pub deployment: Deployment,
+    pub services: Vec<Service>,
+}
+
+/// Where bare binary names are looked up: beside the running executable.
+pub fn binary_dir() -> Option<PathBuf> {
+    std::env::current_exe()
+        .ok()?
+        .parent()
+        .map(Path::to_path_buf)
+}
+
+/// Reads and checks a manifest; `bin_dir` is where bare binary names are found.
+pub fn load(path: &Path, bin_dir: &Path) -> Result<Manifest, String> {
+    let text = std::fs::read_to_string(path)
+        .map_err(|e| format!("manifest {}: cannot read it: {e}", path.display()))?;
+    parse(path, &text, bin_dir)
+}
+
+/// Parses and checks a manifest text.
+pub fn parse(path: &Path, text: &str, bin_dir: &Path) -> Result<Manifest, String> {
+    let shown = path.display().to_string();
+    let file: File = toml::from_str(text).map_err(|e| format!("manifest {shown}: {e}"))?;
+    let err = |service: &str, field: &str, msg: String| {
+        format!("manifest {shown}: service {service:?}: {field}: {msg}")
+    };
+    dualcam_runtime::validate_name("deployment.name", &file.deployment.name)
+        .map_err(|e| format!("manifest {shown}: deployment.name: {e}"))?;
+    if file.service.is_empty() {
+        return Err(format!("manifest {shown}: no [[service]]"));
+    }
+    let cores = core_affinity::get_core_ids().map_or(0, |c| c.len());
+    let mut names = BTreeSet::new();
+    let mut services = BTreeMap::new();
+    for s in &file.service {
+        if s.name.is_empty()
+            || !s
+                .name
+                .chars()
+                .all(|c| c.is_ascii_alphanumeric() || c == '-' || c == '_' || c == '@')
+        {
+            return Err(err(
+                &s.name,
+                "name",
+                "use letters, digits, -, _ and @".into(),
+            ));
+        }
+        if !names.insert(s.name.clone()) {
+            return Err(err(&s.name, "name", "defined twice".into()));
+        }
+        let binary = if s.binary.contains('/') {
+            PathBuf::from(&s.binary)
+        } else {
+            bin_dir.join(&s.binary)
+        };
+        if !binary.is_file() {
+            return Err(err(
+                &s.name,
+                "binary",
+                format!(
+                    "{} does not exist (build the workspace: cargo build --release --workspace --bins)",
+                    binary.display()
+                ),
+            ));
+        }
+        if let Some(c) = s.core
+            && c >= cores
+        {
+            return Err(err(
+                &s.name,
+                "core",
+                format!(
+                    "core {c} does not exist; this machine has cores 0..{}",
+                    cores.saturating_sub(1)
+                ),
+            ));
+        }
+        if let Some(p) = s.priority
+            && !(1..=99).contains(&p)
+        {
+            return Err(err(
+                &s.name,
+                "priority",
+                format!("{p}: SCHED_FIFO priorities are 1..=99"),
+            ));
+        }
+        if s.max_restarts > 1000 || s.backoff_ms == 0 || s.backoff_ms > 60_000 {
+            return Err(err(
+                &s.name,
+                "max_restarts/backoff_ms",
+                "max_restarts at most 1000, backoff_ms 1..=60000".into(),
+            ));
+        }
+        let deadline_ms = s
+            .heartbeat_deadline_ms
+            .unwrap_or(file.deployment.heartbeat_deadline_ms);
+        if !(100..=60_000).contains(&deadline_ms) {
+            return Err(err(
+                &s.name,
+                "heartbeat_deadline_ms",
+                format!("{deadline_ms}: must be 100..=60000 (heartbeats come every 100 ms)"),
+            ));
+        }
+        services.insert(
+            s.name.clone(),
+            Service {
+                instance: s.instance.clone().unwrap_or_else(|| s.name.clone()),
+                spec: s.clone(),
+                binary,
+                deadline_ms,
+            },
+        );
+    }
+    for s in &file.service {
+        for a in &s.after {
+            if !services.contains_key(a) {
+                return Err(err(
+                    &s.name,
+                    "after",
+                    format!("{a:?} is not a service of this manifest"),
+                ));
+            }
+        }
+    }
+    // topological order (Kahn), keeping file order among the ready ones; a cycle is an error
+    let mut order = Vec::new();
+    let mut done: BTreeSet<String> = BTreeSet::new();
+    while order.len() < file.service.len() {
+        let next = file
+            .service
+            .iter()
+            .find(|s| !done.contains(&s.name) && s.after.iter().all(|a| done.contains(a)));
+        match next {
+            Some(s) => {
+                done.insert(s.name.clone());
+                order.push(services[&s.name].clone());
+            }
+            None => {
+                let stuck: Vec<&str> = file
+                    .service
+                    .iter()
+                    .filter(|s| !done.contains(&s.name))
+                    .map(|s| s.name.as_str())
+                    .collect();
+                return Err(format!(
+                    "manifest {shown}: the `after` dependencies of {stuck:?} form a cycle"
+                ));
+            }
+        }
+    }
+    Ok(Manifest {
+        path: path.to_path_buf(),
+        text: text.to_string(),
+        deployment: file.deployment,
+        services: order,
+    })
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn bin_dir() -> tempfile::TempDir {
+        let d = tempfile::tempdir().unwrap();
+        for b in ["a", "b"] {
+            std::fs::write(d.path().join(b), "").unwrap();
+        }
+        d
+    }
+
+    const HEAD: &str = "[deployment]\nname = \"t\"\n";
+
+    #[test]
+    fn services_come_in_dependency_order() {
+        let d = bin_dir();
+        let text = format!(
+            "{HEAD}[[service]]\nname = \"x\"\nbinary = \"a\"\nafter = [\"y\"]\n[[service]]\nname = \"y\"\nbinary = \"b\"\n"
+        );
+        let m = parse(Path::new("m.toml"), &text, d.path()).unwrap();
+        let order: Vec<&str> = m.services.iter().map(|s| s.spec.name.as_str()).collect();
+        assert_eq!(order, ["y", "x"]);
+        assert_eq!(m.services[0].deadline_ms, 1000);
+    }
+
+    #[test]
+    fn errors_name_the_file_service_and_field() {
+        let d = bin_dir();
+        let cases = [
+            (
+                format!("{HEAD}[[service]]\nname = \"x\"\nbinary = \"a\"\ncolour = 1\n"),
+                "unknown field `colour`",
+            ),
+            (
+                format!("{HEAD}[[service]]\nname = \"x\"\nbinary = \"zz\"\n"),
+                "service \"x\": binary",
+            ),
+            (
+                format!(
+                    "{HEAD}[[service]]\nname = \"x\"\nbinary = \"a\"\n[[service]]\nname = \"x\"\nbinary = \"b\"\n"
+                ),
+                "defined twice",
+            ),
+            (
+                format!(
+                    "{HEAD}[[service]]\nname = \"x\"\nbinary = \"a\"\nafter = [\"y\"]\n[[service]]\nname = \"y\"\nbinary = \"b\"\nafter = [\"x\"]\n"
+                ),
+                "cycle",
+            ),
+            (
+                format!("{HEAD}[[service]]\nname = \"x\"\nbinary = \"a\"\nafter = [\"q\"]\n"),
+                "service \"x\": after",
+            ),
+            (
+                format!("{HEAD}[[service]]\nname = \"x\"\nbinary = \"a\"\ncore = 9999\n"),
+                "core 9999 does not exist",
+            ),
+            (
+                format!("{HEAD}[[service]]\nname = \"x\"\nbinary = \"a\"\npriority = 0\n"),
+                "priority",
+            ),
+            (
+                format!(
+                    "{HEAD}[[service]]\nname = \"x\"\nbinary = \"a\"\nrestart = \"sometimes\"\n"
+                ),
+                "unknown variant",
+            ),
+            (HEAD.to_string(), "no [[service]]"),
+        ];
+        for (text, want) in cases {
+            let e = parse(Path::new("bad.toml"), &text, d.path()).unwrap_err();
+            assert!(
+                e.contains("manifest bad.toml") && e.contains(want),
+                "{text}\n→ {e}"
+            );
+        }
+    }
+}

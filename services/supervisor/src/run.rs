@@ -1,0 +1,469 @@
+//! Running a manifest: start in dependency order, wait for each service's first heartbeat,
+//! reap and restart per policy, replace a service whose heartbeat stops, print a status line
+//! a second, shut down in reverse order, and leave nothing behind.
+//!
+//! Each run has a directory `<runs>/<manifest>-<unix time>/` holding the manifest as run,
+//! `ipc.json` (deployment, iceoryx2 root and prefix, for other `dualcam` commands),
+//! `events.log`, `logs/<service>.log` (stdout and stderr), `latency.hlog` (HdrHistogram
+//! interval log of every stage, from the transmitter's actuations) and `summary.json`. The
+//! run's iceoryx2 world is its own (prefix and root), so two runs never meet.
+
+use std::collections::{BTreeMap, VecDeque};
+use std::io::Write;
+use std::path::{Path, PathBuf};
+use std::process::{Command, Stdio};
+use std::time::{Duration, Instant};
+
+use dualcam_ipc::{Actuation, Heartbeat, PlantState, PoseEstimate, names};
+use dualcam_runtime::child::ChildGuard;
+use dualcam_runtime::latency::{Latency, Percentiles};
+use dualcam_runtime::{EventSubscriber, IpcArgs, Qos, now_ns, open_subscriber};
+use iceoryx2::prelude::*;
+use serde::Serialize;
+
+use crate::manifest::{Manifest, Restart, Service};
+
+/// How to run.
+#[derive(Debug, Clone)]
+pub struct UpOptions {
+    /// Stop after this long (else at SIGINT/SIGTERM).
+    pub duration: Option<Duration>,
+    /// Parent of the run directories.
+    pub runs: PathBuf,
+    /// Working directory of the services (relative paths in their arguments).
+    pub workdir: PathBuf,
+    /// Print a status line each second.
+    pub status_lines: bool,
+}
+
+/// One service's record in the summary.
+#[derive(Debug, Clone, Default, Serialize)]
+pub struct ServiceReport {
+    pub name: String,
+    pub pid: u32,
+    pub restarts: u32,
+    pub hangs: u32,
+    pub core_applied: i32,
+    pub priority_applied: i32,
+    pub cycles: u64,
+    pub produced: u64,
+    pub dropped: u64,
+    pub deadline_misses: u64,
+}
+
+/// What a run did.
+#[derive(Debug, Clone, Default, Serialize)]
+pub struct Summary {
+    pub run_dir: PathBuf,
+    pub seconds: f64,
+    pub stopped_by: String,
+    pub services: Vec<ServiceReport>,
+    pub poses_compared: u64,
+    pub tracking_error_cm_mean: f64,
+    pub tracking_error_cm_max: f64,
+    pub frames_dropped: u64,
+    pub deadline_misses: u64,
+    pub latency_us: BTreeMap<String, Percentiles>,
+    pub failed: Option<String>,
+}
+
+struct Running {
+    svc: Service,
+    child: Option<ChildGuard>,
+    ready: bool,
+    last_beat: Option<Instant>,
+    beat: Option<Heartbeat>,
+    started: Instant,
+    restarts: u32,
+    hangs: u32,
+    next_start: Option<Instant>,
+}
+
+struct Events(std::fs::File);
+
+impl Events {
+    fn log(&mut self, line: &str) {
+        let _ = writeln!(self.0, "{:.3} {line}", now_ns() as f64 * 1e-9);
+        tracing::info!("{line}");
+    }
+}
+
+fn spawn(
+    svc: &Service,
+    ipc: &IpcArgs,
+    opt: &UpOptions,
+    logs: &Path,
+) -> std::io::Result<ChildGuard> {
+    let log = std::fs::OpenOptions::new()
+        .create(true)
+        .append(true)
+        .open(logs.join(format!("{}.log", svc.spec.name)))?;
+    let mut cmd = Command::new(&svc.binary);
+    cmd.args(ipc.to_args());
+    if let Some(c) = svc.spec.core {
+        cmd.args(["--core", &c.to_string()]);
+    }
+    if let Some(p) = svc.spec.priority {
+        cmd.args(["--priority", &p.to_string()]);
+    }
+    cmd.args(&svc.spec.args)
+        .current_dir(&opt.workdir)
+        .stdin(Stdio::null())
+        .stdout(log.try_clone()?)
+        .stderr(log);
+    ChildGuard::spawn(&svc.spec.name, &mut cmd)
+}
+
+/// Runs the manifest until `duration`, SIGINT/SIGTERM, or a service exhausting its restarts.
+pub fn up(m: &Manifest, opt: &UpOptions) -> anyhow::Result<Summary> {
+    let stem = m
+        .path
+        .file_stem()
+        .map_or("run".into(), |s| s.to_string_lossy().into_owned());
+    let stamp = std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .unwrap_or_default()
+        .as_secs();
+    let run_dir = opt
+        .runs
+        .join(format!("{stem}-{stamp}-{}", std::process::id()));
+    let logs = run_dir.join("logs");
+    std::fs::create_dir_all(&logs)
+        .map_err(|e| anyhow::anyhow!("creating run directory {}: {e}", logs.display()))?;
+    std::fs::write(run_dir.join("manifest.toml"), &m.text)?;
+    let mut ipc = IpcArgs::isolated(
+        &format!("{}{}", m.deployment.name, std::process::id()),
+        PathBuf::from(format!("/tmp/dualcam-up-{}/", std::process::id())),
+    );
+    ipc.deployment = m.deployment.name.clone();
+    std::fs::write(
+        run_dir.join("ipc.json"),
+        serde_json::json!({"deployment": ipc.deployment, "iox_root": ipc.root_path(), "iox_prefix": ipc.prefix()}).to_string(),
+    )?;
+    let _ = std::fs::write(
+        opt.runs.join("latest"),
+        run_dir.to_string_lossy().as_bytes(),
+    );
+    let mut events = Events(std::fs::File::create(run_dir.join("events.log"))?);
+    let result = supervise(m, opt, &ipc, &run_dir, &logs, &mut events);
+    dualcam_runtime::cleanup::remove_deployment_files(&ipc);
+    let mut summary = result?;
+    summary.run_dir = run_dir.clone();
+    std::fs::write(
+        run_dir.join("summary.json"),
+        serde_json::to_string_pretty(&summary)?,
+    )?;
+    Ok(summary)
+}
+
+fn supervise(
+    m: &Manifest,
+    opt: &UpOptions,
+    ipc: &IpcArgs,
+    run_dir: &Path,
+    logs: &Path,
+    events: &mut Events,
+) -> anyhow::Result<Summary> {
+    let node = NodeBuilder::new()
+        .name(&NodeName::new("supervisor").map_err(|e| anyhow::anyhow!("{e:?}"))?)
+        .config(&ipc.config()?)
+        .create::<ipc::Service>()
+        .map_err(|e| anyhow::anyhow!("creating the supervisor's iceoryx2 node: {e:?}"))?;
+    let _ = node.wait(Duration::ZERO);
+    let d = &ipc.deployment;
+    let beats: EventSubscriber<Heartbeat> =
+        open_subscriber(&node, d, names::HEARTBEAT, Qos::HEARTBEAT, None)?;
+    let truth: EventSubscriber<PlantState> =
+        open_subscriber(&node, d, names::PLANT, Qos::STREAM, None)?;
+    let poses: EventSubscriber<PoseEstimate> =
+        open_subscriber(&node, d, names::POSE, Qos::STREAM, None)?;
+    let acts: EventSubscriber<Actuation> =
+        open_subscriber(&node, d, names::ACTUATION, Qos::STREAM, None)?;
+    let mut latency = Latency::with_log(
+        now_ns(),
+        &run_dir.join("latency.hlog"),
+        &format!("dualcam up {}", m.path.display()),
+    )
+    .map_err(anyhow::Error::msg)?;
+    let start = Instant::now();
+    let mut running: Vec<Running> = Vec::new();
+    let mut summary = Summary::default();
+    let mut stopped_by = String::from("duration");
+    let mut truth_ring: VecDeque<PlantState> = VecDeque::with_capacity(64);
+    let (mut err_sum, mut err_max, mut err_n) = (0.0, 0.0f64, 0u64);
+    let mut window: Vec<f64> = Vec::new();
+    let mut next_status = Instant::now() + Duration::from_secs(1);
+
+    let terminated = || {
+        matches!(
+            node.wait(Duration::ZERO),
+            Err(iceoryx2::node::NodeWaitFailure::TerminationRequest)
+        )
+    };
+    // start in order, each waiting for its first heartbeat
+    for svc in &m.services {
+        let child = spawn(svc, ipc, opt, logs)
+            .map_err(|e| anyhow::anyhow!("starting {}: {e}", svc.spec.name))?;
+        events.log(&format!("start {} pid {}", svc.spec.name, child.pid()));
+        let mut r = Running {
+            svc: svc.clone(),
+            child: Some(child),
+            ready: false,
+            last_beat: None,
+            beat: None,
+            started: Instant::now(),
+            restarts: 0,
+            hangs: 0,
+            next_start: None,
+        };
+        let ready_by = Instant::now() + Duration::from_millis(m.deployment.ready_timeout_ms);
+        while !r.ready {
+            beats.drain(|hb| {
+                if hb.instance_name() == r.svc.instance
+                    && r.child.as_ref().is_some_and(|c| c.pid() == hb.pid)
+                {
+                    r.ready = true;
+                    r.last_beat = Some(Instant::now());
+                    r.beat = Some(*hb);
+                }
+            });
+            if let Some(status) = r.child.as_mut().and_then(ChildGuard::try_wait) {
+                summary.failed = Some(format!(
+                    "{} exited during start-up ({status}); see {}",
+                    r.svc.spec.name,
+                    logs.join(format!("{}.log", r.svc.spec.name)).display()
+                ));
+                break;
+            }
+            if Instant::now() > ready_by {
+                summary.failed = Some(format!(
+                    "{} sent no heartbeat within {} ms",
+                    r.svc.spec.name, m.deployment.ready_timeout_ms
+                ));
+                break;
+            }
+            if terminated() {
+                stopped_by = "signal".into();
+                break;
+            }
+            std::thread::sleep(Duration::from_millis(10));
+        }
+        let failed = summary.failed.is_some() || stopped_by == "signal";
+        if r.ready {
+            events.log(&format!(
+                "ready {} after {:.0} ms",
+                r.svc.spec.name,
+                r.started.elapsed().as_secs_f64() * 1e3
+            ));
+        }
+        running.push(r);
+        if failed {
+            break;
+        }
+    }
+
+    while summary.failed.is_none() && stopped_by != "signal" {
+        if opt.duration.is_some_and(|d| start.elapsed() >= d) {
+            break;
+        }
+        match node.wait(Duration::from_millis(20)) {
+            Err(iceoryx2::node::NodeWaitFailure::TerminationRequest) => {
+                stopped_by = "signal".into();
+                break;
+            }
+            Err(iceoryx2::node::NodeWaitFailure::Interrupt) if terminated() => {
+                stopped_by = "signal".into();
+                break;
+            }
+            _ => {}
+        }
+        let now = Instant::now();
+        beats.drain(|hb| {
+            if let Some(r) = running.iter_mut().find(|r| {
+                r.svc.instance == hb.instance_name()
+                    && r.child.as_ref().is_some_and(|c| c.pid() == hb.pid)
+            }) {
+                r.last_beat = Some(now);
+                r.beat = Some(*hb);
+                r.ready = true;
+            }
+        });
+        truth.drain(|s| {
+            truth_ring.push_back(*s);
+            if truth_ring.len() > 64 {
+                truth_ring.pop_front();
+            }
+        });
+        poses.drain(|p| {
+            if p.valid == 1
+                && let Some(t) = truth_ring.iter().find(|t| t.sim_time_ns == p.sim_time_ns)
+            {
+                let e = (0..3)
+                    .map(|k| (p.position[k] - t.position[k]).powi(2))
+                    .sum::<f64>()
+                    .sqrt()
+                    * 100.0;
+                err_sum += e;
+                err_max = err_max.max(e);
+                err_n += 1;
+                window.push(e);
+            }
+        });
+        acts.drain(|a| {
+            if a.trace.capture_ns != 0 {
+                latency.record(&a.trace);
+            }
+        });
+        for r in running.iter_mut() {
+            // exited?
+            if let Some(status) = r.child.as_mut().and_then(ChildGuard::try_wait) {
+                events.log(&format!("exit {} ({status})", r.svc.spec.name));
+                r.child = None;
+                r.ready = false;
+                let wanted = match r.svc.spec.restart {
+                    Restart::Always => true,
+                    Restart::OnFailure => !status.success(),
+                    Restart::Never => false,
+                };
+                if wanted {
+                    if r.restarts >= r.svc.spec.max_restarts {
+                        summary.failed = Some(format!(
+                            "{} reached its {} restarts; stopping the set",
+                            r.svc.spec.name, r.svc.spec.max_restarts
+                        ));
+                        events.log(summary.failed.as_deref().unwrap_or_default());
+                    } else {
+                        let backoff = r
+                            .svc
+                            .spec
+                            .backoff_ms
+                            .saturating_mul(1u64 << r.restarts.min(16));
+                        r.next_start = Some(now + Duration::from_millis(backoff));
+                    }
+                }
+            }
+            // hung?
+            if r.ready
+                && r.child.is_some()
+                && r.last_beat.is_some_and(|t| {
+                    now.duration_since(t) > Duration::from_millis(r.svc.deadline_ms)
+                })
+            {
+                events.log(&format!(
+                    "hung {}: no heartbeat for {} ms; replacing it",
+                    r.svc.spec.name, r.svc.deadline_ms
+                ));
+                if let Some(mut c) = r.child.take() {
+                    c.signal(libc::SIGKILL);
+                    let _ = c.wait_timeout(Duration::from_secs(2));
+                }
+                r.ready = false;
+                r.hangs += 1;
+                r.next_start = Some(now);
+            }
+            // due for a (re)start?
+            if r.child.is_none() && r.next_start.is_some_and(|t| now >= t) {
+                r.next_start = None;
+                match spawn(&r.svc, ipc, opt, logs) {
+                    Ok(c) => {
+                        r.restarts += 1;
+                        events.log(&format!(
+                            "restart {} pid {} (restart {})",
+                            r.svc.spec.name,
+                            c.pid(),
+                            r.restarts
+                        ));
+                        r.child = Some(c);
+                        r.started = now;
+                        r.last_beat = Some(now);
+                    }
+                    Err(e) => summary.failed = Some(format!("restarting {}: {e}", r.svc.spec.name)),
+                }
+            }
+        }
+        if now >= next_status {
+            next_status += Duration::from_secs(1);
+            latency.end_interval(now_ns());
+            if opt.status_lines {
+                let up: Vec<String> = running
+                    .iter()
+                    .map(|r| {
+                        let mark = if r.child.is_some() && r.ready {
+                            "up"
+                        } else if r.child.is_some() {
+                            "starting"
+                        } else {
+                            "down"
+                        };
+                        if r.restarts > 0 {
+                            format!("{} {mark} (restarts {})", r.svc.spec.name, r.restarts)
+                        } else {
+                            format!("{} {mark}", r.svc.spec.name)
+                        }
+                    })
+                    .collect();
+                let mean = if window.is_empty() {
+                    f64::NAN
+                } else {
+                    window.iter().sum::<f64>() / window.len() as f64
+                };
+                let e2e = Percentiles::of(latency.total(5));
+                println!(
+                    "t={:>4.0}s | {} | pose error {:.2} cm ({} poses) | end-to-end p50 {:.0} µs p99 {:.0} µs",
+                    start.elapsed().as_secs_f64(),
+                    up.join(", "),
+                    mean,
+                    window.len(),
+                    e2e.p50,
+                    e2e.p99
+                );
+            }
+            window.clear();
+        }
+    }
+    summary.stopped_by = if summary.failed.is_some() {
+        "failure".into()
+    } else {
+        stopped_by
+    };
+    // reverse order, SIGTERM then SIGKILL
+    let grace = Duration::from_millis(m.deployment.shutdown_timeout_ms);
+    for r in running.iter_mut().rev() {
+        if let Some(mut c) = r.child.take() {
+            match c.stop(grace) {
+                Some((status, killed)) => events.log(&format!(
+                    "stopped {} ({status}{})",
+                    r.svc.spec.name,
+                    if killed { ", killed" } else { "" }
+                )),
+                None => events.log(&format!("stopped {} (not reaped)", r.svc.spec.name)),
+            }
+        }
+        let hb = r.beat.unwrap_or_default();
+        summary.frames_dropped += hb.dropped;
+        summary.deadline_misses += hb.deadline_misses;
+        summary.services.push(ServiceReport {
+            name: r.svc.spec.name.clone(),
+            pid: hb.pid,
+            restarts: r.restarts,
+            hangs: r.hangs,
+            core_applied: hb.core_applied,
+            priority_applied: hb.priority_applied,
+            cycles: hb.cycles,
+            produced: hb.produced,
+            dropped: hb.dropped,
+            deadline_misses: hb.deadline_misses,
+        });
+    }
+    summary.services.reverse();
+    summary.seconds = start.elapsed().as_secs_f64();
+    summary.poses_compared = err_n;
+    if err_n > 0 {
+        summary.tracking_error_cm_mean = err_sum / err_n as f64;
+        summary.tracking_error_cm_max = err_max;
+    }
+    summary.latency_us = latency.summary();
+    latency.finish(now_ns()).map_err(anyhow::Error::msg)?;
+    drop(beats);
+    Ok(summary)
+}

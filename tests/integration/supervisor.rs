@@ -1,0 +1,172 @@
+//! `dualcam up` on the default manifest: the set starts, flies, survives a `kill -9` of a
+//! service (restarted and producing again), stops cleanly on SIGTERM and leaves nothing
+//! behind; manifest errors start nothing.
+
+use std::path::PathBuf;
+use std::process::{Command, Stdio};
+use std::time::{Duration, Instant};
+
+use dualcam_runtime::child::ChildGuard;
+
+use crate::util::{bin, run_to_end};
+
+fn repo() -> PathBuf {
+    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("..")
+}
+
+fn pid_in_events(events: &str, what: &str, name: &str) -> Option<u32> {
+    events
+        .lines()
+        .rfind(|l| l.contains(&format!("{what} {name} pid ")))
+        .and_then(|l| l.split("pid ").nth(1))
+        .and_then(|s| s.split_whitespace().next())
+        .and_then(|p| p.parse().ok())
+}
+
+#[test]
+fn dualcam_up_flies_the_sim_set_restarts_a_killed_service_and_cleans_up() {
+    let runs = tempfile::tempdir().unwrap();
+    let mut up = ChildGuard::spawn(
+        "up",
+        Command::new(bin("dualcam"))
+            .args([
+                "up",
+                "deploy/sim.toml",
+                "--runs",
+                runs.path().to_str().unwrap(),
+            ])
+            .current_dir(repo())
+            .stdin(Stdio::null())
+            .stdout(Stdio::piped())
+            .stderr(Stdio::null()),
+    )
+    .unwrap();
+    let mut out = up.inner().unwrap().stdout.take().unwrap();
+    // the run directory appears; wait until the plant (the last service) is ready
+    let start = Instant::now();
+    let run_dir = loop {
+        if let Ok(p) = std::fs::read_to_string(runs.path().join("latest")) {
+            let p = PathBuf::from(p);
+            if std::fs::read_to_string(p.join("events.log"))
+                .unwrap_or_default()
+                .contains("ready plant")
+            {
+                break p;
+            }
+        }
+        assert!(
+            start.elapsed() < Duration::from_secs(30),
+            "the set did not come up"
+        );
+        std::thread::sleep(Duration::from_millis(50));
+    };
+    std::thread::sleep(Duration::from_secs(6));
+    let events = std::fs::read_to_string(run_dir.join("events.log")).unwrap();
+    let pid = pid_in_events(&events, "start", "estimator").expect("the estimator's pid");
+    // SAFETY: kill(2) on a pid of our own child's child.
+    assert_eq!(unsafe { libc::kill(pid as i32, libc::SIGKILL) }, 0);
+    let start = Instant::now();
+    loop {
+        let events = std::fs::read_to_string(run_dir.join("events.log")).unwrap();
+        if events.contains("restart estimator") {
+            break;
+        }
+        assert!(
+            start.elapsed() < Duration::from_secs(10),
+            "the estimator was not restarted:\n{events}"
+        );
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    std::thread::sleep(Duration::from_secs(4));
+    let (status, killed) = up.stop(Duration::from_secs(20)).expect("dualcam up ends");
+    let mut text = String::new();
+    std::io::Read::read_to_string(&mut out, &mut text).unwrap();
+    assert!(status.success() && !killed, "{status}\n{text}");
+    assert!(
+        text.contains("--- summary ---") && text.contains("run directory"),
+        "{text}"
+    );
+    let summary: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(run_dir.join("summary.json")).unwrap())
+            .unwrap();
+    assert_eq!(summary["stopped_by"], "signal", "{summary}");
+    let est = summary["services"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .find(|s| s["name"] == "estimator")
+        .unwrap();
+    assert_eq!(est["restarts"], 1, "{summary}");
+    assert!(
+        est["produced"].as_u64().unwrap() > 50,
+        "the new estimator produces: {summary}"
+    );
+    assert!(
+        summary["poses_compared"].as_u64().unwrap() > 200,
+        "{summary}"
+    );
+    assert!(
+        summary["tracking_error_cm_max"].as_f64().unwrap() < 2.0,
+        "{summary}"
+    );
+    assert!(run_dir.join("latency.hlog").is_file() && run_dir.join("logs/plant.log").is_file());
+    // nothing left: no process of the set, no shared memory of its prefix
+    let ipc: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(run_dir.join("ipc.json")).unwrap()).unwrap();
+    let prefix = ipc["iox_prefix"].as_str().unwrap();
+    assert!(
+        dualcam_runtime::cleanup::shm_files(prefix).is_empty(),
+        "shared memory left behind"
+    );
+    assert!(
+        !std::path::Path::new(ipc["iox_root"].as_str().unwrap()).exists(),
+        "the iceoryx2 root is left behind"
+    );
+    for name in ["plant", "estimator", "transmitter"] {
+        if let Some(pid) = pid_in_events(
+            &std::fs::read_to_string(run_dir.join("events.log")).unwrap(),
+            "start",
+            name,
+        ) {
+            // SAFETY: signal 0 only checks whether the process exists.
+            assert_ne!(
+                unsafe { libc::kill(pid as i32, 0) },
+                0,
+                "{name} (pid {pid}) still runs"
+            );
+        }
+    }
+}
+
+#[test]
+fn manifest_errors_start_nothing_and_the_hardware_manifest_checks() {
+    let dir = tempfile::tempdir().unwrap();
+    let bad = dir.path().join("bad.toml");
+    std::fs::write(&bad, "[deployment]\nname = \"x\"\n[[service]]\nname = \"a\"\nbinary = \"dualcam-plant\"\nafter = [\"b\"]\n[[service]]\nname = \"b\"\nbinary = \"dualcam-plant\"\nafter = [\"a\"]\n").unwrap();
+    let (code, err) = run_to_end(
+        "dualcam",
+        &[
+            "up",
+            bad.to_str().unwrap(),
+            "--runs",
+            dir.path().to_str().unwrap(),
+        ],
+    );
+    assert_eq!(code, Some(1));
+    assert!(err.contains("bad.toml") && err.contains("cycle"), "{err}");
+    assert!(!dir.path().join("latest").exists(), "nothing was started");
+    std::fs::write(
+        &bad,
+        "[deployment]\nname = \"x\"\n[[service]]\nname = \"a\"\nbinary = \"dualcam-nothing\"\n",
+    )
+    .unwrap();
+    let (code, err) = run_to_end("dualcam", &["up", bad.to_str().unwrap(), "--dry-run"]);
+    assert_eq!(code, Some(1));
+    assert!(
+        err.contains("service \"a\": binary") && err.contains("dualcam-nothing"),
+        "{err}"
+    );
+    let hw = repo().join("deploy/hardware.toml");
+    let (code, err) = run_to_end("dualcam", &["up", hw.to_str().unwrap(), "--dry-run"]);
+    assert_eq!(code, Some(0), "{err}");
+}

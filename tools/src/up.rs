@@ -1,0 +1,106 @@
+//! `dualcam up [MANIFEST]`: starts the service set of a manifest (default `deploy/sim.toml`),
+//! prints a status line a second, and at the end (Ctrl-C, SIGTERM, `--duration`, or a
+//! service out of restarts) a summary: tracking error against the truth, frames dropped,
+//! deadline misses, latency percentiles, and where the run directory is. `--dry-run` checks
+//! the manifest and prints the start order without starting anything.
+
+use std::path::PathBuf;
+use std::time::Duration;
+
+use anyhow::bail;
+use clap::Args;
+use dualcam_supervisor::manifest;
+use dualcam_supervisor::run::{UpOptions, up};
+
+/// Arguments of `dualcam up`.
+#[derive(Debug, Args)]
+pub struct UpArgs {
+    /// The manifest.
+    #[arg(default_value = "deploy/sim.toml")]
+    pub manifest: PathBuf,
+    /// Stop after this many seconds (default: run until Ctrl-C).
+    #[arg(long)]
+    pub duration: Option<f64>,
+    /// Check the manifest and print the plan; start nothing.
+    #[arg(long)]
+    pub dry_run: bool,
+    /// Parent of the run directories.
+    #[arg(long, default_value = "runs")]
+    pub runs: PathBuf,
+}
+
+/// Runs `dualcam up`.
+pub fn run(a: UpArgs) -> anyhow::Result<()> {
+    let bin = manifest::binary_dir()
+        .ok_or_else(|| anyhow::anyhow!("cannot locate the dualcam executable"))?;
+    let m = manifest::load(&a.manifest, &bin).map_err(anyhow::Error::msg)?;
+    if a.dry_run {
+        println!(
+            "manifest {} is valid; deployment {:?}; start order:",
+            a.manifest.display(),
+            m.deployment.name
+        );
+        for (i, s) in m.services.iter().enumerate() {
+            println!(
+                "{:>2}. {:<18} {} {}  (core {}, priority {}, restart {:?} ×{}, heartbeat {} ms)",
+                i + 1,
+                s.spec.name,
+                s.binary.display(),
+                s.spec.args.join(" "),
+                s.spec.core.map_or("-".into(), |c| c.to_string()),
+                s.spec.priority.map_or("-".into(), |p| p.to_string()),
+                s.spec.restart,
+                s.spec.max_restarts,
+                s.deadline_ms
+            );
+        }
+        return Ok(());
+    }
+    let duration = match a.duration {
+        Some(d) if d.is_finite() && d > 0.0 => Some(Duration::from_secs_f64(d)),
+        Some(d) => bail!("--duration {d}: a positive number of seconds"),
+        None => None,
+    };
+    let opt = UpOptions {
+        duration,
+        runs: a.runs.clone(),
+        workdir: std::env::current_dir()?,
+        status_lines: true,
+    };
+    let s = up(&m, &opt)?;
+    println!("--- summary ---");
+    println!("ran {:.1} s, stopped by {}", s.seconds, s.stopped_by);
+    for r in &s.services {
+        println!(
+            "{:<18} restarts {} hangs {} core {} priority {} cycles {} produced {} dropped {} misses {}",
+            r.name,
+            r.restarts,
+            r.hangs,
+            r.core_applied,
+            r.priority_applied,
+            r.cycles,
+            r.produced,
+            r.dropped,
+            r.deadline_misses
+        );
+    }
+    println!(
+        "tracking error against the truth: mean {:.2} cm, max {:.2} cm over {} poses",
+        s.tracking_error_cm_mean, s.tracking_error_cm_max, s.poses_compared
+    );
+    println!(
+        "frames dropped {}, deadline misses {}",
+        s.frames_dropped, s.deadline_misses
+    );
+    for (stage, p) in &s.latency_us {
+        println!(
+            "latency {stage:<24} p50 {:>8.1} µs  p99 {:>8.1} µs  max {:>8.1} µs  ({} samples)",
+            p.p50, p.p99, p.max, p.count
+        );
+    }
+    println!("run directory: {}", s.run_dir.display());
+    if let Some(f) = s.failed {
+        bail!("{f}");
+    }
+    Ok(())
+}
