@@ -405,6 +405,12 @@ wire_enum!(TransmitterPhase {
     FailsafeDescend,
     FailsafeCut
 });
+wire_enum!(SupervisorOp {
+    None,
+    Status,
+    Restart,
+    Stop
+});
 wire_enum!(ControlOp {
     None,
     Arm,
@@ -455,6 +461,82 @@ pub struct Trigger {
     pub position: [f64; 3],
     /// Yaw, pitch, roll of eq. (1), rad.
     pub yaw_pitch_roll: [f64; 3],
+}
+
+/// Most services a supervisor status lists.
+pub const MAX_SERVICES: usize = 24;
+
+/// A request to the supervisor's control service (`supervisor/control`, request-response).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, ZeroCopySend)]
+#[type_name("dualcam::SupervisorRequest@1")]
+#[repr(C)]
+pub struct SupervisorRequest {
+    /// [`SupervisorOp`] as u8.
+    pub op: u8,
+    /// The service, for `Restart` (NUL-padded UTF-8).
+    pub name: [u8; NAME_BYTES],
+}
+
+/// Operations of the supervisor's control service.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+#[repr(u8)]
+pub enum SupervisorOp {
+    #[default]
+    None = 0,
+    /// Report every service.
+    Status = 1,
+    /// Restart the named service.
+    Restart = 2,
+    /// Shut the whole set down.
+    Stop = 3,
+}
+
+/// One service in a [`SupervisorResponse`].
+#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
+#[type_name("dualcam::ServiceStatus@1")]
+#[repr(C)]
+pub struct ServiceStatus {
+    pub name: [u8; NAME_BYTES],
+    pub pid: u32,
+    /// 0 down, 1 starting, 2 up, 3 waiting to restart.
+    pub state: u8,
+    pub restarts: u32,
+    pub core_applied: i32,
+    pub priority_applied: i32,
+    /// Loop iterations per second over the last second.
+    pub loop_hz: f32,
+    pub deadline_misses: u64,
+    pub dropped: u64,
+}
+
+/// The supervisor's answer.
+#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+#[type_name("dualcam::SupervisorResponse@1")]
+#[repr(C)]
+pub struct SupervisorResponse {
+    /// 1 when the request was carried out.
+    pub ok: u8,
+    /// What happened, NUL-padded UTF-8.
+    pub message: [u8; 128],
+    /// Valid entries of `services`.
+    pub count: u8,
+    pub services: [ServiceStatus; MAX_SERVICES],
+    /// End-to-end latency of the last second, µs.
+    pub e2e_p50_us: f32,
+    pub e2e_p99_us: f32,
+}
+
+impl Default for SupervisorResponse {
+    fn default() -> Self {
+        Self {
+            ok: 0,
+            message: [0; 128],
+            count: 0,
+            services: [ServiceStatus::default(); MAX_SERVICES],
+            e2e_p50_us: 0.0,
+            e2e_p99_us: 0.0,
+        }
+    }
 }
 
 /// What the transmitter applies to the vehicle: published on the sim link for the plant
@@ -618,9 +700,9 @@ impl Default for Heartbeat {
 }
 
 /// Copies `s` into a NUL-padded fixed field, truncated at a character boundary.
-pub fn fixed_name(s: &str) -> [u8; NAME_BYTES] {
-    let mut out = [0u8; NAME_BYTES];
-    let mut end = s.len().min(NAME_BYTES);
+pub fn fixed_text<const N: usize>(s: &str) -> [u8; N] {
+    let mut out = [0u8; N];
+    let mut end = s.len().min(N);
     while !s.is_char_boundary(end) {
         end -= 1;
     }
@@ -629,9 +711,19 @@ pub fn fixed_name(s: &str) -> [u8; NAME_BYTES] {
 }
 
 /// Reads a NUL-padded fixed field; invalid UTF-8 is replaced, never trusted.
-pub fn name_str(field: &[u8; NAME_BYTES]) -> String {
-    let end = field.iter().position(|&b| b == 0).unwrap_or(NAME_BYTES);
+pub fn text_str<const N: usize>(field: &[u8; N]) -> String {
+    let end = field.iter().position(|&b| b == 0).unwrap_or(N);
     String::from_utf8_lossy(&field[..end]).into_owned()
+}
+
+/// [`fixed_text`] for the name fields.
+pub fn fixed_name(s: &str) -> [u8; NAME_BYTES] {
+    fixed_text(s)
+}
+
+/// [`text_str`] for the name fields.
+pub fn name_str(field: &[u8; NAME_BYTES]) -> String {
+    text_str(field)
 }
 
 impl Heartbeat {

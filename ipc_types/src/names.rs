@@ -26,6 +26,8 @@ pub const TRANSMITTER_CONTROL: &str = "transmitter/control";
 pub const TRANSMITTER_STATUS: &str = "transmitter/status";
 /// Plant truth: [`crate::PlantState`].
 pub const PLANT: &str = "plant";
+/// The supervisor's control service (request-response).
+pub const SUPERVISOR_CONTROL: &str = "supervisor/control";
 /// Heartbeats of every service.
 pub const HEARTBEAT: &str = "heartbeat";
 /// The two-process frame relay of the foundation demo.

@@ -77,7 +77,38 @@ fn dualcam_up_flies_the_sim_set_restarts_a_killed_service_and_cleans_up() {
         );
         std::thread::sleep(Duration::from_millis(50));
     }
-    std::thread::sleep(Duration::from_secs(4));
+    std::thread::sleep(Duration::from_secs(3));
+    // dualcam status: every service up, the estimator restarted once
+    let runs_arg = runs.path().to_str().unwrap();
+    let out_status = Command::new(bin("dualcam"))
+        .args(["status", "--runs", runs_arg])
+        .output()
+        .unwrap();
+    let text = String::from_utf8_lossy(&out_status.stdout).into_owned();
+    assert!(
+        out_status.status.success(),
+        "{text}{}",
+        String::from_utf8_lossy(&out_status.stderr)
+    );
+    assert_eq!(
+        text.lines()
+            .filter(|l| l.split_whitespace().nth(2) == Some("up"))
+            .count(),
+        8,
+        "{text}"
+    );
+    let est_line = text.lines().find(|l| l.starts_with("estimator")).unwrap();
+    assert_eq!(est_line.split_whitespace().nth(3), Some("1"), "{text}");
+    // dualcam restart: a named service is replaced; an unknown name is refused
+    let (code, err) = run_to_end(
+        "dualcam",
+        &["restart", "camera-onboard", "--runs", runs_arg],
+    );
+    assert_eq!(code, Some(0), "{err}");
+    let (code, err) = run_to_end("dualcam", &["restart", "nope", "--runs", runs_arg]);
+    assert_eq!(code, Some(1));
+    assert!(err.contains("no service \"nope\""), "{err}");
+    std::thread::sleep(Duration::from_secs(2));
     let (status, killed) = up.stop(Duration::from_secs(20)).expect("dualcam up ends");
     let mut text = String::new();
     std::io::Read::read_to_string(&mut out, &mut text).unwrap();
@@ -169,4 +200,49 @@ fn manifest_errors_start_nothing_and_the_hardware_manifest_checks() {
     let hw = repo().join("deploy/hardware.toml");
     let (code, err) = run_to_end("dualcam", &["up", hw.to_str().unwrap(), "--dry-run"]);
     assert_eq!(code, Some(0), "{err}");
+}
+
+#[test]
+fn dualcam_stop_ends_a_running_set() {
+    let runs = tempfile::tempdir().unwrap();
+    let manifest = runs.path().join("small.toml");
+    std::fs::write(
+        &manifest,
+        "[deployment]\nname = \"small\"\n[[service]]\nname = \"transmitter\"\nbinary = \"dualcam-transmitter\"\n[[service]]\nname = \"plant\"\nbinary = \"dualcam-plant\"\nafter = [\"transmitter\"]\n",
+    )
+    .unwrap();
+    let runs_arg = runs.path().to_str().unwrap();
+    let mut up = ChildGuard::spawn(
+        "up",
+        Command::new(bin("dualcam"))
+            .args(["up", manifest.to_str().unwrap(), "--runs", runs_arg])
+            .current_dir(repo())
+            .stdin(Stdio::null())
+            .stdout(Stdio::null())
+            .stderr(Stdio::null()),
+    )
+    .unwrap();
+    let start = Instant::now();
+    while !std::fs::read_to_string(runs.path().join("latest"))
+        .ok()
+        .and_then(|p| std::fs::read_to_string(PathBuf::from(p).join("events.log")).ok())
+        .is_some_and(|e| e.contains("ready plant"))
+    {
+        assert!(
+            start.elapsed() < Duration::from_secs(20),
+            "the small set did not come up"
+        );
+        std::thread::sleep(Duration::from_millis(50));
+    }
+    let (code, err) = run_to_end("dualcam", &["stop", "--runs", runs_arg]);
+    assert_eq!(code, Some(0), "{err}");
+    let status = up
+        .wait_timeout(Duration::from_secs(15))
+        .expect("dualcam up ends after dualcam stop");
+    assert!(status.success());
+    let run_dir = PathBuf::from(std::fs::read_to_string(runs.path().join("latest")).unwrap());
+    let summary: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(run_dir.join("summary.json")).unwrap())
+            .unwrap();
+    assert_eq!(summary["stopped_by"], "dualcam stop", "{summary}");
 }

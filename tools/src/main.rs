@@ -8,6 +8,7 @@ mod bench_ipc;
 mod bench_sim;
 mod bench_tracker;
 mod colortable;
+mod control;
 mod estimate;
 mod plot;
 mod pose_compare;
@@ -30,6 +31,12 @@ struct Cli {
 enum Cmd {
     /// Start the service set of a manifest (default deploy/sim.toml) and watch it.
     Up(up::UpArgs),
+    /// Per service of the running set: pid, state, restarts, core and priority applied, loop rate, misses.
+    Status(control::RunArg),
+    /// Restart one service of the running set.
+    Restart(control::RestartArgs),
+    /// Stop the running set.
+    Stop(control::RunArg),
     /// Run the two-process 30 Hz frame relay and print its latency summary.
     Relay(relay::RelayArgs),
     /// Offline lock-step simulation of the paper's scenarios (CSV + PNG).
@@ -73,6 +80,9 @@ fn main() -> ExitCode {
         Cmd::Sim(a) => sim::main(a),
         Cmd::Tx(a) => tx::run(a),
         Cmd::Up(a) => up::run(a),
+        Cmd::Status(a) => control::status(a),
+        Cmd::Restart(a) => control::restart(a),
+        Cmd::Stop(a) => control::stop(a),
         Cmd::Estimate(a) => estimate::run(a),
         Cmd::PoseCompare(a) => pose_compare::run(a),
         Cmd::Track(a) => track::run(a),

@@ -14,7 +14,10 @@ use std::path::{Path, PathBuf};
 use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
-use dualcam_ipc::{Actuation, Heartbeat, PlantState, PoseEstimate, names};
+use dualcam_ipc::{
+    Actuation, Heartbeat, MAX_SERVICES, PlantState, PoseEstimate, ServiceStatus, SupervisorOp,
+    SupervisorRequest, SupervisorResponse, fixed_name, fixed_text, name_str, names,
+};
 use dualcam_runtime::child::ChildGuard;
 use dualcam_runtime::latency::{Latency, Percentiles};
 use dualcam_runtime::{EventSubscriber, IpcArgs, Qos, now_ns, open_subscriber};
@@ -77,6 +80,48 @@ struct Running {
     restarts: u32,
     hangs: u32,
     next_start: Option<Instant>,
+    loop_hz: f32,
+    prev_cycles: Option<(u64, Instant)>,
+}
+
+impl Running {
+    fn status(&self) -> ServiceStatus {
+        let hb = self.beat.unwrap_or_default();
+        let state = match (&self.child, self.ready) {
+            (Some(_), true) => 2,
+            (Some(_), false) => 1,
+            (None, _) if self.next_start.is_some() => 3,
+            (None, _) => 0,
+        };
+        ServiceStatus {
+            name: fixed_name(&self.svc.spec.name),
+            pid: self.child.as_ref().map_or(0, ChildGuard::pid),
+            state,
+            restarts: self.restarts,
+            core_applied: hb.core_applied,
+            priority_applied: hb.priority_applied,
+            loop_hz: self.loop_hz,
+            deadline_misses: hb.deadline_misses,
+            dropped: hb.dropped,
+        }
+    }
+}
+
+type ControlServer =
+    iceoryx2::port::server::Server<ipc::Service, SupervisorRequest, (), SupervisorResponse, ()>;
+
+fn control_server(node: &Node<ipc::Service>, deployment: &str) -> anyhow::Result<ControlServer> {
+    let name = names::service(deployment, names::SUPERVISOR_CONTROL);
+    let sn = ServiceName::new(&name).map_err(|e| anyhow::anyhow!("service name {name}: {e:?}"))?;
+    let service = node
+        .service_builder(&sn)
+        .request_response::<SupervisorRequest, SupervisorResponse>()
+        .open_or_create()
+        .map_err(|e| anyhow::anyhow!("opening {name}: {e:?}"))?;
+    service
+        .server_builder()
+        .create()
+        .map_err(|e| anyhow::anyhow!("creating the control server on {name}: {e:?}"))
 }
 
 struct Events(std::fs::File);
@@ -179,6 +224,7 @@ fn supervise(
         open_subscriber(&node, d, names::POSE, Qos::STREAM, None)?;
     let acts: EventSubscriber<Actuation> =
         open_subscriber(&node, d, names::ACTUATION, Qos::STREAM, None)?;
+    let server = control_server(&node, d)?;
     let mut latency = Latency::with_log(
         now_ns(),
         &run_dir.join("latency.hlog"),
@@ -215,6 +261,8 @@ fn supervise(
             restarts: 0,
             hangs: 0,
             next_start: None,
+            loop_hz: 0.0,
+            prev_cycles: None,
         };
         let ready_by = Instant::now() + Duration::from_millis(m.deployment.ready_timeout_ms);
         while !r.ready {
@@ -262,9 +310,69 @@ fn supervise(
         }
     }
 
+    let mut stop_requested = false;
+    let mut last_e2e = (0.0f32, 0.0f32);
     while summary.failed.is_none() && stopped_by != "signal" {
         if opt.duration.is_some_and(|d| start.elapsed() >= d) {
             break;
+        }
+        if stop_requested {
+            stopped_by = "dualcam stop".into();
+            break;
+        }
+        // the control service: status, restart NAME, stop
+        while let Ok(Some(req)) = server.receive() {
+            let mut resp = SupervisorResponse::default();
+            let (ok, msg) = match SupervisorOp::from_u8(req.op) {
+                Some(SupervisorOp::Status) => {
+                    for (slot, r) in resp
+                        .services
+                        .iter_mut()
+                        .zip(running.iter())
+                        .take(MAX_SERVICES)
+                    {
+                        *slot = r.status();
+                    }
+                    resp.count = running.len().min(MAX_SERVICES) as u8;
+                    resp.e2e_p50_us = last_e2e.0;
+                    resp.e2e_p99_us = last_e2e.1;
+                    (
+                        true,
+                        format!(
+                            "{} services, {:.0} s",
+                            running.len(),
+                            start.elapsed().as_secs_f64()
+                        ),
+                    )
+                }
+                Some(SupervisorOp::Restart) => {
+                    let name = name_str(&req.name);
+                    match running.iter_mut().find(|r| r.svc.spec.name == name) {
+                        Some(r) => {
+                            if let Some(mut c) = r.child.take() {
+                                let _ =
+                                    c.stop(Duration::from_millis(m.deployment.shutdown_timeout_ms));
+                            }
+                            r.ready = false;
+                            r.next_start = Some(Instant::now());
+                            events.log(&format!("restart requested for {name}"));
+                            (true, format!("restarting {name}"))
+                        }
+                        None => (false, format!("no service {name:?} in this set")),
+                    }
+                }
+                Some(SupervisorOp::Stop) => {
+                    stop_requested = true;
+                    events.log("stop requested");
+                    (true, "stopping the set".to_string())
+                }
+                _ => (false, format!("unknown request op {}", req.op)),
+            };
+            resp.ok = u8::from(ok);
+            resp.message = fixed_text(&msg);
+            if let Ok(r) = req.loan_uninit() {
+                let _ = r.write_payload(resp).send();
+            }
         }
         match node.wait(Duration::from_millis(20)) {
             Err(iceoryx2::node::NodeWaitFailure::TerminationRequest) => {
@@ -383,6 +491,19 @@ fn supervise(
         }
         if now >= next_status {
             next_status += Duration::from_secs(1);
+            let iv = Percentiles::of(latency.interval(5));
+            last_e2e = (iv.p50 as f32, iv.p99 as f32);
+            for r in running.iter_mut() {
+                if let Some(hb) = r.beat {
+                    if let Some((c, t)) = r.prev_cycles {
+                        let dt = now.duration_since(t).as_secs_f64();
+                        if dt > 0.0 && hb.cycles >= c {
+                            r.loop_hz = ((hb.cycles - c) as f64 / dt) as f32;
+                        }
+                    }
+                    r.prev_cycles = Some((hb.cycles, now));
+                }
+            }
             latency.end_interval(now_ns());
             if opt.status_lines {
                 let up: Vec<String> = running

@@ -1,0 +1,159 @@
+//! `dualcam status`, `dualcam restart NAME`, `dualcam stop`: the supervisor's control service
+//! (iceoryx2 request-response) of a running `dualcam up`, found through its run directory
+//! (`<runs>/latest`, or `--run DIR`).
+
+use std::path::{Path, PathBuf};
+use std::time::{Duration, Instant};
+
+use anyhow::{Context, bail};
+use clap::Args;
+use dualcam_ipc::{
+    SupervisorOp, SupervisorRequest, SupervisorResponse, fixed_name, name_str, names, text_str,
+};
+use dualcam_runtime::IpcArgs;
+use iceoryx2::prelude::*;
+
+/// Which run to talk to.
+#[derive(Debug, Args)]
+pub struct RunArg {
+    /// The run directory (default: the latest under --runs).
+    #[arg(long)]
+    pub run: Option<PathBuf>,
+    /// Parent of the run directories.
+    #[arg(long, default_value = "runs")]
+    pub runs: PathBuf,
+}
+
+/// `dualcam restart`.
+#[derive(Debug, Args)]
+pub struct RestartArgs {
+    /// The service (its manifest name).
+    pub name: String,
+    #[command(flatten)]
+    pub run: RunArg,
+}
+
+fn ipc_of(run: &RunArg) -> anyhow::Result<IpcArgs> {
+    let dir = match &run.run {
+        Some(d) => d.clone(),
+        None => {
+            let latest = run.runs.join("latest");
+            PathBuf::from(std::fs::read_to_string(&latest).with_context(|| {
+                format!(
+                    "no running set: {} is missing (start one with dualcam up)",
+                    latest.display()
+                )
+            })?)
+        }
+    };
+    let path = dir.join("ipc.json");
+    let v: serde_json::Value = serde_json::from_str(
+        &std::fs::read_to_string(&path).with_context(|| format!("reading {}", path.display()))?,
+    )
+    .with_context(|| format!("{} is not JSON", path.display()))?;
+    let field = |k: &str| {
+        v[k].as_str()
+            .map(str::to_string)
+            .with_context(|| format!("{}: no {k}", path.display()))
+    };
+    Ok(IpcArgs {
+        deployment: field("deployment")?,
+        iox_root: Path::new(&field("iox_root")?).to_path_buf(),
+        iox_prefix: field("iox_prefix")?,
+    })
+}
+
+fn ask(run: &RunArg, op: SupervisorOp, name: &str) -> anyhow::Result<SupervisorResponse> {
+    let ipc = ipc_of(run)?;
+    let node = NodeBuilder::new()
+        .config(&ipc.config()?)
+        .create::<ipc::Service>()
+        .map_err(|e| anyhow::anyhow!("creating an iceoryx2 node: {e:?}"))?;
+    let sname = names::service(&ipc.deployment, names::SUPERVISOR_CONTROL);
+    let service = node
+        .service_builder(&ServiceName::new(&sname).map_err(|e| anyhow::anyhow!("{e:?}"))?)
+        .request_response::<SupervisorRequest, SupervisorResponse>()
+        .open()
+        .map_err(|e| anyhow::anyhow!("the supervisor's control service {sname} is not there ({e:?}): is dualcam up running?"))?;
+    let client = service
+        .client_builder()
+        .create()
+        .map_err(|e| anyhow::anyhow!("creating a client: {e:?}"))?;
+    let req = SupervisorRequest {
+        op: op as u8,
+        name: fixed_name(name),
+    };
+    let pending = client
+        .loan_uninit()
+        .map_err(|e| anyhow::anyhow!("{e:?}"))?
+        .write_payload(req)
+        .send()
+        .map_err(|e| anyhow::anyhow!("sending the request: {e:?}"))?;
+    let start = Instant::now();
+    loop {
+        if let Ok(Some(r)) = pending.receive() {
+            return Ok(*r);
+        }
+        if start.elapsed() > Duration::from_secs(5) {
+            bail!("the supervisor did not answer within 5 s");
+        }
+        std::thread::sleep(Duration::from_millis(5));
+    }
+}
+
+/// `dualcam status`.
+pub fn status(run: RunArg) -> anyhow::Result<()> {
+    let r = ask(&run, SupervisorOp::Status, "")?;
+    println!(
+        "{}; end-to-end last second p50 {:.0} µs, p99 {:.0} µs",
+        text_str(&r.message),
+        r.e2e_p50_us,
+        r.e2e_p99_us
+    );
+    println!(
+        "{:<18} {:>7} {:<9} {:>8} {:>5} {:>8} {:>8} {:>7} {:>7}",
+        "service", "pid", "state", "restarts", "core", "priority", "loop Hz", "misses", "dropped"
+    );
+    for s in &r.services[..(r.count as usize).min(r.services.len())] {
+        let state = match s.state {
+            2 => "up",
+            1 => "starting",
+            3 => "backoff",
+            _ => "down",
+        };
+        println!(
+            "{:<18} {:>7} {:<9} {:>8} {:>5} {:>8} {:>8.1} {:>7} {:>7}",
+            name_str(&s.name),
+            s.pid,
+            state,
+            s.restarts,
+            if s.core_applied < 0 {
+                "-".to_string()
+            } else {
+                s.core_applied.to_string()
+            },
+            s.priority_applied,
+            s.loop_hz,
+            s.deadline_misses,
+            s.dropped
+        );
+    }
+    Ok(())
+}
+
+/// `dualcam restart NAME`.
+pub fn restart(a: RestartArgs) -> anyhow::Result<()> {
+    let r = ask(&a.run, SupervisorOp::Restart, &a.name)?;
+    if r.ok != 1 {
+        bail!("{}", text_str(&r.message));
+    }
+    println!("{}", text_str(&r.message));
+    Ok(())
+}
+
+/// `dualcam stop`.
+pub fn stop(run: RunArg) -> anyhow::Result<()> {
+    let r = ask(&run, SupervisorOp::Stop, "")?;
+    println!("{}", text_str(&r.message));
+    Ok(())
+}
