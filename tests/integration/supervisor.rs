@@ -246,3 +246,204 @@ fn dualcam_stop_ends_a_running_set() {
             .unwrap();
     assert_eq!(summary["stopped_by"], "dualcam stop", "{summary}");
 }
+
+/// Starts `dualcam up` on `manifest` (written into `runs`) and waits for `last` to be ready;
+/// returns the guard and the run directory.
+fn start_set(runs: &std::path::Path, manifest_text: &str, last: &str) -> (ChildGuard, PathBuf) {
+    let manifest = runs.join("set.toml");
+    std::fs::write(&manifest, manifest_text).unwrap();
+    let up = ChildGuard::spawn(
+        "up",
+        Command::new(bin("dualcam"))
+            .args([
+                "up",
+                manifest.to_str().unwrap(),
+                "--runs",
+                runs.to_str().unwrap(),
+            ])
+            .current_dir(repo())
+            .stdin(Stdio::null())
+            .stdout(Stdio::null())
+            .stderr(Stdio::null()),
+    )
+    .unwrap();
+    let start = Instant::now();
+    loop {
+        if let Some(dir) = std::fs::read_to_string(runs.join("latest"))
+            .ok()
+            .map(PathBuf::from)
+            && std::fs::read_to_string(dir.join("events.log"))
+                .is_ok_and(|e| e.contains(&format!("ready {last}")))
+        {
+            return (up, dir);
+        }
+        assert!(
+            start.elapsed() < Duration::from_secs(30),
+            "the set did not come up"
+        );
+        std::thread::sleep(Duration::from_millis(50));
+    }
+}
+
+fn wait_event(dir: &std::path::Path, what: &str, timeout: Duration) -> String {
+    let start = Instant::now();
+    loop {
+        let events = std::fs::read_to_string(dir.join("events.log")).unwrap_or_default();
+        if events.contains(what) {
+            return events;
+        }
+        assert!(start.elapsed() < timeout, "no {what:?} in\n{events}");
+        std::thread::sleep(Duration::from_millis(50));
+    }
+}
+
+#[test]
+fn every_service_killed_in_turn_is_restarted_and_the_vehicle_stays_near_its_hover() {
+    use dualcam_ipc::PlantState;
+    use dualcam_runtime::{Qos, open_subscriber};
+    use iceoryx2::prelude::*;
+    let runs = tempfile::tempdir().unwrap();
+    // the default set, flying the hover mission
+    let text = std::fs::read_to_string(repo().join("deploy/sim.toml"))
+        .unwrap()
+        .replace("deploy/missions/sim.toml", "deploy/missions/hover.toml");
+    let (mut up, dir) = start_set(runs.path(), &text, "plant");
+    let ipc: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(dir.join("ipc.json")).unwrap()).unwrap();
+    let args = dualcam_runtime::IpcArgs {
+        deployment: ipc["deployment"].as_str().unwrap().into(),
+        iox_root: ipc["iox_root"].as_str().unwrap().into(),
+        iox_prefix: ipc["iox_prefix"].as_str().unwrap().into(),
+    };
+    let node = NodeBuilder::new()
+        .config(&args.config().unwrap())
+        .create::<ipc::Service>()
+        .unwrap();
+    let truth = open_subscriber::<PlantState>(
+        &node,
+        &args.deployment,
+        dualcam_ipc::names::PLANT,
+        Qos::STREAM,
+        None,
+    )
+    .unwrap();
+    let mut worst: f64 = 0.0;
+    let watch = |d: Duration, worst: &mut f64| {
+        let start = Instant::now();
+        while start.elapsed() < d {
+            truth.drain(|s| {
+                let e =
+                    (s.position[0].powi(2) + s.position[1].powi(2) + (s.position[2] - 1.0).powi(2))
+                        .sqrt();
+                *worst = worst.max(e);
+            });
+            std::thread::sleep(Duration::from_millis(10));
+        }
+    };
+    // climb to the hover first
+    watch(Duration::from_secs(7), &mut 0.0);
+    // the plant is the simulated world (restart = never); every other service is killed
+    let services = [
+        "transmitter",
+        "controller",
+        "estimator",
+        "tracker-ground",
+        "tracker-onboard",
+        "camera-ground",
+        "camera-onboard",
+    ];
+    for name in services {
+        let events = std::fs::read_to_string(dir.join("events.log")).unwrap();
+        let pid = pid_in_events(&events, "restart", name)
+            .or_else(|| pid_in_events(&events, "start", name))
+            .unwrap();
+        // SAFETY: kill(2) on a process of the set.
+        assert_eq!(
+            unsafe { libc::kill(pid as i32, libc::SIGKILL) },
+            0,
+            "{name}"
+        );
+        wait_event(
+            &dir,
+            &format!("restart {name} pid"),
+            Duration::from_secs(10),
+        );
+        watch(Duration::from_secs(2), &mut worst);
+    }
+    // leave the run's iceoryx2 world before the supervisor removes it
+    drop(truth);
+    drop(node);
+    let (status, _) = up.stop(Duration::from_secs(20)).unwrap();
+    assert!(status.success());
+    let summary: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(dir.join("summary.json")).unwrap()).unwrap();
+    for name in services {
+        let s = summary["services"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .find(|s| s["name"] == name)
+            .unwrap();
+        assert_eq!(s["restarts"], 1, "{name}: {summary}");
+        assert!(
+            s["cycles"].as_u64().unwrap() > 0,
+            "{name} runs again: {summary}"
+        );
+    }
+    // the bound: the transmitter's failsafe holds hover thrust over each gap
+    assert!(
+        worst < 0.15,
+        "the vehicle strayed {worst:.3} m from its hover\n{summary}"
+    );
+}
+
+#[test]
+fn a_hung_service_is_replaced_and_a_crash_loop_stops_the_set() {
+    let runs = tempfile::tempdir().unwrap();
+    let text = "[deployment]\nname = \"hang\"\nheartbeat_deadline_ms = 400\n[[service]]\nname = \"transmitter\"\nbinary = \"dualcam-transmitter\"\n[[service]]\nname = \"plant\"\nbinary = \"dualcam-plant\"\nafter = [\"transmitter\"]\n";
+    let (mut up, dir) = start_set(runs.path(), text, "plant");
+    let pid = pid_in_events(
+        &std::fs::read_to_string(dir.join("events.log")).unwrap(),
+        "start",
+        "transmitter",
+    )
+    .unwrap();
+    // SAFETY: SIGSTOP to a process of the set: it stops beating
+    assert_eq!(unsafe { libc::kill(pid as i32, libc::SIGSTOP) }, 0);
+    let events = wait_event(&dir, "restart transmitter pid", Duration::from_secs(10));
+    assert!(events.contains("hung transmitter"), "{events}");
+    // SAFETY: signal 0 checks the stopped process is gone (killed and reaped)
+    assert_ne!(
+        unsafe { libc::kill(pid as i32, 0) },
+        0,
+        "the hung process was not removed"
+    );
+    up.stop(Duration::from_secs(20)).unwrap();
+
+    // a camera that ends after five frames, restarted always, twice at most: a crash loop
+    let runs = tempfile::tempdir().unwrap();
+    let text = "[deployment]\nname = \"loop\"\n[[service]]\nname = \"camera\"\nbinary = \"dualcam-camera\"\nargs = [\"--camera\", \"ground\", \"--trigger\", \"internal\", \"--frames\", \"5\"]\ninstance = \"camera@ground\"\nrestart = \"always\"\nmax_restarts = 2\nbackoff_ms = 50\n";
+    std::fs::write(runs.path().join("loop.toml"), text).unwrap();
+    let out = Command::new(bin("dualcam"))
+        .args([
+            "up",
+            runs.path().join("loop.toml").to_str().unwrap(),
+            "--runs",
+            runs.path().to_str().unwrap(),
+        ])
+        .current_dir(repo())
+        .output()
+        .unwrap();
+    assert_eq!(
+        out.status.code(),
+        Some(1),
+        "{}",
+        String::from_utf8_lossy(&out.stdout)
+    );
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(err.contains("camera reached its 2 restarts"), "{err}");
+    let dir = PathBuf::from(std::fs::read_to_string(runs.path().join("latest")).unwrap());
+    let ipc: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(dir.join("ipc.json")).unwrap()).unwrap();
+    assert!(dualcam_runtime::cleanup::shm_files(ipc["iox_prefix"].as_str().unwrap()).is_empty());
+}
