@@ -447,3 +447,75 @@ fn a_hung_service_is_replaced_and_a_crash_loop_stops_the_set() {
         serde_json::from_str(&std::fs::read_to_string(dir.join("ipc.json")).unwrap()).unwrap();
     assert!(dualcam_runtime::cleanup::shm_files(ipc["iox_prefix"].as_str().unwrap()).is_empty());
 }
+
+#[test]
+fn another_user_cannot_command_the_transmitter_or_reach_the_control_service() {
+    // SAFETY: geteuid has no preconditions.
+    if unsafe { libc::geteuid() } != 0 || !std::path::Path::new("/usr/bin/setpriv").exists() {
+        eprintln!("skipped: needs root and setpriv to run a process as another user (uid 65534)");
+        return;
+    }
+    let runs = tempfile::tempdir().unwrap();
+    let text = "[deployment]\nname = \"sec\"\n[[service]]\nname = \"transmitter\"\nbinary = \"dualcam-transmitter\"\n";
+    let (mut up, dir) = start_set(runs.path(), text, "transmitter");
+    let ipc: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(dir.join("ipc.json")).unwrap()).unwrap();
+    let (root, prefix) = (
+        ipc["iox_root"].as_str().unwrap(),
+        ipc["iox_prefix"].as_str().unwrap(),
+    );
+    // the shared memory and the iceoryx2 root are the owner's alone
+    for f in dualcam_runtime::cleanup::shm_files(prefix) {
+        let mode = std::os::unix::fs::PermissionsExt::mode(
+            &std::fs::metadata(format!("/dev/shm/{f}"))
+                .unwrap()
+                .permissions(),
+        );
+        assert_eq!(mode & 0o077, 0, "/dev/shm/{f} is open to others: {mode:o}");
+    }
+    // as nobody: arming through the control channel fails
+    let as_nobody = |args: &[&str]| {
+        Command::new("/usr/bin/setpriv")
+            .args(["--reuid=65534", "--regid=65534", "--clear-groups", "--"])
+            .arg(bin("dualcam"))
+            .args(args)
+            .env("HOME", "/tmp")
+            .output()
+            .unwrap()
+    };
+    let out = as_nobody(&[
+        "tx",
+        "--deployment",
+        "sec",
+        "--iox-root",
+        root,
+        "--iox-prefix",
+        prefix,
+        "--timeout-s",
+        "1",
+        "arm",
+    ]);
+    assert!(
+        !out.status.success(),
+        "another user armed the vehicle: {}",
+        String::from_utf8_lossy(&out.stdout)
+    );
+    // and the owner sees it still disarmed
+    let own = Command::new(bin("dualcam"))
+        .args([
+            "tx",
+            "--deployment",
+            "sec",
+            "--iox-root",
+            root,
+            "--iox-prefix",
+            prefix,
+            "status",
+        ])
+        .output()
+        .unwrap();
+    let status: serde_json::Value =
+        serde_json::from_str(String::from_utf8_lossy(&own.stdout).trim()).unwrap();
+    assert_eq!(status["armed"], false, "{status}");
+    up.stop(Duration::from_secs(20)).unwrap();
+}

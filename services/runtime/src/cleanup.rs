@@ -34,6 +34,28 @@ pub fn shm_files(prefix: &str) -> Vec<String> {
     v
 }
 
+/// Makes every /dev/shm file of `prefix` owner-only (mode 0600). iceoryx2 creates its data
+/// segments 0600 but the per-prefix global management segment 0666, which would let another
+/// user of the machine write into the node bookkeeping of this deployment; every dualcam
+/// process runs as the same user, so 0600 loses nothing. Returns the files it could not
+/// change (another owner's), which the caller reports.
+pub fn restrict_to_owner(prefix: &str) -> Vec<String> {
+    use std::os::unix::fs::PermissionsExt;
+    let mut refused = Vec::new();
+    for f in shm_files(prefix) {
+        let path = Path::new("/dev/shm").join(&f);
+        let Ok(meta) = std::fs::metadata(&path) else {
+            continue;
+        };
+        if meta.permissions().mode() & 0o077 != 0
+            && std::fs::set_permissions(&path, std::fs::Permissions::from_mode(0o600)).is_err()
+        {
+            refused.push(f);
+        }
+    }
+    refused
+}
+
 /// Lists every file (not directory) under `root`.
 pub fn root_files(root: &Path) -> Vec<String> {
     fn walk(p: &Path, out: &mut Vec<String>) {

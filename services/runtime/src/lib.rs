@@ -408,6 +408,9 @@ impl Actor {
                     e,
                 )
             })?;
+        for f in cleanup::restrict_to_owner(ipc.prefix()) {
+            tracing::warn!(file = %f, "cannot make this iceoryx2 file owner-only (another user's?)");
+        }
         let cleaned = node.try_cleanup_dead_nodes();
         if cleaned.cleanups > 0 || cleaned.failed_cleanups > 0 {
             tracing::info!(

@@ -215,6 +215,9 @@ fn supervise(
         .create::<ipc::Service>()
         .map_err(|e| anyhow::anyhow!("creating the supervisor's iceoryx2 node: {e:?}"))?;
     let _ = node.wait(Duration::ZERO);
+    for f in dualcam_runtime::cleanup::restrict_to_owner(ipc.prefix()) {
+        events.log(&format!("warning: cannot make {f} owner-only"));
+    }
     let d = &ipc.deployment;
     let beats: EventSubscriber<Heartbeat> =
         open_subscriber(&node, d, names::HEARTBEAT, Qos::HEARTBEAT, None)?;
@@ -547,8 +550,31 @@ fn supervise(
     } else {
         stopped_by
     };
-    // reverse order, SIGTERM then SIGKILL
     let grace = Duration::from_millis(m.deployment.shutdown_timeout_ms);
+    // after a failure, failsafe first: stop the controllers, so the transmitter sees its
+    // commands stop and its watchdog takes the vehicle into the failsafe (hold, descend,
+    // cut) before the rest of the set goes
+    if summary.failed.is_some() {
+        let mut any = false;
+        for r in running.iter_mut().filter(|r| {
+            r.svc
+                .binary
+                .file_name()
+                .is_some_and(|n| n == "dualcam-controller")
+        }) {
+            if let Some(mut c) = r.child.take() {
+                let _ = c.stop(grace);
+                any = true;
+            }
+        }
+        if any {
+            events.log(
+                "failsafe: controllers stopped; the transmitter's watchdog holds and descends",
+            );
+            std::thread::sleep(Duration::from_millis(500));
+        }
+    }
+    // reverse order, SIGTERM then SIGKILL
     for r in running.iter_mut().rev() {
         if let Some(mut c) = r.child.take() {
             match c.stop(grace) {
