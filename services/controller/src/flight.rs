@@ -20,7 +20,7 @@ use nalgebra::Vector3;
 use crate::mission::{Mission, StepKind};
 use crate::{Controller, Estimate, Setpoint};
 
-/// Ground contact height of the landing condition, m.
+/// Height above the landing surface under which a landing is complete, m.
 const GROUND_Z: f64 = 0.05;
 
 /// One step's output.
@@ -146,9 +146,14 @@ impl Flight {
                 }
                 StepKind::Hover { duration } => self.elapsed >= duration,
                 StepKind::Land => {
-                    // aim a little below the ground so the vehicle settles onto it
-                    Self::ramp(&mut self.setpoint.position.z, -0.2, s.land_rate, dt);
-                    est.position.z < GROUND_Z && est.velocity.z.abs() < 0.2
+                    // aim a little below the landing surface so the vehicle settles onto it
+                    Self::ramp(
+                        &mut self.setpoint.position.z,
+                        s.ground_z - 0.2,
+                        s.land_rate,
+                        dt,
+                    );
+                    est.position.z < s.ground_z + GROUND_Z && est.velocity.z.abs() < 0.2
                 }
             };
             if done {

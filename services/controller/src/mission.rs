@@ -7,6 +7,7 @@
 //! climb-rate = 0.5           # m/s: the z setpoint moves no faster than this
 //! move-rate = 0.3            # m/s: the x, y setpoints move no faster than this
 //! land-rate = 0.3            # m/s: descent rate of `land`
+//! ground-z = 0.0             # m: height of the landing surface (a stand above the camera)
 //! yaw-rate-deg = 30.0        # deg/s: the yaw setpoint moves no faster than this
 //! bounds-x = [-3.0, 3.0]     # m: setpoints outside the working volume are refused
 //! bounds-y = [-3.0, 3.0]
@@ -71,6 +72,7 @@ pub struct Settings {
     pub climb_rate: f64,
     pub move_rate: f64,
     pub land_rate: f64,
+    pub ground_z: f64,
     pub yaw_rate_deg: f64,
     pub bounds_x: [f64; 2],
     pub bounds_y: [f64; 2],
@@ -85,6 +87,7 @@ impl Default for Settings {
             climb_rate: 0.5,
             move_rate: 0.3,
             land_rate: 0.3,
+            ground_z: 0.0,
             yaw_rate_deg: 30.0,
             bounds_x: [-3.0, 3.0],
             bounds_y: [-3.0, 3.0],
@@ -182,6 +185,18 @@ impl Mission {
                         format!("settings field {name:?}: {v} must be a positive number"),
                     ));
                 }
+            }
+            if !(settings.ground_z.is_finite()
+                && settings.ground_z >= settings.bounds_z[0]
+                && settings.ground_z < settings.bounds_z[1])
+            {
+                return Err(err(
+                    line,
+                    format!(
+                        "settings field \"ground-z\": {} must lie inside bounds-z",
+                        settings.ground_z
+                    ),
+                ));
             }
             for (name, b) in [
                 ("bounds-x", settings.bounds_x),

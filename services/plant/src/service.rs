@@ -7,7 +7,7 @@
 //! `trigger` carrying the tick's due instant and the pose at that instant, from which both
 //! simulated cameras render. Until the first armed actuation the vehicle rests on its
 //! launch stand at `--start` (it does not fall before anything flies it); disarmed later,
-//! the motors stop and it falls to the ground plane z = 0.
+//! the motors stop and it falls to the landing surface z = `--ground-z`.
 
 use std::time::Duration;
 
@@ -38,6 +38,10 @@ pub struct PlantArgs {
     /// Camera trigger rate, Hz.
     #[arg(long, default_value_t = 30)]
     pub trigger_rate: u32,
+    /// Height of the landing surface, m (a stand above the ground camera: the camera,
+    /// looking up, cannot see the vehicle much lower).
+    #[arg(long, default_value_t = 0.0)]
+    pub ground_z: f64,
 }
 
 /// What the plant did, printed as one JSON line at the end.
@@ -75,7 +79,7 @@ pub fn run(a: PlantArgs) -> anyhow::Result<PlantSummary> {
         State::at(x, y, z).with_attitude(yaw.to_radians(), 0.0, 0.0),
         0.001,
     );
-    plant.ground = Some(0.0);
+    plant.ground = Some(a.ground_z);
     let mut actor = Actor::new(ActorSpec::new("plant", "plant"), &a.ipc, &a.rt)
         .context("starting the plant")?;
     let actuation = actor.subscriber::<Actuation>(names::ACTUATION, Qos::STREAM, None)?;
