@@ -390,6 +390,9 @@ fn every_service_killed_in_turn_is_restarted_and_the_vehicle_stays_near_its_hove
             "{name} runs again: {summary}"
         );
     }
+    // the frames the killed cameras never made are counted
+    let lost = summary["frames_lost"].as_u64().unwrap();
+    assert!(lost > 0 && lost < 300, "frames lost {lost}: {summary}");
     // the bound: the transmitter's failsafe holds hover thrust over each gap
     assert!(
         worst < 0.15,

@@ -43,6 +43,8 @@ pub struct UpOptions {
 #[derive(Debug, Clone, Default, Serialize)]
 pub struct ServiceReport {
     pub name: String,
+    /// Produced over every process of this service (across restarts).
+    pub produced_total: u64,
     pub pid: u32,
     pub restarts: u32,
     pub hangs: u32,
@@ -65,6 +67,9 @@ pub struct Summary {
     pub tracking_error_cm_mean: f64,
     pub tracking_error_cm_max: f64,
     pub frames_dropped: u64,
+    /// Camera triggers of the plant that a camera never turned into a frame (its process was
+    /// down or restarting), summed over the cameras.
+    pub frames_lost: u64,
     pub deadline_misses: u64,
     pub latency_us: BTreeMap<String, Percentiles>,
     pub failed: Option<String>,
@@ -82,6 +87,8 @@ struct Running {
     next_start: Option<Instant>,
     loop_hz: f32,
     prev_cycles: Option<(u64, Instant)>,
+    /// `produced` of the processes of this service that have ended (restarts).
+    produced_before: u64,
 }
 
 impl Running {
@@ -266,6 +273,7 @@ fn supervise(
             next_start: None,
             loop_hz: 0.0,
             prev_cycles: None,
+            produced_before: 0,
         };
         let ready_by = Instant::now() + Duration::from_millis(m.deployment.ready_timeout_ms);
         while !r.ready {
@@ -430,6 +438,7 @@ fn supervise(
             if let Some(status) = r.child.as_mut().and_then(ChildGuard::try_wait) {
                 events.log(&format!("exit {} ({status})", r.svc.spec.name));
                 r.child = None;
+                r.produced_before += r.beat.take().map_or(0, |b| b.produced);
                 r.ready = false;
                 let wanted = match r.svc.spec.restart {
                     Restart::Always => true,
@@ -468,6 +477,7 @@ fn supervise(
                     c.signal(libc::SIGKILL);
                     let _ = c.wait_timeout(Duration::from_secs(2));
                 }
+                r.produced_before += r.beat.take().map_or(0, |b| b.produced);
                 r.ready = false;
                 r.hangs += 1;
                 r.next_start = Some(now);
@@ -475,6 +485,14 @@ fn supervise(
             // due for a (re)start?
             if r.child.is_none() && r.next_start.is_some_and(|t| now >= t) {
                 r.next_start = None;
+                // the dead process's iceoryx2 resources go before its successor starts
+                let cleaned = node.try_cleanup_dead_nodes();
+                if cleaned.cleanups > 0 {
+                    events.log(&format!(
+                        "cleaned {} dead iceoryx2 node(s)",
+                        cleaned.cleanups
+                    ));
+                }
                 match spawn(&r.svc, ipc, opt, logs) {
                     Ok(c) => {
                         r.restarts += 1;
@@ -591,6 +609,7 @@ fn supervise(
         summary.deadline_misses += hb.deadline_misses;
         summary.services.push(ServiceReport {
             name: r.svc.spec.name.clone(),
+            produced_total: r.produced_before + hb.produced,
             pid: hb.pid,
             restarts: r.restarts,
             hangs: r.hangs,
@@ -603,6 +622,22 @@ fn supervise(
         });
     }
     summary.services.reverse();
+    // frames lost: the plant's triggers against each camera's frames (simulation)
+    let total = |bin: &str| -> Vec<u64> {
+        summary
+            .services
+            .iter()
+            .zip(m.services.iter())
+            .filter(|(_, s)| s.binary.file_name().is_some_and(|n| n == bin))
+            .map(|(r, _)| r.produced_total)
+            .collect()
+    };
+    if let Some(&triggers) = total("dualcam-plant").first() {
+        summary.frames_lost = total("dualcam-camera")
+            .iter()
+            .map(|&f| triggers.saturating_sub(f))
+            .sum();
+    }
     summary.seconds = start.elapsed().as_secs_f64();
     summary.poses_compared = err_n;
     if err_n > 0 {
