@@ -141,6 +141,21 @@ fn dualcam_up_flies_the_sim_set_restarts_a_killed_service_and_cleans_up() {
         "{summary}"
     );
     assert!(run_dir.join("latency.hlog").is_file() && run_dir.join("logs/plant.log").is_file());
+    // dualcam latency reads the interval log back: every stage, and a plot
+    let lat = Command::new(bin("dualcam"))
+        .args(["latency", run_dir.to_str().unwrap()])
+        .output()
+        .unwrap();
+    let lat_text = String::from_utf8_lossy(&lat.stdout);
+    assert!(
+        lat.status.success(),
+        "{lat_text}{}",
+        String::from_utf8_lossy(&lat.stderr)
+    );
+    for stage in dualcam_runtime::latency::STAGES {
+        assert!(lat_text.contains(stage), "{stage} missing from\n{lat_text}");
+    }
+    assert!(run_dir.join("latency.png").is_file());
     // nothing left: no process of the set, no shared memory of its prefix
     let ipc: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(run_dir.join("ipc.json")).unwrap()).unwrap();

@@ -10,6 +10,7 @@ mod bench_tracker;
 mod colortable;
 mod control;
 mod estimate;
+mod latency;
 mod plot;
 mod pose_compare;
 mod relay;
@@ -37,6 +38,8 @@ enum Cmd {
     Restart(control::RestartArgs),
     /// Stop the running set.
     Stop(control::RunArg),
+    /// Per-stage and end-to-end latency percentiles of a run, and a percentile plot.
+    Latency(latency::LatencyArgs),
     /// Run the two-process 30 Hz frame relay and print its latency summary.
     Relay(relay::RelayArgs),
     /// Offline lock-step simulation of the paper's scenarios (CSV + PNG).
@@ -80,6 +83,7 @@ fn main() -> ExitCode {
         Cmd::Sim(a) => sim::main(a),
         Cmd::Tx(a) => tx::run(a),
         Cmd::Up(a) => up::run(a),
+        Cmd::Latency(a) => latency::run(a),
         Cmd::Status(a) => control::status(a),
         Cmd::Restart(a) => control::restart(a),
         Cmd::Stop(a) => control::stop(a),

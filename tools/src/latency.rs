@@ -1,0 +1,75 @@
+//! `dualcam latency [RUN_DIR]`: reads a run's HdrHistogram interval log (`latency.hlog`,
+//! written by `dualcam up`), prints p50, p90, p99, p99.9 and max per stage and end to end,
+//! and writes a percentile plot (`latency.png`) beside it.
+
+use std::path::PathBuf;
+
+use anyhow::Context;
+use clap::Args;
+use dualcam_runtime::latency::{Percentiles, STAGES, read_log};
+
+use crate::plot::{Panel, panels};
+
+/// Arguments of `dualcam latency`.
+#[derive(Debug, Args)]
+pub struct LatencyArgs {
+    /// The run directory (default: the latest under --runs).
+    pub run: Option<PathBuf>,
+    /// Parent of the run directories.
+    #[arg(long, default_value = "runs")]
+    pub runs: PathBuf,
+}
+
+/// Runs `dualcam latency`.
+pub fn run(a: LatencyArgs) -> anyhow::Result<()> {
+    let dir = match a.run {
+        Some(d) => d,
+        None => {
+            let latest = a.runs.join("latest");
+            PathBuf::from(std::fs::read_to_string(&latest).with_context(|| {
+                format!(
+                    "no run: {} is missing (start one with dualcam up)",
+                    latest.display()
+                )
+            })?)
+        }
+    };
+    let hists = read_log(&dir.join("latency.hlog")).map_err(anyhow::Error::msg)?;
+    println!(
+        "{:<24} {:>8} {:>10} {:>10} {:>10} {:>10} {:>10}",
+        "stage (µs)", "count", "p50", "p90", "p99", "p99.9", "max"
+    );
+    let mut series = Vec::new();
+    for stage in STAGES {
+        let Some(h) = hists.get(stage) else { continue };
+        let p = Percentiles::of(h);
+        println!(
+            "{:<24} {:>8} {:>10.1} {:>10.1} {:>10.1} {:>10.1} {:>10.1}",
+            stage, p.count, p.p50, p.p90, p.p99, p.p999, p.max
+        );
+        // percentile curve: x = −log10(1 − q), the usual HdrHistogram plot axis
+        let pts: Vec<(f64, f64)> = [0.5, 0.75, 0.9, 0.95, 0.99, 0.995, 0.999, 0.9999]
+            .iter()
+            .map(|&q| (-(1.0f64 - q).log10(), h.value_at_quantile(q) as f64 / 1e3))
+            .collect();
+        series.push((stage, pts));
+    }
+    if series.is_empty() {
+        anyhow::bail!(
+            "{} holds no latency samples yet",
+            dir.join("latency.hlog").display()
+        );
+    }
+    let png = dir.join("latency.png");
+    panels(
+        &png,
+        "latency by percentile (x: 1 = p90, 2 = p99, 3 = p99.9)",
+        "-log10(1 - percentile)",
+        &[Panel {
+            y_label: "µs",
+            series,
+        }],
+    )?;
+    println!("wrote {}", png.display());
+    Ok(())
+}
