@@ -105,3 +105,220 @@ fn the_loop_flies_the_vehicle_to_a_hover_from_the_cameras_alone() {
     assert_eq!(st.failsafe_entries, 0, "{st:?}");
     assert!(st.forwarded > 200, "{st:?}");
 }
+
+/// What a collector thread saw: transmitted commands by seq, commands by (generation, seq),
+/// and the worst distance from the 1 m hover while watching.
+#[derive(Default)]
+struct Seen {
+    emitted: std::collections::BTreeMap<u64, Vec<dualcam_ipc::Actuation>>,
+    cmds: std::collections::BTreeMap<(u32, u64), [f64; 4]>,
+    worst: f64,
+}
+
+#[test]
+fn a_controller_hands_over_mid_flight_exactly_at_a_named_frame() {
+    use dualcam_ipc::{Actuation, ControlCommand};
+    use std::sync::atomic::{AtomicBool, Ordering};
+    use std::sync::{Arc, Mutex};
+    let w = TestWorld::new("swap");
+    let root = std::path::PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("..");
+    let path = |p: &str| root.join(p).to_str().unwrap().to_string();
+    let (table, mission, tx) = (
+        path("deploy/colors/sim.txt"),
+        path("deploy/missions/hover.toml"),
+        path("deploy/transmitter/sim.toml"),
+    );
+    // a collector thread drains every stream all the time, so the test never drops a sample
+    let seen = Arc::new(Mutex::new(Seen::default()));
+    let (watch, done) = (
+        Arc::new(AtomicBool::new(false)),
+        Arc::new(AtomicBool::new(false)),
+    );
+    let collector = {
+        let (seen, watch, done, ipc) = (seen.clone(), watch.clone(), done.clone(), w.ipc.clone());
+        std::thread::spawn(move || {
+            let node = NodeBuilder::new()
+                .config(&ipc.config().unwrap())
+                .create::<ipc::Service>()
+                .unwrap();
+            let d = &ipc.deployment;
+            let truth =
+                open_subscriber::<PlantState>(&node, d, names::PLANT, Qos::STREAM, None).unwrap();
+            let commands =
+                open_subscriber::<ControlCommand>(&node, d, names::COMMAND, Qos::MULTI, None)
+                    .unwrap();
+            let acts = open_subscriber::<Actuation>(&node, d, names::ACTUATION, Qos::STREAM, None)
+                .unwrap();
+            while !done.load(Ordering::Relaxed) {
+                {
+                    let mut s = seen.lock().unwrap();
+                    acts.drain(|a| {
+                        if a.trace.capture_ns != 0 {
+                            s.emitted.entry(a.trace.seq).or_default().push(*a);
+                        }
+                    });
+                    commands.drain(|c| {
+                        s.cmds.insert((c.generation, c.trace.seq), c.u);
+                    });
+                    let watching = watch.load(Ordering::Relaxed);
+                    truth.drain(|p| {
+                        if watching {
+                            let e = (p.position[0].powi(2)
+                                + p.position[1].powi(2)
+                                + (p.position[2] - 1.0).powi(2))
+                            .sqrt();
+                            s.worst = s.worst.max(e);
+                        }
+                    });
+                }
+                std::thread::sleep(Duration::from_millis(2));
+            }
+        })
+    };
+    let node = NodeBuilder::new()
+        .config(&w.ipc.config().unwrap())
+        .create::<ipc::Service>()
+        .unwrap();
+    let status = open_subscriber::<TransmitterStatus>(
+        &node,
+        &w.ipc.deployment,
+        names::TRANSMITTER_STATUS,
+        Qos::LATEST,
+        None,
+    )
+    .unwrap();
+    let _tx = w.spawn("transmitter", "dualcam-transmitter", &["--config", &tx]);
+    let mut old = w.spawn(
+        "controller-1",
+        "dualcam-controller",
+        &[
+            "--controller",
+            "backstepping",
+            "--mission",
+            &mission,
+            "--generation",
+            "1",
+        ],
+    );
+    let _est = w.spawn("estimator", "dualcam-estimator", &[]);
+    let _tg = w.spawn(
+        "tracker-ground",
+        "dualcam-tracker",
+        &["--camera", "ground", "--table", &table],
+    );
+    let _to = w.spawn(
+        "tracker-onboard",
+        "dualcam-tracker",
+        &["--camera", "onboard", "--table", &table],
+    );
+    let _cg = w.spawn("camera-ground", "dualcam-camera", &["--camera", "ground"]);
+    let _co = w.spawn("camera-onboard", "dualcam-camera", &["--camera", "onboard"]);
+    std::thread::sleep(Duration::from_millis(500));
+    let _plant = w.spawn("plant", "dualcam-plant", &["--start", "0,0,0.8,0"]);
+    std::thread::sleep(Duration::from_secs(7));
+    watch.store(true, Ordering::Relaxed);
+    // generation 2 takes the state of generation 1 and runs in shadow
+    let _new = w.spawn(
+        "controller-2",
+        "dualcam-controller",
+        &[
+            "--controller",
+            "backstepping",
+            "--mission",
+            &mission,
+            "--generation",
+            "2",
+            "--restore-from",
+            "1",
+        ],
+    );
+    std::thread::sleep(Duration::from_secs(2));
+    {
+        let s = seen.lock().unwrap();
+        let shadow: Vec<u64> = s
+            .cmds
+            .keys()
+            .filter(|(g, _)| *g == 2)
+            .map(|(_, q)| *q)
+            .collect();
+        assert!(
+            shadow.len() >= 30,
+            "generation 2 answered {} poses\n{}",
+            shadow.len(),
+            w.logs()
+        );
+        // bumpless: on the same poses the successor commands what the active one does
+        let mut diverge = [0.0f64; 4];
+        for q in &shadow {
+            if let Some(u1) = s.cmds.get(&(1, *q)) {
+                let u2 = s.cmds[&(2, *q)];
+                for k in 0..4 {
+                    diverge[k] = diverge[k].max((u1[k] - u2[k]).abs());
+                }
+            }
+        }
+        assert!(
+            diverge[0] < 0.2 && diverge[1..].iter().all(|d| *d < 1.0),
+            "shadow divergence {diverge:?}"
+        );
+    }
+    // switch at a frame a little ahead, then stop the old generation
+    let from = status.latest().map_or(0, |s| s.last_seq) + 15;
+    let mut args: Vec<String> = vec!["tx".into()];
+    args.extend(w.ipc.to_args());
+    args.extend([
+        "switch".into(),
+        "--generation".into(),
+        "2".into(),
+        "--from-seq".into(),
+        from.to_string(),
+    ]);
+    let a: Vec<&str> = args.iter().map(String::as_str).collect();
+    let (code, err) = crate::util::run_to_end("dualcam", &a);
+    assert_eq!(code, Some(0), "{err}");
+    std::thread::sleep(Duration::from_secs(2));
+    let (st, _) = old.stop(Duration::from_secs(5)).unwrap();
+    assert!(st.success());
+    std::thread::sleep(Duration::from_secs(3));
+    done.store(true, Ordering::Relaxed);
+    collector.join().unwrap();
+    let s = seen.lock().unwrap();
+    // every pose around the switch produced exactly one transmitted command, from the right
+    // generation
+    let window: Vec<u64> = s
+        .emitted
+        .keys()
+        .copied()
+        .filter(|q| *q + 30 >= from && *q <= from + 60)
+        .collect();
+    assert!(
+        window.len() >= 80,
+        "{} commands around the switch",
+        window.len()
+    );
+    for pair in window.windows(2) {
+        assert_eq!(
+            pair[1],
+            pair[0] + 1,
+            "a pose without a transmitted command between {} and {} (switch at {from})",
+            pair[0],
+            pair[1]
+        );
+    }
+    for q in &window {
+        let list = &s.emitted[q];
+        assert_eq!(list.len(), 1, "seq {q} transmitted {} times", list.len());
+        assert_eq!(list[0].generation, if *q < from { 1 } else { 2 }, "seq {q}");
+    }
+    let st = status.latest().unwrap();
+    assert_eq!(
+        (st.active_generation, st.failsafe_entries),
+        (2, 0),
+        "{st:?}"
+    );
+    assert!(
+        s.worst < 0.05,
+        "the vehicle moved {:.3} m during the hand-over",
+        s.worst
+    );
+}

@@ -60,6 +60,14 @@ pub struct ControllerArgs {
     /// This process's generation (the transmitter forwards the active one).
     #[arg(long, default_value_t = 1)]
     pub generation: u32,
+    /// Take over from the running controller of this generation: start from its latest
+    /// `ControllerState` (mission step, setpoint, filter states) instead of the mission's
+    /// start, so that the switch is bumpless.
+    #[arg(long)]
+    pub restore_from: Option<u32>,
+    /// How long to wait for that state, ms.
+    #[arg(long, default_value_t = 3000)]
+    pub restore_timeout_ms: u64,
 }
 
 /// What the controller did, printed as one JSON line at the end.
@@ -101,6 +109,39 @@ pub fn run(a: ControllerArgs) -> anyhow::Result<ControllerSummary> {
         Some(std::time::Duration::from_millis(100)),
     )?;
     let commands = actor.publisher::<ControlCommand>(names::COMMAND, Qos::MULTI)?;
+    if let Some(from) = a.restore_from {
+        if from == a.generation {
+            anyhow::bail!("--restore-from {from}: a generation cannot take over from itself");
+        }
+        let states =
+            actor.subscriber::<ControllerState>(names::CONTROLLER_STATE, Qos::LATEST, None)?;
+        let deadline =
+            std::time::Instant::now() + std::time::Duration::from_millis(a.restore_timeout_ms);
+        let mut found = None;
+        while found.is_none() && std::time::Instant::now() < deadline {
+            states.drain(|st| {
+                if st.generation == from {
+                    found = Some(*st);
+                }
+            });
+            std::thread::sleep(std::time::Duration::from_millis(2));
+        }
+        let st = found.ok_or_else(|| {
+            anyhow::anyhow!(
+                "--restore-from {from}: no controller state of generation {from} within {} ms",
+                a.restore_timeout_ms
+            )
+        })?;
+        flight
+            .restore(&st)
+            .map_err(|e| anyhow::anyhow!("--restore-from {from}: {e}"))?;
+        tracing::info!(
+            from,
+            seq = st.last_seq,
+            step = st.mission_step,
+            "took over the controller state"
+        );
+    }
     let state = actor.publisher::<ControllerState>(names::CONTROLLER_STATE, Qos::LATEST)?;
     let mut s = ControllerSummary::default();
     let mut last_capture: Option<u64> = None;
