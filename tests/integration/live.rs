@@ -11,6 +11,29 @@ use iceoryx2::prelude::*;
 
 use crate::util::TestWorld;
 
+/// Starts the estimator, both trackers and cameras, then the plant (the trigger's source):
+/// the part of the loop below the controller.
+fn spawn_vision_and_plant(w: &TestWorld, table: &str) -> Vec<dualcam_runtime::child::ChildGuard> {
+    let mut v = vec![
+        w.spawn("estimator", "dualcam-estimator", &[]),
+        w.spawn(
+            "tracker-ground",
+            "dualcam-tracker",
+            &["--camera", "ground", "--table", table],
+        ),
+        w.spawn(
+            "tracker-onboard",
+            "dualcam-tracker",
+            &["--camera", "onboard", "--table", table],
+        ),
+        w.spawn("camera-ground", "dualcam-camera", &["--camera", "ground"]),
+        w.spawn("camera-onboard", "dualcam-camera", &["--camera", "onboard"]),
+    ];
+    std::thread::sleep(Duration::from_millis(500));
+    v.push(w.spawn("plant", "dualcam-plant", &["--start", "0,0,0.8,0"]));
+    v
+}
+
 #[test]
 fn the_loop_flies_the_vehicle_to_a_hover_from_the_cameras_alone() {
     let w = TestWorld::new("live");
@@ -41,21 +64,7 @@ fn the_loop_flies_the_vehicle_to_a_hover_from_the_cameras_alone() {
         "dualcam-controller",
         &["--controller", "backstepping", "--mission", &mission],
     );
-    let _est = w.spawn("estimator", "dualcam-estimator", &[]);
-    let _tg = w.spawn(
-        "tracker-ground",
-        "dualcam-tracker",
-        &["--camera", "ground", "--table", &table],
-    );
-    let _to = w.spawn(
-        "tracker-onboard",
-        "dualcam-tracker",
-        &["--camera", "onboard", "--table", &table],
-    );
-    let _cg = w.spawn("camera-ground", "dualcam-camera", &["--camera", "ground"]);
-    let _co = w.spawn("camera-onboard", "dualcam-camera", &["--camera", "onboard"]);
-    std::thread::sleep(Duration::from_millis(500));
-    let _plant = w.spawn("plant", "dualcam-plant", &["--start", "0,0,0.8,0"]);
+    let _rest = spawn_vision_and_plant(&w, &table);
 
     let start = Instant::now();
     let mut last = None;
@@ -200,21 +209,7 @@ fn a_controller_hands_over_mid_flight_exactly_at_a_named_frame() {
             "1",
         ],
     );
-    let _est = w.spawn("estimator", "dualcam-estimator", &[]);
-    let _tg = w.spawn(
-        "tracker-ground",
-        "dualcam-tracker",
-        &["--camera", "ground", "--table", &table],
-    );
-    let _to = w.spawn(
-        "tracker-onboard",
-        "dualcam-tracker",
-        &["--camera", "onboard", "--table", &table],
-    );
-    let _cg = w.spawn("camera-ground", "dualcam-camera", &["--camera", "ground"]);
-    let _co = w.spawn("camera-onboard", "dualcam-camera", &["--camera", "onboard"]);
-    std::thread::sleep(Duration::from_millis(500));
-    let _plant = w.spawn("plant", "dualcam-plant", &["--start", "0,0,0.8,0"]);
+    let _rest = spawn_vision_and_plant(&w, &table);
     std::thread::sleep(Duration::from_secs(7));
     watch.store(true, Ordering::Relaxed);
     // generation 2 takes the state of generation 1 and runs in shadow
