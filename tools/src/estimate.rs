@@ -13,7 +13,7 @@ use std::path::PathBuf;
 
 use anyhow::{Context, bail};
 use clap::Args;
-use dualcam_estimator::{Method, Obs, Observations, Setup, estimate, joint};
+use dualcam_estimator::{Method, Obs, Observations, Setup, accept, estimate, joint};
 
 use crate::track::FrameLine;
 
@@ -74,7 +74,8 @@ pub fn run(a: EstimateArgs) -> anyhow::Result<()> {
         let (method, result) = if fallback {
             (
                 "ground-only",
-                joint::ground_only(&obs, &setup.rig, &joint::Weights::TRACKER),
+                joint::ground_only(&obs, &setup.rig, &joint::Weights::TRACKER)
+                    .and_then(|p| accept(&obs, &setup.rig, p).map(|(p, _)| p)),
             )
         } else {
             (a.method.name(), estimate(a.method, &obs, &setup))

@@ -233,20 +233,26 @@ pub fn estimate(method: Method, obs: &Observations, setup: &Setup) -> Result<Pos
             ));
         }
     };
+    accept(obs, &setup.rig, pose).map(|(pose, _)| pose)
+}
+
+/// The check every pose passes before it is returned, whatever produced it: finite, and
+/// explaining what the ground camera saw within [`MAX_RMS_PX`] (every method uses the ground
+/// camera; the on-board camera's one blob moves far with a small rotation error, so a
+/// ground-only method is not judged by it). Returns the pose and its RMS reprojection error
+/// over the ground camera's blobs, px.
+pub fn accept(obs: &Observations, rig: &Rig, pose: Pose) -> Result<(Pose, f64), EstimateError> {
     if !(pose.rotation.iter().all(|v| v.is_finite()) && pose.position.iter().all(|v| v.is_finite()))
     {
         return Err(EstimateError::Degenerate(
             "the solution is not finite".into(),
         ));
     }
-    // never garbage: the pose must explain what the ground camera saw (every method uses it;
-    // the on-board camera's one blob moves far with a small rotation error, so a
-    // ground-only method is not judged by it)
     let ground = Observations {
         ground: obs.ground.clone(),
         ..Observations::default()
     };
-    let rms = joint::rms_reprojection(&ground, &setup.rig, &pose).ok_or_else(|| {
+    let rms = joint::rms_reprojection(&ground, rig, &pose).ok_or_else(|| {
         EstimateError::Degenerate("the solution puts a blob behind a camera".into())
     })?;
     if rms > MAX_RMS_PX {
@@ -254,7 +260,7 @@ pub fn estimate(method: Method, obs: &Observations, setup: &Setup) -> Result<Pos
             "the solution misses the blobs by {rms:.1} px (RMS); more than {MAX_RMS_PX} px is no pose"
         )));
     }
-    Ok(pose)
+    Ok((pose, rms))
 }
 
 /// The body-frame position of a blob on the body (numbers 1, 3–6).

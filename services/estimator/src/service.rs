@@ -9,8 +9,8 @@
 //! the ground camera's residuals) and flagged `fallback`; the heartbeat counts it.
 //!
 //! **Validity.** Missing blobs, a degenerate geometry or non-finite input give an estimate
-//! with `valid = 0` and every number zero, never garbage ([`crate::estimate`] also refuses a
-//! pose that misses the ground camera's blobs by more than [`crate::MAX_RMS_PX`] RMS).
+//! with `valid = 0` and every number zero, never garbage (every pose passes
+//! [`crate::accept`]: finite, and within [`crate::MAX_RMS_PX`] RMS of the ground camera's blobs).
 //! `quality` is 1 − RMS reprojection / MAX_RMS_PX.
 //!
 //! **Velocity.** An α–β filter per position axis and per Euler angle (α = 0.5, β = 0.15, the
@@ -28,7 +28,7 @@ use dualcam_runtime::{Actor, ActorSpec, Exit, Flow, IpcArgs, Qos, RtArgs, Wake, 
 use serde::Serialize;
 
 use crate::joint::{self, Weights};
-use crate::{MAX_RMS_PX, Method, Obs, Observations, Pose, Setup, estimate};
+use crate::{MAX_RMS_PX, Method, Obs, Observations, Pose, Setup, accept, estimate};
 
 /// How lists are paired.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
@@ -217,11 +217,12 @@ impl Estimator {
         let trace = onboard
             .and_then(|o| ground.trace.merge(&o.trace))
             .unwrap_or(ground.trace);
+        let rig = &self.setup.rig;
         let (method, result) = match onboard {
             Some(_) => {
                 self.summary.paired += 1;
                 let r = if self.method == Method::Joint {
-                    joint::estimate_with(&obs, &self.setup.rig, &Weights::TRACKER)
+                    joint::estimate_with(&obs, rig, &Weights::TRACKER)
                 } else {
                     estimate(self.method, &obs, &self.setup)
                 };
@@ -229,14 +230,14 @@ impl Estimator {
             }
             None => {
                 self.summary.fallback += 1;
-                let r =
-                    joint::ground_only(&obs, &self.setup.rig, &Weights::TRACKER).and_then(|p| {
-                        // the same sanity check as every method
-                        estimate_check(&obs, &self.setup, p)
-                    });
-                (PoseMethod::Linear, r)
+                (
+                    PoseMethod::Linear,
+                    joint::ground_only(&obs, rig, &Weights::TRACKER),
+                )
             }
         };
+        // every path passes the same check, which also gives the quality's residual
+        let result = result.and_then(|p| accept(&obs, rig, p));
         let mut est = PoseEstimate {
             trace,
             sim_time_ns: ground.sim_time_ns,
@@ -245,17 +246,8 @@ impl Estimator {
             ..PoseEstimate::default()
         };
         match result {
-            Ok(pose) => {
+            Ok((pose, rms)) => {
                 self.summary.valid += 1;
-                let rms = joint::rms_reprojection(
-                    &Observations {
-                        ground: obs.ground.clone(),
-                        ..Default::default()
-                    },
-                    &self.setup.rig,
-                    &pose,
-                )
-                .unwrap_or(MAX_RMS_PX);
                 est.valid = 1;
                 est.quality = (1.0 - rms / MAX_RMS_PX).clamp(0.0, 1.0) as f32;
                 self.fill(&mut est, &pose, ground.trace.capture_ns);
@@ -316,26 +308,6 @@ impl Estimator {
             let (_, w) = filters.1[k].update(a, dt);
             est.angular_velocity[k] = w;
         }
-    }
-}
-
-fn estimate_check(
-    obs: &Observations,
-    setup: &Setup,
-    pose: Pose,
-) -> Result<Pose, crate::EstimateError> {
-    let ground = Observations {
-        ground: obs.ground.clone(),
-        ..Observations::default()
-    };
-    match joint::rms_reprojection(&ground, &setup.rig, &pose) {
-        Some(rms) if rms <= MAX_RMS_PX => Ok(pose),
-        Some(rms) => Err(crate::EstimateError::Degenerate(format!(
-            "ground-only pose misses by {rms:.1} px"
-        ))),
-        None => Err(crate::EstimateError::Degenerate(
-            "ground-only pose puts a blob behind the camera".into(),
-        )),
     }
 }
 

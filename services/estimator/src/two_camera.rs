@@ -68,8 +68,7 @@ pub fn rotation_between(a: &Vector3<f64>, b: &Vector3<f64>) -> Matrix3<f64> {
 /// The two-camera estimate.
 pub fn estimate(obs: &Observations, rig: &Rig) -> Result<Pose, EstimateError> {
     let g = rig.ground_in_world;
-    let (o1, w1c) = rays_of(&rig.ground, &obs.ground, &[1], "ground")?[0];
-    let _ = o1;
+    let (_, w1c) = rays_of(&rig.ground, &obs.ground, &[1], "ground")?[0];
     let w1 = g.apply_dir(&w1c);
     let b2 = obs
         .onboard
