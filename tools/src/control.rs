@@ -33,19 +33,26 @@ pub struct RestartArgs {
     pub run: RunArg,
 }
 
-fn ipc_of(run: &RunArg) -> anyhow::Result<IpcArgs> {
-    let dir = match &run.run {
-        Some(d) => d.clone(),
+/// The run directory: `run` when given, else the one `<runs>/latest` names.
+pub fn run_dir(run: Option<&Path>, runs: &Path) -> anyhow::Result<PathBuf> {
+    match run {
+        Some(d) => Ok(d.to_path_buf()),
         None => {
-            let latest = run.runs.join("latest");
-            PathBuf::from(std::fs::read_to_string(&latest).with_context(|| {
-                format!(
-                    "no running set: {} is missing (start one with dualcam up)",
-                    latest.display()
-                )
-            })?)
+            let latest = runs.join("latest");
+            Ok(PathBuf::from(
+                std::fs::read_to_string(&latest).with_context(|| {
+                    format!(
+                        "no run: {} is missing (start one with dualcam up)",
+                        latest.display()
+                    )
+                })?,
+            ))
         }
-    };
+    }
+}
+
+fn ipc_of(run: &RunArg) -> anyhow::Result<IpcArgs> {
+    let dir = run_dir(run.run.as_deref(), &run.runs)?;
     let path = dir.join("ipc.json");
     let v: serde_json::Value = serde_json::from_str(
         &std::fs::read_to_string(&path).with_context(|| format!("reading {}", path.display()))?,

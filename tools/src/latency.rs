@@ -4,7 +4,6 @@
 
 use std::path::PathBuf;
 
-use anyhow::Context;
 use clap::Args;
 use dualcam_runtime::latency::{Percentiles, STAGES, read_log};
 
@@ -22,18 +21,7 @@ pub struct LatencyArgs {
 
 /// Runs `dualcam latency`.
 pub fn run(a: LatencyArgs) -> anyhow::Result<()> {
-    let dir = match a.run {
-        Some(d) => d,
-        None => {
-            let latest = a.runs.join("latest");
-            PathBuf::from(std::fs::read_to_string(&latest).with_context(|| {
-                format!(
-                    "no run: {} is missing (start one with dualcam up)",
-                    latest.display()
-                )
-            })?)
-        }
-    };
+    let dir = crate::control::run_dir(a.run.as_deref(), &a.runs)?;
     let hists = read_log(&dir.join("latency.hlog")).map_err(anyhow::Error::msg)?;
     println!(
         "{:<24} {:>8} {:>10} {:>10} {:>10} {:>10} {:>10}",

@@ -92,6 +92,18 @@ struct Running {
 }
 
 impl Running {
+    /// Takes `hb` when it is this service's current process's heartbeat; returns whether it was.
+    fn take_beat(&mut self, hb: &Heartbeat, now: Instant) -> bool {
+        let ours = hb.instance_name() == self.svc.instance
+            && self.child.as_ref().is_some_and(|c| c.pid() == hb.pid);
+        if ours {
+            self.ready = true;
+            self.last_beat = Some(now);
+            self.beat = Some(*hb);
+        }
+        ours
+    }
+
     fn status(&self) -> ServiceStatus {
         let hb = self.beat.unwrap_or_default();
         let state = match (&self.child, self.ready) {
@@ -278,13 +290,7 @@ fn supervise(
         let ready_by = Instant::now() + Duration::from_millis(m.deployment.ready_timeout_ms);
         while !r.ready {
             beats.drain(|hb| {
-                if hb.instance_name() == r.svc.instance
-                    && r.child.as_ref().is_some_and(|c| c.pid() == hb.pid)
-                {
-                    r.ready = true;
-                    r.last_beat = Some(Instant::now());
-                    r.beat = Some(*hb);
-                }
+                r.take_beat(hb, Instant::now());
             });
             if let Some(status) = r.child.as_mut().and_then(ChildGuard::try_wait) {
                 summary.failed = Some(format!(
@@ -398,14 +404,8 @@ fn supervise(
         }
         let now = Instant::now();
         beats.drain(|hb| {
-            if let Some(r) = running.iter_mut().find(|r| {
-                r.svc.instance == hb.instance_name()
-                    && r.child.as_ref().is_some_and(|c| c.pid() == hb.pid)
-            }) {
-                r.last_beat = Some(now);
-                r.beat = Some(*hb);
-                r.ready = true;
-            }
+            // the first service that owns it takes it
+            let _ = running.iter_mut().any(|r| r.take_beat(hb, now));
         });
         truth.drain(|s| {
             truth_ring.push_back(*s);
