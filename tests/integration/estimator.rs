@@ -11,19 +11,7 @@ use dualcam_runtime::{EventPublisher, EventSubscriber, Qos, open_publisher, open
 use iceoryx2::prelude::*;
 use nalgebra::Matrix3;
 
-use crate::util::TestWorld;
-
-fn pose(seq: u64) -> ([f64; 3], [f64; 3]) {
-    let t = seq as f64 / 30.0;
-    (
-        [
-            0.2 + 0.1 * t.cos(),
-            0.15 + 0.1 * t.sin(),
-            1.2 + 0.1 * (0.5 * t).sin(),
-        ],
-        [0.3 * t, 0.05 * t.sin(), -0.04 * t.cos()],
-    )
-}
+use crate::util::{TestWorld, circling_pose, sim_table};
 
 struct Rig {
     trig: EventPublisher<Trigger>,
@@ -40,7 +28,7 @@ impl Rig {
         let mut next = Instant::now();
         while start.elapsed() < d {
             if Instant::now() >= next {
-                let (p, ypr) = pose(self.seq);
+                let (p, ypr) = circling_pose(self.seq);
                 let tr = Trigger {
                     seq: self.seq,
                     capture_ns: dualcam_runtime::now_ns(),
@@ -57,6 +45,18 @@ impl Rig {
             std::thread::sleep(Duration::from_millis(2));
         }
         got
+    }
+
+    /// Triggers until a paired, valid estimate arrives, or panics after `timeout` naming `what`.
+    fn wait_paired(&mut self, timeout: Duration, what: &str, w: &TestWorld) {
+        let start = Instant::now();
+        while !self
+            .run(Duration::from_millis(200))
+            .iter()
+            .any(|e| e.valid == 1 && e.fallback == 0)
+        {
+            assert!(start.elapsed() < timeout, "{what}\n{}", w.logs());
+        }
     }
 
     /// (angle °, position cm) of an estimate against its trigger's truth.
@@ -84,8 +84,7 @@ fn the_estimator_follows_the_truth_and_falls_back_when_the_onboard_stream_stops(
         sent: BTreeMap::new(),
         seq: 0,
     };
-    let table =
-        std::path::PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../deploy/colors/sim.txt");
+    let table = sim_table();
     let t = table.to_str().unwrap();
     let _est = w.spawn("estimator", "dualcam-estimator", &[]);
     let _tg = w.spawn(
@@ -102,18 +101,7 @@ fn the_estimator_follows_the_truth_and_falls_back_when_the_onboard_stream_stops(
     let _co = w.spawn("camera-onboard", "dualcam-camera", &["--camera", "onboard"]);
 
     // warm up until paired estimates flow, then measure 3 s of them
-    let start = Instant::now();
-    while !rig
-        .run(Duration::from_millis(200))
-        .iter()
-        .any(|e| e.valid == 1 && e.fallback == 0)
-    {
-        assert!(
-            start.elapsed() < Duration::from_secs(20),
-            "no paired estimate\n{}",
-            w.logs()
-        );
-    }
+    rig.wait_paired(Duration::from_secs(20), "no paired estimate", &w);
     let paired = rig.run(Duration::from_secs(3));
     let good: Vec<&PoseEstimate> = paired
         .iter()
@@ -183,18 +171,7 @@ fn the_estimator_follows_the_truth_and_falls_back_when_the_onboard_stream_stops(
         "dualcam-tracker",
         &["--camera", "onboard", "--table", t],
     );
-    let start = Instant::now();
-    while !rig
-        .run(Duration::from_millis(200))
-        .iter()
-        .any(|e| e.valid == 1 && e.fallback == 0)
-    {
-        assert!(
-            start.elapsed() < Duration::from_secs(10),
-            "pairs did not return\n{}",
-            w.logs()
-        );
-    }
+    rig.wait_paired(Duration::from_secs(10), "pairs did not return", &w);
 }
 
 #[test]

@@ -125,3 +125,37 @@ pub fn run_to_end(binary: &str, args: &[&str]) -> (Option<i32>, String) {
         String::from_utf8_lossy(&out.stderr).into_owned(),
     )
 }
+
+/// The committed colour table of the simulated cameras.
+pub fn sim_table() -> PathBuf {
+    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../deploy/colors/sim.txt")
+}
+
+/// The pose of the quadrotor at trigger `seq`: a slow circle at 1.2 m with some tilt
+/// (position m, yaw/pitch/roll rad).
+pub fn circling_pose(seq: u64) -> ([f64; 3], [f64; 3]) {
+    let t = seq as f64 / 30.0;
+    (
+        [
+            0.2 + 0.1 * t.cos(),
+            0.15 + 0.1 * t.sin(),
+            1.2 + 0.1 * (0.5 * t).sin(),
+        ],
+        [0.3 * t, 0.05 * t.sin(), -0.04 * t.cos()],
+    )
+}
+
+/// Runs `dualcam ARGS`, asserts it succeeded (showing its stderr otherwise), returns stdout.
+pub fn dualcam_stdout(args: &[&str]) -> String {
+    let out = Command::new(bin("dualcam"))
+        .args(args)
+        .stdin(Stdio::null())
+        .output()
+        .expect("running dualcam");
+    assert!(
+        out.status.success(),
+        "dualcam {args:?}: {}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    String::from_utf8_lossy(&out.stdout).into_owned()
+}

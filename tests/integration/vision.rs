@@ -4,7 +4,6 @@
 
 use std::collections::BTreeMap;
 use std::io::Read;
-use std::path::PathBuf;
 use std::time::{Duration, Instant};
 
 use dualcam_camera::model::{CameraId, Rig, body_pose};
@@ -15,24 +14,7 @@ use dualcam_runtime::{Qos, open_publisher, open_subscriber};
 use iceoryx2::prelude::*;
 use opencv::prelude::*;
 
-use crate::util::{TestWorld, run_to_end};
-
-fn table() -> PathBuf {
-    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("../deploy/colors/sim.txt")
-}
-
-/// The pose of the quadrotor at trigger `seq`: a slow circle at 1.2 m with some tilt.
-fn pose(seq: u64) -> ([f64; 3], [f64; 3]) {
-    let t = seq as f64 / 30.0;
-    (
-        [
-            0.2 + 0.1 * t.cos(),
-            0.15 + 0.1 * t.sin(),
-            1.2 + 0.1 * (0.5 * t).sin(),
-        ],
-        [0.3 * t, 0.05 * t.sin(), -0.04 * t.cos()],
-    )
-}
+use crate::util::{TestWorld, circling_pose, dualcam_stdout, run_to_end, sim_table};
 
 /// A rendered YUYV frame as an owned BGR Mat, for OpenCV's writers.
 fn bgr_mat(frame: &[u8]) -> opencv::core::Mat {
@@ -69,7 +51,7 @@ fn two_cameras_on_one_trigger_and_two_trackers_find_every_blob() {
         open_subscriber::<BlobList>(&node, d, names::BLOBS_GROUND, Qos::STREAM, None).unwrap();
     let onboard =
         open_subscriber::<BlobList>(&node, d, names::BLOBS_ONBOARD, Qos::STREAM, None).unwrap();
-    let t = table();
+    let t = sim_table();
     let t = t.to_str().unwrap();
     let _tg = w.spawn(
         "tracker-ground",
@@ -93,7 +75,7 @@ fn two_cameras_on_one_trigger_and_two_trackers_find_every_blob() {
     // trigger at 30 Hz until 60 seqs have both lists, or 20 s
     while start.elapsed() < Duration::from_secs(20) {
         if Instant::now() >= next {
-            let (p, ypr) = pose(seq);
+            let (p, ypr) = circling_pose(seq);
             let tr = Trigger {
                 seq,
                 capture_ns: dualcam_runtime::now_ns(),
@@ -207,28 +189,15 @@ fn a_recorded_video_plays_through_the_file_camera_and_dualcam_track() {
     assert!(vw.is_opened().unwrap());
     let mut truths = Vec::new();
     for i in 0..20u64 {
-        let (p, ypr) = pose(i * 5);
+        let (p, ypr) = circling_pose(i * 5);
         truths.push(r.render(&body_pose(p, ypr), &mut frame));
         vw.write(&bgr_mat(&frame)).unwrap();
     }
     vw.release().unwrap();
 
     // dualcam track prints one line per frame with the blobs near the truth (MJPG is lossy)
-    let out = std::process::Command::new(crate::util::bin("dualcam"))
-        .args([
-            "track",
-            path.to_str().unwrap(),
-            "--table",
-            table().to_str().unwrap(),
-        ])
-        .output()
-        .unwrap();
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    let lines: Vec<serde_json::Value> = String::from_utf8_lossy(&out.stdout)
+    let out = dualcam_track(&path, "ground");
+    let lines: Vec<serde_json::Value> = out
         .lines()
         .map(|l| serde_json::from_str(l).unwrap())
         .collect();
@@ -267,7 +236,12 @@ fn a_recorded_video_plays_through_the_file_camera_and_dualcam_track() {
     let _tracker = w.spawn(
         "tracker",
         "dualcam-tracker",
-        &["--camera", "ground", "--table", table().to_str().unwrap()],
+        &[
+            "--camera",
+            "ground",
+            "--table",
+            sim_table().to_str().unwrap(),
+        ],
     );
     std::thread::sleep(Duration::from_millis(500));
     let src = format!("file:{}", path.display());
@@ -412,6 +386,19 @@ fn a_colour_table_is_built_from_labelled_image_rectangles() {
     assert!(err.contains("outside the 640x480 image"), "{err}");
 }
 
+/// Runs `dualcam track INPUT --camera CAMERA` with the sim table; returns its stdout.
+fn dualcam_track(input: &std::path::Path, camera: &str) -> String {
+    let table = sim_table();
+    dualcam_stdout(&[
+        "track",
+        input.to_str().unwrap(),
+        "--camera",
+        camera,
+        "--table",
+        table.to_str().unwrap(),
+    ])
+}
+
 /// Writes a YUYV frame as a PNG through OpenCV.
 fn write_png(frame: &[u8], path: &std::path::Path) {
     let m = bgr_mat(frame);
@@ -433,37 +420,12 @@ fn dualcam_track_and_dualcam_estimate_recover_a_pose_from_two_images() {
         r.render(&body, &mut frame);
         let png = w.dir.path().join(format!("{name}.png"));
         write_png(&frame, &png);
-        let out = std::process::Command::new(crate::util::bin("dualcam"))
-            .args([
-                "track",
-                png.to_str().unwrap(),
-                "--camera",
-                name,
-                "--table",
-                table().to_str().unwrap(),
-            ])
-            .output()
-            .unwrap();
-        assert!(
-            out.status.success(),
-            "{}",
-            String::from_utf8_lossy(&out.stderr)
-        );
-        lines += &String::from_utf8_lossy(&out.stdout);
+        lines += &dualcam_track(&png, name);
     }
     let input = w.dir.path().join("blobs.jsonl");
     std::fs::write(&input, &lines).unwrap();
-    let out = std::process::Command::new(crate::util::bin("dualcam"))
-        .args(["estimate", "--input", input.to_str().unwrap()])
-        .output()
-        .unwrap();
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    let line: serde_json::Value =
-        serde_json::from_str(String::from_utf8_lossy(&out.stdout).trim()).unwrap();
+    let out = dualcam_stdout(&["estimate", "--input", input.to_str().unwrap()]);
+    let line: serde_json::Value = serde_json::from_str(out.trim()).unwrap();
     assert_eq!(line["valid"], true, "{line}");
     assert_eq!(line["fallback"], false, "{line}");
     let pos: Vec<f64> = line["position_m"]
