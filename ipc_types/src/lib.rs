@@ -409,7 +409,8 @@ wire_enum!(SupervisorOp {
     None,
     Status,
     Restart,
-    Stop
+    Stop,
+    Swap
 });
 wire_enum!(ControlOp {
     None,
@@ -466,15 +467,47 @@ pub struct Trigger {
 /// Most services a supervisor status lists.
 pub const MAX_SERVICES: usize = 24;
 
+/// Bytes of a path in a [`SupervisorRequest`].
+pub const PATH_BYTES: usize = 256;
+
 /// A request to the supervisor's control service (`supervisor/control`, request-response).
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, ZeroCopySend)]
-#[type_name("dualcam::SupervisorRequest@1")]
+#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+#[type_name("dualcam::SupervisorRequest@2")]
 #[repr(C)]
 pub struct SupervisorRequest {
     /// [`SupervisorOp`] as u8.
     pub op: u8,
-    /// The service, for `Restart` (NUL-padded UTF-8).
+    /// The service, for `Restart` and `Swap` (NUL-padded UTF-8).
     pub name: [u8; NAME_BYTES],
+    /// For `Swap`: the new controller ([`ControllerKind`] + 1; 0 keeps the running kind).
+    pub controller: u8,
+    /// For `Swap`: the new binary (absolute path; empty keeps the running one).
+    pub binary: [u8; PATH_BYTES],
+    /// For `Swap`: the new mission file (absolute path; empty keeps the running one).
+    pub mission: [u8; PATH_BYTES],
+    /// For `Swap`: the new controller config, gains (absolute path; empty keeps the running one).
+    pub config: [u8; PATH_BYTES],
+    /// For `Swap`: healthy shadow frames before the switch (0: the supervisor's default).
+    pub shadow_frames: u32,
+    /// For `Swap`: the bound on |u_new − u_old| between the shadow's and the active
+    /// commands on the same pose, per channel u1..u4 (their units, see `ControlCommand`);
+    /// 0 for a channel: the supervisor's default.
+    pub max_divergence: [f64; 4],
+}
+
+impl Default for SupervisorRequest {
+    fn default() -> Self {
+        Self {
+            op: 0,
+            name: [0; NAME_BYTES],
+            controller: 0,
+            binary: [0; PATH_BYTES],
+            mission: [0; PATH_BYTES],
+            config: [0; PATH_BYTES],
+            shadow_frames: 0,
+            max_divergence: [0.0; 4],
+        }
+    }
 }
 
 /// Operations of the supervisor's control service.
@@ -489,15 +522,20 @@ pub enum SupervisorOp {
     Restart = 2,
     /// Shut the whole set down.
     Stop = 3,
+    /// Hot-swap the named controller: a new generation in shadow, then a switch at a frame.
+    /// Answered once the swap is done or aborted.
+    Swap = 4,
 }
 
 /// One service in a [`SupervisorResponse`].
 #[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
-#[type_name("dualcam::ServiceStatus@1")]
+#[type_name("dualcam::ServiceStatus@2")]
 #[repr(C)]
 pub struct ServiceStatus {
     pub name: [u8; NAME_BYTES],
     pub pid: u32,
+    /// The process's generation (controllers; 0 for the others).
+    pub generation: u32,
     /// 0 down, 1 starting, 2 up, 3 waiting to restart.
     pub state: u8,
     pub restarts: u32,
@@ -509,32 +547,62 @@ pub struct ServiceStatus {
     pub dropped: u64,
 }
 
+/// What a swap did, in a [`SupervisorResponse`].
+#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
+#[type_name("dualcam::SwapReport@1")]
+#[repr(C)]
+pub struct SwapReport {
+    /// The generation that was active before, and the new one.
+    pub old_generation: u32,
+    pub new_generation: u32,
+    /// The new process's pid.
+    pub pid: u32,
+    /// Poses both answered in shadow, and the healthy ones among them.
+    pub shadow_compared: u32,
+    pub shadow_healthy: u32,
+    /// The largest |u_new − u_old| on the same pose during the shadow, per channel.
+    pub divergence: [f64; 4],
+    /// The first seq the new generation flies (0 when no switch happened).
+    pub switch_seq: u64,
+    /// |u_new − u_old| on the switch frame itself: the bump the switch would add.
+    pub switch_jump: [f64; 4],
+    /// ms from the request to the new process's first heartbeat, and to the end.
+    pub ready_ms: f32,
+    pub total_ms: f32,
+}
+
 /// The supervisor's answer.
 #[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
-#[type_name("dualcam::SupervisorResponse@1")]
+#[type_name("dualcam::SupervisorResponse@2")]
 #[repr(C)]
 pub struct SupervisorResponse {
     /// 1 when the request was carried out.
     pub ok: u8,
+    /// 1 for a progress report of a long request (`Swap`): more responses follow.
+    pub more: u8,
     /// What happened, NUL-padded UTF-8.
-    pub message: [u8; 128],
+    pub message: [u8; 256],
     /// Valid entries of `services`.
     pub count: u8,
     pub services: [ServiceStatus; MAX_SERVICES],
     /// End-to-end latency of the last second, µs.
     pub e2e_p50_us: f32,
     pub e2e_p99_us: f32,
+    /// For `Swap`.
+    pub swap: SwapReport,
 }
 
 impl Default for SupervisorResponse {
     fn default() -> Self {
         Self {
             ok: 0,
-            message: [0; 128],
+            more: 0,
+            message: [0; 256],
             count: 0,
             services: [ServiceStatus::default(); MAX_SERVICES],
             e2e_p50_us: 0.0,
             e2e_p99_us: 0.0,
+            swap: SwapReport::default(),
         }
     }
 }

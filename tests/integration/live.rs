@@ -115,20 +115,9 @@ fn the_loop_flies_the_vehicle_to_a_hover_from_the_cameras_alone() {
     assert!(st.forwarded > 200, "{st:?}");
 }
 
-/// What a collector thread saw: transmitted commands by seq, commands by (generation, seq),
-/// and the worst distance from the 1 m hover while watching.
-#[derive(Default)]
-struct Seen {
-    emitted: std::collections::BTreeMap<u64, Vec<dualcam_ipc::Actuation>>,
-    cmds: std::collections::BTreeMap<(u32, u64), [f64; 4]>,
-    worst: f64,
-}
-
 #[test]
 fn a_controller_hands_over_mid_flight_exactly_at_a_named_frame() {
-    use dualcam_ipc::{Actuation, ControlCommand};
-    use std::sync::atomic::{AtomicBool, Ordering};
-    use std::sync::{Arc, Mutex};
+    use std::sync::atomic::Ordering;
     let w = TestWorld::new("swap");
     let root = std::path::PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("..");
     let path = |p: &str| root.join(p).to_str().unwrap().to_string();
@@ -138,52 +127,7 @@ fn a_controller_hands_over_mid_flight_exactly_at_a_named_frame() {
         path("deploy/transmitter/sim.toml"),
     );
     // a collector thread drains every stream all the time, so the test never drops a sample
-    let seen = Arc::new(Mutex::new(Seen::default()));
-    let (watch, done) = (
-        Arc::new(AtomicBool::new(false)),
-        Arc::new(AtomicBool::new(false)),
-    );
-    let collector = {
-        let (seen, watch, done, ipc) = (seen.clone(), watch.clone(), done.clone(), w.ipc.clone());
-        std::thread::spawn(move || {
-            let node = NodeBuilder::new()
-                .config(&ipc.config().unwrap())
-                .create::<ipc::Service>()
-                .unwrap();
-            let d = &ipc.deployment;
-            let truth =
-                open_subscriber::<PlantState>(&node, d, names::PLANT, Qos::STREAM, None).unwrap();
-            let commands =
-                open_subscriber::<ControlCommand>(&node, d, names::COMMAND, Qos::MULTI, None)
-                    .unwrap();
-            let acts = open_subscriber::<Actuation>(&node, d, names::ACTUATION, Qos::STREAM, None)
-                .unwrap();
-            while !done.load(Ordering::Relaxed) {
-                {
-                    let mut s = seen.lock().unwrap();
-                    acts.drain(|a| {
-                        if a.trace.capture_ns != 0 {
-                            s.emitted.entry(a.trace.seq).or_default().push(*a);
-                        }
-                    });
-                    commands.drain(|c| {
-                        s.cmds.insert((c.generation, c.trace.seq), c.u);
-                    });
-                    let watching = watch.load(Ordering::Relaxed);
-                    truth.drain(|p| {
-                        if watching {
-                            let e = (p.position[0].powi(2)
-                                + p.position[1].powi(2)
-                                + (p.position[2] - 1.0).powi(2))
-                            .sqrt();
-                            s.worst = s.worst.max(e);
-                        }
-                    });
-                }
-                std::thread::sleep(Duration::from_millis(2));
-            }
-        })
-    };
+    let collector = crate::util::Collector::start(w.ipc.clone());
     let node = NodeBuilder::new()
         .config(&w.ipc.config().unwrap())
         .create::<ipc::Service>()
@@ -211,7 +155,7 @@ fn a_controller_hands_over_mid_flight_exactly_at_a_named_frame() {
     );
     let _rest = spawn_vision_and_plant(&w, &table);
     std::thread::sleep(Duration::from_secs(7));
-    watch.store(true, Ordering::Relaxed);
+    collector.watch.store(true, Ordering::Relaxed);
     // generation 2 takes the state of generation 1 and runs in shadow
     let _new = w.spawn(
         "controller-2",
@@ -229,7 +173,7 @@ fn a_controller_hands_over_mid_flight_exactly_at_a_named_frame() {
     );
     std::thread::sleep(Duration::from_secs(2));
     {
-        let s = seen.lock().unwrap();
+        let s = collector.snapshot();
         let shadow: Vec<u64> = s
             .cmds
             .keys()
@@ -275,9 +219,7 @@ fn a_controller_hands_over_mid_flight_exactly_at_a_named_frame() {
     let (st, _) = old.stop(Duration::from_secs(5)).unwrap();
     assert!(st.success());
     std::thread::sleep(Duration::from_secs(3));
-    done.store(true, Ordering::Relaxed);
-    collector.join().unwrap();
-    let s = seen.lock().unwrap();
+    let s = collector.finish();
     // every pose around the switch produced exactly one transmitted command, from the right
     // generation
     let window: Vec<u64> = s

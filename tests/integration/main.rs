@@ -8,6 +8,7 @@ mod estimator;
 mod live;
 mod relay;
 mod supervisor;
+mod swap;
 mod transmitter;
 mod util;
 mod vision;

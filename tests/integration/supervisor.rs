@@ -8,11 +8,7 @@ use std::time::{Duration, Instant};
 
 use dualcam_runtime::child::ChildGuard;
 
-use crate::util::{bin, run_to_end};
-
-fn repo() -> PathBuf {
-    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("..")
-}
+use crate::util::{bin, repo, run_to_end, start_set, wait_event};
 
 fn pid_in_events(events: &str, what: &str, name: &str) -> Option<u32> {
     events
@@ -157,17 +153,12 @@ fn dualcam_up_flies_the_sim_set_restarts_a_killed_service_and_cleans_up() {
     }
     assert!(run_dir.join("latency.png").is_file());
     // nothing left: no process of the set, no shared memory of its prefix
-    let ipc: serde_json::Value =
-        serde_json::from_str(&std::fs::read_to_string(run_dir.join("ipc.json")).unwrap()).unwrap();
-    let prefix = ipc["iox_prefix"].as_str().unwrap();
+    let ipc = crate::util::ipc_of_run(&run_dir);
     assert!(
-        dualcam_runtime::cleanup::shm_files(prefix).is_empty(),
+        dualcam_runtime::cleanup::shm_files(&ipc.iox_prefix).is_empty(),
         "shared memory left behind"
     );
-    assert!(
-        !std::path::Path::new(ipc["iox_root"].as_str().unwrap()).exists(),
-        "the iceoryx2 root is left behind"
-    );
+    assert!(!ipc.iox_root.exists(), "the iceoryx2 root is left behind");
     for name in ["plant", "estimator", "transmitter"] {
         if let Some(pid) = pid_in_events(
             &std::fs::read_to_string(run_dir.join("events.log")).unwrap(),
@@ -262,56 +253,6 @@ fn dualcam_stop_ends_a_running_set() {
     assert_eq!(summary["stopped_by"], "dualcam stop", "{summary}");
 }
 
-/// Starts `dualcam up` on `manifest` (written into `runs`) and waits for `last` to be ready;
-/// returns the guard and the run directory.
-fn start_set(runs: &std::path::Path, manifest_text: &str, last: &str) -> (ChildGuard, PathBuf) {
-    let manifest = runs.join("set.toml");
-    std::fs::write(&manifest, manifest_text).unwrap();
-    let up = ChildGuard::spawn(
-        "up",
-        Command::new(bin("dualcam"))
-            .args([
-                "up",
-                manifest.to_str().unwrap(),
-                "--runs",
-                runs.to_str().unwrap(),
-            ])
-            .current_dir(repo())
-            .stdin(Stdio::null())
-            .stdout(Stdio::null())
-            .stderr(Stdio::null()),
-    )
-    .unwrap();
-    let start = Instant::now();
-    loop {
-        if let Some(dir) = std::fs::read_to_string(runs.join("latest"))
-            .ok()
-            .map(PathBuf::from)
-            && std::fs::read_to_string(dir.join("events.log"))
-                .is_ok_and(|e| e.contains(&format!("ready {last}")))
-        {
-            return (up, dir);
-        }
-        assert!(
-            start.elapsed() < Duration::from_secs(30),
-            "the set did not come up"
-        );
-        std::thread::sleep(Duration::from_millis(50));
-    }
-}
-
-fn wait_event(dir: &std::path::Path, what: &str, timeout: Duration) -> String {
-    let start = Instant::now();
-    loop {
-        let events = std::fs::read_to_string(dir.join("events.log")).unwrap_or_default();
-        if events.contains(what) {
-            return events;
-        }
-        assert!(start.elapsed() < timeout, "no {what:?} in\n{events}");
-        std::thread::sleep(Duration::from_millis(50));
-    }
-}
-
 #[test]
 fn every_service_killed_in_turn_is_restarted_and_the_vehicle_stays_near_its_hover() {
     use dualcam_ipc::PlantState;
@@ -323,13 +264,7 @@ fn every_service_killed_in_turn_is_restarted_and_the_vehicle_stays_near_its_hove
         .unwrap()
         .replace("deploy/missions/sim.toml", "deploy/missions/hover.toml");
     let (mut up, dir) = start_set(runs.path(), &text, "plant");
-    let ipc: serde_json::Value =
-        serde_json::from_str(&std::fs::read_to_string(dir.join("ipc.json")).unwrap()).unwrap();
-    let args = dualcam_runtime::IpcArgs {
-        deployment: ipc["deployment"].as_str().unwrap().into(),
-        iox_root: ipc["iox_root"].as_str().unwrap().into(),
-        iox_prefix: ipc["iox_prefix"].as_str().unwrap().into(),
-    };
+    let args = crate::util::ipc_of_run(&dir);
     let node = NodeBuilder::new()
         .config(&args.config().unwrap())
         .create::<ipc::Service>()
@@ -461,9 +396,8 @@ fn a_hung_service_is_replaced_and_a_crash_loop_stops_the_set() {
     let err = String::from_utf8_lossy(&out.stderr);
     assert!(err.contains("camera reached its 2 restarts"), "{err}");
     let dir = PathBuf::from(std::fs::read_to_string(runs.path().join("latest")).unwrap());
-    let ipc: serde_json::Value =
-        serde_json::from_str(&std::fs::read_to_string(dir.join("ipc.json")).unwrap()).unwrap();
-    assert!(dualcam_runtime::cleanup::shm_files(ipc["iox_prefix"].as_str().unwrap()).is_empty());
+    let ipc = crate::util::ipc_of_run(&dir);
+    assert!(dualcam_runtime::cleanup::shm_files(&ipc.iox_prefix).is_empty());
 }
 
 #[test]
@@ -476,12 +410,8 @@ fn another_user_cannot_command_the_transmitter_or_reach_the_control_service() {
     let runs = tempfile::tempdir().unwrap();
     let text = "[deployment]\nname = \"sec\"\n[[service]]\nname = \"transmitter\"\nbinary = \"dualcam-transmitter\"\n";
     let (mut up, dir) = start_set(runs.path(), text, "transmitter");
-    let ipc: serde_json::Value =
-        serde_json::from_str(&std::fs::read_to_string(dir.join("ipc.json")).unwrap()).unwrap();
-    let (root, prefix) = (
-        ipc["iox_root"].as_str().unwrap(),
-        ipc["iox_prefix"].as_str().unwrap(),
-    );
+    let ipc = crate::util::ipc_of_run(&dir);
+    let (root, prefix) = (ipc.iox_root.to_str().unwrap(), ipc.iox_prefix.as_str());
     // the shared memory and the iceoryx2 root are the owner's alone
     for f in dualcam_runtime::cleanup::shm_files(prefix) {
         let mode = std::os::unix::fs::PermissionsExt::mode(

@@ -5,8 +5,13 @@ use std::process::{Command, Stdio};
 use std::sync::atomic::{AtomicU32, Ordering};
 use std::time::{Duration, Instant};
 
-use dualcam_runtime::IpcArgs;
+use std::sync::atomic::AtomicBool;
+use std::sync::{Arc, Mutex};
+
+use dualcam_ipc::{Actuation, ControlCommand, PlantState, PoseEstimate, names};
 use dualcam_runtime::child::ChildGuard;
+use dualcam_runtime::{IpcArgs, Qos, open_subscriber};
+use iceoryx2::prelude::*;
 
 /// The path of a workspace binary, built beside `dualcam`.
 pub fn bin(name: &str) -> PathBuf {
@@ -158,4 +163,170 @@ pub fn dualcam_stdout(args: &[&str]) -> String {
         String::from_utf8_lossy(&out.stderr)
     );
     String::from_utf8_lossy(&out.stdout).into_owned()
+}
+
+/// The repository root.
+pub fn repo() -> PathBuf {
+    PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("..")
+}
+
+/// The iceoryx2 world of a `dualcam up` run, from its `ipc.json`.
+pub fn ipc_of_run(dir: &std::path::Path) -> IpcArgs {
+    let ipc: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(dir.join("ipc.json")).unwrap()).unwrap();
+    IpcArgs {
+        deployment: ipc["deployment"].as_str().unwrap().into(),
+        iox_root: ipc["iox_root"].as_str().unwrap().into(),
+        iox_prefix: ipc["iox_prefix"].as_str().unwrap().into(),
+    }
+}
+
+/// Starts `dualcam up` on `manifest` (written into `runs`) and waits for `last` to be ready;
+/// returns the guard and the run directory.
+pub fn start_set(runs: &std::path::Path, manifest_text: &str, last: &str) -> (ChildGuard, PathBuf) {
+    let manifest = runs.join("set.toml");
+    std::fs::write(&manifest, manifest_text).unwrap();
+    let up = ChildGuard::spawn(
+        "up",
+        Command::new(bin("dualcam"))
+            .args([
+                "up",
+                manifest.to_str().unwrap(),
+                "--runs",
+                runs.to_str().unwrap(),
+            ])
+            .current_dir(repo())
+            .stdin(Stdio::null())
+            .stdout(Stdio::null())
+            .stderr(Stdio::null()),
+    )
+    .unwrap();
+    let start = Instant::now();
+    loop {
+        if let Some(dir) = std::fs::read_to_string(runs.join("latest"))
+            .ok()
+            .map(PathBuf::from)
+            && std::fs::read_to_string(dir.join("events.log"))
+                .is_ok_and(|e| e.contains(&format!("ready {last}")))
+        {
+            return (up, dir);
+        }
+        assert!(
+            start.elapsed() < Duration::from_secs(30),
+            "the set did not come up"
+        );
+        std::thread::sleep(Duration::from_millis(50));
+    }
+}
+
+pub fn wait_event(dir: &std::path::Path, what: &str, timeout: Duration) -> String {
+    let start = Instant::now();
+    loop {
+        let events = std::fs::read_to_string(dir.join("events.log")).unwrap_or_default();
+        if events.contains(what) {
+            return events;
+        }
+        assert!(start.elapsed() < timeout, "no {what:?} in\n{events}");
+        std::thread::sleep(Duration::from_millis(50));
+    }
+}
+
+/// What the collector saw.
+#[derive(Default)]
+pub struct Seen {
+    /// Valid poses by seq.
+    pub poses: std::collections::BTreeMap<u64, u8>,
+    /// Transmitted commands by seq (every one, to find duplicates).
+    pub emitted: std::collections::BTreeMap<u64, Vec<Actuation>>,
+    /// Commands by (generation, seq).
+    pub cmds: std::collections::BTreeMap<(u32, u64), [f64; 4]>,
+    /// Largest distance from the hover point (0, 0, 1) while watching.
+    pub worst: f64,
+}
+
+/// Drains poses, commands, actuations and truth into `Seen` on its own thread, so that no
+/// sample is lost while the test waits on `dualcam swap`.
+pub struct Collector {
+    seen: Arc<Mutex<Seen>>,
+    /// Set to start measuring `worst`.
+    pub watch: Arc<AtomicBool>,
+    done: Arc<AtomicBool>,
+    thread: Option<std::thread::JoinHandle<()>>,
+}
+
+impl Collector {
+    pub fn start(ipc: IpcArgs) -> Self {
+        let seen = Arc::new(Mutex::new(Seen::default()));
+        let watch = Arc::new(AtomicBool::new(false));
+        let done = Arc::new(AtomicBool::new(false));
+        let thread = {
+            let (seen, watch, done) = (seen.clone(), watch.clone(), done.clone());
+            std::thread::spawn(move || {
+                let node = NodeBuilder::new()
+                    .config(&ipc.config().unwrap())
+                    .create::<ipc::Service>()
+                    .unwrap();
+                let d = &ipc.deployment;
+                let poses =
+                    open_subscriber::<PoseEstimate>(&node, d, names::POSE, Qos::STREAM, None)
+                        .unwrap();
+                let cmds =
+                    open_subscriber::<ControlCommand>(&node, d, names::COMMAND, Qos::MULTI, None)
+                        .unwrap();
+                let acts =
+                    open_subscriber::<Actuation>(&node, d, names::ACTUATION, Qos::STREAM, None)
+                        .unwrap();
+                let truth =
+                    open_subscriber::<PlantState>(&node, d, names::PLANT, Qos::STREAM, None)
+                        .unwrap();
+                while !done.load(Ordering::Relaxed) {
+                    {
+                        let mut s = seen.lock().unwrap();
+                        poses.drain(|p| {
+                            s.poses.insert(p.trace.seq, p.valid);
+                        });
+                        acts.drain(|a| {
+                            if a.trace.capture_ns != 0 {
+                                s.emitted.entry(a.trace.seq).or_default().push(*a);
+                            }
+                        });
+                        cmds.drain(|c| {
+                            s.cmds.insert((c.generation, c.trace.seq), c.u);
+                        });
+                        let watching = watch.load(Ordering::Relaxed);
+                        truth.drain(|p| {
+                            if watching {
+                                let e = (p.position[0].powi(2)
+                                    + p.position[1].powi(2)
+                                    + (p.position[2] - 1.0).powi(2))
+                                .sqrt();
+                                s.worst = s.worst.max(e);
+                            }
+                        });
+                    }
+                    std::thread::sleep(Duration::from_millis(2));
+                }
+            })
+        };
+        Self {
+            seen,
+            watch,
+            done,
+            thread: Some(thread),
+        }
+    }
+
+    /// What it has seen so far (the collector goes on).
+    pub fn snapshot(&self) -> std::sync::MutexGuard<'_, Seen> {
+        self.seen.lock().unwrap()
+    }
+
+    /// Stops the thread (it leaves the run's iceoryx2 world) and returns what it saw.
+    pub fn finish(mut self) -> Seen {
+        self.done.store(true, Ordering::Relaxed);
+        if let Some(t) = self.thread.take() {
+            t.join().unwrap();
+        }
+        std::mem::take(&mut *self.seen.lock().unwrap())
+    }
 }

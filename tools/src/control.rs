@@ -71,6 +71,22 @@ fn ipc_of(run: &RunArg) -> anyhow::Result<IpcArgs> {
 }
 
 fn ask(run: &RunArg, op: SupervisorOp, name: &str) -> anyhow::Result<SupervisorResponse> {
+    let req = SupervisorRequest {
+        op: op as u8,
+        name: fixed_name(name),
+        ..Default::default()
+    };
+    request(run, req, Duration::from_secs(5), |_| {})
+}
+
+/// Sends `req` and waits up to `timeout` for the final answer; progress answers (`more`)
+/// go to `progress` as they come.
+pub fn request(
+    run: &RunArg,
+    req: SupervisorRequest,
+    timeout: Duration,
+    mut progress: impl FnMut(&SupervisorResponse),
+) -> anyhow::Result<SupervisorResponse> {
     let ipc = ipc_of(run)?;
     let node = NodeBuilder::new()
         .config(&ipc.config()?)
@@ -86,10 +102,6 @@ fn ask(run: &RunArg, op: SupervisorOp, name: &str) -> anyhow::Result<SupervisorR
         .client_builder()
         .create()
         .map_err(|e| anyhow::anyhow!("creating a client: {e:?}"))?;
-    let req = SupervisorRequest {
-        op: op as u8,
-        name: fixed_name(name),
-    };
     let pending = client
         .loan_uninit()
         .map_err(|e| anyhow::anyhow!("{e:?}"))?
@@ -98,11 +110,18 @@ fn ask(run: &RunArg, op: SupervisorOp, name: &str) -> anyhow::Result<SupervisorR
         .map_err(|e| anyhow::anyhow!("sending the request: {e:?}"))?;
     let start = Instant::now();
     loop {
-        if let Ok(Some(r)) = pending.receive() {
-            return Ok(*r);
+        while let Ok(Some(r)) = pending.receive() {
+            if r.more == 1 {
+                progress(&r);
+            } else {
+                return Ok(*r);
+            }
         }
-        if start.elapsed() > Duration::from_secs(5) {
-            bail!("the supervisor did not answer within 5 s");
+        if start.elapsed() > timeout {
+            bail!(
+                "the supervisor did not answer within {:.0} s",
+                timeout.as_secs_f64()
+            );
         }
         std::thread::sleep(Duration::from_millis(5));
     }
@@ -118,8 +137,17 @@ pub fn status(run: RunArg) -> anyhow::Result<()> {
         r.e2e_p99_us
     );
     println!(
-        "{:<18} {:>7} {:<9} {:>8} {:>5} {:>8} {:>8} {:>7} {:>7}",
-        "service", "pid", "state", "restarts", "core", "priority", "loop Hz", "misses", "dropped"
+        "{:<18} {:>7} {:>4} {:<9} {:>8} {:>5} {:>8} {:>8} {:>7} {:>7}",
+        "service",
+        "pid",
+        "gen",
+        "state",
+        "restarts",
+        "core",
+        "priority",
+        "loop Hz",
+        "misses",
+        "dropped"
     );
     for s in &r.services[..(r.count as usize).min(r.services.len())] {
         let state = match s.state {
@@ -129,9 +157,14 @@ pub fn status(run: RunArg) -> anyhow::Result<()> {
             _ => "down",
         };
         println!(
-            "{:<18} {:>7} {:<9} {:>8} {:>5} {:>8} {:>8.1} {:>7} {:>7}",
+            "{:<18} {:>7} {:>4} {:<9} {:>8} {:>5} {:>8} {:>8.1} {:>7} {:>7}",
             name_str(&s.name),
             s.pid,
+            if s.generation == 0 {
+                "-".to_string()
+            } else {
+                s.generation.to_string()
+            },
             state,
             s.restarts,
             if s.core_applied < 0 {

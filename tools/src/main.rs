@@ -15,6 +15,7 @@ mod plot;
 mod pose_compare;
 mod relay;
 mod sim;
+mod swap;
 mod track;
 mod tx;
 mod up;
@@ -38,6 +39,8 @@ enum Cmd {
     Restart(control::RestartArgs),
     /// Stop the running set.
     Stop(control::RunArg),
+    /// Hot-swap a controller of the running set: shadow, switch at a frame, stop the old one.
+    Swap(swap::SwapArgs),
     /// Per-stage and end-to-end latency percentiles of a run, and a percentile plot.
     Latency(latency::LatencyArgs),
     /// Run the two-process 30 Hz frame relay and print its latency summary.
@@ -87,6 +90,7 @@ fn main() -> ExitCode {
         Cmd::Status(a) => control::status(a),
         Cmd::Restart(a) => control::restart(a),
         Cmd::Stop(a) => control::stop(a),
+        Cmd::Swap(a) => swap::run(a),
         Cmd::Estimate(a) => estimate::run(a),
         Cmd::PoseCompare(a) => pose_compare::run(a),
         Cmd::Track(a) => track::run(a),

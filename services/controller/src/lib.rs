@@ -27,6 +27,7 @@ use nalgebra::Vector3;
 use serde::{Deserialize, Serialize};
 
 pub mod backstepping;
+pub mod config;
 pub mod feedback_lin;
 pub mod flight;
 pub mod limits;
@@ -183,16 +184,7 @@ pub trait Controller {
 
 /// Creates a controller of `kind` with default gains.
 pub fn make(kind: ControllerKind, p: dualcam_plant::QuadParams) -> Box<dyn Controller + Send> {
-    match kind {
-        ControllerKind::Pd => Box::new(pd::Pd::new(p, Default::default())),
-        ControllerKind::Backstepping => {
-            Box::new(backstepping::Backstepping::new(p, Default::default()))
-        }
-        ControllerKind::FeedbackLinearising => Box::new(feedback_lin::FeedbackLinearising::new(
-            p,
-            Default::default(),
-        )),
-    }
+    config::ControllerConfig::default().make(kind, p)
 }
 
 fn check_finite(slots: &[f64]) -> Result<(), RestoreError> {

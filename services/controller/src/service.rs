@@ -19,6 +19,7 @@ use nalgebra::Vector3;
 use serde::Serialize;
 
 use crate::Estimate;
+use crate::config::ControllerConfig;
 use crate::flight::Flight;
 use crate::mission::Mission;
 
@@ -51,9 +52,13 @@ pub struct ControllerArgs {
     pub ipc: IpcArgs,
     #[command(flatten)]
     pub rt: RtArgs,
-    /// The controller.
-    #[arg(long, value_enum, default_value = "backstepping")]
-    pub controller: KindArg,
+    /// The controller (default: the config's, else backstepping).
+    #[arg(long, value_enum)]
+    pub controller: Option<KindArg>,
+    /// A controller config (TOML: `controller` and gains, see
+    /// `services/controller/src/config.rs`); without it the default gains.
+    #[arg(long)]
+    pub config: Option<PathBuf>,
     /// The mission file (TOML, see `services/controller/src/mission.rs`).
     #[arg(long)]
     pub mission: PathBuf,
@@ -98,8 +103,24 @@ pub fn run(a: ControllerArgs) -> anyhow::Result<ControllerSummary> {
     }
     let mission = Mission::load(&a.mission).map_err(|e| anyhow::anyhow!("{e}"))?;
     let p = QuadParams::PAPER;
-    let kind: ControllerKind = a.controller.into();
-    let mut flight = Flight::new(p, mission, crate::make(kind, p));
+    let config = match &a.config {
+        Some(f) => ControllerConfig::load(f).map_err(|e| anyhow::anyhow!("--config {e}"))?,
+        None => ControllerConfig::default(),
+    };
+    let kind: ControllerKind = match (a.controller, config.controller) {
+        (Some(k), Some(c)) if ControllerKind::from(k) != c => anyhow::bail!(
+            "--controller {k:?} and the config {} (controller = {c:?}) disagree: give one",
+            a.config
+                .as_deref()
+                .unwrap_or(std::path::Path::new(""))
+                .display()
+        ),
+        (Some(k), _) => k.into(),
+        (None, Some(c)) => c,
+        (None, None) => ControllerKind::Backstepping,
+    };
+    tracing::info!(?kind, generation = a.generation, "controller");
+    let mut flight = Flight::new(p, mission, config.make(kind, p));
     let mut spec = ActorSpec::new("controller", &format!("controller@{}", a.generation));
     spec.generation = a.generation;
     let mut actor = Actor::new(spec, &a.ipc, &a.rt).context("starting the controller")?;

@@ -15,16 +15,20 @@ use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
 use dualcam_ipc::{
-    Actuation, Heartbeat, MAX_SERVICES, PlantState, PoseEstimate, ServiceStatus, SupervisorOp,
-    SupervisorRequest, SupervisorResponse, fixed_name, fixed_text, name_str, names,
+    Actuation, ControlCommand, ControllerKind, Heartbeat, MAX_SERVICES, PlantState, PoseEstimate,
+    ServiceStatus, SupervisorOp, SupervisorRequest, SupervisorResponse, TransmitterControl,
+    TransmitterStatus, fixed_name, fixed_text, name_str, names, text_str,
 };
 use dualcam_runtime::child::ChildGuard;
 use dualcam_runtime::latency::{Latency, Percentiles};
-use dualcam_runtime::{EventSubscriber, IpcArgs, Qos, now_ns, open_subscriber};
+use dualcam_runtime::{
+    EventPublisher, EventSubscriber, IpcArgs, Qos, now_ns, open_publisher, open_subscriber,
+};
 use iceoryx2::prelude::*;
 use serde::Serialize;
 
 use crate::manifest::{Manifest, Restart, Service};
+use crate::swap::{self, Action, Swap, SwapPlan};
 
 /// How to run.
 #[derive(Debug, Clone)]
@@ -54,6 +58,10 @@ pub struct ServiceReport {
     pub produced: u64,
     pub dropped: u64,
     pub deadline_misses: u64,
+    /// The generation flying at the end (controllers), and swaps done and aborted.
+    pub generation: u32,
+    pub swaps: u32,
+    pub swaps_aborted: u32,
 }
 
 /// What a run did.
@@ -73,6 +81,23 @@ pub struct Summary {
     pub deadline_misses: u64,
     pub latency_us: BTreeMap<String, Percentiles>,
     pub failed: Option<String>,
+    /// Every swap's outcome, in order.
+    pub swaps: Vec<SwapOutcome>,
+}
+
+/// One swap, for the summary.
+#[derive(Debug, Clone, Default, Serialize)]
+pub struct SwapOutcome {
+    pub service: String,
+    pub done: bool,
+    pub message: String,
+    pub old_generation: u32,
+    pub new_generation: u32,
+    pub switch_seq: u64,
+    pub shadow_compared: u32,
+    pub divergence: [f64; 4],
+    pub switch_jump: [f64; 4],
+    pub total_ms: f32,
 }
 
 struct Running {
@@ -89,6 +114,11 @@ struct Running {
     prev_cycles: Option<(u64, Instant)>,
     /// `produced` of the processes of this service that have ended (restarts).
     produced_before: u64,
+    swaps: u32,
+    swaps_aborted: u32,
+    /// The lowest generation a swap may use (generations are never reused, not even those
+    /// of aborted swaps).
+    next_generation: u32,
 }
 
 impl Running {
@@ -115,6 +145,7 @@ impl Running {
         ServiceStatus {
             name: fixed_name(&self.svc.spec.name),
             pid: self.child.as_ref().map_or(0, ChildGuard::pid),
+            generation: hb.generation,
             state,
             restarts: self.restarts,
             core_applied: hb.core_applied,
@@ -135,6 +166,7 @@ fn control_server(node: &Node<ipc::Service>, deployment: &str) -> anyhow::Result
     let service = node
         .service_builder(&sn)
         .request_response::<SupervisorRequest, SupervisorResponse>()
+        .max_response_buffer_size(16)
         .open_or_create()
         .map_err(|e| anyhow::anyhow!("opening {name}: {e:?}"))?;
     service
@@ -149,6 +181,257 @@ impl Events {
     fn log(&mut self, line: &str) {
         let _ = writeln!(self.0, "{:.3} {line}", now_ns() as f64 * 1e-9);
         tracing::info!("{line}");
+    }
+}
+
+type ActiveRequest = iceoryx2::active_request::ActiveRequest<
+    ipc::Service,
+    SupervisorRequest,
+    (),
+    SupervisorResponse,
+    (),
+>;
+
+fn respond(req: &ActiveRequest, resp: SupervisorResponse) {
+    if let Ok(r) = req.loan_uninit() {
+        let _ = r.write_payload(resp).send();
+    }
+}
+
+fn is_controller(svc: &Service) -> bool {
+    svc.binary
+        .file_name()
+        .is_some_and(|n| n == "dualcam-controller")
+}
+
+/// A swap in progress and the request that asked for it (answered when it ends).
+struct Swapping {
+    service: usize,
+    swap: Swap,
+    request: ActiveRequest,
+}
+
+/// Checks a swap request and starts the new generation; the error says why not.
+fn start_swap(
+    req: &SupervisorRequest,
+    running: &[Running],
+    index: usize,
+    ipc: &IpcArgs,
+    opt: &UpOptions,
+    logs: &Path,
+    m: &Manifest,
+) -> Result<Swap, String> {
+    let r = &running[index];
+    let name = &r.svc.spec.name;
+    if !is_controller(&r.svc) {
+        return Err(format!(
+            "{name} is not a controller ({}); only dualcam-controller services are swapped",
+            r.svc.binary.display()
+        ));
+    }
+    if !running.iter().any(|r| {
+        r.svc
+            .binary
+            .file_name()
+            .is_some_and(|n| n == "dualcam-transmitter")
+    }) {
+        return Err("this set has no dualcam-transmitter to switch".into());
+    }
+    let (Some(_), true, Some(hb)) = (&r.child, r.ready, r.beat) else {
+        return Err(format!("{name} is not up; swap a running controller"));
+    };
+    let kind = match req.controller {
+        0 => None,
+        k => Some(
+            ControllerKind::from_u8(k - 1).ok_or_else(|| format!("unknown controller kind {k}"))?,
+        ),
+    };
+    let path_of =
+        |field: &[u8; dualcam_ipc::PATH_BYTES], what: &str| -> Result<Option<PathBuf>, String> {
+            let p = text_str(field);
+            if p.is_empty() {
+                return Ok(None);
+            }
+            let p = PathBuf::from(p);
+            if !p.is_absolute() {
+                return Err(format!(
+                    "the {what} {} is not an absolute path",
+                    p.display()
+                ));
+            }
+            if !p.is_file() {
+                return Err(format!("the {what} {} does not exist", p.display()));
+            }
+            Ok(Some(p))
+        };
+    let binary = path_of(&req.binary, "binary")?;
+    if let Some(b) = &binary {
+        use std::os::unix::fs::PermissionsExt;
+        let mode = std::fs::metadata(b)
+            .map(|m| m.permissions().mode())
+            .unwrap_or(0);
+        if mode & 0o111 == 0 {
+            return Err(format!("the binary {} is not executable", b.display()));
+        }
+    }
+    let mission = path_of(&req.mission, "mission")?;
+    let config = path_of(&req.config, "controller config")?;
+    let mut max_divergence = swap::DEFAULT_MAX_DIVERGENCE;
+    for (k, v) in req.max_divergence.iter().enumerate() {
+        if !v.is_finite() || *v < 0.0 {
+            return Err(format!(
+                "divergence bound u{} = {v} must be a positive number",
+                k + 1
+            ));
+        }
+        if *v > 0.0 {
+            max_divergence[k] = *v;
+        }
+    }
+    let plan = SwapPlan {
+        kind,
+        binary: binary.clone(),
+        mission: mission.clone(),
+        config: config.clone(),
+        shadow_frames: if req.shadow_frames == 0 {
+            swap::DEFAULT_SHADOW_FRAMES
+        } else {
+            req.shadow_frames.min(100_000)
+        },
+        max_divergence,
+    };
+    let old = hb.generation.max(1);
+    let new = (old + 1).max(r.next_generation);
+    let mut set = vec![("--generation", new.to_string())];
+    if let Some(k) = kind {
+        set.push(("--controller", swap::kind_arg(k).to_string()));
+    }
+    if let Some(p) = &mission {
+        set.push(("--mission", p.to_string_lossy().into_owned()));
+    }
+    if let Some(p) = &config {
+        set.push(("--config", p.to_string_lossy().into_owned()));
+    }
+    let kept = swap::successor_args(&r.svc.spec.args, &set);
+    set.push(("--restore-from", old.to_string()));
+    let args = swap::successor_args(&r.svc.spec.args, &set);
+    let mut svc = r.svc.clone();
+    svc.spec.args = args.clone();
+    if let Some(b) = binary {
+        svc.binary = b;
+    }
+    let child = spawn(&svc, ipc, opt, logs)
+        .map_err(|e| format!("starting generation {new} ({}): {e}", svc.binary.display()))?;
+    Ok(Swap::new(
+        plan,
+        old,
+        new,
+        child,
+        kept,
+        Duration::from_millis(m.deployment.ready_timeout_ms),
+    ))
+}
+
+/// Advances a swap; `Some` when it has ended (done or aborted) and the request is answered.
+fn poll_swap(
+    sw: &mut Swapping,
+    running: &mut [Running],
+    tx: &EventPublisher<TransmitterControl>,
+    status: Option<&TransmitterStatus>,
+    m: &Manifest,
+    events: &mut Events,
+) -> Option<SwapOutcome> {
+    let grace = Duration::from_millis(m.deployment.shutdown_timeout_ms);
+    loop {
+        let now = Instant::now();
+        let exit = sw
+            .swap
+            .child
+            .as_mut()
+            .and_then(ChildGuard::try_wait)
+            .map(|s| s.to_string());
+        let r = &mut running[sw.service];
+        let name = r.svc.spec.name.clone();
+        let (done, msg) = match sw.swap.poll(now, exit, status) {
+            Action::Wait => return None,
+            Action::Transmit {
+                request_id,
+                op,
+                generation,
+                from_seq,
+            } => {
+                let msg = TransmitterControl {
+                    request_id,
+                    op: op as u8,
+                    generation,
+                    from_seq,
+                };
+                if let Err(e) = tx.send_copy(msg) {
+                    events.log(&format!("swap {name}: cannot reach the transmitter: {e}"));
+                }
+                continue;
+            }
+            Action::Progress(p) => {
+                events.log(&format!("swap {name}: {p}"));
+                let mut resp = SupervisorResponse {
+                    ok: 1,
+                    more: 1,
+                    message: fixed_text(&p),
+                    ..Default::default()
+                };
+                resp.swap = sw.swap.report;
+                respond(&sw.request, resp);
+                continue;
+            }
+            Action::Done(msg) => {
+                if let Some(mut old) = r.child.take() {
+                    let _ = old.stop(grace);
+                }
+                r.produced_before += r.beat.take().map_or(0, |b| b.produced);
+                r.child = sw.swap.child.take();
+                r.ready = true;
+                r.last_beat = Some(now);
+                r.started = now;
+                r.prev_cycles = None;
+                r.svc.spec.args = sw.swap.args.clone();
+                if let Some(b) = &sw.swap.plan.binary {
+                    r.svc.binary = b.clone();
+                }
+                if !sw.swap.instance.is_empty() {
+                    r.svc.instance = sw.swap.instance.clone();
+                }
+                r.swaps += 1;
+                (true, msg)
+            }
+            Action::Abort(msg) => {
+                if let Some(mut c) = sw.swap.child.take() {
+                    let _ = c.stop(grace);
+                }
+                r.swaps_aborted += 1;
+                (false, msg)
+            }
+        };
+        events.log(&format!("swap {name}: {msg}"));
+        let rep = sw.swap.report;
+        let resp = SupervisorResponse {
+            ok: u8::from(done),
+            message: fixed_text(&msg),
+            swap: rep,
+            ..Default::default()
+        };
+        respond(&sw.request, resp);
+        return Some(SwapOutcome {
+            service: name,
+            done,
+            message: msg,
+            old_generation: rep.old_generation,
+            new_generation: rep.new_generation,
+            switch_seq: rep.switch_seq,
+            shadow_compared: rep.shadow_compared,
+            divergence: rep.divergence,
+            switch_jump: rep.switch_jump,
+            total_ms: rep.total_ms,
+        });
     }
 }
 
@@ -247,6 +530,14 @@ fn supervise(
     let acts: EventSubscriber<Actuation> =
         open_subscriber(&node, d, names::ACTUATION, Qos::STREAM, None)?;
     let server = control_server(&node, d)?;
+    let commands: EventSubscriber<ControlCommand> =
+        open_subscriber(&node, d, names::COMMAND, Qos::MULTI, None)?;
+    let tx_control: EventPublisher<TransmitterControl> =
+        open_publisher(&node, d, names::TRANSMITTER_CONTROL, Qos::MULTI)?;
+    let tx_status: EventSubscriber<TransmitterStatus> =
+        open_subscriber(&node, d, names::TRANSMITTER_STATUS, Qos::LATEST, None)?;
+    let mut tx_last: Option<TransmitterStatus> = None;
+    let mut swapping: Option<Swapping> = None;
     let mut latency = Latency::with_log(
         now_ns(),
         &run_dir.join("latency.hlog"),
@@ -286,6 +577,9 @@ fn supervise(
             loop_hz: 0.0,
             prev_cycles: None,
             produced_before: 0,
+            swaps: 0,
+            swaps_aborted: 0,
+            next_generation: 0,
         };
         let ready_by = Instant::now() + Duration::from_millis(m.deployment.ready_timeout_ms);
         while !r.ready {
@@ -337,7 +631,7 @@ fn supervise(
             stopped_by = "dualcam stop".into();
             break;
         }
-        // the control service: status, restart NAME, stop
+        // the control service: status, restart NAME, stop, swap NAME
         while let Ok(Some(req)) = server.receive() {
             let mut resp = SupervisorResponse::default();
             let (ok, msg) = match SupervisorOp::from_u8(req.op) {
@@ -364,7 +658,14 @@ fn supervise(
                 }
                 Some(SupervisorOp::Restart) => {
                     let name = name_str(&req.name);
+                    let swapped = swapping
+                        .as_ref()
+                        .is_some_and(|sw| running[sw.service].svc.spec.name == name);
                     match running.iter_mut().find(|r| r.svc.spec.name == name) {
+                        Some(_) if swapped => (
+                            false,
+                            format!("{name} is being swapped; restart it after the swap"),
+                        ),
                         Some(r) => {
                             if let Some(mut c) = r.child.take() {
                                 let _ =
@@ -383,13 +684,46 @@ fn supervise(
                     events.log("stop requested");
                     (true, "stopping the set".to_string())
                 }
+                Some(SupervisorOp::Swap) => {
+                    let name = name_str(&req.name);
+                    let found = running.iter().position(|r| r.svc.spec.name == name);
+                    match (found, &swapping) {
+                        (_, Some(sw)) => (
+                            false,
+                            format!(
+                                "a swap of {} is in progress; try again when it ends",
+                                running[sw.service].svc.spec.name
+                            ),
+                        ),
+                        (None, _) => (false, format!("no service {name:?} in this set")),
+                        (Some(i), None) => match start_swap(&req, &running, i, ipc, opt, logs, m) {
+                            Ok(sw) => {
+                                running[i].next_generation = sw.new_generation + 1;
+                                events.log(&format!(
+                                    "swap {name}: generation {} started (pid {}) with {}",
+                                    sw.new_generation,
+                                    sw.pid(),
+                                    sw.args.join(" ")
+                                ));
+                                swapping = Some(Swapping {
+                                    service: i,
+                                    swap: sw,
+                                    request: req,
+                                });
+                                continue;
+                            }
+                            Err(e) => {
+                                events.log(&format!("swap {name} refused: {e}"));
+                                (false, e)
+                            }
+                        },
+                    }
+                }
                 _ => (false, format!("unknown request op {}", req.op)),
             };
             resp.ok = u8::from(ok);
             resp.message = fixed_text(&msg);
-            if let Ok(r) = req.loan_uninit() {
-                let _ = r.write_payload(resp).send();
-            }
+            respond(&req, resp);
         }
         match node.wait(Duration::from_millis(20)) {
             Err(iceoryx2::node::NodeWaitFailure::TerminationRequest) => {
@@ -405,8 +739,28 @@ fn supervise(
         let now = Instant::now();
         beats.drain(|hb| {
             // the first service that owns it takes it
-            let _ = running.iter_mut().any(|r| r.take_beat(hb, now));
+            if !running.iter_mut().any(|r| r.take_beat(hb, now))
+                && let Some(sw) = swapping.as_mut()
+                && sw.swap.pid() == hb.pid
+            {
+                sw.swap.on_beat(hb);
+            }
         });
+        commands.drain(|c| {
+            if let Some(sw) = swapping.as_mut() {
+                sw.swap.on_command(c);
+            }
+        });
+        if let Some(st) = tx_status.latest() {
+            tx_last = Some(st);
+        }
+        if let Some(sw) = swapping.as_mut()
+            && let Some(outcome) =
+                poll_swap(sw, &mut running, &tx_control, tx_last.as_ref(), m, events)
+        {
+            summary.swaps.push(outcome);
+            swapping = None;
+        }
         truth.drain(|s| {
             truth_ring.push_back(*s);
             if truth_ring.len() > 64 {
@@ -433,10 +787,15 @@ fn supervise(
                 latency.record(&a.trace);
             }
         });
-        for r in running.iter_mut() {
+        for (idx, r) in running.iter_mut().enumerate() {
             // exited?
             if let Some(status) = r.child.as_mut().and_then(ChildGuard::try_wait) {
                 events.log(&format!("exit {} ({status})", r.svc.spec.name));
+                if let Some(sw) = swapping.as_mut()
+                    && sw.service == idx
+                {
+                    sw.swap.old_exited(&status.to_string());
+                }
                 r.child = None;
                 r.produced_before += r.beat.take().map_or(0, |b| b.produced);
                 r.ready = false;
@@ -563,6 +922,24 @@ fn supervise(
             window.clear();
         }
     }
+    if let Some(mut sw) = swapping.take() {
+        if let Some(mut c) = sw.swap.child.take() {
+            let _ = c.stop(Duration::from_millis(m.deployment.shutdown_timeout_ms));
+        }
+        let msg = format!(
+            "swap to generation {} aborted: the set is stopping",
+            sw.swap.new_generation
+        );
+        events.log(&msg);
+        respond(
+            &sw.request,
+            SupervisorResponse {
+                message: fixed_text(&msg),
+                swap: sw.swap.report,
+                ..Default::default()
+            },
+        );
+    }
     summary.stopped_by = if summary.failed.is_some() {
         "failure".into()
     } else {
@@ -619,6 +996,9 @@ fn supervise(
             produced: hb.produced,
             dropped: hb.dropped,
             deadline_misses: hb.deadline_misses,
+            generation: hb.generation,
+            swaps: r.swaps,
+            swaps_aborted: r.swaps_aborted,
         });
     }
     summary.services.reverse();

@@ -157,8 +157,14 @@ impl Arbiter {
     /// Makes `generation` active from frame `from_seq` on. Refused (and nothing changes) when
     /// `generation` is already active or `from_seq` is not after the last forwarded frame:
     /// a switch in the past could not be exact, so the requester must name a later frame.
+    /// Naming the active generation while a switch is pending cancels that switch (an
+    /// aborted swap), whatever `from_seq` says.
     pub fn switch_at(&mut self, generation: u32, from_seq: u64) -> Result<(), String> {
         if generation == self.active {
+            // naming the active generation cancels a pending switch (an aborted swap)
+            if self.pending.take().is_some() {
+                return Ok(());
+            }
             return Err(format!("generation {generation} is already active"));
         }
         if let Some(last) = self.last_seq
@@ -318,6 +324,23 @@ mod tests {
         assert_eq!(a.pending(), None);
         a.switch_at(2, 8).unwrap();
         assert_eq!(a.pending(), Some((2, 8)));
+    }
+
+    #[test]
+    fn naming_the_active_generation_cancels_a_pending_switch() {
+        let mut a = Arbiter::new(P, ArbiterConfig::default(), 1);
+        let u = [9.81, 0.0, 0.0, 0.0];
+        a.switch_at(2, 5).unwrap();
+        a.switch_at(1, 0).unwrap();
+        assert_eq!(a.pending(), None);
+        for seq in 0..10u64 {
+            let t = seq as f64 / 30.0;
+            assert!(a.on_command(&cmd(1, seq, u), t).is_some(), "seq {seq}");
+            assert!(a.on_command(&cmd(2, seq, u), t).is_none(), "seq {seq}");
+        }
+        assert_eq!(a.active(), 1);
+        // nothing pending any more: the active generation is refused again
+        assert!(a.switch_at(1, 20).is_err());
     }
 
     #[test]

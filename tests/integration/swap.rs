@@ -1,0 +1,287 @@
+//! Hot swap of the flying controller through `dualcam swap`: twenty swaps in a row (PD ↔
+//! backstepping ↔ feedback linearisation) during a live sim hover with every pose answered
+//! by exactly one transmitted command, and swaps that must abort (no start, no heartbeat,
+//! divergence) leaving the old generation flying.
+
+use std::collections::BTreeMap;
+use std::path::Path;
+use std::sync::atomic::Ordering;
+use std::time::Duration;
+
+use crate::util::{Collector, bin, ipc_of_run, repo, start_set};
+
+/// `dualcam swap … --json --run DIR`: exit code, the report (when printed) and stderr.
+fn swap(dir: &Path, args: &[&str]) -> (Option<i32>, serde_json::Value, String) {
+    let mut all = vec!["swap"];
+    all.extend_from_slice(args);
+    all.extend(["--json", "--run", dir.to_str().unwrap()]);
+    let out = std::process::Command::new(bin("dualcam"))
+        .args(&all)
+        .current_dir(repo())
+        .output()
+        .unwrap();
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    let report = stdout
+        .lines()
+        .last()
+        .and_then(|l| serde_json::from_str(l).ok())
+        .unwrap_or(serde_json::Value::Null);
+    (
+        out.status.code(),
+        report,
+        String::from_utf8_lossy(&out.stderr).into_owned(),
+    )
+}
+
+fn hover_set() -> String {
+    std::fs::read_to_string(repo().join("deploy/sim.toml"))
+        .unwrap()
+        .replace("deploy/missions/sim.toml", "deploy/missions/hover.toml")
+}
+
+/// The bumpless bound: |u_new − u_old| on the switch frame (the same pose), per channel, for
+/// a swap between different control laws (u1 m/s², u2..u4 the normalised torques). A swap
+/// to the same law must not bump at all.
+const BUMPLESS: [f64; 4] = [0.5, 4.0, 4.0, 1.0];
+
+#[test]
+fn twenty_swaps_in_flight_answer_every_pose_exactly_once_and_stay_bumpless() {
+    let runs = tempfile::tempdir().unwrap();
+    let (mut up, dir) = start_set(runs.path(), &hover_set(), "plant");
+    let collector = Collector::start(ipc_of_run(&dir));
+    // climb to the hover first
+    std::thread::sleep(Duration::from_secs(7));
+    collector.watch.store(true, Ordering::Relaxed);
+    // the set starts with backstepping; every pair of laws is crossed both ways, and a
+    // same-law swap comes in between
+    let kinds = [
+        "pd",
+        "backstepping",
+        "feedback-linearising",
+        "pd",
+        "pd",
+        "feedback-linearising",
+        "backstepping",
+        "backstepping",
+    ];
+    let mut reports = Vec::new();
+    let mut kind_of_gen: BTreeMap<u64, &str> = BTreeMap::new();
+    kind_of_gen.insert(1, "backstepping");
+    for i in 0..20 {
+        let kind = kinds[i % kinds.len()];
+        let (code, r, err) = swap(&dir, &["--controller", kind]);
+        assert_eq!(code, Some(0), "swap {i} to {kind}: {r}\n{err}");
+        assert_eq!(r["ok"], true, "{r}");
+        assert_eq!(r["new_generation"], i as u64 + 2, "{r}");
+        kind_of_gen.insert(i as u64 + 2, kind);
+        reports.push(r);
+    }
+    std::thread::sleep(Duration::from_secs(1));
+    let seen = collector.finish();
+    let (st, _) = up.stop(Duration::from_secs(20)).unwrap();
+    assert!(st.success());
+    let summary: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(dir.join("summary.json")).unwrap()).unwrap();
+
+    let first = reports[0]["switch_seq"].as_u64().unwrap();
+    let last = reports[19]["switch_seq"].as_u64().unwrap();
+    // every valid pose from a second before the first switch to the last switch was
+    // answered by exactly one transmitted command
+    let window: Vec<u64> = seen
+        .poses
+        .iter()
+        .filter(|(q, v)| **v == 1 && **q + 30 >= first && **q <= last)
+        .map(|(q, _)| *q)
+        .collect();
+    assert!(
+        window.len() as u64 >= (last - first) * 9 / 10,
+        "{} valid poses between seq {first} and {last}",
+        window.len()
+    );
+    for q in &window {
+        let n = seen.emitted.get(q).map_or(0, Vec::len);
+        assert_eq!(n, 1, "pose {q} was transmitted {n} times");
+    }
+    // nothing transmitted twice anywhere, and no pose without its command in the window
+    for (q, v) in &seen.emitted {
+        assert_eq!(v.len(), 1, "seq {q} transmitted {} times", v.len());
+    }
+    let sent: Vec<u64> = seen
+        .emitted
+        .keys()
+        .copied()
+        .filter(|q| *q + 30 >= first && *q <= last)
+        .collect();
+    for pair in sent.windows(2) {
+        assert_eq!(
+            pair[1],
+            pair[0] + 1,
+            "no command between {} and {}",
+            pair[0],
+            pair[1]
+        );
+    }
+    // every switch is exact, and no command of a swap came late (a missed cycle)
+    let mut worst_latency_ms: f64 = 0.0;
+    let mut worst_jump = [0.0f64; 4];
+    for r in &reports {
+        let (old, new, s) = (
+            r["old_generation"].as_u64().unwrap() as u32,
+            r["new_generation"].as_u64().unwrap() as u32,
+            r["switch_seq"].as_u64().unwrap(),
+        );
+        assert_eq!(seen.emitted[&(s - 1)][0].generation, old, "{r}");
+        assert_eq!(seen.emitted[&s][0].generation, new, "{r}");
+        for q in s - 15..s + 15 {
+            if let Some(a) = seen.emitted.get(&q) {
+                let ms = (a[0].trace.transmitted_ns - a[0].trace.capture_ns) as f64 * 1e-6;
+                worst_latency_ms = worst_latency_ms.max(ms);
+            }
+        }
+        // the bump: on the switch frame, the new law against the old on the same pose
+        let (u_old, u_new) = (seen.cmds[&(old, s)], seen.cmds[&(new, s)]);
+        let same = kind_of_gen[&u64::from(old)] == kind_of_gen[&u64::from(new)];
+        for k in 0..4 {
+            let jump = (u_new[k] - u_old[k]).abs();
+            if same {
+                assert!(
+                    jump < 1e-9,
+                    "same-law swap {old}→{new} bumps u{} by {jump}",
+                    k + 1
+                );
+            } else {
+                worst_jump[k] = worst_jump[k].max(jump);
+                assert!(
+                    jump <= BUMPLESS[k],
+                    "swap {old}→{new} at seq {s}: u{} jumps {jump:.3} > {}",
+                    k + 1,
+                    BUMPLESS[k]
+                );
+            }
+        }
+    }
+    eprintln!(
+        "20 swaps between seq {first} and {last}: worst switch jump {worst_jump:?}, worst \
+         capture→transmitted around a switch {worst_latency_ms:.2} ms, worst hover error {:.3} m",
+        seen.worst
+    );
+    assert!(
+        worst_latency_ms < 1000.0 / 30.0,
+        "a command around a switch took {worst_latency_ms:.1} ms: a missed cycle"
+    );
+    assert!(seen.worst < 0.15, "the vehicle strayed {:.3} m", seen.worst);
+    // the supervisor's record: 20 swaps done, the last generation flying, no deadline missed
+    // by a controller or by the transmitter
+    let svc = |name: &str| {
+        summary["services"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .find(|s| s["name"] == name)
+            .unwrap()
+            .clone()
+    };
+    let c = svc("controller");
+    assert_eq!(c["swaps"], 20, "{c}");
+    assert_eq!(c["swaps_aborted"], 0, "{c}");
+    assert_eq!(c["generation"], 21, "{c}");
+    assert_eq!(c["deadline_misses"], 0, "{c}");
+    assert_eq!(svc("transmitter")["deadline_misses"], 0, "{summary}");
+    assert_eq!(summary["swaps"].as_array().unwrap().len(), 20);
+}
+
+#[test]
+fn swaps_that_cannot_start_or_diverge_abort_and_the_old_controller_keeps_flying() {
+    let runs = tempfile::tempdir().unwrap();
+    let text = hover_set().replace("ready_timeout_ms = 10000", "ready_timeout_ms = 1500");
+    let (mut up, dir) = start_set(runs.path(), &text, "plant");
+    let collector = Collector::start(ipc_of_run(&dir));
+    std::thread::sleep(Duration::from_secs(6));
+    collector.watch.store(true, Ordering::Relaxed);
+    // a binary that exits at once
+    let (code, r, err) = swap(&dir, &["--binary", "/bin/true"]);
+    assert_eq!(code, Some(1), "{r}");
+    assert!(err.contains("aborted") && err.contains("exited"), "{err}");
+    assert!(err.contains("generation 1 keeps flying"), "{err}");
+    // a binary that never sends a heartbeat
+    let sleeper = runs.path().join("sleeper.sh");
+    std::fs::write(&sleeper, "#!/bin/sh\nexec sleep 30\n").unwrap();
+    std::fs::set_permissions(
+        &sleeper,
+        std::os::unix::fs::PermissionsExt::from_mode(0o755),
+    )
+    .unwrap();
+    let (code, _, err) = swap(&dir, &["--binary", sleeper.to_str().unwrap()]);
+    assert_eq!(code, Some(1));
+    assert!(err.contains("sent no heartbeat within 1500 ms"), "{err}");
+    // a successor whose commands differ from the active ones beyond the bound
+    let (code, r, err) = swap(
+        &dir,
+        &[
+            "--controller",
+            "pd",
+            "--max-divergence",
+            "1e-6,1e-6,1e-6,1e-6",
+        ],
+    );
+    assert_eq!(code, Some(1), "{r}");
+    assert!(err.contains("diverged at seq"), "{err}");
+    assert_eq!(r["switch_seq"], 0, "no switch happened: {r}");
+    // refusals: not a controller, no such service, bad inputs (checked before sending)
+    let bad = runs.path().join("bad.toml");
+    std::fs::write(&bad, "controller = \"pd\"\n[pd]\nkp = -0.1\n").unwrap();
+    let bad = bad.to_str().unwrap();
+    let pd = "deploy/controllers/pd.toml";
+    for (args, code, says) in [
+        (vec!["estimator"], 1, "estimator is not a controller"),
+        (vec!["nosuch"], 1, "no service \"nosuch\""),
+        (vec!["--config", bad], 1, "bad.toml: pd.kp"),
+        (
+            vec!["--controller", "backstepping", "--config", pd],
+            1,
+            "disagree",
+        ),
+        (
+            vec!["--binary", "/no/such/controller"],
+            1,
+            "/no/such/controller",
+        ),
+        (vec!["--max-divergence", "1,2,3"], 2, "give four"),
+    ] {
+        let (got, _, err) = swap(&dir, &args);
+        assert_eq!(got, Some(code), "{args:?}: {err}");
+        assert!(err.contains(says), "{args:?}: {err}");
+    }
+    // the old generation still flies, and nothing was lost meanwhile
+    let out = crate::util::dualcam_stdout(&["status", "--run", dir.to_str().unwrap()]);
+    let line = out.lines().find(|l| l.starts_with("controller ")).unwrap();
+    assert!(line.split_whitespace().nth(2) == Some("1"), "{out}");
+    // then a good swap from a config file: generation numbers are never reused
+    let (code, r, err) = swap(&dir, &["--config", "deploy/controllers/pd.toml"]);
+    assert_eq!(code, Some(0), "{r}\n{err}");
+    assert_eq!(r["new_generation"], 5, "{r}");
+    std::thread::sleep(Duration::from_millis(500));
+    let seen = collector.finish();
+    let (st, _) = up.stop(Duration::from_secs(20)).unwrap();
+    assert!(st.success());
+    let switch = r["switch_seq"].as_u64().unwrap();
+    let sent: Vec<u64> = seen.emitted.keys().copied().filter(|q| *q > 60).collect();
+    assert!(sent.len() > 200, "{} commands", sent.len());
+    for pair in sent.windows(2) {
+        assert_eq!(
+            pair[1],
+            pair[0] + 1,
+            "no command between {} and {}",
+            pair[0],
+            pair[1]
+        );
+    }
+    for (q, a) in &seen.emitted {
+        assert_eq!(a.len(), 1, "seq {q}");
+        let want = if *q < switch { 1 } else { 5 };
+        assert_eq!(a[0].generation, want, "seq {q} (switch at {switch})");
+    }
+    assert!(seen.worst < 0.15, "the vehicle strayed {:.3} m", seen.worst);
+    let events = std::fs::read_to_string(dir.join("events.log")).unwrap();
+    assert_eq!(events.matches("aborted").count(), 3, "{events}");
+}
