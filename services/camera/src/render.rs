@@ -10,10 +10,19 @@
 //! - Blur widens each disc's edge into a linear ramp `blur_px` wide (defocus); the lighting
 //!   gain scales luma and chroma about their neutral points (light on a coloured surface);
 //!   sensor noise is Gaussian, per byte, drawn from a precomputed table.
+//! - Speed: a pixel is supersampled only near a disc's outline (its centre ray decides the
+//!   pixels that lie wholly inside or outside, with a margin of two pixel footprints), and
+//!   the lit, noisy background is precomputed as a few independent frames
+//!   ([`BACKGROUND_VARIANTS`]), one chosen per frame (never the previous one), so a frame
+//!   costs one copy of the background plus the discs. Noise is added to the disc pixels as
+//!   they are drawn. A lighting gain set after the variants were made (a lighting wave)
+//!   takes the exact path instead: the raw background, then gain and noise over the frame.
 //!
 //! [`Renderer::render`] also returns the truth: every blob's projected centre, rendered area
 //! and coverage-weighted centroid, and whether it is visible, clipped by the border,
 //! occluded, or not in view at all.
+
+use std::sync::Arc;
 
 use nalgebra::{Matrix2, Vector2, Vector3};
 use serde::Serialize;
@@ -34,6 +43,9 @@ pub struct RenderConfig {
     pub supersample: u32,
     /// Seed of the background texture and the noise.
     pub seed: u64,
+    /// Supersample only the pixels near an outline (false: every pixel of a disc's box;
+    /// the image is the same, this is the check of it).
+    pub fast_edges: bool,
 }
 
 impl Default for RenderConfig {
@@ -44,6 +56,7 @@ impl Default for RenderConfig {
             lighting: 1.0,
             supersample: 4,
             seed: 1,
+            fast_edges: true,
         }
     }
 }
@@ -109,6 +122,9 @@ struct Footprint {
     clipped: Option<BlobState>,
 }
 
+/// Lit, noisy backgrounds precomputed per renderer (one is picked per frame).
+pub const BACKGROUND_VARIANTS: usize = 6;
+
 /// A simulated camera.
 pub struct Renderer {
     camera: CameraId,
@@ -116,6 +132,13 @@ pub struct Renderer {
     k: Intrinsics,
     cfg: RenderConfig,
     background: Vec<u8>,
+    /// The raw background, for the exact path.
+    raw: Arc<[u8]>,
+    /// Lit, noisy backgrounds, at gain `variants_gain`.
+    variants: Vec<Arc<[u8]>>,
+    variants_gain: f64,
+    /// The variant of the frame being drawn; `None` on the exact path.
+    current: Option<usize>,
     /// Undistorted normalised coordinates of each pixel centre.
     norm: Vec<[f32; 2]>,
     noise: Vec<i8>,
@@ -171,13 +194,61 @@ impl Renderer {
             k,
             cfg,
             background: vec![0; w * h * 2],
+            raw: Arc::from(Vec::new()),
+            variants: Vec::new(),
+            variants_gain: f64::NAN,
+            current: None,
             norm,
             noise: Vec::new(),
             rng: cfg.seed.wrapping_mul(0x2545_F491_4F6C_DD1D) | 1,
         };
         r.paint_background();
+        r.raw = Arc::from(r.background.clone());
         r.set_noise(cfg.noise_std);
         r
+    }
+
+    /// Makes the lit, noisy backgrounds for the current gain and noise.
+    fn build_variants(&mut self) {
+        let count = if self.cfg.noise_std > 0.0 {
+            BACKGROUND_VARIANTS
+        } else {
+            1
+        };
+        self.variants = (0..count)
+            .map(|_| {
+                let mut v = self.background.clone();
+                self.finish(&mut v);
+                Arc::from(v)
+            })
+            .collect();
+        self.variants_gain = self.cfg.lighting;
+    }
+
+    /// Starts a frame: the bytes the frame starts from (copy them into the output, then
+    /// draw with [`Self::render_over`]).
+    pub fn begin_frame(&mut self) -> Arc<[u8]> {
+        if self.cfg.lighting == self.variants_gain && !self.variants.is_empty() {
+            let n = self.variants.len();
+            let next = match self.current {
+                // any variant but the previous one: consecutive frames never share noise
+                Some(prev) if n > 1 => {
+                    (prev + 1 + (xorshift(&mut self.rng) as usize % (n - 1))) % n
+                }
+                _ => (xorshift(&mut self.rng) as usize) % n,
+            };
+            self.current = Some(next);
+            self.variants[next].clone()
+        } else {
+            self.current = None;
+            self.raw.clone()
+        }
+    }
+
+    /// Draws a body pose's discs over `out`, which holds the bytes of [`Self::begin_frame`].
+    pub fn render_over(&mut self, body: &Rigid, out: &mut [u8]) -> Vec<TruthBlob> {
+        let discs = self.discs(body);
+        self.compose(&discs, out, None)
     }
 
     /// The camera.
@@ -200,7 +271,7 @@ impl Renderer {
         self.cfg.lighting = gain.clamp(0.05, 4.0);
     }
 
-    /// Changes the sensor noise (from the next frame).
+    /// Changes the sensor noise (from the next frame; the backgrounds are made again).
     pub fn set_noise(&mut self, std: f64) {
         self.cfg.noise_std = std.max(0.0);
         let mut s = self.cfg.seed ^ 0xD1B5_4A32_D192_ED03 | 1;
@@ -213,6 +284,9 @@ impl Renderer {
                 (z * self.cfg.noise_std).round().clamp(-127.0, 127.0) as i8
             })
             .collect();
+        if !self.raw.is_empty() {
+            self.build_variants();
+        }
     }
 
     fn paint_background(&mut self) {
@@ -281,13 +355,23 @@ impl Renderer {
         &mut self,
         discs: &[Disc],
         out: &mut [u8],
+        labels: Option<&mut [u8]>,
+    ) -> Vec<TruthBlob> {
+        let start = self.begin_frame();
+        out[..start.len()].copy_from_slice(&start);
+        self.compose(discs, out, labels)
+    }
+
+    /// Draws `discs` over `out` (holding the bytes of [`Self::begin_frame`]).
+    fn compose(
+        &mut self,
+        discs: &[Disc],
+        out: &mut [u8],
         mut labels: Option<&mut [u8]>,
     ) -> Vec<TruthBlob> {
         if let Some(l) = labels.as_deref_mut() {
             l.fill(0);
         }
-        let n = self.background.len();
-        out[..n].copy_from_slice(&self.background);
         let mut order: Vec<usize> = (0..discs.len()).collect();
         order.sort_by(|&a, &b| discs[b].centre.norm().total_cmp(&discs[a].centre.norm()));
         let mut truth: Vec<TruthBlob> = discs.iter().map(|d| self.hidden(d)).collect();
@@ -339,7 +423,9 @@ impl Renderer {
                 }
             }
         }
-        self.finish(out);
+        if self.current.is_none() {
+            self.finish(out);
+        }
         truth
     }
 
@@ -409,11 +495,42 @@ impl Renderer {
         let blur = self.cfg.blur_px;
         let mut coverage = vec![0f32; bw * bh];
         let width = self.k.width as usize;
+        // how far a pixel reaches on the disc's plane from its centre ray's hit: the corner
+        // rays' hits at the disc's centre pixel, doubled for the change over the bounding box
+        let hit = |ray: &Vector3<f64>| {
+            let den = nrm.dot(ray);
+            (den < 0.0).then(|| ray * (nc / den))
+        };
+        let centre_ray = Vector3::new(c.x / c.z, c.y / c.z, 1.0);
+        let reach = hit(&centre_ray).and_then(|q0| {
+            let corners = [(-0.5, -0.5), (0.5, -0.5), (-0.5, 0.5), (0.5, 0.5)];
+            corners.iter().try_fold(0.0f64, |m, (a, b)| {
+                let o = j * Vector2::new(*a, *b);
+                hit(&(centre_ray + Vector3::new(o.x, o.y, 0.0))).map(|q| m.max((q - q0).norm()))
+            })
+        });
+        let margin = if blur > 0.0 || !self.cfg.fast_edges {
+            None
+        } else {
+            reach.map(|r| 2.0 * r)
+        };
         for yy in 0..bh {
             for xx in 0..bw {
                 let [nx, ny] = self.norm[(y0 + yy) * width + x0 + xx];
                 if !nx.is_finite() {
                     continue;
+                }
+                if let Some(m) = margin
+                    && let Some(q) = hit(&Vector3::new(f64::from(nx), f64::from(ny), 1.0))
+                {
+                    let dist = (q - c).norm();
+                    if dist + m < d.radius {
+                        coverage[yy * bw + xx] = 1.0;
+                        continue;
+                    }
+                    if dist - m > d.radius {
+                        continue;
+                    }
                 }
                 let mut sum = 0.0;
                 for o in &offsets {
@@ -470,13 +587,22 @@ impl Renderer {
         Some(Matrix2::new(b.x - a.x, d.x - c.x, b.y - a.y, d.y - c.y))
     }
 
-    fn composite(&self, fp: &Footprint, out: &mut [u8]) {
+    fn composite(&mut self, fp: &Footprint, out: &mut [u8]) {
         let width = self.k.width as usize;
-        let (yb, ub, vb) = (
+        let (mut yb, mut ub, mut vb) = (
             f32::from(fp.disc.yuv.0),
             f32::from(fp.disc.yuv.1),
             f32::from(fp.disc.yuv.2),
         );
+        // over a lit, noisy background: the disc's colour lit, its pixels given noise
+        let lit = self.current.is_some();
+        if lit {
+            let g = self.cfg.lighting as f32;
+            yb = (16.0 + (yb - 16.0) * g).clamp(0.0, 255.0);
+            ub = (128.0 + (ub - 128.0) * g).clamp(0.0, 255.0);
+            vb = (128.0 + (vb - 128.0) * g).clamp(0.0, 255.0);
+        }
+        let noisy = lit && self.cfg.noise_std > 0.0;
         let cov = |xx: isize, yy: usize| -> f32 {
             if xx < 0 || xx as usize >= fp.w {
                 0.0
@@ -495,15 +621,25 @@ impl Renderer {
                     continue;
                 }
                 let at = (y * width + x) * 2;
+                let n = if noisy {
+                    let bits = xorshift(&mut self.rng);
+                    let at = |k: u32| f32::from(self.noise[((bits >> (k * 16)) & 0xFFFF) as usize]);
+                    [at(0), at(1), at(2), at(3)]
+                } else {
+                    [0.0; 4]
+                };
                 let px = &mut out[at..at + 4];
-                let mix = |bg: u8, fg: f32, c: f32| {
-                    (f32::from(bg) + (fg - f32::from(bg)) * c).round() as u8
+                // the background's noise fades as the disc covers it, the disc's comes in
+                let mix = |bg: u8, fg: f32, c: f32, n: f32| {
+                    (f32::from(bg) + (fg + n - f32::from(bg)) * c)
+                        .round()
+                        .clamp(0.0, 255.0) as u8
                 };
                 let cm = (c0 + c1) / 2.0;
-                px[0] = mix(px[0], yb, c0);
-                px[1] = mix(px[1], ub, cm);
-                px[2] = mix(px[2], yb, c1);
-                px[3] = mix(px[3], vb, cm);
+                px[0] = mix(px[0], yb, c0, n[0]);
+                px[1] = mix(px[1], ub, cm, n[1]);
+                px[2] = mix(px[2], yb, c1, n[2]);
+                px[3] = mix(px[3], vb, cm, n[3]);
             }
         }
     }
@@ -650,6 +786,40 @@ mod tests {
         assert_eq!(t[1].state, BlobState::Visible);
         assert_eq!(t[2].state, BlobState::Clipped);
         assert_eq!(t[3].state, BlobState::Hidden);
+    }
+
+    #[test]
+    fn supersampling_only_near_the_outline_draws_the_same_image() {
+        let exact = RenderConfig {
+            fast_edges: false,
+            ..clean()
+        };
+        let mut fast = Renderer::new(CameraId::Ground, Rig::default(), clean());
+        let mut slow = Renderer::new(CameraId::Ground, Rig::default(), exact);
+        let (mut a, mut b) = (vec![0u8; fast.frame_len()], vec![0u8; fast.frame_len()]);
+        let mut s = 7u64;
+        let mut uniform = || (xorshift(&mut s) >> 11) as f64 / (1u64 << 53) as f64;
+        for _ in 0..40 {
+            // discs near and far, tilted up to 80°, across the view
+            let z = 0.15 + 1.5 * uniform();
+            let centre = Vector3::new((uniform() - 0.5) * z * 0.8, (uniform() - 0.5) * z * 0.6, z);
+            let tilt = 80f64.to_radians() * uniform();
+            let az = std::f64::consts::TAU * uniform();
+            let normal = Vector3::new(tilt.sin() * az.cos(), tilt.sin() * az.sin(), -tilt.cos());
+            let disc = Disc {
+                number: 1,
+                class: 0,
+                yuv: (200, 60, 190),
+                centre,
+                normal,
+                radius: 0.025,
+            };
+            let ta = fast.render_discs(&[disc], &mut a);
+            let tb = slow.render_discs(&[disc], &mut b);
+            // (NaN fields of a hidden blob compare unequal: compare the printed truth)
+            assert_eq!(format!("{ta:?}"), format!("{tb:?}"), "{disc:?}");
+            assert!(a == b, "the images differ for {disc:?}");
+        }
     }
 
     #[test]

@@ -88,6 +88,9 @@ pub struct CameraSummary {
     pub last_seq: Option<u64>,
     pub triggers_skipped: u64,
     pub render_us_max: f64,
+    /// Wake: from the capture instant (the trigger) to the start of the frame; compute: the
+    /// render and copy into the sample, to its publish.
+    pub times: dualcam_runtime::latency::StageTimes,
 }
 
 fn parse_wave(s: &str) -> anyhow::Result<(f64, f64)> {
@@ -106,24 +109,30 @@ fn parse_wave(s: &str) -> anyhow::Result<(f64, f64)> {
     Ok((a, p))
 }
 
-/// Publishes one frame: `fill` writes the YUYV bytes into the loaned sample and returns
+/// Publishes one frame: the sample's bytes start as `init` (zero past it, or all zero
+/// without it), then `fill` writes the YUYV bytes into the loaned sample and returns
 /// (width, height) and the capture stamp, or `None` to send nothing.
 fn publish(
     out: &EventPublisher<Frame>,
     camera: CameraId,
     trace: Trace,
     sim_time_ns: u64,
+    init: Option<&[u8]>,
     fill: impl FnOnce(&mut [u8]) -> Option<(u32, u32, u64)>,
 ) -> anyhow::Result<bool> {
-    // SAFETY: when `fill` accepts, every field is written below; `data` is zeroed before it
-    // is borrowed as a byte slice (so no uninitialised byte is ever read), then `fill` writes
-    // the image.
+    // SAFETY: when `fill` accepts, every field is written below; every byte of `data` is
+    // written (from `init`, zero for the rest) before it is borrowed as a byte slice, so no
+    // uninitialised byte is ever read, then `fill` writes the image.
     let sent = unsafe {
         out.send_in_place_if(|slot| {
             let p = slot.as_mut_ptr();
-            let data_ptr = std::ptr::addr_of_mut!((*p).data);
-            std::ptr::write_bytes(data_ptr, 0, 1);
-            let data: &mut [u8; FRAME_MAX_BYTES] = &mut *data_ptr;
+            let data_ptr = std::ptr::addr_of_mut!((*p).data).cast::<u8>();
+            let head = init.map_or(0, |b| b.len().min(FRAME_MAX_BYTES));
+            if let Some(b) = init {
+                std::ptr::copy_nonoverlapping(b.as_ptr(), data_ptr, head);
+            }
+            std::ptr::write_bytes(data_ptr.add(head), 0, FRAME_MAX_BYTES - head);
+            let data: &mut [u8; FRAME_MAX_BYTES] = &mut *data_ptr.cast::<[u8; FRAME_MAX_BYTES]>();
             let Some((w, h, capture_ns)) = fill(&mut data[..]) else {
                 return false;
             };
@@ -197,10 +206,12 @@ pub fn run(a: CameraArgs) -> anyhow::Result<CameraSummary> {
     });
 
     let instance = format!("camera@{}", camera.as_str());
-    let mut actor = Actor::new(ActorSpec::new("camera", &instance), &a.ipc, &a.rt)
-        .context("starting the camera")?;
-    let out = actor.publisher::<Frame>(names::frames(camera), Qos::STREAM)?;
     let plant_driven = a.source == SourceSpec::Sim && a.trigger == TriggerArg::Plant;
+    // a camera on its own clock fires on time to the microsecond (its only input is the tick)
+    let mut spec = ActorSpec::new("camera", &instance);
+    spec.precise_tick = !plant_driven;
+    let mut actor = Actor::new(spec, &a.ipc, &a.rt).context("starting the camera")?;
+    let out = actor.publisher::<Frame>(names::frames(camera), Qos::STREAM)?;
     let trigger = if plant_driven {
         Some(actor.subscriber::<Trigger>(
             names::TRIGGER,
@@ -217,6 +228,7 @@ pub fn run(a: CameraArgs) -> anyhow::Result<CameraSummary> {
         ..CameraSummary::default()
     };
     let mut seq = 0u64;
+    let mut timer = dualcam_runtime::latency::StageTimer::default();
     let mut error: Option<anyhow::Error> = None;
     let start = now_ns();
     let limit = a.frames;
@@ -238,15 +250,19 @@ pub fn run(a: CameraArgs) -> anyhow::Result<CameraSummary> {
                 }
                 let t0 = now_ns();
                 let body = body.unwrap_or(pose);
-                publish(&out, camera, trace, sim_ns, |data| {
-                    r.render(&body, data);
+                // the frame starts as this frame's background, copied straight into the sample
+                let start = r.begin_frame();
+                publish(&out, camera, trace, sim_ns, Some(&start), |data| {
+                    r.render_over(&body, data);
                     Some((640, 480, trace.capture_ns))
                 })?;
-                summary.render_us_max = summary.render_us_max.max((now_ns() - t0) as f64 / 1e3);
+                let t1 = now_ns();
+                timer.record(trace.capture_ns, t0, t1);
+                summary.render_us_max = summary.render_us_max.max((t1 - t0) as f64 / 1e3);
                 Ok(true)
             } else if let Some(c) = capture.as_mut() {
                 let mut err = None;
-                let sent = publish(&out, camera, trace, sim_ns, |data| {
+                let sent = publish(&out, camera, trace, sim_ns, None, |data| {
                     match c.read(data, now_ns()) {
                         Ok(Some(f)) => Some((f.width, f.height, f.capture_ns)),
                         Ok(None) => None,
@@ -316,5 +332,6 @@ pub fn run(a: CameraArgs) -> anyhow::Result<CameraSummary> {
         Exit::Terminated => "terminated".into(),
         Exit::Stopped => "stopped".into(),
     };
+    summary.times = timer.times();
     Ok(summary)
 }

@@ -80,8 +80,10 @@ pub fn run(a: PlantArgs) -> anyhow::Result<PlantSummary> {
         0.001,
     );
     plant.ground = Some(a.ground_z);
-    let mut actor = Actor::new(ActorSpec::new("plant", "plant"), &a.ipc, &a.rt)
-        .context("starting the plant")?;
+    // the plant's tick is the cameras' shutter: it must fire on time
+    let mut spec = ActorSpec::new("plant", "plant");
+    spec.precise_tick = true;
+    let mut actor = Actor::new(spec, &a.ipc, &a.rt).context("starting the plant")?;
     let actuation = actor.subscriber::<Actuation>(names::ACTUATION, Qos::STREAM, None)?;
     let truth = actor.publisher::<PlantState>(names::PLANT, Qos::STREAM)?;
     let trigger = actor.publisher::<Trigger>(names::TRIGGER, Qos::STREAM)?;

@@ -234,6 +234,53 @@ impl Percentiles {
     }
 }
 
+/// A service's own time per frame, in two parts: **wake** (from the upstream stage's
+/// publish stamp to the handler starting on it: the hop, as this process sees it) and
+/// **compute** (from the handler's start to its own publish). Reported in the service's
+/// summary line, so a run's logs say where each stage's time goes.
+#[derive(Debug, Clone)]
+pub struct StageTimer {
+    wake: Histogram<u64>,
+    compute: Histogram<u64>,
+}
+
+impl Default for StageTimer {
+    fn default() -> Self {
+        Self {
+            wake: histogram(),
+            compute: histogram(),
+        }
+    }
+}
+
+/// What a [`StageTimer`] measured, µs.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize, Deserialize)]
+pub struct StageTimes {
+    pub wake_us: Percentiles,
+    pub compute_us: Percentiles,
+}
+
+impl StageTimer {
+    /// One frame: `upstream_ns` the input's publish stamp (0: unknown, no wake recorded),
+    /// `start_ns` when the handler began on it, `end_ns` when its output was published.
+    pub fn record(&mut self, upstream_ns: u64, start_ns: u64, end_ns: u64) {
+        if upstream_ns != 0 && start_ns >= upstream_ns {
+            let _ = self.wake.record((start_ns - upstream_ns).min(MAX_NS));
+        }
+        if end_ns >= start_ns {
+            let _ = self.compute.record((end_ns - start_ns).min(MAX_NS));
+        }
+    }
+
+    /// The percentiles so far.
+    pub fn times(&self) -> StageTimes {
+        StageTimes {
+            wake_us: Percentiles::of(&self.wake),
+            compute_us: Percentiles::of(&self.compute),
+        }
+    }
+}
+
 /// Reads an interval log and merges its histograms per tag. Errors name the file and line.
 pub fn read_log(path: &Path) -> Result<BTreeMap<String, Histogram<u64>>, String> {
     let bytes =

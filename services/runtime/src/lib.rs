@@ -359,16 +359,23 @@ pub struct ActorSpec {
     pub generation: u32,
     /// Heartbeat period.
     pub heartbeat: Duration,
+    /// Wake for the tick on time to the microsecond: the WaitSet rounds its timeout up to a
+    /// whole millisecond, so the loop waits on it until less than 2 ms remain and sleeps the
+    /// rest (with a 1 ns timer slack). Inputs arriving in that last stretch are served right
+    /// after the tick: for a tick-driven source (the plant's camera trigger), not for a
+    /// service whose inputs are on the latency path.
+    pub precise_tick: bool,
 }
 
 impl ActorSpec {
-    /// A spec with generation 0 and a 100 ms heartbeat.
+    /// A spec with generation 0, a 100 ms heartbeat and the WaitSet's tick precision.
     pub fn new(service: &str, instance: &str) -> Self {
         Self {
             service: service.into(),
             instance: instance.into(),
             generation: 0,
             heartbeat: Duration::from_millis(100),
+            precise_tick: false,
         }
     }
 }
@@ -390,6 +397,16 @@ impl Actor {
     /// heartbeat, and installs iceoryx2's SIGINT/SIGTERM handling.
     pub fn new(spec: ActorSpec, ipc: &IpcArgs, rt: &RtArgs) -> Result<Self, RuntimeError> {
         rt.validate()?;
+        if spec.precise_tick {
+            // SAFETY: prctl(PR_SET_TIMERSLACK) takes a plain integer and changes only this
+            // thread's timer slack.
+            if unsafe { libc::prctl(libc::PR_SET_TIMERSLACK, 1 as libc::c_ulong) } != 0 {
+                tracing::warn!(
+                    "cannot set the timer slack: ticks may come up to 50 µs late ({})",
+                    std::io::Error::last_os_error()
+                );
+            }
+        }
         let config = ipc.config()?;
         let node_name = NodeName::new(&spec.instance)
             .map_err(|e| ipc_err(format!("node name {:?}", spec.instance), e))?;
@@ -573,7 +590,16 @@ impl Actor {
                 continue;
             }
             let wake_at = tick_period.map_or(next_beat, |_| next_beat.min(next_tick));
-            let timeout = Duration::from_nanos(wake_at.saturating_sub(now_ns()));
+            let mut timeout = Duration::from_nanos(wake_at.saturating_sub(now_ns()));
+            if self.spec.precise_tick && tick_period.is_some() {
+                const CLOSE: Duration = Duration::from_millis(2);
+                if timeout < CLOSE {
+                    std::thread::sleep(timeout);
+                    continue;
+                }
+                // whole milliseconds, ending before the last stretch
+                timeout = Duration::from_millis((timeout - CLOSE).as_millis() as u64 + 1);
+            }
 
             if inputs.is_empty() {
                 // a WaitSet refuses to wait with nothing attached; sleep on the node instead,
