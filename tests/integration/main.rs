@@ -4,6 +4,7 @@
 //! The service binaries must be built in the same profile first:
 //! `cargo build --release --workspace --bins && cargo test --release --workspace`.
 
+mod bench;
 mod estimator;
 mod live;
 mod relay;

@@ -178,6 +178,29 @@ fn bench_payload<T: Stamped>(a: &BenchIpcArgs, ipc: &IpcArgs) -> anyhow::Result<
     Ok(())
 }
 
+/// Raw iceoryx2 hop medians (publish → WaitSet wake → receive), µs, for a frame and for a
+/// small message: `iterations` hops each, the ends pinned to `core` when given, in a world
+/// of their own. The lower bound of `dualcam bench pipeline` is built from these.
+pub fn raw_hop_medians(iterations: u64, core: Option<usize>) -> anyhow::Result<(f64, f64)> {
+    let a = BenchIpcArgs {
+        iterations,
+        rounds: 1,
+        gap_us: 200,
+        core,
+    };
+    let ipc = crate::util::isolated_ipc("bench-hop");
+    let result = (|| -> anyhow::Result<(f64, f64)> {
+        let frame = one_run::<Frame>(Path::RawWaitSet, &a, &ipc, 0)?;
+        let small = one_run::<Small>(Path::RawWaitSet, &a, &ipc, 0)?;
+        Ok((
+            frame.value_at_quantile(0.5) as f64 / 1e3,
+            small.value_at_quantile(0.5) as f64 / 1e3,
+        ))
+    })();
+    cleanup::remove_deployment_files(&ipc);
+    result
+}
+
 fn one_run<T: Stamped>(
     path: Path,
     a: &BenchIpcArgs,

@@ -5,6 +5,7 @@ use std::process::ExitCode;
 use clap::{Parser, Subcommand};
 
 mod bench_ipc;
+mod bench_pipeline;
 mod bench_sim;
 mod bench_tracker;
 mod colortable;
@@ -72,6 +73,9 @@ enum BenchCmd {
     Tracker(bench_tracker::BenchTrackerArgs),
     /// µs per estimate of every pose method.
     Pose(pose_compare::BenchPoseArgs),
+    /// The whole sim set: latency against its measured lower bound, unthrottled headroom,
+    /// pinned + SCHED_FIFO against unpinned.
+    Pipeline(bench_pipeline::BenchPipelineArgs),
 }
 
 fn main() -> ExitCode {
@@ -83,6 +87,7 @@ fn main() -> ExitCode {
         Cmd::Bench(BenchCmd::Sim(a)) => bench_sim::run(a),
         Cmd::Bench(BenchCmd::Tracker(a)) => bench_tracker::run(a),
         Cmd::Bench(BenchCmd::Pose(a)) => pose_compare::bench(a),
+        Cmd::Bench(BenchCmd::Pipeline(a)) => bench_pipeline::run(a),
         Cmd::Sim(a) => sim::main(a),
         Cmd::Tx(a) => tx::run(a),
         Cmd::Up(a) => up::run(a),

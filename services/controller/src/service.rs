@@ -83,6 +83,9 @@ pub struct ControllerSummary {
     pub invalid_poses: u64,
     pub mission_step: usize,
     pub mission_done: bool,
+    /// Wake: from the pose's publish to the start of the step; compute: to the command's
+    /// publish.
+    pub times: dualcam_runtime::latency::StageTimes,
 }
 
 /// The controller's estimate from a pose.
@@ -165,6 +168,7 @@ pub fn run(a: ControllerArgs) -> anyhow::Result<ControllerSummary> {
     }
     let state = actor.publisher::<ControllerState>(names::CONTROLLER_STATE, Qos::LATEST)?;
     let mut s = ControllerSummary::default();
+    let mut timer = dualcam_runtime::latency::StageTimer::default();
     let mut last_capture: Option<u64> = None;
     let mut error = None;
     let exit = actor.run(&[&poses], None, |ctx, wake| {
@@ -172,6 +176,7 @@ pub fn run(a: ControllerArgs) -> anyhow::Result<ControllerSummary> {
             return Flow::Continue;
         }
         poses.drain(|pose| {
+            let t0 = now_ns();
             let est = estimate_of(pose);
             if pose.valid != 1 || !est.is_finite() {
                 s.invalid_poses += 1;
@@ -198,6 +203,7 @@ pub fn run(a: ControllerArgs) -> anyhow::Result<ControllerSummary> {
                 error = Some(e);
                 return;
             }
+            timer.record(pose.trace.estimated_ns, t0, now_ns());
             if let Err(e) = state.send_copy(flight.export(a.generation, pose.trace.seq)) {
                 tracing::warn!("controller state not published: {e}");
             }
@@ -213,6 +219,7 @@ pub fn run(a: ControllerArgs) -> anyhow::Result<ControllerSummary> {
     if let Some(e) = error {
         return Err(anyhow::Error::from(e).context("publishing a command"));
     }
+    s.times = timer.times();
     s.mission_step = flight.step_index();
     s.mission_done = flight.done();
     s.exit = match exit {

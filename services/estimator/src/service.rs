@@ -76,6 +76,9 @@ pub struct EstimatorSummary {
     pub paired: u64,
     pub fallback: u64,
     pub estimate_us_max: f64,
+    /// Wake: from the ground list's tracked stamp (the pairing wait included) to the start
+    /// of the estimate; compute: to the pose's publish.
+    pub times: dualcam_runtime::latency::StageTimes,
 }
 
 /// Blob list → observations of one camera.
@@ -346,6 +349,7 @@ pub fn run(a: EstimatorArgs) -> anyhow::Result<EstimatorSummary> {
     let out = actor.publisher::<PoseEstimate>(names::POSE, Qos::STREAM)?;
     let mut error = None;
     let tick = Duration::from_secs_f64((a.pair_timeout_ms / 3.0).clamp(1.0, 50.0) / 1e3);
+    let mut timer = dualcam_runtime::latency::StageTimer::default();
     let exit = actor.run(&[&ground, &onboard], Some(tick), |ctx, wake| {
         let now = now_ns();
         let mut publish = |e: PoseEstimate, ctx: &mut dualcam_runtime::LoopCtx| {
@@ -356,6 +360,7 @@ pub fn run(a: EstimatorArgs) -> anyhow::Result<EstimatorSummary> {
             if let Err(err) = out.send_copy(e) {
                 error = Some(err);
             }
+            timer.record(e.trace.tracked_ns, now, now_ns());
         };
         match wake {
             Wake::Input(0) => {
@@ -395,6 +400,7 @@ pub fn run(a: EstimatorArgs) -> anyhow::Result<EstimatorSummary> {
         return Err(anyhow::Error::from(e).context("publishing a pose"));
     }
     let mut s = est.summary.clone();
+    s.times = timer.times();
     s.exit = match exit {
         Exit::Terminated => "terminated".into(),
         Exit::Stopped => "stopped".into(),

@@ -58,6 +58,10 @@ pub struct ServiceReport {
     pub produced: u64,
     pub dropped: u64,
     pub deadline_misses: u64,
+    /// CPU time (user + system) of the service's last process, s, read before it was
+    /// stopped, and as a share of one core over the run.
+    pub cpu_s: f64,
+    pub cpu_share: f64,
     /// The generation flying at the end (controllers), and swaps done and aborted.
     pub generation: u32,
     pub swaps: u32,
@@ -433,6 +437,19 @@ fn poll_swap(
             total_ms: rep.total_ms,
         });
     }
+}
+
+/// User + system CPU time of a process, s (from /proc/PID/stat), `None` when unreadable.
+pub fn cpu_seconds(pid: u32) -> Option<f64> {
+    let stat = std::fs::read_to_string(format!("/proc/{pid}/stat")).ok()?;
+    // the command name may hold spaces and parentheses: the fields follow the last ')'
+    let rest = &stat[stat.rfind(')')? + 1..];
+    let f: Vec<&str> = rest.split_whitespace().collect();
+    // after ')': state is field 3 of stat(5), so utime (14) and stime (15) are at 11, 12
+    let ticks: u64 = f.get(11)?.parse::<u64>().ok()? + f.get(12)?.parse::<u64>().ok()?;
+    // SAFETY: sysconf has no preconditions.
+    let hz = unsafe { libc::sysconf(libc::_SC_CLK_TCK) };
+    (hz > 0).then(|| ticks as f64 / hz as f64)
 }
 
 fn spawn(
@@ -970,7 +987,13 @@ fn supervise(
         }
     }
     // reverse order, SIGTERM then SIGKILL
+    let seconds = start.elapsed().as_secs_f64();
     for r in running.iter_mut().rev() {
+        let cpu_s = r
+            .child
+            .as_ref()
+            .and_then(|c| cpu_seconds(c.pid()))
+            .unwrap_or(0.0);
         if let Some(mut c) = r.child.take() {
             match c.stop(grace) {
                 Some((status, killed)) => events.log(&format!(
@@ -996,6 +1019,8 @@ fn supervise(
             produced: hb.produced,
             dropped: hb.dropped,
             deadline_misses: hb.deadline_misses,
+            cpu_s,
+            cpu_share: if seconds > 0.0 { cpu_s / seconds } else { 0.0 },
             generation: hb.generation,
             swaps: r.swaps,
             swaps_aborted: r.swaps_aborted,
@@ -1028,4 +1053,21 @@ fn supervise(
     latency.finish(now_ns()).map_err(anyhow::Error::msg)?;
     drop(beats);
     Ok(summary)
+}
+
+#[cfg(test)]
+mod tests {
+    #[test]
+    fn cpu_seconds_reads_this_process() {
+        // burn a little CPU, then the reading is positive and not absurd
+        let t = std::time::Instant::now();
+        let mut x = 0u64;
+        while t.elapsed() < std::time::Duration::from_millis(50) {
+            x = x.wrapping_mul(6364136223846793005).wrapping_add(1);
+        }
+        std::hint::black_box(x);
+        let s = super::cpu_seconds(std::process::id()).unwrap();
+        assert!(s > 0.0 && s < 3600.0, "{s}");
+        assert!(super::cpu_seconds(u32::MAX).is_none());
+    }
 }

@@ -55,6 +55,9 @@ pub struct TrackerSummary {
     pub refused: u64,
     pub blobs: u64,
     pub track_us_max: f64,
+    /// Wake: from the frame's publish to the start of tracking; compute: to the blobs'
+    /// publish.
+    pub times: dualcam_runtime::latency::StageTimes,
 }
 
 /// Runs the tracker until SIGTERM.
@@ -92,6 +95,7 @@ pub fn run(a: TrackerArgs) -> anyhow::Result<TrackerSummary> {
         ..TrackerSummary::default()
     };
     let mut error = None;
+    let mut timer = dualcam_runtime::latency::StageTimer::default();
     let exit = actor.run(&[&frames], None, |ctx, wake| {
         if wake != Wake::Input(0) {
             return Flow::Continue;
@@ -141,7 +145,9 @@ pub fn run(a: TrackerArgs) -> anyhow::Result<TrackerSummary> {
             s.frames += 1;
             s.blobs += u64::from(list.count);
             ctx.produced += 1;
-            s.track_us_max = s.track_us_max.max((now_ns() - t0) as f64 / 1e3);
+            let t1 = now_ns();
+            timer.record(f.trace.publish_ns, t0, t1);
+            s.track_us_max = s.track_us_max.max((t1 - t0) as f64 / 1e3);
         });
         if error.is_some() {
             Flow::Stop
@@ -156,5 +162,6 @@ pub fn run(a: TrackerArgs) -> anyhow::Result<TrackerSummary> {
         Exit::Terminated => "terminated".into(),
         Exit::Stopped => "stopped".into(),
     };
+    s.times = timer.times();
     Ok(s)
 }

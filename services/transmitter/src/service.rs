@@ -78,6 +78,9 @@ pub struct TransmitterSummary {
     pub control_refused: u64,
     pub latency_us: std::collections::BTreeMap<String, Percentiles>,
     pub latency_log: Option<PathBuf>,
+    /// Wake: from the command's publish to the start of its handling; compute: arbiter,
+    /// sim link and serial writes, to `transmitted_ns`.
+    pub times: dualcam_runtime::latency::StageTimes,
 }
 
 struct Output {
@@ -352,6 +355,7 @@ pub fn run(args: TransmitterArgs) -> anyhow::Result<TransmitterSummary> {
         "transmitter configured"
     );
 
+    let mut timer = dualcam_runtime::latency::StageTimer::default();
     let exit = actor.run(&[&commands, &control, &pose], Some(tick), |ctx, wake| {
         let now = now_ns();
         let t = now as f64 * 1e-9;
@@ -359,9 +363,11 @@ pub fn run(args: TransmitterArgs) -> anyhow::Result<TransmitterSummary> {
             Wake::Input(0) => {
                 commands.drain(|cmd| {
                     let before = tx.arbiter.counters;
+                    let t0 = now_ns();
                     if let Some(u) = tx.arbiter.on_command(cmd, t) {
                         let mut trace = cmd.trace;
                         trace.transmitted_ns = tx.emit(u, trace, actuation.as_ref());
+                        timer.record(cmd.trace.controlled_ns, t0, trace.transmitted_ns);
                         latency.record(&trace);
                         tx.last_trace = trace;
                         ctx.produced += 1;
@@ -441,5 +447,6 @@ pub fn run(args: TransmitterArgs) -> anyhow::Result<TransmitterSummary> {
         control_refused: tx.control_refused,
         latency_us,
         latency_log,
+        times: timer.times(),
     })
 }

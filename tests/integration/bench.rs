@@ -1,0 +1,94 @@
+//! `dualcam bench pipeline`, short: every mode and rate runs the real set and the report
+//! holds what the issue asks for (percentiles, the lower bound, CPU per service, the
+//! unthrottled rate, pinned against unpinned).
+
+use crate::util::{bin, repo};
+
+#[test]
+fn bench_pipeline_runs_both_modes_and_reports_the_bound_and_the_headroom() {
+    let out = tempfile::tempdir().unwrap();
+    let run = std::process::Command::new(bin("dualcam"))
+        .args([
+            "bench",
+            "pipeline",
+            "--duration",
+            "5",
+            "--unthrottled-duration",
+            "4",
+            "--unthrottled-rate",
+            "150",
+            "--hops",
+            "200",
+            "--out",
+            out.path().to_str().unwrap(),
+        ])
+        .current_dir(repo())
+        .output()
+        .unwrap();
+    let stdout = String::from_utf8_lossy(&run.stdout);
+    assert!(
+        run.status.success(),
+        "{stdout}\n{}",
+        String::from_utf8_lossy(&run.stderr)
+    );
+    let report: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.path().join("report.json")).unwrap())
+            .unwrap();
+    let hop = report["raw_hop_message_us"].as_f64().unwrap();
+    assert!(hop > 0.0 && hop < 5000.0, "{report}");
+    let runs = report["runs"].as_array().unwrap();
+    assert_eq!(runs.len(), 4, "{report}");
+    // SAFETY: geteuid has no preconditions.
+    let root = unsafe { libc::geteuid() } == 0;
+    for r in runs {
+        let hz = r["camera_hz"].as_f64().unwrap();
+        let secs = r["seconds"].as_f64().unwrap();
+        let e2e = &r["latency_us"]["end-to-end"];
+        let frames = e2e["count"].as_f64().unwrap();
+        assert!(
+            frames > 0.5 * hz * (secs - 2.0) && frames <= hz * secs + 5.0,
+            "{frames} frames in {secs} s at {hz} Hz: {r}"
+        );
+        for (name, fps) in r["camera_fps"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|x| (x[0].as_str().unwrap(), x[1].as_f64().unwrap()))
+        {
+            assert!(
+                fps > 0.6 * hz && fps < 1.1 * hz,
+                "{name} {fps}/s at {hz} Hz"
+            );
+        }
+        // the bound is built from measured parts and lies below the median it bounds
+        let bound = r["lower_bound_us"].as_f64().unwrap();
+        let p50 = e2e["p50"].as_f64().unwrap();
+        assert!(
+            bound > 4.0 * hop && bound < 1.2 * p50,
+            "bound {bound} p50 {p50}"
+        );
+        let services = r["services"].as_array().unwrap();
+        assert_eq!(services.len(), 8);
+        for s in services {
+            let name = s["name"].as_str().unwrap();
+            assert!(s["cpu_share"].as_f64().unwrap() > 0.0, "{name}: {s}");
+            if name != "plant" {
+                assert!(s["compute_p50_us"].as_f64().unwrap() > 0.0, "{name}: {s}");
+            }
+            let pinned = r["mode"] == "pinned";
+            assert_eq!(s["core"].as_i64().unwrap() >= 0, pinned, "{name}: {s}");
+            if pinned && root {
+                assert!(s["priority"].as_i64().unwrap() > 0, "{name}: {s}");
+            }
+        }
+    }
+    let md = std::fs::read_to_string(out.path().join("report.md")).unwrap();
+    for want in [
+        "goals: p99 ≤ 3 ms",
+        "goal: ≥ 300 frames/s per camera",
+        "pinned + SCHED_FIFO against unpinned",
+        "| camera-ground |",
+    ] {
+        assert!(md.contains(want), "{want:?} missing from\n{md}");
+    }
+}
