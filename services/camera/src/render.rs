@@ -125,6 +125,15 @@ struct Footprint {
 /// Lit, noisy backgrounds precomputed per renderer (one is picked per frame).
 pub const BACKGROUND_VARIANTS: usize = 6;
 
+/// What a reused output buffer holds (see [`Renderer::render_reusing`]): the background
+/// variant it was filled from and the boxes (x0, y0, x1, y1, pixels, end exclusive) drawn
+/// over it since.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct Canvas {
+    pub variant: usize,
+    pub boxes: Vec<[usize; 4]>,
+}
+
 /// A simulated camera.
 pub struct Renderer {
     camera: CameraId,
@@ -139,6 +148,8 @@ pub struct Renderer {
     variants_gain: f64,
     /// The variant of the frame being drawn; `None` on the exact path.
     current: Option<usize>,
+    /// The boxes drawn by the last frame.
+    drawn: Vec<[usize; 4]>,
     /// Undistorted normalised coordinates of each pixel centre.
     norm: Vec<[f32; 2]>,
     noise: Vec<i8>,
@@ -198,6 +209,7 @@ impl Renderer {
             variants: Vec::new(),
             variants_gain: f64::NAN,
             current: None,
+            drawn: Vec::new(),
             norm,
             noise: Vec::new(),
             rng: cfg.seed.wrapping_mul(0x2545_F491_4F6C_DD1D) | 1,
@@ -249,6 +261,47 @@ impl Renderer {
     pub fn render_over(&mut self, body: &Rigid, out: &mut [u8]) -> Vec<TruthBlob> {
         let discs = self.discs(body);
         self.compose(&discs, out, None)
+    }
+
+    /// Renders a body pose into a buffer that is reused frame after frame (a publisher's
+    /// sample pool): `canvas` says what the buffer holds from this renderer's last frame in
+    /// it (`None`: unknown). A known buffer only has the boxes drawn last time restored from
+    /// its background before the discs are drawn; an unknown one gets the whole background.
+    /// The same image as [`Self::render`] on the same background; a buffer keeps its
+    /// background (and its noise) while it is reused, and frames come from different
+    /// buffers of the pool. Returns the truth and what the buffer now holds (`None` on the
+    /// exact lighting path, which repaints every byte).
+    pub fn render_reusing(
+        &mut self,
+        body: &Rigid,
+        out: &mut [u8],
+        canvas: Option<&Canvas>,
+    ) -> (Vec<TruthBlob>, Option<Canvas>) {
+        let fast = self.cfg.lighting == self.variants_gain && !self.variants.is_empty();
+        let width = self.k.width as usize;
+        match canvas {
+            Some(c) if fast && c.variant < self.variants.len() => {
+                let bg = self.variants[c.variant].clone();
+                for &[x0, y0, x1, y1] in &c.boxes {
+                    for y in y0..y1 {
+                        let (a, b) = ((y * width + x0) * 2, (y * width + x1) * 2);
+                        out[a..b].copy_from_slice(&bg[a..b]);
+                    }
+                }
+                self.current = Some(c.variant);
+            }
+            _ => {
+                let start = self.begin_frame();
+                out[..start.len()].copy_from_slice(&start);
+            }
+        }
+        let discs = self.discs(body);
+        let truth = self.compose(&discs, out, None);
+        let canvas = self.current.map(|variant| Canvas {
+            variant,
+            boxes: self.drawn.clone(),
+        });
+        (truth, canvas)
     }
 
     /// The camera.
@@ -372,6 +425,7 @@ impl Renderer {
         if let Some(l) = labels.as_deref_mut() {
             l.fill(0);
         }
+        self.drawn.clear();
         let mut order: Vec<usize> = (0..discs.len()).collect();
         order.sort_by(|&a, &b| discs[b].centre.norm().total_cmp(&discs[a].centre.norm()));
         let mut truth: Vec<TruthBlob> = discs.iter().map(|d| self.hidden(d)).collect();
@@ -379,6 +433,13 @@ impl Renderer {
         for &i in &order {
             if let Some(fp) = self.footprint(&discs[i]) {
                 self.composite(&fp, out);
+                let width = self.k.width as usize;
+                self.drawn.push([
+                    fp.x0 & !1,
+                    fp.y0,
+                    ((fp.x0 + fp.w + 1) & !1).min(width),
+                    fp.y0 + fp.h,
+                ]);
                 if let Some(l) = labels.as_deref_mut() {
                     let width = self.k.width as usize;
                     for yy in 0..fp.h {
@@ -819,6 +880,44 @@ mod tests {
             // (NaN fields of a hidden blob compare unequal: compare the printed truth)
             assert_eq!(format!("{ta:?}"), format!("{tb:?}"), "{disc:?}");
             assert!(a == b, "the images differ for {disc:?}");
+        }
+    }
+
+    #[test]
+    fn a_reused_buffer_is_repaired_to_the_image_a_fresh_one_gets() {
+        let mut r = Renderer::new(CameraId::Ground, Rig::default(), RenderConfig::default());
+        let mut reused = vec![0u8; r.frame_len()];
+        let mut canvas = None;
+        for k in 0..12 {
+            let t = f64::from(k) * 0.4;
+            let body = crate::model::body_pose(
+                [0.2 * t.sin(), 0.15 * t.cos(), 0.9 + 0.05 * t],
+                [t, 0.1, -0.1],
+            );
+            let (truth, next) = r.render_reusing(&body, &mut reused, canvas.as_ref());
+            let c = next.expect("the fast path keeps a canvas");
+            // the same frame drawn from scratch on the same background
+            let mut fresh = r.variants[c.variant].to_vec();
+            r.current = Some(c.variant);
+            let again = r.render_over(&body, &mut fresh);
+            assert_eq!(format!("{truth:?}"), format!("{again:?}"));
+            // the disc pixels carry fresh noise each time: compare outside the boxes
+            let width = r.k.width as usize;
+            let inside = |i: usize| {
+                let (x, y) = ((i / 2) % width, (i / 2) / width);
+                c.boxes
+                    .iter()
+                    .any(|b| x >= b[0] && x < b[2] && y >= b[1] && y < b[3])
+            };
+            let differ = (0..fresh.len())
+                .filter(|&i| !inside(i) && fresh[i] != reused[i])
+                .count();
+            assert_eq!(
+                differ, 0,
+                "frame {k}: {differ} bytes outside the discs differ"
+            );
+            assert!(!c.boxes.is_empty());
+            canvas = Some(c);
         }
     }
 

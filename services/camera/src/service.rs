@@ -109,31 +109,31 @@ fn parse_wave(s: &str) -> anyhow::Result<(f64, f64)> {
     Ok((a, p))
 }
 
-/// Publishes one frame: the sample's bytes start as `init` (zero past it, or all zero
-/// without it), then `fill` writes the YUYV bytes into the loaned sample and returns
-/// (width, height) and the capture stamp, or `None` to send nothing.
+/// Publishes one frame: `fill` gets the loaned sample's pixel bytes (zeroed first when
+/// `zero`, else as the sample holds them from its last use) and the sample's address (a
+/// key for what it holds), writes the YUYV bytes and returns (width, height) and the
+/// capture stamp, or `None` to send nothing.
 fn publish(
     out: &EventPublisher<Frame>,
     camera: CameraId,
     trace: Trace,
     sim_time_ns: u64,
-    init: Option<&[u8]>,
-    fill: impl FnOnce(&mut [u8]) -> Option<(u32, u32, u64)>,
+    zero: bool,
+    fill: impl FnOnce(&mut [u8], usize) -> Option<(u32, u32, u64)>,
 ) -> anyhow::Result<bool> {
-    // SAFETY: when `fill` accepts, every field is written below; every byte of `data` is
-    // written (from `init`, zero for the rest) before it is borrowed as a byte slice, so no
-    // uninitialised byte is ever read, then `fill` writes the image.
+    // SAFETY: when `fill` accepts, every field is written below. The pixel bytes lie in the
+    // publisher's shared-memory segment, which the kernel zero-fills when it is mapped and
+    // only this publisher ever writes, so every byte is initialised (zero, or a frame this
+    // process wrote) before it is borrowed as a byte slice.
     let sent = unsafe {
         out.send_in_place_if(|slot| {
             let p = slot.as_mut_ptr();
             let data_ptr = std::ptr::addr_of_mut!((*p).data).cast::<u8>();
-            let head = init.map_or(0, |b| b.len().min(FRAME_MAX_BYTES));
-            if let Some(b) = init {
-                std::ptr::copy_nonoverlapping(b.as_ptr(), data_ptr, head);
+            if zero {
+                std::ptr::write_bytes(data_ptr, 0, FRAME_MAX_BYTES);
             }
-            std::ptr::write_bytes(data_ptr.add(head), 0, FRAME_MAX_BYTES - head);
             let data: &mut [u8; FRAME_MAX_BYTES] = &mut *data_ptr.cast::<[u8; FRAME_MAX_BYTES]>();
-            let Some((w, h, capture_ns)) = fill(&mut data[..]) else {
+            let Some((w, h, capture_ns)) = fill(&mut data[..], data_ptr as usize) else {
                 return false;
             };
             std::ptr::addr_of_mut!((*p).camera).write(camera as u8);
@@ -229,6 +229,9 @@ pub fn run(a: CameraArgs) -> anyhow::Result<CameraSummary> {
     };
     let mut seq = 0u64;
     let mut timer = dualcam_runtime::latency::StageTimer::default();
+    // what each sample of the publisher's pool holds (by its address)
+    let mut canvases: std::collections::HashMap<usize, crate::render::Canvas> =
+        std::collections::HashMap::new();
     let mut error: Option<anyhow::Error> = None;
     let start = now_ns();
     let limit = a.frames;
@@ -250,10 +253,14 @@ pub fn run(a: CameraArgs) -> anyhow::Result<CameraSummary> {
                 }
                 let t0 = now_ns();
                 let body = body.unwrap_or(pose);
-                // the frame starts as this frame's background, copied straight into the sample
-                let start = r.begin_frame();
-                publish(&out, camera, trace, sim_ns, Some(&start), |data| {
-                    r.render_over(&body, data);
+                // a sample of the pool that held an earlier frame only has that frame's discs
+                // painted over with its background; a new one gets the whole background
+                publish(&out, camera, trace, sim_ns, false, |data, key| {
+                    let (_, canvas) = r.render_reusing(&body, data, canvases.get(&key));
+                    match canvas {
+                        Some(c) => canvases.insert(key, c),
+                        None => canvases.remove(&key),
+                    };
                     Some((640, 480, trace.capture_ns))
                 })?;
                 let t1 = now_ns();
@@ -262,7 +269,7 @@ pub fn run(a: CameraArgs) -> anyhow::Result<CameraSummary> {
                 Ok(true)
             } else if let Some(c) = capture.as_mut() {
                 let mut err = None;
-                let sent = publish(&out, camera, trace, sim_ns, None, |data| {
+                let sent = publish(&out, camera, trace, sim_ns, true, |data, _| {
                     match c.read(data, now_ns()) {
                         Ok(Some(f)) => Some((f.width, f.height, f.capture_ns)),
                         Ok(None) => None,
