@@ -202,7 +202,9 @@ fn a_controller_hands_over_mid_flight_exactly_at_a_named_frame() {
         );
     }
     // switch at a frame a little ahead, then stop the old generation
-    let from = status.latest().map_or(0, |s| s.last_seq) + 15;
+    // 1.5 s ahead: the command-line tool must start and deliver it before that frame, even
+    // on a loaded machine
+    let from = status.latest().map_or(0, |s| s.last_seq) + 45;
     let mut args: Vec<String> = vec!["tx".into()];
     args.extend(w.ipc.to_args());
     args.extend([

@@ -88,13 +88,13 @@ fn dualcam_up_flies_the_sim_set_restarts_a_killed_service_and_cleans_up() {
     );
     assert_eq!(
         text.lines()
-            .filter(|l| l.split_whitespace().nth(2) == Some("up"))
+            .filter(|l| l.split_whitespace().nth(3) == Some("up"))
             .count(),
         8,
         "{text}"
     );
     let est_line = text.lines().find(|l| l.starts_with("estimator")).unwrap();
-    assert_eq!(est_line.split_whitespace().nth(3), Some("1"), "{text}");
+    assert_eq!(est_line.split_whitespace().nth(4), Some("1"), "{text}");
     // dualcam restart: a named service is replaced; an unknown name is refused
     let (code, err) = run_to_end(
         "dualcam",

@@ -242,6 +242,8 @@ pub struct Seen {
     pub cmds: std::collections::BTreeMap<(u32, u64), [f64; 4]>,
     /// Largest distance from the hover point (0, 0, 1) while watching.
     pub worst: f64,
+    /// Actuations in a failsafe phase (hold, descend, cut).
+    pub failsafe: u64,
 }
 
 /// Drains poses, commands, actuations and truth into `Seen` on its own thread, so that no
@@ -286,6 +288,9 @@ impl Collector {
                             s.poses.insert(p.trace.seq, p.valid);
                         });
                         acts.drain(|a| {
+                            if a.phase >= dualcam_ipc::TransmitterPhase::FailsafeHold as u8 {
+                                s.failsafe += 1;
+                            }
                             if a.trace.capture_ns != 0 {
                                 s.emitted.entry(a.trace.seq).or_default().push(*a);
                             }

@@ -69,12 +69,14 @@ pub enum Mode {
 /// Core and SCHED_FIFO priority of a service in pinned mode: the two camera branches on
 /// their own cores, the estimator, controller and transmitter after them, and priorities
 /// rising along the pipeline so a frame in flight is never preempted by the next one's
-/// upstream work.
+/// upstream work. The plant, the trigger of both cameras, is highest: its work is a few
+/// µs, and a camera on its core that preempted it in the middle of its notify would hold
+/// the other camera's wake-up for a whole render.
 fn placement(name: &str, binary: &str, cores: usize) -> (usize, u8) {
     let second = 1.min(cores.saturating_sub(1));
     let onboard = name.contains("onboard");
     match binary {
-        "dualcam-plant" => (0, 10),
+        "dualcam-plant" => (0, 70),
         "dualcam-camera" => (if onboard { second } else { 0 }, 20),
         "dualcam-tracker" => (if onboard { second } else { 0 }, 30),
         "dualcam-estimator" => (second, 40),
@@ -509,9 +511,9 @@ mod tests {
                 assert!(args.contains(&"deploy/missions/hover.toml"), "{args:?}");
             }
         }
-        // priorities rise downstream
+        // the trigger first, then priorities rise downstream
+        assert!(prio.values().all(|p| *p <= prio["plant"]));
         let order = [
-            "plant",
             "camera-ground",
             "tracker-ground",
             "estimator",

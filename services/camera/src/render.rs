@@ -570,6 +570,14 @@ impl Renderer {
                 hit(&(centre_ray + Vector3::new(o.x, o.y, 0.0))).map(|q| m.max((q - q0).norm()))
             })
         });
+        let corner_offsets: Vec<Vector3<f64>> =
+            [(-0.5, -0.5), (0.5, -0.5), (-0.5, 0.5), (0.5, 0.5)]
+                .iter()
+                .map(|(a, b)| {
+                    let o = j * Vector2::new(*a, *b);
+                    Vector3::new(o.x, o.y, 0.0)
+                })
+                .collect();
         let margin = if blur > 0.0 || !self.cfg.fast_edges {
             None
         } else {
@@ -581,16 +589,32 @@ impl Renderer {
                 if !nx.is_finite() {
                     continue;
                 }
-                if let Some(m) = margin
-                    && let Some(q) = hit(&Vector3::new(f64::from(nx), f64::from(ny), 1.0))
-                {
-                    let dist = (q - c).norm();
-                    if dist + m < d.radius {
-                        coverage[yy * bw + xx] = 1.0;
-                        continue;
-                    }
-                    if dist - m > d.radius {
-                        continue;
+                if let Some(m) = margin {
+                    let ray = Vector3::new(f64::from(nx), f64::from(ny), 1.0);
+                    if let Some(q) = hit(&ray) {
+                        let dist = (q - c).norm();
+                        // far from the outline: the centre ray decides
+                        if dist + m < d.radius {
+                            coverage[yy * bw + xx] = 1.0;
+                            continue;
+                        }
+                        if dist - m > d.radius {
+                            continue;
+                        }
+                        // near it: this pixel's own corners (the samples lie inside them,
+                        // and their hits span a convex patch within `reach` of q)
+                        let reach = corner_offsets.iter().try_fold(0.0f64, |acc, o| {
+                            hit(&(ray + o)).map(|p| acc.max((p - q).norm()))
+                        });
+                        if let Some(reach) = reach {
+                            if dist + reach < d.radius {
+                                coverage[yy * bw + xx] = 1.0;
+                                continue;
+                            }
+                            if dist - reach > d.radius {
+                                continue;
+                            }
+                        }
                     }
                 }
                 let mut sum = 0.0;
@@ -691,10 +715,10 @@ impl Renderer {
                 };
                 let px = &mut out[at..at + 4];
                 // the background's noise fades as the disc covers it, the disc's comes in
+                // (clamped first, so adding ½ and truncating rounds as `round` does, without
+                // the libm call `round` is on baseline x86-64)
                 let mix = |bg: u8, fg: f32, c: f32, n: f32| {
-                    (f32::from(bg) + (fg + n - f32::from(bg)) * c)
-                        .round()
-                        .clamp(0.0, 255.0) as u8
+                    ((f32::from(bg) + (fg + n - f32::from(bg)) * c).clamp(0.0, 255.0) + 0.5) as u8
                 };
                 let cm = (c0 + c1) / 2.0;
                 px[0] = mix(px[0], yb, c0, n[0]);
