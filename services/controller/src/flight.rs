@@ -8,7 +8,8 @@
 //! - `hover`: done after `duration` seconds.
 //! - `land`: the z setpoint descends at `land-rate`; done (motors stopped, mode Idle) when the
 //!   vehicle is within 5 cm of the ground and slower than 0.2 m/s.
-//! - any step: past its `timeout`, the mission skips to its landing.
+//! - any move: past its `timeout`, the mission skips to its landing (a hover ends by its
+//!   duration, however long).
 //!
 //! Everything the executor and its controller know is exported as a `ControllerState`; a
 //! fresh executor restored from it continues with the same commands.
@@ -158,8 +159,11 @@ impl Flight {
             };
             if done {
                 self.next_step();
-            } else if self.elapsed > step.timeout && step.kind != StepKind::Land {
-                // a move that does not converge: go straight to the landing
+            } else if self.elapsed > step.timeout
+                && !matches!(step.kind, StepKind::Land | StepKind::Hover { .. })
+            {
+                // a move that does not converge: go straight to the landing (a hover ends by
+                // its duration, a landing on the ground: neither is a move that can stall)
                 let land = self
                     .mission
                     .steps
@@ -375,6 +379,26 @@ mode = "land"
             }
             assert_eq!(ua.mode, ub.mode);
         }
+    }
+
+    #[test]
+    fn a_hover_longer_than_the_default_timeout_is_flown_to_its_end() {
+        let p = QuadParams::PAPER;
+        let m = "[[step]]\nmode = \"hover\"\nduration = 100.0\n[[step]]\nmode = \"land\"\n";
+        let mut f = Flight::new(
+            p,
+            Mission::parse(m, "t").unwrap(),
+            crate::make(ControllerKind::Pd, p),
+        );
+        let est = Estimate::at_rest(0.0, 0.0, 1.0);
+        for _ in 0..(99 * 10) {
+            f.step(&est, 0.1);
+        }
+        assert_eq!(f.step_index(), 0, "the hover was cut short");
+        for _ in 0..20 {
+            f.step(&est, 0.1);
+        }
+        assert_eq!(f.step_index(), 1, "the hover ended after its duration");
     }
 
     #[test]

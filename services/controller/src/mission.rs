@@ -28,7 +28,7 @@
 //! ```
 //!
 //! Every step may also give `timeout` (s, default 60): a move that has not converged by then
-//! ends the mission with a landing. Errors name the file, the line and the field.
+//! ends the mission with a landing (a hover lasts its duration, a landing until it is down). Errors name the file, the line and the field.
 
 use std::path::Path;
 
