@@ -235,15 +235,7 @@ fn a_controller_hands_over_mid_flight_exactly_at_a_named_frame() {
         "{} commands around the switch",
         window.len()
     );
-    for pair in window.windows(2) {
-        assert_eq!(
-            pair[1],
-            pair[0] + 1,
-            "a pose without a transmitted command between {} and {} (switch at {from})",
-            pair[0],
-            pair[1]
-        );
-    }
+    crate::util::assert_consecutive(&window, &format!(" (switch at {from})"));
     for q in &window {
         let list = &s.emitted[q];
         assert_eq!(list.len(), 1, "seq {q} transmitted {} times", list.len());

@@ -8,7 +8,7 @@ use std::path::Path;
 use std::sync::atomic::Ordering;
 use std::time::Duration;
 
-use crate::util::{Collector, bin, ipc_of_run, repo, start_set};
+use crate::util::{Collector, assert_consecutive, bin, ipc_of_run, repo, start_set};
 
 /// `dualcam swap … --json --run DIR`: exit code, the report (when printed) and stderr.
 fn swap(dir: &Path, args: &[&str]) -> (Option<i32>, serde_json::Value, String) {
@@ -120,15 +120,7 @@ fn twenty_swaps_in_flight_answer_every_pose_exactly_once_and_stay_bumpless() {
         .copied()
         .filter(|q| *q + 30 >= first && *q <= last)
         .collect();
-    for pair in sent.windows(2) {
-        assert_eq!(
-            pair[1],
-            pair[0] + 1,
-            "no command between {} and {}",
-            pair[0],
-            pair[1]
-        );
-    }
+    assert_consecutive(&sent, "");
     // every switch is exact, and no command of a swap came late (a missed cycle)
     let mut worst_latency_ms: f64 = 0.0;
     let mut worst_jump = [0.0f64; 4];
@@ -280,15 +272,7 @@ fn swaps_that_cannot_start_or_diverge_abort_and_the_old_controller_keeps_flying(
     let switch = r["switch_seq"].as_u64().unwrap();
     let sent: Vec<u64> = seen.emitted.keys().copied().filter(|q| *q > 60).collect();
     assert!(sent.len() > 200, "{} commands", sent.len());
-    for pair in sent.windows(2) {
-        assert_eq!(
-            pair[1],
-            pair[0] + 1,
-            "no command between {} and {}",
-            pair[0],
-            pair[1]
-        );
-    }
+    assert_consecutive(&sent, "");
     for (q, a) in &seen.emitted {
         assert_eq!(a.len(), 1, "seq {q}");
         let want = if *q < switch { 1 } else { 5 };

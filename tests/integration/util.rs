@@ -165,6 +165,20 @@ pub fn dualcam_stdout(args: &[&str]) -> String {
     String::from_utf8_lossy(&out.stdout).into_owned()
 }
 
+/// Asserts that `seqs` (ascending) has no gap: every pose between the first and the last
+/// got its transmitted command. `context` is added to the message.
+pub fn assert_consecutive(seqs: &[u64], context: &str) {
+    for pair in seqs.windows(2) {
+        assert_eq!(
+            pair[1],
+            pair[0] + 1,
+            "a pose without a transmitted command between {} and {}{context}",
+            pair[0],
+            pair[1]
+        );
+    }
+}
+
 /// The repository root.
 pub fn repo() -> PathBuf {
     PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("..")

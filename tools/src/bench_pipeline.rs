@@ -239,15 +239,11 @@ fn run_one(
     let mut compute: BTreeMap<String, f64> = BTreeMap::new();
     for (r, svc) in s.services.iter().zip(&m.services) {
         let times = stage_times(&s.run_dir, &r.name);
-        let binary = svc
-            .binary
-            .file_name()
-            .map_or(String::new(), |f| f.to_string_lossy().into_owned());
         if let Some(t) = times {
             compute.insert(r.name.clone(), t.compute_us.p50);
         }
         let per_s = r.produced_total as f64 / s.seconds.max(1e-9);
-        if binary == "dualcam-camera" {
+        if svc.runs("dualcam-camera") {
             camera_fps.push((r.name.clone(), per_s));
         }
         services.push(ServiceRow {

@@ -140,8 +140,8 @@ pub struct Renderer {
     rig: Rig,
     k: Intrinsics,
     cfg: RenderConfig,
-    background: Vec<u8>,
-    /// The raw background, for the exact path.
+    /// The raw background texture (the exact path starts from it, the variants are made
+    /// from it).
     raw: Arc<[u8]>,
     /// Lit, noisy backgrounds, at gain `variants_gain`.
     variants: Vec<Arc<[u8]>>,
@@ -204,7 +204,6 @@ impl Renderer {
             rig,
             k,
             cfg,
-            background: vec![0; w * h * 2],
             raw: Arc::from(Vec::new()),
             variants: Vec::new(),
             variants_gain: f64::NAN,
@@ -214,8 +213,7 @@ impl Renderer {
             noise: Vec::new(),
             rng: cfg.seed.wrapping_mul(0x2545_F491_4F6C_DD1D) | 1,
         };
-        r.paint_background();
-        r.raw = Arc::from(r.background.clone());
+        r.raw = Arc::from(r.paint_background());
         r.set_noise(cfg.noise_std);
         r
     }
@@ -229,7 +227,7 @@ impl Renderer {
         };
         self.variants = (0..count)
             .map(|_| {
-                let mut v = self.background.clone();
+                let mut v = self.raw.to_vec();
                 self.finish(&mut v);
                 Arc::from(v)
             })
@@ -316,7 +314,7 @@ impl Renderer {
 
     /// Bytes of a frame.
     pub fn frame_len(&self) -> usize {
-        self.background.len()
+        self.raw.len()
     }
 
     /// Changes the lighting gain (from the next frame).
@@ -342,8 +340,9 @@ impl Renderer {
         }
     }
 
-    fn paint_background(&mut self) {
+    fn paint_background(&self) -> Vec<u8> {
         let (w, h) = (self.k.width as usize, self.k.height as usize);
+        let mut background = vec![0u8; w * h * 2];
         let seed = self.cfg.seed ^ ((self.camera as u64 + 1) * 0x51_7CC1_B727_220A);
         for y in 0..h {
             for x in (0..w).step_by(2) {
@@ -368,9 +367,10 @@ impl Renderer {
                 px[1] = (124.0 + 8.0 * c).round() as u8;
                 px[3] = (130.0 - 6.0 * c).round() as u8;
                 let at = (y * w + x) * 2;
-                self.background[at..at + 4].copy_from_slice(&px);
+                background[at..at + 4].copy_from_slice(&px);
             }
         }
+        background
     }
 
     /// The discs this camera can see for a body pose (`body` maps B into W), in its frame.
@@ -744,7 +744,7 @@ impl Renderer {
             luma[v] = (16.0 + (f - 16.0) * gain).round().clamp(0.0, 255.0) as u8;
             chroma[v] = (128.0 + (f - 128.0) * gain).round().clamp(0.0, 255.0) as u8;
         }
-        let n = self.background.len();
+        let n = self.raw.len();
         let mut bits = 0u64;
         for (i, px) in out[..n].iter_mut().enumerate() {
             let lit = if i % 2 == 0 {

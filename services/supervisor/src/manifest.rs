@@ -114,6 +114,13 @@ pub struct Service {
     pub deadline_ms: u64,
 }
 
+impl Service {
+    /// Whether this service runs the binary `name` (by file name, wherever it lies).
+    pub fn runs(&self, name: &str) -> bool {
+        self.binary.file_name().is_some_and(|n| n == name)
+    }
+}
+
 /// A checked manifest: services in start order.
 #[derive(Debug, Clone)]
 pub struct Manifest {

@@ -202,12 +202,6 @@ fn respond(req: &ActiveRequest, resp: SupervisorResponse) {
     }
 }
 
-fn is_controller(svc: &Service) -> bool {
-    svc.binary
-        .file_name()
-        .is_some_and(|n| n == "dualcam-controller")
-}
-
 /// A swap in progress and the request that asked for it (answered when it ends).
 struct Swapping {
     service: usize,
@@ -227,18 +221,13 @@ fn start_swap(
 ) -> Result<Swap, String> {
     let r = &running[index];
     let name = &r.svc.spec.name;
-    if !is_controller(&r.svc) {
+    if !r.svc.runs("dualcam-controller") {
         return Err(format!(
             "{name} is not a controller ({}); only dualcam-controller services are swapped",
             r.svc.binary.display()
         ));
     }
-    if !running.iter().any(|r| {
-        r.svc
-            .binary
-            .file_name()
-            .is_some_and(|n| n == "dualcam-transmitter")
-    }) {
+    if !running.iter().any(|r| r.svc.runs("dualcam-transmitter")) {
         return Err("this set has no dualcam-transmitter to switch".into());
     }
     let (Some(_), true, Some(hb)) = (&r.child, r.ready, r.beat) else {
@@ -293,10 +282,7 @@ fn start_swap(
         }
     }
     let plan = SwapPlan {
-        kind,
         binary: binary.clone(),
-        mission: mission.clone(),
-        config: config.clone(),
         shadow_frames: if req.shadow_frames == 0 {
             swap::DEFAULT_SHADOW_FRAMES
         } else {
@@ -715,10 +701,10 @@ fn supervise(
                         (None, _) => (false, format!("no service {name:?} in this set")),
                         (Some(i), None) => match start_swap(&req, &running, i, ipc, opt, logs, m) {
                             Ok(sw) => {
-                                running[i].next_generation = sw.new_generation + 1;
+                                running[i].next_generation = sw.new_generation() + 1;
                                 events.log(&format!(
                                     "swap {name}: generation {} started (pid {}) with {}",
-                                    sw.new_generation,
+                                    sw.new_generation(),
                                     sw.pid(),
                                     sw.args.join(" ")
                                 ));
@@ -945,7 +931,7 @@ fn supervise(
         }
         let msg = format!(
             "swap to generation {} aborted: the set is stopping",
-            sw.swap.new_generation
+            sw.swap.new_generation()
         );
         events.log(&msg);
         respond(
@@ -968,12 +954,10 @@ fn supervise(
     // cut) before the rest of the set goes
     if summary.failed.is_some() {
         let mut any = false;
-        for r in running.iter_mut().filter(|r| {
-            r.svc
-                .binary
-                .file_name()
-                .is_some_and(|n| n == "dualcam-controller")
-        }) {
+        for r in running
+            .iter_mut()
+            .filter(|r| r.svc.runs("dualcam-controller"))
+        {
             if let Some(mut c) = r.child.take() {
                 let _ = c.stop(grace);
                 any = true;
@@ -1033,7 +1017,7 @@ fn supervise(
             .services
             .iter()
             .zip(m.services.iter())
-            .filter(|(_, s)| s.binary.file_name().is_some_and(|n| n == bin))
+            .filter(|(_, s)| s.runs(bin))
             .map(|(r, _)| r.produced_total)
             .collect()
     };

@@ -41,11 +41,9 @@ pub const MAX_UNANSWERED: u32 = 3;
 /// What is asked for.
 #[derive(Debug, Clone, PartialEq)]
 pub struct SwapPlan {
-    /// The new controller (None: keep the running kind).
-    pub kind: Option<ControllerKind>,
+    /// The new binary, when it is not the running one's (kind, mission and config are in
+    /// the new process's arguments).
     pub binary: Option<PathBuf>,
-    pub mission: Option<PathBuf>,
-    pub config: Option<PathBuf>,
     pub shadow_frames: u32,
     pub max_divergence: [f64; 4],
 }
@@ -123,8 +121,6 @@ pub enum Action {
 /// One swap in progress.
 pub struct Swap {
     pub plan: SwapPlan,
-    pub old_generation: u32,
-    pub new_generation: u32,
     /// The new process (taken by the supervisor when the swap ends).
     pub child: Option<ChildGuard>,
     /// Its arguments (kept by the supervisor for restarts, without `--restore-from`).
@@ -171,8 +167,6 @@ impl Swap {
         };
         Self {
             plan,
-            old_generation,
-            new_generation,
             child: Some(child),
             args,
             instance: String::new(),
@@ -202,9 +196,14 @@ impl Swap {
         self.report.pid
     }
 
+    /// The generation being started.
+    pub fn new_generation(&self) -> u32 {
+        self.report.new_generation
+    }
+
     /// A heartbeat of the new process (matched by pid by the caller).
     pub fn on_beat(&mut self, hb: &Heartbeat) {
-        if hb.generation != self.new_generation {
+        if hb.generation != self.report.new_generation {
             return;
         }
         if !self.ready {
@@ -213,7 +212,7 @@ impl Swap {
             self.report.ready_ms = self.requested.elapsed().as_secs_f32() * 1e3;
             self.progress.push(format!(
                 "generation {} up (pid {}) after {:.0} ms, took over generation {}'s state; shadowing",
-                self.new_generation, self.report.pid, self.report.ready_ms, self.old_generation
+                self.report.new_generation, self.report.pid, self.report.ready_ms, self.report.old_generation
             ));
         }
         let first = *self.first_misses.get_or_insert(hb.deadline_misses);
@@ -222,20 +221,23 @@ impl Swap {
 
     /// The old process exited mid-swap: the swap is off (its restart policy applies).
     pub fn old_exited(&mut self, why: &str) {
-        self.fail(format!("generation {} exited ({why})", self.old_generation));
+        self.fail(format!(
+            "generation {} exited ({why})",
+            self.report.old_generation
+        ));
     }
 
     /// A command of any generation.
     pub fn on_command(&mut self, c: &ControlCommand) {
         let g = c.generation;
-        if g != self.old_generation && g != self.new_generation {
+        if g != self.report.old_generation && g != self.report.new_generation {
             return;
         }
         let seq = c.trace.seq;
         self.newest_seq = self.newest_seq.max(seq);
         let u = if c.valid == 1 && c.u.iter().all(|v| v.is_finite()) {
             c.u
-        } else if g == self.new_generation {
+        } else if g == self.report.new_generation {
             self.fail(format!(
                 "generation {g} sent an invalid command for seq {seq}: {:?}",
                 c.u
@@ -245,7 +247,7 @@ impl Swap {
             return;
         };
         let e = self.pairs.entry(seq).or_insert((None, None));
-        if g == self.old_generation {
+        if g == self.report.old_generation {
             e.0 = Some(u);
         } else {
             e.1 = Some(u);
@@ -310,7 +312,7 @@ impl Swap {
                     if self.unanswered >= MAX_UNANSWERED {
                         self.fail(format!(
                             "generation {} left {} poses unanswered that generation {} answered (last seq {seq})",
-                            self.new_generation, self.unanswered, self.old_generation
+                            self.report.new_generation, self.unanswered, self.report.old_generation
                         ));
                     }
                 }
@@ -333,12 +335,15 @@ impl Swap {
             return Action::Progress(self.progress.remove(0));
         }
         if let Some(why) = child_exit {
-            self.fail(format!("generation {} exited ({why})", self.new_generation));
+            self.fail(format!(
+                "generation {} exited ({why})",
+                self.report.new_generation
+            ));
         }
         if self.misses > 0 {
             self.fail(format!(
                 "generation {} missed {} deadline(s) in shadow",
-                self.new_generation, self.misses
+                self.report.new_generation, self.misses
             ));
         }
         self.compare();
@@ -356,7 +361,7 @@ impl Swap {
                 } else if now > self.ready_by {
                     self.fail(format!(
                         "generation {} sent no heartbeat within {:.0} ms",
-                        self.new_generation,
+                        self.report.new_generation,
                         self.ready_by.duration_since(self.requested).as_secs_f64() * 1e3
                     ));
                 }
@@ -409,7 +414,7 @@ impl Swap {
                 }
                 if let Some(st) = status
                     && *acked
-                    && st.active_generation == self.new_generation
+                    && st.active_generation == self.report.new_generation
                     && st.last_seq >= from
                 {
                     return self.done(from, None);
@@ -430,7 +435,7 @@ impl Swap {
                     return Action::Transmit {
                         request_id: id,
                         op: ControlOp::SwitchAt,
-                        generation: self.new_generation,
+                        generation: self.report.new_generation,
                         from_seq: from,
                     };
                 }
@@ -453,7 +458,7 @@ impl Swap {
             let id = *self.cancel.get_or_insert(rand::random::<u64>() | 1);
             let answered = status.filter(|s| s.last_request_id == id);
             match answered {
-                Some(st) if st.active_generation == self.new_generation => {
+                Some(st) if st.active_generation == self.report.new_generation => {
                     return self.done(from_seq, Some(why));
                 }
                 Some(_) => {}
@@ -466,7 +471,7 @@ impl Swap {
                         return Action::Transmit {
                             request_id: id,
                             op: ControlOp::SwitchAt,
-                            generation: self.old_generation,
+                            generation: self.report.old_generation,
                             from_seq: 0,
                         };
                     }
@@ -477,7 +482,7 @@ impl Swap {
                     return Action::Abort(format!(
                         "swap to generation {} aborted: {why}; the transmitter did not acknowledge \
                          the cancel of the switch at seq {from_seq} within 3 s: check `dualcam tx status`",
-                        self.new_generation
+                        self.report.new_generation
                     ));
                 }
             }
@@ -485,7 +490,7 @@ impl Swap {
         self.report.total_ms = self.requested.elapsed().as_secs_f32() * 1e3;
         Action::Abort(format!(
             "swap to generation {} aborted: {why}; generation {} keeps flying",
-            self.new_generation, self.old_generation
+            self.report.new_generation, self.report.old_generation
         ))
     }
 
@@ -494,9 +499,9 @@ impl Swap {
         self.report.total_ms = self.requested.elapsed().as_secs_f32() * 1e3;
         let mut msg = format!(
             "generation {} flies from seq {from_seq} (jump on the switch frame {}), generation {} stopped; {:.0} ms",
-            self.new_generation,
+            self.report.new_generation,
             fmt4(&self.report.switch_jump),
-            self.old_generation,
+            self.report.old_generation,
             self.report.total_ms
         );
         if let Some(w) = late_fault {
@@ -575,10 +580,7 @@ mod tests {
 
     fn plan() -> SwapPlan {
         SwapPlan {
-            kind: None,
             binary: None,
-            mission: None,
-            config: None,
             shadow_frames: 5,
             max_divergence: [0.5; 4],
         }
