@@ -117,6 +117,17 @@ fn dualcam_up_flies_the_sim_set_restarts_a_killed_service_and_cleans_up() {
         serde_json::from_str(&std::fs::read_to_string(run_dir.join("summary.json")).unwrap())
             .unwrap();
     assert_eq!(summary["stopped_by"], "signal", "{summary}");
+    // the default manifest holds the CPUs' wake-up latency at 0 µs while it runs (root here)
+    let qos = &summary["cpu_dma_latency"];
+    assert_eq!(qos["requested_us"], 0, "{summary}");
+    assert_eq!(qos["held"], true, "{summary}");
+    assert_eq!(qos["effective_us"], 0, "{summary}");
+    assert!(
+        std::fs::read_to_string(run_dir.join("events.log"))
+            .unwrap()
+            .contains("cpu wake-up latency held at 0 µs"),
+        "the event log says so"
+    );
     let est = summary["services"]
         .as_array()
         .unwrap()

@@ -68,10 +68,13 @@ pub fn run(a: BenchTrackerArgs) -> anyhow::Result<()> {
     let mut frame = vec![0u8; r.frame_len()];
     r.render_discs(&discs, &mut frame);
     let mut ours = Tracker::new(table.clone(), TrackerConfig::default());
+    let mut plain = Tracker::new(table.clone(), TrackerConfig::default());
+    plain.set_prefilter(false);
     let mut base = Baseline::new(&table, 1);
     let n_ours = ours.track(&frame, 640, 480, 1280)?.len();
+    let n_plain = plain.track(&frame, 640, 480, 1280)?.len();
     let n_base = base.track(&frame, 640, 480, 1280)?.len();
-    let (mut t_ours, mut t_base) = (Vec::new(), Vec::new());
+    let (mut t_ours, mut t_plain, mut t_base) = (Vec::new(), Vec::new(), Vec::new());
     for i in 0..a.iterations + 20 {
         let t0 = Instant::now();
         std::hint::black_box(
@@ -84,9 +87,16 @@ pub fn run(a: BenchTrackerArgs) -> anyhow::Result<()> {
                 .len(),
         );
         let t2 = Instant::now();
+        std::hint::black_box(
+            plain
+                .track(std::hint::black_box(&frame), 640, 480, 1280)?
+                .len(),
+        );
+        let t3 = Instant::now();
         if i >= 20 {
             t_ours.push((t1 - t0).as_secs_f64() * 1e6);
             t_base.push((t2 - t1).as_secs_f64() * 1e6);
+            t_plain.push((t3 - t2).as_secs_f64() * 1e6);
         }
     }
     // copy bandwidth: 64 MiB copied 8 times
@@ -101,7 +111,9 @@ pub fn run(a: BenchTrackerArgs) -> anyhow::Result<()> {
     let bound_us = frame.len() as f64 / bw * 1e6;
     t_ours.sort_by(f64::total_cmp);
     t_base.sort_by(f64::total_cmp);
+    t_plain.sort_by(f64::total_cmp);
     let (om, op) = (percentile(&t_ours, 0.5), percentile(&t_ours, 0.99));
+    let (pm, pp) = (percentile(&t_plain, 0.5), percentile(&t_plain, 0.99));
     let (bm, bp) = (percentile(&t_base, 0.5), percentile(&t_base, 0.99));
     println!(
         "640x480 YUYV frame, six blobs; {} frames each, interleaved",
@@ -113,7 +125,18 @@ pub fn run(a: BenchTrackerArgs) -> anyhow::Result<()> {
     );
     println!(
         "{:<18} {:>10.1} {:>10.1} {:>7}",
-        "dualcam CMVision", om, op, n_ours
+        if ours.prefilter_active() {
+            "dualcam CMVision"
+        } else {
+            "dualcam (no SIMD)"
+        },
+        om,
+        op,
+        n_ours
+    );
+    println!(
+        "{:<18} {:>10.1} {:>10.1} {:>7}",
+        "  no prefilter", pm, pp, n_plain
     );
     println!(
         "{:<18} {:>10.1} {:>10.1} {:>7}",
@@ -124,7 +147,8 @@ pub fn run(a: BenchTrackerArgs) -> anyhow::Result<()> {
         "bandwidth bound", bound_us, "", ""
     );
     println!(
-        "baseline / ours = {:.1}x (median); ours / bound = {:.1}x; copy bandwidth {:.2} GB/s",
+        "no prefilter / prefilter = {:.2}x (median); baseline / ours = {:.1}x; ours / bound = {:.1}x; copy bandwidth {:.2} GB/s",
+        pm / om,
         bm / om,
         om / bound_us,
         bw / 1e9

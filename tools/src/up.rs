@@ -70,6 +70,12 @@ pub fn run(a: UpArgs) -> anyhow::Result<()> {
     let s = up(&m, &opt)?;
     println!("--- summary ---");
     println!("ran {:.1} s, stopped by {}", s.seconds, s.stopped_by);
+    if let Some(q) = &s.cpu_dma_latency {
+        match &q.error {
+            None => println!("cpu wake-up latency held at {} µs", q.requested_us),
+            Some(e) => println!("cpu wake-up latency NOT held: {e}"),
+        }
+    }
     for r in &s.services {
         println!(
             "{:<18} restarts {} hangs {} core {} priority {} cycles {} produced {} dropped {} misses {}",

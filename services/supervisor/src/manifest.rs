@@ -6,6 +6,7 @@
 //! heartbeat_deadline_ms = 1000  # default for every service
 //! shutdown_timeout_ms = 3000    # SIGTERM, then SIGKILL after this
 //! ready_timeout_ms = 10000      # longest wait for a service's first heartbeat
+//! cpu_dma_latency_us = 0        # optional: hold the CPUs' wake-up latency (PM QoS) this low
 //!
 //! [[service]]
 //! name = "camera-ground"        # unique; also the log file's name
@@ -41,6 +42,8 @@ pub struct Deployment {
     pub shutdown_timeout_ms: u64,
     #[serde(default = "default_ready")]
     pub ready_timeout_ms: u64,
+    /// While the set runs, hold `/dev/cpu_dma_latency` at this bound, µs (see `qos`).
+    pub cpu_dma_latency_us: Option<u32>,
 }
 
 fn default_deadline() -> u64 {

@@ -85,6 +85,8 @@ pub struct Summary {
     pub deadline_misses: u64,
     pub latency_us: BTreeMap<String, Percentiles>,
     pub failed: Option<String>,
+    /// The CPU wake-up latency request of `[deployment] cpu_dma_latency_us`, if any.
+    pub cpu_dma_latency: Option<crate::qos::QosReport>,
     /// Every swap's outcome, in order.
     pub swaps: Vec<SwapOutcome>,
 }
@@ -495,10 +497,28 @@ pub fn up(m: &Manifest, opt: &UpOptions) -> anyhow::Result<Summary> {
         run_dir.to_string_lossy().as_bytes(),
     );
     let mut events = Events(std::fs::File::create(run_dir.join("events.log"))?);
+    let (qos_guard, qos) = match m.deployment.cpu_dma_latency_us {
+        Some(us) => {
+            let (g, r) = crate::qos::hold(&crate::qos::device(), us);
+            match &r.error {
+                None => events.log(&format!(
+                    "cpu wake-up latency held at {us} µs (effective {} µs)",
+                    r.effective_us.map_or("?".into(), |v| v.to_string())
+                )),
+                Some(e) => events.log(&format!(
+                    "warning: cpu wake-up latency of {us} µs not held: {e}; wakes will be slower"
+                )),
+            }
+            (g, Some(r))
+        }
+        None => (None, None),
+    };
     let result = supervise(m, opt, &ipc, &run_dir, &logs, &mut events);
+    drop(qos_guard);
     dualcam_runtime::cleanup::remove_deployment_files(&ipc);
     let mut summary = result?;
     summary.run_dir = run_dir.clone();
+    summary.cpu_dma_latency = qos;
     std::fs::write(
         run_dir.join("summary.json"),
         serde_json::to_string_pretty(&summary)?,

@@ -15,6 +15,7 @@
 
 use dualcam_ipc::{Blob, MAX_BLOBS, PIXEL_FORMAT_YUYV};
 
+use crate::prefilter::Prefilter;
 use crate::table::ColorTable;
 
 /// Tracker settings.
@@ -124,6 +125,8 @@ pub struct Tracker {
     parent: Vec<u32>,
     acc: Vec<Acc>,
     regions: Vec<Region>,
+    /// The chroma prefilter, where the CPU runs it (see [`crate::prefilter`]).
+    prefilter: Option<Prefilter>,
     /// Statistics of the last frame.
     pub stats: FrameStats,
 }
@@ -145,7 +148,9 @@ fn sq_sum(n: u64) -> u64 {
 impl Tracker {
     /// A tracker with `table`.
     pub fn new(table: ColorTable, cfg: TrackerConfig) -> Self {
+        let prefilter = Some(Prefilter::new(&table)).filter(Prefilter::active);
         Self {
+            prefilter,
             table,
             cfg,
             runs: Vec::with_capacity(16_384),
@@ -154,6 +159,17 @@ impl Tracker {
             regions: Vec::with_capacity(64),
             stats: FrameStats::default(),
         }
+    }
+
+    /// Turns the chroma prefilter off (or back on, where the CPU runs it): the output is the
+    /// same either way; benchmarks and tests compare the two.
+    pub fn set_prefilter(&mut self, on: bool) {
+        self.prefilter = Some(Prefilter::new(&self.table)).filter(|p| on && p.active());
+    }
+
+    /// Whether the chroma prefilter is in use.
+    pub fn prefilter_active(&self) -> bool {
+        self.prefilter.is_some()
     }
 
     /// The table.
@@ -200,42 +216,56 @@ impl Tracker {
         self.stats = FrameStats::default();
         let (w, h, stride) = (width as usize, height as usize, stride as usize);
         let (ty, tu, tv) = (&self.table.y, &self.table.u, &self.table.v);
-        // 1–2: classify and run-length encode
+        // 1–2: classify and run-length encode; outside a run, chunks the chroma prefilter
+        // clears are skipped whole (they hold no class pixel)
+        let pre = self.prefilter.as_ref();
+        let pairs = w / 2;
         for row in 0..h {
             let line = &data[row * stride..row * stride + w * 2];
             let mut current = 0u8;
             let mut start = 0usize;
-            for (pair, px) in line.chunks_exact(4).enumerate() {
-                let uv = tu[px[1] as usize] & tv[px[3] as usize];
-                let (c0, c1) = if uv == 0 {
-                    (0u8, 0u8)
-                } else {
-                    let m0 = ty[px[0] as usize] & uv;
-                    let m1 = ty[px[2] as usize] & uv;
-                    let c = |m: u32| {
-                        if m == 0 {
-                            0
-                        } else {
-                            m.trailing_zeros() as u8 + 1
-                        }
-                    };
-                    (c(m0), c(m1))
-                };
-                for (k, c) in [c0, c1].into_iter().enumerate() {
-                    let x = pair * 2 + k;
-                    if c != current {
-                        if current != 0 {
-                            self.runs.push(Run {
-                                x0: start as u16,
-                                x1: (x - 1) as u16,
-                                y: row as u16,
-                                class: current - 1,
-                            });
-                        }
-                        current = c;
-                        start = x;
+            let mut pair = 0usize;
+            while pair < pairs {
+                if let (0, Some(p)) = (current, pre) {
+                    pair = p.skip(line, pair, pairs);
+                    if pair >= pairs {
+                        break;
                     }
                 }
+                let end = (pair + 8).min(pairs);
+                for (k, px) in line[pair * 4..end * 4].chunks_exact(4).enumerate() {
+                    let uv = tu[px[1] as usize] & tv[px[3] as usize];
+                    let (c0, c1) = if uv == 0 {
+                        (0u8, 0u8)
+                    } else {
+                        let m0 = ty[px[0] as usize] & uv;
+                        let m1 = ty[px[2] as usize] & uv;
+                        let c = |m: u32| {
+                            if m == 0 {
+                                0
+                            } else {
+                                m.trailing_zeros() as u8 + 1
+                            }
+                        };
+                        (c(m0), c(m1))
+                    };
+                    for (j, c) in [c0, c1].into_iter().enumerate() {
+                        let x = (pair + k) * 2 + j;
+                        if c != current {
+                            if current != 0 {
+                                self.runs.push(Run {
+                                    x0: start as u16,
+                                    x1: (x - 1) as u16,
+                                    y: row as u16,
+                                    class: current - 1,
+                                });
+                            }
+                            current = c;
+                            start = x;
+                        }
+                    }
+                }
+                pair = end;
             }
             if current != 0 {
                 self.runs.push(Run {

@@ -223,3 +223,69 @@ fn garbage_frames_never_crash_and_rarely_yield_a_blob() {
     let mut base = Baseline::new(&table, 1);
     assert!(base.track(&frame[..1000], 640, 480, 1280).is_err());
 }
+
+/// The chroma prefilter skips only what holds no class pixel: with it and without it the
+/// tracker returns the same regions and statistics, on rendered scenes (clean, noisy, dim,
+/// bright), garbage, and a frame whose width is not a whole number of prefilter chunks and
+/// whose stride has padding.
+#[test]
+fn the_prefilter_changes_nothing_but_the_time() {
+    let table = sim_table();
+    let mut fast = Tracker::new(table.clone(), TrackerConfig::default());
+    let mut plain = Tracker::new(table, TrackerConfig::default());
+    plain.set_prefilter(false);
+    assert!(!plain.prefilter_active());
+    #[cfg(target_arch = "x86_64")]
+    if std::arch::is_x86_feature_detected!("avx2")
+        && std::env::var_os("DUALCAM_TRACKER_NO_SIMD").is_none()
+    {
+        assert!(
+            fast.prefilter_active(),
+            "AVX2 is here, the prefilter must be used"
+        );
+    }
+    let rig = Rig::default();
+    let mut rng = rand::rngs::StdRng::seed_from_u64(77);
+    let mut compare = |frame: &[u8], w: u32, h: u32, stride: u32, what: &str| {
+        let a = fast.track(frame, w, h, stride).map(<[Region]>::to_vec);
+        let b = plain.track(frame, w, h, stride).map(<[Region]>::to_vec);
+        assert_eq!(a, b, "{what}: regions differ");
+        assert_eq!(fast.stats, plain.stats, "{what}: statistics differ");
+        a.map_or(0, |r| r.len())
+    };
+    let mut found = 0;
+    for (camera, noise, lighting) in [
+        (CameraId::Ground, 0.0, 1.0),
+        (CameraId::Ground, 2.0, 0.7),
+        (CameraId::Onboard, 2.0, 1.35),
+        (CameraId::Onboard, 0.0, 1.0),
+    ] {
+        let cfg = RenderConfig {
+            noise_std: noise,
+            lighting,
+            seed: 3,
+            ..RenderConfig::default()
+        };
+        let mut r = Renderer::new(camera, rig, cfg);
+        let mut frame = vec![0u8; r.frame_len()];
+        for i in 0..25 {
+            let (p, ypr) = random_pose(&mut rng);
+            r.render(&body_pose(p, ypr), &mut frame);
+            found += compare(&frame, 640, 480, 1280, &format!("{camera:?} pose {i}"));
+            // the same picture cut to 634 columns (79 chunks and 1 pair) in a padded stride
+            let (w, stride) = (634usize, 1300usize);
+            let mut cut = vec![0u8; stride * 480];
+            for row in 0..480 {
+                cut[row * stride..row * stride + w * 2]
+                    .copy_from_slice(&frame[row * 1280..row * 1280 + w * 2]);
+            }
+            compare(&cut, w as u32, 480, stride as u32, "cut frame");
+        }
+    }
+    assert!(found > 150, "the scenes hold blobs: {found}");
+    let mut frame = vec![0u8; 640 * 480 * 2];
+    for i in 0..30 {
+        rng.fill(&mut frame[..]);
+        compare(&frame, 640, 480, 1280, &format!("garbage {i}"));
+    }
+}
