@@ -153,6 +153,35 @@ pub fn run(a: BenchTrackerArgs) -> anyhow::Result<()> {
         om / bound_us,
         bw / 1e9
     );
+    // cold frames, as in the live set: each frame comes from a ring larger than the caches
+    // (another process wrote it, or a DMA), so every frame is read from memory
+    let ring: Vec<Vec<u8>> = (0..32).map(|_| frame.clone()).collect();
+    let (mut c_ours, mut c_plain) = (Vec::new(), Vec::new());
+    for i in 0..a.iterations {
+        let f = &ring[i % ring.len()];
+        let g = &ring[(i + ring.len() / 2) % ring.len()];
+        let t0 = Instant::now();
+        std::hint::black_box(ours.track(std::hint::black_box(f), 640, 480, 1280)?.len());
+        let t1 = Instant::now();
+        std::hint::black_box(plain.track(std::hint::black_box(g), 640, 480, 1280)?.len());
+        let t2 = Instant::now();
+        if i >= ring.len() {
+            c_ours.push((t1 - t0).as_secs_f64() * 1e6);
+            c_plain.push((t2 - t1).as_secs_f64() * 1e6);
+        }
+    }
+    c_ours.sort_by(f64::total_cmp);
+    c_plain.sort_by(f64::total_cmp);
+    println!(
+        "cold frames (a ring of {} frames, {:.1} MB): prefilter median {:.1} µs p99 {:.1}; no prefilter median {:.1} µs p99 {:.1}; ratio {:.2}x",
+        ring.len(),
+        (ring.len() * frame.len()) as f64 / 1e6,
+        percentile(&c_ours, 0.5),
+        percentile(&c_ours, 0.99),
+        percentile(&c_plain, 0.5),
+        percentile(&c_plain, 0.99),
+        percentile(&c_plain, 0.5) / percentile(&c_ours, 0.5)
+    );
     // the simulated cameras: a frame rendered from a pose, noise on, against the frame period
     let body = dualcam_camera::model::body_pose([0.25, 0.2, 1.2], [0.3, 0.05, -0.03]);
     for cam in [CameraId::Ground, CameraId::Onboard] {
@@ -167,6 +196,25 @@ pub fn run(a: BenchTrackerArgs) -> anyhow::Result<()> {
         }
         times.sort_by(f64::total_cmp);
         let (m, p) = (percentile(&times, 0.5), percentile(&times, 0.99));
+        // cold: the caches flushed between frames by reading 32 MB, as 33 ms of the other
+        // services do in the live set
+        let evict = vec![1u8; 32 << 20];
+        let mut cold = Vec::new();
+        for i in 0..(a.iterations / 4).max(10) + 2 {
+            std::hint::black_box(evict.iter().step_by(64).map(|&b| u64::from(b)).sum::<u64>());
+            let t0 = Instant::now();
+            std::hint::black_box(r.render(&body, &mut frame).len());
+            if i >= 2 {
+                cold.push(t0.elapsed().as_secs_f64() * 1e6);
+            }
+        }
+        cold.sort_by(f64::total_cmp);
+        println!(
+            "render {:<8} cold caches: median {:>7.1} µs, p99 {:>7.1} µs",
+            cam.as_str(),
+            percentile(&cold, 0.5),
+            percentile(&cold, 0.99)
+        );
         println!(
             "render {:<8} median {:>7.1} µs, p99 {:>7.1} µs = {:.3} of the 33.3 ms frame period",
             cam.as_str(),

@@ -22,6 +22,7 @@
 //! and coverage-weighted centroid, and whether it is visible, clipped by the border,
 //! occluded, or not in view at all.
 
+use dualcam_runtime::huge::HugeBuf;
 use std::sync::Arc;
 
 use nalgebra::{Matrix2, Vector2, Vector3};
@@ -122,6 +123,11 @@ struct Footprint {
     clipped: Option<BlobState>,
 }
 
+/// Entries of the Gaussian noise table, as bits: 4096 one-byte samples stay in the L1 cache
+/// between frames (65536 did not, and the disc pixels' lookups missed).
+const NOISE_BITS: u32 = 12;
+const NOISE_MASK: u64 = (1 << NOISE_BITS) - 1;
+
 /// Lit, noisy backgrounds precomputed per renderer (one is picked per frame).
 pub const BACKGROUND_VARIANTS: usize = 6;
 
@@ -142,16 +148,17 @@ pub struct Renderer {
     cfg: RenderConfig,
     /// The raw background texture (the exact path starts from it, the variants are made
     /// from it).
-    raw: Arc<[u8]>,
+    raw: Arc<HugeBuf<u8>>,
     /// Lit, noisy backgrounds, at gain `variants_gain`.
-    variants: Vec<Arc<[u8]>>,
+    variants: Vec<Arc<HugeBuf<u8>>>,
     variants_gain: f64,
     /// The variant of the frame being drawn; `None` on the exact path.
     current: Option<usize>,
     /// The boxes drawn by the last frame.
     drawn: Vec<[usize; 4]>,
-    /// Undistorted normalised coordinates of each pixel centre.
-    norm: Vec<[f32; 2]>,
+    /// Undistorted normalised coordinates of each pixel centre (on huge pages: a disc's box
+    /// reads a few of its rows, each on another page, from cold caches every frame).
+    norm: HugeBuf<[f32; 2]>,
     noise: Vec<i8>,
     rng: u64,
 }
@@ -188,7 +195,7 @@ impl Renderer {
     pub fn new(camera: CameraId, rig: Rig, cfg: RenderConfig) -> Self {
         let k = *rig.intrinsics(camera);
         let (w, h) = (k.width as usize, k.height as usize);
-        let mut norm = Vec::with_capacity(w * h);
+        let mut norm = HugeBuf::filled(w * h, [0f32; 2]);
         for y in 0..h {
             for x in 0..w {
                 let n = k.normalised(x as f64, y as f64).unwrap_or(Vector3::new(
@@ -196,7 +203,7 @@ impl Renderer {
                     f64::NAN,
                     1.0,
                 ));
-                norm.push([n.x as f32, n.y as f32]);
+                norm[y * w + x] = [n.x as f32, n.y as f32];
             }
         }
         let mut r = Self {
@@ -204,7 +211,7 @@ impl Renderer {
             rig,
             k,
             cfg,
-            raw: Arc::from(Vec::new()),
+            raw: Arc::new(HugeBuf::filled(0, 0)),
             variants: Vec::new(),
             variants_gain: f64::NAN,
             current: None,
@@ -213,7 +220,7 @@ impl Renderer {
             noise: Vec::new(),
             rng: cfg.seed.wrapping_mul(0x2545_F491_4F6C_DD1D) | 1,
         };
-        r.raw = Arc::from(r.paint_background());
+        r.raw = Arc::new(HugeBuf::from_slice(&r.paint_background()));
         r.set_noise(cfg.noise_std);
         r
     }
@@ -227,9 +234,9 @@ impl Renderer {
         };
         self.variants = (0..count)
             .map(|_| {
-                let mut v = self.raw.to_vec();
+                let mut v = (*self.raw).clone();
                 self.finish(&mut v);
-                Arc::from(v)
+                Arc::new(v)
             })
             .collect();
         self.variants_gain = self.cfg.lighting;
@@ -237,7 +244,7 @@ impl Renderer {
 
     /// Starts a frame: the bytes the frame starts from (copy them into the output, then
     /// draw with [`Self::render_over`]).
-    pub fn begin_frame(&mut self) -> Arc<[u8]> {
+    pub fn begin_frame(&mut self) -> Arc<HugeBuf<u8>> {
         if self.cfg.lighting == self.variants_gain && !self.variants.is_empty() {
             let n = self.variants.len();
             let next = match self.current {
@@ -326,7 +333,7 @@ impl Renderer {
     pub fn set_noise(&mut self, std: f64) {
         self.cfg.noise_std = std.max(0.0);
         let mut s = self.cfg.seed ^ 0xD1B5_4A32_D192_ED03 | 1;
-        self.noise = (0..65_536)
+        self.noise = (0..1 << NOISE_BITS)
             .map(|_| {
                 // Box–Muller from two uniforms
                 let u1 = ((xorshift(&mut s) >> 11) as f64 + 1.0) / (1u64 << 53) as f64;
@@ -584,6 +591,10 @@ impl Renderer {
             reach.map(|r| 2.0 * r)
         };
         for yy in 0..bh {
+            if yy + 2 < bh {
+                let at = (y0 + yy + 2) * width + x0;
+                dualcam_runtime::huge::prefetch(&self.norm[at..at + bw]);
+            }
             for xx in 0..bw {
                 let [nx, ny] = self.norm[(y0 + yy) * width + x0 + xx];
                 if !nx.is_finite() {
@@ -708,7 +719,8 @@ impl Renderer {
                 let at = (y * width + x) * 2;
                 let n = if noisy {
                     let bits = xorshift(&mut self.rng);
-                    let at = |k: u32| f32::from(self.noise[((bits >> (k * 16)) & 0xFFFF) as usize]);
+                    let at =
+                        |k: u32| f32::from(self.noise[((bits >> (k * 16)) & NOISE_MASK) as usize]);
                     [at(0), at(1), at(2), at(3)]
                 } else {
                     [0.0; 4]
@@ -756,7 +768,7 @@ impl Renderer {
                 if i % 4 == 0 {
                     bits = xorshift(&mut self.rng);
                 }
-                let idx = ((bits >> ((i % 4) * 16)) & 0xFFFF) as usize;
+                let idx = ((bits >> ((i % 4) * 16)) & NOISE_MASK) as usize;
                 (i16::from(lit) + i16::from(self.noise[idx])).clamp(0, 255) as u8
             } else {
                 lit

@@ -53,10 +53,11 @@ pub fn stages_of(t: &Trace) -> [Option<u64>; 6] {
     ]
 }
 
-/// The writer thread's inbox and handle.
+/// The writer thread's inbox, handle, and the emptied histogram sets it hands back.
 type LogWriter = (
     mpsc::Sender<Interval>,
     std::thread::JoinHandle<Result<(), String>>,
+    mpsc::Receiver<Vec<Histogram<u64>>>,
 );
 
 struct Interval {
@@ -93,6 +94,7 @@ impl Latency {
         let mut file = std::fs::File::create(path)
             .map_err(|e| format!("creating latency log {}: {e}", path.display()))?;
         let (tx, rx) = mpsc::channel::<Interval>();
+        let (back_tx, back_rx) = mpsc::channel::<Vec<Histogram<u64>>>();
         let shown = path.display().to_string();
         let start = SystemTime::now()
             .duration_since(SystemTime::UNIX_EPOCH)
@@ -101,6 +103,10 @@ impl Latency {
         let thread = std::thread::Builder::new()
             .name("latency-log".into())
             .spawn(move || -> Result<(), String> {
+                // the log is bookkeeping: it must never delay the loop it measures
+                if let Err(e) = crate::realtime::background_thread() {
+                    tracing::warn!("latency log writer keeps its priority: {e}");
+                }
                 let io = |e: std::io::Error| format!("writing latency log {shown}: {e}");
                 let mut ser = V2DeflateSerializer::new();
                 let mut buf = Vec::new();
@@ -134,12 +140,17 @@ impl Latency {
                         }
                     }
                     file.write_all(&buf).map_err(io)?;
+                    let mut hists = iv.hists;
+                    for h in &mut hists {
+                        h.reset();
+                    }
+                    let _ = back_tx.send(hists);
                 }
                 file.flush().map_err(io)
             })
             .map_err(|e| format!("starting the latency log writer: {e}"))?;
         let mut l = Self::new(now_ns);
-        l.log = Some((tx, thread));
+        l.log = Some((tx, thread, back_rx));
         l.log_path = Some(path.to_path_buf());
         Ok(l)
     }
@@ -156,21 +167,31 @@ impl Latency {
     }
 
     /// Closes the current interval at `now_ns`: logs it (when logging) and starts the next.
+    ///
+    /// The interval's histograms go to the writer whole, and the writer hands back emptied
+    /// sets to reuse: closing an interval copies and allocates nothing (a clone of six
+    /// histograms was a 1–2 ms burst each second, page faults included, on a core the loop
+    /// needed).
     pub fn end_interval(&mut self, now_ns: u64) {
-        if let Some((tx, _)) = &self.log
-            && self.interval.iter().any(|h| !h.is_empty())
-        {
-            let iv = Interval {
-                start: Duration::from_nanos(self.interval_start_ns - self.run_start_ns),
-                length: Duration::from_nanos(now_ns.saturating_sub(self.interval_start_ns)),
-                hists: self.interval.clone(),
-            };
-            let _ = tx.send(iv);
+        match &self.log {
+            Some((tx, _, back)) if self.interval.iter().any(|h| !h.is_empty()) => {
+                let fresh = back
+                    .try_recv()
+                    .unwrap_or_else(|_| (0..STAGES.len()).map(|_| histogram()).collect());
+                let iv = Interval {
+                    start: Duration::from_nanos(self.interval_start_ns - self.run_start_ns),
+                    length: Duration::from_nanos(now_ns.saturating_sub(self.interval_start_ns)),
+                    hists: std::mem::replace(&mut self.interval, fresh),
+                };
+                let _ = tx.send(iv);
+            }
+            _ => {
+                for h in &mut self.interval {
+                    h.reset();
+                }
+            }
         }
         self.interval_start_ns = now_ns;
-        for h in &mut self.interval {
-            h.reset();
-        }
     }
 
     /// The last completed-or-current interval's histogram of a stage (index into [`STAGES`]).
@@ -195,7 +216,7 @@ impl Latency {
     /// Logs the last interval, waits for the writer and returns the log's path.
     pub fn finish(mut self, now_ns: u64) -> Result<Option<PathBuf>, String> {
         self.end_interval(now_ns);
-        if let Some((tx, thread)) = self.log.take() {
+        if let Some((tx, thread, _)) = self.log.take() {
             drop(tx);
             thread
                 .join()

@@ -45,6 +45,7 @@ use iceoryx2::waitset::WaitSetRunResult;
 pub mod args;
 pub mod child;
 pub mod cleanup;
+pub mod huge;
 pub mod latency;
 pub mod realtime;
 

@@ -93,3 +93,49 @@ fn fifo_priority() -> i32 {
         param.sched_priority
     }
 }
+
+/// Makes the calling thread a background one: normal scheduling (a thread started by a
+/// SCHED_FIFO service inherits its policy) at nice 19, so that any service woken on its
+/// core runs first. For bookkeeping threads (log writers); an error says what was refused.
+pub fn background_thread() -> Result<(), String> {
+    let param = libc::sched_param { sched_priority: 0 };
+    // SAFETY: pid 0 is the calling thread; `param` is a valid sched_param.
+    if unsafe { libc::sched_setscheduler(0, libc::SCHED_OTHER, &param) } != 0 {
+        return Err(format!(
+            "normal scheduling was refused: {}",
+            std::io::Error::last_os_error()
+        ));
+    }
+    // SAFETY: gettid has no preconditions.
+    let tid = unsafe { libc::syscall(libc::SYS_gettid) } as libc::id_t;
+    // SAFETY: setpriority on this thread's id; raising nice needs no privilege.
+    if unsafe { libc::setpriority(libc::PRIO_PROCESS, tid, 19) } != 0 {
+        return Err(format!(
+            "nice 19 was refused: {}",
+            std::io::Error::last_os_error()
+        ));
+    }
+    Ok(())
+}
+
+#[cfg(test)]
+mod background_tests {
+    #[test]
+    fn a_background_thread_runs_at_nice_19_and_others_keep_theirs() {
+        // SAFETY: getpriority has no preconditions.
+        let before = unsafe { libc::getpriority(libc::PRIO_PROCESS, 0) };
+        let nice = std::thread::spawn(|| {
+            super::background_thread().unwrap();
+            // SAFETY: gettid and getpriority have no preconditions.
+            unsafe {
+                let tid = libc::syscall(libc::SYS_gettid) as libc::id_t;
+                libc::getpriority(libc::PRIO_PROCESS, tid)
+            }
+        })
+        .join()
+        .unwrap();
+        assert_eq!(nice, 19);
+        // SAFETY: as above.
+        assert_eq!(unsafe { libc::getpriority(libc::PRIO_PROCESS, 0) }, before);
+    }
+}

@@ -220,8 +220,15 @@ impl Tracker {
         // clears are skipped whole (they hold no class pixel)
         let pre = self.prefilter.as_ref();
         let pairs = w / 2;
+        const AHEAD: usize = 2;
         for row in 0..h {
             let line = &data[row * stride..row * stride + w * 2];
+            if pre.is_some() && row + AHEAD < h {
+                let r = row + AHEAD;
+                // a frame arrives cold (another process wrote it, or a DMA), and the
+                // hardware prefetcher does not cross 4 KiB pages
+                dualcam_runtime::huge::prefetch(&data[r * stride..r * stride + w * 2]);
+            }
             let mut current = 0u8;
             let mut start = 0usize;
             let mut pair = 0usize;

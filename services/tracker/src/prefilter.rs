@@ -89,11 +89,24 @@ impl Prefilter {
     /// The first pair index at or after `pair` whose 8-pair chunk may hold a class pixel,
     /// skipping whole chunks the prefilter clears; `line` is one row of `pairs` YUYV pairs.
     /// A final chunk of fewer than 8 pairs is never skipped.
-    pub fn skip(&self, line: &[u8], mut pair: usize, pairs: usize) -> usize {
-        if !self.simd {
-            return pair;
+    pub fn skip(&self, line: &[u8], pair: usize, pairs: usize) -> usize {
+        assert!(line.len() >= pairs * 4, "a row of {pairs} pairs");
+        #[cfg(target_arch = "x86_64")]
+        if self.simd {
+            // SAFETY: AVX2 is present (`simd`), and every chunk read lies within `line`.
+            return unsafe { self.skip_avx2(line, pair, pairs) };
         }
-        while pair + 8 <= pairs && !self.chunk_may_match(&line[pair * 4..pair * 4 + CHUNK]) {
+        pair
+    }
+
+    #[cfg(target_arch = "x86_64")]
+    #[target_feature(enable = "avx2")]
+    unsafe fn skip_avx2(&self, line: &[u8], mut pair: usize, pairs: usize) -> usize {
+        while pair + 8 <= pairs {
+            // SAFETY: the chunk [pair*4, pair*4 + 32) lies within `line` (checked by `skip`).
+            if unsafe { self.chunk_avx2(line.as_ptr().add(pair * 4)) } {
+                break;
+            }
             pair += 8;
         }
         pair
@@ -101,6 +114,7 @@ impl Prefilter {
 
     #[cfg(target_arch = "x86_64")]
     #[target_feature(enable = "avx2")]
+    #[inline]
     unsafe fn chunk_avx2(&self, p: *const u8) -> bool {
         use std::arch::x86_64::*;
         // SAFETY (whole body): the caller guarantees CHUNK readable bytes at `p`; the tables
