@@ -79,7 +79,7 @@ fn the_estimator_follows_the_truth_and_falls_back_when_the_onboard_stream_stops(
         .unwrap();
     let d = &w.ipc.deployment;
     let mut rig = Rig {
-        trig: open_publisher(&node, d, names::TRIGGER, Qos::STREAM).unwrap(),
+        trig: open_publisher(&node, d, names::TRIGGER, Qos::TRIGGER).unwrap(),
         poses: open_subscriber(&node, d, names::POSE, Qos::STREAM, None).unwrap(),
         sent: BTreeMap::new(),
         seq: 0,

@@ -46,7 +46,7 @@ fn two_cameras_on_one_trigger_and_two_trackers_find_every_blob() {
         .create::<ipc::Service>()
         .unwrap();
     let d = &w.ipc.deployment;
-    let trig = open_publisher::<Trigger>(&node, d, names::TRIGGER, Qos::STREAM).unwrap();
+    let trig = open_publisher::<Trigger>(&node, d, names::TRIGGER, Qos::TRIGGER).unwrap();
     let ground =
         open_subscriber::<BlobList>(&node, d, names::BLOBS_GROUND, Qos::STREAM, None).unwrap();
     let onboard =
@@ -451,4 +451,96 @@ fn dualcam_track_and_dualcam_estimate_recover_a_pose_from_two_images() {
     let (code, err) = run_to_end("dualcam", &["estimate", "--input", input.to_str().unwrap()]);
     assert_eq!(code, Some(1));
     assert!(err.contains("blobs.jsonl:3"), "{err}");
+}
+
+/// A camera stalled while triggers keep coming (SIGSTOP, as a host that stops scheduling
+/// it) renders every trigger still queued when it runs again, oldest first, like a
+/// triggered sensor whose frames wait in its driver's queue; the triggers overwritten in
+/// the queue are the only ones missing, and its summary counts both.
+#[test]
+fn a_stalled_camera_catches_up_on_its_queued_triggers_in_order() {
+    let w = TestWorld::new("stall");
+    let node = NodeBuilder::new()
+        .config(&w.ipc.config().unwrap())
+        .create::<ipc::Service>()
+        .unwrap();
+    let d = &w.ipc.deployment;
+    let trig = open_publisher::<Trigger>(&node, d, names::TRIGGER, Qos::TRIGGER).unwrap();
+    let frames = open_subscriber::<dualcam_ipc::Frame>(
+        &node,
+        d,
+        names::frames(CameraId::Onboard),
+        Qos::FRAMES,
+        None,
+    )
+    .unwrap();
+    let mut cam = w.spawn("camera", "dualcam-camera", &["--camera", "onboard"]);
+    let mut cam_out = cam.inner().unwrap().stdout.take().unwrap();
+    let mut seq = 0u64;
+    let send = |seq: &mut u64| {
+        let (p, ypr) = circling_pose(*seq);
+        trig.send_copy(Trigger {
+            seq: *seq,
+            capture_ns: dualcam_runtime::now_ns(),
+            sim_time_ns: *seq * 33_333_333,
+            position: p,
+            yaw_pitch_roll: ypr,
+        })
+        .unwrap();
+        *seq += 1;
+    };
+    let mut got: Vec<u64> = Vec::new();
+    // until the camera answers: it is subscribed from then on
+    w.wait(Duration::from_secs(10), "the camera's first frame", || {
+        send(&mut seq);
+        std::thread::sleep(Duration::from_millis(33));
+        frames.drain(|f| got.push(f.trace.seq));
+        !got.is_empty()
+    });
+    let first = seq;
+    for _ in 0..5 {
+        send(&mut seq);
+        std::thread::sleep(Duration::from_millis(33));
+    }
+    w.wait(Duration::from_secs(5), "five frames in step", || {
+        frames.drain(|f| got.push(f.trace.seq));
+        got.last() == Some(&(first + 4))
+    });
+    // stall it for the queue's length and 3 more
+    let depth = Qos::TRIGGER.buffer as u64;
+    // SAFETY: signals to our own child process.
+    assert_eq!(unsafe { libc::kill(cam.pid() as i32, libc::SIGSTOP) }, 0);
+    std::thread::sleep(Duration::from_millis(100));
+    let stalled = seq;
+    for _ in 0..depth + 3 {
+        send(&mut seq);
+        std::thread::sleep(Duration::from_millis(10));
+    }
+    // SAFETY: as above.
+    assert_eq!(unsafe { libc::kill(cam.pid() as i32, libc::SIGCONT) }, 0);
+    for _ in 0..4 {
+        std::thread::sleep(Duration::from_millis(33));
+        frames.drain(|f| got.push(f.trace.seq));
+        send(&mut seq);
+    }
+    let last = seq - 1;
+    w.wait(Duration::from_secs(5), "the frames after the stall", || {
+        frames.drain(|f| got.push(f.trace.seq));
+        got.last() == Some(&last)
+    });
+    cam.stop(Duration::from_secs(5)).expect("the camera stops");
+    let mut s = String::new();
+    cam_out.read_to_string(&mut s).unwrap();
+    let summary: serde_json::Value = serde_json::from_str(s.trim()).unwrap();
+    let after: Vec<u64> = got.iter().copied().filter(|&s| s >= first).collect();
+    let want: Vec<u64> = (first..stalled).chain(stalled + 3..=last).collect();
+    assert_eq!(
+        after, want,
+        "every queued trigger once, in order; only the 3 overwritten missing (all: {got:?}; {summary})"
+    );
+    assert_eq!(summary["triggers_overwritten"], 3, "{summary}");
+    assert!(
+        summary["caught_up"].as_u64().unwrap() >= depth - 1,
+        "the queued triggers came in one wake: {summary}"
+    );
 }

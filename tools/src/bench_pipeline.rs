@@ -181,6 +181,11 @@ struct RunReport {
     deadline_misses: u64,
     frames_dropped: u64,
     frames_lost: u64,
+    /// Frames the cameras dropped (a trigger skipped or overwritten in its queue).
+    camera_dropped: u64,
+    /// The estimator's single-camera poses: a ground list whose partner came later than
+    /// the pair timeout (the partner is then discarded).
+    pairing_fallbacks: u64,
     camera_fps: Vec<(String, f64)>,
     services: Vec<ServiceRow>,
     /// The lower bound from this run's compute medians and the raw hops, µs.
@@ -237,7 +242,14 @@ fn run_one(
     let mut services = Vec::new();
     let mut camera_fps = Vec::new();
     let mut compute: BTreeMap<String, f64> = BTreeMap::new();
+    let (mut camera_dropped, mut pairing_fallbacks) = (0, 0);
     for (r, svc) in s.services.iter().zip(&m.services) {
+        if svc.runs("dualcam-camera") {
+            camera_dropped += r.dropped;
+        }
+        if svc.runs("dualcam-estimator") {
+            pairing_fallbacks += r.dropped;
+        }
         let times = stage_times(&s.run_dir, &r.name);
         if let Some(t) = times {
             compute.insert(r.name.clone(), t.compute_us.p50);
@@ -273,6 +285,8 @@ fn run_one(
         deadline_misses: s.deadline_misses,
         frames_dropped: s.frames_dropped,
         frames_lost: s.frames_lost,
+        camera_dropped,
+        pairing_fallbacks,
         camera_fps,
         services,
         lower_bound_us: bound,
@@ -337,15 +351,26 @@ fn markdown(r: &Report) -> String {
                 .iter()
                 .map(|x| x.1)
                 .fold(f64::INFINITY, f64::min);
-            let drops = run.frames_lost + run.frames_dropped;
+            let camera_drops = run.frames_lost + run.camera_dropped;
             let _ = writeln!(
                 md,
-                "goal: ≥ 300 frames/s per camera without drops: {} (slowest camera {slowest:.1}/s, {drops} dropped or lost)\n",
-                if slowest >= 300.0 && drops == 0 {
+                "goal: ≥ 300 frames/s per camera without drops: cameras {} (slowest {slowest:.1}/s; \
+                 {} triggers not turned into frames, {} dropped by the cameras); pairing {} \
+                 ({} of the estimator's poses from one camera: a partner later than the pair \
+                 timeout)\n",
+                if slowest >= 300.0 && camera_drops == 0 {
                     "met"
                 } else {
                     "NOT met"
-                }
+                },
+                run.frames_lost,
+                run.camera_dropped,
+                if run.pairing_fallbacks == 0 {
+                    "met"
+                } else {
+                    "NOT met"
+                },
+                run.pairing_fallbacks
             );
         }
         let _ = writeln!(

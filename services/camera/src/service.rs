@@ -86,7 +86,12 @@ pub struct CameraSummary {
     pub exit: String,
     pub published: u64,
     pub last_seq: Option<u64>,
-    pub triggers_skipped: u64,
+    /// Triggers rendered after a later one had already arrived (a stalled camera catching
+    /// up on its queue).
+    pub caught_up: u64,
+    /// Triggers never seen: overwritten in the trigger queue while the camera was stalled
+    /// for more than its length.
+    pub triggers_overwritten: u64,
     pub render_us_max: f64,
     /// Wake: from the capture instant (the trigger) to the start of the frame; compute: the
     /// render and copy into the sample, to its publish.
@@ -211,11 +216,11 @@ pub fn run(a: CameraArgs) -> anyhow::Result<CameraSummary> {
     let mut spec = ActorSpec::new("camera", &instance);
     spec.precise_tick = !plant_driven;
     let mut actor = Actor::new(spec, &a.ipc, &a.rt).context("starting the camera")?;
-    let out = actor.publisher::<Frame>(names::frames(camera), Qos::STREAM)?;
+    let out = actor.publisher::<Frame>(names::frames(camera), Qos::FRAMES)?;
     let trigger = if plant_driven {
         Some(actor.subscriber::<Trigger>(
             names::TRIGGER,
-            Qos::STREAM,
+            Qos::TRIGGER,
             Some(Duration::from_millis(100)),
         )?)
     } else {
@@ -228,6 +233,7 @@ pub fn run(a: CameraArgs) -> anyhow::Result<CameraSummary> {
         ..CameraSummary::default()
     };
     let mut seq = 0u64;
+    let mut last_trigger: Option<u64> = None;
     let mut timer = dualcam_runtime::latency::StageTimer::default();
     // what each sample of the publisher's pool holds (by its address)
     let mut canvases: std::collections::HashMap<usize, crate::render::Canvas> =
@@ -289,25 +295,51 @@ pub fn run(a: CameraArgs) -> anyhow::Result<CameraSummary> {
         };
         let outcome = match wake {
             Wake::Input(0) => {
-                let mut last = None;
-                let n = trigger
-                    .as_ref()
-                    .map_or(0, |t| t.drain(|tr| last = Some(*tr)));
-                match last {
-                    Some(tr) => {
-                        // render only the newest trigger: a late camera skips, never queues
-                        summary.triggers_skipped += n.saturating_sub(1) as u64;
-                        ctx.dropped += n.saturating_sub(1) as u64;
-                        let body = body_pose(tr.position, tr.yaw_pitch_roll);
-                        seq = tr.seq;
-                        publish_one(
-                            Trace::new(tr.seq, tr.capture_ns),
-                            tr.sim_time_ns,
-                            Some(body),
-                        )
-                    }
-                    None => Ok(false),
+                // every trigger queued is rendered, oldest first: a triggered sensor exposes
+                // at each trigger and its frames wait in the driver's queue while the host
+                // is stalled (here at most the trigger queue's length; older ones are
+                // overwritten, and counted lost by the supervisor)
+                let mut pending: Vec<Trigger> = Vec::with_capacity(Qos::TRIGGER.buffer);
+                if let Some(t) = trigger.as_ref() {
+                    t.drain(|tr| pending.push(*tr));
                 }
+                if pending.len() > 1 {
+                    summary.caught_up += pending.len() as u64 - 1;
+                }
+                let mut result = Ok(false);
+                let mut published = 0u64;
+                for tr in pending {
+                    // a gap in the trigger seqs: triggers overwritten in the queue
+                    if let Some(prev) = last_trigger {
+                        let gap = tr.seq.saturating_sub(prev + 1);
+                        ctx.dropped += gap;
+                        summary.triggers_overwritten += gap;
+                    }
+                    last_trigger = Some(tr.seq);
+                    let body = body_pose(tr.position, tr.yaw_pitch_roll);
+                    seq = tr.seq;
+                    result = publish_one(
+                        Trace::new(tr.seq, tr.capture_ns),
+                        tr.sim_time_ns,
+                        Some(body),
+                    );
+                    match result {
+                        Ok(true) => published += 1,
+                        _ => break,
+                    }
+                    if limit > 0 && summary.published + published >= limit {
+                        break;
+                    }
+                }
+                // the common path below counts the last frame when it was published
+                let extra = if matches!(result, Ok(true)) {
+                    published.saturating_sub(1)
+                } else {
+                    published
+                };
+                ctx.produced += extra;
+                summary.published += extra;
+                result
             }
             Wake::Tick => publish_one(Trace::new(seq, ctx.tick_due_ns), 0, None),
             _ => return Flow::Continue,

@@ -86,7 +86,7 @@ pub fn run(a: PlantArgs) -> anyhow::Result<PlantSummary> {
     let mut actor = Actor::new(spec, &a.ipc, &a.rt).context("starting the plant")?;
     let actuation = actor.subscriber::<Actuation>(names::ACTUATION, Qos::STREAM, None)?;
     let truth = actor.publisher::<PlantState>(names::PLANT, Qos::STREAM)?;
-    let trigger = actor.publisher::<Trigger>(names::TRIGGER, Qos::STREAM)?;
+    let trigger = actor.publisher::<Trigger>(names::TRIGGER, Qos::TRIGGER)?;
     let every = a.rate / a.trigger_rate;
     let mut s = PlantSummary::default();
     let mut forces = [0.0; 4];

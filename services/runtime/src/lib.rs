@@ -143,6 +143,23 @@ impl Qos {
         max_publishers: 2,
         max_subscribers: 8,
     };
+    /// Frames: a camera catching up on its queued triggers (see [`Qos::TRIGGER`]) publishes
+    /// them in a burst, which its tracker must be able to hold.
+    pub const FRAMES: Qos = Qos {
+        buffer: 16,
+        history: 0,
+        max_publishers: 2,
+        max_subscribers: 4,
+    };
+    /// The cameras' trigger: as deep as a triggered camera's driver queue needs to be for a
+    /// camera stalled 40 ms at 400 Hz (half a second at 30 Hz) to still render every
+    /// trigger when it runs again.
+    pub const TRIGGER: Qos = Qos {
+        buffer: 16,
+        history: 0,
+        max_publishers: 2,
+        max_subscribers: 8,
+    };
     /// Streams with several publishers at once (commands of two controller generations).
     pub const MULTI: Qos = Qos {
         buffer: 8,

@@ -992,12 +992,15 @@ fn supervise(
     }
     // reverse order, SIGTERM then SIGKILL
     let seconds = start.elapsed().as_secs_f64();
-    for r in running.iter_mut().rev() {
+    let mut stopped: Vec<(usize, f64, Option<u32>)> = Vec::new();
+    for i in (0..running.len()).rev() {
+        let r = &mut running[i];
         let cpu_s = r
             .child
             .as_ref()
             .and_then(|c| cpu_seconds(c.pid()))
             .unwrap_or(0.0);
+        let pid = r.child.as_ref().map(ChildGuard::pid);
         if let Some(mut c) = r.child.take() {
             match c.stop(grace) {
                 Some((status, killed)) => events.log(&format!(
@@ -1008,6 +1011,20 @@ fn supervise(
                 None => events.log(&format!("stopped {} (not reaped)", r.svc.spec.name)),
             }
         }
+        stopped.push((i, cpu_s, pid));
+        // a service's last heartbeat, sent on its way out, carries its final counters
+        // (the one before may be a heartbeat period of frames behind)
+        beats.drain(|hb| {
+            for &(j, _, p) in &stopped {
+                let r = &mut running[j];
+                if p == Some(hb.pid) && hb.instance_name() == r.svc.instance {
+                    r.beat = Some(*hb);
+                }
+            }
+        });
+    }
+    for &(i, cpu_s, _) in &stopped {
+        let r = &running[i];
         let hb = r.beat.unwrap_or_default();
         summary.frames_dropped += hb.dropped;
         summary.deadline_misses += hb.deadline_misses;

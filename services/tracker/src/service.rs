@@ -88,7 +88,7 @@ pub fn run(a: TrackerArgs) -> anyhow::Result<TrackerSummary> {
     let mut actor = Actor::new(ActorSpec::new("tracker", &instance), &a.ipc, &a.rt)
         .context("starting the tracker")?;
     let deadline = Duration::from_secs_f64(3.0 / a.rate);
-    let frames = actor.subscriber::<Frame>(names::frames(camera), Qos::STREAM, Some(deadline))?;
+    let frames = actor.subscriber::<Frame>(names::frames(camera), Qos::FRAMES, Some(deadline))?;
     let out = actor.publisher::<BlobList>(names::blobs(camera), Qos::STREAM)?;
     let mut s = TrackerSummary {
         camera: camera.as_str().into(),
