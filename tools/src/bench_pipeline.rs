@@ -60,9 +60,11 @@ pub struct BenchPipelineArgs {
 #[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum, Serialize)]
 #[serde(rename_all = "kebab-case")]
 pub enum Mode {
-    /// As the manifest says (the default set: no pinning, normal scheduling).
+    /// No pinning, normal scheduling: the manifest's cores and priorities removed (the
+    /// baseline).
     Unpinned,
-    /// Every service pinned to a core and run SCHED_FIFO, priorities rising downstream.
+    /// Every service pinned to a core and run SCHED_FIFO, priorities rising downstream (the
+    /// plan of the shipped `deploy/sim.toml`).
     Pinned,
 }
 
@@ -137,10 +139,16 @@ fn variant(
                 toml::Value::Array(args.into_iter().map(toml::Value::String).collect()),
             );
         }
-        if mode == Mode::Pinned {
-            let (core, prio) = placement(&name, &binary, cores);
-            t.insert("core".into(), toml::Value::Integer(core as i64));
-            t.insert("priority".into(), toml::Value::Integer(i64::from(prio)));
+        match mode {
+            Mode::Pinned => {
+                let (core, prio) = placement(&name, &binary, cores);
+                t.insert("core".into(), toml::Value::Integer(core as i64));
+                t.insert("priority".into(), toml::Value::Integer(i64::from(prio)));
+            }
+            Mode::Unpinned => {
+                t.remove("core");
+                t.remove("priority");
+            }
         }
     }
     Ok(toml::to_string(&doc)?)
@@ -544,8 +552,30 @@ mod tests {
         for w in order.windows(2) {
             assert!(prio[w[0]] < prio[w[1]], "{w:?}: {prio:?}");
         }
-        // unpinned keeps the manifest's scheduling
+        // unpinned is the baseline: no core, no priority
         let u = variant(&base, Mode::Unpinned, None, 2).unwrap();
-        assert!(!u.contains("priority"), "{u}");
+        assert!(!u.contains("priority") && !u.contains("core"), "{u}");
+    }
+
+    #[test]
+    fn the_shipped_sim_manifest_has_the_pinned_plan() {
+        let base = std::fs::read_to_string(
+            Path::new(env!("CARGO_MANIFEST_DIR")).join("../deploy/sim.toml"),
+        )
+        .unwrap();
+        let doc: toml::Table = toml::from_str(&base).unwrap();
+        for s in doc["service"].as_array().unwrap() {
+            let name = s["name"].as_str().unwrap();
+            let binary = s["binary"].as_str().unwrap();
+            let (core, prio) = placement(name, binary, 2);
+            assert_eq!(
+                (
+                    s.get("core").and_then(|v| v.as_integer()),
+                    s.get("priority").and_then(|v| v.as_integer())
+                ),
+                (Some(core as i64), Some(i64::from(prio))),
+                "{name}: deploy/sim.toml and bench pipeline's pinned plan differ"
+            );
+        }
     }
 }
