@@ -234,6 +234,8 @@ pub fn run(a: CameraArgs) -> anyhow::Result<CameraSummary> {
     };
     let mut seq = 0u64;
     let mut last_trigger: Option<u64> = None;
+    // the triggers of one wake (reused: nothing allocates per frame)
+    let mut pending: Vec<Trigger> = Vec::with_capacity(Qos::TRIGGER.buffer);
     let mut timer = dualcam_runtime::latency::StageTimer::default();
     // what each sample of the publisher's pool holds (by its address)
     let mut canvases: std::collections::HashMap<usize, crate::render::Canvas> =
@@ -299,7 +301,7 @@ pub fn run(a: CameraArgs) -> anyhow::Result<CameraSummary> {
                 // at each trigger and its frames wait in the driver's queue while the host
                 // is stalled (here at most the trigger queue's length; older ones are
                 // overwritten, and counted lost by the supervisor)
-                let mut pending: Vec<Trigger> = Vec::with_capacity(Qos::TRIGGER.buffer);
+                pending.clear();
                 if let Some(t) = trigger.as_ref() {
                     t.drain(|tr| pending.push(*tr));
                 }
@@ -308,7 +310,7 @@ pub fn run(a: CameraArgs) -> anyhow::Result<CameraSummary> {
                 }
                 let mut result = Ok(false);
                 let mut published = 0u64;
-                for tr in pending {
+                for tr in pending.drain(..) {
                     // a gap in the trigger seqs: triggers overwritten in the queue
                     if let Some(prev) = last_trigger {
                         let gap = tr.seq.saturating_sub(prev + 1);
