@@ -191,8 +191,8 @@ struct RunReport {
     frames_lost: u64,
     /// Frames the cameras dropped (a trigger skipped or overwritten in its queue).
     camera_dropped: u64,
-    /// The estimator's single-camera poses: a ground list whose partner came later than
-    /// the pair timeout (the partner is then discarded).
+    /// The estimator's single-camera poses: a ground list whose partner was lost, or came
+    /// later than the pair timeout (and is then discarded).
     pairing_fallbacks: u64,
     camera_fps: Vec<(String, f64)>,
     services: Vec<ServiceRow>,
@@ -364,7 +364,7 @@ fn markdown(r: &Report) -> String {
                 md,
                 "goal: ≥ 300 frames/s per camera without drops: cameras {} (slowest {slowest:.1}/s; \
                  {} triggers not turned into frames, {} dropped by the cameras); pairing {} \
-                 ({} of the estimator's poses from one camera: a partner later than the pair \
+                 ({} of the estimator's poses from one camera: a partner lost, or later than the pair \
                  timeout)\n",
                 if slowest >= 300.0 && camera_drops == 0 {
                     "met"

@@ -3,10 +3,13 @@
 //! **Pairing.** In simulation both cameras are triggered together, so their lists carry the
 //! same seq and are paired by seq. With real cameras (`--pairing capture`) a ground list is
 //! paired with the on-board list of nearest capture time within `--tolerance-ms`, or with
-//! none. A ground list waits for its partner at most `--pair-timeout-ms`; the on-board stream
-//! is *stale* when nothing came for `--stale-ms` (three frames by default). A ground list
-//! without a partner is estimated from the ground camera alone (the linear method refined on
-//! the ground camera's residuals) and flagged `fallback`; the heartbeat counts it.
+//! none. Ground lists wait for their partners in a queue (at most [`MAX_WAITING`]), each at
+//! most `--pair-timeout-ms`, and leave it in seq order: one whose partner came is estimated
+//! from both cameras; one the on-board stream has passed (its partner was lost), one that
+//! timed out, or any while the on-board stream is *stale* (nothing for `--stale-ms`) is
+//! estimated from the ground camera alone (the linear method refined on the ground camera's
+//! residuals) and flagged `fallback`; the heartbeat counts it. A ground branch running a few
+//! frames ahead of the on-board one (after a stall of one camera) therefore still pairs.
 //!
 //! **Validity.** Missing blobs, a degenerate geometry or non-finite input give an estimate
 //! with `valid = 0` and every number zero, never garbage (every pose passes
@@ -95,6 +98,10 @@ pub fn observations_of(list: &BlobList) -> Vec<Obs> {
         .collect()
 }
 
+/// Ground lists that may wait for their partners at once (at 400 Hz, 20 ms of a stalled
+/// on-board branch).
+pub const MAX_WAITING: usize = 8;
+
 /// The pure part of the estimator: pairing, the estimate, the filters.
 pub struct Estimator {
     setup: Setup,
@@ -104,8 +111,11 @@ pub struct Estimator {
     pair_timeout_ns: u64,
     stale_ns: u64,
     onboard: VecDeque<(BlobList, u64)>,
-    waiting: Option<(BlobList, u64)>,
+    /// Ground lists waiting for their partners, oldest first, with when they came.
+    waiting: VecDeque<(BlobList, u64)>,
     last_onboard_ns: Option<u64>,
+    /// The newest on-board list's trace (to tell when a ground list's partner was lost).
+    newest_onboard: Option<dualcam_ipc::Trace>,
     filters: Option<([AlphaBeta; 3], [AlphaBeta; 3], u64)>,
     /// Counters.
     pub summary: EstimatorSummary,
@@ -129,8 +139,9 @@ impl Estimator {
             pair_timeout_ns: pair_timeout.as_nanos() as u64,
             stale_ns: stale.as_nanos() as u64,
             onboard: VecDeque::with_capacity(16),
-            waiting: None,
+            waiting: VecDeque::with_capacity(MAX_WAITING),
             last_onboard_ns: None,
+            newest_onboard: None,
             filters: None,
             summary: EstimatorSummary::default(),
         }
@@ -160,54 +171,73 @@ impl Estimator {
             .is_none_or(|t| now.saturating_sub(t) > self.stale_ns)
     }
 
-    /// Takes an on-board list; returns an estimate when it completes a waiting ground list.
-    pub fn on_onboard(&mut self, list: &BlobList, now: u64) -> Option<PoseEstimate> {
-        if list.camera != CameraId::Onboard as u8 {
-            return None;
-        }
-        self.last_onboard_ns = Some(now);
-        self.onboard.push_back((*list, now));
-        while self.onboard.len() > 8 {
-            self.onboard.pop_front();
-        }
-        let (g, _) = self.waiting.take()?;
-        match self.partner(&g) {
-            Some(o) => Some(self.make(&g, Some(&o))),
-            None => {
-                self.waiting = Some((g, now));
-                None
+    /// Whether the on-board stream has passed `g`: its partner can no longer come (both
+    /// streams arrive in order).
+    fn passed(&self, g: &BlobList) -> bool {
+        self.newest_onboard.is_some_and(|o| match self.pairing {
+            Pairing::Seq => o.seq > g.trace.seq,
+            Pairing::Capture => o.capture_ns > g.trace.capture_ns + self.tolerance_ns,
+        })
+    }
+
+    /// Estimates the waiting ground lists that are due, in order, into `out`: paired when
+    /// the partner is here; alone when the on-board stream passed it, it waited longer than
+    /// the pair timeout, or the on-board stream is stale. Stops at the first still waiting.
+    fn resolve(&mut self, now: u64, out: &mut Vec<PoseEstimate>) {
+        while let Some(&(g, since)) = self.waiting.front() {
+            if let Some(o) = self.partner(&g) {
+                self.waiting.pop_front();
+                out.push(self.make(&g, Some(&o)));
+            } else if self.passed(&g)
+                || now.saturating_sub(since) >= self.pair_timeout_ns
+                || self.onboard_stale(now)
+            {
+                self.waiting.pop_front();
+                out.push(self.make(&g, None));
+            } else {
+                break;
             }
         }
     }
 
-    /// Takes a ground list; returns the estimates now due (a parked list overtaken, and this
-    /// one when its partner is here or the on-board stream is stale).
+    /// Takes an on-board list; returns the estimates it completes or makes due.
+    pub fn on_onboard(&mut self, list: &BlobList, now: u64) -> Vec<PoseEstimate> {
+        let mut out = Vec::new();
+        if list.camera != CameraId::Onboard as u8 {
+            return out;
+        }
+        self.last_onboard_ns = Some(now);
+        self.newest_onboard = Some(list.trace);
+        self.onboard.push_back((*list, now));
+        while self.onboard.len() > 8 {
+            self.onboard.pop_front();
+        }
+        self.resolve(now, &mut out);
+        out
+    }
+
+    /// Takes a ground list; returns the estimates now due (this one when its partner is
+    /// here or the on-board stream is stale, and any older ones it makes due).
     pub fn on_ground(&mut self, list: &BlobList, now: u64) -> Vec<PoseEstimate> {
         let mut out = Vec::new();
         if list.camera != CameraId::Ground as u8 {
             return out;
         }
-        if let Some((old, _)) = self.waiting.take() {
+        if self.waiting.len() == MAX_WAITING
+            && let Some((old, _)) = self.waiting.pop_front()
+        {
             out.push(self.make(&old, None));
         }
-        if let Some(o) = self.partner(list) {
-            out.push(self.make(list, Some(&o)));
-        } else if self.onboard_stale(now) {
-            out.push(self.make(list, None));
-        } else {
-            self.waiting = Some((*list, now));
-        }
+        self.waiting.push_back((*list, now));
+        self.resolve(now, &mut out);
         out
     }
 
-    /// Expires a ground list that waited too long.
-    pub fn on_tick(&mut self, now: u64) -> Option<PoseEstimate> {
-        let (_, since) = self.waiting?;
-        if now.saturating_sub(since) < self.pair_timeout_ns {
-            return None;
-        }
-        let (g, _) = self.waiting.take()?;
-        Some(self.make(&g, None))
+    /// Expires the ground lists that waited too long.
+    pub fn on_tick(&mut self, now: u64) -> Vec<PoseEstimate> {
+        let mut out = Vec::new();
+        self.resolve(now, &mut out);
+        out
     }
 
     fn make(&mut self, ground: &BlobList, onboard: Option<&BlobList>) -> PoseEstimate {
@@ -366,7 +396,7 @@ pub fn run(a: EstimatorArgs) -> anyhow::Result<EstimatorSummary> {
             Wake::Input(0) => {
                 // on-board lists first, so a pair that arrived together is paired
                 onboard.drain(|l| {
-                    if let Some(e) = est.on_onboard(l, now) {
+                    for e in est.on_onboard(l, now) {
                         publish(e, ctx);
                     }
                 });
@@ -378,13 +408,13 @@ pub fn run(a: EstimatorArgs) -> anyhow::Result<EstimatorSummary> {
             }
             Wake::Input(1) => {
                 onboard.drain(|l| {
-                    if let Some(e) = est.on_onboard(l, now) {
+                    for e in est.on_onboard(l, now) {
                         publish(e, ctx);
                     }
                 });
             }
             Wake::Tick => {
-                if let Some(e) = est.on_tick(now) {
+                for e in est.on_tick(now) {
                     publish(e, ctx);
                 }
             }
@@ -461,7 +491,7 @@ mod tests {
     fn lists_pair_by_seq_in_either_order() {
         let mut e = estimator(Pairing::Seq);
         let (g, o) = lists(1, 1_000_000_000, 0);
-        assert!(e.on_onboard(&o, 1_000_000_000).is_none());
+        assert!(e.on_onboard(&o, 1_000_000_000).is_empty());
         let out = e.on_ground(&g, 1_000_100_000);
         assert_eq!(out.len(), 1);
         assert_eq!(
@@ -471,8 +501,60 @@ mod tests {
         // ground first: it waits, and the on-board list completes it
         let (g, o) = lists(2, 1_033_000_000, 0);
         assert!(e.on_ground(&g, 1_033_000_000).is_empty());
-        let est = e.on_onboard(&o, 1_033_200_000).expect("the pair completes");
-        assert_eq!((est.trace.seq, est.fallback), (2, 0));
+        let est = e.on_onboard(&o, 1_033_200_000);
+        assert_eq!(est.len(), 1, "the pair completes");
+        assert_eq!((est[0].trace.seq, est[0].fallback), (2, 0));
+    }
+
+    #[test]
+    fn a_ground_branch_ahead_still_pairs_and_a_lost_partner_falls_back_in_order() {
+        let mut e = estimator(Pairing::Seq);
+        let t0 = 1_000_000_000u64;
+        let period = 2_500_000u64; // 400 Hz
+        let pairs: Vec<(BlobList, BlobList)> =
+            (10..16).map(|s| lists(s, t0 + s * period, 0)).collect();
+        // a pair in step first: the on-board stream is live
+        let (g9, o9) = lists(9, t0 + 9 * period, 0);
+        e.on_onboard(&o9, t0 + 9 * period);
+        assert_eq!(e.on_ground(&g9, t0 + 9 * period).len(), 1);
+        // the ground lists of 10..13 come first (the on-board branch stalled), then the
+        // on-board ones: every pose is paired, in seq order
+        let mut out = Vec::new();
+        for (g, _) in &pairs[..4] {
+            out.extend(e.on_ground(g, t0 + g.trace.seq * period));
+        }
+        assert!(out.is_empty(), "they wait");
+        let late = t0 + 14 * period;
+        for (_, o) in &pairs[..4] {
+            out.extend(e.on_onboard(o, late));
+        }
+        let got: Vec<(u64, u8)> = out.iter().map(|p| (p.trace.seq, p.fallback)).collect();
+        assert_eq!(got, vec![(10, 0), (11, 0), (12, 0), (13, 0)]);
+        // on-board 14 is lost: ground 14 falls back as soon as on-board 15 shows it passed,
+        // before 15 is paired, without waiting for the timeout
+        let (g14, _) = &pairs[4];
+        let (g15, o15) = &pairs[5];
+        assert!(e.on_ground(g14, late + period).is_empty());
+        assert!(e.on_ground(g15, late + 2 * period).is_empty());
+        let out = e.on_onboard(o15, late + 2 * period + 100_000);
+        let got: Vec<(u64, u8)> = out.iter().map(|p| (p.trace.seq, p.fallback)).collect();
+        assert_eq!(got, vec![(14, 1), (15, 0)]);
+        assert_eq!((e.summary.paired, e.summary.fallback), (6, 1));
+        // a ground list alone expires by the timeout, and the queue never outgrows its bound
+        let mut e = estimator(Pairing::Seq);
+        let (_, o) = lists(1, t0, 0);
+        e.on_onboard(&o, t0);
+        let mut out = Vec::new();
+        for s in 2..2 + MAX_WAITING as u64 + 1 {
+            let (g, _) = lists(s, t0 + s * 1_000_000, 0);
+            out.extend(e.on_ground(&g, t0 + s * 1_000_000));
+        }
+        assert_eq!(out.len(), 1, "the oldest leaves when the queue is full");
+        assert_eq!((out[0].trace.seq, out[0].fallback), (2, 1));
+        assert!(e.on_tick(t0 + 11_000_000).is_empty(), "within the timeout");
+        let out = e.on_tick(t0 + 40_000_000);
+        let seqs: Vec<u64> = out.iter().map(|p| p.trace.seq).collect();
+        assert_eq!(seqs, (3..2 + MAX_WAITING as u64 + 1).collect::<Vec<_>>());
     }
 
     #[test]
@@ -485,17 +567,28 @@ mod tests {
         let out = e.on_ground(&g, 2_004_000_000);
         assert_eq!(out.len(), 1);
         assert_eq!(out[0].fallback, 0);
-        // 20 ms apart: not a pair; the ground list waits, then times out to the fallback
+        // an on-board frame 20 ms later: not a pair, and the on-board stream has passed the
+        // ground list's instant (its partner was lost), so it falls back at once
         let (g, mut o) = lists(6, 3_000_000_000, 20_000_000);
         o.trace.seq = 901;
         e.on_onboard(&o, 3_020_000_000);
-        assert!(e.on_ground(&g, 3_021_000_000).is_empty());
+        let out = e.on_ground(&g, 3_021_000_000);
+        assert_eq!(out.len(), 1);
+        assert_eq!((out[0].trace.seq, out[0].fallback), (6, 1));
+        // 20 ms earlier: not a pair either, but a partner may still come; the ground list
+        // waits, then times out to the fallback
+        let (g, mut o) = lists(7, 3_100_000_000, 0);
+        o.trace.capture_ns -= 20_000_000;
+        o.trace.seq = 902;
+        e.on_onboard(&o, 3_100_000_000);
+        assert!(e.on_ground(&g, 3_101_000_000).is_empty());
         assert!(
-            e.on_tick(3_025_000_000).is_none(),
+            e.on_tick(3_105_000_000).is_empty(),
             "within the pair timeout"
         );
-        let est = e.on_tick(3_040_000_000).expect("expired");
-        assert_eq!((est.fallback, est.valid), (1, 1));
+        let est = e.on_tick(3_140_000_000);
+        assert_eq!(est.len(), 1, "expired");
+        assert_eq!((est[0].fallback, est[0].valid), (1, 1));
     }
 
     #[test]
