@@ -64,7 +64,7 @@ pub enum Mode {
     /// baseline).
     Unpinned,
     /// Every service pinned to a core and run SCHED_FIFO, priorities rising downstream (the
-    /// plan of the shipped `deploy/sim.toml`).
+    /// plan of the shipped `deploy/sim-rt.toml`).
     Pinned,
 }
 
@@ -558,24 +558,46 @@ mod tests {
     }
 
     #[test]
-    fn the_shipped_sim_manifest_has_the_pinned_plan() {
-        let base = std::fs::read_to_string(
-            Path::new(env!("CARGO_MANIFEST_DIR")).join("../deploy/sim.toml"),
-        )
-        .unwrap();
-        let doc: toml::Table = toml::from_str(&base).unwrap();
-        for s in doc["service"].as_array().unwrap() {
-            let name = s["name"].as_str().unwrap();
-            let binary = s["binary"].as_str().unwrap();
-            let (core, prio) = placement(name, binary, 2);
+    fn the_shipped_rt_manifest_is_the_sim_set_on_the_pinned_plan() {
+        let read = |f: &str| -> toml::Table {
+            let p = Path::new(env!("CARGO_MANIFEST_DIR"))
+                .join("../deploy")
+                .join(f);
+            toml::from_str(&std::fs::read_to_string(p).unwrap()).unwrap()
+        };
+        let (sim, rt) = (read("sim.toml"), read("sim-rt.toml"));
+        let (a, b) = (
+            sim["service"].as_array().unwrap(),
+            rt["service"].as_array().unwrap(),
+        );
+        assert_eq!(a.len(), b.len());
+        for (s, r) in a.iter().zip(b) {
+            let name = r["name"].as_str().unwrap();
+            let (core, prio) = placement(name, r["binary"].as_str().unwrap(), 2);
             assert_eq!(
                 (
-                    s.get("core").and_then(|v| v.as_integer()),
-                    s.get("priority").and_then(|v| v.as_integer())
+                    r.get("core").and_then(|v| v.as_integer()),
+                    r.get("priority").and_then(|v| v.as_integer())
                 ),
                 (Some(core as i64), Some(i64::from(prio))),
-                "{name}: deploy/sim.toml and bench pipeline's pinned plan differ"
+                "{name}: deploy/sim-rt.toml and bench pipeline's pinned plan differ"
+            );
+            // otherwise the same service as the default set's
+            let mut r = r.as_table().unwrap().clone();
+            r.remove("core");
+            r.remove("priority");
+            assert_eq!(
+                s.as_table().unwrap(),
+                &r,
+                "{name} differs between the manifests"
+            );
+            assert!(
+                s.get("core").is_none() && s.get("priority").is_none(),
+                "{name}"
             );
         }
+        let mut d = rt["deployment"].as_table().unwrap().clone();
+        d.insert("name".into(), sim["deployment"]["name"].clone());
+        assert_eq!(&d, sim["deployment"].as_table().unwrap());
     }
 }
