@@ -404,6 +404,8 @@ pub struct Actor {
     deployment: String,
     spec: ActorSpec,
     rt: RtApplied,
+    /// What was asked for (the priority is applied when the loop starts).
+    rt_args: RtArgs,
     heartbeat: EventPublisher<Heartbeat>,
     /// Counters of the loop (also readable after [`Actor::run`] returns).
     pub ctx: LoopCtx,
@@ -458,21 +460,22 @@ impl Actor {
         // become termination requests that the loop acts on, instead of killing the process
         // with its shared memory in place.
         let _ = node.wait(Duration::ZERO);
-        let rt = realtime::apply(rt);
+        let applied = realtime::apply_core(rt);
         let deployment = ipc.deployment.clone();
         let heartbeat = open_publisher(&node, &deployment, names::HEARTBEAT, Qos::HEARTBEAT)?;
         tracing::info!(
             instance = %spec.instance,
             pid = std::process::id(),
-            core = ?rt.core_applied,
-            priority = rt.priority_applied,
-            "actor ready"
+            core = ?applied.core_applied,
+            priority = ?rt.priority,
+            "actor ready (its priority is taken when its loop starts)"
         );
         Ok(Self {
             node,
             deployment,
             spec,
-            rt,
+            rt: applied,
+            rt_args: rt.clone(),
             heartbeat,
             ctx: LoopCtx::default(),
         })
@@ -561,6 +564,11 @@ impl Actor {
     where
         F: FnMut(&mut LoopCtx, Wake) -> Flow,
     {
+        // start-up is done: from here the service runs at its priority
+        if self.rt_args.priority.is_some() && self.rt.priority_applied == 0 {
+            realtime::apply_priority(&self.rt_args, &mut self.rt);
+            tracing::info!(priority = self.rt.priority_applied, "loop starts");
+        }
         let waitset = WaitSetBuilder::new()
             .create::<ipc::Service>()
             .map_err(|e| ipc_err("creating the WaitSet", e))?;
@@ -771,6 +779,49 @@ fn open_pair<T: Debug + ZeroCopySend + 'static>(
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_service_starts_up_under_normal_scheduling_and_loops_at_its_priority() {
+        // SAFETY: geteuid has no preconditions.
+        if unsafe { libc::geteuid() } != 0 {
+            eprintln!("skipped: SCHED_FIFO needs root here");
+            return;
+        }
+        let name = format!("rtstart{}", std::process::id());
+        let ipc = IpcArgs::isolated(&name, std::env::temp_dir().join(format!("dualcam-{name}/")));
+        let policy = || {
+            // SAFETY: reads the calling thread's policy only.
+            unsafe { libc::sched_getscheduler(0) }
+        };
+        let (during_start_up, in_loop, reported) = std::thread::spawn(move || {
+            let rt = RtArgs {
+                core: None,
+                priority: Some(3),
+            };
+            let mut actor = Actor::new(ActorSpec::new("test", "test@rt"), &ipc, &rt).unwrap();
+            let during_start_up = policy();
+            let mut in_loop = -1;
+            actor
+                .run(&[], Some(Duration::from_millis(1)), |_, _| {
+                    in_loop = policy();
+                    Flow::Stop
+                })
+                .unwrap();
+            let reported = actor.rt().priority_applied;
+            drop(actor);
+            cleanup::remove_deployment_files(&ipc);
+            (during_start_up, in_loop, reported)
+        })
+        .join()
+        .unwrap();
+        assert_eq!(
+            during_start_up,
+            libc::SCHED_OTHER,
+            "start-up under normal scheduling"
+        );
+        assert_eq!(in_loop, libc::SCHED_FIFO, "the loop at its priority");
+        assert_eq!(reported, 3);
+    }
 
     #[test]
     fn monotonic_clock_advances() {

@@ -28,6 +28,17 @@ pub struct RtApplied {
 
 /// Applies `rt` to the calling thread (services are single-threaded) and reports what holds.
 pub fn apply(rt: &RtArgs) -> RtApplied {
+    let mut out = apply_core(rt);
+    apply_priority(rt, &mut out);
+    out
+}
+
+/// Applies the core of `rt` only (the priority is recorded as requested, and what is in
+/// force now is read back): a service pins itself at once but initialises under normal
+/// scheduling, and takes its SCHED_FIFO priority with [`apply_priority`] when its loop
+/// starts, so that a restarted or newly swapped-in process does not starve the services on
+/// its core while it starts up.
+pub fn apply_core(rt: &RtArgs) -> RtApplied {
     let mut out = RtApplied {
         core_requested: rt.core,
         priority_requested: rt.priority,
@@ -40,7 +51,16 @@ pub fn apply(rt: &RtArgs) -> RtApplied {
             "pinning to core {core} was refused: {}",
             std::io::Error::last_os_error()
         ));
+        tracing::warn!("{}", out.refusals[0]);
     }
+    out.core_applied = single_core_of_mask();
+    out.priority_applied = fifo_priority();
+    out
+}
+
+/// Applies the SCHED_FIFO priority of `rt` to the calling thread and records what holds
+/// in `out` (a refusal is logged and recorded, not fatal).
+pub fn apply_priority(rt: &RtArgs, out: &mut RtApplied) {
     if let Some(p) = rt.priority {
         let result = p.try_into().map_err(|e: String| e).and_then(|value| {
             set_thread_priority_and_policy(
@@ -51,17 +71,14 @@ pub fn apply(rt: &RtArgs) -> RtApplied {
             .map_err(|e| format!("{e:?}"))
         });
         if let Err(e) = result {
-            out.refusals.push(format!(
+            let msg = format!(
                 "SCHED_FIFO priority {p} was refused ({e}); running under normal scheduling"
-            ));
+            );
+            tracing::warn!("{msg}");
+            out.refusals.push(msg);
         }
     }
-    out.core_applied = single_core_of_mask();
     out.priority_applied = fifo_priority();
-    for r in &out.refusals {
-        tracing::warn!("{r}");
-    }
-    out
 }
 
 /// The one core of this thread's affinity mask, `None` when it holds several.

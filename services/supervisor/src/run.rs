@@ -57,6 +57,7 @@ pub struct ServiceReport {
     pub cycles: u64,
     pub produced: u64,
     pub dropped: u64,
+    /// Deadline misses while the set ran (not those of the way down, once upstream stopped).
     pub deadline_misses: u64,
     /// CPU time (user + system) of the service's last process, s, read before it was
     /// stopped, and as a share of one core over the run.
@@ -992,6 +993,12 @@ fn supervise(
     }
     // reverse order, SIGTERM then SIGKILL
     let seconds = start.elapsed().as_secs_f64();
+    // deadline misses while the set flew: once upstream services stop, the rest miss their
+    // input deadlines on the way down, which says nothing about the run
+    let flying_misses: Vec<u64> = running
+        .iter()
+        .map(|r| r.beat.map_or(0, |b| b.deadline_misses))
+        .collect();
     let mut stopped: Vec<(usize, f64, Option<u32>)> = Vec::new();
     for i in (0..running.len()).rev() {
         let r = &mut running[i];
@@ -1026,8 +1033,9 @@ fn supervise(
     for &(i, cpu_s, _) in &stopped {
         let r = &running[i];
         let hb = r.beat.unwrap_or_default();
+        let misses = flying_misses[i];
         summary.frames_dropped += hb.dropped;
-        summary.deadline_misses += hb.deadline_misses;
+        summary.deadline_misses += misses;
         summary.services.push(ServiceReport {
             name: r.svc.spec.name.clone(),
             produced_total: r.produced_before + hb.produced,
@@ -1039,7 +1047,7 @@ fn supervise(
             cycles: hb.cycles,
             produced: hb.produced,
             dropped: hb.dropped,
-            deadline_misses: hb.deadline_misses,
+            deadline_misses: misses,
             cpu_s,
             cpu_share: if seconds > 0.0 { cpu_s / seconds } else { 0.0 },
             generation: hb.generation,
