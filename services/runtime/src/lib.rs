@@ -404,8 +404,6 @@ pub struct Actor {
     deployment: String,
     spec: ActorSpec,
     rt: RtApplied,
-    /// What was asked for (the priority is applied when the loop starts).
-    rt_args: RtArgs,
     heartbeat: EventPublisher<Heartbeat>,
     /// Counters of the loop (also readable after [`Actor::run`] returns).
     pub ctx: LoopCtx,
@@ -475,7 +473,6 @@ impl Actor {
             deployment,
             spec,
             rt: applied,
-            rt_args: rt.clone(),
             heartbeat,
             ctx: LoopCtx::default(),
         })
@@ -565,8 +562,8 @@ impl Actor {
         F: FnMut(&mut LoopCtx, Wake) -> Flow,
     {
         // start-up is done: from here the service runs at its priority
-        if self.rt_args.priority.is_some() && self.rt.priority_applied == 0 {
-            realtime::apply_priority(&self.rt_args, &mut self.rt);
+        if self.rt.priority_requested.is_some() && self.rt.priority_applied == 0 {
+            realtime::apply_priority(&mut self.rt);
             tracing::info!(priority = self.rt.priority_applied, "loop starts");
         }
         let waitset = WaitSetBuilder::new()

@@ -29,7 +29,7 @@ pub struct RtApplied {
 /// Applies `rt` to the calling thread (services are single-threaded) and reports what holds.
 pub fn apply(rt: &RtArgs) -> RtApplied {
     let mut out = apply_core(rt);
-    apply_priority(rt, &mut out);
+    apply_priority(&mut out);
     out
 }
 
@@ -58,10 +58,10 @@ pub fn apply_core(rt: &RtArgs) -> RtApplied {
     out
 }
 
-/// Applies the SCHED_FIFO priority of `rt` to the calling thread and records what holds
-/// in `out` (a refusal is logged and recorded, not fatal).
-pub fn apply_priority(rt: &RtArgs, out: &mut RtApplied) {
-    if let Some(p) = rt.priority {
+/// Applies the SCHED_FIFO priority `out` records as requested to the calling thread, and
+/// records what holds (a refusal is logged and recorded, not fatal).
+pub fn apply_priority(out: &mut RtApplied) {
+    if let Some(p) = out.priority_requested {
         let result = p.try_into().map_err(|e: String| e).and_then(|value| {
             set_thread_priority_and_policy(
                 thread_native_id(),

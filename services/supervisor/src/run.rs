@@ -131,14 +131,18 @@ struct Running {
 impl Running {
     /// Takes `hb` when it is this service's current process's heartbeat; returns whether it was.
     fn take_beat(&mut self, hb: &Heartbeat, now: Instant) -> bool {
-        let ours = hb.instance_name() == self.svc.instance
-            && self.child.as_ref().is_some_and(|c| c.pid() == hb.pid);
+        let ours = self.is_beat_of(hb, self.child.as_ref().map(ChildGuard::pid));
         if ours {
             self.ready = true;
             self.last_beat = Some(now);
             self.beat = Some(*hb);
         }
         ours
+    }
+
+    /// Whether `hb` is the heartbeat of this service's process `pid`.
+    fn is_beat_of(&self, hb: &Heartbeat, pid: Option<u32>) -> bool {
+        hb.instance_name() == self.svc.instance && pid == Some(hb.pid)
     }
 
     fn status(&self) -> ServiceStatus {
@@ -1023,9 +1027,8 @@ fn supervise(
         // (the one before may be a heartbeat period of frames behind)
         beats.drain(|hb| {
             for &(j, _, p) in &stopped {
-                let r = &mut running[j];
-                if p == Some(hb.pid) && hb.instance_name() == r.svc.instance {
-                    r.beat = Some(*hb);
+                if running[j].is_beat_of(hb, p) {
+                    running[j].beat = Some(*hb);
                 }
             }
         });

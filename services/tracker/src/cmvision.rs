@@ -148,9 +148,8 @@ fn sq_sum(n: u64) -> u64 {
 impl Tracker {
     /// A tracker with `table`.
     pub fn new(table: ColorTable, cfg: TrackerConfig) -> Self {
-        let prefilter = Some(Prefilter::new(&table)).filter(Prefilter::active);
         Self {
-            prefilter,
+            prefilter: Prefilter::usable(&table),
             table,
             cfg,
             runs: Vec::with_capacity(16_384),
@@ -164,7 +163,11 @@ impl Tracker {
     /// Turns the chroma prefilter off (or back on, where the CPU runs it): the output is the
     /// same either way; benchmarks and tests compare the two.
     pub fn set_prefilter(&mut self, on: bool) {
-        self.prefilter = Some(Prefilter::new(&self.table)).filter(|p| on && p.active());
+        self.prefilter = if on {
+            Prefilter::usable(&self.table)
+        } else {
+            None
+        };
     }
 
     /// Whether the chroma prefilter is in use.

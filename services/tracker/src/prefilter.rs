@@ -55,6 +55,11 @@ impl Prefilter {
         }
     }
 
+    /// The prefilter of `table` where this CPU runs it, else `None`.
+    pub fn usable(table: &ColorTable) -> Option<Self> {
+        Some(Self::new(table)).filter(Self::active)
+    }
+
     /// Whether the fast path is available on this CPU.
     pub fn active(&self) -> bool {
         self.simd
