@@ -1,22 +1,35 @@
-//! `dualcam up` on the default manifest: the set starts, flies, survives a `kill -9` of a
-//! service (restarted and producing again), stops cleanly on SIGTERM and leaves nothing
-//! behind; manifest errors start nothing.
+//! `dualcam up` on the default manifest: the set starts with no false hang, flies, survives a
+//! `kill -9` of a service (restarted and producing again), stops cleanly on SIGTERM and
+//! leaves nothing behind; manifest errors start nothing; a killed supervisor takes its set
+//! down safely; systemd hears READY, WATCHDOG and STOPPING.
 
 use std::path::PathBuf;
 use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
 use dualcam_runtime::child::ChildGuard;
+use dualcam_supervisor::events::{Event, RestartReason};
 
-use crate::util::{bin, repo, run_to_end, start_set, wait_event};
+use crate::util::{
+    Beats, bin, events_of, is_ready, pid_of, repo, run_to_end, start_set, wait_event, wait_for_run,
+    wait_until,
+};
 
-fn pid_in_events(events: &str, what: &str, name: &str) -> Option<u32> {
+/// Whether process `pid` still exists (a zombie of ours counts until reaped).
+fn alive(pid: u32) -> bool {
+    // SAFETY: signal 0 only checks whether the process exists.
+    unsafe { libc::kill(pid as i32, 0) == 0 }
+}
+
+fn hung_events(events: &[Event]) -> Vec<&Event> {
     events
-        .lines()
-        .rfind(|l| l.contains(&format!("{what} {name} pid ")))
-        .and_then(|l| l.split("pid ").nth(1))
-        .and_then(|s| s.split_whitespace().next())
-        .and_then(|p| p.parse().ok())
+        .iter()
+        .filter(|e| matches!(e, Event::Hung { .. }))
+        .collect()
+}
+
+fn restarted(name: &str) -> impl Fn(&Event) -> bool + '_ {
+    move |e| matches!(e, Event::Restart { service, .. } if service == name)
 }
 
 #[test]
@@ -38,42 +51,30 @@ fn dualcam_up_flies_the_sim_set_restarts_a_killed_service_and_cleans_up() {
     )
     .unwrap();
     let mut out = up.inner().unwrap().stdout.take().unwrap();
-    // the run directory appears; wait until the plant (the last service) is ready
-    let start = Instant::now();
-    let run_dir = loop {
-        if let Ok(p) = std::fs::read_to_string(runs.path().join("latest")) {
-            let p = PathBuf::from(p);
-            if std::fs::read_to_string(p.join("events.log"))
-                .unwrap_or_default()
-                .contains("ready plant")
-            {
-                break p;
-            }
-        }
-        assert!(
-            start.elapsed() < Duration::from_secs(30),
-            "the set did not come up"
-        );
-        std::thread::sleep(Duration::from_millis(50));
-    };
-    std::thread::sleep(Duration::from_secs(6));
-    let events = std::fs::read_to_string(run_dir.join("events.log")).unwrap();
-    let pid = pid_in_events(&events, "start", "estimator").expect("the estimator's pid");
+    // the run directory appears; wait until every service is up
+    let run_dir = wait_for_run(runs.path(), Duration::from_secs(60));
+    let events = wait_event(&run_dir, Duration::from_secs(60), "set ready", |e| {
+        matches!(e, Event::SetReady { .. })
+    });
+    // the bug this guards: healthy services replaced right after a slow start
+    assert!(hung_events(&events).is_empty(), "{events:?}");
+    let mut beats = Beats::of_run(&run_dir);
+    // flying: the transmitter forwards commands for a few seconds of frames
+    beats.wait_produced("transmitter", None, 90, Duration::from_secs(30));
+    let pid = pid_of(&run_dir, "estimator").expect("the estimator's pid");
     // SAFETY: kill(2) on a pid of our own child's child.
     assert_eq!(unsafe { libc::kill(pid as i32, libc::SIGKILL) }, 0);
-    let start = Instant::now();
-    loop {
-        let events = std::fs::read_to_string(run_dir.join("events.log")).unwrap();
-        if events.contains("restart estimator") {
-            break;
-        }
-        assert!(
-            start.elapsed() < Duration::from_secs(10),
-            "the estimator was not restarted:\n{events}"
-        );
-        std::thread::sleep(Duration::from_millis(50));
-    }
-    std::thread::sleep(Duration::from_secs(3));
+    wait_event(
+        &run_dir,
+        Duration::from_secs(20),
+        "estimator restarted",
+        restarted("estimator"),
+    );
+    let new_pid = pid_of(&run_dir, "estimator").unwrap();
+    assert_ne!(new_pid, pid);
+    // the new estimator produces poses
+    beats.wait_produced("estimator", Some(new_pid), 60, Duration::from_secs(30));
+    drop(beats);
     // dualcam status: every service up, the estimator restarted once
     let runs_arg = runs.path().to_str().unwrap();
     let out_status = Command::new(bin("dualcam"))
@@ -104,7 +105,12 @@ fn dualcam_up_flies_the_sim_set_restarts_a_killed_service_and_cleans_up() {
     let (code, err) = run_to_end("dualcam", &["restart", "nope", "--runs", runs_arg]);
     assert_eq!(code, Some(1));
     assert!(err.contains("no service \"nope\""), "{err}");
-    std::thread::sleep(Duration::from_secs(2));
+    wait_event(
+        &run_dir,
+        Duration::from_secs(20),
+        "camera-onboard restarted on request",
+        |e| matches!(e, Event::Restart { service, reason: RestartReason::Requested, .. } if service == "camera-onboard"),
+    );
     let (status, killed) = up.stop(Duration::from_secs(20)).expect("dualcam up ends");
     let mut text = String::new();
     std::io::Read::read_to_string(&mut out, &mut text).unwrap();
@@ -122,12 +128,27 @@ fn dualcam_up_flies_the_sim_set_restarts_a_killed_service_and_cleans_up() {
     assert_eq!(qos["requested_us"], 0, "{summary}");
     assert_eq!(qos["held"], true, "{summary}");
     assert_eq!(qos["effective_us"], 0, "{summary}");
+    let events = events_of(&run_dir);
     assert!(
-        std::fs::read_to_string(run_dir.join("events.log"))
-            .unwrap()
-            .contains("cpu wake-up latency held at 0 µs"),
-        "the event log says so"
+        events.iter().any(|e| matches!(
+            e,
+            Event::CpuLatency {
+                requested_us: 0,
+                held: true,
+                ..
+            }
+        )),
+        "the event log says so: {events:?}"
     );
+    // no false hang in the whole run, and every service has its start-up time
+    assert!(hung_events(&events).is_empty(), "{events:?}");
+    for s in summary["services"].as_array().unwrap() {
+        assert_eq!(s["hangs"], 0, "{summary}");
+        assert!(
+            s["ready_ms"].as_f64().is_some_and(|ms| ms > 0.0),
+            "{summary}"
+        );
+    }
     let est = summary["services"]
         .as_array()
         .unwrap()
@@ -139,8 +160,10 @@ fn dualcam_up_flies_the_sim_set_restarts_a_killed_service_and_cleans_up() {
         est["produced"].as_u64().unwrap() > 50,
         "the new estimator produces: {summary}"
     );
+    // the transmitter forwarded 90 commands before the kill and the new estimator made 60
+    // poses after: the poses compared with the truth are at least most of those
     assert!(
-        summary["poses_compared"].as_u64().unwrap() > 200,
+        summary["poses_compared"].as_u64().unwrap() > 120,
         "{summary}"
     );
     assert!(
@@ -170,18 +193,9 @@ fn dualcam_up_flies_the_sim_set_restarts_a_killed_service_and_cleans_up() {
         "shared memory left behind"
     );
     assert!(!ipc.iox_root.exists(), "the iceoryx2 root is left behind");
-    for name in ["plant", "estimator", "transmitter"] {
-        if let Some(pid) = pid_in_events(
-            &std::fs::read_to_string(run_dir.join("events.log")).unwrap(),
-            "start",
-            name,
-        ) {
-            // SAFETY: signal 0 only checks whether the process exists.
-            assert_ne!(
-                unsafe { libc::kill(pid as i32, 0) },
-                0,
-                "{name} (pid {pid}) still runs"
-            );
+    for e in &events {
+        if let Event::Start { service, pid } | Event::Restart { service, pid, .. } = e {
+            assert!(!alive(*pid), "{service} (pid {pid}) still runs");
         }
     }
 }
@@ -229,28 +243,8 @@ fn dualcam_stop_ends_a_running_set() {
     )
     .unwrap();
     let runs_arg = runs.path().to_str().unwrap();
-    let mut up = ChildGuard::spawn(
-        "up",
-        Command::new(bin("dualcam"))
-            .args(["up", manifest.to_str().unwrap(), "--runs", runs_arg])
-            .current_dir(repo())
-            .stdin(Stdio::null())
-            .stdout(Stdio::null())
-            .stderr(Stdio::null()),
-    )
-    .unwrap();
-    let start = Instant::now();
-    while !std::fs::read_to_string(runs.path().join("latest"))
-        .ok()
-        .and_then(|p| std::fs::read_to_string(PathBuf::from(p).join("events.log")).ok())
-        .is_some_and(|e| e.contains("ready plant"))
-    {
-        assert!(
-            start.elapsed() < Duration::from_secs(20),
-            "the small set did not come up"
-        );
-        std::thread::sleep(Duration::from_millis(50));
-    }
+    let text = std::fs::read_to_string(&manifest).unwrap();
+    let (mut up, _) = start_set(runs.path(), &text, "plant");
     let (code, err) = run_to_end("dualcam", &["stop", "--runs", runs_arg]);
     assert_eq!(code, Some(0), "{err}");
     let status = up
@@ -301,8 +295,22 @@ fn every_service_killed_in_turn_is_restarted_and_the_vehicle_stays_near_its_hove
             std::thread::sleep(Duration::from_millis(10));
         }
     };
-    // climb to the hover first
-    watch(Duration::from_secs(7), &mut 0.0);
+    // climb to the hover first: until the truth has been within 5 cm of it for a second
+    let mut near_since: Option<Instant> = None;
+    wait_until(Duration::from_secs(40), "the climb to the hover", || {
+        let mut e = f64::MAX;
+        truth.drain(|s| {
+            e = (s.position[0].powi(2) + s.position[1].powi(2) + (s.position[2] - 1.0).powi(2))
+                .sqrt();
+        });
+        if e == f64::MAX {
+            return false;
+        }
+        if e > 0.05 {
+            near_since = None;
+        }
+        near_since.get_or_insert_with(Instant::now).elapsed() > Duration::from_secs(1)
+    });
     // the plant is the simulated world (restart = never); every other service is killed
     let services = [
         "transmitter",
@@ -314,22 +322,21 @@ fn every_service_killed_in_turn_is_restarted_and_the_vehicle_stays_near_its_hove
         "camera-onboard",
     ];
     for name in services {
-        let events = std::fs::read_to_string(dir.join("events.log")).unwrap();
-        let pid = pid_in_events(&events, "restart", name)
-            .or_else(|| pid_in_events(&events, "start", name))
-            .unwrap();
+        let pid = pid_of(&dir, name).unwrap();
         // SAFETY: kill(2) on a process of the set.
         assert_eq!(
             unsafe { libc::kill(pid as i32, libc::SIGKILL) },
             0,
             "{name}"
         );
-        wait_event(
-            &dir,
-            &format!("restart {name} pid"),
-            Duration::from_secs(10),
-        );
-        watch(Duration::from_secs(2), &mut worst);
+        let readies = || events_of(&dir).iter().filter(|e| is_ready(e, name)).count();
+        let before = readies();
+        // restarted, and its new process up again (a heartbeat)
+        wait_until(Duration::from_secs(20), &format!("{name} up again"), || {
+            readies() > before
+        });
+        // the vehicle watched over the gap and a second after
+        watch(Duration::from_secs(1), &mut worst);
     }
     // leave the run's iceoryx2 world before the supervisor removes it
     drop(truth);
@@ -338,6 +345,7 @@ fn every_service_killed_in_turn_is_restarted_and_the_vehicle_stays_near_its_hove
     assert!(status.success());
     let summary: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(dir.join("summary.json")).unwrap()).unwrap();
+    assert!(hung_events(&events_of(&dir)).is_empty(), "no false hang");
     for name in services {
         let s = summary["services"]
             .as_array()
@@ -366,22 +374,29 @@ fn a_hung_service_is_replaced_and_a_crash_loop_stops_the_set() {
     let runs = tempfile::tempdir().unwrap();
     let text = "[deployment]\nname = \"hang\"\nheartbeat_deadline_ms = 400\n[[service]]\nname = \"transmitter\"\nbinary = \"dualcam-transmitter\"\n[[service]]\nname = \"plant\"\nbinary = \"dualcam-plant\"\nafter = [\"transmitter\"]\n";
     let (mut up, dir) = start_set(runs.path(), text, "plant");
-    let pid = pid_in_events(
-        &std::fs::read_to_string(dir.join("events.log")).unwrap(),
-        "start",
-        "transmitter",
-    )
-    .unwrap();
+    let pid = pid_of(&dir, "transmitter").unwrap();
     // SAFETY: SIGSTOP to a process of the set: it stops beating
     assert_eq!(unsafe { libc::kill(pid as i32, libc::SIGSTOP) }, 0);
-    let events = wait_event(&dir, "restart transmitter pid", Duration::from_secs(10));
-    assert!(events.contains("hung transmitter"), "{events}");
-    // SAFETY: signal 0 checks the stopped process is gone (killed and reaped)
-    assert_ne!(
-        unsafe { libc::kill(pid as i32, 0) },
-        0,
-        "the hung process was not removed"
+    let events = wait_event(
+        &dir,
+        Duration::from_secs(20),
+        "transmitter restarted",
+        restarted("transmitter"),
     );
+    let hung = hung_events(&events);
+    assert_eq!(hung.len(), 1, "{events:?}");
+    // not before its deadline: the last heartbeat was at most 100 ms before the SIGSTOP
+    assert!(
+        matches!(hung[0], Event::Hung { service, pid: p, silent_ms, deadline_ms: 400, starting: false }
+            if service == "transmitter" && *p == pid && *silent_ms > 400),
+        "{hung:?}"
+    );
+    assert!(
+        events.iter().any(|e| matches!(e, Event::Restart { service, reason: RestartReason::Hung, .. } if service == "transmitter")),
+        "{events:?}"
+    );
+    // SAFETY: signal 0 checks the stopped process is gone (killed and reaped)
+    assert!(!alive(pid), "the hung process was not removed");
     up.stop(Duration::from_secs(20)).unwrap();
 
     // a camera that ends after five frames, restarted always, twice at most: a crash loop
@@ -477,4 +492,233 @@ fn another_user_cannot_command_the_transmitter_or_reach_the_control_service() {
         serde_json::from_str(String::from_utf8_lossy(&own.stdout).trim()).unwrap();
     assert_eq!(status["armed"], false, "{status}");
     up.stop(Duration::from_secs(20)).unwrap();
+}
+
+/// The sim set flying the hover, with a transmitter whose failsafe descent is short (so that
+/// an orphaned transmitter's failsafe runs to its end quickly); the config goes into `dir`.
+fn hover_set_with_short_failsafe(dir: &std::path::Path) -> String {
+    let tx = dir.join("transmitter.toml");
+    std::fs::write(
+        &tx,
+        std::fs::read_to_string(repo().join("deploy/transmitter/sim.toml"))
+            .unwrap()
+            .replace("max_descend_s = 10.0", "max_descend_s = 1.0"),
+    )
+    .unwrap();
+    std::fs::read_to_string(repo().join("deploy/sim.toml"))
+        .unwrap()
+        .replace("deploy/missions/sim.toml", "deploy/missions/hover.toml")
+        .replace("deploy/transmitter/sim.toml", tx.to_str().unwrap())
+}
+
+/// The last JSON line of a service's log: its summary.
+fn summary_line(dir: &std::path::Path, service: &str) -> serde_json::Value {
+    let log = std::fs::read_to_string(dir.join(format!("logs/{service}.log"))).unwrap();
+    log.lines()
+        .rev()
+        .find_map(|l| serde_json::from_str(l).ok())
+        .unwrap_or_else(|| panic!("no summary in the {service} log:\n{log}"))
+}
+
+#[test]
+fn a_killed_supervisor_takes_its_set_down_safely_and_the_next_up_starts_clean() {
+    let runs = tempfile::tempdir().unwrap();
+    let text = hover_set_with_short_failsafe(runs.path());
+    let (mut up, dir) = start_set(runs.path(), &text, "plant");
+    let mut beats = Beats::of_run(&dir);
+    // flying: the transmitter forwards the controller's commands
+    beats.wait_produced("transmitter", None, 60, Duration::from_secs(30));
+    drop(beats);
+    let pids: Vec<(String, u32)> = events_of(&dir)
+        .iter()
+        .filter_map(|e| match e {
+            Event::Start { service, pid } => Some((service.clone(), *pid)),
+            _ => None,
+        })
+        .collect();
+    assert_eq!(pids.len(), 8);
+    let pid_of_service = |n: &str| pids.iter().find(|(s, _)| s == n).unwrap().1;
+    up.signal(libc::SIGKILL);
+    assert!(up.wait_timeout(Duration::from_secs(10)).is_some());
+    // the controller is killed with it: nothing commands the vehicle unsupervised
+    let controller = pid_of_service("controller");
+    wait_until(Duration::from_secs(5), "the controller to die", || {
+        !alive(controller)
+    });
+    // every other process ends too; the transmitter last, after its failsafe
+    for (name, pid) in &pids {
+        wait_until(
+            Duration::from_secs(30),
+            &format!("{name} (pid {pid}) to end"),
+            || !alive(*pid),
+        );
+    }
+    let tx = summary_line(&dir, "transmitter");
+    assert_eq!(tx["exit"], "orphaned: failsafe flown", "{tx}");
+    assert!(tx["failsafe_entries"].as_u64().unwrap() >= 1, "{tx}");
+    assert!(tx["failsafe_frames"].as_u64().unwrap() > 0, "{tx}");
+    assert!(tx["forwarded"].as_u64().unwrap() >= 60, "{tx}");
+    // the killed run's files are still there ...
+    let ipc = crate::util::ipc_of_run(&dir);
+    assert!(!dir.join("summary.json").exists());
+    // ... until the next dualcam up on the same runs directory starts: it removes them and
+    // runs normally
+    let small = runs.path().join("small.toml");
+    std::fs::write(
+        &small,
+        "[deployment]\nname = \"small\"\n[[service]]\nname = \"transmitter\"\nbinary = \"dualcam-transmitter\"\n",
+    )
+    .unwrap();
+    let out = Command::new(bin("dualcam"))
+        .args([
+            "up",
+            small.to_str().unwrap(),
+            "--duration",
+            "1",
+            "--runs",
+            runs.path().to_str().unwrap(),
+        ])
+        .current_dir(repo())
+        .stdin(Stdio::null())
+        .output()
+        .unwrap();
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    assert!(
+        out.status.success(),
+        "{stdout}{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let next = PathBuf::from(std::fs::read_to_string(runs.path().join("latest")).unwrap());
+    let events = events_of(&next);
+    let killed_run = dir.file_name().unwrap().to_string_lossy().into_owned();
+    assert!(
+        events
+            .iter()
+            .any(|e| matches!(e, Event::CleanedStaleRun { run, .. } if *run == killed_run)),
+        "{events:?}"
+    );
+    assert!(
+        dualcam_runtime::cleanup::shm_files(&ipc.iox_prefix).is_empty(),
+        "the killed run's shared memory is left"
+    );
+    assert!(
+        !ipc.iox_root.exists(),
+        "the killed run's iceoryx2 root is left"
+    );
+}
+
+#[test]
+fn dualcam_up_tells_systemd_ready_watchdog_and_stopping_and_keeps_the_socket_from_its_children() {
+    use std::os::unix::net::UnixDatagram;
+    let runs = tempfile::tempdir().unwrap();
+    let socket_path = runs.path().join("notify.sock");
+    let socket = UnixDatagram::bind(&socket_path).unwrap();
+    socket
+        .set_read_timeout(Some(Duration::from_millis(200)))
+        .unwrap();
+    let manifest = runs.path().join("small.toml");
+    std::fs::write(
+        &manifest,
+        "[deployment]\nname = \"sdn\"\n[[service]]\nname = \"transmitter\"\nbinary = \"dualcam-transmitter\"\n[[service]]\nname = \"plant\"\nbinary = \"dualcam-plant\"\nafter = [\"transmitter\"]\n",
+    )
+    .unwrap();
+    // as systemd does it: WATCHDOG_PID names the main process (the shell execs dualcam)
+    let mut up = ChildGuard::spawn(
+        "up",
+        Command::new("/bin/sh")
+            .args([
+                "-c",
+                "WATCHDOG_PID=$$ exec \"$0\" up \"$1\" --runs \"$2\"",
+                bin("dualcam").to_str().unwrap(),
+                manifest.to_str().unwrap(),
+                runs.path().to_str().unwrap(),
+            ])
+            .env("NOTIFY_SOCKET", &socket_path)
+            .env("WATCHDOG_USEC", "400000")
+            .current_dir(repo())
+            .stdin(Stdio::null())
+            .stdout(Stdio::null())
+            .stderr(Stdio::null()),
+    )
+    .unwrap();
+    let mut got: Vec<String> = Vec::new();
+    let read = |got: &mut Vec<String>| {
+        let mut buf = [0u8; 512];
+        if let Ok(n) = socket.recv(&mut buf) {
+            got.push(String::from_utf8_lossy(&buf[..n]).into_owned());
+        }
+    };
+    // READY=1, then watchdog pings (every 200 ms: half of WATCHDOG_USEC)
+    let start = Instant::now();
+    while got.iter().filter(|m| m.contains("WATCHDOG=1")).count() < 3
+        || !got.iter().any(|m| m.contains("READY=1"))
+    {
+        assert!(
+            start.elapsed() < Duration::from_secs(60),
+            "notifications so far: {got:?}"
+        );
+        read(&mut got);
+    }
+    let ready = got.iter().position(|m| m.contains("READY=1")).unwrap();
+    assert!(got[ready].contains("STATUS=2 services up"), "{got:?}");
+    // READY comes once every service is up
+    let dir = wait_for_run(runs.path(), Duration::from_secs(5));
+    let events = events_of(&dir);
+    assert!(
+        events
+            .iter()
+            .any(|e| matches!(e, Event::SetReady { services: 2, .. })),
+        "{events:?}"
+    );
+    // the children never see the supervisor's socket or watchdog
+    for service in ["transmitter", "plant"] {
+        let pid = pid_of(&dir, service).unwrap();
+        let env = std::fs::read(format!("/proc/{pid}/environ")).unwrap();
+        let env = String::from_utf8_lossy(&env);
+        assert!(
+            !env.contains("NOTIFY_SOCKET") && !env.contains("WATCHDOG_USEC"),
+            "{service}: {env}"
+        );
+        assert!(env.contains(&format!("DUALCAM_SUPERVISOR_PID={}", up.pid())));
+    }
+    up.signal(libc::SIGTERM);
+    let start = Instant::now();
+    while !got.iter().any(|m| m.contains("STOPPING=1")) {
+        assert!(start.elapsed() < Duration::from_secs(30), "{got:?}");
+        read(&mut got);
+    }
+    let status = up
+        .wait_timeout(Duration::from_secs(30))
+        .expect("dualcam up ends");
+    assert!(status.success());
+    // and the shipped unit passes systemd's own check, pointed at this build
+    if std::path::Path::new("/usr/bin/systemd-analyze").exists() {
+        let unit = std::fs::read_to_string(repo().join("deploy/systemd/dualcam.service"))
+            .unwrap()
+            .replace(
+                "/opt/dualcam/target/release/dualcam",
+                bin("dualcam").to_str().unwrap(),
+            )
+            .replace(
+                "/opt/dualcam",
+                repo().canonicalize().unwrap().to_str().unwrap(),
+            )
+            .replace("User=dualcam", "User=root")
+            .replace("Group=dualcam", "Group=root");
+        let path = runs.path().join("dualcam.service");
+        std::fs::write(&path, unit).unwrap();
+        let out = Command::new("/usr/bin/systemd-analyze")
+            .arg("verify")
+            .arg(&path)
+            .output()
+            .unwrap();
+        assert!(
+            out.status.success(),
+            "systemd-analyze verify: {}{}",
+            String::from_utf8_lossy(&out.stdout),
+            String::from_utf8_lossy(&out.stderr)
+        );
+    } else {
+        eprintln!("systemd-analyze is not installed: the unit file is not verified");
+    }
 }

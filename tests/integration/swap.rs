@@ -279,6 +279,18 @@ fn swaps_that_cannot_start_or_diverge_abort_and_the_old_controller_keeps_flying(
         assert_eq!(a[0].generation, want, "seq {q} (switch at {switch})");
     }
     assert!(seen.worst < 0.15, "the vehicle strayed {:.3} m", seen.worst);
-    let events = std::fs::read_to_string(dir.join("events.log")).unwrap();
-    assert_eq!(events.matches("aborted").count(), 3, "{events}");
+    let events = crate::util::events_of(&dir);
+    let aborted = events
+        .iter()
+        .filter(|e| {
+            matches!(
+                e,
+                dualcam_supervisor::events::Event::Swap {
+                    phase: dualcam_supervisor::events::SwapPhase::Aborted,
+                    ..
+                }
+            )
+        })
+        .count();
+    assert_eq!(aborted, 3, "{events:?}");
 }

@@ -11,6 +11,7 @@ use std::sync::{Arc, Mutex};
 use dualcam_ipc::{Actuation, ControlCommand, PlantState, PoseEstimate, names};
 use dualcam_runtime::child::ChildGuard;
 use dualcam_runtime::{IpcArgs, Qos, open_subscriber};
+use dualcam_supervisor::events::Event;
 use iceoryx2::prelude::*;
 
 /// The path of a workspace binary, built beside `dualcam`.
@@ -195,6 +196,32 @@ pub fn ipc_of_run(dir: &std::path::Path) -> IpcArgs {
     }
 }
 
+/// The events of a run so far (`events.log`, typed).
+pub fn events_of(dir: &std::path::Path) -> Vec<Event> {
+    dualcam_supervisor::events::read(
+        &std::fs::read_to_string(dir.join("events.log")).unwrap_or_default(),
+    )
+    .into_iter()
+    .map(|(_, e)| e)
+    .collect()
+}
+
+/// The pid of `service`'s newest process (from its start or restart event).
+pub fn pid_of(dir: &std::path::Path, service: &str) -> Option<u32> {
+    events_of(dir).iter().rev().find_map(|e| match e {
+        Event::Start { service: s, pid }
+        | Event::Restart {
+            service: s, pid, ..
+        } if s == service => Some(*pid),
+        _ => None,
+    })
+}
+
+/// Whether `e` is the ready event of `service`.
+pub fn is_ready(e: &Event, service: &str) -> bool {
+    matches!(e, Event::Ready { service: s, .. } if s == service)
+}
+
 /// Starts `dualcam up` on `manifest` (written into `runs`) and waits for `last` to be ready;
 /// returns the guard and the run directory.
 pub fn start_set(runs: &std::path::Path, manifest_text: &str, last: &str) -> (ChildGuard, PathBuf) {
@@ -215,33 +242,53 @@ pub fn start_set(runs: &std::path::Path, manifest_text: &str, last: &str) -> (Ch
             .stderr(Stdio::null()),
     )
     .unwrap();
-    let start = Instant::now();
-    loop {
-        if let Some(dir) = std::fs::read_to_string(runs.join("latest"))
-            .ok()
-            .map(PathBuf::from)
-            && std::fs::read_to_string(dir.join("events.log"))
-                .is_ok_and(|e| e.contains(&format!("ready {last}")))
-        {
-            return (up, dir);
-        }
-        assert!(
-            start.elapsed() < Duration::from_secs(30),
-            "the set did not come up"
-        );
-        std::thread::sleep(Duration::from_millis(50));
-    }
+    let dir = wait_for_run(runs, Duration::from_secs(60));
+    wait_event(
+        &dir,
+        Duration::from_secs(60),
+        &format!("{last} ready"),
+        |e| is_ready(e, last),
+    );
+    (up, dir)
 }
 
-pub fn wait_event(dir: &std::path::Path, what: &str, timeout: Duration) -> String {
+/// Waits for `<runs>/latest` to name a run directory; returns it.
+pub fn wait_for_run(runs: &std::path::Path, timeout: Duration) -> PathBuf {
+    let mut dir = None;
+    wait_until(timeout, "the run directory", || {
+        dir = std::fs::read_to_string(runs.join("latest"))
+            .ok()
+            .map(PathBuf::from)
+            .filter(|d| d.join("events.log").is_file());
+        dir.is_some()
+    });
+    dir.unwrap()
+}
+
+/// Waits until an event of the run matches `pred`; returns every event so far. `what` names
+/// it in the failure message (which lists the events).
+pub fn wait_event(
+    dir: &std::path::Path,
+    timeout: Duration,
+    what: &str,
+    pred: impl Fn(&Event) -> bool,
+) -> Vec<Event> {
     let start = Instant::now();
     loop {
-        let events = std::fs::read_to_string(dir.join("events.log")).unwrap_or_default();
-        if events.contains(what) {
+        let events = events_of(dir);
+        if events.iter().any(&pred) {
             return events;
         }
-        assert!(start.elapsed() < timeout, "no {what:?} in\n{events}");
-        std::thread::sleep(Duration::from_millis(50));
+        assert!(
+            start.elapsed() < timeout,
+            "no event {what} within {timeout:?} in\n{}",
+            events
+                .iter()
+                .map(|e| format!("{e:?}"))
+                .collect::<Vec<_>>()
+                .join("\n")
+        );
+        std::thread::sleep(Duration::from_millis(20));
     }
 }
 
@@ -347,5 +394,50 @@ impl Collector {
             t.join().unwrap();
         }
         std::mem::take(&mut *self.seen.lock().unwrap())
+    }
+}
+
+/// A run's heartbeats, read by the test (to wait for a service to produce, not for a time).
+pub struct Beats {
+    sub: dualcam_runtime::EventSubscriber<dualcam_ipc::Heartbeat>,
+    /// Newest `produced` per (instance, pid).
+    seen: std::collections::BTreeMap<(String, u32), u64>,
+    _node: Node<ipc::Service>,
+}
+
+impl Beats {
+    /// Subscribes to the heartbeats of the run in `dir`. Drop it before the run ends.
+    pub fn of_run(dir: &std::path::Path) -> Self {
+        let ipc = ipc_of_run(dir);
+        let node = NodeBuilder::new()
+            .config(&ipc.config().unwrap())
+            .create::<ipc::Service>()
+            .unwrap();
+        let sub = open_subscriber(
+            &node,
+            &ipc.deployment,
+            names::HEARTBEAT,
+            Qos::HEARTBEAT,
+            None,
+        )
+        .unwrap();
+        Self {
+            sub,
+            seen: Default::default(),
+            _node: node,
+        }
+    }
+
+    /// Waits until process `pid` of `instance` (any process when `None`) has produced `n`.
+    pub fn wait_produced(&mut self, instance: &str, pid: Option<u32>, n: u64, timeout: Duration) {
+        let seen = &mut self.seen;
+        let sub = &self.sub;
+        wait_until(timeout, &format!("{instance} to produce {n}"), || {
+            sub.drain(|hb| {
+                seen.insert((hb.instance_name(), hb.pid), hb.produced);
+            });
+            seen.iter()
+                .any(|((i, p), &c)| i == instance && pid.is_none_or(|q| q == *p) && c >= n)
+        });
     }
 }

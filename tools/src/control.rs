@@ -93,8 +93,9 @@ pub fn request(
         .create::<ipc::Service>()
         .map_err(|e| anyhow::anyhow!("creating an iceoryx2 node: {e:?}"))?;
     let sname = names::service(&ipc.deployment, names::SUPERVISOR_CONTROL);
+    let service_name = ServiceName::new(&sname).map_err(|e| anyhow::anyhow!("{e:?}"))?;
     let service = node
-        .service_builder(&ServiceName::new(&sname).map_err(|e| anyhow::anyhow!("{e:?}"))?)
+        .service_builder(&service_name)
         .request_response::<SupervisorRequest, SupervisorResponse>()
         .open()
         .map_err(|e| anyhow::anyhow!("the supervisor's control service {sname} is not there ({e:?}): is dualcam up running?"))?;
@@ -108,6 +109,12 @@ pub fn request(
         .write_payload(req)
         .send()
         .map_err(|e| anyhow::anyhow!("sending the request: {e:?}"))?;
+    // wake the supervisor's WaitSet (without this it still polls the request within 20 ms)
+    if let Ok(event) = node.service_builder(&service_name).event().open()
+        && let Ok(n) = event.notifier_builder().create()
+    {
+        let _ = n.notify();
+    }
     let start = Instant::now();
     loop {
         while let Ok(Some(r)) = pending.receive() {

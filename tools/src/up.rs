@@ -76,10 +76,14 @@ pub fn run(a: UpArgs) -> anyhow::Result<()> {
             Some(e) => println!("cpu wake-up latency NOT held: {e}"),
         }
     }
+    if let Some(ms) = s.set_ready_ms {
+        println!("every service up {ms:.0} ms after the start");
+    }
     for r in &s.services {
         println!(
-            "{:<18} restarts {} hangs {} core {} priority {} cycles {} produced {} dropped {} misses {}",
+            "{:<18} ready {} restarts {} hangs {} core {} priority {} cycles {} produced {} dropped {} misses {}",
             r.name,
+            r.ready_ms.map_or("-".into(), |ms| format!("{ms:.0} ms")),
             r.restarts,
             r.hangs,
             r.core_applied,

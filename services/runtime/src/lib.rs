@@ -48,6 +48,7 @@ pub mod cleanup;
 pub mod huge;
 pub mod latency;
 pub mod realtime;
+pub mod supervision;
 
 pub use args::{CameraArg, IpcArgs, RtArgs, validate_name};
 pub use realtime::RtApplied;

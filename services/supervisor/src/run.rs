@@ -1,34 +1,50 @@
-//! Running a manifest: start in dependency order, wait for each service's first heartbeat,
-//! reap and restart per policy, replace a service whose heartbeat stops, print a status line
-//! a second, shut down in reverse order, and leave nothing behind.
+//! Running a manifest (`dualcam up`): the driver of the [`Policy`].
 //!
-//! Each run has a directory `<runs>/<manifest>-<unix time>/` holding the manifest as run,
-//! `ipc.json` (deployment, iceoryx2 root and prefix, for other `dualcam` commands),
-//! `events.log`, `logs/<service>.log` (stdout and stderr), `latency.hlog` (HdrHistogram
-//! interval log of every stage, from the transmitter's actuations) and `summary.json`. The
-//! run's iceoryx2 world is its own (prefix and root), so two runs never meet.
+//! One loop blocks in an iceoryx2 WaitSet on the heartbeat listener, the control service's
+//! event, the data streams it watches (truth, poses, actuations, commands, the transmitter's
+//! status) and a 20 ms interval. Each wake makes one pass: every heartbeat goes to the
+//! policy (or to a swap's new process), children are reaped (waitpid), control requests are
+//! answered, a swap is advanced, the policy's clock ticks, and its actions are carried out.
+//! There is no sleep in the loop.
+//!
+//! Each run has a directory `<runs>/<manifest>-<unix time>-<pid>/` holding the manifest as run,
+//! `ipc.json` (deployment, iceoryx2 root and prefix, the supervisor's pid, for other `dualcam`
+//! commands), `events.log` (JSON lines, see [`crate::events`]), `logs/<service>.log` (stdout
+//! and stderr), `latency.hlog` (HdrHistogram interval log of every stage, from the
+//! transmitter's actuations) and `summary.json`. The run's iceoryx2 world is its own (prefix
+//! and root), so two runs never meet.
+//!
+//! When the supervisor itself dies (even by SIGKILL), its children follow: the controllers are
+//! killed at once by the kernel (parent-death signal), the other services get SIGTERM, and the
+//! transmitter, which sees its parent gone, flies its failsafe (hold, descend, cut) before it
+//! exits. The next `dualcam up` on the same runs directory removes what such a run left.
 
-use std::collections::{BTreeMap, VecDeque};
-use std::io::Write;
+use std::collections::BTreeMap;
+use std::os::unix::process::CommandExt;
 use std::path::{Path, PathBuf};
 use std::process::{Command, Stdio};
+use std::rc::Rc;
 use std::time::{Duration, Instant};
 
 use dualcam_ipc::{
-    Actuation, ControlCommand, ControllerKind, Heartbeat, MAX_SERVICES, PlantState, PoseEstimate,
-    ServiceStatus, SupervisorOp, SupervisorRequest, SupervisorResponse, TransmitterControl,
-    TransmitterStatus, fixed_name, fixed_text, name_str, names, text_str,
+    Actuation, ControlCommand, Heartbeat, PlantState, PoseEstimate, TransmitterControl,
+    TransmitterStatus, names,
 };
 use dualcam_runtime::child::ChildGuard;
-use dualcam_runtime::latency::{Latency, Percentiles};
+use dualcam_runtime::latency::Percentiles;
 use dualcam_runtime::{
-    EventPublisher, EventSubscriber, IpcArgs, Qos, now_ns, open_publisher, open_subscriber,
+    EventPublisher, EventSubscriber, Input, IpcArgs, Qos, open_publisher, open_subscriber,
 };
 use iceoryx2::prelude::*;
+use iceoryx2::waitset::WaitSetRunResult;
 use serde::Serialize;
 
-use crate::manifest::{Manifest, Restart, Service};
-use crate::swap::{self, Action, Swap, SwapPlan};
+use crate::control::{ControlServer, Swapping};
+use crate::events::{Event, EventLog};
+use crate::manifest::{Manifest, Service};
+use crate::metrics::Metrics;
+use crate::notify::Notifier;
+use crate::policy::{Action, ExitInfo, Policy, ServicePlan};
 
 /// How to run.
 #[derive(Debug, Clone)]
@@ -39,7 +55,7 @@ pub struct UpOptions {
     pub runs: PathBuf,
     /// Working directory of the services (relative paths in their arguments).
     pub workdir: PathBuf,
-    /// Print a status line each second.
+    /// Print a status line each second and each event's line on stdout.
     pub status_lines: bool,
 }
 
@@ -67,6 +83,8 @@ pub struct ServiceReport {
     pub generation: u32,
     pub swaps: u32,
     pub swaps_aborted: u32,
+    /// From its process's start to its first heartbeat, ms (the first start).
+    pub ready_ms: Option<f64>,
 }
 
 /// What a run did.
@@ -90,6 +108,8 @@ pub struct Summary {
     pub cpu_dma_latency: Option<crate::qos::QosReport>,
     /// Every swap's outcome, in order.
     pub swaps: Vec<SwapOutcome>,
+    /// From the supervisor's start until every service was up, ms.
+    pub set_ready_ms: Option<f64>,
 }
 
 /// One swap, for the summary.
@@ -107,331 +127,6 @@ pub struct SwapOutcome {
     pub total_ms: f32,
 }
 
-struct Running {
-    svc: Service,
-    child: Option<ChildGuard>,
-    ready: bool,
-    last_beat: Option<Instant>,
-    beat: Option<Heartbeat>,
-    started: Instant,
-    restarts: u32,
-    hangs: u32,
-    next_start: Option<Instant>,
-    loop_hz: f32,
-    prev_cycles: Option<(u64, Instant)>,
-    /// `produced` of the processes of this service that have ended (restarts).
-    produced_before: u64,
-    swaps: u32,
-    swaps_aborted: u32,
-    /// The lowest generation a swap may use (generations are never reused, not even those
-    /// of aborted swaps).
-    next_generation: u32,
-}
-
-impl Running {
-    /// Takes `hb` when it is this service's current process's heartbeat; returns whether it was.
-    fn take_beat(&mut self, hb: &Heartbeat, now: Instant) -> bool {
-        let ours = self.is_beat_of(hb, self.child.as_ref().map(ChildGuard::pid));
-        if ours {
-            self.ready = true;
-            self.last_beat = Some(now);
-            self.beat = Some(*hb);
-        }
-        ours
-    }
-
-    /// Whether `hb` is the heartbeat of this service's process `pid`.
-    fn is_beat_of(&self, hb: &Heartbeat, pid: Option<u32>) -> bool {
-        hb.instance_name() == self.svc.instance && pid == Some(hb.pid)
-    }
-
-    fn status(&self) -> ServiceStatus {
-        let hb = self.beat.unwrap_or_default();
-        let state = match (&self.child, self.ready) {
-            (Some(_), true) => 2,
-            (Some(_), false) => 1,
-            (None, _) if self.next_start.is_some() => 3,
-            (None, _) => 0,
-        };
-        ServiceStatus {
-            name: fixed_name(&self.svc.spec.name),
-            pid: self.child.as_ref().map_or(0, ChildGuard::pid),
-            generation: hb.generation,
-            state,
-            restarts: self.restarts,
-            core_applied: hb.core_applied,
-            priority_applied: hb.priority_applied,
-            loop_hz: self.loop_hz,
-            deadline_misses: hb.deadline_misses,
-            dropped: hb.dropped,
-        }
-    }
-}
-
-type ControlServer =
-    iceoryx2::port::server::Server<ipc::Service, SupervisorRequest, (), SupervisorResponse, ()>;
-
-fn control_server(node: &Node<ipc::Service>, deployment: &str) -> anyhow::Result<ControlServer> {
-    let name = names::service(deployment, names::SUPERVISOR_CONTROL);
-    let sn = ServiceName::new(&name).map_err(|e| anyhow::anyhow!("service name {name}: {e:?}"))?;
-    let service = node
-        .service_builder(&sn)
-        .request_response::<SupervisorRequest, SupervisorResponse>()
-        .max_response_buffer_size(16)
-        .open_or_create()
-        .map_err(|e| anyhow::anyhow!("opening {name}: {e:?}"))?;
-    service
-        .server_builder()
-        .create()
-        .map_err(|e| anyhow::anyhow!("creating the control server on {name}: {e:?}"))
-}
-
-struct Events(std::fs::File);
-
-impl Events {
-    fn log(&mut self, line: &str) {
-        let _ = writeln!(self.0, "{:.3} {line}", now_ns() as f64 * 1e-9);
-        tracing::info!("{line}");
-    }
-}
-
-type ActiveRequest = iceoryx2::active_request::ActiveRequest<
-    ipc::Service,
-    SupervisorRequest,
-    (),
-    SupervisorResponse,
-    (),
->;
-
-fn respond(req: &ActiveRequest, resp: SupervisorResponse) {
-    if let Ok(r) = req.loan_uninit() {
-        let _ = r.write_payload(resp).send();
-    }
-}
-
-/// A swap in progress and the request that asked for it (answered when it ends).
-struct Swapping {
-    service: usize,
-    swap: Swap,
-    request: ActiveRequest,
-}
-
-/// Checks a swap request and starts the new generation; the error says why not.
-fn start_swap(
-    req: &SupervisorRequest,
-    running: &[Running],
-    index: usize,
-    ipc: &IpcArgs,
-    opt: &UpOptions,
-    logs: &Path,
-    m: &Manifest,
-) -> Result<Swap, String> {
-    let r = &running[index];
-    let name = &r.svc.spec.name;
-    if !r.svc.runs("dualcam-controller") {
-        return Err(format!(
-            "{name} is not a controller ({}); only dualcam-controller services are swapped",
-            r.svc.binary.display()
-        ));
-    }
-    if !running.iter().any(|r| r.svc.runs("dualcam-transmitter")) {
-        return Err("this set has no dualcam-transmitter to switch".into());
-    }
-    let (Some(_), true, Some(hb)) = (&r.child, r.ready, r.beat) else {
-        return Err(format!("{name} is not up; swap a running controller"));
-    };
-    let kind = match req.controller {
-        0 => None,
-        k => Some(
-            ControllerKind::from_u8(k - 1).ok_or_else(|| format!("unknown controller kind {k}"))?,
-        ),
-    };
-    let path_of =
-        |field: &[u8; dualcam_ipc::PATH_BYTES], what: &str| -> Result<Option<PathBuf>, String> {
-            let p = text_str(field);
-            if p.is_empty() {
-                return Ok(None);
-            }
-            let p = PathBuf::from(p);
-            if !p.is_absolute() {
-                return Err(format!(
-                    "the {what} {} is not an absolute path",
-                    p.display()
-                ));
-            }
-            if !p.is_file() {
-                return Err(format!("the {what} {} does not exist", p.display()));
-            }
-            Ok(Some(p))
-        };
-    let binary = path_of(&req.binary, "binary")?;
-    if let Some(b) = &binary {
-        use std::os::unix::fs::PermissionsExt;
-        let mode = std::fs::metadata(b)
-            .map(|m| m.permissions().mode())
-            .unwrap_or(0);
-        if mode & 0o111 == 0 {
-            return Err(format!("the binary {} is not executable", b.display()));
-        }
-    }
-    let mission = path_of(&req.mission, "mission")?;
-    let config = path_of(&req.config, "controller config")?;
-    let mut max_divergence = swap::DEFAULT_MAX_DIVERGENCE;
-    for (k, v) in req.max_divergence.iter().enumerate() {
-        if !v.is_finite() || *v < 0.0 {
-            return Err(format!(
-                "divergence bound u{} = {v} must be a positive number",
-                k + 1
-            ));
-        }
-        if *v > 0.0 {
-            max_divergence[k] = *v;
-        }
-    }
-    let plan = SwapPlan {
-        binary: binary.clone(),
-        shadow_frames: if req.shadow_frames == 0 {
-            swap::DEFAULT_SHADOW_FRAMES
-        } else {
-            req.shadow_frames.min(100_000)
-        },
-        max_divergence,
-    };
-    let old = hb.generation.max(1);
-    let new = (old + 1).max(r.next_generation);
-    let mut set = vec![("--generation", new.to_string())];
-    if let Some(k) = kind {
-        set.push(("--controller", swap::kind_arg(k).to_string()));
-    }
-    if let Some(p) = &mission {
-        set.push(("--mission", p.to_string_lossy().into_owned()));
-    }
-    if let Some(p) = &config {
-        set.push(("--config", p.to_string_lossy().into_owned()));
-    }
-    let kept = swap::successor_args(&r.svc.spec.args, &set);
-    set.push(("--restore-from", old.to_string()));
-    let args = swap::successor_args(&r.svc.spec.args, &set);
-    let mut svc = r.svc.clone();
-    svc.spec.args = args.clone();
-    if let Some(b) = binary {
-        svc.binary = b;
-    }
-    let child = spawn(&svc, ipc, opt, logs)
-        .map_err(|e| format!("starting generation {new} ({}): {e}", svc.binary.display()))?;
-    Ok(Swap::new(
-        plan,
-        old,
-        new,
-        child,
-        kept,
-        Duration::from_millis(m.deployment.ready_timeout_ms),
-    ))
-}
-
-/// Advances a swap; `Some` when it has ended (done or aborted) and the request is answered.
-fn poll_swap(
-    sw: &mut Swapping,
-    running: &mut [Running],
-    tx: &EventPublisher<TransmitterControl>,
-    status: Option<&TransmitterStatus>,
-    m: &Manifest,
-    events: &mut Events,
-) -> Option<SwapOutcome> {
-    let grace = Duration::from_millis(m.deployment.shutdown_timeout_ms);
-    loop {
-        let now = Instant::now();
-        let exit = sw
-            .swap
-            .child
-            .as_mut()
-            .and_then(ChildGuard::try_wait)
-            .map(|s| s.to_string());
-        let r = &mut running[sw.service];
-        let name = r.svc.spec.name.clone();
-        let (done, msg) = match sw.swap.poll(now, exit, status) {
-            Action::Wait => return None,
-            Action::Transmit {
-                request_id,
-                op,
-                generation,
-                from_seq,
-            } => {
-                let msg = TransmitterControl {
-                    request_id,
-                    op: op as u8,
-                    generation,
-                    from_seq,
-                };
-                if let Err(e) = tx.send_copy(msg) {
-                    events.log(&format!("swap {name}: cannot reach the transmitter: {e}"));
-                }
-                continue;
-            }
-            Action::Progress(p) => {
-                events.log(&format!("swap {name}: {p}"));
-                let mut resp = SupervisorResponse {
-                    ok: 1,
-                    more: 1,
-                    message: fixed_text(&p),
-                    ..Default::default()
-                };
-                resp.swap = sw.swap.report;
-                respond(&sw.request, resp);
-                continue;
-            }
-            Action::Done(msg) => {
-                if let Some(mut old) = r.child.take() {
-                    let _ = old.stop(grace);
-                }
-                r.produced_before += r.beat.take().map_or(0, |b| b.produced);
-                r.child = sw.swap.child.take();
-                r.ready = true;
-                r.last_beat = Some(now);
-                r.started = now;
-                r.prev_cycles = None;
-                r.svc.spec.args = sw.swap.args.clone();
-                if let Some(b) = &sw.swap.plan.binary {
-                    r.svc.binary = b.clone();
-                }
-                if !sw.swap.instance.is_empty() {
-                    r.svc.instance = sw.swap.instance.clone();
-                }
-                r.swaps += 1;
-                (true, msg)
-            }
-            Action::Abort(msg) => {
-                if let Some(mut c) = sw.swap.child.take() {
-                    let _ = c.stop(grace);
-                }
-                r.swaps_aborted += 1;
-                (false, msg)
-            }
-        };
-        events.log(&format!("swap {name}: {msg}"));
-        let rep = sw.swap.report;
-        let resp = SupervisorResponse {
-            ok: u8::from(done),
-            message: fixed_text(&msg),
-            swap: rep,
-            ..Default::default()
-        };
-        respond(&sw.request, resp);
-        return Some(SwapOutcome {
-            service: name,
-            done,
-            message: msg,
-            old_generation: rep.old_generation,
-            new_generation: rep.new_generation,
-            switch_seq: rep.switch_seq,
-            shadow_compared: rep.shadow_compared,
-            divergence: rep.divergence,
-            switch_jump: rep.switch_jump,
-            total_ms: rep.total_ms,
-        });
-    }
-}
-
 /// User + system CPU time of a process, s (from /proc/PID/stat), `None` when unreadable.
 pub fn cpu_seconds(pid: u32) -> Option<f64> {
     let stat = std::fs::read_to_string(format!("/proc/{pid}/stat")).ok()?;
@@ -445,10 +140,24 @@ pub fn cpu_seconds(pid: u32) -> Option<f64> {
     (hz > 0).then(|| ticks as f64 / hz as f64)
 }
 
-fn spawn(
+/// The signal the kernel sends a service when the supervisor dies: controllers are killed at
+/// once (nothing may keep commanding the vehicle unsupervised), the transmitter gets none (it
+/// sees its parent gone and flies its failsafe first), the rest are asked to end.
+pub fn parent_death_signal(svc: &Service) -> Option<i32> {
+    if svc.runs("dualcam-controller") {
+        Some(libc::SIGKILL)
+    } else if svc.runs("dualcam-transmitter") {
+        None
+    } else {
+        Some(libc::SIGTERM)
+    }
+}
+
+/// Starts one process of `svc`, its output appended to `logs/<name>.log`.
+pub(crate) fn spawn(
     svc: &Service,
     ipc: &IpcArgs,
-    opt: &UpOptions,
+    workdir: &Path,
     logs: &Path,
 ) -> std::io::Result<ChildGuard> {
     let log = std::fs::OpenOptions::new()
@@ -463,15 +172,87 @@ fn spawn(
     if let Some(p) = svc.spec.priority {
         cmd.args(["--priority", &p.to_string()]);
     }
+    let supervisor = std::process::id();
+    // systemd's socket and watchdog are the supervisor's alone
     cmd.args(&svc.spec.args)
-        .current_dir(&opt.workdir)
+        .current_dir(workdir)
+        .env(
+            dualcam_runtime::supervision::SUPERVISOR_PID_ENV,
+            supervisor.to_string(),
+        )
+        .env_remove("NOTIFY_SOCKET")
+        .env_remove("WATCHDOG_USEC")
+        .env_remove("WATCHDOG_PID")
         .stdin(Stdio::null())
         .stdout(log.try_clone()?)
         .stderr(log);
+    let death = parent_death_signal(svc);
+    // SAFETY: the closure runs in the forked child before exec and calls only prctl and
+    // getppid, which are async-signal-safe.
+    unsafe {
+        cmd.pre_exec(move || {
+            if let Some(sig) = death
+                && libc::prctl(libc::PR_SET_PDEATHSIG, sig as libc::c_ulong) != 0
+            {
+                return Err(std::io::Error::last_os_error());
+            }
+            // the supervisor died between fork and prctl: the signal will never come
+            if libc::getppid() as u32 != supervisor {
+                return Err(std::io::Error::other(
+                    "the supervisor died during the start",
+                ));
+            }
+            Ok(())
+        });
+    }
     ChildGuard::spawn(&svc.spec.name, &mut cmd)
 }
 
-/// Runs the manifest until `duration`, SIGINT/SIGTERM, or a service exhausting its restarts.
+/// The ports the supervisor watches.
+pub(crate) struct Ports {
+    pub beats: EventSubscriber<Heartbeat>,
+    pub truth: EventSubscriber<PlantState>,
+    pub poses: EventSubscriber<PoseEstimate>,
+    pub acts: EventSubscriber<Actuation>,
+    pub commands: EventSubscriber<ControlCommand>,
+    pub tx_control: EventPublisher<TransmitterControl>,
+    pub tx_status: EventSubscriber<TransmitterStatus>,
+}
+
+/// Everything one run holds.
+pub(crate) struct Supervisor<'a> {
+    pub m: &'a Manifest,
+    pub opt: &'a UpOptions,
+    pub ipc: &'a IpcArgs,
+    pub logs: PathBuf,
+    pub events: EventLog,
+    pub node: Node<ipc::Service>,
+    pub ports: Rc<Ports>,
+    pub control: Rc<ControlServer>,
+    pub policy: Policy,
+    /// Each service's current process.
+    pub children: Vec<Option<ChildGuard>>,
+    /// Each service as it runs now (a swap changes a controller's arguments and binary).
+    pub services: Vec<Service>,
+    pub swapping: Option<Swapping>,
+    pub swaps: Vec<SwapOutcome>,
+    /// Per service: swaps done and aborted, and the lowest generation a swap may use next.
+    pub swap_counts: Vec<(u32, u32, u32)>,
+    pub tx_last: Option<TransmitterStatus>,
+    pub metrics: Metrics,
+    pub notifier: Notifier,
+    pub start: Instant,
+    /// Set when the loop must end: `signal`, `dualcam stop`, `duration`.
+    pub stop_reason: Option<String>,
+    pub ready_ms: Vec<Option<f64>>,
+    pub set_ready_ms: Option<f64>,
+}
+
+/// The loop's interval: control requests, reaping and the policy's clock.
+const INTERVAL: Duration = Duration::from_millis(20);
+
+/// Runs the manifest until `duration`, SIGINT/SIGTERM, `dualcam stop`, or a service
+/// exhausting its restarts.
 pub fn up(m: &Manifest, opt: &UpOptions) -> anyhow::Result<Summary> {
     let stem = m
         .path
@@ -481,6 +262,9 @@ pub fn up(m: &Manifest, opt: &UpOptions) -> anyhow::Result<Summary> {
         .duration_since(std::time::UNIX_EPOCH)
         .unwrap_or_default()
         .as_secs();
+    std::fs::create_dir_all(&opt.runs)
+        .map_err(|e| anyhow::anyhow!("creating the runs directory {}: {e}", opt.runs.display()))?;
+    let cleaned = crate::stale::clean_stale_runs(&opt.runs);
     let run_dir = opt
         .runs
         .join(format!("{stem}-{stamp}-{}", std::process::id()));
@@ -495,30 +279,39 @@ pub fn up(m: &Manifest, opt: &UpOptions) -> anyhow::Result<Summary> {
     ipc.deployment = m.deployment.name.clone();
     std::fs::write(
         run_dir.join("ipc.json"),
-        serde_json::json!({"deployment": ipc.deployment, "iox_root": ipc.root_path(), "iox_prefix": ipc.prefix()}).to_string(),
+        serde_json::json!({
+            "deployment": ipc.deployment,
+            "iox_root": ipc.root_path(),
+            "iox_prefix": ipc.prefix(),
+            "supervisor_pid": std::process::id(),
+        })
+        .to_string(),
     )?;
     let _ = std::fs::write(
         opt.runs.join("latest"),
         run_dir.to_string_lossy().as_bytes(),
     );
-    let mut events = Events(std::fs::File::create(run_dir.join("events.log"))?);
+    let mut events = EventLog::new(
+        std::fs::File::create(run_dir.join("events.log"))?,
+        opt.status_lines,
+    );
+    for e in cleaned {
+        events.log(&e);
+    }
     let (qos_guard, qos) = match m.deployment.cpu_dma_latency_us {
         Some(us) => {
             let (g, r) = crate::qos::hold(&crate::qos::device(), us);
-            match &r.error {
-                None => events.log(&format!(
-                    "cpu wake-up latency held at {us} µs (effective {} µs)",
-                    r.effective_us.map_or("?".into(), |v| v.to_string())
-                )),
-                Some(e) => events.log(&format!(
-                    "warning: cpu wake-up latency of {us} µs not held: {e}; wakes will be slower"
-                )),
-            }
+            events.log(&Event::CpuLatency {
+                requested_us: us,
+                held: r.error.is_none(),
+                effective_us: r.effective_us,
+                error: r.error.clone(),
+            });
             (g, Some(r))
         }
         None => (None, None),
     };
-    let result = supervise(m, opt, &ipc, &run_dir, &logs, &mut events);
+    let result = Supervisor::new(m, opt, &ipc, &run_dir, logs, events).and_then(Supervisor::run);
     drop(qos_guard);
     dualcam_runtime::cleanup::remove_deployment_files(&ipc);
     let mut summary = result?;
@@ -531,575 +324,289 @@ pub fn up(m: &Manifest, opt: &UpOptions) -> anyhow::Result<Summary> {
     Ok(summary)
 }
 
-fn supervise(
-    m: &Manifest,
-    opt: &UpOptions,
-    ipc: &IpcArgs,
-    run_dir: &Path,
-    logs: &Path,
-    events: &mut Events,
-) -> anyhow::Result<Summary> {
-    let node = NodeBuilder::new()
-        .name(&NodeName::new("supervisor").map_err(|e| anyhow::anyhow!("{e:?}"))?)
-        .config(&ipc.config()?)
-        .create::<ipc::Service>()
-        .map_err(|e| anyhow::anyhow!("creating the supervisor's iceoryx2 node: {e:?}"))?;
-    let _ = node.wait(Duration::ZERO);
-    for f in dualcam_runtime::cleanup::restrict_to_owner(ipc.prefix()) {
-        events.log(&format!("warning: cannot make {f} owner-only"));
+impl<'a> Supervisor<'a> {
+    fn new(
+        m: &'a Manifest,
+        opt: &'a UpOptions,
+        ipc: &'a IpcArgs,
+        run_dir: &Path,
+        logs: PathBuf,
+        mut events: EventLog,
+    ) -> anyhow::Result<Self> {
+        let node = NodeBuilder::new()
+            .name(&NodeName::new("supervisor").map_err(|e| anyhow::anyhow!("{e:?}"))?)
+            .config(&ipc.config()?)
+            .create::<ipc::Service>()
+            .map_err(|e| anyhow::anyhow!("creating the supervisor's iceoryx2 node: {e:?}"))?;
+        // the first wait installs iceoryx2's SIGINT/SIGTERM handling
+        let _ = node.wait(Duration::ZERO);
+        for f in dualcam_runtime::cleanup::restrict_to_owner(ipc.prefix()) {
+            events.log(&Event::Warning {
+                message: format!("cannot make {f} owner-only"),
+            });
+        }
+        let d = &ipc.deployment;
+        let ports = Ports {
+            beats: open_subscriber(&node, d, names::HEARTBEAT, Qos::HEARTBEAT, None)?,
+            truth: open_subscriber(&node, d, names::PLANT, Qos::STREAM, None)?,
+            poses: open_subscriber(&node, d, names::POSE, Qos::STREAM, None)?,
+            acts: open_subscriber(&node, d, names::ACTUATION, Qos::STREAM, None)?,
+            commands: open_subscriber(&node, d, names::COMMAND, Qos::MULTI, None)?,
+            tx_control: open_publisher(&node, d, names::TRANSMITTER_CONTROL, Qos::MULTI)?,
+            tx_status: open_subscriber(&node, d, names::TRANSMITTER_STATUS, Qos::LATEST, None)?,
+        };
+        let control = ControlServer::open(&node, d)?;
+        let metrics = Metrics::new(
+            m.services.len(),
+            &run_dir.join("latency.hlog"),
+            &format!("dualcam up {}", m.path.display()),
+        )
+        .map_err(anyhow::Error::msg)?;
+        let now = Instant::now();
+        let policy = Policy::new(
+            ServicePlan::of(m),
+            Duration::from_millis(m.deployment.ready_timeout_ms),
+            Duration::from_millis(m.deployment.shutdown_timeout_ms),
+            now,
+        );
+        let n = m.services.len();
+        Ok(Self {
+            m,
+            opt,
+            ipc,
+            logs,
+            events,
+            node,
+            ports: Rc::new(ports),
+            control: Rc::new(control),
+            policy,
+            children: (0..n).map(|_| None).collect(),
+            services: m.services.clone(),
+            swapping: None,
+            swaps: Vec::new(),
+            swap_counts: vec![(0, 0, 0); n],
+            tx_last: None,
+            metrics,
+            notifier: Notifier::from_env(),
+            start: now,
+            stop_reason: None,
+            ready_ms: vec![None; n],
+            set_ready_ms: None,
+        })
     }
-    let d = &ipc.deployment;
-    let beats: EventSubscriber<Heartbeat> =
-        open_subscriber(&node, d, names::HEARTBEAT, Qos::HEARTBEAT, None)?;
-    let truth: EventSubscriber<PlantState> =
-        open_subscriber(&node, d, names::PLANT, Qos::STREAM, None)?;
-    let poses: EventSubscriber<PoseEstimate> =
-        open_subscriber(&node, d, names::POSE, Qos::STREAM, None)?;
-    let acts: EventSubscriber<Actuation> =
-        open_subscriber(&node, d, names::ACTUATION, Qos::STREAM, None)?;
-    let server = control_server(&node, d)?;
-    let commands: EventSubscriber<ControlCommand> =
-        open_subscriber(&node, d, names::COMMAND, Qos::MULTI, None)?;
-    let tx_control: EventPublisher<TransmitterControl> =
-        open_publisher(&node, d, names::TRANSMITTER_CONTROL, Qos::MULTI)?;
-    let tx_status: EventSubscriber<TransmitterStatus> =
-        open_subscriber(&node, d, names::TRANSMITTER_STATUS, Qos::LATEST, None)?;
-    let mut tx_last: Option<TransmitterStatus> = None;
-    let mut swapping: Option<Swapping> = None;
-    let mut latency = Latency::with_log(
-        now_ns(),
-        &run_dir.join("latency.hlog"),
-        &format!("dualcam up {}", m.path.display()),
-    )
-    .map_err(anyhow::Error::msg)?;
-    let start = Instant::now();
-    let mut running: Vec<Running> = Vec::new();
-    let mut summary = Summary::default();
-    let mut stopped_by = String::from("duration");
-    let mut truth_ring: VecDeque<PlantState> = VecDeque::with_capacity(64);
-    let (mut err_sum, mut err_max, mut err_n) = (0.0, 0.0f64, 0u64);
-    let mut window: Vec<f64> = Vec::new();
-    let mut next_status = Instant::now() + Duration::from_secs(1);
 
-    let terminated = || {
+    fn terminated(&self) -> bool {
         matches!(
-            node.wait(Duration::ZERO),
+            self.node.wait(Duration::ZERO),
             Err(iceoryx2::node::NodeWaitFailure::TerminationRequest)
         )
-    };
-    // start in order, each waiting for its first heartbeat
-    for svc in &m.services {
-        let child = spawn(svc, ipc, opt, logs)
-            .map_err(|e| anyhow::anyhow!("starting {}: {e}", svc.spec.name))?;
-        events.log(&format!("start {} pid {}", svc.spec.name, child.pid()));
-        let mut r = Running {
-            svc: svc.clone(),
-            child: Some(child),
-            ready: false,
-            last_beat: None,
-            beat: None,
-            started: Instant::now(),
-            restarts: 0,
-            hangs: 0,
-            next_start: None,
-            loop_hz: 0.0,
-            prev_cycles: None,
-            produced_before: 0,
-            swaps: 0,
-            swaps_aborted: 0,
-            next_generation: 0,
-        };
-        let ready_by = Instant::now() + Duration::from_millis(m.deployment.ready_timeout_ms);
-        while !r.ready {
-            beats.drain(|hb| {
-                r.take_beat(hb, Instant::now());
-            });
-            if let Some(status) = r.child.as_mut().and_then(ChildGuard::try_wait) {
-                summary.failed = Some(format!(
-                    "{} exited during start-up ({status}); see {}",
-                    r.svc.spec.name,
-                    logs.join(format!("{}.log", r.svc.spec.name)).display()
-                ));
-                break;
-            }
-            if Instant::now() > ready_by {
-                summary.failed = Some(format!(
-                    "{} sent no heartbeat within {} ms",
-                    r.svc.spec.name, m.deployment.ready_timeout_ms
-                ));
-                break;
-            }
-            if terminated() {
-                stopped_by = "signal".into();
-                break;
-            }
-            std::thread::sleep(Duration::from_millis(10));
+    }
+
+    /// The loop: wait, pass, until something ends the run; then the way down.
+    fn run(mut self) -> anyhow::Result<Summary> {
+        if let Some(m) = self.notifier.describe() {
+            self.events.log(&Event::Systemd { message: m });
         }
-        let failed = summary.failed.is_some() || stopped_by == "signal";
-        if r.ready {
-            events.log(&format!(
-                "ready {} after {:.0} ms",
-                r.svc.spec.name,
-                r.started.elapsed().as_secs_f64() * 1e3
-            ));
+        // the WaitSet borrows the listeners for the whole loop: through clones of the Rcs,
+        // so that the pass may borrow the supervisor mutably
+        let (ports, control) = (Rc::clone(&self.ports), Rc::clone(&self.control));
+        let waitset = WaitSetBuilder::new()
+            .create::<ipc::Service>()
+            .map_err(|e| anyhow::anyhow!("creating the supervisor's WaitSet: {e:?}"))?;
+        let listeners = [
+            ports.beats.listener(),
+            ports.truth.listener(),
+            ports.poses.listener(),
+            ports.acts.listener(),
+            ports.commands.listener(),
+            ports.tx_status.listener(),
+            control.listener(),
+        ];
+        let mut guards = Vec::with_capacity(listeners.len() + 1);
+        for l in listeners {
+            guards.push(
+                waitset
+                    .attach_notification(l)
+                    .map_err(|e| anyhow::anyhow!("attaching a listener to the WaitSet: {e:?}"))?,
+            );
         }
-        running.push(r);
-        if failed {
-            break;
+        // a guard of its own: its lifetime is not the listeners'
+        let interval = waitset
+            .attach_interval(INTERVAL)
+            .map_err(|e| anyhow::anyhow!("attaching the interval to the WaitSet: {e:?}"))?;
+        let mut next_second = self.start + Duration::from_secs(1);
+        self.pass(&mut next_second);
+        while self.stop_reason.is_none() && self.policy.failed().is_none() {
+            let result = waitset
+                .wait_and_process_once_with_timeout(|_| CallbackProgression::Continue, INTERVAL);
+            // the notifications are consumed whatever woke the loop, so it never spins
+            for l in listeners {
+                let _ = l.try_wait(|_| {});
+            }
+            match result {
+                Ok(WaitSetRunResult::TerminationRequest) => {
+                    self.stop_reason = Some("signal".into());
+                }
+                Ok(WaitSetRunResult::Interrupt) if self.terminated() => {
+                    self.stop_reason = Some("signal".into());
+                }
+                Ok(_) => {}
+                Err(e) => {
+                    self.stop_reason = Some("failure".into());
+                    self.events.log(&Event::Warning {
+                        message: format!("the supervisor's WaitSet failed ({e:?}); stopping"),
+                    });
+                }
+            }
+            self.pass(&mut next_second);
+            if self.opt.duration.is_some_and(|d| self.start.elapsed() >= d)
+                && self.stop_reason.is_none()
+            {
+                self.stop_reason = Some("duration".into());
+            }
+        }
+        drop(interval);
+        drop(guards);
+        drop(waitset);
+        Ok(self.shut_down())
+    }
+
+    /// One pass: heartbeats, data, exits, requests, the swap, the policy's clock.
+    fn pass(&mut self, next_second: &mut Instant) {
+        let now = Instant::now();
+        self.take_beats(now);
+        if let Some(sw) = self.swapping.as_mut() {
+            self.ports.commands.drain(|c| sw.swap.on_command(c));
+        } else {
+            self.ports.commands.drain(|_| {});
+        }
+        if let Some(st) = self.ports.tx_status.latest() {
+            self.tx_last = Some(st);
+        }
+        let metrics = &mut self.metrics;
+        self.ports.truth.drain(|s| metrics.on_truth(s));
+        self.ports.poses.drain(|p| metrics.on_pose(p));
+        self.ports.acts.drain(|a| metrics.on_actuation(a));
+        self.reap(now);
+        self.serve_requests(now);
+        self.advance_swap();
+        self.policy.tick(now);
+        self.execute(now);
+        self.notifier.keep_alive(now);
+        if now >= *next_second {
+            *next_second += Duration::from_secs(1);
+            if *next_second < now {
+                *next_second = now + Duration::from_secs(1);
+            }
+            if let Some(line) = self.metrics.second(
+                &self.policy.slots,
+                now,
+                self.start.elapsed().as_secs_f64(),
+                self.opt.status_lines,
+            ) {
+                crate::events::console(&line);
+            }
         }
     }
 
-    let mut stop_requested = false;
-    let mut last_e2e = (0.0f32, 0.0f32);
-    while summary.failed.is_none() && stopped_by != "signal" {
-        if opt.duration.is_some_and(|d| start.elapsed() >= d) {
-            break;
-        }
-        if stop_requested {
-            stopped_by = "dualcam stop".into();
-            break;
-        }
-        // the control service: status, restart NAME, stop, swap NAME
-        while let Ok(Some(req)) = server.receive() {
-            let mut resp = SupervisorResponse::default();
-            let (ok, msg) = match SupervisorOp::from_u8(req.op) {
-                Some(SupervisorOp::Status) => {
-                    for (slot, r) in resp
-                        .services
-                        .iter_mut()
-                        .zip(running.iter())
-                        .take(MAX_SERVICES)
-                    {
-                        *slot = r.status();
-                    }
-                    resp.count = running.len().min(MAX_SERVICES) as u8;
-                    resp.e2e_p50_us = last_e2e.0;
-                    resp.e2e_p99_us = last_e2e.1;
-                    (
-                        true,
-                        format!(
-                            "{} services, {:.0} s",
-                            running.len(),
-                            start.elapsed().as_secs_f64()
-                        ),
-                    )
-                }
-                Some(SupervisorOp::Restart) => {
-                    let name = name_str(&req.name);
-                    let swapped = swapping
-                        .as_ref()
-                        .is_some_and(|sw| running[sw.service].svc.spec.name == name);
-                    match running.iter_mut().find(|r| r.svc.spec.name == name) {
-                        Some(_) if swapped => (
-                            false,
-                            format!("{name} is being swapped; restart it after the swap"),
-                        ),
-                        Some(r) => {
-                            if let Some(mut c) = r.child.take() {
-                                let _ =
-                                    c.stop(Duration::from_millis(m.deployment.shutdown_timeout_ms));
-                            }
-                            r.ready = false;
-                            r.next_start = Some(Instant::now());
-                            events.log(&format!("restart requested for {name}"));
-                            (true, format!("restarting {name}"))
-                        }
-                        None => (false, format!("no service {name:?} in this set")),
-                    }
-                }
-                Some(SupervisorOp::Stop) => {
-                    stop_requested = true;
-                    events.log("stop requested");
-                    (true, "stopping the set".to_string())
-                }
-                Some(SupervisorOp::Swap) => {
-                    let name = name_str(&req.name);
-                    let found = running.iter().position(|r| r.svc.spec.name == name);
-                    match (found, &swapping) {
-                        (_, Some(sw)) => (
-                            false,
-                            format!(
-                                "a swap of {} is in progress; try again when it ends",
-                                running[sw.service].svc.spec.name
-                            ),
-                        ),
-                        (None, _) => (false, format!("no service {name:?} in this set")),
-                        (Some(i), None) => match start_swap(&req, &running, i, ipc, opt, logs, m) {
-                            Ok(sw) => {
-                                running[i].next_generation = sw.new_generation() + 1;
-                                events.log(&format!(
-                                    "swap {name}: generation {} started (pid {}) with {}",
-                                    sw.new_generation(),
-                                    sw.pid(),
-                                    sw.args.join(" ")
-                                ));
-                                swapping = Some(Swapping {
-                                    service: i,
-                                    swap: sw,
-                                    request: req,
-                                });
-                                continue;
-                            }
-                            Err(e) => {
-                                events.log(&format!("swap {name} refused: {e}"));
-                                (false, e)
-                            }
-                        },
-                    }
-                }
-                _ => (false, format!("unknown request op {}", req.op)),
-            };
-            resp.ok = u8::from(ok);
-            resp.message = fixed_text(&msg);
-            respond(&req, resp);
-        }
-        match node.wait(Duration::from_millis(20)) {
-            Err(iceoryx2::node::NodeWaitFailure::TerminationRequest) => {
-                stopped_by = "signal".into();
-                break;
-            }
-            Err(iceoryx2::node::NodeWaitFailure::Interrupt) if terminated() => {
-                stopped_by = "signal".into();
-                break;
-            }
-            _ => {}
-        }
-        let now = Instant::now();
-        beats.drain(|hb| {
-            // the first service that owns it takes it
-            if !running.iter_mut().any(|r| r.take_beat(hb, now))
+    /// Every waiting heartbeat to its service (in any phase) or to a swap's new process.
+    pub(crate) fn take_beats(&mut self, now: Instant) {
+        let (policy, swapping) = (&mut self.policy, &mut self.swapping);
+        self.ports.beats.drain(|hb| {
+            if !policy.on_beat(hb, now)
                 && let Some(sw) = swapping.as_mut()
                 && sw.swap.pid() == hb.pid
             {
                 sw.swap.on_beat(hb);
             }
         });
-        commands.drain(|c| {
-            if let Some(sw) = swapping.as_mut() {
-                sw.swap.on_command(c);
-            }
-        });
-        if let Some(st) = tx_status.latest() {
-            tx_last = Some(st);
-        }
-        if let Some(sw) = swapping.as_mut()
-            && let Some(outcome) =
-                poll_swap(sw, &mut running, &tx_control, tx_last.as_ref(), m, events)
-        {
-            summary.swaps.push(outcome);
-            swapping = None;
-        }
-        truth.drain(|s| {
-            truth_ring.push_back(*s);
-            if truth_ring.len() > 64 {
-                truth_ring.pop_front();
-            }
-        });
-        poses.drain(|p| {
-            if p.valid == 1
-                && let Some(t) = truth_ring.iter().find(|t| t.sim_time_ns == p.sim_time_ns)
-            {
-                let e = (0..3)
-                    .map(|k| (p.position[k] - t.position[k]).powi(2))
-                    .sum::<f64>()
-                    .sqrt()
-                    * 100.0;
-                err_sum += e;
-                err_max = err_max.max(e);
-                err_n += 1;
-                window.push(e);
-            }
-        });
-        acts.drain(|a| {
-            if a.trace.capture_ns != 0 {
-                latency.record(&a.trace);
-            }
-        });
-        for (idx, r) in running.iter_mut().enumerate() {
-            // exited?
-            if let Some(status) = r.child.as_mut().and_then(ChildGuard::try_wait) {
-                events.log(&format!("exit {} ({status})", r.svc.spec.name));
-                if let Some(sw) = swapping.as_mut()
-                    && sw.service == idx
-                {
-                    sw.swap.old_exited(&status.to_string());
-                }
-                r.child = None;
-                r.produced_before += r.beat.take().map_or(0, |b| b.produced);
-                r.ready = false;
-                let wanted = match r.svc.spec.restart {
-                    Restart::Always => true,
-                    Restart::OnFailure => !status.success(),
-                    Restart::Never => false,
-                };
-                if wanted {
-                    if r.restarts >= r.svc.spec.max_restarts {
-                        summary.failed = Some(format!(
-                            "{} reached its {} restarts; stopping the set",
-                            r.svc.spec.name, r.svc.spec.max_restarts
-                        ));
-                        events.log(summary.failed.as_deref().unwrap_or_default());
-                    } else {
-                        let backoff = r
-                            .svc
-                            .spec
-                            .backoff_ms
-                            .saturating_mul(1u64 << r.restarts.min(16));
-                        r.next_start = Some(now + Duration::from_millis(backoff));
-                    }
-                }
-            }
-            // hung?
-            if r.ready
-                && r.child.is_some()
-                && r.last_beat.is_some_and(|t| {
-                    now.duration_since(t) > Duration::from_millis(r.svc.deadline_ms)
-                })
-            {
-                events.log(&format!(
-                    "hung {}: no heartbeat for {} ms; replacing it",
-                    r.svc.spec.name, r.svc.deadline_ms
-                ));
-                if let Some(mut c) = r.child.take() {
-                    c.signal(libc::SIGKILL);
-                    let _ = c.wait_timeout(Duration::from_secs(2));
-                }
-                r.produced_before += r.beat.take().map_or(0, |b| b.produced);
-                r.ready = false;
-                r.hangs += 1;
-                r.next_start = Some(now);
-            }
-            // due for a (re)start?
-            if r.child.is_none() && r.next_start.is_some_and(|t| now >= t) {
-                r.next_start = None;
-                // the dead process's iceoryx2 resources go before its successor starts
-                let cleaned = node.try_cleanup_dead_nodes();
-                if cleaned.cleanups > 0 {
-                    events.log(&format!(
-                        "cleaned {} dead iceoryx2 node(s)",
-                        cleaned.cleanups
-                    ));
-                }
-                match spawn(&r.svc, ipc, opt, logs) {
-                    Ok(c) => {
-                        r.restarts += 1;
-                        events.log(&format!(
-                            "restart {} pid {} (restart {})",
-                            r.svc.spec.name,
-                            c.pid(),
-                            r.restarts
-                        ));
-                        r.child = Some(c);
-                        r.started = now;
-                        r.last_beat = Some(now);
-                    }
-                    Err(e) => summary.failed = Some(format!("restarting {}: {e}", r.svc.spec.name)),
-                }
-            }
-        }
-        if now >= next_status {
-            next_status += Duration::from_secs(1);
-            let iv = Percentiles::of(latency.interval(5));
-            last_e2e = (iv.p50 as f32, iv.p99 as f32);
-            for r in running.iter_mut() {
-                if let Some(hb) = r.beat {
-                    if let Some((c, t)) = r.prev_cycles {
-                        let dt = now.duration_since(t).as_secs_f64();
-                        if dt > 0.0 && hb.cycles >= c {
-                            r.loop_hz = ((hb.cycles - c) as f64 / dt) as f32;
-                        }
-                    }
-                    r.prev_cycles = Some((hb.cycles, now));
-                }
-            }
-            latency.end_interval(now_ns());
-            if opt.status_lines {
-                let up: Vec<String> = running
-                    .iter()
-                    .map(|r| {
-                        let mark = if r.child.is_some() && r.ready {
-                            "up"
-                        } else if r.child.is_some() {
-                            "starting"
-                        } else {
-                            "down"
-                        };
-                        if r.restarts > 0 {
-                            format!("{} {mark} (restarts {})", r.svc.spec.name, r.restarts)
-                        } else {
-                            format!("{} {mark}", r.svc.spec.name)
-                        }
-                    })
-                    .collect();
-                let mean = if window.is_empty() {
-                    f64::NAN
-                } else {
-                    window.iter().sum::<f64>() / window.len() as f64
-                };
-                let e2e = Percentiles::of(latency.total(5));
-                println!(
-                    "t={:>4.0}s | {} | pose error {:.2} cm ({} poses) | end-to-end p50 {:.0} µs p99 {:.0} µs",
-                    start.elapsed().as_secs_f64(),
-                    up.join(", "),
-                    mean,
-                    window.len(),
-                    e2e.p50,
-                    e2e.p99
-                );
-            }
-            window.clear();
-        }
     }
-    if let Some(mut sw) = swapping.take() {
-        if let Some(mut c) = sw.swap.child.take() {
-            let _ = c.stop(Duration::from_millis(m.deployment.shutdown_timeout_ms));
-        }
-        let msg = format!(
-            "swap to generation {} aborted: the set is stopping",
-            sw.swap.new_generation()
-        );
-        events.log(&msg);
-        respond(
-            &sw.request,
-            SupervisorResponse {
-                message: fixed_text(&msg),
-                swap: sw.swap.report,
-                ..Default::default()
-            },
-        );
-    }
-    summary.stopped_by = if summary.failed.is_some() {
-        "failure".into()
-    } else {
-        stopped_by
-    };
-    let grace = Duration::from_millis(m.deployment.shutdown_timeout_ms);
-    // after a failure, failsafe first: stop the controllers, so the transmitter sees its
-    // commands stop and its watchdog takes the vehicle into the failsafe (hold, descend,
-    // cut) before the rest of the set goes
-    if summary.failed.is_some() {
-        let mut any = false;
-        for r in running
-            .iter_mut()
-            .filter(|r| r.svc.runs("dualcam-controller"))
-        {
-            if let Some(mut c) = r.child.take() {
-                let _ = c.stop(grace);
-                any = true;
-            }
-        }
-        if any {
-            events.log(
-                "failsafe: controllers stopped; the transmitter's watchdog holds and descends",
-            );
-            std::thread::sleep(Duration::from_millis(500));
-        }
-    }
-    // reverse order, SIGTERM then SIGKILL
-    let seconds = start.elapsed().as_secs_f64();
-    // deadline misses while the set flew: once upstream services stop, the rest miss their
-    // input deadlines on the way down, which says nothing about the run
-    let flying_misses: Vec<u64> = running
-        .iter()
-        .map(|r| r.beat.map_or(0, |b| b.deadline_misses))
-        .collect();
-    let mut stopped: Vec<(usize, f64, Option<u32>)> = Vec::new();
-    for i in (0..running.len()).rev() {
-        let r = &mut running[i];
-        let cpu_s = r
-            .child
-            .as_ref()
-            .and_then(|c| cpu_seconds(c.pid()))
-            .unwrap_or(0.0);
-        let pid = r.child.as_ref().map(ChildGuard::pid);
-        if let Some(mut c) = r.child.take() {
-            match c.stop(grace) {
-                Some((status, killed)) => events.log(&format!(
-                    "stopped {} ({status}{})",
-                    r.svc.spec.name,
-                    if killed { ", killed" } else { "" }
-                )),
-                None => events.log(&format!("stopped {} (not reaped)", r.svc.spec.name)),
-            }
-        }
-        stopped.push((i, cpu_s, pid));
-        // a service's last heartbeat, sent on its way out, carries its final counters
-        // (the one before may be a heartbeat period of frames behind)
-        beats.drain(|hb| {
-            for &(j, _, p) in &stopped {
-                if running[j].is_beat_of(hb, p) {
-                    running[j].beat = Some(*hb);
-                }
-            }
-        });
-    }
-    for &(i, cpu_s, _) in &stopped {
-        let r = &running[i];
-        let hb = r.beat.unwrap_or_default();
-        let misses = flying_misses[i];
-        summary.frames_dropped += hb.dropped;
-        summary.deadline_misses += misses;
-        summary.services.push(ServiceReport {
-            name: r.svc.spec.name.clone(),
-            produced_total: r.produced_before + hb.produced,
-            pid: hb.pid,
-            restarts: r.restarts,
-            hangs: r.hangs,
-            core_applied: hb.core_applied,
-            priority_applied: hb.priority_applied,
-            cycles: hb.cycles,
-            produced: hb.produced,
-            dropped: hb.dropped,
-            deadline_misses: misses,
-            cpu_s,
-            cpu_share: if seconds > 0.0 { cpu_s / seconds } else { 0.0 },
-            generation: hb.generation,
-            swaps: r.swaps,
-            swaps_aborted: r.swaps_aborted,
-        });
-    }
-    summary.services.reverse();
-    // frames lost: the plant's triggers against each camera's frames (simulation)
-    let total = |bin: &str| -> Vec<u64> {
-        summary
-            .services
-            .iter()
-            .zip(m.services.iter())
-            .filter(|(_, s)| s.runs(bin))
-            .map(|(r, _)| r.produced_total)
-            .collect()
-    };
-    if let Some(&triggers) = total("dualcam-plant").first() {
-        summary.frames_lost = total("dualcam-camera")
-            .iter()
-            .map(|&f| triggers.saturating_sub(f))
-            .sum();
-    }
-    summary.seconds = start.elapsed().as_secs_f64();
-    summary.poses_compared = err_n;
-    if err_n > 0 {
-        summary.tracking_error_cm_mean = err_sum / err_n as f64;
-        summary.tracking_error_cm_max = err_max;
-    }
-    summary.latency_us = latency.summary();
-    latency.finish(now_ns()).map_err(anyhow::Error::msg)?;
-    drop(beats);
-    Ok(summary)
-}
 
-#[cfg(test)]
-mod tests {
-    #[test]
-    fn cpu_seconds_reads_this_process() {
-        // burn a little CPU, then the reading is positive and not absurd
-        let t = std::time::Instant::now();
-        let mut x = 0u64;
-        while t.elapsed() < std::time::Duration::from_millis(50) {
-            x = x.wrapping_mul(6364136223846793005).wrapping_add(1);
+    /// Reaps every child that has ended.
+    fn reap(&mut self, now: Instant) {
+        for i in 0..self.children.len() {
+            let Some(status) = self.children[i].as_mut().and_then(ChildGuard::try_wait) else {
+                continue;
+            };
+            self.children[i] = None;
+            self.policy.on_exit(i, &ExitInfo::of(&status), now);
         }
-        std::hint::black_box(x);
-        let s = super::cpu_seconds(std::process::id()).unwrap();
-        assert!(s > 0.0 && s < 3600.0, "{s}");
-        assert!(super::cpu_seconds(u32::MAX).is_none());
+        self.execute(now);
+    }
+
+    /// Carries out the policy's actions (and those they lead to).
+    pub(crate) fn execute(&mut self, now: Instant) {
+        loop {
+            let actions = self.policy.take_actions();
+            if actions.is_empty() {
+                return;
+            }
+            for a in actions {
+                match a {
+                    Action::Spawn { service, reason } => {
+                        if reason.is_some() {
+                            // the dead process's iceoryx2 resources go before its successor
+                            let cleaned = self.node.try_cleanup_dead_nodes();
+                            if cleaned.cleanups > 0 {
+                                self.events.log(&Event::CleanedDeadNodes {
+                                    count: cleaned.cleanups,
+                                });
+                            }
+                        }
+                        let result = spawn(
+                            &self.services[service],
+                            self.ipc,
+                            &self.opt.workdir,
+                            &self.logs,
+                        );
+                        let r = match result {
+                            Ok(c) => {
+                                let pid = c.pid();
+                                self.children[service] = Some(c);
+                                Ok(pid)
+                            }
+                            Err(e) => Err(e.to_string()),
+                        };
+                        self.policy.on_spawned(service, r, reason, now);
+                    }
+                    Action::Signal {
+                        service,
+                        pid,
+                        signal,
+                    } => {
+                        if let Some(c) = &self.children[service]
+                            && c.pid() == pid
+                        {
+                            c.signal(signal);
+                        }
+                    }
+                    Action::Log(e) => {
+                        if let Event::Ready {
+                            service, after_ms, ..
+                        } = &e
+                            && let Some(i) = self.policy.find(service)
+                        {
+                            self.ready_ms[i].get_or_insert(*after_ms);
+                        }
+                        if let Event::SetReady { after_ms, .. } = &e {
+                            self.set_ready_ms = Some(*after_ms);
+                        }
+                        self.events.log(&e);
+                    }
+                    Action::SetReady => {
+                        if let Some(m) = self.notifier.ready(self.policy.slots.len()) {
+                            self.events.log(&Event::Systemd { message: m });
+                        }
+                    }
+                    Action::AbortSwap { service, why } => {
+                        if let Some(sw) = self.swapping.as_mut()
+                            && sw.service == service
+                        {
+                            sw.swap.old_exited(&why);
+                        }
+                    }
+                }
+            }
+        }
     }
 }

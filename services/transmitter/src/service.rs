@@ -63,6 +63,8 @@ pub struct TransmitterArgs {
 /// What the transmitter did, printed as one JSON line when it ends.
 #[derive(Debug, Clone, Default, Serialize)]
 pub struct TransmitterSummary {
+    /// `terminated` (SIGTERM/SIGINT), `stopped`, or `orphaned: failsafe flown` (the
+    /// supervisor died and the failsafe ran to its end).
     pub exit: String,
     pub active_generation: u32,
     pub forwarded: u64,
@@ -356,6 +358,11 @@ pub fn run(args: TransmitterArgs) -> anyhow::Result<TransmitterSummary> {
     );
 
     let mut timer = dualcam_runtime::latency::StageTimer::default();
+    // started by `dualcam up`: when it dies, this process is not killed with it but flies
+    // the failsafe to its end (the controllers die with the supervisor, so the watchdog
+    // engages), then leaves the link
+    let supervision = dualcam_runtime::supervision::Supervision::from_env();
+    let mut orphan = OrphanWatch::default();
     let exit = actor.run(&[&commands, &control, &pose], Some(tick), |ctx, wake| {
         let now = now_ns();
         let t = now as f64 * 1e-9;
@@ -410,6 +417,9 @@ pub fn run(args: TransmitterArgs) -> anyhow::Result<TransmitterSummary> {
                     latency.end_interval(now);
                     next_interval = now + interval_ns;
                 }
+                if orphan.check(&supervision, &tx.arbiter, t) {
+                    return Flow::Stop;
+                }
             }
             _ => {}
         }
@@ -431,6 +441,7 @@ pub fn run(args: TransmitterArgs) -> anyhow::Result<TransmitterSummary> {
     Ok(TransmitterSummary {
         exit: match exit {
             Exit::Terminated => "terminated".into(),
+            Exit::Stopped if orphan.since.is_some() => "orphaned: failsafe flown".into(),
             Exit::Stopped => "stopped".into(),
         },
         active_generation: tx.arbiter.active(),
@@ -449,4 +460,46 @@ pub fn run(args: TransmitterArgs) -> anyhow::Result<TransmitterSummary> {
         latency_log,
         times: timer.times(),
     })
+}
+
+/// How long the motors stay commanded off before an orphaned transmitter leaves the link.
+const ORPHAN_CUT_HOLD_S: f64 = 0.5;
+
+/// The transmitter's watch on its supervisor (see [`dualcam_runtime::supervision`]).
+#[derive(Debug, Default)]
+struct OrphanWatch {
+    /// When the supervisor was found gone (CLOCK_MONOTONIC s).
+    since: Option<f64>,
+    cut_since: Option<f64>,
+}
+
+impl OrphanWatch {
+    /// True when the process should end: its supervisor is gone and nothing is left to fly
+    /// (disarmed, never flown since arming, or the failsafe's cut held for a moment).
+    fn check(
+        &mut self,
+        supervision: &dualcam_runtime::supervision::Supervision,
+        arbiter: &Arbiter,
+        t: f64,
+    ) -> bool {
+        if self.since.is_none() {
+            if !supervision.orphaned() {
+                return false;
+            }
+            self.since = Some(t);
+            tracing::error!(
+                phase = ?arbiter.phase(),
+                "the supervisor is gone: flying the failsafe to its end, then leaving the link"
+            );
+        }
+        match arbiter.phase() {
+            _ if !arbiter.armed() => true,
+            Phase::Waiting => true,
+            Phase::FailsafeCut => {
+                let since = *self.cut_since.get_or_insert(t);
+                t - since >= ORPHAN_CUT_HOLD_S
+            }
+            _ => false,
+        }
+    }
 }

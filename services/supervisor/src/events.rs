@@ -1,0 +1,326 @@
+//! The supervisor's event log: `events.log` in the run directory, one JSON object a line.
+//!
+//! Every line has `t` (CLOCK_MONOTONIC seconds, the clock of every `Trace` stamp), `unix`
+//! (wall-clock seconds) and `event` (the variant's snake-case name), then the variant's
+//! fields. Readers (tests, `dualcam` commands, log shippers) match on fields, never on the
+//! wording of [`Event::human`], which is what `dualcam up` prints on its console.
+//!
+//! ```json
+//! {"t":1234.567,"unix":1765781234.1,"event":"hung","service":"transmitter","pid":4242,"silent_ms":1003,"deadline_ms":1000}
+//! ```
+
+use std::io::Write;
+
+use serde::{Deserialize, Serialize};
+
+/// One thing the supervisor did or saw.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(tag = "event", rename_all = "snake_case")]
+pub enum Event {
+    /// A service's process was started (first start of the set).
+    Start { service: String, pid: u32 },
+    /// A process sent its first heartbeat, `after_ms` after it was started.
+    Ready {
+        service: String,
+        pid: u32,
+        after_ms: f64,
+    },
+    /// Every service of the set is up for the first time.
+    SetReady { services: usize, after_ms: f64 },
+    /// No heartbeat within the deadline (`starting`: none since the process started, within
+    /// the ready timeout): the process is killed and replaced.
+    Hung {
+        service: String,
+        pid: u32,
+        silent_ms: u64,
+        deadline_ms: u64,
+        starting: bool,
+    },
+    /// A process ended; `code` or `signal` says how.
+    Exit {
+        service: String,
+        pid: u32,
+        status: String,
+        success: bool,
+        code: Option<i32>,
+        signal: Option<i32>,
+    },
+    /// A replacement process was started (`restart` counts this service's restarts).
+    Restart {
+        service: String,
+        pid: u32,
+        restart: u32,
+        reason: RestartReason,
+    },
+    /// A restart waits `delay_ms` (the backoff doubles with each failure).
+    Backoff {
+        service: String,
+        delay_ms: u64,
+        failures: u32,
+    },
+    /// The service ended and its policy does not restart it.
+    Down { service: String },
+    /// The service failed more often than its `max_restarts`: the set stops.
+    GiveUp {
+        service: String,
+        failures: u32,
+        max_restarts: u32,
+    },
+    /// A process could not be started at all.
+    SpawnFailed { service: String, error: String },
+    /// `dualcam restart NAME`.
+    RestartRequested { service: String },
+    /// A hot swap's step: `started`, `progress`, `done`, `aborted` or `refused`.
+    Swap {
+        service: String,
+        phase: SwapPhase,
+        message: String,
+    },
+    /// Controllers stopped first so that the transmitter's watchdog takes over.
+    Failsafe { message: String },
+    /// The set stops, and why (`duration`, `signal`, `dualcam stop`, `failure`).
+    Stop {
+        reason: String,
+        detail: Option<String>,
+    },
+    /// A service's process was stopped on the way down.
+    Stopped {
+        service: String,
+        pid: u32,
+        status: String,
+        killed: bool,
+    },
+    /// Resources of dead iceoryx2 nodes were removed.
+    CleanedDeadNodes { count: u64 },
+    /// What an earlier run whose supervisor died left behind was removed.
+    CleanedStaleRun {
+        run: String,
+        supervisor_pid: u32,
+        files: usize,
+    },
+    /// The CPU wake-up latency (PM QoS) request.
+    CpuLatency {
+        requested_us: u32,
+        held: bool,
+        effective_us: Option<i64>,
+        error: Option<String>,
+    },
+    /// systemd was told READY, STOPPING, or the watchdog period.
+    Systemd { message: String },
+    /// Something worth a look that changes nothing (a file that cannot be made owner-only).
+    Warning { message: String },
+}
+
+/// Why a service was restarted.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum RestartReason {
+    /// It exited and its policy restarts it.
+    Exited,
+    /// It stopped sending heartbeats and was killed.
+    Hung,
+    /// `dualcam restart`.
+    Requested,
+}
+
+/// The steps of a swap in [`Event::Swap`].
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "snake_case")]
+pub enum SwapPhase {
+    Started,
+    Progress,
+    Done,
+    Aborted,
+    Refused,
+}
+
+impl Event {
+    /// The variant's name, as in the log's `event` field.
+    pub fn kind(&self) -> String {
+        serde_json::to_value(self)
+            .ok()
+            .and_then(|v| v["event"].as_str().map(str::to_string))
+            .unwrap_or_default()
+    }
+
+    /// The line for a person at the console.
+    pub fn human(&self) -> String {
+        match self {
+            Event::Start { service, pid } => format!("start {service} pid {pid}"),
+            Event::Ready {
+                service, after_ms, ..
+            } => format!("ready {service} after {after_ms:.0} ms"),
+            Event::SetReady { services, after_ms } => {
+                format!("all {services} services up after {after_ms:.0} ms")
+            }
+            Event::Hung {
+                service,
+                silent_ms,
+                starting,
+                ..
+            } => format!(
+                "hung {service}: no heartbeat for {silent_ms} ms{}; replacing it",
+                if *starting { " since it started" } else { "" }
+            ),
+            Event::Exit {
+                service, status, ..
+            } => format!("exit {service} ({status})"),
+            Event::Restart {
+                service,
+                pid,
+                restart,
+                reason,
+            } => format!("restart {service} pid {pid} (restart {restart}, {reason:?})"),
+            Event::Backoff {
+                service, delay_ms, ..
+            } => format!("{service}: restarting in {delay_ms} ms"),
+            Event::Down { service } => {
+                format!("{service} is down (its policy does not restart it)")
+            }
+            Event::GiveUp {
+                service,
+                max_restarts,
+                ..
+            } => format!("{service} reached its {max_restarts} restarts; stopping the set"),
+            Event::SpawnFailed { service, error } => format!("cannot start {service}: {error}"),
+            Event::RestartRequested { service } => format!("restart requested for {service}"),
+            Event::Swap {
+                service, message, ..
+            } => format!("swap {service}: {message}"),
+            Event::Failsafe { message } => format!("failsafe: {message}"),
+            Event::Stop { reason, detail } => match detail {
+                Some(d) => format!("stopping ({reason}): {d}"),
+                None => format!("stopping ({reason})"),
+            },
+            Event::Stopped {
+                service,
+                status,
+                killed,
+                ..
+            } => format!(
+                "stopped {service} ({status}{})",
+                if *killed { ", killed" } else { "" }
+            ),
+            Event::CleanedDeadNodes { count } => format!("cleaned {count} dead iceoryx2 node(s)"),
+            Event::CleanedStaleRun {
+                run,
+                supervisor_pid,
+                files,
+            } => format!(
+                "removed {files} file(s) left by run {run} (its supervisor, pid {supervisor_pid}, died)"
+            ),
+            Event::CpuLatency {
+                requested_us,
+                held: true,
+                effective_us,
+                ..
+            } => format!(
+                "cpu wake-up latency held at {requested_us} µs (effective {} µs)",
+                effective_us.map_or("?".into(), |v| v.to_string())
+            ),
+            Event::CpuLatency {
+                requested_us,
+                error,
+                ..
+            } => format!(
+                "warning: cpu wake-up latency of {requested_us} µs not held: {}; wakes will be slower",
+                error.as_deref().unwrap_or("refused")
+            ),
+            Event::Systemd { message } => format!("systemd: {message}"),
+            Event::Warning { message } => format!("warning: {message}"),
+        }
+    }
+}
+
+/// The writer of `events.log`.
+pub struct EventLog {
+    file: std::fs::File,
+    /// Print the human line on stdout too.
+    console: bool,
+}
+
+impl EventLog {
+    /// Writes to `file`; `console` prints each event's human line on stdout as well.
+    pub fn new(file: std::fs::File, console: bool) -> Self {
+        Self { file, console }
+    }
+
+    /// Appends `e` (a failed write is reported once on stderr by tracing, never fatal: the
+    /// set keeps flying without its log).
+    pub fn log(&mut self, e: &Event) {
+        let mut v = serde_json::to_value(e).unwrap_or_default();
+        if let Some(o) = v.as_object_mut() {
+            o.insert(
+                "t".into(),
+                serde_json::json!(dualcam_runtime::now_ns() as f64 * 1e-9),
+            );
+            let unix = std::time::SystemTime::now()
+                .duration_since(std::time::UNIX_EPOCH)
+                .map_or(0.0, |d| d.as_secs_f64());
+            o.insert("unix".into(), serde_json::json!(unix));
+        }
+        if let Err(err) = writeln!(self.file, "{v}") {
+            tracing::warn!("events.log not written: {err}");
+        }
+        let line = e.human();
+        if self.console {
+            console(&line);
+        } else {
+            tracing::info!("{line}");
+        }
+    }
+}
+
+/// Reads an `events.log`: every line that parses, with its `t` (lines that do not parse are
+/// skipped: a log cut short by a crash keeps its complete lines).
+pub fn read(text: &str) -> Vec<(f64, Event)> {
+    text.lines()
+        .filter_map(|l| {
+            let v: serde_json::Value = serde_json::from_str(l).ok()?;
+            let t = v["t"].as_f64()?;
+            let e: Event = serde_json::from_value(v).ok()?;
+            Some((t, e))
+        })
+        .collect()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn events_are_json_lines_with_their_kind_and_fields_and_read_back() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("events.log");
+        let mut log = EventLog::new(std::fs::File::create(&path).unwrap(), false);
+        let hung = Event::Hung {
+            service: "transmitter".into(),
+            pid: 42,
+            silent_ms: 1003,
+            deadline_ms: 1000,
+            starting: false,
+        };
+        log.log(&hung);
+        log.log(&Event::Stop {
+            reason: "signal".into(),
+            detail: None,
+        });
+        let text = std::fs::read_to_string(&path).unwrap();
+        let first: serde_json::Value = serde_json::from_str(text.lines().next().unwrap()).unwrap();
+        assert_eq!(first["event"], "hung");
+        assert_eq!(first["service"], "transmitter");
+        assert_eq!(first["silent_ms"], 1003);
+        assert!(first["t"].as_f64().unwrap() > 0.0);
+        let back = read(&format!("{text}{{\"cut short"));
+        assert_eq!(back.len(), 2);
+        assert_eq!(back[0].1, hung);
+        assert_eq!(hung.kind(), "hung");
+        assert!(hung.human().contains("no heartbeat for 1003 ms"));
+    }
+}
+
+/// Prints `line` on stdout; a closed stdout (the console went away) is not the set's
+/// problem: the supervisor goes on and the event log keeps everything.
+pub fn console(line: &str) {
+    let _ = writeln!(std::io::stdout().lock(), "{line}");
+}

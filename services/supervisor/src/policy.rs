@@ -1,0 +1,1069 @@
+//! The set and its policy: what the supervisor decides, with no I/O.
+//!
+//! A [`Policy`] holds one [`Slot`] per service of the manifest and is driven by inputs, each
+//! with the time it happened (an injected clock, so that every rule is tested without a
+//! process or a sleep):
+//!
+//! - [`Policy::on_beat`]: a heartbeat. It reaches its service's slot in every phase of the
+//!   set (starting, running, a restart, a swap, the way down): a heartbeat is never dropped
+//!   because the supervisor was busy with another service.
+//! - [`Policy::on_spawned`], [`Policy::on_exit`]: a process started (or could not), ended.
+//! - [`Policy::tick`]: time passed; deadlines, start-up timeouts, backoffs and dependencies
+//!   are checked.
+//! - [`Policy::request_restart`], [`Policy::begin_shutdown`]: the user's requests.
+//!
+//! The outputs are [`Action`]s (spawn, signal, log an event, tell systemd the set is ready,
+//! abort a swap) that the driver (`run.rs`) carries out and reports back.
+//!
+//! Rules:
+//! - A service starts once every service it comes `after` is up (so independent services start
+//!   side by side); the set is ready when every service has been up once.
+//! - A process with no heartbeat within the ready timeout since it started is hung; during the
+//!   set's first start that fails the set (the manifest or the machine is wrong), later it is
+//!   killed and replaced.
+//! - A process that was up and sends no heartbeat for its deadline is hung: SIGKILL, and it is
+//!   replaced at once. This holds in every phase: a transmitter that hangs while the cameras are
+//!   still starting is caught.
+//! - A process that exits is restarted per its policy (`always`, `on-failure`, `never`) after a
+//!   backoff that doubles with each failure; more failures than `max_restarts` (exits and hangs;
+//!   requested restarts do not count) stop the set.
+//! - The way down stops the controllers first, so that the transmitter's watchdog takes the
+//!   vehicle into its failsafe, then the rest in the reverse of the order they started.
+
+use std::time::{Duration, Instant};
+
+use dualcam_ipc::Heartbeat;
+
+use crate::events::{Event, RestartReason};
+use crate::manifest::{Manifest, Restart};
+
+/// What the policy needs to know of one service.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ServicePlan {
+    pub name: String,
+    /// The heartbeat instance (a swapped controller's changes with its generation).
+    pub instance: String,
+    pub deadline: Duration,
+    pub restart: Restart,
+    pub max_restarts: u32,
+    pub backoff: Duration,
+    /// Indices of the services this one starts after.
+    pub after: Vec<usize>,
+    /// A controller (stopped first on the way down).
+    pub controller: bool,
+}
+
+impl ServicePlan {
+    /// The plans of a checked manifest, in its order.
+    pub fn of(m: &Manifest) -> Vec<ServicePlan> {
+        m.services
+            .iter()
+            .map(|s| ServicePlan {
+                name: s.spec.name.clone(),
+                instance: s.instance.clone(),
+                deadline: Duration::from_millis(s.deadline_ms),
+                restart: s.spec.restart,
+                max_restarts: s.spec.max_restarts,
+                backoff: Duration::from_millis(s.spec.backoff_ms),
+                after: s
+                    .spec
+                    .after
+                    .iter()
+                    .filter_map(|a| m.services.iter().position(|o| &o.spec.name == a))
+                    .collect(),
+                controller: s.runs("dualcam-controller"),
+            })
+            .collect()
+    }
+}
+
+/// Why a process is being stopped.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum StopWhy {
+    /// No heartbeat: killed, to be replaced at once.
+    Hung,
+    /// `dualcam restart`: SIGTERM (SIGKILL after the grace), then replaced.
+    Requested,
+}
+
+/// Where a service is.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum State {
+    /// Not started: waiting for the services it comes after.
+    Pending,
+    /// A spawn was asked for; its result is awaited.
+    Spawning,
+    /// Started, no heartbeat yet.
+    Starting { since: Instant },
+    /// Sending heartbeats.
+    Up,
+    /// Signalled; its exit is awaited. `kill_at`: when SIGKILL follows a SIGTERM.
+    Stopping {
+        why: StopWhy,
+        kill_at: Option<Instant>,
+    },
+    /// Ended; restarted at `until`.
+    Backoff { until: Instant },
+    /// Ended and not restarted (its policy, a shutdown, or a failed start).
+    Down,
+}
+
+/// One service's record.
+#[derive(Debug, Clone)]
+pub struct Slot {
+    pub plan: ServicePlan,
+    pub state: State,
+    /// The current process, or the last one until a successor starts (its final heartbeat,
+    /// sent on its way out, still counts).
+    pub pid: Option<u32>,
+    /// The process has not been reaped.
+    pub alive: bool,
+    pub last_beat: Option<Instant>,
+    /// The current (or last) process's latest heartbeat.
+    pub beat: Option<Heartbeat>,
+    pub started: Option<Instant>,
+    /// Processes started after the first.
+    pub restarts: u32,
+    /// Exits and hangs that were restarted (the crash-loop count).
+    pub failures: u32,
+    pub hangs: u32,
+    /// `produced` of the processes of this service that have been replaced.
+    pub produced_before: u64,
+    /// It has sent a heartbeat at least once (any process).
+    pub ever_ready: bool,
+    /// A hot swap of this service is in progress.
+    pub swapping: bool,
+    /// When it first started, in the set's start order.
+    pub start_order: Option<usize>,
+}
+
+impl Slot {
+    fn new(plan: ServicePlan) -> Self {
+        Self {
+            plan,
+            state: State::Pending,
+            pid: None,
+            alive: false,
+            last_beat: None,
+            beat: None,
+            started: None,
+            restarts: 0,
+            failures: 0,
+            hangs: 0,
+            produced_before: 0,
+            ever_ready: false,
+            swapping: false,
+            start_order: None,
+        }
+    }
+
+    /// Whether `hb` is this slot's current (or last) process's heartbeat.
+    pub fn is_beat_of(&self, hb: &Heartbeat) -> bool {
+        self.pid == Some(hb.pid) && hb.instance_name() == self.plan.instance
+    }
+
+    /// `produced` over every process of this service.
+    pub fn produced_total(&self) -> u64 {
+        self.produced_before + self.beat.map_or(0, |b| b.produced)
+    }
+}
+
+/// What the driver must do.
+#[derive(Debug, Clone, PartialEq)]
+pub enum Action {
+    /// Start the service's process, then report with [`Policy::on_spawned`].
+    Spawn {
+        service: usize,
+        reason: Option<RestartReason>,
+    },
+    /// Send `signal` to the service's process `pid`.
+    Signal {
+        service: usize,
+        pid: u32,
+        signal: i32,
+    },
+    /// Write this event.
+    Log(Event),
+    /// Every service is up for the first time (systemd READY).
+    SetReady,
+    /// The swapped service's running process ended: the swap is off.
+    AbortSwap { service: usize, why: String },
+}
+
+/// How a process ended.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ExitInfo {
+    pub status: String,
+    pub success: bool,
+    pub code: Option<i32>,
+    pub signal: Option<i32>,
+}
+
+impl ExitInfo {
+    /// From a reaped process's status.
+    pub fn of(s: &std::process::ExitStatus) -> Self {
+        use std::os::unix::process::ExitStatusExt;
+        Self {
+            status: s.to_string(),
+            success: s.success(),
+            code: s.code(),
+            signal: s.signal(),
+        }
+    }
+}
+
+/// The supervisor's decisions over the whole set.
+#[derive(Debug)]
+pub struct Policy {
+    pub slots: Vec<Slot>,
+    ready_timeout: Duration,
+    grace: Duration,
+    created: Instant,
+    set_ready: bool,
+    stopping: bool,
+    failed: Option<String>,
+    starts: usize,
+    actions: Vec<Action>,
+}
+
+impl Policy {
+    /// A set of `plans`, nothing started; `ready_timeout` bounds a process's wait for its
+    /// first heartbeat, `grace` a requested stop before SIGKILL.
+    pub fn new(
+        plans: Vec<ServicePlan>,
+        ready_timeout: Duration,
+        grace: Duration,
+        now: Instant,
+    ) -> Self {
+        Self {
+            slots: plans.into_iter().map(Slot::new).collect(),
+            ready_timeout,
+            grace,
+            created: now,
+            set_ready: false,
+            stopping: false,
+            failed: None,
+            starts: 0,
+            actions: Vec::new(),
+        }
+    }
+
+    /// The actions decided since the last call, in order.
+    pub fn take_actions(&mut self) -> Vec<Action> {
+        std::mem::take(&mut self.actions)
+    }
+
+    /// Why the set must stop, once something made it fail.
+    pub fn failed(&self) -> Option<&str> {
+        self.failed.as_deref()
+    }
+
+    /// Every service has been up once.
+    pub fn set_ready(&self) -> bool {
+        self.set_ready
+    }
+
+    /// The index of the service named `name`.
+    pub fn find(&self, name: &str) -> Option<usize> {
+        self.slots.iter().position(|s| s.plan.name == name)
+    }
+
+    fn log(&mut self, e: Event) {
+        self.actions.push(Action::Log(e));
+    }
+
+    fn fail(&mut self, why: String) {
+        if self.failed.is_none() {
+            self.failed = Some(why);
+        }
+    }
+
+    /// A heartbeat; returns whether a slot took it (else it may be a swap's new process).
+    pub fn on_beat(&mut self, hb: &Heartbeat, now: Instant) -> bool {
+        let Some(i) = self.slots.iter().position(|s| s.is_beat_of(hb)) else {
+            return false;
+        };
+        let s = &mut self.slots[i];
+        s.beat = Some(*hb);
+        // a process's beats after it was reaped are its final counters, not a sign of life
+        if !s.alive {
+            return true;
+        }
+        s.last_beat = Some(now);
+        if let State::Starting { since } = s.state {
+            s.state = State::Up;
+            s.ever_ready = true;
+            let e = Event::Ready {
+                service: s.plan.name.clone(),
+                pid: hb.pid,
+                after_ms: now.duration_since(since).as_secs_f64() * 1e3,
+            };
+            self.log(e);
+            if !self.set_ready && self.slots.iter().all(|s| s.ever_ready) {
+                self.set_ready = true;
+                let e = Event::SetReady {
+                    services: self.slots.len(),
+                    after_ms: now.duration_since(self.created).as_secs_f64() * 1e3,
+                };
+                self.log(e);
+                self.actions.push(Action::SetReady);
+            }
+        }
+        true
+    }
+
+    /// The result of an [`Action::Spawn`].
+    pub fn on_spawned(
+        &mut self,
+        i: usize,
+        result: Result<u32, String>,
+        reason: Option<RestartReason>,
+        now: Instant,
+    ) {
+        let first = self.slots[i].start_order.is_none();
+        match result {
+            Ok(pid) => {
+                let starts = self.starts;
+                let s = &mut self.slots[i];
+                s.produced_before += s.beat.take().map_or(0, |b| b.produced);
+                s.pid = Some(pid);
+                s.alive = true;
+                s.started = Some(now);
+                s.last_beat = None;
+                s.state = State::Starting { since: now };
+                let e = if first {
+                    s.start_order = Some(starts);
+                    Event::Start {
+                        service: s.plan.name.clone(),
+                        pid,
+                    }
+                } else {
+                    s.restarts += 1;
+                    Event::Restart {
+                        service: s.plan.name.clone(),
+                        pid,
+                        restart: s.restarts,
+                        reason: reason.unwrap_or(RestartReason::Exited),
+                    }
+                };
+                if first {
+                    self.starts += 1;
+                }
+                self.log(e);
+            }
+            Err(error) => {
+                let name = self.slots[i].plan.name.clone();
+                self.slots[i].state = State::Down;
+                self.log(Event::SpawnFailed {
+                    service: name.clone(),
+                    error: error.clone(),
+                });
+                self.fail(format!("starting {name}: {error}"));
+            }
+        }
+    }
+
+    /// The service's process ended (reaped).
+    pub fn on_exit(&mut self, i: usize, exit: &ExitInfo, now: Instant) {
+        let s = &mut self.slots[i];
+        s.alive = false;
+        let name = s.plan.name.clone();
+        let e = Event::Exit {
+            service: name.clone(),
+            pid: s.pid.unwrap_or(0),
+            status: exit.status.clone(),
+            success: exit.success,
+            code: exit.code,
+            signal: exit.signal,
+        };
+        let state = s.state;
+        let swapping = s.swapping;
+        self.log(e);
+        if swapping {
+            self.actions.push(Action::AbortSwap {
+                service: i,
+                why: format!("the running generation exited ({})", exit.status),
+            });
+        }
+        if self.stopping {
+            self.slots[i].state = State::Down;
+            return;
+        }
+        match state {
+            State::Stopping {
+                why: StopWhy::Requested,
+                ..
+            } => self.respawn(i, RestartReason::Requested),
+            State::Stopping {
+                why: StopWhy::Hung, ..
+            } => {
+                if self.count_failure(i) {
+                    self.respawn(i, RestartReason::Hung);
+                }
+            }
+            State::Starting { .. } if !self.slots[i].ever_ready && !self.set_ready => {
+                self.slots[i].state = State::Down;
+                self.fail(format!(
+                    "{name} exited during start-up ({}); see its log",
+                    exit.status
+                ));
+            }
+            _ => {
+                let wanted = match self.slots[i].plan.restart {
+                    Restart::Always => true,
+                    Restart::OnFailure => !exit.success,
+                    Restart::Never => false,
+                };
+                if !wanted {
+                    self.slots[i].state = State::Down;
+                    self.log(Event::Down { service: name });
+                } else if self.count_failure(i) {
+                    let s = &mut self.slots[i];
+                    let delay = s
+                        .plan
+                        .backoff
+                        .saturating_mul(1u32 << (s.failures - 1).min(16));
+                    s.state = State::Backoff { until: now + delay };
+                    let e = Event::Backoff {
+                        service: name,
+                        delay_ms: delay.as_millis() as u64,
+                        failures: s.failures,
+                    };
+                    self.log(e);
+                }
+            }
+        }
+    }
+
+    /// Counts a failure of service `i`; false (and the set fails) past its `max_restarts`.
+    fn count_failure(&mut self, i: usize) -> bool {
+        let s = &mut self.slots[i];
+        s.failures += 1;
+        if s.failures > s.plan.max_restarts {
+            s.state = State::Down;
+            let (name, failures, max) = (s.plan.name.clone(), s.failures, s.plan.max_restarts);
+            self.log(Event::GiveUp {
+                service: name.clone(),
+                failures,
+                max_restarts: max,
+            });
+            self.fail(format!(
+                "{name} reached its {max} restarts; stopping the set"
+            ));
+            return false;
+        }
+        true
+    }
+
+    fn respawn(&mut self, i: usize, reason: RestartReason) {
+        self.slots[i].state = State::Spawning;
+        self.actions.push(Action::Spawn {
+            service: i,
+            reason: Some(reason),
+        });
+    }
+
+    fn kill_hung(&mut self, i: usize, now: Instant, starting: bool) {
+        let s = &mut self.slots[i];
+        let Some(pid) = s.pid else {
+            return;
+        };
+        let since = s.last_beat.or(s.started).unwrap_or(now);
+        s.hangs += 1;
+        s.state = State::Stopping {
+            why: StopWhy::Hung,
+            kill_at: None,
+        };
+        let deadline = if starting {
+            self.ready_timeout
+        } else {
+            s.plan.deadline
+        };
+        let e = Event::Hung {
+            service: s.plan.name.clone(),
+            pid,
+            silent_ms: now.duration_since(since).as_millis() as u64,
+            deadline_ms: deadline.as_millis() as u64,
+            starting,
+        };
+        self.log(e);
+        self.actions.push(Action::Signal {
+            service: i,
+            pid,
+            signal: libc::SIGKILL,
+        });
+    }
+
+    /// Time passed: start what may start, catch what hangs, restart what waited.
+    pub fn tick(&mut self, now: Instant) {
+        if self.stopping || self.failed.is_some() {
+            return;
+        }
+        for i in 0..self.slots.len() {
+            match self.slots[i].state {
+                State::Pending => {
+                    let deps_up = self.slots[i]
+                        .plan
+                        .after
+                        .iter()
+                        .all(|&d| self.slots[d].state == State::Up);
+                    if deps_up {
+                        self.slots[i].state = State::Spawning;
+                        self.actions.push(Action::Spawn {
+                            service: i,
+                            reason: None,
+                        });
+                    }
+                }
+                State::Starting { since } if now.duration_since(since) > self.ready_timeout => {
+                    if !self.set_ready && !self.slots[i].ever_ready {
+                        let name = self.slots[i].plan.name.clone();
+                        self.fail(format!(
+                            "{name} sent no heartbeat within {} ms of its start",
+                            self.ready_timeout.as_millis()
+                        ));
+                        return;
+                    }
+                    self.kill_hung(i, now, true);
+                }
+                State::Up => {
+                    let s = &self.slots[i];
+                    if s.last_beat
+                        .is_some_and(|t| now.duration_since(t) > s.plan.deadline)
+                    {
+                        self.kill_hung(i, now, false);
+                    }
+                }
+                State::Stopping {
+                    why,
+                    kill_at: Some(t),
+                } if now >= t => {
+                    self.slots[i].state = State::Stopping { why, kill_at: None };
+                    if let Some(pid) = self.slots[i].pid {
+                        self.actions.push(Action::Signal {
+                            service: i,
+                            pid,
+                            signal: libc::SIGKILL,
+                        });
+                    }
+                }
+                State::Backoff { until } if now >= until => {
+                    self.respawn(i, RestartReason::Exited);
+                }
+                _ => {}
+            }
+            if self.failed.is_some() {
+                return;
+            }
+        }
+    }
+
+    /// `dualcam restart NAME`: SIGTERM now, SIGKILL after the grace, then a new process.
+    pub fn request_restart(&mut self, i: usize, now: Instant) -> Result<String, String> {
+        let s = &self.slots[i];
+        let name = s.plan.name.clone();
+        if self.stopping {
+            return Err("the set is stopping".into());
+        }
+        if s.swapping {
+            return Err(format!(
+                "{name} is being swapped; restart it after the swap"
+            ));
+        }
+        match s.state {
+            State::Up | State::Starting { .. } => {
+                let Some(pid) = s.pid else {
+                    return Err(format!("{name} has no process"));
+                };
+                self.slots[i].state = State::Stopping {
+                    why: StopWhy::Requested,
+                    kill_at: Some(now + self.grace),
+                };
+                self.log(Event::RestartRequested {
+                    service: name.clone(),
+                });
+                self.actions.push(Action::Signal {
+                    service: i,
+                    pid,
+                    signal: libc::SIGTERM,
+                });
+                Ok(format!("restarting {name}"))
+            }
+            State::Backoff { .. } | State::Down => {
+                self.log(Event::RestartRequested {
+                    service: name.clone(),
+                });
+                self.respawn(i, RestartReason::Requested);
+                Ok(format!("starting {name}"))
+            }
+            State::Pending | State::Spawning | State::Stopping { .. } => Err(format!(
+                "{name} is not running yet (or already being replaced); try again in a moment"
+            )),
+        }
+    }
+
+    /// A swap of service `i` began (true) or ended (false).
+    pub fn set_swapping(&mut self, i: usize, on: bool) {
+        self.slots[i].swapping = on;
+    }
+
+    /// A swap of service `i` is done: process `pid` (heartbeat `instance`) is now the service.
+    pub fn swapped(&mut self, i: usize, pid: u32, instance: &str, now: Instant) {
+        let s = &mut self.slots[i];
+        s.produced_before += s.beat.take().map_or(0, |b| b.produced);
+        s.pid = Some(pid);
+        s.alive = true;
+        s.plan.instance = instance.to_string();
+        s.state = State::Up;
+        s.last_beat = Some(now);
+        s.started = Some(now);
+        s.swapping = false;
+    }
+
+    /// The set stops: nothing is started or restarted any more, and exits are final.
+    pub fn begin_shutdown(&mut self) {
+        self.stopping = true;
+    }
+
+    /// The order of the way down: the controllers first (so the transmitter's watchdog takes
+    /// over while it still runs), then the rest in the reverse of their start order.
+    pub fn shutdown_order(&self) -> (Vec<usize>, Vec<usize>) {
+        let mut started: Vec<(usize, usize)> = self
+            .slots
+            .iter()
+            .enumerate()
+            .filter_map(|(i, s)| s.start_order.map(|o| (o, i)))
+            .collect();
+        started.sort_unstable();
+        let (controllers, rest): (Vec<usize>, Vec<usize>) = started
+            .iter()
+            .rev()
+            .map(|&(_, i)| i)
+            .partition(|&i| self.slots[i].plan.controller);
+        (controllers, rest)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    const MS: Duration = Duration::from_millis(1);
+
+    fn plan(name: &str, after: &[usize]) -> ServicePlan {
+        ServicePlan {
+            name: name.into(),
+            instance: name.into(),
+            deadline: 1000 * MS,
+            restart: Restart::Always,
+            max_restarts: 3,
+            backoff: 200 * MS,
+            after: after.to_vec(),
+            controller: name.starts_with("controller"),
+        }
+    }
+
+    fn beat(name: &str, pid: u32) -> Heartbeat {
+        Heartbeat {
+            instance: dualcam_ipc::fixed_name(name),
+            pid,
+            ..Default::default()
+        }
+    }
+
+    /// The sim set's shape: transmitter ← controller ← estimator ← 2 trackers ← 2 cameras ←
+    /// plant.
+    fn sim_set() -> Vec<ServicePlan> {
+        vec![
+            plan("transmitter", &[]),
+            plan("controller", &[0]),
+            plan("estimator", &[1]),
+            plan("tracker-ground", &[2]),
+            plan("tracker-onboard", &[2]),
+            plan("camera-ground", &[3]),
+            plan("camera-onboard", &[4]),
+            plan("plant", &[5, 6]),
+        ]
+    }
+
+    /// A test driver: carries out spawns (pids from 100 on) and records the rest.
+    struct Driver {
+        p: Policy,
+        now: Instant,
+        next_pid: u32,
+        events: Vec<Event>,
+        signals: Vec<(usize, i32)>,
+        aborted: Vec<usize>,
+        ready: bool,
+    }
+
+    impl Driver {
+        fn new(plans: Vec<ServicePlan>) -> Self {
+            let now = Instant::now();
+            Self {
+                p: Policy::new(plans, 10_000 * MS, 3000 * MS, now),
+                now,
+                next_pid: 100,
+                events: Vec::new(),
+                signals: Vec::new(),
+                aborted: Vec::new(),
+                ready: false,
+            }
+        }
+
+        fn run_actions(&mut self) {
+            loop {
+                let actions = self.p.take_actions();
+                if actions.is_empty() {
+                    return;
+                }
+                for a in actions {
+                    match a {
+                        Action::Spawn { service, reason } => {
+                            self.next_pid += 1;
+                            self.p
+                                .on_spawned(service, Ok(self.next_pid), reason, self.now);
+                        }
+                        Action::Signal {
+                            service, signal, ..
+                        } => self.signals.push((service, signal)),
+                        Action::Log(e) => self.events.push(e),
+                        Action::SetReady => self.ready = true,
+                        Action::AbortSwap { service, .. } => self.aborted.push(service),
+                    }
+                }
+            }
+        }
+
+        fn tick(&mut self) {
+            self.p.tick(self.now);
+            self.run_actions();
+        }
+
+        fn advance(&mut self, d: Duration) {
+            self.now += d;
+            self.tick();
+        }
+
+        /// Every live process of the set beats now.
+        fn all_beat(&mut self) {
+            for i in 0..self.p.slots.len() {
+                self.beat(i);
+            }
+        }
+
+        fn beat(&mut self, i: usize) {
+            let s = &self.p.slots[i];
+            if let (Some(pid), true) = (s.pid, s.alive) {
+                let hb = beat(&s.plan.instance, pid);
+                assert!(self.p.on_beat(&hb, self.now));
+                self.run_actions();
+            }
+        }
+
+        fn exit(&mut self, i: usize, success: bool) {
+            let e = ExitInfo {
+                status: if success {
+                    "exit status: 0"
+                } else {
+                    "signal: 9"
+                }
+                .into(),
+                success,
+                code: success.then_some(0),
+                signal: (!success).then_some(9),
+            };
+            self.p.on_exit(i, &e, self.now);
+            self.run_actions();
+        }
+
+        fn count(&self, kind: &str) -> usize {
+            self.events.iter().filter(|e| e.kind() == kind).count()
+        }
+    }
+
+    #[test]
+    fn a_slow_start_where_each_service_takes_nine_tenths_of_the_deadline_declares_nothing_hung() {
+        let mut d = Driver::new(sim_set());
+        d.tick();
+        // each service in turn takes 0.9 × its heartbeat deadline to come up; the ones
+        // already up beat every 100 ms meanwhile
+        for _ in 0..8 {
+            let starting: Vec<usize> = (0..8)
+                .filter(|&i| matches!(d.p.slots[i].state, State::Starting { .. }))
+                .collect();
+            for _ in 0..9 {
+                for i in 0..8 {
+                    if d.p.slots[i].state == State::Up {
+                        d.beat(i);
+                    }
+                }
+                d.advance(100 * MS);
+            }
+            for i in starting {
+                d.beat(i);
+            }
+            d.tick();
+        }
+        assert!(d.ready, "the set came up: {:?}", d.events);
+        assert_eq!(d.count("hung"), 0, "{:?}", d.events);
+        assert_eq!(d.count("ready"), 8);
+        assert_eq!(d.count("set_ready"), 1);
+        // the two trackers started together (both only wait for the estimator)
+        let t = (d.p.slots[3].started, d.p.slots[4].started);
+        assert_eq!(t.0, t.1);
+    }
+
+    #[test]
+    fn the_old_bug_every_heartbeat_counts_while_another_service_is_starting() {
+        // the transmitter is up; the controller takes 1.5 × the transmitter's deadline to start;
+        // the transmitter beats all along and must not be declared hung
+        let mut d = Driver::new(vec![plan("transmitter", &[]), plan("controller", &[0])]);
+        d.tick();
+        d.beat(0);
+        d.tick();
+        for _ in 0..15 {
+            d.beat(0);
+            d.advance(100 * MS);
+        }
+        d.beat(1);
+        d.advance(100 * MS);
+        assert_eq!(d.count("hung"), 0, "{:?}", d.events);
+        assert!(d.ready);
+    }
+
+    #[test]
+    fn a_service_that_hangs_during_start_up_is_caught_and_replaced() {
+        let mut d = Driver::new(sim_set());
+        d.tick();
+        d.beat(0); // transmitter up
+        d.tick();
+        d.beat(1); // controller up
+        d.tick();
+        // the transmitter stops beating while the rest is still starting
+        for _ in 0..11 {
+            d.beat(1);
+            d.advance(100 * MS);
+        }
+        assert_eq!(d.count("hung"), 1, "{:?}", d.events);
+        assert!(matches!(
+            d.events.iter().find(|e| e.kind() == "hung"),
+            Some(Event::Hung { service, starting: false, .. }) if service == "transmitter"
+        ));
+        assert_eq!(d.signals, vec![(0, libc::SIGKILL)]);
+        assert!(!d.ready);
+        // killed and reaped: replaced at once, and the set's start goes on
+        d.exit(0, false);
+        assert_eq!(d.p.slots[0].restarts, 1);
+        assert_eq!(d.p.slots[0].hangs, 1);
+        assert!(matches!(d.p.slots[0].state, State::Starting { .. }));
+        assert!(d.p.failed().is_none());
+    }
+
+    #[test]
+    fn a_process_that_never_beats_fails_the_first_start_but_is_replaced_later() {
+        let mut d = Driver::new(vec![plan("a", &[])]);
+        d.tick();
+        d.advance(10_001 * MS);
+        assert!(
+            d.p.failed()
+                .unwrap()
+                .contains("a sent no heartbeat within 10000 ms"),
+            "{:?}",
+            d.p.failed()
+        );
+        // once the set has been up, a restarted process that never beats is hung
+        let mut d = Driver::new(vec![plan("a", &[])]);
+        d.tick();
+        d.beat(0);
+        d.exit(0, false);
+        d.advance(200 * MS);
+        assert!(matches!(d.p.slots[0].state, State::Starting { .. }));
+        d.advance(10_001 * MS);
+        assert!(d.p.failed().is_none());
+        assert!(matches!(
+            d.events.last(),
+            Some(Event::Hung { starting: true, .. })
+        ));
+    }
+
+    #[test]
+    fn restarts_back_off_doubling_and_a_crash_loop_stops_the_set() {
+        let mut d = Driver::new(vec![plan("a", &[])]);
+        d.tick();
+        d.beat(0);
+        let mut delays = Vec::new();
+        for _ in 0..3 {
+            d.exit(0, false);
+            let State::Backoff { until } = d.p.slots[0].state else {
+                panic!("not backing off: {:?}", d.p.slots[0].state);
+            };
+            delays.push(until.duration_since(d.now));
+            // not before its time
+            d.advance(until.duration_since(d.now) - MS);
+            assert!(matches!(d.p.slots[0].state, State::Backoff { .. }));
+            d.advance(MS);
+            assert!(matches!(d.p.slots[0].state, State::Starting { .. }));
+            d.beat(0);
+        }
+        assert_eq!(delays, vec![200 * MS, 400 * MS, 800 * MS]);
+        assert_eq!(d.p.slots[0].restarts, 3);
+        // the fourth failure is one more than max_restarts = 3
+        d.exit(0, false);
+        assert_eq!(
+            d.p.failed(),
+            Some("a reached its 3 restarts; stopping the set")
+        );
+        assert_eq!(d.count("give_up"), 1);
+        d.advance(10_000 * MS);
+        assert_eq!(d.p.slots[0].restarts, 3, "nothing restarts after a give-up");
+    }
+
+    #[test]
+    fn policies_decide_what_an_exit_restarts_and_requested_restarts_are_not_failures() {
+        let mut plans = vec![
+            plan("always", &[]),
+            plan("on-failure", &[]),
+            plan("never", &[]),
+        ];
+        plans[1].restart = Restart::OnFailure;
+        plans[2].restart = Restart::Never;
+        let mut d = Driver::new(plans);
+        d.tick();
+        d.all_beat();
+        d.exit(0, true);
+        d.exit(1, true);
+        d.exit(2, false);
+        assert!(matches!(d.p.slots[0].state, State::Backoff { .. }));
+        assert_eq!(d.p.slots[1].state, State::Down);
+        assert_eq!(d.p.slots[2].state, State::Down);
+        assert!(d.p.failed().is_none());
+        // a requested restart: SIGTERM, SIGKILL after the grace, replaced without a backoff
+        d.advance(200 * MS);
+        d.beat(0);
+        assert!(d.p.request_restart(0, d.now).is_ok());
+        d.run_actions();
+        assert_eq!(d.signals.last(), Some(&(0, libc::SIGTERM)));
+        d.advance(3001 * MS);
+        assert_eq!(d.signals.last(), Some(&(0, libc::SIGKILL)));
+        d.exit(0, false);
+        assert!(matches!(d.p.slots[0].state, State::Starting { .. }));
+        assert_eq!(
+            d.p.slots[0].failures, 1,
+            "the requested restart is not a failure"
+        );
+        // a service that is down is started again on request
+        assert!(d.p.request_restart(2, d.now).is_ok());
+        d.run_actions();
+        assert!(matches!(d.p.slots[2].state, State::Starting { .. }));
+    }
+
+    #[test]
+    fn a_kill_during_a_swap_aborts_the_swap_and_restarts_the_running_generation() {
+        let mut d = Driver::new(sim_set());
+        d.tick();
+        for _ in 0..8 {
+            d.all_beat();
+            d.tick();
+        }
+        assert!(d.ready);
+        d.p.set_swapping(1, true);
+        assert!(
+            d.p.request_restart(1, d.now)
+                .unwrap_err()
+                .contains("being swapped")
+        );
+        let old = d.p.slots[1].pid.unwrap();
+        d.exit(1, false);
+        assert_eq!(d.aborted, vec![1]);
+        assert!(matches!(d.p.slots[1].state, State::Backoff { .. }));
+        d.advance(200 * MS);
+        assert_ne!(d.p.slots[1].pid, Some(old));
+        assert_eq!(d.p.slots[1].restarts, 1);
+    }
+
+    #[test]
+    fn a_done_swap_hands_the_slot_to_the_new_process_and_its_heartbeats() {
+        let mut d = Driver::new(vec![plan("controller", &[])]);
+        d.tick();
+        d.beat(0);
+        d.p.slots[0].beat = Some(Heartbeat {
+            produced: 50,
+            ..beat("controller", d.p.slots[0].pid.unwrap())
+        });
+        d.p.set_swapping(0, true);
+        d.p.swapped(0, 900, "controller@2", d.now);
+        assert!(d.p.on_beat(&beat("controller@2", 900), d.now));
+        assert!(
+            !d.p.on_beat(&beat("controller", 101), d.now),
+            "the old one is gone"
+        );
+        assert_eq!(d.p.slots[0].produced_before, 50);
+        assert!(!d.p.slots[0].swapping);
+    }
+
+    #[test]
+    fn the_way_down_stops_the_controllers_first_then_the_rest_in_reverse_start_order() {
+        let mut d = Driver::new(sim_set());
+        d.tick();
+        for _ in 0..8 {
+            d.all_beat();
+            d.tick();
+        }
+        d.p.begin_shutdown();
+        let (controllers, rest) = d.p.shutdown_order();
+        assert_eq!(controllers, vec![1]);
+        let names: Vec<&str> = rest
+            .iter()
+            .map(|&i| d.p.slots[i].plan.name.as_str())
+            .collect();
+        assert_eq!(
+            names,
+            [
+                "plant",
+                "camera-onboard",
+                "camera-ground",
+                "tracker-onboard",
+                "tracker-ground",
+                "estimator",
+                "transmitter"
+            ]
+        );
+        // exits on the way down are final
+        d.exit(0, false);
+        assert_eq!(d.p.slots[0].state, State::Down);
+        d.advance(10_000 * MS);
+        assert_eq!(d.p.slots[0].restarts, 0);
+    }
+
+    #[test]
+    fn a_service_that_exits_before_its_first_heartbeat_fails_the_start() {
+        let mut d = Driver::new(vec![plan("a", &[]), plan("b", &[0])]);
+        d.tick();
+        d.exit(0, false);
+        assert!(d.p.failed().unwrap().contains("a exited during start-up"));
+        assert!(d.p.slots[1].pid.is_none(), "b never started");
+    }
+
+    #[test]
+    fn the_final_heartbeat_of_a_reaped_process_updates_its_counters_only() {
+        let mut d = Driver::new(vec![plan("a", &[])]);
+        d.tick();
+        d.beat(0);
+        let pid = d.p.slots[0].pid.unwrap();
+        d.exit(0, false);
+        let last = d.p.slots[0].last_beat;
+        let fin = Heartbeat {
+            produced: 7,
+            ..beat("a", pid)
+        };
+        d.now += 50 * MS;
+        assert!(d.p.on_beat(&fin, d.now));
+        assert_eq!(d.p.slots[0].last_beat, last);
+        assert_eq!(d.p.slots[0].produced_total(), 7);
+        // its successor folds the old process's count in
+        d.advance(200 * MS);
+        d.beat(0);
+        assert_eq!(d.p.slots[0].produced_before, 7);
+    }
+}
