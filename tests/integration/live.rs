@@ -29,7 +29,17 @@ fn spawn_vision_and_plant(w: &TestWorld, table: &str) -> Vec<dualcam_runtime::ch
         w.spawn("camera-ground", "dualcam-camera", &["--camera", "ground"]),
         w.spawn("camera-onboard", "dualcam-camera", &["--camera", "onboard"]),
     ];
-    std::thread::sleep(Duration::from_millis(500));
+    // the plant triggers the cameras: it starts once everything below the controller runs
+    w.wait_beating(
+        &[
+            "estimator",
+            "tracker@ground",
+            "tracker@onboard",
+            "camera@ground",
+            "camera@onboard",
+        ],
+        Duration::from_secs(60),
+    );
     v.push(w.spawn("plant", "dualcam-plant", &["--start", "0,0,0.8,0"]));
     v
 }
@@ -154,7 +164,7 @@ fn a_controller_hands_over_mid_flight_exactly_at_a_named_frame() {
         ],
     );
     let _rest = spawn_vision_and_plant(&w, &table);
-    std::thread::sleep(Duration::from_secs(7));
+    crate::util::wait_for_hover(&w.ipc, Duration::from_secs(60));
     collector.watch.store(true, Ordering::Relaxed);
     // generation 2 takes the state of generation 1 and runs in shadow
     let _new = w.spawn(

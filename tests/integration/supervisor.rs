@@ -295,22 +295,8 @@ fn every_service_killed_in_turn_is_restarted_and_the_vehicle_stays_near_its_hove
             std::thread::sleep(Duration::from_millis(10));
         }
     };
-    // climb to the hover first: until the truth has been within 5 cm of it for a second
-    let mut near_since: Option<Instant> = None;
-    wait_until(Duration::from_secs(40), "the climb to the hover", || {
-        let mut e = f64::MAX;
-        truth.drain(|s| {
-            e = (s.position[0].powi(2) + s.position[1].powi(2) + (s.position[2] - 1.0).powi(2))
-                .sqrt();
-        });
-        if e == f64::MAX {
-            return false;
-        }
-        if e > 0.05 {
-            near_since = None;
-        }
-        near_since.get_or_insert_with(Instant::now).elapsed() > Duration::from_secs(1)
-    });
+    // climb to the hover first
+    crate::util::wait_for_hover(&args, Duration::from_secs(60));
     // the plant is the simulated world (restart = never); every other service is killed
     let services = [
         "transmitter",

@@ -50,7 +50,7 @@ fn twenty_swaps_in_flight_answer_every_pose_exactly_once_and_stay_bumpless() {
     let (mut up, dir) = start_set(runs.path(), &hover_set(), "plant");
     let collector = Collector::start(ipc_of_run(&dir));
     // climb to the hover first
-    std::thread::sleep(Duration::from_secs(7));
+    crate::util::wait_for_hover(&ipc_of_run(&dir), Duration::from_secs(60));
     collector.watch.store(true, Ordering::Relaxed);
     // the set starts with backstepping; every pair of laws is crossed both ways, and a
     // same-law swap comes in between
@@ -201,7 +201,7 @@ fn swaps_that_cannot_start_or_diverge_abort_and_the_old_controller_keeps_flying(
     let text = hover_set().replace("ready_timeout_ms = 10000", "ready_timeout_ms = 1500");
     let (mut up, dir) = start_set(runs.path(), &text, "plant");
     let collector = Collector::start(ipc_of_run(&dir));
-    std::thread::sleep(Duration::from_secs(6));
+    crate::util::wait_for_hover(&ipc_of_run(&dir), Duration::from_secs(60));
     collector.watch.store(true, Ordering::Relaxed);
     // a binary that exits at once
     let (code, r, err) = swap(&dir, &["--binary", "/bin/true"]);
@@ -271,7 +271,9 @@ fn swaps_that_cannot_start_or_diverge_abort_and_the_old_controller_keeps_flying(
     assert!(st.success());
     let switch = r["switch_seq"].as_u64().unwrap();
     let sent: Vec<u64> = seen.emitted.keys().copied().filter(|q| *q > 60).collect();
-    assert!(sent.len() > 200, "{} commands", sent.len());
+    // the refused and aborted swaps took at least the sleeper's 1.5 s ready timeout and the
+    // good one its 30 shadow frames: every frame of that span was transmitted
+    assert!(sent.len() > 100, "{} commands", sent.len());
     assert_consecutive(&sent, "");
     for (q, a) in &seen.emitted {
         assert_eq!(a.len(), 1, "seq {q}");

@@ -95,6 +95,30 @@ impl TestWorld {
         }
     }
 
+    /// Waits until every one of `instances` has sent a heartbeat (its loop runs, so its
+    /// subscriptions exist): the condition to start its publishers on, instead of a sleep.
+    pub fn wait_beating(&self, instances: &[&str], timeout: Duration) {
+        let node = NodeBuilder::new()
+            .config(&self.ipc.config().unwrap())
+            .create::<ipc::Service>()
+            .unwrap();
+        let beats = open_subscriber::<dualcam_ipc::Heartbeat>(
+            &node,
+            &self.ipc.deployment,
+            names::HEARTBEAT,
+            Qos::HEARTBEAT,
+            None,
+        )
+        .unwrap();
+        let mut seen = std::collections::BTreeSet::new();
+        self.wait(timeout, &format!("heartbeats of {instances:?}"), || {
+            beats.drain(|hb| {
+                seen.insert(hb.instance_name());
+            });
+            instances.iter().all(|i| seen.contains(*i))
+        });
+    }
+
     /// /dev/shm files of this world's prefix.
     pub fn shm(&self) -> Vec<String> {
         dualcam_runtime::cleanup::shm_files(self.ipc.prefix())
@@ -440,4 +464,34 @@ impl Beats {
                 .any(|((i, p), &c)| i == instance && pid.is_none_or(|q| q == *p) && c >= n)
         });
     }
+}
+
+/// Waits until the vehicle of the run `ipc` has held within 5 cm of the hover point (0, 0, 1)
+/// for a second: the climb is over, however long the machine made it take.
+pub fn wait_for_hover(ipc: &IpcArgs, timeout: Duration) {
+    let node = NodeBuilder::new()
+        .config(&ipc.config().unwrap())
+        .create::<ipc::Service>()
+        .unwrap();
+    let truth =
+        open_subscriber::<PlantState>(&node, &ipc.deployment, names::PLANT, Qos::STREAM, None)
+            .unwrap();
+    let mut near_since: Option<Instant> = None;
+    wait_until(timeout, "the climb to the hover", || {
+        let mut e = None;
+        truth.drain(|s| {
+            e = Some(
+                (s.position[0].powi(2) + s.position[1].powi(2) + (s.position[2] - 1.0).powi(2))
+                    .sqrt(),
+            );
+        });
+        match e {
+            Some(e) if e > 0.05 => near_since = None,
+            Some(_) => {
+                near_since.get_or_insert_with(Instant::now);
+            }
+            None => {}
+        }
+        near_since.is_some_and(|t| t.elapsed() > Duration::from_secs(1))
+    });
 }

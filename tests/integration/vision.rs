@@ -243,7 +243,7 @@ fn a_recorded_video_plays_through_the_file_camera_and_dualcam_track() {
             sim_table().to_str().unwrap(),
         ],
     );
-    std::thread::sleep(Duration::from_millis(500));
+    w.wait_beating(&["tracker@ground"], Duration::from_secs(60));
     let src = format!("file:{}", path.display());
     let mut cam = w.spawn(
         "camera",

@@ -129,6 +129,7 @@ impl Supervisor<'_> {
             failed,
             seconds,
             set_ready_ms: self.set_ready_ms,
+            swaps: std::mem::take(&mut self.swaps),
             ..Default::default()
         };
         for (i, s) in self.policy.slots.iter().enumerate() {
