@@ -7,6 +7,7 @@ use clap::{Parser, Subcommand};
 mod bench_ipc;
 mod bench_pipeline;
 mod bench_sim;
+mod bench_supervisor;
 mod bench_tracker;
 mod colortable;
 mod control;
@@ -76,6 +77,9 @@ enum BenchCmd {
     /// The whole sim set: latency against its measured lower bound, unthrottled headroom,
     /// pinned + SCHED_FIFO against unpinned.
     Pipeline(bench_pipeline::BenchPipelineArgs),
+    /// The supervisor's start-up time per service and its reaction to a hung (SIGSTOP) and a
+    /// killed service, over repeated starts of a manifest.
+    Supervisor(bench_supervisor::BenchSupervisorArgs),
 }
 
 fn main() -> ExitCode {
@@ -88,6 +92,7 @@ fn main() -> ExitCode {
         Cmd::Bench(BenchCmd::Tracker(a)) => bench_tracker::run(a),
         Cmd::Bench(BenchCmd::Pose(a)) => pose_compare::bench(a),
         Cmd::Bench(BenchCmd::Pipeline(a)) => bench_pipeline::run(a),
+        Cmd::Bench(BenchCmd::Supervisor(a)) => bench_supervisor::run(a),
         Cmd::Sim(a) => sim::main(a),
         Cmd::Tx(a) => tx::run(a),
         Cmd::Up(a) => up::run(a),

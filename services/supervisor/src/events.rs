@@ -284,6 +284,12 @@ pub fn read(text: &str) -> Vec<(f64, Event)> {
         .collect()
 }
 
+/// Prints `line` on stdout; a closed stdout (the console went away) is not the set's
+/// problem: the supervisor goes on and the event log keeps everything.
+pub fn console(line: &str) {
+    let _ = writeln!(std::io::stdout().lock(), "{line}");
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -317,10 +323,4 @@ mod tests {
         assert_eq!(hung.kind(), "hung");
         assert!(hung.human().contains("no heartbeat for 1003 ms"));
     }
-}
-
-/// Prints `line` on stdout; a closed stdout (the console went away) is not the set's
-/// problem: the supervisor goes on and the event log keeps everything.
-pub fn console(line: &str) {
-    let _ = writeln!(std::io::stdout().lock(), "{line}");
 }
