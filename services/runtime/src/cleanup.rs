@@ -56,7 +56,8 @@ pub fn restrict_to_owner(prefix: &str) -> Vec<String> {
     refused
 }
 
-/// Lists every file (not directory) under `root`.
+/// Lists every file (not directory) under `root`. A symbolic link is listed as a file (so
+/// removing it removes the link), never followed: nothing outside the root is ever reached.
 pub fn root_files(root: &Path) -> Vec<String> {
     fn walk(p: &Path, out: &mut Vec<String>) {
         let Ok(dir) = std::fs::read_dir(p) else {
@@ -64,7 +65,8 @@ pub fn root_files(root: &Path) -> Vec<String> {
         };
         for e in dir.filter_map(|e| e.ok()) {
             let path = e.path();
-            if path.is_dir() {
+            // the entry's own type: a link to a directory is not a directory
+            if e.file_type().is_ok_and(|t| t.is_dir()) {
                 walk(&path, out);
             } else {
                 out.push(path.to_string_lossy().into_owned());
@@ -91,6 +93,13 @@ pub fn remove_deployment_files(ipc: &IpcArgs) -> Leftovers {
     }
     let root = Path::new(&ipc.iox_root);
     let shared_default = root == Path::new("/tmp/iceoryx2") || root == Path::new("/tmp/iceoryx2/");
+    // a root that is a link (or not a directory) is not ours to walk: only the link goes
+    if std::fs::symlink_metadata(root).is_ok_and(|m| !m.is_dir()) {
+        if !shared_default && std::fs::remove_file(root).is_ok() {
+            out.removed_root.push(root.to_string_lossy().into_owned());
+        }
+        return out;
+    }
     for f in root_files(root) {
         let ours = Path::new(&f)
             .file_name()
@@ -107,4 +116,85 @@ pub fn remove_deployment_files(ipc: &IpcArgs) -> Leftovers {
         let _ = std::fs::remove_dir(root);
     }
     out
+}
+
+/// Creates `path` as a new directory of this user's alone (mode 0700), refusing anything
+/// already there (a directory, a file, a symbolic link: `mkdir` does not follow a link) and
+/// checking the result's owner and mode.
+pub fn create_private_dir(path: &Path) -> std::io::Result<()> {
+    use std::os::unix::fs::{DirBuilderExt, MetadataExt, PermissionsExt};
+    std::fs::DirBuilder::new().mode(0o700).create(path)?;
+    let meta = std::fs::symlink_metadata(path)?;
+    // SAFETY: geteuid has no preconditions.
+    let me = unsafe { libc::geteuid() };
+    if !meta.is_dir() || meta.uid() != me || meta.permissions().mode() & 0o077 != 0 {
+        return Err(std::io::Error::other(format!(
+            "{} is not a private directory of uid {me} after its creation",
+            path.display()
+        )));
+    }
+    Ok(())
+}
+
+/// A new private directory `<parent>/<stem><random>` (see [`create_private_dir`]); the random
+/// part makes its name unpredictable, so no other user can prepare it.
+pub fn new_private_dir(parent: &Path, stem: &str) -> std::io::Result<std::path::PathBuf> {
+    let mut last = None;
+    for _ in 0..16 {
+        let path = parent.join(format!("{stem}{:016x}", random_u64()));
+        match create_private_dir(&path) {
+            Ok(()) => return Ok(path),
+            Err(e) => last = Some(e),
+        }
+    }
+    Err(last.unwrap_or_else(|| std::io::Error::other("no private directory")))
+}
+
+/// 64 random bits from the kernel.
+pub fn random_u64() -> u64 {
+    let mut b = [0u8; 8];
+    // SAFETY: getrandom writes at most 8 bytes into the 8-byte buffer.
+    let n = unsafe { libc::getrandom(b.as_mut_ptr().cast(), 8, 0) };
+    if n != 8 {
+        // never in practice; the time still makes the name hard to guess in advance
+        return crate::now_ns() ^ u64::from(std::process::id()).rotate_left(32);
+    }
+    u64::from_ne_bytes(b)
+}
+
+#[cfg(test)]
+mod private_dir_tests {
+    use super::*;
+
+    #[test]
+    fn a_private_dir_refuses_a_prepared_path_and_clean_up_never_follows_a_link() {
+        use std::os::unix::fs::PermissionsExt;
+        let t = tempfile::tempdir().unwrap();
+        // a prepared directory, a prepared link: refused
+        let pre = t.path().join("pre");
+        std::fs::create_dir(&pre).unwrap();
+        assert!(create_private_dir(&pre).is_err());
+        let victim = t.path().join("victim");
+        std::fs::create_dir(&victim).unwrap();
+        std::fs::write(victim.join("precious"), b"keep").unwrap();
+        let link = t.path().join("link");
+        std::os::unix::fs::symlink(&victim, &link).unwrap();
+        assert!(create_private_dir(&link).is_err());
+        // a new one is 0700
+        let root = new_private_dir(t.path(), "dualcam-up-").unwrap();
+        let mode = std::fs::metadata(&root).unwrap().permissions().mode();
+        assert_eq!(mode & 0o777, 0o700);
+        // a link planted inside a root: removed as a link, its target untouched
+        std::fs::create_dir(root.join("services")).unwrap();
+        std::os::unix::fs::symlink(&victim, root.join("services/evil")).unwrap();
+        let ipc = crate::IpcArgs::isolated("privtest", root.clone());
+        remove_deployment_files(&ipc);
+        assert!(victim.join("precious").is_file(), "the target was reached");
+        assert!(!root.exists());
+        // a root that is itself a link: only the link goes
+        let ipc = crate::IpcArgs::isolated("privtest", link.clone());
+        remove_deployment_files(&ipc);
+        assert!(victim.join("precious").is_file());
+        assert!(std::fs::symlink_metadata(&link).is_err());
+    }
 }

@@ -6,6 +6,7 @@
 //! heartbeat_deadline_ms = 1000  # default for every service
 //! shutdown_timeout_ms = 3000    # SIGTERM, then SIGKILL after this
 //! ready_timeout_ms = 10000      # longest wait for a service's first heartbeat
+//! failsafe_timeout_ms = 15000   # after a failure: longest wait for the transmitter's cut
 //! cpu_dma_latency_us = 0        # optional: hold the CPUs' wake-up latency (PM QoS) this low
 //!
 //! [[service]]
@@ -20,6 +21,8 @@
 //! backoff_ms = 200              # first restart delay, doubling each time
 //! after = ["tracker-ground"]    # start after these are ready
 //! heartbeat_deadline_ms = 500   # optional: overrides the deployment's
+//! restart_window_ms = 60000     # failures older than this leave the restart budget
+//! critical = true               # ended and not restarted: the set stops as failed
 //! ```
 //!
 //! Errors name the file, the service and the field: unknown keys, a missing binary, a
@@ -44,6 +47,14 @@ pub struct Deployment {
     pub ready_timeout_ms: u64,
     /// While the set runs, hold `/dev/cpu_dma_latency` at this bound, µs (see `qos`).
     pub cpu_dma_latency_us: Option<u32>,
+    /// After a failure, the longest wait for the transmitter's failsafe to reach its cut
+    /// (hold plus descent) before the rest of the set is stopped, ms.
+    #[serde(default = "default_failsafe_timeout")]
+    pub failsafe_timeout_ms: u64,
+}
+
+fn default_failsafe_timeout() -> u64 {
+    15_000
 }
 
 fn default_deadline() -> u64 {
@@ -91,6 +102,21 @@ pub struct ServiceSpec {
     #[serde(default)]
     pub after: Vec<String>,
     pub heartbeat_deadline_ms: Option<u64>,
+    /// Failures older than this no longer count against `max_restarts` (the budget decays,
+    /// as systemd's StartLimitIntervalSec), ms.
+    #[serde(default = "default_restart_window")]
+    pub restart_window_ms: u64,
+    /// The set cannot fly without it: when it ends and is not restarted (its policy, or its
+    /// budget), the set stops as failed.
+    #[serde(default = "default_critical")]
+    pub critical: bool,
+}
+
+fn default_restart_window() -> u64 {
+    60_000
+}
+fn default_critical() -> bool {
+    true
 }
 
 fn default_restart() -> Restart {
@@ -160,6 +186,35 @@ pub fn parse(path: &Path, text: &str, bin_dir: &Path) -> Result<Manifest, String
     if file.service.is_empty() {
         return Err(format!("manifest {shown}: no [[service]]"));
     }
+    // the deployment name goes into every iceoryx2 file name, with the supervisor's pid and
+    // a random tag: keep the whole within iceoryx2's limits
+    if file.deployment.name.len() > MAX_DEPLOYMENT_LEN {
+        return Err(format!(
+            "manifest {shown}: deployment.name: {:?} is {} characters; use at most {MAX_DEPLOYMENT_LEN}",
+            file.deployment.name,
+            file.deployment.name.len()
+        ));
+    }
+    if file.service.len() > dualcam_ipc::MAX_SERVICES {
+        return Err(format!(
+            "manifest {shown}: {} services; a set holds at most {} (the status table's size)",
+            file.service.len(),
+            dualcam_ipc::MAX_SERVICES
+        ));
+    }
+    let d = &file.deployment;
+    for (field, v, lo, hi) in [
+        ("heartbeat_deadline_ms", d.heartbeat_deadline_ms, 100, 60_000),
+        ("shutdown_timeout_ms", d.shutdown_timeout_ms, 10, 600_000),
+        ("ready_timeout_ms", d.ready_timeout_ms, 100, 600_000),
+        ("failsafe_timeout_ms", d.failsafe_timeout_ms, 0, 600_000),
+    ] {
+        if !(lo..=hi).contains(&v) {
+            return Err(format!(
+                "manifest {shown}: deployment.{field}: {v} must be {lo}..={hi}"
+            ));
+        }
+    }
     let cores = core_affinity::get_core_ids().map_or(0, |c| c.len());
     let mut names = BTreeSet::new();
     let mut services = BTreeMap::new();
@@ -174,6 +229,36 @@ pub fn parse(path: &Path, text: &str, bin_dir: &Path) -> Result<Manifest, String
                 &s.name,
                 "name",
                 "use letters, digits, -, _ and @".into(),
+            ));
+        }
+        if s.name.len() > dualcam_ipc::NAME_BYTES {
+            return Err(err(
+                &s.name,
+                "name",
+                format!(
+                    "{} characters; use at most {} (it travels in the status table)",
+                    s.name.len(),
+                    dualcam_ipc::NAME_BYTES
+                ),
+            ));
+        }
+        if let Some(i) = &s.instance
+            && (i.is_empty() || i.len() > dualcam_ipc::NAME_BYTES || i.contains('\0'))
+        {
+            return Err(err(
+                &s.name,
+                "instance",
+                format!(
+                    "{i:?}: 1 to {} characters, no NUL",
+                    dualcam_ipc::NAME_BYTES
+                ),
+            ));
+        }
+        if let Some(a) = s.args.iter().find(|a| a.contains('\0')) {
+            return Err(err(
+                &s.name,
+                "args",
+                format!("{a:?} holds a NUL byte, which no process argument can carry"),
             ));
         }
         if !names.insert(s.name.clone()) {
@@ -193,6 +278,17 @@ pub fn parse(path: &Path, text: &str, bin_dir: &Path) -> Result<Manifest, String
                     binary.display()
                 ),
             ));
+        }
+        {
+            use std::os::unix::fs::PermissionsExt;
+            let mode = std::fs::metadata(&binary).map_or(0, |m| m.permissions().mode());
+            if mode & 0o111 == 0 {
+                return Err(err(
+                    &s.name,
+                    "binary",
+                    format!("{} is not executable (chmod +x it)", binary.display()),
+                ));
+            }
         }
         if let Some(c) = s.core
             && c >= cores
@@ -220,6 +316,13 @@ pub fn parse(path: &Path, text: &str, bin_dir: &Path) -> Result<Manifest, String
                 &s.name,
                 "max_restarts/backoff_ms",
                 "max_restarts at most 1000, backoff_ms 1..=60000".into(),
+            ));
+        }
+        if !(1_000..=86_400_000).contains(&s.restart_window_ms) {
+            return Err(err(
+                &s.name,
+                "restart_window_ms",
+                format!("{}: must be 1000..=86400000 (a day)", s.restart_window_ms),
             ));
         }
         let deadline_ms = s
@@ -267,14 +370,9 @@ pub fn parse(path: &Path, text: &str, bin_dir: &Path) -> Result<Manifest, String
                 order.push(services[&s.name].clone());
             }
             None => {
-                let stuck: Vec<&str> = file
-                    .service
-                    .iter()
-                    .filter(|s| !done.contains(&s.name))
-                    .map(|s| s.name.as_str())
-                    .collect();
                 return Err(format!(
-                    "manifest {shown}: the `after` dependencies of {stuck:?} form a cycle"
+                    "manifest {shown}: the `after` dependencies form a cycle: {}",
+                    find_cycle(&file.service, &done).join(" → ")
                 ));
             }
         }
@@ -287,15 +385,51 @@ pub fn parse(path: &Path, text: &str, bin_dir: &Path) -> Result<Manifest, String
     })
 }
 
+/// The longest deployment name: iceoryx2's prefix holds it with the pid and a random tag.
+pub const MAX_DEPLOYMENT_LEN: usize = 24;
+
+/// One cycle among the services not yet ordered (`done` holds the ordered ones), as names,
+/// the first repeated at the end: following any unordered service's first unordered `after`
+/// must come back to a service already on the path.
+fn find_cycle(services: &[ServiceSpec], done: &BTreeSet<String>) -> Vec<String> {
+    let by_name: BTreeMap<&str, &ServiceSpec> =
+        services.iter().map(|s| (s.name.as_str(), s)).collect();
+    let Some(mut cur) = services.iter().find(|s| !done.contains(&s.name)) else {
+        return Vec::new();
+    };
+    let mut path: Vec<&str> = Vec::new();
+    loop {
+        if let Some(at) = path.iter().position(|n| *n == cur.name) {
+            let mut cycle: Vec<String> = path[at..].iter().map(|n| n.to_string()).collect();
+            cycle.push(cur.name.clone());
+            return cycle;
+        }
+        path.push(&cur.name);
+        let Some(next) = cur
+            .after
+            .iter()
+            .find(|a| !done.contains(*a))
+            .and_then(|a| by_name.get(a.as_str()))
+        else {
+            return path.iter().map(|n| n.to_string()).collect();
+        };
+        cur = next;
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
 
     fn bin_dir() -> tempfile::TempDir {
         let d = tempfile::tempdir().unwrap();
+        use std::os::unix::fs::PermissionsExt;
         for b in ["a", "b"] {
             std::fs::write(d.path().join(b), "").unwrap();
+            std::fs::set_permissions(d.path().join(b), std::fs::Permissions::from_mode(0o755))
+                .unwrap();
         }
+        std::fs::write(d.path().join("noexec"), "").unwrap();
         d
     }
 
@@ -335,7 +469,7 @@ mod tests {
                 format!(
                     "{HEAD}[[service]]\nname = \"x\"\nbinary = \"a\"\nafter = [\"y\"]\n[[service]]\nname = \"y\"\nbinary = \"b\"\nafter = [\"x\"]\n"
                 ),
-                "cycle",
+                "cycle: x → y → x",
             ),
             (
                 format!("{HEAD}[[service]]\nname = \"x\"\nbinary = \"a\"\nafter = [\"q\"]\n"),
@@ -356,6 +490,34 @@ mod tests {
                 "unknown variant",
             ),
             (HEAD.to_string(), "no [[service]]"),
+            (
+                format!("{HEAD}[[service]]\nname = \"x\"\nbinary = \"noexec\"\n"),
+                "is not executable",
+            ),
+            (
+                format!("{HEAD}[[service]]\nname = \"x\"\nbinary = \"a\"\nargs = [\"a\\u0000b\"]\n"),
+                "NUL",
+            ),
+            (
+                format!("{HEAD}[[service]]\nname = \"{}\"\nbinary = \"a\"\n", "n".repeat(300)),
+                "use at most 32",
+            ),
+            (
+                "[deployment]\nname = \"a-very-long-deployment-name-x\"\n[[service]]\nname = \"x\"\nbinary = \"a\"\n".to_string(),
+                "deployment.name",
+            ),
+            (
+                format!("[deployment]\nname = \"t\"\nready_timeout_ms = 0\n[[service]]\nname = \"x\"\nbinary = \"a\"\n"),
+                "deployment.ready_timeout_ms: 0",
+            ),
+            (
+                format!("[deployment]\nname = \"t\"\nshutdown_timeout_ms = 9200000000000000000\n[[service]]\nname = \"x\"\nbinary = \"a\"\n"),
+                "deployment.shutdown_timeout_ms",
+            ),
+            (
+                format!("{HEAD}[[service]]\nname = \"x\"\nbinary = \"a\"\nrestart_window_ms = 0\n"),
+                "restart_window_ms",
+            ),
         ];
         for (text, want) in cases {
             let e = parse(Path::new("bad.toml"), &text, d.path()).unwrap_err();

@@ -47,6 +47,10 @@ pub struct ServicePlan {
     pub restart: Restart,
     pub max_restarts: u32,
     pub backoff: Duration,
+    /// Failures older than this leave the restart budget.
+    pub restart_window: Duration,
+    /// The set stops as failed when this service ends for good.
+    pub critical: bool,
     /// Indices of the services this one starts after.
     pub after: Vec<usize>,
     /// A controller (stopped first on the way down).
@@ -65,6 +69,8 @@ impl ServicePlan {
                 restart: s.spec.restart,
                 max_restarts: s.spec.max_restarts,
                 backoff: Duration::from_millis(s.spec.backoff_ms),
+                restart_window: Duration::from_millis(s.spec.restart_window_ms),
+                critical: s.spec.critical,
                 after: s
                     .spec
                     .after
@@ -124,8 +130,10 @@ pub struct Slot {
     pub started: Option<Instant>,
     /// Processes started after the first.
     pub restarts: u32,
-    /// Exits and hangs that were restarted (the crash-loop count).
+    /// Exits and hangs (every one, for the report).
     pub failures: u32,
+    /// When the failures within the restart window happened (the crash-loop budget).
+    pub recent_failures: std::collections::VecDeque<Instant>,
     pub hangs: u32,
     /// `produced` of the processes of this service that have been replaced.
     pub produced_before: u64,
@@ -149,6 +157,7 @@ impl Slot {
             started: None,
             restarts: 0,
             failures: 0,
+            recent_failures: std::collections::VecDeque::new(),
             hangs: 0,
             produced_before: 0,
             ever_ready: false,
@@ -394,10 +403,14 @@ impl Policy {
                 why: StopWhy::Requested,
                 ..
             } => self.respawn(i, RestartReason::Requested),
+            // a hung process was killed: its policy decides, as for any exit (`never` is never
+            // restarted), and it is replaced at once, without a backoff
             State::Stopping {
                 why: StopWhy::Hung, ..
             } => {
-                if self.count_failure(i) {
+                if self.slots[i].plan.restart == Restart::Never {
+                    self.end_for_good(i, "it hung and its policy is never to restart it");
+                } else if self.count_failure(i, now) {
                     self.respawn(i, RestartReason::Hung);
                 }
             }
@@ -415,14 +428,15 @@ impl Policy {
                     Restart::Never => false,
                 };
                 if !wanted {
-                    self.slots[i].state = State::Down;
-                    self.log(Event::Down { service: name });
-                } else if self.count_failure(i) {
+                    self.end_for_good(
+                        i,
+                        &format!("it exited ({}) and its policy does not restart it", exit.status),
+                    );
+                } else if self.count_failure(i, now) {
                     let s = &mut self.slots[i];
-                    let delay = s
-                        .plan
-                        .backoff
-                        .saturating_mul(1u32 << (s.failures - 1).min(16));
+                    // doubling with each failure still within the window
+                    let n = s.recent_failures.len() as u32;
+                    let delay = s.plan.backoff.saturating_mul(1u32 << (n - 1).min(16));
                     s.state = State::Backoff { until: now + delay };
                     let e = Event::Backoff {
                         service: name,
@@ -435,20 +449,49 @@ impl Policy {
         }
     }
 
-    /// Counts a failure of service `i`; false (and the set fails) past its `max_restarts`.
-    fn count_failure(&mut self, i: usize) -> bool {
+    /// Service `i` ended and is not restarted: down, and the set fails when it is critical.
+    fn end_for_good(&mut self, i: usize, why: &str) {
+        let s = &mut self.slots[i];
+        s.state = State::Down;
+        let (name, critical) = (s.plan.name.clone(), s.plan.critical);
+        self.log(Event::Down {
+            service: name.clone(),
+        });
+        if critical {
+            self.fail(format!(
+                "{name} is down: {why}; the set cannot fly without it (critical = true)"
+            ));
+        }
+    }
+
+    /// Counts a failure of service `i` at `now`; false (and the set fails) when more than its
+    /// `max_restarts` happened within its restart window (older ones have left the budget).
+    fn count_failure(&mut self, i: usize, now: Instant) -> bool {
         let s = &mut self.slots[i];
         s.failures += 1;
-        if s.failures > s.plan.max_restarts {
+        s.recent_failures.push_back(now);
+        while s
+            .recent_failures
+            .front()
+            .is_some_and(|&t| now.duration_since(t) > s.plan.restart_window)
+        {
+            s.recent_failures.pop_front();
+        }
+        if s.recent_failures.len() as u32 > s.plan.max_restarts {
             s.state = State::Down;
-            let (name, failures, max) = (s.plan.name.clone(), s.failures, s.plan.max_restarts);
+            let (name, failures, max) = (
+                s.plan.name.clone(),
+                s.recent_failures.len() as u32,
+                s.plan.max_restarts,
+            );
+            let window = s.plan.restart_window.as_secs_f64();
             self.log(Event::GiveUp {
                 service: name.clone(),
                 failures,
                 max_restarts: max,
             });
             self.fail(format!(
-                "{name} reached its {max} restarts; stopping the set"
+                "{name} reached its {max} restarts within {window:.0} s; stopping the set"
             ));
             return false;
         }
@@ -658,6 +701,8 @@ mod tests {
             restart: Restart::Always,
             max_restarts: 3,
             backoff: 200 * MS,
+            restart_window: 60_000 * MS,
+            critical: true,
             after: after.to_vec(),
             controller: name.starts_with("controller"),
         }
@@ -912,7 +957,7 @@ mod tests {
         d.exit(0, false);
         assert_eq!(
             d.p.failed(),
-            Some("a reached its 3 restarts; stopping the set")
+            Some("a reached its 3 restarts within 60 s; stopping the set")
         );
         assert_eq!(d.count("give_up"), 1);
         d.advance(10_000 * MS);
@@ -928,6 +973,8 @@ mod tests {
         ];
         plans[1].restart = Restart::OnFailure;
         plans[2].restart = Restart::Never;
+        plans[1].critical = false;
+        plans[2].critical = false;
         let mut d = Driver::new(plans);
         d.tick();
         d.all_beat();
@@ -1065,5 +1112,87 @@ mod tests {
         d.advance(200 * MS);
         d.beat(0);
         assert_eq!(d.p.slots[0].produced_before, 7);
+    }
+
+    #[test]
+    fn a_hung_service_whose_policy_is_never_is_not_restarted_and_a_critical_one_fails_the_set() {
+        let mut plans = vec![plan("transmitter", &[]), plan("plant", &[0])];
+        plans[1].restart = Restart::Never;
+        let mut d = Driver::new(plans);
+        d.tick();
+        d.all_beat();
+        d.tick();
+        d.all_beat();
+        assert!(d.ready);
+        // the plant stops beating (SIGSTOP): killed as hung, and then not restarted
+        for _ in 0..11 {
+            d.beat(0);
+            d.advance(100 * MS);
+        }
+        assert_eq!(d.signals, vec![(1, libc::SIGKILL)]);
+        d.exit(1, false);
+        assert_eq!(d.p.slots[1].state, State::Down);
+        assert_eq!(d.p.slots[1].restarts, 0, "never means never");
+        assert!(
+            d.p.failed().unwrap().contains("plant is down: it hung"),
+            "{:?}",
+            d.p.failed()
+        );
+        // a non-critical one that ends leaves the set flying
+        let mut plans = vec![plan("transmitter", &[]), plan("logger", &[0])];
+        plans[1].restart = Restart::Never;
+        plans[1].critical = false;
+        let mut d = Driver::new(plans);
+        d.tick();
+        d.all_beat();
+        d.tick();
+        d.all_beat();
+        d.exit(1, false);
+        assert_eq!(d.p.slots[1].state, State::Down);
+        assert!(d.p.failed().is_none());
+        // a critical `never` that is killed fails the set at once, with the reason
+        let mut plans = vec![plan("plant", &[])];
+        plans[0].restart = Restart::Never;
+        let mut d = Driver::new(plans);
+        d.tick();
+        d.beat(0);
+        d.exit(0, false);
+        assert!(
+            d.p.failed()
+                .unwrap()
+                .contains("plant is down: it exited (signal: 9) and its policy does not restart it"),
+            "{:?}",
+            d.p.failed()
+        );
+    }
+
+    #[test]
+    fn the_restart_budget_decays_failures_older_than_the_window_are_forgotten() {
+        let mut plans = vec![plan("a", &[])];
+        plans[0].max_restarts = 2;
+        plans[0].restart_window = 10_000 * MS;
+        let mut d = Driver::new(plans);
+        d.tick();
+        d.beat(0);
+        // a crash every 6 s: never more than 2 within 10 s, so it flies on for ever
+        for n in 0..10 {
+            d.exit(0, false);
+            assert!(d.p.failed().is_none(), "crash {n}: {:?}", d.p.failed());
+            d.advance(6_000 * MS);
+            d.beat(0);
+        }
+        assert_eq!(d.p.slots[0].failures, 10);
+        assert_eq!(d.p.slots[0].restarts, 10);
+        // three within the window are one more than the budget
+        d.exit(0, false);
+        d.advance(500 * MS);
+        d.beat(0);
+        d.exit(0, false);
+        assert!(
+            d.p.failed()
+                .is_some_and(|f| f.contains("reached its 2 restarts within 10 s")),
+            "{:?}",
+            d.p.failed()
+        );
     }
 }

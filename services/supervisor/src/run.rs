@@ -268,15 +268,14 @@ pub fn up(m: &Manifest, opt: &UpOptions) -> anyhow::Result<Summary> {
     let run_dir = opt
         .runs
         .join(format!("{stem}-{stamp}-{}", std::process::id()));
+    // the run's files are its owner's alone
+    dualcam_runtime::cleanup::create_private_dir(&run_dir)
+        .map_err(|e| anyhow::anyhow!("creating run directory {}: {e}", run_dir.display()))?;
     let logs = run_dir.join("logs");
-    std::fs::create_dir_all(&logs)
+    std::fs::create_dir(&logs)
         .map_err(|e| anyhow::anyhow!("creating run directory {}: {e}", logs.display()))?;
     std::fs::write(run_dir.join("manifest.toml"), &m.text)?;
-    let mut ipc = IpcArgs::isolated(
-        &format!("{}{}", m.deployment.name, std::process::id()),
-        PathBuf::from(format!("/tmp/dualcam-up-{}/", std::process::id())),
-    );
-    ipc.deployment = m.deployment.name.clone();
+    let ipc = private_world(&m.deployment.name)?;
     std::fs::write(
         run_dir.join("ipc.json"),
         serde_json::json!({
@@ -322,6 +321,34 @@ pub fn up(m: &Manifest, opt: &UpOptions) -> anyhow::Result<Summary> {
         serde_json::to_string_pretty(&summary)?,
     )?;
     Ok(summary)
+}
+
+/// The run's own iceoryx2 world: a new private root (mode 0700, an unpredictable name under
+/// the temp directory, never an existing path) and a prefix with a random tag, checked to
+/// match no /dev/shm file yet, so no other user of the machine can prepare or pre-empt it.
+fn private_world(deployment: &str) -> anyhow::Result<IpcArgs> {
+    let root = dualcam_runtime::cleanup::new_private_dir(&std::env::temp_dir(), "dualcam-up-")
+        .map_err(|e| {
+            anyhow::anyhow!(
+                "creating a private iceoryx2 root under {}: {e}",
+                std::env::temp_dir().display()
+            )
+        })?;
+    let tag = dualcam_runtime::cleanup::random_u64() as u32;
+    let mut ipc = IpcArgs::isolated(
+        &format!("{deployment}{}x{tag:08x}", std::process::id()),
+        root.clone(),
+    );
+    ipc.deployment = deployment.to_string();
+    let taken = dualcam_runtime::cleanup::shm_files(ipc.prefix());
+    if !taken.is_empty() {
+        let _ = std::fs::remove_dir(&root);
+        anyhow::bail!(
+            "/dev/shm already holds {taken:?}, which this run's iceoryx2 names would use: \
+             another process prepared them; remove them (and find out who made them), then start again"
+        );
+    }
+    Ok(ipc)
 }
 
 impl<'a> Supervisor<'a> {

@@ -2,8 +2,8 @@
 //!
 //! The controllers stop first, so that the transmitter sees its commands stop and its
 //! watchdog takes the vehicle into the failsafe (hold, descend, cut); after a failure the
-//! supervisor waits (bounded) until the transmitter reports that failsafe before it stops the
-//! rest, in the reverse of their start order. Each stop is SIGTERM, then SIGKILL after the
+//! supervisor waits until that failsafe has run to its cut (bounded by `[deployment]
+//! failsafe_timeout_ms`) before it stops the rest, in the reverse of their start order. Each stop is SIGTERM, then SIGKILL after the
 //! manifest's grace, and is always reaped; each service's final heartbeat (sent on its way
 //! out) gives its final counters.
 
@@ -14,9 +14,6 @@ use dualcam_runtime::child::ChildGuard;
 
 use crate::events::Event;
 use crate::run::{ServiceReport, Summary, Supervisor, cpu_seconds};
-
-/// After a failure: the longest wait for the transmitter to report its failsafe.
-const FAILSAFE_WAIT: Duration = Duration::from_millis(1500);
 
 impl Supervisor<'_> {
     /// Stops service `i`'s process (if any), logs how, and takes its final heartbeat.
@@ -39,27 +36,39 @@ impl Supervisor<'_> {
         self.take_beats(Instant::now());
     }
 
-    /// Waits until the transmitter reports a failsafe phase, at most [`FAILSAFE_WAIT`],
-    /// reading heartbeats meanwhile.
-    fn wait_for_failsafe(&mut self) -> bool {
-        let until = Instant::now() + FAILSAFE_WAIT;
-        while Instant::now() < until {
+    /// After a failure, with the controllers stopped: waits until the transmitter's failsafe
+    /// has run to its end (it reports the cut, or it is disarmed, or it never flew), at most
+    /// `[deployment] failsafe_timeout_ms`, reading heartbeats meanwhile. Returns the phase
+    /// it last reported.
+    fn wait_for_failsafe(&mut self) -> Option<TransmitterPhase> {
+        let timeout = Duration::from_millis(self.m.deployment.failsafe_timeout_ms);
+        let until = Instant::now() + timeout;
+        let phase = |s: &dualcam_ipc::TransmitterStatus| match s.phase {
+            0 => TransmitterPhase::Waiting,
+            1 => TransmitterPhase::Forwarding,
+            2 => TransmitterPhase::FailsafeHold,
+            3 => TransmitterPhase::FailsafeDescend,
+            _ => TransmitterPhase::FailsafeCut,
+        };
+        loop {
             if let Some(st) = self.ports.tx_status.latest() {
                 self.tx_last = Some(st);
             }
-            if self
-                .tx_last
-                .is_some_and(|s| s.phase >= TransmitterPhase::FailsafeHold as u8)
-            {
-                return true;
+            let last = self.tx_last.map(|s| (phase(&s), s.armed == 1));
+            match last {
+                Some((TransmitterPhase::FailsafeCut | TransmitterPhase::Waiting, _))
+                | Some((_, false)) => return last.map(|l| l.0),
+                _ => {}
+            }
+            if Instant::now() >= until {
+                return last.map(|l| l.0);
             }
             self.take_beats(Instant::now());
-            // a bounded wait on the node (it acts on a second Ctrl-C like the loop does)
+            // a bounded wait on the node: a second Ctrl-C ends the wait
             if self.node.wait(Duration::from_millis(10)).is_err() {
-                return false;
+                return last.map(|l| l.0);
             }
         }
-        false
     }
 
     /// Stops the set and writes the summary.
@@ -102,17 +111,19 @@ impl Supervisor<'_> {
         for &i in &controllers {
             self.stop_service(i, grace);
         }
-        if any_controller && failed.is_some() {
-            let held = self.wait_for_failsafe();
+        let transmitter_runs = self
+            .services
+            .iter()
+            .zip(&self.children)
+            .any(|(s, c)| s.runs("dualcam-transmitter") && c.is_some());
+        if any_controller && failed.is_some() && transmitter_runs {
+            let t0 = Instant::now();
+            let last = self.wait_for_failsafe();
             self.events.log(&Event::Failsafe {
-                message: if held {
-                    "controllers stopped; the transmitter's watchdog holds and descends".into()
-                } else {
-                    format!(
-                        "controllers stopped; the transmitter reported no failsafe within {} ms",
-                        FAILSAFE_WAIT.as_millis()
-                    )
-                },
+                message: format!(
+                    "controllers stopped; the transmitter's failsafe ran {:.1} s, last phase {last:?}",
+                    t0.elapsed().as_secs_f64()
+                ),
             });
         }
         for &i in &rest {

@@ -42,8 +42,13 @@ pub fn clean_stale_runs(runs: &Path) -> Vec<Event> {
     };
     for entry in dir.filter_map(|e| e.ok()) {
         let run = entry.path();
-        if !run.is_dir() || run.join("summary.json").exists() || run.join("abandoned.json").exists()
-        {
+        // only directories of this user (not links), never finished ones
+        let mine = std::fs::symlink_metadata(&run).is_ok_and(|m| {
+            use std::os::unix::fs::MetadataExt;
+            // SAFETY: geteuid has no preconditions.
+            m.is_dir() && m.uid() == unsafe { libc::geteuid() }
+        });
+        if !mine || run.join("summary.json").exists() || run.join("abandoned.json").exists() {
             continue;
         }
         let Ok(text) = std::fs::read_to_string(run.join("ipc.json")) else {
@@ -61,6 +66,27 @@ pub fn clean_stale_runs(runs: &Path) -> Vec<Event> {
             continue;
         };
         if pid == std::process::id() || alive(pid) {
+            continue;
+        }
+        // what a supervisor writes, and nothing else: a root under the temp directory named
+        // as `dualcam up` names it, owned by this user, and a dualcam prefix
+        let root_ok = Path::new(root).parent() == Some(std::env::temp_dir().as_path())
+            && Path::new(root)
+                .file_name()
+                .is_some_and(|n| n.to_string_lossy().starts_with("dualcam-up-"))
+            && std::fs::symlink_metadata(root).map_or(true, |m| {
+                use std::os::unix::fs::MetadataExt;
+                // SAFETY: geteuid has no preconditions.
+                m.is_dir() && m.uid() == unsafe { libc::geteuid() }
+            });
+        if !root_ok || !prefix.starts_with("iox2_dc") || prefix.len() < 10 {
+            out.push(Event::Warning {
+                message: format!(
+                    "run {}: its ipc.json names root {root:?} and prefix {prefix:?}, which dualcam up \
+                     does not make; left alone",
+                    run.display()
+                ),
+            });
             continue;
         }
         let name = run
@@ -115,7 +141,8 @@ mod tests {
         let prefix = format!("iox2_dcstaletest{}_", std::process::id());
         let shm = format!("/dev/shm/{prefix}x");
         std::fs::write(&shm, b"").unwrap();
-        let root = runs.path().join("iox");
+        let root = dualcam_runtime::cleanup::new_private_dir(&std::env::temp_dir(), "dualcam-up-")
+            .unwrap();
         std::fs::create_dir_all(root.join("services")).unwrap();
         let ipc = |pid: u32| {
             serde_json::json!({"deployment": "t", "iox_root": root, "iox_prefix": prefix, "supervisor_pid": pid})

@@ -63,6 +63,10 @@ pub struct Counters {
     pub stale_seq: u64,
 }
 
+/// How far ahead of the transmitter's clock a command's capture stamp may be, s (none should
+/// be at all: stamps and clock are the same CLOCK_MONOTONIC; this only absorbs rounding).
+pub const MAX_CAPTURE_AHEAD_S: f64 = 0.05;
+
 /// The arbiter state machine. Time is CLOCK_MONOTONIC seconds given by the caller.
 #[derive(Debug, Clone)]
 pub struct Arbiter {
@@ -72,6 +76,7 @@ pub struct Arbiter {
     active: u32,
     pending: Option<(u32, u64)>,
     last_seq: Option<u64>,
+    last_capture_ns: Option<u64>,
     last_valid_t: Option<f64>,
     failsafe_since: Option<f64>,
     phase: Phase,
@@ -93,6 +98,7 @@ impl Arbiter {
             active,
             pending: None,
             last_seq: None,
+            last_capture_ns: None,
             last_valid_t: None,
             failsafe_since: None,
             phase: Phase::Waiting,
@@ -222,11 +228,21 @@ impl Arbiter {
             self.counters.shadow += 1;
             return None;
         }
-        if self.last_seq.is_some_and(|s| cmd.trace.seq <= s) {
+        // frames are ordered by their capture time (CLOCK_MONOTONIC, one clock for every
+        // process of the host), not by seq: a frame source that restarts begins its seq at 0
+        // again but never its capture time, so its commands keep flowing; a capture time in
+        // the future is no frame of this host (forged, or a broken clock)
+        let capture_s = cmd.trace.capture_ns as f64 * 1e-9;
+        if capture_s > t + MAX_CAPTURE_AHEAD_S {
+            self.counters.dropped_invalid += 1;
+            return None;
+        }
+        if self.last_capture_ns.is_some_and(|c| cmd.trace.capture_ns <= c) {
             // a repeat or an older command of the active generation: never emit twice
             self.counters.stale_seq += 1;
             return None;
         }
+        self.last_capture_ns = Some(cmd.trace.capture_ns);
         self.last_seq = Some(cmd.trace.seq);
         self.last_valid_t = Some(t);
         self.failsafe_since = None;
@@ -275,9 +291,10 @@ mod tests {
     use super::*;
     use dualcam_ipc::Trace;
 
+    /// A command for the frame `seq`, captured at seq / 30 s (the tests' clock).
     fn cmd(generation: u32, seq: u64, u: [f64; 4]) -> ControlCommand {
         ControlCommand {
-            trace: Trace::new(seq, 1),
+            trace: Trace::new(seq, seq * 33_333_333 + 1),
             generation,
             valid: 1,
             u,
@@ -317,7 +334,7 @@ mod tests {
     fn a_switch_in_the_past_or_to_the_active_generation_is_refused() {
         let mut a = Arbiter::new(P, ArbiterConfig::default(), 1);
         let u = [9.81, 0.0, 0.0, 0.0];
-        a.on_command(&cmd(1, 7, u), 0.0).unwrap();
+        a.on_command(&cmd(1, 7, u), 1.0).unwrap();
         let e = a.switch_at(2, 7).unwrap_err();
         assert!(e.contains("seq 7") && e.contains("later"), "{e}");
         assert!(a.switch_at(1, 100).is_err());
@@ -423,9 +440,39 @@ mod tests {
     #[test]
     fn repeated_seq_is_never_emitted_twice() {
         let mut a = Arbiter::new(P, ArbiterConfig::default(), 1);
-        assert!(a.on_command(&cmd(1, 5, [9.0; 4]), 0.0).is_some());
-        assert!(a.on_command(&cmd(1, 5, [9.0; 4]), 0.01).is_none());
-        assert!(a.on_command(&cmd(1, 4, [9.0; 4]), 0.02).is_none());
+        assert!(a.on_command(&cmd(1, 5, [9.0; 4]), 1.0).is_some());
+        assert!(a.on_command(&cmd(1, 5, [9.0; 4]), 1.01).is_none());
+        assert!(a.on_command(&cmd(1, 4, [9.0; 4]), 1.02).is_none());
         assert_eq!(a.counters.stale_seq, 2);
+    }
+
+    #[test]
+    fn a_restarted_frame_source_starting_its_seq_again_keeps_its_commands_flowing() {
+        let mut a = Arbiter::new(P, ArbiterConfig::default(), 1);
+        let u = [P.g, 0.0, 0.0, 0.0];
+        let at = |seq: u64, capture_s: f64| ControlCommand {
+            trace: Trace::new(seq, (capture_s * 1e9) as u64),
+            generation: 1,
+            valid: 1,
+            u,
+            ..Default::default()
+        };
+        for seq in 100..110u64 {
+            let t = 10.0 + seq as f64 / 30.0;
+            assert!(a.on_command(&at(seq, t - 0.002), t).is_some());
+        }
+        // the source restarted: seq from 0, captured later
+        for seq in 0..10u64 {
+            let t = 20.0 + seq as f64 / 30.0;
+            assert!(a.on_command(&at(seq, t - 0.002), t).is_some(), "seq {seq}");
+        }
+        assert_eq!(a.counters.stale_seq, 0);
+        // a replay of an older frame is stale; a capture stamp from the future is refused,
+        // so a forged command cannot lock the real ones out
+        assert!(a.on_command(&at(5, 20.1), 21.0).is_none());
+        assert_eq!(a.counters.stale_seq, 1);
+        assert!(a.on_command(&at(1_000_000_000_000, 1e9), 21.0).is_none());
+        assert_eq!(a.counters.dropped_invalid, 1);
+        assert!(a.on_command(&at(11, 21.0), 21.01).is_some());
     }
 }
