@@ -6,6 +6,7 @@
 
 mod bench;
 mod estimator;
+mod hardening;
 mod live;
 mod relay;
 mod supervisor;

@@ -11,7 +11,7 @@ use std::time::Duration;
 use crate::util::{Collector, assert_consecutive, bin, ipc_of_run, repo, start_set};
 
 /// `dualcam swap … --json --run DIR`: exit code, the report (when printed) and stderr.
-fn swap(dir: &Path, args: &[&str]) -> (Option<i32>, serde_json::Value, String) {
+pub(crate) fn swap(dir: &Path, args: &[&str]) -> (Option<i32>, serde_json::Value, String) {
     let mut all = vec!["swap"];
     all.extend_from_slice(args);
     all.extend(["--json", "--run", dir.to_str().unwrap()]);
@@ -33,7 +33,7 @@ fn swap(dir: &Path, args: &[&str]) -> (Option<i32>, serde_json::Value, String) {
     )
 }
 
-fn hover_set() -> String {
+pub(crate) fn hover_set() -> String {
     std::fs::read_to_string(repo().join("deploy/sim.toml"))
         .unwrap()
         .replace("deploy/missions/sim.toml", "deploy/missions/hover.toml")

@@ -452,6 +452,15 @@ impl Beats {
         }
     }
 
+    /// The newest `produced` seen of process `pid` of `instance` (0 when none yet).
+    pub fn produced(&mut self, instance: &str, pid: u32) -> u64 {
+        let seen = &mut self.seen;
+        self.sub.drain(|hb| {
+            seen.insert((hb.instance_name(), hb.pid), hb.produced);
+        });
+        seen.get(&(instance.to_string(), pid)).copied().unwrap_or(0)
+    }
+
     /// Waits until process `pid` of `instance` (any process when `None`) has produced `n`.
     pub fn wait_produced(&mut self, instance: &str, pid: Option<u32>, n: u64, timeout: Duration) {
         let seen = &mut self.seen;

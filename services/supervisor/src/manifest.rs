@@ -204,7 +204,12 @@ pub fn parse(path: &Path, text: &str, bin_dir: &Path) -> Result<Manifest, String
     }
     let d = &file.deployment;
     for (field, v, lo, hi) in [
-        ("heartbeat_deadline_ms", d.heartbeat_deadline_ms, 100, 60_000),
+        (
+            "heartbeat_deadline_ms",
+            d.heartbeat_deadline_ms,
+            100,
+            60_000,
+        ),
         ("shutdown_timeout_ms", d.shutdown_timeout_ms, 10, 600_000),
         ("ready_timeout_ms", d.ready_timeout_ms, 100, 600_000),
         ("failsafe_timeout_ms", d.failsafe_timeout_ms, 0, 600_000),
@@ -248,10 +253,7 @@ pub fn parse(path: &Path, text: &str, bin_dir: &Path) -> Result<Manifest, String
             return Err(err(
                 &s.name,
                 "instance",
-                format!(
-                    "{i:?}: 1 to {} characters, no NUL",
-                    dualcam_ipc::NAME_BYTES
-                ),
+                format!("{i:?}: 1 to {} characters, no NUL", dualcam_ipc::NAME_BYTES),
             ));
         }
         if let Some(a) = s.args.iter().find(|a| a.contains('\0')) {

@@ -430,7 +430,10 @@ impl Policy {
                 if !wanted {
                     self.end_for_good(
                         i,
-                        &format!("it exited ({}) and its policy does not restart it", exit.status),
+                        &format!(
+                            "it exited ({}) and its policy does not restart it",
+                            exit.status
+                        ),
                     );
                 } else if self.count_failure(i, now) {
                     let s = &mut self.slots[i];
@@ -1158,9 +1161,9 @@ mod tests {
         d.beat(0);
         d.exit(0, false);
         assert!(
-            d.p.failed()
-                .unwrap()
-                .contains("plant is down: it exited (signal: 9) and its policy does not restart it"),
+            d.p.failed().unwrap().contains(
+                "plant is down: it exited (signal: 9) and its policy does not restart it"
+            ),
             "{:?}",
             d.p.failed()
         );

@@ -208,6 +208,27 @@ pub(crate) fn spawn(
     ChildGuard::spawn(&svc.spec.name, &mut cmd)
 }
 
+/// A restarted transmitter's arguments: its own, with the state its predecessor last
+/// reported (the active generation, arming, and whether the vehicle was in flight, so that
+/// its watchdog engages at once) replacing any earlier resume flags.
+pub fn resume_args(args: &[String], st: &TransmitterStatus) -> Vec<String> {
+    let flying = st.phase >= dualcam_ipc::TransmitterPhase::Forwarding as u8;
+    let set = [
+        (
+            "--active-generation",
+            st.active_generation.max(1).to_string(),
+        ),
+        ("--resume-armed", (st.armed == 1).to_string()),
+    ];
+    let mut out = crate::swap::successor_args(args, &set);
+    // a bare flag: dropped from the old arguments, added again when still true
+    out.retain(|a| a != "--resume-flying");
+    if flying && st.armed == 1 {
+        out.push("--resume-flying".into());
+    }
+    out
+}
+
 /// The ports the supervisor watches.
 pub(crate) struct Ports {
     pub beats: EventSubscriber<Heartbeat>,
@@ -580,12 +601,15 @@ impl<'a> Supervisor<'a> {
                                 });
                             }
                         }
-                        let result = spawn(
-                            &self.services[service],
-                            self.ipc,
-                            &self.opt.workdir,
-                            &self.logs,
-                        );
+                        let mut svc = self.services[service].clone();
+                        if reason.is_some()
+                            && svc.runs("dualcam-transmitter")
+                            && let Some(st) = &self.tx_last
+                        {
+                            // the flight goes on: the generation, arming and the watchdog
+                            svc.spec.args = resume_args(&svc.spec.args, st);
+                        }
+                        let result = spawn(&svc, self.ipc, &self.opt.workdir, &self.logs);
                         let r = match result {
                             Ok(c) => {
                                 let pid = c.pid();
@@ -635,5 +659,70 @@ impl<'a> Supervisor<'a> {
                 }
             }
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn a_restarted_transmitter_resumes_the_generation_arming_and_the_flight() {
+        let st = TransmitterStatus {
+            active_generation: 3,
+            armed: 1,
+            phase: dualcam_ipc::TransmitterPhase::Forwarding as u8,
+            ..Default::default()
+        };
+        let base: Vec<String> = ["--config", "tx.toml"]
+            .iter()
+            .map(|s| s.to_string())
+            .collect();
+        let a = resume_args(&base, &st);
+        assert_eq!(
+            a,
+            [
+                "--config",
+                "tx.toml",
+                "--active-generation",
+                "3",
+                "--resume-armed",
+                "true",
+                "--resume-flying"
+            ]
+        );
+        // restarted again, now disarmed on the ground: no flags pile up
+        let st = TransmitterStatus {
+            active_generation: 3,
+            armed: 0,
+            phase: 0,
+            ..Default::default()
+        };
+        let b = resume_args(&a, &st);
+        assert_eq!(
+            b,
+            [
+                "--config",
+                "tx.toml",
+                "--active-generation",
+                "3",
+                "--resume-armed",
+                "false"
+            ]
+        );
+    }
+
+    #[test]
+    fn cpu_seconds_reads_this_process() {
+        // burn a little CPU, then the reading is positive and not absurd
+        let t = std::time::Instant::now();
+        let mut x = 0u64;
+        while t.elapsed() < std::time::Duration::from_millis(50) {
+            x = x.wrapping_mul(6364136223846793005).wrapping_add(1);
+        }
+        std::hint::black_box(x);
+        let s = super::cpu_seconds(std::process::id()).unwrap();
+        assert!(s > 0.0 && s < 3600.0, "{s}");
+        assert!(super::cpu_seconds(u32::MAX).is_none());
     }
 }

@@ -123,6 +123,13 @@ impl Arbiter {
         }
         self.armed = armed;
     }
+    /// A transmitter restarted in flight: the watchdog is engaged at once (the last valid
+    /// command counts as a watchdog period ago), so the vehicle is held at hover thrust until
+    /// the active generation's commands come, and then forwarded as usual.
+    pub fn resume_in_flight(&mut self, t: f64) {
+        self.last_valid_t = Some(t - self.cfg.watchdog_s - 1e-3);
+        self.failsafe_since = None;
+    }
     /// True when armed.
     pub fn armed(&self) -> bool {
         self.armed
@@ -237,7 +244,10 @@ impl Arbiter {
             self.counters.dropped_invalid += 1;
             return None;
         }
-        if self.last_capture_ns.is_some_and(|c| cmd.trace.capture_ns <= c) {
+        if self
+            .last_capture_ns
+            .is_some_and(|c| cmd.trace.capture_ns <= c)
+        {
             // a repeat or an older command of the active generation: never emit twice
             self.counters.stale_seq += 1;
             return None;
@@ -474,5 +484,25 @@ mod tests {
         assert!(a.on_command(&at(1_000_000_000_000, 1e9), 21.0).is_none());
         assert_eq!(a.counters.dropped_invalid, 1);
         assert!(a.on_command(&at(11, 21.0), 21.01).is_some());
+    }
+
+    #[test]
+    fn a_transmitter_resumed_in_flight_holds_at_once_and_forwards_when_commands_come() {
+        let mut a = Arbiter::new(P, ArbiterConfig::default(), 2);
+        a.set_armed(true);
+        a.resume_in_flight(5.0);
+        let u = a.tick(5.0).expect("the watchdog is engaged at once");
+        assert_eq!(a.phase(), Phase::FailsafeHold);
+        assert!(u[0] > 0.0, "hover thrust, not a cut: {u:?}");
+        // generation 2 flies (the swap before the restart is kept): its commands go through
+        assert!(
+            a.on_command(&cmd(2, 160, [P.g, 0.0, 0.0, 0.0]), 5.4)
+                .is_some()
+        );
+        assert_eq!(a.phase(), Phase::Forwarding);
+        assert!(
+            a.on_command(&cmd(1, 161, [P.g, 0.0, 0.0, 0.0]), 5.4)
+                .is_none()
+        );
     }
 }

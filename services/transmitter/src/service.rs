@@ -52,6 +52,15 @@ pub struct TransmitterArgs {
     /// The generation forwarded at start (overrides the config).
     #[arg(long)]
     pub active_generation: Option<u32>,
+    /// Arming as the previous transmitter process left it (overrides the config and
+    /// `--armed`): the supervisor passes it when it restarts a transmitter.
+    #[arg(long)]
+    pub resume_armed: Option<bool>,
+    /// The previous transmitter process died in flight: start with the watchdog engaged
+    /// (holding hover thrust) until the active generation's commands flow again, instead of
+    /// waiting, as after arming on the ground, for a first command.
+    #[arg(long)]
+    pub resume_flying: bool,
     /// Append latency intervals to this HdrHistogram interval log.
     #[arg(long)]
     pub latency_log: Option<PathBuf>,
@@ -270,6 +279,9 @@ pub fn run(args: TransmitterArgs) -> anyhow::Result<TransmitterSummary> {
     if args.armed {
         cfg.armed = true;
     }
+    if let Some(a) = args.resume_armed {
+        cfg.armed = a;
+    }
     if let Some(g) = args.active_generation {
         cfg.active_generation = g;
     }
@@ -315,6 +327,14 @@ pub fn run(args: TransmitterArgs) -> anyhow::Result<TransmitterSummary> {
     let p = QuadParams::PAPER;
     let mut arbiter = Arbiter::new(p, cfg.arbiter, cfg.active_generation);
     arbiter.set_armed(cfg.armed);
+    if args.resume_flying && cfg.armed {
+        arbiter.resume_in_flight(now_ns() as f64 * 1e-9);
+        tracing::warn!(
+            generation = cfg.active_generation,
+            "resuming a flight: holding until generation {}'s commands come",
+            cfg.active_generation
+        );
+    }
     let mut tx = Tx {
         p,
         arbiter,

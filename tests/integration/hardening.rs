@@ -1,0 +1,90 @@
+//! Faults that used to lose the vehicle (issue 23), on one live set: a transmitter killed
+//! after a hot swap comes back flying the new generation, and a frame source that restarts
+//! (its seq from 0 again) does not lock the controller out.
+
+use std::time::Duration;
+
+use dualcam_supervisor::events::Event;
+
+use crate::swap::{hover_set, swap};
+use crate::util::{Beats, events_of, is_ready, pid_of, start_set, wait_for_hover, wait_until};
+
+/// How many ready events `name` has had (its first start and every replacement).
+fn readies(dir: &std::path::Path, name: &str) -> usize {
+    events_of(dir).iter().filter(|e| is_ready(e, name)).count()
+}
+
+#[test]
+fn a_killed_transmitter_resumes_the_swapped_generation_and_a_restarted_frame_source_keeps_commands_flowing()
+ {
+    let runs = tempfile::tempdir().unwrap();
+    // the plant (the frame source of the sim set) restarts like any other service here
+    let text = hover_set().replace(
+        "after = [\"camera-ground\", \"camera-onboard\"]\nrestart = \"never\"",
+        "after = [\"camera-ground\", \"camera-onboard\"]\nrestart = \"always\"",
+    );
+    assert_ne!(
+        text,
+        hover_set(),
+        "the plant's restart policy was not replaced"
+    );
+    let (mut up, dir) = start_set(runs.path(), &text, "plant");
+    let ipc = crate::util::ipc_of_run(&dir);
+    wait_for_hover(&ipc, Duration::from_secs(60));
+    // generation 2 flies
+    let (code, r, err) = swap(&dir, &["--controller", "backstepping"]);
+    assert_eq!(code, Some(0), "{r}\n{err}");
+    assert_eq!(r["new_generation"], 2, "{r}");
+    let mut beats = Beats::of_run(&dir);
+    // the transmitter dies in flight
+    let before = readies(&dir, "transmitter");
+    let old_tx = pid_of(&dir, "transmitter").unwrap();
+    // SAFETY: kill(2) on a process of the set.
+    assert_eq!(unsafe { libc::kill(old_tx as i32, libc::SIGKILL) }, 0);
+    wait_until(Duration::from_secs(20), "the transmitter back", || {
+        readies(&dir, "transmitter") > before
+    });
+    let tx = pid_of(&dir, "transmitter").unwrap();
+    assert_ne!(tx, old_tx);
+    // it forwards generation 2's commands (before: it came back at generation 1 and
+    // forwarded nothing, and its watchdog never engaged)
+    beats.wait_produced("transmitter", Some(tx), 45, Duration::from_secs(20));
+    let log = std::fs::read_to_string(dir.join("logs/transmitter.log")).unwrap();
+    assert!(log.contains("resuming a flight"), "{log}");
+    // the frame source restarts: seq from 0 again
+    let before = readies(&dir, "plant");
+    let plant = pid_of(&dir, "plant").unwrap();
+    // SAFETY: kill(2) on a process of the set.
+    assert_eq!(unsafe { libc::kill(plant as i32, libc::SIGKILL) }, 0);
+    wait_until(Duration::from_secs(20), "the plant back", || {
+        readies(&dir, "plant") > before
+    });
+    // the same transmitter goes on forwarding: 45 more commands after the plant's restart
+    // (before: every later command was `stale` and the vehicle was cut)
+    let mut now = 0;
+    wait_until(Duration::from_secs(5), "a transmitter heartbeat", || {
+        now = beats.produced("transmitter", tx);
+        now > 0
+    });
+    beats.wait_produced("transmitter", Some(tx), now + 45, Duration::from_secs(20));
+    drop(beats);
+    let (st, _) = up.stop(Duration::from_secs(30)).unwrap();
+    assert!(st.success());
+    let events = events_of(&dir);
+    assert!(
+        !events.iter().any(|e| matches!(e, Event::Hung { .. })),
+        "{events:?}"
+    );
+    let summary: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(dir.join("summary.json")).unwrap()).unwrap();
+    assert_eq!(summary["failed"], serde_json::Value::Null, "{summary}");
+    let log = std::fs::read_to_string(dir.join("logs/transmitter.log")).unwrap();
+    let last: serde_json::Value = log
+        .lines()
+        .rev()
+        .find_map(|l| serde_json::from_str(l).ok())
+        .unwrap();
+    assert_eq!(last["active_generation"], 2, "{last}");
+    // the frames in flight when the plant died may be stale once, no more
+    assert!(last["stale"].as_u64().unwrap() < 10, "{last}");
+}
