@@ -374,7 +374,7 @@ fn a_hung_service_is_replaced_and_a_crash_loop_stops_the_set() {
     // not before its deadline: the last heartbeat was at most 100 ms before the SIGSTOP
     assert!(
         matches!(hung[0], Event::Hung { service, pid: p, silent_ms, deadline_ms: 400, starting: false }
-            if service == "transmitter" && *p == pid && *silent_ms > 400),
+            if service == "transmitter" && *p == pid && *silent_ms >= 400),
         "{hung:?}"
     );
     assert!(
