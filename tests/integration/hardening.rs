@@ -88,3 +88,57 @@ fn a_killed_transmitter_resumes_the_swapped_generation_and_a_restarted_frame_sou
     // the frames in flight when the plant died may be stale once, no more
     assert!(last["stale"].as_u64().unwrap() < 10, "{last}");
 }
+
+#[test]
+fn out_of_range_durations_are_refused_clearly_and_a_waiting_controller_ends_on_sigterm() {
+    for args in [
+        vec!["up", "--duration", "1e300", "--dry-run"],
+        vec!["tx", "--timeout-s", "1e300", "status"],
+        vec!["swap", "--timeout-s", "1e300"],
+        vec!["up", "--duration", "NaN", "--dry-run"],
+    ] {
+        let (code, err) = crate::util::run_to_end("dualcam", &args);
+        assert_eq!(code, Some(2), "{args:?}: {err}");
+        assert!(err.contains("give a number of seconds"), "{args:?}: {err}");
+        assert!(!err.contains("panicked"), "{args:?}: {err}");
+    }
+    let (code, err) = crate::util::run_to_end(
+        "dualcam-controller",
+        &["--restore-from", "1", "--restore-timeout-ms", "18446744073709551615"],
+    );
+    assert_eq!(code, Some(2), "{err}");
+    assert!(err.contains("restore-timeout-ms"), "{err}");
+    // a successor waiting for a state that never comes ends at SIGTERM, saying so
+    let w = crate::util::TestWorld::new("restorewait");
+    let mut c = w.spawn(
+        "controller",
+        "dualcam-controller",
+        &[
+            "--generation",
+            "2",
+            "--restore-from",
+            "1",
+            "--restore-timeout-ms",
+            "600000",
+            "--mission",
+            crate::util::repo()
+                .join("deploy/missions/hover.toml")
+                .to_str()
+                .unwrap(),
+        ],
+    );
+    // its node is up (iceoryx2 handles SIGTERM from here): then it waits for the state
+    w.wait(Duration::from_secs(30), "the controller's node", || {
+        w.logs().contains("actor ready")
+    });
+    c.signal(libc::SIGTERM);
+    let status = c
+        .wait_timeout(Duration::from_secs(10))
+        .expect("the waiting controller ends on SIGTERM");
+    assert!(!status.success());
+    assert!(
+        w.logs().contains("terminated while waiting for generation 1"),
+        "{}",
+        w.logs()
+    );
+}

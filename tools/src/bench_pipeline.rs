@@ -31,10 +31,10 @@ pub struct BenchPipelineArgs {
     #[arg(long, default_value = "deploy/sim.toml")]
     pub manifest: PathBuf,
     /// Seconds of each 30 Hz run.
-    #[arg(long, default_value_t = 600.0)]
+    #[arg(long, default_value_t = 600.0, value_parser = dualcam_runtime::args::parse_seconds)]
     pub duration: f64,
     /// Seconds of each unthrottled run (0 skips it).
-    #[arg(long, default_value_t = 30.0)]
+    #[arg(long, default_value_t = 30.0, value_parser = parse_seconds_or_zero)]
     pub unthrottled_duration: f64,
     /// Camera rate of the unthrottled runs, Hz (the simulated cameras render on the plant's
     /// trigger; the plant ticks at this rate, its physics keeps its own step).
@@ -54,6 +54,14 @@ pub struct BenchPipelineArgs {
     /// Where the report (report.md, report.json) and the run directories go.
     #[arg(long, default_value = "runs/bench-pipeline")]
     pub out: PathBuf,
+}
+
+/// Seconds, or 0 to skip.
+fn parse_seconds_or_zero(s: &str) -> Result<f64, String> {
+    if s.trim().parse::<f64>() == Ok(0.0) {
+        return Ok(0.0);
+    }
+    dualcam_runtime::args::parse_seconds(s)
 }
 
 /// How the services are scheduled.

@@ -44,7 +44,7 @@ pub struct SwapArgs {
     #[arg(long, value_parser = parse_bound)]
     pub max_divergence: Option<Bound>,
     /// Give up waiting for the supervisor after this long, s.
-    #[arg(long, default_value_t = 60.0)]
+    #[arg(long, default_value_t = 60.0, value_parser = dualcam_runtime::args::parse_seconds)]
     pub timeout_s: f64,
     /// Print the final report as one JSON line.
     #[arg(long)]

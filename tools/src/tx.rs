@@ -18,7 +18,7 @@ pub struct TxArgs {
     #[command(flatten)]
     pub ipc: IpcArgs,
     /// How long to wait for the transmitter's answer, s.
-    #[arg(long, default_value_t = 3.0)]
+    #[arg(long, default_value_t = 3.0, value_parser = dualcam_runtime::args::parse_seconds)]
     pub timeout_s: f64,
     #[command(subcommand)]
     pub op: TxOp,

@@ -19,7 +19,7 @@ pub struct UpArgs {
     #[arg(default_value = "deploy/sim.toml")]
     pub manifest: PathBuf,
     /// Stop after this many seconds (default: run until Ctrl-C).
-    #[arg(long)]
+    #[arg(long, value_parser = dualcam_runtime::args::parse_seconds)]
     pub duration: Option<f64>,
     /// Check the manifest and print the plan; start nothing.
     #[arg(long)]

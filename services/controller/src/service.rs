@@ -71,7 +71,7 @@ pub struct ControllerArgs {
     #[arg(long)]
     pub restore_from: Option<u32>,
     /// How long to wait for that state, ms.
-    #[arg(long, default_value_t = 3000)]
+    #[arg(long, default_value_t = 3000, value_parser = clap::value_parser!(u64).range(1..=600_000))]
     pub restore_timeout_ms: u64,
 }
 
@@ -148,7 +148,21 @@ pub fn run(a: ControllerArgs) -> anyhow::Result<ControllerSummary> {
                     found = Some(*st);
                 }
             });
-            std::thread::sleep(std::time::Duration::from_millis(2));
+            // a bounded wait that acts on SIGTERM/SIGINT like the loop does
+            use iceoryx2::node::NodeWaitFailure;
+            let terminated = match actor.node().wait(std::time::Duration::from_millis(2)) {
+                Err(NodeWaitFailure::TerminationRequest) => true,
+                Err(NodeWaitFailure::Interrupt) => matches!(
+                    actor.node().wait(std::time::Duration::ZERO),
+                    Err(NodeWaitFailure::TerminationRequest)
+                ),
+                Ok(()) => false,
+            };
+            if terminated {
+                anyhow::bail!(
+                    "--restore-from {from}: terminated while waiting for generation {from}'s state"
+                );
+            }
         }
         let st = found.ok_or_else(|| {
             anyhow::anyhow!(

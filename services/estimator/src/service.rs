@@ -59,13 +59,13 @@ pub struct EstimatorArgs {
     #[arg(long, value_enum, default_value = "seq")]
     pub pairing: Pairing,
     /// Capture-time tolerance for --pairing capture, ms.
-    #[arg(long, default_value_t = 8.0)]
+    #[arg(long, default_value_t = 8.0, value_parser = dualcam_runtime::args::parse_millis)]
     pub tolerance_ms: f64,
     /// Longest wait of a ground list for its partner, ms.
-    #[arg(long, default_value_t = 15.0)]
+    #[arg(long, default_value_t = 15.0, value_parser = dualcam_runtime::args::parse_millis)]
     pub pair_timeout_ms: f64,
     /// The on-board stream is stale after this long without a list, ms.
-    #[arg(long, default_value_t = 100.0)]
+    #[arg(long, default_value_t = 100.0, value_parser = dualcam_runtime::args::parse_millis)]
     pub stale_ms: f64,
 }
 

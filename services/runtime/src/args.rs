@@ -107,6 +107,37 @@ pub fn validate_name(what: &str, s: &str) -> Result<(), RuntimeError> {
     Ok(())
 }
 
+/// The longest duration any command takes in seconds: a year.
+pub const MAX_SECONDS: f64 = 31_536_000.0;
+
+/// A clap value parser for a duration in seconds: a finite number in (0, a year].
+pub fn parse_seconds(s: &str) -> Result<f64, String> {
+    let v: f64 = s
+        .trim()
+        .parse()
+        .map_err(|_| format!("{s:?} is not a number of seconds"))?;
+    if !(v.is_finite() && v > 0.0 && v <= MAX_SECONDS) {
+        return Err(format!(
+            "{s}: give a number of seconds above 0 and at most {MAX_SECONDS} (a year)"
+        ));
+    }
+    Ok(v)
+}
+
+/// A clap value parser for a duration in milliseconds: a finite number in [0, an hour].
+pub fn parse_millis(s: &str) -> Result<f64, String> {
+    let v: f64 = s
+        .trim()
+        .parse()
+        .map_err(|_| format!("{s:?} is not a number of milliseconds"))?;
+    if !(v.is_finite() && (0.0..=3_600_000.0).contains(&v)) {
+        return Err(format!(
+            "{s}: give a number of milliseconds from 0 to 3600000 (an hour)"
+        ));
+    }
+    Ok(v)
+}
+
 fn parse_name(s: &str) -> Result<String, String> {
     validate_name("value", s).map_err(|e| e.to_string())?;
     Ok(s.to_string())
@@ -191,6 +222,18 @@ fn parse_core(s: &str) -> Result<usize, String> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn durations_are_bounded_finite_numbers() {
+        assert_eq!(parse_seconds("2.5"), Ok(2.5));
+        for bad in ["1e300", "inf", "NaN", "-1", "0", "x"] {
+            assert!(parse_seconds(bad).is_err(), "{bad}");
+        }
+        assert_eq!(parse_millis("0"), Ok(0.0));
+        for bad in ["1e300", "-0.5", "nan", "3600001"] {
+            assert!(parse_millis(bad).is_err(), "{bad}");
+        }
+    }
 
     #[test]
     fn names_are_checked() {
