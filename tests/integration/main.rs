@@ -6,6 +6,7 @@
 
 mod bench;
 mod estimator;
+mod fuzz;
 mod hardening;
 mod live;
 mod relay;
