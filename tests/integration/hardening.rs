@@ -104,7 +104,12 @@ fn out_of_range_durations_are_refused_clearly_and_a_waiting_controller_ends_on_s
     }
     let (code, err) = crate::util::run_to_end(
         "dualcam-controller",
-        &["--restore-from", "1", "--restore-timeout-ms", "18446744073709551615"],
+        &[
+            "--restore-from",
+            "1",
+            "--restore-timeout-ms",
+            "18446744073709551615",
+        ],
     );
     assert_eq!(code, Some(2), "{err}");
     assert!(err.contains("restore-timeout-ms"), "{err}");
@@ -137,7 +142,8 @@ fn out_of_range_durations_are_refused_clearly_and_a_waiting_controller_ends_on_s
         .expect("the waiting controller ends on SIGTERM");
     assert!(!status.success());
     assert!(
-        w.logs().contains("terminated while waiting for generation 1"),
+        w.logs()
+            .contains("terminated while waiting for generation 1"),
         "{}",
         w.logs()
     );

@@ -373,6 +373,15 @@ pub fn run(a: CameraArgs) -> anyhow::Result<CameraSummary> {
         Exit::Terminated => "terminated".into(),
         Exit::Stopped => "stopped".into(),
     };
+    // a source that ended without one frame (a file that is no video, an empty directory)
+    // is a failure, not a silent success
+    if exit == Exit::Stopped && actor.ctx.produced == 0 {
+        bail!(
+            "camera {}: the source {:?} ended without delivering a frame (is it a video or an image OpenCV can read?)",
+            camera.as_str(),
+            a.source
+        );
+    }
     summary.times = timer.times();
     Ok(summary)
 }

@@ -137,6 +137,7 @@ impl Capture {
             }
             (Inner::Images(images, 0), 30.0)
         } else {
+            check_image_header(path)?;
             let cap = videoio::VideoCapture::from_file(path.as_os_str(), videoio::CAP_ANY)
                 .map_err(|e| ocv(&what, e))?;
             if !cap.is_opened().map_err(|e| ocv(&what, e))? {
@@ -226,6 +227,7 @@ impl Capture {
                 }
                 let p = &list[*next];
                 *next += 1;
+                check_image_header(p)?;
                 self.bgr = imgcodecs::imread(p.as_os_str(), imgcodecs::IMREAD_COLOR)
                     .map_err(|e| ocv(&p.display().to_string(), e))?;
                 if self.bgr.empty() {
@@ -374,5 +376,84 @@ mod tests {
             n += 1;
         }
         assert_eq!(n, 5);
+    }
+}
+
+/// The largest image side the file source decodes, px (frames are 640×480; a larger image
+/// is refused from its header, before a decoder allocates for it).
+pub const MAX_IMAGE_SIDE: u32 = 8192;
+
+/// Width and height from a PNG or JPEG header, when `head` (the file's first bytes) is one.
+pub fn image_header_dims(head: &[u8]) -> Option<(u32, u32)> {
+    let be16 = |i: usize| -> Option<u32> {
+        Some(u32::from(u16::from_be_bytes([
+            *head.get(i)?,
+            *head.get(i + 1)?,
+        ])))
+    };
+    let be32 = |i: usize| -> Option<u32> {
+        Some(u32::from_be_bytes(head.get(i..i + 4)?.try_into().ok()?))
+    };
+    if head.starts_with(b"\x89PNG\r\n\x1a\n") && head.get(12..16) == Some(b"IHDR") {
+        return Some((be32(16)?, be32(20)?));
+    }
+    if head.starts_with(&[0xFF, 0xD8]) {
+        // segments: FF marker, 2-byte length; a start of frame (C0–CF but C4, C8, CC) holds
+        // precision, height, width
+        let mut i = 2;
+        while i + 9 <= head.len() {
+            if head[i] != 0xFF {
+                return None;
+            }
+            let marker = head[i + 1];
+            if matches!(marker, 0xC0..=0xCF) && !matches!(marker, 0xC4 | 0xC8 | 0xCC) {
+                return Some((be16(i + 7)?, be16(i + 5)?));
+            }
+            i += 2 + be16(i + 2)? as usize;
+        }
+    }
+    None
+}
+
+/// Refuses an image whose header says it is larger than [`MAX_IMAGE_SIDE`] on a side.
+fn check_image_header(path: &Path) -> Result<(), String> {
+    use std::io::Read;
+    let mut head = vec![0u8; 65_536];
+    let n = std::fs::File::open(path)
+        .and_then(|mut f| f.read(&mut head))
+        .map_err(|e| format!("{}: {e}", path.display()))?;
+    if let Some((w, h)) = image_header_dims(&head[..n])
+        && (w > MAX_IMAGE_SIDE || h > MAX_IMAGE_SIDE)
+    {
+        return Err(format!(
+            "{}: a {w}×{h} image; the file source takes images of at most {MAX_IMAGE_SIDE} px a side (frames are 640×480)",
+            path.display()
+        ));
+    }
+    Ok(())
+}
+
+#[cfg(test)]
+mod header_tests {
+    use super::*;
+
+    #[test]
+    fn image_sizes_come_from_png_and_jpeg_headers_and_huge_ones_are_refused_undecoded() {
+        let mut png = b"\x89PNG\r\n\x1a\n\0\0\0\x0dIHDR".to_vec();
+        png.extend_from_slice(&20_000u32.to_be_bytes());
+        png.extend_from_slice(&20_000u32.to_be_bytes());
+        assert_eq!(image_header_dims(&png), Some((20_000, 20_000)));
+        // JPEG: SOI, an APP0 segment of 16 bytes, then SOF0 with height 480, width 640
+        let mut jpg = vec![0xFF, 0xD8, 0xFF, 0xE0, 0x00, 0x10];
+        jpg.extend_from_slice(&[0u8; 14]);
+        jpg.extend_from_slice(&[0xFF, 0xC0, 0x00, 0x11, 0x08, 0x01, 0xE0, 0x02, 0x80]);
+        assert_eq!(image_header_dims(&jpg), Some((640, 480)));
+        assert_eq!(image_header_dims(b"not an image"), None);
+        assert_eq!(image_header_dims(&[0xFF, 0xD8, 0xFF]), None);
+        let dir = tempfile::tempdir().unwrap();
+        let big = dir.path().join("big.png");
+        std::fs::write(&big, &png).unwrap();
+        let e = check_image_header(&big).unwrap_err();
+        assert!(e.contains("20000×20000") && e.contains("8192"), "{e}");
     }
 }

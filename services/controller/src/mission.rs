@@ -137,8 +137,25 @@ struct RawStep {
     timeout: Option<Spanned<f64>>,
 }
 
-fn line_of(text: &str, offset: usize) -> usize {
-    text[..offset.min(text.len())].matches('\n').count() + 1
+/// Bounds of a mission file, checked at parse time: steps, a step's duration or timeout (s),
+/// the working volume (m), a rate or tolerance of `[settings]`.
+pub const MAX_STEPS: usize = 100_000;
+pub const MAX_STEP_S: f64 = 604_800.0;
+pub const MAX_BOUND_M: f64 = 10_000.0;
+pub const MAX_SETTING: f64 = 1_000.0;
+
+/// Line numbers of byte offsets, from the newlines found once (a mission of n steps is
+/// parsed in O(n log n), not O(n²) as counting newlines before every step would be).
+struct Lines(Vec<usize>);
+
+impl Lines {
+    fn new(text: &str) -> Self {
+        Self(text.match_indices('\n').map(|(i, _)| i).collect())
+    }
+    /// The 1-based line of byte `offset`.
+    fn of(&self, offset: usize) -> usize {
+        self.0.partition_point(|&nl| nl < offset) + 1
+    }
 }
 
 impl Mission {
@@ -154,6 +171,8 @@ impl Mission {
 
     /// Parses and validates mission text; `file` names it in errors.
     pub fn parse(text: &str, file: &str) -> Result<Self, MissionError> {
+        let lines = Lines::new(text);
+        let line_of = |_: &str, offset: usize| lines.of(offset);
         let err = |line: usize, message: String| MissionError {
             file: file.to_string(),
             line,
@@ -179,10 +198,12 @@ impl Mission {
                 ("yaw-rate-deg", settings.yaw_rate_deg),
             ];
             for (name, v) in positive {
-                if !(v.is_finite() && v > 0.0) {
+                if !(v.is_finite() && v > 0.0 && v <= MAX_SETTING) {
                     return Err(err(
                         line,
-                        format!("settings field {name:?}: {v} must be a positive number"),
+                        format!(
+                            "settings field {name:?}: {v} must be a positive number of at most {MAX_SETTING}"
+                        ),
                     ));
                 }
             }
@@ -203,11 +224,13 @@ impl Mission {
                 ("bounds-y", settings.bounds_y),
                 ("bounds-z", settings.bounds_z),
             ] {
-                if !(b[0].is_finite() && b[1].is_finite() && b[0] < b[1]) {
+                if !(b[0].is_finite() && b[1].is_finite() && b[0] < b[1])
+                    || b[0].abs().max(b[1].abs()) > MAX_BOUND_M
+                {
                     return Err(err(
                         line,
                         format!(
-                            "settings field {name:?}: {b:?} must be [low, high] with low < high"
+                            "settings field {name:?}: {b:?} must be [low, high] with low < high, within ±{MAX_BOUND_M} m"
                         ),
                     ));
                 }
@@ -215,6 +238,15 @@ impl Mission {
         }
         if raw.step.is_empty() {
             return Err(err(1, "a mission needs at least one [[step]]".into()));
+        }
+        if raw.step.len() > MAX_STEPS {
+            return Err(err(
+                1,
+                format!(
+                    "{} steps; a mission holds at most {MAX_STEPS}",
+                    raw.step.len()
+                ),
+            ));
         }
         let mut steps = Vec::with_capacity(raw.step.len());
         for (i, s) in raw.step.iter().enumerate() {
@@ -265,11 +297,13 @@ impl Mission {
                 ("timeout", timeout, &s.timeout),
             ] {
                 if let (Some(v), Some(sp)) = (v, sp)
-                    && v < 0.0
+                    && !(0.0..=MAX_STEP_S).contains(&v)
                 {
                     return Err(err(
                         line_of(text, sp.span().start),
-                        format!("step {n} field {name:?}: negative duration {v} s"),
+                        format!(
+                            "step {n} field {name:?}: {v} s must be 0 to {MAX_STEP_S} s (a week)"
+                        ),
                     ));
                 }
             }
@@ -370,9 +404,14 @@ mode = "land"
         let e = error_of("[[step]]\nmode = \"hover\"\nduration = -1.0\n");
         assert_eq!((e.file.as_str(), e.line), ("bad.toml", 3), "{e}");
         assert!(
-            e.message.contains("duration") && e.message.contains("negative"),
+            e.message.contains("duration") && e.message.contains("must be 0 to"),
             "{e}"
         );
+        let e = error_of("[[step]]\nmode = \"hover\"\nduration = 1e308\n");
+        assert!(e.message.contains("(a week)"), "{e}");
+        let e =
+            error_of("[settings]\nclimb-rate = 1e308\n[[step]]\nmode = \"hover\"\nduration = 1\n");
+        assert!(e.message.contains("climb-rate"), "{e}");
 
         let e = error_of("[[step]]\nmode = \"take-off\"\nz = nan\n");
         assert_eq!(e.line, 3, "{e}");
@@ -402,5 +441,18 @@ mode = "land"
                 .message
                 .contains("does not apply")
         );
+    }
+
+    #[test]
+    fn line_numbers_come_from_one_pass_and_match_a_count_of_newlines() {
+        let text = "a\nbb\n\nccc\n";
+        let lines = Lines::new(text);
+        for off in 0..=text.len() {
+            assert_eq!(
+                lines.of(off),
+                text[..off].matches('\n').count() + 1,
+                "{off}"
+            );
+        }
     }
 }

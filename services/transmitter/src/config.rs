@@ -244,6 +244,12 @@ impl ConfigFile {
                 write_timeout_ms: s.write_timeout_ms,
             });
         }
+        if a.active_generation == 0 {
+            return Err(
+                "arbiter.active_generation = 0: generations start at 1 (controllers send 1 and up)"
+                    .into(),
+            );
+        }
         let mut ports: Vec<&str> = serial.iter().map(|s| s.port.as_str()).collect();
         ports.sort_unstable();
         if let Some(w) = ports.windows(2).find(|w| w[0] == w[1]) {
