@@ -6,6 +6,7 @@ use clap::{Parser, Subcommand};
 
 mod bench_ipc;
 mod bench_pipeline;
+mod bench_recovery;
 mod bench_sim;
 mod bench_supervisor;
 mod bench_tracker;
@@ -80,6 +81,9 @@ enum BenchCmd {
     /// The supervisor's start-up time per service and its reaction to a hung (SIGSTOP) and a
     /// killed service, over repeated starts of a manifest.
     Supervisor(bench_supervisor::BenchSupervisorArgs),
+    /// Each service killed and frozen in turn while the vehicle hovers, then the supervisor:
+    /// time to a flying replacement and the vehicle's deviation against the hover's own.
+    Recovery(bench_recovery::BenchRecoveryArgs),
 }
 
 fn main() -> ExitCode {
@@ -93,6 +97,7 @@ fn main() -> ExitCode {
         Cmd::Bench(BenchCmd::Pose(a)) => pose_compare::bench(a),
         Cmd::Bench(BenchCmd::Pipeline(a)) => bench_pipeline::run(a),
         Cmd::Bench(BenchCmd::Supervisor(a)) => bench_supervisor::run(a),
+        Cmd::Bench(BenchCmd::Recovery(a)) => bench_recovery::run(a),
         Cmd::Sim(a) => sim::main(a),
         Cmd::Tx(a) => tx::run(a),
         Cmd::Up(a) => up::run(a),
