@@ -64,6 +64,9 @@ pub struct ConfigError {
     pub message: String,
 }
 
+/// The largest gain a config may give.
+pub const MAX_GAIN: f64 = 1_000.0;
+
 impl ControllerConfig {
     /// Reads and checks `path`.
     pub fn load(path: &Path) -> Result<Self, ConfigError> {
@@ -126,8 +129,13 @@ impl ControllerConfig {
             &c.feedback_linearising.altitude_yaw,
         ));
         for (k, v) in gains {
-            if !v.is_finite() || v <= 0.0 {
-                return Err(err(&k, format!("{v} must be a finite positive number")));
+            // far above any stable gain of this vehicle (the shipped ones are at most 40); a
+            // larger one is a typo that would saturate every command
+            if !v.is_finite() || v <= 0.0 || v > MAX_GAIN {
+                return Err(err(
+                    &k,
+                    format!("{v} must be a finite positive number of at most {MAX_GAIN}"),
+                ));
             }
         }
         if c.pd.tilt_max >= std::f64::consts::FRAC_PI_2 {
@@ -186,6 +194,7 @@ mod tests {
             ("[pd]\nkp = -1.0", "pd.kp"),
             ("[pd]\ntilt-max = 2.0", "pd.tilt-max"),
             ("[backstepping]\nk = nan", "backstepping.k"),
+            ("[backstepping]\nk = 1e308", "backstepping.k"),
             ("[backstepping]\ngain = 1.0", "line 2"),
             ("[pd.altitude-yaw]\nkp-z = 0.0", "pd.altitude-yaw.kp-z"),
             ("speed = 3", "line 1"),

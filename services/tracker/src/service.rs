@@ -64,6 +64,9 @@ pub struct TrackerSummary {
 pub fn run(a: TrackerArgs) -> anyhow::Result<TrackerSummary> {
     let camera: CameraId = a.camera.into();
     let table = ColorTable::load(&a.table).map_err(|e| anyhow::anyhow!("colour table {e}"))?;
+    table
+        .check_blob_layout()
+        .map_err(|e| anyhow::anyhow!("colour table {}: {e}", a.table.display()))?;
     if !(a.shape_tolerance.is_finite() && (0.0..1.0).contains(&a.shape_tolerance)) {
         anyhow::bail!("--shape-tolerance {}: must be in [0, 1)", a.shape_tolerance);
     }

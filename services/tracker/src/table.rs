@@ -22,6 +22,9 @@
 use std::fmt::Write as _;
 use std::path::Path;
 
+/// The blob layout's colours, as classes 0–5 (blob numbers 1–6 of the paper's markers).
+pub const BLOB_CLASSES: [&str; 6] = ["red", "magenta", "green", "blue", "yellow", "cyan"];
+
 /// Most classes a table holds.
 pub const MAX_CLASSES: usize = 32;
 
@@ -115,6 +118,26 @@ fn format_set(table: &[u32; 256], bit: u32) -> String {
 }
 
 impl ColorTable {
+    /// Checks that classes 0–5 are the blob layout's colours in its order ([`BLOB_CLASSES`]):
+    /// the tracker reports a blob by its class index, so a table whose classes come in another
+    /// order would silently give every marker another marker's number.
+    pub fn check_blob_layout(&self) -> Result<(), String> {
+        let names: Vec<&str> = self.classes.iter().map(|c| c.name.as_str()).collect();
+        for (i, want) in BLOB_CLASSES.iter().enumerate() {
+            match names.get(i) {
+                Some(got) if got == want => {}
+                got => {
+                    return Err(format!(
+                        "class {i} is {}, where the blob layout needs {want:?}: classes 0–5 must be {} in this order (move the class lines)",
+                        got.map_or("missing".to_string(), |g| format!("{g:?}")),
+                        BLOB_CLASSES.join(", ")
+                    ));
+                }
+            }
+        }
+        Ok(())
+    }
+
     /// Reads a table file.
     pub fn load(path: &Path) -> Result<Self, TableError> {
         let text = std::fs::read_to_string(path).map_err(|e| TableError {
@@ -502,5 +525,30 @@ mod tests {
         assert_eq!(conf[0][1], 0.0);
         assert_eq!(t.classify(85, 100, 212), 1);
         assert_eq!(t.classify(85, 128, 128), 0);
+    }
+
+    #[test]
+    fn a_table_whose_classes_are_out_of_the_blob_order_is_refused_by_name() {
+        let ok = ColorTable::load(Path::new(concat!(
+            env!("CARGO_MANIFEST_DIR"),
+            "/../../deploy/colors/sim.txt"
+        )))
+        .unwrap();
+        assert!(ok.check_blob_layout().is_ok());
+        let mut swapped = ok.clone();
+        swapped.classes.swap(0, 1);
+        let e = swapped.check_blob_layout().unwrap_err();
+        assert!(
+            e.contains("class 0 is \"magenta\"") && e.contains("\"red\""),
+            "{e}"
+        );
+        let mut short = ok.clone();
+        short.classes.truncate(4);
+        assert!(
+            short
+                .check_blob_layout()
+                .unwrap_err()
+                .contains("class 4 is missing")
+        );
     }
 }
