@@ -222,23 +222,15 @@ pub fn ipc_of_run(dir: &std::path::Path) -> IpcArgs {
 
 /// The events of a run so far (`events.log`, typed).
 pub fn events_of(dir: &std::path::Path) -> Vec<Event> {
-    dualcam_supervisor::events::read(
-        &std::fs::read_to_string(dir.join("events.log")).unwrap_or_default(),
-    )
-    .into_iter()
-    .map(|(_, e)| e)
-    .collect()
+    dualcam_supervisor::events::read_run(dir)
+        .into_iter()
+        .map(|(_, e)| e)
+        .collect()
 }
 
 /// The pid of `service`'s newest process (from its start or restart event).
 pub fn pid_of(dir: &std::path::Path, service: &str) -> Option<u32> {
-    events_of(dir).iter().rev().find_map(|e| match e {
-        Event::Start { service: s, pid }
-        | Event::Restart {
-            service: s, pid, ..
-        } if s == service => Some(*pid),
-        _ => None,
-    })
+    dualcam_supervisor::events::newest_pid(&dualcam_supervisor::events::read_run(dir), service)
 }
 
 /// Whether `e` is the ready event of `service`.

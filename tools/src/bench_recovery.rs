@@ -34,17 +34,11 @@ pub struct BenchRecoveryArgs {
 }
 
 fn events_of(dir: &Path) -> Vec<(f64, Event)> {
-    events::read(&std::fs::read_to_string(dir.join("events.log")).unwrap_or_default())
+    events::read_run(dir)
 }
 
 fn newest_pid(dir: &Path, service: &str) -> Option<u32> {
-    events_of(dir).into_iter().rev().find_map(|(_, e)| match e {
-        Event::Start { service: s, pid }
-        | Event::Restart {
-            service: s, pid, ..
-        } if s == service => Some(pid),
-        _ => None,
-    })
+    events::newest_pid(&events::read_run(dir), service)
 }
 
 fn alive(pid: u32) -> bool {

@@ -73,17 +73,7 @@ fn wait_for(
 }
 
 fn newest_pid(dir: &Path, service: &str) -> Option<u32> {
-    let text = std::fs::read_to_string(dir.join("events.log")).ok()?;
-    events::read(&text)
-        .into_iter()
-        .rev()
-        .find_map(|(_, e)| match e {
-            Event::Start { service: s, pid }
-            | Event::Restart {
-                service: s, pid, ..
-            } if s == service => Some(pid),
-            _ => None,
-        })
+    events::newest_pid(&events::read_run(dir), service)
 }
 
 fn signal(pid: u32, sig: i32, name: &str) -> anyhow::Result<f64> {

@@ -284,6 +284,22 @@ pub fn read(text: &str) -> Vec<(f64, Event)> {
         .collect()
 }
 
+/// The events of the run in `dir` so far (its `events.log`; none when it is not there yet).
+pub fn read_run(dir: &std::path::Path) -> Vec<(f64, Event)> {
+    read(&std::fs::read_to_string(dir.join("events.log")).unwrap_or_default())
+}
+
+/// The pid of `service`'s newest process among `events` (its start or its last restart).
+pub fn newest_pid(events: &[(f64, Event)], service: &str) -> Option<u32> {
+    events.iter().rev().find_map(|(_, e)| match e {
+        Event::Start { service: s, pid }
+        | Event::Restart {
+            service: s, pid, ..
+        } if s == service => Some(*pid),
+        _ => None,
+    })
+}
+
 /// Prints `line` on stdout; a closed stdout (the console went away) is not the set's
 /// problem: the supervisor goes on and the event log keeps everything.
 pub fn console(line: &str) {
