@@ -1,10 +1,14 @@
 //! Faults that used to lose the vehicle (issue 23), on one live set: a transmitter killed
 //! after a hot swap comes back flying the new generation, and a frame source that restarts
-//! (its seq from 0 again) does not lock the controller out.
+//! (its seq from 0 again) does not lock the controller out, and commands published by a
+//! process the supervisor did not start are refused.
 
 use std::time::Duration;
 
+use dualcam_ipc::{ControlCommand, Trace, names};
+use dualcam_runtime::{Qos, now_ns, open_publisher};
 use dualcam_supervisor::events::Event;
+use iceoryx2::prelude::*;
 
 use crate::swap::{hover_set, swap};
 use crate::util::{Beats, events_of, is_ready, pid_of, start_set, wait_for_hover, wait_until};
@@ -15,7 +19,7 @@ fn readies(dir: &std::path::Path, name: &str) -> usize {
 }
 
 #[test]
-fn a_killed_transmitter_resumes_the_swapped_generation_and_a_restarted_frame_source_keeps_commands_flowing()
+fn a_killed_transmitter_resumes_the_swapped_generation_a_restarted_frame_source_keeps_commands_flowing_and_forged_commands_are_refused()
  {
     let runs = tempfile::tempdir().unwrap();
     // the plant (the frame source of the sim set) restarts like any other service here
@@ -67,6 +71,30 @@ fn a_killed_transmitter_resumes_the_swapped_generation_and_a_restarted_frame_sou
         now > 0
     });
     beats.wait_produced("transmitter", Some(tx), now + 45, Duration::from_secs(20));
+    // a process the supervisor did not start (this test) publishes commands of the active
+    // generation, with a far seq and a capture stamp of now: refused, and the real ones flow
+    {
+        let node = NodeBuilder::new()
+            .config(&ipc.config().unwrap())
+            .create::<ipc::Service>()
+            .unwrap();
+        let forger =
+            open_publisher::<ControlCommand>(&node, &ipc.deployment, names::COMMAND, Qos::MULTI)
+                .unwrap();
+        for _ in 0..20 {
+            let forged = ControlCommand {
+                trace: Trace::new(1_000_000_000_000, now_ns()),
+                generation: 2,
+                valid: 1,
+                u: [0.0, 0.0, 0.0, 0.0],
+                ..Default::default()
+            };
+            forger.send_copy(forged).unwrap();
+            std::thread::sleep(Duration::from_millis(10));
+        }
+        let now = beats.produced("transmitter", tx);
+        beats.wait_produced("transmitter", Some(tx), now + 30, Duration::from_secs(20));
+    }
     drop(beats);
     let (st, _) = up.stop(Duration::from_secs(30)).unwrap();
     assert!(st.success());
@@ -87,6 +115,7 @@ fn a_killed_transmitter_resumes_the_swapped_generation_and_a_restarted_frame_sou
     assert_eq!(last["active_generation"], 2, "{last}");
     // the frames in flight when the plant died may be stale once, no more
     assert!(last["stale"].as_u64().unwrap() < 10, "{last}");
+    assert_eq!(last["refused_senders"], 20, "{last}");
 }
 
 #[test]

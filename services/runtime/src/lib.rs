@@ -268,6 +268,22 @@ impl<T: Debug + ZeroCopySend + 'static> EventPublisher<T> {
     }
 }
 
+/// Where a sample came from: its publisher's system-wide id and the pid of the process that
+/// created the publisher's node (as iceoryx2 records it in the sample's header).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Origin {
+    pub publisher: u128,
+    pub pid: Option<u32>,
+}
+
+/// The parent pid of process `pid` (from /proc), `None` when it is gone or unreadable.
+pub fn parent_of(pid: u32) -> Option<u32> {
+    let stat = std::fs::read_to_string(format!("/proc/{pid}/stat")).ok()?;
+    // the command name may hold spaces and parentheses: the fields follow the last ')'
+    let rest = &stat[stat.rfind(')')? + 1..];
+    rest.split_whitespace().nth(1)?.parse().ok()
+}
+
 /// Something the WaitSet of [`Actor::run`] can wait on.
 pub trait Input {
     /// The listener whose events wake the loop.
@@ -292,6 +308,27 @@ impl<T: Debug + ZeroCopySend + 'static> EventSubscriber<T> {
         let mut n = 0;
         while let Ok(Some(sample)) = self.subscriber.receive() {
             f(sample.payload());
+            n += 1;
+        }
+        n
+    }
+
+    /// Like [`Self::drain`], with each sample's [`Origin`]: which publisher sent it, from
+    /// which process.
+    pub fn drain_from(&self, mut f: impl FnMut(Origin, &T)) -> usize {
+        use iceoryx2::service::header::publish_subscribe::Header;
+        let mut n = 0;
+        while let Ok(Some(sample)) = self.subscriber.receive() {
+            let header: &Header = sample.header();
+            let origin = Origin {
+                publisher: sample.origin().value(),
+                pid: header
+                    .node_id()
+                    .pid::<ipc::Service>()
+                    .ok()
+                    .and_then(|p| u32::try_from(p.value()).ok()),
+            };
+            f(origin, sample.payload());
             n += 1;
         }
         n

@@ -16,5 +16,6 @@ pub mod config;
 pub mod crc;
 pub mod crsf;
 pub mod msp;
+pub mod origin;
 pub mod serial;
 pub mod service;

@@ -82,6 +82,8 @@ pub struct TransmitterSummary {
     pub stale: u64,
     pub failsafe_entries: u64,
     pub failsafe_frames: u64,
+    /// Commands refused because their process was not started by this transmitter's parent.
+    pub refused_senders: u64,
     pub actuations: u64,
     pub serial_written: u64,
     pub serial_faults: u64,
@@ -382,13 +384,18 @@ pub fn run(args: TransmitterArgs) -> anyhow::Result<TransmitterSummary> {
     // the failsafe to its end (the controllers die with the supervisor, so the watchdog
     // engages), then leaves the link
     let supervision = dualcam_runtime::supervision::Supervision::from_env();
+    let mut senders = crate::origin::Senders::new(std::os::unix::process::parent_id());
     let mut orphan = OrphanWatch::default();
     let exit = actor.run(&[&commands, &control, &pose], Some(tick), |ctx, wake| {
         let now = now_ns();
         let t = now as f64 * 1e-9;
         match wake {
             Wake::Input(0) => {
-                commands.drain(|cmd| {
+                commands.drain_from(|from, cmd| {
+                    if !senders.allowed(from, dualcam_runtime::parent_of) {
+                        ctx.dropped += 1;
+                        return;
+                    }
                     let before = tx.arbiter.counters;
                     let t0 = now_ns();
                     if let Some(u) = tx.arbiter.on_command(cmd, t) {
@@ -471,6 +478,7 @@ pub fn run(args: TransmitterArgs) -> anyhow::Result<TransmitterSummary> {
         stale: c.stale_seq,
         failsafe_entries: c.failsafe_entries,
         failsafe_frames: tx.failsafe_frames,
+        refused_senders: senders.refused,
         actuations: tx.actuations,
         serial_written,
         serial_faults,
