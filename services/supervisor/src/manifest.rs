@@ -337,10 +337,23 @@ pub fn parse(path: &Path, text: &str, bin_dir: &Path) -> Result<Manifest, String
                 format!("{deadline_ms}: must be 100..=60000 (heartbeats come every 100 ms)"),
             ));
         }
+        let instance = s.instance.clone().unwrap_or_else(|| s.name.clone());
+        if let Some(file) = binary.file_name().and_then(|f| f.to_str())
+            && let Some(want) = expected_instance(file, &s.args)
+            && want != instance
+        {
+            return Err(err(
+                &s.name,
+                "instance",
+                format!(
+                    "{instance:?}: {file} with these args sends its heartbeat as {want:?}; set instance = {want:?} (else the supervisor waits for a heartbeat that never comes)"
+                ),
+            ));
+        }
         services.insert(
             s.name.clone(),
             Service {
-                instance: s.instance.clone().unwrap_or_else(|| s.name.clone()),
+                instance,
                 spec: s.clone(),
                 binary,
                 deadline_ms,
@@ -387,6 +400,32 @@ pub fn parse(path: &Path, text: &str, bin_dir: &Path) -> Result<Manifest, String
     })
 }
 
+/// The heartbeat instance a dualcam service binary uses with `args` (`None` for other
+/// binaries, whose instance the manifest must give).
+pub fn expected_instance(binary: &str, args: &[String]) -> Option<String> {
+    let value = |flag: &str| -> Option<String> {
+        args.iter().enumerate().find_map(|(i, a)| {
+            if a == flag {
+                args.get(i + 1).cloned()
+            } else {
+                a.strip_prefix(&format!("{flag}=")).map(str::to_string)
+            }
+        })
+    };
+    match binary {
+        "dualcam-camera" => Some(format!("camera@{}", value("--camera")?)),
+        "dualcam-tracker" => Some(format!("tracker@{}", value("--camera")?)),
+        "dualcam-controller" => Some(format!(
+            "controller@{}",
+            value("--generation").unwrap_or_else(|| "1".into())
+        )),
+        "dualcam-transmitter" => Some(value("--instance").unwrap_or_else(|| "transmitter".into())),
+        "dualcam-estimator" => Some("estimator".into()),
+        "dualcam-plant" => Some("plant".into()),
+        _ => None,
+    }
+}
+
 /// The longest deployment name: iceoryx2's prefix holds it with the pid and a random tag.
 pub const MAX_DEPLOYMENT_LEN: usize = 24;
 
@@ -426,7 +465,7 @@ mod tests {
     fn bin_dir() -> tempfile::TempDir {
         let d = tempfile::tempdir().unwrap();
         use std::os::unix::fs::PermissionsExt;
-        for b in ["a", "b"] {
+        for b in ["a", "b", "dualcam-camera"] {
             std::fs::write(d.path().join(b), "").unwrap();
             std::fs::set_permissions(d.path().join(b), std::fs::Permissions::from_mode(0o755))
                 .unwrap();
@@ -519,6 +558,10 @@ mod tests {
             (
                 format!("{HEAD}[[service]]\nname = \"x\"\nbinary = \"a\"\nrestart_window_ms = 0\n"),
                 "restart_window_ms",
+            ),
+            (
+                format!("{HEAD}[[service]]\nname = \"cam\"\nbinary = \"dualcam-camera\"\nargs = [\"--camera\", \"ground\"]\n"),
+                "set instance = \"camera@ground\"",
             ),
         ];
         for (text, want) in cases {

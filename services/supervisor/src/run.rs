@@ -348,6 +348,11 @@ pub fn up(m: &Manifest, opt: &UpOptions) -> anyhow::Result<Summary> {
 /// the temp directory, never an existing path) and a prefix with a random tag, checked to
 /// match no /dev/shm file yet, so no other user of the machine can prepare or pre-empt it.
 fn private_world(deployment: &str) -> anyhow::Result<IpcArgs> {
+    private_world_tagged(deployment, dualcam_runtime::cleanup::random_u64() as u32)
+}
+
+/// [`private_world`] with the prefix's random tag given (tests).
+fn private_world_tagged(deployment: &str, tag: u32) -> anyhow::Result<IpcArgs> {
     let root = dualcam_runtime::cleanup::new_private_dir(&std::env::temp_dir(), "dualcam-up-")
         .map_err(|e| {
             anyhow::anyhow!(
@@ -355,7 +360,6 @@ fn private_world(deployment: &str) -> anyhow::Result<IpcArgs> {
                 std::env::temp_dir().display()
             )
         })?;
-    let tag = dualcam_runtime::cleanup::random_u64() as u32;
     let mut ipc = IpcArgs::isolated(
         &format!("{deployment}{}x{tag:08x}", std::process::id()),
         root.clone(),
@@ -710,6 +714,31 @@ mod tests {
                 "false"
             ]
         );
+    }
+
+    #[test]
+    fn a_run_world_is_private_unpredictable_and_refused_when_its_names_are_taken() {
+        use std::os::unix::fs::PermissionsExt;
+        let a = private_world("t").unwrap();
+        let b = private_world("t").unwrap();
+        assert_ne!(a.prefix(), b.prefix(), "the prefix carries a random tag");
+        assert_ne!(a.iox_root, b.iox_root);
+        for w in [&a, &b] {
+            let mode = std::fs::metadata(&w.iox_root).unwrap().permissions().mode();
+            assert_eq!(mode & 0o777, 0o700);
+            dualcam_runtime::cleanup::remove_deployment_files(w);
+        }
+        // another process prepared a file under the names this run would use (the
+        // global management segment's, say): the run refuses at once, and says why
+        let tag = 0x5eed_0001;
+        let probe = private_world_tagged("t", tag).unwrap();
+        let planted = format!("/dev/shm/{}global_mgmt", probe.prefix());
+        dualcam_runtime::cleanup::remove_deployment_files(&probe);
+        std::fs::write(&planted, b"").unwrap();
+        std::fs::set_permissions(&planted, std::fs::Permissions::from_mode(0o666)).unwrap();
+        let e = private_world_tagged("t", tag).unwrap_err().to_string();
+        let _ = std::fs::remove_file(&planted);
+        assert!(e.contains("another process prepared them"), "{e}");
     }
 
     #[test]
