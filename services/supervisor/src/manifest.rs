@@ -548,11 +548,11 @@ mod tests {
                 "deployment.name",
             ),
             (
-                format!("[deployment]\nname = \"t\"\nready_timeout_ms = 0\n[[service]]\nname = \"x\"\nbinary = \"a\"\n"),
+                "[deployment]\nname = \"t\"\nready_timeout_ms = 0\n[[service]]\nname = \"x\"\nbinary = \"a\"\n".to_string(),
                 "deployment.ready_timeout_ms: 0",
             ),
             (
-                format!("[deployment]\nname = \"t\"\nshutdown_timeout_ms = 9200000000000000000\n[[service]]\nname = \"x\"\nbinary = \"a\"\n"),
+                "[deployment]\nname = \"t\"\nshutdown_timeout_ms = 9200000000000000000\n[[service]]\nname = \"x\"\nbinary = \"a\"\n".to_string(),
                 "deployment.shutdown_timeout_ms",
             ),
             (
