@@ -358,8 +358,8 @@ impl Supervisor<'_> {
                 }
                 Action::Done(msg) => {
                     let i = sw.service;
-                    if let Some(mut old) = self.children[i].take() {
-                        let _ = old.stop(grace);
+                    if let Some(old) = self.children[i].take() {
+                        self.retire(old, grace);
                     }
                     let child = sw.swap.child.take();
                     let pid = child.as_ref().map_or(0, ChildGuard::pid);
@@ -379,8 +379,8 @@ impl Supervisor<'_> {
                     (true, msg)
                 }
                 Action::Abort(msg) => {
-                    if let Some(mut c) = sw.swap.child.take() {
-                        let _ = c.stop(grace);
+                    if let Some(c) = sw.swap.child.take() {
+                        self.retire(c, grace);
                     }
                     self.swap_counts[sw.service].1 += 1;
                     (false, msg)
@@ -413,6 +413,28 @@ impl Supervisor<'_> {
                 total_ms: rep.total_ms,
             });
         }
+    }
+
+    /// A process that is no longer a service (the old generation after a swap, the new one
+    /// after an abort) is asked to end (SIGTERM) and reaped by the loop; SIGKILL follows after
+    /// `grace`. The loop does not wait for it.
+    fn retire(&mut self, child: ChildGuard, grace: Duration) {
+        child.signal(libc::SIGTERM);
+        self.retiring.push((child, Instant::now() + grace));
+    }
+
+    /// Reaps retired processes that have ended; kills those past their grace.
+    pub(crate) fn reap_retired(&mut self, now: Instant) {
+        self.retiring.retain_mut(|(c, kill_at)| {
+            if c.try_wait().is_some() {
+                return false;
+            }
+            if now >= *kill_at {
+                c.signal(libc::SIGKILL);
+                *kill_at = now + Duration::from_secs(3600);
+            }
+            true
+        });
     }
 
     /// The set is stopping: a swap in progress is aborted (the old generation stays).

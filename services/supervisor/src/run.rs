@@ -256,6 +256,8 @@ pub(crate) struct Supervisor<'a> {
     /// Each service as it runs now (a swap changes a controller's arguments and binary).
     pub services: Vec<Service>,
     pub swapping: Option<Swapping>,
+    /// Processes that are no longer services, each with when it gets SIGKILL.
+    pub retiring: Vec<(ChildGuard, Instant)>,
     pub swaps: Vec<SwapOutcome>,
     /// Per service: swaps done and aborted, and the lowest generation a swap may use next.
     pub swap_counts: Vec<(u32, u32, u32)>,
@@ -435,6 +437,7 @@ impl<'a> Supervisor<'a> {
             children: (0..n).map(|_| None).collect(),
             services: m.services.clone(),
             swapping: None,
+            retiring: Vec::new(),
             swaps: Vec::new(),
             swap_counts: vec![(0, 0, 0); n],
             tx_last: None,
@@ -540,6 +543,7 @@ impl<'a> Supervisor<'a> {
         self.ports.poses.drain(|p| metrics.on_pose(p));
         self.ports.acts.drain(|a| metrics.on_actuation(a));
         self.reap(now);
+        self.reap_retired(now);
         self.serve_requests(now);
         self.advance_swap();
         self.policy.tick(now);

@@ -129,6 +129,10 @@ impl Supervisor<'_> {
         for &i in &rest {
             self.stop_service(i, grace);
         }
+        // retired processes (a swap's old or aborted generation) still ending
+        for (mut c, _) in std::mem::take(&mut self.retiring) {
+            let _ = c.stop(grace);
+        }
         // services never started (the set failed first) have nothing to stop
         for i in 0..self.children.len() {
             if self.children[i].is_some() {
