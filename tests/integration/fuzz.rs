@@ -221,4 +221,45 @@ proptest! {
             }
         }
     }
+
+    /// What `dualcam estimate` and the estimator service do with any observations a tracker
+    /// line can carry (any blob number, duplicates, NaN, huge or negative values): every
+    /// method returns a pose or an error, never a panic, and an accepted pose is finite.
+    #[test]
+    fn every_pose_method_survives_any_observations(
+        method in prop::sample::select(vec![
+            dualcam_estimator::Method::TwoCamera,
+            dualcam_estimator::Method::Direct,
+            dualcam_estimator::Method::FourPoint,
+            dualcam_estimator::Method::Linear,
+            dualcam_estimator::Method::Stereo,
+            dualcam_estimator::Method::Joint,
+            dualcam_estimator::Method::PnpIppe,
+            dualcam_estimator::Method::PnpSqpnp,
+        ]),
+        ground in prop::collection::vec(obs(), 0..9),
+        onboard in prop::collection::vec(obs(), 0..3),
+        stereo in prop::collection::vec(obs(), 0..7),
+    ) {
+        use dualcam_estimator::{Observations, Setup, accept, estimate};
+        let o = Observations { ground, onboard, stereo };
+        let setup = Setup::default();
+        if let Ok(p) = estimate(method, &o, &setup).and_then(|p| accept(&o, &setup.rig, p)) {
+            prop_assert!(p.0.position.iter().all(|v| v.is_finite()), "{:?}", p.0);
+        }
+    }
+}
+
+/// A blob observation as a `dualcam track` line may give it.
+fn obs() -> impl Strategy<Value = dualcam_estimator::Obs> {
+    let num = prop_oneof![
+        4 => 200.0..440.0f64, 1 => any::<f64>(), 1 => Just(f64::NAN), 1 => -1e6..1e6f64,
+    ];
+    (
+        0u8..8,
+        num.clone(),
+        num.clone(),
+        prop_oneof![4 => 5.0..800.0f64, 1 => any::<f64>()],
+    )
+        .prop_map(|(number, u, v, area)| dualcam_estimator::Obs { number, u, v, area })
 }
