@@ -177,3 +177,47 @@ fn out_of_range_durations_are_refused_clearly_and_a_waiting_controller_ends_on_s
         w.logs()
     );
 }
+
+#[test]
+fn a_frozen_plant_whose_policy_is_never_is_not_respawned_and_the_set_stops_as_failed() {
+    let runs = tempfile::tempdir().unwrap();
+    let text = hover_set().replace(
+        "heartbeat_deadline_ms = 1000",
+        "heartbeat_deadline_ms = 400",
+    );
+    let (mut up, dir) = start_set(runs.path(), &text, "plant");
+    let plant = pid_of(&dir, "plant").unwrap();
+    // SAFETY: SIGSTOP to a process of the set: it stops beating
+    assert_eq!(unsafe { libc::kill(plant as i32, libc::SIGSTOP) }, 0);
+    let status = up
+        .wait_timeout(Duration::from_secs(60))
+        .expect("the set stops by itself");
+    assert_eq!(status.code(), Some(1), "a failure");
+    let events = events_of(&dir);
+    assert!(
+        events
+            .iter()
+            .any(|e| matches!(e, Event::Hung { service, .. } if service == "plant")),
+        "{events:?}"
+    );
+    assert!(
+        !events
+            .iter()
+            .any(|e| matches!(e, Event::Restart { service, .. } if service == "plant")),
+        "restart = never, yet the plant was restarted: {events:?}"
+    );
+    let summary: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(dir.join("summary.json")).unwrap()).unwrap();
+    assert!(
+        summary["failed"]
+            .as_str()
+            .is_some_and(|f| f.contains("plant is down: it hung")),
+        "{summary}"
+    );
+    assert_eq!(summary["stopped_by"], "failure");
+    // the controllers went first and the transmitter's failsafe ran before the rest stopped
+    assert!(
+        events.iter().any(|e| matches!(e, Event::Failsafe { .. })),
+        "{events:?}"
+    );
+}
