@@ -204,7 +204,7 @@ fn dualcam_up_flies_the_sim_set_restarts_a_killed_service_and_cleans_up() {
 fn manifest_errors_start_nothing_and_the_hardware_manifest_checks() {
     let dir = tempfile::tempdir().unwrap();
     let bad = dir.path().join("bad.toml");
-    std::fs::write(&bad, "[deployment]\nname = \"x\"\n[[service]]\nname = \"a\"\nbinary = \"dualcam-plant\"\nafter = [\"b\"]\n[[service]]\nname = \"b\"\nbinary = \"dualcam-plant\"\nafter = [\"a\"]\n").unwrap();
+    std::fs::write(&bad, "[deployment]\nname = \"x\"\n[[service]]\nname = \"a\"\nbinary = \"dualcam-plant\"\ninstance = \"plant\"\nafter = [\"b\"]\n[[service]]\nname = \"b\"\nbinary = \"dualcam-transmitter\"\ninstance = \"transmitter\"\nafter = [\"a\"]\n").unwrap();
     let (code, err) = run_to_end(
         "dualcam",
         &[

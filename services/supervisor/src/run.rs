@@ -127,8 +127,16 @@ pub struct SwapOutcome {
     pub total_ms: f32,
 }
 
-/// User + system CPU time of a process, s (from /proc/PID/stat), `None` when unreadable.
+/// CPU time of a process, s: from /proc/PID/schedstat (nanoseconds on the CPU, so a service
+/// that runs a few ms over a short run is not rounded to 0), else user + system time from
+/// /proc/PID/stat (clock ticks); `None` when unreadable.
 pub fn cpu_seconds(pid: u32) -> Option<f64> {
+    if let Some(ns) = std::fs::read_to_string(format!("/proc/{pid}/schedstat"))
+        .ok()
+        .and_then(|s| s.split_whitespace().next()?.parse::<u64>().ok())
+    {
+        return Some(ns as f64 * 1e-9);
+    }
     let stat = std::fs::read_to_string(format!("/proc/{pid}/stat")).ok()?;
     // the command name may hold spaces and parentheses: the fields follow the last ')'
     let rest = &stat[stat.rfind(')')? + 1..];
