@@ -1,8 +1,8 @@
 //! Running a manifest (`dualcam up`): the driver of the [`Policy`].
 //!
 //! One loop blocks in an iceoryx2 WaitSet on the heartbeat listener, the control service's
-//! event, the data streams it watches (truth, poses, actuations, commands, the transmitter's
-//! status) and a 20 ms interval. Each wake makes one pass: every heartbeat goes to the
+//! event, the data streams it watches (poses, actuations, commands, the transmitter's status;
+//! the 200 Hz truth is drained on every wake) and a 20 ms interval. Each wake makes one pass: every heartbeat goes to the
 //! policy (or to a swap's new process), children are reaped (waitpid), control requests are
 //! answered, a swap is advanced, the policy's clock ticks, and its actions are carried out.
 //! There is no sleep in the loop.
@@ -476,9 +476,10 @@ impl<'a> Supervisor<'a> {
         let waitset = WaitSetBuilder::new()
             .create::<ipc::Service>()
             .map_err(|e| anyhow::anyhow!("creating the supervisor's WaitSet: {e:?}"))?;
+        // the truth (200 Hz) does not wake the loop: it is drained on every wake, which
+        // comes at least every interval
         let listeners = [
             ports.beats.listener(),
-            ports.truth.listener(),
             ports.poses.listener(),
             ports.acts.listener(),
             ports.commands.listener(),
