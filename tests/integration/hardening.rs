@@ -11,12 +11,7 @@ use dualcam_supervisor::events::Event;
 use iceoryx2::prelude::*;
 
 use crate::swap::{hover_set, swap};
-use crate::util::{Beats, events_of, is_ready, pid_of, start_set, wait_for_hover, wait_until};
-
-/// How many ready events `name` has had (its first start and every replacement).
-fn readies(dir: &std::path::Path, name: &str) -> usize {
-    events_of(dir).iter().filter(|e| is_ready(e, name)).count()
-}
+use crate::util::{Beats, events_of, pid_of, ready_count, start_set, wait_for_hover, wait_until};
 
 #[test]
 fn a_killed_transmitter_resumes_the_swapped_generation_a_restarted_frame_source_keeps_commands_flowing_and_forged_commands_are_refused()
@@ -41,12 +36,12 @@ fn a_killed_transmitter_resumes_the_swapped_generation_a_restarted_frame_source_
     assert_eq!(r["new_generation"], 2, "{r}");
     let mut beats = Beats::of_run(&dir);
     // the transmitter dies in flight
-    let before = readies(&dir, "transmitter");
+    let before = ready_count(&dir, "transmitter");
     let old_tx = pid_of(&dir, "transmitter").unwrap();
     // SAFETY: kill(2) on a process of the set.
     assert_eq!(unsafe { libc::kill(old_tx as i32, libc::SIGKILL) }, 0);
     wait_until(Duration::from_secs(20), "the transmitter back", || {
-        readies(&dir, "transmitter") > before
+        ready_count(&dir, "transmitter") > before
     });
     let tx = pid_of(&dir, "transmitter").unwrap();
     assert_ne!(tx, old_tx);
@@ -56,12 +51,12 @@ fn a_killed_transmitter_resumes_the_swapped_generation_a_restarted_frame_source_
     let log = std::fs::read_to_string(dir.join("logs/transmitter.log")).unwrap();
     assert!(log.contains("resuming a flight"), "{log}");
     // the frame source restarts: seq from 0 again
-    let before = readies(&dir, "plant");
+    let before = ready_count(&dir, "plant");
     let plant = pid_of(&dir, "plant").unwrap();
     // SAFETY: kill(2) on a process of the set.
     assert_eq!(unsafe { libc::kill(plant as i32, libc::SIGKILL) }, 0);
     wait_until(Duration::from_secs(20), "the plant back", || {
-        readies(&dir, "plant") > before
+        ready_count(&dir, "plant") > before
     });
     // the same transmitter goes on forwarding: 45 more commands after the plant's restart
     // (before: every later command was `stale` and the vehicle was cut)

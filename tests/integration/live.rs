@@ -88,11 +88,7 @@ fn the_loop_flies_the_vehicle_to_a_hover_from_the_cameras_alone() {
                 "the plant diverged"
             );
             if start.elapsed() > Duration::from_secs(8) {
-                let e = ((s.position[0]).powi(2)
-                    + (s.position[1]).powi(2)
-                    + (s.position[2] - 1.0).powi(2))
-                .sqrt();
-                worst_after_climb = worst_after_climb.max(e);
+                worst_after_climb = worst_after_climb.max(crate::util::hover_error(&s));
                 max_tilt = max_tilt.max(s.yaw_pitch_roll[1].abs().max(s.yaw_pitch_roll[2].abs()));
             }
         }

@@ -11,15 +11,11 @@ use dualcam_runtime::child::ChildGuard;
 use dualcam_supervisor::events::{Event, RestartReason};
 
 use crate::util::{
-    Beats, bin, events_of, is_ready, pid_of, repo, run_to_end, start_set, wait_event, wait_for_run,
+    Beats, bin, events_of, pid_of, repo, run_to_end, start_set, wait_event, wait_for_run,
     wait_until,
 };
 
-/// Whether process `pid` still exists (a zombie of ours counts until reaped).
-fn alive(pid: u32) -> bool {
-    // SAFETY: signal 0 only checks whether the process exists.
-    unsafe { libc::kill(pid as i32, 0) == 0 }
-}
+use dualcam_runtime::proc::exists as alive;
 
 fn hung_events(events: &[Event]) -> Vec<&Event> {
     events
@@ -286,12 +282,7 @@ fn every_service_killed_in_turn_is_restarted_and_the_vehicle_stays_near_its_hove
     let watch = |d: Duration, worst: &mut f64| {
         let start = Instant::now();
         while start.elapsed() < d {
-            truth.drain(|s| {
-                let e =
-                    (s.position[0].powi(2) + s.position[1].powi(2) + (s.position[2] - 1.0).powi(2))
-                        .sqrt();
-                *worst = worst.max(e);
-            });
+            truth.drain(|s| *worst = worst.max(crate::util::hover_error(s)));
             std::thread::sleep(Duration::from_millis(10));
         }
     };
@@ -315,11 +306,10 @@ fn every_service_killed_in_turn_is_restarted_and_the_vehicle_stays_near_its_hove
             0,
             "{name}"
         );
-        let readies = || events_of(&dir).iter().filter(|e| is_ready(e, name)).count();
-        let before = readies();
+        let before = crate::util::ready_count(&dir, name);
         // restarted, and its new process up again (a heartbeat)
         wait_until(Duration::from_secs(20), &format!("{name} up again"), || {
-            readies() > before
+            crate::util::ready_count(&dir, name) > before
         });
         // the vehicle watched over the gap and a second after
         watch(Duration::from_secs(1), &mut worst);

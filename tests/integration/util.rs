@@ -98,24 +98,12 @@ impl TestWorld {
     /// Waits until every one of `instances` has sent a heartbeat (its loop runs, so its
     /// subscriptions exist): the condition to start its publishers on, instead of a sleep.
     pub fn wait_beating(&self, instances: &[&str], timeout: Duration) {
-        let node = NodeBuilder::new()
-            .config(&self.ipc.config().unwrap())
-            .create::<ipc::Service>()
-            .unwrap();
-        let beats = open_subscriber::<dualcam_ipc::Heartbeat>(
-            &node,
-            &self.ipc.deployment,
-            names::HEARTBEAT,
-            Qos::HEARTBEAT,
-            None,
-        )
-        .unwrap();
-        let mut seen = std::collections::BTreeSet::new();
+        let mut beats = Beats::new(&self.ipc);
         self.wait(timeout, &format!("heartbeats of {instances:?}"), || {
-            beats.drain(|hb| {
-                seen.insert(hb.instance_name());
-            });
-            instances.iter().all(|i| seen.contains(*i))
+            beats.take();
+            instances
+                .iter()
+                .all(|i| beats.seen.keys().any(|(seen, _)| seen == i))
         });
     }
 
@@ -231,6 +219,19 @@ pub fn events_of(dir: &std::path::Path) -> Vec<Event> {
 /// The pid of `service`'s newest process (from its start or restart event).
 pub fn pid_of(dir: &std::path::Path, service: &str) -> Option<u32> {
     dualcam_supervisor::events::newest_pid(&dualcam_supervisor::events::read_run(dir), service)
+}
+
+/// How many ready events `service` has had (its first start and every replacement).
+pub fn ready_count(dir: &std::path::Path, service: &str) -> usize {
+    events_of(dir)
+        .iter()
+        .filter(|e| is_ready(e, service))
+        .count()
+}
+
+/// The vehicle's distance from the hover point of `deploy/missions/hover.toml`, (0, 0, 1) m.
+pub fn hover_error(s: &PlantState) -> f64 {
+    (s.position[0].powi(2) + s.position[1].powi(2) + (s.position[2] - 1.0).powi(2)).sqrt()
 }
 
 /// Whether `e` is the ready event of `service`.
@@ -378,11 +379,7 @@ impl Collector {
                         let watching = watch.load(Ordering::Relaxed);
                         truth.drain(|p| {
                             if watching {
-                                let e = (p.position[0].powi(2)
-                                    + p.position[1].powi(2)
-                                    + (p.position[2] - 1.0).powi(2))
-                                .sqrt();
-                                s.worst = s.worst.max(e);
+                                s.worst = s.worst.max(hover_error(p));
                             }
                         });
                     }
@@ -422,9 +419,8 @@ pub struct Beats {
 }
 
 impl Beats {
-    /// Subscribes to the heartbeats of the run in `dir`. Drop it before the run ends.
-    pub fn of_run(dir: &std::path::Path) -> Self {
-        let ipc = ipc_of_run(dir);
+    /// Subscribes to the heartbeats of the iceoryx2 world `ipc`. Drop it before the world ends.
+    pub fn new(ipc: &IpcArgs) -> Self {
         let node = NodeBuilder::new()
             .config(&ipc.config().unwrap())
             .create::<ipc::Service>()
@@ -444,24 +440,34 @@ impl Beats {
         }
     }
 
-    /// The newest `produced` seen of process `pid` of `instance` (0 when none yet).
-    pub fn produced(&mut self, instance: &str, pid: u32) -> u64 {
+    /// Subscribes to the heartbeats of the run in `dir`. Drop it before the run ends.
+    pub fn of_run(dir: &std::path::Path) -> Self {
+        Self::new(&ipc_of_run(dir))
+    }
+
+    /// Takes every waiting heartbeat into `seen`.
+    fn take(&mut self) {
         let seen = &mut self.seen;
         self.sub.drain(|hb| {
             seen.insert((hb.instance_name(), hb.pid), hb.produced);
         });
-        seen.get(&(instance.to_string(), pid)).copied().unwrap_or(0)
+    }
+
+    /// The newest `produced` seen of process `pid` of `instance` (0 when none yet).
+    pub fn produced(&mut self, instance: &str, pid: u32) -> u64 {
+        self.take();
+        self.seen
+            .get(&(instance.to_string(), pid))
+            .copied()
+            .unwrap_or(0)
     }
 
     /// Waits until process `pid` of `instance` (any process when `None`) has produced `n`.
     pub fn wait_produced(&mut self, instance: &str, pid: Option<u32>, n: u64, timeout: Duration) {
-        let seen = &mut self.seen;
-        let sub = &self.sub;
         wait_until(timeout, &format!("{instance} to produce {n}"), || {
-            sub.drain(|hb| {
-                seen.insert((hb.instance_name(), hb.pid), hb.produced);
-            });
-            seen.iter()
+            self.take();
+            self.seen
+                .iter()
                 .any(|((i, p), &c)| i == instance && pid.is_none_or(|q| q == *p) && c >= n)
         });
     }
@@ -480,12 +486,7 @@ pub fn wait_for_hover(ipc: &IpcArgs, timeout: Duration) {
     let mut near_since: Option<Instant> = None;
     wait_until(timeout, "the climb to the hover", || {
         let mut e = None;
-        truth.drain(|s| {
-            e = Some(
-                (s.position[0].powi(2) + s.position[1].powi(2) + (s.position[2] - 1.0).powi(2))
-                    .sqrt(),
-            );
-        });
+        truth.drain(|s| e = Some(hover_error(s)));
         match e {
             Some(e) if e > 0.05 => near_since = None,
             Some(_) => {

@@ -41,11 +41,6 @@ fn newest_pid(dir: &Path, service: &str) -> Option<u32> {
     events::newest_pid(&events::read_run(dir), service)
 }
 
-fn alive(pid: u32) -> bool {
-    // SAFETY: signal 0 only checks for existence.
-    unsafe { libc::kill(pid as i32, 0) == 0 }
-}
-
 /// The run's truth stream and the hover error of its newest state.
 struct Truth {
     sub: dualcam_runtime::EventSubscriber<PlantState>,
@@ -231,7 +226,7 @@ pub fn run(a: BenchRecoveryArgs) -> anyhow::Result<()> {
     let t = Instant::now();
     up.signal(libc::SIGKILL);
     let _ = up.wait_timeout(Duration::from_secs(10));
-    while pids.iter().any(|&p| alive(p)) {
+    while pids.iter().any(|&p| dualcam_runtime::proc::exists(p)) {
         if t.elapsed() > Duration::from_secs(60) {
             bail!("processes of the killed supervisor's set still run after 60 s");
         }

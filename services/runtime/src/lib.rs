@@ -47,6 +47,7 @@ pub mod child;
 pub mod cleanup;
 pub mod huge;
 pub mod latency;
+pub mod proc;
 pub mod realtime;
 pub mod supervision;
 
@@ -274,14 +275,6 @@ impl<T: Debug + ZeroCopySend + 'static> EventPublisher<T> {
 pub struct Origin {
     pub publisher: u128,
     pub pid: Option<u32>,
-}
-
-/// The parent pid of process `pid` (from /proc), `None` when it is gone or unreadable.
-pub fn parent_of(pid: u32) -> Option<u32> {
-    let stat = std::fs::read_to_string(format!("/proc/{pid}/stat")).ok()?;
-    // the command name may hold spaces and parentheses: the fields follow the last ')'
-    let rest = &stat[stat.rfind(')')? + 1..];
-    rest.split_whitespace().nth(1)?.parse().ok()
 }
 
 /// Something the WaitSet of [`Actor::run`] can wait on.

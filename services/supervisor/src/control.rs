@@ -143,7 +143,7 @@ impl Supervisor<'_> {
                         (None, _) => (false, format!("no service {name:?} in this set")),
                         (Some(i), None) => match self.start_swap(&req, i) {
                             Ok(sw) => {
-                                self.swap_counts[i].2 = sw.new_generation() + 1;
+                                self.policy.slots[i].next_generation = sw.new_generation() + 1;
                                 self.events.log(&Event::Swap {
                                     service: name.clone(),
                                     phase: SwapPhase::Started,
@@ -259,7 +259,7 @@ impl Supervisor<'_> {
             max_divergence,
         };
         let old = hb.generation.max(1);
-        let new = (old + 1).max(self.swap_counts[index].2);
+        let new = (old + 1).max(slot.next_generation);
         let mut set = vec![("--generation", new.to_string())];
         if let Some(k) = kind {
             set.push(("--controller", swap::kind_arg(k).to_string()));
@@ -375,14 +375,14 @@ impl Supervisor<'_> {
                     };
                     self.services[i].instance = instance.clone();
                     self.policy.swapped(i, pid, &instance, now);
-                    self.swap_counts[i].0 += 1;
+                    self.policy.slots[i].swaps += 1;
                     (true, msg)
                 }
                 Action::Abort(msg) => {
                     if let Some(c) = sw.swap.child.take() {
                         self.retire(c, grace);
                     }
-                    self.swap_counts[sw.service].1 += 1;
+                    self.policy.slots[sw.service].swaps_aborted += 1;
                     (false, msg)
                 }
             };
@@ -454,7 +454,7 @@ impl Supervisor<'_> {
             phase: SwapPhase::Aborted,
             message: msg.clone(),
         });
-        self.swap_counts[sw.service].1 += 1;
+        self.policy.slots[sw.service].swaps_aborted += 1;
         self.policy.set_swapping(sw.service, false);
         respond(
             &sw.request,

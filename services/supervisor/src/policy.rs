@@ -137,10 +137,15 @@ pub struct Slot {
     pub hangs: u32,
     /// `produced` of the processes of this service that have been replaced.
     pub produced_before: u64,
-    /// It has sent a heartbeat at least once (any process).
-    pub ever_ready: bool,
+    /// From its first process's start to its first heartbeat, ms (set once: it has been up).
+    pub first_ready_ms: Option<f64>,
     /// A hot swap of this service is in progress.
     pub swapping: bool,
+    /// Hot swaps done and aborted.
+    pub swaps: u32,
+    pub swaps_aborted: u32,
+    /// The lowest generation a swap may use (never reused, not even an aborted swap's).
+    pub next_generation: u32,
     /// When it first started, in the set's start order.
     pub start_order: Option<usize>,
 }
@@ -160,10 +165,18 @@ impl Slot {
             recent_failures: std::collections::VecDeque::new(),
             hangs: 0,
             produced_before: 0,
-            ever_ready: false,
+            first_ready_ms: None,
             swapping: false,
+            swaps: 0,
+            swaps_aborted: 0,
+            next_generation: 0,
             start_order: None,
         }
+    }
+
+    /// It has sent a heartbeat at least once (any process).
+    pub fn ever_ready(&self) -> bool {
+        self.first_ready_ms.is_some()
     }
 
     /// Whether `hb` is this slot's current (or last) process's heartbeat.
@@ -228,7 +241,8 @@ pub struct Policy {
     ready_timeout: Duration,
     grace: Duration,
     created: Instant,
-    set_ready: bool,
+    /// From the policy's creation until every service was up, ms.
+    set_ready_ms: Option<f64>,
     stopping: bool,
     failed: Option<String>,
     starts: usize,
@@ -249,7 +263,7 @@ impl Policy {
             ready_timeout,
             grace,
             created: now,
-            set_ready: false,
+            set_ready_ms: None,
             stopping: false,
             failed: None,
             starts: 0,
@@ -269,7 +283,12 @@ impl Policy {
 
     /// Every service has been up once.
     pub fn set_ready(&self) -> bool {
-        self.set_ready
+        self.set_ready_ms.is_some()
+    }
+
+    /// From the policy's creation until every service was up, ms.
+    pub fn set_ready_ms(&self) -> Option<f64> {
+        self.set_ready_ms
     }
 
     /// The index of the service named `name`.
@@ -301,18 +320,20 @@ impl Policy {
         s.last_beat = Some(now);
         if let State::Starting { since } = s.state {
             s.state = State::Up;
-            s.ever_ready = true;
+            let after_ms = now.duration_since(since).as_secs_f64() * 1e3;
+            s.first_ready_ms.get_or_insert(after_ms);
             let e = Event::Ready {
                 service: s.plan.name.clone(),
                 pid: hb.pid,
-                after_ms: now.duration_since(since).as_secs_f64() * 1e3,
+                after_ms,
             };
             self.log(e);
-            if !self.set_ready && self.slots.iter().all(|s| s.ever_ready) {
-                self.set_ready = true;
+            if self.set_ready_ms.is_none() && self.slots.iter().all(Slot::ever_ready) {
+                let after_ms = now.duration_since(self.created).as_secs_f64() * 1e3;
+                self.set_ready_ms = Some(after_ms);
                 let e = Event::SetReady {
                     services: self.slots.len(),
-                    after_ms: now.duration_since(self.created).as_secs_f64() * 1e3,
+                    after_ms,
                 };
                 self.log(e);
                 self.actions.push(Action::SetReady);
@@ -414,7 +435,7 @@ impl Policy {
                     self.respawn(i, RestartReason::Hung);
                 }
             }
-            State::Starting { .. } if !self.slots[i].ever_ready && !self.set_ready => {
+            State::Starting { .. } if !self.slots[i].ever_ready() && !self.set_ready() => {
                 self.slots[i].state = State::Down;
                 self.fail(format!(
                     "{name} exited during start-up ({}); see its log",
@@ -562,7 +583,7 @@ impl Policy {
                     }
                 }
                 State::Starting { since } if now.duration_since(since) > self.ready_timeout => {
-                    if !self.set_ready && !self.slots[i].ever_ready {
+                    if !self.set_ready() && !self.slots[i].ever_ready() {
                         let name = self.slots[i].plan.name.clone();
                         self.fail(format!(
                             "{name} sent no heartbeat within {} ms of its start",

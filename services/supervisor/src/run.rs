@@ -127,27 +127,6 @@ pub struct SwapOutcome {
     pub total_ms: f32,
 }
 
-/// CPU time of a process, s: from /proc/PID/schedstat (nanoseconds on the CPU, so a service
-/// that runs a few ms over a short run is not rounded to 0), else user + system time from
-/// /proc/PID/stat (clock ticks); `None` when unreadable.
-pub fn cpu_seconds(pid: u32) -> Option<f64> {
-    if let Some(ns) = std::fs::read_to_string(format!("/proc/{pid}/schedstat"))
-        .ok()
-        .and_then(|s| s.split_whitespace().next()?.parse::<u64>().ok())
-    {
-        return Some(ns as f64 * 1e-9);
-    }
-    let stat = std::fs::read_to_string(format!("/proc/{pid}/stat")).ok()?;
-    // the command name may hold spaces and parentheses: the fields follow the last ')'
-    let rest = &stat[stat.rfind(')')? + 1..];
-    let f: Vec<&str> = rest.split_whitespace().collect();
-    // after ')': state is field 3 of stat(5), so utime (14) and stime (15) are at 11, 12
-    let ticks: u64 = f.get(11)?.parse::<u64>().ok()? + f.get(12)?.parse::<u64>().ok()?;
-    // SAFETY: sysconf has no preconditions.
-    let hz = unsafe { libc::sysconf(libc::_SC_CLK_TCK) };
-    (hz > 0).then(|| ticks as f64 / hz as f64)
-}
-
 /// The signal the kernel sends a service when the supervisor dies: controllers are killed at
 /// once (nothing may keep commanding the vehicle unsupervised), the transmitter gets none (it
 /// sees its parent gone and flies its failsafe first), the rest are asked to end.
@@ -267,16 +246,12 @@ pub(crate) struct Supervisor<'a> {
     /// Processes that are no longer services, each with when it gets SIGKILL.
     pub retiring: Vec<(ChildGuard, Instant)>,
     pub swaps: Vec<SwapOutcome>,
-    /// Per service: swaps done and aborted, and the lowest generation a swap may use next.
-    pub swap_counts: Vec<(u32, u32, u32)>,
     pub tx_last: Option<TransmitterStatus>,
     pub metrics: Metrics,
     pub notifier: Notifier,
     pub start: Instant,
     /// Set when the loop must end: `signal`, `dualcam stop`, `duration`.
     pub stop_reason: Option<String>,
-    pub ready_ms: Vec<Option<f64>>,
-    pub set_ready_ms: Option<f64>,
 }
 
 /// The loop's interval: control requests, reaping and the policy's clock.
@@ -447,14 +422,11 @@ impl<'a> Supervisor<'a> {
             swapping: None,
             retiring: Vec::new(),
             swaps: Vec::new(),
-            swap_counts: vec![(0, 0, 0); n],
             tx_last: None,
             metrics,
             notifier: Notifier::from_env(),
             start: now,
             stop_reason: None,
-            ready_ms: vec![None; n],
-            set_ready_ms: None,
         })
     }
 
@@ -648,19 +620,7 @@ impl<'a> Supervisor<'a> {
                             c.signal(signal);
                         }
                     }
-                    Action::Log(e) => {
-                        if let Event::Ready {
-                            service, after_ms, ..
-                        } = &e
-                            && let Some(i) = self.policy.find(service)
-                        {
-                            self.ready_ms[i].get_or_insert(*after_ms);
-                        }
-                        if let Event::SetReady { after_ms, .. } = &e {
-                            self.set_ready_ms = Some(*after_ms);
-                        }
-                        self.events.log(&e);
-                    }
+                    Action::Log(e) => self.events.log(&e),
                     Action::SetReady => {
                         if let Some(m) = self.notifier.ready(self.policy.slots.len()) {
                             self.events.log(&Event::Systemd { message: m });
@@ -752,19 +712,5 @@ mod tests {
         let e = private_world_tagged("t", tag).unwrap_err().to_string();
         let _ = std::fs::remove_file(&planted);
         assert!(e.contains("another process prepared them"), "{e}");
-    }
-
-    #[test]
-    fn cpu_seconds_reads_this_process() {
-        // burn a little CPU, then the reading is positive and not absurd
-        let t = std::time::Instant::now();
-        let mut x = 0u64;
-        while t.elapsed() < std::time::Duration::from_millis(50) {
-            x = x.wrapping_mul(6364136223846793005).wrapping_add(1);
-        }
-        std::hint::black_box(x);
-        let s = super::cpu_seconds(std::process::id()).unwrap();
-        assert!(s > 0.0 && s < 3600.0, "{s}");
-        assert!(super::cpu_seconds(u32::MAX).is_none());
     }
 }

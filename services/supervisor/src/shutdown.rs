@@ -13,7 +13,9 @@ use dualcam_ipc::TransmitterPhase;
 use dualcam_runtime::child::ChildGuard;
 
 use crate::events::Event;
-use crate::run::{ServiceReport, Summary, Supervisor, cpu_seconds};
+use dualcam_runtime::proc::cpu_seconds;
+
+use crate::run::{ServiceReport, Summary, Supervisor};
 
 impl Supervisor<'_> {
     /// Stops service `i`'s process (if any), logs how, and takes its final heartbeat.
@@ -43,31 +45,24 @@ impl Supervisor<'_> {
     fn wait_for_failsafe(&mut self) -> Option<TransmitterPhase> {
         let timeout = Duration::from_millis(self.m.deployment.failsafe_timeout_ms);
         let until = Instant::now() + timeout;
-        let phase = |s: &dualcam_ipc::TransmitterStatus| match s.phase {
-            0 => TransmitterPhase::Waiting,
-            1 => TransmitterPhase::Forwarding,
-            2 => TransmitterPhase::FailsafeHold,
-            3 => TransmitterPhase::FailsafeDescend,
-            _ => TransmitterPhase::FailsafeCut,
-        };
         loop {
             if let Some(st) = self.ports.tx_status.latest() {
                 self.tx_last = Some(st);
             }
-            let last = self.tx_last.map(|s| (phase(&s), s.armed == 1));
-            match last {
-                Some((TransmitterPhase::FailsafeCut | TransmitterPhase::Waiting, _))
-                | Some((_, false)) => return last.map(|l| l.0),
-                _ => {}
-            }
-            if Instant::now() >= until {
-                return last.map(|l| l.0);
+            let last = self.tx_last;
+            let phase = last.and_then(|s| TransmitterPhase::from_u8(s.phase));
+            let ended = matches!(
+                phase,
+                Some(TransmitterPhase::FailsafeCut | TransmitterPhase::Waiting)
+            ) || last.is_some_and(|s| s.armed == 0);
+            // a bounded wait on the node: a second Ctrl-C ends the wait
+            if ended
+                || Instant::now() >= until
+                || self.node.wait(Duration::from_millis(10)).is_err()
+            {
+                return phase;
             }
             self.take_beats(Instant::now());
-            // a bounded wait on the node: a second Ctrl-C ends the wait
-            if self.node.wait(Duration::from_millis(10)).is_err() {
-                return last.map(|l| l.0);
-            }
         }
     }
 
@@ -143,7 +138,7 @@ impl Supervisor<'_> {
             stopped_by,
             failed,
             seconds,
-            set_ready_ms: self.set_ready_ms,
+            set_ready_ms: self.policy.set_ready_ms(),
             swaps: std::mem::take(&mut self.swaps),
             ..Default::default()
         };
@@ -151,7 +146,6 @@ impl Supervisor<'_> {
             let hb = s.beat.unwrap_or_default();
             summary.frames_dropped += hb.dropped;
             summary.deadline_misses += flying_misses[i];
-            let (swaps, swaps_aborted, _) = self.swap_counts[i];
             summary.services.push(ServiceReport {
                 name: s.plan.name.clone(),
                 produced_total: s.produced_total(),
@@ -167,9 +161,9 @@ impl Supervisor<'_> {
                 cpu_s: cpu[i],
                 cpu_share: if seconds > 0.0 { cpu[i] / seconds } else { 0.0 },
                 generation: hb.generation,
-                swaps,
-                swaps_aborted,
-                ready_ms: self.ready_ms[i],
+                swaps: s.swaps,
+                swaps_aborted: s.swaps_aborted,
+                ready_ms: s.first_ready_ms,
             });
         }
         // frames lost: the plant's triggers against each camera's frames (simulation)

@@ -12,13 +12,6 @@ use dualcam_runtime::supervision::SUPERVISOR_PID_ENV;
 
 use crate::events::Event;
 
-/// Whether process `pid` exists.
-fn alive(pid: u32) -> bool {
-    // SAFETY: signal 0 only checks for existence and permission.
-    let r = unsafe { libc::kill(pid as i32, 0) };
-    r == 0 || std::io::Error::last_os_error().raw_os_error() == Some(libc::EPERM)
-}
-
 /// Processes started by supervisor `pid` that still run (from their environment).
 pub fn processes_of(supervisor: u32) -> Vec<u32> {
     let want = format!("{SUPERVISOR_PID_ENV}={supervisor}");
@@ -65,7 +58,7 @@ pub fn clean_stale_runs(runs: &Path) -> Vec<Event> {
         ) else {
             continue;
         };
-        if pid == std::process::id() || alive(pid) {
+        if pid == std::process::id() || dualcam_runtime::proc::exists(pid) {
             continue;
         }
         // what a supervisor writes, and nothing else: a root under the temp directory named

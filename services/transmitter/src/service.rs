@@ -392,7 +392,7 @@ pub fn run(args: TransmitterArgs) -> anyhow::Result<TransmitterSummary> {
         match wake {
             Wake::Input(0) => {
                 commands.drain_from(|from, cmd| {
-                    if !senders.allowed(from, dualcam_runtime::parent_of) {
+                    if !senders.allowed(from, dualcam_runtime::proc::parent_of) {
                         ctx.dropped += 1;
                         return;
                     }
