@@ -99,7 +99,8 @@ fn every_frame_arrives_once_in_order_and_sigterm_ends_both_cleanly() {
     assert_eq!(s.missing, 0, "{s:?}");
     assert_eq!(s.duplicated_or_reordered, 0, "{s:?}");
     assert_eq!(s.corrupt, 0, "{s:?}");
-    assert_eq!(s.exit, "terminated");
+    let line: serde_json::Value = serde_json::from_str(out.trim()).unwrap();
+    assert_eq!(line["exit"], "terminated", "{line}");
 
     // after both ends: only the per-prefix management segment survives the processes, the
     // owner's cleanup removes it, and the root holds no file

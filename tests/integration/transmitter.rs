@@ -444,7 +444,10 @@ fn bad_configurations_are_refused_with_the_file_and_key() {
         let mut args: Vec<&str> = ipc.iter().map(String::as_str).collect();
         args.extend(["--config", path.to_str().unwrap()]);
         let (code, err) = run_to_end("dualcam-transmitter", &args);
-        assert_eq!(code, Some(1), "{text}: {err}");
+        // a config is checked as the argument is parsed (a usage error, 2); a port that
+        // does not open fails the start (1)
+        let expected = if want.starts_with("/dev/") { 1 } else { 2 };
+        assert_eq!(code, Some(expected), "{text}: {err}");
         assert!(err.contains(want), "{text}: {err}");
         if i != 3 {
             assert!(

@@ -302,7 +302,7 @@ fn bad_sources_and_tables_are_refused_clearly() {
         "dualcam-camera",
         &with(&ipc, &["--camera", "ground", "--pose", "1,2,3"]),
     );
-    assert_eq!(code, Some(1));
+    assert_eq!(code, Some(2), "a bad value is a usage error: {err}");
     assert!(err.contains("six numbers"), "{err}");
     let bad = w.dir.path().join("bad.txt");
     std::fs::write(&bad, "dualcam-colortable 1\nclass red y=1-2 u=3\n").unwrap();

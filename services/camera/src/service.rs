@@ -8,17 +8,20 @@
 //!   trying a camera and a tracker without a plant).
 //! - `--source v4l2:/dev/videoN` and `--source file:PATH`: read at the source's rate.
 
+use std::collections::HashMap;
 use std::time::Duration;
 
-use anyhow::{Context, bail};
+use anyhow::bail;
 use dualcam_ipc::{FRAME_MAX_BYTES, Frame, PIXEL_FORMAT_YUYV, Trace, Trigger, names};
+use dualcam_runtime::args::finite_in;
+use dualcam_runtime::latency::{StageTimer, StageTimes};
 use dualcam_runtime::{
-    Actor, ActorSpec, CameraArg, EventPublisher, Exit, Flow, IpcArgs, Qos, RtArgs, Wake, now_ns,
+    Actor, ActorSpec, CameraArg, Event, EventPublisher, Exit, Flow, LoopCtx, Qos, Service, now_ns,
 };
 use serde::Serialize;
 
-use crate::model::{CameraId, Rig, body_pose};
-use crate::render::{RenderConfig, Renderer};
+use crate::model::{CameraId, Rig, Rigid, body_pose};
+use crate::render::{Canvas, RenderConfig, Renderer};
 use crate::source::{Capture, SourceSpec};
 
 /// What drives a simulated camera.
@@ -31,16 +34,8 @@ pub enum TriggerArg {
 }
 
 /// Arguments of `dualcam-camera`.
-#[derive(Debug, clap::Parser)]
-#[command(
-    name = "dualcam-camera",
-    about = "One camera: simulated, V4L2 or file; publishes YUYV frames"
-)]
+#[derive(Debug, Clone, clap::Args)]
 pub struct CameraArgs {
-    #[command(flatten)]
-    pub ipc: IpcArgs,
-    #[command(flatten)]
-    pub rt: RtArgs,
     /// Which camera this is.
     #[arg(long, value_enum)]
     pub camera: CameraArg,
@@ -50,24 +45,24 @@ pub struct CameraArgs {
     /// For sim: the plant's trigger, or an internal clock.
     #[arg(long, value_enum, default_value = "plant")]
     pub trigger: TriggerArg,
-    /// Frames per second (internal trigger, V4L2; a file's own rate unless given).
-    #[arg(long)]
+    /// Frames per second, 1 to 1000 (internal trigger, V4L2; a file's own rate unless given).
+    #[arg(long, value_parser = finite_in(1.0, 1000.0))]
     pub rate: Option<f64>,
     /// Fixed pose for the internal trigger: x,y,z (m), yaw,pitch,roll (degrees).
-    #[arg(long, value_delimiter = ',', default_value = "0.25,0.2,1.2,20,3,-2")]
-    pub pose: Vec<f64>,
-    /// Sensor noise, code values.
-    #[arg(long, default_value_t = 2.0)]
+    #[arg(long, default_value = "0.25,0.2,1.2,20,3,-2", value_parser = parse_pose)]
+    pub pose: Rigid,
+    /// Sensor noise, code values (0 to 50).
+    #[arg(long, default_value_t = 2.0, value_parser = finite_in(0.0, 50.0))]
     pub noise: f64,
-    /// Edge blur, px.
-    #[arg(long, default_value_t = 0.0)]
+    /// Edge blur, px (0 to 20).
+    #[arg(long, default_value_t = 0.0, value_parser = finite_in(0.0, 20.0))]
     pub blur: f64,
-    /// Lighting gain.
-    #[arg(long, default_value_t = 1.0)]
+    /// Lighting gain (0.05 to 4).
+    #[arg(long, default_value_t = 1.0, value_parser = finite_in(0.05, 4.0))]
     pub lighting: f64,
     /// A slow lighting change: AMPLITUDE:PERIOD_S adds amplitude·sin(2πt/period) to the gain.
-    #[arg(long)]
-    pub lighting_wave: Option<String>,
+    #[arg(long, value_parser = parse_wave)]
+    pub lighting_wave: Option<Wave>,
     /// Seed of the texture and noise.
     #[arg(long, default_value_t = 1)]
     pub seed: u64,
@@ -79,11 +74,20 @@ pub struct CameraArgs {
     pub frames: u64,
 }
 
+impl CameraArgs {
+    fn camera(&self) -> CameraId {
+        self.camera.into()
+    }
+    /// Rendered at each of the plant's triggers (the live set).
+    fn plant_driven(&self) -> bool {
+        self.source == SourceSpec::Sim && self.trigger == TriggerArg::Plant
+    }
+}
+
 /// What the camera did, printed as one JSON line at the end.
 #[derive(Debug, Default, Serialize)]
 pub struct CameraSummary {
     pub camera: String,
-    pub exit: String,
     pub published: u64,
     pub last_seq: Option<u64>,
     /// Triggers rendered after a later one had already arrived (a stalled camera catching
@@ -95,23 +99,52 @@ pub struct CameraSummary {
     pub render_us_max: f64,
     /// Wake: from the capture instant (the trigger) to the start of the frame; compute: the
     /// render and copy into the sample, to its publish.
-    pub times: dualcam_runtime::latency::StageTimes,
+    pub times: StageTimes,
 }
 
-fn parse_wave(s: &str) -> anyhow::Result<(f64, f64)> {
-    let (a, p) = s
-        .split_once(':')
-        .with_context(|| format!("--lighting-wave {s:?}: write AMPLITUDE:PERIOD_S, e.g. 0.3:10"))?;
-    let (a, p): (f64, f64) = (
-        a.parse()
-            .with_context(|| format!("--lighting-wave {s:?}: amplitude"))?,
-        p.parse()
-            .with_context(|| format!("--lighting-wave {s:?}: period"))?,
-    );
-    if !(a.is_finite() && (0.0..1.0).contains(&a) && p.is_finite() && p > 0.0) {
-        bail!("--lighting-wave {s:?}: the amplitude must be in [0, 1) and the period positive");
+/// A slow lighting change: amplitude (a fraction of the gain) and period, s.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Wave {
+    pub amplitude: f64,
+    pub period_s: f64,
+}
+
+fn parse_wave(s: &str) -> Result<Wave, String> {
+    let bad = || {
+        format!(
+            "{s:?}: write AMPLITUDE:PERIOD_S with the amplitude in [0, 1) and a positive period, e.g. 0.3:10"
+        )
+    };
+    let (a, p) = s.split_once(':').ok_or_else(bad)?;
+    let (Ok(a), Ok(p)) = (a.trim().parse::<f64>(), p.trim().parse::<f64>()) else {
+        return Err(bad());
+    };
+    if !(a.is_finite() && (0.0..1.0).contains(&a) && p.is_finite() && p > 0.0 && p <= 1e6) {
+        return Err(bad());
     }
-    Ok((a, p))
+    Ok(Wave {
+        amplitude: a,
+        period_s: p,
+    })
+}
+
+fn parse_pose(s: &str) -> Result<Rigid, String> {
+    let v: Vec<f64> = s
+        .split(',')
+        .map(|x| x.trim().parse::<f64>())
+        .collect::<Result<_, _>>()
+        .map_err(|_| format!("{s:?}: give six numbers x,y,z (m),yaw,pitch,roll (degrees)"))?;
+    match v[..] {
+        [x, y, z, yaw, pitch, roll] if v.iter().all(|v| v.is_finite() && v.abs() <= 1e4) => {
+            Ok(body_pose(
+                [x, y, z],
+                [yaw.to_radians(), pitch.to_radians(), roll.to_radians()],
+            ))
+        }
+        _ => Err(format!(
+            "{s:?}: give six finite numbers x,y,z (m),yaw,pitch,roll (degrees)"
+        )),
+    }
 }
 
 /// Publishes one frame: `fill` gets the loaned sample's pixel bytes (zeroed first when
@@ -158,230 +191,264 @@ fn publish(
     Ok(sent)
 }
 
-/// Runs the camera until SIGTERM, the frame limit, or the end of a file.
-pub fn run(a: CameraArgs) -> anyhow::Result<CameraSummary> {
-    let camera: CameraId = a.camera.into();
-    if let Some(r) = a.rate
-        && !(r.is_finite() && (1.0..=1000.0).contains(&r))
-    {
-        bail!("--rate {r}: must be between 1 and 1000 frames per second");
-    }
-    if !(a.noise.is_finite() && (0.0..=50.0).contains(&a.noise)) {
-        bail!("--noise {}: must be between 0 and 50 code values", a.noise);
-    }
-    if !(a.blur.is_finite() && (0.0..=20.0).contains(&a.blur)) {
-        bail!("--blur {}: must be between 0 and 20 px", a.blur);
-    }
-    if !(a.lighting.is_finite() && (0.05..=4.0).contains(&a.lighting)) {
-        bail!("--lighting {}: must be between 0.05 and 4", a.lighting);
-    }
-    let wave = a.lighting_wave.as_deref().map(parse_wave).transpose()?;
-    let pose = match a.pose[..] {
-        [x, y, z, yaw, pitch, roll] if a.pose.iter().all(|v| v.is_finite()) => body_pose(
-            [x, y, z],
-            [yaw.to_radians(), pitch.to_radians(), roll.to_radians()],
-        ),
-        _ => bail!(
-            "--pose {:?}: give six numbers x,y,z (m),yaw,pitch,roll (degrees)",
-            a.pose
-        ),
-    };
-    // open the source before the node, so a missing device fails fast and leaves nothing
-    let mut capture = match &a.source {
-        SourceSpec::Sim => None,
-        SourceSpec::V4l2(dev) => {
-            Some(Capture::v4l2(dev, a.rate.unwrap_or(30.0)).map_err(anyhow::Error::msg)?)
+dualcam_runtime::ports! {
+    /// The camera's ports.
+    pub struct CameraPorts(a: CameraArgs) {
+        inputs CameraInput {
+            /// The plant's trigger (a simulated camera of the live set only).
+            Trigger => trigger: Trigger = names::TRIGGER, Qos::TRIGGER,
+                deadline Duration::from_millis(100), when a.plant_driven();
         }
-        SourceSpec::File(path) => {
-            Some(Capture::file(path, a.rate, a.looping).map_err(anyhow::Error::msg)?)
+        outputs {
+            /// The camera's frames.
+            frames: Frame = names::frames(a.camera()), Qos::FRAMES;
         }
-    };
-    let mut renderer = (a.source == SourceSpec::Sim).then(|| {
-        Renderer::new(
-            camera,
-            Rig::default(),
-            RenderConfig {
-                noise_std: a.noise,
-                blur_px: a.blur,
-                lighting: a.lighting,
-                seed: a.seed.wrapping_add(camera as u64 * 7919),
-                ..RenderConfig::default()
-            },
-        )
-    });
+    }
+}
 
-    let instance = format!("camera@{}", camera.as_str());
-    let plant_driven = a.source == SourceSpec::Sim && a.trigger == TriggerArg::Plant;
-    // a camera on its own clock fires on time to the microsecond (its only input is the tick)
-    let mut spec = ActorSpec::new("camera", &instance);
-    spec.precise_tick = !plant_driven;
-    let mut actor = Actor::new(spec, &a.ipc, &a.rt).context("starting the camera")?;
-    let out = actor.publisher::<Frame>(names::frames(camera), Qos::FRAMES)?;
-    let trigger = if plant_driven {
-        Some(actor.subscriber::<Trigger>(
-            names::TRIGGER,
-            Qos::TRIGGER,
-            Some(Duration::from_millis(100)),
-        )?)
-    } else {
-        None
-    };
-    let rate = capture.as_ref().map_or(a.rate.unwrap_or(30.0), |c| c.rate);
-    let tick = (!plant_driven).then(|| Duration::from_secs_f64(1.0 / rate));
-    let mut summary = CameraSummary {
-        camera: camera.as_str().into(),
-        ..CameraSummary::default()
-    };
-    let mut seq = 0u64;
-    let mut last_trigger: Option<u64> = None;
-    // the triggers of one wake (reused: nothing allocates per frame)
-    let mut pending: Vec<Trigger> = Vec::with_capacity(Qos::TRIGGER.buffer);
-    let mut timer = dualcam_runtime::latency::StageTimer::default();
-    // what each sample of the publisher's pool holds (by its address)
-    let mut canvases: std::collections::HashMap<usize, crate::render::Canvas> =
-        std::collections::HashMap::new();
-    let mut error: Option<anyhow::Error> = None;
-    let start = now_ns();
-    let limit = a.frames;
-    let inputs: Vec<&dyn dualcam_runtime::Input> = trigger
-        .iter()
-        .map(|t| t as &dyn dualcam_runtime::Input)
-        .collect();
-    let exit = actor.run(&inputs, tick, |ctx, wake| {
-        let mut publish_one = |trace: Trace,
-                               sim_ns: u64,
-                               body: Option<crate::model::Rigid>|
-         -> anyhow::Result<bool> {
-            if let Some(r) = renderer.as_mut() {
-                if let Some((amp, period)) = wave {
-                    let t = trace.capture_ns.saturating_sub(start) as f64 * 1e-9;
-                    r.set_lighting(
-                        a.lighting * (1.0 + amp * (std::f64::consts::TAU * t / period).sin()),
-                    );
-                }
-                let t0 = now_ns();
-                let body = body.unwrap_or(pose);
-                // a sample of the pool that held an earlier frame only has that frame's discs
-                // painted over with its background; a new one gets the whole background
-                publish(&out, camera, trace, sim_ns, false, |data, key| {
-                    let (_, canvas) = r.render_reusing(&body, data, canvases.get(&key));
-                    match canvas {
-                        Some(c) => canvases.insert(key, c),
-                        None => canvases.remove(&key),
-                    };
-                    Some((640, 480, trace.capture_ns))
-                })?;
-                let t1 = now_ns();
-                timer.record(trace.capture_ns, t0, t1);
-                summary.render_us_max = summary.render_us_max.max((t1 - t0) as f64 / 1e3);
-                Ok(true)
-            } else if let Some(c) = capture.as_mut() {
-                let mut err = None;
-                let sent = publish(&out, camera, trace, sim_ns, true, |data, _| {
-                    match c.read(data, now_ns()) {
-                        Ok(Some(f)) => Some((f.width, f.height, f.capture_ns)),
-                        Ok(None) => None,
-                        Err(e) => {
-                            err = Some(e);
-                            None
-                        }
-                    }
-                })?;
-                match err {
-                    Some(e) => Err(anyhow::anyhow!(e)),
-                    None => Ok(sent),
-                }
-            } else {
-                Ok(false)
+/// The camera's state between frames.
+pub struct CameraService {
+    camera: CameraId,
+    /// The simulated camera, or
+    renderer: Option<Renderer>,
+    /// a real source.
+    capture: Option<Capture>,
+    tick: Option<Duration>,
+    pose: Rigid,
+    lighting: f64,
+    wave: Option<Wave>,
+    limit: u64,
+    source: SourceSpec,
+    start_ns: u64,
+    seq: u64,
+    last_trigger: Option<u64>,
+    /// The triggers of one wake (reused: nothing allocates per frame).
+    pending: Vec<Trigger>,
+    timer: StageTimer,
+    /// What each sample of the publisher's pool holds (by its address).
+    canvases: HashMap<usize, Canvas>,
+    s: CameraSummary,
+}
+
+impl Service for CameraService {
+    const BINARY: &'static str = "dualcam-camera";
+    const ABOUT: &'static str = "One camera: simulated, V4L2 or file; publishes YUYV frames";
+    type Args = CameraArgs;
+    type Ports = CameraPorts;
+    type Summary = CameraSummary;
+
+    fn spec(a: &CameraArgs) -> ActorSpec {
+        // a camera on its own clock fires on time to the microsecond (its only input is the
+        // tick)
+        let mut spec = ActorSpec::new("camera", &format!("camera@{}", a.camera().as_str()));
+        spec.precise_tick = !a.plant_driven();
+        spec
+    }
+
+    fn start(a: CameraArgs, _: &CameraPorts, _: &Actor) -> anyhow::Result<Self> {
+        let camera = a.camera();
+        let capture = match &a.source {
+            SourceSpec::Sim => None,
+            SourceSpec::V4l2(dev) => {
+                Some(Capture::v4l2(dev, a.rate.unwrap_or(30.0)).map_err(anyhow::Error::msg)?)
+            }
+            SourceSpec::File(path) => {
+                Some(Capture::file(path, a.rate, a.looping).map_err(anyhow::Error::msg)?)
             }
         };
-        let outcome = match wake {
-            Wake::Input(0) => {
-                // every trigger queued is rendered, oldest first: a triggered sensor exposes
-                // at each trigger and its frames wait in the driver's queue while the host
-                // is stalled (here at most the trigger queue's length; older ones are
-                // overwritten, and counted lost by the supervisor)
-                pending.clear();
-                if let Some(t) = trigger.as_ref() {
-                    t.drain(|tr| pending.push(*tr));
-                }
-                if pending.len() > 1 {
-                    summary.caught_up += pending.len() as u64 - 1;
-                }
-                let mut result = Ok(false);
-                let mut published = 0u64;
-                for tr in pending.drain(..) {
-                    // a gap in the trigger seqs: triggers overwritten in the queue
-                    if let Some(prev) = last_trigger {
-                        let gap = tr.seq.saturating_sub(prev + 1);
-                        ctx.dropped += gap;
-                        summary.triggers_overwritten += gap;
-                    }
-                    last_trigger = Some(tr.seq);
-                    let body = body_pose(tr.position, tr.yaw_pitch_roll);
-                    seq = tr.seq;
-                    result = publish_one(
-                        Trace::new(tr.seq, tr.capture_ns),
-                        tr.sim_time_ns,
-                        Some(body),
-                    );
-                    match result {
-                        Ok(true) => published += 1,
-                        _ => break,
-                    }
-                    if limit > 0 && summary.published + published >= limit {
-                        break;
-                    }
-                }
-                // the common path below counts the last frame when it was published
-                let extra = if matches!(result, Ok(true)) {
-                    published.saturating_sub(1)
-                } else {
-                    published
-                };
-                ctx.produced += extra;
-                summary.published += extra;
-                result
+        let renderer = (a.source == SourceSpec::Sim).then(|| {
+            Renderer::new(
+                camera,
+                Rig::default(),
+                RenderConfig {
+                    noise_std: a.noise,
+                    blur_px: a.blur,
+                    lighting: a.lighting,
+                    seed: a.seed.wrapping_add(camera as u64 * 7919),
+                    ..RenderConfig::default()
+                },
+            )
+        });
+        let rate = capture.as_ref().map_or(a.rate.unwrap_or(30.0), |c| c.rate);
+        Ok(Self {
+            camera,
+            renderer,
+            capture,
+            tick: (!a.plant_driven()).then(|| Duration::from_secs_f64(1.0 / rate)),
+            pose: a.pose,
+            lighting: a.lighting,
+            wave: a.lighting_wave,
+            limit: a.frames,
+            source: a.source.clone(),
+            start_ns: now_ns(),
+            seq: 0,
+            last_trigger: None,
+            pending: Vec::with_capacity(Qos::TRIGGER.buffer),
+            timer: StageTimer::default(),
+            canvases: HashMap::new(),
+            s: CameraSummary {
+                camera: camera.as_str().into(),
+                ..CameraSummary::default()
+            },
+        })
+    }
+
+    fn tick(&self) -> Option<Duration> {
+        self.tick
+    }
+
+    fn handle(
+        &mut self,
+        event: Event<CameraInput>,
+        ports: &CameraPorts,
+        ctx: &mut LoopCtx,
+    ) -> anyhow::Result<Flow> {
+        let published = match event {
+            Event::Input(CameraInput::Trigger) => self.on_triggers(ports, ctx)?,
+            Event::Tick => {
+                self.publish_one(ports, Trace::new(self.seq, ctx.tick_due_ns), 0, None)?
             }
-            Wake::Tick => publish_one(Trace::new(seq, ctx.tick_due_ns), 0, None),
-            _ => return Flow::Continue,
+            Event::Missed(_) => return Ok(Flow::Continue),
         };
-        match outcome {
-            Ok(true) => {
-                ctx.produced += 1;
-                summary.published += 1;
-                summary.last_seq = Some(seq);
-                seq += 1;
-                if limit > 0 && summary.published >= limit {
-                    return Flow::Stop;
-                }
-                Flow::Continue
+        if published {
+            ctx.produced += 1;
+            self.s.published += 1;
+            self.s.last_seq = Some(self.seq);
+            self.seq += 1;
+            if self.limit > 0 && self.s.published >= self.limit {
+                return Ok(Flow::Stop);
             }
+            Ok(Flow::Continue)
+        } else if self.capture.is_some() {
             // a file at its end
-            Ok(false) if capture.is_some() => Flow::Stop,
-            Ok(false) => Flow::Continue,
-            Err(e) => {
-                error = Some(e);
-                Flow::Stop
+            Ok(Flow::Stop)
+        } else {
+            Ok(Flow::Continue)
+        }
+    }
+
+    fn finish(self, exit: Exit, _: &CameraPorts, ctx: &LoopCtx) -> anyhow::Result<CameraSummary> {
+        // a source that ended without one frame (a file that is no video, an empty
+        // directory) is a failure, not a silent success
+        if exit == Exit::Stopped && ctx.produced == 0 {
+            bail!(
+                "camera {}: the source {:?} ended without delivering a frame (is it a video or an image OpenCV can read?)",
+                self.camera.as_str(),
+                self.source
+            );
+        }
+        Ok(CameraSummary {
+            times: self.timer.times(),
+            ..self.s
+        })
+    }
+}
+
+impl CameraService {
+    /// Renders every trigger queued, oldest first: a triggered sensor exposes at each
+    /// trigger and its frames wait in the driver's queue while the host is stalled (here at
+    /// most the trigger queue's length; older ones are overwritten, and counted lost by the
+    /// supervisor). True when the last one was published (the caller counts it).
+    fn on_triggers(&mut self, ports: &CameraPorts, ctx: &mut LoopCtx) -> anyhow::Result<bool> {
+        let mut pending = std::mem::take(&mut self.pending);
+        pending.clear();
+        if let Some(t) = ports.trigger.as_ref() {
+            t.drain(|tr| pending.push(*tr));
+        }
+        if pending.len() > 1 {
+            self.s.caught_up += pending.len() as u64 - 1;
+        }
+        let mut result = Ok(false);
+        let mut published = 0u64;
+        for tr in pending.drain(..) {
+            // a gap in the trigger seqs: triggers overwritten in the queue
+            if let Some(prev) = self.last_trigger {
+                let gap = tr.seq.saturating_sub(prev + 1);
+                ctx.dropped += gap;
+                self.s.triggers_overwritten += gap;
+            }
+            self.last_trigger = Some(tr.seq);
+            self.seq = tr.seq;
+            result = self.publish_one(
+                ports,
+                Trace::new(tr.seq, tr.capture_ns),
+                tr.sim_time_ns,
+                Some(body_pose(tr.position, tr.yaw_pitch_roll)),
+            );
+            match result {
+                Ok(true) => published += 1,
+                _ => break,
+            }
+            if self.limit > 0 && self.s.published + published >= self.limit {
+                break;
             }
         }
-    })?;
-    if let Some(e) = error {
-        return Err(e.context(format!("camera {}", camera.as_str())));
+        self.pending = pending;
+        // the caller counts the last frame when it was published
+        let extra = if matches!(result, Ok(true)) {
+            published.saturating_sub(1)
+        } else {
+            published
+        };
+        ctx.produced += extra;
+        self.s.published += extra;
+        result
     }
-    summary.exit = match exit {
-        Exit::Terminated => "terminated".into(),
-        Exit::Stopped => "stopped".into(),
-    };
-    // a source that ended without one frame (a file that is no video, an empty directory)
-    // is a failure, not a silent success
-    if exit == Exit::Stopped && actor.ctx.produced == 0 {
-        bail!(
-            "camera {}: the source {:?} ended without delivering a frame (is it a video or an image OpenCV can read?)",
-            camera.as_str(),
-            a.source
-        );
+
+    /// Renders (or reads) one frame into a loaned sample and publishes it; false when
+    /// nothing was sent (a file at its end).
+    fn publish_one(
+        &mut self,
+        ports: &CameraPorts,
+        trace: Trace,
+        sim_ns: u64,
+        body: Option<Rigid>,
+    ) -> anyhow::Result<bool> {
+        let out = &ports.frames;
+        let camera = self.camera;
+        if let Some(r) = self.renderer.as_mut() {
+            if let Some(w) = self.wave {
+                let t = trace.capture_ns.saturating_sub(self.start_ns) as f64 * 1e-9;
+                r.set_lighting(
+                    self.lighting
+                        * (1.0 + w.amplitude * (std::f64::consts::TAU * t / w.period_s).sin()),
+                );
+            }
+            let t0 = now_ns();
+            let body = body.unwrap_or(self.pose);
+            let canvases = &mut self.canvases;
+            // a sample of the pool that held an earlier frame only has that frame's discs
+            // painted over with its background; a new one gets the whole background
+            publish(out, camera, trace, sim_ns, false, |data, key| {
+                let (_, canvas) = r.render_reusing(&body, data, canvases.get(&key));
+                match canvas {
+                    Some(c) => canvases.insert(key, c),
+                    None => canvases.remove(&key),
+                };
+                Some((640, 480, trace.capture_ns))
+            })?;
+            let t1 = now_ns();
+            self.timer.record(trace.capture_ns, t0, t1);
+            self.s.render_us_max = self.s.render_us_max.max((t1 - t0) as f64 / 1e3);
+            Ok(true)
+        } else if let Some(c) = self.capture.as_mut() {
+            let mut err = None;
+            let sent = publish(out, camera, trace, sim_ns, true, |data, _| {
+                match c.read(data, now_ns()) {
+                    Ok(Some(f)) => Some((f.width, f.height, f.capture_ns)),
+                    Ok(None) => None,
+                    Err(e) => {
+                        err = Some(e);
+                        None
+                    }
+                }
+            })?;
+            match err {
+                Some(e) => Err(anyhow::anyhow!(e).context(format!("camera {}", camera.as_str()))),
+                None => Ok(sent),
+            }
+        } else {
+            Ok(false)
+        }
     }
-    summary.times = timer.times();
-    Ok(summary)
 }

@@ -10,11 +10,12 @@
 //! command: the transmitter's watchdog decides what the vehicle does without one.
 
 use std::path::PathBuf;
+use std::time::Duration;
 
-use anyhow::Context;
 use dualcam_ipc::{ControlCommand, ControllerKind, ControllerState, PoseEstimate, names};
 use dualcam_plant::QuadParams;
-use dualcam_runtime::{Actor, ActorSpec, Exit, Flow, IpcArgs, Qos, RtArgs, Wake, now_ns};
+use dualcam_runtime::latency::{StageTimer, StageTimes};
+use dualcam_runtime::{Actor, ActorSpec, Event, Exit, Flow, LoopCtx, Qos, Service, now_ns};
 use nalgebra::Vector3;
 use serde::Serialize;
 
@@ -42,16 +43,8 @@ impl From<KindArg> for ControllerKind {
 }
 
 /// Arguments of `dualcam-controller`.
-#[derive(Debug, clap::Parser)]
-#[command(
-    name = "dualcam-controller",
-    about = "Flies a mission from the pose estimates; one controller generation"
-)]
+#[derive(Debug, Clone, clap::Args)]
 pub struct ControllerArgs {
-    #[command(flatten)]
-    pub ipc: IpcArgs,
-    #[command(flatten)]
-    pub rt: RtArgs,
     /// The controller (default: the config's, else backstepping).
     #[arg(long, value_enum)]
     pub controller: Option<KindArg>,
@@ -62,13 +55,13 @@ pub struct ControllerArgs {
     /// The mission file (TOML, see `services/controller/src/mission.rs`).
     #[arg(long)]
     pub mission: PathBuf,
-    /// This process's generation (the transmitter forwards the active one).
-    #[arg(long, default_value_t = 1)]
+    /// This process's generation, from 1 (the transmitter forwards the active one).
+    #[arg(long, default_value_t = 1, value_parser = clap::value_parser!(u32).range(1..))]
     pub generation: u32,
     /// Take over from the running controller of this generation: start from its latest
     /// `ControllerState` (mission step, setpoint, filter states) instead of the mission's
     /// start, so that the switch is bumpless.
-    #[arg(long)]
+    #[arg(long, value_parser = clap::value_parser!(u32).range(1..))]
     pub restore_from: Option<u32>,
     /// How long to wait for that state, ms.
     #[arg(long, default_value_t = 3000, value_parser = clap::value_parser!(u64).range(1..=600_000))]
@@ -78,14 +71,13 @@ pub struct ControllerArgs {
 /// What the controller did, printed as one JSON line at the end.
 #[derive(Debug, Default, Serialize)]
 pub struct ControllerSummary {
-    pub exit: String,
     pub commands: u64,
     pub invalid_poses: u64,
     pub mission_step: usize,
     pub mission_done: bool,
     /// Wake: from the pose's publish to the start of the step; compute: to the command's
     /// publish.
-    pub times: dualcam_runtime::latency::StageTimes,
+    pub times: StageTimes,
 }
 
 /// The controller's estimate from a pose.
@@ -99,146 +91,200 @@ pub fn estimate_of(pose: &PoseEstimate) -> Estimate {
     }
 }
 
-/// Runs the controller until SIGTERM.
-pub fn run(a: ControllerArgs) -> anyhow::Result<ControllerSummary> {
-    if a.generation == 0 {
-        anyhow::bail!("--generation 0: generations start at 1");
+dualcam_runtime::ports! {
+    /// The controller's ports.
+    pub struct ControllerPorts(a: ControllerArgs) {
+        inputs ControllerInput {
+            /// The estimator's poses; a gap of 100 ms is a miss.
+            Poses => poses: PoseEstimate = names::POSE, Qos::STREAM,
+                deadline Duration::from_millis(100);
+        }
+        polled {
+            /// The state of the generation taken over from, read once at start-up.
+            predecessor: ControllerState = names::CONTROLLER_STATE, Qos::LATEST,
+                when a.restore_from.is_some();
+        }
+        outputs {
+            /// One command per valid pose, with this generation.
+            commands: ControlCommand = names::COMMAND, Qos::MULTI;
+            /// The flight's state after every command, for a successor.
+            state: ControllerState = names::CONTROLLER_STATE, Qos::LATEST;
+        }
     }
-    let mission = Mission::load(&a.mission).map_err(|e| anyhow::anyhow!("{e}"))?;
-    let p = QuadParams::PAPER;
-    let config = match &a.config {
-        Some(f) => ControllerConfig::load(f).map_err(|e| anyhow::anyhow!("--config {e}"))?,
-        None => ControllerConfig::default(),
-    };
-    let kind: ControllerKind = match (a.controller, config.controller) {
-        (Some(k), Some(c)) if ControllerKind::from(k) != c => anyhow::bail!(
-            "--controller {k:?} and the config {} (controller = {c:?}) disagree: give one",
-            a.config
-                .as_deref()
-                .unwrap_or(std::path::Path::new(""))
-                .display()
-        ),
-        (Some(k), _) => k.into(),
-        (None, Some(c)) => c,
-        (None, None) => ControllerKind::Backstepping,
-    };
-    tracing::info!(?kind, generation = a.generation, "controller");
-    let mut flight = Flight::new(p, mission, config.make(kind, p));
-    let mut spec = ActorSpec::new("controller", &format!("controller@{}", a.generation));
-    spec.generation = a.generation;
-    let mut actor = Actor::new(spec, &a.ipc, &a.rt).context("starting the controller")?;
-    let poses = actor.subscriber::<PoseEstimate>(
-        names::POSE,
-        Qos::STREAM,
-        Some(std::time::Duration::from_millis(100)),
-    )?;
-    let commands = actor.publisher::<ControlCommand>(names::COMMAND, Qos::MULTI)?;
-    if let Some(from) = a.restore_from {
-        if from == a.generation {
-            anyhow::bail!("--restore-from {from}: a generation cannot take over from itself");
+}
+
+/// The controller's state between poses.
+pub struct ControllerService {
+    generation: u32,
+    flight: Flight,
+    last_capture: Option<u64>,
+    timer: StageTimer,
+    s: ControllerSummary,
+}
+
+impl Service for ControllerService {
+    const BINARY: &'static str = "dualcam-controller";
+    const ABOUT: &'static str =
+        "Flies a mission from the pose estimates; one controller generation";
+    type Args = ControllerArgs;
+    type Ports = ControllerPorts;
+    type Summary = ControllerSummary;
+
+    fn check(a: &ControllerArgs) -> anyhow::Result<()> {
+        if a.restore_from == Some(a.generation) {
+            anyhow::bail!(
+                "--restore-from {}: a generation cannot take over from itself",
+                a.generation
+            );
         }
-        let states =
-            actor.subscriber::<ControllerState>(names::CONTROLLER_STATE, Qos::LATEST, None)?;
-        let deadline =
-            std::time::Instant::now() + std::time::Duration::from_millis(a.restore_timeout_ms);
-        let mut found = None;
-        while found.is_none() && std::time::Instant::now() < deadline {
-            states.drain(|st| {
-                if st.generation == from {
-                    found = Some(*st);
-                }
-            });
-            // a bounded wait that acts on SIGTERM/SIGINT like the loop does
-            use iceoryx2::node::NodeWaitFailure;
-            let terminated = match actor.node().wait(std::time::Duration::from_millis(2)) {
-                Err(NodeWaitFailure::TerminationRequest) => true,
-                Err(NodeWaitFailure::Interrupt) => matches!(
-                    actor.node().wait(std::time::Duration::ZERO),
-                    Err(NodeWaitFailure::TerminationRequest)
-                ),
-                Ok(()) => false,
-            };
-            if terminated {
-                anyhow::bail!(
-                    "--restore-from {from}: terminated while waiting for generation {from}'s state"
-                );
-            }
-        }
-        let st = found.ok_or_else(|| {
-            anyhow::anyhow!(
-                "--restore-from {from}: no controller state of generation {from} within {} ms",
-                a.restore_timeout_ms
-            )
-        })?;
-        flight
-            .restore(&st)
-            .map_err(|e| anyhow::anyhow!("--restore-from {from}: {e}"))?;
-        tracing::info!(
-            from,
-            seq = st.last_seq,
-            step = st.mission_step,
-            "took over the controller state"
-        );
+        Ok(())
     }
-    let state = actor.publisher::<ControllerState>(names::CONTROLLER_STATE, Qos::LATEST)?;
-    let mut s = ControllerSummary::default();
-    let mut timer = dualcam_runtime::latency::StageTimer::default();
-    let mut last_capture: Option<u64> = None;
-    let mut error = None;
-    let exit = actor.run(&[&poses], None, |ctx, wake| {
-        if wake != Wake::Input(0) {
-            return Flow::Continue;
+
+    fn spec(a: &ControllerArgs) -> ActorSpec {
+        let mut spec = ActorSpec::new("controller", &format!("controller@{}", a.generation));
+        spec.generation = a.generation;
+        spec
+    }
+
+    fn start(a: ControllerArgs, ports: &ControllerPorts, actor: &Actor) -> anyhow::Result<Self> {
+        let mission = Mission::load(&a.mission).map_err(|e| anyhow::anyhow!("{e}"))?;
+        let p = QuadParams::PAPER;
+        let config = match &a.config {
+            Some(f) => ControllerConfig::load(f).map_err(|e| anyhow::anyhow!("--config {e}"))?,
+            None => ControllerConfig::default(),
+        };
+        let kind: ControllerKind = match (a.controller, config.controller) {
+            (Some(k), Some(c)) if ControllerKind::from(k) != c => anyhow::bail!(
+                "--controller {k:?} and the config {} (controller = {c:?}) disagree: give one",
+                a.config
+                    .as_deref()
+                    .unwrap_or(std::path::Path::new(""))
+                    .display()
+            ),
+            (Some(k), _) => k.into(),
+            (None, Some(c)) => c,
+            (None, None) => ControllerKind::Backstepping,
+        };
+        tracing::info!(?kind, generation = a.generation, "controller");
+        let mut flight = Flight::new(p, mission, config.make(kind, p));
+        if let (Some(from), Some(states)) = (a.restore_from, ports.predecessor.as_ref()) {
+            let timeout = Duration::from_millis(a.restore_timeout_ms);
+            let found = actor
+                .poll_until(timeout, || {
+                    let mut found = None;
+                    states.drain(|st| {
+                        if st.generation == from {
+                            found = Some(*st);
+                        }
+                    });
+                    found
+                })
+                .map_err(|_| {
+                    anyhow::anyhow!(
+                        "--restore-from {from}: terminated while waiting for generation {from}'s state"
+                    )
+                })?;
+            let st = found.ok_or_else(|| {
+                anyhow::anyhow!(
+                    "--restore-from {from}: no controller state of generation {from} within {} ms",
+                    a.restore_timeout_ms
+                )
+            })?;
+            flight
+                .restore(&st)
+                .map_err(|e| anyhow::anyhow!("--restore-from {from}: {e}"))?;
+            tracing::info!(
+                from,
+                seq = st.last_seq,
+                step = st.mission_step,
+                "took over the controller state"
+            );
         }
-        poses.drain(|pose| {
-            let t0 = now_ns();
-            let est = estimate_of(pose);
-            if pose.valid != 1 || !est.is_finite() {
-                s.invalid_poses += 1;
-                ctx.dropped += 1;
-                return;
+        Ok(Self {
+            generation: a.generation,
+            flight,
+            last_capture: None,
+            timer: StageTimer::default(),
+            s: ControllerSummary::default(),
+        })
+    }
+
+    fn handle(
+        &mut self,
+        event: Event<ControllerInput>,
+        ports: &ControllerPorts,
+        ctx: &mut LoopCtx,
+    ) -> anyhow::Result<Flow> {
+        if event != Event::Input(ControllerInput::Poses) {
+            return Ok(Flow::Continue);
+        }
+        let mut sent = Ok(());
+        ports.poses.drain(|pose| {
+            if sent.is_ok() {
+                sent = self.step(pose, ports, ctx);
             }
-            let dt = last_capture
-                .map(|t| pose.trace.capture_ns.saturating_sub(t) as f64 * 1e-9)
-                .filter(|dt| *dt > 0.0 && *dt < 0.5)
-                .unwrap_or(1.0 / 30.0);
-            last_capture = Some(pose.trace.capture_ns);
-            let out = flight.step(&est, dt);
-            let mut trace = pose.trace;
-            trace.controlled_ns = now_ns();
-            let cmd = ControlCommand {
-                trace,
-                generation: a.generation,
-                mode: out.mode as u8,
-                valid: 1,
-                u: out.u,
-                forces: out.forces,
-            };
-            if let Err(e) = commands.send_copy(cmd) {
-                error = Some(e);
-                return;
-            }
-            timer.record(pose.trace.estimated_ns, t0, now_ns());
-            if let Err(e) = state.send_copy(flight.export(a.generation, pose.trace.seq)) {
-                tracing::warn!("controller state not published: {e}");
-            }
-            s.commands += 1;
-            ctx.produced += 1;
         });
-        if error.is_some() {
-            Flow::Stop
-        } else {
-            Flow::Continue
-        }
-    })?;
-    if let Some(e) = error {
-        return Err(anyhow::Error::from(e).context("publishing a command"));
+        sent?;
+        Ok(Flow::Continue)
     }
-    s.times = timer.times();
-    s.mission_step = flight.step_index();
-    s.mission_done = flight.done();
-    s.exit = match exit {
-        Exit::Terminated => "terminated".into(),
-        Exit::Stopped => "stopped".into(),
-    };
-    Ok(s)
+
+    fn finish(
+        self,
+        _: Exit,
+        _: &ControllerPorts,
+        _: &LoopCtx,
+    ) -> anyhow::Result<ControllerSummary> {
+        Ok(ControllerSummary {
+            times: self.timer.times(),
+            mission_step: self.flight.step_index(),
+            mission_done: self.flight.done(),
+            ..self.s
+        })
+    }
+}
+
+impl ControllerService {
+    /// One pose: the mission stepped with the time since the previous pose's capture, one
+    /// command, then the flight's state. An invalid pose gets no command.
+    fn step(
+        &mut self,
+        pose: &PoseEstimate,
+        ports: &ControllerPorts,
+        ctx: &mut LoopCtx,
+    ) -> anyhow::Result<()> {
+        let t0 = now_ns();
+        let est = estimate_of(pose);
+        if pose.valid != 1 || !est.is_finite() {
+            self.s.invalid_poses += 1;
+            ctx.dropped += 1;
+            return Ok(());
+        }
+        let dt = self
+            .last_capture
+            .map(|t| pose.trace.capture_ns.saturating_sub(t) as f64 * 1e-9)
+            .filter(|dt| *dt > 0.0 && *dt < 0.5)
+            .unwrap_or(1.0 / 30.0);
+        self.last_capture = Some(pose.trace.capture_ns);
+        let out = self.flight.step(&est, dt);
+        let mut trace = pose.trace;
+        trace.controlled_ns = now_ns();
+        ports.commands.send_copy(ControlCommand {
+            trace,
+            generation: self.generation,
+            mode: out.mode as u8,
+            valid: 1,
+            u: out.u,
+            forces: out.forces,
+        })?;
+        self.timer.record(pose.trace.estimated_ns, t0, now_ns());
+        if let Err(e) = ports
+            .state
+            .send_copy(self.flight.export(self.generation, pose.trace.seq))
+        {
+            tracing::warn!("controller state not published: {e}");
+        }
+        self.s.commands += 1;
+        ctx.produced += 1;
+        Ok(())
+    }
 }

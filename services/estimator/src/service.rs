@@ -24,10 +24,11 @@
 use std::collections::VecDeque;
 use std::time::Duration;
 
-use anyhow::Context;
 use dualcam_ipc::{BlobList, CameraId, PoseEstimate, PoseMethod, names};
 use dualcam_plant::filter::AlphaBeta;
-use dualcam_runtime::{Actor, ActorSpec, Exit, Flow, IpcArgs, Qos, RtArgs, Wake, now_ns};
+use dualcam_runtime::args::finite_in;
+use dualcam_runtime::latency::{StageTimer, StageTimes};
+use dualcam_runtime::{Actor, ActorSpec, Event, Exit, Flow, LoopCtx, Qos, Service, now_ns};
 use serde::Serialize;
 
 use crate::joint::{self, Weights};
@@ -43,36 +44,27 @@ pub enum Pairing {
 }
 
 /// Arguments of `dualcam-estimator`.
-#[derive(Debug, clap::Parser)]
-#[command(
-    name = "dualcam-estimator",
-    about = "Estimates the quadrotor's pose from both cameras' blobs"
-)]
+#[derive(Debug, Clone, clap::Args)]
 pub struct EstimatorArgs {
-    #[command(flatten)]
-    pub ipc: IpcArgs,
-    #[command(flatten)]
-    pub rt: RtArgs,
     /// The method for paired lists.
     #[arg(long, value_enum, default_value = "two-camera")]
     pub method: Method,
     #[arg(long, value_enum, default_value = "seq")]
     pub pairing: Pairing,
-    /// Capture-time tolerance for --pairing capture, ms.
-    #[arg(long, default_value_t = 8.0, value_parser = dualcam_runtime::args::parse_millis)]
+    /// Capture-time tolerance for --pairing capture, ms (0.001 to 10000).
+    #[arg(long, default_value_t = 8.0, value_parser = finite_in(0.001, 10_000.0))]
     pub tolerance_ms: f64,
-    /// Longest wait of a ground list for its partner, ms.
-    #[arg(long, default_value_t = 15.0, value_parser = dualcam_runtime::args::parse_millis)]
+    /// Longest wait of a ground list for its partner, ms (0.001 to 10000).
+    #[arg(long, default_value_t = 15.0, value_parser = finite_in(0.001, 10_000.0))]
     pub pair_timeout_ms: f64,
-    /// The on-board stream is stale after this long without a list, ms.
-    #[arg(long, default_value_t = 100.0, value_parser = dualcam_runtime::args::parse_millis)]
+    /// The on-board stream is stale after this long without a list, ms (0.001 to 10000).
+    #[arg(long, default_value_t = 100.0, value_parser = finite_in(0.001, 10_000.0))]
     pub stale_ms: f64,
 }
 
 /// What the estimator did, printed as one JSON line at the end.
 #[derive(Debug, Default, Clone, Serialize)]
 pub struct EstimatorSummary {
-    pub exit: String,
     pub published: u64,
     pub valid: u64,
     pub invalid: u64,
@@ -81,7 +73,7 @@ pub struct EstimatorSummary {
     pub estimate_us_max: f64,
     /// Wake: from the ground list's tracked stamp (the pairing wait included) to the start
     /// of the estimate; compute: to the pose's publish.
-    pub times: dualcam_runtime::latency::StageTimes,
+    pub times: StageTimes,
 }
 
 /// Blob list → observations of one camera.
@@ -344,98 +336,108 @@ impl Estimator {
     }
 }
 
-/// Runs the estimator until SIGTERM.
-pub fn run(a: EstimatorArgs) -> anyhow::Result<EstimatorSummary> {
-    for (name, v) in [
-        ("--tolerance-ms", a.tolerance_ms),
-        ("--pair-timeout-ms", a.pair_timeout_ms),
-        ("--stale-ms", a.stale_ms),
-    ] {
-        if !(v.is_finite() && v > 0.0 && v <= 10_000.0) {
-            anyhow::bail!("{name} {v}: must be between 0 and 10000 ms");
+dualcam_runtime::ports! {
+    /// The estimator's ports.
+    pub struct EstimatorPorts(a: EstimatorArgs) {
+        inputs EstimatorInput {
+            /// The ground camera's blobs; a gap of 100 ms is a miss.
+            Ground => ground: BlobList = names::BLOBS_GROUND, Qos::STREAM,
+                deadline Duration::from_millis(100);
+            /// The on-board camera's blobs.
+            Onboard => onboard: BlobList = names::BLOBS_ONBOARD, Qos::STREAM;
+        }
+        outputs {
+            /// One pose per ground list.
+            poses: PoseEstimate = names::POSE, Qos::STREAM;
         }
     }
-    if matches!(a.method, Method::Stereo) {
-        anyhow::bail!(
-            "--method stereo needs a second ground camera, which the live set does not have; use two-camera or joint"
-        );
+}
+
+/// The estimator process: the pure [`Estimator`] and its timer.
+pub struct EstimatorService {
+    est: Estimator,
+    tick: Duration,
+    timer: StageTimer,
+}
+
+impl Service for EstimatorService {
+    const BINARY: &'static str = "dualcam-estimator";
+    const ABOUT: &'static str = "Estimates the quadrotor's pose from both cameras' blobs";
+    type Args = EstimatorArgs;
+    type Ports = EstimatorPorts;
+    type Summary = EstimatorSummary;
+
+    fn check(a: &EstimatorArgs) -> anyhow::Result<()> {
+        if matches!(a.method, Method::Stereo) {
+            anyhow::bail!(
+                "--method stereo needs a second ground camera, which the live set does not have; use two-camera or joint"
+            );
+        }
+        Ok(())
     }
-    let mut est = Estimator::new(
-        Setup::default(),
-        a.method,
-        a.pairing,
-        Duration::from_secs_f64(a.tolerance_ms / 1e3),
-        Duration::from_secs_f64(a.pair_timeout_ms / 1e3),
-        Duration::from_secs_f64(a.stale_ms / 1e3),
-    );
-    let mut actor = Actor::new(ActorSpec::new("estimator", "estimator"), &a.ipc, &a.rt)
-        .context("starting the estimator")?;
-    let ground = actor.subscriber::<BlobList>(
-        names::BLOBS_GROUND,
-        Qos::STREAM,
-        Some(Duration::from_millis(100)),
-    )?;
-    let onboard = actor.subscriber::<BlobList>(names::BLOBS_ONBOARD, Qos::STREAM, None)?;
-    let out = actor.publisher::<PoseEstimate>(names::POSE, Qos::STREAM)?;
-    let mut error = None;
-    let tick = Duration::from_secs_f64((a.pair_timeout_ms / 3.0).clamp(1.0, 50.0) / 1e3);
-    let mut timer = dualcam_runtime::latency::StageTimer::default();
-    let exit = actor.run(&[&ground, &onboard], Some(tick), |ctx, wake| {
+
+    fn spec(_: &EstimatorArgs) -> ActorSpec {
+        ActorSpec::new("estimator", "estimator")
+    }
+
+    fn start(a: EstimatorArgs, _: &EstimatorPorts, _: &Actor) -> anyhow::Result<Self> {
+        Ok(Self {
+            est: Estimator::new(
+                Setup::default(),
+                a.method,
+                a.pairing,
+                Duration::from_secs_f64(a.tolerance_ms / 1e3),
+                Duration::from_secs_f64(a.pair_timeout_ms / 1e3),
+                Duration::from_secs_f64(a.stale_ms / 1e3),
+            ),
+            tick: Duration::from_secs_f64((a.pair_timeout_ms / 3.0).clamp(1.0, 50.0) / 1e3),
+            timer: StageTimer::default(),
+        })
+    }
+
+    fn tick(&self) -> Option<Duration> {
+        Some(self.tick)
+    }
+
+    fn handle(
+        &mut self,
+        event: Event<EstimatorInput>,
+        ports: &EstimatorPorts,
+        ctx: &mut LoopCtx,
+    ) -> anyhow::Result<Flow> {
         let now = now_ns();
-        let mut publish = |e: PoseEstimate, ctx: &mut dualcam_runtime::LoopCtx| {
+        let mut poses = Vec::new();
+        let est = &mut self.est;
+        match event {
+            Event::Input(input) => {
+                // on-board lists first, so a pair that arrived together is paired
+                ports
+                    .onboard
+                    .drain(|l| poses.extend(est.on_onboard(l, now)));
+                if input == EstimatorInput::Ground {
+                    ports.ground.drain(|l| poses.extend(est.on_ground(l, now)));
+                }
+            }
+            Event::Tick => poses.extend(est.on_tick(now)),
+            Event::Missed(_) => {}
+        }
+        for e in poses {
             if e.fallback == 1 {
                 ctx.dropped += 1;
             }
             ctx.produced += 1;
-            if let Err(err) = out.send_copy(e) {
-                error = Some(err);
-            }
-            timer.record(e.trace.tracked_ns, now, now_ns());
-        };
-        match wake {
-            Wake::Input(0) => {
-                // on-board lists first, so a pair that arrived together is paired
-                onboard.drain(|l| {
-                    for e in est.on_onboard(l, now) {
-                        publish(e, ctx);
-                    }
-                });
-                ground.drain(|l| {
-                    for e in est.on_ground(l, now) {
-                        publish(e, ctx);
-                    }
-                });
-            }
-            Wake::Input(1) => {
-                onboard.drain(|l| {
-                    for e in est.on_onboard(l, now) {
-                        publish(e, ctx);
-                    }
-                });
-            }
-            Wake::Tick => {
-                for e in est.on_tick(now) {
-                    publish(e, ctx);
-                }
-            }
-            _ => {}
+            ports.poses.send_copy(e)?;
+            self.timer.record(e.trace.tracked_ns, now, now_ns());
         }
-        if error.is_some() {
-            Flow::Stop
-        } else {
-            Flow::Continue
-        }
-    })?;
-    if let Some(e) = error {
-        return Err(anyhow::Error::from(e).context("publishing a pose"));
+        Ok(Flow::Continue)
     }
-    let mut s = est.summary.clone();
-    s.times = timer.times();
-    s.exit = match exit {
-        Exit::Terminated => "terminated".into(),
-        Exit::Stopped => "stopped".into(),
-    };
-    Ok(s)
+
+    fn finish(self, _: Exit, _: &EstimatorPorts, _: &LoopCtx) -> anyhow::Result<EstimatorSummary> {
+        Ok(EstimatorSummary {
+            times: self.timer.times(),
+            ..self.est.summary.clone()
+        })
+    }
 }
 
 #[cfg(test)]

@@ -11,171 +11,236 @@
 
 use std::time::Duration;
 
-use anyhow::{Context, bail};
+use anyhow::bail;
 use dualcam_ipc::{Actuation, PlantState, Trigger, names};
-use dualcam_runtime::{Actor, ActorSpec, Exit, Flow, IpcArgs, Qos, RtArgs, Wake};
+use dualcam_runtime::{Actor, ActorSpec, Event, Exit, Flow, LoopCtx, Qos, Service};
 use serde::Serialize;
 
 use crate::{Plant, QuadParams, State};
 
 /// Arguments of `dualcam-plant`.
-#[derive(Debug, clap::Parser)]
-#[command(
-    name = "dualcam-plant",
-    about = "Simulated quadrotor: real-time physics, truth and the camera trigger"
-)]
+#[derive(Debug, Clone, clap::Args)]
 pub struct PlantArgs {
-    #[command(flatten)]
-    pub ipc: IpcArgs,
-    #[command(flatten)]
-    pub rt: RtArgs,
     /// Start (launch stand) position x,y,z, m, and yaw, degrees.
-    #[arg(long, value_delimiter = ',', default_value = "0,0,0.8,0")]
-    pub start: Vec<f64>,
+    #[arg(long, default_value = "0,0,0.8,0", value_parser = parse_start)]
+    pub start: Start,
     /// Truth rate, Hz (a multiple of the trigger rate).
-    #[arg(long, default_value_t = 240)]
+    #[arg(long, default_value_t = 240, value_parser = clap::value_parser!(u32).range(1..=2000))]
     pub rate: u32,
     /// Camera trigger rate, Hz.
-    #[arg(long, default_value_t = 30)]
+    #[arg(long, default_value_t = 30, value_parser = clap::value_parser!(u32).range(1..=2000))]
     pub trigger_rate: u32,
     /// Height of the landing surface, m (a stand above the ground camera: the camera,
     /// looking up, cannot see the vehicle much lower).
-    #[arg(long, default_value_t = 0.0)]
+    #[arg(long, default_value_t = 0.0, value_parser = parse_ground)]
     pub ground_z: f64,
+}
+
+/// Where the vehicle starts: position, m, and yaw, degrees.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Start {
+    pub position: [f64; 3],
+    pub yaw_deg: f64,
+}
+
+fn parse_start(s: &str) -> Result<Start, String> {
+    let v: Vec<f64> = s
+        .split(',')
+        .map(|x| x.trim().parse::<f64>())
+        .collect::<Result<_, _>>()
+        .map_err(|_| format!("{s:?}: give x,y,z (m),yaw (degrees) as numbers"))?;
+    let [x, y, z, yaw] = v[..] else {
+        return Err(format!("{s:?}: give four numbers x,y,z (m),yaw (degrees)"));
+    };
+    if ![x, y, z, yaw]
+        .iter()
+        .all(|v| v.is_finite() && v.abs() <= 1000.0)
+        || z < 0.0
+    {
+        return Err(format!(
+            "{s:?}: finite numbers within 1000, z not below the ground"
+        ));
+    }
+    Ok(Start {
+        position: [x, y, z],
+        yaw_deg: yaw,
+    })
+}
+
+fn parse_ground(s: &str) -> Result<f64, String> {
+    match s.trim().parse::<f64>() {
+        Ok(v) if v.is_finite() && v.abs() <= 1000.0 => Ok(v),
+        _ => Err(format!("{s:?}: give a height in metres within ±1000")),
+    }
 }
 
 /// What the plant did, printed as one JSON line at the end.
 #[derive(Debug, Default, Serialize)]
 pub struct PlantSummary {
-    pub exit: String,
     pub sim_time_s: f64,
     pub triggers: u64,
     pub actuations: u64,
     pub final_position: [f64; 3],
 }
 
-/// Runs the plant until SIGTERM.
-pub fn run(a: PlantArgs) -> anyhow::Result<PlantSummary> {
-    let [x, y, z, yaw] = a.start[..] else {
-        bail!("--start {:?}: give x,y,z (m),yaw (degrees)", a.start);
-    };
-    if ![x, y, z, yaw].iter().all(|v| v.is_finite()) || z < 0.0 {
-        bail!(
-            "--start {:?}: finite numbers, z not below the ground",
-            a.start
-        );
+dualcam_runtime::ports! {
+    /// The plant's ports.
+    pub struct PlantPorts(a: PlantArgs) {
+        inputs PlantInput {
+            /// Rotor forces from the transmitter.
+            Actuation => actuation: Actuation = names::ACTUATION, Qos::STREAM;
+        }
+        outputs {
+            /// The truth at the plant's rate.
+            truth: PlantState = names::PLANT, Qos::STREAM;
+            /// The cameras' common trigger.
+            trigger: Trigger = names::TRIGGER, Qos::TRIGGER;
+        }
     }
-    if a.trigger_rate == 0 || a.rate == 0 || !a.rate.is_multiple_of(a.trigger_rate) || a.rate > 2000
-    {
-        bail!(
-            "--rate {} must be a multiple of --trigger-rate {} and at most 2000 Hz",
-            a.rate,
-            a.trigger_rate
-        );
+}
+
+/// The plant's state between events.
+pub struct PlantService {
+    plant: Plant,
+    period: Duration,
+    every: u64,
+    forces: [f64; 4],
+    flying: bool,
+    last_ns: Option<u64>,
+    owed: f64,
+    ticks: u64,
+    s: PlantSummary,
+}
+
+impl Service for PlantService {
+    const BINARY: &'static str = "dualcam-plant";
+    const ABOUT: &'static str =
+        "Simulated quadrotor: real-time physics, truth and the camera trigger";
+    type Args = PlantArgs;
+    type Ports = PlantPorts;
+    type Summary = PlantSummary;
+
+    fn check(a: &PlantArgs) -> anyhow::Result<()> {
+        if !a.rate.is_multiple_of(a.trigger_rate) {
+            bail!(
+                "--rate {} must be a multiple of --trigger-rate {}",
+                a.rate,
+                a.trigger_rate
+            );
+        }
+        Ok(())
     }
-    let p = QuadParams::PAPER;
-    let mut plant = Plant::new(
-        p,
-        State::at(x, y, z).with_attitude(yaw.to_radians(), 0.0, 0.0),
-        0.001,
-    );
-    plant.ground = Some(a.ground_z);
-    // the plant's tick is the cameras' shutter: it must fire on time
-    let mut spec = ActorSpec::new("plant", "plant");
-    spec.precise_tick = true;
-    let mut actor = Actor::new(spec, &a.ipc, &a.rt).context("starting the plant")?;
-    let actuation = actor.subscriber::<Actuation>(names::ACTUATION, Qos::STREAM, None)?;
-    let truth = actor.publisher::<PlantState>(names::PLANT, Qos::STREAM)?;
-    let trigger = actor.publisher::<Trigger>(names::TRIGGER, Qos::TRIGGER)?;
-    let every = a.rate / a.trigger_rate;
-    let mut s = PlantSummary::default();
-    let mut forces = [0.0; 4];
-    let mut flying = false;
-    let mut last_ns: Option<u64> = None;
-    let mut owed = 0.0f64;
-    let mut ticks = 0u64;
-    let mut error = None;
-    let exit = actor.run(
-        &[&actuation],
-        Some(Duration::from_secs_f64(1.0 / f64::from(a.rate))),
-        |ctx, wake| {
-            match wake {
-                Wake::Input(0) => {
-                    if let Some(act) = actuation.latest() {
-                        s.actuations += 1;
-                        let finite = act.forces.iter().all(|f| f.is_finite());
-                        if act.armed == 1 && finite {
-                            flying = true;
-                            forces = act.forces;
-                        } else {
-                            forces = [0.0; 4];
-                            if !finite {
-                                ctx.dropped += 1;
-                            }
-                        }
-                    }
-                }
-                Wake::Tick => {
-                    let due = ctx.tick_due_ns;
-                    if let Some(last) = last_ns {
-                        owed += due.saturating_sub(last) as f64 * 1e-9;
-                    }
-                    last_ns = Some(due);
-                    if flying {
-                        while owed >= plant.dt() {
-                            plant.step(forces);
-                            owed -= plant.dt();
-                        }
+
+    fn spec(_: &PlantArgs) -> ActorSpec {
+        // the plant's tick is the cameras' shutter: it must fire on time
+        let mut spec = ActorSpec::new("plant", "plant");
+        spec.precise_tick = true;
+        spec
+    }
+
+    fn start(a: PlantArgs, _: &PlantPorts, _: &Actor) -> anyhow::Result<Self> {
+        let [x, y, z] = a.start.position;
+        let mut plant = Plant::new(
+            QuadParams::PAPER,
+            State::at(x, y, z).with_attitude(a.start.yaw_deg.to_radians(), 0.0, 0.0),
+            0.001,
+        );
+        plant.ground = Some(a.ground_z);
+        Ok(Self {
+            plant,
+            period: Duration::from_secs_f64(1.0 / f64::from(a.rate)),
+            every: u64::from(a.rate / a.trigger_rate),
+            forces: [0.0; 4],
+            flying: false,
+            last_ns: None,
+            owed: 0.0,
+            ticks: 0,
+            s: PlantSummary::default(),
+        })
+    }
+
+    fn tick(&self) -> Option<Duration> {
+        Some(self.period)
+    }
+
+    fn handle(
+        &mut self,
+        event: Event<PlantInput>,
+        ports: &PlantPorts,
+        ctx: &mut LoopCtx,
+    ) -> anyhow::Result<Flow> {
+        match event {
+            Event::Input(PlantInput::Actuation) => {
+                if let Some(act) = ports.actuation.latest() {
+                    self.s.actuations += 1;
+                    let finite = act.forces.iter().all(|f| f.is_finite());
+                    if act.armed == 1 && finite {
+                        self.flying = true;
+                        self.forces = act.forces;
                     } else {
-                        owed = 0.0;
-                    }
-                    let st = *plant.state();
-                    let sim_ns = (plant.time() * 1e9) as u64;
-                    let v = st.world_velocity();
-                    let ypr = [st.yaw(), st.pitch(), st.roll()];
-                    let msg = PlantState {
-                        sim_time_ns: sim_ns,
-                        stamp_ns: dualcam_runtime::now_ns(),
-                        position: [st.position.x, st.position.y, st.position.z],
-                        velocity: [v.x, v.y, v.z],
-                        yaw_pitch_roll: ypr,
-                        body_rates: [st.body_rates.x, st.body_rates.y, st.body_rates.z],
-                        forces: plant.forces(),
-                    };
-                    if let Err(e) = truth.send_copy(msg) {
-                        error = Some(e);
-                        return Flow::Stop;
-                    }
-                    if ticks.is_multiple_of(u64::from(every)) {
-                        let tr = Trigger {
-                            seq: s.triggers,
-                            capture_ns: due,
-                            sim_time_ns: sim_ns,
-                            position: msg.position,
-                            yaw_pitch_roll: ypr,
-                        };
-                        if let Err(e) = trigger.send_copy(tr) {
-                            error = Some(e);
-                            return Flow::Stop;
+                        self.forces = [0.0; 4];
+                        if !finite {
+                            ctx.dropped += 1;
                         }
-                        s.triggers += 1;
-                        ctx.produced += 1;
                     }
-                    ticks += 1;
-                    s.sim_time_s = plant.time();
-                    s.final_position = msg.position;
                 }
-                _ => {}
             }
-            Flow::Continue
-        },
-    )?;
-    if let Some(e) = error {
-        return Err(anyhow::Error::from(e).context("publishing the truth"));
+            Event::Tick => self.step(ports, ctx)?,
+            Event::Missed(_) => {}
+        }
+        Ok(Flow::Continue)
     }
-    s.exit = match exit {
-        Exit::Terminated => "terminated".into(),
-        Exit::Stopped => "stopped".into(),
-    };
-    Ok(s)
+
+    fn finish(self, _: Exit, _: &PlantPorts, _: &LoopCtx) -> anyhow::Result<PlantSummary> {
+        Ok(self.s)
+    }
+}
+
+impl PlantService {
+    /// One tick: the dynamics advanced by the real time elapsed, the truth, and every
+    /// `every`-th tick the trigger.
+    fn step(&mut self, ports: &PlantPorts, ctx: &mut LoopCtx) -> anyhow::Result<()> {
+        let due = ctx.tick_due_ns;
+        if let Some(last) = self.last_ns {
+            self.owed += due.saturating_sub(last) as f64 * 1e-9;
+        }
+        self.last_ns = Some(due);
+        if self.flying {
+            while self.owed >= self.plant.dt() {
+                self.plant.step(self.forces);
+                self.owed -= self.plant.dt();
+            }
+        } else {
+            self.owed = 0.0;
+        }
+        let st = *self.plant.state();
+        let sim_ns = (self.plant.time() * 1e9) as u64;
+        let v = st.world_velocity();
+        let ypr = [st.yaw(), st.pitch(), st.roll()];
+        let msg = PlantState {
+            sim_time_ns: sim_ns,
+            stamp_ns: dualcam_runtime::now_ns(),
+            position: [st.position.x, st.position.y, st.position.z],
+            velocity: [v.x, v.y, v.z],
+            yaw_pitch_roll: ypr,
+            body_rates: [st.body_rates.x, st.body_rates.y, st.body_rates.z],
+            forces: self.plant.forces(),
+        };
+        ports.truth.send_copy(msg)?;
+        if self.ticks.is_multiple_of(self.every) {
+            ports.trigger.send_copy(Trigger {
+                seq: self.s.triggers,
+                capture_ns: due,
+                sim_time_ns: sim_ns,
+                position: msg.position,
+                yaw_pitch_roll: ypr,
+            })?;
+            self.s.triggers += 1;
+            ctx.produced += 1;
+        }
+        self.ticks += 1;
+        self.s.sim_time_s = self.plant.time();
+        self.s.final_position = msg.position;
+        Ok(())
+    }
 }

@@ -6,26 +6,17 @@
 
 use std::time::Duration;
 
-use anyhow::Context;
 use dualcam_ipc::{
     CameraId, FRAME_HEIGHT, FRAME_MAX_BYTES, FRAME_WIDTH, Frame, PIXEL_FORMAT_YUYV, Trace, names,
 };
 use dualcam_runtime::latency::Percentiles;
-use dualcam_runtime::{Actor, ActorSpec, Exit, Flow, IpcArgs, Qos, RtArgs, Wake, now_ns};
+use dualcam_runtime::{Actor, ActorSpec, Event, Exit, Flow, LoopCtx, Qos, Service, now_ns};
 use hdrhistogram::Histogram;
 use serde::{Deserialize, Serialize};
 
 /// Arguments of the source.
-#[derive(Debug, clap::Parser)]
-#[command(
-    name = "dualcam-relay-source",
-    about = "Publishes 640x480 YUYV frames at a fixed rate"
-)]
+#[derive(Debug, Clone, clap::Args)]
 pub struct SourceArgs {
-    #[command(flatten)]
-    pub ipc: IpcArgs,
-    #[command(flatten)]
-    pub rt: RtArgs,
     /// Frames per second (1..=1000).
     #[arg(long, default_value_t = 30, value_parser = clap::value_parser!(u32).range(1..=1000))]
     pub rate: u32,
@@ -52,29 +43,68 @@ pub fn fill_pattern(data: &mut [u8; FRAME_MAX_BYTES], seq: u64) {
     }
 }
 
-/// Publishes frames at `args.rate` until SIGTERM or `args.frames`.
-pub fn run_source(args: SourceArgs) -> anyhow::Result<()> {
-    let mut actor = Actor::new(
-        ActorSpec::new("relay-source", "relay-source"),
-        &args.ipc,
-        &args.rt,
-    )
-    .context("starting the relay source")?;
-    let out = actor
-        .publisher::<Frame>(names::RELAY_FRAMES, Qos::STREAM)
-        .context("opening the relay frame service")?;
-    let period = Duration::from_secs_f64(1.0 / f64::from(args.rate));
-    let mut seq = 0u64;
-    let limit = args.frames;
-    let mut error = None;
-    let exit = actor.run(&[], Some(period), |ctx, wake| {
-        if wake != Wake::Tick {
-            return Flow::Continue;
+dualcam_runtime::ports! {
+    /// The source's ports.
+    pub struct SourcePorts(a: SourceArgs) {
+        inputs SourceInput {}
+        outputs {
+            /// The frames.
+            frames: Frame = names::RELAY_FRAMES, Qos::STREAM;
+        }
+    }
+}
+
+/// What the source did.
+#[derive(Debug, Clone, Default, Serialize, Deserialize)]
+pub struct SourceSummary {
+    /// Frames published.
+    pub published: u64,
+}
+
+/// The source: publishes frames at `--rate` until SIGTERM or `--frames`.
+pub struct Source {
+    period: Duration,
+    limit: u64,
+    seq: u64,
+}
+
+impl Service for Source {
+    const BINARY: &'static str = "dualcam-relay-source";
+    const ABOUT: &'static str = "Publishes 640x480 YUYV frames at a fixed rate";
+    type Args = SourceArgs;
+    type Ports = SourcePorts;
+    type Summary = SourceSummary;
+
+    fn spec(_: &SourceArgs) -> ActorSpec {
+        ActorSpec::new("relay-source", "relay-source")
+    }
+
+    fn start(a: SourceArgs, _: &SourcePorts, _: &Actor) -> anyhow::Result<Self> {
+        Ok(Self {
+            period: Duration::from_secs_f64(1.0 / f64::from(a.rate)),
+            limit: a.frames,
+            seq: 0,
+        })
+    }
+
+    fn tick(&self) -> Option<Duration> {
+        Some(self.period)
+    }
+
+    fn handle(
+        &mut self,
+        event: Event<SourceInput>,
+        ports: &SourcePorts,
+        ctx: &mut LoopCtx,
+    ) -> anyhow::Result<Flow> {
+        if event != Event::Tick {
+            return Ok(Flow::Continue);
         }
         let capture = ctx.tick_due_ns;
+        let seq = self.seq;
         // SAFETY: every field is written below, `data` entirely by fill_pattern.
-        let sent = unsafe {
-            out.send_in_place(|slot| {
+        unsafe {
+            ports.frames.send_in_place(|slot| {
                 let p = slot.as_mut_ptr();
                 let data = &mut *std::ptr::addr_of_mut!((*p).data);
                 fill_pattern(data, seq);
@@ -88,42 +118,27 @@ pub fn run_source(args: SourceArgs) -> anyhow::Result<()> {
                 let mut trace = Trace::new(seq, capture);
                 trace.publish_ns = now_ns();
                 std::ptr::addr_of_mut!((*p).trace).write(trace);
-            })
+            })?
         };
-        match sent {
-            Ok(()) => {
-                ctx.produced += 1;
-                seq += 1;
-            }
-            Err(e) => {
-                error = Some(e);
-                return Flow::Stop;
-            }
-        }
-        if limit > 0 && seq >= limit {
+        ctx.produced += 1;
+        self.seq += 1;
+        Ok(if self.limit > 0 && self.seq >= self.limit {
             Flow::Stop
         } else {
             Flow::Continue
-        }
-    })?;
-    if let Some(e) = error {
-        return Err(e).context("publishing a frame");
+        })
     }
-    tracing::info!(?exit, frames = seq, "relay source done");
-    Ok(())
+
+    fn finish(self, _: Exit, _: &SourcePorts, _: &LoopCtx) -> anyhow::Result<SourceSummary> {
+        Ok(SourceSummary {
+            published: self.seq,
+        })
+    }
 }
 
 /// Arguments of the sink.
-#[derive(Debug, clap::Parser)]
-#[command(
-    name = "dualcam-relay-sink",
-    about = "Receives relay frames and reports order and latency"
-)]
+#[derive(Debug, Clone, clap::Args)]
 pub struct SinkArgs {
-    #[command(flatten)]
-    pub ipc: IpcArgs,
-    #[command(flatten)]
-    pub rt: RtArgs,
     /// Stop after this many frames (0: until SIGTERM).
     #[arg(long, default_value_t = 0)]
     pub frames: u64,
@@ -153,31 +168,60 @@ pub struct SinkSummary {
     pub hop_us: Percentiles,
     /// Capture (trigger) → receive latency percentiles, µs.
     pub capture_to_receive_us: Percentiles,
-    /// How the sink ended.
-    pub exit: String,
 }
 
-/// Receives frames until SIGTERM or `args.frames`, then prints the summary.
-pub fn run_sink(args: SinkArgs) -> anyhow::Result<SinkSummary> {
-    let mut actor = Actor::new(
-        ActorSpec::new("relay-sink", "relay-sink"),
-        &args.ipc,
-        &args.rt,
-    )
-    .context("starting the relay sink")?;
-    let deadline = Duration::from_secs_f64(3.0 / f64::from(args.rate));
-    let input = actor
-        .subscriber::<Frame>(names::RELAY_FRAMES, Qos::STREAM, Some(deadline))
-        .context("opening the relay frame service")?;
-    let mut hop = Histogram::<u64>::new_with_bounds(1, 60_000_000_000, 3)?;
-    let mut c2r = hop.clone();
-    let mut s = SinkSummary::default();
-    let limit = args.frames;
-    let exit = actor.run(&[&input], None, |ctx, wake| {
-        if wake != Wake::Input(0) {
-            return Flow::Continue;
+dualcam_runtime::ports! {
+    /// The sink's ports.
+    pub struct SinkPorts(a: SinkArgs) {
+        inputs SinkInput {
+            /// The frames; a gap of three periods is a miss.
+            Frames => frames: Frame = names::RELAY_FRAMES, Qos::STREAM,
+                deadline Duration::from_secs_f64(3.0 / f64::from(a.rate));
         }
-        input.drain(|frame| {
+        outputs {}
+    }
+}
+
+/// The sink: receives frames until SIGTERM or `--frames`, then prints the summary.
+pub struct Sink {
+    limit: u64,
+    hop: Histogram<u64>,
+    c2r: Histogram<u64>,
+    s: SinkSummary,
+}
+
+impl Service for Sink {
+    const BINARY: &'static str = "dualcam-relay-sink";
+    const ABOUT: &'static str = "Receives relay frames and reports order and latency";
+    type Args = SinkArgs;
+    type Ports = SinkPorts;
+    type Summary = SinkSummary;
+
+    fn spec(_: &SinkArgs) -> ActorSpec {
+        ActorSpec::new("relay-sink", "relay-sink")
+    }
+
+    fn start(a: SinkArgs, _: &SinkPorts, _: &Actor) -> anyhow::Result<Self> {
+        let hop = Histogram::<u64>::new_with_bounds(1, 60_000_000_000, 3)?;
+        Ok(Self {
+            limit: a.frames,
+            c2r: hop.clone(),
+            hop,
+            s: SinkSummary::default(),
+        })
+    }
+
+    fn handle(
+        &mut self,
+        event: Event<SinkInput>,
+        ports: &SinkPorts,
+        ctx: &mut LoopCtx,
+    ) -> anyhow::Result<Flow> {
+        if event != Event::Input(SinkInput::Frames) {
+            return Ok(Flow::Continue);
+        }
+        let (s, hop, c2r) = (&mut self.s, &mut self.hop, &mut self.c2r);
+        ports.frames.drain(|frame| {
             let now = now_ns();
             let seq = frame.trace.seq;
             match s.last_seq {
@@ -206,19 +250,26 @@ pub fn run_sink(args: SinkArgs) -> anyhow::Result<SinkSummary> {
             s.received += 1;
             ctx.produced += 1;
         });
-        if limit > 0 && s.received >= limit {
+        Ok(if self.limit > 0 && self.s.received >= self.limit {
             Flow::Stop
         } else {
             Flow::Continue
-        }
-    })?;
-    s.deadline_misses = actor.ctx.deadline_misses;
-    s.hop_us = Percentiles::of(&hop);
-    s.capture_to_receive_us = Percentiles::of(&c2r);
-    s.exit = match exit {
-        Exit::Terminated => "terminated",
-        Exit::Stopped => "completed",
+        })
     }
-    .into();
-    Ok(s)
+
+    fn exit_label(&self, exit: Exit) -> &'static str {
+        match exit {
+            Exit::Terminated => "terminated",
+            Exit::Stopped => "completed",
+        }
+    }
+
+    fn finish(self, _: Exit, _: &SinkPorts, ctx: &LoopCtx) -> anyhow::Result<SinkSummary> {
+        Ok(SinkSummary {
+            deadline_misses: ctx.deadline_misses,
+            hop_us: Percentiles::of(&self.hop),
+            capture_to_receive_us: Percentiles::of(&self.c2r),
+            ..self.s
+        })
+    }
 }

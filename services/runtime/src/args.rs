@@ -285,3 +285,23 @@ impl From<CameraArg> for dualcam_ipc::CameraId {
         }
     }
 }
+
+/// A clap value parser for a finite number in `[lo, hi]`: `value_parser = finite_in(1.0, 1e3)`.
+pub fn finite_in(lo: f64, hi: f64) -> impl Fn(&str) -> Result<f64, String> + Clone + Send + Sync {
+    move |s: &str| match s.trim().parse::<f64>() {
+        Ok(v) if v.is_finite() && (lo..=hi).contains(&v) => Ok(v),
+        _ => Err(format!("{s:?}: give a number from {lo} to {hi}")),
+    }
+}
+
+#[cfg(test)]
+mod range_tests {
+    #[test]
+    fn finite_in_refuses_what_is_outside_or_not_a_number() {
+        let p = super::finite_in(1.0, 10.0);
+        assert_eq!(p("2.5"), Ok(2.5));
+        for bad in ["0.5", "11", "nan", "inf", "x", ""] {
+            assert!(p(bad).is_err(), "{bad}");
+        }
+    }
+}

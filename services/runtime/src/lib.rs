@@ -49,10 +49,12 @@ pub mod huge;
 pub mod latency;
 pub mod proc;
 pub mod realtime;
+pub mod service;
 pub mod supervision;
 
 pub use args::{CameraArg, IpcArgs, RtArgs, validate_name};
 pub use realtime::RtApplied;
+pub use service::{CommonArgs, Event, PortDecl, Ports, Service};
 
 /// Errors of the harness. Each says what was being done and with which input.
 #[derive(Debug, thiserror::Error)]
@@ -135,6 +137,10 @@ pub struct Qos {
     pub max_publishers: usize,
     /// Subscribers the service admits.
     pub max_subscribers: usize,
+    /// Whether the set may have several publishers on the topic at once (two controller
+    /// generations, every service's heartbeat); otherwise the process graph allows one
+    /// publisher (the room for a second in `max_publishers` is for a replacement).
+    pub shared: bool,
 }
 
 impl Qos {
@@ -144,6 +150,7 @@ impl Qos {
         history: 0,
         max_publishers: 2,
         max_subscribers: 8,
+        shared: false,
     };
     /// Frames: a camera catching up on its queued triggers (see [`Qos::TRIGGER`]) publishes
     /// them in a burst, which its tracker must be able to hold.
@@ -152,6 +159,7 @@ impl Qos {
         history: 0,
         max_publishers: 2,
         max_subscribers: 4,
+        shared: false,
     };
     /// The cameras' trigger: as deep as a triggered camera's driver queue needs to be for a
     /// camera stalled 40 ms at 400 Hz (half a second at 30 Hz) to still render every
@@ -161,6 +169,7 @@ impl Qos {
         history: 0,
         max_publishers: 2,
         max_subscribers: 8,
+        shared: false,
     };
     /// Streams with several publishers at once (commands of two controller generations).
     pub const MULTI: Qos = Qos {
@@ -168,6 +177,7 @@ impl Qos {
         history: 0,
         max_publishers: 6,
         max_subscribers: 8,
+        shared: true,
     };
     /// Heartbeats: every service publishes.
     pub const HEARTBEAT: Qos = Qos {
@@ -175,6 +185,7 @@ impl Qos {
         history: 0,
         max_publishers: 32,
         max_subscribers: 8,
+        shared: true,
     };
     /// State a late joiner needs (the latest controller state).
     pub const LATEST: Qos = Qos {
@@ -182,6 +193,7 @@ impl Qos {
         history: 1,
         max_publishers: 6,
         max_subscribers: 8,
+        shared: false,
     };
 }
 
@@ -563,6 +575,33 @@ impl Actor {
         };
         if let Err(e) = self.heartbeat.send_copy(hb) {
             tracing::warn!("heartbeat not sent: {e}");
+        }
+    }
+
+    /// Calls `poll` every 2 ms until it gives a value or `timeout` passes (then `Ok(None)`);
+    /// a termination request (SIGTERM/SIGINT) ends the wait with `Err(Exit::Terminated)`.
+    /// For a start-up that waits on a peer before the loop runs.
+    pub fn poll_until<T>(
+        &self,
+        timeout: Duration,
+        mut poll: impl FnMut() -> Option<T>,
+    ) -> Result<Option<T>, Exit> {
+        use iceoryx2::node::NodeWaitFailure;
+        let deadline = std::time::Instant::now() + timeout;
+        loop {
+            if let Some(v) = poll() {
+                return Ok(Some(v));
+            }
+            if std::time::Instant::now() >= deadline {
+                return Ok(None);
+            }
+            match self.node.wait(Duration::from_millis(2)) {
+                Err(NodeWaitFailure::TerminationRequest) => return Err(Exit::Terminated),
+                Err(NodeWaitFailure::Interrupt) if self.termination_requested() => {
+                    return Err(Exit::Terminated);
+                }
+                _ => {}
+            }
         }
     }
 

@@ -8,10 +8,11 @@
 use std::path::PathBuf;
 use std::time::Duration;
 
-use anyhow::Context;
 use dualcam_ipc::{Blob, BlobList, CameraId, Frame, MAX_BLOBS, names};
+use dualcam_runtime::args::finite_in;
+use dualcam_runtime::latency::{StageTimer, StageTimes};
 use dualcam_runtime::{
-    Actor, ActorSpec, CameraArg, Exit, Flow, IpcArgs, Qos, RtArgs, Wake, now_ns,
+    Actor, ActorSpec, CameraArg, Event, Exit, Flow, LoopCtx, Qos, Service, now_ns,
 };
 use serde::Serialize;
 
@@ -19,16 +20,8 @@ use crate::cmvision::{Tracker, TrackerConfig};
 use crate::table::ColorTable;
 
 /// Arguments of `dualcam-tracker`.
-#[derive(Debug, clap::Parser)]
-#[command(
-    name = "dualcam-tracker",
-    about = "Tracks colour blobs in one camera's YUYV frames"
-)]
+#[derive(Debug, Clone, clap::Args)]
 pub struct TrackerArgs {
-    #[command(flatten)]
-    pub ipc: IpcArgs,
-    #[command(flatten)]
-    pub rt: RtArgs,
     /// Which camera's frames to track.
     #[arg(long, value_enum)]
     pub camera: CameraArg,
@@ -36,135 +29,174 @@ pub struct TrackerArgs {
     #[arg(long, env = "DUALCAM_COLOR_TABLE")]
     pub table: PathBuf,
     /// Blobs kept per colour class.
-    #[arg(long, default_value_t = 1)]
-    pub max_per_class: usize,
-    /// Shape tolerance of the ellipse test (0 disables the shape tests).
-    #[arg(long, default_value_t = 0.10)]
+    #[arg(long, default_value_t = 1, value_parser = clap::value_parser!(u8).range(1..=MAX_BLOBS as i64))]
+    pub max_per_class: u8,
+    /// Shape tolerance of the ellipse test (0 disables the shape tests), below 1.
+    #[arg(long, default_value_t = 0.10, value_parser = finite_in(0.0, 0.99))]
     pub shape_tolerance: f64,
     /// Frame rate expected, for the input deadline (three periods).
-    #[arg(long, default_value_t = 30.0)]
+    #[arg(long, default_value_t = 30.0, value_parser = finite_in(1.0, 1000.0))]
     pub rate: f64,
+}
+
+impl TrackerArgs {
+    fn camera(&self) -> CameraId {
+        self.camera.into()
+    }
 }
 
 /// What the tracker did, printed as one JSON line at the end.
 #[derive(Debug, Default, Serialize)]
 pub struct TrackerSummary {
     pub camera: String,
-    pub exit: String,
     pub frames: u64,
     pub refused: u64,
     pub blobs: u64,
     pub track_us_max: f64,
     /// Wake: from the frame's publish to the start of tracking; compute: to the blobs'
     /// publish.
-    pub times: dualcam_runtime::latency::StageTimes,
+    pub times: StageTimes,
 }
 
-/// Runs the tracker until SIGTERM.
-pub fn run(a: TrackerArgs) -> anyhow::Result<TrackerSummary> {
-    let camera: CameraId = a.camera.into();
-    let table = ColorTable::load(&a.table).map_err(|e| anyhow::anyhow!("colour table {e}"))?;
-    table
-        .check_blob_layout()
-        .map_err(|e| anyhow::anyhow!("colour table {}: {e}", a.table.display()))?;
-    if !(a.shape_tolerance.is_finite() && (0.0..1.0).contains(&a.shape_tolerance)) {
-        anyhow::bail!("--shape-tolerance {}: must be in [0, 1)", a.shape_tolerance);
+dualcam_runtime::ports! {
+    /// The tracker's ports.
+    pub struct TrackerPorts(a: TrackerArgs) {
+        inputs TrackerInput {
+            /// The camera's frames; a gap of three frame periods is a miss.
+            Frames => frames: Frame = names::frames(a.camera()), Qos::FRAMES,
+                deadline Duration::from_secs_f64(3.0 / a.rate);
+        }
+        outputs {
+            /// The blobs of every frame (an empty list for a refused one).
+            blobs: BlobList = names::blobs(a.camera()), Qos::STREAM;
+        }
     }
-    if !(a.rate.is_finite() && (1.0..=1000.0).contains(&a.rate)) {
-        anyhow::bail!("--rate {}: must be between 1 and 1000", a.rate);
+}
+
+/// The tracker's state between frames.
+pub struct TrackerService {
+    camera: CameraId,
+    tracker: Tracker,
+    timer: StageTimer,
+    s: TrackerSummary,
+}
+
+impl Service for TrackerService {
+    const BINARY: &'static str = "dualcam-tracker";
+    const ABOUT: &'static str = "Tracks colour blobs in one camera's YUYV frames";
+    type Args = TrackerArgs;
+    type Ports = TrackerPorts;
+    type Summary = TrackerSummary;
+
+    fn spec(a: &TrackerArgs) -> ActorSpec {
+        ActorSpec::new("tracker", &format!("tracker@{}", a.camera().as_str()))
     }
-    if a.max_per_class == 0 || a.max_per_class > MAX_BLOBS {
-        anyhow::bail!(
-            "--max-per-class {}: must be 1..={MAX_BLOBS}",
-            a.max_per_class
+
+    fn start(a: TrackerArgs, _: &TrackerPorts, _: &Actor) -> anyhow::Result<Self> {
+        let table = ColorTable::load(&a.table).map_err(|e| anyhow::anyhow!("colour table {e}"))?;
+        table
+            .check_blob_layout()
+            .map_err(|e| anyhow::anyhow!("colour table {}: {e}", a.table.display()))?;
+        let tracker = Tracker::new(
+            table,
+            TrackerConfig {
+                max_per_class: usize::from(a.max_per_class),
+                shape_tolerance: a.shape_tolerance,
+                ..TrackerConfig::default()
+            },
         );
+        Ok(Self {
+            camera: a.camera(),
+            tracker,
+            timer: StageTimer::default(),
+            s: TrackerSummary {
+                camera: a.camera().as_str().into(),
+                ..TrackerSummary::default()
+            },
+        })
     }
-    let mut tracker = Tracker::new(
-        table,
-        TrackerConfig {
-            max_per_class: a.max_per_class,
-            shape_tolerance: a.shape_tolerance,
-            ..TrackerConfig::default()
-        },
-    );
-    let instance = format!("tracker@{}", camera.as_str());
-    let mut actor = Actor::new(ActorSpec::new("tracker", &instance), &a.ipc, &a.rt)
-        .context("starting the tracker")?;
-    let deadline = Duration::from_secs_f64(3.0 / a.rate);
-    let frames = actor.subscriber::<Frame>(names::frames(camera), Qos::FRAMES, Some(deadline))?;
-    let out = actor.publisher::<BlobList>(names::blobs(camera), Qos::STREAM)?;
-    let mut s = TrackerSummary {
-        camera: camera.as_str().into(),
-        ..TrackerSummary::default()
-    };
-    let mut error = None;
-    let mut timer = dualcam_runtime::latency::StageTimer::default();
-    let exit = actor.run(&[&frames], None, |ctx, wake| {
-        if wake != Wake::Input(0) {
-            return Flow::Continue;
+
+    fn handle(
+        &mut self,
+        event: Event<TrackerInput>,
+        ports: &TrackerPorts,
+        ctx: &mut LoopCtx,
+    ) -> anyhow::Result<Flow> {
+        if event != Event::Input(TrackerInput::Frames) {
+            return Ok(Flow::Continue);
         }
-        frames.drain(|f| {
-            let t0 = now_ns();
-            let mut list = BlobList {
-                camera: camera as u8,
-                count: 0,
-                trace: f.trace,
-                sim_time_ns: f.sim_time_ns,
-                blobs: [Blob::default(); MAX_BLOBS],
-            };
-            let bytes = &f.data[..(f.len as usize).min(f.data.len())];
-            let result = if f.camera != camera as u8 {
-                Err(format!(
-                    "a frame of camera {} on {}'s topic",
-                    f.camera,
-                    camera.as_str()
-                ))
-            } else {
-                Tracker::check_frame(f.pixel_format, f.width, f.height, f.stride, bytes.len())
-                    .map_err(|e| e.to_string())
-                    .and_then(|()| {
-                        tracker
-                            .track(bytes, f.width, f.height, f.stride)
-                            .map_err(|e| e.to_string())
-                    })
-                    .map(|regions| {
-                        for (slot, r) in list.blobs.iter_mut().zip(regions) {
-                            *slot = r.to_blob();
-                        }
-                        list.count = regions.len().min(MAX_BLOBS) as u8;
-                    })
-            };
-            if let Err(e) = result {
-                s.refused += 1;
-                ctx.dropped += 1;
-                if s.refused % 100 == 1 {
-                    tracing::warn!(seq = f.trace.seq, refused = s.refused, "frame refused: {e}");
-                }
+        let mut sent = Ok(());
+        ports.frames.drain(|f| {
+            if sent.is_ok() {
+                sent = self.track(f, ports, ctx);
             }
-            list.trace.tracked_ns = now_ns();
-            if let Err(e) = out.send_copy(list) {
-                error = Some(e);
-            }
-            s.frames += 1;
-            s.blobs += u64::from(list.count);
-            ctx.produced += 1;
-            let t1 = now_ns();
-            timer.record(f.trace.publish_ns, t0, t1);
-            s.track_us_max = s.track_us_max.max((t1 - t0) as f64 / 1e3);
         });
-        if error.is_some() {
-            Flow::Stop
-        } else {
-            Flow::Continue
-        }
-    })?;
-    if let Some(e) = error {
-        return Err(anyhow::Error::from(e).context("publishing blobs"));
+        sent?;
+        Ok(Flow::Continue)
     }
-    s.exit = match exit {
-        Exit::Terminated => "terminated".into(),
-        Exit::Stopped => "stopped".into(),
-    };
-    s.times = timer.times();
-    Ok(s)
+
+    fn finish(self, _: Exit, _: &TrackerPorts, _: &LoopCtx) -> anyhow::Result<TrackerSummary> {
+        Ok(TrackerSummary {
+            times: self.timer.times(),
+            ..self.s
+        })
+    }
+}
+
+impl TrackerService {
+    /// Tracks one frame in place and publishes its blobs; a frame that cannot be tracked
+    /// gives an empty list and is counted as refused.
+    fn track(&mut self, f: &Frame, ports: &TrackerPorts, ctx: &mut LoopCtx) -> anyhow::Result<()> {
+        let t0 = now_ns();
+        let camera = self.camera;
+        let mut list = BlobList {
+            camera: camera as u8,
+            count: 0,
+            trace: f.trace,
+            sim_time_ns: f.sim_time_ns,
+            blobs: [Blob::default(); MAX_BLOBS],
+        };
+        let bytes = &f.data[..(f.len as usize).min(f.data.len())];
+        let result = if f.camera != camera as u8 {
+            Err(format!(
+                "a frame of camera {} on {}'s topic",
+                f.camera,
+                camera.as_str()
+            ))
+        } else {
+            Tracker::check_frame(f.pixel_format, f.width, f.height, f.stride, bytes.len())
+                .map_err(|e| e.to_string())
+                .and_then(|()| {
+                    self.tracker
+                        .track(bytes, f.width, f.height, f.stride)
+                        .map_err(|e| e.to_string())
+                })
+                .map(|regions| {
+                    for (slot, r) in list.blobs.iter_mut().zip(regions) {
+                        *slot = r.to_blob();
+                    }
+                    list.count = regions.len().min(MAX_BLOBS) as u8;
+                })
+        };
+        if let Err(e) = result {
+            self.s.refused += 1;
+            ctx.dropped += 1;
+            if self.s.refused % 100 == 1 {
+                tracing::warn!(
+                    seq = f.trace.seq,
+                    refused = self.s.refused,
+                    "frame refused: {e}"
+                );
+            }
+        }
+        list.trace.tracked_ns = now_ns();
+        ports.blobs.send_copy(list)?;
+        self.s.frames += 1;
+        self.s.blobs += u64::from(list.count);
+        ctx.produced += 1;
+        let t1 = now_ns();
+        self.timer.record(f.trace.publish_ns, t0, t1);
+        self.s.track_us_max = self.s.track_us_max.max((t1 - t0) as f64 / 1e3);
+        Ok(())
+    }
 }

@@ -15,14 +15,17 @@
 use std::path::PathBuf;
 use std::time::Duration;
 
-use anyhow::Context;
 use dualcam_ipc::{
     Actuation, ControlCommand, ControlOp, PoseEstimate, Trace, TransmitterControl,
     TransmitterStatus, names,
 };
 use dualcam_plant::{QuadParams, forces_from_inputs, saturate_forces};
-use dualcam_runtime::latency::{Latency, Percentiles};
-use dualcam_runtime::{Actor, ActorSpec, Exit, Flow, IpcArgs, Qos, RtArgs, Wake, now_ns};
+use dualcam_runtime::args::finite_in;
+use dualcam_runtime::latency::{Latency, Percentiles, StageTimer, StageTimes};
+use dualcam_runtime::supervision::Supervision;
+use dualcam_runtime::{
+    Actor, ActorSpec, Event, EventPublisher, Exit, Flow, LoopCtx, Qos, Service, now_ns,
+};
 use serde::Serialize;
 
 use crate::arbiter::{Arbiter, Phase};
@@ -30,21 +33,14 @@ use crate::config::{self, Config, SerialOutput};
 use crate::serial::{LinkState, SerialLink};
 
 /// Arguments of `dualcam-transmitter`.
-#[derive(Debug, clap::Parser)]
-#[command(
-    name = "dualcam-transmitter",
-    about = "Forwards the active controller's commands to the vehicle (sim link, MSP, CRSF)"
-)]
+#[derive(Debug, Clone, clap::Args)]
 pub struct TransmitterArgs {
-    #[command(flatten)]
-    pub ipc: IpcArgs,
-    #[command(flatten)]
-    pub rt: RtArgs,
-    /// Configuration file (TOML); without one, the defaults: sim link only, disarmed.
-    #[arg(long)]
-    pub config: Option<PathBuf>,
+    /// Configuration file (TOML), read and checked as it is parsed; without one, the
+    /// defaults: sim link only, disarmed.
+    #[arg(long, value_parser = parse_config)]
+    pub config: Option<Config>,
     /// Instance name.
-    #[arg(long, default_value = "transmitter")]
+    #[arg(long, default_value = "transmitter", value_parser = parse_instance)]
     pub instance: String,
     /// Arm at start (otherwise arming waits for the control channel or the config).
     #[arg(long)]
@@ -64,17 +60,44 @@ pub struct TransmitterArgs {
     /// Append latency intervals to this HdrHistogram interval log.
     #[arg(long)]
     pub latency_log: Option<PathBuf>,
-    /// Length of a latency interval, s.
-    #[arg(long, default_value_t = 1.0)]
+    /// Length of a latency interval, s (0.1 to 3600).
+    #[arg(long, default_value_t = 1.0, value_parser = finite_in(0.1, 3600.0))]
     pub latency_interval_s: f64,
+}
+
+fn parse_config(s: &str) -> Result<Config, String> {
+    config::load(std::path::Path::new(s))
+}
+
+fn parse_instance(s: &str) -> Result<String, String> {
+    dualcam_runtime::validate_name("instance", s).map_err(|e| e.to_string())?;
+    Ok(s.into())
+}
+
+impl TransmitterArgs {
+    /// The configuration with the command line's overrides.
+    fn config(&self) -> Config {
+        let mut cfg = self.config.clone().unwrap_or_default();
+        if self.armed {
+            cfg.armed = true;
+        }
+        if let Some(a) = self.resume_armed {
+            cfg.armed = a;
+        }
+        if let Some(g) = self.active_generation {
+            cfg.active_generation = g;
+        }
+        cfg
+    }
+
+    fn sim_link(&self) -> bool {
+        self.config.as_ref().is_none_or(|c| c.sim_link)
+    }
 }
 
 /// What the transmitter did, printed as one JSON line when it ends.
 #[derive(Debug, Clone, Default, Serialize)]
 pub struct TransmitterSummary {
-    /// `terminated` (SIGTERM/SIGINT), `stopped`, or `orphaned: failsafe flown` (the
-    /// supervisor died and the failsafe ran to its end).
-    pub exit: String,
     pub active_generation: u32,
     pub forwarded: u64,
     pub shadow: u64,
@@ -93,7 +116,7 @@ pub struct TransmitterSummary {
     pub latency_log: Option<PathBuf>,
     /// Wake: from the command's publish to the start of its handling; compute: arbiter,
     /// sim link and serial writes, to `transmitted_ns`.
-    pub times: dualcam_runtime::latency::StageTimes,
+    pub times: StageTimes,
 }
 
 struct Output {
@@ -198,7 +221,7 @@ impl Tx {
         &mut self,
         u: [f64; 4],
         trace: Trace,
-        actuation: Option<&dualcam_runtime::EventPublisher<Actuation>>,
+        actuation: Option<&EventPublisher<Actuation>>,
     ) -> u64 {
         let armed = self.arbiter.armed();
         let forces = if armed {
@@ -272,126 +295,150 @@ fn write_output(o: &mut Output, channels: &[u16], now: u64) {
     }
 }
 
-/// Runs the transmitter until SIGTERM/SIGINT.
-pub fn run(args: TransmitterArgs) -> anyhow::Result<TransmitterSummary> {
-    let mut cfg: Config = match &args.config {
-        Some(path) => config::load(path).map_err(anyhow::Error::msg)?,
-        None => Config::default(),
-    };
-    if args.armed {
-        cfg.armed = true;
+dualcam_runtime::ports! {
+    /// The transmitter's ports.
+    pub struct TransmitterPorts(a: TransmitterArgs) {
+        inputs TransmitterInput {
+            /// Commands of every controller generation.
+            Commands => commands: ControlCommand = names::COMMAND, Qos::MULTI;
+            /// Arming and the generation switch (the supervisor, `dualcam tx`).
+            Control => control: TransmitterControl = names::TRANSMITTER_CONTROL, Qos::MULTI;
+            /// Poses, for the altitude of the failsafe's cut.
+            Pose => pose: PoseEstimate = names::POSE, Qos::STREAM;
+        }
+        outputs {
+            /// Arming, phase, generations and counters.
+            status: TransmitterStatus = names::TRANSMITTER_STATUS, Qos::LATEST;
+            /// The simulated vehicle link (rotor forces to the plant).
+            actuation: Actuation = names::ACTUATION, Qos::STREAM, when a.sim_link();
+        }
     }
-    if let Some(a) = args.resume_armed {
-        cfg.armed = a;
-    }
-    if let Some(g) = args.active_generation {
-        cfg.active_generation = g;
-    }
-    if !(args.latency_interval_s.is_finite() && (0.1..=3600.0).contains(&args.latency_interval_s)) {
-        anyhow::bail!(
-            "--latency-interval-s {}: must be between 0.1 and 3600 s",
-            args.latency_interval_s
-        );
-    }
-    let mut outputs = Vec::new();
-    for s in &cfg.serial {
-        let link = SerialLink::open(&s.port, s.baud, Duration::from_millis(s.write_timeout_ms))
-            .map_err(|e| {
-                anyhow::anyhow!("{e} (check the port and baud in the transmitter config)")
-            })?;
-        outputs.push(Output {
-            period_ns: (1e9 / s.rate_hz) as u64,
-            cfg: s.clone(),
-            link,
-            last_write_ns: 0,
-            was_down: None,
-        });
+}
+
+/// The transmitter process's state.
+pub struct TransmitterService {
+    tx: Tx,
+    tick: Duration,
+    latency: Latency,
+    interval_ns: u64,
+    next_interval: u64,
+    next_status: u64,
+    timer: StageTimer,
+    /// Started by `dualcam up`: when it dies, this process is not killed with it but flies
+    /// the failsafe to its end (the controllers die with the supervisor, so the watchdog
+    /// engages), then leaves the link.
+    supervision: Supervision,
+    senders: crate::origin::Senders,
+    orphan: OrphanWatch,
+}
+
+impl Service for TransmitterService {
+    const BINARY: &'static str = "dualcam-transmitter";
+    const ABOUT: &'static str =
+        "Forwards the active controller's commands to the vehicle (sim link, MSP, CRSF)";
+    type Args = TransmitterArgs;
+    type Ports = TransmitterPorts;
+    type Summary = TransmitterSummary;
+
+    fn spec(a: &TransmitterArgs) -> ActorSpec {
+        ActorSpec::new("transmitter", &a.instance)
     }
 
-    let mut actor = Actor::new(
-        ActorSpec::new("transmitter", &args.instance),
-        &args.ipc,
-        &args.rt,
-    )
-    .context("starting the transmitter")?;
-    let commands = actor.subscriber::<ControlCommand>(names::COMMAND, Qos::MULTI, None)?;
-    let control =
-        actor.subscriber::<TransmitterControl>(names::TRANSMITTER_CONTROL, Qos::MULTI, None)?;
-    let pose = actor.subscriber::<PoseEstimate>(names::POSE, Qos::STREAM, None)?;
-    let status_pub =
-        actor.publisher::<TransmitterStatus>(names::TRANSMITTER_STATUS, Qos::LATEST)?;
-    let actuation = if cfg.sim_link {
-        Some(actor.publisher::<Actuation>(names::ACTUATION, Qos::STREAM)?)
-    } else {
-        None
-    };
-
-    let p = QuadParams::PAPER;
-    let mut arbiter = Arbiter::new(p, cfg.arbiter, cfg.active_generation);
-    arbiter.set_armed(cfg.armed);
-    if args.resume_flying && cfg.armed {
-        arbiter.resume_in_flight(now_ns() as f64 * 1e-9);
-        tracing::warn!(
+    fn start(a: TransmitterArgs, _: &TransmitterPorts, _: &Actor) -> anyhow::Result<Self> {
+        let cfg = a.config();
+        let mut outputs = Vec::new();
+        for s in &cfg.serial {
+            let link = SerialLink::open(&s.port, s.baud, Duration::from_millis(s.write_timeout_ms))
+                .map_err(|e| {
+                    anyhow::anyhow!("{e} (check the port and baud in the transmitter config)")
+                })?;
+            outputs.push(Output {
+                period_ns: (1e9 / s.rate_hz) as u64,
+                cfg: s.clone(),
+                link,
+                last_write_ns: 0,
+                was_down: None,
+            });
+        }
+        let p = QuadParams::PAPER;
+        let mut arbiter = Arbiter::new(p, cfg.arbiter, cfg.active_generation);
+        arbiter.set_armed(cfg.armed);
+        if a.resume_flying && cfg.armed {
+            arbiter.resume_in_flight(now_ns() as f64 * 1e-9);
+            tracing::warn!(
+                generation = cfg.active_generation,
+                "resuming a flight: holding until generation {}'s commands come",
+                cfg.active_generation
+            );
+        }
+        let start = now_ns();
+        let latency = match &a.latency_log {
+            Some(path) => {
+                Latency::with_log(start, path, &format!("dualcam transmitter {}", a.instance))
+                    .map_err(anyhow::Error::msg)?
+            }
+            None => Latency::new(start),
+        };
+        let interval_ns = (a.latency_interval_s * 1e9) as u64;
+        // the tick: fast enough for the watchdog (a third of it) and for the fastest serial
+        // rate
+        let mut tick_s = cfg.arbiter.watchdog_s / 3.0;
+        for s in &cfg.serial {
+            tick_s = tick_s.min(1.0 / s.rate_hz);
+        }
+        let tick = Duration::from_secs_f64(tick_s.clamp(0.002, 0.05));
+        tracing::info!(
+            armed = cfg.armed,
             generation = cfg.active_generation,
-            "resuming a flight: holding until generation {}'s commands come",
-            cfg.active_generation
+            sim_link = cfg.sim_link,
+            serial = cfg.serial.len(),
+            tick_ms = tick.as_secs_f64() * 1e3,
+            "transmitter configured"
         );
+        Ok(Self {
+            tx: Tx {
+                p,
+                arbiter,
+                outputs,
+                last_trace: Trace::default(),
+                actuations: 0,
+                failsafe_frames: 0,
+                control_requests: 0,
+                control_refused: 0,
+                last_request_id: 0,
+                last_refused: false,
+                status_dirty: true,
+            },
+            tick,
+            latency,
+            interval_ns,
+            next_interval: start + interval_ns,
+            next_status: start,
+            timer: StageTimer::default(),
+            supervision: Supervision::from_env(),
+            senders: crate::origin::Senders::new(std::os::unix::process::parent_id()),
+            orphan: OrphanWatch::default(),
+        })
     }
-    let mut tx = Tx {
-        p,
-        arbiter,
-        outputs,
-        last_trace: Trace::default(),
-        actuations: 0,
-        failsafe_frames: 0,
-        control_requests: 0,
-        control_refused: 0,
-        last_request_id: 0,
-        last_refused: false,
-        status_dirty: true,
-    };
-    let start = now_ns();
-    let mut latency = match &args.latency_log {
-        Some(path) => Latency::with_log(
-            start,
-            path,
-            &format!("dualcam transmitter {}", args.instance),
-        )
-        .map_err(anyhow::Error::msg)?,
-        None => Latency::new(start),
-    };
-    let interval_ns = (args.latency_interval_s * 1e9) as u64;
-    let mut next_interval = start + interval_ns;
-    let mut next_status = start;
 
-    // the tick: fast enough for the watchdog (a third of it) and for the fastest serial rate
-    let mut tick_s = cfg.arbiter.watchdog_s / 3.0;
-    for s in &cfg.serial {
-        tick_s = tick_s.min(1.0 / s.rate_hz);
+    fn tick(&self) -> Option<Duration> {
+        Some(self.tick)
     }
-    let tick = Duration::from_secs_f64(tick_s.clamp(0.002, 0.05));
-    tracing::info!(
-        armed = cfg.armed,
-        generation = cfg.active_generation,
-        sim_link = cfg.sim_link,
-        serial = cfg.serial.len(),
-        tick_ms = tick.as_secs_f64() * 1e3,
-        "transmitter configured"
-    );
 
-    let mut timer = dualcam_runtime::latency::StageTimer::default();
-    // started by `dualcam up`: when it dies, this process is not killed with it but flies
-    // the failsafe to its end (the controllers die with the supervisor, so the watchdog
-    // engages), then leaves the link
-    let supervision = dualcam_runtime::supervision::Supervision::from_env();
-    let mut senders = crate::origin::Senders::new(std::os::unix::process::parent_id());
-    let mut orphan = OrphanWatch::default();
-    let exit = actor.run(&[&commands, &control, &pose], Some(tick), |ctx, wake| {
+    fn handle(
+        &mut self,
+        event: Event<TransmitterInput>,
+        ports: &TransmitterPorts,
+        ctx: &mut LoopCtx,
+    ) -> anyhow::Result<Flow> {
         let now = now_ns();
         let t = now as f64 * 1e-9;
-        match wake {
-            Wake::Input(0) => {
-                commands.drain_from(|from, cmd| {
+        let tx = &mut self.tx;
+        match event {
+            Event::Input(TransmitterInput::Commands) => {
+                let (senders, timer, latency) =
+                    (&mut self.senders, &mut self.timer, &mut self.latency);
+                ports.commands.drain_from(|from, cmd| {
                     if !senders.allowed(from, dualcam_runtime::proc::parent_of) {
                         ctx.dropped += 1;
                         return;
@@ -400,7 +447,7 @@ pub fn run(args: TransmitterArgs) -> anyhow::Result<TransmitterSummary> {
                     let t0 = now_ns();
                     if let Some(u) = tx.arbiter.on_command(cmd, t) {
                         let mut trace = cmd.trace;
-                        trace.transmitted_ns = tx.emit(u, trace, actuation.as_ref());
+                        trace.transmitted_ns = tx.emit(u, trace, ports.actuation.as_ref());
                         timer.record(cmd.trace.controlled_ns, t0, trace.transmitted_ns);
                         latency.record(&trace);
                         tx.last_trace = trace;
@@ -410,21 +457,21 @@ pub fn run(args: TransmitterArgs) -> anyhow::Result<TransmitterSummary> {
                     }
                 });
             }
-            Wake::Input(1) => {
-                control.drain(|req| tx.control(req));
+            Event::Input(TransmitterInput::Control) => {
+                ports.control.drain(|req| tx.control(req));
             }
-            Wake::Input(2) => {
-                if let Some(pose) = pose.latest()
+            Event::Input(TransmitterInput::Pose) => {
+                if let Some(pose) = ports.pose.latest()
                     && pose.valid == 1
                 {
                     tx.arbiter.set_altitude(pose.position[2]);
                 }
             }
-            Wake::Tick => {
+            Event::Tick => {
                 let phase_before = tx.arbiter.phase();
                 if let Some(u) = tx.arbiter.tick(t) {
                     let trace = Trace::new(tx.last_trace.seq, 0);
-                    tx.emit(u, trace, actuation.as_ref());
+                    tx.emit(u, trace, ports.actuation.as_ref());
                     tx.failsafe_frames += 1;
                 } else {
                     tx.keep_alive(now);
@@ -440,54 +487,66 @@ pub fn run(args: TransmitterArgs) -> anyhow::Result<TransmitterSummary> {
                         tracing::info!(phase = ?tx.arbiter.phase(), "commands flowing");
                     }
                 }
-                if now >= next_interval {
-                    latency.end_interval(now);
-                    next_interval = now + interval_ns;
+                if now >= self.next_interval {
+                    self.latency.end_interval(now);
+                    self.next_interval = now + self.interval_ns;
                 }
-                if orphan.check(&supervision, &tx.arbiter, t) {
-                    return Flow::Stop;
+                if self.orphan.check(&self.supervision, &tx.arbiter, t) {
+                    return Ok(Flow::Stop);
                 }
             }
-            _ => {}
+            Event::Missed(_) => {}
         }
-        if tx.status_dirty || now >= next_status {
-            if let Err(e) = status_pub.send_copy(tx.status()) {
+        if tx.status_dirty || now >= self.next_status {
+            if let Err(e) = ports.status.send_copy(tx.status()) {
                 tracing::warn!("status not published: {e}");
             }
             tx.status_dirty = false;
-            next_status = now + 200_000_000;
+            self.next_status = now + 200_000_000;
         }
-        Flow::Continue
-    })?;
-    // the final status, so a reader sees the last counters
-    let _ = status_pub.send_copy(tx.status());
-    let c = tx.arbiter.counters;
-    let (serial_written, serial_faults, _) = tx.serial_totals();
-    let latency_us = latency.summary();
-    let latency_log = latency.finish(now_ns()).map_err(anyhow::Error::msg)?;
-    Ok(TransmitterSummary {
-        exit: match exit {
-            Exit::Terminated => "terminated".into(),
-            Exit::Stopped if orphan.since.is_some() => "orphaned: failsafe flown".into(),
-            Exit::Stopped => "stopped".into(),
-        },
-        active_generation: tx.arbiter.active(),
-        forwarded: c.forwarded,
-        shadow: c.shadow,
-        dropped_invalid: c.dropped_invalid,
-        stale: c.stale_seq,
-        failsafe_entries: c.failsafe_entries,
-        failsafe_frames: tx.failsafe_frames,
-        refused_senders: senders.refused,
-        actuations: tx.actuations,
-        serial_written,
-        serial_faults,
-        control_requests: tx.control_requests,
-        control_refused: tx.control_refused,
-        latency_us,
-        latency_log,
-        times: timer.times(),
-    })
+        Ok(Flow::Continue)
+    }
+
+    fn exit_label(&self, exit: Exit) -> &'static str {
+        match exit {
+            // the supervisor died and the failsafe ran to its end
+            Exit::Stopped if self.orphan.since.is_some() => "orphaned: failsafe flown",
+            _ => exit.as_str(),
+        }
+    }
+
+    fn finish(
+        self,
+        _: Exit,
+        ports: &TransmitterPorts,
+        _: &LoopCtx,
+    ) -> anyhow::Result<TransmitterSummary> {
+        let tx = self.tx;
+        // the final status, so a reader sees the last counters
+        let _ = ports.status.send_copy(tx.status());
+        let c = tx.arbiter.counters;
+        let (serial_written, serial_faults, _) = tx.serial_totals();
+        let latency_us = self.latency.summary();
+        let latency_log = self.latency.finish(now_ns()).map_err(anyhow::Error::msg)?;
+        Ok(TransmitterSummary {
+            active_generation: tx.arbiter.active(),
+            forwarded: c.forwarded,
+            shadow: c.shadow,
+            dropped_invalid: c.dropped_invalid,
+            stale: c.stale_seq,
+            failsafe_entries: c.failsafe_entries,
+            failsafe_frames: tx.failsafe_frames,
+            refused_senders: self.senders.refused,
+            actuations: tx.actuations,
+            serial_written,
+            serial_faults,
+            control_requests: tx.control_requests,
+            control_refused: tx.control_refused,
+            latency_us,
+            latency_log,
+            times: self.timer.times(),
+        })
+    }
 }
 
 /// How long the motors stay commanded off before an orphaned transmitter leaves the link.
@@ -504,12 +563,7 @@ struct OrphanWatch {
 impl OrphanWatch {
     /// True when the process should end: its supervisor is gone and nothing is left to fly
     /// (disarmed, never flown since arming, or the failsafe's cut held for a moment).
-    fn check(
-        &mut self,
-        supervision: &dualcam_runtime::supervision::Supervision,
-        arbiter: &Arbiter,
-        t: f64,
-    ) -> bool {
+    fn check(&mut self, supervision: &Supervision, arbiter: &Arbiter, t: f64) -> bool {
         if self.since.is_none() {
             if !supervision.orphaned() {
                 return false;

@@ -1,8 +1,3 @@
-use clap::Parser;
-use dualcam_camera::service;
-
 fn main() -> std::process::ExitCode {
-    dualcam_runtime::init_logging();
-    let result = service::run(service::CameraArgs::parse());
-    dualcam_runtime::finish("dualcam-camera", result)
+    dualcam_runtime::service::main::<dualcam_camera::service::CameraService>()
 }

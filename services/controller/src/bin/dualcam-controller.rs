@@ -1,8 +1,3 @@
-use clap::Parser;
-use dualcam_controller::service;
-
 fn main() -> std::process::ExitCode {
-    dualcam_runtime::init_logging();
-    let result = service::run(service::ControllerArgs::parse());
-    dualcam_runtime::finish("dualcam-controller", result)
+    dualcam_runtime::service::main::<dualcam_controller::service::ControllerService>()
 }

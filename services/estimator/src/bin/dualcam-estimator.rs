@@ -1,8 +1,3 @@
-use clap::Parser;
-use dualcam_estimator::service;
-
 fn main() -> std::process::ExitCode {
-    dualcam_runtime::init_logging();
-    let result = service::run(service::EstimatorArgs::parse());
-    dualcam_runtime::finish("dualcam-estimator", result)
+    dualcam_runtime::service::main::<dualcam_estimator::service::EstimatorService>()
 }

@@ -1,8 +1,3 @@
-use clap::Parser;
-use dualcam_tracker::service;
-
 fn main() -> std::process::ExitCode {
-    dualcam_runtime::init_logging();
-    let result = service::run(service::TrackerArgs::parse());
-    dualcam_runtime::finish("dualcam-tracker", result)
+    dualcam_runtime::service::main::<dualcam_tracker::service::TrackerService>()
 }
