@@ -16,7 +16,7 @@ use dualcam_ipc::{FRAME_MAX_BYTES, Frame, PIXEL_FORMAT_YUYV, Trace, Trigger, nam
 use dualcam_runtime::args::finite_in;
 use dualcam_runtime::latency::{StageTimer, StageTimes};
 use dualcam_runtime::{
-    Actor, ActorSpec, CameraArg, Event, EventPublisher, Exit, Flow, LoopCtx, Qos, Service, now_ns,
+    ActorSpec, CameraArg, Event, EventPublisher, Exit, Flow, LoopCtx, Qos, Service, now_ns,
 };
 use serde::Serialize;
 
@@ -142,7 +142,7 @@ fn parse_pose(s: &str) -> Result<Rigid, String> {
             ))
         }
         _ => Err(format!(
-            "{s:?}: give six finite numbers x,y,z (m),yaw,pitch,roll (degrees)"
+            "{s:?}: give six numbers x,y,z (m),yaw,pitch,roll (degrees), finite, within 10000"
         )),
     }
 }
@@ -245,7 +245,7 @@ impl Service for CameraService {
         spec
     }
 
-    fn start(a: CameraArgs, _: &CameraPorts, _: &Actor) -> anyhow::Result<Self> {
+    fn start(a: &CameraArgs) -> anyhow::Result<Self> {
         let camera = a.camera();
         let capture = match &a.source {
             SourceSpec::Sim => None,

@@ -117,6 +117,8 @@ dualcam_runtime::ports! {
 pub struct ControllerService {
     generation: u32,
     flight: Flight,
+    /// The generation to take over from, and how long to wait for its state.
+    restore: Option<(u32, Duration)>,
     last_capture: Option<u64>,
     timer: StageTimer,
     s: ControllerSummary,
@@ -130,23 +132,19 @@ impl Service for ControllerService {
     type Ports = ControllerPorts;
     type Summary = ControllerSummary;
 
-    fn check(a: &ControllerArgs) -> anyhow::Result<()> {
-        if a.restore_from == Some(a.generation) {
-            anyhow::bail!(
-                "--restore-from {}: a generation cannot take over from itself",
-                a.generation
-            );
-        }
-        Ok(())
-    }
-
     fn spec(a: &ControllerArgs) -> ActorSpec {
         let mut spec = ActorSpec::new("controller", &format!("controller@{}", a.generation));
         spec.generation = a.generation;
         spec
     }
 
-    fn start(a: ControllerArgs, ports: &ControllerPorts, actor: &Actor) -> anyhow::Result<Self> {
+    fn start(a: &ControllerArgs) -> anyhow::Result<Self> {
+        if a.restore_from == Some(a.generation) {
+            anyhow::bail!(
+                "--restore-from {}: a generation cannot take over from itself",
+                a.generation
+            );
+        }
         let mission = Mission::load(&a.mission).map_err(|e| anyhow::anyhow!("{e}"))?;
         let p = QuadParams::PAPER;
         let config = match &a.config {
@@ -166,47 +164,55 @@ impl Service for ControllerService {
             (None, None) => ControllerKind::Backstepping,
         };
         tracing::info!(?kind, generation = a.generation, "controller");
-        let mut flight = Flight::new(p, mission, config.make(kind, p));
-        if let (Some(from), Some(states)) = (a.restore_from, ports.predecessor.as_ref()) {
-            let timeout = Duration::from_millis(a.restore_timeout_ms);
-            let found = actor
-                .poll_until(timeout, || {
-                    let mut found = None;
-                    states.drain(|st| {
-                        if st.generation == from {
-                            found = Some(*st);
-                        }
-                    });
-                    found
-                })
-                .map_err(|_| {
-                    anyhow::anyhow!(
-                        "--restore-from {from}: terminated while waiting for generation {from}'s state"
-                    )
-                })?;
-            let st = found.ok_or_else(|| {
-                anyhow::anyhow!(
-                    "--restore-from {from}: no controller state of generation {from} within {} ms",
-                    a.restore_timeout_ms
-                )
-            })?;
-            flight
-                .restore(&st)
-                .map_err(|e| anyhow::anyhow!("--restore-from {from}: {e}"))?;
-            tracing::info!(
-                from,
-                seq = st.last_seq,
-                step = st.mission_step,
-                "took over the controller state"
-            );
-        }
         Ok(Self {
             generation: a.generation,
-            flight,
+            flight: Flight::new(p, mission, config.make(kind, p)),
+            restore: a
+                .restore_from
+                .map(|from| (from, Duration::from_millis(a.restore_timeout_ms))),
             last_capture: None,
             timer: StageTimer::default(),
             s: ControllerSummary::default(),
         })
+    }
+
+    /// With `--restore-from`: waits for the predecessor's state and takes it over.
+    fn opened(&mut self, ports: &ControllerPorts, actor: &Actor) -> anyhow::Result<()> {
+        let (Some((from, timeout)), Some(states)) = (self.restore, ports.predecessor.as_ref())
+        else {
+            return Ok(());
+        };
+        let found = actor
+            .poll_until(timeout, || {
+                let mut found = None;
+                states.drain(|st| {
+                    if st.generation == from {
+                        found = Some(*st);
+                    }
+                });
+                found
+            })
+            .map_err(|_| {
+                anyhow::anyhow!(
+                    "--restore-from {from}: terminated while waiting for generation {from}'s state"
+                )
+            })?;
+        let st = found.ok_or_else(|| {
+            anyhow::anyhow!(
+                "--restore-from {from}: no controller state of generation {from} within {} ms",
+                timeout.as_millis()
+            )
+        })?;
+        self.flight
+            .restore(&st)
+            .map_err(|e| anyhow::anyhow!("--restore-from {from}: {e}"))?;
+        tracing::info!(
+            from,
+            seq = st.last_seq,
+            step = st.mission_step,
+            "took over the controller state"
+        );
+        Ok(())
     }
 
     fn handle(

@@ -28,7 +28,7 @@ use dualcam_ipc::{BlobList, CameraId, PoseEstimate, PoseMethod, names};
 use dualcam_plant::filter::AlphaBeta;
 use dualcam_runtime::args::finite_in;
 use dualcam_runtime::latency::{StageTimer, StageTimes};
-use dualcam_runtime::{Actor, ActorSpec, Event, Exit, Flow, LoopCtx, Qos, Service, now_ns};
+use dualcam_runtime::{ActorSpec, Event, Exit, Flow, LoopCtx, Qos, Service, now_ns};
 use serde::Serialize;
 
 use crate::joint::{self, Weights};
@@ -367,20 +367,16 @@ impl Service for EstimatorService {
     type Ports = EstimatorPorts;
     type Summary = EstimatorSummary;
 
-    fn check(a: &EstimatorArgs) -> anyhow::Result<()> {
+    fn spec(_: &EstimatorArgs) -> ActorSpec {
+        ActorSpec::new("estimator", "estimator")
+    }
+
+    fn start(a: &EstimatorArgs) -> anyhow::Result<Self> {
         if matches!(a.method, Method::Stereo) {
             anyhow::bail!(
                 "--method stereo needs a second ground camera, which the live set does not have; use two-camera or joint"
             );
         }
-        Ok(())
-    }
-
-    fn spec(_: &EstimatorArgs) -> ActorSpec {
-        ActorSpec::new("estimator", "estimator")
-    }
-
-    fn start(a: EstimatorArgs, _: &EstimatorPorts, _: &Actor) -> anyhow::Result<Self> {
         Ok(Self {
             est: Estimator::new(
                 Setup::default(),

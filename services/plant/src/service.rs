@@ -13,7 +13,7 @@ use std::time::Duration;
 
 use anyhow::bail;
 use dualcam_ipc::{Actuation, PlantState, Trigger, names};
-use dualcam_runtime::{Actor, ActorSpec, Event, Exit, Flow, LoopCtx, Qos, Service};
+use dualcam_runtime::{ActorSpec, Event, Exit, Flow, LoopCtx, Qos, Service};
 use serde::Serialize;
 
 use crate::{Plant, QuadParams, State};
@@ -120,17 +120,6 @@ impl Service for PlantService {
     type Ports = PlantPorts;
     type Summary = PlantSummary;
 
-    fn check(a: &PlantArgs) -> anyhow::Result<()> {
-        if !a.rate.is_multiple_of(a.trigger_rate) {
-            bail!(
-                "--rate {} must be a multiple of --trigger-rate {}",
-                a.rate,
-                a.trigger_rate
-            );
-        }
-        Ok(())
-    }
-
     fn spec(_: &PlantArgs) -> ActorSpec {
         // the plant's tick is the cameras' shutter: it must fire on time
         let mut spec = ActorSpec::new("plant", "plant");
@@ -138,7 +127,14 @@ impl Service for PlantService {
         spec
     }
 
-    fn start(a: PlantArgs, _: &PlantPorts, _: &Actor) -> anyhow::Result<Self> {
+    fn start(a: &PlantArgs) -> anyhow::Result<Self> {
+        if !a.rate.is_multiple_of(a.trigger_rate) {
+            bail!(
+                "--rate {} must be a multiple of --trigger-rate {}",
+                a.rate,
+                a.trigger_rate
+            );
+        }
         let [x, y, z] = a.start.position;
         let mut plant = Plant::new(
             QuadParams::PAPER,

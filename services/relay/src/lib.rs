@@ -10,7 +10,7 @@ use dualcam_ipc::{
     CameraId, FRAME_HEIGHT, FRAME_MAX_BYTES, FRAME_WIDTH, Frame, PIXEL_FORMAT_YUYV, Trace, names,
 };
 use dualcam_runtime::latency::Percentiles;
-use dualcam_runtime::{Actor, ActorSpec, Event, Exit, Flow, LoopCtx, Qos, Service, now_ns};
+use dualcam_runtime::{ActorSpec, Event, Exit, Flow, LoopCtx, Qos, Service, now_ns};
 use hdrhistogram::Histogram;
 use serde::{Deserialize, Serialize};
 
@@ -79,7 +79,7 @@ impl Service for Source {
         ActorSpec::new("relay-source", "relay-source")
     }
 
-    fn start(a: SourceArgs, _: &SourcePorts, _: &Actor) -> anyhow::Result<Self> {
+    fn start(a: &SourceArgs) -> anyhow::Result<Self> {
         Ok(Self {
             period: Duration::from_secs_f64(1.0 / f64::from(a.rate)),
             limit: a.frames,
@@ -201,7 +201,7 @@ impl Service for Sink {
         ActorSpec::new("relay-sink", "relay-sink")
     }
 
-    fn start(a: SinkArgs, _: &SinkPorts, _: &Actor) -> anyhow::Result<Self> {
+    fn start(a: &SinkArgs) -> anyhow::Result<Self> {
         let hop = Histogram::<u64>::new_with_bounds(1, 60_000_000_000, 3)?;
         Ok(Self {
             limit: a.frames,

@@ -12,7 +12,7 @@
 //!   of a manifest with them).
 //!
 //! The service itself implements [`Service`]: its arguments (flattened beside the shared
-//! [`CommonArgs`]), its state built by [`Service::start`], handlers that return `Result`, and
+//! [`CommonArgs`]), its state built by [`Service::start`] before anything opens, handlers that return `Result`, and
 //! its summary. [`main`] does the rest once for every binary: logging, parsing, the actor,
 //! the loop, the summary line and the exit code.
 
@@ -339,15 +339,17 @@ pub trait Service: Sized {
     /// What it prints as one JSON line when it ends.
     type Summary: Serialize;
 
-    /// Checks across arguments that no single value parser can make; runs before anything
-    /// is opened.
-    fn check(_args: &Self::Args) -> anyhow::Result<()> {
-        Ok(())
-    }
     /// The actor's identity (service kind, instance, generation, heartbeat, tick precision).
     fn spec(args: &Self::Args) -> ActorSpec;
-    /// Builds the state once the ports are open.
-    fn start(args: Self::Args, ports: &Self::Ports, actor: &Actor) -> anyhow::Result<Self>;
+    /// Builds the state before anything is opened: the checks across arguments that no
+    /// single value parser can make, files read, devices opened. A refusal here leaves
+    /// nothing behind in shared memory.
+    fn start(args: &Self::Args) -> anyhow::Result<Self>;
+    /// Runs once the node and the ports are open, before the loop (a start-up that waits on
+    /// a peer).
+    fn opened(&mut self, _ports: &Self::Ports, _actor: &Actor) -> anyhow::Result<()> {
+        Ok(())
+    }
     /// The period of [`Event::Tick`], if the service has one.
     fn tick(&self) -> Option<Duration> {
         None
@@ -396,14 +398,14 @@ impl Exit {
 
 /// Runs service `S` with parsed arguments until SIGTERM/SIGINT or until it stops itself.
 pub fn run<S: Service>(common: &CommonArgs, args: S::Args) -> anyhow::Result<Report<S::Summary>> {
-    S::check(&args)?;
     let spec = S::spec(&args);
     let what = spec.instance.clone();
+    let mut state = S::start(&args)?;
     let mut actor =
         Actor::new(spec, &common.ipc, &common.rt).with_context(|| format!("starting {what}"))?;
     let ports =
         S::Ports::open(&args, &actor).with_context(|| format!("opening the ports of {what}"))?;
-    let mut state = S::start(args, &ports, &actor)?;
+    state.opened(&ports, &actor)?;
     let named = ports.inputs();
     let inputs: Vec<&dyn Input> = named.iter().map(|(i, _)| *i).collect();
     let names: Vec<_> = named.iter().map(|(_, n)| *n).collect();

@@ -11,9 +11,7 @@ use std::time::Duration;
 use dualcam_ipc::{Blob, BlobList, CameraId, Frame, MAX_BLOBS, names};
 use dualcam_runtime::args::finite_in;
 use dualcam_runtime::latency::{StageTimer, StageTimes};
-use dualcam_runtime::{
-    Actor, ActorSpec, CameraArg, Event, Exit, Flow, LoopCtx, Qos, Service, now_ns,
-};
+use dualcam_runtime::{ActorSpec, CameraArg, Event, Exit, Flow, LoopCtx, Qos, Service, now_ns};
 use serde::Serialize;
 
 use crate::cmvision::{Tracker, TrackerConfig};
@@ -92,7 +90,7 @@ impl Service for TrackerService {
         ActorSpec::new("tracker", &format!("tracker@{}", a.camera().as_str()))
     }
 
-    fn start(a: TrackerArgs, _: &TrackerPorts, _: &Actor) -> anyhow::Result<Self> {
+    fn start(a: &TrackerArgs) -> anyhow::Result<Self> {
         let table = ColorTable::load(&a.table).map_err(|e| anyhow::anyhow!("colour table {e}"))?;
         table
             .check_blob_layout()

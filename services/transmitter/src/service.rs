@@ -24,7 +24,7 @@ use dualcam_runtime::args::finite_in;
 use dualcam_runtime::latency::{Latency, Percentiles, StageTimer, StageTimes};
 use dualcam_runtime::supervision::Supervision;
 use dualcam_runtime::{
-    Actor, ActorSpec, Event, EventPublisher, Exit, Flow, LoopCtx, Qos, Service, now_ns,
+    ActorSpec, Event, EventPublisher, Exit, Flow, LoopCtx, Qos, Service, now_ns,
 };
 use serde::Serialize;
 
@@ -344,7 +344,7 @@ impl Service for TransmitterService {
         ActorSpec::new("transmitter", &a.instance)
     }
 
-    fn start(a: TransmitterArgs, _: &TransmitterPorts, _: &Actor) -> anyhow::Result<Self> {
+    fn start(a: &TransmitterArgs) -> anyhow::Result<Self> {
         let cfg = a.config();
         let mut outputs = Vec::new();
         for s in &cfg.serial {
