@@ -6,10 +6,12 @@
 
 mod bench;
 mod estimator;
+mod flight;
 mod fuzz;
 mod hardening;
 mod live;
 mod relay;
+mod rendered;
 mod supervisor;
 mod swap;
 mod transmitter;

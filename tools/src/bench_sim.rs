@@ -5,7 +5,7 @@
 use std::hint::black_box;
 use std::time::Instant;
 
-use dualcam_controller::{ControllerKind, Estimate, Setpoint};
+use dualcam_controller::{ControllerKind, Setpoint};
 use dualcam_plant::{Plant, QuadParams, State};
 
 /// Arguments of `dualcam bench sim`.
@@ -50,7 +50,9 @@ pub fn run(a: BenchSimArgs) -> anyhow::Result<()> {
         plant.step(black_box(f));
     });
     println!("plant step (full model, RK4):       {plant_ns:>8.1} ns");
-    let est = Estimate::from_state(&State::at(0.2, 0.1, 1.0).with_attitude(0.2, 0.03, -0.02));
+    let est = State::at(0.2, 0.1, 1.0)
+        .with_attitude(0.2, 0.03, -0.02)
+        .estimate();
     let sp = Setpoint::hold(0.0, 0.0, 1.0, 0.0);
     let mut ctrl_ns = 0.0f64;
     for kind in [

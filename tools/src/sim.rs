@@ -21,10 +21,10 @@ use dualcam_controller::{
     feedback_lin::FeedbackLinearising,
     pd::{Pd, PdGains},
 };
-use dualcam_plant::{
-    Plant, QuadParams, State, filter::AlphaBeta, forces_from_inputs, frames::wrap_angle,
-    saturate_forces,
-};
+use dualcam_model::filter::AlphaBeta;
+use dualcam_model::frames::wrap_angle;
+use dualcam_model::vehicle::{QuadParams, forces_from_inputs, saturate_forces};
+use dualcam_plant::{Plant, State};
 use nalgebra::Vector3;
 use rand::SeedableRng;
 use rand_distr::{Distribution, Normal};
@@ -832,7 +832,7 @@ fn fly_mission(path: &Path, controller: &str, out: &Path) -> anyhow::Result<()> 
     let limit_s = mission.steps.iter().map(|s| s.timeout).sum::<f64>() + 10.0;
     let mut t = 0.0;
     while !flight.done() && t < limit_s {
-        let out = flight.step(&Estimate::from_state(plant.state()), dt);
+        let out = flight.step(&plant.state().estimate(), dt);
         for _ in 0..33 {
             plant.step(out.forces);
         }

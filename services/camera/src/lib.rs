@@ -2,7 +2,8 @@
 //! extrinsics, the blob layout), the YUV conversions ([`yuv`]), the simulated camera
 //! ([`render`]), and the frame sources of the camera process ([`source`]: sim, V4L2, file).
 
-pub mod model;
+/// The camera model and the blob layout live in `dualcam-model`, shared with the estimators.
+pub use dualcam_model::camera as model;
 pub mod render;
 #[cfg(feature = "capture")]
 pub mod service;

@@ -32,7 +32,7 @@
 //!
 //! The tests below exercise these fixes on the model the controller was derived for.
 
-use dualcam_plant::QuadParams;
+use dualcam_model::QuadParams;
 use serde::{Deserialize, Serialize};
 
 use crate::{

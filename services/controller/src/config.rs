@@ -151,7 +151,7 @@ impl ControllerConfig {
     pub fn make(
         &self,
         kind: ControllerKind,
-        p: dualcam_plant::QuadParams,
+        p: dualcam_model::QuadParams,
     ) -> Box<dyn Controller + Send> {
         match kind {
             ControllerKind::Pd => Box::new(crate::pd::Pd::new(p, self.pd)),

@@ -7,7 +7,7 @@
 //! had, or picked up while its tilt settled, stays — the vehicle drifts. This controller holds
 //! the tilt at zero (the hover of §3.1) and exists to show that drift.
 
-use dualcam_plant::QuadParams;
+use dualcam_model::QuadParams;
 use serde::{Deserialize, Serialize};
 
 use crate::{

@@ -15,7 +15,7 @@
 //!
 //! ```
 //! use dualcam_controller::{Controller, Estimate, Setpoint, backstepping::Backstepping};
-//! use dualcam_plant::QuadParams;
+//! use dualcam_model::QuadParams;
 //! let mut c = Backstepping::new(QuadParams::PAPER, Default::default());
 //! let est = Estimate::at_rest(0.2, 0.1, 1.0);
 //! let u = c.step(&est, &Setpoint::hold(0.0, 0.0, 1.0, 0.0), 0.001);
@@ -30,63 +30,13 @@ pub mod backstepping;
 pub mod config;
 pub mod feedback_lin;
 pub mod flight;
-pub mod limits;
 pub mod mission;
 pub mod pd;
 pub mod service;
 
 pub use dualcam_ipc::ControllerKind;
-pub use limits::InputLimits;
-
-/// What a controller knows of the vehicle: pose and its rates, in W, SI units.
-#[derive(Debug, Clone, Copy, PartialEq, Default)]
-pub struct Estimate {
-    /// Position, m.
-    pub position: Vector3<f64>,
-    /// Velocity, m/s.
-    pub velocity: Vector3<f64>,
-    /// (roll ψ, pitch θ, yaw φ), rad.
-    pub euler: Vector3<f64>,
-    /// (roll, pitch, yaw) rates, rad/s.
-    pub euler_rates: Vector3<f64>,
-}
-
-impl Estimate {
-    /// Level and at rest at (x, y, z).
-    pub fn at_rest(x: f64, y: f64, z: f64) -> Self {
-        Self {
-            position: Vector3::new(x, y, z),
-            ..Self::default()
-        }
-    }
-
-    /// From the plant's truth.
-    pub fn from_state(s: &dualcam_plant::State) -> Self {
-        Self {
-            position: s.position,
-            velocity: s.world_velocity(),
-            euler: s.euler,
-            euler_rates: s.euler_rates(),
-        }
-    }
-
-    /// True when every component is finite.
-    pub fn is_finite(&self) -> bool {
-        [self.position, self.velocity, self.euler, self.euler_rates]
-            .iter()
-            .all(|v| v.iter().all(|x| x.is_finite()))
-    }
-
-    fn roll(&self) -> f64 {
-        self.euler.x
-    }
-    fn pitch(&self) -> f64 {
-        self.euler.y
-    }
-    fn yaw(&self) -> f64 {
-        self.euler.z
-    }
-}
+pub use dualcam_model::InputLimits;
+pub use dualcam_model::estimate::Estimate;
 
 /// Where the controller should take the vehicle.
 #[derive(Debug, Clone, Copy, PartialEq, Default)]
@@ -146,7 +96,7 @@ pub fn altitude_yaw(g: f64, k: &AltitudeYawGains, est: &Estimate, sp: &Setpoint)
     let u1 =
         (g + k.kp_z * (sp.position.z - est.position.z) + k.kd_z * (sp.velocity.z - est.velocity.z))
             / tilt;
-    let yaw_err = dualcam_plant::frames::wrap_angle(sp.yaw - est.yaw());
+    let yaw_err = dualcam_model::frames::wrap_angle(sp.yaw - est.yaw());
     let u4 = k.kp_yaw * yaw_err + k.kd_yaw * (sp.yaw_rate - est.euler_rates.z);
     (u1, u4)
 }
@@ -183,7 +133,7 @@ pub trait Controller {
 }
 
 /// Creates a controller of `kind` with default gains.
-pub fn make(kind: ControllerKind, p: dualcam_plant::QuadParams) -> Box<dyn Controller + Send> {
+pub fn make(kind: ControllerKind, p: dualcam_model::QuadParams) -> Box<dyn Controller + Send> {
     config::ControllerConfig::default().make(kind, p)
 }
 

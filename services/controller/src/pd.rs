@@ -7,7 +7,7 @@
 //! ẍ and ÿ, taken from the model with the previous step's thrust (that thrust is the exported
 //! state). Altitude and yaw are the PD of eq. (27).
 
-use dualcam_plant::QuadParams;
+use dualcam_model::QuadParams;
 use serde::{Deserialize, Serialize};
 
 use crate::{

@@ -13,7 +13,7 @@ use std::path::PathBuf;
 use std::time::Duration;
 
 use dualcam_ipc::{ControlCommand, ControllerKind, ControllerState, PoseEstimate, names};
-use dualcam_plant::QuadParams;
+use dualcam_model::QuadParams;
 use dualcam_runtime::latency::{StageTimer, StageTimes};
 use dualcam_runtime::{Actor, ActorSpec, Event, Exit, Flow, LoopCtx, Qos, Service, now_ns};
 use nalgebra::Vector3;

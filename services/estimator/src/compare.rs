@@ -7,7 +7,7 @@
 //! image values, read as an error vector uniform over the disc of radius 5 px; "a random error
 //! of magnitude ±2" on areas, read as uniform in [−2, 2] px².
 
-use dualcam_camera::model::{CameraId, Rigid, blobs, body_pose};
+use dualcam_model::camera::{CameraId, Rigid, blobs, body_pose};
 use nalgebra::Vector3;
 use rand::Rng;
 use serde::Serialize;
@@ -38,7 +38,7 @@ impl Noise {
 
 /// What a camera at `cam` (its frame into W) with intrinsics `k` sees of blob discs given in W.
 fn view(
-    k: &dualcam_camera::model::Intrinsics,
+    k: &dualcam_model::camera::Intrinsics,
     cam: &Rigid,
     discs: &[(u8, Vector3<f64>, Vector3<f64>)],
     noise: Noise,
@@ -217,7 +217,7 @@ pub fn blob_separation() -> f64 {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use dualcam_camera::model::random_pose;
+    use dualcam_model::camera::random_pose;
     use proptest::prelude::*;
     use rand::SeedableRng;
 

@@ -9,7 +9,7 @@
 //! (|n·ĉ| = cos γ) and further passes use the rotation just fitted, until it settles. Area noise goes
 //! straight into the distances: the method is as poor as the paper says.
 
-use dualcam_camera::model::{BLOB_RADIUS, Rig};
+use dualcam_model::camera::{BLOB_RADIUS, Rig};
 use nalgebra::Vector3;
 
 use crate::{BODY_NUMBERS, EstimateError, Observations, Pose, body_point, ray, rigid_fit};

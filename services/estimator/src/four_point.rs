@@ -10,7 +10,7 @@
 //! symmetric matrix ω̄ (a rank-one matrix without noise), scaled so that ρ = 1. Then
 //! λᵢ = √(λᵢλᵢ), the points are λᵢ pᵢ, and the body is fitted to them.
 
-use dualcam_camera::model::Rig;
+use dualcam_model::camera::Rig;
 use nalgebra::{DMatrix, DVector, Vector3};
 
 use crate::{BODY_NUMBERS, EstimateError, Observations, Pose, body_point, ray, rigid_fit};

@@ -12,7 +12,7 @@
 //! ground-only fallback), with a numerical Jacobian: six parameters, at most twelve
 //! residuals.
 
-use dualcam_camera::model::{CameraId, Rig, blobs};
+use dualcam_model::camera::{CameraId, Rig, blobs};
 use nalgebra::{DMatrix, DVector, Rotation3, Vector3};
 
 use crate::{EstimateError, Observations, Pose, linear, two_camera};

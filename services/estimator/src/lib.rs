@@ -1,7 +1,7 @@
 //! Pose estimation of the quadrotor from blob observations (§4 of the paper).
 //!
 //! Every method takes [`Observations`] (blob centroids and areas per camera, by the paper's
-//! blob numbers) and the [`Setup`] (the rig of `dualcam_camera::model`: one definition of
+//! blob numbers) and the [`Setup`] (the rig of `dualcam_model::camera`: one definition of
 //! intrinsics, extrinsics and blob layout) and returns a [`Pose`] of the body in W, or an
 //! [`EstimateError`] saying why not (missing blobs, degenerate geometry, non-finite input),
 //! never a made-up pose.
@@ -16,7 +16,7 @@
 //! - [`pnp`]: OpenCV `solvePnP` (IPPE, SQPnP) as an independent reference;
 //! - [`compare`]: the simulations of Table 1 and Fig. 12.
 
-use dualcam_camera::model::{BlobSpec, Intrinsics, Rig, Rigid, blobs};
+use dualcam_model::camera::{BlobSpec, Intrinsics, Rig, Rigid, blobs};
 use nalgebra::{Matrix3, Vector3};
 use serde::{Deserialize, Serialize};
 
@@ -132,7 +132,7 @@ impl Pose {
     /// Eq. (46): the angle of R⁻¹·R_est (rad) and the position distance (m).
     pub fn errors(&self, truth: &Pose) -> (f64, f64) {
         (
-            dualcam_plant::frames::rotation_angle_between(&truth.rotation, &self.rotation),
+            dualcam_model::frames::rotation_angle_between(&truth.rotation, &self.rotation),
             (self.position - truth.position).norm(),
         )
     }
@@ -324,7 +324,7 @@ pub fn predicted_area(k: &Intrinsics, c: &Vector3<f64>, n: &Vector3<f64>) -> f64
     let dir = c / d;
     let facing = (-n.dot(&dir)).max(0.0);
     let f2 = k.fx * k.fy;
-    std::f64::consts::PI * dualcam_camera::model::BLOB_RADIUS.powi(2) * f2 * facing
+    std::f64::consts::PI * dualcam_model::camera::BLOB_RADIUS.powi(2) * f2 * facing
         / (d * d * dir.z.powi(3))
 }
 
@@ -372,7 +372,7 @@ pub fn rigid_fit(from: &[Vector3<f64>], to: &[Vector3<f64>]) -> Result<Rigid, Es
 #[cfg(test)]
 mod tests {
     use super::*;
-    use dualcam_camera::model::body_pose;
+    use dualcam_model::camera::body_pose;
 
     #[test]
     fn rigid_fit_recovers_a_transform_and_refuses_a_line() {

@@ -5,7 +5,7 @@
 //! average, its sign puts the blobs in front of the camera; r₃ = r₁ × r₂ and the nearest
 //! rotation to [r₁ r₂ r₃] (SVD) re-orthogonalises it.
 
-use dualcam_camera::model::{ONBOARD_DROP, Rig};
+use dualcam_model::camera::{ONBOARD_DROP, Rig};
 use nalgebra::{DMatrix, Matrix3, Vector3};
 
 use crate::{BODY_NUMBERS, EstimateError, Observations, Pose, body_point, closest_rotation, ray};

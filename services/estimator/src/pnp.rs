@@ -3,7 +3,7 @@
 //! blobs' body coordinates, image points the centroids, with the ground camera's matrix A₁
 //! and distortion; the result maps B into the camera, composed into W.
 
-use dualcam_camera::model::Rig;
+use dualcam_model::camera::Rig;
 use nalgebra::{Matrix3, Vector3};
 use opencv::calib3d;
 use opencv::core::{Mat, Point2d, Point3d, Vector};

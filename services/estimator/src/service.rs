@@ -25,7 +25,7 @@ use std::collections::VecDeque;
 use std::time::Duration;
 
 use dualcam_ipc::{BlobList, CameraId, PoseEstimate, PoseMethod, names};
-use dualcam_plant::filter::AlphaBeta;
+use dualcam_model::filter::AlphaBeta;
 use dualcam_runtime::args::finite_in;
 use dualcam_runtime::latency::{StageTimer, StageTimes};
 use dualcam_runtime::{ActorSpec, Event, Exit, Flow, LoopCtx, Qos, Service, now_ns};
@@ -299,7 +299,7 @@ impl Estimator {
                 est.rotation[3 * i + j] = r[(i, j)];
             }
         }
-        let (yaw, pitch, roll) = dualcam_plant::frames::yaw_pitch_roll(&r);
+        let (yaw, pitch, roll) = dualcam_model::frames::yaw_pitch_roll(&r);
         est.yaw_pitch_roll = [yaw, pitch, roll];
         est.position = [pose.position.x, pose.position.y, pose.position.z];
         let fresh = || {

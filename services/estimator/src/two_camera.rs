@@ -1,6 +1,6 @@
 //! The two-camera method of §4.1, derived again.
 //!
-//! **Premise** (the layout of Fig. 11, `dualcam_camera::model`): blob 1 is at the on-board
+//! **Premise** (the layout of Fig. 11, `dualcam_model::camera`): blob 1 is at the on-board
 //! camera's optical centre O₂ and blob 2 at the ground camera's optical centre O₁.
 //!
 //! **Derivation.** Let w₁ be the unit ray from O₁ to blob 1 (in W) and w₂ the unit ray from O₂
@@ -39,7 +39,7 @@
 //! and the arm blobs of λⱼ wⱼ − R Lⱼ (eq. 45 averages λᵢwᵢ over 3–6, i.e. the point R·mean(Lᵢ)
 //! away from the centre of gravity; subtracting R Lⱼ gives the centre itself).
 
-use dualcam_camera::model::Rig;
+use dualcam_model::camera::Rig;
 use nalgebra::{DMatrix, DVector, Matrix2, Matrix3, Rotation3, Unit, Vector3};
 
 use crate::{ARM_NUMBERS, EstimateError, Observations, Pose, body_point, ray, rays_of};

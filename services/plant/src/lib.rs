@@ -27,75 +27,13 @@
 
 use nalgebra::{Matrix3, Vector3};
 
-pub mod filter;
-pub mod frames;
-pub mod params;
 pub mod service;
 
-pub use frames::{euler_rates, rotation, yaw_pitch_roll};
-pub use params::QuadParams;
-
-/// Total thrust and body moments [T, Mx, My, Mz] from rotor forces, eq. (13).
-pub fn mix(p: &QuadParams, f: [f64; 4]) -> [f64; 4] {
-    let l = p.arm;
-    [
-        f[0] + f[1] + f[2] + f[3],
-        l * (-f[0] - f[1] + f[2] + f[3]),
-        l * (-f[0] + f[1] + f[2] - f[3]),
-        p.c * (f[0] - f[1] + f[2] - f[3]),
-    ]
-}
-
-/// Rotor forces from [T, Mx, My, Mz]: N⁻¹ of eq. (13) in closed form (N is full rank for
-/// l, C ≠ 0). Not saturated.
-pub fn unmix(p: &QuadParams, w: [f64; 4]) -> [f64; 4] {
-    let t = w[0];
-    let a = w[1] / p.arm;
-    let b = w[2] / p.arm;
-    let c = w[3] / p.c;
-    [
-        (t - a - b + c) / 4.0,
-        (t - a + b - c) / 4.0,
-        (t + a + b + c) / 4.0,
-        (t + a - b - c) / 4.0,
-    ]
-}
-
-/// [T, Mx, My, Mz] from the inputs u1..u4 (see the crate docs for the pairing).
-pub fn wrench_from_inputs(p: &QuadParams, u: [f64; 4]) -> [f64; 4] {
-    [
-        p.mass * u[0],
-        p.arm * p.ix * u[2],
-        p.arm * p.iy * u[1],
-        p.iz * u[3],
-    ]
-}
-
-/// u1..u4 from [T, Mx, My, Mz].
-pub fn inputs_from_wrench(p: &QuadParams, w: [f64; 4]) -> [f64; 4] {
-    [
-        w[0] / p.mass,
-        w[2] / (p.arm * p.iy),
-        w[1] / (p.arm * p.ix),
-        w[3] / p.iz,
-    ]
-}
-
-/// Rotor forces for inputs u1..u4 (eq. 18 inverted), not saturated.
-pub fn forces_from_inputs(p: &QuadParams, u: [f64; 4]) -> [f64; 4] {
-    unmix(p, wrench_from_inputs(p, u))
-}
-
-/// Clamps each rotor force to what a rotor can produce, [0, Fmax].
-pub fn saturate_forces(p: &QuadParams, f: [f64; 4]) -> [f64; 4] {
-    f.map(|x| {
-        if x.is_finite() {
-            x.clamp(0.0, p.fmax)
-        } else {
-            0.0
-        }
-    })
-}
+pub use dualcam_model::frames::{self, euler_rates, rotation, yaw_pitch_roll};
+pub use dualcam_model::vehicle::{
+    QuadParams, forces_from_inputs, inputs_from_wrench, mix, saturate_forces, unmix,
+    wrench_from_inputs,
+};
 
 /// The rigid-body state of the full model.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -111,6 +49,16 @@ pub struct State {
 }
 
 impl State {
+    /// The truth as a controller's estimate (the offline simulator's perfect sensing).
+    pub fn estimate(&self) -> dualcam_model::estimate::Estimate {
+        dualcam_model::estimate::Estimate {
+            position: self.position,
+            velocity: self.world_velocity(),
+            euler: self.euler,
+            euler_rates: self.euler_rates(),
+        }
+    }
+
     /// At rest, level, at (x, y, z).
     pub fn at(x: f64, y: f64, z: f64) -> Self {
         Self {

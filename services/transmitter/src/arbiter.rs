@@ -16,9 +16,9 @@
 //! - Disarmed, nothing but the disarmed channel values is emitted (the caller asks
 //!   [`Arbiter::armed`]).
 
-use dualcam_controller::InputLimits;
 use dualcam_ipc::ControlCommand;
-use dualcam_plant::QuadParams;
+use dualcam_model::InputLimits;
+use dualcam_model::QuadParams;
 
 /// Arbiter settings.
 #[derive(Debug, Clone, Copy, PartialEq)]

@@ -7,7 +7,7 @@
 //! [min, max] around the centre. AUX1 is the arm switch (max armed, min disarmed); the other
 //! AUX channels sit at min.
 
-use dualcam_controller::InputLimits;
+use dualcam_model::InputLimits;
 use serde::Deserialize;
 
 /// What an output channel carries.
@@ -183,7 +183,7 @@ impl ChannelMap {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use dualcam_plant::QuadParams;
+    use dualcam_model::QuadParams;
 
     #[test]
     fn maps_are_checked() {

@@ -19,7 +19,7 @@ use dualcam_ipc::{
     Actuation, ControlCommand, ControlOp, PoseEstimate, Trace, TransmitterControl,
     TransmitterStatus, names,
 };
-use dualcam_plant::{QuadParams, forces_from_inputs, saturate_forces};
+use dualcam_model::vehicle::{QuadParams, forces_from_inputs, saturate_forces};
 use dualcam_runtime::args::finite_in;
 use dualcam_runtime::latency::{Latency, Percentiles, StageTimer, StageTimes};
 use dualcam_runtime::supervision::Supervision;

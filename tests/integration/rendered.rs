@@ -2,8 +2,8 @@
 
 use std::path::Path;
 
-use dualcam_camera::model::{CameraId, Rig, body_pose, random_pose};
 use dualcam_camera::render::{BlobState, Disc, RenderConfig, Renderer, TruthBlob};
+use dualcam_model::camera::{CameraId, Rig, body_pose, random_pose};
 use dualcam_tracker::baseline::Baseline;
 use dualcam_tracker::cmvision::{Region, Tracker, TrackerConfig};
 use dualcam_tracker::table::ColorTable;
@@ -11,7 +11,7 @@ use nalgebra::Vector3;
 use rand::{Rng, SeedableRng};
 
 fn sim_table() -> ColorTable {
-    ColorTable::load(&Path::new(env!("CARGO_MANIFEST_DIR")).join("../../deploy/colors/sim.txt"))
+    ColorTable::load(&Path::new(env!("CARGO_MANIFEST_DIR")).join("../deploy/colors/sim.txt"))
         .unwrap()
 }
 

@@ -210,7 +210,7 @@ impl Rigid {
     }
 }
 
-/// A blob colour in 8-bit sRGB; [`crate::yuv`] converts it to the cameras' YUV.
+/// A blob colour in 8-bit sRGB; `dualcam_camera::yuv` converts it to the cameras' YUV.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 pub struct Rgb(pub u8, pub u8, pub u8);
 
@@ -363,7 +363,7 @@ impl Rig {
 pub fn body_pose(position: [f64; 3], yaw_pitch_roll: [f64; 3]) -> Rigid {
     let [yaw, pitch, roll] = yaw_pitch_roll;
     Rigid {
-        rotation: dualcam_plant::frames::rotation(yaw, pitch, roll),
+        rotation: crate::frames::rotation(yaw, pitch, roll),
         translation: Vector3::from(position),
     }
 }

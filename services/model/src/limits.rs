@@ -1,6 +1,6 @@
 //! The input limits of eq. (32), applied to every controller's output.
 
-use dualcam_plant::QuadParams;
+use crate::vehicle::QuadParams;
 
 /// Bounds on u1..u4, eq. (32):
 /// −Fmax/m ≤ u1 ≤ 4Fmax/m, |u2|, |u3| ≤ 2Fmax/l, |u4| ≤ 2C·Fmax.

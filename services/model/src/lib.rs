@@ -1,0 +1,22 @@
+//! The shared model of the world, below every service: what the processes agree on about
+//! the vehicle, the frames, the cameras and the blobs. Service crates depend on this, on
+//! `dualcam-ipc` and on `dualcam-runtime`, never on each other.
+//!
+//! - [`vehicle`]: the paper's parameters and the rotor mixing of eq. (13);
+//! - [`frames`]: rotations and Euler angles (W: z up; B: the body, z up);
+//! - [`camera`]: the camera model (intrinsics, distortion, mounting) and the blob layout;
+//! - [`estimate`]: what a controller knows of the vehicle;
+//! - [`limits`]: the input limits of eq. (32);
+//! - [`filter`]: the α–β filter of the estimator's velocities;
+//! - [`kind`]: the controller kinds and their one string form.
+
+pub mod camera;
+pub mod estimate;
+pub mod filter;
+pub mod frames;
+pub mod kind;
+pub mod limits;
+pub mod vehicle;
+
+pub use limits::InputLimits;
+pub use vehicle::QuadParams;
