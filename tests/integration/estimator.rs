@@ -86,11 +86,25 @@ fn the_estimator_follows_the_truth_and_falls_back_when_the_onboard_stream_stops(
     };
     let table = sim_table();
     let t = table.to_str().unwrap();
-    let _est = w.spawn("estimator", "dualcam-estimator", &[]);
+    // the ground tracker's table lists its classes in another order (cyan first, red last):
+    // blobs are matched to the rig's layout by colour name, so nothing changes
+    let text = std::fs::read_to_string(&table).unwrap();
+    let (head, classes): (Vec<&str>, Vec<&str>) =
+        text.lines().partition(|l| !l.starts_with("class "));
+    let mut reordered: Vec<&str> = head;
+    reordered.extend(classes.iter().rev());
+    let shuffled = w.dir.path().join("reordered.txt");
+    std::fs::write(&shuffled, reordered.join("\n") + "\n").unwrap();
+    let rig_file = crate::util::repo().join("deploy/rigs/sim.toml");
+    let _est = w.spawn(
+        "estimator",
+        "dualcam-estimator",
+        &["--rig", rig_file.to_str().unwrap()],
+    );
     let _tg = w.spawn(
         "tracker-ground",
         "dualcam-tracker",
-        &["--camera", "ground", "--table", t],
+        &["--camera", "ground", "--table", shuffled.to_str().unwrap()],
     );
     let mut to = w.spawn(
         "tracker-onboard",

@@ -12,6 +12,7 @@ mod hardening;
 mod live;
 mod relay;
 mod rendered;
+mod shape;
 mod supervisor;
 mod swap;
 mod transmitter;

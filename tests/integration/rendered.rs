@@ -42,7 +42,7 @@ fn check_poses(
             seed,
             ..RenderConfig::default()
         };
-        let mut r = Renderer::new(camera, rig, cfg);
+        let mut r = Renderer::new(camera, rig.clone(), cfg);
         let mut frame = vec![0u8; r.frame_len()];
         for _ in 0..40 {
             let (p, ypr) = random_pose(&mut rng);
@@ -266,7 +266,7 @@ fn the_prefilter_changes_nothing_but_the_time() {
             seed: 3,
             ..RenderConfig::default()
         };
-        let mut r = Renderer::new(camera, rig, cfg);
+        let mut r = Renderer::new(camera, rig.clone(), cfg);
         let mut frame = vec![0u8; r.frame_len()];
         for i in 0..25 {
             let (p, ypr) = random_pose(&mut rng);

@@ -128,7 +128,7 @@ fn two_cameras_on_one_trigger_and_two_trackers_find_every_blob() {
             // the truth of this instant: render it here with the same model (noise aside)
             let mut r = Renderer::new(
                 cam,
-                rig,
+                rig.clone(),
                 RenderConfig {
                     noise_std: 0.0,
                     ..RenderConfig::default()

@@ -6,7 +6,7 @@
 use std::time::Instant;
 
 use clap::Args;
-use dualcam_camera::model::{CameraId, Rig, blobs};
+use dualcam_camera::model::{CameraId, Rig};
 use dualcam_camera::render::{Disc, RenderConfig, Renderer};
 use dualcam_camera::yuv::rgb_to_yuv;
 use dualcam_tracker::baseline::Baseline;
@@ -49,7 +49,10 @@ pub fn run(a: BenchTrackerArgs) -> anyhow::Result<()> {
     }
     let table = ColorTable::load(&a.table).map_err(|e| anyhow::anyhow!("colour table {e}"))?;
     // six blobs of the six colours, spread over the ground camera's view at 1.2 m
-    let discs: Vec<Disc> = blobs()
+    let rig = Rig::default();
+    let discs: Vec<Disc> = rig
+        .layout
+        .blobs
         .iter()
         .enumerate()
         .map(|(i, b)| {

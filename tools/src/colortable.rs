@@ -15,7 +15,7 @@ use std::path::PathBuf;
 
 use anyhow::{Context, bail};
 use clap::Args;
-use dualcam_camera::model::{CameraId, Rig, blobs, body_pose, random_pose};
+use dualcam_camera::model::{CameraId, Rig, body_pose, random_pose};
 use dualcam_camera::render::{RenderConfig, Renderer};
 use dualcam_tracker::table::{BuildOptions, ClassSamples, ColorTable, build};
 use rand::{Rng, SeedableRng};
@@ -50,21 +50,26 @@ pub struct ColortableArgs {
     /// Output file.
     #[arg(long, short)]
     pub out: PathBuf,
+    /// The rig of --sim: its cameras render its blobs, one class per blob colour.
+    #[command(flatten)]
+    pub rig: dualcam_model::rig::RigArg,
 }
 
 /// Samples of every layout class from the simulated cameras; returns them and the
 /// background pixels seen.
 pub fn sim_samples(
+    rig: &Rig,
     lighting: &[f64],
     poses: usize,
     noise: f64,
     seed: u64,
 ) -> (Vec<ClassSamples>, Vec<(u8, u8, u8)>) {
-    let rig = Rig::default();
-    let mut samples: Vec<ClassSamples> = blobs()
+    let mut samples: Vec<ClassSamples> = rig
+        .layout
+        .blobs
         .iter()
         .map(|b| ClassSamples {
-            name: b.name.into(),
+            name: b.name.clone(),
             yuv: Vec::new(),
         })
         .collect();
@@ -80,7 +85,7 @@ pub fn sim_samples(
                 seed: seed + li as u64,
                 ..RenderConfig::default()
             };
-            let mut r = Renderer::new(camera, rig, cfg);
+            let mut r = Renderer::new(camera, rig.clone(), cfg);
             let mut frame = vec![0u8; r.frame_len()];
             let w = r.intrinsics().width as usize;
             let mut labels = vec![0u8; frame.len() / 2];
@@ -172,7 +177,7 @@ pub fn run(a: ColortableArgs) -> anyhow::Result<()> {
         );
     }
     let (samples, background, how) = if a.sim {
-        let (s, b) = sim_samples(&a.lighting, a.poses, a.noise, a.seed);
+        let (s, b) = sim_samples(&a.rig.get().rig, &a.lighting, a.poses, a.noise, a.seed);
         (
             s,
             b,

@@ -26,6 +26,9 @@ pub struct EstimateArgs {
     /// Input file (default: standard input).
     #[arg(long)]
     pub input: Option<PathBuf>,
+    /// The rig: its cameras, and its blobs, matched to the lines' classes by name.
+    #[command(flatten)]
+    pub rig: dualcam_model::rig::RigArg,
 }
 
 /// Runs `dualcam estimate`.
@@ -40,6 +43,11 @@ pub fn run(a: EstimateArgs) -> anyhow::Result<()> {
         .input
         .as_ref()
         .map_or("standard input".to_string(), |p| p.display().to_string());
+    let rig = a.rig.get();
+    a.method
+        .check_rig(&rig.rig)
+        .map_err(|e| anyhow::anyhow!("rig {}: {e}", rig.source))?;
+    let layout = &rig.rig.layout;
     let mut frames: BTreeMap<u64, Observations> = BTreeMap::new();
     for (n, line) in reader.lines().enumerate() {
         let line = line.with_context(|| format!("reading {name}"))?;
@@ -51,9 +59,10 @@ pub fn run(a: EstimateArgs) -> anyhow::Result<()> {
         let obs: Vec<Obs> = f
             .blobs
             .iter()
-            .filter(|b| b.class_index < 6)
-            .map(|b| Obs {
-                number: b.class_index + 1,
+            // by colour name: a class the rig's layout does not have is not a blob of it
+            .filter_map(|b| layout.by_name(&b.class).map(|spec| (spec.number, b)))
+            .map(|(number, b)| Obs {
+                number,
                 u: b.u,
                 v: b.v,
                 area: f64::from(b.area),
@@ -66,7 +75,7 @@ pub fn run(a: EstimateArgs) -> anyhow::Result<()> {
             other => bail!("{name}:{}: camera {other:?}: ground or onboard", n + 1),
         }
     }
-    let setup = Setup::default();
+    let setup = Setup::of_rig(rig.rig.clone());
     let out = std::io::stdout();
     let mut out = out.lock();
     for (frame, obs) in frames {
@@ -82,7 +91,7 @@ pub fn run(a: EstimateArgs) -> anyhow::Result<()> {
         };
         let line = match result {
             Ok(p) => {
-                let (yaw, pitch, roll) = dualcam_plant::frames::yaw_pitch_roll(&p.rotation);
+                let (yaw, pitch, roll) = dualcam_model::frames::yaw_pitch_roll(&p.rotation);
                 serde_json::json!({
                     "frame": frame, "valid": true, "method": method, "fallback": fallback,
                     "position_m": [p.position.x, p.position.y, p.position.z],

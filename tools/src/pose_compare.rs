@@ -36,6 +36,18 @@ pub struct PoseCompareArgs {
     /// Output directory (table.md, fig12.csv, fig12.png).
     #[arg(long, default_value = "runs/pose-compare")]
     pub out: PathBuf,
+    /// The rig (default: Table 1's, `deploy/rigs/table1.toml`: the ground camera turned
+    /// toward the path, a verging stereo pair).
+    #[command(flatten)]
+    pub rig: dualcam_model::rig::RigArg,
+}
+
+/// The set-up of a `--rig`, or Table 1's.
+fn setup_of(rig: &dualcam_model::rig::RigArg) -> Setup {
+    match &rig.rig {
+        Some(r) => Setup::of_rig(r.rig.clone()),
+        None => Setup::table1(),
+    }
 }
 
 const METHODS: [Method; 8] = [
@@ -61,7 +73,7 @@ pub fn run(a: PoseCompareArgs) -> anyhow::Result<()> {
     {
         anyhow::bail!("noise levels must be non-negative numbers");
     }
-    let setup = Setup::table1();
+    let setup = setup_of(&a.rig);
     let noise = Noise {
         pixel: a.pixel_noise,
         area: a.area_noise,
@@ -69,7 +81,7 @@ pub fn run(a: PoseCompareArgs) -> anyhow::Result<()> {
     let mut rng = rand::rngs::StdRng::seed_from_u64(a.seed);
     let k1 = setup.rig.ground;
     let k2 = setup.rig.onboard;
-    let l = compare::blob_separation();
+    let l = compare::blob_separation(&setup.rig);
     let mut md = String::new();
     writeln!(md, "# Pose estimation: Table 1 and Fig. 12 reproduced\n")?;
     writeln!(

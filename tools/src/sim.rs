@@ -45,6 +45,9 @@ pub struct Noise {
 #[serde(deny_unknown_fields, rename_all = "kebab-case")]
 pub struct Scenario {
     pub name: String,
+    /// The vehicle (the rig's, with `--rig`; the paper's otherwise).
+    #[serde(skip)]
+    pub vehicle: QuadParams,
     #[serde(default)]
     pub description: String,
     /// pd, backstepping or feedback-linearising.
@@ -214,14 +217,7 @@ impl Scenario {
     }
 
     fn kind(&self) -> Result<ControllerKind, String> {
-        match self.controller.as_str() {
-            "pd" => Ok(ControllerKind::Pd),
-            "backstepping" => Ok(ControllerKind::Backstepping),
-            "feedback-linearising" => Ok(ControllerKind::FeedbackLinearising),
-            other => Err(format!(
-                "unknown controller {other:?} (pd, backstepping, feedback-linearising)"
-            )),
-        }
+        dualcam_model::kind::parse(&self.controller)
     }
 
     fn controller(&self, p: QuadParams) -> Box<dyn Controller> {
@@ -417,7 +413,7 @@ impl RunResult {
 
 /// Runs a scenario.
 pub fn run(sc: &Scenario) -> RunResult {
-    let p = QuadParams::PAPER;
+    let p = sc.vehicle;
     let limits = InputLimits::eq32(&p);
     let dt = 1.0 / sc.plant_rate;
     let state = State::at(sc.start[0], sc.start[1], sc.start[2]).with_attitude(
@@ -636,6 +632,9 @@ pub struct SimArgs {
     /// Directory of the generated comparison table (with --all).
     #[arg(long, default_value = "docs")]
     pub docs: PathBuf,
+    /// The vehicle's parameters come from the rig's `[vehicle]`.
+    #[command(flatten)]
+    pub rig: dualcam_model::rig::RigArg,
 }
 
 fn cm(v: f64) -> String {
@@ -744,10 +743,11 @@ fn print_summary(r: &RunResult, all: &[RunResult]) {
 }
 
 pub fn main(a: SimArgs) -> anyhow::Result<()> {
+    let vehicle = a.rig.get().vehicle;
     if let Some(path) = &a.mission {
-        return fly_mission(path, &a.controller, &a.out);
+        return fly_mission(path, &a.controller, &a.out, vehicle);
     }
-    let scenarios: Vec<Scenario> = if a.all {
+    let mut scenarios: Vec<Scenario> = if a.all {
         BUILTIN
             .iter()
             .map(|(n, _)| builtin(n))
@@ -763,6 +763,9 @@ pub fn main(a: SimArgs) -> anyhow::Result<()> {
             "say which: --scenario NAME, --file PATH or --all (built-in: fig3, fig5, fig7, fig8, fl-drift)"
         );
     };
+    for s in &mut scenarios {
+        s.vehicle = vehicle;
+    }
     let results: Vec<RunResult> = scenarios.iter().map(run).collect();
     for r in &results {
         let (csv, png) = write_outputs(r, &a.out)?;
@@ -794,11 +797,17 @@ pub fn main(a: SimArgs) -> anyhow::Result<()> {
 
 /// Flies a mission file from the ground in lock-step (plant 1 kHz, controller 30 Hz on the
 /// truth, the live loop's rate) and writes its CSV and PNG.
-fn fly_mission(path: &Path, controller: &str, out: &Path) -> anyhow::Result<()> {
+fn fly_mission(
+    path: &Path,
+    controller: &str,
+    out: &Path,
+    vehicle: QuadParams,
+) -> anyhow::Result<()> {
     use dualcam_controller::{flight::Flight, mission::Mission};
     let mission = Mission::load(path)?;
     let probe = Scenario {
         name: "mission".into(),
+        vehicle,
         description: String::new(),
         controller: controller.into(),
         start: [0.0; 3],
@@ -821,7 +830,7 @@ fn fly_mission(path: &Path, controller: &str, out: &Path) -> anyhow::Result<()> 
     let kind = probe
         .kind()
         .map_err(|e| anyhow::anyhow!("--controller: {e}"))?;
-    let p = QuadParams::PAPER;
+    let p = vehicle;
     let mut plant = Plant::new(p, State::at(0.0, 0.0, 0.0), 0.001);
     plant.ground = Some(0.0);
     let mut flight = Flight::new(p, mission.clone(), dualcam_controller::make(kind, p));

@@ -9,7 +9,6 @@ use std::time::Duration;
 use anyhow::{Context, bail};
 use clap::Args;
 use dualcam_controller::config::ControllerConfig;
-use dualcam_controller::service::KindArg;
 use dualcam_ipc::{
     ControllerKind, SupervisorOp, SupervisorRequest, SupervisorResponse, fixed_name, fixed_text,
     text_str,
@@ -30,9 +29,10 @@ pub struct SwapArgs {
     /// The new generation's binary (default: the running one's).
     #[arg(long)]
     pub binary: Option<PathBuf>,
-    /// The new generation's controller (default: the config's, else the running one's).
-    #[arg(long, value_enum)]
-    pub controller: Option<KindArg>,
+    /// The new generation's controller: pd, backstepping or feedback-linearising (default:
+    /// the config's, else the running one's).
+    #[arg(long, value_parser = dualcam_model::kind::parse)]
+    pub controller: Option<ControllerKind>,
     /// The new generation's mission (default: the running one's).
     #[arg(long)]
     pub mission: Option<PathBuf>,
@@ -111,7 +111,7 @@ pub fn run(a: SwapArgs) -> anyhow::Result<()> {
         name: fixed_name(&a.service),
         ..Default::default()
     };
-    let mut kind: Option<ControllerKind> = a.controller.map(Into::into);
+    let mut kind: Option<ControllerKind> = a.controller;
     if let Some(c) = &a.config {
         let cfg = ControllerConfig::load(c).map_err(|e| anyhow::anyhow!("--config {e}"))?;
         match (kind, cfg.controller) {

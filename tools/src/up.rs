@@ -9,8 +9,9 @@ use std::time::Duration;
 
 use anyhow::bail;
 use clap::Args;
-use dualcam_supervisor::manifest;
+use dualcam_runtime::PortDecl;
 use dualcam_supervisor::run::{UpOptions, up};
+use dualcam_supervisor::{graph, manifest};
 
 /// Arguments of `dualcam up`.
 #[derive(Debug, Args)]
@@ -29,12 +30,74 @@ pub struct UpArgs {
     pub runs: PathBuf,
 }
 
+/// The process graph of a manifest: every service's ports as its binary declares them for
+/// the manifest's arguments (`--ports`, which opens nothing), checked. A service whose
+/// arguments its binary refuses is an error here too, before anything starts.
+fn process_graph(m: &manifest::Manifest) -> anyhow::Result<graph::Graph> {
+    let mut nodes = Vec::new();
+    let mut errors = Vec::new();
+    for s in &m.services {
+        let out = std::process::Command::new(&s.binary)
+            .args(&s.spec.args)
+            .arg("--ports")
+            .stdin(std::process::Stdio::null())
+            .output();
+        let out = match out {
+            Ok(o) => o,
+            Err(e) => {
+                errors.push(format!(
+                    "{}: cannot run {}: {e}",
+                    s.spec.name,
+                    s.binary.display()
+                ));
+                continue;
+            }
+        };
+        if !out.status.success() {
+            let err = String::from_utf8_lossy(&out.stderr);
+            errors.push(format!(
+                "{}: {} refuses its arguments: {}",
+                s.spec.name,
+                s.binary.display(),
+                err.trim()
+            ));
+            continue;
+        }
+        let text = String::from_utf8_lossy(&out.stdout);
+        match serde_json::from_str::<Vec<PortDecl>>(text.trim()) {
+            Ok(ports) => nodes.push(graph::Node {
+                service: s.spec.name.clone(),
+                ports,
+                observer: false,
+            }),
+            Err(e) => errors.push(format!(
+                "{}: {} does not declare its ports (`--ports` printed {:?}: {e}); is it a dualcam service?",
+                s.spec.name,
+                s.binary.display(),
+                text.trim()
+            )),
+        }
+    }
+    if errors.is_empty() {
+        match graph::check(&nodes) {
+            Ok(g) => return Ok(g),
+            Err(e) => errors.extend(e),
+        }
+    }
+    bail!(
+        "the set of {} is miswired:\n  {}",
+        m.path.display(),
+        errors.join("\n  ")
+    )
+}
+
 /// Runs `dualcam up`.
 pub fn run(a: UpArgs) -> anyhow::Result<()> {
     let bin = manifest::binary_dir()
         .ok_or_else(|| anyhow::anyhow!("cannot locate the dualcam executable"))?;
     let m = manifest::load(&a.manifest, &bin).map_err(anyhow::Error::msg)?;
     if a.dry_run {
+        let graph = process_graph(&m)?;
         println!(
             "manifest {} is valid; deployment {:?}; start order:",
             a.manifest.display(),
@@ -54,6 +117,8 @@ pub fn run(a: UpArgs) -> anyhow::Result<()> {
                 s.deadline_ms
             );
         }
+        println!("process graph (topic, message, publishers -> subscribers):");
+        print!("{}", graph.describe());
         return Ok(());
     }
     let duration = match a.duration {

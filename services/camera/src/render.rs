@@ -28,7 +28,7 @@ use std::sync::Arc;
 use nalgebra::{Matrix2, Vector2, Vector3};
 use serde::Serialize;
 
-use crate::model::{BLOB_RADIUS, CameraId, Intrinsics, Rig, Rigid};
+use crate::model::{CameraId, Intrinsics, Rig, Rigid};
 use crate::yuv::rgb_to_yuv;
 
 /// Settings of the simulated sensor.
@@ -392,7 +392,7 @@ impl Renderer {
                 yuv: rgb_to_yuv(b.rgb),
                 centre: cam.apply(&c),
                 normal: cam.apply_dir(&n),
-                radius: BLOB_RADIUS,
+                radius: self.rig.layout.radius,
             })
             .collect()
     }

@@ -20,9 +20,10 @@ use dualcam_runtime::{
 };
 use serde::Serialize;
 
-use crate::model::{CameraId, Rig, Rigid, body_pose};
+use crate::model::{CameraId, Rigid, body_pose};
 use crate::render::{Canvas, RenderConfig, Renderer};
 use crate::source::{Capture, SourceSpec};
+use dualcam_model::rig::RigArg;
 
 /// What drives a simulated camera.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
@@ -39,6 +40,8 @@ pub struct CameraArgs {
     /// Which camera this is.
     #[arg(long, value_enum)]
     pub camera: CameraArg,
+    #[command(flatten)]
+    pub rig: RigArg,
     /// sim, v4l2:/dev/videoN or file:PATH.
     #[arg(long, default_value = "sim")]
     pub source: SourceSpec,
@@ -259,7 +262,7 @@ impl Service for CameraService {
         let renderer = (a.source == SourceSpec::Sim).then(|| {
             Renderer::new(
                 camera,
-                Rig::default(),
+                a.rig.get().rig,
                 RenderConfig {
                     noise_std: a.noise,
                     blur_px: a.blur,

@@ -38,21 +38,9 @@ pub struct ControllerConfig {
 
 fn kind_of<'de, D: serde::Deserializer<'de>>(d: D) -> Result<Option<ControllerKind>, D::Error> {
     let s = String::deserialize(d)?;
-    parse_kind(&s).map(Some).ok_or_else(|| {
-        serde::de::Error::custom(format!(
-            "unknown controller {s:?}: pd, backstepping or feedback-linearising"
-        ))
-    })
-}
-
-/// `pd`, `backstepping`, `feedback-linearising`.
-pub fn parse_kind(s: &str) -> Option<ControllerKind> {
-    match s {
-        "pd" => Some(ControllerKind::Pd),
-        "backstepping" => Some(ControllerKind::Backstepping),
-        "feedback-linearising" => Some(ControllerKind::FeedbackLinearising),
-        _ => None,
-    }
+    dualcam_model::kind::parse(&s)
+        .map(Some)
+        .map_err(serde::de::Error::custom)
 }
 
 /// A config error: the file, the key (when known) and what is wrong.

@@ -24,30 +24,13 @@ use crate::config::ControllerConfig;
 use crate::flight::Flight;
 use crate::mission::Mission;
 
-/// Which controller, from the command line.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
-pub enum KindArg {
-    Pd,
-    Backstepping,
-    FeedbackLinearising,
-}
-
-impl From<KindArg> for ControllerKind {
-    fn from(k: KindArg) -> Self {
-        match k {
-            KindArg::Pd => Self::Pd,
-            KindArg::Backstepping => Self::Backstepping,
-            KindArg::FeedbackLinearising => Self::FeedbackLinearising,
-        }
-    }
-}
-
 /// Arguments of `dualcam-controller`.
 #[derive(Debug, Clone, clap::Args)]
 pub struct ControllerArgs {
-    /// The controller (default: the config's, else backstepping).
-    #[arg(long, value_enum)]
-    pub controller: Option<KindArg>,
+    /// The controller: pd, backstepping or feedback-linearising (default: the config's, else
+    /// backstepping).
+    #[arg(long, value_parser = dualcam_model::kind::parse)]
+    pub controller: Option<ControllerKind>,
     /// A controller config (TOML: `controller` and gains, see
     /// `services/controller/src/config.rs`); without it the default gains.
     #[arg(long)]
@@ -152,14 +135,14 @@ impl Service for ControllerService {
             None => ControllerConfig::default(),
         };
         let kind: ControllerKind = match (a.controller, config.controller) {
-            (Some(k), Some(c)) if ControllerKind::from(k) != c => anyhow::bail!(
+            (Some(k), Some(c)) if k != c => anyhow::bail!(
                 "--controller {k:?} and the config {} (controller = {c:?}) disagree: give one",
                 a.config
                     .as_deref()
                     .unwrap_or(std::path::Path::new(""))
                     .display()
             ),
-            (Some(k), _) => k.into(),
+            (Some(k), _) => k,
             (None, Some(c)) => c,
             (None, None) => ControllerKind::Backstepping,
         };

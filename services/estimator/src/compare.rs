@@ -7,7 +7,7 @@
 //! image values, read as an error vector uniform over the disc of radius 5 px; "a random error
 //! of magnitude ±2" on areas, read as uniform in [−2, 2] px².
 
-use dualcam_model::camera::{CameraId, Rigid, blobs, body_pose};
+use dualcam_model::camera::{CameraId, Rigid, body_pose};
 use nalgebra::Vector3;
 use rand::Rng;
 use serde::Serialize;
@@ -39,6 +39,7 @@ impl Noise {
 /// What a camera at `cam` (its frame into W) with intrinsics `k` sees of blob discs given in W.
 fn view(
     k: &dualcam_model::camera::Intrinsics,
+    radius: f64,
     cam: &Rigid,
     discs: &[(u8, Vector3<f64>, Vector3<f64>)],
     noise: Noise,
@@ -56,7 +57,7 @@ fn view(
         if facing <= 0.0 || !k.contains(&uv) {
             continue;
         }
-        let area = crate::predicted_area(k, &pc, &nc);
+        let area = crate::predicted_area(k, radius, &pc, &nc);
         let (mut u, mut v, mut a) = (uv.x, uv.y, area);
         if noise.pixel > 0.0 {
             let r = noise.pixel * rng.r#gen::<f64>().sqrt();
@@ -89,16 +90,25 @@ pub fn observe(setup: &Setup, truth: &Pose, noise: Noise, rng: &mut impl Rng) ->
     };
     let ground_discs = world(CameraId::Ground);
     let stereo_cam = setup.stereo_camera();
+    let radius = rig.layout.radius;
     Observations {
-        ground: view(&rig.ground, &rig.ground_in_world, &ground_discs, noise, rng),
+        ground: view(
+            &rig.ground,
+            radius,
+            &rig.ground_in_world,
+            &ground_discs,
+            noise,
+            rng,
+        ),
         onboard: view(
             &rig.onboard,
+            radius,
             &rig.camera_in_world(CameraId::Onboard, &body),
             &world(CameraId::Onboard),
             noise,
             rng,
         ),
-        stereo: view(&rig.ground, &stereo_cam, &ground_discs, noise, rng),
+        stereo: view(&rig.ground, radius, &stereo_cam, &ground_discs, noise, rng),
     }
 }
 
@@ -195,10 +205,12 @@ pub fn stereo_sweep(
     baselines
         .iter()
         .map(|&d| {
-            let s = Setup {
+            let mut s = Setup {
                 stereo_baseline: d,
-                ..*setup
+                ..setup.clone()
             };
+            // the sweep places the second camera itself
+            s.rig.stereo_in_world = None;
             let row = table(&s, &[Method::Stereo], steps, repeats, noise, rng).remove(0);
             (d, row)
         })
@@ -207,10 +219,9 @@ pub fn stereo_sweep(
 
 /// The layout's blob separation L, m (the distance from the centre to an arm blob; opposite
 /// blobs are 2L apart).
-pub fn blob_separation() -> f64 {
-    blobs()
-        .iter()
-        .find(|b| b.number == 3)
+pub fn blob_separation(rig: &dualcam_model::camera::Rig) -> f64 {
+    rig.layout
+        .blob(3)
         .map_or(0.0, |b| (b.centre.x.powi(2) + b.centre.y.powi(2)).sqrt())
 }
 
@@ -364,5 +375,57 @@ mod tests {
                 "{m:?} made a pose of five coincident blobs"
             );
         }
+    }
+
+    fn rig_file(name: &str) -> dualcam_model::camera::Rig {
+        let path = format!("{}/../../deploy/rigs/{name}", env!("CARGO_MANIFEST_DIR"));
+        dualcam_model::rig::load(std::path::Path::new(&path))
+            .unwrap()
+            .rig
+    }
+
+    /// Every estimate of one set-up and another on the same observations, as bits.
+    fn bits(a: &Setup, b: &Setup, seed: u64) -> (Vec<Vec<u64>>, Vec<Vec<u64>>) {
+        let mut rng = rand::rngs::StdRng::seed_from_u64(seed);
+        let (mut xa, mut xb) = (Vec::new(), Vec::new());
+        for i in 0..40 {
+            let obs = observe(a, &path_pose(i, 40), Noise::PAPER, &mut rng);
+            for m in methods() {
+                for (setup, out) in [(a, &mut xa), (b, &mut xb)] {
+                    out.push(match crate::estimate(m, &obs, setup) {
+                        Ok(p) => p
+                            .rotation
+                            .iter()
+                            .chain(p.position.iter())
+                            .map(|v| v.to_bits())
+                            .collect(),
+                        Err(e) => vec![e.to_string().len() as u64],
+                    });
+                }
+            }
+            let g = crate::joint::ground_only(&obs, &a.rig, &crate::joint::Weights::TRACKER)
+                .map(|p| p.position.iter().map(|v| v.to_bits()).collect());
+            let h = crate::joint::ground_only(&obs, &b.rig, &crate::joint::Weights::TRACKER)
+                .map(|p| p.position.iter().map(|v| v.to_bits()).collect());
+            xa.push(g.unwrap_or_default());
+            xb.push(h.unwrap_or_default());
+        }
+        (xa, xb)
+    }
+
+    #[test]
+    fn the_shipped_rig_files_give_the_built_in_poses_to_the_bit() {
+        // the live set's rig
+        let (a, b) = bits(&Setup::default(), &Setup::of_rig(rig_file("sim.toml")), 5);
+        assert_eq!(a, b);
+        assert!(
+            a.iter().filter(|v| v.len() > 1).count() > 100,
+            "poses, not only errors"
+        );
+        // Table 1's rig, the stereo camera included
+        let file = Setup::of_rig(rig_file("table1.toml"));
+        assert_eq!(file.stereo_camera(), Setup::table1().stereo_camera());
+        let (a, b) = bits(&Setup::table1(), &file, 6);
+        assert_eq!(a, b);
     }
 }

@@ -9,7 +9,7 @@
 //! (|n·ĉ| = cos γ) and further passes use the rotation just fitted, until it settles. Area noise goes
 //! straight into the distances: the method is as poor as the paper says.
 
-use dualcam_model::camera::{BLOB_RADIUS, Rig};
+use dualcam_model::camera::Rig;
 use nalgebra::Vector3;
 
 use crate::{BODY_NUMBERS, EstimateError, Observations, Pose, body_point, ray, rigid_fit};
@@ -46,7 +46,7 @@ pub fn estimate(obs: &Observations, rig: &Rig) -> Result<Pose, EstimateError> {
     let g = rig.ground_in_world;
     let body: Vec<Vector3<f64>> = seen
         .iter()
-        .map(|(n, _, _)| body_point(*n).expect("a body blob"))
+        .map(|(n, _, _)| body_point(rig, *n).expect("a body blob"))
         .collect();
     let mut normal_cam: Option<Vector3<f64>> = None;
     let mut fit = None;
@@ -56,7 +56,7 @@ pub fn estimate(obs: &Observations, rig: &Rig) -> Result<Pose, EstimateError> {
             .map(|(_, r, area)| {
                 let cos_g = r.z;
                 let facing = normal_cam.map_or(cos_g, |n| n.dot(r).abs().max(1e-3));
-                let d = (std::f64::consts::PI * (BLOB_RADIUS * f).powi(2) * facing
+                let d = (std::f64::consts::PI * (rig.layout.radius * f).powi(2) * facing
                     / (area * cos_g.powi(3)))
                 .sqrt();
                 g.apply(&(r * d))

@@ -47,7 +47,7 @@ pub fn estimate(obs: &Observations, rig: &Rig) -> Result<Pose, EstimateError> {
     for &n in &BODY_NUMBERS {
         if let Some(o) = obs.ground.iter().find(|o| o.number == n) {
             pts.push((
-                body_point(n).expect("a body blob"),
+                body_point(rig, n).expect("a body blob"),
                 ray(&rig.ground, o, "ground")?,
             ));
         }

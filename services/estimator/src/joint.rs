@@ -12,7 +12,7 @@
 //! ground-only fallback), with a numerical Jacobian: six parameters, at most twelve
 //! residuals.
 
-use dualcam_model::camera::{CameraId, Rig, blobs};
+use dualcam_model::camera::{CameraId, Rig};
 use nalgebra::{DMatrix, DVector, Rotation3, Vector3};
 
 use crate::{EstimateError, Observations, Pose, linear, two_camera};
@@ -70,7 +70,9 @@ fn weighted_residuals(
         };
         let cam = rig.camera_in_world(camera, &body).inverse();
         let k = rig.intrinsics(camera);
-        for b in blobs()
+        for b in rig
+            .layout
+            .blobs
             .iter()
             .filter(|b| b.on_body == (camera == CameraId::Ground))
         {
@@ -88,7 +90,10 @@ fn weighted_residuals(
             r.push((uv.y - o.v) / w.pixel);
             if let Some(sa) = w.area {
                 let sigma = (sa * sa + (w.area_relative * o.area).powi(2)).sqrt();
-                r.push((crate::predicted_area(k, &pc, &cam.apply_dir(&n)) - o.area) / sigma);
+                r.push(
+                    (crate::predicted_area(k, rig.layout.radius, &pc, &cam.apply_dir(&n)) - o.area)
+                        / sigma,
+                );
             }
         }
     }

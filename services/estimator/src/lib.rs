@@ -16,7 +16,7 @@
 //! - [`pnp`]: OpenCV `solvePnP` (IPPE, SQPnP) as an independent reference;
 //! - [`compare`]: the simulations of Table 1 and Fig. 12.
 
-use dualcam_model::camera::{BlobSpec, Intrinsics, Rig, Rigid, blobs};
+use dualcam_model::camera::{BlobSpec, Intrinsics, Rig, Rigid};
 use nalgebra::{Matrix3, Vector3};
 use serde::{Deserialize, Serialize};
 
@@ -55,7 +55,7 @@ pub struct Observations {
 }
 
 /// The rig and the stereo baseline.
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(Debug, Clone, PartialEq)]
 pub struct Setup {
     pub rig: Rig,
     /// The second ground camera of the stereo method sits at (baseline, 0, 0) in W from the
@@ -99,8 +99,21 @@ impl Setup {
         s
     }
 
-    /// The second stereo camera's frame into W.
+    /// The set-up of a rig (from a rig file): its stereo camera, when it has one, is the
+    /// second ground camera; otherwise the default baseline.
+    pub fn of_rig(rig: Rig) -> Self {
+        Self {
+            rig,
+            ..Self::default()
+        }
+    }
+
+    /// The second stereo camera's frame into W: the rig's, or at `stereo_baseline` along x_W
+    /// from the first (aimed at `stereo_aim` if set).
     pub fn stereo_camera(&self) -> Rigid {
+        if let Some(s) = self.rig.stereo_in_world {
+            return s;
+        }
         let g = self.rig.ground_in_world;
         let position = g.translation + Vector3::new(self.stereo_baseline, 0.0, 0.0);
         match self.stereo_aim {
@@ -161,6 +174,31 @@ pub enum Method {
 }
 
 impl Method {
+    /// Whether this method can use the rig's layout (the rig file's own checks have made
+    /// sure blobs 1 and 2 ring the lenses and the body blobs span a plane): the linear and
+    /// PnP methods need the body blobs in one plane z_B = const, the stereo method a second
+    /// ground camera or the default baseline.
+    pub fn check_rig(self, rig: &Rig) -> Result<(), String> {
+        let planar = matches!(self, Self::Linear | Self::PnpIppe);
+        if planar {
+            let z1 = rig.layout.body_point(1).map_or(0.0, |p| p.z);
+            if let Some(b) = rig
+                .layout
+                .body_blobs()
+                .find(|b| (b.centre.z - z1).abs() > 0.001)
+            {
+                return Err(format!(
+                    "the {} method needs every body blob in one plane z_B = const; blob {} ({}) is at z_B = {} and blob 1 at {z1}",
+                    self.name(),
+                    b.number,
+                    b.name,
+                    b.centre.z
+                ));
+            }
+        }
+        Ok(())
+    }
+
     /// The wire value of `PoseEstimate::method`.
     pub fn wire(self) -> dualcam_ipc::PoseMethod {
         use dualcam_ipc::PoseMethod as P;
@@ -263,17 +301,14 @@ pub fn accept(obs: &Observations, rig: &Rig, pose: Pose) -> Result<(Pose, f64), 
     Ok((pose, rms))
 }
 
-/// The body-frame position of a blob on the body (numbers 1, 3–6).
-pub fn body_point(number: u8) -> Option<Vector3<f64>> {
-    blobs()
-        .into_iter()
-        .find(|b| b.number == number && b.on_body)
-        .map(|b| b.centre)
+/// The body-frame position of a blob on the body (numbers 1, 3–6) in the rig's layout.
+pub fn body_point(rig: &Rig, number: u8) -> Option<Vector3<f64>> {
+    rig.layout.body_point(number)
 }
 
-/// The layout's blob specs of the body, in paper order (1, 3, 4, 5, 6).
-pub fn body_blobs() -> Vec<BlobSpec> {
-    blobs().into_iter().filter(|b| b.on_body).collect()
+/// The rig layout's blob specs of the body, in paper order (1, 3, 4, 5, 6).
+pub fn body_blobs(rig: &Rig) -> Vec<BlobSpec> {
+    rig.layout.body_blobs().cloned().collect()
 }
 
 /// Checks an observation and returns its unit ray (camera frame).
@@ -319,13 +354,12 @@ pub fn rays_of(
 
 /// The image area of a blob disc (px²) at `c` with normal `n`, both in the camera frame: its
 /// solid angle π r² |n·ĉ| / |c|² times f²/cos³γ px² per steradian γ off the optical axis.
-pub fn predicted_area(k: &Intrinsics, c: &Vector3<f64>, n: &Vector3<f64>) -> f64 {
+pub fn predicted_area(k: &Intrinsics, radius: f64, c: &Vector3<f64>, n: &Vector3<f64>) -> f64 {
     let d = c.norm();
     let dir = c / d;
     let facing = (-n.dot(&dir)).max(0.0);
     let f2 = k.fx * k.fy;
-    std::f64::consts::PI * dualcam_model::camera::BLOB_RADIUS.powi(2) * f2 * facing
-        / (d * d * dir.z.powi(3))
+    std::f64::consts::PI * radius.powi(2) * f2 * facing / (d * d * dir.z.powi(3))
 }
 
 /// The numbers of the body blobs.
@@ -377,7 +411,10 @@ mod tests {
     #[test]
     fn rigid_fit_recovers_a_transform_and_refuses_a_line() {
         let t = body_pose([0.3, -0.2, 1.4], [0.5, 0.1, -0.2]);
-        let from: Vec<Vector3<f64>> = body_blobs().iter().map(|b| b.centre).collect();
+        let from: Vec<Vector3<f64>> = body_blobs(&Rig::default())
+            .iter()
+            .map(|b| b.centre)
+            .collect();
         let to: Vec<Vector3<f64>> = from.iter().map(|p| t.apply(p)).collect();
         let fit = rigid_fit(&from, &to).unwrap();
         assert!(

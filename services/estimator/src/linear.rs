@@ -1,11 +1,11 @@
 //! The linear method of Sharp, Shakernia & Sastry (2001): the body blobs lie in one plane
-//! (z_B = −ONBOARD_DROP), so their images are a homography of their plane coordinates:
+//! (z_B = c, the rig's blob plane), so their images are a homography of their plane coordinates:
 //! x̃ ∝ H (x, y, 1)ᵀ with H ∝ [r₁ r₂ t′], t′ = t + c·r₃ (c the plane's z_B). H comes from the
 //! direct linear transform (SVD, four points or more); its scale makes |r₁| and |r₂| one on
 //! average, its sign puts the blobs in front of the camera; r₃ = r₁ × r₂ and the nearest
 //! rotation to [r₁ r₂ r₃] (SVD) re-orthogonalises it.
 
-use dualcam_model::camera::{ONBOARD_DROP, Rig};
+use dualcam_model::camera::Rig;
 use nalgebra::{DMatrix, Matrix3, Vector3};
 
 use crate::{BODY_NUMBERS, EstimateError, Observations, Pose, body_point, closest_rotation, ray};
@@ -16,7 +16,7 @@ pub fn estimate(obs: &Observations, rig: &Rig) -> Result<Pose, EstimateError> {
     for &n in &BODY_NUMBERS {
         if let Some(o) = obs.ground.iter().find(|o| o.number == n) {
             let r = ray(&rig.ground, o, "ground")?;
-            pts.push((body_point(n).expect("a body blob"), r / r.z));
+            pts.push((body_point(rig, n).expect("a body blob"), r / r.z));
         }
     }
     if pts.len() < 4 {
@@ -73,7 +73,8 @@ pub fn estimate(obs: &Observations, rig: &Rig) -> Result<Pose, EstimateError> {
     let (r1, r2) = (hm.column(0).into_owned(), hm.column(1).into_owned());
     let r = closest_rotation(&Matrix3::from_columns(&[r1, r2, r1.cross(&r2)]));
     let t_prime: Vector3<f64> = hm.column(2).into_owned();
-    let c = -ONBOARD_DROP;
+    // the plane of the body blobs, z_B = c
+    let c = body_point(rig, 1).expect("blob 1").z;
     let t = t_prime - c * r.column(2);
     let g = rig.ground_in_world;
     Ok(Pose {

@@ -30,7 +30,7 @@ pub fn estimate(obs: &Observations, rig: &Rig, solver: Solver) -> Result<Pose, E
         if let Some(o) = obs.ground.iter().find(|o| o.number == n) {
             crate::ray(&rig.ground, o, "ground")?;
             // IPPE wants the plane at z = 0: the blobs' plane shifted up, undone below
-            let l = body_point(n).expect("a body blob");
+            let l = body_point(rig, n).expect("a body blob");
             object.push(Point3d::new(l.x, l.y, 0.0));
             image.push(Point2d::new(o.u, o.v));
         }
@@ -69,7 +69,7 @@ pub fn estimate(obs: &Observations, rig: &Rig, solver: Solver) -> Result<Pose, E
             r[(i, j)] = at(&rm, i as i32, j as i32)?;
         }
     }
-    let plane_z = body_point(1).expect("blob 1").z;
+    let plane_z = body_point(rig, 1).expect("blob 1").z;
     let t =
         Vector3::new(at(&tvec, 0, 0)?, at(&tvec, 1, 0)?, at(&tvec, 2, 0)?) - plane_z * r.column(2);
     let g = rig.ground_in_world;

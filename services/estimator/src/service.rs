@@ -26,6 +26,7 @@ use std::time::Duration;
 
 use dualcam_ipc::{BlobList, CameraId, PoseEstimate, PoseMethod, names};
 use dualcam_model::filter::AlphaBeta;
+use dualcam_model::rig::RigArg;
 use dualcam_runtime::args::finite_in;
 use dualcam_runtime::latency::{StageTimer, StageTimes};
 use dualcam_runtime::{ActorSpec, Event, Exit, Flow, LoopCtx, Qos, Service, now_ns};
@@ -46,6 +47,8 @@ pub enum Pairing {
 /// Arguments of `dualcam-estimator`.
 #[derive(Debug, Clone, clap::Args)]
 pub struct EstimatorArgs {
+    #[command(flatten)]
+    pub rig: RigArg,
     /// The method for paired lists.
     #[arg(long, value_enum, default_value = "two-camera")]
     pub method: Method,
@@ -377,9 +380,13 @@ impl Service for EstimatorService {
                 "--method stereo needs a second ground camera, which the live set does not have; use two-camera or joint"
             );
         }
+        let rig = a.rig.get();
+        a.method
+            .check_rig(&rig.rig)
+            .map_err(|e| anyhow::anyhow!("rig {}: {e}", rig.source))?;
         Ok(Self {
             est: Estimator::new(
-                Setup::default(),
+                Setup::of_rig(rig.rig),
                 a.method,
                 a.pairing,
                 Duration::from_secs_f64(a.tolerance_ms / 1e3),

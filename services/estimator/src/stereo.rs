@@ -44,7 +44,7 @@ pub fn estimate(obs: &Observations, setup: &Setup) -> Result<Pose, EstimateError
         let d1 = g.apply_dir(&ray(&rig.ground, a, "ground")?);
         let d2 = s2.apply_dir(&ray(&rig.ground, b, "stereo")?);
         if let Some(p) = triangulate(&o1, &d1, &o2, &d2) {
-            body.push(body_point(n).expect("a body blob"));
+            body.push(body_point(&setup.rig, n).expect("a body blob"));
             world.push(p);
         }
     }

@@ -92,7 +92,7 @@ pub fn estimate(obs: &Observations, rig: &Rig) -> Result<Pose, EstimateError> {
             number: 3,
         });
     }
-    let l1 = body_point(1).expect("blob 1 is on the body");
+    let l1 = body_point(rig, 1).expect("blob 1 is on the body");
     let r_bc = rig.onboard_in_body.rotation;
     let r0 = rotation_between(&w2, &(-w1));
     let base = r0 * r_bc.transpose();
@@ -105,7 +105,7 @@ pub fn estimate(obs: &Observations, rig: &Rig) -> Result<Pose, EstimateError> {
             continue; // the blob lies on the line of sight of blob 1
         }
         let ni = cross.normalize();
-        let vi = base * (body_point(*n).expect("an arm blob") - l1);
+        let vi = base * (body_point(rig, *n).expect("an arm blob") - l1);
         let ab = nalgebra::Vector2::new(ni.dot(&vi), ni.dot(&w1.cross(&vi)));
         m += ab * ab.transpose();
         used += 1;
@@ -137,7 +137,7 @@ pub fn estimate(obs: &Observations, rig: &Rig) -> Result<Pose, EstimateError> {
         let mut a = DMatrix::zeros(3 * k, 1 + k);
         let mut b = DVector::zeros(3 * k);
         for (row, (n, wi)) in arms.iter().enumerate() {
-            let rhs = r * (body_point(*n).expect("an arm blob") - l1);
+            let rhs = r * (body_point(rig, *n).expect("an arm blob") - l1);
             for c in 0..3 {
                 a[(3 * row + c, 0)] = -w1[c];
                 a[(3 * row + c, 1 + row)] = wi[c];
@@ -154,7 +154,7 @@ pub fn estimate(obs: &Observations, rig: &Rig) -> Result<Pose, EstimateError> {
         // centre of gravity: average over blob 1 and the arm blobs of λ w − R L
         let mut p = x[0] * w1 + g.translation - r * l1;
         for (row, (n, wi)) in arms.iter().enumerate() {
-            p += x[1 + row] * wi + g.translation - r * body_point(*n).expect("an arm blob");
+            p += x[1 + row] * wi + g.translation - r * body_point(rig, *n).expect("an arm blob");
         }
         p /= (1 + k) as f64;
         let pose = Pose {

@@ -215,14 +215,16 @@ impl Rigid {
 pub struct Rgb(pub u8, pub u8, pub u8);
 
 /// One blob of the layout.
-#[derive(Debug, Clone, Copy, PartialEq)]
+#[derive(Debug, Clone, PartialEq)]
 pub struct BlobSpec {
-    /// Paper number, 1..=6.
+    /// Paper number, 1..=6: the blob's role (1 around the on-board lens, 2 around the ground
+    /// camera's lens, 3–6 under the arms).
     pub number: u8,
-    /// Colour class in the tracker's tables (number − 1).
+    /// Its index on the wire (`Blob::class` of a `BlobList`): number − 1. The tracker assigns
+    /// it by the colour class's *name*, never by the class's place in the table.
     pub class: u8,
-    /// Colour name (the class name in the colour tables).
-    pub name: &'static str,
+    /// Colour name: the class name in the colour tables.
+    pub name: String,
     /// Colour.
     pub rgb: Rgb,
     /// True for the blobs on the quadrotor (body frame), false for the ground blob (world).
@@ -233,45 +235,80 @@ pub struct BlobSpec {
     pub normal: Vector3<f64>,
 }
 
-/// The blob layout of Fig. 11, in paper order 1..=6.
-pub fn blobs() -> [BlobSpec; BLOB_COUNT] {
-    let down = Vector3::new(0.0, 0.0, -1.0);
-    let z = -ONBOARD_DROP;
-    let l = BLOB_SEPARATION;
-    let body = |number: u8, name, rgb, x, y| BlobSpec {
-        number,
-        class: number - 1,
-        name,
-        rgb,
-        on_body: true,
-        centre: Vector3::new(x, y, z),
-        normal: down,
-    };
-    [
-        body(1, "red", Rgb(215, 35, 35), 0.0, 0.0),
-        BlobSpec {
-            number: 2,
-            class: 1,
-            name: "magenta",
-            rgb: Rgb(205, 40, 200),
-            on_body: false,
-            centre: Vector3::zeros(),
-            normal: Vector3::new(0.0, 0.0, 1.0),
-        },
-        body(3, "green", Rgb(40, 175, 50), l, 0.0),
-        body(4, "blue", Rgb(35, 70, 215), 0.0, l),
-        body(5, "yellow", Rgb(225, 210, 40), -l, 0.0),
-        body(6, "cyan", Rgb(40, 195, 210), 0.0, -l),
-    ]
+/// The blobs and their size.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Layout {
+    /// In paper order 1..=6.
+    pub blobs: Vec<BlobSpec>,
+    /// Disc radius, m.
+    pub radius: f64,
 }
 
-/// The blob of a paper number (1..=6).
-pub fn blob(number: u8) -> Option<BlobSpec> {
-    blobs().into_iter().find(|b| b.number == number)
+impl Default for Layout {
+    fn default() -> Self {
+        Self::paper()
+    }
 }
 
-/// The two cameras and where they are.
-#[derive(Debug, Clone, Copy, PartialEq)]
+impl Layout {
+    /// The blob layout of Fig. 11, in paper order 1..=6.
+    pub fn paper() -> Self {
+        let down = Vector3::new(0.0, 0.0, -1.0);
+        let z = -ONBOARD_DROP;
+        let l = BLOB_SEPARATION;
+        let body = |number: u8, name: &str, rgb, x, y| BlobSpec {
+            number,
+            class: number - 1,
+            name: name.into(),
+            rgb,
+            on_body: true,
+            centre: Vector3::new(x, y, z),
+            normal: down,
+        };
+        Self {
+            blobs: vec![
+                body(1, "red", Rgb(215, 35, 35), 0.0, 0.0),
+                BlobSpec {
+                    number: 2,
+                    class: 1,
+                    name: "magenta".into(),
+                    rgb: Rgb(205, 40, 200),
+                    on_body: false,
+                    centre: Vector3::zeros(),
+                    normal: Vector3::new(0.0, 0.0, 1.0),
+                },
+                body(3, "green", Rgb(40, 175, 50), l, 0.0),
+                body(4, "blue", Rgb(35, 70, 215), 0.0, l),
+                body(5, "yellow", Rgb(225, 210, 40), -l, 0.0),
+                body(6, "cyan", Rgb(40, 195, 210), 0.0, -l),
+            ],
+            radius: BLOB_RADIUS,
+        }
+    }
+
+    /// The blob of a paper number (1..=6).
+    pub fn blob(&self, number: u8) -> Option<&BlobSpec> {
+        self.blobs.iter().find(|b| b.number == number)
+    }
+
+    /// The blob whose colour class is `name`.
+    pub fn by_name(&self, name: &str) -> Option<&BlobSpec> {
+        self.blobs.iter().find(|b| b.name == name)
+    }
+
+    /// The centre of a body blob in B.
+    pub fn body_point(&self, number: u8) -> Option<Vector3<f64>> {
+        self.blob(number).filter(|b| b.on_body).map(|b| b.centre)
+    }
+
+    /// The blobs on the quadrotor, in paper order.
+    pub fn body_blobs(&self) -> impl Iterator<Item = &BlobSpec> {
+        self.blobs.iter().filter(|b| b.on_body)
+    }
+}
+
+/// The two cameras, where they are, and the blobs they look for.
+#[derive(Debug, Clone, PartialEq)]
 pub struct Rig {
     /// Ground camera intrinsics (A1).
     pub ground: Intrinsics,
@@ -281,6 +318,11 @@ pub struct Rig {
     pub ground_in_world: Rigid,
     /// On-board camera frame into B.
     pub onboard_in_body: Rigid,
+    /// The blobs.
+    pub layout: Layout,
+    /// A second ground camera (the stereo method's), its frame into W; the ground camera's
+    /// intrinsics. `None`: the estimators' own default place.
+    pub stereo_in_world: Option<Rigid>,
 }
 
 impl Default for Rig {
@@ -293,6 +335,8 @@ impl Default for Rig {
                 rotation: Matrix3::from_diagonal(&Vector3::new(1.0, -1.0, -1.0)),
                 translation: Vector3::new(0.0, 0.0, -ONBOARD_DROP),
             },
+            layout: Layout::paper(),
+            stereo_in_world: None,
         }
     }
 }
@@ -324,14 +368,15 @@ impl Rig {
         camera: CameraId,
         body: &Rigid,
     ) -> Vec<(BlobSpec, Vector3<f64>, Vector3<f64>)> {
-        blobs()
-            .into_iter()
+        self.layout
+            .blobs
+            .iter()
             .filter(|b| b.on_body == (camera == CameraId::Ground))
             .map(|b| {
                 if b.on_body {
-                    (b, body.apply(&b.centre), body.apply_dir(&b.normal))
+                    (b.clone(), body.apply(&b.centre), body.apply_dir(&b.normal))
                 } else {
-                    (b, b.centre, b.normal)
+                    (b.clone(), b.centre, b.normal)
                 }
             })
             .collect()

@@ -8,14 +8,18 @@
 //! - [`estimate`]: what a controller knows of the vehicle;
 //! - [`limits`]: the input limits of eq. (32);
 //! - [`filter`]: the α–β filter of the estimator's velocities;
-//! - [`kind`]: the controller kinds and their one string form.
+//! - [`kind`]: the controller kinds and their one string form;
+//! - [`rig`]: the rig file (`--rig FILE`): cameras, mounting, blobs and vehicle;
+//! - [`config`]: the one TOML loader (kebab-case keys, errors with file, line and key).
 
 pub mod camera;
+pub mod config;
 pub mod estimate;
 pub mod filter;
 pub mod frames;
 pub mod kind;
 pub mod limits;
+pub mod rig;
 pub mod vehicle;
 
 pub use limits::InputLimits;

@@ -16,11 +16,15 @@ use dualcam_ipc::{Actuation, PlantState, Trigger, names};
 use dualcam_runtime::{ActorSpec, Event, Exit, Flow, LoopCtx, Qos, Service};
 use serde::Serialize;
 
-use crate::{Plant, QuadParams, State};
+use crate::{Plant, State};
+use dualcam_model::rig::RigArg;
 
 /// Arguments of `dualcam-plant`.
 #[derive(Debug, Clone, clap::Args)]
 pub struct PlantArgs {
+    /// The vehicle's parameters come from the rig's `[vehicle]`.
+    #[command(flatten)]
+    pub rig: RigArg,
     /// Start (launch stand) position x,y,z, m, and yaw, degrees.
     #[arg(long, default_value = "0,0,0.8,0", value_parser = parse_start)]
     pub start: Start,
@@ -137,7 +141,7 @@ impl Service for PlantService {
         }
         let [x, y, z] = a.start.position;
         let mut plant = Plant::new(
-            QuadParams::PAPER,
+            a.rig.get().vehicle,
             State::at(x, y, z).with_attitude(a.start.yaw_deg.to_radians(), 0.0, 0.0),
             0.001,
         );

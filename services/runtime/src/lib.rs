@@ -54,7 +54,7 @@ pub mod supervision;
 
 pub use args::{CameraArg, IpcArgs, RtArgs, validate_name};
 pub use realtime::RtApplied;
-pub use service::{CommonArgs, Event, PortDecl, Ports, Service};
+pub use service::{CommonArgs, Direction, Event, PortDecl, Ports, Service};
 
 /// Errors of the harness. Each says what was being done and with which input.
 #[derive(Debug, thiserror::Error)]

@@ -16,6 +16,7 @@
 
 pub mod control;
 pub mod events;
+pub mod graph;
 pub mod manifest;
 pub mod metrics;
 pub mod notify;

@@ -73,11 +73,7 @@ pub fn successor_args(args: &[String], set: &[(&str, String)]) -> Vec<String> {
 
 /// The `--controller` value of a kind.
 pub fn kind_arg(k: ControllerKind) -> &'static str {
-    match k {
-        ControllerKind::Pd => "pd",
-        ControllerKind::Backstepping => "backstepping",
-        ControllerKind::FeedbackLinearising => "feedback-linearising",
-    }
+    dualcam_model::kind::name(k)
 }
 
 /// The old and the new generation's u for one pose, as they come.

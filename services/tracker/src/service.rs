@@ -16,6 +16,7 @@ use serde::Serialize;
 
 use crate::cmvision::{Tracker, TrackerConfig};
 use crate::table::ColorTable;
+use dualcam_model::rig::RigArg;
 
 /// Arguments of `dualcam-tracker`.
 #[derive(Debug, Clone, clap::Args)]
@@ -23,6 +24,9 @@ pub struct TrackerArgs {
     /// Which camera's frames to track.
     #[arg(long, value_enum)]
     pub camera: CameraArg,
+    /// The rig: its blobs are matched to the table's classes by colour name.
+    #[command(flatten)]
+    pub rig: RigArg,
     /// The colour table file (see `dualcam colortable`).
     #[arg(long, env = "DUALCAM_COLOR_TABLE")]
     pub table: PathBuf,
@@ -74,6 +78,9 @@ dualcam_runtime::ports! {
 /// The tracker's state between frames.
 pub struct TrackerService {
     camera: CameraId,
+    /// Per class of the table, its blob's wire index (by name), `None` for a class the rig
+    /// does not use.
+    wire: Vec<Option<u8>>,
     tracker: Tracker,
     timer: StageTimer,
     s: TrackerSummary,
@@ -92,9 +99,14 @@ impl Service for TrackerService {
 
     fn start(a: &TrackerArgs) -> anyhow::Result<Self> {
         let table = ColorTable::load(&a.table).map_err(|e| anyhow::anyhow!("colour table {e}"))?;
-        table
-            .check_blob_layout()
-            .map_err(|e| anyhow::anyhow!("colour table {}: {e}", a.table.display()))?;
+        let rig = a.rig.get();
+        let wire = table.layout_classes(&rig.rig.layout).map_err(|e| {
+            anyhow::anyhow!(
+                "colour table {} and rig {}: {e}",
+                a.table.display(),
+                rig.source
+            )
+        })?;
         let tracker = Tracker::new(
             table,
             TrackerConfig {
@@ -105,6 +117,7 @@ impl Service for TrackerService {
         );
         Ok(Self {
             camera: a.camera(),
+            wire,
             tracker,
             timer: StageTimer::default(),
             s: TrackerSummary {
@@ -170,10 +183,21 @@ impl TrackerService {
                         .map_err(|e| e.to_string())
                 })
                 .map(|regions| {
-                    for (slot, r) in list.blobs.iter_mut().zip(regions) {
-                        *slot = r.to_blob();
+                    let mut n = 0;
+                    for r in regions {
+                        let Some(Some(class)) = self.wire.get(usize::from(r.class)) else {
+                            continue;
+                        };
+                        if n == MAX_BLOBS {
+                            break;
+                        }
+                        list.blobs[n] = Blob {
+                            class: *class,
+                            ..r.to_blob()
+                        };
+                        n += 1;
                     }
-                    list.count = regions.len().min(MAX_BLOBS) as u8;
+                    list.count = n as u8;
                 })
         };
         if let Err(e) = result {

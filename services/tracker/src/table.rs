@@ -22,8 +22,7 @@
 use std::fmt::Write as _;
 use std::path::Path;
 
-/// The blob layout's colours, as classes 0–5 (blob numbers 1–6 of the paper's markers).
-pub const BLOB_CLASSES: [&str; 6] = ["red", "magenta", "green", "blue", "yellow", "cyan"];
+use dualcam_model::camera::Layout;
 
 /// Most classes a table holds.
 pub const MAX_CLASSES: usize = 32;
@@ -118,24 +117,31 @@ fn format_set(table: &[u32; 256], bit: u32) -> String {
 }
 
 impl ColorTable {
-    /// Checks that classes 0–5 are the blob layout's colours in its order ([`BLOB_CLASSES`]):
-    /// the tracker reports a blob by its class index, so a table whose classes come in another
-    /// order would silently give every marker another marker's number.
-    pub fn check_blob_layout(&self) -> Result<(), String> {
-        let names: Vec<&str> = self.classes.iter().map(|c| c.name.as_str()).collect();
-        for (i, want) in BLOB_CLASSES.iter().enumerate() {
-            match names.get(i) {
-                Some(got) if got == want => {}
-                got => {
-                    return Err(format!(
-                        "class {i} is {}, where the blob layout needs {want:?}: classes 0–5 must be {} in this order (move the class lines)",
-                        got.map_or("missing".to_string(), |g| format!("{g:?}")),
-                        BLOB_CLASSES.join(", ")
-                    ));
-                }
+    /// Matches the table's classes to the rig's blobs by name: for each class of the table,
+    /// the wire index (`Blob::class`, the blob's number − 1) of the blob of that colour, or
+    /// `None` for a class the layout does not use. The order of the table's classes does not
+    /// matter; a blob of the layout with no class of its name in the table is an error (the
+    /// tracker could never report it).
+    pub fn layout_classes(&self, layout: &Layout) -> Result<Vec<Option<u8>>, String> {
+        for b in &layout.blobs {
+            if !self.classes.iter().any(|c| c.name == b.name) {
+                return Err(format!(
+                    "blob {} of the rig is colour {:?}, which the table has no class for (its classes: {}); add a class of that name or change the rig",
+                    b.number,
+                    b.name,
+                    self.classes
+                        .iter()
+                        .map(|c| c.name.as_str())
+                        .collect::<Vec<_>>()
+                        .join(", ")
+                ));
             }
         }
-        Ok(())
+        Ok(self
+            .classes
+            .iter()
+            .map(|c| layout.by_name(&c.name).map(|b| b.class))
+            .collect())
     }
 
     /// Reads a table file.
@@ -528,27 +534,32 @@ mod tests {
     }
 
     #[test]
-    fn a_table_whose_classes_are_out_of_the_blob_order_is_refused_by_name() {
+    fn classes_are_matched_to_the_layout_by_name_whatever_their_order() {
         let ok = ColorTable::load(Path::new(concat!(
             env!("CARGO_MANIFEST_DIR"),
             "/../../deploy/colors/sim.txt"
         )))
         .unwrap();
-        assert!(ok.check_blob_layout().is_ok());
+        let layout = Layout::paper();
+        let direct = ok.layout_classes(&layout).unwrap();
+        assert_eq!(
+            &direct[..6],
+            &[Some(0), Some(1), Some(2), Some(3), Some(4), Some(5)]
+        );
+        // red and magenta swapped in the table: each still maps to its blob
         let mut swapped = ok.clone();
         swapped.classes.swap(0, 1);
-        let e = swapped.check_blob_layout().unwrap_err();
-        assert!(
-            e.contains("class 0 is \"magenta\"") && e.contains("\"red\""),
-            "{e}"
-        );
-        let mut short = ok.clone();
-        short.classes.truncate(4);
-        assert!(
-            short
-                .check_blob_layout()
-                .unwrap_err()
-                .contains("class 4 is missing")
-        );
+        let m = swapped.layout_classes(&layout).unwrap();
+        assert_eq!((m[0], m[1]), (Some(1), Some(0)));
+        // a class the layout does not use maps to nothing
+        let mut extra = ok.clone();
+        extra.classes[2].name = "orange".into();
+        let e = extra.layout_classes(&layout).unwrap_err();
+        assert!(e.contains("blob 3") && e.contains("\"green\""), "{e}");
+        let mut more = ok.clone();
+        let mut orange = more.classes[2].clone();
+        orange.name = "orange".into();
+        more.classes.push(orange);
+        assert_eq!(*more.layout_classes(&layout).unwrap().last().unwrap(), None);
     }
 }

@@ -1,0 +1,233 @@
+//! The one loader of dualcam's TOML files (rig, manifest, transmitter, controller, mission).
+//!
+//! Every file follows one convention: keys are kebab-case. A key in the old snake_case
+//! spelling is refused with the new spelling named, so a file written for an older version
+//! fails clearly instead of being half read. Every error names the file, the line and the
+//! key: the parser's own (syntax, unknown keys, wrong types) and the checks a format makes
+//! after parsing, which find their line with [`ConfigError::at`].
+
+use std::path::Path;
+
+use serde::de::DeserializeOwned;
+
+/// An error in a configuration file: where, which key, and what is wrong.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+#[error("{file}:{line}: {key}{sep}{message}", sep = if key.is_empty() { "" } else { ": " })]
+pub struct ConfigError {
+    /// The file (or a name for a text that came from elsewhere).
+    pub file: String,
+    /// 1-based line; 0 when the error is about the file as a whole.
+    pub line: usize,
+    /// The key, as a dotted path (`ground-camera.rotation`), or empty.
+    pub key: String,
+    /// What is wrong and what to write instead.
+    pub message: String,
+}
+
+impl ConfigError {
+    /// An error at the line where `key` (a dotted path) is written in `text`.
+    pub fn at(file: &str, text: &str, key: &str, message: impl Into<String>) -> Self {
+        Self {
+            file: file.into(),
+            line: line_of(text, key),
+            key: key.into(),
+            message: message.into(),
+        }
+    }
+}
+
+/// Reads and parses `path` as `T`.
+pub fn load<T: DeserializeOwned>(path: &Path) -> Result<(T, String), ConfigError> {
+    let file = path.display().to_string();
+    let text = std::fs::read_to_string(path).map_err(|e| ConfigError {
+        file: file.clone(),
+        line: 0,
+        key: String::new(),
+        message: format!("cannot read the file: {e}"),
+    })?;
+    let value = parse(&text, &file)?;
+    Ok((value, text))
+}
+
+/// Parses `text` (named `file` in errors) as `T`: snake_case keys are refused with their
+/// kebab-case spelling, the parser's errors get their line and key.
+pub fn parse<T: DeserializeOwned>(text: &str, file: &str) -> Result<T, ConfigError> {
+    let table: toml::Table = toml::from_str(text).map_err(|e| from_toml(e, text, file))?;
+    let mut path = Vec::new();
+    old_spelling(&toml::Value::Table(table), &mut path, text, file)?;
+    toml::from_str(text).map_err(|e| from_toml(e, text, file))
+}
+
+fn old_spelling(
+    v: &toml::Value,
+    path: &mut Vec<String>,
+    text: &str,
+    file: &str,
+) -> Result<(), ConfigError> {
+    match v {
+        toml::Value::Table(t) => {
+            for (k, v) in t {
+                path.push(k.clone());
+                if k.contains('_') {
+                    let new = k.replace('_', "-");
+                    let dotted = path.join(".");
+                    return Err(ConfigError::at(
+                        file,
+                        text,
+                        &dotted,
+                        format!("keys are kebab-case now: write `{new}` for `{k}`"),
+                    ));
+                }
+                old_spelling(v, path, text, file)?;
+                path.pop();
+            }
+            Ok(())
+        }
+        toml::Value::Array(a) => {
+            for v in a {
+                old_spelling(v, path, text, file)?;
+            }
+            Ok(())
+        }
+        _ => Ok(()),
+    }
+}
+
+fn from_toml(e: toml::de::Error, text: &str, file: &str) -> ConfigError {
+    let line = e.span().map_or(0, |s| {
+        text.as_bytes()[..s.start.min(text.len())]
+            .iter()
+            .filter(|b| **b == b'\n')
+            .count()
+            + 1
+    });
+    // the parser's message starts with its own rendering of the spot; keep the message
+    let message = e.message().to_string();
+    let key = key_of(&message);
+    ConfigError {
+        file: file.into(),
+        line,
+        key,
+        message,
+    }
+}
+
+/// The key a parser message names (`unknown field `x``, `missing field `y``), if any.
+fn key_of(message: &str) -> String {
+    for lead in ["unknown field `", "missing field `", "duplicate key `"] {
+        if let Some(rest) = message.split(lead).nth(1)
+            && let Some(k) = rest.split('`').next()
+        {
+            return k.into();
+        }
+    }
+    String::new()
+}
+
+/// The 1-based line where the dotted `key` is written: the line `last = …` inside the table
+/// `[a.b]` (or `[[a]]`) of the path's head, else the first line that assigns `last`; 0 when
+/// the key is not written (a default).
+pub fn line_of(text: &str, key: &str) -> usize {
+    let parts: Vec<&str> = key.split('.').collect();
+    let (last, tables) = parts.split_last().map_or(("", &[][..]), |(l, t)| (*l, t));
+    let header = tables.join(".");
+    let mut in_table = header.is_empty();
+    let mut first_assign = 0;
+    for (i, raw) in text.lines().enumerate() {
+        let line = raw.split('#').next().unwrap_or("").trim();
+        if line.starts_with('[') {
+            let name = line.trim_matches(|c| c == '[' || c == ']').trim();
+            in_table = name == header;
+            if in_table && last.is_empty() {
+                return i + 1;
+            }
+            continue;
+        }
+        let Some((k, _)) = line.split_once('=') else {
+            continue;
+        };
+        if k.trim().trim_matches('"') == last {
+            if in_table {
+                return i + 1;
+            }
+            if first_assign == 0 {
+                first_assign = i + 1;
+            }
+        }
+    }
+    if first_assign == 0 && !header.is_empty() {
+        // the key is not written: point at its table
+        return text
+            .lines()
+            .position(|l| {
+                l.split('#')
+                    .next()
+                    .unwrap_or("")
+                    .trim()
+                    .trim_matches(['[', ']'])
+                    .trim()
+                    == header
+            })
+            .map_or(0, |i| i + 1);
+    }
+    first_assign
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[derive(Debug, serde::Deserialize)]
+    #[serde(deny_unknown_fields, rename_all = "kebab-case")]
+    #[allow(dead_code)]
+    struct Demo {
+        name: String,
+        #[serde(default)]
+        inner: Inner,
+    }
+
+    #[derive(Debug, Default, serde::Deserialize)]
+    #[serde(deny_unknown_fields, rename_all = "kebab-case")]
+    #[allow(dead_code)]
+    struct Inner {
+        #[serde(default)]
+        max_rate: f64,
+    }
+
+    #[test]
+    fn old_spellings_are_refused_with_the_new_key_and_line() {
+        let e = parse::<Demo>("name = \"a\"\n[inner]\nmax_rate = 3\n", "d.toml").unwrap_err();
+        assert_eq!((e.line, e.key.as_str()), (3, "inner.max_rate"), "{e}");
+        assert!(e.message.contains("`max-rate`"), "{e}");
+        assert!(
+            e.to_string().starts_with("d.toml:3: inner.max_rate: "),
+            "{e}"
+        );
+        let ok: Demo = parse("name = \"a\"\n[inner]\nmax-rate = 3\n", "d.toml").unwrap();
+        assert_eq!(ok.inner.max_rate, 3.0);
+    }
+
+    #[test]
+    fn parser_errors_name_the_line_and_key() {
+        let e = parse::<Demo>("name = \"a\"\n\n[inner]\nmax-rat = 3\n", "d.toml").unwrap_err();
+        assert_eq!((e.line, e.key.as_str()), (4, "max-rat"), "{e}");
+        let e = parse::<Demo>("[inner]\n", "d.toml").unwrap_err();
+        assert_eq!(e.key, "name", "{e}");
+        let e = parse::<Demo>("name = \n", "d.toml").unwrap_err();
+        assert_eq!(e.line, 1, "{e}");
+    }
+
+    #[test]
+    fn checks_after_parsing_find_their_line() {
+        let text = "a = 1\n[t]\nb = 2\n[u]\nb = 3\n";
+        assert_eq!(line_of(text, "u.b"), 5);
+        assert_eq!(line_of(text, "t.b"), 3);
+        assert_eq!(line_of(text, "a"), 1);
+        assert_eq!(
+            line_of(text, "u.missing"),
+            4,
+            "a default points at its table"
+        );
+        assert_eq!(line_of(text, "zzz"), 0);
+    }
+}

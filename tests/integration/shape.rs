@@ -1,0 +1,185 @@
+//! The one service shape as a user meets it: every binary declares its ports (`--ports`),
+//! `dualcam up --dry-run` prints the process graph of a manifest and refuses a miswired one,
+//! and a rig file is checked whole, its errors naming the file, line and key.
+
+use std::process::{Command, Stdio};
+
+use crate::util::{bin, repo, run_to_end};
+
+/// `dualcam up --dry-run MANIFEST` from the repository: (success, stdout, stderr).
+fn dry_run(manifest: &std::path::Path) -> (bool, String, String) {
+    let out = Command::new(bin("dualcam"))
+        .args(["up", "--dry-run", manifest.to_str().unwrap()])
+        .current_dir(repo())
+        .stdin(Stdio::null())
+        .output()
+        .unwrap();
+    (
+        out.status.success(),
+        String::from_utf8_lossy(&out.stdout).into_owned(),
+        String::from_utf8_lossy(&out.stderr).into_owned(),
+    )
+}
+
+#[test]
+fn every_service_declares_its_ports_and_the_dry_run_prints_the_graph() {
+    let out = Command::new(bin("dualcam-tracker"))
+        .args(["--camera", "onboard", "--table"])
+        .arg(crate::util::sim_table())
+        .arg("--ports")
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let ports: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    let topics: Vec<(&str, &str)> = ports
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|p| {
+            (
+                p["direction"].as_str().unwrap(),
+                p["topic"].as_str().unwrap(),
+            )
+        })
+        .collect();
+    assert_eq!(
+        topics,
+        [
+            ("subscribe", "frames/onboard"),
+            ("publish", "blobs/onboard")
+        ],
+        "{ports}"
+    );
+
+    let (ok, text, err) = dry_run(&repo().join("deploy/sim.toml"));
+    assert!(ok, "{err}");
+    let line = |topic: &str| {
+        text.lines()
+            .find(|l| l.split_whitespace().next() == Some(topic))
+            .unwrap_or_else(|| panic!("no line for {topic}:\n{text}"))
+            .to_string()
+    };
+    assert!(
+        line("frames/ground").ends_with("camera-ground -> tracker-ground"),
+        "{text}"
+    );
+    assert!(
+        line("trigger").ends_with("plant -> camera-ground, camera-onboard"),
+        "{text}"
+    );
+    assert!(
+        line("pose").ends_with("estimator -> transmitter, controller, supervisor"),
+        "{text}"
+    );
+    assert!(
+        line("transmitter/control").contains("supervisor -> transmitter"),
+        "{text}"
+    );
+}
+
+#[test]
+fn a_miswired_manifest_is_refused_before_anything_starts() {
+    let dir = tempfile::tempdir().unwrap();
+    let text = std::fs::read_to_string(repo().join("deploy/sim.toml")).unwrap();
+    // a second transmitter (say, for a second radio) that also drives the simulated link
+    let two = format!(
+        "{text}\n[[service]]\nname = \"transmitter-b\"\nbinary = \"dualcam-transmitter\"\n\
+         args = [\"--config\", \"deploy/transmitter/sim.toml\", \"--instance\", \"transmitter-b\"]\n\
+         instance = \"transmitter-b\"\n"
+    );
+    let path = dir.path().join("two.toml");
+    std::fs::write(&path, two).unwrap();
+    let (ok, _, err) = dry_run(&path);
+    assert!(!ok);
+    assert!(
+        err.contains(
+            "topic actuation: published by transmitter, transmitter-b but it admits one publisher"
+        ),
+        "{err}"
+    );
+    assert!(
+        err.contains("topic transmitter/status: published by transmitter, transmitter-b"),
+        "{err}"
+    );
+
+    // no estimator: the poses have no publisher
+    let start = text.find("[[service]]\nname = \"estimator\"").unwrap();
+    let end = start + text[start + 1..].find("[[service]]").unwrap() + 1;
+    let mut none = text.clone();
+    none.replace_range(start..end, "");
+    let none = none.replace("after = [\"estimator\"]", "after = [\"controller\"]");
+    let path = dir.path().join("none.toml");
+    std::fs::write(&path, none).unwrap();
+    let (ok, _, err) = dry_run(&path);
+    assert!(!ok);
+    assert!(
+        err.contains("topic pose: subscribed by transmitter, controller but no service"),
+        "{err}"
+    );
+
+    // arguments a binary refuses are found by the dry run too
+    let bad = text.replace(
+        "\"--method\", \"two-camera\"",
+        "\"--method\", \"three-camera\"",
+    );
+    let path = dir.path().join("bad.toml");
+    std::fs::write(&path, bad).unwrap();
+    let (ok, _, err) = dry_run(&path);
+    assert!(!ok);
+    assert!(
+        err.contains("estimator:") && err.contains("three-camera"),
+        "{err}"
+    );
+}
+
+#[test]
+fn a_bad_rig_is_refused_naming_the_file_line_and_key() {
+    let dir = tempfile::tempdir().unwrap();
+    let text = std::fs::read_to_string(repo().join("deploy/rigs/sim.toml")).unwrap();
+    let from = "rotation = [[1, 0, 0], [0, 1, 0], [0, 0, 1]]";
+    let line = text.lines().position(|l| l.starts_with(from)).unwrap() + 1;
+    let path = dir.path().join("down.toml");
+    // the ground camera turned to look down: it cannot see the vehicle
+    std::fs::write(
+        &path,
+        text.replacen(from, "rotation = [[1, 0, 0], [0, -1, 0], [0, 0, -1]]", 1),
+    )
+    .unwrap();
+    let want = format!("{}:{line}: ground-camera.rotation: ", path.display());
+    let p = path.to_str().unwrap();
+    for (binary, args) in [
+        ("dualcam-estimator", vec!["--rig", p]),
+        ("dualcam-camera", vec!["--camera", "ground", "--rig", p]),
+        ("dualcam-plant", vec!["--rig", p]),
+        ("dualcam", vec!["estimate", "--rig", p]),
+        ("dualcam", vec!["pose-compare", "--rig", p]),
+    ] {
+        let (code, err) = run_to_end(binary, &args);
+        assert_eq!(code, Some(2), "{binary}: a usage error: {err}");
+        assert!(err.contains(&want), "{binary}: {err}");
+        assert!(err.contains("would not see the vehicle"), "{binary}: {err}");
+    }
+    // the old spelling of a key names the new one
+    let path = dir.path().join("old.toml");
+    std::fs::write(&path, text.replacen("pixel-format", "pixel_format", 1)).unwrap();
+    let (code, err) = run_to_end(
+        "dualcam-tracker",
+        &[
+            "--camera",
+            "ground",
+            "--table",
+            "x",
+            "--rig",
+            path.to_str().unwrap(),
+        ],
+    );
+    assert_eq!(code, Some(2), "{err}");
+    assert!(
+        err.contains("write `pixel-format` for `pixel_format`"),
+        "{err}"
+    );
+}
