@@ -177,8 +177,8 @@ fn out_of_range_durations_are_refused_clearly_and_a_waiting_controller_ends_on_s
 fn a_frozen_plant_whose_policy_is_never_is_not_respawned_and_the_set_stops_as_failed() {
     let runs = tempfile::tempdir().unwrap();
     let text = hover_set().replace(
-        "heartbeat_deadline_ms = 1000",
-        "heartbeat_deadline_ms = 400",
+        "heartbeat-deadline-ms = 1000",
+        "heartbeat-deadline-ms = 400",
     );
     let (mut up, dir) = start_set(runs.path(), &text, "plant");
     let plant = pid_of(&dir, "plant").unwrap();

@@ -224,9 +224,14 @@ fn manifest_errors_start_nothing_and_the_hardware_manifest_checks() {
         err.contains("service \"a\": binary") && err.contains("dualcam-nothing"),
         "{err}"
     );
-    let hw = repo().join("deploy/hardware.toml");
-    let (code, err) = run_to_end("dualcam", &["up", hw.to_str().unwrap(), "--dry-run"]);
-    assert_eq!(code, Some(0), "{err}");
+    // the dry run asks each binary for its ports with the manifest's arguments, whose paths
+    // are relative to where `dualcam up` runs: the repository
+    let out = std::process::Command::new(crate::util::bin("dualcam"))
+        .args(["up", "deploy/hardware.toml", "--dry-run"])
+        .current_dir(repo())
+        .output()
+        .unwrap();
+    assert!(out.status.success(), "{}", String::from_utf8_lossy(&out.stderr));
 }
 
 #[test]
@@ -348,7 +353,7 @@ fn every_service_killed_in_turn_is_restarted_and_the_vehicle_stays_near_its_hove
 #[test]
 fn a_hung_service_is_replaced_and_a_crash_loop_stops_the_set() {
     let runs = tempfile::tempdir().unwrap();
-    let text = "[deployment]\nname = \"hang\"\nheartbeat_deadline_ms = 400\n[[service]]\nname = \"transmitter\"\nbinary = \"dualcam-transmitter\"\n[[service]]\nname = \"plant\"\nbinary = \"dualcam-plant\"\nafter = [\"transmitter\"]\n";
+    let text = "[deployment]\nname = \"hang\"\nheartbeat-deadline-ms = 400\n[[service]]\nname = \"transmitter\"\nbinary = \"dualcam-transmitter\"\n[[service]]\nname = \"plant\"\nbinary = \"dualcam-plant\"\nafter = [\"transmitter\"]\n";
     let (mut up, dir) = start_set(runs.path(), text, "plant");
     let pid = pid_of(&dir, "transmitter").unwrap();
     // SAFETY: SIGSTOP to a process of the set: it stops beating
@@ -377,7 +382,7 @@ fn a_hung_service_is_replaced_and_a_crash_loop_stops_the_set() {
 
     // a camera that ends after five frames, restarted always, twice at most: a crash loop
     let runs = tempfile::tempdir().unwrap();
-    let text = "[deployment]\nname = \"loop\"\n[[service]]\nname = \"camera\"\nbinary = \"dualcam-camera\"\nargs = [\"--camera\", \"ground\", \"--trigger\", \"internal\", \"--frames\", \"5\"]\ninstance = \"camera@ground\"\nrestart = \"always\"\nmax_restarts = 2\nbackoff_ms = 50\n";
+    let text = "[deployment]\nname = \"loop\"\n[[service]]\nname = \"camera\"\nbinary = \"dualcam-camera\"\nargs = [\"--camera\", \"ground\", \"--trigger\", \"internal\", \"--frames\", \"5\"]\ninstance = \"camera@ground\"\nrestart = \"always\"\nmax-restarts = 2\nbackoff-ms = 50\n";
     std::fs::write(runs.path().join("loop.toml"), text).unwrap();
     let out = Command::new(bin("dualcam"))
         .args([
@@ -478,7 +483,7 @@ fn hover_set_with_short_failsafe(dir: &std::path::Path) -> String {
         &tx,
         std::fs::read_to_string(repo().join("deploy/transmitter/sim.toml"))
             .unwrap()
-            .replace("max_descend_s = 10.0", "max_descend_s = 1.0"),
+            .replace("max-descend-s = 10.0", "max-descend-s = 1.0"),
     )
     .unwrap();
     std::fs::read_to_string(repo().join("deploy/sim.toml"))

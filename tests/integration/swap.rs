@@ -200,7 +200,7 @@ fn twenty_swaps_in_flight_answer_every_pose_exactly_once_and_stay_bumpless() {
 #[test]
 fn swaps_that_cannot_start_or_diverge_abort_and_the_old_controller_keeps_flying() {
     let runs = tempfile::tempdir().unwrap();
-    let text = hover_set().replace("ready_timeout_ms = 10000", "ready_timeout_ms = 1500");
+    let text = hover_set().replace("ready-timeout-ms = 10000", "ready-timeout-ms = 1500");
     let (mut up, dir) = start_set(runs.path(), &text, "plant");
     let collector = Collector::start(ipc_of_run(&dir));
     crate::util::wait_for_hover(&ipc_of_run(&dir), Duration::from_secs(60));

@@ -144,8 +144,8 @@ fn write_config(dir: &Path, port: &str) -> std::path::PathBuf {
     std::fs::write(
         &path,
         format!(
-            "[arbiter]\nwatchdog_ms = 100\nhold_s = 0.5\n\n[[serial]]\nport = \"{port}\"\n\
-             protocol = \"msp-v2\"\nrate_hz = 30\nmap = \"AETR1234\"\n"
+            "[arbiter]\nwatchdog-ms = 100\nhold-s = 0.5\n\n[[serial]]\nport = \"{port}\"\n\
+             protocol = \"msp-v2\"\nrate-hz = 30\nmap = \"AETR1234\"\n"
         ),
     )
     .unwrap();

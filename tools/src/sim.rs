@@ -112,12 +112,7 @@ fn line_of_key(text: &str, key: &str) -> usize {
 impl Scenario {
     /// Parses and validates a scenario; `file` names it in errors.
     pub fn parse(text: &str, file: &str) -> anyhow::Result<Self> {
-        let s: Scenario = toml::from_str(text).map_err(|e| {
-            let line = e.span().map_or(0, |sp| {
-                text[..sp.start.min(text.len())].matches('\n').count() + 1
-            });
-            anyhow::anyhow!("{file}:{line}: {}", e.message())
-        })?;
+        let s: Scenario = dualcam_model::config::parse(text, file)?;
         s.validate().map_err(|(key, msg)| {
             anyhow::anyhow!("{file}:{}: field {key:?}: {msg}", line_of_key(text, key))
         })?;
@@ -908,10 +903,10 @@ mod tests {
         let dir = tempfile::tempdir().unwrap();
         let path = Path::new(env!("CARGO_MANIFEST_DIR")).join("../deploy/missions/demo.toml");
         for controller in ["backstepping", "pd"] {
-            fly_mission(&path, controller, dir.path()).unwrap();
+            fly_mission(&path, controller, dir.path(), QuadParams::PAPER).unwrap();
         }
         assert!(dir.path().join("demo.csv").is_file() && dir.path().join("demo.png").is_file());
-        let e = fly_mission(&path, "pid", dir.path())
+        let e = fly_mission(&path, "pid", dir.path(), QuadParams::PAPER)
             .unwrap_err()
             .to_string();
         assert!(e.contains("--controller"), "{e}");

@@ -85,9 +85,10 @@ fn process_graph(m: &manifest::Manifest) -> anyhow::Result<graph::Graph> {
         }
     }
     bail!(
-        "the set of {} is miswired:\n  {}",
+        "the set of {} is miswired:\n  {}\n(paths in a manifest's args are relative to the directory dualcam up runs in, {})",
         m.path.display(),
-        errors.join("\n  ")
+        errors.join("\n  "),
+        std::env::current_dir().map_or("?".into(), |d| d.display().to_string())
     )
 }
 

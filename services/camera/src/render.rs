@@ -812,7 +812,7 @@ mod tests {
             ground: Intrinsics::pinhole(640, 480, 48.8),
             ..Rig::default()
         };
-        let mut r = Renderer::new(CameraId::Ground, rig, clean());
+        let mut r = Renderer::new(CameraId::Ground, rig.clone(), clean());
         let mut out = vec![0u8; r.frame_len()];
         for (x, y, z) in [(0.0, 0.0, 1.0), (0.13, -0.07, 1.5), (-0.2, 0.1, 2.0)] {
             let d = Disc {
@@ -845,7 +845,7 @@ mod tests {
     fn the_hover_scene_shows_five_blobs_up_and_one_down() {
         let rig = Rig::default();
         let body = body_pose([0.25, 0.2, 1.3], [0.4, 0.05, -0.03]);
-        let mut g = Renderer::new(CameraId::Ground, rig, RenderConfig::default());
+        let mut g = Renderer::new(CameraId::Ground, rig.clone(), RenderConfig::default());
         let mut out = vec![0u8; g.frame_len()];
         let t = g.render(&body, &mut out);
         assert_eq!(t.len(), 5);

@@ -73,15 +73,13 @@ impl ControllerConfig {
             key: key.to_string(),
             message,
         };
-        let c: ControllerConfig = toml::from_str(text).map_err(|e| {
-            let line = e.span().map_or(1, |s| {
-                text.as_bytes()[..s.start.min(text.len())]
-                    .iter()
-                    .filter(|b| **b == b'\n')
-                    .count()
-                    + 1
-            });
-            err(&format!("line {line}"), e.message().to_string())
+        let c: ControllerConfig = dualcam_model::config::parse(text, file).map_err(|e| {
+            let at = if e.key.is_empty() {
+                format!("line {}", e.line)
+            } else {
+                format!("line {}: {}", e.line, e.key)
+            };
+            err(&at, e.message)
         })?;
         let ay = |t: &str, g: &AltitudeYawGains| -> Vec<(String, f64)> {
             [

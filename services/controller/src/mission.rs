@@ -178,10 +178,8 @@ impl Mission {
             line,
             message,
         };
-        let raw: RawMission = toml::from_str(text).map_err(|e| {
-            let line = e.span().map_or(0, |s| line_of(text, s.start));
-            err(line, e.message().to_string())
-        })?;
+        let raw: RawMission =
+            dualcam_model::config::parse(text, file).map_err(|e| err(e.line, e.message))?;
         let settings = raw
             .settings
             .as_ref()

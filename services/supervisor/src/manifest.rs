@@ -3,11 +3,11 @@
 //! ```toml
 //! [deployment]
 //! name = "sim"                  # iceoryx2 deployment: the namespace of every service name
-//! heartbeat_deadline_ms = 1000  # default for every service
-//! shutdown_timeout_ms = 3000    # SIGTERM, then SIGKILL after this
-//! ready_timeout_ms = 10000      # longest wait for a service's first heartbeat
-//! failsafe_timeout_ms = 15000   # after a failure: longest wait for the transmitter's cut
-//! cpu_dma_latency_us = 0        # optional: hold the CPUs' wake-up latency (PM QoS) this low
+//! heartbeat-deadline-ms = 1000  # default for every service
+//! shutdown-timeout-ms = 3000    # SIGTERM, then SIGKILL after this
+//! ready-timeout-ms = 10000      # longest wait for a service's first heartbeat
+//! failsafe-timeout-ms = 15000   # after a failure: longest wait for the transmitter's cut
+//! cpu-dma-latency-us = 0        # optional: hold the CPUs' wake-up latency (PM QoS) this low
 //!
 //! [[service]]
 //! name = "camera-ground"        # unique; also the log file's name
@@ -17,11 +17,11 @@
 //! core = 0                      # optional: pin to this core
 //! priority = 40                 # optional: SCHED_FIFO priority 1–99
 //! restart = "on-failure"        # always | on-failure | never
-//! max_restarts = 5
-//! backoff_ms = 200              # first restart delay, doubling each time
+//! max-restarts = 5
+//! backoff-ms = 200              # first restart delay, doubling each time
 //! after = ["tracker-ground"]    # start after these are ready
-//! heartbeat_deadline_ms = 500   # optional: overrides the deployment's
-//! restart_window_ms = 60000     # failures older than this leave the restart budget
+//! heartbeat-deadline-ms = 500   # optional: overrides the deployment's
+//! restart-window-ms = 60000     # failures older than this leave the restart budget
 //! critical = true               # ended and not restarted: the set stops as failed
 //! ```
 //!
@@ -36,7 +36,7 @@ use serde::Deserialize;
 
 /// `[deployment]`.
 #[derive(Debug, Clone, Deserialize)]
-#[serde(deny_unknown_fields)]
+#[serde(deny_unknown_fields, rename_all = "kebab-case")]
 pub struct Deployment {
     pub name: String,
     #[serde(default = "default_deadline")]
@@ -84,7 +84,7 @@ pub enum Restart {
 
 /// One `[[service]]` as written.
 #[derive(Debug, Clone, Deserialize)]
-#[serde(deny_unknown_fields)]
+#[serde(deny_unknown_fields, rename_all = "kebab-case")]
 pub struct ServiceSpec {
     pub name: String,
     pub binary: String,
@@ -124,7 +124,7 @@ fn default_restart() -> Restart {
 }
 
 #[derive(Debug, Clone, Deserialize)]
-#[serde(deny_unknown_fields)]
+#[serde(deny_unknown_fields, rename_all = "kebab-case")]
 struct File {
     deployment: Deployment,
     #[serde(default)]
@@ -177,7 +177,8 @@ pub fn load(path: &Path, bin_dir: &Path) -> Result<Manifest, String> {
 /// Parses and checks a manifest text.
 pub fn parse(path: &Path, text: &str, bin_dir: &Path) -> Result<Manifest, String> {
     let shown = path.display().to_string();
-    let file: File = toml::from_str(text).map_err(|e| format!("manifest {shown}: {e}"))?;
+    let file: File =
+        dualcam_model::config::parse(text, &shown).map_err(|e| format!("manifest {e}"))?;
     let err = |service: &str, field: &str, msg: String| {
         format!("manifest {shown}: service {service:?}: {field}: {msg}")
     };
@@ -205,7 +206,7 @@ pub fn parse(path: &Path, text: &str, bin_dir: &Path) -> Result<Manifest, String
     let d = &file.deployment;
     for (field, v, lo, hi) in [
         (
-            "heartbeat_deadline_ms",
+            "heartbeat-deadline-ms",
             d.heartbeat_deadline_ms,
             100,
             60_000,
@@ -316,14 +317,14 @@ pub fn parse(path: &Path, text: &str, bin_dir: &Path) -> Result<Manifest, String
         if s.max_restarts > 1000 || s.backoff_ms == 0 || s.backoff_ms > 60_000 {
             return Err(err(
                 &s.name,
-                "max_restarts/backoff_ms",
-                "max_restarts at most 1000, backoff_ms 1..=60000".into(),
+                "max-restarts/backoff-ms",
+                "max-restarts at most 1000, backoff-ms 1..=60000".into(),
             ));
         }
         if !(1_000..=86_400_000).contains(&s.restart_window_ms) {
             return Err(err(
                 &s.name,
-                "restart_window_ms",
+                "restart-window-ms",
                 format!("{}: must be 1000..=86400000 (a day)", s.restart_window_ms),
             ));
         }
@@ -333,7 +334,7 @@ pub fn parse(path: &Path, text: &str, bin_dir: &Path) -> Result<Manifest, String
         if !(100..=60_000).contains(&deadline_ms) {
             return Err(err(
                 &s.name,
-                "heartbeat_deadline_ms",
+                "heartbeat-deadline-ms",
                 format!("{deadline_ms}: must be 100..=60000 (heartbeats come every 100 ms)"),
             ));
         }
@@ -548,16 +549,16 @@ mod tests {
                 "deployment.name",
             ),
             (
-                "[deployment]\nname = \"t\"\nready_timeout_ms = 0\n[[service]]\nname = \"x\"\nbinary = \"a\"\n".to_string(),
+                "[deployment]\nname = \"t\"\nready-timeout-ms = 0\n[[service]]\nname = \"x\"\nbinary = \"a\"\n".to_string(),
                 "deployment.ready_timeout_ms: 0",
             ),
             (
-                "[deployment]\nname = \"t\"\nshutdown_timeout_ms = 9200000000000000000\n[[service]]\nname = \"x\"\nbinary = \"a\"\n".to_string(),
+                "[deployment]\nname = \"t\"\nshutdown-timeout-ms = 9200000000000000000\n[[service]]\nname = \"x\"\nbinary = \"a\"\n".to_string(),
                 "deployment.shutdown_timeout_ms",
             ),
             (
-                format!("{HEAD}[[service]]\nname = \"x\"\nbinary = \"a\"\nrestart_window_ms = 0\n"),
-                "restart_window_ms",
+                format!("{HEAD}[[service]]\nname = \"x\"\nbinary = \"a\"\nrestart-window-ms = 0\n"),
+                "restart-window-ms",
             ),
             (
                 format!("{HEAD}[[service]]\nname = \"cam\"\nbinary = \"dualcam-camera\"\nargs = [\"--camera\", \"ground\"]\n"),

@@ -977,7 +977,7 @@ mod tests {
         }
         assert_eq!(delays, vec![200 * MS, 400 * MS, 800 * MS]);
         assert_eq!(d.p.slots[0].restarts, 3);
-        // the fourth failure is one more than max_restarts = 3
+        // the fourth failure is one more than max-restarts = 3
         d.exit(0, false);
         assert_eq!(
             d.p.failed(),

@@ -3,25 +3,25 @@
 //!
 //! ```toml
 //! [arbiter]
-//! watchdog_ms = 100          # no valid command for this long → failsafe (3 frames at 30 Hz)
-//! hold_s = 1.0               # failsafe: hold hover thrust this long,
-//! descend_rate = 0.3         # then sink at this rate (m/s),
-//! max_descend_s = 10.0       # then cut, or earlier below ground_z (m)
-//! ground_z = 0.05
-//! rate_limit = [80.0, 600.0, 600.0, 200.0]   # largest change per second of u1..u4
-//! active_generation = 1      # the controller generation forwarded at start
+//! watchdog-ms = 100          # no valid command for this long → failsafe (3 frames at 30 Hz)
+//! hold-s = 1.0               # failsafe: hold hover thrust this long,
+//! descend-rate = 0.3         # then sink at this rate (m/s),
+//! max-descend-s = 10.0       # then cut, or earlier below ground_z (m)
+//! ground-z = 0.05
+//! rate-limit = [80.0, 600.0, 600.0, 200.0]   # largest change per second of u1..u4
+//! active-generation = 1      # the controller generation forwarded at start
 //! armed = false              # arming is explicit (the control channel, or this)
 //!
-//! [sim_link]
+//! [sim-link]
 //! enabled = true             # publish rotor forces to the plant process
 //!
 //! [[serial]]                 # as many outputs as wanted
 //! port = "/dev/ttyACM0"
 //! protocol = "msp-v2"        # msp-v1 | msp-v2 | crsf
 //! baud = 115200              # default 115200 (MSP) or 420000 (CRSF)
-//! rate_hz = 30.0             # frames per second, 5..=500; commands between are sent at once
+//! rate-hz = 30.0             # frames per second, 5..=500; commands between are sent at once
 //! map = "AETR1234"           # A E T R sticks, 1-8 AUX (AUX1 is the arm switch)
-//! write_timeout_ms = 20
+//! write-timeout-ms = 20
 //! calibration = [ { min = 1000, center = 1500, max = 2000, reversed = false }, … ]
 //! ```
 
@@ -41,7 +41,7 @@ pub const BAUD_RATES: [u32; 16] = [
 
 /// The file as written.
 #[derive(Debug, Clone, Default, Deserialize)]
-#[serde(deny_unknown_fields)]
+#[serde(deny_unknown_fields, rename_all = "kebab-case")]
 pub struct ConfigFile {
     #[serde(default)]
     pub arbiter: ArbiterSection,
@@ -53,7 +53,7 @@ pub struct ConfigFile {
 
 /// `[arbiter]`.
 #[derive(Debug, Clone, Deserialize)]
-#[serde(deny_unknown_fields, default)]
+#[serde(deny_unknown_fields, rename_all = "kebab-case", default)]
 pub struct ArbiterSection {
     pub watchdog_ms: f64,
     pub hold_s: f64,
@@ -81,9 +81,9 @@ impl Default for ArbiterSection {
     }
 }
 
-/// `[sim_link]`.
+/// `[sim-link]`.
 #[derive(Debug, Clone, Deserialize)]
-#[serde(deny_unknown_fields, default)]
+#[serde(deny_unknown_fields, rename_all = "kebab-case", default)]
 pub struct SimLinkSection {
     pub enabled: bool,
 }
@@ -96,7 +96,7 @@ impl Default for SimLinkSection {
 
 /// One `[[serial]]` output.
 #[derive(Debug, Clone, Deserialize)]
-#[serde(deny_unknown_fields)]
+#[serde(deny_unknown_fields, rename_all = "kebab-case")]
 pub struct SerialSection {
     pub port: String,
     pub protocol: String,
@@ -151,14 +151,16 @@ impl Default for Config {
 
 /// Reads and checks `path`. The error names the file, and the key or line.
 pub fn load(path: &Path) -> Result<Config, String> {
-    let text = std::fs::read_to_string(path)
-        .map_err(|e| format!("reading transmitter config {}: {e}", path.display()))?;
-    parse(&text).map_err(|e| format!("transmitter config {}: {e}", path.display()))
+    let (file, _): (ConfigFile, String) =
+        dualcam_model::config::load(path).map_err(|e| format!("transmitter config {e}"))?;
+    file.check()
+        .map_err(|e| format!("transmitter config {}: {e}", path.display()))
 }
 
 /// Parses and checks a configuration text.
 pub fn parse(text: &str) -> Result<Config, String> {
-    let file: ConfigFile = toml::from_str(text).map_err(|e| e.to_string())?;
+    let file: ConfigFile =
+        dualcam_model::config::parse(text, "the text").map_err(|e| e.to_string())?;
     file.check()
 }
 
@@ -174,27 +176,27 @@ impl ConfigFile {
     /// Checks every value; the error names the key.
     pub fn check(self) -> Result<Config, String> {
         let a = &self.arbiter;
-        let watchdog_ms = positive("arbiter.watchdog_ms", a.watchdog_ms)?;
+        let watchdog_ms = positive("arbiter.watchdog-ms", a.watchdog_ms)?;
         if watchdog_ms > 10_000.0 {
             return Err(format!(
-                "arbiter.watchdog_ms = {watchdog_ms}: at most 10000 ms (a longer watchdog does not protect the vehicle)"
+                "arbiter.watchdog-ms = {watchdog_ms}: at most 10000 ms (a longer watchdog does not protect the vehicle)"
             ));
         }
         let mut rate_limit = [0.0; 4];
         for (i, v) in a.rate_limit.iter().enumerate() {
-            rate_limit[i] = positive(&format!("arbiter.rate_limit[{i}]"), *v)?;
+            rate_limit[i] = positive(&format!("arbiter.rate-limit[{i}]"), *v)?;
         }
         if !(a.ground_z.is_finite()) {
             return Err(format!(
-                "arbiter.ground_z = {}: must be a number",
+                "arbiter.ground-z = {}: must be a number",
                 a.ground_z
             ));
         }
         let arbiter = ArbiterConfig {
             watchdog_s: watchdog_ms / 1e3,
-            hold_s: positive("arbiter.hold_s", a.hold_s)?,
-            descend_rate: positive("arbiter.descend_rate", a.descend_rate)?,
-            max_descend_s: positive("arbiter.max_descend_s", a.max_descend_s)?,
+            hold_s: positive("arbiter.hold-s", a.hold_s)?,
+            descend_rate: positive("arbiter.descend-rate", a.descend_rate)?,
+            max_descend_s: positive("arbiter.max-descend-s", a.max_descend_s)?,
             ground_z: a.ground_z,
             rate_limit,
         };
@@ -216,13 +218,13 @@ impl ConfigFile {
             }
             if !(s.rate_hz.is_finite() && (5.0..=500.0).contains(&s.rate_hz)) {
                 return Err(format!(
-                    "{at}.rate_hz = {}: must be between 5 and 500 frames per second",
+                    "{at}.rate-hz = {}: must be between 5 and 500 frames per second",
                     s.rate_hz
                 ));
             }
             if s.write_timeout_ms == 0 || s.write_timeout_ms > 1000 {
                 return Err(format!(
-                    "{at}.write_timeout_ms = {}: must be 1..=1000",
+                    "{at}.write-timeout-ms = {}: must be 1..=1000",
                     s.write_timeout_ms
                 ));
             }
@@ -246,7 +248,7 @@ impl ConfigFile {
         }
         if a.active_generation == 0 {
             return Err(
-                "arbiter.active_generation = 0: generations start at 1 (controllers send 1 and up)"
+                "arbiter.active-generation = 0: generations start at 1 (controllers send 1 and up)"
                     .into(),
             );
         }
@@ -282,9 +284,9 @@ mod tests {
         let c = parse(
             r#"
             [arbiter]
-            watchdog_ms = 150
+            watchdog-ms = 150
             armed = true
-            [sim_link]
+            [sim-link]
             enabled = false
             [[serial]]
             port = "/dev/ttyACM0"
@@ -294,7 +296,7 @@ mod tests {
             [[serial]]
             port = "/dev/ttyUSB0"
             protocol = "crsf"
-            rate_hz = 150
+            rate-hz = 150
             "#,
         )
         .unwrap();
@@ -310,10 +312,10 @@ mod tests {
     #[test]
     fn bad_values_name_the_key() {
         let cases = [
-            ("[arbiter]\nwatchdog_ms = -1", "arbiter.watchdog_ms"),
+            ("[arbiter]\nwatchdog-ms = -1", "arbiter.watchdog-ms"),
             (
-                "[arbiter]\nrate_limit = [1, 1, nan, 1]",
-                "arbiter.rate_limit[2]",
+                "[arbiter]\nrate-limit = [1, 1, nan, 1]",
+                "arbiter.rate-limit[2]",
             ),
             ("[arbiter]\nwatchdgo_ms = 5", "unknown field `watchdgo_ms`"),
             (
@@ -329,14 +331,14 @@ mod tests {
                 "appears twice",
             ),
             (
-                "[[serial]]\nport = \"/dev/x\"\nprotocol = \"msp-v1\"\nrate_hz = 2",
+                "[[serial]]\nport = \"/dev/x\"\nprotocol = \"msp-v1\"\nrate-hz = 2",
                 "between 5 and 500",
             ),
             (
                 "[[serial]]\nport = \"/dev/x\"\nprotocol = \"crsf\"\n[[serial]]\nport = \"/dev/x\"\nprotocol = \"crsf\"",
                 "listed twice",
             ),
-            ("[arbiter]\nhold_s = \"long\"", "line 2"),
+            ("[arbiter]\nhold-s = \"long\"", "line 2"),
         ];
         for (text, want) in cases {
             let e = parse(text).unwrap_err();
