@@ -9,6 +9,9 @@
 //! - `raw-waitset`: the same, but the receiver blocks in a WaitSet (what an event-driven
 //!   service with deadlines needs).
 //! - `harness`: `EventPublisher::send_in_place` and `Actor::run` with an `EventSubscriber`.
+//! - `service`: the same through the one service shape every dualcam service runs on
+//!   (`dualcam_runtime::service::run`: declared ports, named inputs, handlers returning
+//!   `Result`).
 //!
 //! The sender stamps CLOCK_MONOTONIC just before `send`, the receiver just after `receive`;
 //! a hop is their difference. The sender waits for an acknowledgement (a raw event) before
@@ -22,7 +25,10 @@ use std::time::Duration;
 
 use anyhow::{Context, anyhow};
 use dualcam_ipc::{Frame, Trace};
-use dualcam_runtime::{Actor, ActorSpec, Flow, IpcArgs, Qos, RtArgs, Wake, cleanup, now_ns};
+use dualcam_runtime::{
+    Actor, ActorSpec, CommonArgs, Direction, Event, EventSubscriber, Exit, Flow, Input, IpcArgs,
+    LoopCtx, PortDecl, Ports, Qos, RtArgs, Service, Wake, cleanup, now_ns,
+};
 use hdrhistogram::Histogram;
 use iceoryx2::prelude::*;
 
@@ -99,15 +105,22 @@ enum Path {
     RawListener,
     RawWaitSet,
     Harness,
+    Service,
 }
 
 impl Path {
-    const ALL: [Path; 3] = [Path::RawListener, Path::RawWaitSet, Path::Harness];
+    const ALL: [Path; 4] = [
+        Path::RawListener,
+        Path::RawWaitSet,
+        Path::Harness,
+        Path::Service,
+    ];
     fn label(self) -> &'static str {
         match self {
             Path::RawListener => "raw-listener",
             Path::RawWaitSet => "raw-waitset",
             Path::Harness => "harness",
+            Path::Service => "service",
         }
     }
 }
@@ -174,6 +187,11 @@ fn bench_payload<T: Stamped>(a: &BenchIpcArgs, ipc: &IpcArgs) -> anyhow::Result<
     println!(
         "  harness / raw-waitset p50 = {vs_waitset:.3}   harness / raw-listener p50 = {vs_listener:.3}   (goal: harness adds <= 10%: {})",
         if vs_waitset <= 1.10 { "met" } else { "NOT met" }
+    );
+    let shape = p50(3) / p50(1);
+    println!(
+        "  service / raw-waitset p50 = {shape:.3}   service / harness p50 = {:.3}   (the service shape over the bare harness)",
+        p50(3) / p50(2)
     );
     Ok(())
 }
@@ -315,7 +333,7 @@ fn send<T: Stamped>(
     };
     let gap = Duration::from_micros(gap_us);
     match path {
-        Path::Harness => {
+        Path::Harness | Path::Service => {
             let actor = Actor::new(
                 ActorSpec::new("bench", "bench-sender"),
                 ipc,
@@ -356,6 +374,122 @@ fn send<T: Stamped>(
     Ok(())
 }
 
+/// The receiving end of the `service` path, in the shape of every dualcam service.
+#[derive(Debug, Clone, clap::Args)]
+struct SinkArgs {
+    #[arg(skip)]
+    topic: String,
+    #[arg(skip)]
+    ack_topic: String,
+    #[arg(skip)]
+    n: u64,
+    #[arg(skip)]
+    ready: Option<Arc<Barrier>>,
+}
+
+/// Its one input (a hand-written [`Ports`], as `ports!` writes it, but generic over the
+/// payload).
+struct SinkPorts<T: Stamped> {
+    input: EventSubscriber<T>,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum SinkInput {
+    Samples,
+}
+
+impl<T: Stamped> Ports for SinkPorts<T> {
+    type Args = SinkArgs;
+    type Input = SinkInput;
+    fn declare(a: &SinkArgs) -> Vec<PortDecl> {
+        vec![PortDecl::new::<T>(
+            "input",
+            Direction::Subscribe,
+            a.topic.clone(),
+            Qos::STREAM,
+        )]
+    }
+    fn open(a: &SinkArgs, actor: &Actor) -> Result<Self, dualcam_runtime::RuntimeError> {
+        Ok(Self {
+            input: actor.subscriber::<T>(&a.topic, Qos::STREAM, None)?,
+        })
+    }
+    fn inputs(&self) -> Vec<(&dyn Input, SinkInput)> {
+        vec![(&self.input, SinkInput::Samples)]
+    }
+}
+
+struct Sink<T: Stamped> {
+    args: SinkArgs,
+    ack: Option<iceoryx2::port::notifier::Notifier<ipc::Service>>,
+    /// Each hop, ns.
+    hops: Vec<u64>,
+    _payload: std::marker::PhantomData<T>,
+}
+
+impl<T: Stamped> Service for Sink<T> {
+    const BINARY: &'static str = "bench-ipc";
+    const ABOUT: &'static str = "the receiving end of a hop";
+    type Args = SinkArgs;
+    type Ports = SinkPorts<T>;
+    type Summary = Vec<u64>;
+
+    fn spec(_: &SinkArgs) -> ActorSpec {
+        ActorSpec::new("bench", "bench-receiver")
+    }
+
+    fn start(a: &SinkArgs) -> anyhow::Result<Self> {
+        Ok(Self {
+            args: a.clone(),
+            ack: None,
+            hops: Vec::with_capacity(a.n as usize),
+            _payload: std::marker::PhantomData,
+        })
+    }
+
+    fn opened(&mut self, _: &SinkPorts<T>, actor: &Actor) -> anyhow::Result<()> {
+        let d = actor.deployment().to_string();
+        let name = dualcam_ipc::names::service(&d, &self.args.ack_topic);
+        self.ack = Some(
+            event(actor.node(), &name)?
+                .notifier_builder()
+                .create()
+                .map_err(|e| anyhow!("{e:?}"))?,
+        );
+        if let Some(r) = &self.args.ready {
+            r.wait();
+        }
+        Ok(())
+    }
+
+    fn handle(
+        &mut self,
+        event: Event<SinkInput>,
+        ports: &SinkPorts<T>,
+        _: &mut LoopCtx,
+    ) -> anyhow::Result<Flow> {
+        if event != Event::Input(SinkInput::Samples) {
+            return Ok(Flow::Continue);
+        }
+        let (hops, ack) = (&mut self.hops, &self.ack);
+        ports.input.drain(|s| {
+            hops.push(now_ns().saturating_sub(s.stamp()));
+            if let Some(a) = ack {
+                let _ = a.notify();
+            }
+        });
+        Ok(if self.hops.len() as u64 >= self.args.n {
+            Flow::Stop
+        } else {
+            Flow::Continue
+        })
+    }
+
+    fn finish(self, _: Exit, _: &SinkPorts<T>, _: &LoopCtx) -> anyhow::Result<Vec<u64>> {
+        Ok(self.hops)
+    }
+}
+
 fn receive<T: Stamped>(
     path: Path,
     ipc: &IpcArgs,
@@ -363,7 +497,7 @@ fn receive<T: Stamped>(
     ack_topic: &str,
     n: u64,
     warmup: u64,
-    ready: &Barrier,
+    ready: &Arc<Barrier>,
 ) -> anyhow::Result<Histogram<u64>> {
     let mut h = Histogram::<u64>::new_with_bounds(1, 10_000_000_000, 3)?;
     let node = node(ipc)?;
@@ -380,6 +514,25 @@ fn receive<T: Stamped>(
         let _ = ack.notify();
     };
     match path {
+        Path::Service => {
+            let common = CommonArgs {
+                ipc: ipc.clone(),
+                rt: RtArgs::default(),
+                ports: false,
+            };
+            let args = SinkArgs {
+                topic: topic.into(),
+                ack_topic: ack_topic.into(),
+                n,
+                ready: Some(ready.clone()),
+            };
+            let report = dualcam_runtime::service::run::<Sink<T>>(&common, args)?;
+            for (i, d) in report.summary.into_iter().enumerate() {
+                if i as u64 >= warmup {
+                    let _ = h.record(d.max(1));
+                }
+            }
+        }
         Path::Harness => {
             let mut actor = Actor::new(
                 ActorSpec::new("bench", "bench-receiver"),

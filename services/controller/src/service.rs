@@ -46,6 +46,9 @@ pub struct ControllerArgs {
     /// start, so that the switch is bumpless.
     #[arg(long, value_parser = clap::value_parser!(u32).range(1..))]
     pub restore_from: Option<u32>,
+    /// The vehicle the controllers are designed on comes from the rig's `[vehicle]`.
+    #[command(flatten)]
+    pub rig: dualcam_model::rig::RigArg,
     /// How long to wait for that state, ms.
     #[arg(long, default_value_t = 3000, value_parser = clap::value_parser!(u64).range(1..=600_000))]
     pub restore_timeout_ms: u64,
@@ -129,7 +132,7 @@ impl Service for ControllerService {
             );
         }
         let mission = Mission::load(&a.mission).map_err(|e| anyhow::anyhow!("{e}"))?;
-        let p = QuadParams::PAPER;
+        let p: QuadParams = a.rig.get().vehicle;
         let config = match &a.config {
             Some(f) => ControllerConfig::load(f).map_err(|e| anyhow::anyhow!("--config {e}"))?,
             None => ControllerConfig::default(),

@@ -60,6 +60,9 @@ pub struct TransmitterArgs {
     /// Append latency intervals to this HdrHistogram interval log.
     #[arg(long)]
     pub latency_log: Option<PathBuf>,
+    /// The vehicle (hover thrust, rotor limits) comes from the rig's `[vehicle]`.
+    #[command(flatten)]
+    pub rig: dualcam_model::rig::RigArg,
     /// Length of a latency interval, s (0.1 to 3600).
     #[arg(long, default_value_t = 1.0, value_parser = finite_in(0.1, 3600.0))]
     pub latency_interval_s: f64,
@@ -360,7 +363,7 @@ impl Service for TransmitterService {
                 was_down: None,
             });
         }
-        let p = QuadParams::PAPER;
+        let p: QuadParams = a.rig.get().vehicle;
         let mut arbiter = Arbiter::new(p, cfg.arbiter, cfg.active_generation);
         arbiter.set_armed(cfg.armed);
         if a.resume_flying && cfg.armed {
