@@ -15,6 +15,8 @@
 //! assert_eq!(names::service("test-1", names::FRAMES_GROUND), "dualcam/test-1/frames/ground");
 //! ```
 
+#![deny(missing_docs)]
+
 use iceoryx2::prelude::*;
 
 pub mod names;
@@ -514,6 +516,7 @@ impl Default for SupervisorRequest {
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
 #[repr(u8)]
 pub enum SupervisorOp {
+    /// No operation (a zeroed request).
     #[default]
     None = 0,
     /// Report every service.
@@ -532,18 +535,25 @@ pub enum SupervisorOp {
 #[type_name("dualcam::ServiceStatus@2")]
 #[repr(C)]
 pub struct ServiceStatus {
+    /// The manifest's service name, NUL-padded UTF-8.
     pub name: [u8; NAME_BYTES],
+    /// Its process, 0 when none runs.
     pub pid: u32,
     /// The process's generation (controllers; 0 for the others).
     pub generation: u32,
     /// 0 down, 1 starting, 2 up, 3 waiting to restart.
     pub state: u8,
+    /// Restarts so far.
     pub restarts: u32,
+    /// The core it is pinned to, −1 when unpinned.
     pub core_applied: i32,
+    /// Its SCHED_FIFO priority, 0 under normal scheduling.
     pub priority_applied: i32,
     /// Loop iterations per second over the last second.
     pub loop_hz: f32,
+    /// Deadline misses, as its heartbeat counts them.
     pub deadline_misses: u64,
+    /// Items it dropped (its own loss counter).
     pub dropped: u64,
 }
 
@@ -554,11 +564,13 @@ pub struct ServiceStatus {
 pub struct SwapReport {
     /// The generation that was active before, and the new one.
     pub old_generation: u32,
+    /// The new generation.
     pub new_generation: u32,
     /// The new process's pid.
     pub pid: u32,
     /// Poses both answered in shadow, and the healthy ones among them.
     pub shadow_compared: u32,
+    /// The healthy ones among them.
     pub shadow_healthy: u32,
     /// The largest |u_new − u_old| on the same pose during the shadow, per channel.
     pub divergence: [f64; 4],
@@ -568,6 +580,7 @@ pub struct SwapReport {
     pub switch_jump: [f64; 4],
     /// ms from the request to the new process's first heartbeat, and to the end.
     pub ready_ms: f32,
+    /// ms from the request to the end of the swap.
     pub total_ms: f32,
 }
 
@@ -584,9 +597,11 @@ pub struct SupervisorResponse {
     pub message: [u8; 256],
     /// Valid entries of `services`.
     pub count: u8,
+    /// Every service of the set (the first `count`).
     pub services: [ServiceStatus; MAX_SERVICES],
     /// End-to-end latency of the last second, µs.
     pub e2e_p50_us: f32,
+    /// Its 99th percentile, µs.
     pub e2e_p99_us: f32,
     /// For `Swap`.
     pub swap: SwapReport,
@@ -697,18 +712,24 @@ pub struct TransmitterStatus {
     pub active_generation: u32,
     /// Pending switch: generation (0 when none) and its first seq.
     pub pending_generation: u32,
+    /// The pending switch's first seq.
     pub pending_from_seq: u64,
     /// Seq of the last forwarded command.
     pub last_seq: u64,
     /// Commands forwarded, of other generations (shadow), dropped (NaN/invalid), older than
     /// the last forwarded (stale), and failsafe entries.
     pub forwarded: u64,
+    /// Commands of other generations (in shadow).
     pub shadow: u64,
+    /// Commands dropped as invalid (NaN, `valid = 0`).
     pub dropped_invalid: u64,
+    /// Commands older than the last forwarded.
     pub stale: u64,
+    /// Failsafe entries.
     pub failsafe_entries: u64,
     /// Serial frames written and serial faults, summed over the outputs.
     pub serial_written: u64,
+    /// Serial faults, summed over the outputs.
     pub serial_faults: u64,
     /// Outputs whose serial link is down now.
     pub serial_down: u32,

@@ -2,24 +2,9 @@
 //! `dualcam up --dry-run` prints the process graph of a manifest and refuses a miswired one,
 //! and a rig file is checked whole, its errors naming the file, line and key.
 
-use std::process::{Command, Stdio};
+use std::process::Command;
 
-use crate::util::{bin, repo, run_to_end};
-
-/// `dualcam up --dry-run MANIFEST` from the repository: (success, stdout, stderr).
-fn dry_run(manifest: &std::path::Path) -> (bool, String, String) {
-    let out = Command::new(bin("dualcam"))
-        .args(["up", "--dry-run", manifest.to_str().unwrap()])
-        .current_dir(repo())
-        .stdin(Stdio::null())
-        .output()
-        .unwrap();
-    (
-        out.status.success(),
-        String::from_utf8_lossy(&out.stdout).into_owned(),
-        String::from_utf8_lossy(&out.stderr).into_owned(),
-    )
-}
+use crate::util::{bin, dry_run, repo, run_to_end};
 
 #[test]
 fn every_service_declares_its_ports_and_the_dry_run_prints_the_graph() {

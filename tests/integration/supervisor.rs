@@ -226,16 +226,8 @@ fn manifest_errors_start_nothing_and_the_hardware_manifest_checks() {
     );
     // the dry run asks each binary for its ports with the manifest's arguments, whose paths
     // are relative to where `dualcam up` runs: the repository
-    let out = std::process::Command::new(crate::util::bin("dualcam"))
-        .args(["up", "deploy/hardware.toml", "--dry-run"])
-        .current_dir(repo())
-        .output()
-        .unwrap();
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
+    let (ok, _, err) = crate::util::dry_run(&repo().join("deploy/hardware.toml"));
+    assert!(ok, "{err}");
 }
 
 #[test]

@@ -192,6 +192,21 @@ pub fn assert_consecutive(seqs: &[u64], context: &str) {
     }
 }
 
+/// `dualcam up --dry-run MANIFEST` from the repository: (success, stdout, stderr).
+pub fn dry_run(manifest: &std::path::Path) -> (bool, String, String) {
+    let out = std::process::Command::new(bin("dualcam"))
+        .args(["up", "--dry-run", manifest.to_str().unwrap()])
+        .current_dir(repo())
+        .stdin(std::process::Stdio::null())
+        .output()
+        .unwrap();
+    (
+        out.status.success(),
+        String::from_utf8_lossy(&out.stdout).into_owned(),
+        String::from_utf8_lossy(&out.stderr).into_owned(),
+    )
+}
+
 /// The repository root.
 pub fn repo() -> PathBuf {
     PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("..")

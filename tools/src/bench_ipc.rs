@@ -430,7 +430,6 @@ struct Sink<T: Stamped> {
 impl<T: Stamped> Service for Sink<T> {
     const BINARY: &'static str = "bench-ipc";
     const ABOUT: &'static str = "the receiving end of a hop";
-    type Args = SinkArgs;
     type Ports = SinkPorts<T>;
     type Summary = Vec<u64>;
 

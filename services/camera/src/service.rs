@@ -236,7 +236,6 @@ pub struct CameraService {
 impl Service for CameraService {
     const BINARY: &'static str = "dualcam-camera";
     const ABOUT: &'static str = "One camera: simulated, V4L2 or file; publishes YUYV frames";
-    type Args = CameraArgs;
     type Ports = CameraPorts;
     type Summary = CameraSummary;
 

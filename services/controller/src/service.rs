@@ -114,7 +114,6 @@ impl Service for ControllerService {
     const BINARY: &'static str = "dualcam-controller";
     const ABOUT: &'static str =
         "Flies a mission from the pose estimates; one controller generation";
-    type Args = ControllerArgs;
     type Ports = ControllerPorts;
     type Summary = ControllerSummary;
 

@@ -366,7 +366,6 @@ pub struct EstimatorService {
 impl Service for EstimatorService {
     const BINARY: &'static str = "dualcam-estimator";
     const ABOUT: &'static str = "Estimates the quadrotor's pose from both cameras' blobs";
-    type Args = EstimatorArgs;
     type Ports = EstimatorPorts;
     type Summary = EstimatorSummary;
 

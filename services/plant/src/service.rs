@@ -120,7 +120,6 @@ impl Service for PlantService {
     const BINARY: &'static str = "dualcam-plant";
     const ABOUT: &'static str =
         "Simulated quadrotor: real-time physics, truth and the camera trigger";
-    type Args = PlantArgs;
     type Ports = PlantPorts;
     type Summary = PlantSummary;
 

@@ -71,7 +71,6 @@ pub struct Source {
 impl Service for Source {
     const BINARY: &'static str = "dualcam-relay-source";
     const ABOUT: &'static str = "Publishes 640x480 YUYV frames at a fixed rate";
-    type Args = SourceArgs;
     type Ports = SourcePorts;
     type Summary = SourceSummary;
 
@@ -193,7 +192,6 @@ pub struct Sink {
 impl Service for Sink {
     const BINARY: &'static str = "dualcam-relay-sink";
     const ABOUT: &'static str = "Receives relay frames and reports order and latency";
-    type Args = SinkArgs;
     type Ports = SinkPorts;
     type Summary = SinkSummary;
 

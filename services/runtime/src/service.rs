@@ -326,25 +326,27 @@ struct Cli<A: clap::Args> {
     args: A,
 }
 
+/// The arguments of service `S` (its ports' arguments).
+pub type ArgsOf<S> = <<S as Service>::Ports as Ports>::Args;
+
 /// A dualcam service: ports, state and handlers. See the module docs.
 pub trait Service: Sized {
     /// The binary's name (`dualcam-camera`).
     const BINARY: &'static str;
     /// One line for `--help`.
     const ABOUT: &'static str;
-    /// The service's own arguments (range checks belong in their value parsers).
-    type Args: clap::Args + Debug;
-    /// Its ports, declared with [`ports!`](crate::ports).
-    type Ports: Ports<Args = Self::Args>;
+    /// Its ports, declared with [`ports!`](crate::ports); their `Args` are the service's own
+    /// arguments (range checks belong in their value parsers).
+    type Ports: Ports<Args: clap::Args + Debug>;
     /// What it prints as one JSON line when it ends.
     type Summary: Serialize;
 
     /// The actor's identity (service kind, instance, generation, heartbeat, tick precision).
-    fn spec(args: &Self::Args) -> ActorSpec;
+    fn spec(args: &ArgsOf<Self>) -> ActorSpec;
     /// Builds the state before anything is opened: the checks across arguments that no
     /// single value parser can make, files read, devices opened. A refusal here leaves
     /// nothing behind in shared memory.
-    fn start(args: &Self::Args) -> anyhow::Result<Self>;
+    fn start(args: &ArgsOf<Self>) -> anyhow::Result<Self>;
     /// Runs once the node and the ports are open, before the loop (a start-up that waits on
     /// a peer).
     fn opened(&mut self, _ports: &Self::Ports, _actor: &Actor) -> anyhow::Result<()> {
@@ -397,7 +399,7 @@ impl Exit {
 }
 
 /// Runs service `S` with parsed arguments until SIGTERM/SIGINT or until it stops itself.
-pub fn run<S: Service>(common: &CommonArgs, args: S::Args) -> anyhow::Result<Report<S::Summary>> {
+pub fn run<S: Service>(common: &CommonArgs, args: ArgsOf<S>) -> anyhow::Result<Report<S::Summary>> {
     let spec = S::spec(&args);
     let what = spec.instance.clone();
     let mut state = S::start(&args)?;
@@ -441,8 +443,8 @@ pub fn run<S: Service>(common: &CommonArgs, args: S::Args) -> anyhow::Result<Rep
 /// line on stdout and the exit code (0, or 1 with the error chain on stderr).
 pub fn main<S: Service>() -> ExitCode {
     crate::init_logging();
-    let command = Cli::<S::Args>::command().name(S::BINARY).about(S::ABOUT);
-    let cli = match Cli::<S::Args>::from_arg_matches(&command.get_matches()) {
+    let command = Cli::<ArgsOf<S>>::command().name(S::BINARY).about(S::ABOUT);
+    let cli = match Cli::<ArgsOf<S>>::from_arg_matches(&command.get_matches()) {
         Ok(cli) => cli,
         Err(e) => e.exit(),
     };

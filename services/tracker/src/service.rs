@@ -89,7 +89,6 @@ pub struct TrackerService {
 impl Service for TrackerService {
     const BINARY: &'static str = "dualcam-tracker";
     const ABOUT: &'static str = "Tracks colour blobs in one camera's YUYV frames";
-    type Args = TrackerArgs;
     type Ports = TrackerPorts;
     type Summary = TrackerSummary;
 

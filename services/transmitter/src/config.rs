@@ -27,6 +27,7 @@
 
 use std::path::Path;
 
+use dualcam_model::config::ConfigError;
 use serde::Deserialize;
 
 use crate::arbiter::ArbiterConfig;
@@ -149,12 +150,37 @@ impl Default for Config {
     }
 }
 
-/// Reads and checks `path`. The error names the file, and the key or line.
-pub fn load(path: &Path) -> Result<Config, String> {
-    let (file, _): (ConfigFile, String) =
-        dualcam_model::config::load(path).map_err(|e| format!("transmitter config {e}"))?;
-    file.check()
-        .map_err(|e| format!("transmitter config {}: {e}", path.display()))
+/// Reads and checks `path`. The error names the file, the line and the key.
+pub fn load(path: &Path) -> Result<Config, ConfigError> {
+    let (file, text): (ConfigFile, String) = dualcam_model::config::load(path)?;
+    let name = path.display().to_string();
+    file.check().map_err(|e| located(&name, &text, &e))
+}
+
+/// A check's message (`serial[0] (/dev/x).baud = 7: …`, `arbiter.hold-s = -1: …`) placed at
+/// the line of its key.
+fn located(file: &str, text: &str, message: &str) -> ConfigError {
+    let head = message.split([' ', ':', '=']).next().unwrap_or("");
+    // serial[0] (/dev/x).baud → serial.baud; arbiter.rate-limit[2] → arbiter.rate-limit
+    let mut key = String::new();
+    let mut depth = 0;
+    for c in message[..message
+        .find(" =")
+        .or(message.find(": "))
+        .unwrap_or(head.len())]
+        .chars()
+    {
+        match c {
+            '[' | '(' => depth += 1,
+            ']' | ')' => depth -= 1,
+            ' ' => {}
+            c if depth == 0 => key.push(c),
+            _ => {}
+        }
+    }
+    let mut e = ConfigError::at(file, text, &key, message);
+    e.key = String::new();
+    e
 }
 
 /// Parses and checks a configuration text.
@@ -317,7 +343,7 @@ mod tests {
                 "[arbiter]\nrate-limit = [1, 1, nan, 1]",
                 "arbiter.rate-limit[2]",
             ),
-            ("[arbiter]\nwatchdgo_ms = 5", "unknown field `watchdgo_ms`"),
+            ("[arbiter]\nwatchdgo-ms = 5", "unknown field `watchdgo-ms`"),
             (
                 "[[serial]]\nport = \"/dev/x\"\nprotocol = \"rs485\"",
                 "serial[0] (/dev/x).protocol: unknown protocol",
@@ -359,6 +385,31 @@ mod tests {
     #[test]
     fn a_missing_file_is_named() {
         let e = load(Path::new("/no/such/tx.toml")).unwrap_err();
-        assert!(e.contains("/no/such/tx.toml"), "{e}");
+        assert!(e.to_string().contains("/no/such/tx.toml"), "{e}");
+    }
+
+    #[test]
+    fn a_checked_value_is_placed_at_its_line() {
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("tx.toml");
+        std::fs::write(
+            &path,
+            "[arbiter]\nhold-s = 1.0\n\n[[serial]]\nport = \"/dev/x\"\nprotocol = \"msp-v1\"\nbaud = 12345\n",
+        )
+        .unwrap();
+        let e = load(&path).unwrap_err();
+        assert_eq!(e.line, 7, "{e}");
+        assert!(
+            e.to_string()
+                .contains("tx.toml:7: serial[0] (/dev/x).baud = 12345"),
+            "{e}"
+        );
+        std::fs::write(&path, "[arbiter]\nwatchdog_ms = 100\n").unwrap();
+        let e = load(&path).unwrap_err();
+        assert!(
+            e.to_string()
+                .contains(":2: arbiter.watchdog_ms: keys are kebab-case now: write `watchdog-ms`"),
+            "{e}"
+        );
     }
 }

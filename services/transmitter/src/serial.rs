@@ -82,10 +82,39 @@ pub struct SerialLink {
     buf: Vec<u8>,
 }
 
+/// What went wrong on a serial link.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum SerialError {
+    /// The port did not open (no such device, busy, a baud rate it refuses).
+    #[error("opening serial port {port} at {baud} baud: {detail}")]
+    Open {
+        /// The device.
+        port: String,
+        /// The baud rate asked for.
+        baud: u32,
+        /// The system's reason.
+        detail: String,
+    },
+    /// A write failed; the link is down and reconnects on its backoff.
+    #[error("writing to serial port {port}: {detail}; reconnecting")]
+    Write {
+        /// The device.
+        port: String,
+        /// The system's reason.
+        detail: String,
+    },
+    /// The link is down and its next reconnection is not due yet.
+    #[error("serial port {port} is down")]
+    Down {
+        /// The device.
+        port: String,
+    },
+}
+
 impl SerialLink {
     /// Opens `path` at `baud`; a refusal (no such device, busy, a baud rate the port
     /// refuses) is returned as a clear error so the process can fail at start-up.
-    pub fn open(path: &str, baud: u32, timeout: Duration) -> Result<Self, String> {
+    pub fn open(path: &str, baud: u32, timeout: Duration) -> Result<Self, SerialError> {
         let port = Self::connect(path, baud, timeout)?;
         Ok(Self {
             path: path.into(),
@@ -104,11 +133,15 @@ impl SerialLink {
         path: &str,
         baud: u32,
         timeout: Duration,
-    ) -> Result<Box<dyn serialport::SerialPort>, String> {
+    ) -> Result<Box<dyn serialport::SerialPort>, SerialError> {
         serialport::new(path, baud)
             .timeout(timeout)
             .open()
-            .map_err(|e| format!("opening serial port {path} at {baud} baud: {e}"))
+            .map_err(|e| SerialError::Open {
+                port: path.into(),
+                baud,
+                detail: e.to_string(),
+            })
     }
 
     /// The link's state.
@@ -119,14 +152,16 @@ impl SerialLink {
     /// Writes one frame of `channels`. On a fault the port is closed and `Err` says why; while
     /// down, calls retry the connection on the backoff schedule and return `Err` until it is
     /// back.
-    pub fn write_frame(&mut self, protocol: Protocol, channels: &[u16]) -> Result<(), String> {
+    pub fn write_frame(&mut self, protocol: Protocol, channels: &[u16]) -> Result<(), SerialError> {
         let now = Instant::now();
         if self.port.is_none() {
             let LinkState::Down { next_try, .. } = &self.state else {
                 unreachable!("no port means the link is down")
             };
             if now < *next_try {
-                return Err(format!("serial port {} is down", self.path));
+                return Err(SerialError::Down {
+                    port: self.path.clone(),
+                });
             }
             match Self::connect(&self.path, self.baud, self.timeout) {
                 Ok(p) => {
@@ -146,7 +181,11 @@ impl SerialLink {
         encode(protocol, channels, &mut self.buf);
         let result = match self.port.as_mut() {
             Some(port) => port.write_all(&self.buf).and_then(|_| port.flush()),
-            None => return Err("serial port closed".into()),
+            None => {
+                return Err(SerialError::Down {
+                    port: self.path.clone(),
+                });
+            }
         };
         match result {
             Ok(()) => {
@@ -156,13 +195,16 @@ impl SerialLink {
             Err(e) => {
                 self.faults += 1;
                 self.port = None;
-                let reason = format!("writing to serial port {}: {e}; reconnecting", self.path);
+                let err = SerialError::Write {
+                    port: self.path.clone(),
+                    detail: e.to_string(),
+                };
                 self.state = LinkState::Down {
                     since: now,
                     next_try: now + self.backoff,
-                    reason: reason.clone(),
+                    reason: err.to_string(),
                 };
-                Err(reason)
+                Err(err)
             }
         }
     }
@@ -220,7 +262,7 @@ mod tests {
         let e = SerialLink::open("/dev/no-such-tty", 115_200, Duration::from_millis(50))
             .err()
             .unwrap();
-        assert!(e.contains("/dev/no-such-tty"), "{e}");
+        assert!(e.to_string().contains("/dev/no-such-tty"), "{e}");
         assert!(
             "rs485"
                 .parse::<Protocol>()

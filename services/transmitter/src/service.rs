@@ -69,7 +69,7 @@ pub struct TransmitterArgs {
 }
 
 fn parse_config(s: &str) -> Result<Config, String> {
-    config::load(std::path::Path::new(s))
+    config::load(std::path::Path::new(s)).map_err(|e| format!("transmitter config {e}"))
 }
 
 fn parse_instance(s: &str) -> Result<String, String> {
@@ -339,7 +339,6 @@ impl Service for TransmitterService {
     const BINARY: &'static str = "dualcam-transmitter";
     const ABOUT: &'static str =
         "Forwards the active controller's commands to the vehicle (sim link, MSP, CRSF)";
-    type Args = TransmitterArgs;
     type Ports = TransmitterPorts;
     type Summary = TransmitterSummary;
 
