@@ -364,7 +364,7 @@ mod tests {
                 "[[serial]]\nport = \"/dev/x\"\nprotocol = \"crsf\"\n[[serial]]\nport = \"/dev/x\"\nprotocol = \"crsf\"",
                 "listed twice",
             ),
-            ("[arbiter]\nhold-s = \"long\"", "line 2"),
+            ("[arbiter]\nhold-s = \"long\"", "text:2: "),
         ];
         for (text, want) in cases {
             let e = parse(text).unwrap_err();
