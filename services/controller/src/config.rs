@@ -181,9 +181,9 @@ mod tests {
             ("[pd]\ntilt-max = 2.0", "pd.tilt-max"),
             ("[backstepping]\nk = nan", "backstepping.k"),
             ("[backstepping]\nk = 1e308", "backstepping.k"),
-            ("[backstepping]\ngain = 1.0", "line 2"),
+            ("[backstepping]\ngain = 1.0", "line 2: gain"),
             ("[pd.altitude-yaw]\nkp-z = 0.0", "pd.altitude-yaw.kp-z"),
-            ("speed = 3", "line 1"),
+            ("speed = 3", "line 1: speed"),
         ] {
             let e = ControllerConfig::parse(text, "c.toml").unwrap_err();
             assert_eq!(e.file, "c.toml", "{text}");
