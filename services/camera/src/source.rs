@@ -76,24 +76,81 @@ enum Inner {
     Images(Vec<PathBuf>, usize),
 }
 
-fn ocv(what: &str, e: opencv::Error) -> String {
-    format!("{what}: OpenCV: {e}")
+/// Why a frame source cannot be opened or read; each names the source.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum SourceError {
+    /// OpenCV refused an operation.
+    #[error("{what}: OpenCV: {detail}")]
+    OpenCv {
+        /// The device or file.
+        what: String,
+        /// OpenCV's message.
+        detail: String,
+    },
+    /// The device or file is not there.
+    #[error("{what} does not exist{hint}")]
+    Missing {
+        /// The device or file.
+        what: String,
+        /// What to look at instead (may be empty).
+        hint: String,
+    },
+    /// It is there but gives nothing to use (busy, not a video, no images, unplugged).
+    #[error("{what} {reason}")]
+    Unusable {
+        /// The device or file.
+        what: String,
+        /// Why, and what to check.
+        reason: String,
+    },
+    /// Its frames or images are of a size or type the camera service does not carry.
+    #[error("{what}: {reason}")]
+    Format {
+        /// The device or file.
+        what: String,
+        /// What it delivers and what is carried.
+        reason: String,
+    },
+    /// Reading it failed.
+    #[error("reading {what}: {detail}")]
+    Io {
+        /// The device, file or directory.
+        what: String,
+        /// The system's reason.
+        detail: String,
+    },
+}
+
+fn ocv(what: &str, e: opencv::Error) -> SourceError {
+    SourceError::OpenCv {
+        what: what.into(),
+        detail: e.to_string(),
+    }
+}
+
+fn unusable(what: impl Into<String>, reason: &str) -> SourceError {
+    SourceError::Unusable {
+        what: what.into(),
+        reason: reason.into(),
+    }
 }
 
 impl Capture {
     /// Opens a V4L2 device for YUYV 640×480 at `rate`.
-    pub fn v4l2(device: &Path, rate: f64) -> Result<Self, String> {
+    pub fn v4l2(device: &Path, rate: f64) -> Result<Self, SourceError> {
         let what = device.display().to_string();
         if !device.exists() {
-            return Err(format!(
-                "camera device {what} does not exist (the cameras here: `ls /dev/video*`)"
-            ));
+            return Err(SourceError::Missing {
+                what: format!("camera device {what}"),
+                hint: " (the cameras here: `ls /dev/video*`)".into(),
+            });
         }
         let mut cap = videoio::VideoCapture::from_file(device.as_os_str(), videoio::CAP_V4L2)
             .map_err(|e| ocv(&what, e))?;
         if !cap.is_opened().map_err(|e| ocv(&what, e))? {
-            return Err(format!(
-                "camera device {what} cannot be opened: busy (another program has it), not a capture device, or no permission"
+            return Err(unusable(
+                format!("camera device {what}"),
+                "cannot be opened: busy (another program has it), not a capture device, or no permission",
             ));
         }
         let fourcc = videoio::VideoWriter::fourcc('Y', 'U', 'Y', 'V').map_err(|e| ocv(&what, e))?;
@@ -119,21 +176,27 @@ impl Capture {
     }
 
     /// Opens a video file or a directory of images; `rate` overrides the file's own.
-    pub fn file(path: &Path, rate: Option<f64>, looping: bool) -> Result<Self, String> {
+    pub fn file(path: &Path, rate: Option<f64>, looping: bool) -> Result<Self, SourceError> {
         let what = path.display().to_string();
         if !path.exists() {
-            return Err(format!("{what} does not exist"));
+            return Err(SourceError::Missing {
+                what,
+                hint: String::new(),
+            });
         }
         let (inner, own_rate) = if path.is_dir() {
             let mut images: Vec<PathBuf> = std::fs::read_dir(path)
-                .map_err(|e| format!("reading directory {what}: {e}"))?
+                .map_err(|e| SourceError::Io {
+                    what: format!("directory {what}"),
+                    detail: e.to_string(),
+                })?
                 .flatten()
                 .map(|e| e.path())
                 .filter(|p| p.is_file())
                 .collect();
             images.sort();
             if images.is_empty() {
-                return Err(format!("directory {what} holds no images"));
+                return Err(unusable(format!("directory {what}"), "holds no images"));
             }
             (Inner::Images(images, 0), 30.0)
         } else {
@@ -141,7 +204,7 @@ impl Capture {
             let cap = videoio::VideoCapture::from_file(path.as_os_str(), videoio::CAP_ANY)
                 .map_err(|e| ocv(&what, e))?;
             if !cap.is_opened().map_err(|e| ocv(&what, e))? {
-                return Err(format!("{what} is not a video OpenCV can play"));
+                return Err(unusable(what, "is not a video OpenCV can play"));
             }
             let fps = cap.get(videoio::CAP_PROP_FPS).unwrap_or(0.0);
             let fps = if fps.is_finite() && fps > 0.0 && fps <= 1000.0 {
@@ -163,9 +226,12 @@ impl Capture {
     }
 
     /// Plays image files in the order given.
-    pub fn images(paths: Vec<PathBuf>) -> Result<Self, String> {
+    pub fn images(paths: Vec<PathBuf>) -> Result<Self, SourceError> {
         if let Some(missing) = paths.iter().find(|p| !p.is_file()) {
-            return Err(format!("{} does not exist", missing.display()));
+            return Err(SourceError::Missing {
+                what: missing.display().to_string(),
+                hint: String::new(),
+            });
         }
         Ok(Self {
             what: paths
@@ -193,13 +259,16 @@ impl Capture {
 
     /// Reads the next frame as YUYV into `out` (at least 640·480·2 bytes). `Ok(None)` at the
     /// end of a file that does not loop.
-    pub fn read(&mut self, out: &mut [u8], now_ns: u64) -> Result<Option<Captured>, String> {
+    pub fn read(&mut self, out: &mut [u8], now_ns: u64) -> Result<Option<Captured>, SourceError> {
         let what = self.what.clone();
         let mut capture_ns = now_ns;
         match &mut self.inner {
             Inner::Device(cap) => {
                 if !cap.read(&mut self.bgr).map_err(|e| ocv(&what, e))? {
-                    return Err(format!("camera {what} delivered no frame (unplugged?)"));
+                    return Err(unusable(
+                        format!("camera {what}"),
+                        "delivered no frame (unplugged?)",
+                    ));
                 }
                 let ms = cap.get(videoio::CAP_PROP_POS_MSEC).unwrap_or(0.0);
                 let stamp = (ms * 1e6) as u64;
@@ -231,7 +300,10 @@ impl Capture {
                 self.bgr = imgcodecs::imread(p.as_os_str(), imgcodecs::IMREAD_COLOR)
                     .map_err(|e| ocv(&p.display().to_string(), e))?;
                 if self.bgr.empty() {
-                    return Err(format!("{} is not an image OpenCV can read", p.display()));
+                    return Err(unusable(
+                        p.display().to_string(),
+                        "is not an image OpenCV can read",
+                    ));
                 }
             }
         }
@@ -240,13 +312,15 @@ impl Capture {
         Ok(Some(Captured { capture_ns, ..c }))
     }
 
-    fn convert_into(&mut self, out: &mut [u8]) -> Result<Captured, String> {
+    fn convert_into(&mut self, out: &mut [u8]) -> Result<Captured, SourceError> {
         let (w, h) = (self.bgr.cols(), self.bgr.rows());
         if w <= 0 || h <= 0 || w > 640 || h > 480 || w % 2 != 0 {
-            return Err(format!(
-                "{}: frames are {w}x{h}; the camera service carries at most 640x480 with an even width",
-                self.what
-            ));
+            return Err(SourceError::Format {
+                what: self.what.clone(),
+                reason: format!(
+                    "frames are {w}x{h}; the camera service carries at most 640x480 with an even width"
+                ),
+            });
         }
         let (wu, hu) = (w as usize, h as usize);
         let need = wu * hu * 2;
@@ -277,10 +351,10 @@ impl Capture {
                 return self.convert_into(out);
             }
             (t, c) => {
-                return Err(format!(
-                    "{}: unsupported frame type {t} with {c} channels",
-                    self.what
-                ));
+                return Err(SourceError::Format {
+                    what: self.what.clone(),
+                    reason: format!("unsupported frame type {t} with {c} channels"),
+                });
             }
         }
         Ok(Captured {
@@ -316,13 +390,16 @@ mod tests {
         let e = Capture::v4l2(Path::new("/dev/video-none"), 30.0)
             .err()
             .unwrap();
+        assert!(matches!(e, SourceError::Missing { .. }), "{e}");
+        let e = e.to_string();
         assert!(
             e.contains("/dev/video-none") && e.contains("does not exist"),
             "{e}"
         );
         let e = Capture::file(Path::new("/no/clip.avi"), None, false)
             .err()
-            .unwrap();
+            .unwrap()
+            .to_string();
         assert!(e.contains("/no/clip.avi"), "{e}");
     }
 
@@ -416,19 +493,24 @@ pub fn image_header_dims(head: &[u8]) -> Option<(u32, u32)> {
 }
 
 /// Refuses an image whose header says it is larger than [`MAX_IMAGE_SIDE`] on a side.
-fn check_image_header(path: &Path) -> Result<(), String> {
+fn check_image_header(path: &Path) -> Result<(), SourceError> {
     use std::io::Read;
     let mut head = vec![0u8; 65_536];
     let n = std::fs::File::open(path)
         .and_then(|mut f| f.read(&mut head))
-        .map_err(|e| format!("{}: {e}", path.display()))?;
+        .map_err(|e| SourceError::Io {
+            what: path.display().to_string(),
+            detail: e.to_string(),
+        })?;
     if let Some((w, h)) = image_header_dims(&head[..n])
         && (w > MAX_IMAGE_SIDE || h > MAX_IMAGE_SIDE)
     {
-        return Err(format!(
-            "{}: a {w}×{h} image; the file source takes images of at most {MAX_IMAGE_SIDE} px a side (frames are 640×480)",
-            path.display()
-        ));
+        return Err(SourceError::Format {
+            what: path.display().to_string(),
+            reason: format!(
+                "a {w}×{h} image; the file source takes images of at most {MAX_IMAGE_SIDE} px a side (frames are 640×480)"
+            ),
+        });
     }
     Ok(())
 }
@@ -454,6 +536,8 @@ mod header_tests {
         let big = dir.path().join("big.png");
         std::fs::write(&big, &png).unwrap();
         let e = check_image_header(&big).unwrap_err();
+        assert!(matches!(e, SourceError::Format { .. }), "{e}");
+        let e = e.to_string();
         assert!(e.contains("20000×20000") && e.contains("8192"), "{e}");
     }
 }

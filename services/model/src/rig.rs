@@ -170,7 +170,7 @@ impl RigArg {
 /// the parent's x as the aim allows.
 pub fn looking_at(position: Vector3<f64>, target: Vector3<f64>) -> Option<Rigid> {
     let d = target - position;
-    if !(d.norm() > 1e-9) {
+    if d.norm().is_nan() || d.norm() <= 1e-9 {
         return None;
     }
     let aim = d.normalize();
@@ -248,7 +248,7 @@ fn intrinsics(
 ) -> Result<Intrinsics, ConfigError> {
     let err =
         |key: &str, msg: String| ConfigError::at(name, text, &format!("{section}.{key}"), msg);
-    if c.pixel_format.to_ascii_lowercase() != "yuyv" {
+    if !c.pixel_format.eq_ignore_ascii_case("yuyv") {
         return Err(err(
             "pixel-format",
             format!(
