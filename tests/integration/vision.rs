@@ -292,6 +292,32 @@ fn bad_sources_and_tables_are_refused_clearly() {
         err.contains("/dev/video99") && err.contains("does not exist"),
         "{err}"
     );
+    // an image of another size than the rig's camera: refused, never published (found at
+    // the first frame, after the node is up: its own world, so the check below holds)
+    let w2 = TestWorld::new("visionsize");
+    let ipc2 = w2.ipc.to_args();
+    let small = w2.dir.path().join("small.png");
+    let m = opencv::core::Mat::new_rows_cols_with_default(
+        240,
+        320,
+        opencv::core::CV_8UC3,
+        opencv::core::Scalar::all(90.0),
+    )
+    .unwrap();
+    assert!(
+        opencv::imgcodecs::imwrite(small.to_str().unwrap(), &m, &opencv::core::Vector::new())
+            .unwrap()
+    );
+    let src = format!("file:{}", small.display());
+    let (code, err) = run_to_end(
+        "dualcam-camera",
+        &with(&ipc2, &["--camera", "ground", "--source", &src]),
+    );
+    assert_eq!(code, Some(1), "{err}");
+    assert!(
+        err.contains("delivers 320x240") && err.contains("at 640x480"),
+        "{err}"
+    );
     let (code, err) = run_to_end(
         "dualcam-camera",
         &with(&ipc, &["--camera", "ground", "--source", "usb0"]),

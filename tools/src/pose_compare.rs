@@ -74,6 +74,10 @@ pub fn run(a: PoseCompareArgs) -> anyhow::Result<()> {
         anyhow::bail!("noise levels must be non-negative numbers");
     }
     let setup = setup_of(&a.rig);
+    for m in METHODS {
+        m.check_rig(&setup.rig)
+            .map_err(|e| anyhow::anyhow!("--rig: {e}; pose-compare runs every method"))?;
+    }
     let noise = Noise {
         pixel: a.pixel_noise,
         area: a.area_noise,

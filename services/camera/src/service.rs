@@ -212,6 +212,9 @@ dualcam_runtime::ports! {
 /// The camera's state between frames.
 pub struct CameraService {
     camera: CameraId,
+    /// The rig's resolution of this camera: what every frame must have.
+    size: (u32, u32),
+    rig_source: String,
     /// The simulated camera, or
     renderer: Option<Renderer>,
     /// a real source.
@@ -249,10 +252,13 @@ impl Service for CameraService {
 
     fn start(a: &CameraArgs) -> anyhow::Result<Self> {
         let camera = a.camera();
+        let rig = a.rig.get();
+        let k = *rig.rig.intrinsics(camera);
+        let size = (k.width, k.height);
         let capture = match &a.source {
             SourceSpec::Sim => None,
             SourceSpec::V4l2(dev) => {
-                Some(Capture::v4l2(dev, a.rate.unwrap_or(30.0)).map_err(anyhow::Error::msg)?)
+                Some(Capture::v4l2(dev, size, a.rate.unwrap_or(30.0)).map_err(anyhow::Error::msg)?)
             }
             SourceSpec::File(path) => {
                 Some(Capture::file(path, a.rate, a.looping).map_err(anyhow::Error::msg)?)
@@ -261,7 +267,7 @@ impl Service for CameraService {
         let renderer = (a.source == SourceSpec::Sim).then(|| {
             Renderer::new(
                 camera,
-                a.rig.get().rig,
+                rig.rig.clone(),
                 RenderConfig {
                     noise_std: a.noise,
                     blur_px: a.blur,
@@ -274,6 +280,8 @@ impl Service for CameraService {
         let rate = capture.as_ref().map_or(a.rate.unwrap_or(30.0), |c| c.rate);
         Ok(Self {
             camera,
+            size,
+            rig_source: rig.source.clone(),
             renderer,
             capture,
             tick: (!a.plant_driven()).then(|| Duration::from_secs_f64(1.0 / rate)),
@@ -408,6 +416,7 @@ impl CameraService {
     ) -> anyhow::Result<bool> {
         let out = &ports.frames;
         let camera = self.camera;
+        let size = self.size;
         if let Some(r) = self.renderer.as_mut() {
             if let Some(w) = self.wave {
                 let t = trace.capture_ns.saturating_sub(self.start_ns) as f64 * 1e-9;
@@ -427,7 +436,7 @@ impl CameraService {
                     Some(c) => canvases.insert(key, c),
                     None => canvases.remove(&key),
                 };
-                Some((640, 480, trace.capture_ns))
+                Some((size.0, size.1, trace.capture_ns))
             })?;
             let t1 = now_ns();
             self.timer.record(trace.capture_ns, t0, t1);
@@ -435,9 +444,14 @@ impl CameraService {
             Ok(true)
         } else if let Some(c) = self.capture.as_mut() {
             let mut err = None;
+            let mut delivered = None;
             let sent = publish(out, camera, trace, sim_ns, true, |data, _| {
                 match c.read(data, now_ns()) {
-                    Ok(Some(f)) => Some((f.width, f.height, f.capture_ns)),
+                    Ok(Some(f)) => {
+                        delivered = Some((f.width, f.height));
+                        // a frame of another size than the rig's is never published
+                        ((f.width, f.height) == size).then_some((f.width, f.height, f.capture_ns))
+                    }
                     Ok(None) => None,
                     Err(e) => {
                         err = Some(e);
@@ -445,10 +459,20 @@ impl CameraService {
                     }
                 }
             })?;
-            match err {
-                Some(e) => Err(anyhow::anyhow!(e).context(format!("camera {}", camera.as_str()))),
-                None => Ok(sent),
+            if let Some(e) = err {
+                return Err(anyhow::anyhow!(e).context(format!("camera {}", camera.as_str())));
             }
+            if let Some((w, h)) = delivered.filter(|d| *d != size) {
+                anyhow::bail!(
+                    "camera {}: the source {:?} delivers {w}x{h} frames but the rig {} describes this camera at {}x{}: calibrate it at the size it delivers, or set the rig's width and height",
+                    camera.as_str(),
+                    self.source,
+                    self.rig_source,
+                    size.0,
+                    size.1
+                );
+            }
+            Ok(sent)
         } else {
             Ok(false)
         }

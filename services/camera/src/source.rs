@@ -136,8 +136,8 @@ fn unusable(what: impl Into<String>, reason: &str) -> SourceError {
 }
 
 impl Capture {
-    /// Opens a V4L2 device for YUYV 640×480 at `rate`.
-    pub fn v4l2(device: &Path, rate: f64) -> Result<Self, SourceError> {
+    /// Opens a V4L2 device for YUYV `size` (width, height; at most 640×480) at `rate`.
+    pub fn v4l2(device: &Path, size: (u32, u32), rate: f64) -> Result<Self, SourceError> {
         let what = device.display().to_string();
         if !device.exists() {
             return Err(SourceError::Missing {
@@ -156,8 +156,8 @@ impl Capture {
         let fourcc = videoio::VideoWriter::fourcc('Y', 'U', 'Y', 'V').map_err(|e| ocv(&what, e))?;
         for (prop, value) in [
             (videoio::CAP_PROP_FOURCC, f64::from(fourcc)),
-            (videoio::CAP_PROP_FRAME_WIDTH, 640.0),
-            (videoio::CAP_PROP_FRAME_HEIGHT, 480.0),
+            (videoio::CAP_PROP_FRAME_WIDTH, f64::from(size.0)),
+            (videoio::CAP_PROP_FRAME_HEIGHT, f64::from(size.1)),
             (videoio::CAP_PROP_FPS, rate),
             (videoio::CAP_PROP_CONVERT_RGB, 0.0),
         ] {
@@ -387,7 +387,7 @@ mod tests {
 
     #[test]
     fn an_absent_device_is_a_clear_error() {
-        let e = Capture::v4l2(Path::new("/dev/video-none"), 30.0)
+        let e = Capture::v4l2(Path::new("/dev/video-none"), (640, 480), 30.0)
             .err()
             .unwrap();
         assert!(matches!(e, SourceError::Missing { .. }), "{e}");

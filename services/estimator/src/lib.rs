@@ -179,7 +179,8 @@ impl Method {
     /// PnP methods need the body blobs in one plane z_B = const, the stereo method a second
     /// ground camera or the default baseline.
     pub fn check_rig(self, rig: &Rig) -> Result<(), String> {
-        let planar = matches!(self, Self::Linear | Self::PnpIppe);
+        // the homography and both PnP solvers take the body blobs' plane as z = 0
+        let planar = matches!(self, Self::Linear | Self::PnpIppe | Self::PnpSqpnp);
         if planar {
             let z1 = rig.layout.body_point(1).map_or(0.0, |p| p.z);
             if let Some(b) = rig

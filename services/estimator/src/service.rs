@@ -408,29 +408,37 @@ impl Service for EstimatorService {
         ctx: &mut LoopCtx,
     ) -> anyhow::Result<Flow> {
         let now = now_ns();
-        let mut poses = Vec::new();
-        let est = &mut self.est;
+        let (est, timer) = (&mut self.est, &mut self.timer);
+        // each pose is published the moment it is made (a pair released by an on-board list
+        // does not wait for the ground lists queued behind it)
+        let mut sent: Result<(), dualcam_runtime::RuntimeError> = Ok(());
+        let mut publish = |poses: Vec<PoseEstimate>, ctx: &mut LoopCtx| {
+            for e in poses {
+                if sent.is_err() {
+                    return;
+                }
+                if e.fallback == 1 {
+                    ctx.dropped += 1;
+                }
+                ctx.produced += 1;
+                sent = ports.poses.send_copy(e);
+                timer.record(e.trace.tracked_ns, now, now_ns());
+            }
+        };
         match event {
             Event::Input(input) => {
                 // on-board lists first, so a pair that arrived together is paired
                 ports
                     .onboard
-                    .drain(|l| poses.extend(est.on_onboard(l, now)));
+                    .drain(|l| publish(est.on_onboard(l, now), ctx));
                 if input == EstimatorInput::Ground {
-                    ports.ground.drain(|l| poses.extend(est.on_ground(l, now)));
+                    ports.ground.drain(|l| publish(est.on_ground(l, now), ctx));
                 }
             }
-            Event::Tick => poses.extend(est.on_tick(now)),
+            Event::Tick => publish(est.on_tick(now), ctx),
             Event::Missed(_) => {}
         }
-        for e in poses {
-            if e.fallback == 1 {
-                ctx.dropped += 1;
-            }
-            ctx.produced += 1;
-            ports.poses.send_copy(e)?;
-            self.timer.record(e.trace.tracked_ns, now, now_ns());
-        }
+        sent?;
         Ok(Flow::Continue)
     }
 

@@ -125,21 +125,40 @@ fn key_of(message: &str) -> String {
 }
 
 /// The 1-based line where the dotted `key` is written: the line `last = …` inside the table
-/// `[a.b]` (or `[[a]]`) of the path's head, else the first line that assigns `last`; 0 when
-/// the key is not written (a default).
+/// `[a.b]` of the path's head (`[[a.b]]` with an index, `a.b[2].last`, for the third of an
+/// array of tables), else the first line that assigns `last`; for a key that is not
+/// written (a default), its table's header; 0 when neither is.
 pub fn line_of(text: &str, key: &str) -> usize {
     let parts: Vec<&str> = key.split('.').collect();
     let (last, tables) = parts.split_last().map_or(("", &[][..]), |(l, t)| (*l, t));
-    let header = tables.join(".");
+    // the last table part may carry an index into an array of tables
+    let mut index = None;
+    let names: Vec<String> = tables
+        .iter()
+        .map(|t| match t.split_once('[') {
+            Some((name, rest)) => {
+                index = rest.trim_end_matches(']').parse::<usize>().ok();
+                name.to_string()
+            }
+            None => t.to_string(),
+        })
+        .collect();
+    let header = names.join(".");
     let mut in_table = header.is_empty();
+    let mut seen = 0usize;
+    let mut header_line = 0;
     let mut first_assign = 0;
     for (i, raw) in text.lines().enumerate() {
         let line = raw.split('#').next().unwrap_or("").trim();
         if line.starts_with('[') {
             let name = line.trim_matches(|c| c == '[' || c == ']').trim();
-            in_table = name == header;
-            if in_table && last.is_empty() {
-                return i + 1;
+            in_table = false;
+            if name == header {
+                seen += 1;
+                if index.is_none_or(|k| k + 1 == seen) {
+                    in_table = true;
+                    header_line = i + 1;
+                }
             }
             continue;
         }
@@ -150,25 +169,13 @@ pub fn line_of(text: &str, key: &str) -> usize {
             if in_table {
                 return i + 1;
             }
-            if first_assign == 0 {
+            if first_assign == 0 && index.is_none() {
                 first_assign = i + 1;
             }
         }
     }
-    if first_assign == 0 && !header.is_empty() {
-        // the key is not written: point at its table
-        return text
-            .lines()
-            .position(|l| {
-                l.split('#')
-                    .next()
-                    .unwrap_or("")
-                    .trim()
-                    .trim_matches(['[', ']'])
-                    .trim()
-                    == header
-            })
-            .map_or(0, |i| i + 1);
+    if first_assign == 0 {
+        return header_line;
     }
     first_assign
 }
@@ -229,5 +236,12 @@ mod tests {
             "a default points at its table"
         );
         assert_eq!(line_of(text, "zzz"), 0);
+        let arr = "[[b]]\nn = 1\n[[b]]\nn = 2\n[[b]]\nm = 3\n";
+        assert_eq!(line_of(arr, "b[1].n"), 4);
+        assert_eq!(
+            line_of(arr, "b[2].n"),
+            5,
+            "not written: the header of that entry"
+        );
     }
 }

@@ -258,8 +258,14 @@ fn intrinsics(
         ));
     }
     let max = (dualcam_ipc::FRAME_WIDTH, dualcam_ipc::FRAME_HEIGHT);
-    if !(16..=max.0).contains(&c.width) {
-        return Err(err("width", format!("{}: 16 to {} px", c.width, max.0)));
+    if !(16..=max.0).contains(&c.width) || c.width % 2 != 0 {
+        return Err(err(
+            "width",
+            format!(
+                "{}: an even number of px from 16 to {} (YUYV pairs pixels)",
+                c.width, max.0
+            ),
+        ));
     }
     if !(16..=max.1).contains(&c.height) {
         return Err(err("height", format!("{}: 16 to {} px", c.height, max.1)));
@@ -467,8 +473,8 @@ fn layout(b: &BlobsSection, text: &str, name: &str) -> Result<Layout, ConfigErro
         ));
     }
     let mut blobs: Vec<BlobSpec> = Vec::new();
-    for e in &b.blob {
-        let key = |k: &str| format!("blobs.blob.{k}");
+    for (i, e) in b.blob.iter().enumerate() {
+        let key = |k: &str| format!("blobs.blob[{i}].{k}");
         if !(1..=6).contains(&e.number) {
             return Err(at(
                 &key("number"),
@@ -627,10 +633,10 @@ mod tests {
             (
                 "class = \"green\"",
                 "class = \"red\"",
-                "blobs.blob.class",
+                "blobs.blob[2].class",
                 "two blobs",
             ),
-            ("number = 6", "number = 5", "blobs.blob.number", "twice"),
+            ("number = 6", "number = 5", "blobs.blob[5].number", "twice"),
             (
                 "hfov-deg = 48.8",
                 "hfov-deg = 48.8\ncx = 900",
@@ -649,6 +655,9 @@ mod tests {
             assert!(e.to_string().starts_with("r.toml:"), "{e}");
             if *key == "widht" {
                 assert_eq!(e.line, line_of("width = 640"), "{e}");
+            }
+            if *from == "number = 6" {
+                assert_eq!(e.line, line_of("number = 6"), "the sixth blob's line: {e}");
             }
         }
         // blob 1 moved off the on-board lens: the two-camera method cannot use the layout

@@ -99,13 +99,19 @@ impl Service for TrackerService {
     fn start(a: &TrackerArgs) -> anyhow::Result<Self> {
         let table = ColorTable::load(&a.table).map_err(|e| anyhow::anyhow!("colour table {e}"))?;
         let rig = a.rig.get();
-        let wire = table.layout_classes(&rig.rig.layout).map_err(|e| {
-            anyhow::anyhow!(
-                "colour table {} and rig {}: {e}",
-                a.table.display(),
-                rig.source
-            )
-        })?;
+        let matched = |t: &ColorTable| {
+            t.layout_classes(&rig.rig.layout).map_err(|e| {
+                anyhow::anyhow!(
+                    "colour table {} and rig {}: {e}",
+                    a.table.display(),
+                    rig.source
+                )
+            })
+        };
+        matched(&table)?;
+        // the rig's colours only: a class it does not use would take blob slots
+        let table = table.only(|name| rig.rig.layout.by_name(name).is_some());
+        let wire = matched(&table)?;
         let tracker = Tracker::new(
             table,
             TrackerConfig {

@@ -117,6 +117,27 @@ fn format_set(table: &[u32; 256], bit: u32) -> String {
 }
 
 impl ColorTable {
+    /// The table with only the classes `keep` names, in their order (the bits of each
+    /// code value renumbered): a tracker looking for the rig's blobs spends neither its
+    /// time nor its blob budget on colours the rig does not use.
+    pub fn only(&self, keep: impl Fn(&str) -> bool) -> ColorTable {
+        let kept: Vec<usize> = (0..self.classes.len())
+            .filter(|&i| keep(&self.classes[i].name))
+            .collect();
+        let remap = |bits: u32| -> u32 {
+            kept.iter()
+                .enumerate()
+                .filter(|(_, old)| bits & (1 << **old) != 0)
+                .fold(0, |acc, (new, _)| acc | (1 << new))
+        };
+        ColorTable {
+            classes: kept.iter().map(|&i| self.classes[i].clone()).collect(),
+            y: self.y.map(remap),
+            u: self.u.map(remap),
+            v: self.v.map(remap),
+        }
+    }
+
     /// Matches the table's classes to the rig's blobs by name: for each class of the table,
     /// the wire index (`Blob::class`, the blob's number − 1) of the blob of that colour, or
     /// `None` for a class the layout does not use. The order of the table's classes does not
@@ -561,5 +582,18 @@ mod tests {
         orange.name = "orange".into();
         more.classes.push(orange);
         assert_eq!(*more.layout_classes(&layout).unwrap().last().unwrap(), None);
+        // keeping only the layout's classes: same verdict on every colour, renumbered
+        let only = swapped.only(|n| layout.by_name(n).is_some());
+        assert_eq!(only.classes.len(), 6);
+        for (y, u, v) in [(100u8, 100u8, 200u8), (85, 170, 190), (120, 60, 80)] {
+            let names = |t: &ColorTable| -> Vec<String> {
+                let bits = t.classify(y, u, v);
+                (0..t.classes.len())
+                    .filter(|i| bits & (1 << i) != 0)
+                    .map(|i| t.classes[i].name.clone())
+                    .collect()
+            };
+            assert_eq!(names(&swapped), names(&only));
+        }
     }
 }
