@@ -258,7 +258,7 @@ fn intrinsics(
         ));
     }
     let max = (dualcam_ipc::FRAME_WIDTH, dualcam_ipc::FRAME_HEIGHT);
-    if !(16..=max.0).contains(&c.width) || c.width % 2 != 0 {
+    if !(16..=max.0).contains(&c.width) || !c.width.is_multiple_of(2) {
         return Err(err(
             "width",
             format!(
