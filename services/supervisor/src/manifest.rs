@@ -167,40 +167,93 @@ pub fn binary_dir() -> Option<PathBuf> {
         .map(Path::to_path_buf)
 }
 
+/// A manifest that cannot be used: the file, the line, the service and key when there are
+/// ones, and what is wrong.
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+#[error("manifest {file}:{line}: {}{key}{}{message}", service.as_ref().map_or(String::new(), |s| format!("service {s:?}: ")), if key.is_empty() { "" } else { ": " })]
+pub struct ManifestError {
+    /// The manifest file.
+    pub file: String,
+    /// 1-based line; 0 for the file as a whole.
+    pub line: usize,
+    /// The `[[service]]` the error is in, if it is in one.
+    pub service: Option<String>,
+    /// The key (`deployment.ready-timeout-ms`, `binary`), or empty.
+    pub key: String,
+    /// What is wrong and what to write instead.
+    pub message: String,
+}
+
 /// Reads and checks a manifest; `bin_dir` is where bare binary names are found.
-pub fn load(path: &Path, bin_dir: &Path) -> Result<Manifest, String> {
-    let text = std::fs::read_to_string(path)
-        .map_err(|e| format!("manifest {}: cannot read it: {e}", path.display()))?;
+pub fn load(path: &Path, bin_dir: &Path) -> Result<Manifest, ManifestError> {
+    let text = std::fs::read_to_string(path).map_err(|e| ManifestError {
+        file: path.display().to_string(),
+        line: 0,
+        service: None,
+        key: String::new(),
+        message: format!("cannot read it: {e}"),
+    })?;
     parse(path, &text, bin_dir)
 }
 
 /// Parses and checks a manifest text.
-pub fn parse(path: &Path, text: &str, bin_dir: &Path) -> Result<Manifest, String> {
+pub fn parse(path: &Path, text: &str, bin_dir: &Path) -> Result<Manifest, ManifestError> {
     let shown = path.display().to_string();
-    let file: File =
-        dualcam_model::config::parse(text, &shown).map_err(|e| format!("manifest {e}"))?;
+    let file: File = dualcam_model::config::parse(text, &shown).map_err(|e| ManifestError {
+        file: e.file,
+        line: e.line,
+        service: None,
+        key: e.key,
+        message: e.message,
+    })?;
+    // an error in a [[service]], at the line of its key (or of its header)
     let err = |service: &str, field: &str, msg: String| {
-        format!("manifest {shown}: service {service:?}: {field}: {msg}")
+        let i = file
+            .service
+            .iter()
+            .position(|s| s.name == service)
+            .unwrap_or(0);
+        ManifestError {
+            file: shown.clone(),
+            line: dualcam_model::config::line_of(text, &format!("service[{i}].{field}")),
+            service: Some(service.to_string()),
+            key: field.to_string(),
+            message: msg,
+        }
+    };
+    // an error of the file or its [deployment]
+    let whole = |key: &str, msg: String| ManifestError {
+        file: shown.clone(),
+        line: dualcam_model::config::line_of(text, key),
+        service: None,
+        key: key.to_string(),
+        message: msg,
     };
     dualcam_runtime::validate_name("deployment.name", &file.deployment.name)
-        .map_err(|e| format!("manifest {shown}: deployment.name: {e}"))?;
+        .map_err(|e| whole("deployment.name", e.to_string()))?;
     if file.service.is_empty() {
-        return Err(format!("manifest {shown}: no [[service]]"));
+        return Err(whole("", "no [[service]]".into()));
     }
     // the deployment name goes into every iceoryx2 file name, with the supervisor's pid and
     // a random tag: keep the whole within iceoryx2's limits
     if file.deployment.name.len() > MAX_DEPLOYMENT_LEN {
-        return Err(format!(
-            "manifest {shown}: deployment.name: {:?} is {} characters; use at most {MAX_DEPLOYMENT_LEN}",
-            file.deployment.name,
-            file.deployment.name.len()
+        return Err(whole(
+            "deployment.name",
+            format!(
+                "{:?} is {} characters; use at most {MAX_DEPLOYMENT_LEN}",
+                file.deployment.name,
+                file.deployment.name.len()
+            ),
         ));
     }
     if file.service.len() > dualcam_ipc::MAX_SERVICES {
-        return Err(format!(
-            "manifest {shown}: {} services; a set holds at most {} (the status table's size)",
-            file.service.len(),
-            dualcam_ipc::MAX_SERVICES
+        return Err(whole(
+            "",
+            format!(
+                "{} services; a set holds at most {} (the status table's size)",
+                file.service.len(),
+                dualcam_ipc::MAX_SERVICES
+            ),
         ));
     }
     let d = &file.deployment;
@@ -211,13 +264,14 @@ pub fn parse(path: &Path, text: &str, bin_dir: &Path) -> Result<Manifest, String
             100,
             60_000,
         ),
-        ("shutdown_timeout_ms", d.shutdown_timeout_ms, 10, 600_000),
-        ("ready_timeout_ms", d.ready_timeout_ms, 100, 600_000),
-        ("failsafe_timeout_ms", d.failsafe_timeout_ms, 0, 600_000),
+        ("shutdown-timeout-ms", d.shutdown_timeout_ms, 10, 600_000),
+        ("ready-timeout-ms", d.ready_timeout_ms, 100, 600_000),
+        ("failsafe-timeout-ms", d.failsafe_timeout_ms, 0, 600_000),
     ] {
         if !(lo..=hi).contains(&v) {
-            return Err(format!(
-                "manifest {shown}: deployment.{field}: {v} must be {lo}..={hi}"
+            return Err(whole(
+                &format!("deployment.{field}"),
+                format!("{v} must be {lo}..={hi}"),
             ));
         }
     }
@@ -386,9 +440,12 @@ pub fn parse(path: &Path, text: &str, bin_dir: &Path) -> Result<Manifest, String
                 order.push(services[&s.name].clone());
             }
             None => {
-                return Err(format!(
-                    "manifest {shown}: the `after` dependencies form a cycle: {}",
-                    find_cycle(&file.service, &done).join(" → ")
+                return Err(whole(
+                    "",
+                    format!(
+                        "the `after` dependencies form a cycle: {}",
+                        find_cycle(&file.service, &done).join(" → ")
+                    ),
                 ));
             }
         }
@@ -534,6 +591,10 @@ mod tests {
             (HEAD.to_string(), "no [[service]]"),
             (
                 format!("{HEAD}[[service]]\nname = \"x\"\nbinary = \"noexec\"\n"),
+                ":5: service \"x\": binary: ",
+            ),
+            (
+                format!("{HEAD}[[service]]\nname = \"x\"\nbinary = \"noexec\"\n"),
                 "is not executable",
             ),
             (
@@ -550,11 +611,11 @@ mod tests {
             ),
             (
                 "[deployment]\nname = \"t\"\nready-timeout-ms = 0\n[[service]]\nname = \"x\"\nbinary = \"a\"\n".to_string(),
-                "deployment.ready_timeout_ms: 0",
+                "bad.toml:3: deployment.ready-timeout-ms: 0",
             ),
             (
                 "[deployment]\nname = \"t\"\nshutdown-timeout-ms = 9200000000000000000\n[[service]]\nname = \"x\"\nbinary = \"a\"\n".to_string(),
-                "deployment.shutdown_timeout_ms",
+                "deployment.shutdown-timeout-ms",
             ),
             (
                 format!("{HEAD}[[service]]\nname = \"x\"\nbinary = \"a\"\nrestart-window-ms = 0\n"),
@@ -566,7 +627,9 @@ mod tests {
             ),
         ];
         for (text, want) in cases {
-            let e = parse(Path::new("bad.toml"), &text, d.path()).unwrap_err();
+            let e = parse(Path::new("bad.toml"), &text, d.path())
+                .unwrap_err()
+                .to_string();
             assert!(
                 e.contains("manifest bad.toml") && e.contains(want),
                 "{text}\n→ {e}"
