@@ -168,3 +168,75 @@ fn a_bad_rig_is_refused_naming_the_file_line_and_key() {
         "{err}"
     );
 }
+
+#[test]
+fn the_running_sets_topics_can_be_listed_timed_and_echoed() {
+    let runs = tempfile::tempdir().unwrap();
+    let text = std::fs::read_to_string(repo().join("deploy/sim.toml")).unwrap();
+    let (mut up, dir) = crate::util::start_set(runs.path(), &text, "plant");
+    let d = dir.to_str().unwrap();
+    let topic = |args: &[&str]| -> (bool, String, String) {
+        let out = Command::new(bin("dualcam"))
+            .arg("topic")
+            .args(args)
+            .args(["--run", d])
+            .output()
+            .unwrap();
+        (
+            out.status.success(),
+            String::from_utf8_lossy(&out.stdout).into_owned(),
+            String::from_utf8_lossy(&out.stderr).into_owned(),
+        )
+    };
+    let (ok, list, err) = topic(&["list"]);
+    assert!(ok, "{err}");
+    assert!(
+        list.lines()
+            .any(|l| l.contains("frames/onboard")
+                && l.ends_with("camera-onboard -> tracker-onboard")),
+        "{list}"
+    );
+
+    let (ok, hz, err) = topic(&["hz", "pose", "--duration", "3"]);
+    assert!(ok, "{err}");
+    let last = hz.lines().last().unwrap_or_default().to_string();
+    let rate: f64 = last
+        .split("average rate ")
+        .nth(1)
+        .and_then(|r| r.split(' ').next())
+        .and_then(|r| r.parse().ok())
+        .unwrap_or_else(|| panic!("no rate in {hz:?}"));
+    assert!((15.0..=45.0).contains(&rate), "the 30 Hz poses: {last}");
+
+    let (ok, echo, err) = topic(&["echo", "frames/onboard", "--count", "2"]);
+    assert!(ok, "{err}");
+    let lines: Vec<&str> = echo.lines().collect();
+    assert_eq!(lines.len(), 2, "{echo}");
+    for l in &lines {
+        assert!(
+            l.starts_with("Frame { camera: 1") && l.contains("640x480"),
+            "{l}"
+        );
+        assert!(
+            l.len() < 400,
+            "a header and statistics, not the pixels: {l}"
+        );
+    }
+
+    let (ok, _, err) = topic(&["echo", "poses"]);
+    assert!(!ok);
+    assert!(
+        err.contains("no topic \"poses\"") && err.contains("pose,"),
+        "{err}"
+    );
+
+    let (status, _) = up.stop(std::time::Duration::from_secs(30)).unwrap();
+    assert!(
+        status.success(),
+        "the set ran on with the extra subscribers"
+    );
+    // a stopped set has no topics to ask
+    let (ok, _, err) = topic(&["list"]);
+    assert!(!ok);
+    assert!(err.contains("not running"), "{err}");
+}

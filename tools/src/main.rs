@@ -19,6 +19,7 @@ mod pose_compare;
 mod relay;
 mod sim;
 mod swap;
+mod topic;
 mod track;
 mod tx;
 mod up;
@@ -58,6 +59,8 @@ enum Cmd {
     PoseCompare(pose_compare::PoseCompareArgs),
     /// Estimate poses from `dualcam track` lines of both cameras; one JSON line per frame.
     Estimate(estimate::EstimateArgs),
+    /// The running set's topics: list them, measure a rate (hz), print messages (echo).
+    Topic(topic::TopicArgs),
     /// Talk to the transmitter: arm, disarm, switch generation, status.
     Tx(tx::TxArgs),
     /// Benchmarks that print ratios against a baseline measured in the same run.
@@ -100,6 +103,7 @@ fn main() -> ExitCode {
         Cmd::Bench(BenchCmd::Recovery(a)) => bench_recovery::run(a),
         Cmd::Sim(a) => sim::main(a),
         Cmd::Tx(a) => tx::run(a),
+        Cmd::Topic(a) => topic::run(a),
         Cmd::Up(a) => up::run(a),
         Cmd::Latency(a) => latency::run(a),
         Cmd::Status(a) => control::status(a),

@@ -33,13 +33,17 @@ pub struct UpArgs {
 /// The process graph of a manifest: every service's ports as its binary declares them for
 /// the manifest's arguments (`--ports`, which opens nothing), checked. A service whose
 /// arguments its binary refuses is an error here too, before anything starts.
-fn process_graph(m: &manifest::Manifest) -> anyhow::Result<graph::Graph> {
+pub fn process_graph(
+    m: &manifest::Manifest,
+    workdir: &std::path::Path,
+) -> anyhow::Result<(graph::Graph, Vec<graph::Node>)> {
     let mut nodes = Vec::new();
     let mut errors = Vec::new();
     for s in &m.services {
         let out = std::process::Command::new(&s.binary)
             .args(&s.spec.args)
             .arg("--ports")
+            .current_dir(workdir)
             .stdin(std::process::Stdio::null())
             .output();
         let out = match out {
@@ -80,7 +84,7 @@ fn process_graph(m: &manifest::Manifest) -> anyhow::Result<graph::Graph> {
     }
     if errors.is_empty() {
         match graph::check(&nodes) {
-            Ok(g) => return Ok(g),
+            Ok(g) => return Ok((g, nodes)),
             Err(e) => errors.extend(e),
         }
     }
@@ -88,7 +92,7 @@ fn process_graph(m: &manifest::Manifest) -> anyhow::Result<graph::Graph> {
         "the set of {} is miswired:\n  {}\n(paths in a manifest's args are relative to the directory dualcam up runs in, {})",
         m.path.display(),
         errors.join("\n  "),
-        std::env::current_dir().map_or("?".into(), |d| d.display().to_string())
+        workdir.display()
     )
 }
 
@@ -98,7 +102,7 @@ pub fn run(a: UpArgs) -> anyhow::Result<()> {
         .ok_or_else(|| anyhow::anyhow!("cannot locate the dualcam executable"))?;
     let m = manifest::load(&a.manifest, &bin).map_err(anyhow::Error::msg)?;
     if a.dry_run {
-        let graph = process_graph(&m)?;
+        let (graph, _) = process_graph(&m, &std::env::current_dir()?)?;
         println!(
             "manifest {} is valid; deployment {:?}; start order:",
             a.manifest.display(),

@@ -127,7 +127,8 @@ pub fn finish<T: serde::Serialize>(
 
 /// Queue and port sizes of a publish-subscribe service. Every opener of a service must ask
 /// for the same values, so services use these named constants.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Serialize, serde::Deserialize)]
+#[serde(rename_all = "kebab-case", deny_unknown_fields)]
 pub struct Qos {
     /// Samples a subscriber can hold before the oldest is overwritten.
     pub buffer: usize,

@@ -54,6 +54,9 @@ pub struct PortDecl {
     /// Whether the topic admits several publishers in one set (commands of two controller
     /// generations, heartbeats); otherwise a second publisher is a wiring error.
     pub shared: bool,
+    /// The queue and port sizes every opener of the topic asks for (a tool that opens it,
+    /// `dualcam topic`, must ask the same).
+    pub qos: Qos,
 }
 
 impl PortDecl {
@@ -66,6 +69,7 @@ impl PortDecl {
             topic,
             message: full.rsplit("::").next().unwrap_or(full).into(),
             shared: qos.shared,
+            qos,
         }
     }
 }

@@ -38,6 +38,7 @@ pub fn supervisor_node() -> Node {
         topic: topic.into(),
         message: message.into(),
         shared: qos.shared,
+        qos,
     };
     Node {
         service: SUPERVISOR.into(),
@@ -54,6 +55,7 @@ pub fn supervisor_node() -> Node {
                 topic: names::TRANSMITTER_CONTROL.into(),
                 message: "TransmitterControl".into(),
                 shared: Qos::MULTI.shared,
+                qos: Qos::MULTI,
             },
         ],
         observer: true,
@@ -68,6 +70,7 @@ fn heartbeat() -> PortDecl {
         topic: names::HEARTBEAT.into(),
         message: "Heartbeat".into(),
         shared: Qos::HEARTBEAT.shared,
+        qos: Qos::HEARTBEAT,
     }
 }
 
@@ -190,6 +193,7 @@ mod tests {
             topic: topic.into(),
             message: message.into(),
             shared,
+            qos: if shared { Qos::MULTI } else { Qos::STREAM },
         }
     }
 

@@ -289,6 +289,9 @@ pub fn up(m: &Manifest, opt: &UpOptions) -> anyhow::Result<Summary> {
             "iox_root": ipc.root_path(),
             "iox_prefix": ipc.prefix(),
             "supervisor_pid": std::process::id(),
+            // where the manifest's relative paths resolve (`dualcam topic` asks the binaries
+            // for their ports from there)
+            "workdir": opt.workdir,
         })
         .to_string(),
     )?;
