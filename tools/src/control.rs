@@ -51,7 +51,20 @@ pub fn run_dir(run: Option<&Path>, runs: &Path) -> anyhow::Result<PathBuf> {
     }
 }
 
-fn ipc_of(run: &RunArg) -> anyhow::Result<IpcArgs> {
+/// What a run's `ipc.json` says: its iceoryx2 world, its supervisor, where it ran.
+pub struct RunInfo {
+    /// The run directory.
+    pub dir: PathBuf,
+    /// Its iceoryx2 world.
+    pub ipc: IpcArgs,
+    /// Its supervisor's pid.
+    pub supervisor_pid: Option<u32>,
+    /// The directory `dualcam up` ran in (absent in runs of an older dualcam).
+    pub workdir: Option<PathBuf>,
+}
+
+/// Reads the run's `ipc.json`.
+pub fn run_info(run: &RunArg) -> anyhow::Result<RunInfo> {
     let dir = run_dir(run.run.as_deref(), &run.runs)?;
     let path = dir.join("ipc.json");
     let v: serde_json::Value = serde_json::from_str(
@@ -63,11 +76,22 @@ fn ipc_of(run: &RunArg) -> anyhow::Result<IpcArgs> {
             .map(str::to_string)
             .with_context(|| format!("{}: no {k}", path.display()))
     };
-    Ok(IpcArgs {
-        deployment: field("deployment")?,
-        iox_root: Path::new(&field("iox_root")?).to_path_buf(),
-        iox_prefix: field("iox_prefix")?,
+    Ok(RunInfo {
+        ipc: IpcArgs {
+            deployment: field("deployment")?,
+            iox_root: Path::new(&field("iox_root")?).to_path_buf(),
+            iox_prefix: field("iox_prefix")?,
+        },
+        supervisor_pid: v["supervisor_pid"]
+            .as_u64()
+            .and_then(|p| u32::try_from(p).ok()),
+        workdir: v["workdir"].as_str().map(PathBuf::from),
+        dir,
     })
+}
+
+fn ipc_of(run: &RunArg) -> anyhow::Result<IpcArgs> {
+    Ok(run_info(run)?.ipc)
 }
 
 fn ask(run: &RunArg, op: SupervisorOp, name: &str) -> anyhow::Result<SupervisorResponse> {

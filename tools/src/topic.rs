@@ -7,7 +7,6 @@
 //! the queue sizes its ports declare, and never publish.
 
 use std::fmt::Debug;
-use std::path::PathBuf;
 use std::time::{Duration, Instant};
 
 use anyhow::{Context, bail};
@@ -75,36 +74,23 @@ struct Set {
 }
 
 fn open_set(run: &RunArg) -> anyhow::Result<Set> {
-    let dir = crate::control::run_dir(run.run.as_deref(), &run.runs)?;
-    let ipc_path = dir.join("ipc.json");
-    let v: serde_json::Value = serde_json::from_str(
-        &std::fs::read_to_string(&ipc_path)
-            .with_context(|| format!("reading {}", ipc_path.display()))?,
-    )
-    .with_context(|| format!("{} is not JSON", ipc_path.display()))?;
-    let field = |k: &str| {
-        v[k].as_str().map(str::to_string).with_context(|| {
-            format!(
-                "{}: no {k} (a run of an older dualcam?)",
-                ipc_path.display()
-            )
-        })
-    };
-    let ipc = IpcArgs {
-        deployment: field("deployment")?,
-        iox_root: PathBuf::from(field("iox_root")?),
-        iox_prefix: field("iox_prefix")?,
-    };
-    let pid: Option<u32> = v["supervisor_pid"]
-        .as_u64()
-        .and_then(|p| u32::try_from(p).ok());
-    if !pid.is_some_and(dualcam_runtime::proc::exists) {
+    let info = crate::control::run_info(run)?;
+    let dir = &info.dir;
+    if !info
+        .supervisor_pid
+        .is_some_and(dualcam_runtime::proc::exists)
+    {
         bail!(
             "the run {} is not running (its supervisor is gone); start one with dualcam up",
             dir.display()
         );
     }
-    let workdir = PathBuf::from(field("workdir")?);
+    let workdir = info.workdir.clone().with_context(|| {
+        format!(
+            "{}: no workdir (a run of an older dualcam?)",
+            dir.join("ipc.json").display()
+        )
+    })?;
     let mpath = dir.join("manifest.toml");
     let text =
         std::fs::read_to_string(&mpath).with_context(|| format!("reading {}", mpath.display()))?;
@@ -114,7 +100,11 @@ fn open_set(run: &RunArg) -> anyhow::Result<Set> {
     let (graph, nodes) = crate::up::process_graph(&m, &workdir)?;
     let mut ports: Vec<PortDecl> = nodes.into_iter().flat_map(|n| n.ports).collect();
     ports.extend(dualcam_supervisor::graph::supervisor_node().ports);
-    Ok(Set { ipc, graph, ports })
+    Ok(Set {
+        ipc: info.ipc,
+        graph,
+        ports,
+    })
 }
 
 /// Runs `dualcam topic`.

@@ -25,8 +25,8 @@ use clap::{CommandFactory, FromArgMatches};
 use serde::{Deserialize, Serialize};
 
 use crate::{
-    Actor, ActorSpec, EventPublisher, EventSubscriber, Exit, Flow, Input, IpcArgs, LoopCtx, Qos,
-    RtArgs, RuntimeError, Wake,
+    Actor, ActorSpec, EventSubscriber, Exit, Flow, Input, IpcArgs, LoopCtx, Qos, RtArgs,
+    RuntimeError, Wake,
 };
 
 /// Publish or subscribe.
@@ -115,18 +115,8 @@ pub trait FromOpened<P>: Sized {
     fn from_opened(opened: Option<P>, port: &str) -> Result<Self, RuntimeError>;
 }
 
-impl<T: Debug + iceoryx2::prelude::ZeroCopySend + 'static> FromOpened<EventSubscriber<T>>
-    for EventSubscriber<T>
-{
-    fn from_opened(o: Option<EventSubscriber<T>>, port: &str) -> Result<Self, RuntimeError> {
-        o.ok_or_else(|| RuntimeError::InvalidArgument(format!("port {port} was not opened")))
-    }
-}
-
-impl<T: Debug + iceoryx2::prelude::ZeroCopySend + 'static> FromOpened<EventPublisher<T>>
-    for EventPublisher<T>
-{
-    fn from_opened(o: Option<EventPublisher<T>>, port: &str) -> Result<Self, RuntimeError> {
+impl<P> FromOpened<P> for P {
+    fn from_opened(o: Option<P>, port: &str) -> Result<Self, RuntimeError> {
         o.ok_or_else(|| RuntimeError::InvalidArgument(format!("port {port} was not opened")))
     }
 }

@@ -13,7 +13,10 @@
 use std::collections::BTreeMap;
 use std::fmt::Write as _;
 
-use dualcam_ipc::names;
+use dualcam_ipc::{
+    Actuation, ControlCommand, Heartbeat, PlantState, PoseEstimate, TransmitterControl,
+    TransmitterStatus, names,
+};
 use dualcam_runtime::{Direction, PortDecl, Qos};
 
 /// One process of the graph and its ports.
@@ -32,31 +35,29 @@ pub const SUPERVISOR: &str = "supervisor";
 
 /// The supervisor's own ports (what `run::up` opens).
 pub fn supervisor_node() -> Node {
-    let sub = |topic: &str, message: &str, qos: Qos| PortDecl {
-        port: topic.replace('/', "-"),
-        direction: Direction::Subscribe,
-        topic: topic.into(),
-        message: message.into(),
-        shared: qos.shared,
-        qos,
-    };
+    fn sub<T>(topic: &str, qos: Qos) -> PortDecl {
+        PortDecl::new::<T>(
+            &topic.replace('/', "-"),
+            Direction::Subscribe,
+            topic.into(),
+            qos,
+        )
+    }
     Node {
         service: SUPERVISOR.into(),
         ports: vec![
-            sub(names::HEARTBEAT, "Heartbeat", Qos::HEARTBEAT),
-            sub(names::PLANT, "PlantState", Qos::STREAM),
-            sub(names::POSE, "PoseEstimate", Qos::STREAM),
-            sub(names::ACTUATION, "Actuation", Qos::STREAM),
-            sub(names::COMMAND, "ControlCommand", Qos::MULTI),
-            sub(names::TRANSMITTER_STATUS, "TransmitterStatus", Qos::LATEST),
-            PortDecl {
-                port: "tx-control".into(),
-                direction: Direction::Publish,
-                topic: names::TRANSMITTER_CONTROL.into(),
-                message: "TransmitterControl".into(),
-                shared: Qos::MULTI.shared,
-                qos: Qos::MULTI,
-            },
+            sub::<Heartbeat>(names::HEARTBEAT, Qos::HEARTBEAT),
+            sub::<PlantState>(names::PLANT, Qos::STREAM),
+            sub::<PoseEstimate>(names::POSE, Qos::STREAM),
+            sub::<Actuation>(names::ACTUATION, Qos::STREAM),
+            sub::<ControlCommand>(names::COMMAND, Qos::MULTI),
+            sub::<TransmitterStatus>(names::TRANSMITTER_STATUS, Qos::LATEST),
+            PortDecl::new::<TransmitterControl>(
+                "tx-control",
+                Direction::Publish,
+                names::TRANSMITTER_CONTROL.into(),
+                Qos::MULTI,
+            ),
         ],
         observer: true,
     }
@@ -64,14 +65,12 @@ pub fn supervisor_node() -> Node {
 
 /// Every service publishes its heartbeat (the actor opens it, not the service's ports).
 fn heartbeat() -> PortDecl {
-    PortDecl {
-        port: "heartbeat".into(),
-        direction: Direction::Publish,
-        topic: names::HEARTBEAT.into(),
-        message: "Heartbeat".into(),
-        shared: Qos::HEARTBEAT.shared,
-        qos: Qos::HEARTBEAT,
-    }
+    PortDecl::new::<Heartbeat>(
+        "heartbeat",
+        Direction::Publish,
+        names::HEARTBEAT.into(),
+        Qos::HEARTBEAT,
+    )
 }
 
 /// One topic: who publishes it, who subscribes, and its message type.
