@@ -4,7 +4,7 @@
 # Usage: deploy/setup.sh [--no-build]
 set -euo pipefail
 
-packages=(libopencv-dev clang libclang-dev libudev-dev pkg-config fonts-dejavu-core)
+packages=(libopencv-dev clang libclang-dev libudev-dev pkg-config fonts-dejavu-core python3 python3-venv)
 
 missing=()
 for p in "${packages[@]}"; do
@@ -30,12 +30,24 @@ else
   echo "setup: system packages present: ${packages[*]}"
 fi
 
+# the Python side of the tests: the `mcap` package from PyPI reads our recordings as any
+# other MCAP user would (a virtual environment of the repository's own, target/pyenv)
+cd "$(dirname "$0")/.."
+pyenv=target/pyenv
+if ! "$pyenv/bin/python" -c 'import mcap' >/dev/null 2>&1; then
+  echo "setup: installing the mcap Python package into $pyenv"
+  mkdir -p target
+  python3 -m venv "$pyenv"
+  "$pyenv/bin/pip" install -q 'mcap>=1.1,<2'
+else
+  echo "setup: $pyenv has the mcap Python package"
+fi
+
 if ! command -v cargo >/dev/null 2>&1; then
   echo "setup: cargo not found; install Rust (https://rustup.rs) and re-run" >&2
   exit 1
 fi
 
 if [ "${1:-}" != "--no-build" ]; then
-  cd "$(dirname "$0")/.."
   cargo build --release --workspace --bins
 fi

@@ -79,7 +79,18 @@ impl CameraId {
 /// keeps that `seq`, the *earliest* capture stamp (so end-to-end latency is the age of the
 /// oldest data that went into the pose, the conservative reading), and the *latest* publish and
 /// tracked stamps (the pose cannot be computed before both inputs exist).
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, ZeroCopySend)]
+#[derive(
+    Debug,
+    Clone,
+    Copy,
+    PartialEq,
+    Eq,
+    Default,
+    ZeroCopySend,
+    serde::Serialize,
+    serde::Deserialize,
+    schemars::JsonSchema,
+)]
 #[type_name("dualcam::Trace@1")]
 #[repr(C)]
 pub struct Trace {
@@ -189,7 +200,17 @@ impl Frame {
 }
 
 /// One colour blob found by a tracker.
-#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
+#[derive(
+    Debug,
+    Clone,
+    Copy,
+    PartialEq,
+    Default,
+    ZeroCopySend,
+    serde::Serialize,
+    serde::Deserialize,
+    schemars::JsonSchema,
+)]
 #[type_name("dualcam::Blob@1")]
 #[repr(C)]
 pub struct Blob {
@@ -206,7 +227,17 @@ pub struct Blob {
 }
 
 /// The blobs one tracker found in one frame, at most [`MAX_BLOBS`], ordered by colour class.
-#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
+#[derive(
+    Debug,
+    Clone,
+    Copy,
+    PartialEq,
+    Default,
+    ZeroCopySend,
+    serde::Serialize,
+    serde::Deserialize,
+    schemars::JsonSchema,
+)]
 #[type_name("dualcam::BlobList@1")]
 #[repr(C)]
 pub struct BlobList {
@@ -253,7 +284,17 @@ pub enum PoseMethod {
 }
 
 /// A 6-DOF pose of the quadrotor in the world frame W (z up, origin at the ground camera).
-#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
+#[derive(
+    Debug,
+    Clone,
+    Copy,
+    PartialEq,
+    Default,
+    ZeroCopySend,
+    serde::Serialize,
+    serde::Deserialize,
+    schemars::JsonSchema,
+)]
 #[type_name("dualcam::PoseEstimate@1")]
 #[repr(C)]
 pub struct PoseEstimate {
@@ -307,7 +348,17 @@ pub enum FlightMode {
 }
 
 /// A command from a controller: the inputs u1..u4 of eq. (18) and the rotor forces they mean.
-#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
+#[derive(
+    Debug,
+    Clone,
+    Copy,
+    PartialEq,
+    Default,
+    ZeroCopySend,
+    serde::Serialize,
+    serde::Deserialize,
+    schemars::JsonSchema,
+)]
 #[type_name("dualcam::ControlCommand@1")]
 #[repr(C)]
 pub struct ControlCommand {
@@ -341,7 +392,17 @@ pub enum ControllerKind {
 /// Everything a new controller process needs to take over from a running one without a bump:
 /// mission progress, mode and its timer, the setpoint being tracked, the last command, and
 /// the controller's own filter and integrator states.
-#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
+#[derive(
+    Debug,
+    Clone,
+    Copy,
+    PartialEq,
+    Default,
+    ZeroCopySend,
+    serde::Serialize,
+    serde::Deserialize,
+    schemars::JsonSchema,
+)]
 #[type_name("dualcam::ControllerState@1")]
 #[repr(C)]
 pub struct ControllerState {
@@ -427,7 +488,17 @@ wire_enum!(ControllerKind {
 });
 
 /// Simulated truth published by the plant process.
-#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
+#[derive(
+    Debug,
+    Clone,
+    Copy,
+    PartialEq,
+    Default,
+    ZeroCopySend,
+    serde::Serialize,
+    serde::Deserialize,
+    schemars::JsonSchema,
+)]
 #[type_name("dualcam::PlantState@1")]
 #[repr(C)]
 pub struct PlantState {
@@ -450,7 +521,17 @@ pub struct PlantState {
 /// The common camera trigger of the simulation: the plant publishes one per frame period,
 /// with the truth at that instant, and both simulated cameras render from it, so both
 /// frames of a seq show the same instant.
-#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
+#[derive(
+    Debug,
+    Clone,
+    Copy,
+    PartialEq,
+    Default,
+    ZeroCopySend,
+    serde::Serialize,
+    serde::Deserialize,
+    schemars::JsonSchema,
+)]
 #[type_name("dualcam::Trigger@1")]
 #[repr(C)]
 pub struct Trigger {
@@ -624,7 +705,17 @@ impl Default for SupervisorResponse {
 
 /// What the transmitter applies to the vehicle: published on the sim link for the plant
 /// process (and for observers), once per emitted command or failsafe tick.
-#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
+#[derive(
+    Debug,
+    Clone,
+    Copy,
+    PartialEq,
+    Default,
+    ZeroCopySend,
+    serde::Serialize,
+    serde::Deserialize,
+    schemars::JsonSchema,
+)]
 #[type_name("dualcam::Actuation@1")]
 #[repr(C)]
 pub struct Actuation {
@@ -663,7 +754,18 @@ pub enum TransmitterPhase {
 /// A request on the transmitter's control channel (`transmitter/control`). The supervisor (or
 /// `dualcam`) sends it; the transmitter acknowledges by echoing `request_id` in its
 /// [`TransmitterStatus`].
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, ZeroCopySend)]
+#[derive(
+    Debug,
+    Clone,
+    Copy,
+    PartialEq,
+    Eq,
+    Default,
+    ZeroCopySend,
+    serde::Serialize,
+    serde::Deserialize,
+    schemars::JsonSchema,
+)]
 #[type_name("dualcam::TransmitterControl@1")]
 #[repr(C)]
 pub struct TransmitterControl {
@@ -694,7 +796,18 @@ pub enum ControlOp {
 
 /// The transmitter's state, published on every change and a few times per second
 /// (`transmitter/status`, history 1 so a late reader gets the latest).
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, ZeroCopySend)]
+#[derive(
+    Debug,
+    Clone,
+    Copy,
+    PartialEq,
+    Eq,
+    Default,
+    ZeroCopySend,
+    serde::Serialize,
+    serde::Deserialize,
+    schemars::JsonSchema,
+)]
 #[type_name("dualcam::TransmitterStatus@1")]
 #[repr(C)]
 pub struct TransmitterStatus {
@@ -736,13 +849,27 @@ pub struct TransmitterStatus {
 }
 
 /// A service's sign of life, published a few times per second.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, ZeroCopySend)]
+#[derive(
+    Debug,
+    Clone,
+    Copy,
+    PartialEq,
+    Eq,
+    ZeroCopySend,
+    serde::Serialize,
+    serde::Deserialize,
+    schemars::JsonSchema,
+)]
 #[type_name("dualcam::Heartbeat@1")]
 #[repr(C)]
 pub struct Heartbeat {
     /// Service kind, NUL-padded UTF-8 (e.g. "camera").
+    #[serde(with = "name_text")]
+    #[schemars(with = "String")]
     pub service: [u8; NAME_BYTES],
     /// Instance name, NUL-padded UTF-8 (e.g. "camera@ground").
+    #[serde(with = "name_text")]
+    #[schemars(with = "String")]
     pub instance: [u8; NAME_BYTES],
     /// Process id.
     pub pid: u32,
@@ -785,6 +912,27 @@ impl Default for Heartbeat {
             produced: 0,
             dropped: 0,
         }
+    }
+}
+
+/// A name field as text in serialised forms (JSON), the fixed bytes on the wire.
+mod name_text {
+    use super::{NAME_BYTES, fixed_name, name_str};
+    use serde::{Deserialize, Deserializer, Serializer};
+
+    pub fn serialize<S: Serializer>(v: &[u8; NAME_BYTES], s: S) -> Result<S::Ok, S::Error> {
+        s.serialize_str(&name_str(v))
+    }
+
+    pub fn deserialize<'de, D: Deserializer<'de>>(d: D) -> Result<[u8; NAME_BYTES], D::Error> {
+        let text = String::deserialize(d)?;
+        if text.len() > NAME_BYTES {
+            return Err(serde::de::Error::custom(format!(
+                "a name of {} bytes; at most {NAME_BYTES}",
+                text.len()
+            )));
+        }
+        Ok(fixed_name(&text))
     }
 }
 

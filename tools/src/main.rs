@@ -13,6 +13,7 @@ mod bench_tracker;
 mod colortable;
 mod control;
 mod estimate;
+mod inspect;
 mod latency;
 mod plot;
 mod pose_compare;
@@ -61,6 +62,8 @@ enum Cmd {
     Estimate(estimate::EstimateArgs),
     /// The running set's topics: list them, measure a rate (hz), print messages (echo).
     Topic(topic::TopicArgs),
+    /// What a recording holds: channels, counts, rates, gaps, drops; CSV export; a flight plot.
+    Inspect(inspect::InspectArgs),
     /// Talk to the transmitter: arm, disarm, switch generation, status.
     Tx(tx::TxArgs),
     /// Benchmarks that print ratios against a baseline measured in the same run.
@@ -104,6 +107,7 @@ fn main() -> ExitCode {
         Cmd::Sim(a) => sim::main(a),
         Cmd::Tx(a) => tx::run(a),
         Cmd::Topic(a) => topic::run(a),
+        Cmd::Inspect(a) => inspect::run(a),
         Cmd::Up(a) => up::run(a),
         Cmd::Latency(a) => latency::run(a),
         Cmd::Status(a) => control::status(a),

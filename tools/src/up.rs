@@ -9,6 +9,7 @@ use std::time::Duration;
 
 use anyhow::bail;
 use clap::Args;
+use dualcam_record::policy::{Compress, FramePolicy};
 use dualcam_runtime::PortDecl;
 use dualcam_supervisor::run::{UpOptions, up};
 use dualcam_supervisor::{graph, manifest};
@@ -28,6 +29,74 @@ pub struct UpArgs {
     /// Parent of the run directories.
     #[arg(long, default_value = "runs")]
     pub runs: PathBuf,
+    #[command(flatten)]
+    pub record: RecordArgs,
+}
+
+/// Recording a run (`--record`, or the manifest's `[record]`).
+#[derive(Debug, Clone, Args)]
+pub struct RecordArgs {
+    /// Record every topic of the run to `recording.mcap` in its run directory.
+    #[arg(long)]
+    pub record: bool,
+    /// With --record: which frames' images to keep: all, every:N, none (headers always).
+    #[arg(long, requires = "record")]
+    pub frames: Option<FramePolicy>,
+    /// With --record: chunk compression.
+    #[arg(long, value_enum, requires = "record")]
+    pub compress: Option<Compress>,
+}
+
+impl RecordArgs {
+    /// The recording asked for: the flags over the manifest's `[record]`.
+    pub fn wanted(&self, m: &manifest::Manifest) -> Option<manifest::Record> {
+        let base = m.record.or(self.record.then_some(manifest::Record {
+            frames: FramePolicy::All,
+            compress: Compress::Zstd,
+        }))?;
+        Some(manifest::Record {
+            frames: self.frames.unwrap_or(base.frames),
+            compress: self.compress.unwrap_or(base.compress),
+        })
+    }
+}
+
+/// The arguments of a set's services that name files (relative to `workdir`): what a
+/// recording attaches, so that a replay runs on the same rig, tables and mission.
+pub fn file_args(m: &manifest::Manifest, workdir: &std::path::Path) -> Vec<String> {
+    let mut out: Vec<String> = Vec::new();
+    for s in &m.services {
+        for a in &s.spec.args {
+            let p = workdir.join(a);
+            if !a.starts_with('-') && p.is_file() && !out.contains(a) {
+                out.push(a.clone());
+            }
+        }
+    }
+    out
+}
+
+/// Adds the recorder to `m` when a recording is wanted: it subscribes the topics the set
+/// publishes (from its process graph) and attaches the files its arguments name.
+pub fn with_recorder(
+    m: &mut manifest::Manifest,
+    rec: Option<manifest::Record>,
+    workdir: &std::path::Path,
+    bin: &std::path::Path,
+) -> anyhow::Result<()> {
+    let Some(rec) = rec else { return Ok(()) };
+    let (graph, _) = process_graph(m, workdir)?;
+    let topics: Vec<String> = graph
+        .topics
+        .iter()
+        .filter(|(t, info)| {
+            !info.publishers.is_empty() && dualcam_record::topics::info(t).is_some()
+        })
+        .map(|(t, _)| t.clone())
+        .collect();
+    let attach = file_args(m, workdir);
+    m.add_recorder(&rec, &topics, &attach, bin)
+        .map_err(anyhow::Error::msg)
 }
 
 /// The process graph of a manifest: every service's ports as its binary declares them for
@@ -100,9 +169,12 @@ pub fn process_graph(
 pub fn run(a: UpArgs) -> anyhow::Result<()> {
     let bin = manifest::binary_dir()
         .ok_or_else(|| anyhow::anyhow!("cannot locate the dualcam executable"))?;
-    let m = manifest::load(&a.manifest, &bin).map_err(anyhow::Error::msg)?;
+    let mut m = manifest::load(&a.manifest, &bin).map_err(anyhow::Error::msg)?;
+    let workdir = std::env::current_dir()?;
+    let rec = a.record.wanted(&m);
+    with_recorder(&mut m, rec, &workdir, &bin)?;
     if a.dry_run {
-        let (graph, _) = process_graph(&m, &std::env::current_dir()?)?;
+        let (graph, _) = process_graph(&m, &workdir)?;
         println!(
             "manifest {} is valid; deployment {:?}; start order:",
             a.manifest.display(),
@@ -134,10 +206,11 @@ pub fn run(a: UpArgs) -> anyhow::Result<()> {
     let opt = UpOptions {
         duration,
         runs: a.runs.clone(),
-        workdir: std::env::current_dir()?,
+        workdir,
         status_lines: true,
     };
     let s = up(&m, &opt)?;
+    let recorded = m.services.iter().any(|s| s.spec.name == manifest::RECORDER);
     println!("--- summary ---");
     println!("ran {:.1} s, stopped by {}", s.seconds, s.stopped_by);
     if let Some(q) = &s.cpu_dma_latency {
@@ -178,9 +251,46 @@ pub fn run(a: UpArgs) -> anyhow::Result<()> {
             p.p50, p.p99, p.max, p.count
         );
     }
+    if recorded {
+        print_recording(&s.run_dir.join("recording.mcap"));
+    }
     println!("run directory: {}", s.run_dir.display());
     if let Some(f) = s.failed {
         bail!("{f}");
     }
     Ok(())
+}
+
+/// The recorder's summary of a run, in a few lines.
+pub fn print_recording(file: &std::path::Path) {
+    let beside = dualcam_record::service::summary_path(file);
+    let Ok(text) = std::fs::read_to_string(&beside) else {
+        println!(
+            "recording: no summary at {} (the recorder did not finish; dualcam inspect {} says what is readable)",
+            beside.display(),
+            file.display()
+        );
+        return;
+    };
+    let v: serde_json::Value = serde_json::from_str(&text).unwrap_or_default();
+    println!(
+        "recording {}: {:.1} MB, {:.2} MB/s, frames {}, compress {}, missed {}",
+        file.display(),
+        v["bytes"].as_f64().unwrap_or(0.0) / 1e6,
+        v["mb_per_s"].as_f64().unwrap_or(0.0),
+        v["frames"].as_str().unwrap_or("?"),
+        v["compress"].as_str().unwrap_or("?"),
+        v["missed_total"].as_u64().unwrap_or(0)
+    );
+    if let Some(topics) = v["topics"].as_object() {
+        for (t, c) in topics {
+            if c["missed"].as_u64().unwrap_or(0) > 0 || c["images_missed"].as_u64().unwrap_or(0) > 0
+            {
+                println!(
+                    "  {t}: recorded {} missed {} (queue full {}, seq gaps {}), images missed {}",
+                    c["recorded"], c["missed"], c["queue_full"], c["seq_gaps"], c["images_missed"]
+                );
+            }
+        }
+    }
 }

@@ -23,6 +23,11 @@
 //! heartbeat-deadline-ms = 500   # optional: overrides the deployment's
 //! restart-window-ms = 60000     # failures older than this leave the restart budget
 //! critical = true               # ended and not restarted: the set stops as failed
+//! ends-set = false              # its successful exit ends the run (a replay's player)
+//!
+//! [record]                      # optional: record every run (as dualcam up --record)
+//! frames = "all"                # all | every:N | none (the images; headers always)
+//! compress = "zstd"             # none | lz4 | zstd
 //! ```
 //!
 //! Errors name the file, the service and the field: unknown keys, a missing binary, a
@@ -32,6 +37,7 @@
 use std::collections::{BTreeMap, BTreeSet};
 use std::path::{Path, PathBuf};
 
+use dualcam_record::policy::{Compress, FramePolicy};
 use serde::Deserialize;
 
 /// `[deployment]`.
@@ -110,6 +116,10 @@ pub struct ServiceSpec {
     /// budget), the set stops as failed.
     #[serde(default = "default_critical")]
     pub critical: bool,
+    /// Its successful exit ends the run, as `--duration` would (a replay's player at the
+    /// end of its recording).
+    #[serde(default)]
+    pub ends_set: bool,
 }
 
 fn default_restart_window() -> u64 {
@@ -129,6 +139,33 @@ struct File {
     deployment: Deployment,
     #[serde(default)]
     service: Vec<ServiceSpec>,
+    record: Option<RecordSection>,
+}
+
+/// `[record]`: record every run of this manifest (as `dualcam up --record`).
+#[derive(Debug, Clone, Deserialize)]
+#[serde(deny_unknown_fields, rename_all = "kebab-case")]
+struct RecordSection {
+    #[serde(default = "default_frames")]
+    frames: String,
+    #[serde(default = "default_compress")]
+    compress: String,
+}
+
+fn default_frames() -> String {
+    "all".into()
+}
+fn default_compress() -> String {
+    "zstd".into()
+}
+
+/// What a recording keeps (`[record]`, or `dualcam up --record --frames … --compress …`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Record {
+    /// Which frames' images.
+    pub frames: FramePolicy,
+    /// Chunk compression.
+    pub compress: Compress,
 }
 
 /// A service, checked and resolved.
@@ -157,6 +194,88 @@ pub struct Manifest {
     pub text: String,
     pub deployment: Deployment,
     pub services: Vec<Service>,
+    /// `[record]`, when the manifest asks for every run to be recorded.
+    pub record: Option<Record>,
+}
+
+/// The name the recorder has in a set.
+pub const RECORDER: &str = "recorder";
+
+impl Manifest {
+    /// Adds the recorder to the set, first (so it records from the start and stops last),
+    /// not critical (the vehicle flies on if it fails), restarted on failure. `topics` are
+    /// the set's published topics; `attach` the files its arguments name.
+    pub fn add_recorder(
+        &mut self,
+        r: &Record,
+        topics: &[String],
+        attach: &[String],
+        bin_dir: &Path,
+    ) -> Result<(), ManifestError> {
+        if self.services.iter().any(|s| s.spec.name == RECORDER) {
+            return Err(ManifestError {
+                file: self.path.display().to_string(),
+                line: 0,
+                service: Some(RECORDER.into()),
+                key: "name".into(),
+                message: "a service is already called recorder; rename it to record this set"
+                    .into(),
+            });
+        }
+        let mut args = vec![
+            "--frames".to_string(),
+            r.frames.to_string(),
+            "--compress".into(),
+            r.compress.as_str().into(),
+        ];
+        if !topics.is_empty() {
+            args.push("--topics".into());
+            args.push(topics.join(","));
+        }
+        for a in attach {
+            args.push("--attach".into());
+            args.push(a.clone());
+        }
+        let binary = bin_dir.join("dualcam-recorder");
+        if !binary.is_file() {
+            return Err(ManifestError {
+                file: self.path.display().to_string(),
+                line: 0,
+                service: Some(RECORDER.into()),
+                key: "binary".into(),
+                message: format!(
+                    "{} does not exist (build the workspace: cargo build --release --workspace --bins)",
+                    binary.display()
+                ),
+            });
+        }
+        let spec = ServiceSpec {
+            name: RECORDER.into(),
+            binary: binary.display().to_string(),
+            args,
+            instance: Some(RECORDER.into()),
+            core: None,
+            priority: None,
+            restart: Restart::OnFailure,
+            max_restarts: default_max_restarts(),
+            backoff_ms: default_backoff(),
+            after: Vec::new(),
+            heartbeat_deadline_ms: None,
+            restart_window_ms: default_restart_window(),
+            critical: false,
+            ends_set: false,
+        };
+        self.services.insert(
+            0,
+            Service {
+                spec,
+                binary,
+                instance: RECORDER.into(),
+                deadline_ms: self.deployment.heartbeat_deadline_ms,
+            },
+        );
+        Ok(())
+    }
 }
 
 /// Where bare binary names are looked up: beside the running executable.
@@ -450,11 +569,25 @@ pub fn parse(path: &Path, text: &str, bin_dir: &Path) -> Result<Manifest, Manife
             }
         }
     }
+    let record = match &file.record {
+        None => None,
+        Some(r) => Some(Record {
+            frames: r
+                .frames
+                .parse()
+                .map_err(|e: String| whole("record.frames", e))?,
+            compress: r
+                .compress
+                .parse()
+                .map_err(|e: String| whole("record.compress", e))?,
+        }),
+    };
     Ok(Manifest {
         path: path.to_path_buf(),
         text: text.to_string(),
         deployment: file.deployment,
         services: order,
+        record,
     })
 }
 
@@ -480,6 +613,8 @@ pub fn expected_instance(binary: &str, args: &[String]) -> Option<String> {
         "dualcam-transmitter" => Some(value("--instance").unwrap_or_else(|| "transmitter".into())),
         "dualcam-estimator" => Some("estimator".into()),
         "dualcam-plant" => Some("plant".into()),
+        "dualcam-recorder" => Some("recorder".into()),
+        "dualcam-player" => Some("player".into()),
         _ => None,
     }
 }

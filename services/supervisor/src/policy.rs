@@ -55,6 +55,8 @@ pub struct ServicePlan {
     pub after: Vec<usize>,
     /// A controller (stopped first on the way down).
     pub controller: bool,
+    /// Its successful exit ends the run (a replay's player at the end of its file).
+    pub ends_set: bool,
 }
 
 impl ServicePlan {
@@ -78,6 +80,7 @@ impl ServicePlan {
                     .filter_map(|a| m.services.iter().position(|o| &o.spec.name == a))
                     .collect(),
                 controller: s.runs("dualcam-controller"),
+                ends_set: s.spec.ends_set,
             })
             .collect()
     }
@@ -245,6 +248,8 @@ pub struct Policy {
     set_ready_ms: Option<f64>,
     stopping: bool,
     failed: Option<String>,
+    /// The service whose successful exit ended the run (`ends-set`).
+    completed: Option<String>,
     starts: usize,
     actions: Vec<Action>,
 }
@@ -266,6 +271,7 @@ impl Policy {
             set_ready_ms: None,
             stopping: false,
             failed: None,
+            completed: None,
             starts: 0,
             actions: Vec::new(),
         }
@@ -274,6 +280,11 @@ impl Policy {
     /// The actions decided since the last call, in order.
     pub fn take_actions(&mut self) -> Vec<Action> {
         std::mem::take(&mut self.actions)
+    }
+
+    /// The `ends-set` service whose successful exit ended the run, if one did.
+    pub fn completed(&self) -> Option<&str> {
+        self.completed.as_deref()
     }
 
     /// Why the set must stop, once something made it fail.
@@ -441,6 +452,14 @@ impl Policy {
                     "{name} exited during start-up ({}); see its log",
                     exit.status
                 ));
+            }
+            // its job is done: the run ends, as by `--duration`
+            _ if exit.success && self.slots[i].plan.ends_set => {
+                self.slots[i].state = State::Down;
+                self.log(Event::Down {
+                    service: name.clone(),
+                });
+                self.completed.get_or_insert(name);
             }
             _ => {
                 let wanted = match self.slots[i].plan.restart {
@@ -729,6 +748,7 @@ mod tests {
             critical: true,
             after: after.to_vec(),
             controller: name.starts_with("controller"),
+            ends_set: false,
         }
     }
 
@@ -986,6 +1006,41 @@ mod tests {
         assert_eq!(d.count("give_up"), 1);
         d.advance(10_000 * MS);
         assert_eq!(d.p.slots[0].restarts, 3, "nothing restarts after a give-up");
+    }
+
+    #[test]
+    fn a_completed_ends_set_service_ends_the_run_and_a_failed_one_fails_it() {
+        let mut plans = vec![plan("tracker", &[]), plan("player", &[0])];
+        plans[1].ends_set = true;
+        plans[1].restart = Restart::Never;
+        let mut d = Driver::new(plans.clone());
+        d.tick();
+        d.all_beat();
+        d.tick();
+        d.all_beat();
+        assert!(d.p.completed().is_none());
+        d.exit(1, true);
+        assert_eq!(d.p.completed(), Some("player"));
+        assert!(d.p.failed().is_none(), "{:?}", d.p.failed());
+        // the same exit failing is a failure of a critical service, not a completion
+        let mut d = Driver::new(plans.clone());
+        d.tick();
+        d.all_beat();
+        d.tick();
+        d.all_beat();
+        d.exit(1, false);
+        assert!(d.p.completed().is_none());
+        assert!(d.p.failed().is_some_and(|f| f.contains("player")));
+        // without ends-set a clean exit of a never-restarted critical service fails the set
+        plans[1].ends_set = false;
+        let mut d = Driver::new(plans);
+        d.tick();
+        d.all_beat();
+        d.tick();
+        d.all_beat();
+        d.exit(1, true);
+        assert!(d.p.completed().is_none());
+        assert!(d.p.failed().is_some());
     }
 
     #[test]

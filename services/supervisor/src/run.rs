@@ -167,6 +167,11 @@ pub(crate) fn spawn(
             dualcam_runtime::supervision::SUPERVISOR_PID_ENV,
             supervisor.to_string(),
         )
+        // the run's directory (the recorder writes its file there)
+        .env(
+            dualcam_record::service::RUN_DIR_ENV,
+            logs.parent().unwrap_or(logs),
+        )
         .env_remove("NOTIFY_SOCKET")
         .env_remove("WATCHDOG_USEC")
         .env_remove("WATCHDOG_PID")
@@ -502,6 +507,11 @@ impl<'a> Supervisor<'a> {
                 && self.stop_reason.is_none()
             {
                 self.stop_reason = Some("duration".into());
+            }
+            if let Some(done) = self.policy.completed()
+                && self.stop_reason.is_none()
+            {
+                self.stop_reason = Some(format!("{done} completed"));
             }
         }
         drop(interval);

@@ -1,0 +1,17 @@
+//! Recording a set to MCAP and replaying it.
+//!
+//! - [`service`]: `dualcam-recorder`, every topic of a set into one MCAP file, at background
+//!   priority, never blocking the loop (what it cannot keep up with it counts as missed);
+//! - [`topics`]: the channels and schemas of a recording (exact JSON messages with their
+//!   JSON Schema, Foxglove's well-known schemas for images, overlays and transforms);
+//! - [`policy`]: what is kept and how losses are counted (pure);
+//! - [`writer`]: the file;
+//! - [`read`]: reading one back, whole or truncated;
+//! - [`player`]: `dualcam-player`, a recording's topics published again for a replay;
+//! - [`compare`]: a replay's messages against the recording's.
+
+pub mod policy;
+pub mod read;
+pub mod service;
+pub mod topics;
+pub mod writer;

@@ -1,0 +1,666 @@
+//! The recorder process: every topic of the set into one MCAP file.
+//!
+//! Two threads. The service's loop (normal scheduling, niced) takes each message off its
+//! subscriber as it comes, copies it (a frame's pixels only when the frame policy keeps the
+//! image and fewer than `--image-buffers` images are waiting), and hands it to the writer
+//! with a non-blocking send; the writer thread (nice 19) encodes and writes. Nothing the
+//! recorder does waits on the loop's services, and the loop never waits on the recorder:
+//! a full queue or no free image buffer is counted as missed per topic, as is a seq that
+//! never arrived (see [`crate::policy::Tally`]), and the summary says so.
+//!
+//! The writer also follows the supervisor's `events.log` (the run's events), and at the end
+//! writes the counts as the file's `dualcam.recorder.summary` metadata, finishes the file
+//! (index, footer) and writes the same summary beside it as `<file>.json`.
+
+use std::collections::BTreeMap;
+use std::io::{Read, Seek};
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+use std::sync::atomic::{AtomicUsize, Ordering};
+use std::sync::mpsc::{Receiver, RecvTimeoutError, SyncSender, TrySendError};
+use std::thread::JoinHandle;
+use std::time::{Duration, Instant};
+
+use anyhow::Context;
+use dualcam_ipc::{
+    Actuation, BlobList, ControlCommand, ControllerState, Frame, Heartbeat, PlantState,
+    PoseEstimate, TransmitterControl, TransmitterStatus, Trigger, names,
+};
+use dualcam_runtime::{
+    ActorSpec, Event, EventSubscriber, Exit, Flow, LoopCtx, Qos, Service, supervision,
+};
+use serde::Serialize;
+
+use crate::policy::{Compress, FramePolicy, Tally, TopicCount};
+use crate::topics::{self, FrameHeader, Msg, TOPICS};
+use crate::writer::{Clock, FileOptions, McapFile, realtime_ns};
+
+/// The environment variable in which the supervisor gives every service its run directory.
+pub const RUN_DIR_ENV: &str = "DUALCAM_RUN_DIR";
+
+/// Arguments of `dualcam-recorder`.
+#[derive(Debug, Clone, clap::Args)]
+pub struct RecorderArgs {
+    /// The MCAP file to write (it must not exist); default `recording.mcap` in the run
+    /// directory (`$DUALCAM_RUN_DIR`, which `dualcam up` sets).
+    #[arg(long)]
+    pub out: Option<PathBuf>,
+    /// Which frames' images to write: all, every:N (seq a multiple of N) or none; every
+    /// frame's header and trace are written whatever this says.
+    #[arg(long, default_value = "all")]
+    pub frames: FramePolicy,
+    /// Chunk compression.
+    #[arg(long, value_enum, default_value_t = Compress::Zstd)]
+    pub compress: Compress,
+    /// The topics to subscribe, comma-separated (default: every topic a set can have).
+    #[arg(long, value_delimiter = ',', value_parser = parse_topic)]
+    pub topics: Vec<String>,
+    /// A file to attach (the rig, a colour table, a mission, the transmitter's config),
+    /// under the name given here.
+    #[arg(long = "attach")]
+    pub attach: Vec<PathBuf>,
+    /// The supervisor's event log to follow (default: `events.log` of the run directory,
+    /// when there is one).
+    #[arg(long)]
+    pub events: Option<PathBuf>,
+    /// Images waiting for the writer at most (each 600 KB); beyond, a frame's image is
+    /// missed and its header still recorded.
+    #[arg(long, default_value_t = 32, value_parser = clap::value_parser!(u32).range(1..=4096))]
+    pub image_buffers: u32,
+    /// Messages waiting for the writer at most; beyond, a message is missed.
+    #[arg(long, default_value_t = 4096, value_parser = clap::value_parser!(u32).range(16..=1_000_000))]
+    pub queue: u32,
+    /// The niceness of the receiving thread (the writer runs at 19).
+    #[arg(long, default_value_t = 5, value_parser = clap::value_parser!(i32).range(0..=19))]
+    pub nice: i32,
+}
+
+fn parse_topic(s: &str) -> Result<String, String> {
+    match topics::info(s) {
+        Some(i) => Ok(i.topic.to_string()),
+        None => Err(format!(
+            "no topic {s:?} a recorder knows; the topics: {}",
+            TOPICS
+                .iter()
+                .map(|i| i.topic)
+                .collect::<Vec<_>>()
+                .join(", ")
+        )),
+    }
+}
+
+impl RecorderArgs {
+    /// Whether `topic` is subscribed.
+    pub fn wants(&self, topic: &str) -> bool {
+        self.topics.is_empty() || self.topics.iter().any(|t| t == topic)
+    }
+
+    fn run_dir() -> Option<PathBuf> {
+        std::env::var_os(RUN_DIR_ENV).map(PathBuf::from)
+    }
+
+    /// The file to write.
+    pub fn out_path(&self) -> anyhow::Result<PathBuf> {
+        match (&self.out, Self::run_dir()) {
+            (Some(p), _) => Ok(p.clone()),
+            (None, Some(d)) => Ok(d.join("recording.mcap")),
+            (None, None) => anyhow::bail!(
+                "no --out, and no run directory (${RUN_DIR_ENV}, which dualcam up sets): say where to write the recording"
+            ),
+        }
+    }
+
+    fn events_path(&self) -> Option<PathBuf> {
+        self.events
+            .clone()
+            .or_else(|| Self::run_dir().map(|d| d.join("events.log")))
+    }
+}
+
+dualcam_runtime::ports! {
+    /// The recorder's ports: a subscriber on every topic it records.
+    pub struct RecorderPorts(a: RecorderArgs) {
+        inputs RecorderInput {
+            /// The cameras' trigger.
+            Trigger => trigger: Trigger = names::TRIGGER, Qos::TRIGGER, when a.wants(names::TRIGGER);
+            /// Ground frames.
+            FramesGround => frames_ground: Frame = names::FRAMES_GROUND, Qos::FRAMES,
+                when a.wants(names::FRAMES_GROUND);
+            /// On-board frames.
+            FramesOnboard => frames_onboard: Frame = names::FRAMES_ONBOARD, Qos::FRAMES,
+                when a.wants(names::FRAMES_ONBOARD);
+            /// Ground blobs.
+            BlobsGround => blobs_ground: BlobList = names::BLOBS_GROUND, Qos::STREAM,
+                when a.wants(names::BLOBS_GROUND);
+            /// On-board blobs.
+            BlobsOnboard => blobs_onboard: BlobList = names::BLOBS_ONBOARD, Qos::STREAM,
+                when a.wants(names::BLOBS_ONBOARD);
+            /// Poses.
+            Pose => pose: PoseEstimate = names::POSE, Qos::STREAM, when a.wants(names::POSE);
+            /// Commands of every generation.
+            Command => command: ControlCommand = names::COMMAND, Qos::MULTI,
+                when a.wants(names::COMMAND);
+            /// The controllers' state.
+            ControllerState => controller_state: ControllerState = names::CONTROLLER_STATE,
+                Qos::LATEST, when a.wants(names::CONTROLLER_STATE);
+            /// Actuations.
+            Actuation => actuation: Actuation = names::ACTUATION, Qos::STREAM,
+                when a.wants(names::ACTUATION);
+            /// The transmitter's status.
+            TxStatus => tx_status: TransmitterStatus = names::TRANSMITTER_STATUS, Qos::LATEST,
+                when a.wants(names::TRANSMITTER_STATUS);
+            /// The transmitter's control requests.
+            TxControl => tx_control: TransmitterControl = names::TRANSMITTER_CONTROL,
+                Qos::MULTI, when a.wants(names::TRANSMITTER_CONTROL);
+            /// Plant truth.
+            Plant => plant: PlantState = names::PLANT, Qos::STREAM, when a.wants(names::PLANT);
+            /// Every service's heartbeat.
+            Heartbeat => heartbeat: Heartbeat = names::HEARTBEAT, Qos::HEARTBEAT,
+                when a.wants(names::HEARTBEAT);
+        }
+        outputs {}
+    }
+}
+
+/// One message for the writer.
+struct Item {
+    topic: &'static str,
+    log_time: u64,
+    msg: Msg,
+}
+
+/// What the recorder did, printed as one JSON line at the end and written beside the file.
+#[derive(Debug, Clone, Default, Serialize)]
+pub struct RecorderSummary {
+    /// The file.
+    pub file: PathBuf,
+    /// Its size, bytes.
+    pub bytes: u64,
+    /// Seconds recorded.
+    pub seconds: f64,
+    /// Megabytes (10⁶ B) written per second.
+    pub mb_per_s: f64,
+    /// The frame policy and compression.
+    pub frames: String,
+    /// Chunk compression.
+    pub compress: String,
+    /// The writer thread's niceness.
+    pub writer_nice: Nice,
+    /// The receiving thread's niceness.
+    pub receiver_nice: Nice,
+    /// Supervisor events written.
+    pub events: u64,
+    /// Messages missed over every topic.
+    pub missed_total: u64,
+    /// Per topic.
+    pub topics: BTreeMap<String, TopicCount>,
+    /// Why the writer stopped early, if it did (the file is then truncated).
+    pub writer_error: Option<String>,
+}
+
+/// A thread's niceness as asked, and as applied (`None`, with the refusal, when not).
+#[derive(Debug, Clone, Default, Serialize)]
+pub struct Nice {
+    /// Applied.
+    pub applied: Option<i32>,
+    /// Why not.
+    pub refused: Option<String>,
+}
+
+impl From<Result<i32, String>> for Nice {
+    fn from(r: Result<i32, String>) -> Self {
+        match r {
+            Ok(n) => Self {
+                applied: Some(n),
+                refused: None,
+            },
+            Err(e) => Self {
+                applied: None,
+                refused: Some(e),
+            },
+        }
+    }
+}
+
+/// The recorder's state.
+pub struct RecorderService {
+    frames: FramePolicy,
+    image_limit: usize,
+    images_in_flight: Arc<AtomicUsize>,
+    tx: Option<SyncSender<Item>>,
+    writer: Option<JoinHandle<WriterEnd>>,
+    tally: Tally,
+    out: PathBuf,
+    compress: Compress,
+    started: Instant,
+    receiver_nice: Result<i32, String>,
+    writer_nice: Arc<std::sync::Mutex<Result<i32, String>>>,
+}
+
+struct WriterEnd {
+    file: Option<McapFile>,
+    error: Option<String>,
+}
+
+/// Sets the calling thread's niceness.
+fn set_nice(n: i32) -> Result<i32, String> {
+    // SAFETY: gettid and setpriority take plain integers and touch only this thread.
+    let r = unsafe { libc::setpriority(libc::PRIO_PROCESS, libc::gettid() as libc::id_t, n) };
+    if r == 0 {
+        Ok(n)
+    } else {
+        Err(format!(
+            "setpriority({n}): {}",
+            std::io::Error::last_os_error()
+        ))
+    }
+}
+
+impl Service for RecorderService {
+    const BINARY: &'static str = "dualcam-recorder";
+    const ABOUT: &'static str = "Records every topic of the set into one MCAP file";
+    type Ports = RecorderPorts;
+    type Summary = RecorderSummary;
+
+    fn spec(_: &RecorderArgs) -> ActorSpec {
+        ActorSpec::new("recorder", "recorder")
+    }
+
+    fn start(a: &RecorderArgs) -> anyhow::Result<Self> {
+        let out = a.out_path()?;
+        if out.exists() {
+            anyhow::bail!(
+                "{} exists: a recording is never overwritten; remove it or give another --out",
+                out.display()
+            );
+        }
+        let mut attachments = Vec::new();
+        for p in &a.attach {
+            let data = std::fs::read(p)
+                .with_context(|| format!("--attach {}: cannot read it", p.display()))?;
+            attachments.push((p.display().to_string(), data));
+        }
+        if let Some(d) = RecorderArgs::run_dir() {
+            let m = d.join("manifest.toml");
+            if let Ok(data) = std::fs::read(&m) {
+                attachments.push(("manifest.toml".into(), data));
+            }
+        }
+        let clock = Clock::now();
+        let mut run = BTreeMap::new();
+        let cwd = std::env::current_dir().unwrap_or_default();
+        run.insert("workdir".into(), cwd.display().to_string());
+        run.insert("frames".into(), a.frames.to_string());
+        run.insert("started_unix_ns".into(), realtime_ns().to_string());
+        run.insert("version".into(), env!("CARGO_PKG_VERSION").into());
+        if let Some(d) = RecorderArgs::run_dir() {
+            run.insert("run_dir".into(), d.display().to_string());
+        }
+        if let Ok(pid) = std::env::var(supervision::SUPERVISOR_PID_ENV) {
+            run.insert("supervisor_pid".into(), pid);
+        }
+        let mut file = McapFile::create(
+            &out,
+            &FileOptions {
+                compress: a.compress,
+                run,
+            },
+            clock,
+        )?;
+        for (name, data) in &attachments {
+            let media = if name.ends_with(".toml") {
+                "application/toml"
+            } else {
+                "text/plain"
+            };
+            file.attach(name, media, data)?;
+        }
+        let (tx, rx) = std::sync::mpsc::sync_channel(a.queue as usize);
+        let in_flight = Arc::new(AtomicUsize::new(0));
+        let writer_nice = Arc::new(std::sync::Mutex::new(Err("not started".to_string())));
+        let writer = {
+            let in_flight = Arc::clone(&in_flight);
+            let nice = Arc::clone(&writer_nice);
+            let events = a.events_path();
+            std::thread::Builder::new()
+                .name("mcap-writer".into())
+                .spawn(move || {
+                    let n = set_nice(19);
+                    if let Err(e) = &n {
+                        tracing::warn!("the writer runs at normal priority: {e}");
+                    }
+                    if let Ok(mut g) = nice.lock() {
+                        *g = n;
+                    }
+                    write_loop(file, rx, in_flight, events)
+                })
+                .context("starting the writer thread")?
+        };
+        // the loop's thread (this one); the writer set its own
+        let receiver_nice = set_nice(a.nice);
+        if let Err(e) = &receiver_nice {
+            tracing::warn!("the receiver runs at normal priority: {e}");
+        }
+        Ok(Self {
+            frames: a.frames,
+            image_limit: a.image_buffers as usize,
+            images_in_flight: in_flight,
+            tx: Some(tx),
+            writer: Some(writer),
+            tally: Tally::default(),
+            out,
+            compress: a.compress,
+            started: Instant::now(),
+            receiver_nice,
+            writer_nice,
+        })
+    }
+
+    fn opened(&mut self, _: &RecorderPorts, _: &dualcam_runtime::Actor) -> anyhow::Result<()> {
+        self.started = Instant::now();
+        Ok(())
+    }
+
+    fn handle(
+        &mut self,
+        event: Event<RecorderInput>,
+        p: &RecorderPorts,
+        ctx: &mut LoopCtx,
+    ) -> anyhow::Result<Flow> {
+        let Event::Input(input) = event else {
+            return Ok(Flow::Continue);
+        };
+        use RecorderInput as I;
+        match input {
+            I::Trigger => self.take(&p.trigger, names::TRIGGER, ctx, |m| Msg::Trigger(*m)),
+            I::FramesGround => self.frames(&p.frames_ground, names::FRAMES_GROUND, ctx),
+            I::FramesOnboard => self.frames(&p.frames_onboard, names::FRAMES_ONBOARD, ctx),
+            I::BlobsGround => self.take(&p.blobs_ground, names::BLOBS_GROUND, ctx, |m| {
+                Msg::Blobs(*m)
+            }),
+            I::BlobsOnboard => self.take(&p.blobs_onboard, names::BLOBS_ONBOARD, ctx, |m| {
+                Msg::Blobs(*m)
+            }),
+            I::Pose => self.take(&p.pose, names::POSE, ctx, |m| Msg::Pose(*m)),
+            I::Command => self.take(&p.command, names::COMMAND, ctx, |m| Msg::Command(*m)),
+            I::ControllerState => {
+                self.take(&p.controller_state, names::CONTROLLER_STATE, ctx, |m| {
+                    Msg::ControllerState(Box::new(*m))
+                })
+            }
+            I::Actuation => self.take(&p.actuation, names::ACTUATION, ctx, |m| Msg::Actuation(*m)),
+            I::TxStatus => self.take(&p.tx_status, names::TRANSMITTER_STATUS, ctx, |m| {
+                Msg::TxStatus(*m)
+            }),
+            I::TxControl => self.take(&p.tx_control, names::TRANSMITTER_CONTROL, ctx, |m| {
+                Msg::TxControl(*m)
+            }),
+            I::Plant => self.take(&p.plant, names::PLANT, ctx, |m| Msg::Plant(*m)),
+            I::Heartbeat => self.take(&p.heartbeat, names::HEARTBEAT, ctx, |m| Msg::Heartbeat(*m)),
+        }
+        if self.writer.as_ref().is_some_and(|w| w.is_finished()) {
+            // the writer gave up (a full disk): the summary says why
+            return Ok(Flow::Stop);
+        }
+        Ok(Flow::Continue)
+    }
+
+    fn finish(
+        mut self,
+        _: Exit,
+        _: &RecorderPorts,
+        _: &LoopCtx,
+    ) -> anyhow::Result<RecorderSummary> {
+        drop(self.tx.take());
+        let end = match self.writer.take().map(JoinHandle::join) {
+            Some(Ok(end)) => end,
+            Some(Err(_)) => WriterEnd {
+                file: None,
+                error: Some("the writer thread panicked".into()),
+            },
+            None => WriterEnd {
+                file: None,
+                error: Some("no writer".into()),
+            },
+        };
+        let seconds = self.started.elapsed().as_secs_f64();
+        let mut s = RecorderSummary {
+            file: self.out.clone(),
+            seconds,
+            frames: self.frames.to_string(),
+            compress: self.compress.as_str().into(),
+            writer_nice: self
+                .writer_nice
+                .lock()
+                .map_or(Err("unknown".into()), |g| g.clone())
+                .into(),
+            receiver_nice: self.receiver_nice.clone().into(),
+            writer_error: end.error,
+            ..RecorderSummary::default()
+        };
+        if let Some(file) = end.file {
+            self.tally.merge(&file.tally);
+            s.events = file.events;
+            s.topics = self.tally.counts().clone();
+            s.missed_total = s.topics.values().map(|c| c.missed).sum();
+            let json = serde_json::to_string(&s).unwrap_or_default();
+            let mut meta = BTreeMap::new();
+            meta.insert("json".to_string(), json);
+            match file.finish(meta) {
+                Ok(bytes) => s.bytes = bytes,
+                Err(e) => s.writer_error = Some(e.to_string()),
+            }
+        } else {
+            s.topics = self.tally.counts().clone();
+            s.missed_total = s.topics.values().map(|c| c.missed).sum();
+            s.bytes = std::fs::metadata(&self.out).map_or(0, |m| m.len());
+        }
+        s.mb_per_s = s.bytes as f64 / 1e6 / seconds.max(1e-9);
+        let beside = self.out.with_extension("json");
+        if let Err(e) = std::fs::write(&beside, serde_json::to_string_pretty(&s)?) {
+            tracing::warn!("cannot write {}: {e}", beside.display());
+        }
+        if let Some(e) = &s.writer_error {
+            anyhow::bail!("the recording {} is incomplete: {e}", self.out.display());
+        }
+        Ok(s)
+    }
+}
+
+impl RecorderService {
+    fn send(&mut self, topic: &'static str, msg: Msg, ctx: &mut LoopCtx) {
+        self.tally.arrived(
+            topic,
+            topics::info(topic)
+                .filter(|i| i.seq_counted)
+                .and_then(|_| msg.seq()),
+        );
+        let Some(tx) = &self.tx else { return };
+        let image = matches!(msg, Msg::Frame(_, Some(_)));
+        let item = Item {
+            topic,
+            log_time: realtime_ns(),
+            msg,
+        };
+        let taken = match tx.try_send(item) {
+            Ok(()) => true,
+            Err(TrySendError::Full(_)) => false,
+            Err(TrySendError::Disconnected(_)) => false,
+        };
+        if !taken {
+            ctx.dropped += 1;
+            if image {
+                self.images_in_flight.fetch_sub(1, Ordering::AcqRel);
+            }
+        } else {
+            ctx.produced += 1;
+        }
+        self.tally.queued(topic, taken);
+    }
+
+    fn take<T: std::fmt::Debug + iceoryx2::prelude::ZeroCopySend + 'static>(
+        &mut self,
+        port: &Option<EventSubscriber<T>>,
+        topic: &'static str,
+        ctx: &mut LoopCtx,
+        f: impl Fn(&T) -> Msg,
+    ) {
+        let Some(port) = port else { return };
+        let mut got = Vec::new();
+        port.drain(|m| got.push(f(m)));
+        for m in got {
+            self.send(topic, m, ctx);
+        }
+    }
+
+    fn frames(
+        &mut self,
+        port: &Option<EventSubscriber<Frame>>,
+        topic: &'static str,
+        ctx: &mut LoopCtx,
+    ) {
+        let Some(port) = port else { return };
+        let mut got = Vec::new();
+        let mut lost_images = 0;
+        port.drain(|f| {
+            let keep = self.frames.keeps(f.trace.seq);
+            let px = if keep
+                && self.images_in_flight.fetch_add(1, Ordering::AcqRel) < self.image_limit
+            {
+                Some(f.pixels().to_vec())
+            } else {
+                if keep {
+                    self.images_in_flight.fetch_sub(1, Ordering::AcqRel);
+                    lost_images += 1;
+                }
+                None
+            };
+            got.push(Msg::Frame(FrameHeader::of(f, px.is_some()), px));
+        });
+        for _ in 0..lost_images {
+            self.tally.image(topic, false);
+        }
+        for m in got {
+            if matches!(m, Msg::Frame(_, Some(_))) {
+                self.tally.image(topic, true);
+            }
+            self.send(topic, m, ctx);
+        }
+    }
+}
+
+/// The writer thread: messages to the file until the receiver hangs up, the event log
+/// followed every 200 ms.
+fn write_loop(
+    mut file: McapFile,
+    rx: Receiver<Item>,
+    in_flight: Arc<AtomicUsize>,
+    events: Option<PathBuf>,
+) -> WriterEnd {
+    let mut follow = events.map(EventFollower::new);
+    let mut next_poll = Instant::now();
+    loop {
+        let r = rx.recv_timeout(Duration::from_millis(200));
+        let done = matches!(r, Err(RecvTimeoutError::Disconnected));
+        if let Ok(item) = r {
+            let image = matches!(item.msg, Msg::Frame(_, Some(_)));
+            let w = file.write(item.topic, item.log_time, item.msg);
+            if image {
+                in_flight.fetch_sub(1, Ordering::AcqRel);
+            }
+            if let Err(e) = w {
+                return WriterEnd {
+                    file: None,
+                    error: Some(e.to_string()),
+                };
+            }
+        }
+        if done || Instant::now() >= next_poll {
+            next_poll = Instant::now() + Duration::from_millis(200);
+            if let Some(f) = follow.as_mut() {
+                for line in f.new_lines() {
+                    if let Err(e) = file.event(&line, realtime_ns()) {
+                        return WriterEnd {
+                            file: None,
+                            error: Some(e.to_string()),
+                        };
+                    }
+                }
+            }
+        }
+        if done {
+            return WriterEnd {
+                file: Some(file),
+                error: None,
+            };
+        }
+    }
+}
+
+/// Reads the lines appended to a file since the last call (a partial last line waits).
+struct EventFollower {
+    path: PathBuf,
+    offset: u64,
+    partial: String,
+}
+
+impl EventFollower {
+    fn new(path: PathBuf) -> Self {
+        Self {
+            path,
+            offset: 0,
+            partial: String::new(),
+        }
+    }
+
+    fn new_lines(&mut self) -> Vec<String> {
+        let Ok(mut f) = std::fs::File::open(&self.path) else {
+            return Vec::new();
+        };
+        if f.seek(std::io::SeekFrom::Start(self.offset)).is_err() {
+            return Vec::new();
+        }
+        let mut text = String::new();
+        let Ok(n) = f.read_to_string(&mut text) else {
+            return Vec::new();
+        };
+        self.offset += n as u64;
+        self.partial.push_str(&text);
+        let mut lines: Vec<String> = self.partial.split('\n').map(str::to_string).collect();
+        self.partial = lines.pop().unwrap_or_default();
+        lines.retain(|l| !l.trim().is_empty());
+        lines
+    }
+}
+
+/// The file a recorder writes beside its recording: its summary.
+pub fn summary_path(recording: &Path) -> PathBuf {
+    recording.with_extension("json")
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_follower_returns_whole_lines_once() {
+        let dir = tempfile::tempdir().unwrap();
+        let p = dir.path().join("events.log");
+        let mut f = EventFollower::new(p.clone());
+        assert!(f.new_lines().is_empty(), "no file yet");
+        std::fs::write(&p, "{\"a\":1}\n{\"b\":").unwrap();
+        assert_eq!(f.new_lines(), ["{\"a\":1}"]);
+        use std::io::Write;
+        let mut h = std::fs::OpenOptions::new().append(true).open(&p).unwrap();
+        h.write_all(b"2}\n\n{\"c\":3}\n").unwrap();
+        assert_eq!(f.new_lines(), ["{\"b\":2}", "{\"c\":3}"]);
+        assert!(f.new_lines().is_empty());
+    }
+
+    #[test]
+    fn unknown_topics_are_refused_with_the_list() {
+        let e = parse_topic("poses").unwrap_err();
+        assert!(e.contains("pose") && e.contains("frames/ground"), "{e}");
+        assert_eq!(parse_topic("pose").unwrap(), "pose");
+    }
+}
