@@ -547,6 +547,38 @@ pub struct Trigger {
     pub yaw_pitch_roll: [f64; 3],
 }
 
+/// The recorder's progress on the streams a replay compares: the last seq it has taken of
+/// each (`recorder/progress`, published when its `--progress` is on). A lock-step replay
+/// waits for it, so that a replay never outruns its own recording.
+#[derive(
+    Debug,
+    Clone,
+    Copy,
+    PartialEq,
+    Eq,
+    Default,
+    ZeroCopySend,
+    serde::Serialize,
+    serde::Deserialize,
+    schemars::JsonSchema,
+)]
+#[type_name("dualcam::RecorderProgress@1")]
+#[repr(C)]
+pub struct RecorderProgress {
+    /// CLOCK_MONOTONIC stamp.
+    pub stamp_ns: u64,
+    /// Messages taken so far, over every topic.
+    pub messages: u64,
+    /// Seq of the last command, pose, ground and on-board blob list taken (0: none yet).
+    pub last_command_seq: u64,
+    /// Of the last pose.
+    pub last_pose_seq: u64,
+    /// Of the last ground and on-board blob lists.
+    pub last_blobs_seq: [u64; 2],
+    /// How many of each were taken (command, pose, ground blobs, on-board blobs).
+    pub taken: [u64; 4],
+}
+
 /// Most services a supervisor status lists.
 pub const MAX_SERVICES: usize = 24;
 

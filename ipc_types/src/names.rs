@@ -30,6 +30,8 @@ pub const PLANT: &str = "plant";
 pub const SUPERVISOR_CONTROL: &str = "supervisor/control";
 /// Heartbeats of every service.
 pub const HEARTBEAT: &str = "heartbeat";
+/// The recorder's progress: [`crate::RecorderProgress`].
+pub const RECORDER_PROGRESS: &str = "recorder/progress";
 /// The two-process frame relay of the foundation demo.
 pub const RELAY_FRAMES: &str = "relay/frames";
 

@@ -18,6 +18,7 @@ mod latency;
 mod plot;
 mod pose_compare;
 mod relay;
+mod replay;
 mod sim;
 mod swap;
 mod topic;
@@ -64,6 +65,9 @@ enum Cmd {
     Topic(topic::TopicArgs),
     /// What a recording holds: channels, counts, rates, gaps, drops; CSV export; a flight plot.
     Inspect(inspect::InspectArgs),
+    /// Replay a recording through the real processes (the replaced ones' topics from the file)
+    /// and compare what they make with what was recorded.
+    Replay(replay::ReplayArgs),
     /// Talk to the transmitter: arm, disarm, switch generation, status.
     Tx(tx::TxArgs),
     /// Benchmarks that print ratios against a baseline measured in the same run.
@@ -108,6 +112,7 @@ fn main() -> ExitCode {
         Cmd::Tx(a) => tx::run(a),
         Cmd::Topic(a) => topic::run(a),
         Cmd::Inspect(a) => inspect::run(a),
+        Cmd::Replay(a) => replay::run(a),
         Cmd::Up(a) => up::run(a),
         Cmd::Latency(a) => latency::run(a),
         Cmd::Status(a) => control::status(a),

@@ -81,6 +81,7 @@ pub fn file_args(m: &manifest::Manifest, workdir: &std::path::Path) -> Vec<Strin
 pub fn with_recorder(
     m: &mut manifest::Manifest,
     rec: Option<manifest::Record>,
+    extra: &[String],
     workdir: &std::path::Path,
     bin: &std::path::Path,
 ) -> anyhow::Result<()> {
@@ -95,7 +96,7 @@ pub fn with_recorder(
         .map(|(t, _)| t.clone())
         .collect();
     let attach = file_args(m, workdir);
-    m.add_recorder(&rec, &topics, &attach, bin)
+    m.add_recorder(&rec, &topics, &attach, extra, bin)
         .map_err(anyhow::Error::msg)
 }
 
@@ -172,7 +173,7 @@ pub fn run(a: UpArgs) -> anyhow::Result<()> {
     let mut m = manifest::load(&a.manifest, &bin).map_err(anyhow::Error::msg)?;
     let workdir = std::env::current_dir()?;
     let rec = a.record.wanted(&m);
-    with_recorder(&mut m, rec, &workdir, &bin)?;
+    with_recorder(&mut m, rec, &[], &workdir, &bin)?;
     if a.dry_run {
         let (graph, _) = process_graph(&m, &workdir)?;
         println!(

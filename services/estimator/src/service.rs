@@ -109,6 +109,9 @@ pub struct Estimator {
     /// Ground lists waiting for their partners, oldest first, with when they came.
     waiting: VecDeque<(BlobList, u64)>,
     last_onboard_ns: Option<u64>,
+    /// When the first ground list came (an on-board stream never seen is stale only once
+    /// `stale_ns` has passed since).
+    first_ground_ns: Option<u64>,
     /// The newest on-board list's trace (to tell when a ground list's partner was lost).
     newest_onboard: Option<dualcam_ipc::Trace>,
     filters: Option<([AlphaBeta; 3], [AlphaBeta; 3], u64)>,
@@ -136,6 +139,7 @@ impl Estimator {
             onboard: VecDeque::with_capacity(16),
             waiting: VecDeque::with_capacity(MAX_WAITING),
             last_onboard_ns: None,
+            first_ground_ns: None,
             newest_onboard: None,
             filters: None,
             summary: EstimatorSummary::default(),
@@ -161,9 +165,14 @@ impl Estimator {
         self.onboard.remove(idx).map(|(o, _)| o)
     }
 
+    /// Nothing from the on-board stream for `stale_ns`: since its last list, or, when none
+    /// came yet, since the first ground list (at start-up the first pair is waited for, so
+    /// that which camera's first list comes first does not decide the first pose).
     fn onboard_stale(&self, now: u64) -> bool {
-        self.last_onboard_ns
-            .is_none_or(|t| now.saturating_sub(t) > self.stale_ns)
+        match self.last_onboard_ns.or(self.first_ground_ns) {
+            Some(t) => now.saturating_sub(t) > self.stale_ns,
+            None => true,
+        }
     }
 
     /// Whether the on-board stream has passed `g`: its partner can no longer come (both
@@ -223,6 +232,7 @@ impl Estimator {
         {
             out.push(self.make(&old, None));
         }
+        self.first_ground_ns.get_or_insert(now);
         self.waiting.push_back((*list, now));
         self.resolve(now, &mut out);
         out
@@ -601,6 +611,30 @@ mod tests {
         let est = e.on_tick(3_140_000_000);
         assert_eq!(est.len(), 1, "expired");
         assert_eq!((est[0].fallback, est[0].valid), (1, 1));
+    }
+
+    #[test]
+    fn at_start_up_the_first_pair_is_waited_for_and_a_missing_camera_falls_back_later() {
+        // the ground camera's first list comes before any on-board one: it waits for it
+        let mut e = estimator(Pairing::Seq);
+        let t0 = 5_000_000_000u64;
+        let (g, o) = lists(0, t0, 0);
+        assert!(
+            e.on_ground(&g, t0).is_empty(),
+            "the first pair is waited for"
+        );
+        let out = e.on_onboard(&o, t0 + 300_000);
+        assert_eq!((out.len(), out[0].fallback), (1, 0));
+        // no on-board camera at all: ground-only poses once the pair timeout passes, and at
+        // once after the stale time
+        let mut e = estimator(Pairing::Seq);
+        let (g, _) = lists(0, t0, 0);
+        assert!(e.on_ground(&g, t0).is_empty());
+        let out = e.on_tick(t0 + 20_000_000);
+        assert_eq!((out.len(), out[0].fallback), (1, 1));
+        let (g, _) = lists(9, t0 + 300_000_000, 0);
+        let out = e.on_ground(&g, t0 + 300_000_000);
+        assert_eq!((out.len(), out[0].fallback), (1, 1), "stale: at once");
     }
 
     #[test]

@@ -10,6 +10,8 @@
 //! - [`player`]: `dualcam-player`, a recording's topics published again for a replay;
 //! - [`compare`]: a replay's messages against the recording's.
 
+pub mod compare;
+pub mod player;
 pub mod policy;
 pub mod read;
 pub mod service;

@@ -132,6 +132,15 @@ impl Recording {
     /// Every readable message, in file order; a damaged file gives those before the
     /// damage and says what it was.
     pub fn scan(&self) -> Scan {
+        let mut messages = Vec::new();
+        let mut scan = self.visit(|m| messages.push(m));
+        scan.messages = messages;
+        scan
+    }
+
+    /// Calls `f` on every readable message in file order without keeping them (a long
+    /// recording's images need not all be in memory); the scan returned has no messages.
+    pub fn visit(&self, mut f: impl FnMut(Message)) -> Scan {
         let finished = self.finished();
         let opts = if finished {
             Default::default()
@@ -149,9 +158,10 @@ impl Recording {
                 return scan;
             }
         };
+        let mut n = 0u64;
         for m in stream {
             match m {
-                Ok(m) => scan.messages.push(Message {
+                Ok(m) => f(Message {
                     channel: m.channel.topic.clone(),
                     schema: m
                         .channel
@@ -164,15 +174,15 @@ impl Recording {
                     data: m.data.into_owned(),
                 }),
                 Err(e) => {
-                    scan.damage = Some(format!("after {} messages: {e}", scan.messages.len()));
+                    scan.damage = Some(format!("after {n} messages: {e}"));
                     break;
                 }
             }
+            n += 1;
         }
         if scan.damage.is_none() && !finished {
             scan.damage = Some(format!(
-                "the file ends without its footer after {} messages (the recorder did not finish it)",
-                scan.messages.len()
+                "the file ends without its footer after {n} messages (the recorder did not finish it)"
             ));
         }
         scan

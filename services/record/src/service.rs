@@ -24,7 +24,7 @@ use std::time::{Duration, Instant};
 use anyhow::Context;
 use dualcam_ipc::{
     Actuation, BlobList, ControlCommand, ControllerState, Frame, Heartbeat, PlantState,
-    PoseEstimate, TransmitterControl, TransmitterStatus, Trigger, names,
+    PoseEstimate, RecorderProgress, TransmitterControl, TransmitterStatus, Trigger, names,
 };
 use dualcam_runtime::{
     ActorSpec, Event, EventSubscriber, Exit, Flow, LoopCtx, Qos, Service, supervision,
@@ -70,6 +70,10 @@ pub struct RecorderArgs {
     /// Messages waiting for the writer at most; beyond, a message is missed.
     #[arg(long, default_value_t = 4096, value_parser = clap::value_parser!(u32).range(16..=1_000_000))]
     pub queue: u32,
+    /// Publish the progress on the compared streams (`recorder/progress`) for a lock-step
+    /// replay to wait on.
+    #[arg(long)]
+    pub progress: bool,
     /// The niceness of the receiving thread (the writer runs at 19).
     #[arg(long, default_value_t = 5, value_parser = clap::value_parser!(i32).range(0..=19))]
     pub nice: i32,
@@ -158,7 +162,10 @@ dualcam_runtime::ports! {
             Heartbeat => heartbeat: Heartbeat = names::HEARTBEAT, Qos::HEARTBEAT,
                 when a.wants(names::HEARTBEAT);
         }
-        outputs {}
+        outputs {
+            /// Progress on the compared streams (replays).
+            progress: RecorderProgress = names::RECORDER_PROGRESS, Qos::LATEST, when a.progress;
+        }
     }
 }
 
@@ -235,6 +242,7 @@ pub struct RecorderService {
     started: Instant,
     receiver_nice: Result<i32, String>,
     writer_nice: Arc<std::sync::Mutex<Result<i32, String>>>,
+    progress: RecorderProgress,
 }
 
 struct WriterEnd {
@@ -353,6 +361,7 @@ impl Service for RecorderService {
             started: Instant::now(),
             receiver_nice,
             writer_nice,
+            progress: RecorderProgress::default(),
         })
     }
 
@@ -397,6 +406,14 @@ impl Service for RecorderService {
             }),
             I::Plant => self.take(&p.plant, names::PLANT, ctx, |m| Msg::Plant(*m)),
             I::Heartbeat => self.take(&p.heartbeat, names::HEARTBEAT, ctx, |m| Msg::Heartbeat(*m)),
+        }
+        if let Some(port) = &p.progress {
+            let before = self.progress.messages;
+            self.progress.messages = self.tally_taken();
+            if self.progress.messages != before {
+                self.progress.stamp_ns = dualcam_runtime::now_ns();
+                port.send_copy(self.progress)?;
+            }
         }
         if self.writer.as_ref().is_some_and(|w| w.is_finished()) {
             // the writer gave up (a full disk): the summary says why
@@ -468,7 +485,37 @@ impl Service for RecorderService {
 }
 
 impl RecorderService {
+    fn tally_taken(&self) -> u64 {
+        self.progress.taken.iter().sum()
+    }
+
+    /// Notes a compared stream's message in the progress.
+    fn note(&mut self, topic: &str, msg: &Msg) {
+        let seq = msg.seq().unwrap_or(0);
+        let p = &mut self.progress;
+        match topic {
+            names::COMMAND => {
+                p.last_command_seq = seq;
+                p.taken[0] += 1;
+            }
+            names::POSE => {
+                p.last_pose_seq = seq;
+                p.taken[1] += 1;
+            }
+            names::BLOBS_GROUND => {
+                p.last_blobs_seq[0] = seq;
+                p.taken[2] += 1;
+            }
+            names::BLOBS_ONBOARD => {
+                p.last_blobs_seq[1] = seq;
+                p.taken[3] += 1;
+            }
+            _ => {}
+        }
+    }
+
     fn send(&mut self, topic: &'static str, msg: Msg, ctx: &mut LoopCtx) {
+        self.note(topic, &msg);
         self.tally.arrived(
             topic,
             topics::info(topic)

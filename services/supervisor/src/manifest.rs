@@ -210,6 +210,7 @@ impl Manifest {
         r: &Record,
         topics: &[String],
         attach: &[String],
+        extra: &[String],
         bin_dir: &Path,
     ) -> Result<(), ManifestError> {
         if self.services.iter().any(|s| s.spec.name == RECORDER) {
@@ -236,6 +237,7 @@ impl Manifest {
             args.push("--attach".into());
             args.push(a.clone());
         }
+        args.extend(extra.iter().cloned());
         let binary = bin_dir.join("dualcam-recorder");
         if !binary.is_file() {
             return Err(ManifestError {
@@ -249,32 +251,50 @@ impl Manifest {
                 ),
             });
         }
-        let spec = ServiceSpec {
-            name: RECORDER.into(),
+        let mut spec = ServiceSpec::new(RECORDER, &binary, args, RECORDER);
+        spec.critical = false;
+        self.insert(0, spec, binary);
+        Ok(())
+    }
+
+    /// Inserts a service built in code (not read from the file) at `index` of the start
+    /// order; its `after` must name services before it.
+    pub fn insert(&mut self, index: usize, spec: ServiceSpec, binary: PathBuf) {
+        let instance = spec.instance.clone().unwrap_or_else(|| spec.name.clone());
+        let deadline_ms = spec
+            .heartbeat_deadline_ms
+            .unwrap_or(self.deployment.heartbeat_deadline_ms);
+        self.services.insert(
+            index.min(self.services.len()),
+            Service {
+                spec,
+                binary,
+                instance,
+                deadline_ms,
+            },
+        );
+    }
+}
+
+impl ServiceSpec {
+    /// A service with the manifest's defaults (restarted on failure, critical).
+    pub fn new(name: &str, binary: &Path, args: Vec<String>, instance: &str) -> Self {
+        Self {
+            name: name.into(),
             binary: binary.display().to_string(),
             args,
-            instance: Some(RECORDER.into()),
+            instance: Some(instance.into()),
             core: None,
             priority: None,
-            restart: Restart::OnFailure,
+            restart: default_restart(),
             max_restarts: default_max_restarts(),
             backoff_ms: default_backoff(),
             after: Vec::new(),
             heartbeat_deadline_ms: None,
             restart_window_ms: default_restart_window(),
-            critical: false,
+            critical: default_critical(),
             ends_set: false,
-        };
-        self.services.insert(
-            0,
-            Service {
-                spec,
-                binary,
-                instance: RECORDER.into(),
-                deadline_ms: self.deployment.heartbeat_deadline_ms,
-            },
-        );
-        Ok(())
+        }
     }
 }
 

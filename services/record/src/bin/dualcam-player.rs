@@ -1,1 +1,3 @@
-fn main() {}
+fn main() -> std::process::ExitCode {
+    dualcam_runtime::service::main::<dualcam_record::player::PlayerService>()
+}
