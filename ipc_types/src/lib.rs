@@ -1059,6 +1059,55 @@ mod tests {
     }
 
     #[test]
+    fn the_json_form_round_trips_bit_for_bit() {
+        let tricky = [
+            0.1 + 0.2,
+            1.0 / 3.0,
+            -0.0,
+            f64::MIN_POSITIVE,
+            5e-324,
+            f64::MAX,
+            -1.3827120013451055,
+            9.80665,
+        ];
+        for (i, &x) in tricky.iter().enumerate() {
+            let p = PoseEstimate {
+                trace: Trace::new(i as u64, 17),
+                position: [x, -x, x * 1e-7],
+                rotation: [x; 9],
+                // f64::MAX is no f32: JSON has no infinity (nor NaN: they are written null)
+                quality: if (x as f32).is_finite() {
+                    x as f32
+                } else {
+                    0.5
+                },
+                ..PoseEstimate::default()
+            };
+            let back: PoseEstimate =
+                serde_json::from_str(&serde_json::to_string(&p).unwrap()).unwrap();
+            for (a, b) in p.position.iter().zip(&back.position) {
+                assert_eq!(a.to_bits(), b.to_bits(), "{x:e}");
+            }
+            assert_eq!(p.quality.to_bits(), back.quality.to_bits());
+        }
+        let h = Heartbeat {
+            instance: fixed_name("camera@ground"),
+            ..Heartbeat::default()
+        };
+        let j = serde_json::to_value(h).unwrap();
+        assert_eq!(j["instance"], "camera@ground", "names are text");
+        let back: Heartbeat = serde_json::from_value(j).unwrap();
+        assert_eq!(back, h);
+        let long = serde_json::json!({"instance": "x".repeat(40)});
+        let mut v = serde_json::to_value(Heartbeat::default()).unwrap();
+        v["instance"] = long["instance"].clone();
+        assert!(
+            serde_json::from_value::<Heartbeat>(v).is_err(),
+            "too long a name is refused"
+        );
+    }
+
+    #[test]
     fn camera_ids_decode() {
         assert_eq!(CameraId::from_u8(1), Some(CameraId::Onboard));
         assert_eq!(CameraId::from_u8(9), None);

@@ -10,6 +10,7 @@ mod flight;
 mod fuzz;
 mod hardening;
 mod live;
+mod record;
 mod relay;
 mod rendered;
 mod shape;

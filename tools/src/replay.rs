@@ -148,7 +148,7 @@ pub fn run(a: ReplayArgs) -> anyhow::Result<()> {
     );
     for c in &report.topics {
         println!(
-            "  {:<14} recorded {:>5} replayed {:>5} compared {:>5} identical {:>5} missing {:>3} extra {:>3}  {}",
+            "  {:<14} recorded {:>5} replayed {:>5} compared {:>5} identical {:>5} missing {:>3} extra {:>3} after the end {:>2}  {}",
             c.topic,
             c.recorded,
             c.replayed,
@@ -156,6 +156,7 @@ pub fn run(a: ReplayArgs) -> anyhow::Result<()> {
             c.identical,
             c.missing,
             c.extra,
+            c.after_end,
             if c.exact() { "bit-exact" } else { "DIFFERS" }
         );
         if let Some(d) = &c.first_difference {

@@ -24,8 +24,11 @@ pub struct TopicComparison {
     pub identical: u64,
     /// Recorded messages the replay did not make.
     pub missing: u64,
-    /// Replayed messages the recording does not have.
+    /// Replayed messages the recording does not have, within its span.
     pub extra: u64,
+    /// Replayed messages after the recording's last one: the recorded run was stopped
+    /// with these seqs still in the pipeline (not a difference).
+    pub after_end: u64,
     /// The first (lowest seq) difference.
     pub first_difference: Option<Difference>,
 }
@@ -151,7 +154,14 @@ pub fn compare(topic: &str, recorded: &[Message], replayed: &[Message]) -> Topic
             }
         }
     }
-    c.extra = b.keys().filter(|k| !a.contains_key(k)).count() as u64;
+    let last = a.keys().next_back().copied();
+    for k in b.keys().filter(|k| !a.contains_key(k)) {
+        if last.is_some_and(|l| k.0 > l.0) {
+            c.after_end += 1;
+        } else {
+            c.extra += 1;
+        }
+    }
     c
 }
 
@@ -206,11 +216,25 @@ mod tests {
 
     #[test]
     fn missing_and_extra_messages_are_counted() {
-        let rec = [pose(1, 1.0, 0), pose(2, 1.0, 0), pose(3, 1.0, 0)];
-        let rep = [pose(2, 1.0, 0), pose(3, 1.0, 0), pose(4, 1.0, 0)];
+        let rec = [pose(1, 1.0, 0), pose(2, 1.0, 0), pose(4, 1.0, 0)];
+        let rep = [
+            pose(2, 1.0, 0),
+            pose(3, 1.0, 0),
+            pose(4, 1.0, 0),
+            pose(5, 1.0, 0),
+        ];
         let c = compare("pose", &rec.map(|p| m(&p)), &rep.map(|p| m(&p)));
-        assert_eq!((c.missing, c.extra, c.identical), (1, 1, 2));
+        // 1 missing, 3 made that the recording lacks, 5 after its end (a run stopped
+        // with it in the pipeline)
+        assert_eq!((c.missing, c.extra, c.after_end, c.identical), (1, 1, 1, 2));
         assert!(!c.exact());
+        let one = |ps: &[PoseEstimate]| ps.iter().map(m).collect::<Vec<_>>();
+        let c = compare("pose", &one(&rec[2..]), &one(&rep[2..]));
+        assert_eq!((c.after_end, c.identical), (1, 1));
+        assert!(
+            c.exact(),
+            "what comes after the recording's end is no difference"
+        );
     }
 
     #[test]

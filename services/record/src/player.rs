@@ -644,6 +644,91 @@ mod tests {
         assert_eq!(back.capture_ns, 1_000);
     }
 
+    /// A recording of `n` frame pairs, with images only where `image(seq)`.
+    fn recording(dir: &std::path::Path, n: u64, image: impl Fn(u64) -> bool) -> PathBuf {
+        use crate::topics::Msg;
+        use crate::writer::{Clock, FileOptions, McapFile};
+        let path = dir.join("r.mcap");
+        let mut f = McapFile::create(
+            &path,
+            &FileOptions {
+                compress: crate::policy::Compress::Lz4,
+                run: Default::default(),
+            },
+            Clock::now(),
+        )
+        .unwrap();
+        for seq in 1..=n {
+            for camera in [CameraId::Ground, CameraId::Onboard] {
+                let px = vec![seq as u8; 64];
+                let h = FrameHeader {
+                    camera: camera as u8,
+                    pixel_format: dualcam_ipc::PIXEL_FORMAT_YUYV,
+                    width: 8,
+                    height: 4,
+                    stride: 16,
+                    len: 64,
+                    trace: Trace::new(seq, 1_000 + seq * 33_000_000),
+                    sim_time_ns: seq * 33_000_000,
+                    image: image(seq),
+                };
+                let msg = Msg::Frame(h, image(seq).then_some(px));
+                f.write(names::frames(camera), seq * 1000, msg).unwrap();
+            }
+        }
+        f.finish(Default::default()).unwrap();
+        path
+    }
+
+    fn args(file: PathBuf, replace: Replace) -> PlayerArgs {
+        PlayerArgs {
+            file,
+            replace,
+            rate: Rate::Max,
+            step_timeout_ms: 100.0,
+            await_recorder: false,
+        }
+    }
+
+    #[test]
+    fn a_recording_loads_as_steps_of_both_cameras_bit_for_bit() {
+        let dir = tempfile::tempdir().unwrap();
+        let p = recording(dir.path(), 5, |_| true);
+        let steps = load(&args(p, Replace::Cameras)).unwrap();
+        assert_eq!(steps.len(), 5);
+        for (i, s) in steps.iter().enumerate() {
+            assert_eq!(s.seq, i as u64 + 1);
+            assert_eq!(s.out.len(), 2, "both cameras");
+            for o in &s.out {
+                let Out::Frame(h, px) = o else {
+                    panic!("a frame")
+                };
+                assert_eq!((h.trace.seq, px.len(), px[0]), (s.seq, 64, s.seq as u8));
+            }
+            // nothing downstream in this recording: nothing to wait for
+            assert_eq!(s.expect, [false; 4]);
+        }
+    }
+
+    #[test]
+    fn replaying_cameras_needs_every_image_and_other_streams_must_be_there() {
+        let dir = tempfile::tempdir().unwrap();
+        let p = recording(dir.path(), 6, |seq| seq % 3 == 0);
+        let e = load(&args(p.clone(), Replace::Cameras))
+            .err()
+            .unwrap()
+            .to_string();
+        assert!(
+            e.contains("has no image") && e.contains("--frames all"),
+            "{e}"
+        );
+        // no blob lists in it: a trackers replay has nothing to publish
+        match PlayerService::start(&args(p, Replace::Trackers)) {
+            Err(e) => assert!(e.to_string().contains("nothing to replay"), "{e}"),
+            Ok(_) => panic!("a replay of nothing"),
+        }
+    }
+
     #[test]
     fn rates_parse() {
         assert_eq!("max".parse(), Ok(Rate::Max));

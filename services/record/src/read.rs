@@ -142,10 +142,11 @@ impl Recording {
     /// recording's images need not all be in memory); the scan returned has no messages.
     pub fn visit(&self, mut f: impl FnMut(Message)) -> Scan {
         let finished = self.finished();
+        // a damaged chunk is found by its CRC, not taken for data
         let opts = if finished {
-            Default::default()
+            Options::ValidateChunkCrcs.into()
         } else {
-            Options::IgnoreEndMagic.into()
+            Options::IgnoreEndMagic | Options::ValidateChunkCrcs
         };
         let mut scan = Scan {
             finished,

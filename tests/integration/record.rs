@@ -1,0 +1,344 @@
+//! Recording and replay: a 10 s recorded run read back with the `mcap` crate and with the
+//! `mcap` package of PyPI, its counts against the recorder's summary, its replay through
+//! the real processes bit for bit, and damaged files.
+//!
+//! One recorded run serves every check of the first test (the heavy set-up runs once).
+
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+use std::process::{Command, Stdio};
+
+use crate::util::{bin, dry_run, repo};
+
+/// Runs `dualcam ARGS` from the repository: (success, stdout, stderr).
+fn dualcam(args: &[&str]) -> (bool, String, String) {
+    let out = Command::new(bin("dualcam"))
+        .args(args)
+        .current_dir(repo())
+        .stdin(Stdio::null())
+        .output()
+        .expect("running dualcam");
+    (
+        out.status.success(),
+        String::from_utf8_lossy(&out.stdout).into_owned(),
+        String::from_utf8_lossy(&out.stderr).into_owned(),
+    )
+}
+
+/// Messages per channel, and the MCAP sequences per channel, read with the `mcap` crate.
+fn read_back(
+    file: &Path,
+) -> (
+    BTreeMap<String, u64>,
+    BTreeMap<String, Vec<u32>>,
+    BTreeMap<String, (String, String)>,
+) {
+    let bytes = std::fs::read(file).unwrap();
+    let mut counts = BTreeMap::new();
+    let mut seqs: BTreeMap<String, Vec<u32>> = BTreeMap::new();
+    let mut schemas = BTreeMap::new();
+    for m in mcap::MessageStream::new(&bytes).expect("a readable MCAP file") {
+        let m = m.expect("every message reads");
+        let topic = m.channel.topic.clone();
+        *counts.entry(topic.clone()).or_insert(0) += 1;
+        seqs.entry(topic.clone()).or_default().push(m.sequence);
+        let s = m
+            .channel
+            .schema
+            .as_ref()
+            .expect("every channel has a schema");
+        schemas.insert(topic, (s.name.clone(), s.encoding.clone()));
+    }
+    (counts, seqs, schemas)
+}
+
+fn python() -> PathBuf {
+    let p = repo().join("target/pyenv/bin/python");
+    assert!(
+        p.is_file(),
+        "{} is missing: deploy/setup.sh installs the mcap Python package there",
+        p.display()
+    );
+    p
+}
+
+#[test]
+fn a_recorded_run_reads_back_replays_bit_exact_and_damage_is_reported() {
+    let tmp = tempfile::tempdir().unwrap();
+    let runs = tmp.path().join("runs");
+    let runs_s = runs.to_str().unwrap();
+    let (ok, out, err) = dualcam(&["up", "--record", "--duration", "10", "--runs", runs_s]);
+    assert!(ok, "dualcam up --record failed:\n{out}\n{err}");
+    assert!(out.contains("recording "), "{out}");
+    let run = PathBuf::from(std::fs::read_to_string(runs.join("latest")).unwrap());
+    let file = run.join("recording.mcap");
+    let summary: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(run.join("recording.json")).unwrap())
+            .unwrap();
+
+    // the mcap crate: per topic the count the recorder says it wrote; seq contiguous
+    let (counts, seqs, schemas) = read_back(&file);
+    let topics = summary["topics"].as_object().unwrap();
+    for t in [
+        "trigger",
+        "frames/ground",
+        "frames/onboard",
+        "blobs/ground",
+        "blobs/onboard",
+        "pose",
+        "command",
+        "plant",
+        "heartbeat",
+        "actuation",
+        "controller/state",
+        "transmitter/status",
+    ] {
+        let c = &topics[t];
+        let channel = dualcam_record::topics::channel(t);
+        assert_eq!(
+            counts.get(&channel).copied().unwrap_or(0),
+            c["recorded"].as_u64().unwrap(),
+            "{t}: the file against the recorder's count"
+        );
+        assert!(c["recorded"].as_u64().unwrap() > 0, "{t} was recorded");
+    }
+    for t in [
+        "trigger",
+        "frames/ground",
+        "frames/onboard",
+        "blobs/ground",
+        "blobs/onboard",
+    ] {
+        let s = &seqs[&dualcam_record::topics::channel(t)];
+        let gaps: u64 = s
+            .windows(2)
+            .map(|w| u64::from(w[1].saturating_sub(w[0]).saturating_sub(1)))
+            .sum();
+        assert!(
+            gaps <= topics[t]["missed"].as_u64().unwrap(),
+            "{t}: {gaps} seqs missing from the file, the recorder counted {} missed",
+            topics[t]["missed"]
+        );
+        if topics[t]["missed"] == 0 {
+            assert_eq!(gaps, 0, "{t}: seq contiguous");
+        }
+        assert!(s.len() >= 200, "{t}: {} messages in 10 s at 30 Hz", s.len());
+    }
+    // every image at --frames all (the default), with Foxglove's schemas
+    assert_eq!(counts["/frames/ground"], counts["/frames/ground/header"]);
+    assert_eq!(
+        schemas["/frames/ground"],
+        ("foxglove.RawImage".into(), "protobuf".into())
+    );
+    assert_eq!(
+        schemas["/blobs/ground/annotations"].0,
+        "foxglove.ImageAnnotations"
+    );
+    assert_eq!(schemas["/pose/transform"].0, "foxglove.FrameTransform");
+    assert_eq!(
+        schemas["/pose"],
+        ("dualcam.PoseEstimate".into(), "jsonschema".into())
+    );
+    assert!(counts.get("/supervisor/events").copied().unwrap_or(0) > 5);
+    // attachments: the manifest and the files its arguments name
+    let rec = dualcam_record::read::Recording::open(&file).unwrap();
+    let extras = rec.extras();
+    for name in [
+        "manifest.toml",
+        "deploy/rigs/sim.toml",
+        "deploy/colors/sim.txt",
+        "deploy/missions/sim.toml",
+    ] {
+        let got = extras
+            .attachment(name)
+            .unwrap_or_else(|| panic!("{name} attached"));
+        if name != "manifest.toml" {
+            assert_eq!(got, std::fs::read(repo().join(name)).unwrap(), "{name}");
+        }
+    }
+    // a decoded RawImage is the frame as captured: its size and the header's
+    let scan = rec.scan();
+    let img = scan
+        .messages
+        .iter()
+        .find(|m| m.channel == "/frames/onboard")
+        .unwrap()
+        .raw_image()
+        .unwrap();
+    assert_eq!(
+        (img.width, img.height, img.encoding.as_str()),
+        (640, 480, "yuyv")
+    );
+    assert_eq!(img.data.len(), 640 * 480 * 2);
+
+    // the PyPI mcap package reads the same file and counts the same
+    let script = r#"
+import json, sys
+from mcap.reader import make_reader
+counts, pose = {}, None
+with open(sys.argv[1], "rb") as f:
+    r = make_reader(f)
+    for schema, channel, message in r.iter_messages():
+        counts[channel.topic] = counts.get(channel.topic, 0) + 1
+        if channel.topic == "/pose" and pose is None:
+            pose = json.loads(message.data)
+    names = sorted(a.name for a in r.iter_attachments())
+print(json.dumps({"counts": counts, "pose": pose, "attachments": names}))
+"#;
+    let out = Command::new(python())
+        .args(["-c", script, file.to_str().unwrap()])
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let py: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    for (ch, n) in &counts {
+        assert_eq!(
+            py["counts"][ch].as_u64(),
+            Some(*n),
+            "python's count of {ch}"
+        );
+    }
+    assert_eq!(py["pose"]["position"].as_array().map(Vec::len), Some(3));
+    assert!(
+        py["attachments"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .any(|a| a == "manifest.toml")
+    );
+
+    // inspect agrees, exports and plots
+    let (ok, out, err) = dualcam(&["inspect", file.to_str().unwrap(), "--json"]);
+    assert!(ok, "{err}");
+    let v: serde_json::Value = serde_json::from_str(&out).unwrap();
+    assert_eq!(v["finished"], true);
+    assert_eq!(v["messages"].as_u64(), Some(counts.values().sum::<u64>()));
+    let exports = tmp.path().join("exports");
+    let (ok, out, err) = dualcam(&[
+        "inspect",
+        file.to_str().unwrap(),
+        "--export",
+        "csv",
+        "--plot",
+        "--out",
+        exports.to_str().unwrap(),
+    ]);
+    assert!(ok, "{err}");
+    assert!(!out.contains("MISMATCH"), "{out}");
+    let poses = std::fs::read_to_string(exports.join("recording-poses.csv")).unwrap();
+    assert_eq!(poses.lines().count() as u64, counts["/pose"] + 1);
+    assert!(
+        std::fs::metadata(exports.join("recording-flight.png"))
+            .unwrap()
+            .len()
+            > 10_000
+    );
+
+    // the replay through the real trackers, estimator, controller, transmitter: bit-exact
+    let (ok, out, err) = dualcam(&["replay", file.to_str().unwrap(), "--runs", runs_s]);
+    assert!(ok, "dualcam replay failed:\n{out}\n{err}");
+    assert!(out.contains("bit for bit"), "{out}");
+    let replay_run = PathBuf::from(std::fs::read_to_string(runs.join("latest")).unwrap());
+    let report: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(replay_run.join("replay.json")).unwrap())
+            .unwrap();
+    assert_eq!(report["bit_exact"], true);
+    for c in report["topics"].as_array().unwrap() {
+        assert_eq!(c["compared"], c["recorded"], "{c}");
+        assert_eq!(c["identical"], c["compared"], "{c}");
+        assert!(c["compared"].as_u64().unwrap() >= 200, "{c}");
+    }
+
+    // damage: a truncated file says how much is readable; a corrupt one where it broke
+    let bytes = std::fs::read(&file).unwrap();
+    let cut = tmp.path().join("cut.mcap");
+    std::fs::write(&cut, &bytes[..bytes.len() * 6 / 10]).unwrap();
+    let (ok, out, err) = dualcam(&["inspect", cut.to_str().unwrap()]);
+    assert!(!ok, "a truncated file is an error");
+    assert!(out.contains("NOT finished"), "{out}");
+    assert!(
+        err.contains("damaged") && err.contains("messages were readable"),
+        "{err}"
+    );
+    let readable: u64 = err
+        .split(';')
+        .nth(1)
+        .and_then(|s| s.split_whitespace().next())
+        .and_then(|n| n.parse().ok())
+        .unwrap_or(0);
+    let total: u64 = counts.values().sum();
+    assert!(
+        readable > total / 3 && readable < total,
+        "{readable} of {total} readable from 60% of the file: {err}"
+    );
+    let mut bad = bytes.clone();
+    let mid = bad.len() / 2;
+    for b in &mut bad[mid..mid + 4096] {
+        *b = 0x5a;
+    }
+    let corrupt = tmp.path().join("corrupt.mcap");
+    std::fs::write(&corrupt, &bad).unwrap();
+    let (ok, _, err) = dualcam(&["inspect", corrupt.to_str().unwrap()]);
+    assert!(!ok && err.contains("damaged"), "{err}");
+    let not = tmp.path().join("not.mcap");
+    std::fs::write(&not, b"hello").unwrap();
+    let (ok, _, err) = dualcam(&["inspect", not.to_str().unwrap()]);
+    assert!(!ok && err.contains("not an MCAP recording"), "{err}");
+}
+
+#[test]
+fn the_recorder_is_part_of_the_plan_and_bad_record_settings_are_refused() {
+    let tmp = tempfile::tempdir().unwrap();
+    // --record adds the recorder, first, subscribing the set's topics
+    let (ok, out, err) = dualcam(&["up", "--dry-run", "--record", "--frames", "every:3"]);
+    assert!(ok, "{err}");
+    assert!(out.contains(" 1. recorder"), "{out}");
+    assert!(out.contains("--frames every:3"), "{out}");
+    // [record] in a manifest does the same; a bad value names its key and line
+    let text = std::fs::read_to_string(repo().join("deploy/sim.toml")).unwrap();
+    let good = tmp.path().join("rec.toml");
+    std::fs::write(
+        &good,
+        format!("{text}\n[record]\nframes = \"none\"\ncompress = \"lz4\"\n"),
+    )
+    .unwrap();
+    let (ok, out, err) = dry_run(&good);
+    assert!(ok, "{err}");
+    assert!(out.contains("--frames none --compress lz4"), "{out}");
+    let bad = tmp.path().join("bad.toml");
+    std::fs::write(&bad, format!("{text}\n[record]\nframes = \"every:0\"\n")).unwrap();
+    let (ok, _, err) = dry_run(&bad);
+    assert!(!ok);
+    assert!(
+        err.contains("record.frames") && err.contains("every:N"),
+        "{err}"
+    );
+    let lines = text.lines().count();
+    assert!(
+        err.contains(&format!(":{}:", lines + 3)),
+        "the line of the key: {err}"
+    );
+    // the recorder never overwrites a recording, and refuses a bad policy as a usage error
+    let existing = tmp.path().join("x.mcap");
+    std::fs::write(&existing, b"keep me").unwrap();
+    let out = Command::new(bin("dualcam-recorder"))
+        .args(["--out", existing.to_str().unwrap()])
+        .output()
+        .unwrap();
+    assert_eq!(out.status.code(), Some(1));
+    assert!(String::from_utf8_lossy(&out.stderr).contains("never overwritten"));
+    assert_eq!(std::fs::read(&existing).unwrap(), b"keep me");
+    let out = Command::new(bin("dualcam-recorder"))
+        .args(["--frames", "some", "--out", "/nonexistent/x.mcap"])
+        .output()
+        .unwrap();
+    assert_eq!(out.status.code(), Some(2));
+    assert!(String::from_utf8_lossy(&out.stderr).contains("every:N"));
+    // a replay of a file that is not there names it
+    let (ok, _, err) = dualcam(&["replay", "/nonexistent.mcap"]);
+    assert!(!ok && err.contains("/nonexistent.mcap"), "{err}");
+}
