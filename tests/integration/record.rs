@@ -265,9 +265,9 @@ print(json.dumps({"counts": counts, "pose": pose, "attachments": names}))
         "{err}"
     );
     let readable: u64 = err
-        .split(';')
-        .nth(1)
-        .and_then(|s| s.split_whitespace().next())
+        .split(" messages were readable")
+        .next()
+        .and_then(|s| s.split_whitespace().last())
         .and_then(|n| n.parse().ok())
         .unwrap_or(0);
     let total: u64 = counts.values().sum();

@@ -54,6 +54,17 @@ pub struct BenchPipelineArgs {
     /// Where the report (report.md, report.json) and the run directories go.
     #[arg(long, default_value = "runs/bench-pipeline")]
     pub out: PathBuf,
+    /// Measure the recorder's cost: each mode's 30 Hz run once without and once with every
+    /// topic recorded (`--record-frames`, `--record-compress`), back to back, and their
+    /// ratios (the unthrottled runs are not recorded).
+    #[arg(long)]
+    pub record: bool,
+    /// With --record: which frames' images the recorded runs keep.
+    #[arg(long, default_value = "all", requires = "record")]
+    pub record_frames: dualcam_record::policy::FramePolicy,
+    /// With --record: the chunk compression of the recorded runs.
+    #[arg(long, value_enum, default_value_t = dualcam_record::policy::Compress::Zstd, requires = "record")]
+    pub record_compress: dualcam_record::policy::Compress,
 }
 
 /// Seconds, or 0 to skip.
@@ -208,6 +219,8 @@ struct RunReport {
     lower_bound_us: f64,
     p50_over_bound: f64,
     failed: Option<String>,
+    /// The recorder's summary, for a recorded run.
+    recording: Option<serde_json::Value>,
 }
 
 #[derive(Debug, Serialize)]
@@ -226,20 +239,24 @@ fn run_one(
     seconds: f64,
     hops: (f64, f64),
     cores: usize,
+    record: Option<manifest::Record>,
 ) -> anyhow::Result<RunReport> {
     let text = variant(base, mode, camera_rate, cores)?;
     let tag = format!(
-        "{}-{}hz",
+        "{}-{}hz{}",
         match mode {
             Mode::Unpinned => "unpinned",
             Mode::Pinned => "pinned",
         },
-        camera_rate.unwrap_or(30)
+        camera_rate.unwrap_or(30),
+        if record.is_some() { "-recorded" } else { "" }
     );
     let path = a.out.join(format!("{tag}.toml"));
     std::fs::write(&path, &text).with_context(|| format!("writing {}", path.display()))?;
     let bin_dir = manifest::binary_dir().context("locating the service binaries")?;
-    let m: Manifest = manifest::load(&path, &bin_dir).map_err(anyhow::Error::msg)?;
+    let mut m: Manifest = manifest::load(&path, &bin_dir).map_err(anyhow::Error::msg)?;
+    let workdir = std::env::current_dir()?;
+    crate::up::with_recorder(&mut m, record, &[], &workdir, &bin_dir)?;
     println!(
         "-- {tag}: {} services for {seconds:.0} s ({})",
         m.services.len(),
@@ -248,7 +265,7 @@ fn run_one(
     let opt = UpOptions {
         duration: Some(Duration::from_secs_f64(seconds)),
         runs: a.out.join("runs"),
-        workdir: std::env::current_dir()?,
+        workdir,
         status_lines: false,
     };
     let s: Summary = up(&m, &opt)?;
@@ -308,6 +325,10 @@ fn run_one(
         lower_bound_us: bound,
         p50_over_bound: if bound > 0.0 { p50 / bound } else { f64::NAN },
         failed: s.failed.clone(),
+        recording: record.and_then(|_| {
+            let f = dualcam_record::service::summary_path(&s.run_dir.join("recording.mcap"));
+            serde_json::from_str(&std::fs::read_to_string(f).ok()?).ok()
+        }),
     })
 }
 
@@ -434,9 +455,43 @@ fn markdown(r: &Report) -> String {
     let at = |mode: Mode| {
         r.runs
             .iter()
-            .find(|x| x.mode == mode && x.camera_hz == 30)
+            .find(|x| x.mode == mode && x.camera_hz == 30 && x.recording.is_none())
             .and_then(|x| x.latency_us.get("end-to-end").copied())
     };
+    for mode in [Mode::Unpinned, Mode::Pinned] {
+        let rec = r
+            .runs
+            .iter()
+            .find(|x| x.mode == mode && x.camera_hz == 30 && x.recording.is_some());
+        if let (Some(base), Some(rec)) = (at(mode), rec)
+            && let Some(e) = rec.latency_us.get("end-to-end")
+        {
+            let v = rec.recording.as_ref().cloned().unwrap_or_default();
+            let (p50, p99) = (e.p50 / base.p50, e.p99 / base.p99);
+            let _ = writeln!(
+                md,
+                "## recording every topic against none, {mode:?}, 30 Hz (same run)\n\n\
+                 frames {} compress {}: end to end p50 {:.0} against {:.0} µs = {p50:.3}× (goal ≤ 1.05 {}), \
+                 p99 {:.0} against {:.0} µs = {p99:.3}× (goal ≤ 1.10 {}); written {:.2} MB/s ({:.1} MB per minute), \
+                 {} messages missed; the recorder's CPU {:.1} %\n",
+                v["frames"].as_str().unwrap_or("?"),
+                v["compress"].as_str().unwrap_or("?"),
+                e.p50,
+                base.p50,
+                if p50 <= 1.05 { "met" } else { "NOT met" },
+                e.p99,
+                base.p99,
+                if p99 <= 1.10 { "met" } else { "NOT met" },
+                v["mb_per_s"].as_f64().unwrap_or(0.0),
+                v["mb_per_s"].as_f64().unwrap_or(0.0) * 60.0,
+                v["missed_total"].as_u64().unwrap_or(0),
+                rec.services
+                    .iter()
+                    .find(|s| s.name == manifest::RECORDER)
+                    .map_or(0.0, |s| s.cpu_share * 100.0)
+            );
+        }
+    }
     if let (Some(u), Some(p)) = (at(Mode::Unpinned), at(Mode::Pinned)) {
         let _ = writeln!(
             md,
@@ -479,10 +534,26 @@ pub fn run(a: BenchPipelineArgs) -> anyhow::Result<()> {
         cores,
         runs: Vec::new(),
     };
+    let record = manifest::Record {
+        frames: a.record_frames,
+        compress: a.record_compress,
+    };
     for &mode in &a.modes {
-        report
-            .runs
-            .push(run_one(&a, &base, mode, None, a.duration, hops, cores)?);
+        report.runs.push(run_one(
+            &a, &base, mode, None, a.duration, hops, cores, None,
+        )?);
+        if a.record {
+            report.runs.push(run_one(
+                &a,
+                &base,
+                mode,
+                None,
+                a.duration,
+                hops,
+                cores,
+                Some(record),
+            )?);
+        }
         if a.unthrottled_duration > 0.0 {
             report.runs.push(run_one(
                 &a,
@@ -492,6 +563,7 @@ pub fn run(a: BenchPipelineArgs) -> anyhow::Result<()> {
                 a.unthrottled_duration,
                 hops,
                 cores,
+                None,
             )?);
         }
     }

@@ -246,7 +246,7 @@ fn replay(
             frames: FramePolicy::None,
             compress: Compress::Zstd,
         }),
-        &["--progress".to_string()],
+        &["--progress".to_string(), "--poll-ms".into(), "1".into()],
         inputs,
         bin,
     )?;

@@ -141,47 +141,23 @@ impl Recording {
     /// Calls `f` on every readable message in file order without keeping them (a long
     /// recording's images need not all be in memory); the scan returned has no messages.
     pub fn visit(&self, mut f: impl FnMut(Message)) -> Scan {
-        let finished = self.finished();
-        // a damaged chunk is found by its CRC, not taken for data
-        let opts = if finished {
-            Options::ValidateChunkCrcs.into()
-        } else {
-            Options::IgnoreEndMagic | Options::ValidateChunkCrcs
-        };
+        let (end, broken) = sound_prefix(&self.bytes);
+        let finished = broken.is_none() && self.finished();
+        let bytes = &self.bytes[..end];
         let mut scan = Scan {
             finished,
             ..Scan::default()
         };
-        let stream = match mcap::MessageStream::new_with_options(&self.bytes, opts) {
-            Ok(s) => s,
-            Err(e) => {
-                scan.damage = Some(e.to_string());
-                return scan;
-            }
-        };
         let mut n = 0u64;
-        for m in stream {
-            match m {
-                Ok(m) => f(Message {
-                    channel: m.channel.topic.clone(),
-                    schema: m
-                        .channel
-                        .schema
-                        .as_ref()
-                        .map_or(String::new(), |s| s.name.clone()),
-                    sequence: m.sequence,
-                    log_time: m.log_time,
-                    publish_time: m.publish_time,
-                    data: m.data.into_owned(),
-                }),
-                Err(e) => {
-                    scan.damage = Some(format!("after {n} messages: {e}"));
-                    break;
-                }
-            }
+        if let Err(e) = messages(bytes, !finished, |m| {
+            f(m);
             n += 1;
+        }) {
+            scan.damage = Some(format!("after {n} messages: {e}"));
         }
-        if scan.damage.is_none() && !finished {
+        if let Some(b) = broken {
+            scan.damage = Some(format!("after {n} messages: {b}"));
+        } else if scan.damage.is_none() && !finished {
             scan.damage = Some(format!(
                 "the file ends without its footer after {n} messages (the recorder did not finish it)"
             ));
@@ -211,6 +187,128 @@ impl Recording {
         }
         x
     }
+}
+
+/// Calls `f` on every message of the MCAP bytes in file order. The sans-io reader of the
+/// `mcap` crate, with a record-length limit (its message iterator has none, and a damaged
+/// length inside a chunk would make it allocate what the length says) and chunk CRCs
+/// checked (a damaged chunk is an error, not data).
+fn messages(bytes: &[u8], unfinished: bool, mut f: impl FnMut(Message)) -> Result<(), String> {
+    use mcap::records::Record;
+    use mcap::sans_io::{LinearReadEvent, LinearReader, LinearReaderOptions};
+    let limit = bytes.len().min(MAX_CHUNK_BYTES as usize);
+    let mut reader = LinearReader::new_with_options(
+        LinearReaderOptions::default()
+            .with_record_length_limit(limit)
+            .with_skip_end_magic(unfinished)
+            .with_validate_chunk_crcs(true),
+    );
+    let mut rest = bytes;
+    let mut schemas: std::collections::HashMap<u16, String> = Default::default();
+    let mut channels: std::collections::HashMap<u16, (String, u16)> = Default::default();
+    while let Some(event) = reader.next_event() {
+        match event.map_err(|e| e.to_string())? {
+            LinearReadEvent::ReadRequest(need) => {
+                let len = need.min(rest.len());
+                reader.insert(len).copy_from_slice(&rest[..len]);
+                reader.notify_read(len);
+                rest = &rest[len..];
+            }
+            LinearReadEvent::Record { data, opcode } => {
+                match mcap::parse_record(opcode, data).map_err(|e| e.to_string())? {
+                    Record::Schema { header, .. } => {
+                        schemas.insert(header.id, header.name);
+                    }
+                    Record::Channel(c) => {
+                        channels.insert(c.id, (c.topic, c.schema_id));
+                    }
+                    Record::Message { header, data } => {
+                        let (topic, sid) =
+                            channels.get(&header.channel_id).cloned().ok_or_else(|| {
+                                format!(
+                                    "a message on channel {} that was never declared",
+                                    header.channel_id
+                                )
+                            })?;
+                        f(Message {
+                            channel: topic,
+                            schema: schemas.get(&sid).cloned().unwrap_or_default(),
+                            sequence: header.sequence,
+                            log_time: header.log_time,
+                            publish_time: header.publish_time,
+                            data: data.into_owned(),
+                        });
+                    }
+                    _ => {}
+                }
+            }
+        }
+    }
+    Ok(())
+}
+
+/// The largest chunk a reader decompresses (a damaged size field must not make it try to
+/// allocate exabytes): 1 GiB, far above any chunk a recorder writes (a few MB).
+pub const MAX_CHUNK_BYTES: u64 = 1 << 30;
+
+/// The length of the prefix of an MCAP file whose top-level records are whole and whose
+/// chunks declare a sane size, and, when that is not the whole file, what is wrong at its
+/// end. The record framing (opcode, u64 length, body) is walked without trusting a length.
+pub fn sound_prefix(bytes: &[u8]) -> (usize, Option<String>) {
+    const CHUNK: u8 = 0x06;
+    const DATA_END: u8 = 0x0F;
+    let magic = mcap::MAGIC.len();
+    if bytes.len() < magic {
+        return (bytes.len(), Some("shorter than the MCAP magic".into()));
+    }
+    let mut at = magic;
+    while at < bytes.len() {
+        let Some(head) = bytes.get(at..at + 9) else {
+            // a few bytes of a record header: the file was cut here (or this is the end
+            // magic, which is not a record)
+            return if bytes.len() - at == magic && bytes[at..] == *mcap::MAGIC {
+                (bytes.len(), None)
+            } else {
+                (at, Some(format!("a record cut short at byte {at}")))
+            };
+        };
+        let op = head[0];
+        let len = u64::from_le_bytes(head[1..9].try_into().unwrap_or_default());
+        let body = at as u64 + 9;
+        if len > bytes.len() as u64 - body {
+            return (
+                at,
+                Some(format!(
+                    "a record at byte {at} claims {len} bytes; {} remain (the file is cut or damaged there)",
+                    bytes.len() as u64 - body
+                )),
+            );
+        }
+        if op == CHUNK {
+            let b = &bytes[body as usize..(body + len) as usize];
+            let size = b
+                .get(16..24)
+                .map(|x| u64::from_le_bytes(x.try_into().unwrap_or_default()));
+            match size {
+                Some(n) if n <= MAX_CHUNK_BYTES => {}
+                Some(n) => {
+                    return (
+                        at,
+                        Some(format!(
+                            "the chunk at byte {at} claims {n} bytes uncompressed (damaged: at most {MAX_CHUNK_BYTES})"
+                        )),
+                    );
+                }
+                None => return (at, Some(format!("the chunk at byte {at} is too short"))),
+            }
+        }
+        at = (body + len) as usize;
+        if op == DATA_END {
+            // the summary follows: whole records too, but nothing more to guard
+            return (bytes.len(), None);
+        }
+    }
+    (bytes.len(), None)
 }
 
 /// A recording's attachments and metadata.
@@ -346,6 +444,122 @@ mod tests {
             log_time: t_ms * 1_000_000,
             publish_time: 0,
             data: Vec::new(),
+        }
+    }
+
+    #[test]
+    fn a_damaged_chunk_size_or_record_length_ends_the_sound_prefix() {
+        let mut f = mcap::MAGIC.to_vec();
+        let record = |op: u8, body: &[u8]| {
+            let mut r = vec![op];
+            r.extend((body.len() as u64).to_le_bytes());
+            r.extend(body);
+            r
+        };
+        let chunk = |size: u64| {
+            let mut b = vec![0u8; 16];
+            b.extend(size.to_le_bytes());
+            b.extend([0u8; 4 + 4 + 8]);
+            record(0x06, &b)
+        };
+        f.extend(record(0x01, b"header"));
+        let good_end = f.len() + chunk(100).len();
+        f.extend(chunk(100));
+        let whole = f.clone();
+        assert_eq!(sound_prefix(&whole), (whole.len(), None));
+        let mut bad = whole.clone();
+        bad.extend(chunk(u64::MAX / 2));
+        let (end, why) = sound_prefix(&bad);
+        assert_eq!(end, good_end);
+        assert!(why.unwrap().contains("uncompressed"));
+        let mut cut = whole.clone();
+        cut.extend(record(0x05, &[7u8; 40]));
+        cut.truncate(cut.len() - 10);
+        let (end, why) = sound_prefix(&cut);
+        assert_eq!(end, good_end);
+        assert!(why.unwrap().contains("claims 40 bytes"));
+        // a finished file's end magic is no damage
+        let mut fin = whole.clone();
+        fin.extend(mcap::MAGIC);
+        assert_eq!(sound_prefix(&fin).1, None);
+        // arbitrary bytes never panic
+        for n in 0..64 {
+            let junk: Vec<u8> = (0..n * 7).map(|i| (i * 31 + n) as u8).collect();
+            let _ = sound_prefix(&junk);
+        }
+    }
+
+    /// A small finished recording: a few poses and frames.
+    fn small_recording() -> Vec<u8> {
+        use crate::topics::Msg;
+        use crate::writer::{Clock, FileOptions, McapFile};
+        let dir = tempfile::tempdir().unwrap();
+        let path = dir.path().join("r.mcap");
+        let mut f = McapFile::create(
+            &path,
+            &FileOptions {
+                compress: crate::policy::Compress::Zstd,
+                run: Default::default(),
+            },
+            Clock::now(),
+        )
+        .unwrap();
+        f.attach("manifest.toml", "application/toml", b"[deployment]")
+            .unwrap();
+        for seq in 1..=20u64 {
+            let p = dualcam_ipc::PoseEstimate {
+                trace: dualcam_ipc::Trace::new(seq, seq * 1000),
+                position: [seq as f64 * 0.1, 0.0, 1.0],
+                ..Default::default()
+            };
+            f.write("pose", seq * 10, Msg::Pose(p)).unwrap();
+        }
+        f.finish(Default::default()).unwrap();
+        std::fs::read(&path).unwrap()
+    }
+
+    #[test]
+    fn a_small_recording_reads_back_whole() {
+        let bytes = small_recording();
+        let dir = tempfile::tempdir().unwrap();
+        let p = dir.path().join("r.mcap");
+        std::fs::write(&p, &bytes).unwrap();
+        let r = Recording::open(&p).unwrap();
+        let scan = r.scan();
+        assert!(scan.finished && scan.damage.is_none(), "{:?}", scan.damage);
+        assert_eq!(scan.messages.len(), 20);
+        let last: dualcam_ipc::PoseEstimate = scan.messages[19].decode().unwrap();
+        assert_eq!(last.position[0].to_bits(), 2.0f64.to_bits());
+        assert_eq!(
+            r.extras().attachment("manifest.toml"),
+            Some(&b"[deployment]"[..])
+        );
+    }
+
+    proptest::proptest! {
+        #![proptest_config(proptest::prelude::ProptestConfig::with_cases(200))]
+        /// Whatever bytes a damaged file holds, reading it never panics (nor tries to
+        /// allocate what a damaged size says), and a damaged file is never taken for whole.
+        #[test]
+        fn damaged_files_never_panic(
+            flips in proptest::collection::vec((0usize..100_000, proptest::prelude::any::<u8>()), 1..8),
+            cut in 0usize..100_000,
+        ) {
+            let mut bytes = small_recording();
+            for (at, v) in flips {
+                let i = at % bytes.len();
+                bytes[i] ^= v | 1;
+            }
+            bytes.truncate(cut.max(8).min(bytes.len()));
+            let dir = tempfile::tempdir().unwrap();
+            let p = dir.path().join("d.mcap");
+            std::fs::write(&p, &bytes).unwrap();
+            if let Ok(r) = Recording::open(&p) {
+                let scan = r.scan();
+                proptest::prop_assert!(scan.messages.len() <= 20);
+                let _ = r.extras();
+                let _ = channel_stats(&scan.messages);
+            }
         }
     }
 

@@ -1,9 +1,11 @@
 //! The recorder process: every topic of the set into one MCAP file.
 //!
-//! Two threads. The service's loop (normal scheduling, niced) takes each message off its
+//! Two threads, both in the background (SCHED_IDLE by default: any other task that wakes
+//! takes the CPU from them at once; `--background nice` uses nice 5 and 19 instead). The
+//! service's loop takes each message off its
 //! subscriber as it comes, copies it (a frame's pixels only when the frame policy keeps the
 //! image and fewer than `--image-buffers` images are waiting), and hands it to the writer
-//! with a non-blocking send; the writer thread (nice 19) encodes and writes. Nothing the
+//! with a non-blocking send; the writer thread encodes and writes. Nothing the
 //! recorder does waits on the loop's services, and the loop never waits on the recorder:
 //! a full queue or no free image buffer is counted as missed per topic, as is a seq that
 //! never arrived (see [`crate::policy::Tally`]), and the summary says so.
@@ -74,9 +76,15 @@ pub struct RecorderArgs {
     /// replay to wait on.
     #[arg(long)]
     pub progress: bool,
-    /// The niceness of the receiving thread (the writer runs at 19).
-    #[arg(long, default_value_t = 5, value_parser = clap::value_parser!(i32).range(0..=19))]
-    pub nice: i32,
+    /// How often the subscribers are drained, ms. The recorder is never woken by the set's
+    /// messages (waking with the cameras' trigger would take a core from them at the worst
+    /// moment); each topic's queue holds more than a period of its messages at the default.
+    #[arg(long, default_value_t = 5.0, value_parser = dualcam_runtime::args::finite_in(0.5, 50.0))]
+    pub poll_ms: f64,
+    /// How the recorder stays out of the loop's way: `idle` (SCHED_IDLE, both threads) or
+    /// `nice` (the receiver at nice 5, the writer at 19).
+    #[arg(long, value_enum, default_value_t = Background::Idle)]
+    pub background: Background,
 }
 
 fn parse_topic(s: &str) -> Result<String, String> {
@@ -124,42 +132,43 @@ impl RecorderArgs {
 dualcam_runtime::ports! {
     /// The recorder's ports: a subscriber on every topic it records.
     pub struct RecorderPorts(a: RecorderArgs) {
-        inputs RecorderInput {
+        inputs RecorderInput {}
+        polled {
             /// The cameras' trigger.
-            Trigger => trigger: Trigger = names::TRIGGER, Qos::TRIGGER, when a.wants(names::TRIGGER);
+            trigger: Trigger = names::TRIGGER, Qos::TRIGGER, when a.wants(names::TRIGGER);
             /// Ground frames.
-            FramesGround => frames_ground: Frame = names::FRAMES_GROUND, Qos::FRAMES,
+            frames_ground: Frame = names::FRAMES_GROUND, Qos::FRAMES,
                 when a.wants(names::FRAMES_GROUND);
             /// On-board frames.
-            FramesOnboard => frames_onboard: Frame = names::FRAMES_ONBOARD, Qos::FRAMES,
+            frames_onboard: Frame = names::FRAMES_ONBOARD, Qos::FRAMES,
                 when a.wants(names::FRAMES_ONBOARD);
             /// Ground blobs.
-            BlobsGround => blobs_ground: BlobList = names::BLOBS_GROUND, Qos::STREAM,
+            blobs_ground: BlobList = names::BLOBS_GROUND, Qos::STREAM,
                 when a.wants(names::BLOBS_GROUND);
             /// On-board blobs.
-            BlobsOnboard => blobs_onboard: BlobList = names::BLOBS_ONBOARD, Qos::STREAM,
+            blobs_onboard: BlobList = names::BLOBS_ONBOARD, Qos::STREAM,
                 when a.wants(names::BLOBS_ONBOARD);
             /// Poses.
-            Pose => pose: PoseEstimate = names::POSE, Qos::STREAM, when a.wants(names::POSE);
+            pose: PoseEstimate = names::POSE, Qos::STREAM, when a.wants(names::POSE);
             /// Commands of every generation.
-            Command => command: ControlCommand = names::COMMAND, Qos::MULTI,
+            command: ControlCommand = names::COMMAND, Qos::MULTI,
                 when a.wants(names::COMMAND);
             /// The controllers' state.
-            ControllerState => controller_state: ControllerState = names::CONTROLLER_STATE,
+            controller_state: ControllerState = names::CONTROLLER_STATE,
                 Qos::LATEST, when a.wants(names::CONTROLLER_STATE);
             /// Actuations.
-            Actuation => actuation: Actuation = names::ACTUATION, Qos::STREAM,
+            actuation: Actuation = names::ACTUATION, Qos::STREAM,
                 when a.wants(names::ACTUATION);
             /// The transmitter's status.
-            TxStatus => tx_status: TransmitterStatus = names::TRANSMITTER_STATUS, Qos::LATEST,
+            tx_status: TransmitterStatus = names::TRANSMITTER_STATUS, Qos::LATEST,
                 when a.wants(names::TRANSMITTER_STATUS);
             /// The transmitter's control requests.
-            TxControl => tx_control: TransmitterControl = names::TRANSMITTER_CONTROL,
+            tx_control: TransmitterControl = names::TRANSMITTER_CONTROL,
                 Qos::MULTI, when a.wants(names::TRANSMITTER_CONTROL);
             /// Plant truth.
-            Plant => plant: PlantState = names::PLANT, Qos::STREAM, when a.wants(names::PLANT);
+            plant: PlantState = names::PLANT, Qos::STREAM, when a.wants(names::PLANT);
             /// Every service's heartbeat.
-            Heartbeat => heartbeat: Heartbeat = names::HEARTBEAT, Qos::HEARTBEAT,
+            heartbeat: Heartbeat = names::HEARTBEAT, Qos::HEARTBEAT,
                 when a.wants(names::HEARTBEAT);
         }
         outputs {
@@ -191,10 +200,10 @@ pub struct RecorderSummary {
     pub frames: String,
     /// Chunk compression.
     pub compress: String,
-    /// The writer thread's niceness.
-    pub writer_nice: Nice,
-    /// The receiving thread's niceness.
-    pub receiver_nice: Nice,
+    /// The writer thread's scheduling.
+    pub writer_scheduling: Nice,
+    /// The receiving thread's scheduling.
+    pub receiver_scheduling: Nice,
     /// Supervisor events written.
     pub events: u64,
     /// Messages missed over every topic.
@@ -205,17 +214,26 @@ pub struct RecorderSummary {
     pub writer_error: Option<String>,
 }
 
-/// A thread's niceness as asked, and as applied (`None`, with the refusal, when not).
+/// The background scheduling of the recorder's threads.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum Background {
+    /// SCHED_IDLE: runs only when nothing else wants the CPU.
+    Idle,
+    /// Normal scheduling, niced.
+    Nice,
+}
+
+/// A thread's scheduling as applied (`None`, with the refusal, when not).
 #[derive(Debug, Clone, Default, Serialize)]
 pub struct Nice {
-    /// Applied.
-    pub applied: Option<i32>,
+    /// Applied (`SCHED_IDLE`, `nice 19`).
+    pub applied: Option<String>,
     /// Why not.
     pub refused: Option<String>,
 }
 
-impl From<Result<i32, String>> for Nice {
-    fn from(r: Result<i32, String>) -> Self {
+impl From<Result<String, String>> for Nice {
+    fn from(r: Result<String, String>) -> Self {
         match r {
             Ok(n) => Self {
                 applied: Some(n),
@@ -240,9 +258,10 @@ pub struct RecorderService {
     out: PathBuf,
     compress: Compress,
     started: Instant,
-    receiver_nice: Result<i32, String>,
-    writer_nice: Arc<std::sync::Mutex<Result<i32, String>>>,
+    receiver_nice: Result<String, String>,
+    writer_nice: Arc<std::sync::Mutex<Result<String, String>>>,
     progress: RecorderProgress,
+    poll: Duration,
 }
 
 struct WriterEnd {
@@ -250,17 +269,36 @@ struct WriterEnd {
     error: Option<String>,
 }
 
-/// Sets the calling thread's niceness.
-fn set_nice(n: i32) -> Result<i32, String> {
-    // SAFETY: gettid and setpriority take plain integers and touch only this thread.
-    let r = unsafe { libc::setpriority(libc::PRIO_PROCESS, libc::gettid() as libc::id_t, n) };
-    if r == 0 {
-        Ok(n)
-    } else {
-        Err(format!(
-            "setpriority({n}): {}",
-            std::io::Error::last_os_error()
-        ))
+/// Puts the calling thread in the background: SCHED_IDLE, or the niceness `nice`.
+fn set_background(how: Background, nice: i32) -> Result<String, String> {
+    match how {
+        Background::Idle => {
+            let p = libc::sched_param { sched_priority: 0 };
+            // SAFETY: pid 0 is the calling thread; `p` outlives the call.
+            let r = unsafe { libc::sched_setscheduler(0, libc::SCHED_IDLE, &p) };
+            if r == 0 {
+                Ok("SCHED_IDLE".into())
+            } else {
+                Err(format!(
+                    "sched_setscheduler(SCHED_IDLE): {}",
+                    std::io::Error::last_os_error()
+                ))
+            }
+        }
+        Background::Nice => {
+            // SAFETY: gettid and setpriority take plain integers and touch only this thread.
+            let r = unsafe {
+                libc::setpriority(libc::PRIO_PROCESS, libc::gettid() as libc::id_t, nice)
+            };
+            if r == 0 {
+                Ok(format!("nice {nice}"))
+            } else {
+                Err(format!(
+                    "setpriority({nice}): {}",
+                    std::io::Error::last_os_error()
+                ))
+            }
+        }
     }
 }
 
@@ -271,7 +309,11 @@ impl Service for RecorderService {
     type Summary = RecorderSummary;
 
     fn spec(_: &RecorderArgs) -> ActorSpec {
-        ActorSpec::new("recorder", "recorder")
+        ActorSpec {
+            // in the background, its ticks come when the CPU is free: late is not missed
+            tick_deadline: false,
+            ..ActorSpec::new("recorder", "recorder")
+        }
     }
 
     fn start(a: &RecorderArgs) -> anyhow::Result<Self> {
@@ -330,10 +372,11 @@ impl Service for RecorderService {
             let in_flight = Arc::clone(&in_flight);
             let nice = Arc::clone(&writer_nice);
             let events = a.events_path();
+            let background = a.background;
             std::thread::Builder::new()
                 .name("mcap-writer".into())
                 .spawn(move || {
-                    let n = set_nice(19);
+                    let n = set_background(background, 19);
                     if let Err(e) = &n {
                         tracing::warn!("the writer runs at normal priority: {e}");
                     }
@@ -345,7 +388,7 @@ impl Service for RecorderService {
                 .context("starting the writer thread")?
         };
         // the loop's thread (this one); the writer set its own
-        let receiver_nice = set_nice(a.nice);
+        let receiver_nice = set_background(a.background, 5);
         if let Err(e) = &receiver_nice {
             tracing::warn!("the receiver runs at normal priority: {e}");
         }
@@ -362,7 +405,12 @@ impl Service for RecorderService {
             receiver_nice,
             writer_nice,
             progress: RecorderProgress::default(),
+            poll: Duration::from_secs_f64(a.poll_ms / 1e3),
         })
+    }
+
+    fn tick(&self) -> Option<Duration> {
+        Some(self.poll)
     }
 
     fn opened(&mut self, _: &RecorderPorts, _: &dualcam_runtime::Actor) -> anyhow::Result<()> {
@@ -376,37 +424,32 @@ impl Service for RecorderService {
         p: &RecorderPorts,
         ctx: &mut LoopCtx,
     ) -> anyhow::Result<Flow> {
-        let Event::Input(input) = event else {
+        if event != Event::Tick {
             return Ok(Flow::Continue);
-        };
-        use RecorderInput as I;
-        match input {
-            I::Trigger => self.take(&p.trigger, names::TRIGGER, ctx, |m| Msg::Trigger(*m)),
-            I::FramesGround => self.frames(&p.frames_ground, names::FRAMES_GROUND, ctx),
-            I::FramesOnboard => self.frames(&p.frames_onboard, names::FRAMES_ONBOARD, ctx),
-            I::BlobsGround => self.take(&p.blobs_ground, names::BLOBS_GROUND, ctx, |m| {
-                Msg::Blobs(*m)
-            }),
-            I::BlobsOnboard => self.take(&p.blobs_onboard, names::BLOBS_ONBOARD, ctx, |m| {
-                Msg::Blobs(*m)
-            }),
-            I::Pose => self.take(&p.pose, names::POSE, ctx, |m| Msg::Pose(*m)),
-            I::Command => self.take(&p.command, names::COMMAND, ctx, |m| Msg::Command(*m)),
-            I::ControllerState => {
-                self.take(&p.controller_state, names::CONTROLLER_STATE, ctx, |m| {
-                    Msg::ControllerState(Box::new(*m))
-                })
-            }
-            I::Actuation => self.take(&p.actuation, names::ACTUATION, ctx, |m| Msg::Actuation(*m)),
-            I::TxStatus => self.take(&p.tx_status, names::TRANSMITTER_STATUS, ctx, |m| {
-                Msg::TxStatus(*m)
-            }),
-            I::TxControl => self.take(&p.tx_control, names::TRANSMITTER_CONTROL, ctx, |m| {
-                Msg::TxControl(*m)
-            }),
-            I::Plant => self.take(&p.plant, names::PLANT, ctx, |m| Msg::Plant(*m)),
-            I::Heartbeat => self.take(&p.heartbeat, names::HEARTBEAT, ctx, |m| Msg::Heartbeat(*m)),
         }
+        self.take(&p.trigger, names::TRIGGER, ctx, |m| Msg::Trigger(*m));
+        self.frames(&p.frames_ground, names::FRAMES_GROUND, ctx);
+        self.frames(&p.frames_onboard, names::FRAMES_ONBOARD, ctx);
+        self.take(&p.blobs_ground, names::BLOBS_GROUND, ctx, |m| {
+            Msg::Blobs(*m)
+        });
+        self.take(&p.blobs_onboard, names::BLOBS_ONBOARD, ctx, |m| {
+            Msg::Blobs(*m)
+        });
+        self.take(&p.pose, names::POSE, ctx, |m| Msg::Pose(*m));
+        self.take(&p.command, names::COMMAND, ctx, |m| Msg::Command(*m));
+        self.take(&p.controller_state, names::CONTROLLER_STATE, ctx, |m| {
+            Msg::ControllerState(Box::new(*m))
+        });
+        self.take(&p.actuation, names::ACTUATION, ctx, |m| Msg::Actuation(*m));
+        self.take(&p.tx_status, names::TRANSMITTER_STATUS, ctx, |m| {
+            Msg::TxStatus(*m)
+        });
+        self.take(&p.tx_control, names::TRANSMITTER_CONTROL, ctx, |m| {
+            Msg::TxControl(*m)
+        });
+        self.take(&p.plant, names::PLANT, ctx, |m| Msg::Plant(*m));
+        self.take(&p.heartbeat, names::HEARTBEAT, ctx, |m| Msg::Heartbeat(*m));
         if let Some(port) = &p.progress {
             let before = self.progress.messages;
             self.progress.messages = self.tally_taken();
@@ -446,12 +489,12 @@ impl Service for RecorderService {
             seconds,
             frames: self.frames.to_string(),
             compress: self.compress.as_str().into(),
-            writer_nice: self
+            writer_scheduling: self
                 .writer_nice
                 .lock()
                 .map_or(Err("unknown".into()), |g| g.clone())
                 .into(),
-            receiver_nice: self.receiver_nice.clone().into(),
+            receiver_scheduling: self.receiver_nice.clone().into(),
             writer_error: end.error,
             ..RecorderSummary::default()
         };
@@ -553,6 +596,7 @@ impl RecorderService {
         f: impl Fn(&T) -> Msg,
     ) {
         let Some(port) = port else { return };
+        quiet(port);
         let mut got = Vec::new();
         port.drain(|m| got.push(f(m)));
         for m in got {
@@ -567,6 +611,7 @@ impl RecorderService {
         ctx: &mut LoopCtx,
     ) {
         let Some(port) = port else { return };
+        quiet(port);
         let mut got = Vec::new();
         let mut lost_images = 0;
         port.drain(|f| {
@@ -594,6 +639,15 @@ impl RecorderService {
             self.send(topic, m, ctx);
         }
     }
+}
+
+/// Consumes the event notifications of a polled subscriber (nobody waits on them; left to
+/// pile up they would fill its listener's queue).
+fn quiet<T: std::fmt::Debug + iceoryx2::prelude::ZeroCopySend + 'static>(
+    port: &EventSubscriber<T>,
+) {
+    use dualcam_runtime::Input;
+    let _ = port.listener().try_wait(|_| {});
 }
 
 /// The writer thread: messages to the file until the receiver hangs up, the event log

@@ -427,6 +427,9 @@ pub struct ActorSpec {
     /// after the tick: for a tick-driven source (the plant's camera trigger), not for a
     /// service whose inputs are on the latency path.
     pub precise_tick: bool,
+    /// A late tick is a deadline miss (false for a background service, the recorder, whose
+    /// ticks come when the CPU is free and miss nothing of the loop's).
+    pub tick_deadline: bool,
 }
 
 impl ActorSpec {
@@ -438,6 +441,7 @@ impl ActorSpec {
             generation: 0,
             heartbeat: Duration::from_millis(100),
             precise_tick: false,
+            tick_deadline: true,
         }
     }
 }
@@ -671,7 +675,7 @@ impl Actor {
                 && now >= next_tick
             {
                 let late = now - next_tick;
-                if late > period / 2 {
+                if late > period / 2 && self.spec.tick_deadline {
                     ctx.deadline_misses += 1 + late / period;
                 }
                 ctx.tick_due_ns = next_tick;
