@@ -570,3 +570,140 @@ fn a_stalled_camera_catches_up_on_its_queued_triggers_in_order() {
         "the queued triggers came in one wake: {summary}"
     );
 }
+
+/// Cameras' videos (`--source file:`), recorded by the set that tracks them and flies on,
+/// and replayed through the same binaries at the recorded pace: the trackers make the same
+/// blob lists bit for bit. (Free-running file cameras pair by their timing, which a replay
+/// does not reproduce, so poses and commands are compared and reported, not required.)
+#[test]
+fn videos_from_file_cameras_are_recorded_and_replay_through_the_trackers_bit_exact() {
+    let w = TestWorld::new("videorec");
+    let mut clips = Vec::new();
+    for camera in [CameraId::Ground, CameraId::Onboard] {
+        let mut r = Renderer::new(
+            camera,
+            Rig::default(),
+            RenderConfig {
+                noise_std: 0.0,
+                ..RenderConfig::default()
+            },
+        );
+        let mut frame = vec![0u8; r.frame_len()];
+        let clip = w.dir.path().join(format!("{}.avi", camera.as_str()));
+        let fourcc = opencv::videoio::VideoWriter::fourcc('M', 'J', 'P', 'G').unwrap();
+        let mut vw = opencv::videoio::VideoWriter::new(
+            clip.to_str().unwrap(),
+            fourcc,
+            30.0,
+            opencv::core::Size::new(640, 480),
+            true,
+        )
+        .unwrap();
+        for i in 0..60u64 {
+            let (p, ypr) = circling_pose(i * 2);
+            r.render(&body_pose(p, ypr), &mut frame);
+            vw.write(&bgr_mat(&frame)).unwrap();
+        }
+        vw.release().unwrap();
+        clips.push(clip);
+    }
+    let camera = |name: &str, clip: &std::path::Path, after: &str| {
+        format!(
+            r#"
+[[service]]
+name = "camera-{name}"
+binary = "dualcam-camera"
+args = ["--camera", "{name}", "--source", "file:{}", "--rig", "deploy/rigs/sim.toml"]
+instance = "camera@{name}"
+after = ["{after}"]
+restart = "never"
+ends-set = true
+"#,
+            clip.display()
+        )
+    };
+    let tracker = |name: &str| {
+        format!(
+            r#"
+[[service]]
+name = "tracker-{name}"
+binary = "dualcam-tracker"
+args = ["--camera", "{name}", "--table", "deploy/colors/sim.txt", "--rig", "deploy/rigs/sim.toml"]
+instance = "tracker@{name}"
+after = ["estimator"]
+"#
+        )
+    };
+    let text = format!(
+        r#"[deployment]
+name = "video"
+
+[[service]]
+name = "transmitter"
+binary = "dualcam-transmitter"
+args = ["--config", "deploy/transmitter/sim.toml", "--rig", "deploy/rigs/sim.toml"]
+
+[[service]]
+name = "controller"
+binary = "dualcam-controller"
+args = ["--controller", "backstepping", "--mission", "deploy/missions/hover.toml", "--generation", "1", "--rig", "deploy/rigs/sim.toml"]
+instance = "controller@1"
+after = ["transmitter"]
+
+[[service]]
+name = "estimator"
+binary = "dualcam-estimator"
+args = ["--method", "two-camera", "--rig", "deploy/rigs/sim.toml"]
+after = ["controller"]
+{}{}{}{}"#,
+        tracker("ground"),
+        tracker("onboard"),
+        camera("ground", &clips[0], "tracker-ground"),
+        camera("onboard", &clips[1], "tracker-onboard"),
+    );
+    let manifest = w.dir.path().join("video.toml");
+    std::fs::write(&manifest, text).unwrap();
+    let runs = w.dir.path().join("runs");
+    let (m, r) = (manifest.to_str().unwrap(), runs.to_str().unwrap());
+    let out = dualcam_in_repo(&["up", m, "--record", "--runs", r, "--duration", "60"]);
+    assert!(
+        out.contains("completed"),
+        "the first camera at its end stops the run: {out}"
+    );
+    let run = std::path::PathBuf::from(std::fs::read_to_string(runs.join("latest")).unwrap());
+    let file = run.join("recording.mcap");
+    let summary: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(run.join("recording.json")).unwrap())
+            .unwrap();
+    for t in ["frames/ground", "frames/onboard"] {
+        let n = summary["topics"][t]["images"].as_u64().unwrap();
+        assert!(n >= 50, "{t}: {n} images: {summary}");
+    }
+    let out = dualcam_in_repo(&["replay", file.to_str().unwrap(), "--runs", r, "--rate", "1"]);
+    for t in ["blobs/ground ", "blobs/onboard "] {
+        let line = out
+            .lines()
+            .find(|l| l.trim_start().starts_with(t))
+            .unwrap_or_else(|| panic!("{t}: {out}"));
+        assert!(line.contains("bit-exact"), "{line}\n{out}");
+        assert!(!line.contains("compared     0"), "{line}");
+    }
+    assert!(out.contains("pose ") && out.contains("command "), "{out}");
+}
+
+/// `dualcam ARGS` from the repository (the manifests' relative paths), asserting success.
+fn dualcam_in_repo(args: &[&str]) -> String {
+    let out = std::process::Command::new(crate::util::bin("dualcam"))
+        .args(args)
+        .current_dir(crate::util::repo())
+        .stdin(std::process::Stdio::null())
+        .output()
+        .unwrap();
+    let text = format!(
+        "{}{}",
+        String::from_utf8_lossy(&out.stdout),
+        String::from_utf8_lossy(&out.stderr)
+    );
+    assert!(out.status.success(), "dualcam {args:?}:\n{text}");
+    text
+}

@@ -322,7 +322,10 @@ fn replay(
             )
         })
         .collect();
-    let bit_exact = topics.iter().all(|c| c.exact() && c.recorded > 0);
+    // a topic the recorded set never made (the on-board blobs of a one-camera set) is
+    // exact when the replay makes none either
+    let bit_exact =
+        topics.iter().all(TopicComparison::exact) && topics.iter().any(|c| c.recorded > 0);
     let player = last_json_line(&s.run_dir.join("logs").join("player.log"));
     Ok(ReplayReport {
         recording: file.to_path_buf(),

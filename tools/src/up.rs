@@ -61,14 +61,19 @@ impl RecordArgs {
     }
 }
 
-/// The arguments of a set's services that name files (relative to `workdir`): what a
-/// recording attaches, so that a replay runs on the same rig, tables and mission.
+/// The arguments of a set's services that name files relative to `workdir`: what a
+/// recording attaches, so that a replay runs on the same rig, tables and mission (an
+/// absolute path is left as it is: a replay on this machine finds it there).
 pub fn file_args(m: &manifest::Manifest, workdir: &std::path::Path) -> Vec<String> {
     let mut out: Vec<String> = Vec::new();
     for s in &m.services {
         for a in &s.spec.args {
             let p = workdir.join(a);
-            if !a.starts_with('-') && p.is_file() && !out.contains(a) {
+            if !a.starts_with('-')
+                && std::path::Path::new(a).is_relative()
+                && p.is_file()
+                && !out.contains(a)
+            {
                 out.push(a.clone());
             }
         }
