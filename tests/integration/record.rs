@@ -25,14 +25,15 @@ fn dualcam(args: &[&str]) -> (bool, String, String) {
     )
 }
 
-/// Messages per channel, and the MCAP sequences per channel, read with the `mcap` crate.
-fn read_back(
-    file: &Path,
-) -> (
+/// Per channel: messages, MCAP sequences, (schema name, schema encoding).
+type ReadBack = (
     BTreeMap<String, u64>,
     BTreeMap<String, Vec<u32>>,
     BTreeMap<String, (String, String)>,
-) {
+);
+
+/// Messages per channel, and the MCAP sequences per channel, read with the `mcap` crate.
+fn read_back(file: &Path) -> ReadBack {
     let bytes = std::fs::read(file).unwrap();
     let mut counts = BTreeMap::new();
     let mut seqs: BTreeMap<String, Vec<u32>> = BTreeMap::new();

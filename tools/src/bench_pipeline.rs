@@ -231,16 +231,24 @@ struct Report {
     runs: Vec<RunReport>,
 }
 
+/// What the lower bound and the placement need of this machine.
+#[derive(Debug, Clone, Copy)]
+struct Machine {
+    /// Raw iceoryx2 hop medians (frame, message), µs.
+    hops: (f64, f64),
+    cores: usize,
+}
+
 fn run_one(
     a: &BenchPipelineArgs,
     base: &str,
     mode: Mode,
     camera_rate: Option<u32>,
     seconds: f64,
-    hops: (f64, f64),
-    cores: usize,
+    machine: Machine,
     record: Option<manifest::Record>,
 ) -> anyhow::Result<RunReport> {
+    let Machine { hops, cores } = machine;
     let text = variant(base, mode, camera_rate, cores)?;
     let tag = format!(
         "{}-{}hz{}",
@@ -534,14 +542,15 @@ pub fn run(a: BenchPipelineArgs) -> anyhow::Result<()> {
         cores,
         runs: Vec::new(),
     };
+    let machine = Machine { hops, cores };
     let record = manifest::Record {
         frames: a.record_frames,
         compress: a.record_compress,
     };
     for &mode in &a.modes {
-        report.runs.push(run_one(
-            &a, &base, mode, None, a.duration, hops, cores, None,
-        )?);
+        report
+            .runs
+            .push(run_one(&a, &base, mode, None, a.duration, machine, None)?);
         if a.record {
             report.runs.push(run_one(
                 &a,
@@ -549,8 +558,7 @@ pub fn run(a: BenchPipelineArgs) -> anyhow::Result<()> {
                 mode,
                 None,
                 a.duration,
-                hops,
-                cores,
+                machine,
                 Some(record),
             )?);
         }
@@ -561,8 +569,7 @@ pub fn run(a: BenchPipelineArgs) -> anyhow::Result<()> {
                 mode,
                 Some(a.unthrottled_rate),
                 a.unthrottled_duration,
-                hops,
-                cores,
+                machine,
                 None,
             )?);
         }

@@ -413,12 +413,11 @@ pub fn channel_stats(messages: &[Message]) -> BTreeMap<String, ChannelStats> {
             .topic()
             .and_then(topics::info)
             .is_some_and(|i| i.seq_counted);
-        if counted {
-            if let Some(prev) = last_seq.insert(m.channel.clone(), m.sequence)
-                && m.sequence > prev
-            {
-                s.seq_missing += u64::from(m.sequence - prev - 1);
-            }
+        if counted
+            && let Some(prev) = last_seq.insert(m.channel.clone(), m.sequence)
+            && m.sequence > prev
+        {
+            s.seq_missing += u64::from(m.sequence - prev - 1);
         }
     }
     for s in out.values_mut() {
