@@ -6,24 +6,9 @@
 
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
-use std::process::{Command, Stdio};
+use std::process::Command;
 
-use crate::util::{bin, dry_run, repo};
-
-/// Runs `dualcam ARGS` from the repository: (success, stdout, stderr).
-fn dualcam(args: &[&str]) -> (bool, String, String) {
-    let out = Command::new(bin("dualcam"))
-        .args(args)
-        .current_dir(repo())
-        .stdin(Stdio::null())
-        .output()
-        .expect("running dualcam");
-    (
-        out.status.success(),
-        String::from_utf8_lossy(&out.stdout).into_owned(),
-        String::from_utf8_lossy(&out.stderr).into_owned(),
-    )
-}
+use crate::util::{bin, dry_run, dualcam_in as dualcam, repo};
 
 /// Per channel: messages, MCAP sequences, (schema name, schema encoding).
 type ReadBack = (

@@ -178,6 +178,29 @@ pub fn dualcam_stdout(args: &[&str]) -> String {
     String::from_utf8_lossy(&out.stdout).into_owned()
 }
 
+/// Runs `dualcam ARGS` from the repository (the manifests' relative paths): (success,
+/// stdout, stderr).
+pub fn dualcam_in(args: &[&str]) -> (bool, String, String) {
+    let out = Command::new(bin("dualcam"))
+        .args(args)
+        .current_dir(repo())
+        .stdin(Stdio::null())
+        .output()
+        .expect("running dualcam");
+    (
+        out.status.success(),
+        String::from_utf8_lossy(&out.stdout).into_owned(),
+        String::from_utf8_lossy(&out.stderr).into_owned(),
+    )
+}
+
+/// [`dualcam_in`], asserting success; stdout and stderr together.
+pub fn dualcam_in_repo(args: &[&str]) -> String {
+    let (ok, out, err) = dualcam_in(args);
+    assert!(ok, "dualcam {args:?}:\n{out}\n{err}");
+    format!("{out}{err}")
+}
+
 /// Asserts that `seqs` (ascending) has no gap: every pose between the first and the last
 /// got its transmitted command. `context` is added to the message.
 pub fn assert_consecutive(seqs: &[u64], context: &str) {

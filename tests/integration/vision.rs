@@ -16,6 +16,21 @@ use opencv::prelude::*;
 
 use crate::util::{TestWorld, circling_pose, dualcam_stdout, run_to_end, sim_table};
 
+/// A 30 Hz VGA MJPG video writer at `path`.
+fn mjpg_writer(path: &std::path::Path) -> opencv::videoio::VideoWriter {
+    let fourcc = opencv::videoio::VideoWriter::fourcc('M', 'J', 'P', 'G').unwrap();
+    let vw = opencv::videoio::VideoWriter::new(
+        path.to_str().unwrap(),
+        fourcc,
+        30.0,
+        opencv::core::Size::new(640, 480),
+        true,
+    )
+    .unwrap();
+    assert!(vw.is_opened().unwrap());
+    vw
+}
+
 /// A rendered YUYV frame as an owned BGR Mat, for OpenCV's writers.
 fn bgr_mat(frame: &[u8]) -> opencv::core::Mat {
     let mut rgb = Vec::new();
@@ -177,16 +192,7 @@ fn a_recorded_video_plays_through_the_file_camera_and_dualcam_track() {
     );
     let mut frame = vec![0u8; r.frame_len()];
     let path = w.dir.path().join("clip.avi");
-    let fourcc = opencv::videoio::VideoWriter::fourcc('M', 'J', 'P', 'G').unwrap();
-    let mut vw = opencv::videoio::VideoWriter::new(
-        path.to_str().unwrap(),
-        fourcc,
-        30.0,
-        opencv::core::Size::new(640, 480),
-        true,
-    )
-    .unwrap();
-    assert!(vw.is_opened().unwrap());
+    let mut vw = mjpg_writer(&path);
     let mut truths = Vec::new();
     for i in 0..20u64 {
         let (p, ypr) = circling_pose(i * 5);
@@ -590,15 +596,7 @@ fn videos_from_file_cameras_are_recorded_and_replay_through_the_trackers_bit_exa
         );
         let mut frame = vec![0u8; r.frame_len()];
         let clip = w.dir.path().join(format!("{}.avi", camera.as_str()));
-        let fourcc = opencv::videoio::VideoWriter::fourcc('M', 'J', 'P', 'G').unwrap();
-        let mut vw = opencv::videoio::VideoWriter::new(
-            clip.to_str().unwrap(),
-            fourcc,
-            30.0,
-            opencv::core::Size::new(640, 480),
-            true,
-        )
-        .unwrap();
+        let mut vw = mjpg_writer(&clip);
         for i in 0..60u64 {
             let (p, ypr) = circling_pose(i * 2);
             r.render(&body_pose(p, ypr), &mut frame);
@@ -665,7 +663,7 @@ after = ["controller"]
     std::fs::write(&manifest, text).unwrap();
     let runs = w.dir.path().join("runs");
     let (m, r) = (manifest.to_str().unwrap(), runs.to_str().unwrap());
-    let out = dualcam_in_repo(&["up", m, "--record", "--runs", r, "--duration", "60"]);
+    let out = crate::util::dualcam_in_repo(&["up", m, "--record", "--runs", r, "--duration", "60"]);
     assert!(
         out.contains("completed"),
         "the first camera at its end stops the run: {out}"
@@ -679,7 +677,14 @@ after = ["controller"]
         let n = summary["topics"][t]["images"].as_u64().unwrap();
         assert!(n >= 50, "{t}: {n} images: {summary}");
     }
-    let out = dualcam_in_repo(&["replay", file.to_str().unwrap(), "--runs", r, "--rate", "1"]);
+    let out = crate::util::dualcam_in_repo(&[
+        "replay",
+        file.to_str().unwrap(),
+        "--runs",
+        r,
+        "--rate",
+        "1",
+    ]);
     for t in ["blobs/ground ", "blobs/onboard "] {
         let line = out
             .lines()
@@ -689,21 +694,4 @@ after = ["controller"]
         assert!(!line.contains("compared     0"), "{line}");
     }
     assert!(out.contains("pose ") && out.contains("command "), "{out}");
-}
-
-/// `dualcam ARGS` from the repository (the manifests' relative paths), asserting success.
-fn dualcam_in_repo(args: &[&str]) -> String {
-    let out = std::process::Command::new(crate::util::bin("dualcam"))
-        .args(args)
-        .current_dir(crate::util::repo())
-        .stdin(std::process::Stdio::null())
-        .output()
-        .unwrap();
-    let text = format!(
-        "{}{}",
-        String::from_utf8_lossy(&out.stdout),
-        String::from_utf8_lossy(&out.stderr)
-    );
-    assert!(out.status.success(), "dualcam {args:?}:\n{text}");
-    text
 }
