@@ -1,14 +1,17 @@
 //! The recorder process: every topic of the set into one MCAP file.
 //!
 //! Two threads, both in the background (SCHED_IDLE by default: any other task that wakes
-//! takes the CPU from them at once; `--background nice` uses nice 5 and 19 instead). The
-//! service's loop takes each message off its
-//! subscriber as it comes, copies it (a frame's pixels only when the frame policy keeps the
-//! image and fewer than `--image-buffers` images are waiting), and hands it to the writer
-//! with a non-blocking send; the writer thread encodes and writes. Nothing the
-//! recorder does waits on the loop's services, and the loop never waits on the recorder:
-//! a full queue or no free image buffer is counted as missed per topic, as is a seq that
-//! never arrived (see [`crate::policy::Tally`]), and the summary says so.
+//! takes the CPU from them at once; `--background nice` uses nice 5 and 19 instead).
+//!
+//! The service's loop is never woken by the set's messages: waking with the cameras'
+//! trigger would take a core from them at the worst moment. Every `--poll-ms` (5 ms) it
+//! drains every subscriber. It copies each message (a frame's pixels only when the frame
+//! policy keeps the image and fewer than `--image-buffers` images are waiting) and hands it
+//! to the writer with a non-blocking send; the writer thread encodes and writes.
+//!
+//! Nothing the recorder does waits on the loop's services, and the loop never waits on the
+//! recorder. A full queue or no free image buffer is counted as missed per topic, as is a
+//! seq that never arrived (see [`crate::policy::Tally`]), and the summary says so.
 //!
 //! The writer also follows the supervisor's `events.log` (the run's events), and at the end
 //! writes the counts as the file's `dualcam.recorder.summary` metadata, finishes the file
