@@ -110,8 +110,21 @@ fn a_recorded_run_reads_back_replays_bit_exact_and_damage_is_reported() {
         }
         assert!(s.len() >= 200, "{t}: {} messages in 10 s at 30 Hz", s.len());
     }
-    // every image at --frames all (the default), with Foxglove's schemas
-    assert_eq!(counts["/frames/ground"], counts["/frames/ground/header"]);
+    // every image at --frames all (the default) but those the recorder counts as missed (a
+    // busy machine), with Foxglove's schemas
+    for cam in ["ground", "onboard"] {
+        let c = &topics[&format!("frames/{cam}")];
+        let images = counts.get(&format!("/frames/{cam}")).copied().unwrap_or(0);
+        assert_eq!(images, c["images"].as_u64().unwrap(), "{cam}: {c}");
+        assert_eq!(
+            images + c["images_missed"].as_u64().unwrap(),
+            counts[&format!("/frames/{cam}/header")],
+            "{cam}: every header has its image or a counted miss"
+        );
+    }
+    let images_complete = ["ground", "onboard"]
+        .iter()
+        .all(|cam| topics[&format!("frames/{cam}")]["images_missed"] == 0);
     assert_eq!(
         schemas["/frames/ground"],
         ("foxglove.RawImage".into(), "protobuf".into())
@@ -225,7 +238,16 @@ print(json.dumps({"counts": counts, "pose": pose, "attachments": names}))
     );
 
     // the replay through the real trackers, estimator, controller, transmitter: bit-exact
-    let (ok, out, err) = dualcam(&["replay", file.to_str().unwrap(), "--runs", runs_s]);
+    // (from the blob lists when a busy machine cost the recording images)
+    let replace = if images_complete { "cameras" } else { "trackers" };
+    let (ok, out, err) = dualcam(&[
+        "replay",
+        file.to_str().unwrap(),
+        "--runs",
+        runs_s,
+        "--replace",
+        replace,
+    ]);
     assert!(ok, "dualcam replay failed:\n{out}\n{err}");
     assert!(out.contains("bit for bit"), "{out}");
     let replay_run = PathBuf::from(std::fs::read_to_string(runs.join("latest")).unwrap());

@@ -1,7 +1,7 @@
 //! The recorder process: every topic of the set into one MCAP file.
 //!
-//! Two threads, both in the background (SCHED_IDLE by default: any other task that wakes
-//! takes the CPU from them at once; `--background nice` uses nice 5 and 19 instead).
+//! Two threads, both in the background: the receiver (which also sends the heartbeat) at
+//! nice 10, the writer at nice 19, or SCHED_IDLE with `--background idle`.
 //!
 //! The service's loop is never woken by the set's messages: waking with the cameras'
 //! trigger would take a core from them at the worst moment. Every `--poll-ms` (5 ms) it
@@ -84,9 +84,11 @@ pub struct RecorderArgs {
     /// moment); each topic's queue holds more than a period of its messages at the default.
     #[arg(long, default_value_t = 5.0, value_parser = dualcam_runtime::args::finite_in(0.5, 50.0))]
     pub poll_ms: f64,
-    /// How the recorder stays out of the loop's way: `idle` (SCHED_IDLE, both threads) or
-    /// `nice` (the receiver at nice 5, the writer at 19).
-    #[arg(long, value_enum, default_value_t = Background::Idle)]
+    /// How the recorder stays out of the loop's way: `nice` (the receiver, which also sends
+    /// the heartbeat, at nice 10, the writer at nice 19) or `idle` (the writer SCHED_IDLE:
+    /// it then runs only on a CPU nothing else wants, and a busy machine starves it into
+    /// missed images).
+    #[arg(long, value_enum, default_value_t = Background::Nice)]
     pub background: Background,
 }
 
@@ -118,7 +120,17 @@ impl RecorderArgs {
     pub fn out_path(&self) -> anyhow::Result<PathBuf> {
         match (&self.out, Self::run_dir()) {
             (Some(p), _) => Ok(p.clone()),
-            (None, Some(d)) => Ok(d.join("recording.mcap")),
+            // a restarted recorder writes a new part: recording-2.mcap, …
+            (None, Some(d)) => Ok((1..)
+                .map(|n| {
+                    d.join(if n == 1 {
+                        "recording.mcap".to_string()
+                    } else {
+                        format!("recording-{n}.mcap")
+                    })
+                })
+                .find(|p| !p.exists())
+                .unwrap_or_else(|| d.join("recording.mcap"))),
             (None, None) => anyhow::bail!(
                 "no --out, and no run directory (${RUN_DIR_ENV}, which dualcam up sets): say where to write the recording"
             ),
@@ -265,6 +277,7 @@ pub struct RecorderService {
     writer_nice: Arc<std::sync::Mutex<Result<String, String>>>,
     progress: RecorderProgress,
     poll: Duration,
+    writer_tid: Arc<std::sync::atomic::AtomicI32>,
 }
 
 struct WriterEnd {
@@ -371,14 +384,18 @@ impl Service for RecorderService {
         let (tx, rx) = std::sync::mpsc::sync_channel(a.queue as usize);
         let in_flight = Arc::new(AtomicUsize::new(0));
         let writer_nice = Arc::new(std::sync::Mutex::new(Err("not started".to_string())));
+        let writer_tid = Arc::new(std::sync::atomic::AtomicI32::new(0));
         let writer = {
             let in_flight = Arc::clone(&in_flight);
             let nice = Arc::clone(&writer_nice);
             let events = a.events_path();
             let background = a.background;
+            let tid = Arc::clone(&writer_tid);
             std::thread::Builder::new()
                 .name("mcap-writer".into())
                 .spawn(move || {
+                    // SAFETY: gettid has no preconditions.
+                    tid.store(unsafe { libc::gettid() }, Ordering::Release);
                     let n = set_background(background, 19);
                     if let Err(e) = &n {
                         tracing::warn!("the writer runs at normal priority: {e}");
@@ -391,7 +408,9 @@ impl Service for RecorderService {
                 .context("starting the writer thread")?
         };
         // the loop's thread (this one); the writer set its own
-        let receiver_nice = set_background(a.background, 5);
+        // the receiver sends the heartbeat: it must run on a busy machine too (SCHED_IDLE
+        // could starve it into a hang), so it is niced, never idle
+        let receiver_nice = set_background(Background::Nice, 10);
         if let Err(e) = &receiver_nice {
             tracing::warn!("the receiver runs at normal priority: {e}");
         }
@@ -409,6 +428,7 @@ impl Service for RecorderService {
             writer_nice,
             progress: RecorderProgress::default(),
             poll: Duration::from_secs_f64(a.poll_ms / 1e3),
+            writer_tid,
         })
     }
 
@@ -475,6 +495,18 @@ impl Service for RecorderService {
         _: &LoopCtx,
     ) -> anyhow::Result<RecorderSummary> {
         drop(self.tx.take());
+        // on the way down the writer must finish the file within the supervisor's grace:
+        // back to normal scheduling, so a busy machine cannot starve it into a SIGKILL
+        let tid = self.writer_tid.load(Ordering::Acquire);
+        if tid > 0 {
+            let p = libc::sched_param { sched_priority: 0 };
+            // SAFETY: `tid` is our writer thread (alive until joined below); `p` outlives
+            // the call.
+            unsafe {
+                libc::sched_setscheduler(tid, libc::SCHED_OTHER, &p);
+                libc::setpriority(libc::PRIO_PROCESS, tid as libc::id_t, 0);
+            }
+        }
         let end = match self.writer.take().map(JoinHandle::join) {
             Some(Ok(end)) => end,
             Some(Err(_)) => WriterEnd {

@@ -253,6 +253,14 @@ impl Manifest {
         }
         let mut spec = ServiceSpec::new(RECORDER, &binary, args, RECORDER);
         spec.critical = false;
+        // in the background it may be slow to beat on a busy machine: that is no hang
+        spec.heartbeat_deadline_ms = Some(self.deployment.heartbeat_deadline_ms.max(5000));
+        // every other service starts once it is up, so that it records from the first message
+        for s in &mut self.services {
+            if s.spec.after.is_empty() {
+                s.spec.after.push(RECORDER.into());
+            }
+        }
         self.insert(0, spec, binary);
         Ok(())
     }
