@@ -239,7 +239,11 @@ print(json.dumps({"counts": counts, "pose": pose, "attachments": names}))
 
     // the replay through the real trackers, estimator, controller, transmitter: bit-exact
     // (from the blob lists when a busy machine cost the recording images)
-    let replace = if images_complete { "cameras" } else { "trackers" };
+    let replace = if images_complete {
+        "cameras"
+    } else {
+        "trackers"
+    };
     let (ok, out, err) = dualcam(&[
         "replay",
         file.to_str().unwrap(),
