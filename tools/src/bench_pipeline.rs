@@ -175,12 +175,8 @@ fn variant(
 
 /// A service's `times` from its summary line (the last JSON line of its log).
 fn stage_times(run_dir: &Path, service: &str) -> Option<dualcam_runtime::latency::StageTimes> {
-    let log = std::fs::read_to_string(run_dir.join("logs").join(format!("{service}.log"))).ok()?;
-    log.lines()
-        .rev()
-        .filter(|l| l.starts_with('{'))
-        .find_map(|l| serde_json::from_str::<serde_json::Value>(l).ok())
-        .and_then(|v| serde_json::from_value(v.get("times")?.clone()).ok())
+    let v = crate::util::last_json_line(&run_dir.join("logs").join(format!("{service}.log")));
+    serde_json::from_value(v.get("times")?.clone()).ok()
 }
 
 /// One service in a run's report.

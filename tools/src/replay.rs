@@ -326,7 +326,7 @@ fn replay(
     // exact when the replay makes none either
     let bit_exact =
         topics.iter().all(TopicComparison::exact) && topics.iter().any(|c| c.recorded > 0);
-    let player = last_json_line(&s.run_dir.join("logs").join("player.log"));
+    let player = crate::util::last_json_line(&s.run_dir.join("logs").join("player.log"));
     Ok(ReplayReport {
         recording: file.to_path_buf(),
         replay: replay_file,
@@ -336,20 +336,6 @@ fn replay(
         bit_exact,
         player,
     })
-}
-
-/// The last line of a log that is a JSON object (a service's summary).
-fn last_json_line(p: &Path) -> serde_json::Value {
-    std::fs::read_to_string(p)
-        .unwrap_or_default()
-        .lines()
-        .rev()
-        .find_map(|l| {
-            serde_json::from_str::<serde_json::Value>(l)
-                .ok()
-                .filter(|v| v.is_object())
-        })
-        .unwrap_or_default()
 }
 
 #[cfg(test)]

@@ -30,3 +30,15 @@ pub fn isolated_ipc(kind: &str) -> dualcam_runtime::IpcArgs {
     let root = PathBuf::from(format!("/tmp/dualcam-{name}/"));
     dualcam_runtime::IpcArgs::isolated(&name, root)
 }
+
+/// The last line of a service's log that is a JSON object: its summary line (`Null` when
+/// there is none).
+pub fn last_json_line(log: &std::path::Path) -> serde_json::Value {
+    std::fs::read_to_string(log)
+        .unwrap_or_default()
+        .lines()
+        .rev()
+        .filter(|l| l.starts_with('{'))
+        .find_map(|l| serde_json::from_str::<serde_json::Value>(l).ok())
+        .unwrap_or_default()
+}

@@ -497,6 +497,16 @@ fn first_capture(s: &Step) -> u64 {
         .unwrap_or(0)
 }
 
+/// The step of `seq`, created at `log_time` when it is the seq's first message.
+fn step_at(steps: &mut BTreeMap<u64, Step>, seq: u64, log_time: u64) -> &mut Step {
+    steps.entry(seq).or_insert_with(|| Step {
+        seq,
+        log_time,
+        out: Vec::new(),
+        expect: [false; 4],
+    })
+}
+
 /// The steps of a recording for `a.replace`, by seq, with what to await after each.
 fn load(a: &PlayerArgs) -> anyhow::Result<Vec<Step>> {
     let rec = Recording::open(&a.file)?;
@@ -555,16 +565,7 @@ fn load(a: &PlayerArgs) -> anyhow::Result<Vec<Step>> {
                     Out::Pose(p) => p.trace.seq,
                     Out::Frame(h, _) => h.trace.seq,
                 };
-                steps
-                    .entry(seq)
-                    .or_insert_with(|| Step {
-                        seq,
-                        log_time: m.log_time,
-                        out: Vec::new(),
-                        expect: [false; 4],
-                    })
-                    .out
-                    .push(o);
+                step_at(&mut steps, seq, m.log_time).out.push(o);
             }
             Err(e) => bad = Some(format!("message on {}: {e}", m.channel)),
         }
@@ -602,14 +603,7 @@ fn load(a: &PlayerArgs) -> anyhow::Result<Vec<Step>> {
                 h.len
             );
         }
-        steps
-            .entry(h.trace.seq)
-            .or_insert_with(|| Step {
-                seq: h.trace.seq,
-                log_time: log,
-                out: Vec::new(),
-                expect: [false; 4],
-            })
+        step_at(&mut steps, h.trace.seq, log)
             .out
             .push(Out::Frame(h, px));
     }

@@ -341,37 +341,10 @@ impl Extras {
     pub fn recorder_counts(&self) -> Option<BTreeMap<String, TopicCount>> {
         #[derive(serde::Deserialize)]
         struct S {
-            topics: BTreeMap<String, Counts>,
-        }
-        #[derive(serde::Deserialize)]
-        struct Counts {
-            recorded: u64,
-            missed: u64,
-            queue_full: u64,
-            seq_gaps: u64,
-            images: u64,
-            images_missed: u64,
+            topics: BTreeMap<String, TopicCount>,
         }
         let json = self.meta("dualcam.recorder.summary")?.get("json")?;
-        let s: S = serde_json::from_str(json).ok()?;
-        Some(
-            s.topics
-                .into_iter()
-                .map(|(t, c)| {
-                    (
-                        t,
-                        TopicCount {
-                            recorded: c.recorded,
-                            missed: c.missed,
-                            queue_full: c.queue_full,
-                            seq_gaps: c.seq_gaps,
-                            images: c.images,
-                            images_missed: c.images_missed,
-                        },
-                    )
-                })
-                .collect(),
-        )
+        serde_json::from_str::<S>(json).ok().map(|s| s.topics)
     }
 }
 
