@@ -50,10 +50,22 @@ fn python() -> PathBuf {
 
 #[test]
 fn a_recorded_run_reads_back_replays_bit_exact_and_damage_is_reported() {
+    let _heavy = crate::util::heavy();
     let tmp = tempfile::tempdir().unwrap();
     let runs = tmp.path().join("runs");
     let runs_s = runs.to_str().unwrap();
-    let (ok, out, err) = dualcam(&["up", "--record", "--duration", "10", "--runs", runs_s]);
+    // lz4: the cheapest compression (zstd is read back by the unit tests), so that the tests
+    // running beside this one keep their CPU
+    let (ok, out, err) = dualcam(&[
+        "up",
+        "--record",
+        "--compress",
+        "lz4",
+        "--duration",
+        "10",
+        "--runs",
+        runs_s,
+    ]);
     assert!(ok, "dualcam up --record failed:\n{out}\n{err}");
     assert!(out.contains("recording "), "{out}");
     let run = PathBuf::from(std::fs::read_to_string(runs.join("latest")).unwrap());

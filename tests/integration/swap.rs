@@ -46,6 +46,7 @@ const BUMPLESS: [f64; 4] = [0.5, 4.0, 4.0, 1.0];
 
 #[test]
 fn twenty_swaps_in_flight_answer_every_pose_exactly_once_and_stay_bumpless() {
+    let _heavy = crate::util::heavy();
     let runs = tempfile::tempdir().unwrap();
     let (mut up, dir) = start_set(runs.path(), &hover_set(), "plant");
     let collector = Collector::start(ipc_of_run(&dir));
@@ -199,6 +200,7 @@ fn twenty_swaps_in_flight_answer_every_pose_exactly_once_and_stay_bumpless() {
 
 #[test]
 fn swaps_that_cannot_start_or_diverge_abort_and_the_old_controller_keeps_flying() {
+    let _heavy = crate::util::heavy();
     let runs = tempfile::tempdir().unwrap();
     let text = hover_set().replace("ready-timeout-ms = 10000", "ready-timeout-ms = 1500");
     let (mut up, dir) = start_set(runs.path(), &text, "plant");

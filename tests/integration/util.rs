@@ -36,6 +36,16 @@ pub struct TestWorld {
 
 static COUNTER: AtomicU32 = AtomicU32::new(0);
 
+/// Held by the tests that load the CPU hardest (a recorded set writing every frame) and by
+/// those that judge timing (the swaps' shadow deadlines), so that the two never share this
+/// machine's two cores.
+static HEAVY: Mutex<()> = Mutex::new(());
+
+/// Takes [`HEAVY`] (a test that panicked while holding it does not poison the others).
+pub fn heavy() -> std::sync::MutexGuard<'static, ()> {
+    HEAVY.lock().unwrap_or_else(|e| e.into_inner())
+}
+
 impl TestWorld {
     pub fn new(tag: &str) -> Self {
         let dir = tempfile::Builder::new()

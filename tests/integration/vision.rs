@@ -583,6 +583,7 @@ fn a_stalled_camera_catches_up_on_its_queued_triggers_in_order() {
 /// does not reproduce, so poses and commands are compared and reported, not required.)
 #[test]
 fn videos_from_file_cameras_are_recorded_and_replay_through_the_trackers_bit_exact() {
+    let _heavy = crate::util::heavy();
     let w = TestWorld::new("videorec");
     let mut clips = Vec::new();
     for camera in [CameraId::Ground, CameraId::Onboard] {
