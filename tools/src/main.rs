@@ -10,6 +10,7 @@ mod bench_recovery;
 mod bench_sim;
 mod bench_supervisor;
 mod bench_tracker;
+mod bench_view;
 mod colortable;
 mod control;
 mod estimate;
@@ -26,6 +27,7 @@ mod track;
 mod tx;
 mod up;
 mod util;
+mod view;
 
 /// Vision-based control of a quadrotor from two cameras that see each other.
 #[derive(Debug, Parser)]
@@ -68,6 +70,8 @@ enum Cmd {
     /// Replay a recording through the real processes (the replaced ones' topics from the file)
     /// and compare what they make with what was recorded.
     Replay(replay::ReplayArgs),
+    /// The live view of a running set (`dualcam up --view`): probe its channels and rates.
+    View(view::ViewArgs),
     /// Talk to the transmitter: arm, disarm, switch generation, status.
     Tx(tx::TxArgs),
     /// Benchmarks that print ratios against a baseline measured in the same run.
@@ -94,6 +98,9 @@ enum BenchCmd {
     /// Each service killed and frozen in turn while the vehicle hovers, then the supervisor:
     /// time to a flying replacement and the vehicle's deviation against the hover's own.
     Recovery(bench_recovery::BenchRecoveryArgs),
+    /// The live view's cost to the loop: end-to-end p50/p99 with a Foxglove client
+    /// attached against without, same run.
+    View(bench_view::BenchViewArgs),
 }
 
 fn main() -> ExitCode {
@@ -108,6 +115,8 @@ fn main() -> ExitCode {
         Cmd::Bench(BenchCmd::Pipeline(a)) => bench_pipeline::run(a),
         Cmd::Bench(BenchCmd::Supervisor(a)) => bench_supervisor::run(a),
         Cmd::Bench(BenchCmd::Recovery(a)) => bench_recovery::run(a),
+        Cmd::Bench(BenchCmd::View(a)) => bench_view::run(a),
+        Cmd::View(a) => view::run(a),
         Cmd::Sim(a) => sim::main(a),
         Cmd::Tx(a) => tx::run(a),
         Cmd::Topic(a) => topic::run(a),

@@ -31,6 +31,63 @@ pub struct UpArgs {
     pub runs: PathBuf,
     #[command(flatten)]
     pub record: RecordArgs,
+    /// Serve the set live to Foxglove over its WebSocket protocol at ADDR (host:port;
+    /// default 127.0.0.1:8765; port 0 picks a free one, which `viewer.json` in the run
+    /// directory names).
+    #[arg(long, num_args = 0..=1, default_missing_value = DEFAULT_VIEW, value_name = "ADDR", value_parser = parse_view)]
+    pub view: Option<(String, u16)>,
+}
+
+/// Where `--view` serves when given no address.
+pub const DEFAULT_VIEW: &str = "127.0.0.1:8765";
+
+/// `host:port` of `--view`.
+pub fn parse_view(s: &str) -> Result<(String, u16), String> {
+    let (host, port) = s.rsplit_once(':').ok_or_else(|| {
+        format!("{s:?}: give host:port, e.g. {DEFAULT_VIEW} (port 0 picks a free one)")
+    })?;
+    let port = port
+        .parse::<u16>()
+        .map_err(|_| format!("{s:?}: the port {port:?} is not a number from 0 to 65535"))?;
+    let host = host.trim_start_matches('[').trim_end_matches(']');
+    if host.is_empty() {
+        return Err(format!(
+            "{s:?}: no host (127.0.0.1 serves this machine alone)"
+        ));
+    }
+    Ok((host.to_string(), port))
+}
+
+/// Adds the live view to `m` when one is wanted: it shows the topics the set publishes.
+pub fn with_viewer(
+    m: &mut manifest::Manifest,
+    view: Option<&(String, u16)>,
+    workdir: &std::path::Path,
+    bin: &std::path::Path,
+) -> anyhow::Result<()> {
+    let Some((host, port)) = view else {
+        return Ok(());
+    };
+    let (graph, _) = process_graph(m, workdir)?;
+    let topics: Vec<&str> = dualcam_viewer::TOPICS
+        .iter()
+        .copied()
+        .filter(|t| {
+            graph
+                .topics
+                .get(*t)
+                .is_some_and(|i| !i.publishers.is_empty())
+        })
+        .collect();
+    let args = vec![
+        "--host".to_string(),
+        host.clone(),
+        "--port".into(),
+        port.to_string(),
+        "--topics".into(),
+        topics.join(","),
+    ];
+    m.add_viewer(args, bin).map_err(anyhow::Error::msg)
 }
 
 /// Recording a run (`--record`, or the manifest's `[record]`).
@@ -179,6 +236,7 @@ pub fn run(a: UpArgs) -> anyhow::Result<()> {
     let workdir = std::env::current_dir()?;
     let rec = a.record.wanted(&m);
     with_recorder(&mut m, rec, &[], &workdir, &bin)?;
+    with_viewer(&mut m, a.view.as_ref(), &workdir, &bin)?;
     if a.dry_run {
         let (graph, _) = process_graph(&m, &workdir)?;
         println!(
@@ -215,6 +273,17 @@ pub fn run(a: UpArgs) -> anyhow::Result<()> {
         workdir,
         status_lines: true,
     };
+    if let Some((host, port)) = &a.view {
+        if *port == 0 {
+            println!(
+                "live view: on a free port of {host}, named in the run directory's viewer.json (dualcam view probe finds it)"
+            );
+        } else {
+            println!(
+                "live view: ws://{host}:{port} (in Foxglove: Open connection → Foxglove WebSocket; layout deploy/foxglove/dualcam-layout.json)"
+            );
+        }
+    }
     let s = up(&m, &opt)?;
     let recorded = m.services.iter().any(|s| s.spec.name == manifest::RECORDER);
     println!("--- summary ---");

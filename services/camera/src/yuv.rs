@@ -60,9 +60,54 @@ pub fn yuyv_to_rgb(yuyv: &[u8], out: &mut Vec<u8>) {
     }
 }
 
+/// A YUYV image (`width`×`height`, rows of `stride` bytes) at half size in packed RGB:
+/// one output pixel per pixel pair of every other row, its Y the pair's mean (for a viewer:
+/// a quarter of the pixels, no filtering beyond that). `out` holds
+/// `(width/2)·(height/2)·3` bytes after; a short buffer converts the rows it holds.
+pub fn yuyv_to_rgb_half(
+    yuyv: &[u8],
+    width: usize,
+    height: usize,
+    stride: usize,
+    out: &mut Vec<u8>,
+) {
+    out.clear();
+    let row_bytes = (width / 2) * 4;
+    for row in (0..height - height % 2).step_by(2) {
+        let Some(src) = yuyv.get(row * stride..row * stride + row_bytes) else {
+            break;
+        };
+        for px in src.chunks_exact(4) {
+            let y = ((u16::from(px[0]) + u16::from(px[2])) / 2) as u8;
+            let c = yuv_to_rgb(y, px[1], px[3]);
+            out.extend_from_slice(&[c.0, c.1, c.2]);
+        }
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn half_size_takes_every_other_row_and_pair() {
+        // 4x2 image: row 0 two pairs (white, black), row 1 anything (skipped)
+        let w = yuv_to_rgb(235, 128, 128);
+        let b = yuv_to_rgb(16, 128, 128);
+        let (ry, ru, rv) = rgb_to_yuv(Rgb(255, 0, 0));
+        let img = [
+            235, 128, 235, 128, 16, 128, 16, 128, // row 0
+            ry, ru, ry, rv, ry, ru, ry, rv, // row 1
+        ];
+        let mut out = Vec::new();
+        yuyv_to_rgb_half(&img, 4, 2, 8, &mut out);
+        assert_eq!(out, vec![w.0, w.1, w.2, b.0, b.1, b.2]);
+        // a truncated buffer: what it holds, never a panic
+        yuyv_to_rgb_half(&img[..4], 4, 2, 8, &mut out);
+        assert!(out.is_empty());
+        yuyv_to_rgb_half(&img, 4, 4, 8, &mut out);
+        assert_eq!(out.len(), 6);
+    }
 
     #[test]
     fn known_values_and_round_trip() {

@@ -4,6 +4,8 @@
 //!   priority, never blocking the loop (what it cannot keep up with it counts as missed);
 //! - [`topics`]: the channels and schemas of a recording (exact JSON messages with their
 //!   JSON Schema, Foxglove's well-known schemas for images, overlays and transforms);
+//! - [`fox`]: Foxglove's messages made from dualcam's (overlays, transforms), shared with the
+//!   live view;
 //! - [`policy`]: what is kept and how losses are counted (pure);
 //! - [`writer`]: the file;
 //! - [`read`]: reading one back, whole or truncated;
@@ -11,6 +13,7 @@
 //! - [`compare`]: a replay's messages against the recording's.
 
 pub mod compare;
+pub mod fox;
 pub mod player;
 pub mod policy;
 pub mod read;

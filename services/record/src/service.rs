@@ -301,20 +301,7 @@ fn set_background(how: Background, nice: i32) -> Result<String, String> {
                 ))
             }
         }
-        Background::Nice => {
-            // SAFETY: gettid and setpriority take plain integers and touch only this thread.
-            let r = unsafe {
-                libc::setpriority(libc::PRIO_PROCESS, libc::gettid() as libc::id_t, nice)
-            };
-            if r == 0 {
-                Ok(format!("nice {nice}"))
-            } else {
-                Err(format!(
-                    "setpriority({nice}): {}",
-                    std::io::Error::last_os_error()
-                ))
-            }
-        }
+        Background::Nice => dualcam_runtime::realtime::nice_thread(nice),
     }
 }
 

@@ -7,10 +7,11 @@ use std::fs::File;
 use std::io::BufWriter;
 use std::path::{Path, PathBuf};
 
-use dualcam_ipc::{BlobList, CameraId, PoseEstimate};
+use dualcam_ipc::{BlobList, CameraId};
 use foxglove::Encode;
 use foxglove::messages as fg;
 
+use crate::fox;
 use crate::policy::{Compress, Tally};
 use crate::topics::{self, EVENTS_CHANNEL, FrameHeader, Msg};
 
@@ -262,22 +263,12 @@ impl McapFile {
             Msg::Frame(h, Some(px)) => self.image(topic, &h, px, log_time, publish)?,
             Msg::Blobs(b) => self.annotations(topic, &b, log_time, publish)?,
             Msg::Pose(p) if p.valid == 1 => {
-                let t = self.transform_of_pose(&p);
-                self.transform("/pose/transform", &t, seq, log_time, publish)?;
+                let t = fox::pose_transform(&p, self.clock);
+                self.transform(fox::POSE_TRANSFORM, &t, seq, log_time, publish)?;
             }
             Msg::Plant(s) => {
-                let r = dualcam_model::frames::rotation(
-                    s.yaw_pitch_roll[0],
-                    s.yaw_pitch_roll[1],
-                    s.yaw_pitch_roll[2],
-                );
-                let t = transform(
-                    self.clock.unix(s.stamp_ns, log_time),
-                    "body_truth",
-                    s.position,
-                    &r,
-                );
-                self.transform("/plant/transform", &t, 0, log_time, publish)?;
+                let t = fox::truth_transform(&s, self.clock, log_time);
+                self.transform(fox::PLANT_TRANSFORM, &t, 0, log_time, publish)?;
             }
             _ => {}
         }
@@ -294,7 +285,7 @@ impl McapFile {
     ) -> Result<(), WriteError> {
         let camera = CameraId::from_u8(h.camera).map_or("unknown", |c| c.as_str());
         let img = fg::RawImage {
-            timestamp: Some(timestamp(self.clock.unix(h.trace.capture_ns, log))),
+            timestamp: Some(fox::timestamp(self.clock.unix(h.trace.capture_ns, log))),
             frame_id: format!("camera_{camera}"),
             width: h.width,
             height: h.height,
@@ -314,62 +305,10 @@ impl McapFile {
         log: u64,
         publish: u64,
     ) -> Result<(), WriteError> {
-        let ts = timestamp(self.clock.unix(b.trace.capture_ns, log));
-        let circles = b
-            .blobs()
-            .iter()
-            .map(|blob| fg::CircleAnnotation {
-                timestamp: Some(ts),
-                position: Some(fg::Point2 {
-                    x: f64::from(blob.u),
-                    y: f64::from(blob.v),
-                }),
-                diameter: 2.0
-                    * (f64::from(blob.area) / std::f64::consts::PI)
-                        .sqrt()
-                        .max(2.0),
-                thickness: 2.0,
-                fill_color: None,
-                outline_color: Some(class_colour(blob.class)),
-                metadata: Vec::new(),
-            })
-            .collect();
-        let texts = b
-            .blobs()
-            .iter()
-            .map(|blob| fg::TextAnnotation {
-                timestamp: Some(ts),
-                position: Some(fg::Point2 {
-                    x: f64::from(blob.u) + 6.0,
-                    y: f64::from(blob.v) - 6.0,
-                }),
-                text: format!("blob {}", u32::from(blob.class) + 1),
-                font_size: 12.0,
-                text_color: Some(class_colour(blob.class)),
-                background_color: None,
-                metadata: Vec::new(),
-            })
-            .collect();
-        let a = fg::ImageAnnotations {
-            timestamp: Some(ts),
-            circles,
-            points: Vec::new(),
-            texts,
-            metadata: Vec::new(),
-        };
-        let id = self.foxglove_channel::<fg::ImageAnnotations>(&format!("/{topic}/annotations"))?;
+        let a = fox::annotations(b, self.clock.unix(b.trace.capture_ns, log), 1.0);
+        let id = self.foxglove_channel::<fg::ImageAnnotations>(&fox::annotations_channel(topic))?;
         self.encode(&a, "ImageAnnotations")?;
         self.put(id, b.trace.seq, log, publish)
-    }
-
-    fn transform_of_pose(&self, p: &PoseEstimate) -> fg::FrameTransform {
-        let r = nalgebra::Matrix3::from_row_slice(&p.rotation);
-        transform(
-            self.clock.unix(p.trace.capture_ns, 0),
-            "body_estimate",
-            p.position,
-            &r,
-        )
     }
 
     fn transform(
@@ -414,50 +353,4 @@ impl McapFile {
         drop(self.w);
         Ok(std::fs::metadata(&self.path).map_or(0, |m| m.len()))
     }
-}
-
-fn timestamp(unix_ns: u64) -> fg::Timestamp {
-    fg::Timestamp::new(
-        (unix_ns / 1_000_000_000).min(u64::from(u32::MAX)) as u32,
-        (unix_ns % 1_000_000_000) as u32,
-    )
-}
-
-fn transform(
-    unix_ns: u64,
-    child: &str,
-    p: [f64; 3],
-    r: &nalgebra::Matrix3<f64>,
-) -> fg::FrameTransform {
-    let q = nalgebra::UnitQuaternion::from_matrix(r);
-    fg::FrameTransform {
-        timestamp: Some(timestamp(unix_ns)),
-        parent_frame_id: "world".into(),
-        child_frame_id: child.into(),
-        translation: Some(fg::Vector3 {
-            x: p[0],
-            y: p[1],
-            z: p[2],
-        }),
-        rotation: Some(fg::Quaternion {
-            x: q.i,
-            y: q.j,
-            z: q.k,
-            w: q.w,
-        }),
-    }
-}
-
-/// A colour per blob class, for the overlays.
-fn class_colour(class: u8) -> fg::Color {
-    const C: [(f64, f64, f64); 6] = [
-        (1.0, 0.2, 0.2),
-        (0.2, 0.9, 0.2),
-        (0.3, 0.5, 1.0),
-        (1.0, 0.9, 0.1),
-        (0.9, 0.3, 0.9),
-        (0.2, 0.9, 0.9),
-    ];
-    let (r, g, b) = C[usize::from(class) % C.len()];
-    fg::Color { r, g, b, a: 1.0 }
 }

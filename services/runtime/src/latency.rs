@@ -304,10 +304,21 @@ impl StageTimer {
 
 /// Reads an interval log and merges its histograms per tag. Errors name the file and line.
 pub fn read_log(path: &Path) -> Result<BTreeMap<String, Histogram<u64>>, String> {
+    read_log_between(path, f64::NEG_INFINITY, f64::INFINITY)
+}
+
+/// [`read_log`] of the intervals that lie wholly between two instants, seconds since the
+/// epoch (the log's `StartTime` plus each interval's start).
+pub fn read_log_between(
+    path: &Path,
+    from_unix_s: f64,
+    to_unix_s: f64,
+) -> Result<BTreeMap<String, Histogram<u64>>, String> {
     let bytes =
         std::fs::read(path).map_err(|e| format!("reading latency log {}: {e}", path.display()))?;
     let mut out: BTreeMap<String, Histogram<u64>> = BTreeMap::new();
     let mut de = Deserializer::new();
+    let mut log_start = 0.0;
     for (n, entry) in IntervalLogIterator::new(&bytes).enumerate() {
         let entry = entry.map_err(|e| {
             format!(
@@ -316,9 +327,18 @@ pub fn read_log(path: &Path) -> Result<BTreeMap<String, Histogram<u64>>, String>
                 n + 1
             )
         })?;
-        let LogEntry::Interval(iv) = entry else {
-            continue;
+        let iv = match entry {
+            LogEntry::StartTime(t) => {
+                log_start = t.as_secs_f64();
+                continue;
+            }
+            LogEntry::Interval(iv) => iv,
+            _ => continue,
         };
+        let begin = log_start + iv.start_timestamp().as_secs_f64();
+        if begin < from_unix_s || begin + iv.duration().as_secs_f64() > to_unix_s {
+            continue;
+        }
         let tag = iv.tag().map_or("untagged", |t| t.as_str()).to_string();
         let raw = base64_decode(iv.encoded_histogram()).ok_or_else(|| {
             format!(

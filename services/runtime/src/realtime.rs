@@ -123,16 +123,22 @@ pub fn background_thread() -> Result<(), String> {
             std::io::Error::last_os_error()
         ));
     }
+    nice_thread(19).map(|_| ())
+}
+
+/// Sets the calling thread's nice value to `nice` (threads it starts later inherit it);
+/// `nice N` when applied, else what was refused.
+pub fn nice_thread(nice: i32) -> Result<String, String> {
     // SAFETY: gettid has no preconditions.
     let tid = unsafe { libc::syscall(libc::SYS_gettid) } as libc::id_t;
     // SAFETY: setpriority on this thread's id; raising nice needs no privilege.
-    if unsafe { libc::setpriority(libc::PRIO_PROCESS, tid, 19) } != 0 {
+    if unsafe { libc::setpriority(libc::PRIO_PROCESS, tid, nice) } != 0 {
         return Err(format!(
-            "nice 19 was refused: {}",
+            "nice {nice} was refused: {}",
             std::io::Error::last_os_error()
         ));
     }
-    Ok(())
+    Ok(format!("nice {nice}"))
 }
 
 #[cfg(test)]

@@ -201,6 +201,9 @@ pub struct Manifest {
 /// The name the recorder has in a set.
 pub const RECORDER: &str = "recorder";
 
+/// The name of the live view's service when `dualcam up --view` adds it.
+pub const VIEWER: &str = "viewer";
+
 impl Manifest {
     /// Adds the recorder to the set, first (so it records from the start and stops last),
     /// not critical (the vehicle flies on if it fails), restarted on failure. `topics` are
@@ -213,16 +216,6 @@ impl Manifest {
         extra: &[String],
         bin_dir: &Path,
     ) -> Result<(), ManifestError> {
-        if self.services.iter().any(|s| s.spec.name == RECORDER) {
-            return Err(ManifestError {
-                file: self.path.display().to_string(),
-                line: 0,
-                service: Some(RECORDER.into()),
-                key: "name".into(),
-                message: "a service is already called recorder; rename it to record this set"
-                    .into(),
-            });
-        }
         let mut args = vec![
             "--frames".to_string(),
             r.frames.to_string(),
@@ -238,23 +231,8 @@ impl Manifest {
             args.push(a.clone());
         }
         args.extend(extra.iter().cloned());
-        let binary = bin_dir.join("dualcam-recorder");
-        if !binary.is_file() {
-            return Err(ManifestError {
-                file: self.path.display().to_string(),
-                line: 0,
-                service: Some(RECORDER.into()),
-                key: "binary".into(),
-                message: format!(
-                    "{} does not exist (build the workspace: cargo build --release --workspace --bins)",
-                    binary.display()
-                ),
-            });
-        }
-        let mut spec = ServiceSpec::new(RECORDER, &binary, args, RECORDER);
-        spec.critical = false;
-        // in the background it may be slow to beat on a busy machine: that is no hang
-        spec.heartbeat_deadline_ms = Some(self.deployment.heartbeat_deadline_ms.max(5000));
+        let (spec, binary) =
+            self.observer(RECORDER, "dualcam-recorder", args, bin_dir, "record")?;
         // every other service starts once it is up, so that it records from the first message
         for s in &mut self.services {
             if s.spec.after.is_empty() {
@@ -263,6 +241,55 @@ impl Manifest {
         }
         self.insert(0, spec, binary);
         Ok(())
+    }
+
+    /// Adds the live view (`dualcam-viewer` with `args`) to the end of the set: not critical,
+    /// restarted on failure, started with the rest (it waits for nobody and nobody for it).
+    pub fn add_viewer(&mut self, args: Vec<String>, bin_dir: &Path) -> Result<(), ManifestError> {
+        let (spec, binary) = self.observer(VIEWER, "dualcam-viewer", args, bin_dir, "view")?;
+        let at = self.services.len();
+        self.insert(at, spec, binary);
+        Ok(())
+    }
+
+    /// The spec of an observer service added in code (recorder, viewer): not critical (the
+    /// vehicle flies on if it fails), and in the background, so slow to beat on a busy
+    /// machine without being hung. Refused when the name is taken or the binary is missing.
+    fn observer(
+        &self,
+        name: &str,
+        binary: &str,
+        args: Vec<String>,
+        bin_dir: &Path,
+        verb: &str,
+    ) -> Result<(ServiceSpec, PathBuf), ManifestError> {
+        let refuse = |key: &str, message: String| ManifestError {
+            file: self.path.display().to_string(),
+            line: 0,
+            service: Some(name.into()),
+            key: key.into(),
+            message,
+        };
+        if self.services.iter().any(|s| s.spec.name == name) {
+            return Err(refuse(
+                "name",
+                format!("a service is already called {name}; rename it to {verb} this set"),
+            ));
+        }
+        let binary = bin_dir.join(binary);
+        if !binary.is_file() {
+            return Err(refuse(
+                "binary",
+                format!(
+                    "{} does not exist (build the workspace: cargo build --release --workspace --bins)",
+                    binary.display()
+                ),
+            ));
+        }
+        let mut spec = ServiceSpec::new(name, &binary, args, name);
+        spec.critical = false;
+        spec.heartbeat_deadline_ms = Some(self.deployment.heartbeat_deadline_ms.max(5000));
+        Ok((spec, binary))
     }
 
     /// Inserts a service built in code (not read from the file) at `index` of the start
@@ -643,6 +670,7 @@ pub fn expected_instance(binary: &str, args: &[String]) -> Option<String> {
         "dualcam-plant" => Some("plant".into()),
         "dualcam-recorder" => Some("recorder".into()),
         "dualcam-player" => Some("player".into()),
+        "dualcam-viewer" => Some("viewer".into()),
         _ => None,
     }
 }

@@ -1,0 +1,181 @@
+//! Foxglove's well-known messages made from dualcam's: the blobs as image annotations, the
+//! pose and the truth as transforms. The recorder writes them into its files and the live
+//! view serves them, so a layout made on a recording works on a live set and the reverse.
+
+use dualcam_ipc::{BlobList, PlantState, PoseEstimate};
+use foxglove::messages as fg;
+
+use crate::writer::Clock;
+
+/// The channel of a camera's blob overlays (`/blobs/ground/annotations`).
+pub fn annotations_channel(blobs_topic: &str) -> String {
+    format!("/{blobs_topic}/annotations")
+}
+
+/// The channel of the estimated pose as a transform `world` → `body_estimate`.
+pub const POSE_TRANSFORM: &str = "/pose/transform";
+
+/// The channel of the plant's truth as a transform `world` → `body_truth`.
+pub const PLANT_TRANSFORM: &str = "/plant/transform";
+
+/// A Foxglove timestamp of a realtime instant.
+pub fn timestamp(unix_ns: u64) -> fg::Timestamp {
+    fg::Timestamp::new(
+        (unix_ns / 1_000_000_000).min(u64::from(u32::MAX)) as u32,
+        (unix_ns % 1_000_000_000) as u32,
+    )
+}
+
+/// `world` → `child` at position `p` (m) and rotation `r` (body → world).
+pub fn transform(
+    unix_ns: u64,
+    child: &str,
+    p: [f64; 3],
+    r: &nalgebra::Matrix3<f64>,
+) -> fg::FrameTransform {
+    let q = nalgebra::UnitQuaternion::from_matrix(r);
+    fg::FrameTransform {
+        timestamp: Some(timestamp(unix_ns)),
+        parent_frame_id: "world".into(),
+        child_frame_id: child.into(),
+        translation: Some(fg::Vector3 {
+            x: p[0],
+            y: p[1],
+            z: p[2],
+        }),
+        rotation: Some(fg::Quaternion {
+            x: q.i,
+            y: q.j,
+            z: q.k,
+            w: q.w,
+        }),
+    }
+}
+
+/// The estimated pose as a transform, stamped at its capture.
+pub fn pose_transform(p: &PoseEstimate, clock: Clock) -> fg::FrameTransform {
+    let r = nalgebra::Matrix3::from_row_slice(&p.rotation);
+    transform(
+        clock.unix(p.trace.capture_ns, 0),
+        "body_estimate",
+        p.position,
+        &r,
+    )
+}
+
+/// The plant's truth as a transform, stamped at its step (`fallback` when unstamped).
+pub fn truth_transform(s: &PlantState, clock: Clock, fallback: u64) -> fg::FrameTransform {
+    let r = dualcam_model::frames::rotation(
+        s.yaw_pitch_roll[0],
+        s.yaw_pitch_roll[1],
+        s.yaw_pitch_roll[2],
+    );
+    transform(
+        clock.unix(s.stamp_ns, fallback),
+        "body_truth",
+        s.position,
+        &r,
+    )
+}
+
+/// A camera's blobs as circles and labels over its image, stamped at the capture.
+/// `scale` maps the blob's pixel coordinates to the image's (0.5 for a half-size view).
+pub fn annotations(b: &BlobList, unix_ns: u64, scale: f64) -> fg::ImageAnnotations {
+    let ts = timestamp(unix_ns);
+    let circles = b
+        .blobs()
+        .iter()
+        .map(|blob| fg::CircleAnnotation {
+            timestamp: Some(ts),
+            position: Some(fg::Point2 {
+                x: f64::from(blob.u) * scale,
+                y: f64::from(blob.v) * scale,
+            }),
+            diameter: 2.0
+                * (f64::from(blob.area) / std::f64::consts::PI)
+                    .sqrt()
+                    .max(2.0)
+                * scale,
+            thickness: 2.0,
+            fill_color: None,
+            outline_color: Some(class_colour(blob.class)),
+            metadata: Vec::new(),
+        })
+        .collect();
+    let texts = b
+        .blobs()
+        .iter()
+        .map(|blob| fg::TextAnnotation {
+            timestamp: Some(ts),
+            position: Some(fg::Point2 {
+                x: f64::from(blob.u) * scale + 6.0,
+                y: f64::from(blob.v) * scale - 6.0,
+            }),
+            text: format!("blob {}", u32::from(blob.class) + 1),
+            font_size: 12.0,
+            text_color: Some(class_colour(blob.class)),
+            background_color: None,
+            metadata: Vec::new(),
+        })
+        .collect();
+    fg::ImageAnnotations {
+        timestamp: Some(ts),
+        circles,
+        points: Vec::new(),
+        texts,
+        metadata: Vec::new(),
+    }
+}
+
+/// A colour per blob class, for the overlays.
+pub fn class_colour(class: u8) -> fg::Color {
+    const C: [(f64, f64, f64); 6] = [
+        (1.0, 0.2, 0.2),
+        (0.2, 0.9, 0.2),
+        (0.3, 0.5, 1.0),
+        (1.0, 0.9, 0.1),
+        (0.9, 0.3, 0.9),
+        (0.2, 0.9, 0.9),
+    ];
+    let (r, g, b) = C[usize::from(class) % C.len()];
+    fg::Color { r, g, b, a: 1.0 }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use dualcam_ipc::Blob;
+
+    #[test]
+    fn annotations_follow_the_blobs_and_the_scale() {
+        let mut b = BlobList::default();
+        b.blobs[0] = Blob {
+            u: 100.0,
+            v: 50.0,
+            area: 314,
+            class: 1,
+            ..Blob::default()
+        };
+        b.count = 1;
+        let full = annotations(&b, 1_500_000_000, 1.0);
+        let half = annotations(&b, 1_500_000_000, 0.5);
+        assert_eq!(full.circles.len(), 1);
+        let p = full.circles[0].position.unwrap();
+        assert_eq!((p.x, p.y), (100.0, 50.0));
+        let q = half.circles[0].position.unwrap();
+        assert_eq!((q.x, q.y), (50.0, 25.0));
+        assert!((full.circles[0].diameter - 20.0).abs() < 0.1);
+        assert!((half.circles[0].diameter - 10.0).abs() < 0.1);
+        assert_eq!(full.texts[0].text, "blob 2");
+        assert_eq!(full.timestamp.unwrap(), fg::Timestamp::new(1, 500_000_000));
+    }
+
+    #[test]
+    fn a_level_pose_is_the_identity_quaternion() {
+        let t = transform(0, "body", [1.0, 2.0, 3.0], &nalgebra::Matrix3::identity());
+        let q = t.rotation.unwrap();
+        assert_eq!((q.x, q.y, q.z, q.w), (0.0, 0.0, 0.0, 1.0));
+        assert_eq!(t.translation.unwrap().z, 3.0);
+        assert_eq!(t.parent_frame_id, "world");
+    }
+}

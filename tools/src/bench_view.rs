@@ -1,0 +1,226 @@
+//! `dualcam bench view`: what a Foxglove client attached to the live view costs the loop.
+//!
+//! One run of the sim set with the viewer, in three phases of `--seconds` each: no client,
+//! a client subscribed to every channel (images included), no client again. The loop's
+//! end-to-end p50/p99 of each phase come from the run's own latency log (the supervisor's
+//! per-second HdrHistogram intervals that lie wholly inside the phase), and the client's
+//! phase also gives each channel's rate. The figures are ratios against the phases without
+//! a client of the same run.
+
+use std::path::PathBuf;
+use std::time::{Duration, Instant};
+
+use anyhow::{Context, bail};
+use clap::Args;
+use dualcam_ipc::{SupervisorOp, SupervisorRequest, fixed_name};
+use dualcam_runtime::latency::{Percentiles, read_log_between};
+use dualcam_supervisor::manifest;
+use dualcam_supervisor::run::{UpOptions, up};
+use serde::Serialize;
+
+use crate::control::RunArg;
+use crate::view::{Client, ProbeReport};
+
+/// Arguments of `dualcam bench view`.
+#[derive(Debug, Args)]
+pub struct BenchViewArgs {
+    /// The manifest of the set.
+    #[arg(long, default_value = "deploy/sim.toml")]
+    pub manifest: PathBuf,
+    /// Seconds per phase.
+    #[arg(long, default_value_t = 10.0, value_parser = dualcam_runtime::args::finite_in(3.0, 600.0))]
+    pub seconds: f64,
+    /// Parent of the run directory.
+    #[arg(long, default_value = "runs")]
+    pub runs: PathBuf,
+    /// Print one JSON object (the report) instead of the table.
+    #[arg(long)]
+    pub json: bool,
+}
+
+/// One phase's end-to-end latency.
+#[derive(Debug, Clone, Serialize)]
+pub struct Phase {
+    /// `without client`, `with client`, `without client again`.
+    pub name: String,
+    /// End to end over the phase, µs.
+    pub e2e: Percentiles,
+}
+
+/// The report.
+#[derive(Debug, Clone, Serialize)]
+pub struct Report {
+    /// The three phases.
+    pub phases: Vec<Phase>,
+    /// p50 with the client / p50 without (mean of the phases before and after).
+    pub p50_ratio: f64,
+    /// Likewise for p99.
+    pub p99_ratio: f64,
+    /// What the client saw.
+    pub probe: ProbeReport,
+    /// The run directory.
+    pub run_dir: PathBuf,
+}
+
+fn unix_now() -> f64 {
+    std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map_or(0.0, |d| d.as_secs_f64())
+}
+
+/// Runs `dualcam bench view`.
+pub fn run(a: BenchViewArgs) -> anyhow::Result<()> {
+    let bin = manifest::binary_dir().context("locating the service binaries")?;
+    let mut m = manifest::load(&a.manifest, &bin).map_err(anyhow::Error::msg)?;
+    let workdir = std::env::current_dir()?;
+    crate::up::with_viewer(&mut m, Some(&("127.0.0.1".into(), 0)), &workdir, &bin)?;
+    let phase = Duration::from_secs_f64(a.seconds);
+    let opt = UpOptions {
+        // a bound in case this process dies before it stops the set
+        duration: Some(phase * 3 + Duration::from_secs(120)),
+        runs: a.runs.clone(),
+        workdir,
+        status_lines: false,
+    };
+    let latest = a.runs.join("latest");
+    let before = std::fs::read_to_string(&latest).ok();
+    let set = std::thread::spawn(move || up(&m, &opt));
+    let result = phases(&a, &latest, before.as_deref(), phase);
+    // stop the set whatever happened, then wait for its summary
+    if let Ok((dir, _)) = &result {
+        let run = RunArg {
+            run: Some(dir.clone()),
+            runs: a.runs.clone(),
+        };
+        let req = SupervisorRequest {
+            op: SupervisorOp::Stop as u8,
+            name: fixed_name(""),
+            ..Default::default()
+        };
+        if let Err(e) = crate::control::request(&run, req, Duration::from_secs(5), |_| {}) {
+            eprintln!("bench view: stopping the set: {e:#}");
+        }
+    }
+    let summary = set
+        .join()
+        .map_err(|_| anyhow::anyhow!("the supervisor thread panicked"))??;
+    let (dir, (windows, probe)) = result?;
+    if let Some(f) = summary.failed {
+        bail!("the set failed: {f}");
+    }
+    let hlog = dir.join("latency.hlog");
+    let mut out = Vec::new();
+    for (name, (from, to)) in ["without client", "with client", "without client again"]
+        .iter()
+        .zip(windows)
+    {
+        let h = read_log_between(&hlog, from, to).map_err(anyhow::Error::msg)?;
+        let e2e = h.get("end-to-end").map(Percentiles::of).with_context(|| {
+            format!(
+                "{}: no end-to-end samples in the phase {name}",
+                hlog.display()
+            )
+        })?;
+        out.push(Phase {
+            name: name.to_string(),
+            e2e,
+        });
+    }
+    let base = |f: fn(&Percentiles) -> f64| (f(&out[0].e2e) + f(&out[2].e2e)) / 2.0;
+    let r = Report {
+        p50_ratio: out[1].e2e.p50 / base(|p| p.p50).max(1e-9),
+        p99_ratio: out[1].e2e.p99 / base(|p| p.p99).max(1e-9),
+        phases: out,
+        probe,
+        run_dir: dir,
+    };
+    if a.json {
+        println!("{}", serde_json::to_string(&r)?);
+        return Ok(());
+    }
+    println!("end to end, µs, {:.0} s per phase, same run:", a.seconds);
+    for p in &r.phases {
+        println!(
+            "  {:<22} p50 {:>7.0}  p99 {:>7.0}  max {:>7.0}  ({} samples)",
+            p.name, p.e2e.p50, p.e2e.p99, p.e2e.max, p.e2e.count
+        );
+    }
+    println!(
+        "with a client / without: p50 ×{:.3}, p99 ×{:.3}",
+        r.p50_ratio, r.p99_ratio
+    );
+    println!("the client received (Hz):");
+    for c in r.probe.channels.values() {
+        println!(
+            "  {:<28} {:>6.1} Hz {:>9.1} kB/s  {}",
+            c.topic,
+            c.hz,
+            c.bytes as f64 / 1e3 / r.probe.seconds.max(1e-9),
+            c.schema_name
+        );
+    }
+    println!("run directory: {}", r.run_dir.display());
+    Ok(())
+}
+
+type Windows = [(f64, f64); 3];
+
+/// Waits for the run and its view, lets the set settle, then runs the three phases.
+fn phases(
+    a: &BenchViewArgs,
+    latest: &std::path::Path,
+    before: Option<&str>,
+    phase: Duration,
+) -> anyhow::Result<(PathBuf, (Windows, ProbeReport))> {
+    let start = Instant::now();
+    let dir = loop {
+        match std::fs::read_to_string(latest) {
+            Ok(d) if Some(d.as_str()) != before && PathBuf::from(&d).join("ipc.json").is_file() => {
+                break PathBuf::from(d);
+            }
+            _ if start.elapsed() > Duration::from_secs(60) => {
+                bail!("no run appeared in {} within 60 s", latest.display())
+            }
+            _ => std::thread::sleep(Duration::from_millis(50)),
+        }
+    };
+    let addr = crate::view::wait_for_address(&dir, Duration::from_secs(60))?;
+    // flying: every service up and the loop's latency measured
+    let run = RunArg {
+        run: Some(dir.clone()),
+        runs: a.runs.clone(),
+    };
+    loop {
+        let req = SupervisorRequest {
+            op: SupervisorOp::Status as u8,
+            ..Default::default()
+        };
+        let r = crate::control::request(&run, req, Duration::from_secs(5), |_| {})?;
+        let n = (r.count as usize).min(r.services.len());
+        if n > 0 && r.services[..n].iter().all(|s| s.state == 2) && r.e2e_p50_us > 0.0 {
+            break;
+        }
+        if start.elapsed() > Duration::from_secs(90) {
+            bail!("the set was not flying within 90 s");
+        }
+        std::thread::sleep(Duration::from_millis(200));
+    }
+    // settle (the first seconds hold the take-off and the caches warming)
+    std::thread::sleep(Duration::from_secs(2));
+    let t0 = unix_now();
+    std::thread::sleep(phase);
+    let t1 = unix_now();
+    let mut client = Client::connect(&addr, Duration::from_secs(10))?;
+    client.subscribe_all()?;
+    // the first second holds the subscription's start-up: count after it
+    client.count_for(Duration::from_secs(1))?;
+    let t2 = unix_now();
+    client.count_for(phase)?;
+    let t3 = unix_now();
+    let probe = client.report().clone();
+    client.close();
+    let t4 = unix_now();
+    std::thread::sleep(phase);
+    let t5 = unix_now();
+    Ok((dir, ([(t0, t1), (t2, t3), (t4, t5)], probe)))
+}

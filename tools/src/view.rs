@@ -1,0 +1,374 @@
+//! `dualcam view probe [ADDR]`: connects to a live view (`dualcam up --view`) as a Foxglove
+//! WebSocket client would, subscribes to every channel it advertises, and reports each
+//! channel's schema, message count, rate and size, and whether its messages decode (JSON
+//! against nothing but JSON; Foxglove's protobuf images and overlays by their own types).
+//!
+//! The protocol (`foxglove.sdk.v1`): the server's JSON text messages `serverInfo` and
+//! `advertise` (its channels: id, topic, encoding, schemaName, schema, schemaEncoding), the
+//! client's `subscribe`, then binary messages: opcode 1, subscription id (u32 LE), log time
+//! (u64 LE), the message.
+
+use std::collections::BTreeMap;
+use std::net::TcpStream;
+use std::path::PathBuf;
+use std::time::{Duration, Instant};
+
+use anyhow::{Context, bail};
+use clap::{Args, Subcommand};
+use foxglove::Decode;
+use serde::Serialize;
+use tungstenite::client::IntoClientRequest;
+use tungstenite::stream::MaybeTlsStream;
+use tungstenite::{Message, WebSocket};
+
+use crate::control::RunArg;
+
+/// Arguments of `dualcam view`.
+#[derive(Debug, Args)]
+pub struct ViewArgs {
+    #[command(subcommand)]
+    pub cmd: ViewCmd,
+}
+
+/// What to do with a live view.
+#[derive(Debug, Subcommand)]
+pub enum ViewCmd {
+    /// Connect, subscribe to every channel and report schemas, rates and sizes.
+    Probe(ProbeArgs),
+}
+
+/// `dualcam view probe`.
+#[derive(Debug, Args)]
+pub struct ProbeArgs {
+    /// host:port of the view (default: the one the run's `viewer.json` names).
+    pub addr: Option<String>,
+    /// How long to count messages, s.
+    #[arg(long, default_value_t = 3.0, value_parser = dualcam_runtime::args::finite_in(0.2, 3600.0))]
+    pub seconds: f64,
+    /// Print one JSON object instead of a table.
+    #[arg(long)]
+    pub json: bool,
+    #[command(flatten)]
+    pub run: RunArg,
+}
+
+/// One advertised channel and what came on it.
+#[derive(Debug, Clone, Default, Serialize)]
+pub struct ChannelReport {
+    /// The channel's id.
+    pub id: u64,
+    /// Its topic.
+    pub topic: String,
+    /// Message encoding (`json`, `protobuf`).
+    pub encoding: String,
+    /// Schema name (`foxglove.RawImage`, `dualcam::PoseEstimate@1`…).
+    pub schema_name: String,
+    /// Schema encoding (`jsonschema`, `protobuf`).
+    pub schema_encoding: String,
+    /// Bytes of the schema as advertised.
+    pub schema_bytes: usize,
+    /// Messages received while counting.
+    pub messages: u64,
+    /// Messages per second.
+    pub hz: f64,
+    /// Bytes received.
+    pub bytes: u64,
+    /// Messages that did not decode by their encoding and schema.
+    pub undecodable: u64,
+    /// For an image channel: the last image's width × height and encoding.
+    pub image: Option<String>,
+}
+
+/// What a probe saw.
+#[derive(Debug, Clone, Default, Serialize)]
+pub struct ProbeReport {
+    /// The address.
+    pub address: String,
+    /// The server's name (`serverInfo`).
+    pub server: String,
+    /// The subprotocol the server chose.
+    pub subprotocol: String,
+    /// Seconds counted.
+    pub seconds: f64,
+    /// Every channel, by topic.
+    pub channels: BTreeMap<String, ChannelReport>,
+}
+
+/// The address of the run's live view, from its `viewer.json`.
+pub fn run_address(run: &RunArg) -> anyhow::Result<String> {
+    let dir = crate::control::run_dir(run.run.as_deref(), &run.runs)?;
+    let path = dir.join("viewer.json");
+    let text = std::fs::read_to_string(&path).with_context(|| {
+        format!(
+            "reading {} (was the set started with dualcam up --view?)",
+            path.display()
+        )
+    })?;
+    let v: serde_json::Value =
+        serde_json::from_str(&text).with_context(|| format!("{} is not JSON", path.display()))?;
+    v["address"]
+        .as_str()
+        .map(str::to_string)
+        .with_context(|| format!("{}: no address", path.display()))
+}
+
+type Ws = WebSocket<MaybeTlsStream<TcpStream>>;
+
+/// A connected client.
+pub struct Client {
+    ws: Ws,
+    report: ProbeReport,
+    by_sub: BTreeMap<u32, String>,
+}
+
+impl Client {
+    /// Connects to `addr` and reads the server's greeting and its channels (waits up to
+    /// `timeout` for them).
+    pub fn connect(addr: &str, timeout: Duration) -> anyhow::Result<Self> {
+        let mut req = format!("ws://{addr}")
+            .into_client_request()
+            .with_context(|| format!("{addr}: not a host:port"))?;
+        req.headers_mut().insert(
+            "Sec-WebSocket-Protocol",
+            tungstenite::http::HeaderValue::from_static("foxglove.sdk.v1"),
+        );
+        let (ws, resp) = tungstenite::connect(req).with_context(|| {
+            format!("connecting to the live view at ws://{addr} (is dualcam up --view running?)")
+        })?;
+        let subprotocol = resp
+            .headers()
+            .get("Sec-WebSocket-Protocol")
+            .and_then(|v| v.to_str().ok())
+            .unwrap_or("")
+            .to_string();
+        if let MaybeTlsStream::Plain(s) = ws.get_ref() {
+            s.set_read_timeout(Some(Duration::from_millis(100)))?;
+        }
+        let mut c = Self {
+            ws,
+            report: ProbeReport {
+                address: addr.to_string(),
+                subprotocol,
+                ..ProbeReport::default()
+            },
+            by_sub: BTreeMap::new(),
+        };
+        // the greeting and the channels come at once; wait for them
+        let start = Instant::now();
+        while (c.report.server.is_empty() || c.report.channels.is_empty())
+            && start.elapsed() < timeout
+        {
+            c.step()?;
+        }
+        if c.report.channels.is_empty() {
+            bail!(
+                "ws://{addr} advertised no channel within {:.0} s",
+                timeout.as_secs_f64()
+            );
+        }
+        Ok(c)
+    }
+
+    /// Subscribes to every channel advertised so far.
+    pub fn subscribe_all(&mut self) -> anyhow::Result<()> {
+        let mut subs = Vec::new();
+        for (i, (topic, ch)) in self.report.channels.iter().enumerate() {
+            let id = i as u32 + 1;
+            self.by_sub.insert(id, topic.clone());
+            subs.push(serde_json::json!({"id": id, "channelId": ch.id}));
+        }
+        let msg = serde_json::json!({"op": "subscribe", "subscriptions": subs});
+        self.ws
+            .send(Message::text(msg.to_string()))
+            .context("sending the subscription")?;
+        Ok(())
+    }
+
+    /// Reads for `d`, counting what comes.
+    pub fn count_for(&mut self, d: Duration) -> anyhow::Result<()> {
+        for c in self.report.channels.values_mut() {
+            c.messages = 0;
+            c.bytes = 0;
+            c.undecodable = 0;
+        }
+        let start = Instant::now();
+        while start.elapsed() < d {
+            self.step()?;
+        }
+        let secs = start.elapsed().as_secs_f64();
+        self.report.seconds = secs;
+        for c in self.report.channels.values_mut() {
+            c.hz = c.messages as f64 / secs;
+        }
+        Ok(())
+    }
+
+    /// The report so far.
+    pub fn report(&self) -> &ProbeReport {
+        &self.report
+    }
+
+    /// Closes the connection politely.
+    pub fn close(mut self) {
+        let _ = self.ws.close(None);
+        let _ = self.ws.flush();
+    }
+
+    /// Reads one message, or returns after the read timeout.
+    fn step(&mut self) -> anyhow::Result<()> {
+        let m = match self.ws.read() {
+            Ok(m) => m,
+            Err(tungstenite::Error::Io(e))
+                if matches!(
+                    e.kind(),
+                    std::io::ErrorKind::WouldBlock | std::io::ErrorKind::TimedOut
+                ) =>
+            {
+                return Ok(());
+            }
+            Err(e) => bail!("the live view at {} closed: {e}", self.report.address),
+        };
+        match m {
+            Message::Text(t) => self.on_text(t.as_str()),
+            Message::Binary(b) => {
+                self.on_binary(&b);
+                Ok(())
+            }
+            _ => Ok(()),
+        }
+    }
+
+    fn on_text(&mut self, t: &str) -> anyhow::Result<()> {
+        let v: serde_json::Value =
+            serde_json::from_str(t).with_context(|| format!("the server sent {t:?}"))?;
+        match v["op"].as_str() {
+            Some("serverInfo") => {
+                self.report.server = v["name"].as_str().unwrap_or("(unnamed)").to_string();
+            }
+            Some("advertise") => {
+                for ch in v["channels"].as_array().into_iter().flatten() {
+                    let s = |k: &str| ch[k].as_str().unwrap_or("").to_string();
+                    let topic = s("topic");
+                    self.report.channels.insert(
+                        topic.clone(),
+                        ChannelReport {
+                            id: ch["id"].as_u64().unwrap_or(0),
+                            topic,
+                            encoding: s("encoding"),
+                            schema_name: s("schemaName"),
+                            schema_encoding: s("schemaEncoding"),
+                            schema_bytes: s("schema").len(),
+                            ..ChannelReport::default()
+                        },
+                    );
+                }
+            }
+            _ => {}
+        }
+        Ok(())
+    }
+
+    fn on_binary(&mut self, b: &[u8]) {
+        // opcode 1: message data
+        if b.len() < 13 || b[0] != 1 {
+            return;
+        }
+        let sub = u32::from_le_bytes([b[1], b[2], b[3], b[4]]);
+        let data = &b[13..];
+        let Some(topic) = self.by_sub.get(&sub) else {
+            return;
+        };
+        let Some(c) = self.report.channels.get_mut(topic) else {
+            return;
+        };
+        c.messages += 1;
+        c.bytes += data.len() as u64;
+        let ok = match (c.encoding.as_str(), c.schema_name.as_str()) {
+            ("json", _) => serde_json::from_slice::<serde_json::Value>(data).is_ok(),
+            ("protobuf", "foxglove.RawImage") => match foxglove::messages::RawImage::decode(data) {
+                Ok(img) => {
+                    let complete =
+                        img.data.len() as u64 == u64::from(img.step) * u64::from(img.height);
+                    c.image = Some(format!("{}x{} {}", img.width, img.height, img.encoding));
+                    complete
+                }
+                Err(_) => false,
+            },
+            ("protobuf", "foxglove.ImageAnnotations") => {
+                foxglove::messages::ImageAnnotations::decode(data).is_ok()
+            }
+            ("protobuf", "foxglove.FrameTransform") => {
+                foxglove::messages::FrameTransform::decode(data).is_ok()
+            }
+            _ => true,
+        };
+        if !ok {
+            c.undecodable += 1;
+        }
+    }
+}
+
+/// Runs `dualcam view`.
+pub fn run(a: ViewArgs) -> anyhow::Result<()> {
+    match a.cmd {
+        ViewCmd::Probe(p) => probe(p),
+    }
+}
+
+fn probe(a: ProbeArgs) -> anyhow::Result<()> {
+    let addr = match a.addr {
+        Some(s) => s,
+        None => run_address(&a.run)?,
+    };
+    let mut c = Client::connect(&addr, Duration::from_secs(5))?;
+    c.subscribe_all()?;
+    c.count_for(Duration::from_secs_f64(a.seconds))?;
+    let r = c.report().clone();
+    c.close();
+    if a.json {
+        println!("{}", serde_json::to_string(&r)?);
+        return Ok(());
+    }
+    println!(
+        "{} ({}, {}): {} channels over {:.1} s",
+        r.address,
+        r.server,
+        r.subprotocol,
+        r.channels.len(),
+        r.seconds
+    );
+    println!(
+        "{:<28} {:<9} {:<34} {:>7} {:>8} {:>10} {:>5}  image",
+        "topic", "encoding", "schema", "msgs", "Hz", "kB/s", "bad"
+    );
+    for ch in r.channels.values() {
+        println!(
+            "{:<28} {:<9} {:<34} {:>7} {:>8.1} {:>10.1} {:>5}  {}",
+            ch.topic,
+            ch.encoding,
+            ch.schema_name,
+            ch.messages,
+            ch.hz,
+            ch.bytes as f64 / 1e3 / r.seconds.max(1e-9),
+            ch.undecodable,
+            ch.image.as_deref().unwrap_or("")
+        );
+    }
+    Ok(())
+}
+
+/// The run directory's `viewer.json` appears once the viewer serves; waits up to `timeout`.
+pub fn wait_for_address(dir: &std::path::Path, timeout: Duration) -> anyhow::Result<String> {
+    let start = Instant::now();
+    let run = RunArg {
+        run: Some(PathBuf::from(dir)),
+        runs: PathBuf::from("runs"),
+    };
+    loop {
+        match run_address(&run) {
+            Ok(a) => return Ok(a),
+            Err(e) if start.elapsed() > timeout => return Err(e),
+            Err(_) => std::thread::sleep(Duration::from_millis(100)),
+        }
+    }
+}
