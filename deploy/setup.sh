@@ -4,7 +4,7 @@
 # Usage: deploy/setup.sh [--no-build]
 set -euo pipefail
 
-packages=(libopencv-dev clang libclang-dev libudev-dev pkg-config fonts-dejavu-core python3 python3-venv)
+packages=(libopencv-dev clang libclang-dev libudev-dev pkg-config fonts-dejavu-core python3 python3-venv tmux)
 
 missing=()
 for p in "${packages[@]}"; do

@@ -19,3 +19,4 @@ mod swap;
 mod transmitter;
 mod util;
 mod vision;
+mod watch;

@@ -7,7 +7,7 @@ use std::path::PathBuf;
 use clap::Args;
 use dualcam_runtime::latency::{Percentiles, STAGES, read_log};
 
-use crate::plot::{Panel, panels};
+use crate::plot::{percentile_plot, percentile_x};
 
 /// Arguments of `dualcam latency`.
 #[derive(Debug, Args)]
@@ -35,10 +35,10 @@ pub fn run(a: LatencyArgs) -> anyhow::Result<()> {
             "{:<24} {:>8} {:>10.1} {:>10.1} {:>10.1} {:>10.1} {:>10.1}",
             stage, p.count, p.p50, p.p90, p.p99, p.p999, p.max
         );
-        // percentile curve: x = −log10(1 − q), the usual HdrHistogram plot axis
-        let pts: Vec<(f64, f64)> = [0.5, 0.75, 0.9, 0.95, 0.99, 0.995, 0.999, 0.9999]
+        // the percentile curve, on the plot's percentile axis
+        let pts: Vec<(f64, f64)> = [0.5, 0.75, 0.9, 0.95, 0.99, 0.995, 0.999, 0.9995, 0.9999]
             .iter()
-            .map(|&q| (-(1.0f64 - q).log10(), h.value_at_quantile(q) as f64 / 1e3))
+            .map(|&q| (percentile_x(q), h.value_at_quantile(q) as f64 / 1e3))
             .collect();
         series.push((stage, pts));
     }
@@ -49,15 +49,7 @@ pub fn run(a: LatencyArgs) -> anyhow::Result<()> {
         );
     }
     let png = dir.join("latency.png");
-    panels(
-        &png,
-        "latency by percentile (x: 1 = p90, 2 = p99, 3 = p99.9)",
-        "-log10(1 - percentile)",
-        &[Panel {
-            y_label: "µs",
-            series,
-        }],
-    )?;
+    percentile_plot(&png, "latency by percentile, per stage", &series)?;
     println!("wrote {}", png.display());
     Ok(())
 }

@@ -22,6 +22,7 @@ mod relay;
 mod replay;
 mod sim;
 mod swap;
+mod top;
 mod topic;
 mod track;
 mod tx;
@@ -43,6 +44,9 @@ enum Cmd {
     Up(up::UpArgs),
     /// Per service of the running set: pid, state, restarts, core and priority applied, loop rate, misses.
     Status(control::RunArg),
+    /// A full-screen dashboard of the running set: services, latency, flight, events; keys
+    /// restart, swap and stop.
+    Top(top::TopArgs),
     /// Restart one service of the running set.
     Restart(control::RestartArgs),
     /// Stop the running set.
@@ -125,6 +129,7 @@ fn main() -> ExitCode {
         Cmd::Up(a) => up::run(a),
         Cmd::Latency(a) => latency::run(a),
         Cmd::Status(a) => control::status(a),
+        Cmd::Top(a) => top::run(a),
         Cmd::Restart(a) => control::restart(a),
         Cmd::Stop(a) => control::stop(a),
         Cmd::Swap(a) => swap::run(a),

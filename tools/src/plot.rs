@@ -95,3 +95,119 @@ pub fn panels(path: &Path, title: &str, x_label: &str, panels: &[Panel]) -> anyh
         .with_context(|| format!("writing {}", path.display()))?;
     Ok(())
 }
+
+/// A pipeline stage's colour (the tags of `dualcam_runtime::latency::STAGES`), the same in
+/// the latency plot and in `dualcam top`.
+pub fn stage_colour(stage: &str) -> (u8, u8, u8) {
+    match stage {
+        "capture-publish" => (31, 119, 180),
+        "publish-tracked" => (255, 127, 14),
+        "tracked-estimated" => (44, 160, 44),
+        "estimated-controlled" => (148, 103, 189),
+        "controlled-transmitted" => (23, 190, 207),
+        "end-to-end" => (214, 39, 40),
+        _ => (127, 127, 127),
+    }
+}
+
+/// The percentiles the latency plot's x axis is labelled with, and where they sit on it
+/// (x = −log10(1 − q), so that each further nine takes the same width).
+pub const PERCENTILE_TICKS: [(f64, &str); 5] = [
+    (0.5, "50%"),
+    (0.9, "90%"),
+    (0.99, "99%"),
+    (0.999, "99.9%"),
+    (0.9999, "99.99%"),
+];
+
+/// The x position of percentile `q`.
+pub fn percentile_x(q: f64) -> f64 {
+    -(1.0 - q).max(1e-12).log10()
+}
+
+/// A percentile plot the way HdrHistogram users read it: latency (µs, log scale) against
+/// the percentile, the x axis labelled 50% … 99.99%, each stage in its colour, the legend
+/// in a column of its own beside the chart (never over a line).
+pub fn percentile_plot(
+    path: &Path,
+    title: &str,
+    series: &[(&str, Vec<(f64, f64)>)],
+) -> anyhow::Result<()> {
+    ensure_font()?;
+    let root = BitMapBackend::new(path, (980, 480)).into_drawing_area();
+    root.fill(&WHITE).map_err(|e| anyhow!("{e:?}"))?;
+    let root = root
+        .titled(title, ("sans-serif", 16))
+        .map_err(|e| anyhow!("{e:?}"))?;
+    let (chart_area, legend_area) = root.split_horizontally(780);
+    let x1 = percentile_x(PERCENTILE_TICKS[PERCENTILE_TICKS.len() - 1].0);
+    let ys = series.iter().flat_map(|(_, v)| v.iter().map(|p| p.1));
+    let (y0, y1) = ys
+        .filter(|y| y.is_finite() && *y > 0.0)
+        .fold((f64::MAX, f64::MIN), |(a, b), y| (a.min(y), b.max(y)));
+    if y0 > y1 {
+        anyhow::bail!("nothing to plot in {}", path.display());
+    }
+    let mut chart = ChartBuilder::on(&chart_area)
+        .margin(10)
+        .x_label_area_size(36)
+        .y_label_area_size(64)
+        .build_cartesian_2d(0.0..x1 * 1.02, ((y0 * 0.8)..(y1 * 1.25)).log_scale())
+        .map_err(|e| anyhow!("{e:?}"))?;
+    chart
+        .configure_mesh()
+        .disable_x_mesh()
+        .x_labels(0)
+        .y_desc("latency, µs (log)")
+        .x_desc("percentile")
+        .draw()
+        .map_err(|e| anyhow!("{e:?}"))?;
+    // the percentile grid and its labels, where the percentiles are
+    let (lo, hi) = (y0 * 0.8, y1 * 1.25);
+    for (q, label) in PERCENTILE_TICKS {
+        let x = percentile_x(q);
+        chart
+            .draw_series(std::iter::once(PathElement::new(
+                vec![(x, lo), (x, hi)],
+                BLACK.mix(0.15),
+            )))
+            .map_err(|e| anyhow!("{e:?}"))?;
+        chart
+            .draw_series(std::iter::once(Text::new(
+                label,
+                (x, lo),
+                ("sans-serif", 13).into_font().color(&BLACK),
+            )))
+            .map_err(|e| anyhow!("{e:?}"))?;
+    }
+    for (name, pts) in series {
+        let (r, g, b) = stage_colour(name);
+        let c = RGBColor(r, g, b);
+        chart
+            .draw_series(LineSeries::new(
+                pts.iter().copied().filter(|p| p.1 > 0.0),
+                c.stroke_width(2),
+            ))
+            .map_err(|e| anyhow!("{e:?}"))?;
+    }
+    for (i, (name, _)) in series.iter().enumerate() {
+        let (r, g, b) = stage_colour(name);
+        let y = 40 + 24 * i as i32;
+        legend_area
+            .draw(&PathElement::new(
+                vec![(8, y), (32, y)],
+                RGBColor(r, g, b).stroke_width(3),
+            ))
+            .map_err(|e| anyhow!("{e:?}"))?;
+        legend_area
+            .draw(&Text::new(
+                name.to_string(),
+                (38, y - 7),
+                ("sans-serif", 13).into_font().color(&BLACK),
+            ))
+            .map_err(|e| anyhow!("{e:?}"))?;
+    }
+    root.present()
+        .with_context(|| format!("writing {}", path.display()))?;
+    Ok(())
+}

@@ -7,7 +7,7 @@
 use std::path::PathBuf;
 use std::time::Duration;
 
-use anyhow::bail;
+use anyhow::{Context, bail};
 use clap::Args;
 use dualcam_record::policy::{Compress, FramePolicy};
 use dualcam_runtime::PortDecl;
@@ -36,6 +36,10 @@ pub struct UpArgs {
     /// directory names).
     #[arg(long, num_args = 0..=1, default_missing_value = DEFAULT_VIEW, value_name = "ADDR", value_parser = parse_view)]
     pub view: Option<(String, u16)>,
+    /// Watch the set in `dualcam top` (the set runs as a child; leaving top stops it, and
+    /// the summary follows).
+    #[arg(long, conflicts_with = "dry_run")]
+    pub top: bool,
 }
 
 /// Where `--view` serves when given no address.
@@ -230,6 +234,9 @@ pub fn process_graph(
 
 /// Runs `dualcam up`.
 pub fn run(a: UpArgs) -> anyhow::Result<()> {
+    if a.top {
+        return with_top(&a);
+    }
     let bin = manifest::binary_dir()
         .ok_or_else(|| anyhow::anyhow!("cannot locate the dualcam executable"))?;
     let mut m = manifest::load(&a.manifest, &bin).map_err(anyhow::Error::msg)?;
@@ -368,4 +375,90 @@ pub fn print_recording(file: &std::path::Path) {
             }
         }
     }
+}
+
+/// `dualcam up --top`: the same `dualcam up` as a child (its output to a file), `dualcam
+/// top` on the terminal once its run exists, then the set stopped and its summary printed.
+fn with_top(a: &UpArgs) -> anyhow::Result<()> {
+    use std::time::Instant;
+    let exe = std::env::current_exe().context("locating the dualcam executable")?;
+    let args: Vec<std::ffi::OsString> = std::env::args_os()
+        .skip(1)
+        .filter(|x| x != "--top")
+        .collect();
+    std::fs::create_dir_all(&a.runs).with_context(|| format!("creating {}", a.runs.display()))?;
+    let out_path = a.runs.join(format!(".up-{}.out", std::process::id()));
+    let out = std::fs::File::create(&out_path)
+        .with_context(|| format!("creating {}", out_path.display()))?;
+    let mut child = std::process::Command::new(&exe)
+        .args(&args)
+        .stdin(std::process::Stdio::null())
+        .stdout(out.try_clone()?)
+        .stderr(out)
+        .spawn()
+        .with_context(|| format!("starting {}", exe.display()))?;
+    let pid = child.id();
+    let start = Instant::now();
+    // the run is the one whose ipc.json names the child as its supervisor
+    let dir = loop {
+        let found = std::fs::read_to_string(a.runs.join("latest"))
+            .ok()
+            .map(PathBuf::from)
+            .filter(|d| {
+                std::fs::read_to_string(d.join("ipc.json"))
+                    .ok()
+                    .and_then(|t| serde_json::from_str::<serde_json::Value>(&t).ok())
+                    .and_then(|v| v["supervisor_pid"].as_u64())
+                    == Some(u64::from(pid))
+            });
+        if let Some(d) = found {
+            break Some(d);
+        }
+        if child.try_wait()?.is_some() || start.elapsed() > Duration::from_secs(60) {
+            break None;
+        }
+        std::thread::sleep(Duration::from_millis(50));
+    };
+    let watched = match &dir {
+        Some(d) => crate::top::run(crate::top::TopArgs {
+            refresh_ms: 500,
+            run: crate::control::RunArg {
+                run: Some(d.clone()),
+                runs: a.runs.clone(),
+            },
+        }),
+        None => Ok(()),
+    };
+    if child.try_wait()?.is_none() {
+        if let Some(d) = &dir {
+            let req = dualcam_ipc::SupervisorRequest {
+                op: dualcam_ipc::SupervisorOp::Stop as u8,
+                ..Default::default()
+            };
+            let run = crate::control::RunArg {
+                run: Some(d.clone()),
+                runs: a.runs.clone(),
+            };
+            if crate::control::request(&run, req, Duration::from_secs(5), |_| {}).is_err() {
+                // SAFETY: kill takes plain integers; the pid is our child's, not yet reaped.
+                unsafe { libc::kill(pid as libc::pid_t, libc::SIGTERM) };
+            }
+        } else {
+            // SAFETY: as above.
+            unsafe { libc::kill(pid as libc::pid_t, libc::SIGTERM) };
+        }
+    }
+    let status = child.wait()?;
+    let text = std::fs::read_to_string(&out_path).unwrap_or_default();
+    let _ = std::fs::remove_file(&out_path);
+    // the status lines were for a terminal top replaced: the summary, or everything on failure
+    match text.find("--- summary ---") {
+        Some(i) => print!("{}", &text[i..]),
+        None => print!("{text}"),
+    }
+    watched?;
+    if !status.success() {
+        bail!("dualcam up ended with {status}");
+    }
+    Ok(())
 }

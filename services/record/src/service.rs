@@ -721,14 +721,15 @@ fn write_loop(
 }
 
 /// Reads the lines appended to a file since the last call (a partial last line waits).
-struct EventFollower {
+pub struct EventFollower {
     path: PathBuf,
     offset: u64,
     partial: String,
 }
 
 impl EventFollower {
-    fn new(path: PathBuf) -> Self {
+    /// Follows `path` from its start.
+    pub fn new(path: PathBuf) -> Self {
         Self {
             path,
             offset: 0,
@@ -736,7 +737,8 @@ impl EventFollower {
         }
     }
 
-    fn new_lines(&mut self) -> Vec<String> {
+    /// The complete lines appended since the last call.
+    pub fn new_lines(&mut self) -> Vec<String> {
         let Ok(mut f) = std::fs::File::open(&self.path) else {
             return Vec::new();
         };

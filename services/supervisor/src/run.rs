@@ -300,6 +300,9 @@ pub fn up(m: &Manifest, opt: &UpOptions) -> anyhow::Result<Summary> {
         })
         .to_string(),
     )?;
+    // the set's iceoryx2 configuration where iceoryx2's own tools look for one (`config/`
+    // of the directory they run in): `cd <run> && iox2 service list` lists the set
+    write_iceoryx2_config(&run_dir, &ipc)?;
     let _ = std::fs::write(
         opt.runs.join("latest"),
         run_dir.to_string_lossy().as_bytes(),
@@ -340,6 +343,18 @@ pub fn up(m: &Manifest, opt: &UpOptions) -> anyhow::Result<Summary> {
 /// The run's own iceoryx2 world: a new private root (mode 0700, an unpredictable name under
 /// the temp directory, never an existing path) and a prefix with a random tag, checked to
 /// match no /dev/shm file yet, so no other user of the machine can prepare or pre-empt it.
+/// Writes `<run>/config/iceoryx2.toml`: the iceoryx2 configuration of the run's world.
+fn write_iceoryx2_config(run_dir: &std::path::Path, ipc: &IpcArgs) -> anyhow::Result<()> {
+    let config = ipc.config()?;
+    let text = toml::to_string(&config)
+        .map_err(|e| anyhow::anyhow!("writing the iceoryx2 configuration as TOML: {e}"))?;
+    let dir = run_dir.join("config");
+    std::fs::create_dir(&dir).map_err(|e| anyhow::anyhow!("creating {}: {e}", dir.display()))?;
+    let path = dir.join("iceoryx2.toml");
+    std::fs::write(&path, text).map_err(|e| anyhow::anyhow!("writing {}: {e}", path.display()))?;
+    Ok(())
+}
+
 fn private_world(deployment: &str) -> anyhow::Result<IpcArgs> {
     private_world_tagged(deployment, dualcam_runtime::cleanup::random_u64() as u32)
 }
