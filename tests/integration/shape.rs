@@ -223,6 +223,25 @@ fn the_running_sets_topics_can_be_listed_timed_and_echoed() {
         );
     }
 
+    // --json: one object a line, for jq; a frame as its header, trace and luma
+    let (ok, echo, err) = topic(&["echo", "frames/onboard", "--count", "2", "--json"]);
+    assert!(ok, "{err}");
+    let lines: Vec<serde_json::Value> = echo
+        .lines()
+        .map(|l| serde_json::from_str(l).unwrap_or_else(|e| panic!("{l}: {e}")))
+        .collect();
+    assert_eq!(lines.len(), 2, "{echo}");
+    for v in &lines {
+        assert_eq!(v["camera"], 1, "{v}");
+        assert_eq!(v["width"], 640, "{v}");
+        assert!(v["trace"]["seq"].as_u64().is_some(), "{v}");
+        assert!(v["luma"]["mean"].as_f64().unwrap() > 0.0, "{v}");
+    }
+    let (ok, echo, err) = topic(&["echo", "pose", "--count", "1", "--json"]);
+    assert!(ok, "{err}");
+    let v: serde_json::Value = serde_json::from_str(echo.trim()).expect("a pose as JSON");
+    assert_eq!(v["position"].as_array().map(Vec::len), Some(3), "{v}");
+
     let (ok, _, err) = topic(&["echo", "poses"]);
     assert!(!ok);
     assert!(

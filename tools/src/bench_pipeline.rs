@@ -543,10 +543,13 @@ pub fn run(a: BenchPipelineArgs) -> anyhow::Result<()> {
         frames: a.record_frames,
         compress: a.record_compress,
     };
+    let per_mode = 1 + u64::from(a.record) + u64::from(a.unthrottled_duration > 0.0);
+    let pb = crate::util::progress(per_mode * a.modes.len() as u64, "bench pipeline");
     for &mode in &a.modes {
         report
             .runs
             .push(run_one(&a, &base, mode, None, a.duration, machine, None)?);
+        pb.inc(1);
         if a.record {
             report.runs.push(run_one(
                 &a,
@@ -557,6 +560,7 @@ pub fn run(a: BenchPipelineArgs) -> anyhow::Result<()> {
                 machine,
                 Some(record),
             )?);
+            pb.inc(1);
         }
         if a.unthrottled_duration > 0.0 {
             report.runs.push(run_one(
@@ -568,8 +572,10 @@ pub fn run(a: BenchPipelineArgs) -> anyhow::Result<()> {
                 machine,
                 None,
             )?);
+            pb.inc(1);
         }
     }
+    pb.finish_and_clear();
     let md = markdown(&report);
     print!("\n{md}");
     std::fs::write(a.out.join("report.md"), &md)?;

@@ -77,6 +77,7 @@ pub fn sim_samples(
     let mut rng = rand::rngs::StdRng::seed_from_u64(seed);
     let lo = lighting.iter().copied().fold(f64::INFINITY, f64::min);
     let hi = lighting.iter().copied().fold(f64::NEG_INFINITY, f64::max);
+    let pb = crate::util::progress((lighting.len() * 2 * poses) as u64, "rendering samples");
     for (li, &gain) in lighting.iter().enumerate() {
         for camera in [CameraId::Ground, CameraId::Onboard] {
             let cfg = RenderConfig {
@@ -90,6 +91,7 @@ pub fn sim_samples(
             let w = r.intrinsics().width as usize;
             let mut labels = vec![0u8; frame.len() / 2];
             for k in 0..poses {
+                pb.inc(1);
                 // half the frames at the listed gain, half anywhere between the extremes, so
                 // the table has no holes between the listed conditions
                 r.set_lighting(if k % 2 == 0 {
@@ -115,6 +117,7 @@ pub fn sim_samples(
             }
         }
     }
+    pb.finish_and_clear();
     (samples, background)
 }
 

@@ -125,7 +125,20 @@ pub fn run(a: PoseCompareArgs) -> anyhow::Result<()> {
         setup.stereo_baseline
     )?;
     let t0 = Instant::now();
-    let rows = compare::table(&setup, &METHODS, a.steps, a.repeats, noise, &mut rng);
+    let ratios = [0.5, 1.0, 2.0, 3.0, 4.0, 5.0, 6.0, 8.0, 10.0];
+    let pb = crate::util::progress(
+        (a.steps + ratios.len() * (a.steps / 2)) as u64,
+        "pose-compare",
+    );
+    let rows = compare::table_progress(
+        &setup,
+        &METHODS,
+        a.steps,
+        a.repeats,
+        noise,
+        &mut rng,
+        &mut || pb.inc(1),
+    );
     writeln!(
         md,
         "| method | angular error (°) | position error (cm) | paper (°) | paper (cm) | failed |"
@@ -143,16 +156,17 @@ pub fn run(a: PoseCompareArgs) -> anyhow::Result<()> {
         )?;
     }
     // Fig. 12: stereo against the baseline, 0.5L to 10L
-    let ratios = [0.5, 1.0, 2.0, 3.0, 4.0, 5.0, 6.0, 8.0, 10.0];
     let baselines: Vec<f64> = ratios.iter().map(|r| r * l).collect();
-    let sweep = compare::stereo_sweep(
+    let sweep = compare::stereo_sweep_progress(
         &setup,
         &baselines,
         a.steps / 2,
         a.repeats.div_ceil(2),
         noise,
         &mut rng,
+        &mut || pb.inc(1),
     );
+    pb.finish_and_clear();
     writeln!(
         md,
         "\nFig. 12, the stereo method against its baseline d (L = {l:.2} m):\n"

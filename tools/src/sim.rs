@@ -761,7 +761,16 @@ pub fn main(a: SimArgs) -> anyhow::Result<()> {
     for s in &mut scenarios {
         s.vehicle = vehicle;
     }
-    let results: Vec<RunResult> = scenarios.iter().map(run).collect();
+    let pb = crate::util::progress(scenarios.len() as u64, "sim");
+    let results: Vec<RunResult> = scenarios
+        .iter()
+        .map(|s| {
+            let r = run(s);
+            pb.inc(1);
+            r
+        })
+        .collect();
+    pb.finish_and_clear();
     for r in &results {
         let (csv, png) = write_outputs(r, &a.out)?;
         print_summary(r, &results);

@@ -62,6 +62,10 @@ pub struct EchoArgs {
     /// Give up when nothing comes for this long, s.
     #[arg(long, default_value_t = 5.0, value_parser = dualcam_runtime::args::parse_seconds)]
     pub timeout: f64,
+    /// One JSON object a line (the message's fields; a frame's header, trace and luma
+    /// statistics), for `jq` and scripts.
+    #[arg(long)]
+    pub json: bool,
     #[command(flatten)]
     pub run: RunArg,
 }
@@ -135,7 +139,7 @@ pub fn run(a: TopicArgs) -> anyhow::Result<()> {
             with_subscriber(
                 &set,
                 &e.name,
-                Mode::Echo(e.count, Duration::from_secs_f64(e.timeout)),
+                Mode::Echo(e.count, Duration::from_secs_f64(e.timeout), e.json),
             )
         }
     }
@@ -144,7 +148,7 @@ pub fn run(a: TopicArgs) -> anyhow::Result<()> {
 #[derive(Debug, Clone, Copy)]
 enum Mode {
     Hz(Option<Duration>),
-    Echo(u64, Duration),
+    Echo(u64, Duration, bool),
 }
 
 fn with_subscriber(set: &Set, topic: &str, mode: Mode) -> anyhow::Result<()> {
@@ -163,16 +167,21 @@ fn with_subscriber(set: &Set, topic: &str, mode: Mode) -> anyhow::Result<()> {
         .config(&set.ipc.config()?)
         .create::<ipc::Service>()
         .map_err(|e| anyhow::anyhow!("joining the set's iceoryx2 world: {e:?}"))?;
+    let json = matches!(mode, Mode::Echo(_, _, true));
     macro_rules! go {
-        ($t:ty) => {{
+        ($t:ty) => {
+            go!($t, as_json::<$t>)
+        };
+        ($t:ty, $json:expr) => {{
             let sub: EventSubscriber<$t> =
                 open_subscriber(&node, &set.ipc.deployment, topic, port.qos, None)
                     .with_context(|| format!("subscribing to {topic}"))?;
-            listen(&node, &sub, mode, topic, describe::<$t>)
+            let show: fn(&$t) -> String = if json { $json } else { describe::<$t> };
+            listen(&node, &sub, mode, topic, show)
         }};
     }
     match port.message.as_str() {
-        "Frame" => go!(Frame),
+        "Frame" => go!(Frame, frame_json),
         "BlobList" => go!(BlobList),
         "PoseEstimate" => go!(PoseEstimate),
         "ControlCommand" => go!(ControlCommand),
@@ -196,9 +205,23 @@ fn describe<T: Debug + 'static>(m: &T) -> String {
     format!("{m:?}")
 }
 
-fn frame_line(f: &Frame) -> String {
+/// A message as one JSON line (a NaN is written as null).
+fn as_json<T: serde::Serialize>(m: &T) -> String {
+    serde_json::to_string(m).unwrap_or_else(|e| format!("{{\"error\":{:?}}}", e.to_string()))
+}
+
+/// A frame as one JSON line: its header and trace, and the luma statistics, not its bytes.
+fn frame_json(f: &Frame) -> String {
+    let (lo, mean, hi) = luma(f);
+    let h = dualcam_record::topics::FrameHeader::of(f, false);
+    let mut v = serde_json::to_value(h).unwrap_or_default();
+    v["luma"] = serde_json::json!({"min": lo, "mean": mean, "max": hi});
+    v.to_string()
+}
+
+/// Min, mean and max luma of a YUYV frame (every second byte).
+fn luma(f: &Frame) -> (u8, f64, u8) {
     let px = f.pixels();
-    // luma of YUYV: every second byte
     let (mut lo, mut hi, mut sum, mut n) = (u8::MAX, 0u8, 0u64, 0u64);
     for y in px.iter().step_by(2) {
         lo = lo.min(*y);
@@ -206,6 +229,14 @@ fn frame_line(f: &Frame) -> String {
         sum += u64::from(*y);
         n += 1;
     }
+    if n == 0 {
+        return (0, 0.0, 0);
+    }
+    (lo, sum as f64 / n as f64, hi)
+}
+
+fn frame_line(f: &Frame) -> String {
+    let (lo, mean, hi) = luma(f);
     format!(
         "Frame {{ camera: {}, seq: {}, {}x{} stride {} len {} format {:#x}, luma min {} mean {:.1} max {}, capture_ns: {} }}",
         f.camera,
@@ -215,8 +246,8 @@ fn frame_line(f: &Frame) -> String {
         f.stride,
         f.len,
         f.pixel_format,
-        if n == 0 { 0 } else { lo },
-        if n == 0 { 0.0 } else { sum as f64 / n as f64 },
+        lo,
+        mean,
         hi,
         f.trace.capture_ns
     )
@@ -247,7 +278,7 @@ fn listen<T: Debug + ZeroCopySend + 'static>(
             last_message = now;
             match mode {
                 Mode::Hz(_) => stamps.push(Instant::now()),
-                Mode::Echo(count, _) => {
+                Mode::Echo(count, _, _) => {
                     if echoed < count {
                         println!("{}", show(m));
                         echoed += 1;
@@ -267,7 +298,7 @@ fn listen<T: Debug + ZeroCopySend + 'static>(
                     return Ok(());
                 }
             }
-            Mode::Echo(_, timeout) => {
+            Mode::Echo(_, timeout, _) => {
                 if stop {
                     return Ok(());
                 }

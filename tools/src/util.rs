@@ -42,3 +42,43 @@ pub fn last_json_line(log: &std::path::Path) -> serde_json::Value {
         .find_map(|l| serde_json::from_str::<serde_json::Value>(l).ok())
         .unwrap_or_default()
 }
+
+/// A progress bar on stderr with the time elapsed and left, for a job of `len` steps;
+/// hidden (drawing nothing) when stderr is not a terminal, so logs and pipes stay clean.
+pub fn progress(len: u64, what: &str) -> indicatif::ProgressBar {
+    progress_on(
+        len,
+        what,
+        std::io::IsTerminal::is_terminal(&std::io::stderr()),
+    )
+}
+
+/// [`progress`], drawn or not as `terminal` says.
+pub fn progress_on(len: u64, what: &str, terminal: bool) -> indicatif::ProgressBar {
+    if !terminal {
+        return indicatif::ProgressBar::hidden();
+    }
+    let pb = indicatif::ProgressBar::new(len);
+    let style = indicatif::ProgressStyle::with_template(
+        "{msg} [{bar:30}] {pos}/{len}  {elapsed} elapsed, {eta} left",
+    )
+    .unwrap_or_else(|_| indicatif::ProgressStyle::default_bar())
+    .progress_chars("=> ");
+    pb.set_style(style);
+    pb.set_message(what.to_string());
+    pb
+}
+
+#[cfg(test)]
+mod progress_tests {
+    #[test]
+    fn a_bar_off_a_terminal_is_hidden_and_on_one_counts() {
+        let off = super::progress_on(10, "x", false);
+        assert!(off.is_hidden());
+        let on = super::progress_on(10, "x", true);
+        on.inc(3);
+        assert_eq!(on.position(), 3);
+        assert_eq!(on.length(), Some(10));
+        on.finish_and_clear();
+    }
+}

@@ -162,6 +162,19 @@ pub fn table(
     noise: Noise,
     rng: &mut impl Rng,
 ) -> Vec<Row> {
+    table_progress(setup, methods, steps, repeats, noise, rng, &mut || {})
+}
+
+/// [`table`], calling `step_done` after each pose of the path (a progress bar's tick).
+pub fn table_progress(
+    setup: &Setup,
+    methods: &[Method],
+    steps: usize,
+    repeats: usize,
+    noise: Noise,
+    rng: &mut impl Rng,
+    step_done: &mut dyn FnMut(),
+) -> Vec<Row> {
     let mut sums = vec![(0.0, 0.0, 0usize, 0usize); methods.len()];
     for i in 0..steps {
         let truth = path_pose(i, steps);
@@ -179,6 +192,7 @@ pub fn table(
                 }
             }
         }
+        step_done();
     }
     methods
         .iter()
@@ -202,6 +216,19 @@ pub fn stereo_sweep(
     noise: Noise,
     rng: &mut impl Rng,
 ) -> Vec<(f64, Row)> {
+    stereo_sweep_progress(setup, baselines, steps, repeats, noise, rng, &mut || {})
+}
+
+/// [`stereo_sweep`], calling `step_done` after each pose of each baseline's path.
+pub fn stereo_sweep_progress(
+    setup: &Setup,
+    baselines: &[f64],
+    steps: usize,
+    repeats: usize,
+    noise: Noise,
+    rng: &mut impl Rng,
+    step_done: &mut dyn FnMut(),
+) -> Vec<(f64, Row)> {
     baselines
         .iter()
         .map(|&d| {
@@ -211,7 +238,8 @@ pub fn stereo_sweep(
             };
             // the sweep places the second camera itself
             s.rig.stereo_in_world = None;
-            let row = table(&s, &[Method::Stereo], steps, repeats, noise, rng).remove(0);
+            let row = table_progress(&s, &[Method::Stereo], steps, repeats, noise, rng, step_done)
+                .remove(0);
             (d, row)
         })
         .collect()

@@ -177,7 +177,7 @@ impl Service for ViewerService {
     fn start(a: &ViewerArgs) -> anyhow::Result<Self> {
         // before the server's threads exist, so that they inherit it
         let scheduling = dualcam_runtime::realtime::nice_thread(10)
-            .map_or_else(|e| format!("normal (nice refused: {e})"), |n| n);
+            .unwrap_or_else(|e| format!("normal (nice refused: {e})"));
         let ctx = Context::new();
         let server = foxglove::WebSocketServer::new()
             .name("dualcam")
