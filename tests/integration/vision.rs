@@ -664,7 +664,17 @@ after = ["controller"]
     std::fs::write(&manifest, text).unwrap();
     let runs = w.dir.path().join("runs");
     let (m, r) = (manifest.to_str().unwrap(), runs.to_str().unwrap());
-    let out = crate::util::dualcam_in_repo(&["up", m, "--record", "--runs", r, "--duration", "60"]);
+    let out = crate::util::dualcam_in_repo(&[
+        "up",
+        m,
+        "--record",
+        "--compress",
+        "lz4",
+        "--runs",
+        r,
+        "--duration",
+        "60",
+    ]);
     assert!(
         out.contains("completed"),
         "the first camera at its end stops the run: {out}"

@@ -191,9 +191,16 @@ fn top_watches_a_live_set_restarts_a_service_survives_a_small_terminal_and_stops
     assert!(s.contains("stopped by dualcam stop"), "{s}");
     assert!(s.contains("TOP-EXIT=0"), "{s}");
     drop(t);
+    let ipc = crate::util::ipc_of_run(&dir);
     assert!(
-        dualcam_runtime::cleanup::shm_files(crate::util::ipc_of_run(&dir).prefix()).is_empty(),
+        dualcam_runtime::cleanup::shm_files(ipc.prefix()).is_empty(),
         "shared memory left behind"
+    );
+    // top's own node outlived the set: the private root goes once top has left
+    assert!(
+        !ipc.iox_root.exists(),
+        "the run's iceoryx2 root {} is left behind",
+        ipc.iox_root.display()
     );
 }
 
@@ -338,4 +345,46 @@ fn collect_topics(v: &serde_json::Value, out: &mut Vec<String>) {
         serde_json::Value::Array(a) => a.iter().for_each(|x| collect_topics(x, out)),
         _ => {}
     }
+}
+
+#[test]
+fn long_commands_show_progress_on_a_terminal_and_nothing_on_a_pipe() {
+    // the terminal's run keeps a core busy until the bar is seen: never beside a set
+    let _heavy = heavy();
+    let out = tempfile::tempdir().unwrap();
+    let dir = out.path().to_str().unwrap();
+    // on a pipe: the report, and no bar (no carriage returns, no escapes, no "left")
+    let o = Command::new(bin("dualcam"))
+        .args([
+            "pose-compare",
+            "--steps",
+            "20",
+            "--repeats",
+            "2",
+            "--out",
+            dir,
+        ])
+        .current_dir(repo())
+        .stdin(Stdio::null())
+        .output()
+        .unwrap();
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let err = String::from_utf8_lossy(&o.stderr);
+    assert!(
+        !err.contains('\r') && !err.contains('\x1b') && !err.contains(" left"),
+        "a bar on a pipe: {err:?}"
+    );
+    // on a terminal: the bar with the time left, while it runs
+    let session = format!("dualcam-progress-{}", std::process::id());
+    let cmd = format!(
+        "cd {} && {} pose-compare --steps 4000 --repeats 20 --out {dir}; sleep 60",
+        repo().display(),
+        bin("dualcam").display()
+    );
+    let t = Tmux::start(&session, 120, 10, &cmd);
+    let s = t.wait_for(
+        &["pose-compare [", "elapsed,", "left"],
+        Duration::from_secs(60),
+    );
+    assert!(s.contains("/"), "{s}");
 }

@@ -109,52 +109,90 @@ pub fn request(
     run: &RunArg,
     req: SupervisorRequest,
     timeout: Duration,
-    mut progress: impl FnMut(&SupervisorResponse),
+    progress: impl FnMut(&SupervisorResponse),
 ) -> anyhow::Result<SupervisorResponse> {
-    let ipc = ipc_of(run)?;
-    let node = NodeBuilder::new()
-        .config(&ipc.config()?)
-        .create::<ipc::Service>()
-        .map_err(|e| anyhow::anyhow!("creating an iceoryx2 node: {e:?}"))?;
-    let sname = names::service(&ipc.deployment, names::SUPERVISOR_CONTROL);
-    let service_name = ServiceName::new(&sname).map_err(|e| anyhow::anyhow!("{e:?}"))?;
-    let service = node
-        .service_builder(&service_name)
-        .request_response::<SupervisorRequest, SupervisorResponse>()
-        .open()
-        .map_err(|e| anyhow::anyhow!("the supervisor's control service {sname} is not there ({e:?}): is dualcam up running?"))?;
-    let client = service
-        .client_builder()
-        .create()
-        .map_err(|e| anyhow::anyhow!("creating a client: {e:?}"))?;
-    let pending = client
-        .loan_uninit()
-        .map_err(|e| anyhow::anyhow!("{e:?}"))?
-        .write_payload(req)
-        .send()
-        .map_err(|e| anyhow::anyhow!("sending the request: {e:?}"))?;
-    // wake the supervisor's WaitSet (without this it still polls the request within 20 ms)
-    if let Ok(event) = node.service_builder(&service_name).event().open()
-        && let Ok(n) = event.notifier_builder().create()
-    {
-        let _ = n.notify();
+    ControlClient::open(&ipc_of(run)?)?.request(req, timeout, progress)
+}
+
+type Client =
+    iceoryx2::port::client::Client<ipc::Service, SupervisorRequest, (), SupervisorResponse, ()>;
+
+/// A client of the supervisor's control service, kept for many requests (`dualcam top`
+/// asks twice a second: one node for all of them, not one each).
+pub struct ControlClient {
+    // the ports before the node they belong to
+    client: Client,
+    notifier: Option<iceoryx2::port::notifier::Notifier<ipc::Service>>,
+    _node: Node<ipc::Service>,
+}
+
+impl ControlClient {
+    /// Opens the control service of `ipc`'s supervisor.
+    pub fn open(ipc: &IpcArgs) -> anyhow::Result<Self> {
+        let node = NodeBuilder::new()
+            .config(&ipc.config()?)
+            .create::<ipc::Service>()
+            .map_err(|e| anyhow::anyhow!("creating an iceoryx2 node: {e:?}"))?;
+        let sname = names::service(&ipc.deployment, names::SUPERVISOR_CONTROL);
+        let service_name = ServiceName::new(&sname).map_err(|e| anyhow::anyhow!("{e:?}"))?;
+        let service = node
+            .service_builder(&service_name)
+            .request_response::<SupervisorRequest, SupervisorResponse>()
+            .open()
+            .map_err(|e| anyhow::anyhow!("the supervisor's control service {sname} is not there ({e:?}): is dualcam up running?"))?;
+        let client = service
+            .client_builder()
+            .create()
+            .map_err(|e| anyhow::anyhow!("creating a client: {e:?}"))?;
+        // wakes the supervisor's WaitSet (without it the request is still polled within 20 ms)
+        let notifier = node
+            .service_builder(&service_name)
+            .event()
+            .open()
+            .ok()
+            .and_then(|e| e.notifier_builder().create().ok());
+        Ok(Self {
+            client,
+            notifier,
+            _node: node,
+        })
     }
-    let start = Instant::now();
-    loop {
-        while let Ok(Some(r)) = pending.receive() {
-            if r.more == 1 {
-                progress(&r);
-            } else {
-                return Ok(*r);
+
+    /// Sends `req` and waits up to `timeout` for the final answer; progress answers
+    /// (`more`) go to `progress` as they come.
+    pub fn request(
+        &self,
+        req: SupervisorRequest,
+        timeout: Duration,
+        mut progress: impl FnMut(&SupervisorResponse),
+    ) -> anyhow::Result<SupervisorResponse> {
+        let pending = self
+            .client
+            .loan_uninit()
+            .map_err(|e| anyhow::anyhow!("{e:?}"))?
+            .write_payload(req)
+            .send()
+            .map_err(|e| anyhow::anyhow!("sending the request: {e:?}"))?;
+        if let Some(n) = &self.notifier {
+            let _ = n.notify();
+        }
+        let start = Instant::now();
+        loop {
+            while let Ok(Some(r)) = pending.receive() {
+                if r.more == 1 {
+                    progress(&r);
+                } else {
+                    return Ok(*r);
+                }
             }
+            if start.elapsed() > timeout {
+                bail!(
+                    "the supervisor did not answer within {:.0} s",
+                    timeout.as_secs_f64()
+                );
+            }
+            std::thread::sleep(Duration::from_millis(5));
         }
-        if start.elapsed() > timeout {
-            bail!(
-                "the supervisor did not answer within {:.0} s",
-                timeout.as_secs_f64()
-            );
-        }
-        std::thread::sleep(Duration::from_millis(5));
     }
 }
 

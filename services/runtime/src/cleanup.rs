@@ -109,13 +109,19 @@ pub fn remove_deployment_files(ipc: &IpcArgs) -> Leftovers {
         }
     }
     if !shared_default {
-        // empty directories only: remove_dir refuses anything still holding files
-        for sub in ["services", "nodes"] {
-            let _ = std::fs::remove_dir(root.join(sub));
-        }
-        let _ = std::fs::remove_dir(root);
+        remove_empty_root(root);
     }
     out
+}
+
+/// Removes a private iceoryx2 root's directories once they are empty (`remove_dir` refuses
+/// anything still holding files): for an observer (`dualcam top`) that outlived its set,
+/// whose own node kept `nodes/` alive when the supervisor cleaned up.
+pub fn remove_empty_root(root: &Path) {
+    for sub in ["services", "nodes"] {
+        let _ = std::fs::remove_dir(root.join(sub));
+    }
+    let _ = std::fs::remove_dir(root);
 }
 
 /// Creates `path` as a new directory of this user's alone (mode 0700), refusing anything

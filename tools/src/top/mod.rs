@@ -28,7 +28,7 @@ use dualcam_runtime::{EventSubscriber, Qos, open_subscriber};
 use iceoryx2::prelude::*;
 use ratatui::crossterm::event::{self, Event as TermEvent, KeyCode, KeyEventKind};
 
-use crate::control::{RunArg, RunInfo, request, run_info};
+use crate::control::{ControlClient, RunArg, RunInfo, request, run_info};
 use model::{Action, Dash, Key, Row};
 
 /// Arguments of `dualcam top`.
@@ -50,6 +50,14 @@ pub fn run(a: TopArgs) -> anyhow::Result<()> {
     let mut terminal = ratatui::init();
     let r = main_loop(&mut terminal, &a, &info);
     ratatui::restore();
+    // top's node kept the set's private root alive when the supervisor cleaned it up: once
+    // the set is gone, what is left of the root (empty directories) goes too
+    if !info
+        .supervisor_pid
+        .is_some_and(|p| dualcam_runtime::proc::exists(p) && !zombie(p))
+    {
+        dualcam_runtime::cleanup::remove_empty_root(&info.ipc.iox_root);
+    }
     r
 }
 
@@ -129,6 +137,7 @@ fn main_loop(
     let mut events = dualcam_record::service::EventFollower::new(info.dir.join("events.log"));
     let mut d = Dash::default();
     let mut cpu: HashMap<u32, (f64, Instant)> = HashMap::new();
+    let mut control: Option<ControlClient> = None;
     let refresh = Duration::from_millis(a.refresh_ms);
     let mut next = Instant::now();
     // a swap's answer comes when it ends: it is waited for on a thread of its own
@@ -141,7 +150,7 @@ fn main_loop(
             for line in events.new_lines() {
                 d.on_event(&line);
             }
-            refresh_status(&run, info, &mut d, &mut cpu, now);
+            refresh_status(&mut control, info, &mut d, &mut cpu, now);
         }
         if let Ok(m) = swap_rx.try_recv() {
             d.notice = m;
@@ -223,7 +232,7 @@ fn ask(run: &RunArg, op: SupervisorOp, name: &str) -> String {
 }
 
 fn refresh_status(
-    run: &RunArg,
+    control: &mut Option<ControlClient>,
     info: &RunInfo,
     d: &mut Dash,
     cpu: &mut HashMap<u32, (f64, Instant)>,
@@ -244,7 +253,20 @@ fn refresh_status(
         op: SupervisorOp::Status as u8,
         ..Default::default()
     };
-    match request(run, req, Duration::from_secs(1), |_| {}) {
+    // one client for the whole session, opened again after a failure
+    if control.is_none() {
+        *control = ControlClient::open(&info.ipc).ok();
+    }
+    let answer = match control.as_ref() {
+        Some(c) => c.request(req, Duration::from_secs(1), |_| {}),
+        None => Err(anyhow::anyhow!(
+            "the supervisor's control service is not there (yet)"
+        )),
+    };
+    if answer.is_err() {
+        *control = None;
+    }
+    match answer {
         Ok(r) => {
             let n = (r.count as usize).min(r.services.len());
             let mut rows: Vec<Row> = r.services[..n].iter().map(Row::of).collect();
