@@ -135,6 +135,9 @@ pub struct Swap {
     pairs: BTreeMap<u64, Pair>,
     newest_seq: u64,
     newest_new_seq: u64,
+    /// The first seq the new generation answered: the poses before it were published
+    /// before its subscriber existed (its start-up) and are no fault of it.
+    first_new_seq: Option<u64>,
     run_healthy: u32,
     unanswered: u32,
     /// The cancel of a pending switch: its request id, when last sent, until when to try.
@@ -175,6 +178,7 @@ impl Swap {
             first_misses: None,
             misses: 0,
             pairs: BTreeMap::new(),
+            first_new_seq: None,
             newest_seq: 0,
             newest_new_seq: 0,
             run_healthy: 0,
@@ -248,6 +252,7 @@ impl Swap {
         } else {
             e.1 = Some(u);
             self.newest_new_seq = self.newest_new_seq.max(seq);
+            self.first_new_seq = Some(self.first_new_seq.map_or(seq, |f| f.min(seq)));
         }
     }
 
@@ -302,6 +307,8 @@ impl Swap {
                         self.run_healthy += 1;
                     }
                 }
+                // published while the new process was still starting: it never had them
+                (Some(_), None) if self.first_new_seq.is_none_or(|f| seq < f) => {}
                 (Some(_), None) => {
                     self.unanswered += 1;
                     self.run_healthy = 0;
@@ -727,16 +734,40 @@ mod tests {
     }
 
     #[test]
-    fn unanswered_poses_invalid_commands_and_missed_deadlines_abort_the_shadow() {
+    fn the_poses_of_the_new_processs_start_up_are_not_held_against_it() {
+        // a slow start (a busy machine): the old one answers seqs 0..10 before the new one
+        // answers anything; from seq 10 on both answer every pose
         let now = Instant::now();
         let mut sw = swap();
-        for seq in 0..6 {
+        for seq in 0..10 {
             sw.on_command(&cmd(1, seq, 9.8));
         }
-        sw.on_command(&cmd(2, 5, 9.8));
+        for seq in 10..20 {
+            sw.on_command(&cmd(1, seq, 9.8));
+            sw.on_command(&cmd(2, seq, 9.8));
+        }
+        for _ in 0..4 {
+            let a = sw.poll(now, None, None);
+            assert!(!matches!(a, Action::Abort(_)), "{a:?}");
+        }
+        assert_eq!(sw.unanswered, 0);
+        assert!(sw.report.shadow_compared >= 10, "{:?}", sw.report);
+    }
+
+    #[test]
+    fn unanswered_poses_invalid_commands_and_missed_deadlines_abort_the_shadow() {
+        let now = Instant::now();
+        // the new one answers from seq 5, then leaves 6, 7 and 8 unanswered
+        let mut sw = swap();
+        for seq in 0..12 {
+            sw.on_command(&cmd(1, seq, 9.8));
+            if seq == 5 || seq >= 9 {
+                sw.on_command(&cmd(2, seq, 9.8));
+            }
+        }
         let a = (0..4).map(|_| sw.poll(now, None, None)).last().unwrap();
         assert!(
-            matches!(&a, Action::Abort(m) if m.contains("left 3 poses unanswered")),
+            matches!(&a, Action::Abort(m) if m.contains("left 3 poses unanswered") && m.contains("last seq 8")),
             "{a:?}"
         );
 
