@@ -1,6 +1,9 @@
 //! The ground camera's pan/tilt head, the paper's Sony EVI-D30.
 //!
 //! - [`visca`]: the VISCA protocol as bytes (commands, replies, a stream splitter), shared
-//!   by the driver and the simulated device.
+//!   by the driver and the simulated device;
+//! - [`device`]: a simulated EVI-D30 (the head's motion within its limits and speeds, the
+//!   lag of its position replies) answering VISCA like the real unit.
 
+pub mod device;
 pub mod visca;
