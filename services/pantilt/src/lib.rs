@@ -3,7 +3,10 @@
 //! - [`visca`]: the VISCA protocol as bytes (commands, replies, a stream splitter), shared
 //!   by the driver and the simulated device;
 //! - [`device`]: a simulated EVI-D30 (the head's motion within its limits and speeds, the
-//!   lag of its position replies) answering VISCA like the real unit.
+//!   lag of its position replies) answering VISCA like the real unit;
+//! - [`session`]: the driver's policy (one request in flight, timeouts, retries, a lost head
+//!   and its reconnect, the angles at any instant from stamped position replies).
 
 pub mod device;
+pub mod session;
 pub mod visca;
