@@ -5,8 +5,12 @@
 //! - [`device`]: a simulated EVI-D30 (the head's motion within its limits and speeds, the
 //!   lag of its position replies) answering VISCA like the real unit;
 //! - [`session`]: the driver's policy (one request in flight, timeouts, retries, a lost head
-//!   and its reconnect, the angles at any instant from stamped position replies).
+//!   and its reconnect, the angles at any instant from stamped position replies);
+//! - [`driver`]: the session over a serial port, reopened when it goes away;
+//! - [`pty`]: the simulated device on a pseudo-terminal, for the real driver to drive.
 
 pub mod device;
+pub mod driver;
+pub mod pty;
 pub mod session;
 pub mod visca;
