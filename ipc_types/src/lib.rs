@@ -579,6 +579,61 @@ pub struct RecorderProgress {
     pub taken: [u64; 4],
 }
 
+/// The pan/tilt head's measured angles (`head/state`), one per position reply.
+#[derive(
+    Debug,
+    Clone,
+    Copy,
+    PartialEq,
+    Default,
+    ZeroCopySend,
+    serde::Serialize,
+    serde::Deserialize,
+    schemars::JsonSchema,
+)]
+#[type_name("dualcam::HeadState@1")]
+#[repr(C)]
+pub struct HeadState {
+    /// CLOCK_MONOTONIC instant the angles were read at (the reply's arrival less the
+    /// unit's reply lag).
+    pub measured_ns: u64,
+    /// Pan, degrees (positive to the right, as the head counts).
+    pub pan_deg: f64,
+    /// Tilt, degrees (positive up).
+    pub tilt_deg: f64,
+    /// 1 when the head answers; 0 when it is lost (the angles are then the last measured).
+    pub link_up: u8,
+    /// Position replies so far.
+    pub replies: u64,
+    /// Requests that went unanswered so far.
+    pub unanswered: u64,
+}
+
+/// Where the head is told to go (`head/command`).
+#[derive(
+    Debug,
+    Clone,
+    Copy,
+    PartialEq,
+    Default,
+    ZeroCopySend,
+    serde::Serialize,
+    serde::Deserialize,
+    schemars::JsonSchema,
+)]
+#[type_name("dualcam::HeadCommand@1")]
+#[repr(C)]
+pub struct HeadCommand {
+    /// CLOCK_MONOTONIC stamp of the command.
+    pub stamp_ns: u64,
+    /// 0: go to the angles; 1: move at the rates (°/s, signed) until the next command.
+    pub mode: u8,
+    /// Pan: degrees (mode 0) or °/s (mode 1).
+    pub pan: f64,
+    /// Tilt: degrees (mode 0) or °/s (mode 1).
+    pub tilt: f64,
+}
+
 /// Most services a supervisor status lists.
 pub const MAX_SERVICES: usize = 24;
 

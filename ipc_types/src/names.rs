@@ -32,6 +32,10 @@ pub const SUPERVISOR_CONTROL: &str = "supervisor/control";
 pub const HEARTBEAT: &str = "heartbeat";
 /// The recorder's progress: [`crate::RecorderProgress`].
 pub const RECORDER_PROGRESS: &str = "recorder/progress";
+/// The ground camera's pan/tilt head: its measured angles, [`crate::HeadState`].
+pub const HEAD_STATE: &str = "head/state";
+/// Where the head is told to go: [`crate::HeadCommand`].
+pub const HEAD_COMMAND: &str = "head/command";
 /// The two-process frame relay of the foundation demo.
 pub const RELAY_FRAMES: &str = "relay/frames";
 

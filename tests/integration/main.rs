@@ -9,6 +9,7 @@ mod estimator;
 mod flight;
 mod fuzz;
 mod hardening;
+mod head;
 mod live;
 mod record;
 mod relay;

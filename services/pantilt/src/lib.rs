@@ -7,10 +7,13 @@
 //! - [`session`]: the driver's policy (one request in flight, timeouts, retries, a lost head
 //!   and its reconnect, the angles at any instant from stamped position replies);
 //! - [`driver`]: the session over a serial port, reopened when it goes away;
-//! - [`pty`]: the simulated device on a pseudo-terminal, for the real driver to drive.
+//! - [`pty`]: the simulated device on a pseudo-terminal, for the real driver to drive;
+//! - [`service`]: `dualcam-head`, the head as a service of the set (`head/command` in,
+//!   `head/state` out).
 
 pub mod device;
 pub mod driver;
 pub mod pty;
+pub mod service;
 pub mod session;
 pub mod visca;
