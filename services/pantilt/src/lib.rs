@@ -9,11 +9,13 @@
 //! - [`driver`]: the session over a serial port, reopened when it goes away;
 //! - [`pty`]: the simulated device on a pseudo-terminal, for the real driver to drive;
 //! - [`service`]: `dualcam-head`, the head as a service of the set (`head/command` in,
-//!   `head/state` out).
+//!   `head/state` out);
+//! - [`track`]: the head controller's law (the central blob toward the image centre).
 
 pub mod device;
 pub mod driver;
 pub mod pty;
 pub mod service;
 pub mod session;
+pub mod track;
 pub mod visca;
