@@ -85,9 +85,9 @@ pub fn run(a: BenchViewArgs) -> anyhow::Result<()> {
     let latest = a.runs.join("latest");
     let before = std::fs::read_to_string(&latest).ok();
     let set = std::thread::spawn(move || up(&m, &opt));
-    let result = phases(&a, &latest, before.as_deref(), phase);
+    let (found, result) = phases(&a, &latest, before.as_deref(), phase);
     // stop the set whatever happened, then wait for its summary
-    if let Ok((dir, _)) = &result {
+    if let Some(dir) = &found {
         let run = RunArg {
             run: Some(dir.clone()),
             runs: a.runs.clone(),
@@ -104,7 +104,8 @@ pub fn run(a: BenchViewArgs) -> anyhow::Result<()> {
     let summary = set
         .join()
         .map_err(|_| anyhow::anyhow!("the supervisor thread panicked"))??;
-    let (dir, (windows, probe)) = result?;
+    let (windows, probe) = result?;
+    let dir = found.context("no run directory")?;
     if let Some(f) = summary.failed {
         bail!("the set failed: {f}");
     }
@@ -166,12 +167,14 @@ pub fn run(a: BenchViewArgs) -> anyhow::Result<()> {
 type Windows = [(f64, f64); 3];
 
 /// Waits for the run and its view, lets the set settle, then runs the three phases.
+/// The run directory once found (so that the set is stopped whatever failed after), and
+/// the phases' windows and the probe's report.
 fn phases(
     a: &BenchViewArgs,
     latest: &std::path::Path,
     before: Option<&str>,
     phase: Duration,
-) -> anyhow::Result<(PathBuf, (Windows, ProbeReport))> {
+) -> (Option<PathBuf>, anyhow::Result<(Windows, ProbeReport)>) {
     let start = Instant::now();
     let dir = loop {
         match std::fs::read_to_string(latest) {
@@ -179,15 +182,32 @@ fn phases(
                 break PathBuf::from(d);
             }
             _ if start.elapsed() > Duration::from_secs(60) => {
-                bail!("no run appeared in {} within 60 s", latest.display())
+                return (
+                    None,
+                    Err(anyhow::anyhow!(
+                        "no run appeared in {} within 60 s",
+                        latest.display()
+                    )),
+                );
             }
             _ => std::thread::sleep(Duration::from_millis(50)),
         }
     };
-    let addr = crate::view::wait_for_address(&dir, Duration::from_secs(60))?;
+    let r = measure(a, &dir, start, phase);
+    (Some(dir), r)
+}
+
+/// Waits for the view and a flying set, then the three phases.
+fn measure(
+    a: &BenchViewArgs,
+    dir: &std::path::Path,
+    start: Instant,
+    phase: Duration,
+) -> anyhow::Result<(Windows, ProbeReport)> {
+    let addr = crate::view::wait_for_address(dir, Duration::from_secs(60))?;
     // flying: every service up and the loop's latency measured
     let run = RunArg {
-        run: Some(dir.clone()),
+        run: Some(dir.to_path_buf()),
         runs: a.runs.clone(),
     };
     loop {
@@ -222,5 +242,5 @@ fn phases(
     let t4 = unix_now();
     std::thread::sleep(phase);
     let t5 = unix_now();
-    Ok((dir, ([(t0, t1), (t2, t3), (t4, t5)], probe)))
+    Ok(([(t0, t1), (t2, t3), (t4, t5)], probe))
 }

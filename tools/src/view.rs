@@ -119,6 +119,9 @@ pub struct Client {
     ws: Ws,
     report: ProbeReport,
     by_sub: BTreeMap<u32, String>,
+    /// After [`Client::subscribe_all`]: channels advertised later are subscribed as they come
+    /// (the viewer creates a channel with its first message).
+    subscribed: bool,
 }
 
 impl Client {
@@ -152,6 +155,7 @@ impl Client {
                 ..ProbeReport::default()
             },
             by_sub: BTreeMap::new(),
+            subscribed: false,
         };
         // the greeting and the channels come at once; wait for them
         let start = Instant::now();
@@ -169,13 +173,28 @@ impl Client {
         Ok(c)
     }
 
-    /// Subscribes to every channel advertised so far.
+    /// Subscribes to every channel advertised so far, and from now on to each one
+    /// advertised later.
     pub fn subscribe_all(&mut self) -> anyhow::Result<()> {
+        self.subscribed = true;
+        let channels: Vec<(String, u64)> = self
+            .report
+            .channels
+            .iter()
+            .map(|(t, c)| (t.clone(), c.id))
+            .collect();
+        self.subscribe(&channels)
+    }
+
+    fn subscribe(&mut self, channels: &[(String, u64)]) -> anyhow::Result<()> {
+        if channels.is_empty() {
+            return Ok(());
+        }
         let mut subs = Vec::new();
-        for (i, (topic, ch)) in self.report.channels.iter().enumerate() {
-            let id = i as u32 + 1;
-            self.by_sub.insert(id, topic.clone());
-            subs.push(serde_json::json!({"id": id, "channelId": ch.id}));
+        for (topic, id) in channels {
+            let sub = self.by_sub.len() as u32 + 1;
+            self.by_sub.insert(sub, topic.clone());
+            subs.push(serde_json::json!({"id": sub, "channelId": id}));
         }
         let msg = serde_json::json!({"op": "subscribe", "subscriptions": subs});
         self.ws
@@ -246,6 +265,7 @@ impl Client {
                 self.report.server = v["name"].as_str().unwrap_or("(unnamed)").to_string();
             }
             Some("advertise") => {
+                let mut new = Vec::new();
                 for ch in v["channels"].as_array().into_iter().flatten() {
                     let s = |k: &str| ch[k].as_str().unwrap_or("").to_string();
                     let topic = s("topic");
@@ -261,6 +281,10 @@ impl Client {
                             ..ChannelReport::default()
                         },
                     );
+                    new.push((topic_of(ch), ch["id"].as_u64().unwrap_or(0)));
+                }
+                if self.subscribed {
+                    self.subscribe(&new)?;
                 }
             }
             _ => {}
@@ -306,6 +330,10 @@ impl Client {
             c.undecodable += 1;
         }
     }
+}
+
+fn topic_of(ch: &serde_json::Value) -> String {
+    ch["topic"].as_str().unwrap_or("").to_string()
 }
 
 /// Runs `dualcam view`.

@@ -168,7 +168,9 @@ impl Session {
             if now - f.sent_at < self.cfg.reply_timeout_s {
                 return (None, notes);
             }
-            if f.sends < self.cfg.tries {
+            // a newer motion waits: the stale one is not sent again (the newer replaces it)
+            let superseded = f.kind == Kind::Motion && self.motion.is_some();
+            if f.sends < self.cfg.tries && !superseded {
                 f.sends += 1;
                 f.sent_at = now;
                 self.counts.resent += 1;
@@ -311,6 +313,16 @@ impl Session {
                 self.counts.positions += 1;
                 notes.push(Note::Position { at, pan, tilt });
             }
+            // an error in a socket holding a motion ends that motion, not the request in
+            // flight
+            (Reply::Error(z, e), _) if z != 0 && self.busy.contains(&z) => {
+                self.busy.retain(|s| *s != z);
+                self.counts.refused += 1;
+                notes.push(Note::Refused {
+                    request: Vec::new(),
+                    error: e,
+                });
+            }
             (Reply::Error(_, e), Some(_)) => {
                 let request = self.in_flight.take().map(|f| f.bytes).unwrap_or_default();
                 self.unanswered_in_a_row = 0;
@@ -395,11 +407,17 @@ mod tests {
             t += 0.01;
             truth.push((t, d.head.angles().0));
         }
+        let mut compared = 0;
         for (at, p) in truth.iter().take(truth.len() - 10) {
             if let Some((q, _)) = s.angles_at(*at - 0.001) {
                 worst = worst.max((q - p).abs());
+                compared += 1;
             }
         }
+        assert!(
+            compared > 50,
+            "only {compared} instants had measured angles"
+        );
         // 80°/s: 33 ms between replies is 2.6°; linear interpolation is far closer
         assert!(worst < 1.0, "worst {worst}°");
     }
@@ -465,6 +483,55 @@ mod tests {
         let n = s.on_disconnect("/dev/ttyUSB0 closed", 0.5);
         assert_eq!(n, Note::Lost("/dev/ttyUSB0 closed".into()));
         assert!(s.poll(0.6).0.is_none(), "nothing is written to a lost head");
+    }
+
+    #[test]
+    fn an_error_in_a_motions_socket_ends_that_motion_not_the_inquiry_in_flight() {
+        let mut s = Session::new(Config::default());
+        let mut d = Device::new();
+        run(&mut s, &mut d, 0.0, 0.3);
+        s.busy.push(1);
+        // an inquiry goes out
+        s.in_flight = None;
+        s.next_inquiry = 0.0;
+        let (out, _) = s.poll(0.4);
+        assert_eq!(out, Some(Command::PositionInquiry.encode(1)));
+        let notes = s.on_bytes(&Reply::Error(1, ErrorCode::Cancelled).encode(1), 0.41);
+        assert!(
+            matches!(
+                notes[..],
+                [Note::Refused {
+                    error: ErrorCode::Cancelled,
+                    ..
+                }]
+            ),
+            "{notes:?}"
+        );
+        assert!(s.busy.is_empty());
+        // the inquiry's answer is still its answer
+        let notes = s.on_bytes(&Reply::Position(88, 0).encode(1), 0.42);
+        assert!(matches!(notes[..], [Note::Position { .. }]), "{notes:?}");
+        assert_eq!(s.counts.unexpected, 0);
+    }
+
+    #[test]
+    fn a_timed_out_motion_is_not_sent_again_when_a_newer_one_waits() {
+        let mut s = Session::new(Config::default());
+        let mut d = Device::new();
+        run(&mut s, &mut d, 0.0, 0.3);
+        s.in_flight = None;
+        s.command(Command::Home);
+        let (out, _) = s.poll(0.5);
+        assert_eq!(out, Some(Command::Home.encode(1)));
+        s.command(Command::Reset);
+        // the Home is unanswered past the timeout: the Reset goes, not the Home again
+        let (out, _) = s.poll(0.8);
+        assert_eq!(
+            out,
+            Some(Command::Reset.encode(1)),
+            "the stale motion is resent"
+        );
+        assert_eq!(s.counts.resent, 0);
     }
 
     #[test]

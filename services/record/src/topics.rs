@@ -215,21 +215,39 @@ impl Msg {
         }
     }
 
+    /// The name of the message's schema (`dualcam.PoseEstimate`).
+    pub fn schema_name(&self) -> &'static str {
+        match self {
+            Msg::Frame(..) => "dualcam.FrameHeader",
+            Msg::Blobs(_) => "dualcam.BlobList",
+            Msg::Pose(_) => "dualcam.PoseEstimate",
+            Msg::Command(_) => "dualcam.ControlCommand",
+            Msg::ControllerState(_) => "dualcam.ControllerState",
+            Msg::Plant(_) => "dualcam.PlantState",
+            Msg::Trigger(_) => "dualcam.Trigger",
+            Msg::Actuation(_) => "dualcam.Actuation",
+            Msg::TxStatus(_) => "dualcam.TransmitterStatus",
+            Msg::TxControl(_) => "dualcam.TransmitterControl",
+            Msg::Heartbeat(_) => "dualcam.Heartbeat",
+        }
+    }
+
     /// The exact message as JSON, and the name of its schema.
     pub fn json(&self) -> Result<(Vec<u8>, &'static str), serde_json::Error> {
-        Ok(match self {
-            Msg::Frame(h, _) => (serde_json::to_vec(h)?, "dualcam.FrameHeader"),
-            Msg::Blobs(m) => (serde_json::to_vec(m)?, "dualcam.BlobList"),
-            Msg::Pose(m) => (serde_json::to_vec(m)?, "dualcam.PoseEstimate"),
-            Msg::Command(m) => (serde_json::to_vec(m)?, "dualcam.ControlCommand"),
-            Msg::ControllerState(m) => (serde_json::to_vec(m)?, "dualcam.ControllerState"),
-            Msg::Plant(m) => (serde_json::to_vec(m)?, "dualcam.PlantState"),
-            Msg::Trigger(m) => (serde_json::to_vec(m)?, "dualcam.Trigger"),
-            Msg::Actuation(m) => (serde_json::to_vec(m)?, "dualcam.Actuation"),
-            Msg::TxStatus(m) => (serde_json::to_vec(m)?, "dualcam.TransmitterStatus"),
-            Msg::TxControl(m) => (serde_json::to_vec(m)?, "dualcam.TransmitterControl"),
-            Msg::Heartbeat(m) => (serde_json::to_vec(m)?, "dualcam.Heartbeat"),
-        })
+        let bytes = match self {
+            Msg::Frame(h, _) => serde_json::to_vec(h)?,
+            Msg::Blobs(m) => serde_json::to_vec(m)?,
+            Msg::Pose(m) => serde_json::to_vec(m)?,
+            Msg::Command(m) => serde_json::to_vec(m)?,
+            Msg::ControllerState(m) => serde_json::to_vec(m)?,
+            Msg::Plant(m) => serde_json::to_vec(m)?,
+            Msg::Trigger(m) => serde_json::to_vec(m)?,
+            Msg::Actuation(m) => serde_json::to_vec(m)?,
+            Msg::TxStatus(m) => serde_json::to_vec(m)?,
+            Msg::TxControl(m) => serde_json::to_vec(m)?,
+            Msg::Heartbeat(m) => serde_json::to_vec(m)?,
+        };
+        Ok((bytes, self.schema_name()))
     }
 }
 

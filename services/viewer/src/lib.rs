@@ -343,11 +343,10 @@ impl ViewerService {
     /// One message of `topic`: its exact JSON channel, and the Foxglove messages made from it.
     fn serve(&mut self, topic: &str, msg: &Msg) {
         let now = realtime_ns();
-        let Ok((json, schema)) = msg.json() else {
-            return;
-        };
-        if let Some(c) = self.json_channel(&topics::channel(topic), schema)
+        // serialised only while a client subscribes to the channel
+        if let Some(c) = self.json_channel(&topics::channel(topic), msg.schema_name())
             && c.has_sinks()
+            && let Ok((json, _)) = msg.json()
         {
             self.log(&c, &json, now);
         }
@@ -428,18 +427,26 @@ impl ViewerService {
             if wanted && due.due(now_mono) {
                 let (w, h) = (f.width as usize, f.height as usize);
                 let (ow, oh) = if full {
-                    dualcam_camera::yuv::yuyv_to_rgb(f.pixels(), rgb);
+                    // whole rows only: a padded stride is not converted as pixels
+                    if f.stride as usize == w.saturating_mul(2) {
+                        dualcam_camera::yuv::yuyv_to_rgb(f.pixels(), rgb);
+                    } else {
+                        rgb.clear();
+                    }
                     (w, h)
                 } else {
                     dualcam_camera::yuv::yuyv_to_rgb_half(f.pixels(), w, h, f.stride as usize, rgb);
                     (w / 2, h / 2)
                 };
-                image = Some((
-                    FrameHeader::of(f, true),
-                    std::mem::take(rgb),
-                    ow as u32,
-                    oh as u32,
-                ));
+                // served only when the pixels are the image the header claims (a peer's
+                // header is checked, never trusted)
+                let whole = ow
+                    .checked_mul(oh)
+                    .and_then(|n| n.checked_mul(3))
+                    .is_some_and(|n| n == rgb.len() && n > 0);
+                if whole && let (Ok(ow), Ok(oh)) = (u32::try_from(ow), u32::try_from(oh)) {
+                    image = Some((FrameHeader::of(f, true), std::mem::take(rgb), ow, oh));
+                }
             }
         });
         for m in got {
@@ -455,7 +462,7 @@ impl ViewerService {
                 width: w,
                 height: hgt,
                 encoding: "rgb8".into(),
-                step: w * 3,
+                step: w.saturating_mul(3),
                 data: foxglove::bytes::Bytes::from(px),
             };
             let mut buf = std::mem::take(&mut self.buf);

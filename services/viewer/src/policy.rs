@@ -50,7 +50,8 @@ pub fn latency_schema() -> Vec<u8> {
     serde_json::to_vec(&schemars::schema_for!(LatencySample)).unwrap_or_else(|_| b"{}".to_vec())
 }
 
-/// A rate limit: at most one item per `period` on average, never a burst after a gap.
+/// A rate limit: at most one item per `period` on average (two items may come closer than
+/// a period when the first was late), never a burst after a gap.
 #[derive(Debug, Clone)]
 pub struct Decimator {
     period_ns: u64,
@@ -145,7 +146,7 @@ mod tests {
 
     proptest! {
         #[test]
-        fn never_faster_than_the_period(gaps in proptest::collection::vec(0u64..300_000_000, 1..200)) {
+        fn the_mean_rate_is_never_above_one_per_period(gaps in proptest::collection::vec(0u64..300_000_000, 1..200)) {
             let mut d = Decimator::new(Duration::from_millis(100));
             let mut now = 0u64;
             let mut last: Option<u64> = None;
