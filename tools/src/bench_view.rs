@@ -12,7 +12,7 @@ use std::time::{Duration, Instant};
 
 use anyhow::{Context, bail};
 use clap::Args;
-use dualcam_ipc::{SupervisorOp, SupervisorRequest, fixed_name};
+use dualcam_ipc::SupervisorOp;
 use dualcam_runtime::latency::{Percentiles, read_log_between};
 use dualcam_supervisor::manifest;
 use dualcam_supervisor::run::{UpOptions, up};
@@ -82,22 +82,29 @@ pub fn run(a: BenchViewArgs) -> anyhow::Result<()> {
         workdir,
         status_lines: false,
     };
-    let latest = a.runs.join("latest");
-    let before = std::fs::read_to_string(&latest).ok();
     let set = std::thread::spawn(move || up(&m, &opt));
-    let (found, result) = phases(&a, &latest, before.as_deref(), phase);
+    // the supervisor runs in this process: its run is the one that names this pid
+    let found = crate::control::wait_for_run_of(
+        &a.runs,
+        std::process::id(),
+        Duration::from_secs(60),
+        || set.is_finished(),
+    )
+    .map(|info| info.dir);
+    let result = match &found {
+        Some(dir) => measure(&a, dir, phase),
+        None => Err(anyhow::anyhow!(
+            "no run appeared under {} within 60 s",
+            a.runs.display()
+        )),
+    };
     // stop the set whatever happened, then wait for its summary
     if let Some(dir) = &found {
         let run = RunArg {
             run: Some(dir.clone()),
             runs: a.runs.clone(),
         };
-        let req = SupervisorRequest {
-            op: SupervisorOp::Stop as u8,
-            name: fixed_name(""),
-            ..Default::default()
-        };
-        if let Err(e) = crate::control::request(&run, req, Duration::from_secs(5), |_| {}) {
+        if let Err(e) = crate::control::ask(&run, SupervisorOp::Stop, "") {
             eprintln!("bench view: stopping the set: {e:#}");
         }
     }
@@ -167,43 +174,13 @@ pub fn run(a: BenchViewArgs) -> anyhow::Result<()> {
 type Windows = [(f64, f64); 3];
 
 /// Waits for the run and its view, lets the set settle, then runs the three phases.
-/// The run directory once found (so that the set is stopped whatever failed after), and
-/// the phases' windows and the probe's report.
-fn phases(
-    a: &BenchViewArgs,
-    latest: &std::path::Path,
-    before: Option<&str>,
-    phase: Duration,
-) -> (Option<PathBuf>, anyhow::Result<(Windows, ProbeReport)>) {
-    let start = Instant::now();
-    let dir = loop {
-        match std::fs::read_to_string(latest) {
-            Ok(d) if Some(d.as_str()) != before && PathBuf::from(&d).join("ipc.json").is_file() => {
-                break PathBuf::from(d);
-            }
-            _ if start.elapsed() > Duration::from_secs(60) => {
-                return (
-                    None,
-                    Err(anyhow::anyhow!(
-                        "no run appeared in {} within 60 s",
-                        latest.display()
-                    )),
-                );
-            }
-            _ => std::thread::sleep(Duration::from_millis(50)),
-        }
-    };
-    let r = measure(a, &dir, start, phase);
-    (Some(dir), r)
-}
-
 /// Waits for the view and a flying set, then the three phases.
 fn measure(
     a: &BenchViewArgs,
     dir: &std::path::Path,
-    start: Instant,
     phase: Duration,
 ) -> anyhow::Result<(Windows, ProbeReport)> {
+    let start = Instant::now();
     let addr = crate::view::wait_for_address(dir, Duration::from_secs(60))?;
     // flying: every service up and the loop's latency measured
     let run = RunArg {
@@ -211,11 +188,7 @@ fn measure(
         runs: a.runs.clone(),
     };
     loop {
-        let req = SupervisorRequest {
-            op: SupervisorOp::Status as u8,
-            ..Default::default()
-        };
-        let r = crate::control::request(&run, req, Duration::from_secs(5), |_| {})?;
+        let r = crate::control::ask(&run, SupervisorOp::Status, "")?;
         let n = (r.count as usize).min(r.services.len());
         if n > 0 && r.services[..n].iter().all(|s| s.state == 2) && r.e2e_p50_us > 0.0 {
             break;

@@ -94,7 +94,8 @@ fn ipc_of(run: &RunArg) -> anyhow::Result<IpcArgs> {
     Ok(run_info(run)?.ipc)
 }
 
-fn ask(run: &RunArg, op: SupervisorOp, name: &str) -> anyhow::Result<SupervisorResponse> {
+/// A short request (`op` on service `name`, or "" for the set), answered within 5 s.
+pub fn ask(run: &RunArg, op: SupervisorOp, name: &str) -> anyhow::Result<SupervisorResponse> {
     let req = SupervisorRequest {
         op: op as u8,
         name: fixed_name(name),
@@ -193,6 +194,33 @@ impl ControlClient {
             }
             std::thread::sleep(Duration::from_millis(5));
         }
+    }
+}
+
+/// Waits up to `timeout` for the run under `runs` whose supervisor is `pid` (its
+/// `ipc.json` written); `None` when it does not appear, or as soon as `gone` says the
+/// supervisor will never write one.
+pub fn wait_for_run_of(
+    runs: &Path,
+    pid: u32,
+    timeout: Duration,
+    mut gone: impl FnMut() -> bool,
+) -> Option<RunInfo> {
+    let start = Instant::now();
+    let latest = RunArg {
+        run: None,
+        runs: runs.to_path_buf(),
+    };
+    loop {
+        if let Ok(info) = run_info(&latest)
+            && info.supervisor_pid == Some(pid)
+        {
+            return Some(info);
+        }
+        if gone() || start.elapsed() > timeout {
+            return None;
+        }
+        std::thread::sleep(Duration::from_millis(50));
     }
 }
 

@@ -380,7 +380,6 @@ pub fn print_recording(file: &std::path::Path) {
 /// `dualcam up --top`: the same `dualcam up` as a child (its output to a file), `dualcam
 /// top` on the terminal once its run exists, then the set stopped and its summary printed.
 fn with_top(a: &UpArgs) -> anyhow::Result<()> {
-    use std::time::Instant;
     let exe = std::env::current_exe().context("locating the dualcam executable")?;
     let args: Vec<std::ffi::OsString> = std::env::args_os()
         .skip(1)
@@ -398,53 +397,31 @@ fn with_top(a: &UpArgs) -> anyhow::Result<()> {
         .spawn()
         .with_context(|| format!("starting {}", exe.display()))?;
     let pid = child.id();
-    let start = Instant::now();
     // the run is the one whose ipc.json names the child as its supervisor
-    let dir = loop {
-        let found = std::fs::read_to_string(a.runs.join("latest"))
-            .ok()
-            .map(PathBuf::from)
-            .filter(|d| {
-                std::fs::read_to_string(d.join("ipc.json"))
-                    .ok()
-                    .and_then(|t| serde_json::from_str::<serde_json::Value>(&t).ok())
-                    .and_then(|v| v["supervisor_pid"].as_u64())
-                    == Some(u64::from(pid))
-            });
-        if let Some(d) = found {
-            break Some(d);
-        }
-        if child.try_wait()?.is_some() || start.elapsed() > Duration::from_secs(60) {
-            break None;
-        }
-        std::thread::sleep(Duration::from_millis(50));
-    };
-    let watched = match &dir {
-        Some(d) => crate::top::run(crate::top::TopArgs {
+    let dir = crate::control::wait_for_run_of(&a.runs, pid, Duration::from_secs(60), || {
+        child.try_wait().map_or(true, |s| s.is_some())
+    })
+    .map(|info| info.dir);
+    let run = dir.as_ref().map(|d| crate::control::RunArg {
+        run: Some(d.clone()),
+        runs: a.runs.clone(),
+    });
+    let watched = match &run {
+        Some(r) => crate::top::run(crate::top::TopArgs {
             refresh_ms: 500,
             run: crate::control::RunArg {
-                run: Some(d.clone()),
-                runs: a.runs.clone(),
+                run: r.run.clone(),
+                runs: r.runs.clone(),
             },
         }),
         None => Ok(()),
     };
     if child.try_wait()?.is_none() {
-        if let Some(d) = &dir {
-            let req = dualcam_ipc::SupervisorRequest {
-                op: dualcam_ipc::SupervisorOp::Stop as u8,
-                ..Default::default()
-            };
-            let run = crate::control::RunArg {
-                run: Some(d.clone()),
-                runs: a.runs.clone(),
-            };
-            if crate::control::request(&run, req, Duration::from_secs(5), |_| {}).is_err() {
-                // SAFETY: kill takes plain integers; the pid is our child's, not yet reaped.
-                unsafe { libc::kill(pid as libc::pid_t, libc::SIGTERM) };
-            }
-        } else {
-            // SAFETY: as above.
+        let stopped = run
+            .as_ref()
+            .is_some_and(|r| crate::control::ask(r, dualcam_ipc::SupervisorOp::Stop, "").is_ok());
+        if !stopped {
+            // SAFETY: kill takes plain integers; the pid is our child's, not yet reaped.
             unsafe { libc::kill(pid as libc::pid_t, libc::SIGTERM) };
         }
     }

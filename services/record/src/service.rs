@@ -665,7 +665,7 @@ impl RecorderService {
 
 /// Consumes the event notifications of a polled subscriber (nobody waits on them; left to
 /// pile up they would fill its listener's queue).
-fn quiet<T: std::fmt::Debug + iceoryx2::prelude::ZeroCopySend + 'static>(
+pub fn quiet<T: std::fmt::Debug + iceoryx2::prelude::ZeroCopySend + 'static>(
     port: &EventSubscriber<T>,
 ) {
     use dualcam_runtime::Input;

@@ -16,6 +16,15 @@ fn stat_fields(pid: u32) -> Option<Vec<String>> {
     Some(rest.split_whitespace().map(str::to_string).collect())
 }
 
+/// Whether process `pid` runs: it exists and is no zombie waiting to be reaped (state `Z`,
+/// field 3 of /proc/PID/stat).
+pub fn running(pid: u32) -> bool {
+    exists(pid)
+        && stat_fields(pid)
+            .and_then(|f| f.first().cloned())
+            .is_none_or(|state| state != "Z")
+}
+
 /// The parent pid of process `pid` (field 4), `None` when it is gone or unreadable.
 pub fn parent_of(pid: u32) -> Option<u32> {
     stat_fields(pid)?.get(1)?.parse().ok()

@@ -32,6 +32,7 @@ use dualcam_ipc::{
     PoseEstimate, TransmitterStatus, names,
 };
 use dualcam_record::fox;
+use dualcam_record::service::quiet;
 use dualcam_record::topics::{self, FrameHeader, Msg};
 use dualcam_record::writer::{Clock, realtime_ns};
 use dualcam_runtime::{ActorSpec, Event, EventSubscriber, Exit, Flow, LoopCtx, Qos, Service};
@@ -474,14 +475,6 @@ impl ViewerService {
             self.buf = buf;
         }
     }
-}
-
-/// Consumes the event notifications of a polled subscriber (nobody waits on them).
-fn quiet<T: std::fmt::Debug + iceoryx2::prelude::ZeroCopySend + 'static>(
-    port: &EventSubscriber<T>,
-) {
-    use dualcam_runtime::Input;
-    let _ = port.listener().try_wait(|_| {});
 }
 
 impl std::fmt::Debug for ViewerService {

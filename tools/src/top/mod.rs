@@ -54,7 +54,7 @@ pub fn run(a: TopArgs) -> anyhow::Result<()> {
     // the set is gone, what is left of the root (empty directories) goes too
     if !info
         .supervisor_pid
-        .is_some_and(|p| dualcam_runtime::proc::exists(p) && !zombie(p))
+        .is_some_and(dualcam_runtime::proc::running)
     {
         dualcam_runtime::cleanup::remove_empty_root(&info.ipc.iox_root);
     }
@@ -207,25 +207,9 @@ fn main_loop(
     }
 }
 
-/// Whether `pid` has exited and waits to be reaped (state `Z` in `/proc/<pid>/stat`).
-fn zombie(pid: u32) -> bool {
-    std::fs::read_to_string(format!("/proc/{pid}/stat"))
-        .ok()
-        .and_then(|s| {
-            s.rfind(')')
-                .map(|i| s[i + 1..].trim_start().starts_with('Z'))
-        })
-        .unwrap_or(false)
-}
-
 /// A short request; its answer (or why there was none) as one line.
 fn ask(run: &RunArg, op: SupervisorOp, name: &str) -> String {
-    let req = SupervisorRequest {
-        op: op as u8,
-        name: fixed_name(name),
-        ..Default::default()
-    };
-    match request(run, req, Duration::from_secs(5), |_| {}) {
+    match crate::control::ask(run, op, name) {
         Ok(r) => text_str(&r.message),
         Err(e) => format!("{e:#}"),
     }
@@ -241,7 +225,7 @@ fn refresh_status(
     // a zombie is gone too (`dualcam up --top` reaps its child only after top)
     let alive = info
         .supervisor_pid
-        .is_some_and(|p| dualcam_runtime::proc::exists(p) && !zombie(p));
+        .is_some_and(dualcam_runtime::proc::running);
     if !alive {
         d.on_gone(format!(
             "its supervisor (pid {}) has exited",
