@@ -164,12 +164,56 @@ pub fn stage(from: u64, to: u64) -> Option<u64> {
     (from != 0 && to != 0 && to >= from).then(|| to - from)
 }
 
+/// The pan/tilt head's angles at a frame's capture ([`Frame::head`], copied into
+/// [`BlobList::head`]): what the camera was pointing at when the frame was taken, from the
+/// head's measured positions, never its commanded ones.
+#[derive(
+    Debug,
+    Clone,
+    Copy,
+    PartialEq,
+    Default,
+    ZeroCopySend,
+    serde::Serialize,
+    serde::Deserialize,
+    schemars::JsonSchema,
+)]
+#[type_name("dualcam::HeadAngles@1")]
+#[repr(C)]
+pub struct HeadAngles {
+    /// Pan, degrees (positive to the right, as the head counts).
+    pub pan_deg: f64,
+    /// Tilt, degrees (positive up).
+    pub tilt_deg: f64,
+    /// [`HeadAngles::NONE`], [`HeadAngles::MEASURED`], [`HeadAngles::EXTRAPOLATED`] or
+    /// [`HeadAngles::UNKNOWN`].
+    pub status: u8,
+}
+
+impl HeadAngles {
+    /// A camera without a head (or a recording from before heads): the rig's fixed pose.
+    pub const NONE: u8 = 0;
+    /// Interpolated between the two measured positions either side of the capture.
+    pub const MEASURED: u8 = 1;
+    /// Carried on from the newest two measured positions at their rate (the capture is
+    /// newer than the newest reply, by at most the camera's bound).
+    pub const EXTRAPOLATED: u8 = 2;
+    /// The camera has a head but no measurement covers the capture (the head is lost or has
+    /// not answered yet): the frame's pointing is not known.
+    pub const UNKNOWN: u8 = 3;
+
+    /// Whether the angles can be used (measured or extrapolated).
+    pub fn known(&self) -> bool {
+        matches!(self.status, Self::MEASURED | Self::EXTRAPOLATED)
+    }
+}
+
 /// One camera image: 640×480 YUYV, written in place into shared memory by the camera service.
 ///
 /// This type is 614 KB: never build it on the stack; loan it from the publisher and fill it
 /// in place.
 #[derive(Debug, ZeroCopySend)]
-#[type_name("dualcam::Frame@1")]
+#[type_name("dualcam::Frame@2")]
 #[repr(C)]
 pub struct Frame {
     /// Which camera took it ([`CameraId`] as u8; decode with [`CameraId::from_u8`]).
@@ -188,6 +232,8 @@ pub struct Frame {
     pub trace: Trace,
     /// Simulated time of the capture in ns (0 for real cameras).
     pub sim_time_ns: u64,
+    /// The pan/tilt head's angles at the capture (status `NONE` for a fixed camera).
+    pub head: HeadAngles,
     /// Pixel bytes, row-major, `len` of them used.
     pub data: [u8; FRAME_MAX_BYTES],
 }
@@ -238,7 +284,7 @@ pub struct Blob {
     serde::Deserialize,
     schemars::JsonSchema,
 )]
-#[type_name("dualcam::BlobList@1")]
+#[type_name("dualcam::BlobList@2")]
 #[repr(C)]
 pub struct BlobList {
     /// Which camera's frame these come from ([`CameraId`] as u8).
@@ -249,6 +295,9 @@ pub struct BlobList {
     pub trace: Trace,
     /// Simulated capture time in ns (0 for real cameras).
     pub sim_time_ns: u64,
+    /// The frame's head angles (status `NONE` for a fixed camera).
+    #[serde(default)]
+    pub head: HeadAngles,
     /// The blobs; entries at and after `count` are unused.
     pub blobs: [Blob; MAX_BLOBS],
 }

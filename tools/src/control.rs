@@ -204,6 +204,18 @@ pub fn wait_for_run_of(
     runs: &Path,
     pid: u32,
     timeout: Duration,
+    gone: impl FnMut() -> bool,
+) -> Option<RunInfo> {
+    wait_for_new_run_of(runs, pid, &[], timeout, gone)
+}
+
+/// [`wait_for_run_of`], passing over the runs in `known` (earlier runs of the same
+/// supervisor process, which also name `pid`).
+pub fn wait_for_new_run_of(
+    runs: &Path,
+    pid: u32,
+    known: &[PathBuf],
+    timeout: Duration,
     mut gone: impl FnMut() -> bool,
 ) -> Option<RunInfo> {
     let start = Instant::now();
@@ -214,6 +226,7 @@ pub fn wait_for_run_of(
     loop {
         if let Ok(info) = run_info(&latest)
             && info.supervisor_pid == Some(pid)
+            && !known.contains(&info.dir)
         {
             return Some(info);
         }

@@ -5,6 +5,7 @@ use std::process::ExitCode;
 use clap::{Parser, Subcommand};
 
 mod bench_ipc;
+mod bench_pantilt;
 mod bench_pipeline;
 mod bench_recovery;
 mod bench_sim;
@@ -105,6 +106,10 @@ enum BenchCmd {
     /// The live view's cost to the loop: end-to-end p50/p99 with a Foxglove client
     /// attached against without, same run.
     View(bench_view::BenchViewArgs),
+    /// The pan/tilt set's mission flown with the head following and with it fixed: mission
+    /// done or failsafe, the pose error with the head moving against still, the tracking
+    /// error.
+    Pantilt(bench_pantilt::BenchPantiltArgs),
 }
 
 fn main() -> ExitCode {
@@ -120,6 +125,7 @@ fn main() -> ExitCode {
         Cmd::Bench(BenchCmd::Supervisor(a)) => bench_supervisor::run(a),
         Cmd::Bench(BenchCmd::Recovery(a)) => bench_recovery::run(a),
         Cmd::Bench(BenchCmd::View(a)) => bench_view::run(a),
+        Cmd::Bench(BenchCmd::Pantilt(a)) => bench_pantilt::run(a),
         Cmd::View(a) => view::run(a),
         Cmd::Sim(a) => sim::main(a),
         Cmd::Tx(a) => tx::run(a),

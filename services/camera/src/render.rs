@@ -324,6 +324,12 @@ impl Renderer {
         self.raw.len()
     }
 
+    /// Points the ground camera (its frame into W) from the next frame: a camera on a
+    /// pan/tilt head turns.
+    pub fn set_ground_in_world(&mut self, g: Rigid) {
+        self.rig.ground_in_world = g;
+    }
+
     /// Changes the lighting gain (from the next frame).
     pub fn set_lighting(&mut self, gain: f64) {
         self.cfg.lighting = gain.clamp(0.05, 4.0);

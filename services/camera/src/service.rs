@@ -12,12 +12,16 @@ use std::collections::HashMap;
 use std::time::Duration;
 
 use anyhow::bail;
-use dualcam_ipc::{FRAME_MAX_BYTES, Frame, PIXEL_FORMAT_YUYV, Trace, Trigger, names};
+use dualcam_ipc::{
+    FRAME_MAX_BYTES, Frame, HeadAngles, HeadState, PIXEL_FORMAT_YUYV, Trace, Trigger, names,
+};
+use dualcam_model::head::HeadTrack;
 use dualcam_runtime::args::finite_in;
 use dualcam_runtime::latency::{StageTimer, StageTimes};
 use dualcam_runtime::{
     ActorSpec, CameraArg, Event, EventPublisher, Exit, Flow, LoopCtx, Qos, Service, now_ns,
 };
+use dualcam_visca::pty::SimPort;
 use serde::Serialize;
 
 use crate::model::{CameraId, Rigid, body_pose};
@@ -75,6 +79,15 @@ pub struct CameraArgs {
     /// Stop after this many frames (0: until SIGTERM or the end of a file).
     #[arg(long, default_value_t = 0)]
     pub frames: u64,
+    /// Simulate the ground camera's pan/tilt head too (a sim ground camera whose rig has
+    /// `[ground-camera.head]`): an EVI-D30 answering VISCA on a pty, linked at this path for
+    /// `dualcam-head --port`; the frames are rendered where the head truly points.
+    #[arg(long, value_name = "LINK")]
+    pub head_sim: Option<std::path::PathBuf>,
+    /// Longest a frame's head angles are carried on past the head's newest measured
+    /// position, ms (1 to 1000); a capture later than that has unknown angles.
+    #[arg(long, default_value_t = 150.0, value_parser = finite_in(1.0, 1000.0))]
+    pub head_extrapolate_ms: f64,
 }
 
 impl CameraArgs {
@@ -84,6 +97,11 @@ impl CameraArgs {
     /// Rendered at each of the plant's triggers (the live set).
     fn plant_driven(&self) -> bool {
         self.source == SourceSpec::Sim && self.trigger == TriggerArg::Plant
+    }
+    /// The ground camera of a rig with a pan/tilt head: its frames carry the head's angles.
+    fn on_head(&self) -> bool {
+        self.camera() == CameraId::Ground
+            && self.rig.rig.as_ref().is_some_and(|r| r.rig.head.is_some())
     }
 }
 
@@ -100,9 +118,28 @@ pub struct CameraSummary {
     /// for more than its length.
     pub triggers_overwritten: u64,
     pub render_us_max: f64,
+    /// Head positions refused (non-finite, or not newer than the one before).
+    pub head_refused: u64,
+    /// Frames by the status of their head angles (a camera on a head).
+    pub head_angles: HeadCounts,
     /// Wake: from the capture instant (the trigger) to the start of the frame; compute: the
     /// render and copy into the sample, to its publish.
     pub times: StageTimes,
+}
+
+/// Frames by [`HeadAngles`] status: none, measured, extrapolated, unknown.
+#[derive(Debug, Default)]
+pub struct HeadCounts(pub [u64; 4]);
+
+impl Serialize for HeadCounts {
+    fn serialize<S: serde::Serializer>(&self, s: S) -> Result<S::Ok, S::Error> {
+        use serde::ser::SerializeMap;
+        let mut m = s.serialize_map(Some(3))?;
+        m.serialize_entry("measured", &self.0[1])?;
+        m.serialize_entry("extrapolated", &self.0[2])?;
+        m.serialize_entry("unknown", &self.0[3])?;
+        m.end()
+    }
 }
 
 /// A slow lighting change: amplitude (a fraction of the gain) and period, s.
@@ -160,6 +197,7 @@ fn publish(
     trace: Trace,
     sim_time_ns: u64,
     zero: bool,
+    head: Option<(&HeadTrack, &mut [u64; 4])>,
     fill: impl FnOnce(&mut [u8], usize) -> Option<(u32, u32, u64)>,
 ) -> anyhow::Result<bool> {
     // SAFETY: when `fill` accepts, every field is written below. The pixel bytes lie in the
@@ -184,6 +222,12 @@ fn publish(
             std::ptr::addr_of_mut!((*p).stride).write(w * 2);
             std::ptr::addr_of_mut!((*p).len).write(w * h * 2);
             std::ptr::addr_of_mut!((*p).sim_time_ns).write(sim_time_ns);
+            let angles = head.map_or(HeadAngles::default(), |(h, counts)| {
+                let a = h.at(capture_ns);
+                counts[usize::from(a.status.min(3))] += 1;
+                a
+            });
+            std::ptr::addr_of_mut!((*p).head).write(angles);
             let mut t = trace;
             t.capture_ns = capture_ns;
             t.publish_ns = now_ns();
@@ -201,6 +245,10 @@ dualcam_runtime::ports! {
             /// The plant's trigger (a simulated camera of the live set only).
             Trigger => trigger: Trigger = names::TRIGGER, Qos::TRIGGER,
                 deadline Duration::from_millis(100), when a.plant_driven();
+        }
+        polled {
+            /// The head's measured positions (a ground camera on a head), read at each frame.
+            head_state: HeadState = names::HEAD_STATE, Qos::STREAM, when a.on_head();
         }
         outputs {
             /// The camera's frames.
@@ -233,6 +281,10 @@ pub struct CameraService {
     timer: StageTimer,
     /// What each sample of the publisher's pool holds (by its address).
     canvases: HashMap<usize, Canvas>,
+    /// The head's measured positions, for a camera on a head.
+    head: Option<HeadTrack>,
+    /// The simulated head (`--head-sim`) and the camera's pose at home.
+    head_sim: Option<(SimPort, Rigid)>,
     s: CameraSummary,
 }
 
@@ -278,6 +330,35 @@ impl Service for CameraService {
             )
         });
         let rate = capture.as_ref().map_or(a.rate.unwrap_or(30.0), |c| c.rate);
+        let head_sim = match &a.head_sim {
+            None => None,
+            Some(link) => {
+                if !(a.source == SourceSpec::Sim && camera == CameraId::Ground) {
+                    bail!(
+                        "--head-sim is for the simulated ground camera (--camera ground --source sim)"
+                    );
+                }
+                if rig.rig.head.is_none() {
+                    bail!(
+                        "--head-sim: the rig {} has no pan/tilt head; add [ground-camera.head] (model = \"evi-d30\") to it",
+                        rig.source
+                    );
+                }
+                let mut port = SimPort::start()
+                    .map_err(|e| anyhow::anyhow!("--head-sim: starting the simulated head: {e}"))?;
+                port.link_at(link)
+                    .map_err(|e| anyhow::anyhow!("--head-sim: {e}"))?;
+                tracing::info!(
+                    "simulated EVI-D30 on {} (linked at {})",
+                    port.path(),
+                    link.display()
+                );
+                Some((port, rig.rig.ground_in_world))
+            }
+        };
+        let head = a
+            .on_head()
+            .then(|| HeadTrack::new((a.head_extrapolate_ms * 1e6) as u64));
         Ok(Self {
             camera,
             size,
@@ -296,6 +377,8 @@ impl Service for CameraService {
             pending: Vec::with_capacity(Qos::TRIGGER.buffer),
             timer: StageTimer::default(),
             canvases: HashMap::new(),
+            head,
+            head_sim,
             s: CameraSummary {
                 camera: camera.as_str().into(),
                 ..CameraSummary::default()
@@ -417,7 +500,20 @@ impl CameraService {
         let out = &ports.frames;
         let camera = self.camera;
         let size = self.size;
+        if let (Some(track), Some(sub)) = (self.head.as_mut(), ports.head_state.as_ref()) {
+            sub.drain(|h| {
+                if h.link_up == 0 {
+                    track.clear();
+                } else if !track.push(h.measured_ns, h.pan_deg, h.tilt_deg) {
+                    self.s.head_refused += 1;
+                }
+            });
+        }
         if let Some(r) = self.renderer.as_mut() {
+            if let Some((port, home)) = &self.head_sim {
+                let (pan, tilt) = port.true_angles_at(trace.capture_ns);
+                r.set_ground_in_world(dualcam_model::head::turned(home, pan, tilt));
+            }
             if let Some(w) = self.wave {
                 let t = trace.capture_ns.saturating_sub(self.start_ns) as f64 * 1e-9;
                 r.set_lighting(
@@ -430,7 +526,8 @@ impl CameraService {
             let canvases = &mut self.canvases;
             // a sample of the pool that held an earlier frame only has that frame's discs
             // painted over with its background; a new one gets the whole background
-            publish(out, camera, trace, sim_ns, false, |data, key| {
+            let head = self.head.as_ref().map(|h| (h, &mut self.s.head_angles.0));
+            publish(out, camera, trace, sim_ns, false, head, |data, key| {
                 let (_, canvas) = r.render_reusing(&body, data, canvases.get(&key));
                 match canvas {
                     Some(c) => canvases.insert(key, c),
@@ -445,7 +542,8 @@ impl CameraService {
         } else if let Some(c) = self.capture.as_mut() {
             let mut err = None;
             let mut delivered = None;
-            let sent = publish(out, camera, trace, sim_ns, true, |data, _| {
+            let head = self.head.as_ref().map(|h| (h, &mut self.s.head_angles.0));
+            let sent = publish(out, camera, trace, sim_ns, true, head, |data, _| {
                 match c.read(data, now_ns()) {
                     Ok(Some(f)) => {
                         delivered = Some((f.width, f.height));

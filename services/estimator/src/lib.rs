@@ -247,6 +247,11 @@ pub enum EstimateError {
     /// The method is not available in this build.
     #[error("{0}")]
     Unavailable(String),
+    /// The ground camera is on a pan/tilt head and its angles at the capture are not known.
+    #[error(
+        "the ground camera's head angles at this capture are not known (is dualcam-head running and answering?)"
+    )]
+    HeadUnknown,
 }
 
 /// The largest RMS reprojection error, over the ground camera's blobs, of an accepted pose, px.

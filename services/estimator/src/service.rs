@@ -6,8 +6,9 @@
 //! none. Ground lists wait for their partners in a queue (at most [`MAX_WAITING`]), each at
 //! most `--pair-timeout-ms`, and leave it in seq order: one whose partner came is estimated
 //! from both cameras; one the on-board stream has passed (its partner was lost), one that
-//! timed out, or any while the on-board stream is *stale* (nothing for `--stale-ms`) is
-//! estimated from the ground camera alone (the linear method refined on the ground camera's
+//! timed out, one whose partner lacks the ground blob (the ground camera out of the on-board
+//! camera's view: the two-camera methods need that blob), or any while the on-board stream
+//! is *stale* (nothing for `--stale-ms`) is estimated from the ground camera alone (the linear method refined on the ground camera's
 //! residuals) and flagged `fallback`; the heartbeat counts it. A ground branch running a few
 //! frames ahead of the on-board one (after a stall of one camera) therefore still pairs.
 //!
@@ -73,6 +74,9 @@ pub struct EstimatorSummary {
     pub invalid: u64,
     pub paired: u64,
     pub fallback: u64,
+    /// Ground lists of a camera on a pan/tilt head whose angles were not known (the head
+    /// lost, or not answering yet): no pose is made from them.
+    pub head_unknown: u64,
     pub estimate_us_max: f64,
     /// Wake: from the ground list's tracked stamp (the pairing wait included) to the start
     /// of the estimate; compute: to the pose's publish.
@@ -115,6 +119,8 @@ pub struct Estimator {
     /// The newest on-board list's trace (to tell when a ground list's partner was lost).
     newest_onboard: Option<dualcam_ipc::Trace>,
     filters: Option<([AlphaBeta; 3], [AlphaBeta; 3], u64)>,
+    /// The ground camera at home (the rig's pose; a head turns it per list).
+    ground_home: dualcam_model::camera::Rigid,
     /// Counters.
     pub summary: EstimatorSummary,
 }
@@ -130,6 +136,7 @@ impl Estimator {
         stale: Duration,
     ) -> Self {
         Self {
+            ground_home: setup.rig.ground_in_world,
             setup,
             method,
             pairing,
@@ -255,6 +262,21 @@ impl Estimator {
         let trace = onboard
             .and_then(|o| ground.trace.merge(&o.trace))
             .unwrap_or(ground.trace);
+        // a partner without the ground blob (the ground camera out of the on-board camera's
+        // view) says nothing the two-camera methods can use: the ground camera alone
+        let onboard = onboard.filter(|o| {
+            !matches!(self.method, Method::TwoCamera | Method::Joint)
+                || o.blobs().iter().any(|b| b.class == 1)
+        });
+        // a ground camera on a head: pointed where the head measured it at this capture
+        let head_known = self.setup.rig.head.is_none() || ground.head.known();
+        if self.setup.rig.head.is_some() && head_known {
+            self.setup.rig.ground_in_world = dualcam_model::head::turned(
+                &self.ground_home,
+                ground.head.pan_deg,
+                ground.head.tilt_deg,
+            );
+        }
         let rig = &self.setup.rig;
         let (method, result) = match onboard {
             Some(_) => {
@@ -275,7 +297,12 @@ impl Estimator {
             }
         };
         // every path passes the same check, which also gives the quality's residual
-        let result = result.and_then(|p| accept(&obs, rig, p));
+        let result = if head_known {
+            result.and_then(|p| accept(&obs, rig, p))
+        } else {
+            self.summary.head_unknown += 1;
+            Err(crate::EstimateError::HeadUnknown)
+        };
         let mut est = PoseEstimate {
             trace,
             sim_time_ns: ground.sim_time_ns,
@@ -489,6 +516,7 @@ mod tests {
                 count: seen.len() as u8,
                 trace: Trace::new(seq, capture),
                 sim_time_ns: 0,
+                head: Default::default(),
                 blobs,
             }
         };
@@ -496,6 +524,119 @@ mod tests {
             pack(CameraId::Ground, &obs.ground, capture_ns),
             pack(CameraId::Onboard, &obs.onboard, capture_ns + jitter_ns),
         )
+    }
+
+    #[test]
+    fn a_partner_without_the_ground_blob_gives_the_ground_camera_alone() {
+        let mut e = estimator(Pairing::Seq);
+        let (g, mut o) = lists(1, 1_000_000_000, 0);
+        let kept: Vec<Blob> = o.blobs().iter().copied().filter(|b| b.class != 1).collect();
+        assert_eq!(
+            kept.len() + 1,
+            o.count as usize,
+            "the on-board list had blob 2"
+        );
+        o.blobs[..kept.len()].copy_from_slice(&kept);
+        o.count = kept.len() as u8;
+        assert!(e.on_onboard(&o, 1_000_000_000).is_empty());
+        let out = e.on_ground(&g, 1_000_100_000);
+        assert_eq!(out.len(), 1);
+        assert_eq!(
+            (out[0].valid, out[0].fallback, out[0].method),
+            (1, 1, PoseMethod::Linear as u8)
+        );
+    }
+
+    #[test]
+    fn a_ground_camera_on_a_head_is_pointed_by_each_lists_angles() {
+        use dualcam_ipc::HeadAngles;
+        use dualcam_model::head::{HeadMount, pointing_at, turned};
+        let mut rig = dualcam_model::camera::Rig {
+            head: Some(HeadMount::EVI_D30),
+            ..Default::default()
+        };
+        let home = rig.ground_in_world;
+        // the vehicle far outside the home field of view, the camera turned onto it
+        let mut truth = path_pose(0, 10);
+        truth.position = nalgebra::Vector3::new(1.0, -0.9, 1.5);
+        let (pan, tilt) = pointing_at(&home, &truth.position).unwrap();
+        assert!(pan > 30.0 && tilt > 20.0, "well off home: {pan} {tilt}");
+        let mut seen = Setup::of_rig(rig.clone());
+        seen.rig.ground_in_world = turned(&home, pan, tilt);
+        let mut rng = rand::rngs::StdRng::seed_from_u64(3);
+        let obs = observe(&seen, &truth, Noise::NONE, &mut rng);
+        assert_eq!(obs.ground.len(), 5, "the turned camera sees every arm blob");
+        let list = |head: HeadAngles, seq: u64| {
+            let mut blobs = [Blob::default(); MAX_BLOBS];
+            for (b, o) in blobs.iter_mut().zip(&obs.ground) {
+                *b = Blob {
+                    class: o.number - 1,
+                    u: o.u as f32,
+                    v: o.v as f32,
+                    area: o.area.round() as u32,
+                    bbox: [0; 4],
+                };
+            }
+            BlobList {
+                camera: CameraId::Ground as u8,
+                count: obs.ground.len() as u8,
+                trace: Trace::new(seq, 1_000_000_000 + seq * 33_000_000),
+                sim_time_ns: 0,
+                head,
+                blobs,
+            }
+        };
+        rig.ground_in_world = home;
+        let mut e = Estimator::new(
+            Setup::of_rig(rig),
+            Method::TwoCamera,
+            Pairing::Seq,
+            Duration::from_millis(8),
+            Duration::from_millis(15),
+            Duration::from_millis(100),
+        );
+        let at = |pan_deg, tilt_deg, status| HeadAngles {
+            pan_deg,
+            tilt_deg,
+            status,
+        };
+        let error =
+            |p: &PoseEstimate| (nalgebra::Vector3::from(p.position) - truth.position).norm();
+        // the on-board camera cannot see the ground camera from there: ground alone
+        let cases = [
+            (at(pan, tilt, HeadAngles::MEASURED), true),
+            (at(pan, tilt, HeadAngles::EXTRAPOLATED), true),
+            (at(pan - 2.0, tilt, HeadAngles::MEASURED), false),
+        ];
+        // each list waits for its on-board partner, then the pair timeout gives it alone
+        let mut alone = |l: BlobList, t: u64| {
+            let mut out = e.on_ground(&l, t);
+            out.extend(e.on_tick(t + 20_000_000));
+            out
+        };
+        for (seq, (head, right)) in cases.into_iter().enumerate() {
+            let out = alone(list(head, seq as u64), (10 + seq as u64) * 1_000_000_000);
+            assert_eq!(out.len(), 1);
+            assert_eq!(out[0].valid, 1, "{head:?}");
+            let err = error(&out[0]);
+            if right {
+                assert!(err < 1e-3, "{head:?}: {err} m off");
+            } else {
+                // 2° of pan at 2.3 m: some 8 cm off, the angles are what points the camera
+                assert!(err > 0.04, "a wrong pan must move the pose: {err} m");
+            }
+        }
+        for (i, status) in [HeadAngles::UNKNOWN, HeadAngles::NONE]
+            .into_iter()
+            .enumerate()
+        {
+            let out = alone(
+                list(at(pan, tilt, status), 10 + i as u64),
+                (20 + i as u64) * 1_000_000_000,
+            );
+            assert_eq!((out.len(), out[0].valid), (1, 0), "status {status}");
+        }
+        assert_eq!(e.summary.head_unknown, 2);
     }
 
     fn estimator(pairing: Pairing) -> Estimator {

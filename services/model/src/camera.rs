@@ -323,6 +323,9 @@ pub struct Rig {
     /// A second ground camera (the stereo method's), its frame into W; the ground camera's
     /// intrinsics. `None`: the estimators' own default place.
     pub stereo_in_world: Option<Rigid>,
+    /// The pan/tilt head under the ground camera, if it has one; `ground_in_world` is then
+    /// the camera at home (see [`crate::head`]).
+    pub head: Option<crate::head::HeadMount>,
 }
 
 impl Default for Rig {
@@ -337,6 +340,7 @@ impl Default for Rig {
             },
             layout: Layout::paper(),
             stereo_in_world: None,
+            head: None,
         }
     }
 }
@@ -350,6 +354,16 @@ impl Rig {
         match camera {
             CameraId::Ground => &self.ground,
             CameraId::Onboard => &self.onboard,
+        }
+    }
+
+    /// The ground camera's frame into W with its head at `angles` (the rig's fixed pose for a
+    /// camera without a head or angles of status `NONE`).
+    pub fn ground_pointing(&self, angles: &crate::head::HeadAngles) -> Rigid {
+        if self.head.is_some() && angles.status != crate::head::HeadAngles::NONE {
+            crate::head::turned(&self.ground_in_world, angles.pan_deg, angles.tilt_deg)
+        } else {
+            self.ground_in_world
         }
     }
 

@@ -4,6 +4,7 @@
 //!
 //! - [`vehicle`]: the paper's parameters and the rotor mixing of eq. (13);
 //! - [`frames`]: rotations and Euler angles (W: z up; B: the body, z up);
+//! - [`head`]: the ground camera's pan/tilt head: its geometry, its angles at a capture;
 //! - [`camera`]: the camera model (intrinsics, distortion, mounting) and the blob layout;
 //! - [`estimate`]: what a controller knows of the vehicle;
 //! - [`limits`]: the input limits of eq. (32);
@@ -17,6 +18,7 @@ pub mod config;
 pub mod estimate;
 pub mod filter;
 pub mod frames;
+pub mod head;
 pub mod kind;
 pub mod limits;
 pub mod rig;

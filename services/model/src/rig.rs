@@ -15,6 +15,11 @@
 //! rotation = [[1, 0, 0], [0, 1, 0], [0, 0, 1]]       # camera axes into W, rows …
 //! # look-at = [0.41, 0.41, 1.42] # … or a point it looks at (its x axis near x_W)
 //!
+//! [ground-camera.head]           # optional: the camera is on a pan/tilt head, and the
+//! model = "evi-d30"              # pose above is its home (see `crate::head`); travel
+//! # pan-limit-deg = 100          # either side of home, at most the head's own
+//! # tilt-limit-deg = 25
+//!
 //! [onboard-camera]               # A2: its mounting in B (same keys)
 //! position = [0.0, 0.0, -0.04]
 //! rotation = [[1, 0, 0], [0, -1, 0], [0, 0, -1]]
@@ -98,6 +103,17 @@ struct CameraSection {
     position: [f64; 3],
     rotation: Option<[[f64; 3]; 3]>,
     look_at: Option<[f64; 3]>,
+    head: Option<HeadSection>,
+}
+
+/// `[ground-camera.head]`: the camera is on a pan/tilt head; its pose above is at home.
+#[derive(Debug, Deserialize)]
+#[serde(deny_unknown_fields, rename_all = "kebab-case")]
+struct HeadSection {
+    /// Only the Sony EVI-D30 (VISCA) is driven today.
+    model: String,
+    pan_limit_deg: Option<f64>,
+    tilt_limit_deg: Option<f64>,
 }
 
 #[derive(Debug, Deserialize)]
@@ -384,6 +400,18 @@ fn check(f: File, text: &str, name: &str) -> Result<RigFile, ConfigError> {
         look_at: c.look_at,
     };
     let ground_in_world = mount(&mount_of(&f.ground_camera), "ground-camera", text, name)?;
+    if f.onboard_camera.head.is_some() {
+        return Err(at(
+            "onboard-camera.head",
+            "only the ground camera can be on a pan/tilt head; remove [onboard-camera.head]".into(),
+        ));
+    }
+    let head = f
+        .ground_camera
+        .head
+        .as_ref()
+        .map(|h| head_mount(h, &at))
+        .transpose()?;
     let onboard_in_body = mount(&mount_of(&f.onboard_camera), "onboard-camera", text, name)?;
     // the cameras see each other: the ground camera looks up into the flight volume, the
     // on-board camera down
@@ -458,9 +486,38 @@ fn check(f: File, text: &str, name: &str) -> Result<RigFile, ConfigError> {
             onboard_in_body,
             layout,
             stereo_in_world,
+            head,
         },
         vehicle: v,
         source: name.into(),
+    })
+}
+
+fn head_mount(
+    h: &HeadSection,
+    at: &dyn Fn(&str, String) -> ConfigError,
+) -> Result<crate::head::HeadMount, ConfigError> {
+    if h.model != "evi-d30" {
+        return Err(at(
+            "ground-camera.head.model",
+            format!(
+                "unknown head {:?}: the one driven is \"evi-d30\" (Sony VISCA)",
+                h.model
+            ),
+        ));
+    }
+    let d = crate::head::HeadMount::EVI_D30;
+    let limit = |v: Option<f64>, max: f64, key: &str| match v {
+        None => Ok(max),
+        Some(x) if x.is_finite() && x > 0.0 && x <= max => Ok(x),
+        Some(x) => Err(at(
+            &format!("ground-camera.head.{key}"),
+            format!("{x}: give degrees in (0, {max}], the head's own travel"),
+        )),
+    };
+    Ok(crate::head::HeadMount {
+        pan_limit_deg: limit(h.pan_limit_deg, d.pan_limit_deg, "pan-limit-deg")?,
+        tilt_limit_deg: limit(h.tilt_limit_deg, d.tilt_limit_deg, "tilt-limit-deg")?,
     })
 }
 
@@ -688,5 +745,46 @@ mod tests {
         let axis = r.rig.ground_in_world.rotation.column(2).into_owned();
         assert!((axis - Vector3::new(0.41, 0.41, 1.42).normalize()).norm() < 1e-12);
         assert!(r.rig.stereo_in_world.is_some());
+    }
+
+    #[test]
+    fn a_ground_camera_on_a_pan_tilt_head_is_described_at_home() {
+        let with = |head: &str| {
+            sim_text().replacen(
+                "[onboard-camera]",
+                &format!("[ground-camera.head]\n{head}\n\n[onboard-camera]"),
+                1,
+            )
+        };
+        let r = parse(&with("model = \"evi-d30\""), "h.toml").unwrap();
+        assert_eq!(r.rig.head, Some(crate::head::HeadMount::EVI_D30));
+        assert_eq!(r.rig.ground_in_world, Rigid::identity(), "the pose is home");
+        let r = parse(
+            &with("model = \"evi-d30\"\npan-limit-deg = 60\ntilt-limit-deg = 10"),
+            "h.toml",
+        )
+        .unwrap();
+        let h = r.rig.head.unwrap();
+        assert_eq!((h.pan_limit_deg, h.tilt_limit_deg), (60.0, 10.0));
+        for (head, key, says) in [
+            ("model = \"ptu-46\"", "ground-camera.head.model", "evi-d30"),
+            (
+                "model = \"evi-d30\"\ntilt-limit-deg = 40",
+                "ground-camera.head.tilt-limit-deg",
+                "(0, 25]",
+            ),
+            ("model = \"evi-d30\"\nspeed = 3", "speed", "unknown field"),
+        ] {
+            let e = parse(&with(head), "h.toml").unwrap_err().to_string();
+            assert!(e.contains(key) && e.contains(says), "{head}: {e}");
+        }
+        let on_board = sim_text().replacen(
+            "[blobs]",
+            "[onboard-camera.head]\nmodel = \"evi-d30\"\n\n[blobs]",
+            1,
+        );
+        let e = parse(&on_board, "h.toml").unwrap_err().to_string();
+        assert!(e.contains("onboard-camera.head"), "{e}");
+        assert_eq!(parse(&sim_text(), "s.toml").unwrap().rig.head, None);
     }
 }

@@ -115,7 +115,12 @@ impl Driver {
         match p.read(&mut buf) {
             Ok(0) => {}
             Ok(n) => notes.extend(self.session.on_bytes(&buf[..n], self.now())),
-            Err(e) if e.kind() == std::io::ErrorKind::TimedOut => {}
+            // a signal (the stop's SIGTERM) interrupting the wait is no fault of the line
+            Err(e)
+                if matches!(
+                    e.kind(),
+                    std::io::ErrorKind::TimedOut | std::io::ErrorKind::Interrupted
+                ) => {}
             Err(e) => notes.push(self.fail("reading", e, now)),
         }
         notes

@@ -1,21 +1,17 @@
-//! The ground camera's pan/tilt head, the paper's Sony EVI-D30.
+//! The ground camera's pan/tilt head, the paper's Sony EVI-D30: its driver and its service.
 //!
-//! - [`visca`]: the VISCA protocol as bytes (commands, replies, a stream splitter), shared
-//!   by the driver and the simulated device;
-//! - [`device`]: a simulated EVI-D30 (the head's motion within its limits and speeds, the
-//!   lag of its position replies) answering VISCA like the real unit;
+//! - [`visca`], [`device`], [`pty`]: the `dualcam-visca` library (the protocol as bytes, the
+//!   simulated EVI-D30, that device on a pty), re-exported;
 //! - [`session`]: the driver's policy (one request in flight, timeouts, retries, a lost head
 //!   and its reconnect, the angles at any instant from stamped position replies);
 //! - [`driver`]: the session over a serial port, reopened when it goes away;
-//! - [`pty`]: the simulated device on a pseudo-terminal, for the real driver to drive;
 //! - [`service`]: `dualcam-head`, the head as a service of the set (`head/command` in,
-//!   `head/state` out);
+//!   `head/state` out, and with `--follow` the head controller on `blobs/ground`);
 //! - [`track`]: the head controller's law (the central blob toward the image centre).
 
-pub mod device;
+pub use dualcam_visca::{self as visca, device, pty};
+
 pub mod driver;
-pub mod pty;
 pub mod service;
 pub mod session;
 pub mod track;
-pub mod visca;

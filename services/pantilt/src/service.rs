@@ -3,19 +3,29 @@
 //! the same driver), follows `head/command`, and publishes every measured position on
 //! `head/state`, stamped on CLOCK_MONOTONIC at the instant the encoders were read.
 //!
+//! With `--follow` it is also the head controller: each ground blob list gives the central
+//! blob's place (blob 1, around the on-board lens), and [`Follow`] turns it into pan and tilt
+//! rates toward the image centre; a drive is sent only when its speed codes change (the
+//! 9600-baud line carries little more than the position inquiries otherwise). A command on
+//! `head/command` takes over from the follower for `--manual-hold-s`. The summary gives the
+//! tracking error: the central blob's distance from the image centre over the lists seen.
+//!
 //! The head is a process of its own, not a part of the ground camera: its serial line has
 //! 200 ms timeouts and reconnects, which must never stall the camera's capture loop, and a
 //! head that hangs or restarts must not cost a frame.
 
 use std::time::Duration;
 
-use dualcam_ipc::{HeadCommand, HeadState, names};
+use dualcam_ipc::{BlobList, CameraId, HeadCommand, HeadState, names};
+use dualcam_model::rig::RigArg;
+use dualcam_runtime::args::finite_in;
 use dualcam_runtime::{ActorSpec, Event, Exit, Flow, LoopCtx, Qos, Service};
 use serde::Serialize;
 
 use crate::driver::Driver;
 use crate::pty::SimPort;
 use crate::session::{Config, Note};
+use crate::track::{Follow, Gains, Pinhole};
 use crate::visca::{Command, Direction, Speed, evi_d30};
 
 /// Arguments of `dualcam-head`.
@@ -30,14 +40,29 @@ pub struct HeadArgs {
     /// The camera's address on the VISCA chain.
     #[arg(long, default_value_t = 1, value_parser = clap::value_parser!(u8).range(1..=7))]
     pub address: u8,
+    /// Follow the vehicle: keep its central blob near the ground image's centre.
+    #[arg(long)]
+    pub follow: bool,
+    /// The rig (the ground camera's intrinsics, for --follow).
+    #[command(flatten)]
+    pub rig: RigArg,
+    /// °/s of head rate per degree the blob is off the axis (0.1 to 20).
+    #[arg(long, default_value_t = 3.0, value_parser = finite_in(0.1, 20.0))]
+    pub gain: f64,
+    /// A head/command takes over from --follow for this long, s (0 to 3600).
+    #[arg(long, default_value_t = 3.0, value_parser = finite_in(0.0, 3600.0))]
+    pub manual_hold_s: f64,
 }
 
 dualcam_runtime::ports! {
     /// The head's ports.
-    pub struct HeadPorts(_a: HeadArgs) {
+    pub struct HeadPorts(a: HeadArgs) {
         inputs HeadInput {
             /// Where to go.
             Command => command: HeadCommand = names::HEAD_COMMAND, Qos::LATEST;
+            /// The ground camera's blobs (--follow).
+            Blobs => blobs: BlobList = names::blobs(CameraId::Ground), Qos::STREAM,
+                when a.follow;
         }
         outputs {
             /// Every measured position.
@@ -58,6 +83,66 @@ pub struct HeadSummary {
     pub lost: u64,
     /// The last failure of the port, if it failed.
     pub port_error: Option<String>,
+    /// Drives sent by the follower (a change of speed codes each).
+    pub follow_drives: u64,
+    /// The follower's tracking error (with --follow).
+    pub tracking: Option<Tracking>,
+}
+
+/// The central blob's distance from the ground image's centre, px, over the lists seen.
+#[derive(Debug, Clone, Default, Serialize)]
+pub struct Tracking {
+    pub lists: u64,
+    /// Lists without the central blob.
+    pub missing: u64,
+    /// Over every list with the blob.
+    pub all: Offsets,
+    /// Over the lists taken with the head inside its travel (not within 0.5° of a limit,
+    /// where no law can centre the blob).
+    pub within_travel: Offsets,
+}
+
+/// Offset figures, px.
+#[derive(Debug, Clone, Default, Serialize)]
+pub struct Offsets {
+    pub count: u64,
+    pub mean: f64,
+    pub p50: f64,
+    pub p95: f64,
+    pub max: f64,
+}
+
+impl Offsets {
+    /// The figures of `offsets` (px).
+    pub fn of(mut offsets: Vec<f64>) -> Self {
+        offsets.sort_by(f64::total_cmp);
+        let q = |p: f64| {
+            if offsets.is_empty() {
+                0.0
+            } else {
+                offsets[((offsets.len() - 1) as f64 * p).round() as usize]
+            }
+        };
+        Self {
+            count: offsets.len() as u64,
+            mean: offsets.iter().sum::<f64>() / offsets.len().max(1) as f64,
+            p50: q(0.5),
+            p95: q(0.95),
+            max: offsets.last().copied().unwrap_or(0.0),
+        }
+    }
+}
+
+impl Tracking {
+    /// The figures of `offsets` (px, and whether the head was at a limit) over `lists`.
+    pub fn of(offsets: &[(f64, bool)], lists: u64) -> Self {
+        Self {
+            lists,
+            missing: lists.saturating_sub(offsets.len() as u64),
+            all: Offsets::of(offsets.iter().map(|o| o.0).collect()),
+            within_travel: Offsets::of(offsets.iter().filter(|o| !o.1).map(|o| o.0).collect()),
+        }
+    }
 }
 
 /// The head process.
@@ -66,8 +151,24 @@ pub struct HeadService {
     _sim: Option<SimPort>,
     /// CLOCK_MONOTONIC at the driver's time 0.
     mono0_ns: u64,
+    /// The head controller (--follow), and the last drive it sent.
+    follow: Option<Follow>,
+    last_drive: Option<Command>,
+    /// Until when (driver time, s) a manual command holds the follower off.
+    manual_until: f64,
+    manual_hold_s: f64,
+    /// The central blob's offsets from the centre, px, and whether the head was at a limit
+    /// (capped), and the lists followed.
+    offsets: Vec<(f64, bool)>,
+    /// The head's travel (the rig's), and its newest measured angles.
+    travel: (f64, f64),
+    angles: (f64, f64),
+    lists: u64,
     s: HeadSummary,
 }
+
+/// Offsets kept for the tracking figures (an hour at 30 Hz).
+const MAX_OFFSETS: usize = 108_000;
 
 impl std::fmt::Debug for HeadService {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
@@ -148,10 +249,35 @@ impl Service for HeadService {
         };
         let driver = Driver::new(&path, cfg);
         let mono0_ns = dualcam_runtime::now_ns().saturating_sub((driver.now() * 1e9) as u64);
+        let rig = a.rig.get().rig;
+        let mount = rig.head.unwrap_or(dualcam_model::head::HeadMount::EVI_D30);
+        let follow = a.follow.then(|| {
+            let k = rig.ground;
+            Follow::new(
+                Pinhole {
+                    fx: k.fx,
+                    fy: k.fy,
+                    cx: k.cx,
+                    cy: k.cy,
+                },
+                Gains {
+                    per_s: a.gain,
+                    ..Gains::default()
+                },
+            )
+        });
         Ok(Self {
             driver,
             _sim: sim,
             mono0_ns,
+            follow,
+            last_drive: None,
+            manual_until: f64::NEG_INFINITY,
+            manual_hold_s: a.manual_hold_s,
+            offsets: Vec::new(),
+            travel: (mount.pan_limit_deg, mount.tilt_limit_deg),
+            angles: (0.0, 0.0),
+            lists: 0,
             s: HeadSummary {
                 port: path,
                 ..HeadSummary::default()
@@ -176,15 +302,27 @@ impl Service for HeadService {
                         Some(cmd) => {
                             self.s.commands += 1;
                             self.driver.command(cmd);
+                            self.last_drive = None;
+                            self.manual_until = self.driver.now() + self.manual_hold_s;
                         }
                         None => ctx.dropped += 1,
                     }
+                }
+            }
+            Event::Input(HeadInput::Blobs) => {
+                let mut newest = None;
+                if let Some(sub) = p.blobs.as_ref() {
+                    sub.drain(|l| newest = Some(*l));
+                }
+                if let Some(l) = newest {
+                    self.on_blobs(&l);
                 }
             }
             Event::Tick => {
                 for n in self.driver.step() {
                     match n {
                         Note::Position { at, pan, tilt } => {
+                            self.angles = (pan, tilt);
                             let c = self.driver.session().counts;
                             p.state.send_copy(HeadState {
                                 measured_ns: self.mono0_ns + (at.max(0.0) * 1e9) as u64,
@@ -196,7 +334,19 @@ impl Service for HeadService {
                             })?;
                             ctx.produced += 1;
                         }
-                        Note::Lost(why) => tracing::warn!("the head is lost: {why}"),
+                        Note::Lost(why) => {
+                            tracing::warn!("the head is lost: {why}");
+                            // what it said before says nothing now
+                            let c = self.driver.session().counts;
+                            p.state.send_copy(HeadState {
+                                measured_ns: dualcam_runtime::now_ns(),
+                                link_up: 0,
+                                replies: c.positions,
+                                unanswered: c.unanswered,
+                                ..HeadState::default()
+                            })?;
+                            self.last_drive = None;
+                        }
                         Note::Ready => tracing::info!("the head answers"),
                         Note::Refused { request, error } => {
                             tracing::warn!("the head refused {request:02X?}: {error}")
@@ -219,7 +369,48 @@ impl Service for HeadService {
         self.s.unexpected = c.unexpected;
         self.s.lost = c.lost;
         self.s.port_error = self.driver.port_error.clone();
+        if self.follow.is_some() {
+            self.s.tracking = Some(Tracking::of(&self.offsets, self.lists));
+        }
         Ok(self.s)
+    }
+}
+
+impl HeadService {
+    /// One ground list: the follower's rates for its central blob, sent when they change.
+    fn on_blobs(&mut self, l: &BlobList) {
+        let Some(f) = self.follow.as_mut() else {
+            return;
+        };
+        // blob 1 (class 0): the ring around the on-board lens, the vehicle's centre
+        let blob = l
+            .blobs()
+            .iter()
+            .find(|b| b.class == 0)
+            .map(|b| (f64::from(b.u), f64::from(b.v)));
+        self.lists += 1;
+        if let Some((u, v)) = blob
+            && self.offsets.len() < MAX_OFFSETS
+        {
+            let c = f.camera;
+            let at_limit = self.angles.0.abs() > self.travel.0 - 0.5
+                || self.angles.1.abs() > self.travel.1 - 0.5;
+            self.offsets.push(((u - c.cx).hypot(v - c.cy), at_limit));
+        }
+        let now = self.driver.now();
+        let Some(rates) = f.update(blob, now, dualcam_runtime::now_ns()) else {
+            return;
+        };
+        if now < self.manual_until || !self.driver.ready() {
+            return;
+        }
+        if let Some(cmd) = command_of(&rates)
+            && self.last_drive != Some(cmd)
+        {
+            self.driver.command(cmd);
+            self.last_drive = Some(cmd);
+            self.s.follow_drives += 1;
+        }
     }
 }
 

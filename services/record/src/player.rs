@@ -425,6 +425,7 @@ impl PlayerService {
                             (*f).len = px.len() as u32;
                             (*f).trace = trace;
                             (*f).sim_time_ns = h.sim_time_ns;
+                            (*f).head = h.head;
                             let data = std::ptr::addr_of_mut!((*f).data) as *mut u8;
                             std::ptr::copy_nonoverlapping(px.as_ptr(), data, px.len());
                         })?;
@@ -664,6 +665,7 @@ mod tests {
                     len: 64,
                     trace: Trace::new(seq, 1_000 + seq * 33_000_000),
                     sim_time_ns: seq * 33_000_000,
+                    head: Default::default(),
                     image: image(seq),
                 };
                 let msg = Msg::Frame(h, image(seq).then_some(px));

@@ -16,8 +16,9 @@
 //! publish time the publisher's stamp on the same clock.
 
 use dualcam_ipc::{
-    Actuation, BlobList, ControlCommand, ControllerState, FRAME_MAX_BYTES, Frame, Heartbeat,
-    PlantState, PoseEstimate, Trace, TransmitterControl, TransmitterStatus, Trigger, names,
+    Actuation, BlobList, ControlCommand, ControllerState, FRAME_MAX_BYTES, Frame, HeadAngles,
+    Heartbeat, PlantState, PoseEstimate, Trace, TransmitterControl, TransmitterStatus, Trigger,
+    names,
 };
 use serde::{Deserialize, Serialize};
 
@@ -114,7 +115,7 @@ pub fn image_channel(frames_topic: &str) -> String {
 pub const EVENTS_CHANNEL: &str = "/supervisor/events";
 
 /// A frame without its pixels: what `/frames/<camera>/header` holds for every frame.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, schemars::JsonSchema)]
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, Deserialize, schemars::JsonSchema)]
 pub struct FrameHeader {
     /// Which camera ([`dualcam_ipc::CameraId`] as u8).
     pub camera: u8,
@@ -132,6 +133,9 @@ pub struct FrameHeader {
     pub trace: Trace,
     /// Simulated time of the capture, ns (0 for a real camera).
     pub sim_time_ns: u64,
+    /// The pan/tilt head's angles at the capture (absent in recordings made before heads).
+    #[serde(default)]
+    pub head: HeadAngles,
     /// Whether the image was recorded (the frame policy kept it and a buffer was free).
     pub image: bool,
 }
@@ -148,6 +152,7 @@ impl FrameHeader {
             len: (f.len as usize).min(FRAME_MAX_BYTES) as u32,
             trace: f.trace,
             sim_time_ns: f.sim_time_ns,
+            head: f.head,
             image,
         }
     }

@@ -12,7 +12,8 @@
 //! [[service]]
 //! name = "camera-ground"        # unique; also the log file's name
 //! binary = "dualcam-camera"     # a bare name is looked up beside `dualcam`
-//! args = ["--camera", "ground"] # relative paths in args are relative to the repository
+//! args = ["--camera", "ground"] # relative paths in args are relative to the repository;
+//!                               # `{run}` becomes the run's directory
 //! instance = "camera@ground"    # the heartbeat instance that says the service is alive
 //! core = 0                      # optional: pin to this core
 //! priority = 40                 # optional: SCHED_FIFO priority 1–99

@@ -140,6 +140,13 @@ pub fn parent_death_signal(svc: &Service) -> Option<i32> {
     }
 }
 
+/// A service's arguments with `{run}` replaced by the run's directory (where the services
+/// of one run meet on a path: the simulated head's pty link, say).
+pub fn expand_args(args: &[String], run_dir: &Path) -> Vec<String> {
+    let dir = run_dir.to_string_lossy();
+    args.iter().map(|a| a.replace("{run}", &dir)).collect()
+}
+
 /// Starts one process of `svc`, its output appended to `logs/<name>.log`.
 pub(crate) fn spawn(
     svc: &Service,
@@ -161,7 +168,8 @@ pub(crate) fn spawn(
     }
     let supervisor = std::process::id();
     // systemd's socket and watchdog are the supervisor's alone
-    cmd.args(&svc.spec.args)
+    let run_dir = logs.parent().unwrap_or(logs);
+    cmd.args(expand_args(&svc.spec.args, run_dir))
         .current_dir(workdir)
         .env(
             dualcam_runtime::supervision::SUPERVISOR_PID_ENV,
@@ -669,6 +677,19 @@ impl<'a> Supervisor<'a> {
 
 #[cfg(test)]
 mod tests {
+    #[test]
+    fn run_in_args_becomes_the_run_directory() {
+        let args = [
+            "--head-sim".to_string(),
+            "{run}/evi-d30".into(),
+            "plain".into(),
+        ];
+        assert_eq!(
+            expand_args(&args, Path::new("/tmp/r 1")),
+            ["--head-sim", "/tmp/r 1/evi-d30", "plain"]
+        );
+    }
+
     use super::*;
 
     #[test]

@@ -170,6 +170,7 @@ impl TrackerService {
             count: 0,
             trace: f.trace,
             sim_time_ns: f.sim_time_ns,
+            head: f.head,
             blobs: [Blob::default(); MAX_BLOBS],
         };
         let bytes = &f.data[..(f.len as usize).min(f.data.len())];

@@ -9,7 +9,7 @@
 
 use std::collections::VecDeque;
 
-use crate::visca::{Command, Direction, ErrorCode, Reply, ViscaError, evi_d30};
+use crate::{Command, Direction, ErrorCode, Reply, ViscaError, evi_d30};
 
 /// One axis: position and rate in degrees, its limits and its acceleration.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -139,8 +139,13 @@ impl Head {
 
     /// Pan and tilt as a position reply reports them: `reply_lag_s` old.
     pub fn reported(&self) -> (f64, f64) {
-        let at = self.t - self.reply_lag_s;
-        // linear between the encoder readings either side of `at`
+        self.angles_at(self.t - self.reply_lag_s)
+    }
+
+    /// Pan and tilt at time `at` (s) of the last second, degrees: linear between the encoder
+    /// readings either side (the oldest or newest kept outside them; advance first for a
+    /// later time).
+    pub fn angles_at(&self, at: f64) -> (f64, f64) {
         let after = self.history.iter().position(|(t, _, _)| *t >= at);
         match after {
             Some(0) | None => self
@@ -160,12 +165,17 @@ impl Head {
         }
     }
 
+    /// The head's clock, s.
+    pub fn time(&self) -> f64 {
+        self.t
+    }
+
     /// Whether either axis is moving or has somewhere to go.
     pub fn moving(&self) -> bool {
         self.pan.moving() || self.tilt.moving()
     }
 
-    fn drive(&mut self, s: crate::visca::Speed, d: Direction) {
+    fn drive(&mut self, s: crate::Speed, d: Direction) {
         let pr = evi_d30::pan_speed_deg_s(s.pan);
         let tr = evi_d30::tilt_speed_deg_s(s.tilt);
         let (p, t) = match d {
@@ -190,7 +200,7 @@ impl Head {
         self.tilt.goal = goal(t);
     }
 
-    fn go_to(&mut self, s: crate::visca::Speed, pan: f64, tilt: f64) {
+    fn go_to(&mut self, s: crate::Speed, pan: f64, tilt: f64) {
         self.pan.goal = Goal::To {
             pos: pan.clamp(-self.pan.limit, self.pan.limit),
             speed: evi_d30::pan_speed_deg_s(s.pan),
@@ -296,7 +306,7 @@ impl Device {
                 if let Some(i) = self.running.iter().position(|r| r.socket == z) {
                     self.running.remove(i);
                     let (p, q) = self.head.angles();
-                    self.head.go_to(crate::visca::Speed::MAX, p, q);
+                    self.head.go_to(crate::Speed::MAX, p, q);
                     self.reply(Reply::Error(z, ErrorCode::Cancelled));
                 } else {
                     self.reply(Reply::Error(z, ErrorCode::NoSocket));
@@ -330,7 +340,7 @@ impl Device {
                         true
                     }
                     Command::Home | Command::Reset => {
-                        self.head.go_to(crate::visca::Speed::MAX, 0.0, 0.0);
+                        self.head.go_to(crate::Speed::MAX, 0.0, 0.0);
                         true
                     }
                     _ => false,
@@ -370,7 +380,7 @@ impl Device {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::visca::Speed;
+    use crate::Speed;
 
     fn replies(d: &mut Device, t: f64) -> Vec<Reply> {
         d.poll(t)

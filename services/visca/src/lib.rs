@@ -12,6 +12,18 @@
 //! Numbers travel as nibbles, one per byte (`0p 0q 0r 0s` for a 16-bit value): positions
 //! are signed 16-bit two's complement.
 
+//!
+//! - [`device`]: a simulated EVI-D30 (the head's motion within its limits and speeds, the
+//!   lag of its position replies) answering VISCA like the real unit;
+//! - [`pty`]: that device on a pseudo-terminal, for the real driver to drive (the simulated
+//!   ground camera hosts one, as the real camera carries its own VISCA port).
+//!
+//! A library below the services (as `dualcam-model` is): the head's service
+//! (`dualcam-pantilt`) drives a unit with it, and the simulated camera is one.
+
+pub mod device;
+pub mod pty;
+
 use std::fmt;
 
 /// The terminator of every packet.

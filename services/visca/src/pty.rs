@@ -8,12 +8,16 @@ use std::sync::{Arc, Mutex, MutexGuard};
 use std::thread::JoinHandle;
 use std::time::{Duration, Instant};
 
+use crate::Splitter;
 use crate::device::Device;
-use crate::visca::Splitter;
 
 /// A simulated head behind a pty.
 pub struct SimPort {
     path: String,
+    /// CLOCK_MONOTONIC at the device's time 0, ns.
+    mono0_ns: u64,
+    /// A symbolic link to the pty made for the driver to find it, removed on drop.
+    link: Option<std::path::PathBuf>,
     device: Arc<Mutex<Device>>,
     stop: Arc<AtomicBool>,
     thread: Option<JoinHandle<()>>,
@@ -44,6 +48,9 @@ impl SimPort {
             .map_err(|e| std::io::Error::other(e.to_string()))?;
         let device = Arc::new(Mutex::new(Device::new()));
         let stop = Arc::new(AtomicBool::new(false));
+        // the device's clock: seconds since `start`, which is CLOCK_MONOTONIC at mono0
+        let start = Instant::now();
+        let mono0_ns = dualcam_runtime::now_ns();
         let thread = {
             let device = Arc::clone(&device);
             let stop = Arc::clone(&stop);
@@ -53,7 +60,6 @@ impl SimPort {
                     // the slave stays open here: without it the master reads EIO between the
                     // driver's opens
                     let _slave = slave;
-                    let start = Instant::now();
                     let mut split = Splitter::default();
                     let mut buf = [0u8; 64];
                     while !stop.load(Ordering::Acquire) {
@@ -79,6 +85,8 @@ impl SimPort {
         };
         Ok(Self {
             path,
+            mono0_ns,
+            link: None,
             device,
             stop,
             thread: Some(thread),
@@ -90,6 +98,35 @@ impl SimPort {
         &self.path
     }
 
+    /// Also makes `link` a symbolic link to the pty (replacing a stale one left by an earlier
+    /// process), so that a driver in another process finds the head at a fixed path.
+    pub fn link_at(&mut self, link: &std::path::Path) -> std::io::Result<()> {
+        match std::fs::symlink_metadata(link) {
+            Ok(m) if m.file_type().is_symlink() => std::fs::remove_file(link)?,
+            Ok(_) => {
+                return Err(std::io::Error::other(format!(
+                    "{} exists and is not a symbolic link: give another path for the simulated head",
+                    link.display()
+                )));
+            }
+            Err(_) => {}
+        }
+        std::os::unix::fs::symlink(&self.path, link).map_err(|e| {
+            std::io::Error::other(format!("linking {} to {}: {e}", link.display(), self.path))
+        })?;
+        self.link = Some(link.to_path_buf());
+        Ok(())
+    }
+
+    /// The head's true angles (what its encoders read, degrees) at CLOCK_MONOTONIC `t_ns`
+    /// within the last second (the newest known for a later instant).
+    pub fn true_angles_at(&self, t_ns: u64) -> (f64, f64) {
+        let t = t_ns.saturating_sub(self.mono0_ns) as f64 * 1e-9;
+        let mut d = self.device();
+        d.head.advance(t);
+        d.head.angles_at(t)
+    }
+
     /// The device, to look at the head or make it fall silent.
     pub fn device(&self) -> MutexGuard<'_, Device> {
         self.device.lock().unwrap_or_else(|e| e.into_inner())
@@ -98,6 +135,9 @@ impl SimPort {
     /// Pulls the cable: the pty goes away (the driver's reads and writes fail, and its path
     /// no longer opens).
     pub fn unplug(&mut self) {
+        if let Some(link) = self.link.take() {
+            let _ = std::fs::remove_file(link);
+        }
         self.stop.store(true, Ordering::Release);
         if let Some(t) = self.thread.take() {
             let _ = t.join();
