@@ -1,5 +1,7 @@
 //! The pan/tilt head as a process: `dualcam-head --sim` drives the simulated EVI-D30 on a
-//! pty with the real driver, follows `head/command` and publishes the measured angles.
+//! pty with the real driver, follows `head/command` and publishes the measured angles; and
+//! the pan/tilt set (`deploy/sim-pantilt.toml`) flying a square beyond a fixed camera's
+//! field of view, with the head following and with it fixed.
 
 use std::io::Read;
 use std::time::Duration;
@@ -8,7 +10,7 @@ use dualcam_ipc::{HeadCommand, HeadState, names};
 use dualcam_runtime::{Qos, open_publisher, open_subscriber};
 use iceoryx2::prelude::*;
 
-use crate::util::{TestWorld, run_to_end};
+use crate::util::{TestWorld, dualcam_in, heavy, repo, run_to_end, start_set};
 
 /// SIGTERM, a clean exit, and the summary line it printed.
 fn summary_at_sigterm(head: &mut dualcam_runtime::child::ChildGuard) -> serde_json::Value {
@@ -114,4 +116,114 @@ fn the_head_needs_a_port_or_sim_and_a_missing_port_is_named_not_a_crash() {
         "{v}"
     );
     assert_eq!(v["positions"], 0, "{v}");
+}
+
+/// The pan/tilt set's mission (a 2 m × 2 m square at 1.5 m, its corners some 43° off the
+/// ground camera's axis) flown twice by `dualcam bench pantilt`: with the head following,
+/// the mission completes from the cameras alone and the failsafe never takes over; with the
+/// head fixed at home, the vehicle leaves the field of view on the first leg, no pose can be
+/// made, and the transmitter's failsafe takes over.
+#[test]
+fn the_square_flies_with_the_head_following_and_fails_safe_with_it_fixed() {
+    let _h = heavy();
+    let runs = tempfile::tempdir().unwrap();
+    let (ok, out, err) = dualcam_in(&[
+        "bench",
+        "pantilt",
+        "--json",
+        "--runs",
+        runs.path().to_str().unwrap(),
+    ]);
+    assert!(ok, "dualcam bench pantilt:\n{out}\n{err}");
+    let v: serde_json::Value = serde_json::from_str(out.trim().lines().last().unwrap_or(""))
+        .unwrap_or_else(|e| panic!("not JSON ({e}): {out}"));
+    let (follow, fixed) = (&v[0], &v[1]);
+    assert_eq!(
+        (follow["head"].as_str(), fixed["head"].as_str()),
+        (Some("follow"), Some("fixed"))
+    );
+    let n = |x: &serde_json::Value| x.as_f64().unwrap_or_else(|| panic!("not a number: {x}"));
+
+    // following: the whole mission, no failsafe, every pose from the cameras good
+    assert_eq!(follow["mission_done"], true, "{follow:#}");
+    assert!(follow["failsafe_at_s"].is_null(), "{follow:#}");
+    let valid = n(&follow["valid_poses"]);
+    assert!(n(&follow["invalid_poses"]) <= 0.01 * valid, "{follow:#}");
+    for class in ["still", "moving"] {
+        let e = &follow[class];
+        assert!(n(&e["poses"]) > 100.0, "{class}: {follow:#}");
+        assert!(n(&e["position_cm_mean"]) < 2.0, "{class}: {follow:#}");
+        assert!(n(&e["yaw_deg_max"]) < 3.0, "{class}: {follow:#}");
+    }
+    let head = &follow["head_summary"];
+    assert!(n(&head["follow_drives"]) > 20.0, "the head moved: {head:#}");
+    assert_eq!(n(&head["lost"]), 0.0, "{head:#}");
+    let t = &head["tracking"];
+    assert_eq!(
+        n(&t["missing"]),
+        0.0,
+        "the ground camera never lost the vehicle: {t:#}"
+    );
+    assert!(n(&t["within_travel"]["p50"]) < 60.0, "{t:#}");
+    // the frames carried the head's angles: measured or carried on, never unknown
+    let angles = &follow["head_angles"];
+    let known = n(&angles["measured"]) + n(&angles["extrapolated"]);
+    assert!(n(&angles["unknown"]) <= 0.01 * known, "{angles:#}");
+
+    // fixed: the vehicle lost on the way out, the failsafe in charge
+    assert_eq!(fixed["mission_done"], false, "{fixed:#}");
+    assert!(
+        n(&fixed["mission_step"]) < n(&fixed["mission_steps"]),
+        "{fixed:#}"
+    );
+    assert!(n(&fixed["failsafe_at_s"]) > 0.0, "{fixed:#}");
+    assert!(n(&fixed["invalid_poses"]) > 0.0, "{fixed:#}");
+    assert_eq!(
+        n(&fixed["moving"]["poses"]),
+        0.0,
+        "a fixed head never moves: {fixed:#}"
+    );
+    assert!(fixed["head_summary"]["tracking"].is_null(), "{fixed:#}");
+}
+
+/// `dualcam head goto` points a running set's head by hand; the ground camera's frames then
+/// carry the angles the head measured, not the ones it was told.
+#[test]
+fn dualcam_head_points_the_head_and_the_frames_carry_its_measured_angles() {
+    let _h = heavy();
+    let runs = tempfile::tempdir().unwrap();
+    let text = std::fs::read_to_string(repo().join("deploy/sim-pantilt.toml")).unwrap();
+    let (_up, dir) = start_set(runs.path(), &text, "plant");
+    let run = dir.to_str().unwrap();
+    let (ok, out, err) = dualcam_in(&["head", "--run", run, "goto", "--pan", "-20", "--tilt", "5"]);
+    assert!(ok, "{out}\n{err}");
+    let s: serde_json::Value = serde_json::from_str(out.trim()).unwrap();
+    assert!(
+        (s["pan_deg"].as_f64().unwrap() + 20.0).abs() < 0.5
+            && (s["tilt_deg"].as_f64().unwrap() - 5.0).abs() < 0.5
+            && s["link_up"] == 1,
+        "{s}"
+    );
+    let (ok, out, err) = dualcam_in(&[
+        "topic",
+        "echo",
+        "frames/ground",
+        "--run",
+        run,
+        "--count",
+        "1",
+        "--json",
+    ]);
+    assert!(ok, "{out}\n{err}");
+    let f: serde_json::Value = serde_json::from_str(out.trim().lines().last().unwrap()).unwrap();
+    let h = &f["head"];
+    assert_eq!(h["status"], 2, "carried on from the newest replies: {f}");
+    assert!(
+        (h["pan_deg"].as_f64().unwrap() + 20.0).abs() < 0.5
+            && (h["tilt_deg"].as_f64().unwrap() - 5.0).abs() < 0.5,
+        "{f}"
+    );
+    // a nonsense angle is refused before anything is sent
+    let (ok, _, err) = dualcam_in(&["head", "--run", run, "goto", "--pan", "NaN", "--tilt", "0"]);
+    assert!(!ok && err.contains("--pan"), "{err}");
 }

@@ -66,6 +66,34 @@ fn every_service_declares_its_ports_and_the_dry_run_prints_the_graph() {
     );
 }
 
+/// The pan/tilt set: the head reads the ground blobs and feeds the ground camera its
+/// measured angles; its command topic is fed by `dualcam head`, not by a service.
+#[test]
+fn the_pan_tilt_set_is_wired_around_its_head() {
+    let (ok, text, err) = dry_run(&repo().join("deploy/sim-pantilt.toml"));
+    assert!(ok, "{err}");
+    let line = |topic: &str| {
+        text.lines()
+            .find(|l| l.split_whitespace().next() == Some(topic))
+            .unwrap_or_else(|| panic!("no line for {topic}:\n{text}"))
+            .to_string()
+    };
+    assert!(
+        line("head/state").ends_with("head -> camera-ground"),
+        "{text}"
+    );
+    assert!(
+        line("head/command").ends_with("(a dualcam command) -> head"),
+        "{text}"
+    );
+    assert!(
+        line("blobs/ground").ends_with("tracker-ground -> estimator, head"),
+        "{text}"
+    );
+    // the run directory is named in the arguments, for both ends of the head's pty
+    assert_eq!(text.matches("{run}/evi-d30").count(), 2, "{text}");
+}
+
 #[test]
 fn a_miswired_manifest_is_refused_before_anything_starts() {
     let dir = tempfile::tempdir().unwrap();

@@ -100,12 +100,15 @@ impl Errors {
     }
 }
 
+/// A ground frame's capture (ns) and head angles: pan, tilt (degrees), status.
+type Pointing = (u64, f64, f64, u8);
+
 /// What was seen of one flight, joined by seq; no I/O (the run's topics are fed in).
 #[derive(Debug, Default)]
 pub struct Seen {
     truth: BTreeMap<u64, Trigger>,
-    /// seq → (capture ns, pan, tilt, status) of the ground lists.
-    head: BTreeMap<u64, (u64, f64, f64, u8)>,
+    /// seq → the ground list's head angles at its capture.
+    head: BTreeMap<u64, Pointing>,
     poses: BTreeMap<u64, PoseEstimate>,
     /// Poses that came without a valid estimate.
     pub invalid: u64,
@@ -136,7 +139,7 @@ impl Seen {
     /// rates into and out of the frame).
     fn head_rate(&self, seq: u64) -> Option<f64> {
         let &(t, p, q, _) = self.head.get(&seq)?;
-        let rate = |other: Option<(&u64, &(u64, f64, f64, u8))>| {
+        let rate = |other: Option<(&u64, &Pointing)>| {
             other.and_then(|(_, &(t2, p2, q2, _))| {
                 let dt = (t2 as f64 - t as f64).abs() * 1e-9;
                 (dt > 0.0).then(|| (p2 - p).hypot(q2 - q) / dt)
@@ -318,11 +321,21 @@ fn watch(
         runs: a.runs.clone(),
     };
     let start = Instant::now();
-    // every service up: the plant (the last) is about to trigger the first frame
+    // every service up: the plant (the last) is about to trigger the first frame (the
+    // run's ipc.json comes before the supervisor's control service: not there yet is not
+    // an error)
     loop {
-        let r = crate::control::ask(&run, SupervisorOp::Status, "")?;
-        let n = (r.count as usize).min(r.services.len());
-        if n > 0 && r.services[..n].iter().all(|s| s.state == 2) {
+        let up = match crate::control::ask(&run, SupervisorOp::Status, "") {
+            Ok(r) => {
+                let n = (r.count as usize).min(r.services.len());
+                n > 0 && r.services[..n].iter().all(|s| s.state == 2)
+            }
+            Err(e) if start.elapsed() > Duration::from_secs(90) => {
+                return Err(e.context("the set's supervisor did not answer within 90 s"));
+            }
+            Err(_) => false,
+        };
+        if up {
             break;
         }
         if start.elapsed() > Duration::from_secs(90) {

@@ -198,8 +198,8 @@ impl ControlClient {
 }
 
 /// Waits up to `timeout` for the run under `runs` whose supervisor is `pid` (its
-/// `ipc.json` written); `None` when it does not appear, or as soon as `gone` says the
-/// supervisor will never write one.
+/// `ipc.json` written and its control service open); `None` when it does not appear, or as
+/// soon as `gone` says the supervisor will never write one.
 pub fn wait_for_run_of(
     runs: &Path,
     pid: u32,
@@ -224,9 +224,12 @@ pub fn wait_for_new_run_of(
         runs: runs.to_path_buf(),
     };
     loop {
+        // the supervisor writes ipc.json before it opens its control service: the run is
+        // there once both are
         if let Ok(info) = run_info(&latest)
             && info.supervisor_pid == Some(pid)
             && !known.contains(&info.dir)
+            && ControlClient::open(&info.ipc).is_ok()
         {
             return Some(info);
         }

@@ -15,6 +15,7 @@ mod bench_view;
 mod colortable;
 mod control;
 mod estimate;
+mod head;
 mod inspect;
 mod latency;
 mod plot;
@@ -79,6 +80,8 @@ enum Cmd {
     View(view::ViewArgs),
     /// Talk to the transmitter: arm, disarm, switch generation, status.
     Tx(tx::TxArgs),
+    /// Point the pan/tilt head by hand (goto, drive, stop) or show where it is.
+    Head(head::HeadArgs),
     /// Benchmarks that print ratios against a baseline measured in the same run.
     #[command(subcommand)]
     Bench(BenchCmd),
@@ -129,6 +132,7 @@ fn main() -> ExitCode {
         Cmd::View(a) => view::run(a),
         Cmd::Sim(a) => sim::main(a),
         Cmd::Tx(a) => tx::run(a),
+        Cmd::Head(a) => head::run(a),
         Cmd::Topic(a) => topic::run(a),
         Cmd::Inspect(a) => inspect::run(a),
         Cmd::Replay(a) => replay::run(a),

@@ -64,7 +64,7 @@ pub fn turned(home: &Rigid, pan_deg: f64, tilt_deg: f64) -> Rigid {
 pub fn pointing_at(home: &Rigid, target: &Vector3<f64>) -> Option<(f64, f64)> {
     let d = home.rotation.transpose() * (target - home.translation);
     let n = d.norm();
-    if !(n > 1e-9) {
+    if n.is_nan() || n <= 1e-9 {
         return None;
     }
     // Ry(pan)·Rx(tilt)·ẑ = (cos t sin p, −sin t, cos t cos p)

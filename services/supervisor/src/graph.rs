@@ -8,7 +8,8 @@
 //! mistake, two cameras both called `ground`), or when a publisher and a subscriber of one
 //! topic disagree on its message type. The supervisor's own ports take part: it publishes
 //! the transmitter's control topic; its subscriptions only observe, so they need no
-//! publisher (a hardware set has no plant truth).
+//! publisher (a hardware set has no plant truth). The topics of [`FROM_TOOLS`] are fed by a
+//! `dualcam` command, not by a service.
 
 use std::collections::BTreeMap;
 use std::fmt::Write as _;
@@ -73,6 +74,10 @@ fn heartbeat() -> PortDecl {
     )
 }
 
+/// Topics a `dualcam` command publishes into a running set (`dualcam head` points the pan/tilt
+/// head): a subscriber of one needs no publisher among the set's services.
+pub const FROM_TOOLS: &[&str] = &[names::HEAD_COMMAND];
+
 /// One topic: who publishes it, who subscribes, and its message type.
 #[derive(Debug, Clone, Default, PartialEq)]
 pub struct Topic {
@@ -122,7 +127,7 @@ pub fn check(nodes: &[Node]) -> Result<Graph, Vec<String>> {
             .iter()
             .filter(|s| !observers.get(*s).copied().unwrap_or(false))
             .collect();
-        if t.publishers.is_empty() && !needy.is_empty() {
+        if t.publishers.is_empty() && !needy.is_empty() && !FROM_TOOLS.contains(&name.as_str()) {
             errors.push(format!(
                 "topic {name}: subscribed by {} but no service of the set publishes it",
                 join(&needy)
@@ -171,11 +176,12 @@ impl Graph {
             } else {
                 t.subscribers.join(", ")
             };
-            let _ = writeln!(
-                s,
-                "  {name:<22} {message:<18} {} -> {subs}",
+            let pubs = if t.publishers.is_empty() && FROM_TOOLS.contains(&name.as_str()) {
+                "(a dualcam command)".to_string()
+            } else {
                 t.publishers.join(", ")
-            );
+            };
+            let _ = writeln!(s, "  {name:<22} {message:<18} {pubs} -> {subs}");
         }
         s
     }
