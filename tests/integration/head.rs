@@ -165,7 +165,13 @@ fn the_square_flies_with_the_head_following_and_fails_safe_with_it_fixed() {
         "the ground camera never lost the vehicle: {t:#}"
     );
     assert!(n(&t["within_travel"]["p50"]) < 60.0, "{t:#}");
-    // the frames carried the head's angles: measured or carried on, never unknown
+    // the frames carried the head's angles, near where it truly pointed (the VISCA units
+    // are 0.11° of pan and 0.08° of tilt), measured or carried on, never unknown
+    let pointing = &follow["head_pointing_error_deg"];
+    for class in ["still", "moving"] {
+        assert!(n(&pointing[class]["frames"]) > 100.0, "{pointing:#}");
+        assert!(n(&pointing[class]["mean"]) < 0.3, "{class}: {pointing:#}");
+    }
     let angles = &follow["head_angles"];
     let known = n(&angles["measured"]) + n(&angles["extrapolated"]);
     assert!(n(&angles["unknown"]) <= 0.01 * known, "{angles:#}");

@@ -198,6 +198,9 @@ pub struct FlightReport {
     pub head_summary: serde_json::Value,
     /// The ground frames' head-angle status counts (the camera's summary).
     pub head_angles: serde_json::Value,
+    /// The frames' head angles against the simulated head's truth, degrees (the camera's
+    /// summary): still and moving.
+    pub head_pointing_error_deg: serde_json::Value,
     pub run_dir: PathBuf,
 }
 
@@ -305,6 +308,7 @@ fn fly(a: &BenchPantiltArgs, follow: bool, earlier: &[PathBuf]) -> anyhow::Resul
         moving,
         head_summary: crate::util::last_json_line(&logs.join("head.log")),
         head_angles: camera["head_angles"].clone(),
+        head_pointing_error_deg: camera["head_pointing_error_deg"].clone(),
         run_dir: dir,
     })
 }
@@ -450,6 +454,20 @@ fn print_flight(r: &FlightReport, moving_deg_s: f64) {
             e.yaw_deg_mean,
             e.yaw_deg_max
         );
+    }
+    let p = &r.head_pointing_error_deg;
+    if p.is_object() {
+        for class in ["still", "moving"] {
+            let e = &p[class];
+            let f = |k: &str| e[k].as_f64().unwrap_or(0.0);
+            println!(
+                "  frames' head angles against the truth, head {class:<6} {:>5} frames: mean {:.3}° p95 {:.3}° max {:.3}°",
+                e["frames"],
+                f("mean"),
+                f("p95"),
+                f("max")
+            );
+        }
     }
     let t = &r.head_summary["tracking"];
     if t.is_object() {

@@ -8,7 +8,7 @@
 //!   trying a camera and a tracker without a plant).
 //! - `--source v4l2:/dev/videoN` and `--source file:PATH`: read at the source's rate.
 
-use std::collections::HashMap;
+use std::collections::{BTreeMap, HashMap};
 use std::time::Duration;
 
 use anyhow::bail;
@@ -122,9 +122,63 @@ pub struct CameraSummary {
     pub head_refused: u64,
     /// Frames by the status of their head angles (a camera on a head).
     pub head_angles: HeadCounts,
+    /// With `--head-sim`: the frames' head angles against where the head truly pointed,
+    /// degrees, with the head still and moving (faster than 1 °/s).
+    pub head_pointing_error_deg: Option<BTreeMap<&'static str, ErrorFigures>>,
     /// Wake: from the capture instant (the trigger) to the start of the frame; compute: the
     /// render and copy into the sample, to its publish.
     pub times: StageTimes,
+}
+
+/// Errors, degrees.
+#[derive(Debug, Default, Serialize)]
+pub struct ErrorFigures {
+    pub frames: u64,
+    pub mean: f64,
+    pub p95: f64,
+    pub max: f64,
+}
+
+impl ErrorFigures {
+    fn of(mut e: Vec<f64>) -> Self {
+        e.sort_by(f64::total_cmp);
+        Self {
+            frames: e.len() as u64,
+            mean: e.iter().sum::<f64>() / e.len().max(1) as f64,
+            p95: e
+                .get((e.len().saturating_sub(1) as f64 * 0.95).round() as usize)
+                .copied()
+                .unwrap_or(0.0),
+            max: e.last().copied().unwrap_or(0.0),
+        }
+    }
+}
+
+/// The pointing errors of the frames, still and moving (at most [`Pointing::KEEP`] each).
+#[derive(Debug, Default)]
+struct Pointing {
+    still: Vec<f64>,
+    moving: Vec<f64>,
+}
+
+impl Pointing {
+    const KEEP: usize = 200_000;
+    fn push(&mut self, moving: bool, e: f64) {
+        let v = if moving {
+            &mut self.moving
+        } else {
+            &mut self.still
+        };
+        if v.len() < Self::KEEP {
+            v.push(e);
+        }
+    }
+    fn figures(self) -> BTreeMap<&'static str, ErrorFigures> {
+        BTreeMap::from([
+            ("still", ErrorFigures::of(self.still)),
+            ("moving", ErrorFigures::of(self.moving)),
+        ])
+    }
 }
 
 /// Frames by [`HeadAngles`] status: none, measured, extrapolated, unknown.
@@ -285,6 +339,8 @@ pub struct CameraService {
     head: Option<HeadTrack>,
     /// The simulated head (`--head-sim`) and the camera's pose at home.
     head_sim: Option<(SimPort, Rigid)>,
+    /// The frames' head angles against the simulated head's truth.
+    pointing: Pointing,
     s: CameraSummary,
 }
 
@@ -379,6 +435,7 @@ impl Service for CameraService {
             canvases: HashMap::new(),
             head,
             head_sim,
+            pointing: Pointing::default(),
             s: CameraSummary {
                 camera: camera.as_str().into(),
                 ..CameraSummary::default()
@@ -432,6 +489,7 @@ impl Service for CameraService {
         }
         Ok(CameraSummary {
             times: self.timer.times(),
+            head_pointing_error_deg: self.head_sim.is_some().then(|| self.pointing.figures()),
             ..self.s
         })
     }
@@ -511,8 +569,19 @@ impl CameraService {
         }
         if let Some(r) = self.renderer.as_mut() {
             if let Some((port, home)) = &self.head_sim {
-                let (pan, tilt) = port.true_angles_at(trace.capture_ns);
+                let t = trace.capture_ns;
+                let (pan, tilt) = port.true_angles_at(t);
                 r.set_ground_in_world(dualcam_model::head::turned(home, pan, tilt));
+                // how far the frame's angles (from the measured replies) are from the truth
+                if let Some(track) = &self.head {
+                    let a = track.at(t);
+                    if a.known() {
+                        let (p0, q0) = port.true_angles_at(t.saturating_sub(10_000_000));
+                        let moving = (pan - p0).hypot(tilt - q0) / 0.01 > 1.0;
+                        let e = (a.pan_deg - pan).hypot(a.tilt_deg - tilt);
+                        self.pointing.push(moving, e);
+                    }
+                }
             }
             if let Some(w) = self.wave {
                 let t = trace.capture_ns.saturating_sub(self.start_ns) as f64 * 1e-9;
