@@ -14,7 +14,7 @@ use dualcam_ipc::{Actuation, ControlCommand, Trace, TransmitterPhase, Transmitte
 use dualcam_plant::QuadParams;
 use dualcam_runtime::{EventPublisher, EventSubscriber, Qos, open_publisher, open_subscriber};
 use dualcam_transmitter::channels::ChannelMap;
-use dualcam_transmitter::msp;
+use dualcam_transmitter::{crsf, msp};
 use iceoryx2::prelude::*;
 use serialport::SerialPort;
 
@@ -341,6 +341,126 @@ fn forwards_only_the_active_generation_switches_exactly_and_fails_safe() {
         hists["end-to-end"].len(),
         85,
         "every forwarded command is in the log"
+    );
+    drop(slave);
+}
+
+/// CRSF frames on the wire (their sync byte, length and type; a CRC mismatch is garbage).
+fn crsf_frames(bytes: &[u8]) -> (Vec<[u16; 16]>, usize) {
+    let (mut frames, mut garbage, mut at) = (Vec::new(), 0, 0);
+    while at + crsf::FRAME_LEN <= bytes.len() {
+        match crsf::decode(&bytes[at..at + crsf::FRAME_LEN]) {
+            Ok(ch) if bytes[at] == crsf::ADDRESS_FC => {
+                frames.push(ch.map(crsf::us_from_ticks));
+                at += crsf::FRAME_LEN;
+            }
+            _ => {
+                garbage += 1;
+                at += 1;
+            }
+        }
+    }
+    (frames, garbage)
+}
+
+/// CRSF at its configured 150 Hz, whatever the 30 Hz commands and the wake-ups do (one frame
+/// per period slot: the old keep-alive, due a full period after the last write and checked
+/// at a tick of one period, sent 102–109 frames/s); and the failsafe's cut disarms: the
+/// arming channel goes low with the throttle, and stays low.
+#[test]
+fn crsf_keeps_its_rate_and_the_failsafe_cut_disarms() {
+    let w = TestWorld::new("txcrsf");
+    let p = ports(&w);
+    let (master, slave) = pty_pair();
+    let cfg = w.dir.path().join("crsf.toml");
+    std::fs::write(
+        &cfg,
+        format!(
+            "[arbiter]\nwatchdog-ms = 100\nhold-s = 0.2\nmax-descend-s = 0.3\n\n[[serial]]\n\
+             port = \"{}\"\nprotocol = \"crsf\"\nrate-hz = 150\nmap = \"AETR1234\"\n",
+            slave.name().unwrap()
+        ),
+    )
+    .unwrap();
+    let pty = PtyReader::new(master);
+    let mut tx = w.spawn(
+        "transmitter",
+        "dualcam-transmitter",
+        &["--config", cfg.to_str().unwrap(), "--armed"],
+    );
+    let mut tx_out = tx.inner().unwrap().stdout.take().unwrap();
+    w.wait(Duration::from_secs(10), "the transmitter's status", || {
+        p.status.latest().is_some()
+    });
+    // two seconds of flight at 30 Hz, then the commands stop: hold, descend, cut
+    for seq in 0..60 {
+        p.commands
+            .send_copy(command(1, seq, [9.81, 0.0, 0.0, 0.0]))
+            .unwrap();
+        std::thread::sleep(Duration::from_millis(33));
+    }
+    let mut cut = None;
+    w.wait(Duration::from_secs(5), "the cut", || {
+        cut = p
+            .status
+            .latest()
+            .filter(|s| s.phase == TransmitterPhase::FailsafeCut as u8);
+        cut.is_some()
+    });
+    let st = cut.unwrap();
+    assert_eq!(st.armed, 0, "the cut disarms: {st:?}");
+    std::thread::sleep(Duration::from_millis(500));
+    let (status, killed) = tx.stop(Duration::from_secs(5)).unwrap();
+    assert!(status.success() && !killed, "{status}\n{}", w.logs());
+    std::thread::sleep(Duration::from_millis(100));
+    let mut out = String::new();
+    tx_out.read_to_string(&mut out).unwrap();
+    let summary: serde_json::Value = serde_json::from_str(out.trim()).expect(&out);
+    let bytes = std::mem::take(&mut *pty.bytes.lock().unwrap());
+    let (frames, garbage) = crsf_frames(&bytes);
+    assert_eq!(garbage, 0, "every byte belongs to a CRSF frame");
+
+    let r = &summary["serial_rates"][0];
+    let n = |k: &str| r[k].as_f64().unwrap_or_else(|| panic!("{k}: {summary}"));
+    let slots = n("seconds") * 150.0;
+    // one frame per slot: each slot sent its frame or is counted missed (a stalled host)
+    assert!(
+        ((n("frames") + n("missed")) - slots).abs() <= 0.01 * slots + 2.0,
+        "frames and missed slots add up to the slots: {r}"
+    );
+    assert!(n("missed") <= 0.03 * slots, "{r}");
+    assert!(
+        n("achieved_hz") >= 150.0 * 0.97 && n("achieved_hz") <= 150.0 * 1.01,
+        "CRSF at its configured rate: {r}"
+    );
+    assert_eq!(
+        frames.len() as f64,
+        n("frames"),
+        "every frame reached the wire whole"
+    );
+
+    // channel 5 (AUX1, the arming switch) high while flying, low with the throttle once cut
+    let armed_at = frames
+        .iter()
+        .position(|f| f[4] > 1900)
+        .expect("armed frames");
+    let cut_at = frames
+        .iter()
+        .rposition(|f| f[4] > 1900)
+        .expect("armed frames")
+        + 1;
+    assert!(
+        armed_at < cut_at && cut_at < frames.len(),
+        "{} frames",
+        frames.len()
+    );
+    for f in &frames[cut_at..] {
+        assert!(f[4] < 1100 && f[2] < 1100, "after the cut: {f:?}");
+    }
+    assert!(
+        frames.len() - cut_at >= 40,
+        "the disarmed values keep coming: {}",
+        frames.len() - cut_at
     );
     drop(slave);
 }

@@ -11,8 +11,9 @@
 //! - **Watchdog**: no valid command for `watchdog_s` → failsafe: hold hover thrust level for
 //!   `hold_s`, then descend open-loop (a thrust deficit whose drag-limited sink rate is
 //!   `descend_rate`, eq. 9), then cut the motors after `max_descend_s` or when the last known
-//!   altitude is below `ground_z`. Valid commands end the failsafe; the rate limit carries
-//!   the vehicle from the failsafe command to the new one without a jump.
+//!   altitude is below `ground_z`; the cut **disarms** (the arming channel goes low; arming
+//!   again takes a request). Valid commands end the failsafe before the cut; the rate limit
+//!   carries the vehicle from the failsafe command to the new one without a jump.
 //! - Disarmed, nothing but the disarmed channel values is emitted (the caller asks
 //!   [`Arbiter::armed`]).
 
@@ -287,7 +288,11 @@ impl Arbiter {
             self.phase = Phase::FailsafeDescend;
             [descend, 0.0, 0.0, 0.0]
         } else {
+            // the cut disarms: motors off and the arming channel low, so that the flight
+            // controller cannot take a later value for a live throttle; arming again takes a
+            // request
             self.phase = Phase::FailsafeCut;
+            self.armed = false;
             self.out = [0.0; 4];
             self.out_t = Some(t);
             return Some(self.out);
@@ -419,14 +424,31 @@ mod tests {
         a.set_altitude(0.01);
         assert_eq!(a.tick(2.0).unwrap(), [0.0; 4]);
         assert_eq!(a.phase(), Phase::FailsafeCut);
-        // commands come back: forwarding again, rate limited from the cut
+        // the cut disarms: the arming channel goes low, and nothing more is flown
+        assert!(!a.armed(), "the cut must disarm");
+        assert!(a.tick(2.5).is_none(), "disarmed: no failsafe output");
+        // commands come back: forwarded, rate limited from the cut (the outputs send them
+        // disarmed, motors off) until a request arms again
         let back = a.on_command(&cmd(1, 1, hover), 2.0 + 1.0 / 30.0).unwrap();
         assert_eq!(a.phase(), Phase::Forwarding);
         assert!(
             back[0] <= 80.0 / 30.0 + 1e-9,
             "no jump out of the failsafe: {back:?}"
         );
+        assert!(!a.armed(), "a command never arms");
         assert_eq!(a.counters.failsafe_entries, 1);
+    }
+
+    #[test]
+    fn a_failsafe_that_recovers_before_the_cut_stays_armed() {
+        let mut a = Arbiter::new(P, ArbiterConfig::default(), 1);
+        a.set_armed(true);
+        let hover = [P.g, 0.0, 0.0, 0.0];
+        a.on_command(&cmd(1, 0, hover), 0.0);
+        assert!(a.tick(0.5).is_some());
+        assert_eq!(a.phase(), Phase::FailsafeHold);
+        assert!(a.on_command(&cmd(1, 1, hover), 0.6).is_some());
+        assert!(a.armed() && a.phase() == Phase::Forwarding);
     }
 
     #[test]

@@ -6,7 +6,7 @@
 //! watchdog-ms = 100          # no valid command for this long → failsafe (3 frames at 30 Hz)
 //! hold-s = 1.0               # failsafe: hold hover thrust this long,
 //! descend-rate = 0.3         # then sink at this rate (m/s),
-//! max-descend-s = 10.0       # then cut, or earlier below ground_z (m)
+//! max-descend-s = 10.0       # then cut and disarm, or earlier below ground_z (m)
 //! ground-z = 0.05
 //! rate-limit = [80.0, 600.0, 600.0, 200.0]   # largest change per second of u1..u4
 //! active-generation = 1      # the controller generation forwarded at start
@@ -19,7 +19,7 @@
 //! port = "/dev/ttyACM0"
 //! protocol = "msp-v2"        # msp-v1 | msp-v2 | crsf
 //! baud = 115200              # default 115200 (MSP) or 420000 (CRSF)
-//! rate-hz = 30.0             # frames per second, 5..=500; commands between are sent at once
+//! rate-hz = 30.0             # frames per second, 5..=500, kept exactly; a command goes at once
 //! map = "AETR1234"           # A E T R sticks, 1-8 AUX (AUX1 is the arm switch)
 //! write-timeout-ms = 20
 //! calibration = [ { min = 1000, center = 1500, max = 2000, reversed = false }, … ]

@@ -6,6 +6,7 @@
 //! - [`msp`]: MultiWii Serial Protocol v1 and v2, MSP_SET_RAW_RC;
 //! - [`crsf`]: CRSF RC-channels frames;
 //! - [`crc`]: CRC-8/DVB-S2, shared by MSP v2 and CRSF;
+//! - [`rate`]: each serial output's frame schedule (its rate exactly, commands at once);
 //! - [`serial`]: the serial link with fault handling and reconnect;
 //! - [`config`]: the TOML configuration, checked;
 //! - [`service`]: the `dualcam-transmitter` process.
@@ -17,5 +18,6 @@ pub mod crc;
 pub mod crsf;
 pub mod msp;
 pub mod origin;
+pub mod rate;
 pub mod serial;
 pub mod service;

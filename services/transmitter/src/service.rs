@@ -30,6 +30,7 @@ use serde::Serialize;
 
 use crate::arbiter::{Arbiter, Phase};
 use crate::config::{self, Config, SerialOutput};
+use crate::rate::FrameClock;
 use crate::serial::{LinkState, SerialLink};
 
 /// Arguments of `dualcam-transmitter`.
@@ -113,6 +114,9 @@ pub struct TransmitterSummary {
     pub actuations: u64,
     pub serial_written: u64,
     pub serial_faults: u64,
+    /// Each serial output's frame schedule: its port, frames sent, frame slots that passed
+    /// without a frame (the host stalled), and the rate achieved over the run.
+    pub serial_rates: Vec<OutputRate>,
     pub control_requests: u64,
     pub control_refused: u64,
     pub latency_us: std::collections::BTreeMap<String, Percentiles>,
@@ -125,8 +129,8 @@ pub struct TransmitterSummary {
 struct Output {
     cfg: SerialOutput,
     link: SerialLink,
-    period_ns: u64,
-    last_write_ns: u64,
+    /// Its frame schedule (the configured rate).
+    clock: FrameClock,
     was_down: Option<u64>,
 }
 
@@ -219,12 +223,15 @@ impl Tx {
         }
     }
 
-    /// Writes `u` to every output; returns the stamp after the last write.
+    /// Writes `u` to every output (a command's at once, within each output's rate; a
+    /// failsafe value at the outputs' own schedule, by [`Tx::keep_alive`]); returns the stamp
+    /// after the last write.
     fn emit(
         &mut self,
         u: [f64; 4],
         trace: Trace,
         actuation: Option<&EventPublisher<Actuation>>,
+        command: bool,
     ) -> u64 {
         let armed = self.arbiter.armed();
         let forces = if armed {
@@ -250,20 +257,25 @@ impl Tx {
         }
         let now = now_ns();
         let limits = *self.arbiter.limits();
-        for o in &mut self.outputs {
-            let channels = o.cfg.map.channels(&u, &limits, armed);
-            write_output(o, &channels, now);
+        if command {
+            for o in &mut self.outputs {
+                if o.clock.on_command(now) {
+                    let channels = o.cfg.map.channels(&u, &limits, armed);
+                    write_output(o, &channels, now);
+                }
+            }
         }
         now_ns()
     }
 
-    /// Keeps every serial output at its rate while no command comes.
+    /// Keeps every serial output at its rate: a waiting command, or the current values again
+    /// (the last command's, the failsafe's, or the disarmed ones).
     fn keep_alive(&mut self, now: u64) {
         let armed = self.arbiter.armed();
         let u = self.arbiter.output();
         let limits = *self.arbiter.limits();
         for o in &mut self.outputs {
-            if now.saturating_sub(o.last_write_ns) >= o.period_ns {
+            if o.clock.on_tick(now) {
                 let channels = o.cfg.map.channels(&u, &limits, armed);
                 write_output(o, &channels, now);
             }
@@ -274,7 +286,6 @@ impl Tx {
 fn write_output(o: &mut Output, channels: &[u16], now: u64) {
     match o.link.write_frame(o.cfg.protocol, channels) {
         Ok(()) => {
-            o.last_write_ns = now;
             if let Some(since) = o.was_down.take() {
                 tracing::warn!(
                     port = %o.cfg.port,
@@ -285,7 +296,6 @@ fn write_output(o: &mut Output, channels: &[u16], now: u64) {
         }
         Err(e) => {
             // retries follow the link's backoff; log the fault once per outage
-            o.last_write_ns = now;
             if o.was_down.is_none() {
                 o.was_down = Some(now);
                 tracing::error!(
@@ -326,6 +336,8 @@ pub struct TransmitterService {
     interval_ns: u64,
     next_interval: u64,
     next_status: u64,
+    /// CLOCK_MONOTONIC at the start (for the outputs' rates).
+    started_ns: u64,
     timer: StageTimer,
     /// Started by `dualcam up`: when it dies, this process is not killed with it but flies
     /// the failsafe to its end (the controllers die with the supervisor, so the watchdog
@@ -355,10 +367,9 @@ impl Service for TransmitterService {
                     anyhow::anyhow!("{e} (check the port and baud in the transmitter config)")
                 })?;
             outputs.push(Output {
-                period_ns: (1e9 / s.rate_hz) as u64,
+                clock: FrameClock::new((1e9 / s.rate_hz) as u64, now_ns()),
                 cfg: s.clone(),
                 link,
-                last_write_ns: 0,
                 was_down: None,
             });
         }
@@ -383,12 +394,12 @@ impl Service for TransmitterService {
         };
         let interval_ns = (a.latency_interval_s * 1e9) as u64;
         // the tick: fast enough for the watchdog (a third of it) and for the fastest serial
-        // rate
+        // rate (a third of its period: each slot's second half sees a tick, early or late)
         let mut tick_s = cfg.arbiter.watchdog_s / 3.0;
         for s in &cfg.serial {
-            tick_s = tick_s.min(1.0 / s.rate_hz);
+            tick_s = tick_s.min(1.0 / s.rate_hz / 3.0);
         }
-        let tick = Duration::from_secs_f64(tick_s.clamp(0.002, 0.05));
+        let tick = Duration::from_secs_f64(tick_s.clamp(0.001, 0.05));
         tracing::info!(
             armed = cfg.armed,
             generation = cfg.active_generation,
@@ -416,6 +427,7 @@ impl Service for TransmitterService {
             interval_ns,
             next_interval: start + interval_ns,
             next_status: start,
+            started_ns: start,
             timer: StageTimer::default(),
             supervision: Supervision::from_env(),
             senders: crate::origin::Senders::new(std::os::unix::process::parent_id()),
@@ -449,7 +461,7 @@ impl Service for TransmitterService {
                     let t0 = now_ns();
                     if let Some(u) = tx.arbiter.on_command(cmd, t) {
                         let mut trace = cmd.trace;
-                        trace.transmitted_ns = tx.emit(u, trace, ports.actuation.as_ref());
+                        trace.transmitted_ns = tx.emit(u, trace, ports.actuation.as_ref(), true);
                         timer.record(cmd.trace.controlled_ns, t0, trace.transmitted_ns);
                         latency.record(&trace);
                         tx.last_trace = trace;
@@ -473,11 +485,10 @@ impl Service for TransmitterService {
                 let phase_before = tx.arbiter.phase();
                 if let Some(u) = tx.arbiter.tick(t) {
                     let trace = Trace::new(tx.last_trace.seq, 0);
-                    tx.emit(u, trace, ports.actuation.as_ref());
+                    tx.emit(u, trace, ports.actuation.as_ref(), false);
                     tx.failsafe_frames += 1;
-                } else {
-                    tx.keep_alive(now);
                 }
+                tx.keep_alive(now);
                 if tx.arbiter.phase() != phase_before {
                     tx.status_dirty = true;
                     if matches!(
@@ -542,6 +553,21 @@ impl Service for TransmitterService {
             actuations: tx.actuations,
             serial_written,
             serial_faults,
+            serial_rates: tx
+                .outputs
+                .iter()
+                .map(|o| {
+                    let secs = now_ns().saturating_sub(self.started_ns) as f64 * 1e-9;
+                    OutputRate {
+                        port: o.cfg.port.clone(),
+                        seconds: secs,
+                        configured_hz: o.cfg.rate_hz,
+                        frames: o.clock.frames,
+                        missed: o.clock.missed,
+                        achieved_hz: o.clock.frames as f64 / secs.max(1e-9),
+                    }
+                })
+                .collect(),
             control_requests: tx.control_requests,
             control_refused: tx.control_refused,
             latency_us,
@@ -549,6 +575,18 @@ impl Service for TransmitterService {
             times: self.timer.times(),
         })
     }
+}
+
+/// One serial output's rate over the run.
+#[derive(Debug, Clone, Serialize)]
+pub struct OutputRate {
+    pub port: String,
+    /// Over how long, s (the transmitter's run).
+    pub seconds: f64,
+    pub configured_hz: f64,
+    pub frames: u64,
+    pub missed: u64,
+    pub achieved_hz: f64,
 }
 
 /// How long the motors stay commanded off before an orphaned transmitter leaves the link.
