@@ -422,6 +422,7 @@ fn crsf_keeps_its_rate_and_the_failsafe_cut_disarms() {
 
     let r = &summary["serial_rates"][0];
     let n = |k: &str| r[k].as_f64().unwrap_or_else(|| panic!("{k}: {summary}"));
+    eprintln!("CRSF output over the run: {r}");
     let slots = n("seconds") * 150.0;
     // one frame per slot: each slot sent its frame or is counted missed (a stalled host)
     assert!(
