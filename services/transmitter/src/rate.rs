@@ -44,6 +44,11 @@ impl FrameClock {
         }
     }
 
+    /// The period, ns.
+    pub fn period_ns(&self) -> u64 {
+        self.period_ns
+    }
+
     /// Moves to the slot of `now`.
     fn advance(&mut self, now: u64) {
         if now < self.slot_ns + self.period_ns {

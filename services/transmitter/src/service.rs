@@ -336,8 +336,9 @@ pub struct TransmitterService {
     interval_ns: u64,
     next_interval: u64,
     next_status: u64,
-    /// CLOCK_MONOTONIC at the start (for the outputs' rates).
+    /// CLOCK_MONOTONIC at the loop's first wake (for the outputs' rates), and whether it came.
     started_ns: u64,
+    looping: bool,
     timer: StageTimer,
     /// Started by `dualcam up`: when it dies, this process is not killed with it but flies
     /// the failsafe to its end (the controllers die with the supervisor, so the watchdog
@@ -428,6 +429,7 @@ impl Service for TransmitterService {
             next_interval: start + interval_ns,
             next_status: start,
             started_ns: start,
+            looping: false,
             timer: StageTimer::default(),
             supervision: Supervision::from_env(),
             senders: crate::origin::Senders::new(std::os::unix::process::parent_id()),
@@ -448,6 +450,14 @@ impl Service for TransmitterService {
         let now = now_ns();
         let t = now as f64 * 1e-9;
         let tx = &mut self.tx;
+        if !self.looping {
+            // the outputs' schedules start with the loop, not with the set-up before it
+            self.looping = true;
+            self.started_ns = now;
+            for o in &mut tx.outputs {
+                o.clock = FrameClock::new(o.clock.period_ns(), now);
+            }
+        }
         match event {
             Event::Input(TransmitterInput::Commands) => {
                 let (senders, timer, latency) =
