@@ -169,7 +169,7 @@ fn the_square_flies_with_the_head_following_and_fails_safe_with_it_fixed() {
     // are 0.11° of pan and 0.08° of tilt), measured or carried on, never unknown
     let pointing = &follow["head_pointing_error_deg"];
     for class in ["still", "moving"] {
-        assert!(n(&pointing[class]["frames"]) > 100.0, "{pointing:#}");
+        assert!(n(&pointing[class]["count"]) > 100.0, "{pointing:#}");
         assert!(n(&pointing[class]["mean"]) < 0.3, "{class}: {pointing:#}");
     }
     let angles = &follow["head_angles"];

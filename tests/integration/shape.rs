@@ -6,6 +6,14 @@ use std::process::Command;
 
 use crate::util::{bin, dry_run, repo, run_to_end};
 
+/// The dry run's graph line of `topic`.
+fn graph_line(text: &str, topic: &str) -> String {
+    text.lines()
+        .find(|l| l.split_whitespace().next() == Some(topic))
+        .unwrap_or_else(|| panic!("no line for {topic}:\n{text}"))
+        .to_string()
+}
+
 #[test]
 fn every_service_declares_its_ports_and_the_dry_run_prints_the_graph() {
     let out = Command::new(bin("dualcam-tracker"))
@@ -42,12 +50,7 @@ fn every_service_declares_its_ports_and_the_dry_run_prints_the_graph() {
 
     let (ok, text, err) = dry_run(&repo().join("deploy/sim.toml"));
     assert!(ok, "{err}");
-    let line = |topic: &str| {
-        text.lines()
-            .find(|l| l.split_whitespace().next() == Some(topic))
-            .unwrap_or_else(|| panic!("no line for {topic}:\n{text}"))
-            .to_string()
-    };
+    let line = |topic: &str| graph_line(&text, topic);
     assert!(
         line("frames/ground").ends_with("camera-ground -> tracker-ground"),
         "{text}"
@@ -72,12 +75,7 @@ fn every_service_declares_its_ports_and_the_dry_run_prints_the_graph() {
 fn the_pan_tilt_set_is_wired_around_its_head() {
     let (ok, text, err) = dry_run(&repo().join("deploy/sim-pantilt.toml"));
     assert!(ok, "{err}");
-    let line = |topic: &str| {
-        text.lines()
-            .find(|l| l.split_whitespace().next() == Some(topic))
-            .unwrap_or_else(|| panic!("no line for {topic}:\n{text}"))
-            .to_string()
-    };
+    let line = |topic: &str| graph_line(&text, topic);
     assert!(
         line("head/state").ends_with("head -> camera-ground"),
         "{text}"

@@ -16,15 +16,15 @@ use std::collections::BTreeMap;
 use std::path::PathBuf;
 use std::time::{Duration, Instant};
 
-use anyhow::{Context, bail};
+use anyhow::Context;
 use clap::Args;
 use dualcam_ipc::{
-    BlobList, CameraId, ControllerState, FlightMode, PoseEstimate, SupervisorOp, TransmitterStatus,
-    Trigger, names,
+    BlobList, CameraId, ControllerState, FlightMode, PoseEstimate, TransmitterStatus, Trigger,
+    names,
 };
+use dualcam_runtime::stats::Spread;
 use dualcam_runtime::{EventSubscriber, Qos, open_subscriber};
 use dualcam_supervisor::manifest::{self, Manifest};
-use dualcam_supervisor::run::{UpOptions, up};
 use iceoryx2::prelude::*;
 use serde::Serialize;
 
@@ -82,20 +82,16 @@ pub struct Errors {
 
 impl Errors {
     fn of(rows: &[(f64, f64, bool)]) -> Self {
-        let mut pos: Vec<f64> = rows.iter().map(|r| r.0).collect();
-        pos.sort_by(f64::total_cmp);
-        let n = rows.len().max(1) as f64;
+        let position = Spread::of(rows.iter().map(|r| r.0).collect());
+        let yaw = Spread::of(rows.iter().map(|r| r.1).collect());
         Self {
             poses: rows.len() as u64,
             fallback: rows.iter().filter(|r| r.2).count() as u64,
-            position_cm_mean: pos.iter().sum::<f64>() / n,
-            position_cm_p95: pos
-                .get(((pos.len().saturating_sub(1)) as f64 * 0.95).round() as usize)
-                .copied()
-                .unwrap_or(0.0),
-            position_cm_max: pos.last().copied().unwrap_or(0.0),
-            yaw_deg_mean: rows.iter().map(|r| r.1).sum::<f64>() / n,
-            yaw_deg_max: rows.iter().map(|r| r.1).fold(0.0, f64::max),
+            position_cm_mean: position.mean,
+            position_cm_p95: position.p95,
+            position_cm_max: position.max,
+            yaw_deg_mean: yaw.mean,
+            yaw_deg_max: yaw.max,
         }
     }
 }
@@ -252,46 +248,16 @@ fn fly(a: &BenchPantiltArgs, follow: bool, earlier: &[PathBuf]) -> anyhow::Resul
         .map_err(|e| anyhow::anyhow!("{e}"))?
         .steps
         .len();
-    let workdir = std::env::current_dir()?;
-    let opt = UpOptions {
-        duration: Some(Duration::from_secs_f64(a.timeout_s + 60.0)),
-        runs: a.runs.clone(),
-        workdir,
-        status_lines: false,
-    };
-    let set = std::thread::spawn(move || up(&m, &opt));
-    let found = crate::control::wait_for_new_run_of(
+    let ((seen, done, step, seconds, failsafe_at_s), info) = crate::up::in_process(
+        m,
         &a.runs,
-        std::process::id(),
         earlier,
-        Duration::from_secs(60),
-        || set.is_finished(),
-    );
-    let result = match &found {
-        Some(info) => watch(a, info, steps),
-        None => Err(anyhow::anyhow!(
-            "no run appeared under {} within 60 s",
-            a.runs.display()
-        )),
-    };
-    if let Some(info) = &found {
-        let run = RunArg {
-            run: Some(info.dir.clone()),
-            runs: a.runs.clone(),
-        };
-        if let Err(e) = crate::control::ask(&run, SupervisorOp::Stop, "") {
-            eprintln!("bench pantilt: stopping the set: {e:#}");
-        }
-    }
-    let summary = set
-        .join()
-        .map_err(|_| anyhow::anyhow!("the supervisor thread panicked"))??;
-    let (seen, done, step, seconds, failsafe_at_s) = result?;
-    if let Some(f) = summary.failed {
-        bail!("the set failed: {f}");
-    }
+        Duration::from_secs_f64(a.timeout_s + 60.0),
+        "bench pantilt",
+        |info| watch(a, info, steps),
+    )?;
     // the directory as the run's `latest` names it (what later flights pass over)
-    let dir = found.map_or(summary.run_dir, |i| i.dir);
+    let dir = info.dir;
     let logs = dir.join("logs");
     let camera = crate::util::last_json_line(&logs.join("camera-ground.log"));
     let (still, moving) = seen.errors(a.moving_deg_s);
@@ -324,29 +290,14 @@ fn watch(
         run: Some(info.dir.clone()),
         runs: a.runs.clone(),
     };
-    let start = Instant::now();
-    // every service up: the plant (the last) is about to trigger the first frame (the
-    // run's ipc.json comes before the supervisor's control service: not there yet is not
-    // an error)
-    loop {
-        let up = match crate::control::ask(&run, SupervisorOp::Status, "") {
-            Ok(r) => {
-                let n = (r.count as usize).min(r.services.len());
-                n > 0 && r.services[..n].iter().all(|s| s.state == 2)
-            }
-            Err(e) if start.elapsed() > Duration::from_secs(90) => {
-                return Err(e.context("the set's supervisor did not answer within 90 s"));
-            }
-            Err(_) => false,
-        };
-        if up {
-            break;
-        }
-        if start.elapsed() > Duration::from_secs(90) {
-            bail!("the set was not up within 90 s");
-        }
-        std::thread::sleep(Duration::from_millis(100));
-    }
+    // every service up: the plant (the last) is about to trigger the first frame
+    crate::control::wait_for_set(
+        &run,
+        Instant::now() + Duration::from_secs(90),
+        Duration::from_millis(100),
+        "up within 90 s",
+        |_| true,
+    )?;
     let node = NodeBuilder::new()
         .config(&info.ipc.config()?)
         .create::<ipc::Service>()
@@ -462,7 +413,7 @@ fn print_flight(r: &FlightReport, moving_deg_s: f64) {
             let f = |k: &str| e[k].as_f64().unwrap_or(0.0);
             println!(
                 "  frames' head angles against the truth, head {class:<6} {:>5} frames: mean {:.3}° p95 {:.3}° max {:.3}°",
-                e["frames"],
+                e["count"],
                 f("mean"),
                 f("p95"),
                 f("max")

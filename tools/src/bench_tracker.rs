@@ -3,6 +3,7 @@
 //! a frame holds over the copy bandwidth measured in the same run: no tracker that reads
 //! every byte once can be faster).
 
+use dualcam_runtime::stats::quantile;
 use std::time::Instant;
 
 use clap::Args;
@@ -26,10 +27,6 @@ pub struct BenchTrackerArgs {
     /// Pin to this core first.
     #[arg(long)]
     pub core: Option<usize>,
-}
-
-fn percentile(sorted: &[f64], q: f64) -> f64 {
-    sorted[((sorted.len() - 1) as f64 * q).round() as usize]
 }
 
 /// Runs the benchmark.
@@ -115,9 +112,9 @@ pub fn run(a: BenchTrackerArgs) -> anyhow::Result<()> {
     t_ours.sort_by(f64::total_cmp);
     t_base.sort_by(f64::total_cmp);
     t_plain.sort_by(f64::total_cmp);
-    let (om, op) = (percentile(&t_ours, 0.5), percentile(&t_ours, 0.99));
-    let (pm, pp) = (percentile(&t_plain, 0.5), percentile(&t_plain, 0.99));
-    let (bm, bp) = (percentile(&t_base, 0.5), percentile(&t_base, 0.99));
+    let (om, op) = (quantile(&t_ours, 0.5), quantile(&t_ours, 0.99));
+    let (pm, pp) = (quantile(&t_plain, 0.5), quantile(&t_plain, 0.99));
+    let (bm, bp) = (quantile(&t_base, 0.5), quantile(&t_base, 0.99));
     println!(
         "640x480 YUYV frame, six blobs; {} frames each, interleaved",
         a.iterations
@@ -179,11 +176,11 @@ pub fn run(a: BenchTrackerArgs) -> anyhow::Result<()> {
         "cold frames (a ring of {} frames, {:.1} MB): prefilter median {:.1} µs p99 {:.1}; no prefilter median {:.1} µs p99 {:.1}; ratio {:.2}x",
         ring.len(),
         (ring.len() * frame.len()) as f64 / 1e6,
-        percentile(&c_ours, 0.5),
-        percentile(&c_ours, 0.99),
-        percentile(&c_plain, 0.5),
-        percentile(&c_plain, 0.99),
-        percentile(&c_plain, 0.5) / percentile(&c_ours, 0.5)
+        quantile(&c_ours, 0.5),
+        quantile(&c_ours, 0.99),
+        quantile(&c_plain, 0.5),
+        quantile(&c_plain, 0.99),
+        quantile(&c_plain, 0.5) / quantile(&c_ours, 0.5)
     );
     // the simulated cameras: a frame rendered from a pose, noise on, against the frame period
     let body = dualcam_camera::model::body_pose([0.25, 0.2, 1.2], [0.3, 0.05, -0.03]);
@@ -198,7 +195,7 @@ pub fn run(a: BenchTrackerArgs) -> anyhow::Result<()> {
             }
         }
         times.sort_by(f64::total_cmp);
-        let (m, p) = (percentile(&times, 0.5), percentile(&times, 0.99));
+        let (m, p) = (quantile(&times, 0.5), quantile(&times, 0.99));
         // cold: the caches flushed between frames by reading 32 MB, as 33 ms of the other
         // services do in the live set
         let evict = vec![1u8; 32 << 20];
@@ -215,8 +212,8 @@ pub fn run(a: BenchTrackerArgs) -> anyhow::Result<()> {
         println!(
             "render {:<8} cold caches: median {:>7.1} µs, p99 {:>7.1} µs",
             cam.as_str(),
-            percentile(&cold, 0.5),
-            percentile(&cold, 0.99)
+            quantile(&cold, 0.5),
+            quantile(&cold, 0.99)
         );
         println!(
             "render {:<8} median {:>7.1} µs, p99 {:>7.1} µs = {:.3} of the 33.3 ms frame period",

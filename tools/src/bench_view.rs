@@ -10,12 +10,10 @@
 use std::path::PathBuf;
 use std::time::{Duration, Instant};
 
-use anyhow::{Context, bail};
+use anyhow::Context;
 use clap::Args;
-use dualcam_ipc::SupervisorOp;
 use dualcam_runtime::latency::{Percentiles, read_log_between};
 use dualcam_supervisor::manifest;
-use dualcam_supervisor::run::{UpOptions, up};
 use serde::Serialize;
 
 use crate::control::RunArg;
@@ -75,47 +73,15 @@ pub fn run(a: BenchViewArgs) -> anyhow::Result<()> {
     let workdir = std::env::current_dir()?;
     crate::up::with_viewer(&mut m, Some(&("127.0.0.1".into(), 0)), &workdir, &bin)?;
     let phase = Duration::from_secs_f64(a.seconds);
-    let opt = UpOptions {
-        // a bound in case this process dies before it stops the set
-        duration: Some(phase * 3 + Duration::from_secs(120)),
-        runs: a.runs.clone(),
-        workdir,
-        status_lines: false,
-    };
-    let set = std::thread::spawn(move || up(&m, &opt));
-    // the supervisor runs in this process: its run is the one that names this pid
-    let found = crate::control::wait_for_run_of(
+    let ((windows, probe), info) = crate::up::in_process(
+        m,
         &a.runs,
-        std::process::id(),
-        Duration::from_secs(60),
-        || set.is_finished(),
-    )
-    .map(|info| info.dir);
-    let result = match &found {
-        Some(dir) => measure(&a, dir, phase),
-        None => Err(anyhow::anyhow!(
-            "no run appeared under {} within 60 s",
-            a.runs.display()
-        )),
-    };
-    // stop the set whatever happened, then wait for its summary
-    if let Some(dir) = &found {
-        let run = RunArg {
-            run: Some(dir.clone()),
-            runs: a.runs.clone(),
-        };
-        if let Err(e) = crate::control::ask(&run, SupervisorOp::Stop, "") {
-            eprintln!("bench view: stopping the set: {e:#}");
-        }
-    }
-    let summary = set
-        .join()
-        .map_err(|_| anyhow::anyhow!("the supervisor thread panicked"))??;
-    let (windows, probe) = result?;
-    let dir = found.context("no run directory")?;
-    if let Some(f) = summary.failed {
-        bail!("the set failed: {f}");
-    }
+        &[],
+        phase * 3 + Duration::from_secs(120),
+        "bench view",
+        |info| measure(&a, &info.dir, phase),
+    )?;
+    let dir = info.dir;
     let hlog = dir.join("latency.hlog");
     let mut out = Vec::new();
     for (name, (from, to)) in ["without client", "with client", "without client again"]
@@ -187,17 +153,13 @@ fn measure(
         run: Some(dir.to_path_buf()),
         runs: a.runs.clone(),
     };
-    loop {
-        let r = crate::control::ask(&run, SupervisorOp::Status, "")?;
-        let n = (r.count as usize).min(r.services.len());
-        if n > 0 && r.services[..n].iter().all(|s| s.state == 2) && r.e2e_p50_us > 0.0 {
-            break;
-        }
-        if start.elapsed() > Duration::from_secs(90) {
-            bail!("the set was not flying within 90 s");
-        }
-        std::thread::sleep(Duration::from_millis(200));
-    }
+    crate::control::wait_for_set(
+        &run,
+        start + Duration::from_secs(90),
+        Duration::from_millis(200),
+        "flying within 90 s",
+        |r| r.e2e_p50_us > 0.0,
+    )?;
     // settle (the first seconds hold the take-off and the caches warming)
     std::thread::sleep(Duration::from_secs(2));
     let t0 = unix_now();

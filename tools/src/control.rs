@@ -240,6 +240,28 @@ pub fn wait_for_new_run_of(
     }
 }
 
+/// Asks the supervisor of `run` for its status every `every` until every service is up and
+/// `also` holds of the answer; past `deadline`, an error: "the set was not `what`".
+pub fn wait_for_set(
+    run: &RunArg,
+    deadline: Instant,
+    every: Duration,
+    what: &str,
+    also: impl Fn(&SupervisorResponse) -> bool,
+) -> anyhow::Result<()> {
+    loop {
+        let r = ask(run, SupervisorOp::Status, "")?;
+        let n = (r.count as usize).min(r.services.len());
+        if n > 0 && r.services[..n].iter().all(|s| s.state == 2) && also(&r) {
+            return Ok(());
+        }
+        if Instant::now() > deadline {
+            anyhow::bail!("the set was not {what}");
+        }
+        std::thread::sleep(every);
+    }
+}
+
 /// `dualcam status`.
 pub fn status(run: RunArg) -> anyhow::Result<()> {
     let r = ask(&run, SupervisorOp::Status, "")?;

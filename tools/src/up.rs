@@ -439,3 +439,59 @@ fn with_top(a: &UpArgs) -> anyhow::Result<()> {
     }
     Ok(())
 }
+
+/// A set run by a supervisor in this process (a benchmark's): `m` is started in the
+/// working directory with its run under `runs` (passing over `known`, earlier runs of this
+/// process), `during` runs once the run is there (its control service open), and the set is
+/// then stopped, whatever `during` returned, and its summary waited for. `duration` bounds
+/// the set in case this process dies before it stops it. `what` names the command in a
+/// failed stop's message. A failed set is an error.
+pub fn in_process<T>(
+    m: dualcam_supervisor::manifest::Manifest,
+    runs: &std::path::Path,
+    known: &[PathBuf],
+    duration: Duration,
+    what: &str,
+    during: impl FnOnce(&crate::control::RunInfo) -> anyhow::Result<T>,
+) -> anyhow::Result<(T, crate::control::RunInfo)> {
+    let opt = UpOptions {
+        duration: Some(duration),
+        runs: runs.to_path_buf(),
+        workdir: std::env::current_dir()?,
+        status_lines: false,
+    };
+    let set = std::thread::spawn(move || up(&m, &opt));
+    // the supervisor runs in this process: its run is the one that names this pid
+    let found = crate::control::wait_for_new_run_of(
+        runs,
+        std::process::id(),
+        known,
+        Duration::from_secs(60),
+        || set.is_finished(),
+    );
+    let result = match &found {
+        Some(info) => during(info),
+        None => Err(anyhow::anyhow!(
+            "no run appeared under {} within 60 s",
+            runs.display()
+        )),
+    };
+    // stop the set whatever happened, then wait for its summary
+    if let Some(info) = &found {
+        let run = crate::control::RunArg {
+            run: Some(info.dir.clone()),
+            runs: runs.to_path_buf(),
+        };
+        if let Err(e) = crate::control::ask(&run, dualcam_ipc::SupervisorOp::Stop, "") {
+            eprintln!("{what}: stopping the set: {e:#}");
+        }
+    }
+    let summary = set
+        .join()
+        .map_err(|_| anyhow::anyhow!("the supervisor thread panicked"))??;
+    let out = result?;
+    if let Some(f) = summary.failed {
+        bail!("the set failed: {f}");
+    }
+    Ok((out, found.context("no run directory")?))
+}

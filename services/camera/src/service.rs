@@ -18,6 +18,7 @@ use dualcam_ipc::{
 use dualcam_model::head::HeadTrack;
 use dualcam_runtime::args::finite_in;
 use dualcam_runtime::latency::{StageTimer, StageTimes};
+use dualcam_runtime::stats::Spread;
 use dualcam_runtime::{
     ActorSpec, CameraArg, Event, EventPublisher, Exit, Flow, LoopCtx, Qos, Service, now_ns,
 };
@@ -124,34 +125,10 @@ pub struct CameraSummary {
     pub head_angles: HeadCounts,
     /// With `--head-sim`: the frames' head angles against where the head truly pointed,
     /// degrees, with the head still and moving (faster than 1 °/s).
-    pub head_pointing_error_deg: Option<BTreeMap<&'static str, ErrorFigures>>,
+    pub head_pointing_error_deg: Option<BTreeMap<&'static str, Spread>>,
     /// Wake: from the capture instant (the trigger) to the start of the frame; compute: the
     /// render and copy into the sample, to its publish.
     pub times: StageTimes,
-}
-
-/// Errors, degrees.
-#[derive(Debug, Default, Serialize)]
-pub struct ErrorFigures {
-    pub frames: u64,
-    pub mean: f64,
-    pub p95: f64,
-    pub max: f64,
-}
-
-impl ErrorFigures {
-    fn of(mut e: Vec<f64>) -> Self {
-        e.sort_by(f64::total_cmp);
-        Self {
-            frames: e.len() as u64,
-            mean: e.iter().sum::<f64>() / e.len().max(1) as f64,
-            p95: e
-                .get((e.len().saturating_sub(1) as f64 * 0.95).round() as usize)
-                .copied()
-                .unwrap_or(0.0),
-            max: e.last().copied().unwrap_or(0.0),
-        }
-    }
 }
 
 /// The pointing errors of the frames, still and moving (at most [`Pointing::KEEP`] each).
@@ -173,10 +150,10 @@ impl Pointing {
             v.push(e);
         }
     }
-    fn figures(self) -> BTreeMap<&'static str, ErrorFigures> {
+    fn figures(self) -> BTreeMap<&'static str, Spread> {
         BTreeMap::from([
-            ("still", ErrorFigures::of(self.still)),
-            ("moving", ErrorFigures::of(self.moving)),
+            ("still", Spread::of(self.still)),
+            ("moving", Spread::of(self.moving)),
         ])
     }
 }

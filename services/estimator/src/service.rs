@@ -278,10 +278,14 @@ impl Estimator {
             );
         }
         let rig = &self.setup.rig;
+        // a camera pointed nowhere known gives no pose: nothing is estimated
+        let unknown = || Err(crate::EstimateError::HeadUnknown);
         let (method, result) = match onboard {
             Some(_) => {
                 self.summary.paired += 1;
-                let r = if self.method == Method::Joint {
+                let r = if !head_known {
+                    unknown()
+                } else if self.method == Method::Joint {
                     joint::estimate_with(&obs, rig, &Weights::TRACKER)
                 } else {
                     estimate(self.method, &obs, &self.setup)
@@ -290,19 +294,19 @@ impl Estimator {
             }
             None => {
                 self.summary.fallback += 1;
-                (
-                    PoseMethod::Linear,
-                    joint::ground_only(&obs, rig, &Weights::TRACKER),
-                )
+                let r = if head_known {
+                    joint::ground_only(&obs, rig, &Weights::TRACKER)
+                } else {
+                    unknown()
+                };
+                (PoseMethod::Linear, r)
             }
         };
-        // every path passes the same check, which also gives the quality's residual
-        let result = if head_known {
-            result.and_then(|p| accept(&obs, rig, p))
-        } else {
+        if !head_known {
             self.summary.head_unknown += 1;
-            Err(crate::EstimateError::HeadUnknown)
-        };
+        }
+        // every path passes the same check, which also gives the quality's residual
+        let result = result.and_then(|p| accept(&obs, rig, p));
         let mut est = PoseEstimate {
             trace,
             sim_time_ns: ground.sim_time_ns,
@@ -491,7 +495,7 @@ impl Service for EstimatorService {
 mod tests {
     use super::*;
     use crate::compare::{Noise, observe, path_pose};
-    use dualcam_ipc::{Blob, MAX_BLOBS, Trace};
+    use dualcam_ipc::{Blob, HeadAngles, MAX_BLOBS, Trace};
     use rand::SeedableRng;
 
     fn lists(seq: u64, capture_ns: u64, jitter_ns: u64) -> (BlobList, BlobList) {
@@ -500,30 +504,43 @@ mod tests {
         let mut truth = path_pose(0, 10);
         truth.position = nalgebra::Vector3::new(0.2, 0.1, 1.2);
         let obs = observe(&setup, &truth, Noise::NONE, &mut rng);
-        let pack = |camera: CameraId, seen: &[Obs], capture: u64| {
-            let mut blobs = [Blob::default(); MAX_BLOBS];
-            for (b, o) in blobs.iter_mut().zip(seen) {
-                *b = Blob {
-                    class: o.number - 1,
-                    u: o.u as f32,
-                    v: o.v as f32,
-                    area: o.area.round() as u32,
-                    bbox: [0; 4],
-                };
-            }
-            BlobList {
-                camera: camera as u8,
-                count: seen.len() as u8,
-                trace: Trace::new(seq, capture),
-                sim_time_ns: 0,
-                head: Default::default(),
-                blobs,
-            }
-        };
+        let none = HeadAngles::default();
         (
-            pack(CameraId::Ground, &obs.ground, capture_ns),
-            pack(CameraId::Onboard, &obs.onboard, capture_ns + jitter_ns),
+            pack(
+                CameraId::Ground,
+                &obs.ground,
+                Trace::new(seq, capture_ns),
+                none,
+            ),
+            pack(
+                CameraId::Onboard,
+                &obs.onboard,
+                Trace::new(seq, capture_ns + jitter_ns),
+                none,
+            ),
         )
+    }
+
+    /// A camera's blob list of what it saw.
+    fn pack(camera: CameraId, seen: &[Obs], trace: Trace, head: HeadAngles) -> BlobList {
+        let mut blobs = [Blob::default(); MAX_BLOBS];
+        for (b, o) in blobs.iter_mut().zip(seen) {
+            *b = Blob {
+                class: o.number - 1,
+                u: o.u as f32,
+                v: o.v as f32,
+                area: o.area.round() as u32,
+                bbox: [0; 4],
+            };
+        }
+        BlobList {
+            camera: camera as u8,
+            count: seen.len() as u8,
+            trace,
+            sim_time_ns: 0,
+            head,
+            blobs,
+        }
     }
 
     #[test]
@@ -549,7 +566,6 @@ mod tests {
 
     #[test]
     fn a_ground_camera_on_a_head_is_pointed_by_each_lists_angles() {
-        use dualcam_ipc::HeadAngles;
         use dualcam_model::head::{HeadMount, pointing_at, turned};
         let mut rig = dualcam_model::camera::Rig {
             head: Some(HeadMount::EVI_D30),
@@ -567,24 +583,8 @@ mod tests {
         let obs = observe(&seen, &truth, Noise::NONE, &mut rng);
         assert_eq!(obs.ground.len(), 5, "the turned camera sees every arm blob");
         let list = |head: HeadAngles, seq: u64| {
-            let mut blobs = [Blob::default(); MAX_BLOBS];
-            for (b, o) in blobs.iter_mut().zip(&obs.ground) {
-                *b = Blob {
-                    class: o.number - 1,
-                    u: o.u as f32,
-                    v: o.v as f32,
-                    area: o.area.round() as u32,
-                    bbox: [0; 4],
-                };
-            }
-            BlobList {
-                camera: CameraId::Ground as u8,
-                count: obs.ground.len() as u8,
-                trace: Trace::new(seq, 1_000_000_000 + seq * 33_000_000),
-                sim_time_ns: 0,
-                head,
-                blobs,
-            }
+            let trace = Trace::new(seq, 1_000_000_000 + seq * 33_000_000);
+            pack(CameraId::Ground, &obs.ground, trace, head)
         };
         rig.ground_in_world = home;
         let mut e = Estimator::new(

@@ -19,6 +19,7 @@ use std::time::Duration;
 use dualcam_ipc::{BlobList, CameraId, HeadCommand, HeadState, names};
 use dualcam_model::rig::RigArg;
 use dualcam_runtime::args::finite_in;
+use dualcam_runtime::stats::Spread;
 use dualcam_runtime::{ActorSpec, Event, Exit, Flow, LoopCtx, Qos, Service};
 use serde::Serialize;
 
@@ -96,41 +97,10 @@ pub struct Tracking {
     /// Lists without the central blob.
     pub missing: u64,
     /// Over every list with the blob.
-    pub all: Offsets,
+    pub all: Spread,
     /// Over the lists taken with the head inside its travel (not within 0.5° of a limit,
     /// where no law can centre the blob).
-    pub within_travel: Offsets,
-}
-
-/// Offset figures, px.
-#[derive(Debug, Clone, Default, Serialize)]
-pub struct Offsets {
-    pub count: u64,
-    pub mean: f64,
-    pub p50: f64,
-    pub p95: f64,
-    pub max: f64,
-}
-
-impl Offsets {
-    /// The figures of `offsets` (px).
-    pub fn of(mut offsets: Vec<f64>) -> Self {
-        offsets.sort_by(f64::total_cmp);
-        let q = |p: f64| {
-            if offsets.is_empty() {
-                0.0
-            } else {
-                offsets[((offsets.len() - 1) as f64 * p).round() as usize]
-            }
-        };
-        Self {
-            count: offsets.len() as u64,
-            mean: offsets.iter().sum::<f64>() / offsets.len().max(1) as f64,
-            p50: q(0.5),
-            p95: q(0.95),
-            max: offsets.last().copied().unwrap_or(0.0),
-        }
-    }
+    pub within_travel: Spread,
 }
 
 impl Tracking {
@@ -139,8 +109,8 @@ impl Tracking {
         Self {
             lists,
             missing: lists.saturating_sub(offsets.len() as u64),
-            all: Offsets::of(offsets.iter().map(|o| o.0).collect()),
-            within_travel: Offsets::of(offsets.iter().filter(|o| !o.1).map(|o| o.0).collect()),
+            all: Spread::of(offsets.iter().map(|o| o.0).collect()),
+            within_travel: Spread::of(offsets.iter().filter(|o| !o.1).map(|o| o.0).collect()),
         }
     }
 }

@@ -50,6 +50,7 @@ pub mod latency;
 pub mod proc;
 pub mod realtime;
 pub mod service;
+pub mod stats;
 pub mod supervision;
 
 pub use args::{CameraArg, IpcArgs, RtArgs, validate_name};
