@@ -4,7 +4,7 @@
 # Usage: deploy/setup.sh [--no-build]
 set -euo pipefail
 
-packages=(libopencv-dev clang libclang-dev libudev-dev pkg-config fonts-dejavu-core python3 python3-venv tmux)
+packages=(libopencv-dev clang libclang-dev libudev-dev pkg-config fonts-dejavu-core python3 python3-venv tmux gcc make libc6-dev)
 
 missing=()
 for p in "${packages[@]}"; do
@@ -42,6 +42,9 @@ if ! "$pyenv/bin/python" -c 'import mcap' >/dev/null 2>&1; then
 else
   echo "setup: $pyenv has the mcap Python package"
 fi
+
+# Betaflight's own firmware, built for Linux (its SITL), for the firmware-in-the-loop set
+deploy/betaflight.sh
 
 if ! command -v cargo >/dev/null 2>&1; then
   echo "setup: cargo not found; install Rust (https://rustup.rs) and re-run" >&2

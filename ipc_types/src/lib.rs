@@ -408,7 +408,7 @@ pub enum FlightMode {
     serde::Deserialize,
     schemars::JsonSchema,
 )]
-#[type_name("dualcam::ControlCommand@1")]
+#[type_name("dualcam::ControlCommand@2")]
 #[repr(C)]
 pub struct ControlCommand {
     /// The pose's trace, `controlled_ns` set.
@@ -423,6 +423,40 @@ pub struct ControlCommand {
     pub u: [f64; 4],
     /// Rotor forces F1..F4 (N), eq. (18) inverted through the mixing matrix of eq. (13).
     pub forces: [f64; 4],
+    /// The same command as a flight controller's set-point (its own attitude loop closes
+    /// the rest): what the law's outer loop asks of the attitude.
+    #[serde(default)]
+    pub attitude: AttitudeSetpoint,
+}
+
+/// A command as a flight controller takes it, in angle mode (thrust, roll and pitch, a yaw
+/// rate) or acro (thrust and body rates).
+#[derive(
+    Debug,
+    Clone,
+    Copy,
+    PartialEq,
+    Default,
+    ZeroCopySend,
+    serde::Serialize,
+    serde::Deserialize,
+    schemars::JsonSchema,
+)]
+#[type_name("dualcam::AttitudeSetpoint@1")]
+#[repr(C)]
+pub struct AttitudeSetpoint {
+    /// 1 when the law gave one (the feedback-linearising law gives none).
+    pub valid: u8,
+    /// Collective thrust as u1 = T/m, m/s².
+    pub thrust: f64,
+    /// Roll wanted, rad (eq. 1's roll ψ).
+    pub roll: f64,
+    /// Pitch wanted, rad (eq. 1's pitch θ).
+    pub pitch: f64,
+    /// Yaw rate wanted, rad/s.
+    pub yaw_rate: f64,
+    /// Body rates p, q, r wanted, rad/s (acro).
+    pub body_rates: [f64; 3],
 }
 
 /// Kind of controller, for [`ControllerState`].
@@ -656,6 +690,46 @@ pub struct HeadState {
     pub replies: u64,
     /// Requests that went unanswered so far.
     pub unanswered: u64,
+}
+
+/// What the flight controller's firmware reports (`fc/status`), read back over its MSP
+/// port by `dualcam-fc`.
+#[derive(
+    Debug,
+    Clone,
+    Copy,
+    PartialEq,
+    Default,
+    ZeroCopySend,
+    serde::Serialize,
+    serde::Deserialize,
+    schemars::JsonSchema,
+)]
+#[type_name("dualcam::FcStatus@1")]
+#[repr(C)]
+pub struct FcStatus {
+    /// CLOCK_MONOTONIC instant of the reading.
+    pub stamp_ns: u64,
+    /// 1 when the firmware answers its MSP requests.
+    pub link_up: u8,
+    /// 1 when the firmware is armed.
+    pub armed: u8,
+    /// 1 while the firmware is in its receiver failsafe (no RC frames reach it).
+    pub failsafe: u8,
+    /// The firmware's arming-disable flags (Betaflight's bits: 1 FAILSAFE, 2 RXLOSS,
+    /// 7 THROTTLE, 12 CALIBRATING, 13 CLI, …).
+    pub arming_disable_flags: u32,
+    /// The RC channels the firmware reads, µs, in its order (roll, pitch, yaw, throttle,
+    /// AUX1 …).
+    pub rc: [u16; 16],
+    /// How many of `rc` are valid.
+    pub rc_count: u8,
+    /// The attitude the firmware holds: roll, pitch, yaw, rad.
+    pub attitude: [f64; 3],
+    /// Its motor outputs, 0..1, in its own motor order.
+    pub motors: [f64; 4],
+    /// Status replies so far.
+    pub replies: u64,
 }
 
 /// Where the head is told to go (`head/command`).

@@ -36,6 +36,8 @@ pub const RECORDER_PROGRESS: &str = "recorder/progress";
 pub const HEAD_STATE: &str = "head/state";
 /// Where the head is told to go: [`crate::HeadCommand`].
 pub const HEAD_COMMAND: &str = "head/command";
+/// The flight controller's firmware as read back: [`crate::FcStatus`].
+pub const FC_STATUS: &str = "fc/status";
 /// The two-process frame relay of the foundation demo.
 pub const RELAY_FRAMES: &str = "relay/frames";
 

@@ -124,7 +124,12 @@ pub struct Backstepping {
     p: QuadParams,
     gains: BacksteppingGains,
     limits: InputLimits,
+    /// The outer loop's roll and pitch of the last step.
+    tilt: Option<(f64, f64)>,
 }
+
+/// Largest tilt the outer loop asks a flight controller for, rad.
+const TILT_TARGET_MAX: f64 = 0.5;
 
 impl Backstepping {
     /// A backstepping controller for vehicle `p`.
@@ -133,6 +138,7 @@ impl Backstepping {
             p,
             gains,
             limits: InputLimits::eq32(&p),
+            tilt: None,
         }
     }
 }
@@ -150,6 +156,17 @@ impl Controller for Backstepping {
         let e = est.position - sp.position;
         let ed = est.velocity - sp.velocity;
         let (yaw, yaw_rate) = (est.euler.z, est.euler_rates.z);
+        // the outer loop a flight controller's attitude loop takes over from: the virtual
+        // acceleration of the second step (z3 = 0: ξ = −2k²x̃ − 2kẋ̃) as a tilt
+        let tilt = |s: f64, e: f64, ed: f64| {
+            let xi = -2.0 * k * k * e - 2.0 * k * ed;
+            let c = yaw.cos();
+            let c = if c.abs() < 0.5 { 0.5f64.copysign(c) } else { c };
+            let a = xi / (s * u1.max(1.0) * c);
+            a.clamp(-TILT_TARGET_MAX.sin(), TILT_TARGET_MAX.sin())
+                .asin()
+        };
+        self.tilt = Some((tilt(-1.0, e.y, ed.y), tilt(1.0, e.x, ed.x)));
         let pitch_acc = tilt_acceleration(
             k,
             1.0,
@@ -178,6 +195,10 @@ impl Controller for Backstepping {
             [u1, pitch_acc / self.p.arm, roll_acc / self.p.arm, u4],
             self.p.g,
         )
+    }
+
+    fn tilt_target(&self) -> Option<(f64, f64)> {
+        self.tilt
     }
 
     fn export(&self, _slots: &mut [f64]) -> usize {

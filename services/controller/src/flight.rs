@@ -33,6 +33,8 @@ pub struct FlightOutput {
     pub forces: [f64; 4],
     /// The mode that produced them.
     pub mode: FlightMode,
+    /// The same as a flight controller's set-point.
+    pub attitude: dualcam_ipc::AttitudeSetpoint,
 }
 
 /// Mission executor plus controller.
@@ -185,6 +187,7 @@ impl Flight {
                 u: [0.0; 4],
                 forces: [0.0; 4],
                 mode: FlightMode::Idle,
+                attitude: Default::default(),
             };
         }
         let u = self.controller.step(est, &self.setpoint, dt);
@@ -197,6 +200,12 @@ impl Flight {
             u,
             forces,
             mode: self.mode,
+            attitude: crate::attitude_setpoint(
+                &u,
+                self.controller.tilt_target(),
+                est,
+                &self.setpoint,
+            ),
         }
     }
 

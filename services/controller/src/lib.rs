@@ -130,6 +130,47 @@ pub trait Controller {
     fn restore(&mut self, slots: &[f64]) -> Result<(), RestoreError>;
     /// Takes over from a controller of another kind, knowing only its last command.
     fn seed(&mut self, _last_u: &[f64; 4]) {}
+    /// The roll and pitch (rad) the law's outer loop asked for in the last step: the
+    /// set-point a flight controller's own attitude loop (angle mode) takes. None for a law
+    /// without such an outer loop.
+    fn tilt_target(&self) -> Option<(f64, f64)> {
+        None
+    }
+}
+
+/// Gain from the yaw error to the yaw-rate set-point, 1/s (a flight controller closes the
+/// rate loop; this is the PD of eq. (27) with Kp/Kd = 1).
+pub const YAW_RATE_GAIN: f64 = 1.0;
+/// Gain from the tilt error to the body-rate set-points of acro mode, 1/s (our attitude
+/// loop at the camera rate; the firmware closes the rate loop).
+pub const ACRO_TILT_GAIN: f64 = 5.0;
+
+/// The set-point a flight controller takes for the inputs `u` of one step, with the outer
+/// loop's tilt (roll, pitch): thrust u1, the tilt, a yaw rate towards the set-point's yaw,
+/// and body rates for acro. Invalid without a tilt.
+pub fn attitude_setpoint(
+    u: &[f64; 4],
+    tilt: Option<(f64, f64)>,
+    est: &Estimate,
+    sp: &Setpoint,
+) -> dualcam_ipc::AttitudeSetpoint {
+    let Some((roll, pitch)) = tilt.filter(|(r, p)| r.is_finite() && p.is_finite()) else {
+        return dualcam_ipc::AttitudeSetpoint::default();
+    };
+    let yaw_err = dualcam_model::frames::wrap_angle(sp.yaw - est.yaw());
+    let yaw_rate = sp.yaw_rate + YAW_RATE_GAIN * yaw_err;
+    dualcam_ipc::AttitudeSetpoint {
+        valid: 1,
+        thrust: u[0],
+        roll,
+        pitch,
+        yaw_rate,
+        body_rates: [
+            ACRO_TILT_GAIN * (roll - est.roll()),
+            ACRO_TILT_GAIN * (pitch - est.pitch()),
+            yaw_rate,
+        ],
+    }
 }
 
 /// Creates a controller of `kind` with default gains.

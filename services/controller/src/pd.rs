@@ -56,6 +56,8 @@ pub struct Pd {
     limits: InputLimits,
     /// u1 of the previous step (for the model-based ẍ, ÿ of eqs. 24/26).
     last_u1: f64,
+    /// The desired roll and pitch of the last step (eqs. 22, 26).
+    tilt: Option<(f64, f64)>,
 }
 
 impl Pd {
@@ -66,6 +68,7 @@ impl Pd {
             gains,
             limits: InputLimits::eq32(&p),
             last_u1: p.g,
+            tilt: None,
         }
     }
 }
@@ -117,7 +120,12 @@ impl Controller for Pd {
             self.p.g,
         );
         self.last_u1 = u[0];
+        self.tilt = Some((roll_d, pitch_d));
         u
+    }
+
+    fn tilt_target(&self) -> Option<(f64, f64)> {
+        self.tilt
     }
 
     fn export(&self, slots: &mut [f64]) -> usize {

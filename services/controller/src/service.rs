@@ -266,6 +266,7 @@ impl ControllerService {
             valid: 1,
             u: out.u,
             forces: out.forces,
+            attitude: out.attitude,
         })?;
         self.timer.record(pose.trace.estimated_ns, t0, now_ns());
         if let Err(e) = ports

@@ -23,6 +23,10 @@
 //! map = "AETR1234"           # A E T R sticks, 1-8 AUX (AUX1 is the arm switch)
 //! write-timeout-ms = 20
 //! calibration = [ { min = 1000, center = 1500, max = 2000, reversed = false }, … ]
+//! setpoints = "rotor"        # rotor (u1..u4 as sticks) | angle (a flight controller's
+//!                            # angle mode: angle-limit-deg, yaw-rate-dps, motor-idle,
+//!                            # min-check describe the firmware)
+//! # port = "udp:127.0.0.1:9004" with protocol = "sitl-rc": the Betaflight SITL's RC input
 //! ```
 
 use std::path::Path;
@@ -31,7 +35,7 @@ use dualcam_model::config::ConfigError;
 use serde::Deserialize;
 
 use crate::arbiter::ArbiterConfig;
-use crate::channels::{Calibration, ChannelMap};
+use crate::channels::{AngleMode, Calibration, ChannelMap, Setpoints};
 use crate::serial::Protocol;
 
 /// Baud rates accepted (the standard termios rates plus the CRSF and ELRS rates).
@@ -109,6 +113,19 @@ pub struct SerialSection {
     #[serde(default = "default_timeout")]
     pub write_timeout_ms: u64,
     pub calibration: Option<Vec<Calibration>>,
+    /// What the sticks mean: "rotor" (the paper's inputs u1..u4, the default) or "angle"
+    /// (a flight controller's angle mode: thrust, roll and pitch, yaw rate).
+    #[serde(default)]
+    pub setpoints: Option<String>,
+    /// Angle mode: the firmware's angle limit (Betaflight's `angle_limit`), degrees.
+    pub angle_limit_deg: Option<f64>,
+    /// Angle mode: the yaw rate at full stick near the centre (Betaflight's centre
+    /// sensitivity), degrees per second.
+    pub yaw_rate_dps: Option<f64>,
+    /// Angle mode: the firmware's idle motor output (0..1) and `min_check` (µs), for the
+    /// thrust-to-throttle map.
+    pub motor_idle: Option<f64>,
+    pub min_check: Option<u16>,
 }
 
 fn default_rate() -> f64 {
@@ -255,6 +272,35 @@ impl ConfigFile {
                 ));
             }
             let mut map = ChannelMap::parse(&s.map).map_err(|e| format!("{at}.map: {e}"))?;
+            map.setpoints = match s.setpoints.as_deref() {
+                None | Some("rotor") => Setpoints::Rotor,
+                Some("angle") => {
+                    let a = AngleMode {
+                        angle_limit: s.angle_limit_deg.unwrap_or(60.0).to_radians(),
+                        yaw_rate: s.yaw_rate_dps.unwrap_or(70.0).to_radians(),
+                        motor_idle: s.motor_idle.unwrap_or(0.055),
+                        min_check: s.min_check.unwrap_or(1050),
+                    };
+                    let ok = (a.angle_limit > 0.0 && a.angle_limit < 1.5)
+                        && (a.yaw_rate > 0.0 && a.yaw_rate.is_finite());
+                    if !ok
+                        || !(0.0..0.5).contains(&a.motor_idle)
+                        || !(1000..1500).contains(&a.min_check)
+                    {
+                        return Err(format!(
+                            "{at}: angle-limit-deg (0..86), yaw-rate-dps (> 0), motor-idle \
+                             (0..0.5) and min-check (1000..1500) out of range"
+                        ));
+                    }
+                    Setpoints::Angle(a)
+                }
+                Some(other) => {
+                    return Err(format!(
+                        "{at}.setpoints = {other:?}: use \"rotor\" (the paper's inputs) or \
+                         \"angle\" (a flight controller's angle mode)"
+                    ));
+                }
+            };
             if let Some(cal) = s.calibration {
                 map = map
                     .with_calibration(cal)

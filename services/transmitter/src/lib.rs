@@ -14,9 +14,9 @@
 pub mod arbiter;
 pub mod channels;
 pub mod config;
-pub mod crc;
+pub use dualcam_msp::crc;
 pub mod crsf;
-pub mod msp;
+pub use dualcam_msp as msp;
 pub mod origin;
 pub mod rate;
 pub mod serial;

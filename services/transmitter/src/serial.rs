@@ -17,6 +17,9 @@ pub enum Protocol {
     MspV2,
     /// CRSF RC channels (16 channels; those the map does not use sit at centre).
     Crsf,
+    /// The Betaflight SITL's RC packet (its receiver's stand-in, UDP): an f64 stamp, then 16
+    /// u16 channels (µs); those the map does not use sit at 1000.
+    SitlRc,
 }
 
 impl std::str::FromStr for Protocol {
@@ -26,7 +29,10 @@ impl std::str::FromStr for Protocol {
             "msp-v1" => Ok(Self::MspV1),
             "msp-v2" => Ok(Self::MspV2),
             "crsf" => Ok(Self::Crsf),
-            other => Err(format!("unknown protocol {other:?} (msp-v1, msp-v2, crsf)")),
+            "sitl-rc" => Ok(Self::SitlRc),
+            other => Err(format!(
+                "unknown protocol {other:?} (msp-v1, msp-v2, crsf, sitl-rc)"
+            )),
         }
     }
 }
@@ -51,6 +57,45 @@ pub fn encode(protocol: Protocol, channels: &[u16], out: &mut Vec<u8>) {
             out.clear();
             out.extend_from_slice(&crsf::encode(&ticks));
         }
+        Protocol::SitlRc => {
+            out.clear();
+            let t = dualcam_runtime::now_ns() as f64 * 1e-9;
+            out.extend_from_slice(&t.to_le_bytes());
+            for i in 0..SITL_RC_CHANNELS {
+                let c = channels.get(i).copied().unwrap_or(1000);
+                out.extend_from_slice(&c.to_le_bytes());
+            }
+        }
+    }
+}
+
+/// Channels in a SITL RC packet.
+pub const SITL_RC_CHANNELS: usize = 16;
+
+/// The channels of a SITL RC packet (an f64 stamp, 16 u16), or None when it is not one.
+pub fn sitl_rc_channels(packet: &[u8]) -> Option<[u16; SITL_RC_CHANNELS]> {
+    if packet.len() != 8 + 2 * SITL_RC_CHANNELS {
+        return None;
+    }
+    let mut ch = [0u16; SITL_RC_CHANNELS];
+    for (i, c) in ch.iter_mut().enumerate() {
+        *c = u16::from_le_bytes([packet[8 + 2 * i], packet[9 + 2 * i]]);
+    }
+    Some(ch)
+}
+
+/// A serial port, or a UDP socket (`udp:HOST:PORT`, the SITL's RC input).
+enum Device {
+    Serial(Box<dyn serialport::SerialPort>),
+    Udp(std::net::UdpSocket),
+}
+
+impl Device {
+    fn write_all(&mut self, buf: &[u8]) -> std::io::Result<()> {
+        match self {
+            Device::Serial(p) => p.write_all(buf).and_then(|()| p.flush()),
+            Device::Udp(s) => s.send(buf).map(|_| ()),
+        }
     }
 }
 
@@ -72,7 +117,7 @@ pub struct SerialLink {
     path: String,
     baud: u32,
     timeout: Duration,
-    port: Option<Box<dyn serialport::SerialPort>>,
+    port: Option<Device>,
     backoff: Duration,
     state: LinkState,
     /// Frames written.
@@ -129,14 +174,24 @@ impl SerialLink {
         })
     }
 
-    fn connect(
-        path: &str,
-        baud: u32,
-        timeout: Duration,
-    ) -> Result<Box<dyn serialport::SerialPort>, SerialError> {
+    fn connect(path: &str, baud: u32, timeout: Duration) -> Result<Device, SerialError> {
+        if let Some(addr) = path.strip_prefix("udp:") {
+            let open = || -> std::io::Result<std::net::UdpSocket> {
+                let s = std::net::UdpSocket::bind(("0.0.0.0", 0))?;
+                s.connect(addr)?;
+                s.set_write_timeout(Some(timeout))?;
+                Ok(s)
+            };
+            return open().map(Device::Udp).map_err(|e| SerialError::Open {
+                port: path.into(),
+                baud,
+                detail: format!("{e} (give udp:HOST:PORT, e.g. udp:127.0.0.1:9004)"),
+            });
+        }
         serialport::new(path, baud)
             .timeout(timeout)
             .open()
+            .map(Device::Serial)
             .map_err(|e| SerialError::Open {
                 port: path.into(),
                 baud,
@@ -180,7 +235,7 @@ impl SerialLink {
         }
         encode(protocol, channels, &mut self.buf);
         let result = match self.port.as_mut() {
-            Some(port) => port.write_all(&self.buf).and_then(|_| port.flush()),
+            Some(port) => port.write_all(&self.buf),
             None => {
                 return Err(SerialError::Down {
                     port: self.path.clone(),
@@ -215,6 +270,24 @@ mod tests {
     use super::*;
     use serialport::SerialPort;
     use std::io::Read;
+
+    #[test]
+    fn sitl_rc_goes_out_over_udp_in_the_sitl_layout() {
+        let rx = std::net::UdpSocket::bind("127.0.0.1:0").unwrap();
+        rx.set_read_timeout(Some(Duration::from_secs(2))).unwrap();
+        let at = format!("udp:{}", rx.local_addr().unwrap());
+        let mut link = SerialLink::open(&at, 115_200, Duration::from_millis(20)).unwrap();
+        link.write_frame(Protocol::SitlRc, &[1500, 1400, 1300, 1500, 2000])
+            .unwrap();
+        let mut buf = [0u8; 128];
+        let n = rx.recv(&mut buf).unwrap();
+        assert_eq!(n, 40);
+        let ch = sitl_rc_channels(&buf[..n]).unwrap();
+        assert_eq!(&ch[..6], &[1500, 1400, 1300, 1500, 2000, 1000]);
+        let stamp = f64::from_le_bytes(buf[..8].try_into().unwrap());
+        assert!(stamp > 0.0);
+        assert!(SerialLink::open("udp:nowhere", 115_200, Duration::from_millis(20)).is_err());
+    }
 
     fn read_some(master: &mut serialport::TTYPort, n: usize) -> Vec<u8> {
         let mut out = Vec::new();

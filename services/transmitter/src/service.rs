@@ -136,6 +136,8 @@ struct Output {
 
 struct Tx {
     p: QuadParams,
+    /// The last forwarded command's flight-controller set-point (angle-mode outputs).
+    attitude: dualcam_ipc::AttitudeSetpoint,
     arbiter: Arbiter,
     outputs: Vec<Output>,
     last_trace: Trace,
@@ -257,15 +259,29 @@ impl Tx {
         }
         let now = now_ns();
         let limits = *self.arbiter.limits();
+        let att = self.setpoint();
         if command {
             for o in &mut self.outputs {
                 if o.clock.on_command(now) {
-                    let channels = o.cfg.map.channels(&u, &limits, armed);
+                    let channels =
+                        o.cfg
+                            .map
+                            .channels_for(&u, Some((&att, &self.p)), &limits, armed);
                     write_output(o, &channels, now);
                 }
             }
         }
         now_ns()
+    }
+
+    /// The set-point for angle-mode outputs: the last command's while commands flow, level
+    /// in the failsafe (its thrust comes from the arbiter's u1 either way).
+    fn setpoint(&self) -> dualcam_ipc::AttitudeSetpoint {
+        if self.arbiter.phase() == Phase::Forwarding {
+            self.attitude
+        } else {
+            dualcam_ipc::AttitudeSetpoint::default()
+        }
     }
 
     /// Keeps every serial output at its rate: a waiting command, or the current values again
@@ -274,9 +290,13 @@ impl Tx {
         let armed = self.arbiter.armed();
         let u = self.arbiter.output();
         let limits = *self.arbiter.limits();
+        let att = self.setpoint();
         for o in &mut self.outputs {
             if o.clock.on_tick(now) {
-                let channels = o.cfg.map.channels(&u, &limits, armed);
+                let channels = o
+                    .cfg
+                    .map
+                    .channels_for(&u, Some((&att, &self.p)), &limits, armed);
                 write_output(o, &channels, now);
             }
         }
@@ -412,6 +432,7 @@ impl Service for TransmitterService {
         Ok(Self {
             tx: Tx {
                 p,
+                attitude: Default::default(),
                 arbiter,
                 outputs,
                 last_trace: Trace::default(),
@@ -470,6 +491,7 @@ impl Service for TransmitterService {
                     let before = tx.arbiter.counters;
                     let t0 = now_ns();
                     if let Some(u) = tx.arbiter.on_command(cmd, t) {
+                        tx.attitude = cmd.attitude;
                         let mut trace = cmd.trace;
                         trace.transmitted_ns = tx.emit(u, trace, ports.actuation.as_ref(), true);
                         timer.record(cmd.trace.controlled_ns, t0, trace.transmitted_ns);

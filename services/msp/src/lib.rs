@@ -5,9 +5,29 @@
 //! - v2: `$X<`, flag (u8), command (u16 LE), payload size (u16 LE), payload, CRC-8/DVB-S2 over
 //!   flag … payload.
 //!
-//! MSP_SET_RAW_RC's payload is the channels as little-endian u16 microseconds.
+//! MSP_SET_RAW_RC's payload is the channels as little-endian u16 microseconds. Replies have
+//! `>` where requests have `<`, and `!` when the flight controller refused the command.
+//!
+//! ```
+//! let mut f = Vec::new();
+//! dualcam_msp::encode_v1(dualcam_msp::MSP_API_VERSION as u8, &[], &mut f);
+//! assert_eq!(f, b"$M<\x00\x01\x01");
+//! ```
 
-use crate::crc::crc8_dvb_s2;
+pub mod crc;
+
+use crc::crc8_dvb_s2;
+
+/// MSP_API_VERSION: protocol and API version.
+pub const MSP_API_VERSION: u16 = 1;
+/// MSP_RC: the channels the flight controller reads, u16 µs each.
+pub const MSP_RC: u16 = 105;
+/// MSP_ATTITUDE: roll, pitch (0.1°), yaw (°), i16 each.
+pub const MSP_ATTITUDE: u16 = 108;
+/// MSP_MOTOR: the motor outputs, u16 µs each.
+pub const MSP_MOTOR: u16 = 104;
+/// MSP_STATUS_EX: cycle time, sensors, flight-mode boxes, arming-disable flags.
+pub const MSP_STATUS_EX: u16 = 150;
 
 /// MSP_SET_RAW_RC.
 pub const MSP_SET_RAW_RC: u16 = 200;
@@ -26,6 +46,9 @@ pub enum DecodeError {
     /// Checksum or CRC mismatch.
     #[error("checksum mismatch: computed {computed:#04x}, frame says {found:#04x}")]
     Checksum { computed: u8, found: u8 },
+    /// The flight controller answered `!`: it does not know or refused the command.
+    #[error("the flight controller refused MSP command {0}")]
+    Refused(u16),
 }
 
 /// Encodes an MSP v1 request into `out` (cleared first). v1 carries at most 255 payload bytes
@@ -66,11 +89,26 @@ pub fn raw_rc_payload(channels: &[u16], out: &mut Vec<u8>) {
 
 /// A decoded MSP request: (command, payload, total length consumed).
 pub fn decode(frame: &[u8]) -> Result<(u16, Vec<u8>, usize), DecodeError> {
+    decode_as(frame, b'<')
+}
+
+/// A decoded MSP reply (`>`; `!` is [`DecodeError::Refused`]): (command, payload, total
+/// length consumed).
+pub fn decode_reply(frame: &[u8]) -> Result<(u16, Vec<u8>, usize), DecodeError> {
+    match decode_as(frame, b'!') {
+        Ok((cmd, _, _)) => Err(DecodeError::Refused(cmd)),
+        Err(DecodeError::Preamble) => decode_as(frame, b'>'),
+        Err(e) => Err(e),
+    }
+}
+
+fn decode_as(frame: &[u8], dir: u8) -> Result<(u16, Vec<u8>, usize), DecodeError> {
     if frame.len() < 3 {
         return Err(DecodeError::Truncated);
     }
-    match &frame[..3] {
-        b"$M<" => {
+    match (&frame[..2], frame[2] == dir) {
+        (_, false) => Err(DecodeError::Preamble),
+        (b"$M", true) => {
             if frame.len() < 6 {
                 return Err(DecodeError::Truncated);
             }
@@ -89,7 +127,7 @@ pub fn decode(frame: &[u8]) -> Result<(u16, Vec<u8>, usize), DecodeError> {
             }
             Ok((u16::from(cmd), frame[5..end].to_vec(), end + 1))
         }
-        b"$X<" => {
+        (b"$X", true) => {
             if frame.len() < 9 {
                 return Err(DecodeError::Truncated);
             }
@@ -154,6 +192,17 @@ mod tests {
         assert_eq!(&f[3..10], &body);
         assert_eq!(f[10], crc8_dvb_s2(&body));
         assert_eq!(decode(&f).unwrap().0, 200);
+    }
+
+    #[test]
+    fn replies_decode_and_refusals_are_errors() {
+        // MSP_API_VERSION's reply as Betaflight 4.6 sends it: protocol 0, API 1.47
+        let reply = [b'$', b'M', b'>', 3, 1, 0, 1, 47, 3 ^ 1 ^ 1 ^ 47];
+        assert_eq!(decode_reply(&reply).unwrap(), (1, vec![0, 1, 47], 9));
+        assert_eq!(decode(&reply), Err(DecodeError::Preamble));
+        let refused = [b'$', b'M', b'!', 0, 250, 250];
+        assert_eq!(decode_reply(&refused), Err(DecodeError::Refused(250)));
+        assert_eq!(decode_reply(&reply[..6]), Err(DecodeError::Truncated));
     }
 
     #[test]

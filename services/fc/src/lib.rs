@@ -1,0 +1,23 @@
+//! The flight controller's firmware in the loop: Betaflight's own code, built for Linux as
+//! its SITL target, stands between the transmitter and the simulated plant, as a flight
+//! controller stands between a radio receiver and the motors.
+//!
+//! - [`sitl`]: the SITL's UDP packets (vehicle state in on 9003, RC in on 9004, motor
+//!   outputs out on 9002) and the frame conversions from the plant's truth;
+//! - [`motor`]: the motor model from the firmware's outputs to the plant's rotor forces;
+//! - [`setup`]: the firmware's configuration as CLI lines, applied and read back by our
+//!   code (receiver, arming switch, angle mode, failsafe, motor direction);
+//! - [`link`]: the firmware's MSP/CLI port (TCP 5761) and the SITL process;
+//! - [`service`]: the `dualcam-fc` process.
+//!
+//! ```
+//! use dualcam_fc::sitl::{RC_LEN, rc_packet};
+//! let p = rc_packet(1.5, &[1500, 1500, 1000, 1500, 2000]);
+//! assert_eq!(p.len(), RC_LEN);
+//! ```
+
+pub mod link;
+pub mod motor;
+pub mod service;
+pub mod setup;
+pub mod sitl;

@@ -1,0 +1,422 @@
+//! The `dualcam-fc` process: the Betaflight SITL as a service of the set.
+//!
+//! At start it launches the firmware in its directory, applies and reads back
+//! [`crate::setup::LINES`] over the CLI, saves (the SITL exits: its reboot) and starts it
+//! again. Then every plant truth (`plant`) goes to the firmware as its vehicle state, and
+//! the firmware's newest motor outputs, through [`crate::motor`], go to the plant as rotor
+//! forces (`actuation`). A tick reads the firmware back over MSP (armed, failsafe, arming
+//! flags, the RC channels it reads, its attitude) into `fc/status`. The transmitter reaches
+//! the firmware as a radio would, on its RC input (UDP 9004).
+
+use std::net::UdpSocket;
+use std::path::PathBuf;
+use std::time::Duration;
+
+use anyhow::{Context, bail};
+use dualcam_ipc::{Actuation, FcStatus, PlantState, Trace, names};
+use dualcam_model::frames::rotation;
+use dualcam_model::rig::RigArg;
+use dualcam_runtime::args::finite_in;
+use dualcam_runtime::{ActorSpec, Event, Exit, Flow, LoopCtx, Qos, Service, now_ns};
+use nalgebra::Vector3;
+use serde::Serialize;
+
+use crate::link::{Port, Sitl};
+use crate::motor::Motors;
+use crate::sitl::{self, Accelerometer, VehicleState};
+
+/// Arguments of `dualcam-fc`.
+#[derive(Debug, Clone, clap::Args)]
+pub struct FcArgs {
+    /// The SITL binary (deploy/betaflight.sh builds it).
+    #[arg(long, default_value = "target/betaflight/betaflight_SITL.elf")]
+    pub sitl: PathBuf,
+    /// The firmware's directory (its saved configuration, eeprom.bin, and its log).
+    #[arg(long)]
+    pub workdir: PathBuf,
+    /// The vehicle (rotor limit) comes from the rig's `[vehicle]`.
+    #[command(flatten)]
+    pub rig: RigArg,
+    /// The rotors' speed lag, ms (first order).
+    #[arg(long, default_value_t = 20.0, value_parser = finite_in(0.0, 500.0))]
+    pub motor_lag_ms: f64,
+    /// How often the firmware is read back over MSP, Hz.
+    #[arg(long, default_value_t = 20.0, value_parser = finite_in(1.0, 100.0))]
+    pub status_hz: f64,
+}
+
+/// What the firmware did, printed as one JSON line at the end.
+#[derive(Debug, Default, Serialize)]
+pub struct FcSummary {
+    pub firmware: String,
+    pub states_sent: u64,
+    pub motor_packets: u64,
+    pub status_replies: u64,
+    pub status_timeouts: u64,
+    /// Seconds from the firmware's start until nothing but the arm switch kept it from
+    /// arming (its sensors calibrated).
+    pub ready_after_s: Option<f64>,
+    pub armed_s: f64,
+    pub arms: u64,
+    pub failsafe_entries: u64,
+    pub last_arming_disable_flags: u32,
+}
+
+dualcam_runtime::ports! {
+    /// The firmware bridge's ports.
+    pub struct FcPorts(a: FcArgs) {
+        inputs FcInput {
+            /// The plant's truth: the firmware's sensors.
+            Truth => truth: PlantState = names::PLANT, Qos::STREAM;
+        }
+        outputs {
+            /// Rotor forces from the firmware's motor outputs, to the plant.
+            actuation: Actuation = names::ACTUATION, Qos::STREAM;
+            /// The firmware as read back.
+            status: FcStatus = names::FC_STATUS, Qos::LATEST;
+        }
+    }
+}
+
+/// Where ARM and FAILSAFE sit in MSP_STATUS_EX's mode bits.
+#[derive(Debug, Clone, Copy)]
+struct Boxes {
+    arm: usize,
+    failsafe: Option<usize>,
+}
+
+/// The process's state.
+pub struct FcService {
+    sitl: Sitl,
+    /// Read-backs from the MSP thread (the firmware answers MSP at its serial task's pace,
+    /// tens of milliseconds: never inside the loop that carries the truth).
+    readings: std::sync::mpsc::Receiver<anyhow::Result<FcStatus>>,
+    state_tx: UdpSocket,
+    motors_rx: UdpSocket,
+    motors: Motors,
+    accel: Accelerometer,
+    g: f64,
+    outputs: [f64; 4],
+    last_sim_s: Option<f64>,
+    tick: Duration,
+    started_ns: u64,
+    status: FcStatus,
+    last_tick_ns: u64,
+    s: FcSummary,
+}
+
+/// Box permanent ids (Betaflight's msp_box.c).
+const BOX_ARM: u8 = 0;
+const BOX_FAILSAFE: u8 = 27;
+
+impl Service for FcService {
+    const BINARY: &'static str = "dualcam-fc";
+    const ABOUT: &'static str = "The flight controller's firmware in the loop: Betaflight SITL between the transmitter and the plant";
+    type Ports = FcPorts;
+    type Summary = FcSummary;
+
+    fn spec(_: &FcArgs) -> ActorSpec {
+        ActorSpec::new("fc", "fc")
+    }
+
+    fn start(a: &FcArgs) -> anyhow::Result<Self> {
+        // the motor port first: a second bridge (or a stray SITL user) is refused here
+        let motors_rx = UdpSocket::bind(("127.0.0.1", sitl::PORT_MOTORS)).with_context(|| {
+            format!(
+                "binding UDP 127.0.0.1:{} for the firmware's motor outputs (is another \
+                 dualcam-fc or simulator running?)",
+                sitl::PORT_MOTORS
+            )
+        })?;
+        motors_rx.set_nonblocking(true)?;
+        if std::net::TcpStream::connect(("127.0.0.1", sitl::PORT_UART1)).is_ok() {
+            bail!(
+                "TCP 127.0.0.1:{} already answers: another Betaflight SITL is running; stop it",
+                sitl::PORT_UART1
+            );
+        }
+        let mut sitl = Sitl::start(&a.sitl, &a.workdir)?;
+        let mut port = Port::connect(sitl::PORT_UART1, Duration::from_secs(5))?;
+        port.enter_cli()?;
+        for line in crate::setup::LINES {
+            port.cli(line)?;
+        }
+        for line in crate::setup::LINES {
+            let out = port.cli(&crate::setup::readback_command(line))?;
+            crate::setup::verify(line, &out)?;
+        }
+        port.save()?;
+        if !sitl.wait_exit(Duration::from_secs(5)) {
+            bail!("the firmware did not reboot after saving its configuration");
+        }
+        drop(port);
+        let sitl = Sitl::start(&a.sitl, &a.workdir)?;
+        let mut port = Port::connect(sitl::PORT_UART1, Duration::from_secs(5))?;
+        let api = port.request(dualcam_msp::MSP_API_VERSION, &[], Duration::from_secs(1))?;
+        let firmware = match api.as_slice() {
+            [_, major, minor, ..] => format!("Betaflight SITL, MSP API {major}.{minor}"),
+            _ => "Betaflight SITL".into(),
+        };
+        let ids = port.request(MSP_BOXIDS, &[], Duration::from_secs(1))?;
+        let boxes = Boxes {
+            arm: ids
+                .iter()
+                .position(|&b| b == BOX_ARM)
+                .context("the firmware lists no ARM mode")?,
+            failsafe: ids.iter().position(|&b| b == BOX_FAILSAFE),
+        };
+        tracing::info!(%firmware, pid = sitl.pid(), log = %sitl.log.display(), "firmware configured and started");
+        let (tx, readings) = std::sync::mpsc::sync_channel(4);
+        let every = Duration::from_secs_f64(1.0 / a.status_hz);
+        std::thread::Builder::new()
+            .name("fc-msp".into())
+            .spawn(move || read_back_loop(port, boxes, every, tx))?;
+        let state_tx = UdpSocket::bind(("127.0.0.1", 0))?;
+        state_tx.connect(("127.0.0.1", sitl::PORT_STATE))?;
+        let vehicle = a.rig.get().vehicle;
+        let now = now_ns();
+        Ok(Self {
+            sitl,
+            readings,
+            state_tx,
+            motors_rx,
+            motors: Motors::new(vehicle.fmax, a.motor_lag_ms * 1e-3),
+            accel: Accelerometer::default(),
+            g: vehicle.g,
+            outputs: [0.0; 4],
+            last_sim_s: None,
+            tick: Duration::from_secs_f64(1.0 / a.status_hz),
+            started_ns: now,
+            status: FcStatus::default(),
+            last_tick_ns: now,
+            s: FcSummary {
+                firmware,
+                ..FcSummary::default()
+            },
+        })
+    }
+
+    fn tick(&self) -> Option<Duration> {
+        Some(self.tick)
+    }
+
+    fn handle(
+        &mut self,
+        event: Event<FcInput>,
+        ports: &FcPorts,
+        ctx: &mut LoopCtx,
+    ) -> anyhow::Result<Flow> {
+        match event {
+            Event::Input(FcInput::Truth) => {
+                let mut last = None;
+                ports.truth.drain(|t| last = Some(*t));
+                if let Some(t) = last {
+                    self.on_truth(&t, ports, ctx)?;
+                }
+            }
+            Event::Tick => self.on_tick(ports)?,
+            Event::Missed(_) => {}
+        }
+        Ok(Flow::Continue)
+    }
+
+    fn finish(self, _: Exit, _: &FcPorts, _: &LoopCtx) -> anyhow::Result<FcSummary> {
+        Ok(self.s)
+    }
+}
+
+/// MSP_BOXIDS: the permanent ids of the active modes, in MSP_STATUS's bit order.
+const MSP_BOXIDS: u16 = 119;
+
+impl FcService {
+    fn on_truth(
+        &mut self,
+        t: &PlantState,
+        ports: &FcPorts,
+        ctx: &mut LoopCtx,
+    ) -> anyhow::Result<()> {
+        let mut buf = [0u8; 64];
+        while let Ok(n) = self.motors_rx.recv(&mut buf) {
+            if let Some(m) = sitl::motor_outputs(&buf[..n]) {
+                self.outputs = m;
+                self.s.motor_packets += 1;
+            }
+        }
+        let sim_s = t.sim_time_ns as f64 * 1e-9;
+        let [yaw, pitch, roll] = t.yaw_pitch_roll;
+        let r = rotation(yaw, pitch, roll);
+        let v = Vector3::from(t.velocity);
+        let state = VehicleState {
+            time_s: sim_s,
+            position: Vector3::from(t.position),
+            velocity: v,
+            rotation: r,
+            body_rates: Vector3::from(t.body_rates),
+            specific_force: self.accel.read(sim_s, v, &r, self.g),
+        };
+        if self.state_tx.send(&sitl::fdm_packet(&state)).is_ok() {
+            self.s.states_sent += 1;
+        }
+        // the SITL sends 0 to every motor while disarmed
+        let armed = self.outputs.iter().any(|&m| m > 0.0);
+        let dt = match self.last_sim_s {
+            Some(t0) if sim_s > t0 => sim_s - t0,
+            _ => 0.0,
+        };
+        self.last_sim_s = Some(sim_s);
+        let forces = if armed {
+            self.motors.step(&self.outputs, dt)
+        } else {
+            self.motors.stop();
+            [0.0; 4]
+        };
+        let mut trace = Trace::new(0, 0);
+        trace.transmitted_ns = now_ns();
+        ports.actuation.send_copy(Actuation {
+            trace,
+            generation: 0,
+            armed: u8::from(armed),
+            phase: 0,
+            u: [0.0; 4],
+            forces,
+        })?;
+        ctx.produced += 1;
+        Ok(())
+    }
+
+    fn on_tick(&mut self, ports: &FcPorts) -> anyhow::Result<()> {
+        if let Some(status) = self.sitl.exited() {
+            bail!(
+                "the firmware exited ({status}); its log is {}",
+                self.sitl.log.display()
+            );
+        }
+        let now = now_ns();
+        let dt = (now - self.last_tick_ns) as f64 * 1e-9;
+        self.last_tick_ns = now;
+        let was = self.status;
+        while let Ok(r) = self.readings.try_recv() {
+            match r {
+                Ok(st) => {
+                    self.status = st;
+                    self.s.status_replies += 1;
+                }
+                Err(e) => {
+                    self.s.status_timeouts += 1;
+                    self.status.link_up = 0;
+                    tracing::warn!("reading the firmware back: {e:#}");
+                }
+            }
+        }
+        let st = &mut self.status;
+        st.motors = self.outputs;
+        st.stamp_ns = now;
+        st.replies = self.s.status_replies;
+        if st.armed == 1 {
+            self.s.armed_s += dt;
+        }
+        if st.armed == 1 && was.armed == 0 {
+            self.s.arms += 1;
+            tracing::info!("the firmware armed");
+        }
+        if st.failsafe == 1 && was.failsafe == 0 {
+            self.s.failsafe_entries += 1;
+            tracing::warn!("the firmware entered its failsafe");
+        }
+        self.s.last_arming_disable_flags = st.arming_disable_flags;
+        // ready: nothing but the arm switch (or being armed) keeps it from arming
+        const ARM_SWITCH: u32 = 1 << 28;
+        if self.s.ready_after_s.is_none()
+            && st.link_up == 1
+            && st.arming_disable_flags & !ARM_SWITCH == 0
+        {
+            let s = (now - self.started_ns) as f64 * 1e-9;
+            self.s.ready_after_s = Some(s);
+            tracing::info!(after_s = s, "the firmware is ready to arm");
+        }
+        ports.status.send_copy(*st)?;
+        Ok(())
+    }
+}
+
+/// The MSP thread: reads the firmware back every `every` until the service is gone.
+fn read_back_loop(
+    mut port: Port,
+    boxes: Boxes,
+    every: Duration,
+    tx: std::sync::mpsc::SyncSender<anyhow::Result<FcStatus>>,
+) {
+    loop {
+        let t0 = std::time::Instant::now();
+        let r = read_back(&mut port, boxes, Duration::from_millis(500));
+        if matches!(
+            tx.try_send(r),
+            Err(std::sync::mpsc::TrySendError::Disconnected(_))
+        ) {
+            return;
+        }
+        std::thread::sleep(every.saturating_sub(t0.elapsed()));
+    }
+}
+
+/// One read-back: status, the RC channels the firmware reads, its attitude.
+fn read_back(port: &mut Port, boxes: Boxes, timeout: Duration) -> anyhow::Result<FcStatus> {
+    {
+        let ex = port.request(dualcam_msp::MSP_STATUS_EX, &[], timeout)?;
+        let (modes, flags) = parse_status_ex(&ex).context("a short MSP_STATUS_EX reply")?;
+        let rc = port.request(dualcam_msp::MSP_RC, &[], timeout)?;
+        let att = port.request(dualcam_msp::MSP_ATTITUDE, &[], timeout)?;
+        let mut st = FcStatus {
+            link_up: 1,
+            armed: u8::from(modes >> boxes.arm & 1 == 1),
+            failsafe: u8::from(boxes.failsafe.is_some_and(|b| modes >> b & 1 == 1)),
+            arming_disable_flags: flags,
+            ..FcStatus::default()
+        };
+        for (i, c) in rc.chunks_exact(2).take(16).enumerate() {
+            st.rc[i] = u16::from_le_bytes([c[0], c[1]]);
+            st.rc_count = i as u8 + 1;
+        }
+        if let [r0, r1, p0, p1, y0, y1, ..] = att[..] {
+            let deci = |a, b| f64::from(i16::from_le_bytes([a, b])) * 0.1;
+            st.attitude = [
+                deci(r0, r1).to_radians(),
+                deci(p0, p1).to_radians(),
+                (deci(y0, y1) * 10.0).to_radians(),
+            ];
+        }
+        Ok(st)
+    }
+}
+
+/// The mode bits (first 32) and the arming-disable flags of an MSP_STATUS_EX reply.
+pub fn parse_status_ex(p: &[u8]) -> Option<(u32, u32)> {
+    let modes = u32::from_le_bytes(p.get(6..10)?.try_into().ok()?);
+    let extra = *p.get(15)? as usize;
+    let at = 16 + extra + 1;
+    let flags = u32::from_le_bytes(p.get(at..at + 4)?.try_into().ok()?);
+    Some((modes, flags))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn status_ex_as_betaflight_4_6_sends_it() {
+        // read from the SITL: armed, in angle mode, no arming-disable flag; then disarmed
+        // and calibrating with the boot grace time
+        let armed = hex("750000002300030000000000000400001d0000000000000004");
+        assert_eq!(parse_status_ex(&armed), Some((3, 0)));
+        let boot = hex("6d0000002300020000000000000400001d0012000000000004");
+        assert_eq!(parse_status_ex(&boot), Some((2, (1 << 12) | (1 << 9))));
+        assert_eq!(parse_status_ex(&boot[..18]), None);
+    }
+
+    fn hex(s: &str) -> Vec<u8> {
+        (0..s.len())
+            .step_by(2)
+            .map(|i| u8::from_str_radix(&s[i..i + 2], 16).unwrap())
+            .collect()
+    }
+}

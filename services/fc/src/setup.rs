@@ -1,0 +1,96 @@
+//! The firmware's configuration, made by our code over its CLI, never by hand, and read
+//! back before it is trusted.
+//!
+//! What each line is for:
+//! - `aux 0 0 0 1700 2100 0 0`: ARM (box 0) while AUX1 is high: the transmitter's arm
+//!   channel;
+//! - `aux 1 1 1 900 2100 0 0`: ANGLE (box 1) over AUX2's whole range: the firmware levels
+//!   itself and the sticks are angles (the camera loop sends attitude set-points);
+//! - `set yaw_motors_reversed = ON`: props out, the spin of our rotors ([`crate::motor`]);
+//! - `set failsafe_delay = 5`: the receiver failsafe's guard time, 0.5 s (Betaflight's
+//!   default 1.5 s lets a vehicle fly on for longer than our own watchdog);
+//! - `set failsafe_procedure = DROP`: stage 2 disarms (the sim set's vehicle lands on the
+//!   stand; a real vehicle wants AUTO-LAND and a tuned `failsafe_throttle`);
+//! - `serial 1 1 115200 57600 0 115200`: MSP on UART2 (TCP 5762), for a transmitter that
+//!   sends MSP_SET_RAW_RC beside the RC packets, while this process keeps UART1.
+
+/// The CLI lines applied at every start.
+pub const LINES: &[&str] = &[
+    "aux 0 0 0 1700 2100 0 0",
+    "aux 1 1 1 900 2100 0 0",
+    "set yaw_motors_reversed = ON",
+    "set failsafe_delay = 5",
+    "set failsafe_procedure = DROP",
+];
+
+/// A line the firmware did not take.
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+#[error(
+    "the firmware did not take the set-up line {line:?} (read back: {got:?}); check the \
+     SITL's version (Betaflight 4.6 is built by deploy/betaflight.sh)"
+)]
+pub struct NotApplied {
+    /// The line sent.
+    pub line: String,
+    /// What the read-back showed for it.
+    pub got: String,
+}
+
+/// The CLI command whose output shows whether `line` holds.
+pub fn readback_command(line: &str) -> String {
+    let mut words = line.split_whitespace();
+    match (words.next(), words.next()) {
+        (Some("set"), Some(name)) => format!("get {name}"),
+        (Some(cmd), _) => cmd.to_string(),
+        _ => String::new(),
+    }
+}
+
+/// Checks the read-back `output` of [`readback_command`] for `line`.
+pub fn verify(line: &str, output: &str) -> Result<(), NotApplied> {
+    let norm = |s: &str| s.split_whitespace().collect::<Vec<_>>().join(" ");
+    let want = norm(line);
+    let ok = if let Some(rest) = want.strip_prefix("set ") {
+        // `get name` prints `name = value`
+        output.lines().any(|l| norm(l) == rest)
+    } else {
+        output.lines().any(|l| norm(l) == want)
+    };
+    if ok {
+        Ok(())
+    } else {
+        let key: String = want.split(' ').take(2).collect::<Vec<_>>().join(" ");
+        let key = key.strip_prefix("set ").unwrap_or(&key).to_string();
+        let got = output
+            .lines()
+            .map(norm)
+            .find(|l| l.starts_with(&key))
+            .unwrap_or_else(|| "nothing".into());
+        Err(NotApplied {
+            line: line.into(),
+            got,
+        })
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn read_backs_are_checked_line_by_line() {
+        assert_eq!(
+            readback_command("set failsafe_delay = 5"),
+            "get failsafe_delay"
+        );
+        assert_eq!(readback_command("aux 0 0 0 1700 2100 0 0"), "aux");
+        let get = "failsafe_delay = 5\r\nAllowed range: 1 - 200\r\n";
+        assert!(verify("set failsafe_delay = 5", get).is_ok());
+        let e = verify("set failsafe_delay = 5", "failsafe_delay = 15\r\n").unwrap_err();
+        assert_eq!(e.got, "failsafe_delay = 15");
+        let aux = "aux 0 0 0 900 900 0 0\r\naux 1 1 1 900 2100 0 0\r\n";
+        assert!(verify("aux 1 1 1 900 2100 0 0", aux).is_ok());
+        let e = verify("aux 0 0 0 1700 2100 0 0", aux).unwrap_err();
+        assert_eq!(e.got, "aux 0 0 0 900 900 0 0");
+    }
+}
