@@ -10,10 +10,12 @@
 //! - [`link`]: the firmware's MSP/CLI port (TCP 5761) and the SITL process;
 //! - [`service`]: the `dualcam-fc` process.
 //!
+//! The RC packet the SITL reads is written by the transmitter (`protocol = "sitl-rc"`).
+//!
 //! ```
-//! use dualcam_fc::sitl::{RC_LEN, rc_packet};
-//! let p = rc_packet(1.5, &[1500, 1500, 1000, 1500, 2000]);
-//! assert_eq!(p.len(), RC_LEN);
+//! use dualcam_fc::motor::Motors;
+//! let mut m = Motors::new(10.0, 0.0);
+//! assert_eq!(m.step(&[0.5; 4], 0.001), [2.5; 4]);
 //! ```
 
 pub mod link;

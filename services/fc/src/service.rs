@@ -361,32 +361,30 @@ fn read_back_loop(
 
 /// One read-back: status, the RC channels the firmware reads, its attitude.
 fn read_back(port: &mut Port, boxes: Boxes, timeout: Duration) -> anyhow::Result<FcStatus> {
-    {
-        let ex = port.request(dualcam_msp::MSP_STATUS_EX, &[], timeout)?;
-        let (modes, flags) = parse_status_ex(&ex).context("a short MSP_STATUS_EX reply")?;
-        let rc = port.request(dualcam_msp::MSP_RC, &[], timeout)?;
-        let att = port.request(dualcam_msp::MSP_ATTITUDE, &[], timeout)?;
-        let mut st = FcStatus {
-            link_up: 1,
-            armed: u8::from(modes >> boxes.arm & 1 == 1),
-            failsafe: u8::from(boxes.failsafe.is_some_and(|b| modes >> b & 1 == 1)),
-            arming_disable_flags: flags,
-            ..FcStatus::default()
-        };
-        for (i, c) in rc.chunks_exact(2).take(16).enumerate() {
-            st.rc[i] = u16::from_le_bytes([c[0], c[1]]);
-            st.rc_count = i as u8 + 1;
-        }
-        if let [r0, r1, p0, p1, y0, y1, ..] = att[..] {
-            let deci = |a, b| f64::from(i16::from_le_bytes([a, b])) * 0.1;
-            st.attitude = [
-                deci(r0, r1).to_radians(),
-                deci(p0, p1).to_radians(),
-                (deci(y0, y1) * 10.0).to_radians(),
-            ];
-        }
-        Ok(st)
+    let ex = port.request(dualcam_msp::MSP_STATUS_EX, &[], timeout)?;
+    let (modes, flags) = parse_status_ex(&ex).context("a short MSP_STATUS_EX reply")?;
+    let rc = port.request(dualcam_msp::MSP_RC, &[], timeout)?;
+    let att = port.request(dualcam_msp::MSP_ATTITUDE, &[], timeout)?;
+    let mut st = FcStatus {
+        link_up: 1,
+        armed: u8::from(modes >> boxes.arm & 1 == 1),
+        failsafe: u8::from(boxes.failsafe.is_some_and(|b| modes >> b & 1 == 1)),
+        arming_disable_flags: flags,
+        ..FcStatus::default()
+    };
+    for (i, c) in rc.chunks_exact(2).take(16).enumerate() {
+        st.rc[i] = u16::from_le_bytes([c[0], c[1]]);
+        st.rc_count = i as u8 + 1;
     }
+    if let [r0, r1, p0, p1, y0, y1, ..] = att[..] {
+        let deci = |a, b| f64::from(i16::from_le_bytes([a, b])) * 0.1;
+        st.attitude = [
+            deci(r0, r1).to_radians(),
+            deci(p0, p1).to_radians(),
+            (deci(y0, y1) * 10.0).to_radians(),
+        ];
+    }
+    Ok(st)
 }
 
 /// The mode bits (first 32) and the arming-disable flags of an MSP_STATUS_EX reply.

@@ -16,12 +16,8 @@ use nalgebra::{Matrix3, UnitQuaternion, Vector3};
 
 /// Bytes of a vehicle-state packet (18 f64).
 pub const FDM_LEN: usize = 144;
-/// Bytes of an RC packet (an f64 stamp, 16 u16 channels).
-pub const RC_LEN: usize = 40;
 /// Bytes of a motor packet (4 f32).
 pub const MOTOR_LEN: usize = 16;
-/// Channels in an RC packet.
-pub const RC_CHANNELS: usize = 16;
 /// UDP port the SITL writes motor outputs to.
 pub const PORT_MOTORS: u16 = 9002;
 /// UDP port the SITL reads the vehicle state on.
@@ -90,30 +86,6 @@ pub fn fdm_packet(s: &VehicleState) -> [u8; FDM_LEN] {
         chunk.copy_from_slice(&v.to_le_bytes());
     }
     out
-}
-
-/// An RC packet: the stamp (s) and up to 16 channels (µs); missing channels are 1000.
-pub fn rc_packet(time_s: f64, channels: &[u16]) -> [u8; RC_LEN] {
-    let mut out = [0u8; RC_LEN];
-    out[..8].copy_from_slice(&time_s.to_le_bytes());
-    for i in 0..RC_CHANNELS {
-        let c = channels.get(i).copied().unwrap_or(1000);
-        out[8 + 2 * i..10 + 2 * i].copy_from_slice(&c.to_le_bytes());
-    }
-    out
-}
-
-/// The channels of an RC packet, or None when it is not one.
-pub fn rc_channels(packet: &[u8]) -> Option<(f64, [u16; RC_CHANNELS])> {
-    if packet.len() != RC_LEN {
-        return None;
-    }
-    let t = f64::from_le_bytes(packet[..8].try_into().ok()?);
-    let mut ch = [0u16; RC_CHANNELS];
-    for (i, c) in ch.iter_mut().enumerate() {
-        *c = u16::from_le_bytes([packet[8 + 2 * i], packet[9 + 2 * i]]);
-    }
-    Some((t, ch))
 }
 
 /// The motor outputs of a motor packet, each in [0, 1] (NaN and out-of-range values are
@@ -226,12 +198,7 @@ mod tests {
     }
 
     #[test]
-    fn rc_packets_round_trip_and_motors_are_clamped() {
-        let p = rc_packet(3.0, &[1100, 1200, 1300]);
-        let (t, ch) = rc_channels(&p).unwrap();
-        assert_eq!(t, 3.0);
-        assert_eq!(&ch[..4], &[1100, 1200, 1300, 1000]);
-        assert!(rc_channels(&p[..39]).is_none());
+    fn motor_outputs_are_clamped() {
         let mut m = Vec::new();
         for v in [0.5f32, f32::NAN, 1.5, -0.2] {
             m.extend_from_slice(&v.to_le_bytes());
