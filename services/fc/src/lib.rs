@@ -8,9 +8,11 @@
 //! - [`setup`]: the firmware's configuration as CLI lines, applied and read back by our
 //!   code (receiver, arming switch, angle mode, failsafe, motor direction);
 //! - [`link`]: the firmware's MSP/CLI port (TCP 5761) and the SITL process;
+//! - [`rc`]: the gate that passes the transmitter's RC to the firmware once it has started;
 //! - [`service`]: the `dualcam-fc` process.
 //!
-//! The RC packet the SITL reads is written by the transmitter (`protocol = "sitl-rc"`).
+//! The RC packet the SITL reads is written by the transmitter (`protocol = "sitl-rc"`), to
+//! the bridge's gate (UDP 9014), which passes it on to the SITL's RC input.
 //!
 //! ```
 //! use dualcam_fc::motor::Motors;
@@ -20,6 +22,7 @@
 
 pub mod link;
 pub mod motor;
+pub mod rc;
 pub mod service;
 pub mod setup;
 pub mod sitl;

@@ -39,6 +39,12 @@ impl Sitl {
             .stdin(Stdio::null())
             .stdout(out.try_clone()?)
             .stderr(out);
+        // the firmware's stdout is a file, block-buffered: a kill would lose its last lines.
+        // coreutils' stdbuf library makes it line-buffered, when it is installed.
+        const STDBUF: &str = "/usr/libexec/coreutils/libstdbuf.so";
+        if Path::new(STDBUF).exists() {
+            cmd.env("LD_PRELOAD", STDBUF).env("_STDBUF_O", "L");
+        }
         // SAFETY: prctl is async-signal-safe; nothing else runs between fork and exec
         unsafe {
             cmd.pre_exec(|| {
@@ -198,8 +204,28 @@ impl Port {
         }
     }
 
-    /// Enters the CLI (`#`).
+    /// Waits until the firmware answers MSP (its serial task runs: the TCP port is open a
+    /// while before that, and bytes sent then are lost), retrying until `timeout`; returns
+    /// the MSP_API_VERSION reply.
+    pub fn wait_answering(&mut self, timeout: Duration) -> anyhow::Result<Vec<u8>> {
+        let end = Instant::now() + timeout;
+        loop {
+            match self.request(dualcam_msp::MSP_API_VERSION, &[], Duration::from_millis(250)) {
+                Ok(p) => return Ok(p),
+                Err(e) if Instant::now() >= end => {
+                    return Err(e.context(format!(
+                        "the firmware did not answer MSP within {timeout:?}"
+                    )));
+                }
+                Err(_) => {}
+            }
+        }
+    }
+
+    /// Enters the CLI (`#`), once the firmware answers MSP. One `#` only: a second one,
+    /// inside the CLI, would turn the next line into a comment.
     pub fn enter_cli(&mut self) -> anyhow::Result<()> {
+        self.wait_answering(Duration::from_secs(10))?;
         self.cli_exchange(b"#", Duration::from_secs(3))
             .context("entering the firmware's CLI")?;
         Ok(())

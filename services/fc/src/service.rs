@@ -6,7 +6,8 @@
 //! the firmware's newest motor outputs, through [`crate::motor`], go to the plant as rotor
 //! forces (`actuation`). A tick reads the firmware back over MSP (armed, failsafe, arming
 //! flags, the RC channels it reads, its attitude) into `fc/status`. The transmitter reaches
-//! the firmware as a radio would, on its RC input (UDP 9004).
+//! the firmware as a radio would, on its RC input (UDP 9004), through the bridge's gate
+//! ([`crate::rc`], UDP 9014), which opens once the firmware has started.
 
 use std::net::UdpSocket;
 use std::path::PathBuf;
@@ -40,6 +41,9 @@ pub struct FcArgs {
     /// The rotors' speed lag, ms (first order).
     #[arg(long, default_value_t = 20.0, value_parser = finite_in(0.0, 500.0))]
     pub motor_lag_ms: f64,
+    /// Where the transmitter's RC packets are taken, for the firmware (see `dualcam_fc::rc`).
+    #[arg(long, default_value = "127.0.0.1:9014")]
+    pub rc_listen: std::net::SocketAddr,
     /// How often the firmware is read back over MSP, Hz.
     #[arg(long, default_value_t = 20.0, value_parser = finite_in(1.0, 100.0))]
     pub status_hz: f64,
@@ -60,6 +64,10 @@ pub struct FcSummary {
     pub arms: u64,
     pub failsafe_entries: u64,
     pub last_arming_disable_flags: u32,
+    /// RC packets passed to the firmware, held back while it started, malformed.
+    pub rc_forwarded: u64,
+    pub rc_held_back: u64,
+    pub rc_malformed: u64,
 }
 
 dualcam_runtime::ports! {
@@ -88,6 +96,7 @@ struct Boxes {
 /// The process's state.
 pub struct FcService {
     sitl: Sitl,
+    gate: crate::rc::Gate,
     /// Read-backs from the MSP thread (the firmware answers MSP at its serial task's pace,
     /// tens of milliseconds: never inside the loop that carries the truth).
     readings: std::sync::mpsc::Receiver<anyhow::Result<FcStatus>>,
@@ -98,6 +107,7 @@ pub struct FcService {
     g: f64,
     outputs: [f64; 4],
     last_sim_s: Option<f64>,
+    last_position: [f64; 3],
     tick: Duration,
     started_ns: u64,
     status: FcStatus,
@@ -135,6 +145,7 @@ impl Service for FcService {
                 sitl::PORT_UART1
             );
         }
+        let gate = crate::rc::Gate::start(a.rc_listen, ([127, 0, 0, 1], sitl::PORT_RC).into())?;
         let mut sitl = Sitl::start(&a.sitl, &a.workdir)?;
         let mut port = Port::connect(sitl::PORT_UART1, Duration::from_secs(5))?;
         port.enter_cli()?;
@@ -152,7 +163,7 @@ impl Service for FcService {
         drop(port);
         let sitl = Sitl::start(&a.sitl, &a.workdir)?;
         let mut port = Port::connect(sitl::PORT_UART1, Duration::from_secs(5))?;
-        let api = port.request(dualcam_msp::MSP_API_VERSION, &[], Duration::from_secs(1))?;
+        let api = port.wait_answering(Duration::from_secs(10))?;
         let firmware = match api.as_slice() {
             [_, major, minor, ..] => format!("Betaflight SITL, MSP API {major}.{minor}"),
             _ => "Betaflight SITL".into(),
@@ -165,6 +176,8 @@ impl Service for FcService {
                 .context("the firmware lists no ARM mode")?,
             failsafe: ids.iter().position(|&b| b == BOX_FAILSAFE),
         };
+        // it answers MSP: its scheduler runs, its receiver is set up; RC may reach it now
+        gate.open();
         tracing::info!(%firmware, pid = sitl.pid(), log = %sitl.log.display(), "firmware configured and started");
         let (tx, readings) = std::sync::mpsc::sync_channel(4);
         let every = Duration::from_secs_f64(1.0 / a.status_hz);
@@ -177,6 +190,7 @@ impl Service for FcService {
         let now = now_ns();
         Ok(Self {
             sitl,
+            gate,
             readings,
             state_tx,
             motors_rx,
@@ -185,6 +199,7 @@ impl Service for FcService {
             g: vehicle.g,
             outputs: [0.0; 4],
             last_sim_s: None,
+            last_position: [0.0; 3],
             tick: Duration::from_secs_f64(1.0 / a.status_hz),
             started_ns: now,
             status: FcStatus::default(),
@@ -220,7 +235,12 @@ impl Service for FcService {
         Ok(Flow::Continue)
     }
 
-    fn finish(self, _: Exit, _: &FcPorts, _: &LoopCtx) -> anyhow::Result<FcSummary> {
+    fn finish(mut self, _: Exit, _: &FcPorts, _: &LoopCtx) -> anyhow::Result<FcSummary> {
+        use std::sync::atomic::Ordering::Relaxed;
+        let c = &self.gate.counts;
+        self.s.rc_forwarded = c.forwarded.load(Relaxed);
+        self.s.rc_held_back = c.held_back.load(Relaxed);
+        self.s.rc_malformed = c.malformed.load(Relaxed);
         Ok(self.s)
     }
 }
@@ -243,6 +263,7 @@ impl FcService {
             }
         }
         let sim_s = t.sim_time_ns as f64 * 1e-9;
+        self.last_position = t.position;
         let [yaw, pitch, roll] = t.yaw_pitch_roll;
         let r = rotation(yaw, pitch, roll);
         let v = Vector3::from(t.velocity);
@@ -323,6 +344,13 @@ impl FcService {
             self.s.failsafe_entries += 1;
             tracing::warn!("the firmware entered its failsafe");
         }
+        if st.arming_disable_flags != was.arming_disable_flags || st.link_up != was.link_up {
+            tracing::info!(
+                flags = %arming_flags(st.arming_disable_flags),
+                rc = ?&st.rc[..usize::from(st.rc_count)],
+                "the firmware's arming-disable flags"
+            );
+        }
         self.s.last_arming_disable_flags = st.arming_disable_flags;
         // ready: nothing but the arm switch (or being armed) keeps it from arming
         const ARM_SWITCH: u32 = 1 << 28;
@@ -334,6 +362,13 @@ impl FcService {
             self.s.ready_after_s = Some(s);
             tracing::info!(after_s = s, "the firmware is ready to arm");
         }
+        tracing::debug!(
+            position = ?self.last_position,
+            outputs = ?self.outputs,
+            attitude = ?st.attitude,
+            rc = ?&st.rc[..4],
+            "firmware"
+        );
         ports.status.send_copy(*st)?;
         Ok(())
     }
@@ -387,6 +422,55 @@ fn read_back(port: &mut Port, boxes: Boxes, timeout: Duration) -> anyhow::Result
     Ok(st)
 }
 
+/// Betaflight 4.6's names of its arming-disable flags, bit 0 first (`fc/runtime_config.c`).
+const ARMING_FLAG_NAMES: [&str; 29] = [
+    "NOGYRO",
+    "FAILSAFE",
+    "RXLOSS",
+    "NOT_DISARMED",
+    "BOXFAILSAFE",
+    "RUNAWAY",
+    "CRASH",
+    "THROTTLE",
+    "ANGLE",
+    "BOOTGRACE",
+    "NOPREARM",
+    "LOAD",
+    "CALIB",
+    "CLI",
+    "CMS",
+    "BST",
+    "MSP",
+    "PARALYZE",
+    "GPS",
+    "RESCUE_SW",
+    "DSHOT_TELEM",
+    "REBOOT_REQD",
+    "DSHOT_BBANG",
+    "NO_ACC_CAL",
+    "MOTOR_PROTO",
+    "FLIP_SWITCH",
+    "ALT_HOLD_SW",
+    "POS_HOLD_SW",
+    "ARM_SWITCH",
+];
+
+/// The arming-disable flags by name, as the firmware's CLI `status` shows them ("none" for 0).
+pub fn arming_flags(flags: u32) -> String {
+    if flags == 0 {
+        return "none".into();
+    }
+    (0..32)
+        .filter(|b| flags >> b & 1 == 1)
+        .map(|b| {
+            ARMING_FLAG_NAMES
+                .get(b)
+                .map_or_else(|| format!("bit{b}"), |n| (*n).to_string())
+        })
+        .collect::<Vec<_>>()
+        .join(" ")
+}
+
 /// The mode bits (first 32) and the arming-disable flags of an MSP_STATUS_EX reply.
 pub fn parse_status_ex(p: &[u8]) -> Option<(u32, u32)> {
     let modes = u32::from_le_bytes(p.get(6..10)?.try_into().ok()?);
@@ -409,6 +493,14 @@ mod tests {
         let boot = hex("6d0000002300020000000000000400001d0012000000000004");
         assert_eq!(parse_status_ex(&boot), Some((2, (1 << 12) | (1 << 9))));
         assert_eq!(parse_status_ex(&boot[..18]), None);
+    }
+
+    #[test]
+    fn arming_flags_are_named_as_the_firmware_names_them() {
+        assert_eq!(arming_flags(0), "none");
+        assert_eq!(arming_flags(4), "RXLOSS");
+        assert_eq!(arming_flags((1 << 12) | (1 << 9)), "BOOTGRACE CALIB");
+        assert_eq!(arming_flags((1 << 28) | (1 << 30)), "ARM_SWITCH bit30");
     }
 
     fn hex(s: &str) -> Vec<u8> {

@@ -24,6 +24,10 @@ pub const PORT_MOTORS: u16 = 9002;
 pub const PORT_STATE: u16 = 9003;
 /// UDP port the SITL reads RC on.
 pub const PORT_RC: u16 = 9004;
+/// Bytes of an RC packet (f64 stamp, 16 u16 channels; the transmitter's `sitl-rc` writes it).
+pub const RC_LEN: usize = 40;
+/// UDP port the bridge takes the transmitter's RC on, for the firmware ([`crate::rc`]).
+pub const PORT_RC_GATE: u16 = 9014;
 /// TCP port of the SITL's UART1 (MSP and CLI); UART n is 5760 + n.
 pub const PORT_UART1: u16 = 5761;
 

@@ -690,14 +690,19 @@ impl Actor {
             }
             let wake_at = tick_period.map_or(next_beat, |_| next_beat.min(next_tick));
             let mut timeout = Duration::from_nanos(wake_at.saturating_sub(now_ns()));
+            // a precise tick: the wait's timeout has millisecond steps, so the last stretch
+            // before the tick is slept (timer slack 1 µs); the inputs' pending events are
+            // handled first, without blocking (a tick faster than 500 Hz is always close)
+            let mut sleep_to: Option<u64> = None;
             if self.spec.precise_tick && tick_period.is_some() {
                 const CLOSE: Duration = Duration::from_millis(2);
                 if timeout < CLOSE {
-                    std::thread::sleep(timeout);
-                    continue;
+                    sleep_to = Some(wake_at);
+                    timeout = Duration::ZERO;
+                } else {
+                    // whole milliseconds, ending before the last stretch
+                    timeout = Duration::from_millis((timeout - CLOSE).as_millis() as u64 + 1);
                 }
-                // whole milliseconds, ending before the last stretch
-                timeout = Duration::from_millis((timeout - CLOSE).as_millis() as u64 + 1);
             }
 
             if inputs.is_empty() {
@@ -705,7 +710,12 @@ impl Actor {
                 // which acts on termination requests the same way
                 use iceoryx2::node::NodeWaitFailure;
                 match self.node.wait(timeout) {
-                    Ok(()) => continue,
+                    Ok(()) => {
+                        if let Some(at) = sleep_to {
+                            std::thread::sleep(Duration::from_nanos(at.saturating_sub(now_ns())));
+                        }
+                        continue;
+                    }
                     Err(NodeWaitFailure::TerminationRequest) => break Exit::Terminated,
                     // any signal interrupts the sleep; a second, zero-length wait tells a
                     // pending SIGTERM from another signal
@@ -751,6 +761,9 @@ impl Actor {
                 Ok(WaitSetRunResult::StopRequest) if stop => break Exit::Stopped,
                 Ok(_) => {}
                 Err(e) => return Err(ipc_err("waiting on the WaitSet", e)),
+            }
+            if let Some(at) = sleep_to {
+                std::thread::sleep(Duration::from_nanos(at.saturating_sub(now_ns())));
             }
         };
         self.ctx = ctx;
@@ -894,6 +907,57 @@ mod tests {
         );
         assert_eq!(in_loop, libc::SCHED_FIFO, "the loop at its priority");
         assert_eq!(reported, 3);
+    }
+
+    #[test]
+    fn a_precise_tick_faster_than_500_hz_still_handles_its_inputs() {
+        // a 960 Hz precise tick is always within the last stretch before the next tick: the
+        // loop slept there and never waited on its inputs (the plant of the firmware set
+        // never saw a rotor command)
+        let name = format!("precise{}", std::process::id());
+        let ipc = IpcArgs::isolated(&name, std::env::temp_dir().join(format!("dualcam-{name}/")));
+        let rt = RtArgs {
+            core: None,
+            priority: None,
+        };
+        let mut spec = ActorSpec::new("test", "test@precise");
+        spec.precise_tick = true;
+        let ipc2 = ipc.clone();
+        let (inputs, ticks) = std::thread::spawn(move || {
+            let mut actor = Actor::new(spec, &ipc2, &rt).unwrap();
+            let sub = actor
+                .subscriber::<Heartbeat>("probe", Qos::STREAM, None)
+                .unwrap();
+            let publisher = actor.publisher::<Heartbeat>("probe", Qos::STREAM).unwrap();
+            let (mut inputs, mut ticks) = (0u32, 0u32);
+            actor
+                .run(&[&sub], Some(Duration::from_secs_f64(1.0 / 960.0)), |_, wake| {
+                    match wake {
+                        Wake::Input(0) => {
+                            sub.drain(|_| inputs += 1);
+                        }
+                        Wake::Tick => {
+                            ticks += 1;
+                            if ticks % 10 == 0 {
+                                publisher.send_copy(Heartbeat::default()).unwrap();
+                            }
+                        }
+                        _ => {}
+                    }
+                    if inputs >= 5 || ticks >= 5000 {
+                        Flow::Stop
+                    } else {
+                        Flow::Continue
+                    }
+                })
+                .unwrap();
+            drop(actor);
+            (inputs, ticks)
+        })
+        .join()
+        .unwrap();
+        cleanup::remove_deployment_files(&ipc);
+        assert!(inputs >= 5, "{inputs} inputs handled in {ticks} ticks");
     }
 
     #[test]

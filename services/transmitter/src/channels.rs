@@ -8,6 +8,8 @@
 //! AUX channels sit at min.
 
 use dualcam_ipc::AttitudeSetpoint;
+
+pub use crate::arming::Arm;
 use dualcam_model::{InputLimits, QuadParams};
 use serde::Deserialize;
 
@@ -198,8 +200,12 @@ impl ChannelMap {
         u: &[f64; 4],
         att: Option<(&AttitudeSetpoint, &QuadParams)>,
         limits: &InputLimits,
-        armed: bool,
+        arm: impl Into<Arm>,
     ) -> Vec<u16> {
+        let arm = arm.into();
+        // the sticks carry the command only when armed; the switch is on while arming too
+        let armed = arm == Arm::On;
+        let switch = arm != Arm::Off;
         let angle = match (self.setpoints, att) {
             (Setpoints::Angle(m), Some((a, p))) => {
                 let (roll, pitch, yaw_rate) = if a.valid == 1 {
@@ -237,7 +243,7 @@ impl ChannelMap {
                         Role::Roll if armed => ((u[2] / limits.hi[2]).clamp(-1.0, 1.0), false),
                         Role::Yaw if armed => ((u[3] / limits.hi[3]).clamp(-1.0, 1.0), false),
                         Role::Pitch | Role::Roll | Role::Yaw => (0.0, false),
-                        Role::Aux(1) => (if armed { 1.0 } else { 0.0 }, true),
+                        Role::Aux(1) => (if switch { 1.0 } else { 0.0 }, true),
                         Role::Aux(_) => (0.0, true),
                     },
                 };
@@ -307,6 +313,9 @@ mod tests {
         // disarmed: throttle low, arm switch off, whatever the set-point
         let off = map.channels_for(&u, Some((&att, &p)), &limits, false);
         assert_eq!((off[2], off[4]), (1000, 1000));
+        // arming: the switch on, the throttle still low, the sticks centred
+        let arming = map.channels_for(&u, Some((&att, &p)), &limits, Arm::Arming);
+        assert_eq!(arming[..5], [1500, 1500, 1000, 1500, 2000]);
         // rotor outputs ignore the set-point
         let rotor = ChannelMap::parse("AETR1234").unwrap();
         assert_eq!(

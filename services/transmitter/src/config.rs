@@ -26,7 +26,10 @@
 //! setpoints = "rotor"        # rotor (u1..u4 as sticks) | angle (a flight controller's
 //!                            # angle mode: angle-limit-deg, yaw-rate-dps, motor-idle,
 //!                            # min-check describe the firmware)
-//! # port = "udp:127.0.0.1:9004" with protocol = "sitl-rc": the Betaflight SITL's RC input
+//! arming = "switch"          # switch (AUX1 follows the armed state) | fc-status (the arm
+//!                            # sequence a firmware accepts, paced by fc/status: see arming.rs)
+//! # port = "udp:127.0.0.1:9014" with protocol = "sitl-rc": the Betaflight SITL's RC input,
+//! # through dualcam-fc's gate
 //! ```
 
 use std::path::Path;
@@ -35,6 +38,7 @@ use dualcam_model::config::ConfigError;
 use serde::Deserialize;
 
 use crate::arbiter::ArbiterConfig;
+use crate::arming::Arming;
 use crate::channels::{AngleMode, Calibration, ChannelMap, Setpoints};
 use crate::serial::Protocol;
 
@@ -126,6 +130,8 @@ pub struct SerialSection {
     /// thrust-to-throttle map.
     pub motor_idle: Option<f64>,
     pub min_check: Option<u16>,
+    /// How the firmware is armed: "switch" (the default) or "fc-status".
+    pub arming: Option<String>,
 }
 
 fn default_rate() -> f64 {
@@ -147,6 +153,7 @@ pub struct SerialOutput {
     pub rate_hz: f64,
     pub map: ChannelMap,
     pub write_timeout_ms: u64,
+    pub arming: Arming,
 }
 
 /// The configuration, checked.
@@ -309,7 +316,18 @@ impl ConfigFile {
             if protocol != Protocol::Crsf && map.roles.len() > 16 {
                 return Err(format!("{at}.map: MSP carries at most 16 channels"));
             }
+            let arming = match s.arming.as_deref() {
+                None | Some("switch") => Arming::Switch,
+                Some("fc-status") => Arming::FcStatus,
+                Some(other) => {
+                    return Err(format!(
+                        "{at}.arming = {other:?}: use \"switch\" (AUX1 follows the armed state) \
+                         or \"fc-status\" (the arm sequence, paced by dualcam-fc's fc/status)"
+                    ));
+                }
+            };
             serial.push(SerialOutput {
+                arming,
                 port: s.port,
                 protocol,
                 baud,
@@ -411,6 +429,10 @@ mod tests {
                 "listed twice",
             ),
             ("[arbiter]\nhold-s = \"long\"", "text:2: "),
+            (
+                "[[serial]]\nport = \"/dev/x\"\nprotocol = \"crsf\"\narming = \"auto\"",
+                "serial[0] (/dev/x).arming = \"auto\": use \"switch\"",
+            ),
         ];
         for (text, want) in cases {
             let e = parse(text).unwrap_err();
@@ -426,6 +448,11 @@ mod tests {
         let hw = load(&dir.join("hardware.toml")).unwrap();
         assert!(!hw.sim_link && !hw.armed);
         assert_eq!(hw.serial.len(), 2);
+        assert!(hw.serial.iter().all(|s| s.arming == Arming::Switch));
+        let bf = load(&dir.join("betaflight.toml")).unwrap();
+        assert!(!bf.sim_link && bf.armed);
+        assert_eq!(bf.serial[0].protocol, Protocol::SitlRc);
+        assert_eq!(bf.serial[0].arming, Arming::FcStatus);
     }
 
     #[test]

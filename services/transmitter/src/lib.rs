@@ -2,6 +2,7 @@
 //!
 //! - [`arbiter`]: active-generation forwarding with an exact switch at a frame seq, eq. (32)
 //!   limits, a rate limit, NaN rejection, the watchdog failsafe and arming;
+//! - [`arming`]: the arm sequence a flight controller accepts, paced by its read-back;
 //! - [`channels`]: u1..u4 to RC channels through a channel map and calibrations;
 //! - [`msp`]: MultiWii Serial Protocol v1 and v2, MSP_SET_RAW_RC;
 //! - [`crsf`]: CRSF RC-channels frames;
@@ -12,6 +13,7 @@
 //! - [`service`]: the `dualcam-transmitter` process.
 
 pub mod arbiter;
+pub mod arming;
 pub mod channels;
 pub mod config;
 pub use dualcam_msp::crc;

@@ -16,7 +16,7 @@ use std::path::PathBuf;
 use std::time::Duration;
 
 use dualcam_ipc::{
-    Actuation, ControlCommand, ControlOp, PoseEstimate, Trace, TransmitterControl,
+    Actuation, ControlCommand, ControlOp, FcStatus, PoseEstimate, Trace, TransmitterControl,
     TransmitterStatus, names,
 };
 use dualcam_model::vehicle::{QuadParams, forces_from_inputs, saturate_forces};
@@ -29,6 +29,7 @@ use dualcam_runtime::{
 use serde::Serialize;
 
 use crate::arbiter::{Arbiter, Phase};
+use crate::arming::{Arm, ArmSequence, Arming, FcView, SequenceConfig};
 use crate::config::{self, Config, SerialOutput};
 use crate::rate::FrameClock;
 use crate::serial::{LinkState, SerialLink};
@@ -97,6 +98,13 @@ impl TransmitterArgs {
     fn sim_link(&self) -> bool {
         self.config.as_ref().is_none_or(|c| c.sim_link)
     }
+
+    /// An output arms its firmware through the sequence paced by `fc/status`.
+    fn fc_status(&self) -> bool {
+        self.config
+            .as_ref()
+            .is_some_and(|c| c.serial.iter().any(|s| s.arming == Arming::FcStatus))
+    }
 }
 
 /// What the transmitter did, printed as one JSON line when it ends.
@@ -117,6 +125,10 @@ pub struct TransmitterSummary {
     /// Each serial output's frame schedule: its port, frames sent, frame slots that passed
     /// without a frame (the host stalled), and the rate achieved over the run.
     pub serial_rates: Vec<OutputRate>,
+    /// The arm sequence (outputs with `arming = "fc-status"`): times the switch went on to
+    /// arm, and times the firmware disarmed itself.
+    pub arm_attempts: u64,
+    pub firmware_disarms: u64,
     pub control_requests: u64,
     pub control_refused: u64,
     pub latency_us: std::collections::BTreeMap<String, Percentiles>,
@@ -140,6 +152,10 @@ struct Tx {
     attitude: dualcam_ipc::AttitudeSetpoint,
     arbiter: Arbiter,
     outputs: Vec<Output>,
+    /// The arm sequence of the outputs with `arming = "fc-status"`, and the firmware's newest
+    /// reading.
+    sequence: ArmSequence,
+    fc: Option<FcView>,
     last_trace: Trace,
     actuations: u64,
     failsafe_frames: u64,
@@ -261,17 +277,47 @@ impl Tx {
         let limits = *self.arbiter.limits();
         let att = self.setpoint();
         if command {
-            for o in &mut self.outputs {
+            for i in 0..self.outputs.len() {
+                let arm = self.arm_of(&self.outputs[i]);
+                let o = &mut self.outputs[i];
                 if o.clock.on_command(now) {
-                    let channels =
-                        o.cfg
-                            .map
-                            .channels_for(&u, Some((&att, &self.p)), &limits, armed);
+                    let channels = o
+                        .cfg
+                        .map
+                        .channels_for(&u, Some((&att, &self.p)), &limits, arm);
                     write_output(o, &channels, now);
                 }
             }
         }
         now_ns()
+    }
+
+    /// What an output's arm switch and throttle carry.
+    fn arm_of(&self, o: &Output) -> Arm {
+        match o.cfg.arming {
+            Arming::Switch => self.arbiter.armed().into(),
+            Arming::FcStatus => self.sequence.arm(),
+        }
+    }
+
+    /// Takes the firmware's newest reading and advances the arm sequence.
+    fn on_fc_status(&mut self, st: Option<&FcStatus>, now: u64) {
+        if let Some(st) = st {
+            self.fc = Some(FcView {
+                stamp_ns: st.stamp_ns,
+                link_up: st.link_up == 1,
+                armed: st.armed == 1,
+                flags: st.arming_disable_flags,
+            });
+        }
+        let before = self.sequence.arm();
+        let arm = self
+            .sequence
+            .update(self.arbiter.armed(), self.fc.as_ref(), now);
+        if arm != before {
+            self.status_dirty = true;
+            tracing::info!(?arm, fc = ?self.fc, "arm sequence");
+        }
     }
 
     /// The set-point for angle-mode outputs: the last command's while commands flow, level
@@ -287,16 +333,17 @@ impl Tx {
     /// Keeps every serial output at its rate: a waiting command, or the current values again
     /// (the last command's, the failsafe's, or the disarmed ones).
     fn keep_alive(&mut self, now: u64) {
-        let armed = self.arbiter.armed();
         let u = self.arbiter.output();
         let limits = *self.arbiter.limits();
         let att = self.setpoint();
-        for o in &mut self.outputs {
+        for i in 0..self.outputs.len() {
+            let arm = self.arm_of(&self.outputs[i]);
+            let o = &mut self.outputs[i];
             if o.clock.on_tick(now) {
                 let channels = o
                     .cfg
                     .map
-                    .channels_for(&u, Some((&att, &self.p)), &limits, armed);
+                    .channels_for(&u, Some((&att, &self.p)), &limits, arm);
                 write_output(o, &channels, now);
             }
         }
@@ -338,6 +385,10 @@ dualcam_runtime::ports! {
             Control => control: TransmitterControl = names::TRANSMITTER_CONTROL, Qos::MULTI;
             /// Poses, for the altitude of the failsafe's cut.
             Pose => pose: PoseEstimate = names::POSE, Qos::STREAM;
+        }
+        polled {
+            /// The flight controller's firmware as read back, for the arm sequence.
+            fc_status: FcStatus = names::FC_STATUS, Qos::LATEST, when a.fc_status();
         }
         outputs {
             /// Arming, phase, generations and counters.
@@ -435,6 +486,8 @@ impl Service for TransmitterService {
                 attitude: Default::default(),
                 arbiter,
                 outputs,
+                sequence: ArmSequence::new(SequenceConfig::default()),
+                fc: None,
                 last_trace: Trace::default(),
                 actuations: 0,
                 failsafe_frames: 0,
@@ -514,6 +567,9 @@ impl Service for TransmitterService {
                 }
             }
             Event::Tick => {
+                if let Some(sub) = &ports.fc_status {
+                    tx.on_fc_status(sub.latest().as_ref(), now);
+                }
                 let phase_before = tx.arbiter.phase();
                 if let Some(u) = tx.arbiter.tick(t) {
                     let trace = Trace::new(tx.last_trace.seq, 0);
@@ -600,6 +656,8 @@ impl Service for TransmitterService {
                     }
                 })
                 .collect(),
+            arm_attempts: tx.sequence.attempts,
+            firmware_disarms: tx.sequence.firmware_disarms,
             control_requests: tx.control_requests,
             control_refused: tx.control_refused,
             latency_us,

@@ -1,0 +1,145 @@
+//! The RC gate: the transmitter's RC packets reach the SITL's RC input (UDP 9004) only once
+//! the firmware has finished its start-up.
+//!
+//! Why a gate: the SITL takes its receiver from the first RC packet it gets (`sitl.c`,
+//! `udpRCThread`, once per process), and the firmware's `rxInit` then resets the receiver to
+//! the configured one (MSP). A packet that arrives during the boot is lost for good: the
+//! firmware never reads the UDP channels and reports RXLOSS until it is restarted. A radio
+//! receiver on a real board has no such race; the gate removes it from the simulation. It
+//! closes whenever the bridge restarts the firmware and opens when the firmware answers MSP
+//! (its scheduler runs, so `rxInit` is behind it).
+
+use std::net::{SocketAddr, UdpSocket};
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+use std::time::Duration;
+
+use anyhow::Context;
+
+use crate::sitl;
+
+/// What the gate did, shared with the service.
+#[derive(Debug, Default)]
+pub struct GateCounts {
+    /// Packets passed to the firmware.
+    pub forwarded: AtomicU64,
+    /// Packets that arrived while the firmware was starting, not passed.
+    pub held_back: AtomicU64,
+    /// Datagrams of the wrong size (not an RC packet), not passed.
+    pub malformed: AtomicU64,
+}
+
+/// The gate's handle: open it, read its counts.
+#[derive(Clone)]
+pub struct Gate {
+    open: Arc<AtomicBool>,
+    /// Its counts.
+    pub counts: Arc<GateCounts>,
+    /// Where it listens.
+    pub listen: SocketAddr,
+}
+
+impl Gate {
+    /// Binds `listen` and starts the thread that forwards to the SITL's RC input on
+    /// `firmware`. Closed until [`Gate::open`].
+    pub fn start(listen: SocketAddr, firmware: SocketAddr) -> anyhow::Result<Self> {
+        let rx = UdpSocket::bind(listen).with_context(|| {
+            format!(
+                "binding UDP {listen} for the transmitter's RC packets (is another dualcam-fc \
+                 running? choose another port with --rc-listen and the transmitter's port)"
+            )
+        })?;
+        // a timeout, so the thread notices a closed service
+        rx.set_read_timeout(Some(Duration::from_millis(100)))?;
+        let tx = UdpSocket::bind(("127.0.0.1", 0))?;
+        tx.connect(firmware)?;
+        let gate = Self {
+            open: Arc::new(AtomicBool::new(false)),
+            counts: Arc::default(),
+            listen: rx.local_addr()?,
+        };
+        let g = gate.clone();
+        std::thread::Builder::new()
+            .name("fc-rc".into())
+            .spawn(move || g.forward(&rx, &tx))?;
+        Ok(gate)
+    }
+
+    /// Lets packets through.
+    pub fn open(&self) {
+        self.open.store(true, Ordering::Release);
+    }
+
+    /// Holds packets back (the firmware is restarting).
+    pub fn close(&self) {
+        self.open.store(false, Ordering::Release);
+    }
+
+    /// The thread: until the last other handle is gone.
+    fn forward(&self, rx: &UdpSocket, tx: &UdpSocket) {
+        let mut buf = [0u8; 256];
+        while Arc::strong_count(&self.open) > 1 {
+            let Ok(n) = rx.recv(&mut buf) else {
+                continue;
+            };
+            let c = &self.counts;
+            if n != sitl::RC_LEN {
+                c.malformed.fetch_add(1, Ordering::Relaxed);
+            } else if !self.open.load(Ordering::Acquire) {
+                c.held_back.fetch_add(1, Ordering::Relaxed);
+            } else if tx.send(&buf[..n]).is_ok() {
+                c.forwarded.fetch_add(1, Ordering::Relaxed);
+            }
+            // a refused send: the firmware's socket is gone (it is restarting); the next
+            // packet tries again
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn packet(v: u16) -> Vec<u8> {
+        let mut p = 0.5f64.to_le_bytes().to_vec();
+        for _ in 0..16 {
+            p.extend_from_slice(&v.to_le_bytes());
+        }
+        p
+    }
+
+    #[test]
+    fn holds_back_until_open_then_forwards_whole_packets_only() {
+        let firmware = UdpSocket::bind("127.0.0.1:0").unwrap();
+        firmware
+            .set_read_timeout(Some(Duration::from_secs(2)))
+            .unwrap();
+        let gate = Gate::start(
+            "127.0.0.1:0".parse().unwrap(),
+            firmware.local_addr().unwrap(),
+        )
+        .unwrap();
+        let radio = UdpSocket::bind("127.0.0.1:0").unwrap();
+        radio.connect(gate.listen).unwrap();
+        radio.send(&packet(1000)).unwrap();
+        // the gate counts what it holds back: wait for it, not for a time
+        while gate.counts.held_back.load(Ordering::Relaxed) == 0 {
+            std::thread::yield_now();
+        }
+        gate.open();
+        radio.send(&packet(1500)[..20]).unwrap();
+        radio.send(&packet(1600)).unwrap();
+        let mut buf = [0u8; 64];
+        let n = firmware.recv(&mut buf).unwrap();
+        assert_eq!(&buf[..n], &packet(1600)[..]);
+        assert_eq!(gate.counts.malformed.load(Ordering::Relaxed), 1);
+        assert_eq!(gate.counts.forwarded.load(Ordering::Relaxed), 1);
+        gate.close();
+        radio.send(&packet(1700)).unwrap();
+        while gate.counts.held_back.load(Ordering::Relaxed) < 2 {
+            std::thread::yield_now();
+        }
+        firmware.set_nonblocking(true).unwrap();
+        assert!(firmware.recv(&mut buf).is_err(), "a closed gate passed a packet");
+    }
+}
