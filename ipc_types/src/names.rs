@@ -20,6 +20,10 @@ pub const COMMAND: &str = "command";
 pub const CONTROLLER_STATE: &str = "controller/state";
 /// Rotor forces from the transmitter's sim link to the plant.
 pub const ACTUATION: &str = "actuation";
+/// Every command the transmitter forwarded, as it went out ([`crate::Actuation`], its trace
+/// stamped `transmitted_ns`), whatever its outputs (sim link, serial, a firmware's RC
+/// input): the source of the end-to-end latency.
+pub const TRANSMITTED: &str = "transmitted";
 /// The transmitter's control channel: [`crate::TransmitterControl`].
 pub const TRANSMITTER_CONTROL: &str = "transmitter/control";
 /// The transmitter's status: [`crate::TransmitterStatus`].

@@ -10,8 +10,9 @@
 //! (its scheduler runs, so `rxInit` is behind it).
 
 use std::net::{SocketAddr, UdpSocket};
-use std::sync::Arc;
+use std::collections::VecDeque;
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+use std::sync::{Arc, Mutex};
 use std::time::Duration;
 
 use anyhow::Context;
@@ -27,7 +28,19 @@ pub struct GateCounts {
     pub held_back: AtomicU64,
     /// Datagrams of the wrong size (not an RC packet), not passed.
     pub malformed: AtomicU64,
+    /// Read-backs of the firmware's channels (MSP_RC) equal to a packet just passed, and
+    /// read-backs equal to none of them.
+    pub readback_matched: AtomicU64,
+    pub readback_unmatched: AtomicU64,
 }
+
+/// How many passed packets a read-back is compared with (0.3 s at 100 Hz: the read-back
+/// lags the packets by up to its own period).
+const RECENT: usize = 32;
+
+/// The channels compared: sticks and AUX1..4 (the firmware reads all 16; the rest are ours
+/// unused).
+pub const COMPARED: usize = 8;
 
 /// The gate's handle: open it, read its counts.
 #[derive(Clone)]
@@ -37,6 +50,7 @@ pub struct Gate {
     pub counts: Arc<GateCounts>,
     /// Where it listens.
     pub listen: SocketAddr,
+    recent: Arc<Mutex<VecDeque<[u16; COMPARED]>>>,
 }
 
 impl Gate {
@@ -57,6 +71,7 @@ impl Gate {
             open: Arc::new(AtomicBool::new(false)),
             counts: Arc::default(),
             listen: rx.local_addr()?,
+            recent: Arc::default(),
         };
         let g = gate.clone();
         std::thread::Builder::new()
@@ -75,6 +90,41 @@ impl Gate {
         self.open.store(false, Ordering::Release);
     }
 
+    /// Compares the channels the firmware reads (its MSP_RC reply, in its order: roll,
+    /// pitch, yaw, throttle, AUX1 …) with the packets just passed (ours: roll, pitch,
+    /// throttle, yaw, AUX1 … with the `AETR1234` map) and counts the result. Nothing is
+    /// counted before the first packet passed.
+    pub fn check_readback(&self, rc: &[u16]) -> Option<bool> {
+        let recent = self.recent.lock().unwrap_or_else(|e| e.into_inner());
+        if recent.is_empty() || rc.len() < COMPARED {
+            return None;
+        }
+        let mut fw = [0u16; COMPARED];
+        fw.copy_from_slice(&rc[..COMPARED]);
+        // AETR: the packet's channel 3 is throttle, 4 yaw; the firmware lists yaw, then throttle
+        fw.swap(2, 3);
+        let hit = recent.iter().any(|p| *p == fw);
+        let c = &self.counts;
+        if hit {
+            c.readback_matched.fetch_add(1, Ordering::Relaxed);
+        } else {
+            c.readback_unmatched.fetch_add(1, Ordering::Relaxed);
+        }
+        Some(hit)
+    }
+
+    fn remember(&self, packet: &[u8]) {
+        let mut ch = [0u16; COMPARED];
+        for (i, c) in ch.iter_mut().enumerate() {
+            *c = u16::from_le_bytes([packet[8 + 2 * i], packet[9 + 2 * i]]);
+        }
+        let mut recent = self.recent.lock().unwrap_or_else(|e| e.into_inner());
+        if recent.len() == RECENT {
+            recent.pop_front();
+        }
+        recent.push_back(ch);
+    }
+
     /// The thread: until the last other handle is gone.
     fn forward(&self, rx: &UdpSocket, tx: &UdpSocket) {
         let mut buf = [0u8; 256];
@@ -89,6 +139,7 @@ impl Gate {
                 c.held_back.fetch_add(1, Ordering::Relaxed);
             } else if tx.send(&buf[..n]).is_ok() {
                 c.forwarded.fetch_add(1, Ordering::Relaxed);
+                self.remember(&buf[..n]);
             }
             // a refused send: the firmware's socket is gone (it is restarting); the next
             // packet tries again
@@ -132,6 +183,10 @@ mod tests {
         let mut buf = [0u8; 64];
         let n = firmware.recv(&mut buf).unwrap();
         assert_eq!(&buf[..n], &packet(1600)[..]);
+        // counted just after the send
+        while gate.counts.forwarded.load(Ordering::Relaxed) == 0 {
+            std::thread::yield_now();
+        }
         assert_eq!(gate.counts.malformed.load(Ordering::Relaxed), 1);
         assert_eq!(gate.counts.forwarded.load(Ordering::Relaxed), 1);
         gate.close();
@@ -141,5 +196,47 @@ mod tests {
         }
         firmware.set_nonblocking(true).unwrap();
         assert!(firmware.recv(&mut buf).is_err(), "a closed gate passed a packet");
+        // the firmware's read-back (yaw before throttle) against what passed
+        let mut fw = [1600u16; 16];
+        assert_eq!(gate.check_readback(&fw), Some(true));
+        fw[3] = 1601;
+        assert_eq!(gate.check_readback(&fw), Some(false));
+        assert_eq!(gate.check_readback(&fw[..4]), None);
+        assert_eq!(gate.counts.readback_matched.load(Ordering::Relaxed), 1);
+        assert_eq!(gate.counts.readback_unmatched.load(Ordering::Relaxed), 1);
+    }
+
+    #[test]
+    fn the_readback_is_compared_in_the_firmwares_channel_order() {
+        let firmware = UdpSocket::bind("127.0.0.1:0").unwrap();
+        firmware
+            .set_read_timeout(Some(Duration::from_secs(2)))
+            .unwrap();
+        let gate = Gate::start(
+            "127.0.0.1:0".parse().unwrap(),
+            firmware.local_addr().unwrap(),
+        )
+        .unwrap();
+        assert_eq!(gate.check_readback(&[1500; 16]), None, "nothing passed yet");
+        gate.open();
+        // ours: A E T R 1 2 3 4
+        let mut p = 0.0f64.to_le_bytes().to_vec();
+        for v in [1510u16, 1490, 1300, 1520, 2000, 1000, 1000, 1000] {
+            p.extend_from_slice(&v.to_le_bytes());
+        }
+        p.resize(sitl::RC_LEN, 0);
+        let radio = UdpSocket::bind("127.0.0.1:0").unwrap();
+        radio.send_to(&p, gate.listen).unwrap();
+        let mut buf = [0u8; 64];
+        firmware.recv(&mut buf).unwrap();
+        // remembered just after the send
+        while gate.counts.forwarded.load(Ordering::Relaxed) == 0 {
+            std::thread::yield_now();
+        }
+        // the firmware's: roll, pitch, yaw, throttle, AUX1 …
+        let fw = [1510, 1490, 1520, 1300, 2000, 1000, 1000, 1000, 1500];
+        assert_eq!(gate.check_readback(&fw), Some(true));
+        let swapped = [1510, 1490, 1300, 1520, 2000, 1000, 1000, 1000];
+        assert_eq!(gate.check_readback(&swapped), Some(false));
     }
 }

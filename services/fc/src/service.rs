@@ -68,6 +68,10 @@ pub struct FcSummary {
     pub rc_forwarded: u64,
     pub rc_held_back: u64,
     pub rc_malformed: u64,
+    /// Read-backs of the firmware's channels (MSP_RC) equal to a packet the gate had just
+    /// passed, and read-backs equal to none.
+    pub rc_readback_matched: u64,
+    pub rc_readback_unmatched: u64,
 }
 
 dualcam_runtime::ports! {
@@ -181,9 +185,10 @@ impl Service for FcService {
         tracing::info!(%firmware, pid = sitl.pid(), log = %sitl.log.display(), "firmware configured and started");
         let (tx, readings) = std::sync::mpsc::sync_channel(4);
         let every = Duration::from_secs_f64(1.0 / a.status_hz);
+        let g = gate.clone();
         std::thread::Builder::new()
             .name("fc-msp".into())
-            .spawn(move || read_back_loop(port, boxes, every, tx))?;
+            .spawn(move || read_back_loop(port, boxes, every, &g, tx))?;
         let state_tx = UdpSocket::bind(("127.0.0.1", 0))?;
         state_tx.connect(("127.0.0.1", sitl::PORT_STATE))?;
         let vehicle = a.rig.get().vehicle;
@@ -241,6 +246,8 @@ impl Service for FcService {
         self.s.rc_forwarded = c.forwarded.load(Relaxed);
         self.s.rc_held_back = c.held_back.load(Relaxed);
         self.s.rc_malformed = c.malformed.load(Relaxed);
+        self.s.rc_readback_matched = c.readback_matched.load(Relaxed);
+        self.s.rc_readback_unmatched = c.readback_unmatched.load(Relaxed);
         Ok(self.s)
     }
 }
@@ -379,11 +386,15 @@ fn read_back_loop(
     mut port: Port,
     boxes: Boxes,
     every: Duration,
+    gate: &crate::rc::Gate,
     tx: std::sync::mpsc::SyncSender<anyhow::Result<FcStatus>>,
 ) {
     loop {
         let t0 = std::time::Instant::now();
         let r = read_back(&mut port, boxes, Duration::from_millis(500));
+        if let Ok(st) = &r {
+            gate.check_readback(&st.rc[..usize::from(st.rc_count)]);
+        }
         if matches!(
             tx.try_send(r),
             Err(std::sync::mpsc::TrySendError::Disconnected(_))

@@ -50,7 +50,7 @@ pub fn supervisor_node() -> Node {
             sub::<Heartbeat>(names::HEARTBEAT, Qos::HEARTBEAT),
             sub::<PlantState>(names::PLANT, Qos::STREAM),
             sub::<PoseEstimate>(names::POSE, Qos::STREAM),
-            sub::<Actuation>(names::ACTUATION, Qos::STREAM),
+            sub::<Actuation>(names::TRANSMITTED, Qos::STREAM),
             sub::<ControlCommand>(names::COMMAND, Qos::MULTI),
             sub::<TransmitterStatus>(names::TRANSMITTER_STATUS, Qos::LATEST),
             PortDecl::new::<TransmitterControl>(

@@ -1,5 +1,5 @@
 //! Metrics and status while the set runs: the tracking error of the poses against the
-//! plant's truth, the latency histograms from the transmitter's actuations, each service's
+//! plant's truth, the latency histograms from what the transmitter sent (`transmitted`), each service's
 //! loop rate, the control service's status table and the console's status line.
 
 use std::collections::VecDeque;
@@ -72,7 +72,7 @@ impl Metrics {
         }
     }
 
-    /// An actuation: its trace goes into the latency histograms.
+    /// A command as the transmitter sent it: its trace goes into the latency histograms.
     pub fn on_actuation(&mut self, a: &Actuation) {
         if a.trace.capture_ns != 0 {
             self.latency.record(&a.trace);

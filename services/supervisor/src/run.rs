@@ -418,7 +418,7 @@ impl<'a> Supervisor<'a> {
             beats: open_subscriber(&node, d, names::HEARTBEAT, Qos::HEARTBEAT, None)?,
             truth: open_subscriber(&node, d, names::PLANT, Qos::STREAM, None)?,
             poses: open_subscriber(&node, d, names::POSE, Qos::STREAM, None)?,
-            acts: open_subscriber(&node, d, names::ACTUATION, Qos::STREAM, None)?,
+            acts: open_subscriber(&node, d, names::TRANSMITTED, Qos::STREAM, None)?,
             commands: open_subscriber(&node, d, names::COMMAND, Qos::MULTI, None)?,
             tx_control: open_publisher(&node, d, names::TRANSMITTER_CONTROL, Qos::MULTI)?,
             tx_status: open_subscriber(&node, d, names::TRANSMITTER_STATUS, Qos::LATEST, None)?,

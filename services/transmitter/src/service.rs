@@ -395,6 +395,8 @@ dualcam_runtime::ports! {
             status: TransmitterStatus = names::TRANSMITTER_STATUS, Qos::LATEST;
             /// The simulated vehicle link (rotor forces to the plant).
             actuation: Actuation = names::ACTUATION, Qos::STREAM, when a.sim_link();
+            /// Every forwarded command as it went out, whatever the outputs (the latency).
+            transmitted: Actuation = names::TRANSMITTED, Qos::STREAM;
         }
     }
 }
@@ -547,6 +549,17 @@ impl Service for TransmitterService {
                         tx.attitude = cmd.attitude;
                         let mut trace = cmd.trace;
                         trace.transmitted_ns = tx.emit(u, trace, ports.actuation.as_ref(), true);
+                        let sent = Actuation {
+                            trace,
+                            generation: tx.arbiter.active(),
+                            armed: u8::from(tx.arbiter.armed()),
+                            phase: tx.arbiter.phase() as u8,
+                            u,
+                            forces: [0.0; 4],
+                        };
+                        if let Err(e) = ports.transmitted.send_copy(sent) {
+                            tracing::warn!("transmitted: {e}");
+                        }
                         timer.record(cmd.trace.controlled_ns, t0, trace.transmitted_ns);
                         latency.record(&trace);
                         tx.last_trace = trace;

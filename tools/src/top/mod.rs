@@ -6,7 +6,7 @@
 //! a swap and stop the set, each after a y/n.
 //!
 //! It reads the supervisor's control service (`Status`, as `dualcam status` does), the
-//! loop's `actuation`, `pose`, `controller/state` and `transmitter/status` through
+//! loop's `transmitted`, `pose`, `controller/state` and `transmitter/status` through
 //! subscribers of its own (it publishes nothing), each pid's CPU time from `/proc`, and the
 //! run's `events.log`. The state and the keys are [`model`], the drawing [`view`]; this
 //! module is the I/O.
@@ -72,7 +72,7 @@ struct Feeds {
 impl Feeds {
     fn open(node: &Node<ipc::Service>, deployment: &str) -> Self {
         Self {
-            actuation: open_subscriber(node, deployment, names::ACTUATION, Qos::STREAM, None).ok(),
+            actuation: open_subscriber(node, deployment, names::TRANSMITTED, Qos::STREAM, None).ok(),
             pose: open_subscriber(node, deployment, names::POSE, Qos::STREAM, None).ok(),
             controller: open_subscriber(
                 node,
