@@ -6,6 +6,7 @@
 
 mod bench;
 mod estimator;
+mod firmware;
 mod flight;
 mod fuzz;
 mod hardening;

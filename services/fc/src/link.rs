@@ -210,7 +210,11 @@ impl Port {
     pub fn wait_answering(&mut self, timeout: Duration) -> anyhow::Result<Vec<u8>> {
         let end = Instant::now() + timeout;
         loop {
-            match self.request(dualcam_msp::MSP_API_VERSION, &[], Duration::from_millis(250)) {
+            match self.request(
+                dualcam_msp::MSP_API_VERSION,
+                &[],
+                Duration::from_millis(250),
+            ) {
                 Ok(p) => return Ok(p),
                 Err(e) if Instant::now() >= end => {
                     return Err(e.context(format!(

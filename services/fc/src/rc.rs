@@ -8,9 +8,18 @@
 //! receiver on a real board has no such race; the gate removes it from the simulation. It
 //! closes whenever the bridge restarts the firmware and opens when the firmware answers MSP
 //! (its scheduler runs, so `rxInit` is behind it).
+//!
+//! The gate is also the receiver's link-loss detection, which the SITL's RC input lacks: it
+//! reports every frame complete, for ever, so when the transmitter stops (killed, say) the
+//! firmware flies on with the last sticks and never fails safe. A real receiver knows its
+//! link is lost; one set to send failsafe positions tells the firmware through a switch.
+//! [`LossDetector`] does that: after [`SILENCE_NS`] without a packet the gate sends the last
+//! channels with AUX3 high, Betaflight's FAILSAFE mode switch ([`crate::setup`] puts it
+//! there, `failsafe_switch_mode = STAGE2`: the firmware's failsafe procedure at once), every
+//! [`FAILSAFE_REPEAT_NS`] until the transmitter is heard again.
 
-use std::net::{SocketAddr, UdpSocket};
 use std::collections::VecDeque;
+use std::net::{SocketAddr, UdpSocket};
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::{Arc, Mutex};
 use std::time::Duration;
@@ -28,6 +37,9 @@ pub struct GateCounts {
     pub held_back: AtomicU64,
     /// Datagrams of the wrong size (not an RC packet), not passed.
     pub malformed: AtomicU64,
+    /// Failsafe packets sent while the transmitter was lost, and the losses.
+    pub failsafe_packets: AtomicU64,
+    pub losses: AtomicU64,
     /// Read-backs of the firmware's channels (MSP_RC) equal to a packet just passed, and
     /// read-backs equal to none of them.
     pub readback_matched: AtomicU64,
@@ -37,6 +49,65 @@ pub struct GateCounts {
 /// How many passed packets a read-back is compared with (0.3 s at 100 Hz: the read-back
 /// lags the packets by up to its own period).
 const RECENT: usize = 32;
+
+/// A transmitter silent this long is lost (a receiver's failsafe; 10 frames at 100 Hz).
+pub const SILENCE_NS: u64 = 100_000_000;
+/// The failsafe packets' period while it is lost (50 Hz).
+pub const FAILSAFE_REPEAT_NS: u64 = 20_000_000;
+/// The channel of the failsafe switch in the transmitter's packet (`AETR1234`: AUX3).
+pub const FAILSAFE_CHANNEL: usize = 6;
+
+/// When the transmitter counts as lost and a failsafe packet is due. Policy only: the clock
+/// is the caller's.
+#[derive(Debug, Clone, Default)]
+pub struct LossDetector {
+    last_packet_ns: Option<u64>,
+    last_failsafe_ns: Option<u64>,
+    /// Times the transmitter was lost.
+    pub losses: u64,
+}
+
+impl LossDetector {
+    /// A packet from the transmitter at `now_ns`.
+    pub fn on_packet(&mut self, now_ns: u64) {
+        self.last_packet_ns = Some(now_ns);
+        self.last_failsafe_ns = None;
+    }
+
+    /// Whether a failsafe packet is due at `now_ns` (never before the first packet: a
+    /// firmware that never heard the transmitter has no link to lose).
+    pub fn failsafe_due(&mut self, now_ns: u64) -> bool {
+        let Some(last) = self.last_packet_ns else {
+            return false;
+        };
+        if now_ns.saturating_sub(last) < SILENCE_NS {
+            return false;
+        }
+        match self.last_failsafe_ns {
+            Some(t) if now_ns.saturating_sub(t) < FAILSAFE_REPEAT_NS => false,
+            prev => {
+                if prev.is_none() {
+                    self.losses += 1;
+                }
+                self.last_failsafe_ns = Some(now_ns);
+                true
+            }
+        }
+    }
+
+    /// Whether the transmitter is lost now.
+    pub fn lost(&self) -> bool {
+        self.last_failsafe_ns.is_some()
+    }
+}
+
+/// The failsafe packet: `last` (an RC packet) with the failsafe switch high.
+pub fn failsafe_packet(last: &[u8; sitl::RC_LEN]) -> [u8; sitl::RC_LEN] {
+    let mut p = *last;
+    let at = 8 + 2 * FAILSAFE_CHANNEL;
+    p[at..at + 2].copy_from_slice(&2000u16.to_le_bytes());
+    p
+}
 
 /// The channels compared: sticks and AUX1..4 (the firmware reads all 16; the rest are ours
 /// unused).
@@ -63,8 +134,8 @@ impl Gate {
                  running? choose another port with --rc-listen and the transmitter's port)"
             )
         })?;
-        // a timeout, so the thread notices a closed service
-        rx.set_read_timeout(Some(Duration::from_millis(100)))?;
+        // a timeout, so the thread notices a silent transmitter and a closed service
+        rx.set_read_timeout(Some(Duration::from_millis(5)))?;
         let tx = UdpSocket::bind(("127.0.0.1", 0))?;
         tx.connect(firmware)?;
         let gate = Self {
@@ -128,21 +199,52 @@ impl Gate {
     /// The thread: until the last other handle is gone.
     fn forward(&self, rx: &UdpSocket, tx: &UdpSocket) {
         let mut buf = [0u8; 256];
+        let mut last = [0u8; sitl::RC_LEN];
+        let mut loss = LossDetector::default();
+        let c = &self.counts;
         while Arc::strong_count(&self.open) > 1 {
-            let Ok(n) = rx.recv(&mut buf) else {
-                continue;
-            };
-            let c = &self.counts;
-            if n != sitl::RC_LEN {
-                c.malformed.fetch_add(1, Ordering::Relaxed);
-            } else if !self.open.load(Ordering::Acquire) {
-                c.held_back.fetch_add(1, Ordering::Relaxed);
-            } else if tx.send(&buf[..n]).is_ok() {
-                c.forwarded.fetch_add(1, Ordering::Relaxed);
-                self.remember(&buf[..n]);
+            let got = rx.recv(&mut buf);
+            let now = dualcam_runtime::now_ns();
+            let open = self.open.load(Ordering::Acquire);
+            match got {
+                Ok(n) if n != sitl::RC_LEN => {
+                    c.malformed.fetch_add(1, Ordering::Relaxed);
+                }
+                Ok(_) if !open => {
+                    c.held_back.fetch_add(1, Ordering::Relaxed);
+                }
+                Ok(n) => {
+                    if loss.lost() {
+                        tracing::warn!(
+                            "the transmitter is heard again: its RC goes to the firmware"
+                        );
+                    }
+                    loss.on_packet(now);
+                    last.copy_from_slice(&buf[..n]);
+                    // a refused send: the firmware's socket is gone (it is restarting); the
+                    // next packet tries again
+                    if tx.send(&buf[..n]).is_ok() {
+                        c.forwarded.fetch_add(1, Ordering::Relaxed);
+                        self.remember(&buf[..n]);
+                    }
+                }
+                Err(_) => {}
             }
-            // a refused send: the firmware's socket is gone (it is restarting); the next
-            // packet tries again
+            if open && loss.failsafe_due(now) {
+                if loss.losses > c.losses.load(Ordering::Relaxed) {
+                    c.losses.store(loss.losses, Ordering::Relaxed);
+                    tracing::warn!(
+                        silent_ms = SILENCE_NS / 1_000_000,
+                        "the transmitter is silent: the receiver's failsafe (AUX3 high, the \
+                         firmware's FAILSAFE switch) goes to the firmware"
+                    );
+                }
+                let p = failsafe_packet(&last);
+                if tx.send(&p).is_ok() {
+                    c.failsafe_packets.fetch_add(1, Ordering::Relaxed);
+                    self.remember(&p);
+                }
+            }
         }
     }
 }
@@ -195,7 +297,10 @@ mod tests {
             std::thread::yield_now();
         }
         firmware.set_nonblocking(true).unwrap();
-        assert!(firmware.recv(&mut buf).is_err(), "a closed gate passed a packet");
+        assert!(
+            firmware.recv(&mut buf).is_err(),
+            "a closed gate passed a packet"
+        );
         // the firmware's read-back (yaw before throttle) against what passed
         let mut fw = [1600u16; 16];
         assert_eq!(gate.check_readback(&fw), Some(true));
@@ -204,6 +309,58 @@ mod tests {
         assert_eq!(gate.check_readback(&fw[..4]), None);
         assert_eq!(gate.counts.readback_matched.load(Ordering::Relaxed), 1);
         assert_eq!(gate.counts.readback_unmatched.load(Ordering::Relaxed), 1);
+    }
+
+    #[test]
+    fn a_silent_transmitter_is_lost_after_100_ms_and_failsafe_packets_repeat_at_50_hz() {
+        const MS: u64 = 1_000_000;
+        let mut d = LossDetector::default();
+        // no link yet: nothing to lose
+        assert!(!d.failsafe_due(10_000 * MS));
+        d.on_packet(0);
+        assert!(!d.failsafe_due(99 * MS));
+        assert!(d.failsafe_due(100 * MS) && d.lost());
+        assert!(!d.failsafe_due(110 * MS));
+        assert!(d.failsafe_due(120 * MS));
+        assert_eq!(d.losses, 1);
+        // heard again, then lost again: a second loss
+        d.on_packet(130 * MS);
+        assert!(!d.lost() && !d.failsafe_due(200 * MS));
+        assert!(d.failsafe_due(230 * MS));
+        assert_eq!(d.losses, 2);
+        // the packet: the last one with AUX3 high, nothing else changed
+        let mut last = [0u8; sitl::RC_LEN];
+        last[8..10].copy_from_slice(&1510u16.to_le_bytes());
+        let p = failsafe_packet(&last);
+        assert_eq!(u16::from_le_bytes([p[20], p[21]]), 2000);
+        assert_eq!(u16::from_le_bytes([p[8], p[9]]), 1510);
+        assert_eq!(p[..20], last[..20]);
+        assert_eq!(p[22..], last[22..]);
+    }
+
+    #[test]
+    fn the_gate_sends_the_failsafe_when_the_transmitter_goes_silent() {
+        let firmware = UdpSocket::bind("127.0.0.1:0").unwrap();
+        firmware
+            .set_read_timeout(Some(Duration::from_secs(2)))
+            .unwrap();
+        let gate = Gate::start(
+            "127.0.0.1:0".parse().unwrap(),
+            firmware.local_addr().unwrap(),
+        )
+        .unwrap();
+        gate.open();
+        let radio = UdpSocket::bind("127.0.0.1:0").unwrap();
+        radio.send_to(&packet(1500), gate.listen).unwrap();
+        let mut buf = [0u8; 64];
+        let n = firmware.recv(&mut buf).unwrap();
+        assert_eq!(&buf[..n], &packet(1500)[..]);
+        // silence: the next packets the firmware gets are the failsafe's
+        let n = firmware.recv(&mut buf).unwrap();
+        let mut want = packet(1500);
+        want[20..22].copy_from_slice(&2000u16.to_le_bytes());
+        assert_eq!(&buf[..n], &want[..]);
+        assert_eq!(gate.counts.losses.load(Ordering::Relaxed), 1);
     }
 
     #[test]

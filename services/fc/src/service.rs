@@ -68,6 +68,9 @@ pub struct FcSummary {
     pub rc_forwarded: u64,
     pub rc_held_back: u64,
     pub rc_malformed: u64,
+    /// Times the transmitter fell silent, and the failsafe packets the gate sent then.
+    pub rc_losses: u64,
+    pub rc_failsafe_packets: u64,
     /// Read-backs of the firmware's channels (MSP_RC) equal to a packet the gate had just
     /// passed, and read-backs equal to none.
     pub rc_readback_matched: u64,
@@ -246,6 +249,8 @@ impl Service for FcService {
         self.s.rc_forwarded = c.forwarded.load(Relaxed);
         self.s.rc_held_back = c.held_back.load(Relaxed);
         self.s.rc_malformed = c.malformed.load(Relaxed);
+        self.s.rc_losses = c.losses.load(Relaxed);
+        self.s.rc_failsafe_packets = c.failsafe_packets.load(Relaxed);
         self.s.rc_readback_matched = c.readback_matched.load(Relaxed);
         self.s.rc_readback_unmatched = c.readback_unmatched.load(Relaxed);
         Ok(self.s)
@@ -392,7 +397,13 @@ fn read_back_loop(
     loop {
         let t0 = std::time::Instant::now();
         let r = read_back(&mut port, boxes, Duration::from_millis(500));
-        if let Ok(st) = &r {
+        // in its failsafe (or with the failsafe switch on, or the link lost) the firmware
+        // reads its failsafe values, not ours
+        const NOT_OURS: u32 = (1 << 2) | (1 << 4);
+        if let Ok(st) = &r
+            && st.failsafe == 0
+            && st.arming_disable_flags & NOT_OURS == 0
+        {
             gate.check_readback(&st.rc[..usize::from(st.rc_count)]);
         }
         if matches!(

@@ -11,8 +11,11 @@
 //!   default 1.5 s lets a vehicle fly on for longer than our own watchdog);
 //! - `set failsafe_procedure = DROP`: stage 2 disarms (the sim set's vehicle lands on the
 //!   stand; a real vehicle wants AUTO-LAND and a tuned `failsafe_throttle`);
-//! - `serial 1 1 115200 57600 0 115200`: MSP on UART2 (TCP 5762), for a transmitter that
-//!   sends MSP_SET_RAW_RC beside the RC packets, while this process keeps UART1.
+//! - `aux 2 27 2 1700 2100 0 0` and `set failsafe_switch_mode = STAGE2`: FAILSAFE (box 27)
+//!   while AUX3 is high, acting at once. The SITL's RC input never reports a lost link, so
+//!   the bridge's gate, as a receiver set to failsafe positions would, raises AUX3 when the
+//!   transmitter falls silent ([`crate::rc`]). On a real board whose receiver holds its last
+//!   values, set the receiver's failsafe to the same switch.
 
 /// The CLI lines applied at every start.
 pub const LINES: &[&str] = &[
@@ -21,6 +24,8 @@ pub const LINES: &[&str] = &[
     "set yaw_motors_reversed = ON",
     "set failsafe_delay = 5",
     "set failsafe_procedure = DROP",
+    "aux 2 27 2 1700 2100 0 0",
+    "set failsafe_switch_mode = STAGE2",
 ];
 
 /// A line the firmware did not take.

@@ -931,25 +931,29 @@ mod tests {
             let publisher = actor.publisher::<Heartbeat>("probe", Qos::STREAM).unwrap();
             let (mut inputs, mut ticks) = (0u32, 0u32);
             actor
-                .run(&[&sub], Some(Duration::from_secs_f64(1.0 / 960.0)), |_, wake| {
-                    match wake {
-                        Wake::Input(0) => {
-                            sub.drain(|_| inputs += 1);
-                        }
-                        Wake::Tick => {
-                            ticks += 1;
-                            if ticks % 10 == 0 {
-                                publisher.send_copy(Heartbeat::default()).unwrap();
+                .run(
+                    &[&sub],
+                    Some(Duration::from_secs_f64(1.0 / 960.0)),
+                    |_, wake| {
+                        match wake {
+                            Wake::Input(0) => {
+                                sub.drain(|_| inputs += 1);
                             }
+                            Wake::Tick => {
+                                ticks += 1;
+                                if ticks % 10 == 0 {
+                                    publisher.send_copy(Heartbeat::default()).unwrap();
+                                }
+                            }
+                            _ => {}
                         }
-                        _ => {}
-                    }
-                    if inputs >= 5 || ticks >= 5000 {
-                        Flow::Stop
-                    } else {
-                        Flow::Continue
-                    }
-                })
+                        if inputs >= 5 || ticks >= 5000 {
+                            Flow::Stop
+                        } else {
+                            Flow::Continue
+                        }
+                    },
+                )
                 .unwrap();
             drop(actor);
             (inputs, ticks)

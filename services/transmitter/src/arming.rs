@@ -176,7 +176,10 @@ mod tests {
         let mut s = ArmSequence::new(SequenceConfig::default());
         // no reading yet, or a firmware still calibrating: the switch stays off
         assert_eq!(s.update(true, None, 0), Arm::Off);
-        assert_eq!(s.update(true, Some(&fc(10, false, CALIB)), 10 * MS), Arm::Off);
+        assert_eq!(
+            s.update(true, Some(&fc(10, false, CALIB)), 10 * MS),
+            Arm::Off
+        );
         // a stale "ready" is not trusted
         assert_eq!(s.update(true, Some(&fc(10, false, 0)), 600 * MS), Arm::Off);
         // ready (the ARM_SWITCH flag alone does not block): the switch goes on

@@ -72,7 +72,8 @@ struct Feeds {
 impl Feeds {
     fn open(node: &Node<ipc::Service>, deployment: &str) -> Self {
         Self {
-            actuation: open_subscriber(node, deployment, names::TRANSMITTED, Qos::STREAM, None).ok(),
+            actuation: open_subscriber(node, deployment, names::TRANSMITTED, Qos::STREAM, None)
+                .ok(),
             pose: open_subscriber(node, deployment, names::POSE, Qos::STREAM, None).ok(),
             controller: open_subscriber(
                 node,

@@ -1,0 +1,170 @@
+//! Betaflight's own firmware in the loop (`deploy/sim-betaflight.toml`, issue 24): the camera
+//! loop flies the hover through the SITL's PID loop and mixer, armed over AUX1 by the
+//! transmitter's arm sequence, with the channels the firmware reads (MSP) equal to those sent;
+//! and the firmware fails safe when the transmitter is killed. One set, run once: the SITL
+//! binds fixed ports (one per machine), and it is heavy.
+
+use std::time::{Duration, Instant};
+
+use dualcam_ipc::{FcStatus, PlantState, names};
+use dualcam_runtime::{Qos, now_ns, open_subscriber};
+use iceoryx2::prelude::*;
+
+use crate::util::{
+    heavy, hover_error, ipc_of_run, pid_of, repo, start_set, wait_for_hover, wait_until,
+};
+
+/// The summary line (the last JSON line) of a service's log in run `dir`.
+fn summary_of(dir: &std::path::Path, service: &str) -> serde_json::Value {
+    let log = std::fs::read_to_string(dir.join(format!("logs/{service}.log"))).unwrap();
+    log.lines()
+        .rev()
+        .find_map(|l| serde_json::from_str::<serde_json::Value>(l).ok())
+        .unwrap_or_else(|| panic!("no summary in {service}'s log:\n{log}"))
+}
+
+/// The ends of the logs that tell why a firmware does not arm.
+fn log_tails(dir: &std::path::Path) -> String {
+    let mut out = String::new();
+    for f in [
+        "logs/fc.log",
+        "logs/transmitter.log",
+        "betaflight/sitl.log",
+        "events.log",
+    ] {
+        let text = std::fs::read_to_string(dir.join(f)).unwrap_or_default();
+        let lines: Vec<&str> = text.lines().collect();
+        out += &format!(
+            "--- {f}\n{}\n",
+            lines[lines.len().saturating_sub(15)..].join("\n")
+        );
+    }
+    out
+}
+
+#[test]
+fn the_loop_flies_through_betaflight_and_the_firmware_fails_safe_when_the_transmitter_dies() {
+    let _heavy = heavy();
+    let sitl = repo().join("target/betaflight/betaflight_SITL.elf");
+    assert!(
+        sitl.is_file(),
+        "{} is missing: build the Betaflight SITL with deploy/betaflight.sh (deploy/setup.sh \
+         runs it)",
+        sitl.display()
+    );
+    let runs = tempfile::tempdir().unwrap();
+    // the transmitter stays dead once killed, and the set goes on: the firmware's own
+    // failsafe is measured
+    let shipped = std::fs::read_to_string(repo().join("deploy/sim-betaflight.toml")).unwrap();
+    let text = shipped.replacen(
+        "restart = \"always\"",
+        "restart = \"never\"\ncritical = false",
+        1,
+    );
+    assert_ne!(
+        text, shipped,
+        "the transmitter's restart policy was not replaced"
+    );
+    let (mut up, dir) = start_set(runs.path(), &text, "plant");
+    let ipc = ipc_of_run(&dir);
+    let node = NodeBuilder::new()
+        .config(&ipc.config().unwrap())
+        .create::<ipc::Service>()
+        .unwrap();
+    let status =
+        open_subscriber::<FcStatus>(&node, &ipc.deployment, names::FC_STATUS, Qos::LATEST, None)
+            .unwrap();
+    let mut fc = FcStatus::default();
+    let read = |fc: &mut FcStatus| status.drain(|s| *fc = *s);
+
+    // armed over AUX1, in angle mode (AUX2's whole range), by the arm sequence
+    let t0 = Instant::now();
+    while fc.armed == 0 {
+        assert!(
+            t0.elapsed() < Duration::from_secs(90),
+            "the firmware did not arm in 90 s; last status {fc:?}\n{}",
+            log_tails(&dir)
+        );
+        std::thread::sleep(Duration::from_millis(20));
+        read(&mut fc);
+    }
+    assert_eq!(fc.failsafe, 0);
+    assert_eq!(
+        (fc.rc[4], fc.rc[5]),
+        (2000, 1000),
+        "AUX1, AUX2: {:?}",
+        fc.rc
+    );
+
+    // the climb through the firmware, then the hover measured for 10 s
+    wait_for_hover(&ipc, Duration::from_secs(90));
+    let truth =
+        open_subscriber::<PlantState>(&node, &ipc.deployment, names::PLANT, Qos::STREAM, None)
+            .unwrap();
+    let (mut errors, t0) = (Vec::new(), Instant::now());
+    while t0.elapsed() < Duration::from_secs(10) {
+        truth.drain(|s| errors.push(hover_error(s)));
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    // the subscriber's buffer keeps the newest few of the 960 Hz truth between polls
+    assert!(errors.len() > 400, "{} truth samples in 10 s", errors.len());
+    let mean = errors.iter().sum::<f64>() / errors.len() as f64;
+    let max = errors.iter().copied().fold(0.0, f64::max);
+    eprintln!(
+        "hover through Betaflight: error mean {:.2} cm, max {:.2} cm over {} samples",
+        mean * 100.0,
+        max * 100.0,
+        errors.len()
+    );
+    assert!(max < 0.10, "the hover strayed {max:.3} m from (0, 0, 1)");
+    read(&mut fc);
+    assert_eq!(fc.armed, 1, "the firmware disarmed in the hover");
+
+    // the transmitter dies: the firmware's failsafe, read back over MSP
+    let tx = pid_of(&dir, "transmitter").unwrap();
+    let killed_ns = now_ns();
+    // SAFETY: kill(2) on a process of the set.
+    assert_eq!(unsafe { libc::kill(tx as i32, libc::SIGKILL) }, 0);
+    let (mut failsafe_s, mut disarmed_s) = (None, None);
+    wait_until(Duration::from_secs(10), "the firmware's failsafe", || {
+        status.drain(|s| {
+            let after = s.stamp_ns.saturating_sub(killed_ns) as f64 * 1e-9;
+            if s.stamp_ns > killed_ns && s.failsafe == 1 && failsafe_s.is_none() {
+                failsafe_s = Some(after);
+            }
+            if s.stamp_ns > killed_ns && s.armed == 0 && disarmed_s.is_none() {
+                disarmed_s = Some(after);
+            }
+        });
+        failsafe_s.is_some() && disarmed_s.is_some()
+    });
+    let (failsafe_s, disarmed_s) = (failsafe_s.unwrap(), disarmed_s.unwrap());
+    eprintln!(
+        "transmitter SIGKILL → firmware failsafe {:.0} ms, disarmed {:.0} ms (sitl-rc link, \
+         read back at 20 Hz)",
+        failsafe_s * 1e3,
+        disarmed_s * 1e3
+    );
+    // the SITL's RC input never reports a lost link: the bridge's gate, as a receiver, raises
+    // the FAILSAFE switch after 100 ms of silence, and the firmware acts at once (STAGE2,
+    // DROP); read back every 50 ms
+    assert!(
+        (0.1..0.5).contains(&failsafe_s),
+        "failsafe after {failsafe_s:.3} s"
+    );
+    assert!(disarmed_s < 0.5, "disarmed after {disarmed_s:.3} s");
+
+    let (code, killed) = up.stop(Duration::from_secs(30)).unwrap();
+    assert!(!killed && code.success(), "dualcam up: {code:?}");
+    let s = summary_of(&dir, "fc");
+    eprintln!("fc summary: {s}");
+    assert_eq!(s["arms"], 1, "{s}");
+    assert!(s["failsafe_entries"].as_u64() >= Some(1), "{s}");
+    // every read-back of the firmware's channels equals a packet just sent
+    assert!(s["rc_readback_matched"].as_u64() > Some(100), "{s}");
+    assert_eq!(s["rc_readback_unmatched"], 0, "{s}");
+    assert_eq!(s["rc_malformed"], 0, "{s}");
+    assert_eq!(s["rc_losses"], 1, "{s}");
+    let t = summary_of(&dir, "controller");
+    assert!(t["commands"].as_u64() > Some(300), "{t}");
+}
