@@ -52,7 +52,9 @@ fn the_loop_flies_through_betaflight_and_the_firmware_fails_safe_when_the_transm
          runs it)",
         sitl.display()
     );
-    let runs = tempfile::tempdir().unwrap();
+    // kept when the test fails (its logs say why), removed at its end
+    let runs = tempfile::tempdir().unwrap().keep();
+    eprintln!("firmware test runs in {}", runs.display());
     // the transmitter stays dead once killed, and the set goes on: the firmware's own
     // failsafe is measured
     let shipped = std::fs::read_to_string(repo().join("deploy/sim-betaflight.toml")).unwrap();
@@ -65,7 +67,7 @@ fn the_loop_flies_through_betaflight_and_the_firmware_fails_safe_when_the_transm
         text, shipped,
         "the transmitter's restart policy was not replaced"
     );
-    let (mut up, dir) = start_set(runs.path(), &text, "plant");
+    let (mut up, dir) = start_set(&runs, &text, "plant");
     let ipc = ipc_of_run(&dir);
     let node = NodeBuilder::new()
         .config(&ipc.config().unwrap())
@@ -116,9 +118,32 @@ fn the_loop_flies_through_betaflight_and_the_firmware_fails_safe_when_the_transm
         max * 100.0,
         errors.len()
     );
-    assert!(max < 0.10, "the hover strayed {max:.3} m from (0, 0, 1)");
+    assert!(
+        max < 0.10,
+        "the hover strayed {max:.3} m from (0, 0, 1)\n{}",
+        log_tails(&dir)
+    );
     read(&mut fc);
     assert_eq!(fc.armed, 1, "the firmware disarmed in the hover");
+    // `dualcam tx status` shows the firmware beside the transmitter
+    let mut args: Vec<String> = vec!["tx".into()];
+    args.extend(ipc.to_args());
+    args.push("status".into());
+    let out = std::process::Command::new(crate::util::bin("dualcam"))
+        .args(&args)
+        .output()
+        .unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let tx: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    let f = &tx["flight_controller"];
+    assert_eq!(f["armed"], true, "{tx}");
+    assert_eq!(f["failsafe"], false, "{tx}");
+    assert_eq!(f["rc"][4], 2000, "{tx}");
+    assert_eq!(tx["armed"], true, "{tx}");
 
     // the transmitter dies: the firmware's failsafe, read back over MSP
     let tx = pid_of(&dir, "transmitter").unwrap();
@@ -146,20 +171,22 @@ fn the_loop_flies_through_betaflight_and_the_firmware_fails_safe_when_the_transm
         disarmed_s * 1e3
     );
     // the SITL's RC input never reports a lost link: the bridge's gate, as a receiver, raises
-    // the FAILSAFE switch after 100 ms of silence, and the firmware acts at once (STAGE2,
-    // DROP); read back every 50 ms
+    // the FAILSAFE switch after 650 ms of silence (what the firmware takes with a receiver
+    // that stops: 150 ms, then failsafe_delay), and the firmware acts at once (STAGE2, DROP);
+    // read back every 50 ms
     assert!(
-        (0.1..0.5).contains(&failsafe_s),
+        (0.65..1.2).contains(&failsafe_s),
         "failsafe after {failsafe_s:.3} s"
     );
-    assert!(disarmed_s < 0.5, "disarmed after {disarmed_s:.3} s");
+    assert!(disarmed_s < 1.2, "disarmed after {disarmed_s:.3} s");
 
     let (code, killed) = up.stop(Duration::from_secs(30)).unwrap();
     assert!(!killed && code.success(), "dualcam up: {code:?}");
     let s = summary_of(&dir, "fc");
     eprintln!("fc summary: {s}");
     assert_eq!(s["arms"], 1, "{s}");
-    assert!(s["failsafe_entries"].as_u64() >= Some(1), "{s}");
+    // once: the kill's, never a false one in the hover
+    assert_eq!(s["failsafe_entries"], 1, "{s}");
     // every read-back of the firmware's channels equals a packet just sent
     assert!(s["rc_readback_matched"].as_u64() > Some(100), "{s}");
     assert_eq!(s["rc_readback_unmatched"], 0, "{s}");
@@ -167,4 +194,5 @@ fn the_loop_flies_through_betaflight_and_the_firmware_fails_safe_when_the_transm
     assert_eq!(s["rc_losses"], 1, "{s}");
     let t = summary_of(&dir, "controller");
     assert!(t["commands"].as_u64() > Some(300), "{t}");
+    std::fs::remove_dir_all(&runs).unwrap();
 }

@@ -6,7 +6,9 @@ use std::time::{Duration, Instant};
 
 use anyhow::{Context, bail};
 use clap::{Args, Subcommand};
-use dualcam_ipc::{ControlOp, TransmitterControl, TransmitterPhase, TransmitterStatus, names};
+use dualcam_ipc::{
+    ControlOp, FcStatus, TransmitterControl, TransmitterPhase, TransmitterStatus, names,
+};
 use dualcam_runtime::{
     EventPublisher, EventSubscriber, IpcArgs, Qos, open_publisher, open_subscriber,
 };
@@ -50,6 +52,7 @@ pub struct TxClient {
     control: EventPublisher<TransmitterControl>,
     status: EventSubscriber<TransmitterStatus>,
     last: Option<TransmitterStatus>,
+    fc: EventSubscriber<FcStatus>,
 }
 
 impl TxClient {
@@ -72,11 +75,13 @@ impl TxClient {
             Qos::LATEST,
             None,
         )?;
+        let fc = open_subscriber(&node, &ipc.deployment, names::FC_STATUS, Qos::LATEST, None)?;
         Ok(Self {
             _node: node,
             control,
             status,
             last: None,
+            fc,
         })
     }
 
@@ -94,6 +99,21 @@ impl TxClient {
                 bail!(
                     "no status from the transmitter within {timeout:?}: is it running in this deployment?"
                 );
+            }
+            std::thread::sleep(Duration::from_millis(10));
+        }
+    }
+
+    /// The flight controller's firmware as `dualcam-fc` read it back (it publishes at
+    /// 20 Hz), when a firmware runs in the set: waits up to `timeout` for a reading.
+    pub fn flight_controller(&self, timeout: Duration) -> Option<FcStatus> {
+        let start = Instant::now();
+        loop {
+            if let Some(s) = self.fc.latest() {
+                return Some(s);
+            }
+            if start.elapsed() > timeout {
+                return None;
             }
             std::thread::sleep(Duration::from_millis(10));
         }
@@ -168,6 +188,21 @@ pub fn status_json(s: &TransmitterStatus) -> serde_json::Value {
     })
 }
 
+/// The firmware's read-back as JSON.
+pub fn fc_json(s: &FcStatus) -> serde_json::Value {
+    let n = usize::from(s.rc_count).min(s.rc.len());
+    serde_json::json!({
+        "link_up": s.link_up == 1,
+        "armed": s.armed == 1,
+        "failsafe": s.failsafe == 1,
+        "arming_disabled_by": dualcam_fc::service::arming_flags(s.arming_disable_flags),
+        "rc": &s.rc[..n],
+        "attitude_deg": s.attitude.map(f64::to_degrees),
+        "motors": s.motors,
+        "replies": s.replies,
+    })
+}
+
 /// Runs `dualcam tx`.
 pub fn run(args: TxArgs) -> anyhow::Result<()> {
     if !(args.timeout_s.is_finite() && args.timeout_s > 0.0) {
@@ -187,6 +222,11 @@ pub fn run(args: TxArgs) -> anyhow::Result<()> {
             from_seq,
         } => client.request(ControlOp::SwitchAt, generation, from_seq, timeout)?,
     };
-    println!("{}", status_json(&status));
+    let mut out = status_json(&status);
+    // a firmware in the loop (dualcam-fc): what it reads and does, beside what was sent
+    out["flight_controller"] = client
+        .flight_controller(timeout.min(Duration::from_millis(500)))
+        .map_or(serde_json::Value::Null, |f| fc_json(&f));
+    println!("{out}");
     Ok(())
 }

@@ -13,8 +13,9 @@
 //! reports every frame complete, for ever, so when the transmitter stops (killed, say) the
 //! firmware flies on with the last sticks and never fails safe. A real receiver knows its
 //! link is lost; one set to send failsafe positions tells the firmware through a switch.
-//! [`LossDetector`] does that: after [`SILENCE_NS`] without a packet the gate sends the last
-//! channels with AUX3 high, Betaflight's FAILSAFE mode switch ([`crate::setup`] puts it
+//! [`LossDetector`] does that: after [`SILENCE_NS`] without a packet (the time Betaflight
+//! itself takes to reach its stage 2 with a receiver that stops its frames) the gate sends
+//! the last channels with AUX3 high, Betaflight's FAILSAFE mode switch ([`crate::setup`] puts it
 //! there, `failsafe_switch_mode = STAGE2`: the firmware's failsafe procedure at once), every
 //! [`FAILSAFE_REPEAT_NS`] until the transmitter is heard again.
 
@@ -50,8 +51,10 @@ pub struct GateCounts {
 /// lags the packets by up to its own period).
 const RECENT: usize = 32;
 
-/// A transmitter silent this long is lost (a receiver's failsafe; 10 frames at 100 Hz).
-pub const SILENCE_NS: u64 = 100_000_000;
+/// A transmitter silent this long is lost: Betaflight's own time from the last frame of a
+/// receiver to its failsafe's stage 2, its RXLOSS interval (150 ms) and `failsafe_delay`
+/// (0.5 s, [`crate::setup`]). Shorter, a stall of a loaded host drops a flying vehicle.
+pub const SILENCE_NS: u64 = 150_000_000 + crate::setup::FAILSAFE_DELAY_DS as u64 * 100_000_000;
 /// The failsafe packets' period while it is lost (50 Hz).
 pub const FAILSAFE_REPEAT_NS: u64 = 20_000_000;
 /// The channel of the failsafe switch in the transmitter's packet (`AETR1234`: AUX3).
@@ -312,21 +315,22 @@ mod tests {
     }
 
     #[test]
-    fn a_silent_transmitter_is_lost_after_100_ms_and_failsafe_packets_repeat_at_50_hz() {
+    fn a_silent_transmitter_is_lost_after_650_ms_and_failsafe_packets_repeat_at_50_hz() {
         const MS: u64 = 1_000_000;
         let mut d = LossDetector::default();
         // no link yet: nothing to lose
         assert!(!d.failsafe_due(10_000 * MS));
+        assert_eq!(SILENCE_NS, 650 * MS);
         d.on_packet(0);
-        assert!(!d.failsafe_due(99 * MS));
-        assert!(d.failsafe_due(100 * MS) && d.lost());
-        assert!(!d.failsafe_due(110 * MS));
-        assert!(d.failsafe_due(120 * MS));
+        assert!(!d.failsafe_due(649 * MS));
+        assert!(d.failsafe_due(650 * MS) && d.lost());
+        assert!(!d.failsafe_due(660 * MS));
+        assert!(d.failsafe_due(670 * MS));
         assert_eq!(d.losses, 1);
         // heard again, then lost again: a second loss
-        d.on_packet(130 * MS);
-        assert!(!d.lost() && !d.failsafe_due(200 * MS));
-        assert!(d.failsafe_due(230 * MS));
+        d.on_packet(700 * MS);
+        assert!(!d.lost() && !d.failsafe_due(1_300 * MS));
+        assert!(d.failsafe_due(1_350 * MS));
         assert_eq!(d.losses, 2);
         // the packet: the last one with AUX3 high, nothing else changed
         let mut last = [0u8; sitl::RC_LEN];

@@ -280,7 +280,7 @@ impl FcService {
         let r = rotation(yaw, pitch, roll);
         let v = Vector3::from(t.velocity);
         let state = VehicleState {
-            time_s: sim_s,
+            time_s: sitl::stamp(self.s.states_sent),
             position: Vector3::from(t.position),
             velocity: v,
             rotation: r,
@@ -418,9 +418,11 @@ fn read_back_loop(
 
 /// One read-back: status, the RC channels the firmware reads, its attitude.
 fn read_back(port: &mut Port, boxes: Boxes, timeout: Duration) -> anyhow::Result<FcStatus> {
+    // the channels first: a read-back of the channels that the firmware's failsafe already
+    // replaced then always comes with a status that says failsafe
+    let rc = port.request(dualcam_msp::MSP_RC, &[], timeout)?;
     let ex = port.request(dualcam_msp::MSP_STATUS_EX, &[], timeout)?;
     let (modes, flags) = parse_status_ex(&ex).context("a short MSP_STATUS_EX reply")?;
-    let rc = port.request(dualcam_msp::MSP_RC, &[], timeout)?;
     let att = port.request(dualcam_msp::MSP_ATTITUDE, &[], timeout)?;
     let mut st = FcStatus {
         link_up: 1,

@@ -17,6 +17,9 @@
 //!   transmitter falls silent ([`crate::rc`]). On a real board whose receiver holds its last
 //!   values, set the receiver's failsafe to the same switch.
 
+/// `failsafe_delay`, tenths of a second (the gate's loss time follows it).
+pub const FAILSAFE_DELAY_DS: u32 = 5;
+
 /// The CLI lines applied at every start.
 pub const LINES: &[&str] = &[
     "aux 0 0 0 1700 2100 0 0",
@@ -81,6 +84,12 @@ pub fn verify(line: &str, output: &str) -> Result<(), NotApplied> {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn the_failsafe_delay_line_is_the_one_the_gate_follows() {
+        let line = format!("set failsafe_delay = {FAILSAFE_DELAY_DS}");
+        assert!(LINES.contains(&line.as_str()), "{LINES:?}");
+    }
 
     #[test]
     fn read_backs_are_checked_line_by_line() {

@@ -37,7 +37,7 @@ pub const GEO_ORIGIN: (f64, f64) = (-0.1276, 51.5072);
 /// The vehicle as the firmware is told it.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct VehicleState {
-    /// Simulated time, s.
+    /// The packet's stamp, s: see [`stamp`].
     pub time_s: f64,
     /// Position in W, m.
     pub position: Vector3<f64>,
@@ -49,6 +49,20 @@ pub struct VehicleState {
     pub body_rates: Vector3<f64>,
     /// Specific force in B, m/s² (what an accelerometer reads).
     pub specific_force: Vector3<f64>,
+}
+
+/// The stamp of the `n`-th state packet.
+///
+/// The SITL rescales its own clock by the stamps: for two packets less than 20 ms apart in
+/// stamp, its clock rate becomes Δstamp over the real time between their arrivals (`sitl.c`,
+/// `updateState`). One pair decides it, so two packets that arrive together after a stall
+/// of the host (their real gap microseconds, their Δstamp a millisecond) make its clock
+/// race a thousandfold until the next one: the firmware then sees its receiver silent for
+/// seconds and fails safe in a steady hover. The plant runs in real time, and the firmware
+/// should too; so the stamps step by 50 ms, beyond the rescaling's reach, and the SITL's
+/// clock keeps its initial rate, 1. Nothing else in the SITL reads the stamp.
+pub fn stamp(n: u64) -> f64 {
+    n as f64 * 0.05
 }
 
 /// Pressure of the standard atmosphere at `altitude` m, Pa.
@@ -199,6 +213,15 @@ mod tests {
         acc.read(0.0, Vector3::zeros(), &r, 9.81);
         let f = acc.read(0.1, Vector3::new(0.0, 0.0, 0.2), &r, 9.81);
         assert!((f.z - 11.81).abs() < 1e-9, "{f}");
+    }
+
+    #[test]
+    fn stamps_step_beyond_the_sitls_clock_rescaling() {
+        // sitl.c rescales its clock only for 0 < Δstamp < 0.02 s
+        for n in [0u64, 1, 1000, 10_000_000] {
+            let d = stamp(n + 1) - stamp(n);
+            assert!(d >= 0.02, "Δstamp {d} at packet {n}");
+        }
     }
 
     #[test]

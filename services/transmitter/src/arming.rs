@@ -12,8 +12,9 @@
 //!   but the switch keeps it from arming, read back within [`SequenceConfig::stale_ns`]);
 //! - **arming**: switch on, throttle still low; until the firmware reports itself armed, or
 //!   back to off after [`SequenceConfig::arm_timeout_ns`] (the switch is cycled: a retry);
-//! - **on**: the commands' sticks; back to off when the firmware disarms itself (its failsafe
-//!   dropped it, say), so that the switch is off again before it can re-arm.
+//! - **on**: the commands' sticks; when the firmware disarms itself (its failsafe dropped
+//!   it, say) the switch goes off and stays off: the sequence does not re-arm a vehicle the
+//!   firmware gave up, until the transmitter is disarmed and armed again (`dualcam tx`).
 //!
 //! A firmware found already armed (this transmitter restarted in flight) is taken as on at
 //! once: the switch never goes low under a flying vehicle. Policy only: no I/O, the clock is
@@ -91,8 +92,12 @@ impl Default for SequenceConfig {
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 enum State {
     Off,
-    Arming { since_ns: u64 },
+    Arming {
+        since_ns: u64,
+    },
     On,
+    /// The firmware disarmed itself: off until the transmitter is disarmed.
+    Latched,
 }
 
 /// The sequence; see the module's documentation.
@@ -119,7 +124,7 @@ impl ArmSequence {
     /// The sequence's current output.
     pub fn arm(&self) -> Arm {
         match self.state {
-            State::Off => Arm::Off,
+            State::Off | State::Latched => Arm::Off,
             State::Arming { .. } => Arm::Arming,
             State::On => Arm::On,
         }
@@ -132,6 +137,7 @@ impl ArmSequence {
         let fresh = fc.filter(|f| now_ns.saturating_sub(f.stamp_ns) <= self.cfg.stale_ns);
         self.state = match (self.state, want, fresh) {
             (_, false, _) => State::Off,
+            (State::Latched, true, _) => State::Latched,
             (_, true, Some(f)) if f.armed => State::On,
             (State::Off, true, Some(f)) if f.ready() => {
                 self.attempts += 1;
@@ -145,7 +151,7 @@ impl ArmSequence {
             (State::On, true, Some(f)) if f.link_up => {
                 // it was armed, it reads disarmed: it disarmed itself
                 self.firmware_disarms += 1;
-                State::Off
+                State::Latched
             }
             (s, true, _) => s,
         };
@@ -216,10 +222,24 @@ mod tests {
         // the firmware's status stops coming (its bridge died): the sticks stay on
         assert_eq!(s.update(true, Some(&fc(0, true, 0)), 5_000 * MS), Arm::On);
         assert_eq!(s.update(true, None, 5_000 * MS), Arm::On);
-        // it disarmed itself (its failsafe dropped it): switch off before it can re-arm
+        // it disarmed itself (its failsafe dropped it): switch off, and no re-arming, even
+        // once the firmware is ready again
         let dropped = fc(6_000, false, 1 << 1);
         assert_eq!(s.update(true, Some(&dropped), 6_000 * MS), Arm::Off);
         assert_eq!(s.firmware_disarms, 1);
+        assert_eq!(
+            s.update(true, Some(&fc(9_000, false, 0)), 9_000 * MS),
+            Arm::Off
+        );
+        // until the transmitter is disarmed and armed again
+        assert_eq!(
+            s.update(false, Some(&fc(9_100, false, 0)), 9_100 * MS),
+            Arm::Off
+        );
+        assert_eq!(
+            s.update(true, Some(&fc(9_200, false, 0)), 9_200 * MS),
+            Arm::Arming
+        );
         // and a firmware whose MSP link is down is not taken as disarmed
         let mut s = ArmSequence::new(SequenceConfig::default());
         s.update(true, Some(&fc(0, true, 0)), 0);
