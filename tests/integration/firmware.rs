@@ -91,12 +91,6 @@ fn the_loop_flies_through_betaflight_and_the_firmware_fails_safe_when_the_transm
         read(&mut fc);
     }
     assert_eq!(fc.failsafe, 0);
-    assert_eq!(
-        (fc.rc[4], fc.rc[5]),
-        (2000, 1000),
-        "AUX1, AUX2: {:?}",
-        fc.rc
-    );
 
     // the climb through the firmware, then the hover measured for 10 s
     wait_for_hover(&ipc, Duration::from_secs(90));
@@ -125,12 +119,12 @@ fn the_loop_flies_through_betaflight_and_the_firmware_fails_safe_when_the_transm
     );
     read(&mut fc);
     assert_eq!(fc.armed, 1, "the firmware disarmed in the hover");
+    // the channels it reads: AUX1 high (armed), AUX2 low (angle), AUX3 low (no failsafe)
+    assert_eq!(fc.rc[4..7], [2000, 1000, 1000], "{:?}", fc.rc);
     // `dualcam tx status` shows the firmware beside the transmitter
-    let mut args: Vec<String> = vec!["tx".into()];
-    args.extend(ipc.to_args());
-    args.push("status".into());
+    let args = ["tx", "--run", dir.to_str().unwrap(), "status"];
     let out = std::process::Command::new(crate::util::bin("dualcam"))
-        .args(&args)
+        .args(args)
         .output()
         .unwrap();
     assert!(

@@ -19,6 +19,10 @@ use iceoryx2::prelude::*;
 pub struct TxArgs {
     #[command(flatten)]
     pub ipc: IpcArgs,
+    /// Talk to the transmitter of this `dualcam up` run (its `ipc.json` names its iceoryx2
+    /// world), instead of --deployment and --iox-*.
+    #[arg(long)]
+    pub run: Option<std::path::PathBuf>,
     /// How long to wait for the transmitter's answer, s.
     #[arg(long, default_value_t = 3.0, value_parser = dualcam_runtime::args::parse_seconds)]
     pub timeout_s: f64,
@@ -212,7 +216,17 @@ pub fn run(args: TxArgs) -> anyhow::Result<()> {
         );
     }
     let timeout = Duration::from_secs_f64(args.timeout_s);
-    let mut client = TxClient::connect(&args.ipc).context("connecting to the transmitter")?;
+    let ipc = match &args.run {
+        Some(dir) => {
+            crate::control::run_info(&crate::control::RunArg {
+                run: Some(dir.clone()),
+                runs: dir.clone(),
+            })?
+            .ipc
+        }
+        None => args.ipc.clone(),
+    };
+    let mut client = TxClient::connect(&ipc).context("connecting to the transmitter")?;
     let status = match args.op {
         TxOp::Status => client.status(timeout)?,
         TxOp::Arm => client.request(ControlOp::Arm, 0, 0, timeout)?,

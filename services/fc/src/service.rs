@@ -57,8 +57,8 @@ pub struct FcSummary {
     pub motor_packets: u64,
     pub status_replies: u64,
     pub status_timeouts: u64,
-    /// Seconds from the firmware's start until nothing but the arm switch kept it from
-    /// arming (its sensors calibrated).
+    /// Seconds from this service's ready (the firmware booted) until nothing but the arm
+    /// switch kept it from arming (its sensors calibrated, the transmitter heard).
     pub ready_after_s: Option<f64>,
     pub armed_s: f64,
     pub arms: u64,
@@ -168,9 +168,7 @@ impl Service for FcService {
             bail!("the firmware did not reboot after saving its configuration");
         }
         drop(port);
-        let sitl = Sitl::start(&a.sitl, &a.workdir)?;
-        let mut port = Port::connect(sitl::PORT_UART1, Duration::from_secs(5))?;
-        let api = port.wait_answering(Duration::from_secs(10))?;
+        let (sitl, mut port, api) = start_booted(a)?;
         let firmware = match api.as_slice() {
             [_, major, minor, ..] => format!("Betaflight SITL, MSP API {major}.{minor}"),
             _ => "Betaflight SITL".into(),
@@ -183,7 +181,7 @@ impl Service for FcService {
                 .context("the firmware lists no ARM mode")?,
             failsafe: ids.iter().position(|&b| b == BOX_FAILSAFE),
         };
-        // it answers MSP: its scheduler runs, its receiver is set up; RC may reach it now
+        // its boot is over (its receiver set up, its clock running): RC may reach it now
         gate.open();
         tracing::info!(%firmware, pid = sitl.pid(), log = %sitl.log.display(), "firmware configured and started");
         let (tx, readings) = std::sync::mpsc::sync_channel(4);
@@ -383,6 +381,54 @@ impl FcService {
         );
         ports.status.send_copy(*st)?;
         Ok(())
+    }
+}
+
+/// Betaflight's BOOTGRACE arming-disable flag: set at the end of its init, cleared by its
+/// arming task once its clock passes 5 s.
+const BOOTGRACE: u32 = 1 << 9;
+
+/// How long a started firmware may keep BOOTGRACE before it counts as stuck.
+const BOOT_TIMEOUT: Duration = Duration::from_secs(12);
+
+/// Starts the configured firmware and waits until its boot is over (BOOTGRACE cleared: its
+/// init is done and its clock and tasks run). Now and then a SITL comes up with its clock
+/// standing still (its tasks never run, BOOTGRACE stays, MSP still answers); such a one is
+/// killed and started again, twice at most. Returns it, its port and its MSP_API_VERSION.
+fn start_booted(a: &FcArgs) -> anyhow::Result<(Sitl, Port, Vec<u8>)> {
+    let mut attempt = 1;
+    loop {
+        let sitl = Sitl::start(&a.sitl, &a.workdir)?;
+        let mut port = Port::connect(sitl::PORT_UART1, Duration::from_secs(5))?;
+        let api = port.wait_answering(Duration::from_secs(10))?;
+        let t0 = std::time::Instant::now();
+        let mut flags = BOOTGRACE;
+        while flags & BOOTGRACE != 0 && t0.elapsed() < BOOT_TIMEOUT {
+            std::thread::sleep(Duration::from_millis(100));
+            let ex = port.request(dualcam_msp::MSP_STATUS_EX, &[], Duration::from_millis(500))?;
+            flags = parse_status_ex(&ex)
+                .context("a short MSP_STATUS_EX reply")?
+                .1;
+        }
+        if flags & BOOTGRACE == 0 {
+            return Ok((sitl, port, api));
+        }
+        if attempt == 3 {
+            bail!(
+                "the firmware's boot never ended in three starts (still {} after {BOOT_TIMEOUT:?}); \
+                 its log is {}",
+                arming_flags(flags),
+                sitl.log.display()
+            );
+        }
+        tracing::warn!(
+            attempt,
+            flags = %arming_flags(flags),
+            "the firmware's clock stands still ({BOOT_TIMEOUT:?} after its start): starting it again"
+        );
+        drop(port);
+        drop(sitl);
+        attempt += 1;
     }
 }
 
