@@ -11,7 +11,8 @@ use dualcam_runtime::{Qos, now_ns, open_subscriber};
 use iceoryx2::prelude::*;
 
 use crate::util::{
-    heavy, hover_error, ipc_of_run, pid_of, repo, start_set, wait_for_hover, wait_until,
+    dualcam_in, heavy, hover_error, ipc_of_run, pid_of, ready_count, repo, start_set,
+    wait_for_hover, wait_until,
 };
 
 /// The summary line (the last JSON line) of a service's log in run `dir`.
@@ -138,6 +139,35 @@ fn the_loop_flies_through_betaflight_and_the_firmware_fails_safe_when_the_transm
     assert_eq!(f["failsafe"], false, "{tx}");
     assert_eq!(f["rc"][4], 2000, "{tx}");
     assert_eq!(tx["armed"], true, "{tx}");
+
+    // the transmitter restarted in flight (`dualcam restart`): the firmware rides out the
+    // gap, the new transmitter finds it armed and flies on, never a switch-off frame
+    let before = ready_count(&dir, "transmitter");
+    let (ok, out, err) = dualcam_in(&["restart", "transmitter", "--run", dir.to_str().unwrap()]);
+    assert!(ok, "{out}\n{err}");
+    wait_until(Duration::from_secs(20), "the transmitter back", || {
+        ready_count(&dir, "transmitter") > before
+    });
+    let (mut worst, t0) = (0.0f64, Instant::now());
+    while t0.elapsed() < Duration::from_secs(4) {
+        truth.drain(|s| worst = worst.max(hover_error(s)));
+        status.drain(|s| {
+            assert_eq!(
+                s.armed, 1,
+                "the firmware disarmed across the restart: {s:?}"
+            );
+        });
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    eprintln!(
+        "transmitter restarted in flight: hover error max {:.2} cm",
+        worst * 100.0
+    );
+    assert!(
+        worst < 0.10,
+        "the hover strayed {worst:.3} m across the transmitter's restart\n{}",
+        log_tails(&dir)
+    );
 
     // the transmitter dies: the firmware's failsafe, read back over MSP
     let tx = pid_of(&dir, "transmitter").unwrap();

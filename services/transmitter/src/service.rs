@@ -278,7 +278,9 @@ impl Tx {
         let att = self.setpoint();
         if command {
             for i in 0..self.outputs.len() {
-                let arm = self.arm_of(&self.outputs[i]);
+                let Some(arm) = self.arm_of(&self.outputs[i]) else {
+                    continue;
+                };
                 let o = &mut self.outputs[i];
                 if o.clock.on_command(now) {
                     let channels = o
@@ -292,11 +294,15 @@ impl Tx {
         now_ns()
     }
 
-    /// What an output's arm switch and throttle carry.
-    fn arm_of(&self, o: &Output) -> Arm {
+    /// What an output's arm switch and throttle carry; `None`: send nothing yet. An output
+    /// armed through the sequence stays silent until the firmware's first reading: a
+    /// transmitter restarted in flight must not send the switch off before it knows the
+    /// firmware is armed (a silence of a few ten milliseconds the firmware rides out).
+    fn arm_of(&self, o: &Output) -> Option<Arm> {
         match o.cfg.arming {
-            Arming::Switch => self.arbiter.armed().into(),
-            Arming::FcStatus => self.sequence.arm(),
+            Arming::Switch => Some(self.arbiter.armed().into()),
+            Arming::FcStatus if self.fc.is_none() && self.arbiter.armed() => None,
+            Arming::FcStatus => Some(self.sequence.arm()),
         }
     }
 
@@ -337,7 +343,9 @@ impl Tx {
         let limits = *self.arbiter.limits();
         let att = self.setpoint();
         for i in 0..self.outputs.len() {
-            let arm = self.arm_of(&self.outputs[i]);
+            let Some(arm) = self.arm_of(&self.outputs[i]) else {
+                continue;
+            };
             let o = &mut self.outputs[i];
             if o.clock.on_tick(now) {
                 let channels = o
