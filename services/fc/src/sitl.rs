@@ -6,7 +6,11 @@
 //! (the SITL converts back: gyro = (x, −y, −z), acc = −packet):
 //! - gyro: (p, −q, −r) of our body rates, rad/s;
 //! - acceleration: −f, f the specific force in B (at rest, level: (0, 0, −9.81));
-//! - orientation: the quaternion (w, x, y, z) of B → W;
+//! - orientation: the quaternion of B → W in the firmware's FRD/NED, (w, x, −y, −z) of ours
+//!   (the rotation conjugated by a half turn about x). Its angle mode reads pitch positive
+//!   nose down, as its gyro does; sent as ours (nose down read as pitch −), the angle loop
+//!   fed back positively in pitch and flipped the vehicle on the demo mission's first
+//!   forward step (a hover never excites it);
 //! - velocity and position: for the firmware's virtual GPS, W taken as east-north-up:
 //!   (ve, vn, vu) in m/s and (longitude°, latitude°, altitude m) of a fixed origin plus
 //!   the position;
@@ -87,10 +91,11 @@ pub fn fdm_packet(s: &VehicleState) -> [u8; FDM_LEN] {
         f.x,
         f.y,
         f.z,
+        // FLU/ENU to the firmware's FRD/NED: the rotation conjugated by a half turn about x
         q.w,
         q.i,
-        q.j,
-        q.k,
+        -q.j,
+        -q.k,
         s.velocity.x,
         s.velocity.y,
         s.velocity.z,
@@ -204,6 +209,31 @@ mod tests {
         assert!((f64_at(&p, 7) - half.cos()).abs() < 1e-12);
         assert!((f64_at(&p, 8) - half.sin()).abs() < 1e-12);
         assert!(f64_at(&p, 9).abs() < 1e-12 && f64_at(&p, 10).abs() < 1e-12);
+        // nose down 10° (about our +y, left): (cos 5°, 0, −sin 5°, 0) in FRD, which the
+        // firmware reads as pitch +10° (nose down, as its pitch stick and gyro count)
+        let down = VehicleState {
+            rotation: rotation(0.0, 10f64.to_radians(), 0.0),
+            ..s
+        };
+        let p = fdm_packet(&down);
+        assert!((f64_at(&p, 7) - half.cos()).abs() < 1e-12);
+        assert!(f64_at(&p, 8).abs() < 1e-12 && f64_at(&p, 10).abs() < 1e-12);
+        assert!(
+            (f64_at(&p, 9) + half.sin()).abs() < 1e-12,
+            "{}",
+            f64_at(&p, 9)
+        );
+        // a yaw to the left (about our +z, up) is a yaw to the left in NED: z negated
+        let left = VehicleState {
+            rotation: rotation(10f64.to_radians(), 0.0, 0.0),
+            ..s
+        };
+        let p = fdm_packet(&left);
+        assert!(
+            (f64_at(&p, 10) + half.sin()).abs() < 1e-12,
+            "{}",
+            f64_at(&p, 10)
+        );
     }
 
     #[test]
