@@ -198,7 +198,14 @@ fn the_square_flies_with_the_head_following_and_fails_safe_with_it_fixed() {
 fn dualcam_head_points_the_head_and_the_frames_carry_its_measured_angles() {
     let _h = heavy();
     let runs = tempfile::tempdir().unwrap();
-    let text = std::fs::read_to_string(repo().join("deploy/sim-pantilt.toml")).unwrap();
+    // the manual command holds the follower off for the whole test (3 s by default: on a
+    // loaded host the follower came back before the frames were read)
+    let shipped = std::fs::read_to_string(repo().join("deploy/sim-pantilt.toml")).unwrap();
+    let text = shipped.replace(
+        "\"--follow\",",
+        "\"--follow\", \"--manual-hold-s\", \"600\",",
+    );
+    assert_ne!(text, shipped, "the head's arguments were not found");
     let (_up, dir) = start_set(runs.path(), &text, "plant");
     let run = dir.to_str().unwrap();
     let (ok, out, err) = dualcam_in(&["head", "--run", run, "goto", "--pan", "-20", "--tilt", "5"]);
@@ -210,24 +217,37 @@ fn dualcam_head_points_the_head_and_the_frames_carry_its_measured_angles() {
             && s["link_up"] == 1,
         "{s}"
     );
-    let (ok, out, err) = dualcam_in(&[
-        "topic",
-        "echo",
-        "frames/ground",
-        "--run",
-        run,
-        "--count",
-        "1",
-        "--json",
-    ]);
-    assert!(ok, "{out}\n{err}");
-    let f: serde_json::Value = serde_json::from_str(out.trim().lines().last().unwrap()).unwrap();
+    // a frame just after the arrival may still carry the last motion on (its angles are
+    // extrapolated from the newest two replies, which a loaded host delivers late): the
+    // frames settle with the head's replies
+    let mut f = serde_json::Value::Null;
+    for _ in 0..10 {
+        let (ok, out, err) = dualcam_in(&[
+            "topic",
+            "echo",
+            "frames/ground",
+            "--run",
+            run,
+            "--count",
+            "1",
+            "--json",
+        ]);
+        assert!(ok, "{out}\n{err}");
+        f = serde_json::from_str(out.trim().lines().last().unwrap()).unwrap();
+        let h = &f["head"];
+        if (h["pan_deg"].as_f64().unwrap() + 20.0).abs() < 0.5
+            && (h["tilt_deg"].as_f64().unwrap() - 5.0).abs() < 0.5
+        {
+            break;
+        }
+        std::thread::sleep(Duration::from_millis(300));
+    }
     let h = &f["head"];
     assert_eq!(h["status"], 2, "carried on from the newest replies: {f}");
     assert!(
         (h["pan_deg"].as_f64().unwrap() + 20.0).abs() < 0.5
             && (h["tilt_deg"].as_f64().unwrap() - 5.0).abs() < 0.5,
-        "{f}"
+        "the frames never carried the head's settled angles: {f}"
     );
     // a nonsense angle is refused before anything is sent
     let (ok, _, err) = dualcam_in(&["head", "--run", run, "goto", "--pan", "NaN", "--tilt", "0"]);

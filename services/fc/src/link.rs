@@ -99,6 +99,7 @@ impl Drop for Sitl {
 pub struct Port {
     stream: TcpStream,
     buf: Vec<u8>,
+    port: u16,
 }
 
 impl Port {
@@ -113,6 +114,7 @@ impl Port {
                     return Ok(Self {
                         stream,
                         buf: Vec::new(),
+                        port,
                     });
                 }
                 Err(e) if Instant::now() >= end => {
@@ -207,8 +209,11 @@ impl Port {
     /// Waits until the firmware answers MSP (its serial task runs: the TCP port is open a
     /// while before that, and bytes sent then are lost), retrying until `timeout`; returns
     /// the MSP_API_VERSION reply.
+    /// A connection made as the SITL starts is sometimes never served (its log shows no "New
+    /// connection"): after 3 s without an answer the port is connected again.
     pub fn wait_answering(&mut self, timeout: Duration) -> anyhow::Result<Vec<u8>> {
         let end = Instant::now() + timeout;
+        let mut since = Instant::now();
         loop {
             match self.request(
                 dualcam_msp::MSP_API_VERSION,
@@ -221,6 +226,11 @@ impl Port {
                         "the firmware did not answer MSP within {timeout:?}"
                     )));
                 }
+                Err(_) if since.elapsed() > Duration::from_secs(3) => {
+                    let left = end.saturating_duration_since(Instant::now());
+                    *self = Self::connect(self.port, left.max(Duration::from_millis(100)))?;
+                    since = Instant::now();
+                }
                 Err(_) => {}
             }
         }
@@ -229,7 +239,7 @@ impl Port {
     /// Enters the CLI (`#`), once the firmware answers MSP. One `#` only: a second one,
     /// inside the CLI, would turn the next line into a comment.
     pub fn enter_cli(&mut self) -> anyhow::Result<()> {
-        self.wait_answering(Duration::from_secs(10))?;
+        self.wait_answering(Duration::from_secs(20))?;
         self.cli_exchange(b"#", Duration::from_secs(3))
             .context("entering the firmware's CLI")?;
         Ok(())

@@ -400,7 +400,7 @@ fn start_booted(a: &FcArgs) -> anyhow::Result<(Sitl, Port, Vec<u8>)> {
     loop {
         let sitl = Sitl::start(&a.sitl, &a.workdir)?;
         let mut port = Port::connect(sitl::PORT_UART1, Duration::from_secs(5))?;
-        let api = port.wait_answering(Duration::from_secs(10))?;
+        let api = port.wait_answering(Duration::from_secs(20))?;
         let t0 = std::time::Instant::now();
         let mut flags = BOOTGRACE;
         while flags & BOOTGRACE != 0 && t0.elapsed() < BOOT_TIMEOUT {
