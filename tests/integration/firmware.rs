@@ -123,17 +123,8 @@ fn the_loop_flies_through_betaflight_and_the_firmware_fails_safe_when_the_transm
     // the channels it reads: AUX1 high (armed), AUX2 low (angle), AUX3 low (no failsafe)
     assert_eq!(fc.rc[4..7], [2000, 1000, 1000], "{:?}", fc.rc);
     // `dualcam tx status` shows the firmware beside the transmitter
-    let args = ["tx", "--run", dir.to_str().unwrap(), "status"];
-    let out = std::process::Command::new(crate::util::bin("dualcam"))
-        .args(args)
-        .output()
-        .unwrap();
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    let tx: serde_json::Value = serde_json::from_slice(&out.stdout).unwrap();
+    let out = crate::util::dualcam_stdout(&["tx", "--run", dir.to_str().unwrap(), "status"]);
+    let tx: serde_json::Value = serde_json::from_str(&out).unwrap();
     let f = &tx["flight_controller"];
     assert_eq!(f["armed"], true, "{tx}");
     assert_eq!(f["failsafe"], false, "{tx}");

@@ -264,8 +264,8 @@ mod tests {
         p
     }
 
-    #[test]
-    fn holds_back_until_open_then_forwards_whole_packets_only() {
+    /// A gate (closed) and the socket standing in for the firmware's RC input.
+    fn gate_to_firmware() -> (Gate, UdpSocket) {
         let firmware = UdpSocket::bind("127.0.0.1:0").unwrap();
         firmware
             .set_read_timeout(Some(Duration::from_secs(2)))
@@ -275,6 +275,12 @@ mod tests {
             firmware.local_addr().unwrap(),
         )
         .unwrap();
+        (gate, firmware)
+    }
+
+    #[test]
+    fn holds_back_until_open_then_forwards_whole_packets_only() {
+        let (gate, firmware) = gate_to_firmware();
         let radio = UdpSocket::bind("127.0.0.1:0").unwrap();
         radio.connect(gate.listen).unwrap();
         radio.send(&packet(1000)).unwrap();
@@ -344,15 +350,7 @@ mod tests {
 
     #[test]
     fn the_gate_sends_the_failsafe_when_the_transmitter_goes_silent() {
-        let firmware = UdpSocket::bind("127.0.0.1:0").unwrap();
-        firmware
-            .set_read_timeout(Some(Duration::from_secs(2)))
-            .unwrap();
-        let gate = Gate::start(
-            "127.0.0.1:0".parse().unwrap(),
-            firmware.local_addr().unwrap(),
-        )
-        .unwrap();
+        let (gate, firmware) = gate_to_firmware();
         gate.open();
         let radio = UdpSocket::bind("127.0.0.1:0").unwrap();
         radio.send_to(&packet(1500), gate.listen).unwrap();
@@ -369,15 +367,7 @@ mod tests {
 
     #[test]
     fn the_readback_is_compared_in_the_firmwares_channel_order() {
-        let firmware = UdpSocket::bind("127.0.0.1:0").unwrap();
-        firmware
-            .set_read_timeout(Some(Duration::from_secs(2)))
-            .unwrap();
-        let gate = Gate::start(
-            "127.0.0.1:0".parse().unwrap(),
-            firmware.local_addr().unwrap(),
-        )
-        .unwrap();
+        let (gate, firmware) = gate_to_firmware();
         assert_eq!(gate.check_readback(&[1500; 16]), None, "nothing passed yet");
         gate.open();
         // ours: A E T R 1 2 3 4
