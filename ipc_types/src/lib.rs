@@ -705,7 +705,7 @@ pub struct HeadState {
     serde::Deserialize,
     schemars::JsonSchema,
 )]
-#[type_name("dualcam::FcStatus@1")]
+#[type_name("dualcam::FcStatus@2")]
 #[repr(C)]
 pub struct FcStatus {
     /// CLOCK_MONOTONIC instant of the reading.
@@ -728,8 +728,22 @@ pub struct FcStatus {
     pub attitude: [f64; 3],
     /// Its motor outputs, 0..1, in its own motor order.
     pub motors: [f64; 4],
-    /// Status replies so far.
+    /// Status replies so far (MSP), or messages read (MAVLink).
     pub replies: u64,
+    /// Who read it back: 1 `dualcam-fc` over MSP, 2 the transmitter over MAVLink.
+    pub source: u8,
+    /// MAVLink: the autopilot's `MAV_STATE`, from its heartbeat; 0 over MSP.
+    pub system_status: u8,
+    /// MAVLink: its `MAV_AUTOPILOT` (3 ArduPilot, 12 PX4).
+    pub autopilot: u8,
+    /// MAVLink: its `MAV_TYPE` (2 a quadrotor).
+    pub vehicle_type: u8,
+    /// MAVLink: its custom mode (the autopilot's flight mode number).
+    pub custom_mode: u32,
+    /// MAVLink: battery volts (NaN: not sent).
+    pub battery_v: f64,
+    /// MAVLink: battery remaining, percent (−1: not sent).
+    pub battery_remaining: i8,
 }
 
 /// Where the head is told to go (`head/command`).

@@ -12,6 +12,7 @@ mod fuzz;
 mod hardening;
 mod head;
 mod live;
+mod mavlink;
 mod record;
 mod relay;
 mod rendered;

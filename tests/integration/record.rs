@@ -8,7 +8,7 @@ use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 use std::process::Command;
 
-use crate::util::{bin, dry_run, dualcam_in as dualcam, repo};
+use crate::util::{bin, dry_run, dualcam_in as dualcam, python, repo};
 
 /// Per channel: messages, MCAP sequences, (schema name, schema encoding).
 type ReadBack = (
@@ -36,16 +36,6 @@ fn read_back(file: &Path) -> ReadBack {
         schemas.insert(topic, (s.name.clone(), s.encoding.clone()));
     }
     (counts, seqs, schemas)
-}
-
-fn python() -> PathBuf {
-    let p = repo().join("target/pyenv/bin/python");
-    assert!(
-        p.is_file(),
-        "{} is missing: deploy/setup.sh installs the mcap Python package there",
-        p.display()
-    );
-    p
 }
 
 #[test]

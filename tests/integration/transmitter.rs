@@ -20,14 +20,14 @@ use serialport::SerialPort;
 
 use crate::util::{TestWorld, run_to_end};
 
-struct Ports {
+pub(crate) struct Ports {
     _node: Node<ipc::Service>,
-    commands: EventPublisher<ControlCommand>,
+    pub(crate) commands: EventPublisher<ControlCommand>,
     actuation: EventSubscriber<Actuation>,
-    status: EventSubscriber<TransmitterStatus>,
+    pub(crate) status: EventSubscriber<TransmitterStatus>,
 }
 
-fn ports(w: &TestWorld) -> Ports {
+pub(crate) fn ports(w: &TestWorld) -> Ports {
     let node = NodeBuilder::new()
         .config(&w.ipc.config().unwrap())
         .create::<ipc::Service>()
@@ -41,7 +41,7 @@ fn ports(w: &TestWorld) -> Ports {
     }
 }
 
-fn command(generation: u32, seq: u64, u: [f64; 4]) -> ControlCommand {
+pub(crate) fn command(generation: u32, seq: u64, u: [f64; 4]) -> ControlCommand {
     let now = dualcam_runtime::now_ns();
     ControlCommand {
         trace: Trace {
@@ -62,14 +62,14 @@ fn command(generation: u32, seq: u64, u: [f64; 4]) -> ControlCommand {
 
 /// Reads the pty master on a thread (so the port never fills up and blocks the writer) and
 /// splits what arrived into MSP frames on demand.
-struct PtyReader {
-    bytes: Arc<Mutex<Vec<u8>>>,
+pub(crate) struct PtyReader {
+    pub(crate) bytes: Arc<Mutex<Vec<u8>>>,
     stop: Arc<AtomicBool>,
     thread: Option<std::thread::JoinHandle<()>>,
 }
 
 impl PtyReader {
-    fn new(mut master: serialport::TTYPort) -> Self {
+    pub(crate) fn new(mut master: serialport::TTYPort) -> Self {
         master.set_timeout(Duration::from_millis(20)).unwrap();
         let bytes = Arc::new(Mutex::new(Vec::new()));
         let stop = Arc::new(AtomicBool::new(false));
@@ -128,7 +128,7 @@ impl Drop for PtyReader {
 
 /// A pty pair whose descriptors are not inherited by the children this test spawns (a child
 /// holding the master open would keep the "device" alive after the test closes it).
-fn pty_pair() -> (serialport::TTYPort, serialport::TTYPort) {
+pub(crate) fn pty_pair() -> (serialport::TTYPort, serialport::TTYPort) {
     use std::os::fd::AsRawFd;
     let (master, slave) = serialport::TTYPort::pair().expect("a pty pair");
     for fd in [master.as_raw_fd(), slave.as_raw_fd()] {

@@ -14,6 +14,18 @@ use dualcam_runtime::{IpcArgs, Qos, open_subscriber};
 use dualcam_supervisor::events::Event;
 use iceoryx2::prelude::*;
 
+/// The Python of the tests' virtual environment (deploy/setup.sh installs the mcap and
+/// pymavlink packages there).
+pub fn python() -> PathBuf {
+    let p = repo().join("target/pyenv/bin/python");
+    assert!(
+        p.is_file(),
+        "{} is missing: deploy/setup.sh installs the tests' Python packages there",
+        p.display()
+    );
+    p
+}
+
 /// The path of a workspace binary, built beside `dualcam`.
 pub fn bin(name: &str) -> PathBuf {
     let dualcam = PathBuf::from(env!("CARGO_BIN_EXE_dualcam"));

@@ -462,6 +462,9 @@ fn read_back_loop(
     }
 }
 
+/// `fc/status`'s `source` for a read-back over MSP.
+pub const SOURCE_MSP: u8 = 1;
+
 /// One read-back: status, the RC channels the firmware reads, its attitude.
 fn read_back(port: &mut Port, boxes: Boxes, timeout: Duration) -> anyhow::Result<FcStatus> {
     // the channels first: a read-back of the channels that the firmware's failsafe already
@@ -475,6 +478,9 @@ fn read_back(port: &mut Port, boxes: Boxes, timeout: Duration) -> anyhow::Result
         armed: u8::from(modes >> boxes.arm & 1 == 1),
         failsafe: u8::from(boxes.failsafe.is_some_and(|b| modes >> b & 1 == 1)),
         arming_disable_flags: flags,
+        source: SOURCE_MSP,
+        battery_v: f64::NAN,
+        battery_remaining: -1,
         ..FcStatus::default()
     };
     for (i, c) in rc.chunks_exact(2).take(16).enumerate() {

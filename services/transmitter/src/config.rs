@@ -17,7 +17,7 @@
 //!
 //! [[serial]]                 # as many outputs as wanted
 //! port = "/dev/ttyACM0"
-//! protocol = "msp-v2"        # msp-v1 | msp-v2 | crsf
+//! protocol = "msp-v2"        # msp-v1 | msp-v2 | crsf | sitl-rc | mavlink-rc | mavlink-attitude
 //! baud = 115200              # default 115200 (MSP) or 420000 (CRSF)
 //! rate-hz = 30.0             # frames per second, 5..=500, kept exactly; a command goes at once
 //! map = "AETR1234"           # A E T R sticks, 1-8 AUX (AUX1 is the arm switch)
@@ -30,6 +30,10 @@
 //!                            # sequence a firmware accepts, paced by fc/status: see arming.rs)
 //! # port = "udp:127.0.0.1:9014" with protocol = "sitl-rc": the Betaflight SITL's RC input,
 //! # through dualcam-fc's gate
+//! # protocol = "mavlink-rc" (ArduPilot: RC_CHANNELS_OVERRIDE) or "mavlink-attitude" (PX4
+//! # offboard: SET_ATTITUDE_TARGET), on a serial port or udp:HOST:PORT, with
+//! # system-id = 255, component-id = 190, target-system = 1 (0: the first autopilot heard),
+//! # target-component = 1, hover-thrust = 0.5 (mavlink-attitude's thrust at u1 = g)
 //! ```
 
 use std::path::Path;
@@ -132,6 +136,14 @@ pub struct SerialSection {
     pub min_check: Option<u16>,
     /// How the firmware is armed: "switch" (the default) or "fc-status".
     pub arming: Option<String>,
+    /// MAVLink: our system and component id (ArduPilot takes RC overrides only from its
+    /// `SYSID_MYGCS`, 255 by default), the autopilot's (target-system 0: whichever
+    /// autopilot's heartbeat comes first), and the normalised thrust that hovers.
+    pub system_id: Option<u8>,
+    pub component_id: Option<u8>,
+    pub target_system: Option<u8>,
+    pub target_component: Option<u8>,
+    pub hover_thrust: Option<f64>,
 }
 
 fn default_rate() -> f64 {
@@ -154,6 +166,8 @@ pub struct SerialOutput {
     pub map: ChannelMap,
     pub write_timeout_ms: u64,
     pub arming: Arming,
+    /// MAVLink outputs: ids and thrust scale.
+    pub mav: Option<crate::mav::MavConfig>,
 }
 
 /// The configuration, checked.
@@ -220,6 +234,50 @@ fn positive(field: &str, v: f64) -> Result<f64, String> {
     } else {
         Err(format!("{field} = {v}: must be a positive number"))
     }
+}
+
+/// A MAVLink output's ids and thrust scale, checked; the MAVLink keys elsewhere are errors.
+fn mav_config(
+    at: &str,
+    protocol: Protocol,
+    s: &SerialSection,
+) -> Result<Option<crate::mav::MavConfig>, String> {
+    let given = [
+        ("system-id", s.system_id.is_some()),
+        ("component-id", s.component_id.is_some()),
+        ("target-system", s.target_system.is_some()),
+        ("target-component", s.target_component.is_some()),
+        ("hover-thrust", s.hover_thrust.is_some()),
+    ];
+    if protocol.mavlink().is_none() {
+        if let Some((key, _)) = given.iter().find(|(_, g)| *g) {
+            return Err(format!(
+                "{at}.{key}: a MAVLink key, for protocol \"mavlink-rc\" or \"mavlink-attitude\" only"
+            ));
+        }
+        return Ok(None);
+    }
+    let d = crate::mav::MavConfig::default();
+    let c = crate::mav::MavConfig {
+        system_id: s.system_id.unwrap_or(d.system_id),
+        component_id: s.component_id.unwrap_or(d.component_id),
+        target_system: s.target_system.unwrap_or(d.target_system),
+        target_component: s.target_component.unwrap_or(d.target_component),
+        hover_thrust: s.hover_thrust.unwrap_or(d.hover_thrust),
+    };
+    if c.system_id == 0 {
+        return Err(format!(
+            "{at}.system-id = 0: MAVLink system ids are 1..=255 (ArduPilot's ground station is 255)"
+        ));
+    }
+    if !(c.hover_thrust > 0.0 && c.hover_thrust < 1.0) {
+        return Err(format!(
+            "{at}.hover-thrust = {}: the normalised thrust that hovers, between 0 and 1 \
+             (PX4's MPC_THR_HOVER)",
+            c.hover_thrust
+        ));
+    }
+    Ok(Some(c))
 }
 
 impl ConfigFile {
@@ -308,6 +366,7 @@ impl ConfigFile {
                     ));
                 }
             };
+            let mav = mav_config(&at, protocol, &s)?;
             if let Some(cal) = s.calibration {
                 map = map
                     .with_calibration(cal)
@@ -327,6 +386,7 @@ impl ConfigFile {
                 }
             };
             serial.push(SerialOutput {
+                mav,
                 arming,
                 port: s.port,
                 protocol,
@@ -415,6 +475,22 @@ mod tests {
             (
                 "[[serial]]\nport = \"/dev/x\"\nprotocol = \"msp-v1\"\nbaud = 12345",
                 "serial[0] (/dev/x).baud = 12345",
+            ),
+            (
+                "[[serial]]\nport = \"/dev/x\"\nprotocol = \"crsf\"\nhover-thrust = 0.5",
+                "serial[0] (/dev/x).hover-thrust: a MAVLink key",
+            ),
+            (
+                "[[serial]]\nport = \"/dev/x\"\nprotocol = \"mavlink-attitude\"\nhover-thrust = 1.5",
+                "serial[0] (/dev/x).hover-thrust = 1.5",
+            ),
+            (
+                "[[serial]]\nport = \"/dev/x\"\nprotocol = \"mavlink-rc\"\nsystem-id = 0",
+                "serial[0] (/dev/x).system-id = 0",
+            ),
+            (
+                "[[serial]]\nport = \"/dev/x\"\nprotocol = \"mavlink-rc\"\nsystem-id = 300",
+                "the text:4: invalid value: integer `300`, expected u8",
             ),
             (
                 "[[serial]]\nport = \"/dev/x\"\nprotocol = \"msp-v1\"\nmap = \"AETRA\"",

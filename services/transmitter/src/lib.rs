@@ -7,6 +7,7 @@
 //! - [`msp`]: MultiWii Serial Protocol v1 and v2, MSP_SET_RAW_RC;
 //! - [`crsf`]: CRSF RC-channels frames;
 //! - [`crc`]: CRC-8/DVB-S2, shared by MSP v2 and CRSF;
+//! - [`mav`]: MAVLink out (RC override, attitude targets, heartbeat, arming) and read back;
 //! - [`rate`]: each serial output's frame schedule (its rate exactly, commands at once);
 //! - [`serial`]: the serial link with fault handling and reconnect;
 //! - [`config`]: the TOML configuration, checked;
@@ -19,6 +20,7 @@ pub mod config;
 pub use dualcam_msp::crc;
 pub mod crsf;
 pub use dualcam_msp as msp;
+pub mod mav;
 pub mod origin;
 pub mod rate;
 pub mod serial;

@@ -20,6 +20,20 @@ pub enum Protocol {
     /// The Betaflight SITL's RC packet (its receiver's stand-in, UDP): an f64 stamp, then 16
     /// u16 channels (µs); those the map does not use sit at 1000.
     SitlRc,
+    /// MAVLink 2 (`mavlink-rc`: RC_CHANNELS_OVERRIDE; `mavlink-attitude`:
+    /// SET_ATTITUDE_TARGET), with a heartbeat and the arm command; stateful, so its frames
+    /// come from a [`crate::mav::Encoder`], not from [`encode`].
+    Mavlink(crate::mav::Kind),
+}
+
+impl Protocol {
+    /// The MAVLink kind, for a MAVLink output.
+    pub fn mavlink(self) -> Option<crate::mav::Kind> {
+        match self {
+            Self::Mavlink(k) => Some(k),
+            _ => None,
+        }
+    }
 }
 
 impl std::str::FromStr for Protocol {
@@ -30,16 +44,21 @@ impl std::str::FromStr for Protocol {
             "msp-v2" => Ok(Self::MspV2),
             "crsf" => Ok(Self::Crsf),
             "sitl-rc" => Ok(Self::SitlRc),
+            "mavlink-rc" => Ok(Self::Mavlink(crate::mav::Kind::RcOverride)),
+            "mavlink-attitude" => Ok(Self::Mavlink(crate::mav::Kind::AttitudeTarget)),
             other => Err(format!(
-                "unknown protocol {other:?} (msp-v1, msp-v2, crsf, sitl-rc)"
+                "unknown protocol {other:?} (msp-v1, msp-v2, crsf, sitl-rc, mavlink-rc, \
+                 mavlink-attitude)"
             )),
         }
     }
 }
 
-/// Encodes one frame of `channels` (µs) in `protocol` into `out`.
+/// Encodes one frame of `channels` (µs) in `protocol` into `out` (MAVLink: nothing, its
+/// frames carry more than channels and come from [`crate::mav::Encoder`]).
 pub fn encode(protocol: Protocol, channels: &[u16], out: &mut Vec<u8>) {
     match protocol {
+        Protocol::Mavlink(_) => out.clear(),
         Protocol::MspV1 | Protocol::MspV2 => {
             let mut payload = Vec::with_capacity(32);
             msp::raw_rc_payload(channels, &mut payload);
@@ -124,6 +143,7 @@ pub struct SerialLink {
     pub written: u64,
     /// Faults seen.
     pub faults: u64,
+    reconnects: u64,
     buf: Vec<u8>,
 }
 
@@ -170,6 +190,7 @@ impl SerialLink {
             state: LinkState::Up,
             written: 0,
             faults: 0,
+            reconnects: 0,
             buf: Vec::with_capacity(64),
         })
     }
@@ -208,6 +229,29 @@ impl SerialLink {
     /// down, calls retry the connection on the backoff schedule and return `Err` until it is
     /// back.
     pub fn write_frame(&mut self, protocol: Protocol, channels: &[u16]) -> Result<(), SerialError> {
+        let mut buf = std::mem::take(&mut self.buf);
+        encode(protocol, channels, &mut buf);
+        let r = self.write_bytes(&buf);
+        self.buf = buf;
+        r
+    }
+
+    /// A second handle on the open device, for reading what the peer sends (None while the
+    /// link is down, or when the device cannot be cloned).
+    pub fn reader(&self) -> Option<crate::mav::Source> {
+        match self.port.as_ref()? {
+            Device::Serial(p) => p.try_clone().ok().map(crate::mav::Source::Serial),
+            Device::Udp(s) => s.try_clone().ok().map(crate::mav::Source::Udp),
+        }
+    }
+
+    /// Times the link came up again after a fault (a reader of the old device is stale).
+    pub fn reconnects(&self) -> u64 {
+        self.reconnects
+    }
+
+    /// Writes one encoded frame, with the fault handling of [`SerialLink::write_frame`].
+    pub fn write_bytes(&mut self, bytes: &[u8]) -> Result<(), SerialError> {
         let now = Instant::now();
         if self.port.is_none() {
             let LinkState::Down { next_try, .. } = &self.state else {
@@ -221,6 +265,7 @@ impl SerialLink {
             match Self::connect(&self.path, self.baud, self.timeout) {
                 Ok(p) => {
                     self.port = Some(p);
+                    self.reconnects += 1;
                     self.state = LinkState::Up;
                     self.backoff = Duration::from_millis(100);
                 }
@@ -233,9 +278,8 @@ impl SerialLink {
                 }
             }
         }
-        encode(protocol, channels, &mut self.buf);
         let result = match self.port.as_mut() {
-            Some(port) => port.write_all(&self.buf),
+            Some(port) => port.write_all(bytes),
             None => {
                 return Err(SerialError::Down {
                     port: self.path.clone(),

@@ -13,6 +13,7 @@
 //! command when the port is back. It never crashes on a fault.
 
 use std::path::PathBuf;
+use std::sync::{Arc, Mutex};
 use std::time::Duration;
 
 use dualcam_ipc::{
@@ -31,6 +32,7 @@ use serde::Serialize;
 use crate::arbiter::{Arbiter, Phase};
 use crate::arming::{Arm, ArmSequence, Arming, FcView, SequenceConfig};
 use crate::config::{self, Config, SerialOutput};
+use crate::mav;
 use crate::rate::FrameClock;
 use crate::serial::{LinkState, SerialLink};
 
@@ -99,11 +101,21 @@ impl TransmitterArgs {
         self.config.as_ref().is_none_or(|c| c.sim_link)
     }
 
-    /// An output arms its firmware through the sequence paced by `fc/status`.
+    /// An output arms its firmware through the sequence paced by `fc/status` (read from
+    /// `dualcam-fc`; a MAVLink output reads its autopilot itself).
     fn fc_status(&self) -> bool {
+        !self.mavlink()
+            && self
+                .config
+                .as_ref()
+                .is_some_and(|c| c.serial.iter().any(|s| s.arming == Arming::FcStatus))
+    }
+
+    /// An output speaks MAVLink: its autopilot's read-back goes out as `fc/status`.
+    fn mavlink(&self) -> bool {
         self.config
             .as_ref()
-            .is_some_and(|c| c.serial.iter().any(|s| s.arming == Arming::FcStatus))
+            .is_some_and(|c| c.serial.iter().any(|s| s.mav.is_some()))
     }
 }
 
@@ -129,6 +141,8 @@ pub struct TransmitterSummary {
     /// arm, and times the firmware disarmed itself.
     pub arm_attempts: u64,
     pub firmware_disarms: u64,
+    /// Each MAVLink output: what went out and what its autopilot sent back.
+    pub mavlink: Vec<MavlinkSummary>,
     pub control_requests: u64,
     pub control_refused: u64,
     pub latency_us: std::collections::BTreeMap<String, Percentiles>,
@@ -144,6 +158,62 @@ struct Output {
     /// Its frame schedule (the configured rate).
     clock: FrameClock,
     was_down: Option<u64>,
+    /// A MAVLink output's encoder and read-back.
+    mav: Option<MavOutput>,
+}
+
+struct MavOutput {
+    enc: mav::Encoder,
+    peer: Arc<Mutex<mav::Peer>>,
+    /// The thread reading the device, and the link's reconnection count it was made at.
+    reader: Option<(mav::Reader, u64)>,
+    buf: Vec<u8>,
+}
+
+impl MavOutput {
+    fn peer(&self) -> mav::Peer {
+        self.peer.lock().map(|p| p.clone()).unwrap_or_default()
+    }
+
+    /// The read-back follows the device: a new reader after each reconnection (or when the
+    /// last one ended on a device error).
+    fn follow(&mut self, link: &SerialLink, port: &str) {
+        let current = link.reconnects();
+        let stale = self
+            .reader
+            .as_ref()
+            .is_none_or(|(r, at)| r.finished() || *at != current);
+        if !stale {
+            return;
+        }
+        let Some(src) = link.reader() else { return };
+        self.reader = None;
+        match mav::spawn_reader(src, self.peer.clone()) {
+            Ok(reader) => self.reader = Some((reader, current)),
+            Err(e) => tracing::warn!(port, "mavlink read-back: {e}"),
+        }
+    }
+}
+
+/// What went out on a MAVLink output, and what came back.
+#[derive(Debug, Clone, Serialize)]
+pub struct MavlinkSummary {
+    pub port: String,
+    pub heartbeats_sent: u64,
+    pub setpoints_sent: u64,
+    pub arm_commands: u64,
+    pub peer_messages: u64,
+    pub peer_heartbeats: u64,
+    pub peer_armed: bool,
+}
+
+/// What one frame carries: the channels and, for MAVLink, the set-point behind them.
+struct FrameValues<'a> {
+    channels: &'a [u16],
+    arm: Arm,
+    u1: f64,
+    att: dualcam_ipc::AttitudeSetpoint,
+    g: f64,
 }
 
 struct Tx {
@@ -279,15 +349,12 @@ impl Tx {
         if command {
             for i in 0..self.outputs.len() {
                 let Some(arm) = self.arm_of(&self.outputs[i]) else {
+                    write_heartbeat(&mut self.outputs[i], now);
                     continue;
                 };
                 let o = &mut self.outputs[i];
                 if o.clock.on_command(now) {
-                    let channels = o
-                        .cfg
-                        .map
-                        .channels_for(&u, Some((&att, &self.p)), &limits, arm);
-                    write_output(o, &channels, now);
+                    send_values(o, &u, att, &self.p, &limits, arm, now);
                 }
             }
         }
@@ -307,14 +374,9 @@ impl Tx {
     }
 
     /// Takes the firmware's newest reading and advances the arm sequence.
-    fn on_fc_status(&mut self, st: Option<&FcStatus>, now: u64) {
-        if let Some(st) = st {
-            self.fc = Some(FcView {
-                stamp_ns: st.stamp_ns,
-                link_up: st.link_up == 1,
-                armed: st.armed == 1,
-                flags: st.arming_disable_flags,
-            });
+    fn on_fc_status(&mut self, view: Option<FcView>, now: u64) {
+        if view.is_some() {
+            self.fc = view;
         }
         let before = self.sequence.arm();
         let arm = self
@@ -344,22 +406,84 @@ impl Tx {
         let att = self.setpoint();
         for i in 0..self.outputs.len() {
             let Some(arm) = self.arm_of(&self.outputs[i]) else {
+                write_heartbeat(&mut self.outputs[i], now);
                 continue;
             };
             let o = &mut self.outputs[i];
             if o.clock.on_tick(now) {
-                let channels = o
-                    .cfg
-                    .map
-                    .channels_for(&u, Some((&att, &self.p)), &limits, arm);
-                write_output(o, &channels, now);
+                send_values(o, &u, att, &self.p, &limits, arm, now);
             }
         }
     }
 }
 
-fn write_output(o: &mut Output, channels: &[u16], now: u64) {
-    match o.link.write_frame(o.cfg.protocol, channels) {
+/// One frame of `u` (and, for angle and attitude outputs, `att`) on `o`.
+fn send_values(
+    o: &mut Output,
+    u: &[f64; 4],
+    att: dualcam_ipc::AttitudeSetpoint,
+    p: &QuadParams,
+    limits: &dualcam_model::InputLimits,
+    arm: Arm,
+    now: u64,
+) {
+    let channels = o.cfg.map.channels_for(u, Some((&att, p)), limits, arm);
+    let v = FrameValues {
+        channels: &channels,
+        arm,
+        u1: u[0],
+        att,
+        g: p.g,
+    };
+    write_output(o, &v, now);
+}
+
+fn write_output(o: &mut Output, v: &FrameValues, now: u64) {
+    let result = match &mut o.mav {
+        None => o.link.write_frame(o.cfg.protocol, v.channels),
+        Some(m) => {
+            let (roll, pitch, yaw_rate) = if v.att.valid == 1 {
+                (v.att.roll, v.att.pitch, v.att.yaw_rate)
+            } else {
+                (0.0, 0.0, 0.0)
+            };
+            let sp = mav::Setpoint {
+                channels: v.channels,
+                arm: v.arm,
+                u1: v.u1,
+                roll,
+                pitch,
+                yaw_rate,
+                g: v.g,
+            };
+            let peer = m.peer();
+            m.enc.frame(&sp, &peer, now, &mut m.buf);
+            let r = o.link.write_bytes(&m.buf);
+            if r.is_ok() {
+                m.follow(&o.link, &o.cfg.port);
+            }
+            r
+        }
+    };
+    note_result(o, result, now);
+}
+
+/// A MAVLink output that may not send set-points yet (a restarted transmitter that has not
+/// heard its autopilot): its heartbeat alone, once a second, so that the autopilot answers.
+fn write_heartbeat(o: &mut Output, now: u64) {
+    let Some(m) = &mut o.mav else { return };
+    if !m.enc.heartbeat_due(now, &mut m.buf) {
+        return;
+    }
+    let r = o.link.write_bytes(&m.buf);
+    if r.is_ok() {
+        m.follow(&o.link, &o.cfg.port);
+    }
+    note_result(o, r, now);
+}
+
+fn note_result(o: &mut Output, result: Result<(), crate::serial::SerialError>, now: u64) {
+    match result {
         Ok(()) => {
             if let Some(since) = o.was_down.take() {
                 tracing::warn!(
@@ -405,6 +529,8 @@ dualcam_runtime::ports! {
             actuation: Actuation = names::ACTUATION, Qos::STREAM, when a.sim_link();
             /// Every forwarded command as it went out, whatever the outputs (the latency).
             transmitted: Actuation = names::TRANSMITTED, Qos::STREAM;
+            /// A MAVLink output's autopilot as read back (at most 20 Hz).
+            fc_readback: FcStatus = names::FC_STATUS, Qos::LATEST, when a.mavlink();
         }
     }
 }
@@ -427,6 +553,9 @@ pub struct TransmitterService {
     supervision: Supervision,
     senders: crate::origin::Senders,
     orphan: OrphanWatch,
+    /// The MAVLink read-back last published, and when the next may go.
+    peer_messages: u64,
+    next_peer_status: u64,
 }
 
 impl Service for TransmitterService {
@@ -448,11 +577,21 @@ impl Service for TransmitterService {
                 .map_err(|e| {
                     anyhow::anyhow!("{e} (check the port and baud in the transmitter config)")
                 })?;
+            let mav = match (s.protocol.mavlink(), s.mav) {
+                (Some(kind), Some(c)) => Some(MavOutput {
+                    enc: mav::Encoder::new(kind, c, now_ns()),
+                    peer: Arc::new(Mutex::new(mav::Peer::new())),
+                    reader: None,
+                    buf: Vec::with_capacity(128),
+                }),
+                _ => None,
+            };
             outputs.push(Output {
                 clock: FrameClock::new((1e9 / s.rate_hz) as u64, now_ns()),
                 cfg: s.clone(),
                 link,
                 was_down: None,
+                mav,
             });
         }
         let p: QuadParams = a.rig.get().vehicle;
@@ -518,6 +657,8 @@ impl Service for TransmitterService {
             supervision: Supervision::from_env(),
             senders: crate::origin::Senders::new(std::os::unix::process::parent_id()),
             orphan: OrphanWatch::default(),
+            peer_messages: 0,
+            next_peer_status: 0,
         })
     }
 
@@ -589,7 +730,31 @@ impl Service for TransmitterService {
             }
             Event::Tick => {
                 if let Some(sub) = &ports.fc_status {
-                    tx.on_fc_status(sub.latest().as_ref(), now);
+                    let view = sub.latest().map(|st| FcView {
+                        stamp_ns: st.stamp_ns,
+                        link_up: st.link_up == 1,
+                        armed: st.armed == 1,
+                        flags: st.arming_disable_flags,
+                    });
+                    tx.on_fc_status(view, now);
+                }
+                if let Some(peer) = tx
+                    .outputs
+                    .iter()
+                    .find_map(|o| o.mav.as_ref())
+                    .map(MavOutput::peer)
+                {
+                    tx.on_fc_status(peer.view(now), now);
+                    if peer.messages != self.peer_messages
+                        && now >= self.next_peer_status
+                        && let Some(out) = &ports.fc_readback
+                    {
+                        self.peer_messages = peer.messages;
+                        self.next_peer_status = now + 50_000_000;
+                        if let Err(e) = out.send_copy(peer.fc_status(now)) {
+                            tracing::warn!("fc/status not published: {e}");
+                        }
+                    }
                 }
                 let phase_before = tx.arbiter.phase();
                 if let Some(u) = tx.arbiter.tick(t) {
@@ -675,6 +840,23 @@ impl Service for TransmitterService {
                         missed: o.clock.missed,
                         achieved_hz: o.clock.frames as f64 / secs.max(1e-9),
                     }
+                })
+                .collect(),
+            mavlink: tx
+                .outputs
+                .iter()
+                .filter_map(|o| {
+                    let m = o.mav.as_ref()?;
+                    let peer = m.peer();
+                    Some(MavlinkSummary {
+                        port: o.cfg.port.clone(),
+                        heartbeats_sent: m.enc.heartbeats,
+                        setpoints_sent: m.enc.setpoints,
+                        arm_commands: m.enc.arm.sent,
+                        peer_messages: peer.messages,
+                        peer_heartbeats: peer.heartbeats,
+                        peer_armed: peer.armed,
+                    })
                 })
                 .collect(),
             arm_attempts: tx.sequence.attempts,
