@@ -4,10 +4,12 @@
 //! and the firmware fails safe when the transmitter is killed. One set, run once: the SITL
 //! binds fixed ports (one per machine), and it is heavy.
 
+use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant};
 
 use dualcam_ipc::{FcStatus, PlantState, names};
-use dualcam_runtime::{Qos, now_ns, open_subscriber};
+use dualcam_runtime::child::ChildGuard;
+use dualcam_runtime::{EventSubscriber, Qos, now_ns, open_subscriber};
 use iceoryx2::prelude::*;
 
 use crate::util::{
@@ -43,9 +45,8 @@ fn log_tails(dir: &std::path::Path) -> String {
     out
 }
 
-#[test]
-fn the_loop_flies_through_betaflight_and_the_firmware_fails_safe_when_the_transmitter_dies() {
-    let _heavy = heavy();
+/// The SITL, built by deploy/betaflight.sh.
+fn sitl_present() {
     let sitl = repo().join("target/betaflight/betaflight_SITL.elf");
     assert!(
         sitl.is_file(),
@@ -53,12 +54,16 @@ fn the_loop_flies_through_betaflight_and_the_firmware_fails_safe_when_the_transm
          runs it)",
         sitl.display()
     );
-    // kept when the test fails (its logs say why), removed at its end
+}
+
+/// Starts the shipped `manifest` with a transmitter that stays dead once killed (the set
+/// goes on: the firmware's own failsafe is measured); returns the supervisor, the run's
+/// directory and the directory of runs (kept when the test fails, removed at its end).
+fn start_firmware_set(manifest: &str) -> (ChildGuard, PathBuf, PathBuf) {
+    sitl_present();
     let runs = tempfile::tempdir().unwrap().keep();
     eprintln!("firmware test runs in {}", runs.display());
-    // the transmitter stays dead once killed, and the set goes on: the firmware's own
-    // failsafe is measured
-    let shipped = std::fs::read_to_string(repo().join("deploy/sim-betaflight.toml")).unwrap();
+    let shipped = std::fs::read_to_string(repo().join(manifest)).unwrap();
     let text = shipped.replacen(
         "restart = \"always\"",
         "restart = \"never\"\ncritical = false",
@@ -68,7 +73,74 @@ fn the_loop_flies_through_betaflight_and_the_firmware_fails_safe_when_the_transm
         text, shipped,
         "the transmitter's restart policy was not replaced"
     );
-    let (mut up, dir) = start_set(&runs, &text, "plant");
+    let (up, dir) = start_set(&runs, &text, "plant");
+    (up, dir, runs)
+}
+
+/// Waits until the firmware reads armed (over AUX1, by the arm sequence), not in failsafe.
+fn wait_armed(status: &EventSubscriber<FcStatus>, dir: &Path) -> FcStatus {
+    let mut fc = FcStatus::default();
+    let t0 = Instant::now();
+    while fc.armed == 0 {
+        assert!(
+            t0.elapsed() < Duration::from_secs(90),
+            "the firmware did not arm in 90 s; last status {fc:?}\n{}",
+            log_tails(dir)
+        );
+        std::thread::sleep(Duration::from_millis(20));
+        status.drain(|s| fc = *s);
+    }
+    assert_eq!(fc.failsafe, 0);
+    fc
+}
+
+/// SIGKILL of the transmitter to the firmware's failsafe and its disarm, read back over MSP
+/// (s).
+fn kill_transmitter_and_time_the_failsafe(
+    dir: &Path,
+    status: &EventSubscriber<FcStatus>,
+) -> (f64, f64) {
+    let tx = pid_of(dir, "transmitter").unwrap();
+    let killed_ns = now_ns();
+    // SAFETY: kill(2) on a process of the set.
+    assert_eq!(unsafe { libc::kill(tx as i32, libc::SIGKILL) }, 0);
+    let (mut failsafe_s, mut disarmed_s) = (None, None);
+    wait_until(Duration::from_secs(10), "the firmware's failsafe", || {
+        status.drain(|s| {
+            let after = s.stamp_ns.saturating_sub(killed_ns) as f64 * 1e-9;
+            if s.stamp_ns > killed_ns && s.failsafe == 1 && failsafe_s.is_none() {
+                failsafe_s = Some(after);
+            }
+            if s.stamp_ns > killed_ns && s.armed == 0 && disarmed_s.is_none() {
+                disarmed_s = Some(after);
+            }
+        });
+        failsafe_s.is_some() && disarmed_s.is_some()
+    });
+    (failsafe_s.unwrap(), disarmed_s.unwrap())
+}
+
+/// The hover's error from (0, 0, 1) over `secs` of truth: (mean, max), m.
+fn hover_over(truth: &EventSubscriber<PlantState>, secs: u64) -> (f64, f64) {
+    let (mut errors, t0) = (Vec::new(), Instant::now());
+    while t0.elapsed() < Duration::from_secs(secs) {
+        truth.drain(|s| errors.push(hover_error(s)));
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    // the subscriber's buffer keeps the newest few of the 960 Hz truth between polls
+    assert!(
+        errors.len() as u64 > 40 * secs,
+        "{} truth samples in {secs} s",
+        errors.len()
+    );
+    let mean = errors.iter().sum::<f64>() / errors.len() as f64;
+    (mean, errors.iter().copied().fold(0.0, f64::max))
+}
+
+#[test]
+fn the_loop_flies_through_betaflight_and_the_firmware_fails_safe_when_the_transmitter_dies() {
+    let _heavy = heavy();
+    let (mut up, dir, runs) = start_firmware_set("deploy/sim-betaflight.toml");
     let ipc = ipc_of_run(&dir);
     let node = NodeBuilder::new()
         .config(&ipc.config().unwrap())
@@ -77,41 +149,19 @@ fn the_loop_flies_through_betaflight_and_the_firmware_fails_safe_when_the_transm
     let status =
         open_subscriber::<FcStatus>(&node, &ipc.deployment, names::FC_STATUS, Qos::LATEST, None)
             .unwrap();
-    let mut fc = FcStatus::default();
+    let mut fc = wait_armed(&status, &dir);
     let read = |fc: &mut FcStatus| status.drain(|s| *fc = *s);
-
-    // armed over AUX1, in angle mode (AUX2's whole range), by the arm sequence
-    let t0 = Instant::now();
-    while fc.armed == 0 {
-        assert!(
-            t0.elapsed() < Duration::from_secs(90),
-            "the firmware did not arm in 90 s; last status {fc:?}\n{}",
-            log_tails(&dir)
-        );
-        std::thread::sleep(Duration::from_millis(20));
-        read(&mut fc);
-    }
-    assert_eq!(fc.failsafe, 0);
 
     // the climb through the firmware, then the hover measured for 10 s
     wait_for_hover(&ipc, Duration::from_secs(90));
     let truth =
         open_subscriber::<PlantState>(&node, &ipc.deployment, names::PLANT, Qos::STREAM, None)
             .unwrap();
-    let (mut errors, t0) = (Vec::new(), Instant::now());
-    while t0.elapsed() < Duration::from_secs(10) {
-        truth.drain(|s| errors.push(hover_error(s)));
-        std::thread::sleep(Duration::from_millis(20));
-    }
-    // the subscriber's buffer keeps the newest few of the 960 Hz truth between polls
-    assert!(errors.len() > 400, "{} truth samples in 10 s", errors.len());
-    let mean = errors.iter().sum::<f64>() / errors.len() as f64;
-    let max = errors.iter().copied().fold(0.0, f64::max);
+    let (mean, max) = hover_over(&truth, 10);
     eprintln!(
-        "hover through Betaflight: error mean {:.2} cm, max {:.2} cm over {} samples",
+        "hover through Betaflight: error mean {:.2} cm, max {:.2} cm",
         mean * 100.0,
-        max * 100.0,
-        errors.len()
+        max * 100.0
     );
     assert!(
         max < 0.10,
@@ -161,24 +211,7 @@ fn the_loop_flies_through_betaflight_and_the_firmware_fails_safe_when_the_transm
     );
 
     // the transmitter dies: the firmware's failsafe, read back over MSP
-    let tx = pid_of(&dir, "transmitter").unwrap();
-    let killed_ns = now_ns();
-    // SAFETY: kill(2) on a process of the set.
-    assert_eq!(unsafe { libc::kill(tx as i32, libc::SIGKILL) }, 0);
-    let (mut failsafe_s, mut disarmed_s) = (None, None);
-    wait_until(Duration::from_secs(10), "the firmware's failsafe", || {
-        status.drain(|s| {
-            let after = s.stamp_ns.saturating_sub(killed_ns) as f64 * 1e-9;
-            if s.stamp_ns > killed_ns && s.failsafe == 1 && failsafe_s.is_none() {
-                failsafe_s = Some(after);
-            }
-            if s.stamp_ns > killed_ns && s.armed == 0 && disarmed_s.is_none() {
-                disarmed_s = Some(after);
-            }
-        });
-        failsafe_s.is_some() && disarmed_s.is_some()
-    });
-    let (failsafe_s, disarmed_s) = (failsafe_s.unwrap(), disarmed_s.unwrap());
+    let (failsafe_s, disarmed_s) = kill_transmitter_and_time_the_failsafe(&dir, &status);
     eprintln!(
         "transmitter SIGKILL → firmware failsafe {:.0} ms, disarmed {:.0} ms (sitl-rc link, \
          read back at 20 Hz)",
@@ -209,5 +242,63 @@ fn the_loop_flies_through_betaflight_and_the_firmware_fails_safe_when_the_transm
     assert_eq!(s["rc_losses"], 1, "{s}");
     let t = summary_of(&dir, "controller");
     assert!(t["commands"].as_u64() > Some(300), "{t}");
+    std::fs::remove_dir_all(&runs).unwrap();
+}
+
+/// The MSP link (`deploy/sim-betaflight-msp.toml`): MSP_SET_RAW_RC over the firmware's UART2,
+/// its receiver MSP. It arms through the arm sequence, the firmware reads the channels sent,
+/// and it fails safe by itself when the transmitter dies (no gate: the firmware's own 150 ms
+/// and failsafe_delay).
+#[test]
+fn the_msp_link_arms_the_firmware_and_it_fails_safe_by_itself() {
+    let _heavy = heavy();
+    let (mut up, dir, runs) = start_firmware_set("deploy/sim-betaflight-msp.toml");
+    let ipc = ipc_of_run(&dir);
+    let node = NodeBuilder::new()
+        .config(&ipc.config().unwrap())
+        .create::<ipc::Service>()
+        .unwrap();
+    let status =
+        open_subscriber::<FcStatus>(&node, &ipc.deployment, names::FC_STATUS, Qos::LATEST, None)
+            .unwrap();
+    wait_armed(&status, &dir);
+    // the commands' frames flow (the hover over this link is not yet flown: see the README)
+    std::thread::sleep(Duration::from_secs(3));
+    let out = crate::util::dualcam_stdout(&["tx", "--run", dir.to_str().unwrap(), "status"]);
+    let tx: serde_json::Value = serde_json::from_str(&out).unwrap();
+    let f = &tx["flight_controller"];
+    assert_eq!(f["source"], "msp", "{tx}");
+    assert_eq!(f["armed"], true, "{tx}");
+    // the channels the firmware reads are the MSP frames': AUX1 high, AUX2 and AUX3 low
+    let rc: Vec<u64> = f["rc"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|v| v.as_u64().unwrap())
+        .collect();
+    assert_eq!(rc[4..7], [2000, 1000, 1000], "{tx}");
+
+    let (failsafe_s, disarmed_s) = kill_transmitter_and_time_the_failsafe(&dir, &status);
+    eprintln!(
+        "transmitter SIGKILL → firmware failsafe {:.0} ms, disarmed {:.0} ms (MSP link, read \
+         back at 20 Hz)",
+        failsafe_s * 1e3,
+        disarmed_s * 1e3
+    );
+    // at least the firmware's own 150 ms and failsafe_delay (0.5 s); measured 1.66 s here,
+    // a second longer than those two, not yet explained (see the README)
+    assert!(
+        (0.6..2.5).contains(&failsafe_s),
+        "failsafe after {failsafe_s:.3} s"
+    );
+    assert!(disarmed_s < 2.5, "disarmed after {disarmed_s:.3} s");
+    let (code, killed) = up.stop(Duration::from_secs(30)).unwrap();
+    assert!(!killed && code.success(), "dualcam up: {code:?}");
+    let s = summary_of(&dir, "fc");
+    eprintln!("fc summary: {s}");
+    assert_eq!(s["arms"], 1, "{s}");
+    assert_eq!(s["failsafe_entries"], 1, "{s}");
+    // nothing reached the firmware's UDP RC input: its receiver stayed MSP
+    assert_eq!(s["rc_forwarded"], 0, "{s}");
     std::fs::remove_dir_all(&runs).unwrap();
 }

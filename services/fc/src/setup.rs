@@ -15,7 +15,12 @@
 //!   while AUX3 is high, acting at once. The SITL's RC input never reports a lost link, so
 //!   the bridge's gate, as a receiver set to failsafe positions would, raises AUX3 when the
 //!   transmitter falls silent ([`crate::rc`]). On a real board whose receiver holds its last
-//!   values, set the receiver's failsafe to the same switch.
+//!   values, set the receiver's failsafe to the same switch;
+//! - `serial UART2 1 115200 57600 0 115200`: MSP on UART2 (the SITL serves it on TCP 5762),
+//!   the transmitter's MSP link (`tcp:127.0.0.1:5762`, MSP_SET_RAW_RC). The firmware's
+//!   receiver stays MSP, the SITL's default, as long as no packet comes to its UDP RC input:
+//!   a set flies one link or the other, never both. A receiver of MSP frames fails safe by
+//!   itself when they stop (150 ms, then `failsafe_delay`). UART1 stays this bridge's.
 
 /// `failsafe_delay`, tenths of a second (the gate's loss time follows it).
 pub const FAILSAFE_DELAY_DS: u32 = 5;
@@ -29,6 +34,7 @@ pub const LINES: &[&str] = &[
     "set failsafe_procedure = DROP",
     "aux 2 27 2 1700 2100 0 0",
     "set failsafe_switch_mode = STAGE2",
+    "serial UART2 1 115200 57600 0 115200",
 ];
 
 /// A line the firmware did not take.
@@ -98,6 +104,11 @@ mod tests {
             "get failsafe_delay"
         );
         assert_eq!(readback_command("aux 0 0 0 1700 2100 0 0"), "aux");
+        // the serial dump prints the port by name, as the line does
+        let serial =
+            "serial UART1 1 115200 57600 0 115200\r\nserial UART2 0 115200 57600 0 115200\r\n";
+        let e = verify("serial UART2 1 115200 57600 0 115200", serial).unwrap_err();
+        assert_eq!(e.got, "serial UART2 0 115200 57600 0 115200");
         let get = "failsafe_delay = 5\r\nAllowed range: 1 - 200\r\n";
         assert!(verify("set failsafe_delay = 5", get).is_ok());
         let e = verify("set failsafe_delay = 5", "failsafe_delay = 15\r\n").unwrap_err();

@@ -103,10 +103,12 @@ pub fn sitl_rc_channels(packet: &[u8]) -> Option<[u16; SITL_RC_CHANNELS]> {
     Some(ch)
 }
 
-/// A serial port, or a UDP socket (`udp:HOST:PORT`, the SITL's RC input).
+/// A serial port, a UDP socket (`udp:HOST:PORT`, the SITL's RC input, a MAVLink router),
+/// or a TCP stream (`tcp:HOST:PORT`, the SITL's UARTs: MSP on UART2 at 5762).
 enum Device {
     Serial(Box<dyn serialport::SerialPort>),
     Udp(std::net::UdpSocket),
+    Tcp(std::net::TcpStream),
 }
 
 impl Device {
@@ -114,8 +116,36 @@ impl Device {
         match self {
             Device::Serial(p) => p.write_all(buf).and_then(|()| p.flush()),
             Device::Udp(s) => s.send(buf).map(|_| ()),
+            Device::Tcp(s) => {
+                drain(s)?;
+                s.write_all(buf)
+            }
         }
     }
+}
+
+/// Reads and drops what the peer sent (an MSP firmware acknowledges each MSP_SET_RAW_RC):
+/// the stream's receive buffer never fills. A closed peer is an error (the link faults).
+fn drain(s: &mut std::net::TcpStream) -> std::io::Result<()> {
+    use std::io::Read;
+    s.set_nonblocking(true)?;
+    let mut buf = [0u8; 512];
+    let r = loop {
+        match s.read(&mut buf) {
+            Ok(0) => {
+                break Err(std::io::Error::new(
+                    std::io::ErrorKind::ConnectionAborted,
+                    "the peer closed the connection",
+                ));
+            }
+            Ok(_) => {}
+            Err(e) if e.kind() == std::io::ErrorKind::WouldBlock => break Ok(()),
+            Err(e) if e.kind() == std::io::ErrorKind::Interrupted => {}
+            Err(e) => break Err(e),
+        }
+    };
+    s.set_nonblocking(false)?;
+    r
 }
 
 /// State of the link.
@@ -179,15 +209,31 @@ pub enum SerialError {
 impl SerialLink {
     /// Opens `path` at `baud`; a refusal (no such device, busy, a baud rate the port
     /// refuses) is returned as a clear error so the process can fail at start-up.
+    ///
+    /// A `tcp:` link whose peer does not listen yet (a firmware that starts after this
+    /// process) starts down instead and connects on the backoff schedule.
     pub fn open(path: &str, baud: u32, timeout: Duration) -> Result<Self, SerialError> {
-        let port = Self::connect(path, baud, timeout)?;
+        let (port, state) = match Self::connect(path, baud, timeout) {
+            Ok(p) => (Some(p), LinkState::Up),
+            Err(e) if path.starts_with("tcp:") => {
+                tracing::warn!("{e}; connecting when it listens");
+                let now = Instant::now();
+                let state = LinkState::Down {
+                    since: now,
+                    next_try: now + Duration::from_millis(100),
+                    reason: e.to_string(),
+                };
+                (None, state)
+            }
+            Err(e) => return Err(e),
+        };
         Ok(Self {
             path: path.into(),
             baud,
             timeout,
-            port: Some(port),
+            port,
             backoff: Duration::from_millis(100),
-            state: LinkState::Up,
+            state,
             written: 0,
             faults: 0,
             reconnects: 0,
@@ -207,6 +253,23 @@ impl SerialLink {
                 port: path.into(),
                 baud,
                 detail: format!("{e} (give udp:HOST:PORT, e.g. udp:127.0.0.1:9004)"),
+            });
+        }
+        if let Some(addr) = path.strip_prefix("tcp:") {
+            let open = || -> std::io::Result<std::net::TcpStream> {
+                use std::net::ToSocketAddrs;
+                let to = addr.to_socket_addrs()?.next().ok_or_else(|| {
+                    std::io::Error::new(std::io::ErrorKind::NotFound, "no such address")
+                })?;
+                let s = std::net::TcpStream::connect_timeout(&to, Duration::from_secs(1))?;
+                s.set_nodelay(true)?;
+                s.set_write_timeout(Some(timeout))?;
+                Ok(s)
+            };
+            return open().map(Device::Tcp).map_err(|e| SerialError::Open {
+                port: path.into(),
+                baud,
+                detail: format!("{e} (give tcp:HOST:PORT, e.g. tcp:127.0.0.1:5762)"),
             });
         }
         serialport::new(path, baud)
@@ -242,6 +305,8 @@ impl SerialLink {
         match self.port.as_ref()? {
             Device::Serial(p) => p.try_clone().ok().map(crate::mav::Source::Serial),
             Device::Udp(s) => s.try_clone().ok().map(crate::mav::Source::Udp),
+            // a TCP link's replies are drained by its writes
+            Device::Tcp(_) => None,
         }
     }
 
@@ -331,6 +396,56 @@ mod tests {
         let stamp = f64::from_le_bytes(buf[..8].try_into().unwrap());
         assert!(stamp > 0.0);
         assert!(SerialLink::open("udp:nowhere", 115_200, Duration::from_millis(20)).is_err());
+    }
+
+    #[test]
+    fn msp_goes_out_over_tcp_the_replies_are_drained_and_a_closed_peer_faults() {
+        let server = std::net::TcpListener::bind("127.0.0.1:0").unwrap();
+        let at = format!("tcp:{}", server.local_addr().unwrap());
+        let mut link = SerialLink::open(&at, 115_200, Duration::from_millis(200)).unwrap();
+        let (mut peer, _) = server.accept().unwrap();
+        peer.set_read_timeout(Some(Duration::from_secs(2))).unwrap();
+        let channels = [1500u16, 1500, 1000, 1500, 2000, 1000, 1000, 1000];
+        let mut want = Vec::new();
+        encode(Protocol::MspV2, &channels, &mut want);
+        for _ in 0..3 {
+            // the firmware's acknowledgements, never read by anyone else
+            peer.write_all(&[b'$', b'X', b'>', 0, 200, 0, 0, 0, 0x8d])
+                .unwrap();
+            link.write_frame(Protocol::MspV2, &channels).unwrap();
+        }
+        let mut got = vec![0u8; 3 * want.len()];
+        peer.read_exact(&mut got).unwrap();
+        for frame in got.chunks(want.len()) {
+            let (cmd, payload, _) = msp::decode(frame).expect("a valid MSP frame");
+            assert_eq!(cmd, msp::MSP_SET_RAW_RC);
+            assert_eq!(msp::raw_rc_channels(&payload), channels);
+        }
+        drop(peer);
+        std::thread::sleep(Duration::from_millis(50));
+        let e = link.write_frame(Protocol::MspV2, &channels).unwrap_err();
+        assert!(e.to_string().contains("closed"), "{e}");
+        assert!(matches!(link.state(), LinkState::Down { .. }));
+        // a peer not listening yet: the link starts down, and connects once it listens
+        let server = std::net::TcpListener::bind("127.0.0.1:0").unwrap();
+        let addr = server.local_addr().unwrap();
+        drop(server);
+        let at = format!("tcp:{addr}");
+        let mut link = SerialLink::open(&at, 115_200, Duration::from_millis(50)).unwrap();
+        assert!(matches!(link.state(), LinkState::Down { .. }));
+        let e = link.write_frame(Protocol::MspV2, &channels).unwrap_err();
+        assert!(e.to_string().contains(&at), "{e}");
+        let server = std::net::TcpListener::bind(addr).unwrap();
+        let start = Instant::now();
+        while link.write_frame(Protocol::MspV2, &channels).is_err() {
+            assert!(start.elapsed() < Duration::from_secs(5), "never connected");
+            std::thread::sleep(Duration::from_millis(20));
+        }
+        let (mut peer, _) = server.accept().unwrap();
+        peer.set_read_timeout(Some(Duration::from_secs(2))).unwrap();
+        let mut one = vec![0u8; want.len()];
+        peer.read_exact(&mut one).unwrap();
+        assert_eq!(one, want);
     }
 
     fn read_some(master: &mut serialport::TTYPort, n: usize) -> Vec<u8> {
