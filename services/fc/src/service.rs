@@ -153,8 +153,7 @@ impl Service for FcService {
             );
         }
         let gate = crate::rc::Gate::start(a.rc_listen, ([127, 0, 0, 1], sitl::PORT_RC).into())?;
-        let mut sitl = Sitl::start(&a.sitl, &a.workdir)?;
-        let mut port = Port::connect(sitl::PORT_UART1, Duration::from_secs(5))?;
+        let (mut sitl, mut port, _) = start_answering(a)?;
         port.enter_cli()?;
         for line in crate::setup::LINES {
             port.cli(line)?;
@@ -395,12 +394,39 @@ const BOOT_TIMEOUT: Duration = Duration::from_secs(12);
 /// init is done and its clock and tasks run). Now and then a SITL comes up with its clock
 /// standing still (its tasks never run, BOOTGRACE stays, MSP still answers); such a one is
 /// killed and started again, twice at most. Returns it, its port and its MSP_API_VERSION.
-fn start_booted(a: &FcArgs) -> anyhow::Result<(Sitl, Port, Vec<u8>)> {
+/// Starts the SITL until it answers MSP on UART1 (its API version), three starts at most.
+/// Seen on a cold machine: a SITL that bound its port and never accepted a connection (its
+/// log ends at `unusedPinsInit`; no `New connection on UART1` in 20 s); a second start
+/// answers.
+fn start_answering(a: &FcArgs) -> anyhow::Result<(Sitl, Port, Vec<u8>)> {
     let mut attempt = 1;
     loop {
         let sitl = Sitl::start(&a.sitl, &a.workdir)?;
-        let mut port = Port::connect(sitl::PORT_UART1, Duration::from_secs(5))?;
-        let api = port.wait_answering(Duration::from_secs(20))?;
+        let answered = Port::connect(sitl::PORT_UART1, Duration::from_secs(5)).and_then(|mut p| {
+            let api = p.wait_answering(Duration::from_secs(10))?;
+            Ok((p, api))
+        });
+        match answered {
+            Ok((port, api)) => return Ok((sitl, port, api)),
+            Err(e) if attempt < 3 => {
+                tracing::warn!(attempt, "{e:#}; starting the firmware again");
+                drop(sitl);
+                attempt += 1;
+            }
+            Err(e) => {
+                return Err(e.context(format!(
+                    "the firmware never answered in three starts; its log is {}",
+                    sitl.log.display()
+                )));
+            }
+        }
+    }
+}
+
+fn start_booted(a: &FcArgs) -> anyhow::Result<(Sitl, Port, Vec<u8>)> {
+    let mut attempt = 1;
+    loop {
+        let (sitl, mut port, api) = start_answering(a)?;
         let t0 = std::time::Instant::now();
         let mut flags = BOOTGRACE;
         while flags & BOOTGRACE != 0 && t0.elapsed() < BOOT_TIMEOUT {
