@@ -195,35 +195,37 @@ pub fn status_json(s: &TransmitterStatus) -> serde_json::Value {
 /// The firmware's read-back as JSON.
 pub fn fc_json(s: &FcStatus) -> serde_json::Value {
     let n = usize::from(s.rc_count).min(s.rc.len());
-    if s.source == dualcam_transmitter::mav::SOURCE_MAVLINK {
+    let mut out = serde_json::json!({
+        "link_up": s.link_up == 1,
+        "armed": s.armed == 1,
+        "failsafe": s.failsafe == 1,
+        "rc": &s.rc[..n],
+        "attitude_deg": s.attitude.map(f64::to_degrees),
+    });
+    let more = if s.source == dualcam_transmitter::mav::SOURCE_MAVLINK {
         use dualcam_transmitter::mav;
-        return serde_json::json!({
+        serde_json::json!({
             "source": "mavlink",
-            "link_up": s.link_up == 1,
-            "armed": s.armed == 1,
-            "failsafe": s.failsafe == 1,
             "system_status": mav::state_name(s.system_status),
             "autopilot": mav::autopilot_name(s.autopilot),
             "vehicle_type": s.vehicle_type,
             "custom_mode": s.custom_mode,
             "battery_v": s.battery_v.is_finite().then_some(s.battery_v),
             "battery_remaining_pct": (s.battery_remaining >= 0).then_some(s.battery_remaining),
-            "rc": &s.rc[..n],
-            "attitude_deg": s.attitude.map(f64::to_degrees),
             "messages": s.replies,
-        });
+        })
+    } else {
+        serde_json::json!({
+            "source": "msp",
+            "arming_disabled_by": dualcam_fc::service::arming_flags(s.arming_disable_flags),
+            "motors": s.motors,
+            "replies": s.replies,
+        })
+    };
+    if let (Some(o), serde_json::Value::Object(m)) = (out.as_object_mut(), more) {
+        o.extend(m);
     }
-    serde_json::json!({
-        "source": "msp",
-        "link_up": s.link_up == 1,
-        "armed": s.armed == 1,
-        "failsafe": s.failsafe == 1,
-        "arming_disabled_by": dualcam_fc::service::arming_flags(s.arming_disable_flags),
-        "rc": &s.rc[..n],
-        "attitude_deg": s.attitude.map(f64::to_degrees),
-        "motors": s.motors,
-        "replies": s.replies,
-    })
+    out
 }
 
 /// Runs `dualcam tx`.

@@ -87,6 +87,16 @@ impl AngleMode {
     }
 }
 
+/// A set-point's roll, pitch (rad) and yaw rate (rad/s); level and no rate when the law gave
+/// none (`valid` 0).
+pub fn angles(a: &AttitudeSetpoint) -> (f64, f64, f64) {
+    if a.valid == 1 {
+        (a.roll, a.pitch, a.yaw_rate)
+    } else {
+        (0.0, 0.0, 0.0)
+    }
+}
+
 /// A channel map with calibrations.
 #[derive(Debug, Clone, PartialEq)]
 pub struct ChannelMap {
@@ -208,11 +218,7 @@ impl ChannelMap {
         let switch = arm != Arm::Off;
         let angle = match (self.setpoints, att) {
             (Setpoints::Angle(m), Some((a, p))) => {
-                let (roll, pitch, yaw_rate) = if a.valid == 1 {
-                    (a.roll, a.pitch, a.yaw_rate)
-                } else {
-                    (0.0, 0.0, 0.0)
-                };
+                let (roll, pitch, yaw_rate) = angles(a);
                 Some((
                     m.throttle(p, u[0]),
                     roll / m.angle_limit,

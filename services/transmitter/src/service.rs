@@ -207,15 +207,6 @@ pub struct MavlinkSummary {
     pub peer_armed: bool,
 }
 
-/// What one frame carries: the channels and, for MAVLink, the set-point behind them.
-struct FrameValues<'a> {
-    channels: &'a [u16],
-    arm: Arm,
-    u1: f64,
-    att: dualcam_ipc::AttitudeSetpoint,
-    g: f64,
-}
-
 struct Tx {
     p: QuadParams,
     /// The last forwarded command's flight-controller set-point (angle-mode outputs).
@@ -428,36 +419,26 @@ fn send_values(
     now: u64,
 ) {
     let channels = o.cfg.map.channels_for(u, Some((&att, p)), limits, arm);
-    let v = FrameValues {
+    let (roll, pitch, yaw_rate) = crate::channels::angles(&att);
+    let sp = mav::Setpoint {
         channels: &channels,
         arm,
         u1: u[0],
-        att,
+        roll,
+        pitch,
+        yaw_rate,
         g: p.g,
     };
-    write_output(o, &v, now);
+    write_output(o, &sp, now);
 }
 
-fn write_output(o: &mut Output, v: &FrameValues, now: u64) {
+/// One frame on `o`: its channels, or for MAVLink the whole set-point.
+fn write_output(o: &mut Output, sp: &mav::Setpoint, now: u64) {
     let result = match &mut o.mav {
-        None => o.link.write_frame(o.cfg.protocol, v.channels),
+        None => o.link.write_frame(o.cfg.protocol, sp.channels),
         Some(m) => {
-            let (roll, pitch, yaw_rate) = if v.att.valid == 1 {
-                (v.att.roll, v.att.pitch, v.att.yaw_rate)
-            } else {
-                (0.0, 0.0, 0.0)
-            };
-            let sp = mav::Setpoint {
-                channels: v.channels,
-                arm: v.arm,
-                u1: v.u1,
-                roll,
-                pitch,
-                yaw_rate,
-                g: v.g,
-            };
             let peer = m.peer();
-            m.enc.frame(&sp, &peer, now, &mut m.buf);
+            m.enc.frame(sp, &peer, now, &mut m.buf);
             let r = o.link.write_bytes(&m.buf);
             if r.is_ok() {
                 m.follow(&o.link, &o.cfg.port);
