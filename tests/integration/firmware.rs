@@ -9,7 +9,7 @@ use std::time::{Duration, Instant};
 
 use dualcam_ipc::{FcStatus, PlantState, names};
 use dualcam_runtime::child::ChildGuard;
-use dualcam_runtime::{EventSubscriber, Qos, now_ns, open_subscriber};
+use dualcam_runtime::{EventSubscriber, IpcArgs, Qos, now_ns, open_subscriber};
 use iceoryx2::prelude::*;
 
 use crate::util::{
@@ -77,6 +77,25 @@ fn start_firmware_set(manifest: &str) -> (ChildGuard, PathBuf, PathBuf) {
     (up, dir, runs)
 }
 
+/// A node of the run's world and its `fc/status` subscriber (the node first: it must
+/// outlive the subscriber).
+fn fc_status_of(ipc: &IpcArgs) -> (Node<ipc::Service>, EventSubscriber<FcStatus>) {
+    let node = NodeBuilder::new()
+        .config(&ipc.config().unwrap())
+        .create::<ipc::Service>()
+        .unwrap();
+    let status =
+        open_subscriber::<FcStatus>(&node, &ipc.deployment, names::FC_STATUS, Qos::LATEST, None)
+            .unwrap();
+    (node, status)
+}
+
+/// `dualcam tx --run DIR status`, parsed.
+fn tx_status(dir: &Path) -> serde_json::Value {
+    let out = crate::util::dualcam_stdout(&["tx", "--run", dir.to_str().unwrap(), "status"]);
+    serde_json::from_str(&out).unwrap_or_else(|e| panic!("{e}: {out}"))
+}
+
 /// Waits until the firmware reads armed (over AUX1, by the arm sequence), not in failsafe.
 fn wait_armed(status: &EventSubscriber<FcStatus>, dir: &Path) -> FcStatus {
     let mut fc = FcStatus::default();
@@ -142,13 +161,7 @@ fn the_loop_flies_through_betaflight_and_the_firmware_fails_safe_when_the_transm
     let _heavy = heavy();
     let (mut up, dir, runs) = start_firmware_set("deploy/sim-betaflight.toml");
     let ipc = ipc_of_run(&dir);
-    let node = NodeBuilder::new()
-        .config(&ipc.config().unwrap())
-        .create::<ipc::Service>()
-        .unwrap();
-    let status =
-        open_subscriber::<FcStatus>(&node, &ipc.deployment, names::FC_STATUS, Qos::LATEST, None)
-            .unwrap();
+    let (node, status) = fc_status_of(&ipc);
     let mut fc = wait_armed(&status, &dir);
     let read = |fc: &mut FcStatus| status.drain(|s| *fc = *s);
 
@@ -173,8 +186,7 @@ fn the_loop_flies_through_betaflight_and_the_firmware_fails_safe_when_the_transm
     // the channels it reads: AUX1 high (armed), AUX2 low (angle), AUX3 low (no failsafe)
     assert_eq!(fc.rc[4..7], [2000, 1000, 1000], "{:?}", fc.rc);
     // `dualcam tx status` shows the firmware beside the transmitter
-    let out = crate::util::dualcam_stdout(&["tx", "--run", dir.to_str().unwrap(), "status"]);
-    let tx: serde_json::Value = serde_json::from_str(&out).unwrap();
+    let tx = tx_status(&dir);
     let f = &tx["flight_controller"];
     assert_eq!(f["armed"], true, "{tx}");
     assert_eq!(f["failsafe"], false, "{tx}");
@@ -254,18 +266,11 @@ fn the_msp_link_arms_the_firmware_and_it_fails_safe_by_itself() {
     let _heavy = heavy();
     let (mut up, dir, runs) = start_firmware_set("deploy/sim-betaflight-msp.toml");
     let ipc = ipc_of_run(&dir);
-    let node = NodeBuilder::new()
-        .config(&ipc.config().unwrap())
-        .create::<ipc::Service>()
-        .unwrap();
-    let status =
-        open_subscriber::<FcStatus>(&node, &ipc.deployment, names::FC_STATUS, Qos::LATEST, None)
-            .unwrap();
+    let (_node, status) = fc_status_of(&ipc);
     wait_armed(&status, &dir);
     // the commands' frames flow (the hover over this link is not yet flown: see the README)
     std::thread::sleep(Duration::from_secs(3));
-    let out = crate::util::dualcam_stdout(&["tx", "--run", dir.to_str().unwrap(), "status"]);
-    let tx: serde_json::Value = serde_json::from_str(&out).unwrap();
+    let tx = tx_status(&dir);
     let f = &tx["flight_controller"];
     assert_eq!(f["source"], "msp", "{tx}");
     assert_eq!(f["armed"], true, "{tx}");
