@@ -11,7 +11,7 @@ use dualcam_ipc::{AttitudeSetpoint, TransmitterPhase};
 use serialport::SerialPort;
 
 use crate::transmitter::{Ports, PtyReader, command, ports, pty_pair};
-use crate::util::{TestWorld, dualcam_stdout, python, repo};
+use crate::util::{TestWorld, dualcam_stdout, heavy, python, repo};
 
 fn peer_script() -> String {
     repo()
@@ -69,6 +69,9 @@ fn send_commands(p: &Ports, seqs: std::ops::Range<u64>, u: [f64; 4], att: Attitu
 
 #[test]
 fn rc_override_over_udp_arms_reads_back_and_the_cut_disarms_as_pymavlink_sees_it() {
+    // it judges timing (frames per second, the arm and the cut within their windows); the
+    // full suites that ran it beside the pan/tilt flight saw that flight's watchdog trip
+    let _heavy = heavy();
     let w = TestWorld::new("mavrc");
     let p = ports(&w);
     let mut peer = dualcam_runtime::child::ChildGuard::spawn(
@@ -202,6 +205,9 @@ fn rc_override_over_udp_arms_reads_back_and_the_cut_disarms_as_pymavlink_sees_it
 
 #[test]
 fn attitude_targets_on_a_serial_port_decode_with_pymavlink() {
+    // it judges timing (frames per second, the arm and the cut within their windows); the
+    // full suites that ran it beside the pan/tilt flight saw that flight's watchdog trip
+    let _heavy = heavy();
     let w = TestWorld::new("mavatt");
     let p = ports(&w);
     let (master, slave) = pty_pair();
