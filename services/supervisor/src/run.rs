@@ -363,6 +363,9 @@ fn write_iceoryx2_config(run_dir: &std::path::Path, ipc: &IpcArgs) -> anyhow::Re
     Ok(())
 }
 
+/// How much of the deployment's name goes into the run's iceoryx2 prefix.
+const PREFIX_NAME_CHARS: usize = 8;
+
 fn private_world(deployment: &str) -> anyhow::Result<IpcArgs> {
     private_world_tagged(deployment, dualcam_runtime::cleanup::random_u64() as u32)
 }
@@ -376,8 +379,12 @@ fn private_world_tagged(deployment: &str, tag: u32) -> anyhow::Result<IpcArgs> {
                 std::env::temp_dir().display()
             )
         })?;
+    // the deployment's first characters only: iceoryx2 puts the prefix in the path of each
+    // event's socket, and a long prefix overflowed it (a 40-character prefix, from an
+    // 18-character deployment name, failed with ResourceCreationFailed)
+    let short: String = deployment.chars().take(PREFIX_NAME_CHARS).collect();
     let mut ipc = IpcArgs::isolated(
-        &format!("{deployment}{}x{tag:08x}", std::process::id()),
+        &format!("{short}{}x{tag:08x}", std::process::id()),
         root.clone(),
     );
     ipc.deployment = deployment.to_string();
@@ -761,5 +768,31 @@ mod tests {
         let e = private_world_tagged("t", tag).unwrap_err().to_string();
         let _ = std::fs::remove_file(&planted);
         assert!(e.contains("another process prepared them"), "{e}");
+    }
+
+    /// A long deployment name still gives a world whose event services open (its whole name
+    /// in the prefix overflowed the path of the listener's socket).
+    #[test]
+    fn a_long_deployment_name_still_opens_its_event_services() {
+        let name = "a-deployment-with-a-long-name-30";
+        let w = private_world(name).unwrap();
+        assert!(w.prefix().len() <= 32, "{}", w.prefix());
+        assert_eq!(w.deployment, name);
+        {
+            let node = NodeBuilder::new()
+                .config(&w.config().unwrap())
+                .create::<ipc::Service>()
+                .unwrap();
+            let beats = open_subscriber::<dualcam_ipc::Heartbeat>(
+                &node,
+                &w.deployment,
+                names::HEARTBEAT,
+                Qos::HEARTBEAT,
+                None,
+            );
+            assert!(beats.is_ok(), "{:?}", beats.err());
+        }
+        dualcam_runtime::cleanup::remove_deployment_files(&w);
+        let _ = std::fs::remove_dir_all(&w.iox_root);
     }
 }
