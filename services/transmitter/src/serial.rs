@@ -115,7 +115,16 @@ impl Device {
     fn write_all(&mut self, buf: &[u8]) -> std::io::Result<()> {
         match self {
             Device::Serial(p) => p.write_all(buf).and_then(|()| p.flush()),
-            Device::Udp(s) => s.send(buf).map(|_| ()),
+            // a connected UDP socket reports the ICMP of an earlier datagram to a port nobody
+            // listens on as a refused send: the socket is sound, the peer (an autopilot, a
+            // firmware) is not up yet; the datagram is dropped as UDP drops it, and the link
+            // stays up (it had flapped down and up every 100 ms, two log lines each time)
+            Device::Udp(s) => match s.send(buf) {
+                Err(e) if e.kind() == std::io::ErrorKind::ConnectionRefused => {
+                    Err(std::io::Error::other(Unheard))
+                }
+                r => r.map(|_| ()),
+            },
             Device::Tcp(s) => {
                 drain(s)?;
                 s.write_all(buf)
@@ -123,6 +132,18 @@ impl Device {
         }
     }
 }
+
+/// A UDP datagram refused by the peer's host: nothing listens there (yet).
+#[derive(Debug)]
+struct Unheard;
+
+impl std::fmt::Display for Unheard {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str("nothing listens there")
+    }
+}
+
+impl std::error::Error for Unheard {}
 
 /// Reads and drops what the peer sent (an MSP firmware acknowledges each MSP_SET_RAW_RC):
 /// the stream's receive buffer never fills. A closed peer is an error (the link faults).
@@ -173,6 +194,8 @@ pub struct SerialLink {
     pub written: u64,
     /// Faults seen.
     pub faults: u64,
+    /// UDP datagrams the peer's host refused (nothing listening yet): not faults.
+    pub refused: u64,
     reconnects: u64,
     buf: Vec<u8>,
 }
@@ -236,6 +259,7 @@ impl SerialLink {
             state,
             written: 0,
             faults: 0,
+            refused: 0,
             reconnects: 0,
             buf: Vec::with_capacity(64),
         })
@@ -356,6 +380,17 @@ impl SerialLink {
                 self.written += 1;
                 Ok(())
             }
+            Err(e) if e.get_ref().is_some_and(|i| i.is::<Unheard>()) => {
+                if self.refused == 0 {
+                    tracing::warn!(
+                        port = %self.path,
+                        "nothing listens at {} yet; sending regardless",
+                        self.path
+                    );
+                }
+                self.refused += 1;
+                Ok(())
+            }
             Err(e) => {
                 self.faults += 1;
                 self.port = None;
@@ -446,6 +481,29 @@ mod tests {
         let mut one = vec![0u8; want.len()];
         peer.read_exact(&mut one).unwrap();
         assert_eq!(one, want);
+    }
+
+    #[test]
+    fn a_udp_peer_not_listening_yet_is_no_fault_and_is_heard_once_it_listens() {
+        let closed = std::net::UdpSocket::bind("127.0.0.1:0").unwrap();
+        let addr = closed.local_addr().unwrap();
+        drop(closed);
+        let at = format!("udp:{addr}");
+        let mut link = SerialLink::open(&at, 115_200, Duration::from_millis(20)).unwrap();
+        for _ in 0..20 {
+            link.write_frame(Protocol::SitlRc, &[1500; 8]).unwrap();
+            std::thread::sleep(Duration::from_millis(2));
+        }
+        assert_eq!(link.state(), &LinkState::Up);
+        assert_eq!(link.faults, 0);
+        assert!(link.refused > 0, "the refusals are counted");
+        // the peer comes up on that port: the same link reaches it
+        let rx = std::net::UdpSocket::bind(addr).unwrap();
+        rx.set_read_timeout(Some(Duration::from_secs(2))).unwrap();
+        link.write_frame(Protocol::SitlRc, &[1600; 8]).unwrap();
+        let mut buf = [0u8; 64];
+        let n = rx.recv(&mut buf).unwrap();
+        assert_eq!(sitl_rc_channels(&buf[..n]).unwrap()[0], 1600);
     }
 
     fn read_some(master: &mut serialport::TTYPort, n: usize) -> Vec<u8> {

@@ -820,6 +820,7 @@ impl Service for TransmitterService {
                         frames: o.clock.frames,
                         missed: o.clock.missed,
                         achieved_hz: o.clock.frames as f64 / secs.max(1e-9),
+                        refused_by_peer: o.link.refused,
                     }
                 })
                 .collect(),
@@ -861,6 +862,8 @@ pub struct OutputRate {
     pub frames: u64,
     pub missed: u64,
     pub achieved_hz: f64,
+    /// UDP frames whose peer's host said nothing listens there (not yet up).
+    pub refused_by_peer: u64,
 }
 
 /// How long the motors stay commanded off before an orphaned transmitter leaves the link.
