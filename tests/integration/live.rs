@@ -46,6 +46,9 @@ fn spawn_vision_and_plant(w: &TestWorld, table: &str) -> Vec<dualcam_runtime::ch
 
 #[test]
 fn the_loop_flies_the_vehicle_to_a_hover_from_the_cameras_alone() {
+    // a whole camera set rendering frames: beside the pan/tilt flight it loaded the machine
+    // enough for that flight's 100 ms watchdog to trip (seen in full suites this session)
+    let _heavy = crate::util::heavy();
     let w = TestWorld::new("live");
     let node = NodeBuilder::new()
         .config(&w.ipc.config().unwrap())
@@ -126,6 +129,9 @@ fn the_loop_flies_the_vehicle_to_a_hover_from_the_cameras_alone() {
 
 #[test]
 fn a_controller_hands_over_mid_flight_exactly_at_a_named_frame() {
+    // a whole camera set rendering frames: beside the pan/tilt flight it loaded the machine
+    // enough for that flight's 100 ms watchdog to trip (seen in full suites this session)
+    let _heavy = crate::util::heavy();
     use std::sync::atomic::Ordering;
     let w = TestWorld::new("swap");
     let root = std::path::PathBuf::from(env!("CARGO_MANIFEST_DIR")).join("..");
