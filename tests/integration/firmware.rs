@@ -7,7 +7,8 @@
 use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant};
 
-use dualcam_ipc::{FcStatus, PlantState, names};
+use dualcam_controller::mission::StepKind;
+use dualcam_ipc::{ControllerState, FcStatus, PlantState, names};
 use dualcam_runtime::child::ChildGuard;
 use dualcam_runtime::{EventSubscriber, IpcArgs, Qos, now_ns, open_subscriber};
 use iceoryx2::prelude::*;
@@ -156,6 +157,33 @@ fn hover_over(truth: &EventSubscriber<PlantState>, secs: u64) -> (f64, f64) {
     (mean, errors.iter().copied().fold(0.0, f64::max))
 }
 
+/// Waits for the climb to the hover, then measures it for `secs` against (0, 0, 1): within
+/// 10 cm throughout. Returns the truth's subscriber.
+fn climb_and_hover(
+    node: &Node<ipc::Service>,
+    ipc: &IpcArgs,
+    dir: &Path,
+    secs: u64,
+    link: &str,
+) -> EventSubscriber<PlantState> {
+    wait_for_hover(ipc, Duration::from_secs(90));
+    let truth =
+        open_subscriber::<PlantState>(node, &ipc.deployment, names::PLANT, Qos::STREAM, None)
+            .unwrap();
+    let (mean, max) = hover_over(&truth, secs);
+    eprintln!(
+        "hover through Betaflight over {link}: error mean {:.2} cm, max {:.2} cm",
+        mean * 100.0,
+        max * 100.0
+    );
+    assert!(
+        max < 0.10,
+        "the hover over {link} strayed {max:.3} m from (0, 0, 1)\n{}",
+        log_tails(dir)
+    );
+    truth
+}
+
 #[test]
 fn the_loop_flies_through_betaflight_and_the_firmware_fails_safe_when_the_transmitter_dies() {
     let _heavy = heavy();
@@ -166,21 +194,7 @@ fn the_loop_flies_through_betaflight_and_the_firmware_fails_safe_when_the_transm
     let read = |fc: &mut FcStatus| status.drain(|s| *fc = *s);
 
     // the climb through the firmware, then the hover measured for 10 s
-    wait_for_hover(&ipc, Duration::from_secs(90));
-    let truth =
-        open_subscriber::<PlantState>(&node, &ipc.deployment, names::PLANT, Qos::STREAM, None)
-            .unwrap();
-    let (mean, max) = hover_over(&truth, 10);
-    eprintln!(
-        "hover through Betaflight: error mean {:.2} cm, max {:.2} cm",
-        mean * 100.0,
-        max * 100.0
-    );
-    assert!(
-        max < 0.10,
-        "the hover strayed {max:.3} m from (0, 0, 1)\n{}",
-        log_tails(&dir)
-    );
+    let truth = climb_and_hover(&node, &ipc, &dir, 10, "the RC input");
     read(&mut fc);
     assert_eq!(fc.armed, 1, "the firmware disarmed in the hover");
     // the channels it reads: AUX1 high (armed), AUX2 low (angle), AUX3 low (no failsafe)
@@ -231,11 +245,11 @@ fn the_loop_flies_through_betaflight_and_the_firmware_fails_safe_when_the_transm
         disarmed_s * 1e3
     );
     // the SITL's RC input never reports a lost link: the bridge's gate, as a receiver, raises
-    // the FAILSAFE switch after 650 ms of silence (what the firmware takes with a receiver
-    // that stops: 150 ms, then failsafe_delay), and the firmware acts at once (STAGE2, DROP);
-    // read back every 50 ms
+    // the FAILSAFE switch after 500 ms of silence (what the firmware takes with a receiver
+    // that stops: failsafe_delay after its last frame), and the firmware acts at once
+    // (STAGE2, DROP); read back every 50 ms
     assert!(
-        (0.65..1.2).contains(&failsafe_s),
+        (0.5..1.1).contains(&failsafe_s),
         "failsafe after {failsafe_s:.3} s"
     );
     assert!(disarmed_s < 1.2, "disarmed after {disarmed_s:.3} s");
@@ -258,18 +272,19 @@ fn the_loop_flies_through_betaflight_and_the_firmware_fails_safe_when_the_transm
 }
 
 /// The MSP link (`deploy/sim-betaflight-msp.toml`): MSP_SET_RAW_RC over the firmware's UART2,
-/// its receiver MSP. It arms through the arm sequence, the firmware reads the channels sent,
-/// and it fails safe by itself when the transmitter dies (no gate: the firmware's own 150 ms
-/// and failsafe_delay).
+/// its receiver MSP. It arms through the arm sequence, hovers, the firmware reads the channels
+/// sent, and it fails safe by itself when the transmitter dies (no gate: the firmware's own
+/// 150 ms and failsafe_delay).
 #[test]
-fn the_msp_link_arms_the_firmware_and_it_fails_safe_by_itself() {
+fn the_msp_link_arms_the_firmware_hovers_and_it_fails_safe_by_itself() {
     let _heavy = heavy();
     let (mut up, dir, runs) = start_firmware_set("deploy/sim-betaflight-msp.toml");
     let ipc = ipc_of_run(&dir);
-    let (_node, status) = fc_status_of(&ipc);
+    let (node, status) = fc_status_of(&ipc);
     wait_armed(&status, &dir);
-    // the commands' frames flow (the hover over this link is not yet flown: see the README)
-    std::thread::sleep(Duration::from_secs(3));
+    // the hover over this link (its frames queued behind the firmware's 100 Hz serial task,
+    // 0.6 s late, until dualcam-fc set serial_update_rate_hz: it did not hover then)
+    climb_and_hover(&node, &ipc, &dir, 5, "MSP");
     let tx = tx_status(&dir);
     let f = &tx["flight_controller"];
     assert_eq!(f["source"], "msp", "{tx}");
@@ -290,13 +305,13 @@ fn the_msp_link_arms_the_firmware_and_it_fails_safe_by_itself() {
         failsafe_s * 1e3,
         disarmed_s * 1e3
     );
-    // the firmware's own 150 ms and failsafe_delay (0.5 s); measured 0.58 to 1.96 s here,
-    // a second longer than those two, not yet explained (see the README)
+    // the firmware's own failsafe_delay (0.5 s) after the last frame, read back every 50 ms
+    // (before serial_update_rate_hz was set, 0.58 to 2.13 s: the queued frames flew on)
     assert!(
-        (0.3..2.5).contains(&failsafe_s),
+        (0.5..1.1).contains(&failsafe_s),
         "failsafe after {failsafe_s:.3} s"
     );
-    assert!(disarmed_s < 2.5, "disarmed after {disarmed_s:.3} s");
+    assert!(disarmed_s < 1.1, "disarmed after {disarmed_s:.3} s");
     let (code, killed) = up.stop(Duration::from_secs(30)).unwrap();
     assert!(!killed && code.success(), "dualcam up: {code:?}");
     let s = summary_of(&dir, "fc");
@@ -305,5 +320,137 @@ fn the_msp_link_arms_the_firmware_and_it_fails_safe_by_itself() {
     assert_eq!(s["failsafe_entries"], 1, "{s}");
     // nothing reached the firmware's UDP RC input: its receiver stayed MSP
     assert_eq!(s["rc_forwarded"], 0, "{s}");
+    std::fs::remove_dir_all(&runs).unwrap();
+}
+
+/// Acro through the firmware (`deploy/sim-betaflight-acro.toml`): the sticks carry body rates
+/// (AUX2 high) and the camera loop flies the live set's whole mission through Betaflight's rate
+/// loop and mixer: every step in order (none cut short by its timeout), the vehicle near its
+/// set-point throughout, landed at the end, with the pose error and the latency in the run's
+/// summary.
+#[test]
+fn acro_set_points_fly_the_whole_mission_through_betaflight() {
+    let _heavy = heavy();
+    let (mut up, dir, runs) = start_firmware_set("deploy/sim-betaflight-acro.toml");
+    let ipc = ipc_of_run(&dir);
+    let (node, status) = fc_status_of(&ipc);
+    let mut fc = wait_armed(&status, &dir);
+    let truth =
+        open_subscriber::<PlantState>(&node, &ipc.deployment, names::PLANT, Qos::STREAM, None)
+            .unwrap();
+    let state = open_subscriber::<ControllerState>(
+        &node,
+        &ipc.deployment,
+        names::CONTROLLER_STATE,
+        Qos::LATEST,
+        None,
+    )
+    .unwrap();
+    let mission =
+        dualcam_controller::mission::Mission::load(&repo().join("deploy/missions/sim.toml"))
+            .unwrap();
+    let steps = mission.steps.len() as u32;
+    // the step flown, the set-point and how far the truth is from it, per step
+    let (mut visited, mut worst) = (Vec::<u32>::new(), vec![0.0f64; steps as usize + 1]);
+    let (mut sp, mut last) = (None::<ControllerState>, None::<PlantState>);
+    let mut acro_seen = false;
+    let t0 = Instant::now();
+    while visited.last() != Some(&steps) {
+        assert!(
+            t0.elapsed() < Duration::from_secs(150),
+            "the mission did not end in 150 s: steps {visited:?}\n{}",
+            log_tails(&dir)
+        );
+        state.drain(|s| {
+            if visited.last() != Some(&s.mission_step) {
+                visited.push(s.mission_step);
+            }
+            sp = Some(*s);
+        });
+        truth.drain(|s| last = Some(*s));
+        if let (Some(c), Some(t)) = (sp, last) {
+            let e = ((0..3).map(|i| (t.position[i] - c.setpoint[i]).powi(2))).sum::<f64>();
+            // while the firmware flies the law's steps (the take-off's set-point rises
+            // before the arming; the landing's aims below the stand; done, nothing flies)
+            let k = c.mission_step as usize;
+            let flying = fc.armed == 1
+                && mission
+                    .steps
+                    .get(k)
+                    .is_some_and(|s| s.kind != StepKind::Land && k > 0);
+            if flying {
+                worst[k] = worst[k].max(e.sqrt());
+            }
+        }
+        status.drain(|s| {
+            fc = *s;
+            // AUX2 high while the law flies: acro
+            acro_seen |= s.armed == 1 && s.rc[5] == 2000;
+        });
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    eprintln!(
+        "acro through Betaflight: mission steps {visited:?} in {:.1} s; worst distance from \
+         the set-point per step (cm): {:?}",
+        t0.elapsed().as_secs_f64(),
+        worst
+            .iter()
+            .map(|w| (w * 1000.0).round() / 10.0)
+            .collect::<Vec<_>>()
+    );
+    assert_eq!(
+        visited,
+        (0..=steps).collect::<Vec<_>>(),
+        "a step was skipped (a move's timeout sends the mission to its landing)\n{}",
+        log_tails(&dir)
+    );
+    assert!(
+        acro_seen,
+        "the firmware never read AUX2 high (acro): {fc:?}"
+    );
+    // the hovers held within 10 cm; a move's set-point ramps ahead of the vehicle, which
+    // may lag it by the move's length (at most 0.2 m here) but never strays beyond
+    for (k, step) in mission.steps.iter().enumerate().skip(1) {
+        let bound = match step.kind {
+            StepKind::Hover { .. } => 0.10,
+            StepKind::Land => continue,
+            _ => 0.30,
+        };
+        assert!(
+            worst[k] < bound,
+            "step {k} ({:?}): the vehicle strayed {:.3} m from its set-point\n{}",
+            step.kind,
+            worst[k],
+            log_tails(&dir)
+        );
+    }
+    // landed on the stand (0.8 m); done, the law gives no set-point: AUX2 low (angle, level)
+    std::thread::sleep(Duration::from_millis(500));
+    truth.drain(|s| last = Some(*s));
+    let z = last.unwrap().position[2];
+    assert!((0.75..0.85).contains(&z), "ended at z = {z:.3} m");
+    status.drain(|s| fc = *s);
+    assert_eq!((fc.rc[4], fc.rc[5]), (2000, 1000), "{fc:?}");
+
+    let (code, killed) = up.stop(Duration::from_secs(30)).unwrap();
+    assert!(!killed && code.success(), "dualcam up: {code:?}");
+    let summary: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(dir.join("summary.json")).unwrap()).unwrap();
+    let e2e = &summary["latency_us"]["end-to-end"];
+    eprintln!(
+        "summary: pose error mean {} cm max {} cm over {} poses; end-to-end latency {e2e}",
+        summary["tracking_error_cm_mean"],
+        summary["tracking_error_cm_max"],
+        summary["poses_compared"]
+    );
+    assert!(summary["poses_compared"].as_u64() > Some(300), "{summary}");
+    assert!(
+        summary["tracking_error_cm_max"].as_f64() < Some(2.0),
+        "{summary}"
+    );
+    assert!(e2e["count"].as_u64() > Some(300), "{summary}");
+    let s = summary_of(&dir, "fc");
+    assert_eq!(s["rc_readback_unmatched"], 0, "{s}");
+    assert_eq!(s["failsafe_entries"], 0, "{s}");
     std::fs::remove_dir_all(&runs).unwrap();
 }

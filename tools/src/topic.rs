@@ -12,8 +12,8 @@ use std::time::{Duration, Instant};
 use anyhow::{Context, bail};
 use clap::{Args, Subcommand};
 use dualcam_ipc::{
-    Actuation, BlobList, ControlCommand, ControllerState, Frame, HeadCommand, HeadState, Heartbeat,
-    PlantState, PoseEstimate, TransmitterControl, TransmitterStatus, Trigger,
+    Actuation, BlobList, ControlCommand, ControllerState, FcStatus, Frame, HeadCommand, HeadState,
+    Heartbeat, PlantState, PoseEstimate, TransmitterControl, TransmitterStatus, Trigger,
 };
 use dualcam_runtime::{EventSubscriber, Input, IpcArgs, PortDecl, open_subscriber};
 use dualcam_supervisor::manifest;
@@ -194,6 +194,7 @@ fn with_subscriber(set: &Set, topic: &str, mode: Mode) -> anyhow::Result<()> {
         "TransmitterStatus" => go!(TransmitterStatus),
         "HeadState" => go!(HeadState),
         "HeadCommand" => go!(HeadCommand),
+        "FcStatus" => go!(FcStatus),
         other => bail!("topic {topic} carries {other}, which dualcam topic cannot decode"),
     }
 }

@@ -52,9 +52,12 @@ pub struct GateCounts {
 const RECENT: usize = 32;
 
 /// A transmitter silent this long is lost: Betaflight's own time from the last frame of a
-/// receiver to its failsafe's stage 2, its RXLOSS interval (150 ms) and `failsafe_delay`
-/// (0.5 s, [`crate::setup`]). Shorter, a stall of a loaded host drops a flying vehicle.
-pub const SILENCE_NS: u64 = 150_000_000 + crate::setup::FAILSAFE_DELAY_DS as u64 * 100_000_000;
+/// receiver to its failsafe's stage 2, `failsafe_delay` (0.5 s, [`crate::setup`]), counted
+/// from that last valid frame (`failsafeCheckDataFailurePeriod` in its `flight/failsafe.c`;
+/// the 150 ms RXLOSS detection falls inside it). Measured on the MSP link, whose receiver is
+/// the firmware's own: SIGKILL of the transmitter to stage 2 in 0.55 s. Shorter, a stall of a
+/// loaded host drops a flying vehicle (100 ms did).
+pub const SILENCE_NS: u64 = crate::setup::FAILSAFE_DELAY_DS as u64 * 100_000_000;
 /// The failsafe packets' period while it is lost (50 Hz).
 pub const FAILSAFE_REPEAT_NS: u64 = 20_000_000;
 /// The channel of the failsafe switch in the transmitter's packet (`AETR1234`: AUX3).
@@ -321,22 +324,22 @@ mod tests {
     }
 
     #[test]
-    fn a_silent_transmitter_is_lost_after_650_ms_and_failsafe_packets_repeat_at_50_hz() {
+    fn a_silent_transmitter_is_lost_after_500_ms_and_failsafe_packets_repeat_at_50_hz() {
         const MS: u64 = 1_000_000;
         let mut d = LossDetector::default();
         // no link yet: nothing to lose
         assert!(!d.failsafe_due(10_000 * MS));
-        assert_eq!(SILENCE_NS, 650 * MS);
+        assert_eq!(SILENCE_NS, 500 * MS);
         d.on_packet(0);
-        assert!(!d.failsafe_due(649 * MS));
-        assert!(d.failsafe_due(650 * MS) && d.lost());
-        assert!(!d.failsafe_due(660 * MS));
-        assert!(d.failsafe_due(670 * MS));
+        assert!(!d.failsafe_due(499 * MS));
+        assert!(d.failsafe_due(500 * MS) && d.lost());
+        assert!(!d.failsafe_due(510 * MS));
+        assert!(d.failsafe_due(520 * MS));
         assert_eq!(d.losses, 1);
         // heard again, then lost again: a second loss
         d.on_packet(700 * MS);
-        assert!(!d.lost() && !d.failsafe_due(1_300 * MS));
-        assert!(d.failsafe_due(1_350 * MS));
+        assert!(!d.lost() && !d.failsafe_due(1_150 * MS));
+        assert!(d.failsafe_due(1_200 * MS));
         assert_eq!(d.losses, 2);
         // the packet: the last one with AUX3 high, nothing else changed
         let mut last = [0u8; sitl::RC_LEN];

@@ -1,7 +1,7 @@
 //! The `dualcam-fc` process: the Betaflight SITL as a service of the set.
 //!
 //! At start it launches the firmware in its directory, applies and reads back
-//! [`crate::setup::LINES`] over the CLI, saves (the SITL exits: its reboot) and starts it
+//! [`crate::setup::lines`] over the CLI, saves (the SITL exits: its reboot) and starts it
 //! again. Then every plant truth (`plant`) goes to the firmware as its vehicle state, and
 //! the firmware's newest motor outputs, through [`crate::motor`], go to the plant as rotor
 //! forces (`actuation`). A tick reads the firmware back over MSP (armed, failsafe, arming
@@ -155,10 +155,11 @@ impl Service for FcService {
         let gate = crate::rc::Gate::start(a.rc_listen, ([127, 0, 0, 1], sitl::PORT_RC).into())?;
         let (mut sitl, mut port, _) = start_answering(a)?;
         port.enter_cli()?;
-        for line in crate::setup::LINES {
+        let lines = crate::setup::lines(&a.rig.get().vehicle);
+        for line in &lines {
             port.cli(line)?;
         }
-        for line in crate::setup::LINES {
+        for line in &lines {
             let out = port.cli(&crate::setup::readback_command(line))?;
             crate::setup::verify(line, &out)?;
         }

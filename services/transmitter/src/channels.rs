@@ -57,24 +57,88 @@ pub enum Setpoints {
     #[default]
     Rotor,
     /// A flight controller in angle mode: throttle for the thrust, the roll and pitch
-    /// sticks the angles (over the firmware's angle limit), the yaw stick a rate.
-    Angle(AngleMode),
+    /// sticks the angles (through the firmware's rates and angle limit), the yaw stick a
+    /// rate.
+    Angle(FcSticks),
+    /// A flight controller in acro (rate) mode: throttle for the thrust, the three sticks
+    /// the body rates through the firmware's rates, with AUX2 high (acro in dualcam-fc's
+    /// set-up; AUX2 low is angle mode). Without a set-point (the failsafe, a law without an
+    /// outer loop) AUX2 goes low with the sticks centred: the firmware levels itself.
+    Acro(FcSticks),
 }
 
-/// How a flight controller in angle mode reads the sticks.
+/// A firmware's stick-to-rate curve, Betaflight's ACTUAL rates (its default type): over the
+/// stick x in [−1, 1],
+/// rate(x) = c·x + (m − c)·|x|·(e·x⁵ + (1 − e)·x),
+/// with the centre sensitivity c (`rc_rate` × 10 °/s), the rate at full stick m (`srate` ×
+/// 10 °/s) and the expo e (`expo` / 100) (`applyActualRates` in its `fc/rc.c`). With m = c
+/// and e = 0 the curve is linear, as ArduPilot's pilot rates are.
 #[derive(Debug, Clone, Copy, PartialEq)]
-pub struct AngleMode {
+pub struct Rates {
+    /// Centre sensitivity, rad/s per unit of stick.
+    pub center: f64,
+    /// The rate at full stick, rad/s (not below `center`).
+    pub max: f64,
+    /// Expo, 0..1.
+    pub expo: f64,
+}
+
+impl Rates {
+    /// Betaflight 4.6's defaults: 70 °/s centre, 670 °/s full stick, no expo.
+    pub fn betaflight() -> Self {
+        Self {
+            center: 70f64.to_radians(),
+            max: 670f64.to_radians(),
+            expo: 0.0,
+        }
+    }
+
+    /// The rate the firmware makes of stick `x` (clamped to [−1, 1]), rad/s.
+    pub fn rate(&self, x: f64) -> f64 {
+        let x = x.clamp(-1.0, 1.0);
+        let e = self.expo;
+        let curve = x.abs() * (e * x.powi(5) + (1.0 - e) * x);
+        self.center * x + (self.max - self.center).max(0.0) * curve
+    }
+
+    /// The stick that asks for the rate `w` (rad/s): the curve inverted (it is odd and
+    /// increasing), full stick beyond its end, centred for NaN.
+    pub fn stick(&self, w: f64) -> f64 {
+        if !w.is_finite() {
+            return 0.0;
+        }
+        let want = w.abs();
+        if want >= self.rate(1.0) {
+            return w.signum();
+        }
+        let (mut lo, mut hi) = (0.0, 1.0);
+        // 40 halvings: 1e-12 of the stick, far below the 1 µs (0.002) a channel resolves
+        for _ in 0..40 {
+            let mid = 0.5 * (lo + hi);
+            if self.rate(mid) < want {
+                lo = mid;
+            } else {
+                hi = mid;
+            }
+        }
+        0.5 * (lo + hi) * w.signum()
+    }
+}
+
+/// How a flight controller reads the sticks in angle and acro modes.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct FcSticks {
     /// The angle at full stick, rad.
     pub angle_limit: f64,
-    /// The yaw rate per unit of stick near the centre, rad/s.
-    pub yaw_rate: f64,
+    /// The stick-to-rate curve, the same on the three axes.
+    pub rates: Rates,
     /// The motor output at zero throttle (armed), 0..1.
     pub motor_idle: f64,
     /// The throttle stick's zero, µs.
     pub min_check: u16,
 }
 
-impl AngleMode {
+impl FcSticks {
     /// The throttle stick position (0..1 over 1000..2000 µs) for a thrust of `u1` m/s², by
     /// the motor model of `dualcam-fc` (F = Fmax·s², s = idle + (1 − idle)·t with t the
     /// throttle over min_check..2000).
@@ -84,6 +148,14 @@ impl AngleMode {
         let t = ((s - self.motor_idle) / (1.0 - self.motor_idle)).clamp(0.0, 1.0);
         let lo = (f64::from(self.min_check) - 1000.0) / 1000.0;
         lo + (1.0 - lo) * t
+    }
+
+    /// The stick for the angle `a` (rad) in angle mode. Betaflight's angle target is the
+    /// stick's rate over the rate at full stick, times the angle limit (`pidLevel` in its
+    /// `flight/pid.c`), so the stick is the rate curve's inverse at that fraction of its end.
+    pub fn angle_stick(&self, a: f64) -> f64 {
+        self.rates
+            .stick(a / self.angle_limit * self.rates.rate(1.0))
     }
 }
 
@@ -216,22 +288,38 @@ impl ChannelMap {
         // the sticks carry the command only when armed; the switch is on while arming too
         let armed = arm == Arm::On;
         let switch = arm != Arm::Off;
-        let angle = match (self.setpoints, att) {
+        // (throttle, roll, pitch, yaw) stick positions and whether AUX2 selects acro
+        let sticks = match (self.setpoints, att) {
             (Setpoints::Angle(m), Some((a, p))) => {
                 let (roll, pitch, yaw_rate) = angles(a);
                 Some((
                     m.throttle(p, u[0]),
-                    roll / m.angle_limit,
+                    m.angle_stick(roll),
                     // the stick forward is nose down: our pitch about y (left) is positive
                     // nose down
-                    pitch / m.angle_limit,
+                    m.angle_stick(pitch),
                     // the stick right is a yaw to the right: our yaw rate is positive left
-                    -yaw_rate / m.yaw_rate,
+                    -m.rates.stick(yaw_rate),
+                    false,
                 ))
             }
-            (Setpoints::Angle(_), None) => Some((0.0, 0.0, 0.0, 0.0)),
-            _ => None,
+            (Setpoints::Acro(m), Some((a, p))) if a.valid == 1 => {
+                let [rate_p, rate_q, rate_r] = a.body_rates;
+                Some((
+                    m.throttle(p, u[0]),
+                    m.rates.stick(rate_p),
+                    m.rates.stick(rate_q),
+                    -m.rates.stick(rate_r),
+                    true,
+                ))
+            }
+            // no set-point: angle mode, level, no yaw rate
+            (Setpoints::Acro(m), Some((_, p))) => Some((m.throttle(p, u[0]), 0.0, 0.0, 0.0, false)),
+            (Setpoints::Angle(_) | Setpoints::Acro(_), None) => Some((0.0, 0.0, 0.0, 0.0, false)),
+            (Setpoints::Rotor, _) => None,
         };
+        let angle = sticks.map(|(t, r, p, y, _)| (t, r, p, y));
+        let acro = armed && sticks.is_some_and(|s| s.4);
         self.roles
             .iter()
             .zip(&self.calibration)
@@ -250,6 +338,7 @@ impl ChannelMap {
                         Role::Yaw if armed => ((u[3] / limits.hi[3]).clamp(-1.0, 1.0), false),
                         Role::Pitch | Role::Roll | Role::Yaw => (0.0, false),
                         Role::Aux(1) => (if switch { 1.0 } else { 0.0 }, true),
+                        Role::Aux(2) if acro => (1.0, true),
                         Role::Aux(_) => (0.0, true),
                     },
                 };
@@ -281,17 +370,61 @@ mod tests {
     use super::*;
     use dualcam_model::QuadParams;
 
+    /// Betaflight's default sticks: angle limit 60°, ACTUAL rates 70/670 °/s, idle 5.5 %.
+    fn betaflight_sticks() -> FcSticks {
+        FcSticks {
+            angle_limit: 60f64.to_radians(),
+            rates: Rates::betaflight(),
+            motor_idle: 0.055,
+            min_check: 1050,
+        }
+    }
+
+    /// What Betaflight 4.6 makes of a channel (µs) with its default rates, in °/s: the
+    /// expression of `applyActualRates` (rc_rate 7, srate 67, expo 0), written out here apart
+    /// from [`Rates`].
+    fn firmware_rate(us: u16) -> f64 {
+        let x = (f64::from(us) - 1500.0) / 500.0;
+        x * 70.0 + (670.0 - 70.0) * x.abs() * x
+    }
+
+    #[test]
+    fn the_rate_curve_inverts_with_expo_and_linear() {
+        for r in [
+            Rates::betaflight(),
+            Rates {
+                expo: 0.4,
+                ..Rates::betaflight()
+            },
+            Rates {
+                center: 3.5,
+                max: 3.5,
+                expo: 0.0,
+            },
+        ] {
+            for i in -20..=20 {
+                let x = f64::from(i) / 20.0;
+                let back = r.stick(r.rate(x));
+                assert!((back - x).abs() < 1e-9, "{r:?}: {x} came back {back}");
+            }
+            assert_eq!(r.stick(r.rate(1.0) * 3.0), 1.0);
+            assert_eq!(r.stick(-r.rate(1.0) * 3.0), -1.0);
+            assert_eq!(r.stick(f64::NAN), 0.0);
+        }
+        // linear: rate = c x
+        let lin = Rates {
+            center: 2.0,
+            max: 2.0,
+            expo: 0.0,
+        };
+        assert!((lin.stick(0.5) - 0.25).abs() < 1e-9);
+    }
+
     #[test]
     fn angle_mode_sticks_are_angles_and_the_throttle_follows_the_motor_model() {
         let p = QuadParams::PAPER;
-        let m = AngleMode {
-            angle_limit: 60f64.to_radians(),
-            yaw_rate: 70f64.to_radians(),
-            motor_idle: 0.055,
-            min_check: 1050,
-        };
         let mut map = ChannelMap::parse("AETR1234").unwrap();
-        map.setpoints = Setpoints::Angle(m);
+        map.setpoints = Setpoints::Angle(betaflight_sticks());
         let limits = InputLimits::eq32(&p);
         let att = AttitudeSetpoint {
             valid: 1,
@@ -303,8 +436,20 @@ mod tests {
         };
         let u = [p.g, 0.0, 0.0, 0.0];
         let ch = map.channels_for(&u, Some((&att, &p)), &limits, true);
-        // roll 6° of 60: +0.1; pitch −12° (nose up): −0.2; yaw 7°/s left: −0.1 of 70°/s
-        assert_eq!((ch[0], ch[1], ch[3], ch[4]), (1550, 1400, 1450, 2000));
+        // roll 6° is 6/60 of the rate at full stick, 67 °/s: 600 x² + 70 x = 67, x = 0.281;
+        // pitch −12° (nose up): −134 °/s, x = −0.418; yaw 7 °/s left: the stick left,
+        // 600 x² + 70 x = 7, x = −0.064. AUX2 low: angle mode
+        assert_eq!(ch[..6], [1640, 1291, ch[2], 1468, 2000, 1000]);
+        // the firmware's own angle targets (its angle target is limit · rate / rate(1)),
+        // within the half microsecond of rounding (0.04°, 0.05° and 0.15 °/s there)
+        let angle = |us| 60.0 * firmware_rate(us) / 670.0;
+        assert!((angle(ch[0]) - 6.0).abs() < 0.04, "{}", angle(ch[0]));
+        assert!((angle(ch[1]) + 12.0).abs() < 0.06, "{}", angle(ch[1]));
+        assert!(
+            (firmware_rate(ch[3]) + 7.0).abs() < 0.15,
+            "{}",
+            firmware_rate(ch[3])
+        );
         // hover: each rotor m g / 4 = 1.373 N of 10 → output 0.3706 → throttle 0.334 over
         // 1050..2000
         let s: f64 = (p.mass * p.g / 4.0 / p.fmax).sqrt();
@@ -328,6 +473,45 @@ mod tests {
             rotor.channels_for(&u, Some((&att, &p)), &limits, true),
             rotor.channels(&u, &limits, true)
         );
+    }
+
+    #[test]
+    fn acro_sticks_are_body_rates_with_aux2_high_and_a_failsafe_levels_in_angle_mode() {
+        let p = QuadParams::PAPER;
+        let mut map = ChannelMap::parse("AETR1234").unwrap();
+        map.setpoints = Setpoints::Acro(betaflight_sticks());
+        let limits = InputLimits::eq32(&p);
+        let att = AttitudeSetpoint {
+            valid: 1,
+            thrust: p.g,
+            roll: 0.0,
+            pitch: 0.0,
+            yaw_rate: 0.3,
+            // 30 °/s roll right, 100 °/s nose up, 7 °/s yaw left
+            body_rates: [30f64.to_radians(), -100f64.to_radians(), 7f64.to_radians()],
+        };
+        let u = [p.g, 0.0, 0.0, 0.0];
+        let ch = map.channels_for(&u, Some((&att, &p)), &limits, true);
+        for (i, want) in [(0, 30.0), (1, -100.0), (3, -7.0)] {
+            let got = firmware_rate(ch[i]);
+            assert!(
+                (got - want).abs() < 0.7,
+                "channel {i}: {got} °/s for {want}: {ch:?}"
+            );
+        }
+        // AUX1 armed, AUX2 high (acro); the throttle as in angle mode
+        let mut angle = map.clone();
+        angle.setpoints = Setpoints::Angle(betaflight_sticks());
+        let a = angle.channels_for(&u, Some((&att, &p)), &limits, true);
+        assert_eq!((ch[2], ch[4], ch[5]), (a[2], 2000, 2000));
+        // without a set-point (the failsafe's): angle mode, level, the thrust kept
+        let level = map.channels_for(&u, Some((&AttitudeSetpoint::default(), &p)), &limits, true);
+        assert_eq!(level[..6], [1500, 1500, a[2], 1500, 2000, 1000]);
+        // disarmed or arming: AUX2 low with the throttle
+        let off = map.channels_for(&u, Some((&att, &p)), &limits, false);
+        assert_eq!((off[2], off[4], off[5]), (1000, 1000, 1000));
+        let arming = map.channels_for(&u, Some((&att, &p)), &limits, Arm::Arming);
+        assert_eq!(arming[..6], [1500, 1500, 1000, 1500, 2000, 1000]);
     }
 
     #[test]

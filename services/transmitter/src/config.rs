@@ -23,9 +23,10 @@
 //! map = "AETR1234"           # A E T R sticks, 1-8 AUX (AUX1 is the arm switch)
 //! write-timeout-ms = 20
 //! calibration = [ { min = 1000, center = 1500, max = 2000, reversed = false }, … ]
-//! setpoints = "rotor"        # rotor (u1..u4 as sticks) | angle (a flight controller's
-//!                            # angle mode: angle-limit-deg, yaw-rate-dps, motor-idle,
-//!                            # min-check describe the firmware)
+//! setpoints = "rotor"        # rotor (u1..u4 as sticks) | angle | acro (a flight
+//!                            # controller's angle or rate mode: angle-limit-deg,
+//!                            # center-rate-dps, max-rate-dps, rate-expo, motor-idle and
+//!                            # min-check describe the firmware; acro raises AUX2)
 //! arming = "switch"          # switch (AUX1 follows the armed state) | fc-status (the arm
 //!                            # sequence a firmware accepts, paced by fc/status: see arming.rs)
 //! # port = "udp:127.0.0.1:9014" with protocol = "sitl-rc": the Betaflight SITL's RC input,
@@ -43,7 +44,7 @@ use serde::Deserialize;
 
 use crate::arbiter::ArbiterConfig;
 use crate::arming::Arming;
-use crate::channels::{AngleMode, Calibration, ChannelMap, Setpoints};
+use crate::channels::{Calibration, ChannelMap, FcSticks, Rates, Setpoints};
 use crate::serial::Protocol;
 
 /// Baud rates accepted (the standard termios rates plus the CRSF and ELRS rates).
@@ -121,17 +122,21 @@ pub struct SerialSection {
     #[serde(default = "default_timeout")]
     pub write_timeout_ms: u64,
     pub calibration: Option<Vec<Calibration>>,
-    /// What the sticks mean: "rotor" (the paper's inputs u1..u4, the default) or "angle"
-    /// (a flight controller's angle mode: thrust, roll and pitch, yaw rate).
+    /// What the sticks mean: "rotor" (the paper's inputs u1..u4, the default), "angle"
+    /// (a flight controller's angle mode: thrust, roll and pitch, yaw rate) or "acro" (its
+    /// rate mode: thrust and body rates).
     #[serde(default)]
     pub setpoints: Option<String>,
     /// Angle mode: the firmware's angle limit (Betaflight's `angle_limit`), degrees.
     pub angle_limit_deg: Option<f64>,
-    /// Angle mode: the yaw rate at full stick near the centre (Betaflight's centre
-    /// sensitivity), degrees per second.
-    pub yaw_rate_dps: Option<f64>,
-    /// Angle mode: the firmware's idle motor output (0..1) and `min_check` (µs), for the
-    /// thrust-to-throttle map.
+    /// Angle and acro modes: the firmware's rate curve ([`Rates`]): the centre sensitivity
+    /// (Betaflight's `rc_rate` × 10), the rate at full stick (`srate` × 10), both °/s, and
+    /// the expo (`expo` / 100).
+    pub center_rate_dps: Option<f64>,
+    pub max_rate_dps: Option<f64>,
+    pub rate_expo: Option<f64>,
+    /// Angle and acro modes: the firmware's idle motor output (0..1) and `min_check` (µs),
+    /// for the thrust-to-throttle map.
     pub motor_idle: Option<f64>,
     pub min_check: Option<u16>,
     /// How the firmware is armed: "switch" (the default) or "fc-status".
@@ -233,6 +238,49 @@ fn positive(field: &str, v: f64) -> Result<f64, String> {
         Ok(v)
     } else {
         Err(format!("{field} = {v}: must be a positive number"))
+    }
+}
+
+/// The firmware's sticks of an angle or acro output, checked; each bad value named.
+fn fc_sticks(at: &str, s: &SerialSection) -> Result<FcSticks, String> {
+    let deg = |v: Option<f64>, default: f64| v.unwrap_or(default).to_radians();
+    let m = FcSticks {
+        angle_limit: deg(s.angle_limit_deg, 60.0),
+        rates: Rates {
+            center: deg(s.center_rate_dps, 70.0),
+            max: deg(s.max_rate_dps, 670.0),
+            expo: s.rate_expo.unwrap_or(0.0),
+        },
+        motor_idle: s.motor_idle.unwrap_or(0.055),
+        min_check: s.min_check.unwrap_or(1050),
+    };
+    let r = m.rates;
+    let checks = [
+        (
+            m.angle_limit > 0.0 && m.angle_limit < 1.5,
+            "angle-limit-deg: must be in (0, 86)",
+        ),
+        (
+            r.center > 0.0 && r.center < 35.0,
+            "center-rate-dps: must be in (0, 2000)",
+        ),
+        (
+            r.max >= r.center && r.max < 35.0,
+            "max-rate-dps: must be at least center-rate-dps and below 2000",
+        ),
+        ((0.0..=1.0).contains(&r.expo), "rate-expo: must be in 0..=1"),
+        (
+            (0.0..0.5).contains(&m.motor_idle),
+            "motor-idle: must be in 0..0.5",
+        ),
+        (
+            (1000..1500).contains(&m.min_check),
+            "min-check: must be in 1000..1500 µs",
+        ),
+    ];
+    match checks.iter().find(|(ok, _)| !ok) {
+        Some((_, what)) => Err(format!("{at}.{what}")),
+        None => Ok(m),
     }
 }
 
@@ -338,31 +386,35 @@ impl ConfigFile {
             }
             let mut map = ChannelMap::parse(&s.map).map_err(|e| format!("{at}.map: {e}"))?;
             map.setpoints = match s.setpoints.as_deref() {
-                None | Some("rotor") => Setpoints::Rotor,
-                Some("angle") => {
-                    let a = AngleMode {
-                        angle_limit: s.angle_limit_deg.unwrap_or(60.0).to_radians(),
-                        yaw_rate: s.yaw_rate_dps.unwrap_or(70.0).to_radians(),
-                        motor_idle: s.motor_idle.unwrap_or(0.055),
-                        min_check: s.min_check.unwrap_or(1050),
-                    };
-                    let ok = (a.angle_limit > 0.0 && a.angle_limit < 1.5)
-                        && (a.yaw_rate > 0.0 && a.yaw_rate.is_finite());
-                    if !ok
-                        || !(0.0..0.5).contains(&a.motor_idle)
-                        || !(1000..1500).contains(&a.min_check)
-                    {
+                None | Some("rotor") => {
+                    let stick_keys = [
+                        ("angle-limit-deg", s.angle_limit_deg.is_some()),
+                        ("center-rate-dps", s.center_rate_dps.is_some()),
+                        ("max-rate-dps", s.max_rate_dps.is_some()),
+                        ("rate-expo", s.rate_expo.is_some()),
+                        ("motor-idle", s.motor_idle.is_some()),
+                        ("min-check", s.min_check.is_some()),
+                    ];
+                    if let Some((key, _)) = stick_keys.iter().find(|(_, set)| *set) {
                         return Err(format!(
-                            "{at}: angle-limit-deg (0..86), yaw-rate-dps (> 0), motor-idle \
-                             (0..0.5) and min-check (1000..1500) out of range"
+                            "{at}.{key}: describes a flight controller's sticks, for setpoints \
+                             = \"angle\" or \"acro\" only (this output sends the rotor inputs)"
                         ));
                     }
-                    Setpoints::Angle(a)
+                    Setpoints::Rotor
+                }
+                Some(mode @ ("angle" | "acro")) => {
+                    let m = fc_sticks(&at, &s)?;
+                    if mode == "angle" {
+                        Setpoints::Angle(m)
+                    } else {
+                        Setpoints::Acro(m)
+                    }
                 }
                 Some(other) => {
                     return Err(format!(
                         "{at}.setpoints = {other:?}: use \"rotor\" (the paper's inputs) or \
-                         \"angle\" (a flight controller's angle mode)"
+                         \"angle\" or \"acro\" (a flight controller's angle or rate mode)"
                     ));
                 }
             };
@@ -509,6 +561,26 @@ mod tests {
                 "[[serial]]\nport = \"/dev/x\"\nprotocol = \"crsf\"\narming = \"auto\"",
                 "serial[0] (/dev/x).arming = \"auto\": use \"switch\"",
             ),
+            (
+                "[[serial]]\nport = \"/dev/x\"\nprotocol = \"crsf\"\nmax-rate-dps = 500",
+                "serial[0] (/dev/x).max-rate-dps: describes a flight controller's sticks",
+            ),
+            (
+                "[[serial]]\nport = \"/dev/x\"\nprotocol = \"crsf\"\nsetpoints = \"acro\"\ncenter-rate-dps = 200\nmax-rate-dps = 100",
+                "serial[0] (/dev/x).max-rate-dps: must be at least center-rate-dps",
+            ),
+            (
+                "[[serial]]\nport = \"/dev/x\"\nprotocol = \"crsf\"\nsetpoints = \"angle\"\nrate-expo = 1.5",
+                "serial[0] (/dev/x).rate-expo: must be in 0..=1",
+            ),
+            (
+                "[[serial]]\nport = \"/dev/x\"\nprotocol = \"crsf\"\nsetpoints = \"rate\"",
+                "serial[0] (/dev/x).setpoints = \"rate\": use \"rotor\"",
+            ),
+            (
+                "[[serial]]\nport = \"/dev/x\"\nprotocol = \"crsf\"\nyaw-rate-dps = 70",
+                "unknown field `yaw-rate-dps`",
+            ),
         ];
         for (text, want) in cases {
             let e = parse(text).unwrap_err();
@@ -529,6 +601,25 @@ mod tests {
         assert!(!bf.sim_link && bf.armed);
         assert_eq!(bf.serial[0].protocol, Protocol::SitlRc);
         assert_eq!(bf.serial[0].arming, Arming::FcStatus);
+        let stock = crate::channels::FcSticks {
+            angle_limit: 60f64.to_radians(),
+            rates: Rates::betaflight(),
+            motor_idle: 0.055,
+            min_check: 1050,
+        };
+        assert_eq!(bf.serial[0].map.setpoints, Setpoints::Angle(stock));
+        let acro = load(&dir.join("betaflight-acro.toml")).unwrap();
+        assert_eq!(acro.serial[0].map.setpoints, Setpoints::Acro(stock));
+        assert_eq!(acro.serial[0].port, bf.serial[0].port);
+        let msp = load(&dir.join("betaflight-msp.toml")).unwrap();
+        assert_eq!(msp.serial[0].map.setpoints, Setpoints::Angle(stock));
+        // ArduPilot's pilot rates are linear: the curve's centre equals its end
+        let ap = load(&dir.join("ardupilot.toml")).unwrap();
+        let Setpoints::Angle(m) = ap.serial[0].map.setpoints else {
+            panic!("{:?}", ap.serial[0].map.setpoints)
+        };
+        assert_eq!(m.rates.center, m.rates.max);
+        load(&dir.join("px4.toml")).unwrap();
     }
 
     #[test]
