@@ -14,7 +14,7 @@ use dualcam_runtime::{EventSubscriber, IpcArgs, Qos, now_ns, open_subscriber};
 use iceoryx2::prelude::*;
 
 use crate::util::{
-    dualcam_in, heavy, hover_error, ipc_of_run, pid_of, ready_count, repo, start_set,
+    dualcam_in, heavy, hover_error, ipc_of_run, pid_of, ready_count, repo, start_set_within,
     wait_for_hover, wait_until,
 };
 
@@ -74,7 +74,8 @@ fn start_firmware_set(manifest: &str) -> (ChildGuard, PathBuf, PathBuf) {
         text, shipped,
         "the transmitter's restart policy was not replaced"
     );
-    let (up, dir) = start_set(&runs, &text, "plant");
+    // the firmware's boot: a SITL whose clock stands still is started again, up to 5 times
+    let (up, dir) = start_set_within(&runs, &text, "plant", Duration::from_secs(130));
     (up, dir, runs)
 }
 

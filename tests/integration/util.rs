@@ -302,6 +302,16 @@ pub fn is_ready(e: &Event, service: &str) -> bool {
 /// Starts `dualcam up` on `manifest` (written into `runs`) and waits for `last` to be ready;
 /// returns the guard and the run directory.
 pub fn start_set(runs: &std::path::Path, manifest_text: &str, last: &str) -> (ChildGuard, PathBuf) {
+    start_set_within(runs, manifest_text, last, Duration::from_secs(60))
+}
+
+/// [`start_set`], waiting up to `ready` for `last` to be ready.
+pub fn start_set_within(
+    runs: &std::path::Path,
+    manifest_text: &str,
+    last: &str,
+    ready: Duration,
+) -> (ChildGuard, PathBuf) {
     let manifest = runs.join("set.toml");
     std::fs::write(&manifest, manifest_text).unwrap();
     let up = ChildGuard::spawn(
@@ -320,12 +330,7 @@ pub fn start_set(runs: &std::path::Path, manifest_text: &str, last: &str) -> (Ch
     )
     .unwrap();
     let dir = wait_for_run(runs, Duration::from_secs(60));
-    wait_event(
-        &dir,
-        Duration::from_secs(60),
-        &format!("{last} ready"),
-        |e| is_ready(e, last),
-    );
+    wait_event(&dir, ready, &format!("{last} ready"), |e| is_ready(e, last));
     (up, dir)
 }
 

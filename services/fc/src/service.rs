@@ -391,10 +391,9 @@ const BOOTGRACE: u32 = 1 << 9;
 /// How long a started firmware may keep BOOTGRACE before it counts as stuck.
 const BOOT_TIMEOUT: Duration = Duration::from_secs(12);
 
-/// Starts the configured firmware and waits until its boot is over (BOOTGRACE cleared: its
-/// init is done and its clock and tasks run). Now and then a SITL comes up with its clock
-/// standing still (its tasks never run, BOOTGRACE stays, MSP still answers); such a one is
-/// killed and started again, twice at most. Returns it, its port and its MSP_API_VERSION.
+/// Starts of a firmware whose clock stands still before its set-up fails.
+const BOOT_STARTS: u32 = 5;
+
 /// Starts the SITL until it answers MSP on UART1 (its API version), three starts at most.
 /// Seen on a cold machine: a SITL that bound its port and never accepted a connection (its
 /// log ends at `unusedPinsInit`; no `New connection on UART1` in 20 s); a second start
@@ -424,6 +423,11 @@ fn start_answering(a: &FcArgs) -> anyhow::Result<(Sitl, Port, Vec<u8>)> {
     }
 }
 
+/// Starts the configured firmware and waits until its boot is over (BOOTGRACE cleared: its
+/// init is done and its clock and tasks run). Now and then a SITL comes up with its clock
+/// standing still (its tasks never run, BOOTGRACE stays, MSP still answers; seen twice in a
+/// row on an idle machine); such a one is killed and started again, [`BOOT_STARTS`] starts in
+/// all. Returns it, its port and its MSP_API_VERSION.
 fn start_booted(a: &FcArgs) -> anyhow::Result<(Sitl, Port, Vec<u8>)> {
     let mut attempt = 1;
     loop {
@@ -440,9 +444,9 @@ fn start_booted(a: &FcArgs) -> anyhow::Result<(Sitl, Port, Vec<u8>)> {
         if flags & BOOTGRACE == 0 {
             return Ok((sitl, port, api));
         }
-        if attempt == 3 {
+        if attempt == BOOT_STARTS {
             bail!(
-                "the firmware's boot never ended in three starts (still {} after {BOOT_TIMEOUT:?}); \
+                "the firmware's boot never ended in {BOOT_STARTS} starts (still {} after {BOOT_TIMEOUT:?}); \
                  its log is {}",
                 arming_flags(flags),
                 sitl.log.display()

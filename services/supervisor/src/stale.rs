@@ -3,7 +3,8 @@
 //! [`clean_stale_runs`] on its runs directory before it starts, so a new run needs no manual
 //! clean-up. A run counts as stale when it has no `summary.json`, its supervisor's pid (from
 //! `ipc.json`) no longer runs, and no process started by that supervisor is left (an orphaned
-//! transmitter may still be flying its failsafe: such a run is left for the next start).
+//! transmitter may still be flying its failsafe: such a run is left for the next start). A
+//! finished run's root that an observer kept (its empty `nodes/`) goes at the same time.
 
 use std::path::Path;
 
@@ -27,7 +28,39 @@ pub fn processes_of(supervisor: u32) -> Vec<u32> {
         .collect()
 }
 
-/// Removes the leftovers of every stale run under `runs`; returns the events to log.
+/// Whether `root` is what `dualcam up` makes for a run's iceoryx2 world: a directory named
+/// `dualcam-up-…` right under the temp directory, this user's, not a link.
+fn is_run_root(root: &Path) -> bool {
+    root.parent() == Some(std::env::temp_dir().as_path())
+        && root
+            .file_name()
+            .is_some_and(|n| n.to_string_lossy().starts_with("dualcam-up-"))
+        && std::fs::symlink_metadata(root).map_or(true, |m| {
+            use std::os::unix::fs::MetadataExt;
+            // SAFETY: geteuid has no preconditions.
+            m.is_dir() && m.uid() == unsafe { libc::geteuid() }
+        })
+}
+
+/// A finished run's iceoryx2 root, when an observer (`dualcam topic`, `dualcam tx`, a test's
+/// node) outlived the set: its supervisor removed what it could, and the observer's node kept
+/// `nodes/` until it ended, leaving the empty directories. Only empty directories go
+/// (`remove_dir` refuses anything else), so a world still in use is never touched.
+fn remove_finished_root(run: &Path) {
+    let Some(root) = std::fs::read_to_string(run.join("ipc.json"))
+        .ok()
+        .and_then(|t| serde_json::from_str::<serde_json::Value>(&t).ok())
+        .and_then(|v| v["iox_root"].as_str().map(std::path::PathBuf::from))
+    else {
+        return;
+    };
+    if root.exists() && is_run_root(&root) {
+        dualcam_runtime::cleanup::remove_empty_root(&root);
+    }
+}
+
+/// Removes the leftovers of every stale run under `runs`, and the empty iceoryx2 roots of
+/// finished ones; returns the events to log.
 pub fn clean_stale_runs(runs: &Path) -> Vec<Event> {
     let mut out = Vec::new();
     let Ok(dir) = std::fs::read_dir(runs) else {
@@ -41,7 +74,11 @@ pub fn clean_stale_runs(runs: &Path) -> Vec<Event> {
             // SAFETY: geteuid has no preconditions.
             m.is_dir() && m.uid() == unsafe { libc::geteuid() }
         });
-        if !mine || run.join("summary.json").exists() || run.join("abandoned.json").exists() {
+        if !mine || run.join("abandoned.json").exists() {
+            continue;
+        }
+        if run.join("summary.json").exists() {
+            remove_finished_root(&run);
             continue;
         }
         let Ok(text) = std::fs::read_to_string(run.join("ipc.json")) else {
@@ -63,15 +100,7 @@ pub fn clean_stale_runs(runs: &Path) -> Vec<Event> {
         }
         // what a supervisor writes, and nothing else: a root under the temp directory named
         // as `dualcam up` names it, owned by this user, and a dualcam prefix
-        let root_ok = Path::new(root).parent() == Some(std::env::temp_dir().as_path())
-            && Path::new(root)
-                .file_name()
-                .is_some_and(|n| n.to_string_lossy().starts_with("dualcam-up-"))
-            && std::fs::symlink_metadata(root).map_or(true, |m| {
-                use std::os::unix::fs::MetadataExt;
-                // SAFETY: geteuid has no preconditions.
-                m.is_dir() && m.uid() == unsafe { libc::geteuid() }
-            });
+        let root_ok = is_run_root(Path::new(root));
         if !root_ok || !prefix.starts_with("iox2_dc") || prefix.len() < 10 {
             out.push(Event::Warning {
                 message: format!(
@@ -163,5 +192,39 @@ mod tests {
         assert!(!root.exists());
         assert!(runs.path().join("dead/abandoned.json").is_file());
         assert!(clean_stale_runs(runs.path()).is_empty(), "cleaned once");
+    }
+
+    #[test]
+    fn a_finished_runs_empty_root_goes_and_one_still_holding_files_stays() {
+        let runs = tempfile::tempdir().unwrap();
+        let new_root = || {
+            dualcam_runtime::cleanup::new_private_dir(&std::env::temp_dir(), "dualcam-up-").unwrap()
+        };
+        // left by an observer's node: empty nodes/ and services/
+        let (empty, busy) = (new_root(), new_root());
+        for r in [&empty, &busy] {
+            std::fs::create_dir_all(r.join("nodes")).unwrap();
+            std::fs::create_dir_all(r.join("services")).unwrap();
+        }
+        std::fs::create_dir_all(busy.join("nodes/a-live-node")).unwrap();
+        // a root elsewhere is never a run's
+        let elsewhere = tempfile::tempdir().unwrap();
+        std::fs::create_dir_all(elsewhere.path().join("nodes")).unwrap();
+        for (name, root) in [
+            ("a", &empty),
+            ("b", &busy),
+            ("c", &elsewhere.path().to_path_buf()),
+        ] {
+            let d = runs.path().join(name);
+            std::fs::create_dir_all(&d).unwrap();
+            let ipc = serde_json::json!({"deployment": "t", "iox_root": root, "iox_prefix": "iox2_dcx", "supervisor_pid": 1});
+            std::fs::write(d.join("ipc.json"), ipc.to_string()).unwrap();
+            std::fs::write(d.join("summary.json"), "{}").unwrap();
+        }
+        assert!(clean_stale_runs(runs.path()).is_empty());
+        assert!(!empty.exists());
+        assert!(busy.join("nodes/a-live-node").is_dir());
+        assert!(elsewhere.path().join("nodes").is_dir());
+        std::fs::remove_dir_all(&busy).unwrap();
     }
 }
