@@ -248,9 +248,10 @@ fn the_loop_flies_through_betaflight_and_the_firmware_fails_safe_when_the_transm
     // the SITL's RC input never reports a lost link: the bridge's gate, as a receiver, raises
     // the FAILSAFE switch after 500 ms of silence (what the firmware takes with a receiver
     // that stops: failsafe_delay after its last frame), and the firmware acts at once
-    // (STAGE2, DROP); read back every 50 ms
+    // (STAGE2, DROP); read back every 50 ms. From the kill, not from the last packet: a
+    // transmitter that a loaded core held back sent its last one earlier (0.484 s seen)
     assert!(
-        (0.5..1.1).contains(&failsafe_s),
+        (0.4..1.1).contains(&failsafe_s),
         "failsafe after {failsafe_s:.3} s"
     );
     assert!(disarmed_s < 1.2, "disarmed after {disarmed_s:.3} s");
@@ -309,7 +310,7 @@ fn the_msp_link_arms_the_firmware_hovers_and_it_fails_safe_by_itself() {
     // the firmware's own failsafe_delay (0.5 s) after the last frame, read back every 50 ms
     // (before serial_update_rate_hz was set, 0.58 to 2.13 s: the queued frames flew on)
     assert!(
-        (0.5..1.1).contains(&failsafe_s),
+        (0.4..1.1).contains(&failsafe_s),
         "failsafe after {failsafe_s:.3} s"
     );
     assert!(disarmed_s < 1.1, "disarmed after {disarmed_s:.3} s");

@@ -308,18 +308,24 @@ fn forwards_only_the_active_generation_switches_exactly_and_fails_safe() {
             .drain(|a| seen |= a.phase == TransmitterPhase::FailsafeDescend as u8);
         seen
     });
-    // commands return: forwarding again
-    for seq in 100..106u64 {
-        p.commands.send_copy(command(2, seq, gen2)).unwrap();
-        std::thread::sleep(Duration::from_millis(33));
-    }
+    // commands return, as a controller's do (a stream at 30 Hz): forwarding again. The check
+    // runs while they flow: once they stop, forwarding lasts one watchdog period (100 ms),
+    // which a poll on a loaded machine can miss
+    let (mut seq, mut sent_at, mut widest) = (100u64, None::<Instant>, Duration::ZERO);
     w.wait(
-        Duration::from_secs(2),
+        Duration::from_secs(3),
         "forwarding after the failsafe",
         || {
-            p.status
-                .latest()
-                .is_some_and(|s| s.phase == TransmitterPhase::Forwarding as u8 && s.last_seq == 105)
+            p.commands.send_copy(command(2, seq, gen2)).unwrap();
+            if let Some(t) = sent_at {
+                widest = widest.max(t.elapsed());
+            }
+            sent_at = Some(Instant::now());
+            seq += 1;
+            std::thread::sleep(Duration::from_millis(23));
+            p.status.latest().is_some_and(|s| {
+                s.phase == TransmitterPhase::Forwarding as u8 && (100..seq).contains(&s.last_seq)
+            })
         },
     );
 
@@ -330,16 +336,24 @@ fn forwards_only_the_active_generation_switches_exactly_and_fails_safe() {
     let summary: serde_json::Value = serde_json::from_str(out.trim()).expect(&out);
     eprintln!("transmitter summary: {summary}");
     assert_eq!(summary["dropped_invalid"], 1, "{summary}");
-    assert_eq!(summary["failsafe_entries"], 1, "{summary}");
+    // once, unless this thread itself fell silent for a watchdog period as the commands
+    // returned (a loaded machine), which is a failsafe too
+    let entries = summary["failsafe_entries"].as_u64().unwrap();
+    if widest < Duration::from_millis(90) {
+        assert_eq!(entries, 1, "{summary}");
+    } else {
+        assert!(entries >= 1, "{summary}");
+    }
     assert_eq!(summary["active_generation"], 2, "{summary}");
     // gen 1 after the switch, gen 2 before it, and every gen 3 command: shadow
     assert_eq!(summary["shadow"], 40 + 35 + 75, "{summary}");
-    assert_eq!(summary["forwarded"], 5 + 74 + 6, "{summary}");
+    let returned = seq - 100;
+    assert_eq!(summary["forwarded"], 5 + 74 + returned, "{summary}");
     assert!(summary["latency_us"]["end-to-end"]["p50"].as_f64().unwrap() >= 3000.0);
     let hists = dualcam_runtime::latency::read_log(&hlog).unwrap();
     assert_eq!(
-        hists["end-to-end"].len(),
-        85,
+        hists["end-to-end"].len() as u64,
+        79 + returned,
         "every forwarded command is in the log"
     );
     drop(slave);
