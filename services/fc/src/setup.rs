@@ -31,7 +31,7 @@
 //!   the transmitter's MSP link (`tcp:127.0.0.1:5762`, MSP_SET_RAW_RC). The firmware's
 //!   receiver stays MSP, the SITL's default, as long as no packet comes to its UDP RC input:
 //!   a set flies one link or the other, never both. A receiver of MSP frames fails safe by
-//!   itself when they stop (150 ms, then `failsafe_delay`). UART1 stays this bridge's;
+//!   itself when they stop (`failsafe_delay` after the last frame). UART1 stays this bridge's;
 //! - `set serial_update_rate_hz = 1000`: the firmware's serial task serves one MSP command per
 //!   port per run, at 100 Hz by default, and in the SITL it ran slower than the transmitter's
 //!   50 Hz: its frames queued, and the firmware read them 0.2–1.3 s late (median 0.6 s,
