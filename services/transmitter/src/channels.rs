@@ -139,6 +139,17 @@ pub struct FcSticks {
 }
 
 impl FcSticks {
+    /// Betaflight 4.6's defaults, what `dualcam-fc` sets on the SITL: angle limit 60°, its
+    /// ACTUAL rates ([`Rates::betaflight`]), idle 5.5 %, `min_check` 1050 µs.
+    pub fn betaflight() -> Self {
+        Self {
+            angle_limit: 60f64.to_radians(),
+            rates: Rates::betaflight(),
+            motor_idle: 0.055,
+            min_check: 1050,
+        }
+    }
+
     /// The throttle stick position (0..1 over 1000..2000 µs) for a thrust of `u1` m/s², by
     /// the motor model of `dualcam-fc` (F = Fmax·s², s = idle + (1 − idle)·t with t the
     /// throttle over min_check..2000).
@@ -318,14 +329,14 @@ impl ChannelMap {
             (Setpoints::Angle(_) | Setpoints::Acro(_), None) => Some((0.0, 0.0, 0.0, 0.0, false)),
             (Setpoints::Rotor, _) => None,
         };
-        let angle = sticks.map(|(t, r, p, y, _)| (t, r, p, y));
+        let fc = sticks.map(|(t, r, p, y, _)| (t, r, p, y));
         let acro = armed && sticks.is_some_and(|s| s.4);
         self.roles
             .iter()
             .zip(&self.calibration)
             .map(|(role, cal)| {
                 // position in [-1, 1] (sticks) or [0, 1] (throttle, switches)
-                let (pos, unipolar) = match (role, angle) {
+                let (pos, unipolar) = match (role, fc) {
                     (Role::Throttle, Some((t, ..))) if armed => (t.clamp(0.0, 1.0), true),
                     (Role::Roll, Some((_, r, ..))) if armed => (r.clamp(-1.0, 1.0), false),
                     (Role::Pitch, Some((_, _, p, _))) if armed => (p.clamp(-1.0, 1.0), false),
@@ -369,16 +380,6 @@ impl ChannelMap {
 mod tests {
     use super::*;
     use dualcam_model::QuadParams;
-
-    /// Betaflight's default sticks: angle limit 60°, ACTUAL rates 70/670 °/s, idle 5.5 %.
-    fn betaflight_sticks() -> FcSticks {
-        FcSticks {
-            angle_limit: 60f64.to_radians(),
-            rates: Rates::betaflight(),
-            motor_idle: 0.055,
-            min_check: 1050,
-        }
-    }
 
     /// What Betaflight 4.6 makes of a channel (µs) with its default rates, in °/s: the
     /// expression of `applyActualRates` (rc_rate 7, srate 67, expo 0), written out here apart
@@ -424,7 +425,7 @@ mod tests {
     fn angle_mode_sticks_are_angles_and_the_throttle_follows_the_motor_model() {
         let p = QuadParams::PAPER;
         let mut map = ChannelMap::parse("AETR1234").unwrap();
-        map.setpoints = Setpoints::Angle(betaflight_sticks());
+        map.setpoints = Setpoints::Angle(FcSticks::betaflight());
         let limits = InputLimits::eq32(&p);
         let att = AttitudeSetpoint {
             valid: 1,
@@ -479,7 +480,7 @@ mod tests {
     fn acro_sticks_are_body_rates_with_aux2_high_and_a_failsafe_levels_in_angle_mode() {
         let p = QuadParams::PAPER;
         let mut map = ChannelMap::parse("AETR1234").unwrap();
-        map.setpoints = Setpoints::Acro(betaflight_sticks());
+        map.setpoints = Setpoints::Acro(FcSticks::betaflight());
         let limits = InputLimits::eq32(&p);
         let att = AttitudeSetpoint {
             valid: 1,
@@ -501,7 +502,7 @@ mod tests {
         }
         // AUX1 armed, AUX2 high (acro); the throttle as in angle mode
         let mut angle = map.clone();
-        angle.setpoints = Setpoints::Angle(betaflight_sticks());
+        angle.setpoints = Setpoints::Angle(FcSticks::betaflight());
         let a = angle.channels_for(&u, Some((&att, &p)), &limits, true);
         assert_eq!((ch[2], ch[4], ch[5]), (a[2], 2000, 2000));
         // without a set-point (the failsafe's): angle mode, level, the thrust kept

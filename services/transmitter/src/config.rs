@@ -243,16 +243,18 @@ fn positive(field: &str, v: f64) -> Result<f64, String> {
 
 /// The firmware's sticks of an angle or acro output, checked; each bad value named.
 fn fc_sticks(at: &str, s: &SerialSection) -> Result<FcSticks, String> {
-    let deg = |v: Option<f64>, default: f64| v.unwrap_or(default).to_radians();
+    // an absent key is Betaflight's default
+    let d = FcSticks::betaflight();
+    let rad = |v: Option<f64>, default: f64| v.map_or(default, f64::to_radians);
     let m = FcSticks {
-        angle_limit: deg(s.angle_limit_deg, 60.0),
+        angle_limit: rad(s.angle_limit_deg, d.angle_limit),
         rates: Rates {
-            center: deg(s.center_rate_dps, 70.0),
-            max: deg(s.max_rate_dps, 670.0),
-            expo: s.rate_expo.unwrap_or(0.0),
+            center: rad(s.center_rate_dps, d.rates.center),
+            max: rad(s.max_rate_dps, d.rates.max),
+            expo: s.rate_expo.unwrap_or(d.rates.expo),
         },
-        motor_idle: s.motor_idle.unwrap_or(0.055),
-        min_check: s.min_check.unwrap_or(1050),
+        motor_idle: s.motor_idle.unwrap_or(d.motor_idle),
+        min_check: s.min_check.unwrap_or(d.min_check),
     };
     let r = m.rates;
     let checks = [
