@@ -436,8 +436,7 @@ fn acro_set_points_fly_the_whole_mission_through_betaflight() {
 
     let (code, killed) = up.stop(Duration::from_secs(30)).unwrap();
     assert!(!killed && code.success(), "dualcam up: {code:?}");
-    let summary: serde_json::Value =
-        serde_json::from_str(&std::fs::read_to_string(dir.join("summary.json")).unwrap()).unwrap();
+    let summary = crate::util::run_summary(&dir);
     let e2e = &summary["latency_us"]["end-to-end"];
     eprintln!(
         "summary: pose error mean {} cm max {} cm over {} poses; end-to-end latency {e2e}",

@@ -98,8 +98,7 @@ fn a_killed_transmitter_resumes_the_swapped_generation_a_restarted_frame_source_
         !events.iter().any(|e| matches!(e, Event::Hung { .. })),
         "{events:?}"
     );
-    let summary: serde_json::Value =
-        serde_json::from_str(&std::fs::read_to_string(dir.join("summary.json")).unwrap()).unwrap();
+    let summary = crate::util::run_summary(&dir);
     assert_eq!(summary["failed"], serde_json::Value::Null, "{summary}");
     let log = std::fs::read_to_string(dir.join("logs/transmitter.log")).unwrap();
     let last: serde_json::Value = log
@@ -201,8 +200,7 @@ fn a_frozen_plant_whose_policy_is_never_is_not_respawned_and_the_set_stops_as_fa
             .any(|e| matches!(e, Event::Restart { service, .. } if service == "plant")),
         "restart = never, yet the plant was restarted: {events:?}"
     );
-    let summary: serde_json::Value =
-        serde_json::from_str(&std::fs::read_to_string(dir.join("summary.json")).unwrap()).unwrap();
+    let summary = crate::util::run_summary(&dir);
     assert!(
         summary["failed"]
             .as_str()

@@ -115,9 +115,7 @@ fn dualcam_up_flies_the_sim_set_restarts_a_killed_service_and_cleans_up() {
         text.contains("--- summary ---") && text.contains("run directory"),
         "{text}"
     );
-    let summary: serde_json::Value =
-        serde_json::from_str(&std::fs::read_to_string(run_dir.join("summary.json")).unwrap())
-            .unwrap();
+    let summary = crate::util::run_summary(&run_dir);
     assert_eq!(summary["stopped_by"], "signal", "{summary}");
     // the default manifest holds the CPUs' wake-up latency at 0 µs while it runs (root here)
     let qos = &summary["cpu_dma_latency"];
@@ -249,9 +247,7 @@ fn dualcam_stop_ends_a_running_set() {
         .expect("dualcam up ends after dualcam stop");
     assert!(status.success());
     let run_dir = PathBuf::from(std::fs::read_to_string(runs.path().join("latest")).unwrap());
-    let summary: serde_json::Value =
-        serde_json::from_str(&std::fs::read_to_string(run_dir.join("summary.json")).unwrap())
-            .unwrap();
+    let summary = crate::util::run_summary(&run_dir);
     assert_eq!(summary["stopped_by"], "dualcam stop", "{summary}");
 }
 
@@ -320,8 +316,7 @@ fn every_service_killed_in_turn_is_restarted_and_the_vehicle_stays_near_its_hove
     drop(node);
     let (status, _) = up.stop(Duration::from_secs(20)).unwrap();
     assert!(status.success());
-    let summary: serde_json::Value =
-        serde_json::from_str(&std::fs::read_to_string(dir.join("summary.json")).unwrap()).unwrap();
+    let summary = crate::util::run_summary(&dir);
     assert!(hung_events(&events_of(&dir)).is_empty(), "no false hang");
     for name in services {
         let s = summary["services"]

@@ -120,8 +120,7 @@ fn twenty_swaps_in_flight_answer_every_pose_exactly_once_and_stay_bumpless() {
     let seen = collector.finish();
     let (st, _) = up.stop(Duration::from_secs(20)).unwrap();
     assert!(st.success());
-    let summary: serde_json::Value =
-        serde_json::from_str(&std::fs::read_to_string(dir.join("summary.json")).unwrap()).unwrap();
+    let summary = crate::util::run_summary(&dir);
 
     let first = reports[0]["switch_seq"].as_u64().unwrap();
     let last = reports[19]["switch_seq"].as_u64().unwrap();

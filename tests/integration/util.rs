@@ -334,6 +334,14 @@ pub fn start_set_within(
     (up, dir)
 }
 
+/// The `summary.json` a finished run `dir` holds, parsed.
+pub fn run_summary(dir: &std::path::Path) -> serde_json::Value {
+    let path = dir.join("summary.json");
+    let text = std::fs::read_to_string(&path)
+        .unwrap_or_else(|e| panic!("reading {}: {e}", path.display()));
+    serde_json::from_str(&text).unwrap_or_else(|e| panic!("{}: {e}: {text}", path.display()))
+}
+
 /// Waits for `<runs>/latest` to name a run directory; returns it.
 pub fn wait_for_run(runs: &std::path::Path, timeout: Duration) -> PathBuf {
     let mut dir = None;
