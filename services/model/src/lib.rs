@@ -10,6 +10,7 @@
 //! - [`limits`]: the input limits of eq. (32);
 //! - [`filter`]: the α–β filter of the estimator's velocities;
 //! - [`kind`]: the controller kinds and their one string form;
+//! - [`realism`]: the simulation's camera and plant imperfections (`[sim]` of a rig);
 //! - [`rig`]: the rig file (`--rig FILE`): cameras, mounting, blobs and vehicle;
 //! - [`config`]: the one TOML loader (kebab-case keys, errors with file, line and key).
 
@@ -21,6 +22,7 @@ pub mod frames;
 pub mod head;
 pub mod kind;
 pub mod limits;
+pub mod realism;
 pub mod rig;
 pub mod vehicle;
 

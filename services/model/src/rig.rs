@@ -36,6 +36,9 @@
 //! on = "body"                    # colour table's class name (blobs are matched by it)
 //! position = [0.0, 0.0, -0.04]   # in B for `body`, in W for `ground`
 //! rgb = [215, 35, 35]            # what the simulated cameras paint
+//!
+//! [sim.camera]                   # optional: the simulated camera's imperfections, and
+//! exposure-ms = 8                # [sim.plant] the plant's (see `crate::realism`)
 //! ```
 //!
 //! [`load`] checks the file whole: unknown keys, old spellings, impossible geometry (a
@@ -52,6 +55,7 @@ use serde::Deserialize;
 
 use crate::camera::{BlobSpec, Intrinsics, Layout, Rgb, Rig, Rigid};
 use crate::config::{self, ConfigError};
+use crate::realism::SimSection;
 use crate::vehicle::QuadParams;
 
 /// A rig, checked: the cameras and blobs, and the vehicle.
@@ -61,6 +65,9 @@ pub struct RigFile {
     pub rig: Rig,
     /// The vehicle.
     pub vehicle: QuadParams,
+    /// How real the simulation of this rig is (`[sim.camera]`, `[sim.plant]`; all off when
+    /// absent).
+    pub sim: SimSection,
     /// Where it came from (for messages).
     pub source: String,
 }
@@ -71,6 +78,7 @@ impl Default for RigFile {
         Self {
             rig: Rig::default(),
             vehicle: QuadParams::PAPER,
+            sim: SimSection::default(),
             source: "the built-in simulated rig".into(),
         }
     }
@@ -85,6 +93,8 @@ struct File {
     onboard_camera: CameraSection,
     stereo_camera: Option<Mount>,
     blobs: BlobsSection,
+    #[serde(default)]
+    sim: SimSection,
 }
 
 #[derive(Debug, Deserialize)]
@@ -478,6 +488,7 @@ fn check(f: File, text: &str, name: &str) -> Result<RigFile, ConfigError> {
             ),
         ));
     }
+    f.sim.check("sim", text, name)?;
     Ok(RigFile {
         rig: Rig {
             ground,
@@ -489,6 +500,7 @@ fn check(f: File, text: &str, name: &str) -> Result<RigFile, ConfigError> {
             head,
         },
         vehicle: v,
+        sim: f.sim,
         source: name.into(),
     })
 }

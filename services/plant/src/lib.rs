@@ -27,6 +27,9 @@
 
 use nalgebra::{Matrix3, Vector3};
 
+pub use disturb::{Disturbances, Env};
+
+pub mod disturb;
 pub mod service;
 
 pub use dualcam_model::frames::{self, euler_rates, rotation, yaw_pitch_roll};
@@ -124,19 +127,25 @@ impl State {
 /// Time derivative of the full model, eqs. (3)–(9), for rotor forces `f` (already
 /// saturated by the caller).
 pub fn derivative(p: &QuadParams, s: &State, f: [f64; 4]) -> State {
+    derivative_in(p, s, f, &Env::CALM)
+}
+
+/// [`derivative`] in wind, with an external force (both in W, from `env`).
+pub fn derivative_in(p: &QuadParams, s: &State, f: [f64; 4], env: &Env) -> State {
     let [t, mx, my, mz] = mix(p, f);
     let r = s.rotation();
     let v = s.body_velocity;
     let w = s.body_rates;
-    // eq. (9): drag = C·V², opposing the motion along each body axis
+    // eq. (9): drag = C·V², opposing the motion through the air along each body axis
+    let air = v - r.transpose() * env.wind;
     let drag = Vector3::new(
-        p.drag[0] * v.x * v.x.abs(),
-        p.drag[1] * v.y * v.y.abs(),
-        p.drag[2] * v.z * v.z.abs(),
+        p.drag[0] * air.x * air.x.abs(),
+        p.drag[1] * air.y * air.y.abs(),
+        p.drag[2] * air.z * air.z.abs(),
     );
     // eq. (6): gravity enters the body frame through Rᵀ (R maps body to world here)
     let gravity_body = r.transpose() * Vector3::new(0.0, 0.0, -p.mass * p.g);
-    let f_ext = Vector3::new(0.0, 0.0, t) - drag + gravity_body;
+    let f_ext = Vector3::new(0.0, 0.0, t) - drag + gravity_body + r.transpose() * env.force;
     // eq. (3)
     let dv = f_ext / p.mass - w.cross(&v);
     // eq. (4) with a diagonal inertia
@@ -153,10 +162,15 @@ pub fn derivative(p: &QuadParams, s: &State, f: [f64; 4]) -> State {
 
 /// One classical RK4 step of length `dt` with the forces held over the step.
 pub fn rk4(p: &QuadParams, s: &State, f: [f64; 4], dt: f64) -> State {
-    let k1 = derivative(p, s, f);
-    let k2 = derivative(p, &s.axpy(dt / 2.0, &k1), f);
-    let k3 = derivative(p, &s.axpy(dt / 2.0, &k2), f);
-    let k4 = derivative(p, &s.axpy(dt, &k3), f);
+    rk4_in(p, s, f, dt, &Env::CALM)
+}
+
+/// [`rk4`] with the wind and external force of `env` held over the step.
+pub fn rk4_in(p: &QuadParams, s: &State, f: [f64; 4], dt: f64, env: &Env) -> State {
+    let k1 = derivative_in(p, s, f, env);
+    let k2 = derivative_in(p, &s.axpy(dt / 2.0, &k1), f, env);
+    let k3 = derivative_in(p, &s.axpy(dt / 2.0, &k2), f, env);
+    let k4 = derivative_in(p, &s.axpy(dt, &k3), f, env);
     State {
         position: s.position
             + (k1.position + k2.position * 2.0 + k3.position * 2.0 + k4.position) * (dt / 6.0),
@@ -203,6 +217,7 @@ pub struct Plant {
     forces: [f64; 4],
     /// When true the vehicle rests on the ground plane z = `ground` (it cannot sink below).
     pub ground: Option<f64>,
+    disturb: Option<Disturbances>,
 }
 
 impl Plant {
@@ -215,14 +230,32 @@ impl Plant {
             time: 0.0,
             forces: [0.0; 4],
             ground: None,
+            disturb: None,
         }
+    }
+
+    /// The same plant in the real world of `cfg` (wind, tether, rotor lag, battery; see
+    /// [`disturb`]); nothing changes when `cfg` turns nothing on.
+    pub fn with_realism(mut self, cfg: &dualcam_model::realism::PlantRealism) -> Self {
+        self.disturb = (!cfg.is_off())
+            .then(|| Disturbances::new(cfg, self.dt, self.params.hover_force(), self.params.g));
+        self
+    }
+
+    /// The disturbances, when any is on.
+    pub fn disturbances(&self) -> Option<&Disturbances> {
+        self.disturb.as_ref()
     }
 
     /// Advances one step with rotor forces `f` (saturated to [0, Fmax] here).
     pub fn step(&mut self, f: [f64; 4]) {
         let f = saturate_forces(&self.params, f);
+        let (f, env) = match self.disturb.as_mut() {
+            Some(d) => (d.rotor_forces(f, self.dt), d.env(&self.state.position)),
+            None => (f, Env::CALM),
+        };
         self.forces = f;
-        self.state = rk4(&self.params, &self.state, f, self.dt);
+        self.state = rk4_in(&self.params, &self.state, f, self.dt, &env);
         if let Some(g) = self.ground
             && self.state.position.z < g
         {
@@ -393,6 +426,65 @@ mod tests {
         );
         assert!(dp < 1e-6, "position differs by {dp} m");
         assert!(de < 1e-6, "attitude differs by {de} rad");
+    }
+
+    #[test]
+    fn a_steady_wind_carries_a_hovering_vehicle_at_its_own_speed() {
+        let cfg = dualcam_model::realism::PlantRealism {
+            wind: Some(dualcam_model::realism::Wind {
+                mean: [1.5, -0.5, 0.0],
+                intensity: 0.0,
+                length_scale: 1.0,
+            }),
+            ..Default::default()
+        };
+        let mut plant = Plant::new(P, State::at(0.0, 0.0, 1.0), 0.001).with_realism(&cfg);
+        for _ in 0..30_000 {
+            plant.step([P.hover_force(); 4]);
+        }
+        // the drag of eq. (9) acts on the air's speed past the body, C·r|r| per axis, so the
+        // speed relative to the air falls as r₀/(1 + (C/m)·r₀·t) toward none
+        let v = plant.state().world_velocity();
+        let k = P.drag[0] / P.mass;
+        let rel = |w: f64| w / (1.0 + k * w.abs() * 30.0);
+        assert!((v.x - (1.5 - rel(1.5))).abs() < 1e-3, "{v}");
+        assert!((v.y - (-0.5 - rel(-0.5))).abs() < 1e-3, "{v}");
+        assert!(v.z.abs() < 1e-6, "{v}");
+        // and nothing is on without the section
+        let calm = Plant::new(P, State::at(0.0, 0.0, 1.0), 0.001).with_realism(&Default::default());
+        assert!(calm.disturbances().is_none());
+    }
+
+    #[test]
+    fn a_hanging_tether_is_weight_the_rotors_must_carry() {
+        let cable = dualcam_model::realism::Tether {
+            anchor: [0.0, 0.0, 0.0],
+            length: 3.0,
+            density: 0.05,
+            stiffness: 200.0,
+        };
+        let cfg = dualcam_model::realism::PlantRealism {
+            tether: Some(cable),
+            ..Default::default()
+        };
+        let p = P.without_drag();
+        let mut plant = Plant::new(p, State::at(0.0, 0.0, 1.0), 0.001).with_realism(&cfg);
+        // hover thrust plus the weight of 1 m of cable holds the vehicle at 1 m
+        let extra = 0.05 * p.g * 1.0 / 4.0;
+        for _ in 0..2000 {
+            plant.step([p.hover_force() + extra; 4]);
+        }
+        assert!((plant.state().position.z - 1.0).abs() < 1e-9);
+        // hover thrust alone lets it sink
+        let mut plant = Plant::new(p, State::at(0.0, 0.0, 1.0), 0.001).with_realism(&cfg);
+        for _ in 0..2000 {
+            plant.step([p.hover_force(); 4]);
+        }
+        assert!(
+            plant.state().position.z < 0.99,
+            "{}",
+            plant.state().position.z
+        );
     }
 
     #[test]

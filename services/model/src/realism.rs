@@ -1,0 +1,448 @@
+//! How real the simulation is: the `[sim.camera]` and `[sim.plant]` sections of a rig file
+//! (and of a `dualcam sim` scenario). Every effect is off by default, so a rig without the
+//! sections simulates what it always did; `deploy/rigs/sim-real.toml` turns them on at levels
+//! taken from real parts, and says where each figure comes from.
+//!
+//! ```toml
+//! [sim.camera]
+//! full-well-e = 6000        # electrons at a white pixel (0: the code-value noise of old)
+//! read-noise-e = 12         # electrons, rms
+//! exposure-ms = 8           # each row integrates this long: motion blur
+//! readout-ms = 28           # first row to last: a rolling shutter (0: global)
+//! vignetting = 0.3          # light lost at the image corner (cos⁴-like falloff)
+//! lighting-gradient = 0.2   # light changes by this fraction from the left edge to the right
+//! lighting-steps = [[10.0, 0.7], [20.0, 1.0]]   # at t s the light becomes this gain
+//! auto-exposure = { target-luma = 110, time-constant-s = 0.5 }   # absent: locked
+//! white-balance-drift = 0.02   # rms of the red/blue gains' slow wander (0: locked)
+//! jitter-ms = 1.5           # rms of the exposure's true instant about its stamp
+//! drop-rate = 0.01          # a frame is lost with this probability
+//! delivery-ms = 30          # capture to delivery (a USB/V4L2 path), mean …
+//! delivery-jitter-ms = 4    # … and rms
+//! seed = 1
+//!
+//! [sim.plant]
+//! motor-time-constant-s = 0.05      # first-order rotor lag (0: none)
+//! wind = { mean = [0.5, 0.0, 0.0], intensity = 0.4, length-scale = 2.0 }
+//! tether = { anchor = [-1.0, 0.0, 0.0], length = 2.5, density = 0.03 }
+//! battery = { cells = 3, capacity-mah = 1300, resistance-ohm = 0.06, hover-current-a = 8.0 }
+//! seed = 1
+//! ```
+
+use serde::Deserialize;
+
+use crate::config::ConfigError;
+
+/// The `[sim]` section: camera and plant realism.
+#[derive(Debug, Clone, Default, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields, rename_all = "kebab-case", default)]
+pub struct SimSection {
+    pub camera: CameraRealism,
+    pub plant: PlantRealism,
+}
+
+/// An automatic exposure: the gain follows the frame's mean luma toward a target.
+#[derive(Debug, Clone, Copy, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields, rename_all = "kebab-case")]
+pub struct AutoExposure {
+    /// Mean Y the loop aims at, code values (16–235).
+    pub target_luma: f64,
+    /// How fast it gets there, s (the gain closes 63 % of its log error in this time).
+    pub time_constant_s: f64,
+}
+
+/// The simulated camera's imperfections (`[sim.camera]`).
+#[derive(Debug, Clone, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields, rename_all = "kebab-case", default)]
+pub struct CameraRealism {
+    /// Electrons a pixel holds at white; 0 keeps the old code-value noise model.
+    pub full_well_e: f64,
+    /// Read noise, electrons rms.
+    pub read_noise_e: f64,
+    /// Exposure time of a row, ms (0: an instant).
+    pub exposure_ms: f64,
+    /// Time from the first row's exposure start to the last row's, ms (0: global shutter).
+    pub readout_ms: f64,
+    /// Fraction of the light lost at the image corner.
+    pub vignetting: f64,
+    /// Fractional change of the light from the left edge to the right.
+    pub lighting_gradient: f64,
+    /// `[t_s, gain]` pairs: from t s on, the light is this gain (ascending times).
+    pub lighting_steps: Vec<[f64; 2]>,
+    /// An automatic exposure (absent: locked).
+    pub auto_exposure: Option<AutoExposure>,
+    /// Rms of the red and blue gains' slow wander (an auto white balance hunting).
+    pub white_balance_drift: f64,
+    /// Rms of the exposure's true instant about the frame's stamp, ms.
+    pub jitter_ms: f64,
+    /// Probability that a frame is lost.
+    pub drop_rate: f64,
+    /// Capture-to-delivery delay, ms: mean and rms.
+    pub delivery_ms: f64,
+    pub delivery_jitter_ms: f64,
+    /// Seed of every random effect.
+    pub seed: u64,
+}
+
+impl Default for CameraRealism {
+    fn default() -> Self {
+        Self {
+            full_well_e: 0.0,
+            read_noise_e: 0.0,
+            exposure_ms: 0.0,
+            readout_ms: 0.0,
+            vignetting: 0.0,
+            lighting_gradient: 0.0,
+            lighting_steps: Vec::new(),
+            auto_exposure: None,
+            white_balance_drift: 0.0,
+            jitter_ms: 0.0,
+            drop_rate: 0.0,
+            delivery_ms: 0.0,
+            delivery_jitter_ms: 0.0,
+            seed: 1,
+        }
+    }
+}
+
+impl CameraRealism {
+    /// True when any effect on the image's light is on (the photometric pass runs).
+    pub fn photometric(&self) -> bool {
+        self.full_well_e > 0.0
+            || self.vignetting > 0.0
+            || self.lighting_gradient != 0.0
+            || !self.lighting_steps.is_empty()
+            || self.auto_exposure.is_some()
+            || self.white_balance_drift > 0.0
+    }
+
+    /// True when the image depends on the motion during the frame.
+    pub fn temporal(&self) -> bool {
+        self.exposure_ms > 0.0 || self.readout_ms > 0.0
+    }
+
+    /// True when nothing is on: the frames are what they were before this section existed.
+    pub fn is_off(&self) -> bool {
+        !self.photometric()
+            && !self.temporal()
+            && self.jitter_ms == 0.0
+            && self.drop_rate == 0.0
+            && self.delivery_ms == 0.0
+            && self.delivery_jitter_ms == 0.0
+    }
+
+    /// The light's gain at `t` s from the steps (1 before the first).
+    pub fn lighting_at(&self, t: f64) -> f64 {
+        self.lighting_steps
+            .iter()
+            .take_while(|s| s[0] <= t)
+            .last()
+            .map_or(1.0, |s| s[1])
+    }
+
+    fn check(&self) -> Result<(), (String, String)> {
+        let range = |key: &str, v: f64, lo: f64, hi: f64, what: &str| {
+            if v.is_finite() && v >= lo && v <= hi {
+                Ok(())
+            } else {
+                Err((key.to_string(), format!("{v}: {what} ({lo} to {hi})")))
+            }
+        };
+        range(
+            "full-well-e",
+            self.full_well_e,
+            0.0,
+            1e6,
+            "electrons at white",
+        )?;
+        range("read-noise-e", self.read_noise_e, 0.0, 1e4, "electrons rms")?;
+        if self.read_noise_e > 0.0 && self.full_well_e == 0.0 {
+            return Err((
+                "read-noise-e".into(),
+                "read noise is in electrons: give full-well-e too".into(),
+            ));
+        }
+        range("exposure-ms", self.exposure_ms, 0.0, 1000.0, "ms")?;
+        range("readout-ms", self.readout_ms, 0.0, 1000.0, "ms")?;
+        range(
+            "vignetting",
+            self.vignetting,
+            0.0,
+            0.95,
+            "a fraction of the light",
+        )?;
+        range(
+            "lighting-gradient",
+            self.lighting_gradient,
+            -0.95,
+            0.95,
+            "a fraction of the light",
+        )?;
+        let mut last = f64::NEG_INFINITY;
+        for s in &self.lighting_steps {
+            range("lighting-steps", s[0], 0.0, 1e6, "a time in s")?;
+            range("lighting-steps", s[1], 0.05, 4.0, "a gain")?;
+            if s[0] <= last {
+                return Err((
+                    "lighting-steps".into(),
+                    format!(
+                        "{:?}: list the steps in ascending time",
+                        self.lighting_steps
+                    ),
+                ));
+            }
+            last = s[0];
+        }
+        if let Some(ae) = self.auto_exposure {
+            range(
+                "auto-exposure",
+                ae.target_luma,
+                20.0,
+                230.0,
+                "target-luma, a Y code value",
+            )?;
+            range(
+                "auto-exposure",
+                ae.time_constant_s,
+                0.01,
+                60.0,
+                "time-constant-s, s",
+            )?;
+        }
+        range(
+            "white-balance-drift",
+            self.white_balance_drift,
+            0.0,
+            0.5,
+            "a fraction of the gain",
+        )?;
+        range("jitter-ms", self.jitter_ms, 0.0, 100.0, "ms rms")?;
+        range("drop-rate", self.drop_rate, 0.0, 0.9, "a probability")?;
+        range("delivery-ms", self.delivery_ms, 0.0, 1000.0, "ms")?;
+        range(
+            "delivery-jitter-ms",
+            self.delivery_jitter_ms,
+            0.0,
+            500.0,
+            "ms rms",
+        )?;
+        Ok(())
+    }
+}
+
+/// Wind: a steady part plus Dryden gusts (see `dualcam_plant::disturb`).
+#[derive(Debug, Clone, Copy, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields, rename_all = "kebab-case")]
+pub struct Wind {
+    /// Steady wind in W, m/s.
+    pub mean: [f64; 3],
+    /// Rms of the gusts on each axis, m/s.
+    pub intensity: f64,
+    /// Turbulence length scale, m.
+    pub length_scale: f64,
+}
+
+/// A tether from an anchor on the floor to the vehicle (a power cable, as in the paper's
+/// flights).
+#[derive(Debug, Clone, Copy, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields, rename_all = "kebab-case")]
+pub struct Tether {
+    /// Where the cable leaves the floor, W, m (z is the floor's height).
+    pub anchor: [f64; 3],
+    /// Cable length, m.
+    pub length: f64,
+    /// Linear density, kg/m.
+    pub density: f64,
+    /// Pull per metre of stretch once the cable is taut, N/m.
+    #[serde(default = "default_stiffness")]
+    pub stiffness: f64,
+}
+
+fn default_stiffness() -> f64 {
+    200.0
+}
+
+/// A battery whose voltage sags with the current drawn and the charge spent.
+#[derive(Debug, Clone, Copy, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields, rename_all = "kebab-case")]
+pub struct Battery {
+    /// Lithium-polymer cells in series (4.2 V full, 3.5 V empty each).
+    pub cells: u32,
+    /// Capacity, mAh.
+    pub capacity_mah: f64,
+    /// Internal resistance of the pack, Ω.
+    pub resistance_ohm: f64,
+    /// Current drawn in hover, A (the current scales with thrust^1.5).
+    pub hover_current_a: f64,
+    /// Charge at the start, 0–1.
+    #[serde(default = "default_charge")]
+    pub charge: f64,
+}
+
+fn default_charge() -> f64 {
+    1.0
+}
+
+/// The simulated plant's imperfections (`[sim.plant]`).
+#[derive(Debug, Clone, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields, rename_all = "kebab-case", default)]
+pub struct PlantRealism {
+    /// First-order time constant of the rotors' thrust, s (0: instant).
+    pub motor_time_constant_s: f64,
+    pub wind: Option<Wind>,
+    pub tether: Option<Tether>,
+    pub battery: Option<Battery>,
+    /// Seed of the gusts.
+    pub seed: u64,
+}
+
+impl Default for PlantRealism {
+    fn default() -> Self {
+        Self {
+            motor_time_constant_s: 0.0,
+            wind: None,
+            tether: None,
+            battery: None,
+            seed: 1,
+        }
+    }
+}
+
+impl PlantRealism {
+    /// True when nothing is on.
+    pub fn is_off(&self) -> bool {
+        self.motor_time_constant_s == 0.0
+            && self.wind.is_none()
+            && self.tether.is_none()
+            && self.battery.is_none()
+    }
+
+    fn check(&self) -> Result<(), (String, String)> {
+        let bad = |key: &str, msg: String| Err((key.to_string(), msg));
+        let t = self.motor_time_constant_s;
+        if !(t.is_finite() && (0.0..=2.0).contains(&t)) {
+            return bad("motor-time-constant-s", format!("{t}: 0 to 2 s"));
+        }
+        if let Some(w) = self.wind {
+            if w.mean.iter().any(|v| !v.is_finite() || v.abs() > 30.0) {
+                return bad("wind", format!("mean {:?}: finite m/s within 30", w.mean));
+            }
+            if !(w.intensity.is_finite() && (0.0..=10.0).contains(&w.intensity)) {
+                return bad("wind", format!("intensity {}: 0 to 10 m/s", w.intensity));
+            }
+            if !(w.length_scale.is_finite() && (0.1..=1000.0).contains(&w.length_scale)) {
+                return bad(
+                    "wind",
+                    format!("length-scale {}: 0.1 to 1000 m", w.length_scale),
+                );
+            }
+        }
+        if let Some(c) = self.tether {
+            if c.anchor.iter().any(|v| !v.is_finite() || v.abs() > 1000.0) {
+                return bad("tether", format!("anchor {:?}: finite metres", c.anchor));
+            }
+            if !(c.length.is_finite() && (0.1..=100.0).contains(&c.length)) {
+                return bad("tether", format!("length {}: 0.1 to 100 m", c.length));
+            }
+            if !(c.density.is_finite() && (0.0..=1.0).contains(&c.density)) {
+                return bad("tether", format!("density {}: 0 to 1 kg/m", c.density));
+            }
+            if !(c.stiffness.is_finite() && (1.0..=1e6).contains(&c.stiffness)) {
+                return bad("tether", format!("stiffness {}: 1 to 1e6 N/m", c.stiffness));
+            }
+        }
+        if let Some(b) = self.battery {
+            if !(1..=12).contains(&b.cells) {
+                return bad("battery", format!("cells {}: 1 to 12", b.cells));
+            }
+            if !(b.capacity_mah.is_finite() && (10.0..=1e5).contains(&b.capacity_mah)) {
+                return bad(
+                    "battery",
+                    format!("capacity-mah {}: 10 to 100000", b.capacity_mah),
+                );
+            }
+            if !(b.resistance_ohm.is_finite() && (0.0..=2.0).contains(&b.resistance_ohm)) {
+                return bad(
+                    "battery",
+                    format!("resistance-ohm {}: 0 to 2 Ω", b.resistance_ohm),
+                );
+            }
+            if !(b.hover_current_a.is_finite() && (0.0..=500.0).contains(&b.hover_current_a)) {
+                return bad(
+                    "battery",
+                    format!("hover-current-a {}: 0 to 500 A", b.hover_current_a),
+                );
+            }
+            if !(b.charge.is_finite() && (0.0..=1.0).contains(&b.charge)) {
+                return bad("battery", format!("charge {}: 0 to 1", b.charge));
+            }
+        }
+        Ok(())
+    }
+}
+
+impl SimSection {
+    /// Checks the values; errors name `prefix.camera.KEY` or `prefix.plant.KEY` at its line.
+    pub fn check(&self, prefix: &str, text: &str, file: &str) -> Result<(), ConfigError> {
+        let at = |section: &str, (key, msg): (String, String)| {
+            let path = if prefix.is_empty() {
+                format!("{section}.{key}")
+            } else {
+                format!("{prefix}.{section}.{key}")
+            };
+            ConfigError::at(file, text, &path, msg)
+        };
+        self.camera.check().map_err(|e| at("camera", e))?;
+        self.plant.check().map_err(|e| at("plant", e))
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn parse(text: &str) -> Result<SimSection, ConfigError> {
+        #[derive(Deserialize)]
+        #[serde(deny_unknown_fields)]
+        struct F {
+            #[serde(default)]
+            sim: SimSection,
+        }
+        let f: F = crate::config::parse(text, "t.toml")?;
+        f.sim.check("sim", text, "t.toml")?;
+        Ok(f.sim)
+    }
+
+    #[test]
+    fn absent_sections_leave_every_effect_off() {
+        let s = parse("").unwrap();
+        assert!(s.camera.is_off() && s.plant.is_off());
+        assert_eq!(s.camera.lighting_at(100.0), 1.0);
+    }
+
+    #[test]
+    fn a_bad_value_names_its_key_and_line() {
+        let e = parse("[sim.camera]\nexposure-ms = 8\ndrop-rate = 1.5\n").unwrap_err();
+        assert_eq!(e.key, "sim.camera.drop-rate");
+        assert_eq!(e.line, 3);
+        assert!(e.message.contains("probability"), "{e}");
+        let e = parse("[sim.camera]\nread-noise-e = 5\n").unwrap_err();
+        assert!(e.message.contains("full-well-e"), "{e}");
+        let e = parse("[sim.plant]\ntether = { anchor = [0, 0, 0], length = 0, density = 0.1 }\n")
+            .unwrap_err();
+        assert_eq!(e.key, "sim.plant.tether");
+        let e = parse("[sim.camera]\nlighting-steps = [[5, 1.0], [2, 0.5]]\n").unwrap_err();
+        assert!(e.message.contains("ascending"), "{e}");
+        let e = parse("[sim.camera]\nshutter = 3\n").unwrap_err();
+        assert!(e.to_string().contains("shutter"), "{e}");
+    }
+
+    #[test]
+    fn lighting_steps_hold_from_their_time_on() {
+        let s = parse("[sim.camera]\nlighting-steps = [[2.0, 0.5], [4.0, 1.5]]\n").unwrap();
+        assert_eq!(s.camera.lighting_at(1.99), 1.0);
+        assert_eq!(s.camera.lighting_at(2.0), 0.5);
+        assert_eq!(s.camera.lighting_at(3.0), 0.5);
+        assert_eq!(s.camera.lighting_at(10.0), 1.5);
+        assert!(s.camera.photometric() && !s.camera.is_off());
+    }
+}
