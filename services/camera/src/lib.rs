@@ -1,10 +1,11 @@
 //! Cameras: the one definition of the geometry ([`model`]: intrinsics, distortion,
 //! extrinsics, the blob layout), the YUV conversions ([`yuv`]), the simulated camera
-//! ([`render`]), and the frame sources of the camera process ([`source`]: sim, V4L2, file).
+//! ([`render`]) and its sensor ([`sensor`]: light, noise, timing), and the frame sources of the camera process ([`source`]: sim, V4L2, file).
 
 /// The camera model and the blob layout live in `dualcam-model`, shared with the estimators.
 pub use dualcam_model::camera as model;
 pub mod render;
+pub mod sensor;
 #[cfg(feature = "capture")]
 pub mod service;
 #[cfg(feature = "capture")]

@@ -31,6 +31,40 @@ use serde::Serialize;
 use crate::model::{CameraId, Intrinsics, Rig, Rigid};
 use crate::yuv::rgb_to_yuv;
 
+/// Spacing of the instants a moving frame's discs are computed at (linear between), s.
+const GRID_S: f64 = 0.0005;
+
+/// The vehicle's motion over one frame: constant velocity and body rates.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct Motion {
+    /// Velocity of the centre of gravity, m/s in W.
+    pub velocity: Vector3<f64>,
+    /// Body rates ω^b, rad/s (in B).
+    pub body_rates: Vector3<f64>,
+}
+
+impl Motion {
+    /// The body pose `tau` s after `body` (B into W).
+    pub fn pose_at(&self, body: &Rigid, tau: f64) -> Rigid {
+        let turn = nalgebra::Rotation3::new(self.body_rates * tau).into_inner();
+        Rigid {
+            rotation: body.rotation * turn,
+            translation: body.translation + self.velocity * tau,
+        }
+    }
+}
+
+/// How a frame's rows are exposed, from the instant of the pose it is rendered from.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct Exposure {
+    /// Row 0's exposure starts this long after the pose's instant, s (jitter: ±).
+    pub start_s: f64,
+    /// Each row integrates this long, s.
+    pub exposure_s: f64,
+    /// Row 0's start to the last row's, s (0: a global shutter).
+    pub readout_s: f64,
+}
+
 /// Settings of the simulated sensor.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct RenderConfig {
@@ -438,13 +472,26 @@ impl Renderer {
         if let Some(l) = labels.as_deref_mut() {
             l.fill(0);
         }
+        let fps: Vec<Option<Footprint>> = discs.iter().map(|d| self.footprint(d)).collect();
+        self.compose_prints(discs, fps, out, labels)
+    }
+
+    /// Draws the footprints `fps` of `discs` (one each, `None` for a disc that shows no
+    /// pixel) far to near over `out`; returns the truth.
+    fn compose_prints(
+        &mut self,
+        discs: &[Disc],
+        mut fps: Vec<Option<Footprint>>,
+        out: &mut [u8],
+        mut labels: Option<&mut [u8]>,
+    ) -> Vec<TruthBlob> {
         self.drawn.clear();
         let mut order: Vec<usize> = (0..discs.len()).collect();
         order.sort_by(|&a, &b| discs[b].centre.norm().total_cmp(&discs[a].centre.norm()));
         let mut truth: Vec<TruthBlob> = discs.iter().map(|d| self.hidden(d)).collect();
         let mut prints: Vec<(usize, Footprint)> = Vec::new();
         for &i in &order {
-            if let Some(fp) = self.footprint(&discs[i]) {
+            if let Some(fp) = fps[i].take() {
                 self.composite(&fp, out);
                 let width = self.k.width as usize;
                 self.drawn.push([
@@ -526,21 +573,7 @@ impl Renderer {
             return None;
         }
         // the rim, projected, bounds the ellipse
-        let e1 = nrm
-            .cross(&Vector3::z())
-            .try_normalize(1e-9)
-            .unwrap_or_else(Vector3::x);
-        let e2 = nrm.cross(&e1);
-        let (mut umin, mut vmin, mut umax, mut vmax) = (f64::MAX, f64::MAX, f64::MIN, f64::MIN);
-        for s in 0..48 {
-            let a = f64::from(s) / 48.0 * std::f64::consts::TAU;
-            let p = c + d.radius * (a.cos() * e1 + a.sin() * e2);
-            let uv = self.k.project(&p)?;
-            umin = umin.min(uv.x);
-            umax = umax.max(uv.x);
-            vmin = vmin.min(uv.y);
-            vmax = vmax.max(uv.y);
-        }
+        let [umin, vmin, umax, vmax] = self.rim_box(d, &nrm)?;
         let pad = self.cfg.blur_px / 2.0 + 1.5;
         let (w, h) = (f64::from(self.k.width), f64::from(self.k.height));
         let x0 = (umin - pad).floor().max(0.0);
@@ -670,6 +703,233 @@ impl Renderer {
         };
         Some(Footprint {
             disc: *d,
+            x0,
+            y0,
+            w: bw,
+            h: bh,
+            coverage,
+            clipped,
+        })
+    }
+
+    /// The projected rim's bounding box [umin, vmin, umax, vmax], px.
+    fn rim_box(&self, d: &Disc, nrm: &Vector3<f64>) -> Option<[f64; 4]> {
+        let e1 = nrm
+            .cross(&Vector3::z())
+            .try_normalize(1e-9)
+            .unwrap_or_else(Vector3::x);
+        let e2 = nrm.cross(&e1);
+        let mut b = [f64::MAX, f64::MAX, f64::MIN, f64::MIN];
+        for s in 0..48 {
+            let a = f64::from(s) / 48.0 * std::f64::consts::TAU;
+            let p = d.centre + d.radius * (a.cos() * e1 + a.sin() * e2);
+            let uv = self.k.project(&p)?;
+            b = [
+                b[0].min(uv.x),
+                b[1].min(uv.y),
+                b[2].max(uv.x),
+                b[3].max(uv.y),
+            ];
+        }
+        Some(b)
+    }
+
+    /// Renders a body pose moving by `motion` over a frame exposed as `ex` (motion blur
+    /// from each row's integration, a rolling shutter from the rows' staggered starts)
+    /// into `out`. The truth's projected centres are at the frame's middle instant
+    /// (`ex.start_s` + half the exposure + half the readout); its centroids and areas are
+    /// those of the blurred, skewed image. The background does not move (the on-board
+    /// camera's floor is not blurred: only the blobs are).
+    pub fn render_moving(
+        &mut self,
+        body: &Rigid,
+        motion: &Motion,
+        ex: &Exposure,
+        out: &mut [u8],
+    ) -> Vec<TruthBlob> {
+        let span = ex.readout_s + ex.exposure_s;
+        let step = GRID_S.min(span.max(GRID_S));
+        let n = (span / step).ceil() as usize + 2;
+        let grid: Vec<Vec<Disc>> = (0..n)
+            .map(|g| self.discs(&motion.pose_at(body, ex.start_s + g as f64 * step)))
+            .collect();
+        let mid = self.discs(&motion.pose_at(body, ex.start_s + span / 2.0));
+        let fps: Vec<Option<Footprint>> = (0..mid.len())
+            .map(|i| self.footprint_moving(i, &grid, step, ex))
+            .collect();
+        let start = self.begin_frame();
+        out[..start.len()].copy_from_slice(&start);
+        self.compose_prints(&mid, fps, out, None)
+    }
+
+    /// Disc `i` at `tau` s after row 0's exposure start, linear between the grid's instants.
+    fn disc_at(grid: &[Vec<Disc>], step: f64, i: usize, tau: f64) -> Disc {
+        let x = (tau / step).max(0.0);
+        let g = (x.floor() as usize).min(grid.len() - 2);
+        let f = (x - g as f64).min(1.0);
+        let (a, b) = (grid[g][i], grid[g + 1][i]);
+        Disc {
+            centre: a.centre + (b.centre - a.centre) * f,
+            normal: a.normal + (b.normal - a.normal) * f,
+            ..a
+        }
+    }
+
+    /// The coverage of moving disc `i`: per row, the disc at that row's exposure, averaged
+    /// over enough instants of the exposure that the disc moves at most half a pixel
+    /// between them.
+    fn footprint_moving(
+        &self,
+        i: usize,
+        grid: &[Vec<Disc>],
+        step: f64,
+        ex: &Exposure,
+    ) -> Option<Footprint> {
+        let (w, h) = (f64::from(self.k.width), f64::from(self.k.height));
+        let span = ex.readout_s + ex.exposure_s;
+        // the box: every instant's rim
+        let mut bb = [f64::MAX, f64::MAX, f64::MIN, f64::MIN];
+        let mut any = false;
+        for g in grid {
+            let d = g[i];
+            let Some(nrm) = d.normal.try_normalize(1e-12) else {
+                continue;
+            };
+            if nrm.dot(&(-d.centre)) <= 0.0 || d.centre.z <= 0.0 {
+                continue;
+            }
+            if let Some(b) = self.rim_box(&d, &nrm) {
+                bb = [
+                    bb[0].min(b[0]),
+                    bb[1].min(b[1]),
+                    bb[2].max(b[2]),
+                    bb[3].max(b[3]),
+                ];
+                any = true;
+            }
+        }
+        if !any {
+            return None;
+        }
+        let [umin, vmin, umax, vmax] = bb;
+        let pad = self.cfg.blur_px / 2.0 + 1.5;
+        let x0 = (umin - pad).floor().max(0.0);
+        let y0 = (vmin - pad).floor().max(0.0);
+        let x1 = (umax + pad).ceil().min(w - 1.0);
+        let y1 = (vmax + pad).ceil().min(h - 1.0);
+        if x1 < x0 || y1 < y0 {
+            return None;
+        }
+        let (x0, y0) = (x0 as usize, y0 as usize);
+        let (bw, bh) = (x1 as usize - x0 + 1, y1 as usize - y0 + 1);
+        let d_mid = Self::disc_at(grid, step, i, span / 2.0);
+        let uv_mid = self.k.project(&d_mid.centre)?;
+        let jac = self.jacobian(&uv_mid)?;
+        // instants per row: the centre's travel over one exposure, in half pixels
+        let travel = {
+            let a = Self::disc_at(grid, step, i, ex.readout_s / 2.0);
+            let b = Self::disc_at(grid, step, i, ex.readout_s / 2.0 + ex.exposure_s);
+            match (self.k.project(&a.centre), self.k.project(&b.centre)) {
+                (Some(p), Some(q)) => (q - p).norm(),
+                _ => 0.0,
+            }
+        };
+        let instants = if ex.exposure_s > 0.0 {
+            ((travel / 0.5).ceil() as usize).clamp(1, 48)
+        } else {
+            1
+        };
+        let ss = if instants > 1 {
+            self.cfg.supersample.clamp(1, 2)
+        } else {
+            self.cfg.supersample.max(1)
+        } as usize;
+        let offsets: Vec<Vector2<f64>> = (0..ss * ss)
+            .map(|k| {
+                let (a, b) = ((k % ss) as f64, (k / ss) as f64);
+                jac * Vector2::new((a + 0.5) / ss as f64 - 0.5, (b + 0.5) / ss as f64 - 0.5)
+            })
+            .collect();
+        let line = if self.k.height > 1 {
+            ex.readout_s / (h - 1.0)
+        } else {
+            0.0
+        };
+        let blur = self.cfg.blur_px;
+        let width = self.k.width as usize;
+        let mut coverage = vec![0f32; bw * bh];
+        // per row, the disc at each instant: (centre, unit normal, n·c, r², px per m)
+        let mut at: Vec<(Vector3<f64>, Vector3<f64>, f64, f64, f64)> = Vec::with_capacity(instants);
+        for yy in 0..bh {
+            let row = (y0 + yy) as f64;
+            at.clear();
+            for j in 0..instants {
+                let tau = row * line + (j as f64 + 0.5) / instants as f64 * ex.exposure_s;
+                let d = Self::disc_at(grid, step, i, tau);
+                let Some(nrm) = d.normal.try_normalize(1e-12) else {
+                    continue;
+                };
+                if nrm.dot(&(-d.centre)) <= 0.0 || d.centre.z <= 0.0 {
+                    // facing away at this instant: it adds nothing
+                    at.push((d.centre, nrm, f64::NAN, 0.0, 0.0));
+                    continue;
+                }
+                at.push((
+                    d.centre,
+                    nrm,
+                    nrm.dot(&d.centre),
+                    d.radius * d.radius,
+                    self.k.fx / d.centre.z,
+                ));
+            }
+            if at.is_empty() {
+                continue;
+            }
+            let samples = (instants * offsets.len()) as f64;
+            for xx in 0..bw {
+                let [nx, ny] = self.norm[(y0 + yy) * width + x0 + xx];
+                if !nx.is_finite() {
+                    continue;
+                }
+                let mut sum = 0.0;
+                for &(c, nrm, nc, r2, px_per_m) in &at {
+                    if nc.is_nan() {
+                        continue;
+                    }
+                    for o in &offsets {
+                        let ray = Vector3::new(f64::from(nx) + o.x, f64::from(ny) + o.y, 1.0);
+                        let den = nrm.dot(&ray);
+                        if den >= 0.0 {
+                            continue;
+                        }
+                        let q = ray * (nc / den);
+                        let d2 = (q - c).norm_squared();
+                        if blur > 0.0 {
+                            let sd = (r2.sqrt() - d2.sqrt()) * px_per_m;
+                            sum += (0.5 + sd / blur).clamp(0.0, 1.0);
+                        } else if d2 <= r2 {
+                            sum += 1.0;
+                        }
+                    }
+                }
+                coverage[yy * bw + xx] = (sum / samples) as f32;
+            }
+        }
+        if coverage.iter().all(|&v| v == 0.0) {
+            return None;
+        }
+        let edge = [umin + 0.5, vmin + 0.5, w - 0.5 - umax, h - 0.5 - vmax]
+            .into_iter()
+            .fold(f64::INFINITY, f64::min);
+        let clipped = if edge < -1.0 {
+            Some(BlobState::Clipped)
+        } else if edge < 2.0 + self.cfg.blur_px / 2.0 {
+            Some(BlobState::NearBorder)
+        } else {
+            None
+        };
+        Some(Footprint {
+            disc: d_mid,
             x0,
             y0,
             w: bw,
@@ -995,5 +1255,126 @@ mod tests {
         r.render_discs(&[], &mut b);
         let (ya, yb) = (f64::from(a[1000]), f64::from(b[1000]));
         assert!(((yb - 16.0) - (ya - 16.0) * 0.5).abs() <= 1.0);
+    }
+
+    /// Coverage-weighted mean and variance of x, and the per-row centroid, of a footprint.
+    fn moments(fp: &Footprint) -> (f64, f64, Vec<(f64, f64)>) {
+        let (mut a, mut sx, mut sxx) = (0.0, 0.0, 0.0);
+        let mut rows = Vec::new();
+        for yy in 0..fp.h {
+            let (mut ra, mut rx) = (0.0, 0.0);
+            for xx in 0..fp.w {
+                let c = f64::from(fp.coverage[yy * fp.w + xx]);
+                let x = (fp.x0 + xx) as f64;
+                a += c;
+                sx += c * x;
+                sxx += c * x * x;
+                ra += c;
+                rx += c * x;
+            }
+            if ra > 1.0 {
+                rows.push(((fp.y0 + yy) as f64, rx / ra));
+            }
+        }
+        let m = sx / a;
+        (m, sxx / a - m * m, rows)
+    }
+
+    /// The footprints of blob `i` for a body moving at `v` (W, m/s) exposed as `ex`.
+    fn moving_print(v: Vector3<f64>, ex: Exposure) -> (Footprint, f64) {
+        let r = Renderer::new(CameraId::Ground, Rig::default(), clean());
+        let body = body_pose([0.1, 0.05, 1.5], [0.0, 0.0, 0.0]);
+        let motion = Motion {
+            velocity: v,
+            body_rates: Vector3::zeros(),
+        };
+        let span = ex.readout_s + ex.exposure_s;
+        let n = (span / GRID_S).ceil() as usize + 2;
+        let grid: Vec<Vec<Disc>> = (0..n)
+            .map(|g| r.discs(&motion.pose_at(&body, ex.start_s + g as f64 * GRID_S)))
+            .collect();
+        let fp = r.footprint_moving(0, &grid, GRID_S, &ex).unwrap();
+        // the disc centre's image speed, px/s (along x)
+        let a = r.k.project(&grid[0][0].centre).unwrap();
+        let b = r.k.project(&grid[n - 1][0].centre).unwrap();
+        let speed = (b.x - a.x) / ((n - 1) as f64 * GRID_S);
+        (fp, speed)
+    }
+
+    #[test]
+    fn motion_blur_spreads_a_disc_by_its_speed_times_the_exposure() {
+        let v = Vector3::new(1.0, 0.0, 0.0);
+        let still = Exposure::default();
+        let ex = Exposure {
+            exposure_s: 0.010,
+            ..still
+        };
+        let (fp0, _) = moving_print(v, still);
+        let (fp1, speed) = moving_print(v, ex);
+        let blur = speed * ex.exposure_s;
+        assert!(blur > 4.0, "{blur} px: the test needs a visible streak");
+        // blurring is a convolution with a box `blur` px long along the motion: the
+        // variance along x grows by blur²/12, the area stays
+        let (m0, var0, _) = moments(&fp0);
+        let (m1, var1, _) = moments(&fp1);
+        let grown = var1 - var0;
+        assert!(
+            (grown / (blur * blur / 12.0) - 1.0).abs() < 0.05,
+            "variance grew by {grown} px², a {blur} px box adds {}",
+            blur * blur / 12.0
+        );
+        // and the centroid is the centre's mean position over the exposure
+        assert!(
+            (m1 - m0 - blur / 2.0).abs() < 0.05,
+            "{m0} → {m1}, blur {blur}"
+        );
+        let area = |fp: &Footprint| fp.coverage.iter().map(|&c| f64::from(c)).sum::<f64>();
+        assert!((area(&fp1) / area(&fp0) - 1.0).abs() < 0.01);
+    }
+
+    #[test]
+    fn a_rolling_shutter_skews_a_moving_disc_by_the_readout_time() {
+        let v = Vector3::new(3.0, 0.0, 0.0);
+        let ex = Exposure {
+            readout_s: 0.030,
+            ..Exposure::default()
+        };
+        let slope_of = |fp: &Footprint| {
+            let (_, _, rows) = moments(fp);
+            let n = rows.len() as f64;
+            let (my, mx) = (
+                rows.iter().map(|r| r.0).sum::<f64>() / n,
+                rows.iter().map(|r| r.1).sum::<f64>() / n,
+            );
+            rows.iter().map(|r| (r.0 - my) * (r.1 - mx)).sum::<f64>()
+                / rows.iter().map(|r| (r.0 - my).powi(2)).sum::<f64>()
+        };
+        let (fp, speed) = moving_print(v, ex);
+        let (still, _) = moving_print(v, Exposure::default());
+        // each row is seen readout/(H − 1) later than the one above: its centroid moves on
+        // by speed × that (the lens bends a still disc's rows a little: that is taken off)
+        let want = speed * ex.readout_s / 479.0;
+        let (skew, bent) = (slope_of(&fp), slope_of(&still));
+        assert!(bent.abs() < 0.1 * want, "a global shutter's skew {bent}");
+        assert!(
+            ((skew - bent) / want - 1.0).abs() < 0.05,
+            "skew {skew} px/row, readout × motion gives {want}"
+        );
+    }
+
+    #[test]
+    fn a_still_frame_through_the_moving_path_is_the_plain_image() {
+        let body = body_pose([0.25, 0.2, 1.3], [0.4, 0.05, -0.03]);
+        let mut r = Renderer::new(CameraId::Ground, Rig::default(), clean());
+        let mut a = vec![0u8; r.frame_len()];
+        let mut b = vec![0u8; r.frame_len()];
+        let ta = r.render(&body, &mut a);
+        let tb = r.render_moving(&body, &Motion::default(), &Exposure::default(), &mut b);
+        let worst = a.iter().zip(&b).map(|(x, y)| x.abs_diff(*y)).max().unwrap();
+        assert!(worst <= 1, "differs by {worst} code values");
+        for (x, y) in ta.iter().zip(&tb) {
+            assert_eq!(x.state, y.state);
+            assert!((x.area - y.area).abs() < 1e-3 * x.area && (x.cu - y.cu).abs() < 1e-3);
+        }
     }
 }
