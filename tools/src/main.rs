@@ -23,6 +23,8 @@ mod pose_compare;
 mod relay;
 mod replay;
 mod sim;
+mod sim_compare;
+mod sim_vision;
 mod swap;
 mod top;
 mod topic;

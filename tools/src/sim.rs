@@ -86,6 +86,25 @@ pub struct Scenario {
     /// PD TiltMax, degrees (< 90).
     #[serde(default = "default_tilt")]
     pub tilt_max_deg: f64,
+    /// Measure through the cameras: render, track and estimate at `position-rate` with the
+    /// live services' code (see `sim_vision`), instead of the noise model.
+    #[serde(default)]
+    pub vision: bool,
+    /// The pose method with `vision` (two-camera, joint, direct, …).
+    #[serde(default = "default_method")]
+    pub method: String,
+    /// A rig file whose vehicle and `[sim]` sections this scenario flies (the command
+    /// line's `--rig` wins).
+    #[serde(default)]
+    pub rig: Option<String>,
+    /// The rig flown: its vehicle is `vehicle`, its `[sim.plant]` disturbs the plant, its
+    /// `[sim.camera]` the cameras (with `vision`).
+    #[serde(skip)]
+    pub rig_file: dualcam_model::rig::RigFile,
+}
+
+fn default_method() -> String {
+    "two-camera".into()
 }
 
 fn default_plant_rate() -> f64 {
@@ -202,6 +221,22 @@ impl Scenario {
                 format!("{} must be positive", self.backstepping_k),
             ));
         }
+        if self.vision {
+            if self.position_rate <= 0.0 {
+                return Err((
+                    "position-rate",
+                    "vision = true needs the cameras' trigger rate (Hz)".into(),
+                ));
+            }
+            let n = self.noise;
+            if n != Noise::default() || self.delay > 0.0 {
+                return Err((
+                    "noise",
+                    "vision = true measures through the cameras: their noise and delay come from the rig's [sim.camera]; drop noise and delay".into(),
+                ));
+            }
+        }
+        self.pose_method().map_err(|e| ("method", e))?;
         if !(self.tilt_max_deg > 0.0 && self.tilt_max_deg < 90.0) {
             return Err((
                 "tilt-max-deg",
@@ -209,6 +244,26 @@ impl Scenario {
             ));
         }
         Ok(())
+    }
+
+    fn setpoint(&self) -> Setpoint {
+        let [x, y, z] = self.target;
+        Setpoint::hold(x, y, z, self.target_yaw_deg.to_radians())
+    }
+
+    fn pose_method(&self) -> Result<dualcam_estimator::Method, String> {
+        use clap::ValueEnum;
+        dualcam_estimator::Method::from_str(&self.method, true).map_err(|_| {
+            let names: Vec<String> = dualcam_estimator::Method::value_variants()
+                .iter()
+                .filter_map(|m| m.to_possible_value().map(|v| v.get_name().to_string()))
+                .collect();
+            format!(
+                "{:?}: the pose methods are {}",
+                self.method,
+                names.join(", ")
+            )
+        })
     }
 
     fn kind(&self) -> Result<ControllerKind, String> {
@@ -294,6 +349,21 @@ velocity-filter = true
 "#,
     ),
     (
+        "fig16",
+        r#"
+name = "fig16"
+description = "the paper's flight (Fig. 16): backstepping on the two-camera estimate, tracked at 20 Hz in 640x480 frames, tethered, with the camera and plant realism of deploy/rigs/sim-real.toml; holding (0, 0, 1 m), yaw 0"
+controller = "backstepping"
+start = [0.0, 0.0, 1.0]
+target = [0.0, 0.0, 1.0]
+duration = 60.0
+position-rate = 20.0
+vision = true
+rig = "deploy/rigs/sim-real.toml"
+seed = 16
+"#,
+    ),
+    (
         "fl-drift",
         r#"
 name = "fl-drift"
@@ -307,6 +377,23 @@ duration = 10.0
 "#,
     ),
 ];
+
+/// The shipped realistic rig (what `deploy/rigs/sim-real.toml` holds), for a built-in
+/// scenario run away from the repository.
+pub const SIM_REAL_RIG: &str = include_str!("../../deploy/rigs/sim-real.toml");
+
+/// Loads the rig a scenario names: the file, or the shipped copy of
+/// `deploy/rigs/sim-real.toml` when that path is not there.
+pub fn scenario_rig(path: &str) -> anyhow::Result<dualcam_model::rig::RigFile> {
+    let p = Path::new(path);
+    if !p.exists() && path == "deploy/rigs/sim-real.toml" {
+        return Ok(dualcam_model::rig::parse(
+            SIM_REAL_RIG,
+            "deploy/rigs/sim-real.toml (built in)",
+        )?);
+    }
+    Ok(dualcam_model::rig::load(p)?)
+}
 
 /// Looks up a built-in scenario.
 pub fn builtin(name: &str) -> anyhow::Result<Scenario> {
@@ -331,6 +418,33 @@ pub struct Sample {
     pub u: [f64; 4],
 }
 
+impl Sample {
+    /// The sample of the truth `s` at `t`.
+    fn of(t: f64, s: &State, measured: [f64; 4], u: [f64; 4]) -> Self {
+        Self {
+            t,
+            position: s.position,
+            ypr: [s.yaw(), s.pitch(), s.roll()],
+            measured,
+            u,
+        }
+    }
+}
+
+/// Largest |u_i| / limit_i of one command.
+fn limit_ratio(u: &[f64; 4], limits: &InputLimits) -> f64 {
+    u.iter()
+        .enumerate()
+        .map(|(k, uk)| {
+            uk / if *uk >= 0.0 {
+                limits.hi[k]
+            } else {
+                limits.lo[k]
+            }
+        })
+        .fold(0.0, f64::max)
+}
+
 /// What a run measured.
 #[derive(Debug, Clone)]
 pub struct RunResult {
@@ -342,6 +456,8 @@ pub struct RunResult {
     pub wall_s: f64,
     /// Largest |u_i| / limit_i over the run (≤ 1 means eq. 32 was respected).
     pub max_limit_ratio: f64,
+    /// What the cameras and the estimator did (`vision` runs).
+    pub vision: Option<crate::sim_vision::VisionCounts>,
 }
 
 impl RunResult {
@@ -406,24 +522,124 @@ impl RunResult {
     }
 }
 
-/// Runs a scenario.
-pub fn run(sc: &Scenario) -> RunResult {
-    let p = sc.vehicle;
-    let limits = InputLimits::eq32(&p);
-    let dt = 1.0 / sc.plant_rate;
+/// Runs a scenario, through the cameras when it says `vision`.
+pub fn run_any(sc: &Scenario) -> anyhow::Result<RunResult> {
+    if sc.vision {
+        let table = dualcam_tracker::table::ColorTable::parse(
+            crate::sim_vision::SIM_TABLE,
+            "deploy/colors/sim.txt",
+        )
+        .map_err(|e| anyhow::anyhow!("colour table {e}"))?;
+        run_vision(sc, &table, "deploy/colors/sim.txt")
+    } else {
+        Ok(run(sc))
+    }
+}
+
+/// The plant of a scenario at its start.
+fn plant_of(sc: &Scenario) -> Plant {
     let state = State::at(sc.start[0], sc.start[1], sc.start[2]).with_attitude(
         sc.start_yaw_deg.to_radians(),
         sc.start_pitch_deg.to_radians(),
         sc.start_roll_deg.to_radians(),
     );
-    let mut plant = Plant::new(p, state, dt);
+    let mut real = sc.rig_file.sim.plant.clone();
+    // each seed of a scenario meets its own gusts
+    real.seed ^= sc.seed.wrapping_mul(0x9E37_79B9_7F4A_7C15);
+    Plant::new(sc.vehicle, state, 1.0 / sc.plant_rate).with_realism(&real)
+}
+
+/// Runs a `vision` scenario: the controller steps on each pose the estimator gives, as the
+/// live controller does (its step the time between the poses' captures), and its command
+/// holds between them.
+pub fn run_vision(
+    sc: &Scenario,
+    table: &dualcam_tracker::table::ColorTable,
+    table_name: &str,
+) -> anyhow::Result<RunResult> {
+    let p = sc.vehicle;
+    let limits = InputLimits::eq32(&p);
+    let dt = 1.0 / sc.plant_rate;
+    let mut plant = plant_of(sc);
     let mut controller = sc.controller(p);
-    let setpoint = Setpoint::hold(
-        sc.target[0],
-        sc.target[1],
-        sc.target[2],
-        sc.target_yaw_deg.to_radians(),
-    );
+    let setpoint = sc.setpoint();
+    let method = sc.pose_method().map_err(anyhow::Error::msg)?;
+    let mut vision = crate::sim_vision::VisionLoop::new(
+        &sc.rig_file,
+        table,
+        table_name,
+        method,
+        dualcam_camera::render::RenderConfig::default().noise_std,
+        sc.seed,
+    )?;
+    let period = 1.0 / sc.position_rate;
+    let mut next_trigger = 0.0;
+    let mut last_capture: Option<u64> = None;
+    let mut current: Option<[f64; 4]> = None;
+    let mut forces = [p.hover_force(); 4];
+    let mut u = [p.g, 0.0, 0.0, 0.0];
+    let mut samples = Vec::with_capacity((sc.duration * 100.0) as usize + 2);
+    let mut max_ratio: f64 = 0.0;
+    let total = (sc.duration / dt).round() as u64;
+    let record_every = (sc.plant_rate / 100.0).round().max(1.0) as u64;
+    let start = std::time::Instant::now();
+    for i in 0..=total {
+        let t = i as f64 * dt;
+        let s = *plant.state();
+        if t + 1e-12 >= next_trigger {
+            vision.capture(t, &s);
+            next_trigger += period;
+        }
+        for pose in vision.poll(t) {
+            let est = dualcam_controller::service::estimate_of(&pose);
+            if pose.valid != 1 || !est.is_finite() {
+                continue;
+            }
+            let step = last_capture
+                .map(|c| pose.trace.capture_ns.saturating_sub(c) as f64 * 1e-9)
+                .filter(|d| *d > 0.0 && *d < 0.5)
+                .unwrap_or(period);
+            last_capture = Some(pose.trace.capture_ns);
+            current = Some([
+                pose.position[0],
+                pose.position[1],
+                pose.position[2],
+                pose.yaw_pitch_roll[0],
+            ]);
+            u = controller.step(&est, &setpoint, step);
+            max_ratio = max_ratio.max(limit_ratio(&u, &limits));
+            forces = saturate_forces(&p, forces_from_inputs(&p, u));
+        }
+        if i % record_every == 0 {
+            samples.push(Sample::of(t, &s, current.unwrap_or([f64::NAN; 4]), u));
+        }
+        if !s.is_finite() {
+            bail!("{}: the vehicle's state diverged at t = {t:.2} s", sc.name);
+        }
+        if i < total {
+            plant.step(forces);
+        }
+    }
+    // what was still on its way at the end is counted, not flown
+    vision.poll(sc.duration + 1.0);
+    Ok(RunResult {
+        scenario: sc.clone(),
+        samples,
+        plant_steps: total,
+        wall_s: start.elapsed().as_secs_f64(),
+        max_limit_ratio: max_ratio,
+        vision: Some(vision.counts),
+    })
+}
+
+/// Runs a scenario of the noise model.
+pub fn run(sc: &Scenario) -> RunResult {
+    let p = sc.vehicle;
+    let limits = InputLimits::eq32(&p);
+    let dt = 1.0 / sc.plant_rate;
+    let mut plant = plant_of(sc);
+    let mut controller = sc.controller(p);
+    let setpoint = sc.setpoint();
     let mut rng = rand::rngs::StdRng::seed_from_u64(sc.seed);
     let gauss = |sd: f64| Normal::new(0.0, sd.max(0.0)).unwrap_or(Normal::new(0.0, 0.0).unwrap());
     let noise = [
@@ -503,25 +719,12 @@ pub fn run(sc: &Scenario) -> RunResult {
                     },
                 };
                 u = controller.step(&est, &setpoint, control_dt);
-                for (k, uk) in u.iter().enumerate() {
-                    let bound = if *uk >= 0.0 {
-                        limits.hi[k]
-                    } else {
-                        limits.lo[k]
-                    };
-                    max_ratio = max_ratio.max(uk / bound);
-                }
+                max_ratio = max_ratio.max(limit_ratio(&u, &limits));
                 forces = saturate_forces(&p, forces_from_inputs(&p, u));
             }
         }
         if i % record_every == 0 {
-            samples.push(Sample {
-                t,
-                position: s.position,
-                ypr: [s.yaw(), s.pitch(), s.roll()],
-                measured: current.map_or([f64::NAN; 4], |c| c.0),
-                u,
-            });
+            samples.push(Sample::of(t, &s, current.map_or([f64::NAN; 4], |c| c.0), u));
         }
         if i < total {
             plant.step(forces);
@@ -533,6 +736,7 @@ pub fn run(sc: &Scenario) -> RunResult {
         plant_steps: total,
         wall_s: start.elapsed().as_secs_f64(),
         max_limit_ratio: max_ratio,
+        vision: None,
     }
 }
 
@@ -606,7 +810,7 @@ pub fn write_outputs(r: &RunResult, dir: &Path) -> anyhow::Result<(PathBuf, Path
 /// Arguments of `dualcam sim`.
 #[derive(Debug, clap::Args)]
 pub struct SimArgs {
-    /// A built-in scenario (fig3, fig5, fig7, fig8, fl-drift).
+    /// A built-in scenario (fig3, fig5, fig7, fig8, fig16, fl-drift).
     #[arg(long, conflicts_with_all = ["file", "all"])]
     pub scenario: Option<String>,
     /// A scenario TOML file.
@@ -618,9 +822,17 @@ pub struct SimArgs {
     /// Controller for --mission: pd, backstepping or feedback-linearising.
     #[arg(long, default_value = "backstepping")]
     pub controller: String,
-    /// Every built-in scenario, and the comparison table in docs/.
+    /// Every built-in scenario and the comparison of controllers and pose methods, and the
+    /// tables in docs/sim-results.md.
     #[arg(long)]
     pub all: bool,
+    /// Compare the controllers and the pose methods through the cameras over --seeds seeds
+    /// (printed; --all also writes them).
+    #[arg(long, conflicts_with_all = ["scenario", "file", "mission", "all"])]
+    pub compare: bool,
+    /// Seeds per variant of the comparison.
+    #[arg(long, default_value_t = 20, value_parser = clap::value_parser!(u64).range(2..=1000))]
+    pub seeds: u64,
     /// Directory for CSV and PNG outputs.
     #[arg(long, default_value = "runs/sim")]
     pub out: PathBuf,
@@ -681,6 +893,50 @@ fn table_rows(r: &RunResult, all: &[RunResult]) -> Vec<(String, String, String)>
                 "converges".into(),
             ));
         }
+        "fig16" => {
+            let ms = |f: &dyn Fn(&Sample) -> f64| r.steady(f);
+            let (zm, zs) = ms(&|s| s.position.z * 100.0);
+            let (xm, xs) = ms(&|s| s.position.x * 100.0);
+            let (ym, ys) = ms(&|s| s.position.y * 100.0);
+            let (am, asd) = ms(&|s| s.ypr[0].to_degrees());
+            for (what, ours, paper) in [
+                (
+                    "z mean / std (second half)",
+                    format!("{zm:.1} / {zs:.2} cm"),
+                    "106 / 17.4 cm",
+                ),
+                (
+                    "x mean / std",
+                    format!("{xm:.2} / {xs:.2} cm"),
+                    "-25.15 / 10.07 cm",
+                ),
+                (
+                    "y mean / std",
+                    format!("{ym:.2} / {ys:.2} cm"),
+                    "-7.57 / 9.51 cm",
+                ),
+                (
+                    "yaw mean / std",
+                    format!("{am:.2} / {asd:.2} deg"),
+                    "4.96 / 18.3 deg",
+                ),
+            ] {
+                v.push((what.into(), ours, paper.into()));
+            }
+            if let Some(c) = r.vision {
+                v.push((
+                    "pose error: mean / max (valid poses)".into(),
+                    format!(
+                        "{} / {} ({} of {} valid)",
+                        cm(c.error_sum / c.valid.max(1) as f64),
+                        cm(c.error_max),
+                        c.valid,
+                        c.poses
+                    ),
+                    "- (the paper's Table 1: simulation only)".into(),
+                ));
+            }
+        }
         "fl-drift" => {
             v.push((
                 "horizontal drift after 10 s".into(),
@@ -735,12 +991,31 @@ fn print_summary(r: &RunResult, all: &[RunResult]) {
         r.wall_s,
         r.speedup()
     );
+    if let Some(c) = r.vision {
+        println!(
+            "  cameras: {} triggers, frames lost {} (ground) and {} (on-board); estimator: {} poses, {} valid, {} on the ground camera alone; pose error mean {} yaw {:.3} deg, max {}",
+            c.triggers,
+            c.dropped[0],
+            c.dropped[1],
+            c.poses,
+            c.valid,
+            c.fallback,
+            cm(c.error_sum / c.valid.max(1) as f64),
+            (c.yaw_error_sum / c.valid.max(1) as f64).to_degrees(),
+            cm(c.error_max)
+        );
+    }
 }
 
 pub fn main(a: SimArgs) -> anyhow::Result<()> {
-    let vehicle = a.rig.get().vehicle;
     if let Some(path) = &a.mission {
+        let vehicle = a.rig.get().vehicle;
         return fly_mission(path, &a.controller, &a.out, vehicle);
+    }
+    if a.compare {
+        let (c, m) = crate::sim_compare::compare(a.rig.rig.as_ref(), a.seeds as usize)?;
+        print!("{}", crate::sim_compare::markdown(&c, &m));
+        return Ok(());
     }
     let mut scenarios: Vec<Scenario> = if a.all {
         BUILTIN
@@ -755,21 +1030,28 @@ pub fn main(a: SimArgs) -> anyhow::Result<()> {
         vec![builtin(name)?]
     } else {
         bail!(
-            "say which: --scenario NAME, --file PATH or --all (built-in: fig3, fig5, fig7, fig8, fl-drift)"
+            "say which: --scenario NAME, --file PATH, --compare or --all (built-in: fig3, fig5, fig7, fig8, fig16, fl-drift)"
         );
     };
     for s in &mut scenarios {
-        s.vehicle = vehicle;
+        s.rig_file = match (&a.rig.rig, &s.rig) {
+            (Some(r), _) => r.clone(),
+            (None, Some(path)) => {
+                scenario_rig(path).with_context(|| format!("the rig of scenario {}", s.name))?
+            }
+            (None, None) => dualcam_model::rig::RigFile::default(),
+        };
+        s.vehicle = s.rig_file.vehicle;
     }
     let pb = crate::util::progress(scenarios.len() as u64, "sim");
     let results: Vec<RunResult> = scenarios
         .iter()
         .map(|s| {
-            let r = run(s);
+            let r = run_any(s);
             pb.inc(1);
             r
         })
-        .collect();
+        .collect::<anyhow::Result<_>>()?;
     pb.finish_and_clear();
     for r in &results {
         let (csv, png) = write_outputs(r, &a.out)?;
@@ -784,8 +1066,11 @@ pub fn main(a: SimArgs) -> anyhow::Result<()> {
             "# Simulations of §3 against the paper\n\n\
              Generated by `dualcam sim --all`; do not edit by hand. Plant: the full model of \
              eqs. (3)–(13) with the §3.4 parameters, RK4 at 1 kHz. Measurement model and \
-             choices: see `tools/src/sim.rs`. The paper gives most results as figures only; \
-             where it prints a number it is in the paper column.\n\n\
+             choices: see `tools/src/sim.rs`. fig16 flies through the rendered cameras, the \
+             tracker and the estimator (`tools/src/sim_vision.rs`) with the camera and plant \
+             realism of `deploy/rigs/sim-real.toml` (each level and its source is in that \
+             file). The paper gives most results as figures only; where it prints a number it \
+             is in the paper column.\n\n\
              | scenario | quantity | ours | paper |\n| --- | --- | --- | --- |\n",
         );
         for r in &results {
@@ -793,6 +1078,9 @@ pub fn main(a: SimArgs) -> anyhow::Result<()> {
                 let _ = writeln!(md, "| {} | {what} | {ours} | {paper} |", r.scenario.name);
             }
         }
+        md.push('\n');
+        let (c, m) = crate::sim_compare::compare(a.rig.rig.as_ref(), a.seeds as usize)?;
+        md.push_str(&crate::sim_compare::markdown(&c, &m));
         std::fs::write(&path, md).with_context(|| format!("writing {}", path.display()))?;
         println!("wrote {}", path.display());
     }
@@ -830,6 +1118,10 @@ fn fly_mission(
         seed: 0,
         backstepping_k: 1.0,
         tilt_max_deg: 20.0,
+        vision: false,
+        method: default_method(),
+        rig: None,
+        rig_file: Default::default(),
     };
     let kind = probe
         .kind()
@@ -876,6 +1168,7 @@ fn fly_mission(
         plant_steps: (t * 1000.0) as u64,
         wall_s: wall.elapsed().as_secs_f64(),
         max_limit_ratio: 0.0,
+        vision: None,
     };
     let (csv, png) = write_outputs(&r, out)?;
     let end = plant.state().position;
@@ -1016,6 +1309,67 @@ mod tests {
         }
     }
 
+    /// fig16 cut to `duration` s, with `seed`.
+    fn fig16_for(duration: f64, seed: u64) -> Scenario {
+        let mut sc = builtin("fig16").unwrap();
+        sc.rig_file = scenario_rig(sc.rig.as_deref().unwrap()).unwrap();
+        sc.vehicle = sc.rig_file.vehicle;
+        sc.duration = duration;
+        sc.seed = seed;
+        sc
+    }
+
+    #[test]
+    fn fig16_flies_through_the_cameras_with_realistic_errors_and_its_counts_add_up() {
+        let r = run_any(&fig16_for(10.0, 16)).unwrap();
+        let c = r.vision.unwrap();
+        // 20 Hz for 10 s, both cameras' frames; a few lost (1 % drop rate)
+        assert_eq!(c.triggers, 201);
+        assert!(c.dropped[0] + c.dropped[1] > 0, "{c:?}");
+        assert!(c.poses <= c.triggers && c.valid <= c.poses, "{c:?}");
+        // a pose for each ground frame that arrived (a lost on-board partner falls back)
+        assert_eq!(c.poses, c.triggers - c.dropped[0], "{c:?}");
+        assert!(c.valid as f64 > 0.95 * c.poses as f64, "{c:?}");
+        // the old perfect cameras gave 0.02 cm; the calibration errors and the light give
+        // errors of the real world's scale, still within a few cm
+        let mean = c.error_sum / c.valid as f64;
+        assert!(mean > 0.003 && mean < 0.03, "pose error {mean} m");
+        // it holds: within 40 cm of the target all along (the tether and the calibration
+        // bias pull it off by tens of cm, as in the paper)
+        let worst = r
+            .samples
+            .iter()
+            .map(|s| (s.position - Vector3::new(0.0, 0.0, 1.0)).norm())
+            .fold(0.0, f64::max);
+        assert!(worst < 0.4, "strayed {worst} m");
+        assert!(r.max_limit_ratio <= 1.0 + 1e-12);
+    }
+
+    #[test]
+    fn a_seed_reproduces_its_flight_and_another_seed_does_not() {
+        let a = run_any(&fig16_for(2.0, 3)).unwrap();
+        let b = run_any(&fig16_for(2.0, 3)).unwrap();
+        let c = run_any(&fig16_for(2.0, 4)).unwrap();
+        let path = |r: &RunResult| r.samples.iter().map(|s| s.position).collect::<Vec<_>>();
+        assert_eq!(path(&a), path(&b));
+        assert_eq!(a.vision, b.vision);
+        assert_ne!(path(&a), path(&c));
+    }
+
+    #[test]
+    fn without_a_sim_section_the_cameras_are_the_perfect_ones_of_old() {
+        // the default rig: no realism anywhere, so the estimate is as exact as the live
+        // set's of before (0.02 cm mean)
+        let mut sc = fig16_for(3.0, 1);
+        sc.rig_file = dualcam_model::rig::RigFile::default();
+        let r = run_any(&sc).unwrap();
+        let c = r.vision.unwrap();
+        assert_eq!((c.dropped, c.poses, c.valid), ([0, 0], 61, 61), "{c:?}");
+        assert!(c.error_sum / (c.valid as f64) < 0.001, "{c:?}");
+        // and the plant is the ideal one: the hold at the start is exact
+        assert!(r.final_error() < 0.005, "{}", r.final_error());
+    }
+
     #[test]
     fn bad_scenarios_name_file_line_and_field() {
         let cases = [
@@ -1042,6 +1396,18 @@ mod tests {
             (
                 "name = \"a\"\ncontroller = \"pd\"\nstart = [0,0,1]\ntarget = [0,0,1]\nduration = 3\nspeed = 4\n",
                 "speed",
+            ),
+            (
+                "name = \"a\"\ncontroller = \"pd\"\nstart = [0,0,1]\ntarget = [0,0,1]\nduration = 3\nposition-rate = 20\nvision = true\nnoise = { x = 0.01 }\n",
+                "noise",
+            ),
+            (
+                "name = \"a\"\ncontroller = \"pd\"\nstart = [0,0,1]\ntarget = [0,0,1]\nduration = 3\nvision = true\n",
+                "position-rate",
+            ),
+            (
+                "name = \"a\"\ncontroller = \"pd\"\nstart = [0,0,1]\ntarget = [0,0,1]\nduration = 3\nmethod = \"magic\"\n",
+                "method",
             ),
         ];
         for (text, expect) in cases {

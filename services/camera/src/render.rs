@@ -65,6 +65,20 @@ pub struct Exposure {
     pub readout_s: f64,
 }
 
+/// A moving disc at one instant of a row's exposure.
+#[derive(Clone, Copy)]
+struct Instant {
+    /// Centre, camera frame.
+    c: Vector3<f64>,
+    /// Unit normal.
+    nrm: Vector3<f64>,
+    /// n·c (NaN: facing away at this instant).
+    nc: f64,
+    /// Radius².
+    r2: f64,
+    px_per_m: f64,
+}
+
 /// Settings of the simulated sensor.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct RenderConfig {
@@ -858,8 +872,8 @@ impl Renderer {
         let blur = self.cfg.blur_px;
         let width = self.k.width as usize;
         let mut coverage = vec![0f32; bw * bh];
-        // per row, the disc at each instant: (centre, unit normal, n·c, r², px per m)
-        let mut at: Vec<(Vector3<f64>, Vector3<f64>, f64, f64, f64)> = Vec::with_capacity(instants);
+        // per row, the disc at each instant
+        let mut at: Vec<Instant> = Vec::with_capacity(instants);
         for yy in 0..bh {
             let row = (y0 + yy) as f64;
             at.clear();
@@ -871,16 +885,22 @@ impl Renderer {
                 };
                 if nrm.dot(&(-d.centre)) <= 0.0 || d.centre.z <= 0.0 {
                     // facing away at this instant: it adds nothing
-                    at.push((d.centre, nrm, f64::NAN, 0.0, 0.0));
+                    at.push(Instant {
+                        c: d.centre,
+                        nrm,
+                        nc: f64::NAN,
+                        r2: 0.0,
+                        px_per_m: 0.0,
+                    });
                     continue;
                 }
-                at.push((
-                    d.centre,
+                at.push(Instant {
+                    c: d.centre,
                     nrm,
-                    nrm.dot(&d.centre),
-                    d.radius * d.radius,
-                    self.k.fx / d.centre.z,
-                ));
+                    nc: nrm.dot(&d.centre),
+                    r2: d.radius * d.radius,
+                    px_per_m: self.k.fx / d.centre.z,
+                });
             }
             if at.is_empty() {
                 continue;
@@ -892,7 +912,14 @@ impl Renderer {
                     continue;
                 }
                 let mut sum = 0.0;
-                for &(c, nrm, nc, r2, px_per_m) in &at {
+                for &Instant {
+                    c,
+                    nrm,
+                    nc,
+                    r2,
+                    px_per_m,
+                } in &at
+                {
                     if nc.is_nan() {
                         continue;
                     }

@@ -58,6 +58,8 @@ pub struct Sensor {
     wb: [f64; 2],
     last_t: Option<f64>,
     mean_luma: f64,
+    /// The exposure loop's target luma (set by the first frame when not configured).
+    target: Option<f64>,
 }
 
 impl Sensor {
@@ -106,6 +108,7 @@ impl Sensor {
             wb: [0.0; 2],
             last_t: None,
             mean_luma: f64::NAN,
+            target: None,
         }
     }
 
@@ -141,39 +144,71 @@ impl Sensor {
         let wb = [self.wb[0] as f32, self.wb[1] as f32];
         let gains = [light * (1.0 + wb[0]), light, light * (1.0 + wb[1])];
         let fw = self.cfg.full_well_e as f32;
+        let inv_fw = if fw > 0.0 { 1.0 / fw } else { 0.0 };
         let read2 = (self.cfg.read_noise_e * self.cfg.read_noise_e) as f32;
         let noisy = fw > 0.0;
         let (w, h) = (self.width, self.height);
+        let (decode, encode, normals, field) = (
+            &self.decode,
+            &self.encode[..],
+            &self.normals[..],
+            &self.field[..],
+        );
+        let mut bits = self.bits;
+        let steps = ENCODE_STEPS as f32;
         let mut luma_sum = 0u64;
-        for y in 0..h {
-            for x in (0..w).step_by(2) {
-                let at = (y * w + x) * 2;
-                let px = &mut frame[at..at + 4];
+        // a row at a time, in stages the compiler can vectorise: decode to linear light,
+        // the light and the noise, encode
+        let mut lin = [vec![0f32; w], vec![0f32; w], vec![0f32; w]];
+        let mut noise = [vec![0f32; w], vec![0f32; w], vec![0f32; w]];
+        let mut codes = [vec![0u16; w], vec![0u16; w], vec![0u16; w]];
+        for (y, row) in frame.chunks_exact_mut(w * 2).take(h).enumerate() {
+            let frow = &field[y * w..(y + 1) * w];
+            for (pair, px) in row.chunks_exact(4).enumerate() {
                 let u = f32::from(px[1]) - 128.0;
                 let v = f32::from(px[3]) - 128.0;
-                let (mut su, mut sv) = (0.0f32, 0.0f32);
+                let (cr, cg, cb) = (1.596_027 * v, -0.391_762 * u - 0.812_968 * v, 2.017_232 * u);
                 for k in 0..2 {
                     let yy = (f32::from(px[k * 2]) - 16.0) * 1.164_383;
-                    let rgb = [
-                        yy + 1.596_027 * v,
-                        yy - 0.391_762 * u - 0.812_968 * v,
-                        yy + 2.017_232 * u,
-                    ];
-                    let f = self.field[y * w + x + k];
-                    let mut out = [0f32; 3];
-                    for c in 0..3 {
-                        let code = (rgb[c].clamp(0.0, 255.0) + 0.5) as usize;
-                        let mut lin = self.decode[code.min(255)] * f * gains[c];
-                        if noisy {
-                            let e = lin * fw;
-                            let bits = xorshift(&mut self.bits);
-                            let n = self.normals[(bits >> 20) as usize & 0xFFFF];
-                            lin = (e + n * (e.max(0.0) + read2).sqrt()) / fw;
-                        }
-                        let i = (lin.clamp(0.0, 1.0) * ENCODE_STEPS as f32 + 0.5) as usize;
-                        out[c] = self.encode[i.min(ENCODE_STEPS)];
+                    let x = pair * 2 + k;
+                    let q = |c: f32| (c.clamp(0.0, 255.0) + 0.5) as u8;
+                    codes[0][x] = u16::from(q(yy + cr));
+                    codes[1][x] = u16::from(q(yy + cg));
+                    codes[2][x] = u16::from(q(yy + cb));
+                }
+            }
+            for c in 0..3 {
+                let g = gains[c];
+                for ((l, &code), &f) in lin[c].iter_mut().zip(&codes[c]).zip(frow) {
+                    *l = decode[usize::from(code) & 255] * f * g;
+                }
+            }
+            if noisy {
+                let [n0, n1, n2] = &mut noise;
+                for ((a, b), c) in n0.iter_mut().zip(n1.iter_mut()).zip(n2.iter_mut()) {
+                    let r = xorshift(&mut bits);
+                    *a = normals[(r & 0xFFFF) as usize];
+                    *b = normals[((r >> 16) & 0xFFFF) as usize];
+                    *c = normals[((r >> 32) & 0xFFFF) as usize];
+                }
+                for c in 0..3 {
+                    for (l, &n) in lin[c].iter_mut().zip(&noise[c]) {
+                        let e = *l * fw;
+                        *l = (e + n * (e.max(0.0) + read2).sqrt()) * inv_fw;
                     }
-                    let [r, g, b] = out;
+                }
+            }
+            for c in 0..3 {
+                for (code, &l) in codes[c].iter_mut().zip(&lin[c]) {
+                    *code = (l.clamp(0.0, 1.0) * steps + 0.5) as u16;
+                }
+            }
+            for (pair, px) in row.chunks_exact_mut(4).enumerate() {
+                let (mut su, mut sv) = (0.0f32, 0.0f32);
+                for k in 0..2 {
+                    let x = pair * 2 + k;
+                    let at = |c: usize| encode[usize::from(codes[c][x]).min(ENCODE_STEPS)];
+                    let (r, g, b) = (at(0), at(1), at(2));
                     let ynew = 16.0 + (65.481 * r + 128.553 * g + 24.966 * b) / 255.0;
                     su += (-37.797 * r - 74.203 * g + 112.0 * b) / 255.0;
                     sv += (112.0 * r - 93.786 * g - 18.214 * b) / 255.0;
@@ -181,20 +216,23 @@ impl Sensor {
                     px[k * 2] = yq;
                     luma_sum += u64::from(yq);
                 }
-                px[1] = (128.0 + su / 2.0).clamp(0.0, 255.0).round() as u8;
-                px[3] = (128.0 + sv / 2.0).clamp(0.0, 255.0).round() as u8;
+                px[1] = ((128.0 + su / 2.0).clamp(0.0, 255.0) + 0.5) as u8;
+                px[3] = ((128.0 + sv / 2.0).clamp(0.0, 255.0) + 0.5) as u8;
             }
         }
+        self.bits = bits;
         self.mean_luma = luma_sum as f64 / (w * h).max(1) as f64;
-        if let Some(ae) = self.cfg.auto_exposure
-            && dt > 0.0
-            && self.mean_luma > 16.5
-        {
-            // the log of the gain closes on the log of the correction at 1/τ, in linear
-            // light (through the tone curve)
-            let want = ((ae.target_luma - 16.0) / (self.mean_luma - 16.0)).powf(f64::from(GAMMA));
-            let step = want.ln() * (1.0 - (-dt / ae.time_constant_s).exp());
-            self.gain = (self.gain * step.exp()).clamp(1.0 / 32.0, 32.0);
+        if let Some(ae) = self.cfg.auto_exposure {
+            let target = *self
+                .target
+                .get_or_insert(ae.target_luma.unwrap_or(self.mean_luma));
+            if dt > 0.0 && self.mean_luma > 16.5 {
+                // the log of the gain closes on the log of the correction at 1/τ, in linear
+                // light (through the tone curve)
+                let want = ((target - 16.0) / (self.mean_luma - 16.0)).powf(f64::from(GAMMA));
+                let step = want.ln() * (1.0 - (-dt / ae.time_constant_s).exp());
+                self.gain = (self.gain * step.exp()).clamp(1.0 / 32.0, 32.0);
+            }
         }
     }
 }
@@ -346,7 +384,7 @@ mod tests {
     #[test]
     fn auto_exposure_recovers_a_lighting_step_with_its_time_constant_and_a_locked_one_does_not() {
         let ae = AutoExposure {
-            target_luma: 120.0,
+            target_luma: Some(120.0),
             time_constant_s: 0.5,
         };
         let run = |auto: Option<AutoExposure>| {
@@ -374,6 +412,16 @@ mod tests {
         let closed = at.1.ln() / 2f64.ln();
         assert!(closed > 0.5 && closed < 0.75, "closed {closed} of the step");
         assert!(auto.last().unwrap().2 > 110.0, "{:?}", auto.last());
+        // without a target, the first frame's brightness is held
+        let held = run(Some(AutoExposure {
+            target_luma: None,
+            ..ae
+        }));
+        assert!(
+            (held.last().unwrap().2 - 120.0).abs() < 10.0,
+            "{:?}",
+            held.last()
+        );
         let locked = run(None);
         assert!(locked.iter().all(|s| s.1 == 1.0));
         assert!(locked.last().unwrap().2 < 100.0, "{:?}", locked.last());

@@ -12,12 +12,13 @@
 //! vignetting = 0.3          # light lost at the image corner (cos⁴-like falloff)
 //! lighting-gradient = 0.2   # light changes by this fraction from the left edge to the right
 //! lighting-steps = [[10.0, 0.7], [20.0, 1.0]]   # at t s the light becomes this gain
-//! auto-exposure = { target-luma = 110, time-constant-s = 0.5 }   # absent: locked
+//! auto-exposure = { time-constant-s = 0.5 }   # absent: locked (target-luma: the first frame's)
 //! white-balance-drift = 0.02   # rms of the red/blue gains' slow wander (0: locked)
 //! jitter-ms = 1.5           # rms of the exposure's true instant about its stamp
 //! drop-rate = 0.01          # a frame is lost with this probability
 //! delivery-ms = 30          # capture to delivery (a USB/V4L2 path), mean …
 //! delivery-jitter-ms = 4    # … and rms
+//! calibration-error = { focal = 0.005, centre-px = 2, k1 = 0.005, mount-mm = 2, mount-deg = 0.3 }
 //! seed = 1
 //!
 //! [sim.plant]
@@ -44,10 +45,96 @@ pub struct SimSection {
 #[derive(Debug, Clone, Copy, PartialEq, Deserialize)]
 #[serde(deny_unknown_fields, rename_all = "kebab-case")]
 pub struct AutoExposure {
-    /// Mean Y the loop aims at, code values (16–235).
-    pub target_luma: f64,
+    /// Mean Y the loop aims at, code values (20–230); absent: the first frame's (the
+    /// exposure was right for the scene when the camera was set up, and the loop holds it).
+    #[serde(default)]
+    pub target_luma: Option<f64>,
     /// How fast it gets there, s (the gain closes 63 % of its log error in this time).
     pub time_constant_s: f64,
+}
+
+/// How far the rig file's calibration is from the cameras the simulator really renders
+/// (rms of each seeded error): a calibration is never exact, and the estimator only knows
+/// the rig file.
+#[derive(Debug, Clone, Copy, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields, rename_all = "kebab-case", default)]
+pub struct CalibrationError {
+    /// Focal lengths, a fraction.
+    pub focal: f64,
+    /// Principal point, px per axis.
+    pub centre_px: f64,
+    /// Radial distortion k1.
+    pub k1: f64,
+    /// Each camera's mounting: position, mm per axis, and rotation, degrees per axis.
+    pub mount_mm: f64,
+    pub mount_deg: f64,
+}
+
+impl Default for CalibrationError {
+    fn default() -> Self {
+        Self {
+            focal: 0.0,
+            centre_px: 0.0,
+            k1: 0.0,
+            mount_mm: 0.0,
+            mount_deg: 0.0,
+        }
+    }
+}
+
+impl CalibrationError {
+    /// The cameras as they really are: `rig` with each error drawn from `seed`.
+    pub fn true_rig(&self, rig: &crate::camera::Rig, seed: u64) -> crate::camera::Rig {
+        use rand::SeedableRng;
+        use rand_distr::{Distribution, Normal};
+        let mut rng = rand::rngs::StdRng::seed_from_u64(seed ^ 0xCA11_B4A7_E000_0000);
+        let mut draw = |sd: f64| {
+            Normal::new(0.0, sd.max(0.0))
+                .map(|n| n.sample(&mut rng))
+                .unwrap_or(0.0)
+        };
+        let mut out = rig.clone();
+        for k in [&mut out.ground, &mut out.onboard] {
+            let f = 1.0 + draw(self.focal);
+            k.fx *= f;
+            k.fy *= f;
+            k.cx += draw(self.centre_px);
+            k.cy += draw(self.centre_px);
+            k.dist[0] += draw(self.k1);
+        }
+        for m in [&mut out.ground_in_world, &mut out.onboard_in_body] {
+            let turn = nalgebra::Rotation3::new(nalgebra::Vector3::new(
+                draw(self.mount_deg.to_radians()),
+                draw(self.mount_deg.to_radians()),
+                draw(self.mount_deg.to_radians()),
+            ));
+            m.rotation = turn.into_inner() * m.rotation;
+            m.translation += nalgebra::Vector3::new(
+                draw(self.mount_mm * 1e-3),
+                draw(self.mount_mm * 1e-3),
+                draw(self.mount_mm * 1e-3),
+            );
+        }
+        out
+    }
+
+    fn check(&self) -> Result<(), (String, String)> {
+        let ok = |v: f64, hi: f64| v.is_finite() && (0.0..=hi).contains(&v);
+        if !(ok(self.focal, 0.2)
+            && ok(self.centre_px, 50.0)
+            && ok(self.k1, 0.5)
+            && ok(self.mount_mm, 100.0)
+            && ok(self.mount_deg, 20.0))
+        {
+            return Err((
+                "calibration-error".into(),
+                format!(
+                    "{self:?}: rms errors, none negative (focal ≤ 0.2, centre-px ≤ 50, k1 ≤ 0.5, mount-mm ≤ 100, mount-deg ≤ 20)"
+                ),
+            ));
+        }
+        Ok(())
+    }
 }
 
 /// The simulated camera's imperfections (`[sim.camera]`).
@@ -79,6 +166,8 @@ pub struct CameraRealism {
     /// Capture-to-delivery delay, ms: mean and rms.
     pub delivery_ms: f64,
     pub delivery_jitter_ms: f64,
+    /// The rig file's calibration against the true cameras.
+    pub calibration_error: Option<CalibrationError>,
     /// Seed of every random effect.
     pub seed: u64,
 }
@@ -99,6 +188,7 @@ impl Default for CameraRealism {
             drop_rate: 0.0,
             delivery_ms: 0.0,
             delivery_jitter_ms: 0.0,
+            calibration_error: None,
             seed: 1,
         }
     }
@@ -128,6 +218,7 @@ impl CameraRealism {
             && self.drop_rate == 0.0
             && self.delivery_ms == 0.0
             && self.delivery_jitter_ms == 0.0
+            && self.calibration_error.is_none()
     }
 
     /// The light's gain at `t` s from the steps (1 before the first).
@@ -193,13 +284,15 @@ impl CameraRealism {
             last = s[0];
         }
         if let Some(ae) = self.auto_exposure {
-            range(
-                "auto-exposure",
-                ae.target_luma,
-                20.0,
-                230.0,
-                "target-luma, a Y code value",
-            )?;
+            if let Some(t) = ae.target_luma {
+                range(
+                    "auto-exposure",
+                    t,
+                    20.0,
+                    230.0,
+                    "target-luma, a Y code value",
+                )?;
+            }
             range(
                 "auto-exposure",
                 ae.time_constant_s,
@@ -225,6 +318,9 @@ impl CameraRealism {
             500.0,
             "ms rms",
         )?;
+        if let Some(c) = self.calibration_error {
+            c.check()?;
+        }
         Ok(())
     }
 }
@@ -434,6 +530,39 @@ mod tests {
         assert!(e.message.contains("ascending"), "{e}");
         let e = parse("[sim.camera]\nshutter = 3\n").unwrap_err();
         assert!(e.to_string().contains("shutter"), "{e}");
+    }
+
+    #[test]
+    fn calibration_errors_have_their_rms_and_their_seed() {
+        let e = CalibrationError {
+            focal: 0.01,
+            centre_px: 2.0,
+            k1: 0.0,
+            mount_mm: 3.0,
+            mount_deg: 0.5,
+        };
+        let rig = crate::camera::Rig::default();
+        let n = 2000;
+        let (mut f2, mut c2, mut m2, mut a2) = (0.0, 0.0, 0.0, 0.0);
+        for seed in 0..n {
+            let t = e.true_rig(&rig, seed);
+            f2 += (t.ground.fx / rig.ground.fx - 1.0).powi(2);
+            c2 += (t.ground.cx - rig.ground.cx).powi(2);
+            m2 += (t.onboard_in_body.translation - rig.onboard_in_body.translation).norm_squared();
+            let r = t.ground_in_world.rotation * rig.ground_in_world.rotation.transpose();
+            a2 += nalgebra::Rotation3::from_matrix_unchecked(r)
+                .angle()
+                .powi(2);
+        }
+        let rms = |s: f64, k: f64| (s / (n as f64 * k)).sqrt();
+        assert!((rms(f2, 1.0) - 0.01).abs() < 0.001);
+        assert!((rms(c2, 1.0) - 2.0).abs() < 0.2);
+        assert!((rms(m2, 3.0) - 0.003).abs() < 0.0003);
+        assert!((rms(a2, 3.0) - 0.5f64.to_radians()).abs() < 0.05f64.to_radians());
+        assert_eq!(e.true_rig(&rig, 5), e.true_rig(&rig, 5));
+        assert_ne!(e.true_rig(&rig, 5), e.true_rig(&rig, 6));
+        // no error: the rig itself
+        assert_eq!(CalibrationError::default().true_rig(&rig, 5), rig);
     }
 
     #[test]

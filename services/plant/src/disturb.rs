@@ -109,7 +109,7 @@ impl WindField {
         let mean = Vector3::from(w.mean);
         let speed = mean.norm().max(1.0);
         let tc = w.length_scale / speed;
-        let mut rng = StdRng::seed_from_u64(seed ^ 0x57_494E_44);
+        let mut rng = StdRng::seed_from_u64(seed ^ 0x5749_4E44);
         let mut gusts = [
             Gust::new(false, tc, w.intensity, dt),
             Gust::new(false, tc, w.intensity, dt),

@@ -78,12 +78,94 @@ dualcam_runtime::ports! {
 /// The tracker's state between frames.
 pub struct TrackerService {
     camera: CameraId,
+    lister: Lister,
+    timer: StageTimer,
+    s: TrackerSummary,
+}
+
+/// The pure part of a tracker: a table matched to a rig's blobs, frames to blob lists.
+pub struct Lister {
+    camera: CameraId,
     /// Per class of the table, its blob's wire index (by name), `None` for a class the rig
     /// does not use.
     wire: Vec<Option<u8>>,
     tracker: Tracker,
-    timer: StageTimer,
-    s: TrackerSummary,
+}
+
+impl Lister {
+    /// The tracker of `camera` for `table` (named `table_name` in errors) and `rig`: the
+    /// table's classes matched to the rig's blobs by colour name, the rest left out.
+    pub fn new(
+        camera: CameraId,
+        table: ColorTable,
+        table_name: &str,
+        rig: &dualcam_model::rig::RigFile,
+        cfg: TrackerConfig,
+    ) -> anyhow::Result<Self> {
+        let matched = |t: &ColorTable| {
+            t.layout_classes(&rig.rig.layout).map_err(|e| {
+                anyhow::anyhow!("colour table {table_name} and rig {}: {e}", rig.source)
+            })
+        };
+        matched(&table)?;
+        // the rig's colours only: a class it does not use would take blob slots
+        let table = table.only(|name| rig.rig.layout.by_name(name).is_some());
+        let wire = matched(&table)?;
+        Ok(Self {
+            camera,
+            wire,
+            tracker: Tracker::new(table, cfg),
+        })
+    }
+
+    /// The blob list of one frame (`list` carries its trace, time and head angles and is
+    /// filled in); an error says why the frame cannot be tracked (the list stays empty).
+    pub fn fill(&mut self, f: &Frame, list: &mut BlobList) -> Result<(), String> {
+        list.count = 0;
+        let bytes = &f.data[..(f.len as usize).min(f.data.len())];
+        if f.camera != self.camera as u8 {
+            return Err(format!(
+                "a frame of camera {} on {}'s topic",
+                f.camera,
+                self.camera.as_str()
+            ));
+        }
+        Tracker::check_frame(f.pixel_format, f.width, f.height, f.stride, bytes.len())
+            .map_err(|e| e.to_string())?;
+        self.fill_bytes(bytes, f.width, f.height, f.stride, list)
+    }
+
+    /// [`Self::fill`] for the bytes of a YUYV frame.
+    pub fn fill_bytes(
+        &mut self,
+        bytes: &[u8],
+        width: u32,
+        height: u32,
+        stride: u32,
+        list: &mut BlobList,
+    ) -> Result<(), String> {
+        list.count = 0;
+        let regions = self
+            .tracker
+            .track(bytes, width, height, stride)
+            .map_err(|e| e.to_string())?;
+        let mut n = 0;
+        for r in regions {
+            let Some(Some(class)) = self.wire.get(usize::from(r.class)) else {
+                continue;
+            };
+            if n == MAX_BLOBS {
+                break;
+            }
+            list.blobs[n] = Blob {
+                class: *class,
+                ..r.to_blob()
+            };
+            n += 1;
+        }
+        list.count = n as u8;
+        Ok(())
+    }
 }
 
 impl Service for TrackerService {
@@ -98,32 +180,20 @@ impl Service for TrackerService {
 
     fn start(a: &TrackerArgs) -> anyhow::Result<Self> {
         let table = ColorTable::load(&a.table).map_err(|e| anyhow::anyhow!("colour table {e}"))?;
-        let rig = a.rig.get();
-        let matched = |t: &ColorTable| {
-            t.layout_classes(&rig.rig.layout).map_err(|e| {
-                anyhow::anyhow!(
-                    "colour table {} and rig {}: {e}",
-                    a.table.display(),
-                    rig.source
-                )
-            })
-        };
-        matched(&table)?;
-        // the rig's colours only: a class it does not use would take blob slots
-        let table = table.only(|name| rig.rig.layout.by_name(name).is_some());
-        let wire = matched(&table)?;
-        let tracker = Tracker::new(
+        let lister = Lister::new(
+            a.camera(),
             table,
+            &a.table.display().to_string(),
+            &a.rig.get(),
             TrackerConfig {
                 max_per_class: usize::from(a.max_per_class),
                 shape_tolerance: a.shape_tolerance,
                 ..TrackerConfig::default()
             },
-        );
+        )?;
         Ok(Self {
             camera: a.camera(),
-            wire,
-            tracker,
+            lister,
             timer: StageTimer::default(),
             s: TrackerSummary {
                 camera: a.camera().as_str().into(),
@@ -173,39 +243,7 @@ impl TrackerService {
             head: f.head,
             blobs: [Blob::default(); MAX_BLOBS],
         };
-        let bytes = &f.data[..(f.len as usize).min(f.data.len())];
-        let result = if f.camera != camera as u8 {
-            Err(format!(
-                "a frame of camera {} on {}'s topic",
-                f.camera,
-                camera.as_str()
-            ))
-        } else {
-            Tracker::check_frame(f.pixel_format, f.width, f.height, f.stride, bytes.len())
-                .map_err(|e| e.to_string())
-                .and_then(|()| {
-                    self.tracker
-                        .track(bytes, f.width, f.height, f.stride)
-                        .map_err(|e| e.to_string())
-                })
-                .map(|regions| {
-                    let mut n = 0;
-                    for r in regions {
-                        let Some(Some(class)) = self.wire.get(usize::from(r.class)) else {
-                            continue;
-                        };
-                        if n == MAX_BLOBS {
-                            break;
-                        }
-                        list.blobs[n] = Blob {
-                            class: *class,
-                            ..r.to_blob()
-                        };
-                        n += 1;
-                    }
-                    list.count = n as u8;
-                })
-        };
+        let result = self.lister.fill(f, &mut list);
         if let Err(e) = result {
             self.s.refused += 1;
             ctx.dropped += 1;

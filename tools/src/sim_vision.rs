@@ -1,0 +1,238 @@
+//! The vision loop of `dualcam sim` in lock-step (`vision = true`): at each trigger both
+//! simulated cameras render the truth (moving through the exposure, through the sensor's
+//! light path and timing of the rig's `[sim.camera]`), the live tracker's code turns the
+//! frames into blob lists, and the live estimator's code pairs them and estimates the pose,
+//! delivered when the camera's delivery delay says. The services' own computing time is not
+//! simulated here (the live set measures it); everything they compute is the same code.
+
+use std::collections::VecDeque;
+
+use dualcam_camera::model::{CameraId, body_pose};
+use dualcam_camera::render::{Exposure, Motion, RenderConfig, Renderer};
+use dualcam_camera::sensor::{FrameTiming, Sensor};
+use dualcam_estimator::Method;
+use dualcam_estimator::service::{Estimator, Pairing};
+use dualcam_ipc::{BlobList, HeadAngles, MAX_BLOBS, PoseEstimate, Trace};
+use dualcam_model::rig::RigFile;
+use dualcam_plant::State;
+use dualcam_tracker::cmvision::TrackerConfig;
+use dualcam_tracker::service::Lister;
+use dualcam_tracker::table::ColorTable;
+
+/// The shipped colour table of the simulated cameras.
+pub const SIM_TABLE: &str = include_str!("../../deploy/colors/sim.txt");
+
+/// Counts of a vision run.
+#[derive(Debug, Clone, Copy, Default, PartialEq)]
+pub struct VisionCounts {
+    /// Triggers (each camera's frames).
+    pub triggers: u64,
+    /// Frames lost, per camera (ground, on-board).
+    pub dropped: [u64; 2],
+    /// Poses out of the estimator, and of those valid, and fallbacks to the ground camera.
+    pub poses: u64,
+    pub valid: u64,
+    pub fallback: u64,
+    /// Sum and largest of the valid poses' position error against the truth at capture, m.
+    pub error_sum: f64,
+    pub error_max: f64,
+    /// Sum of the yaw error, rad.
+    pub yaw_error_sum: f64,
+}
+
+struct Cam {
+    id: CameraId,
+    renderer: Renderer,
+    sensor: Option<Sensor>,
+    timing: FrameTiming,
+    lister: Lister,
+    buf: Vec<u8>,
+    width: u32,
+    height: u32,
+}
+
+/// Both cameras, the trackers and the estimator.
+pub struct VisionLoop {
+    cams: Vec<Cam>,
+    estimator: Estimator,
+    seq: u64,
+    /// Blob lists on their way: (delivered at, ns; the list).
+    inflight: Vec<(u64, BlobList)>,
+    /// Truth at each capture: (seq, position, yaw).
+    truth: VecDeque<(u64, [f64; 3], f64)>,
+    exposure: (f64, f64),
+    pub counts: VisionCounts,
+}
+
+/// Simulated nanoseconds at t = 0 (the estimator takes 0 for "never").
+const EPOCH_NS: u64 = 1_000_000_000;
+
+fn ns(t: f64) -> u64 {
+    EPOCH_NS + (t.max(0.0) * 1e9).round() as u64
+}
+
+impl VisionLoop {
+    /// The loop for `rig` with the colour `table` (named `table_name`), pose `method`, and
+    /// the old code-value sensor noise `noise` (used when the rig's sensor has no full well).
+    pub fn new(
+        rig: &RigFile,
+        table: &ColorTable,
+        table_name: &str,
+        method: Method,
+        noise: f64,
+        seed: u64,
+    ) -> anyhow::Result<Self> {
+        let real = &rig.sim.camera;
+        // the cameras as they are; the trackers and the estimator know only the rig file
+        let truth = real.calibration_error.map_or_else(
+            || rig.rig.clone(),
+            |e| e.true_rig(&rig.rig, real.seed ^ seed),
+        );
+        let mut cams = Vec::new();
+        for (i, id) in [CameraId::Ground, CameraId::Onboard]
+            .into_iter()
+            .enumerate()
+        {
+            let photometric = real.photometric();
+            let cfg = RenderConfig {
+                // the light path makes its own noise in electrons
+                noise_std: if real.full_well_e > 0.0 { 0.0 } else { noise },
+                seed: seed.wrapping_add(i as u64 * 7919),
+                ..RenderConfig::default()
+            };
+            let renderer = Renderer::new(id, truth.clone(), cfg);
+            let k = *rig.rig.intrinsics(id);
+            let mut real_seeded = real.clone();
+            real_seeded.seed ^= seed.wrapping_mul(0x2545_F491_4F6C_DD1D);
+            cams.push(Cam {
+                id,
+                sensor: photometric.then(|| {
+                    Sensor::new(&real_seeded, k.width as usize, k.height as usize, i as u64)
+                }),
+                timing: FrameTiming::new(&real_seeded, i as u64),
+                lister: Lister::new(id, table.clone(), table_name, rig, TrackerConfig::default())?,
+                buf: vec![0u8; renderer.frame_len()],
+                renderer,
+                width: k.width,
+                height: k.height,
+            });
+        }
+        let estimator = Estimator::new(
+            dualcam_estimator::Setup::of_rig(rig.rig.clone()),
+            method,
+            Pairing::Seq,
+            std::time::Duration::from_millis(8),
+            std::time::Duration::from_millis(15),
+            std::time::Duration::from_millis(100),
+        );
+        Ok(Self {
+            cams,
+            estimator,
+            seq: 0,
+            inflight: Vec::new(),
+            truth: VecDeque::new(),
+            exposure: (real.exposure_ms * 1e-3, real.readout_ms * 1e-3),
+            counts: VisionCounts::default(),
+        })
+    }
+
+    /// Both cameras capture the truth `s` at `t` s.
+    pub fn capture(&mut self, t: f64, s: &State) {
+        self.seq += 1;
+        self.counts.triggers += 1;
+        let body = body_pose(
+            [s.position.x, s.position.y, s.position.z],
+            [s.yaw(), s.pitch(), s.roll()],
+        );
+        let motion = Motion {
+            velocity: s.world_velocity(),
+            body_rates: s.body_rates,
+        };
+        self.truth.push_back((
+            self.seq,
+            [s.position.x, s.position.y, s.position.z],
+            s.yaw(),
+        ));
+        while self.truth.len() > 64 {
+            self.truth.pop_front();
+        }
+        let (exposure_s, readout_s) = self.exposure;
+        for (i, cam) in self.cams.iter_mut().enumerate() {
+            let fate = cam.timing.fate(t);
+            if fate.dropped {
+                self.counts.dropped[i] += 1;
+                continue;
+            }
+            let ex = Exposure {
+                start_s: fate.start_s,
+                exposure_s,
+                readout_s,
+            };
+            if ex == Exposure::default() {
+                cam.renderer.render(&body, &mut cam.buf);
+            } else {
+                cam.renderer
+                    .render_moving(&body, &motion, &ex, &mut cam.buf);
+            }
+            if let Some(sensor) = cam.sensor.as_mut() {
+                sensor.expose(&mut cam.buf, t + fate.start_s, 1.0);
+            }
+            let mut list = BlobList {
+                camera: cam.id as u8,
+                count: 0,
+                trace: Trace::new(self.seq, ns(t)),
+                sim_time_ns: ns(t) - EPOCH_NS,
+                head: HeadAngles::default(),
+                blobs: [Default::default(); MAX_BLOBS],
+            };
+            // a frame that cannot be tracked gives an empty list, as in the live tracker
+            let _ =
+                cam.lister
+                    .fill_bytes(&cam.buf, cam.width, cam.height, cam.width * 2, &mut list);
+            self.inflight.push((ns(t + fate.delivery_s), list));
+        }
+    }
+
+    /// The poses the estimator gives by `t` s (lists delivered by then, in delivery order).
+    pub fn poll(&mut self, t: f64) -> Vec<PoseEstimate> {
+        let now = ns(t);
+        let mut due: Vec<(u64, BlobList)> = Vec::new();
+        self.inflight.retain(|(at, l)| {
+            if *at <= now {
+                due.push((*at, *l));
+                false
+            } else {
+                true
+            }
+        });
+        due.sort_by_key(|(at, l)| (*at, l.camera));
+        let mut out = Vec::new();
+        for (at, l) in &due {
+            out.extend(self.estimator.on_tick(*at));
+            if l.camera == CameraId::Ground as u8 {
+                out.extend(self.estimator.on_ground(l, *at));
+            } else {
+                out.extend(self.estimator.on_onboard(l, *at));
+            }
+        }
+        out.extend(self.estimator.on_tick(now));
+        for p in &out {
+            self.counts.poses += 1;
+            self.counts.fallback += u64::from(p.fallback);
+            if p.valid == 1 {
+                self.counts.valid += 1;
+                if let Some((_, pos, yaw)) = self.truth.iter().find(|x| x.0 == p.trace.seq) {
+                    let e = ((p.position[0] - pos[0]).powi(2)
+                        + (p.position[1] - pos[1]).powi(2)
+                        + (p.position[2] - pos[2]).powi(2))
+                    .sqrt();
+                    self.counts.error_sum += e;
+                    self.counts.error_max = self.counts.error_max.max(e);
+                    self.counts.yaw_error_sum +=
+                        dualcam_model::frames::wrap_angle(p.yaw_pitch_roll[0] - yaw).abs();
+                }
+            }
+        }
+        out
+    }
+}
