@@ -615,7 +615,7 @@ pub struct PlantState {
     serde::Deserialize,
     schemars::JsonSchema,
 )]
-#[type_name("dualcam::Trigger@1")]
+#[type_name("dualcam::Trigger@2")]
 #[repr(C)]
 pub struct Trigger {
     /// Frame sequence number (the seq of both frames).
@@ -628,6 +628,12 @@ pub struct Trigger {
     pub position: [f64; 3],
     /// Yaw, pitch, roll of eq. (1), rad.
     pub yaw_pitch_roll: [f64; 3],
+    /// Velocity of the centre of gravity in W, m/s (a camera's exposure moves with it).
+    #[serde(default)]
+    pub velocity: [f64; 3],
+    /// Body rates ω^b, rad/s.
+    #[serde(default)]
+    pub body_rates: [f64; 3],
 }
 
 /// The recorder's progress on the streams a replay compares: the last seq it has taken of

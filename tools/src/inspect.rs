@@ -97,6 +97,88 @@ impl Flight {
     }
 }
 
+/// Mean and standard deviation of one quantity over a hold.
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize)]
+pub struct MeanStd {
+    pub mean: f64,
+    pub std: f64,
+}
+
+impl MeanStd {
+    fn of(v: &[f64]) -> Self {
+        let n = v.len().max(1) as f64;
+        let mean = v.iter().sum::<f64>() / n;
+        let var = v.iter().map(|x| (x - mean).powi(2)).sum::<f64>() / n;
+        Self {
+            mean,
+            std: var.sqrt(),
+        }
+    }
+}
+
+/// Where the vehicle truly was while the controller held a hover: the figures of the
+/// paper's Fig. 16 (cm and degrees).
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize)]
+pub struct Hold {
+    pub samples: usize,
+    pub seconds: f64,
+    pub z_cm: MeanStd,
+    pub x_cm: MeanStd,
+    pub y_cm: MeanStd,
+    pub yaw_deg: MeanStd,
+}
+
+impl Flight {
+    /// The truth at the poses the controller flew in hover mode (None: it never hovered).
+    pub fn hold(&self) -> Option<Hold> {
+        let hover = dualcam_ipc::FlightMode::Hover as u8;
+        let seqs: std::collections::BTreeSet<u64> = self
+            .states
+            .iter()
+            .filter(|s| s.mode == hover)
+            .map(|s| s.last_seq)
+            .collect();
+        let truth: Vec<&Trigger> = seqs.iter().filter_map(|q| self.truth.get(q)).collect();
+        if truth.len() < 2 {
+            return None;
+        }
+        let col = |f: &dyn Fn(&Trigger) -> f64| truth.iter().map(|t| f(t)).collect::<Vec<_>>();
+        let span = truth
+            .last()?
+            .sim_time_ns
+            .saturating_sub(truth.first()?.sim_time_ns);
+        Some(Hold {
+            samples: truth.len(),
+            seconds: span as f64 * 1e-9,
+            z_cm: MeanStd::of(&col(&|t| t.position[2] * 100.0)),
+            x_cm: MeanStd::of(&col(&|t| t.position[0] * 100.0)),
+            y_cm: MeanStd::of(&col(&|t| t.position[1] * 100.0)),
+            yaw_deg: MeanStd::of(&col(&|t| t.yaw_pitch_roll[0].to_degrees())),
+        })
+    }
+}
+
+/// The hold's lines beside the paper's Fig. 16.
+pub fn hold_lines(h: &Hold) -> String {
+    format!(
+        "hold (hover mode, truth): {} samples over {:.1} s\n  \
+         z   {:8.2} ± {:6.2} cm   (paper, Fig. 16: 106 ± 17.4 cm)\n  \
+         x   {:8.2} ± {:6.2} cm   (paper: -25.15 ± 10.07 cm)\n  \
+         y   {:8.2} ± {:6.2} cm   (paper: -7.57 ± 9.51 cm)\n  \
+         yaw {:8.2} ± {:6.2} deg  (paper: 4.96 ± 18.3 deg)\n",
+        h.samples,
+        h.seconds,
+        h.z_cm.mean,
+        h.z_cm.std,
+        h.x_cm.mean,
+        h.x_cm.std,
+        h.y_cm.mean,
+        h.y_cm.std,
+        h.yaw_deg.mean,
+        h.yaw_deg.std
+    )
+}
+
 fn push<T: serde::de::DeserializeOwned>(v: &mut Vec<T>, m: &Message) -> bool {
     match m.decode::<T>() {
         Ok(x) => {
@@ -114,8 +196,11 @@ pub fn run(a: InspectArgs) -> anyhow::Result<()> {
     let extras = rec.extras();
     let stats = channel_stats(&scan.messages);
     let counts = extras.recorder_counts();
+    let flight = Flight::of(&scan);
+    let hold = flight.hold();
     if a.json {
         let v = serde_json::json!({
+            "hold": hold,
             "file": a.file,
             "bytes": rec.len(),
             "finished": scan.finished,
@@ -132,6 +217,9 @@ pub fn run(a: InspectArgs) -> anyhow::Result<()> {
             "{}",
             report(&a.file, &rec, &scan, &stats, &extras, counts.as_ref())
         );
+        if let Some(h) = &hold {
+            print!("{}", hold_lines(h));
+        }
     }
     let out = a
         .out
@@ -140,7 +228,6 @@ pub fn run(a: InspectArgs) -> anyhow::Result<()> {
     if a.export.is_some() || a.plot {
         std::fs::create_dir_all(&out).with_context(|| format!("creating {}", out.display()))?;
     }
-    let flight = Flight::of(&scan);
     let stem = a
         .file
         .file_stem()

@@ -352,10 +352,10 @@ velocity-filter = true
         "fig16",
         r#"
 name = "fig16"
-description = "the paper's flight (Fig. 16): backstepping on the two-camera estimate, tracked at 20 Hz in 640x480 frames, tethered, with the camera and plant realism of deploy/rigs/sim-real.toml; holding (0, 0, 1 m), yaw 0"
+description = "the paper's flight (Fig. 16): backstepping on the two-camera estimate, tracked at 20 Hz in 640x480 frames, tethered, with the camera and plant realism of deploy/rigs/sim-real.toml; holding (0, 0, 1.2 m), yaw 0"
 controller = "backstepping"
-start = [0.0, 0.0, 1.0]
-target = [0.0, 0.0, 1.0]
+start = [0.0, 0.0, 1.2]
+target = [0.0, 0.0, 1.2]
 duration = 60.0
 position-rate = 20.0
 vision = true
@@ -1339,7 +1339,7 @@ mod tests {
         let worst = r
             .samples
             .iter()
-            .map(|s| (s.position - Vector3::new(0.0, 0.0, 1.0)).norm())
+            .map(|s| (s.position - Vector3::new(0.0, 0.0, 1.2)).norm())
             .fold(0.0, f64::max);
         assert!(worst < 0.4, "strayed {worst} m");
         assert!(r.max_limit_ratio <= 1.0 + 1e-12);

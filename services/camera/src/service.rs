@@ -26,7 +26,8 @@ use dualcam_visca::pty::SimPort;
 use serde::Serialize;
 
 use crate::model::{CameraId, Rigid, body_pose};
-use crate::render::{Canvas, RenderConfig, Renderer};
+use crate::render::{Canvas, Exposure, Motion, RenderConfig, Renderer};
+use crate::sensor::{FrameTiming, Sensor};
 use crate::source::{Capture, SourceSpec};
 use dualcam_model::rig::RigArg;
 
@@ -129,6 +130,43 @@ pub struct CameraSummary {
     /// Wake: from the capture instant (the trigger) to the start of the frame; compute: the
     /// render and copy into the sample, to its publish.
     pub times: StageTimes,
+    /// The rig's `[sim.camera]` at work (a simulated camera with one): `published` counts
+    /// the frames rendered, `lost` of them never reached the topic, the rest arrived after
+    /// their delivery delay.
+    pub realism: Option<RealismSummary>,
+}
+
+/// What the realism of a simulated camera did.
+#[derive(Debug, Default, Serialize)]
+pub struct RealismSummary {
+    /// Frames lost on the way (the drop rate).
+    pub lost: u64,
+    /// Frames delivered late, and the delay from capture to their publish, ms.
+    pub delivered: u64,
+    pub delivery_ms: Spread,
+    /// The exposure loop's gain and the white balance at the end.
+    pub exposure_gain: f64,
+    pub white_balance: [f64; 2],
+}
+
+/// A frame on its way: rendered, waiting for its delivery time.
+struct Held {
+    due_ns: u64,
+    trace: Trace,
+    sim_ns: u64,
+    bytes: Vec<u8>,
+}
+
+/// The realism of a simulated camera (`[sim.camera]` of its rig).
+struct Real {
+    sensor: Option<Sensor>,
+    timing: FrameTiming,
+    exposure: Exposure,
+    held: std::collections::VecDeque<Held>,
+    spare: Vec<Vec<u8>>,
+    /// Capture-to-publish delays of the delivered frames, ms (the first 100000).
+    delays: Vec<f64>,
+    s: RealismSummary,
 }
 
 /// The pointing errors of the frames, still and moving (at most [`Pointing::KEEP`] each).
@@ -318,6 +356,8 @@ pub struct CameraService {
     head_sim: Option<(SimPort, Rigid)>,
     /// The frames' head angles against the simulated head's truth.
     pointing: Pointing,
+    /// The rig's `[sim.camera]`, when it turns anything on.
+    real: Option<Real>,
     s: CameraSummary,
 }
 
@@ -332,6 +372,8 @@ impl Service for CameraService {
         // tick)
         let mut spec = ActorSpec::new("camera", &format!("camera@{}", a.camera().as_str()));
         spec.precise_tick = !a.plant_driven();
+        // a plant-driven camera's tick only delivers held frames: a late one is no miss
+        spec.tick_deadline = !a.plant_driven();
         spec
     }
 
@@ -349,12 +391,48 @@ impl Service for CameraService {
                 Some(Capture::file(path, a.rate, a.looping).map_err(anyhow::Error::msg)?)
             }
         };
+        let realism = &rig.sim.camera;
+        let real = (a.source == SourceSpec::Sim && !realism.is_off()).then(|| {
+            let stream = camera as u64;
+            Real {
+                sensor: realism
+                    .photometric()
+                    .then(|| Sensor::new(realism, k.width as usize, k.height as usize, stream)),
+                timing: FrameTiming::new(realism, stream),
+                exposure: Exposure {
+                    start_s: 0.0,
+                    exposure_s: realism.exposure_ms * 1e-3,
+                    readout_s: realism.readout_ms * 1e-3,
+                },
+                held: Default::default(),
+                spare: Vec::new(),
+                delays: Vec::new(),
+                s: RealismSummary::default(),
+            }
+        });
+        if real.is_some() && realism.full_well_e > 0.0 && a.noise != 2.0 && a.noise != 0.0 {
+            bail!(
+                "--noise {}: the rig {} models the sensor's noise in electrons ([sim.camera] full-well-e); drop --noise",
+                a.noise,
+                rig.source
+            );
+        }
+        // the cameras as they are: the rig file is a calibration of them, off by its errors
+        let true_rig = realism
+            .calibration_error
+            .filter(|_| a.source == SourceSpec::Sim)
+            .map_or_else(|| rig.rig.clone(), |e| e.true_rig(&rig.rig, realism.seed));
         let renderer = (a.source == SourceSpec::Sim).then(|| {
             Renderer::new(
                 camera,
-                rig.rig.clone(),
+                true_rig.clone(),
                 RenderConfig {
-                    noise_std: a.noise,
+                    // the light path makes its own noise, in electrons
+                    noise_std: if realism.full_well_e > 0.0 {
+                        0.0
+                    } else {
+                        a.noise
+                    },
                     blur_px: a.blur,
                     lighting: a.lighting,
                     seed: a.seed.wrapping_add(camera as u64 * 7919),
@@ -398,7 +476,14 @@ impl Service for CameraService {
             rig_source: rig.source.clone(),
             renderer,
             capture,
-            tick: (!a.plant_driven()).then(|| Duration::from_secs_f64(1.0 / rate)),
+            // a plant-driven camera with a delivery delay wakes each millisecond to deliver
+            tick: if a.plant_driven() {
+                real.as_ref()
+                    .filter(|_| realism.delivery_ms > 0.0 || realism.delivery_jitter_ms > 0.0)
+                    .map(|_| Duration::from_millis(1))
+            } else {
+                Some(Duration::from_secs_f64(1.0 / rate))
+            },
             pose: a.pose,
             lighting: a.lighting,
             wave: a.lighting_wave,
@@ -413,6 +498,7 @@ impl Service for CameraService {
             head,
             head_sim,
             pointing: Pointing::default(),
+            real,
             s: CameraSummary {
                 camera: camera.as_str().into(),
                 ..CameraSummary::default()
@@ -431,10 +517,21 @@ impl Service for CameraService {
         ctx: &mut LoopCtx,
     ) -> anyhow::Result<Flow> {
         let published = match event {
-            Event::Input(CameraInput::Trigger) => self.on_triggers(ports, ctx)?,
-            Event::Tick => {
-                self.publish_one(ports, Trace::new(self.seq, ctx.tick_due_ns), 0, None)?
+            Event::Input(CameraInput::Trigger) => {
+                self.deliver(ports)?;
+                self.on_triggers(ports, ctx)?
             }
+            Event::Tick if ports.trigger.is_some() => {
+                self.deliver(ports)?;
+                return Ok(Flow::Continue);
+            }
+            Event::Tick => self.publish_one(
+                ports,
+                Trace::new(self.seq, ctx.tick_due_ns),
+                0,
+                None,
+                Motion::default(),
+            )?,
             Event::Missed(_) => return Ok(Flow::Continue),
         };
         if published {
@@ -464,9 +561,14 @@ impl Service for CameraService {
                 self.source
             );
         }
+        let realism = self.real.map(|r| RealismSummary {
+            delivery_ms: Spread::of(r.delays),
+            ..r.s
+        });
         Ok(CameraSummary {
             times: self.timer.times(),
             head_pointing_error_deg: self.head_sim.is_some().then(|| self.pointing.figures()),
+            realism,
             ..self.s
         })
     }
@@ -502,6 +604,10 @@ impl CameraService {
                 Trace::new(tr.seq, tr.capture_ns),
                 tr.sim_time_ns,
                 Some(body_pose(tr.position, tr.yaw_pitch_roll)),
+                Motion {
+                    velocity: tr.velocity.into(),
+                    body_rates: tr.body_rates.into(),
+                },
             );
             match result {
                 Ok(true) => published += 1,
@@ -523,6 +629,42 @@ impl CameraService {
         result
     }
 
+    /// Publishes the held frames whose delivery time has come, oldest first.
+    fn deliver(&mut self, ports: &CameraPorts) -> anyhow::Result<()> {
+        let Some(real) = self.real.as_mut() else {
+            return Ok(());
+        };
+        let now = now_ns();
+        while real.held.front().is_some_and(|h| h.due_ns <= now) {
+            let Some(h) = real.held.pop_front() else {
+                break;
+            };
+            let size = self.size;
+            let head = self.head.as_ref().map(|t| (t, &mut self.s.head_angles.0));
+            publish(
+                &ports.frames,
+                self.camera,
+                h.trace,
+                h.sim_ns,
+                false,
+                head,
+                |data, key| {
+                    data[..h.bytes.len()].copy_from_slice(&h.bytes);
+                    // the sample now holds a whole frame of its own, not a canvas
+                    self.canvases.remove(&key);
+                    Some((size.0, size.1, h.trace.capture_ns))
+                },
+            )?;
+            real.s.delivered += 1;
+            if real.delays.len() < 100_000 {
+                real.delays
+                    .push(now_ns().saturating_sub(h.trace.capture_ns) as f64 * 1e-6);
+            }
+            real.spare.push(h.bytes);
+        }
+        Ok(())
+    }
+
     /// Renders (or reads) one frame into a loaned sample and publishes it; false when
     /// nothing was sent (a file at its end).
     fn publish_one(
@@ -531,6 +673,7 @@ impl CameraService {
         trace: Trace,
         sim_ns: u64,
         body: Option<Rigid>,
+        motion: Motion,
     ) -> anyhow::Result<bool> {
         let out = &ports.frames;
         let camera = self.camera;
@@ -569,6 +712,42 @@ impl CameraService {
             }
             let t0 = now_ns();
             let body = body.unwrap_or(self.pose);
+            if let Some(real) = self.real.as_mut() {
+                let t_s = trace.capture_ns.saturating_sub(self.start_ns) as f64 * 1e-9;
+                let fate = real.timing.fate(t_s);
+                let mut bytes = real.spare.pop().unwrap_or_default();
+                bytes.resize(r.frame_len(), 0);
+                let ex = Exposure {
+                    start_s: fate.start_s,
+                    ..real.exposure
+                };
+                if ex == Exposure::default() {
+                    r.render(&body, &mut bytes);
+                } else {
+                    r.render_moving(&body, &motion, &ex, &mut bytes);
+                }
+                if let Some(sensor) = real.sensor.as_mut() {
+                    sensor.expose(&mut bytes, t_s + fate.start_s, 1.0);
+                    real.s.exposure_gain = sensor.gain();
+                    real.s.white_balance = sensor.white_balance();
+                }
+                let t1 = now_ns();
+                self.timer.record(trace.capture_ns, t0, t1);
+                self.s.render_us_max = self.s.render_us_max.max((t1 - t0) as f64 / 1e3);
+                if fate.dropped {
+                    real.s.lost += 1;
+                    real.spare.push(bytes);
+                } else {
+                    real.held.push_back(Held {
+                        due_ns: trace.capture_ns + (fate.delivery_s * 1e9) as u64,
+                        trace,
+                        sim_ns,
+                        bytes,
+                    });
+                    self.deliver(ports)?;
+                }
+                return Ok(true);
+            }
             let canvases = &mut self.canvases;
             // a sample of the pool that held an earlier frame only has that frame's discs
             // painted over with its background; a new one gets the whole background

@@ -255,17 +255,27 @@ impl Plant {
             None => (f, Env::CALM),
         };
         self.forces = f;
+        let before = self.state;
         self.state = rk4_in(&self.params, &self.state, f, self.dt, &env);
         if let Some(g) = self.ground
             && self.state.position.z < g
         {
-            // resting contact: no penetration, no vertical speed into the ground, no rates
+            // resting contact: no penetration, no vertical speed into the ground
             let v = self.state.world_velocity();
             if v.z < 0.0 {
                 let mut vw = v;
                 vw.z = 0.0;
                 vw *= 0.5; // friction while in contact
                 self.state.body_velocity = self.state.rotation().transpose() * vw;
+            }
+            if self.disturb.is_some() {
+                // a vehicle resting on its stand is held there by friction: a gust or the
+                // tether does not slide or turn it (the ideal plant has nothing to push it)
+                self.state.body_velocity = Vector3::zeros();
+                self.state.body_rates = Vector3::zeros();
+                self.state.euler = before.euler;
+                self.state.position.x = before.position.x;
+                self.state.position.y = before.position.y;
             }
             self.state.position.z = g;
         }
@@ -453,6 +463,29 @@ mod tests {
         // and nothing is on without the section
         let calm = Plant::new(P, State::at(0.0, 0.0, 1.0), 0.001).with_realism(&Default::default());
         assert!(calm.disturbances().is_none());
+    }
+
+    #[test]
+    fn gusts_do_not_slide_a_vehicle_resting_on_its_stand() {
+        let cfg = dualcam_model::realism::PlantRealism {
+            wind: Some(dualcam_model::realism::Wind {
+                mean: [2.0, 0.0, 0.0],
+                intensity: 0.5,
+                length_scale: 1.0,
+            }),
+            ..Default::default()
+        };
+        let mut plant = Plant::new(P, State::at(0.0, 0.0, 0.8), 0.001).with_realism(&cfg);
+        plant.ground = Some(0.8);
+        for _ in 0..5000 {
+            plant.step([0.5; 4]);
+        }
+        assert!((plant.state().position - Vector3::new(0.0, 0.0, 0.8)).norm() < 1e-9);
+        // and it lifts off once the rotors carry it, and the wind takes it
+        for _ in 0..2000 {
+            plant.step([P.hover_force() * 1.2; 4]);
+        }
+        assert!(plant.state().position.z > 0.85 && plant.state().position.x > 0.01);
     }
 
     #[test]

@@ -139,11 +139,14 @@ impl Service for PlantService {
             );
         }
         let [x, y, z] = a.start.position;
+        let rig = a.rig.get();
+        // the rig's [sim.plant]: wind, tether, rotor lag, battery (nothing when absent)
         let mut plant = Plant::new(
-            a.rig.get().vehicle,
+            rig.vehicle,
             State::at(x, y, z).with_attitude(a.start.yaw_deg.to_radians(), 0.0, 0.0),
             0.001,
-        );
+        )
+        .with_realism(&rig.sim.plant);
         plant.ground = Some(a.ground_z);
         Ok(Self {
             plant,
@@ -233,6 +236,8 @@ impl PlantService {
                 sim_time_ns: sim_ns,
                 position: msg.position,
                 yaw_pitch_roll: ypr,
+                velocity: msg.velocity,
+                body_rates: msg.body_rates,
             })?;
             self.s.triggers += 1;
             ctx.produced += 1;
