@@ -35,6 +35,7 @@ impl Rig {
                     sim_time_ns: 0,
                     position: p,
                     yaw_pitch_roll: ypr,
+                    ..Trigger::default()
                 };
                 self.trig.send_copy(tr).unwrap();
                 self.sent.insert(self.seq, tr);

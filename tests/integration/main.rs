@@ -13,6 +13,7 @@ mod hardening;
 mod head;
 mod live;
 mod mavlink;
+mod realism;
 mod record;
 mod relay;
 mod rendered;

@@ -97,6 +97,7 @@ fn two_cameras_on_one_trigger_and_two_trackers_find_every_blob() {
                 sim_time_ns: seq * 33_333_333,
                 position: p,
                 yaw_pitch_roll: ypr,
+                ..Trigger::default()
             };
             trig.send_copy(tr).unwrap();
             sent.insert(seq, tr);
@@ -517,6 +518,7 @@ fn a_stalled_camera_catches_up_on_its_queued_triggers_in_order() {
             sim_time_ns: *seq * 33_333_333,
             position: p,
             yaw_pitch_roll: ypr,
+            ..Trigger::default()
         })
         .unwrap();
         *seq += 1;

@@ -453,6 +453,38 @@ mod tests {
     }
 
     #[test]
+    fn the_white_balance_wanders_with_its_rms_and_time_constant() {
+        let cfg = CameraRealism {
+            white_balance_drift: 0.03,
+            ..Default::default()
+        };
+        let mut s = Sensor::new(&cfg, 2, 2, 0);
+        let mut f = [100u8, 128, 100, 128].repeat(2);
+        let dt = 0.1;
+        let reds: Vec<f64> = (0..40_000)
+            .map(|i| {
+                s.expose(&mut f, f64::from(i) * dt, 1.0);
+                s.white_balance()[0] - 1.0
+            })
+            .collect();
+        let (m, v) = stats(&reds[1000..]);
+        assert!(
+            m.abs() < 0.01 && (v.sqrt() / 0.03 - 1.0).abs() < 0.15,
+            "{m} {}",
+            v.sqrt()
+        );
+        // an Ornstein–Uhlenbeck wander: correlation e⁻¹ after its time constant
+        let lag = (WB_TIME_CONSTANT_S / dt) as usize;
+        let x = &reds[1000..];
+        let r = (0..x.len() - lag)
+            .map(|i| (x[i] - m) * (x[i + lag] - m))
+            .sum::<f64>()
+            / (x.len() - lag) as f64
+            / v;
+        assert!((r - (-1f64).exp()).abs() < 0.1, "r(τ) = {r}");
+    }
+
+    #[test]
     fn frames_drop_jitter_and_arrive_late_in_order() {
         let cfg = CameraRealism {
             drop_rate: 0.1,

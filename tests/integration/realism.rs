@@ -1,0 +1,99 @@
+//! The live set made real (`deploy/sim-real.toml`): the cameras' and the plant's realism of
+//! `deploy/rigs/sim-real.toml` at work in the running services, and the paper's Fig. 16
+//! hold flown and measured.
+
+use std::path::Path;
+
+use crate::util::{dualcam_in, heavy, repo, run_summary};
+
+/// The last JSON line of a service's log: its summary.
+fn service_summary(run: &Path, service: &str) -> serde_json::Value {
+    let path = run.join("logs").join(format!("{service}.log"));
+    let text = std::fs::read_to_string(&path).unwrap_or_default();
+    text.lines()
+        .rev()
+        .find_map(|l| serde_json::from_str(l.trim()).ok())
+        .unwrap_or_else(|| panic!("no summary line in {}:\n{text}", path.display()))
+}
+
+#[test]
+fn the_real_sim_set_flies_the_fig16_hold_with_the_errors_of_real_cameras() {
+    let _heavy = heavy();
+    let runs = tempfile::tempdir().unwrap();
+    let runs_arg = runs.path().to_str().unwrap();
+    let (ok, out, err) = dualcam_in(&[
+        "up",
+        "deploy/sim-real.toml",
+        "--duration",
+        "62",
+        "--record",
+        "--frames",
+        "none",
+        "--runs",
+        runs_arg,
+    ]);
+    assert!(ok, "{out}{err}");
+    let run = std::fs::read_dir(runs.path())
+        .unwrap()
+        .filter_map(Result::ok)
+        .map(|e| e.path())
+        .find(|p| p.is_dir())
+        .expect("the run directory");
+    let summary = run_summary(&run);
+    // the mission (take off, hold 40 s, land) flown to its end
+    let controller = service_summary(&run, "controller");
+    assert_eq!(controller["mission_done"], true, "{controller}\n{out}");
+    // the estimate is off by the calibration errors and the light: about a centimetre, not
+    // the 0.02 cm of the perfect cameras, and not lost
+    let err_cm = summary["tracking_error_cm_mean"].as_f64().unwrap();
+    assert!(
+        err_cm > 0.3 && err_cm < 5.0,
+        "pose error {err_cm} cm\n{summary}"
+    );
+    assert!(
+        summary["poses_compared"].as_u64().unwrap() > 800,
+        "{summary}"
+    );
+    for camera in ["camera-ground", "camera-onboard"] {
+        let s = service_summary(&run, camera);
+        let real = &s["realism"];
+        let (published, lost, delivered) = (
+            s["published"].as_u64().unwrap(),
+            real["lost"].as_u64().unwrap(),
+            real["delivered"].as_u64().unwrap(),
+        );
+        // every frame rendered was lost (1 %) or delivered, but for the few on their way at
+        // the end
+        assert!(lost > 0 && lost < published / 20, "{s}");
+        assert!(published - lost - delivered <= 3, "{s}");
+        // delivered after the rig's 35 ± 5 ms (and the render's own time)
+        let mean = real["delivery_ms"]["mean"].as_f64().unwrap();
+        assert!(mean > 34.0 && mean < 50.0, "delivery {mean} ms: {s}");
+        // the exposure loop and the white balance at work
+        assert!(real["exposure_gain"].as_f64().unwrap() > 0.0, "{s}");
+    }
+    // the hold as the paper measured it: where the vehicle truly was while hovering
+    let (ok, text, err) = dualcam_in(&[
+        "inspect",
+        "--json",
+        run.join("recording.mcap").to_str().unwrap(),
+    ]);
+    assert!(ok, "{text}{err}");
+    let v: serde_json::Value = serde_json::from_str(&text).unwrap();
+    let hold = &v["hold"];
+    assert!(hold["samples"].as_u64().unwrap() > 600, "{hold}");
+    assert!(hold["seconds"].as_f64().unwrap() > 35.0, "{hold}");
+    let z = hold["z_cm"]["mean"].as_f64().unwrap();
+    // the set-point is 1.2 m; the tether's weight holds it below
+    assert!(z > 95.0 && z < 120.0, "{hold}");
+    for axis in ["x_cm", "y_cm"] {
+        let (m, sd) = (
+            hold[axis]["mean"].as_f64().unwrap(),
+            hold[axis]["std"].as_f64().unwrap(),
+        );
+        // off by tens of centimetres at most, and never still: the gusts, the noise and the
+        // delay keep it moving
+        assert!(m.abs() < 40.0 && sd > 0.3 && sd < 20.0, "{axis}: {hold}");
+    }
+    assert!(repo().join("deploy/rigs/sim-real.toml").is_file());
+}
