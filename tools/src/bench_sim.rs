@@ -81,5 +81,62 @@ pub fn run(a: BenchSimArgs) -> anyhow::Result<()> {
         "bound from the step costs alone: {:.0}x real time",
         1e9 / ((plant_ns + ctrl_ns) * 1000.0)
     );
+    realistic_frames(a.reps)?;
+    Ok(())
+}
+
+/// The cost of a realistic camera frame (`deploy/rigs/sim-real.toml`: through the exposure,
+/// then the light path) against the plain render of the same pose, in the same run.
+fn realistic_frames(reps: u64) -> anyhow::Result<()> {
+    use dualcam_camera::model::{CameraId, body_pose};
+    use dualcam_camera::render::{Exposure, Motion, RenderConfig, Renderer};
+    use dualcam_camera::sensor::Sensor;
+    let rig = crate::sim::scenario_rig("deploy/rigs/sim-real.toml")?;
+    let real = &rig.sim.camera;
+    let body = body_pose([0.05, -0.03, 1.2], [0.2, 0.02, -0.01]);
+    let motion = Motion {
+        velocity: nalgebra::Vector3::new(0.3, -0.2, 0.05),
+        body_rates: nalgebra::Vector3::new(0.2, -0.1, 0.3),
+    };
+    let ex = Exposure {
+        start_s: 0.0,
+        exposure_s: real.exposure_ms * 1e-3,
+        readout_s: real.readout_ms * 1e-3,
+    };
+    let frames = 30u64;
+    for camera in [CameraId::Ground, CameraId::Onboard] {
+        let mut plain = Renderer::new(camera, rig.rig.clone(), RenderConfig::default());
+        let mut moving = Renderer::new(
+            camera,
+            rig.rig.clone(),
+            RenderConfig {
+                noise_std: 0.0,
+                ..RenderConfig::default()
+            },
+        );
+        let k = *rig.rig.intrinsics(camera);
+        let mut sensor = Sensor::new(real, k.width as usize, k.height as usize, 0);
+        let mut buf = vec![0u8; plain.frame_len()];
+        let base = median_ns(reps, frames, || {
+            black_box(plain.render(&body, &mut buf));
+        });
+        let blur = median_ns(reps, frames, || {
+            black_box(moving.render_moving(&body, &motion, &ex, &mut buf));
+        });
+        let mut t = 0.0;
+        let light = median_ns(reps, frames, || {
+            t += 0.05;
+            sensor.expose(&mut buf, t, 1.0);
+        });
+        println!(
+            "{} camera frame: plain render {:.2} ms; realistic: through the exposure {:.2} ms ({:.1}x), light path {:.2} ms, together {:.1}x the plain render",
+            camera.as_str(),
+            base * 1e-6,
+            blur * 1e-6,
+            blur / base,
+            light * 1e-6,
+            (blur + light) / base
+        );
+    }
     Ok(())
 }
