@@ -333,6 +333,10 @@ pub fn markdown(controllers: &[Row], methods: &[Row]) -> String {
         let _ = writeln!(md, "At {hz}: {}\n", verdict(&rows));
     }
     table(&mut md, "pose method (backstepping)", methods);
+    md.push_str(
+        "The live set's hold (`dualcam up deploy/sim-real.toml`, measured with `dualcam \
+         inspect`), with each pose method: `docs/sim-real-live.md`.\n",
+    );
     md
 }
 
