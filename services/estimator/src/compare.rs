@@ -349,6 +349,43 @@ mod tests {
     }
 
     #[test]
+    fn errors_name_the_blob_by_its_number_and_colour() {
+        let mut rng = rand::rngs::StdRng::seed_from_u64(9);
+        let setup = Setup::table1();
+        let good = observe(&setup, &path_pose(10, 50), Noise::NONE, &mut rng);
+        // without blob 3 (and 4): the four-point, linear and PnP methods lack points; the
+        // message names the first one missing, not blob 1, and by its colour too
+        let mut few = good.clone();
+        few.ground.retain(|o| o.number != 3 && o.number != 4);
+        let mut methods_short = vec![Method::FourPoint, Method::Linear];
+        #[cfg(feature = "opencv-pnp")]
+        methods_short.extend([Method::PnpIppe, Method::PnpSqpnp]);
+        for m in methods_short {
+            let e = estimate(m, &few, &setup).unwrap_err().to_string();
+            assert_eq!(e, "blob 3 (green) not seen by the ground camera", "{m:?}");
+        }
+        let mut no_onboard = good.clone();
+        no_onboard.onboard.clear();
+        let e = estimate(Method::TwoCamera, &no_onboard, &setup)
+            .unwrap_err()
+            .to_string();
+        assert_eq!(e, "blob 2 (magenta) not seen by the onboard camera");
+        let mut nan = good.clone();
+        let n = nan.ground[1].number;
+        nan.ground[1].u = f64::NAN;
+        let e = estimate(Method::Linear, &nan, &setup)
+            .unwrap_err()
+            .to_string();
+        let name = &setup.rig.layout.blob(n).unwrap().name;
+        assert!(
+            e.starts_with(&format!(
+                "observation of blob {n} ({name}) by the ground camera"
+            )),
+            "{e}"
+        );
+    }
+
+    #[test]
     fn missing_nan_and_degenerate_inputs_are_errors_not_poses() {
         let mut rng = rand::rngs::StdRng::seed_from_u64(9);
         let setup = Setup::table1();

@@ -25,23 +25,16 @@ pub fn estimate(obs: &Observations, rig: &Rig) -> Result<Pose, EstimateError> {
         };
         let r = ray(k, o, "ground")?;
         if o.area.is_nan() || o.area <= 0.0 {
-            return Err(EstimateError::BadInput {
-                camera: "ground",
-                number: n,
-                why: format!("area {} is not positive", o.area),
-            });
+            return Err(EstimateError::bad_input(
+                "ground",
+                n,
+                format!("area {} is not positive", o.area),
+            ));
         }
         seen.push((n, r, o.area));
     }
     if seen.len() < 3 {
-        return Err(EstimateError::Missing {
-            camera: "ground",
-            number: BODY_NUMBERS
-                .iter()
-                .copied()
-                .find(|n| !obs.ground.iter().any(|o| o.number == *n))
-                .unwrap_or(1),
-        });
+        return Err(EstimateError::missing("ground", crate::first_unseen(obs)));
     }
     let g = rig.ground_in_world;
     let body: Vec<Vector3<f64>> = seen

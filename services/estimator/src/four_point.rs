@@ -44,24 +44,20 @@ fn null_space(m: &DMatrix<f64>, dim: usize) -> (DMatrix<f64>, bool) {
 /// The four-point (linear N-point) estimate.
 pub fn estimate(obs: &Observations, rig: &Rig) -> Result<Pose, EstimateError> {
     let mut pts: Vec<(Vector3<f64>, Vector3<f64>)> = Vec::new();
+    // the paper number of each point, for the messages
+    let mut numbers: Vec<u8> = Vec::new();
     for &n in &BODY_NUMBERS {
         if let Some(o) = obs.ground.iter().find(|o| o.number == n) {
             pts.push((
                 body_point(rig, n).expect("a body blob"),
                 ray(&rig.ground, o, "ground")?,
             ));
+            numbers.push(n);
         }
     }
     let n = pts.len();
     if n < 4 {
-        return Err(EstimateError::Missing {
-            camera: "ground",
-            number: BODY_NUMBERS
-                .iter()
-                .copied()
-                .find(|k| !obs.ground.iter().any(|o| o.number == *k))
-                .unwrap_or(1),
-        });
+        return Err(EstimateError::missing("ground", crate::first_unseen(obs)));
     }
     // index of λᵢλⱼ (i ≤ j) in x̄; ρ is last
     let pair = |i: usize, j: usize| {
@@ -165,8 +161,10 @@ pub fn estimate(obs: &Observations, rig: &Rig) -> Result<Pose, EstimateError> {
     for (i, (l, p)) in pts.iter().enumerate() {
         let l2 = xbar[pair(i, i)];
         if l2.is_nan() || l2 <= 0.0 {
+            let n = numbers[i];
+            let name = rig.layout.blob(n).map_or("?", |b| b.name.as_str());
             return Err(EstimateError::Degenerate(format!(
-                "blob {i}: no positive depth"
+                "blob {n} ({name}): no positive depth"
             )));
         }
         body.push(*l);

@@ -232,13 +232,22 @@ impl Method {
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
 pub enum EstimateError {
     /// A blob the method needs was not seen.
-    #[error("blob {number} not seen by the {camera} camera")]
-    Missing { camera: &'static str, number: u8 },
+    #[error("blob {number}{} not seen by the {camera} camera", named(name))]
+    Missing {
+        camera: &'static str,
+        number: u8,
+        /// The blob's colour name in the rig's layout (empty until [`EstimateError::named`]).
+        name: String,
+    },
     /// An input is NaN, infinite or outside the image.
-    #[error("observation of blob {number} by the {camera} camera is not usable: {why}")]
+    #[error(
+        "observation of blob {number}{} by the {camera} camera is not usable: {why}",
+        named(name)
+    )]
     BadInput {
         camera: &'static str,
         number: u8,
+        name: String,
         why: String,
     },
     /// The geometry does not determine a pose (collinear rays, points behind a camera…).
@@ -254,11 +263,58 @@ pub enum EstimateError {
     HeadUnknown,
 }
 
+fn named(name: &str) -> String {
+    if name.is_empty() {
+        String::new()
+    } else {
+        format!(" ({name})")
+    }
+}
+
+impl EstimateError {
+    /// Blob `number` was not seen by `camera`.
+    pub fn missing(camera: &'static str, number: u8) -> Self {
+        Self::Missing {
+            camera,
+            number,
+            name: String::new(),
+        }
+    }
+
+    /// Blob `number`'s observation by `camera` is not usable.
+    pub fn bad_input(camera: &'static str, number: u8, why: impl Into<String>) -> Self {
+        Self::BadInput {
+            camera,
+            number,
+            name: String::new(),
+            why: why.into(),
+        }
+    }
+
+    /// The error with its blob named by `layout`'s colour name ("blob 1 (red)").
+    pub fn named(mut self, layout: &dualcam_model::camera::Layout) -> Self {
+        if let Self::Missing { number, name, .. } | Self::BadInput { number, name, .. } = &mut self
+            && let Some(b) = layout.blob(*number)
+        {
+            name.clone_from(&b.name);
+        }
+        self
+    }
+}
+
 /// The largest RMS reprojection error, over the ground camera's blobs, of an accepted pose, px.
 pub const MAX_RMS_PX: f64 = 40.0;
 
 /// Runs `method`.
 pub fn estimate(method: Method, obs: &Observations, setup: &Setup) -> Result<Pose, EstimateError> {
+    estimate_unnamed(method, obs, setup).map_err(|e| e.named(&setup.rig.layout))
+}
+
+fn estimate_unnamed(
+    method: Method,
+    obs: &Observations,
+    setup: &Setup,
+) -> Result<Pose, EstimateError> {
     let pose = match method {
         Method::TwoCamera => two_camera::estimate(obs, &setup.rig)?,
         Method::Direct => direct::estimate(obs, &setup.rig)?,
@@ -319,11 +375,7 @@ pub fn body_blobs(rig: &Rig) -> Vec<BlobSpec> {
 
 /// Checks an observation and returns its unit ray (camera frame).
 pub fn ray(k: &Intrinsics, o: &Obs, camera: &'static str) -> Result<Vector3<f64>, EstimateError> {
-    let bad = |why: &str| EstimateError::BadInput {
-        camera,
-        number: o.number,
-        why: why.into(),
-    };
+    let bad = |why: &str| EstimateError::bad_input(camera, o.number, why);
     if !(o.u.is_finite() && o.v.is_finite() && o.area.is_finite()) {
         return Err(bad("not a finite number"));
     }
@@ -352,7 +404,7 @@ pub fn rays_of(
             let o = seen
                 .iter()
                 .find(|o| o.number == n)
-                .ok_or(EstimateError::Missing { camera, number: n })?;
+                .ok_or(EstimateError::missing(camera, n))?;
             Ok((*o, ray(k, o, camera)?))
         })
         .collect()
@@ -370,6 +422,16 @@ pub fn predicted_area(k: &Intrinsics, radius: f64, c: &Vector3<f64>, n: &Vector3
 
 /// The numbers of the body blobs.
 pub const BODY_NUMBERS: [u8; 5] = [1, 3, 4, 5, 6];
+
+/// The first body blob the ground camera did not see (1 when it saw them all), for the
+/// error of a method that needs more of them.
+pub fn first_unseen(obs: &Observations) -> u8 {
+    BODY_NUMBERS
+        .iter()
+        .copied()
+        .find(|n| !obs.ground.iter().any(|o| o.number == *n))
+        .unwrap_or(1)
+}
 /// The numbers of the arm blobs.
 pub const ARM_NUMBERS: [u8; 4] = [3, 4, 5, 6];
 

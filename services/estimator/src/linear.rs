@@ -20,14 +20,7 @@ pub fn estimate(obs: &Observations, rig: &Rig) -> Result<Pose, EstimateError> {
         }
     }
     if pts.len() < 4 {
-        return Err(EstimateError::Missing {
-            camera: "ground",
-            number: BODY_NUMBERS
-                .iter()
-                .copied()
-                .find(|n| !obs.ground.iter().any(|o| o.number == *n))
-                .unwrap_or(1),
-        });
+        return Err(EstimateError::missing("ground", crate::first_unseen(obs)));
     }
     let mut a = DMatrix::zeros(2 * pts.len(), 9);
     for (i, (l, x)) in pts.iter().enumerate() {

@@ -36,10 +36,7 @@ pub fn estimate(obs: &Observations, rig: &Rig, solver: Solver) -> Result<Pose, E
         }
     }
     if object.len() < 4 {
-        return Err(EstimateError::Missing {
-            camera: "ground",
-            number: 1,
-        });
+        return Err(EstimateError::missing("ground", crate::first_unseen(obs)));
     }
     let k = &rig.ground;
     let a =

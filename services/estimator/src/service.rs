@@ -306,7 +306,9 @@ impl Estimator {
             self.summary.head_unknown += 1;
         }
         // every path passes the same check, which also gives the quality's residual
-        let result = result.and_then(|p| accept(&obs, rig, p));
+        let result = result
+            .and_then(|p| accept(&obs, rig, p))
+            .map_err(|e| e.named(&rig.layout));
         let mut est = PoseEstimate {
             trace,
             sim_time_ns: ground.sim_time_ns,

@@ -74,10 +74,7 @@ pub fn estimate(obs: &Observations, rig: &Rig) -> Result<Pose, EstimateError> {
         .onboard
         .iter()
         .find(|o| o.number == 2)
-        .ok_or(EstimateError::Missing {
-            camera: "onboard",
-            number: 2,
-        })?;
+        .ok_or(EstimateError::missing("onboard", 2))?;
     let w2 = ray(&rig.onboard, b2, "onboard")?;
     let arms: Vec<(u8, Vector3<f64>)> = ARM_NUMBERS
         .iter()
@@ -87,10 +84,7 @@ pub fn estimate(obs: &Observations, rig: &Rig) -> Result<Pose, EstimateError> {
         })
         .collect::<Result<_, _>>()?;
     if arms.is_empty() {
-        return Err(EstimateError::Missing {
-            camera: "ground",
-            number: 3,
-        });
+        return Err(EstimateError::missing("ground", 3));
     }
     let l1 = body_point(rig, 1).expect("blob 1 is on the body");
     let r_bc = rig.onboard_in_body.rotation;
