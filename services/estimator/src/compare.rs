@@ -386,6 +386,31 @@ mod tests {
     }
 
     #[test]
+    fn four_blobs_three_on_a_line_are_refused_by_the_planar_methods() {
+        let mut rng = rand::rngs::StdRng::seed_from_u64(9);
+        let setup = Setup::table1();
+        let good = observe(&setup, &path_pose(10, 50), Noise::NONE, &mut rng);
+        // blobs 1, 3 and 5 lie on the body's x axis: with blob 6 hidden, the four seen fix
+        // no homography (IPPE gave poses 47–52° wrong that reprojected within 40 px)
+        let mut line = good.clone();
+        line.ground.retain(|o| o.number != 6);
+        let mut planar = vec![Method::FourPoint, Method::Linear];
+        #[cfg(feature = "opencv-pnp")]
+        planar.extend([Method::PnpIppe, Method::PnpSqpnp]);
+        for m in planar.iter().copied() {
+            let e = estimate(m, &line, &setup).unwrap_err().to_string();
+            assert!(
+                e.contains("lie on one line (blobs 1 (red), 3 (green), 5 (yellow))"),
+                "{m:?}: {e}"
+            );
+            // all five: four of them (3, 4, 5, 6) have no three on a line
+            assert!(estimate(m, &good, &setup).is_ok(), "{m:?}");
+        }
+        // the two-camera method needs only blob 1, an arm blob and the on-board view
+        assert!(estimate(Method::TwoCamera, &line, &setup).is_ok());
+    }
+
+    #[test]
     fn missing_nan_and_degenerate_inputs_are_errors_not_poses() {
         let mut rng = rand::rngs::StdRng::seed_from_u64(9);
         let setup = Setup::table1();

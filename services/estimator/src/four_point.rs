@@ -59,6 +59,7 @@ pub fn estimate(obs: &Observations, rig: &Rig) -> Result<Pose, EstimateError> {
     if n < 4 {
         return Err(EstimateError::missing("ground", crate::first_unseen(obs)));
     }
+    crate::check_spread(rig, &crate::seen_body(obs))?;
     // index of λᵢλⱼ (i ≤ j) in x̄; ρ is last
     let pair = |i: usize, j: usize| {
         let (i, j) = (i.min(j), i.max(j));

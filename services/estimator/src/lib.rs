@@ -423,6 +423,77 @@ pub fn predicted_area(k: &Intrinsics, radius: f64, c: &Vector3<f64>, n: &Vector3
 /// The numbers of the body blobs.
 pub const BODY_NUMBERS: [u8; 5] = [1, 3, 4, 5, 6];
 
+/// How far off a line three blobs must be for a planar method: the apex's height over the
+/// longest side of their triangle (0: on a line; an equilateral triangle has 0.87).
+pub const MIN_SPREAD: f64 = 0.1;
+
+/// Checks that the body blobs `seen` (paper numbers, in the rig's layout) hold four of which
+/// no three lie near one line: what a homography (the PnP, four-point and linear methods)
+/// needs to fix a pose. With fewer, the pose is ambiguous however well it reprojects.
+pub fn check_spread(rig: &Rig, seen: &[u8]) -> Result<(), EstimateError> {
+    let pts: Vec<(u8, Vector3<f64>)> = seen
+        .iter()
+        .filter_map(|&n| body_point(rig, n).map(|p| (n, p)))
+        .collect();
+    let flat = |a: &Vector3<f64>, b: &Vector3<f64>, c: &Vector3<f64>| {
+        let long = (b - a)
+            .norm_squared()
+            .max((c - a).norm_squared())
+            .max((c - b).norm_squared());
+        if long <= 0.0 {
+            0.0
+        } else {
+            (b - a).cross(&(c - a)).norm() / long
+        }
+    };
+    let n = pts.len();
+    // the worst triple of the best four (the one to name when none will do)
+    let mut best: Option<(f64, [usize; 3])> = None;
+    for i in 0..n {
+        for j in i + 1..n {
+            for k in j + 1..n {
+                for l in k + 1..n {
+                    let worst = [[i, j, k], [i, j, l], [i, k, l], [j, k, l]]
+                        .into_iter()
+                        .map(|t| (flat(&pts[t[0]].1, &pts[t[1]].1, &pts[t[2]].1), t))
+                        .min_by(|a, b| a.0.total_cmp(&b.0));
+                    if let Some(w) = worst {
+                        if w.0 >= MIN_SPREAD {
+                            return Ok(());
+                        }
+                        if best.is_none_or(|b| w.0 > b.0) {
+                            best = Some(w);
+                        }
+                    }
+                }
+            }
+        }
+    }
+    let line = best.map_or_else(String::new, |(_, t)| {
+        let names: Vec<String> = t
+            .iter()
+            .map(|&i| {
+                let num = pts[i].0;
+                let name = rig.layout.blob(num).map_or("?", |b| b.name.as_str());
+                format!("{num} ({name})")
+            })
+            .collect();
+        format!(" (blobs {})", names.join(", "))
+    });
+    Err(EstimateError::Degenerate(format!(
+        "three of the blobs the ground camera saw lie on one line{line}: from them alone the pose is ambiguous; a planar method needs four blobs, no three on a line"
+    )))
+}
+
+/// The body blobs the ground camera saw (paper numbers, in order).
+pub fn seen_body(obs: &Observations) -> Vec<u8> {
+    BODY_NUMBERS
+        .iter()
+        .copied()
+        .filter(|n| obs.ground.iter().any(|o| o.number == *n))
+        .collect()
+}
+
 /// The first body blob the ground camera did not see (1 when it saw them all), for the
 /// error of a method that needs more of them.
 pub fn first_unseen(obs: &Observations) -> u8 {

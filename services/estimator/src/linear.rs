@@ -22,6 +22,7 @@ pub fn estimate(obs: &Observations, rig: &Rig) -> Result<Pose, EstimateError> {
     if pts.len() < 4 {
         return Err(EstimateError::missing("ground", crate::first_unseen(obs)));
     }
+    crate::check_spread(rig, &crate::seen_body(obs))?;
     let mut a = DMatrix::zeros(2 * pts.len(), 9);
     for (i, (l, x)) in pts.iter().enumerate() {
         let (px, py) = (l.x, l.y);

@@ -38,6 +38,7 @@ pub fn estimate(obs: &Observations, rig: &Rig, solver: Solver) -> Result<Pose, E
     if object.len() < 4 {
         return Err(EstimateError::missing("ground", crate::first_unseen(obs)));
     }
+    crate::check_spread(rig, &crate::seen_body(obs))?;
     let k = &rig.ground;
     let a =
         Mat::from_slice_2d(&[[k.fx, 0.0, k.cx], [0.0, k.fy, k.cy], [0.0, 0.0, 1.0]]).map_err(cv)?;
