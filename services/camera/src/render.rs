@@ -65,7 +65,8 @@ pub struct Exposure {
     pub readout_s: f64,
 }
 
-/// A moving disc at one instant of a row's exposure.
+/// A disc as the rays of its pixels see it (a moving disc: at one instant of a row's
+/// exposure).
 #[derive(Clone, Copy)]
 struct Instant {
     /// Centre, camera frame.
@@ -74,9 +75,45 @@ struct Instant {
     nrm: Vector3<f64>,
     /// n·c (NaN: facing away at this instant).
     nc: f64,
-    /// Radius².
-    r2: f64,
+    radius: f64,
     px_per_m: f64,
+}
+
+impl Instant {
+    /// The disc `d` with unit normal `nrm`, or `None` when it faces away from the camera or
+    /// lies behind it.
+    fn of(d: &Disc, nrm: Vector3<f64>, fx: f64) -> Option<Self> {
+        (nrm.dot(&(-d.centre)) > 0.0 && d.centre.z > 0.0).then(|| Self {
+            c: d.centre,
+            nrm,
+            nc: nrm.dot(&d.centre),
+            radius: d.radius,
+            px_per_m: fx / d.centre.z,
+        })
+    }
+
+    /// The coverage summed over the sub-pixel rays `offsets` of the pixel whose centre ray
+    /// is (nx, ny, 1): each ray in (1) or out (0), or on a `blur` px wide ramp.
+    fn cover(&self, nx: f32, ny: f32, offsets: &[Vector2<f64>], blur: f64) -> f64 {
+        let r2 = self.radius * self.radius;
+        let mut sum = 0.0;
+        for o in offsets {
+            let ray = Vector3::new(f64::from(nx) + o.x, f64::from(ny) + o.y, 1.0);
+            let den = self.nrm.dot(&ray);
+            if den >= 0.0 {
+                continue;
+            }
+            let q = ray * (self.nc / den);
+            let d2 = (q - self.c).norm_squared();
+            if blur > 0.0 {
+                let sd = (self.radius - d2.sqrt()) * self.px_per_m;
+                sum += (0.5 + sd / blur).clamp(0.0, 1.0);
+            } else if d2 <= r2 {
+                sum += 1.0;
+            }
+        }
+        sum
+    }
 }
 
 /// Settings of the simulated sensor.
@@ -583,22 +620,10 @@ impl Renderer {
         let c = d.centre;
         let nrm = d.normal.try_normalize(1e-12)?;
         // the coloured side must face the camera
-        if nrm.dot(&(-c)) <= 0.0 || c.z <= 0.0 {
-            return None;
-        }
+        let disc = Instant::of(d, nrm, self.k.fx)?;
         // the rim, projected, bounds the ellipse
         let [umin, vmin, umax, vmax] = self.rim_box(d, &nrm)?;
-        let pad = self.cfg.blur_px / 2.0 + 1.5;
-        let (w, h) = (f64::from(self.k.width), f64::from(self.k.height));
-        let x0 = (umin - pad).floor().max(0.0);
-        let y0 = (vmin - pad).floor().max(0.0);
-        let x1 = (umax + pad).ceil().min(w - 1.0);
-        let y1 = (vmax + pad).ceil().min(h - 1.0);
-        if x1 < x0 || y1 < y0 {
-            return None;
-        }
-        let (x0, y0) = (x0 as usize, y0 as usize);
-        let (bw, bh) = (x1 as usize - x0 + 1, y1 as usize - y0 + 1);
+        let (x0, y0, bw, bh) = self.pixel_box(&[umin, vmin, umax, vmax])?;
         // normalised coordinates vary almost linearly over a blob: d(norm)/d(pixel) at its
         // centre carries the sub-pixel ray offsets
         let uv0 = self.k.project(&c)?;
@@ -611,8 +636,6 @@ impl Renderer {
             })
             .collect();
         let nc = nrm.dot(&c);
-        let r2 = d.radius * d.radius;
-        let px_per_m = self.k.fx / c.z;
         let blur = self.cfg.blur_px;
         let mut coverage = vec![0f32; bw * bh];
         let width = self.k.width as usize;
@@ -681,40 +704,14 @@ impl Renderer {
                         }
                     }
                 }
-                let mut sum = 0.0;
-                for o in &offsets {
-                    let ray = Vector3::new(f64::from(nx) + o.x, f64::from(ny) + o.y, 1.0);
-                    let den = nrm.dot(&ray);
-                    if den >= 0.0 {
-                        continue;
-                    }
-                    let q = ray * (nc / den);
-                    let d2 = (q - c).norm_squared();
-                    if blur > 0.0 {
-                        let sd = (d.radius - d2.sqrt()) * px_per_m;
-                        sum += (0.5 + sd / blur).clamp(0.0, 1.0);
-                    } else if d2 <= r2 {
-                        sum += 1.0;
-                    }
-                }
+                let sum = disc.cover(nx, ny, &offsets, blur);
                 coverage[yy * bw + xx] = (sum / offsets.len() as f64) as f32;
             }
         }
         if coverage.iter().all(|&v| v == 0.0) {
             return None;
         }
-        // the outline against the image's edges (pixel centres run 0..w−1, so the image
-        // spans −0.5..w−0.5)
-        let edge = [umin + 0.5, vmin + 0.5, w - 0.5 - umax, h - 0.5 - vmax]
-            .into_iter()
-            .fold(f64::INFINITY, f64::min);
-        let clipped = if edge < -1.0 {
-            Some(BlobState::Clipped)
-        } else if edge < 2.0 + self.cfg.blur_px / 2.0 {
-            Some(BlobState::NearBorder)
-        } else {
-            None
-        };
+        let clipped = self.border_state(&[umin, vmin, umax, vmax]);
         Some(Footprint {
             disc: *d,
             x0,
@@ -724,6 +721,40 @@ impl Renderer {
             coverage,
             clipped,
         })
+    }
+
+    /// The pixels a rim's box [umin, vmin, umax, vmax] covers, with the edge blur and a margin,
+    /// inside the image: (x0, y0, width, height), or `None` when it misses the image.
+    fn pixel_box(&self, b: &[f64; 4]) -> Option<(usize, usize, usize, usize)> {
+        let [umin, vmin, umax, vmax] = *b;
+        let pad = self.cfg.blur_px / 2.0 + 1.5;
+        let (w, h) = (f64::from(self.k.width), f64::from(self.k.height));
+        let x0 = (umin - pad).floor().max(0.0);
+        let y0 = (vmin - pad).floor().max(0.0);
+        let x1 = (umax + pad).ceil().min(w - 1.0);
+        let y1 = (vmax + pad).ceil().min(h - 1.0);
+        if x1 < x0 || y1 < y0 {
+            return None;
+        }
+        let (x0, y0) = (x0 as usize, y0 as usize);
+        Some((x0, y0, x1 as usize - x0 + 1, y1 as usize - y0 + 1))
+    }
+
+    /// A rim's box against the image's edges (pixel centres run 0..w−1, so the image spans
+    /// −0.5..w−0.5): cut by it, near it, or clear (`None`).
+    fn border_state(&self, b: &[f64; 4]) -> Option<BlobState> {
+        let [umin, vmin, umax, vmax] = *b;
+        let (w, h) = (f64::from(self.k.width), f64::from(self.k.height));
+        let edge = [umin + 0.5, vmin + 0.5, w - 0.5 - umax, h - 0.5 - vmax]
+            .into_iter()
+            .fold(f64::INFINITY, f64::min);
+        if edge < -1.0 {
+            Some(BlobState::Clipped)
+        } else if edge < 2.0 + self.cfg.blur_px / 2.0 {
+            Some(BlobState::NearBorder)
+        } else {
+            None
+        }
     }
 
     /// The projected rim's bounding box [umin, vmin, umax, vmax], px.
@@ -799,7 +830,7 @@ impl Renderer {
         step: f64,
         ex: &Exposure,
     ) -> Option<Footprint> {
-        let (w, h) = (f64::from(self.k.width), f64::from(self.k.height));
+        let h = f64::from(self.k.height);
         let span = ex.readout_s + ex.exposure_s;
         // the box: every instant's rim
         let mut bb = [f64::MAX, f64::MAX, f64::MIN, f64::MIN];
@@ -809,7 +840,7 @@ impl Renderer {
             let Some(nrm) = d.normal.try_normalize(1e-12) else {
                 continue;
             };
-            if nrm.dot(&(-d.centre)) <= 0.0 || d.centre.z <= 0.0 {
+            if Instant::of(&d, nrm, self.k.fx).is_none() {
                 continue;
             }
             if let Some(b) = self.rim_box(&d, &nrm) {
@@ -825,17 +856,7 @@ impl Renderer {
         if !any {
             return None;
         }
-        let [umin, vmin, umax, vmax] = bb;
-        let pad = self.cfg.blur_px / 2.0 + 1.5;
-        let x0 = (umin - pad).floor().max(0.0);
-        let y0 = (vmin - pad).floor().max(0.0);
-        let x1 = (umax + pad).ceil().min(w - 1.0);
-        let y1 = (vmax + pad).ceil().min(h - 1.0);
-        if x1 < x0 || y1 < y0 {
-            return None;
-        }
-        let (x0, y0) = (x0 as usize, y0 as usize);
-        let (bw, bh) = (x1 as usize - x0 + 1, y1 as usize - y0 + 1);
+        let (x0, y0, bw, bh) = self.pixel_box(&bb)?;
         let d_mid = Self::disc_at(grid, step, i, span / 2.0);
         let uv_mid = self.k.project(&d_mid.centre)?;
         let jac = self.jacobian(&uv_mid)?;
@@ -873,34 +894,17 @@ impl Renderer {
         let width = self.k.width as usize;
         let mut coverage = vec![0f32; bw * bh];
         // per row, the disc at each instant
-        let mut at: Vec<Instant> = Vec::with_capacity(instants);
+        let mut at: Vec<Option<Instant>> = Vec::with_capacity(instants);
         for yy in 0..bh {
             let row = (y0 + yy) as f64;
             at.clear();
             for j in 0..instants {
                 let tau = row * line + (j as f64 + 0.5) / instants as f64 * ex.exposure_s;
                 let d = Self::disc_at(grid, step, i, tau);
-                let Some(nrm) = d.normal.try_normalize(1e-12) else {
-                    continue;
-                };
-                if nrm.dot(&(-d.centre)) <= 0.0 || d.centre.z <= 0.0 {
-                    // facing away at this instant: it adds nothing
-                    at.push(Instant {
-                        c: d.centre,
-                        nrm,
-                        nc: f64::NAN,
-                        r2: 0.0,
-                        px_per_m: 0.0,
-                    });
-                    continue;
+                // facing away at this instant, it adds nothing (but counts in the average)
+                if let Some(nrm) = d.normal.try_normalize(1e-12) {
+                    at.push(Instant::of(&d, nrm, self.k.fx));
                 }
-                at.push(Instant {
-                    c: d.centre,
-                    nrm,
-                    nc: nrm.dot(&d.centre),
-                    r2: d.radius * d.radius,
-                    px_per_m: self.k.fx / d.centre.z,
-                });
             }
             if at.is_empty() {
                 continue;
@@ -911,50 +915,18 @@ impl Renderer {
                 if !nx.is_finite() {
                     continue;
                 }
-                let mut sum = 0.0;
-                for &Instant {
-                    c,
-                    nrm,
-                    nc,
-                    r2,
-                    px_per_m,
-                } in &at
-                {
-                    if nc.is_nan() {
-                        continue;
-                    }
-                    for o in &offsets {
-                        let ray = Vector3::new(f64::from(nx) + o.x, f64::from(ny) + o.y, 1.0);
-                        let den = nrm.dot(&ray);
-                        if den >= 0.0 {
-                            continue;
-                        }
-                        let q = ray * (nc / den);
-                        let d2 = (q - c).norm_squared();
-                        if blur > 0.0 {
-                            let sd = (r2.sqrt() - d2.sqrt()) * px_per_m;
-                            sum += (0.5 + sd / blur).clamp(0.0, 1.0);
-                        } else if d2 <= r2 {
-                            sum += 1.0;
-                        }
-                    }
-                }
+                let sum: f64 = at
+                    .iter()
+                    .flatten()
+                    .map(|i| i.cover(nx, ny, &offsets, blur))
+                    .sum();
                 coverage[yy * bw + xx] = (sum / samples) as f32;
             }
         }
         if coverage.iter().all(|&v| v == 0.0) {
             return None;
         }
-        let edge = [umin + 0.5, vmin + 0.5, w - 0.5 - umax, h - 0.5 - vmax]
-            .into_iter()
-            .fold(f64::INFINITY, f64::min);
-        let clipped = if edge < -1.0 {
-            Some(BlobState::Clipped)
-        } else if edge < 2.0 + self.cfg.blur_px / 2.0 {
-            Some(BlobState::NearBorder)
-        } else {
-            None
-        };
+        let clipped = self.border_state(&bb);
         Some(Footprint {
             disc: d_mid,
             x0,
