@@ -245,6 +245,10 @@ impl Frame {
     }
 }
 
+/// [`Blob::flags`]: the region is a disc with a part cut away (partly occluded), so its
+/// centroid is not the disc's centre. Pose methods skip it.
+pub const BLOB_OCCLUDED: u8 = 1;
+
 /// One colour blob found by a tracker.
 #[derive(
     Debug,
@@ -257,11 +261,14 @@ impl Frame {
     serde::Deserialize,
     schemars::JsonSchema,
 )]
-#[type_name("dualcam::Blob@1")]
+#[type_name("dualcam::Blob@2")]
 #[repr(C)]
 pub struct Blob {
     /// Colour class index (0..32) of the colour table.
     pub class: u8,
+    /// [`BLOB_OCCLUDED`] and future flags (0 in recordings older than `Blob@2`).
+    #[serde(default)]
+    pub flags: u8,
     /// Sub-pixel centroid column, pixels from the left edge of the image.
     pub u: f32,
     /// Sub-pixel centroid row, pixels from the top edge.
@@ -284,7 +291,7 @@ pub struct Blob {
     serde::Deserialize,
     schemars::JsonSchema,
 )]
-#[type_name("dualcam::BlobList@2")]
+#[type_name("dualcam::BlobList@3")]
 #[repr(C)]
 pub struct BlobList {
     /// Which camera's frame these come from ([`CameraId`] as u8).

@@ -416,7 +416,7 @@ fn a_colour_table_is_built_from_labelled_image_rectangles() {
         ],
     );
     assert_eq!(code, Some(1));
-    assert!(err.contains("outside the 640x480 image"), "{err}");
+    assert!(err.contains("outside the 640x480 frame"), "{err}");
 }
 
 /// Runs `dualcam track INPUT --camera CAMERA` with the sim table; returns its stdout.

@@ -4,12 +4,20 @@
 //! - `--sim`: the samples are the pixels the simulated cameras render wholly inside each blob,
 //!   over random poses of the working volume, for each lighting gain given, with sensor
 //!   noise. This is how `deploy/colors/sim.txt` is made.
-//! - `--sample CLASS:IMAGE:X,Y,W,H` (repeatable): the pixels of a rectangle of an image file
-//!   (any format OpenCV reads), converted to the cameras' YUV (BT.601 limited range).
+//! - `--labels FILE.toml`: labelled regions of frames of videos or of images (see
+//!   [`Label`]): a rectangle or a circle inside one blob, each in its lighting level.
+//! - `--sample CLASS:FILE[#FRAME]:X,Y,W,H` or `CLASS:FILE[#FRAME]:@X,Y,R` (repeatable): one
+//!   such region on the command line.
 //!
-//! It prints, per class, the share of its own samples the table takes and the share of each
-//! other class's samples it wrongly takes, and for `--sim` the false-positive rate on
-//! background pixels.
+//! Labelled frames are read as the camera service reads a `file:` source (YUYV, the chroma of
+//! a pixel pair shared), so the samples are what the tracker will see. The samples of one
+//! file and frame (or of the `level` a label names) are one lighting level; between the
+//! levels each class takes every value from its lowest to its highest (interpolation), so no
+//! hole opens between sampled brightnesses (`--no-interpolate` keeps only the values seen).
+//!
+//! It prints, per class, the share of its own samples the table takes, the share of each
+//! other class's samples it wrongly takes, and the gaps between the levels (filled or not),
+//! and for `--sim` the false-positive rate on background pixels.
 
 use std::path::PathBuf;
 
@@ -17,7 +25,9 @@ use anyhow::{Context, bail};
 use clap::Args;
 use dualcam_camera::model::{CameraId, Rig, body_pose, random_pose};
 use dualcam_camera::render::{RenderConfig, Renderer};
-use dualcam_tracker::table::{BuildOptions, ClassSamples, ColorTable, build};
+use dualcam_tracker::table::{BuildOptions, BuildReport, ClassSamples, ColorTable, build};
+
+pub mod labels;
 use rand::{Rng, SeedableRng};
 
 /// Arguments of `dualcam colortable`.
@@ -35,9 +45,17 @@ pub struct ColortableArgs {
     /// Sensor noise for --sim (code values).
     #[arg(long, default_value_t = 2.0)]
     pub noise: f64,
-    /// Samples from an image: CLASS:IMAGE:X,Y,W,H (a rectangle inside one blob).
+    /// A labelled region: CLASS:FILE[#FRAME]:X,Y,W,H (a rectangle) or CLASS:FILE[#FRAME]:@X,Y,R
+    /// (a circle) inside one blob of an image or of a video's frame (0-based).
     #[arg(long)]
     pub sample: Vec<String>,
+    /// A TOML file of labelled regions ([[label]] class, file, frame, rect or circle, level).
+    #[arg(long)]
+    pub labels: Option<PathBuf>,
+    /// Keep only the values seen: no interpolation between the lighting levels (the gaps are
+    /// still reported).
+    #[arg(long)]
+    pub no_interpolate: bool,
     /// Margin added around the values seen, code values.
     #[arg(long, default_value_t = 6)]
     pub margin: u8,
@@ -70,7 +88,7 @@ pub fn sim_samples(
         .iter()
         .map(|b| ClassSamples {
             name: b.name.clone(),
-            yuv: Vec::new(),
+            levels: Vec::new(),
         })
         .collect();
     let mut background = Vec::new();
@@ -109,7 +127,7 @@ pub fn sim_samples(
                     // both pixels of a pair must be inside for its chroma to be the blob's
                     let mate = labels[i ^ 1];
                     if l != 0 && mate == l {
-                        samples[l as usize - 1].yuv.push((y, u, v));
+                        samples[l as usize - 1].level(li).push((y, u, v));
                     } else if l == 0 && mate == 0 && i % 97 == 0 && (i % w) > 2 {
                         background.push((y, u, v));
                     }
@@ -121,57 +139,74 @@ pub fn sim_samples(
     (samples, background)
 }
 
-fn image_samples(specs: &[String]) -> anyhow::Result<Vec<ClassSamples>> {
-    use opencv::prelude::*;
-    let mut out: Vec<ClassSamples> = Vec::new();
-    for spec in specs {
-        let mut parts = spec.splitn(3, ':');
-        let (Some(class), Some(image), Some(rect)) = (parts.next(), parts.next(), parts.next())
-        else {
-            bail!("--sample {spec:?}: write CLASS:IMAGE:X,Y,W,H");
-        };
-        let nums: Vec<i32> = rect
-            .split(',')
-            .map(|v| v.trim().parse::<i32>())
-            .collect::<Result<_, _>>()
-            .with_context(|| format!("--sample {spec:?}: X,Y,W,H must be whole numbers"))?;
-        let [x, y, w, h] = nums[..] else {
-            bail!("--sample {spec:?}: the rectangle needs four numbers X,Y,W,H");
-        };
-        let img = opencv::imgcodecs::imread(image, opencv::imgcodecs::IMREAD_COLOR)
-            .with_context(|| format!("--sample {spec:?}: reading {image}"))?;
-        if img.empty() {
-            bail!("--sample {spec:?}: {image} is not an image OpenCV can read");
-        }
-        let (iw, ih) = (img.cols(), img.rows());
-        if w <= 0 || h <= 0 || x < 0 || y < 0 || x + w > iw || y + h > ih {
-            bail!("--sample {spec:?}: the rectangle is outside the {iw}x{ih} image");
-        }
-        let entry = match out.iter_mut().position(|c| c.name == class) {
-            Some(i) => &mut out[i],
-            None => {
-                out.push(ClassSamples {
-                    name: class.into(),
-                    yuv: Vec::new(),
-                });
-                out.last_mut().expect("just pushed")
+/// The build's report: per class its samples and levels, the share taken, the share of the
+/// other classes' samples it takes, and its gaps between levels.
+pub fn describe(samples: &[ClassSamples], report: &BuildReport) -> String {
+    use std::fmt::Write as _;
+    let mut out = format!(
+        "{:<10} {:>9} {:>6} {:>7}  taken from the other classes\n",
+        "class", "samples", "levels", "taken"
+    );
+    for (i, s) in samples.iter().enumerate() {
+        let others: Vec<String> = samples
+            .iter()
+            .enumerate()
+            .filter(|(j, _)| *j != i)
+            .map(|(j, o)| format!("{} {:.4}", o.name, report.confusion[j][i]))
+            .collect();
+        let levels = s.levels.iter().filter(|l| !l.is_empty()).count();
+        let _ = writeln!(
+            out,
+            "{:<10} {:>9} {:>6} {:>7.4}  {}",
+            s.name,
+            s.len(),
+            levels,
+            report.confusion[i][i],
+            others.join(", ")
+        );
+    }
+    for (i, s) in samples.iter().enumerate() {
+        let light: Vec<String> = report.light[i].iter().map(|l| format!("{l:.2}")).collect();
+        let (gaps, holes) = (report.gaps_text(i), report.holes_text(i));
+        let _ = write!(
+            out,
+            "{}: levels lit {} (relative to the dimmest)",
+            s.name,
+            light.join(", ")
+        );
+        match (gaps.is_empty(), holes.is_empty()) {
+            (true, _) => {
+                let _ = writeln!(out, "; no gap between them");
             }
-        };
-        for row in y..y + h {
-            let line: &[opencv::core::Vec3b] = img.at_row(row)?;
-            for px in &line[x as usize..(x + w) as usize] {
-                let c = dualcam_camera::model::Rgb(px[2], px[1], px[0]);
-                entry.yuv.push(dualcam_camera::yuv::rgb_to_yuv(c));
+            (false, true) => {
+                let _ = writeln!(
+                    out,
+                    "; the gaps between them ({gaps}) filled by interpolation"
+                );
+            }
+            (false, false) => {
+                let _ = writeln!(
+                    out,
+                    "; HOLES {holes} (of the gaps {gaps}): lighting there is not taken; sample a level in between{}",
+                    if gaps == holes {
+                        " or drop --no-interpolate"
+                    } else {
+                        ""
+                    }
+                );
             }
         }
     }
-    Ok(out)
+    out
 }
 
 /// Runs `dualcam colortable`.
 pub fn run(a: ColortableArgs) -> anyhow::Result<()> {
-    if a.sim != a.sample.is_empty() {
-        bail!("give either --sim or one or more --sample CLASS:IMAGE:X,Y,W,H");
+    let labelled = !a.sample.is_empty() || a.labels.is_some();
+    if a.sim == labelled {
+        bail!(
+            "give either --sim, or --labels FILE.toml and/or --sample CLASS:FILE[#FRAME]:X,Y,W,H"
+        );
     }
     if a.lighting.iter().any(|g| !(g.is_finite() && *g > 0.0)) {
         bail!(
@@ -190,37 +225,41 @@ pub fn run(a: ColortableArgs) -> anyhow::Result<()> {
             ),
         )
     } else {
+        let mut labels = Vec::new();
+        if let Some(path) = &a.labels {
+            labels.extend(labels::load(path)?);
+        }
+        for spec in &a.sample {
+            labels.push(labels::Label::parse_spec(spec)?);
+        }
+        let mut from: Vec<String> = a
+            .labels
+            .iter()
+            .map(|p| format!("--labels {}", p.display()))
+            .collect();
+        from.extend(a.sample.iter().map(|s| format!("--sample {s}")));
         (
-            image_samples(&a.sample)?,
+            labels::samples(&labels)?,
             Vec::new(),
-            format!("built by `dualcam colortable` from {}", a.sample.join(" ")),
+            format!(
+                "built by `dualcam colortable` from {}{}",
+                from.join(" "),
+                if a.no_interpolate {
+                    " --no-interpolate"
+                } else {
+                    ""
+                }
+            ),
         )
     };
     let opt = BuildOptions {
         margin: a.margin,
         min_area: a.min_area,
+        interpolate: !a.no_interpolate,
         ..BuildOptions::default()
     };
-    let (table, confusion) = build(&samples, opt).map_err(anyhow::Error::msg)?;
-    println!(
-        "{:<10} {:>9} {:>7}  taken from the other classes",
-        "class", "samples", "taken"
-    );
-    for (i, s) in samples.iter().enumerate() {
-        let others: Vec<String> = samples
-            .iter()
-            .enumerate()
-            .filter(|(j, _)| *j != i)
-            .map(|(j, o)| format!("{} {:.4}", o.name, confusion[j][i]))
-            .collect();
-        println!(
-            "{:<10} {:>9} {:>7.4}  {}",
-            s.name,
-            s.yuv.len(),
-            confusion[i][i],
-            others.join(", ")
-        );
-    }
+    let (table, report) = build(&samples, opt).map_err(anyhow::Error::msg)?;
+    print!("{}", describe(&samples, &report));
     if !background.is_empty() {
         let fp = background
             .iter()

@@ -12,8 +12,11 @@ mod bench_sim;
 mod bench_supervisor;
 mod bench_tracker;
 mod bench_view;
+mod calibrate;
 mod colortable;
 mod control;
+#[cfg(test)]
+mod drawn;
 mod estimate;
 mod head;
 mod inspect;
@@ -65,6 +68,9 @@ enum Cmd {
     Sim(sim::SimArgs),
     /// Build a colour table from labelled samples (simulated frames or image rectangles).
     Colortable(colortable::ColortableArgs),
+    /// Calibrate a camera from a chessboard: intrinsics (OpenCV and ROS YAML, the rig's
+    /// section), its pose from a board at a known place, or read a calibration.
+    Calibrate(calibrate::CalibrateArgs),
     /// Track colour blobs in videos or images; one JSON line per frame.
     Track(track::TrackArgs),
     /// Reproduce Table 1 and Fig. 12: every pose method on the same noisy observations.
@@ -149,6 +155,7 @@ fn main() -> ExitCode {
         Cmd::PoseCompare(a) => pose_compare::run(a),
         Cmd::Track(a) => track::run(a),
         Cmd::Colortable(a) => colortable::run(a),
+        Cmd::Calibrate(a) => calibrate::run(a),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

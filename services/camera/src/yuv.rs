@@ -2,30 +2,9 @@
 //! encoding V4L2 cameras deliver in YUYV and the one OpenCV's `COLOR_YUV2BGR_YUYV` decodes.
 //! YUYV packs two pixels in four bytes: Y0 U Y1 V, the pair sharing U and V.
 
+pub use dualcam_model::color::{rgb_to_yuv, yuv_to_rgb};
+
 use crate::model::Rgb;
-
-/// RGB to (Y, U, V), BT.601 limited range, rounded.
-pub fn rgb_to_yuv(c: Rgb) -> (u8, u8, u8) {
-    let (r, g, b) = (f64::from(c.0), f64::from(c.1), f64::from(c.2));
-    let y = 16.0 + (65.481 * r + 128.553 * g + 24.966 * b) / 255.0;
-    let u = 128.0 + (-37.797 * r - 74.203 * g + 112.0 * b) / 255.0;
-    let v = 128.0 + (112.0 * r - 93.786 * g - 18.214 * b) / 255.0;
-    let q = |x: f64| x.round().clamp(0.0, 255.0) as u8;
-    (q(y), q(u), q(v))
-}
-
-/// (Y, U, V) BT.601 limited range to RGB, rounded and clamped.
-pub fn yuv_to_rgb(y: u8, u: u8, v: u8) -> Rgb {
-    let y = (f64::from(y) - 16.0) * 1.164_383;
-    let u = f64::from(u) - 128.0;
-    let v = f64::from(v) - 128.0;
-    let q = |x: f64| x.round().clamp(0.0, 255.0) as u8;
-    Rgb(
-        q(y + 1.596_027 * v),
-        q(y - 0.391_762 * u - 0.812_968 * v),
-        q(y + 2.017_232 * u),
-    )
-}
 
 /// Converts a packed BGR image (`width`×`height`, rows of `3·width` bytes) to YUYV in `out`
 /// (`2·width·height` bytes). `width` must be even.
@@ -107,25 +86,5 @@ mod tests {
         assert!(out.is_empty());
         yuyv_to_rgb_half(&img, 4, 4, 8, &mut out);
         assert_eq!(out.len(), 6);
-    }
-
-    #[test]
-    fn known_values_and_round_trip() {
-        assert_eq!(rgb_to_yuv(Rgb(0, 0, 0)), (16, 128, 128));
-        assert_eq!(rgb_to_yuv(Rgb(255, 255, 255)), (235, 128, 128));
-        // pure red: the BT.601 reference values
-        assert_eq!(rgb_to_yuv(Rgb(255, 0, 0)), (81, 90, 240));
-        for c in [
-            Rgb(215, 35, 35),
-            Rgb(40, 175, 50),
-            Rgb(35, 70, 215),
-            Rgb(128, 128, 128),
-        ] {
-            let (y, u, v) = rgb_to_yuv(c);
-            let back = yuv_to_rgb(y, u, v);
-            for (a, b) in [(c.0, back.0), (c.1, back.1), (c.2, back.2)] {
-                assert!(a.abs_diff(b) <= 2, "{c:?} → {back:?}");
-            }
-        }
     }
 }

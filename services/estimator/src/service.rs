@@ -25,7 +25,7 @@
 use std::collections::VecDeque;
 use std::time::Duration;
 
-use dualcam_ipc::{BlobList, CameraId, PoseEstimate, PoseMethod, names};
+use dualcam_ipc::{BLOB_OCCLUDED, BlobList, CameraId, PoseEstimate, PoseMethod, names};
 use dualcam_model::filter::AlphaBeta;
 use dualcam_model::rig::RigArg;
 use dualcam_runtime::args::finite_in;
@@ -74,6 +74,8 @@ pub struct EstimatorSummary {
     pub invalid: u64,
     pub paired: u64,
     pub fallback: u64,
+    /// Blobs left out because their tracker flagged them as partly occluded.
+    pub occluded_skipped: u64,
     /// Ground lists of a camera on a pan/tilt head whose angles were not known (the head
     /// lost, or not answering yet): no pose is made from them.
     pub head_unknown: u64,
@@ -83,11 +85,12 @@ pub struct EstimatorSummary {
     pub times: StageTimes,
 }
 
-/// Blob list → observations of one camera.
+/// Blob list → observations of one camera. Blobs the tracker flagged as partly occluded
+/// ([`BLOB_OCCLUDED`]) are left out: their centroids are not the discs' centres.
 pub fn observations_of(list: &BlobList) -> Vec<Obs> {
     list.blobs()
         .iter()
-        .filter(|b| b.class < 6)
+        .filter(|b| b.class < 6 && b.flags & BLOB_OCCLUDED == 0)
         .map(|b| Obs {
             number: b.class + 1,
             u: f64::from(b.u),
@@ -254,6 +257,13 @@ impl Estimator {
 
     fn make(&mut self, ground: &BlobList, onboard: Option<&BlobList>) -> PoseEstimate {
         let t0 = now_ns();
+        let flagged = |l: &BlobList| {
+            l.blobs()
+                .iter()
+                .filter(|b| b.flags & BLOB_OCCLUDED != 0)
+                .count() as u64
+        };
+        self.summary.occluded_skipped += flagged(ground) + onboard.map_or(0, flagged);
         let obs = Observations {
             ground: observations_of(ground),
             onboard: onboard.map(observations_of).unwrap_or_default(),
@@ -266,7 +276,9 @@ impl Estimator {
         // view) says nothing the two-camera methods can use: the ground camera alone
         let onboard = onboard.filter(|o| {
             !matches!(self.method, Method::TwoCamera | Method::Joint)
-                || o.blobs().iter().any(|b| b.class == 1)
+                || o.blobs()
+                    .iter()
+                    .any(|b| b.class == 1 && b.flags & BLOB_OCCLUDED == 0)
         });
         // a ground camera on a head: pointed where the head measured it at this capture
         let head_known = self.setup.rig.head.is_none() || ground.head.known();
@@ -533,6 +545,7 @@ mod tests {
                 v: o.v as f32,
                 area: o.area.round() as u32,
                 bbox: [0; 4],
+                flags: 0,
             };
         }
         BlobList {
@@ -564,6 +577,31 @@ mod tests {
             (out[0].valid, out[0].fallback, out[0].method),
             (1, 1, PoseMethod::Linear as u8)
         );
+    }
+
+    #[test]
+    fn blobs_flagged_as_occluded_are_left_out_and_counted() {
+        // blob 2 flagged in the on-board list: as if it were not seen, the ground camera alone
+        let mut e = estimator(Pairing::Seq);
+        let (g, mut o) = lists(1, 1_000_000_000, 0);
+        let two = o.blobs().iter().position(|b| b.class == 1).unwrap();
+        o.blobs[two].flags = BLOB_OCCLUDED;
+        assert!(observations_of(&o).iter().all(|ob| ob.number != 2));
+        assert!(e.on_onboard(&o, 1_000_000_000).is_empty());
+        let out = e.on_ground(&g, 1_000_100_000);
+        assert_eq!((out[0].valid, out[0].fallback), (1, 1));
+        // a flagged ground blob (3, under an arm): the pose is made from the others, and
+        // each skip is counted
+        let (mut g, o) = lists(2, 2_000_000_000, 0);
+        let three = g.blobs().iter().position(|b| b.class == 2).unwrap();
+        g.blobs[three].flags = BLOB_OCCLUDED;
+        let number = 3;
+        assert!(observations_of(&g).iter().all(|ob| ob.number != number));
+        assert_eq!(observations_of(&g).len() + 1, g.count as usize);
+        e.on_onboard(&o, 2_000_000_000);
+        let out = e.on_ground(&g, 2_000_100_000);
+        assert_eq!((out.len(), out[0].valid, out[0].fallback), (1, 1, 0));
+        assert_eq!(e.summary.occluded_skipped, 2);
     }
 
     #[test]

@@ -6,6 +6,7 @@
 //! - [`frames`]: rotations and Euler angles (W: z up; B: the body, z up);
 //! - [`head`]: the ground camera's pan/tilt head: its geometry, its angles at a capture;
 //! - [`camera`]: the camera model (intrinsics, distortion, mounting) and the blob layout;
+//! - [`color`]: BT.601 colour conversions and relighting a pixel;
 //! - [`estimate`]: what a controller knows of the vehicle;
 //! - [`limits`]: the input limits of eq. (32);
 //! - [`filter`]: the α–β filter of the estimator's velocities;
@@ -15,6 +16,7 @@
 //! - [`config`]: the one TOML loader (kebab-case keys, errors with file, line and key).
 
 pub mod camera;
+pub mod color;
 pub mod config;
 pub mod estimate;
 pub mod filter;

@@ -341,6 +341,11 @@ pub trait Service: Sized {
     /// single value parser can make, files read, devices opened. A refusal here leaves
     /// nothing behind in shared memory.
     fn start(args: &ArgsOf<Self>) -> anyhow::Result<Self>;
+    /// The checks of [`Self::start`] that need no device and no time (files read and
+    /// matched), run by `<binary> --ports` and so by `dualcam up --dry-run`.
+    fn check(_args: &ArgsOf<Self>) -> anyhow::Result<()> {
+        Ok(())
+    }
     /// Runs once the node and the ports are open, before the loop (a start-up that waits on
     /// a peer).
     fn opened(&mut self, _ports: &Self::Ports, _actor: &Actor) -> anyhow::Result<()> {
@@ -443,7 +448,8 @@ pub fn main<S: Service>() -> ExitCode {
         Err(e) => e.exit(),
     };
     if cli.common.ports {
-        return crate::finish(S::BINARY, Ok(S::Ports::declare(&cli.args)));
+        let declared = S::check(&cli.args).map(|()| S::Ports::declare(&cli.args));
+        return crate::finish(S::BINARY, declared);
     }
     crate::finish(S::BINARY, run::<S>(&cli.common, cli.args))
 }

@@ -168,6 +168,8 @@ impl Baseline {
                         (top + bh - 1) as u16,
                     ],
                     fill: f64::NAN,
+                    asymmetry: f64::NAN,
+                    occluded: false,
                 });
             }
             found.sort_by_key(|r| std::cmp::Reverse(r.area));

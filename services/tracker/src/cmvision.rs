@@ -13,10 +13,24 @@
 //! A pixel in several classes counts for the lowest-numbered one. Nothing allocates per frame
 //! once the buffers have grown to the frame's needs.
 
-use dualcam_ipc::{Blob, MAX_BLOBS, PIXEL_FORMAT_YUYV};
+use dualcam_ipc::{BLOB_OCCLUDED, Blob, MAX_BLOBS, PIXEL_FORMAT_YUYV};
 
 use crate::prefilter::Prefilter;
 use crate::table::ColorTable;
+
+/// The default [`TrackerConfig::max_asymmetry`]. A region is flagged as occluded when its
+/// [`asymmetry`] is above this plus [`PIXEL_ASYMMETRY`]/√area: a whole disc's own pixel grid
+/// makes it asymmetric by up to about 7/area^0.75 (0.52 at r = 3 px, 0.20 at 6 px, 0.066 at
+/// 12 px, 0.014 at 40 px), and the bound stays above that at every radius of 2.5–40 px.
+/// The rest is for the background: a disc drawn by OpenCV on a textured background, blurred,
+/// has its anti-aliased edge pixels taken or not by what lies behind them, up to 0.12 above
+/// the pixel term (its centroid then up to 0.8 px off). A disc cut by a chord at 0.6 r from
+/// its centre (its centroid 0.13 r off) is flagged from r = 8 px, one cut at 0.8 r (0.048 r
+/// off) at r = 40 px (see the tests here and in `dualcam`'s `drawn`).
+pub const MAX_ASYMMETRY: f64 = 0.2;
+
+/// The pixel-grid term of the occlusion bound: [`MAX_ASYMMETRY`] + this/√area.
+pub const PIXEL_ASYMMETRY: f64 = 3.5;
 
 /// Tracker settings.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -32,6 +46,9 @@ pub struct TrackerConfig {
     /// normal is 1.6 times longer than wide; beyond that (or for two blobs of one colour
     /// run together) the centroid is no longer the disc's centre.
     pub max_aspect: f64,
+    /// Largest [`asymmetry`] of a large region not flagged as occluded; the bound grows by
+    /// [`PIXEL_ASYMMETRY`]/√area for small ones (0 disables the flag).
+    pub max_asymmetry: f64,
 }
 
 impl Default for TrackerConfig {
@@ -41,6 +58,7 @@ impl Default for TrackerConfig {
             reject_border: true,
             shape_tolerance: 0.10,
             max_aspect: 1.6,
+            max_asymmetry: MAX_ASYMMETRY,
         }
     }
 }
@@ -70,6 +88,12 @@ pub struct Region {
     pub bbox: [u16; 4],
     /// Area over the area of the ellipse of the same second moments (1 for a filled ellipse).
     pub fill: f64,
+    /// Departure from central symmetry ([`asymmetry`]; 0 for an ellipse).
+    pub asymmetry: f64,
+    /// The region is an ellipse with a part cut away: a disc partly hidden by something in
+    /// front of it, or partly outside its colour's range. Its centroid is not the disc's
+    /// centre, so it is listed with [`BLOB_OCCLUDED`] set and the estimator does not use it.
+    pub occluded: bool,
 }
 
 impl Region {
@@ -81,6 +105,7 @@ impl Region {
             v: self.v as f32,
             area: self.area,
             bbox: self.bbox,
+            flags: if self.occluded { BLOB_OCCLUDED } else { 0 },
         }
     }
 }
@@ -101,6 +126,10 @@ struct Acc {
     sxx: u64,
     syy: u64,
     sxy: u64,
+    sxxx: u64,
+    sxxy: u64,
+    sxyy: u64,
+    syyy: u64,
     x0: u16,
     y0: u16,
     x1: u16,
@@ -115,6 +144,8 @@ pub struct FrameStats {
     pub rejected_small: usize,
     pub rejected_border: usize,
     pub rejected_shape: usize,
+    /// Regions kept but flagged as partly occluded.
+    pub flagged_occluded: usize,
 }
 
 /// The tracker: a colour table and reusable buffers.
@@ -143,6 +174,62 @@ fn find(parent: &mut [u32], mut i: u32) -> u32 {
 /// Sum of x² for x in 0..=n.
 fn sq_sum(n: u64) -> u64 {
     n * (n + 1) * (2 * n + 1) / 6
+}
+
+/// Sum of x³ for x in 0..=n.
+fn cube_sum(n: u64) -> u64 {
+    let t = n * (n + 1) / 2;
+    t * t
+}
+
+/// How far a region is from central symmetry, from its second central moments `cov`
+/// (xx, yy, xy, pixel extent included) and third central moments `third` (xxx, xxy, xyy,
+/// yyy): once the region is whitened (z = Σ^(-1/2)·(p − μ), as a complex number), the length
+/// of its first and third circular harmonics E[z·|z|²] and E[z³] together.
+///
+/// It is 0 for any centrally symmetric shape, and it is unchanged by an affine map.  So a
+/// disc has 0 whatever its size and slant, and so do an ellipse, a motion-blurred disc and a
+/// sheared one.  A disc with a part cut away by an occluder does not: a disc cut by a chord
+/// at 0.9 r from its centre gives 0.12 (its centroid 0.018 r off), at 0.8 r 0.28 (0.048 r
+/// off), at 0.6 r 0.59 (0.13 r off), and half a disc 1.2 (0.42 r off).
+pub fn asymmetry(cov: [f64; 3], third: [f64; 4]) -> f64 {
+    let [cxx, cyy, cxy] = cov;
+    // Σ^(-1/2) from Σ's eigen-decomposition
+    let half = (cxx + cyy) / 2.0;
+    let spread = (((cxx - cyy) / 2.0).powi(2) + cxy * cxy).sqrt();
+    let (l1, l2) = (half + spread, half - spread);
+    if l2.is_nan() || l2 <= 1e-12 {
+        return f64::INFINITY;
+    }
+    let theta = 0.5 * (2.0 * cxy).atan2(cxx - cyy);
+    let (c, s) = (theta.cos(), theta.sin());
+    let (a, b) = (1.0 / l1.sqrt(), 1.0 / l2.sqrt());
+    let w = [
+        [a * c * c + b * s * s, (a - b) * c * s],
+        [(a - b) * c * s, a * s * s + b * c * c],
+    ];
+    let t = |i: usize, j: usize, k: usize| third[i + j + k];
+    let mut out = [[[0.0f64; 2]; 2]; 2];
+    for (p, plane) in out.iter_mut().enumerate() {
+        for (q, row) in plane.iter_mut().enumerate() {
+            for (r, cell) in row.iter_mut().enumerate() {
+                let mut sum = 0.0;
+                for i in 0..2 {
+                    for j in 0..2 {
+                        for k in 0..2 {
+                            sum += w[p][i] * w[q][j] * w[r][k] * t(i, j, k);
+                        }
+                    }
+                }
+                *cell = sum;
+            }
+        }
+    }
+    let (xxx, xxy, xyy, yyy) = (out[0][0][0], out[0][0][1], out[0][1][1], out[1][1][1]);
+    // the first and the third circular harmonics: E[z·|z|²] and E[z³] (z as a complex number)
+    let first = (xxx + xyy).hypot(xxy + yyy);
+    let third = (xxx - 3.0 * xyy).hypot(3.0 * xxy - yyy);
+    first.hypot(third)
 }
 
 impl Tracker {
@@ -333,6 +420,8 @@ impl Tracker {
             let len = u64::from(r.x1 - r.x0) + 1;
             let (x0, x1, y) = (u64::from(r.x0), u64::from(r.x1), u64::from(r.y));
             let sx = (x0 + x1) * len / 2;
+            let sq = sq_sum(x1) - if x0 > 0 { sq_sum(x0 - 1) } else { 0 };
+            let cube = cube_sum(x1) - if x0 > 0 { cube_sum(x0 - 1) } else { 0 };
             let a = &mut self.acc[root];
             if a.area == 0 {
                 a.x0 = r.x0;
@@ -343,9 +432,13 @@ impl Tracker {
             a.area += len;
             a.sx += sx;
             a.sy += y * len;
-            a.sxx += sq_sum(x1) - if x0 > 0 { sq_sum(x0 - 1) } else { 0 };
+            a.sxx += sq;
             a.syy += y * y * len;
             a.sxy += y * sx;
+            a.sxxx += cube;
+            a.sxxy += y * sq;
+            a.sxyy += y * y * sx;
+            a.syyy += y * y * y * len;
             a.x0 = a.x0.min(r.x0);
             a.x1 = a.x1.max(r.x1);
             a.y0 = a.y0.min(r.y);
@@ -385,6 +478,18 @@ impl Tracker {
             let cxy = a.sxy as f64 / area - mu * mv;
             let det = (cxx * cyy - cxy * cxy).max(0.0);
             let fill = area / (4.0 * std::f64::consts::PI * det.sqrt()).max(1e-9);
+            let (ex2, ey2, exy) = (
+                a.sxx as f64 / area,
+                a.syy as f64 / area,
+                a.sxy as f64 / area,
+            );
+            let third = [
+                a.sxxx as f64 / area - 3.0 * mu * ex2 + 2.0 * mu.powi(3),
+                a.sxxy as f64 / area - 2.0 * mu * exy - mv * ex2 + 2.0 * mu * mu * mv,
+                a.sxyy as f64 / area - 2.0 * mv * exy - mu * ey2 + 2.0 * mu * mv * mv,
+                a.syyy as f64 / area - 3.0 * mv * ey2 + 2.0 * mv.powi(3),
+            ];
+            let asymmetry = asymmetry([cxx, cyy, cxy], third);
             if self.cfg.shape_tolerance > 0.0 {
                 // an ellipse: its area is that of the ellipse of its moments, its long axis
                 // at most max_aspect times the short one, and it fills its bounding box less
@@ -410,7 +515,12 @@ impl Tracker {
                 v: mv,
                 bbox: [a.x0, a.y0, a.x1, a.y1],
                 fill,
+                asymmetry,
+                occluded: self.cfg.max_asymmetry > 0.0
+                    && asymmetry > self.cfg.max_asymmetry + PIXEL_ASYMMETRY / area.sqrt(),
             });
+            self.stats.flagged_occluded +=
+                usize::from(self.regions.last().is_some_and(|r| r.occluded));
         }
         self.regions
             .sort_by(|a, b| a.class.cmp(&b.class).then(b.area.cmp(&a.area)));
@@ -530,5 +640,94 @@ mod tests {
             Tracker::check_frame(7, 64, 48, 128, 6144),
             Err(FrameError::Format(7))
         ));
+    }
+
+    /// A 160×120 grey frame with a red disc (pixel centres within `r` of the centre), less
+    /// the part beyond a chord at `cut`·r from the centre, across the direction `angle`.
+    fn disc_frame(cx: f64, cy: f64, r: f64, cut: Option<(f64, f64)>) -> Vec<u8> {
+        let (w, h) = (160usize, 120usize);
+        let mut f = vec![128u8; w * h * 2];
+        for y in 0..h {
+            for x in 0..w {
+                let (dx, dy) = (x as f64 - cx, y as f64 - cy);
+                let inside = dx.hypot(dy) <= r
+                    && cut.is_none_or(|(d, a)| dx * a.cos() + dy * a.sin() <= d * r);
+                if inside {
+                    let at = (y * w + x) * 2;
+                    f[at] = 100;
+                    // chroma is shared by a pair: paint the pair's chroma when either is in
+                    let pair = (y * w + (x & !1)) * 2;
+                    f[pair + 1] = 90;
+                    f[pair + 3] = 220;
+                }
+            }
+        }
+        // keep only the pixels themselves in the class: Y outside the table elsewhere
+        for y in 0..h {
+            for x in 0..w {
+                let (dx, dy) = (x as f64 - cx, y as f64 - cy);
+                let inside = dx.hypot(dy) <= r
+                    && cut.is_none_or(|(d, a)| dx * a.cos() + dy * a.sin() <= d * r);
+                if !inside {
+                    f[(y * w + x) * 2] = 250;
+                }
+            }
+        }
+        f
+    }
+
+    fn red_only() -> Tracker {
+        let t = ColorTable::parse(
+            "dualcam-colortable 1\nmin-area 4\nclass red y=0-200 u=80-100 v=200-255\n",
+            "t",
+        )
+        .unwrap();
+        Tracker::new(t, TrackerConfig::default())
+    }
+
+    #[test]
+    fn whole_discs_are_symmetric_and_cut_discs_are_flagged_as_occluded() {
+        let mut t = red_only();
+        let track = |t: &mut Tracker, r: f64, k: usize, cut: Option<(f64, f64)>| {
+            let (cx, cy) = (
+                80.0 + (0.37 * k as f64) % 1.0,
+                60.0 + (0.61 * k as f64) % 1.0,
+            );
+            let regions = t.track(&disc_frame(cx, cy, r, cut), 160, 120, 320).unwrap();
+            assert_eq!(regions.len(), 1, "r {r}, centre ({cx}, {cy}), cut {cut:?}");
+            regions[0]
+        };
+        for &r in &[
+            2.5, 3.0, 3.5, 4.2, 5.0, 6.0, 8.0, 9.5, 12.0, 15.0, 25.0, 40.0,
+        ] {
+            for k in 0..40 {
+                let whole = track(&mut t, r, k, None);
+                assert!(!whole.occluded, "r {r}, {k}: {whole:?}");
+                assert_eq!(whole.to_blob().flags, 0);
+            }
+            for k in 0..8 {
+                let angle = k as f64 * 0.7;
+                if r >= 8.0 {
+                    let cut = track(&mut t, r, k, Some((0.6, angle)));
+                    assert!(cut.occluded, "r {r}, cut at 0.6 r, {angle} rad: {cut:?}");
+                    assert_eq!(cut.to_blob().flags, BLOB_OCCLUDED);
+                }
+                if r >= 40.0 {
+                    let cut = track(&mut t, r, k, Some((0.8, angle)));
+                    assert!(cut.occluded, "r {r}, cut at 0.8 r, {angle} rad: {cut:?}");
+                }
+            }
+        }
+        assert!(t.stats.flagged_occluded == 1);
+    }
+
+    #[test]
+    fn asymmetry_is_zero_for_symmetric_moments_and_unchanged_by_scale() {
+        assert_eq!(asymmetry([4.0, 1.0, 0.5], [0.0; 4]), 0.0);
+        let a = asymmetry([4.0, 1.0, 0.5], [1.0, -0.3, 0.2, 0.4]);
+        // scaling every coordinate by 3 scales the second moments by 9 and the third by 27
+        let b = asymmetry([36.0, 9.0, 4.5], [27.0, -8.1, 5.4, 10.8]);
+        assert!((a - b).abs() < 1e-12 && a > 0.0, "{a} {b}");
+        assert!(asymmetry([1.0, 0.0, 0.0], [0.0; 4]).is_infinite());
     }
 }

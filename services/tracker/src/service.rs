@@ -178,22 +178,14 @@ impl Service for TrackerService {
         ActorSpec::new("tracker", &format!("tracker@{}", a.camera().as_str()))
     }
 
+    fn check(a: &TrackerArgs) -> anyhow::Result<()> {
+        Self::lister(a).map(|_| ())
+    }
+
     fn start(a: &TrackerArgs) -> anyhow::Result<Self> {
-        let table = ColorTable::load(&a.table).map_err(|e| anyhow::anyhow!("colour table {e}"))?;
-        let lister = Lister::new(
-            a.camera(),
-            table,
-            &a.table.display().to_string(),
-            &a.rig.get(),
-            TrackerConfig {
-                max_per_class: usize::from(a.max_per_class),
-                shape_tolerance: a.shape_tolerance,
-                ..TrackerConfig::default()
-            },
-        )?;
         Ok(Self {
             camera: a.camera(),
-            lister,
+            lister: Self::lister(a)?,
             timer: StageTimer::default(),
             s: TrackerSummary {
                 camera: a.camera().as_str().into(),
@@ -230,6 +222,29 @@ impl Service for TrackerService {
 }
 
 impl TrackerService {
+    /// The table of `a`, read and matched to the rig's blobs.
+    fn lister(a: &TrackerArgs) -> anyhow::Result<Lister> {
+        if !a.table.exists() {
+            anyhow::bail!(
+                "colour table {} does not exist: make it from your cameras' footage with `dualcam colortable --labels LABELS.toml --out {}` (README: Real cameras)",
+                a.table.display(),
+                a.table.display()
+            );
+        }
+        let table = ColorTable::load(&a.table).map_err(|e| anyhow::anyhow!("colour table {e}"))?;
+        Lister::new(
+            a.camera(),
+            table,
+            &a.table.display().to_string(),
+            &a.rig.get(),
+            TrackerConfig {
+                max_per_class: usize::from(a.max_per_class),
+                shape_tolerance: a.shape_tolerance,
+                ..TrackerConfig::default()
+            },
+        )
+    }
+
     /// Tracks one frame in place and publishes its blobs; a frame that cannot be tracked
     /// gives an empty list and is counted as refused.
     fn track(&mut self, f: &Frame, ports: &TrackerPorts, ctx: &mut LoopCtx) -> anyhow::Result<()> {

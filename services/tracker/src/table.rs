@@ -23,6 +23,7 @@ use std::fmt::Write as _;
 use std::path::Path;
 
 use dualcam_model::camera::Layout;
+use dualcam_model::color::{relit, yuv_to_rgb};
 
 /// Most classes a table holds.
 pub const MAX_CLASSES: usize = 32;
@@ -382,22 +383,56 @@ impl ColorTable {
     }
 }
 
-/// Samples of one class for [`build`].
+/// A pixel's (Y, U, V).
+pub type Yuv = (u8, u8, u8);
+
+/// Samples of one class for [`build`], grouped by the lighting level (or the image, or the
+/// frame) they were taken under.
 #[derive(Debug, Clone, Default)]
 pub struct ClassSamples {
     pub name: String,
-    pub yuv: Vec<(u8, u8, u8)>,
+    /// The samples of each level.
+    pub levels: Vec<Vec<(u8, u8, u8)>>,
+}
+
+impl ClassSamples {
+    /// Every sample, of every level.
+    pub fn all(&self) -> impl Iterator<Item = &(u8, u8, u8)> {
+        self.levels.iter().flatten()
+    }
+
+    /// How many samples there are.
+    pub fn len(&self) -> usize {
+        self.levels.iter().map(Vec::len).sum()
+    }
+
+    /// There are none.
+    pub fn is_empty(&self) -> bool {
+        self.len() == 0
+    }
+
+    /// The samples of `level`, which is made (empty) if it is not there yet.
+    pub fn level(&mut self, level: usize) -> &mut Vec<(u8, u8, u8)> {
+        if self.levels.len() <= level {
+            self.levels.resize(level + 1, Vec::new());
+        }
+        &mut self.levels[level]
+    }
 }
 
 /// How a table is built from samples.
 #[derive(Debug, Clone, Copy)]
 pub struct BuildOptions {
-    /// Values seen fewer times than this fraction of a class's samples are outliers.
+    /// Values seen fewer times than this fraction of a level's samples are outliers.
     pub outlier_fraction: f64,
     /// Each kept range is widened by this many code values on both sides.
     pub margin: u8,
     /// Minimum blob area written into the table.
     pub min_area: u32,
+    /// Take the lighting between each pair of sampled levels too: the dimmer level's samples
+    /// relit ([`relit`]) in steps up to the brighter one's light (on by default; off, the
+    /// gaps are only reported).
+    pub interpolate: bool,
 }
 
 impl Default for BuildOptions {
@@ -406,18 +441,150 @@ impl Default for BuildOptions {
             outlier_fraction: 0.001,
             margin: 6,
             min_area: 12,
+            interpolate: true,
         }
     }
 }
 
-/// Builds a table from labelled samples (several images and lighting conditions, as the
-/// paper does): per class and channel, the values seen more often than the outlier
-/// fraction, widened by the margin. Returns the table and, per class, the fraction of its own
-/// samples that it classifies and the fraction of every *other* class's samples it takes.
+/// What [`build`] found besides the table.
+#[derive(Debug, Clone, PartialEq)]
+pub struct BuildReport {
+    /// Per class, the fraction of its own samples it classifies (`[i][i]`) and of every
+    /// other class's samples it takes (`[j][i]`: class j's samples taken by class i).
+    pub confusion: Vec<Vec<f64>>,
+    /// Per class and channel (Y, U, V), the value ranges between the lowest and the highest
+    /// value the samples reached (widened by the margin) that no sample reached: the holes
+    /// lighting between the sampled levels would fall into without interpolation.
+    pub gaps: Vec<[Vec<(u8, u8)>; 3]>,
+    /// The same, left in the table (with interpolation, what it did not fill).
+    pub holes: Vec<[Vec<(u8, u8)>; 3]>,
+    /// Per class, the light of each sampled level relative to its dimmest, in order.
+    pub light: Vec<Vec<f64>>,
+}
+
+fn ranges_text(ranges: &[[Vec<(u8, u8)>; 3]], i: usize) -> String {
+    let mut out = Vec::new();
+    for (ch, list) in ["y", "u", "v"].iter().zip(&ranges[i]) {
+        if list.is_empty() {
+            continue;
+        }
+        let list: Vec<String> = list
+            .iter()
+            .map(|&(a, b)| {
+                if a == b {
+                    a.to_string()
+                } else {
+                    format!("{a}-{b}")
+                }
+            })
+            .collect();
+        out.push(format!("{ch}={}", list.join(",")));
+    }
+    out.join(" ")
+}
+
+impl BuildReport {
+    /// The gaps of class `i` as `y=a-b,c u=… v=…` (empty when it has none).
+    pub fn gaps_text(&self, i: usize) -> String {
+        ranges_text(&self.gaps, i)
+    }
+
+    /// The holes left in class `i`, in the same form.
+    pub fn holes_text(&self, i: usize) -> String {
+        ranges_text(&self.holes, i)
+    }
+}
+
+/// The runs of `false` strictly inside the first and last `true` of `set`.
+fn inner_gaps(set: &[bool; 256]) -> Vec<(u8, u8)> {
+    let (Some(first), Some(last)) = (set.iter().position(|&b| b), set.iter().rposition(|&b| b))
+    else {
+        return Vec::new();
+    };
+    let mut gaps = Vec::new();
+    let mut v = first;
+    while v <= last {
+        if !set[v] {
+            let start = v;
+            while !set[v + 1] {
+                v += 1;
+            }
+            gaps.push((start as u8, v as u8));
+        }
+        v += 1;
+    }
+    gaps
+}
+
+/// Marks in `kept` the values of each channel seen in `level` more often than the outlier
+/// fraction, widened by the margin.
+fn keep_level(
+    kept: &mut [[bool; 256]; 3],
+    level: impl ExactSizeIterator<Item = (u8, u8, u8)>,
+    opt: &BuildOptions,
+) {
+    let n = level.len();
+    let mut hist = [[0u32; 256]; 3];
+    for (y, u, v) in level {
+        hist[0][y as usize] += 1;
+        hist[1][u as usize] += 1;
+        hist[2][v as usize] += 1;
+    }
+    let floor = ((n as f64 * opt.outlier_fraction).ceil() as u32).max(1);
+    for ch in 0..3 {
+        for (v, &count) in hist[ch].iter().enumerate() {
+            if count >= floor {
+                let lo = v.saturating_sub(opt.margin as usize);
+                let hi = (v + opt.margin as usize).min(255);
+                kept[ch][lo..=hi].iter_mut().for_each(|k| *k = true);
+            }
+        }
+    }
+}
+
+/// The median of each RGB channel of a level's samples.
+fn median_rgb(level: &[(u8, u8, u8)]) -> [f64; 3] {
+    let mut ch: [Vec<u8>; 3] = Default::default();
+    for &(y, u, v) in level {
+        let c = yuv_to_rgb(y, u, v);
+        ch[0].push(c.0);
+        ch[1].push(c.1);
+        ch[2].push(c.2);
+    }
+    ch.map(|mut c| {
+        c.sort_unstable();
+        f64::from(c[c.len() / 2])
+    })
+}
+
+/// How much more light `bright` saw than `dim`: the ratio of their medians in the channel
+/// that is strongest in `dim` and not clipped in `bright` (clipped channels stop growing),
+/// else the largest ratio of any channel.
+fn light_ratio(dim: &[f64; 3], bright: &[f64; 3]) -> f64 {
+    let ratio = |c: usize| bright[c] / dim[c].max(1.0);
+    (0..3)
+        .filter(|&c| bright[c] < 245.0 && dim[c] >= 8.0)
+        .max_by(|&a, &b| dim[a].total_cmp(&dim[b]))
+        .map(ratio)
+        .unwrap_or_else(|| (0..3).map(ratio).fold(1.0, f64::max))
+}
+
+/// Relit copies of a level made per step, at most.
+const RELIT_SAMPLES: usize = 4000;
+/// Light step between relit copies (2 %).
+const RELIT_STEP: f64 = 0.02;
+
+/// Builds a table from labelled samples (several images under several lighting levels, as
+/// the paper does). Per class and channel: in each level, the values seen more often than
+/// the outlier fraction of that level's samples, widened by the margin. With interpolation,
+/// between each pair of consecutive levels (ordered by light) the dimmer one's samples are
+/// relit in 2 % steps up to the brighter one's light and taken the same way, so that no hole
+/// opens between sampled brightnesses, clipping included. Returns the table and what the
+/// samples showed ([`BuildReport`]).
 pub fn build(
     samples: &[ClassSamples],
     opt: BuildOptions,
-) -> Result<(ColorTable, Vec<Vec<f64>>), String> {
+) -> Result<(ColorTable, BuildReport), String> {
     if samples.is_empty() || samples.len() > MAX_CLASSES {
         return Err(format!(
             "need 1 to {MAX_CLASSES} classes, got {}",
@@ -425,27 +592,50 @@ pub fn build(
         ));
     }
     let mut t = ColorTable::default();
+    let (mut gaps, mut holes, mut light) = (Vec::new(), Vec::new(), Vec::new());
     for (i, s) in samples.iter().enumerate() {
-        if s.yuv.is_empty() {
+        if s.is_empty() {
             return Err(format!("class {:?} has no samples", s.name));
         }
         let bit = 1u32 << i;
-        let mut hist = [[0u32; 256]; 3];
-        for &(y, u, v) in &s.yuv {
-            hist[0][y as usize] += 1;
-            hist[1][u as usize] += 1;
-            hist[2][v as usize] += 1;
+        let mut levels: Vec<(&[Yuv], [f64; 3])> = s
+            .levels
+            .iter()
+            .filter(|l| !l.is_empty())
+            .map(|l| (l.as_slice(), median_rgb(l)))
+            .collect();
+        levels.sort_by(|a, b| a.1.iter().sum::<f64>().total_cmp(&b.1.iter().sum::<f64>()));
+        let mut kept = [[false; 256]; 3];
+        for (level, _) in &levels {
+            keep_level(&mut kept, level.iter().copied(), &opt);
         }
-        let floor = (s.yuv.len() as f64 * opt.outlier_fraction).ceil() as u32;
+        let seen = kept;
+        let mut rel = vec![1.0];
+        for pair in levels.windows(2) {
+            let k = light_ratio(&pair[0].1, &pair[1].1).max(1.0);
+            rel.push(rel.last().copied().unwrap_or(1.0) * k);
+            if !opt.interpolate || k <= 1.0 + RELIT_STEP {
+                continue;
+            }
+            let dim = pair[0].0;
+            let stride = dim.len().div_ceil(RELIT_SAMPLES);
+            let steps = ((k - 1.0) / RELIT_STEP).ceil() as usize;
+            for step in 1..steps {
+                let gain = 1.0 + (k - 1.0) * step as f64 / steps as f64;
+                let relit_level: Vec<(u8, u8, u8)> = dim
+                    .iter()
+                    .step_by(stride)
+                    .map(|&(y, u, v)| relit(y, u, v, gain))
+                    .collect();
+                keep_level(&mut kept, relit_level.into_iter(), &opt);
+            }
+        }
+        gaps.push(seen.map(|set| inner_gaps(&set)));
+        holes.push(kept.map(|set| inner_gaps(&set)));
+        light.push(rel);
         for (ch, target) in [&mut t.y, &mut t.u, &mut t.v].into_iter().enumerate() {
-            for (v, &count) in hist[ch].iter().enumerate() {
-                if count >= floor.max(1) {
-                    let lo = v.saturating_sub(opt.margin as usize);
-                    let hi = (v + opt.margin as usize).min(255);
-                    for w in &mut target[lo..=hi] {
-                        *w |= bit;
-                    }
-                }
+            for (w, _) in target.iter_mut().zip(kept[ch]).filter(|(_, k)| *k) {
+                *w |= bit;
             }
         }
         t.classes.push(ClassDef {
@@ -459,16 +649,23 @@ pub fn build(
             (0..samples.len())
                 .map(|j| {
                     let bit = 1u32 << j;
-                    s.yuv
-                        .iter()
+                    s.all()
                         .filter(|&&(y, u, v)| t.classify(y, u, v) & bit != 0)
                         .count() as f64
-                        / s.yuv.len() as f64
+                        / s.len() as f64
                 })
                 .collect()
         })
         .collect();
-    Ok((t, confusion))
+    Ok((
+        t,
+        BuildReport {
+            confusion,
+            gaps,
+            holes,
+            light,
+        },
+    ))
 }
 
 #[cfg(test)]
@@ -538,20 +735,91 @@ mod tests {
     fn a_built_table_takes_its_samples_and_reports_confusion() {
         let red = ClassSamples {
             name: "red".into(),
-            yuv: (0..500)
-                .map(|i| (80 + (i % 10) as u8, 100, 210 + (i % 5) as u8))
-                .collect(),
+            levels: vec![
+                (0..500)
+                    .map(|i| (80 + (i % 10) as u8, 100, 210 + (i % 5) as u8))
+                    .collect(),
+            ],
         };
         let blue = ClassSamples {
             name: "blue".into(),
-            yuv: (0..500).map(|i| (60 + (i % 10) as u8, 220, 110)).collect(),
+            levels: vec![(0..500).map(|i| (60 + (i % 10) as u8, 220, 110)).collect()],
         };
-        let (t, conf) = build(&[red, blue], BuildOptions::default()).unwrap();
+        let (t, report) = build(&[red, blue], BuildOptions::default()).unwrap();
+        let conf = report.confusion;
         assert_eq!(conf[0][0], 1.0);
         assert_eq!(conf[1][1], 1.0);
         assert_eq!(conf[0][1], 0.0);
         assert_eq!(t.classify(85, 100, 212), 1);
         assert_eq!(t.classify(85, 128, 128), 0);
+    }
+
+    #[test]
+    fn lighting_between_the_sampled_levels_is_interpolated_and_the_gaps_reported() {
+        use dualcam_model::camera::Rgb;
+        use dualcam_model::color::rgb_to_yuv;
+        // one red surface under three lights; the brightest clips its red channel
+        let under = |gain: f64| -> Vec<(u8, u8, u8)> {
+            (0..300)
+                .map(|i| {
+                    let c = |v: f64| (v * gain + (i % 5) as f64).min(255.0) as u8;
+                    rgb_to_yuv(Rgb(c(180.0), c(40.0), c(50.0)))
+                })
+                .collect()
+        };
+        let red = ClassSamples {
+            name: "red".into(),
+            levels: vec![under(1.0), under(0.4), under(1.8)],
+        };
+        let off = BuildOptions {
+            interpolate: false,
+            ..BuildOptions::default()
+        };
+        let (holey, report) = build(std::slice::from_ref(&red), off).unwrap();
+        assert!(!report.gaps[0][0].is_empty(), "{:?}", report.gaps);
+        assert_eq!(report.gaps, report.holes);
+        assert!(
+            report.gaps_text(0).starts_with("y="),
+            "{}",
+            report.gaps_text(0)
+        );
+        // the light of each level against the dimmest: 1, 2.5, 4.5 (from the unclipped G)
+        let l = &report.light[0];
+        assert!(
+            (l[1] - 2.5).abs() < 0.1 && (l[2] - 4.5).abs() < 0.2,
+            "{l:?}"
+        );
+        let (full, report) = build(&[red], BuildOptions::default()).unwrap();
+        assert_eq!(
+            report.holes[0],
+            [vec![], vec![], vec![]],
+            "{:?}",
+            report.holes
+        );
+        // every light between the dimmest and the brightest is taken, the clipped ones too,
+        // and the table holds no hole there
+        let mut missed_holey = 0;
+        for step in 0..=70 {
+            let gain = 0.4 + 1.4 * f64::from(step) / 70.0;
+            for (y, u, v) in under(gain) {
+                assert_eq!(full.classify(y, u, v), 1, "gain {gain}: {:?}", (y, u, v));
+                missed_holey += usize::from(holey.classify(y, u, v) == 0);
+            }
+        }
+        assert!(missed_holey > 1000, "{missed_holey}");
+        // a far dimmer or a grey surface is not taken
+        let (y, u, v) = rgb_to_yuv(Rgb(30, 8, 9));
+        assert_eq!(full.classify(y, u, v), 0);
+        let (y, u, v) = rgb_to_yuv(Rgb(120, 120, 120));
+        assert_eq!(full.classify(y, u, v), 0);
+        // a level of few samples is not dropped as the outliers of a large one
+        let few = ClassSamples {
+            name: "red".into(),
+            levels: vec![under(0.4).repeat(20), under(1.8)[..5].to_vec()],
+        };
+        let (t, _) = build(&[few], BuildOptions::default()).unwrap();
+        let (y, u, v) = under(1.8)[0];
+        assert_eq!(t.classify(y, u, v), 1);
     }
 
     #[test]

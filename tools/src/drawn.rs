@@ -1,0 +1,567 @@
+//! Test images the project did not render: scenes drawn with OpenCV's own primitives
+//! (anti-aliased filled circles at sub-pixel centres, rectangles), on a textured background,
+//! under lighting levels and steps, blurred by OpenCV and with sensor noise added. The
+//! tracker and the colour tables are checked on these (issue 18), independently of the
+//! simulator's renderer.
+
+use opencv::core::{self, Mat, Point, Rect, Scalar, Size};
+use opencv::imgproc;
+use opencv::prelude::*;
+use rand::{Rng, SeedableRng};
+
+/// A disc to draw: centre and radius in px, colour as RGB.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct DrawnDisc {
+    pub x: f64,
+    pub y: f64,
+    pub r: f64,
+    pub rgb: (u8, u8, u8),
+    /// The layout class it belongs to (index into the layout's blobs).
+    pub class: u8,
+    /// Covered by a grey box from this fraction of its diameter on, across x: 0.4 hides the
+    /// right 60 % of the diameter.
+    pub cut: Option<f64>,
+}
+
+/// How the scene is lit and seen.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Look {
+    /// Gain on the left of `split`, and on the right of it.
+    pub gain: (f64, f64),
+    /// The column where the lighting steps.
+    pub split: f64,
+    /// Gaussian blur, px (0: none).
+    pub blur: f64,
+    /// Sensor noise, code values rms.
+    pub noise: f64,
+    pub seed: u64,
+}
+
+impl Look {
+    /// Even lighting at `gain`, slight blur and noise.
+    pub fn even(gain: f64, seed: u64) -> Self {
+        Self {
+            gain: (gain, gain),
+            split: 0.0,
+            blur: 1.0,
+            noise: 2.5,
+            seed,
+        }
+    }
+}
+
+/// OpenCV's drawing shift: coordinates in 1/16 px.
+const SHIFT: i32 = 4;
+
+/// A 640×480 BGR scene: a grey textured background (smooth blotches, lines and boxes of low
+/// saturation), the discs, the lighting, OpenCV's Gaussian blur and the noise.
+pub fn scene(discs: &[DrawnDisc], look: Look) -> opencv::Result<Mat> {
+    let (w, h) = (640, 480);
+    let mut rng = rand::rngs::StdRng::seed_from_u64(look.seed);
+    // blotches: a coarse random grid, resized smoothly
+    let mut coarse = Mat::new_rows_cols_with_default(12, 16, core::CV_8UC3, Scalar::all(0.0))?;
+    for px in coarse.data_typed_mut::<core::Vec3b>()? {
+        let grey: u8 = rng.gen_range(70..=180);
+        let tint = |rng: &mut rand::rngs::StdRng| grey.saturating_add_signed(rng.gen_range(-8..=8));
+        *px = core::Vec3b::from([tint(&mut rng), tint(&mut rng), tint(&mut rng)]);
+    }
+    let mut img = Mat::default();
+    imgproc::resize(
+        &coarse,
+        &mut img,
+        Size::new(w, h),
+        0.0,
+        0.0,
+        imgproc::INTER_CUBIC,
+    )?;
+    for _ in 0..25 {
+        let grey = f64::from(rng.gen_range(40u8..=220));
+        let a = Point::new(rng.gen_range(0..w), rng.gen_range(0..h));
+        if rng.gen_bool(0.5) {
+            let b = Point::new(rng.gen_range(0..w), rng.gen_range(0..h));
+            imgproc::line(
+                &mut img,
+                a,
+                b,
+                Scalar::all(grey),
+                rng.gen_range(1..4),
+                imgproc::LINE_AA,
+                0,
+            )?;
+        } else {
+            let r = Rect::new(a.x, a.y, rng.gen_range(5..60), rng.gen_range(5..60));
+            imgproc::rectangle(&mut img, r, Scalar::all(grey), -1, imgproc::LINE_8, 0)?;
+        }
+    }
+    // discs at sub-pixel centres (OpenCV's shift: coordinates in 1/16 px)
+    let fx = |v: f64| (v * 16.0).round() as i32;
+    for d in discs {
+        let (r, g, b) = d.rgb;
+        let colour = Scalar::new(f64::from(b), f64::from(g), f64::from(r), 0.0);
+        imgproc::circle(
+            &mut img,
+            Point::new(fx(d.x), fx(d.y)),
+            fx(d.r),
+            colour,
+            -1,
+            imgproc::LINE_AA,
+            SHIFT,
+        )?;
+        if let Some(cut) = d.cut {
+            // an occluder: a grey box over the right part of the disc
+            // (no farther than 4 px beyond the disc, to hide nothing else)
+            let x0 = (d.x - d.r + 2.0 * d.r * cut).round() as i32;
+            let x1 = (d.x + d.r + 4.0).ceil() as i32;
+            let y0 = (d.y - d.r - 4.0).floor() as i32;
+            let side = (2.0 * d.r + 8.0).ceil() as i32;
+            let hide = Rect::new(x0, y0, x1 - x0, side);
+            imgproc::rectangle(&mut img, hide, Scalar::all(128.0), -1, imgproc::LINE_8, 0)?;
+        }
+    }
+    finish(img, &look, &mut rng)
+}
+
+/// OpenCV's Gaussian blur, then the lighting and the noise on the code values.
+fn finish(mut img: Mat, look: &Look, rng: &mut rand::rngs::StdRng) -> opencv::Result<Mat> {
+    let w = img.cols();
+    if look.blur > 0.0 {
+        let mut blurred = Mat::default();
+        imgproc::gaussian_blur(
+            &img,
+            &mut blurred,
+            Size::new(0, 0),
+            look.blur,
+            look.blur,
+            core::BORDER_REFLECT,
+        )?;
+        img = blurred;
+    }
+    // lighting and noise on the code values
+    let normal = rand_distr::Normal::new(0.0, look.noise.max(1e-9)).expect("a positive rms");
+    let cols = w as usize;
+    for (i, px) in img.data_typed_mut::<core::Vec3b>()?.iter_mut().enumerate() {
+        let gain = if ((i % cols) as f64) < look.split {
+            look.gain.0
+        } else {
+            look.gain.1
+        };
+        for c in px.iter_mut() {
+            let n: f64 = rng.sample(normal);
+            *c = (f64::from(*c) * gain + n).round().clamp(0.0, 255.0) as u8;
+        }
+    }
+    Ok(img)
+}
+
+/// The scene as the camera service carries it: YUYV (via the `file:` source's conversion).
+pub fn yuyv(img: &Mat) -> Vec<u8> {
+    let (w, h) = (img.cols() as usize, img.rows() as usize);
+    let mut out = vec![0u8; w * h * 2];
+    dualcam_camera::yuv::bgr_to_yuyv(
+        img.data_bytes().expect("a continuous BGR image"),
+        w,
+        h,
+        &mut out,
+    );
+    out
+}
+
+/// Six discs, one per layout colour, of the radii given, at random places that keep them
+/// apart and inside the frame.
+pub fn layout_discs(radii: &[f64; 6], rng: &mut impl Rng) -> Vec<DrawnDisc> {
+    let layout = dualcam_model::camera::Layout::paper();
+    let mut out: Vec<DrawnDisc> = Vec::new();
+    for (i, b) in layout.blobs.iter().enumerate() {
+        let r = radii[i];
+        loop {
+            let x = rng.gen_range(r + 8.0..640.0 - r - 8.0);
+            let y = rng.gen_range(r + 8.0..480.0 - r - 8.0);
+            if out
+                .iter()
+                .all(|o| (o.x - x).hypot(o.y - y) > o.r + r + 20.0)
+            {
+                out.push(DrawnDisc {
+                    x,
+                    y,
+                    r,
+                    rgb: (b.rgb.0, b.rgb.1, b.rgb.2),
+                    class: i as u8,
+                    cut: None,
+                });
+                break;
+            }
+        }
+    }
+    out
+}
+
+/// A chessboard of `board` inner corners and `square` m squares seen by a camera `k` (its
+/// distortion included) with the board's frame at `r_cb`, `t_cb` in the camera's (x_C =
+/// R·x_B + t), on a white sheet one square wider all round, on a grey textured background.
+/// Each edge is split into 16 pieces projected through OpenCV's `projectPoints` and the
+/// polygons filled anti-aliased at 1/16 px, then blurred and noised as `look` says.
+pub fn chessboard(
+    k: &dualcam_model::camera::Intrinsics,
+    board: (u32, u32),
+    square: f64,
+    r_cb: &nalgebra::Matrix3<f64>,
+    t_cb: &nalgebra::Vector3<f64>,
+    look: Look,
+) -> opencv::Result<Mat> {
+    use opencv::core::{Point2f, Point3f, Vector};
+    let km = Mat::from_slice_2d(&[[k.fx, 0.0, k.cx], [0.0, k.fy, k.cy], [0.0, 0.0, 1.0]])?;
+    let d = Mat::from_slice(&k.dist)?.try_clone()?;
+    let rot = Mat::from_slice_2d(&[
+        [r_cb[(0, 0)], r_cb[(0, 1)], r_cb[(0, 2)]],
+        [r_cb[(1, 0)], r_cb[(1, 1)], r_cb[(1, 2)]],
+        [r_cb[(2, 0)], r_cb[(2, 1)], r_cb[(2, 2)]],
+    ])?;
+    let mut rvec = Mat::default();
+    opencv::calib3d::rodrigues(&rot, &mut rvec, &mut core::no_array())?;
+    let tvec = Mat::from_slice(&[t_cb.x, t_cb.y, t_cb.z])?.try_clone()?;
+    // a polygon of the board plane (metres) as 1/16 px image points
+    let polygon = |corners: [(f64, f64); 4]| -> opencv::Result<Vector<Point>> {
+        let mut pts = Vector::<Point3f>::new();
+        for i in 0..4 {
+            let (a, b) = (corners[i], corners[(i + 1) % 4]);
+            for s in 0..16 {
+                let f = f64::from(s) / 16.0;
+                pts.push(Point3f::new(
+                    (a.0 + (b.0 - a.0) * f) as f32,
+                    (a.1 + (b.1 - a.1) * f) as f32,
+                    0.0,
+                ));
+            }
+        }
+        let mut img = Vector::<Point2f>::new();
+        opencv::calib3d::project_points(
+            &pts,
+            &rvec,
+            &tvec,
+            &km,
+            &d,
+            &mut img,
+            &mut core::no_array(),
+            0.0,
+        )?;
+        Ok(img
+            .iter()
+            .map(|p| Point::new((p.x * 16.0).round() as i32, (p.y * 16.0).round() as i32))
+            .collect())
+    };
+    let mut img = scene(
+        &[],
+        Look {
+            blur: 0.0,
+            noise: 0.0,
+            gain: (1.0, 1.0),
+            ..look
+        },
+    )?;
+    let (cols, rows) = (f64::from(board.0 + 1), f64::from(board.1 + 1));
+    // squares span (−1..cols)·s by (−1..rows)·s from the first inner corner; the sheet one more
+    let sheet = polygon([
+        (-2.0 * square, -2.0 * square),
+        (cols * square, -2.0 * square),
+        (cols * square, rows * square),
+        (-2.0 * square, rows * square),
+    ])?;
+    let mut polys = Vector::<Vector<Point>>::new();
+    polys.push(sheet);
+    imgproc::fill_poly(
+        &mut img,
+        &polys,
+        Scalar::all(235.0),
+        imgproc::LINE_AA,
+        SHIFT,
+        Point::new(0, 0),
+    )?;
+    let mut black = Vector::<Vector<Point>>::new();
+    for r in 0..=board.1 {
+        for c in 0..=board.0 {
+            if (r + c) % 2 == 0 {
+                let (x0, y0) = ((f64::from(c) - 1.0) * square, (f64::from(r) - 1.0) * square);
+                black.push(polygon([
+                    (x0, y0),
+                    (x0 + square, y0),
+                    (x0 + square, y0 + square),
+                    (x0, y0 + square),
+                ])?);
+            }
+        }
+    }
+    imgproc::fill_poly(
+        &mut img,
+        &black,
+        Scalar::all(25.0),
+        imgproc::LINE_AA,
+        SHIFT,
+        Point::new(0, 0),
+    )?;
+    finish(
+        img,
+        &look,
+        &mut rand::rngs::StdRng::seed_from_u64(look.seed ^ 0x5eed),
+    )
+}
+
+/// Writes `frames` as an MJPG AVI (OpenCV's own encoder, always built in).
+pub fn write_video(path: &std::path::Path, frames: &[Mat]) -> opencv::Result<()> {
+    use opencv::videoio::{VideoWriter, VideoWriterTrait, VideoWriterTraitConst};
+    let fourcc = VideoWriter::fourcc('M', 'J', 'P', 'G')?;
+    let mut v = VideoWriter::new(path.as_os_str(), fourcc, 30.0, Size::new(640, 480), true)?;
+    assert!(v.is_opened()?, "OpenCV cannot write {}", path.display());
+    for f in frames {
+        v.write(f)?;
+    }
+    v.release()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::colortable::labels;
+    use dualcam_tracker::cmvision::{Region, Tracker, TrackerConfig};
+    use dualcam_tracker::table::{BuildOptions, ColorTable, build};
+
+    const LEVELS: [f64; 3] = [0.55, 1.0, 1.6];
+
+    /// A table from a video of three frames, one per lighting level, labelled with a circle
+    /// inside each disc (the labels file written as a user would); with and without
+    /// interpolation.
+    fn tables_from_footage(dir: &std::path::Path) -> (ColorTable, ColorTable, String) {
+        let mut rng = rand::rngs::StdRng::seed_from_u64(11);
+        let mut frames = Vec::new();
+        let mut toml = String::new();
+        for (n, &gain) in LEVELS.iter().enumerate() {
+            let discs = layout_discs(&[22.0; 6], &mut rng);
+            frames.push(scene(&discs, Look::even(gain, 100 + n as u64)).unwrap());
+            let layout = dualcam_model::camera::Layout::paper();
+            for d in &discs {
+                toml += &format!(
+                    "[[label]]\nclass = \"{}\"\nfile = \"levels.avi\"\nframe = {n}\ncircle = [{:.1}, {:.1}, {:.1}]\n\n",
+                    layout.blobs[d.class as usize].name,
+                    d.x,
+                    d.y,
+                    0.6 * d.r
+                );
+            }
+        }
+        write_video(&dir.join("levels.avi"), &frames).unwrap();
+        std::fs::write(dir.join("labels.toml"), &toml).unwrap();
+        let samples = labels::samples(&labels::load(&dir.join("labels.toml")).unwrap()).unwrap();
+        assert_eq!(samples.len(), 6);
+        assert!(
+            samples
+                .iter()
+                .all(|s| s.levels.iter().filter(|l| !l.is_empty()).count() == 3)
+        );
+        let (full, report) = build(&samples, BuildOptions::default()).unwrap();
+        let (holey, _) = build(
+            &samples,
+            BuildOptions {
+                interpolate: false,
+                ..BuildOptions::default()
+            },
+        )
+        .unwrap();
+        (full, holey, crate::colortable::describe(&samples, &report))
+    }
+
+    /// Per drawn disc, the regions of its class near it, and the regions near no disc.
+    fn matched<'a>(
+        discs: &[DrawnDisc],
+        regions: &'a [Region],
+    ) -> (Vec<Vec<&'a Region>>, Vec<&'a Region>) {
+        let mut per = vec![Vec::new(); discs.len()];
+        let mut stray = Vec::new();
+        for r in regions {
+            match discs
+                .iter()
+                .position(|d| d.class == r.class && (r.u - d.x).hypot(r.v - d.y) < d.r + 2.0)
+            {
+                Some(i) => per[i].push(r),
+                None => stray.push(r),
+            }
+        }
+        (per, stray)
+    }
+
+    fn tracker(table: &ColorTable) -> Tracker {
+        Tracker::new(
+            table.clone(),
+            TrackerConfig {
+                max_per_class: 8,
+                ..TrackerConfig::default()
+            },
+        )
+    }
+
+    /// Scenes at lighting between and around the sampled levels, and with lighting steps,
+    /// discs of 5–40 px radius, blur and noise.
+    fn test_scenes() -> Vec<(Vec<DrawnDisc>, Look)> {
+        let mut rng = rand::rngs::StdRng::seed_from_u64(5);
+        let mut out = Vec::new();
+        let gains = [0.6, 0.68, 0.76, 0.84, 0.92, 1.08, 1.18, 1.28, 1.38, 1.5];
+        for (k, &g) in gains.iter().chain(&[0.7, 1.3, 0.8]).enumerate() {
+            let mut radii = [0.0; 6];
+            for r in &mut radii {
+                *r = rng.gen_range(5.0..40.0);
+            }
+            let discs = layout_discs(&radii, &mut rng);
+            let mut look = Look {
+                blur: rng.gen_range(0.6..1.6),
+                noise: rng.gen_range(2.0..4.0),
+                ..Look::even(g, 200 + k as u64)
+            };
+            if k >= gains.len() {
+                // a lighting step across the frame
+                look.gain = (g, 2.0 - g);
+                look.split = rng.gen_range(200.0..440.0);
+            }
+            out.push((discs, look));
+        }
+        out
+    }
+
+    #[test]
+    fn a_table_from_three_lighting_levels_of_a_video_finds_every_drawn_disc_whole() {
+        let dir = tempfile::tempdir().unwrap();
+        let (full, holey, report) = tables_from_footage(dir.path());
+        let mut t = tracker(&full);
+        let mut errors = Vec::new();
+        let mut missed_holey = 0;
+        for (discs, look) in test_scenes() {
+            // a step's edge through a disc makes two colours of one disc: keep the discs off it
+            let discs: Vec<DrawnDisc> = discs
+                .into_iter()
+                .filter(|d| look.split == 0.0 || (d.x - look.split).abs() > d.r + 4.0)
+                .collect();
+            let img = yuyv(&scene(&discs, look).unwrap());
+            let regions = t.track(&img, 640, 480, 1280).unwrap().to_vec();
+            let (per, stray) = matched(&discs, &regions);
+            assert!(stray.is_empty(), "{look:?}: false blobs {stray:?}");
+            for (d, found) in discs.iter().zip(&per) {
+                if found.len() != 1 {
+                    let mut inside = std::collections::BTreeMap::new();
+                    let (mut lo, mut hi) = ([255u8; 3], [0u8; 3]);
+                    for y in (d.y - d.r * 0.7) as usize..(d.y + d.r * 0.7) as usize {
+                        for x in (d.x - d.r * 0.7) as usize..(d.x + d.r * 0.7) as usize {
+                            let pair = (y * 640 + (x & !1)) * 2;
+                            let yuv = [img[(y * 640 + x) * 2], img[pair + 1], img[pair + 3]];
+                            *inside
+                                .entry(full.classify(yuv[0], yuv[1], yuv[2]))
+                                .or_insert(0) += 1;
+                            for c in 0..3 {
+                                lo[c] = lo[c].min(yuv[c]);
+                                hi[c] = hi[c].max(yuv[c]);
+                            }
+                        }
+                    }
+                    eprintln!(
+                        "inside: {inside:?} yuv {lo:?}..{hi:?} stats {:?}\n{}",
+                        t.stats,
+                        full.to_text("")
+                    );
+                }
+                assert_eq!(
+                    found.len(),
+                    1,
+                    "{look:?}: disc {d:?} found as {found:?}\n{report}"
+                );
+                assert!(
+                    !found[0].occluded,
+                    "{look:?}: a whole disc flagged: {d:?} {:?}",
+                    found[0]
+                );
+                errors.push((found[0].u - d.x).hypot(found[0].v - d.y));
+            }
+            let mut h = tracker(&holey);
+            let regions = h.track(&img, 640, 480, 1280).unwrap().to_vec();
+            let (per, _) = matched(&discs, &regions);
+            missed_holey += per.iter().filter(|f| f.len() != 1).count();
+        }
+        let mean = errors.iter().sum::<f64>() / errors.len() as f64;
+        let max = errors.iter().copied().fold(0.0, f64::max);
+        eprintln!(
+            "{} drawn discs all found whole: centroid error mean {mean:.3} px, max {max:.3} px; without interpolation {missed_holey} missed or torn\n{report}",
+            errors.len()
+        );
+        assert!(errors.len() >= 70);
+        assert!(mean < 0.35 && max < 1.2, "mean {mean}, max {max}");
+        assert!(
+            report.contains("filled by interpolation") && !report.contains("HOLES"),
+            "{report}"
+        );
+        // the table without interpolation has holes that some of these discs fall into
+        assert!(missed_holey > 0);
+    }
+
+    #[test]
+    fn partly_occluded_drawn_discs_are_flagged_or_dropped_never_listed_as_whole() {
+        let dir = tempfile::tempdir().unwrap();
+        let (full, _, _) = tables_from_footage(dir.path());
+        let mut t = tracker(&full);
+        // the same tracker without the flag: the shape test alone
+        let mut unflagged = Tracker::new(
+            full.clone(),
+            TrackerConfig {
+                max_per_class: 8,
+                max_asymmetry: 0.0,
+                ..TrackerConfig::default()
+            },
+        );
+        let mut rng = rand::rngs::StdRng::seed_from_u64(9);
+        let (mut flagged, mut dropped, mut cut_total) = (0, 0, 0);
+        let mut passed_shape_off = Vec::new();
+        for k in 0..12 {
+            let mut radii = [0.0; 6];
+            for r in &mut radii {
+                *r = rng.gen_range(12.0..40.0);
+            }
+            let mut discs = layout_discs(&radii, &mut rng);
+            // three of the six partly hidden: from a sliver to well past half
+            for d in discs.iter_mut().step_by(2) {
+                d.cut = Some(rng.gen_range(0.4..0.85));
+            }
+            let look = Look {
+                blur: rng.gen_range(0.6..1.4),
+                ..Look::even(rng.gen_range(0.65..1.45), 300 + k)
+            };
+            let img = yuyv(&scene(&discs, look).unwrap());
+            let regions = t.track(&img, 640, 480, 1280).unwrap().to_vec();
+            let (per, _) = matched(&discs, &regions);
+            let plain = unflagged.track(&img, 640, 480, 1280).unwrap().to_vec();
+            let (plain, _) = matched(&discs, &plain);
+            for (d, found) in discs.iter().zip(&plain) {
+                if d.cut.is_some() {
+                    passed_shape_off.extend(found.iter().map(|r| (r.u - d.x).hypot(r.v - d.y)));
+                }
+            }
+            for (d, found) in discs.iter().zip(&per) {
+                let whole: Vec<_> = found.iter().filter(|r| !r.occluded).collect();
+                if let Some(cut) = d.cut {
+                    cut_total += 1;
+                    assert!(
+                        whole.is_empty(),
+                        "disc cut at {cut:.2} of its diameter listed as whole: {d:?} {whole:?}"
+                    );
+                    if found.is_empty() {
+                        dropped += 1;
+                    } else {
+                        flagged += 1;
+                    }
+                } else {
+                    assert_eq!(whole.len(), 1, "{d:?}: {found:?}");
+                }
+            }
+        }
+        let worst = passed_shape_off.iter().copied().fold(0.0, f64::max);
+        eprintln!(
+            "{cut_total} partly hidden discs: {flagged} flagged occluded, {dropped} dropped by the shape test; without the flag {} pass as whole, centroids up to {worst:.1} px off",
+            passed_shape_off.len()
+        );
+        // the shape test alone lets through the discs the flag catches, their centroids off
+        assert!(flagged >= 5 && passed_shape_off.len() == flagged && worst > 3.0);
+    }
+}
