@@ -4,7 +4,8 @@
 # Usage: deploy/setup.sh [--no-build]
 set -euo pipefail
 
-packages=(libopencv-dev clang libclang-dev libudev-dev pkg-config fonts-dejavu-core python3 python3-venv tmux gcc make libc6-dev)
+# linux-libc-dev: the kernel headers (videodev2.h) the v4l crate binds to
+packages=(libopencv-dev clang libclang-dev libudev-dev pkg-config fonts-dejavu-core python3 python3-venv tmux gcc make libc6-dev linux-libc-dev)
 
 missing=()
 for p in "${packages[@]}"; do

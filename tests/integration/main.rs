@@ -5,6 +5,10 @@
 //! `cargo build --release --workspace --bins && cargo test --release --workspace`.
 
 mod bench;
+/// The scenes and chessboards drawn with OpenCV (the `dualcam` crate's test images).
+#[allow(dead_code)]
+#[path = "../../tools/src/drawn.rs"]
+mod drawn;
 mod estimator;
 mod firmware;
 mod flight;
@@ -13,6 +17,7 @@ mod hardening;
 mod head;
 mod live;
 mod mavlink;
+mod realcam;
 mod realism;
 mod record;
 mod relay;

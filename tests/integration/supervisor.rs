@@ -195,7 +195,7 @@ fn dualcam_up_flies_the_sim_set_restarts_a_killed_service_and_cleans_up() {
 }
 
 #[test]
-fn manifest_errors_start_nothing_and_the_hardware_manifest_checks() {
+fn manifest_errors_start_nothing_and_a_repository_manifest_checks() {
     let dir = tempfile::tempdir().unwrap();
     let bad = dir.path().join("bad.toml");
     std::fs::write(&bad, "[deployment]\nname = \"x\"\n[[service]]\nname = \"a\"\nbinary = \"dualcam-plant\"\ninstance = \"plant\"\nafter = [\"b\"]\n[[service]]\nname = \"b\"\nbinary = \"dualcam-transmitter\"\ninstance = \"transmitter\"\nafter = [\"a\"]\n").unwrap();
@@ -223,8 +223,9 @@ fn manifest_errors_start_nothing_and_the_hardware_manifest_checks() {
         "{err}"
     );
     // the dry run asks each binary for its ports with the manifest's arguments, whose paths
-    // are relative to where `dualcam up` runs: the repository
-    let (ok, _, err) = crate::util::dry_run(&repo().join("deploy/hardware.toml"));
+    // are relative to where `dualcam up` runs: the repository (deploy/hardware.toml needs the
+    // user's own rig and table: `realcam` makes them and runs its dry run)
+    let (ok, _, err) = crate::util::dry_run(&repo().join("deploy/sim-real.toml"));
     assert!(ok, "{err}");
 }
 

@@ -116,10 +116,10 @@ pub struct PoseArgs {
     pub intrinsics: PathBuf,
     /// Where the board lies in W: x,y,z (m, its first inner corner) and roll,pitch,yaw (deg,
     /// of the board's frame: x along its rows of corners, y down its columns, z into it).
-    #[arg(long, value_parser = parse_pose)]
+    #[arg(long, value_parser = parse_pose, allow_hyphen_values = true)]
     pub board_at: [f64; 6],
     /// For the on-board camera: the vehicle's pose in W at the view, x,y,z,roll,pitch,yaw.
-    #[arg(long, value_parser = parse_pose)]
+    #[arg(long, value_parser = parse_pose, allow_hyphen_values = true)]
     pub vehicle_at: Option<[f64; 6]>,
     /// A rig file whose camera section gets the pose (edited in place, checked first).
     #[arg(long)]
@@ -282,7 +282,7 @@ impl Frames {
     fn open(from: &Path) -> anyhow::Result<Self> {
         let live = from.starts_with("/dev");
         let src = if live {
-            Capture::v4l2(from, (640, 480), 30.0)
+            Capture::v4l2(from, (640, 480), 30.0, Default::default(), 30)
         } else if Capture::is_image(from) {
             Capture::images(vec![from.to_path_buf()])
         } else {

@@ -281,3 +281,253 @@ pub fn run(a: ColortableArgs) -> anyhow::Result<()> {
     println!("wrote {}", a.out.display());
     Ok(())
 }
+
+#[cfg(test)]
+mod drawn_tests {
+    use super::*;
+    use crate::drawn::{DrawnDisc, Look, layout_discs, scene, write_video, yuyv};
+    use dualcam_tracker::cmvision::{Region, Tracker, TrackerConfig};
+    use dualcam_tracker::table::{BuildOptions, ColorTable, build};
+    use rand::{Rng, SeedableRng};
+
+    const LEVELS: [f64; 3] = [0.55, 1.0, 1.6];
+
+    /// A table from a video of three frames, one per lighting level, labelled with a circle
+    /// inside each disc (the labels file written as a user would); with and without
+    /// interpolation.
+    fn tables_from_footage(dir: &std::path::Path) -> (ColorTable, ColorTable, String) {
+        let mut rng = rand::rngs::StdRng::seed_from_u64(11);
+        let mut frames = Vec::new();
+        let mut toml = String::new();
+        for (n, &gain) in LEVELS.iter().enumerate() {
+            let discs = layout_discs(&[22.0; 6], &mut rng);
+            frames.push(scene(&discs, Look::even(gain, 100 + n as u64)).unwrap());
+            let layout = dualcam_model::camera::Layout::paper();
+            for d in &discs {
+                toml += &format!(
+                    "[[label]]\nclass = \"{}\"\nfile = \"levels.avi\"\nframe = {n}\ncircle = [{:.1}, {:.1}, {:.1}]\n\n",
+                    layout.blobs[d.class as usize].name,
+                    d.x,
+                    d.y,
+                    0.6 * d.r
+                );
+            }
+        }
+        write_video(&dir.join("levels.avi"), &frames).unwrap();
+        std::fs::write(dir.join("labels.toml"), &toml).unwrap();
+        let samples = labels::samples(&labels::load(&dir.join("labels.toml")).unwrap()).unwrap();
+        assert_eq!(samples.len(), 6);
+        assert!(
+            samples
+                .iter()
+                .all(|s| s.levels.iter().filter(|l| !l.is_empty()).count() == 3)
+        );
+        let (full, report) = build(&samples, BuildOptions::default()).unwrap();
+        let (holey, _) = build(
+            &samples,
+            BuildOptions {
+                interpolate: false,
+                ..BuildOptions::default()
+            },
+        )
+        .unwrap();
+        (full, holey, describe(&samples, &report))
+    }
+
+    /// Per drawn disc, the regions of its class near it, and the regions near no disc.
+    fn matched<'a>(
+        discs: &[DrawnDisc],
+        regions: &'a [Region],
+    ) -> (Vec<Vec<&'a Region>>, Vec<&'a Region>) {
+        let mut per = vec![Vec::new(); discs.len()];
+        let mut stray = Vec::new();
+        for r in regions {
+            match discs
+                .iter()
+                .position(|d| d.class == r.class && (r.u - d.x).hypot(r.v - d.y) < d.r + 2.0)
+            {
+                Some(i) => per[i].push(r),
+                None => stray.push(r),
+            }
+        }
+        (per, stray)
+    }
+
+    fn tracker(table: &ColorTable) -> Tracker {
+        Tracker::new(
+            table.clone(),
+            TrackerConfig {
+                max_per_class: 8,
+                ..TrackerConfig::default()
+            },
+        )
+    }
+
+    /// Scenes at lighting between and around the sampled levels, and with lighting steps,
+    /// discs of 5–40 px radius, blur and noise.
+    fn test_scenes() -> Vec<(Vec<DrawnDisc>, Look)> {
+        let mut rng = rand::rngs::StdRng::seed_from_u64(5);
+        let mut out = Vec::new();
+        let gains = [0.6, 0.68, 0.76, 0.84, 0.92, 1.08, 1.18, 1.28, 1.38, 1.5];
+        for (k, &g) in gains.iter().chain(&[0.7, 1.3, 0.8]).enumerate() {
+            let mut radii = [0.0; 6];
+            for r in &mut radii {
+                *r = rng.gen_range(5.0..40.0);
+            }
+            let discs = layout_discs(&radii, &mut rng);
+            let mut look = Look {
+                blur: rng.gen_range(0.6..1.6),
+                noise: rng.gen_range(2.0..4.0),
+                ..Look::even(g, 200 + k as u64)
+            };
+            if k >= gains.len() {
+                // a lighting step across the frame
+                look.gain = (g, 2.0 - g);
+                look.split = rng.gen_range(200.0..440.0);
+            }
+            out.push((discs, look));
+        }
+        out
+    }
+
+    #[test]
+    fn a_table_from_three_lighting_levels_of_a_video_finds_every_drawn_disc_whole() {
+        let dir = tempfile::tempdir().unwrap();
+        let (full, holey, report) = tables_from_footage(dir.path());
+        let mut t = tracker(&full);
+        let mut errors = Vec::new();
+        let mut missed_holey = 0;
+        for (discs, look) in test_scenes() {
+            // a step's edge through a disc makes two colours of one disc: keep the discs off it
+            let discs: Vec<DrawnDisc> = discs
+                .into_iter()
+                .filter(|d| look.split == 0.0 || (d.x - look.split).abs() > d.r + 4.0)
+                .collect();
+            let img = yuyv(&scene(&discs, look).unwrap());
+            let regions = t.track(&img, 640, 480, 1280).unwrap().to_vec();
+            let (per, stray) = matched(&discs, &regions);
+            assert!(stray.is_empty(), "{look:?}: false blobs {stray:?}");
+            for (d, found) in discs.iter().zip(&per) {
+                if found.len() != 1 {
+                    let mut inside = std::collections::BTreeMap::new();
+                    let (mut lo, mut hi) = ([255u8; 3], [0u8; 3]);
+                    for y in (d.y - d.r * 0.7) as usize..(d.y + d.r * 0.7) as usize {
+                        for x in (d.x - d.r * 0.7) as usize..(d.x + d.r * 0.7) as usize {
+                            let pair = (y * 640 + (x & !1)) * 2;
+                            let yuv = [img[(y * 640 + x) * 2], img[pair + 1], img[pair + 3]];
+                            *inside
+                                .entry(full.classify(yuv[0], yuv[1], yuv[2]))
+                                .or_insert(0) += 1;
+                            for c in 0..3 {
+                                lo[c] = lo[c].min(yuv[c]);
+                                hi[c] = hi[c].max(yuv[c]);
+                            }
+                        }
+                    }
+                    eprintln!(
+                        "inside: {inside:?} yuv {lo:?}..{hi:?} stats {:?}\n{}",
+                        t.stats,
+                        full.to_text("")
+                    );
+                }
+                assert_eq!(
+                    found.len(),
+                    1,
+                    "{look:?}: disc {d:?} found as {found:?}\n{report}"
+                );
+                assert!(
+                    !found[0].occluded,
+                    "{look:?}: a whole disc flagged: {d:?} {:?}",
+                    found[0]
+                );
+                errors.push((found[0].u - d.x).hypot(found[0].v - d.y));
+            }
+            let mut h = tracker(&holey);
+            let regions = h.track(&img, 640, 480, 1280).unwrap().to_vec();
+            let (per, _) = matched(&discs, &regions);
+            missed_holey += per.iter().filter(|f| f.len() != 1).count();
+        }
+        let mean = errors.iter().sum::<f64>() / errors.len() as f64;
+        let max = errors.iter().copied().fold(0.0, f64::max);
+        eprintln!(
+            "{} drawn discs all found whole: centroid error mean {mean:.3} px, max {max:.3} px; without interpolation {missed_holey} missed or torn\n{report}",
+            errors.len()
+        );
+        assert!(errors.len() >= 70);
+        assert!(mean < 0.35 && max < 1.2, "mean {mean}, max {max}");
+        assert!(
+            report.contains("filled by interpolation") && !report.contains("HOLES"),
+            "{report}"
+        );
+        // the table without interpolation has holes that some of these discs fall into
+        assert!(missed_holey > 0);
+    }
+
+    #[test]
+    fn partly_occluded_drawn_discs_are_flagged_or_dropped_never_listed_as_whole() {
+        let dir = tempfile::tempdir().unwrap();
+        let (full, _, _) = tables_from_footage(dir.path());
+        let mut t = tracker(&full);
+        // the same tracker without the flag: the shape test alone
+        let mut unflagged = Tracker::new(
+            full.clone(),
+            TrackerConfig {
+                max_per_class: 8,
+                max_asymmetry: 0.0,
+                ..TrackerConfig::default()
+            },
+        );
+        let mut rng = rand::rngs::StdRng::seed_from_u64(9);
+        let (mut flagged, mut dropped, mut cut_total) = (0, 0, 0);
+        let mut passed_shape_off = Vec::new();
+        for k in 0..12 {
+            let mut radii = [0.0; 6];
+            for r in &mut radii {
+                *r = rng.gen_range(12.0..40.0);
+            }
+            let mut discs = layout_discs(&radii, &mut rng);
+            // three of the six partly hidden: from a sliver to well past half
+            for d in discs.iter_mut().step_by(2) {
+                d.cut = Some(rng.gen_range(0.4..0.85));
+            }
+            let look = Look {
+                blur: rng.gen_range(0.6..1.4),
+                ..Look::even(rng.gen_range(0.65..1.45), 300 + k)
+            };
+            let img = yuyv(&scene(&discs, look).unwrap());
+            let regions = t.track(&img, 640, 480, 1280).unwrap().to_vec();
+            let (per, _) = matched(&discs, &regions);
+            let plain = unflagged.track(&img, 640, 480, 1280).unwrap().to_vec();
+            let (plain, _) = matched(&discs, &plain);
+            for (d, found) in discs.iter().zip(&plain) {
+                if d.cut.is_some() {
+                    passed_shape_off.extend(found.iter().map(|r| (r.u - d.x).hypot(r.v - d.y)));
+                }
+            }
+            for (d, found) in discs.iter().zip(&per) {
+                let whole: Vec<_> = found.iter().filter(|r| !r.occluded).collect();
+                if let Some(cut) = d.cut {
+                    cut_total += 1;
+                    assert!(
+                        whole.is_empty(),
+                        "disc cut at {cut:.2} of its diameter listed as whole: {d:?} {whole:?}"
+                    );
+                    if found.is_empty() {
+                        dropped += 1;
+                    } else {
+                        flagged += 1;
+                    }
+                } else {
+                    assert_eq!(whole.len(), 1, "{d:?}: {found:?}");
+                }
+            }
+        }
+        let worst = passed_shape_off.iter().copied().fold(0.0, f64::max);
+        eprintln!(
+            "{cut_total} partly hidden discs: {flagged} flagged occluded, {dropped} dropped by the shape test; without the flag {} pass as whole, centroids up to {worst:.1} px off",
+            passed_shape_off.len()
+        );
+        // the shape test alone lets through the discs the flag catches, their centroids off
+        assert!(flagged >= 5 && passed_shape_off.len() == flagged && worst > 3.0);
+    }
+}

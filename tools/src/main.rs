@@ -13,6 +13,7 @@ mod bench_supervisor;
 mod bench_tracker;
 mod bench_view;
 mod calibrate;
+mod cameras;
 mod colortable;
 mod control;
 #[cfg(test)]
@@ -71,6 +72,8 @@ enum Cmd {
     /// Calibrate a camera from a chessboard: intrinsics (OpenCV and ROS YAML, the rig's
     /// section), its pose from a board at a known place, or read a calibration.
     Calibrate(calibrate::CalibrateArgs),
+    /// The V4L2 cameras here: formats, frame sizes, controls and their values.
+    Cameras(cameras::CamerasArgs),
     /// Track colour blobs in videos or images; one JSON line per frame.
     Track(track::TrackArgs),
     /// Reproduce Table 1 and Fig. 12: every pose method on the same noisy observations.
@@ -156,6 +159,7 @@ fn main() -> ExitCode {
         Cmd::Track(a) => track::run(a),
         Cmd::Colortable(a) => colortable::run(a),
         Cmd::Calibrate(a) => calibrate::run(a),
+        Cmd::Cameras(a) => cameras::run(a),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,

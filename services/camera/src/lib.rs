@@ -1,6 +1,7 @@
 //! Cameras: the one definition of the geometry ([`model`]: intrinsics, distortion,
 //! extrinsics, the blob layout), the YUV conversions ([`yuv`]), the simulated camera
-//! ([`render`]) and its sensor ([`sensor`]: light, noise, timing), and the frame sources of the camera process ([`source`]: sim, V4L2, file).
+//! ([`render`]) and its sensor ([`sensor`]: light, noise, timing), the frame
+//! sources of the camera process ([`source`]: sim, V4L2, file) and the V4L2 cameras ([`v4l2`]).
 
 /// The camera model and the blob layout live in `dualcam-model`, shared with the estimators.
 pub use dualcam_model::camera as model;
@@ -10,4 +11,5 @@ pub mod sensor;
 pub mod service;
 #[cfg(feature = "capture")]
 pub mod source;
+pub mod v4l2;
 pub mod yuv;

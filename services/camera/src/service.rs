@@ -78,6 +78,19 @@ pub struct CameraArgs {
     /// Loop a file source.
     #[arg(long = "loop")]
     pub looping: bool,
+    /// V4L2: the exposure (100 µs units): lock (the automatic value once settled), auto, or a
+    /// value held from the start.
+    #[arg(long, default_value = "lock")]
+    pub exposure: crate::v4l2::Setting,
+    /// V4L2: the gain: lock, auto or a value.
+    #[arg(long, default_value = "lock")]
+    pub gain: crate::v4l2::Setting,
+    /// V4L2: the white balance (K): lock, auto or a value.
+    #[arg(long, default_value = "lock")]
+    pub white_balance: crate::v4l2::Setting,
+    /// V4L2: frames the automatic controls run before the `lock` settings are locked.
+    #[arg(long, default_value_t = 60)]
+    pub lock_after: u64,
     /// Stop after this many frames (0: until SIGTERM or the end of a file).
     #[arg(long, default_value_t = 0)]
     pub frames: u64,
@@ -134,6 +147,25 @@ pub struct CameraSummary {
     /// the frames rendered, `lost` of them never reached the topic, the rest arrived after
     /// their delivery delay.
     pub realism: Option<RealismSummary>,
+    /// A V4L2 camera: what was negotiated and held, and what its driver dropped.
+    pub v4l2: Option<V4l2Summary>,
+}
+
+/// What a V4L2 camera did.
+#[derive(Debug, Default, Serialize)]
+pub struct V4l2Summary {
+    /// YUYV or MJPG, and the size.
+    pub format: String,
+    /// The frame rate the driver took, Hz.
+    pub rate: f64,
+    /// Frames the driver's sequence numbers skipped (dropped before we read them).
+    pub driver_dropped: u64,
+    /// Frames stamped with the driver's capture time (the rest with the read's).
+    pub driver_stamped: u64,
+    /// Controls written: name and value.
+    pub locked: Vec<(String, i64)>,
+    /// Settings the camera could not hold, and why.
+    pub notes: Vec<String>,
 }
 
 /// What the realism of a simulated camera did.
@@ -385,7 +417,15 @@ impl Service for CameraService {
         let capture = match &a.source {
             SourceSpec::Sim => None,
             SourceSpec::V4l2(dev) => {
-                Some(Capture::v4l2(dev, size, a.rate.unwrap_or(30.0)).map_err(anyhow::Error::msg)?)
+                let locks = crate::v4l2::Locks {
+                    exposure: a.exposure,
+                    gain: a.gain,
+                    white_balance: a.white_balance,
+                };
+                Some(
+                    Capture::v4l2(dev, size, a.rate.unwrap_or(30.0), locks, a.lock_after)
+                        .map_err(anyhow::Error::msg)?,
+                )
             }
             SourceSpec::File(path) => {
                 Some(Capture::file(path, a.rate, a.looping).map_err(anyhow::Error::msg)?)
@@ -565,10 +605,28 @@ impl Service for CameraService {
             delivery_ms: Spread::of(r.delays),
             ..r.s
         });
+        let v4l2 = self
+            .capture
+            .as_ref()
+            .and_then(|c| c.device())
+            .map(|d| V4l2Summary {
+                format: format!(
+                    "{} {}x{}",
+                    String::from_utf8_lossy(&d.wire().fourcc()),
+                    d.width,
+                    d.height
+                ),
+                rate: d.rate,
+                driver_dropped: d.sequence.dropped,
+                driver_stamped: d.driver_stamped,
+                locked: d.locked.clone(),
+                notes: d.notes.clone(),
+            });
         Ok(CameraSummary {
             times: self.timer.times(),
             head_pointing_error_deg: self.head_sim.is_some().then(|| self.pointing.figures()),
             realism,
+            v4l2,
             ..self.s
         })
     }

@@ -2,11 +2,10 @@
 //! (a video, or a directory of images), both through OpenCV, both delivering 640×480 (or
 //! smaller) YUYV.
 //!
-//! - `v4l2:/dev/videoN` asks the driver for YUYV 640×480 at the rate given and for raw frames
-//!   (`CAP_PROP_CONVERT_RGB` off); when the driver delivers something else, OpenCV's BGR is
-//!   converted. The capture stamp is the driver's buffer timestamp (`CAP_PROP_POS_MSEC`, which
-//!   OpenCV's V4L2 backend takes from the buffer's CLOCK_MONOTONIC time) when it is within a
-//!   second of now, else the time the read returned.
+//! - `v4l2:/dev/videoN` goes to the kernel's API directly ([`crate::v4l2`]): YUYV at the
+//!   rig's size if the camera offers it, else MJPG decoded; the rate given; exposure, gain and
+//!   white balance locked; the capture stamp from the buffer's CLOCK_MONOTONIC timestamp and
+//!   the frames the driver dropped from its sequence numbers.
 //! - `file:PATH` plays a video at its own frame rate (or the one given), or the images of a
 //!   directory in name order (any format OpenCV reads) at 30 Hz or the rate given; `--loop`
 //!   starts again at the end.
@@ -71,7 +70,7 @@ pub struct Capture {
 }
 
 enum Inner {
-    Device(videoio::VideoCapture),
+    Device(Box<crate::v4l2::V4l2Camera>),
     Video(videoio::VideoCapture, PathBuf),
     Images(Vec<PathBuf>, usize),
 }
@@ -136,43 +135,33 @@ fn unusable(what: impl Into<String>, reason: &str) -> SourceError {
 }
 
 impl Capture {
-    /// Opens a V4L2 device for YUYV `size` (width, height; at most 640×480) at `rate`.
-    pub fn v4l2(device: &Path, size: (u32, u32), rate: f64) -> Result<Self, SourceError> {
-        let what = device.display().to_string();
-        if !device.exists() {
-            return Err(SourceError::Missing {
-                what: format!("camera device {what}"),
-                hint: " (the cameras here: `ls /dev/video*`)".into(),
-            });
-        }
-        let mut cap = videoio::VideoCapture::from_file(device.as_os_str(), videoio::CAP_V4L2)
-            .map_err(|e| ocv(&what, e))?;
-        if !cap.is_opened().map_err(|e| ocv(&what, e))? {
-            return Err(unusable(
-                format!("camera device {what}"),
-                "cannot be opened: busy (another program has it), not a capture device, or no permission",
-            ));
-        }
-        let fourcc = videoio::VideoWriter::fourcc('Y', 'U', 'Y', 'V').map_err(|e| ocv(&what, e))?;
-        for (prop, value) in [
-            (videoio::CAP_PROP_FOURCC, f64::from(fourcc)),
-            (videoio::CAP_PROP_FRAME_WIDTH, f64::from(size.0)),
-            (videoio::CAP_PROP_FRAME_HEIGHT, f64::from(size.1)),
-            (videoio::CAP_PROP_FPS, rate),
-            (videoio::CAP_PROP_CONVERT_RGB, 0.0),
-        ] {
-            // a driver may refuse a setting; the frames then say what it delivers
-            let _ = cap.set(prop, value);
-        }
+    /// Opens a V4L2 camera at `size` and `rate`, holding `locks` (the `Lock` ones once the
+    /// automatic controls have run for `lock_after` frames).
+    pub fn v4l2(
+        device: &Path,
+        size: (u32, u32),
+        rate: f64,
+        locks: crate::v4l2::Locks,
+        lock_after: u64,
+    ) -> Result<Self, SourceError> {
+        let cam = crate::v4l2::V4l2Camera::open(device, size, rate, locks, lock_after)?;
         Ok(Self {
-            what,
-            inner: Inner::Device(cap),
+            what: device.display().to_string(),
+            rate: cam.rate,
+            inner: Inner::Device(Box::new(cam)),
             bgr: Mat::default(),
             scratch: Vec::new(),
-            rate,
             looping: false,
             frames: 0,
         })
+    }
+
+    /// The V4L2 camera, for a device source.
+    pub fn device(&self) -> Option<&crate::v4l2::V4l2Camera> {
+        match &self.inner {
+            Inner::Device(c) => Some(c),
+            _ => None,
+        }
     }
 
     /// Opens a video file or a directory of images; `rate` overrides the file's own.
@@ -261,20 +250,16 @@ impl Capture {
     /// end of a file that does not loop.
     pub fn read(&mut self, out: &mut [u8], now_ns: u64) -> Result<Option<Captured>, SourceError> {
         let what = self.what.clone();
-        let mut capture_ns = now_ns;
+        let capture_ns = now_ns;
         match &mut self.inner {
-            Inner::Device(cap) => {
-                if !cap.read(&mut self.bgr).map_err(|e| ocv(&what, e))? {
-                    return Err(unusable(
-                        format!("camera {what}"),
-                        "delivered no frame (unplugged?)",
-                    ));
-                }
-                let ms = cap.get(videoio::CAP_PROP_POS_MSEC).unwrap_or(0.0);
-                let stamp = (ms * 1e6) as u64;
-                if ms > 0.0 && stamp.abs_diff(now_ns) < 1_000_000_000 {
-                    capture_ns = stamp;
-                }
+            Inner::Device(cam) => {
+                let stamp = cam.read(out, dualcam_runtime::now_ns)?;
+                self.frames += 1;
+                return Ok(Some(Captured {
+                    width: cam.width,
+                    height: cam.height,
+                    capture_ns: stamp,
+                }));
             }
             Inner::Video(cap, path) => {
                 let mut ok = cap.read(&mut self.bgr).map_err(|e| ocv(&what, e))?;
@@ -387,15 +372,19 @@ mod tests {
 
     #[test]
     fn an_absent_device_is_a_clear_error() {
-        let e = Capture::v4l2(Path::new("/dev/video-none"), (640, 480), 30.0)
-            .err()
-            .unwrap();
+        let open = |p: &str| Capture::v4l2(Path::new(p), (640, 480), 30.0, Default::default(), 30);
+        let e = open("/dev/video-none").err().unwrap();
         assert!(matches!(e, SourceError::Missing { .. }), "{e}");
         let e = e.to_string();
         assert!(
-            e.contains("/dev/video-none") && e.contains("does not exist"),
+            e.contains("/dev/video-none")
+                && e.contains("does not exist")
+                && e.contains("dualcam cameras"),
             "{e}"
         );
+        // a file that is no V4L2 device: refused, named, no panic
+        let e = open("/dev/null").err().unwrap().to_string();
+        assert!(e.contains("/dev/null"), "{e}");
         let e = Capture::file(Path::new("/no/clip.avi"), None, false)
             .err()
             .unwrap()

@@ -172,7 +172,13 @@ pub fn parse(text: &str, name: &str) -> Result<RigFile, ConfigError> {
 
 /// A clap value parser for `--rig FILE`.
 pub fn parse_arg(s: &str) -> Result<RigFile, String> {
-    load(Path::new(s)).map_err(|e| e.to_string())
+    let path = Path::new(s);
+    if !path.exists() {
+        return Err(format!(
+            "rig file {s} does not exist: for your own rig, copy deploy/rigs/sim.toml to {s} and calibrate its cameras into it (`dualcam calibrate intrinsics … --rig {s}`; README: Real cameras)"
+        ));
+    }
+    load(path).map_err(|e| e.to_string())
 }
 
 /// `--rig FILE`, shared by every service and command that needs geometry. Without it, the
