@@ -1,5 +1,6 @@
 //! From two cameras to a rig that runs, as the README's "Real cameras" section walks it:
-//! `dualcam calibrate` on images of a chessboard drawn with OpenCV by a known camera, the
+//! `dualcam calibrate` on images of a chessboard drawn with OpenCV by a known camera and on
+//! a video of a ChArUco board drawn by another, the
 //! camera's pose from a board at a known place, `dualcam colortable --labels` on a video of
 //! discs under three lights, and `dualcam up deploy/hardware.toml --dry-run` with the files
 //! made, and without them.
@@ -79,6 +80,27 @@ fn board_views(k: &Intrinsics, dir: &std::path::Path, n: usize) {
     }
 }
 
+/// The focal lengths and principal point within 0.5 % of the camera's, k1 within 0.01.
+fn recovered(camera: &str, got: &Intrinsics, k: &Intrinsics, out: &str) {
+    for (name, a, b) in [
+        ("fx", got.fx, k.fx),
+        ("fy", got.fy, k.fy),
+        ("cx", got.cx, k.cx),
+        ("cy", got.cy, k.cy),
+    ] {
+        assert!(
+            (a - b).abs() / b < 0.005,
+            "{camera} {name} {a} against {b} (0.5 %)\n{out}"
+        );
+    }
+    assert!(
+        (got.dist[0] - k.dist[0]).abs() < 0.01,
+        "{camera} k1 {}\n{out}",
+        got.dist[0]
+    );
+    println!("{out}");
+}
+
 #[test]
 fn two_cameras_become_a_calibrated_rig_a_colour_table_and_a_hardware_set_that_passes_its_dry_run() {
     let dir = tempfile::tempdir().unwrap();
@@ -106,19 +128,7 @@ fn two_cameras_become_a_calibrated_rig_a_colour_table_and_a_hardware_set_that_pa
         "{out}"
     );
     let got = dualcam_model::rig::load(&rig).unwrap().rig.ground;
-    for (name, a, b) in [
-        ("fx", got.fx, k.fx),
-        ("fy", got.fy, k.fy),
-        ("cx", got.cx, k.cx),
-        ("cy", got.cy, k.cy),
-    ] {
-        assert!(
-            (a - b).abs() / b < 0.005,
-            "{name} {a} against {b} (0.5 %)\n{out}"
-        );
-    }
-    assert!((got.dist[0] - k.dist[0]).abs() < 0.01, "k1 {}", got.dist[0]);
-    println!("{out}");
+    recovered("ground", &got, &k, &out);
     // 2. the ROS file it wrote, read back into the on-board section (as for a camera
     // calibrated elsewhere)
     let ros = d.join("cal/ground-camera_info.yaml");
@@ -139,6 +149,64 @@ fn two_cameras_become_a_calibrated_rig_a_colour_table_and_a_hardware_set_that_pa
         onboard.fx,
         got.fx
     );
+    // 2b. the on-board camera (a wider lens) from a video of a ChArUco board, most views
+    // with part of the board out of the image
+    let wide = Intrinsics {
+        fx: 452.0,
+        fy: 455.0,
+        cx: 322.0,
+        cy: 236.0,
+        dist: [-0.2, 0.045, 0.0, 0.0, 0.0],
+        ..k
+    };
+    let mut rng = rand::rngs::StdRng::seed_from_u64(22);
+    let centre = Vector3::new(3.5 * 0.03, 2.5 * 0.03, 0.0);
+    let frames: Vec<_> = (0..40)
+        .map(|i| {
+            let (u, v) = (
+                ((i % 6) as f64 + rng.gen_range(0.1..0.9)) / 6.0 * 640.0,
+                (((i / 6) % 5) as f64 + rng.gen_range(0.1..0.9)) / 5.0 * 480.0,
+            );
+            let r = *Rotation3::from_euler_angles(
+                rng.gen_range(-0.8..0.8),
+                rng.gen_range(-0.8..0.8),
+                rng.gen_range(-0.4..0.4),
+            )
+            .matrix();
+            let z = rng.gen_range(0.22..0.4);
+            let t = Vector3::new((u - wide.cx) / wide.fx, (v - wide.cy) / wide.fy, 1.0) * z
+                - r * centre;
+            let look = Look {
+                blur: 0.8,
+                noise: 2.0,
+                ..Look::even(1.0, 700 + i as u64)
+            };
+            // OpenCV's predefined dictionary 0: 4x4_50
+            crate::drawn::charuco(&wide, (7, 5), 0.03, 0.022, 0, &r, &t, look).unwrap()
+        })
+        .collect();
+    write_video(&d.join("charuco.avi"), &frames).unwrap();
+    let out = dualcam_stdout(&[
+        "calibrate",
+        "intrinsics",
+        "--camera",
+        "onboard",
+        "--charuco",
+        "7x5",
+        "--square",
+        "0.03",
+        "--marker",
+        "0.022",
+        "--from",
+        d.join("charuco.avi").to_str().unwrap(),
+        "--out",
+        d.join("cal").to_str().unwrap(),
+        "--rig",
+        rig.to_str().unwrap(),
+    ]);
+    assert!(out.contains("the ChArUco board (7x5 squares"), "{out}");
+    let onboard = dualcam_model::rig::load(&rig).unwrap().rig.onboard;
+    recovered("on-board", &onboard, &wide, &out);
     // 3. the ground camera's pose from a board held 0.5 m above it, face down
     let cam: (Matrix3<f64>, Vector3<f64>) = (
         *Rotation3::from_euler_angles(0.04, -0.06, 0.3).matrix(),

@@ -1,11 +1,13 @@
-//! `dualcam calibrate`: a camera's intrinsics from views of a chessboard, and its pose (the
-//! ground camera's in W, the on-board camera's mounting in B) from one view of a board at a
-//! known place.
+//! `dualcam calibrate`: a camera's intrinsics from views of a chessboard or a ChArUco board,
+//! and its pose (the ground camera's in W, the on-board camera's mounting in B) from one view
+//! of a board at a known place.
 //!
 //! - `intrinsics`: views from a directory of images, a video or a live V4L2 camera, read
 //!   through the camera service's own sources (what the tracker will see). In each, OpenCV
-//!   finds the board's inner corners and refines them to sub-pixel; a view is kept when its
-//!   corners moved far enough from every view kept before. OpenCV's `calibrateCamera` fits
+//!   finds the board's inner corners and refines them to sub-pixel (a chessboard must be
+//!   seen whole; a ChArUco board's markers name each corner, so a board partly out of the
+//!   image still counts, which is how corners reach the image's edges); a view is kept when
+//!   its corners moved far enough from every view kept before. OpenCV's `calibrateCamera` fits
 //!   fx, fy, cx, cy and k1, k2, p1, p2 (k3 with `--k3`); views whose reprojection error is far
 //!   above the others' are dropped and the fit is run again. It prints the RMS, each view's
 //!   error, and where in the image the corners fell (distortion is only known where corners
@@ -55,6 +57,17 @@ pub struct BoardArgs {
     /// Inner corners of the chessboard, COLSxROWS (a board of 10×7 squares has 9x6).
     #[arg(long, default_value = "9x6", value_parser = parse_board)]
     pub board: (u32, u32),
+    /// A ChArUco board instead of a chessboard: its squares, COLSxROWS (OpenCV's
+    /// `CharucoBoard`: a marker in each white square; print one with OpenCV's
+    /// `create_board` sample or any ChArUco generator of the same dictionary).
+    #[arg(long, value_parser = parse_charuco, conflicts_with = "board")]
+    pub charuco: Option<(u32, u32)>,
+    /// Side of a ChArUco marker, m (default 0.75 × --square).
+    #[arg(long, requires = "charuco")]
+    pub marker: Option<f64>,
+    /// The ChArUco markers' dictionary.
+    #[arg(long, value_enum, default_value = "4x4_50")]
+    pub dictionary: Dictionary,
     /// Side of a square, m.
     #[arg(long, default_value_t = 0.025)]
     pub square: f64,
@@ -66,6 +79,251 @@ pub struct BoardArgs {
 impl BoardArgs {
     fn camera(&self) -> CameraId {
         self.camera.into()
+    }
+
+    /// The target these arguments name, checked.
+    pub fn target(&self) -> anyhow::Result<Target> {
+        if !(self.square.is_finite() && self.square > 0.0) {
+            bail!(
+                "--square {}: the side of a square in metres, positive",
+                self.square
+            );
+        }
+        let Some(squares) = self.charuco else {
+            return Ok(Target::Chessboard {
+                corners: self.board,
+                square: self.square,
+            });
+        };
+        let marker = self.marker.unwrap_or(0.75 * self.square);
+        if !(marker.is_finite() && marker > 0.0 && marker < self.square) {
+            bail!(
+                "--marker {marker}: a ChArUco marker's side in metres, positive and less than the square's {}",
+                self.square
+            );
+        }
+        Ok(Target::Charuco {
+            squares,
+            square: self.square,
+            marker,
+            dictionary: self.dictionary,
+        })
+    }
+}
+
+/// The ArUco dictionaries a ChArUco board's markers may come from (OpenCV's predefined ones).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
+pub enum Dictionary {
+    #[value(name = "4x4_50")]
+    D4x4_50,
+    #[value(name = "4x4_100")]
+    D4x4_100,
+    #[value(name = "5x5_100")]
+    D5x5_100,
+    #[value(name = "5x5_250")]
+    D5x5_250,
+    #[value(name = "6x6_250")]
+    D6x6_250,
+}
+
+impl Dictionary {
+    /// OpenCV's number of the dictionary, and how many markers it holds.
+    fn opencv(self) -> (i32, u32) {
+        use opencv::aruco::PREDEFINED_DICTIONARY_NAME as D;
+        match self {
+            Self::D4x4_50 => (D::DICT_4X4_50 as i32, 50),
+            Self::D4x4_100 => (D::DICT_4X4_100 as i32, 100),
+            Self::D5x5_100 => (D::DICT_5X5_100 as i32, 100),
+            Self::D5x5_250 => (D::DICT_5X5_250 as i32, 250),
+            Self::D6x6_250 => (D::DICT_6X6_250 as i32, 250),
+        }
+    }
+
+    /// Its name on the command line.
+    pub fn name(self) -> String {
+        use clap::ValueEnum;
+        self.to_possible_value()
+            .map(|v| v.get_name().to_string())
+            .unwrap_or_default()
+    }
+
+    /// OpenCV's dictionary.
+    pub fn get(self) -> anyhow::Result<core::Ptr<opencv::aruco::Dictionary>> {
+        opencv::aruco::get_predefined_dictionary_i32(self.opencv().0).map_err(ocv)
+    }
+}
+
+/// What the camera is shown.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum Target {
+    /// A chessboard of `corners` inner corners, COLSxROWS, squares of `square` m.
+    Chessboard { corners: (u32, u32), square: f64 },
+    /// A ChArUco board of `squares` squares, COLSxROWS, markers of `marker` m.
+    Charuco {
+        squares: (u32, u32),
+        square: f64,
+        marker: f64,
+        dictionary: Dictionary,
+    },
+}
+
+impl std::fmt::Display for Target {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            Self::Chessboard { corners, .. } => {
+                write!(
+                    f,
+                    "the chessboard ({}x{} inner corners)",
+                    corners.0, corners.1
+                )
+            }
+            Self::Charuco {
+                squares,
+                dictionary,
+                ..
+            } => write!(
+                f,
+                "the ChArUco board ({}x{} squares, {} markers)",
+                squares.0,
+                squares.1,
+                dictionary.name()
+            ),
+        }
+    }
+}
+
+/// Fewest ChArUco corners a view is used with.
+pub const MIN_CHARUCO_CORNERS: usize = 8;
+
+/// The corners of a target found in one image.
+#[derive(Debug, Clone)]
+pub struct Found {
+    /// Image points, px.
+    pub corners: Vector<Point2f>,
+    /// The same corners on the board (z = 0), m.
+    pub object: Vector<Point3f>,
+    /// Each corner's number on the board (row by row).
+    pub ids: Vec<i32>,
+}
+
+/// Finds a target's corners in grey images.
+pub struct Detector {
+    target: Target,
+    charuco: Option<(
+        core::Ptr<opencv::aruco::CharucoBoard>,
+        core::Ptr<opencv::aruco::Dictionary>,
+        core::Ptr<opencv::aruco::DetectorParameters>,
+    )>,
+}
+
+impl Detector {
+    pub fn new(target: Target) -> anyhow::Result<Self> {
+        let charuco = match target {
+            Target::Chessboard { .. } => None,
+            Target::Charuco {
+                squares,
+                square,
+                marker,
+                dictionary,
+            } => {
+                let white = squares.0 * squares.1 / 2;
+                if white > dictionary.opencv().1 {
+                    bail!(
+                        "a {}x{} ChArUco board has {white} markers but the {} dictionary only {}: use a larger --dictionary",
+                        squares.0,
+                        squares.1,
+                        dictionary.name(),
+                        dictionary.opencv().1
+                    );
+                }
+                let dict = dictionary.get()?;
+                let board = opencv::aruco::CharucoBoard::create(
+                    squares.0 as i32,
+                    squares.1 as i32,
+                    square as f32,
+                    marker as f32,
+                    &dict,
+                )
+                .map_err(ocv)?;
+                let params = opencv::aruco::DetectorParameters::create().map_err(ocv)?;
+                Some((board, dict, params))
+            }
+        };
+        Ok(Self { target, charuco })
+    }
+
+    pub fn target(&self) -> Target {
+        self.target
+    }
+
+    /// The board's corners in `gray`, refined to sub-pixel, or `None` when it is not seen (a
+    /// chessboard must be seen whole, a ChArUco board by [`MIN_CHARUCO_CORNERS`] corners not
+    /// on one line). With `oriented`, a chessboard's corners are put in the board's own
+    /// order ([`orient`]); a ChArUco board's markers give it.
+    pub fn find(&self, gray: &Mat, oriented: bool) -> anyhow::Result<Option<Found>> {
+        match (&self.target, &self.charuco) {
+            (Target::Chessboard { corners, square }, _) => {
+                let Some(mut c) = find_corners(gray, *corners)? else {
+                    return Ok(None);
+                };
+                if oriented {
+                    orient(gray, &mut c, *corners)?;
+                }
+                Ok(Some(Found {
+                    ids: (0..c.len() as i32).collect(),
+                    object: board_points(*corners, *square),
+                    corners: c,
+                }))
+            }
+            (Target::Charuco { .. }, Some((board, dict, params))) => {
+                use opencv::aruco;
+                let mut marker_corners = Vector::<Vector<Point2f>>::new();
+                let mut marker_ids = Vector::<i32>::new();
+                let mut rejected = Vector::<Vector<Point2f>>::new();
+                aruco::detect_markers(
+                    gray,
+                    dict,
+                    &mut marker_corners,
+                    &mut marker_ids,
+                    params,
+                    &mut rejected,
+                )
+                .map_err(ocv)?;
+                if marker_ids.len() < 2 {
+                    return Ok(None);
+                }
+                let (mut corners, mut ids) = (Vector::<Point2f>::new(), Vector::<i32>::new());
+                aruco::interpolate_corners_charuco(
+                    &marker_corners,
+                    &marker_ids,
+                    gray,
+                    board,
+                    &mut corners,
+                    &mut ids,
+                    &core::no_array(),
+                    &core::no_array(),
+                    2,
+                )
+                .map_err(ocv)?;
+                if ids.len() < MIN_CHARUCO_CORNERS
+                    || aruco::test_charuco_corners_collinear(board, &ids).map_err(ocv)?
+                {
+                    return Ok(None);
+                }
+                let all = board.chessboard_corners();
+                let object = ids
+                    .iter()
+                    .map(|i| all.get(i as usize))
+                    .collect::<opencv::Result<Vector<Point3f>>>()
+                    .map_err(ocv)?;
+                Ok(Some(Found {
+                    corners,
+                    object,
+                    ids: ids.to_vec(),
+                }))
+            }
+            (Target::Charuco { .. }, None) => unreachable!("made by Detector::new"),
+        }
     }
 }
 
@@ -114,8 +372,10 @@ pub struct PoseArgs {
     /// The camera's intrinsics: OpenCV or ROS camera_info YAML, or a rig file (its section).
     #[arg(long)]
     pub intrinsics: PathBuf,
-    /// Where the board lies in W: x,y,z (m, its first inner corner) and roll,pitch,yaw (deg,
-    /// of the board's frame: x along its rows of corners, y down its columns, z into it).
+    /// Where the board lies in W: x,y,z (m, of its origin) and roll,pitch,yaw (deg, of its
+    /// frame: x along its rows of corners, y down its columns, z into it). A chessboard's
+    /// origin is its first inner corner (the one whose outer diagonal square is black); a
+    /// ChArUco board's is OpenCV's, the outer corner of the black square beside marker 0.
     #[arg(long, value_parser = parse_pose, allow_hyphen_values = true)]
     pub board_at: [f64; 6],
     /// For the on-board camera: the vehicle's pose in W at the view, x,y,z,roll,pitch,yaw.
@@ -139,21 +399,32 @@ pub struct ShowArgs {
     pub rig: Option<PathBuf>,
 }
 
-fn parse_board(s: &str) -> Result<(u32, u32), String> {
-    let err =
-        || format!("board {s:?}: write the inner corners as COLSxROWS, e.g. 9x6, each 3 to 64");
+/// COLSxROWS, each 3 to 64, or an error naming `what` and an example.
+fn parse_grid(s: &str, what: &str, example: &str) -> Result<(u32, u32), String> {
+    let err = || format!("{what} {s:?}: write them as COLSxROWS, e.g. {example}, each 3 to 64");
     let (c, r) = s.split_once(['x', 'X']).ok_or_else(err)?;
     let (c, r) = (
         c.trim().parse::<u32>().map_err(|_| err())?,
         r.trim().parse::<u32>().map_err(|_| err())?,
     );
-    if !(3..=64).contains(&c) || !(3..=64).contains(&r) || c == r {
+    if !(3..=64).contains(&c) || !(3..=64).contains(&r) {
+        return Err(err());
+    }
+    Ok((c, r))
+}
+
+fn parse_board(s: &str) -> Result<(u32, u32), String> {
+    let (c, r) = parse_grid(s, "the board's inner corners", "9x6")?;
+    if c == r {
         return Err(format!(
-            "{}; the two counts must differ, so that the board's orientation is known",
-            err()
+            "the board's inner corners {s:?}: the two counts must differ, so that the board's orientation is known"
         ));
     }
     Ok((c, r))
+}
+
+fn parse_charuco(s: &str) -> Result<(u32, u32), String> {
+    parse_grid(s, "the ChArUco board's squares", "7x5")
 }
 
 fn parse_pose(s: &str) -> Result<[f64; 6], String> {
@@ -321,16 +592,21 @@ impl Frames {
 pub struct View {
     /// Which frame of the source it is (from 0).
     pub frame: usize,
-    pub corners: Vector<Point2f>,
+    pub found: Found,
 }
 
-fn mean_move(a: &Vector<Point2f>, b: &Vector<Point2f>) -> f64 {
-    let n = a.len().max(1) as f64;
-    a.iter()
-        .zip(b.iter())
-        .map(|(p, q)| f64::from((p.x - q.x).hypot(p.y - q.y)))
-        .sum::<f64>()
-        / n
+/// How far the corners two views share moved between them (mean, px); infinite when they
+/// share fewer than four (a ChArUco board seen in another part of the image).
+fn mean_move(a: &Found, b: &Found) -> f64 {
+    let (mut sum, mut n) = (0.0, 0usize);
+    for (i, p) in a.ids.iter().zip(a.corners.iter()) {
+        if let Some(j) = b.ids.iter().position(|x| x == i) {
+            let q = b.corners.get(j).expect("one corner per id");
+            sum += f64::from((p.x - q.x).hypot(p.y - q.y));
+            n += 1;
+        }
+    }
+    if n < 4 { f64::INFINITY } else { sum / n as f64 }
 }
 
 /// The result of [`calibrate`].
@@ -382,8 +658,6 @@ impl Calibration {
 /// until every view kept is within them.
 pub fn calibrate(
     views: &[View],
-    board: (u32, u32),
-    square: f64,
     size: (u32, u32),
     max_view_error: f64,
     k3: bool,
@@ -397,9 +671,8 @@ pub fn calibrate(
                 kept.len()
             );
         }
-        let object: Vector<Vector<Point3f>> =
-            kept.iter().map(|_| board_points(board, square)).collect();
-        let image: Vector<Vector<Point2f>> = kept.iter().map(|v| v.corners.clone()).collect();
+        let object: Vector<Vector<Point3f>> = kept.iter().map(|v| v.found.object.clone()).collect();
+        let image: Vector<Vector<Point2f>> = kept.iter().map(|v| v.found.corners.clone()).collect();
         let mut k = Mat::default();
         let mut d = Mat::default();
         let (mut rvecs, mut tvecs) = (Vector::<Mat>::new(), Vector::<Mat>::new());
@@ -465,7 +738,7 @@ pub fn calibrate(
         };
         let mut coverage = [[0u32; 8]; 6];
         for v in &kept {
-            for p in v.corners.iter() {
+            for p in v.found.corners.iter() {
                 let cx = ((f64::from(p.x) / f64::from(size.0) * 8.0) as usize).min(7);
                 let cy = ((f64::from(p.y) / f64::from(size.1) * 6.0) as usize).min(5);
                 coverage[cy][cx] += 1;
@@ -488,7 +761,10 @@ pub fn calibrate(
 
 /// Reads views from `from`: every frame (or, for a live camera, frames for `seconds`) where
 /// the board is found and has moved `min_move` px from every view kept, at most `max` views.
-fn collect_views(a: &IntrinsicsArgs) -> anyhow::Result<(Vec<View>, (u32, u32), usize)> {
+fn collect_views(
+    a: &IntrinsicsArgs,
+    detector: &Detector,
+) -> anyhow::Result<(Vec<View>, (u32, u32), usize)> {
     let mut frames = Frames::open(&a.from)?;
     let start = std::time::Instant::now();
     let mut views: Vec<View> = Vec::new();
@@ -514,11 +790,11 @@ fn collect_views(a: &IntrinsicsArgs) -> anyhow::Result<(Vec<View>, (u32, u32), u
             ),
             _ => {}
         }
-        let found = find_corners(&gray, a.board.board)?;
-        if let Some(corners) =
-            found.filter(|c| views.iter().all(|v| mean_move(&v.corners, c) >= a.min_move))
+        let found = detector.find(&gray, false)?;
+        if let Some(found) =
+            found.filter(|c| views.iter().all(|v| mean_move(&v.found, c) >= a.min_move))
         {
-            views.push(View { frame: n, corners });
+            views.push(View { frame: n, found });
             if frames.live {
                 println!(
                     "view {} of {} at {:.0} s",
@@ -759,9 +1035,7 @@ pub fn read_intrinsics(path: &Path, camera: CameraId) -> anyhow::Result<Intrinsi
 /// The camera's frame into W (ground) or into B (on-board, given the vehicle's pose) from
 /// one view of a board whose frame is `board` in W.
 pub fn camera_pose(
-    corners: &Vector<Point2f>,
-    board_dims: (u32, u32),
-    square: f64,
+    found: &Found,
     k: &Intrinsics,
     board: &Pose,
     vehicle: Option<&Pose>,
@@ -772,10 +1046,10 @@ pub fn camera_pose(
         .map_err(ocv)?
         .try_clone()
         .map_err(ocv)?;
-    let object = board_points(board_dims, square);
+    let (object, corners) = (&found.object, &found.corners);
     let (mut rvec, mut tvec) = (Mat::default(), Mat::default());
     if !calib3d::solve_pnp(
-        &object,
+        object,
         corners,
         &km,
         &d,
@@ -790,7 +1064,7 @@ pub fn camera_pose(
     }
     let mut projected = Vector::<Point2f>::new();
     calib3d::project_points(
-        &object,
+        object,
         &rvec,
         &tvec,
         &km,
@@ -853,28 +1127,15 @@ pub fn run(a: CalibrateArgs) -> anyhow::Result<()> {
 }
 
 fn run_intrinsics(a: IntrinsicsArgs) -> anyhow::Result<()> {
-    if !(a.board.square.is_finite() && a.board.square > 0.0) {
-        bail!(
-            "--square {}: the side of a square in metres, positive",
-            a.board.square
-        );
-    }
-    let (views, size, frames) = collect_views(&a)?;
+    let detector = Detector::new(a.board.target()?)?;
+    let (views, size, frames) = collect_views(&a, &detector)?;
     println!(
-        "{}: {frames} frames read, the board ({}x{} inner corners) found and kept in {} views",
+        "{}: {frames} frames read, {} found and kept in {} views",
         a.from.display(),
-        a.board.board.0,
-        a.board.board.1,
+        detector.target(),
         views.len()
     );
-    let c = calibrate(
-        &views,
-        a.board.board,
-        a.board.square,
-        size,
-        a.max_view_error,
-        a.k3,
-    )?;
+    let c = calibrate(&views, size, a.max_view_error, a.k3)?;
     let k = &c.intrinsics;
     let sd = c.sigma;
     println!(
@@ -958,15 +1219,15 @@ fn run_pose(a: PoseArgs) -> anyhow::Result<()> {
     if a.board.camera() == CameraId::Ground && a.vehicle_at.is_some() {
         bail!("--vehicle-at is for the on-board camera; the ground camera's pose is in W");
     }
+    let detector = Detector::new(a.board.target()?)?;
     let mut frames = Frames::open(&a.from)?;
     let start = std::time::Instant::now();
-    let corners = loop {
+    let found = loop {
         let Some(gray) = frames.next()? else {
             bail!(
-                "{}: the board ({}x{} inner corners) is in none of its frames",
+                "{}: {} is in none of its frames",
                 a.from.display(),
-                a.board.board.0,
-                a.board.board.1
+                detector.target()
             );
         };
         if (gray.cols() as u32, gray.rows() as u32) != (k.width, k.height) {
@@ -980,9 +1241,8 @@ fn run_pose(a: PoseArgs) -> anyhow::Result<()> {
                 k.height
             );
         }
-        if let Some(mut c) = find_corners(&gray, a.board.board)? {
-            orient(&gray, &mut c, a.board.board)?;
-            break c;
+        if let Some(found) = detector.find(&gray, true)? {
+            break found;
         }
         if frames.live && start.elapsed().as_secs() > 30 {
             bail!("{}: no board seen in 30 s", a.from.display());
@@ -990,16 +1250,13 @@ fn run_pose(a: PoseArgs) -> anyhow::Result<()> {
     };
     let board = rigid_of(&a.board_at);
     let vehicle = a.vehicle_at.as_ref().map(rigid_of);
-    let ((r, t), rms) = camera_pose(
-        &corners,
-        a.board.board,
-        a.board.square,
-        &k,
-        &board,
-        vehicle.as_ref(),
-    )?;
+    let ((r, t), rms) = camera_pose(&found, &k, &board, vehicle.as_ref())?;
     let frame = if vehicle.is_some() { "B" } else { "W" };
-    println!("board found; its corners reproject within {rms:.3} px RMS");
+    println!(
+        "{} found ({} corners); they reproject within {rms:.3} px RMS",
+        detector.target(),
+        found.corners.len()
+    );
     println!(
         "the {} camera in {frame}:\nposition = [{:.5}, {:.5}, {:.5}]",
         a.board.camera().as_str(),
@@ -1058,13 +1315,12 @@ mod tests {
     const BOARD: (u32, u32) = (9, 6);
     const SQUARE: f64 = 0.025;
 
-    /// A board pose in the camera frame putting the board's centre at pixel (u, v), depth z,
-    /// tilted by up to `tilt` degrees about x and y.
+    /// A board pose in the camera frame putting the board's `centre` (in its frame) at pixel
+    /// (u, v), depth z, tilted by up to `tilt` degrees about x and y.
     fn pose_at(
         k: &Intrinsics,
-        u: f64,
-        v: f64,
-        z: f64,
+        (u, v, z): (f64, f64, f64),
+        centre: Vector3<f64>,
         rng: &mut impl Rng,
         tilt: f64,
     ) -> (Matrix3<f64>, Vector3<f64>) {
@@ -1074,11 +1330,6 @@ mod tests {
             rng.gen_range(-20.0f64..20.0).to_radians(),
         )
         .matrix();
-        let centre = Vector3::new(
-            f64::from(BOARD.0 - 1) * SQUARE / 2.0,
-            f64::from(BOARD.1 - 1) * SQUARE / 2.0,
-            0.0,
-        );
         let ray = Vector3::new((u - k.cx) / k.fx, (v - k.cy) / k.fy, 1.0) * z;
         (r, ray - r * centre)
     }
@@ -1104,7 +1355,12 @@ mod tests {
                 // a pose whose whole sheet is in the image, 8 px from its edges
                 let (r, t) = loop {
                     let z = rng.gen_range(0.32..0.6);
-                    let (r, t) = pose_at(k, fu * 640.0, fv * 480.0, z, &mut rng, 45.0);
+                    let centre = Vector3::new(
+                        f64::from(BOARD.0 - 1) * SQUARE / 2.0,
+                        f64::from(BOARD.1 - 1) * SQUARE / 2.0,
+                        0.0,
+                    );
+                    let (r, t) = pose_at(k, (fu * 640.0, fv * 480.0, z), centre, &mut rng, 45.0);
                     let (w, h) = (
                         f64::from(BOARD.0 + 1) * SQUARE,
                         f64::from(BOARD.1 + 1) * SQUARE,
@@ -1134,22 +1390,155 @@ mod tests {
             .collect()
     }
 
+    const CHARUCO: Target = Target::Charuco {
+        squares: (7, 5),
+        square: 0.03,
+        marker: 0.022,
+        dictionary: Dictionary::D4x4_50,
+    };
+
+    fn draw_charuco(k: &Intrinsics, r: &Matrix3<f64>, t: &Vector3<f64>, look: Look) -> Mat {
+        let Target::Charuco {
+            squares,
+            square,
+            marker,
+            dictionary,
+        } = CHARUCO
+        else {
+            unreachable!()
+        };
+        crate::drawn::charuco(
+            k,
+            squares,
+            square,
+            marker,
+            dictionary.opencv().0,
+            r,
+            t,
+            look,
+        )
+        .unwrap()
+    }
+
+    /// Views of a ChArUco board with its centre all over the image, so that many hang
+    /// out of it (the markers name the corners that are seen), drawn with OpenCV.
+    fn charuco_views(k: &Intrinsics, n: usize, seed: u64) -> Vec<Mat> {
+        let mut rng = rand::rngs::StdRng::seed_from_u64(seed);
+        let centre = Vector3::new(3.5 * 0.03, 2.5 * 0.03, 0.0);
+        (0..n)
+            .map(|i| {
+                // one centre in each cell of a 6×5 grid over the whole image
+                let (cu, cv) = ((i % 6) as f64, ((i / 6) % 5) as f64);
+                let at = (
+                    (cu + rng.gen_range(0.1..0.9)) / 6.0 * 640.0,
+                    (cv + rng.gen_range(0.1..0.9)) / 5.0 * 480.0,
+                    rng.gen_range(0.3..0.55),
+                );
+                let (r, t) = pose_at(k, at, centre, &mut rng, 40.0);
+                let look = Look {
+                    blur: rng.gen_range(0.5..1.0),
+                    noise: 2.0,
+                    ..Look::even(1.0, seed * 100 + i as u64)
+                };
+                draw_charuco(k, &r, &t, look)
+            })
+            .collect()
+    }
+
+    #[test]
+    fn drawn_charuco_boards_calibrate_the_camera_where_a_chessboard_could_not_be_seen_whole() {
+        let k = truth();
+        let images = charuco_views(&k, 30, 7);
+        let views = found_in(CHARUCO, &images);
+        let all = 6 * 4;
+        let partial = views.iter().filter(|v| v.found.ids.len() < all).count();
+        assert!(
+            views.len() >= 22,
+            "the board found in {} of 30 views",
+            views.len()
+        );
+        assert!(partial >= 6, "only {partial} views saw part of the board");
+        // every corner found is where the board's own frame puts it: its id names it
+        let c = calibrate(&views, (640, 480), 1.0, false).unwrap();
+        let e = &c.intrinsics;
+        let rel = |a: f64, b: f64| (a - b).abs() / b;
+        eprintln!(
+            "ChArUco: {} views ({partial} partial), RMS {:.3} px; fx {:.3} %, fy {:.3} %, cx {:.3} %, cy {:.3} %, k1 off {:.4}; corners in {:.0} % of the cells",
+            c.per_view.len(),
+            c.rms,
+            100.0 * rel(e.fx, k.fx),
+            100.0 * rel(e.fy, k.fy),
+            100.0 * rel(e.cx, k.cx),
+            100.0 * rel(e.cy, k.cy),
+            (e.dist[0] - k.dist[0]).abs(),
+            c.covered() * 100.0
+        );
+        for (got, want) in [(e.fx, k.fx), (e.fy, k.fy), (e.cx, k.cx), (e.cy, k.cy)] {
+            assert!(rel(got, want) < 0.005, "{got} against {want}");
+        }
+        assert!((e.dist[0] - k.dist[0]).abs() < 0.01, "k1 {}", e.dist[0]);
+        assert!(c.rms < 0.3, "RMS {}", c.rms);
+        // boards hanging out of the image put corners into its corners
+        assert!(c.covered() > 0.9, "{}", c.coverage_text());
+        // the ground camera's pose from a ChArUco board held above it, half of it out of view
+        let cam_in_w = (
+            *Rotation3::from_euler_angles(-0.04, 0.06, -0.7).matrix(),
+            Vector3::new(-0.01, 0.015, 0.0),
+        );
+        let board_in_w = rigid_of(&[0.08, 0.0, 0.45, 0.0, 0.0, 20.0]);
+        let r_cw = cam_in_w.0.transpose();
+        let (r_cb, t_cb) = (r_cw * board_in_w.0, r_cw * (board_in_w.1 - cam_in_w.1));
+        let img = draw_charuco(&k, &r_cb, &t_cb, Look::even(1.0, 8));
+        let found = Detector::new(CHARUCO)
+            .unwrap()
+            .find(&grey(&img), true)
+            .unwrap()
+            .expect("the board is seen");
+        assert!(
+            found.ids.len() < all,
+            "the board was meant to be partly out of view"
+        );
+        let ((r, t), rms) = camera_pose(&found, &k, &board_in_w, None).unwrap();
+        let angle = Rotation3::from_matrix(&(r.transpose() * cam_in_w.0))
+            .angle()
+            .to_degrees();
+        eprintln!(
+            "ground camera from {} ChArUco corners: {:.2} mm and {angle:.3}° off, {rms:.3} px",
+            found.ids.len(),
+            (t - cam_in_w.1).norm() * 1e3
+        );
+        assert!(
+            (t - cam_in_w.1).norm() < 0.003 && angle < 0.3,
+            "{t} {angle}"
+        );
+    }
+
     fn grey(bgr: &Mat) -> Mat {
         let mut g = Mat::default();
         imgproc::cvt_color(bgr, &mut g, imgproc::COLOR_BGR2GRAY, 0).unwrap();
         g
     }
 
-    fn found(images: &[Mat]) -> Vec<View> {
+    const CHESSBOARD: Target = Target::Chessboard {
+        corners: BOARD,
+        square: SQUARE,
+    };
+
+    fn found_in(target: Target, images: &[Mat]) -> Vec<View> {
+        let d = Detector::new(target).unwrap();
         images
             .iter()
             .enumerate()
             .filter_map(|(frame, m)| {
-                find_corners(&grey(m), BOARD)
+                d.find(&grey(m), false)
                     .unwrap()
-                    .map(|corners| View { frame, corners })
+                    .map(|found| View { frame, found })
             })
             .collect()
+    }
+
+    fn found(images: &[Mat]) -> Vec<View> {
+        found_in(CHESSBOARD, images)
     }
 
     #[test]
@@ -1162,7 +1551,7 @@ mod tests {
             "the board found in {} of 32 views",
             views.len()
         );
-        let c = calibrate(&views, BOARD, SQUARE, (640, 480), 1.0, false).unwrap();
+        let c = calibrate(&views, (640, 480), 1.0, false).unwrap();
         let e = &c.intrinsics;
         let rel = |a: f64, b: f64| (a - b).abs() / b;
         eprintln!(
@@ -1199,15 +1588,15 @@ mod tests {
         // a view whose corners were mis-detected by a few pixels (a blurred frame, a corner
         // caught on a reflection)
         let mut rng = rand::rngs::StdRng::seed_from_u64(3);
-        let mut corners = views[0].corners.clone();
-        for i in 0..corners.len() {
-            let mut p = corners.get(i).unwrap();
+        let mut found = views[0].found.clone();
+        for i in 0..found.corners.len() {
+            let mut p = found.corners.get(i).unwrap();
             p.x += rng.gen_range(-3.0..3.0);
             p.y += rng.gen_range(-3.0..3.0);
-            corners.set(i, p).unwrap();
+            found.corners.set(i, p).unwrap();
         }
-        views.push(View { frame: 99, corners });
-        let c = calibrate(&views, BOARD, SQUARE, (640, 480), 1.0, false).unwrap();
+        views.push(View { frame: 99, found });
+        let c = calibrate(&views, (640, 480), 1.0, false).unwrap();
         assert_eq!(
             c.dropped.first().map(|d| d.0),
             Some(99),
@@ -1216,7 +1605,7 @@ mod tests {
             c.per_view
         );
         assert!((c.intrinsics.fx - k.fx).abs() / k.fx < 0.01);
-        let e = calibrate(&views[..4], BOARD, SQUARE, (640, 480), 1.0, false).unwrap_err();
+        let e = calibrate(&views[..4], (640, 480), 1.0, false).unwrap_err();
         assert!(e.to_string().contains("only 4 usable views"), "{e}");
     }
 
@@ -1327,10 +1716,12 @@ mod tests {
         );
         let (r_cb, t_cb) = (r_cw * board_in_w.0, r_cw * board_in_w.1 + t_cw);
         let img = chessboard(&k, BOARD, SQUARE, &r_cb, &t_cb, Look::even(1.0, 5)).unwrap();
-        let g = grey(&img);
-        let mut corners = find_corners(&g, BOARD).unwrap().expect("the board is seen");
-        orient(&g, &mut corners, BOARD).unwrap();
-        let ((r, t), rms) = camera_pose(&corners, BOARD, SQUARE, &k, &board_in_w, None).unwrap();
+        let d = Detector::new(CHESSBOARD).unwrap();
+        let found = d
+            .find(&grey(&img), true)
+            .unwrap()
+            .expect("the board is seen");
+        let ((r, t), rms) = camera_pose(&found, &k, &board_in_w, None).unwrap();
         let angle = Rotation3::from_matrix(&(r.transpose() * cam_in_w.0))
             .angle()
             .to_degrees();
@@ -1362,10 +1753,11 @@ mod tests {
             Look::even(1.0, 6),
         )
         .unwrap();
-        let g = grey(&img);
-        let mut corners = find_corners(&g, BOARD).unwrap().expect("the board is seen");
-        orient(&g, &mut corners, BOARD).unwrap();
-        let ((r, t), _) = camera_pose(&corners, BOARD, SQUARE, &k, &board, Some(&vehicle)).unwrap();
+        let found = d
+            .find(&grey(&img), true)
+            .unwrap()
+            .expect("the board is seen");
+        let ((r, t), _) = camera_pose(&found, &k, &board, Some(&vehicle)).unwrap();
         let angle = Rotation3::from_matrix(&(r.transpose() * mount.0))
             .angle()
             .to_degrees();
@@ -1382,6 +1774,36 @@ mod tests {
         for bad in ["9", "9x9", "2x6", "ax6"] {
             assert!(parse_board(bad).unwrap_err().contains(bad), "{bad}");
         }
+        assert_eq!(parse_charuco("7x5"), Ok((7, 5)));
+        assert!(parse_charuco("7x2").unwrap_err().contains("7x2"));
+        // a board with more markers than its dictionary holds, a marker wider than its square
+        let args = |extra: &[&str]| {
+            #[derive(clap::Parser)]
+            struct P {
+                #[command(flatten)]
+                b: BoardArgs,
+            }
+            let mut v = vec!["p", "--camera", "ground"];
+            v.extend_from_slice(extra);
+            <P as clap::Parser>::try_parse_from(v).map(|p| p.b)
+        };
+        let big = args(&["--charuco", "12x10"]).unwrap().target().unwrap();
+        let e = Detector::new(big).err().unwrap().to_string();
+        assert!(
+            e.contains("60 markers") && e.contains("--dictionary"),
+            "{e}"
+        );
+        let e = args(&["--charuco", "7x5", "--marker", "0.03"])
+            .unwrap()
+            .target()
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("--marker 0.03"), "{e}");
+        assert!(args(&["--charuco", "7x5", "--board", "9x6"]).is_err());
+        assert!(
+            args(&["--marker", "0.02"]).is_err(),
+            "--marker needs --charuco"
+        );
         assert_eq!(parse_pose("1,2,3,0,0,90").unwrap()[5], 90.0);
         assert!(parse_pose("1,2,3").unwrap_err().contains("six numbers"));
         assert!(parse_pose("1,2,3,0,0,inf").unwrap_err().contains("finite"));

@@ -195,32 +195,67 @@ pub fn layout_discs(radii: &[f64; 6], rng: &mut impl Rng) -> Vec<DrawnDisc> {
     out
 }
 
-/// A chessboard of `board` inner corners and `square` m squares seen by a camera `k` (its
-/// distortion included) with the board's frame at `r_cb`, `t_cb` in the camera's (x_C =
-/// R·x_B + t), on a white sheet one square wider all round, on a grey textured background.
-/// Each edge is split into 16 pieces projected through OpenCV's `projectPoints` and the
-/// polygons filled anti-aliased at 1/16 px, then blurred and noised as `look` says.
-pub fn chessboard(
-    k: &dualcam_model::camera::Intrinsics,
-    board: (u32, u32),
-    square: f64,
-    r_cb: &nalgebra::Matrix3<f64>,
-    t_cb: &nalgebra::Vector3<f64>,
-    look: Look,
-) -> opencv::Result<Mat> {
-    use opencv::core::{Point2f, Point3f, Vector};
-    let km = Mat::from_slice_2d(&[[k.fx, 0.0, k.cx], [0.0, k.fy, k.cy], [0.0, 0.0, 1.0]])?;
-    let d = Mat::from_slice(&k.dist)?.try_clone()?;
-    let rot = Mat::from_slice_2d(&[
-        [r_cb[(0, 0)], r_cb[(0, 1)], r_cb[(0, 2)]],
-        [r_cb[(1, 0)], r_cb[(1, 1)], r_cb[(1, 2)]],
-        [r_cb[(2, 0)], r_cb[(2, 1)], r_cb[(2, 2)]],
-    ])?;
-    let mut rvec = Mat::default();
-    opencv::calib3d::rodrigues(&rot, &mut rvec, &mut core::no_array())?;
-    let tvec = Mat::from_slice(&[t_cb.x, t_cb.y, t_cb.z])?.try_clone()?;
-    // a polygon of the board plane (metres) as 1/16 px image points
-    let polygon = |corners: [(f64, f64); 4]| -> opencv::Result<Vector<Point>> {
+/// A board's plane seen by a camera: polygons on the plane (metres, z = 0 in the board's
+/// frame) projected through OpenCV's `projectPoints` (the distortion included), each edge
+/// split into 16 pieces, filled at 4×4 samples per pixel (OpenCV's anti-aliased fill widens
+/// small polygons by its outline, which closes a marker's white cells), averaged down by
+/// OpenCV's area resampling and laid over a grey textured background by their coverage.
+struct BoardView {
+    km: Mat,
+    dist: Mat,
+    rvec: Mat,
+    tvec: Mat,
+    background: Mat,
+    /// The board's grey levels and where it covers, at 4× the resolution.
+    board: Mat,
+    cover: Mat,
+}
+
+/// Samples per pixel along each axis.
+const SUPER: i32 = 4;
+
+impl BoardView {
+    fn new(
+        k: &dualcam_model::camera::Intrinsics,
+        r_cb: &nalgebra::Matrix3<f64>,
+        t_cb: &nalgebra::Vector3<f64>,
+        look: Look,
+    ) -> opencv::Result<Self> {
+        let km = Mat::from_slice_2d(&[[k.fx, 0.0, k.cx], [0.0, k.fy, k.cy], [0.0, 0.0, 1.0]])?;
+        let dist = Mat::from_slice(&k.dist)?.try_clone()?;
+        let rot = Mat::from_slice_2d(&[
+            [r_cb[(0, 0)], r_cb[(0, 1)], r_cb[(0, 2)]],
+            [r_cb[(1, 0)], r_cb[(1, 1)], r_cb[(1, 2)]],
+            [r_cb[(2, 0)], r_cb[(2, 1)], r_cb[(2, 2)]],
+        ])?;
+        let mut rvec = Mat::default();
+        opencv::calib3d::rodrigues(&rot, &mut rvec, &mut core::no_array())?;
+        let tvec = Mat::from_slice(&[t_cb.x, t_cb.y, t_cb.z])?.try_clone()?;
+        let background = scene(
+            &[],
+            Look {
+                blur: 0.0,
+                noise: 0.0,
+                gain: (1.0, 1.0),
+                ..look
+            },
+        )?;
+        let (w, h) = (background.cols() * SUPER, background.rows() * SUPER);
+        let zeros = || Mat::new_rows_cols_with_default(h, w, core::CV_8UC1, Scalar::all(0.0));
+        Ok(Self {
+            km,
+            dist,
+            rvec,
+            tvec,
+            background,
+            board: zeros()?,
+            cover: zeros()?,
+        })
+    }
+
+    /// A quadrilateral of the board plane as points of the 4× canvas, in 1/16 of its pixels.
+    fn polygon(&self, corners: [(f64, f64); 4]) -> opencv::Result<core::Vector<Point>> {
+        use opencv::core::{Point2f, Point3f, Vector};
         let mut pts = Vector::<Point3f>::new();
         for i in 0..4 {
             let (a, b) = (corners[i], corners[(i + 1) % 4]);
@@ -236,73 +271,209 @@ pub fn chessboard(
         let mut img = Vector::<Point2f>::new();
         opencv::calib3d::project_points(
             &pts,
-            &rvec,
-            &tvec,
-            &km,
-            &d,
+            &self.rvec,
+            &self.tvec,
+            &self.km,
+            &self.dist,
             &mut img,
             &mut core::no_array(),
             0.0,
         )?;
+        // pixel centres at integers: the canvas pixel (i, j) covers [i/4 − ½, (i+1)/4 − ½)
+        let scale = f64::from(SUPER) * 16.0;
+        let offset = (f64::from(SUPER) - 1.0) / 2.0 * 16.0;
         Ok(img
             .iter()
-            .map(|p| Point::new((p.x * 16.0).round() as i32, (p.y * 16.0).round() as i32))
+            .map(|p| {
+                Point::new(
+                    (f64::from(p.x) * scale + offset).round() as i32,
+                    (f64::from(p.y) * scale + offset).round() as i32,
+                )
+            })
             .collect())
-    };
-    let mut img = scene(
-        &[],
-        Look {
-            blur: 0.0,
-            noise: 0.0,
-            gain: (1.0, 1.0),
-            ..look
-        },
-    )?;
+    }
+
+    /// Fills the quadrilaterals with one grey level.
+    fn fill(&mut self, quads: &[[(f64, f64); 4]], grey: f64) -> opencv::Result<()> {
+        let polys = quads
+            .iter()
+            .map(|q| self.polygon(*q))
+            .collect::<opencv::Result<core::Vector<core::Vector<Point>>>>()?;
+        for (canvas, value) in [(&mut self.board, grey), (&mut self.cover, 255.0)] {
+            imgproc::fill_poly(
+                canvas,
+                &polys,
+                Scalar::all(value),
+                imgproc::LINE_8,
+                SHIFT,
+                Point::new(0, 0),
+            )?;
+        }
+        Ok(())
+    }
+
+    fn finish(self, look: &Look) -> opencv::Result<Mat> {
+        let size = Size::new(self.background.cols(), self.background.rows());
+        let (mut board, mut cover) = (Mat::default(), Mat::default());
+        imgproc::resize(&self.board, &mut board, size, 0.0, 0.0, imgproc::INTER_AREA)?;
+        imgproc::resize(&self.cover, &mut cover, size, 0.0, 0.0, imgproc::INTER_AREA)?;
+        let mut img = self.background;
+        let (g, m) = (board.data_bytes()?, cover.data_bytes()?);
+        for (i, px) in img.data_typed_mut::<core::Vec3b>()?.iter_mut().enumerate() {
+            // the board's grey was painted only where it covers: its mean there is g / m
+            let m = f64::from(m[i]) / 255.0;
+            if m > 0.0 {
+                let grey = f64::from(g[i]) / m;
+                for c in px.iter_mut() {
+                    *c = (f64::from(*c) * (1.0 - m) + grey * m)
+                        .round()
+                        .clamp(0.0, 255.0) as u8;
+                }
+            }
+        }
+        finish(
+            img,
+            look,
+            &mut rand::rngs::StdRng::seed_from_u64(look.seed ^ 0x5eed),
+        )
+    }
+}
+
+/// The square of side `s` at (x0, y0) on a board plane.
+fn square_at(x0: f64, y0: f64, s: f64) -> [(f64, f64); 4] {
+    [(x0, y0), (x0 + s, y0), (x0 + s, y0 + s), (x0, y0 + s)]
+}
+
+/// Grey levels of a printed board's paper and ink.
+const PAPER: f64 = 235.0;
+const INK: f64 = 25.0;
+
+/// A chessboard of `board` inner corners and `square` m squares seen by a camera `k` (its
+/// distortion included) with the board's frame at `r_cb`, `t_cb` in the camera's (x_C =
+/// R·x_B + t), on a white sheet one square wider all round, on a grey textured background,
+/// then blurred and noised as `look` says.
+pub fn chessboard(
+    k: &dualcam_model::camera::Intrinsics,
+    board: (u32, u32),
+    square: f64,
+    r_cb: &nalgebra::Matrix3<f64>,
+    t_cb: &nalgebra::Vector3<f64>,
+    look: Look,
+) -> opencv::Result<Mat> {
+    let mut v = BoardView::new(k, r_cb, t_cb, look)?;
     let (cols, rows) = (f64::from(board.0 + 1), f64::from(board.1 + 1));
     // squares span (−1..cols)·s by (−1..rows)·s from the first inner corner; the sheet one more
-    let sheet = polygon([
-        (-2.0 * square, -2.0 * square),
-        (cols * square, -2.0 * square),
-        (cols * square, rows * square),
-        (-2.0 * square, rows * square),
-    ])?;
-    let mut polys = Vector::<Vector<Point>>::new();
-    polys.push(sheet);
-    imgproc::fill_poly(
-        &mut img,
-        &polys,
-        Scalar::all(235.0),
-        imgproc::LINE_AA,
-        SHIFT,
-        Point::new(0, 0),
+    v.fill(
+        &[[
+            (-2.0 * square, -2.0 * square),
+            (cols * square, -2.0 * square),
+            (cols * square, rows * square),
+            (-2.0 * square, rows * square),
+        ]],
+        PAPER,
     )?;
-    let mut black = Vector::<Vector<Point>>::new();
+    let mut black = Vec::new();
     for r in 0..=board.1 {
         for c in 0..=board.0 {
             if (r + c) % 2 == 0 {
                 let (x0, y0) = ((f64::from(c) - 1.0) * square, (f64::from(r) - 1.0) * square);
-                black.push(polygon([
-                    (x0, y0),
-                    (x0 + square, y0),
-                    (x0 + square, y0 + square),
-                    (x0, y0 + square),
-                ])?);
+                black.push(square_at(x0, y0, square));
             }
         }
     }
-    imgproc::fill_poly(
-        &mut img,
-        &black,
-        Scalar::all(25.0),
-        imgproc::LINE_AA,
-        SHIFT,
-        Point::new(0, 0),
+    v.fill(&black, INK)?;
+    v.finish(&look)
+}
+
+/// A ChArUco board (OpenCV's `CharucoBoard` of `squares` COLSxROWS, markers of `marker` m
+/// from the predefined dictionary `dictionary`) seen as [`chessboard`] sees its board, in
+/// OpenCV's own board frame. The markers' bits come from OpenCV's `drawMarker`, their
+/// places from the board's object points; each black cell is drawn as a polygon.
+#[allow(clippy::too_many_arguments)]
+pub fn charuco(
+    k: &dualcam_model::camera::Intrinsics,
+    squares: (u32, u32),
+    square: f64,
+    marker: f64,
+    dictionary: i32,
+    r_cb: &nalgebra::Matrix3<f64>,
+    t_cb: &nalgebra::Vector3<f64>,
+    look: Look,
+) -> opencv::Result<Mat> {
+    use opencv::aruco;
+    use opencv::prelude::{BoardTraitConst, DictionaryTraitConst};
+    let dict = aruco::get_predefined_dictionary_i32(dictionary)?;
+    let board = aruco::CharucoBoard::create(
+        squares.0 as i32,
+        squares.1 as i32,
+        square as f32,
+        marker as f32,
+        &dict,
     )?;
-    finish(
-        img,
-        &look,
-        &mut rand::rngs::StdRng::seed_from_u64(look.seed ^ 0x5eed),
-    )
+    let mut v = BoardView::new(k, r_cb, t_cb, look)?;
+    let (w, h) = (f64::from(squares.0) * square, f64::from(squares.1) * square);
+    v.fill(
+        &[[
+            (-square, -square),
+            (w + square, -square),
+            (w + square, h + square),
+            (-square, h + square),
+        ]],
+        PAPER,
+    )?;
+    let objects = board.obj_points();
+    let ids = board.ids();
+    let centres: Vec<(f64, f64)> = objects
+        .iter()
+        .map(|q| {
+            let (sx, sy) = q.iter().fold((0.0, 0.0), |a, p| {
+                (a.0 + f64::from(p.x), a.1 + f64::from(p.y))
+            });
+            (sx / 4.0, sy / 4.0)
+        })
+        .collect();
+    // the squares without a marker are black
+    let mut black = Vec::new();
+    for r in 0..squares.1 {
+        for c in 0..squares.0 {
+            let (x0, y0) = (f64::from(c) * square, f64::from(r) * square);
+            let holds = centres
+                .iter()
+                .any(|&(x, y)| x > x0 && x < x0 + square && y > y0 && y < y0 + square);
+            if !holds {
+                black.push(square_at(x0, y0, square));
+            }
+        }
+    }
+    // each marker: its cells (one border cell all round) mapped onto its four corners
+    let cells = dict.marker_size() + 2;
+    for (q, id) in objects.iter().zip(ids.iter()) {
+        let mut bits = Mat::default();
+        aruco::draw_marker(&dict, id, cells, &mut bits, 1)?;
+        let p = |i: usize| {
+            let c = q.get(i).expect("four corners");
+            (f64::from(c.x), f64::from(c.y))
+        };
+        let (c0, c1, c3) = (p(0), p(1), p(3));
+        let at = |u: f64, v: f64| {
+            (
+                c0.0 + u * (c1.0 - c0.0) + v * (c3.0 - c0.0),
+                c0.1 + u * (c1.1 - c0.1) + v * (c3.1 - c0.1),
+            )
+        };
+        let n = f64::from(cells);
+        for row in 0..cells {
+            for col in 0..cells {
+                if *bits.at_2d::<u8>(row, col)? < 128 {
+                    let (u, vv) = (f64::from(col) / n, f64::from(row) / n);
+                    let d = 1.0 / n;
+                    black.push([at(u, vv), at(u + d, vv), at(u + d, vv + d), at(u, vv + d)]);
+                }
+            }
+        }
+    }
+    v.fill(&black, INK)?;
+    v.finish(&look)
 }
 
 /// Writes `frames` as an MJPG AVI (OpenCV's own encoder, always built in).

@@ -121,8 +121,19 @@ pub fn run(a: PoseCompareArgs) -> anyhow::Result<()> {
     )?;
     writeln!(
         md,
-        "- stereo: the second ground camera {:.2} m along x, both aimed at the path's middle; errors of eq. (46), averaged over every estimate\n",
+        "- stereo: the second ground camera {:.2} m along x, both aimed at the path's middle; errors of eq. (46), averaged over every estimate",
         setup.stereo_baseline
+    )?;
+    writeln!(
+        md,
+        "- blob areas: the solid-angle model times the lens distortion's local area scale (what the camera draws), for the data and for the methods that use areas (direct, joint)"
+    )?;
+    writeln!(
+        md,
+        "- failed: no pose returned; OpenCV IPPE refuses a pose when its second solution is more than {}° away and fits within {}× its RMS error (or {} px more), the mirror ambiguity of a plane seen nearly face-on; its errors are over the poses it kept\n",
+        dualcam_estimator::pnp::AMBIGUOUS_APART_DEG,
+        dualcam_estimator::pnp::AMBIGUOUS_RATIO,
+        dualcam_estimator::pnp::AMBIGUOUS_PX
     )?;
     let t0 = Instant::now();
     let ratios = [0.5, 1.0, 2.0, 3.0, 4.0, 5.0, 6.0, 8.0, 10.0];

@@ -236,3 +236,56 @@ impl VisionLoop {
         out
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use dualcam_camera::model::{CameraId, Rig};
+    use dualcam_camera::render::{Disc, RenderConfig, Renderer};
+    use nalgebra::Vector3;
+
+    #[test]
+    fn the_area_model_follows_the_lens_as_the_rendered_discs_do() {
+        // the on-board camera's strong barrel lens (k1 −0.12): discs far off its axis are
+        // drawn smaller than a pinhole would draw them
+        let rig = Rig::default();
+        let k = rig.onboard;
+        let mut r = Renderer::new(
+            CameraId::Onboard,
+            rig,
+            RenderConfig {
+                noise_std: 0.0,
+                ..RenderConfig::default()
+            },
+        );
+        let mut out = vec![0u8; r.frame_len()];
+        let n = Vector3::new(0.0, 0.0, -1.0);
+        let mut worst_pinhole: f64 = 0.0;
+        for (x, y, z) in [
+            (0.0, 0.0, 1.0),
+            (0.35, 0.0, 1.0),
+            (0.3, 0.22, 1.0),
+            (-0.25, -0.2, 0.8),
+        ] {
+            let c = Vector3::new(x, y, z);
+            let d = Disc {
+                number: 2,
+                class: 1,
+                yuv: (100, 200, 200),
+                centre: c,
+                normal: n,
+                radius: 0.025,
+            };
+            let t = r.render_discs(&[d], &mut out)[0];
+            let model = dualcam_estimator::predicted_area(&k, 0.025, &c, &n);
+            let pinhole = dualcam_estimator::predicted_area(&k.undistorted(), 0.025, &c, &n);
+            assert!(
+                (model / t.area - 1.0).abs() < 0.01,
+                "at {c:?}: the model {model:.1} px² vs the rendered {:.1}",
+                t.area
+            );
+            worst_pinhole = worst_pinhole.max((pinhole / t.area - 1.0).abs());
+        }
+        // the check can tell: the pinhole model is off by several per cent out there
+        assert!(worst_pinhole > 0.05, "{worst_pinhole}");
+    }
+}

@@ -288,7 +288,12 @@ mod tests {
             // poses where a camera misses a blob are for the degradation tests
             prop_assume!(obs.ground.len() == 5 && obs.onboard.len() == 1 && obs.stereo.len() == 5);
             for m in methods() {
-                let est = estimate(m, &obs, &setup).map_err(|e| TestCaseError::fail(format!("{m:?}: {e}")))?;
+                let est = match estimate(m, &obs, &setup) {
+                    // a mirror pose within half a pixel of the true one is refused even
+                    // without noise: a tracker's centroids are not better than that
+                    Err(e) if m == Method::PnpIppe && e.to_string().contains("ambiguous planar pose") => continue,
+                    r => r.map_err(|e| TestCaseError::fail(format!("{m:?}: {e}")))?,
+                };
                 let (a, d) = est.errors(&truth);
                 prop_assert!(a < 1e-6 && d < 1e-6, "{:?}: {:.3e} rad, {:.3e} m at {:?}", m, a, d, (p, ypr));
             }
@@ -303,7 +308,12 @@ mod tests {
         let get = |name: &str| rows.iter().find(|r| r.method == name).unwrap();
         let (two, joint, direct) = (get("two-camera"), get("joint (ours)"), get("direct"));
         for r in &rows {
-            assert_eq!(r.failures, 0, "{r:?}");
+            if r.method == "OpenCV IPPE" {
+                // it refuses the poses its mirror fits as well (the ambiguity test above)
+                assert!(r.failures < r.samples * 3 / 4, "{r:?}");
+            } else {
+                assert_eq!(r.failures, 0, "{r:?}");
+            }
         }
         // the two-camera method has the least angular error of the paper's five
         for other in ["direct", "four-point", "linear", "stereo"] {
@@ -408,6 +418,56 @@ mod tests {
         }
         // the two-camera method needs only blob 1, an arm blob and the on-board view
         assert!(estimate(Method::TwoCamera, &line, &setup).is_ok());
+    }
+
+    #[cfg(feature = "opencv-pnp")]
+    #[test]
+    fn ippe_refuses_a_pose_its_mirror_fits_as_well_and_keeps_the_ones_it_can_tell_apart() {
+        let setup = Setup::table1();
+        let mut rng = rand::rngs::StdRng::seed_from_u64(4);
+        let (mut refused, mut kept, mut wrong_kept) = (0, 0, 0);
+        for i in 0..100 {
+            let truth = path_pose(i, 100);
+            let obs = observe(
+                &setup,
+                &truth,
+                Noise {
+                    pixel: 5.0,
+                    area: 0.0,
+                },
+                &mut rng,
+            );
+            match estimate(Method::PnpIppe, &obs, &setup) {
+                Ok(p) => {
+                    kept += 1;
+                    let off = nalgebra::Rotation3::from_matrix_unchecked(
+                        p.rotation.transpose() * truth.rotation,
+                    )
+                    .angle()
+                    .to_degrees();
+                    // the mirror pose is 30–60° from the true one; noise alone gives < 12°
+                    wrong_kept += usize::from(off > 20.0);
+                }
+                Err(e) => {
+                    let e = e.to_string();
+                    assert!(
+                        e.starts_with("degenerate geometry: ambiguous planar pose: two poses"),
+                        "{e}"
+                    );
+                    refused += 1;
+                }
+            }
+        }
+        // at the paper's 5 px noise, a share of the path is ambiguous and refused; what is
+        // kept is the true pose, not its mirror (without the check, 1 in 69 was the mirror,
+        // 42° off)
+        assert!(refused > 10 && kept > 40, "refused {refused}, kept {kept}");
+        assert_eq!(wrong_kept, 0, "kept {kept}");
+        // noise-free, nothing is ambiguous
+        for i in (0..100).step_by(9) {
+            let obs = observe(&setup, &path_pose(i, 100), Noise::NONE, &mut rng);
+            assert!(estimate(Method::PnpIppe, &obs, &setup).is_ok(), "pose {i}");
+        }
     }
 
     #[test]

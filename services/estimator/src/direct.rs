@@ -6,7 +6,9 @@
 //! unit direction ĉ, covers Ω = π r² |n·ĉ| / D² steradians, and a steradian there covers
 //! f²/cos³γ px² (f = √(fx fy)): A = π r² f² |n·ĉ| / (D² cos³γ). The normal is unknown until
 //! the body's rotation is, so the first pass takes the disc as facing the camera
-//! (|n·ĉ| = cos γ) and further passes use the rotation just fitted, until it settles. Area noise goes
+//! (|n·ĉ| = cos γ) and further passes use the rotation just fitted, until it settles. The
+//! measured area is first divided by the lens distortion's local area scale at the blob
+//! ([`crate::lens_area_scale`]), which turns it into the area a pinhole camera would see. Area noise goes
 //! straight into the distances: the method is as poor as the paper says.
 
 use dualcam_model::camera::Rig;
@@ -31,7 +33,9 @@ pub fn estimate(obs: &Observations, rig: &Rig) -> Result<Pose, EstimateError> {
                 format!("area {} is not positive", o.area),
             ));
         }
-        seen.push((n, r, o.area));
+        // the lens's local stretch of area at the blob undone: what a pinhole would have drawn
+        let area = o.area / crate::lens_area_scale(k, r.x / r.z, r.y / r.z);
+        seen.push((n, r, area));
     }
     if seen.len() < 3 {
         return Err(EstimateError::missing("ground", crate::first_unseen(obs)));

@@ -411,13 +411,33 @@ pub fn rays_of(
 }
 
 /// The image area of a blob disc (px²) at `c` with normal `n`, both in the camera frame: its
-/// solid angle π r² |n·ĉ| / |c|² times f²/cos³γ px² per steradian γ off the optical axis.
+/// solid angle π r² |n·ĉ| / |c|² times f²/cos³γ px² per steradian γ off the optical axis,
+/// times the lens's local stretch of area there (the determinant of the distortion's
+/// Jacobian at the centre's undistorted image point: a barrel lens shrinks the discs off
+/// its axis).
 pub fn predicted_area(k: &Intrinsics, radius: f64, c: &Vector3<f64>, n: &Vector3<f64>) -> f64 {
     let d = c.norm();
     let dir = c / d;
     let facing = (-n.dot(&dir)).max(0.0);
     let f2 = k.fx * k.fy;
-    std::f64::consts::PI * radius.powi(2) * f2 * facing / (d * d * dir.z.powi(3))
+    let pinhole = std::f64::consts::PI * radius.powi(2) * f2 * facing / (d * d * dir.z.powi(3));
+    pinhole * lens_area_scale(k, c.x / c.z, c.y / c.z)
+}
+
+/// The distortion's local area scale at the undistorted normalised point (x, y): the
+/// determinant of ∂(x_d, y_d)/∂(x, y), by central differences (1 without distortion).
+pub fn lens_area_scale(k: &Intrinsics, x: f64, y: f64) -> f64 {
+    if k.dist == [0.0; 5] || !(x.is_finite() && y.is_finite()) {
+        return 1.0;
+    }
+    let h = 1e-6;
+    let (ax, ay) = k.distort(x + h, y);
+    let (bx, by) = k.distort(x - h, y);
+    let (cx, cy) = k.distort(x, y + h);
+    let (dx, dy) = k.distort(x, y - h);
+    let (j11, j21) = ((ax - bx) / (2.0 * h), (ay - by) / (2.0 * h));
+    let (j12, j22) = ((cx - dx) / (2.0 * h), (cy - dy) / (2.0 * h));
+    (j11 * j22 - j12 * j21).abs()
 }
 
 /// The numbers of the body blobs.
