@@ -288,4 +288,85 @@ mod tests {
         // the check can tell: the pinhole model is off by several per cent out there
         assert!(worst_pinhole > 0.05, "{worst_pinhole}");
     }
+
+    #[test]
+    fn through_the_rendered_lenses_and_the_tracker_the_joint_method_is_exact_without_noise() {
+        // the tracker's areas come from discs drawn through the lenses and counted in
+        // pixels of each blob's colour class; a class's edge pixels bias its areas by a few
+        // per cent (blobs 4 and 6, seen symmetrically, count 706 and 744 px²), so the
+        // service weighs areas at 5 % and the pose rests on the centroids: with the paper's
+        // ±2 px² weights the same images give 0.9–2.6°, the lens term in the model or not
+        use dualcam_estimator::{Observations, Setup, service::observations_of};
+        use dualcam_ipc::{BlobList, HeadAngles, MAX_BLOBS, Trace};
+        let rig_file = dualcam_model::rig::RigFile::default();
+        let table = super::ColorTable::parse(super::SIM_TABLE, "sim").unwrap();
+        let setup = Setup::of_rig(rig_file.rig.clone());
+        let mut worst: f64 = 0.0;
+        for (p, ypr) in [
+            ([0.0, 0.0, 1.2], [0.0, 0.0, 0.0]),
+            ([0.2, -0.15, 1.4], [0.5, 0.1, -0.08]),
+            ([-0.25, 0.2, 1.0], [-1.0, -0.12, 0.1]),
+            ([0.3, 0.25, 1.7], [2.0, 0.15, 0.12]),
+        ] {
+            let body = dualcam_camera::model::body_pose(p, ypr);
+            let mut seen = Vec::new();
+            for id in [CameraId::Ground, CameraId::Onboard] {
+                let mut r = Renderer::new(
+                    id,
+                    rig_file.rig.clone(),
+                    RenderConfig {
+                        noise_std: 0.0,
+                        ..RenderConfig::default()
+                    },
+                );
+                let mut frame = vec![0u8; r.frame_len()];
+                r.render(&body, &mut frame);
+                let k = *rig_file.rig.intrinsics(id);
+                let mut lister = super::Lister::new(
+                    id,
+                    table.clone(),
+                    "sim",
+                    &rig_file,
+                    super::TrackerConfig::default(),
+                )
+                .unwrap();
+                let mut list = BlobList {
+                    camera: id as u8,
+                    count: 0,
+                    trace: Trace::new(1, 1),
+                    sim_time_ns: 0,
+                    head: HeadAngles::default(),
+                    blobs: [Default::default(); MAX_BLOBS],
+                };
+                lister
+                    .fill_bytes(&frame, k.width, k.height, k.width * 2, &mut list)
+                    .unwrap();
+                seen.push(observations_of(&list));
+            }
+            let obs = Observations {
+                ground: seen[0].clone(),
+                onboard: seen[1].clone(),
+                stereo: Vec::new(),
+            };
+            // as the estimator service weighs them: centroids to 0.3 px, areas to 5 %
+            let est = dualcam_estimator::joint::estimate_with(
+                &obs,
+                &setup.rig,
+                &dualcam_estimator::joint::Weights::TRACKER,
+            )
+            .unwrap();
+            let truth = dualcam_estimator::Pose {
+                rotation: body.rotation,
+                position: body.translation,
+            };
+            let (angle, dist) = est.errors(&truth);
+            eprintln!(
+                "joint through the lenses at {p:?}: {:.3}°, {:.2} mm",
+                angle.to_degrees(),
+                dist * 1e3
+            );
+            worst = worst.max(angle.to_degrees());
+        }
+        assert!(worst < 0.4, "{worst}°");
+    }
 }
