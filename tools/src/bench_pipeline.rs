@@ -85,6 +85,26 @@ pub enum Mode {
     /// Every service pinned to a core and run SCHED_FIFO, priorities rising downstream (the
     /// plan of the shipped `deploy/sim-rt.toml`).
     Pinned,
+    /// Unpinned, with `dualcam-warm` keeping every core awake from 1 ms before each trigger
+    /// to 4 ms after it (idle-class spinning; the set of `deploy/sim-warm.toml`).
+    Warm,
+}
+
+/// The keep-warm service the warm mode adds.
+fn warm_service() -> toml::Value {
+    let mut t = toml::Table::new();
+    t.insert("name".into(), toml::Value::String("warm".into()));
+    t.insert("binary".into(), toml::Value::String("dualcam-warm".into()));
+    t.insert(
+        "args".into(),
+        toml::Value::Array(
+            ["--lead-us", "1000", "--hold-us", "4000"]
+                .iter()
+                .map(|a| toml::Value::String((*a).into()))
+                .collect(),
+        ),
+    );
+    toml::Value::Table(t)
 }
 
 /// Core and SCHED_FIFO priority of a service in pinned mode: the two camera branches on
@@ -164,10 +184,18 @@ fn variant(
                 t.insert("core".into(), toml::Value::Integer(core as i64));
                 t.insert("priority".into(), toml::Value::Integer(i64::from(prio)));
             }
-            Mode::Unpinned => {
+            Mode::Unpinned | Mode::Warm => {
                 t.remove("core");
                 t.remove("priority");
             }
+        }
+    }
+    if mode == Mode::Warm {
+        let has_warm = services
+            .iter()
+            .any(|s| s.get("binary").and_then(|b| b.as_str()) == Some("dualcam-warm"));
+        if !has_warm {
+            services.push(warm_service());
         }
     }
     Ok(toml::to_string(&doc)?)
@@ -251,6 +279,7 @@ fn run_one(
         match mode {
             Mode::Unpinned => "unpinned",
             Mode::Pinned => "pinned",
+            Mode::Warm => "warm",
         },
         camera_rate.unwrap_or(30),
         if record.is_some() { "-recorded" } else { "" }
@@ -496,6 +525,22 @@ fn markdown(r: &Report) -> String {
             );
         }
     }
+    if let (Some(u), Some(w)) = (at(Mode::Unpinned), at(Mode::Warm)) {
+        let cpu: f64 = r
+            .runs
+            .iter()
+            .find(|x| x.mode == Mode::Warm && x.camera_hz == 30 && x.recording.is_none())
+            .and_then(|x| x.services.iter().find(|s| s.name == "warm"))
+            .map_or(0.0, |s| s.cpu_share * 100.0);
+        let _ = writeln!(
+            md,
+            "## keep-warm against unpinned (30 Hz)\n\np50 {:.2}×, p99 {:.2}×, p99.9 {:.2}×, max {:.2}× (below 1: keeping the cores awake is faster); the keep-warm threads' CPU {cpu:.1} % of a core\n",
+            w.p50 / u.p50,
+            w.p99 / u.p99,
+            w.p999 / u.p999,
+            w.max / u.max
+        );
+    }
     if let (Some(u), Some(p)) = (at(Mode::Unpinned), at(Mode::Pinned)) {
         let _ = writeln!(
             md,
@@ -644,6 +689,19 @@ mod tests {
         // unpinned is the baseline: no core, no priority
         let u = variant(&base, Mode::Unpinned, None, 2).unwrap();
         assert!(!u.contains("priority") && !u.contains("core"), "{u}");
+        // warm: unpinned, with the keep-warm service added once (and not twice to a set
+        // that already has it)
+        let w = variant(&base, Mode::Warm, None, 2).unwrap();
+        assert!(!w.contains("priority") && !w.contains("core"), "{w}");
+        assert_eq!(w.matches("dualcam-warm").count(), 1, "{w}");
+        assert_eq!(
+            variant(&w, Mode::Warm, None, 2)
+                .unwrap()
+                .matches("dualcam-warm")
+                .count(),
+            1
+        );
+        assert!(!u.contains("dualcam-warm"));
     }
 
     #[test]

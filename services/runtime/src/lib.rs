@@ -52,6 +52,7 @@ pub mod realtime;
 pub mod service;
 pub mod stats;
 pub mod supervision;
+pub mod warm;
 
 pub use args::{CameraArg, IpcArgs, RtArgs, validate_name};
 pub use realtime::RtApplied;

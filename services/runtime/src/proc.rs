@@ -30,26 +30,73 @@ pub fn parent_of(pid: u32) -> Option<u32> {
     stat_fields(pid)?.get(1)?.parse().ok()
 }
 
-/// CPU time of a process, s: from /proc/PID/schedstat (nanoseconds on the CPU, so a process
-/// that ran a few ms is not rounded to 0), else user + system time (fields 14 and 15, clock
-/// ticks) of /proc/PID/stat; `None` when unreadable.
+/// CPU time of a process, all its threads, s: the larger of the sum of its live threads'
+/// /proc/PID/task/TID/schedstat (nanoseconds on the CPU, so a process that ran a few ms is
+/// not rounded to 0; /proc/PID/schedstat alone is the main thread's) and user + system time
+/// of /proc/PID/stat (fields 14 and 15, clock ticks: coarse, but it keeps the time of
+/// threads that have ended); `None` when unreadable.
 pub fn cpu_seconds(pid: u32) -> Option<f64> {
-    if let Some(ns) = std::fs::read_to_string(format!("/proc/{pid}/schedstat"))
+    let threads: Option<f64> = std::fs::read_dir(format!("/proc/{pid}/task"))
         .ok()
-        .and_then(|s| s.split_whitespace().next()?.parse::<u64>().ok())
-    {
-        return Some(ns as f64 * 1e-9);
+        .map(|dir| {
+            dir.filter_map(|e| {
+                let path = e.ok()?.path().join("schedstat");
+                let s = std::fs::read_to_string(path).ok()?;
+                s.split_whitespace().next()?.parse::<u64>().ok()
+            })
+            .sum::<u64>() as f64
+                * 1e-9
+        });
+    let ticks = stat_fields(pid).and_then(|f| {
+        let ticks: u64 = f.get(11)?.parse::<u64>().ok()? + f.get(12)?.parse::<u64>().ok()?;
+        // SAFETY: sysconf has no preconditions.
+        let hz = unsafe { libc::sysconf(libc::_SC_CLK_TCK) };
+        (hz > 0).then(|| ticks as f64 / hz as f64)
+    });
+    match (threads, ticks) {
+        (Some(a), Some(b)) => Some(a.max(b)),
+        (a, b) => a.or(b),
     }
-    let f = stat_fields(pid)?;
-    let ticks: u64 = f.get(11)?.parse::<u64>().ok()? + f.get(12)?.parse::<u64>().ok()?;
-    // SAFETY: sysconf has no preconditions.
-    let hz = unsafe { libc::sysconf(libc::_SC_CLK_TCK) };
-    (hz > 0).then(|| ticks as f64 / hz as f64)
+}
+
+/// The calling thread's CPU time, s.
+pub fn thread_cpu_seconds() -> f64 {
+    let mut ts = libc::timespec {
+        tv_sec: 0,
+        tv_nsec: 0,
+    };
+    // SAFETY: writes the calling thread's CPU clock into `ts`.
+    unsafe { libc::clock_gettime(libc::CLOCK_THREAD_CPUTIME_ID, &mut ts) };
+    ts.tv_sec as f64 + ts.tv_nsec as f64 * 1e-9
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn the_cpu_of_every_thread_counts_not_only_the_main_threads() {
+        let before = cpu_seconds(std::process::id()).unwrap();
+        // another thread burns 150 ms while this one sleeps
+        let t = std::thread::spawn(|| {
+            let mut x = 0u64;
+            let start = thread_cpu_seconds();
+            while thread_cpu_seconds() - start < 0.15 {
+                x = x.wrapping_mul(6364136223846793005).wrapping_add(1);
+            }
+            std::hint::black_box(x);
+        });
+        // read while the thread still exists, and after it has ended
+        while !t.is_finished() {
+            std::thread::sleep(std::time::Duration::from_millis(5));
+        }
+        let during = cpu_seconds(std::process::id()).unwrap();
+        t.join().unwrap();
+        let after = cpu_seconds(std::process::id()).unwrap();
+        assert!(during - before >= 0.14, "{before} -> {during}");
+        // an ended thread's time stays counted (to the clock tick)
+        assert!(after - before >= 0.12, "{before} -> {after}");
+    }
 
     #[test]
     fn this_process_exists_has_its_parent_and_uses_cpu() {
