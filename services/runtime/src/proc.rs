@@ -77,25 +77,29 @@ mod tests {
     #[test]
     fn the_cpu_of_every_thread_counts_not_only_the_main_threads() {
         let before = cpu_seconds(std::process::id()).unwrap();
-        // another thread burns 150 ms while this one sleeps
-        let t = std::thread::spawn(|| {
+        // another thread burns 150 ms while this one sleeps, then waits to be let go
+        let (burnt, go) = (std::sync::mpsc::channel(), std::sync::mpsc::channel::<()>());
+        let (tx, rx) = (burnt.0, go.1);
+        let t = std::thread::spawn(move || {
             let mut x = 0u64;
             let start = thread_cpu_seconds();
             while thread_cpu_seconds() - start < 0.15 {
                 x = x.wrapping_mul(6364136223846793005).wrapping_add(1);
             }
             std::hint::black_box(x);
+            let _ = tx.send(());
+            let _ = rx.recv();
         });
         // read while the thread still exists, and after it has ended
-        while !t.is_finished() {
-            std::thread::sleep(std::time::Duration::from_millis(5));
-        }
+        burnt.1.recv().unwrap();
         let during = cpu_seconds(std::process::id()).unwrap();
+        go.0.send(()).unwrap();
         t.join().unwrap();
         let after = cpu_seconds(std::process::id()).unwrap();
-        assert!(during - before >= 0.14, "{before} -> {during}");
+        // (0.15 s, less what clock-tick accounting may round away)
+        assert!(during - before >= 0.12, "{before} -> {during}");
         // an ended thread's time stays counted (to the clock tick)
-        assert!(after - before >= 0.12, "{before} -> {after}");
+        assert!(after - before >= 0.1, "{before} -> {after}");
     }
 
     #[test]
