@@ -249,6 +249,10 @@ struct RunReport {
 
 #[derive(Debug, Serialize)]
 struct Report {
+    /// The command line that made it.
+    command: String,
+    /// The machine: kernel, CPU model, cpuidle driver.
+    machine: String,
     raw_hop_frame_us: f64,
     raw_hop_message_us: f64,
     cores: usize,
@@ -365,13 +369,46 @@ fn run_one(
     })
 }
 
+/// The command line, as typed (the program named `dualcam`).
+fn command_line() -> String {
+    let mut args: Vec<String> = std::env::args().skip(1).collect();
+    args.insert(0, "dualcam".into());
+    args.join(" ")
+}
+
+/// The kernel, the CPU model and the cpuidle driver (what decides how a core wakes).
+fn machine_description() -> String {
+    let read = |p: &str| {
+        std::fs::read_to_string(p)
+            .map(|s| s.trim().to_string())
+            .ok()
+    };
+    let kernel = read("/proc/sys/kernel/osrelease").unwrap_or_else(|| "?".into());
+    let cpu = read("/proc/cpuinfo")
+        .and_then(|c| {
+            c.lines()
+                .find(|l| l.starts_with("model name"))
+                .and_then(|l| l.split_once(':'))
+                .map(|(_, v)| v.trim().to_string())
+        })
+        .unwrap_or_else(|| "?".into());
+    let idle =
+        read("/sys/devices/system/cpu/cpuidle/current_driver").unwrap_or_else(|| "unknown".into());
+    format!("Linux {kernel}, {cpu}, cpuidle driver {idle}")
+}
+
 fn markdown(r: &Report) -> String {
     use std::fmt::Write;
     let mut md = String::new();
     let _ = writeln!(
         md,
-        "# dualcam bench pipeline\n\n{} cores; raw iceoryx2 hop medians: frame {:.1} µs, message {:.1} µs\n",
-        r.cores, r.raw_hop_frame_us, r.raw_hop_message_us
+        "# dualcam bench pipeline\n\nMade by `{}` (dualcam {}) on {}.\n\n{} cores; raw iceoryx2 hop medians: frame {:.1} µs, message {:.1} µs\n",
+        r.command,
+        env!("CARGO_PKG_VERSION"),
+        r.machine,
+        r.cores,
+        r.raw_hop_frame_us,
+        r.raw_hop_message_us
     );
     for run in &r.runs {
         let e = run
@@ -578,6 +615,8 @@ pub fn run(a: BenchPipelineArgs) -> anyhow::Result<()> {
         hops.0, hops.1
     );
     let mut report = Report {
+        command: command_line(),
+        machine: machine_description(),
         raw_hop_frame_us: hops.0,
         raw_hop_message_us: hops.1,
         cores,
