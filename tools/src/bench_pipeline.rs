@@ -95,15 +95,7 @@ fn warm_service() -> toml::Value {
     let mut t = toml::Table::new();
     t.insert("name".into(), toml::Value::String("warm".into()));
     t.insert("binary".into(), toml::Value::String("dualcam-warm".into()));
-    t.insert(
-        "args".into(),
-        toml::Value::Array(
-            ["--lead-us", "1000", "--hold-us", "4000"]
-                .iter()
-                .map(|a| toml::Value::String((*a).into()))
-                .collect(),
-        ),
-    );
+    // its own defaults are the window: 1 ms lead, 4 ms hold
     toml::Value::Table(t)
 }
 
@@ -397,6 +389,17 @@ fn machine_description() -> String {
     format!("Linux {kernel}, {cpu}, cpuidle driver {idle}")
 }
 
+/// The end-to-end percentiles of `run` over those of `base`, as the report prints them.
+fn ratios(run: &Percentiles, base: &Percentiles) -> String {
+    format!(
+        "p50 {:.2}×, p99 {:.2}×, p99.9 {:.2}×, max {:.2}×",
+        run.p50 / base.p50,
+        run.p99 / base.p99,
+        run.p999 / base.p999,
+        run.max / base.max
+    )
+}
+
 fn markdown(r: &Report) -> String {
     use std::fmt::Write;
     let mut md = String::new();
@@ -571,21 +574,15 @@ fn markdown(r: &Report) -> String {
             .map_or(0.0, |s| s.cpu_share * 100.0);
         let _ = writeln!(
             md,
-            "## keep-warm against unpinned (30 Hz)\n\np50 {:.2}×, p99 {:.2}×, p99.9 {:.2}×, max {:.2}× (below 1: keeping the cores awake is faster); the keep-warm threads' CPU {cpu:.1} % of a core\n",
-            w.p50 / u.p50,
-            w.p99 / u.p99,
-            w.p999 / u.p999,
-            w.max / u.max
+            "## keep-warm against unpinned (30 Hz)\n\n{} (below 1: keeping the cores awake is faster); the keep-warm threads' CPU {cpu:.1} % of a core\n",
+            ratios(&w, &u)
         );
     }
     if let (Some(u), Some(p)) = (at(Mode::Unpinned), at(Mode::Pinned)) {
         let _ = writeln!(
             md,
-            "## pinned + SCHED_FIFO against unpinned (30 Hz)\n\np50 {:.2}×, p99 {:.2}×, p99.9 {:.2}×, max {:.2}× (below 1: pinned is faster)",
-            p.p50 / u.p50,
-            p.p99 / u.p99,
-            p.p999 / u.p999,
-            p.max / u.max
+            "## pinned + SCHED_FIFO against unpinned (30 Hz)\n\n{} (below 1: pinned is faster)",
+            ratios(&p, &u)
         );
     }
     md

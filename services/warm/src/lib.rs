@@ -11,7 +11,6 @@
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::sync::{Arc, Mutex};
 use std::thread::JoinHandle;
-use std::time::Duration;
 
 use anyhow::{Context, bail};
 use dualcam_ipc::{Trigger, names};
@@ -218,10 +217,6 @@ impl Service for WarmService {
         Ok(())
     }
 
-    fn tick(&self) -> Option<Duration> {
-        None
-    }
-
     fn handle(
         &mut self,
         event: Event<WarmInput>,
@@ -229,13 +224,12 @@ impl Service for WarmService {
         _: &mut LoopCtx,
     ) -> anyhow::Result<Flow> {
         if event == Event::Input(WarmInput::Trigger) {
-            let mut stamps = Vec::new();
-            self.triggers += ports.trigger.drain(|t| stamps.push(t.capture_ns)) as u64;
-            if let Ok(mut p) = self.shared.phase.lock() {
-                for t in stamps {
-                    p.on_trigger(t);
+            let mut phase = self.shared.phase.lock().ok();
+            self.triggers += ports.trigger.drain(|t| {
+                if let Some(p) = phase.as_mut() {
+                    p.on_trigger(t.capture_ns);
                 }
-            }
+            }) as u64;
         }
         Ok(Flow::Continue)
     }
