@@ -17,6 +17,7 @@ mod hardening;
 mod head;
 mod live;
 mod mavlink;
+mod peers;
 mod realcam;
 mod realism;
 mod record;

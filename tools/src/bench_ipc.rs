@@ -267,14 +267,14 @@ fn core_pin(id: usize) {
     }
 }
 
-fn node(ipc: &IpcArgs) -> anyhow::Result<Node<ipc::Service>> {
+pub(crate) fn node(ipc: &IpcArgs) -> anyhow::Result<Node<ipc::Service>> {
     NodeBuilder::new()
         .config(&ipc.config()?)
         .create::<ipc::Service>()
         .map_err(|e| anyhow!("creating a node: {e:?}"))
 }
 
-fn event(
+pub(crate) fn event(
     node: &Node<ipc::Service>,
     name: &str,
 ) -> anyhow::Result<iceoryx2::service::port_factory::event::PortFactory<ipc::Service>> {
@@ -285,13 +285,14 @@ fn event(
         .map_err(|e| anyhow!("opening event {name}: {e:?}"))
 }
 
-fn raw_pubsub<T: Stamped>(
+/// Opens `name` as pub-sub with the queue sizes of `q` (what the harness's ports ask).
+pub(crate) fn raw_pubsub<T: Debug + ZeroCopySend + 'static>(
     node: &Node<ipc::Service>,
     name: &str,
+    q: Qos,
 ) -> anyhow::Result<
     iceoryx2::service::port_factory::publish_subscribe::PortFactory<ipc::Service, T, ()>,
 > {
-    let q = Qos::STREAM;
     let sn = ServiceName::new(name).map_err(|e| anyhow!("{e:?}"))?;
     node.service_builder(&sn)
         .publish_subscribe::<T>()
@@ -304,7 +305,7 @@ fn raw_pubsub<T: Stamped>(
         .map_err(|e| anyhow!("opening {name}: {e:?}"))
 }
 
-fn full(ipc: &IpcArgs, topic: &str) -> String {
+pub(crate) fn full(ipc: &IpcArgs, topic: &str) -> String {
     dualcam_ipc::names::service(&ipc.deployment, topic)
 }
 
@@ -350,7 +351,7 @@ fn send<T: Stamped>(
         }
         Path::RawListener | Path::RawWaitSet => {
             let name = full(ipc, topic);
-            let publisher = raw_pubsub::<T>(&node, &name)?
+            let publisher = raw_pubsub::<T>(&node, &name, Qos::STREAM)?
                 .publisher_builder()
                 .create()
                 .map_err(|e| anyhow!("{e:?}"))?;
@@ -557,7 +558,7 @@ fn receive<T: Stamped>(
         }
         Path::RawListener | Path::RawWaitSet => {
             let name = full(ipc, topic);
-            let subscriber = raw_pubsub::<T>(&node, &name)?
+            let subscriber = raw_pubsub::<T>(&node, &name, Qos::STREAM)?
                 .subscriber_builder()
                 .buffer_size(Qos::STREAM.buffer)
                 .create()

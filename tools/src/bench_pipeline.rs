@@ -361,34 +361,6 @@ fn run_one(
     })
 }
 
-/// The command line, as typed (the program named `dualcam`).
-fn command_line() -> String {
-    let mut args: Vec<String> = std::env::args().skip(1).collect();
-    args.insert(0, "dualcam".into());
-    args.join(" ")
-}
-
-/// The kernel, the CPU model and the cpuidle driver (what decides how a core wakes).
-fn machine_description() -> String {
-    let read = |p: &str| {
-        std::fs::read_to_string(p)
-            .map(|s| s.trim().to_string())
-            .ok()
-    };
-    let kernel = read("/proc/sys/kernel/osrelease").unwrap_or_else(|| "?".into());
-    let cpu = read("/proc/cpuinfo")
-        .and_then(|c| {
-            c.lines()
-                .find(|l| l.starts_with("model name"))
-                .and_then(|l| l.split_once(':'))
-                .map(|(_, v)| v.trim().to_string())
-        })
-        .unwrap_or_else(|| "?".into());
-    let idle =
-        read("/sys/devices/system/cpu/cpuidle/current_driver").unwrap_or_else(|| "unknown".into());
-    format!("Linux {kernel}, {cpu}, cpuidle driver {idle}")
-}
-
 /// The end-to-end percentiles of `run` over those of `base`, as the report prints them.
 fn ratios(run: &Percentiles, base: &Percentiles) -> String {
     format!(
@@ -612,8 +584,8 @@ pub fn run(a: BenchPipelineArgs) -> anyhow::Result<()> {
         hops.0, hops.1
     );
     let mut report = Report {
-        command: command_line(),
-        machine: machine_description(),
+        command: crate::util::command_line(),
+        machine: crate::util::machine_description(),
         raw_hop_frame_us: hops.0,
         raw_hop_message_us: hops.1,
         cores,

@@ -6,6 +6,7 @@ use clap::{Parser, Subcommand};
 
 mod bench_ipc;
 mod bench_pantilt;
+mod bench_peers;
 mod bench_pipeline;
 mod bench_recovery;
 mod bench_sim;
@@ -124,6 +125,18 @@ enum BenchCmd {
     /// done or failsafe, the pose error with the head moving against still, the tracking
     /// error.
     Pantilt(bench_pantilt::BenchPantiltArgs),
+    /// One synthetic five-stage pipeline (frame → blobs → pose → command → actuation) on
+    /// dualcam's runtime, raw iceoryx2 and dora-rs in the same run: per hop and end to end,
+    /// CPU per process, the ratios to dualcam.
+    Peers(bench_peers::BenchPeersArgs),
+    /// One stage of `bench peers` (started by it).
+    #[command(hide = true)]
+    PeerStage {
+        #[command(flatten)]
+        common: dualcam_runtime::service::CommonArgs,
+        #[command(flatten)]
+        args: bench_peers::PeerStageArgs,
+    },
 }
 
 fn main() -> ExitCode {
@@ -140,6 +153,8 @@ fn main() -> ExitCode {
         Cmd::Bench(BenchCmd::Recovery(a)) => bench_recovery::run(a),
         Cmd::Bench(BenchCmd::View(a)) => bench_view::run(a),
         Cmd::Bench(BenchCmd::Pantilt(a)) => bench_pantilt::run(a),
+        Cmd::Bench(BenchCmd::Peers(a)) => bench_peers::run(a),
+        Cmd::Bench(BenchCmd::PeerStage { common, args }) => bench_peers::run_stage(common, args),
         Cmd::View(a) => view::run(a),
         Cmd::Sim(a) => sim::main(a),
         Cmd::Tx(a) => tx::run(a),

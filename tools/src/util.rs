@@ -69,6 +69,34 @@ pub fn progress_on(len: u64, what: &str, terminal: bool) -> indicatif::ProgressB
     pb
 }
 
+/// The command line, as typed (the program named `dualcam`).
+pub fn command_line() -> String {
+    let mut args: Vec<String> = std::env::args().skip(1).collect();
+    args.insert(0, "dualcam".into());
+    args.join(" ")
+}
+
+/// The kernel, the CPU model and the cpuidle driver (what decides how a core wakes).
+pub fn machine_description() -> String {
+    let read = |p: &str| {
+        std::fs::read_to_string(p)
+            .map(|s| s.trim().to_string())
+            .ok()
+    };
+    let kernel = read("/proc/sys/kernel/osrelease").unwrap_or_else(|| "?".into());
+    let cpu = read("/proc/cpuinfo")
+        .and_then(|c| {
+            c.lines()
+                .find(|l| l.starts_with("model name"))
+                .and_then(|l| l.split_once(':'))
+                .map(|(_, v)| v.trim().to_string())
+        })
+        .unwrap_or_else(|| "?".into());
+    let idle =
+        read("/sys/devices/system/cpu/cpuidle/current_driver").unwrap_or_else(|| "unknown".into());
+    format!("Linux {kernel}, {cpu}, cpuidle driver {idle}")
+}
+
 #[cfg(test)]
 mod progress_tests {
     #[test]
