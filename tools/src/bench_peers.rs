@@ -23,7 +23,9 @@ use std::process::{Child, Command, Stdio};
 use std::time::{Duration, Instant};
 
 use anyhow::{Context, anyhow, bail};
-use dualcam_peers::{Pace, STAGE_NAMES, STAGES, StageReport, Work, ready_path, report_path};
+use dualcam_peers::{
+    Pace, SAMPLE_E2E, SAMPLE_SEQ, STAGE_NAMES, STAGES, StageReport, Work, ready_path, report_path,
+};
 use dualcam_runtime::latency::Percentiles;
 use dualcam_runtime::{IpcArgs, cleanup};
 use hdrhistogram::Histogram;
@@ -439,7 +441,7 @@ fn read_reports(dir: &Path) -> anyhow::Result<Vec<StageReport>> {
 /// Everything measured of one runtime at one pace, over the rounds.
 #[derive(Debug)]
 struct Tally {
-    /// Hops 0→1 … 3→4, then end to end (ns).
+    /// Per [`HOP_NAMES`] (ns).
     hists: Vec<Histogram<u64>>,
     /// Each round's end-to-end p99 (µs).
     round_p99_us: Vec<f64>,
@@ -455,7 +457,7 @@ struct Tally {
 impl Tally {
     fn new() -> anyhow::Result<Self> {
         Ok(Self {
-            hists: (0..STAGES)
+            hists: (0..HOP_NAMES.len())
                 .map(|_| Histogram::new_with_bounds(1, 60_000_000_000, 3))
                 .collect::<Result<_, _>>()?,
             round_p99_us: Vec::new(),
@@ -471,11 +473,11 @@ impl Tally {
     fn add(&mut self, r: &RunResult, warmup: u64) -> anyhow::Result<()> {
         let mut e2e = Histogram::<u64>::new_with_bounds(1, 60_000_000_000, 3)?;
         let last = &r.reports[STAGES - 1];
-        for s in last.samples.iter().filter(|s| s[5] >= warmup) {
+        for s in last.samples.iter().filter(|s| s[SAMPLE_SEQ] >= warmup) {
             for (h, v) in self.hists.iter_mut().zip(s.iter()) {
                 h.record((*v).max(1))?;
             }
-            e2e.record(s[4].max(1))?;
+            e2e.record(s[SAMPLE_E2E].max(1))?;
         }
         self.round_p99_us
             .push(e2e.value_at_quantile(0.99) as f64 / 1e3);
@@ -510,7 +512,9 @@ struct Row {
     rate_hz: f64,
 }
 
-const HOP_NAMES: [&str; STAGES] = [
+/// What a [`dualcam_peers::Sample`] holds, in its order (the sequence number aside).
+const HOP_NAMES: [&str; STAGES + 1] = [
+    "trigger→camera sent",
     "camera→tracker",
     "tracker→pose",
     "pose→control",
@@ -553,7 +557,7 @@ fn row(runtime: PeerRuntime, t: &Tally) -> Row {
 struct Report {
     command: String,
     machine: String,
-    versions: BTreeMap<String, String>,
+    versions: String,
     rounds: u32,
     cores: String,
     /// Each work at each pace, with a row per runtime.
@@ -689,12 +693,9 @@ fn run_rounds(
         }
     }
     bar.finish_and_clear();
-    let mut versions = BTreeMap::new();
-    versions.insert("dualcam".into(), env!("CARGO_PKG_VERSION").into());
-    versions.insert("iceoryx2".into(), "0.10".into());
+    let mut versions = crate::util::versions();
     if let Some(d) = dora {
-        versions.insert("dora".into(), d.version.clone());
-        versions.insert("dora-node-api".into(), "1.1.0".into());
+        versions.push_str(&format!(", {} (CLI), dora-node-api 1.1.0", d.version));
     }
     Ok(Report {
         command: crate::util::command_line(),
@@ -729,7 +730,6 @@ fn pace_label(p: Pace) -> String {
 fn markdown(r: &Report) -> String {
     use std::fmt::Write;
     let mut md = String::new();
-    let versions: Vec<String> = r.versions.iter().map(|(k, v)| format!("{k} {v}")).collect();
     let _ = writeln!(
         md,
         "# dualcam bench peers\n\nMade by `{}` on {}; {}.\n\nFive stages, each its own process: \
@@ -739,13 +739,11 @@ fn markdown(r: &Report) -> String {
          `none` only the stamps. {} rounds, interleaved (the runtimes' order rotates); cores: \
          {}. dora 1.1's nodes publish to each other over Zenoh, through shared memory from \
          4096 B (the frame), the `dora run` process being the daemon. Latencies in µs; a hop is from the sender's stamp just before it sends to the \
-         receiver's just after it receives; end to end is from the camera's trigger to the \
-         last stage's receipt. CPU is % of one core per process over the measured window.\n",
-        r.command,
-        r.machine,
-        versions.join(", "),
-        r.rounds,
-        r.cores
+         receiver's just after it receives; `trigger→camera sent` is the camera's own wake-up at \
+         its trigger (and, with work, its writing of the frame); end to end is from the \
+         trigger to the last stage's receipt. Every camera sleeps to its trigger with a 1 ns \
+         timer slack (dualcam's precise tick does the same). CPU is % of one core per process over the measured window.\n",
+        r.command, r.machine, r.versions, r.rounds, r.cores
     );
     for Section {
         work,
@@ -783,11 +781,11 @@ fn markdown(r: &Report) -> String {
         let _ = writeln!(md, "\nPer hop, p50 / p99 / p99.9 / max:\n");
         let _ = writeln!(
             md,
-            "| runtime | {} |\n|---|---|---|---|---|",
-            HOP_NAMES[..STAGES - 1].join(" | ")
+            "| runtime | {} |\n|---|---|---|---|---|---|",
+            HOP_NAMES[..STAGES].join(" | ")
         );
         for row in rows {
-            let cells: Vec<String> = HOP_NAMES[..STAGES - 1]
+            let cells: Vec<String> = HOP_NAMES[..STAGES]
                 .iter()
                 .map(|h| {
                     let p = row.latency_us[*h];
@@ -832,7 +830,8 @@ fn markdown(r: &Report) -> String {
             for row in rows.iter().filter(|r| r.runtime != PeerRuntime::Dualcam) {
                 let (e, b) = (row.latency_us["end to end"], base.latency_us["end to end"]);
                 let hop50 = |r: &Row| {
-                    HOP_NAMES[..STAGES - 1]
+                    // the four hops between stages (not the camera's own wake-up)
+                    HOP_NAMES[1..STAGES]
                         .iter()
                         .map(|h| r.latency_us[*h].p50)
                         .sum::<f64>()
@@ -918,6 +917,7 @@ mod tests {
         let mut samples = Vec::new();
         for seq in 0..20u64 {
             samples.push([
+                5_000,
                 10_000,
                 20_000,
                 30_000,
@@ -946,9 +946,10 @@ mod tests {
         };
         let mut t = Tally::new().unwrap();
         t.add(&r, 10).unwrap();
-        assert_eq!(t.hists[4].len(), 10);
+        assert_eq!(t.hists[SAMPLE_E2E].len(), 10);
         // seq 10 (2 ms) is the first kept; seq 9 (1.9 ms) is warm-up
-        assert!(t.hists[4].min() > 1_950_000, "{}", t.hists[4].min());
+        let min = t.hists[SAMPLE_E2E].min();
+        assert!(min > 1_950_000, "{min}");
         let row = row(PeerRuntime::Dora, &t);
         assert_eq!((row.sent, row.received, row.lost), (21, 20, 1));
         assert!((row.cpu_percent["camera"] - 5.0).abs() < 1e-9);

@@ -377,9 +377,9 @@ fn markdown(r: &Report) -> String {
     let mut md = String::new();
     let _ = writeln!(
         md,
-        "# dualcam bench pipeline\n\nMade by `{}` (dualcam {}) on {}.\n\n{} cores; raw iceoryx2 hop medians: frame {:.1} µs, message {:.1} µs\n",
+        "# dualcam bench pipeline\n\nMade by `{}` ({}) on {}.\n\n{} cores; raw iceoryx2 hop medians: frame {:.1} µs, message {:.1} µs\n",
         r.command,
-        env!("CARGO_PKG_VERSION"),
+        crate::util::versions(),
         r.machine,
         r.cores,
         r.raw_hop_frame_us,

@@ -97,6 +97,17 @@ pub fn machine_description() -> String {
     format!("Linux {kernel}, {cpu}, cpuidle driver {idle}")
 }
 
+/// The versions the benchmarks' reports name: dualcam, the iceoryx2 that Cargo.lock
+/// resolved, and the compiler that built this binary.
+pub fn versions() -> String {
+    format!(
+        "dualcam {}, iceoryx2 {}, {}",
+        env!("CARGO_PKG_VERSION"),
+        env!("DUALCAM_ICEORYX2_VERSION"),
+        env!("DUALCAM_RUSTC_VERSION")
+    )
+}
+
 #[cfg(test)]
 mod progress_tests {
     #[test]

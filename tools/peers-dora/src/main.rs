@@ -14,7 +14,7 @@ use dora_node_api::dora_core::config::DataId;
 use dora_node_api::{DoraNode, Event, EventStream, MetadataParameters};
 use dualcam_peers::{
     END, FRAME_BYTES, HEAD_BYTES, Head, Pace, RunSpec, SMALL_BYTES, STAGES, Schedule, Stage,
-    mark_ready, now_ns, pin, sleep_until, write_report,
+    mark_ready, now_ns, pin, precise_timers, sleep_until, write_report,
 };
 
 /// Each stage's output, by stage.
@@ -77,6 +77,7 @@ fn camera(
     node: &mut DoraNode,
     events: &mut EventStream,
 ) -> anyhow::Result<()> {
+    precise_timers();
     sleep_until(now_ns() + (spec.settle_s * 1e9) as u64);
     let mut schedule = Schedule::new(spec.pace, now_ns(), spec.duration_s);
     while let Some(due) = schedule.next_due(now_ns()) {

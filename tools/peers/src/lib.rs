@@ -193,6 +193,14 @@ pub fn sleep_until(at_ns: u64) {
     }
 }
 
+/// Asks the kernel to wake this thread's timed sleeps on time (timer slack 1 ns instead of
+/// the default 50 µs), as dualcam's runtime does for a tick-driven source: every camera
+/// paces alike.
+pub fn precise_timers() {
+    // SAFETY: prctl(PR_SET_TIMERSLACK) takes a plain integer and changes only this thread.
+    unsafe { libc::prctl(libc::PR_SET_TIMERSLACK, 1 as libc::c_ulong) };
+}
+
 /// Pins the calling thread to `core`; the error names the core.
 pub fn pin(core: usize) -> Result<(), String> {
     // SAFETY: a zeroed cpu_set_t is the empty set; CPU_SET and sched_setaffinity read and
@@ -234,9 +242,9 @@ pub struct StageReport {
     pub cpu_s: f64,
     /// Seconds from its first message to the end marker.
     pub active_s: f64,
-    /// The last stage only: per message `[hop 0→1, 1→2, 2→3, 3→4, end to end, seq]` in ns.
+    /// The last stage only: per message, a [`Sample`].
     #[serde(default)]
-    pub samples: Vec<[u64; 6]>,
+    pub samples: Vec<Sample>,
 }
 
 /// Where stage `stage`'s report goes in a run directory.
@@ -263,15 +271,23 @@ pub fn write_report(dir: &Path, r: &StageReport) -> std::io::Result<()> {
     std::fs::rename(tmp, path)
 }
 
-/// The hops and end-to-end latency of a message as the last stage received it:
-/// `[hop 0→1, 1→2, 2→3, 3→4, end to end, seq]` in ns.
-pub fn sample_of(h: &Head) -> [u64; 6] {
-    let mut s = [0u64; 6];
-    for (k, hop) in s.iter_mut().take(STAGES - 1).enumerate() {
-        *hop = h.recv_ns[k + 1].saturating_sub(h.sent_ns[k]);
+/// One message's times as the last stage received it, ns: `[trigger → camera sent, hop
+/// 0→1, 1→2, 2→3, 3→4, end to end, seq]` (indices [`SAMPLE_E2E`], [`SAMPLE_SEQ`]).
+pub type Sample = [u64; STAGES + 2];
+/// Where a [`Sample`] holds the end-to-end latency.
+pub const SAMPLE_E2E: usize = STAGES;
+/// Where a [`Sample`] holds the sequence number.
+pub const SAMPLE_SEQ: usize = STAGES + 1;
+
+/// The [`Sample`] of a message's head.
+pub fn sample_of(h: &Head) -> Sample {
+    let mut s = [0u64; STAGES + 2];
+    s[0] = h.sent_ns[0].saturating_sub(h.trigger_ns);
+    for k in 0..STAGES - 1 {
+        s[k + 1] = h.recv_ns[k + 1].saturating_sub(h.sent_ns[k]);
     }
-    s[4] = h.recv_ns[STAGES - 1].saturating_sub(h.trigger_ns);
-    s[5] = h.seq;
+    s[SAMPLE_E2E] = h.recv_ns[STAGES - 1].saturating_sub(h.trigger_ns);
+    s[SAMPLE_SEQ] = h.seq;
     s
 }
 
@@ -288,7 +304,7 @@ pub struct Stage {
     end_ns: u64,
     cpu_first: f64,
     cpu_end: f64,
-    samples: Vec<[u64; 6]>,
+    samples: Vec<Sample>,
     /// Lost messages the runtime's side counted.
     pub lost: u64,
 }
@@ -579,7 +595,7 @@ mod tests {
             recv_ns: [0, 210, 330, 460, 600],
             sent_ns: [200, 300, 450, 590, 0],
         };
-        assert_eq!(sample_of(&h), [10, 30, 10, 10, 500, 3]);
+        assert_eq!(sample_of(&h), [100, 10, 30, 10, 10, 500, 3]);
     }
 
     #[test]
@@ -611,7 +627,10 @@ mod tests {
         assert_eq!(r.handled, 1);
         assert_eq!(r.samples.len(), 1);
         let s = r.samples[0];
-        assert!(s[4] >= s[..4].iter().sum::<u64>(), "{s:?}");
+        assert!(
+            s[SAMPLE_E2E] >= s[..SAMPLE_E2E].iter().sum::<u64>(),
+            "{s:?}"
+        );
     }
 
     #[test]

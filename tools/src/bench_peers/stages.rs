@@ -499,6 +499,7 @@ fn raw_camera(
         None
     };
     a.mark_ready()?;
+    dualcam_peers::precise_timers();
     sleep_until(now_ns() + (a.settle * 1e9) as u64);
     let mut schedule = Schedule::new(a.pace, now_ns(), a.duration);
     let send = |st: &mut Stage, seq: u64, trigger_ns: u64| -> anyhow::Result<()> {
