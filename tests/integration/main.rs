@@ -27,6 +27,7 @@ mod shape;
 mod supervisor;
 mod swap;
 mod transmitter;
+mod two_host;
 mod util;
 mod vision;
 mod watch;
