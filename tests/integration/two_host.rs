@@ -3,9 +3,15 @@
 //! nothing but the pair's subnet is routed, a cut stops it and a restore brings it back,
 //! and `down` leaves nothing. Needs root; skips with a message where namespaces can't be made.
 
-use std::process::{Command, Output};
+use std::process::{Command, Output, Stdio};
+use std::time::{Duration, Instant};
 
-use crate::util::{python, repo};
+use dualcam_ipc::{BlobList, Trace};
+use dualcam_runtime::child::ChildGuard;
+use dualcam_runtime::{Qos, now_ns};
+use iceoryx2::prelude::*;
+
+use crate::util::{TestWorld, bin, python, repo};
 
 fn netns(args: &[&str]) -> Output {
     Command::new(repo().join("deploy/two-host/netns.sh"))
@@ -102,4 +108,236 @@ fn two_namespaces_join_cut_restore_and_go() {
     let status =
         String::from_utf8_lossy(&netns(&["status", "--prefix", &prefix]).stdout).to_string();
     assert_eq!(status.matches("absent").count(), 2, "{status}");
+}
+
+/// A bridge in one namespace with one world's iceoryx2 arguments; its log and summary go to
+/// files of that world.
+fn bridge(prefix: &str, side: &str, world: &crate::util::TestWorld, args: &[&str]) -> ChildGuard {
+    let out = std::fs::File::create(world.dir.path().join("bridge.out")).unwrap();
+    let log = std::fs::File::create(world.dir.path().join("bridge.log")).unwrap();
+    ChildGuard::spawn(
+        &format!("bridge@{side}"),
+        Command::new(repo().join("deploy/two-host/netns.sh"))
+            .args(["exec", side, "--prefix", prefix, "--"])
+            .arg(bin("dualcam-bridge"))
+            .args(world.ipc.to_args())
+            .args(["--link", prefix])
+            .args(args)
+            .stdin(Stdio::null())
+            .stdout(out)
+            .stderr(log),
+    )
+    .unwrap()
+}
+
+fn summary(world: &crate::util::TestWorld) -> serde_json::Value {
+    let text = std::fs::read_to_string(world.dir.path().join("bridge.out")).unwrap_or_default();
+    text.lines()
+        .rev()
+        .find_map(|l| serde_json::from_str::<serde_json::Value>(l).ok())
+        .unwrap_or_else(|| panic!("no summary; logs:\n{}", world.logs()))
+}
+
+#[test]
+fn blob_lists_cross_the_link_with_their_stamps_in_the_ground_clock() {
+    // SAFETY: geteuid has no preconditions.
+    if unsafe { libc::geteuid() } != 0 {
+        eprintln!("skipped: network namespaces need root");
+        return;
+    }
+    let prefix = format!("b{}", std::process::id() % 100_000);
+    let up = netns(&["up", "--prefix", &prefix]);
+    if up.status.code() == Some(1) {
+        eprintln!("skipped: {}", String::from_utf8_lossy(&up.stderr).trim());
+        return;
+    }
+    let _pair = Pair(prefix.clone());
+    assert!(
+        up.status.success(),
+        "{}",
+        String::from_utf8_lossy(&up.stderr)
+    );
+    let vehicle = TestWorld::new("bveh");
+    let ground = TestWorld::new("bgnd");
+    // the vehicle's clock reads 2.5 s ahead of the ground's
+    const OFFSET: i64 = 2_500_000_000;
+    let mut vb = bridge(
+        &prefix,
+        "vehicle",
+        &vehicle,
+        &[
+            "--host",
+            "vehicle",
+            "--peer",
+            "ground",
+            "--listen",
+            "tcp/10.213.0.2:7447",
+            "--send",
+            "blobs:blobs/onboard",
+            "--clock-offset-ns",
+            &OFFSET.to_string(),
+        ],
+    );
+    let mut gb = bridge(
+        &prefix,
+        "ground",
+        &ground,
+        &[
+            "--host",
+            "ground",
+            "--peer",
+            "vehicle",
+            "--connect",
+            "tcp/10.213.0.2:7447",
+            "--receive",
+            "blobs:blobs/onboard",
+            "--link-down-ms",
+            "300",
+        ],
+    );
+    let vnode = NodeBuilder::new()
+        .config(&vehicle.ipc.config().unwrap())
+        .create::<ipc::Service>()
+        .unwrap();
+    let publisher = dualcam_runtime::open_publisher::<BlobList>(
+        &vnode,
+        &vehicle.ipc.deployment,
+        "blobs/onboard",
+        Qos::STREAM,
+    )
+    .unwrap();
+    let gnode = NodeBuilder::new()
+        .config(&ground.ipc.config().unwrap())
+        .create::<ipc::Service>()
+        .unwrap();
+    let subscriber = dualcam_runtime::open_subscriber::<BlobList>(
+        &gnode,
+        &ground.ipc.deployment,
+        "blobs/onboard",
+        Qos::STREAM,
+        None,
+    )
+    .unwrap();
+    // seq → the publish stamp, in this (the ground's) clock
+    let mut published = std::collections::BTreeMap::new();
+    let mut got: Vec<BlobList> = Vec::new();
+    let send = |seq: u64, published: &mut std::collections::BTreeMap<u64, u64>| {
+        let mut b = BlobList {
+            camera: 1,
+            count: 1,
+            ..Default::default()
+        };
+        b.trace = Trace::new(seq, now_ns());
+        b.trace.publish_ns = now_ns();
+        published.insert(seq, b.trace.publish_ns);
+        publisher.send_copy(b).unwrap();
+    };
+    let period = Duration::from_millis(10);
+    let mut seq = 0;
+    let mut run_for = |secs: f64, seq: &mut u64, got: &mut Vec<BlobList>| {
+        let until = Instant::now() + Duration::from_secs_f64(secs);
+        while Instant::now() < until {
+            send(*seq, &mut published);
+            *seq += 1;
+            std::thread::sleep(period);
+            subscriber.drain(|b| {
+                // nothing older than the bridge's --max-age-ms (200) reaches the world: not
+                // the backlog of the cut
+                let age = now_ns().saturating_sub(b.trace.publish_ns);
+                assert!(
+                    age < 300_000_000,
+                    "seq {} arrived {age} ns after it was published",
+                    b.trace.seq
+                );
+                got.push(*b)
+            });
+        }
+    };
+    // connect, the clock settles, then 2 s of traffic; a 2 s cut; 2 s after it
+    run_for(3.0, &mut seq, &mut got);
+    let before_cut = got.len();
+    let last_before = seq;
+    assert!(netns(&["cut", "--prefix", &prefix]).status.success());
+    run_for(2.0, &mut seq, &mut got);
+    let during_cut = got.len() - before_cut;
+    assert!(netns(&["restore", "--prefix", &prefix]).status.success());
+    let first_after = seq;
+    run_for(3.0, &mut seq, &mut got);
+    std::thread::sleep(Duration::from_millis(200));
+    subscriber.drain(|b| got.push(*b));
+    vb.stop(Duration::from_secs(5));
+    gb.stop(Duration::from_secs(5));
+    let logs = format!("{}{}", vehicle.logs(), ground.logs());
+
+    assert!(
+        before_cut > 100,
+        "{before_cut} delivered before the cut:\n{logs}"
+    );
+    assert!(
+        during_cut <= 5,
+        "{during_cut} delivered while the link was cut"
+    );
+    let after: Vec<_> = got.iter().filter(|b| b.trace.seq >= first_after).collect();
+    assert!(
+        after.len() > 100,
+        "{} delivered after the link came back:\n{logs}",
+        after.len()
+    );
+    // in order, no duplicates
+    for w in got.windows(2) {
+        assert!(
+            w[0].trace.seq < w[1].trace.seq,
+            "{} then {}",
+            w[0].trace.seq,
+            w[1].trace.seq
+        );
+    }
+    // the stamps come back into the ground's clock, within the estimate's uncertainty
+    let g = summary(&ground);
+    let v = summary(&vehicle);
+    let offset = g["clock"]["offset_ns"].as_f64().unwrap();
+    let uncertainty = g["clock"]["uncertainty_ns"].as_f64().unwrap();
+    assert!(
+        (offset - OFFSET as f64).abs() <= uncertainty.max(1.0) + 1.0,
+        "{g}"
+    );
+    assert!(uncertainty < 1_000_000.0, "{g}");
+    // each stamp was converted with the estimate of its time (younger, wider at first): all
+    // within a millisecond of the 2.5 s offset, the median within the final uncertainty
+    let mut errors: Vec<f64> = got
+        .iter()
+        .map(|b| (b.trace.publish_ns as f64 - published[&b.trace.seq] as f64).abs())
+        .collect();
+    errors.sort_by(f64::total_cmp);
+    let (median, worst) = (errors[errors.len() / 2], errors[errors.len() - 1]);
+    assert!(worst < 1_000_000.0, "a stamp {worst} ns off: {g}");
+    assert!(
+        median <= uncertainty,
+        "median error {median} ns, uncertainty {uncertainty}: {g}"
+    );
+    eprintln!("stamp error: median {median:.0} ns, worst {worst:.0} ns");
+    // the counts add up: every number the vehicle sent is delivered, lost or late
+    let sent = v["sent"][0]["sent"].as_u64().unwrap();
+    let r = &g["received"][0];
+    let n = |k: &str| r[k].as_u64().unwrap();
+    let (delivered, lost, late) = (n("delivered"), n("lost"), n("late"));
+    assert_eq!(n("duplicates"), 0, "{g}");
+    assert!(n("downs") >= 1, "the cut was seen: {g}");
+    // before the ground listened, the vehicle's first messages went nowhere: counted apart
+    let accounted = delivered + lost + late + n("before_first");
+    assert!(
+        accounted <= sent && accounted + 2 >= sent,
+        "sent {sent}, accounted {accounted}: {g}\n{v}"
+    );
+    // what reached the ground's world is what the bridge delivered less the held and the
+    // stale (the test's own subscriber, 4 deep, may drop some of a burst)
+    let published_here = delivered - n("no_clock") - n("stale");
+    assert!(
+        got.len() as u64 <= published_here,
+        "{} > {published_here}: {g}",
+        got.len()
+    );
+    assert!(published_here >= sent / 2, "{g}");
+    assert!(last_before > 0);
+    eprintln!("ground: {g}\nvehicle: {v}");
 }

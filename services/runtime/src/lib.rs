@@ -454,6 +454,7 @@ impl ActorSpec {
 pub struct Actor {
     node: Node<ipc::Service>,
     deployment: String,
+    ipc: IpcArgs,
     spec: ActorSpec,
     rt: RtApplied,
     heartbeat: EventPublisher<Heartbeat>,
@@ -523,6 +524,7 @@ impl Actor {
         Ok(Self {
             node,
             deployment,
+            ipc: ipc.clone(),
             spec,
             rt: applied,
             heartbeat,
@@ -533,6 +535,12 @@ impl Actor {
     /// The deployment this actor belongs to.
     pub fn deployment(&self) -> &str {
         &self.deployment
+    }
+
+    /// The iceoryx2 world this actor lives in (for a thread of the service that needs a node
+    /// of its own: iceoryx2's ports stay on the thread that made them).
+    pub fn ipc(&self) -> &IpcArgs {
+        &self.ipc
     }
 
     /// What pinning and priority were actually applied.

@@ -4,8 +4,9 @@
 //!
 //! The topics a bridge carries (blob lists, heartbeats, status) are latest-wins: a message
 //! older than one already delivered is of no use, so it is dropped as late rather than
-//! delivered out of order. Every message the peer sent ends in exactly one count:
-//! delivered, duplicate, late, or lost (never received), so a run's counts add up.
+//! delivered out of order. Every number the peer sent up to the newest received ends in
+//! exactly one count: delivered, late, lost (skipped, never received), or before-first (sent
+//! before the first one received); duplicates are counted apart. So a run's counts add up.
 //!
 //! Each sender stamps a session (a number it draws at start) beside its sequence number;
 //! a new session is a restarted sender, and its numbers start again without counting the
@@ -55,6 +56,9 @@ pub struct LinkCounts {
     pub late: u64,
     /// Numbers skipped and not (yet) received.
     pub lost: u64,
+    /// Numbers a session had sent before its first one received here (sent before this
+    /// side listened, or lost on the way): known to exist, never seen.
+    pub before_first: u64,
     /// Sessions after the first (restarted senders).
     pub restarts: u64,
     /// Times the link went down.
@@ -126,6 +130,7 @@ impl Link {
             self.session = Some(session);
             self.newest = None;
             self.first = seq;
+            self.counts.before_first += seq;
             self.missing.clear();
         }
         let verdict = match self.newest {
@@ -220,6 +225,16 @@ mod tests {
     }
 
     #[test]
+    fn numbers_sent_before_the_first_received_are_counted_apart() {
+        let mut l = link();
+        l.receive(3, 10, 0);
+        l.receive(3, 11, 0);
+        let c = l.counts();
+        assert_eq!((c.before_first, c.lost, c.delivered), (10, 0, 2));
+        assert_eq!(c.delivered + c.lost + c.late + c.before_first, 12);
+    }
+
+    #[test]
     fn a_restarted_sender_starts_again_without_loss() {
         let mut l = link();
         for s in 0..100 {
@@ -277,6 +292,7 @@ mod tests {
             l.receive(9, *s, 0);
         }
         let c = l.counts();
+        assert_eq!(c.before_first, 0);
         assert_eq!(c.received, wire.len() as u64);
         assert_eq!(c.received, c.delivered + c.duplicates + c.late);
         // every number sent, up to the newest, is delivered, late or lost

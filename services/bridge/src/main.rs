@@ -1,0 +1,794 @@
+//! `dualcam-bridge`: carries chosen iceoryx2 topics between two hosts over Zenoh.
+//!
+//! One bridge runs on each host. Its `--send` topics are read from this host's iceoryx2
+//! world and put on Zenoh; its `--receive` topics are taken from Zenoh and published into
+//! this host's world. Every message carries the sender's session, a sequence number per
+//! topic and its send stamp ([`wire`]); the receiving side keeps the latest-wins accounting
+//! of [`dualcam_runtime::link`] (duplicates, late, lost, restarts, the link up or down) and
+//! converts every stamp into its own clock with [`dualcam_runtime::clocksync`], fed by a
+//! two-way probe of the peer's clock several times a second. The summary line gives, per
+//! topic, the counts and the link's one-way latency, and the clock offset, its uncertainty
+//! and the drift.
+//!
+//! Threads: the service loop (iceoryx2 → Zenoh, the shape of every dualcam service); a
+//! receiver with its own iceoryx2 node (Zenoh → iceoryx2, woken by each message); a prober.
+//! Zenoh's own threads only stamp the arrival and queue the bytes (bounded; a full queue
+//! drops the message and counts it).
+
+mod wire;
+
+use std::collections::BTreeMap;
+use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
+use std::sync::mpsc::{Receiver, SyncSender, TrySendError};
+use std::sync::{Arc, Mutex};
+use std::thread::JoinHandle;
+use std::time::Duration;
+
+use anyhow::{Context, anyhow};
+use dualcam_ipc::{BlobList, Heartbeat};
+use dualcam_runtime::clocksync::{ClockSync, Estimate, Probe, SyncConfig};
+use dualcam_runtime::link::{Link, LinkConfig, LinkCounts, Verdict};
+use dualcam_runtime::service::{Direction, Event, PortDecl, Ports, Service};
+use dualcam_runtime::{
+    Actor, ActorSpec, EventPublisher, EventSubscriber, Exit, Flow, Input, IpcArgs, LoopCtx, Qos,
+    RuntimeError, now_ns,
+};
+use hdrhistogram::Histogram;
+use serde::Serialize;
+use wire::{Carried, Header, Kind};
+use zenoh::Wait;
+
+/// A topic carried one way: its kind and its name in the deployment.
+#[derive(Debug, Clone, PartialEq, Eq)]
+struct Route {
+    kind: Kind,
+    topic: String,
+}
+
+fn parse_route(s: &str) -> Result<Route, String> {
+    let (kind, topic) = s
+        .split_once(':')
+        .ok_or_else(|| format!("`{s}`: expected KIND:TOPIC, e.g. blobs:blobs/onboard"))?;
+    let kind = Kind::parse(kind)?;
+    if topic.is_empty() || topic.contains(['*', '$', '#', '?']) || topic.starts_with('/') {
+        return Err(format!(
+            "`{s}`: the topic must be a plain name relative to the deployment"
+        ));
+    }
+    Ok(Route {
+        kind,
+        topic: topic.into(),
+    })
+}
+
+fn qos_of(kind: Kind) -> Qos {
+    match kind {
+        Kind::Blobs => Qos::STREAM,
+        Kind::Heartbeat => Qos::HEARTBEAT,
+    }
+}
+
+/// Arguments of `dualcam-bridge`.
+#[derive(Debug, Clone, clap::Args)]
+struct BridgeArgs {
+    /// This host's name (the peer probes its clock under it).
+    #[arg(long, value_parser = parse_host)]
+    host: String,
+    /// The other host's name.
+    #[arg(long, value_parser = parse_host)]
+    peer: String,
+    /// The name both bridges of a set share on Zenoh (their keys are `dualcam/LINK/…`).
+    #[arg(long, default_value = "dualcam", value_parser = parse_host)]
+    link: String,
+    /// Zenoh endpoints to listen on (e.g. tcp/10.213.0.1:7447).
+    #[arg(long)]
+    listen: Vec<String>,
+    /// Zenoh endpoints to connect to (retried until the peer is there).
+    #[arg(long)]
+    connect: Vec<String>,
+    /// A topic of this host sent to the peer, KIND:TOPIC (kinds: blobs, heartbeat).
+    #[arg(long = "send", value_parser = parse_route)]
+    send: Vec<Route>,
+    /// A topic of the peer published here, KIND:TOPIC.
+    #[arg(long = "receive", value_parser = parse_route)]
+    receive: Vec<Route>,
+    /// Clock probes per second.
+    #[arg(long, default_value_t = 10.0, value_parser = parse_rate)]
+    probe_hz: f64,
+    /// Silence after which a received topic's link is down, ms.
+    #[arg(long, default_value_t = 500, value_parser = clap::value_parser!(u64).range(10..=60_000))]
+    link_down_ms: u64,
+    /// A received message older than this (from the peer's send, in our clock) is dropped as
+    /// stale: after a cut, the link's backlog is of no use to a latest-wins topic, ms.
+    #[arg(long, default_value_t = 200, value_parser = clap::value_parser!(u64).range(1..=60_000))]
+    max_age_ms: u64,
+    /// Messages queued between Zenoh and this host's world before the newest are dropped.
+    #[arg(long, default_value_t = 64, value_parser = clap::value_parser!(u64).range(1..=4096))]
+    queue: u64,
+    /// Tests only: this host's clock as the peer sees it runs this many ns ahead (its probe
+    /// answers and the stamps it sends).
+    #[arg(long, default_value_t = 0, hide = true, allow_hyphen_values = true)]
+    clock_offset_ns: i64,
+}
+
+fn parse_host(s: &str) -> Result<String, String> {
+    if !s.is_empty() && s.len() <= 32 && s.chars().all(|c| c.is_ascii_alphanumeric() || c == '-') {
+        Ok(s.into())
+    } else {
+        Err(format!("host `{s}`: use 1-32 of [A-Za-z0-9-]"))
+    }
+}
+
+fn parse_rate(s: &str) -> Result<f64, String> {
+    match s.parse::<f64>() {
+        Ok(v) if (0.1..=1000.0).contains(&v) => Ok(v),
+        _ => Err(format!("`{s}`: expected probes per second, 0.1 to 1000")),
+    }
+}
+
+fn key(link: &str, topic: &str) -> String {
+    format!("dualcam/{link}/topic/{topic}")
+}
+
+fn clock_key(link: &str, host: &str) -> String {
+    format!("dualcam/{link}/clock/{host}")
+}
+
+/// The inputs: the `--send` topics, by kind and index.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum BridgeInput {
+    Blobs(usize),
+    Heartbeat(usize),
+}
+
+/// The ports: a subscriber per `--send` topic. The `--receive` topics are published by the
+/// receiver thread on its own node; they are declared here so `--ports` and `up --dry-run`
+/// see them.
+struct BridgePorts {
+    blobs: Vec<EventSubscriber<BlobList>>,
+    heartbeats: Vec<EventSubscriber<Heartbeat>>,
+}
+
+impl Ports for BridgePorts {
+    type Args = BridgeArgs;
+    type Input = BridgeInput;
+    fn declare(a: &BridgeArgs) -> Vec<PortDecl> {
+        let decl = |r: &Route, dir| match r.kind {
+            Kind::Blobs => {
+                PortDecl::new::<BlobList>("carried", dir, r.topic.clone(), qos_of(r.kind))
+            }
+            Kind::Heartbeat => {
+                PortDecl::new::<Heartbeat>("carried", dir, r.topic.clone(), qos_of(r.kind))
+            }
+        };
+        a.send
+            .iter()
+            .map(|r| decl(r, Direction::Subscribe))
+            .chain(a.receive.iter().map(|r| decl(r, Direction::Publish)))
+            .collect()
+    }
+    fn open(a: &BridgeArgs, actor: &Actor) -> Result<Self, RuntimeError> {
+        let mut p = BridgePorts {
+            blobs: Vec::new(),
+            heartbeats: Vec::new(),
+        };
+        for r in &a.send {
+            match r.kind {
+                Kind::Blobs => p
+                    .blobs
+                    .push(actor.subscriber(&r.topic, qos_of(r.kind), None)?),
+                Kind::Heartbeat => {
+                    p.heartbeats
+                        .push(actor.subscriber(&r.topic, qos_of(r.kind), None)?)
+                }
+            }
+        }
+        Ok(p)
+    }
+    fn inputs(&self) -> Vec<(&dyn Input, BridgeInput)> {
+        let mut v: Vec<(&dyn Input, BridgeInput)> = Vec::new();
+        for (i, s) in self.blobs.iter().enumerate() {
+            v.push((s, BridgeInput::Blobs(i)));
+        }
+        for (i, s) in self.heartbeats.iter().enumerate() {
+            v.push((s, BridgeInput::Heartbeat(i)));
+        }
+        v
+    }
+}
+
+/// What the threads share.
+struct Shared {
+    stop: AtomicBool,
+    clock: Mutex<ClockSync>,
+    probes: AtomicU64,
+    probes_unanswered: AtomicU64,
+}
+
+/// One message from Zenoh: its route, its bytes and when it arrived (our clock).
+type Arrival = (usize, Vec<u8>, u64);
+
+/// Per received topic.
+#[derive(Debug, Clone, Serialize)]
+struct Received {
+    topic: String,
+    #[serde(flatten)]
+    counts: LinkCounts,
+    /// Refused bytes (not a message of this kind).
+    malformed: u64,
+    /// Dropped because the queue to this host's world was full.
+    queue_full: u64,
+    /// Held back: no clock estimate yet to convert their stamps.
+    no_clock: u64,
+    /// Dropped as older than `--max-age-ms` when they arrived.
+    stale: u64,
+    /// One-way latency from the peer's send to our receipt, µs (in our clock).
+    latency_us: dualcam_runtime::latency::Percentiles,
+}
+
+/// Per sent topic.
+#[derive(Debug, Clone, Serialize)]
+struct Sent {
+    topic: String,
+    sent: u64,
+    failed: u64,
+}
+
+/// The clock's part of the summary.
+#[derive(Debug, Clone, Serialize)]
+struct ClockReport {
+    /// θ = the peer's clock minus ours, ns.
+    offset_ns: Option<f64>,
+    uncertainty_ns: Option<f64>,
+    drift_ppm: Option<f64>,
+    best_rtt_us: Option<f64>,
+    probes: u64,
+    unanswered: u64,
+    rejected: u64,
+}
+
+#[derive(Debug, Serialize)]
+struct Summary {
+    host: String,
+    peer: String,
+    sent: Vec<Sent>,
+    received: Vec<Received>,
+    clock: ClockReport,
+}
+
+struct Bridge {
+    a: BridgeArgs,
+    session: Option<zenoh::Session>,
+    publishers: Vec<(zenoh::pubsub::Publisher<'static>, Sent, u64)>,
+    /// Kept alive while the bridge runs (dropping undeclares).
+    _queryable: Option<zenoh::query::Queryable<()>>,
+    shared: Arc<Shared>,
+    threads: Vec<JoinHandle<()>>,
+    receiver: Option<JoinHandle<anyhow::Result<Vec<Received>>>>,
+    session_id: u64,
+}
+
+impl Bridge {
+    fn offset(&self) -> i64 {
+        self.a.clock_offset_ns
+    }
+
+    fn put<T: Carried>(&mut self, index: usize, mut value: T) {
+        let off = self.offset();
+        if off != 0 {
+            value.map_stamps(&|s| shift(s, off));
+        }
+        let session = self.session_id;
+        let (publisher, stats, seq) = &mut self.publishers[index];
+        let h = Header {
+            kind: T::KIND,
+            session,
+            seq: *seq,
+            sent_ns: shift(now_ns(), off),
+        };
+        *seq += 1;
+        let sent = wire::encode(&h, &value)
+            .map_err(|e| e.to_string())
+            .and_then(|bytes| publisher.put(bytes).wait().map_err(|e| e.to_string()));
+        match sent {
+            Ok(()) => stats.sent += 1,
+            Err(_) => stats.failed += 1,
+        }
+    }
+}
+
+/// `s` moved by `off` ns; 0 (unset) stays 0.
+fn shift(s: u64, off: i64) -> u64 {
+    if s == 0 {
+        0
+    } else {
+        s.saturating_add_signed(off).max(1)
+    }
+}
+
+fn zenoh_config(a: &BridgeArgs) -> anyhow::Result<zenoh::Config> {
+    let mut c = zenoh::Config::default();
+    let set = |c: &mut zenoh::Config, k: &str, v: String| {
+        c.insert_json5(k, &v)
+            .map_err(|e| anyhow!("zenoh config {k} = {v}: {e}"))
+    };
+    set(&mut c, "mode", "\"peer\"".into())?;
+    set(
+        &mut c,
+        "listen/endpoints",
+        serde_json::to_string(&a.listen)?,
+    )?;
+    // a peer that comes back is found again quickly (Zenoh's default backs off to 4 s)
+    let connect: Vec<String> = a
+        .connect
+        .iter()
+        .map(|e| {
+            if e.contains('#') {
+                e.clone()
+            } else {
+                format!("{e}#retry_period_init_ms=100;retry_period_max_ms=500")
+            }
+        })
+        .collect();
+    set(
+        &mut c,
+        "connect/endpoints",
+        serde_json::to_string(&connect)?,
+    )?;
+    // nothing beyond the endpoints given: no multicast or gossip discovery
+    set(&mut c, "scouting/multicast/enabled", "false".into())?;
+    set(&mut c, "scouting/gossip/enabled", "false".into())?;
+    Ok(c)
+}
+
+impl Service for Bridge {
+    const BINARY: &'static str = "dualcam-bridge";
+    const ABOUT: &'static str =
+        "carries chosen topics between two hosts over Zenoh, with the clock offset between them";
+    type Ports = BridgePorts;
+    type Summary = Summary;
+
+    fn spec(a: &BridgeArgs) -> ActorSpec {
+        ActorSpec::new("bridge", &format!("bridge@{}", a.host))
+    }
+
+    fn check(a: &BridgeArgs) -> anyhow::Result<()> {
+        if a.host == a.peer {
+            anyhow::bail!(
+                "--host and --peer are both `{}`: name the two hosts apart",
+                a.host
+            );
+        }
+        if a.listen.is_empty() && a.connect.is_empty() {
+            anyhow::bail!(
+                "give --listen or --connect (a Zenoh endpoint such as tcp/10.213.0.1:7447)"
+            );
+        }
+        if a.send.is_empty() && a.receive.is_empty() {
+            anyhow::bail!("nothing to carry: give --send KIND:TOPIC or --receive KIND:TOPIC");
+        }
+        Ok(())
+    }
+
+    fn start(a: &BridgeArgs) -> anyhow::Result<Self> {
+        Self::check(a)?;
+        let session_id = now_ns() ^ (u64::from(std::process::id()) << 40);
+        Ok(Self {
+            a: a.clone(),
+            session: None,
+            publishers: Vec::new(),
+            _queryable: None,
+            shared: Arc::new(Shared {
+                stop: AtomicBool::new(false),
+                clock: Mutex::new(ClockSync::new(SyncConfig::default())),
+                probes: AtomicU64::new(0),
+                probes_unanswered: AtomicU64::new(0),
+            }),
+            threads: Vec::new(),
+            receiver: None,
+            session_id,
+        })
+    }
+
+    fn opened(&mut self, _: &BridgePorts, actor: &Actor) -> anyhow::Result<()> {
+        let link = self.a.link.clone();
+        let session = zenoh::open(zenoh_config(&self.a)?)
+            .wait()
+            .map_err(|e| anyhow!("opening the Zenoh session: {e}"))?;
+        // --send topics: a publisher each, in the order of the ports
+        let mut order: Vec<&Route> = self
+            .a
+            .send
+            .iter()
+            .filter(|r| r.kind == Kind::Blobs)
+            .collect();
+        order.extend(self.a.send.iter().filter(|r| r.kind == Kind::Heartbeat));
+        for r in order {
+            let p = session
+                .declare_publisher(key(&link, &r.topic))
+                .congestion_control(zenoh::qos::CongestionControl::Drop)
+                .express(true)
+                .wait()
+                .map_err(|e| anyhow!("declaring the Zenoh publisher of {}: {e}", r.topic))?;
+            self.publishers.push((
+                p,
+                Sent {
+                    topic: r.topic.clone(),
+                    sent: 0,
+                    failed: 0,
+                },
+                0,
+            ));
+        }
+        // our clock, for the peer's probes
+        let off = self.offset();
+        self._queryable = Some(
+            session
+                .declare_queryable(clock_key(&link, &self.a.host))
+                .callback(move |q| {
+                    let t2 = shift(now_ns(), off);
+                    let t3 = shift(now_ns(), off);
+                    let _ = q
+                        .reply(q.key_expr().clone(), wire::encode_answer(t2, t3))
+                        .wait();
+                })
+                .wait()
+                .map_err(|e| anyhow!("declaring the clock queryable: {e}"))?,
+        );
+        // the prober
+        let (s, shared, peer_key, hz) = (
+            session.clone(),
+            self.shared.clone(),
+            clock_key(&link, &self.a.peer),
+            self.a.probe_hz,
+        );
+        self.threads.push(
+            std::thread::Builder::new()
+                .name("bridge-probe".into())
+                .spawn(move || probe_loop(&s, &shared, &peer_key, hz))?,
+        );
+        // the receiver
+        if !self.a.receive.is_empty() {
+            let (tx, rx) = std::sync::mpsc::sync_channel::<Arrival>(self.a.queue as usize);
+            let dropped: Arc<Vec<AtomicU64>> =
+                Arc::new(self.a.receive.iter().map(|_| AtomicU64::new(0)).collect());
+            let mut subscribers = Vec::new();
+            for (i, r) in self.a.receive.iter().enumerate() {
+                let (tx, dropped) = (tx.clone(), dropped.clone());
+                subscribers.push(
+                    session
+                        .declare_subscriber(key(&link, &r.topic))
+                        .callback(move |sample| {
+                            let at = now_ns();
+                            let bytes = sample.payload().to_bytes().into_owned();
+                            enqueue(&tx, (i, bytes, at), &dropped[i]);
+                        })
+                        .wait()
+                        .map_err(|e| {
+                            anyhow!("declaring the Zenoh subscriber of {}: {e}", r.topic)
+                        })?,
+                );
+            }
+            let (a, ipc, shared) = (self.a.clone(), actor_ipc(actor), self.shared.clone());
+            self.receiver = Some(
+                std::thread::Builder::new()
+                    .name("bridge-receive".into())
+                    .spawn(move || {
+                        let r = receive_loop(&a, &ipc, &shared, rx, &dropped);
+                        drop(subscribers);
+                        r
+                    })?,
+            );
+        }
+        self.session = Some(session);
+        Ok(())
+    }
+
+    fn tick(&self) -> Option<Duration> {
+        Some(Duration::from_millis(100))
+    }
+
+    fn handle(
+        &mut self,
+        event: Event<BridgeInput>,
+        ports: &BridgePorts,
+        ctx: &mut LoopCtx,
+    ) -> anyhow::Result<Flow> {
+        match event {
+            Event::Input(BridgeInput::Blobs(i)) => {
+                let mut got = Vec::new();
+                ports.blobs[i].drain(|b| got.push(*b));
+                for b in got {
+                    self.put(i, b);
+                    ctx.produced += 1;
+                }
+            }
+            Event::Input(BridgeInput::Heartbeat(i)) => {
+                let mut got = Vec::new();
+                ports.heartbeats[i].drain(|h| got.push(*h));
+                let index = ports.blobs.len() + i;
+                for h in got {
+                    self.put(index, h);
+                    ctx.produced += 1;
+                }
+            }
+            _ => {}
+        }
+        if let Some(r) = &self.receiver
+            && r.is_finished()
+        {
+            anyhow::bail!("the receiving thread ended: its error follows in the summary");
+        }
+        Ok(Flow::Continue)
+    }
+
+    fn finish(mut self, _: Exit, _: &BridgePorts, _: &LoopCtx) -> anyhow::Result<Summary> {
+        self.shared.stop.store(true, Ordering::SeqCst);
+        let received = match self.receiver.take() {
+            Some(h) => h
+                .join()
+                .map_err(|_| anyhow!("the receiving thread panicked"))?
+                .context("the receiving thread")?,
+            None => Vec::new(),
+        };
+        for t in self.threads.drain(..) {
+            let _ = t.join();
+        }
+        let clock = self
+            .shared
+            .clock
+            .lock()
+            .map_err(|_| anyhow!("clock lock"))?;
+        let e = clock.estimate();
+        let summary = Summary {
+            host: self.a.host.clone(),
+            peer: self.a.peer.clone(),
+            sent: self.publishers.iter().map(|p| p.1.clone()).collect(),
+            received,
+            clock: ClockReport {
+                offset_ns: e.map(|e| e.offset_ns),
+                uncertainty_ns: e.map(|e| e.uncertainty_ns),
+                drift_ppm: e.map(|e| e.drift_ppm),
+                best_rtt_us: e.map(|e| e.best_rtt_ns as f64 / 1e3),
+                probes: self.shared.probes.load(Ordering::SeqCst),
+                unanswered: self.shared.probes_unanswered.load(Ordering::SeqCst),
+                rejected: clock.rejected(),
+            },
+        };
+        drop(clock);
+        if let Some(s) = self.session.take() {
+            let _ = s.close().wait();
+        }
+        Ok(summary)
+    }
+}
+
+fn actor_ipc(actor: &Actor) -> IpcArgs {
+    actor.ipc().clone()
+}
+
+/// Queues an arrival for the receiver, or counts it dropped when the queue is full.
+fn enqueue(tx: &SyncSender<Arrival>, a: Arrival, dropped: &AtomicU64) {
+    if let Err(TrySendError::Full(_)) = tx.try_send(a) {
+        dropped.fetch_add(1, Ordering::Relaxed);
+    }
+}
+
+/// Probes the peer's clock `hz` times a second until told to stop.
+fn probe_loop(session: &zenoh::Session, shared: &Shared, peer_key: &str, hz: f64) {
+    let period = Duration::from_secs_f64(1.0 / hz);
+    while !shared.stop.load(Ordering::SeqCst) {
+        let t1 = now_ns();
+        shared.probes.fetch_add(1, Ordering::Relaxed);
+        let answer = session
+            .get(peer_key)
+            .consolidation(zenoh::query::ConsolidationMode::None)
+            .timeout(Duration::from_millis(250))
+            .wait()
+            .ok()
+            .and_then(|replies| replies.recv().ok())
+            .and_then(|reply| {
+                reply
+                    .result()
+                    .ok()
+                    .map(|s| s.payload().to_bytes().into_owned())
+            });
+        let t4 = now_ns();
+        match answer.map(|b| wire::decode_answer(&b)) {
+            Some(Ok((t2, t3))) => {
+                if let Ok(mut c) = shared.clock.lock() {
+                    let _ = c.add(Probe { t1, t2, t3, t4 });
+                }
+            }
+            _ => {
+                shared.probes_unanswered.fetch_add(1, Ordering::Relaxed);
+            }
+        }
+        std::thread::sleep(period.saturating_sub(Duration::from_nanos(now_ns() - t1)));
+    }
+}
+
+/// Zenoh → this host's world, until told to stop.
+fn receive_loop(
+    a: &BridgeArgs,
+    ipc: &IpcArgs,
+    shared: &Shared,
+    rx: Receiver<Arrival>,
+    dropped: &[AtomicU64],
+) -> anyhow::Result<Vec<Received>> {
+    let node = iceoryx2::prelude::NodeBuilder::new()
+        .config(&ipc.config()?)
+        .create::<iceoryx2::prelude::ipc::Service>()
+        .map_err(|e| anyhow!("creating the receiver's node: {e:?}"))?;
+    enum Out {
+        Blobs(EventPublisher<BlobList>),
+        Heartbeat(EventPublisher<Heartbeat>),
+    }
+    let mut outs = Vec::new();
+    for r in &a.receive {
+        outs.push(match r.kind {
+            Kind::Blobs => Out::Blobs(dualcam_runtime::open_publisher(
+                &node,
+                &ipc.deployment,
+                &r.topic,
+                qos_of(r.kind),
+            )?),
+            Kind::Heartbeat => Out::Heartbeat(dualcam_runtime::open_publisher(
+                &node,
+                &ipc.deployment,
+                &r.topic,
+                qos_of(r.kind),
+            )?),
+        });
+    }
+    let cfg = LinkConfig {
+        down_after_ns: a.link_down_ms * 1_000_000,
+    };
+    struct Rx {
+        link: Link,
+        malformed: u64,
+        no_clock: u64,
+        stale: u64,
+        latency: Histogram<u64>,
+    }
+    let mut rxs: Vec<Rx> = a
+        .receive
+        .iter()
+        .map(|_| {
+            Ok(Rx {
+                link: Link::new(cfg),
+                malformed: 0,
+                no_clock: 0,
+                stale: 0,
+                latency: Histogram::new_with_bounds(1, 60_000_000_000, 3)?,
+            })
+        })
+        .collect::<anyhow::Result<_>>()?;
+    let mut warned = BTreeMap::new();
+    let max_age = a.max_age_ms * 1_000_000;
+    while !shared.stop.load(Ordering::SeqCst) {
+        let now = now_ns();
+        for (i, r) in rxs.iter_mut().enumerate() {
+            if r.link.poll(now).is_some() {
+                tracing::warn!(topic = %a.receive[i].topic, "the link is down: nothing for {} ms", a.link_down_ms);
+            }
+        }
+        let Ok((i, bytes, at)) = rx.recv_timeout(Duration::from_millis(20)) else {
+            continue;
+        };
+        let estimate: Option<Estimate> = shared.clock.lock().ok().and_then(|c| c.estimate());
+        let r = &mut rxs[i];
+        let result = match &outs[i] {
+            Out::Blobs(p) => deliver::<BlobList>(&bytes, at, estimate, max_age, r_parts(r), p),
+            Out::Heartbeat(p) => deliver::<Heartbeat>(&bytes, at, estimate, max_age, r_parts(r), p),
+        };
+        if let Err(e) = result {
+            r.malformed += 1;
+            warned.entry(i).or_insert_with(|| {
+                tracing::warn!(topic = %a.receive[i].topic, "refused bytes from the peer: {e}");
+            });
+        }
+        fn r_parts(r: &mut Rx) -> Tallies<'_> {
+            Tallies {
+                link: &mut r.link,
+                no_clock: &mut r.no_clock,
+                stale: &mut r.stale,
+                latency: &mut r.latency,
+            }
+        }
+    }
+    Ok(a.receive
+        .iter()
+        .zip(rxs)
+        .zip(dropped)
+        .map(|((route, r), d)| Received {
+            topic: route.topic.clone(),
+            counts: r.link.counts(),
+            malformed: r.malformed,
+            queue_full: d.load(Ordering::Relaxed),
+            no_clock: r.no_clock,
+            stale: r.stale,
+            latency_us: dualcam_runtime::latency::Percentiles::of(&r.latency),
+        })
+        .collect())
+}
+
+/// A received topic's counters, as [`deliver`] updates them.
+struct Tallies<'a> {
+    link: &'a mut Link,
+    no_clock: &'a mut u64,
+    stale: &'a mut u64,
+    latency: &'a mut Histogram<u64>,
+}
+
+/// Decodes one message, applies the link's verdict, converts its stamps and publishes it
+/// unless it is older than `max_age` ns.
+fn deliver<T: Carried + iceoryx2::prelude::ZeroCopySend>(
+    bytes: &[u8],
+    at: u64,
+    estimate: Option<Estimate>,
+    max_age: u64,
+    t: Tallies<'_>,
+    out: &EventPublisher<T>,
+) -> Result<(), wire::WireError> {
+    let (h, mut value) = wire::decode::<T>(bytes)?;
+    let (verdict, _) = t.link.receive(h.session, h.seq, at);
+    if verdict != Verdict::Deliver {
+        return Ok(());
+    }
+    let Some(e) = estimate else {
+        *t.no_clock += 1;
+        return Ok(());
+    };
+    value.map_stamps(&|s| e.to_local(s));
+    let age = at.saturating_sub(e.to_local(h.sent_ns));
+    let _ = t.latency.record(age.max(1));
+    if age > max_age {
+        *t.stale += 1;
+        return Ok(());
+    }
+    let _ = out.send_copy(value);
+    Ok(())
+}
+
+fn main() -> std::process::ExitCode {
+    dualcam_runtime::service::main::<Bridge>()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn routes_parse_and_refuse_by_name() {
+        assert_eq!(
+            parse_route("blobs:blobs/onboard"),
+            Ok(Route {
+                kind: Kind::Blobs,
+                topic: "blobs/onboard".into()
+            })
+        );
+        for bad in [
+            "blobs",
+            "frames:frames/ground",
+            "blobs:",
+            "blobs:a/*",
+            "heartbeat:/x",
+        ] {
+            assert!(
+                parse_route(bad)
+                    .unwrap_err()
+                    .contains(bad.split(':').next().unwrap())
+            );
+        }
+        assert!(parse_host("ground").is_ok());
+        assert!(parse_host("gr ound").is_err());
+    }
+
+    #[test]
+    fn a_shift_keeps_unset_stamps_unset() {
+        assert_eq!(shift(0, 5), 0);
+        assert_eq!(shift(10, -20), 1);
+        assert_eq!(shift(10, 5), 15);
+    }
+}

@@ -1,0 +1,313 @@
+//! A bridged message on the wire, and the clock probe's answer.
+//!
+//! A message is a 32-byte header — `DCB1`, the kind, the sender's session, its sequence
+//! number and its send stamp (the sender's CLOCK_MONOTONIC, ns) — then the payload in
+//! postcard (serde's compact binary form). Postcard decoding checks every field, so bytes
+//! from a peer can be refused but never misread as a message: the iceoryx2 types' raw bytes
+//! are not sent, since a peer's bytes are not to be trusted as a `repr(C)` value.
+//!
+//! Pure: no I/O, unit-tested.
+
+use dualcam_ipc::{BlobList, Heartbeat, Trace};
+use serde::{Serialize, de::DeserializeOwned};
+
+/// The first four bytes of every message.
+pub const MAGIC: [u8; 4] = *b"DCB1";
+/// Bytes of the header.
+pub const HEADER_BYTES: usize = 32;
+/// The largest payload accepted (a blob list is about 1 KB in postcard).
+pub const MAX_PAYLOAD: usize = 64 * 1024;
+
+/// What a message carries.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord)]
+pub enum Kind {
+    /// A tracker's blob list.
+    Blobs,
+    /// A service's heartbeat.
+    Heartbeat,
+}
+
+impl Kind {
+    fn code(self) -> u8 {
+        match self {
+            Kind::Blobs => 1,
+            Kind::Heartbeat => 2,
+        }
+    }
+    fn from_code(c: u8) -> Option<Self> {
+        match c {
+            1 => Some(Kind::Blobs),
+            2 => Some(Kind::Heartbeat),
+            _ => None,
+        }
+    }
+    /// The name on command lines (`blobs`, `heartbeat`).
+    pub fn as_str(self) -> &'static str {
+        match self {
+            Kind::Blobs => "blobs",
+            Kind::Heartbeat => "heartbeat",
+        }
+    }
+    /// Parses [`Kind::as_str`].
+    pub fn parse(s: &str) -> Result<Self, String> {
+        match s {
+            "blobs" => Ok(Kind::Blobs),
+            "heartbeat" => Ok(Kind::Heartbeat),
+            other => Err(format!("kind `{other}`: expected blobs or heartbeat")),
+        }
+    }
+}
+
+/// The header of a message.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Header {
+    pub kind: Kind,
+    /// The sending bridge's session (drawn at its start).
+    pub session: u64,
+    /// The sender's number for this topic, from 0.
+    pub seq: u64,
+    /// When the sender sent it, in the sender's clock (ns).
+    pub sent_ns: u64,
+}
+
+/// Why bytes from the peer were refused.
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+pub enum WireError {
+    #[error("{0} bytes: shorter than the 32-byte header")]
+    Short(usize),
+    #[error("not a dualcam bridge message (magic {0:02x?})")]
+    Magic([u8; 4]),
+    #[error("unknown kind {0}")]
+    Kind(u8),
+    #[error("a {got} message where {want} was expected")]
+    WrongKind {
+        got: &'static str,
+        want: &'static str,
+    },
+    #[error("payload of {0} bytes, above the {MAX_PAYLOAD}-byte limit")]
+    TooLarge(usize),
+    #[error("payload does not decode: {0}")]
+    Payload(String),
+}
+
+/// A type a bridge carries: its kind and its stamps (which are converted between clocks).
+pub trait Carried: Serialize + DeserializeOwned + Copy + std::fmt::Debug + 'static {
+    const KIND: Kind;
+    /// Applies `f` to every CLOCK_MONOTONIC stamp the value holds (0, unset, is passed too;
+    /// `f` keeps it 0).
+    fn map_stamps(&mut self, f: &dyn Fn(u64) -> u64);
+}
+
+fn map_trace(t: &mut Trace, f: &dyn Fn(u64) -> u64) {
+    for s in [
+        &mut t.capture_ns,
+        &mut t.publish_ns,
+        &mut t.tracked_ns,
+        &mut t.estimated_ns,
+        &mut t.controlled_ns,
+        &mut t.transmitted_ns,
+    ] {
+        *s = f(*s);
+    }
+}
+
+impl Carried for BlobList {
+    const KIND: Kind = Kind::Blobs;
+    fn map_stamps(&mut self, f: &dyn Fn(u64) -> u64) {
+        map_trace(&mut self.trace, f);
+    }
+}
+
+impl Carried for Heartbeat {
+    const KIND: Kind = Kind::Heartbeat;
+    fn map_stamps(&mut self, f: &dyn Fn(u64) -> u64) {
+        self.stamp_ns = f(self.stamp_ns);
+    }
+}
+
+/// The bytes of `value` with header `h` (its kind is `T`'s).
+pub fn encode<T: Carried>(h: &Header, value: &T) -> Result<Vec<u8>, WireError> {
+    let mut out = Vec::with_capacity(HEADER_BYTES + 1024);
+    out.extend_from_slice(&MAGIC);
+    out.push(T::KIND.code());
+    out.extend_from_slice(&[0; 3]);
+    out.extend_from_slice(&h.session.to_le_bytes());
+    out.extend_from_slice(&h.seq.to_le_bytes());
+    out.extend_from_slice(&h.sent_ns.to_le_bytes());
+    let out = postcard::to_extend(value, out).map_err(|e| WireError::Payload(e.to_string()))?;
+    if out.len() - HEADER_BYTES > MAX_PAYLOAD {
+        return Err(WireError::TooLarge(out.len() - HEADER_BYTES));
+    }
+    Ok(out)
+}
+
+/// The header of a message and its payload's bytes.
+pub fn header(bytes: &[u8]) -> Result<(Header, &[u8]), WireError> {
+    if bytes.len() < HEADER_BYTES {
+        return Err(WireError::Short(bytes.len()));
+    }
+    let magic: [u8; 4] = bytes[..4].try_into().expect("4 bytes");
+    if magic != MAGIC {
+        return Err(WireError::Magic(magic));
+    }
+    let kind = Kind::from_code(bytes[4]).ok_or(WireError::Kind(bytes[4]))?;
+    let word = |i: usize| u64::from_le_bytes(bytes[i..i + 8].try_into().expect("8 bytes"));
+    let payload = &bytes[HEADER_BYTES..];
+    if payload.len() > MAX_PAYLOAD {
+        return Err(WireError::TooLarge(payload.len()));
+    }
+    Ok((
+        Header {
+            kind,
+            session: word(8),
+            seq: word(16),
+            sent_ns: word(24),
+        },
+        payload,
+    ))
+}
+
+/// A whole message of type `T`.
+pub fn decode<T: Carried>(bytes: &[u8]) -> Result<(Header, T), WireError> {
+    let (h, payload) = header(bytes)?;
+    if h.kind != T::KIND {
+        return Err(WireError::WrongKind {
+            got: h.kind.as_str(),
+            want: T::KIND.as_str(),
+        });
+    }
+    let (value, rest) =
+        postcard::take_from_bytes::<T>(payload).map_err(|e| WireError::Payload(e.to_string()))?;
+    if !rest.is_empty() {
+        return Err(WireError::Payload(format!(
+            "{} bytes after the value",
+            rest.len()
+        )));
+    }
+    Ok((h, value))
+}
+
+/// A clock probe's answer: when the probe arrived and when the answer left, in the
+/// answering host's clock.
+pub fn encode_answer(t2: u64, t3: u64) -> Vec<u8> {
+    let mut v = Vec::with_capacity(16);
+    v.extend_from_slice(&t2.to_le_bytes());
+    v.extend_from_slice(&t3.to_le_bytes());
+    v
+}
+
+/// Reads [`encode_answer`]'s bytes.
+pub fn decode_answer(bytes: &[u8]) -> Result<(u64, u64), WireError> {
+    if bytes.len() != 16 {
+        return Err(WireError::Payload(format!(
+            "a clock answer of {} bytes (16 expected)",
+            bytes.len()
+        )));
+    }
+    let w = |i: usize| u64::from_le_bytes(bytes[i..i + 8].try_into().expect("8 bytes"));
+    Ok((w(0), w(8)))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn blobs() -> BlobList {
+        let mut b = BlobList {
+            camera: 1,
+            count: 2,
+            ..Default::default()
+        };
+        b.trace = Trace::new(42, 1_000);
+        b.trace.publish_ns = 2_000;
+        b.trace.tracked_ns = 3_000;
+        b.blobs[0].u = 12.5;
+        b.blobs[1].area = 77;
+        b
+    }
+
+    #[test]
+    fn a_blob_list_goes_through_and_keeps_its_header() {
+        let h = Header {
+            kind: Kind::Blobs,
+            session: 0xabcdef,
+            seq: 9,
+            sent_ns: 123_456,
+        };
+        let bytes = encode(&h, &blobs()).unwrap();
+        let (back_h, back) = decode::<BlobList>(&bytes).unwrap();
+        assert_eq!(back_h, h);
+        assert_eq!(back, blobs());
+        assert!(bytes.len() < 2048, "{} bytes", bytes.len());
+    }
+
+    #[test]
+    fn bytes_from_a_peer_are_refused_by_name_never_misread() {
+        let h = Header {
+            kind: Kind::Blobs,
+            session: 1,
+            seq: 0,
+            sent_ns: 0,
+        };
+        let good = encode(&h, &blobs()).unwrap();
+        assert_eq!(decode::<BlobList>(&good[..10]), Err(WireError::Short(10)));
+        let mut bad = good.clone();
+        bad[0] = b'X';
+        assert!(matches!(decode::<BlobList>(&bad), Err(WireError::Magic(_))));
+        let mut bad = good.clone();
+        bad[4] = 9;
+        assert_eq!(decode::<BlobList>(&bad), Err(WireError::Kind(9)));
+        assert!(matches!(
+            decode::<Heartbeat>(&good),
+            Err(WireError::WrongKind { .. })
+        ));
+        // a payload cut short, or with bytes after it
+        assert!(matches!(
+            decode::<BlobList>(&good[..good.len() - 3]),
+            Err(WireError::Payload(_))
+        ));
+        let mut long = good.clone();
+        long.push(0);
+        assert!(matches!(
+            decode::<BlobList>(&long),
+            Err(WireError::Payload(_))
+        ));
+        // every single-byte corruption of the payload decodes to an error or to a value,
+        // never a panic
+        for i in HEADER_BYTES..good.len() {
+            let mut c = good.clone();
+            c[i] ^= 0xff;
+            let _ = decode::<BlobList>(&c);
+        }
+        assert_eq!(
+            decode_answer(&[0; 15]),
+            Err(WireError::Payload(
+                "a clock answer of 15 bytes (16 expected)".into()
+            ))
+        );
+    }
+
+    #[test]
+    fn stamps_are_mapped_and_unset_ones_stay_unset() {
+        let mut b = blobs();
+        b.map_stamps(&|s| if s == 0 { 0 } else { s + 10 });
+        assert_eq!(
+            (b.trace.capture_ns, b.trace.publish_ns, b.trace.tracked_ns),
+            (1_010, 2_010, 3_010)
+        );
+        assert_eq!(b.trace.estimated_ns, 0);
+        let mut hb = Heartbeat {
+            stamp_ns: 5,
+            ..Default::default()
+        };
+        hb.map_stamps(&|s| s * 2);
+        assert_eq!(hb.stamp_ns, 10);
+    }
+
+    #[test]
+    fn kinds_parse_and_the_answer_round_trips() {
+        assert_eq!(Kind::parse("blobs"), Ok(Kind::Blobs));
+        assert!(Kind::parse("frames").unwrap_err().contains("frames"));
+        assert_eq!(decode_answer(&encode_answer(7, 9)), Ok((7, 9)));
+    }
+}
