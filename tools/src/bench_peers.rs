@@ -19,13 +19,14 @@ mod stages;
 
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
-use std::process::{Child, Command, Stdio};
+use std::process::{Command, Stdio};
 use std::time::{Duration, Instant};
 
 use anyhow::{Context, anyhow, bail};
 use dualcam_peers::{
     Pace, SAMPLE_E2E, SAMPLE_SEQ, STAGE_NAMES, STAGES, StageReport, Work, ready_path, report_path,
 };
+use dualcam_runtime::child::ChildGuard;
 use dualcam_runtime::latency::Percentiles;
 use dualcam_runtime::{IpcArgs, cleanup};
 use hdrhistogram::Histogram;
@@ -176,71 +177,41 @@ struct RunResult {
     daemon_cpu_s: Option<f64>,
 }
 
-/// The children of one run, in stage order (or the one `dora run`).
-struct Children {
-    procs: Vec<(String, Child)>,
-}
-
-impl Children {
-    /// Kills whatever still runs (a failed run leaves nothing behind).
-    fn kill_all(&mut self) {
-        for (_, c) in &mut self.procs {
-            let _ = c.kill();
-            let _ = c.wait();
-        }
-    }
-
-    /// Waits until every child has ended, at most `timeout`; `on_poll` is called every 10 ms
-    /// meanwhile. The error names the child that failed and the tail of its log.
-    fn wait_all(
-        &mut self,
-        timeout: Duration,
-        dir: &Path,
-        mut on_poll: impl FnMut(),
-    ) -> anyhow::Result<()> {
-        let until = Instant::now() + timeout;
-        let mut done = vec![false; self.procs.len()];
-        while done.iter().any(|d| !d) {
-            let mut failed = None;
-            for (i, (name, c)) in self.procs.iter_mut().enumerate() {
-                if done[i] {
-                    continue;
-                }
-                if let Some(status) = c
-                    .try_wait()
-                    .with_context(|| format!("waiting for {name}"))?
-                {
-                    done[i] = true;
-                    if !status.success() {
-                        let log = log_tail(&dir.join(format!("{name}.log")));
-                        failed = Some(format!("{name} failed ({status}):\n{log}"));
-                        break;
-                    }
+/// Waits until every child of a run (its stages, or the one `dora run`) has ended, at most
+/// `timeout`; `on_poll` is called every 10 ms meanwhile. The error names the child that
+/// failed and the tail of its log; the caller's guards stop and reap whatever still runs.
+fn wait_all(
+    procs: &mut [ChildGuard],
+    timeout: Duration,
+    dir: &Path,
+    mut on_poll: impl FnMut(),
+) -> anyhow::Result<()> {
+    let until = Instant::now() + timeout;
+    let mut done = vec![false; procs.len()];
+    while done.iter().any(|d| !d) {
+        for (i, c) in procs.iter_mut().enumerate() {
+            if done[i] {
+                continue;
+            }
+            if let Some(status) = c.try_wait() {
+                done[i] = true;
+                if !status.success() {
+                    let log = log_tail(&dir.join(format!("{}.log", c.name())));
+                    bail!("{} failed ({status}):\n{log}", c.name());
                 }
             }
-            if let Some(f) = failed {
-                self.kill_all();
-                bail!(f);
-            }
-            if Instant::now() > until {
-                self.kill_all();
-                bail!(
-                    "the run did not end within {:.0} s (its logs: {})",
-                    timeout.as_secs_f64(),
-                    dir.display()
-                );
-            }
-            on_poll();
-            std::thread::sleep(Duration::from_millis(10));
         }
-        Ok(())
+        if Instant::now() > until {
+            bail!(
+                "the run did not end within {:.0} s (its logs: {})",
+                timeout.as_secs_f64(),
+                dir.display()
+            );
+        }
+        on_poll();
+        std::thread::sleep(Duration::from_millis(10));
     }
-}
-
-impl Drop for Children {
-    fn drop(&mut self) {
-        self.kill_all();
-    }
+    Ok(())
 }
 
 fn log_tail(path: &Path) -> String {
@@ -283,7 +254,7 @@ fn run_iceoryx2(a: &BenchPeersArgs, p: &RunPlan, ipc: &IpcArgs) -> anyhow::Resul
         PeerRuntime::Dualcam => "dualcam",
         _ => "raw",
     };
-    let mut children = Children { procs: Vec::new() };
+    let mut children: Vec<ChildGuard> = Vec::new();
     for stage in (0..STAGES).rev() {
         let name = format!("stage-{stage}");
         let (out, err) = log_file(&p.dir, &name)?;
@@ -302,26 +273,25 @@ fn run_iceoryx2(a: &BenchPeersArgs, p: &RunPlan, ipc: &IpcArgs) -> anyhow::Resul
         if let Some(c) = a.core_of(stage) {
             cmd.args(["--core", &c.to_string()]);
         }
-        let child = cmd
-            .spawn()
+        let child = ChildGuard::spawn(&name, &mut cmd)
             .with_context(|| format!("starting {name} of {runtime}"))?;
-        children.procs.push((name.clone(), child));
-        wait_ready(&mut children, &p.dir, stage)?;
+        children.push(child);
+        wait_ready(children.last_mut().expect("just pushed"), &p.dir, stage)?;
     }
-    children.wait_all(a.timeout(p), &p.dir, || {})?;
+    wait_all(&mut children, a.timeout(p), &p.dir, || {})?;
     Ok(RunResult {
         reports: read_reports(&p.dir)?,
         daemon_cpu_s: None,
     })
 }
 
-/// Waits for stage `stage` to mark its ports open (the last child started).
-fn wait_ready(children: &mut Children, dir: &Path, stage: usize) -> anyhow::Result<()> {
+/// Waits for stage `stage` (its process `child`) to mark its ports open.
+fn wait_ready(child: &mut ChildGuard, dir: &Path, stage: usize) -> anyhow::Result<()> {
     let until = Instant::now() + Duration::from_secs(60);
     let mark = ready_path(dir, stage);
     while !mark.exists() {
-        let (name, child) = children.procs.last_mut().expect("a child was just started");
-        if let Some(status) = child.try_wait()? {
+        let name = child.name().to_string();
+        if let Some(status) = child.try_wait() {
             let log = log_tail(&dir.join(format!("{name}.log")));
             bail!("{name} ended before it was ready ({status}):\n{log}");
         }
@@ -386,18 +356,18 @@ fn run_dora(a: &BenchPeersArgs, p: &RunPlan, dora: &Dora) -> anyhow::Result<RunR
     std::fs::write(&flow, dataflow(a, p, &dora.node))
         .with_context(|| format!("writing {}", flow.display()))?;
     let (out, err) = log_file(&p.dir, "dora")?;
-    let child = Command::new(&dora.cli)
-        .arg("run")
-        .arg(&flow)
-        .current_dir(&p.dir)
-        .stdout(out)
-        .stderr(err)
-        .spawn()
-        .with_context(|| format!("starting `{} run`", dora.cli.display()))?;
-    let pid = child.id();
-    let mut children = Children {
-        procs: vec![("dora".into(), child)],
-    };
+    let child = ChildGuard::spawn(
+        "dora",
+        Command::new(&dora.cli)
+            .arg("run")
+            .arg(&flow)
+            .current_dir(&p.dir)
+            .stdout(out)
+            .stderr(err),
+    )
+    .with_context(|| format!("starting `{} run`", dora.cli.display()))?;
+    let pid = child.pid();
+    let mut children = [child];
     // the window: from the camera's first frame (its ready mark comes just before its
     // settle time ends) to its report
     let (mut first, mut last) = (None::<f64>, None::<f64>);
@@ -405,7 +375,7 @@ fn run_dora(a: &BenchPeersArgs, p: &RunPlan, dora: &Dora) -> anyhow::Result<RunR
     let camera_report = report_path(&p.dir, 0);
     let settle_ns = (a.settle * 1e9) as u64;
     let mut ready_at = None;
-    children.wait_all(a.timeout(p), &p.dir, || {
+    wait_all(&mut children, a.timeout(p), &p.dir, || {
         if ready_at.is_none() && started.exists() {
             ready_at = Some(dualcam_peers::now_ns());
         }
