@@ -17,7 +17,7 @@
 
 mod wire;
 
-use std::collections::BTreeMap;
+use std::collections::BTreeSet;
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::sync::mpsc::{Receiver, SyncSender, TrySendError};
 use std::sync::{Arc, Mutex};
@@ -134,19 +134,21 @@ fn clock_key(link: &str, host: &str) -> String {
     format!("dualcam/{link}/clock/{host}")
 }
 
-/// The inputs: the `--send` topics, by kind and index.
+/// The inputs: the `--send` topics, by their index among them.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
-enum BridgeInput {
-    Blobs(usize),
-    Heartbeat(usize),
+struct BridgeInput(usize);
+
+/// The subscriber of one `--send` topic.
+enum SendPort {
+    Blobs(EventSubscriber<BlobList>),
+    Heartbeat(EventSubscriber<Heartbeat>),
 }
 
-/// The ports: a subscriber per `--send` topic. The `--receive` topics are published by the
-/// receiver thread on its own node; they are declared here so `--ports` and `up --dry-run`
-/// see them.
+/// The ports: a subscriber per `--send` topic, in their order. The `--receive` topics are
+/// published by the receiver thread on its own node; they are declared here so `--ports` and
+/// `up --dry-run` see them.
 struct BridgePorts {
-    blobs: Vec<EventSubscriber<BlobList>>,
-    heartbeats: Vec<EventSubscriber<Heartbeat>>,
+    send: Vec<SendPort>,
 }
 
 impl Ports for BridgePorts {
@@ -168,32 +170,34 @@ impl Ports for BridgePorts {
             .collect()
     }
     fn open(a: &BridgeArgs, actor: &Actor) -> Result<Self, RuntimeError> {
-        let mut p = BridgePorts {
-            blobs: Vec::new(),
-            heartbeats: Vec::new(),
-        };
-        for r in &a.send {
-            match r.kind {
-                Kind::Blobs => p
-                    .blobs
-                    .push(actor.subscriber(&r.topic, qos_of(r.kind), None)?),
-                Kind::Heartbeat => {
-                    p.heartbeats
-                        .push(actor.subscriber(&r.topic, qos_of(r.kind), None)?)
-                }
-            }
-        }
-        Ok(p)
+        let send = a
+            .send
+            .iter()
+            .map(|r| {
+                Ok(match r.kind {
+                    Kind::Blobs => {
+                        SendPort::Blobs(actor.subscriber(&r.topic, qos_of(r.kind), None)?)
+                    }
+                    Kind::Heartbeat => {
+                        SendPort::Heartbeat(actor.subscriber(&r.topic, qos_of(r.kind), None)?)
+                    }
+                })
+            })
+            .collect::<Result<_, RuntimeError>>()?;
+        Ok(BridgePorts { send })
     }
     fn inputs(&self) -> Vec<(&dyn Input, BridgeInput)> {
-        let mut v: Vec<(&dyn Input, BridgeInput)> = Vec::new();
-        for (i, s) in self.blobs.iter().enumerate() {
-            v.push((s, BridgeInput::Blobs(i)));
-        }
-        for (i, s) in self.heartbeats.iter().enumerate() {
-            v.push((s, BridgeInput::Heartbeat(i)));
-        }
-        v
+        self.send
+            .iter()
+            .enumerate()
+            .map(|(i, p)| {
+                let input: &dyn Input = match p {
+                    SendPort::Blobs(s) => s,
+                    SendPort::Heartbeat(s) => s,
+                };
+                (input, BridgeInput(i))
+            })
+            .collect()
     }
 }
 
@@ -271,6 +275,20 @@ struct Bridge {
 impl Bridge {
     fn offset(&self) -> i64 {
         self.a.clock_offset_ns
+    }
+
+    /// Puts every value waiting on `--send` topic `index` on Zenoh; returns how many.
+    fn forward<T: Carried + iceoryx2::prelude::ZeroCopySend>(
+        &mut self,
+        index: usize,
+        sub: &EventSubscriber<T>,
+    ) -> u64 {
+        let mut got = Vec::new();
+        sub.drain(|v| got.push(*v));
+        for v in &got {
+            self.put(index, *v);
+        }
+        got.len() as u64
     }
 
     fn put<T: Carried>(&mut self, index: usize, mut value: T) {
@@ -395,15 +413,8 @@ impl Service for Bridge {
         let session = zenoh::open(zenoh_config(&self.a)?)
             .wait()
             .map_err(|e| anyhow!("opening the Zenoh session: {e}"))?;
-        // --send topics: a publisher each, in the order of the ports
-        let mut order: Vec<&Route> = self
-            .a
-            .send
-            .iter()
-            .filter(|r| r.kind == Kind::Blobs)
-            .collect();
-        order.extend(self.a.send.iter().filter(|r| r.kind == Kind::Heartbeat));
-        for r in order {
+        // --send topics: a publisher each, in their order (that of the ports)
+        for r in &self.a.send {
             let p = session
                 .declare_publisher(key(&link, &r.topic))
                 .congestion_control(zenoh::qos::CongestionControl::Drop)
@@ -469,7 +480,7 @@ impl Service for Bridge {
                         })?,
                 );
             }
-            let (a, ipc, shared) = (self.a.clone(), actor_ipc(actor), self.shared.clone());
+            let (a, ipc, shared) = (self.a.clone(), actor.ipc().clone(), self.shared.clone());
             self.receiver = Some(
                 std::thread::Builder::new()
                     .name("bridge-receive".into())
@@ -494,25 +505,11 @@ impl Service for Bridge {
         ports: &BridgePorts,
         ctx: &mut LoopCtx,
     ) -> anyhow::Result<Flow> {
-        match event {
-            Event::Input(BridgeInput::Blobs(i)) => {
-                let mut got = Vec::new();
-                ports.blobs[i].drain(|b| got.push(*b));
-                for b in got {
-                    self.put(i, b);
-                    ctx.produced += 1;
-                }
-            }
-            Event::Input(BridgeInput::Heartbeat(i)) => {
-                let mut got = Vec::new();
-                ports.heartbeats[i].drain(|h| got.push(*h));
-                let index = ports.blobs.len() + i;
-                for h in got {
-                    self.put(index, h);
-                    ctx.produced += 1;
-                }
-            }
-            _ => {}
+        if let Event::Input(BridgeInput(i)) = event {
+            ctx.produced += match &ports.send[i] {
+                SendPort::Blobs(s) => self.forward(i, s),
+                SendPort::Heartbeat(s) => self.forward(i, s),
+            };
         }
         if let Some(r) = &self.receiver
             && r.is_finished()
@@ -561,10 +558,6 @@ impl Service for Bridge {
         }
         Ok(summary)
     }
-}
-
-fn actor_ipc(actor: &Actor) -> IpcArgs {
-    actor.ipc().clone()
 }
 
 /// Queues an arrival for the receiver, or counts it dropped when the queue is full.
@@ -644,13 +637,6 @@ fn receive_loop(
     let cfg = LinkConfig {
         down_after_ns: a.link_down_ms * 1_000_000,
     };
-    struct Rx {
-        link: Link,
-        malformed: u64,
-        no_clock: u64,
-        stale: u64,
-        latency: Histogram<u64>,
-    }
     let mut rxs: Vec<Rx> = a
         .receive
         .iter()
@@ -664,7 +650,7 @@ fn receive_loop(
             })
         })
         .collect::<anyhow::Result<_>>()?;
-    let mut warned = BTreeMap::new();
+    let mut warned = BTreeSet::new();
     let max_age = a.max_age_ms * 1_000_000;
     while !shared.stop.load(Ordering::SeqCst) {
         let now = now_ns();
@@ -679,21 +665,13 @@ fn receive_loop(
         let estimate: Option<Estimate> = shared.clock.lock().ok().and_then(|c| c.estimate());
         let r = &mut rxs[i];
         let result = match &outs[i] {
-            Out::Blobs(p) => deliver::<BlobList>(&bytes, at, estimate, max_age, r_parts(r), p),
-            Out::Heartbeat(p) => deliver::<Heartbeat>(&bytes, at, estimate, max_age, r_parts(r), p),
+            Out::Blobs(p) => deliver::<BlobList>(&bytes, at, estimate, max_age, r, p),
+            Out::Heartbeat(p) => deliver::<Heartbeat>(&bytes, at, estimate, max_age, r, p),
         };
         if let Err(e) = result {
             r.malformed += 1;
-            warned.entry(i).or_insert_with(|| {
+            if warned.insert(i) {
                 tracing::warn!(topic = %a.receive[i].topic, "refused bytes from the peer: {e}");
-            });
-        }
-        fn r_parts(r: &mut Rx) -> Tallies<'_> {
-            Tallies {
-                link: &mut r.link,
-                no_clock: &mut r.no_clock,
-                stale: &mut r.stale,
-                latency: &mut r.latency,
             }
         }
     }
@@ -713,12 +691,13 @@ fn receive_loop(
         .collect())
 }
 
-/// A received topic's counters, as [`deliver`] updates them.
-struct Tallies<'a> {
-    link: &'a mut Link,
-    no_clock: &'a mut u64,
-    stale: &'a mut u64,
-    latency: &'a mut Histogram<u64>,
+/// A received topic's accounting, kept by the receiver thread.
+struct Rx {
+    link: Link,
+    malformed: u64,
+    no_clock: u64,
+    stale: u64,
+    latency: Histogram<u64>,
 }
 
 /// Decodes one message, applies the link's verdict, converts its stamps and publishes it
@@ -728,7 +707,7 @@ fn deliver<T: Carried + iceoryx2::prelude::ZeroCopySend>(
     at: u64,
     estimate: Option<Estimate>,
     max_age: u64,
-    t: Tallies<'_>,
+    t: &mut Rx,
     out: &EventPublisher<T>,
 ) -> Result<(), wire::WireError> {
     let (h, mut value) = wire::decode::<T>(bytes)?;
@@ -737,14 +716,14 @@ fn deliver<T: Carried + iceoryx2::prelude::ZeroCopySend>(
         return Ok(());
     }
     let Some(e) = estimate else {
-        *t.no_clock += 1;
+        t.no_clock += 1;
         return Ok(());
     };
     value.map_stamps(&|s| e.to_local(s));
     let age = at.saturating_sub(e.to_local(h.sent_ns));
     let _ = t.latency.record(age.max(1));
     if age > max_age {
-        *t.stale += 1;
+        t.stale += 1;
         return Ok(());
     }
     let _ = out.send_copy(value);
