@@ -85,17 +85,13 @@ fn camera(
             sleep_until(due);
         }
         let seq = schedule.take();
-        let head = stage.camera_head(seq, due);
+        let head = Head::new(seq, due);
         send(stage, node, head)?;
         if spec.pace == Pace::Unthrottled && !await_done(events, seq)? {
             stage.lost += 1;
         }
     }
-    let end = Head {
-        seq: END,
-        ..Default::default()
-    };
-    send(stage, node, end)?;
+    send(stage, node, Head::new(END, now_ns()))?;
     Ok(())
 }
 

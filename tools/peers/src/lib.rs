@@ -58,6 +58,16 @@ pub struct Head {
 }
 
 impl Head {
+    /// The camera's head for message `seq` (or [`END`]) triggered at `trigger_ns`; the camera
+    /// writes the pixels with [`Stage::camera_pixels`], then stamps with [`Stage::sent`].
+    pub fn new(seq: u64, trigger_ns: u64) -> Self {
+        Head {
+            seq,
+            trigger_ns,
+            ..Default::default()
+        }
+    }
+
     /// The head as the words a message stores.
     pub fn to_words(&self) -> [u64; HEAD_WORDS] {
         let mut w = [0u64; HEAD_WORDS];
@@ -322,16 +332,6 @@ impl Stage {
             cpu_end: 0.0,
             samples: Vec::new(),
             lost: 0,
-        }
-    }
-
-    /// The camera's head for message `seq` triggered at `trigger_ns`; the caller writes the
-    /// pixels with [`Stage::camera_pixels`], then stamps with [`Stage::sent`].
-    pub fn camera_head(&self, seq: u64, trigger_ns: u64) -> Head {
-        Head {
-            seq,
-            trigger_ns,
-            ..Default::default()
         }
     }
 
@@ -601,7 +601,7 @@ mod tests {
     #[test]
     fn stages_stamp_work_and_keep_the_last_sample() {
         let mut cam = Stage::new(0, Work::Fixed);
-        let mut h = cam.camera_head(0, now_ns());
+        let mut h = Head::new(0, now_ns());
         let mut px = vec![0u8; FRAME_BYTES];
         cam.camera_pixels(&mut px, 0);
         assert!(px.iter().any(|&p| p > 200), "the camera writes the pixels");

@@ -250,7 +250,7 @@ impl CameraSvc {
             self.next_seq += 1;
             self.next_seq - 1
         };
-        let head = self.st.camera_head(seq, trigger_ns);
+        let head = Head::new(seq, trigger_ns);
         let st = &mut self.st;
         // SAFETY: fill_frame writes the head and (with work) every pixel.
         unsafe {
@@ -503,7 +503,7 @@ fn raw_camera(
     sleep_until(now_ns() + (a.settle * 1e9) as u64);
     let mut schedule = Schedule::new(a.pace, now_ns(), a.duration);
     let send = |st: &mut Stage, seq: u64, trigger_ns: u64| -> anyhow::Result<()> {
-        let head = st.camera_head(seq, trigger_ns);
+        let head = Head::new(seq, trigger_ns);
         let mut sample = frames
             .loan_uninit()
             .map_err(|e| anyhow!("loaning a frame: {e:?}"))?;
