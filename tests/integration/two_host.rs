@@ -130,6 +130,18 @@ fn bridge(prefix: &str, side: &str, world: &crate::util::TestWorld, args: &[&str
     .unwrap()
 }
 
+/// Zenoh's files in /dev/shm (its shared-memory transport's segments).
+fn zenoh_shm() -> std::collections::BTreeSet<String> {
+    std::fs::read_dir("/dev/shm")
+        .map(|d| {
+            d.flatten()
+                .map(|e| e.file_name().to_string_lossy().into_owned())
+                .filter(|n| n.ends_with(".zenoh"))
+                .collect()
+        })
+        .unwrap_or_default()
+}
+
 fn summary(world: &crate::util::TestWorld) -> serde_json::Value {
     let text = std::fs::read_to_string(world.dir.path().join("bridge.out")).unwrap_or_default();
     text.lines()
@@ -159,6 +171,7 @@ fn blob_lists_cross_the_link_with_their_stamps_in_the_ground_clock() {
     );
     let vehicle = TestWorld::new("bveh");
     let ground = TestWorld::new("bgnd");
+    let zenoh_before = zenoh_shm();
     // the vehicle's clock reads 2.5 s ahead of the ground's
     const OFFSET: i64 = 2_500_000_000;
     let mut vb = bridge(
@@ -268,6 +281,8 @@ fn blob_lists_cross_the_link_with_their_stamps_in_the_ground_clock() {
     vb.stop(Duration::from_secs(5));
     gb.stop(Duration::from_secs(5));
     let logs = format!("{}{}", vehicle.logs(), ground.logs());
+    let left: Vec<String> = zenoh_shm().difference(&zenoh_before).cloned().collect();
+    assert!(left.is_empty(), "the bridges left {left:?} in /dev/shm");
 
     assert!(
         before_cut > 100,

@@ -25,7 +25,7 @@ use std::thread::JoinHandle;
 use std::time::Duration;
 
 use anyhow::{Context, anyhow};
-use dualcam_ipc::{BlobList, Heartbeat};
+use dualcam_ipc::{BlobList, Heartbeat, Trigger};
 use dualcam_runtime::clocksync::{ClockSync, Estimate, Probe, SyncConfig};
 use dualcam_runtime::link::{Link, LinkConfig, LinkCounts, Verdict};
 use dualcam_runtime::service::{Direction, Event, PortDecl, Ports, Service};
@@ -34,6 +34,7 @@ use dualcam_runtime::{
     RuntimeError, now_ns,
 };
 use hdrhistogram::Histogram;
+use iceoryx2::prelude::ZeroCopySend;
 use serde::Serialize;
 use wire::{Carried, Header, Kind};
 use zenoh::Wait;
@@ -65,7 +66,28 @@ fn qos_of(kind: Kind) -> Qos {
     match kind {
         Kind::Blobs => Qos::STREAM,
         Kind::Heartbeat => Qos::HEARTBEAT,
+        Kind::Trigger => Qos::TRIGGER,
     }
+}
+
+/// `$body` with the type alias `$t` standing for the message type of `$kind`.
+macro_rules! by_kind {
+    ($kind:expr, |$t:ident| $body:expr) => {
+        match $kind {
+            Kind::Blobs => {
+                type $t = BlobList;
+                $body
+            }
+            Kind::Heartbeat => {
+                type $t = Heartbeat;
+                $body
+            }
+            Kind::Trigger => {
+                type $t = Trigger;
+                $body
+            }
+        }
+    };
 }
 
 /// Arguments of `dualcam-bridge`.
@@ -86,7 +108,7 @@ struct BridgeArgs {
     /// Zenoh endpoints to connect to (retried until the peer is there).
     #[arg(long)]
     connect: Vec<String>,
-    /// A topic of this host sent to the peer, KIND:TOPIC (kinds: blobs, heartbeat).
+    /// A topic of this host sent to the peer, KIND:TOPIC (kinds: blobs, heartbeat, trigger).
     #[arg(long = "send", value_parser = parse_route)]
     send: Vec<Route>,
     /// A topic of the peer published here, KIND:TOPIC.
@@ -138,30 +160,45 @@ fn clock_key(link: &str, host: &str) -> String {
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 struct BridgeInput(usize);
 
-/// The subscriber of one `--send` topic.
-enum SendPort {
-    Blobs(EventSubscriber<BlobList>),
-    Heartbeat(EventSubscriber<Heartbeat>),
+/// The subscriber of one `--send` topic, whatever its kind.
+trait Outbound {
+    fn input(&self) -> &dyn Input;
+    /// Puts every waiting value on Zenoh as `--send` topic `index`; returns how many.
+    fn forward(&self, index: usize, bridge: &mut Bridge) -> u64;
+}
+
+impl<T: Carried + ZeroCopySend> Outbound for EventSubscriber<T> {
+    fn input(&self) -> &dyn Input {
+        self
+    }
+    fn forward(&self, index: usize, bridge: &mut Bridge) -> u64 {
+        let mut got = Vec::new();
+        self.drain(|v| got.push(*v));
+        for v in &got {
+            bridge.put(index, *v);
+        }
+        got.len() as u64
+    }
 }
 
 /// The ports: a subscriber per `--send` topic, in their order. The `--receive` topics are
 /// published by the receiver thread on its own node; they are declared here so `--ports` and
 /// `up --dry-run` see them.
 struct BridgePorts {
-    send: Vec<SendPort>,
+    send: Vec<Box<dyn Outbound>>,
 }
 
 impl Ports for BridgePorts {
     type Args = BridgeArgs;
     type Input = BridgeInput;
     fn declare(a: &BridgeArgs) -> Vec<PortDecl> {
-        let decl = |r: &Route, dir| match r.kind {
-            Kind::Blobs => {
-                PortDecl::new::<BlobList>("carried", dir, r.topic.clone(), qos_of(r.kind))
-            }
-            Kind::Heartbeat => {
-                PortDecl::new::<Heartbeat>("carried", dir, r.topic.clone(), qos_of(r.kind))
-            }
+        let decl = |r: &Route, dir| {
+            by_kind!(r.kind, |T| PortDecl::new::<T>(
+                "carried",
+                dir,
+                r.topic.clone(),
+                qos_of(r.kind)
+            ))
         };
         a.send
             .iter()
@@ -174,14 +211,12 @@ impl Ports for BridgePorts {
             .send
             .iter()
             .map(|r| {
-                Ok(match r.kind {
-                    Kind::Blobs => {
-                        SendPort::Blobs(actor.subscriber(&r.topic, qos_of(r.kind), None)?)
-                    }
-                    Kind::Heartbeat => {
-                        SendPort::Heartbeat(actor.subscriber(&r.topic, qos_of(r.kind), None)?)
-                    }
-                })
+                Ok(by_kind!(r.kind, |T| Box::new(actor.subscriber::<T>(
+                    &r.topic,
+                    qos_of(r.kind),
+                    None
+                )?)
+                    as Box<dyn Outbound>))
             })
             .collect::<Result<_, RuntimeError>>()?;
         Ok(BridgePorts { send })
@@ -190,13 +225,7 @@ impl Ports for BridgePorts {
         self.send
             .iter()
             .enumerate()
-            .map(|(i, p)| {
-                let input: &dyn Input = match p {
-                    SendPort::Blobs(s) => s,
-                    SendPort::Heartbeat(s) => s,
-                };
-                (input, BridgeInput(i))
-            })
+            .map(|(i, p)| (p.input(), BridgeInput(i)))
             .collect()
     }
 }
@@ -277,20 +306,6 @@ impl Bridge {
         self.a.clock_offset_ns
     }
 
-    /// Puts every value waiting on `--send` topic `index` on Zenoh; returns how many.
-    fn forward<T: Carried + iceoryx2::prelude::ZeroCopySend>(
-        &mut self,
-        index: usize,
-        sub: &EventSubscriber<T>,
-    ) -> u64 {
-        let mut got = Vec::new();
-        sub.drain(|v| got.push(*v));
-        for v in &got {
-            self.put(index, *v);
-        }
-        got.len() as u64
-    }
-
     fn put<T: Carried>(&mut self, index: usize, mut value: T) {
         let off = self.offset();
         if off != 0 {
@@ -356,6 +371,9 @@ fn zenoh_config(a: &BridgeArgs) -> anyhow::Result<zenoh::Config> {
     // nothing beyond the endpoints given: no multicast or gossip discovery
     set(&mut c, "scouting/multicast/enabled", "false".into())?;
     set(&mut c, "scouting/gossip/enabled", "false".into())?;
+    // across hosts there is no memory to share; left on, Zenoh makes a segment in /dev/shm
+    // that outlives a killed bridge
+    set(&mut c, "transport/shared_memory/enabled", "false".into())?;
     Ok(c)
 }
 
@@ -506,10 +524,7 @@ impl Service for Bridge {
         ctx: &mut LoopCtx,
     ) -> anyhow::Result<Flow> {
         if let Event::Input(BridgeInput(i)) = event {
-            ctx.produced += match &ports.send[i] {
-                SendPort::Blobs(s) => self.forward(i, s),
-                SendPort::Heartbeat(s) => self.forward(i, s),
-            };
+            ctx.produced += ports.send[i].forward(i, self);
         }
         if let Some(r) = &self.receiver
             && r.is_finished()
@@ -613,26 +628,11 @@ fn receive_loop(
         .config(&ipc.config()?)
         .create::<iceoryx2::prelude::ipc::Service>()
         .map_err(|e| anyhow!("creating the receiver's node: {e:?}"))?;
-    enum Out {
-        Blobs(EventPublisher<BlobList>),
-        Heartbeat(EventPublisher<Heartbeat>),
-    }
-    let mut outs = Vec::new();
+    let mut outs: Vec<Box<dyn Inbound>> = Vec::new();
     for r in &a.receive {
-        outs.push(match r.kind {
-            Kind::Blobs => Out::Blobs(dualcam_runtime::open_publisher(
-                &node,
-                &ipc.deployment,
-                &r.topic,
-                qos_of(r.kind),
-            )?),
-            Kind::Heartbeat => Out::Heartbeat(dualcam_runtime::open_publisher(
-                &node,
-                &ipc.deployment,
-                &r.topic,
-                qos_of(r.kind),
-            )?),
-        });
+        outs.push(by_kind!(r.kind, |T| Box::new(
+            dualcam_runtime::open_publisher::<T>(&node, &ipc.deployment, &r.topic, qos_of(r.kind))?
+        )));
     }
     let cfg = LinkConfig {
         down_after_ns: a.link_down_ms * 1_000_000,
@@ -664,10 +664,7 @@ fn receive_loop(
         };
         let estimate: Option<Estimate> = shared.clock.lock().ok().and_then(|c| c.estimate());
         let r = &mut rxs[i];
-        let result = match &outs[i] {
-            Out::Blobs(p) => deliver::<BlobList>(&bytes, at, estimate, max_age, r, p),
-            Out::Heartbeat(p) => deliver::<Heartbeat>(&bytes, at, estimate, max_age, r, p),
-        };
+        let result = outs[i].deliver(&bytes, at, estimate, max_age, r);
         if let Err(e) = result {
             r.malformed += 1;
             if warned.insert(i) {
@@ -700,34 +697,48 @@ struct Rx {
     latency: Histogram<u64>,
 }
 
-/// Decodes one message, applies the link's verdict, converts its stamps and publishes it
-/// unless it is older than `max_age` ns.
-fn deliver<T: Carried + iceoryx2::prelude::ZeroCopySend>(
-    bytes: &[u8],
-    at: u64,
-    estimate: Option<Estimate>,
-    max_age: u64,
-    t: &mut Rx,
-    out: &EventPublisher<T>,
-) -> Result<(), wire::WireError> {
-    let (h, mut value) = wire::decode::<T>(bytes)?;
-    let (verdict, _) = t.link.receive(h.session, h.seq, at);
-    if verdict != Verdict::Deliver {
-        return Ok(());
+/// The publisher of one `--receive` topic, whatever its kind.
+trait Inbound {
+    /// Decodes one message, applies the link's verdict, converts its stamps and publishes
+    /// it unless it is older than `max_age` ns.
+    fn deliver(
+        &self,
+        bytes: &[u8],
+        at: u64,
+        estimate: Option<Estimate>,
+        max_age: u64,
+        t: &mut Rx,
+    ) -> Result<(), wire::WireError>;
+}
+
+impl<T: Carried + ZeroCopySend> Inbound for EventPublisher<T> {
+    fn deliver(
+        &self,
+        bytes: &[u8],
+        at: u64,
+        estimate: Option<Estimate>,
+        max_age: u64,
+        t: &mut Rx,
+    ) -> Result<(), wire::WireError> {
+        let (h, mut value) = wire::decode::<T>(bytes)?;
+        let (verdict, _) = t.link.receive(h.session, h.seq, at);
+        if verdict != Verdict::Deliver {
+            return Ok(());
+        }
+        let Some(e) = estimate else {
+            t.no_clock += 1;
+            return Ok(());
+        };
+        value.map_stamps(&|s| e.to_local(s));
+        let age = at.saturating_sub(e.to_local(h.sent_ns));
+        let _ = t.latency.record(age.max(1));
+        if age > max_age {
+            t.stale += 1;
+            return Ok(());
+        }
+        let _ = self.send_copy(value);
+        Ok(())
     }
-    let Some(e) = estimate else {
-        t.no_clock += 1;
-        return Ok(());
-    };
-    value.map_stamps(&|s| e.to_local(s));
-    let age = at.saturating_sub(e.to_local(h.sent_ns));
-    let _ = t.latency.record(age.max(1));
-    if age > max_age {
-        t.stale += 1;
-        return Ok(());
-    }
-    let _ = out.send_copy(value);
-    Ok(())
 }
 
 fn main() -> std::process::ExitCode {
@@ -750,6 +761,7 @@ mod tests {
         for bad in [
             "blobs",
             "frames:frames/ground",
+            "nothing:x",
             "blobs:",
             "blobs:a/*",
             "heartbeat:/x",

@@ -8,7 +8,7 @@
 //!
 //! Pure: no I/O, unit-tested.
 
-use dualcam_ipc::{BlobList, Heartbeat, Trace};
+use dualcam_ipc::{BlobList, Heartbeat, Trace, Trigger};
 use serde::{Serialize, de::DeserializeOwned};
 
 /// The first four bytes of every message.
@@ -25,6 +25,9 @@ pub enum Kind {
     Blobs,
     /// A service's heartbeat.
     Heartbeat,
+    /// The simulation's common camera trigger (a split sim set: the plant on one host, a
+    /// camera on the other).
+    Trigger,
 }
 
 impl Kind {
@@ -32,12 +35,14 @@ impl Kind {
         match self {
             Kind::Blobs => 1,
             Kind::Heartbeat => 2,
+            Kind::Trigger => 3,
         }
     }
     fn from_code(c: u8) -> Option<Self> {
         match c {
             1 => Some(Kind::Blobs),
             2 => Some(Kind::Heartbeat),
+            3 => Some(Kind::Trigger),
             _ => None,
         }
     }
@@ -46,15 +51,20 @@ impl Kind {
         match self {
             Kind::Blobs => "blobs",
             Kind::Heartbeat => "heartbeat",
+            Kind::Trigger => "trigger",
         }
     }
+    /// Every kind, in code order.
+    pub const ALL: [Kind; 3] = [Kind::Blobs, Kind::Heartbeat, Kind::Trigger];
     /// Parses [`Kind::as_str`].
     pub fn parse(s: &str) -> Result<Self, String> {
-        match s {
-            "blobs" => Ok(Kind::Blobs),
-            "heartbeat" => Ok(Kind::Heartbeat),
-            other => Err(format!("kind `{other}`: expected blobs or heartbeat")),
-        }
+        Self::ALL
+            .into_iter()
+            .find(|k| k.as_str() == s)
+            .ok_or_else(|| {
+                let names: Vec<&str> = Self::ALL.iter().map(|k| k.as_str()).collect();
+                format!("kind `{s}`: expected one of {}", names.join(", "))
+            })
     }
 }
 
@@ -122,6 +132,13 @@ impl Carried for Heartbeat {
     const KIND: Kind = Kind::Heartbeat;
     fn map_stamps(&mut self, f: &dyn Fn(u64) -> u64) {
         self.stamp_ns = f(self.stamp_ns);
+    }
+}
+
+impl Carried for Trigger {
+    const KIND: Kind = Kind::Trigger;
+    fn map_stamps(&mut self, f: &dyn Fn(u64) -> u64) {
+        self.capture_ns = f(self.capture_ns);
     }
 }
 
@@ -308,6 +325,23 @@ mod tests {
     fn kinds_parse_and_the_answer_round_trips() {
         assert_eq!(Kind::parse("blobs"), Ok(Kind::Blobs));
         assert!(Kind::parse("frames").unwrap_err().contains("frames"));
+        for k in Kind::ALL {
+            assert_eq!(Kind::parse(k.as_str()), Ok(k));
+            assert_eq!(Kind::from_code(k.code()), Some(k));
+        }
+        let t = Trigger {
+            seq: 4,
+            capture_ns: 99,
+            ..Default::default()
+        };
+        let h = Header {
+            kind: Kind::Trigger,
+            session: 1,
+            seq: 0,
+            sent_ns: 5,
+        };
+        let (_, back) = decode::<Trigger>(&encode(&h, &t).unwrap()).unwrap();
+        assert_eq!(back, t);
         assert_eq!(decode_answer(&encode_answer(7, 9)), Ok((7, 9)));
     }
 }
