@@ -11,7 +11,7 @@ use dualcam_runtime::child::ChildGuard;
 use dualcam_runtime::{Qos, now_ns};
 use iceoryx2::prelude::*;
 
-use crate::util::{TestWorld, bin, python, repo};
+use crate::util::{TestWorld, bin, python, repo, run_summary};
 
 fn netns(args: &[&str]) -> Output {
     Command::new(repo().join("deploy/two-host/netns.sh"))
@@ -355,4 +355,158 @@ fn blob_lists_cross_the_link_with_their_stamps_in_the_ground_clock() {
     assert!(published_here >= sent / 2, "{g}");
     assert!(last_before > 0);
     eprintln!("ground: {g}\nvehicle: {v}");
+}
+
+/// The last JSON line of a service's log in a run directory: its summary.
+fn service_summary(run: &std::path::Path, service: &str) -> serde_json::Value {
+    let path = run.join("logs").join(format!("{service}.log"));
+    let text = std::fs::read_to_string(&path).unwrap_or_default();
+    text.lines()
+        .rev()
+        .find_map(|l| serde_json::from_str::<serde_json::Value>(l).ok())
+        .unwrap_or_else(|| panic!("no summary in {}:\n{text}", path.display()))
+}
+
+/// A bridge's accounting of received topic `topic`.
+fn received<'a>(bridge: &'a serde_json::Value, topic: &str) -> &'a serde_json::Value {
+    bridge["received"]
+        .as_array()
+        .and_then(|r| r.iter().find(|t| t["topic"] == topic))
+        .unwrap_or_else(|| panic!("no received {topic} in {bridge}"))
+}
+
+/// Every number the sender sent is delivered, lost, late or was sent before the receiver
+/// listened (a stop can take the last one or two in flight).
+fn assert_accounted(sent: u64, r: &serde_json::Value, what: &str) {
+    let n = |k: &str| r[k].as_u64().unwrap();
+    let accounted = n("delivered") + n("lost") + n("late") + n("before_first");
+    assert!(
+        accounted <= sent && accounted + 3 >= sent,
+        "{what}: sent {sent}, accounted {accounted}: {r}"
+    );
+    assert_eq!(
+        n("duplicates") + n("malformed") + n("queue_full"),
+        0,
+        "{what}: {r}"
+    );
+}
+
+#[test]
+fn the_split_set_flies_the_hover_through_a_cut_link() {
+    // SAFETY: geteuid has no preconditions.
+    if unsafe { libc::geteuid() } != 0 {
+        eprintln!("skipped: network namespaces need root");
+        return;
+    }
+    let _heavy = crate::util::heavy();
+    let prefix = format!("h{}", std::process::id() % 100_000);
+    // the namespaces can be made here? (run.sh makes them again, idempotently)
+    let up = netns(&["up", "--prefix", &prefix]);
+    if up.status.code() == Some(1) {
+        eprintln!("skipped: {}", String::from_utf8_lossy(&up.stderr).trim());
+        return;
+    }
+    let _pair = Pair(prefix.clone());
+    let runs = tempfile::tempdir().unwrap();
+    let zenoh_before = zenoh_shm();
+    // 24 s of the hover; the link is cut 8 s after the ground's set is up, for 2 s
+    let out = Command::new(repo().join("deploy/two-host/run.sh"))
+        .args(["--duration", "24", "--cut-at", "8", "--cut-for", "2"])
+        .args(["--prefix", &prefix, "--runs"])
+        .arg(runs.path())
+        .env("DUALCAM", bin("dualcam"))
+        .current_dir(repo())
+        .stdin(Stdio::null())
+        .output()
+        .unwrap();
+    let text = format!(
+        "{}{}",
+        String::from_utf8_lossy(&out.stdout),
+        String::from_utf8_lossy(&out.stderr)
+    );
+    assert!(out.status.success(), "run.sh failed:\n{text}");
+    assert!(text.contains("link restored"), "{text}");
+    let run = |host: &str| {
+        std::fs::read_to_string(runs.path().join(host).join("latest"))
+            .map(std::path::PathBuf::from)
+            .unwrap_or_else(|e| panic!("no {host} run: {e}\n{text}"))
+    };
+    let (g, v) = (run("ground"), run("vehicle"));
+
+    // no panic anywhere, nothing restarted
+    for dir in [&g, &v] {
+        for e in std::fs::read_dir(dir.join("logs")).unwrap().flatten() {
+            let log = std::fs::read_to_string(e.path()).unwrap_or_default();
+            assert!(!log.contains("panicked"), "{}:\n{log}", e.path().display());
+        }
+    }
+    let gs = run_summary(&g);
+    assert!(gs["failed"].is_null(), "{gs}");
+    for s in gs["services"].as_array().unwrap() {
+        assert_eq!(s["restarts"], 0, "{s}");
+    }
+    // the vehicle flew the hover, on the ground's estimates, through the cut
+    let plant = service_summary(&g, "plant");
+    let p = plant["final_position"].as_array().unwrap();
+    let e = ((p[0].as_f64().unwrap()).powi(2)
+        + (p[1].as_f64().unwrap()).powi(2)
+        + (p[2].as_f64().unwrap() - 1.0).powi(2))
+    .sqrt();
+    assert!(e < 0.05, "ended {e} m from the hover point: {plant}");
+    assert!(gs["tracking_error_cm_max"].as_f64().unwrap() < 5.0, "{gs}");
+    // the cut: the estimator fell back to the ground camera alone (flagged), about 2 s of
+    // frames, then paired again (without the link back, 14 s would have fallen back)
+    let est = service_summary(&g, "estimator");
+    let (paired, fallback, published) = (
+        est["paired"].as_u64().unwrap(),
+        est["fallback"].as_u64().unwrap(),
+        est["published"].as_u64().unwrap(),
+    );
+    assert!((30..=150).contains(&fallback), "{est}");
+    assert_eq!(paired + fallback, published, "{est}");
+    assert_eq!(est["invalid"], 0, "{est}");
+    // the counts add up across the link, both ways
+    let (gb, vb) = (
+        service_summary(&g, "bridge-ground"),
+        service_summary(&v, "bridge-vehicle"),
+    );
+    let sent = |b: &serde_json::Value, topic: &str| {
+        b["sent"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .find(|t| t["topic"] == topic)
+            .unwrap()["sent"]
+            .as_u64()
+            .unwrap()
+    };
+    let triggers = received(&vb, "trigger");
+    assert_accounted(sent(&gb, "trigger"), triggers, "the trigger");
+    let blobs = received(&gb, "blobs/onboard");
+    assert_accounted(sent(&vb, "blobs/onboard"), blobs, "the on-board blob lists");
+    for r in [triggers, blobs] {
+        assert!(r["downs"].as_u64().unwrap() >= 1, "the cut was seen: {r}");
+    }
+    // what the vehicle's camera rendered is what its bridge delivered fresh; its tracker's
+    // lists are what the ground's bridge took
+    let cam = service_summary(&v, "camera-onboard");
+    let fresh = triggers["delivered"].as_u64().unwrap() - triggers["stale"].as_u64().unwrap();
+    let rendered = cam["published"].as_u64().unwrap();
+    assert!(
+        rendered <= fresh && rendered + 3 >= fresh,
+        "{cam}\n{triggers}"
+    );
+    assert_eq!(blobs["stale"], 0, "the vehicle sent nothing old: {blobs}");
+    // the two "hosts" share a clock: the estimate finds no offset, within its uncertainty
+    for b in [&gb, &vb] {
+        let off = b["clock"]["offset_ns"].as_f64().unwrap();
+        let unc = b["clock"]["uncertainty_ns"].as_f64().unwrap();
+        assert!(off.abs() <= unc + 1.0 && unc < 1e6, "{}", b["clock"]);
+    }
+    let left: Vec<String> = zenoh_shm().difference(&zenoh_before).cloned().collect();
+    assert!(left.is_empty(), "left in /dev/shm: {left:?}");
+    eprintln!(
+        "two-host hover: fallback {fallback}, paired {paired}; ground e2e {}; clock {}",
+        gs["latency_us"]["end-to-end"], gb["clock"]
+    );
 }

@@ -36,6 +36,9 @@ pub struct UpArgs {
     /// directory names).
     #[arg(long, num_args = 0..=1, default_missing_value = DEFAULT_VIEW, value_name = "ADDR", value_parser = parse_view)]
     pub view: Option<(String, u16)>,
+    /// Start this host's part of a set split across hosts (the manifest's `host =`).
+    #[arg(long, value_name = "NAME")]
+    pub host: Option<String>,
     /// Watch the set in `dualcam top` (the set runs as a child; leaving top stops it, and
     /// the summary follows).
     #[arg(long, conflicts_with = "dry_run")]
@@ -239,7 +242,9 @@ pub fn run(a: UpArgs) -> anyhow::Result<()> {
     }
     let bin = manifest::binary_dir()
         .ok_or_else(|| anyhow::anyhow!("cannot locate the dualcam executable"))?;
-    let mut m = manifest::load(&a.manifest, &bin).map_err(anyhow::Error::msg)?;
+    let mut m = manifest::load(&a.manifest, &bin)
+        .and_then(|m| m.part(a.host.as_deref()))
+        .map_err(anyhow::Error::msg)?;
     let workdir = std::env::current_dir()?;
     let rec = a.record.wanted(&m);
     with_recorder(&mut m, rec, &[], &workdir, &bin)?;
@@ -251,6 +256,18 @@ pub fn run(a: UpArgs) -> anyhow::Result<()> {
             a.manifest.display(),
             m.deployment.name
         );
+        if let Some(h) = &m.host {
+            println!(
+                "host {h}'s part: {} of {} services (the others run on {})",
+                m.services.len(),
+                m.services.len() + m.remote.len(),
+                m.hosts()
+                    .into_iter()
+                    .filter(|x| x != h)
+                    .collect::<Vec<_>>()
+                    .join(", ")
+            );
+        }
         for (i, s) in m.services.iter().enumerate() {
             println!(
                 "{:>2}. {:<18} {} {}  (core {}, priority {}, restart {:?} ×{}, heartbeat {} ms)",

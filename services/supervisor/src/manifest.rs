@@ -25,6 +25,9 @@
 //! restart-window-ms = 60000     # failures older than this leave the restart budget
 //! critical = true               # ended and not restarted: the set stops as failed
 //! ends-set = false              # its successful exit ends the run (a replay's player)
+//! host = "ground"               # optional: the host it runs on (a set split across hosts;
+//!                               # then every service names one, and `dualcam up MANIFEST
+//!                               # --host NAME` starts NAME's part)
 //!
 //! [record]                      # optional: record every run (as dualcam up --record)
 //! frames = "all"                # all | every:N | none (the images; headers always)
@@ -121,6 +124,8 @@ pub struct ServiceSpec {
     /// end of its recording).
     #[serde(default)]
     pub ends_set: bool,
+    /// The host it runs on, when the set is split across hosts.
+    pub host: Option<String>,
 }
 
 fn default_restart_window() -> u64 {
@@ -197,6 +202,10 @@ pub struct Manifest {
     pub services: Vec<Service>,
     /// `[record]`, when the manifest asks for every run to be recorded.
     pub record: Option<Record>,
+    /// The host whose part this is ([`Manifest::part`]); `None` for a set on one host.
+    pub host: Option<String>,
+    /// The other hosts' services ([`Manifest::part`] takes them out of `services`).
+    pub remote: Vec<Service>,
 }
 
 /// The name the recorder has in a set.
@@ -206,6 +215,65 @@ pub const RECORDER: &str = "recorder";
 pub const VIEWER: &str = "viewer";
 
 impl Manifest {
+    /// The hosts the services name, sorted (empty for a set on one host).
+    pub fn hosts(&self) -> Vec<String> {
+        let all: BTreeSet<&str> = self
+            .services
+            .iter()
+            .chain(&self.remote)
+            .filter_map(|s| s.spec.host.as_deref())
+            .collect();
+        all.into_iter().map(str::to_string).collect()
+    }
+
+    /// `host`'s part of a set split across hosts: its services, in start order, with every
+    /// `after` that names another host's service dropped (a host cannot wait on another's
+    /// start; the bridge between them carries the data once both run). The other hosts'
+    /// services move to `remote`. A set on one host is refused a `host`, a split one is
+    /// refused none: both by name, with what to write instead.
+    pub fn part(mut self, host: Option<&str>) -> Result<Manifest, ManifestError> {
+        let hosts = self.hosts();
+        let refuse = |message: String| ManifestError {
+            file: self.path.display().to_string(),
+            line: 0,
+            service: None,
+            key: "host".into(),
+            message,
+        };
+        match host {
+            None if hosts.is_empty() => Ok(self),
+            None => Err(refuse(format!(
+                "the set is split across the hosts {}: start each host's part on that host with `dualcam up {} --host NAME`",
+                hosts.join(", "),
+                self.path.display()
+            ))),
+            Some(h) if hosts.is_empty() => Err(refuse(format!(
+                "--host {h}: no service names a host, the whole set runs on one; leave out --host"
+            ))),
+            Some(h) if !hosts.iter().any(|x| x == h) => Err(refuse(format!(
+                "--host {h}: the set's hosts are {}; give one of them",
+                hosts.join(", ")
+            ))),
+            Some(h) => {
+                let (mine, remote): (Vec<Service>, Vec<Service>) = self
+                    .services
+                    .into_iter()
+                    .partition(|s| s.spec.host.as_deref() == Some(h));
+                let here: BTreeSet<String> = mine.iter().map(|s| s.spec.name.clone()).collect();
+                self.services = mine
+                    .into_iter()
+                    .map(|mut s| {
+                        s.spec.after.retain(|a| here.contains(a));
+                        s
+                    })
+                    .collect();
+                self.remote = remote;
+                self.host = Some(h.to_string());
+                Ok(self)
+            }
+        }
+    }
+
     /// Adds the recorder to the set, first (so it records from the start and stops last),
     /// not critical (the vehicle flies on if it fails), restarted on failure. `topics` are
     /// the set's published topics; `attach` the files its arguments name.
@@ -330,6 +398,7 @@ impl ServiceSpec {
             restart_window_ms: default_restart_window(),
             critical: default_critical(),
             ends_set: false,
+            host: None,
         }
     }
 }
@@ -496,6 +565,27 @@ pub fn parse(path: &Path, text: &str, bin_dir: &Path) -> Result<Manifest, Manife
         if !names.insert(s.name.clone()) {
             return Err(err(&s.name, "name", "defined twice".into()));
         }
+        if let Some(h) = &s.host
+            && !valid_host(h)
+        {
+            return Err(err(
+                &s.name,
+                "host",
+                format!("{h:?}: a host is 1 to 32 of letters, digits and -"),
+            ));
+        }
+        if s.host.is_none()
+            && let Some(other) = file.service.iter().find(|o| o.host.is_some())
+        {
+            return Err(err(
+                &s.name,
+                "host",
+                format!(
+                    "service {:?} names its host, so the set is split across hosts: name this one's host too",
+                    other.name
+                ),
+            ));
+        }
         let binary = if s.binary.contains('/') {
             PathBuf::from(&s.binary)
         } else {
@@ -644,7 +734,14 @@ pub fn parse(path: &Path, text: &str, bin_dir: &Path) -> Result<Manifest, Manife
         deployment: file.deployment,
         services: order,
         record,
+        host: None,
+        remote: Vec::new(),
     })
+}
+
+/// A host's name: 1 to 32 of `[A-Za-z0-9-]` (it goes into Zenoh keys and status tables).
+pub fn valid_host(h: &str) -> bool {
+    !h.is_empty() && h.len() <= 32 && h.chars().all(|c| c.is_ascii_alphanumeric() || c == '-')
 }
 
 /// The heartbeat instance a dualcam service binary uses with `args` (`None` for other
@@ -672,6 +769,7 @@ pub fn expected_instance(binary: &str, args: &[String]) -> Option<String> {
         "dualcam-recorder" => Some("recorder".into()),
         "dualcam-player" => Some("player".into()),
         "dualcam-viewer" => Some("viewer".into()),
+        "dualcam-bridge" => Some(format!("bridge@{}", value("--host")?)),
         _ => None,
     }
 }
@@ -736,6 +834,49 @@ mod tests {
         let order: Vec<&str> = m.services.iter().map(|s| s.spec.name.as_str()).collect();
         assert_eq!(order, ["y", "x"]);
         assert_eq!(m.services[0].deadline_ms, 1000);
+    }
+
+    #[test]
+    fn a_split_set_starts_each_hosts_part_and_refuses_a_missing_host() {
+        let d = bin_dir();
+        let text = format!(
+            "{HEAD}[[service]]\nname = \"x\"\nbinary = \"a\"\nhost = \"ground\"\n\
+             [[service]]\nname = \"y\"\nbinary = \"b\"\nhost = \"vehicle\"\nafter = [\"x\"]\n\
+             [[service]]\nname = \"z\"\nbinary = \"b\"\nhost = \"ground\"\nafter = [\"x\", \"y\"]\n"
+        );
+        let m = parse(Path::new("m.toml"), &text, d.path()).unwrap();
+        assert_eq!(m.hosts(), ["ground", "vehicle"]);
+        let g = m.clone().part(Some("ground")).unwrap();
+        let names: Vec<&str> = g.services.iter().map(|s| s.spec.name.as_str()).collect();
+        assert_eq!(names, ["x", "z"]);
+        // z waits for x (same host), not for y (the vehicle's)
+        assert_eq!(g.services[1].spec.after, ["x"]);
+        assert_eq!(g.remote.len(), 1);
+        assert_eq!(g.host.as_deref(), Some("ground"));
+        let v = m.clone().part(Some("vehicle")).unwrap();
+        assert_eq!(v.services.len(), 1);
+        assert!(v.services[0].spec.after.is_empty());
+        let e = m.clone().part(None).unwrap_err().to_string();
+        assert!(
+            e.contains("ground, vehicle") && e.contains("--host NAME"),
+            "{e}"
+        );
+        let e = m.part(Some("moon")).unwrap_err().to_string();
+        assert!(
+            e.contains("--host moon") && e.contains("ground, vehicle"),
+            "{e}"
+        );
+        // one host: --host is refused
+        let one = format!("{HEAD}[[service]]\nname = \"x\"\nbinary = \"a\"\n");
+        let m = parse(Path::new("m.toml"), &one, d.path()).unwrap();
+        assert!(m.hosts().is_empty());
+        assert!(m.clone().part(None).is_ok());
+        assert!(
+            m.part(Some("ground"))
+                .unwrap_err()
+                .to_string()
+                .contains("leave out --host")
+        );
     }
 
     #[test]
@@ -812,6 +953,16 @@ mod tests {
             (
                 format!("{HEAD}[[service]]\nname = \"x\"\nbinary = \"a\"\nrestart-window-ms = 0\n"),
                 "restart-window-ms",
+            ),
+            (
+                format!("{HEAD}[[service]]\nname = \"x\"\nbinary = \"a\"\nhost = \"gr ound\"\n"),
+                "service \"x\": host: \"gr ound\"",
+            ),
+            (
+                format!(
+                    "{HEAD}[[service]]\nname = \"x\"\nbinary = \"a\"\nhost = \"g\"\n[[service]]\nname = \"y\"\nbinary = \"b\"\n"
+                ),
+                "service \"y\": host: service \"x\" names its host",
             ),
             (
                 format!("{HEAD}[[service]]\nname = \"cam\"\nbinary = \"dualcam-camera\"\nargs = [\"--camera\", \"ground\"]\n"),

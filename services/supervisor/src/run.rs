@@ -273,10 +273,21 @@ const INTERVAL: Duration = Duration::from_millis(20);
 /// Runs the manifest until `duration`, SIGINT/SIGTERM, `dualcam stop`, or a service
 /// exhausting its restarts.
 pub fn up(m: &Manifest, opt: &UpOptions) -> anyhow::Result<Summary> {
-    let stem = m
+    if m.host.is_none() && !m.hosts().is_empty() {
+        // the whole of a split set on one machine would run every host's part here
+        let e = m
+            .clone()
+            .part(None)
+            .expect_err("a split set without a host");
+        anyhow::bail!("{e}");
+    }
+    let mut stem = m
         .path
         .file_stem()
         .map_or("run".into(), |s| s.to_string_lossy().into_owned());
+    if let Some(h) = &m.host {
+        stem = format!("{stem}-{h}");
+    }
     let stamp = std::time::SystemTime::now()
         .duration_since(std::time::UNIX_EPOCH)
         .unwrap_or_default()
