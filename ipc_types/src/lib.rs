@@ -848,18 +848,25 @@ pub enum SupervisorOp {
     Swap = 4,
 }
 
-/// One service in a [`SupervisorResponse`].
-#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
-#[type_name("dualcam::ServiceStatus@2")]
+/// One service in a [`SupervisorResponse`] or a [`HostStatus`].
+#[derive(
+    Debug, Clone, Copy, PartialEq, Default, ZeroCopySend, serde::Serialize, serde::Deserialize,
+)]
+#[type_name("dualcam::ServiceStatus@3")]
 #[repr(C)]
 pub struct ServiceStatus {
     /// The manifest's service name, NUL-padded UTF-8.
     pub name: [u8; NAME_BYTES],
+    /// The host it runs on, NUL-padded UTF-8 (empty for a set on one host).
+    pub host: [u8; NAME_BYTES],
+    /// 1 for another host's service, as its supervisor reports it (its pid is that host's).
+    pub remote: u8,
     /// Its process, 0 when none runs.
     pub pid: u32,
     /// The process's generation (controllers; 0 for the others).
     pub generation: u32,
-    /// 0 down, 1 starting, 2 up, 3 waiting to restart.
+    /// 0 down, 1 starting, 2 up, 3 waiting to restart, 4 unreachable (another host's
+    /// service whose supervisor has not been heard from lately).
     pub state: u8,
     /// Restarts so far.
     pub restarts: u32,
@@ -873,6 +880,66 @@ pub struct ServiceStatus {
     pub deadline_misses: u64,
     /// Items it dropped (its own loss counter).
     pub dropped: u64,
+}
+
+/// [`ServiceStatus::state`] of another host's service whose supervisor is not heard from.
+pub const STATE_UNREACHABLE: u8 = 4;
+
+impl ServiceStatus {
+    /// Its state in a word: up, starting, backoff, unreachable or down.
+    pub fn state_word(&self) -> &'static str {
+        match self.state {
+            2 => "up",
+            1 => "starting",
+            3 => "backoff",
+            STATE_UNREACHABLE => "unreachable",
+            _ => "down",
+        }
+    }
+}
+
+/// One host's supervisor's table (`supervisor/status`, a few times a second), for the
+/// other host of a split set: the bridge carries it across.
+#[derive(
+    Debug, Clone, Copy, PartialEq, Default, ZeroCopySend, serde::Serialize, serde::Deserialize,
+)]
+#[type_name("dualcam::HostStatus@1")]
+#[repr(C)]
+pub struct HostStatus {
+    /// The host, NUL-padded UTF-8.
+    pub host: [u8; NAME_BYTES],
+    /// Its supervisor's pid (a new one is a restarted set).
+    pub pid: u32,
+    /// Numbered from 0 by its supervisor.
+    pub seq: u64,
+    /// CLOCK_MONOTONIC stamp at publication.
+    pub stamp_ns: u64,
+    /// Valid entries of `services`.
+    pub count: u8,
+    /// Its services (the first `count`).
+    pub services: [ServiceStatus; MAX_SERVICES],
+}
+
+/// A request to another host's supervisor (`supervisor/remote`), carried by the bridge: the
+/// ground's `dualcam restart camera-onboard` goes to the vehicle's supervisor this way.
+#[derive(
+    Debug, Clone, Copy, PartialEq, Default, ZeroCopySend, serde::Serialize, serde::Deserialize,
+)]
+#[type_name("dualcam::HostRequest@1")]
+#[repr(C)]
+pub struct HostRequest {
+    /// The host whose supervisor is asked, NUL-padded UTF-8.
+    pub host: [u8; NAME_BYTES],
+    /// The asking host, NUL-padded UTF-8.
+    pub from: [u8; NAME_BYTES],
+    /// [`SupervisorOp`] as u8 (only `Restart` is carried out).
+    pub op: u8,
+    /// The service, NUL-padded UTF-8.
+    pub name: [u8; NAME_BYTES],
+    /// The asker's number for it.
+    pub id: u64,
+    /// CLOCK_MONOTONIC stamp when asked.
+    pub stamp_ns: u64,
 }
 
 /// What a swap did, in a [`SupervisorResponse`].

@@ -32,6 +32,10 @@ pub const TRANSMITTER_STATUS: &str = "transmitter/status";
 pub const PLANT: &str = "plant";
 /// The supervisor's control service (request-response).
 pub const SUPERVISOR_CONTROL: &str = "supervisor/control";
+/// A host's supervisor's table, for the other hosts of a split set: [`crate::HostStatus`].
+pub const SUPERVISOR_STATUS: &str = "supervisor/status";
+/// Requests to another host's supervisor: [`crate::HostRequest`].
+pub const SUPERVISOR_REMOTE: &str = "supervisor/remote";
 /// Heartbeats of every service.
 pub const HEARTBEAT: &str = "heartbeat";
 /// The recorder's progress: [`crate::RecorderProgress`].

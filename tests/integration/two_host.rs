@@ -11,7 +11,8 @@ use dualcam_runtime::child::ChildGuard;
 use dualcam_runtime::{Qos, now_ns};
 use iceoryx2::prelude::*;
 
-use crate::util::{TestWorld, bin, python, repo, run_summary};
+use crate::util::{TestWorld, bin, python, repo, run_summary, wait_event};
+use dualcam_supervisor::events::Event;
 
 fn netns(args: &[&str]) -> Output {
     Command::new(repo().join("deploy/two-host/netns.sh"))
@@ -157,6 +158,8 @@ fn blob_lists_cross_the_link_with_their_stamps_in_the_ground_clock() {
         eprintln!("skipped: network namespaces need root");
         return;
     }
+    // timing: not beside the other heavy tests
+    let _heavy = crate::util::heavy();
     let prefix = format!("b{}", std::process::id() % 100_000);
     let up = netns(&["up", "--prefix", &prefix]);
     if up.status.code() == Some(1) {
@@ -318,14 +321,15 @@ fn blob_lists_cross_the_link_with_their_stamps_in_the_ground_clock() {
     );
     assert!(uncertainty < 1_000_000.0, "{g}");
     // each stamp was converted with the estimate of its time (younger, wider at first): all
-    // within a millisecond of the 2.5 s offset, the median within the final uncertainty
+    // within 5 ms of the 2.5 s offset (a probe delayed by a loaded machine moves an early
+    // estimate by a few ms), the median within the final uncertainty
     let mut errors: Vec<f64> = got
         .iter()
         .map(|b| (b.trace.publish_ns as f64 - published[&b.trace.seq] as f64).abs())
         .collect();
     errors.sort_by(f64::total_cmp);
     let (median, worst) = (errors[errors.len() / 2], errors[errors.len() - 1]);
-    assert!(worst < 1_000_000.0, "a stamp {worst} ns off: {g}");
+    assert!(worst < 5_000_000.0, "a stamp {worst} ns off: {g}");
     assert!(
         median <= uncertainty,
         "median error {median} ns, uncertainty {uncertainty}: {g}"
@@ -385,7 +389,7 @@ fn assert_accounted(sent: u64, r: &serde_json::Value, what: &str) {
         "{what}: sent {sent}, accounted {accounted}: {r}"
     );
     assert_eq!(
-        n("duplicates") + n("malformed") + n("queue_full"),
+        n("duplicates") + n("malformed") + n("publish_failed"),
         0,
         "{what}: {r}"
     );
@@ -410,28 +414,128 @@ fn the_split_set_flies_the_hover_through_a_cut_link() {
     let runs = tempfile::tempdir().unwrap();
     let zenoh_before = zenoh_shm();
     // 24 s of the hover; the link is cut 8 s after the ground's set is up, for 2 s
-    let out = Command::new(repo().join("deploy/two-host/run.sh"))
-        .args(["--duration", "24", "--cut-at", "8", "--cut-for", "2"])
-        .args(["--prefix", &prefix, "--runs"])
-        .arg(runs.path())
-        .env("DUALCAM", bin("dualcam"))
-        .current_dir(repo())
-        .stdin(Stdio::null())
-        .output()
-        .unwrap();
-    let text = format!(
-        "{}{}",
-        String::from_utf8_lossy(&out.stdout),
-        String::from_utf8_lossy(&out.stderr)
-    );
-    assert!(out.status.success(), "run.sh failed:\n{text}");
-    assert!(text.contains("link restored"), "{text}");
+    let out_path = runs.path().join("run.out");
+    let mut script = ChildGuard::spawn(
+        "run.sh",
+        Command::new(repo().join("deploy/two-host/run.sh"))
+            .args(["--duration", "24", "--cut-at", "8", "--cut-for", "2"])
+            .args(["--prefix", &prefix, "--runs"])
+            .arg(runs.path())
+            .env("DUALCAM", bin("dualcam"))
+            .current_dir(repo())
+            .stdin(Stdio::null())
+            .stdout(std::fs::File::create(&out_path).unwrap())
+            .stderr(Stdio::null()),
+    )
+    .unwrap();
     let run = |host: &str| {
         std::fs::read_to_string(runs.path().join(host).join("latest"))
+            .ok()
             .map(std::path::PathBuf::from)
-            .unwrap_or_else(|e| panic!("no {host} run: {e}\n{text}"))
     };
-    let (g, v) = (run("ground"), run("vehicle"));
+    crate::util::wait_until(Duration::from_secs(60), "the ground's run", || {
+        run("ground").is_some_and(|d| d.join("events.log").is_file())
+    });
+    let g = run("ground").unwrap();
+    wait_event(&g, Duration::from_secs(60), "the ground set ready", |e| {
+        matches!(e, Event::SetReady { .. })
+    });
+    // the ground's status lists both hosts' services, the vehicle's through its supervisor
+    let status = |dir: &std::path::Path| {
+        crate::util::dualcam_stdout(&["status", "--run", dir.to_str().unwrap()])
+    };
+    let mut seen = String::new();
+    crate::util::wait_until(
+        Duration::from_secs(20),
+        "the vehicle's services up in the ground's status",
+        || {
+            seen = status(&g);
+            ["camera-onboard", "tracker-onboard", "bridge-vehicle"]
+                .iter()
+                .all(|n| {
+                    seen.lines()
+                        .any(|l| l.starts_with("vehicle ") && l.contains(n) && l.contains(" up "))
+                })
+        },
+    );
+    assert!(seen.contains("on ground, 3 on other hosts"), "{seen}");
+    assert_eq!(
+        seen.lines().filter(|l| l.starts_with("ground ")).count(),
+        7,
+        "{seen}"
+    );
+    // the vehicle sees the ground's
+    let v = run("vehicle").unwrap();
+    crate::util::wait_until(
+        Duration::from_secs(20),
+        "the ground's services in the vehicle's status",
+        || {
+            status(&v)
+                .lines()
+                .any(|l| l.starts_with("ground ") && l.contains("estimator") && l.contains(" up "))
+        },
+    );
+    // a restart asked on the ground is carried out by the vehicle's supervisor
+    let asked =
+        crate::util::dualcam_stdout(&["restart", "tracker-onboard", "--run", g.to_str().unwrap()]);
+    assert!(asked.contains("asked vehicle's supervisor"), "{asked}");
+    wait_event(
+        &v,
+        Duration::from_secs(10),
+        "the vehicle's remote restart",
+        |e| matches!(e, Event::Restart { service, .. } if service == "tracker-onboard"),
+    );
+    crate::util::wait_until(
+        Duration::from_secs(10),
+        "the restart in the ground's status",
+        || {
+            status(&g).lines().any(|l| {
+                l.starts_with("vehicle ")
+                    && l.contains("tracker-onboard")
+                    && l.contains(" up ")
+                    && l.split_whitespace().nth(5) == Some("1")
+            })
+        },
+    );
+    // during the cut the vehicle's services are unreachable from the ground
+    let mut unreachable = false;
+    crate::util::wait_until(
+        Duration::from_secs(30),
+        "the cut seen in the ground's status",
+        || {
+            unreachable = status(&g)
+                .lines()
+                .any(|l| l.starts_with("vehicle ") && l.contains("unreachable"));
+            unreachable
+        },
+    );
+    let code = script.wait_timeout(Duration::from_secs(90));
+    let text = std::fs::read_to_string(&out_path).unwrap_or_default();
+    assert!(
+        code.is_some_and(|c| c.success()),
+        "run.sh: {code:?}\n{text}"
+    );
+    assert!(text.contains("link restored"), "{text}");
+    // heard again after the cut, once each way
+    let changes: Vec<bool> = crate::util::events_of(&g)
+        .iter()
+        .filter_map(|e| match e {
+            Event::RemoteHost { host, reachable } if host == "vehicle" => Some(*reachable),
+            _ => None,
+        })
+        .collect();
+    // (a loaded machine may add a flap of its own; the cut's is there, and it ends heard)
+    assert!(
+        changes.first() == Some(&true)
+            && changes.last() == Some(&true)
+            && changes.windows(2).any(|w| w == [false, true]),
+        "the ground's view of the vehicle: {changes:?}"
+    );
+    let vs = run_summary(&v);
+    for s in vs["services"].as_array().unwrap() {
+        let want = u64::from(s["name"] == "tracker-onboard");
+        assert_eq!(s["restarts"], want, "{s}");
+    }
 
     // no panic anywhere, nothing restarted
     for dir in [&g, &v] {

@@ -271,8 +271,19 @@ pub fn status(run: RunArg) -> anyhow::Result<()> {
         r.e2e_p50_us,
         r.e2e_p99_us
     );
+    let rows = &r.services[..(r.count as usize).min(r.services.len())];
+    // a split set's part names each service's host
+    let hosts = rows.iter().any(|s| s.host[0] != 0);
+    let host = |s: &dualcam_ipc::ServiceStatus| {
+        if hosts {
+            format!("{:<9} ", name_str(&s.host))
+        } else {
+            String::new()
+        }
+    };
     println!(
-        "{:<18} {:>7} {:>4} {:<9} {:>8} {:>5} {:>8} {:>8} {:>7} {:>7}",
+        "{}{:<18} {:>7} {:>4} {:<11} {:>8} {:>5} {:>8} {:>8} {:>7} {:>7}",
+        if hosts { "host      " } else { "" },
         "service",
         "pid",
         "gen",
@@ -284,15 +295,10 @@ pub fn status(run: RunArg) -> anyhow::Result<()> {
         "misses",
         "dropped"
     );
-    for s in &r.services[..(r.count as usize).min(r.services.len())] {
-        let state = match s.state {
-            2 => "up",
-            1 => "starting",
-            3 => "backoff",
-            _ => "down",
-        };
+    for s in rows {
         println!(
-            "{:<18} {:>7} {:>4} {:<9} {:>8} {:>5} {:>8} {:>8.1} {:>7} {:>7}",
+            "{}{:<18} {:>7} {:>4} {:<11} {:>8} {:>5} {:>8} {:>8.1} {:>7} {:>7}",
+            host(s),
             name_str(&s.name),
             s.pid,
             if s.generation == 0 {
@@ -300,7 +306,7 @@ pub fn status(run: RunArg) -> anyhow::Result<()> {
             } else {
                 s.generation.to_string()
             },
-            state,
+            s.state_word(),
             s.restarts,
             if s.core_applied < 0 {
                 "-".to_string()

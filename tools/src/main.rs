@@ -4,6 +4,7 @@ use std::process::ExitCode;
 
 use clap::{Parser, Subcommand};
 
+mod bench_bridge;
 mod bench_ipc;
 mod bench_pantilt;
 mod bench_peers;
@@ -129,6 +130,9 @@ enum BenchCmd {
     /// dualcam's runtime, raw iceoryx2 and dora-rs in the same run: per hop and end to end,
     /// CPU per process, the ratios to dualcam.
     Peers(bench_peers::BenchPeersArgs),
+    /// The bridge's cross-host hop against raw Zenoh, and the two-host set's end to end
+    /// against the one-host set's (root: between two network namespaces).
+    Bridge(bench_bridge::BenchBridgeArgs),
     /// One stage of `bench peers` (started by it).
     #[command(hide = true)]
     PeerStage {
@@ -145,6 +149,7 @@ fn main() -> ExitCode {
     let result = match cli.command {
         Cmd::Relay(a) => relay::run(a),
         Cmd::Bench(BenchCmd::Ipc(a)) => bench_ipc::run(a),
+        Cmd::Bench(BenchCmd::Bridge(a)) => bench_bridge::run(a),
         Cmd::Bench(BenchCmd::Sim(a)) => bench_sim::run(a),
         Cmd::Bench(BenchCmd::Tracker(a)) => bench_tracker::run(a),
         Cmd::Bench(BenchCmd::Pose(a)) => pose_compare::bench(a),

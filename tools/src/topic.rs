@@ -103,7 +103,7 @@ fn open_set(run: &RunArg) -> anyhow::Result<Set> {
     let m = manifest::parse(&mpath, &text, &bin)?;
     let (graph, nodes) = crate::up::process_graph(&m, &workdir)?;
     let mut ports: Vec<PortDecl> = nodes.into_iter().flat_map(|n| n.ports).collect();
-    ports.extend(dualcam_supervisor::graph::supervisor_node().ports);
+    ports.extend(dualcam_supervisor::graph::supervisor_node(false).ports);
     Ok(Set {
         ipc: info.ipc,
         graph,

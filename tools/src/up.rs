@@ -222,7 +222,7 @@ pub fn process_graph(
         }
     }
     if errors.is_empty() {
-        match graph::check(&nodes) {
+        match graph::check_with(&nodes, m.host.is_some()) {
             Ok(g) => return Ok((g, nodes)),
             Err(e) => errors.extend(e),
         }

@@ -10,33 +10,33 @@
 //! topic, the counts and the link's one-way latency, and the clock offset, its uncertainty
 //! and the drift.
 //!
-//! Threads: the service loop (iceoryx2 → Zenoh, the shape of every dualcam service); a
-//! receiver with its own iceoryx2 node (Zenoh → iceoryx2, woken by each message); a prober.
-//! Zenoh's own threads only stamp the arrival and queue the bytes (bounded; a full queue
-//! drops the message and counts it).
+//! Threads: the service loop (iceoryx2 → Zenoh, the shape of every dualcam service; its tick
+//! also watches the received topics' links go down); a prober. Zenoh → iceoryx2 runs in
+//! Zenoh's own callback: it stamps the arrival, decodes, converts and publishes at once
+//! through a thread-safe iceoryx2 node, so that a message is not handed to another thread
+//! on its way (that wake-up cost as much as a third of the hop here). What bounds the
+//! backlog is Zenoh's own queues, the subscribers' iceoryx2 buffers (the newest win) and
+//! `--max-age-ms`.
 
-mod wire;
-
-use std::collections::BTreeSet;
 use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
-use std::sync::mpsc::{Receiver, SyncSender, TrySendError};
 use std::sync::{Arc, Mutex};
 use std::thread::JoinHandle;
 use std::time::Duration;
 
-use anyhow::{Context, anyhow};
-use dualcam_ipc::{BlobList, Heartbeat, Trigger};
+use anyhow::anyhow;
+use dualcam_bridge::wire::{self, Carried, Header, Kind};
+use dualcam_bridge::zenoh_config;
+use dualcam_ipc::{BlobList, Heartbeat, HostRequest, HostStatus, Trigger};
 use dualcam_runtime::clocksync::{ClockSync, Estimate, Probe, SyncConfig};
 use dualcam_runtime::link::{Link, LinkConfig, LinkCounts, Verdict};
 use dualcam_runtime::service::{Direction, Event, PortDecl, Ports, Service};
 use dualcam_runtime::{
-    Actor, ActorSpec, EventPublisher, EventSubscriber, Exit, Flow, Input, IpcArgs, LoopCtx, Qos,
+    Actor, ActorSpec, EventPublisher, EventSubscriber, Exit, Flow, Input, LoopCtx, Qos,
     RuntimeError, now_ns,
 };
 use hdrhistogram::Histogram;
-use iceoryx2::prelude::ZeroCopySend;
+use iceoryx2::prelude::{Node, NodeBuilder, ZeroCopySend, ipc_threadsafe};
 use serde::Serialize;
-use wire::{Carried, Header, Kind};
 use zenoh::Wait;
 
 /// A topic carried one way: its kind and its name in the deployment.
@@ -67,6 +67,8 @@ fn qos_of(kind: Kind) -> Qos {
         Kind::Blobs => Qos::STREAM,
         Kind::Heartbeat => Qos::HEARTBEAT,
         Kind::Trigger => Qos::TRIGGER,
+        // as the supervisors open them
+        Kind::Status | Kind::Request => Qos::MULTI,
     }
 }
 
@@ -84,6 +86,14 @@ macro_rules! by_kind {
             }
             Kind::Trigger => {
                 type $t = Trigger;
+                $body
+            }
+            Kind::Status => {
+                type $t = HostStatus;
+                $body
+            }
+            Kind::Request => {
+                type $t = HostRequest;
                 $body
             }
         }
@@ -108,7 +118,7 @@ struct BridgeArgs {
     /// Zenoh endpoints to connect to (retried until the peer is there).
     #[arg(long)]
     connect: Vec<String>,
-    /// A topic of this host sent to the peer, KIND:TOPIC (kinds: blobs, heartbeat, trigger).
+    /// A topic of this host sent to the peer, KIND:TOPIC (kinds: blobs, heartbeat, trigger, status, request).
     #[arg(long = "send", value_parser = parse_route)]
     send: Vec<Route>,
     /// A topic of the peer published here, KIND:TOPIC.
@@ -124,9 +134,10 @@ struct BridgeArgs {
     /// stale: after a cut, the link's backlog is of no use to a latest-wins topic, ms.
     #[arg(long, default_value_t = 200, value_parser = clap::value_parser!(u64).range(1..=60_000))]
     max_age_ms: u64,
-    /// Messages queued between Zenoh and this host's world before the newest are dropped.
-    #[arg(long, default_value_t = 64, value_parser = clap::value_parser!(u64).range(1..=4096))]
-    queue: u64,
+    /// Both hosts read one CLOCK_MONOTONIC (network namespaces or containers of one
+    /// machine): stamps pass unconverted. The probes still run and report their estimate.
+    #[arg(long)]
+    same_clock: bool,
     /// Tests only: this host's clock as the peer sees it runs this many ns ahead (its probe
     /// answers and the stamps it sends).
     #[arg(long, default_value_t = 0, hide = true, allow_hyphen_values = true)]
@@ -172,8 +183,18 @@ impl<T: Carried + ZeroCopySend> Outbound for EventSubscriber<T> {
         self
     }
     fn forward(&self, index: usize, bridge: &mut Bridge) -> u64 {
-        let mut got = Vec::new();
-        self.drain(|v| got.push(*v));
+        let (mut got, mut echoes) = (Vec::new(), 0);
+        let me = std::process::id();
+        // what this bridge delivered into the world is the peer's: never sent back (a topic
+        // carried both ways would otherwise bounce between the bridges for ever)
+        self.drain_from(|origin, v| {
+            if origin.pid == Some(me) {
+                echoes += 1;
+            } else {
+                got.push(*v);
+            }
+        });
+        bridge.publishers[index].1.echoes += echoes;
         for v in &got {
             bridge.put(index, *v);
         }
@@ -238,9 +259,6 @@ struct Shared {
     probes_unanswered: AtomicU64,
 }
 
-/// One message from Zenoh: its route, its bytes and when it arrived (our clock).
-type Arrival = (usize, Vec<u8>, u64);
-
 /// Per received topic.
 #[derive(Debug, Clone, Serialize)]
 struct Received {
@@ -249,14 +267,17 @@ struct Received {
     counts: LinkCounts,
     /// Refused bytes (not a message of this kind).
     malformed: u64,
-    /// Dropped because the queue to this host's world was full.
-    queue_full: u64,
+    /// Not published: this host's world refused the sample (the error is logged once).
+    publish_failed: u64,
     /// Held back: no clock estimate yet to convert their stamps.
     no_clock: u64,
     /// Dropped as older than `--max-age-ms` when they arrived.
     stale: u64,
     /// One-way latency from the peer's send to our receipt, µs (in our clock).
     latency_us: dualcam_runtime::latency::Percentiles,
+    /// From the peer's send to the sample published here, µs (in our clock): the bridge's
+    /// whole hop, its decoding, accounting, conversion and publishing included.
+    through_us: dualcam_runtime::latency::Percentiles,
 }
 
 /// Per sent topic.
@@ -265,6 +286,8 @@ struct Sent {
     topic: String,
     sent: u64,
     failed: u64,
+    /// The peer's messages this bridge had delivered into its world, not sent back.
+    echoes: u64,
 }
 
 /// The clock's part of the summary.
@@ -297,8 +320,47 @@ struct Bridge {
     _queryable: Option<zenoh::query::Queryable<()>>,
     shared: Arc<Shared>,
     threads: Vec<JoinHandle<()>>,
-    receiver: Option<JoinHandle<anyhow::Result<Vec<Received>>>>,
+    /// The `--receive` topics, in their order; Zenoh's callbacks deliver into them.
+    inlets: Vec<Arc<Inlet>>,
+    /// Their Zenoh subscribers (dropped first at the end: no callback runs after).
+    subscribers: Vec<zenoh::pubsub::Subscriber<()>>,
+    /// The thread-safe node the inlets publish through (dropped after them).
+    _node: Option<Node<ipc_threadsafe::Service>>,
     session_id: u64,
+}
+
+/// A `--receive` topic: its publisher into this host's world and its accounting.
+struct Inlet {
+    topic: String,
+    out: Box<dyn Inbound + Send + Sync>,
+    rx: Mutex<Rx>,
+}
+
+impl Inlet {
+    /// One message from Zenoh, `at` its arrival (our clock).
+    fn take(&self, bytes: &[u8], at: u64, shared: &Shared, max_age: u64, same_clock: bool) {
+        let estimate: Option<Estimate> = if same_clock {
+            Some(Estimate::same_clock(at))
+        } else {
+            shared.clock.lock().ok().and_then(|c| c.estimate())
+        };
+        let Ok(mut r) = self.rx.lock() else { return };
+        match self.out.deliver(bytes, at, estimate, max_age, &mut r) {
+            Ok(()) => {}
+            Err(Refused::Wire(e)) => {
+                r.malformed += 1;
+                if r.malformed == 1 {
+                    tracing::warn!(topic = %self.topic, "refused bytes from the peer: {e}");
+                }
+            }
+            Err(Refused::Publish(e)) => {
+                r.publish_failed += 1;
+                if r.publish_failed == 1 {
+                    tracing::warn!(topic = %self.topic, "cannot publish into this host's world: {e}");
+                }
+            }
+        }
+    }
 }
 
 impl Bridge {
@@ -337,44 +399,6 @@ fn shift(s: u64, off: i64) -> u64 {
     } else {
         s.saturating_add_signed(off).max(1)
     }
-}
-
-fn zenoh_config(a: &BridgeArgs) -> anyhow::Result<zenoh::Config> {
-    let mut c = zenoh::Config::default();
-    let set = |c: &mut zenoh::Config, k: &str, v: String| {
-        c.insert_json5(k, &v)
-            .map_err(|e| anyhow!("zenoh config {k} = {v}: {e}"))
-    };
-    set(&mut c, "mode", "\"peer\"".into())?;
-    set(
-        &mut c,
-        "listen/endpoints",
-        serde_json::to_string(&a.listen)?,
-    )?;
-    // a peer that comes back is found again quickly (Zenoh's default backs off to 4 s)
-    let connect: Vec<String> = a
-        .connect
-        .iter()
-        .map(|e| {
-            if e.contains('#') {
-                e.clone()
-            } else {
-                format!("{e}#retry_period_init_ms=100;retry_period_max_ms=500")
-            }
-        })
-        .collect();
-    set(
-        &mut c,
-        "connect/endpoints",
-        serde_json::to_string(&connect)?,
-    )?;
-    // nothing beyond the endpoints given: no multicast or gossip discovery
-    set(&mut c, "scouting/multicast/enabled", "false".into())?;
-    set(&mut c, "scouting/gossip/enabled", "false".into())?;
-    // across hosts there is no memory to share; left on, Zenoh makes a segment in /dev/shm
-    // that outlives a killed bridge
-    set(&mut c, "transport/shared_memory/enabled", "false".into())?;
-    Ok(c)
 }
 
 impl Service for Bridge {
@@ -421,14 +445,16 @@ impl Service for Bridge {
                 probes_unanswered: AtomicU64::new(0),
             }),
             threads: Vec::new(),
-            receiver: None,
+            inlets: Vec::new(),
+            subscribers: Vec::new(),
+            _node: None,
             session_id,
         })
     }
 
     fn opened(&mut self, _: &BridgePorts, actor: &Actor) -> anyhow::Result<()> {
         let link = self.a.link.clone();
-        let session = zenoh::open(zenoh_config(&self.a)?)
+        let session = zenoh::open(zenoh_config(&self.a.listen, &self.a.connect)?)
             .wait()
             .map_err(|e| anyhow!("opening the Zenoh session: {e}"))?;
         // --send topics: a publisher each, in their order (that of the ports)
@@ -445,6 +471,7 @@ impl Service for Bridge {
                     topic: r.topic.clone(),
                     sent: 0,
                     failed: 0,
+                    echoes: 0,
                 },
                 0,
             ));
@@ -476,21 +503,56 @@ impl Service for Bridge {
                 .name("bridge-probe".into())
                 .spawn(move || probe_loop(&s, &shared, &peer_key, hz))?,
         );
-        // the receiver
+        // the received topics: published from Zenoh's callbacks through a thread-safe node
         if !self.a.receive.is_empty() {
-            let (tx, rx) = std::sync::mpsc::sync_channel::<Arrival>(self.a.queue as usize);
-            let dropped: Arc<Vec<AtomicU64>> =
-                Arc::new(self.a.receive.iter().map(|_| AtomicU64::new(0)).collect());
-            let mut subscribers = Vec::new();
-            for (i, r) in self.a.receive.iter().enumerate() {
-                let (tx, dropped) = (tx.clone(), dropped.clone());
-                subscribers.push(
+            let ipc = actor.ipc();
+            let node = NodeBuilder::new()
+                .config(&ipc.config()?)
+                .create::<ipc_threadsafe::Service>()
+                .map_err(|e| anyhow!("creating the bridge's receiving node: {e:?}"))?;
+            let cfg = LinkConfig {
+                down_after_ns: self.a.link_down_ms * 1_000_000,
+            };
+            for r in &self.a.receive {
+                let out: Box<dyn Inbound + Send + Sync> =
+                    by_kind!(r.kind, |T| Box::new(dualcam_runtime::open_publisher_on::<
+                        T,
+                        _,
+                    >(
+                        &node,
+                        &ipc.deployment,
+                        &r.topic,
+                        qos_of(r.kind)
+                    )?));
+                self.inlets.push(Arc::new(Inlet {
+                    topic: r.topic.clone(),
+                    out,
+                    rx: Mutex::new(Rx {
+                        link: Link::new(cfg),
+                        malformed: 0,
+                        publish_failed: 0,
+                        no_clock: 0,
+                        stale: 0,
+                        latency: Histogram::new_with_bounds(1, 60_000_000_000, 3)?,
+                        through: Histogram::new_with_bounds(1, 60_000_000_000, 3)?,
+                    }),
+                }));
+            }
+            let (max_age, same_clock) = (self.a.max_age_ms * 1_000_000, self.a.same_clock);
+            for (r, inlet) in self.a.receive.iter().zip(&self.inlets) {
+                let (inlet, shared) = (inlet.clone(), self.shared.clone());
+                self.subscribers.push(
                     session
                         .declare_subscriber(key(&link, &r.topic))
                         .callback(move |sample| {
                             let at = now_ns();
-                            let bytes = sample.payload().to_bytes().into_owned();
-                            enqueue(&tx, (i, bytes, at), &dropped[i]);
+                            inlet.take(
+                                &sample.payload().to_bytes(),
+                                at,
+                                &shared,
+                                max_age,
+                                same_clock,
+                            );
                         })
                         .wait()
                         .map_err(|e| {
@@ -498,16 +560,7 @@ impl Service for Bridge {
                         })?,
                 );
             }
-            let (a, ipc, shared) = (self.a.clone(), actor.ipc().clone(), self.shared.clone());
-            self.receiver = Some(
-                std::thread::Builder::new()
-                    .name("bridge-receive".into())
-                    .spawn(move || {
-                        let r = receive_loop(&a, &ipc, &shared, rx, &dropped);
-                        drop(subscribers);
-                        r
-                    })?,
-            );
+            self._node = Some(node);
         }
         self.session = Some(session);
         Ok(())
@@ -526,23 +579,44 @@ impl Service for Bridge {
         if let Event::Input(BridgeInput(i)) = event {
             ctx.produced += ports.send[i].forward(i, self);
         }
-        if let Some(r) = &self.receiver
-            && r.is_finished()
-        {
-            anyhow::bail!("the receiving thread ended: its error follows in the summary");
+        if let Event::Tick = event {
+            let now = now_ns();
+            for inlet in &self.inlets {
+                let down = inlet.rx.lock().ok().and_then(|mut r| r.link.poll(now));
+                if down.is_some() {
+                    tracing::warn!(topic = %inlet.topic, "the link is down: nothing for {} ms", self.a.link_down_ms);
+                }
+            }
         }
         Ok(Flow::Continue)
     }
 
     fn finish(mut self, _: Exit, _: &BridgePorts, _: &LoopCtx) -> anyhow::Result<Summary> {
         self.shared.stop.store(true, Ordering::SeqCst);
-        let received = match self.receiver.take() {
-            Some(h) => h
-                .join()
-                .map_err(|_| anyhow!("the receiving thread panicked"))?
-                .context("the receiving thread")?,
-            None => Vec::new(),
-        };
+        // no callback runs once the subscribers are undeclared
+        for sub in self.subscribers.drain(..) {
+            let _ = sub.undeclare().wait();
+        }
+        let received = self
+            .inlets
+            .iter()
+            .map(|inlet| {
+                let r = inlet
+                    .rx
+                    .lock()
+                    .map_err(|_| anyhow!("a delivery panicked"))?;
+                Ok(Received {
+                    topic: inlet.topic.clone(),
+                    counts: r.link.counts(),
+                    malformed: r.malformed,
+                    publish_failed: r.publish_failed,
+                    no_clock: r.no_clock,
+                    stale: r.stale,
+                    latency_us: dualcam_runtime::latency::Percentiles::of(&r.latency),
+                    through_us: dualcam_runtime::latency::Percentiles::of(&r.through),
+                })
+            })
+            .collect::<anyhow::Result<Vec<_>>>()?;
         for t in self.threads.drain(..) {
             let _ = t.join();
         }
@@ -572,13 +646,6 @@ impl Service for Bridge {
             let _ = s.close().wait();
         }
         Ok(summary)
-    }
-}
-
-/// Queues an arrival for the receiver, or counts it dropped when the queue is full.
-fn enqueue(tx: &SyncSender<Arrival>, a: Arrival, dropped: &AtomicU64) {
-    if let Err(TrySendError::Full(_)) = tx.try_send(a) {
-        dropped.fetch_add(1, Ordering::Relaxed);
     }
 }
 
@@ -616,85 +683,15 @@ fn probe_loop(session: &zenoh::Session, shared: &Shared, peer_key: &str, hz: f64
     }
 }
 
-/// Zenoh → this host's world, until told to stop.
-fn receive_loop(
-    a: &BridgeArgs,
-    ipc: &IpcArgs,
-    shared: &Shared,
-    rx: Receiver<Arrival>,
-    dropped: &[AtomicU64],
-) -> anyhow::Result<Vec<Received>> {
-    let node = iceoryx2::prelude::NodeBuilder::new()
-        .config(&ipc.config()?)
-        .create::<iceoryx2::prelude::ipc::Service>()
-        .map_err(|e| anyhow!("creating the receiver's node: {e:?}"))?;
-    let mut outs: Vec<Box<dyn Inbound>> = Vec::new();
-    for r in &a.receive {
-        outs.push(by_kind!(r.kind, |T| Box::new(
-            dualcam_runtime::open_publisher::<T>(&node, &ipc.deployment, &r.topic, qos_of(r.kind))?
-        )));
-    }
-    let cfg = LinkConfig {
-        down_after_ns: a.link_down_ms * 1_000_000,
-    };
-    let mut rxs: Vec<Rx> = a
-        .receive
-        .iter()
-        .map(|_| {
-            Ok(Rx {
-                link: Link::new(cfg),
-                malformed: 0,
-                no_clock: 0,
-                stale: 0,
-                latency: Histogram::new_with_bounds(1, 60_000_000_000, 3)?,
-            })
-        })
-        .collect::<anyhow::Result<_>>()?;
-    let mut warned = BTreeSet::new();
-    let max_age = a.max_age_ms * 1_000_000;
-    while !shared.stop.load(Ordering::SeqCst) {
-        let now = now_ns();
-        for (i, r) in rxs.iter_mut().enumerate() {
-            if r.link.poll(now).is_some() {
-                tracing::warn!(topic = %a.receive[i].topic, "the link is down: nothing for {} ms", a.link_down_ms);
-            }
-        }
-        let Ok((i, bytes, at)) = rx.recv_timeout(Duration::from_millis(20)) else {
-            continue;
-        };
-        let estimate: Option<Estimate> = shared.clock.lock().ok().and_then(|c| c.estimate());
-        let r = &mut rxs[i];
-        let result = outs[i].deliver(&bytes, at, estimate, max_age, r);
-        if let Err(e) = result {
-            r.malformed += 1;
-            if warned.insert(i) {
-                tracing::warn!(topic = %a.receive[i].topic, "refused bytes from the peer: {e}");
-            }
-        }
-    }
-    Ok(a.receive
-        .iter()
-        .zip(rxs)
-        .zip(dropped)
-        .map(|((route, r), d)| Received {
-            topic: route.topic.clone(),
-            counts: r.link.counts(),
-            malformed: r.malformed,
-            queue_full: d.load(Ordering::Relaxed),
-            no_clock: r.no_clock,
-            stale: r.stale,
-            latency_us: dualcam_runtime::latency::Percentiles::of(&r.latency),
-        })
-        .collect())
-}
-
-/// A received topic's accounting, kept by the receiver thread.
+/// A received topic's accounting.
 struct Rx {
     link: Link,
     malformed: u64,
+    publish_failed: u64,
     no_clock: u64,
     stale: u64,
     latency: Histogram<u64>,
+    through: Histogram<u64>,
 }
 
 /// The publisher of one `--receive` topic, whatever its kind.
@@ -708,10 +705,16 @@ trait Inbound {
         estimate: Option<Estimate>,
         max_age: u64,
         t: &mut Rx,
-    ) -> Result<(), wire::WireError>;
+    ) -> Result<(), Refused>;
 }
 
-impl<T: Carried + ZeroCopySend> Inbound for EventPublisher<T> {
+/// Why a received message was not published.
+enum Refused {
+    Wire(wire::WireError),
+    Publish(RuntimeError),
+}
+
+impl<T: Carried + ZeroCopySend> Inbound for EventPublisher<T, ipc_threadsafe::Service> {
     fn deliver(
         &self,
         bytes: &[u8],
@@ -719,8 +722,8 @@ impl<T: Carried + ZeroCopySend> Inbound for EventPublisher<T> {
         estimate: Option<Estimate>,
         max_age: u64,
         t: &mut Rx,
-    ) -> Result<(), wire::WireError> {
-        let (h, mut value) = wire::decode::<T>(bytes)?;
+    ) -> Result<(), Refused> {
+        let (h, mut value) = wire::decode::<T>(bytes).map_err(Refused::Wire)?;
         let (verdict, _) = t.link.receive(h.session, h.seq, at);
         if verdict != Verdict::Deliver {
             return Ok(());
@@ -736,7 +739,9 @@ impl<T: Carried + ZeroCopySend> Inbound for EventPublisher<T> {
             t.stale += 1;
             return Ok(());
         }
-        let _ = self.send_copy(value);
+        self.send_copy(value).map_err(Refused::Publish)?;
+        let through = now_ns().saturating_sub(e.to_local(h.sent_ns));
+        let _ = t.through.record(through.max(1));
         Ok(())
     }
 }

@@ -8,7 +8,7 @@
 //!
 //! Pure: no I/O, unit-tested.
 
-use dualcam_ipc::{BlobList, Heartbeat, Trace, Trigger};
+use dualcam_ipc::{BlobList, Heartbeat, HostRequest, HostStatus, Trace, Trigger};
 use serde::{Serialize, de::DeserializeOwned};
 
 /// The first four bytes of every message.
@@ -28,6 +28,10 @@ pub enum Kind {
     /// The simulation's common camera trigger (a split sim set: the plant on one host, a
     /// camera on the other).
     Trigger,
+    /// A host's supervisor's table ([`HostStatus`]).
+    Status,
+    /// A request to the other host's supervisor ([`HostRequest`]).
+    Request,
 }
 
 impl Kind {
@@ -36,6 +40,8 @@ impl Kind {
             Kind::Blobs => 1,
             Kind::Heartbeat => 2,
             Kind::Trigger => 3,
+            Kind::Status => 4,
+            Kind::Request => 5,
         }
     }
     fn from_code(c: u8) -> Option<Self> {
@@ -43,6 +49,8 @@ impl Kind {
             1 => Some(Kind::Blobs),
             2 => Some(Kind::Heartbeat),
             3 => Some(Kind::Trigger),
+            4 => Some(Kind::Status),
+            5 => Some(Kind::Request),
             _ => None,
         }
     }
@@ -52,10 +60,18 @@ impl Kind {
             Kind::Blobs => "blobs",
             Kind::Heartbeat => "heartbeat",
             Kind::Trigger => "trigger",
+            Kind::Status => "status",
+            Kind::Request => "request",
         }
     }
     /// Every kind, in code order.
-    pub const ALL: [Kind; 3] = [Kind::Blobs, Kind::Heartbeat, Kind::Trigger];
+    pub const ALL: [Kind; 5] = [
+        Kind::Blobs,
+        Kind::Heartbeat,
+        Kind::Trigger,
+        Kind::Status,
+        Kind::Request,
+    ];
     /// Parses [`Kind::as_str`].
     pub fn parse(s: &str) -> Result<Self, String> {
         Self::ALL
@@ -139,6 +155,20 @@ impl Carried for Trigger {
     const KIND: Kind = Kind::Trigger;
     fn map_stamps(&mut self, f: &dyn Fn(u64) -> u64) {
         self.capture_ns = f(self.capture_ns);
+    }
+}
+
+impl Carried for HostStatus {
+    const KIND: Kind = Kind::Status;
+    fn map_stamps(&mut self, f: &dyn Fn(u64) -> u64) {
+        self.stamp_ns = f(self.stamp_ns);
+    }
+}
+
+impl Carried for HostRequest {
+    const KIND: Kind = Kind::Request;
+    fn map_stamps(&mut self, f: &dyn Fn(u64) -> u64) {
+        self.stamp_ns = f(self.stamp_ns);
     }
 }
 

@@ -109,6 +109,19 @@ pub struct Estimate {
 }
 
 impl Estimate {
+    /// The estimate of a peer that reads our own clock (two namespaces or containers of one
+    /// machine): θ = 0 exactly, no drift, no uncertainty.
+    pub fn same_clock(now_ns: u64) -> Self {
+        Self {
+            offset_ns: 0.0,
+            at_ns: now_ns,
+            drift_ppm: 0.0,
+            uncertainty_ns: 0.0,
+            best_rtt_ns: 0,
+            used: 0,
+        }
+    }
+
     /// θ at our time `local_ns`, with its uncertainty there (the drift's error grows with the
     /// distance from the estimate's time).
     pub fn offset_at(&self, local_ns: u64) -> (f64, f64) {
@@ -460,5 +473,15 @@ mod tests {
         };
         assert_eq!(e.to_local(0), 0);
         assert_eq!(e.to_local(1_000_000_123), 123);
+    }
+
+    #[test]
+    fn the_same_clock_converts_nothing() {
+        let e = Estimate::same_clock(1_000);
+        // CLOCK_MONOTONIC stamps (up to 2^52 ns, 52 days) convert exactly
+        for s in [0, 1, 12_345, 1 << 52] {
+            assert_eq!(e.to_local(s), s);
+        }
+        assert_eq!(e.offset_at(9_999_999_999).0, 0.0);
     }
 }

@@ -204,13 +204,21 @@ impl Qos {
 
 /// A publish-subscribe publisher paired with a notifier on the event service of the same
 /// name: every send wakes the subscribers' WaitSets.
-pub struct EventPublisher<T: Debug + ZeroCopySend + 'static> {
-    publisher: Publisher<ipc::Service, T, ()>,
-    notifier: Notifier<ipc::Service>,
+///
+/// `S` is the iceoryx2 service type: `ipc::Service` for a service's loop; a thread that is
+/// not the one that opened it (a callback of another library's threads) uses
+/// `ipc_threadsafe::Service`, whose ports are `Send + Sync` and meet the others in the same
+/// shared memory.
+pub struct EventPublisher<
+    T: Debug + ZeroCopySend + 'static,
+    S: iceoryx2::service::Service = ipc::Service,
+> {
+    publisher: Publisher<S, T, ()>,
+    notifier: Notifier<S>,
     name: String,
 }
 
-impl<T: Debug + ZeroCopySend + 'static> EventPublisher<T> {
+impl<T: Debug + ZeroCopySend + 'static, S: iceoryx2::service::Service> EventPublisher<T, S> {
     /// Publishes a copy of `value` and notifies. Use for small messages.
     pub fn send_copy(&self, value: T) -> Result<(), RuntimeError> {
         let sample = self
@@ -798,8 +806,19 @@ pub fn open_publisher<T: Debug + ZeroCopySend + 'static>(
     topic: &str,
     qos: Qos,
 ) -> Result<EventPublisher<T>, RuntimeError> {
+    open_publisher_on(node, deployment, topic, qos)
+}
+
+/// [`open_publisher`] on a node of any iceoryx2 service type (`ipc_threadsafe::Service` for
+/// a publisher that other threads use).
+pub fn open_publisher_on<T: Debug + ZeroCopySend + 'static, S: iceoryx2::service::Service>(
+    node: &Node<S>,
+    deployment: &str,
+    topic: &str,
+    qos: Qos,
+) -> Result<EventPublisher<T, S>, RuntimeError> {
     let name = names::service(deployment, topic);
-    let (pubsub, event) = open_pair::<T>(node, &name, qos)?;
+    let (pubsub, event) = open_pair::<T, _>(node, &name, qos)?;
     let publisher = pubsub
         .publisher_builder()
         .create()
@@ -824,7 +843,7 @@ pub fn open_subscriber<T: Debug + ZeroCopySend + 'static>(
     deadline: Option<Duration>,
 ) -> Result<EventSubscriber<T>, RuntimeError> {
     let name = names::service(deployment, topic);
-    let (pubsub, event) = open_pair::<T>(node, &name, qos)?;
+    let (pubsub, event) = open_pair::<T, _>(node, &name, qos)?;
     let subscriber = pubsub
         .subscriber_builder()
         .buffer_size(qos.buffer)
@@ -842,15 +861,15 @@ pub fn open_subscriber<T: Debug + ZeroCopySend + 'static>(
     })
 }
 
-type PubSubFactory<T> =
-    iceoryx2::service::port_factory::publish_subscribe::PortFactory<ipc::Service, T, ()>;
-type EventFactory = iceoryx2::service::port_factory::event::PortFactory<ipc::Service>;
+type PubSubFactory<T, S> =
+    iceoryx2::service::port_factory::publish_subscribe::PortFactory<S, T, ()>;
+type EventFactory<S> = iceoryx2::service::port_factory::event::PortFactory<S>;
 
-fn open_pair<T: Debug + ZeroCopySend + 'static>(
-    node: &Node<ipc::Service>,
+fn open_pair<T: Debug + ZeroCopySend + 'static, S: iceoryx2::service::Service>(
+    node: &Node<S>,
     name: &str,
     qos: Qos,
-) -> Result<(PubSubFactory<T>, EventFactory), RuntimeError> {
+) -> Result<(PubSubFactory<T, S>, EventFactory<S>), RuntimeError> {
     let service_name =
         ServiceName::new(name).map_err(|e| ipc_err(format!("service name {name:?}"), e))?;
     let pubsub = node

@@ -13,6 +13,7 @@ use dualcam_ipc::{
     TransmitterControl, fixed_text, name_str, names, text_str,
 };
 use dualcam_runtime::child::ChildGuard;
+use dualcam_runtime::now_ns;
 use iceoryx2::port::listener::Listener;
 use iceoryx2::prelude::*;
 
@@ -103,13 +104,33 @@ impl Supervisor<'_> {
                     {
                         *slot = self.metrics.status(i, s);
                     }
-                    resp.count = slots.len().min(MAX_SERVICES) as u8;
+                    let mut count = slots.len().min(MAX_SERVICES);
+                    if let Some(r) = &self.remote {
+                        let me = dualcam_ipc::fixed_name(r.view.me());
+                        for row in &mut resp.services[..count] {
+                            row.host = me;
+                        }
+                        for row in r.view.rows() {
+                            if count < MAX_SERVICES {
+                                resp.services[count] = row;
+                                count += 1;
+                            }
+                        }
+                    }
+                    resp.count = count as u8;
                     resp.e2e_p50_us = self.metrics.last_e2e.0;
                     resp.e2e_p99_us = self.metrics.last_e2e.1;
+                    let remote = self.remote.as_ref().map_or(String::new(), |r| {
+                        format!(
+                            " on {}, {} on other hosts",
+                            r.view.me(),
+                            count - slots.len().min(MAX_SERVICES)
+                        )
+                    });
                     (
                         true,
                         format!(
-                            "{} services, {:.0} s",
+                            "{} services{remote}, {:.0} s",
                             slots.len(),
                             self.start.elapsed().as_secs_f64()
                         ),
@@ -117,12 +138,28 @@ impl Supervisor<'_> {
                 }
                 Some(SupervisorOp::Restart) => {
                     let name = name_str(&req.name);
-                    match self.policy.find(&name) {
-                        Some(i) => match self.policy.request_restart(i, now) {
+                    let remote = self
+                        .remote
+                        .as_mut()
+                        .and_then(|r| Some((r.view.restart(&name, now_ns())?, &r.requests_out)));
+                    match (self.policy.find(&name), remote) {
+                        (Some(i), _) => match self.policy.request_restart(i, now) {
                             Ok(m) => (true, m),
                             Err(m) => (false, m),
                         },
-                        None => (false, format!("no service {name:?} in this set")),
+                        (None, Some((Ok(ask), out))) => match out.send_copy(ask) {
+                            Ok(()) => (
+                                true,
+                                format!(
+                                    "asked {}'s supervisor to restart {name} (request {})",
+                                    name_str(&ask.host),
+                                    ask.id
+                                ),
+                            ),
+                            Err(e) => (false, format!("could not ask for the restart: {e}")),
+                        },
+                        (None, Some((Err(m), _))) => (false, m),
+                        (None, None) => (false, format!("no service {name:?} in this set")),
                     }
                 }
                 Some(SupervisorOp::Stop) => {

@@ -27,6 +27,17 @@ pub enum Event {
     },
     /// Every service of the set is up for the first time.
     SetReady { services: usize, after_ms: f64 },
+    /// Another host of a split set was heard from again, or has gone unheard (its table
+    /// stopped coming: the link or its supervisor is down).
+    RemoteHost { host: String, reachable: bool },
+    /// Another host's supervisor asked this one to restart a service.
+    RemoteRequest {
+        from: String,
+        service: String,
+        id: u64,
+        ok: bool,
+        message: String,
+    },
     /// No heartbeat within the deadline (`starting`: none since the process started, within
     /// the ready timeout): the process is killed and replaced.
     Hung {
@@ -153,6 +164,20 @@ impl Event {
             Event::SetReady { services, after_ms } => {
                 format!("all {services} services up after {after_ms:.0} ms")
             }
+            Event::RemoteHost { host, reachable } => {
+                if *reachable {
+                    format!("host {host}: its supervisor is heard")
+                } else {
+                    format!("host {host}: unreachable (its supervisor's table stopped coming)")
+                }
+            }
+            Event::RemoteRequest {
+                from,
+                service,
+                id,
+                message,
+                ..
+            } => format!("{from} asked to restart {service} (request {id}): {message}"),
             Event::Hung {
                 service,
                 silent_ms,

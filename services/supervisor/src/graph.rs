@@ -15,8 +15,8 @@ use std::collections::BTreeMap;
 use std::fmt::Write as _;
 
 use dualcam_ipc::{
-    Actuation, ControlCommand, Heartbeat, PlantState, PoseEstimate, TransmitterControl,
-    TransmitterStatus, names,
+    Actuation, ControlCommand, Heartbeat, HostRequest, HostStatus, PlantState, PoseEstimate,
+    TransmitterControl, TransmitterStatus, names,
 };
 use dualcam_runtime::{Direction, PortDecl, Qos};
 
@@ -34,32 +34,43 @@ pub struct Node {
 /// The name the supervisor has in the graph.
 pub const SUPERVISOR: &str = "supervisor";
 
-/// The supervisor's own ports (what `run::up` opens).
-pub fn supervisor_node() -> Node {
+/// The supervisor's own ports (what `run::up` opens); a host's part of a split set adds
+/// its table and requests to and from the other hosts' supervisors.
+pub fn supervisor_node(split: bool) -> Node {
+    fn port<T>(direction: Direction, topic: &str, qos: Qos) -> PortDecl {
+        PortDecl::new::<T>(&topic.replace('/', "-"), direction, topic.into(), qos)
+    }
     fn sub<T>(topic: &str, qos: Qos) -> PortDecl {
-        PortDecl::new::<T>(
-            &topic.replace('/', "-"),
-            Direction::Subscribe,
-            topic.into(),
-            qos,
-        )
+        port::<T>(Direction::Subscribe, topic, qos)
+    }
+    fn publ<T>(topic: &str, qos: Qos) -> PortDecl {
+        port::<T>(Direction::Publish, topic, qos)
+    }
+    let mut ports = vec![
+        sub::<Heartbeat>(names::HEARTBEAT, Qos::HEARTBEAT),
+        sub::<PlantState>(names::PLANT, Qos::STREAM),
+        sub::<PoseEstimate>(names::POSE, Qos::STREAM),
+        sub::<Actuation>(names::TRANSMITTED, Qos::STREAM),
+        sub::<ControlCommand>(names::COMMAND, Qos::MULTI),
+        sub::<TransmitterStatus>(names::TRANSMITTER_STATUS, Qos::LATEST),
+        PortDecl::new::<TransmitterControl>(
+            "tx-control",
+            Direction::Publish,
+            names::TRANSMITTER_CONTROL.into(),
+            Qos::MULTI,
+        ),
+    ];
+    if split {
+        ports.extend([
+            publ::<HostStatus>(names::SUPERVISOR_STATUS, Qos::MULTI),
+            sub::<HostStatus>(names::SUPERVISOR_STATUS, Qos::MULTI),
+            publ::<HostRequest>(names::SUPERVISOR_REMOTE, Qos::MULTI),
+            sub::<HostRequest>(names::SUPERVISOR_REMOTE, Qos::MULTI),
+        ]);
     }
     Node {
         service: SUPERVISOR.into(),
-        ports: vec![
-            sub::<Heartbeat>(names::HEARTBEAT, Qos::HEARTBEAT),
-            sub::<PlantState>(names::PLANT, Qos::STREAM),
-            sub::<PoseEstimate>(names::POSE, Qos::STREAM),
-            sub::<Actuation>(names::TRANSMITTED, Qos::STREAM),
-            sub::<ControlCommand>(names::COMMAND, Qos::MULTI),
-            sub::<TransmitterStatus>(names::TRANSMITTER_STATUS, Qos::LATEST),
-            PortDecl::new::<TransmitterControl>(
-                "tx-control",
-                Direction::Publish,
-                names::TRANSMITTER_CONTROL.into(),
-                Qos::MULTI,
-            ),
-        ],
+        ports,
         observer: true,
     }
 }
@@ -100,8 +111,14 @@ pub struct Graph {
 /// Builds the graph of `nodes` (the supervisor's own node is added) and checks it; the
 /// error lists every wiring mistake.
 pub fn check(nodes: &[Node]) -> Result<Graph, Vec<String>> {
+    check_with(nodes, false)
+}
+
+/// [`check`] for a host's part of a split set (`split`): the supervisor's own ports include
+/// its table and requests to and from the other hosts.
+pub fn check_with(nodes: &[Node], split: bool) -> Result<Graph, Vec<String>> {
     let mut all: Vec<Node> = nodes.to_vec();
-    all.push(supervisor_node());
+    all.push(supervisor_node(split));
     let mut g = Graph::default();
     let mut observers: BTreeMap<String, bool> = BTreeMap::new();
     for n in &all {

@@ -22,6 +22,7 @@ pub mod metrics;
 pub mod notify;
 pub mod policy;
 pub mod qos;
+pub mod remote;
 pub mod run;
 pub mod shutdown;
 pub mod stale;

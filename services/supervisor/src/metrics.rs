@@ -161,6 +161,7 @@ impl Metrics {
             loop_hz: self.loop_hz[i],
             deadline_misses: hb.deadline_misses,
             dropped: hb.dropped,
+            ..Default::default()
         }
     }
 }

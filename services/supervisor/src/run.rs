@@ -27,8 +27,8 @@ use std::rc::Rc;
 use std::time::{Duration, Instant};
 
 use dualcam_ipc::{
-    Actuation, ControlCommand, Heartbeat, PlantState, PoseEstimate, TransmitterControl,
-    TransmitterStatus, names,
+    Actuation, ControlCommand, Heartbeat, HostRequest, HostStatus, PlantState, PoseEstimate,
+    TransmitterControl, TransmitterStatus, names,
 };
 use dualcam_runtime::child::ChildGuard;
 use dualcam_runtime::latency::Percentiles;
@@ -240,6 +240,21 @@ pub(crate) struct Ports {
     pub tx_status: EventSubscriber<TransmitterStatus>,
 }
 
+/// A split set's link to the other hosts' supervisors (through the bridges).
+pub(crate) struct RemoteLink {
+    pub view: crate::remote::Remote,
+    pub status_out: EventPublisher<HostStatus>,
+    pub status_in: EventSubscriber<HostStatus>,
+    pub requests_out: EventPublisher<HostRequest>,
+    pub requests_in: EventSubscriber<HostRequest>,
+    pub next_publish: Instant,
+}
+
+/// How often a split set's supervisor publishes its table.
+const HOST_STATUS_PERIOD: Duration = Duration::from_millis(250);
+/// Another host is unreachable after this long without its table.
+const HOST_STALE_AFTER: Duration = Duration::from_millis(1500);
+
 /// Everything one run holds.
 pub(crate) struct Supervisor<'a> {
     pub m: &'a Manifest,
@@ -249,6 +264,8 @@ pub(crate) struct Supervisor<'a> {
     pub events: EventLog,
     pub node: Node<ipc::Service>,
     pub ports: Rc<Ports>,
+    /// For one host's part of a split set.
+    pub remote: Option<RemoteLink>,
     pub control: Rc<ControlServer>,
     pub policy: Policy,
     /// Each service's current process.
@@ -441,6 +458,17 @@ impl<'a> Supervisor<'a> {
             tx_control: open_publisher(&node, d, names::TRANSMITTER_CONTROL, Qos::MULTI)?,
             tx_status: open_subscriber(&node, d, names::TRANSMITTER_STATUS, Qos::LATEST, None)?,
         };
+        let remote = match &m.host {
+            Some(h) => Some(RemoteLink {
+                view: crate::remote::Remote::new(h, &m.remote, HOST_STALE_AFTER),
+                status_out: open_publisher(&node, d, names::SUPERVISOR_STATUS, Qos::MULTI)?,
+                status_in: open_subscriber(&node, d, names::SUPERVISOR_STATUS, Qos::MULTI, None)?,
+                requests_out: open_publisher(&node, d, names::SUPERVISOR_REMOTE, Qos::MULTI)?,
+                requests_in: open_subscriber(&node, d, names::SUPERVISOR_REMOTE, Qos::MULTI, None)?,
+                next_publish: Instant::now(),
+            }),
+            None => None,
+        };
         let control = ControlServer::open(&node, d)?;
         let metrics = Metrics::new(
             m.services.len(),
@@ -464,6 +492,7 @@ impl<'a> Supervisor<'a> {
             events,
             node,
             ports: Rc::new(ports),
+            remote,
             control: Rc::new(control),
             policy,
             children: (0..n).map(|_| None).collect(),
@@ -579,6 +608,7 @@ impl<'a> Supervisor<'a> {
         self.ports.acts.drain(|a| metrics.on_actuation(a));
         self.reap(now);
         self.reap_retired(now);
+        self.remote_pass(now);
         self.serve_requests(now);
         self.advance_swap();
         self.policy.tick(now);
@@ -597,6 +627,61 @@ impl<'a> Supervisor<'a> {
             ) {
                 crate::events::console(&line);
             }
+        }
+    }
+
+    /// A split set: the other hosts' tables in, their requests carried out, this host's
+    /// table out.
+    fn remote_pass(&mut self, now: Instant) {
+        let Some(r) = self.remote.as_mut() else {
+            return;
+        };
+        let mut changes = Vec::new();
+        let view = &mut r.view;
+        r.status_in
+            .drain(|st| changes.extend(view.on_status(st, now)));
+        changes.extend(view.poll(now));
+        let mut asked = Vec::new();
+        r.requests_in.drain(|q| {
+            if let Some(name) = crate::remote::accepts(view.me(), q) {
+                asked.push((name, dualcam_ipc::name_str(&q.from), q.id));
+            }
+        });
+        if now >= r.next_publish {
+            r.next_publish = now + HOST_STATUS_PERIOD;
+            let rows: Vec<_> = self
+                .policy
+                .slots
+                .iter()
+                .enumerate()
+                .map(|(i, s)| self.metrics.status(i, s))
+                .collect();
+            let st = r
+                .view
+                .own_status(std::process::id(), &rows, dualcam_runtime::now_ns());
+            let _ = r.status_out.send_copy(st);
+        }
+        for c in changes {
+            self.events.log(&Event::RemoteHost {
+                host: c.host,
+                reachable: c.reachable,
+            });
+        }
+        for (service, from, id) in asked {
+            let (ok, message) = match self.policy.find(&service) {
+                Some(i) => match self.policy.request_restart(i, now) {
+                    Ok(m) => (true, m),
+                    Err(m) => (false, m),
+                },
+                None => (false, format!("no service {service:?} on this host")),
+            };
+            self.events.log(&Event::RemoteRequest {
+                from,
+                service,
+                id,
+                ok,
+                message,
+            });
         }
     }
 

@@ -256,7 +256,8 @@ fn refresh_status(
             let n = (r.count as usize).min(r.services.len());
             let mut rows: Vec<Row> = r.services[..n].iter().map(Row::of).collect();
             for row in &mut rows {
-                if row.pid == 0 {
+                // another host's pid is not a process here
+                if row.pid == 0 || row.remote {
                     continue;
                 }
                 if let Some(s) = dualcam_runtime::proc::cpu_seconds(row.pid) {

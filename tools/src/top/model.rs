@@ -12,6 +12,10 @@ use dualcam_runtime::latency::{STAGES, stages_of};
 #[derive(Debug, Clone, PartialEq, Default)]
 pub struct Row {
     pub name: String,
+    /// The host it runs on (a split set's part; empty otherwise).
+    pub host: String,
+    /// Another host's service, reported by that host's supervisor (its pid is not ours).
+    pub remote: bool,
     pub pid: u32,
     /// Controller generation (0 for the others).
     pub generation: u32,
@@ -31,14 +35,11 @@ impl Row {
     pub fn of(s: &ServiceStatus) -> Self {
         Self {
             name: name_str(&s.name),
+            host: name_str(&s.host),
+            remote: s.remote == 1,
             pid: s.pid,
             generation: s.generation,
-            state: match s.state {
-                2 => "up",
-                1 => "starting",
-                3 => "backoff",
-                _ => "down",
-            },
+            state: s.state_word(),
             restarts: s.restarts,
             core: s.core_applied,
             priority: s.priority_applied,

@@ -123,7 +123,11 @@ fn services(f: &mut Frame, area: Rect, d: &Dash) {
             _ => Style::default().fg(Color::Red),
         };
         let cells = vec![
-            Cell::from(r.name.clone()),
+            Cell::from(if r.host.is_empty() {
+                r.name.clone()
+            } else {
+                format!("{}:{}", r.host, r.name)
+            }),
             Cell::from(r.pid.to_string()),
             Cell::from(if r.generation == 0 {
                 "-".into()
