@@ -4,6 +4,7 @@
 //! and `down` leaves nothing. Needs root; skips with a message where namespaces can't be made.
 
 use std::process::{Command, Output, Stdio};
+use std::sync::atomic::Ordering;
 use std::time::{Duration, Instant};
 
 use dualcam_ipc::{BlobList, Trace};
@@ -613,4 +614,118 @@ fn the_split_set_flies_the_hover_through_a_cut_link() {
         "two-host hover: fallback {fallback}, paired {paired}; ground e2e {}; clock {}",
         gs["latency_us"]["end-to-end"], gb["clock"]
     );
+}
+
+#[test]
+fn with_the_flight_controller_on_board_a_cut_link_fails_safe_and_the_flight_resumes() {
+    // SAFETY: geteuid has no preconditions.
+    if unsafe { libc::geteuid() } != 0 {
+        eprintln!("skipped: network namespaces need root");
+        return;
+    }
+    let _heavy = crate::util::heavy();
+    let prefix = format!("f{}", std::process::id() % 100_000);
+    let up = netns(&["up", "--prefix", &prefix]);
+    if up.status.code() == Some(1) {
+        eprintln!("skipped: {}", String::from_utf8_lossy(&up.stderr).trim());
+        return;
+    }
+    let _pair = Pair(prefix.clone());
+    let runs = tempfile::tempdir().unwrap();
+    let out_path = runs.path().join("run.out");
+    let mut script = ChildGuard::spawn(
+        "run.sh",
+        Command::new(repo().join("deploy/two-host/run.sh"))
+            .args(["--manifest", "deploy/two-host/sim-onboard-fc.toml"])
+            .args(["--duration", "60", "--prefix", &prefix, "--runs"])
+            .arg(runs.path())
+            .env("DUALCAM", bin("dualcam"))
+            .current_dir(repo())
+            .stdin(Stdio::null())
+            .stdout(std::fs::File::create(&out_path).unwrap())
+            .stderr(Stdio::null()),
+    )
+    .unwrap();
+    let run = |host: &str| {
+        std::fs::read_to_string(runs.path().join(host).join("latest"))
+            .ok()
+            .map(std::path::PathBuf::from)
+            .filter(|d| d.join("ipc.json").is_file())
+    };
+    crate::util::wait_until(Duration::from_secs(60), "both runs", || {
+        run("ground").is_some() && run("vehicle").is_some()
+    });
+    let (g, v) = (run("ground").unwrap(), run("vehicle").unwrap());
+    // the plant flies on board, on commands from the ground
+    let vipc = crate::util::ipc_of_run(&v);
+    crate::util::wait_for_hover(&vipc, Duration::from_secs(60));
+    let seen = crate::util::Collector::start(vipc.clone());
+    std::thread::sleep(Duration::from_millis(500));
+    assert_eq!(
+        seen.snapshot().failsafe,
+        0,
+        "no failsafe while the link is up"
+    );
+    seen.watch.store(true, Ordering::Relaxed);
+    // 2 s without the ground: the watchdog holds, then descends
+    assert!(netns(&["cut", "--prefix", &prefix]).status.success());
+    std::thread::sleep(Duration::from_secs(2));
+    assert!(netns(&["restore", "--prefix", &prefix]).status.success());
+    let during = seen.snapshot().failsafe;
+    assert!(during > 10, "{during} failsafe actuations during the cut");
+    // the commands come back: the failsafe ends and the hover is flown again
+    crate::util::wait_for_hover(&vipc, Duration::from_secs(30));
+    let after = seen.snapshot().failsafe;
+    std::thread::sleep(Duration::from_secs(1));
+    let s = seen.finish();
+    assert_eq!(
+        s.failsafe, after,
+        "the failsafe ended when the commands came back"
+    );
+    assert!(
+        s.worst < 0.6,
+        "{} m from the hover point through the cut",
+        s.worst
+    );
+    // nothing restarted on either host, and the ground still sees the vehicle's services
+    let status = crate::util::dualcam_stdout(&["status", "--run", g.to_str().unwrap()]);
+    let rows: Vec<&str> = status
+        .lines()
+        .filter(|l| l.starts_with("vehicle "))
+        .collect();
+    assert_eq!(rows.len(), 5, "{status}");
+    for l in &rows {
+        assert!(l.contains(" up "), "{status}");
+        assert_eq!(l.split_whitespace().nth(5), Some("0"), "{status}");
+    }
+    script.signal(libc::SIGTERM);
+    let code = script.wait_timeout(Duration::from_secs(30));
+    let text = std::fs::read_to_string(&out_path).unwrap_or_default();
+    assert!(code.is_some(), "run.sh did not end:\n{text}");
+    for dir in [&g, &v] {
+        for e in std::fs::read_dir(dir.join("logs")).unwrap().flatten() {
+            let log = std::fs::read_to_string(e.path()).unwrap_or_default();
+            assert!(!log.contains("panicked"), "{}:\n{log}", e.path().display());
+        }
+    }
+    let tx = service_summary(&v, "transmitter");
+    assert!(tx["failsafe_entries"].as_u64().unwrap() >= 1, "{tx}");
+    let vs = run_summary(&v);
+    for s in vs["services"].as_array().unwrap() {
+        assert_eq!(s["restarts"], 0, "{s}");
+    }
+    // the commands crossed, counted: what the ground sent is what the vehicle accounted for
+    let (gb, vb) = (
+        service_summary(&g, "bridge-ground"),
+        service_summary(&v, "bridge-vehicle"),
+    );
+    let sent = gb["sent"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .find(|t| t["topic"] == "command")
+        .unwrap()["sent"]
+        .as_u64()
+        .unwrap();
+    assert_accounted(sent, received(&vb, "command"), "the commands");
 }

@@ -798,10 +798,20 @@ fn markdown(r: &Report) -> String {
     s.push_str("\nbridge / raw Zenoh (goal ≤ 1.10 at p50):\n\n");
     for x in &r.rates {
         s.push_str(&format!(
-            "- {} Hz: p50 {:.2}×, p99 {:.2}×\n",
-            x.rate_hz, x.leg_ratio_p50, x.leg_ratio_p99
+            "- {} Hz: p50 {:.2}×, p99 {:.2}× (to its Zenoh callback: p50 {:.2}×, p99 {:.2}×)\n",
+            x.rate_hz,
+            x.leg_ratio_p50,
+            x.leg_ratio_p99,
+            x.bridge.arrival_p50_us / x.raw_zenoh.arrival_p50_us,
+            x.bridge.arrival_p99_us / x.raw_zenoh.arrival_p99_us
         ));
     }
+    s.push_str(
+        "\nThe difference between the two columns is the publish into the ground's world: \
+         the loan, the copy, the send and the notification that wakes the subscriber's \
+         process, which on a machine of few cores can preempt the bridge's thread before \
+         its stamp.\n",
+    );
     s.push_str(
         "\n## Service to service (µs)\n\n\
          From a publish into the vehicle's iceoryx2 world to its take from the ground's, both \

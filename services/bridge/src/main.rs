@@ -26,7 +26,10 @@ use std::time::Duration;
 use anyhow::anyhow;
 use dualcam_bridge::wire::{self, Carried, Header, Kind};
 use dualcam_bridge::zenoh_config;
-use dualcam_ipc::{BlobList, Heartbeat, HostRequest, HostStatus, Trigger};
+use dualcam_ipc::{
+    Actuation, BlobList, ControlCommand, Heartbeat, HostRequest, HostStatus, PlantState,
+    PoseEstimate, Trigger,
+};
 use dualcam_runtime::clocksync::{ClockSync, Estimate, Probe, SyncConfig};
 use dualcam_runtime::link::{Link, LinkConfig, LinkCounts, Verdict};
 use dualcam_runtime::service::{Direction, Event, PortDecl, Ports, Service};
@@ -64,11 +67,11 @@ fn parse_route(s: &str) -> Result<Route, String> {
 
 fn qos_of(kind: Kind) -> Qos {
     match kind {
-        Kind::Blobs => Qos::STREAM,
+        Kind::Blobs | Kind::Pose | Kind::Actuation | Kind::Plant => Qos::STREAM,
         Kind::Heartbeat => Qos::HEARTBEAT,
         Kind::Trigger => Qos::TRIGGER,
-        // as the supervisors open them
-        Kind::Status | Kind::Request => Qos::MULTI,
+        // as the supervisors and the controllers open them
+        Kind::Status | Kind::Request | Kind::Command => Qos::MULTI,
     }
 }
 
@@ -96,6 +99,22 @@ macro_rules! by_kind {
                 type $t = HostRequest;
                 $body
             }
+            Kind::Command => {
+                type $t = ControlCommand;
+                $body
+            }
+            Kind::Pose => {
+                type $t = PoseEstimate;
+                $body
+            }
+            Kind::Actuation => {
+                type $t = Actuation;
+                $body
+            }
+            Kind::Plant => {
+                type $t = PlantState;
+                $body
+            }
         }
     };
 }
@@ -118,7 +137,8 @@ struct BridgeArgs {
     /// Zenoh endpoints to connect to (retried until the peer is there).
     #[arg(long)]
     connect: Vec<String>,
-    /// A topic of this host sent to the peer, KIND:TOPIC (kinds: blobs, heartbeat, trigger, status, request).
+    /// A topic of this host sent to the peer, KIND:TOPIC (kinds: blobs, heartbeat, trigger,
+    /// status, request, command, pose, actuation, plant).
     #[arg(long = "send", value_parser = parse_route)]
     send: Vec<Route>,
     /// A topic of the peer published here, KIND:TOPIC.

@@ -8,7 +8,10 @@
 //!
 //! Pure: no I/O, unit-tested.
 
-use dualcam_ipc::{BlobList, Heartbeat, HostRequest, HostStatus, Trace, Trigger};
+use dualcam_ipc::{
+    Actuation, BlobList, ControlCommand, Heartbeat, HostRequest, HostStatus, PlantState,
+    PoseEstimate, Trace, Trigger,
+};
 use serde::{Serialize, de::DeserializeOwned};
 
 /// The first four bytes of every message.
@@ -32,6 +35,15 @@ pub enum Kind {
     Status,
     /// A request to the other host's supervisor ([`HostRequest`]).
     Request,
+    /// A controller's command ([`ControlCommand`]: a flight controller's link on the other
+    /// host).
+    Command,
+    /// A pose estimate ([`PoseEstimate`]).
+    Pose,
+    /// What a transmitter sent ([`Actuation`]: `transmitted`, `actuation`).
+    Actuation,
+    /// The simulated plant's truth ([`PlantState`]).
+    Plant,
 }
 
 impl Kind {
@@ -42,6 +54,10 @@ impl Kind {
             Kind::Trigger => 3,
             Kind::Status => 4,
             Kind::Request => 5,
+            Kind::Command => 6,
+            Kind::Pose => 7,
+            Kind::Actuation => 8,
+            Kind::Plant => 9,
         }
     }
     fn from_code(c: u8) -> Option<Self> {
@@ -51,6 +67,10 @@ impl Kind {
             3 => Some(Kind::Trigger),
             4 => Some(Kind::Status),
             5 => Some(Kind::Request),
+            6 => Some(Kind::Command),
+            7 => Some(Kind::Pose),
+            8 => Some(Kind::Actuation),
+            9 => Some(Kind::Plant),
             _ => None,
         }
     }
@@ -62,15 +82,23 @@ impl Kind {
             Kind::Trigger => "trigger",
             Kind::Status => "status",
             Kind::Request => "request",
+            Kind::Command => "command",
+            Kind::Pose => "pose",
+            Kind::Actuation => "actuation",
+            Kind::Plant => "plant",
         }
     }
     /// Every kind, in code order.
-    pub const ALL: [Kind; 5] = [
+    pub const ALL: [Kind; 9] = [
         Kind::Blobs,
         Kind::Heartbeat,
         Kind::Trigger,
         Kind::Status,
         Kind::Request,
+        Kind::Command,
+        Kind::Pose,
+        Kind::Actuation,
+        Kind::Plant,
     ];
     /// Parses [`Kind::as_str`].
     pub fn parse(s: &str) -> Result<Self, String> {
@@ -137,13 +165,6 @@ fn map_trace(t: &mut Trace, f: &dyn Fn(u64) -> u64) {
     }
 }
 
-impl Carried for BlobList {
-    const KIND: Kind = Kind::Blobs;
-    fn map_stamps(&mut self, f: &dyn Fn(u64) -> u64) {
-        map_trace(&mut self.trace, f);
-    }
-}
-
 impl Carried for Heartbeat {
     const KIND: Kind = Kind::Heartbeat;
     fn map_stamps(&mut self, f: &dyn Fn(u64) -> u64) {
@@ -167,6 +188,27 @@ impl Carried for HostStatus {
 
 impl Carried for HostRequest {
     const KIND: Kind = Kind::Request;
+    fn map_stamps(&mut self, f: &dyn Fn(u64) -> u64) {
+        self.stamp_ns = f(self.stamp_ns);
+    }
+}
+
+/// A type whose only stamps are its [`Trace`]'s.
+macro_rules! carried_with_trace {
+    ($($t:ty => $kind:ident),* $(,)?) => {$(
+        impl Carried for $t {
+            const KIND: Kind = Kind::$kind;
+            fn map_stamps(&mut self, f: &dyn Fn(u64) -> u64) {
+                map_trace(&mut self.trace, f);
+            }
+        }
+    )*};
+}
+
+carried_with_trace!(BlobList => Blobs, ControlCommand => Command, PoseEstimate => Pose, Actuation => Actuation);
+
+impl Carried for PlantState {
+    const KIND: Kind = Kind::Plant;
     fn map_stamps(&mut self, f: &dyn Fn(u64) -> u64) {
         self.stamp_ns = f(self.stamp_ns);
     }
