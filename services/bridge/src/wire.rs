@@ -344,8 +344,8 @@ mod tests {
         bad[0] = b'X';
         assert!(matches!(decode::<BlobList>(&bad), Err(WireError::Magic(_))));
         let mut bad = good.clone();
-        bad[4] = 9;
-        assert_eq!(decode::<BlobList>(&bad), Err(WireError::Kind(9)));
+        bad[4] = 200;
+        assert_eq!(decode::<BlobList>(&bad), Err(WireError::Kind(200)));
         assert!(matches!(
             decode::<Heartbeat>(&good),
             Err(WireError::WrongKind { .. })
