@@ -729,3 +729,185 @@ fn with_the_flight_controller_on_board_a_cut_link_fails_safe_and_the_flight_resu
         .unwrap();
     assert_accounted(sent, received(&vb, "command"), "the commands");
 }
+
+/// The test pattern of frame `seq`: every row a shade of its own, moved by the seq.
+fn frame_byte(seq: u64, i: usize) -> u8 {
+    (seq as usize + i / 1280 + (i % 1280) / 160) as u8
+}
+
+#[test]
+fn frames_cross_only_when_asked_decimated_compressed_and_whole() {
+    // SAFETY: geteuid has no preconditions.
+    if unsafe { libc::geteuid() } != 0 {
+        eprintln!("skipped: network namespaces need root");
+        return;
+    }
+    let _heavy = crate::util::heavy();
+    let prefix = format!("m{}", std::process::id() % 100_000);
+    let up = netns(&["up", "--prefix", &prefix]);
+    if up.status.code() == Some(1) {
+        eprintln!("skipped: {}", String::from_utf8_lossy(&up.stderr).trim());
+        return;
+    }
+    let _pair = Pair(prefix.clone());
+    let vehicle = TestWorld::new("mveh");
+    let ground = TestWorld::new("mgnd");
+    let mut vb = bridge(
+        &prefix,
+        "vehicle",
+        &vehicle,
+        &[
+            "--host",
+            "vehicle",
+            "--peer",
+            "ground",
+            "--listen",
+            "tcp/10.213.0.2:7447",
+            "--send",
+            "frames:frames/onboard",
+            "--frame-every",
+            "2",
+            "--same-clock",
+        ],
+    );
+    let vnode = NodeBuilder::new()
+        .config(&vehicle.ipc.config().unwrap())
+        .create::<ipc::Service>()
+        .unwrap();
+    let publisher = dualcam_runtime::open_publisher::<dualcam_ipc::Frame>(
+        &vnode,
+        &vehicle.ipc.deployment,
+        "frames/onboard",
+        Qos::FRAMES,
+    )
+    .unwrap();
+    let mut seq = 0u64;
+    let send = |seq: &mut u64| {
+        let s = *seq;
+        *seq += 1;
+        // SAFETY: every field is written below.
+        unsafe {
+            publisher.send_in_place(|m| {
+                let p = m.as_mut_ptr();
+                (*p).camera = 1;
+                (*p).pixel_format = dualcam_ipc::PIXEL_FORMAT_YUYV;
+                (*p).width = 640;
+                (*p).height = 480;
+                (*p).stride = 1280;
+                (*p).len = 1280 * 480;
+                (*p).trace = Trace::new(s, now_ns());
+                (*p).sim_time_ns = 0;
+                (*p).head = Default::default();
+                let data = &mut *std::ptr::addr_of_mut!((*p).data);
+                for (i, b) in data.iter_mut().enumerate() {
+                    *b = frame_byte(s, i);
+                }
+            })
+        }
+        .unwrap();
+        std::thread::sleep(Duration::from_millis(33));
+    };
+    // nobody on the ground asks: nothing is sent
+    for _ in 0..30 {
+        send(&mut seq);
+    }
+    let unasked_until = seq;
+    let mut gb = bridge(
+        &prefix,
+        "ground",
+        &ground,
+        &[
+            "--host",
+            "ground",
+            "--peer",
+            "vehicle",
+            "--connect",
+            "tcp/10.213.0.2:7447",
+            "--receive",
+            "frames:frames/onboard",
+            "--same-clock",
+        ],
+    );
+    let gnode = NodeBuilder::new()
+        .config(&ground.ipc.config().unwrap())
+        .create::<ipc::Service>()
+        .unwrap();
+    let subscriber = dualcam_runtime::open_subscriber::<dualcam_ipc::Frame>(
+        &gnode,
+        &ground.ipc.deployment,
+        "frames/onboard",
+        Qos::FRAMES,
+        None,
+    )
+    .unwrap();
+    let mut got: Vec<u64> = Vec::new();
+    let mut bad = Vec::new();
+    let mut take = |got: &mut Vec<u64>| {
+        subscriber.drain(|f| {
+            let s = f.trace.seq;
+            if f.len != 1280 * 480
+                || f.pixels()
+                    .iter()
+                    .enumerate()
+                    .any(|(i, b)| *b != frame_byte(s, i))
+            {
+                bad.push(s);
+            }
+            got.push(s);
+        })
+    };
+    let start = Instant::now();
+    while got.is_empty() && start.elapsed() < Duration::from_secs(20) {
+        send(&mut seq);
+        take(&mut got);
+    }
+    assert!(
+        !got.is_empty(),
+        "no frame crossed:\n{}{}",
+        vehicle.logs(),
+        ground.logs()
+    );
+    for _ in 0..60 {
+        send(&mut seq);
+        take(&mut got);
+    }
+    std::thread::sleep(Duration::from_millis(300));
+    take(&mut got);
+    vb.stop(Duration::from_secs(5));
+    gb.stop(Duration::from_secs(5));
+    assert!(bad.is_empty(), "frames {bad:?} arrived with other pixels");
+    // every other frame, in order, none before the ground asked
+    assert!(got.iter().all(|s| *s >= unasked_until), "{got:?}");
+    assert!(got.windows(2).all(|w| w[1] - w[0] == 2), "{got:?}");
+    assert!(
+        got.len() >= 25,
+        "{} frames of 60 offered at every other",
+        got.len()
+    );
+    let v = summary(&vehicle);
+    let g = summary(&ground);
+    let sent = &v["sent"][0];
+    let n = |x: &serde_json::Value, k: &str| x[k].as_u64().unwrap();
+    assert!(n(sent, "unasked") >= 14, "{v}");
+    // the frames published before the bridge had subscribed are not offered to it
+    let offered = n(sent, "offered");
+    assert!(
+        offered <= seq && offered + 15 >= seq,
+        "{seq} published: {v}"
+    );
+    assert_eq!(n(sent, "decimated"), offered / 2, "{v}");
+    assert_eq!(
+        n(sent, "offered"),
+        n(sent, "decimated") + n(sent, "unasked") + n(sent, "sent") + n(sent, "failed"),
+        "{v}"
+    );
+    // compressed: the pattern's 614 KB frames travel in a fraction of that
+    assert!(n(sent, "bytes") < n(sent, "sent") * 1280 * 480 / 4, "{v}");
+    let r = &g["received"][0];
+    assert_accounted(n(sent, "sent"), r, "the frames");
+    assert!(got.len() as u64 <= n(r, "delivered"), "{g}");
+    eprintln!(
+        "frames: {} of {seq} offered reached the ground; {v}\n{g}",
+        got.len()
+    );
+}

@@ -27,7 +27,7 @@ use anyhow::anyhow;
 use dualcam_bridge::wire::{self, Carried, Header, Kind};
 use dualcam_bridge::zenoh_config;
 use dualcam_ipc::{
-    Actuation, BlobList, ControlCommand, Heartbeat, HostRequest, HostStatus, PlantState,
+    Actuation, BlobList, ControlCommand, Frame, Heartbeat, HostRequest, HostStatus, PlantState,
     PoseEstimate, Trigger,
 };
 use dualcam_runtime::clocksync::{ClockSync, Estimate, Probe, SyncConfig};
@@ -70,6 +70,7 @@ fn qos_of(kind: Kind) -> Qos {
         Kind::Blobs | Kind::Pose | Kind::Actuation | Kind::Plant => Qos::STREAM,
         Kind::Heartbeat => Qos::HEARTBEAT,
         Kind::Trigger => Qos::TRIGGER,
+        Kind::Frames => Qos::FRAMES,
         // as the supervisors and the controllers open them
         Kind::Status | Kind::Request | Kind::Command => Qos::MULTI,
     }
@@ -115,6 +116,10 @@ macro_rules! by_kind {
                 type $t = PlantState;
                 $body
             }
+            Kind::Frames => {
+                type $t = Frame;
+                $body
+            }
         }
     };
 }
@@ -138,7 +143,7 @@ struct BridgeArgs {
     #[arg(long)]
     connect: Vec<String>,
     /// A topic of this host sent to the peer, KIND:TOPIC (kinds: blobs, heartbeat, trigger,
-    /// status, request, command, pose, actuation, plant).
+    /// status, request, command, pose, actuation, plant, frames).
     #[arg(long = "send", value_parser = parse_route)]
     send: Vec<Route>,
     /// A topic of the peer published here, KIND:TOPIC.
@@ -154,6 +159,12 @@ struct BridgeArgs {
     /// stale: after a cut, the link's backlog is of no use to a latest-wins topic, ms.
     #[arg(long, default_value_t = 200, value_parser = clap::value_parser!(u64).range(1..=60_000))]
     max_age_ms: u64,
+    /// Frames: send every N-th (3: 10 Hz of a 30 Hz camera).
+    #[arg(long, default_value_t = 3, value_parser = clap::value_parser!(u64).range(1..=1000))]
+    frame_every: u64,
+    /// Frames: the zstd level of their pixels (1 fastest … 19).
+    #[arg(long, default_value_t = 1, value_parser = clap::value_parser!(i32).range(1..=19))]
+    frame_level: i32,
     /// Both hosts read one CLOCK_MONOTONIC (network namespaces or containers of one
     /// machine): stamps pass unconverted. The probes still run and report their estimate.
     #[arg(long)]
@@ -198,27 +209,86 @@ trait Outbound {
     fn forward(&self, index: usize, bridge: &mut Bridge) -> u64;
 }
 
-impl<T: Carried + ZeroCopySend> Outbound for EventSubscriber<T> {
+/// Puts every waiting value of `sub` on Zenoh as `--send` topic `index`; returns how many.
+fn forward_carried<T: Carried + ZeroCopySend>(
+    sub: &EventSubscriber<T>,
+    index: usize,
+    bridge: &mut Bridge,
+) -> u64 {
+    let (mut got, mut echoes) = (Vec::new(), 0);
+    let me = std::process::id();
+    // what this bridge delivered into the world is the peer's: never sent back (a topic
+    // carried both ways would otherwise bounce between the bridges for ever)
+    sub.drain_from(|origin, v| {
+        if origin.pid == Some(me) {
+            echoes += 1;
+        } else {
+            got.push(*v);
+        }
+    });
+    bridge.publishers[index].1.echoes += echoes;
+    for v in &got {
+        bridge.put(index, *v);
+    }
+    got.len() as u64
+}
+
+/// The ports of the kinds that are [`Carried`] values (a frame is carried its own way).
+macro_rules! carried_ports {
+    ($($t:ty),* $(,)?) => {$(
+        impl Outbound for EventSubscriber<$t> {
+            fn input(&self) -> &dyn Input {
+                self
+            }
+            fn forward(&self, index: usize, bridge: &mut Bridge) -> u64 {
+                forward_carried(self, index, bridge)
+            }
+        }
+
+        impl Inbound for EventPublisher<$t, ipc_threadsafe::Service> {
+            fn deliver(
+                &self,
+                bytes: &[u8],
+                at: u64,
+                estimate: Option<Estimate>,
+                max_age: u64,
+                t: &mut Rx,
+            ) -> Result<(), Refused> {
+                deliver_carried(self, bytes, at, estimate, max_age, t)
+            }
+        }
+    )*};
+}
+
+carried_ports!(
+    BlobList,
+    Heartbeat,
+    Trigger,
+    HostStatus,
+    HostRequest,
+    ControlCommand,
+    PoseEstimate,
+    Actuation,
+    PlantState,
+);
+
+impl Outbound for EventSubscriber<Frame> {
     fn input(&self) -> &dyn Input {
         self
     }
     fn forward(&self, index: usize, bridge: &mut Bridge) -> u64 {
-        let (mut got, mut echoes) = (Vec::new(), 0);
         let me = std::process::id();
-        // what this bridge delivered into the world is the peer's: never sent back (a topic
-        // carried both ways would otherwise bounce between the bridges for ever)
-        self.drain_from(|origin, v| {
+        let mut n = 0;
+        // a frame is read where it lies in shared memory, never copied out whole
+        self.drain_from(|origin, f| {
             if origin.pid == Some(me) {
-                echoes += 1;
+                bridge.publishers[index].1.echoes += 1;
             } else {
-                got.push(*v);
+                bridge.put_frame(index, f);
+                n += 1;
             }
         });
-        bridge.publishers[index].1.echoes += echoes;
-        for v in &got {
-            bridge.put(index, *v);
-        }
-        got.len() as u64
+        n
     }
 }
 
@@ -308,6 +378,14 @@ struct Sent {
     failed: u64,
     /// The peer's messages this bridge had delivered into its world, not sent back.
     echoes: u64,
+    /// Bytes put on Zenoh (headers included).
+    bytes: u64,
+    /// Frames: taken from this host's world.
+    offered: u64,
+    /// Frames: left out by `--frame-every`.
+    decimated: u64,
+    /// Frames: not sent, nobody on the peer subscribed.
+    unasked: u64,
 }
 
 /// The clock's part of the summary.
@@ -393,20 +471,64 @@ impl Bridge {
         if off != 0 {
             value.map_stamps(&|s| shift(s, off));
         }
-        let session = self.session_id;
-        let (publisher, stats, seq) = &mut self.publishers[index];
+        let h = self.next_header(index, T::KIND);
+        self.send_bytes(index, wire::encode(&h, &value));
+    }
+
+    /// Puts `frame` on Zenoh as `--send` topic `index`: every `--frame-every`-th, and only
+    /// while the peer subscribes to it (frames cross when asked for, never by default).
+    fn put_frame(&mut self, index: usize, frame: &Frame) {
+        let (publisher, stats, _) = &mut self.publishers[index];
+        stats.offered += 1;
+        if (stats.offered - 1) % self.a.frame_every != 0 {
+            stats.decimated += 1;
+            return;
+        }
+        let asked = publisher
+            .matching_status()
+            .wait()
+            .is_ok_and(|m| m.matching());
+        if !asked {
+            stats.unasked += 1;
+            return;
+        }
+        let off = self.offset();
+        let mut trace = frame.trace;
+        wire::map_trace(&mut trace, &|s| shift(s, off));
+        let h = self.next_header(index, Kind::Frames);
+        let bytes = wire::encode_frame(&h, frame, trace, self.a.frame_level);
+        self.send_bytes(index, bytes);
+    }
+
+    /// The header of `--send` topic `index`'s next message.
+    fn next_header(&mut self, index: usize, kind: Kind) -> Header {
+        let off = self.offset();
+        let seq = &mut self.publishers[index].2;
         let h = Header {
-            kind: T::KIND,
-            session,
+            kind,
+            session: self.session_id,
             seq: *seq,
             sent_ns: shift(now_ns(), off),
         };
         *seq += 1;
-        let sent = wire::encode(&h, &value)
-            .map_err(|e| e.to_string())
-            .and_then(|bytes| publisher.put(bytes).wait().map_err(|e| e.to_string()));
+        h
+    }
+
+    fn send_bytes(&mut self, index: usize, bytes: Result<Vec<u8>, wire::WireError>) {
+        let (publisher, stats, _) = &mut self.publishers[index];
+        let sent = bytes.map_err(|e| e.to_string()).and_then(|bytes| {
+            let n = bytes.len() as u64;
+            publisher
+                .put(bytes)
+                .wait()
+                .map(|()| n)
+                .map_err(|e| e.to_string())
+        });
         match sent {
-            Ok(()) => stats.sent += 1,
+            Ok(n) => {
+                stats.sent += 1;
+                stats.bytes += n;
+            }
             Err(_) => stats.failed += 1,
         }
     }
@@ -492,6 +614,10 @@ impl Service for Bridge {
                     sent: 0,
                     failed: 0,
                     echoes: 0,
+                    bytes: 0,
+                    offered: 0,
+                    decimated: 0,
+                    unasked: 0,
                 },
                 0,
             ));
@@ -734,7 +860,55 @@ enum Refused {
     Publish(RuntimeError),
 }
 
-impl<T: Carried + ZeroCopySend> Inbound for EventPublisher<T, ipc_threadsafe::Service> {
+/// The estimate to convert message `h`'s stamps with, when it is to be published: the
+/// link's verdict is to deliver it, the clock is known, and it is not older than `max_age`
+/// ns on arrival; each refusal is counted.
+fn admit(
+    h: &Header,
+    at: u64,
+    estimate: Option<Estimate>,
+    max_age: u64,
+    t: &mut Rx,
+) -> Option<Estimate> {
+    let (verdict, _) = t.link.receive(h.session, h.seq, at);
+    if verdict != Verdict::Deliver {
+        return None;
+    }
+    let Some(e) = estimate else {
+        t.no_clock += 1;
+        return None;
+    };
+    let age = at.saturating_sub(e.to_local(h.sent_ns));
+    let _ = t.latency.record(age.max(1));
+    if age > max_age {
+        t.stale += 1;
+        return None;
+    }
+    Some(e)
+}
+
+/// Decodes one message, applies the link's verdict, converts its stamps and publishes it
+/// unless it is older than `max_age` ns.
+fn deliver_carried<T: Carried + ZeroCopySend>(
+    out: &EventPublisher<T, ipc_threadsafe::Service>,
+    bytes: &[u8],
+    at: u64,
+    estimate: Option<Estimate>,
+    max_age: u64,
+    t: &mut Rx,
+) -> Result<(), Refused> {
+    let (h, mut value) = wire::decode::<T>(bytes).map_err(Refused::Wire)?;
+    let Some(e) = admit(&h, at, estimate, max_age, t) else {
+        return Ok(());
+    };
+    value.map_stamps(&|s| e.to_local(s));
+    out.send_copy(value).map_err(Refused::Publish)?;
+    let through = now_ns().saturating_sub(e.to_local(h.sent_ns));
+    let _ = t.through.record(through.max(1));
+    Ok(())
+}
+
+impl Inbound for EventPublisher<Frame, ipc_threadsafe::Service> {
     fn deliver(
         &self,
         bytes: &[u8],
@@ -743,25 +917,42 @@ impl<T: Carried + ZeroCopySend> Inbound for EventPublisher<T, ipc_threadsafe::Se
         max_age: u64,
         t: &mut Rx,
     ) -> Result<(), Refused> {
-        let (h, mut value) = wire::decode::<T>(bytes).map_err(Refused::Wire)?;
-        let (verdict, _) = t.link.receive(h.session, h.seq, at);
-        if verdict != Verdict::Deliver {
-            return Ok(());
+        let (h, _) = wire::header(bytes).map_err(Refused::Wire)?;
+        if h.kind != Kind::Frames {
+            return Err(Refused::Wire(wire::WireError::WrongKind {
+                got: h.kind.as_str(),
+                want: Kind::Frames.as_str(),
+            }));
         }
-        let Some(e) = estimate else {
-            t.no_clock += 1;
+        let Some(e) = admit(&h, at, estimate, max_age, t) else {
             return Ok(());
         };
-        value.map_stamps(&|s| e.to_local(s));
-        let age = at.saturating_sub(e.to_local(h.sent_ns));
-        let _ = t.latency.record(age.max(1));
-        if age > max_age {
-            t.stale += 1;
-            return Ok(());
+        // decompressed straight into the loaned sample
+        let mut refused = None;
+        // SAFETY: the sample is sent only when decode_frame succeeded, and it writes every
+        // field then.
+        let sent = unsafe {
+            self.send_in_place_if(|m| match wire::decode_frame(bytes, m) {
+                Ok(_) => {
+                    // decode_frame initialised the whole frame (the block's SAFETY)
+                    let f = m.assume_init_mut();
+                    wire::map_trace(&mut f.trace, &|s| e.to_local(s));
+                    true
+                }
+                Err(err) => {
+                    refused = Some(err);
+                    false
+                }
+            })
         }
-        self.send_copy(value).map_err(Refused::Publish)?;
-        let through = now_ns().saturating_sub(e.to_local(h.sent_ns));
-        let _ = t.through.record(through.max(1));
+        .map_err(Refused::Publish)?;
+        if let Some(err) = refused {
+            return Err(Refused::Wire(err));
+        }
+        if sent {
+            let through = now_ns().saturating_sub(e.to_local(h.sent_ns));
+            let _ = t.through.record(through.max(1));
+        }
         Ok(())
     }
 }
@@ -785,7 +976,7 @@ mod tests {
         );
         for bad in [
             "blobs",
-            "frames:frames/ground",
+            "video:frames/ground",
             "nothing:x",
             "blobs:",
             "blobs:a/*",

@@ -9,8 +9,8 @@
 //! Pure: no I/O, unit-tested.
 
 use dualcam_ipc::{
-    Actuation, BlobList, ControlCommand, Heartbeat, HostRequest, HostStatus, PlantState,
-    PoseEstimate, Trace, Trigger,
+    Actuation, BlobList, ControlCommand, FRAME_MAX_BYTES, Frame, HeadAngles, Heartbeat,
+    HostRequest, HostStatus, PlantState, PoseEstimate, Trace, Trigger,
 };
 use serde::{Serialize, de::DeserializeOwned};
 
@@ -18,8 +18,9 @@ use serde::{Serialize, de::DeserializeOwned};
 pub const MAGIC: [u8; 4] = *b"DCB1";
 /// Bytes of the header.
 pub const HEADER_BYTES: usize = 32;
-/// The largest payload accepted (a blob list is about 1 KB in postcard).
-pub const MAX_PAYLOAD: usize = 64 * 1024;
+/// The largest payload accepted (a blob list is about 1 KB in postcard; a compressed frame
+/// at most its raw size and zstd's bound).
+pub const MAX_PAYLOAD: usize = FRAME_MAX_BYTES + 64 * 1024;
 
 /// What a message carries.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Hash, PartialOrd, Ord)]
@@ -44,6 +45,9 @@ pub enum Kind {
     Actuation,
     /// The simulated plant's truth ([`PlantState`]).
     Plant,
+    /// A camera's frame ([`Frame`]): its fields in postcard, its pixels zstd-compressed
+    /// ([`encode_frame`]); sent only while the peer subscribes, every `--frame-every`-th.
+    Frames,
 }
 
 impl Kind {
@@ -58,6 +62,7 @@ impl Kind {
             Kind::Pose => 7,
             Kind::Actuation => 8,
             Kind::Plant => 9,
+            Kind::Frames => 10,
         }
     }
     fn from_code(c: u8) -> Option<Self> {
@@ -71,6 +76,7 @@ impl Kind {
             7 => Some(Kind::Pose),
             8 => Some(Kind::Actuation),
             9 => Some(Kind::Plant),
+            10 => Some(Kind::Frames),
             _ => None,
         }
     }
@@ -86,10 +92,11 @@ impl Kind {
             Kind::Pose => "pose",
             Kind::Actuation => "actuation",
             Kind::Plant => "plant",
+            Kind::Frames => "frames",
         }
     }
     /// Every kind, in code order.
-    pub const ALL: [Kind; 9] = [
+    pub const ALL: [Kind; 10] = [
         Kind::Blobs,
         Kind::Heartbeat,
         Kind::Trigger,
@@ -99,6 +106,7 @@ impl Kind {
         Kind::Pose,
         Kind::Actuation,
         Kind::Plant,
+        Kind::Frames,
     ];
     /// Parses [`Kind::as_str`].
     pub fn parse(s: &str) -> Result<Self, String> {
@@ -152,7 +160,8 @@ pub trait Carried: Serialize + DeserializeOwned + Copy + std::fmt::Debug + 'stat
     fn map_stamps(&mut self, f: &dyn Fn(u64) -> u64);
 }
 
-fn map_trace(t: &mut Trace, f: &dyn Fn(u64) -> u64) {
+/// Applies `f` to every stamp of `t`.
+pub fn map_trace(t: &mut Trace, f: &dyn Fn(u64) -> u64) {
     for s in [
         &mut t.capture_ns,
         &mut t.publish_ns,
@@ -276,6 +285,126 @@ pub fn decode<T: Carried>(bytes: &[u8]) -> Result<(Header, T), WireError> {
     Ok((h, value))
 }
 
+/// A frame's fields but its pixels, as they travel.
+#[derive(Debug, Clone, Copy, PartialEq, Serialize, serde::Deserialize)]
+struct FrameMeta {
+    camera: u8,
+    pixel_format: u32,
+    width: u32,
+    height: u32,
+    stride: u32,
+    len: u32,
+    trace: Trace,
+    sim_time_ns: u64,
+    head: HeadAngles,
+}
+
+/// The bytes of `frame` with header `h` (kind [`Kind::Frames`]): its fields in postcard, a
+/// u32 of their length before them, then its used pixels compressed by zstd at `level`.
+/// `trace` is sent in place of the frame's own (its stamps shifted by a test's offset).
+pub fn encode_frame(
+    h: &Header,
+    frame: &Frame,
+    trace: Trace,
+    level: i32,
+) -> Result<Vec<u8>, WireError> {
+    let meta = FrameMeta {
+        camera: frame.camera,
+        pixel_format: frame.pixel_format,
+        width: frame.width,
+        height: frame.height,
+        stride: frame.stride,
+        len: frame.len,
+        trace,
+        sim_time_ns: frame.sim_time_ns,
+        head: frame.head,
+    };
+    let meta = postcard::to_allocvec(&meta).map_err(|e| WireError::Payload(e.to_string()))?;
+    let pixels = zstd::bulk::compress(frame.pixels(), level)
+        .map_err(|e| WireError::Payload(format!("compressing the pixels: {e}")))?;
+    let mut out = Vec::with_capacity(HEADER_BYTES + 4 + meta.len() + pixels.len());
+    out.extend_from_slice(&MAGIC);
+    out.push(Kind::Frames.code());
+    out.extend_from_slice(&[0; 3]);
+    out.extend_from_slice(&h.session.to_le_bytes());
+    out.extend_from_slice(&h.seq.to_le_bytes());
+    out.extend_from_slice(&h.sent_ns.to_le_bytes());
+    out.extend_from_slice(&(meta.len() as u32).to_le_bytes());
+    out.extend_from_slice(&meta);
+    out.extend_from_slice(&pixels);
+    if out.len() - HEADER_BYTES > MAX_PAYLOAD {
+        return Err(WireError::TooLarge(out.len() - HEADER_BYTES));
+    }
+    Ok(out)
+}
+
+/// Decodes [`encode_frame`]'s bytes into `frame` in place (a loaned sample): every field is
+/// written, the pixels past `len` zeroed. The peer's claims are checked: the geometry fits
+/// the frame, `len` is `stride × height`, and the pixels decompress to exactly `len` bytes.
+/// On an error `frame` may be partly written and must not be sent.
+pub fn decode_frame(
+    bytes: &[u8],
+    frame: &mut std::mem::MaybeUninit<Frame>,
+) -> Result<Header, WireError> {
+    let (h, payload) = header(bytes)?;
+    if h.kind != Kind::Frames {
+        return Err(WireError::WrongKind {
+            got: h.kind.as_str(),
+            want: Kind::Frames.as_str(),
+        });
+    }
+    if payload.len() < 4 {
+        return Err(WireError::Payload("no frame fields".into()));
+    }
+    let n = u32::from_le_bytes(payload[..4].try_into().expect("4 bytes")) as usize;
+    let rest = &payload[4..];
+    if n > rest.len() {
+        return Err(WireError::Payload(format!(
+            "frame fields of {n} bytes in {} left",
+            rest.len()
+        )));
+    }
+    let meta: FrameMeta =
+        postcard::from_bytes(&rest[..n]).map_err(|e| WireError::Payload(e.to_string()))?;
+    let len = meta.len as usize;
+    if meta.width > dualcam_ipc::FRAME_WIDTH
+        || meta.height > dualcam_ipc::FRAME_HEIGHT
+        || len > FRAME_MAX_BYTES
+        || u64::from(meta.stride) * u64::from(meta.height) != len as u64
+        || meta.stride < meta.width
+    {
+        return Err(WireError::Payload(format!(
+            "a {}×{} frame of stride {} and {len} bytes does not fit a {}-byte frame",
+            meta.width, meta.height, meta.stride, FRAME_MAX_BYTES
+        )));
+    }
+    let p = frame.as_mut_ptr();
+    // SAFETY: every field is written through raw pointers before any reference to the frame
+    // is made; `data` is zeroed whole first, so the slice made of it is initialised bytes.
+    let data: &mut [u8; FRAME_MAX_BYTES] = unsafe {
+        std::ptr::addr_of_mut!((*p).camera).write(meta.camera);
+        std::ptr::addr_of_mut!((*p).pixel_format).write(meta.pixel_format);
+        std::ptr::addr_of_mut!((*p).width).write(meta.width);
+        std::ptr::addr_of_mut!((*p).height).write(meta.height);
+        std::ptr::addr_of_mut!((*p).stride).write(meta.stride);
+        std::ptr::addr_of_mut!((*p).len).write(meta.len);
+        std::ptr::addr_of_mut!((*p).trace).write(meta.trace);
+        std::ptr::addr_of_mut!((*p).sim_time_ns).write(meta.sim_time_ns);
+        std::ptr::addr_of_mut!((*p).head).write(meta.head);
+        let data = std::ptr::addr_of_mut!((*p).data);
+        data.cast::<u8>().write_bytes(0, FRAME_MAX_BYTES);
+        &mut *data
+    };
+    let got = zstd::bulk::decompress_to_buffer(&rest[n..], &mut data[..len])
+        .map_err(|e| WireError::Payload(format!("the pixels do not decompress: {e}")))?;
+    if got != len {
+        return Err(WireError::Payload(format!(
+            "the pixels decompress to {got} bytes, not the {len} the frame says"
+        )));
+    }
+    Ok(h)
+}
+
 /// A clock probe's answer: when the probe arrived and when the answer left, in the
 /// answering host's clock.
 pub fn encode_answer(t2: u64, t3: u64) -> Vec<u8> {
@@ -396,7 +525,7 @@ mod tests {
     #[test]
     fn kinds_parse_and_the_answer_round_trips() {
         assert_eq!(Kind::parse("blobs"), Ok(Kind::Blobs));
-        assert!(Kind::parse("frames").unwrap_err().contains("frames"));
+        assert!(Kind::parse("video").unwrap_err().contains("video"));
         for k in Kind::ALL {
             assert_eq!(Kind::parse(k.as_str()), Ok(k));
             assert_eq!(Kind::from_code(k.code()), Some(k));
@@ -415,5 +544,83 @@ mod tests {
         let (_, back) = decode::<Trigger>(&encode(&h, &t).unwrap()).unwrap();
         assert_eq!(back, t);
         assert_eq!(decode_answer(&encode_answer(7, 9)), Ok((7, 9)));
+    }
+
+    fn zeroed_frame() -> Box<Frame> {
+        // SAFETY: a frame is integers, floats and bytes: all zeroes is a valid frame.
+        unsafe { Box::<Frame>::new_zeroed().assume_init() }
+    }
+
+    #[test]
+    fn a_frame_crosses_compressed_and_its_claims_are_checked() {
+        let mut f = zeroed_frame();
+        f.camera = 1;
+        f.pixel_format = dualcam_ipc::PIXEL_FORMAT_YUYV;
+        (f.width, f.height, f.stride) = (640, 480, 1280);
+        f.len = 1280 * 480;
+        f.trace = Trace::new(7, 1_000);
+        f.sim_time_ns = 33;
+        for (i, b) in f.data.iter_mut().enumerate().take(f.len as usize) {
+            *b = ((i / 1280) as u8).wrapping_add((i % 7) as u8);
+        }
+        let h = Header {
+            kind: Kind::Frames,
+            session: 3,
+            seq: 11,
+            sent_ns: 99,
+        };
+        let bytes = encode_frame(&h, &f, f.trace, 1).unwrap();
+        assert!(bytes.len() < f.len as usize / 4, "{} bytes", bytes.len());
+        let mut back = std::mem::MaybeUninit::<Frame>::uninit();
+        let mut boxed = Box::new_uninit();
+        assert_eq!(decode_frame(&bytes, &mut boxed).unwrap(), h);
+        // SAFETY: decode_frame wrote every field.
+        let got = unsafe { boxed.assume_init() };
+        assert_eq!(
+            (got.camera, got.width, got.len, got.trace),
+            (1, 640, f.len, f.trace)
+        );
+        assert_eq!(got.pixels(), f.pixels());
+        // a blob list is not a frame; a frame that claims more than it holds is refused
+        let blob = encode(&h, &blobs()).unwrap();
+        assert!(matches!(
+            decode_frame(&blob, &mut back),
+            Err(WireError::WrongKind { .. })
+        ));
+        let mut big = zeroed_frame();
+        (big.width, big.height, big.stride, big.len) = (640, 480, 1280, 1280 * 480);
+        let mut lie = encode_frame(&h, &big, big.trace, 1).unwrap();
+        // the fields say 480 rows; make them say 600
+        let meta_len = u32::from_le_bytes(lie[32..36].try_into().unwrap()) as usize;
+        let mut meta: FrameMeta = postcard::from_bytes(&lie[36..36 + meta_len]).unwrap();
+        meta.height = 600;
+        meta.len = 1280 * 600;
+        let m = postcard::to_allocvec(&meta).unwrap();
+        let mut forged = lie[..32].to_vec();
+        forged.extend_from_slice(&(m.len() as u32).to_le_bytes());
+        forged.extend_from_slice(&m);
+        forged.extend_from_slice(&lie[36 + meta_len..]);
+        assert!(matches!(
+            decode_frame(&forged, &mut back),
+            Err(WireError::Payload(e)) if e.contains("does not fit")
+        ));
+        // a consistent geometry whose pixels decompress short
+        meta.height = 240;
+        meta.len = 1280 * 240;
+        let m = postcard::to_allocvec(&meta).unwrap();
+        let mut short = lie[..32].to_vec();
+        short.extend_from_slice(&(m.len() as u32).to_le_bytes());
+        short.extend_from_slice(&m);
+        short.extend_from_slice(&lie[36 + meta_len..]);
+        assert!(decode_frame(&short, &mut back).is_err());
+        // every cut of the bytes is refused, never a panic
+        for cut in [0, 10, 33, 36, lie.len() / 2, lie.len() - 1] {
+            assert!(
+                decode_frame(&lie[..cut], &mut back).is_err(),
+                "cut at {cut}"
+            );
+        }
+        lie[40] ^= 0xff;
+        let _ = decode_frame(&lie, &mut back);
     }
 }

@@ -226,9 +226,14 @@ impl ClockSync {
                 best[k] = Some((t, theta, rtt));
             }
         }
-        let used: Vec<(u64, i128, u64)> = best.into_iter().flatten().collect();
-        let span = used.last().map_or(0, |l| l.0) - used.first().map_or(0, |f| f.0);
+        let mut used: Vec<(u64, i128, u64)> = best.into_iter().flatten().collect();
         let best_rtt = used.iter().map(|u| u.2).min().unwrap_or(0);
+        // a slice whose best probe was queued far beyond the best round trip (a cut link's
+        // last queries, answered as it came back) says little of the offset and much of the
+        // queue: left out, it neither bends the line nor widens the uncertainty
+        let limit = (best_rtt.saturating_mul(4)).max(best_rtt + 1_000_000);
+        used.retain(|u| u.2 <= limit);
+        let span = used.last().map_or(0, |l| l.0) - used.first().map_or(0, |f| f.0);
         let at = used.last().map_or(last, |l| l.0);
         // fit about the newest probe's time, in f64 over differences (ns of 10^18 would
         // lose precision as absolute values)
@@ -483,5 +488,28 @@ mod tests {
             assert_eq!(e.to_local(s), s);
         }
         assert_eq!(e.offset_at(9_999_999_999).0, 0.0);
+    }
+
+    #[test]
+    fn a_slice_of_queued_probes_neither_moves_nor_widens_the_estimate() {
+        let peer = Peer {
+            offset: 2.5e9,
+            drift_ppm: 0.0,
+        };
+        let mut c = ClockSync::new(SyncConfig::default());
+        // 10 Hz for 8 s; from 3 s to 5 s the link is cut, and the one probe answered in that
+        // time waited 200 ms one way
+        for i in 0..80u64 {
+            let t1 = 1_000_000_000 + i * 100_000_000;
+            let (out, back) = match i {
+                30..=49 if i != 40 => continue,
+                40 => (200_000_000, 150_000),
+                _ => (150_000, 150_000),
+            };
+            c.add(peer.exchange(t1, out, back)).unwrap();
+        }
+        let e = c.estimate().unwrap();
+        assert!((e.offset_ns - 2.5e9).abs() < 1_000.0, "{e:?}");
+        assert!(e.uncertainty_ns < 1_000_000.0, "{e:?}");
     }
 }
