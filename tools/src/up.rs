@@ -350,6 +350,11 @@ pub fn run(a: UpArgs) -> anyhow::Result<()> {
             p.p50, p.p99, p.max, p.count
         );
     }
+    if s.latency_us.values().all(|p| p.count == 0) && !m.remote.is_empty() {
+        println!(
+            "(no latency here: the loop's commands are transmitted on another host, whose summary has it)"
+        );
+    }
     if recorded {
         print_recording(&s.run_dir.join("recording.mcap"));
     }

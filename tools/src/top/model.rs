@@ -389,6 +389,29 @@ mod tests {
     }
 
     #[test]
+    fn another_hosts_service_names_its_host_and_is_marked_remote() {
+        use dualcam_ipc::{STATE_UNREACHABLE, ServiceStatus, fixed_name};
+        let r = Row::of(&ServiceStatus {
+            name: fixed_name("camera-onboard"),
+            host: fixed_name("vehicle"),
+            remote: 1,
+            state: STATE_UNREACHABLE,
+            pid: 42,
+            ..Default::default()
+        });
+        assert_eq!(
+            (r.name.as_str(), r.host.as_str(), r.remote, r.state),
+            ("camera-onboard", "vehicle", true, "unreachable")
+        );
+        let local = Row::of(&ServiceStatus {
+            name: fixed_name("estimator"),
+            state: 2,
+            ..Default::default()
+        });
+        assert!(!local.remote && local.host.is_empty() && local.state == "up");
+    }
+
+    #[test]
     fn destructive_keys_ask_first_and_anything_but_yes_cancels() {
         let mut d = Dash::default();
         let t = Instant::now();
