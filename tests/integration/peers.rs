@@ -158,7 +158,14 @@ fn bench_peers_runs_on_dora_when_it_is_installed() {
         return;
     }
     let _heavy = heavy();
+    let before = crate::util::zenoh_shm();
     let report = report_of("dualcam,dora", &["--dora", cli.to_str().unwrap()]);
+    // dora's Zenoh segments do not outlive its run
+    let left: Vec<String> = crate::util::zenoh_shm()
+        .difference(&before)
+        .cloned()
+        .collect();
+    assert!(left.is_empty(), "left in /dev/shm: {left:?}");
     check_rows(&report, &["dualcam", "dora"], 50.0, 3.0);
     let dora_row = &report["sections"][0]["rows"][1];
     assert!(

@@ -12,7 +12,7 @@ use dualcam_runtime::child::ChildGuard;
 use dualcam_runtime::{Qos, now_ns};
 use iceoryx2::prelude::*;
 
-use crate::util::{TestWorld, bin, python, repo, run_summary, wait_event};
+use crate::util::{TestWorld, bin, python, repo, run_summary, wait_event, zenoh_shm};
 use dualcam_supervisor::events::Event;
 
 fn netns(args: &[&str]) -> Output {
@@ -130,18 +130,6 @@ fn bridge(prefix: &str, side: &str, world: &crate::util::TestWorld, args: &[&str
             .stderr(log),
     )
     .unwrap()
-}
-
-/// Zenoh's files in /dev/shm (its shared-memory transport's segments).
-fn zenoh_shm() -> std::collections::BTreeSet<String> {
-    std::fs::read_dir("/dev/shm")
-        .map(|d| {
-            d.flatten()
-                .map(|e| e.file_name().to_string_lossy().into_owned())
-                .filter(|n| n.ends_with(".zenoh"))
-                .collect()
-        })
-        .unwrap_or_default()
 }
 
 fn summary(world: &crate::util::TestWorld) -> serde_json::Value {

@@ -570,3 +570,15 @@ pub fn wait_for_hover(ipc: &IpcArgs, timeout: Duration) {
         near_since.is_some_and(|t| t.elapsed() > Duration::from_secs(1))
     });
 }
+
+/// Zenoh's files in /dev/shm (its shared-memory transport's segments).
+pub fn zenoh_shm() -> std::collections::BTreeSet<String> {
+    std::fs::read_dir("/dev/shm")
+        .map(|d| {
+            d.flatten()
+                .map(|e| e.file_name().to_string_lossy().into_owned())
+                .filter(|n| n.ends_with(".zenoh"))
+                .collect()
+        })
+        .unwrap_or_default()
+}

@@ -356,6 +356,7 @@ fn run_dora(a: &BenchPeersArgs, p: &RunPlan, dora: &Dora) -> anyhow::Result<RunR
     std::fs::write(&flow, dataflow(a, p, &dora.node))
         .with_context(|| format!("writing {}", flow.display()))?;
     let (out, err) = log_file(&p.dir, "dora")?;
+    let segments_before = zenoh_segments();
     let child = ChildGuard::spawn(
         "dora",
         Command::new(&dora.cli)
@@ -386,10 +387,47 @@ fn run_dora(a: &BenchPeersArgs, p: &RunPlan, dora: &Dora) -> anyhow::Result<RunR
             last = dualcam_runtime::proc::cpu_seconds(pid);
         }
     })?;
+    // dora's Zenoh leaves its shared-memory segments behind when its nodes end
+    remove_orphan_segments(&segments_before);
     Ok(RunResult {
         reports: read_reports(&p.dir)?,
         daemon_cpu_s: first.zip(last).map(|(f, l)| (l - f).max(0.0)),
     })
+}
+
+/// Zenoh's shared-memory segments in /dev/shm (`<id>.zenoh`).
+fn zenoh_segments() -> std::collections::BTreeSet<String> {
+    std::fs::read_dir("/dev/shm")
+        .map(|d| {
+            d.flatten()
+                .map(|e| e.file_name().to_string_lossy().into_owned())
+                .filter(|n| n.ends_with(".zenoh"))
+                .collect()
+        })
+        .unwrap_or_default()
+}
+
+/// Removes the Zenoh segments made since `before` that no process maps any more (a segment
+/// another Zenoh process still uses is left alone).
+fn remove_orphan_segments(before: &std::collections::BTreeSet<String>) {
+    let new: Vec<String> = zenoh_segments().difference(before).cloned().collect();
+    if new.is_empty() {
+        return;
+    }
+    let mut mapped = String::new();
+    if let Ok(procs) = std::fs::read_dir("/proc") {
+        for p in procs.flatten() {
+            if let Ok(m) = std::fs::read_to_string(p.path().join("maps")) {
+                mapped.push_str(&m);
+            }
+        }
+    }
+    for name in new {
+        let path = format!("/dev/shm/{name}");
+        if !mapped.contains(&path) {
+            let _ = std::fs::remove_file(&path);
+        }
+    }
 }
 
 fn read_reports(dir: &Path) -> anyhow::Result<Vec<StageReport>> {
