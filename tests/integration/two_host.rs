@@ -22,6 +22,29 @@ fn netns(args: &[&str]) -> Output {
         .expect("running deploy/two-host/netns.sh")
 }
 
+/// The pair `<tag><pid>` made (run.sh makes it again, idempotently), removed when dropped;
+/// `None`, with the reason printed, where namespaces can't be made (not root, no support).
+fn namespaces(tag: char) -> Option<Pair> {
+    // SAFETY: geteuid has no preconditions.
+    if unsafe { libc::geteuid() } != 0 {
+        eprintln!("skipped: network namespaces need root");
+        return None;
+    }
+    let prefix = format!("{tag}{}", std::process::id() % 100_000);
+    let up = netns(&["up", "--prefix", &prefix]);
+    if up.status.code() == Some(1) {
+        eprintln!("skipped: {}", String::from_utf8_lossy(&up.stderr).trim());
+        return None;
+    }
+    let pair = Pair(prefix);
+    assert!(
+        up.status.success(),
+        "{}",
+        String::from_utf8_lossy(&up.stderr)
+    );
+    Some(pair)
+}
+
 /// Removes the pair whatever the test's end.
 struct Pair(String);
 
@@ -142,25 +165,12 @@ fn summary(world: &crate::util::TestWorld) -> serde_json::Value {
 
 #[test]
 fn blob_lists_cross_the_link_with_their_stamps_in_the_ground_clock() {
-    // SAFETY: geteuid has no preconditions.
-    if unsafe { libc::geteuid() } != 0 {
-        eprintln!("skipped: network namespaces need root");
-        return;
-    }
     // timing: not beside the other heavy tests
     let _heavy = crate::util::heavy();
-    let prefix = format!("b{}", std::process::id() % 100_000);
-    let up = netns(&["up", "--prefix", &prefix]);
-    if up.status.code() == Some(1) {
-        eprintln!("skipped: {}", String::from_utf8_lossy(&up.stderr).trim());
+    let Some(pair) = namespaces('b') else {
         return;
-    }
-    let _pair = Pair(prefix.clone());
-    assert!(
-        up.status.success(),
-        "{}",
-        String::from_utf8_lossy(&up.stderr)
-    );
+    };
+    let prefix = pair.0.clone();
     let vehicle = TestWorld::new("bveh");
     let ground = TestWorld::new("bgnd");
     let zenoh_before = zenoh_shm();
@@ -386,20 +396,11 @@ fn assert_accounted(sent: u64, r: &serde_json::Value, what: &str) {
 
 #[test]
 fn the_split_set_flies_the_hover_through_a_cut_link() {
-    // SAFETY: geteuid has no preconditions.
-    if unsafe { libc::geteuid() } != 0 {
-        eprintln!("skipped: network namespaces need root");
-        return;
-    }
     let _heavy = crate::util::heavy();
-    let prefix = format!("h{}", std::process::id() % 100_000);
-    // the namespaces can be made here? (run.sh makes them again, idempotently)
-    let up = netns(&["up", "--prefix", &prefix]);
-    if up.status.code() == Some(1) {
-        eprintln!("skipped: {}", String::from_utf8_lossy(&up.stderr).trim());
+    let Some(pair) = namespaces('h') else {
         return;
-    }
-    let _pair = Pair(prefix.clone());
+    };
+    let prefix = pair.0.clone();
     let runs = tempfile::tempdir().unwrap();
     let zenoh_before = zenoh_shm();
     // 24 s of the hover; the link is cut 8 s after the ground's set is up, for 2 s
@@ -606,19 +607,11 @@ fn the_split_set_flies_the_hover_through_a_cut_link() {
 
 #[test]
 fn with_the_flight_controller_on_board_a_cut_link_fails_safe_and_the_flight_resumes() {
-    // SAFETY: geteuid has no preconditions.
-    if unsafe { libc::geteuid() } != 0 {
-        eprintln!("skipped: network namespaces need root");
-        return;
-    }
     let _heavy = crate::util::heavy();
-    let prefix = format!("f{}", std::process::id() % 100_000);
-    let up = netns(&["up", "--prefix", &prefix]);
-    if up.status.code() == Some(1) {
-        eprintln!("skipped: {}", String::from_utf8_lossy(&up.stderr).trim());
+    let Some(pair) = namespaces('f') else {
         return;
-    }
-    let _pair = Pair(prefix.clone());
+    };
+    let prefix = pair.0.clone();
     let runs = tempfile::tempdir().unwrap();
     let out_path = runs.path().join("run.out");
     let mut script = ChildGuard::spawn(
@@ -725,19 +718,11 @@ fn frame_byte(seq: u64, i: usize) -> u8 {
 
 #[test]
 fn frames_cross_only_when_asked_decimated_compressed_and_whole() {
-    // SAFETY: geteuid has no preconditions.
-    if unsafe { libc::geteuid() } != 0 {
-        eprintln!("skipped: network namespaces need root");
-        return;
-    }
     let _heavy = crate::util::heavy();
-    let prefix = format!("m{}", std::process::id() % 100_000);
-    let up = netns(&["up", "--prefix", &prefix]);
-    if up.status.code() == Some(1) {
-        eprintln!("skipped: {}", String::from_utf8_lossy(&up.stderr).trim());
+    let Some(pair) = namespaces('m') else {
         return;
-    }
-    let _pair = Pair(prefix.clone());
+    };
+    let prefix = pair.0.clone();
     let vehicle = TestWorld::new("mveh");
     let ground = TestWorld::new("mgnd");
     let mut vb = bridge(

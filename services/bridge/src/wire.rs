@@ -174,33 +174,25 @@ pub fn map_trace(t: &mut Trace, f: &dyn Fn(u64) -> u64) {
     }
 }
 
-impl Carried for Heartbeat {
-    const KIND: Kind = Kind::Heartbeat;
-    fn map_stamps(&mut self, f: &dyn Fn(u64) -> u64) {
-        self.stamp_ns = f(self.stamp_ns);
-    }
+/// A type whose only stamp is one field.
+macro_rules! carried_with_stamp {
+    ($($t:ty => $kind:ident: $field:ident),* $(,)?) => {$(
+        impl Carried for $t {
+            const KIND: Kind = Kind::$kind;
+            fn map_stamps(&mut self, f: &dyn Fn(u64) -> u64) {
+                self.$field = f(self.$field);
+            }
+        }
+    )*};
 }
 
-impl Carried for Trigger {
-    const KIND: Kind = Kind::Trigger;
-    fn map_stamps(&mut self, f: &dyn Fn(u64) -> u64) {
-        self.capture_ns = f(self.capture_ns);
-    }
-}
-
-impl Carried for HostStatus {
-    const KIND: Kind = Kind::Status;
-    fn map_stamps(&mut self, f: &dyn Fn(u64) -> u64) {
-        self.stamp_ns = f(self.stamp_ns);
-    }
-}
-
-impl Carried for HostRequest {
-    const KIND: Kind = Kind::Request;
-    fn map_stamps(&mut self, f: &dyn Fn(u64) -> u64) {
-        self.stamp_ns = f(self.stamp_ns);
-    }
-}
+carried_with_stamp!(
+    Heartbeat => Heartbeat: stamp_ns,
+    Trigger => Trigger: capture_ns,
+    HostStatus => Status: stamp_ns,
+    HostRequest => Request: stamp_ns,
+    PlantState => Plant: stamp_ns,
+);
 
 /// A type whose only stamps are its [`Trace`]'s.
 macro_rules! carried_with_trace {
@@ -215,13 +207,6 @@ macro_rules! carried_with_trace {
 }
 
 carried_with_trace!(BlobList => Blobs, ControlCommand => Command, PoseEstimate => Pose, Actuation => Actuation);
-
-impl Carried for PlantState {
-    const KIND: Kind = Kind::Plant;
-    fn map_stamps(&mut self, f: &dyn Fn(u64) -> u64) {
-        self.stamp_ns = f(self.stamp_ns);
-    }
-}
 
 /// The bytes of `value` with header `h` (its kind is `T`'s).
 pub fn encode<T: Carried>(h: &Header, value: &T) -> Result<Vec<u8>, WireError> {
