@@ -623,24 +623,10 @@ fn latest(runs: &Path) -> anyhow::Result<PathBuf> {
     Ok(PathBuf::from(d.trim()).join("summary.json"))
 }
 
-/// A directory removed when dropped.
-struct TempDir(PathBuf);
-
-impl TempDir {
-    fn path(&self) -> &Path {
-        &self.0
-    }
-}
-
-impl Drop for TempDir {
-    fn drop(&mut self) {
-        let _ = std::fs::remove_dir_all(&self.0);
-    }
-}
-
 fn fly_sets(a: &BenchBridgeArgs) -> anyhow::Result<(SetReport, SetReport)> {
-    let dir = TempDir(std::env::temp_dir().join(format!("dualcam-bbsets-{}", std::process::id())));
-    std::fs::create_dir_all(dir.path())?;
+    let dir = tempfile::Builder::new()
+        .prefix("dualcam-bbsets")
+        .tempdir()?;
     let secs = format!("{}", a.set_seconds);
     let exe = std::env::current_exe()?;
     eprintln!("flying the two-host set for {secs} s");

@@ -95,14 +95,8 @@ impl Supervisor<'_> {
             let (ok, msg) = match SupervisorOp::from_u8(req.op) {
                 Some(SupervisorOp::Status) => {
                     let slots = &self.policy.slots;
-                    for (i, (slot, s)) in resp
-                        .services
-                        .iter_mut()
-                        .zip(slots.iter())
-                        .enumerate()
-                        .take(MAX_SERVICES)
-                    {
-                        *slot = self.metrics.status(i, s);
+                    for (slot, row) in resp.services.iter_mut().zip(self.metrics.rows(slots)) {
+                        *slot = row;
                     }
                     let mut count = slots.len().min(MAX_SERVICES);
                     if let Some(r) = &self.remote {

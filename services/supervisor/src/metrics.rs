@@ -141,6 +141,15 @@ impl Metrics {
         text
     }
 
+    /// Every service's row, in the set's order.
+    pub fn rows(&self, slots: &[Slot]) -> Vec<ServiceStatus> {
+        slots
+            .iter()
+            .enumerate()
+            .map(|(i, s)| self.status(i, s))
+            .collect()
+    }
+
     /// A service's row of the control service's status table.
     pub fn status(&self, i: usize, s: &Slot) -> ServiceStatus {
         let hb = s.beat.unwrap_or_default();

@@ -649,13 +649,7 @@ impl<'a> Supervisor<'a> {
         });
         if now >= r.next_publish {
             r.next_publish = now + HOST_STATUS_PERIOD;
-            let rows: Vec<_> = self
-                .policy
-                .slots
-                .iter()
-                .enumerate()
-                .map(|(i, s)| self.metrics.status(i, s))
-                .collect();
+            let rows = self.metrics.rows(&self.policy.slots);
             let st = r
                 .view
                 .own_status(std::process::id(), &rows, dualcam_runtime::now_ns());
