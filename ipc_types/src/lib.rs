@@ -337,6 +337,9 @@ pub enum PoseMethod {
     JointRefine = 6,
     /// Plant truth passed through (simulation diagnostics only).
     Truth = 7,
+    /// The fusing estimator's state: the IMU propagated, the cameras' poses applied at their
+    /// capture instants, predicted to the instant the command takes effect.
+    Fused = 8,
 }
 
 /// A 6-DOF pose of the quadrotor in the world frame W (z up, origin at the ground camera).
@@ -351,7 +354,7 @@ pub enum PoseMethod {
     serde::Deserialize,
     schemars::JsonSchema,
 )]
-#[type_name("dualcam::PoseEstimate@1")]
+#[type_name("dualcam::PoseEstimate@2")]
 #[repr(C)]
 pub struct PoseEstimate {
     /// The merged trace of the observations, `estimated_ns` set.
@@ -378,6 +381,91 @@ pub struct PoseEstimate {
     pub angular_velocity: [f64; 3],
     /// Yaw, pitch, roll of eq. (1), rad.
     pub yaw_pitch_roll: [f64; 3],
+    /// The fusing estimator's disturbance estimate: the acceleration in W that the thrust
+    /// does not explain (a tether's pull, a steady wind), m/s²; zero when not estimated.
+    #[serde(default)]
+    pub disturbance: [f64; 3],
+    /// Standard deviation of the position, m, per axis (the fusing estimator's covariance);
+    /// zero when not estimated.
+    #[serde(default)]
+    pub position_std: [f32; 3],
+    /// Time from the newest camera measurement the pose holds to the instant it is
+    /// predicted to, ms: how long a fused pose has coasted on the IMU (0 for vision-only).
+    #[serde(default)]
+    pub vision_age_ms: f32,
+}
+
+/// One sample of an inertial measurement unit, in the body frame B (z up), as the sensor
+/// gave it (biases, scale errors and noise included): what the fusing estimator propagates.
+#[derive(
+    Debug,
+    Clone,
+    Copy,
+    PartialEq,
+    Default,
+    ZeroCopySend,
+    serde::Serialize,
+    serde::Deserialize,
+    schemars::JsonSchema,
+)]
+#[type_name("dualcam::Imu@1")]
+#[repr(C)]
+pub struct Imu {
+    /// CLOCK_MONOTONIC instant of sampling (not of publication).
+    pub stamp_ns: u64,
+    /// Simulated time of the sample, ns (0 for a real sensor).
+    pub sim_time_ns: u64,
+    /// Sample counter of the source, from 0.
+    pub seq: u64,
+    /// Angular rate ω^b, rad/s.
+    pub gyro: [f64; 3],
+    /// Specific force (acceleration minus gravity) in B, m/s²: about (0, 0, +9.81) at rest.
+    pub accel: [f64; 3],
+    /// Which source: 0 the simulated plant, 1 Betaflight over MSP, 2 MAVLink.
+    pub source: u8,
+}
+
+/// The fusing estimator's state, published at each IMU delivery: the newest IMU instant,
+/// with the biases, the disturbance and the standard deviations of the error state.
+#[derive(
+    Debug,
+    Clone,
+    Copy,
+    PartialEq,
+    Default,
+    ZeroCopySend,
+    serde::Serialize,
+    serde::Deserialize,
+    schemars::JsonSchema,
+)]
+#[type_name("dualcam::FusedState@1")]
+#[repr(C)]
+pub struct FusedState {
+    /// The instant the state is at (the newest IMU sample), CLOCK_MONOTONIC ns.
+    pub stamp_ns: u64,
+    /// Simulated time of that IMU sample, ns (0 for real sensors).
+    pub sim_time_ns: u64,
+    /// Position in W, m.
+    pub position: [f64; 3],
+    /// Velocity in W, m/s.
+    pub velocity: [f64; 3],
+    /// Yaw, pitch, roll of eq. (1), rad.
+    pub yaw_pitch_roll: [f64; 3],
+    /// Body rates with the gyro bias removed, rad/s.
+    pub body_rates: [f64; 3],
+    /// Gyro bias, rad/s.
+    pub gyro_bias: [f64; 3],
+    /// Accelerometer bias, m/s².
+    pub accel_bias: [f64; 3],
+    /// Disturbance acceleration in W, m/s².
+    pub disturbance: [f64; 3],
+    /// Standard deviations of the error state: position (m), velocity (m/s), attitude (rad),
+    /// gyro bias (rad/s), accelerometer bias (m/s²).
+    pub std: [f32; 15],
+    /// Time since the newest camera measurement applied, ms.
+    pub vision_age_ms: f32,
+    /// 1 once the filter is initialised from a camera pose.
+    pub initialised: u8,
 }
 
 /// Flight mode of the mode-based scheme of §3.1.
@@ -539,7 +627,8 @@ wire_enum!(PoseMethod {
     Linear,
     Stereo,
     JointRefine,
-    Truth
+    Truth,
+    Fused
 });
 wire_enum!(FlightMode {
     Idle,

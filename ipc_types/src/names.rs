@@ -14,6 +14,10 @@ pub const BLOBS_GROUND: &str = "blobs/ground";
 pub const BLOBS_ONBOARD: &str = "blobs/onboard";
 /// Pose estimates.
 pub const POSE: &str = "pose";
+/// The IMU's samples: [`crate::Imu`] (the simulated plant's, or the flight controller's).
+pub const IMU: &str = "imu";
+/// The fusing estimator's state at the IMU rate: [`crate::FusedState`].
+pub const FUSED: &str = "fused";
 /// Controller commands (all generations; the transmitter arbitrates).
 pub const COMMAND: &str = "command";
 /// Controller internal state for hot swap.
