@@ -5,6 +5,7 @@ use std::process::ExitCode;
 use clap::{Parser, Subcommand};
 
 mod bench_bridge;
+mod bench_dropout;
 mod bench_ipc;
 mod bench_pantilt;
 mod bench_peers;
@@ -119,6 +120,10 @@ enum BenchCmd {
     /// Each service killed and frozen in turn while the vehicle hovers, then the supervisor:
     /// time to a flying replacement and the vehicle's deviation against the hover's own.
     Recovery(bench_recovery::BenchRecoveryArgs),
+    /// The realism hover through vision dropouts (cameras frozen, a blob occluded), fused
+    /// with the IMU against vision-only, same seeds, lock-step: failsafe entries, deviation
+    /// against the hold's own, re-convergence, refusals.
+    Dropout(bench_dropout::BenchDropoutArgs),
     /// The live view's cost to the loop: end-to-end p50/p99 with a Foxglove client
     /// attached against without, same run.
     View(bench_view::BenchViewArgs),
@@ -156,6 +161,7 @@ fn main() -> ExitCode {
         Cmd::Bench(BenchCmd::Pipeline(a)) => bench_pipeline::run(a),
         Cmd::Bench(BenchCmd::Supervisor(a)) => bench_supervisor::run(a),
         Cmd::Bench(BenchCmd::Recovery(a)) => bench_recovery::run(a),
+        Cmd::Bench(BenchCmd::Dropout(a)) => bench_dropout::run(a),
         Cmd::Bench(BenchCmd::View(a)) => bench_view::run(a),
         Cmd::Bench(BenchCmd::Pantilt(a)) => bench_pantilt::run(a),
         Cmd::Bench(BenchCmd::Peers(a)) => bench_peers::run(a),

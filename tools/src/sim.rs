@@ -97,10 +97,29 @@ pub struct Scenario {
     /// line's `--rig` wins).
     #[serde(default)]
     pub rig: Option<String>,
+    /// With `vision`: fly the fusing estimator's state (the rig's `[sim.imu]` IMU fused
+    /// with the cameras' poses, `dualcam_estimator::fused`) instead of the poses alone.
+    #[serde(default)]
+    pub fusion: bool,
+    /// With `fusion`: the longest flight on the prediction alone, s.
+    #[serde(default = "default_coast")]
+    pub coast_s: f64,
+    /// With `vision`: send the commands through the live transmitter's arbiter (eq. 32,
+    /// the rate limit, the watchdog's failsafe, the refusal of stale captures), as the live
+    /// set does, instead of straight to the rotors.
+    #[serde(default)]
+    pub transmitter: bool,
+    /// With `vision`: faults the cameras meet (frozen, a blob occluded).
+    #[serde(default)]
+    pub faults: Vec<crate::sim_vision::Fault>,
     /// The rig flown: its vehicle is `vehicle`, its `[sim.plant]` disturbs the plant, its
     /// `[sim.camera]` the cameras (with `vision`).
     #[serde(skip)]
     pub rig_file: dualcam_model::rig::RigFile,
+}
+
+fn default_coast() -> f64 {
+    1.0
 }
 
 fn default_method() -> String {
@@ -140,6 +159,33 @@ impl Scenario {
 
     fn validate(&self) -> Result<(), (&'static str, String)> {
         self.kind().map_err(|e| ("controller", e))?;
+        if !(self.coast_s.is_finite() && (0.0..=10.0).contains(&self.coast_s)) {
+            return Err(("coast-s", format!("{}: 0 to 10 s", self.coast_s)));
+        }
+        if (self.fusion || self.transmitter || !self.faults.is_empty()) && !self.vision {
+            return Err((
+                "fusion",
+                "fusion, transmitter and faults need vision = true (they act on the cameras' loop)"
+                    .into(),
+            ));
+        }
+        for f in &self.faults {
+            if !(f.at_s.is_finite() && f.for_s.is_finite() && f.at_s >= 0.0 && f.for_s > 0.0) {
+                return Err((
+                    "faults",
+                    format!(
+                        "at-s {} for-s {}: a start ≥ 0 and a positive length, s",
+                        f.at_s, f.for_s
+                    ),
+                ));
+            }
+            if f.blob.is_some_and(|b| !(1..=6).contains(&b)) {
+                return Err((
+                    "faults",
+                    format!("blob {:?}: a blob's number, 1 to 6", f.blob),
+                ));
+            }
+        }
         let finite3 = |v: &[f64; 3]| v.iter().all(|x| x.is_finite());
         if !finite3(&self.start) {
             return Err((
@@ -458,6 +504,25 @@ pub struct RunResult {
     pub max_limit_ratio: f64,
     /// What the cameras and the estimator did (`vision` runs).
     pub vision: Option<crate::sim_vision::VisionCounts>,
+    /// What the fusing estimator and the transmitter did (`vision` runs with `fusion` or
+    /// `transmitter`).
+    pub link: Option<LinkCounts>,
+}
+
+/// The fusing estimator's and the transmitter's counts of a lock-step run.
+#[derive(Debug, Clone, Copy, Default, PartialEq, serde::Serialize)]
+pub struct LinkCounts {
+    /// Failsafe entries, and commands refused for a capture older than the bound.
+    pub failsafe_entries: u64,
+    pub stale_capture: u64,
+    /// Commands forwarded.
+    pub forwarded: u64,
+    /// The fused poses (with `fusion`).
+    pub fusion: Option<dualcam_estimator::fused::FuserCounts>,
+    /// Largest and rms position error of the state flown against the truth at the instant
+    /// the command was computed, m.
+    pub flown_error_max: f64,
+    pub flown_error_rms: f64,
 }
 
 impl RunResult {
@@ -551,12 +616,17 @@ fn plant_of(sc: &Scenario) -> Plant {
 
 /// Runs a `vision` scenario: the controller steps on each pose the estimator gives, as the
 /// live controller does (its step the time between the poses' captures), and its command
-/// holds between them.
+/// holds between them. With `fusion`, the poses are the fusing estimator's (the rig's IMU
+/// sampled at every plant step), and it coasts through vision gaps; with `transmitter`, the
+/// commands pass the live transmitter's arbiter (limits, rate limit, watchdog, stale
+/// captures) on their way to the rotors.
 pub fn run_vision(
     sc: &Scenario,
     table: &dualcam_tracker::table::ColorTable,
     table_name: &str,
 ) -> anyhow::Result<RunResult> {
+    use dualcam_estimator::fused::{Fuser, FuserConfig};
+    use dualcam_transmitter::arbiter::{Arbiter, ArbiterConfig};
     let p = sc.vehicle;
     let limits = InputLimits::eq32(&p);
     let dt = 1.0 / sc.plant_rate;
@@ -572,7 +642,29 @@ pub fn run_vision(
         dualcam_camera::render::RenderConfig::default().noise_std,
         sc.seed,
     )?;
+    vision.faults = sc.faults.clone();
     let period = 1.0 / sc.position_rate;
+    let mut fuser = sc.fusion.then(|| {
+        Fuser::new(
+            FuserConfig {
+                coast_ns: (sc.coast_s * 1e9) as u64,
+                period_ns: (period * 1e9) as u64,
+                ..FuserConfig::default()
+            },
+            p.g,
+        )
+    });
+    // the rig's IMU, one sample per plant step, seeded per run
+    let mut imu_cfg = sc.rig_file.sim.imu.clone();
+    imu_cfg.rate_hz = sc.plant_rate;
+    imu_cfg.seed ^= sc.seed.wrapping_mul(0x9E37_79B9_7F4A_7C15);
+    let mut imu = dualcam_plant::imu::ImuModel::new(&imu_cfg, p.mass * p.g);
+    let mut arbiter = sc.transmitter.then(|| {
+        let mut a = Arbiter::new(p, ArbiterConfig::default(), 1);
+        a.set_armed(true);
+        a
+    });
+    let secs = |ns: u64| ns as f64 * 1e-9;
     let mut next_trigger = 0.0;
     let mut last_capture: Option<u64> = None;
     let mut current: Option<[f64; 4]> = None;
@@ -580,17 +672,25 @@ pub fn run_vision(
     let mut u = [p.g, 0.0, 0.0, 0.0];
     let mut samples = Vec::with_capacity((sc.duration * 100.0) as usize + 2);
     let mut max_ratio: f64 = 0.0;
+    let mut link = LinkCounts::default();
+    let (mut flown_sq, mut flown_n) = (0.0, 0u64);
     let total = (sc.duration / dt).round() as u64;
     let record_every = (sc.plant_rate / 100.0).round().max(1.0) as u64;
     let start = std::time::Instant::now();
     for i in 0..=total {
         let t = i as f64 * dt;
+        let now_ns = crate::sim_vision::ns(t);
         let s = *plant.state();
         if t + 1e-12 >= next_trigger {
             vision.capture(t, &s);
             next_trigger += period;
         }
-        for pose in vision.poll(t) {
+        let mut poses = vision.poll(t);
+        if let Some(f) = fuser.as_mut() {
+            poses = poses.iter().map(|p| f.on_pose(p)).collect();
+            poses.extend(f.coast());
+        }
+        for pose in poses {
             let est = dualcam_controller::service::estimate_of(&pose);
             if pose.valid != 1 || !est.is_finite() {
                 continue;
@@ -606,8 +706,32 @@ pub fn run_vision(
                 pose.position[2],
                 pose.yaw_pitch_roll[0],
             ]);
-            u = controller.step(&est, &setpoint, step);
-            max_ratio = max_ratio.max(limit_ratio(&u, &limits));
+            let e = (Vector3::from(pose.position) - s.position).norm();
+            link.flown_error_max = link.flown_error_max.max(e);
+            flown_sq += e * e;
+            flown_n += 1;
+            let cmd = controller.step(&est, &setpoint, step);
+            max_ratio = max_ratio.max(limit_ratio(&cmd, &limits));
+            let out = match arbiter.as_mut() {
+                Some(a) => a.on_command(
+                    &dualcam_ipc::ControlCommand {
+                        trace: pose.trace,
+                        generation: 1,
+                        valid: 1,
+                        u: cmd,
+                        ..Default::default()
+                    },
+                    secs(now_ns),
+                ),
+                None => Some(cmd),
+            };
+            if let Some(out) = out {
+                u = out;
+                forces = saturate_forces(&p, forces_from_inputs(&p, u));
+            }
+        }
+        if let Some(fs) = arbiter.as_mut().and_then(|a| a.tick(secs(now_ns))) {
+            u = fs;
             forces = saturate_forces(&p, forces_from_inputs(&p, u));
         }
         if i % record_every == 0 {
@@ -618,10 +742,32 @@ pub fn run_vision(
         }
         if i < total {
             plant.step(forces);
+            if let Some(f) = fuser.as_mut() {
+                let st = plant.state();
+                let applied = plant.forces();
+                let thrust: f64 = applied.iter().sum();
+                let (gyro, accel) = imu.sample(&st.body_rates, &plant.specific_force(), thrust);
+                f.on_thrust(now_ns, thrust / p.mass);
+                f.on_imu(&dualcam_ipc::Imu {
+                    stamp_ns: crate::sim_vision::ns(t + dt),
+                    sim_time_ns: ((t + dt) * 1e9) as u64,
+                    seq: i,
+                    gyro: gyro.into(),
+                    accel: accel.into(),
+                    source: 0,
+                });
+            }
         }
     }
     // what was still on its way at the end is counted, not flown
     vision.poll(sc.duration + 1.0);
+    if let Some(a) = &arbiter {
+        link.failsafe_entries = a.counters.failsafe_entries;
+        link.stale_capture = a.counters.stale_capture;
+        link.forwarded = a.counters.forwarded;
+    }
+    link.fusion = fuser.map(|f| f.counts);
+    link.flown_error_rms = (flown_sq / flown_n.max(1) as f64).sqrt();
     Ok(RunResult {
         scenario: sc.clone(),
         samples,
@@ -629,6 +775,7 @@ pub fn run_vision(
         wall_s: start.elapsed().as_secs_f64(),
         max_limit_ratio: max_ratio,
         vision: Some(vision.counts),
+        link: (sc.fusion || sc.transmitter).then_some(link),
     })
 }
 
@@ -717,6 +864,7 @@ pub fn run(sc: &Scenario) -> RunResult {
                         let er = s.euler_rates();
                         Vector3::new(er.x, er.y, vel[3])
                     },
+                    disturbance: Vector3::zeros(),
                 };
                 u = controller.step(&est, &setpoint, control_dt);
                 max_ratio = max_ratio.max(limit_ratio(&u, &limits));
@@ -737,6 +885,7 @@ pub fn run(sc: &Scenario) -> RunResult {
         wall_s: start.elapsed().as_secs_f64(),
         max_limit_ratio: max_ratio,
         vision: None,
+        link: None,
     }
 }
 
@@ -1121,6 +1270,10 @@ fn fly_mission(
         vision: false,
         method: default_method(),
         rig: None,
+        fusion: false,
+        coast_s: default_coast(),
+        transmitter: false,
+        faults: Vec::new(),
         rig_file: Default::default(),
     };
     let kind = probe
@@ -1169,6 +1322,7 @@ fn fly_mission(
         wall_s: wall.elapsed().as_secs_f64(),
         max_limit_ratio: 0.0,
         vision: None,
+        link: None,
     };
     let (csv, png) = write_outputs(&r, out)?;
     let end = plant.state().position;

@@ -51,8 +51,56 @@ struct Cam {
     height: u32,
 }
 
+/// Which camera a fault hits.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum FaultCamera {
+    Ground,
+    Onboard,
+    Both,
+}
+
+/// What a fault does.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, serde::Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum FaultKind {
+    /// The camera's process is frozen (SIGSTOP): its frames of the while are delivered when it
+    /// resumes, a backlog of old captures.
+    Freeze,
+    /// One blob is hidden from the camera (an arm in the way): `blob` names it (1 to 6).
+    Occlude,
+}
+
+/// A fault a camera meets in a lock-step run (`[[faults]]` of a scenario).
+#[derive(Debug, Clone, Copy, PartialEq, serde::Deserialize)]
+#[serde(deny_unknown_fields, rename_all = "kebab-case")]
+pub struct Fault {
+    pub camera: FaultCamera,
+    pub kind: FaultKind,
+    /// From this simulated instant, s …
+    pub at_s: f64,
+    /// … for this long, s.
+    pub for_s: f64,
+    /// The blob an occlusion hides (its number, 1 to 6).
+    #[serde(default)]
+    pub blob: Option<u8>,
+}
+
+impl Fault {
+    fn hits(&self, cam: usize, t: f64) -> bool {
+        let which = match self.camera {
+            FaultCamera::Ground => cam == 0,
+            FaultCamera::Onboard => cam == 1,
+            FaultCamera::Both => true,
+        };
+        which && t >= self.at_s && t < self.at_s + self.for_s
+    }
+}
+
 /// Both cameras, the trackers and the estimator.
 pub struct VisionLoop {
+    /// The faults the cameras meet.
+    pub faults: Vec<Fault>,
     cams: Vec<Cam>,
     estimator: Estimator,
     seq: u64,
@@ -67,7 +115,8 @@ pub struct VisionLoop {
 /// Simulated nanoseconds at t = 0 (the estimator takes 0 for "never").
 const EPOCH_NS: u64 = 1_000_000_000;
 
-fn ns(t: f64) -> u64 {
+/// Simulated seconds as the loop's nanosecond stamps.
+pub fn ns(t: f64) -> u64 {
     EPOCH_NS + (t.max(0.0) * 1e9).round() as u64
 }
 
@@ -126,6 +175,7 @@ impl VisionLoop {
             std::time::Duration::from_millis(100),
         );
         Ok(Self {
+            faults: Vec::new(),
             cams,
             estimator,
             seq: 0,
@@ -189,7 +239,24 @@ impl VisionLoop {
             let _ =
                 cam.lister
                     .fill_bytes(&cam.buf, cam.width, cam.height, cam.width * 2, &mut list);
-            self.inflight.push((ns(t + fate.delivery_s), list));
+            let mut delivered = t + fate.delivery_s;
+            for f in self.faults.iter().filter(|f| f.hits(i, t)) {
+                match f.kind {
+                    FaultKind::Freeze => delivered = delivered.max(f.at_s + f.for_s),
+                    FaultKind::Occlude => {
+                        let hidden = f.blob.unwrap_or(3).saturating_sub(1);
+                        let kept: Vec<_> = list
+                            .blobs()
+                            .iter()
+                            .copied()
+                            .filter(|b| b.class != hidden)
+                            .collect();
+                        list.blobs[..kept.len()].copy_from_slice(&kept);
+                        list.count = kept.len() as u8;
+                    }
+                }
+            }
+            self.inflight.push((ns(delivered), list));
         }
     }
 

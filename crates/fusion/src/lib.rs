@@ -116,17 +116,71 @@ impl FusionConfig {
     /// Checks every value's range.
     pub fn check(&self) -> Result<(), ConfigError> {
         let checks: [(&'static str, f64, f64, f64, &'static str); 11] = [
-            ("gyro-noise", self.gyro_noise, 1e-7, 10.0, "1e-7 to 10 rad/s/√Hz"),
-            ("accel-noise", self.accel_noise, 1e-6, 100.0, "1e-6 to 100 m/s²/√Hz"),
-            ("gyro-bias-walk", self.gyro_bias_walk, 0.0, 1.0, "0 to 1 rad/s/√s"),
-            ("accel-bias-walk", self.accel_bias_walk, 0.0, 10.0, "0 to 10 m/s²/√s"),
+            (
+                "gyro-noise",
+                self.gyro_noise,
+                1e-7,
+                10.0,
+                "1e-7 to 10 rad/s/√Hz",
+            ),
+            (
+                "accel-noise",
+                self.accel_noise,
+                1e-6,
+                100.0,
+                "1e-6 to 100 m/s²/√Hz",
+            ),
+            (
+                "gyro-bias-walk",
+                self.gyro_bias_walk,
+                0.0,
+                1.0,
+                "0 to 1 rad/s/√s",
+            ),
+            (
+                "accel-bias-walk",
+                self.accel_bias_walk,
+                0.0,
+                10.0,
+                "0 to 10 m/s²/√s",
+            ),
             ("history-s", self.history_s, 0.005, 5.0, "0.005 to 5 s"),
             ("gate", self.gate, 1.0, 1e6, "1 to 1e6"),
-            ("reset-after", f64::from(self.reset_after), 1.0, 1e6, "1 to 1000000"),
-            ("disturbance-tau-s", self.disturbance_tau_s, 0.01, 100.0, "0.01 to 100 s"),
-            ("init-velocity-std", self.init_velocity_std, 1e-4, 100.0, "1e-4 to 100 m/s"),
-            ("init-gyro-bias-std", self.init_gyro_bias_std, 1e-6, 1.0, "1e-6 to 1 rad/s"),
-            ("init-accel-bias-std", self.init_accel_bias_std, 1e-5, 10.0, "1e-5 to 10 m/s²"),
+            (
+                "reset-after",
+                f64::from(self.reset_after),
+                1.0,
+                1e6,
+                "1 to 1000000",
+            ),
+            (
+                "disturbance-tau-s",
+                self.disturbance_tau_s,
+                0.01,
+                100.0,
+                "0.01 to 100 s",
+            ),
+            (
+                "init-velocity-std",
+                self.init_velocity_std,
+                1e-4,
+                100.0,
+                "1e-4 to 100 m/s",
+            ),
+            (
+                "init-gyro-bias-std",
+                self.init_gyro_bias_std,
+                1e-6,
+                1.0,
+                "1e-6 to 1 rad/s",
+            ),
+            (
+                "init-accel-bias-std",
+                self.init_accel_bias_std,
+                1e-5,
+                10.0,
+                "1e-5 to 10 m/s²",
+            ),
         ];
         for (key, v, lo, hi, range) in checks {
             if !(v.is_finite() && (lo..=hi).contains(&v)) {
@@ -155,8 +209,13 @@ pub const MAX_ACCEL: f64 = 160.0;
 
 impl ImuSample {
     fn plausible(&self) -> bool {
-        self.gyro.iter().all(|v| v.is_finite() && v.abs() <= MAX_GYRO)
-            && self.accel.iter().all(|v| v.is_finite() && v.abs() <= MAX_ACCEL)
+        self.gyro
+            .iter()
+            .all(|v| v.is_finite() && v.abs() <= MAX_GYRO)
+            && self
+                .accel
+                .iter()
+                .all(|v| v.is_finite() && v.abs() <= MAX_ACCEL)
     }
 }
 
@@ -443,7 +502,8 @@ impl Fusion {
         if !thrust_per_mass.is_finite() || self.thrust.back().is_some_and(|b| b.0 >= t_ns) {
             return;
         }
-        self.thrust.push_back((t_ns, thrust_per_mass.clamp(0.0, 1e3)));
+        self.thrust
+            .push_back((t_ns, thrust_per_mass.clamp(0.0, 1e3)));
         let horizon = self.h.as_ref().map_or(0, |h| h.nav.t_ns);
         // keep the newest entry at or before the horizon, and everything after it
         while self.thrust.len() > 1 && self.thrust[1].0 <= horizon {
@@ -629,11 +689,10 @@ impl Fusion {
         while self.buf.front().is_some_and(|s| s.t_ns <= m.t_ns) {
             self.buf.pop_front();
         }
-        let (bg, ba, v) = old
-            .as_ref()
-            .map_or((Vector3::zeros(), Vector3::zeros(), Vector3::zeros()), |o| {
-                (o.nav.bg, o.nav.ba, Vector3::zeros())
-            });
+        let (bg, ba, v) = old.as_ref().map_or(
+            (Vector3::zeros(), Vector3::zeros(), Vector3::zeros()),
+            |o| (o.nav.bg, o.nav.ba, Vector3::zeros()),
+        );
         let q = m.attitude.unwrap_or_else(UnitQuaternion::identity);
         let mut d = SVector::<f64, N>::zeros();
         let att = if m.attitude.is_some() {

@@ -34,7 +34,11 @@ fn path(t: f64) -> (Vector3<f64>, Vector3<f64>, Vector3<f64>) {
 
 /// Body rates of the flight at `t` s.
 fn rates(t: f64) -> Vector3<f64> {
-    Vector3::new(0.2 * (0.9 * t).sin(), 0.15 * (0.6 * t).cos(), 0.1 * (0.2 * t).sin())
+    Vector3::new(
+        0.2 * (0.9 * t).sin(),
+        0.15 * (0.6 * t).cos(),
+        0.1 * (0.2 * t).sin(),
+    )
 }
 
 /// The truth and what the sensors gave, sample by sample.
@@ -123,9 +127,8 @@ impl Flight {
             let np = Normal::new(0.0, pos_std).unwrap();
             let na = Normal::new(0.0, att_std).unwrap();
             p += Vector3::from_fn(|_, _| np.sample(&mut self.rng));
-            q *= UnitQuaternion::from_scaled_axis(Vector3::from_fn(|_, _| {
-                na.sample(&mut self.rng)
-            }));
+            q *=
+                UnitQuaternion::from_scaled_axis(Vector3::from_fn(|_, _| na.sample(&mut self.rng)));
         }
         PoseMeasurement::pose(self.t_ns, p, q, pos_std, att_std)
     }
@@ -205,7 +208,10 @@ fn the_nees_stays_inside_its_chi2_bounds_over_a_minute_of_a_known_flight() {
     let frac = inside as f64 / total as f64;
     let mean = mean_sum / 3.0;
     assert!(frac > 0.9, "{:.1} % inside the 95 % bounds", frac * 100.0);
-    assert!((4.0..8.5).contains(&mean), "mean NEES {mean:.2} (6 expected)");
+    assert!(
+        (4.0..8.5).contains(&mean),
+        "mean NEES {mean:.2} (6 expected)"
+    );
 }
 
 #[test]
@@ -216,8 +222,16 @@ fn biases_converge_on_a_moving_flight() {
     // the truth's biases wander by their walk: compare with the starting ones loosely
     let eg = (nav.bg - fl.bg).norm();
     let ea = (nav.ba - fl.ba).norm();
-    assert!(eg < 0.01, "gyro bias off by {eg} rad/s (was {})", fl.bg.norm());
-    assert!(ea < 0.1, "accel bias off by {ea} m/s² (was {})", fl.ba.norm());
+    assert!(
+        eg < 0.01,
+        "gyro bias off by {eg} rad/s (was {})",
+        fl.bg.norm()
+    );
+    assert!(
+        ea < 0.1,
+        "accel bias off by {ea} m/s² (was {})",
+        fl.ba.norm()
+    );
     assert!(fl.ba.norm() > 0.05, "the test had a bias to find");
 }
 
@@ -388,7 +402,11 @@ fn coasting_without_poses_keeps_the_state_and_grows_the_covariance() {
         worst = worst.max((now.p - path((now.t_ns - 1_000 * MS) as f64 * 1e-9).0).norm());
     }
     let std1 = f.std_now().unwrap();
-    assert!(worst < 0.1, "1 s on the IMU alone: {:.1} cm off", worst * 100.0);
+    assert!(
+        worst < 0.1,
+        "1 s on the IMU alone: {:.1} cm off",
+        worst * 100.0
+    );
     assert!(std1[0] > 2.0 * std0[0], "{} {}", std0[0], std1[0]);
     // the covariance says what the error is, roughly: within 4 sigma
     assert!(worst < 4.0 * std1[0].max(std1[1]).max(std1[2]) + 0.005);
@@ -429,10 +447,7 @@ fn the_same_messages_give_the_same_state_bit_for_bit() {
     let (mut b, _, _) = fly(21, 5.0, 50, true);
     let (na, nb) = (a.now().unwrap(), b.now().unwrap());
     assert_eq!(na.p.map(f64::to_bits), nb.p.map(f64::to_bits));
-    assert_eq!(
-        na.q.coords.map(f64::to_bits),
-        nb.q.coords.map(f64::to_bits)
-    );
+    assert_eq!(na.q.coords.map(f64::to_bits), nb.q.coords.map(f64::to_bits));
 }
 
 #[test]
@@ -458,7 +473,11 @@ fn implausible_and_repeated_imu_samples_are_refused() {
     };
     assert_eq!(f.on_imu(&fast), Err(ImuRefusal::Implausible));
     assert_eq!(
-        (f.counters.imu, f.counters.imu_out_of_order, f.counters.imu_implausible),
+        (
+            f.counters.imu,
+            f.counters.imu_out_of_order,
+            f.counters.imu_implausible
+        ),
         (1, 1, 2)
     );
     assert!(FusionConfig::default().check().is_ok());

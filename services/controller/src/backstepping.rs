@@ -79,6 +79,8 @@ pub fn xi(s: f64, u1: f64, yaw: f64, yaw_rate: f64, tilt: f64, tilt_rate: f64) -
 }
 
 /// The tilt acceleration α̈ the backstepping law asks for on one axis (see the module docs).
+/// `disturbance` is the axis' external acceleration (ẍ = ξ + d, d constant): the law is
+/// designed on ξ + d, so that the hold has no steady offset.
 #[allow(clippy::too_many_arguments)]
 pub fn tilt_acceleration(
     k: f64,
@@ -91,12 +93,15 @@ pub fn tilt_acceleration(
     yaw_acc: f64,
     tilt: f64,
     tilt_rate: f64,
+    disturbance: f64,
 ) -> f64 {
     let (sf, cf) = yaw.sin_cos();
     let (sa, ca) = tilt.sin_cos();
     let (x, xd) = xi(s, u1, yaw, yaw_rate, tilt, tilt_rate);
-    let xi_dd =
-        -5.0 * k.powi(4) * pos_err - 10.0 * k.powi(3) * vel_err - 9.0 * k * k * x - 4.0 * k * xd;
+    let xi_dd = -5.0 * k.powi(4) * pos_err
+        - 10.0 * k.powi(3) * vel_err
+        - 9.0 * k * k * (x + disturbance)
+        - 4.0 * k * xd;
     // keep away from the singular u1 cφ cα = 0 (free fall, 90° tilt or yaw): the bound
     // only matters far outside the flight envelope
     let u1_safe = if u1.abs() < 0.5 {
@@ -158,15 +163,16 @@ impl Controller for Backstepping {
         let (yaw, yaw_rate) = (est.euler.z, est.euler_rates.z);
         // the outer loop a flight controller's attitude loop takes over from: the virtual
         // acceleration of the second step (z3 = 0: ξ = −2k²x̃ − 2kẋ̃) as a tilt
-        let tilt = |s: f64, e: f64, ed: f64| {
-            let xi = -2.0 * k * k * e - 2.0 * k * ed;
+        let d = est.disturbance;
+        let tilt = |s: f64, e: f64, ed: f64, d: f64| {
+            let xi = -2.0 * k * k * e - 2.0 * k * ed - d;
             let c = yaw.cos();
             let c = if c.abs() < 0.5 { 0.5f64.copysign(c) } else { c };
             let a = xi / (s * u1.max(1.0) * c);
             a.clamp(-TILT_TARGET_MAX.sin(), TILT_TARGET_MAX.sin())
                 .asin()
         };
-        self.tilt = Some((tilt(-1.0, e.y, ed.y), tilt(1.0, e.x, ed.x)));
+        self.tilt = Some((tilt(-1.0, e.y, ed.y, d.y), tilt(1.0, e.x, ed.x, d.x)));
         let pitch_acc = tilt_acceleration(
             k,
             1.0,
@@ -178,6 +184,7 @@ impl Controller for Backstepping {
             u4,
             est.euler.y,
             est.euler_rates.y,
+            d.x,
         );
         let roll_acc = tilt_acceleration(
             k,
@@ -190,6 +197,7 @@ impl Controller for Backstepping {
             u4,
             est.euler.x,
             est.euler_rates.x,
+            d.y,
         );
         self.limits.apply(
             [u1, pitch_acc / self.p.arm, roll_acc / self.p.arm, u4],
@@ -230,7 +238,9 @@ mod tests {
         let dt = 1e-3;
         // state: x, ẋ, α, α̇, φ
         let f = |st: [f64; 5]| -> [f64; 5] {
-            let acc = tilt_acceleration(k, s, u1, st[0], st[1], st[4], yaw_rate, 0.0, st[2], st[3]);
+            let acc = tilt_acceleration(
+                k, s, u1, st[0], st[1], st[4], yaw_rate, 0.0, st[2], st[3], 0.0,
+            );
             [
                 st[1],
                 s * u1 * st[4].cos() * st[2].sin(),
@@ -292,7 +302,7 @@ mod tests {
         let dt = 1e-3;
         let (mut y, mut yd, mut a, mut ad) = (0.1f64, 0.0f64, 0.0f64, 0.0f64);
         for _ in 0..5000 {
-            let acc = tilt_acceleration(1.0, 1.0, u1, y, yd, 0.0, 0.0, 0.0, a, ad);
+            let acc = tilt_acceleration(1.0, 1.0, u1, y, yd, 0.0, 0.0, 0.0, a, ad, 0.0);
             ad += acc * dt;
             a += ad * dt;
             yd += -u1 * a.sin() * dt;

@@ -93,9 +93,11 @@ impl Default for AltitudeYawGains {
 /// large tilt cannot ask for unbounded thrust.
 pub fn altitude_yaw(g: f64, k: &AltitudeYawGains, est: &Estimate, sp: &Setpoint) -> (f64, f64) {
     let tilt = (est.pitch().cos() * est.roll().cos()).max(0.5);
-    let u1 =
-        (g + k.kp_z * (sp.position.z - est.position.z) + k.kd_z * (sp.velocity.z - est.velocity.z))
-            / tilt;
+    // the disturbance's vertical part is fed forward: the thrust carries what it pulls down
+    let u1 = (g - est.disturbance.z
+        + k.kp_z * (sp.position.z - est.position.z)
+        + k.kd_z * (sp.velocity.z - est.velocity.z))
+        / tilt;
     let yaw_err = dualcam_model::frames::wrap_angle(sp.yaw - est.yaw());
     let u4 = k.kp_yaw * yaw_err + k.kd_yaw * (sp.yaw_rate - est.euler_rates.z);
     (u1, u4)

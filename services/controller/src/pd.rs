@@ -98,15 +98,17 @@ impl Controller for Pd {
         let u1p = self.last_u1;
         let xdd = u1p * (yaw.cos() * pitch.sin() * roll.cos() + yaw.sin() * roll.sin());
         let ydd = u1p * (yaw.sin() * pitch.sin() * roll.cos() - yaw.cos() * roll.sin());
+        // the disturbance fed forward: the tilt that cancels it (ẍ ≈ u1·sin θ, ÿ ≈ −u1·sin ψ)
+        let d = est.disturbance / u1p.max(1.0);
         // eq. (26)
         let (pitch_d, pitch_d_rate) = desired_tilt(
-            -g.kp * e.x - g.kd * ed.x,
+            -g.kp * e.x - g.kd * ed.x - d.x,
             -g.kp * ed.x - g.kd * xdd,
             g.tilt_max,
         );
         // eqs. (22), (24)
         let (roll_d, roll_d_rate) = desired_tilt(
-            g.kp * e.y + g.kd * ed.y,
+            g.kp * e.y + g.kd * ed.y + d.y,
             g.kp * ed.y + g.kd * ydd,
             g.tilt_max,
         );

@@ -74,6 +74,7 @@ pub fn estimate_of(pose: &PoseEstimate) -> Estimate {
         velocity: Vector3::from(pose.velocity),
         euler: Vector3::new(roll, pitch, yaw),
         euler_rates: Vector3::from(pose.angular_velocity),
+        disturbance: Vector3::from(pose.disturbance),
     }
 }
 

@@ -23,6 +23,7 @@ use serde::{Deserialize, Serialize};
 pub mod compare;
 pub mod direct;
 pub mod four_point;
+pub mod fused;
 pub mod joint;
 pub mod linear;
 #[cfg(feature = "opencv-pnp")]

@@ -25,7 +25,9 @@
 use std::collections::VecDeque;
 use std::time::Duration;
 
-use dualcam_ipc::{BLOB_OCCLUDED, BlobList, CameraId, PoseEstimate, PoseMethod, names};
+use dualcam_ipc::{
+    Actuation, BLOB_OCCLUDED, BlobList, CameraId, FusedState, Imu, PoseEstimate, PoseMethod, names,
+};
 use dualcam_model::filter::AlphaBeta;
 use dualcam_model::rig::RigArg;
 use dualcam_runtime::args::finite_in;
@@ -33,6 +35,7 @@ use dualcam_runtime::latency::{StageTimer, StageTimes};
 use dualcam_runtime::{ActorSpec, Event, Exit, Flow, LoopCtx, Qos, Service, now_ns};
 use serde::Serialize;
 
+use crate::fused::{Fuser, FuserConfig, FuserCounts};
 use crate::joint::{self, Weights};
 use crate::{MAX_RMS_PX, Method, Obs, Observations, Pose, Setup, accept, estimate};
 
@@ -64,6 +67,24 @@ pub struct EstimatorArgs {
     /// The on-board stream is stale after this long without a list, ms (0.001 to 10000).
     #[arg(long, default_value_t = 100.0, value_parser = finite_in(0.001, 10_000.0))]
     pub stale_ms: f64,
+    /// Fuse the IMU (`imu`) with the cameras' poses (see `fused.rs`): the poses published are
+    /// the filter's state predicted to the command's instant, and the vehicle coasts on the
+    /// prediction through a vision gap. Time is then the IMU's stamps.
+    #[arg(long)]
+    pub fuse: bool,
+    /// With --fuse: the longest flight on the prediction alone, s (0 to 10).
+    #[arg(long, default_value_t = 1.0, value_parser = finite_in(0.0, 10.0))]
+    pub coast_s: f64,
+    /// With --fuse: the largest position standard deviation flown on, m (0.001 to 10).
+    #[arg(long, default_value_t = 0.15, value_parser = finite_in(0.001, 10.0))]
+    pub max_std_m: f64,
+    /// With --fuse: the cameras' frame rate, Hz (coasted poses come at it).
+    #[arg(long, default_value_t = 30.0, value_parser = finite_in(1.0, 1000.0))]
+    pub frame_rate: f64,
+    /// With --fuse: the output's frame period, ms, added to the measured estimate →
+    /// transmitted latency to give the lead (the plant takes rotor forces at its 240 Hz tick).
+    #[arg(long, default_value_t = 4.2, value_parser = finite_in(0.0, 1000.0))]
+    pub output_period_ms: f64,
 }
 
 /// What the estimator did, printed as one JSON line at the end.
@@ -80,6 +101,12 @@ pub struct EstimatorSummary {
     /// lost, or not answering yet): no pose is made from them.
     pub head_unknown: u64,
     pub estimate_us_max: f64,
+    /// The fusing estimator's counts (with --fuse).
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub fusion: Option<FuserCounts>,
+    /// The lead the fused poses were predicted by at the end, ms.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub lead_ms: Option<f64>,
     /// Wake: from the ground list's tracked stamp (the pairing wait included) to the start
     /// of the estimate; compute: to the pose's publish.
     pub times: StageTimes,
@@ -403,10 +430,16 @@ dualcam_runtime::ports! {
                 deadline Duration::from_millis(100);
             /// The on-board camera's blobs.
             Onboard => onboard: BlobList = names::BLOBS_ONBOARD, Qos::STREAM;
+            /// The IMU (with --fuse).
+            Imu => imu: Imu = names::IMU, Qos::IMU, when a.fuse;
+            /// What the transmitter sent (with --fuse): the applied thrust and the lead.
+            Transmitted => transmitted: Actuation = names::TRANSMITTED, Qos::STREAM, when a.fuse;
         }
         outputs {
-            /// One pose per ground list.
+            /// One pose per ground list (with --fuse also one per frame period while coasting).
             poses: PoseEstimate = names::POSE, Qos::STREAM;
+            /// The fused state at each IMU delivery (with --fuse).
+            fused: FusedState = names::FUSED, Qos::STREAM, when a.fuse;
         }
     }
 }
@@ -416,6 +449,12 @@ pub struct EstimatorService {
     est: Estimator,
     tick: Duration,
     timer: StageTimer,
+    /// The fusing policy (with --fuse), the lead's estimate → transmitted part (ns, a running
+    /// mean) and the output's period (ns).
+    fuser: Option<Fuser>,
+    lead: Option<f64>,
+    output_period_ns: f64,
+    mass: f64,
 }
 
 impl Service for EstimatorService {
@@ -438,7 +477,23 @@ impl Service for EstimatorService {
         a.method
             .check_rig(&rig.rig)
             .map_err(|e| anyhow::anyhow!("rig {}: {e}", rig.source))?;
+        let fuser = a.fuse.then(|| {
+            Fuser::new(
+                FuserConfig {
+                    coast_ns: (a.coast_s * 1e9) as u64,
+                    max_std: a.max_std_m,
+                    period_ns: (1e9 / a.frame_rate) as u64,
+                    ..FuserConfig::default()
+                },
+                rig.vehicle.g,
+            )
+        });
+        let mass = rig.vehicle.mass;
         Ok(Self {
+            fuser,
+            lead: None,
+            output_period_ns: a.output_period_ms * 1e6,
+            mass,
             est: Estimator::new(
                 Setup::of_rig(rig.rig),
                 a.method,
@@ -462,8 +517,54 @@ impl Service for EstimatorService {
         ports: &EstimatorPorts,
         ctx: &mut LoopCtx,
     ) -> anyhow::Result<Flow> {
-        let now = now_ns();
+        // fused, the estimator's clock is the IMU's stamps (a replay gives the same poses)
+        let now = self
+            .fuser
+            .as_ref()
+            .and_then(|f| f.filter().newest_imu().map(|s| s.t_ns))
+            .unwrap_or_else(now_ns);
+        if let Some(f) = self.fuser.as_mut() {
+            match event {
+                Event::Input(EstimatorInput::Imu) => {
+                    if let Some(imu) = ports.imu.as_ref() {
+                        imu.drain(|s| f.on_imu(s));
+                    }
+                    if let (Some(out), Some(state)) = (ports.fused.as_ref(), f.state()) {
+                        out.send_copy(state)?;
+                    }
+                    if let Some(mut p) = f.coast() {
+                        p.trace.estimated_ns = now_ns();
+                        ctx.produced += 1;
+                        ports.poses.send_copy(p)?;
+                    }
+                    return Ok(Flow::Continue);
+                }
+                Event::Input(EstimatorInput::Transmitted) => {
+                    let (mass, lead) = (self.mass, &mut self.lead);
+                    if let Some(tx) = ports.transmitted.as_ref() {
+                        tx.drain(|a| {
+                            if a.armed == 1 && a.trace.transmitted_ns > 0 {
+                                f.on_thrust(
+                                    a.trace.transmitted_ns,
+                                    a.forces.iter().sum::<f64>() / mass,
+                                );
+                            }
+                            if let Some(d) =
+                                dualcam_ipc::stage(a.trace.estimated_ns, a.trace.transmitted_ns)
+                            {
+                                let d = d as f64;
+                                *lead = Some(lead.map_or(d, |l| l + (d - l) * 0.05));
+                            }
+                        });
+                    }
+                    f.set_lead_ns((self.lead.unwrap_or(0.0) + self.output_period_ns) as u64);
+                    return Ok(Flow::Continue);
+                }
+                _ => {}
+            }
+        }
         let (est, timer) = (&mut self.est, &mut self.timer);
+        let mut fuser = self.fuser.as_mut();
         // each pose is published the moment it is made (a pair released by an on-board list
         // does not wait for the ground lists queued behind it)
         let mut sent: Result<(), dualcam_runtime::RuntimeError> = Ok(());
@@ -472,6 +573,15 @@ impl Service for EstimatorService {
                 if sent.is_err() {
                     return;
                 }
+                // fused: the filter's pose for it, predicted to the command's instant
+                let e = match fuser.as_mut() {
+                    Some(f) => {
+                        let mut p = f.on_pose(&e);
+                        p.trace.estimated_ns = now_ns();
+                        p
+                    }
+                    None => e,
+                };
                 if e.fallback == 1 {
                     ctx.dropped += 1;
                 }
@@ -493,6 +603,7 @@ impl Service for EstimatorService {
             Event::Tick => publish(est.on_tick(now), ctx),
             Event::Missed(_) => {}
         }
+        drop(publish);
         sent?;
         Ok(Flow::Continue)
     }
@@ -500,6 +611,11 @@ impl Service for EstimatorService {
     fn finish(self, _: Exit, _: &EstimatorPorts, _: &LoopCtx) -> anyhow::Result<EstimatorSummary> {
         Ok(EstimatorSummary {
             times: self.timer.times(),
+            fusion: self.fuser.as_ref().map(|f| f.counts),
+            lead_ms: self
+                .fuser
+                .as_ref()
+                .map(|_| (self.lead.unwrap_or(0.0) + self.output_period_ns) / 1e6),
             ..self.est.summary.clone()
         })
     }

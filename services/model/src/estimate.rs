@@ -13,6 +13,10 @@ pub struct Estimate {
     pub euler: Vector3<f64>,
     /// (roll, pitch, yaw) rates, rad/s.
     pub euler_rates: Vector3<f64>,
+    /// The external acceleration in W that the thrust does not explain (a tether's pull, a
+    /// steady wind), m/s², as the fusing estimator measures it; zero when unknown. The
+    /// controllers feed it forward, so a hold has no steady offset.
+    pub disturbance: Vector3<f64>,
 }
 
 impl Estimate {

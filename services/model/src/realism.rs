@@ -39,6 +39,88 @@ use crate::config::ConfigError;
 pub struct SimSection {
     pub camera: CameraRealism,
     pub plant: PlantRealism,
+    pub imu: ImuRealism,
+}
+
+/// Rotor vibration as the IMU feels it: a sinusoid at the rotors' rate per axis, its
+/// amplitude growing with the thrust.
+#[derive(Debug, Clone, Copy, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields, rename_all = "kebab-case")]
+pub struct Vibration {
+    /// Accelerometer amplitude at hover thrust, m/s².
+    pub accel: f64,
+    /// Gyro amplitude at hover thrust, rad/s.
+    pub gyro: f64,
+    /// The rotors' rate at hover, Hz (it follows √(thrust/hover)).
+    pub hz: f64,
+}
+
+/// The simulated MEMS IMU (`[sim.imu]`): every error off by default (a perfect IMU).
+#[derive(Debug, Clone, PartialEq, Deserialize)]
+#[serde(deny_unknown_fields, rename_all = "kebab-case", default)]
+pub struct ImuRealism {
+    /// Samples per second (500 to 4000; the plant's dynamics step once a sample).
+    pub rate_hz: f64,
+    /// Gyro white noise density, rad/s/√Hz.
+    pub gyro_noise: f64,
+    /// Accelerometer white noise density, m/s²/√Hz.
+    pub accel_noise: f64,
+    /// Standard deviation of the gyro's bias at power-on, rad/s.
+    pub gyro_bias: f64,
+    /// Standard deviation of the accelerometer's bias at power-on, m/s².
+    pub accel_bias: f64,
+    /// Gyro bias random walk, rad/s/√s.
+    pub gyro_bias_walk: f64,
+    /// Accelerometer bias random walk, m/s²/√s.
+    pub accel_bias_walk: f64,
+    /// Standard deviation of each axis' scale-factor error (a fraction).
+    pub scale_error: f64,
+    pub vibration: Option<Vibration>,
+    /// Seed of the noise and the biases.
+    pub seed: u64,
+}
+
+impl Default for ImuRealism {
+    fn default() -> Self {
+        Self {
+            rate_hz: 1000.0,
+            gyro_noise: 0.0,
+            accel_noise: 0.0,
+            gyro_bias: 0.0,
+            accel_bias: 0.0,
+            gyro_bias_walk: 0.0,
+            accel_bias_walk: 0.0,
+            scale_error: 0.0,
+            vibration: None,
+            seed: 1,
+        }
+    }
+}
+
+impl ImuRealism {
+    fn check(&self) -> Result<(), (String, String)> {
+        let range = |key: &str, v: f64, lo: f64, hi: f64, unit: &str| {
+            if v.is_finite() && (lo..=hi).contains(&v) {
+                Ok(())
+            } else {
+                Err((key.to_string(), format!("{v}: {lo} to {hi} {unit}")))
+            }
+        };
+        range("rate-hz", self.rate_hz, 500.0, 4000.0, "Hz")?;
+        range("gyro-noise", self.gyro_noise, 0.0, 1.0, "rad/s/√Hz")?;
+        range("accel-noise", self.accel_noise, 0.0, 10.0, "m/s²/√Hz")?;
+        range("gyro-bias", self.gyro_bias, 0.0, 1.0, "rad/s")?;
+        range("accel-bias", self.accel_bias, 0.0, 5.0, "m/s²")?;
+        range("gyro-bias-walk", self.gyro_bias_walk, 0.0, 0.1, "rad/s/√s")?;
+        range("accel-bias-walk", self.accel_bias_walk, 0.0, 1.0, "m/s²/√s")?;
+        range("scale-error", self.scale_error, 0.0, 0.2, "(a fraction)")?;
+        if let Some(v) = self.vibration {
+            range("vibration", v.accel, 0.0, 50.0, "m/s² (accel)")?;
+            range("vibration", v.gyro, 0.0, 5.0, "rad/s (gyro)")?;
+            range("vibration", v.hz, 1.0, 2000.0, "Hz (hz)")?;
+        }
+        Ok(())
+    }
 }
 
 /// An automatic exposure: the gain follows the frame's mean luma toward a target.
@@ -488,6 +570,7 @@ impl SimSection {
             ConfigError::at(file, text, &path, msg)
         };
         self.camera.check().map_err(|e| at("camera", e))?;
+        self.imu.check().map_err(|e| at("imu", e))?;
         self.plant.check().map_err(|e| at("plant", e))
     }
 }

@@ -30,6 +30,7 @@ use nalgebra::{Matrix3, Vector3};
 pub use disturb::{Disturbances, Env};
 
 pub mod disturb;
+pub mod imu;
 pub mod service;
 
 pub use dualcam_model::frames::{self, euler_rates, rotation, yaw_pitch_roll};
@@ -59,6 +60,7 @@ impl State {
             velocity: self.world_velocity(),
             euler: self.euler,
             euler_rates: self.euler_rates(),
+            disturbance: Vector3::zeros(),
         }
     }
 
@@ -218,6 +220,8 @@ pub struct Plant {
     /// When true the vehicle rests on the ground plane z = `ground` (it cannot sink below).
     pub ground: Option<f64>,
     disturb: Option<Disturbances>,
+    /// The wind and external force of the last step.
+    env: Env,
 }
 
 impl Plant {
@@ -231,6 +235,7 @@ impl Plant {
             forces: [0.0; 4],
             ground: None,
             disturb: None,
+            env: Env::CALM,
         }
     }
 
@@ -255,6 +260,7 @@ impl Plant {
             None => (f, Env::CALM),
         };
         self.forces = f;
+        self.env = env;
         let before = self.state;
         self.state = rk4_in(&self.params, &self.state, f, self.dt, &env);
         if let Some(g) = self.ground
@@ -298,6 +304,20 @@ impl Plant {
     pub fn params(&self) -> &QuadParams {
         &self.params
     }
+    /// The specific force (acceleration minus gravity) in the body frame, m/s², what an
+    /// accelerometer at the centre of gravity measures: the thrust, the drag and the
+    /// external force of the last step over the mass; the ground's support when resting on
+    /// it.
+    pub fn specific_force(&self) -> Vector3<f64> {
+        let s = &self.state;
+        if self.ground.is_some_and(|g| s.position.z <= g + 1e-9) {
+            return imu::at_rest(s, self.params.g);
+        }
+        let d = derivative_in(&self.params, s, self.forces, &self.env);
+        let gravity_body = s.rotation().transpose() * Vector3::new(0.0, 0.0, -self.params.g);
+        d.body_velocity + s.body_rates.cross(&s.body_velocity) - gravity_body
+    }
+
     /// The forces applied during the last step (after saturation).
     pub fn forces(&self) -> [f64; 4] {
         self.forces

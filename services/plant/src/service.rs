@@ -12,10 +12,11 @@
 use std::time::Duration;
 
 use anyhow::bail;
-use dualcam_ipc::{Actuation, PlantState, Trigger, names};
+use dualcam_ipc::{Actuation, Imu, PlantState, Trigger, names};
 use dualcam_runtime::{ActorSpec, Event, Exit, Flow, LoopCtx, Qos, Service};
 use serde::Serialize;
 
+use crate::imu::{self, ImuModel};
 use crate::{Plant, State};
 use dualcam_model::rig::RigArg;
 
@@ -84,6 +85,7 @@ pub struct PlantSummary {
     pub sim_time_s: f64,
     pub triggers: u64,
     pub actuations: u64,
+    pub imu_samples: u64,
     pub final_position: [f64; 3],
 }
 
@@ -99,6 +101,8 @@ dualcam_runtime::ports! {
             truth: PlantState = names::PLANT, Qos::STREAM;
             /// The cameras' common trigger.
             trigger: Trigger = names::TRIGGER, Qos::TRIGGER;
+            /// The simulated IMU, a sample per dynamics step.
+            imu: Imu = names::IMU, Qos::IMU;
         }
     }
 }
@@ -113,6 +117,9 @@ pub struct PlantService {
     last_ns: Option<u64>,
     owed: f64,
     ticks: u64,
+    imu: ImuModel,
+    /// One tick's IMU samples (reused: nothing allocates per tick).
+    imu_batch: Vec<Imu>,
     s: PlantSummary,
 }
 
@@ -141,10 +148,11 @@ impl Service for PlantService {
         let [x, y, z] = a.start.position;
         let rig = a.rig.get();
         // the rig's [sim.plant]: wind, tether, rotor lag, battery (nothing when absent)
+        // one dynamics step per IMU sample (1 ms at the default 1 kHz)
         let mut plant = Plant::new(
             rig.vehicle,
             State::at(x, y, z).with_attitude(a.start.yaw_deg.to_radians(), 0.0, 0.0),
-            0.001,
+            1.0 / rig.sim.imu.rate_hz,
         )
         .with_realism(&rig.sim.plant);
         plant.ground = Some(a.ground_z);
@@ -157,6 +165,8 @@ impl Service for PlantService {
             last_ns: None,
             owed: 0.0,
             ticks: 0,
+            imu: ImuModel::new(&rig.sim.imu, rig.vehicle.mass * rig.vehicle.g),
+            imu_batch: Vec::with_capacity(64),
             s: PlantSummary::default(),
         })
     }
@@ -207,14 +217,38 @@ impl PlantService {
             self.owed += due.saturating_sub(last) as f64 * 1e-9;
         }
         self.last_ns = Some(due);
-        if self.flying {
-            while self.owed >= self.plant.dt() {
+        // a dynamics step and an IMU sample per period owed (on the stand: the IMU alone)
+        let dt = self.plant.dt();
+        let g = self.plant.params().g;
+        self.imu_batch.clear();
+        while self.owed >= dt {
+            if self.flying {
                 self.plant.step(self.forces);
-                self.owed -= self.plant.dt();
             }
-        } else {
-            self.owed = 0.0;
+            self.owed -= dt;
+            let st = self.plant.state();
+            let (rates, force) = if self.flying {
+                (st.body_rates, self.plant.specific_force())
+            } else {
+                (nalgebra::Vector3::zeros(), imu::at_rest(st, g))
+            };
+            let thrust: f64 = self.plant.forces().iter().sum();
+            let (gyro, accel) = self.imu.sample(&rates, &force, thrust);
+            self.imu_batch.push(Imu {
+                stamp_ns: due.saturating_sub((self.owed * 1e9) as u64),
+                sim_time_ns: (self.plant.time() * 1e9) as u64,
+                seq: self.s.imu_samples,
+                gyro: gyro.into(),
+                accel: accel.into(),
+                source: 0,
+            });
+            self.s.imu_samples += 1;
+            if self.imu_batch.len() == self.imu_batch.capacity() {
+                ports.imu.send_all(&self.imu_batch)?;
+                self.imu_batch.clear();
+            }
         }
+        ports.imu.send_all(&self.imu_batch)?;
         let st = *self.plant.state();
         let sim_ns = (self.plant.time() * 1e9) as u64;
         let v = st.world_velocity();

@@ -192,6 +192,15 @@ impl Qos {
         max_subscribers: 8,
         shared: true,
     };
+    /// The IMU's samples: a burst per plant tick (4 at 1 kHz and 240 Hz), a subscriber
+    /// that wakes late holds 64 ms of them.
+    pub const IMU: Qos = Qos {
+        buffer: 64,
+        history: 0,
+        max_publishers: 2,
+        max_subscribers: 8,
+        shared: false,
+    };
     /// State a late joiner needs (the latest controller state).
     pub const LATEST: Qos = Qos {
         buffer: 2,
@@ -229,6 +238,28 @@ impl<T: Debug + ZeroCopySend + 'static, S: iceoryx2::service::Service> EventPubl
         sample
             .send()
             .map_err(|e| ipc_err(format!("sending on {}", self.name), e))?;
+        self.notify()
+    }
+
+    /// Publishes a copy of each of `values` in order and notifies once (a burst of small
+    /// samples, the IMU's, wakes its subscribers once).
+    pub fn send_all(&self, values: &[T]) -> Result<(), RuntimeError>
+    where
+        T: Copy,
+    {
+        if values.is_empty() {
+            return Ok(());
+        }
+        for v in values {
+            let sample = self
+                .publisher
+                .loan_uninit()
+                .map_err(|e| ipc_err(format!("loaning a sample on {}", self.name), e))?;
+            sample
+                .write_payload(*v)
+                .send()
+                .map_err(|e| ipc_err(format!("sending on {}", self.name), e))?;
+        }
         self.notify()
     }
 

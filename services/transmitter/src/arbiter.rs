@@ -36,6 +36,9 @@ pub struct ArbiterConfig {
     pub ground_z: f64,
     /// Largest change per second of u1..u4.
     pub rate_limit: [f64; 4],
+    /// Oldest capture a command may come from, s: a command computed from older data (a
+    /// stalled camera's backlog) is refused and counted, never acted on as current.
+    pub max_capture_age_s: f64,
 }
 
 impl Default for ArbiterConfig {
@@ -47,6 +50,7 @@ impl Default for ArbiterConfig {
             max_descend_s: 10.0,
             ground_z: 0.05,
             rate_limit: [80.0, 600.0, 600.0, 200.0],
+            max_capture_age_s: 0.15,
         }
     }
 }
@@ -62,6 +66,8 @@ pub struct Counters {
     pub dropped_invalid: u64,
     pub failsafe_entries: u64,
     pub stale_seq: u64,
+    /// Commands refused because their capture was older than `max_capture_age_s`.
+    pub stale_capture: u64,
 }
 
 /// How far ahead of the transmitter's clock a command's capture stamp may be, s (none should
@@ -245,6 +251,10 @@ impl Arbiter {
             self.counters.dropped_invalid += 1;
             return None;
         }
+        if capture_s < t - self.cfg.max_capture_age_s {
+            self.counters.stale_capture += 1;
+            return None;
+        }
         if self
             .last_capture_ns
             .is_some_and(|c| cmd.trace.capture_ns <= c)
@@ -405,6 +415,27 @@ mod tests {
             (out[0] - out2[0] - 80.0 / 30.0).abs() < 1e-9,
             "u1 moved by its rate limit: {out:?} → {out2:?}"
         );
+    }
+
+    #[test]
+    fn a_command_from_a_capture_older_than_the_bound_is_refused_and_counted() {
+        let mut a = Arbiter::new(QuadParams::PAPER, ArbiterConfig::default(), 1);
+        a.set_armed(true);
+        let at = |capture_s: f64, seq: u64| ControlCommand {
+            trace: dualcam_ipc::Trace::new(seq, (capture_s * 1e9) as u64),
+            generation: 1,
+            valid: 1,
+            u: [9.81, 0.0, 0.0, 0.0],
+            ..ControlCommand::default()
+        };
+        assert!(a.on_command(&at(10.0, 1), 10.02).is_some());
+        // a stalled camera's backlog: captured 0.4 s before it is acted on
+        assert!(a.on_command(&at(10.1, 2), 10.5).is_none());
+        assert!(
+            a.on_command(&at(10.3, 3), 10.449).is_some(),
+            "149 ms old: flown"
+        );
+        assert_eq!((a.counters.stale_capture, a.counters.forwarded), (1, 2));
     }
 
     #[test]

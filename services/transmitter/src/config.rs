@@ -4,6 +4,7 @@
 //! ```toml
 //! [arbiter]
 //! watchdog-ms = 100          # no valid command for this long → failsafe (3 frames at 30 Hz)
+//! max-capture-age-ms = 150   # a command from an older capture is refused (a stalled camera's backlog)
 //! hold-s = 1.0               # failsafe: hold hover thrust this long,
 //! descend-rate = 0.3         # then sink at this rate (m/s),
 //! max-descend-s = 10.0       # then cut and disarm, or earlier below ground_z (m)
@@ -75,6 +76,8 @@ pub struct ArbiterSection {
     pub max_descend_s: f64,
     pub ground_z: f64,
     pub rate_limit: [f64; 4],
+    /// Oldest capture a command may come from, ms (a stalled camera's backlog is refused).
+    pub max_capture_age_ms: f64,
     pub active_generation: u32,
     pub armed: bool,
 }
@@ -89,6 +92,7 @@ impl Default for ArbiterSection {
             max_descend_s: a.max_descend_s,
             ground_z: a.ground_z,
             rate_limit: a.rate_limit,
+            max_capture_age_ms: a.max_capture_age_s * 1e3,
             active_generation: 1,
             armed: false,
         }
@@ -357,6 +361,7 @@ impl ConfigFile {
             max_descend_s: positive("arbiter.max-descend-s", a.max_descend_s)?,
             ground_z: a.ground_z,
             rate_limit,
+            max_capture_age_s: positive("arbiter.max-capture-age-ms", a.max_capture_age_ms)? / 1e3,
         };
         let mut serial = Vec::new();
         for (i, s) in self.serial.into_iter().enumerate() {

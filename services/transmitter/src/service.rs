@@ -127,6 +127,8 @@ pub struct TransmitterSummary {
     pub shadow: u64,
     pub dropped_invalid: u64,
     pub stale: u64,
+    /// Commands refused because their capture was older than `max-capture-age-ms`.
+    pub stale_capture: u64,
     pub failsafe_entries: u64,
     pub failsafe_frames: u64,
     /// Commands refused because their process was not started by this transmitter's parent.
@@ -802,6 +804,7 @@ impl Service for TransmitterService {
             shadow: c.shadow,
             dropped_invalid: c.dropped_invalid,
             stale: c.stale_seq,
+            stale_capture: c.stale_capture,
             failsafe_entries: c.failsafe_entries,
             failsafe_frames: tx.failsafe_frames,
             refused_senders: self.senders.refused,

@@ -1,0 +1,382 @@
+//! The fusing estimator's policy (no I/O; time is the messages' stamps): the filter of
+//! [`dualcam_fusion`] fed with the IMU, the applied thrust and the camera poses, and what the
+//! controllers get from it.
+//!
+//! - Each camera pose (valid) is applied at its capture instant; the pose published for it is
+//!   the filter's state **predicted to the instant the command takes effect**: the newest IMU
+//!   sample plus the lead (the measured estimate → transmitted latency plus the output's frame
+//!   period, [`Fuser::set_lead_ns`]).
+//! - A fused pose's `trace.capture_ns` is the newest IMU sample's stamp: the age of the state a
+//!   command is computed from, which the transmitter bounds. Its seq is the camera pose's.
+//! - **Coasting.** Without camera poses, a pose is published on the IMU's clock every frame
+//!   period ([`Fuser::coast`]) while the newest camera measurement was applied at most `coast` ago and
+//!   the position's standard deviation stays under `max_std`; past either, an invalid pose:
+//!   the controllers stop, and the transmitter's watchdog takes over as it always did.
+
+use dualcam_fusion::{Fusion, FusionConfig, ImuSample, Nav, Outcome, PoseMeasurement};
+use dualcam_ipc::{FusedState, Imu, PoseEstimate, PoseMethod, Trace};
+use dualcam_model::frames::{euler_rates, yaw_pitch_roll};
+use nalgebra::{Matrix3, Rotation3, UnitQuaternion, Vector3};
+use serde::Serialize;
+
+/// How the fused poses are made.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct FuserConfig {
+    /// The filter's settings.
+    pub filter: FusionConfig,
+    /// Longest flight on the prediction alone (since the newest camera pose was applied), ns.
+    pub coast_ns: u64,
+    /// Largest position standard deviation (any axis) flown on, m.
+    pub max_std: f64,
+    /// The cameras' frame period, ns (coasted poses come at this period).
+    pub period_ns: u64,
+    /// Standard deviations of a two-camera pose: position (m), attitude (rad).
+    pub paired_std: (f64, f64),
+    /// The same for a ground-camera-only pose.
+    pub fallback_std: (f64, f64),
+}
+
+impl Default for FuserConfig {
+    fn default() -> Self {
+        Self {
+            filter: FusionConfig::default(),
+            coast_ns: 1_000_000_000,
+            max_std: 0.15,
+            period_ns: 33_333_333,
+            paired_std: (0.015, 0.03),
+            fallback_std: (0.03, 0.06),
+        }
+    }
+}
+
+/// Counts of the fused poses.
+#[derive(Debug, Clone, Copy, Default, PartialEq, Serialize)]
+pub struct FuserCounts {
+    /// Fused poses published, valid, and of those coasted (no camera pose of their own).
+    pub published: u64,
+    pub valid: u64,
+    pub coasted: u64,
+    /// Invalid because the coast lasted too long, or the covariance grew past the bound.
+    pub coast_expired: u64,
+    pub covariance_too_large: u64,
+    /// The filter's own counters.
+    pub filter: dualcam_fusion::Counters,
+}
+
+/// The fusing policy.
+#[derive(Debug, Clone)]
+pub struct Fuser {
+    cfg: FuserConfig,
+    f: Fusion,
+    lead_ns: u64,
+    /// IMU stamp of the last pose published, and its seq and trace.
+    last_out_ns: Option<u64>,
+    last_trace: Trace,
+    newest_imu: Option<Imu>,
+    /// The gyro low-passed (the rotors' vibration out of the rates the controllers damp on).
+    gyro_lp: Option<Vector3<f64>>,
+    /// The IMU instant at which the newest camera measurement was applied: the coast is
+    /// the time flown on the prediction alone since then.
+    applied_at_ns: Option<u64>,
+    pub counts: FuserCounts,
+}
+
+/// Time constant of the gyro's low-pass for the controllers' rates, s (a 160 Hz vibration is
+/// cut tenfold, a 10 ms lag).
+pub const RATE_LOWPASS_S: f64 = 0.01;
+
+impl Fuser {
+    /// A fuser of `cfg` under gravity `g`.
+    pub fn new(cfg: FuserConfig, g: f64) -> Self {
+        Self {
+            f: Fusion::new(cfg.filter, g),
+            cfg,
+            lead_ns: 0,
+            last_out_ns: None,
+            last_trace: Trace::default(),
+            newest_imu: None,
+            gyro_lp: None,
+            applied_at_ns: None,
+            counts: FuserCounts::default(),
+        }
+    }
+
+    /// The filter.
+    pub fn filter(&self) -> &Fusion {
+        &self.f
+    }
+
+    /// How far ahead of the newest IMU sample the controllers' state is predicted, ns.
+    pub fn set_lead_ns(&mut self, lead_ns: u64) {
+        self.lead_ns = lead_ns.min(200_000_000);
+    }
+
+    /// Takes an IMU sample (refused ones are counted by the filter).
+    pub fn on_imu(&mut self, imu: &Imu) {
+        let s = ImuSample {
+            t_ns: imu.stamp_ns,
+            gyro: Vector3::from(imu.gyro),
+            accel: Vector3::from(imu.accel),
+        };
+        if self.f.on_imu(&s).is_ok() {
+            let dt = self
+                .newest_imu
+                .map_or(0.0, |n| (imu.stamp_ns - n.stamp_ns) as f64 * 1e-9);
+            let k = (dt / RATE_LOWPASS_S).min(1.0);
+            self.gyro_lp = Some(match self.gyro_lp {
+                Some(lp) => lp + (s.gyro - lp) * k,
+                None => s.gyro,
+            });
+            self.newest_imu = Some(*imu);
+        }
+    }
+
+    /// The applied thrust per mass (T/m) from `t_ns` on.
+    pub fn on_thrust(&mut self, t_ns: u64, u1: f64) {
+        self.f.on_thrust(t_ns, u1);
+    }
+
+    /// Takes a camera pose; returns the fused pose to publish for it.
+    pub fn on_pose(&mut self, pose: &PoseEstimate) -> PoseEstimate {
+        if pose.valid == 1 {
+            let (ps, rs) = if pose.fallback == 1 {
+                self.cfg.fallback_std
+            } else {
+                self.cfg.paired_std
+            };
+            // a poorer fit is trusted less (quality 1: the nominal; 0.5: twice the spread)
+            let k = 1.0 / f64::from(pose.quality).clamp(0.25, 1.0);
+            let r = Matrix3::from_row_slice(&pose.rotation);
+            let q = UnitQuaternion::from_rotation_matrix(&Rotation3::from_matrix(&r));
+            let m = PoseMeasurement::pose(
+                pose.trace.capture_ns,
+                Vector3::from(pose.position),
+                q,
+                ps * k,
+                rs * k,
+            );
+            if matches!(
+                self.f.on_pose(&m),
+                Outcome::Applied | Outcome::Initialised | Outcome::Reset
+            ) {
+                self.applied_at_ns = self.newest_imu.map(|i| i.stamp_ns.max(m.t_ns));
+            }
+        }
+        self.last_trace = pose.trace;
+        let out = self.make(pose.trace, pose.quality, pose.fallback, pose.sim_time_ns);
+        self.finish(out, false)
+    }
+
+    /// A coasted pose when one is due: no pose published for 1.5 frame periods of IMU time.
+    pub fn coast(&mut self) -> Option<PoseEstimate> {
+        let newest = self.newest_imu?;
+        if !self.f.initialised() {
+            return None;
+        }
+        let last = self.last_out_ns?;
+        if newest.stamp_ns < last + self.cfg.period_ns * 3 / 2 {
+            return None;
+        }
+        let out = self.make(self.last_trace, 0.0, 0, newest.sim_time_ns);
+        Some(self.finish(out, true))
+    }
+
+    fn finish(&mut self, out: PoseEstimate, coasted: bool) -> PoseEstimate {
+        self.counts.published += 1;
+        if out.valid == 1 {
+            self.counts.valid += 1;
+            self.counts.coasted += u64::from(coasted);
+        }
+        if let Some(imu) = self.newest_imu {
+            self.last_out_ns = Some(imu.stamp_ns);
+        }
+        self.counts.filter = self.f.counters;
+        out
+    }
+
+    /// The state predicted to the newest IMU sample plus the lead, as a pose; invalid (every
+    /// number zero) when the filter has not started, the coast is too long, or the covariance
+    /// too large.
+    fn make(&mut self, camera: Trace, quality: f32, fallback: u8, sim_ns: u64) -> PoseEstimate {
+        let mut out = PoseEstimate {
+            trace: camera,
+            sim_time_ns: sim_ns,
+            method: PoseMethod::Fused as u8,
+            fallback,
+            ..PoseEstimate::default()
+        };
+        let (Some(imu), Some(last_meas), Some(applied)) = (
+            self.newest_imu,
+            self.f.last_measurement_ns(),
+            self.applied_at_ns,
+        ) else {
+            return out;
+        };
+        out.trace.capture_ns = imu.stamp_ns;
+        let std = self.f.std_now().unwrap_or([f64::INFINITY; 15]);
+        let pos_std = std[0].max(std[1]).max(std[2]);
+        out.vision_age_ms = (imu.stamp_ns.saturating_sub(last_meas) as f64 / 1e6) as f32;
+        if imu.stamp_ns.saturating_sub(applied) > self.cfg.coast_ns {
+            self.counts.coast_expired += 1;
+            return out;
+        }
+        if !(pos_std <= self.cfg.max_std) {
+            self.counts.covariance_too_large += 1;
+            return out;
+        }
+        let Some(nav) = self.f.predict(imu.stamp_ns + self.lead_ns) else {
+            return out;
+        };
+        fill(
+            &mut out,
+            &nav,
+            &self.gyro_lp.unwrap_or(Vector3::from(imu.gyro)),
+        );
+        if !out.position.iter().all(|v| v.is_finite()) {
+            return PoseEstimate {
+                trace: out.trace,
+                method: out.method,
+                ..PoseEstimate::default()
+            };
+        }
+        out.valid = 1;
+        out.quality = quality;
+        let d = self.f.disturbance();
+        out.disturbance = [d.x, d.y, d.z];
+        out.position_std = [std[0] as f32, std[1] as f32, std[2] as f32];
+        out
+    }
+
+    /// The fused state at the newest IMU sample (for the `fused` topic).
+    pub fn state(&mut self) -> Option<FusedState> {
+        let imu = self.newest_imu?;
+        let nav = self.f.now()?;
+        let std = self.f.std_now()?;
+        let r = nav.q.to_rotation_matrix().into_inner();
+        let (yaw, pitch, roll) = yaw_pitch_roll(&r);
+        let d = self.f.disturbance();
+        let mut s = FusedState {
+            stamp_ns: nav.t_ns,
+            sim_time_ns: imu.sim_time_ns,
+            position: nav.p.into(),
+            velocity: nav.v.into(),
+            yaw_pitch_roll: [yaw, pitch, roll],
+            body_rates: (Vector3::from(imu.gyro) - nav.bg).into(),
+            gyro_bias: nav.bg.into(),
+            accel_bias: nav.ba.into(),
+            disturbance: [d.x, d.y, d.z],
+            initialised: 1,
+            vision_age_ms: self
+                .f
+                .last_measurement_ns()
+                .map_or(0.0, |m| (nav.t_ns.saturating_sub(m) as f64 / 1e6) as f32),
+            ..FusedState::default()
+        };
+        for (o, v) in s.std.iter_mut().zip(std) {
+            *o = v as f32;
+        }
+        Some(s)
+    }
+}
+
+/// A pose's numbers from the filter's state.
+fn fill(out: &mut PoseEstimate, nav: &Nav, gyro: &Vector3<f64>) {
+    let r = nav.q.to_rotation_matrix().into_inner();
+    for i in 0..3 {
+        for j in 0..3 {
+            out.rotation[3 * i + j] = r[(i, j)];
+        }
+    }
+    let (yaw, pitch, roll) = yaw_pitch_roll(&r);
+    out.yaw_pitch_roll = [yaw, pitch, roll];
+    out.position = nav.p.into();
+    out.velocity = nav.v.into();
+    let w = gyro - nav.bg;
+    out.angular_velocity = euler_rates(roll, pitch, &w).into();
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn imu(t_ms: u64) -> Imu {
+        Imu {
+            stamp_ns: 1_000_000_000 + t_ms * 1_000_000,
+            accel: [0.0, 0.0, 9.81],
+            ..Imu::default()
+        }
+    }
+
+    fn pose(seq: u64, t_ms: u64, valid: bool) -> PoseEstimate {
+        PoseEstimate {
+            trace: Trace::new(seq, 1_000_000_000 + t_ms * 1_000_000),
+            valid: u8::from(valid),
+            quality: 1.0,
+            rotation: [1.0, 0.0, 0.0, 0.0, 1.0, 0.0, 0.0, 0.0, 1.0],
+            position: if valid { [0.1, 0.2, 1.2] } else { [0.0; 3] },
+            ..PoseEstimate::default()
+        }
+    }
+
+    #[test]
+    fn through_a_vision_gap_it_coasts_then_gives_up_and_its_stamps_are_the_imus() {
+        let mut f = Fuser::new(FuserConfig::default(), 9.81);
+        let mut out = Vec::new();
+        let mut seq = 0;
+        for t in 0..3000u64 {
+            f.on_imu(&imu(t));
+            // poses every 33 ms, 20 ms late, but none from 1 s to 2.6 s
+            if t % 33 == 20 && !(1000..2600).contains(&t) && t > 40 {
+                seq += 1;
+                out.push((t, false, f.on_pose(&pose(seq, t - 20, true))));
+            }
+            if let Some(p) = f.coast() {
+                out.push((t, true, p));
+            }
+        }
+        let coasted: Vec<_> = out.iter().filter(|(_, c, _)| *c).collect();
+        let valid_coasted = coasted.iter().filter(|(_, _, p)| p.valid == 1).count();
+        // 1 s without a pose at a 33 ms period: about 30 coasted poses flown, then invalid
+        assert!((27..=32).contains(&valid_coasted), "{valid_coasted}");
+        assert!(coasted.iter().any(|(t, _, p)| p.valid == 0 && *t > 2000));
+        for (t, _, p) in &out {
+            assert_eq!(p.method, PoseMethod::Fused as u8);
+            if p.valid == 1 {
+                assert_eq!(p.trace.capture_ns, imu(*t).stamp_ns, "the IMU's stamp");
+                let e = (Vector3::from(p.position) - Vector3::new(0.1, 0.2, 1.2)).norm();
+                assert!(e < 0.02, "at {t} ms: {e} m");
+            } else {
+                assert_eq!(p.position, [0.0; 3], "an invalid pose's numbers are zero");
+            }
+        }
+        // vision back: valid at once
+        let last = out.last().unwrap();
+        assert_eq!(last.2.valid, 1);
+        assert!(f.counts.coast_expired > 0);
+        assert_eq!(f.counts.filter.rejected(), 0, "{:?}", f.counts.filter);
+        let s = f.state().unwrap();
+        assert_eq!(s.initialised, 1);
+        assert!(s.std.iter().all(|v| v.is_finite() && *v > 0.0));
+    }
+
+    #[test]
+    fn a_stalled_cameras_backlog_is_never_flown_as_current() {
+        let mut f = Fuser::new(FuserConfig::default(), 9.81);
+        for t in 0..200u64 {
+            f.on_imu(&imu(t));
+            if t % 33 == 0 && t > 0 {
+                f.on_pose(&pose(t, t, true));
+            }
+        }
+        // the camera stalls for 0.5 s, then delivers its frames of then: each older than the
+        // history, refused; the pose published is the prediction at the IMU's instant
+        for t in 200..700u64 {
+            f.on_imu(&imu(t));
+        }
+        let before = f.counts.filter.rejected_too_old;
+        let p = f.on_pose(&pose(999, 210, true));
+        assert_eq!(f.counts.filter.rejected_too_old, before + 1);
+        assert_eq!(p.trace.capture_ns, imu(699).stamp_ns);
+        assert_eq!(p.vision_age_ms.round(), (699.0f32 - 198.0).round());
+    }
+}
