@@ -12,6 +12,7 @@ mod drawn;
 mod estimator;
 mod firmware;
 mod flight;
+mod fusion;
 mod fuzz;
 mod hardening;
 mod head;

@@ -84,8 +84,16 @@ fn the_real_sim_set_flies_the_fig16_hold_with_the_errors_of_real_cameras() {
     assert!(hold["samples"].as_u64().unwrap() > 600, "{hold}");
     assert!(hold["seconds"].as_f64().unwrap() > 35.0, "{hold}");
     let z = hold["z_cm"]["mean"].as_f64().unwrap();
-    // the set-point is 1.2 m; the tether's weight holds it below
-    assert!(z > 95.0 && z < 120.0, "{hold}");
+    // the set-point is 1.2 m; the tether's weight would hold it below (108 cm flown on
+    // vision alone), but the fusing estimator measures the pull and the controller carries it
+    assert!(z > 117.0 && z < 123.0, "{hold}");
+    let est = service_summary(&run, "estimator");
+    let fusion = &est["fusion"];
+    assert!(fusion["filter"]["applied"].as_u64().unwrap() > 700, "{est}");
+    assert_eq!(fusion["vision_only"], 0, "{est}");
+    // no failsafe from the rig's lost frames: the fused poses ride them out
+    let tx = service_summary(&run, "transmitter");
+    assert_eq!(tx["failsafe_entries"], 0, "{tx}");
     for axis in ["x_cm", "y_cm"] {
         let (m, sd) = (
             hold[axis]["mean"].as_f64().unwrap(),

@@ -119,7 +119,7 @@ pub struct Scenario {
 }
 
 fn default_coast() -> f64 {
-    1.0
+    1.5
 }
 
 fn default_method() -> String {

@@ -97,7 +97,7 @@ impl Default for FusionConfig {
             gate: 22.46,
             reset_after: 15,
             disturbance_tau_s: 0.5,
-            init_velocity_std: 0.5,
+            init_velocity_std: 0.05,
             init_gyro_bias_std: 0.05,
             init_accel_bias_std: 0.3,
         }
@@ -395,9 +395,27 @@ impl Counters {
 #[derive(Debug, Clone)]
 struct Horizon {
     nav: Nav,
+    /// The covariance at `nav.t_ns − chunk.dt`: the steps of the open chunk are not in it yet.
     cov: Mat,
     hold: ImuSample,
+    chunk: Chunk,
 }
+
+/// IMU steps whose covariance propagation is taken as one: the attitude at the chunk's start
+/// and the mean corrected specific force and rate over it. The nominal state is stepped at
+/// every sample; the covariance once per cell of [`COV_STEP_NS`] (EKF2 downsamples the same way),
+/// which keeps a late pose's catching-up cheap.
+#[derive(Debug, Clone, Copy, Default)]
+struct Chunk {
+    dt: f64,
+    r0: Matrix3<f64>,
+    a_dt: Vector3<f64>,
+    w_dt: Vector3<f64>,
+}
+
+/// The grid of the covariance propagation's steps, ns (a step spans at most one cell; a
+/// camera pose splits the one it falls in).
+pub const COV_STEP_NS: u64 = 5_000_000;
 
 /// The filter.
 #[derive(Debug, Clone)]
@@ -482,7 +500,7 @@ impl Fusion {
             // the horizon trails the newest sample by the history at most
             let t = s.t_ns.saturating_sub(history);
             if self.h.as_ref().is_some_and(|h| h.nav.t_ns < t) {
-                self.advance_to(t);
+                self.advance_to(t, false);
             }
         } else {
             while self
@@ -525,7 +543,11 @@ impl Fusion {
 
     /// Propagates the horizon (state, covariance, disturbance) to `t_ns` through the kept
     /// samples, holding the last one past them.
-    fn advance_to(&mut self, t_ns: u64) {
+    /// `close` (before an update): to `t_ns` exactly, the newest sample held past the last
+    /// one, and the covariance brought there too. Otherwise through the whole samples up to
+    /// `t_ns` only (never a partial step, which would split a step where a replay might not),
+    /// and the last chunk may stay open.
+    fn advance_to(&mut self, t_ns: u64, close: bool) {
         let Some(mut h) = self.h.take() else {
             return;
         };
@@ -539,52 +561,39 @@ impl Fusion {
             }
             h.hold = next;
         }
-        if t_ns > h.nav.t_ns {
-            self.propagate(&mut h, t_ns);
+        if close {
+            if t_ns > h.nav.t_ns {
+                self.propagate(&mut h, t_ns);
+            }
+            flush(&self.cfg, &mut h);
         }
         self.h = Some(h);
     }
 
-    /// One step of the horizon to `t_ns` with its held sample.
+    /// One step of the horizon to `t_ns` with its held sample, the disturbance with it.
     fn propagate(&mut self, h: &mut Horizon, t_ns: u64) {
         let dt = ((t_ns - h.nav.t_ns) as f64 * 1e-9).min(MAX_STEP_S);
-        let r = h.nav.q.to_rotation_matrix().into_inner();
-        let a = h.hold.accel - h.nav.ba;
-        let w = h.hold.gyro - h.nav.bg;
         // the disturbance: what the accelerometer feels that the thrust does not explain
         if let Some(u1) = self.thrust_at(h.nav.t_ns) {
-            let sample = r * a - r.column(2) * u1;
+            let r = h.nav.q.to_rotation_matrix().into_inner();
+            let sample = r * (h.hold.accel - h.nav.ba) - r.column(2) * u1;
             let k = (dt / self.cfg.disturbance_tau_s).min(1.0);
             self.disturbance += (sample - self.disturbance) * k;
         }
-        let mut f = Mat::identity();
-        f.fixed_view_mut::<3, 3>(P, V)
-            .copy_from(&(Matrix3::identity() * dt));
-        f.fixed_view_mut::<3, 3>(V, TH)
-            .copy_from(&(-r * skew(&a) * dt));
-        f.fixed_view_mut::<3, 3>(V, BA).copy_from(&(-r * dt));
-        f.fixed_view_mut::<3, 3>(TH, TH).copy_from(
-            &UnitQuaternion::from_scaled_axis(-w * dt)
-                .to_rotation_matrix()
-                .into_inner(),
-        );
-        f.fixed_view_mut::<3, 3>(TH, BG)
-            .copy_from(&(-Matrix3::identity() * dt));
-        let mut cov = f * h.cov * f.transpose();
-        let q = [
-            (V, self.cfg.accel_noise.powi(2) * dt),
-            (TH, self.cfg.gyro_noise.powi(2) * dt),
-            (BG, self.cfg.gyro_bias_walk.powi(2) * dt),
-            (BA, self.cfg.accel_bias_walk.powi(2) * dt),
-        ];
-        for (block, var) in q {
-            for i in 0..3 {
-                cov[(block + i, block + i)] += var;
-            }
+        if h.chunk.dt == 0.0 {
+            h.chunk.r0 = h.nav.q.to_rotation_matrix().into_inner();
         }
-        h.cov = (cov + cov.transpose()) * 0.5;
+        h.chunk.dt += dt;
+        h.chunk.a_dt += (h.hold.accel - h.nav.ba) * dt;
+        h.chunk.w_dt += (h.hold.gyro - h.nav.bg) * dt;
+        let from = h.nav.t_ns;
         h.nav.step(&h.hold, dt, self.g);
         h.nav.t_ns = t_ns;
+        // chunks end on a fixed grid of instants, so that where the horizon was when a
+        // sample came does not change the covariance: the same messages, the same state
+        if t_ns / COV_STEP_NS != from / COV_STEP_NS {
+            flush(&self.cfg, h);
+        }
     }
 
     /// Takes a camera pose captured at `m.t_ns`: applied there (the state re-propagated to the
@@ -620,7 +629,7 @@ impl Fusion {
         if m.t_ns < h.nav.t_ns {
             return Outcome::Rejected(Rejection::OutOfOrder);
         }
-        self.advance_to(m.t_ns);
+        self.advance_to(m.t_ns, true);
         let h = self.h.as_mut().expect("initialised above");
         // residuals: position in W, attitude in the body (R_true = R·Exp(δθ))
         let rp = m.position - h.nav.p;
@@ -724,6 +733,7 @@ impl Fusion {
             },
             cov: Mat::from_diagonal(&d),
             hold,
+            chunk: Chunk::default(),
         });
         self.last_measurement_ns = Some(m.t_ns);
         self.now = None;
@@ -784,20 +794,60 @@ impl Fusion {
         let h = self.h.as_ref()?;
         let newest = self.newest?;
         let mut probe = h.clone();
-        let mut me = Self {
-            thrust: VecDeque::new(),
-            buf: VecDeque::new(),
-            ..self.clone()
-        };
         if newest.t_ns > probe.nav.t_ns {
-            me.propagate(&mut probe, newest.t_ns);
+            // the time since the horizon as one more step of the open chunk
+            let dt = ((newest.t_ns - probe.nav.t_ns) as f64 * 1e-9).min(MAX_STEP_S * 10.0);
+            if probe.chunk.dt == 0.0 {
+                probe.chunk.r0 = probe.nav.q.to_rotation_matrix().into_inner();
+            }
+            probe.chunk.dt += dt;
+            probe.chunk.a_dt += (probe.hold.accel - probe.nav.ba) * dt;
+            probe.chunk.w_dt += (probe.hold.gyro - probe.nav.bg) * dt;
         }
+        flush(&self.cfg, &mut probe);
         let mut out = [0.0; N];
         for (i, o) in out.iter_mut().enumerate() {
             *o = probe.cov[(i, i)].max(0.0).sqrt();
         }
         Some(out)
     }
+}
+
+/// Propagates the covariance over the open chunk and closes it (no allocation: a 15×15
+/// product on the stack).
+fn flush(cfg: &FusionConfig, h: &mut Horizon) {
+    let c = std::mem::take(&mut h.chunk);
+    if c.dt <= 0.0 {
+        return;
+    }
+    let dt = c.dt;
+    let (a, w, r) = (c.a_dt / dt, c.w_dt / dt, c.r0);
+    let mut f = Mat::identity();
+    f.fixed_view_mut::<3, 3>(P, V)
+        .copy_from(&(Matrix3::identity() * dt));
+    f.fixed_view_mut::<3, 3>(V, TH)
+        .copy_from(&(-r * skew(&a) * dt));
+    f.fixed_view_mut::<3, 3>(V, BA).copy_from(&(-r * dt));
+    f.fixed_view_mut::<3, 3>(TH, TH).copy_from(
+        &UnitQuaternion::from_scaled_axis(-w * dt)
+            .to_rotation_matrix()
+            .into_inner(),
+    );
+    f.fixed_view_mut::<3, 3>(TH, BG)
+        .copy_from(&(-Matrix3::identity() * dt));
+    let mut cov = f * h.cov * f.transpose();
+    let q = [
+        (V, cfg.accel_noise.powi(2) * dt),
+        (TH, cfg.gyro_noise.powi(2) * dt),
+        (BG, cfg.gyro_bias_walk.powi(2) * dt),
+        (BA, cfg.accel_bias_walk.powi(2) * dt),
+    ];
+    for (block, var) in q {
+        for i in 0..3 {
+            cov[(block + i, block + i)] += var;
+        }
+    }
+    h.cov = (cov + cov.transpose()) * 0.5;
 }
 
 /// The Kalman update of the horizon with measurement matrix `hm`, residual `r` and noise `rn`,

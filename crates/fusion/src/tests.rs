@@ -266,8 +266,20 @@ fn a_delayed_pose_is_applied_at_its_instant_as_if_it_had_come_at_once() {
     }
     let (na, nb) = (a.now().unwrap(), b.now().unwrap());
     assert_eq!(na.t_ns, nb.t_ns);
-    assert!((na.p - nb.p).norm() < 1e-9, "{} {}", na.p, nb.p);
-    assert!(na.q.angle_to(&nb.q) < 1e-9);
+    // bit for bit: where the horizon was when a pose came changes nothing
+    assert_eq!(
+        na.p.map(f64::to_bits),
+        nb.p.map(f64::to_bits),
+        "{} {}",
+        na.p,
+        nb.p
+    );
+    assert_eq!(na.q.coords.map(f64::to_bits), nb.q.coords.map(f64::to_bits));
+    assert_eq!(na.ba.map(f64::to_bits), nb.ba.map(f64::to_bits));
+    assert_eq!(
+        a.std_now().unwrap().map(f64::to_bits),
+        b.std_now().unwrap().map(f64::to_bits)
+    );
     assert_eq!(a.counters.applied, b.counters.applied);
 }
 

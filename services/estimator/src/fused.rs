@@ -30,6 +30,12 @@ pub struct FuserConfig {
     pub max_std: f64,
     /// The cameras' frame period, ns (coasted poses come at this period).
     pub period_ns: u64,
+    /// How long the filter runs on the cameras' poses before its state is flown, ns: until
+    /// then (and while its velocity's standard deviation is over `ready_velocity_std`) the
+    /// camera poses fly as they are, as a flight controller arms only on a converged filter.
+    pub warm_up_ns: u64,
+    /// The velocity's standard deviation (any axis) under which the filter is ready, m/s.
+    pub ready_velocity_std: f64,
     /// Standard deviations of a two-camera pose: position (m), attitude (rad).
     pub paired_std: (f64, f64),
     /// The same for a ground-camera-only pose.
@@ -40,9 +46,11 @@ impl Default for FuserConfig {
     fn default() -> Self {
         Self {
             filter: FusionConfig::default(),
-            coast_ns: 1_000_000_000,
+            coast_ns: 1_500_000_000,
             max_std: 0.15,
             period_ns: 33_333_333,
+            warm_up_ns: 1_000_000_000,
+            ready_velocity_std: 0.1,
             paired_std: (0.015, 0.03),
             fallback_std: (0.03, 0.06),
         }
@@ -59,6 +67,15 @@ pub struct FuserCounts {
     /// Invalid because the coast lasted too long, or the covariance grew past the bound.
     pub coast_expired: u64,
     pub covariance_too_large: u64,
+    /// Camera poses passed on as they were, for want of an IMU.
+    pub vision_only: u64,
+    /// Camera poses passed on as they were while the filter warmed up.
+    pub warming_up: u64,
+    /// Age of the camera poses applied (the newest IMU sample's instant less the capture),
+    /// ms: what the cameras' delivery, the tracker's and a bridge's time cost, and the
+    /// filter compensates.
+    pub applied_age_ms_mean: f64,
+    pub applied_age_ms_max: f64,
     /// The filter's own counters.
     pub filter: dualcam_fusion::Counters,
 }
@@ -78,8 +95,19 @@ pub struct Fuser {
     /// The IMU instant at which the newest camera measurement was applied: the coast is
     /// the time flown on the prediction alone since then.
     applied_at_ns: Option<u64>,
+    /// The last pose published was a coasted one.
+    coasting: bool,
+    /// The IMU instant the filter started at, and whether it has been flown since.
+    started_ns: Option<u64>,
+    ready: bool,
     pub counts: FuserCounts,
 }
+
+/// Largest upward disturbance passed to the controllers, m/s².
+pub const MAX_UPWARD: f64 = 0.2;
+
+/// An IMU silent this long before a pose's capture is not there: the pose is flown alone, ns.
+pub const IMU_STALE_NS: u64 = 100_000_000;
 
 /// Time constant of the gyro's low-pass for the controllers' rates, s (a 160 Hz vibration is
 /// cut tenfold, a 10 ms lag).
@@ -97,6 +125,9 @@ impl Fuser {
             newest_imu: None,
             gyro_lp: None,
             applied_at_ns: None,
+            coasting: false,
+            started_ns: None,
+            ready: false,
             counts: FuserCounts::default(),
         }
     }
@@ -136,8 +167,18 @@ impl Fuser {
         self.f.on_thrust(t_ns, u1);
     }
 
-    /// Takes a camera pose; returns the fused pose to publish for it.
+    /// Takes a camera pose; returns the fused pose to publish for it. Without an IMU (none
+    /// yet, or none for [`IMU_STALE_NS`] before the pose's capture) the camera pose itself: a
+    /// set with no IMU flies on vision as it always did.
     pub fn on_pose(&mut self, pose: &PoseEstimate) -> PoseEstimate {
+        let imu_live = self
+            .newest_imu
+            .is_some_and(|i| pose.trace.capture_ns <= i.stamp_ns + IMU_STALE_NS);
+        if !imu_live {
+            self.counts.vision_only += 1;
+            self.coasting = false;
+            return *pose;
+        }
         if pose.valid == 1 {
             let (ps, rs) = if pose.fallback == 1 {
                 self.cfg.fallback_std
@@ -160,21 +201,60 @@ impl Fuser {
                 Outcome::Applied | Outcome::Initialised | Outcome::Reset
             ) {
                 self.applied_at_ns = self.newest_imu.map(|i| i.stamp_ns.max(m.t_ns));
+                if self.started_ns.is_none() {
+                    self.started_ns = self.applied_at_ns;
+                }
+                let age = self
+                    .newest_imu
+                    .map_or(0.0, |i| i.stamp_ns.saturating_sub(m.t_ns) as f64 / 1e6);
+                let n = (self.counts.filter.applied + self.counts.filter.initialised + 1) as f64;
+                let c = &mut self.counts;
+                c.applied_age_ms_mean += (age - c.applied_age_ms_mean) / n;
+                c.applied_age_ms_max = c.applied_age_ms_max.max(age);
             }
         }
         self.last_trace = pose.trace;
+        self.counts.filter = self.f.counters;
+        if !self.is_ready() {
+            self.counts.warming_up += 1;
+            self.coasting = false;
+            return *pose;
+        }
         let out = self.make(pose.trace, pose.quality, pose.fallback, pose.sim_time_ns);
         self.finish(out, false)
     }
 
-    /// A coasted pose when one is due: no pose published for 1.5 frame periods of IMU time.
+    /// Whether the filter's state is flown: warmed up and converged once (then for good: a
+    /// coast's growing covariance is bounded by `max_std`, not by this).
+    fn is_ready(&mut self) -> bool {
+        if self.ready {
+            return true;
+        }
+        let (Some(start), Some(imu)) = (self.started_ns, self.newest_imu) else {
+            return false;
+        };
+        let std = self.f.std_now().unwrap_or([f64::INFINITY; 15]);
+        self.ready = imu.stamp_ns.saturating_sub(start) >= self.cfg.warm_up_ns
+            && std[3].max(std[4]).max(std[5]) <= self.cfg.ready_velocity_std;
+        self.ready
+    }
+
+    /// A coasted pose when one is due: none published for 1.5 frame periods of IMU time since
+    /// the last camera pose, then one a frame period.
     pub fn coast(&mut self) -> Option<PoseEstimate> {
         let newest = self.newest_imu?;
-        if !self.f.initialised() {
+        if !self.f.initialised() || !self.ready {
             return None;
         }
         let last = self.last_out_ns?;
-        if newest.stamp_ns < last + self.cfg.period_ns * 3 / 2 {
+        // the first a period and a half after the last camera pose (which may just be late),
+        // then one a period
+        let wait = if self.coasting {
+            self.cfg.period_ns
+        } else {
+            self.cfg.period_ns * 3 / 2
+        };
+        if newest.stamp_ns < last + wait {
             return None;
         }
         let out = self.make(self.last_trace, 0.0, 0, newest.sim_time_ns);
@@ -182,6 +262,7 @@ impl Fuser {
     }
 
     fn finish(&mut self, out: PoseEstimate, coasted: bool) -> PoseEstimate {
+        self.coasting = coasted;
         self.counts.published += 1;
         if out.valid == 1 {
             self.counts.valid += 1;
@@ -242,7 +323,10 @@ impl Fuser {
         out.valid = 1;
         out.quality = quality;
         let d = self.f.disturbance();
-        out.disturbance = [d.x, d.y, d.z];
+        // nothing in the air pushes a quadrotor up but a little: an upward "disturbance" is
+        // the ground's support (on the stand, at touch-down), and feeding it forward would
+        // hold the vehicle down; so the vertical part is bounded above
+        out.disturbance = [d.x, d.y, d.z.min(MAX_UPWARD)];
         out.position_std = [std[0] as f32, std[1] as f32, std[2] as f32];
         out
     }
@@ -318,9 +402,43 @@ mod tests {
         }
     }
 
+    /// Flown from the first pose on (no warm-up).
+    fn at_once() -> FuserConfig {
+        FuserConfig {
+            warm_up_ns: 0,
+            ready_velocity_std: 10.0,
+            ..FuserConfig::default()
+        }
+    }
+
+    #[test]
+    fn the_camera_poses_fly_until_the_filter_has_warmed_up_and_converged() {
+        let mut f = Fuser::new(FuserConfig::default(), 9.81);
+        let mut fused_from = None;
+        for t in 0..6000u64 {
+            f.on_imu(&imu(t));
+            if t % 33 == 20 && t > 40 {
+                let p = f.on_pose(&pose(t, t - 20, true));
+                if p.method == PoseMethod::Fused as u8 {
+                    fused_from.get_or_insert(t);
+                } else {
+                    assert!(fused_from.is_none(), "once ready, always fused");
+                    assert_eq!(
+                        p.trace.capture_ns,
+                        imu(t - 20).stamp_ns,
+                        "the camera's pose"
+                    );
+                }
+            }
+        }
+        let from = fused_from.expect("fused once warmed up");
+        assert!((3000..4500).contains(&from), "fused from {from} ms");
+        assert!(f.counts.warming_up > 80);
+    }
+
     #[test]
     fn through_a_vision_gap_it_coasts_then_gives_up_and_its_stamps_are_the_imus() {
-        let mut f = Fuser::new(FuserConfig::default(), 9.81);
+        let mut f = Fuser::new(at_once(), 9.81);
         let mut out = Vec::new();
         let mut seq = 0;
         for t in 0..3000u64 {
@@ -360,8 +478,24 @@ mod tests {
     }
 
     #[test]
+    fn without_an_imu_the_camera_poses_fly_as_they_are() {
+        let mut f = Fuser::new(at_once(), 9.81);
+        let p = pose(1, 10, true);
+        assert_eq!(f.on_pose(&p), p, "no IMU at all");
+        for t in 0..50 {
+            f.on_imu(&imu(t));
+        }
+        let late = pose(2, 400, true);
+        assert_eq!(f.on_pose(&late), late, "the IMU silent for 350 ms");
+        assert_eq!(f.counts.vision_only, 2);
+        assert!(f.coast().is_none());
+        let fused = f.on_pose(&pose(3, 45, true));
+        assert_eq!(fused.method, PoseMethod::Fused as u8);
+    }
+
+    #[test]
     fn a_stalled_cameras_backlog_is_never_flown_as_current() {
-        let mut f = Fuser::new(FuserConfig::default(), 9.81);
+        let mut f = Fuser::new(at_once(), 9.81);
         for t in 0..200u64 {
             f.on_imu(&imu(t));
             if t % 33 == 0 && t > 0 {

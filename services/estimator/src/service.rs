@@ -72,8 +72,10 @@ pub struct EstimatorArgs {
     /// prediction through a vision gap. Time is then the IMU's stamps.
     #[arg(long)]
     pub fuse: bool,
-    /// With --fuse: the longest flight on the prediction alone, s (0 to 10).
-    #[arg(long, default_value_t = 1.0, value_parser = finite_in(0.0, 10.0))]
+    /// With --fuse: the longest flight on the prediction alone, s (0 to 10), counted from the
+    /// newest camera pose applied: 1.5 s flies through a 1 s camera loss, whose first fresh
+    /// frame comes a catch-up and a delivery after the camera is back.
+    #[arg(long, default_value_t = 1.5, value_parser = finite_in(0.0, 10.0))]
     pub coast_s: f64,
     /// With --fuse: the largest position standard deviation flown on, m (0.001 to 10).
     #[arg(long, default_value_t = 0.15, value_parser = finite_in(0.001, 10.0))]
@@ -104,6 +106,9 @@ pub struct EstimatorSummary {
     /// The fusing estimator's counts (with --fuse).
     #[serde(skip_serializing_if = "Option::is_none")]
     pub fusion: Option<FuserCounts>,
+    /// The fusing step's own time per camera pose (compute; wake is unused), with --fuse.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub fusion_times: Option<StageTimes>,
     /// The lead the fused poses were predicted by at the end, ms.
     #[serde(skip_serializing_if = "Option::is_none")]
     pub lead_ms: Option<f64>,
@@ -452,9 +457,9 @@ pub struct EstimatorService {
     /// The fusing policy (with --fuse), the lead's estimate → transmitted part (ns, a running
     /// mean) and the output's period (ns).
     fuser: Option<Fuser>,
+    fusion_timer: StageTimer,
     lead: Option<f64>,
     output_period_ns: f64,
-    mass: f64,
 }
 
 impl Service for EstimatorService {
@@ -488,12 +493,11 @@ impl Service for EstimatorService {
                 rig.vehicle.g,
             )
         });
-        let mass = rig.vehicle.mass;
         Ok(Self {
             fuser,
+            fusion_timer: StageTimer::default(),
             lead: None,
             output_period_ns: a.output_period_ms * 1e6,
-            mass,
             est: Estimator::new(
                 Setup::of_rig(rig.rig),
                 a.method,
@@ -517,12 +521,14 @@ impl Service for EstimatorService {
         ports: &EstimatorPorts,
         ctx: &mut LoopCtx,
     ) -> anyhow::Result<Flow> {
-        // fused, the estimator's clock is the IMU's stamps (a replay gives the same poses)
+        // its own timing is the wall clock's; the pairing's, fused, the IMU's stamps (so
+        // that a replay gives the same poses)
+        let wall = now_ns();
         let now = self
             .fuser
             .as_ref()
             .and_then(|f| f.filter().newest_imu().map(|s| s.t_ns))
-            .unwrap_or_else(now_ns);
+            .unwrap_or(wall);
         if let Some(f) = self.fuser.as_mut() {
             match event {
                 Event::Input(EstimatorInput::Imu) => {
@@ -540,14 +546,13 @@ impl Service for EstimatorService {
                     return Ok(Flow::Continue);
                 }
                 Event::Input(EstimatorInput::Transmitted) => {
-                    let (mass, lead) = (self.mass, &mut self.lead);
+                    let lead = &mut self.lead;
                     if let Some(tx) = ports.transmitted.as_ref() {
                         tx.drain(|a| {
-                            if a.armed == 1 && a.trace.transmitted_ns > 0 {
-                                f.on_thrust(
-                                    a.trace.transmitted_ns,
-                                    a.forces.iter().sum::<f64>() / mass,
-                                );
+                            // u1 = T/m as sent (`transmitted` carries u; its forces are
+                            // the sim link's business, zero here)
+                            if a.armed == 1 && a.trace.transmitted_ns > 0 && a.u[0].is_finite() {
+                                f.on_thrust(a.trace.transmitted_ns, a.u[0]);
                             }
                             if let Some(d) =
                                 dualcam_ipc::stage(a.trace.estimated_ns, a.trace.transmitted_ns)
@@ -565,6 +570,7 @@ impl Service for EstimatorService {
         }
         let (est, timer) = (&mut self.est, &mut self.timer);
         let mut fuser = self.fuser.as_mut();
+        let fusion_timer = &mut self.fusion_timer;
         // each pose is published the moment it is made (a pair released by an on-board list
         // does not wait for the ground lists queued behind it)
         let mut sent: Result<(), dualcam_runtime::RuntimeError> = Ok(());
@@ -576,8 +582,10 @@ impl Service for EstimatorService {
                 // fused: the filter's pose for it, predicted to the command's instant
                 let e = match fuser.as_mut() {
                     Some(f) => {
+                        let t0 = now_ns();
                         let mut p = f.on_pose(&e);
                         p.trace.estimated_ns = now_ns();
+                        fusion_timer.record(0, t0, p.trace.estimated_ns);
                         p
                     }
                     None => e,
@@ -587,7 +595,7 @@ impl Service for EstimatorService {
                 }
                 ctx.produced += 1;
                 sent = ports.poses.send_copy(e);
-                timer.record(e.trace.tracked_ns, now, now_ns());
+                timer.record(e.trace.tracked_ns, wall, now_ns());
             }
         };
         match event {
@@ -612,6 +620,7 @@ impl Service for EstimatorService {
         Ok(EstimatorSummary {
             times: self.timer.times(),
             fusion: self.fuser.as_ref().map(|f| f.counts),
+            fusion_times: self.fuser.as_ref().map(|_| self.fusion_timer.times()),
             lead_ms: self
                 .fuser
                 .as_ref()
