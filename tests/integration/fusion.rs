@@ -2,7 +2,6 @@
 //! the hover is flown through on the IMU, and a stalled camera's backlog is never acted on as
 //! current, fused or not.
 
-use std::path::Path;
 use std::time::{Duration, Instant};
 
 use dualcam_ipc::{Actuation, PlantState, TransmitterPhase, names};
@@ -10,17 +9,7 @@ use dualcam_runtime::{Qos, open_subscriber};
 use iceoryx2::prelude::*;
 use nalgebra::Vector3;
 
-use crate::util::{heavy, ipc_of_run, pid_of, repo, start_set_within, wait_until};
-
-/// The last JSON line of a service's log: its summary.
-fn service_summary(run: &Path, service: &str) -> serde_json::Value {
-    let path = run.join("logs").join(format!("{service}.log"));
-    let text = std::fs::read_to_string(&path).unwrap_or_default();
-    text.lines()
-        .rev()
-        .find_map(|l| serde_json::from_str(l.trim()).ok())
-        .unwrap_or_else(|| panic!("no summary line in {}:\n{text}", path.display()))
-}
+use crate::util::{heavy, ipc_of_run, pid_of, repo, service_summary, start_set_within, wait_until};
 
 /// What a freeze of the ground camera did to the hover.
 struct Freeze {

@@ -2,19 +2,7 @@
 //! `deploy/rigs/sim-real.toml` at work in the running services, and the paper's Fig. 16
 //! hold flown and measured.
 
-use std::path::Path;
-
-use crate::util::{dualcam_in, heavy, repo, run_summary};
-
-/// The last JSON line of a service's log: its summary.
-fn service_summary(run: &Path, service: &str) -> serde_json::Value {
-    let path = run.join("logs").join(format!("{service}.log"));
-    let text = std::fs::read_to_string(&path).unwrap_or_default();
-    text.lines()
-        .rev()
-        .find_map(|l| serde_json::from_str(l.trim()).ok())
-        .unwrap_or_else(|| panic!("no summary line in {}:\n{text}", path.display()))
-}
+use crate::util::{dualcam_in, heavy, repo, run_summary, service_summary};
 
 #[test]
 fn the_real_sim_set_flies_the_fig16_hold_with_the_errors_of_real_cameras() {

@@ -582,3 +582,13 @@ pub fn zenoh_shm() -> std::collections::BTreeSet<String> {
         })
         .unwrap_or_default()
 }
+
+/// The last JSON line of a service's log in run `run`: its summary.
+pub fn service_summary(run: &std::path::Path, service: &str) -> serde_json::Value {
+    let path = run.join("logs").join(format!("{service}.log"));
+    let text = std::fs::read_to_string(&path).unwrap_or_default();
+    text.lines()
+        .rev()
+        .find_map(|l| serde_json::from_str(l.trim()).ok())
+        .unwrap_or_else(|| panic!("no summary line in {}:\n{text}", path.display()))
+}

@@ -106,7 +106,10 @@ seed = {seed}
 /// One run's figures.
 #[derive(Debug, Clone, Copy, Default, PartialEq)]
 pub struct Figures {
+    /// Failsafe entries from [`SETTLE`] on (the start, its warm-up, is not the fault's).
     pub failsafe_entries: u64,
+    /// The hold was lost before the fault (its own deviation over [`LOST_OWN`]).
+    pub lost_before: bool,
     /// The hold's own: largest and rms deviation from its mean over [`FAULT_AT`] − 10 s to
     /// [`FAULT_AT`], m; and its mean's distance from the target, m.
     pub own_worst: f64,
@@ -160,13 +163,14 @@ pub fn figures(r: &RunResult, len: f64) -> Figures {
         Some(t) if t + 0.5 < span_end => Some(t - end),
         Some(_) => None,
     };
-    let link = r.link.unwrap_or_default();
+    let link = r.link.clone().unwrap_or_default();
     let lost = r
         .samples
         .last()
         .is_none_or(|s| (s.position - target).norm() > 1.0);
     Figures {
-        failsafe_entries: link.failsafe_entries,
+        failsafe_entries: link.failsafe_at.iter().filter(|t| **t >= SETTLE).count() as u64,
+        lost_before: own_worst > LOST_OWN,
         own_worst,
         own_rms,
         offset: (mean - target).norm(),
@@ -197,6 +201,10 @@ pub fn plain(r: &RunResult) -> (f64, f64) {
 
 /// When a hover counts as settled, s.
 pub const SETTLE: f64 = 15.0;
+
+/// A hold whose own deviation is over this was lost before its fault, m (it is counted, and
+/// left out of the means).
+pub const LOST_OWN: f64 = 0.5;
 
 /// Runs `jobs` on every core, in order.
 fn run_all(jobs: &[Scenario]) -> anyhow::Result<Vec<RunResult>> {
@@ -238,13 +246,23 @@ fn mean(v: impl Iterator<Item = f64>) -> f64 {
 }
 
 /// A variant's figures over the seeds, as one markdown row.
-fn row(label: &str, f: &[Figures]) -> String {
+fn row(label: &str, all: &[Figures]) -> String {
     let cm = |v: f64| format!("{:.1}", v * 100.0);
+    let lost_before = all.iter().filter(|x| x.lost_before).count();
+    let f: Vec<Figures> = all.iter().copied().filter(|x| !x.lost_before).collect();
+    let f = &f[..];
     let reconv: Vec<f64> = f.iter().filter_map(|x| x.reconverge).collect();
     format!(
         "| {label} | {} | {} | {} / {} | {:.2} | {} | {} | {} |",
-        f.iter().map(|x| x.failsafe_entries).sum::<u64>(),
-        f.iter().filter(|x| x.lost).count(),
+        all.iter().map(|x| x.failsafe_entries).sum::<u64>(),
+        if lost_before > 0 {
+            format!(
+                "{} ({lost_before} before the fault)",
+                all.iter().filter(|x| x.lost).count()
+            )
+        } else {
+            all.iter().filter(|x| x.lost).count().to_string()
+        },
         cm(mean(f.iter().map(|x| x.worst))),
         cm(mean(f.iter().map(|x| x.own_worst))),
         mean(f.iter().map(|x| x.worst / x.own_worst.max(1e-6))),
@@ -295,7 +313,8 @@ pub fn run(a: BenchDropoutArgs) -> anyhow::Result<()> {
     );
     let _ = writeln!(
         md,
-        "| fault / variant | failsafe entries | lost | worst / own (cm) | ratio | re-converge (s) | poses refused | commands refused stale |\n| --- | --- | --- | --- | --- | --- | --- | --- |"
+        "Failsafe entries are counted from {SETTLE} s on (the start and the filter's warm-up are not the fault's). A run whose hold was lost before its fault (own deviation over {:.0} cm) is counted in lost and left out of the deviations.\n\n| fault / variant | failsafe entries | lost | worst / own (cm) | ratio | re-converge (s) | poses refused | commands refused stale |\n| --- | --- | --- | --- | --- | --- | --- | --- |",
+        LOST_OWN * 100.0
     );
     let pick = |fault: Option<usize>, fused: bool| -> Vec<Figures> {
         keys.iter()
@@ -321,7 +340,7 @@ pub fn run(a: BenchDropoutArgs) -> anyhow::Result<()> {
     }
     let _ = writeln!(
         md,
-        "\n## The plain hover ({:.0} s, measured from {SETTLE} s)\n\n| variant | failsafe entries | spread rms (cm) | steady offset (cm) | state flown, rms error at the command (cm) |\n| --- | --- | --- | --- | --- |",
+        "\n## The plain hover ({:.0} s, measured from {SETTLE} s)\n\n| variant | failsafe entries | lost | spread rms (cm) | steady offset (cm) | state flown, rms error at the command (cm) |\n| --- | --- | --- | --- | --- | --- |",
         a.hover_s
     );
     let mut spread = [0.0; 2];
@@ -333,15 +352,23 @@ pub fn run(a: BenchDropoutArgs) -> anyhow::Result<()> {
             .map(|(_, r)| r)
             .collect();
         let f = pick(None, fused);
-        let s = mean(runs.iter().map(|r| plain(r).0));
+        let kept: Vec<&RunResult> = runs
+            .iter()
+            .zip(&f)
+            .filter(|(_, x)| !x.lost && !x.lost_before)
+            .map(|(r, _)| *r)
+            .collect();
+        let s = mean(kept.iter().map(|r| plain(r).0));
         spread[usize::from(fused)] = s;
         let _ = writeln!(
             md,
-            "| {} | {} | {:.2} | {:.2} | {:.2} |",
+            "| {} | {} | {} of {} | {:.2} | {:.2} | {:.2} |",
             if fused { "fused" } else { "vision-only" },
             f.iter().map(|x| x.failsafe_entries).sum::<u64>(),
+            runs.len() - kept.len(),
+            runs.len(),
             s * 100.0,
-            mean(runs.iter().map(|r| plain(r).1)) * 100.0,
+            mean(kept.iter().map(|r| plain(r).1)) * 100.0,
             mean(f.iter().map(|x| x.flown_rms)) * 100.0,
         );
     }
@@ -359,4 +386,68 @@ pub fn run(a: BenchDropoutArgs) -> anyhow::Result<()> {
         println!("wrote {}", path.display());
     }
     Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::sim::{LinkCounts, Sample};
+
+    /// A hold at (0, 0, 1.2) wobbling ±1 cm, knocked 6 cm off during a fault of `len` s at
+    /// [`FAULT_AT`], back 1 s after it; the transmitter's failsafe at `failsafes`.
+    fn run(len: f64, failsafes: Vec<f64>) -> RunResult {
+        let sc = hover("backstepping", true, 1, FAULT_AT + len + AFTER).unwrap();
+        let samples = (0..((FAULT_AT + len + AFTER) * 100.0) as usize)
+            .map(|i| {
+                let t = i as f64 / 100.0;
+                // calmer after the fault, so that "back within its own" is unambiguous
+                let amp = if t < FAULT_AT { 0.01 } else { 0.005 };
+                let wobble = amp * (t * 3.0).sin();
+                let knock = if t >= FAULT_AT && t < FAULT_AT + len + 1.0 {
+                    0.06
+                } else {
+                    0.0
+                };
+                Sample {
+                    t,
+                    position: Vector3::new(wobble + knock, 0.0, 1.2),
+                    ypr: [0.0; 3],
+                    measured: [0.0; 4],
+                    u: [0.0; 4],
+                }
+            })
+            .collect();
+        RunResult {
+            scenario: sc,
+            samples,
+            plant_steps: 0,
+            wall_s: 1.0,
+            max_limit_ratio: 0.0,
+            vision: None,
+            link: Some(LinkCounts {
+                failsafe_entries: failsafes.len() as u64,
+                failsafe_at: failsafes,
+                ..LinkCounts::default()
+            }),
+        }
+    }
+
+    #[test]
+    fn the_figures_measure_the_fault_against_the_holds_own() {
+        let f = figures(&run(1.0, vec![3.0, FAULT_AT + 0.5]), 1.0);
+        // the wobble's own largest deviation is 1 cm; the knock 6 cm off (+ the wobble)
+        assert!((f.own_worst - 0.01).abs() < 1e-3, "{f:?}");
+        assert!((f.worst - 0.065).abs() < 2e-3, "{f:?}");
+        // back within the own 1 s after the fault's end
+        let r = f.reconverge.unwrap();
+        assert!((r - 1.0).abs() < 0.05, "{r}");
+        // the failsafe at 3 s (the start) is not the fault's
+        assert_eq!(f.failsafe_entries, 1);
+        assert!(!f.lost && !f.lost_before);
+        let (spread, offset) = plain(&run(1.0, vec![]));
+        assert!(
+            spread > 0.01 && spread < 0.04 && offset < 0.02,
+            "{spread} {offset}"
+        );
+    }
 }

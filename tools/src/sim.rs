@@ -510,10 +510,12 @@ pub struct RunResult {
 }
 
 /// The fusing estimator's and the transmitter's counts of a lock-step run.
-#[derive(Debug, Clone, Copy, Default, PartialEq, serde::Serialize)]
+#[derive(Debug, Clone, Default, PartialEq, serde::Serialize)]
 pub struct LinkCounts {
-    /// Failsafe entries, and commands refused for a capture older than the bound.
+    /// Failsafe entries, when each began (simulated s), and commands refused for a capture
+    /// older than the bound.
     pub failsafe_entries: u64,
+    pub failsafe_at: Vec<f64>,
     pub stale_capture: u64,
     /// Commands forwarded.
     pub forwarded: u64,
@@ -730,9 +732,16 @@ pub fn run_vision(
                 forces = saturate_forces(&p, forces_from_inputs(&p, u));
             }
         }
+        let entries = arbiter.as_ref().map_or(0, |a| a.counters.failsafe_entries);
         if let Some(fs) = arbiter.as_mut().and_then(|a| a.tick(secs(now_ns))) {
             u = fs;
             forces = saturate_forces(&p, forces_from_inputs(&p, u));
+        }
+        if arbiter
+            .as_ref()
+            .is_some_and(|a| a.counters.failsafe_entries > entries)
+        {
+            link.failsafe_at.push(t);
         }
         if i % record_every == 0 {
             samples.push(Sample::of(t, &s, current.unwrap_or([f64::NAN; 4]), u));
@@ -979,6 +988,10 @@ pub struct SimArgs {
     /// (printed; --all also writes them).
     #[arg(long, conflicts_with_all = ["scenario", "file", "mission", "all"])]
     pub compare: bool,
+    /// With --compare: fly every variant on the fusing estimator's state (the rig's IMU fused
+    /// with the cameras) through the transmitter's arbiter.
+    #[arg(long, requires = "compare")]
+    pub fusion: bool,
     /// Seeds per variant of the comparison.
     #[arg(long, default_value_t = 20, value_parser = clap::value_parser!(u64).range(2..=1000))]
     pub seeds: u64,
@@ -1162,7 +1175,11 @@ pub fn main(a: SimArgs) -> anyhow::Result<()> {
         return fly_mission(path, &a.controller, &a.out, vehicle);
     }
     if a.compare {
-        let (c, m) = crate::sim_compare::compare(a.rig.rig.as_ref(), a.seeds as usize)?;
+        let (c, m) =
+            crate::sim_compare::compare_with(a.rig.rig.as_ref(), a.seeds as usize, a.fusion)?;
+        if a.fusion {
+            println!("Every variant flown fused (IMU and cameras) through the transmitter.\n");
+        }
         print!("{}", crate::sim_compare::markdown(&c, &m));
         return Ok(());
     }

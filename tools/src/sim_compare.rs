@@ -237,7 +237,19 @@ pub fn compare(
     rig: Option<&dualcam_model::rig::RigFile>,
     seeds: usize,
 ) -> anyhow::Result<(Vec<Row>, Vec<Row>)> {
-    let base = step(rig)?;
+    compare_with(rig, seeds, false)
+}
+
+/// [`compare`], every variant flown `fused` (the fusing estimator's state, the commands
+/// through the transmitter's arbiter) when asked.
+pub fn compare_with(
+    rig: Option<&dualcam_model::rig::RigFile>,
+    seeds: usize,
+    fused: bool,
+) -> anyhow::Result<(Vec<Row>, Vec<Row>)> {
+    let mut base = step(rig)?;
+    base.fusion = fused;
+    base.transmitter = fused;
     let seeds: Vec<u64> = (1..=seeds as u64).collect();
     let controllers: Vec<(String, Scenario)> = [20.0, 30.0]
         .iter()

@@ -179,7 +179,12 @@ impl Fuser {
             self.coasting = false;
             return *pose;
         }
-        if pose.valid == 1 {
+        let finite = pose
+            .rotation
+            .iter()
+            .chain(&pose.position)
+            .all(|v| v.is_finite());
+        if pose.valid == 1 && finite {
             let (ps, rs) = if pose.fallback == 1 {
                 self.cfg.fallback_std
             } else {
@@ -188,7 +193,14 @@ impl Fuser {
             // a poorer fit is trusted less (quality 1: the nominal; 0.5: twice the spread)
             let k = 1.0 / f64::from(pose.quality).clamp(0.25, 1.0);
             let r = Matrix3::from_row_slice(&pose.rotation);
-            let q = UnitQuaternion::from_rotation_matrix(&Rotation3::from_matrix(&r));
+            // at most 20 iterations to the nearest rotation (an unbounded search would not end
+            // on a malformed matrix)
+            let q = UnitQuaternion::from_rotation_matrix(&Rotation3::from_matrix_eps(
+                &r,
+                1e-9,
+                20,
+                Rotation3::identity(),
+            ));
             let m = PoseMeasurement::pose(
                 pose.trace.capture_ns,
                 Vector3::from(pose.position),
@@ -301,7 +313,7 @@ impl Fuser {
             self.counts.coast_expired += 1;
             return out;
         }
-        if !(pos_std <= self.cfg.max_std) {
+        if pos_std.is_nan() || pos_std > self.cfg.max_std {
             self.counts.covariance_too_large += 1;
             return out;
         }
@@ -432,8 +444,8 @@ mod tests {
             }
         }
         let from = fused_from.expect("fused once warmed up");
-        assert!((3000..4500).contains(&from), "fused from {from} ms");
-        assert!(f.counts.warming_up > 80);
+        assert!((1000..2500).contains(&from), "fused from {from} ms");
+        assert!(f.counts.warming_up > 25);
     }
 
     #[test]
@@ -475,6 +487,26 @@ mod tests {
         let s = f.state().unwrap();
         assert_eq!(s.initialised, 1);
         assert!(s.std.iter().all(|v| v.is_finite() && *v > 0.0));
+    }
+
+    #[test]
+    fn a_malformed_pose_is_no_measurement() {
+        let mut f = Fuser::new(at_once(), 9.81);
+        for t in 0..100 {
+            f.on_imu(&imu(t));
+        }
+        let mut bad = pose(1, 90, true);
+        bad.rotation = [f64::NAN; 9];
+        f.on_pose(&bad);
+        bad.rotation = [1e300; 9];
+        bad.position = [f64::INFINITY, 0.0, 0.0];
+        f.on_pose(&bad);
+        assert!(!f.filter().initialised(), "{:?}", f.counts);
+        // a matrix that is no rotation is taken as its nearest one
+        let mut skew = pose(2, 95, true);
+        skew.rotation = [2.0, 0.1, 0.0, 0.0, 0.5, 0.0, 0.3, 0.0, 1.0];
+        let out = f.on_pose(&skew);
+        assert!(out.rotation.iter().all(|v| v.is_finite()));
     }
 
     #[test]

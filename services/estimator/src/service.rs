@@ -611,7 +611,6 @@ impl Service for EstimatorService {
             Event::Tick => publish(est.on_tick(now), ctx),
             Event::Missed(_) => {}
         }
-        drop(publish);
         sent?;
         Ok(Flow::Continue)
     }

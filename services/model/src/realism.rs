@@ -657,4 +657,31 @@ mod tests {
         assert_eq!(s.camera.lighting_at(10.0), 1.5);
         assert!(s.camera.photometric() && !s.camera.is_off());
     }
+
+    #[test]
+    fn the_imu_section_is_checked_and_absent_is_a_perfect_imu() {
+        let s = parse("").unwrap();
+        assert_eq!(s.imu, ImuRealism::default());
+        assert_eq!(s.imu.gyro_noise, 0.0);
+        let s = parse(
+            "[sim.imu]\ngyro-noise = 9e-5\nvibration = { accel = 1.5, gyro = 0.03, hz = 160 }\n",
+        )
+        .unwrap();
+        assert_eq!(s.imu.vibration.unwrap().hz, 160.0);
+        for (text, key) in [
+            ("[sim.imu]\nrate-hz = 100\n", "sim.imu.rate-hz"),
+            ("[sim.imu]\naccel-bias = -1\n", "sim.imu.accel-bias"),
+            (
+                "[sim.imu]\nvibration = { accel = 1.0, gyro = 0.0, hz = 0.0 }\n",
+                "sim.imu.vibration",
+            ),
+        ] {
+            let e = parse(text).unwrap_err().to_string();
+            assert!(e.contains(key) && e.contains("t.toml:2"), "{e}");
+        }
+        assert!(
+            parse("[sim.imu]\ngyro_noise = 1\n").is_err(),
+            "a mistyped key is refused"
+        );
+    }
 }

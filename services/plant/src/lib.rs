@@ -328,6 +328,29 @@ impl Plant {
 mod tests {
     use super::*;
 
+    #[test]
+    fn the_specific_force_is_what_an_accelerometer_feels() {
+        let p = QuadParams::PAPER;
+        // hovering level: the thrust over the mass, along the body's z
+        let mut plant = Plant::new(p, State::at(0.0, 0.0, 1.0), 0.001);
+        plant.step([p.hover_force(); 4]);
+        let f = plant.specific_force();
+        assert!((f - Vector3::new(0.0, 0.0, p.g)).norm() < 1e-6, "{f}");
+        // resting on the ground, motors off: the ground's support, +g up
+        let mut plant = Plant::new(p, State::at(0.0, 0.0, 0.0), 0.001);
+        plant.ground = Some(0.0);
+        plant.step([0.0; 4]);
+        assert!((plant.specific_force() - Vector3::new(0.0, 0.0, p.g)).norm() < 1e-9);
+        // free fall: nothing
+        let mut plant = Plant::new(p, State::at(0.0, 0.0, 10.0), 0.001);
+        plant.step([0.0; 4]);
+        assert!(
+            plant.specific_force().norm() < 1e-3,
+            "{}",
+            plant.specific_force()
+        );
+    }
+
     const P: QuadParams = QuadParams::PAPER;
 
     #[test]

@@ -329,9 +329,18 @@ mod tests {
 
     const P: QuadParams = QuadParams::PAPER;
 
+    /// The defaults without the capture-age bound (these tests' captures are seq × 33 ms,
+    /// whatever the arbiter's clock says).
+    fn relaxed() -> ArbiterConfig {
+        ArbiterConfig {
+            max_capture_age_s: f64::INFINITY,
+            ..ArbiterConfig::default()
+        }
+    }
+
     #[test]
     fn only_the_active_generation_is_forwarded_and_the_switch_is_exact() {
-        let mut a = Arbiter::new(P, ArbiterConfig::default(), 1);
+        let mut a = Arbiter::new(P, relaxed(), 1);
         let u = [9.81, 0.0, 0.0, 0.0];
         let mut emitted = Vec::new();
         a.switch_at(2, 10).unwrap();
@@ -357,7 +366,7 @@ mod tests {
 
     #[test]
     fn a_switch_in_the_past_or_to_the_active_generation_is_refused() {
-        let mut a = Arbiter::new(P, ArbiterConfig::default(), 1);
+        let mut a = Arbiter::new(P, relaxed(), 1);
         let u = [9.81, 0.0, 0.0, 0.0];
         a.on_command(&cmd(1, 7, u), 1.0).unwrap();
         let e = a.switch_at(2, 7).unwrap_err();
@@ -370,7 +379,7 @@ mod tests {
 
     #[test]
     fn naming_the_active_generation_cancels_a_pending_switch() {
-        let mut a = Arbiter::new(P, ArbiterConfig::default(), 1);
+        let mut a = Arbiter::new(P, relaxed(), 1);
         let u = [9.81, 0.0, 0.0, 0.0];
         a.switch_at(2, 5).unwrap();
         a.switch_at(1, 0).unwrap();
@@ -387,7 +396,7 @@ mod tests {
 
     #[test]
     fn nan_commands_are_dropped_and_the_previous_one_stands() {
-        let mut a = Arbiter::new(P, ArbiterConfig::default(), 1);
+        let mut a = Arbiter::new(P, relaxed(), 1);
         a.on_command(&cmd(1, 0, [9.0, 1.0, 0.0, 0.0]), 0.0).unwrap();
         assert!(
             a.on_command(&cmd(1, 1, [f64::NAN, 0.0, 0.0, 0.0]), 0.03)
@@ -403,7 +412,7 @@ mod tests {
 
     #[test]
     fn limits_and_rate_limit_apply() {
-        let mut a = Arbiter::new(P, ArbiterConfig::default(), 1);
+        let mut a = Arbiter::new(P, relaxed(), 1);
         let out = a
             .on_command(&cmd(1, 0, [1e6, -1e6, 0.0, 0.0]), 0.0)
             .unwrap();
@@ -440,7 +449,7 @@ mod tests {
 
     #[test]
     fn watchdog_engages_descends_cuts_and_recovers() {
-        let cfg = ArbiterConfig::default();
+        let cfg = relaxed();
         let mut a = Arbiter::new(P, cfg, 1);
         a.set_armed(true);
         let hover = [P.g, 0.0, 0.0, 0.0];
@@ -472,7 +481,7 @@ mod tests {
 
     #[test]
     fn a_failsafe_that_recovers_before_the_cut_stays_armed() {
-        let mut a = Arbiter::new(P, ArbiterConfig::default(), 1);
+        let mut a = Arbiter::new(P, relaxed(), 1);
         a.set_armed(true);
         let hover = [P.g, 0.0, 0.0, 0.0];
         a.on_command(&cmd(1, 0, hover), 0.0);
@@ -484,7 +493,7 @@ mod tests {
 
     #[test]
     fn the_watchdog_sleeps_while_disarmed_and_restarts_at_arming() {
-        let mut a = Arbiter::new(P, ArbiterConfig::default(), 1);
+        let mut a = Arbiter::new(P, relaxed(), 1);
         a.on_command(&cmd(1, 0, [P.g, 0.0, 0.0, 0.0]), 0.0);
         assert!(a.tick(5.0).is_none(), "disarmed: no failsafe thrust");
         a.set_armed(true);
@@ -502,7 +511,7 @@ mod tests {
 
     #[test]
     fn repeated_seq_is_never_emitted_twice() {
-        let mut a = Arbiter::new(P, ArbiterConfig::default(), 1);
+        let mut a = Arbiter::new(P, relaxed(), 1);
         assert!(a.on_command(&cmd(1, 5, [9.0; 4]), 1.0).is_some());
         assert!(a.on_command(&cmd(1, 5, [9.0; 4]), 1.01).is_none());
         assert!(a.on_command(&cmd(1, 4, [9.0; 4]), 1.02).is_none());
@@ -511,7 +520,7 @@ mod tests {
 
     #[test]
     fn a_restarted_frame_source_starting_its_seq_again_keeps_its_commands_flowing() {
-        let mut a = Arbiter::new(P, ArbiterConfig::default(), 1);
+        let mut a = Arbiter::new(P, relaxed(), 1);
         let u = [P.g, 0.0, 0.0, 0.0];
         let at = |seq: u64, capture_s: f64| ControlCommand {
             trace: Trace::new(seq, (capture_s * 1e9) as u64),
@@ -541,7 +550,7 @@ mod tests {
 
     #[test]
     fn a_transmitter_resumed_in_flight_holds_at_once_and_forwards_when_commands_come() {
-        let mut a = Arbiter::new(P, ArbiterConfig::default(), 2);
+        let mut a = Arbiter::new(P, relaxed(), 2);
         a.set_armed(true);
         a.resume_in_flight(5.0);
         let u = a.tick(5.0).expect("the watchdog is engaged at once");
