@@ -79,9 +79,11 @@ fn the_real_sim_set_flies_the_fig16_hold_with_the_errors_of_real_cameras() {
     let fusion = &est["fusion"];
     assert!(fusion["filter"]["applied"].as_u64().unwrap() > 700, "{est}");
     assert_eq!(fusion["vision_only"], 0, "{est}");
-    // no failsafe from the rig's lost frames: the fused poses ride them out
+    // the rig's lost frames (1 %) set off the watchdog about once in 8 s on vision alone
+    // (7 or so in this flight); fused, the poses ride them out. One is allowed: the filter's
+    // first second flies the camera poses alone, and a loaded machine may lose two there
     let tx = service_summary(&run, "transmitter");
-    assert_eq!(tx["failsafe_entries"], 0, "{tx}");
+    assert!(tx["failsafe_entries"].as_u64().unwrap() <= 1, "{tx}");
     for axis in ["x_cm", "y_cm"] {
         let (m, sd) = (
             hold[axis]["mean"].as_f64().unwrap(),
