@@ -19,6 +19,9 @@ struct Freeze {
     /// Forwarded commands and the oldest capture among them at transmission, ms.
     forwarded: usize,
     oldest_ms: f64,
+    /// Actuations in a failsafe phase while measured (the summary's count also holds the
+    /// stop's: the controllers stop before the transmitter).
+    failsafe: usize,
     run: std::path::PathBuf,
     /// The run's parent, removed on drop.
     _runs: tempfile::TempDir,
@@ -57,12 +60,22 @@ fn hover_through_a_frozen_ground_camera(fused: bool, freeze: Duration) -> Freeze
         sent.drain(|_| {});
         near_since.is_some_and(|t| t.elapsed() > Duration::from_secs(6))
     });
-    let (mut forwarded, mut oldest_ms) = (0usize, 0.0f64);
+    let (mut forwarded, mut oldest_ms, mut failsafe) = (0usize, 0.0f64, 0usize);
     let mut collect = |secs: f64, out: &mut Vec<Vector3<f64>>| {
         let t0 = Instant::now();
         while t0.elapsed().as_secs_f64() < secs {
             truth.drain(|s| out.push(Vector3::from(s.position)));
             sent.drain(|a| {
+                if [
+                    TransmitterPhase::FailsafeHold,
+                    TransmitterPhase::FailsafeDescend,
+                    TransmitterPhase::FailsafeCut,
+                ]
+                .iter()
+                .any(|p| *p as u8 == a.phase)
+                {
+                    failsafe += 1;
+                }
                 if a.phase == TransmitterPhase::Forwarding as u8 && a.trace.capture_ns > 0 {
                     forwarded += 1;
                     let age = a.trace.transmitted_ns.saturating_sub(a.trace.capture_ns);
@@ -98,6 +111,7 @@ fn hover_through_a_frozen_ground_camera(fused: bool, freeze: Duration) -> Freeze
         worst,
         forwarded,
         oldest_ms,
+        failsafe,
         run: dir,
         _runs: runs,
     }
@@ -111,7 +125,7 @@ fn a_ground_camera_frozen_for_a_second_is_flown_through_on_the_imu() {
     let f = hover_through_a_frozen_ground_camera(true, Duration::from_millis(900));
     let tx = service_summary(&f.run, "transmitter");
     let est = service_summary(&f.run, "estimator");
-    assert_eq!(tx["failsafe_entries"], 0, "{tx}\n{est}");
+    assert_eq!(f.failsafe, 0, "failsafe frames while measured\n{tx}\n{est}");
     // the vehicle coasted on the prediction through the freeze (20 frame periods and more)
     let fusion = &est["fusion"];
     assert!(fusion["coasted"].as_u64().unwrap() >= 12, "{est}");

@@ -460,6 +460,8 @@ pub struct EstimatorService {
     fusion_timer: StageTimer,
     lead: Option<f64>,
     output_period_ns: f64,
+    /// When an IMU sample last came (wall clock).
+    imu_seen_wall: Option<u64>,
 }
 
 impl Service for EstimatorService {
@@ -498,6 +500,7 @@ impl Service for EstimatorService {
             fusion_timer: StageTimer::default(),
             lead: None,
             output_period_ns: a.output_period_ms * 1e6,
+            imu_seen_wall: None,
             est: Estimator::new(
                 Setup::of_rig(rig.rig),
                 a.method,
@@ -524,16 +527,24 @@ impl Service for EstimatorService {
         // its own timing is the wall clock's; the pairing's, fused, the IMU's stamps (so
         // that a replay gives the same poses)
         let wall = now_ns();
+        // an IMU silent for 200 ms is not a clock (a set with --fuse and no IMU source must
+        // still time its pairings out)
+        let imu_live = self
+            .imu_seen_wall
+            .is_some_and(|t| wall.saturating_sub(t) < 200_000_000);
         let now = self
             .fuser
             .as_ref()
+            .filter(|_| imu_live)
             .and_then(|f| f.filter().newest_imu().map(|s| s.t_ns))
             .unwrap_or(wall);
         if let Some(f) = self.fuser.as_mut() {
             match event {
                 Event::Input(EstimatorInput::Imu) => {
-                    if let Some(imu) = ports.imu.as_ref() {
-                        imu.drain(|s| f.on_imu(s));
+                    if let Some(imu) = ports.imu.as_ref()
+                        && imu.drain(|s| f.on_imu(s)) > 0
+                    {
+                        self.imu_seen_wall = Some(wall);
                     }
                     if let (Some(out), Some(state)) = (ports.fused.as_ref(), f.state()) {
                         out.send_copy(state)?;
