@@ -413,6 +413,18 @@ struct Chunk {
     w_dt: Vector3<f64>,
 }
 
+impl Chunk {
+    /// Adds a step of `dt` s from `nav` with the sample `hold` held.
+    fn add(&mut self, nav: &Nav, hold: &ImuSample, dt: f64) {
+        if self.dt == 0.0 {
+            self.r0 = nav.q.to_rotation_matrix().into_inner();
+        }
+        self.dt += dt;
+        self.a_dt += (hold.accel - nav.ba) * dt;
+        self.w_dt += (hold.gyro - nav.bg) * dt;
+    }
+}
+
 /// The grid of the covariance propagation's steps, ns (a step spans at most one cell; a
 /// camera pose splits the one it falls in).
 pub const COV_STEP_NS: u64 = 5_000_000;
@@ -461,11 +473,6 @@ impl Fusion {
         }
     }
 
-    /// The settings.
-    pub fn config(&self) -> &FusionConfig {
-        &self.cfg
-    }
-
     /// True once a camera pose has started the filter.
     pub fn initialised(&self) -> bool {
         self.h.is_some()
@@ -496,10 +503,10 @@ impl Fusion {
         }
         self.buf.push_back(*s);
         let history = self.history_ns();
-        if self.h.is_some() {
+        if let Some(h) = &self.h {
             // the horizon trails the newest sample by the history at most
             let t = s.t_ns.saturating_sub(history);
-            if self.h.as_ref().is_some_and(|h| h.nav.t_ns < t) {
+            if h.nav.t_ns < t {
                 self.advance_to(t, false);
             }
         } else {
@@ -580,12 +587,7 @@ impl Fusion {
             let k = (dt / self.cfg.disturbance_tau_s).min(1.0);
             self.disturbance += (sample - self.disturbance) * k;
         }
-        if h.chunk.dt == 0.0 {
-            h.chunk.r0 = h.nav.q.to_rotation_matrix().into_inner();
-        }
-        h.chunk.dt += dt;
-        h.chunk.a_dt += (h.hold.accel - h.nav.ba) * dt;
-        h.chunk.w_dt += (h.hold.gyro - h.nav.bg) * dt;
+        h.chunk.add(&h.nav, &h.hold, dt);
         let from = h.nav.t_ns;
         h.nav.step(&h.hold, dt, self.g);
         h.nav.t_ns = t_ns;
@@ -682,8 +684,7 @@ impl Fusion {
         }
     }
 
-    /// Starts (or restarts) the filter at a pose: the velocity from the old state when there
-    /// is one, the biases kept.
+    /// Starts (or restarts) the filter at a pose, at rest, the biases kept when it restarts.
     fn start_at(&mut self, m: &PoseMeasurement) {
         let old = self.h.take();
         let hold = self
@@ -698,10 +699,12 @@ impl Fusion {
         while self.buf.front().is_some_and(|s| s.t_ns <= m.t_ns) {
             self.buf.pop_front();
         }
-        let (bg, ba, v) = old.as_ref().map_or(
-            (Vector3::zeros(), Vector3::zeros(), Vector3::zeros()),
-            |o| (o.nav.bg, o.nav.ba, Vector3::zeros()),
-        );
+        // it starts at rest (the velocity's prior is `init_velocity_std`)
+        let (bg, ba) = old
+            .as_ref()
+            .map_or((Vector3::zeros(), Vector3::zeros()), |o| {
+                (o.nav.bg, o.nav.ba)
+            });
         let q = m.attitude.unwrap_or_else(UnitQuaternion::identity);
         let mut d = SVector::<f64, N>::zeros();
         let att = if m.attitude.is_some() {
@@ -726,7 +729,7 @@ impl Fusion {
             nav: Nav {
                 t_ns: m.t_ns,
                 p: m.position,
-                v,
+                v: Vector3::zeros(),
                 q,
                 bg,
                 ba,
@@ -783,11 +786,6 @@ impl Fusion {
         self.last_measurement_ns
     }
 
-    /// The error state's covariance at the horizon.
-    pub fn horizon_covariance(&self) -> Option<&SMatrix<f64, N, N>> {
-        self.h.as_ref().map(|h| &h.cov)
-    }
-
     /// Standard deviations of the error state at the newest IMU sample (the horizon's
     /// covariance grown over the time since, in one step).
     pub fn std_now(&self) -> Option<[f64; N]> {
@@ -797,12 +795,7 @@ impl Fusion {
         if newest.t_ns > probe.nav.t_ns {
             // the time since the horizon as one more step of the open chunk
             let dt = ((newest.t_ns - probe.nav.t_ns) as f64 * 1e-9).min(MAX_STEP_S * 10.0);
-            if probe.chunk.dt == 0.0 {
-                probe.chunk.r0 = probe.nav.q.to_rotation_matrix().into_inner();
-            }
-            probe.chunk.dt += dt;
-            probe.chunk.a_dt += (probe.hold.accel - probe.nav.ba) * dt;
-            probe.chunk.w_dt += (probe.hold.gyro - probe.nav.bg) * dt;
+            probe.chunk.add(&probe.nav, &probe.hold, dt);
         }
         flush(&self.cfg, &mut probe);
         let mut out = [0.0; N];
