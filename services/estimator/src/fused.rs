@@ -14,7 +14,7 @@
 //!   the controllers stop, and the transmitter's watchdog takes over as it always did.
 
 use dualcam_fusion::{Fusion, FusionConfig, ImuSample, Nav, Outcome, PoseMeasurement};
-use dualcam_ipc::{FusedState, Imu, PoseEstimate, PoseMethod, Trace};
+use dualcam_ipc::{Actuation, FusedState, Imu, PoseEstimate, PoseMethod, Trace};
 use dualcam_model::frames::{euler_rates, yaw_pitch_roll};
 use nalgebra::{Matrix3, Rotation3, UnitQuaternion, Vector3};
 use serde::Serialize;
@@ -30,6 +30,9 @@ pub struct FuserConfig {
     pub max_std: f64,
     /// The cameras' frame period, ns (coasted poses come at this period).
     pub period_ns: u64,
+    /// The output's frame period, ns, added to the measured estimate → transmitted latency
+    /// to give the lead.
+    pub output_period_ns: u64,
     /// How long the filter runs on the cameras' poses before its state is flown, ns: until
     /// then (and while its velocity's standard deviation is over `ready_velocity_std`) the
     /// camera poses fly as they are, as a flight controller arms only on a converged filter.
@@ -49,6 +52,7 @@ impl Default for FuserConfig {
             coast_ns: 1_500_000_000,
             max_std: 0.15,
             period_ns: 33_333_333,
+            output_period_ns: 0,
             warm_up_ns: 1_000_000_000,
             ready_velocity_std: 0.1,
             paired_std: (0.015, 0.03),
@@ -85,7 +89,8 @@ pub struct FuserCounts {
 pub struct Fuser {
     cfg: FuserConfig,
     f: Fusion,
-    lead_ns: u64,
+    /// The running mean of the estimate → transmitted latency, ns.
+    latency_ns: Option<f64>,
     /// IMU stamp of the last pose published, and its seq and trace.
     last_out_ns: Option<u64>,
     last_trace: Trace,
@@ -119,7 +124,7 @@ impl Fuser {
         Self {
             f: Fusion::new(cfg.filter, g),
             cfg,
-            lead_ns: 0,
+            latency_ns: None,
             last_out_ns: None,
             last_trace: Trace::default(),
             newest_imu: None,
@@ -137,9 +142,25 @@ impl Fuser {
         &self.f
     }
 
-    /// How far ahead of the newest IMU sample the controllers' state is predicted, ns.
-    pub fn set_lead_ns(&mut self, lead_ns: u64) {
-        self.lead_ns = lead_ns.min(200_000_000);
+    /// How far ahead of the newest IMU sample the controllers' state is predicted, ns: the
+    /// measured estimate → transmitted latency (none measured yet: 0) plus the output's
+    /// period, at most 200 ms.
+    pub fn lead_ns(&self) -> u64 {
+        ((self.latency_ns.unwrap_or(0.0) + self.cfg.output_period_ns as f64) as u64)
+            .min(200_000_000)
+    }
+
+    /// Takes what the transmitter sent (`transmitted`): its u1 = T/m is the applied thrust of
+    /// the disturbance estimate (its forces are the sim link's business, zero there), its
+    /// estimated → transmitted stage the lead's running mean.
+    pub fn on_transmitted(&mut self, a: &Actuation) {
+        if a.armed == 1 && a.trace.transmitted_ns > 0 && a.u[0].is_finite() {
+            self.f.on_thrust(a.trace.transmitted_ns, a.u[0]);
+        }
+        if let Some(d) = dualcam_ipc::stage(a.trace.estimated_ns, a.trace.transmitted_ns) {
+            let d = d as f64;
+            self.latency_ns = Some(self.latency_ns.map_or(d, |l| l + (d - l) * 0.05));
+        }
     }
 
     /// Takes an IMU sample (refused ones are counted by the filter).
@@ -317,7 +338,7 @@ impl Fuser {
             self.counts.covariance_too_large += 1;
             return out;
         }
-        let Some(nav) = self.f.predict(imu.stamp_ns + self.lead_ns) else {
+        let Some(nav) = self.f.predict(imu.stamp_ns + self.lead_ns()) else {
             return out;
         };
         fill(
@@ -487,6 +508,49 @@ mod tests {
         let s = f.state().unwrap();
         assert_eq!(s.initialised, 1);
         assert!(s.std.iter().all(|v| v.is_finite() && *v > 0.0));
+    }
+
+    #[test]
+    fn what_the_transmitter_sent_gives_the_lead_and_the_thrust() {
+        let mut f = Fuser::new(
+            FuserConfig {
+                output_period_ns: 4_000_000,
+                ..at_once()
+            },
+            9.81,
+        );
+        assert_eq!(f.lead_ns(), 4_000_000, "the output's period alone");
+        let sent = |t_ms: u64, u1: f64| Actuation {
+            trace: Trace {
+                estimated_ns: 1_000_000_000 + t_ms * 1_000_000,
+                transmitted_ns: 1_000_000_000 + t_ms * 1_000_000 + 500_000,
+                ..Trace::default()
+            },
+            armed: 1,
+            u: [u1, 0.0, 0.0, 0.0],
+            ..Actuation::default()
+        };
+        // level, at rest, the accelerometer feeling g; a thrust of g - 0.5 says the rest is
+        // pushed up: a disturbance of +0.5 m/s² (the stand's support)
+        for t in 0..2000u64 {
+            f.on_transmitted(&sent(t, 9.31));
+            f.on_imu(&imu(t));
+            if t % 33 == 20 {
+                f.on_pose(&pose(t, t - 20, true));
+            }
+        }
+        assert_eq!(
+            f.lead_ns(),
+            4_500_000,
+            "0.5 ms estimate → transmitted and the period"
+        );
+        assert!(
+            (f.filter().disturbance().z - 0.5).abs() < 0.05,
+            "{}",
+            f.filter().disturbance()
+        );
+        let p = f.on_pose(&pose(99, 1990, true));
+        assert_eq!(p.disturbance[2], MAX_UPWARD, "bounded upward");
     }
 
     #[test]

@@ -454,12 +454,9 @@ pub struct EstimatorService {
     est: Estimator,
     tick: Duration,
     timer: StageTimer,
-    /// The fusing policy (with --fuse), the lead's estimate → transmitted part (ns, a running
-    /// mean) and the output's period (ns).
+    /// The fusing policy (with --fuse).
     fuser: Option<Fuser>,
     fusion_timer: StageTimer,
-    lead: Option<f64>,
-    output_period_ns: f64,
     /// When an IMU sample last came (wall clock).
     imu_seen_wall: Option<u64>,
 }
@@ -490,6 +487,7 @@ impl Service for EstimatorService {
                     coast_ns: (a.coast_s * 1e9) as u64,
                     max_std: a.max_std_m,
                     period_ns: (1e9 / a.frame_rate) as u64,
+                    output_period_ns: (a.output_period_ms * 1e6) as u64,
                     ..FuserConfig::default()
                 },
                 rig.vehicle.g,
@@ -498,8 +496,6 @@ impl Service for EstimatorService {
         Ok(Self {
             fuser,
             fusion_timer: StageTimer::default(),
-            lead: None,
-            output_period_ns: a.output_period_ms * 1e6,
             imu_seen_wall: None,
             est: Estimator::new(
                 Setup::of_rig(rig.rig),
@@ -557,23 +553,9 @@ impl Service for EstimatorService {
                     return Ok(Flow::Continue);
                 }
                 Event::Input(EstimatorInput::Transmitted) => {
-                    let lead = &mut self.lead;
                     if let Some(tx) = ports.transmitted.as_ref() {
-                        tx.drain(|a| {
-                            // u1 = T/m as sent (`transmitted` carries u; its forces are
-                            // the sim link's business, zero here)
-                            if a.armed == 1 && a.trace.transmitted_ns > 0 && a.u[0].is_finite() {
-                                f.on_thrust(a.trace.transmitted_ns, a.u[0]);
-                            }
-                            if let Some(d) =
-                                dualcam_ipc::stage(a.trace.estimated_ns, a.trace.transmitted_ns)
-                            {
-                                let d = d as f64;
-                                *lead = Some(lead.map_or(d, |l| l + (d - l) * 0.05));
-                            }
-                        });
+                        tx.drain(|a| f.on_transmitted(a));
                     }
-                    f.set_lead_ns((self.lead.unwrap_or(0.0) + self.output_period_ns) as u64);
                     return Ok(Flow::Continue);
                 }
                 _ => {}
@@ -631,10 +613,7 @@ impl Service for EstimatorService {
             times: self.timer.times(),
             fusion: self.fuser.as_ref().map(|f| f.counts),
             fusion_times: self.fuser.as_ref().map(|_| self.fusion_timer.times()),
-            lead_ms: self
-                .fuser
-                .as_ref()
-                .map(|_| (self.lead.unwrap_or(0.0) + self.output_period_ns) / 1e6),
+            lead_ms: self.fuser.as_ref().map(|f| f.lead_ns() as f64 / 1e6),
             ..self.est.summary.clone()
         })
     }
