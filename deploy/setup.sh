@@ -31,18 +31,19 @@ else
   echo "setup: system packages present: ${packages[*]}"
 fi
 
-# the Python side of the tests: the `mcap` package from PyPI reads our recordings and
-# `pymavlink` our MAVLink stream, as any other user's tools would (a virtual environment of
-# the repository's own, target/pyenv)
+# the Python side of the tests: the `mcap` package from PyPI reads our recordings,
+# `pymavlink` our MAVLink stream and `eclipse-zenoh` (Zenoh's own binding, the version of
+# our Zenoh) plays a peer of the bridge that breaks its rules, as any other user's tools
+# would (a virtual environment of the repository's own, target/pyenv)
 cd "$(dirname "$0")/.."
 pyenv=target/pyenv
-if ! "$pyenv/bin/python" -c 'import mcap, pymavlink' >/dev/null 2>&1; then
-  echo "setup: installing the mcap and pymavlink Python packages into $pyenv"
+if ! "$pyenv/bin/python" -c 'import mcap, pymavlink, zenoh' >/dev/null 2>&1; then
+  echo "setup: installing the mcap, pymavlink and eclipse-zenoh Python packages into $pyenv"
   mkdir -p target
   [ -x "$pyenv/bin/pip" ] || python3 -m venv "$pyenv"
-  "$pyenv/bin/pip" install -q 'mcap>=1.1,<2' 'pymavlink>=2.4.40,<3'
+  "$pyenv/bin/pip" install -q 'mcap>=1.1,<2' 'pymavlink>=2.4.40,<3' 'eclipse-zenoh>=1.10,<1.11'
 else
-  echo "setup: $pyenv has the mcap and pymavlink Python packages"
+  echo "setup: $pyenv has the mcap, pymavlink and eclipse-zenoh Python packages"
 fi
 
 # Betaflight's own firmware, built for Linux (its SITL), for the firmware-in-the-loop set

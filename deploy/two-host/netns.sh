@@ -3,13 +3,17 @@
 # by a veth pair, 10.213.0.1/24 (ground) and 10.213.0.2/24 (vehicle), nothing else reachable
 # from either. The two-host tests and the two-host set (issue 20) run their halves in them.
 #
+# With --stranger, a third namespace <prefix>-stranger (10.213.1.1) reaches the vehicle (its
+# side 10.213.1.2, and 10.213.0.2 through it): another machine on the vehicle's network,
+# which the link's security must keep out (issue 42).
+#
 # Usage (as root):
-#   deploy/two-host/netns.sh up     [--prefix P] [--delay MS] [--loss PCT]
+#   deploy/two-host/netns.sh up     [--prefix P] [--delay MS] [--loss PCT] [--stranger]
 #   deploy/two-host/netns.sh cut    [--prefix P]     # the link goes down on both ends
 #   deploy/two-host/netns.sh restore [--prefix P]
 #   deploy/two-host/netns.sh status [--prefix P]
 #   deploy/two-host/netns.sh down   [--prefix P]
-#   deploy/two-host/netns.sh exec   ground|vehicle [--prefix P] -- COMMAND...
+#   deploy/two-host/netns.sh exec   ground|vehicle|stranger [--prefix P] -- COMMAND...
 # `up` is idempotent (an existing pair is checked, not made again); `down` removes both
 # namespaces and with them the veth pair.
 set -euo pipefail
@@ -20,6 +24,7 @@ prefix=dualcam
 delay=""
 loss=""
 side=""
+stranger=0
 if [ "$cmd" = exec ]; then
   side=${1:-}
   [ -n "$side" ] && shift
@@ -29,6 +34,7 @@ while [ $# -gt 0 ]; do
     --prefix) prefix=$2; shift 2 ;;
     --delay) delay=$2; shift 2 ;;
     --loss) loss=$2; shift 2 ;;
+    --stranger) stranger=1; shift ;;
     --) shift; break ;;
     *) echo "netns: unknown argument '$1' (see the usage at the top of $0)" >&2; exit 2 ;;
   esac
@@ -42,6 +48,9 @@ ground="$prefix-ground"
 vehicle="$prefix-vehicle"
 gif="${prefix}-g"
 vif="${prefix}-v"
+strange="$prefix-stranger"
+sif="${prefix}-s"
+svif="${prefix}-sv"
 
 need_root() {
   if [ "$(id -u)" -ne 0 ]; then
@@ -76,6 +85,24 @@ case "$cmd" in
       ip -n "$ground" link set "$gif" up
       ip -n "$vehicle" link set "$vif" up
       echo "netns: $ground (10.213.0.1, $gif) and $vehicle (10.213.0.2, $vif) are up"
+    fi
+    if [ "$stranger" = 1 ]; then
+      if exists "$strange"; then
+        echo "netns: $strange exists"
+      else
+        ip netns add "$strange"
+        ip link add "$sif" type veth peer name "$svif"
+        ip link set "$sif" netns "$strange"
+        ip link set "$svif" netns "$vehicle"
+        ip -n "$strange" addr add 10.213.1.1/24 dev "$sif"
+        ip -n "$vehicle" addr add 10.213.1.2/24 dev "$svif"
+        ip -n "$strange" link set lo up
+        ip -n "$strange" link set "$sif" up
+        ip -n "$vehicle" link set "$svif" up
+        # the vehicle's address on the pair is reached through its side of this one
+        ip -n "$strange" route add 10.213.0.0/24 via 10.213.1.2
+        echo "netns: $strange (10.213.1.1, $sif) reaches $vehicle (10.213.1.2, 10.213.0.2)"
+      fi
     fi
     if [ -n "$delay$loss" ]; then
       spec=""
@@ -112,8 +139,8 @@ case "$cmd" in
     ;;
   down)
     need_root
-    for ns in "$ground" "$vehicle"; do
-      exists "$ns" && ip netns del "$ns"
+    for ns in "$ground" "$vehicle" "$strange"; do
+      if exists "$ns"; then ip netns del "$ns"; fi
     done
     echo "netns: $ground and $vehicle removed"
     ;;
@@ -122,7 +149,8 @@ case "$cmd" in
     case "$side" in
       ground) ns=$ground ;;
       vehicle) ns=$vehicle ;;
-      *) echo "netns: exec ground|vehicle -- COMMAND (got '$side')" >&2; exit 2 ;;
+      stranger) ns=$strange ;;
+      *) echo "netns: exec ground|vehicle|stranger -- COMMAND (got '$side')" >&2; exit 2 ;;
     esac
     [ $# -gt 0 ] || { echo "netns: exec $side needs a command after --" >&2; exit 2; }
     exec ip netns exec "$ns" "$@"

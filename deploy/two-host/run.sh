@@ -50,6 +50,14 @@ if [ ! -x "$dualcam" ]; then
   echo "run.sh: $dualcam is missing: build it with cargo build --release --workspace --bins" >&2
   exit 1
 fi
+# the bridges' keys (mutual TLS): made once, kept in keys/ (a CA and one directory a host)
+for h in ground vehicle; do
+  if [ ! -f "keys/$h/host.pem" ]; then
+    [ -f keys/ca.pem ] || "$dualcam" keys init keys >/dev/null
+    "$dualcam" keys host "$h" --dir keys >/dev/null
+    echo "made the keys of $h in keys/$h"
+  fi
+done
 "$dualcam" up "$manifest" --host ground --dry-run >/dev/null
 "$dualcam" up "$manifest" --host vehicle --dry-run >/dev/null
 

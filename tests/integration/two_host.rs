@@ -155,6 +155,23 @@ fn bridge(prefix: &str, side: &str, world: &crate::util::TestWorld, args: &[&str
     .unwrap()
 }
 
+/// A deployment CA in `dir/ca` made with `dualcam keys init`, and `hosts`' keys with
+/// `dualcam keys host`; the function gives a host's key directory.
+fn make_keys(dir: &std::path::Path, ca: &str, hosts: &[&str]) -> impl Fn(&str) -> String {
+    let ca = dir.join(ca);
+    let ok = |c: &mut Command| {
+        let o = c.output().unwrap();
+        assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    };
+    ok(Command::new(bin("dualcam")).args(["keys", "init"]).arg(&ca));
+    for h in hosts {
+        ok(Command::new(bin("dualcam"))
+            .args(["keys", "host", h, "--dir"])
+            .arg(&ca));
+    }
+    move |h: &str| ca.join(h).to_str().unwrap().to_string()
+}
+
 fn summary(world: &crate::util::TestWorld) -> serde_json::Value {
     let text = std::fs::read_to_string(world.dir.path().join("bridge.out")).unwrap_or_default();
     text.lines()
@@ -173,6 +190,8 @@ fn blob_lists_cross_the_link_with_their_stamps_in_the_ground_clock() {
     let prefix = pair.0.clone();
     let vehicle = TestWorld::new("bveh");
     let ground = TestWorld::new("bgnd");
+    let keys = tempfile::tempdir().unwrap();
+    let k = make_keys(keys.path(), "ca", &["ground", "vehicle"]);
     let zenoh_before = zenoh_shm();
     // the vehicle's clock reads 2.5 s ahead of the ground's
     const OFFSET: i64 = 2_500_000_000;
@@ -186,7 +205,9 @@ fn blob_lists_cross_the_link_with_their_stamps_in_the_ground_clock() {
             "--peer",
             "ground",
             "--listen",
-            "tcp/10.213.0.2:7447",
+            "tls/10.213.0.2:7447",
+            "--keys",
+            &k("vehicle"),
             "--send",
             "blobs:blobs/onboard",
             "--clock-offset-ns",
@@ -203,7 +224,9 @@ fn blob_lists_cross_the_link_with_their_stamps_in_the_ground_clock() {
             "--peer",
             "vehicle",
             "--connect",
-            "tcp/10.213.0.2:7447",
+            "tls/10.213.0.2:7447",
+            "--keys",
+            &k("ground"),
             "--receive",
             "blobs:blobs/onboard",
             "--link-down-ms",
@@ -312,6 +335,16 @@ fn blob_lists_cross_the_link_with_their_stamps_in_the_ground_clock() {
     // the stamps come back into the ground's clock, within the estimate's uncertainty
     let g = summary(&ground);
     let v = summary(&vehicle);
+    // over mutual TLS, each end named by its certificate
+    for (s, peer) in [(&g, "vehicle"), (&v, "ground")] {
+        let sec = &s["security"];
+        assert!(
+            sec["transport"].as_str().unwrap().starts_with("tls"),
+            "{sec}"
+        );
+        assert_eq!(sec["peer_identities"], serde_json::json!([peer]), "{sec}");
+        assert_eq!(sec["wrong_identity"], 0, "{sec}");
+    }
     let offset = g["clock"]["offset_ns"].as_f64().unwrap();
     let uncertainty = g["clock"]["uncertainty_ns"].as_f64().unwrap();
     assert!(
@@ -734,6 +767,7 @@ fn frames_cross_only_when_asked_decimated_compressed_and_whole() {
             "vehicle",
             "--peer",
             "ground",
+            "--insecure",
             "--listen",
             "tcp/10.213.0.2:7447",
             "--send",
@@ -794,6 +828,7 @@ fn frames_cross_only_when_asked_decimated_compressed_and_whole() {
             "ground",
             "--peer",
             "vehicle",
+            "--insecure",
             "--connect",
             "tcp/10.213.0.2:7447",
             "--receive",
@@ -883,4 +918,361 @@ fn frames_cross_only_when_asked_decimated_compressed_and_whole() {
         "frames: {} of {seq} offered reached the ground; {v}\n{g}",
         got.len()
     );
+}
+
+/// Publishes `PoseEstimate`s into `world`'s `pose` at 100 Hz until `stop`.
+fn poses_into(
+    world: &TestWorld,
+    stop: std::sync::Arc<std::sync::atomic::AtomicBool>,
+) -> std::thread::JoinHandle<u64> {
+    let ipc = world.ipc.clone();
+    std::thread::spawn(move || {
+        let node = NodeBuilder::new()
+            .config(&ipc.config().unwrap())
+            .create::<ipc::Service>()
+            .unwrap();
+        let publisher = dualcam_runtime::open_publisher::<dualcam_ipc::PoseEstimate>(
+            &node,
+            &ipc.deployment,
+            "pose",
+            Qos::STREAM,
+        )
+        .unwrap();
+        let mut n = 0;
+        while !stop.load(Ordering::SeqCst) {
+            let mut p = dualcam_ipc::PoseEstimate::default();
+            p.trace = Trace::new(n, now_ns());
+            let _ = publisher.send_copy(p);
+            n += 1;
+            std::thread::sleep(Duration::from_millis(10));
+        }
+        n
+    })
+}
+
+/// A TLS client without a certificate knocking on the vehicle's listener from the
+/// stranger's namespace, `tries` times; what it saw.
+fn knock_without_certificate(prefix: &str, tries: u32) -> String {
+    let py = python();
+    let out = Command::new(repo().join("deploy/two-host/netns.sh"))
+        .args(["exec", "stranger", "--prefix", prefix, "--"])
+        .arg(py)
+        .arg("-c")
+        .arg(format!(
+            "import socket, ssl\n\
+             ctx = ssl.SSLContext(ssl.PROTOCOL_TLS_CLIENT)\n\
+             ctx.check_hostname = False\n\
+             ctx.verify_mode = ssl.CERT_NONE\n\
+             for _ in range({tries}):\n\
+             \x20   try:\n\
+             \x20       t = ctx.wrap_socket(socket.create_connection(('10.213.0.2', 7447), timeout=3))\n\
+             \x20       t.sendall(b'\\x00' * 16)\n\
+             \x20       print('read', len(t.recv(64)))\n\
+             \x20   except Exception as e:\n\
+             \x20       print('refused', type(e).__name__, e)\n"
+        ))
+        .output()
+        .unwrap();
+    String::from_utf8_lossy(&out.stdout).into_owned()
+}
+
+#[test]
+fn strangers_are_refused_and_the_peer_is_granted_only_its_half() {
+    let _heavy = crate::util::heavy();
+    let Some(pair) = namespaces('s') else {
+        return;
+    };
+    let prefix = pair.0.clone();
+    let up = netns(&["up", "--prefix", &prefix, "--stranger"]);
+    assert!(
+        up.status.success(),
+        "{}",
+        String::from_utf8_lossy(&up.stderr)
+    );
+    let keys = tempfile::tempdir().unwrap();
+    let k = make_keys(keys.path(), "ca", &["ground", "vehicle", "intruder"]);
+    // another deployment's CA, and in it a host of the very name of the peer
+    let other = make_keys(keys.path(), "other", &["ground"]);
+    let endpoint = "tls/10.213.0.2:7447";
+
+    let run = |insecure: bool| {
+        let tag = if insecure { 'i' } else { 't' };
+        let worlds: Vec<TestWorld> = ["veh", "gnd", "oca", "int", "tcp"]
+            .iter()
+            .map(|w| TestWorld::new(&format!("s{tag}{w}")))
+            .collect();
+        let (ep, tcp) = (
+            if insecure {
+                "tcp/10.213.0.2:7447"
+            } else {
+                endpoint
+            },
+            "tcp/10.213.0.2:7447",
+        );
+        let sec = |keys: String| -> Vec<String> {
+            if insecure {
+                vec!["--insecure".into()]
+            } else {
+                vec!["--keys".into(), keys]
+            }
+        };
+        let args = |v: Vec<String>, rest: &[&str]| -> Vec<String> {
+            v.into_iter()
+                .chain(rest.iter().map(|s| s.to_string()))
+                .collect()
+        };
+        let spawn = |side: &str, w: &TestWorld, a: Vec<String>| {
+            let a: Vec<&str> = a.iter().map(String::as_str).collect();
+            bridge(&prefix, side, w, &a)
+        };
+        let mut vb = spawn(
+            "vehicle",
+            &worlds[0],
+            args(
+                sec(k("vehicle")),
+                &[
+                    "--host",
+                    "vehicle",
+                    "--peer",
+                    "ground",
+                    "--listen",
+                    ep,
+                    "--send",
+                    "blobs:blobs/onboard",
+                    "--receive",
+                    "pose:pose",
+                    "--same-clock",
+                ],
+            ),
+        );
+        // the ground: its half, and a subscription to a topic the vehicle does not send it
+        let mut gb = spawn(
+            "ground",
+            &worlds[1],
+            args(
+                sec(k("ground")),
+                &[
+                    "--host",
+                    "ground",
+                    "--peer",
+                    "vehicle",
+                    "--connect",
+                    ep,
+                    "--receive",
+                    "blobs:blobs/onboard",
+                    "--receive",
+                    "plant:plant",
+                    "--send",
+                    "pose:pose",
+                    "--same-clock",
+                ],
+            ),
+        );
+        // strangers, in the third namespace: a certificate of another CA under the peer's
+        // name; a certificate of this CA under another name; plain TCP
+        let stranger_args = |host: &str, rest: Vec<String>| {
+            args(
+                rest,
+                &[
+                    "--host",
+                    host,
+                    "--peer",
+                    "vehicle",
+                    "--receive",
+                    "blobs:blobs/onboard",
+                    "--send",
+                    "pose:pose",
+                    "--same-clock",
+                ],
+            )
+        };
+        let mut strangers = vec![
+            spawn(
+                "stranger",
+                &worlds[2],
+                stranger_args("ground", args(sec(other("ground")), &["--connect", ep])),
+            ),
+            spawn(
+                "stranger",
+                &worlds[3],
+                stranger_args("intruder", args(sec(k("intruder")), &["--connect", ep])),
+            ),
+            spawn(
+                "stranger",
+                &worlds[4],
+                stranger_args(
+                    "plain",
+                    vec!["--insecure".into(), "--connect".into(), tcp.into()],
+                ),
+            ),
+        ];
+        // the vehicle's blob lists; poses from the ground and from every stranger
+        let stop = std::sync::Arc::new(std::sync::atomic::AtomicBool::new(false));
+        let pose_threads: Vec<_> = worlds[1..]
+            .iter()
+            .map(|w| poses_into(w, stop.clone()))
+            .collect();
+        let vnode = NodeBuilder::new()
+            .config(&worlds[0].ipc.config().unwrap())
+            .create::<ipc::Service>()
+            .unwrap();
+        let blobs = dualcam_runtime::open_publisher::<BlobList>(
+            &vnode,
+            &worlds[0].ipc.deployment,
+            "blobs/onboard",
+            Qos::STREAM,
+        )
+        .unwrap();
+        let knock = if insecure {
+            String::new()
+        } else {
+            std::thread::sleep(Duration::from_secs(1));
+            // a client of no certificate; then a certified ground that puts on a key the
+            // vehicle does not grant it (and on its pose, garbage)
+            let mut seen = knock_without_certificate(&prefix, 3);
+            let out = Command::new(repo().join("deploy/two-host/netns.sh"))
+                .args(["exec", "stranger", "--prefix", &prefix, "--"])
+                .arg(python())
+                .arg(repo().join("tests/integration/zenoh_peer.py"))
+                .args([&k("ground"), endpoint, "50"])
+                .args([
+                    format!("dualcam/{prefix}/topic/command"),
+                    format!("dualcam/{prefix}/topic/pose"),
+                ])
+                .output()
+                .unwrap();
+            seen.push_str(&String::from_utf8_lossy(&out.stdout));
+            seen.push_str(&String::from_utf8_lossy(&out.stderr));
+            seen
+        };
+        let until = Instant::now() + Duration::from_secs(6);
+        let mut seq = 0;
+        while Instant::now() < until {
+            let mut b = BlobList {
+                camera: 1,
+                count: 1,
+                ..Default::default()
+            };
+            b.trace = Trace::new(seq, now_ns());
+            blobs.send_copy(b).unwrap();
+            seq += 1;
+            std::thread::sleep(Duration::from_millis(10));
+        }
+        stop.store(true, Ordering::SeqCst);
+        for t in pose_threads {
+            t.join().unwrap();
+        }
+        for s in &mut strangers {
+            s.stop(Duration::from_secs(5));
+        }
+        gb.stop(Duration::from_secs(5));
+        vb.stop(Duration::from_secs(5));
+        let s: Vec<serde_json::Value> = worlds.iter().map(summary).collect();
+        (s, knock)
+    };
+
+    // ---- mutual TLS, the default ----
+    let (s, knock) = run(false);
+    let (v, g) = (&s[0], &s[1]);
+    let sec = &v["security"];
+    eprintln!("vehicle: {v}\nground: {g}\nknock: {knock}");
+    // the peer's half flows both ways
+    assert!(
+        received(g, "blobs/onboard")["delivered"].as_u64().unwrap() > 300,
+        "{g}"
+    );
+    let pose = received(v, "pose");
+    assert!(pose["delivered"].as_u64().unwrap() > 300, "{v}");
+    // …from the ground alone: one sender session, no other
+    assert_eq!(pose["restarts"], 0, "{v}");
+    assert_eq!(pose["replayed"], 0, "{v}");
+    assert!(
+        sec["transport"].as_str().unwrap().starts_with("tls"),
+        "{sec}"
+    );
+    // every stranger read nothing
+    for (i, name) in [(2, "another CA"), (3, "another name"), (4, "plain TCP")] {
+        let got = received(&s[i], "blobs/onboard");
+        assert_eq!(
+            got["delivered"], 0,
+            "the stranger with {name} read: {}",
+            s[i]
+        );
+        assert_eq!(
+            got["received"], 0,
+            "the stranger with {name} read: {}",
+            s[i]
+        );
+    }
+    // refused at the handshake, by cause
+    let refused = &sec["refused_connections"];
+    let n = |k: &str| refused[k].as_u64().unwrap_or(0);
+    assert!(n("certificate of another CA") >= 1, "{sec}");
+    assert!(n("no certificate") >= 1, "{sec}\n{knock}");
+    assert!(n("not TLS") >= 1, "{sec}");
+    assert!(
+        !knock.contains("read"),
+        "the certificate-less client read: {knock}"
+    );
+    // the intruder's name got through the handshake, was named, and granted nothing
+    assert!(sec["wrong_identity"].as_u64().unwrap() >= 1, "{sec}");
+    let ids: Vec<&str> = sec["peer_identities"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .filter_map(|v| v.as_str())
+        .collect();
+    assert!(
+        ids.contains(&"ground") && ids.contains(&"intruder"),
+        "{sec}"
+    );
+    // the subscriptions no one granted (the ground's plant, the intruder's blob lists) were
+    // dropped and counted
+    assert!(
+        sec["acl_dropped"]["rx:declare"].as_u64().unwrap_or(0) >= 2,
+        "{sec}"
+    );
+    assert_eq!(received(g, "plant")["received"], 0, "{g}");
+    // the certified peer's samples on a key it may not publish were dropped and counted;
+    // those on its own key reached the bridge (and, garbage, were refused as such)
+    assert!(knock.contains("put 50"), "{knock}");
+    assert!(
+        sec["acl_dropped"]["rx:put"].as_u64().unwrap_or(0) >= 50,
+        "{sec}"
+    );
+    assert!(
+        sec["refused_samples"]["key not granted (access control)"]
+            .as_u64()
+            .unwrap_or(0)
+            >= 50,
+        "{sec}"
+    );
+    assert!(
+        received(v, "pose")["malformed"].as_u64().unwrap() >= 40,
+        "{v}"
+    );
+
+    // ---- --insecure: the same strangers get in (so the checks above can fail) ----
+    let (s, _) = run(true);
+    let v = &s[0];
+    eprintln!("insecure vehicle: {v}");
+    assert!(
+        v["security"]["transport"]
+            .as_str()
+            .unwrap()
+            .contains("INSECURE")
+    );
+    let read: u64 = (2..5)
+        .map(|i| {
+            received(&s[i], "blobs/onboard")["delivered"]
+                .as_u64()
+                .unwrap()
+        })
+        .sum();
+    assert!(read > 100, "the strangers read {read} on plain TCP");
+    // their poses reached the vehicle beside the ground's: other sessions
+    let pose = received(v, "pose");
+    let others = pose["restarts"].as_u64().unwrap() + pose["replayed"].as_u64().unwrap();
+    assert!(others >= 1, "{v}");
+    drop(pair);
 }

@@ -164,15 +164,30 @@ fn sleep_until(deadline: Instant) {
     }
 }
 
+/// How the bridges' link is secured on a path.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+enum Link {
+    /// Mutual TLS with keys of a CA made for the run (the default of every bridge).
+    Tls,
+    /// Plain TCP (`--insecure`), the same transport as the raw Zenoh baseline.
+    Tcp,
+}
+
 /// The bridge path: two bridges in the namespaces, this process at both ends.
-fn run_bridged(a: &BenchBridgeArgs, rate: f64, n: u64, tag: &str) -> anyhow::Result<Samples> {
+fn run_bridged(
+    a: &BenchBridgeArgs,
+    rate: f64,
+    n: u64,
+    tag: &str,
+    link: Link,
+) -> anyhow::Result<Samples> {
     let root = PathBuf::from(format!(
         "/tmp/dualcam-bbridge-{}-{tag}/",
         std::process::id()
     ));
     let vehicle = IpcArgs::isolated(&format!("bbv{tag}"), root.join("v/"));
     let ground = IpcArgs::isolated(&format!("bbg{tag}"), root.join("g/"));
-    let result = bridged_in(a, rate, n, &vehicle, &ground, &root);
+    let result = bridged_in(a, rate, n, &vehicle, &ground, &root, link);
     cleanup::remove_deployment_files(&vehicle);
     cleanup::remove_deployment_files(&ground);
     let _ = std::fs::remove_dir_all(&root);
@@ -186,10 +201,31 @@ fn bridged_in(
     vehicle: &IpcArgs,
     ground: &IpcArgs,
     root: &Path,
+    link: Link,
 ) -> anyhow::Result<Samples> {
     std::fs::create_dir_all(root)?;
     let bin = crate::util::sibling_binary("dualcam-bridge")?;
-    let endpoint = format!("tcp/10.213.0.2:{PORT}");
+    let (endpoint, security) = match link {
+        Link::Tcp => (
+            format!("tcp/10.213.0.2:{PORT}"),
+            [
+                vec!["--insecure".to_string()],
+                vec!["--insecure".to_string()],
+            ],
+        ),
+        Link::Tls => {
+            let ca = root.join("keys");
+            dualcam_keys::init(&ca, "bench", 1)?;
+            let key = |h: &str| -> anyhow::Result<Vec<String>> {
+                let f = dualcam_keys::host(&ca, h, 1, &[])?;
+                Ok(vec!["--keys".into(), f.dir.display().to_string()])
+            };
+            (
+                format!("tls/10.213.0.2:{PORT}"),
+                [key("vehicle")?, key("ground")?],
+            )
+        }
+    };
     let spawn = |side: &str, ipc: &IpcArgs, args: &[&str]| {
         let log = std::fs::File::create(root.join(format!("bridge-{side}.log")))?;
         let out = std::fs::File::create(root.join(format!("bridge-{side}.out")))?;
@@ -199,6 +235,7 @@ fn bridged_in(
             in_ns(&a.prefix, side, &bin)
                 .args(ipc.to_args())
                 .args(["--link", "bench", "--max-age-ms", "60000", "--same-clock"])
+                .args(&security[usize::from(side == "ground")])
                 .args(args)
                 .stdin(Stdio::null())
                 .stdout(out)
@@ -553,8 +590,17 @@ fn path_report(rounds: &[Samples]) -> anyhow::Result<PathReport> {
 #[derive(Debug, Clone, Serialize)]
 struct RateReport {
     rate_hz: f64,
+    /// The bridges over plain TCP (`--insecure`): the raw baseline's transport.
     bridge: PathReport,
+    /// The bridges over mutual TLS, as they run by default.
+    bridge_tls: PathReport,
     raw_zenoh: PathReport,
+    /// TLS against plain TCP, the bridges' own Zenoh leg (medians of the rounds), p50 and
+    /// p99, and service to service.
+    tls_leg_ratio_p50: f64,
+    tls_leg_ratio_p99: f64,
+    tls_ratio_p50: f64,
+    tls_ratio_p99: f64,
     /// Through both iceoryx2 worlds (bridge) against raw Zenoh, at p50 and p99.
     ratio_p50: f64,
     ratio_p99: f64,
@@ -704,26 +750,37 @@ fn measure(a: &BenchBridgeArgs) -> anyhow::Result<Report> {
     let mut rates = Vec::new();
     for &rate in &a.rates {
         let n = (rate * a.seconds).round().max(10.0) as u64;
-        let (mut bridged, mut raw) = (Vec::new(), Vec::new());
+        let (mut bridged, mut tls, mut raw) = (Vec::new(), Vec::new(), Vec::new());
         for round in 0..a.rounds {
-            // alternate which path goes first
-            for path in if round % 2 == 0 { [0, 1] } else { [1, 0] } {
+            // rotate which path goes first
+            for k in 0..3 {
+                let path = (k + round as usize) % 3;
                 eprintln!(
                     "round {}/{}, {rate} Hz: {}",
                     round + 1,
                     a.rounds,
-                    ["bridge", "raw Zenoh"][path]
+                    ["bridge (tcp)", "bridge (tls)", "raw Zenoh"][path]
                 );
-                if path == 0 {
-                    bridged.push(run_bridged(a, rate, n, &format!("{round}"))?);
-                } else {
-                    raw.push(run_raw(a, rate, n)?);
+                let tag = format!("{round}{path}");
+                match path {
+                    0 => bridged.push(run_bridged(a, rate, n, &tag, Link::Tcp)?),
+                    1 => tls.push(run_bridged(a, rate, n, &tag, Link::Tls)?),
+                    _ => raw.push(run_raw(a, rate, n)?),
                 }
             }
         }
-        let (b, r) = (path_report(&bridged)?, path_report(&raw)?);
+        let (b, t, r) = (
+            path_report(&bridged)?,
+            path_report(&tls)?,
+            path_report(&raw)?,
+        );
         rates.push(RateReport {
             rate_hz: rate,
+            tls_leg_ratio_p50: t.leg_p50_us / b.leg_p50_us,
+            tls_leg_ratio_p99: t.leg_p99_us / b.leg_p99_us,
+            tls_ratio_p50: t.hop_us.p50 / b.hop_us.p50,
+            tls_ratio_p99: t.hop_us.p99 / b.hop_us.p99,
+            bridge_tls: t,
             ratio_p50: b.hop_us.p50 / r.hop_us.p50,
             ratio_p99: b.hop_us.p99 / r.hop_us.p99,
             leg_ratio_p50: b.leg_p50_us / r.leg_p50_us,
@@ -765,7 +822,11 @@ fn markdown(r: &Report) -> String {
          | --- | --- | --- | --- | --- | --- | --- |\n",
     );
     for x in &r.rates {
-        for (name, p) in [("dualcam bridge", &x.bridge), ("raw Zenoh", &x.raw_zenoh)] {
+        for (name, p) in [
+            ("dualcam bridge (tcp)", &x.bridge),
+            ("dualcam bridge (tls)", &x.bridge_tls),
+            ("raw Zenoh (tcp)", &x.raw_zenoh),
+        ] {
             s.push_str(&format!(
                 "| {} Hz | {name} | {:.0} | {:.0} | {:.0} | {:.0} | {} |\n",
                 x.rate_hz,
@@ -781,7 +842,16 @@ fn markdown(r: &Report) -> String {
             ));
         }
     }
-    s.push_str("\nbridge / raw Zenoh (goal ≤ 1.10 at p50):\n\n");
+    s.push_str(
+        "\nbridge over mutual TLS / bridge over plain TCP, same run (goal ≤ 1.10 at p50):\n\n",
+    );
+    for x in &r.rates {
+        s.push_str(&format!(
+            "- {} Hz: the bridges' leg p50 {:.2}×, p99 {:.2}×; service to service p50 {:.2}×, p99 {:.2}×\n",
+            x.rate_hz, x.tls_leg_ratio_p50, x.tls_leg_ratio_p99, x.tls_ratio_p50, x.tls_ratio_p99
+        ));
+    }
+    s.push_str("\nbridge (tcp) / raw Zenoh (goal ≤ 1.10 at p50):\n\n");
     for x in &r.rates {
         s.push_str(&format!(
             "- {} Hz: p50 {:.2}×, p99 {:.2}× (to its Zenoh callback: p50 {:.2}×, p99 {:.2}×)\n",
@@ -808,8 +878,9 @@ fn markdown(r: &Report) -> String {
     );
     for x in &r.rates {
         for (name, p) in [
-            ("through the bridges", &x.bridge),
-            ("raw Zenoh", &x.raw_zenoh),
+            ("through the bridges (tcp)", &x.bridge),
+            ("through the bridges (tls)", &x.bridge_tls),
+            ("raw Zenoh (tcp)", &x.raw_zenoh),
         ] {
             let h = &p.hop_us;
             s.push_str(&format!(

@@ -24,6 +24,7 @@ mod drawn;
 mod estimate;
 mod head;
 mod inspect;
+mod keys;
 mod latency;
 mod plot;
 mod pose_compare;
@@ -68,6 +69,9 @@ enum Cmd {
     Latency(latency::LatencyArgs),
     /// Run the two-process 30 Hz frame relay and print its latency summary.
     Relay(relay::RelayArgs),
+    /// The deployment's keys for the link between two hosts: `init` a CA, a `host`'s key
+    /// and certificate, `check` them.
+    Keys(keys::KeysArgs),
     /// Offline lock-step simulation of the paper's scenarios (CSV + PNG).
     Sim(sim::SimArgs),
     /// Build a colour table from labelled samples (simulated frames or image rectangles).
@@ -153,6 +157,7 @@ fn main() -> ExitCode {
     let cli = Cli::parse();
     let result = match cli.command {
         Cmd::Relay(a) => relay::run(a),
+        Cmd::Keys(a) => keys::run(a),
         Cmd::Bench(BenchCmd::Ipc(a)) => bench_ipc::run(a),
         Cmd::Bench(BenchCmd::Bridge(a)) => bench_bridge::run(a),
         Cmd::Bench(BenchCmd::Sim(a)) => bench_sim::run(a),

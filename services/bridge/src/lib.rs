@@ -2,6 +2,7 @@
 //! Zenoh configuration both the bridge and `dualcam bench bridge`'s raw Zenoh baseline open
 //! their sessions with, so that the two are compared on the same transport settings.
 
+pub mod security;
 pub mod wire;
 
 use anyhow::anyhow;

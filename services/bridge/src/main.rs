@@ -24,6 +24,7 @@ use std::thread::JoinHandle;
 use std::time::Duration;
 
 use anyhow::anyhow;
+use dualcam_bridge::security::{self, Split, Transport};
 use dualcam_bridge::wire::{self, Carried, Header, Kind};
 use dualcam_bridge::zenoh_config;
 use dualcam_ipc::{
@@ -136,7 +137,16 @@ struct BridgeArgs {
     /// The name both bridges of a set share on Zenoh (their keys are `dualcam/LINK/…`).
     #[arg(long, default_value = "dualcam", value_parser = parse_host)]
     link: String,
-    /// Zenoh endpoints to listen on (e.g. tcp/10.213.0.1:7447).
+    /// This host's keys: the directory `dualcam keys host HOST` made (ca.pem, host.pem,
+    /// host.key; copied to this host). Default: keys/HOST.
+    #[arg(long)]
+    keys: Option<std::path::PathBuf>,
+    /// Plain TCP instead of mutual TLS: no authentication, no encryption, no access
+    /// control; anyone who reaches the endpoint reads every topic and puts commands. A
+    /// closed bench only.
+    #[arg(long, conflicts_with = "keys")]
+    insecure: bool,
+    /// Zenoh endpoints to listen on (e.g. tls/10.213.0.1:7447; tcp/… with --insecure).
     #[arg(long)]
     listen: Vec<String>,
     /// Zenoh endpoints to connect to (retried until the peer is there).
@@ -190,12 +200,32 @@ fn parse_rate(s: &str) -> Result<f64, String> {
     }
 }
 
-fn key(link: &str, topic: &str) -> String {
-    format!("dualcam/{link}/topic/{topic}")
+use security::{clock_key, topic_key as key};
+
+/// How the link is secured: `--insecure`, or the keys of `--keys` (default keys/HOST),
+/// checked.
+fn transport(a: &BridgeArgs) -> anyhow::Result<Transport> {
+    if a.insecure {
+        return Ok(Transport::Insecure);
+    }
+    let dir = a
+        .keys
+        .clone()
+        .unwrap_or_else(|| std::path::Path::new("keys").join(&a.host));
+    let keys = dualcam_keys::load(&dir, &a.host).map_err(|e| {
+        anyhow!("{e}\n(the link is mutual TLS by default; --insecure runs it as plain TCP, open to anyone on the network)")
+    })?;
+    Ok(Transport::Tls(keys))
 }
 
-fn clock_key(link: &str, host: &str) -> String {
-    format!("dualcam/{link}/clock/{host}")
+fn split_of(a: &BridgeArgs) -> Split {
+    Split {
+        link: a.link.clone(),
+        host: a.host.clone(),
+        peer: a.peer.clone(),
+        send: a.send.iter().map(|r| r.topic.clone()).collect(),
+        receive: a.receive.iter().map(|r| r.topic.clone()).collect(),
+    }
 }
 
 /// The inputs: the `--send` topics, by their index among them.
@@ -401,17 +431,56 @@ struct ClockReport {
     rejected: u64,
 }
 
+/// The link's security in the summary.
+#[derive(Debug, Clone, Serialize)]
+struct SecurityReport {
+    transport: &'static str,
+    /// The certificate name the peer must present.
+    peer_expected: String,
+    /// The names the peers that opened links presented (empty on --insecure).
+    peer_identities: Vec<String>,
+    /// Days before this host's certificate expires.
+    cert_days_left: Option<f64>,
+    /// Links opened (TLS: handshakes completed).
+    links_opened: u64,
+    /// Of those, links of another name: the access control grants them nothing.
+    wrong_identity: u64,
+    /// Handshakes refused by this listener, by cause.
+    refused_connections: std::collections::BTreeMap<&'static str, u64>,
+    /// The last refusal of each cause, as Zenoh told it.
+    refused_last: std::collections::BTreeMap<&'static str, String>,
+    /// Messages the access control dropped: `rx:put` the peer's samples on keys it may not
+    /// publish, `rx:declare` its subscriptions to keys it may not read, `rx:query` its
+    /// queries, `tx:…` ours it may not have.
+    acl_dropped: std::collections::BTreeMap<String, u64>,
+    /// Samples refused after the transport, by cause, over all received topics.
+    refused_samples: std::collections::BTreeMap<&'static str, u64>,
+}
+
 #[derive(Debug, Serialize)]
 struct Summary {
     host: String,
     peer: String,
+    security: SecurityReport,
     sent: Vec<Sent>,
     received: Vec<Received>,
     clock: ClockReport,
 }
 
+/// What the link events tell of the peers.
+#[derive(Debug, Default)]
+struct Peers {
+    identities: std::collections::BTreeSet<String>,
+    links_opened: u64,
+    wrong_identity: u64,
+}
+
 struct Bridge {
     a: BridgeArgs,
+    transport: Transport,
+    peers: Arc<Mutex<Peers>>,
+    /// Kept alive while the bridge runs (dropping undeclares).
+    _link_events: Option<zenoh::session::LinkEventsListener<()>>,
     session: Option<zenoh::Session>,
     publishers: Vec<(zenoh::pubsub::Publisher<'static>, Sent, u64)>,
     /// Kept alive while the bridge runs (dropping undeclares).
@@ -554,6 +623,16 @@ impl Service for Bridge {
         ActorSpec::new("bridge", &format!("bridge@{}", a.host))
     }
 
+    fn init_logging() {
+        use tracing_subscriber::Layer;
+        // the TLS listener's refusals are known only from its warnings
+        let refusals = security::RefusalLayer.with_filter(
+            tracing_subscriber::filter::Targets::new()
+                .with_target("zenoh_link_tls", tracing::Level::WARN),
+        );
+        dualcam_runtime::init_logging_with(refusals);
+    }
+
     fn check(a: &BridgeArgs) -> anyhow::Result<()> {
         if a.host == a.peer {
             anyhow::bail!(
@@ -563,20 +642,42 @@ impl Service for Bridge {
         }
         if a.listen.is_empty() && a.connect.is_empty() {
             anyhow::bail!(
-                "give --listen or --connect (a Zenoh endpoint such as tcp/10.213.0.1:7447)"
+                "give --listen or --connect (a Zenoh endpoint such as tls/10.213.0.1:7447)"
             );
         }
         if a.send.is_empty() && a.receive.is_empty() {
             anyhow::bail!("nothing to carry: give --send KIND:TOPIC or --receive KIND:TOPIC");
         }
+        let t = transport(a)?;
+        security::check_endpoints(&t, a.listen.iter().chain(&a.connect)).map_err(|e| anyhow!(e))?;
         Ok(())
     }
 
     fn start(a: &BridgeArgs) -> anyhow::Result<Self> {
         Self::check(a)?;
+        let transport = transport(a)?;
+        match &transport {
+            Transport::Insecure => tracing::warn!(
+                "INSECURE link (--insecure): plain TCP, no authentication, no encryption; anyone who reaches {:?} reads every topic and puts commands",
+                a.listen.iter().chain(&a.connect).collect::<Vec<_>>()
+            ),
+            Transport::Tls(k) => {
+                tracing::info!(peer = %a.peer, "mutual TLS with {}, certificate valid {:.0} more days", k.cert.display(), k.days_left());
+                if k.days_left() < 30.0 {
+                    tracing::warn!(
+                        "this host's certificate expires in {:.0} days: make a new one with `dualcam keys host {}`",
+                        k.days_left(),
+                        a.host
+                    );
+                }
+            }
+        }
         let session_id = now_ns() ^ (u64::from(std::process::id()) << 40);
         Ok(Self {
             a: a.clone(),
+            transport,
+            peers: Arc::default(),
+            _link_events: None,
             session: None,
             publishers: Vec::new(),
             _queryable: None,
@@ -596,9 +697,46 @@ impl Service for Bridge {
 
     fn opened(&mut self, _: &BridgePorts, actor: &Actor) -> anyhow::Result<()> {
         let link = self.a.link.clone();
-        let session = zenoh::open(zenoh_config(&self.a.listen, &self.a.connect)?)
+        let mut config = zenoh_config(&self.a.listen, &self.a.connect)?;
+        security::configure(&mut config, &self.transport, &split_of(&self.a))
+            .map_err(|e| anyhow!(e))?;
+        let session = zenoh::open(config)
             .wait()
             .map_err(|e| anyhow!("opening the Zenoh session: {e}"))?;
+        // who opens links: the peer's certificate name on each (a name of this deployment's
+        // CA that is not the peer's is let through the handshake, granted nothing, counted)
+        let (peers, peer, tls) = (
+            self.peers.clone(),
+            self.a.peer.clone(),
+            matches!(self.transport, Transport::Tls(_)),
+        );
+        self._link_events = Some(
+            session
+                .info()
+                .link_events_listener()
+                .history(true)
+                .callback(move |ev| {
+                    if ev.kind() != zenoh::sample::SampleKind::Put {
+                        return;
+                    }
+                    let id = ev.link().auth_identifier().map(str::to_string);
+                    let Ok(mut p) = peers.lock() else { return };
+                    p.links_opened += 1;
+                    if let Some(id) = &id {
+                        p.identities.insert(id.clone());
+                    }
+                    if tls && id.as_deref() != Some(peer.as_str()) {
+                        p.wrong_identity += 1;
+                        tracing::warn!(
+                            "a link from {} presented `{}`, not the peer `{peer}`: the access control grants it nothing",
+                            ev.link().dst(),
+                            id.as_deref().unwrap_or("no name")
+                        );
+                    }
+                })
+                .wait()
+                .map_err(|e| anyhow!("listening to the session's links: {e}"))?,
+        );
         // --send topics: a publisher each, in their order (that of the ports)
         for r in &self.a.send {
             let p = session
@@ -690,6 +828,10 @@ impl Service for Bridge {
                 self.subscribers.push(
                     session
                         .declare_subscriber(key(&link, &r.topic))
+                        // a topic carried both ways is also put by this session: what it
+                        // puts is the peer's to take, never its own (nor a second sender's
+                        // session beside the peer's, which the link would refuse as a replay)
+                        .allowed_origin(zenoh::sample::Locality::Remote)
                         .callback(move |sample| {
                             let at = now_ns();
                             inlet.take(
@@ -772,9 +914,11 @@ impl Service for Bridge {
             .lock()
             .map_err(|_| anyhow!("clock lock"))?;
         let e = clock.estimate();
+        let security = self.security_report(&received);
         let summary = Summary {
             host: self.a.host.clone(),
             peer: self.a.peer.clone(),
+            security,
             sent: self.publishers.iter().map(|p| p.1.clone()).collect(),
             received,
             clock: ClockReport {
@@ -792,6 +936,88 @@ impl Service for Bridge {
             let _ = s.close().wait();
         }
         Ok(summary)
+    }
+}
+
+impl Bridge {
+    /// The link's security: the transport, who connected, what was refused where.
+    fn security_report(&self, received: &[Received]) -> SecurityReport {
+        let refused = security::refused_handshakes();
+        let (identities, links_opened, wrong_identity) = self.peers.lock().map_or_else(
+            |_| (Vec::new(), 0, 0),
+            |p| {
+                (
+                    p.identities.iter().cloned().collect(),
+                    p.links_opened,
+                    p.wrong_identity,
+                )
+            },
+        );
+        let acl_dropped = match (&self.transport, &self.session) {
+            (Transport::Tls(_), Some(s)) => acl_dropped(s),
+            _ => Default::default(),
+        };
+        let mut refused_samples = std::collections::BTreeMap::new();
+        let mut add = |k: &'static str, n: u64| {
+            if n > 0 {
+                *refused_samples.entry(k).or_insert(0) += n;
+            }
+        };
+        add(
+            "key not granted (access control)",
+            acl_dropped.get("rx:put").copied().unwrap_or(0),
+        );
+        for r in received {
+            add("replayed session", r.counts.replayed);
+            add("old sequence number", r.counts.duplicates + r.counts.late);
+            add("stale", r.stale);
+            add("malformed", r.malformed);
+        }
+        SecurityReport {
+            transport: self.transport.label(),
+            peer_expected: self.a.peer.clone(),
+            peer_identities: identities,
+            cert_days_left: match &self.transport {
+                Transport::Tls(k) => Some((k.days_left() * 10.0).round() / 10.0),
+                Transport::Insecure => None,
+            },
+            links_opened,
+            wrong_identity,
+            refused_connections: refused.by_cause,
+            refused_last: refused.last,
+            acl_dropped,
+            refused_samples,
+        }
+    }
+}
+
+/// What the session's access control dropped, from its own metrics (closed transports
+/// included: a refused stranger's is gone by the end).
+fn acl_dropped(session: &zenoh::Session) -> std::collections::BTreeMap<String, u64> {
+    let key = format!(
+        "@/{}/peer/metrics?compression=false;disconnected=true;descriptors=false",
+        session.zid()
+    );
+    let text = session
+        .get(key)
+        .timeout(Duration::from_millis(500))
+        .wait()
+        .ok()
+        .and_then(|replies| replies.recv().ok())
+        .and_then(|reply| {
+            reply
+                .result()
+                .ok()
+                .map(|s| s.payload().to_bytes().into_owned())
+        });
+    match text {
+        Some(t) => security::acl_drops(&String::from_utf8_lossy(&t)),
+        None => {
+            tracing::warn!(
+                "the session's metrics did not answer: the access control's drops are not counted"
+            );
+            Default::default()
+        }
     }
 }
 

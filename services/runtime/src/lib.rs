@@ -97,12 +97,25 @@ pub fn now_ns() -> u64 {
 /// Starts structured logging (tracing) to stderr; the filter comes from `RUST_LOG`
 /// (default `info`). Safe to call more than once.
 pub fn init_logging() {
+    init_logging_with(tracing_subscriber::layer::Identity::new());
+}
+
+/// [`init_logging`] with one more layer beside the log, which sees what its own filter lets
+/// through (give it one: unfiltered, it would enable every event of every crate).
+pub fn init_logging_with<L>(extra: L)
+where
+    L: tracing_subscriber::Layer<tracing_subscriber::Registry> + Send + Sync + 'static,
+{
+    use tracing_subscriber::layer::SubscriberExt;
+    use tracing_subscriber::util::SubscriberInitExt;
     let filter = tracing_subscriber::EnvFilter::try_from_default_env()
         .unwrap_or_else(|_| tracing_subscriber::EnvFilter::new("info"));
-    let _ = tracing_subscriber::fmt()
-        .with_env_filter(filter)
+    let log = tracing_subscriber::fmt::layer()
         .with_writer(std::io::stderr)
-        .with_target(false)
+        .with_target(false);
+    let _ = tracing_subscriber::registry()
+        .with(extra)
+        .with(tracing_subscriber::Layer::with_filter(log, filter))
         .try_init();
     // iceoryx2 logs its own failures; keep it to warnings so ours stay readable.
     iceoryx2::prelude::set_log_level(LogLevel::Warn);

@@ -36,6 +36,9 @@ pub enum Verdict {
     Duplicate,
     /// Older than one already delivered.
     Late,
+    /// Of a session the sender has left (a newer one came since): a replay, or a message
+    /// of the sender's earlier life, never delivered.
+    Replayed,
 }
 
 /// A change of the link's state.
@@ -63,6 +66,9 @@ pub struct LinkCounts {
     pub restarts: u64,
     /// Times the link went down.
     pub downs: u64,
+    /// Messages of a session a newer one had replaced ([`Verdict::Replayed`]).
+    #[serde(default)]
+    pub replayed: u64,
 }
 
 /// One receiving end.
@@ -80,7 +86,12 @@ pub struct Link {
     last_heard_ns: Option<u64>,
     up: bool,
     counts: LinkCounts,
+    /// Sessions replaced by a newer one, the newest last (bounded).
+    retired: std::collections::VecDeque<u64>,
 }
+
+/// Replaced sessions remembered, per link.
+const RETIRED_KEPT: usize = 64;
 
 /// Skipped numbers remembered, per link, so a late arrival is told from a duplicate.
 const MISSING_KEPT: usize = 4096;
@@ -96,6 +107,7 @@ impl Link {
             last_heard_ns: None,
             up: false,
             counts: LinkCounts::default(),
+            retired: Default::default(),
         }
     }
 
@@ -123,9 +135,17 @@ impl Link {
             self.up = true;
             Transition::Up
         });
+        if self.retired.contains(&session) {
+            self.counts.replayed += 1;
+            return (Verdict::Replayed, transition);
+        }
         if self.session != Some(session) {
-            if self.session.is_some() {
+            if let Some(old) = self.session {
                 self.counts.restarts += 1;
+                self.retired.push_back(old);
+                if self.retired.len() > RETIRED_KEPT {
+                    self.retired.pop_front();
+                }
             }
             self.session = Some(session);
             self.newest = None;
@@ -166,6 +186,7 @@ impl Link {
             }
             Verdict::Duplicate => self.counts.duplicates += 1,
             Verdict::Late => self.counts.late += 1,
+            Verdict::Replayed => {}
         }
         (verdict, transition)
     }
@@ -244,6 +265,24 @@ mod tests {
         assert_eq!(l.receive(2, 1, 0).0, Verdict::Deliver);
         let c = l.counts();
         assert_eq!((c.restarts, c.lost, c.delivered), (1, 0, 102));
+    }
+
+    #[test]
+    fn a_replaced_session_is_refused_as_a_replay() {
+        let mut l = link();
+        for s in 0..10 {
+            l.receive(1, s, 0);
+        }
+        l.receive(2, 0, 0);
+        // the old session again, even with numbers it never sent: refused, nothing moved
+        assert_eq!(l.receive(1, 10, 0).0, Verdict::Replayed);
+        assert_eq!(l.receive(1, 5, 0).0, Verdict::Replayed);
+        assert_eq!(l.receive(2, 1, 0).0, Verdict::Deliver);
+        let c = l.counts();
+        assert_eq!((c.replayed, c.restarts, c.delivered, c.lost), (2, 1, 12, 0));
+        // a third session retires the second
+        l.receive(3, 0, 0);
+        assert_eq!(l.receive(2, 2, 0).0, Verdict::Replayed);
     }
 
     #[test]

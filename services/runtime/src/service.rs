@@ -341,6 +341,11 @@ pub trait Service: Sized {
     /// single value parser can make, files read, devices opened. A refusal here leaves
     /// nothing behind in shared memory.
     fn start(args: &ArgsOf<Self>) -> anyhow::Result<Self>;
+    /// Starts the process's logging ([`crate::init_logging`]; a service that counts what
+    /// its libraries log adds its layer here).
+    fn init_logging() {
+        crate::init_logging();
+    }
     /// The checks of [`Self::start`] that need no device and no time (files read and
     /// matched), run by `<binary> --ports` and so by `dualcam up --dry-run`.
     fn check(_args: &ArgsOf<Self>) -> anyhow::Result<()> {
@@ -441,7 +446,7 @@ pub fn run<S: Service>(common: &CommonArgs, args: ArgsOf<S>) -> anyhow::Result<R
 /// The whole `main` of a service binary: logging, arguments, `--ports`, the run, the summary
 /// line on stdout and the exit code (0, or 1 with the error chain on stderr).
 pub fn main<S: Service>() -> ExitCode {
-    crate::init_logging();
+    S::init_logging();
     let command = Cli::<ArgsOf<S>>::command().name(S::BINARY).about(S::ABOUT);
     let cli = match Cli::<ArgsOf<S>>::from_arg_matches(&command.get_matches()) {
         Ok(cli) => cli,

@@ -1,0 +1,458 @@
+//! The link's security (issue 42): what a bridge's Zenoh session is opened with, and the
+//! accounting of what it refused.
+//!
+//! - **Mutual TLS.** Both ends present a certificate of the deployment's CA
+//!   ([`dualcam_keys`]); a peer without one, or with one of another CA, fails the handshake.
+//!   The listener asks for the client's certificate (`enable_mtls`). The server's name is not
+//!   matched against the address connected to (hosts change addresses; the certificate is
+//!   bound to a host's *name*): who the peer is, is its certificate's common name, and the
+//!   access control grants that name, and no other, what its half of the set may do.
+//! - **Access control from the split** ([`acl`]): default deny; the peer's CN may put the
+//!   topics this host receives and subscribe to those it sends, query this host's clock and
+//!   answer for its own; nothing else, no other subject. Zenoh enforces it and counts what it
+//!   dropped (its `stats`), which [`acl_drops`] reads from the session's own admin space.
+//! - **Refused handshakes** are seen only in Zenoh's log of the TLS listener: [`RefusalLayer`]
+//!   counts them by cause.
+//! - `--insecure`: plain TCP, no authentication, no access control, said loudly.
+
+use std::collections::BTreeMap;
+use std::sync::Mutex;
+
+use serde::Serialize;
+use serde_json::{Value, json};
+
+/// How the link is secured.
+#[derive(Debug, Clone)]
+pub enum Transport {
+    /// Mutual TLS with this host's checked keys.
+    Tls(dualcam_keys::HostKeys),
+    /// Plain TCP, unauthenticated and unencrypted (`--insecure`).
+    Insecure,
+}
+
+impl Transport {
+    pub fn label(&self) -> &'static str {
+        match self {
+            Transport::Tls(_) => "tls (mutual, deployment CA)",
+            Transport::Insecure => "tcp (INSECURE: unauthenticated, unencrypted)",
+        }
+    }
+}
+
+/// What one bridge carries: the halves of the split the access control is made from.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct Split {
+    pub link: String,
+    pub host: String,
+    pub peer: String,
+    /// Topics this host sends (the peer receives them).
+    pub send: Vec<String>,
+    /// Topics this host receives (the peer sends them).
+    pub receive: Vec<String>,
+}
+
+pub fn topic_key(link: &str, topic: &str) -> String {
+    format!("dualcam/{link}/topic/{topic}")
+}
+
+pub fn clock_key(link: &str, host: &str) -> String {
+    format!("dualcam/{link}/clock/{host}")
+}
+
+/// An endpoint's scheme (`tls/10.0.0.1:7447` → `tls`).
+fn scheme(endpoint: &str) -> &str {
+    endpoint.split_once('/').map_or("", |(s, _)| s)
+}
+
+/// Refuses an endpoint the transport cannot speak, with what to write instead.
+pub fn check_endpoints<'a>(
+    transport: &Transport,
+    endpoints: impl IntoIterator<Item = &'a String>,
+) -> Result<(), String> {
+    for e in endpoints {
+        match (transport, scheme(e)) {
+            (Transport::Tls(_), "tls") | (Transport::Insecure, "tcp") => {}
+            (Transport::Tls(_), "tcp") => {
+                return Err(format!(
+                    "endpoint `{e}` is plain TCP: write it tls/{} (the link is authenticated and encrypted), or run with --insecure",
+                    &e[4..]
+                ));
+            }
+            (Transport::Insecure, "tls") => {
+                return Err(format!(
+                    "endpoint `{e}` is TLS but the bridge runs --insecure: give its keys (--keys) instead of --insecure"
+                ));
+            }
+            (_, s) => {
+                return Err(format!(
+                    "endpoint `{e}`: the transport `{s}` is not one the bridge speaks (tls/HOST:PORT, or tcp/HOST:PORT with --insecure)"
+                ));
+            }
+        }
+    }
+    Ok(())
+}
+
+/// A rule of the access control: `messages` on `keys` in `flow`, allowed.
+fn rule(id: &str, messages: &[&str], flow: &str, keys: &[String]) -> Option<Value> {
+    (!keys.is_empty()).then(|| {
+        json!({
+            "id": id,
+            "messages": messages,
+            "flows": [flow],
+            "permission": "allow",
+            "key_exprs": keys,
+        })
+    })
+}
+
+/// The Zenoh access control of one half: default deny; the peer's certificate name may do
+/// what its half of the split does, nothing more.
+pub fn acl(s: &Split) -> Value {
+    let keys = |topics: &[String]| -> Vec<String> {
+        let mut k: Vec<String> = topics.iter().map(|t| topic_key(&s.link, t)).collect();
+        k.sort();
+        k.dedup();
+        k
+    };
+    let (sent, received) = (keys(&s.send), keys(&s.receive));
+    let (ours, theirs) = (
+        vec![clock_key(&s.link, &s.host)],
+        vec![clock_key(&s.link, &s.peer)],
+    );
+    let rules: Vec<Value> = [
+        // the peer publishes what we receive; we subscribe to it
+        rule("peer-puts", &["put"], "ingress", &received),
+        rule("we-subscribe", &["declare_subscriber"], "egress", &received),
+        // we publish what we send; the peer subscribes to it
+        rule("we-put", &["put"], "egress", &sent),
+        rule("peer-subscribes", &["declare_subscriber"], "ingress", &sent),
+        // the peer probes our clock: its query in, our answer out
+        rule("peer-asks-our-clock", &["query"], "ingress", &ours),
+        rule(
+            "we-answer-our-clock",
+            &["reply", "declare_queryable"],
+            "egress",
+            &ours,
+        ),
+        // we probe the peer's clock
+        rule("we-ask-its-clock", &["query"], "egress", &theirs),
+        rule(
+            "it-answers-its-clock",
+            &["reply", "declare_queryable"],
+            "ingress",
+            &theirs,
+        ),
+    ]
+    .into_iter()
+    .flatten()
+    .collect();
+    let ids: Vec<&Value> = rules.iter().map(|r| &r["id"]).collect();
+    json!({
+        "enabled": true,
+        "default_permission": "deny",
+        "rules": rules,
+        "subjects": [{ "id": "peer", "cert_common_names": [s.peer] }],
+        "policies": [{ "id": "the-peer-half", "rules": ids, "subjects": ["peer"] }],
+    })
+}
+
+/// Sets `c`'s transport: mutual TLS with `keys` and the split's access control, or nothing
+/// for `--insecure`. The admin space answers this session's own queries (its drop counts),
+/// never the peer's (the access control grants no `@/**`).
+pub fn configure(c: &mut zenoh::Config, t: &Transport, split: &Split) -> Result<(), String> {
+    let Transport::Tls(k) = t else {
+        return Ok(());
+    };
+    let path = |p: &std::path::Path| -> Result<String, String> {
+        let s = p
+            .to_str()
+            .ok_or_else(|| format!("{}: the path is not UTF-8", p.display()))?;
+        serde_json::to_string(s).map_err(|e| e.to_string())
+    };
+    let set = |c: &mut zenoh::Config, k: &str, v: String| {
+        c.insert_json5(k, &v)
+            .map_err(|e| format!("zenoh config {k} = {v}: {e}"))
+    };
+    let tls = "transport/link/tls";
+    set(c, &format!("{tls}/root_ca_certificate"), path(&k.ca)?)?;
+    set(c, &format!("{tls}/listen_certificate"), path(&k.cert)?)?;
+    set(c, &format!("{tls}/listen_private_key"), path(&k.key)?)?;
+    set(c, &format!("{tls}/connect_certificate"), path(&k.cert)?)?;
+    set(c, &format!("{tls}/connect_private_key"), path(&k.key)?)?;
+    set(c, &format!("{tls}/enable_mtls"), "true".into())?;
+    set(c, &format!("{tls}/verify_name_on_connect"), "false".into())?;
+    // a certificate that expires in flight ends its link, as it would a new one
+    set(c, &format!("{tls}/close_link_on_expiration"), "true".into())?;
+    set(c, "access_control", acl(split).to_string())?;
+    set(c, "adminspace/enabled", "true".into())?;
+    set(c, "adminspace/permissions/read", "true".into())?;
+    set(c, "adminspace/permissions/write", "false".into())?;
+    Ok(())
+}
+
+/// Messages the access control dropped, by flow (`rx`: the peer's, refused here; `tx`: ours,
+/// not sent) and message kind (`put`, `declare` — a subscription or a queryable —, `query`,
+/// …), from the session's metrics
+/// (OpenMetrics text of its admin space).
+pub fn acl_drops(metrics: &str) -> BTreeMap<String, u64> {
+    let mut out = BTreeMap::new();
+    for line in metrics.lines() {
+        let Some(rest) = line.strip_prefix("zenoh_") else {
+            continue;
+        };
+        let dir = if rest.starts_with("rx_network_message_dropped_payload") {
+            "rx"
+        } else if rest.starts_with("tx_network_message_dropped_payload") {
+            "tx"
+        } else {
+            continue;
+        };
+        let Some((name_labels, value)) = line.rsplit_once(' ') else {
+            continue;
+        };
+        let Some((name, labels)) = name_labels.split_once('{') else {
+            continue;
+        };
+        if !name.ends_with("_count") || !labels.contains("reason=\"access-control\"") {
+            continue;
+        }
+        let message = labels
+            .split(',')
+            .find_map(|l| l.trim().strip_prefix("message=\""))
+            .map_or("other", |m| m.trim_end_matches(['"', '}']));
+        let n = value.trim().parse::<f64>().unwrap_or(0.0) as u64;
+        *out.entry(format!("{dir}:{message}")).or_insert(0) += n;
+    }
+    out
+}
+
+/// A refused TLS handshake's cause, from the listener's log line.
+pub fn handshake_cause(message: &str) -> &'static str {
+    let m = message.to_ascii_lowercase();
+    if m.contains("no certificates") || m.contains("nocertificatespresented") {
+        "no certificate"
+    } else if [
+        "unknownissuer",
+        "unknown issuer",
+        "unknownca",
+        "unknown ca",
+        "badsignature",
+        "badcertificate",
+        // a client of another CA that refuses this host's certificate says so with this
+        // alert (rustls)
+        "decrypterror",
+    ]
+    .iter()
+    .any(|k| m.contains(k))
+    {
+        "certificate of another CA"
+    } else if m.contains("expired") || m.contains("notvalidyet") {
+        "certificate not valid now"
+    } else if m.contains("corrupt message")
+        || m.contains("invalidcontenttype")
+        || m.contains("invalid content type")
+        || m.contains("invalidmessage")
+    {
+        "not TLS"
+    } else if m.contains("timed out") || m.contains("timeout") || m.contains("deadline") {
+        "handshake timed out"
+    } else {
+        "other"
+    }
+}
+
+/// Refusals seen in Zenoh's log, by cause, and the last message of each.
+#[derive(Debug, Default, Clone, Serialize)]
+pub struct Refusals {
+    pub by_cause: BTreeMap<&'static str, u64>,
+    pub last: BTreeMap<&'static str, String>,
+}
+
+/// What [`RefusalLayer`] counts into (one bridge a process).
+pub static REFUSED_HANDSHAKES: Mutex<Option<Refusals>> = Mutex::new(None);
+
+/// Counts the TLS listener's refused handshakes: Zenoh logs each as a warning of its TLS
+/// link's accept loop (and nothing else says so).
+#[derive(Debug, Default)]
+pub struct RefusalLayer;
+
+struct Message(String);
+
+impl tracing::field::Visit for Message {
+    fn record_debug(&mut self, field: &tracing::field::Field, value: &dyn std::fmt::Debug) {
+        if field.name() == "message" {
+            self.0 = format!("{value:?}");
+        }
+    }
+}
+
+impl<S: tracing::Subscriber> tracing_subscriber::Layer<S> for RefusalLayer {
+    fn on_event(&self, event: &tracing::Event<'_>, _: tracing_subscriber::layer::Context<'_, S>) {
+        let meta = event.metadata();
+        if *meta.level() > tracing::Level::WARN || !meta.target().starts_with("zenoh_link_tls") {
+            return;
+        }
+        let mut m = Message(String::new());
+        event.record(&mut m);
+        // the accept loop's error (its hint is about file limits, its cause the handshake's);
+        // expiry warnings and the like are not refusals
+        if !m.0.contains("Hint:") {
+            return;
+        }
+        let cause = handshake_cause(&m.0);
+        if let Ok(mut r) = REFUSED_HANDSHAKES.lock() {
+            let r = r.get_or_insert_with(Refusals::default);
+            *r.by_cause.entry(cause).or_insert(0) += 1;
+            r.last.insert(cause, m.0);
+        }
+    }
+}
+
+/// The refusals counted so far.
+pub fn refused_handshakes() -> Refusals {
+    REFUSED_HANDSHAKES
+        .lock()
+        .ok()
+        .and_then(|r| r.clone())
+        .unwrap_or_default()
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn split() -> Split {
+        Split {
+            link: "L".into(),
+            host: "vehicle".into(),
+            peer: "ground".into(),
+            send: vec!["trigger".into(), "supervisor/status".into()],
+            receive: vec!["command".into(), "supervisor/status".into()],
+        }
+    }
+
+    fn rule_of<'a>(acl: &'a Value, id: &str) -> &'a Value {
+        acl["rules"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .find(|r| r["id"] == id)
+            .unwrap_or_else(|| panic!("no rule {id} in {acl}"))
+    }
+
+    #[test]
+    fn the_acl_grants_the_peer_its_half_and_nothing_else() {
+        let a = acl(&split());
+        assert_eq!(a["default_permission"], "deny");
+        assert_eq!(a["subjects"][0]["cert_common_names"], json!(["ground"]));
+        // the peer may put what this host receives, only that
+        assert_eq!(
+            rule_of(&a, "peer-puts")["key_exprs"],
+            json!([
+                "dualcam/L/topic/command",
+                "dualcam/L/topic/supervisor/status"
+            ])
+        );
+        assert_eq!(rule_of(&a, "peer-puts")["flows"], json!(["ingress"]));
+        // and subscribe to what it sends
+        assert_eq!(
+            rule_of(&a, "peer-subscribes")["key_exprs"],
+            json!([
+                "dualcam/L/topic/supervisor/status",
+                "dualcam/L/topic/trigger"
+            ])
+        );
+        // our clock for its probes, its clock for ours
+        assert_eq!(
+            rule_of(&a, "peer-asks-our-clock")["key_exprs"],
+            json!(["dualcam/L/clock/vehicle"])
+        );
+        assert_eq!(
+            rule_of(&a, "it-answers-its-clock")["key_exprs"],
+            json!(["dualcam/L/clock/ground"])
+        );
+        // every rule is the peer's policy
+        assert_eq!(
+            a["policies"][0]["rules"].as_array().unwrap().len(),
+            a["rules"].as_array().unwrap().len()
+        );
+        // no wildcard anywhere
+        assert!(!a.to_string().contains('*'), "{a}");
+        // a half that receives nothing grants no put at all (Zenoh refuses an empty rule)
+        let mut s = split();
+        s.receive.clear();
+        let a = acl(&s);
+        assert!(
+            a["rules"]
+                .as_array()
+                .unwrap()
+                .iter()
+                .all(|r| r["id"] != "peer-puts")
+        );
+    }
+
+    #[test]
+    fn the_acl_is_a_config_zenoh_takes() {
+        let mut c = zenoh::Config::default();
+        c.insert_json5("access_control", &acl(&split()).to_string())
+            .unwrap();
+    }
+
+    #[test]
+    fn endpoints_must_fit_the_transport() {
+        let d = tempfile::tempdir().unwrap();
+        dualcam_keys::init(d.path(), "t", 10).unwrap();
+        let h = dualcam_keys::host(d.path(), "vehicle", 10, &[]).unwrap();
+        let tls = Transport::Tls(dualcam_keys::load(&h.dir, "vehicle").unwrap());
+        let e = |s: &str| vec![s.to_string()];
+        assert!(check_endpoints(&tls, &e("tls/10.0.0.1:7447")).is_ok());
+        let err = check_endpoints(&tls, &e("tcp/10.0.0.1:7447")).unwrap_err();
+        assert!(
+            err.contains("tls/10.0.0.1:7447") && err.contains("--insecure"),
+            "{err}"
+        );
+        assert!(check_endpoints(&Transport::Insecure, &e("tcp/10.0.0.1:7447")).is_ok());
+        assert!(check_endpoints(&Transport::Insecure, &e("tls/10.0.0.1:7447")).is_err());
+        assert!(check_endpoints(&tls, &e("udp/10.0.0.1:7447")).is_err());
+        let mut c = zenoh::Config::default();
+        configure(&mut c, &tls, &split()).unwrap();
+    }
+
+    #[test]
+    fn drops_are_read_from_the_metrics_by_flow_and_message() {
+        let text = "\
+# HELP zenoh_rx_network_message_dropped_payload_bytes Histogram
+zenoh_rx_network_message_dropped_payload_bytes_count{local_id=\"a\",remote_id=\"b\",message=\"put\",priority=\"data\",reason=\"access-control\"} 300
+zenoh_rx_network_message_dropped_payload_bytes_sum{local_id=\"a\",message=\"put\",reason=\"access-control\"} 9000
+zenoh_rx_network_message_dropped_payload_bytes_count{local_id=\"a\",message=\"put\",reason=\"congestion\"} 7
+zenoh_tx_network_message_dropped_payload_bytes_count{local_id=\"a\",message=\"declare_subscriber\",reason=\"access-control\"} 2
+zenoh_rx_network_message_bytes_count{local_id=\"a\",message=\"put\"} 1000
+";
+        let d = acl_drops(text);
+        assert_eq!(d.get("rx:put"), Some(&300));
+        assert_eq!(d.get("tx:declare_subscriber"), Some(&2));
+        assert_eq!(d.len(), 2, "{d:?}");
+    }
+
+    #[test]
+    fn handshake_causes_are_named() {
+        assert_eq!(
+            handshake_cause("peer sent no certificates. Hint: increase"),
+            "no certificate"
+        );
+        assert_eq!(
+            handshake_cause("invalid peer certificate: UnknownIssuer. Hint:"),
+            "certificate of another CA"
+        );
+        assert_eq!(
+            handshake_cause("received corrupt message of type InvalidContentType. Hint:"),
+            "not TLS"
+        );
+        assert_eq!(
+            handshake_cause("received fatal alert: DecryptError. Hint:"),
+            "certificate of another CA"
+        );
+        assert_eq!(handshake_cause("something else. Hint:"), "other");
+    }
+}
