@@ -940,8 +940,10 @@ fn poses_into(
         .unwrap();
         let mut n = 0;
         while !stop.load(Ordering::SeqCst) {
-            let mut p = dualcam_ipc::PoseEstimate::default();
-            p.trace = Trace::new(n, now_ns());
+            let p = dualcam_ipc::PoseEstimate {
+                trace: Trace::new(n, now_ns()),
+                ..Default::default()
+            };
             let _ = publisher.send_copy(p);
             n += 1;
             std::thread::sleep(Duration::from_millis(10));

@@ -355,6 +355,16 @@ pub fn run(a: UpArgs) -> anyhow::Result<()> {
             "(no latency here: the loop's commands are transmitted on another host, whose summary has it)"
         );
     }
+    for b in m
+        .services
+        .iter()
+        .filter(|x| x.spec.binary == "dualcam-bridge")
+    {
+        print_link(
+            &b.spec.name,
+            &s.run_dir.join("logs").join(format!("{}.log", b.spec.name)),
+        );
+    }
     if recorded {
         print_recording(&s.run_dir.join("recording.mcap"));
     }
@@ -460,6 +470,38 @@ fn with_top(a: &UpArgs) -> anyhow::Result<()> {
         bail!("dualcam up ended with {status}");
     }
     Ok(())
+}
+
+/// A bridge's link in the summary: its transport, who connected, what was refused (from
+/// the summary line at the end of its log).
+fn print_link(name: &str, log: &std::path::Path) {
+    let j = crate::util::last_json_line(log);
+    let sec = &j["security"];
+    let Some(transport) = sec["transport"].as_str() else {
+        println!("link {name:<13} no summary in {}", log.display());
+        return;
+    };
+    let n = |v: &serde_json::Value| -> u64 {
+        v.as_object()
+            .map_or(0, |o| o.values().filter_map(|x| x.as_u64()).sum())
+    };
+    println!(
+        "link {name:<13} {transport}; peer {} (expected {}); refused: {} connections, {} of other names, {} access-control drops, {} samples",
+        sec["peer_identities"]
+            .as_array()
+            .map(|a| a
+                .iter()
+                .filter_map(|v| v.as_str())
+                .collect::<Vec<_>>()
+                .join(", "))
+            .filter(|s| !s.is_empty())
+            .unwrap_or_else(|| "unnamed".into()),
+        sec["peer_expected"].as_str().unwrap_or("?"),
+        n(&sec["refused_connections"]),
+        sec["wrong_identity"].as_u64().unwrap_or(0),
+        n(&sec["acl_dropped"]),
+        n(&sec["refused_samples"]),
+    );
 }
 
 /// A set run by a supervisor in this process (a benchmark's): `m` is started in the

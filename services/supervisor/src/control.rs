@@ -86,6 +86,26 @@ pub struct Swapping {
     pub request: ActiveRequest,
 }
 
+/// The status line's warning when a bridge of this part runs its link unauthenticated.
+pub(crate) fn insecure_note(m: &crate::manifest::Manifest) -> String {
+    let open: Vec<&str> = m
+        .services
+        .iter()
+        .filter(|s| {
+            s.spec.binary == "dualcam-bridge" && s.spec.args.iter().any(|a| a == "--insecure")
+        })
+        .map(|s| s.spec.name.as_str())
+        .collect();
+    if open.is_empty() {
+        String::new()
+    } else {
+        format!(
+            "; INSECURE link ({} --insecure: plain TCP, anyone on the network reads and commands)",
+            open.join(", ")
+        )
+    }
+}
+
 impl Supervisor<'_> {
     /// Answers every waiting request.
     pub(crate) fn serve_requests(&mut self, now: Instant) {
@@ -124,9 +144,10 @@ impl Supervisor<'_> {
                     (
                         true,
                         format!(
-                            "{} services{remote}, {:.0} s",
+                            "{} services{remote}, {:.0} s{}",
                             slots.len(),
-                            self.start.elapsed().as_secs_f64()
+                            self.start.elapsed().as_secs_f64(),
+                            insecure_note(self.m)
                         ),
                     )
                 }
@@ -494,6 +515,39 @@ impl Supervisor<'_> {
                 swap: sw.swap.report,
                 ..Default::default()
             },
+        );
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn manifest(bridge_args: &str) -> crate::manifest::Manifest {
+        let text = format!(
+            "[deployment]\nname = \"t\"\n\n[[service]]\nname = \"bridge-ground\"\nbinary = \"dualcam-bridge\"\nargs = [{bridge_args}]\n"
+        );
+        // the manifest checks that its binaries are there
+        let bin = tempfile::tempdir().unwrap();
+        let exe = bin.path().join("dualcam-bridge");
+        std::fs::write(&exe, "").unwrap();
+        std::fs::set_permissions(&exe, std::os::unix::fs::PermissionsExt::from_mode(0o755))
+            .unwrap();
+        crate::manifest::parse(std::path::Path::new("t.toml"), &text, bin.path()).unwrap()
+    }
+
+    #[test]
+    fn an_insecure_bridge_is_named_in_the_status_line() {
+        let open = insecure_note(&manifest(
+            "\"--insecure\", \"--connect\", \"tcp/1.2.3.4:7447\"",
+        ));
+        assert!(
+            open.contains("INSECURE") && open.contains("bridge-ground"),
+            "{open}"
+        );
+        assert_eq!(
+            insecure_note(&manifest("\"--connect\", \"tls/1.2.3.4:7447\"")),
+            ""
         );
     }
 }
