@@ -998,19 +998,7 @@ fn acl_dropped(session: &zenoh::Session) -> std::collections::BTreeMap<String, u
         "@/{}/peer/metrics?compression=false;disconnected=true;descriptors=false",
         session.zid()
     );
-    let text = session
-        .get(key)
-        .timeout(Duration::from_millis(500))
-        .wait()
-        .ok()
-        .and_then(|replies| replies.recv().ok())
-        .and_then(|reply| {
-            reply
-                .result()
-                .ok()
-                .map(|s| s.payload().to_bytes().into_owned())
-        });
-    match text {
+    match first_answer(session, &key, Duration::from_millis(500)) {
         Some(t) => security::acl_drops(&String::from_utf8_lossy(&t)),
         None => {
             tracing::warn!(
@@ -1021,25 +1009,30 @@ fn acl_dropped(session: &zenoh::Session) -> std::collections::BTreeMap<String, u
     }
 }
 
+/// The payload of the first answer to a query of `key` within `timeout`.
+fn first_answer(session: &zenoh::Session, key: &str, timeout: Duration) -> Option<Vec<u8>> {
+    session
+        .get(key)
+        .consolidation(zenoh::query::ConsolidationMode::None)
+        .timeout(timeout)
+        .wait()
+        .ok()
+        .and_then(|replies| replies.recv().ok())
+        .and_then(|reply| {
+            reply
+                .result()
+                .ok()
+                .map(|s| s.payload().to_bytes().into_owned())
+        })
+}
+
 /// Probes the peer's clock `hz` times a second until told to stop.
 fn probe_loop(session: &zenoh::Session, shared: &Shared, peer_key: &str, hz: f64) {
     let period = Duration::from_secs_f64(1.0 / hz);
     while !shared.stop.load(Ordering::SeqCst) {
         let t1 = now_ns();
         shared.probes.fetch_add(1, Ordering::Relaxed);
-        let answer = session
-            .get(peer_key)
-            .consolidation(zenoh::query::ConsolidationMode::None)
-            .timeout(Duration::from_millis(250))
-            .wait()
-            .ok()
-            .and_then(|replies| replies.recv().ok())
-            .and_then(|reply| {
-                reply
-                    .result()
-                    .ok()
-                    .map(|s| s.payload().to_bytes().into_owned())
-            });
+        let answer = first_answer(session, peer_key, Duration::from_millis(250));
         let t4 = now_ns();
         match answer.map(|b| wire::decode_answer(&b)) {
             Some(Ok((t2, t3))) => {
