@@ -1,4 +1,4 @@
-//! From two cameras to a rig that runs, as the README's "Real cameras" section walks it:
+//! From two cameras to a rig that runs, as docs/hardware.md's "Real cameras" section walks it:
 //! `dualcam calibrate` on images of a chessboard drawn with OpenCV by a known camera and on
 //! a video of a ChArUco board drawn by another, the
 //! camera's pose from a board at a known place, `dualcam colortable --labels` on a video of

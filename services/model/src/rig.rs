@@ -175,7 +175,7 @@ pub fn parse_arg(s: &str) -> Result<RigFile, String> {
     let path = Path::new(s);
     if !path.exists() {
         return Err(format!(
-            "rig file {s} does not exist: for your own rig, copy deploy/rigs/sim.toml to {s} and calibrate its cameras into it (`dualcam calibrate intrinsics … --rig {s}`; README: Real cameras)"
+            "rig file {s} does not exist: for your own rig, copy deploy/rigs/sim.toml to {s} and calibrate its cameras into it (`dualcam calibrate intrinsics … --rig {s}`; docs/hardware.md: Real cameras)"
         ));
     }
     load(path).map_err(|e| e.to_string())

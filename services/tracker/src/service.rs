@@ -226,7 +226,7 @@ impl TrackerService {
     fn lister(a: &TrackerArgs) -> anyhow::Result<Lister> {
         if !a.table.exists() {
             anyhow::bail!(
-                "colour table {} does not exist: make it from your cameras' footage with `dualcam colortable --labels LABELS.toml --out {}` (README: Real cameras)",
+                "colour table {} does not exist: make it from your cameras' footage with `dualcam colortable --labels LABELS.toml --out {}` (docs/hardware.md: Real cameras)",
                 a.table.display(),
                 a.table.display()
             );
