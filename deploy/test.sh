@@ -1,8 +1,34 @@
 #!/usr/bin/env bash
 # The test command: installs what is missing, builds every binary (the integration tests
 # start them), then runs every test. One profile (release) for both, so nothing builds twice.
+#
+#   deploy/test.sh            every test (what CI runs)
+#   deploy/test.sh --quick    the unit and property tests of every crate, and a handful of
+#                             live smoke tests (the graph of every manifest, a bad manifest
+#                             and a bad rig refused, the frame relay, the loop flying a hover
+#                             from the cameras): a change to one crate, checked in minutes
+# Arguments after the full form go to cargo test (a filter, -- --test-threads 1, …).
 set -euo pipefail
 cd "$(dirname "$0")/.."
+quick=0
+if [ "${1:-}" = --quick ]; then
+  quick=1
+  shift
+  if [ $# -gt 0 ]; then
+    echo "test.sh: --quick takes no more arguments (got '$*'); for a chosen test run cargo test --release -p CRATE FILTER" >&2
+    exit 2
+  fi
+fi
 deploy/setup.sh --no-build
 cargo build --release --workspace --bins
-cargo test --release --workspace "$@"
+if [ "$quick" = 1 ]; then
+  cargo test --release --workspace --lib --bins
+  cargo test --release -p dualcam --test integration -- \
+    shape::every_service_declares_its_ports \
+    shape::a_miswired_manifest_is_refused \
+    shape::a_bad_rig_is_refused \
+    relay::every_frame_arrives_once \
+    live::the_loop_flies_the_vehicle_to_a_hover
+else
+  cargo test --release --workspace "$@"
+fi
