@@ -61,6 +61,18 @@ need_root() {
 
 exists() { ip netns list | awk '{print $1}' | grep -qx "$1"; }
 
+# veth NS_A IF_A ADDR_A NS_B IF_B ADDR_B: a veth pair joining two namespaces, each end
+# addressed (/24) and up
+veth() {
+  ip link add "$2" type veth peer name "$5"
+  ip link set "$2" netns "$1"
+  ip link set "$5" netns "$4"
+  ip -n "$1" addr add "$3/24" dev "$2"
+  ip -n "$4" addr add "$6/24" dev "$5"
+  ip -n "$1" link set "$2" up
+  ip -n "$4" link set "$5" up
+}
+
 case "$cmd" in
   up)
     need_root
@@ -76,14 +88,8 @@ case "$cmd" in
       fi
       rm -f /tmp/netns-err.$$
       ip netns add "$vehicle"
-      ip link add "$gif" type veth peer name "$vif"
-      ip link set "$gif" netns "$ground"
-      ip link set "$vif" netns "$vehicle"
-      ip -n "$ground" addr add 10.213.0.1/24 dev "$gif"
-      ip -n "$vehicle" addr add 10.213.0.2/24 dev "$vif"
       for ns in "$ground" "$vehicle"; do ip -n "$ns" link set lo up; done
-      ip -n "$ground" link set "$gif" up
-      ip -n "$vehicle" link set "$vif" up
+      veth "$ground" "$gif" 10.213.0.1 "$vehicle" "$vif" 10.213.0.2
       echo "netns: $ground (10.213.0.1, $gif) and $vehicle (10.213.0.2, $vif) are up"
     fi
     if [ "$stranger" = 1 ]; then
@@ -91,14 +97,8 @@ case "$cmd" in
         echo "netns: $strange exists"
       else
         ip netns add "$strange"
-        ip link add "$sif" type veth peer name "$svif"
-        ip link set "$sif" netns "$strange"
-        ip link set "$svif" netns "$vehicle"
-        ip -n "$strange" addr add 10.213.1.1/24 dev "$sif"
-        ip -n "$vehicle" addr add 10.213.1.2/24 dev "$svif"
         ip -n "$strange" link set lo up
-        ip -n "$strange" link set "$sif" up
-        ip -n "$vehicle" link set "$svif" up
+        veth "$strange" "$sif" 10.213.1.1 "$vehicle" "$svif" 10.213.1.2
         # the vehicle's address on the pair is reached through its side of this one
         ip -n "$strange" route add 10.213.0.0/24 via 10.213.1.2
         echo "netns: $strange (10.213.1.1, $sif) reaches $vehicle (10.213.1.2, 10.213.0.2)"

@@ -220,9 +220,7 @@ pub fn host(dir: &Path, name: &str, days: u32, sans: &[String]) -> Result<HostFi
     dn.push(DnType::CommonName, name);
     dn.push(DnType::OrganizationName, "dualcam");
     p.distinguished_name = dn;
-    let mut alt = vec![SanType::DnsName(
-        name.try_into().map_err(|e: rcgen::Error| gen_err(e))?,
-    )];
+    let mut alt = vec![SanType::DnsName(name.try_into().map_err(gen_err)?)];
     for s in sans {
         alt.push(match s.parse::<std::net::IpAddr>() {
             Ok(ip) => SanType::IpAddress(ip),

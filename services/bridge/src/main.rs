@@ -185,12 +185,11 @@ struct BridgeArgs {
     clock_offset_ns: i64,
 }
 
+/// A host's name: the rule its certificate's name follows ([`dualcam_keys::check_name`]).
 fn parse_host(s: &str) -> Result<String, String> {
-    if !s.is_empty() && s.len() <= 32 && s.chars().all(|c| c.is_ascii_alphanumeric() || c == '-') {
-        Ok(s.into())
-    } else {
-        Err(format!("host `{s}`: use 1-32 of [A-Za-z0-9-]"))
-    }
+    dualcam_keys::check_name(s)
+        .map(|()| s.into())
+        .map_err(|e| e.to_string())
 }
 
 fn parse_rate(s: &str) -> Result<f64, String> {
@@ -216,6 +215,26 @@ fn transport(a: &BridgeArgs) -> anyhow::Result<Transport> {
         anyhow!("{e}\n(the link is mutual TLS by default; --insecure runs it as plain TCP, open to anyone on the network)")
     })?;
     Ok(Transport::Tls(keys))
+}
+
+/// The checks across the arguments, the keys loaded and checked among them: the link's
+/// transport, or why the bridge cannot start.
+fn checked(a: &BridgeArgs) -> anyhow::Result<Transport> {
+    if a.host == a.peer {
+        anyhow::bail!(
+            "--host and --peer are both `{}`: name the two hosts apart",
+            a.host
+        );
+    }
+    if a.listen.is_empty() && a.connect.is_empty() {
+        anyhow::bail!("give --listen or --connect (a Zenoh endpoint such as tls/10.213.0.1:7447)");
+    }
+    if a.send.is_empty() && a.receive.is_empty() {
+        anyhow::bail!("nothing to carry: give --send KIND:TOPIC or --receive KIND:TOPIC");
+    }
+    let t = transport(a)?;
+    security::check_endpoints(&t, a.listen.iter().chain(&a.connect)).map_err(|e| anyhow!(e))?;
+    Ok(t)
 }
 
 fn split_of(a: &BridgeArgs) -> Split {
@@ -634,28 +653,11 @@ impl Service for Bridge {
     }
 
     fn check(a: &BridgeArgs) -> anyhow::Result<()> {
-        if a.host == a.peer {
-            anyhow::bail!(
-                "--host and --peer are both `{}`: name the two hosts apart",
-                a.host
-            );
-        }
-        if a.listen.is_empty() && a.connect.is_empty() {
-            anyhow::bail!(
-                "give --listen or --connect (a Zenoh endpoint such as tls/10.213.0.1:7447)"
-            );
-        }
-        if a.send.is_empty() && a.receive.is_empty() {
-            anyhow::bail!("nothing to carry: give --send KIND:TOPIC or --receive KIND:TOPIC");
-        }
-        let t = transport(a)?;
-        security::check_endpoints(&t, a.listen.iter().chain(&a.connect)).map_err(|e| anyhow!(e))?;
-        Ok(())
+        checked(a).map(|_| ())
     }
 
     fn start(a: &BridgeArgs) -> anyhow::Result<Self> {
-        Self::check(a)?;
-        let transport = transport(a)?;
+        let transport = checked(a)?;
         match &transport {
             Transport::Insecure => tracing::warn!(
                 "INSECURE link (--insecure): plain TCP, no authentication, no encryption; anyone who reaches {:?} reads every topic and puts commands",

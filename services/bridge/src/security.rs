@@ -270,7 +270,10 @@ pub struct Refusals {
 }
 
 /// What [`RefusalLayer`] counts into (one bridge a process).
-pub static REFUSED_HANDSHAKES: Mutex<Option<Refusals>> = Mutex::new(None);
+pub static REFUSED_HANDSHAKES: Mutex<Refusals> = Mutex::new(Refusals {
+    by_cause: BTreeMap::new(),
+    last: BTreeMap::new(),
+});
 
 /// Counts the TLS listener's refused handshakes: Zenoh logs each as a warning of its TLS
 /// link's accept loop (and nothing else says so).
@@ -302,7 +305,6 @@ impl<S: tracing::Subscriber> tracing_subscriber::Layer<S> for RefusalLayer {
         }
         let cause = handshake_cause(&m.0);
         if let Ok(mut r) = REFUSED_HANDSHAKES.lock() {
-            let r = r.get_or_insert_with(Refusals::default);
             *r.by_cause.entry(cause).or_insert(0) += 1;
             r.last.insert(cause, m.0);
         }
@@ -313,8 +315,7 @@ impl<S: tracing::Subscriber> tracing_subscriber::Layer<S> for RefusalLayer {
 pub fn refused_handshakes() -> Refusals {
     REFUSED_HANDSHAKES
         .lock()
-        .ok()
-        .and_then(|r| r.clone())
+        .map(|r| r.clone())
         .unwrap_or_default()
 }
 
