@@ -941,7 +941,7 @@ pub enum SupervisorOp {
 #[derive(
     Debug, Clone, Copy, PartialEq, Default, ZeroCopySend, serde::Serialize, serde::Deserialize,
 )]
-#[type_name("dualcam::ServiceStatus@3")]
+#[type_name("dualcam::ServiceStatus@4")]
 #[repr(C)]
 pub struct ServiceStatus {
     /// The manifest's service name, NUL-padded UTF-8.
@@ -969,12 +969,46 @@ pub struct ServiceStatus {
     pub deadline_misses: u64,
     /// Items it dropped (its own loss counter).
     pub dropped: u64,
+    /// Its warm standby's process, 0 when it has none.
+    pub standby_pid: u32,
+    /// The standby: 0 none, 1 starting (no heartbeat yet), 2 ready (promotable).
+    pub standby_state: u8,
+    /// The standby's generation (a controller's; 0 for the others).
+    pub standby_generation: u32,
+    /// Frames the standby's newest output is behind the active's (controllers: commands;
+    /// −1 when not measured: a muted standby publishes nothing to compare).
+    pub standby_lag_frames: i32,
+    /// Age of the standby's latest heartbeat, ms (−1 without one).
+    pub standby_beat_age_ms: i32,
+    /// Standbys promoted so far (failovers).
+    pub promotions: u32,
 }
 
 /// [`ServiceStatus::state`] of another host's service whose supervisor is not heard from.
 pub const STATE_UNREACHABLE: u8 = 4;
 
 impl ServiceStatus {
+    /// Its warm standby in a few words: `-` without one, else its state, pid, a
+    /// controller's generation and lag behind the active (frames), its heartbeat's age.
+    pub fn standby_words(&self) -> String {
+        let state = match self.standby_state {
+            2 => "ready",
+            1 => "starting",
+            _ => return "-".into(),
+        };
+        let mut out = format!("{state} {}", self.standby_pid);
+        if self.standby_generation > 0 {
+            out += &format!(" g{}", self.standby_generation);
+        }
+        if self.standby_lag_frames >= 0 {
+            out += &format!(" lag {}f", self.standby_lag_frames);
+        }
+        if self.standby_beat_age_ms >= 0 {
+            out += &format!(" beat {}ms", self.standby_beat_age_ms);
+        }
+        out
+    }
+
     /// Its state in a word: up, starting, backoff, unreachable or down.
     pub fn state_word(&self) -> &'static str {
         match self.state {
@@ -992,7 +1026,7 @@ impl ServiceStatus {
 #[derive(
     Debug, Clone, Copy, PartialEq, Default, ZeroCopySend, serde::Serialize, serde::Deserialize,
 )]
-#[type_name("dualcam::HostStatus@1")]
+#[type_name("dualcam::HostStatus@2")]
 #[repr(C)]
 pub struct HostStatus {
     /// The host, NUL-padded UTF-8.
@@ -1031,6 +1065,32 @@ pub struct HostRequest {
     pub stamp_ns: u64,
 }
 
+/// The supervisor's promotion of a warm standby (`supervisor/promote`): the process `pid`,
+/// started with `--standby` and publishing nothing but heartbeats, publishes from its next
+/// input on. Every standby reads every promotion and acts only on its own pid.
+#[derive(
+    Debug,
+    Clone,
+    Copy,
+    PartialEq,
+    Eq,
+    Default,
+    ZeroCopySend,
+    serde::Serialize,
+    serde::Deserialize,
+    schemars::JsonSchema,
+)]
+#[type_name("dualcam::Promote@1")]
+#[repr(C)]
+pub struct Promote {
+    /// The standby's process id.
+    pub pid: u32,
+    /// The supervisor's number for this promotion (from 1).
+    pub id: u32,
+    /// CLOCK_MONOTONIC stamp when the supervisor decided.
+    pub stamp_ns: u64,
+}
+
 /// What a swap did, in a [`SupervisorResponse`].
 #[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
 #[type_name("dualcam::SwapReport@1")]
@@ -1060,7 +1120,7 @@ pub struct SwapReport {
 
 /// The supervisor's answer.
 #[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
-#[type_name("dualcam::SupervisorResponse@2")]
+#[type_name("dualcam::SupervisorResponse@3")]
 #[repr(C)]
 pub struct SupervisorResponse {
     /// 1 when the request was carried out.

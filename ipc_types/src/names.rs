@@ -40,6 +40,9 @@ pub const SUPERVISOR_CONTROL: &str = "supervisor/control";
 pub const SUPERVISOR_STATUS: &str = "supervisor/status";
 /// Requests to another host's supervisor: [`crate::HostRequest`].
 pub const SUPERVISOR_REMOTE: &str = "supervisor/remote";
+/// The supervisor's promotion of a warm standby: [`crate::Promote`] (the standby, started
+/// with `--standby`, publishes nothing but heartbeats until it reads its own pid here).
+pub const SUPERVISOR_PROMOTE: &str = "supervisor/promote";
 /// Heartbeats of every service.
 pub const HEARTBEAT: &str = "heartbeat";
 /// The recorder's progress: [`crate::RecorderProgress`].

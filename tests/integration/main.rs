@@ -25,6 +25,7 @@ mod record;
 mod relay;
 mod rendered;
 mod shape;
+mod standby;
 mod supervisor;
 mod swap;
 mod transmitter;

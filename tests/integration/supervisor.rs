@@ -320,12 +320,7 @@ fn every_service_killed_in_turn_is_restarted_and_the_vehicle_stays_near_its_hove
     let summary = crate::util::run_summary(&dir);
     assert!(hung_events(&events_of(&dir)).is_empty(), "no false hang");
     for name in services {
-        let s = summary["services"]
-            .as_array()
-            .unwrap()
-            .iter()
-            .find(|s| s["name"] == name)
-            .unwrap();
+        let s = crate::util::service_report(&summary, name);
         assert_eq!(s["restarts"], 1, "{name}: {summary}");
         assert!(
             s["cycles"].as_u64().unwrap() > 0,

@@ -592,3 +592,11 @@ pub fn service_summary(run: &std::path::Path, service: &str) -> serde_json::Valu
         .find_map(|l| serde_json::from_str(l.trim()).ok())
         .unwrap_or_else(|| panic!("no summary line in {}:\n{text}", path.display()))
 }
+
+/// The record of `service` in a run's `summary.json` (its `services` entry).
+pub fn service_report<'a>(summary: &'a serde_json::Value, service: &str) -> &'a serde_json::Value {
+    summary["services"]
+        .as_array()
+        .and_then(|a| a.iter().find(|s| s["name"] == service))
+        .unwrap_or_else(|| panic!("no service {service} in the summary {summary}"))
+}

@@ -519,6 +519,7 @@ fn receive<T: Stamped>(
                 ipc: ipc.clone(),
                 rt: RtArgs::default(),
                 ports: false,
+                standby: false,
             };
             let args = SinkArgs {
                 topic: topic.into(),

@@ -10,17 +10,15 @@
 //! for the next `dualcam up` to have every service up again (after removing the dead run's
 //! files). The baseline is the hover's own spread before the first fault.
 
-use std::path::{Path, PathBuf};
-use std::process::{Command, Stdio};
+use std::path::PathBuf;
 use std::time::{Duration, Instant};
 
 use anyhow::{Context, bail};
-use dualcam_ipc::{PlantState, names};
-use dualcam_runtime::child::ChildGuard;
-use dualcam_runtime::{IpcArgs, Qos, now_ns, open_subscriber};
-use dualcam_supervisor::events::{self, Event};
+use dualcam_runtime::now_ns;
+use dualcam_supervisor::events::Event;
 use dualcam_supervisor::manifest::{self, Restart};
-use iceoryx2::prelude::*;
+
+use crate::bench_set::{Truth, events_of, newest_pid};
 
 /// Arguments of `dualcam bench recovery`.
 #[derive(Debug, clap::Args)]
@@ -33,70 +31,6 @@ pub struct BenchRecoveryArgs {
     pub runs: PathBuf,
 }
 
-fn events_of(dir: &Path) -> Vec<(f64, Event)> {
-    events::read_run(dir)
-}
-
-fn newest_pid(dir: &Path, service: &str) -> Option<u32> {
-    events::newest_pid(&events::read_run(dir), service)
-}
-
-/// The run's truth stream and the hover error of its newest state.
-struct Truth {
-    sub: dualcam_runtime::EventSubscriber<PlantState>,
-    _node: Node<ipc::Service>,
-}
-
-impl Truth {
-    fn of_run(dir: &Path) -> anyhow::Result<Self> {
-        let v: serde_json::Value =
-            serde_json::from_str(&std::fs::read_to_string(dir.join("ipc.json"))?)?;
-        let field = |k: &str| v[k].as_str().map(str::to_string).context(k.to_string());
-        let ipc = IpcArgs {
-            deployment: field("deployment")?,
-            iox_root: field("iox_root")?.into(),
-            iox_prefix: field("iox_prefix")?,
-        };
-        let node = NodeBuilder::new()
-            .config(&ipc.config()?)
-            .create::<ipc::Service>()
-            .map_err(|e| anyhow::anyhow!("joining the run's iceoryx2 world: {e:?}"))?;
-        let sub = open_subscriber(&node, &ipc.deployment, names::PLANT, Qos::STREAM, None)?;
-        Ok(Self { sub, _node: node })
-    }
-
-    /// The largest hover error (m) of the states waiting.
-    fn worst(&self) -> Option<f64> {
-        let mut w: Option<f64> = None;
-        self.sub.drain(|s| {
-            let e = (s.position[0].powi(2) + s.position[1].powi(2) + (s.position[2] - 1.0).powi(2))
-                .sqrt();
-            w = Some(w.map_or(e, |x| x.max(e)));
-        });
-        w
-    }
-
-    /// Waits until the vehicle holds within 5 cm of the hover for a second.
-    fn settle(&self, timeout: Duration) -> anyhow::Result<()> {
-        let start = Instant::now();
-        let mut near: Option<Instant> = None;
-        while start.elapsed() < timeout {
-            match self.worst() {
-                Some(e) if e > 0.05 => near = None,
-                Some(_) => {
-                    near.get_or_insert_with(Instant::now);
-                }
-                None => {}
-            }
-            if near.is_some_and(|t| t.elapsed() > Duration::from_secs(1)) {
-                return Ok(());
-            }
-            std::thread::sleep(Duration::from_millis(10));
-        }
-        bail!("the vehicle did not settle at its hover within {timeout:?}")
-    }
-}
-
 /// One fault's figures.
 struct Fault {
     service: String,
@@ -107,59 +41,15 @@ struct Fault {
 
 /// Runs `dualcam bench recovery`.
 pub fn run(a: BenchRecoveryArgs) -> anyhow::Result<()> {
+    let (hover, _) = crate::bench_set::hover_manifest(&a.manifest, &a.runs)?;
     let bin = manifest::binary_dir().context("locating the dualcam executable")?;
     let m = manifest::load(&a.manifest, &bin).map_err(anyhow::Error::msg)?;
-    std::fs::create_dir_all(&a.runs).with_context(|| format!("creating {}", a.runs.display()))?;
-    let text = m
-        .text
-        .replace("deploy/missions/sim.toml", "deploy/missions/hover.toml");
-    let hover = a.runs.join("hover-set.toml");
-    std::fs::write(&hover, &text)?;
-    let dualcam = std::env::current_exe()?;
-    let start_up = |what: &str| -> anyhow::Result<(ChildGuard, PathBuf)> {
-        let up = ChildGuard::spawn(
-            "dualcam up",
-            Command::new(&dualcam)
-                .arg("up")
-                .arg(&hover)
-                .arg("--runs")
-                .arg(&a.runs)
-                .stdin(Stdio::null())
-                .stdout(Stdio::null())
-                .stderr(Stdio::null()),
-        )?;
-        let t = Instant::now();
-        let suffix = format!("-{}", up.pid());
-        let dir = loop {
-            if let Some(d) = std::fs::read_to_string(a.runs.join("latest"))
-                .ok()
-                .map(PathBuf::from)
-                .filter(|d| d.to_string_lossy().ends_with(&suffix))
-                && events_of(&d)
-                    .iter()
-                    .any(|(_, e)| matches!(e, Event::SetReady { .. }))
-            {
-                break d;
-            }
-            if t.elapsed() > Duration::from_secs(120) {
-                bail!("{what}: the set did not come up");
-            }
-            std::thread::sleep(Duration::from_millis(5));
-        };
-        Ok((up, dir))
-    };
+    let start_up = |what: &str| crate::bench_set::start_up(&hover, &a.runs, what);
     let (mut up, dir) = start_up("the first start")?;
     let truth = Truth::of_run(&dir)?;
     truth.settle(Duration::from_secs(60))?;
     // the baseline: the hover's own spread over 3 s
-    let mut baseline = 0.0f64;
-    let t = Instant::now();
-    while t.elapsed() < Duration::from_secs(3) {
-        if let Some(e) = truth.worst() {
-            baseline = baseline.max(e);
-        }
-        std::thread::sleep(Duration::from_millis(10));
-    }
+    let baseline = truth.watch(Duration::from_secs(3));
     let mut faults = Vec::new();
     for s in m
         .services

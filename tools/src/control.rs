@@ -282,7 +282,7 @@ pub fn status(run: RunArg) -> anyhow::Result<()> {
         }
     };
     println!(
-        "{}{:<18} {:>7} {:>4} {:<11} {:>8} {:>5} {:>8} {:>8} {:>7} {:>7}",
+        "{}{:<18} {:>7} {:>4} {:<11} {:>8} {:>5} {:>8} {:>8} {:>7} {:>7} {:>8}  standby",
         if hosts { "host      " } else { "" },
         "service",
         "pid",
@@ -293,11 +293,12 @@ pub fn status(run: RunArg) -> anyhow::Result<()> {
         "priority",
         "loop Hz",
         "misses",
-        "dropped"
+        "dropped",
+        "promoted"
     );
     for s in rows {
         println!(
-            "{}{:<18} {:>7} {:>4} {:<11} {:>8} {:>5} {:>8} {:>8.1} {:>7} {:>7}",
+            "{}{:<18} {:>7} {:>4} {:<11} {:>8} {:>5} {:>8} {:>8.1} {:>7} {:>7} {:>8}  {}",
             host(s),
             name_str(&s.name),
             s.pid,
@@ -316,7 +317,9 @@ pub fn status(run: RunArg) -> anyhow::Result<()> {
             s.priority_applied,
             s.loop_hz,
             s.deadline_misses,
-            s.dropped
+            s.dropped,
+            s.promotions,
+            s.standby_words()
         );
     }
     Ok(())

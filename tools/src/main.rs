@@ -6,11 +6,13 @@ use clap::{Parser, Subcommand};
 
 mod bench_bridge;
 mod bench_dropout;
+mod bench_failover;
 mod bench_ipc;
 mod bench_pantilt;
 mod bench_peers;
 mod bench_pipeline;
 mod bench_recovery;
+mod bench_set;
 mod bench_sim;
 mod bench_supervisor;
 mod bench_tracker;
@@ -124,6 +126,10 @@ enum BenchCmd {
     /// Each service killed and frozen in turn while the vehicle hovers, then the supervisor:
     /// time to a flying replacement and the vehicle's deviation against the hover's own.
     Recovery(bench_recovery::BenchRecoveryArgs),
+    /// Warm standbys against cold restarts, same run: each of the controller, the estimator
+    /// and the trackers killed N times; time to the first command after the kill, frames
+    /// missed, the vehicle's deviation; the standbys' cost in latency and CPU.
+    Failover(bench_failover::BenchFailoverArgs),
     /// The realism hover through vision dropouts (cameras frozen, a blob occluded), fused
     /// with the IMU against vision-only, same seeds, lock-step: failsafe entries, deviation
     /// against the hold's own, re-convergence, refusals.
@@ -167,6 +173,7 @@ fn main() -> ExitCode {
         Cmd::Bench(BenchCmd::Supervisor(a)) => bench_supervisor::run(a),
         Cmd::Bench(BenchCmd::Recovery(a)) => bench_recovery::run(a),
         Cmd::Bench(BenchCmd::Dropout(a)) => bench_dropout::run(a),
+        Cmd::Bench(BenchCmd::Failover(a)) => bench_failover::run(a),
         Cmd::Bench(BenchCmd::View(a)) => bench_view::run(a),
         Cmd::Bench(BenchCmd::Pantilt(a)) => bench_pantilt::run(a),
         Cmd::Bench(BenchCmd::Peers(a)) => bench_peers::run(a),

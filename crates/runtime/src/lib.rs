@@ -52,6 +52,7 @@ pub mod link;
 pub mod proc;
 pub mod realtime;
 pub mod service;
+pub mod standby;
 pub mod stats;
 pub mod supervision;
 pub mod warm;
@@ -166,7 +167,7 @@ impl Qos {
     pub const STREAM: Qos = Qos {
         buffer: 4,
         history: 0,
-        max_publishers: 2,
+        max_publishers: 4,
         max_subscribers: 8,
         shared: false,
     };
@@ -176,7 +177,7 @@ impl Qos {
         buffer: 16,
         history: 0,
         max_publishers: 2,
-        max_subscribers: 4,
+        max_subscribers: 6,
         shared: false,
     };
     /// The cameras' trigger: as deep as a triggered camera's driver queue needs to be for a
@@ -238,11 +239,31 @@ pub struct EventPublisher<
     publisher: Publisher<S, T, ()>,
     notifier: Notifier<S>,
     name: String,
+    /// Sends even from a standby (the heartbeat).
+    exempt: bool,
 }
 
 impl<T: Debug + ZeroCopySend + 'static, S: iceoryx2::service::Service> EventPublisher<T, S> {
+    /// This publisher sends even while the process is a standby ([`standby`]): the heartbeat.
+    pub fn exempt_from_standby(mut self) -> Self {
+        self.exempt = true;
+        self
+    }
+
+    /// The process is a standby and this publisher is silent: the send is suppressed.
+    fn silenced(&self) -> bool {
+        if !self.exempt && standby::muted() {
+            standby::suppressed_one();
+            return true;
+        }
+        false
+    }
+
     /// Publishes a copy of `value` and notifies. Use for small messages.
     pub fn send_copy(&self, value: T) -> Result<(), RuntimeError> {
+        if self.silenced() {
+            return Ok(());
+        }
         let sample = self
             .publisher
             .loan_uninit()
@@ -260,7 +281,7 @@ impl<T: Debug + ZeroCopySend + 'static, S: iceoryx2::service::Service> EventPubl
     where
         T: Copy,
     {
-        if values.is_empty() {
+        if values.is_empty() || self.silenced() {
             return Ok(());
         }
         for v in values {
@@ -288,6 +309,9 @@ impl<T: Debug + ZeroCopySend + 'static, S: iceoryx2::service::Service> EventPubl
         &self,
         fill: impl FnOnce(&mut MaybeUninit<T>),
     ) -> Result<(), RuntimeError> {
+        if self.silenced() {
+            return Ok(());
+        }
         let mut sample = self
             .publisher
             .loan_uninit()
@@ -310,6 +334,9 @@ impl<T: Debug + ZeroCopySend + 'static, S: iceoryx2::service::Service> EventPubl
         &self,
         fill: impl FnOnce(&mut MaybeUninit<T>) -> bool,
     ) -> Result<bool, RuntimeError> {
+        if self.silenced() {
+            return Ok(false);
+        }
         let mut sample = self
             .publisher
             .loan_uninit()
@@ -565,7 +592,8 @@ impl Actor {
         let _ = node.wait(Duration::ZERO);
         let applied = realtime::apply_core(rt);
         let deployment = ipc.deployment.clone();
-        let heartbeat = open_publisher(&node, &deployment, names::HEARTBEAT, Qos::HEARTBEAT)?;
+        let heartbeat = open_publisher(&node, &deployment, names::HEARTBEAT, Qos::HEARTBEAT)?
+            .exempt_from_standby();
         tracing::info!(
             instance = %spec.instance,
             pid = std::process::id(),
@@ -875,6 +903,7 @@ pub fn open_publisher_on<T: Debug + ZeroCopySend + 'static, S: iceoryx2::service
         publisher,
         notifier,
         name,
+        exempt: false,
     })
 }
 

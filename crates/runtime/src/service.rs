@@ -310,6 +310,11 @@ pub struct CommonArgs {
     /// exit without opening anything.
     #[arg(long)]
     pub ports: bool,
+    /// Start as a warm standby: run on the same inputs as the active process but publish
+    /// nothing except heartbeats, until the supervisor promotes this process (names its pid
+    /// on `supervisor/promote`).
+    #[arg(long)]
+    pub standby: bool,
 }
 
 #[derive(Debug, clap::Parser)]
@@ -413,12 +418,50 @@ pub fn run<S: Service>(common: &CommonArgs, args: ArgsOf<S>) -> anyhow::Result<R
         S::Ports::open(&args, &actor).with_context(|| format!("opening the ports of {what}"))?;
     state.opened(&ports, &actor)?;
     let named = ports.inputs();
-    let inputs: Vec<&dyn Input> = named.iter().map(|(i, _)| *i).collect();
+    let mut inputs: Vec<&dyn Input> = named.iter().map(|(i, _)| *i).collect();
     let names: Vec<_> = named.iter().map(|(_, n)| *n).collect();
+    // a standby's promotion: an input of the harness, after the service's own
+    let promote = if common.standby {
+        crate::standby::mute();
+        tracing::info!(
+            instance = %what,
+            "a warm standby: publishing nothing but heartbeats until promoted"
+        );
+        Some(actor.subscriber::<dualcam_ipc::Promote>(
+            dualcam_ipc::names::SUPERVISOR_PROMOTE,
+            Qos::MULTI,
+            None,
+        )?)
+    } else {
+        None
+    };
+    if let Some(p) = &promote {
+        inputs.push(p);
+    }
     let tick = state.tick();
     let mut failure = None;
+    let pid = std::process::id();
     let exit = actor.run(&inputs, tick, |ctx, wake| {
         let event = match wake {
+            Wake::Input(i) if i == names.len() => {
+                if let Some(p) = &promote {
+                    let mut seen = Vec::new();
+                    p.drain(|m| seen.push(*m));
+                    if let Some(m) = crate::standby::names(&seen, pid) {
+                        crate::standby::unmute();
+                        let after_us = crate::now_ns().saturating_sub(m.stamp_ns) / 1000;
+                        tracing::warn!(
+                            instance = %what,
+                            promotion = m.id,
+                            after_us,
+                            suppressed = crate::standby::suppressed(),
+                            "promoted: this standby publishes from now on"
+                        );
+                    }
+                }
+                return Flow::Continue;
+            }
+            Wake::Missed(i) if i == names.len() => return Flow::Continue,
             Wake::Input(i) => Event::Input(names[i]),
             Wake::Missed(i) => Event::Missed(names[i]),
             Wake::Tick => Event::Tick,

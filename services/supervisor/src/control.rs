@@ -428,6 +428,12 @@ impl Supervisor<'_> {
                     self.services[i].instance = instance.clone();
                     self.policy.swapped(i, pid, &instance, now);
                     self.policy.slots[i].swaps += 1;
+                    // the standby took the old generation's state: a new one takes the new's
+                    if self.policy.replace_standby(i, now).is_some()
+                        && let Some(c) = self.standbys[i].take()
+                    {
+                        self.retire(c, grace);
+                    }
                     (true, msg)
                 }
                 Action::Abort(msg) => {
@@ -470,7 +476,7 @@ impl Supervisor<'_> {
     /// A process that is no longer a service (the old generation after a swap, the new one
     /// after an abort) is asked to end (SIGTERM) and reaped by the loop; SIGKILL follows after
     /// `grace`. The loop does not wait for it.
-    fn retire(&mut self, child: ChildGuard, grace: Duration) {
+    pub(crate) fn retire(&mut self, child: ChildGuard, grace: Duration) {
         child.signal(libc::SIGTERM);
         self.retiring.push((child, Instant::now() + grace));
     }

@@ -120,6 +120,42 @@ pub enum Event {
     Systemd { message: String },
     /// Something worth a look that changes nothing (a file that cannot be made owner-only).
     Warning { message: String },
+    /// A warm standby was started (a controller's as `generation`).
+    StandbyStart {
+        service: String,
+        pid: u32,
+        generation: u32,
+    },
+    /// A standby sent its first heartbeat: it can take over.
+    StandbyReady {
+        service: String,
+        pid: u32,
+        generation: u32,
+        after_ms: f64,
+    },
+    /// A standby ended (it is replaced; the active process is not touched).
+    StandbyExit {
+        service: String,
+        pid: u32,
+        status: String,
+    },
+    /// A promoted controller's generation flies: the transmitter forwards it from `from_seq`,
+    /// `after_ms` after the promotion.
+    Failover {
+        service: String,
+        generation: u32,
+        from_seq: u64,
+        after_ms: f64,
+        requests: u32,
+    },
+    /// The active process exited or hung (`reason`) and its standby `pid` took over.
+    Promoted {
+        service: String,
+        pid: u32,
+        from_pid: u32,
+        generation: u32,
+        reason: RestartReason,
+    },
 }
 
 /// Why a service was restarted.
@@ -253,7 +289,55 @@ impl Event {
             ),
             Event::Systemd { message } => format!("systemd: {message}"),
             Event::Warning { message } => format!("warning: {message}"),
+            Event::StandbyStart {
+                service,
+                pid,
+                generation,
+            } => format!(
+                "standby of {service} started, pid {pid}{}",
+                gen_note(*generation)
+            ),
+            Event::StandbyReady {
+                service, after_ms, ..
+            } => format!("standby of {service} ready after {after_ms:.0} ms"),
+            Event::StandbyExit {
+                service,
+                pid,
+                status,
+            } => format!("standby of {service} (pid {pid}) exited ({status}); replacing it"),
+            Event::Failover {
+                service,
+                generation,
+                from_seq,
+                after_ms,
+                ..
+            } => format!(
+                "failover of {service}: the transmitter forwards generation {generation} from frame {from_seq}, {after_ms:.1} ms after the promotion"
+            ),
+            Event::Promoted {
+                service,
+                pid,
+                from_pid,
+                generation,
+                reason,
+            } => format!(
+                "promoted the standby of {service}: pid {pid}{} replaces {from_pid} ({})",
+                gen_note(*generation),
+                match reason {
+                    RestartReason::Exited => "it exited",
+                    RestartReason::Hung => "it hung",
+                    RestartReason::Requested => "restart requested",
+                }
+            ),
         }
+    }
+}
+
+fn gen_note(generation: u32) -> String {
+    if generation == 0 {
+        String::new()
+    } else {
+        format!(" (generation {generation})")
     }
 }
 
@@ -319,6 +403,9 @@ pub fn newest_pid(events: &[(f64, Event)], service: &str) -> Option<u32> {
     events.iter().rev().find_map(|(_, e)| match e {
         Event::Start { service: s, pid }
         | Event::Restart {
+            service: s, pid, ..
+        }
+        | Event::Promoted {
             service: s, pid, ..
         } if s == service => Some(*pid),
         _ => None,

@@ -7,6 +7,7 @@
 //! - [`run`]: the driver: one WaitSet loop that feeds the policy and carries out its actions.
 //! - [`control`]: the control service's requests (status, restart, stop, swap).
 //! - [`swap`]: the hot swap of a controller, a state machine of its own.
+//! - [`failover`]: a promoted controller standby's switch at the transmitter.
 //! - [`metrics`]: tracking error, latency histograms, loop rates, the status line.
 //! - [`shutdown`]: the way down and the summary.
 //! - [`events`]: `events.log`, JSON lines of a typed event enum.
@@ -16,6 +17,7 @@
 
 pub mod control;
 pub mod events;
+pub mod failover;
 pub mod graph;
 pub mod manifest;
 pub mod metrics;
@@ -26,4 +28,5 @@ pub mod remote;
 pub mod run;
 pub mod shutdown;
 pub mod stale;
+pub mod standbys;
 pub mod swap;

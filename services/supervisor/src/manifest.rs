@@ -126,6 +126,10 @@ pub struct ServiceSpec {
     pub ends_set: bool,
     /// The host it runs on, when the set is split across hosts.
     pub host: Option<String>,
+    /// Warm standbys kept beside the running process (0 or 1; controllers, the estimator
+    /// and the trackers): promoted the moment the active process dies or hangs.
+    #[serde(default)]
+    pub standby: u32,
 }
 
 fn default_restart_window() -> u64 {
@@ -399,9 +403,16 @@ impl ServiceSpec {
             critical: default_critical(),
             ends_set: false,
             host: None,
+            standby: 0,
         }
     }
 }
+
+/// The binaries a warm standby can be kept for: a second process beside the active one
+/// takes the same inputs (a device, a serial port or a listening socket could not be opened
+/// twice).
+pub const STANDBY_BINARIES: [&str; 3] =
+    ["dualcam-controller", "dualcam-estimator", "dualcam-tracker"];
 
 /// Where bare binary names are looked up: beside the running executable.
 pub fn binary_dir() -> Option<PathBuf> {
@@ -657,6 +668,36 @@ pub fn parse(path: &Path, text: &str, bin_dir: &Path) -> Result<Manifest, Manife
                 format!("{deadline_ms}: must be 100..=60000 (heartbeats come every 100 ms)"),
             ));
         }
+        if s.standby > 1 {
+            return Err(err(
+                &s.name,
+                "standby",
+                format!(
+                    "{}: one warm standby per service is kept (standby = 1)",
+                    s.standby
+                ),
+            ));
+        }
+        if s.standby == 1 {
+            let file = binary.file_name().and_then(|f| f.to_str()).unwrap_or("");
+            if !STANDBY_BINARIES.contains(&file) {
+                return Err(err(
+                    &s.name,
+                    "standby",
+                    format!(
+                        "{file} cannot have a warm standby (only {}): a device or a link is opened once, so restart it instead",
+                        STANDBY_BINARIES.join(", ")
+                    ),
+                ));
+            }
+            if s.restart == Restart::Never {
+                return Err(err(
+                    &s.name,
+                    "standby",
+                    "a standby replaces a process that ends, and restart = \"never\" says it must not be replaced; drop one of the two".into(),
+                ));
+            }
+        }
         let instance = s.instance.clone().unwrap_or_else(|| s.name.clone());
         if let Some(file) = binary.file_name().and_then(|f| f.to_str())
             && let Some(want) = expected_instance(file, &s.args)
@@ -813,7 +854,7 @@ mod tests {
     fn bin_dir() -> tempfile::TempDir {
         let d = tempfile::tempdir().unwrap();
         use std::os::unix::fs::PermissionsExt;
-        for b in ["a", "b", "dualcam-camera"] {
+        for b in ["a", "b", "dualcam-camera", "dualcam-tracker"] {
             std::fs::write(d.path().join(b), "").unwrap();
             std::fs::set_permissions(d.path().join(b), std::fs::Permissions::from_mode(0o755))
                 .unwrap();
@@ -877,6 +918,45 @@ mod tests {
                 .to_string()
                 .contains("leave out --host")
         );
+    }
+
+    #[test]
+    fn a_standby_is_kept_only_for_what_can_run_twice() {
+        let d = bin_dir();
+        let svc = |binary: &str, extra: &str| {
+            format!("{HEAD}[[service]]\nname = \"x\"\nbinary = \"{binary}\"\n{extra}")
+        };
+        let m = parse(
+            Path::new("m.toml"),
+            &svc("dualcam-tracker", "standby = 1\n"),
+            d.path(),
+        )
+        .unwrap();
+        assert_eq!(m.services[0].spec.standby, 1);
+        let m = parse(Path::new("m.toml"), &svc("a", ""), d.path()).unwrap();
+        assert_eq!(m.services[0].spec.standby, 0, "none unless asked");
+        for (text, want) in [
+            (
+                svc("dualcam-camera", "standby = 1\n"),
+                "dualcam-camera cannot have a warm standby",
+            ),
+            (
+                svc("dualcam-tracker", "standby = 2\n"),
+                "one warm standby per service",
+            ),
+            (
+                svc("dualcam-tracker", "standby = 1\nrestart = \"never\"\n"),
+                "restart = \"never\"",
+            ),
+        ] {
+            let e = parse(Path::new("m.toml"), &text, d.path())
+                .unwrap_err()
+                .to_string();
+            assert!(
+                e.contains("service \"x\": standby") && e.contains(want),
+                "{e}"
+            );
+        }
     }
 
     #[test]

@@ -9,7 +9,7 @@ use std::time::Instant;
 use dualcam_ipc::{Actuation, PlantState, PoseEstimate, ServiceStatus, fixed_name};
 use dualcam_runtime::latency::{Latency, Percentiles};
 
-use crate::policy::{Slot, State};
+use crate::policy::{Slot, StandbyState, State};
 
 /// Truth and pose bookkeeping, latency, and per-service loop rates.
 pub struct Metrics {
@@ -170,6 +170,19 @@ impl Metrics {
             loop_hz: self.loop_hz[i],
             deadline_misses: hb.deadline_misses,
             dropped: hb.dropped,
+            standby_pid: s.standby.pid.unwrap_or(0),
+            standby_state: match s.standby.state {
+                StandbyState::Ready => 2,
+                StandbyState::Spawning | StandbyState::Starting { .. } => 1,
+                _ => 0,
+            },
+            standby_generation: s.standby.generation,
+            standby_lag_frames: s.standby.lag_frames.unwrap_or(-1),
+            standby_beat_age_ms: s
+                .standby
+                .last_beat
+                .map_or(-1, |t| t.elapsed().as_millis().min(i32::MAX as u128) as i32),
+            promotions: s.promotions,
             ..Default::default()
         }
     }

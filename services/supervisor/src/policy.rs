@@ -37,6 +37,9 @@ use dualcam_ipc::Heartbeat;
 use crate::events::{Event, RestartReason};
 use crate::manifest::{Manifest, Restart};
 
+mod standby;
+pub use standby::{StandbySlot, StandbyState};
+
 /// What the policy needs to know of one service.
 #[derive(Debug, Clone, PartialEq)]
 pub struct ServicePlan {
@@ -57,6 +60,8 @@ pub struct ServicePlan {
     pub controller: bool,
     /// Its successful exit ends the run (a replay's player at the end of its file).
     pub ends_set: bool,
+    /// A warm standby is kept beside it (see [`standby`]).
+    pub standby: bool,
 }
 
 impl ServicePlan {
@@ -81,6 +86,7 @@ impl ServicePlan {
                     .collect(),
                 controller: s.runs("dualcam-controller"),
                 ends_set: s.spec.ends_set,
+                standby: s.spec.standby > 0,
             })
             .collect()
     }
@@ -151,6 +157,10 @@ pub struct Slot {
     pub next_generation: u32,
     /// When it first started, in the set's start order.
     pub start_order: Option<usize>,
+    /// Its warm standby (`standby = 1`).
+    pub standby: StandbySlot,
+    /// Standbys promoted in place of its process.
+    pub promotions: u32,
 }
 
 impl Slot {
@@ -174,6 +184,8 @@ impl Slot {
             swaps_aborted: 0,
             next_generation: 0,
             start_order: None,
+            standby: StandbySlot::default(),
+            promotions: 0,
         }
     }
 
@@ -213,6 +225,17 @@ pub enum Action {
     SetReady,
     /// The swapped service's running process ended: the swap is off.
     AbortSwap { service: usize, why: String },
+    /// Start a warm standby of the service (a controller's as `generation`, restored from
+    /// the active one), then report with [`Policy::on_standby_spawned`].
+    SpawnStandby { service: usize, generation: u32 },
+    /// The standby `pid` is the service's process now: switch the transmitter to its
+    /// `generation` (a controller's) or open its gate (`supervisor/promote`); a process of the
+    /// service still running (a hung one, already signalled) is retired.
+    Promote {
+        service: usize,
+        pid: u32,
+        generation: u32,
+    },
 }
 
 /// How a process ended.
@@ -263,8 +286,18 @@ impl Policy {
         grace: Duration,
         now: Instant,
     ) -> Self {
+        let slots = plans
+            .into_iter()
+            .map(|p| {
+                let mut s = Slot::new(p);
+                if s.plan.standby {
+                    s.standby.state = StandbyState::Wanted { at: now };
+                }
+                s
+            })
+            .collect();
         Self {
-            slots: plans.into_iter().map(Slot::new).collect(),
+            slots,
             ready_timeout,
             grace,
             created: now,
@@ -320,7 +353,7 @@ impl Policy {
     /// A heartbeat; returns whether a slot took it (else it may be a swap's new process).
     pub fn on_beat(&mut self, hb: &Heartbeat, now: Instant) -> bool {
         let Some(i) = self.slots.iter().position(|s| s.is_beat_of(hb)) else {
-            return false;
+            return self.on_standby_beat(hb, now);
         };
         let s = &mut self.slots[i];
         s.beat = Some(*hb);
@@ -429,6 +462,33 @@ impl Policy {
         if self.stopping {
             self.slots[i].state = State::Down;
             return;
+        }
+        if self.slots[i].standby.ready() {
+            let s = &self.slots[i];
+            let reason = match state {
+                State::Stopping {
+                    why: StopWhy::Requested,
+                    ..
+                } => Some(RestartReason::Requested),
+                State::Stopping {
+                    why: StopWhy::Hung, ..
+                } => (s.plan.restart != Restart::Never).then_some(RestartReason::Hung),
+                _ if exit.success && s.plan.ends_set => None,
+                _ => match s.plan.restart {
+                    Restart::Always => Some(RestartReason::Exited),
+                    Restart::OnFailure => (!exit.success).then_some(RestartReason::Exited),
+                    Restart::Never => None,
+                },
+            };
+            if let Some(r) = reason {
+                // a failure still counts against the budget: a crash loop is caught as before
+                if r != RestartReason::Requested && !self.count_failure(i, now) {
+                    return;
+                }
+                if self.promote(i, r, now) {
+                    return;
+                }
+            }
         }
         match state {
             State::Stopping {
@@ -578,6 +638,13 @@ impl Policy {
             pid,
             signal: libc::SIGKILL,
         });
+        // a ready standby takes over now, not once the hung one is reaped
+        if self.slots[i].standby.ready()
+            && self.slots[i].plan.restart != Restart::Never
+            && self.count_failure(i, now)
+        {
+            self.promote(i, RestartReason::Hung, now);
+        }
     }
 
     /// Time passed: start what may start, catch what hangs, restart what waited.
@@ -642,6 +709,7 @@ impl Policy {
                 return;
             }
         }
+        self.tick_standbys(now);
     }
 
     /// `dualcam restart NAME`: SIGTERM now, SIGKILL after the grace, then a new process.
@@ -749,6 +817,7 @@ mod tests {
             after: after.to_vec(),
             controller: name.starts_with("controller"),
             ends_set: false,
+            standby: false,
         }
     }
 
@@ -784,6 +853,10 @@ mod tests {
         signals: Vec<(usize, i32)>,
         aborted: Vec<usize>,
         ready: bool,
+        /// Standbys started: (service, pid, generation).
+        standbys: Vec<(usize, u32, u32)>,
+        /// Promotions carried out: (service, pid, generation).
+        promoted: Vec<(usize, u32, u32)>,
     }
 
     impl Driver {
@@ -797,6 +870,8 @@ mod tests {
                 signals: Vec::new(),
                 aborted: Vec::new(),
                 ready: false,
+                standbys: Vec::new(),
+                promoted: Vec::new(),
             }
         }
 
@@ -819,6 +894,20 @@ mod tests {
                         Action::Log(e) => self.events.push(e),
                         Action::SetReady => self.ready = true,
                         Action::AbortSwap { service, .. } => self.aborted.push(service),
+                        Action::SpawnStandby {
+                            service,
+                            generation,
+                        } => {
+                            self.next_pid += 1;
+                            self.standbys.push((service, self.next_pid, generation));
+                            self.p
+                                .on_standby_spawned(service, Ok(self.next_pid), self.now);
+                        }
+                        Action::Promote {
+                            service,
+                            pid,
+                            generation,
+                        } => self.promoted.push((service, pid, generation)),
                     }
                 }
             }
@@ -863,6 +952,30 @@ mod tests {
                 signal: (!success).then_some(9),
             };
             self.p.on_exit(i, &e, self.now);
+            self.run_actions();
+        }
+
+        /// Service `i`'s standby beats now (as its generation, for a controller's).
+        fn standby_beat(&mut self, i: usize) {
+            let s = &self.p.slots[i].standby;
+            let pid = s.pid.expect("a standby process");
+            let mut hb = beat("standby", pid);
+            hb.generation = s.generation;
+            if s.generation > 0 {
+                hb.instance = dualcam_ipc::fixed_name(&format!("controller@{}", s.generation));
+            }
+            assert!(self.p.on_beat(&hb, self.now));
+            self.run_actions();
+        }
+
+        fn standby_exit(&mut self, i: usize) {
+            let e = ExitInfo {
+                status: "signal: 9".into(),
+                success: false,
+                code: None,
+                signal: Some(9),
+            };
+            self.p.on_standby_exit(i, &e, self.now);
             self.run_actions();
         }
 
@@ -1273,5 +1386,216 @@ mod tests {
             "{:?}",
             d.p.failed()
         );
+    }
+
+    /// transmitter ← controller (standby) ← estimator (standby), all up, each standby ready.
+    fn standby_set() -> Driver {
+        let mut plans = vec![
+            plan("transmitter", &[]),
+            plan("controller", &[0]),
+            plan("estimator", &[1]),
+        ];
+        plans[1].standby = true;
+        plans[2].standby = true;
+        let mut d = Driver::new(plans);
+        d.tick();
+        d.beat(0);
+        d.tick();
+        assert!(d.standbys.is_empty(), "no standby before its service is up");
+        d.beat(1);
+        d.tick();
+        d.beat(2);
+        d.tick();
+        assert!(d.ready);
+        // each standby started once its own service was up; the controller's takes the next
+        // generation (its active is 1)
+        assert_eq!(d.standbys.len(), 2, "{:?}", d.events);
+        assert_eq!((d.standbys[0].0, d.standbys[0].2), (1, 2));
+        assert_eq!((d.standbys[1].0, d.standbys[1].2), (2, 0));
+        for i in [1, 2] {
+            assert!(
+                !d.p.slots[i].standby.ready(),
+                "not ready before its heartbeat"
+            );
+            d.standby_beat(i);
+            assert!(d.p.slots[i].standby.ready());
+        }
+        assert_eq!(d.count("standby_ready"), 2);
+        d
+    }
+
+    #[test]
+    fn the_active_dies_and_its_standby_takes_over_at_once() {
+        let mut d = standby_set();
+        let standby = d.p.slots[1].standby.pid.unwrap();
+        let restarts = d.p.slots[1].restarts;
+        d.exit(1, false);
+        assert_eq!(d.promoted, [(1, standby, 2)]);
+        let s = &d.p.slots[1];
+        assert_eq!((s.pid, s.alive, s.state), (Some(standby), true, State::Up));
+        assert_eq!(
+            s.plan.instance, "controller@2",
+            "its beats are the service's now"
+        );
+        assert_eq!((s.restarts, s.promotions, s.failures), (restarts, 1, 1));
+        assert_eq!(d.count("restart") + d.count("backoff"), 0, "{:?}", d.events);
+        // its beats keep it up; a new standby follows at once, with the next generation
+        d.tick();
+        assert_eq!(d.standbys.len(), 3);
+        assert_eq!(d.standbys[2], (1, d.standbys[2].1, 3));
+        d.beat(1);
+        assert_eq!(d.count("hung"), 0);
+        // the estimator's standby is promoted the same way, its generation 0
+        let standby = d.p.slots[2].standby.pid.unwrap();
+        d.exit(2, false);
+        assert_eq!(d.promoted[1], (2, standby, 0));
+    }
+
+    #[test]
+    fn a_standby_that_dies_is_replaced_and_the_active_is_not_touched() {
+        let mut d = standby_set();
+        let active = d.p.slots[1].pid;
+        d.standby_exit(1);
+        assert!(d.signals.is_empty());
+        assert_eq!(d.p.slots[1].pid, active);
+        assert_eq!(d.p.slots[1].state, State::Up);
+        assert_eq!(d.count("standby_exit"), 1);
+        // replaced after the service's backoff, not before
+        d.all_beat();
+        d.advance(100 * MS);
+        assert_eq!(d.standbys.len(), 2);
+        d.all_beat();
+        d.advance(150 * MS);
+        assert_eq!(d.standbys.len(), 3);
+        assert_eq!(d.standbys[2].0, 1);
+        assert!(d.p.failed().is_none());
+    }
+
+    #[test]
+    fn both_gone_the_service_restarts_as_without_a_standby() {
+        let mut d = standby_set();
+        d.standby_exit(1);
+        d.exit(1, false);
+        assert!(d.promoted.is_empty());
+        assert_eq!(d.count("backoff"), 1);
+        d.advance(250 * MS);
+        assert_eq!(d.count("restart"), 1, "{:?}", d.events);
+        // a standby that has not beaten yet is no standby to promote either
+        let mut d = standby_set();
+        d.standby_exit(2);
+        d.all_beat();
+        d.advance(250 * MS);
+        assert!(matches!(
+            d.p.slots[2].standby.state,
+            StandbyState::Starting { .. }
+        ));
+        d.exit(2, false);
+        assert!(d.promoted.is_empty());
+        assert_eq!(d.count("backoff"), 1);
+    }
+
+    #[test]
+    fn a_hung_active_is_killed_and_its_standby_promoted_without_waiting_for_the_reap() {
+        let mut d = standby_set();
+        let (hung, standby) = (d.p.slots[1].pid.unwrap(), d.p.slots[1].standby.pid.unwrap());
+        for _ in 0..11 {
+            for i in [0, 2] {
+                d.beat(i);
+                d.standby_beat(i.max(1));
+            }
+            d.standby_beat(1);
+            d.advance(100 * MS);
+        }
+        assert_eq!(d.signals, [(1, libc::SIGKILL)]);
+        assert_eq!(d.count("hung"), 1);
+        assert_eq!(d.promoted, [(1, standby, 2)]);
+        assert_eq!(d.p.slots[1].pid, Some(standby));
+        assert_ne!(d.p.slots[1].pid, Some(hung));
+        assert_eq!(d.p.slots[1].hangs, 1);
+    }
+
+    #[test]
+    fn an_active_that_dies_during_a_swap_aborts_it_and_its_standby_flies() {
+        let mut d = standby_set();
+        d.p.set_swapping(1, true);
+        let standby = d.p.slots[1].standby.pid.unwrap();
+        d.exit(1, false);
+        assert_eq!(d.aborted, [1]);
+        assert_eq!(d.promoted, [(1, standby, 2)]);
+        // no standby is started while a swap is on (it would take the swap's generations)
+        d.tick();
+        assert_eq!(d.standbys.len(), 2);
+        d.p.set_swapping(1, false);
+        d.tick();
+        assert_eq!(d.standbys.len(), 3);
+    }
+
+    #[test]
+    fn a_hung_standby_is_killed_and_replaced() {
+        let mut d = standby_set();
+        let standby = d.p.slots[2].standby.pid.unwrap();
+        for _ in 0..11 {
+            d.all_beat();
+            d.standby_beat(1);
+            d.advance(100 * MS);
+        }
+        assert_eq!(d.signals, [(2, libc::SIGKILL)], "{:?}", d.events);
+        assert_eq!(d.p.slots[2].standby.state, StandbyState::Stopping);
+        // a stopping standby is not promoted
+        assert!(!d.p.slots[2].standby.ready());
+        assert_eq!(d.p.slots[2].standby.pid, Some(standby));
+        d.standby_exit(2);
+        d.all_beat();
+        d.standby_beat(1);
+        d.advance(250 * MS);
+        assert_eq!(d.standbys.last().unwrap().0, 2);
+    }
+
+    #[test]
+    fn a_standby_in_a_crash_loop_is_given_up_and_the_service_flies_on() {
+        let mut d = standby_set();
+        for _ in 0..4 {
+            d.standby_exit(2);
+            for _ in 0..40 {
+                d.all_beat();
+                d.standby_beat(1);
+                d.advance(100 * MS);
+            }
+        }
+        assert_eq!(d.p.slots[2].standby.state, StandbyState::Off);
+        assert!(d.p.failed().is_none());
+        assert_eq!(d.p.slots[2].state, State::Up);
+        assert!(
+            d.events.iter().any(
+                |e| matches!(e, Event::Warning { message } if message.contains("none is kept"))
+            )
+        );
+    }
+
+    #[test]
+    fn promotions_count_against_the_restart_budget_and_a_requested_restart_does_not() {
+        let mut d = standby_set();
+        // a requested restart: SIGTERM, and the standby takes over without a failure counted
+        d.p.request_restart(2, d.now).unwrap();
+        d.run_actions();
+        assert_eq!(d.signals, [(2, libc::SIGTERM)]);
+        d.exit(2, true);
+        assert_eq!(d.promoted.len(), 1);
+        assert_eq!(d.p.slots[2].failures, 0);
+        // crashes: each promotion is a failure; past max_restarts (3) the set stops
+        for n in 0..4 {
+            d.tick();
+            d.standby_beat(2);
+            d.exit(2, false);
+            if n < 3 {
+                assert!(d.p.failed().is_none(), "after {} crashes", n + 1);
+            }
+        }
+        assert!(
+            d.p.failed().unwrap().contains("estimator"),
+            "{:?}",
+            d.p.failed()
+        );
+        assert_eq!(d.promoted.len(), 4);
     }
 }

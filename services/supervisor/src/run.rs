@@ -28,7 +28,7 @@ use std::time::{Duration, Instant};
 
 use dualcam_ipc::{
     Actuation, ControlCommand, Heartbeat, HostRequest, HostStatus, PlantState, PoseEstimate,
-    TransmitterControl, TransmitterStatus, names,
+    Promote, TransmitterControl, TransmitterStatus, names,
 };
 use dualcam_runtime::child::ChildGuard;
 use dualcam_runtime::latency::Percentiles;
@@ -83,6 +83,8 @@ pub struct ServiceReport {
     pub generation: u32,
     pub swaps: u32,
     pub swaps_aborted: u32,
+    /// Warm standbys promoted in place of its process (each a failover, not a restart).
+    pub promotions: u32,
     /// From its process's start to its first heartbeat, ms (the first start).
     pub ready_ms: Option<f64>,
 }
@@ -238,6 +240,8 @@ pub(crate) struct Ports {
     pub commands: EventSubscriber<ControlCommand>,
     pub tx_control: EventPublisher<TransmitterControl>,
     pub tx_status: EventSubscriber<TransmitterStatus>,
+    /// Opens a promoted standby's gate.
+    pub promote: EventPublisher<Promote>,
 }
 
 /// A split set's link to the other hosts' supervisors (through the bridges).
@@ -270,6 +274,14 @@ pub(crate) struct Supervisor<'a> {
     pub policy: Policy,
     /// Each service's current process.
     pub children: Vec<Option<ChildGuard>>,
+    /// Each service's warm standby process.
+    pub standbys: Vec<Option<ChildGuard>>,
+    /// A controller's promotion the transmitter has not acknowledged yet.
+    pub failover: Option<crate::failover::Failover>,
+    /// The newest command seq seen of each generation (a standby's lag, a failover's frame).
+    pub newest_cmd: BTreeMap<u32, u64>,
+    /// Promotions sent on `supervisor/promote`.
+    pub promotions_sent: u32,
     /// Each service as it runs now (a swap changes a controller's arguments and binary).
     pub services: Vec<Service>,
     pub swapping: Option<Swapping>,
@@ -282,6 +294,26 @@ pub(crate) struct Supervisor<'a> {
     pub start: Instant,
     /// Set when the loop must end: `signal`, `dualcam stop`, `duration`.
     pub stop_reason: Option<String>,
+}
+
+/// Makes a child's exit interrupt the loop's wait, so that it is reaped (and a standby
+/// promoted) at once rather than at the next interval: SIGCHLD gets a handler that does
+/// nothing, without `SA_RESTART` (the default disposition ignores the signal and wakes no
+/// one); `SA_NOCLDSTOP`, so a stopped child (SIGSTOP) is caught by its heartbeat instead.
+fn wake_on_child_exit() -> std::io::Result<()> {
+    extern "C" fn nothing(_: libc::c_int) {}
+    // SAFETY: a zeroed sigaction is a valid value; the handler is async-signal-safe (it
+    // does nothing) and lives for the whole process.
+    unsafe {
+        let mut sa: libc::sigaction = std::mem::zeroed();
+        sa.sa_sigaction = nothing as extern "C" fn(libc::c_int) as libc::sighandler_t;
+        sa.sa_flags = libc::SA_NOCLDSTOP;
+        libc::sigemptyset(&mut sa.sa_mask);
+        if libc::sigaction(libc::SIGCHLD, &sa, std::ptr::null_mut()) != 0 {
+            return Err(std::io::Error::last_os_error());
+        }
+    }
+    Ok(())
 }
 
 /// The loop's interval: control requests, reaping and the policy's clock.
@@ -457,6 +489,7 @@ impl<'a> Supervisor<'a> {
             commands: open_subscriber(&node, d, names::COMMAND, Qos::MULTI, None)?,
             tx_control: open_publisher(&node, d, names::TRANSMITTER_CONTROL, Qos::MULTI)?,
             tx_status: open_subscriber(&node, d, names::TRANSMITTER_STATUS, Qos::LATEST, None)?,
+            promote: open_publisher(&node, d, names::SUPERVISOR_PROMOTE, Qos::MULTI)?,
         };
         let remote = match &m.host {
             Some(h) => Some(RemoteLink {
@@ -496,6 +529,10 @@ impl<'a> Supervisor<'a> {
             control: Rc::new(control),
             policy,
             children: (0..n).map(|_| None).collect(),
+            standbys: (0..n).map(|_| None).collect(),
+            failover: None,
+            newest_cmd: BTreeMap::new(),
+            promotions_sent: 0,
             services: m.services.clone(),
             swapping: None,
             retiring: Vec::new(),
@@ -517,6 +554,14 @@ impl<'a> Supervisor<'a> {
 
     /// The loop: wait, pass, until something ends the run; then the way down.
     fn run(mut self) -> anyhow::Result<Summary> {
+        if let Err(e) = wake_on_child_exit() {
+            self.events.log(&Event::Warning {
+                message: format!(
+                    "a child's exit will be seen at the next interval ({} ms), not at once: SIGCHLD's handler was refused ({e})",
+                    INTERVAL.as_millis()
+                ),
+            });
+        }
         if let Some(m) = self.notifier.describe() {
             self.events.log(&Event::Systemd { message: m });
         }
@@ -594,14 +639,24 @@ impl<'a> Supervisor<'a> {
     fn pass(&mut self, next_second: &mut Instant) {
         let now = Instant::now();
         self.take_beats(now);
+        let newest = &mut self.newest_cmd;
+        let mut note = |c: &ControlCommand| {
+            let n = newest.entry(c.generation).or_insert(0);
+            *n = (*n).max(c.trace.seq);
+        };
         if let Some(sw) = self.swapping.as_mut() {
-            self.ports.commands.drain(|c| sw.swap.on_command(c));
+            self.ports.commands.drain(|c| {
+                note(c);
+                sw.swap.on_command(c);
+            });
         } else {
-            self.ports.commands.drain(|_| {});
+            self.ports.commands.drain(note);
         }
         if let Some(st) = self.ports.tx_status.latest() {
             self.tx_last = Some(st);
         }
+        self.advance_failover(now);
+        self.note_standby_lag();
         let metrics = &mut self.metrics;
         self.ports.truth.drain(|s| metrics.on_truth(s));
         self.ports.poses.drain(|p| metrics.on_pose(p));
@@ -692,8 +747,15 @@ impl<'a> Supervisor<'a> {
         });
     }
 
-    /// Reaps every child that has ended.
+    /// Reaps every child that has ended (standbys first: a promotion needs a live one).
     fn reap(&mut self, now: Instant) {
+        for i in 0..self.standbys.len() {
+            let Some(status) = self.standbys[i].as_mut().and_then(ChildGuard::try_wait) else {
+                continue;
+            };
+            self.standbys[i] = None;
+            self.policy.on_standby_exit(i, &ExitInfo::of(&status), now);
+        }
         for i in 0..self.children.len() {
             let Some(status) = self.children[i].as_mut().and_then(ChildGuard::try_wait) else {
                 continue;
@@ -747,10 +809,13 @@ impl<'a> Supervisor<'a> {
                         pid,
                         signal,
                     } => {
-                        if let Some(c) = &self.children[service]
-                            && c.pid() == pid
+                        for c in [&self.children[service], &self.standbys[service]]
+                            .into_iter()
+                            .flatten()
                         {
-                            c.signal(signal);
+                            if c.pid() == pid {
+                                c.signal(signal);
+                            }
                         }
                     }
                     Action::Log(e) => self.events.log(&e),
@@ -766,6 +831,18 @@ impl<'a> Supervisor<'a> {
                             sw.swap.old_exited(&why);
                         }
                     }
+                    Action::SpawnStandby {
+                        service,
+                        generation,
+                    } => {
+                        let r = self.spawn_standby(service, generation);
+                        self.policy.on_standby_spawned(service, r, now);
+                    }
+                    Action::Promote {
+                        service,
+                        pid,
+                        generation,
+                    } => self.carry_out_promotion(service, pid, generation, now),
                 }
             }
         }

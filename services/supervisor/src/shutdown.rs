@@ -58,7 +58,10 @@ impl Supervisor<'_> {
             // a bounded wait on the node: a second Ctrl-C ends the wait
             if ended
                 || Instant::now() >= until
-                || self.node.wait(Duration::from_millis(10)).is_err()
+                || matches!(
+                    self.node.wait(Duration::from_millis(10)),
+                    Err(iceoryx2::node::NodeWaitFailure::TerminationRequest)
+                )
             {
                 return phase;
             }
@@ -78,6 +81,7 @@ impl Supervisor<'_> {
         };
         self.abort_swap_for_shutdown();
         self.policy.begin_shutdown();
+        self.stop_standbys();
         if let Some(m) = self.notifier.stopping() {
             self.events.log(&Event::Systemd { message: m });
         }
@@ -163,6 +167,7 @@ impl Supervisor<'_> {
                 generation: hb.generation,
                 swaps: s.swaps,
                 swaps_aborted: s.swaps_aborted,
+                promotions: s.promotions,
                 ready_ms: s.first_ready_ms,
             });
         }

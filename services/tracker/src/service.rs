@@ -203,6 +203,12 @@ impl Service for TrackerService {
         if event != Event::Input(TrackerInput::Frames) {
             return Ok(Flow::Continue);
         }
+        if dualcam_runtime::standby::muted() {
+            // a warm standby: a tracker keeps no state between frames, so it only keeps its
+            // queue empty until it is promoted
+            ports.frames.drain(|_| {});
+            return Ok(Flow::Continue);
+        }
         let mut sent = Ok(());
         ports.frames.drain(|f| {
             if sent.is_ok() {

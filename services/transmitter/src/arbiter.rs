@@ -91,6 +91,10 @@ pub struct Arbiter {
     out_t: Option<f64>,
     altitude: Option<f64>,
     armed: bool,
+    /// The newest valid command of a generation other than the active one (a shadow's, a
+    /// warm standby's): a switch to that generation from its frame on forwards it at once,
+    /// so a failover loses no frame whose command the standby has already sent.
+    held: Option<ControlCommand>,
     /// Counters.
     pub counters: Counters,
 }
@@ -113,6 +117,7 @@ impl Arbiter {
             out_t: None,
             altitude: None,
             armed: false,
+            held: None,
             counters: Counters::default(),
         }
     }
@@ -199,6 +204,15 @@ impl Arbiter {
         Ok(())
     }
 
+    /// After a switch to `generation` was scheduled: its newest command already received,
+    /// when it is of the switch's frame or later, for the caller to pass to
+    /// [`Self::on_command`] now (every other rule still applies there).
+    pub fn take_held(&mut self) -> Option<ControlCommand> {
+        let (g, from) = self.pending?;
+        self.held
+            .take_if(|c| c.generation == g && c.trace.seq >= from)
+    }
+
     fn is_active_for(&mut self, generation: u32, seq: u64) -> bool {
         if let Some((g, from)) = self.pending
             && seq >= from
@@ -240,6 +254,13 @@ impl Arbiter {
         }
         if !self.is_active_for(cmd.generation, cmd.trace.seq) {
             self.counters.shadow += 1;
+            if cmd.generation != self.active
+                && self
+                    .held
+                    .is_none_or(|h| h.generation != cmd.generation || h.trace.seq < cmd.trace.seq)
+            {
+                self.held = Some(*cmd);
+            }
             return None;
         }
         // frames are ordered by their capture time (CLOCK_MONOTONIC, one clock for every
@@ -375,6 +396,42 @@ mod tests {
         assert_eq!(a.pending(), None);
         a.switch_at(2, 8).unwrap();
         assert_eq!(a.pending(), Some((2, 8)));
+    }
+
+    /// A failover: the active generation died after frame 6; its standby's command for
+    /// frame 7 came before the switch was asked for, and is forwarded at the switch.
+    #[test]
+    fn a_switch_forwards_the_standbys_command_already_received_for_its_frame() {
+        let mut a = Arbiter::new(P, relaxed(), 1);
+        let u = [9.81, 0.0, 0.0, 0.0];
+        for seq in 0..7u64 {
+            let t = seq as f64 / 30.0;
+            assert!(a.on_command(&cmd(1, seq, u), t).is_some());
+            assert!(a.on_command(&cmd(2, seq, u), t).is_none());
+        }
+        // generation 1 is gone; 2's answer to frame 7 is in
+        let t7 = 7.0 / 30.0;
+        assert!(a.on_command(&cmd(2, 7, u), t7).is_none());
+        // nothing is held for another generation, nor before the switch is asked for
+        assert_eq!(a.take_held(), None);
+        a.switch_at(3, 7).unwrap();
+        assert_eq!(
+            a.take_held(),
+            None,
+            "held is generation 2's, the switch names 3"
+        );
+        a.switch_at(2, 7).unwrap();
+        let held = a.take_held().expect("the standby's frame 7");
+        assert_eq!((held.generation, held.trace.seq), (2, 7));
+        assert!(a.on_command(&held, t7 + 0.001).is_some());
+        assert_eq!(a.active(), 2);
+        assert_eq!(a.take_held(), None, "taken once");
+        // a held command older than the switch's frame is not forwarded
+        let mut b = Arbiter::new(P, relaxed(), 1);
+        b.on_command(&cmd(1, 0, u), 0.0).unwrap();
+        assert!(b.on_command(&cmd(2, 1, u), 1.0 / 30.0).is_none());
+        b.switch_at(2, 2).unwrap();
+        assert_eq!(b.take_held(), None);
     }
 
     #[test]

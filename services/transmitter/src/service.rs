@@ -265,6 +265,49 @@ impl Tx {
         }
     }
 
+    /// One command from an allowed sender: forwarded (emitted, published on `transmitted`,
+    /// timed) when the arbiter lets it through.
+    fn command(
+        &mut self,
+        cmd: &ControlCommand,
+        t: f64,
+        ports: &TransmitterPorts,
+        ctx: &mut LoopCtx,
+        timer: &mut StageTimer,
+        latency: &mut Latency,
+    ) {
+        let before = self.arbiter.counters;
+        let active = self.arbiter.active();
+        let t0 = now_ns();
+        let forwarded = self.arbiter.on_command(cmd, t);
+        if self.arbiter.active() != active {
+            // a switch was taken: said at once (a swap's or a failover's wait ends on it)
+            self.status_dirty = true;
+        }
+        if let Some(u) = forwarded {
+            self.attitude = cmd.attitude;
+            let mut trace = cmd.trace;
+            trace.transmitted_ns = self.emit(u, trace, ports.actuation.as_ref(), true);
+            let sent = Actuation {
+                trace,
+                generation: self.arbiter.active(),
+                armed: u8::from(self.arbiter.armed()),
+                phase: self.arbiter.phase() as u8,
+                u,
+                forces: [0.0; 4],
+            };
+            if let Err(e) = ports.transmitted.send_copy(sent) {
+                tracing::warn!("transmitted: {e}");
+            }
+            timer.record(cmd.trace.controlled_ns, t0, trace.transmitted_ns);
+            latency.record(&trace);
+            self.last_trace = trace;
+            ctx.produced += 1;
+        } else if self.arbiter.counters.dropped_invalid > before.dropped_invalid {
+            ctx.dropped += 1;
+        }
+    }
+
     fn control(&mut self, req: &TransmitterControl) {
         self.status_dirty = true;
         if req.request_id != 0 && req.request_id == self.last_request_id {
@@ -675,34 +718,16 @@ impl Service for TransmitterService {
                         ctx.dropped += 1;
                         return;
                     }
-                    let before = tx.arbiter.counters;
-                    let t0 = now_ns();
-                    if let Some(u) = tx.arbiter.on_command(cmd, t) {
-                        tx.attitude = cmd.attitude;
-                        let mut trace = cmd.trace;
-                        trace.transmitted_ns = tx.emit(u, trace, ports.actuation.as_ref(), true);
-                        let sent = Actuation {
-                            trace,
-                            generation: tx.arbiter.active(),
-                            armed: u8::from(tx.arbiter.armed()),
-                            phase: tx.arbiter.phase() as u8,
-                            u,
-                            forces: [0.0; 4],
-                        };
-                        if let Err(e) = ports.transmitted.send_copy(sent) {
-                            tracing::warn!("transmitted: {e}");
-                        }
-                        timer.record(cmd.trace.controlled_ns, t0, trace.transmitted_ns);
-                        latency.record(&trace);
-                        tx.last_trace = trace;
-                        ctx.produced += 1;
-                    } else if tx.arbiter.counters.dropped_invalid > before.dropped_invalid {
-                        ctx.dropped += 1;
-                    }
+                    tx.command(cmd, t, ports, ctx, timer, latency);
                 });
             }
             Event::Input(TransmitterInput::Control) => {
                 ports.control.drain(|req| tx.control(req));
+                // a failover's switch: the standby's command for the switch's frame may be
+                // in already (it is forwarded now, not a frame later)
+                if let Some(cmd) = tx.arbiter.take_held() {
+                    tx.command(&cmd, t, ports, ctx, &mut self.timer, &mut self.latency);
+                }
             }
             Event::Input(TransmitterInput::Pose) => {
                 if let Some(pose) = ports.pose.latest()

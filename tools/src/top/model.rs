@@ -28,6 +28,10 @@ pub struct Row {
     pub dropped: u64,
     /// Share of one core over the last refresh, %.
     pub cpu_pct: Option<f64>,
+    /// Its warm standby, in words (`-` without one).
+    pub standby: String,
+    /// Standbys promoted in its place.
+    pub promotions: u32,
 }
 
 impl Row {
@@ -47,6 +51,8 @@ impl Row {
             misses: s.deadline_misses,
             dropped: s.dropped,
             cpu_pct: None,
+            standby: s.standby_words(),
+            promotions: s.promotions,
         }
     }
 

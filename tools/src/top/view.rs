@@ -112,7 +112,7 @@ fn services(f: &mut Frame, area: Rect, d: &Dash) {
     let header = TRow::new(
         [
             "service", "pid", "gen", "state", "rst", "core", "prio", "loop Hz", "miss", "drop",
-            "cpu %",
+            "cpu %", "standby",
         ]
         .map(|h| Cell::from(h).style(Style::default().add_modifier(Modifier::BOLD))),
     );
@@ -146,6 +146,11 @@ fn services(f: &mut Frame, area: Rect, d: &Dash) {
             Cell::from(r.misses.to_string()),
             Cell::from(r.dropped.to_string()),
             Cell::from(r.cpu_pct.map_or("-".into(), |c| format!("{c:.1}"))),
+            Cell::from(if r.promotions > 0 {
+                format!("{} (promoted {})", r.standby, r.promotions)
+            } else {
+                r.standby.clone()
+            }),
         ];
         let row = TRow::new(cells);
         if i == d.selected {
@@ -166,6 +171,7 @@ fn services(f: &mut Frame, area: Rect, d: &Dash) {
         Constraint::Length(5),
         Constraint::Length(5),
         Constraint::Length(5),
+        Constraint::Min(12),
     ];
     f.render_widget(
         Table::new(rows, widths)

@@ -1,0 +1,130 @@
+//! Warm standbys (`standby = 1`): each of the controller, the estimator and both trackers
+//! SIGKILLed in turn while the sim set hovers; its standby takes over within a frame, every
+//! pose is flown at most once, and the transmitter's failsafe is never reached.
+
+use std::sync::atomic::Ordering;
+use std::time::{Duration, Instant};
+
+use dualcam_supervisor::events::Event;
+
+use crate::util::{Collector, events_of, ipc_of_run, pid_of, start_set, wait_until};
+
+/// The services a standby is kept for in the test.
+const KEPT: [&str; 4] = [
+    "controller",
+    "estimator",
+    "tracker-ground",
+    "tracker-onboard",
+];
+
+/// `text` with `standby = 1` on each of `names`.
+pub(crate) fn with_standbys(text: &str, names: &[&str]) -> String {
+    let mut out = text.to_string();
+    for n in names {
+        let line = format!("name = \"{n}\"\n");
+        assert!(out.contains(&line), "no service {n}");
+        out = out.replace(&line, &format!("{line}standby = 1\n"));
+    }
+    out
+}
+
+fn count(dir: &std::path::Path, service: &str, kind: &str) -> usize {
+    events_of(dir)
+        .iter()
+        .filter(|e| {
+            e.kind() == kind
+                && match e {
+                    Event::StandbyReady { service: s, .. } | Event::Promoted { service: s, .. } => {
+                        s == service
+                    }
+                    _ => false,
+                }
+        })
+        .count()
+}
+
+#[test]
+fn a_killed_service_s_standby_takes_over_within_a_frame_and_the_vehicle_never_notices() {
+    let _heavy = crate::util::heavy();
+    let runs = tempfile::tempdir().unwrap();
+    let text = with_standbys(&crate::swap::hover_set(), &KEPT);
+    let (mut up, dir) = start_set(runs.path(), &text, "plant");
+    let ipc = ipc_of_run(&dir);
+    let collector = Collector::start(ipc.clone());
+    crate::util::wait_for_hover(&ipc, Duration::from_secs(60));
+    for name in KEPT {
+        wait_until(
+            Duration::from_secs(20),
+            &format!("{name}'s standby ready"),
+            || count(&dir, name, "standby_ready") >= 1,
+        );
+    }
+    collector.watch.store(true, Ordering::Relaxed);
+    std::thread::sleep(Duration::from_millis(500));
+    let mut kills = Vec::new();
+    for name in KEPT {
+        let pid = pid_of(&dir, name).unwrap();
+        let (promoted, ready) = (
+            count(&dir, name, "promoted"),
+            count(&dir, name, "standby_ready"),
+        );
+        let at = Instant::now();
+        // SAFETY: kill(2) on a process of the set.
+        assert_eq!(
+            unsafe { libc::kill(pid as i32, libc::SIGKILL) },
+            0,
+            "{name}"
+        );
+        wait_until(Duration::from_secs(5), &format!("{name} promoted"), || {
+            count(&dir, name, "promoted") > promoted
+        });
+        kills.push((name, at.elapsed()));
+        // a new standby, before the next fault
+        wait_until(
+            Duration::from_secs(20),
+            &format!("{name}'s new standby"),
+            || count(&dir, name, "standby_ready") > ready,
+        );
+        std::thread::sleep(Duration::from_millis(1000));
+    }
+    let seen = collector.finish();
+    let (status, _) = up.stop(Duration::from_secs(20)).unwrap();
+    assert!(status.success());
+    let summary = crate::util::run_summary(&dir);
+    let events = events_of(&dir);
+    let failover = events
+        .iter()
+        .find_map(|e| match e {
+            Event::Failover { after_ms, .. } => Some(*after_ms),
+            _ => None,
+        })
+        .expect("the controller's failover at the transmitter");
+    for name in KEPT {
+        let s = crate::util::service_report(&summary, name);
+        assert_eq!(s["promotions"], 1, "{name}: {summary}");
+        assert_eq!(s["restarts"], 0, "{name} was not restarted: {summary}");
+    }
+    // every flown frame once; the frames missed over the four kills
+    for (q, v) in &seen.emitted {
+        assert_eq!(v.len(), 1, "seq {q} transmitted {} times", v.len());
+    }
+    let seqs: Vec<u64> = seen.emitted.keys().copied().collect();
+    let missed: u64 = seqs.windows(2).map(|w| w[1] - w[0] - 1).sum();
+    eprintln!(
+        "standbys: kills (to the promotion seen in events.log) {kills:?}; the transmitter forwarded the controller's standby {failover:.1} ms after its promotion; {missed} frame(s) without a command over {} flown; worst hover error {:.3} m; failsafe actuations {}",
+        seqs.len(),
+        seen.worst,
+        seen.failsafe
+    );
+    assert!(
+        failover < 33.0,
+        "the transmitter took {failover:.1} ms to fly the standby (a frame is 33 ms)"
+    );
+    assert_eq!(seen.failsafe, 0, "the failsafe was reached");
+    assert!(
+        missed <= 2 * KEPT.len() as u64,
+        "{missed} frames without a command over {} kills",
+        KEPT.len()
+    );
+    assert!(seen.worst < 0.05, "the vehicle strayed {:.3} m", seen.worst);
+}

@@ -1,0 +1,391 @@
+//! `dualcam bench failover`: warm standbys against cold restarts, in the same run.
+//!
+//! Two sets fly the hover mission of `--manifest` one after the other: as written (the
+//! baseline: a killed service is restarted cold), then with `standby = 1` on each service of
+//! `--services`. Each starts with a quiet hover of `--quiet-s` (end-to-end latency from the
+//! transmitted commands' traces, CPU of each standby process); then each service is
+//! SIGKILLed `--kills` times (`--baseline-kills` in the baseline), the vehicle settled and the
+//! standby ready before each kill. Per kill:
+//!
+//! - **to first command**: from the kill to the transmission of the first command whose
+//!   frame was captured after the kill (a frame the dead process could not have touched);
+//! - **missed**: the frames between the last one flown before the kill and that one, with
+//!   no command (the camera seqs are consecutive);
+//! - **worst**: the vehicle's largest distance from the hover from the kill until a second
+//!   after, against the hover's own over the quiet phase.
+
+use std::path::{Path, PathBuf};
+use std::time::{Duration, Instant};
+
+use anyhow::{Context, bail};
+use dualcam_ipc::{Actuation, names};
+use dualcam_runtime::{Qos, now_ns, open_subscriber};
+use dualcam_supervisor::events::Event;
+use iceoryx2::prelude::*;
+
+use crate::bench_set::{Truth, events_of, ipc_of_run, newest_pid, start_up};
+
+/// Arguments of `dualcam bench failover`.
+#[derive(Debug, clap::Args)]
+pub struct BenchFailoverArgs {
+    /// The manifest (flown with the hover mission).
+    #[arg(long, default_value = "deploy/sim.toml")]
+    pub manifest: PathBuf,
+    /// The services killed (each gets `standby = 1` in the second set).
+    #[arg(
+        long,
+        value_delimiter = ',',
+        default_value = "controller,estimator,tracker-ground,tracker-onboard"
+    )]
+    pub services: Vec<String>,
+    /// Kills of each service with its standby.
+    #[arg(long, default_value_t = 20, value_parser = clap::value_parser!(u32).range(1..=1000))]
+    pub kills: u32,
+    /// Kills of each service in the baseline (cold restarts).
+    #[arg(long, default_value_t = 3, value_parser = clap::value_parser!(u32).range(0..=1000))]
+    pub baseline_kills: u32,
+    /// The quiet hover of each set before its faults, s (latency and CPU).
+    #[arg(long, default_value_t = 10, value_parser = clap::value_parser!(u64).range(1..=3600))]
+    pub quiet_s: u64,
+    /// Where the run directories go.
+    #[arg(long, default_value = "runs/bench-failover")]
+    pub runs: PathBuf,
+}
+
+/// `text` with `standby = 1` on each of `services` (each must be a service of it).
+pub fn with_standbys(text: &str, services: &[String]) -> anyhow::Result<String> {
+    let mut out = text.to_string();
+    for n in services {
+        let line = format!("name = \"{n}\"\n");
+        if !out.contains(&line) {
+            bail!("the manifest has no service {n:?} (name = \"{n}\" on a line of its own)");
+        }
+        out = out.replace(&line, &format!("{line}standby = 1\n"));
+    }
+    Ok(out)
+}
+
+/// The run's transmitted commands, drained as they come.
+struct Flown {
+    sub: dualcam_runtime::EventSubscriber<Actuation>,
+    _node: Node<ipc::Service>,
+    /// (seq, capture_ns, transmitted_ns) of every command, in order.
+    seen: Vec<(u64, u64, u64)>,
+}
+
+impl Flown {
+    fn of_run(dir: &Path) -> anyhow::Result<Self> {
+        let ipc = ipc_of_run(dir)?;
+        let node = NodeBuilder::new()
+            .config(&ipc.config()?)
+            .create::<ipc::Service>()
+            .map_err(|e| anyhow::anyhow!("joining the run's iceoryx2 world: {e:?}"))?;
+        let sub = open_subscriber(
+            &node,
+            &ipc.deployment,
+            names::TRANSMITTED,
+            Qos::STREAM,
+            None,
+        )?;
+        Ok(Self {
+            sub,
+            _node: node,
+            seen: Vec::new(),
+        })
+    }
+
+    fn drain(&mut self) {
+        let seen = &mut self.seen;
+        self.sub.drain(|a| {
+            if a.phase == dualcam_ipc::TransmitterPhase::Forwarding as u8 && a.trace.seq > 0 {
+                seen.push((a.trace.seq, a.trace.capture_ns, a.trace.transmitted_ns));
+            }
+        });
+    }
+}
+
+/// One kill's figures.
+#[derive(Debug, Clone, Copy)]
+struct Kill {
+    to_command_ms: f64,
+    missed: u64,
+    worst_cm: f64,
+}
+
+/// One set's quiet hover.
+struct Quiet {
+    e2e_p50_us: f64,
+    e2e_p99_us: f64,
+    worst_cm: f64,
+    /// CPU of each standby over the quiet hover, share of one core.
+    standby_cpu: Vec<(String, f64)>,
+}
+
+fn percentile(sorted: &[f64], q: f64) -> f64 {
+    if sorted.is_empty() {
+        return f64::NAN;
+    }
+    sorted[((sorted.len() - 1) as f64 * q).round() as usize]
+}
+
+/// The standbys' pids now (their starts and promotions in the events).
+fn standby_pids(dir: &Path) -> Vec<(String, u32)> {
+    let mut pids: std::collections::BTreeMap<String, u32> = Default::default();
+    for (_, e) in events_of(dir) {
+        match e {
+            Event::StandbyStart { service, pid, .. } => {
+                pids.insert(service, pid);
+            }
+            Event::Promoted { service, .. } | Event::StandbyExit { service, .. } => {
+                pids.remove(&service);
+            }
+            _ => {}
+        }
+    }
+    pids.into_iter().collect()
+}
+
+fn ready_count(dir: &Path, service: &str) -> usize {
+    events_of(dir)
+        .iter()
+        .filter(|(_, e)| matches!(e, Event::StandbyReady { service: s, .. } if s == service))
+        .count()
+}
+
+fn quiet(dir: &Path, truth: &Truth, flown: &mut Flown, secs: u64) -> Quiet {
+    let pids = standby_pids(dir);
+    let cpu0: Vec<f64> = pids
+        .iter()
+        .map(|(_, p)| dualcam_runtime::proc::cpu_seconds(*p).unwrap_or(0.0))
+        .collect();
+    flown.drain();
+    flown.seen.clear();
+    let t = Instant::now();
+    let mut worst = 0.0f64;
+    while t.elapsed() < Duration::from_secs(secs) {
+        worst = worst.max(truth.worst().unwrap_or(0.0));
+        flown.drain();
+        std::thread::sleep(Duration::from_millis(10));
+    }
+    let wall = t.elapsed().as_secs_f64();
+    let mut e2e: Vec<f64> = flown
+        .seen
+        .iter()
+        .map(|&(_, c, x)| x.saturating_sub(c) as f64 * 1e-3)
+        .collect();
+    e2e.sort_by(f64::total_cmp);
+    let standby_cpu = pids
+        .iter()
+        .zip(cpu0)
+        .map(|((s, p), c0)| {
+            let c1 = dualcam_runtime::proc::cpu_seconds(*p).unwrap_or(c0);
+            (s.clone(), (c1 - c0) / wall)
+        })
+        .collect();
+    Quiet {
+        e2e_p50_us: percentile(&e2e, 0.5),
+        e2e_p99_us: percentile(&e2e, 0.99),
+        worst_cm: worst * 100.0,
+        standby_cpu,
+    }
+}
+
+/// Kills `service` once and measures.
+fn kill_once(
+    dir: &Path,
+    service: &str,
+    truth: &Truth,
+    flown: &mut Flown,
+    standby: bool,
+) -> anyhow::Result<Kill> {
+    truth.settle(Duration::from_secs(60))?;
+    if standby {
+        let n = ready_count(dir, service);
+        let t = Instant::now();
+        // the standby of the previous kill's promotion is ready again
+        while standby_pids(dir).iter().all(|(s, _)| s != service) || n == 0 {
+            if t.elapsed() > Duration::from_secs(30) {
+                bail!("{service} has no ready standby after 30 s");
+            }
+            std::thread::sleep(Duration::from_millis(20));
+        }
+    }
+    flown.drain();
+    flown.seen.clear();
+    let pid = newest_pid(dir, service).context("a pid")?;
+    let t0 = now_ns();
+    // SAFETY: kill(2) on a process of the set this command started.
+    unsafe { libc::kill(pid as i32, libc::SIGKILL) };
+    let mut worst = 0.0f64;
+    let begun = Instant::now();
+    let first = loop {
+        worst = worst.max(truth.worst().unwrap_or(0.0));
+        flown.drain();
+        if let Some(&(seq, _, x)) = flown.seen.iter().find(|(_, c, _)| *c > t0) {
+            break (seq, x);
+        }
+        if begun.elapsed() > Duration::from_secs(30) {
+            bail!("{service}: no command after its kill within 30 s");
+        }
+        std::thread::sleep(Duration::from_millis(1));
+    };
+    worst = worst.max(truth.watch(Duration::from_secs(1)));
+    flown.drain();
+    let before = flown
+        .seen
+        .iter()
+        .filter(|(_, _, x)| *x < t0)
+        .map(|(s, _, _)| *s)
+        .max();
+    let missed = before.map_or(0, |b| first.0.saturating_sub(b + 1));
+    Ok(Kill {
+        to_command_ms: first.1.saturating_sub(t0) as f64 * 1e-6,
+        missed,
+        worst_cm: worst * 100.0,
+    })
+}
+
+/// One set: its quiet hover, then its kills.
+fn fly(
+    manifest: &Path,
+    a: &BenchFailoverArgs,
+    kills: u32,
+    standby: bool,
+) -> anyhow::Result<(Quiet, Vec<(String, Vec<Kill>)>)> {
+    let what = if standby {
+        "the set with standbys"
+    } else {
+        "the baseline set"
+    };
+    let (mut up, dir) = start_up(manifest, &a.runs, what)?;
+    let truth = Truth::of_run(&dir)?;
+    let mut flown = Flown::of_run(&dir)?;
+    truth.settle(Duration::from_secs(60))?;
+    if standby {
+        let t = Instant::now();
+        while a.services.iter().any(|s| ready_count(&dir, s) == 0) {
+            if t.elapsed() > Duration::from_secs(30) {
+                bail!("not every standby was ready within 30 s");
+            }
+            std::thread::sleep(Duration::from_millis(20));
+        }
+    }
+    let q = quiet(&dir, &truth, &mut flown, a.quiet_s);
+    let mut out = Vec::new();
+    for s in &a.services {
+        let mut ks = Vec::new();
+        for n in 0..kills {
+            let k = kill_once(&dir, s, &truth, &mut flown, standby)
+                .with_context(|| format!("{what}: kill {} of {s}", n + 1))?;
+            eprintln!(
+                "{what}: {s} kill {}: first command after {:.1} ms, {} missed, worst {:.1} cm",
+                n + 1,
+                k.to_command_ms,
+                k.missed,
+                k.worst_cm
+            );
+            ks.push(k);
+        }
+        out.push((s.clone(), ks));
+    }
+    drop(flown);
+    drop(truth);
+    up.signal(libc::SIGTERM);
+    let _ = up.wait_timeout(Duration::from_secs(60));
+    Ok((q, out))
+}
+
+/// Runs `dualcam bench failover`.
+pub fn run(a: BenchFailoverArgs) -> anyhow::Result<()> {
+    let (plain, text) = crate::bench_set::hover_manifest(&a.manifest, &a.runs)?;
+    let kept = a.runs.join("hover-set-standby.toml");
+    std::fs::write(&kept, with_standbys(&text, &a.services)?)?;
+    let (q0, base) = fly(&plain, &a, a.baseline_kills, false)?;
+    let (q1, warm) = fly(&kept, &a, a.kills, true)?;
+
+    println!(
+        "dualcam bench failover: {} flying the hover mission; {} kills per service with a standby, {} cold (baseline)",
+        a.manifest.display(),
+        a.kills,
+        a.baseline_kills
+    );
+    println!(
+        "quiet hover {} s: end-to-end p50 {:.0} µs / p99 {:.0} µs without standbys, {:.0} / {:.0} µs with ({:.3}× / {:.3}×); hover's own worst {:.1} / {:.1} cm",
+        a.quiet_s,
+        q0.e2e_p50_us,
+        q0.e2e_p99_us,
+        q1.e2e_p50_us,
+        q1.e2e_p99_us,
+        q1.e2e_p50_us / q0.e2e_p50_us,
+        q1.e2e_p99_us / q0.e2e_p99_us,
+        q0.worst_cm,
+        q1.worst_cm
+    );
+    for (s, c) in &q1.standby_cpu {
+        println!("standby of {s}: {:.1} % of one core", c * 100.0);
+    }
+    println!(
+        "{:<16} {:<8} {:>5} {:>28} {:>16} {:>22}",
+        "service",
+        "mode",
+        "kills",
+        "to first command p50/p99/max",
+        "missed mean/max",
+        "worst cm (×hover)"
+    );
+    let hover = q1.worst_cm.max(q0.worst_cm).max(0.01);
+    for (mode, sets) in [("cold", &base), ("standby", &warm)] {
+        for (s, ks) in sets {
+            if ks.is_empty() {
+                continue;
+            }
+            let mut t: Vec<f64> = ks.iter().map(|k| k.to_command_ms).collect();
+            t.sort_by(f64::total_cmp);
+            let missed_mean = ks.iter().map(|k| k.missed as f64).sum::<f64>() / ks.len() as f64;
+            let missed_max = ks.iter().map(|k| k.missed).max().unwrap_or(0);
+            let worst = ks.iter().map(|k| k.worst_cm).fold(0.0, f64::max);
+            println!(
+                "{:<16} {:<8} {:>5} {:>10.1} /{:>7.1} /{:>7.1} ms {:>9.2} / {:<4} {:>12.1} ({:.1}×)",
+                s,
+                mode,
+                ks.len(),
+                percentile(&t, 0.5),
+                percentile(&t, 0.99),
+                t.last().copied().unwrap_or(f64::NAN),
+                missed_mean,
+                missed_max,
+                worst,
+                worst / hover
+            );
+        }
+    }
+    Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn standbys_are_written_into_the_named_services_only() {
+        let text =
+            "[[service]]\nname = \"controller\"\nbinary = \"x\"\n[[service]]\nname = \"plant\"\n";
+        let out = with_standbys(text, &["controller".into()]).unwrap();
+        assert_eq!(
+            out,
+            "[[service]]\nname = \"controller\"\nstandby = 1\nbinary = \"x\"\n[[service]]\nname = \"plant\"\n"
+        );
+        let e = with_standbys(text, &["camera".into()])
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("no service \"camera\""), "{e}");
+    }
+
+    #[test]
+    fn percentiles_of_sorted_samples() {
+        let v = [1.0, 2.0, 3.0, 4.0, 5.0];
+        assert_eq!(percentile(&v, 0.5), 3.0);
+        assert_eq!(percentile(&v, 0.99), 5.0);
+        assert!(percentile(&[], 0.5).is_nan());
+    }
+}

@@ -1,0 +1,148 @@
+//! What the benchmarks that fly a whole set share: starting `dualcam up` on a manifest and
+//! finding its run, and the run's truth (the vehicle's distance from its hover).
+
+use std::path::{Path, PathBuf};
+use std::process::{Command, Stdio};
+use std::time::{Duration, Instant};
+
+use anyhow::{Context, bail};
+use dualcam_ipc::{PlantState, names};
+use dualcam_runtime::child::ChildGuard;
+use dualcam_runtime::{IpcArgs, Qos, open_subscriber};
+use dualcam_supervisor::events::{self, Event};
+use iceoryx2::prelude::*;
+
+/// Checks `manifest` and writes it into `runs` as `hover-set.toml`, its controller flying
+/// the hover mission; returns the written path and its text.
+pub fn hover_manifest(manifest: &Path, runs: &Path) -> anyhow::Result<(PathBuf, String)> {
+    let bin =
+        dualcam_supervisor::manifest::binary_dir().context("locating the dualcam executable")?;
+    let m = dualcam_supervisor::manifest::load(manifest, &bin).map_err(anyhow::Error::msg)?;
+    std::fs::create_dir_all(runs).with_context(|| format!("creating {}", runs.display()))?;
+    let text = m
+        .text
+        .replace("deploy/missions/sim.toml", "deploy/missions/hover.toml");
+    let hover = runs.join("hover-set.toml");
+    std::fs::write(&hover, &text)?;
+    Ok((hover, text))
+}
+
+/// The events of the run in `dir`, each with its CLOCK_MONOTONIC time (s).
+pub fn events_of(dir: &Path) -> Vec<(f64, Event)> {
+    events::read_run(dir)
+}
+
+/// The newest process of `service` in the run `dir`.
+pub fn newest_pid(dir: &Path, service: &str) -> Option<u32> {
+    events::newest_pid(&events::read_run(dir), service)
+}
+
+/// The iceoryx2 world of the run in `dir` (its `ipc.json`).
+pub fn ipc_of_run(dir: &Path) -> anyhow::Result<IpcArgs> {
+    let v: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(dir.join("ipc.json"))?)?;
+    let field = |k: &str| v[k].as_str().map(str::to_string).context(k.to_string());
+    Ok(IpcArgs {
+        deployment: field("deployment")?,
+        iox_root: field("iox_root")?.into(),
+        iox_prefix: field("iox_prefix")?,
+    })
+}
+
+/// Starts `dualcam up MANIFEST --runs RUNS` (this executable's) and waits until every
+/// service of its run is up; `what` names the start in errors.
+pub fn start_up(manifest: &Path, runs: &Path, what: &str) -> anyhow::Result<(ChildGuard, PathBuf)> {
+    let up = ChildGuard::spawn(
+        "dualcam up",
+        Command::new(std::env::current_exe()?)
+            .arg("up")
+            .arg(manifest)
+            .arg("--runs")
+            .arg(runs)
+            .stdin(Stdio::null())
+            .stdout(Stdio::null())
+            .stderr(Stdio::null()),
+    )?;
+    let t = Instant::now();
+    let suffix = format!("-{}", up.pid());
+    let dir = loop {
+        if let Some(d) = std::fs::read_to_string(runs.join("latest"))
+            .ok()
+            .map(PathBuf::from)
+            .filter(|d| d.to_string_lossy().ends_with(&suffix))
+            && events_of(&d)
+                .iter()
+                .any(|(_, e)| matches!(e, Event::SetReady { .. }))
+        {
+            break d;
+        }
+        if t.elapsed() > Duration::from_secs(120) {
+            bail!("{what}: the set did not come up");
+        }
+        std::thread::sleep(Duration::from_millis(5));
+    };
+    Ok((up, dir))
+}
+
+/// The run's truth stream and the hover error of its newest state.
+pub struct Truth {
+    sub: dualcam_runtime::EventSubscriber<PlantState>,
+    _node: Node<ipc::Service>,
+}
+
+impl Truth {
+    /// Joins the run in `dir`.
+    pub fn of_run(dir: &Path) -> anyhow::Result<Self> {
+        let ipc = ipc_of_run(dir)?;
+        let node = NodeBuilder::new()
+            .config(&ipc.config()?)
+            .create::<ipc::Service>()
+            .map_err(|e| anyhow::anyhow!("joining the run's iceoryx2 world: {e:?}"))?;
+        let sub = open_subscriber(&node, &ipc.deployment, names::PLANT, Qos::STREAM, None)?;
+        Ok(Self { sub, _node: node })
+    }
+
+    /// The largest hover error (m, from (0, 0, 1)) of the states waiting.
+    pub fn worst(&self) -> Option<f64> {
+        let mut w: Option<f64> = None;
+        self.sub.drain(|s| {
+            let e = (s.position[0].powi(2) + s.position[1].powi(2) + (s.position[2] - 1.0).powi(2))
+                .sqrt();
+            w = Some(w.map_or(e, |x| x.max(e)));
+        });
+        w
+    }
+
+    /// The largest hover error over the next `d`.
+    pub fn watch(&self, d: Duration) -> f64 {
+        let mut worst = 0.0f64;
+        let t = Instant::now();
+        while t.elapsed() < d {
+            if let Some(e) = self.worst() {
+                worst = worst.max(e);
+            }
+            std::thread::sleep(Duration::from_millis(10));
+        }
+        worst
+    }
+
+    /// Waits until the vehicle holds within 5 cm of the hover for a second.
+    pub fn settle(&self, timeout: Duration) -> anyhow::Result<()> {
+        let start = Instant::now();
+        let mut near: Option<Instant> = None;
+        while start.elapsed() < timeout {
+            match self.worst() {
+                Some(e) if e > 0.05 => near = None,
+                Some(_) => {
+                    near.get_or_insert_with(Instant::now);
+                }
+                None => {}
+            }
+            if near.is_some_and(|t| t.elapsed() > Duration::from_secs(1)) {
+                return Ok(());
+            }
+            std::thread::sleep(Duration::from_millis(10));
+        }
+        bail!("the vehicle did not settle at its hover within {timeout:?}")
+    }
+}
