@@ -7,8 +7,10 @@
 //! SIGKILLed `--kills` times (`--baseline-kills` in the baseline), the vehicle settled and the
 //! standby ready before each kill. Per kill:
 //!
-//! - **to first command**: from the kill to the transmission of the first command whose
-//!   frame was captured after the kill (a frame the dead process could not have touched);
+//! - **its output**: from the kill to the killed stage's first output (blob list, pose,
+//!   command) from a frame captured after the kill: its replacement's;
+//! - **a command**: from the kill to the first command transmitted from such a frame (a
+//!   tracker's loss may be flown through on the other camera alone);
 //! - **missed**: the frames between the last one flown before the kill and that one, with
 //!   no command (the camera seqs are consecutive);
 //! - **worst**: the vehicle's largest distance from the hover from the kill until a second
@@ -18,7 +20,7 @@ use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant};
 
 use anyhow::{Context, bail};
-use dualcam_ipc::{Actuation, names};
+use dualcam_ipc::{Actuation, BlobList, CameraId, PoseEstimate, names};
 use dualcam_runtime::{Qos, now_ns, open_subscriber};
 use dualcam_supervisor::events::Event;
 use iceoryx2::prelude::*;
@@ -65,12 +67,17 @@ pub fn with_standbys(text: &str, services: &[String]) -> anyhow::Result<String> 
     Ok(out)
 }
 
-/// The run's transmitted commands, drained as they come.
+/// What the run's loop makes, drained as it comes: each stage's output as (seq, capture_ns,
+/// published_ns), the commands transmitted as (seq, capture_ns, transmitted_ns).
 struct Flown {
-    sub: dualcam_runtime::EventSubscriber<Actuation>,
     _node: Node<ipc::Service>,
-    /// (seq, capture_ns, transmitted_ns) of every command, in order.
+    transmitted: dualcam_runtime::EventSubscriber<Actuation>,
+    poses: dualcam_runtime::EventSubscriber<PoseEstimate>,
+    blobs: Vec<(String, dualcam_runtime::EventSubscriber<BlobList>)>,
+    /// Every command forwarded, in order.
     seen: Vec<(u64, u64, u64)>,
+    /// Per stage (`estimator`, `tracker-ground`, …): its outputs, in order.
+    outputs: std::collections::BTreeMap<String, Vec<(u64, u64, u64)>>,
 }
 
 impl Flown {
@@ -80,33 +87,68 @@ impl Flown {
             .config(&ipc.config()?)
             .create::<ipc::Service>()
             .map_err(|e| anyhow::anyhow!("joining the run's iceoryx2 world: {e:?}"))?;
-        let sub = open_subscriber(
-            &node,
-            &ipc.deployment,
-            names::TRANSMITTED,
-            Qos::STREAM,
-            None,
-        )?;
+        let d = &ipc.deployment;
+        let transmitted = open_subscriber(&node, d, names::TRANSMITTED, Qos::STREAM, None)?;
+        let poses = open_subscriber(&node, d, names::POSE, Qos::STREAM, None)?;
+        let mut blobs = Vec::new();
+        for c in [CameraId::Ground, CameraId::Onboard] {
+            blobs.push((
+                format!("tracker-{}", c.as_str()),
+                open_subscriber(&node, d, names::blobs(c), Qos::STREAM, None)?,
+            ));
+        }
         Ok(Self {
-            sub,
             _node: node,
+            transmitted,
+            poses,
+            blobs,
             seen: Vec::new(),
+            outputs: Default::default(),
         })
     }
 
     fn drain(&mut self) {
         let seen = &mut self.seen;
-        self.sub.drain(|a| {
+        self.transmitted.drain(|a| {
             if a.phase == dualcam_ipc::TransmitterPhase::Forwarding as u8 && a.trace.seq > 0 {
                 seen.push((a.trace.seq, a.trace.capture_ns, a.trace.transmitted_ns));
             }
         });
+        let out = self.outputs.entry("estimator".into()).or_default();
+        self.poses.drain(|p| {
+            if p.valid == 1 {
+                out.push((p.trace.seq, p.trace.capture_ns, p.trace.estimated_ns));
+            }
+        });
+        for (name, sub) in &self.blobs {
+            let out = self.outputs.entry(name.clone()).or_default();
+            sub.drain(|b| out.push((b.trace.seq, b.trace.capture_ns, b.trace.tracked_ns)));
+        }
+    }
+
+    fn clear(&mut self) {
+        self.seen.clear();
+        self.outputs.values_mut().for_each(Vec::clear);
+    }
+
+    /// The first output of `stage` (the controller's: a command) from a frame captured after
+    /// `t0`: (seq, when it was made).
+    fn first_after(&self, stage: &str, t0: u64) -> Option<(u64, u64)> {
+        let of = if stage == "controller" {
+            &self.seen
+        } else {
+            self.outputs.get(stage)?
+        };
+        of.iter().find(|(_, c, _)| *c > t0).map(|&(q, _, x)| (q, x))
     }
 }
 
 /// One kill's figures.
 #[derive(Debug, Clone, Copy)]
 struct Kill {
+    /// To the killed stage's first output from a frame captured after the kill (its
+    /// replacement's: the controller's is its command).
+    to_output_ms: f64,
     to_command_ms: f64,
     missed: u64,
     worst_cm: f64,
@@ -159,7 +201,7 @@ fn quiet(dir: &Path, truth: &Truth, flown: &mut Flown, secs: u64) -> Quiet {
         .map(|(_, p)| dualcam_runtime::proc::cpu_seconds(*p).unwrap_or(0.0))
         .collect();
     flown.drain();
-    flown.seen.clear();
+    flown.clear();
     let t = Instant::now();
     let mut worst = 0.0f64;
     while t.elapsed() < Duration::from_secs(secs) {
@@ -211,34 +253,42 @@ fn kill_once(
         }
     }
     flown.drain();
-    flown.seen.clear();
+    let last_flown = flown.seen.last().map(|f| f.0);
+    flown.clear();
     let pid = newest_pid(dir, service).context("a pid")?;
     let t0 = now_ns();
     // SAFETY: kill(2) on a process of the set this command started.
     unsafe { libc::kill(pid as i32, libc::SIGKILL) };
     let mut worst = 0.0f64;
     let begun = Instant::now();
-    let first = loop {
+    let (first, output) = loop {
         worst = worst.max(truth.worst().unwrap_or(0.0));
         flown.drain();
-        if let Some(&(seq, _, x)) = flown.seen.iter().find(|(_, c, _)| *c > t0) {
-            break (seq, x);
+        if let (Some(c), Some(o)) = (
+            flown.first_after("controller", t0),
+            flown.first_after(service, t0),
+        ) {
+            break (c, o);
         }
         if begun.elapsed() > Duration::from_secs(30) {
-            bail!("{service}: no command after its kill within 30 s");
+            bail!("{service}: no output or no command after its kill within 30 s");
         }
         std::thread::sleep(Duration::from_millis(1));
     };
     worst = worst.max(truth.watch(Duration::from_secs(1)));
     flown.drain();
+    // the newest frame flown before the kill (a command may have gone out between the last
+    // drain and the kill)
     let before = flown
         .seen
         .iter()
         .filter(|(_, _, x)| *x < t0)
         .map(|(s, _, _)| *s)
-        .max();
+        .max()
+        .max(last_flown);
     let missed = before.map_or(0, |b| first.0.saturating_sub(b + 1));
     Ok(Kill {
+        to_output_ms: output.1.saturating_sub(t0) as f64 * 1e-6,
         to_command_ms: first.1.saturating_sub(t0) as f64 * 1e-6,
         missed,
         worst_cm: worst * 100.0,
@@ -278,8 +328,9 @@ fn fly(
             let k = kill_once(&dir, s, &truth, &mut flown, standby)
                 .with_context(|| format!("{what}: kill {} of {s}", n + 1))?;
             eprintln!(
-                "{what}: {s} kill {}: first command after {:.1} ms, {} missed, worst {:.1} cm",
+                "{what}: {s} kill {}: its first output after {:.1} ms, the first command after {:.1} ms, {} missed, worst {:.1} cm",
                 n + 1,
+                k.to_output_ms,
                 k.to_command_ms,
                 k.missed,
                 k.worst_cm
@@ -325,33 +376,40 @@ pub fn run(a: BenchFailoverArgs) -> anyhow::Result<()> {
         println!("standby of {s}: {:.1} % of one core", c * 100.0);
     }
     println!(
-        "{:<16} {:<8} {:>5} {:>28} {:>16} {:>22}",
+        "{:<16} {:<8} {:>5} {:>26} {:>26} {:>14} {:>18}",
         "service",
         "mode",
         "kills",
-        "to first command p50/p99/max",
+        "its output p50/p99/max ms",
+        "a command p50/p99/max ms",
         "missed mean/max",
         "worst cm (×hover)"
     );
     let hover = q1.worst_cm.max(q0.worst_cm).max(0.01);
+    let stats = |mut t: Vec<f64>| {
+        t.sort_by(f64::total_cmp);
+        format!(
+            "{:.1} / {:.1} / {:.1}",
+            percentile(&t, 0.5),
+            percentile(&t, 0.99),
+            t.last().copied().unwrap_or(f64::NAN)
+        )
+    };
     for (mode, sets) in [("cold", &base), ("standby", &warm)] {
         for (s, ks) in sets {
             if ks.is_empty() {
                 continue;
             }
-            let mut t: Vec<f64> = ks.iter().map(|k| k.to_command_ms).collect();
-            t.sort_by(f64::total_cmp);
             let missed_mean = ks.iter().map(|k| k.missed as f64).sum::<f64>() / ks.len() as f64;
             let missed_max = ks.iter().map(|k| k.missed).max().unwrap_or(0);
             let worst = ks.iter().map(|k| k.worst_cm).fold(0.0, f64::max);
             println!(
-                "{:<16} {:<8} {:>5} {:>10.1} /{:>7.1} /{:>7.1} ms {:>9.2} / {:<4} {:>12.1} ({:.1}×)",
+                "{:<16} {:<8} {:>5} {:>26} {:>26} {:>9.2} / {:<3} {:>9.1} ({:.1}×)",
                 s,
                 mode,
                 ks.len(),
-                percentile(&t, 0.5),
-                percentile(&t, 0.99),
-                t.last().copied().unwrap_or(f64::NAN),
+                stats(ks.iter().map(|k| k.to_output_ms).collect()),
+                stats(ks.iter().map(|k| k.to_command_ms).collect()),
                 missed_mean,
                 missed_max,
                 worst,

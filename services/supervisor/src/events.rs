@@ -148,6 +148,13 @@ pub enum Event {
         after_ms: f64,
         requests: u32,
     },
+    /// A stage stopped answering its upstream: `behind_frames` frames came in with no output
+    /// (see `stall`); its process is killed and its standby promoted.
+    Stalled {
+        service: String,
+        pid: u32,
+        behind_frames: u64,
+    },
     /// The active process exited or hung (`reason`) and its standby `pid` took over.
     Promoted {
         service: String,
@@ -305,6 +312,13 @@ impl Event {
                 pid,
                 status,
             } => format!("standby of {service} (pid {pid}) exited ({status}); replacing it"),
+            Event::Stalled {
+                service,
+                pid,
+                behind_frames,
+            } => format!(
+                "stalled {service} (pid {pid}): {behind_frames} frames in and nothing out; killing it"
+            ),
             Event::Failover {
                 service,
                 generation,

@@ -8,6 +8,7 @@
 //! - [`control`]: the control service's requests (status, restart, stop, swap).
 //! - [`swap`]: the hot swap of a controller, a state machine of its own.
 //! - [`failover`]: a promoted controller standby's switch at the transmitter.
+//! - [`stall`]: a stage alive but stuck, found from the loop's messages within frames.
 //! - [`metrics`]: tracking error, latency histograms, loop rates, the status line.
 //! - [`shutdown`]: the way down and the summary.
 //! - [`events`]: `events.log`, JSON lines of a typed event enum.
@@ -28,5 +29,6 @@ pub mod remote;
 pub mod run;
 pub mod shutdown;
 pub mod stale;
+pub mod stall;
 pub mod standbys;
 pub mod swap;

@@ -27,8 +27,8 @@ use std::rc::Rc;
 use std::time::{Duration, Instant};
 
 use dualcam_ipc::{
-    Actuation, ControlCommand, Heartbeat, HostRequest, HostStatus, PlantState, PoseEstimate,
-    Promote, TransmitterControl, TransmitterStatus, names,
+    Actuation, BlobList, CameraId, ControlCommand, Frame, Heartbeat, HostRequest, HostStatus,
+    PlantState, PoseEstimate, Promote, TransmitterControl, TransmitterStatus, names,
 };
 use dualcam_runtime::child::ChildGuard;
 use dualcam_runtime::latency::Percentiles;
@@ -242,6 +242,10 @@ pub(crate) struct Ports {
     pub tx_status: EventSubscriber<TransmitterStatus>,
     /// Opens a promoted standby's gate.
     pub promote: EventPublisher<Promote>,
+    /// What the stall detector watches besides poses and commands (only when a stage has a
+    /// standby): each camera's frames and blob lists.
+    pub frames: Vec<(CameraId, EventSubscriber<Frame>)>,
+    pub blobs: Vec<(CameraId, EventSubscriber<BlobList>)>,
 }
 
 /// A split set's link to the other hosts' supervisors (through the bridges).
@@ -282,6 +286,8 @@ pub(crate) struct Supervisor<'a> {
     pub newest_cmd: BTreeMap<u32, u64>,
     /// Promotions sent on `supervisor/promote`.
     pub promotions_sent: u32,
+    /// Stalled stages (those with a standby).
+    pub stall: crate::stall::StallDetector,
     /// Each service as it runs now (a swap changes a controller's arguments and binary).
     pub services: Vec<Service>,
     pub swapping: Option<Swapping>,
@@ -294,6 +300,26 @@ pub(crate) struct Supervisor<'a> {
     pub start: Instant,
     /// Set when the loop must end: `signal`, `dualcam stop`, `duration`.
     pub stop_reason: Option<String>,
+}
+
+/// The stage of the loop a service is, for the stall detector (controllers, the estimator,
+/// the trackers).
+fn stage_of(s: &Service) -> Option<crate::stall::Stage> {
+    use crate::stall::Stage;
+    if s.runs("dualcam-controller") {
+        Some(Stage::Controller)
+    } else if s.runs("dualcam-estimator") {
+        Some(Stage::Estimator)
+    } else if s.runs("dualcam-tracker") {
+        let camera = crate::manifest::expected_instance("dualcam-tracker", &s.spec.args)?;
+        match camera.strip_prefix("tracker@")? {
+            "ground" => Some(Stage::Tracker(CameraId::Ground)),
+            "onboard" => Some(Stage::Tracker(CameraId::Onboard)),
+            _ => None,
+        }
+    } else {
+        None
+    }
 }
 
 /// Makes a child's exit interrupt the loop's wait, so that it is reaped (and a standby
@@ -490,7 +516,29 @@ impl<'a> Supervisor<'a> {
             tx_control: open_publisher(&node, d, names::TRANSMITTER_CONTROL, Qos::MULTI)?,
             tx_status: open_subscriber(&node, d, names::TRANSMITTER_STATUS, Qos::LATEST, None)?,
             promote: open_publisher(&node, d, names::SUPERVISOR_PROMOTE, Qos::MULTI)?,
+            frames: Vec::new(),
+            blobs: Vec::new(),
         };
+        let stall = crate::stall::StallDetector::new(
+            m.services
+                .iter()
+                .enumerate()
+                .filter(|(_, s)| s.spec.standby > 0)
+                .filter_map(|(i, s)| Some((i, stage_of(s)?))),
+        );
+        let mut ports = ports;
+        if !stall.is_empty() {
+            for c in [CameraId::Ground, CameraId::Onboard] {
+                ports.frames.push((
+                    c,
+                    open_subscriber(&node, d, names::frames(c), Qos::FRAMES, None)?,
+                ));
+                ports.blobs.push((
+                    c,
+                    open_subscriber(&node, d, names::blobs(c), Qos::STREAM, None)?,
+                ));
+            }
+        }
         let remote = match &m.host {
             Some(h) => Some(RemoteLink {
                 view: crate::remote::Remote::new(h, &m.remote, HOST_STALE_AFTER),
@@ -533,6 +581,7 @@ impl<'a> Supervisor<'a> {
             failover: None,
             newest_cmd: BTreeMap::new(),
             promotions_sent: 0,
+            stall,
             services: m.services.clone(),
             swapping: None,
             retiring: Vec::new(),
@@ -640,9 +689,20 @@ impl<'a> Supervisor<'a> {
         let now = Instant::now();
         self.take_beats(now);
         let newest = &mut self.newest_cmd;
+        let stall = &mut self.stall;
+        let active: Vec<u32> = self
+            .policy
+            .slots
+            .iter()
+            .filter(|s| s.plan.controller)
+            .filter_map(|s| s.beat.map(|b| b.generation))
+            .collect();
         let mut note = |c: &ControlCommand| {
             let n = newest.entry(c.generation).or_insert(0);
             *n = (*n).max(c.trace.seq);
+            if active.contains(&c.generation) {
+                stall.on_command(c.trace.seq);
+            }
         };
         if let Some(sw) = self.swapping.as_mut() {
             self.ports.commands.drain(|c| {
@@ -659,7 +719,20 @@ impl<'a> Supervisor<'a> {
         self.note_standby_lag();
         let metrics = &mut self.metrics;
         self.ports.truth.drain(|s| metrics.on_truth(s));
-        self.ports.poses.drain(|p| metrics.on_pose(p));
+        let stall = &mut self.stall;
+        self.ports.poses.drain(|p| {
+            metrics.on_pose(p);
+            stall.on_pose(p.trace.seq, p.valid == 1);
+        });
+        for (c, sub) in &self.ports.frames {
+            sub.drain(|f| stall.on_frame(*c, f.trace.seq));
+        }
+        for (c, sub) in &self.ports.blobs {
+            sub.drain(|b| stall.on_blobs(*c, b.trace.seq));
+        }
+        for (i, behind) in self.stall.stalled() {
+            self.policy.on_stalled(i, behind, now);
+        }
         self.ports.acts.drain(|a| metrics.on_actuation(a));
         self.reap(now);
         self.reap_retired(now);

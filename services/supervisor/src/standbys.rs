@@ -67,6 +67,7 @@ impl Supervisor<'_> {
             });
         }
         self.children[i] = standby;
+        self.stall.reset(i);
         if self.services[i].runs("dualcam-controller") {
             let svc = &mut self.services[i];
             let dead = svc

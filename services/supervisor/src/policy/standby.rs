@@ -274,6 +274,36 @@ impl Policy {
         true
     }
 
+    /// Service `i`'s stage is `behind` frames behind its upstream (see [`crate::stall`]):
+    /// when a standby is ready, the stuck process is killed and the standby promoted at
+    /// once, as for a hang; true when it was. Without a standby nothing is done here (the
+    /// heartbeat deadline still holds).
+    pub fn on_stalled(&mut self, i: usize, behind: u64, now: Instant) -> bool {
+        let s = &self.slots[i];
+        if self.stopping || s.state != State::Up || !s.standby.ready() {
+            return false;
+        }
+        let Some(pid) = s.pid else {
+            return false;
+        };
+        let e = Event::Stalled {
+            service: s.plan.name.clone(),
+            pid,
+            behind_frames: behind,
+        };
+        self.log(e);
+        self.slots[i].hangs += 1;
+        self.actions.push(Action::Signal {
+            service: i,
+            pid,
+            signal: libc::SIGKILL,
+        });
+        if !self.count_failure(i, now) {
+            return true;
+        }
+        self.promote(i, RestartReason::Hung, now)
+    }
+
     /// A swap of service `i` is done: its standby took the old generation's state, so it is
     /// replaced; returns its pid for the driver to stop.
     pub fn replace_standby(&mut self, i: usize, now: Instant) -> Option<u32> {
