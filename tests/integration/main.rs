@@ -25,6 +25,7 @@ mod record;
 mod relay;
 mod rendered;
 mod shape;
+mod simplex;
 mod standby;
 mod supervisor;
 mod swap;

@@ -54,18 +54,22 @@ pub struct BenchFailoverArgs {
     pub runs: PathBuf,
 }
 
-/// `text` with `standby = 1` on each of `services` (each must be a service of it).
-pub fn with_standbys(text: &str, services: &[String]) -> anyhow::Result<String> {
+/// `text` with the `lines` added to each of `services` (each must be a service of it).
+pub fn with_lines(text: &str, services: &[String], lines: &str) -> anyhow::Result<String> {
     let mut out = text.to_string();
     for n in services {
         let line = format!("name = \"{n}\"\n");
         if !out.contains(&line) {
             bail!("the manifest has no service {n:?} (name = \"{n}\" on a line of its own)");
         }
-        out = out.replace(&line, &format!("{line}standby = 1\n"));
+        out = out.replace(&line, &format!("{line}{lines}"));
     }
     Ok(out)
 }
+
+/// The restart budget of a killed service in both sets: the bench's own kills within a
+/// minute must not count as a crash loop (the default budget stops the set after five).
+const BUDGET: &str = "max-restarts = 1000\n";
 
 /// What the run's loop makes, drained as it comes: each stage's output as (seq, capture_ns,
 /// published_ns), the commands transmitted as (seq, capture_ns, transmitted_ns).
@@ -349,8 +353,10 @@ fn fly(
 /// Runs `dualcam bench failover`.
 pub fn run(a: BenchFailoverArgs) -> anyhow::Result<()> {
     let (plain, text) = crate::bench_set::hover_manifest(&a.manifest, &a.runs)?;
+    std::fs::write(&plain, with_lines(&text, &a.services, BUDGET)?)?;
     let kept = a.runs.join("hover-set-standby.toml");
-    std::fs::write(&kept, with_standbys(&text, &a.services)?)?;
+    let standby = format!("{BUDGET}standby = 1\n");
+    std::fs::write(&kept, with_lines(&text, &a.services, &standby)?)?;
     let (q0, base) = fly(&plain, &a, a.baseline_kills, false)?;
     let (q1, warm) = fly(&kept, &a, a.kills, true)?;
 
@@ -428,12 +434,12 @@ mod tests {
     fn standbys_are_written_into_the_named_services_only() {
         let text =
             "[[service]]\nname = \"controller\"\nbinary = \"x\"\n[[service]]\nname = \"plant\"\n";
-        let out = with_standbys(text, &["controller".into()]).unwrap();
+        let out = with_lines(text, &["controller".into()], "standby = 1\n").unwrap();
         assert_eq!(
             out,
             "[[service]]\nname = \"controller\"\nstandby = 1\nbinary = \"x\"\n[[service]]\nname = \"plant\"\n"
         );
-        let e = with_standbys(text, &["camera".into()])
+        let e = with_lines(text, &["camera".into()], "standby = 1\n")
             .unwrap_err()
             .to_string();
         assert!(e.contains("no service \"camera\""), "{e}");

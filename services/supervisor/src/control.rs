@@ -410,8 +410,11 @@ impl Supervisor<'_> {
                 }
                 Action::Done(msg) => {
                     let i = sw.service;
+                    let old_service = self.services[i].clone();
                     if let Some(old) = self.children[i].take() {
-                        self.retire(old, grace);
+                        let (from, to) =
+                            (sw.swap.report.old_generation, sw.swap.report.new_generation);
+                        self.begin_probation(i, old, old_service, from, to, now);
                     }
                     let child = sw.swap.child.take();
                     let pid = child.as_ref().map_or(0, ChildGuard::pid);
@@ -469,6 +472,9 @@ impl Supervisor<'_> {
                 divergence: rep.divergence,
                 switch_jump: rep.switch_jump,
                 total_ms: rep.total_ms,
+                rolled_back: false,
+                probation_worst_tilt_deg: None,
+                probation_worst_error_m: None,
             });
         }
     }

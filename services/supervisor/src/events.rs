@@ -186,6 +186,8 @@ pub enum SwapPhase {
     Done,
     Aborted,
     Refused,
+    /// The new generation left the envelope (or died) on probation: the old one flies again.
+    RolledBack,
 }
 
 impl Event {

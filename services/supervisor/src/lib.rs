@@ -7,6 +7,7 @@
 //! - [`run`]: the driver: one WaitSet loop that feeds the policy and carries out its actions.
 //! - [`control`]: the control service's requests (status, restart, stop, swap).
 //! - [`swap`]: the hot swap of a controller, a state machine of its own.
+//! - [`envelope`]: the flight envelope a swapped controller keeps on probation.
 //! - [`failover`]: a promoted controller standby's switch at the transmitter.
 //! - [`stall`]: a stage alive but stuck, found from the loop's messages within frames.
 //! - [`metrics`]: tracking error, latency histograms, loop rates, the status line.
@@ -17,6 +18,7 @@
 //! - [`qos`]: holding the CPUs' wake-up latency while the set runs.
 
 pub mod control;
+pub mod envelope;
 pub mod events;
 pub mod failover;
 pub mod graph;
@@ -24,6 +26,7 @@ pub mod manifest;
 pub mod metrics;
 pub mod notify;
 pub mod policy;
+pub mod probation;
 pub mod qos;
 pub mod remote;
 pub mod run;

@@ -61,6 +61,33 @@ pub struct Deployment {
     /// (hold plus descent) before the rest of the set is stopped, ms.
     #[serde(default = "default_failsafe_timeout")]
     pub failsafe_timeout_ms: u64,
+    /// After a swap, how long the old generation stays warm in shadow while the new one must
+    /// keep the flight envelope (a violation switches back), ms; 0: none, the old one is
+    /// stopped at the switch.
+    #[serde(default = "default_probation")]
+    pub probation_ms: u64,
+    /// The flight envelope's bounds (see `envelope`; each defaults to its documented value).
+    pub envelope_max_tilt_deg: Option<f64>,
+    pub envelope_max_rate_deg_s: Option<f64>,
+    pub envelope_max_error_m: Option<f64>,
+    pub envelope_max_growth_m_s: Option<f64>,
+}
+
+impl Deployment {
+    /// The flight envelope: the defaults, with what the manifest sets.
+    pub fn envelope(&self) -> crate::envelope::EnvelopeLimits {
+        let d = crate::envelope::EnvelopeLimits::default();
+        crate::envelope::EnvelopeLimits {
+            max_tilt_deg: self.envelope_max_tilt_deg.unwrap_or(d.max_tilt_deg),
+            max_rate_deg_s: self.envelope_max_rate_deg_s.unwrap_or(d.max_rate_deg_s),
+            max_error_m: self.envelope_max_error_m.unwrap_or(d.max_error_m),
+            max_growth_m_s: self.envelope_max_growth_m_s.unwrap_or(d.max_growth_m_s),
+        }
+    }
+}
+
+fn default_probation() -> u64 {
+    10_000
 }
 
 fn default_failsafe_timeout() -> u64 {
@@ -522,8 +549,34 @@ pub fn parse(path: &Path, text: &str, bin_dir: &Path) -> Result<Manifest, Manife
         ("shutdown-timeout-ms", d.shutdown_timeout_ms, 10, 600_000),
         ("ready-timeout-ms", d.ready_timeout_ms, 100, 600_000),
         ("failsafe-timeout-ms", d.failsafe_timeout_ms, 0, 600_000),
+        ("probation-ms", d.probation_ms, 0, 600_000),
     ] {
         if !(lo..=hi).contains(&v) {
+            return Err(whole(
+                &format!("deployment.{field}"),
+                format!("{v} must be {lo}..={hi}"),
+            ));
+        }
+    }
+    for (field, v, lo, hi) in [
+        ("envelope-max-tilt-deg", d.envelope_max_tilt_deg, 1.0, 80.0),
+        (
+            "envelope-max-rate-deg-s",
+            d.envelope_max_rate_deg_s,
+            1.0,
+            2000.0,
+        ),
+        ("envelope-max-error-m", d.envelope_max_error_m, 0.01, 100.0),
+        (
+            "envelope-max-growth-m-s",
+            d.envelope_max_growth_m_s,
+            0.01,
+            100.0,
+        ),
+    ] {
+        if let Some(v) = v
+            && !(lo..=hi).contains(&v)
+        {
             return Err(whole(
                 &format!("deployment.{field}"),
                 format!("{v} must be {lo}..={hi}"),

@@ -27,8 +27,8 @@ use std::rc::Rc;
 use std::time::{Duration, Instant};
 
 use dualcam_ipc::{
-    Actuation, BlobList, CameraId, ControlCommand, Frame, Heartbeat, HostRequest, HostStatus,
-    PlantState, PoseEstimate, Promote, TransmitterControl, TransmitterStatus, names,
+    Actuation, BlobList, CameraId, ControlCommand, ControllerState, Frame, Heartbeat, HostRequest,
+    HostStatus, PlantState, PoseEstimate, Promote, TransmitterControl, TransmitterStatus, names,
 };
 use dualcam_runtime::child::ChildGuard;
 use dualcam_runtime::latency::Percentiles;
@@ -127,6 +127,12 @@ pub struct SwapOutcome {
     pub divergence: [f64; 4],
     pub switch_jump: [f64; 4],
     pub total_ms: f32,
+    /// Switched, then switched back on probation (the flight envelope was left).
+    pub rolled_back: bool,
+    /// The new generation's worst tilt (deg) and distance from its set-point (m) on its
+    /// probation, as the poses gave them (none without a probation).
+    pub probation_worst_tilt_deg: Option<f64>,
+    pub probation_worst_error_m: Option<f64>,
 }
 
 /// The signal the kernel sends a service when the supervisor dies: controllers are killed at
@@ -242,6 +248,8 @@ pub(crate) struct Ports {
     pub tx_status: EventSubscriber<TransmitterStatus>,
     /// Opens a promoted standby's gate.
     pub promote: EventPublisher<Promote>,
+    /// The controllers' states (a probation's set-point).
+    pub controller_state: EventSubscriber<ControllerState>,
     /// What the stall detector watches besides poses and commands (only when a stage has a
     /// standby): each camera's frames and blob lists.
     pub frames: Vec<(CameraId, EventSubscriber<Frame>)>,
@@ -288,6 +296,8 @@ pub(crate) struct Supervisor<'a> {
     pub promotions_sent: u32,
     /// Stalled stages (those with a standby).
     pub stall: crate::stall::StallDetector,
+    /// The swap on probation, if any.
+    pub probation: Option<crate::probation::Probation>,
     /// Each service as it runs now (a swap changes a controller's arguments and binary).
     pub services: Vec<Service>,
     pub swapping: Option<Swapping>,
@@ -518,6 +528,13 @@ impl<'a> Supervisor<'a> {
             promote: open_publisher(&node, d, names::SUPERVISOR_PROMOTE, Qos::MULTI)?,
             frames: Vec::new(),
             blobs: Vec::new(),
+            controller_state: open_subscriber(
+                &node,
+                d,
+                names::CONTROLLER_STATE,
+                Qos::LATEST,
+                None,
+            )?,
         };
         let stall = crate::stall::StallDetector::new(
             m.services
@@ -582,6 +599,7 @@ impl<'a> Supervisor<'a> {
             newest_cmd: BTreeMap::new(),
             promotions_sent: 0,
             stall,
+            probation: None,
             services: m.services.clone(),
             swapping: None,
             retiring: Vec::new(),
@@ -720,9 +738,16 @@ impl<'a> Supervisor<'a> {
         let metrics = &mut self.metrics;
         self.ports.truth.drain(|s| metrics.on_truth(s));
         let stall = &mut self.stall;
+        let probation = &mut self.probation;
+        if let Some(pr) = probation.as_mut() {
+            self.ports.controller_state.drain(|st| pr.on_state(st));
+        }
         self.ports.poses.drain(|p| {
             metrics.on_pose(p);
             stall.on_pose(p.trace.seq, p.valid == 1);
+            if let Some(pr) = probation.as_mut() {
+                pr.on_pose(p);
+            }
         });
         for (c, sub) in &self.ports.frames {
             sub.drain(|f| stall.on_frame(*c, f.trace.seq));
@@ -734,6 +759,7 @@ impl<'a> Supervisor<'a> {
             self.policy.on_stalled(i, behind, now);
         }
         self.ports.acts.drain(|a| metrics.on_actuation(a));
+        self.advance_probation(now);
         self.reap(now);
         self.reap_retired(now);
         self.remote_pass(now);
@@ -834,6 +860,11 @@ impl<'a> Supervisor<'a> {
                 continue;
             };
             self.children[i] = None;
+            if self.on_probation(i) {
+                // the new generation died on probation: the old one, warm, flies again
+                self.roll_back(&format!("generation exited ({status})"), now);
+                continue;
+            }
             self.policy.on_exit(i, &ExitInfo::of(&status), now);
         }
         self.execute(now);

@@ -82,6 +82,7 @@ impl Supervisor<'_> {
         self.abort_swap_for_shutdown();
         self.policy.begin_shutdown();
         self.stop_standbys();
+        self.end_probation_for_shutdown();
         if let Some(m) = self.notifier.stopping() {
             self.events.log(&Event::Systemd { message: m });
         }

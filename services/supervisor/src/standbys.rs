@@ -109,7 +109,7 @@ impl Supervisor<'_> {
     }
 
     /// One step; false once it has ended.
-    fn step_failover(&mut self, f: &mut Failover, now: Instant) -> bool {
+    pub(crate) fn step_failover(&mut self, f: &mut Failover, now: Instant) -> bool {
         let newest = self.newest_cmd.values().copied().max().unwrap_or(0);
         loop {
             match f.poll(now, self.tx_last.as_ref(), newest) {

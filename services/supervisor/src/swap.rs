@@ -501,7 +501,7 @@ impl Swap {
         self.report.switch_seq = from_seq;
         self.report.total_ms = self.requested.elapsed().as_secs_f32() * 1e3;
         let mut msg = format!(
-            "generation {} flies from seq {from_seq} (jump on the switch frame {}), generation {} stopped; {:.0} ms",
+            "generation {} flies from seq {from_seq} (jump on the switch frame {}), generation {} in shadow; {:.0} ms",
             self.report.new_generation,
             fmt4(&self.report.switch_jump),
             self.report.old_generation,

@@ -217,7 +217,10 @@ impl Dash {
                 SwapPhase::Started | SwapPhase::Progress => {
                     Some((service.clone(), message.clone()))
                 }
-                SwapPhase::Done | SwapPhase::Aborted | SwapPhase::Refused => None,
+                SwapPhase::Done
+                | SwapPhase::Aborted
+                | SwapPhase::Refused
+                | SwapPhase::RolledBack => None,
             };
         }
         if let dualcam_supervisor::events::Event::Stop { reason, .. } = &e {
