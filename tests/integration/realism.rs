@@ -28,6 +28,13 @@ fn the_real_sim_set_flies_the_fig16_hold_with_the_errors_of_real_cameras() {
         .find(|p| p.is_dir())
         .expect("the run directory");
     let summary = run_summary(&run);
+    // the vehicle came down by the mission's landing, and the summary says so
+    assert!(
+        summary["vehicle_down"]
+            .as_str()
+            .is_some_and(|c| c.starts_with("landed")),
+        "{summary}"
+    );
     // the mission (take off, hold 40 s, land) flown to its end
     let controller = service_summary(&run, "controller");
     assert_eq!(controller["mission_done"], true, "{controller}\n{out}");

@@ -175,6 +175,7 @@ fn a_killed_service_s_standby_takes_over_within_a_frame_and_the_vehicle_never_no
         seen.failsafe
     );
     assert_eq!(seen.failsafe, 0, "the failsafe was reached");
+    assert!(summary["vehicle_down"].is_null(), "{summary}");
     // a kill may lose the frame in flight, a stall the two frames that found it
     assert!(
         missed <= 3 * KEPT.len() as u64,

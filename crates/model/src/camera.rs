@@ -418,6 +418,58 @@ impl Rig {
     }
 }
 
+/// What the cameras see of a vehicle hovering level at a place ([`Rig::view_at`]).
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct HoverView {
+    /// The body blobs the ground camera sees (its head turned the best way within its
+    /// travel, when it has one), and those it does not.
+    pub ground_seen: Vec<u8>,
+    pub ground_unseen: Vec<u8>,
+    /// Whether the on-board camera sees every ground blob.
+    pub onboard_sees: bool,
+}
+
+impl Rig {
+    /// What both cameras see of the vehicle hovering level at `position` (m, W) with heading
+    /// `yaw` (rad); a head is tried over its travel in 5° steps, the best view kept.
+    pub fn view_at(&self, position: [f64; 3], yaw: f64) -> HoverView {
+        let body = body_pose(position, [yaw, 0.0, 0.0]);
+        let split = |rig: &Rig, camera: CameraId| -> (Vec<u8>, Vec<u8>) {
+            let (seen, unseen): (Vec<_>, Vec<_>) = rig
+                .project_blobs(camera, &body)
+                .into_iter()
+                .partition(|(_, uv)| uv.is_some());
+            (
+                seen.into_iter().map(|(b, _)| b.number).collect(),
+                unseen.into_iter().map(|(b, _)| b.number).collect(),
+            )
+        };
+        let onboard_sees = split(self, CameraId::Onboard).1.is_empty();
+        let (mut ground_seen, mut ground_unseen) = split(self, CameraId::Ground);
+        if let Some(head) = &self.head {
+            let steps = |limit: f64| {
+                let n = (limit / 5.0).floor() as i32;
+                (-n..=n).map(|k| f64::from(k) * 5.0)
+            };
+            for pan in steps(head.pan_limit_deg) {
+                for tilt in steps(head.tilt_limit_deg) {
+                    let mut turned = self.clone();
+                    turned.ground_in_world = crate::head::turned(&self.ground_in_world, pan, tilt);
+                    let (seen, unseen) = split(&turned, CameraId::Ground);
+                    if seen.len() > ground_seen.len() {
+                        (ground_seen, ground_unseen) = (seen, unseen);
+                    }
+                }
+            }
+        }
+        HoverView {
+            ground_seen,
+            ground_unseen,
+            onboard_sees,
+        }
+    }
+}
+
 /// The body pose from a position (m, W) and yaw, pitch, roll (rad) of eq. (1).
 pub fn body_pose(position: [f64; 3], yaw_pitch_roll: [f64; 3]) -> Rigid {
     let [yaw, pitch, roll] = yaw_pitch_roll;
@@ -448,6 +500,28 @@ pub fn random_pose(rng: &mut impl rand::Rng) -> ([f64; 3], [f64; 3]) {
 mod tests {
     use super::*;
     use proptest::prelude::*;
+
+    #[test]
+    fn both_cameras_see_a_hover_overhead_and_not_one_far_to_the_side() {
+        let rig = Rig::default();
+        let v = rig.view_at([0.0, 0.0, 1.0], 0.0);
+        assert!(v.ground_unseen.is_empty() && v.onboard_sees, "{v:?}");
+        let v = rig.view_at([2.5, 0.0, 1.0], 0.0);
+        assert!(v.ground_seen.is_empty() && !v.onboard_sees, "{v:?}");
+        // a head widens the ground camera's view (not the on-board camera's)
+        let with_head = Rig {
+            head: Some(crate::head::HeadMount::EVI_D30),
+            ..Rig::default()
+        };
+        let far = [0.8, 0.0, 1.0];
+        let fixed = rig.view_at(far, 0.0);
+        let turned = with_head.view_at(far, 0.0);
+        assert!(
+            fixed.ground_seen.len() < turned.ground_seen.len(),
+            "{fixed:?} {turned:?}"
+        );
+        assert!(turned.ground_unseen.is_empty(), "{turned:?}");
+    }
 
     #[test]
     fn the_default_ground_camera_has_the_evi_d30_field_of_view() {

@@ -158,7 +158,72 @@ impl Lines {
     }
 }
 
+/// The body blobs the ground camera must see at a set-point: the ground-only solution's
+/// four points (the linear resection of `joint.rs` and the PnP baselines).
+pub const MIN_GROUND_BLOBS: usize = 4;
+
 impl Mission {
+    /// The set-points the mission holds, in order, each with its step's index and heading:
+    /// from a take-off at `start` (x, y, the vehicle's place on the ground), every step's
+    /// target (a landing's is on the ground, where the take-off started, and is left out).
+    pub fn setpoints(&self, start: [f64; 2]) -> Vec<(usize, [f64; 3], f64)> {
+        let mut p = [start[0], start[1], self.settings.ground_z];
+        let mut yaw = 0.0;
+        let mut out = Vec::new();
+        for (i, step) in self.steps.iter().enumerate() {
+            if let Some(y) = step.yaw {
+                yaw = y;
+            }
+            match step.kind {
+                StepKind::TakeOff { z } | StepKind::ClimbDescend { z } => p[2] = z,
+                StepKind::LeftRight { y } => p[1] = y,
+                StepKind::ForwardReverse { x } => p[0] = x,
+                StepKind::Hover { .. } => {}
+                StepKind::Land => continue,
+            }
+            out.push((i, p, yaw));
+        }
+        out
+    }
+
+    /// Checks that the vehicle's pose can be estimated at every set-point, hovering level
+    /// there, from a take-off at `start`: the ground camera must see at least
+    /// [`MIN_GROUND_BLOBS`] of the body blobs (what its ground-only fallback needs; the
+    /// on-board camera adds the full two-camera method where it sees the ground blob). A
+    /// set-point out of view is flown blind (its poses lost, the failsafe taking over), so it
+    /// is refused with the step and what the cameras would see.
+    pub fn check_view(
+        &self,
+        rig: &dualcam_model::camera::Rig,
+        start: [f64; 2],
+    ) -> Result<(), String> {
+        for (i, p, yaw) in self.setpoints(start) {
+            let v = rig.view_at(p, yaw);
+            if v.ground_seen.len() < MIN_GROUND_BLOBS {
+                return Err(format!(
+                    "step {} holds ({:.2}, {:.2}, {:.2}) m, where the ground camera would see {} of the body blobs ({:?} out of view{}; {MIN_GROUND_BLOBS} are needed) and the on-board camera {} the ground blob: bring it within the cameras' view (a pan/tilt head widens the ground camera's)",
+                    i + 1,
+                    p[0],
+                    p[1],
+                    p[2],
+                    v.ground_seen.len(),
+                    v.ground_unseen,
+                    if rig.head.is_some() {
+                        ", wherever its head turns"
+                    } else {
+                        ""
+                    },
+                    if v.onboard_sees {
+                        "sees"
+                    } else {
+                        "does not see"
+                    }
+                ));
+            }
+        }
+        Ok(())
+    }
+
     /// Reads and validates a mission file.
     pub fn load(path: &Path) -> Result<Self, MissionError> {
         let text = std::fs::read_to_string(path).map_err(|e| MissionError {
@@ -369,6 +434,31 @@ impl Mission {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn a_set_point_out_of_the_cameras_view_is_refused_with_its_step() {
+        let rig = dualcam_model::camera::Rig::default();
+        let far = Mission::parse(
+            "[[step]]\nmode = \"take-off\"\nz = 1.0\n[[step]]\nmode = \"left-right\"\ny = 2.5\n[[step]]\nmode = \"land\"\n",
+            "far.toml",
+        )
+        .unwrap();
+        assert_eq!(
+            far.setpoints([0.0, 0.0]),
+            [(0, [0.0, 0.0, 1.0], 0.0), (1, [0.0, 2.5, 1.0], 0.0)]
+        );
+        let e = far.check_view(&rig, [0.0, 0.0]).unwrap_err();
+        assert!(
+            e.starts_with("step 2 holds (0.00, 2.50, 1.00) m") && e.contains("would see 0 of"),
+            "{e}"
+        );
+        let hover = Mission::parse(
+            "[[step]]\nmode = \"take-off\"\nz = 1.0\n[[step]]\nmode = \"hover\"\nduration = 5.0\n",
+            "hover.toml",
+        )
+        .unwrap();
+        assert_eq!(hover.check_view(&rig, [0.0, 0.0]), Ok(()));
+    }
 
     const GOOD: &str = r#"
 [[step]]

@@ -118,6 +118,11 @@ impl Service for ControllerService {
     type Ports = ControllerPorts;
     type Summary = ControllerSummary;
 
+    /// The mission read, and checked against the rig's view (`dualcam up --dry-run` too).
+    fn check(a: &ControllerArgs) -> anyhow::Result<()> {
+        Self::mission(a).map(|_| ())
+    }
+
     fn spec(a: &ControllerArgs) -> ActorSpec {
         let mut spec = ActorSpec::new("controller", &format!("controller@{}", a.generation));
         spec.generation = a.generation;
@@ -131,7 +136,7 @@ impl Service for ControllerService {
                 a.generation
             );
         }
-        let mission = Mission::load(&a.mission).map_err(|e| anyhow::anyhow!("{e}"))?;
+        let mission = Self::mission(a)?;
         let p: QuadParams = a.rig.get().vehicle;
         let config = match &a.config {
             Some(f) => ControllerConfig::load(f).map_err(|e| anyhow::anyhow!("--config {e}"))?,
@@ -236,6 +241,16 @@ impl Service for ControllerService {
 }
 
 impl ControllerService {
+    /// The mission of `a`, refused when one of its set-points is out of the cameras' view
+    /// (the take-off is from x = y = 0, over the ground camera, as the sets start).
+    fn mission(a: &ControllerArgs) -> anyhow::Result<Mission> {
+        let mission = Mission::load(&a.mission).map_err(|e| anyhow::anyhow!("{e}"))?;
+        mission
+            .check_view(&a.rig.get().rig, [0.0, 0.0])
+            .map_err(|e| anyhow::anyhow!("--mission {}: {e}", a.mission.display()))?;
+        Ok(mission)
+    }
+
     /// One pose: the mission stepped with the time since the previous pose's capture, one
     /// command, then the flight's state. An invalid pose gets no command.
     fn step(

@@ -148,6 +148,10 @@ pub enum Event {
         after_ms: f64,
         requests: u32,
     },
+    /// The vehicle was flying and is down now (`cause`).
+    VehicleDown { cause: String },
+    /// The flight controller's firmware rebooted while the vehicle flew.
+    FirmwareRebooted { detail: String },
     /// A stage stopped answering its upstream: `behind_frames` frames came in with no output
     /// (see `stall`); its process is killed and its standby promoted.
     Stalled {
@@ -314,6 +318,8 @@ impl Event {
                 pid,
                 status,
             } => format!("standby of {service} (pid {pid}) exited ({status}); replacing it"),
+            Event::VehicleDown { cause } => format!("VEHICLE DOWN: {cause}"),
+            Event::FirmwareRebooted { detail } => format!("FIRMWARE REBOOTED: {detail}"),
             Event::Stalled {
                 service,
                 pid,

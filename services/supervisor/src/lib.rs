@@ -12,6 +12,7 @@
 //! - [`stall`]: a stage alive but stuck, found from the loop's messages within frames.
 //! - [`metrics`]: tracking error, latency histograms, loop rates, the status line.
 //! - [`shutdown`]: the way down and the summary.
+//! - [`vehicle`]: whether the vehicle is down, and why; a firmware rebooted in flight.
 //! - [`events`]: `events.log`, JSON lines of a typed event enum.
 //! - [`notify`]: systemd readiness and watchdog.
 //! - [`stale`]: removing what a run whose supervisor died left behind.
@@ -35,3 +36,4 @@ pub mod stale;
 pub mod stall;
 pub mod standbys;
 pub mod swap;
+pub mod vehicle;

@@ -27,8 +27,9 @@ use std::rc::Rc;
 use std::time::{Duration, Instant};
 
 use dualcam_ipc::{
-    Actuation, BlobList, CameraId, ControlCommand, ControllerState, Frame, Heartbeat, HostRequest,
-    HostStatus, PlantState, PoseEstimate, Promote, TransmitterControl, TransmitterStatus, names,
+    Actuation, BlobList, CameraId, ControlCommand, ControllerState, FcStatus, Frame, Heartbeat,
+    HostRequest, HostStatus, PlantState, PoseEstimate, Promote, TransmitterControl,
+    TransmitterStatus, names,
 };
 use dualcam_runtime::child::ChildGuard;
 use dualcam_runtime::latency::Percentiles;
@@ -110,6 +111,10 @@ pub struct Summary {
     pub cpu_dma_latency: Option<crate::qos::QosReport>,
     /// Every swap's outcome, in order.
     pub swaps: Vec<SwapOutcome>,
+    /// Why the vehicle went down while the set ran (its last fall), if it did.
+    pub vehicle_down: Option<String>,
+    /// The flight controller's firmware rebooted in flight this many times.
+    pub firmware_reboots: u32,
     /// From the supervisor's start until every service was up, ms.
     pub set_ready_ms: Option<f64>,
 }
@@ -250,6 +255,8 @@ pub(crate) struct Ports {
     pub promote: EventPublisher<Promote>,
     /// The controllers' states (a probation's set-point).
     pub controller_state: EventSubscriber<ControllerState>,
+    /// The flight controller's firmware, as read back (a set with one).
+    pub fc_status: EventSubscriber<FcStatus>,
     /// What the stall detector watches besides poses and commands (only when a stage has a
     /// standby): each camera's frames and blob lists.
     pub frames: Vec<(CameraId, EventSubscriber<Frame>)>,
@@ -298,6 +305,8 @@ pub(crate) struct Supervisor<'a> {
     pub stall: crate::stall::StallDetector,
     /// The swap on probation, if any.
     pub probation: Option<crate::probation::Probation>,
+    /// What happened to the vehicle.
+    pub vehicle: crate::vehicle::VehicleWatch,
     /// Each service as it runs now (a swap changes a controller's arguments and binary).
     pub services: Vec<Service>,
     pub swapping: Option<Swapping>,
@@ -528,6 +537,7 @@ impl<'a> Supervisor<'a> {
             promote: open_publisher(&node, d, names::SUPERVISOR_PROMOTE, Qos::MULTI)?,
             frames: Vec::new(),
             blobs: Vec::new(),
+            fc_status: open_subscriber(&node, d, names::FC_STATUS, Qos::LATEST, None)?,
             controller_state: open_subscriber(
                 &node,
                 d,
@@ -600,6 +610,7 @@ impl<'a> Supervisor<'a> {
             promotions_sent: 0,
             stall,
             probation: None,
+            vehicle: Default::default(),
             services: m.services.clone(),
             swapping: None,
             retiring: Vec::new(),
@@ -730,18 +741,49 @@ impl<'a> Supervisor<'a> {
         } else {
             self.ports.commands.drain(note);
         }
+        let mut happened = Vec::new();
         if let Some(st) = self.ports.tx_status.latest() {
             self.tx_last = Some(st);
+            happened.extend(self.vehicle.on_transmitter(&st));
         }
+        let vehicle = &mut self.vehicle;
+        self.ports
+            .fc_status
+            .drain(|st| happened.extend(vehicle.on_fc(st)));
         self.advance_failover(now);
         self.note_standby_lag();
         let metrics = &mut self.metrics;
-        self.ports.truth.drain(|s| metrics.on_truth(s));
+        let vehicle = &mut self.vehicle;
+        self.ports.truth.drain(|s| {
+            metrics.on_truth(s);
+            happened.extend(vehicle.on_truth(s));
+        });
+        for h in happened {
+            self.events.log(&match h {
+                crate::vehicle::Happened::Down { cause } => Event::VehicleDown { cause },
+                crate::vehicle::Happened::FirmwareRebooted { detail } => {
+                    Event::FirmwareRebooted { detail }
+                }
+            });
+        }
         let stall = &mut self.stall;
         let probation = &mut self.probation;
-        if let Some(pr) = probation.as_mut() {
-            self.ports.controller_state.drain(|st| pr.on_state(st));
-        }
+        let flying: Vec<u32> = self
+            .policy
+            .slots
+            .iter()
+            .filter(|s| s.plan.controller)
+            .filter_map(|s| s.beat.map(|b| b.generation))
+            .collect();
+        let vehicle = &mut self.vehicle;
+        self.ports.controller_state.drain(|st| {
+            if let Some(pr) = probation.as_mut() {
+                pr.on_state(st);
+            }
+            if flying.contains(&st.generation) {
+                vehicle.on_controller(st.mode);
+            }
+        });
         self.ports.poses.drain(|p| {
             metrics.on_pose(p);
             stall.on_pose(p.trace.seq, p.valid == 1);

@@ -193,6 +193,8 @@ impl Supervisor<'_> {
         summary.tracking_error_cm_mean = mean;
         summary.tracking_error_cm_max = max;
         summary.latency_us = self.metrics.latency.summary();
+        summary.vehicle_down = self.vehicle.down.clone();
+        summary.firmware_reboots = self.vehicle.reboots;
         if let Err(e) = self.metrics.latency.finish(dualcam_runtime::now_ns()) {
             self.events.log(&Event::Warning {
                 message: format!("latency.hlog not finished: {e}"),
