@@ -158,6 +158,9 @@ struct Kill {
     worst_cm: f64,
 }
 
+/// Each service's kills, in order.
+type Kills = Vec<(String, Vec<Kill>)>;
+
 /// One set's quiet hover.
 struct Quiet {
     e2e_p50_us: f64,
@@ -305,7 +308,7 @@ fn fly(
     a: &BenchFailoverArgs,
     kills: u32,
     standby: bool,
-) -> anyhow::Result<(Quiet, Vec<(String, Vec<Kill>)>)> {
+) -> anyhow::Result<(Quiet, Kills)> {
     let what = if standby {
         "the set with standbys"
     } else {

@@ -111,31 +111,29 @@ impl Supervisor<'_> {
     /// One step; false once it has ended.
     pub(crate) fn step_failover(&mut self, f: &mut Failover, now: Instant) -> bool {
         let newest = self.newest_cmd.values().copied().max().unwrap_or(0);
-        loop {
-            match f.poll(now, self.tx_last.as_ref(), newest) {
-                Step::Wait => return true,
-                Step::Send(c) => {
-                    if let Err(e) = self.ports.tx_control.send_copy(c) {
-                        self.events.log(&Event::Warning {
-                            message: format!("failover: cannot reach the transmitter: {e}"),
-                        });
-                    }
-                    return true;
-                }
-                Step::Done(after) => {
-                    self.events.log(&Event::Failover {
-                        service: self.services[f.service].spec.name.clone(),
-                        generation: f.generation,
-                        from_seq: f.from_seq,
-                        after_ms: after.as_secs_f64() * 1e3,
-                        requests: f.requests,
+        match f.poll(now, self.tx_last.as_ref(), newest) {
+            Step::Wait => true,
+            Step::Send(c) => {
+                if let Err(e) = self.ports.tx_control.send_copy(c) {
+                    self.events.log(&Event::Warning {
+                        message: format!("failover: cannot reach the transmitter: {e}"),
                     });
-                    return false;
                 }
-                Step::GiveUp(why) => {
-                    self.events.log(&Event::Warning { message: why });
-                    return false;
-                }
+                true
+            }
+            Step::Done(after) => {
+                self.events.log(&Event::Failover {
+                    service: self.services[f.service].spec.name.clone(),
+                    generation: f.generation,
+                    from_seq: f.from_seq,
+                    after_ms: after.as_secs_f64() * 1e3,
+                    requests: f.requests,
+                });
+                false
+            }
+            Step::GiveUp(why) => {
+                self.events.log(&Event::Warning { message: why });
+                false
             }
         }
     }
