@@ -185,3 +185,52 @@ fn a_killed_service_s_standby_takes_over_within_a_frame_and_the_vehicle_never_no
     );
     assert!(seen.worst < 0.05, "the vehicle strayed {:.3} m", seen.worst);
 }
+
+/// The short fault campaign of the test command: `dualcam chaos` on the hover set with
+/// standbys, a kill, a stop and a CPU hog; every fault passes and nothing of the set is left.
+#[test]
+fn a_short_chaos_campaign_passes_and_leaves_nothing_behind() {
+    let _heavy = crate::util::heavy();
+    let out = tempfile::tempdir().unwrap();
+    let manifest = out.path().join("standby-set.toml");
+    let text = std::fs::read_to_string(crate::util::repo().join("deploy/sim.toml")).unwrap();
+    std::fs::write(&manifest, with_standbys(&text, &KEPT)).unwrap();
+    let (ok, stdout, stderr) = crate::util::dualcam_in(&[
+        "chaos",
+        manifest.to_str().unwrap(),
+        "--faults",
+        "kill:controller,stop:estimator,hog,kill:tracker-onboard",
+        "--seed",
+        "1",
+        "--out",
+        out.path().to_str().unwrap(),
+    ]);
+    assert!(ok, "{stdout}\n{stderr}");
+    let report: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(out.path().join("report.json")).unwrap())
+            .unwrap();
+    assert_eq!(report["pass"], true, "{report}");
+    let faults = report["faults"].as_array().unwrap();
+    assert_eq!(faults.len(), 4, "{report}");
+    for f in faults {
+        assert_eq!(f["pass"], true, "{f}");
+        let expected = if f["fault"] == "hog" {
+            "flies"
+        } else {
+            "standby"
+        };
+        assert_eq!(f["expected"], expected, "{f}");
+    }
+    assert_eq!(report["left_behind"], serde_json::json!([]), "{report}");
+    assert!(stdout.contains("| kill:controller | Standby |"), "{stdout}");
+    // a fault of a service that is never restarted is refused before anything flies
+    let (ok, _, stderr) = crate::util::dualcam_in(&[
+        "chaos",
+        manifest.to_str().unwrap(),
+        "--faults",
+        "kill:plant",
+        "--out",
+        out.path().to_str().unwrap(),
+    ]);
+    assert!(!ok && stderr.contains("never restarted"), "{stderr}");
+}

@@ -19,6 +19,7 @@ mod bench_tracker;
 mod bench_view;
 mod calibrate;
 mod cameras;
+mod chaos;
 mod colortable;
 mod control;
 #[cfg(test)]
@@ -102,6 +103,9 @@ enum Cmd {
     Tx(tx::TxArgs),
     /// Point the pan/tilt head by hand (goto, drive, stop) or show where it is.
     Head(head::HeadArgs),
+    /// A fault campaign while the set flies (kills, stops, a CPU hog), each fault judged
+    /// against its expected outcome; a report in markdown and JSON, exit 1 on a failure.
+    Chaos(chaos::ChaosArgs),
     /// Benchmarks that print ratios against a baseline measured in the same run.
     #[command(subcommand)]
     Bench(BenchCmd),
@@ -186,6 +190,7 @@ fn main() -> ExitCode {
         Cmd::Inspect(a) => inspect::run(a),
         Cmd::Replay(a) => replay::run(a),
         Cmd::Up(a) => up::run(a),
+        Cmd::Chaos(a) => chaos::run(a),
         Cmd::Latency(a) => latency::run(a),
         Cmd::Status(a) => control::status(a),
         Cmd::Top(a) => top::run(a),

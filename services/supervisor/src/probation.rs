@@ -106,11 +106,47 @@ impl Supervisor<'_> {
         });
     }
 
+    /// Another fault of the set, during the probation, that makes the envelope no judge of
+    /// the new generation: a service of the set not up, or the transmitter not forwarding.
+    fn other_fault(&self, service: usize) -> Option<String> {
+        if let Some((_, s)) = self
+            .policy
+            .slots
+            .iter()
+            .enumerate()
+            .find(|(i, s)| *i != service && s.state != crate::policy::State::Up)
+        {
+            return Some(format!("{} is {:?}", s.plan.name, s.state));
+        }
+        match self
+            .tx_last
+            .and_then(|st| dualcam_ipc::TransmitterPhase::from_u8(st.phase))
+        {
+            Some(dualcam_ipc::TransmitterPhase::Forwarding) | None => None,
+            Some(p) => Some(format!("the transmitter is in {p:?}")),
+        }
+    }
+
     /// The probation's pass: a verdict rolls back, the end of the time keeps the swap.
     pub(crate) fn advance_probation(&mut self, now: Instant) {
         let Some(p) = self.probation.as_ref() else {
             return;
         };
+        if let Some(why) = self.other_fault(p.service) {
+            // another fault is no fault of the new generation: judged no further, kept
+            let p = self.probation.take().expect("a probation");
+            self.events.log(&Event::Swap {
+                service: self.services[p.service].spec.name.clone(),
+                phase: SwapPhase::Done,
+                message: format!(
+                    "generation {}'s probation ended early ({why}): another fault is no fault of it; it keeps flying and generation {} stops",
+                    p.new_generation, p.old_generation
+                ),
+            });
+            let grace = Duration::from_millis(self.m.deployment.shutdown_timeout_ms);
+            self.retire(p.old, grace);
+            return;
+        }
         if let Some(why) = p.verdict.clone() {
             self.roll_back(&why, now);
         } else if now >= p.until {
