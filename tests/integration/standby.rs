@@ -187,7 +187,9 @@ fn a_killed_service_s_standby_takes_over_within_a_frame_and_the_vehicle_never_no
 }
 
 /// The short fault campaign of the test command: `dualcam chaos` on the hover set with
-/// standbys, a kill, a stop and a CPU hog; every fault passes and nothing of the set is left.
+/// standbys, kills and a stop; every fault passes and nothing of the set is left. (The `hog`
+/// fault busies every core for 3 s: it starved the tests running beside this one, so it is
+/// run by hand, `dualcam chaos --faults hog`, and its verdict rule by the unit tests.)
 #[test]
 fn a_short_chaos_campaign_passes_and_leaves_nothing_behind() {
     let _heavy = crate::util::heavy();
@@ -199,7 +201,7 @@ fn a_short_chaos_campaign_passes_and_leaves_nothing_behind() {
         "chaos",
         manifest.to_str().unwrap(),
         "--faults",
-        "kill:controller,stop:estimator,hog,kill:tracker-onboard",
+        "kill:controller,stop:estimator,kill:tracker-onboard",
         "--seed",
         "1",
         "--out",
