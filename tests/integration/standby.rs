@@ -213,15 +213,10 @@ fn a_short_chaos_campaign_passes_and_leaves_nothing_behind() {
             .unwrap();
     assert_eq!(report["pass"], true, "{report}");
     let faults = report["faults"].as_array().unwrap();
-    assert_eq!(faults.len(), 4, "{report}");
+    assert_eq!(faults.len(), 3, "{report}");
     for f in faults {
         assert_eq!(f["pass"], true, "{f}");
-        let expected = if f["fault"] == "hog" {
-            "flies"
-        } else {
-            "standby"
-        };
-        assert_eq!(f["expected"], expected, "{f}");
+        assert_eq!(f["expected"], "standby", "{f}");
     }
     assert_eq!(report["left_behind"], serde_json::json!([]), "{report}");
     assert!(stdout.contains("| kill:controller | Standby |"), "{stdout}");
