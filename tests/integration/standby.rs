@@ -44,6 +44,31 @@ fn count(dir: &std::path::Path, service: &str, kind: &str) -> usize {
         .count()
 }
 
+/// Sends `signal` to `name`'s process; waits for its standby's promotion (returns the pid hit
+/// and the time to the promotion seen in `events.log`), then for a new standby ready, then a
+/// second more before the next fault.
+fn fault(dir: &std::path::Path, name: &str, signal: i32) -> (u32, Duration) {
+    let pid = pid_of(dir, name).unwrap();
+    let (promoted, ready) = (
+        count(dir, name, "promoted"),
+        count(dir, name, "standby_ready"),
+    );
+    let at = Instant::now();
+    // SAFETY: kill(2) on a process of the set.
+    assert_eq!(unsafe { libc::kill(pid as i32, signal) }, 0, "{name}");
+    wait_until(Duration::from_secs(5), &format!("{name} promoted"), || {
+        count(dir, name, "promoted") > promoted
+    });
+    let took = at.elapsed();
+    wait_until(
+        Duration::from_secs(20),
+        &format!("{name}'s new standby"),
+        || count(dir, name, "standby_ready") > ready,
+    );
+    std::thread::sleep(Duration::from_millis(1000));
+    (pid, took)
+}
+
 #[test]
 fn a_killed_service_s_standby_takes_over_within_a_frame_and_the_vehicle_never_notices() {
     let _heavy = crate::util::heavy();
@@ -64,49 +89,13 @@ fn a_killed_service_s_standby_takes_over_within_a_frame_and_the_vehicle_never_no
     std::thread::sleep(Duration::from_millis(500));
     let (mut kills, mut stalls) = (Vec::new(), Vec::new());
     for name in KEPT {
-        let pid = pid_of(&dir, name).unwrap();
-        let (promoted, ready) = (
-            count(&dir, name, "promoted"),
-            count(&dir, name, "standby_ready"),
-        );
-        let at = Instant::now();
-        // SAFETY: kill(2) on a process of the set.
-        assert_eq!(
-            unsafe { libc::kill(pid as i32, libc::SIGKILL) },
-            0,
-            "{name}"
-        );
-        wait_until(Duration::from_secs(5), &format!("{name} promoted"), || {
-            count(&dir, name, "promoted") > promoted
-        });
-        kills.push((name, at.elapsed()));
-        // a new standby, before the next fault
-        wait_until(
-            Duration::from_secs(20),
-            &format!("{name}'s new standby"),
-            || count(&dir, name, "standby_ready") > ready,
-        );
-        std::thread::sleep(Duration::from_millis(1000));
+        kills.push((name, fault(&dir, name, libc::SIGKILL).1));
     }
     // frozen (SIGSTOP): alive, beating no more, making nothing; found by the stall detector
     // from the loop's messages, long before the heartbeat deadline
     for name in KEPT {
-        let pid = pid_of(&dir, name).unwrap();
-        let (promoted, ready) = (
-            count(&dir, name, "promoted"),
-            count(&dir, name, "standby_ready"),
-        );
-        let at = Instant::now();
-        // SAFETY: kill(2) on a process of the set.
-        assert_eq!(
-            unsafe { libc::kill(pid as i32, libc::SIGSTOP) },
-            0,
-            "{name}"
-        );
-        wait_until(Duration::from_secs(5), &format!("{name} promoted"), || {
-            count(&dir, name, "promoted") > promoted
-        });
-        stalls.push((name, at.elapsed()));
+        let (pid, took) = fault(&dir, name, libc::SIGSTOP);
+        stalls.push((name, took));
         let found = events_of(&dir).into_iter().find_map(|e| match e {
             Event::Stalled {
                 service,
@@ -120,12 +109,6 @@ fn a_killed_service_s_standby_takes_over_within_a_frame_and_the_vehicle_never_no
             "{name}: no stall found ({found:?}) in {:?}",
             events_of(&dir)
         );
-        wait_until(
-            Duration::from_secs(20),
-            &format!("{name}'s new standby"),
-            || count(&dir, name, "standby_ready") > ready,
-        );
-        std::thread::sleep(Duration::from_millis(1000));
     }
     let seen = collector.finish();
     let (status, _) = up.stop(Duration::from_secs(20)).unwrap();

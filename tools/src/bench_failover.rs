@@ -25,7 +25,7 @@ use dualcam_runtime::{Qos, now_ns, open_subscriber};
 use dualcam_supervisor::events::Event;
 use iceoryx2::prelude::*;
 
-use crate::bench_set::{Truth, events_of, ipc_of_run, newest_pid, start_up};
+use crate::bench_set::{Truth, events_of, ipc_of_run, newest_pid, start_up, wait_standby};
 
 /// Arguments of `dualcam bench failover`.
 #[derive(Debug, clap::Args)]
@@ -194,13 +194,6 @@ fn standby_pids(dir: &Path) -> Vec<(String, u32)> {
     pids.into_iter().collect()
 }
 
-fn ready_count(dir: &Path, service: &str) -> usize {
-    events_of(dir)
-        .iter()
-        .filter(|(_, e)| matches!(e, Event::StandbyReady { service: s, .. } if s == service))
-        .count()
-}
-
 fn quiet(dir: &Path, truth: &Truth, flown: &mut Flown, secs: u64) -> Quiet {
     let pids = standby_pids(dir);
     let cpu0: Vec<f64> = pids
@@ -249,15 +242,8 @@ fn kill_once(
 ) -> anyhow::Result<Kill> {
     truth.settle(Duration::from_secs(60))?;
     if standby {
-        let n = ready_count(dir, service);
-        let t = Instant::now();
-        // the standby of the previous kill's promotion is ready again
-        while standby_pids(dir).iter().all(|(s, _)| s != service) || n == 0 {
-            if t.elapsed() > Duration::from_secs(30) {
-                bail!("{service} has no ready standby after 30 s");
-            }
-            std::thread::sleep(Duration::from_millis(20));
-        }
+        // the standby started after the previous kill's promotion is ready
+        wait_standby(dir, service)?;
     }
     flown.drain();
     let last_flown = flown.seen.last().map(|f| f.0);
@@ -319,12 +305,8 @@ fn fly(
     let mut flown = Flown::of_run(&dir)?;
     truth.settle(Duration::from_secs(60))?;
     if standby {
-        let t = Instant::now();
-        while a.services.iter().any(|s| ready_count(&dir, s) == 0) {
-            if t.elapsed() > Duration::from_secs(30) {
-                bail!("not every standby was ready within 30 s");
-            }
-            std::thread::sleep(Duration::from_millis(20));
+        for s in &a.services {
+            wait_standby(&dir, s)?;
         }
     }
     let q = quiet(&dir, &truth, &mut flown, a.quiet_s);
@@ -355,7 +337,8 @@ fn fly(
 
 /// Runs `dualcam bench failover`.
 pub fn run(a: BenchFailoverArgs) -> anyhow::Result<()> {
-    let (plain, text) = crate::bench_set::hover_manifest(&a.manifest, &a.runs)?;
+    let set = crate::bench_set::hover_manifest(&a.manifest, &a.runs)?;
+    let (plain, text) = (set.path, set.text);
     std::fs::write(&plain, with_lines(&text, &a.services, BUDGET)?)?;
     let kept = a.runs.join("hover-set-standby.toml");
     let standby = format!("{BUDGET}standby = 1\n");

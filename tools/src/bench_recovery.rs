@@ -16,7 +16,7 @@ use std::time::{Duration, Instant};
 use anyhow::{Context, bail};
 use dualcam_runtime::now_ns;
 use dualcam_supervisor::events::Event;
-use dualcam_supervisor::manifest::{self, Restart};
+use dualcam_supervisor::manifest::Restart;
 
 use crate::bench_set::{Truth, events_of, newest_pid};
 
@@ -41,9 +41,8 @@ struct Fault {
 
 /// Runs `dualcam bench recovery`.
 pub fn run(a: BenchRecoveryArgs) -> anyhow::Result<()> {
-    let (hover, _) = crate::bench_set::hover_manifest(&a.manifest, &a.runs)?;
-    let bin = manifest::binary_dir().context("locating the dualcam executable")?;
-    let m = manifest::load(&a.manifest, &bin).map_err(anyhow::Error::msg)?;
+    let set = crate::bench_set::hover_manifest(&a.manifest, &a.runs)?;
+    let (hover, m) = (set.path, set.manifest);
     let start_up = |what: &str| crate::bench_set::start_up(&hover, &a.runs, what);
     let (mut up, dir) = start_up("the first start")?;
     let truth = Truth::of_run(&dir)?;

@@ -12,9 +12,18 @@ use dualcam_runtime::{IpcArgs, Qos, open_subscriber};
 use dualcam_supervisor::events::{self, Event};
 use iceoryx2::prelude::*;
 
+/// A manifest flown with the hover mission.
+pub struct HoverSet {
+    /// `hover-set.toml` as written, and its text.
+    pub path: PathBuf,
+    pub text: String,
+    /// The manifest, checked (read once).
+    pub manifest: dualcam_supervisor::manifest::Manifest,
+}
+
 /// Checks `manifest` and writes it into `runs` as `hover-set.toml`, its controller flying
-/// the hover mission; returns the written path and its text.
-pub fn hover_manifest(manifest: &Path, runs: &Path) -> anyhow::Result<(PathBuf, String)> {
+/// the hover mission.
+pub fn hover_manifest(manifest: &Path, runs: &Path) -> anyhow::Result<HoverSet> {
     let bin =
         dualcam_supervisor::manifest::binary_dir().context("locating the dualcam executable")?;
     let m = dualcam_supervisor::manifest::load(manifest, &bin).map_err(anyhow::Error::msg)?;
@@ -22,9 +31,13 @@ pub fn hover_manifest(manifest: &Path, runs: &Path) -> anyhow::Result<(PathBuf, 
     let text = m
         .text
         .replace("deploy/missions/sim.toml", "deploy/missions/hover.toml");
-    let hover = runs.join("hover-set.toml");
-    std::fs::write(&hover, &text)?;
-    Ok((hover, text))
+    let path = runs.join("hover-set.toml");
+    std::fs::write(&path, &text)?;
+    Ok(HoverSet {
+        path,
+        text,
+        manifest: m,
+    })
 }
 
 /// The events of the run in `dir`, each with its CLOCK_MONOTONIC time (s).
@@ -82,6 +95,32 @@ pub fn start_up(manifest: &Path, runs: &Path, what: &str) -> anyhow::Result<(Chi
         std::thread::sleep(Duration::from_millis(5));
     };
     Ok((up, dir))
+}
+
+/// Waits until `service`'s standby is ready (after a promotion a new one is started).
+pub fn wait_standby(dir: &Path, service: &str) -> anyhow::Result<()> {
+    let t = Instant::now();
+    loop {
+        let mut ready = false;
+        for (_, e) in events_of(dir) {
+            match e {
+                Event::StandbyReady { service: s, .. } if s == service => ready = true,
+                Event::Promoted { service: s, .. } | Event::StandbyExit { service: s, .. }
+                    if s == service =>
+                {
+                    ready = false
+                }
+                _ => {}
+            }
+        }
+        if ready {
+            return Ok(());
+        }
+        if t.elapsed() > Duration::from_secs(30) {
+            bail!("{service}'s standby was not ready within 30 s");
+        }
+        std::thread::sleep(Duration::from_millis(20));
+    }
 }
 
 /// The run's truth stream and the hover error of its newest state.

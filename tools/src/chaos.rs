@@ -29,7 +29,7 @@ use dualcam_supervisor::events::Event;
 use iceoryx2::prelude::*;
 use serde::Serialize;
 
-use crate::bench_set::{Truth, events_of, ipc_of_run, newest_pid, start_up};
+use crate::bench_set::{Truth, events_of, ipc_of_run, newest_pid, start_up, wait_standby};
 
 /// Arguments of `dualcam chaos`.
 #[derive(Debug, clap::Args)]
@@ -240,9 +240,8 @@ fn recovery(dir: &Path, service: &str, old_pid: u32, t0: f64) -> Option<(f64, St
 
 /// Runs `dualcam chaos`.
 pub fn run(a: ChaosArgs) -> anyhow::Result<()> {
-    let (hover, _) = crate::bench_set::hover_manifest(&a.manifest, &a.out)?;
-    let bin = dualcam_supervisor::manifest::binary_dir().context("locating the executable")?;
-    let m = dualcam_supervisor::manifest::load(&hover, &bin).map_err(anyhow::Error::msg)?;
+    let set = crate::bench_set::hover_manifest(&a.manifest, &a.out)?;
+    let (hover, m) = (set.path, set.manifest);
     let faults: Vec<Fault> = if a.faults.is_empty() {
         let mut f = Vec::new();
         for s in &m.services {
@@ -417,32 +416,6 @@ fn leftovers(ipc: &dualcam_runtime::IpcArgs) -> Vec<String> {
         left.push(ipc.iox_root.display().to_string());
     }
     left
-}
-
-/// Waits until `service`'s standby is ready (after a promotion a new one is started).
-fn wait_standby(dir: &Path, service: &str) -> anyhow::Result<()> {
-    let t = Instant::now();
-    loop {
-        let mut ready = false;
-        for (_, e) in events_of(dir) {
-            match e {
-                Event::StandbyReady { service: s, .. } if s == service => ready = true,
-                Event::Promoted { service: s, .. } | Event::StandbyExit { service: s, .. }
-                    if s == service =>
-                {
-                    ready = false
-                }
-                _ => {}
-            }
-        }
-        if ready {
-            return Ok(());
-        }
-        if t.elapsed() > Duration::from_secs(30) {
-            bail!("{service}'s standby was not ready within 30 s");
-        }
-        std::thread::sleep(Duration::from_millis(20));
-    }
 }
 
 fn report(a: &ChaosArgs, dir: &Path, outcomes: &[Outcome], left: &[String]) -> anyhow::Result<()> {

@@ -335,6 +335,15 @@ impl Policy {
         self.set_ready_ms
     }
 
+    /// The generation each controller's process flies (from its heartbeat), as they are.
+    pub fn flying_generations(&self) -> Vec<u32> {
+        self.slots
+            .iter()
+            .filter(|s| s.plan.controller)
+            .filter_map(|s| s.beat.map(|b| b.generation))
+            .collect()
+    }
+
     /// The index of the service named `name`.
     pub fn find(&self, name: &str) -> Option<usize> {
         self.slots.iter().position(|s| s.plan.name == name)

@@ -719,13 +719,7 @@ impl<'a> Supervisor<'a> {
         self.take_beats(now);
         let newest = &mut self.newest_cmd;
         let stall = &mut self.stall;
-        let active: Vec<u32> = self
-            .policy
-            .slots
-            .iter()
-            .filter(|s| s.plan.controller)
-            .filter_map(|s| s.beat.map(|b| b.generation))
-            .collect();
+        let active = self.policy.flying_generations();
         let mut note = |c: &ControlCommand| {
             let n = newest.entry(c.generation).or_insert(0);
             *n = (*n).max(c.trace.seq);
@@ -768,19 +762,12 @@ impl<'a> Supervisor<'a> {
         }
         let stall = &mut self.stall;
         let probation = &mut self.probation;
-        let flying: Vec<u32> = self
-            .policy
-            .slots
-            .iter()
-            .filter(|s| s.plan.controller)
-            .filter_map(|s| s.beat.map(|b| b.generation))
-            .collect();
         let vehicle = &mut self.vehicle;
         self.ports.controller_state.drain(|st| {
             if let Some(pr) = probation.as_mut() {
                 pr.on_state(st);
             }
-            if flying.contains(&st.generation) {
+            if active.contains(&st.generation) {
                 vehicle.on_controller(st.mode);
             }
         });
