@@ -170,9 +170,12 @@ fn a_killed_service_s_standby_takes_over_within_a_frame_and_the_vehicle_never_no
 }
 
 /// The short fault campaign of the test command: `dualcam chaos` on the hover set with
-/// standbys, kills and a stop; every fault passes and nothing of the set is left. (The `hog`
-/// fault busies every core for 3 s: it starved the tests running beside this one, so it is
-/// run by hand, `dualcam chaos --faults hog`, and its verdict rule by the unit tests.)
+/// standbys: kills and a stop (standbys take over), a throttled tracker, poses dropped and
+/// duplicated through the runtime's shim (at most a failsafe hold), and the supervisor
+/// killed (the transmitter flies its failsafe, the set ends); every fault passes and nothing
+/// of the set is left. (The `hog` fault busies every core for 3 s: it starved the tests
+/// running beside this one, so it is run by hand, `dualcam chaos --faults hog`, and its
+/// verdict rule by the unit tests.)
 #[test]
 fn a_short_chaos_campaign_passes_and_leaves_nothing_behind() {
     let _heavy = crate::util::heavy();
@@ -184,7 +187,7 @@ fn a_short_chaos_campaign_passes_and_leaves_nothing_behind() {
         "chaos",
         manifest.to_str().unwrap(),
         "--faults",
-        "kill:controller,stop:estimator,kill:tracker-onboard",
+        "kill:supervisor,kill:controller,stop:estimator,kill:tracker-onboard,slow:tracker-ground,drop:pose:0.3,dup:pose:0.5",
         "--seed",
         "1",
         "--out",
@@ -196,11 +199,31 @@ fn a_short_chaos_campaign_passes_and_leaves_nothing_behind() {
             .unwrap();
     assert_eq!(report["pass"], true, "{report}");
     let faults = report["faults"].as_array().unwrap();
-    assert_eq!(faults.len(), 3, "{report}");
+    assert_eq!(faults.len(), 7, "{report}");
     for f in faults {
         assert_eq!(f["pass"], true, "{f}");
-        assert_eq!(f["expected"], "standby", "{f}");
+        let name = f["fault"].as_str().unwrap();
+        let expected = match name.split(':').next().unwrap() {
+            "kill" if name == "kill:supervisor" => "failsafe",
+            "kill" | "stop" => "standby",
+            _ => "holds",
+        };
+        assert_eq!(f["expected"], expected, "{f}");
     }
+    // the supervisor's kill comes last whatever the order asked, and its failsafe descends
+    let last = &faults[6];
+    assert_eq!(last["fault"], "kill:supervisor", "{report}");
+    assert!(
+        last["failsafe"]
+            .as_str()
+            .unwrap_or("")
+            .contains("FailsafeDescend"),
+        "{last}"
+    );
+    assert!(
+        !out.path().join("faults.rules").exists(),
+        "the shim's rules file is the campaign's and goes with it"
+    );
     assert_eq!(report["left_behind"], serde_json::json!([]), "{report}");
     assert!(stdout.contains("| kill:controller | Standby |"), "{stdout}");
     // a fault of a service that is never restarted is refused before anything flies

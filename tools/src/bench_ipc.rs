@@ -12,6 +12,9 @@
 //! - `service`: the same through the one service shape every dualcam service runs on
 //!   (`dualcam_runtime::service::run`: declared ports, named inputs, handlers returning
 //!   `Result`).
+//! - `harness-shim`: `harness` with `dualcam chaos`'s fault shim on (a live rule for another
+//!   topic): what the shim costs when it is on. Off (every other path, and every set but a
+//!   chaos campaign's) it is one branch on an empty `Option`, inside `harness`.
 //!
 //! The sender stamps CLOCK_MONOTONIC just before `send`, the receiver just after `receive`;
 //! a hop is their difference. The sender waits for an acknowledgement (a raw event) before
@@ -106,14 +109,16 @@ enum Path {
     RawWaitSet,
     Harness,
     Service,
+    HarnessShim,
 }
 
 impl Path {
-    const ALL: [Path; 4] = [
+    const ALL: [Path; 5] = [
         Path::RawListener,
         Path::RawWaitSet,
         Path::Harness,
         Path::Service,
+        Path::HarnessShim,
     ];
     fn label(self) -> &'static str {
         match self {
@@ -121,6 +126,7 @@ impl Path {
             Path::RawWaitSet => "raw-waitset",
             Path::Harness => "harness",
             Path::Service => "service",
+            Path::HarnessShim => "harness-shim",
         }
     }
 }
@@ -134,6 +140,7 @@ pub fn run(a: BenchIpcArgs) -> anyhow::Result<()> {
     let ipc = crate::util::isolated_ipc("bench-ipc");
     let result = run_all(&a, &ipc);
     cleanup::remove_deployment_files(&ipc);
+    let _ = std::fs::remove_file(shim_rules());
     result
 }
 
@@ -146,9 +153,23 @@ fn run_all(a: &BenchIpcArgs, ipc: &IpcArgs) -> anyhow::Result<()> {
         a.core
             .map_or("unpinned".to_string(), |c| format!("{c} (both ends)"))
     );
+    dualcam_runtime::fault::write(
+        &shim_rules(),
+        &[dualcam_runtime::fault::Rule {
+            topic: "bench/elsewhere".into(),
+            action: dualcam_runtime::fault::Action::Drop(1.0),
+            until_ns: u64::MAX,
+        }],
+    )
+    .context("writing the harness-shim path's rules file")?;
     bench_payload::<Frame>(a, ipc)?;
     bench_payload::<Small>(a, ipc)?;
     Ok(())
+}
+
+/// The `harness-shim` path's rules file: one live rule, for a topic no path uses.
+fn shim_rules() -> std::path::PathBuf {
+    std::env::temp_dir().join(format!("dualcam-bench-faults-{}", std::process::id()))
 }
 
 fn bench_payload<T: Stamped>(a: &BenchIpcArgs, ipc: &IpcArgs) -> anyhow::Result<()> {
@@ -192,6 +213,10 @@ fn bench_payload<T: Stamped>(a: &BenchIpcArgs, ipc: &IpcArgs) -> anyhow::Result<
     println!(
         "  service / raw-waitset p50 = {shape:.3}   service / harness p50 = {:.3}   (the service shape over the bare harness)",
         p50(3) / p50(2)
+    );
+    println!(
+        "  harness-shim / harness p50 = {:.3}   (the fault shim on, no rule for the topic; off it is inside harness)",
+        p50(4) / p50(2)
     );
     Ok(())
 }
@@ -334,13 +359,18 @@ fn send<T: Stamped>(
     };
     let gap = Duration::from_micros(gap_us);
     match path {
-        Path::Harness | Path::Service => {
+        Path::Harness | Path::Service | Path::HarnessShim => {
             let actor = Actor::new(
                 ActorSpec::new("bench", "bench-sender"),
                 ipc,
                 &RtArgs::default(),
             )?;
-            let publisher = actor.publisher::<T>(topic, Qos::STREAM)?;
+            let mut publisher = actor.publisher::<T>(topic, Qos::STREAM)?;
+            if path == Path::HarnessShim {
+                publisher = publisher.with_faults(Some(Arc::new(
+                    dualcam_runtime::fault::Shim::new(shim_rules()),
+                )));
+            }
             ready.wait();
             for seq in 0..n {
                 // SAFETY: stamp_into writes what the receiver reads (see module docs).
@@ -534,7 +564,7 @@ fn receive<T: Stamped>(
                 }
             }
         }
-        Path::Harness => {
+        Path::Harness | Path::HarnessShim => {
             let mut actor = Actor::new(
                 ActorSpec::new("bench", "bench-receiver"),
                 ipc,

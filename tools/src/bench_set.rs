@@ -65,10 +65,24 @@ pub fn ipc_of_run(dir: &Path) -> anyhow::Result<IpcArgs> {
 /// Starts `dualcam up MANIFEST --runs RUNS` (this executable's) and waits until every
 /// service of its run is up; `what` names the start in errors.
 pub fn start_up(manifest: &Path, runs: &Path, what: &str) -> anyhow::Result<(ChildGuard, PathBuf)> {
+    start_up_with(manifest, runs, what, None)
+}
+
+/// [`start_up`] with the runtime's fault shim on, reading `faults` (`dualcam chaos`).
+pub fn start_up_with(
+    manifest: &Path,
+    runs: &Path,
+    what: &str,
+    faults: Option<&Path>,
+) -> anyhow::Result<(ChildGuard, PathBuf)> {
+    let mut cmd = Command::new(std::env::current_exe()?);
+    match faults {
+        Some(f) => cmd.env(dualcam_runtime::fault::FAULTS_ENV, f),
+        None => cmd.env_remove(dualcam_runtime::fault::FAULTS_ENV),
+    };
     let up = ChildGuard::spawn(
         "dualcam up",
-        Command::new(std::env::current_exe()?)
-            .arg("up")
+        cmd.arg("up")
             .arg(manifest)
             .arg("--runs")
             .arg(runs)

@@ -9,13 +9,21 @@
 //! | `kill:S` (SIGKILL) | `standby` (S has `standby = 1`) | S's standby promoted within 200 ms, no failsafe |
 //! | | `restart` (otherwise) | S up again within 5 s, the failsafe never cut the motors |
 //! | `stop:S` (SIGSTOP) | as `kill:S` | (found stalled or hung first) |
+//! | `slow:S` (SIGSTOP 20 ms / SIGCONT 10 ms for 3 s: a third of a core) | `holds` | at most the failsafe's hold, the set up (a promotion of S's standby is allowed and reported) |
 //! | `hog` (every core busy 3 s) | `flies` | no failsafe |
+//! | `drop:TOPIC:P`, `dup:TOPIC:P` (3 s, probability P) | `holds` | as `slow:S` |
+//! | `delay:TOPIC:MS` (3 s, each message held MS ms) | `holds` | as `slow:S` |
+//! | `kill:supervisor` (SIGKILL of `dualcam up`; always last) | `failsafe` | the transmitter flies its failsafe (descends before any cut), every process of the set ends within 15 s, and the clean-up the next `dualcam up` runs leaves nothing |
 //!
-//! and every fault keeps the vehicle within `--max-deviation-cm` of its hover. The faults
-//! come in the given order, shuffled by `--seed`; between two the vehicle settles back and
-//! every standby is ready again. At the end the set is stopped and nothing of it may be left
-//! in `/dev/shm` or its iceoryx2 root. A report in markdown and JSON goes to `--out`; the exit
-//! status is 1 when a fault (or the clean-up) failed.
+//! and every fault but the supervisor's kill leaves the transmitter forwarding again and keeps
+//! the vehicle within `--max-deviation-cm` of its hover. The message
+//! faults go through the runtime's fault shim ([`dualcam_runtime::fault`]), which is on only
+//! in a set this command starts with messages faults planned (a hidden environment variable
+//! names its rules file); the heartbeat is never touched. The faults come in the given order,
+//! shuffled by `--seed`; between two the vehicle settles back and every standby is ready
+//! again. At the end the set is stopped and nothing of it may be left in `/dev/shm` or its
+//! iceoryx2 root. A report in markdown and JSON goes to `--out`; the exit status is 1 when a
+//! fault (or the clean-up) failed.
 
 use std::path::{Path, PathBuf};
 use std::sync::Arc;
@@ -24,12 +32,13 @@ use std::time::{Duration, Instant};
 
 use anyhow::{Context, bail};
 use dualcam_ipc::{Actuation, TransmitterPhase, names};
+use dualcam_runtime::fault::{self as shim, Action};
 use dualcam_runtime::{Qos, now_ns, open_subscriber};
 use dualcam_supervisor::events::Event;
 use iceoryx2::prelude::*;
 use serde::Serialize;
 
-use crate::bench_set::{Truth, events_of, ipc_of_run, newest_pid, start_up, wait_standby};
+use crate::bench_set::{Truth, events_of, ipc_of_run, newest_pid, start_up_with, wait_standby};
 
 /// Arguments of `dualcam chaos`.
 #[derive(Debug, clap::Args)]
@@ -37,8 +46,10 @@ pub struct ChaosArgs {
     /// The manifest (flown with the hover mission).
     #[arg(default_value = "deploy/sim.toml")]
     pub manifest: PathBuf,
-    /// The faults, comma-separated: kill:SERVICE, stop:SERVICE, hog. Default: kill and stop
-    /// of every service with a standby or a restart policy (not the plant), then a hog.
+    /// The faults, comma-separated: kill:SERVICE, stop:SERVICE, slow:SERVICE, hog,
+    /// drop:TOPIC:P, dup:TOPIC:P, delay:TOPIC:MS, kill:supervisor. Default: kill, stop and
+    /// slow of every service with a standby or a restart policy (not the plant), poses
+    /// dropped, duplicated and delayed, a hog, then the supervisor killed.
     #[arg(long, value_delimiter = ',')]
     pub faults: Vec<String>,
     /// Shuffle the faults' order with this seed (default: as given).
@@ -64,19 +75,47 @@ fn positive_cm(s: &str) -> Result<f64, String> {
 pub enum Fault {
     Kill(String),
     Stop(String),
+    /// The service's CPU throttled (stopped and continued in turn).
+    Slow(String),
     Hog,
+    /// Messages of a topic dropped, duplicated or delayed by the runtime's shim.
+    Message(String, Action),
+    /// `dualcam up` itself SIGKILLed.
+    KillSupervisor,
 }
 
+/// How long a hog, a throttle or a message fault lasts.
+const FAULT_TIME: Duration = Duration::from_secs(3);
+
 impl Fault {
-    /// `kill:S`, `stop:S` or `hog`.
+    /// `kill:S`, `stop:S`, `slow:S`, `hog`, `drop:T:P`, `dup:T:P`, `delay:T:MS` or
+    /// `kill:supervisor`.
     pub fn parse(s: &str) -> Result<Self, String> {
+        let what = || {
+            format!(
+                "fault {s:?}: write kill:SERVICE, stop:SERVICE, slow:SERVICE, hog, drop:TOPIC:P, dup:TOPIC:P, delay:TOPIC:MS or kill:supervisor"
+            )
+        };
         match s.split_once(':') {
+            Some(("kill", "supervisor")) => Ok(Self::KillSupervisor),
             Some(("kill", name)) if !name.is_empty() => Ok(Self::Kill(name.into())),
             Some(("stop", name)) if !name.is_empty() => Ok(Self::Stop(name.into())),
+            Some(("slow", name)) if !name.is_empty() => Ok(Self::Slow(name.into())),
+            Some((action @ ("drop" | "dup" | "delay"), rest)) => {
+                let (topic, value) = rest.rsplit_once(':').ok_or_else(what)?;
+                if topic.is_empty() {
+                    return Err(what());
+                }
+                // the shim's own parser checks the value as it checks its file
+                let rule = shim::parse(&format!("{topic} {action} {value} 0"))
+                    .map_err(|e| format!("fault {s:?}: {}", e.what))?;
+                match rule.first() {
+                    Some(r) => Ok(Self::Message(r.topic.clone(), r.action)),
+                    None => Err(what()),
+                }
+            }
             None if s == "hog" => Ok(Self::Hog),
-            _ => Err(format!(
-                "fault {s:?}: write kill:SERVICE, stop:SERVICE or hog"
-            )),
+            _ => Err(what()),
         }
     }
 
@@ -84,15 +123,25 @@ impl Fault {
         match self {
             Self::Kill(s) => format!("kill:{s}"),
             Self::Stop(s) => format!("stop:{s}"),
+            Self::Slow(s) => format!("slow:{s}"),
             Self::Hog => "hog".into(),
+            Self::Message(t, Action::Drop(p)) => format!("drop:{t}:{p}"),
+            Self::Message(t, Action::Dup(p)) => format!("dup:{t}:{p}"),
+            Self::Message(t, Action::Delay(d)) => format!("delay:{t}:{}", d.as_millis()),
+            Self::KillSupervisor => "kill:supervisor".into(),
         }
     }
 
     fn service(&self) -> Option<&str> {
         match self {
-            Self::Kill(s) | Self::Stop(s) => Some(s),
-            Self::Hog => None,
+            Self::Kill(s) | Self::Stop(s) | Self::Slow(s) => Some(s),
+            Self::Hog | Self::Message(..) | Self::KillSupervisor => None,
         }
+    }
+
+    /// A fault after which something is expected to replace the faulty process.
+    fn replaces(&self) -> bool {
+        matches!(self, Self::Kill(_) | Self::Stop(_))
     }
 }
 
@@ -106,6 +155,11 @@ pub enum Expected {
     Restart,
     /// Nothing is replaced; the vehicle flies on.
     Flies,
+    /// Nothing is replaced; the transmitter may hold hover thrust for commands that do not
+    /// come (its first failsafe stage), never descend or cut, and forwards again after.
+    Holds,
+    /// The set ends (its supervisor gone): the transmitter flies its failsafe.
+    Failsafe,
 }
 
 /// One fault's result.
@@ -122,14 +176,19 @@ pub struct Outcome {
     pub why: String,
 }
 
-/// Judges one fault (no I/O): what was seen against what was expected.
+/// Judges one fault (no I/O): what was seen against what was expected. `failsafe` holds the
+/// transmitter's failsafe stages in the order they were first seen; `recovery_ms` is the
+/// time to the replacement (standby, restart) or, for `Failsafe`, to the last process of the
+/// set gone.
 pub fn judge(
     expected: Expected,
     recovery_ms: Option<f64>,
-    failsafe: Option<TransmitterPhase>,
+    failsafe: &[TransmitterPhase],
+    forwarding_after: bool,
     worst_cm: f64,
     max_cm: f64,
 ) -> (bool, String) {
+    use TransmitterPhase::{FailsafeCut, FailsafeDescend, FailsafeHold};
     let mut why = Vec::new();
     match (expected, recovery_ms) {
         (Expected::Standby, Some(ms)) if ms > 200.0 => {
@@ -138,15 +197,33 @@ pub fn judge(
         (Expected::Restart, Some(ms)) if ms > 5000.0 => {
             why.push(format!("up again after {ms:.0} ms (> 5000)"))
         }
+        (Expected::Failsafe, Some(ms)) if ms > 15000.0 => why.push(format!(
+            "the set's last process ended after {ms:.0} ms (> 15000)"
+        )),
         (Expected::Standby | Expected::Restart, None) => why.push("never recovered".into()),
+        (Expected::Failsafe, None) => why.push("processes of the set still run".into()),
         _ => {}
     }
-    match (expected, failsafe) {
-        (_, Some(TransmitterPhase::FailsafeCut)) => why.push("the failsafe cut the motors".into()),
+    let cut = failsafe.iter().position(|&p| p == FailsafeCut);
+    let descended = failsafe.iter().position(|&p| p == FailsafeDescend);
+    match (expected, failsafe.last()) {
+        (Expected::Failsafe, None) => why.push("the transmitter never flew its failsafe".into()),
+        (Expected::Failsafe, Some(_)) => {
+            if cut.is_some() && descended.is_none_or(|d| Some(d) > cut) {
+                why.push("the failsafe cut the motors without descending first".into())
+            }
+        }
+        (_, Some(_)) if cut.is_some() => why.push("the failsafe cut the motors".into()),
         (Expected::Standby | Expected::Flies, Some(p)) => {
             why.push(format!("the failsafe was reached ({p:?})"))
         }
+        (Expected::Holds, Some(_)) if failsafe.iter().any(|&p| p != FailsafeHold) => {
+            why.push("the failsafe went past its hold (descended)".into())
+        }
         _ => {}
+    }
+    if expected != Expected::Failsafe && !forwarding_after {
+        why.push("the transmitter did not forward commands again".into());
     }
     if worst_cm > max_cm {
         why.push(format!(
@@ -162,7 +239,11 @@ fn expected_of(
     fault: &Fault,
 ) -> anyhow::Result<Expected> {
     let Some(name) = fault.service() else {
-        return Ok(Expected::Flies);
+        return Ok(match fault {
+            Fault::KillSupervisor => Expected::Failsafe,
+            Fault::Message(..) => Expected::Holds,
+            _ => Expected::Flies,
+        });
     };
     let s = m
         .services
@@ -175,6 +256,9 @@ fn expected_of(
                 m.path.display()
             )
         })?;
+    if !fault.replaces() {
+        return Ok(Expected::Holds);
+    }
     if s.spec.restart == dualcam_supervisor::manifest::Restart::Never {
         bail!(
             "{}: {name} is never restarted (restart = \"never\"): its loss ends the flight, no fault to survive",
@@ -188,8 +272,12 @@ fn expected_of(
     })
 }
 
-/// The faults' order: as given, or shuffled by `seed` (a small xorshift: replayable).
-pub fn order(mut faults: Vec<Fault>, seed: Option<u64>) -> Vec<Fault> {
+/// The faults' order: as given, or shuffled by `seed` (a small xorshift: replayable); the
+/// supervisor's kill, which ends the set, last.
+pub fn order(faults: Vec<Fault>, seed: Option<u64>) -> Vec<Fault> {
+    let (last, mut faults): (Vec<Fault>, Vec<Fault>) = faults
+        .into_iter()
+        .partition(|f| *f == Fault::KillSupervisor);
     if let Some(seed) = seed {
         let mut x = seed | 1;
         for i in (1..faults.len()).rev() {
@@ -199,7 +287,35 @@ pub fn order(mut faults: Vec<Fault>, seed: Option<u64>) -> Vec<Fault> {
             faults.swap(i, (x % (i as u64 + 1)) as usize);
         }
     }
+    faults.extend(last.into_iter().take(1));
     faults
+}
+
+/// Throttles `pid` for `d`: stopped 20 ms, continued 10 ms, in turn (a third of a core, as
+/// a cgroup's CPU quota would leave it), and continued at the end.
+fn throttle(pid: u32, d: Duration) {
+    let t = Instant::now();
+    while t.elapsed() < d {
+        // SAFETY: kill(2) on a process of the set this command started.
+        unsafe { libc::kill(pid as i32, libc::SIGSTOP) };
+        std::thread::sleep(Duration::from_millis(20));
+        // SAFETY: as above.
+        unsafe { libc::kill(pid as i32, libc::SIGCONT) };
+        std::thread::sleep(Duration::from_millis(10));
+    }
+}
+
+/// The promotions of the events after `t0` (s, CLOCK_MONOTONIC), as "service (reason)".
+fn promotions_since(dir: &Path, t0: f64) -> Vec<String> {
+    events_of(dir)
+        .into_iter()
+        .filter_map(|(t, e)| match e {
+            Event::Promoted {
+                service, reason, ..
+            } if t >= t0 => Some(format!("{service} ({reason:?})")),
+            _ => None,
+        })
+        .collect()
 }
 
 /// Every core busy for `d` (threads at normal priority, as a neighbour's build would be).
@@ -246,11 +362,21 @@ pub fn run(a: ChaosArgs) -> anyhow::Result<()> {
         let mut f = Vec::new();
         for s in &m.services {
             if s.spec.restart != dualcam_supervisor::manifest::Restart::Never {
-                f.push(Fault::Kill(s.spec.name.clone()));
-                f.push(Fault::Stop(s.spec.name.clone()));
+                let n = &s.spec.name;
+                f.extend([Fault::Kill(n.clone()), Fault::Stop(n.clone())]);
+                f.push(Fault::Slow(n.clone()));
             }
         }
-        f.push(Fault::Hog);
+        f.extend([
+            Fault::Message(names::POSE.into(), Action::Drop(0.3)),
+            Fault::Message(names::POSE.into(), Action::Dup(0.5)),
+            Fault::Message(
+                names::BLOBS_GROUND.into(),
+                Action::Delay(Duration::from_millis(20)),
+            ),
+            Fault::Hog,
+            Fault::KillSupervisor,
+        ]);
         f
     } else {
         a.faults
@@ -264,34 +390,58 @@ pub fn run(a: ChaosArgs) -> anyhow::Result<()> {
         .into_iter()
         .map(|f| expected_of(&m, &f).map(|e| (f, e)))
         .collect::<anyhow::Result<_>>()?;
-    let (mut up, dir) = start_up(&hover, &a.out, "the chaos set")?;
+    std::fs::create_dir_all(&a.out).with_context(|| format!("creating {}", a.out.display()))?;
+    // the shim is on only when a message fault is planned; its rules file starts empty
+    let rules = plan
+        .iter()
+        .any(|(f, _)| matches!(f, Fault::Message(..)))
+        .then(|| std::path::absolute(a.out.join("faults.rules")))
+        .transpose()
+        .context("the rules file's path")?;
+    if let Some(r) = &rules {
+        shim::write(r, &[]).with_context(|| format!("writing {}", r.display()))?;
+    }
+    let (mut up, dir) = start_up_with(&hover, &a.out, "the chaos set", rules.as_deref())?;
     let ipc = ipc_of_run(&dir)?;
     let truth = Truth::of_run(&dir)?;
     let node = NodeBuilder::new()
         .config(&ipc.config()?)
         .create::<ipc::Service>()
         .map_err(|e| anyhow::anyhow!("joining the run's iceoryx2 world: {e:?}"))?;
-    let acts = open_subscriber::<Actuation>(
-        &node,
-        &ipc.deployment,
-        names::TRANSMITTED,
-        Qos::STREAM,
-        None,
-    )?;
+    // the commands forwarded, and what the transmitter wrote to the vehicle (its failsafe's
+    // values go only there; a set on firmware has no sim link)
+    let acts = [names::TRANSMITTED, names::ACTUATION]
+        .into_iter()
+        .map(|t| open_subscriber::<Actuation>(&node, &ipc.deployment, t, Qos::STREAM, None))
+        .collect::<Result<Vec<_>, _>>()?;
     truth.settle(Duration::from_secs(60))?;
     let mut outcomes = Vec::new();
+    let mut set_ended = false;
     for (fault, expected) in &plan {
+        if set_ended {
+            break;
+        }
         truth.settle(Duration::from_secs(60))?;
         if let Some(s) = fault.service()
             && *expected == Expected::Standby
         {
             wait_standby(&dir, s)?;
         }
-        acts.drain(|_| {});
+        for a in &acts {
+            a.drain(|_| {});
+        }
         let old_pid = fault
             .service()
             .and_then(|s| newest_pid(&dir, s))
             .unwrap_or(0);
+        // every process of the set (for the supervisor's kill)
+        let pids: Vec<u32> = events_of(&dir)
+            .iter()
+            .filter_map(|(_, e)| match e {
+                Event::Start { pid, .. } | Event::Restart { pid, .. } => Some(*pid),
+                _ => None,
+            })
+            .collect();
         let t0 = now_ns() as f64 * 1e-9;
         match fault {
             // SAFETY: kill(2) on a process of the set this command started.
@@ -302,45 +452,93 @@ pub fn run(a: ChaosArgs) -> anyhow::Result<()> {
             Fault::Stop(_) => unsafe {
                 libc::kill(old_pid as i32, libc::SIGSTOP);
             },
-            Fault::Hog => {}
+            Fault::Message(topic, action) => {
+                if let Some(r) = &rules {
+                    shim::write(
+                        r,
+                        &[shim::Rule {
+                            topic: topic.clone(),
+                            action: *action,
+                            until_ns: now_ns() + FAULT_TIME.as_nanos() as u64,
+                        }],
+                    )
+                    .with_context(|| format!("writing {}", r.display()))?;
+                }
+            }
+            Fault::KillSupervisor => up.signal(libc::SIGKILL),
+            Fault::Slow(_) | Fault::Hog => {}
         }
         let mut worst = 0.0f64;
-        let mut deepest: Option<TransmitterPhase> = None;
-        let watch = |worst: &mut f64, deepest: &mut Option<TransmitterPhase>| {
+        let mut stages: Vec<TransmitterPhase> = Vec::new();
+        let last = std::cell::Cell::new(None);
+        let watch = |worst: &mut f64, stages: &mut Vec<TransmitterPhase>| {
             *worst = worst.max(truth.worst().unwrap_or(0.0));
-            acts.drain(|x| {
-                if let Some(p) = TransmitterPhase::from_u8(x.phase)
-                    && p != TransmitterPhase::Forwarding
-                    && p != TransmitterPhase::Waiting
-                    && deepest.is_none_or(|d| (p as u8) > (d as u8))
-                {
-                    *deepest = Some(p);
-                }
-            });
+            for a in &acts {
+                a.drain(|x| {
+                    let phase = TransmitterPhase::from_u8(x.phase);
+                    last.set(phase);
+                    if let Some(p) = phase
+                        && p != TransmitterPhase::Forwarding
+                        && p != TransmitterPhase::Waiting
+                        && !stages.contains(&p)
+                    {
+                        stages.push(p);
+                    }
+                });
+            }
         };
         let mut found = None;
-        if *fault == Fault::Hog {
-            let hog_thread = std::thread::spawn(|| hog(Duration::from_secs(3)));
-            while !hog_thread.is_finished() {
-                watch(&mut worst, &mut deepest);
-                std::thread::sleep(Duration::from_millis(10));
-            }
-            let _ = hog_thread.join();
-        } else {
-            let service = fault.service().unwrap_or_default().to_string();
-            let begun = Instant::now();
-            while begun.elapsed() < Duration::from_secs(15) {
-                watch(&mut worst, &mut deepest);
-                found = recovery(&dir, &service, old_pid, t0);
-                if found.is_some() {
-                    break;
+        match fault {
+            Fault::Hog | Fault::Slow(_) | Fault::Message(..) => {
+                let f = fault.clone();
+                let busy = std::thread::spawn(move || match f {
+                    Fault::Hog => hog(FAULT_TIME),
+                    Fault::Slow(_) => throttle(old_pid, FAULT_TIME),
+                    _ => std::thread::sleep(FAULT_TIME),
+                });
+                while !busy.is_finished() {
+                    watch(&mut worst, &mut stages);
+                    std::thread::sleep(Duration::from_millis(10));
                 }
-                std::thread::sleep(Duration::from_millis(5));
+                let _ = busy.join();
+                if let Some(r) = &rules {
+                    shim::write(r, &[]).with_context(|| format!("writing {}", r.display()))?;
+                }
+            }
+            Fault::KillSupervisor => {
+                let begun = Instant::now();
+                let mut reaped = false;
+                while !reaped && begun.elapsed() < Duration::from_secs(5) {
+                    reaped = up.try_wait().is_some();
+                    watch(&mut worst, &mut stages);
+                    std::thread::sleep(Duration::from_millis(5));
+                }
+                while begun.elapsed() < Duration::from_secs(20) {
+                    watch(&mut worst, &mut stages);
+                    if !pids.iter().any(|&p| dualcam_runtime::proc::exists(p)) {
+                        found = Some((now_ns() as f64 * 1e-9, "the set ended".to_string()));
+                        break;
+                    }
+                    std::thread::sleep(Duration::from_millis(5));
+                }
+                set_ended = true;
+            }
+            Fault::Kill(_) | Fault::Stop(_) => {
+                let service = fault.service().unwrap_or_default().to_string();
+                let begun = Instant::now();
+                while begun.elapsed() < Duration::from_secs(15) {
+                    watch(&mut worst, &mut stages);
+                    found = recovery(&dir, &service, old_pid, t0);
+                    if found.is_some() {
+                        break;
+                    }
+                    std::thread::sleep(Duration::from_millis(5));
+                }
             }
         }
         let after = Instant::now();
-        while after.elapsed() < Duration::from_secs(2) {
-            watch(&mut worst, &mut deepest);
+        while !set_ended && after.elapsed() < Duration::from_secs(2) {
+            watch(&mut worst, &mut stages);
             std::thread::sleep(Duration::from_millis(10));
         }
         if let Fault::Stop(_) = fault
@@ -351,24 +549,55 @@ pub fn run(a: ChaosArgs) -> anyhow::Result<()> {
             unsafe { libc::kill(old_pid as i32, libc::SIGKILL) };
         }
         let recovery_ms = found.as_ref().map(|(t, _)| (t - t0) * 1e3);
-        let observed = match (&found, fault) {
+        let mut observed = match (&found, fault) {
             (Some((_, what)), _) => what.clone(),
-            (None, Fault::Hog) => "flew on".into(),
-            (None, _) => "not recovered within 15 s".into(),
+            (None, Fault::Kill(_) | Fault::Stop(_)) => "not recovered within 15 s".into(),
+            (None, Fault::KillSupervisor) => "processes of the set still run after 20 s".into(),
+            (None, _) => "flew on".into(),
         };
+        let mut extra = None;
+        if matches!(expected, Expected::Flies | Expected::Holds) {
+            let promoted = promotions_since(&dir, t0);
+            if !promoted.is_empty() {
+                observed += &format!("; promoted: {}", promoted.join(", "));
+            }
+            if up.try_wait().is_some() {
+                extra = Some("the set stopped".to_string());
+                set_ended = true;
+            }
+        }
         let worst_cm = worst * 100.0;
-        let (pass, why) = judge(
+        let forwarding_after = last.get() == Some(TransmitterPhase::Forwarding);
+        let (mut pass, mut why) = judge(
             *expected,
             recovery_ms,
-            deepest,
+            &stages,
+            forwarding_after,
             worst_cm,
             a.max_deviation_cm,
         );
+        if let Some(x) = extra {
+            pass = false;
+            why = if why.is_empty() {
+                x
+            } else {
+                format!("{why}; {x}")
+            };
+        }
+        let failsafe = (!stages.is_empty()).then(|| {
+            stages
+                .iter()
+                .map(|p| format!("{p:?}"))
+                .collect::<Vec<_>>()
+                .join(" → ")
+        });
         eprintln!(
             "chaos: {} (expected {expected:?}): {observed}{}, worst {worst_cm:.1} cm{} — {}",
             fault.name(),
             recovery_ms.map_or(String::new(), |ms| format!(" after {ms:.0} ms")),
-            deepest.map_or(String::new(), |p| format!(", failsafe {p:?}")),
+            failsafe
+                .as_ref()
+                .map_or(String::new(), |p| format!(", failsafe {p}")),
             if pass {
                 "pass".to_string()
             } else {
@@ -381,7 +610,7 @@ pub fn run(a: ChaosArgs) -> anyhow::Result<()> {
             observed,
             recovery_ms,
             worst_cm,
-            failsafe: deepest.map(|p| format!("{p:?}")),
+            failsafe,
             pass,
             why,
         });
@@ -389,9 +618,19 @@ pub fn run(a: ChaosArgs) -> anyhow::Result<()> {
     drop(acts);
     drop(node);
     drop(truth);
-    up.signal(libc::SIGTERM);
-    let _ = up.wait_timeout(Duration::from_secs(60));
+    if !set_ended {
+        up.signal(libc::SIGTERM);
+        let _ = up.wait_timeout(Duration::from_secs(60));
+    }
+    if set_ended {
+        // nobody took the set down: what the next `dualcam up` does first, remove the dead
+        // run's files (this command's own nodes are gone, so the world is unused)
+        dualcam_supervisor::stale::clean_stale_runs(&a.out);
+    }
     let left = leftovers(&ipc);
+    if let Some(r) = &rules {
+        let _ = std::fs::remove_file(r);
+    }
     report(&a, &dir, &outcomes, &left)?;
     let failed = outcomes.iter().filter(|o| !o.pass).count();
     if failed > 0 || !left.is_empty() {
@@ -481,11 +720,41 @@ mod tests {
             Ok(Fault::Stop("estimator".into()))
         );
         assert_eq!(Fault::parse("hog"), Ok(Fault::Hog));
-        for bad in ["kill:", "zap:x", "hog:1", ""] {
+        assert_eq!(Fault::parse("kill:supervisor"), Ok(Fault::KillSupervisor));
+        assert_eq!(
+            Fault::parse("slow:tracker-ground"),
+            Ok(Fault::Slow("tracker-ground".into()))
+        );
+        assert_eq!(
+            Fault::parse("drop:blobs/ground:0.25"),
+            Ok(Fault::Message("blobs/ground".into(), Action::Drop(0.25)))
+        );
+        assert_eq!(
+            Fault::parse("delay:pose:40"),
+            Ok(Fault::Message(
+                "pose".into(),
+                Action::Delay(Duration::from_millis(40))
+            ))
+        );
+        for f in [
+            "dup:pose:0.5",
+            "delay:pose:40",
+            "drop:blobs/ground:0.25",
+            "slow:x",
+        ] {
+            assert_eq!(Fault::parse(f).unwrap().name(), f, "the name parses back");
+        }
+        for bad in ["kill:", "zap:x", "hog:1", "", "drop:pose", "drop::0.5"] {
             assert!(
                 Fault::parse(bad).unwrap_err().contains("kill:SERVICE"),
                 "{bad}"
             );
+        }
+        for (bad, says) in [
+            ("drop:pose:2", "probability"),
+            ("delay:pose:9000", "milliseconds"),
+        ] {
+            assert!(Fault::parse(bad).unwrap_err().contains(says), "{bad}");
         }
     }
 
@@ -493,6 +762,15 @@ mod tests {
     fn a_seed_shuffles_the_same_way_every_time() {
         let f: Vec<Fault> = (0..6).map(|i| Fault::Kill(i.to_string())).collect();
         assert_eq!(order(f.clone(), None), f);
+        // the supervisor's kill ends the set: last, whatever the seed
+        let mut with_sup = vec![Fault::KillSupervisor];
+        with_sup.extend(f.clone());
+        for seed in [None, Some(1), Some(7)] {
+            assert_eq!(
+                order(with_sup.clone(), seed).last(),
+                Some(&Fault::KillSupervisor)
+            );
+        }
         let a = order(f.clone(), Some(7));
         assert_eq!(a, order(f.clone(), Some(7)));
         assert_ne!(a, f);
@@ -504,32 +782,39 @@ mod tests {
     #[test]
     fn verdicts_follow_the_expected_outcome() {
         use TransmitterPhase::*;
-        assert!(judge(Expected::Standby, Some(40.0), None, 1.0, 10.0).0);
-        let (ok, why) = judge(
-            Expected::Standby,
-            Some(400.0),
-            Some(FailsafeHold),
-            1.0,
-            10.0,
-        );
+        let j = |e, ms, stages: &[TransmitterPhase], cm| judge(e, ms, stages, true, cm, 10.0);
+        assert!(j(Expected::Standby, Some(40.0), &[], 1.0).0);
+        let (ok, why) = j(Expected::Standby, Some(400.0), &[FailsafeHold], 1.0);
         assert!(
             !ok && why.contains("400 ms") && why.contains("FailsafeHold"),
             "{why}"
         );
         // a restart may hold the vehicle in the failsafe, never cut it
-        assert!(
-            judge(
-                Expected::Restart,
-                Some(300.0),
-                Some(FailsafeHold),
-                2.0,
-                10.0
-            )
-            .0
-        );
-        assert!(!judge(Expected::Restart, Some(300.0), Some(FailsafeCut), 2.0, 10.0).0);
-        assert!(!judge(Expected::Restart, None, None, 2.0, 10.0).0);
-        assert!(!judge(Expected::Flies, None, None, 12.0, 10.0).0);
-        assert!(judge(Expected::Flies, None, None, 2.0, 10.0).0);
+        assert!(j(Expected::Restart, Some(300.0), &[FailsafeHold], 2.0).0);
+        assert!(!j(Expected::Restart, Some(300.0), &[FailsafeCut], 2.0).0);
+        assert!(!j(Expected::Restart, None, &[], 2.0).0);
+        assert!(!j(Expected::Flies, None, &[], 12.0).0);
+        assert!(j(Expected::Flies, None, &[], 2.0).0);
+        assert!(!j(Expected::Flies, None, &[FailsafeHold], 2.0).0);
+        // lost messages may make the transmitter hold, never descend
+        assert!(j(Expected::Holds, None, &[FailsafeHold], 2.0).0);
+        let (ok, why) = j(Expected::Holds, None, &[FailsafeHold, FailsafeDescend], 2.0);
+        assert!(!ok && why.contains("descended"), "{why}");
+        // and every one leaves the transmitter forwarding
+        let (ok, why) = judge(Expected::Holds, None, &[FailsafeHold], false, 2.0, 10.0);
+        assert!(!ok && why.contains("forward"), "{why}");
+        // the supervisor's kill: the failsafe must be flown, descending before any cut
+        let sup = |stages: &[TransmitterPhase], ms| {
+            judge(Expected::Failsafe, ms, stages, false, 2.0, 10.0)
+        };
+        assert!(sup(&[FailsafeHold, FailsafeDescend, FailsafeCut], Some(3000.0)).0);
+        assert!(sup(&[FailsafeDescend], Some(3000.0)).0);
+        let (ok, why) = sup(&[FailsafeCut], Some(3000.0));
+        assert!(!ok && why.contains("without descending"), "{why}");
+        let (ok, why) = sup(&[], Some(3000.0));
+        assert!(!ok && why.contains("never flew its failsafe"), "{why}");
+        let (ok, why) = sup(&[FailsafeDescend], None);
+        assert!(!ok && why.contains("still run"), "{why}");
+        assert!(!sup(&[FailsafeDescend], Some(16000.0)).0);
     }
 }

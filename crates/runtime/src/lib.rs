@@ -46,6 +46,7 @@ pub mod args;
 pub mod child;
 pub mod cleanup;
 pub mod clocksync;
+pub mod fault;
 pub mod huge;
 pub mod latency;
 pub mod link;
@@ -241,13 +242,50 @@ pub struct EventPublisher<
     name: String,
     /// Sends even from a standby (the heartbeat).
     exempt: bool,
+    /// The chaos command's fault shim ([`fault`]), `None` unless it is on.
+    faults: Option<std::sync::Arc<fault::Shim>>,
 }
 
 impl<T: Debug + ZeroCopySend + 'static, S: iceoryx2::service::Service> EventPublisher<T, S> {
     /// This publisher sends even while the process is a standby ([`standby`]): the heartbeat.
     pub fn exempt_from_standby(mut self) -> Self {
         self.exempt = true;
+        self.faults = None;
         self
+    }
+
+    /// This publisher's messages go through `shim` (`dualcam bench ipc` measures the shim
+    /// on; a service gets the process's own from [`fault::shim`]).
+    pub fn with_faults(mut self, shim: Option<std::sync::Arc<fault::Shim>>) -> Self {
+        self.faults = shim;
+        self
+    }
+
+    /// The fault shim's verdict on this send: pass when it is off. A delay is served here.
+    fn verdict(&self) -> fault::Verdict {
+        let Some(shim) = &self.faults else {
+            return fault::Verdict::Pass;
+        };
+        let v = shim.verdict(&self.name);
+        if let fault::Verdict::Delay(d) = v {
+            std::thread::sleep(d);
+        }
+        v
+    }
+
+    /// Sends a byte copy of `payload` (the shim's duplicate). A duplicate that cannot be
+    /// loaned is skipped: the fault is the shim's, the loop's own send must not fail on it.
+    fn send_twin(&self, payload: &T) {
+        let Ok(mut twin) = self.publisher.loan_uninit() else {
+            return;
+        };
+        // SAFETY: a ZeroCopySend payload is self-contained (no pointers, no drop glue), so
+        // its bytes copied are a valid value; the two samples are distinct chunks.
+        let twin = unsafe {
+            std::ptr::copy_nonoverlapping(payload as *const T, twin.payload_mut().as_mut_ptr(), 1);
+            twin.assume_init()
+        };
+        let _ = twin.send();
     }
 
     /// The process is a standby and this publisher is silent: the send is suppressed.
@@ -264,11 +302,18 @@ impl<T: Debug + ZeroCopySend + 'static, S: iceoryx2::service::Service> EventPubl
         if self.silenced() {
             return Ok(());
         }
+        let verdict = self.verdict();
+        if verdict == fault::Verdict::Drop {
+            return Ok(());
+        }
         let sample = self
             .publisher
             .loan_uninit()
             .map_err(|e| ipc_err(format!("loaning a sample on {}", self.name), e))?;
         let sample = sample.write_payload(value);
+        if verdict == fault::Verdict::Dup {
+            self.send_twin(sample.payload());
+        }
         sample
             .send()
             .map_err(|e| ipc_err(format!("sending on {}", self.name), e))?;
@@ -284,7 +329,14 @@ impl<T: Debug + ZeroCopySend + 'static, S: iceoryx2::service::Service> EventPubl
         if values.is_empty() || self.silenced() {
             return Ok(());
         }
+        let verdict = self.verdict();
+        if verdict == fault::Verdict::Drop {
+            return Ok(());
+        }
         for v in values {
+            if verdict == fault::Verdict::Dup {
+                self.send_twin(v);
+            }
             let sample = self
                 .publisher
                 .loan_uninit()
@@ -312,6 +364,7 @@ impl<T: Debug + ZeroCopySend + 'static, S: iceoryx2::service::Service> EventPubl
         if self.silenced() {
             return Ok(());
         }
+        let verdict = self.verdict();
         let mut sample = self
             .publisher
             .loan_uninit()
@@ -319,6 +372,12 @@ impl<T: Debug + ZeroCopySend + 'static, S: iceoryx2::service::Service> EventPubl
         fill(sample.payload_mut());
         // SAFETY: the caller guarantees `fill` initialised the payload.
         let sample = unsafe { sample.assume_init() };
+        match verdict {
+            // produced and lost: the loan goes back unsent
+            fault::Verdict::Drop => return Ok(()),
+            fault::Verdict::Dup => self.send_twin(sample.payload()),
+            _ => {}
+        }
         sample
             .send()
             .map_err(|e| ipc_err(format!("sending on {}", self.name), e))?;
@@ -337,6 +396,7 @@ impl<T: Debug + ZeroCopySend + 'static, S: iceoryx2::service::Service> EventPubl
         if self.silenced() {
             return Ok(false);
         }
+        let verdict = self.verdict();
         let mut sample = self
             .publisher
             .loan_uninit()
@@ -346,6 +406,12 @@ impl<T: Debug + ZeroCopySend + 'static, S: iceoryx2::service::Service> EventPubl
         }
         // SAFETY: the caller guarantees `fill` initialised the payload when it said true.
         let sample = unsafe { sample.assume_init() };
+        match verdict {
+            // produced and lost: sent as far as the producer knows
+            fault::Verdict::Drop => return Ok(true),
+            fault::Verdict::Dup => self.send_twin(sample.payload()),
+            _ => {}
+        }
         sample
             .send()
             .map_err(|e| ipc_err(format!("sending on {}", self.name), e))?;
@@ -904,6 +970,7 @@ pub fn open_publisher_on<T: Debug + ZeroCopySend + 'static, S: iceoryx2::service
         notifier,
         name,
         exempt: false,
+        faults: fault::shim(),
     })
 }
 

@@ -177,6 +177,9 @@ pub enum RestartReason {
     Exited,
     /// It stopped sending heartbeats and was killed.
     Hung,
+    /// It stalled (frames came to its stage, nothing came out; see `stall.rs`) and was
+    /// killed.
+    Stalled,
     /// `dualcam restart`.
     Requested,
 }
@@ -348,6 +351,7 @@ impl Event {
                 match reason {
                     RestartReason::Exited => "it exited",
                     RestartReason::Hung => "it hung",
+                    RestartReason::Stalled => "it stalled",
                     RestartReason::Requested => "restart requested",
                 }
             ),

@@ -161,6 +161,10 @@ pub struct Slot {
     pub standby: StandbySlot,
     /// Standbys promoted in place of its process.
     pub promotions: u32,
+    /// When a standby was last promoted for a stall (see [`standby::STALL_HOLDOFF`]), and
+    /// whether a stall since has been reported as held off.
+    pub stall_promoted_at: Option<Instant>,
+    pub stall_held: bool,
 }
 
 impl Slot {
@@ -186,6 +190,8 @@ impl Slot {
             start_order: None,
             standby: StandbySlot::default(),
             promotions: 0,
+            stall_promoted_at: None,
+            stall_held: false,
         }
     }
 
@@ -1521,6 +1527,56 @@ mod tests {
         assert_eq!(d.p.slots[1].pid, Some(standby));
         assert_ne!(d.p.slots[1].pid, Some(hung));
         assert_eq!(d.p.slots[1].hangs, 1);
+    }
+
+    #[test]
+    fn a_stall_promotes_once_and_a_stall_of_the_promoted_process_soon_after_is_held_off() {
+        let mut d = standby_set();
+        let standby = d.p.slots[2].standby.pid.unwrap();
+        assert!(d.p.on_stalled(2, 2, d.now));
+        d.run_actions();
+        assert_eq!(d.promoted, [(2, standby, 0)]);
+        assert!(matches!(
+            d.events.iter().rev().find(|e| e.kind() == "promoted"),
+            Some(Event::Promoted {
+                reason: RestartReason::Stalled,
+                ..
+            })
+        ));
+        // a new standby, ready
+        d.tick();
+        d.standby_beat(2);
+        assert!(d.p.slots[2].standby.ready());
+        // the promoted process stalls too, 0.5 s on: the stall follows the stage's messages,
+        // not its process; nothing is killed, said once
+        let signals = d.signals.len();
+        d.advance(500 * MS);
+        assert!(!d.p.on_stalled(2, 2, d.now));
+        assert!(!d.p.on_stalled(2, 3, d.now));
+        d.run_actions();
+        assert_eq!(d.signals.len(), signals);
+        assert_eq!(d.promoted.len(), 1);
+        let held: Vec<_> = d
+            .events
+            .iter()
+            .filter(|e| matches!(e, Event::Warning { message } if message.contains("held off")))
+            .collect();
+        assert_eq!(held.len(), 1, "{:?}", d.events);
+        // an exit is never held off
+        d.exit(2, false);
+        assert_eq!(d.promoted.len(), 2);
+        // and after the hold-off a stall promotes again
+        for _ in 0..22 {
+            d.all_beat();
+            if d.p.slots[2].standby.pid.is_some() {
+                d.standby_beat(2);
+            }
+            d.advance(100 * MS);
+        }
+        assert_eq!(d.promoted.len(), 2, "{:?}", d.events);
+        assert!(d.p.on_stalled(2, 2, d.now));
+        d.run_actions();
+        assert_eq!(d.promoted.len(), 3);
     }
 
     #[test]

@@ -22,6 +22,13 @@ use dualcam_ipc::Heartbeat;
 use super::{Action, ExitInfo, Policy, State};
 use crate::events::{Event, RestartReason};
 
+/// After a standby is promoted for a stall, a stall of the promoted process within this time
+/// is not acted on (reported once): the new process stalling at once means the stall follows
+/// the stage's messages (lost, as `dualcam chaos drop:` loses them, or never sent upstream),
+/// not a stuck process, and promoting again would only kill healthy processes and spend the
+/// restart budget. An exit or a missed heartbeat deadline is never held off.
+pub const STALL_HOLDOFF: std::time::Duration = std::time::Duration::from_secs(2);
+
 /// Where a service's standby is.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
 pub enum StandbyState {
@@ -286,6 +293,21 @@ impl Policy {
         let Some(pid) = s.pid else {
             return false;
         };
+        if let Some(t) = s.stall_promoted_at
+            && now.saturating_duration_since(t) < STALL_HOLDOFF
+        {
+            if !s.stall_held {
+                let message = format!(
+                    "{} stalled again {:.0} ms after its standby took over for a stall: the stall follows the stage's messages, not its process; stalls are held off for {:.0} s (its exit and heartbeat deadline still count)",
+                    s.plan.name,
+                    now.saturating_duration_since(t).as_secs_f64() * 1e3,
+                    STALL_HOLDOFF.as_secs_f64()
+                );
+                self.slots[i].stall_held = true;
+                self.log(Event::Warning { message });
+            }
+            return false;
+        }
         let e = Event::Stalled {
             service: s.plan.name.clone(),
             pid,
@@ -301,7 +323,13 @@ impl Policy {
         if !self.count_failure(i, now) {
             return true;
         }
-        self.promote(i, RestartReason::Hung, now)
+        let promoted = self.promote(i, RestartReason::Stalled, now);
+        if promoted {
+            let s = &mut self.slots[i];
+            s.stall_promoted_at = Some(now);
+            s.stall_held = false;
+        }
+        promoted
     }
 
     /// A swap of service `i` is done: its standby took the old generation's state, so it is
