@@ -3,7 +3,8 @@
 //! The set of `--manifest` flies the hover mission (its controller's mission is replaced by
 //! `deploy/missions/hover.toml`). Once the vehicle holds within 5 cm of (0, 0, 1) m, each
 //! restartable service is in turn killed (SIGKILL) and then frozen (SIGSTOP); for each fault:
-//! the time from the signal to its replacement's first heartbeat, and the vehicle's largest
+//! the time from the signal to its replacement's first heartbeat (for a camera also to its
+//! first frame, the first one received from another process), and the vehicle's largest
 //! distance from the hover point from the signal until 2 s after that heartbeat. Between
 //! faults the vehicle must settle back to the hover. Last, the supervisor itself is killed:
 //! the time until every process of its set has ended, how the transmitter left, and the time
@@ -36,6 +37,8 @@ struct Fault {
     service: String,
     signal: &'static str,
     to_beat_ms: f64,
+    /// A camera's: to the first frame of its replacement.
+    to_frame_ms: Option<f64>,
     worst_cm: f64,
 }
 
@@ -46,6 +49,33 @@ pub fn run(a: BenchRecoveryArgs) -> anyhow::Result<()> {
     let start_up = |what: &str| crate::bench_set::start_up(&hover, &a.runs, what);
     let (mut up, dir) = start_up("the first start")?;
     let truth = Truth::of_run(&dir)?;
+    let ipc = crate::bench_set::ipc_of_run(&dir)?;
+    let node = iceoryx2::prelude::NodeBuilder::new()
+        .config(&ipc.config()?)
+        .create::<iceoryx2::prelude::ipc::Service>()
+        .map_err(|e| anyhow::anyhow!("joining the run's iceoryx2 world: {e:?}"))?;
+    let frames_of = |service: &str| -> anyhow::Result<Option<_>> {
+        let Some(s) = m.services.iter().find(|s| s.spec.name == service) else {
+            return Ok(None);
+        };
+        if !s.runs("dualcam-camera") {
+            return Ok(None);
+        }
+        let topic = if s.spec.args.iter().any(|a| a == "onboard") {
+            dualcam_ipc::names::FRAMES_ONBOARD
+        } else {
+            dualcam_ipc::names::FRAMES_GROUND
+        };
+        Ok(Some(
+            dualcam_runtime::open_subscriber::<dualcam_ipc::Frame>(
+                &node,
+                &ipc.deployment,
+                topic,
+                dualcam_runtime::Qos::FRAMES,
+                None,
+            )?,
+        ))
+    };
     truth.settle(Duration::from_secs(60))?;
     // the baseline: the hover's own spread over 3 s
     let baseline = truth.watch(Duration::from_secs(3));
@@ -57,7 +87,12 @@ pub fn run(a: BenchRecoveryArgs) -> anyhow::Result<()> {
     {
         for (sig, name) in [(libc::SIGKILL, "SIGKILL"), (libc::SIGSTOP, "SIGSTOP")] {
             let service = s.spec.name.clone();
+            let frames = frames_of(&service)?;
             let pid = newest_pid(&dir, &service).context("a pid")?;
+            if let Some(f) = &frames {
+                f.drain(|_| {});
+            }
+            let mut frame_t: Option<f64> = None;
             let t0 = now_ns() as f64 * 1e-9;
             // SAFETY: kill(2) on a process of the set this command started.
             unsafe { libc::kill(pid as i32, sig) };
@@ -66,6 +101,13 @@ pub fn run(a: BenchRecoveryArgs) -> anyhow::Result<()> {
             let beat_t = loop {
                 if let Some(e) = truth.worst() {
                     worst = worst.max(e);
+                }
+                if let Some(f) = &frames {
+                    f.drain_from(|o, _| {
+                        if frame_t.is_none() && o.pid.is_some_and(|p| p != pid) {
+                            frame_t = Some(now_ns() as f64 * 1e-9);
+                        }
+                    });
                 }
                 if let Some(t) = events_of(&dir).iter().find_map(|(t, e)| match e {
                     Event::Ready {
@@ -85,7 +127,18 @@ pub fn run(a: BenchRecoveryArgs) -> anyhow::Result<()> {
                 if let Some(e) = truth.worst() {
                     worst = worst.max(e);
                 }
-                std::thread::sleep(Duration::from_millis(10));
+                if let Some(f) = &frames {
+                    f.drain_from(|o, _| {
+                        if frame_t.is_none() && o.pid.is_some_and(|p| p != pid) {
+                            frame_t = Some(now_ns() as f64 * 1e-9);
+                        }
+                    });
+                }
+                std::thread::sleep(Duration::from_millis(if frame_t.is_none() {
+                    1
+                } else {
+                    10
+                }));
             }
             eprintln!(
                 "{service} {name}: first heartbeat after {:.0} ms, worst {:.1} cm",
@@ -96,6 +149,7 @@ pub fn run(a: BenchRecoveryArgs) -> anyhow::Result<()> {
                 service,
                 signal: name,
                 to_beat_ms: (beat_t - t0) * 1e3,
+                to_frame_ms: frame_t.map(|t| (t - t0) * 1e3),
                 worst_cm: worst * 100.0,
             });
             truth
@@ -112,6 +166,7 @@ pub fn run(a: BenchRecoveryArgs) -> anyhow::Result<()> {
         })
         .collect();
     drop(truth);
+    drop(node);
     let t = Instant::now();
     up.signal(libc::SIGKILL);
     let _ = up.wait_timeout(Duration::from_secs(10));
@@ -147,15 +202,17 @@ pub fn run(a: BenchRecoveryArgs) -> anyhow::Result<()> {
         baseline * 100.0
     );
     println!(
-        "{:<18} {:<8} {:>22} {:>22}",
-        "service", "fault", "to first heartbeat", "worst error (×base)"
+        "{:<18} {:<8} {:>22} {:>18} {:>22}",
+        "service", "fault", "to first heartbeat", "to first frame", "worst error (×base)"
     );
     for f in &faults {
         println!(
-            "{:<18} {:<8} {:>19.0} ms {:>12.1} cm ({:.1}×)",
+            "{:<18} {:<8} {:>19.0} ms {:>18} {:>12.1} cm ({:.1}×)",
             f.service,
             f.signal,
             f.to_beat_ms,
+            f.to_frame_ms
+                .map_or("-".to_string(), |ms| format!("{ms:.0} ms")),
             f.worst_cm,
             f.worst_cm / (baseline * 100.0).max(0.01)
         );

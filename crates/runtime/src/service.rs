@@ -407,16 +407,38 @@ impl Exit {
     }
 }
 
+/// When [`main`] was entered (CLOCK_MONOTONIC ns), for the start-up's phases.
+static MAIN_NS: std::sync::OnceLock<u64> = std::sync::OnceLock::new();
+
 /// Runs service `S` with parsed arguments until SIGTERM/SIGINT or until it stops itself.
 pub fn run<S: Service>(common: &CommonArgs, args: ArgsOf<S>) -> anyhow::Result<Report<S::Summary>> {
     let spec = S::spec(&args);
     let what = spec.instance.clone();
+    let t_run = crate::now_ns();
     let mut state = S::start(&args)?;
+    let t_started = crate::now_ns();
     let mut actor =
         Actor::new(spec, &common.ipc, &common.rt).with_context(|| format!("starting {what}"))?;
+    let t_node = crate::now_ns();
     let ports =
         S::Ports::open(&args, &actor).with_context(|| format!("opening the ports of {what}"))?;
     state.opened(&ports, &actor)?;
+    let t_open = crate::now_ns();
+    let ms = |a: u64, b: u64| b.saturating_sub(a) as f64 * 1e-6;
+    let spawned = std::env::var(crate::supervision::SPAWNED_ENV)
+        .ok()
+        .and_then(|v| v.parse::<u64>().ok());
+    let main_ns = MAIN_NS.get().copied().unwrap_or(t_run);
+    tracing::info!(
+        instance = %what,
+        exec_to_main_ms = spawned.map(|s| ms(s, main_ns)),
+        main_to_run_ms = ms(main_ns, t_run),
+        start_ms = ms(t_run, t_started),
+        node_ms = ms(t_started, t_node),
+        ports_ms = ms(t_node, t_open),
+        from_spawn_ms = spawned.map(|s| ms(s, t_open)),
+        "start-up phases (the first heartbeat follows)"
+    );
     let named = ports.inputs();
     let mut inputs: Vec<&dyn Input> = named.iter().map(|(i, _)| *i).collect();
     let names: Vec<_> = named.iter().map(|(_, n)| *n).collect();
@@ -489,6 +511,7 @@ pub fn run<S: Service>(common: &CommonArgs, args: ArgsOf<S>) -> anyhow::Result<R
 /// The whole `main` of a service binary: logging, arguments, `--ports`, the run, the summary
 /// line on stdout and the exit code (0, or 1 with the error chain on stderr).
 pub fn main<S: Service>() -> ExitCode {
+    let _ = MAIN_NS.set(crate::now_ns());
     S::init_logging();
     let command = Cli::<ArgsOf<S>>::command().name(S::BINARY).about(S::ABOUT);
     let cli = match Cli::<ArgsOf<S>>::from_arg_matches(&command.get_matches()) {

@@ -8,6 +8,11 @@
 /// The environment variable holding the supervisor's pid.
 pub const SUPERVISOR_PID_ENV: &str = "DUALCAM_SUPERVISOR_PID";
 
+/// The CLOCK_MONOTONIC ns at which the supervisor spawned the process: a service logs its
+/// start-up's phases from it (exec and the dynamic loader, its own start, the node, the
+/// ports), so that where a cold start's time goes is measured, not guessed.
+pub const SPAWNED_ENV: &str = "DUALCAM_SPAWNED_NS";
+
 /// This process's supervisor, if it was started by one.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub struct Supervision {

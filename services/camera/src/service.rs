@@ -11,7 +11,7 @@
 use std::collections::{BTreeMap, HashMap};
 use std::time::Duration;
 
-use anyhow::bail;
+use anyhow::{Context, bail};
 use dualcam_ipc::{
     FRAME_MAX_BYTES, Frame, HeadAngles, HeadState, PIXEL_FORMAT_YUYV, Trace, Trigger, names,
 };
@@ -28,7 +28,7 @@ use serde::Serialize;
 use crate::model::{CameraId, Rigid, body_pose};
 use crate::render::{Canvas, Exposure, Motion, RenderConfig, Renderer};
 use crate::sensor::{FrameTiming, Sensor};
-use crate::source::{Capture, SourceSpec};
+use crate::source::{Capture, FrameSource, SourceSpec};
 use dualcam_model::rig::RigArg;
 
 /// What drives a simulated camera.
@@ -367,7 +367,7 @@ pub struct CameraService {
     /// The simulated camera, or
     renderer: Option<Renderer>,
     /// a real source.
-    capture: Option<Capture>,
+    capture: Option<Box<dyn FrameSource>>,
     tick: Option<Duration>,
     pose: Rigid,
     lighting: f64,
@@ -393,6 +393,58 @@ pub struct CameraService {
     s: CameraSummary,
 }
 
+/// How a source other than the simulator is opened; set by [`register_capture`] in the
+/// `dualcam-camera-cv` binary, unset in `dualcam-camera`.
+type OpenCapture = fn(&CameraArgs, (u32, u32)) -> anyhow::Result<Box<dyn FrameSource>>;
+static OPEN_CAPTURE: std::sync::OnceLock<OpenCapture> = std::sync::OnceLock::new();
+
+/// The binary, beside `dualcam-camera`, that holds the V4L2 and file sources (and OpenCV).
+pub const CAPTURE_BINARY: &str = "dualcam-camera-cv";
+
+/// Makes this process able to open V4L2 devices and files (`dualcam-camera-cv`'s `main`).
+/// `dualcam-camera` never calls it, so that OpenCV's video and image libraries are not
+/// linked into (nor loaded by) the camera every simulated set runs.
+pub fn register_capture() {
+    let _ = OPEN_CAPTURE.set(open_capture);
+}
+
+fn open_capture(a: &CameraArgs, size: (u32, u32)) -> anyhow::Result<Box<dyn FrameSource>> {
+    Ok(match &a.source {
+        SourceSpec::V4l2(dev) => {
+            let locks = crate::v4l2::Locks {
+                exposure: a.exposure,
+                gain: a.gain,
+                white_balance: a.white_balance,
+            };
+            Box::new(
+                Capture::v4l2(dev, size, a.rate.unwrap_or(30.0), locks, a.lock_after)
+                    .map_err(anyhow::Error::msg)?,
+            )
+        }
+        SourceSpec::File(path) => {
+            Box::new(Capture::file(path, a.rate, a.looping).map_err(anyhow::Error::msg)?)
+        }
+        SourceSpec::Sim => bail!("the simulated camera has no capture source"),
+    })
+}
+
+/// Replaces this process (same pid, arguments and environment: the supervisor sees no
+/// change) by [`CAPTURE_BINARY`], which can open the source asked for. Runs before any port
+/// is open. Returns only on failure.
+fn exec_capture_binary() -> anyhow::Result<Box<dyn FrameSource>> {
+    use std::os::unix::process::CommandExt;
+    let exe = std::env::current_exe().context("finding this binary")?;
+    let cv = exe.with_file_name(CAPTURE_BINARY);
+    let e = std::process::Command::new(&cv)
+        .args(std::env::args_os().skip(1))
+        .exec();
+    Err(anyhow::anyhow!(
+        "a V4L2 or file source needs {} beside {} ({e}): build it with `cargo build --release -p dualcam-camera --bins`",
+        cv.display(),
+        exe.display()
+    ))
+}
+
 impl Service for CameraService {
     const BINARY: &'static str = "dualcam-camera";
     const ABOUT: &'static str = "One camera: simulated, V4L2 or file; publishes YUYV frames";
@@ -416,20 +468,10 @@ impl Service for CameraService {
         let size = (k.width, k.height);
         let capture = match &a.source {
             SourceSpec::Sim => None,
-            SourceSpec::V4l2(dev) => {
-                let locks = crate::v4l2::Locks {
-                    exposure: a.exposure,
-                    gain: a.gain,
-                    white_balance: a.white_balance,
-                };
-                Some(
-                    Capture::v4l2(dev, size, a.rate.unwrap_or(30.0), locks, a.lock_after)
-                        .map_err(anyhow::Error::msg)?,
-                )
-            }
-            SourceSpec::File(path) => {
-                Some(Capture::file(path, a.rate, a.looping).map_err(anyhow::Error::msg)?)
-            }
+            _ => Some(match OPEN_CAPTURE.get() {
+                Some(open) => open(a, size)?,
+                None => exec_capture_binary()?,
+            }),
         };
         let realism = &rig.sim.camera;
         let real = (a.source == SourceSpec::Sim && !realism.is_off()).then(|| {
@@ -480,7 +522,9 @@ impl Service for CameraService {
                 },
             )
         });
-        let rate = capture.as_ref().map_or(a.rate.unwrap_or(30.0), |c| c.rate);
+        let rate = capture
+            .as_ref()
+            .map_or(a.rate.unwrap_or(30.0), |c| c.rate());
         let head_sim = match &a.head_sim {
             None => None,
             Some(link) => {

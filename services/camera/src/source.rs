@@ -56,6 +56,31 @@ pub struct Captured {
     pub capture_ns: u64,
 }
 
+/// A frame source of the camera process other than the simulator, as the service reads it:
+/// behind this trait (and [`crate::service::register_capture`]) so that the `dualcam-camera`
+/// binary, which the simulated sets run, links none of OpenCV's video and image libraries
+/// (their loading cost a simulated camera ~85 ms of every cold start, measured).
+pub trait FrameSource {
+    /// Reads the next frame as YUYV into `out`; `Ok(None)` at the end of a file.
+    fn read(&mut self, out: &mut [u8], now_ns: u64) -> Result<Option<Captured>, SourceError>;
+    /// Frames per second the source plays at.
+    fn rate(&self) -> f64;
+    /// The V4L2 camera, for a device source.
+    fn device(&self) -> Option<&crate::v4l2::V4l2Camera>;
+}
+
+impl FrameSource for Capture {
+    fn read(&mut self, out: &mut [u8], now_ns: u64) -> Result<Option<Captured>, SourceError> {
+        Capture::read(self, out, now_ns)
+    }
+    fn rate(&self) -> f64 {
+        self.rate
+    }
+    fn device(&self) -> Option<&crate::v4l2::V4l2Camera> {
+        Capture::device(self)
+    }
+}
+
 /// A V4L2 camera or a file, yielding YUYV.
 pub struct Capture {
     what: String,

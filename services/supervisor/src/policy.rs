@@ -24,9 +24,10 @@
 //! - A process that was up and sends no heartbeat for its deadline is hung: SIGKILL, and it is
 //!   replaced at once. This holds in every phase: a transmitter that hangs while the cameras are
 //!   still starting is caught.
-//! - A process that exits is restarted per its policy (`always`, `on-failure`, `never`) after a
-//!   backoff that doubles with each failure; more failures than `max_restarts` (exits and hangs;
-//!   requested restarts do not count) stop the set.
+//! - A process that exits is restarted per its policy (`always`, `on-failure`, `never`): at
+//!   once for the first failure within the restart window, then after a backoff that doubles
+//!   with each further one; more failures than `max_restarts` (exits and hangs; requested
+//!   restarts do not count) stop the set.
 //! - The way down stops the controllers first, so that the transmitter's watchdog takes the
 //!   vehicle into its failsafe, then the rest in the reverse of the order they started.
 
@@ -552,9 +553,14 @@ impl Policy {
                     );
                 } else if self.count_failure(i, now) {
                     let s = &mut self.slots[i];
-                    // doubling with each failure still within the window
+                    // the first failure within the window at once (as a hang is: a cold start
+                    // is all that stands between the set and flying again), then the backoff,
+                    // doubling with each further one
                     let n = s.recent_failures.len() as u32;
-                    let delay = s.plan.backoff.saturating_mul(1u32 << (n - 1).min(16));
+                    let delay = match n {
+                        0 | 1 => Duration::ZERO,
+                        n => s.plan.backoff.saturating_mul(1u32 << (n - 2).min(16)),
+                    };
                     s.state = State::Backoff { until: now + delay };
                     let e = Event::Backoff {
                         service: name,
@@ -1105,7 +1111,7 @@ mod tests {
     }
 
     #[test]
-    fn restarts_back_off_doubling_and_a_crash_loop_stops_the_set() {
+    fn the_first_restart_is_at_once_then_they_back_off_doubling_and_a_crash_loop_stops_the_set() {
         let mut d = Driver::new(vec![plan("a", &[])]);
         d.tick();
         d.beat(0);
@@ -1115,15 +1121,20 @@ mod tests {
             let State::Backoff { until } = d.p.slots[0].state else {
                 panic!("not backing off: {:?}", d.p.slots[0].state);
             };
-            delays.push(until.duration_since(d.now));
-            // not before its time
-            d.advance(until.duration_since(d.now) - MS);
-            assert!(matches!(d.p.slots[0].state, State::Backoff { .. }));
-            d.advance(MS);
+            let wait = until.duration_since(d.now);
+            delays.push(wait);
+            if wait.is_zero() {
+                d.tick();
+            } else {
+                // not before its time
+                d.advance(wait - MS);
+                assert!(matches!(d.p.slots[0].state, State::Backoff { .. }));
+                d.advance(MS);
+            }
             assert!(matches!(d.p.slots[0].state, State::Starting { .. }));
             d.beat(0);
         }
-        assert_eq!(delays, vec![200 * MS, 400 * MS, 800 * MS]);
+        assert_eq!(delays, vec![Duration::ZERO, 200 * MS, 400 * MS]);
         assert_eq!(d.p.slots[0].restarts, 3);
         // the fourth failure is one more than max-restarts = 3
         d.exit(0, false);

@@ -218,6 +218,10 @@ pub(crate) fn spawn(
             Ok(())
         });
     }
+    cmd.env(
+        dualcam_runtime::supervision::SPAWNED_ENV,
+        dualcam_runtime::now_ns().to_string(),
+    );
     ChildGuard::spawn(&svc.spec.name, &mut cmd)
 }
 
