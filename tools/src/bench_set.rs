@@ -28,9 +28,7 @@ pub fn hover_manifest(manifest: &Path, runs: &Path) -> anyhow::Result<HoverSet> 
         dualcam_supervisor::manifest::binary_dir().context("locating the dualcam executable")?;
     let m = dualcam_supervisor::manifest::load(manifest, &bin).map_err(anyhow::Error::msg)?;
     std::fs::create_dir_all(runs).with_context(|| format!("creating {}", runs.display()))?;
-    let text = m
-        .text
-        .replace("deploy/missions/sim.toml", "deploy/missions/hover.toml");
+    let text = with_mission(&m.text, "deploy/missions/hover.toml");
     let path = runs.join("hover-set.toml");
     std::fs::write(&path, &text)?;
     Ok(HoverSet {
@@ -38,6 +36,27 @@ pub fn hover_manifest(manifest: &Path, runs: &Path) -> anyhow::Result<HoverSet> 
         text,
         manifest: m,
     })
+}
+
+/// A manifest's text with every `"--mission", "PATH"` argument flying `mission` instead
+/// (whatever mission the set flies: sim.toml's, sim-real's Fig. 16).
+pub fn with_mission(text: &str, mission: &str) -> String {
+    const ARG: &str = "\"--mission\", \"";
+    let mut out = String::with_capacity(text.len());
+    let mut rest = text;
+    while let Some(i) = rest.find(ARG) {
+        let (head, tail) = rest.split_at(i + ARG.len());
+        out.push_str(head);
+        match tail.find('"') {
+            Some(end) => {
+                out.push_str(mission);
+                rest = &tail[end..];
+            }
+            None => rest = tail,
+        }
+    }
+    out.push_str(rest);
+    out
 }
 
 /// The events of the run in `dir`, each with its CLOCK_MONOTONIC time (s).
@@ -181,11 +200,17 @@ impl Truth {
 
     /// Waits until the vehicle holds within 5 cm of the hover for a second.
     pub fn settle(&self, timeout: Duration) -> anyhow::Result<()> {
+        self.settle_within(0.05, timeout)
+    }
+
+    /// Waits until the vehicle holds within `within` m of the hover for a second (a set with
+    /// the realism on holds its hover less tightly).
+    pub fn settle_within(&self, within: f64, timeout: Duration) -> anyhow::Result<()> {
         let start = Instant::now();
         let mut near: Option<Instant> = None;
         while start.elapsed() < timeout {
             match self.worst() {
-                Some(e) if e > 0.05 => near = None,
+                Some(e) if e > within => near = None,
                 Some(_) => {
                     near.get_or_insert_with(Instant::now);
                 }
@@ -196,6 +221,22 @@ impl Truth {
             }
             std::thread::sleep(Duration::from_millis(10));
         }
-        bail!("the vehicle did not settle at its hover within {timeout:?}")
+        bail!(
+            "the vehicle did not settle within {:.0} cm of its hover within {timeout:?} (a set with the realism on: raise --settle-cm)",
+            within * 100.0
+        )
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    #[test]
+    fn every_mission_argument_is_replaced() {
+        let text = "args = [\"--controller\", \"pd\", \"--mission\", \"deploy/missions/fig16.toml\", \"--x\"]\nargs = [\"--mission\", \"a.toml\"]\n";
+        assert_eq!(
+            super::with_mission(text, "h.toml"),
+            "args = [\"--controller\", \"pd\", \"--mission\", \"h.toml\", \"--x\"]\nargs = [\"--mission\", \"h.toml\"]\n"
+        );
+        assert_eq!(super::with_mission("no mission", "h.toml"), "no mission");
     }
 }

@@ -13,6 +13,7 @@
 //! | `hog` (every core busy 3 s) | `flies` | no failsafe |
 //! | `drop:TOPIC:P`, `dup:TOPIC:P` (3 s, probability P) | `holds` | as `slow:S` |
 //! | `delay:TOPIC:MS` (3 s, each message held MS ms) | `holds` | as `slow:S` |
+//! | `kill:S`, `stop:S` of a flight controller (`dualcam-fc`, its firmware with it; after every other fault but the supervisor's) | `down` | the events say the firmware rebooted or the vehicle is down within 15 s (a rebooted flight controller must not arm in the air); the campaign's flying ends there |
 //! | `kill:supervisor` (SIGKILL of `dualcam up`; always last) | `failsafe` | the transmitter flies its failsafe (descends before any cut), every process of the set ends within 15 s, and the clean-up the next `dualcam up` runs leaves nothing |
 //!
 //! and every fault but the supervisor's kill leaves the transmitter forwarding again and keeps
@@ -61,6 +62,10 @@ pub struct ChaosArgs {
     /// The largest distance from the hover a fault may cause, cm.
     #[arg(long, default_value_t = 10.0, value_parser = positive_cm)]
     pub max_deviation_cm: f64,
+    /// Before each fault the vehicle must hold within this distance of its hover for a
+    /// second, cm (the realism's wind and noise need more than the clean set's 5).
+    #[arg(long, default_value_t = 5.0, value_parser = positive_cm)]
+    pub settle_cm: f64,
 }
 
 fn positive_cm(s: &str) -> Result<f64, String> {
@@ -160,6 +165,9 @@ pub enum Expected {
     Holds,
     /// The set ends (its supervisor gone): the transmitter flies its failsafe.
     Failsafe,
+    /// The vehicle is lost and the set says so: a flight controller (its firmware) killed
+    /// reboots, and a rebooted flight controller is never armed in the air.
+    Down,
 }
 
 /// One fault's result.
@@ -202,11 +210,16 @@ pub fn judge(
         )),
         (Expected::Standby | Expected::Restart, None) => why.push("never recovered".into()),
         (Expected::Failsafe, None) => why.push("processes of the set still run".into()),
+        (Expected::Down, None) => {
+            why.push("nothing said the vehicle was down or the firmware rebooted".into())
+        }
         _ => {}
     }
     let cut = failsafe.iter().position(|&p| p == FailsafeCut);
     let descended = failsafe.iter().position(|&p| p == FailsafeDescend);
     match (expected, failsafe.last()) {
+        // the vehicle is lost: whatever the transmitter did after is no failure of it
+        (Expected::Down, _) => {}
         (Expected::Failsafe, None) => why.push("the transmitter never flew its failsafe".into()),
         (Expected::Failsafe, Some(_)) => {
             if cut.is_some() && descended.is_none_or(|d| Some(d) > cut) {
@@ -222,7 +235,7 @@ pub fn judge(
         }
         _ => {}
     }
-    if expected != Expected::Failsafe && !forwarding_after {
+    if !matches!(expected, Expected::Failsafe | Expected::Down) && !forwarding_after {
         why.push("the transmitter did not forward commands again".into());
     }
     if worst_cm > max_cm {
@@ -265,7 +278,9 @@ fn expected_of(
             fault.name()
         );
     }
-    Ok(if s.spec.standby > 0 {
+    Ok(if s.runs("dualcam-fc") {
+        Expected::Down
+    } else if s.spec.standby > 0 {
         Expected::Standby
     } else {
         Expected::Restart
@@ -386,10 +401,17 @@ pub fn run(a: ChaosArgs) -> anyhow::Result<()> {
             .map_err(anyhow::Error::msg)?
     };
     let faults = order(faults, a.seed);
-    let plan: Vec<(Fault, Expected)> = faults
+    let mut plan: Vec<(Fault, Expected)> = faults
         .into_iter()
         .map(|f| expected_of(&m, &f).map(|e| (f, e)))
         .collect::<anyhow::Result<_>>()?;
+    // a fault that downs the vehicle ends the flying: after every other, before the
+    // supervisor's kill (sort is stable)
+    plan.sort_by_key(|(_, e)| match e {
+        Expected::Down => 1,
+        Expected::Failsafe => 2,
+        _ => 0,
+    });
     std::fs::create_dir_all(&a.out).with_context(|| format!("creating {}", a.out.display()))?;
     // the shim is on only when a message fault is planned; its rules file starts empty
     let rules = plan
@@ -414,14 +436,23 @@ pub fn run(a: ChaosArgs) -> anyhow::Result<()> {
         .into_iter()
         .map(|t| open_subscriber::<Actuation>(&node, &ipc.deployment, t, Qos::STREAM, None))
         .collect::<Result<Vec<_>, _>>()?;
-    truth.settle(Duration::from_secs(60))?;
+    truth.settle_within(a.settle_cm * 0.01, Duration::from_secs(60))?;
     let mut outcomes = Vec::new();
     let mut set_ended = false;
+    let mut flying_ended = false;
+    let mut skipped: Vec<String> = Vec::new();
     for (fault, expected) in &plan {
         if set_ended {
             break;
         }
-        truth.settle(Duration::from_secs(60))?;
+        if flying_ended {
+            eprintln!("chaos: {} skipped: the vehicle is down", fault.name());
+            skipped.push(fault.name());
+            continue;
+        }
+        if !flying_ended {
+            truth.settle_within(a.settle_cm * 0.01, Duration::from_secs(60))?;
+        }
         if let Some(s) = fault.service()
             && *expected == Expected::Standby
         {
@@ -476,7 +507,10 @@ pub fn run(a: ChaosArgs) -> anyhow::Result<()> {
             for a in &acts {
                 a.drain(|x| {
                     let phase = TransmitterPhase::from_u8(x.phase);
-                    last.set(phase);
+                    // (a firmware set's sim link also carries the firmware's own idle samples)
+                    if phase != Some(TransmitterPhase::Waiting) {
+                        last.set(phase);
+                    }
                     if let Some(p) = phase
                         && p != TransmitterPhase::Forwarding
                         && p != TransmitterPhase::Waiting
@@ -523,6 +557,27 @@ pub fn run(a: ChaosArgs) -> anyhow::Result<()> {
                 }
                 set_ended = true;
             }
+            Fault::Kill(_) | Fault::Stop(_) if *expected == Expected::Down => {
+                let begun = Instant::now();
+                while begun.elapsed() < Duration::from_secs(15) {
+                    watch(&mut worst, &mut stages);
+                    found = events_of(&dir).into_iter().find_map(|(t, e)| match e {
+                        Event::VehicleDown { cause } if t >= t0 => {
+                            Some((t, format!("vehicle down: {cause}")))
+                        }
+                        Event::FirmwareRebooted { detail } if t >= t0 => {
+                            Some((t, format!("firmware rebooted: {detail}")))
+                        }
+                        _ => None,
+                    });
+                    if found.is_some() {
+                        break;
+                    }
+                    std::thread::sleep(Duration::from_millis(5));
+                }
+                // nothing flies after it: no settling, no further fault
+                flying_ended = true;
+            }
             Fault::Kill(_) | Fault::Stop(_) => {
                 let service = fault.service().unwrap_or_default().to_string();
                 let begun = Instant::now();
@@ -537,6 +592,9 @@ pub fn run(a: ChaosArgs) -> anyhow::Result<()> {
             }
         }
         let after = Instant::now();
+        // what the transmitter does after the fault is what it does from here on
+        watch(&mut worst, &mut stages);
+        last.set(None);
         while !set_ended && after.elapsed() < Duration::from_secs(2) {
             watch(&mut worst, &mut stages);
             std::thread::sleep(Duration::from_millis(10));
@@ -566,15 +624,24 @@ pub fn run(a: ChaosArgs) -> anyhow::Result<()> {
                 set_ended = true;
             }
         }
+        // the vehicle's fall is the expected outcome, not a deviation to judge
         let worst_cm = worst * 100.0;
+        let max_cm = if *expected == Expected::Down {
+            f64::INFINITY
+        } else {
+            a.max_deviation_cm
+        };
         let forwarding_after = last.get() == Some(TransmitterPhase::Forwarding);
+        if !forwarding_after && !matches!(expected, Expected::Failsafe | Expected::Down) {
+            observed += &format!("; the transmitter's last phase {:?}", last.get());
+        }
         let (mut pass, mut why) = judge(
             *expected,
             recovery_ms,
             &stages,
             forwarding_after,
             worst_cm,
-            a.max_deviation_cm,
+            max_cm,
         );
         if let Some(x) = extra {
             pass = false;
@@ -631,7 +698,7 @@ pub fn run(a: ChaosArgs) -> anyhow::Result<()> {
     if let Some(r) = &rules {
         let _ = std::fs::remove_file(r);
     }
-    report(&a, &dir, &outcomes, &left)?;
+    report(&a, &dir, &outcomes, &skipped, &left)?;
     let failed = outcomes.iter().filter(|o| !o.pass).count();
     if failed > 0 || !left.is_empty() {
         bail!(
@@ -657,13 +724,20 @@ fn leftovers(ipc: &dualcam_runtime::IpcArgs) -> Vec<String> {
     left
 }
 
-fn report(a: &ChaosArgs, dir: &Path, outcomes: &[Outcome], left: &[String]) -> anyhow::Result<()> {
+fn report(
+    a: &ChaosArgs,
+    dir: &Path,
+    outcomes: &[Outcome],
+    skipped: &[String],
+    left: &[String],
+) -> anyhow::Result<()> {
     let json = serde_json::json!({
         "manifest": a.manifest,
         "run": dir,
         "seed": a.seed,
         "max_deviation_cm": a.max_deviation_cm,
         "faults": outcomes,
+        "skipped": skipped,
         "left_behind": left,
         "pass": outcomes.iter().all(|o| o.pass) && left.is_empty(),
     });
@@ -698,6 +772,12 @@ fn report(a: &ChaosArgs, dir: &Path, outcomes: &[Outcome], left: &[String]) -> a
             } else {
                 format!("FAIL: {}", o.why)
             }
+        );
+    }
+    if !skipped.is_empty() {
+        md += &format!(
+            "\nNot run, the vehicle being down after a flight controller's fault: {}.\n",
+            skipped.join(", ")
         );
     }
     std::fs::write(a.out.join("report.md"), &md)?;
@@ -816,5 +896,19 @@ mod tests {
         let (ok, why) = sup(&[FailsafeDescend], None);
         assert!(!ok && why.contains("still run"), "{why}");
         assert!(!sup(&[FailsafeDescend], Some(16000.0)).0);
+        // a flight controller killed: the vehicle is down, said by the set
+        assert!(
+            judge(
+                Expected::Down,
+                Some(900.0),
+                &[FailsafeHold],
+                false,
+                80.0,
+                f64::INFINITY
+            )
+            .0
+        );
+        let (ok, why) = judge(Expected::Down, None, &[], false, 80.0, f64::INFINITY);
+        assert!(!ok && why.contains("nothing said"), "{why}");
     }
 }
