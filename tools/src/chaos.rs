@@ -221,11 +221,12 @@ pub fn judge(
         // the vehicle is lost: whatever the transmitter did after is no failure of it
         (Expected::Down, _) => {}
         (Expected::Failsafe, None) => why.push("the transmitter never flew its failsafe".into()),
-        (Expected::Failsafe, Some(_)) => {
-            if cut.is_some() && descended.is_none_or(|d| Some(d) > cut) {
-                why.push("the failsafe cut the motors without descending first".into())
-            }
+        (Expected::Failsafe, Some(_))
+            if cut.is_some() && descended.is_none_or(|d| Some(d) > cut) =>
+        {
+            why.push("the failsafe cut the motors without descending first".into())
         }
+        (Expected::Failsafe, Some(_)) => {}
         (_, Some(_)) if cut.is_some() => why.push("the failsafe cut the motors".into()),
         (Expected::Standby | Expected::Flies, Some(p)) => {
             why.push(format!("the failsafe was reached ({p:?})"))
