@@ -66,6 +66,114 @@ pub struct ChaosArgs {
     /// second, cm (the realism's wind and noise need more than the clean set's 5).
     #[arg(long, default_value_t = 5.0, value_parser = positive_cm)]
     pub settle_cm: f64,
+    /// A soak: the faults (but those that end the flight) over and over for this many
+    /// minutes, one every --every-s, the set's memory, file descriptors and /dev/shm looked
+    /// at before each; judged flat or not.
+    #[arg(long, value_parser = soak_minutes)]
+    pub soak_minutes: Option<f64>,
+    /// A soak's fault period, s.
+    #[arg(long, default_value_t = 60.0, value_parser = every_s)]
+    pub every_s: f64,
+}
+
+fn soak_minutes(s: &str) -> Result<f64, String> {
+    match s.parse::<f64>() {
+        Ok(v) if v.is_finite() && v > 0.0 && v <= 24.0 * 60.0 => Ok(v),
+        _ => Err(format!("{s}: minutes, 0 < m <= 1440")),
+    }
+}
+
+fn every_s(s: &str) -> Result<f64, String> {
+    match s.parse::<f64>() {
+        Ok(v) if v.is_finite() && (5.0..=3600.0).contains(&v) => Ok(v),
+        _ => Err(format!("{s}: seconds between faults, 5 to 3600")),
+    }
+}
+
+/// One look at the set's resources during a soak.
+#[derive(Debug, Clone, Copy, Serialize)]
+pub struct Sample {
+    /// Minutes since the soak began.
+    pub t_min: f64,
+    pub processes: usize,
+    /// Resident memory of every process of the set, the supervisor's included.
+    pub rss_mb: f64,
+    pub fds: usize,
+    /// The run's /dev/shm files and the memory they hold.
+    pub shm_files: usize,
+    pub shm_mb: f64,
+}
+
+/// Looks at the set of `supervisor` and the /dev/shm files of `prefix`.
+fn sample(supervisor: u32, prefix: &str, t_min: f64) -> Sample {
+    use std::os::unix::fs::MetadataExt;
+    let mut pids = dualcam_supervisor::stale::processes_of(supervisor);
+    pids.push(supervisor);
+    let rss_kb: u64 = pids
+        .iter()
+        .filter_map(|p| std::fs::read_to_string(format!("/proc/{p}/status")).ok())
+        .filter_map(|t| {
+            t.lines()
+                .find_map(|l| l.strip_prefix("VmRSS:"))
+                .and_then(|v| v.trim().trim_end_matches("kB").trim().parse::<u64>().ok())
+        })
+        .sum();
+    let fds = pids
+        .iter()
+        .filter_map(|p| std::fs::read_dir(format!("/proc/{p}/fd")).ok())
+        .map(|d| d.count())
+        .sum();
+    let files = dualcam_runtime::cleanup::shm_files(prefix);
+    let shm_bytes: u64 = files
+        .iter()
+        .filter_map(|f| std::fs::metadata(format!("/dev/shm/{f}")).ok())
+        .map(|m| m.blocks() * 512)
+        .sum();
+    Sample {
+        t_min,
+        processes: pids.len(),
+        rss_mb: rss_kb as f64 / 1024.0,
+        fds,
+        shm_files: files.len(),
+        shm_mb: shm_bytes as f64 / (1024.0 * 1024.0),
+    }
+}
+
+/// Whether a soak's samples stayed flat (no I/O): the last third against the first third —
+/// memory (mean) within 15 % + 10 MB, descriptors (most) within 16, /dev/shm files (most)
+/// within 4 and their memory (most) within 10 % + 16 MB. `None` with fewer than 6 samples
+/// (too short to judge).
+pub fn flat(samples: &[Sample]) -> Option<(bool, String)> {
+    if samples.len() < 6 {
+        return None;
+    }
+    let third = samples.len() / 3;
+    let (first, last) = (&samples[..third], &samples[samples.len() - third..]);
+    let mean = |v: &[Sample], f: fn(&Sample) -> f64| v.iter().map(f).sum::<f64>() / v.len() as f64;
+    let most = |v: &[Sample], f: fn(&Sample) -> f64| v.iter().map(f).fold(f64::MIN, f64::max);
+    let mut why = Vec::new();
+    let (r0, r1) = (mean(first, |s| s.rss_mb), mean(last, |s| s.rss_mb));
+    if r1 > r0 * 1.15 + 10.0 {
+        why.push(format!("memory grew from {r0:.0} MB to {r1:.0} MB"));
+    }
+    let (f0, f1) = (most(first, |s| s.fds as f64), most(last, |s| s.fds as f64));
+    if f1 > f0 + 16.0 {
+        why.push(format!("file descriptors grew from {f0:.0} to {f1:.0}"));
+    }
+    let (n0, n1) = (
+        most(first, |s| s.shm_files as f64),
+        most(last, |s| s.shm_files as f64),
+    );
+    if n1 > n0 + 4.0 {
+        why.push(format!("/dev/shm files grew from {n0:.0} to {n1:.0}"));
+    }
+    let (m0, m1) = (most(first, |s| s.shm_mb), most(last, |s| s.shm_mb));
+    if m1 > m0 * 1.10 + 16.0 {
+        why.push(format!(
+            "/dev/shm memory grew from {m0:.0} MB to {m1:.0} MB"
+        ));
+    }
+    Some((why.is_empty(), why.join("; ")))
 }
 
 fn positive_cm(s: &str) -> Result<f64, String> {
@@ -442,9 +550,49 @@ pub fn run(a: ChaosArgs) -> anyhow::Result<()> {
     let mut set_ended = false;
     let mut flying_ended = false;
     let mut skipped: Vec<String> = Vec::new();
-    for (fault, expected) in &plan {
+    let mut samples: Vec<Sample> = Vec::new();
+    let soak = a.soak_minutes.map(|m| Duration::from_secs_f64(m * 60.0));
+    let soak_start = Instant::now();
+    let mut last_fault: Option<Instant> = None;
+    let sequence: Box<dyn Iterator<Item = &(Fault, Expected)>> = match soak {
+        // over and over, but for the faults that end the flight
+        Some(d) => Box::new(
+            plan.iter()
+                .filter(|(_, e)| !matches!(e, Expected::Down | Expected::Failsafe))
+                .cycle()
+                .take_while(move |_| soak_start.elapsed() < d),
+        ),
+        None => Box::new(plan.iter()),
+    };
+    if soak.is_some()
+        && !plan
+            .iter()
+            .any(|(_, e)| !matches!(e, Expected::Down | Expected::Failsafe))
+    {
+        bail!(
+            "--soak-minutes: no fault to repeat (the supervisor's kill and a flight controller's end the flight)"
+        );
+    }
+    for (fault, expected) in sequence {
         if set_ended {
             break;
+        }
+        if soak.is_some() {
+            let every = Duration::from_secs_f64(a.every_s);
+            while last_fault.is_some_and(|t| t.elapsed() < every) {
+                std::thread::sleep(Duration::from_millis(200));
+            }
+            last_fault = Some(Instant::now());
+            let s = sample(
+                up.pid(),
+                ipc.prefix(),
+                soak_start.elapsed().as_secs_f64() / 60.0,
+            );
+            eprintln!(
+                "chaos: soak {:.1} min: {} processes, {:.0} MB, {} fds, {} /dev/shm files ({:.0} MB)",
+                s.t_min, s.processes, s.rss_mb, s.fds, s.shm_files, s.shm_mb
+            );
+            samples.push(s);
         }
         if flying_ended {
             eprintln!("chaos: {} skipped: the vehicle is down", fault.name());
@@ -699,8 +847,27 @@ pub fn run(a: ChaosArgs) -> anyhow::Result<()> {
     if let Some(r) = &rules {
         let _ = std::fs::remove_file(r);
     }
-    report(&a, &dir, &outcomes, &skipped, &left)?;
+    let steady = soak.map(|_| flat(&samples));
+    report(
+        &a,
+        &dir,
+        &outcomes,
+        &skipped,
+        &left,
+        &samples,
+        steady.clone().flatten(),
+    )?;
     let failed = outcomes.iter().filter(|o| !o.pass).count();
+    if let Some(v) = &steady {
+        match v {
+            None => bail!(
+                "the soak was too short to judge ({} samples, 6 needed): give --soak-minutes at least 6 × --every-s",
+                samples.len()
+            ),
+            Some((false, why)) => bail!("the soak did not stay flat: {why}"),
+            Some((true, _)) => {}
+        }
+    }
     if failed > 0 || !left.is_empty() {
         bail!(
             "{failed} of {} faults failed{}; see {}",
@@ -731,6 +898,8 @@ fn report(
     outcomes: &[Outcome],
     skipped: &[String],
     left: &[String],
+    samples: &[Sample],
+    steady: Option<(bool, String)>,
 ) -> anyhow::Result<()> {
     let json = serde_json::json!({
         "manifest": a.manifest,
@@ -739,6 +908,13 @@ fn report(
         "max_deviation_cm": a.max_deviation_cm,
         "faults": outcomes,
         "skipped": skipped,
+        "soak": a.soak_minutes.map(|m| serde_json::json!({
+            "minutes": m,
+            "every_s": a.every_s,
+            "samples": samples,
+            "flat": steady.as_ref().map(|(ok, _)| *ok),
+            "why": steady.as_ref().map(|(_, why)| why.clone()),
+        })),
         "left_behind": left,
         "pass": outcomes.iter().all(|o| o.pass) && left.is_empty(),
     });
@@ -774,6 +950,23 @@ fn report(
                 format!("FAIL: {}", o.why)
             }
         );
+    }
+    if let Some(m) = a.soak_minutes {
+        md += &format!(
+            "\n## Soak: {m} min, a fault every {} s: {}\n\n| min | processes | RSS MB | fds | /dev/shm files | /dev/shm MB |\n|---|---|---|---|---|---|\n",
+            a.every_s,
+            match &steady {
+                Some((true, _)) => "flat".to_string(),
+                Some((false, why)) => format!("NOT flat: {why}"),
+                None => "too short to judge".to_string(),
+            }
+        );
+        for s in samples {
+            md += &format!(
+                "| {:.1} | {} | {:.0} | {} | {} | {:.0} |\n",
+                s.t_min, s.processes, s.rss_mb, s.fds, s.shm_files, s.shm_mb
+            );
+        }
     }
     if !skipped.is_empty() {
         md += &format!(
@@ -837,6 +1030,33 @@ mod tests {
         ] {
             assert!(Fault::parse(bad).unwrap_err().contains(says), "{bad}");
         }
+    }
+
+    #[test]
+    fn a_soak_is_flat_unless_a_resource_grows() {
+        let at = |i: usize, rss: f64, fds: usize, files: usize| Sample {
+            t_min: i as f64,
+            processes: 12,
+            rss_mb: rss,
+            fds,
+            shm_files: files,
+            shm_mb: 200.0,
+        };
+        let steady: Vec<Sample> = (0..9)
+            .map(|i| at(i, 300.0 + (i % 2) as f64 * 8.0, 400 + i % 3, 90))
+            .collect();
+        assert_eq!(flat(&steady).map(|v| v.0), Some(true));
+        assert!(flat(&steady[..5]).is_none(), "too short to judge");
+        let leak: Vec<Sample> = (0..9)
+            .map(|i| at(i, 300.0 + 20.0 * i as f64, 400 + 5 * i, 90 + i))
+            .collect();
+        let (ok, why) = flat(&leak).unwrap();
+        assert!(
+            !ok && why.contains("memory")
+                && why.contains("descriptors")
+                && why.contains("/dev/shm files"),
+            "{why}"
+        );
     }
 
     #[test]
