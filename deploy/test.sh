@@ -21,6 +21,20 @@ if [ "${1:-}" = --quick ]; then
 fi
 deploy/setup.sh --no-build
 cargo build --release --workspace --bins
+# the tests that cannot run on this machine say so here (tests/integration/util.rs: skip),
+# counted and listed at the end: never a silent pass
+skips=$(mktemp "${TMPDIR:-/tmp}/dualcam-test-skips.XXXXXX")
+export DUALCAM_TEST_SKIPS="$skips"
+report_skips() {
+  if [ -s "$skips" ]; then
+    echo "test.sh: $(wc -l < "$skips") test(s) could not run on this machine and did not run:" >&2
+    sed 's/^/  /' "$skips" >&2
+  else
+    echo "test.sh: every selected test ran (none skipped for this machine)"
+  fi
+  rm -f "$skips"
+}
+trap report_skips EXIT
 if [ "$quick" = 1 ]; then
   cargo test --release --workspace --lib --bins
   cargo test --release -p dualcam --test integration -- \

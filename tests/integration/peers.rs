@@ -150,11 +150,11 @@ fn bench_peers_runs_on_dora_when_it_is_installed() {
     let node = bin("dualcam").with_file_name("dualcam-peers-dora");
     let cli = repo().join("target/dora-pyenv/bin/dora");
     if !node.is_file() || !cli.is_file() {
-        eprintln!(
-            "skipped: dora-rs is not installed here ({} or {} missing); deploy/peers.sh installs it",
+        crate::util::skip(&format!(
+            "dora-rs is not installed here ({} or {} missing); deploy/peers.sh installs it",
             node.display(),
             cli.display()
-        );
+        ));
         return;
     }
     let _heavy = heavy();

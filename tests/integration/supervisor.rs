@@ -398,7 +398,7 @@ fn a_hung_service_is_replaced_and_a_crash_loop_stops_the_set() {
 fn another_user_cannot_command_the_transmitter_or_reach_the_control_service() {
     // SAFETY: geteuid has no preconditions.
     if unsafe { libc::geteuid() } != 0 || !std::path::Path::new("/usr/bin/setpriv").exists() {
-        eprintln!("skipped: needs root and setpriv to run a process as another user (uid 65534)");
+        crate::util::skip("needs root and setpriv to run a process as another user (uid 65534)");
         return;
     }
     let runs = tempfile::tempdir().unwrap();

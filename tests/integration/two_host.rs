@@ -27,13 +27,13 @@ fn netns(args: &[&str]) -> Output {
 fn namespaces(tag: char) -> Option<Pair> {
     // SAFETY: geteuid has no preconditions.
     if unsafe { libc::geteuid() } != 0 {
-        eprintln!("skipped: network namespaces need root");
+        crate::util::skip("network namespaces need root");
         return None;
     }
     let prefix = format!("{tag}{}", std::process::id() % 100_000);
     let up = netns(&["up", "--prefix", &prefix]);
     if up.status.code() == Some(1) {
-        eprintln!("skipped: {}", String::from_utf8_lossy(&up.stderr).trim());
+        crate::util::skip(String::from_utf8_lossy(&up.stderr).trim());
         return None;
     }
     let pair = Pair(prefix);
@@ -93,13 +93,13 @@ fn connects(prefix: &str) -> bool {
 fn two_namespaces_join_cut_restore_and_go() {
     // SAFETY: geteuid has no preconditions.
     if unsafe { libc::geteuid() } != 0 {
-        eprintln!("skipped: network namespaces need root");
+        crate::util::skip("network namespaces need root");
         return;
     }
     let prefix = format!("t{}", std::process::id() % 100_000);
     let up = netns(&["up", "--prefix", &prefix]);
     if up.status.code() == Some(1) {
-        eprintln!("skipped: {}", String::from_utf8_lossy(&up.stderr).trim());
+        crate::util::skip(String::from_utf8_lossy(&up.stderr).trim());
         return;
     }
     let pair = Pair(prefix.clone());

@@ -53,6 +53,48 @@ static COUNTER: AtomicU32 = AtomicU32::new(0);
 /// machine's two cores.
 static HEAVY: Mutex<()> = Mutex::new(());
 
+/// The file where `deploy/test.sh` collects the tests that could not run here.
+pub const SKIPS_ENV: &str = "DUALCAM_TEST_SKIPS";
+
+/// This test cannot run on this machine (`reason` says why and what it needs): said on
+/// stderr and appended to the file in [`SKIPS_ENV`], which `deploy/test.sh` counts and
+/// prints at the end, so that a test that returns early is never a silent pass. The caller
+/// returns after it.
+pub fn skip(reason: &str) {
+    let name = std::thread::current()
+        .name()
+        .unwrap_or("an unnamed test")
+        .to_string();
+    eprintln!("skipped: {reason}");
+    if let Some(path) = std::env::var_os(SKIPS_ENV) {
+        record_skip(std::path::Path::new(&path), &name, reason);
+    }
+}
+
+/// Appends one skip, `NAME: REASON` on its own line, to `path`.
+fn record_skip(path: &std::path::Path, name: &str, reason: &str) {
+    use std::io::Write;
+    if let Ok(mut f) = std::fs::OpenOptions::new()
+        .create(true)
+        .append(true)
+        .open(path)
+    {
+        let _ = writeln!(f, "{name}: {}", reason.replace('\n', " "));
+    }
+}
+
+#[test]
+fn skips_are_recorded_one_per_line() {
+    let dir = tempfile::tempdir().unwrap();
+    let path = dir.path().join("skips");
+    record_skip(&path, "a::b", "needs root");
+    record_skip(&path, "c::d", "no dora\nhere");
+    assert_eq!(
+        std::fs::read_to_string(&path).unwrap(),
+        "a::b: needs root\nc::d: no dora here\n"
+    );
+}
+
 /// Takes [`HEAVY`] (a test that panicked while holding it does not poison the others).
 pub fn heavy() -> std::sync::MutexGuard<'static, ()> {
     HEAVY.lock().unwrap_or_else(|e| e.into_inner())
