@@ -243,6 +243,93 @@ impl Frame {
     pub fn pixels(&self) -> &[u8] {
         &self.data[..(self.len as usize).min(FRAME_MAX_BYTES)]
     }
+
+    /// Every field but the pixels.
+    pub fn header(&self) -> FrameHeader {
+        FrameHeader {
+            camera: self.camera,
+            pixel_format: self.pixel_format,
+            width: self.width,
+            height: self.height,
+            stride: self.stride,
+            len: self.len,
+            trace: self.trace,
+            sim_time_ns: self.sim_time_ns,
+            head: self.head,
+        }
+    }
+
+    /// The pixel array of a loaned (maybe uninitialised) frame, as a raw pointer: getting it
+    /// is safe, writing through it or borrowing it is the caller's `unsafe` (a loan's pixels
+    /// hold the bytes of the chunk's last frame, or the kernel's zeroes of a fresh mapping).
+    pub fn pixels_of(slot: &mut std::mem::MaybeUninit<Frame>) -> *mut [u8; FRAME_MAX_BYTES] {
+        let p = slot.as_mut_ptr();
+        // SAFETY: `p` comes from a live `&mut`; taking a field's address reads nothing.
+        unsafe { &raw mut (*p).data }
+    }
+}
+
+/// Every field of a [`Frame`] but its pixels. A producer writes a loaned frame's header with
+/// [`FrameHeader::write`], the one place it is written field by field, so no producer can
+/// leave a field of the header as the chunk's last frame had it (the relay's frames carried
+/// the previous frame's head angles that way) or forget a field added later.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct FrameHeader {
+    /// [`Frame::camera`].
+    pub camera: u8,
+    /// [`Frame::pixel_format`].
+    pub pixel_format: u32,
+    /// [`Frame::width`].
+    pub width: u32,
+    /// [`Frame::height`].
+    pub height: u32,
+    /// [`Frame::stride`].
+    pub stride: u32,
+    /// [`Frame::len`].
+    pub len: u32,
+    /// [`Frame::trace`].
+    pub trace: Trace,
+    /// [`Frame::sim_time_ns`].
+    pub sim_time_ns: u64,
+    /// [`Frame::head`].
+    pub head: HeadAngles,
+}
+
+impl FrameHeader {
+    /// A YUYV frame of `camera` at `width`×`height` (stride 2·width, every row used), at no
+    /// simulated time, from a fixed camera.
+    pub fn yuyv(camera: CameraId, width: u32, height: u32, trace: Trace) -> Self {
+        Self {
+            camera: camera as u8,
+            pixel_format: PIXEL_FORMAT_YUYV,
+            width,
+            height,
+            stride: width * 2,
+            len: width * 2 * height,
+            trace,
+            sim_time_ns: 0,
+            head: HeadAngles::default(),
+        }
+    }
+
+    /// Writes every header field into `slot` (a loaned, maybe uninitialised frame); the
+    /// pixels are not touched.
+    pub fn write(&self, slot: &mut std::mem::MaybeUninit<Frame>) {
+        let p = slot.as_mut_ptr();
+        // SAFETY: `p` comes from a live `&mut`; each write stores a plain value into its
+        // field's place without reading the place or making a reference to it.
+        unsafe {
+            (&raw mut (*p).camera).write(self.camera);
+            (&raw mut (*p).pixel_format).write(self.pixel_format);
+            (&raw mut (*p).width).write(self.width);
+            (&raw mut (*p).height).write(self.height);
+            (&raw mut (*p).stride).write(self.stride);
+            (&raw mut (*p).len).write(self.len);
+            (&raw mut (*p).trace).write(self.trace);
+            (&raw mut (*p).sim_time_ns).write(self.sim_time_ns);
+            (&raw mut (*p).head).write(self.head);
+        }
+    }
 }
 
 /// [`Blob::flags`]: the region is a disc with a part cut away (partly occluded), so its
@@ -1538,5 +1625,26 @@ mod tests {
             ControllerKind::from_u8(1),
             Some(ControllerKind::Backstepping)
         );
+    }
+}
+
+#[cfg(test)]
+mod frame_header_tests {
+    use super::*;
+
+    #[test]
+    fn a_written_header_reads_back_whole_and_leaves_the_pixels() {
+        let mut slot = Box::new(std::mem::MaybeUninit::<Frame>::zeroed());
+        // SAFETY: the slot is zeroed, every byte initialised.
+        unsafe { (*Frame::pixels_of(&mut slot))[7] = 9 };
+        let mut h = FrameHeader::yuyv(CameraId::Onboard, 320, 240, Trace::new(5, 77));
+        h.head.pan_deg = 12.5;
+        h.sim_time_ns = 3;
+        h.write(&mut slot);
+        // SAFETY: every field is written (the header above, the pixels zeroed).
+        let f = unsafe { slot.assume_init_ref() };
+        assert_eq!(f.header(), h);
+        assert_eq!((f.stride, f.len), (640, 640 * 240));
+        assert_eq!(f.data[7], 9, "the pixels are not the header's");
     }
 }

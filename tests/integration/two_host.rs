@@ -795,17 +795,14 @@ fn frames_cross_only_when_asked_decimated_compressed_and_whole() {
         // SAFETY: every field is written below.
         unsafe {
             publisher.send_in_place(|m| {
-                let p = m.as_mut_ptr();
-                (*p).camera = 1;
-                (*p).pixel_format = dualcam_ipc::PIXEL_FORMAT_YUYV;
-                (*p).width = 640;
-                (*p).height = 480;
-                (*p).stride = 1280;
-                (*p).len = 1280 * 480;
-                (*p).trace = Trace::new(s, now_ns());
-                (*p).sim_time_ns = 0;
-                (*p).head = Default::default();
-                let data = &mut *std::ptr::addr_of_mut!((*p).data);
+                dualcam_ipc::FrameHeader::yuyv(
+                    dualcam_ipc::CameraId::Onboard,
+                    640,
+                    480,
+                    Trace::new(s, now_ns()),
+                )
+                .write(m);
+                let data = &mut *dualcam_ipc::Frame::pixels_of(m);
                 for (i, b) in data.iter_mut().enumerate() {
                     *b = frame_byte(s, i);
                 }

@@ -73,16 +73,15 @@ trait Stamped: Debug + ZeroCopySend + Sized + 'static {
 impl Stamped for Frame {
     const LABEL: &'static str = "frame 614 KB";
     fn stamp_into(slot: &mut MaybeUninit<Self>, seq: u64) {
-        let p = slot.as_mut_ptr();
-        // SAFETY: writes header fields of a loaned chunk through raw pointers; the pixel
-        // array is deliberately left as the chunk holds it (see the module docs).
-        unsafe {
-            std::ptr::addr_of_mut!((*p).len).write(0);
-            std::ptr::addr_of_mut!((*p).camera).write(0);
-            let mut t = Trace::new(seq, 0);
-            t.publish_ns = now_ns();
-            std::ptr::addr_of_mut!((*p).trace).write(t);
+        // the header only: the pixel array is deliberately left as the chunk holds it (see
+        // the module docs)
+        let mut t = Trace::new(seq, 0);
+        t.publish_ns = now_ns();
+        dualcam_ipc::FrameHeader {
+            len: 0,
+            ..dualcam_ipc::FrameHeader::yuyv(dualcam_ipc::CameraId::Ground, 640, 480, t)
         }
+        .write(slot);
     }
     fn stamp(&self) -> u64 {
         self.trace.publish_ns

@@ -363,20 +363,22 @@ pub fn decode_frame(
             meta.width, meta.height, meta.stride, FRAME_MAX_BYTES
         )));
     }
-    let p = frame.as_mut_ptr();
-    // SAFETY: every field is written through raw pointers before any reference to the frame
-    // is made; `data` is zeroed whole first, so the slice made of it is initialised bytes.
+    dualcam_ipc::FrameHeader {
+        camera: meta.camera,
+        pixel_format: meta.pixel_format,
+        width: meta.width,
+        height: meta.height,
+        stride: meta.stride,
+        len: meta.len,
+        trace: meta.trace,
+        sim_time_ns: meta.sim_time_ns,
+        head: meta.head,
+    }
+    .write(frame);
+    let data = Frame::pixels_of(frame);
+    // SAFETY: the pixel array is zeroed whole first, so the slice made of it is initialised
+    // bytes; nothing else refers to it.
     let data: &mut [u8; FRAME_MAX_BYTES] = unsafe {
-        std::ptr::addr_of_mut!((*p).camera).write(meta.camera);
-        std::ptr::addr_of_mut!((*p).pixel_format).write(meta.pixel_format);
-        std::ptr::addr_of_mut!((*p).width).write(meta.width);
-        std::ptr::addr_of_mut!((*p).height).write(meta.height);
-        std::ptr::addr_of_mut!((*p).stride).write(meta.stride);
-        std::ptr::addr_of_mut!((*p).len).write(meta.len);
-        std::ptr::addr_of_mut!((*p).trace).write(meta.trace);
-        std::ptr::addr_of_mut!((*p).sim_time_ns).write(meta.sim_time_ns);
-        std::ptr::addr_of_mut!((*p).head).write(meta.head);
-        let data = std::ptr::addr_of_mut!((*p).data);
         data.cast::<u8>().write_bytes(0, FRAME_MAX_BYTES);
         &mut *data
     };

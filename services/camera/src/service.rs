@@ -13,7 +13,7 @@ use std::time::Duration;
 
 use anyhow::{Context, bail};
 use dualcam_ipc::{
-    FRAME_MAX_BYTES, Frame, HeadAngles, HeadState, PIXEL_FORMAT_YUYV, Trace, Trigger, names,
+    FRAME_MAX_BYTES, Frame, FrameHeader, HeadAngles, HeadState, Trace, Trigger, names,
 };
 use dualcam_model::head::HeadTrack;
 use dualcam_runtime::args::finite_in;
@@ -307,8 +307,7 @@ fn publish(
     // process wrote) before it is borrowed as a byte slice.
     let sent = unsafe {
         out.send_in_place_if(|slot| {
-            let p = slot.as_mut_ptr();
-            let data_ptr = std::ptr::addr_of_mut!((*p).data).cast::<u8>();
+            let data_ptr = Frame::pixels_of(slot).cast::<u8>();
             if zero {
                 std::ptr::write_bytes(data_ptr, 0, FRAME_MAX_BYTES);
             }
@@ -316,23 +315,20 @@ fn publish(
             let Some((w, h, capture_ns)) = fill(&mut data[..], data_ptr as usize) else {
                 return false;
             };
-            std::ptr::addr_of_mut!((*p).camera).write(camera as u8);
-            std::ptr::addr_of_mut!((*p).pixel_format).write(PIXEL_FORMAT_YUYV);
-            std::ptr::addr_of_mut!((*p).width).write(w);
-            std::ptr::addr_of_mut!((*p).height).write(h);
-            std::ptr::addr_of_mut!((*p).stride).write(w * 2);
-            std::ptr::addr_of_mut!((*p).len).write(w * h * 2);
-            std::ptr::addr_of_mut!((*p).sim_time_ns).write(sim_time_ns);
             let angles = head.map_or(HeadAngles::default(), |(h, counts)| {
                 let a = h.at(capture_ns);
                 counts[usize::from(a.status.min(3))] += 1;
                 a
             });
-            std::ptr::addr_of_mut!((*p).head).write(angles);
             let mut t = trace;
             t.capture_ns = capture_ns;
             t.publish_ns = now_ns();
-            std::ptr::addr_of_mut!((*p).trace).write(t);
+            FrameHeader {
+                sim_time_ns,
+                head: angles,
+                ..FrameHeader::yuyv(camera, w, h, t)
+            }
+            .write(slot);
             true
         })?
     };

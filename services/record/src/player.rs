@@ -416,17 +416,19 @@ impl PlayerService {
                     // `len` (what a reader may read), the rest keeps a previous frame's bytes.
                     unsafe {
                         port.send_in_place(|m| {
-                            let f = m.as_mut_ptr();
-                            (*f).camera = h.camera;
-                            (*f).pixel_format = h.pixel_format;
-                            (*f).width = h.width;
-                            (*f).height = h.height;
-                            (*f).stride = h.stride;
-                            (*f).len = px.len() as u32;
-                            (*f).trace = trace;
-                            (*f).sim_time_ns = h.sim_time_ns;
-                            (*f).head = h.head;
-                            let data = std::ptr::addr_of_mut!((*f).data) as *mut u8;
+                            dualcam_ipc::FrameHeader {
+                                camera: h.camera,
+                                pixel_format: h.pixel_format,
+                                width: h.width,
+                                height: h.height,
+                                stride: h.stride,
+                                len: px.len() as u32,
+                                trace,
+                                sim_time_ns: h.sim_time_ns,
+                                head: h.head,
+                            }
+                            .write(m);
+                            let data = dualcam_ipc::Frame::pixels_of(m).cast::<u8>();
                             std::ptr::copy_nonoverlapping(px.as_ptr(), data, px.len());
                         })?;
                     }

@@ -7,7 +7,7 @@
 use std::time::Duration;
 
 use dualcam_ipc::{
-    CameraId, FRAME_HEIGHT, FRAME_MAX_BYTES, FRAME_WIDTH, Frame, PIXEL_FORMAT_YUYV, Trace, names,
+    CameraId, FRAME_HEIGHT, FRAME_MAX_BYTES, FRAME_WIDTH, Frame, FrameHeader, Trace, names,
 };
 use dualcam_runtime::latency::Percentiles;
 use dualcam_runtime::{ActorSpec, Event, Exit, Flow, LoopCtx, Qos, Service, now_ns};
@@ -104,19 +104,11 @@ impl Service for Source {
         // SAFETY: every field is written below, `data` entirely by fill_pattern.
         unsafe {
             ports.frames.send_in_place(|slot| {
-                let p = slot.as_mut_ptr();
-                let data = &mut *std::ptr::addr_of_mut!((*p).data);
+                let data = &mut *Frame::pixels_of(slot);
                 fill_pattern(data, seq);
-                std::ptr::addr_of_mut!((*p).camera).write(CameraId::Ground as u8);
-                std::ptr::addr_of_mut!((*p).pixel_format).write(PIXEL_FORMAT_YUYV);
-                std::ptr::addr_of_mut!((*p).width).write(FRAME_WIDTH);
-                std::ptr::addr_of_mut!((*p).height).write(FRAME_HEIGHT);
-                std::ptr::addr_of_mut!((*p).stride).write(FRAME_WIDTH * 2);
-                std::ptr::addr_of_mut!((*p).len).write(FRAME_MAX_BYTES as u32);
-                std::ptr::addr_of_mut!((*p).sim_time_ns).write(0);
                 let mut trace = Trace::new(seq, capture);
                 trace.publish_ns = now_ns();
-                std::ptr::addr_of_mut!((*p).trace).write(trace);
+                FrameHeader::yuyv(CameraId::Ground, FRAME_WIDTH, FRAME_HEIGHT, trace).write(slot);
             })?
         };
         ctx.produced += 1;
