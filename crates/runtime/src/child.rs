@@ -5,6 +5,37 @@
 use std::process::{Child, Command, ExitStatus};
 use std::time::{Duration, Instant};
 
+/// Marks every descriptor from 3 up close-on-exec, for a `pre_exec` closure: a spawned
+/// process then inherits only its stdin, stdout and stderr. iceoryx2 opens its event sockets
+/// and shared-memory files without close-on-exec, so without this every service the
+/// supervisor starts held the supervisor's own (a soak measured the set's descriptors and
+/// /dev/shm files growing with every restart: each new process inherited more, and the
+/// kernel could free no dead node's memory while a child still held it).
+///
+/// Async-signal-safe (one `close_range(2)`, or `fcntl(2)` per descriptor where the kernel
+/// has no `CLOSE_RANGE_CLOEXEC`), as a `pre_exec` closure must be.
+pub fn cloexec_inherited() {
+    const CLOSE_RANGE_CLOEXEC: libc::c_uint = 1 << 2;
+    // SAFETY: close_range and fcntl take plain integers and touch only this process's table.
+    unsafe {
+        if libc::syscall(
+            libc::SYS_close_range,
+            3 as libc::c_uint,
+            libc::c_uint::MAX,
+            CLOSE_RANGE_CLOEXEC,
+        ) == 0
+        {
+            return;
+        }
+        for fd in 3..4096 {
+            let flags = libc::fcntl(fd, libc::F_GETFD);
+            if flags >= 0 && flags & libc::FD_CLOEXEC == 0 {
+                libc::fcntl(fd, libc::F_SETFD, flags | libc::FD_CLOEXEC);
+            }
+        }
+    }
+}
+
 /// A spawned process that is terminated and reaped when dropped.
 #[derive(Debug)]
 pub struct ChildGuard {
@@ -90,5 +121,41 @@ impl Drop for ChildGuard {
         if self.child.is_some() {
             let _ = self.stop(Duration::from_secs(2));
         }
+    }
+}
+
+#[cfg(test)]
+mod cloexec_tests {
+    use std::os::unix::process::CommandExt;
+
+    #[test]
+    fn a_child_inherits_no_descriptor_but_its_stdio() {
+        // a descriptor opened without close-on-exec, as iceoryx2 opens its files
+        let f = std::fs::File::open("/proc/self/status").unwrap();
+        let fd = std::os::fd::AsRawFd::as_raw_fd(&f);
+        // SAFETY: F_SETFD on a descriptor this test owns.
+        unsafe { libc::fcntl(fd, libc::F_SETFD, 0) };
+        let probe = format!("[ -e /proc/self/fd/{fd} ] && echo inherited || echo closed");
+        let run = |cloexec: bool| {
+            let mut cmd = std::process::Command::new("/bin/sh");
+            cmd.arg("-c").arg(&probe);
+            if cloexec {
+                // SAFETY: cloexec_inherited is async-signal-safe.
+                unsafe {
+                    cmd.pre_exec(|| {
+                        super::cloexec_inherited();
+                        Ok(())
+                    });
+                }
+            }
+            String::from_utf8(cmd.output().unwrap().stdout).unwrap()
+        };
+        assert_eq!(
+            run(false).trim(),
+            "inherited",
+            "the probe sees a leaked descriptor"
+        );
+        assert_eq!(run(true).trim(), "closed");
+        drop(f);
     }
 }

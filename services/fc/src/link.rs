@@ -45,12 +45,15 @@ impl Sitl {
         if Path::new(STDBUF).exists() {
             cmd.env("LD_PRELOAD", STDBUF).env("_STDBUF_O", "L");
         }
-        // SAFETY: prctl is async-signal-safe; nothing else runs between fork and exec
+        // SAFETY: prctl and close_range/fcntl are async-signal-safe; nothing else runs
+        // between fork and exec
         unsafe {
             cmd.pre_exec(|| {
                 if libc::prctl(libc::PR_SET_PDEATHSIG, libc::SIGKILL) != 0 {
                     return Err(std::io::Error::last_os_error());
                 }
+                // the firmware inherits its stdio, none of this process's iceoryx2 files
+                dualcam_runtime::child::cloexec_inherited();
                 Ok(())
             });
         }

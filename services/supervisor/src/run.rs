@@ -200,8 +200,8 @@ pub(crate) fn spawn(
         .stdout(log.try_clone()?)
         .stderr(log);
     let death = parent_death_signal(svc);
-    // SAFETY: the closure runs in the forked child before exec and calls only prctl and
-    // getppid, which are async-signal-safe.
+    // SAFETY: the closure runs in the forked child before exec and calls only prctl,
+    // close_range/fcntl and getppid, which are async-signal-safe.
     unsafe {
         cmd.pre_exec(move || {
             if let Some(sig) = death
@@ -209,6 +209,8 @@ pub(crate) fn spawn(
             {
                 return Err(std::io::Error::last_os_error());
             }
+            // the service inherits its stdio, none of the supervisor's iceoryx2 files
+            dualcam_runtime::child::cloexec_inherited();
             // the supervisor died between fork and prctl: the signal will never come
             if libc::getppid() as u32 != supervisor {
                 return Err(std::io::Error::other(
