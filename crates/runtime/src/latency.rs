@@ -54,9 +54,30 @@ pub fn stages_of(t: &Trace) -> [Option<u64>; 6] {
 }
 
 /// The writer thread's inbox, handle, and the emptied histogram sets it hands back.
+/// Why a latency log could not be written, naming the file.
+#[derive(Debug, thiserror::Error)]
+pub enum LatencyLogError {
+    /// The file could not be created.
+    #[error("creating latency log {path}: {source}")]
+    Create {
+        path: String,
+        #[source]
+        source: std::io::Error,
+    },
+    /// A write failed.
+    #[error("writing latency log {path}: {what}")]
+    Write { path: String, what: String },
+    /// The writer thread could not start.
+    #[error("starting the latency log writer: {0}")]
+    Thread(#[source] std::io::Error),
+    /// The writer thread panicked.
+    #[error("the latency log writer panicked")]
+    Panicked,
+}
+
 type LogWriter = (
     mpsc::Sender<Interval>,
-    std::thread::JoinHandle<Result<(), String>>,
+    std::thread::JoinHandle<Result<(), LatencyLogError>>,
     mpsc::Receiver<Vec<Histogram<u64>>>,
 );
 
@@ -90,9 +111,11 @@ impl Latency {
     }
 
     /// Histograms with an interval log at `path` (created or truncated).
-    pub fn with_log(now_ns: u64, path: &Path, comment: &str) -> Result<Self, String> {
-        let mut file = std::fs::File::create(path)
-            .map_err(|e| format!("creating latency log {}: {e}", path.display()))?;
+    pub fn with_log(now_ns: u64, path: &Path, comment: &str) -> Result<Self, LatencyLogError> {
+        let mut file = std::fs::File::create(path).map_err(|source| LatencyLogError::Create {
+            path: path.display().to_string(),
+            source,
+        })?;
         let (tx, rx) = mpsc::channel::<Interval>();
         let (back_tx, back_rx) = mpsc::channel::<Vec<Histogram<u64>>>();
         let shown = path.display().to_string();
@@ -102,12 +125,15 @@ impl Latency {
         let comment = comment.to_string();
         let thread = std::thread::Builder::new()
             .name("latency-log".into())
-            .spawn(move || -> Result<(), String> {
+            .spawn(move || -> Result<(), LatencyLogError> {
                 // the log is bookkeeping: it must never delay the loop it measures
                 if let Err(e) = crate::realtime::background_thread() {
                     tracing::warn!("latency log writer keeps its priority: {e}");
                 }
-                let io = |e: std::io::Error| format!("writing latency log {shown}: {e}");
+                let io = |e: std::io::Error| LatencyLogError::Write {
+                    path: shown.clone(),
+                    what: e.to_string(),
+                };
                 let mut ser = V2DeflateSerializer::new();
                 let mut buf = Vec::new();
                 {
@@ -136,7 +162,10 @@ impl Latency {
                                 continue;
                             }
                             w.write_histogram(h, iv.start, iv.length, Tag::new(tag))
-                                .map_err(|e| format!("writing latency log {shown}: {e:?}"))?;
+                                .map_err(|e| LatencyLogError::Write {
+                                    path: shown.clone(),
+                                    what: format!("{e:?}"),
+                                })?;
                         }
                     }
                     file.write_all(&buf).map_err(io)?;
@@ -148,7 +177,7 @@ impl Latency {
                 }
                 file.flush().map_err(io)
             })
-            .map_err(|e| format!("starting the latency log writer: {e}"))?;
+            .map_err(LatencyLogError::Thread)?;
         let mut l = Self::new(now_ns);
         l.log = Some((tx, thread, back_rx));
         l.log_path = Some(path.to_path_buf());
@@ -214,13 +243,11 @@ impl Latency {
     }
 
     /// Logs the last interval, waits for the writer and returns the log's path.
-    pub fn finish(mut self, now_ns: u64) -> Result<Option<PathBuf>, String> {
+    pub fn finish(mut self, now_ns: u64) -> Result<Option<PathBuf>, LatencyLogError> {
         self.end_interval(now_ns);
         if let Some((tx, thread, _)) = self.log.take() {
             drop(tx);
-            thread
-                .join()
-                .map_err(|_| "the latency log writer panicked".to_string())??;
+            thread.join().map_err(|_| LatencyLogError::Panicked)??;
         }
         Ok(self.log_path.take())
     }

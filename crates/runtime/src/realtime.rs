@@ -111,32 +111,44 @@ fn fifo_priority() -> i32 {
     }
 }
 
+/// A scheduling change the kernel refused, with its reason.
+#[derive(Debug, thiserror::Error)]
+pub enum SchedError {
+    /// Normal scheduling (SCHED_OTHER) for the thread.
+    #[error("normal scheduling was refused: {0}")]
+    Normal(#[source] std::io::Error),
+    /// A nice value for the thread.
+    #[error("nice {nice} was refused: {source}")]
+    Nice {
+        nice: i32,
+        #[source]
+        source: std::io::Error,
+    },
+}
+
 /// Makes the calling thread a background one: normal scheduling (a thread started by a
 /// SCHED_FIFO service inherits its policy) at nice 19, so that any service woken on its
 /// core runs first. For bookkeeping threads (log writers); an error says what was refused.
-pub fn background_thread() -> Result<(), String> {
+pub fn background_thread() -> Result<(), SchedError> {
     let param = libc::sched_param { sched_priority: 0 };
     // SAFETY: pid 0 is the calling thread; `param` is a valid sched_param.
     if unsafe { libc::sched_setscheduler(0, libc::SCHED_OTHER, &param) } != 0 {
-        return Err(format!(
-            "normal scheduling was refused: {}",
-            std::io::Error::last_os_error()
-        ));
+        return Err(SchedError::Normal(std::io::Error::last_os_error()));
     }
     nice_thread(19).map(|_| ())
 }
 
 /// Sets the calling thread's nice value to `nice` (threads it starts later inherit it);
 /// `nice N` when applied, else what was refused.
-pub fn nice_thread(nice: i32) -> Result<String, String> {
+pub fn nice_thread(nice: i32) -> Result<String, SchedError> {
     // SAFETY: gettid has no preconditions.
     let tid = unsafe { libc::syscall(libc::SYS_gettid) } as libc::id_t;
     // SAFETY: setpriority on this thread's id; raising nice needs no privilege.
     if unsafe { libc::setpriority(libc::PRIO_PROCESS, tid, nice) } != 0 {
-        return Err(format!(
-            "nice {nice} was refused: {}",
-            std::io::Error::last_os_error()
-        ));
+        return Err(SchedError::Nice {
+            nice,
+            source: std::io::Error::last_os_error(),
+        });
     }
     Ok(format!("nice {nice}"))
 }

@@ -301,7 +301,7 @@ fn set_background(how: Background, nice: i32) -> Result<String, String> {
                 ))
             }
         }
-        Background::Nice => dualcam_runtime::realtime::nice_thread(nice),
+        Background::Nice => dualcam_runtime::realtime::nice_thread(nice).map_err(|e| e.to_string()),
     }
 }
 

@@ -39,7 +39,8 @@ impl Metrics {
             err_max: 0.0,
             err_n: 0,
             window: Vec::new(),
-            latency: Latency::with_log(dualcam_runtime::now_ns(), hlog, tag)?,
+            latency: Latency::with_log(dualcam_runtime::now_ns(), hlog, tag)
+                .map_err(|e| e.to_string())?,
             last_e2e: (0.0, 0.0),
             loop_hz: vec![0.0; services],
             prev_cycles: vec![None; services],

@@ -634,8 +634,7 @@ impl Service for TransmitterService {
         let start = now_ns();
         let latency = match &a.latency_log {
             Some(path) => {
-                Latency::with_log(start, path, &format!("dualcam transmitter {}", a.instance))
-                    .map_err(anyhow::Error::msg)?
+                Latency::with_log(start, path, &format!("dualcam transmitter {}", a.instance))?
             }
             None => Latency::new(start),
         };
@@ -822,7 +821,7 @@ impl Service for TransmitterService {
         let c = tx.arbiter.counters;
         let (serial_written, serial_faults, _) = tx.serial_totals();
         let latency_us = self.latency.summary();
-        let latency_log = self.latency.finish(now_ns()).map_err(anyhow::Error::msg)?;
+        let latency_log = self.latency.finish(now_ns())?;
         Ok(TransmitterSummary {
             active_generation: tx.arbiter.active(),
             forwarded: c.forwarded,
