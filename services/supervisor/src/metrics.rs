@@ -113,30 +113,12 @@ impl Metrics {
         }
         self.latency.end_interval(dualcam_runtime::now_ns());
         let text = line.then(|| {
-            let up: Vec<String> = slots
+            let rows: Vec<(&str, State, u32)> = slots
                 .iter()
-                .map(|s| {
-                    let mark = state_word(s.state);
-                    if s.restarts > 0 {
-                        format!("{} {mark} (restarts {})", s.plan.name, s.restarts)
-                    } else {
-                        format!("{} {mark}", s.plan.name)
-                    }
-                })
+                .map(|s| (s.plan.name.as_str(), s.state, s.restarts))
                 .collect();
-            let mean = if self.window.is_empty() {
-                f64::NAN
-            } else {
-                self.window.iter().sum::<f64>() / self.window.len() as f64
-            };
             let e2e = Percentiles::of(self.latency.total(5));
-            format!(
-                "t={elapsed_s:>4.0}s | {} | pose error {mean:.2} cm ({} poses) | end-to-end p50 {:.0} µs p99 {:.0} µs",
-                up.join(", "),
-                self.window.len(),
-                e2e.p50,
-                e2e.p99
-            )
+            status_line(elapsed_s, &rows, &self.window, e2e)
         });
         self.window.clear();
         text
@@ -190,6 +172,44 @@ impl Metrics {
 }
 
 /// The status line's word for a state.
+/// The once-a-second status line (no I/O): how many services are up, naming only those that
+/// are not or were restarted; the mean pose error of the poses of the last second, or that
+/// none came; the end-to-end latency so far, or that no command has been transmitted yet.
+pub fn status_line(
+    elapsed_s: f64,
+    services: &[(&str, State, u32)],
+    pose_errors_cm: &[f64],
+    e2e: Percentiles,
+) -> String {
+    let up = services.iter().filter(|(_, s, _)| *s == State::Up).count();
+    let mut odd: Vec<String> = services
+        .iter()
+        .filter(|(_, s, r)| *s != State::Up || *r > 0)
+        .map(|(name, s, r)| match r {
+            0 => format!("{name} {}", state_word(*s)),
+            r => format!("{name} {} (restarts {r})", state_word(*s)),
+        })
+        .collect();
+    let mut services_part = format!("{up}/{} up", services.len());
+    if !odd.is_empty() {
+        odd.sort();
+        services_part += &format!(": {}", odd.join(", "));
+    }
+    let pose = match pose_errors_cm.len() {
+        0 => "no pose this second (the vehicle out of view?)".to_string(),
+        n => format!(
+            "pose error {:.2} cm ({n} poses)",
+            pose_errors_cm.iter().sum::<f64>() / n as f64
+        ),
+    };
+    let latency = if e2e.count == 0 {
+        "no command transmitted yet".to_string()
+    } else {
+        format!("end-to-end p50 {:.0} µs p99 {:.0} µs", e2e.p50, e2e.p99)
+    };
+    format!("t={elapsed_s:>4.0}s | {services_part} | {pose} | {latency}")
+}
+
 pub fn state_word(s: State) -> &'static str {
     match s {
         State::Up => "up",
@@ -198,5 +218,42 @@ pub fn state_word(s: State) -> &'static str {
         State::Stopping { .. } => "stopping",
         State::Backoff { .. } => "backoff",
         State::Down => "down",
+    }
+}
+
+#[cfg(test)]
+mod status_line_tests {
+    use super::*;
+
+    #[test]
+    fn a_healthy_set_is_counted_and_only_what_is_odd_is_named() {
+        let e2e = Percentiles {
+            count: 10,
+            p50: 1200.0,
+            p99: 4800.0,
+            ..Percentiles::default()
+        };
+        let all_up = [("plant", State::Up, 0), ("controller", State::Up, 0)];
+        assert_eq!(
+            status_line(12.0, &all_up, &[1.0, 2.0], e2e),
+            "t=  12s | 2/2 up | pose error 1.50 cm (2 poses) | end-to-end p50 1200 µs p99 4800 µs"
+        );
+        let odd = [
+            ("plant", State::Up, 0),
+            ("transmitter", State::Up, 1),
+            (
+                "camera-ground",
+                State::Backoff {
+                    until: std::time::Instant::now(),
+                },
+                2,
+            ),
+        ];
+        let line = status_line(3.0, &odd, &[], Percentiles::default());
+        assert_eq!(
+            line,
+            "t=   3s | 2/3 up: camera-ground backoff (restarts 2), transmitter up (restarts 1) | no pose this second (the vehicle out of view?) | no command transmitted yet"
+        );
+        assert!(!line.contains("NaN"));
     }
 }
