@@ -93,6 +93,16 @@ pub fn run(a: BenchRecoveryArgs) -> anyhow::Result<()> {
                 f.drain(|_| {});
             }
             let mut frame_t: Option<f64> = None;
+            // the first frame from another process than the one hit: its replacement's
+            let first_frame = |t: &mut Option<f64>| {
+                if let Some(f) = &frames {
+                    f.drain_from(|o, _| {
+                        if t.is_none() && o.pid.is_some_and(|p| p != pid) {
+                            *t = Some(now_ns() as f64 * 1e-9);
+                        }
+                    });
+                }
+            };
             let t0 = now_ns() as f64 * 1e-9;
             // SAFETY: kill(2) on a process of the set this command started.
             unsafe { libc::kill(pid as i32, sig) };
@@ -102,13 +112,7 @@ pub fn run(a: BenchRecoveryArgs) -> anyhow::Result<()> {
                 if let Some(e) = truth.worst() {
                     worst = worst.max(e);
                 }
-                if let Some(f) = &frames {
-                    f.drain_from(|o, _| {
-                        if frame_t.is_none() && o.pid.is_some_and(|p| p != pid) {
-                            frame_t = Some(now_ns() as f64 * 1e-9);
-                        }
-                    });
-                }
+                first_frame(&mut frame_t);
                 if let Some(t) = events_of(&dir).iter().find_map(|(t, e)| match e {
                     Event::Ready {
                         service: s, pid: p, ..
@@ -127,13 +131,7 @@ pub fn run(a: BenchRecoveryArgs) -> anyhow::Result<()> {
                 if let Some(e) = truth.worst() {
                     worst = worst.max(e);
                 }
-                if let Some(f) = &frames {
-                    f.drain_from(|o, _| {
-                        if frame_t.is_none() && o.pid.is_some_and(|p| p != pid) {
-                            frame_t = Some(now_ns() as f64 * 1e-9);
-                        }
-                    });
-                }
+                first_frame(&mut frame_t);
                 std::thread::sleep(Duration::from_millis(if frame_t.is_none() {
                     1
                 } else {
@@ -158,13 +156,7 @@ pub fn run(a: BenchRecoveryArgs) -> anyhow::Result<()> {
         }
     }
     // the supervisor itself
-    let pids: Vec<u32> = events_of(&dir)
-        .iter()
-        .filter_map(|(_, e)| match e {
-            Event::Start { pid, .. } | Event::Restart { pid, .. } => Some(*pid),
-            _ => None,
-        })
-        .collect();
+    let pids = crate::bench_set::started_pids(&dir);
     drop(truth);
     drop(node);
     let t = Instant::now();

@@ -69,6 +69,17 @@ pub fn newest_pid(dir: &Path, service: &str) -> Option<u32> {
     events::newest_pid(&events::read_run(dir), service)
 }
 
+/// Every process the supervisor of the run in `dir` started (its start and restart events).
+pub fn started_pids(dir: &Path) -> Vec<u32> {
+    events_of(dir)
+        .iter()
+        .filter_map(|(_, e)| match e {
+            Event::Start { pid, .. } | Event::Restart { pid, .. } => Some(*pid),
+            _ => None,
+        })
+        .collect()
+}
+
 /// The iceoryx2 world of the run in `dir` (its `ipc.json`).
 pub fn ipc_of_run(dir: &Path) -> anyhow::Result<IpcArgs> {
     let v: serde_json::Value =

@@ -614,14 +614,12 @@ pub fn run(a: ChaosArgs) -> anyhow::Result<()> {
             .service()
             .and_then(|s| newest_pid(&dir, s))
             .unwrap_or(0);
-        // every process of the set (for the supervisor's kill)
-        let pids: Vec<u32> = events_of(&dir)
-            .iter()
-            .filter_map(|(_, e)| match e {
-                Event::Start { pid, .. } | Event::Restart { pid, .. } => Some(*pid),
-                _ => None,
-            })
-            .collect();
+        // every process of the set, read only for the supervisor's kill
+        let pids = if *fault == Fault::KillSupervisor {
+            crate::bench_set::started_pids(&dir)
+        } else {
+            Vec::new()
+        };
         let t0 = now_ns() as f64 * 1e-9;
         match fault {
             // SAFETY: kill(2) on a process of the set this command started.
