@@ -93,28 +93,18 @@ fn check_rows(report: &serde_json::Value, runtimes: &[&str], rate: f64, secs: f6
             }
         }
     }
-    // the fixed work is done: it lengthens every runtime's path at the rate by the writing
-    // and reading of a frame and the arithmetic
-    let p50 = |work: &str, runtime: &str| {
-        sections
-            .iter()
-            .find(|s| s["work"] == work && s["pace"] != "unthrottled")
-            .and_then(|s| {
-                s["rows"]
-                    .as_array()
-                    .unwrap()
-                    .iter()
-                    .find(|r| r["runtime"] == runtime)
-            })
-            .map(|r| r["latency_us"]["end to end"]["p50"].as_f64().unwrap())
-            .unwrap()
-    };
-    for runtime in runtimes {
-        let (fixed, none) = (p50("fixed", runtime), p50("none", runtime));
-        assert!(
-            fixed > none + 50.0,
-            "{runtime}: fixed work {fixed} µs, none {none} µs"
-        );
+    // the work was done: every message the last stage received carries the checksum of
+    // every stage's work, recomputed apart after the run (not judged by its timing, which a
+    // busy machine blurs)
+    for section in sections {
+        for r in section["rows"].as_array().unwrap() {
+            let what = format!(
+                "{}, work {}, {}",
+                section["pace"], section["work"], r["runtime"]
+            );
+            assert_eq!(r["work_wrong"], 0, "{what}: {r}");
+            assert_eq!(r["work_checked"], r["received"], "{what}: {r}");
+        }
     }
 }
 

@@ -172,6 +172,14 @@ fn make_keys(dir: &std::path::Path, ca: &str, hosts: &[&str]) -> impl Fn(&str) -
     move |h: &str| ca.join(h).to_str().unwrap().to_string()
 }
 
+/// Stops a bridge as a supervisor would (SIGTERM) and asserts it ended by itself, with its
+/// summary written, within a supervisor's grace.
+fn end_bridge(b: &mut ChildGuard) {
+    let name = b.name().to_string();
+    let killed = b.stop(Duration::from_secs(10)).is_some_and(|(_, k)| k);
+    assert!(!killed, "{name} had not ended 10 s after SIGTERM (SIGKILLed)");
+}
+
 fn summary(world: &crate::util::TestWorld) -> serde_json::Value {
     let text = std::fs::read_to_string(world.dir.path().join("bridge.out")).unwrap_or_default();
     text.lines()
@@ -303,8 +311,8 @@ fn blob_lists_cross_the_link_with_their_stamps_in_the_ground_clock() {
     run_for(3.0, &mut seq, &mut got);
     std::thread::sleep(Duration::from_millis(200));
     subscriber.drain(|b| got.push(*b));
-    vb.stop(Duration::from_secs(5));
-    gb.stop(Duration::from_secs(5));
+    end_bridge(&mut vb);
+    end_bridge(&mut gb);
     let logs = format!("{}{}", vehicle.logs(), ground.logs());
     let left: Vec<String> = zenoh_shm().difference(&zenoh_before).cloned().collect();
     assert!(left.is_empty(), "the bridges left {left:?} in /dev/shm");
@@ -878,8 +886,8 @@ fn frames_cross_only_when_asked_decimated_compressed_and_whole() {
     }
     std::thread::sleep(Duration::from_millis(300));
     take(&mut got);
-    vb.stop(Duration::from_secs(5));
-    gb.stop(Duration::from_secs(5));
+    end_bridge(&mut vb);
+    end_bridge(&mut gb);
     assert!(bad.is_empty(), "frames {bad:?} arrived with other pixels");
     // every other frame, in order, none before the ground asked
     assert!(got.iter().all(|s| *s >= unasked_until), "{got:?}");
@@ -1162,10 +1170,10 @@ fn strangers_are_refused_and_the_peer_is_granted_only_its_half() {
             t.join().unwrap();
         }
         for s in &mut strangers {
-            s.stop(Duration::from_secs(5));
+            end_bridge(s);
         }
-        gb.stop(Duration::from_secs(5));
-        vb.stop(Duration::from_secs(5));
+        end_bridge(&mut gb);
+        end_bridge(&mut vb);
         let s: Vec<serde_json::Value> = worlds.iter().map(summary).collect();
         (s, knock)
     };

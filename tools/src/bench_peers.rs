@@ -24,7 +24,8 @@ use std::time::{Duration, Instant};
 
 use anyhow::{Context, anyhow, bail};
 use dualcam_peers::{
-    Pace, SAMPLE_E2E, SAMPLE_SEQ, STAGE_NAMES, STAGES, StageReport, Work, ready_path, report_path,
+    Pace, SAMPLE_CHECK, SAMPLE_E2E, SAMPLE_SEQ, STAGE_NAMES, STAGES, StageReport, Work, WorkCheck,
+    ready_path, report_path,
 };
 use dualcam_runtime::child::ChildGuard;
 use dualcam_runtime::latency::Percentiles;
@@ -460,10 +461,14 @@ struct Tally {
     sent: u64,
     received: u64,
     lost: u64,
+    /// Messages whose work checksum was recomputed and matched, and those where it did not.
+    work: WorkCheck,
+    work_checked: u64,
+    work_wrong: u64,
 }
 
 impl Tally {
-    fn new() -> anyhow::Result<Self> {
+    fn new(work: Work) -> anyhow::Result<Self> {
         Ok(Self {
             hists: (0..HOP_NAMES.len())
                 .map(|_| Histogram::new_with_bounds(1, 60_000_000_000, 3))
@@ -475,6 +480,9 @@ impl Tally {
             sent: 0,
             received: 0,
             lost: 0,
+            work: WorkCheck::new(work),
+            work_checked: 0,
+            work_wrong: 0,
         })
     }
 
@@ -486,6 +494,14 @@ impl Tally {
                 h.record((*v).max(1))?;
             }
             e2e.record(s[SAMPLE_E2E].max(1))?;
+        }
+        // every message, warm-up included, had its stages' work done on it
+        for s in &last.samples {
+            if s[SAMPLE_CHECK] == self.work.expected(s[SAMPLE_SEQ]) {
+                self.work_checked += 1;
+            } else {
+                self.work_wrong += 1;
+            }
         }
         self.round_p99_us
             .push(e2e.value_at_quantile(0.99) as f64 / 1e3);
@@ -516,6 +532,11 @@ struct Row {
     sent: u64,
     received: u64,
     lost: u64,
+    /// Messages whose checksum of the stages' work was recomputed after the run and
+    /// matched (every received one, when every stage did its work on every message), and
+    /// those where it did not.
+    work_checked: u64,
+    work_wrong: u64,
     /// Messages per second through the whole pipeline (unthrottled: its throughput).
     rate_hz: f64,
 }
@@ -556,6 +577,8 @@ fn row(runtime: PeerRuntime, t: &Tally) -> Row {
         sent: t.sent,
         received: t.received,
         lost: t.lost,
+        work_checked: t.work_checked,
+        work_wrong: t.work_wrong,
         rate_hz: t.received as f64 / window,
     }
 }
@@ -643,7 +666,7 @@ fn run_rounds(
         .collect();
     let mut tallies: Vec<Vec<Tally>> = conditions
         .iter()
-        .map(|_| runtimes.iter().map(|_| Tally::new()).collect())
+        .map(|(work, _, _)| runtimes.iter().map(|_| Tally::new(*work)).collect())
         .collect::<anyhow::Result<_>>()?;
     let per_run: f64 = conditions.iter().map(|(_, _, d)| d + a.settle + 1.0).sum();
     let bar = crate::util::progress(
@@ -767,14 +790,14 @@ fn markdown(r: &Report) -> String {
         );
         let _ = writeln!(
             md,
-            "| runtime | end-to-end p50 | p99 | p99.9 | max | samples | lost | msgs/s | round p99s |\n|---|---|---|---|---|---|---|---|---|"
+            "| runtime | end-to-end p50 | p99 | p99.9 | max | samples | lost | work checked | msgs/s | round p99s |\n|---|---|---|---|---|---|---|---|---|---|"
         );
         for row in rows {
             let e = row.latency_us["end to end"];
             let rounds: Vec<String> = row.round_p99_us.iter().map(|v| format!("{v:.0}")).collect();
             let _ = writeln!(
                 md,
-                "| {} | {:.1} | {:.1} | {:.1} | {:.1} | {} | {} | {:.1} | {} |",
+                "| {} | {:.1} | {:.1} | {:.1} | {:.1} | {} | {} | {} of {} | {:.1} | {} |",
                 row.runtime.label(),
                 e.p50,
                 e.p99,
@@ -782,6 +805,8 @@ fn markdown(r: &Report) -> String {
                 e.max,
                 e.count,
                 row.lost + row.sent.saturating_sub(row.received),
+                row.work_checked,
+                row.work_checked + row.work_wrong,
                 row.rate_hz,
                 rounds.join(", ")
             );
@@ -932,6 +957,8 @@ mod tests {
                 40_000,
                 1_000_000 + seq * 100_000,
                 seq,
+                // without work the checksum stays 0; one message says otherwise
+                u64::from(seq == 3),
             ]);
         }
         let rep = |stage, handled, lost, samples| StageReport {
@@ -952,7 +979,7 @@ mod tests {
             ],
             daemon_cpu_s: Some(0.2),
         };
-        let mut t = Tally::new().unwrap();
+        let mut t = Tally::new(Work::None).unwrap();
         t.add(&r, 10).unwrap();
         assert_eq!(t.hists[SAMPLE_E2E].len(), 10);
         // seq 10 (2 ms) is the first kept; seq 9 (1.9 ms) is warm-up
@@ -960,6 +987,7 @@ mod tests {
         assert!(min > 1_950_000, "{min}");
         let row = row(PeerRuntime::Dora, &t);
         assert_eq!((row.sent, row.received, row.lost), (21, 20, 1));
+        assert_eq!((row.work_checked, row.work_wrong), (19, 1));
         assert!((row.cpu_percent["camera"] - 5.0).abs() < 1e-9);
         assert!((row.cpu_percent["dora daemon"] - 10.0).abs() < 1e-9);
         assert!((row.cpu_total_percent - 35.0).abs() < 1e-9);

@@ -361,6 +361,15 @@ pub trait Service: Sized {
     fn opened(&mut self, _ports: &Self::Ports, _actor: &Actor) -> anyhow::Result<()> {
         Ok(())
     }
+    /// A warm standby has just been promoted (its sends open from now on). A stage that
+    /// already worked on its newest input while muted sends that result now, instead of
+    /// waiting for the next input: the active it replaces was stalled or killed before
+    /// answering it, and a frame saved here is a frame closer to the transmitter's watchdog.
+    /// Its receivers must take a repeat of what the dead active already sent (they do: seqs
+    /// and capture stamps order them).
+    fn promoted(&mut self, _ports: &Self::Ports, _ctx: &mut LoopCtx) -> anyhow::Result<()> {
+        Ok(())
+    }
     /// The period of [`Event::Tick`], if the service has one.
     fn tick(&self) -> Option<Duration> {
         None
@@ -469,7 +478,9 @@ pub fn run<S: Service>(common: &CommonArgs, args: ArgsOf<S>) -> anyhow::Result<R
                 if let Some(p) = &promote {
                     let mut seen = Vec::new();
                     p.drain(|m| seen.push(*m));
-                    if let Some(m) = crate::standby::names(&seen, pid) {
+                    if let Some(m) = crate::standby::names(&seen, pid)
+                        && crate::standby::muted()
+                    {
                         crate::standby::unmute();
                         let after_us = crate::now_ns().saturating_sub(m.stamp_ns) / 1000;
                         tracing::warn!(
@@ -479,6 +490,10 @@ pub fn run<S: Service>(common: &CommonArgs, args: ArgsOf<S>) -> anyhow::Result<R
                             suppressed = crate::standby::suppressed(),
                             "promoted: this standby publishes from now on"
                         );
+                        if let Err(e) = state.promoted(&ports, ctx) {
+                            failure = Some(e);
+                            return Flow::Stop;
+                        }
                     }
                 }
                 return Flow::Continue;

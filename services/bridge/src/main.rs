@@ -935,9 +935,38 @@ impl Service for Bridge {
         };
         drop(clock);
         if let Some(s) = self.session.take() {
-            let _ = s.close().wait();
+            close_within(s, SESSION_CLOSE_WAIT);
         }
         Ok(summary)
+    }
+}
+
+/// How long the end waits for the Zenoh session to close its links. Zenoh's own bound is
+/// 10 s, longer than a stopping supervisor's grace: a link left half open (a refused
+/// stranger's, a peer gone) must not cost the summary.
+const SESSION_CLOSE_WAIT: Duration = Duration::from_secs(2);
+
+/// Closes `session` on a thread of its own and waits up to `wait` for it; a close still
+/// under way then is said and left to the process's exit.
+fn close_within(session: zenoh::Session, wait: Duration) {
+    let (done, closed) = std::sync::mpsc::channel();
+    let spawned = std::thread::Builder::new()
+        .name("zenoh-close".into())
+        .spawn(move || {
+            let _ = done.send(session.close().wait());
+        });
+    if let Err(e) = spawned {
+        tracing::warn!("the Zenoh session is left to the exit (no thread to close it: {e})");
+        return;
+    }
+    match closed.recv_timeout(wait) {
+        Ok(Ok(())) => {}
+        Ok(Err(e)) => tracing::warn!("closing the Zenoh session: {e}"),
+        Err(_) => tracing::warn!(
+            "the Zenoh session had not closed its links after {} ms; the bridge ends without \
+             waiting longer",
+            wait.as_millis()
+        ),
     }
 }
 

@@ -59,6 +59,9 @@ pub struct ControllerArgs {
 pub struct ControllerSummary {
     pub commands: u64,
     pub invalid_poses: u64,
+    /// Poses not newer than one already flown (a repeat, a standby's re-send of a pose
+    /// its dead active had published): answered once, never stepped twice.
+    pub repeated_poses: u64,
     pub mission_step: usize,
     pub mission_done: bool,
     /// Wake: from the pose's publish to the start of the step; compute: to the command's
@@ -107,6 +110,9 @@ pub struct ControllerService {
     /// The generation to take over from, and how long to wait for its state.
     restore: Option<(u32, Duration)>,
     last_capture: Option<u64>,
+    /// The newest command made and its flight state, sent or not (a standby's are
+    /// suppressed until its promotion, when they are sent at once).
+    last_out: Option<(ControlCommand, ControllerState)>,
     timer: StageTimer,
     s: ControllerSummary,
 }
@@ -162,6 +168,7 @@ impl Service for ControllerService {
                 .restore_from
                 .map(|from| (from, Duration::from_millis(a.restore_timeout_ms))),
             last_capture: None,
+            last_out: None,
             timer: StageTimer::default(),
             s: ControllerSummary::default(),
         })
@@ -225,6 +232,23 @@ impl Service for ControllerService {
         Ok(Flow::Continue)
     }
 
+    /// A standby promoted: its command for the newest pose (which the active it replaces
+    /// never answered, or answered already: the transmitter forwards a frame once) goes out
+    /// now rather than with the next pose.
+    fn promoted(&mut self, ports: &ControllerPorts, _: &mut LoopCtx) -> anyhow::Result<()> {
+        if let Some((cmd, state)) = self.last_out {
+            ports.commands.send_copy(cmd)?;
+            if let Err(e) = ports.state.send_copy(state) {
+                tracing::warn!("controller state not published: {e}");
+            }
+            tracing::info!(
+                seq = cmd.trace.seq,
+                "promoted: the newest pose's command sent"
+            );
+        }
+        Ok(())
+    }
+
     fn finish(
         self,
         _: Exit,
@@ -266,6 +290,13 @@ impl ControllerService {
             ctx.dropped += 1;
             return Ok(());
         }
+        if self
+            .last_capture
+            .is_some_and(|t| pose.trace.capture_ns <= t)
+        {
+            self.s.repeated_poses += 1;
+            return Ok(());
+        }
         let dt = self
             .last_capture
             .map(|t| pose.trace.capture_ns.saturating_sub(t) as f64 * 1e-9)
@@ -275,7 +306,7 @@ impl ControllerService {
         let out = self.flight.step(&est, dt);
         let mut trace = pose.trace;
         trace.controlled_ns = now_ns();
-        ports.commands.send_copy(ControlCommand {
+        let cmd = ControlCommand {
             trace,
             generation: self.generation,
             mode: out.mode as u8,
@@ -283,14 +314,14 @@ impl ControllerService {
             u: out.u,
             forces: out.forces,
             attitude: out.attitude,
-        })?;
+        };
+        ports.commands.send_copy(cmd)?;
         self.timer.record(pose.trace.estimated_ns, t0, now_ns());
-        if let Err(e) = ports
-            .state
-            .send_copy(self.flight.export(self.generation, pose.trace.seq))
-        {
+        let state = self.flight.export(self.generation, pose.trace.seq);
+        if let Err(e) = ports.state.send_copy(state) {
             tracing::warn!("controller state not published: {e}");
         }
+        self.last_out = Some((cmd, state));
         self.s.commands += 1;
         ctx.produced += 1;
         Ok(())

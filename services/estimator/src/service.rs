@@ -459,6 +459,9 @@ pub struct EstimatorService {
     fusion_timer: StageTimer,
     /// When an IMU sample last came (wall clock).
     imu_seen_wall: Option<u64>,
+    /// The newest pose made, sent or not (a standby's are suppressed until its promotion,
+    /// when it is sent at once).
+    last_pose: Option<PoseEstimate>,
 }
 
 impl Service for EstimatorService {
@@ -496,6 +499,7 @@ impl Service for EstimatorService {
         Ok(Self {
             fuser,
             fusion_timer: StageTimer::default(),
+            last_pose: None,
             imu_seen_wall: None,
             est: Estimator::new(
                 Setup::of_rig(rig.rig),
@@ -512,6 +516,16 @@ impl Service for EstimatorService {
 
     fn tick(&self) -> Option<Duration> {
         Some(self.tick)
+    }
+
+    /// A standby promoted: the newest pose it made goes out now (the controller answers it
+    /// unless the dead active had published it already), not with the next pair.
+    fn promoted(&mut self, ports: &EstimatorPorts, _: &mut LoopCtx) -> anyhow::Result<()> {
+        if let Some(p) = self.last_pose {
+            ports.poses.send_copy(p)?;
+            tracing::info!(seq = p.trace.seq, "promoted: the newest pose sent");
+        }
+        Ok(())
     }
 
     fn handle(
@@ -548,6 +562,7 @@ impl Service for EstimatorService {
                     if let Some(mut p) = f.coast() {
                         p.trace.estimated_ns = now_ns();
                         ctx.produced += 1;
+                        self.last_pose = Some(p);
                         ports.poses.send_copy(p)?;
                     }
                     return Ok(Flow::Continue);
@@ -564,6 +579,7 @@ impl Service for EstimatorService {
         let (est, timer) = (&mut self.est, &mut self.timer);
         let mut fuser = self.fuser.as_mut();
         let fusion_timer = &mut self.fusion_timer;
+        let last_pose = &mut self.last_pose;
         // each pose is published the moment it is made (a pair released by an on-board list
         // does not wait for the ground lists queued behind it)
         let mut sent: Result<(), dualcam_runtime::RuntimeError> = Ok(());
@@ -587,6 +603,7 @@ impl Service for EstimatorService {
                     ctx.dropped += 1;
                 }
                 ctx.produced += 1;
+                *last_pose = Some(e);
                 sent = ports.poses.send_copy(e);
                 timer.record(e.trace.tracked_ns, wall, now_ns());
             }

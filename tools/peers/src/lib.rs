@@ -282,23 +282,65 @@ pub fn write_report(dir: &Path, r: &StageReport) -> std::io::Result<()> {
 }
 
 /// One message's times as the last stage received it, ns: `[trigger → camera sent, hop
-/// 0→1, 1→2, 2→3, 3→4, end to end, seq]` (indices [`SAMPLE_E2E`], [`SAMPLE_SEQ`]).
-pub type Sample = [u64; STAGES + 2];
+/// 0→1, 1→2, 2→3, 3→4, end to end, seq, work checksum]` (indices [`SAMPLE_E2E`],
+/// [`SAMPLE_SEQ`], [`SAMPLE_CHECK`]).
+pub type Sample = [u64; STAGES + 3];
 /// Where a [`Sample`] holds the end-to-end latency.
 pub const SAMPLE_E2E: usize = STAGES;
 /// Where a [`Sample`] holds the sequence number.
 pub const SAMPLE_SEQ: usize = STAGES + 1;
+/// Where a [`Sample`] holds the checksum of the work done on the way ([`expected_check`]).
+pub const SAMPLE_CHECK: usize = STAGES + 2;
 
 /// The [`Sample`] of a message's head.
 pub fn sample_of(h: &Head) -> Sample {
-    let mut s = [0u64; STAGES + 2];
+    let mut s = [0u64; STAGES + 3];
     s[0] = h.sent_ns[0].saturating_sub(h.trigger_ns);
     for k in 0..STAGES - 1 {
         s[k + 1] = h.recv_ns[k + 1].saturating_sub(h.sent_ns[k]);
     }
     s[SAMPLE_E2E] = h.recv_ns[STAGES - 1].saturating_sub(h.trigger_ns);
     s[SAMPLE_SEQ] = h.seq;
+    s[SAMPLE_CHECK] = h.check;
     s
+}
+
+/// Recomputes, after a run, the checksum the stages' work leaves in the head of message
+/// `seq` (0 without work), so that a report can prove every message had the work done on
+/// it, whatever its timing said. The camera's pattern repeats every 251 frames: the
+/// tracker's count is kept per pattern in `scans`.
+#[derive(Debug)]
+pub struct WorkCheck {
+    work: Work,
+    scans: std::collections::HashMap<u64, u64>,
+    pixels: Vec<u8>,
+}
+
+impl WorkCheck {
+    /// The checker of runs done with `work`.
+    pub fn new(work: Work) -> Self {
+        Self {
+            work,
+            scans: std::collections::HashMap::new(),
+            pixels: Vec::new(),
+        }
+    }
+
+    /// The checksum message `seq` must arrive with.
+    pub fn expected(&mut self, seq: u64) -> u64 {
+        if self.work == Work::None {
+            return 0;
+        }
+        let pixels = &mut self.pixels;
+        let scan = *self.scans.entry(seq % 251).or_insert_with(|| {
+            pixels.resize(FRAME_BYTES, 0);
+            fill_frame(pixels, seq);
+            scan_frame(pixels)
+        });
+        let mut check = scan;
+        check = check.wrapping_add(arithmetic(seq ^ check, POSE_ROUNDS));
+        check.wrapping_add(arithmetic(seq ^ check, CONTROL_ROUNDS))
+    }
 }
 
 /// One stage's bookkeeping, the same in every runtime: stamps the input's arrival, does the
@@ -591,11 +633,11 @@ mod tests {
         let h = Head {
             seq: 3,
             trigger_ns: 100,
-            check: 0,
+            check: 77,
             recv_ns: [0, 210, 330, 460, 600],
             sent_ns: [200, 300, 450, 590, 0],
         };
-        assert_eq!(sample_of(&h), [100, 10, 30, 10, 10, 500, 3]);
+        assert_eq!(sample_of(&h), [100, 10, 30, 10, 10, 500, 3, 77]);
     }
 
     #[test]
@@ -631,6 +673,22 @@ mod tests {
             s[SAMPLE_E2E] >= s[..SAMPLE_E2E].iter().sum::<u64>(),
             "{s:?}"
         );
+        // the work is proven by its checksum, recomputed apart from the stages
+        let mut check = WorkCheck::new(Work::Fixed);
+        assert_eq!(s[SAMPLE_CHECK], check.expected(0));
+        assert_ne!(
+            check.expected(0),
+            check.expected(1),
+            "the checksum follows seq"
+        );
+        let mut px = vec![0u8; FRAME_BYTES];
+        fill_frame(&mut px, 0);
+        assert_ne!(
+            check.expected(0),
+            scan_frame(&px),
+            "the pose and control stages' arithmetic counts too"
+        );
+        assert_eq!(WorkCheck::new(Work::None).expected(0), 0);
     }
 
     #[test]
