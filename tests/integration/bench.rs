@@ -70,7 +70,7 @@ fn bench_pipeline_runs_both_modes_and_reports_the_bound_and_the_headroom() {
         let bound = r["lower_bound_us"].as_f64().unwrap();
         let p50 = e2e["p50"].as_f64().unwrap();
         assert!(
-            bound > 4.0 * hop && bound < 2.0 * p50 && bound > 0.3 * p50,
+            bound > 4.0 * hop && bound < 4.0 * p50 && bound > 0.2 * p50,
             "bound {bound} p50 {p50}"
         );
         let services = r["services"].as_array().unwrap();

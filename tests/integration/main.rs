@@ -29,6 +29,7 @@ mod simplex;
 mod standby;
 mod supervisor;
 mod swap;
+mod tools;
 mod transmitter;
 mod two_host;
 mod util;

@@ -278,12 +278,14 @@ print(json.dumps({"counts": counts, "pose": pose, "attachments": names}))
         err.contains("damaged") && err.contains("messages were readable"),
         "{err}"
     );
-    let readable: u64 = err
-        .split(" messages were readable")
-        .next()
-        .and_then(|s| s.split_whitespace().last())
-        .and_then(|n| n.parse().ok())
-        .unwrap_or(0);
+    let readable_of = |err: &str| -> u64 {
+        err.split(" messages were readable")
+            .next()
+            .and_then(|s| s.split_whitespace().last())
+            .and_then(|n| n.parse().ok())
+            .unwrap_or(0)
+    };
+    let readable = readable_of(&err);
     let total: u64 = counts.values().sum();
     assert!(
         readable > total / 3 && readable < total,
@@ -298,6 +300,38 @@ print(json.dumps({"counts": counts, "pose": pose, "attachments": names}))
     std::fs::write(&corrupt, &bad).unwrap();
     let (ok, _, err) = dualcam(&["inspect", corrupt.to_str().unwrap()]);
     assert!(!ok && err.contains("damaged"), "{err}");
+    // MCAP's chunks are independent: the damaged one is skipped, said, and the rest read
+    let readable = readable_of(&err);
+    assert!(
+        err.contains("skipped") && readable as f64 > 0.75 * total as f64 && readable < total,
+        "{readable} of {total} read past 4 KiB of damage in the middle: {err}"
+    );
+    // --recover: a finished file of every intact message, which reads clean
+    let fixed = tmp.path().join("fixed.mcap");
+    let (ok, out, err) = dualcam(&[
+        "inspect",
+        corrupt.to_str().unwrap(),
+        "--recover",
+        fixed.to_str().unwrap(),
+    ]);
+    assert!(ok && out.contains("skipped bytes"), "{out}{err}");
+    let (ok, out, err) = dualcam(&["inspect", fixed.to_str().unwrap(), "--json"]);
+    assert!(ok, "the recovered file reads clean: {out}{err}");
+    let v: serde_json::Value = serde_json::from_str(&out).unwrap();
+    let recovered: u64 = v["channels"]
+        .as_object()
+        .unwrap()
+        .values()
+        .map(|c| c["count"].as_u64().unwrap())
+        .sum();
+    assert_eq!(recovered, readable, "{out}");
+    let (ok, _, err) = dualcam(&[
+        "inspect",
+        corrupt.to_str().unwrap(),
+        "--recover",
+        fixed.to_str().unwrap(),
+    ]);
+    assert!(!ok && err.contains("exists"), "never over a file: {err}");
     let not = tmp.path().join("not.mcap");
     std::fs::write(&not, b"hello").unwrap();
     let (ok, _, err) = dualcam(&["inspect", not.to_str().unwrap()]);

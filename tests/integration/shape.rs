@@ -275,10 +275,45 @@ fn the_running_sets_topics_can_be_listed_timed_and_echoed() {
         "{err}"
     );
 
+    // an observer that outlives its set: it says so, ends, and leaves nothing of the world
+    let mut observer = Command::new(bin("dualcam"))
+        .args(["topic", "hz", "pose", "--run", d])
+        .stdout(std::process::Stdio::null())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .unwrap();
+    std::thread::sleep(std::time::Duration::from_millis(1500));
     let (status, _) = up.stop(std::time::Duration::from_secs(30)).unwrap();
     assert!(
         status.success(),
         "the set ran on with the extra subscribers"
+    );
+    let deadline = std::time::Instant::now() + std::time::Duration::from_secs(10);
+    let ended = loop {
+        if let Some(s) = observer.try_wait().unwrap() {
+            break s;
+        }
+        if std::time::Instant::now() > deadline {
+            let _ = observer.kill();
+            panic!("dualcam topic hz ran on 10 s after its set stopped");
+        }
+        std::thread::sleep(std::time::Duration::from_millis(20));
+    };
+    let mut said = String::new();
+    std::io::Read::read_to_string(observer.stderr.as_mut().unwrap(), &mut said).unwrap();
+    assert!(
+        ended.success() && said.contains("the set stopped"),
+        "{said}"
+    );
+    assert!(
+        !said.contains("[W]") && !said.contains("[E]"),
+        "iceoryx2's warnings instead of one line: {said}"
+    );
+    let root = crate::util::ipc_of_run(&dir).iox_root;
+    assert!(
+        !root.exists(),
+        "the observer left the set's root {}",
+        root.display()
     );
     // a stopped set has no topics to ask
     let (ok, _, err) = topic(&["list"]);

@@ -177,7 +177,10 @@ fn make_keys(dir: &std::path::Path, ca: &str, hosts: &[&str]) -> impl Fn(&str) -
 fn end_bridge(b: &mut ChildGuard) {
     let name = b.name().to_string();
     let killed = b.stop(Duration::from_secs(10)).is_some_and(|(_, k)| k);
-    assert!(!killed, "{name} had not ended 10 s after SIGTERM (SIGKILLed)");
+    assert!(
+        !killed,
+        "{name} had not ended 10 s after SIGTERM (SIGKILLed)"
+    );
 }
 
 fn summary(world: &crate::util::TestWorld) -> serde_json::Value {

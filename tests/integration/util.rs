@@ -437,6 +437,8 @@ pub struct Seen {
     pub worst: f64,
     /// Actuations in a failsafe phase (hold, descend, cut).
     pub failsafe: u64,
+    /// Of those, the descending and cut ones (a hold of hover thrust excepted).
+    pub failsafe_descent: u64,
 }
 
 /// Drains poses, commands, actuations and truth into `Seen` on its own thread, so that no
@@ -483,6 +485,9 @@ impl Collector {
                         acts.drain(|a| {
                             if a.phase >= dualcam_ipc::TransmitterPhase::FailsafeHold as u8 {
                                 s.failsafe += 1;
+                            }
+                            if a.phase >= dualcam_ipc::TransmitterPhase::FailsafeDescend as u8 {
+                                s.failsafe_descent += 1;
                             }
                             if a.trace.capture_ns != 0 {
                                 s.emitted.entry(a.trace.seq).or_default().push(*a);

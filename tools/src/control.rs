@@ -17,10 +17,10 @@ use iceoryx2::prelude::*;
 #[derive(Debug, Args)]
 pub struct RunArg {
     /// The run directory (default: the latest under --runs).
-    #[arg(long)]
+    #[arg(long, global = true)]
     pub run: Option<PathBuf>,
     /// Parent of the run directories.
-    #[arg(long, default_value = "runs")]
+    #[arg(long, global = true, default_value = "runs")]
     pub runs: PathBuf,
 }
 
@@ -61,6 +61,38 @@ pub struct RunInfo {
     pub supervisor_pid: Option<u32>,
     /// The directory `dualcam up` ran in (absent in runs of an older dualcam).
     pub workdir: Option<PathBuf>,
+}
+
+impl RunInfo {
+    /// Whether the run's supervisor still runs (a zombie does not: `dualcam up --top`
+    /// reaps its child only after top).
+    pub fn running(&self) -> bool {
+        self.supervisor_pid
+            .is_some_and(dualcam_runtime::proc::running)
+    }
+
+    /// Refuses a run whose set has stopped: an observer joining it would only make a dead
+    /// world's files again.
+    pub fn require_running(&self) -> anyhow::Result<()> {
+        if self.running() {
+            return Ok(());
+        }
+        anyhow::bail!(
+            "the run {} is not running (its supervisor is gone); start one with dualcam up",
+            self.dir.display()
+        )
+    }
+
+    /// An observer's end, its node dropped: if the set stopped meanwhile, the files its
+    /// node made in the set's world (the root in the temp directory, /dev/shm) are removed,
+    /// as the supervisor removed its own. Whether it did.
+    pub fn tidy_after(&self) -> bool {
+        if self.running() {
+            return false;
+        }
+        dualcam_runtime::cleanup::remove_deployment_files(&self.ipc);
+        true
+    }
 }
 
 /// Reads the run's `ipc.json`.

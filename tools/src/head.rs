@@ -47,6 +47,14 @@ pub enum HeadOp {
 /// Runs `dualcam head`.
 pub fn run(a: HeadArgs) -> anyhow::Result<()> {
     let info = run_info(&a.run)?;
+    info.require_running()?;
+    let r = talk(&a, &info);
+    // the node is gone: what it made of a world whose set stopped meanwhile goes too
+    info.tidy_after();
+    r
+}
+
+fn talk(a: &HeadArgs, info: &crate::control::RunInfo) -> anyhow::Result<()> {
     let node = NodeBuilder::new()
         .config(&info.ipc.config()?)
         .create::<ipc::Service>()

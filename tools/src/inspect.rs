@@ -31,6 +31,11 @@ pub struct InspectArgs {
     /// Print the figures as JSON instead of a table.
     #[arg(long)]
     pub json: bool,
+    /// Write every message of the recording's intact parts, with its channels,
+    /// attachments and metadata, into a new finished file RECOVERED (as `mcap recover`
+    /// does), and say what was skipped.
+    #[arg(long, value_name = "RECOVERED")]
+    pub recover: Option<PathBuf>,
 }
 
 /// Export formats.
@@ -192,6 +197,26 @@ fn push<T: serde::de::DeserializeOwned>(v: &mut Vec<T>, m: &Message) -> bool {
 /// Runs `dualcam inspect`.
 pub fn run(a: InspectArgs) -> anyhow::Result<()> {
     let rec = Recording::open(&a.file)?;
+    if let Some(out) = &a.recover {
+        if out.exists() {
+            anyhow::bail!(
+                "--recover {}: the file exists; name a new one (a recording is never overwritten)",
+                out.display()
+            );
+        }
+        let r = rec.recover(out)?;
+        for s in &r.skipped {
+            println!("skipped {s}");
+        }
+        println!(
+            "{}: {}",
+            out.display(),
+            r.damage
+                .as_deref()
+                .unwrap_or("nothing was damaged; every message copied")
+        );
+        return Ok(());
+    }
     let scan = rec.scan();
     let extras = rec.extras();
     let stats = channel_stats(&scan.messages);

@@ -2,7 +2,7 @@
 
 use std::process::ExitCode;
 
-use clap::{Parser, Subcommand};
+use clap::{CommandFactory, Parser, Subcommand};
 
 mod bench_bridge;
 mod bench_dropout;
@@ -22,6 +22,7 @@ mod cameras;
 mod chaos;
 mod colortable;
 mod control;
+mod doctor;
 #[cfg(test)]
 mod drawn;
 mod estimate;
@@ -109,6 +110,16 @@ enum Cmd {
     /// Benchmarks that print ratios against a baseline measured in the same run.
     #[command(subcommand)]
     Bench(BenchCmd),
+    /// What this machine allows before a real flight: real-time priorities, memory locks,
+    /// the PM QoS device, cameras, serial ports, the SITL, /dev/shm, the clock source; each
+    /// line a pass, a warning or a failure with its fix (exit 1 on a failure).
+    Doctor(doctor::DoctorArgs),
+    /// A shell's completions for dualcam, on stdout: `source <(dualcam completions bash)`,
+    /// or into the shell's completion directory.
+    Completions {
+        /// bash, zsh, fish, elvish or powershell.
+        shell: clap_complete::Shell,
+    },
 }
 
 #[derive(Debug, Subcommand)]
@@ -203,12 +214,51 @@ fn main() -> ExitCode {
         Cmd::Colortable(a) => colortable::run(a),
         Cmd::Calibrate(a) => calibrate::run(a),
         Cmd::Cameras(a) => cameras::run(a),
+        Cmd::Doctor(a) => doctor::run(a),
+        Cmd::Completions { shell } => {
+            clap_complete::generate(
+                shell,
+                &mut Cli::command(),
+                "dualcam",
+                &mut std::io::stdout(),
+            );
+            Ok(())
+        }
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,
         Err(e) => {
             eprintln!("dualcam: {e:#}");
             ExitCode::FAILURE
+        }
+    }
+}
+
+#[cfg(test)]
+mod cli_tests {
+    use super::*;
+
+    #[test]
+    fn the_command_line_is_consistent() {
+        Cli::command().debug_assert();
+    }
+
+    #[test]
+    fn a_run_is_named_before_or_after_the_subcommand() {
+        for args in [
+            &["dualcam", "head", "--runs", "elsewhere", "state"][..],
+            &["dualcam", "head", "state", "--runs", "elsewhere"][..],
+        ] {
+            let cli = Cli::try_parse_from(args).unwrap_or_else(|e| panic!("{args:?}: {e}"));
+            let Cmd::Head(h) = cli.command else {
+                panic!("{args:?}: not head");
+            };
+            assert_eq!(
+                h.run.runs,
+                std::path::PathBuf::from("elsewhere"),
+                "{args:?}"
+            );
+            assert!(matches!(h.op, head::HeadOp::State), "{args:?}");
         }
     }
 }

@@ -72,6 +72,7 @@ pub struct EchoArgs {
 
 /// The running set: its iceoryx2 world and its ports.
 struct Set {
+    info: crate::control::RunInfo,
     ipc: IpcArgs,
     graph: dualcam_supervisor::graph::Graph,
     ports: Vec<PortDecl>,
@@ -79,16 +80,8 @@ struct Set {
 
 fn open_set(run: &RunArg) -> anyhow::Result<Set> {
     let info = crate::control::run_info(run)?;
+    info.require_running()?;
     let dir = &info.dir;
-    if !info
-        .supervisor_pid
-        .is_some_and(dualcam_runtime::proc::exists)
-    {
-        bail!(
-            "the run {} is not running (its supervisor is gone); start one with dualcam up",
-            dir.display()
-        );
-    }
     let workdir = info.workdir.clone().with_context(|| {
         format!(
             "{}: no workdir (a run of an older dualcam?)",
@@ -105,7 +98,8 @@ fn open_set(run: &RunArg) -> anyhow::Result<Set> {
     let mut ports: Vec<PortDecl> = nodes.into_iter().flat_map(|n| n.ports).collect();
     ports.extend(dualcam_supervisor::graph::supervisor_node(false).ports);
     Ok(Set {
-        ipc: info.ipc,
+        ipc: info.ipc.clone(),
+        info,
         graph,
         ports,
     })
@@ -132,15 +126,19 @@ pub fn run(a: TopicArgs) -> anyhow::Result<()> {
         TopicCmd::Hz(h) => {
             let set = open_set(&h.run)?;
             let d = h.duration.map(Duration::from_secs_f64);
-            with_subscriber(&set, &h.name, Mode::Hz(d))
+            let r = with_subscriber(&set, &h.name, Mode::Hz(d));
+            set.info.tidy_after();
+            r
         }
         TopicCmd::Echo(e) => {
             let set = open_set(&e.run)?;
-            with_subscriber(
+            let r = with_subscriber(
                 &set,
                 &e.name,
                 Mode::Echo(e.count, Duration::from_secs_f64(e.timeout), e.json),
-            )
+            );
+            set.info.tidy_after();
+            r
         }
     }
 }
@@ -177,7 +175,7 @@ fn with_subscriber(set: &Set, topic: &str, mode: Mode) -> anyhow::Result<()> {
                 open_subscriber(&node, &set.ipc.deployment, topic, port.qos, None)
                     .with_context(|| format!("subscribing to {topic}"))?;
             let show: fn(&$t) -> String = if json { $json } else { describe::<$t> };
-            listen(&node, &sub, mode, topic, show)
+            listen(&node, &sub, mode, topic, show, &|| set.info.running())
         }};
     }
     match port.message.as_str() {
@@ -264,6 +262,7 @@ fn listen<T: Debug + ZeroCopySend + 'static>(
     mode: Mode,
     topic: &str,
     show: fn(&T) -> String,
+    running: &dyn Fn() -> bool,
 ) -> anyhow::Result<()> {
     let start = Instant::now();
     let mut last_print = start;
@@ -312,6 +311,17 @@ fn listen<T: Debug + ZeroCopySend + 'static>(
                     );
                 }
             }
+        }
+        if !running() {
+            // the set ended under the observer: said once, not left to iceoryx2's warnings
+            // about a world whose files are gone
+            if let Mode::Hz(_) = mode {
+                println!("{}", rate_line(topic, &stamps));
+            }
+            eprintln!("dualcam topic: the set stopped (its supervisor ended)");
+            // the world's files are gone: dropping the port and the node would only warn so
+            iceoryx2::prelude::set_log_level(iceoryx2::prelude::LogLevel::Error);
+            return Ok(());
         }
         if matches!(
             node.wait(Duration::ZERO),

@@ -92,8 +92,11 @@ pub struct Scan {
     pub messages: Vec<Message>,
     /// Where reading stopped early, and why (a truncated or damaged file).
     pub damage: Option<String>,
-    /// Whether the file ends with its footer and magic (a finished recording).
+    /// Whether the file ends with its footer and magic (a finished recording) and every
+    /// part of it was read.
     pub finished: bool,
+    /// The damaged parts skipped, in file order.
+    pub skipped: Vec<Skipped>,
 }
 
 impl Recording {
@@ -140,29 +143,142 @@ impl Recording {
 
     /// Calls `f` on every readable message in file order without keeping them (a long
     /// recording's images need not all be in memory); the scan returned has no messages.
+    /// MCAP's chunks are independent: a damaged one (CRC, compression, a record's length)
+    /// is skipped and said, and reading goes on with the next; where the records' framing
+    /// itself is broken, reading resumes at the next sound chunk.
     pub fn visit(&self, mut f: impl FnMut(Message)) -> Scan {
-        let (end, broken) = sound_prefix(&self.bytes);
-        let finished = broken.is_none() && self.finished();
-        let bytes = &self.bytes[..end];
+        let finished = self.finished();
         let mut scan = Scan {
             finished,
             ..Scan::default()
         };
         let mut n = 0u64;
-        if let Err(e) = messages(bytes, !finished, |m| {
+        let mut dec = Decoder::new(&self.bytes);
+        let skipped = walk(&self.bytes, &mut dec, |m| {
             f(m);
             n += 1;
-        }) {
-            scan.damage = Some(format!("after {n} messages: {e}"));
-        }
-        if let Some(b) = broken {
-            scan.damage = Some(format!("after {n} messages: {b}"));
-        } else if scan.damage.is_none() && !finished {
+        });
+        scan.skipped = skipped;
+        if !scan.skipped.is_empty() {
+            let lost: u64 = scan.skipped.iter().map(|d| d.bytes).sum();
+            let first: Vec<String> = scan.skipped.iter().take(3).map(|d| d.to_string()).collect();
+            scan.damage = Some(format!(
+                "{} damaged part(s) skipped ({lost} bytes; {}{}); {n} messages read",
+                scan.skipped.len(),
+                first.join("; "),
+                if scan.skipped.len() > 3 { "; …" } else { "" }
+            ));
+            scan.finished = false;
+        } else if !finished {
             scan.damage = Some(format!(
                 "the file ends without its footer after {n} messages (the recorder did not finish it)"
             ));
         }
+        if dec.undeclared > 0 {
+            let said = format!(
+                "{} message(s) on channels declared only in a damaged part were left out",
+                dec.undeclared
+            );
+            scan.damage = Some(match scan.damage.take() {
+                Some(d) => format!("{d}; {said}"),
+                None => said,
+            });
+        }
         scan
+    }
+
+    /// Writes every message of every intact part of this recording, with its schemas,
+    /// channels, attachments and metadata, into a new finished file `out` (which must not
+    /// exist), as `mcap recover` does; the scan says what was skipped.
+    pub fn recover(&self, out: &Path) -> Result<Scan, ReadError> {
+        let io = |e: &dyn std::fmt::Display| ReadError::Io {
+            path: out.to_path_buf(),
+            detail: e.to_string(),
+        };
+        let file = std::fs::File::options()
+            .write(true)
+            .create_new(true)
+            .open(out)
+            .map_err(|e| io(&e))?;
+        let mut w = mcap::WriteOptions::new()
+            .profile("dualcam")
+            .library(format!("dualcam {} (recovered)", env!("CARGO_PKG_VERSION")))
+            .create(std::io::BufWriter::new(file))
+            .map_err(|e| io(&e))?;
+        let mut dec = Decoder::new(&self.bytes);
+        // the recording's own channel ids, mapped to the new file's
+        let mut ids: std::collections::HashMap<u16, u16> = Default::default();
+        let mut failed: Option<mcap::McapError> = None;
+        let mut n = 0u64;
+        let skipped = walk_raw(&self.bytes, &mut dec, |dec, m| {
+            if failed.is_some() {
+                return;
+            }
+            let r = (|| -> mcap::McapResult<()> {
+                let id = match ids.get(&m.channel_id) {
+                    Some(id) => *id,
+                    None => {
+                        let Some(c) = dec.channels.get(&m.channel_id) else {
+                            return Ok(());
+                        };
+                        let schema = match dec.schemas.get(&c.schema_id) {
+                            Some(s) => w.add_schema(&s.name, &s.encoding, &s.data)?,
+                            None => 0,
+                        };
+                        let id =
+                            w.add_channel(schema, &c.topic, &c.message_encoding, &c.metadata)?;
+                        ids.insert(m.channel_id, id);
+                        id
+                    }
+                };
+                w.write_to_known_channel(
+                    &mcap::records::MessageHeader {
+                        channel_id: id,
+                        sequence: m.sequence,
+                        log_time: m.log_time,
+                        publish_time: m.publish_time,
+                    },
+                    &m.data,
+                )
+            })();
+            match r {
+                Ok(()) => n += 1,
+                Err(e) => failed = Some(e),
+            }
+        });
+        if let Some(e) = failed {
+            return Err(io(&e));
+        }
+        let extras = self.extras();
+        for (name, data) in &extras.attachments {
+            w.attach(&mcap::Attachment {
+                log_time: 0,
+                create_time: 0,
+                name: name.clone(),
+                media_type: "application/octet-stream".into(),
+                data: std::borrow::Cow::Borrowed(data),
+            })
+            .map_err(|e| io(&e))?;
+        }
+        for (name, metadata) in &extras.metadata {
+            w.write_metadata(&mcap::records::Metadata {
+                name: name.clone(),
+                metadata: metadata.clone(),
+            })
+            .map_err(|e| io(&e))?;
+        }
+        w.finish().map_err(|e| io(&e))?;
+        Ok(Scan {
+            messages: Vec::new(),
+            damage: (!skipped.is_empty()).then(|| {
+                format!(
+                    "{} damaged part(s) skipped; {n} messages recovered",
+                    skipped.len()
+                )
+            }),
+            finished: true,
+            skipped,
+        })
     }
 
     /// The attachments (name, bytes) and metadata records (name, map), as far as readable.
@@ -189,127 +305,322 @@ impl Recording {
     }
 }
 
-/// Calls `f` on every message of the MCAP bytes in file order. The sans-io reader of the
-/// `mcap` crate, with a record-length limit (its message iterator has none, and a damaged
-/// length inside a chunk would make it allocate what the length says) and chunk CRCs
-/// checked (a damaged chunk is an error, not data).
-fn messages(bytes: &[u8], unfinished: bool, mut f: impl FnMut(Message)) -> Result<(), String> {
-    use mcap::records::Record;
-    use mcap::sans_io::{LinearReadEvent, LinearReader, LinearReaderOptions};
-    let limit = bytes.len().min(MAX_CHUNK_BYTES as usize);
-    let mut reader = LinearReader::new_with_options(
-        LinearReaderOptions::default()
-            .with_record_length_limit(limit)
-            .with_skip_end_magic(unfinished)
-            .with_validate_chunk_crcs(true),
-    );
-    let mut rest = bytes;
-    let mut schemas: std::collections::HashMap<u16, String> = Default::default();
-    let mut channels: std::collections::HashMap<u16, (String, u16)> = Default::default();
-    while let Some(event) = reader.next_event() {
-        match event.map_err(|e| e.to_string())? {
-            LinearReadEvent::ReadRequest(need) => {
-                let len = need.min(rest.len());
-                reader.insert(len).copy_from_slice(&rest[..len]);
-                reader.notify_read(len);
-                rest = &rest[len..];
+/// A part of a recording that could not be read and was skipped.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct Skipped {
+    /// Its first byte in the file.
+    pub at: u64,
+    /// Its length (to where reading resumed).
+    pub bytes: u64,
+    /// Why.
+    pub why: String,
+}
+
+impl std::fmt::Display for Skipped {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(
+            f,
+            "bytes {}..{}: {}",
+            self.at,
+            self.at + self.bytes,
+            self.why
+        )
+    }
+}
+
+struct SchemaRec {
+    name: String,
+    encoding: String,
+    data: Vec<u8>,
+}
+
+struct ChannelRec {
+    topic: String,
+    schema_id: u16,
+    message_encoding: String,
+    metadata: BTreeMap<String, String>,
+}
+
+/// A message as the file holds it (its channel by id).
+struct RawMessage {
+    channel_id: u16,
+    sequence: u32,
+    log_time: u64,
+    publish_time: u64,
+    data: Vec<u8>,
+}
+
+/// The schemas and channels known so far (from the summary of a finished file first, so
+/// that a channel declared in a damaged chunk is still known after it), and the reading of
+/// one top-level record at a time.
+struct Decoder {
+    schemas: std::collections::HashMap<u16, SchemaRec>,
+    channels: std::collections::HashMap<u16, ChannelRec>,
+    /// Messages on a channel never declared in a readable part.
+    undeclared: u64,
+}
+
+impl Decoder {
+    fn new(bytes: &[u8]) -> Self {
+        let mut d = Self {
+            schemas: Default::default(),
+            channels: Default::default(),
+            undeclared: 0,
+        };
+        if let Ok(Some(summary)) = mcap::read::Summary::read(bytes) {
+            for (id, s) in &summary.schemas {
+                d.schemas.insert(
+                    *id,
+                    SchemaRec {
+                        name: s.name.clone(),
+                        encoding: s.encoding.clone(),
+                        data: s.data.to_vec(),
+                    },
+                );
             }
-            LinearReadEvent::Record { data, opcode } => {
-                match mcap::parse_record(opcode, data).map_err(|e| e.to_string())? {
-                    Record::Schema { header, .. } => {
-                        schemas.insert(header.id, header.name);
-                    }
-                    Record::Channel(c) => {
-                        channels.insert(c.id, (c.topic, c.schema_id));
-                    }
-                    Record::Message { header, data } => {
-                        let (topic, sid) =
-                            channels.get(&header.channel_id).cloned().ok_or_else(|| {
-                                format!(
-                                    "a message on channel {} that was never declared",
-                                    header.channel_id
-                                )
-                            })?;
-                        f(Message {
-                            channel: topic,
-                            schema: schemas.get(&sid).cloned().unwrap_or_default(),
+            for (id, c) in &summary.channels {
+                d.channels.insert(
+                    *id,
+                    ChannelRec {
+                        topic: c.topic.clone(),
+                        schema_id: c.schema.as_ref().map_or(0, |s| s.id),
+                        message_encoding: c.message_encoding.clone(),
+                        metadata: c.metadata.clone(),
+                    },
+                );
+            }
+        }
+        d
+    }
+
+    /// The messages of one whole top-level record (`record`: opcode, length, body): all of
+    /// them, or an error and none (a chunk is taken whole or not at all). The sans-io reader
+    /// of the `mcap` crate, with a record-length limit (a damaged length inside a chunk must
+    /// not make it allocate what the length says) and the chunk's CRC checked.
+    fn record(&mut self, record: &[u8]) -> Result<Vec<RawMessage>, String> {
+        use mcap::records::Record;
+        use mcap::sans_io::{LinearReadEvent, LinearReader, LinearReaderOptions};
+        // no record inside is longer than the chunk's declared size (checked sane by
+        // `framed`), nor a top-level one than itself
+        let limit = match record.first() {
+            Some(0x06) => record
+                .get(9 + 16..9 + 24)
+                .map_or(0, |x| u64::from_le_bytes(x.try_into().unwrap_or_default()))
+                .min(MAX_CHUNK_BYTES) as usize,
+            _ => record.len(),
+        };
+        let mut reader = LinearReader::new_with_options(
+            LinearReaderOptions::default()
+                .with_record_length_limit(limit)
+                .with_skip_start_magic(true)
+                .with_skip_end_magic(true)
+                .with_validate_chunk_crcs(true),
+        );
+        let mut rest = record;
+        let mut out = Vec::new();
+        let (mut schemas, mut channels) = (Vec::new(), Vec::new());
+        while let Some(event) = reader.next_event() {
+            match event.map_err(|e| e.to_string())? {
+                LinearReadEvent::ReadRequest(need) => {
+                    let len = need.min(rest.len());
+                    reader.insert(len).copy_from_slice(&rest[..len]);
+                    reader.notify_read(len);
+                    rest = &rest[len..];
+                }
+                LinearReadEvent::Record { data, opcode } => {
+                    match mcap::parse_record(opcode, data).map_err(|e| e.to_string())? {
+                        Record::Schema { header, data } => schemas.push((
+                            header.id,
+                            SchemaRec {
+                                name: header.name,
+                                encoding: header.encoding,
+                                data: data.into_owned(),
+                            },
+                        )),
+                        Record::Channel(c) => channels.push((
+                            c.id,
+                            ChannelRec {
+                                topic: c.topic,
+                                schema_id: c.schema_id,
+                                message_encoding: c.message_encoding,
+                                metadata: c.metadata,
+                            },
+                        )),
+                        Record::Message { header, data } => out.push(RawMessage {
+                            channel_id: header.channel_id,
                             sequence: header.sequence,
                             log_time: header.log_time,
                             publish_time: header.publish_time,
                             data: data.into_owned(),
-                        });
+                        }),
+                        _ => {}
                     }
-                    _ => {}
                 }
             }
         }
+        // declarations count only from a record read whole
+        self.schemas.extend(schemas);
+        self.channels.extend(channels);
+        Ok(out)
     }
-    Ok(())
+
+    fn message(&mut self, m: RawMessage) -> Option<Message> {
+        let Some(c) = self.channels.get(&m.channel_id) else {
+            self.undeclared += 1;
+            return None;
+        };
+        Some(Message {
+            channel: c.topic.clone(),
+            schema: self
+                .schemas
+                .get(&c.schema_id)
+                .map(|s| s.name.clone())
+                .unwrap_or_default(),
+            sequence: m.sequence,
+            log_time: m.log_time,
+            publish_time: m.publish_time,
+            data: m.data,
+        })
+    }
+}
+
+/// Walks the file's data section record by record, calling `f` on each message of each
+/// readable record; gives the parts skipped.
+fn walk(bytes: &[u8], dec: &mut Decoder, mut f: impl FnMut(Message)) -> Vec<Skipped> {
+    walk_raw(bytes, dec, |dec, m| {
+        if let Some(m) = dec.message(m) {
+            f(m);
+        }
+    })
+}
+
+fn walk_raw(
+    bytes: &[u8],
+    dec: &mut Decoder,
+    mut f: impl FnMut(&mut Decoder, RawMessage),
+) -> Vec<Skipped> {
+    const DATA_END: u8 = 0x0F;
+    const FOOTER: u8 = 0x02;
+    let mut skipped = Vec::new();
+    let mut at = mcap::MAGIC.len().min(bytes.len());
+    while at < bytes.len() {
+        let (op, end) = match framed(bytes, at) {
+            Ok(Some(r)) => r,
+            Ok(None) => break,
+            Err(why) => {
+                let next = resync(bytes, at + 1);
+                let to = next.unwrap_or(bytes.len());
+                skipped.push(Skipped {
+                    at: at as u64,
+                    bytes: (to - at) as u64,
+                    why: match next {
+                        Some(n) => format!("{why}; read on from the chunk at byte {n}"),
+                        None => format!("{why}; no sound chunk after it"),
+                    },
+                });
+                at = to;
+                continue;
+            }
+        };
+        if op == DATA_END || op == FOOTER {
+            break;
+        }
+        match dec.record(&bytes[at..end]) {
+            Ok(msgs) => {
+                for m in msgs {
+                    f(dec, m);
+                }
+            }
+            Err(why) => skipped.push(Skipped {
+                at: at as u64,
+                bytes: (end - at) as u64,
+                why: format!("{} record: {why}", op_name(op)),
+            }),
+        }
+        at = end;
+    }
+    skipped
+}
+
+fn op_name(op: u8) -> &'static str {
+    match op {
+        0x03 => "a schema",
+        0x04 => "a channel",
+        0x05 => "a message",
+        0x06 => "a chunk",
+        0x09 => "an attachment",
+        0x0C => "a metadata",
+        _ => "a",
+    }
+}
+
+/// The record at `at`: its opcode and end, `None` at the end magic, or why its framing is
+/// not sound (cut short, a length past the end, a chunk of an absurd size).
+fn framed(bytes: &[u8], at: usize) -> Result<Option<(u8, usize)>, String> {
+    const CHUNK: u8 = 0x06;
+    let Some(head) = bytes.get(at..at + 9) else {
+        return if bytes[at..] == *mcap::MAGIC {
+            Ok(None)
+        } else {
+            Err(format!("a record cut short at byte {at}"))
+        };
+    };
+    let op = head[0];
+    let len = u64::from_le_bytes(head[1..9].try_into().unwrap_or_default());
+    let body = at as u64 + 9;
+    if len > bytes.len() as u64 - body {
+        return Err(format!(
+            "a record at byte {at} claims {len} bytes; {} remain",
+            bytes.len() as u64 - body
+        ));
+    }
+    let end = (body + len) as usize;
+    if op == CHUNK && !chunk_sound(&bytes[body as usize..end]) {
+        return Err(format!("the chunk at byte {at} has a damaged header"));
+    }
+    if op == 0 || op > 0x0F {
+        return Err(format!("no MCAP record at byte {at} (opcode {op:#04x})"));
+    }
+    Ok(Some((op, end)))
+}
+
+/// Whether a chunk's body is laid out as the format says: times in order, a sane size, a
+/// known compression, the records' length filling the rest.
+fn chunk_sound(b: &[u8]) -> bool {
+    let u64_at = |i: usize| {
+        b.get(i..i + 8)
+            .map(|x| u64::from_le_bytes(x.try_into().unwrap_or_default()))
+    };
+    let (Some(start), Some(end), Some(size)) = (u64_at(0), u64_at(8), u64_at(16)) else {
+        return false;
+    };
+    let Some(clen) = b
+        .get(28..32)
+        .map(|x| u32::from_le_bytes(x.try_into().unwrap_or_default()) as usize)
+    else {
+        return false;
+    };
+    if start > end || size > MAX_CHUNK_BYTES || clen > 8 {
+        return false;
+    }
+    let Some(compression) = b.get(32..32 + clen) else {
+        return false;
+    };
+    if !matches!(compression, b"" | b"zstd" | b"lz4") {
+        return false;
+    }
+    u64_at(32 + clen).is_some_and(|records| records == (b.len() - (40 + clen)) as u64)
+}
+
+/// The first byte at or after `from` where a sound chunk record begins.
+fn resync(bytes: &[u8], from: usize) -> Option<usize> {
+    (from..bytes.len().saturating_sub(9))
+        .find(|&p| bytes[p] == 0x06 && matches!(framed(bytes, p), Ok(Some((0x06, _)))))
 }
 
 /// The largest chunk a reader decompresses (a damaged size field must not make it try to
 /// allocate exabytes): 1 GiB, far above any chunk a recorder writes (a few MB).
 pub const MAX_CHUNK_BYTES: u64 = 1 << 30;
-
-/// The length of the prefix of an MCAP file whose top-level records are whole and whose
-/// chunks declare a sane size, and, when that is not the whole file, what is wrong at its
-/// end. The record framing (opcode, u64 length, body) is walked without trusting a length.
-pub fn sound_prefix(bytes: &[u8]) -> (usize, Option<String>) {
-    const CHUNK: u8 = 0x06;
-    const DATA_END: u8 = 0x0F;
-    let magic = mcap::MAGIC.len();
-    if bytes.len() < magic {
-        return (bytes.len(), Some("shorter than the MCAP magic".into()));
-    }
-    let mut at = magic;
-    while at < bytes.len() {
-        let Some(head) = bytes.get(at..at + 9) else {
-            // a few bytes of a record header: the file was cut here (or this is the end
-            // magic, which is not a record)
-            return if bytes.len() - at == magic && bytes[at..] == *mcap::MAGIC {
-                (bytes.len(), None)
-            } else {
-                (at, Some(format!("a record cut short at byte {at}")))
-            };
-        };
-        let op = head[0];
-        let len = u64::from_le_bytes(head[1..9].try_into().unwrap_or_default());
-        let body = at as u64 + 9;
-        if len > bytes.len() as u64 - body {
-            return (
-                at,
-                Some(format!(
-                    "a record at byte {at} claims {len} bytes; {} remain (the file is cut or damaged there)",
-                    bytes.len() as u64 - body
-                )),
-            );
-        }
-        if op == CHUNK {
-            let b = &bytes[body as usize..(body + len) as usize];
-            let size = b
-                .get(16..24)
-                .map(|x| u64::from_le_bytes(x.try_into().unwrap_or_default()));
-            match size {
-                Some(n) if n <= MAX_CHUNK_BYTES => {}
-                Some(n) => {
-                    return (
-                        at,
-                        Some(format!(
-                            "the chunk at byte {at} claims {n} bytes uncompressed (damaged: at most {MAX_CHUNK_BYTES})"
-                        )),
-                    );
-                }
-                None => return (at, Some(format!("the chunk at byte {at} is too short"))),
-            }
-        }
-        at = (body + len) as usize;
-        if op == DATA_END {
-            // the summary follows: whole records too, but nothing more to guard
-            return (bytes.len(), None);
-        }
-    }
-    (bytes.len(), None)
-}
 
 /// A recording's attachments and metadata.
 #[derive(Debug, Clone, Default)]
@@ -419,50 +730,144 @@ mod tests {
         }
     }
 
+    /// The top-level records of `bytes`: (opcode, start, end).
+    fn records(bytes: &[u8]) -> Vec<(u8, usize, usize)> {
+        let mut out = Vec::new();
+        let mut at = mcap::MAGIC.len();
+        while let Ok(Some((op, end))) = framed(bytes, at) {
+            out.push((op, at, end));
+            at = end;
+        }
+        out
+    }
+
+    fn open(bytes: &[u8]) -> (tempfile::TempDir, Recording) {
+        let dir = tempfile::tempdir().unwrap();
+        let p = dir.path().join("r.mcap");
+        std::fs::write(&p, bytes).unwrap();
+        let r = Recording::open(&p).unwrap();
+        (dir, r)
+    }
+
+    /// Poses enough for several chunks (of the writer's 768 KiB).
+    const N: u64 = 8000;
+
+    /// A recording of `n` poses in several chunks, the byte ranges of its chunks, and the
+    /// messages each holds.
+    fn chunked(n: u64) -> (Vec<u8>, Vec<(usize, usize, usize)>) {
+        let bytes = recording(n);
+        let mut dec = Decoder::new(&bytes);
+        let chunks: Vec<(usize, usize, usize)> = records(&bytes)
+            .into_iter()
+            .filter(|r| r.0 == 0x06)
+            .map(|(_, a, e)| (a, e, dec.record(&bytes[a..e]).unwrap().len()))
+            .collect();
+        assert!(chunks.len() >= 3, "{} chunks", chunks.len());
+        (bytes, chunks)
+    }
+
     #[test]
-    fn a_damaged_chunk_size_or_record_length_ends_the_sound_prefix() {
-        let mut f = mcap::MAGIC.to_vec();
-        let record = |op: u8, body: &[u8]| {
-            let mut r = vec![op];
-            r.extend((body.len() as u64).to_le_bytes());
-            r.extend(body);
-            r
-        };
-        let chunk = |size: u64| {
-            let mut b = vec![0u8; 16];
-            b.extend(size.to_le_bytes());
-            b.extend([0u8; 4 + 4 + 8]);
-            record(0x06, &b)
-        };
-        f.extend(record(0x01, b"header"));
-        let good_end = f.len() + chunk(100).len();
-        f.extend(chunk(100));
-        let whole = f.clone();
-        assert_eq!(sound_prefix(&whole), (whole.len(), None));
-        let mut bad = whole.clone();
-        bad.extend(chunk(u64::MAX / 2));
-        let (end, why) = sound_prefix(&bad);
-        assert_eq!(end, good_end);
-        assert!(why.unwrap().contains("uncompressed"));
-        let mut cut = whole.clone();
-        cut.extend(record(0x05, &[7u8; 40]));
-        cut.truncate(cut.len() - 10);
-        let (end, why) = sound_prefix(&cut);
-        assert_eq!(end, good_end);
-        assert!(why.unwrap().contains("claims 40 bytes"));
-        // a finished file's end magic is no damage
-        let mut fin = whole.clone();
-        fin.extend(mcap::MAGIC);
-        assert_eq!(sound_prefix(&fin).1, None);
+    fn a_damaged_chunk_is_skipped_and_said_and_the_rest_is_read() {
+        let (clean, chunks) = chunked(N);
+        let (a, e, lost) = chunks[1];
+        let mut bytes = clean.clone();
+        // 200 bytes flipped in the middle of the second chunk's compressed records
+        let mid = (a + e) / 2;
+        for b in &mut bytes[mid..mid + 200] {
+            *b ^= 0x5A;
+        }
+        let (_d, r) = open(&bytes);
+        let scan = r.scan();
+        assert_eq!(scan.skipped.len(), 1, "{:?}", scan.skipped);
+        assert_eq!(scan.skipped[0].at, a as u64);
+        assert_eq!(scan.skipped[0].bytes, (e - a) as u64);
+        assert!(!scan.finished);
+        let said = scan.damage.clone().unwrap();
+        assert!(
+            said.contains(&format!("bytes {a}..{e}")) && said.contains("a chunk record"),
+            "{said}"
+        );
+        assert_eq!(scan.messages.len(), N as usize - lost, "{said}");
+        // the messages after the damage are there, the last one included
+        let last: dualcam_ipc::PoseEstimate = scan.messages.last().unwrap().decode().unwrap();
+        assert_eq!(last.trace.seq, N);
+    }
+
+    #[test]
+    fn a_broken_record_length_is_skipped_to_the_next_sound_chunk() {
+        let (clean, chunks) = chunked(N);
+        let (a, _, lost) = chunks[1];
+        let mut bytes = clean.clone();
+        bytes[a + 1..a + 9].copy_from_slice(&(u64::MAX / 4).to_le_bytes());
+        let (_d, r) = open(&bytes);
+        let scan = r.scan();
+        assert_eq!(scan.skipped.len(), 1, "{:?}", scan.skipped);
+        assert_eq!(scan.skipped[0].at, a as u64);
+        assert!(
+            scan.skipped[0]
+                .why
+                .contains(&format!("read on from the chunk at byte {}", chunks[2].0)),
+            "{:?}",
+            scan.skipped
+        );
+        assert_eq!(scan.messages.len(), N as usize - lost);
         // arbitrary bytes never panic
         for n in 0..64 {
-            let junk: Vec<u8> = (0..n * 7).map(|i| (i * 31 + n) as u8).collect();
-            let _ = sound_prefix(&junk);
+            let junk: Vec<u8> = mcap::MAGIC
+                .iter()
+                .copied()
+                .chain((0..n * 7).map(|i| (i * 31 + n) as u8))
+                .collect();
+            let mut dec = Decoder::new(&junk);
+            let _ = walk(&junk, &mut dec, |_| {});
         }
     }
 
-    /// A small finished recording: a few poses and frames.
+    #[test]
+    fn recover_writes_every_intact_message_into_a_finished_file() {
+        let (clean, chunks) = chunked(N);
+        let (a, e, lost) = chunks[2];
+        let mut bytes = clean.clone();
+        for b in &mut bytes[(a + e) / 2..(a + e) / 2 + 200] {
+            *b ^= 0xA5;
+        }
+        let (dir, r) = open(&bytes);
+        let out = dir.path().join("fixed.mcap");
+        let report = r.recover(&out).unwrap();
+        assert_eq!(report.skipped.len(), 1);
+        let fixed = Recording::open(&out).unwrap();
+        let scan = fixed.scan();
+        assert!(scan.finished && scan.damage.is_none(), "{:?}", scan.damage);
+        assert_eq!(scan.messages.len(), N as usize - lost);
+        let want: Vec<(u32, u64)> = r
+            .scan()
+            .messages
+            .iter()
+            .map(|m| (m.sequence, m.log_time))
+            .collect();
+        let got: Vec<(u32, u64)> = scan
+            .messages
+            .iter()
+            .map(|m| (m.sequence, m.log_time))
+            .collect();
+        assert_eq!(got, want, "the same messages, in the same order");
+        assert_eq!(scan.messages[0].schema, r.scan().messages[0].schema);
+        assert_eq!(
+            fixed.extras().attachment("manifest.toml"),
+            Some(&b"[deployment]"[..])
+        );
+        assert!(fixed.extras().meta("dualcam.run").is_some());
+        // never over an existing file
+        assert!(r.recover(&out).is_err());
+    }
+
+    /// A small finished recording: a few poses.
     fn small_recording() -> Vec<u8> {
+        recording(20)
+    }
+
+    /// A finished recording of `n` poses.
+    fn recording(n: u64) -> Vec<u8> {
         use crate::topics::Msg;
         use crate::writer::{Clock, FileOptions, McapFile};
         let dir = tempfile::tempdir().unwrap();
@@ -478,7 +883,7 @@ mod tests {
         .unwrap();
         f.attach("manifest.toml", "application/toml", b"[deployment]")
             .unwrap();
-        for seq in 1..=20u64 {
+        for seq in 1..=n {
             let p = dualcam_ipc::PoseEstimate {
                 trace: dualcam_ipc::Trace::new(seq, seq * 1000),
                 position: [seq as f64 * 0.1, 0.0, 1.0],

@@ -51,13 +51,8 @@ pub fn run(a: TopArgs) -> anyhow::Result<()> {
     let r = main_loop(&mut terminal, &a, &info);
     ratatui::restore();
     // top's node kept the set's private root alive when the supervisor cleaned it up: once
-    // the set is gone, what is left of the root (empty directories) goes too
-    if !info
-        .supervisor_pid
-        .is_some_and(dualcam_runtime::proc::running)
-    {
-        dualcam_runtime::cleanup::remove_empty_root(&info.ipc.iox_root);
-    }
+    // the set is gone, what is left of its world goes too
+    info.tidy_after();
     r
 }
 
@@ -223,11 +218,7 @@ fn refresh_status(
     cpu: &mut HashMap<u32, (f64, Instant)>,
     now: Instant,
 ) {
-    // a zombie is gone too (`dualcam up --top` reaps its child only after top)
-    let alive = info
-        .supervisor_pid
-        .is_some_and(dualcam_runtime::proc::running);
-    if !alive {
+    if !info.running() {
         d.on_gone(format!(
             "its supervisor (pid {}) has exited",
             info.supervisor_pid.unwrap_or(0)
