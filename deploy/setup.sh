@@ -46,6 +46,24 @@ else
   echo "setup: $pyenv has the mcap, pymavlink and eclipse-zenoh Python packages"
 fi
 
+# the older Foxglove WebSocket client (`@foxglove/ws-protocol`, the protocol
+# `foxglove.websocket.v1` that older Lichtblick releases speak) for the live view's test, with
+# Node and npm from Debian when this machine has none (target/npm)
+if ! command -v node >/dev/null 2>&1 || ! command -v npm >/dev/null 2>&1; then
+  echo "setup: installing nodejs and npm"
+  if [ "$(id -u)" -eq 0 ]; then sudo_cmd=(); else sudo_cmd=(sudo); fi
+  export DEBIAN_FRONTEND=noninteractive
+  "${sudo_cmd[@]}" apt-get install -y -q --no-install-recommends nodejs npm
+fi
+npmdir=target/npm
+if [ -f "$npmdir/node_modules/@foxglove/ws-protocol/package.json" ] && [ -f "$npmdir/node_modules/ws/package.json" ]; then
+  echo "setup: $npmdir has @foxglove/ws-protocol and ws"
+else
+  echo "setup: installing @foxglove/ws-protocol 0.8 and ws 8 into $npmdir"
+  mkdir -p "$npmdir"
+  npm install --prefix "$npmdir" --no-audit --no-fund --silent '@foxglove/ws-protocol@0.8.0' 'ws@8'
+fi
+
 # Betaflight's own firmware, built for Linux (its SITL), for the firmware-in-the-loop set
 deploy/betaflight.sh
 

@@ -390,3 +390,91 @@ fn the_recorder_is_part_of_the_plan_and_bad_record_settings_are_refused() {
     let (ok, _, err) = dualcam(&["replay", "/nonexistent.mcap"]);
     assert!(!ok && err.contains("/nonexistent.mcap"), "{err}");
 }
+
+#[test]
+fn the_ring_keeps_the_seconds_around_a_restart_and_a_save_by_hand() {
+    let _heavy = crate::util::heavy();
+    let tmp = tempfile::tempdir().unwrap();
+    let runs = tmp.path().join("runs");
+    let runs_s = runs.to_str().unwrap();
+    let mut up = dualcam_runtime::child::ChildGuard::spawn(
+        "up --ring",
+        Command::new(bin("dualcam"))
+            .args(["up", "--ring", "3", "--duration", "40", "--runs", runs_s])
+            .current_dir(repo())
+            .stdin(std::process::Stdio::null())
+            .stdout(std::process::Stdio::null())
+            .stderr(std::process::Stdio::null()),
+    )
+    .unwrap();
+    let dir = crate::util::wait_for_run(&runs, std::time::Duration::from_secs(60));
+    crate::util::wait_for_hover(
+        &crate::util::ipc_of_run(&dir),
+        std::time::Duration::from_secs(60),
+    );
+    let d = dir.to_str().unwrap();
+    // a restart is a trigger: its file comes its after-time later
+    let (ok, out, err) = dualcam(&["restart", "estimator", "--run", d]);
+    assert!(ok, "{out}{err}");
+    let saved = |n: usize| {
+        crate::util::events_of(&dir)
+            .into_iter()
+            .filter_map(|e| match e {
+                dualcam_supervisor::events::Event::RingSaved { file, trigger, .. } => {
+                    Some((file, trigger))
+                }
+                _ => None,
+            })
+            .nth(n)
+    };
+    crate::util::wait_until(
+        std::time::Duration::from_secs(20),
+        "the restart's file",
+        || saved(0).is_some(),
+    );
+    // by hand, with nothing pending: a file of its own, named by the reason
+    let (ok, out, err) = dualcam(&[
+        "record", "save", "--reason", "by-hand", "--wait", "20", "--run", d,
+    ]);
+    assert!(ok && out.contains("ring-002-by-hand.mcap"), "{out}{err}");
+    let (status, _) = up.stop(std::time::Duration::from_secs(30)).unwrap();
+    assert!(status.success());
+    assert_eq!(saved(0).unwrap().1, "restart-estimator");
+    assert_eq!(saved(1).unwrap().1, "by-hand");
+    assert!(
+        saved(2).is_none(),
+        "the planned stop's landing is no trigger"
+    );
+    let ring: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(dir.join("ring.json")).unwrap()).unwrap();
+    for s in ring["ring"]["saves"].as_array().unwrap() {
+        // the seconds before (the ring was full by then) and after the trigger
+        assert!(s["before_s"].as_f64().unwrap() > 2.5, "{s}");
+        assert!(s["after_s"].as_f64().unwrap() > 2.5, "{s}");
+        let file = s["file"].as_str().unwrap();
+        let (ok, out, err) = dualcam(&["inspect", file, "--json"]);
+        assert!(ok, "{file} reads clean: {err}");
+        let v: serde_json::Value = serde_json::from_str(&out).unwrap();
+        for ch in ["/pose", "/command", "/frames/ground", "/plant"] {
+            assert!(
+                v["channels"][ch]["count"].as_u64().unwrap_or(0) > 30,
+                "{file} {ch}: {}",
+                v["channels"][ch]
+            );
+        }
+    }
+    assert!(
+        !dir.join("recording.mcap").exists(),
+        "a ring writes no whole recording"
+    );
+    // a set without a ring says so
+    std::fs::create_dir_all(tmp.path().join("plain")).unwrap();
+    let (mut plain, pdir) = crate::util::start_set(
+        &tmp.path().join("plain"),
+        &std::fs::read_to_string(repo().join("deploy/sim.toml")).unwrap(),
+        "plant",
+    );
+    let (ok, _, err) = dualcam(&["record", "save", "--run", pdir.to_str().unwrap()]);
+    assert!(!ok && err.contains("dualcam up --ring"), "{err}");
+    plain.stop(std::time::Duration::from_secs(30)).unwrap();
+}

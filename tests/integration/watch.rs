@@ -386,3 +386,85 @@ fn long_commands_show_progress_on_a_terminal_and_nothing_on_a_pipe() {
     );
     assert!(s.contains("/"), "{s}");
 }
+
+#[test]
+fn the_live_view_takes_the_older_foxglove_client_and_the_sdk_s_on_one_port() {
+    let node_modules = repo().join("target/npm/node_modules");
+    if !node_modules.join("@foxglove/ws-protocol").is_dir() {
+        crate::util::skip(&format!(
+            "{} has no @foxglove/ws-protocol; deploy/setup.sh installs it",
+            node_modules.display()
+        ));
+        return;
+    }
+    let runs = tempfile::tempdir().unwrap();
+    let mut up = dualcam_runtime::child::ChildGuard::spawn(
+        "up --view",
+        Command::new(bin("dualcam"))
+            .args(["up", "--view", "127.0.0.1:0", "--runs"])
+            .arg(runs.path())
+            .current_dir(repo())
+            .stdin(Stdio::null())
+            .stdout(Stdio::null())
+            .stderr(Stdio::null()),
+    )
+    .unwrap();
+    let dir = crate::util::wait_for_run(runs.path(), Duration::from_secs(60));
+    crate::util::wait_event(&dir, Duration::from_secs(60), "viewer ready", |e| {
+        crate::util::is_ready(e, "viewer")
+    });
+    let view: serde_json::Value =
+        serde_json::from_str(&std::fs::read_to_string(dir.join("viewer.json")).unwrap()).unwrap();
+    let url = view["url"].as_str().unwrap().to_string();
+    // the npm client of the older protocol, as older Lichtblick releases connect
+    let out = Command::new("node")
+        .arg(repo().join("tests/integration/foxglove_client.js"))
+        .args([url.as_str(), "/pose", "20"])
+        .env("NODE_PATH", &node_modules)
+        .stdin(Stdio::null())
+        .output()
+        .expect("node (deploy/setup.sh installs it)");
+    let said = String::from_utf8_lossy(&out.stdout);
+    let seen: serde_json::Value = serde_json::from_str(said.trim())
+        .unwrap_or_else(|e| panic!("{e}: {said}{}", String::from_utf8_lossy(&out.stderr)));
+    assert!(out.status.success(), "{seen}");
+    assert_eq!(seen["protocol"], "foxglove.websocket.v1", "{seen}");
+    assert_eq!(seen["server"], "dualcam", "{seen}");
+    assert!(
+        seen["channels"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .any(|c| c == "/frames/ground"),
+        "{seen}"
+    );
+    assert!(seen["messages"].as_u64().unwrap() >= 3, "{seen}");
+    assert_eq!(
+        seen["first"]["position"].as_array().map(Vec::len),
+        Some(3),
+        "a pose as the exact message: {seen}"
+    );
+    // and the SDK's own subprotocol on the same port
+    let (ok, probe, err) = dualcam_in(&[
+        "view",
+        "probe",
+        "--seconds",
+        "1",
+        "--json",
+        "--run",
+        dir.to_str().unwrap(),
+    ]);
+    assert!(ok, "{probe}{err}");
+    let p: serde_json::Value = serde_json::from_str(probe.trim()).unwrap();
+    assert_eq!(p["subprotocol"], "foxglove.sdk.v1", "{p}");
+    assert!(
+        p["channels"]["/pose"]["messages"].as_u64().unwrap() > 0,
+        "{p}"
+    );
+    let (status, _) = up.stop(Duration::from_secs(30)).unwrap();
+    assert!(status.success());
+    let v = crate::util::service_summary(&dir, "viewer");
+    assert_eq!(v["clients_legacy"], 1, "{v}");
+    assert!(v["clients_sdk"].as_u64().unwrap() >= 1, "{v}");
+    assert_eq!(v["clients_failed"], 0, "{v}");
+}

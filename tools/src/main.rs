@@ -32,6 +32,7 @@ mod keys;
 mod latency;
 mod plot;
 mod pose_compare;
+mod record;
 mod relay;
 mod replay;
 mod sim;
@@ -110,6 +111,9 @@ enum Cmd {
     /// Benchmarks that print ratios against a baseline measured in the same run.
     #[command(subcommand)]
     Bench(BenchCmd),
+    /// The flight recorder's ring of a running set (`dualcam up --ring S`): `save` writes
+    /// the seconds around now.
+    Record(record::RecordArgs),
     /// What this machine allows before a real flight: real-time priorities, memory locks,
     /// the PM QoS device, cameras, serial ports, the SITL, /dev/shm, the clock source; each
     /// line a pass, a warning or a failure with its fix (exit 1 on a failure).
@@ -215,6 +219,7 @@ fn main() -> ExitCode {
         Cmd::Calibrate(a) => calibrate::run(a),
         Cmd::Cameras(a) => cameras::run(a),
         Cmd::Doctor(a) => doctor::run(a),
+        Cmd::Record(a) => record::run(a),
         Cmd::Completions { shell } => {
             clap_complete::generate(
                 shell,

@@ -65,6 +65,33 @@ pub fn parse_view(s: &str) -> Result<(String, u16), String> {
     Ok((host.to_string(), port))
 }
 
+/// The summary's latency lines: one per stage that has samples; when none has, why.
+fn latency_lines(
+    latency: &std::collections::BTreeMap<String, dualcam_runtime::latency::Percentiles>,
+    remote: bool,
+) -> Vec<String> {
+    let lines: Vec<String> = latency
+        .iter()
+        .filter(|(_, p)| p.count > 0)
+        .map(|(stage, p)| {
+            format!(
+                "latency {stage:<24} p50 {:>8.1} µs  p99 {:>8.1} µs  max {:>8.1} µs  ({} samples)",
+                p.p50, p.p99, p.max, p.count
+            )
+        })
+        .collect();
+    if !lines.is_empty() {
+        lines
+    } else if remote {
+        vec![
+            "latency: none here (the loop's commands are transmitted on another host, whose summary has it)"
+                .into(),
+        ]
+    } else {
+        vec!["latency: no command was transmitted, so no sample".into()]
+    }
+}
+
 /// Adds the live view to `m` when one is wanted: it shows the topics the set publishes.
 pub fn with_viewer(
     m: &mut manifest::Manifest,
@@ -97,27 +124,42 @@ pub fn with_viewer(
     m.add_viewer(args, bin).map_err(anyhow::Error::msg)
 }
 
-/// Recording a run (`--record`, or the manifest's `[record]`).
+/// Recording a run (`--record`, or the manifest's `[record]`), or a flight recorder's ring
+/// (`--ring`).
 #[derive(Debug, Clone, Args)]
+#[group(id = "recording", multiple = false, args = ["record", "ring"])]
 pub struct RecordArgs {
     /// Record every topic of the run to `recording.mcap` in its run directory.
     #[arg(long)]
     pub record: bool,
-    /// With --record: which frames' images to keep: all, every:N, none (headers always).
-    #[arg(long, requires = "record")]
+    /// A flight recorder's ring instead: the last SECONDS of every topic kept in memory,
+    /// written as `ring-NNN-<trigger>.mcap` (with as many seconds after) when a restart, a
+    /// hang, a stall, a promotion, an aborted swap or the failsafe happens, or on `dualcam
+    /// record save`; each file listed in events.log.
+    #[arg(long, value_name = "SECONDS", value_parser = dualcam_runtime::args::finite_in(1.0, 600.0))]
+    pub ring: Option<f64>,
+    /// With --record or --ring: which frames' images to keep: all, every:N, none (headers
+    /// always; the ring's default every:3).
+    #[arg(long, requires = "recording")]
     pub frames: Option<FramePolicy>,
-    /// With --record: chunk compression.
-    #[arg(long, value_enum, requires = "record")]
+    /// With --record or --ring: chunk compression.
+    #[arg(long, value_enum, requires = "recording")]
     pub compress: Option<Compress>,
 }
 
 impl RecordArgs {
     /// The recording asked for: the flags over the manifest's `[record]`.
     pub fn wanted(&self, m: &manifest::Manifest) -> Option<manifest::Record> {
-        let base = m.record.or(self.record.then_some(manifest::Record {
-            frames: FramePolicy::All,
-            compress: Compress::Zstd,
-        }))?;
+        let ring = self.ring.map(|_| manifest::Record {
+            frames: FramePolicy::Every(3),
+            compress: Compress::Lz4,
+        });
+        let base = ring
+            .or(m.record)
+            .or(self.record.then_some(manifest::Record {
+                frames: FramePolicy::All,
+                compress: Compress::Zstd,
+            }))?;
         Some(manifest::Record {
             frames: self.frames.unwrap_or(base.frames),
             compress: self.compress.unwrap_or(base.compress),
@@ -247,7 +289,12 @@ pub fn run(a: UpArgs) -> anyhow::Result<()> {
         .map_err(anyhow::Error::msg)?;
     let workdir = std::env::current_dir()?;
     let rec = a.record.wanted(&m);
-    with_recorder(&mut m, rec, &[], &workdir, &bin)?;
+    let ring: Vec<String> = a
+        .record
+        .ring
+        .map(|s| vec!["--ring".into(), s.to_string()])
+        .unwrap_or_default();
+    with_recorder(&mut m, rec, &ring, &workdir, &bin)?;
     with_viewer(&mut m, a.view.as_ref(), &workdir, &bin)?;
     if a.dry_run {
         let (graph, _) = process_graph(&m, &workdir)?;
@@ -336,24 +383,20 @@ pub fn run(a: UpArgs) -> anyhow::Result<()> {
             r.deadline_misses
         );
     }
-    println!(
-        "tracking error against the truth: mean {:.2} cm, max {:.2} cm over {} poses",
-        s.tracking_error_cm_mean, s.tracking_error_cm_max, s.poses_compared
-    );
+    if s.poses_compared > 0 {
+        println!(
+            "tracking error against the truth: mean {:.2} cm, max {:.2} cm over {} poses",
+            s.tracking_error_cm_mean, s.tracking_error_cm_max, s.poses_compared
+        );
+    } else {
+        println!("tracking error against the truth: no pose was compared (no truth, or no pose)");
+    }
     println!(
         "frames dropped {}, deadline misses {}",
         s.frames_dropped, s.deadline_misses
     );
-    for (stage, p) in &s.latency_us {
-        println!(
-            "latency {stage:<24} p50 {:>8.1} µs  p99 {:>8.1} µs  max {:>8.1} µs  ({} samples)",
-            p.p50, p.p99, p.max, p.count
-        );
-    }
-    if s.latency_us.values().all(|p| p.count == 0) && !m.remote.is_empty() {
-        println!(
-            "(no latency here: the loop's commands are transmitted on another host, whose summary has it)"
-        );
+    for l in latency_lines(&s.latency_us, !m.remote.is_empty()) {
+        println!("{l}");
     }
     for b in m
         .services
@@ -365,7 +408,9 @@ pub fn run(a: UpArgs) -> anyhow::Result<()> {
             &s.run_dir.join("logs").join(format!("{}.log", b.spec.name)),
         );
     }
-    if recorded {
+    if recorded && s.run_dir.join("ring.json").is_file() {
+        print_ring(&s.run_dir);
+    } else if recorded {
         print_recording(&s.run_dir.join("recording.mcap"));
     }
     println!("run directory: {}", s.run_dir.display());
@@ -373,6 +418,33 @@ pub fn run(a: UpArgs) -> anyhow::Result<()> {
         bail!("{f}");
     }
     Ok(())
+}
+
+/// What the ring of a run wrote.
+fn print_ring(dir: &std::path::Path) {
+    let text = std::fs::read_to_string(dir.join("ring.json")).unwrap_or_default();
+    let v: serde_json::Value = serde_json::from_str(&text).unwrap_or_default();
+    let r = &v["ring"];
+    let saves = r["saves"].as_array().cloned().unwrap_or_default();
+    println!(
+        "ring: {:.0} s before and {:.0} s after each trigger, {:.0} MB held at most; {} file(s) written",
+        r["span_s"].as_f64().unwrap_or(0.0),
+        r["after_s"].as_f64().unwrap_or(0.0),
+        r["held_max_mb"].as_f64().unwrap_or(0.0),
+        saves.len()
+    );
+    for f in &saves {
+        println!(
+            "  {} ({}, {} messages, {:.1} MB)",
+            f["file"].as_str().unwrap_or("?"),
+            f["trigger"].as_str().unwrap_or("?"),
+            f["messages"],
+            f["bytes"].as_f64().unwrap_or(0.0) / 1e6
+        );
+    }
+    for e in r["errors"].as_array().into_iter().flatten() {
+        println!("  a save failed: {e}");
+    }
 }
 
 /// The recorder's summary of a run, in a few lines.
@@ -558,4 +630,38 @@ pub fn in_process<T>(
         bail!("the set failed: {f}");
     }
     Ok((out, found.context("no run directory")?))
+}
+
+#[cfg(test)]
+mod summary_tests {
+    use dualcam_runtime::latency::Percentiles;
+
+    use super::latency_lines;
+
+    #[test]
+    fn stages_without_samples_print_no_line_and_none_at_all_says_why() {
+        let p = |count| Percentiles {
+            count,
+            p50: 10.0,
+            ..Percentiles::default()
+        };
+        let m: std::collections::BTreeMap<String, Percentiles> = [
+            ("end-to-end".to_string(), p(5)),
+            ("tracked".to_string(), p(0)),
+        ]
+        .into();
+        let l = latency_lines(&m, false);
+        assert_eq!(l.len(), 1, "{l:?}");
+        assert!(
+            l[0].starts_with("latency end-to-end") && l[0].ends_with("(5 samples)"),
+            "{l:?}"
+        );
+        let none: std::collections::BTreeMap<String, Percentiles> =
+            [("end-to-end".to_string(), p(0))].into();
+        assert_eq!(
+            latency_lines(&none, false),
+            ["latency: no command was transmitted, so no sample"]
+        );
+        assert!(latency_lines(&none, true)[0].contains("another host"));
+    }
 }

@@ -8,7 +8,8 @@
 //!   live view;
 //! - [`policy`]: what is kept and how losses are counted (pure);
 //! - [`writer`]: the file;
-//! - [`read`]: reading one back, whole or truncated;
+//! - [`read`]: reading one back, whole or damaged;
+//! - [`ring`]: the flight recorder's ring and its triggers (pure);
 //! - [`player`]: `dualcam-player`, a recording's topics published again for a replay;
 //! - [`compare`]: a replay's messages against the recording's.
 
@@ -17,6 +18,7 @@ pub mod fox;
 pub mod player;
 pub mod policy;
 pub mod read;
+pub mod ring;
 pub mod service;
 pub mod topics;
 pub mod writer;

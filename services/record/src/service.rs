@@ -16,6 +16,10 @@
 //! The writer also follows the supervisor's `events.log` (the run's events), and at the end
 //! writes the counts as the file's `dualcam.recorder.summary` metadata, finishes the file
 //! (index, footer) and writes the same summary beside it as `<file>.json`.
+//!
+//! With `--ring S` it writes no whole recording: the writer keeps the last S seconds in a
+//! ring ([`crate::ring`]) and writes `ring-NNN-<trigger>.mcap` into the run directory when a
+//! trigger fires (with `--ring-after` seconds after it), each listed in `events.log`.
 
 use std::collections::BTreeMap;
 use std::io::{Read, Seek};
@@ -90,6 +94,18 @@ pub struct RecorderArgs {
     /// missed images).
     #[arg(long, value_enum, default_value_t = Background::Nice)]
     pub background: Background,
+    /// A flight recorder's ring instead of a whole recording: the last SECONDS of every
+    /// topic kept in memory and written, with `--ring-after` seconds after, when a trigger
+    /// fires (a restart, hang, stall, promotion, aborted swap, failsafe, `dualcam record
+    /// save`).
+    #[arg(long, value_name = "SECONDS", value_parser = dualcam_runtime::args::finite_in(1.0, 600.0))]
+    pub ring: Option<f64>,
+    /// With --ring: seconds kept after a trigger (default: as many as before).
+    #[arg(long, value_name = "SECONDS", requires = "ring", value_parser = dualcam_runtime::args::finite_in(0.0, 600.0))]
+    pub ring_after: Option<f64>,
+    /// With --ring: the most memory the ring holds, MB (the oldest goes first beyond it).
+    #[arg(long, default_value_t = 1024, requires = "ring", value_parser = clap::value_parser!(u32).range(16..=65_536))]
+    pub ring_mb: u32,
 }
 
 fn parse_topic(s: &str) -> Result<String, String> {
@@ -194,6 +210,7 @@ dualcam_runtime::ports! {
 }
 
 /// One message for the writer.
+#[derive(Clone)]
 struct Item {
     topic: &'static str,
     log_time: u64,
@@ -227,7 +244,43 @@ pub struct RecorderSummary {
     pub topics: BTreeMap<String, TopicCount>,
     /// Why the writer stopped early, if it did (the file is then truncated).
     pub writer_error: Option<String>,
+    /// With --ring: what the ring held and wrote.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    pub ring: Option<RingReport>,
 }
+
+/// What the ring did.
+#[derive(Debug, Clone, Default, Serialize)]
+pub struct RingReport {
+    /// Seconds kept before a trigger, and after.
+    pub span_s: f64,
+    pub after_s: f64,
+    /// The most it held at once, MB, and the messages dropped for its memory bound.
+    pub held_max_mb: f64,
+    pub dropped_for_memory: u64,
+    /// The files written.
+    pub saves: Vec<RingSaved>,
+    /// Saves that failed, and why.
+    pub errors: Vec<String>,
+}
+
+/// One file the ring wrote.
+#[derive(Debug, Clone, Serialize)]
+pub struct RingSaved {
+    pub file: PathBuf,
+    pub trigger: String,
+    /// Triggers it took in.
+    pub triggers: usize,
+    pub messages: u64,
+    pub bytes: u64,
+    /// Seconds it holds before and after its trigger.
+    pub before_s: f64,
+    pub after_s: f64,
+}
+
+/// The file `dualcam record save` leaves in the run directory for the ring (its content:
+/// the reason), taken within 200 ms.
+pub const SAVE_REQUEST: &str = "record-save";
 
 /// The background scheduling of the recorder's threads.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
@@ -283,6 +336,7 @@ pub struct RecorderService {
 struct WriterEnd {
     file: Option<McapFile>,
     error: Option<String>,
+    ring: Option<RingReport>,
 }
 
 /// Puts the calling thread in the background: SCHED_IDLE, or the niceness `nice`.
@@ -320,6 +374,9 @@ impl Service for RecorderService {
     }
 
     fn start(a: &RecorderArgs) -> anyhow::Result<Self> {
+        if a.ring.is_some() {
+            return Self::start_ring(a);
+        }
         let out = a.out_path()?;
         if out.exists() {
             anyhow::bail!(
@@ -327,95 +384,10 @@ impl Service for RecorderService {
                 out.display()
             );
         }
-        let mut attachments = Vec::new();
-        for p in &a.attach {
-            let data = std::fs::read(p)
-                .with_context(|| format!("--attach {}: cannot read it", p.display()))?;
-            attachments.push((p.display().to_string(), data));
-        }
-        if let Some(d) = RecorderArgs::run_dir() {
-            let m = d.join("manifest.toml");
-            if let Ok(data) = std::fs::read(&m) {
-                attachments.push(("manifest.toml".into(), data));
-            }
-        }
-        let clock = Clock::now();
-        let mut run = BTreeMap::new();
-        let cwd = std::env::current_dir().unwrap_or_default();
-        run.insert("workdir".into(), cwd.display().to_string());
-        run.insert("frames".into(), a.frames.to_string());
-        run.insert("started_unix_ns".into(), realtime_ns().to_string());
-        run.insert("version".into(), env!("CARGO_PKG_VERSION").into());
-        if let Some(d) = RecorderArgs::run_dir() {
-            run.insert("run_dir".into(), d.display().to_string());
-        }
-        if let Ok(pid) = std::env::var(supervision::SUPERVISOR_PID_ENV) {
-            run.insert("supervisor_pid".into(), pid);
-        }
-        let mut file = McapFile::create(
-            &out,
-            &FileOptions {
-                compress: a.compress,
-                run,
-            },
-            clock,
-        )?;
-        for (name, data) in &attachments {
-            let media = if name.ends_with(".toml") {
-                "application/toml"
-            } else {
-                "text/plain"
-            };
-            file.attach(name, media, data)?;
-        }
-        let (tx, rx) = std::sync::mpsc::sync_channel(a.queue as usize);
-        let in_flight = Arc::new(AtomicUsize::new(0));
-        let writer_nice = Arc::new(std::sync::Mutex::new(Err("not started".to_string())));
-        let writer_tid = Arc::new(std::sync::atomic::AtomicI32::new(0));
-        let writer = {
-            let in_flight = Arc::clone(&in_flight);
-            let nice = Arc::clone(&writer_nice);
-            let events = a.events_path();
-            let background = a.background;
-            let tid = Arc::clone(&writer_tid);
-            std::thread::Builder::new()
-                .name("mcap-writer".into())
-                .spawn(move || {
-                    // SAFETY: gettid has no preconditions.
-                    tid.store(unsafe { libc::gettid() }, Ordering::Release);
-                    let n = set_background(background, 19);
-                    if let Err(e) = &n {
-                        tracing::warn!("the writer runs at normal priority: {e}");
-                    }
-                    if let Ok(mut g) = nice.lock() {
-                        *g = n;
-                    }
-                    write_loop(file, rx, in_flight, events)
-                })
-                .context("starting the writer thread")?
-        };
-        // the loop's thread (this one); the writer set its own
-        // the receiver sends the heartbeat: it must run on a busy machine too (SCHED_IDLE
-        // could starve it into a hang), so it is niced, never idle
-        let receiver_nice = set_background(Background::Nice, 10);
-        if let Err(e) = &receiver_nice {
-            tracing::warn!("the receiver runs at normal priority: {e}");
-        }
-        Ok(Self {
-            frames: a.frames,
-            image_limit: a.image_buffers as usize,
-            images_in_flight: in_flight,
-            tx: Some(tx),
-            writer: Some(writer),
-            tally: Tally::default(),
-            out,
-            compress: a.compress,
-            started: Instant::now(),
-            receiver_nice,
-            writer_nice,
-            progress: RecorderProgress::default(),
-            poll: Duration::from_secs_f64(a.poll_ms / 1e3),
-            writer_tid,
+        let file = FileHead::of(a)?.create(&out)?;
+        let events = a.events_path();
+        Self::with_writer(a, out, move |rx, in_flight| {
+            write_loop(file, rx, in_flight, events)
         })
     }
 
@@ -499,10 +471,12 @@ impl Service for RecorderService {
             Some(Err(_)) => WriterEnd {
                 file: None,
                 error: Some("the writer thread panicked".into()),
+                ring: None,
             },
             None => WriterEnd {
                 file: None,
                 error: Some("no writer".into()),
+                ring: None,
             },
         };
         let seconds = self.started.elapsed().as_secs_f64();
@@ -520,6 +494,18 @@ impl Service for RecorderService {
             writer_error: end.error,
             ..RecorderSummary::default()
         };
+        if let Some(ring) = end.ring {
+            s.topics = self.tally.counts().clone();
+            s.missed_total = s.topics.values().map(|c| c.missed).sum();
+            s.bytes = ring.saves.iter().map(|f| f.bytes).sum();
+            s.mb_per_s = s.bytes as f64 / 1e6 / seconds.max(1e-9);
+            s.ring = Some(ring);
+            let beside = self.out.join("ring.json");
+            if let Err(e) = std::fs::write(&beside, serde_json::to_string_pretty(&s)?) {
+                tracing::warn!("cannot write {}: {e}", beside.display());
+            }
+            return Ok(s);
+        }
         if let Some(file) = end.file {
             self.tally.merge(&file.tally);
             s.events = file.events;
@@ -550,6 +536,92 @@ impl Service for RecorderService {
 }
 
 impl RecorderService {
+    /// The ring's recorder: nothing written until a trigger fires.
+    fn start_ring(a: &RecorderArgs) -> anyhow::Result<Self> {
+        let dir = match (&a.out, RecorderArgs::run_dir()) {
+            (Some(d), _) => d.clone(),
+            (None, Some(d)) => d,
+            (None, None) => anyhow::bail!(
+                "--ring: no --out directory, and no run directory (${RUN_DIR_ENV}, which dualcam up sets): say where the ring's files go"
+            ),
+        };
+        if !dir.is_dir() {
+            anyhow::bail!(
+                "--ring --out {}: not a directory (the ring writes one file per trigger into it)",
+                dir.display()
+            );
+        }
+        let span = a.ring.unwrap_or(30.0);
+        let setup = RingSetup {
+            dir: dir.clone(),
+            head: FileHead::of(a)?,
+            span_ns: (span * 1e9) as u64,
+            after_ns: (a.ring_after.unwrap_or(span) * 1e9) as u64,
+            max_bytes: a.ring_mb as usize * 1_000_000,
+            events_log: RecorderArgs::run_dir().map(|d| d.join("events.log")),
+        };
+        let events = a.events_path();
+        Self::with_writer(a, dir, move |rx, in_flight| {
+            ring_loop(setup, rx, in_flight, events)
+        })
+    }
+
+    /// The recorder with its writer thread running `work` (in the background).
+    fn with_writer(
+        a: &RecorderArgs,
+        out: PathBuf,
+        work: impl FnOnce(Receiver<Item>, Arc<AtomicUsize>) -> WriterEnd + Send + 'static,
+    ) -> anyhow::Result<Self> {
+        let (tx, rx) = std::sync::mpsc::sync_channel(a.queue as usize);
+        let in_flight = Arc::new(AtomicUsize::new(0));
+        let writer_nice = Arc::new(std::sync::Mutex::new(Err("not started".to_string())));
+        let writer_tid = Arc::new(std::sync::atomic::AtomicI32::new(0));
+        let writer = {
+            let in_flight = Arc::clone(&in_flight);
+            let nice = Arc::clone(&writer_nice);
+            let background = a.background;
+            let tid = Arc::clone(&writer_tid);
+            std::thread::Builder::new()
+                .name("mcap-writer".into())
+                .spawn(move || {
+                    // SAFETY: gettid has no preconditions.
+                    tid.store(unsafe { libc::gettid() }, Ordering::Release);
+                    let n = set_background(background, 19);
+                    if let Err(e) = &n {
+                        tracing::warn!("the writer runs at normal priority: {e}");
+                    }
+                    if let Ok(mut g) = nice.lock() {
+                        *g = n;
+                    }
+                    work(rx, in_flight)
+                })
+                .context("starting the writer thread")?
+        };
+        // the loop's thread (this one); the writer set its own
+        // the receiver sends the heartbeat: it must run on a busy machine too (SCHED_IDLE
+        // could starve it into a hang), so it is niced, never idle
+        let receiver_nice = set_background(Background::Nice, 10);
+        if let Err(e) = &receiver_nice {
+            tracing::warn!("the receiver runs at normal priority: {e}");
+        }
+        Ok(Self {
+            frames: a.frames,
+            image_limit: a.image_buffers as usize,
+            images_in_flight: in_flight,
+            tx: Some(tx),
+            writer: Some(writer),
+            tally: Tally::default(),
+            out,
+            compress: a.compress,
+            started: Instant::now(),
+            receiver_nice,
+            writer_nice,
+            progress: RecorderProgress::default(),
+            poll: Duration::from_secs_f64(a.poll_ms / 1e3),
+            writer_tid,
+        })
+    }
+
     fn tally_taken(&self) -> u64 {
         self.progress.taken.iter().sum()
     }
@@ -695,6 +767,7 @@ fn write_loop(
                 return WriterEnd {
                     file: None,
                     error: Some(e.to_string()),
+                    ring: None,
                 };
             }
         }
@@ -706,6 +779,7 @@ fn write_loop(
                         return WriterEnd {
                             file: None,
                             error: Some(e.to_string()),
+                            ring: None,
                         };
                     }
                 }
@@ -715,8 +789,268 @@ fn write_loop(
             return WriterEnd {
                 file: Some(file),
                 error: None,
+                ring: None,
             };
         }
+    }
+}
+
+/// What every file of a recorder begins with: the run's metadata and the attachments.
+#[derive(Clone)]
+struct FileHead {
+    compress: Compress,
+    run: BTreeMap<String, String>,
+    attachments: Vec<(String, Vec<u8>)>,
+    clock: Clock,
+}
+
+impl FileHead {
+    fn of(a: &RecorderArgs) -> anyhow::Result<Self> {
+        let mut attachments = Vec::new();
+        for p in &a.attach {
+            let data = std::fs::read(p)
+                .with_context(|| format!("--attach {}: cannot read it", p.display()))?;
+            attachments.push((p.display().to_string(), data));
+        }
+        if let Some(d) = RecorderArgs::run_dir() {
+            let m = d.join("manifest.toml");
+            if let Ok(data) = std::fs::read(&m) {
+                attachments.push(("manifest.toml".into(), data));
+            }
+        }
+        let mut run = BTreeMap::new();
+        let cwd = std::env::current_dir().unwrap_or_default();
+        run.insert("workdir".into(), cwd.display().to_string());
+        run.insert("frames".into(), a.frames.to_string());
+        run.insert("started_unix_ns".into(), realtime_ns().to_string());
+        run.insert("version".into(), env!("CARGO_PKG_VERSION").into());
+        if let Some(d) = RecorderArgs::run_dir() {
+            run.insert("run_dir".into(), d.display().to_string());
+        }
+        if let Ok(pid) = std::env::var(supervision::SUPERVISOR_PID_ENV) {
+            run.insert("supervisor_pid".into(), pid);
+        }
+        Ok(Self {
+            compress: a.compress,
+            run,
+            attachments,
+            clock: Clock::now(),
+        })
+    }
+
+    /// A new file at `path` with this head written.
+    fn create(&self, path: &Path) -> Result<McapFile, crate::writer::WriteError> {
+        let mut file = McapFile::create(
+            path,
+            &FileOptions {
+                compress: self.compress,
+                run: self.run.clone(),
+            },
+            self.clock,
+        )?;
+        for (name, data) in &self.attachments {
+            let media = if name.ends_with(".toml") {
+                "application/toml"
+            } else {
+                "text/plain"
+            };
+            file.attach(name, media, data)?;
+        }
+        Ok(file)
+    }
+}
+
+/// The ring's settings.
+struct RingSetup {
+    dir: PathBuf,
+    head: FileHead,
+    span_ns: u64,
+    after_ns: u64,
+    max_bytes: usize,
+    /// Where each file written is listed.
+    events_log: Option<PathBuf>,
+}
+
+/// What the ring holds: the set's messages and the supervisor's event lines.
+#[derive(Clone)]
+enum RingItem {
+    Msg(Box<Item>),
+    Event(String),
+}
+
+/// About the bytes an item holds in memory.
+fn item_bytes(i: &Item) -> usize {
+    match &i.msg {
+        Msg::Frame(_, Some(px)) => px.len() + 256,
+        Msg::ControllerState(_) => std::mem::size_of::<ControllerState>() + 64,
+        _ => 512,
+    }
+}
+
+/// The ring's writer thread: items into the ring, event lines and save requests every
+/// 200 ms, a file per save when its after-time is over (and what is pending at the end).
+fn ring_loop(
+    setup: RingSetup,
+    rx: Receiver<Item>,
+    in_flight: Arc<AtomicUsize>,
+    events: Option<PathBuf>,
+) -> WriterEnd {
+    use crate::ring::{Ring, Saver, trigger_of_event};
+    let mut ring: Ring<RingItem> = Ring::new(setup.span_ns, setup.max_bytes);
+    let mut saver = Saver::new(setup.span_ns, setup.after_ns);
+    let mut follow = events.map(EventFollower::new);
+    let mut report = RingReport {
+        span_s: setup.span_ns as f64 * 1e-9,
+        after_s: setup.after_ns as f64 * 1e-9,
+        ..RingReport::default()
+    };
+    let mut failsafe = false;
+    let mut next_poll = Instant::now();
+    let request = setup.dir.join(SAVE_REQUEST);
+    loop {
+        let r = rx.recv_timeout(Duration::from_millis(200));
+        let done = matches!(r, Err(RecvTimeoutError::Disconnected));
+        if let Ok(item) = r {
+            if matches!(item.msg, Msg::Frame(_, Some(_))) {
+                // in the ring an image counts against its memory bound, not the queue's
+                in_flight.fetch_sub(1, Ordering::AcqRel);
+            }
+            if let Msg::TxStatus(st) = &item.msg {
+                let now = st.phase >= dualcam_ipc::TransmitterPhase::FailsafeHold as u8;
+                if now && !failsafe {
+                    saver.trigger("failsafe", item.log_time);
+                }
+                failsafe = now;
+            }
+            let bytes = item_bytes(&item);
+            ring.push(
+                item.log_time,
+                bytes,
+                RingItem::Msg(Box::new(item)),
+                saver.keep_from(),
+            );
+            report.held_max_mb = report.held_max_mb.max(ring.bytes() as f64 / 1e6);
+        }
+        if !done && Instant::now() < next_poll {
+            continue;
+        }
+        next_poll = Instant::now() + Duration::from_millis(200);
+        let now = realtime_ns();
+        for line in follow
+            .as_mut()
+            .map(EventFollower::new_lines)
+            .unwrap_or_default()
+        {
+            if crate::ring::is_stop(&line) {
+                saver.close();
+            }
+            if let Some(t) = trigger_of_event(&line) {
+                saver.trigger(&t, now);
+            }
+            ring.push(
+                now,
+                line.len() + 64,
+                RingItem::Event(line),
+                saver.keep_from(),
+            );
+        }
+        if let Ok(reason) = std::fs::read_to_string(&request) {
+            let _ = std::fs::remove_file(&request);
+            let reason = reason.trim();
+            saver.trigger(if reason.is_empty() { "save" } else { reason }, now);
+        }
+        if let Some(save) = saver.due(now, done) {
+            match write_save(&setup, &ring, &save, saver.written) {
+                Ok(saved) => {
+                    list_save(&setup, &saved);
+                    report.saves.push(saved);
+                }
+                Err(e) => {
+                    tracing::warn!("the ring's save for {} failed: {e}", save.trigger);
+                    report.errors.push(format!("{}: {e}", save.trigger));
+                }
+            }
+        }
+        if done {
+            report.dropped_for_memory = ring.dropped_for_bytes;
+            return WriterEnd {
+                file: None,
+                error: None,
+                ring: Some(report),
+            };
+        }
+    }
+}
+
+/// Writes a save's items (taken out of the ring) into their own file.
+fn write_save(
+    setup: &RingSetup,
+    ring: &crate::ring::Ring<RingItem>,
+    save: &crate::ring::Save,
+    n: u64,
+) -> Result<RingSaved, crate::writer::WriteError> {
+    let path = setup.dir.join(crate::ring::file_name(n, &save.trigger));
+    let mut file = setup.head.create(&path)?;
+    let (mut first, mut last) = (None, save.at_ns);
+    let mut messages = 0u64;
+    // each item copied as it is written: no second copy of the ring at once
+    for (t, item) in ring.from(save.from_ns) {
+        first.get_or_insert(t);
+        last = t;
+        match item.clone() {
+            RingItem::Msg(i) => {
+                let i = *i;
+                file.write(i.topic, i.log_time, i.msg)?;
+                messages += 1;
+            }
+            RingItem::Event(line) => file.event(&line, t)?,
+        }
+    }
+    let first = first.unwrap_or(save.at_ns);
+    let mut meta = BTreeMap::new();
+    meta.insert("trigger".to_string(), save.trigger.clone());
+    meta.insert("trigger_unix_ns".to_string(), save.at_ns.to_string());
+    meta.insert("triggers".to_string(), save.triggers.to_string());
+    let bytes = file.finish(meta)?;
+    Ok(RingSaved {
+        file: path,
+        trigger: save.trigger.clone(),
+        triggers: save.triggers,
+        messages,
+        bytes,
+        before_s: save.at_ns.saturating_sub(first) as f64 * 1e-9,
+        after_s: last.saturating_sub(save.at_ns) as f64 * 1e-9,
+    })
+}
+
+/// Lists a save in the run's `events.log` (one appended line, as the supervisor writes).
+fn list_save(setup: &RingSetup, saved: &RingSaved) {
+    tracing::info!(
+        file = %saved.file.display(),
+        trigger = %saved.trigger,
+        messages = saved.messages,
+        "the ring wrote the seconds around a trigger"
+    );
+    let Some(log) = &setup.events_log else { return };
+    let unix = std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map_or(0.0, |d| d.as_secs_f64());
+    let mut line = serde_json::json!({
+        "event": "ring_saved",
+        "file": saved.file.display().to_string(),
+        "trigger": saved.trigger,
+        "messages": saved.messages,
+        "t": dualcam_runtime::now_ns() as f64 * 1e-9,
+        "unix": unix,
+    })
+    .to_string();
+    line.push('\n');
+    let appended = std::fs::File::options()
+        .append(true)
+        .open(log)
+        .and_then(|mut f| std::io::Write::write_all(&mut f, line.as_bytes()));
+    if let Err(e) = appended {
+        tracing::warn!("{} not appended to: {e}", log.display());
     }
 }
 

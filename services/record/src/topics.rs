@@ -164,7 +164,7 @@ impl FrameHeader {
 pub struct SupervisorEvent(pub serde_json::Map<String, serde_json::Value>);
 
 /// A message on its way from the receiving thread to the writer.
-#[derive(Debug)]
+#[derive(Debug, Clone)]
 pub enum Msg {
     /// A frame's header and, when kept, its pixels.
     Frame(FrameHeader, Option<Vec<u8>>),

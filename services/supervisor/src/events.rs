@@ -89,6 +89,13 @@ pub enum Event {
     },
     /// Controllers stopped first so that the transmitter's watchdog takes over.
     Failsafe { message: String },
+    /// The recorder's ring wrote the seconds around a trigger to `file` (written by the
+    /// recorder, not the supervisor).
+    RingSaved {
+        file: String,
+        trigger: String,
+        messages: u64,
+    },
     /// The set stops, and why (`duration`, `signal`, `dualcam stop`, `failure`).
     Stop {
         reason: String,
@@ -265,6 +272,11 @@ impl Event {
                 service, message, ..
             } => format!("swap {service}: {message}"),
             Event::Failsafe { message } => format!("failsafe: {message}"),
+            Event::RingSaved {
+                file,
+                trigger,
+                messages,
+            } => format!("ring saved {file} ({trigger}, {messages} messages)"),
             Event::Stop { reason, detail } => match detail {
                 Some(d) => format!("stopping ({reason}): {d}"),
                 None => format!("stopping ({reason})"),
@@ -394,7 +406,10 @@ impl EventLog {
                 .map_or(0.0, |d| d.as_secs_f64());
             o.insert("unix".into(), serde_json::json!(unix));
         }
-        if let Err(err) = writeln!(self.file, "{v}") {
+        // one write for the whole line, so that another appender's lines never cut it
+        let mut line = v.to_string();
+        line.push('\n');
+        if let Err(err) = self.file.write_all(line.as_bytes()) {
             tracing::warn!("events.log not written: {err}");
         }
         let line = e.human();

@@ -426,8 +426,12 @@ pub fn up(m: &Manifest, opt: &UpOptions) -> anyhow::Result<Summary> {
         opt.runs.join("latest"),
         run_dir.to_string_lossy().as_bytes(),
     );
+    // appended to (O_APPEND), one write a line: the recorder's ring lists its files here too
     let mut events = EventLog::new(
-        std::fs::File::create(run_dir.join("events.log"))?,
+        std::fs::File::options()
+            .create(true)
+            .append(true)
+            .open(run_dir.join("events.log"))?,
         opt.status_lines,
     );
     for e in cleaned {

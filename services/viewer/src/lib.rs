@@ -17,8 +17,10 @@
 //! its image is due and wanted.
 //!
 //! Where it serves is written to `viewer.json` in the run directory (`--port 0` picks a free
-//! port; the file says which).
+//! port; the file says which). The port takes both the SDK's subprotocol and the older
+//! `foxglove.websocket.v1` ([`gate`]).
 
+pub mod gate;
 pub mod policy;
 
 use std::collections::HashMap;
@@ -144,12 +146,18 @@ pub struct ViewerSummary {
     pub images: u64,
     /// Its scheduling, or why it could not be set.
     pub scheduling: String,
+    /// Clients that connected with the SDK's subprotocol, with the older
+    /// `foxglove.websocket.v1`, and connections that failed before their handshake ended.
+    pub clients_sdk: u64,
+    pub clients_legacy: u64,
+    pub clients_failed: u64,
 }
 
 /// The viewer process.
 pub struct ViewerService {
     ctx: Arc<Context>,
     server: Option<foxglove::WebSocketServerHandle>,
+    gate: Option<gate::Gate>,
     address: String,
     clock: Clock,
     channels: HashMap<String, Arc<RawChannel>>,
@@ -180,18 +188,21 @@ impl Service for ViewerService {
         let scheduling = dualcam_runtime::realtime::nice_thread(10)
             .unwrap_or_else(|e| format!("normal (nice refused: {e})"));
         let ctx = Context::new();
+        // the SDK's server on a loopback port of its own, behind the gate that clients reach
         let server = foxglove::WebSocketServer::new()
             .name("dualcam")
-            .bind(a.host.clone(), a.port)
+            .bind("127.0.0.1", 0)
             .context(&ctx)
             .start_blocking()
-            .with_context(|| {
-                format!(
-                    "--host {} --port {}: cannot serve there (is the port taken? --port 0 picks a free one)",
-                    a.host, a.port
-                )
-            })?;
-        let address = format!("{}:{}", a.host, server.port());
+            .context("starting the Foxglove server on a loopback port")?;
+        let backend = std::net::SocketAddr::from(([127, 0, 0, 1], server.port()));
+        let gate = gate::Gate::start(&a.host, a.port, backend).with_context(|| {
+            format!(
+                "--host {} --port {}: cannot serve there (is the port taken? --port 0 picks a free one)",
+                a.host, a.port
+            )
+        })?;
+        let address = format!("{}:{}", a.host, gate.addr().port());
         let file = a.address_file.clone().or_else(|| {
             std::env::var_os(dualcam_record::service::RUN_DIR_ENV)
                 .map(|d| PathBuf::from(d).join("viewer.json"))
@@ -210,6 +221,7 @@ impl Service for ViewerService {
         Ok(Self {
             ctx,
             server: Some(server),
+            gate: Some(gate),
             address: address.clone(),
             clock: Clock::now(),
             channels: HashMap::new(),
@@ -261,6 +273,13 @@ impl Service for ViewerService {
     }
 
     fn finish(mut self, _: Exit, _: &ViewerPorts, _: &LoopCtx) -> anyhow::Result<ViewerSummary> {
+        if let Some(g) = self.gate.take() {
+            let c = g.counts();
+            let n = |a: &std::sync::atomic::AtomicU64| a.load(std::sync::atomic::Ordering::Relaxed);
+            self.summary.clients_sdk = n(&c.sdk);
+            self.summary.clients_legacy = n(&c.legacy);
+            self.summary.clients_failed = n(&c.failed);
+        }
         if let Some(s) = self.server.take() {
             // closes the clients' connections; the runtime's threads end with the process
             drop(s.stop());
