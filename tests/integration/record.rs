@@ -346,6 +346,18 @@ fn the_recorder_is_part_of_the_plan_and_bad_record_settings_are_refused() {
     assert!(ok, "{err}");
     assert!(out.contains(" 1. recorder"), "{out}");
     assert!(out.contains("--frames every:3"), "{out}");
+    // --ring: the recorder with its ring and the ring's defaults; not with --record, and
+    // --frames alone has nothing to apply to
+    let (ok, out, err) = dualcam(&["up", "--dry-run", "--ring", "5"]);
+    assert!(ok, "{err}");
+    assert!(
+        out.contains("--frames every:3 --compress lz4") && out.contains("--ring 5"),
+        "{out}"
+    );
+    let (ok, _, err) = dualcam(&["up", "--dry-run", "--ring", "5", "--record"]);
+    assert!(!ok && err.contains("cannot be used with"), "{err}");
+    let (ok, _, err) = dualcam(&["up", "--dry-run", "--frames", "none"]);
+    assert!(!ok && err.contains("add --record"), "{err}");
     // [record] in a manifest does the same; a bad value names its key and line
     let text = std::fs::read_to_string(repo().join("deploy/sim.toml")).unwrap();
     let good = tmp.path().join("rec.toml");

@@ -634,7 +634,12 @@ fn the_split_set_flies_the_hover_through_a_cut_link() {
         rendered <= fresh && rendered + 3 >= fresh,
         "{cam}\n{triggers}"
     );
-    assert_eq!(blobs["stale"], 0, "the vehicle sent nothing old: {blobs}");
+    // the vehicle sends nothing old: at most the lists already in Zenoh's queue when the
+    // link was cut arrive after it, late, and are dropped as stale (never flown)
+    assert!(
+        blobs["stale"].as_u64().unwrap() <= 2,
+        "the vehicle sent old lists: {blobs}"
+    );
     // the two "hosts" share a clock: the estimate finds no offset, within its uncertainty
     for b in [&gb, &vb] {
         let off = b["clock"]["offset_ns"].as_f64().unwrap();

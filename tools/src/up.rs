@@ -127,10 +127,9 @@ pub fn with_viewer(
 /// Recording a run (`--record`, or the manifest's `[record]`), or a flight recorder's ring
 /// (`--ring`).
 #[derive(Debug, Clone, Args)]
-#[group(id = "recording", multiple = false, args = ["record", "ring"])]
 pub struct RecordArgs {
     /// Record every topic of the run to `recording.mcap` in its run directory.
-    #[arg(long)]
+    #[arg(long, conflicts_with = "ring")]
     pub record: bool,
     /// A flight recorder's ring instead: the last SECONDS of every topic kept in memory,
     /// written as `ring-NNN-<trigger>.mcap` (with as many seconds after) when a restart, a
@@ -140,15 +139,27 @@ pub struct RecordArgs {
     pub ring: Option<f64>,
     /// With --record or --ring: which frames' images to keep: all, every:N, none (headers
     /// always; the ring's default every:3).
-    #[arg(long, requires = "recording")]
+    #[arg(long)]
     pub frames: Option<FramePolicy>,
     /// With --record or --ring: chunk compression.
-    #[arg(long, value_enum, requires = "recording")]
+    #[arg(long, value_enum)]
     pub compress: Option<Compress>,
 }
 
 impl RecordArgs {
-    /// The recording asked for: the flags over the manifest's `[record]`.
+    /// Refuses --frames or --compress without a recording to apply them to.
+    pub fn check(&self, m: &manifest::Manifest) -> anyhow::Result<()> {
+        let recording = self.record || self.ring.is_some() || m.record.is_some();
+        if !recording && (self.frames.is_some() || self.compress.is_some()) {
+            bail!(
+                "--frames and --compress apply to a recording: add --record (or --ring SECONDS), or a [record] section to the manifest"
+            );
+        }
+        Ok(())
+    }
+
+    /// The recording asked for: the flags over the manifest's `[record]` (the ring's own
+    /// defaults with --ring).
     pub fn wanted(&self, m: &manifest::Manifest) -> Option<manifest::Record> {
         let ring = self.ring.map(|_| manifest::Record {
             frames: FramePolicy::Every(3),
@@ -288,6 +299,7 @@ pub fn run(a: UpArgs) -> anyhow::Result<()> {
         .and_then(|m| m.part(a.host.as_deref()))
         .map_err(anyhow::Error::msg)?;
     let workdir = std::env::current_dir()?;
+    a.record.check(&m)?;
     let rec = a.record.wanted(&m);
     let ring: Vec<String> = a
         .record
