@@ -96,6 +96,23 @@ pub fn now_ns() -> u64 {
     ts.tv_sec as u64 * 1_000_000_000 + ts.tv_nsec as u64
 }
 
+/// One line of a run's `events.log`: the object `v` (with its `event`) stamped with `t`
+/// (CLOCK_MONOTONIC seconds, the clock of every `Trace` stamp) and `unix` (wall-clock
+/// seconds), newline-terminated, to be appended in one write (the supervisor and the
+/// recorder's ring both append to the log).
+pub fn event_line(mut v: serde_json::Value) -> String {
+    if let Some(o) = v.as_object_mut() {
+        o.insert("t".into(), serde_json::json!(now_ns() as f64 * 1e-9));
+        let unix = std::time::SystemTime::now()
+            .duration_since(std::time::UNIX_EPOCH)
+            .map_or(0.0, |d| d.as_secs_f64());
+        o.insert("unix".into(), serde_json::json!(unix));
+    }
+    let mut line = v.to_string();
+    line.push('\n');
+    line
+}
+
 /// Starts structured logging (tracing) to stderr; the filter comes from `RUST_LOG`
 /// (default `info`). Safe to call more than once.
 pub fn init_logging() {

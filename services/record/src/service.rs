@@ -1032,19 +1032,12 @@ fn list_save(setup: &RingSetup, saved: &RingSaved) {
         "the ring wrote the seconds around a trigger"
     );
     let Some(log) = &setup.events_log else { return };
-    let unix = std::time::SystemTime::now()
-        .duration_since(std::time::UNIX_EPOCH)
-        .map_or(0.0, |d| d.as_secs_f64());
-    let mut line = serde_json::json!({
+    let line = dualcam_runtime::event_line(serde_json::json!({
         "event": "ring_saved",
         "file": saved.file.display().to_string(),
         "trigger": saved.trigger,
         "messages": saved.messages,
-        "t": dualcam_runtime::now_ns() as f64 * 1e-9,
-        "unix": unix,
-    })
-    .to_string();
-    line.push('\n');
+    }));
     let appended = std::fs::File::options()
         .append(true)
         .open(log)

@@ -395,20 +395,8 @@ impl EventLog {
     /// Appends `e` (a failed write is reported once on stderr by tracing, never fatal: the
     /// set keeps flying without its log).
     pub fn log(&mut self, e: &Event) {
-        let mut v = serde_json::to_value(e).unwrap_or_default();
-        if let Some(o) = v.as_object_mut() {
-            o.insert(
-                "t".into(),
-                serde_json::json!(dualcam_runtime::now_ns() as f64 * 1e-9),
-            );
-            let unix = std::time::SystemTime::now()
-                .duration_since(std::time::UNIX_EPOCH)
-                .map_or(0.0, |d| d.as_secs_f64());
-            o.insert("unix".into(), serde_json::json!(unix));
-        }
         // one write for the whole line, so that another appender's lines never cut it
-        let mut line = v.to_string();
-        line.push('\n');
+        let line = dualcam_runtime::event_line(serde_json::to_value(e).unwrap_or_default());
         if let Err(err) = self.file.write_all(line.as_bytes()) {
             tracing::warn!("events.log not written: {err}");
         }
