@@ -37,13 +37,16 @@ fi
 # would (a virtual environment of the repository's own, target/pyenv)
 cd "$(dirname "$0")/.."
 pyenv=target/pyenv
-if ! "$pyenv/bin/python" -c 'import mcap, pymavlink, zenoh' >/dev/null 2>&1; then
-  echo "setup: installing the mcap, pymavlink and eclipse-zenoh Python packages into $pyenv"
+# and the repository's own `dualcam` package (python/, editable) with iceoryx2's binding, on
+# which a controller written in Python runs (docs/python.md)
+if ! "$pyenv/bin/python" -c 'import mcap, pymavlink, zenoh, iceoryx2, dualcam.controller' >/dev/null 2>&1; then
+  echo "setup: installing the mcap, pymavlink, eclipse-zenoh, iceoryx2 and dualcam Python packages into $pyenv"
   mkdir -p target
   [ -x "$pyenv/bin/pip" ] || python3 -m venv "$pyenv"
-  "$pyenv/bin/pip" install -q 'mcap>=1.1,<2' 'pymavlink>=2.4.40,<3' 'eclipse-zenoh>=1.10,<1.11'
+  "$pyenv/bin/pip" install -q 'mcap>=1.1,<2' 'pymavlink>=2.4.40,<3' 'eclipse-zenoh>=1.10,<1.11' 'iceoryx2==0.10.0'
+  "$pyenv/bin/pip" install -q -e python/
 else
-  echo "setup: $pyenv has the mcap, pymavlink and eclipse-zenoh Python packages"
+  echo "setup: $pyenv has the mcap, pymavlink, eclipse-zenoh, iceoryx2 and dualcam Python packages"
 fi
 
 # the older Foxglove WebSocket client (`@foxglove/ws-protocol`, the protocol

@@ -19,6 +19,7 @@
 
 use iceoryx2::prelude::*;
 
+pub mod layout;
 pub mod names;
 
 /// Frame width every camera in the system delivers, in pixels.
@@ -968,7 +969,7 @@ pub const PATH_BYTES: usize = 256;
 
 /// A request to the supervisor's control service (`supervisor/control`, request-response).
 #[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
-#[type_name("dualcam::SupervisorRequest@2")]
+#[type_name("dualcam::SupervisorRequest@3")]
 #[repr(C)]
 pub struct SupervisorRequest {
     /// [`SupervisorOp`] as u8.
@@ -983,6 +984,9 @@ pub struct SupervisorRequest {
     pub mission: [u8; PATH_BYTES],
     /// For `Swap`: the new controller config, gains (absolute path; empty keeps the running one).
     pub config: [u8; PATH_BYTES],
+    /// For `Swap`: a controller written in Python, the script (absolute path) the new
+    /// generation runs; `binary` then names the interpreter (empty: the supervisor's).
+    pub script: [u8; PATH_BYTES],
     /// For `Swap`: healthy shadow frames before the switch (0: the supervisor's default).
     pub shadow_frames: u32,
     /// For `Swap`: the bound on |u_new − u_old| between the shadow's and the active
@@ -1000,6 +1004,7 @@ impl Default for SupervisorRequest {
             binary: [0; PATH_BYTES],
             mission: [0; PATH_BYTES],
             config: [0; PATH_BYTES],
+            script: [0; PATH_BYTES],
             shadow_frames: 0,
             max_divergence: [0.0; 4],
         }

@@ -30,6 +30,7 @@ mod head;
 mod inspect;
 mod keys;
 mod latency;
+mod mission;
 mod plot;
 mod pose_compare;
 mod record;
@@ -118,6 +119,9 @@ enum Cmd {
     /// the PM QoS device, cameras, serial ports, the SITL, /dev/shm, the clock source; each
     /// line a pass, a warning or a failure with its fix (exit 1 on a failure).
     Doctor(doctor::DoctorArgs),
+    /// A mission as a controller flies it, checked as the controller checks it, with the
+    /// rig's vehicle and the input limits of eq. (32) (`--json` for a controller in Python).
+    Mission(mission::MissionArgs),
     /// A shell's completions for dualcam, on stdout: `source <(dualcam completions bash)`,
     /// or into the shell's completion directory.
     Completions {
@@ -219,6 +223,7 @@ fn main() -> ExitCode {
         Cmd::Calibrate(a) => calibrate::run(a),
         Cmd::Cameras(a) => cameras::run(a),
         Cmd::Doctor(a) => doctor::run(a),
+        Cmd::Mission(a) => mission::run(a),
         Cmd::Record(a) => record::run(a),
         Cmd::Completions { shell } => {
             clap_complete::generate(

@@ -29,6 +29,11 @@ pub struct SwapArgs {
     /// The new generation's binary (default: the running one's).
     #[arg(long)]
     pub binary: Option<PathBuf>,
+    /// A controller written in Python (a script of `python/dualcam`'s controller, such as
+    /// python/examples/pd.py) for the new generation, run by the repository's Python
+    /// (target/pyenv) or by `--binary`; see docs/python.md.
+    #[arg(long, conflicts_with_all = ["controller", "config"])]
+    pub python: Option<PathBuf>,
     /// The new generation's controller: pd, backstepping or feedback-linearising (default:
     /// the config's, else the running one's).
     #[arg(long, value_parser = dualcam_model::kind::parse)]
@@ -126,6 +131,15 @@ pub fn run(a: SwapArgs) -> anyhow::Result<()> {
     }
     if let Some(b) = &a.binary {
         req.binary = fixed_text(&absolute(b, "binary")?);
+    }
+    if let Some(p) = &a.python {
+        if p.extension().is_none_or(|e| e != "py") {
+            bail!(
+                "--python {}: give a Python script (a .py file)",
+                p.display()
+            );
+        }
+        req.script = fixed_text(&absolute(p, "python")?);
     }
     if let Some(m) = &a.mission {
         dualcam_controller::mission::Mission::load(m)

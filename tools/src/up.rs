@@ -232,7 +232,11 @@ pub fn process_graph(
     let mut nodes = Vec::new();
     let mut errors = Vec::new();
     for s in &m.services {
-        let out = std::process::Command::new(&s.binary)
+        let mut cmd = s.command();
+        if let Some(d) = manifest::binary_dir() {
+            cmd.env("DUALCAM_BIN_DIR", d);
+        }
+        let out = cmd
             .args(&s.spec.args)
             .arg("--ports")
             .current_dir(workdir)

@@ -277,7 +277,32 @@ impl Supervisor<'_> {
             }
             Ok(Some(p))
         };
-        let binary = path_of(&req.binary, "binary")?;
+        let mut binary = path_of(&req.binary, "binary")?;
+        let script = path_of(&req.script, "script")?;
+        let to_python = script.is_some();
+        if to_python && (req.controller != 0 || !text_str(&req.config).is_empty()) {
+            return Err(
+                "a Python controller is its own law: give the script alone, without a controller kind or config".into(),
+            );
+        }
+        if to_python && binary.is_none() {
+            let dir = crate::manifest::binary_dir().unwrap_or_default();
+            binary = Some(crate::manifest::python_interpreter(&dir).ok_or(
+                "no Python interpreter: run deploy/setup.sh (it makes target/pyenv) or set DUALCAM_PYTHON",
+            )?);
+        }
+        // a Rust law asked of a Python generation: the dualcam-controller beside the supervisor
+        if !to_python
+            && binary.is_none()
+            && svc.script.is_some()
+            && (req.controller != 0 || !text_str(&req.config).is_empty())
+        {
+            let b = crate::manifest::binary_dir()
+                .map(|d| d.join("dualcam-controller"))
+                .filter(|b| b.is_file())
+                .ok_or("no dualcam-controller beside the supervisor for a Rust law")?;
+            binary = Some(b);
+        }
         if let Some(b) = &binary {
             use std::os::unix::fs::PermissionsExt;
             let mode = std::fs::metadata(b)
@@ -303,6 +328,7 @@ impl Supervisor<'_> {
         }
         let plan = SwapPlan {
             binary: binary.clone(),
+            script: script.clone(),
             shadow_frames: if req.shadow_frames == 0 {
                 swap::DEFAULT_SHADOW_FRAMES
             } else {
@@ -322,13 +348,19 @@ impl Supervisor<'_> {
         if let Some(p) = &config {
             set.push(("--config", p.to_string_lossy().into_owned()));
         }
-        let kept = swap::successor_args(&svc.spec.args, &set);
+        let base = if to_python {
+            swap::without_flags(&svc.spec.args, &["--controller", "--config"])
+        } else {
+            svc.spec.args.clone()
+        };
+        let kept = swap::successor_args(&base, &set);
         set.push(("--restore-from", old.to_string()));
-        let args = swap::successor_args(&svc.spec.args, &set);
+        let args = swap::successor_args(&base, &set);
         let mut next = svc.clone();
         next.spec.args = args;
         if let Some(b) = binary {
             next.binary = b;
+            next.script = script;
         }
         let child = spawn(&next, self.ipc, &self.opt.workdir, &self.logs)
             .map_err(|e| format!("starting generation {new} ({}): {e}", next.binary.display()))?;
@@ -422,6 +454,7 @@ impl Supervisor<'_> {
                     self.services[i].spec.args = sw.swap.args.clone();
                     if let Some(b) = &sw.swap.plan.binary {
                         self.services[i].binary = b.clone();
+                        self.services[i].script = sw.swap.plan.script.clone();
                     }
                     let instance = if sw.swap.instance.is_empty() {
                         self.policy.slots[i].plan.instance.clone()

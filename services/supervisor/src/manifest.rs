@@ -157,6 +157,10 @@ pub struct ServiceSpec {
     /// and the trackers): promoted the moment the active process dies or hangs.
     #[serde(default)]
     pub standby: u32,
+    /// For a Python service (`binary = "python"`, its script the first of `args`): the
+    /// dualcam service it plays (`controller`), so the supervisor starts, restarts and swaps
+    /// it as that one.
+    pub role: Option<String>,
 }
 
 fn default_restart_window() -> u64 {
@@ -209,8 +213,14 @@ pub struct Record {
 #[derive(Debug, Clone)]
 pub struct Service {
     pub spec: ServiceSpec,
-    /// The binary's absolute path.
+    /// The binary's absolute path (for a Python service, the interpreter).
     pub binary: PathBuf,
+    /// A Python service's program (absolute), run by `binary`; its own arguments follow.
+    pub script: Option<PathBuf>,
+    /// The dualcam binary this service plays (`dualcam-controller`): its binary's file name,
+    /// or for a Python service the binary of its `role`. A swap that changes the binary (Rust
+    /// to Python and back) keeps it.
+    pub role: String,
     /// The heartbeat instance to watch.
     pub instance: String,
     /// The heartbeat deadline, ms.
@@ -218,10 +228,64 @@ pub struct Service {
 }
 
 impl Service {
-    /// Whether this service runs the binary `name` (by file name, wherever it lies).
-    pub fn runs(&self, name: &str) -> bool {
-        self.binary.file_name().is_some_and(|n| n == name)
+    /// A service of `binary`, playing the binary it is.
+    pub fn new(spec: ServiceSpec, binary: PathBuf, instance: String, deadline_ms: u64) -> Self {
+        let role = binary
+            .file_name()
+            .map(|n| n.to_string_lossy().into_owned())
+            .unwrap_or_default();
+        Self {
+            spec,
+            binary,
+            script: None,
+            role,
+            instance,
+            deadline_ms,
+        }
     }
+
+    /// Whether this service plays the binary `name` (by file name, wherever it lies; a
+    /// Python service by its role).
+    pub fn runs(&self, name: &str) -> bool {
+        self.role == name
+    }
+
+    /// The program and the arguments before the shared ones: the binary, or the interpreter
+    /// and its script.
+    pub fn command(&self) -> std::process::Command {
+        let mut cmd = std::process::Command::new(&self.binary);
+        if let Some(s) = &self.script {
+            // unbuffered: the service's log lines and its summary reach its log as written
+            cmd.arg("-u").arg(s);
+        }
+        cmd
+    }
+}
+
+/// The roles a Python service may play, and the binary each stands for.
+pub const PYTHON_ROLES: [(&str, &str); 1] = [("controller", "dualcam-controller")];
+
+/// Whether a manifest's `binary` names a Python interpreter.
+pub fn is_python(binary: &str) -> bool {
+    matches!(binary, "python" | "python3")
+}
+
+/// The interpreter a Python service runs on: `$DUALCAM_PYTHON`, the repository's virtual
+/// environment beside the binaries (`target/pyenv`, where `deploy/setup.sh` installs the
+/// `dualcam` package and iceoryx2's binding), else `python3` on the `PATH`.
+pub fn python_interpreter(bin_dir: &Path) -> Option<PathBuf> {
+    if let Some(p) = std::env::var_os("DUALCAM_PYTHON") {
+        return Some(PathBuf::from(p));
+    }
+    let venv = bin_dir.join("../pyenv/bin/python");
+    if venv.is_file() {
+        return Some(venv);
+    }
+    std::env::var_os("PATH").and_then(|path| {
+        std::env::split_paths(&path)
+            .map(|d| d.join("python3"))
+            .find(|p| p.is_file())
+    })
 }
 
 /// A checked manifest: services in start order.
@@ -401,12 +465,7 @@ impl Manifest {
             .unwrap_or(self.deployment.heartbeat_deadline_ms);
         self.services.insert(
             index.min(self.services.len()),
-            Service {
-                spec,
-                binary,
-                instance,
-                deadline_ms,
-            },
+            Service::new(spec, binary, instance, deadline_ms),
         );
     }
 }
@@ -431,6 +490,7 @@ impl ServiceSpec {
             ends_set: false,
             host: None,
             standby: 0,
+            role: None,
         }
     }
 }
@@ -650,11 +710,24 @@ pub fn parse(path: &Path, text: &str, bin_dir: &Path) -> Result<Manifest, Manife
                 ),
             ));
         }
-        let binary = if s.binary.contains('/') {
+        let python = python_service(s, bin_dir).map_err(|(key, msg)| err(&s.name, key, msg))?;
+        let binary = if let Some((interpreter, _, _)) = &python {
+            interpreter.clone()
+        } else if s.binary.contains('/') {
             PathBuf::from(&s.binary)
         } else {
             bin_dir.join(&s.binary)
         };
+        if python.is_none() && s.role.is_some() {
+            return Err(err(
+                &s.name,
+                "role",
+                format!(
+                    "a role is for a Python service (binary = \"python\"); {} plays itself: drop the role",
+                    s.binary
+                ),
+            ));
+        }
         if !binary.is_file() {
             return Err(err(
                 &s.name,
@@ -732,7 +805,10 @@ pub fn parse(path: &Path, text: &str, bin_dir: &Path) -> Result<Manifest, Manife
             ));
         }
         if s.standby == 1 {
-            let file = binary.file_name().and_then(|f| f.to_str()).unwrap_or("");
+            let file = match &python {
+                Some((_, _, role)) => role,
+                None => binary.file_name().and_then(|f| f.to_str()).unwrap_or(""),
+            };
             if !STANDBY_BINARIES.contains(&file) {
                 return Err(err(
                     &s.name,
@@ -752,8 +828,17 @@ pub fn parse(path: &Path, text: &str, bin_dir: &Path) -> Result<Manifest, Manife
             }
         }
         let instance = s.instance.clone().unwrap_or_else(|| s.name.clone());
-        if let Some(file) = binary.file_name().and_then(|f| f.to_str())
-            && let Some(want) = expected_instance(file, &s.args)
+        let mut spec = s.clone();
+        let mut service = Service::new(spec.clone(), binary.clone(), instance.clone(), deadline_ms);
+        if let Some((_, script, role)) = python {
+            // the script is the program, not an argument: a swap or a restart keeps it apart
+            spec.args.remove(0);
+            service.spec = spec;
+            service.script = Some(script);
+            service.role = role.to_string();
+        }
+        if let Some(file) = Some(service.role.as_str())
+            && let Some(want) = expected_instance(file, &service.spec.args)
             && want != instance
         {
             return Err(err(
@@ -764,15 +849,7 @@ pub fn parse(path: &Path, text: &str, bin_dir: &Path) -> Result<Manifest, Manife
                 ),
             ));
         }
-        services.insert(
-            s.name.clone(),
-            Service {
-                instance,
-                spec: s.clone(),
-                binary,
-                deadline_ms,
-            },
-        );
+        services.insert(s.name.clone(), service);
     }
     for s in &file.service {
         for a in &s.after {
@@ -831,6 +908,55 @@ pub fn parse(path: &Path, text: &str, bin_dir: &Path) -> Result<Manifest, Manife
         host: None,
         remote: Vec::new(),
     })
+}
+
+/// A Python service's interpreter, script (absolute) and the binary its role plays; `None`
+/// for any other binary; the key and the reason when it cannot run.
+fn python_service(
+    s: &ServiceSpec,
+    bin_dir: &Path,
+) -> Result<Option<(PathBuf, PathBuf, &'static str)>, (&'static str, String)> {
+    if !is_python(&s.binary) {
+        return Ok(None);
+    }
+    let interpreter = python_interpreter(bin_dir).ok_or((
+        "binary",
+        "no Python interpreter: run deploy/setup.sh (it makes target/pyenv) or set DUALCAM_PYTHON"
+            .to_string(),
+    ))?;
+    let script = s.args.first().filter(|a| a.ends_with(".py")).ok_or((
+        "args",
+        "a Python service's first argument is its script (args = [\"python/examples/pd.py\", …])"
+            .to_string(),
+    ))?;
+    let path = std::path::absolute(script).map_err(|e| ("args", format!("{script}: {e}")))?;
+    if !path.is_file() {
+        return Err((
+            "args",
+            format!("the script {} does not exist", path.display()),
+        ));
+    }
+    let roles = || PYTHON_ROLES.map(|(r, _)| r).join(", ");
+    let role = match s.role.as_deref() {
+        None => {
+            return Err((
+                "role",
+                format!(
+                    "a Python service names the service it plays: role = one of {}",
+                    roles()
+                ),
+            ));
+        }
+        Some(r) => PYTHON_ROLES
+            .iter()
+            .find(|(name, _)| *name == r)
+            .map(|(_, b)| *b)
+            .ok_or((
+                "role",
+                format!("{r:?} is not a role a Python service plays ({})", roles()),
+            ))?,
+    };
+    Ok(Some((interpreter, path, role)))
 }
 
 /// A host's name: 1 to 32 of `[A-Za-z0-9-]` (it goes into Zenoh keys and status tables).

@@ -212,12 +212,7 @@ mod tests {
     fn service(name: &str, host: &str) -> Service {
         let mut spec = ServiceSpec::new(name, Path::new("/bin/true"), vec![], name);
         spec.host = Some(host.into());
-        Service {
-            spec,
-            binary: "/bin/true".into(),
-            instance: name.into(),
-            deadline_ms: 1000,
-        }
+        Service::new(spec, "/bin/true".into(), name.into(), 1000)
     }
 
     fn table(host: &str, pid: u32, seq: u64, rows: &[(&str, u8, u32)]) -> HostStatus {

@@ -22,7 +22,7 @@
 use std::collections::BTreeMap;
 use std::os::unix::process::CommandExt;
 use std::path::{Path, PathBuf};
-use std::process::{Command, Stdio};
+use std::process::Stdio;
 use std::rc::Rc;
 use std::time::{Duration, Instant};
 
@@ -171,8 +171,13 @@ pub(crate) fn spawn(
         .create(true)
         .append(true)
         .open(logs.join(format!("{}.log", svc.spec.name)))?;
-    let mut cmd = Command::new(&svc.binary);
+    let mut cmd = svc.command();
     cmd.args(ipc.to_args());
+    // where a service finds dualcam's own binaries (a Python controller checks its mission
+    // with `dualcam mission`)
+    if let Some(d) = crate::manifest::binary_dir() {
+        cmd.env("DUALCAM_BIN_DIR", d);
+    }
     if let Some(c) = svc.spec.core {
         cmd.args(["--core", &c.to_string()]);
     }

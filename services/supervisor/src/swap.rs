@@ -44,6 +44,9 @@ pub struct SwapPlan {
     /// The new binary, when it is not the running one's (kind, mission and config are in
     /// the new process's arguments).
     pub binary: Option<PathBuf>,
+    /// With a new `binary`: the Python script it runs (`None`: the binary is a program of
+    /// its own). Ignored when `binary` is `None`.
+    pub script: Option<PathBuf>,
     pub shadow_frames: u32,
     pub max_divergence: [f64; 4],
 }
@@ -67,6 +70,24 @@ pub fn successor_args(args: &[String], set: &[(&str, String)]) -> Vec<String> {
     for (f, v) in set {
         out.push(f.to_string());
         out.push(v.clone());
+    }
+    out
+}
+
+/// `args` without the flags `drop` (each with its value): a Python law takes no
+/// `--controller` or `--config` of a Rust one.
+pub fn without_flags(args: &[String], drop: &[&str]) -> Vec<String> {
+    let mut out = Vec::with_capacity(args.len());
+    let mut i = 0;
+    while i < args.len() {
+        let a = &args[i];
+        let flag = a.split('=').next().unwrap_or(a);
+        if drop.contains(&flag) {
+            i += if a.contains('=') { 1 } else { 2 };
+            continue;
+        }
+        out.push(a.clone());
+        i += 1;
     }
     out
 }
@@ -584,6 +605,7 @@ mod tests {
     fn plan() -> SwapPlan {
         SwapPlan {
             binary: None,
+            script: None,
             shadow_frames: 5,
             max_divergence: [0.5; 4],
         }
