@@ -19,6 +19,7 @@ mod head;
 mod live;
 mod mavlink;
 mod peers;
+mod python;
 mod realcam;
 mod realism;
 mod record;

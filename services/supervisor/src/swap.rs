@@ -37,6 +37,9 @@ pub const DEFAULT_MAX_DIVERGENCE: [f64; 4] = [4.0, 30.0, 30.0, 10.0];
 pub const LEAD_FRAMES: u64 = 4;
 /// Poses the old generation answered and the new one did not, before the swap is aborted.
 pub const MAX_UNANSWERED: u32 = 3;
+/// Frames the old generation may answer past the new one's newest answer before the new one
+/// is taken for stalled (hung, or slower than the frames come): 200 ms at 30 Hz.
+pub const STALL_FRAMES: u64 = 6;
 
 /// What is asked for.
 #[derive(Debug, Clone, PartialEq)]
@@ -285,6 +288,17 @@ impl Swap {
 
     /// Compares the settled pairs (both answered, or old answered and the new one is past).
     fn compare(&mut self) {
+        // a new generation that answered, then went silent while the old one goes on: its
+        // pending poses never settle by the rule below (it is never past them)
+        if self.first_new_seq.is_some() {
+            let behind = self.newest_seq.saturating_sub(self.newest_new_seq);
+            if behind >= STALL_FRAMES {
+                self.fail(format!(
+                    "generation {} stalled: it answered no pose after seq {} while generation {} answered {behind} more",
+                    self.report.new_generation, self.newest_new_seq, self.report.old_generation
+                ));
+            }
+        }
         let settled: Vec<u64> = self
             .pairs
             .iter()
@@ -774,6 +788,34 @@ mod tests {
         }
         assert_eq!(sw.unanswered, 0);
         assert!(sw.report.shadow_compared >= 10, "{:?}", sw.report);
+    }
+
+    #[test]
+    fn a_new_generation_that_answers_then_goes_silent_is_stalled() {
+        let now = Instant::now();
+        let mut sw = swap();
+        // both answer 0..=4, then only the old one: 5 frames past is a lag, 6 a stall
+        for seq in 0..=9 {
+            sw.on_command(&cmd(1, seq, 9.8));
+            if seq <= 4 {
+                sw.on_command(&cmd(2, seq, 9.8));
+            }
+        }
+        let a = (0..3).map(|_| sw.poll(now, None, None)).last().unwrap();
+        assert!(!matches!(a, Action::Abort(_)), "{a:?}");
+        sw.on_command(&cmd(1, 10, 9.8));
+        let a = (0..3).map(|_| sw.poll(now, None, None)).last().unwrap();
+        assert!(
+            matches!(&a, Action::Abort(m) if m.contains("generation 2 stalled") && m.contains("after seq 4") && m.contains("6 more")),
+            "{a:?}"
+        );
+        // a generation that has answered nothing yet is starting, not stalled
+        let mut sw = swap();
+        for seq in 0..20 {
+            sw.on_command(&cmd(1, seq, 9.8));
+        }
+        let a = (0..3).map(|_| sw.poll(now, None, None)).last().unwrap();
+        assert!(!matches!(a, Action::Abort(_)), "{a:?}");
     }
 
     #[test]
