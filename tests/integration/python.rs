@@ -405,3 +405,45 @@ fn a_manifests_python_controller_is_checked_started_and_restarted() {
     assert_eq!(summary["mission_step"], 1, "{summary}");
     assert!(summary["commands"].as_u64().unwrap() > 30, "{summary}");
 }
+
+#[test]
+fn bench_python_measures_both_laws_in_one_run_and_misses_no_cycle() {
+    let _heavy = crate::util::heavy();
+    let runs = tempfile::tempdir().unwrap();
+    let out = std::process::Command::new(bin("dualcam"))
+        .args([
+            "bench",
+            "python",
+            "--phase-s",
+            "2",
+            "--swaps",
+            "2",
+            "--runs",
+        ])
+        .arg(runs.path())
+        .current_dir(repo())
+        .stdin(std::process::Stdio::null())
+        .output()
+        .unwrap();
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    assert!(
+        out.status.success(),
+        "{stdout}\n{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let v: serde_json::Value = serde_json::from_str(stdout.lines().last().unwrap()).unwrap();
+    // both laws flew their phase (2 s at 30 Hz) and were measured; the ratios are reported
+    // (a benchmark's figures, not judged here)
+    for law in ["rust_pd", "python"] {
+        let p = &v[law];
+        assert!(p["frames"].as_u64().unwrap() >= 40, "{law}: {v}");
+        for k in ["e2e_p50_us", "controller_p50_us", "cpu_share"] {
+            let x = p[k].as_f64().unwrap_or(f64::NAN);
+            assert!(x.is_finite() && x > 0.0, "{law}.{k}: {v}");
+        }
+    }
+    assert!(stdout.contains("controller p50"), "{stdout}");
+    assert_eq!(v["missed_cycles"], 0, "{v}");
+    assert_eq!(v["transmitted_twice"], 0, "{v}");
+    assert_eq!(v["failsafe_actuations"], 0, "{v}");
+}

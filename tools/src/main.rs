@@ -11,6 +11,7 @@ mod bench_ipc;
 mod bench_pantilt;
 mod bench_peers;
 mod bench_pipeline;
+mod bench_python;
 mod bench_recovery;
 mod bench_set;
 mod bench_sim;
@@ -171,6 +172,9 @@ enum BenchCmd {
     /// The bridge's cross-host hop against raw Zenoh, and the two-host set's end to end
     /// against the one-host set's (root: between two network namespaces).
     Bridge(bench_bridge::BenchBridgeArgs),
+    /// A controller written in Python against the Rust PD in one run: end to end and the
+    /// controller's stage p50/p99, CPU, and the missed cycles of swaps Rust ↔ Python.
+    Python(bench_python::BenchPythonArgs),
     /// One stage of `bench peers` (started by it).
     #[command(hide = true)]
     PeerStage {
@@ -189,6 +193,7 @@ fn main() -> ExitCode {
         Cmd::Keys(a) => keys::run(a),
         Cmd::Bench(BenchCmd::Ipc(a)) => bench_ipc::run(a),
         Cmd::Bench(BenchCmd::Bridge(a)) => bench_bridge::run(a),
+        Cmd::Bench(BenchCmd::Python(a)) => bench_python::run(a),
         Cmd::Bench(BenchCmd::Sim(a)) => bench_sim::run(a),
         Cmd::Bench(BenchCmd::Tracker(a)) => bench_tracker::run(a),
         Cmd::Bench(BenchCmd::Pose(a)) => pose_compare::bench(a),
