@@ -44,6 +44,7 @@ from .service import (
     ServiceError,
     main,
     now_ns,
+    topic,
 )
 
 GROUND_Z = 0.05
@@ -262,6 +263,7 @@ class ControllerService(Service):
         p.add_argument("--generation", type=int, default=1)
         p.add_argument("--restore-from", type=int)
         p.add_argument("--restore-timeout-ms", type=int, default=3000)
+        p.add_argument("--pose-topic", default=POSE, type=topic, help="where the poses come from (a filter's topic)")
         p.add_argument("--controller", help=argparse.SUPPRESS)
         p.add_argument("--config", help=argparse.SUPPRESS)
 
@@ -292,7 +294,7 @@ class ControllerService(Service):
         return self.args.generation
 
     def inputs(self) -> list:
-        return [Port("poses", m.PoseEstimate, POSE, STREAM, deadline_s=0.1)]
+        return [Port("poses", m.PoseEstimate, self.args.pose_topic, STREAM, deadline_s=0.1)]
 
     def polled(self) -> list:
         if self.args.restore_from is None:

@@ -84,6 +84,17 @@ class Port:
     deadline_s: Optional[float] = None
 
 
+def topic(s: str) -> str:
+    """A topic argument: 1 to 64 of ``[a-z0-9_/-]``, no ``/`` at either end (as the Rust
+    services check it)."""
+    ok = all(c.islower() and c.isascii() or c.isdigit() or c in "_-/" for c in s)
+    if not s or len(s) > 64 or not ok or s.startswith("/") or s.endswith("/"):
+        raise argparse.ArgumentTypeError(
+            f"{s!r} is not a topic: 1 to 64 of a-z 0-9 _ - /, no / at either end (pose, pose/filtered)"
+        )
+    return s
+
+
 class ServiceError(Exception):
     """A refusal with its reason (printed as ``<binary>: <reason>``, exit 1)."""
 

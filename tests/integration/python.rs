@@ -447,3 +447,60 @@ fn bench_python_measures_both_laws_in_one_run_and_misses_no_cycle() {
     assert_eq!(v["transmitted_twice"], 0, "{v}");
     assert_eq!(v["failsafe_actuations"], 0, "{v}");
 }
+
+#[test]
+fn a_python_pose_filter_sits_between_the_estimator_and_the_controller() {
+    let _heavy = crate::util::heavy();
+    let runs = tempfile::tempdir().unwrap();
+    let controller = "args = [\"--controller\", \"backstepping\", ";
+    let mut text = hover_set().replace(
+        controller,
+        "args = [\"--pose-topic\", \"pose/filtered\", \"--controller\", \"backstepping\", ",
+    );
+    assert!(text.contains("pose/filtered"), "{text}");
+    text.push_str(
+        "\n[[service]]\nname = \"filter\"\nbinary = \"python\"\nrole = \"service\"\n\
+         args = [\"python/examples/pose_filter.py\", \"--alpha\", \"0.7\"]\nafter = [\"estimator\"]\n",
+    );
+    let manifest = runs.path().join("filtered.toml");
+    std::fs::write(&manifest, &text).unwrap();
+    // the graph: the controller's poses now come from the filter, which the dry run finds
+    let (ok, out, err) = crate::util::dry_run(&manifest);
+    assert!(ok, "{out}\n{err}");
+    let wired = out
+        .lines()
+        .find(|l| l.trim_start().starts_with("pose/filtered "))
+        .unwrap_or_default();
+    assert!(wired.ends_with("filter -> controller"), "{out}");
+    assert!(
+        out.contains("python/examples/pose_filter.py --alpha 0.7"),
+        "{out}"
+    );
+    let (mut up, dir) = start_set(runs.path(), &text, "filter");
+    let collector = Collector::start(ipc_of_run(&dir));
+    crate::util::wait_for_hover(&ipc_of_run(&dir), Duration::from_secs(60));
+    collector.watch.store(true, Ordering::Relaxed);
+    std::thread::sleep(Duration::from_secs(3));
+    let seen = collector.finish();
+    let (st, _) = up.stop(Duration::from_secs(20)).unwrap();
+    assert!(st.success());
+    let summary = |name: &str| {
+        let log = std::fs::read_to_string(dir.join(format!("logs/{name}.log"))).unwrap();
+        log.lines()
+            .rev()
+            .find_map(|l| serde_json::from_str::<serde_json::Value>(l).ok())
+            .unwrap_or_else(|| panic!("no summary in {name}'s log: {log}"))
+    };
+    let filtered = summary("filter")["forwarded"].as_u64().unwrap();
+    let commands = summary("controller")["commands"].as_u64().unwrap();
+    // every command was made from a filtered pose: the controller read nothing else
+    assert!(
+        commands > 90 && commands <= filtered,
+        "{commands} commands from {filtered} filtered poses"
+    );
+    // and it flew on them: the hover held, every frame transmitted once
+    let sent: Vec<u64> = seen.emitted.keys().copied().collect();
+    assert!(sent.len() > 80, "{} frames", sent.len());
+    assert_consecutive(&sent[5..], "");
+    assert!(seen.worst < 0.15, "the vehicle strayed {:.3} m", seen.worst);
+}

@@ -245,11 +245,7 @@ pub fn process_graph(
         let out = match out {
             Ok(o) => o,
             Err(e) => {
-                errors.push(format!(
-                    "{}: cannot run {}: {e}",
-                    s.spec.name,
-                    s.binary.display()
-                ));
+                errors.push(format!("{}: cannot run {}: {e}", s.spec.name, s.program()));
                 continue;
             }
         };
@@ -258,7 +254,7 @@ pub fn process_graph(
             errors.push(format!(
                 "{}: {} refuses its arguments: {}",
                 s.spec.name,
-                s.binary.display(),
+                s.program(),
                 err.trim()
             ));
             continue;
@@ -273,7 +269,7 @@ pub fn process_graph(
             Err(e) => errors.push(format!(
                 "{}: {} does not declare its ports (`--ports` printed {:?}: {e}); is it a dualcam service?",
                 s.spec.name,
-                s.binary.display(),
+                s.program(),
                 text.trim()
             )),
         }
@@ -336,7 +332,7 @@ pub fn run(a: UpArgs) -> anyhow::Result<()> {
                 "{:>2}. {:<18} {} {}  (core {}, priority {}, restart {:?} ×{}, heartbeat {} ms)",
                 i + 1,
                 s.spec.name,
-                s.binary.display(),
+                s.program(),
                 s.spec.args.join(" "),
                 s.spec.core.map_or("-".into(), |c| c.to_string()),
                 s.spec.priority.map_or("-".into(), |p| p.to_string()),

@@ -49,9 +49,25 @@ pub struct ControllerArgs {
     /// The vehicle the controllers are designed on comes from the rig's `[vehicle]`.
     #[command(flatten)]
     pub rig: dualcam_model::rig::RigArg,
+    /// The topic the poses come from: the estimator's (`pose`), or a filter's between it
+    /// and the controller (a Python one: docs/python.md).
+    #[arg(long, default_value = names::POSE, value_parser = parse_topic)]
+    pub pose_topic: String,
     /// How long to wait for that state, ms.
     #[arg(long, default_value_t = 3000, value_parser = clap::value_parser!(u64).range(1..=600_000))]
     pub restore_timeout_ms: u64,
+}
+
+/// A topic: 1 to 64 of `[a-z0-9_/-]`, not starting or ending with `/`.
+fn parse_topic(s: &str) -> Result<String, String> {
+    let ok = |c: char| c.is_ascii_lowercase() || c.is_ascii_digit() || matches!(c, '_' | '-' | '/');
+    if s.is_empty() || s.len() > 64 || !s.chars().all(ok) || s.starts_with('/') || s.ends_with('/')
+    {
+        return Err(format!(
+            "{s:?} is not a topic: 1 to 64 of a-z 0-9 _ - /, no / at either end (pose, pose/filtered)"
+        ));
+    }
+    Ok(s.to_string())
 }
 
 /// What the controller did, printed as one JSON line at the end.
@@ -86,7 +102,7 @@ dualcam_runtime::ports! {
     pub struct ControllerPorts(a: ControllerArgs) {
         inputs ControllerInput {
             /// The estimator's poses; a gap of 100 ms is a miss.
-            Poses => poses: PoseEstimate = names::POSE, Qos::STREAM,
+            Poses => poses: PoseEstimate = a.pose_topic.as_str(), Qos::STREAM,
                 deadline Duration::from_millis(100);
         }
         polled {

@@ -250,6 +250,14 @@ impl Service {
         self.role == name
     }
 
+    /// The program as a user reads it: the binary, or the interpreter and its script.
+    pub fn program(&self) -> String {
+        match &self.script {
+            Some(s) => format!("{} {}", self.binary.display(), s.display()),
+            None => self.binary.display().to_string(),
+        }
+    }
+
     /// The program and the arguments before the shared ones: the binary, or the interpreter
     /// and its script.
     pub fn command(&self) -> std::process::Command {
@@ -262,8 +270,13 @@ impl Service {
     }
 }
 
-/// The roles a Python service may play, and the binary each stands for.
-pub const PYTHON_ROLES: [(&str, &str); 1] = [("controller", "dualcam-controller")];
+/// The roles a Python service may play, and the binary each stands for: a controller is
+/// started, restarted and swapped as `dualcam-controller`; a `service` (a filter between
+/// two stages, say) is a process of its own, restarted on its policy.
+pub const PYTHON_ROLES: [(&str, &str); 2] = [
+    ("controller", "dualcam-controller"),
+    ("service", "python-service"),
+];
 
 /// Whether a manifest's `binary` names a Python interpreter.
 pub fn is_python(binary: &str) -> bool {
