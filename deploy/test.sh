@@ -5,8 +5,8 @@
 #   deploy/test.sh            every test (what CI runs)
 #   deploy/test.sh --quick    the unit and property tests of every crate, and a handful of
 #                             live smoke tests (the graph of every manifest, a bad manifest
-#                             and a bad rig refused, the frame relay, the loop flying a hover
-#                             from the cameras): a change to one crate, checked in minutes
+#                             and a bad rig refused, the frame relay, the Python messages
+#                             against the Rust ones, the loop flying a hover from the cameras): a change to one crate, checked in minutes
 # Arguments after the full form go to cargo test (a filter, -- --test-threads 1, …).
 set -euo pipefail
 cd "$(dirname "$0")/.."
@@ -42,6 +42,7 @@ if [ "$quick" = 1 ]; then
     shape::a_miswired_manifest_is_refused \
     shape::a_bad_rig_is_refused \
     relay::every_frame_arrives_once \
+    python::the_python_messages_and_ports_are_the_rust_ones_field_by_field \
     live::the_loop_flies_the_vehicle_to_a_hover
 else
   cargo test --release --workspace "$@"

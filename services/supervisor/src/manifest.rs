@@ -923,12 +923,15 @@ pub fn parse(path: &Path, text: &str, bin_dir: &Path) -> Result<Manifest, Manife
     })
 }
 
-/// A Python service's interpreter, script (absolute) and the binary its role plays; `None`
-/// for any other binary; the key and the reason when it cannot run.
+/// A Python service's interpreter, its script (absolute) and the binary its role plays.
+type PythonService = (PathBuf, PathBuf, &'static str);
+
+/// A Python service's interpreter, script and role; `None` for any other binary; the key and
+/// the reason when it cannot run.
 fn python_service(
     s: &ServiceSpec,
     bin_dir: &Path,
-) -> Result<Option<(PathBuf, PathBuf, &'static str)>, (&'static str, String)> {
+) -> Result<Option<PythonService>, (&'static str, String)> {
     if !is_python(&s.binary) {
         return Ok(None);
     }
