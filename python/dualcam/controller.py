@@ -5,6 +5,9 @@ Subclass :class:`Law` with a ``step(est, sp, dt) -> [u1, u2, u3, u4]`` and run i
 transmitter, the swap's gate, the latency histograms and the recorder cannot tell the two
 apart:
 
+- the attitude set-point a flight controller takes in angle or acro mode, from the law's
+  ``tilt_target()`` as the Rust laws give theirs (none for a law without: the command then
+  carries none, as the feedback-linearising law's);
 - the arguments the supervisor gives a controller (``--mission``, ``--rig``,
   ``--generation``, ``--restore-from``, ``--restore-timeout-ms``; ``--controller`` and
   ``--config`` are refused by name: a Python law is its own);
@@ -69,7 +72,8 @@ class Estimate:
         )
 
     def finite(self) -> bool:
-        return all(math.isfinite(v) for v in self.position + self.velocity + self.euler + self.euler_rates + self.disturbance)
+        """As the Rust estimate's: the disturbance (zero when not estimated) is not judged."""
+        return all(math.isfinite(v) for v in self.position + self.velocity + self.euler + self.euler_rates)
 
 
 @dataclass
@@ -125,6 +129,48 @@ class Law:
 
     def seed(self, last_u: list) -> None:
         """Starts from the predecessor's last command."""
+
+    def tilt_target(self):
+        """The (roll, pitch) the last step's outer loop asked for, rad: the set-point a flight
+        controller's own attitude loop takes in angle mode (Betaflight, a MAVLink autopilot).
+        None for a law without such a loop: its commands then carry no attitude set-point,
+        and a set whose vehicle link flies angles holds level."""
+        return None
+
+
+# the gains of the attitude set-point (services/controller/src/lib.rs)
+YAW_RATE_GAIN = 1.0
+ACRO_TILT_GAIN = 5.0
+
+
+def wrap_angle(a: float) -> float:
+    """An angle in (-pi, pi] (``dualcam_model::frames::wrap_angle``)."""
+    w = a - 2 * math.pi * math.floor((a + math.pi) / (2 * math.pi))
+    return w + 2 * math.pi if w <= -math.pi else w
+
+
+def attitude_setpoint(cmd, u: list, tilt, est: "Estimate", sp: "Setpoint") -> None:
+    """Fills ``cmd.attitude`` as ``dualcam_controller::attitude_setpoint`` does: thrust u1,
+    the law's tilt, a yaw rate towards the set-point's yaw, body rates for acro; left invalid
+    without a finite tilt."""
+    if tilt is None or not all(math.isfinite(x) for x in tilt) or not math.isfinite(u[0]):
+        return
+    roll, pitch = tilt
+    yaw_rate = sp.yaw_rate + YAW_RATE_GAIN * wrap_angle(sp.yaw - est.euler[2])
+    a = cmd.attitude
+    a.valid, a.thrust, a.roll, a.pitch, a.yaw_rate = 1, u[0], roll, pitch, yaw_rate
+    a.body_rates[:] = [ACRO_TILT_GAIN * (roll - est.euler[0]), ACRO_TILT_GAIN * (pitch - est.euler[1]), yaw_rate]
+
+
+def generation(s: str) -> int:
+    """A generation argument: 1 to 2^32 - 1 (a u32, as the Rust controller's)."""
+    try:
+        g = int(s)
+    except ValueError:
+        g = 0
+    if not 1 <= g < 2**32:
+        raise argparse.ArgumentTypeError(f"{s!r}: a generation is a whole number from 1 to {2**32 - 1}")
+    return g
 
 
 def find_dualcam() -> str:
@@ -220,7 +266,14 @@ class Flight:
             self.mode = m.IDLE
             self.last_u = [0.0] * 4
             return self.last_u
-        u = self.law.vehicle.limit([float(x) for x in self.law.step(est, self.sp, dt)])
+        raw = self.law.step(est, self.sp, dt)
+        try:
+            raw = [float(x) for x in raw]
+        except (TypeError, ValueError) as e:
+            raise ServiceError(f"the law's step returned {raw!r}: give four numbers u1..u4 ({e})") from e
+        if len(raw) != 4:
+            raise ServiceError(f"the law's step returned {len(raw)} numbers: give four, u1..u4")
+        u = self.law.vehicle.limit(raw)
         self.last_u = u
         return u
 
@@ -236,10 +289,13 @@ class Flight:
 
     def restore(self, st: m.ControllerState) -> None:
         vals = list(st.setpoint) + list(st.last_u) + [st.step_elapsed_s]
+        frm = st.generation
         if not all(math.isfinite(v) for v in vals):
-            raise ServiceError("controller state holds a non-finite number")
+            raise ServiceError(f"--restore-from {frm}: controller state holds a non-finite number")
         if st.mission_step > len(self.steps):
-            raise ServiceError(f"controller state is at mission step {st.mission_step} but the mission has {len(self.steps)}")
+            raise ServiceError(
+                f"--restore-from {frm}: controller state is at mission step {st.mission_step} but the mission has {len(self.steps)}"
+            )
         self.law.seed(list(st.last_u))
         self.started = st.slots[0] != 0.0
         self.step_i = st.mission_step
@@ -260,8 +316,8 @@ class ControllerService(Service):
     def add_arguments(p: argparse.ArgumentParser) -> None:
         p.add_argument("--mission", required=True, help="the mission file (TOML)")
         p.add_argument("--rig", default=os.environ.get("DUALCAM_RIG"), help="the rig file (its [vehicle])")
-        p.add_argument("--generation", type=int, default=1)
-        p.add_argument("--restore-from", type=int)
+        p.add_argument("--generation", type=generation, default=1)
+        p.add_argument("--restore-from", type=generation)
         p.add_argument("--restore-timeout-ms", type=int, default=3000)
         p.add_argument("--pose-topic", default=POSE, type=topic, help="where the poses come from (a filter's topic)")
         p.add_argument("--controller", help=argparse.SUPPRESS)
@@ -269,8 +325,6 @@ class ControllerService(Service):
 
     def __init__(self, a):
         super().__init__(a)
-        if a.generation < 1:
-            raise ServiceError(f"--generation {a.generation}: generations count from 1")
         if a.restore_from == a.generation:
             raise ServiceError(f"--restore-from {a.generation}: a generation cannot take over from itself")
         for flag in ("controller", "config"):
@@ -339,6 +393,8 @@ class ControllerService(Service):
         cmd = m.ControlCommand(trace=pose.trace, generation=self.args.generation, mode=self.flight.mode, valid=1)
         cmd.u[:] = u
         cmd.forces[:] = self.flight.law.vehicle.forces(u) if all(math.isfinite(x) for x in u) else [0.0] * 4
+        if self.flight.mode != m.IDLE:
+            attitude_setpoint(cmd, u, self.flight.law.tilt_target(), est, self.flight.sp)
         cmd.trace.controlled_ns = now_ns()
         self.ports.commands.send(cmd)
         us = (now_ns() - t0) / 1000.0

@@ -23,6 +23,7 @@ import argparse
 import ctypes
 import json
 import os
+import string
 import sys
 import time
 import traceback
@@ -87,7 +88,7 @@ class Port:
 def topic(s: str) -> str:
     """A topic argument: 1 to 64 of ``[a-z0-9_/-]``, no ``/`` at either end (as the Rust
     services check it)."""
-    ok = all(c.islower() and c.isascii() or c.isdigit() or c in "_-/" for c in s)
+    ok = all(c in string.ascii_lowercase or c in string.digits or c in "_-/" for c in s)
     if not s or len(s) > 64 or not ok or s.startswith("/") or s.endswith("/"):
         raise argparse.ArgumentTypeError(
             f"{s!r} is not a topic: 1 to 64 of a-z 0-9 _ - /, no / at either end (pose, pose/filtered)"
@@ -386,14 +387,18 @@ def _run(svc: Service, a, log) -> int:
             g = waitset.attach_deadline(s.listener, iox2.Duration.from_secs_f64(s.port.deadline_s))
         else:
             g = waitset.attach_notification(s.listener)
-        guards.append((g, s, getattr(svc, f"on_{s.port.name}"), getattr(svc, f"missed_{s.port.name}", None)))
+        on = getattr(svc, f"on_{s.port.name}", None)
+        if on is None:
+            raise ServiceError(f"{type(svc).__name__} declares the input {s.port.name!r} but has no handler on_{s.port.name}(self, msg)")
+        guards.append((g, s, on, getattr(svc, f"missed_{s.port.name}", None)))
     tick = waitset.attach_interval(iox2.Duration.from_millis(100))
     beat()
     seen = set()
     log(f"{instance} ready (pid {os.getpid()}, deployment {a.deployment})")
     while True:
         notifications, result = waitset.wait_and_process()
-        if result in (iox2.WaitSetRunResult.TerminationRequest, iox2.WaitSetRunResult.Interrupt):
+        # SIGTERM and SIGINT are termination requests; another signal only interrupts the wait
+        if result == iox2.WaitSetRunResult.TerminationRequest:
             exit_label = "terminated"
             break
         for attachment in notifications:

@@ -27,9 +27,14 @@ class Pd(Law):
     def __init__(self, vehicle):
         super().__init__(vehicle)
         self.last_u1 = vehicle.g  # the previous thrust, for the model's x'' and y''
+        self.tilt = None  # the desired (roll, pitch) of the last step
 
     def seed(self, last_u):
-        self.last_u1 = last_u[0]
+        if math.isfinite(last_u[0]):
+            self.last_u1 = last_u[0]
+
+    def tilt_target(self):
+        return self.tilt
 
     def step(self, est, sp, dt):
         roll, pitch, yaw = est.euler
@@ -48,7 +53,9 @@ class Pd(Law):
         yaw_err = math.remainder(sp.yaw - yaw, 2.0 * math.pi)
         u4 = KP_YAW * yaw_err + KD_YAW * (sp.yaw_rate - est.euler_rates[2])  # eq. 27
         u = self.vehicle.limit([u1, pitch_acc / self.vehicle.arm, roll_acc / self.vehicle.arm, u4])
-        self.last_u1 = u[0]
+        if math.isfinite(u[0]):
+            self.last_u1 = u[0]
+        self.tilt = (roll_d, pitch_d)
         return u
 
 

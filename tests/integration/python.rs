@@ -385,7 +385,15 @@ fn a_manifests_python_controller_is_checked_started_and_restarted() {
     crate::util::wait_until(Duration::from_secs(20), "the restart", || {
         crate::util::ready_count(&dir, "controller") >= 2
     });
-    // the restarted Python controller flies the hover again
+    // the restarted Python controller flies the hover again: 3 s of its own commands
+    let new_pid = crate::util::pid_of(&dir, "controller").expect("the new pid");
+    assert_ne!(new_pid, pid);
+    crate::util::Beats::of_run(&dir).wait_produced(
+        "controller@1",
+        Some(new_pid),
+        90,
+        Duration::from_secs(30),
+    );
     crate::util::wait_for_hover(&ipc, Duration::from_secs(60));
     let (st, _) = up.stop(Duration::from_secs(20)).unwrap();
     assert!(st.success());
@@ -403,7 +411,7 @@ fn a_manifests_python_controller_is_checked_started_and_restarted() {
         .expect("the Python controller's summary");
     assert_eq!(summary["exit"], "terminated", "{summary}");
     assert_eq!(summary["mission_step"], 1, "{summary}");
-    assert!(summary["commands"].as_u64().unwrap() > 30, "{summary}");
+    assert!(summary["commands"].as_u64().unwrap() >= 90, "{summary}");
 }
 
 #[test]
@@ -503,4 +511,133 @@ fn a_python_pose_filter_sits_between_the_estimator_and_the_controller() {
     assert!(sent.len() > 80, "{} frames", sent.len());
     assert_consecutive(&sent[5..], "");
     assert!(seen.worst < 0.15, "the vehicle strayed {:.3} m", seen.worst);
+}
+
+/// The Python PD example and the library's mission executor, stepped on the estimates
+/// `ests` (each [x, y, z, vx, vy, vz, roll, pitch, yaw, p, q, r], 1/30 s apart): per step
+/// u1..u4, the mode, and the attitude set-point's (valid, roll, pitch, yaw rate).
+fn python_flight(ests: &[[f64; 12]]) -> Vec<serde_json::Value> {
+    let program = r#"
+import importlib.util, json, sys
+from dualcam import controller as c
+spec = importlib.util.spec_from_file_location("pd", "python/examples/pd.py")
+pd = importlib.util.module_from_spec(spec); spec.loader.exec_module(pd)
+plan = c.load_plan("deploy/missions/hover.toml", None)
+v = plan["vehicle"]
+law = pd.Pd(c.Vehicle(**{k: v[k] for k in ("mass", "arm", "ix", "iy", "iz", "c", "g", "fmax", "lo", "hi")}))
+f = c.Flight(plan, law)
+out = []
+for e in json.load(sys.stdin):
+    est = c.Estimate(e[0:3], e[3:6], e[6:9], e[9:12], [0.0, 0.0, 0.0])
+    u = f.step(est, 1.0 / 30.0)
+    cmd = c.m.ControlCommand()
+    c.attitude_setpoint(cmd, u, law.tilt_target(), est, f.sp)
+    a = cmd.attitude
+    out.append({"u": u, "mode": f.mode, "attitude": [a.valid, a.roll, a.pitch, a.yaw_rate]})
+print(json.dumps(out))
+"#;
+    let mut child = std::process::Command::new(python())
+        .args(["-c", program])
+        .current_dir(repo())
+        .env("DUALCAM_BIN_DIR", bin("dualcam").parent().unwrap())
+        .stdin(std::process::Stdio::piped())
+        .stdout(std::process::Stdio::piped())
+        .stderr(std::process::Stdio::piped())
+        .spawn()
+        .unwrap();
+    use std::io::Write;
+    child
+        .stdin
+        .take()
+        .unwrap()
+        .write_all(serde_json::to_string(ests).unwrap().as_bytes())
+        .unwrap();
+    let out = child.wait_with_output().unwrap();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    serde_json::from_slice(&out.stdout).unwrap()
+}
+
+#[test]
+fn the_python_pd_and_executor_command_what_the_rust_ones_command() {
+    use dualcam_controller::flight::Flight;
+    use dualcam_controller::mission::Mission;
+    use dualcam_controller::pd::{Pd, PdGains};
+    use dualcam_model::QuadParams;
+    use nalgebra::Vector3;
+    // a take-off from the stand and a hover, with a drift, a wobble and a gust: every branch
+    // of the PD (the tilt bound included) and the executor's take-off ramp, settling and
+    // hover
+    let ests: Vec<[f64; 12]> = (0..240)
+        .map(|i| {
+            let t = f64::from(i) / 30.0;
+            let z = (0.8 + 0.1 * t).min(1.0);
+            let x = 0.6 * (-t).exp() + 0.01 * (3.0 * t).sin();
+            [
+                x,
+                -0.2 * (-t).exp(),
+                z,
+                // a gust's 10 frames at 2.5 m/s ask for more than the tilt bound
+                -0.6 * (-t).exp() + if (100..110).contains(&i) { 2.5 } else { 0.0 },
+                0.2 * (-t).exp(),
+                if z < 1.0 { 0.1 } else { 0.0 },
+                0.02 * (2.0 * t).sin(),
+                -0.03 * (2.0 * t).cos(),
+                0.1 * (0.5 * t).sin(),
+                0.01,
+                -0.02,
+                0.005,
+            ]
+        })
+        .collect();
+    let python = python_flight(&ests);
+    let p = QuadParams::PAPER;
+    let mission = Mission::load(&repo().join("deploy/missions/hover.toml")).unwrap();
+    let mut rust = Flight::new(p, mission, Box::new(Pd::new(p, PdGains::default())));
+    let mut modes = std::collections::BTreeSet::new();
+    let mut bounded = false;
+    for (i, (e, py)) in ests.iter().zip(&python).enumerate() {
+        let est = dualcam_model::estimate::Estimate {
+            position: Vector3::new(e[0], e[1], e[2]),
+            velocity: Vector3::new(e[3], e[4], e[5]),
+            euler: Vector3::new(e[6], e[7], e[8]),
+            euler_rates: Vector3::new(e[9], e[10], e[11]),
+            disturbance: Vector3::zeros(),
+        };
+        let out = rust.step(&est, 1.0 / 30.0);
+        let pu: Vec<f64> = py["u"]
+            .as_array()
+            .unwrap()
+            .iter()
+            .map(|v| v.as_f64().unwrap())
+            .collect();
+        for (k, (a, b)) in pu.iter().zip(out.u).enumerate() {
+            assert!(
+                (a - b).abs() < 1e-9,
+                "step {i}: u{} Python {a} against Rust {b}",
+                k + 1
+            );
+        }
+        assert_eq!(py["mode"], out.mode as u8, "step {i}");
+        modes.insert(out.mode as u8);
+        let a = &py["attitude"];
+        assert_eq!(a[0], out.attitude.valid, "step {i}");
+        for (j, r) in [out.attitude.roll, out.attitude.pitch, out.attitude.yaw_rate]
+            .iter()
+            .enumerate()
+        {
+            let v = a[j + 1].as_f64().unwrap();
+            assert!(
+                (v - r).abs() < 1e-9,
+                "step {i}: attitude {j}: {v} against {r}"
+            );
+        }
+        bounded |= (out.attitude.pitch.abs() - 20f64.to_radians()).abs() < 1e-12;
+    }
+    // the take-off and the hover were both flown, and the tilt bound was reached
+    assert!(modes.contains(&1) && modes.contains(&2), "{modes:?}");
+    assert!(bounded, "the tilt bound was never reached");
 }

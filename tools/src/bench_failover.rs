@@ -170,7 +170,8 @@ struct Quiet {
     standby_cpu: Vec<(String, f64)>,
 }
 
-fn percentile(sorted: &[f64], q: f64) -> f64 {
+/// The `q` quantile of `sorted` (nearest rank), NaN when empty.
+pub(crate) fn percentile(sorted: &[f64], q: f64) -> f64 {
     if sorted.is_empty() {
         return f64::NAN;
     }

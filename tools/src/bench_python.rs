@@ -22,6 +22,7 @@ use dualcam_ipc::{Actuation, names};
 use dualcam_runtime::{Qos, open_subscriber};
 use iceoryx2::prelude::*;
 
+use crate::bench_failover::percentile;
 use crate::bench_set::{Truth, hover_manifest, ipc_of_run, start_up};
 
 /// Arguments of `dualcam bench python`.
@@ -110,13 +111,6 @@ impl Sent {
         self.drain();
         worst
     }
-}
-
-fn percentile(sorted: &[f64], q: f64) -> f64 {
-    if sorted.is_empty() {
-        return f64::NAN;
-    }
-    sorted[((sorted.len() - 1) as f64 * q).round() as usize]
 }
 
 /// One phase's figures.

@@ -242,7 +242,7 @@ impl Supervisor<'_> {
         if !svc.runs("dualcam-controller") {
             return Err(format!(
                 "{name} is not a controller ({}); only dualcam-controller services are swapped",
-                svc.binary.display()
+                svc.program()
             ));
         }
         if !self.services.iter().any(|s| s.runs("dualcam-transmitter")) {

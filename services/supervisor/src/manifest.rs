@@ -940,6 +940,15 @@ fn python_service(
         "no Python interpreter: run deploy/setup.sh (it makes target/pyenv) or set DUALCAM_PYTHON"
             .to_string(),
     ))?;
+    if !interpreter.is_file() {
+        return Err((
+            "binary",
+            format!(
+                "the Python interpreter {} does not exist (DUALCAM_PYTHON names it, or run deploy/setup.sh for target/pyenv)",
+                interpreter.display()
+            ),
+        ));
+    }
     let script = s.args.first().filter(|a| a.ends_with(".py")).ok_or((
         "args",
         "a Python service's first argument is its script (args = [\"python/examples/pd.py\", …])"

@@ -30,7 +30,7 @@ impl Supervisor<'_> {
         }
         svc.spec.name = format!("{}.standby", svc.spec.name);
         let child = spawn(&svc, self.ipc, &self.opt.workdir, &self.logs)
-            .map_err(|e| format!("{}: {e}", svc.binary.display()))?;
+            .map_err(|e| format!("{}: {e}", svc.program()))?;
         let pid = child.pid();
         if let Some(old) = self.standbys[i].replace(child) {
             // a standby the policy no longer knows (replaced after a swap): stop it

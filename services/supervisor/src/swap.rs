@@ -37,7 +37,7 @@ pub const DEFAULT_MAX_DIVERGENCE: [f64; 4] = [4.0, 30.0, 30.0, 10.0];
 pub const LEAD_FRAMES: u64 = 4;
 /// Poses the old generation answered and the new one did not, before the swap is aborted.
 pub const MAX_UNANSWERED: u32 = 3;
-/// Frames the old generation may answer past the new one's newest answer before the new one
+/// Poses the old generation may answer past the new one's newest answer before the new one
 /// is taken for stalled (hung, or slower than the frames come): 200 ms at 30 Hz.
 pub const STALL_FRAMES: u64 = 6;
 
@@ -290,8 +290,13 @@ impl Swap {
     fn compare(&mut self) {
         // a new generation that answered, then went silent while the old one goes on: its
         // pending poses never settle by the rule below (it is never past them)
+        // (counted in answers, not seqs: an invalid pose is answered by neither)
         if self.first_new_seq.is_some() {
-            let behind = self.newest_seq.saturating_sub(self.newest_new_seq);
+            let behind = self
+                .pairs
+                .range(self.newest_new_seq + 1..)
+                .filter(|(_, (o, n))| o.is_some() && n.is_none())
+                .count() as u64;
             if behind >= STALL_FRAMES {
                 self.fail(format!(
                     "generation {} stalled: it answered no pose after seq {} while generation {} answered {behind} more",
@@ -809,6 +814,16 @@ mod tests {
             matches!(&a, Action::Abort(m) if m.contains("generation 2 stalled") && m.contains("after seq 4") && m.contains("6 more")),
             "{a:?}"
         );
+        // poses neither answers (invalid ones) are no lag of the new generation
+        let mut sw = swap();
+        for seq in 0..=4 {
+            sw.on_command(&cmd(1, seq, 9.8));
+            sw.on_command(&cmd(2, seq, 9.8));
+        }
+        // seqs 5..=14 invalid: no command of either; 15 answered by the old one first
+        sw.on_command(&cmd(1, 15, 9.8));
+        let a = (0..3).map(|_| sw.poll(now, None, None)).last().unwrap();
+        assert!(!matches!(a, Action::Abort(_)), "{a:?}");
         // a generation that has answered nothing yet is starting, not stalled
         let mut sw = swap();
         for seq in 0..20 {
