@@ -5,7 +5,8 @@ QoS, an input optionally with a deadline), handles each input by a method ``on_<
 returns its summary. :func:`main` does the rest as the Rust harness does for every binary:
 
 - the arguments every service takes (``--deployment``, ``--iox-root``, ``--iox-prefix``, also
-  from ``DUALCAM_DEPLOYMENT``/``DUALCAM_IOX_ROOT``/``DUALCAM_IOX_PREFIX``; ``--core``,
+  from ``DUALCAM_DEPLOYMENT``/``DUALCAM_IOX_ROOT``/``DUALCAM_IOX_PREFIX``, or ``--run DIR``, a
+  run directory of ``dualcam up`` whose ``ipc.json`` names them; ``--core``,
   ``--priority``; ``--ports``, which prints the ports as JSON and exits, as ``dualcam up
   --dry-run`` asks) beside the service's own;
 - the iceoryx2 node named by the instance, every topic a pub-sub service paired with an event
@@ -274,12 +275,24 @@ def _common_parser(cls) -> argparse.ArgumentParser:
     p.add_argument("--deployment", default=os.environ.get("DUALCAM_DEPLOYMENT", "default"))
     p.add_argument("--iox-root", default=os.environ.get("DUALCAM_IOX_ROOT", "/tmp/iceoryx2/"))
     p.add_argument("--iox-prefix", default=os.environ.get("DUALCAM_IOX_PREFIX", "iox2_dualcam_"))
+    p.add_argument("--run", help="join the set of this run directory (its ipc.json names the world)")
     p.add_argument("--core", type=int, help="pin the process to this core")
     p.add_argument("--priority", type=int, choices=range(1, 100), metavar="1..99", help="SCHED_FIFO priority")
     p.add_argument("--ports", action="store_true", help="print the ports as JSON and exit")
     p.add_argument("--standby", action="store_true", help=argparse.SUPPRESS)
     cls.add_arguments(p)
     return p
+
+
+def _join_run(a) -> None:
+    """Takes the world of the run directory ``a.run`` (``dualcam up``'s ``ipc.json``)."""
+    path = os.path.join(a.run, "ipc.json")
+    try:
+        with open(path, encoding="utf-8") as f:
+            world = json.load(f)
+        a.deployment, a.iox_root, a.iox_prefix = world["deployment"], world["iox_root"], world["iox_prefix"]
+    except (OSError, ValueError, KeyError, TypeError) as e:
+        raise ServiceError(f"--run {a.run}: {path} does not name a run's world ({e!r}); give a run directory of dualcam up") from e
 
 
 def _config(a) -> "iox2.config.Config":
@@ -323,6 +336,8 @@ def main(cls, argv=None) -> int:
     parser = _common_parser(cls)
     a = parser.parse_args(argv)
     try:
+        if a.run:
+            _join_run(a)
         svc = cls(a)
         if a.ports:
             print(json.dumps(svc.declare()))

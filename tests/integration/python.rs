@@ -488,7 +488,31 @@ fn a_python_pose_filter_sits_between_the_estimator_and_the_controller() {
     let collector = Collector::start(ipc_of_run(&dir));
     crate::util::wait_for_hover(&ipc_of_run(&dir), Duration::from_secs(60));
     collector.watch.store(true, Ordering::Relaxed);
+    // a second filter joined by hand (the guide's --run) on a topic of its own, ended by
+    // SIGTERM: its summary says what it forwarded
+    let mut by_hand = dualcam_runtime::child::ChildGuard::spawn(
+        "pose_filter.py",
+        std::process::Command::new(python())
+            .args(["python/examples/pose_filter.py", "--run"])
+            .arg(&dir)
+            .args(["--output", "pose/mine"])
+            .current_dir(repo())
+            .stdout(std::process::Stdio::piped())
+            .stderr(std::process::Stdio::null()),
+    )
+    .unwrap();
+    let mut stdout = by_hand.inner().unwrap().stdout.take().unwrap();
     std::thread::sleep(Duration::from_secs(3));
+    let (status, killed) = by_hand.stop(Duration::from_secs(10)).unwrap();
+    assert!(
+        status.success() && !killed,
+        "{status:?}, SIGKILLed: {killed}"
+    );
+    let mut line = String::new();
+    std::io::Read::read_to_string(&mut stdout, &mut line).unwrap();
+    let mine: serde_json::Value = serde_json::from_str(line.trim()).unwrap_or_default();
+    assert_eq!(mine["exit"], "terminated", "{line}");
+    assert!(mine["forwarded"].as_u64().unwrap_or(0) > 30, "{mine}");
     let seen = collector.finish();
     let (st, _) = up.stop(Duration::from_secs(20)).unwrap();
     assert!(st.success());
