@@ -215,29 +215,8 @@ fn the_guides_swaps_fly_python_and_back_answering_every_pose_exactly_once() {
     let first = reports[0]["switch_seq"].as_u64().unwrap();
     let last = reports.last().unwrap()["switch_seq"].as_u64().unwrap();
     // every valid pose from a second before the first switch to the last was answered by
-    // exactly one transmitted command, Python's or Rust's
-    let window: Vec<u64> = seen
-        .poses
-        .iter()
-        .filter(|(q, v)| **v == 1 && **q + 30 >= first && **q <= last)
-        .map(|(q, _)| *q)
-        .collect();
-    assert!(
-        window.len() as u64 >= (last - first) * 9 / 10,
-        "{} poses",
-        window.len()
-    );
-    for q in &window {
-        let n = seen.emitted.get(q).map_or(0, Vec::len);
-        assert_eq!(n, 1, "pose {q} was transmitted {n} times");
-    }
-    let sent: Vec<u64> = seen
-        .emitted
-        .keys()
-        .copied()
-        .filter(|q| *q + 30 >= first && *q <= last)
-        .collect();
-    assert_consecutive(&sent, "");
+    // exactly one transmitted command, Python's or Rust's, none missing between
+    crate::util::assert_flown_once_between(&seen, first, last);
     // each switch is exact: the old generation up to the frame before, the new one from it
     for r in &reports {
         let (old, new, s) = (

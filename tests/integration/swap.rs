@@ -125,33 +125,12 @@ fn twenty_swaps_in_flight_answer_every_pose_exactly_once_and_stay_bumpless() {
     let first = reports[0]["switch_seq"].as_u64().unwrap();
     let last = reports[19]["switch_seq"].as_u64().unwrap();
     // every valid pose from a second before the first switch to the last switch was
-    // answered by exactly one transmitted command
-    let window: Vec<u64> = seen
-        .poses
-        .iter()
-        .filter(|(q, v)| **v == 1 && **q + 30 >= first && **q <= last)
-        .map(|(q, _)| *q)
-        .collect();
-    assert!(
-        window.len() as u64 >= (last - first) * 9 / 10,
-        "{} valid poses between seq {first} and {last}",
-        window.len()
-    );
-    for q in &window {
-        let n = seen.emitted.get(q).map_or(0, Vec::len);
-        assert_eq!(n, 1, "pose {q} was transmitted {n} times");
-    }
-    // nothing transmitted twice anywhere, and no pose without its command in the window
+    // answered by exactly one transmitted command, none missing between
+    crate::util::assert_flown_once_between(&seen, first, last);
+    // nothing transmitted twice anywhere
     for (q, v) in &seen.emitted {
         assert_eq!(v.len(), 1, "seq {q} transmitted {} times", v.len());
     }
-    let sent: Vec<u64> = seen
-        .emitted
-        .keys()
-        .copied()
-        .filter(|q| *q + 30 >= first && *q <= last)
-        .collect();
-    assert_consecutive(&sent, "");
     // every switch is exact, and no command of a swap came late (a missed cycle)
     let mut worst_latency_ms: f64 = 0.0;
     let mut worst_jump = [0.0f64; 4];

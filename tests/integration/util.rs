@@ -441,6 +441,34 @@ pub struct Seen {
     pub failsafe_descent: u64,
 }
 
+/// Every valid pose `seen` from a second (30 frames) before seq `first` up to seq `last`
+/// was answered by exactly one transmitted command (nine in ten of the span's seqs at least
+/// were valid poses), and the transmitted seqs of that span are consecutive.
+pub fn assert_flown_once_between(seen: &Seen, first: u64, last: u64) {
+    let window: Vec<u64> = seen
+        .poses
+        .iter()
+        .filter(|(q, v)| **v == 1 && **q + 30 >= first && **q <= last)
+        .map(|(q, _)| *q)
+        .collect();
+    assert!(
+        window.len() as u64 >= (last - first) * 9 / 10,
+        "{} valid poses between seq {first} and {last}",
+        window.len()
+    );
+    for q in &window {
+        let n = seen.emitted.get(q).map_or(0, Vec::len);
+        assert_eq!(n, 1, "pose {q} was transmitted {n} times");
+    }
+    let sent: Vec<u64> = seen
+        .emitted
+        .keys()
+        .copied()
+        .filter(|q| *q + 30 >= first && *q <= last)
+        .collect();
+    assert_consecutive(&sent, "");
+}
+
 /// Drains poses, commands, actuations and truth into `Seen` on its own thread, so that no
 /// sample is lost while the test waits on `dualcam swap`.
 pub struct Collector {

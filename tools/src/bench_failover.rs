@@ -25,7 +25,7 @@ use dualcam_runtime::{Qos, now_ns, open_subscriber};
 use dualcam_supervisor::events::Event;
 use iceoryx2::prelude::*;
 
-use crate::bench_set::{Truth, events_of, ipc_of_run, newest_pid, start_up, wait_standby};
+use crate::bench_set::{Truth, events_of, join_run, newest_pid, start_up, wait_standby};
 
 /// Arguments of `dualcam bench failover`.
 #[derive(Debug, clap::Args)]
@@ -86,11 +86,7 @@ struct Flown {
 
 impl Flown {
     fn of_run(dir: &Path) -> anyhow::Result<Self> {
-        let ipc = ipc_of_run(dir)?;
-        let node = NodeBuilder::new()
-            .config(&ipc.config()?)
-            .create::<ipc::Service>()
-            .map_err(|e| anyhow::anyhow!("joining the run's iceoryx2 world: {e:?}"))?;
+        let (ipc, node) = join_run(dir)?;
         let d = &ipc.deployment;
         let transmitted = open_subscriber(&node, d, names::TRANSMITTED, Qos::STREAM, None)?;
         let poses = open_subscriber(&node, d, names::POSE, Qos::STREAM, None)?;

@@ -23,7 +23,7 @@ use dualcam_runtime::{Qos, open_subscriber};
 use iceoryx2::prelude::*;
 
 use crate::bench_failover::percentile;
-use crate::bench_set::{Truth, hover_manifest, ipc_of_run, start_up};
+use crate::bench_set::{Truth, hover_manifest, join_run, start_up};
 
 /// Arguments of `dualcam bench python`.
 #[derive(Debug, clap::Args)]
@@ -57,11 +57,7 @@ struct Sent {
 
 impl Sent {
     fn of_run(dir: &Path) -> anyhow::Result<Self> {
-        let ipc = ipc_of_run(dir)?;
-        let node = NodeBuilder::new()
-            .config(&ipc.config()?)
-            .create::<ipc::Service>()
-            .map_err(|e| anyhow::anyhow!("joining the run's iceoryx2 world: {e:?}"))?;
+        let (ipc, node) = join_run(dir)?;
         let sub = open_subscriber(
             &node,
             &ipc.deployment,

@@ -92,6 +92,13 @@ pub fn ipc_of_run(dir: &Path) -> anyhow::Result<IpcArgs> {
     })
 }
 
+/// A node in the iceoryx2 world of the run in `dir`, and that world.
+pub fn join_run(dir: &Path) -> anyhow::Result<(IpcArgs, Node<ipc::Service>)> {
+    let ipc = ipc_of_run(dir)?;
+    let node = crate::bench_ipc::node(&ipc).context("joining the run's iceoryx2 world")?;
+    Ok((ipc, node))
+}
+
 /// Starts `dualcam up MANIFEST --runs RUNS` (this executable's) and waits until every
 /// service of its run is up; `what` names the start in errors.
 pub fn start_up(manifest: &Path, runs: &Path, what: &str) -> anyhow::Result<(ChildGuard, PathBuf)> {
@@ -176,11 +183,7 @@ pub struct Truth {
 impl Truth {
     /// Joins the run in `dir`.
     pub fn of_run(dir: &Path) -> anyhow::Result<Self> {
-        let ipc = ipc_of_run(dir)?;
-        let node = NodeBuilder::new()
-            .config(&ipc.config()?)
-            .create::<ipc::Service>()
-            .map_err(|e| anyhow::anyhow!("joining the run's iceoryx2 world: {e:?}"))?;
+        let (ipc, node) = join_run(dir)?;
         let sub = open_subscriber(&node, &ipc.deployment, names::PLANT, Qos::STREAM, None)?;
         Ok(Self { sub, _node: node })
     }

@@ -841,17 +841,15 @@ pub fn parse(path: &Path, text: &str, bin_dir: &Path) -> Result<Manifest, Manife
             }
         }
         let instance = s.instance.clone().unwrap_or_else(|| s.name.clone());
-        let mut spec = s.clone();
-        let mut service = Service::new(spec.clone(), binary.clone(), instance.clone(), deadline_ms);
+        let mut service = Service::new(s.clone(), binary.clone(), instance.clone(), deadline_ms);
         if let Some((_, script, role)) = python {
             // the script is the program, not an argument: a swap or a restart keeps it apart
-            spec.args.remove(0);
-            service.spec = spec;
+            service.spec.args.remove(0);
             service.script = Some(script);
             service.role = role.to_string();
         }
-        if let Some(file) = Some(service.role.as_str())
-            && let Some(want) = expected_instance(file, &service.spec.args)
+        let file = service.role.as_str();
+        if let Some(want) = expected_instance(file, &service.spec.args)
             && want != instance
         {
             return Err(err(

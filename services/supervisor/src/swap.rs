@@ -57,19 +57,9 @@ pub struct SwapPlan {
 /// The arguments of the new generation: the running ones with each flag of `set` replaced
 /// (or added) and any `--restore-from` dropped unless `set` names it.
 pub fn successor_args(args: &[String], set: &[(&str, String)]) -> Vec<String> {
-    let mut out = Vec::with_capacity(args.len() + 2 * set.len());
-    let mut i = 0;
-    while i < args.len() {
-        let a = &args[i];
-        let flag = a.split('=').next().unwrap_or(a);
-        if set.iter().any(|(f, _)| *f == flag) || flag == "--restore-from" {
-            // `--flag value` takes the next argument too; `--flag=value` does not
-            i += if a.contains('=') { 1 } else { 2 };
-            continue;
-        }
-        out.push(a.clone());
-        i += 1;
-    }
+    let mut drop: Vec<&str> = set.iter().map(|(f, _)| *f).collect();
+    drop.push("--restore-from");
+    let mut out = without_flags(args, &drop);
     for (f, v) in set {
         out.push(f.to_string());
         out.push(v.clone());
@@ -86,6 +76,7 @@ pub fn without_flags(args: &[String], drop: &[&str]) -> Vec<String> {
         let a = &args[i];
         let flag = a.split('=').next().unwrap_or(a);
         if drop.contains(&flag) {
+            // `--flag value` takes the next argument too; `--flag=value` does not
             i += if a.contains('=') { 1 } else { 2 };
             continue;
         }
