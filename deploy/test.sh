@@ -45,5 +45,17 @@ if [ "$quick" = 1 ]; then
     python::the_python_messages_and_ports_are_the_rust_ones_field_by_field \
     live::the_loop_flies_the_vehicle_to_a_hover
 else
-  cargo test --release --workspace "$@"
+  # the output is kept, and on a failure each failed test's message is printed again at the
+  # very end (a CI log shows its tail: there, not under the backtraces and the chatter)
+  log=$(mktemp "${TMPDIR:-/tmp}/dualcam-test-log.XXXXXX")
+  status=0
+  cargo test --release --workspace "$@" 2>&1 | tee "$log" || status=$?
+  if [ "$status" != 0 ]; then
+    echo "test.sh: the failures, each failed test's first lines:" >&2
+    awk '/^---- .* stdout ----$/ { n = 40; print; next }
+         n > 0 && /^stack backtrace:/ { n = 0 }
+         n > 0 && !/static storage|Storage \{/ { print substr($0, 1, 400); n-- }' "$log" >&2
+  fi
+  rm -f "$log"
+  exit "$status"
 fi

@@ -256,6 +256,8 @@ fn the_loop_flies_through_betaflight_and_the_firmware_fails_safe_when_the_transm
     );
     assert!(disarmed_s < 1.2, "disarmed after {disarmed_s:.3} s");
 
+    // the test's own ports go before the set does (it removes its world at the end)
+    drop((truth, status, node));
     let (code, killed) = up.stop(Duration::from_secs(30)).unwrap();
     assert!(!killed && code.success(), "dualcam up: {code:?}");
     let s = summary_of(&dir, "fc");
@@ -314,6 +316,8 @@ fn the_msp_link_arms_the_firmware_hovers_and_it_fails_safe_by_itself() {
         "failsafe after {failsafe_s:.3} s"
     );
     assert!(disarmed_s < 1.1, "disarmed after {disarmed_s:.3} s");
+    // the test's own ports go before the set does (it removes its world at the end)
+    drop((status, node));
     let (code, killed) = up.stop(Duration::from_secs(30)).unwrap();
     assert!(!killed && code.success(), "dualcam up: {code:?}");
     let s = summary_of(&dir, "fc");
@@ -434,6 +438,8 @@ fn acro_set_points_fly_the_whole_mission_through_betaflight() {
     status.drain(|s| fc = *s);
     assert_eq!((fc.rc[4], fc.rc[5]), (2000, 1000), "{fc:?}");
 
+    // the test's own ports go before the set does (it removes its world at the end)
+    drop((truth, state, status, node));
     let (code, killed) = up.stop(Duration::from_secs(30)).unwrap();
     assert!(!killed && code.success(), "dualcam up: {code:?}");
     let summary = crate::util::run_summary(&dir);

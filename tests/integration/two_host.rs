@@ -565,11 +565,7 @@ fn the_split_set_flies_the_hover_through_a_cut_link() {
             && changes.windows(2).any(|w| w == [false, true]),
         "the ground's view of the vehicle: {changes:?}"
     );
-    let vs = run_summary(&v);
-    for s in vs["services"].as_array().unwrap() {
-        let want = u64::from(s["name"] == "tracker-onboard");
-        assert_eq!(s["restarts"], want, "{s}");
-    }
+    crate::util::assert_restarts(&v, &[("tracker-onboard", 1)]);
 
     // no panic anywhere, nothing restarted
     for dir in [&g, &v] {
@@ -580,9 +576,7 @@ fn the_split_set_flies_the_hover_through_a_cut_link() {
     }
     let gs = run_summary(&g);
     assert!(gs["failed"].is_null(), "{gs}");
-    for s in gs["services"].as_array().unwrap() {
-        assert_eq!(s["restarts"], 0, "{s}");
-    }
+    crate::util::assert_restarts(&g, &[]);
     // the vehicle flew the hover, on the ground's estimates, through the cut
     let plant = service_summary(&g, "plant");
     let p = plant["final_position"].as_array().unwrap();
@@ -726,8 +720,11 @@ fn with_the_flight_controller_on_board_a_cut_link_fails_safe_and_the_flight_resu
     assert_eq!(rows.len(), 5, "{status}");
     for l in &rows {
         assert!(l.contains(" up "), "{status}");
-        assert_eq!(l.split_whitespace().nth(5), Some("0"), "{status}");
     }
+    // (a restart shown here is explained by the vehicle's own run, once it has ended)
+    let restarted_rows = rows
+        .iter()
+        .any(|l| l.split_whitespace().nth(5) != Some("0"));
     script.signal(libc::SIGTERM);
     let code = script.wait_timeout(Duration::from_secs(30));
     let text = std::fs::read_to_string(&out_path).unwrap_or_default();
@@ -740,10 +737,10 @@ fn with_the_flight_controller_on_board_a_cut_link_fails_safe_and_the_flight_resu
     }
     let tx = service_summary(&v, "transmitter");
     assert!(tx["failsafe_entries"].as_u64().unwrap() >= 1, "{tx}");
-    let vs = run_summary(&v);
-    for s in vs["services"].as_array().unwrap() {
-        assert_eq!(s["restarts"], 0, "{s}");
-    }
+    // nothing restarted on either host (a bridge that died in the cut is a fault: its log)
+    crate::util::assert_restarts(&v, &[]);
+    crate::util::assert_restarts(&g, &[]);
+    assert!(!restarted_rows, "the ground saw a vehicle service restart: {status}");
     // the commands crossed, counted: what the ground sent is what the vehicle accounted for
     let (gb, vb) = (
         service_summary(&g, "bridge-ground"),

@@ -384,6 +384,45 @@ pub fn run_summary(dir: &std::path::Path) -> serde_json::Value {
     serde_json::from_str(&text).unwrap_or_else(|e| panic!("{}: {e}: {text}", path.display()))
 }
 
+/// Fails when a service of the finished run `dir` restarted more often than `expected`
+/// says (0 for any service it does not name), with what the supervisor saw (events.log's
+/// exits, restarts and deadlines) and the tail of that service's log: a restart is a fault
+/// to explain, never a count alone.
+pub fn assert_restarts(dir: &std::path::Path, expected: &[(&str, u64)]) {
+    let summary = run_summary(dir);
+    let services = summary["services"].as_array().cloned().unwrap_or_default();
+    assert!(!services.is_empty(), "{}: no services in {summary}", dir.display());
+    for s in &services {
+        let name = s["name"].as_str().unwrap_or("?");
+        let want = expected
+            .iter()
+            .find(|(n, _)| *n == name)
+            .map_or(0, |(_, w)| *w);
+        if s["restarts"].as_u64() == Some(want) {
+            continue;
+        }
+        let events = std::fs::read_to_string(dir.join("events.log")).unwrap_or_default();
+        let seen: Vec<&str> = events
+            .lines()
+            .filter(|l| {
+                l.contains(name)
+                    && !l.contains("\"event\":\"ready\"")
+                    && !l.contains("\"event\":\"start\"")
+            })
+            .collect();
+        let log = std::fs::read_to_string(dir.join("logs").join(format!("{name}.log")))
+            .unwrap_or_default();
+        let lines: Vec<&str> = log.lines().collect();
+        panic!(
+            "{}: {name} restarted {} times, {want} expected: {s}\n--- events.log ({name})\n{}\n--- logs/{name}.log (tail)\n{}",
+            dir.display(),
+            s["restarts"],
+            seen.join("\n"),
+            lines[lines.len().saturating_sub(40)..].join("\n")
+        );
+    }
+}
+
 /// Waits for `<runs>/latest` to name a run directory; returns it.
 pub fn wait_for_run(runs: &std::path::Path, timeout: Duration) -> PathBuf {
     let mut dir = None;
