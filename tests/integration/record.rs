@@ -432,9 +432,12 @@ fn the_ring_keeps_the_seconds_around_a_restart_and_a_save_by_hand() {
         crate::util::events_of(&dir)
             .into_iter()
             .filter_map(|e| match e {
-                dualcam_supervisor::events::Event::RingSaved { file, trigger, .. } => {
-                    Some((file, trigger))
-                }
+                dualcam_supervisor::events::Event::RingSaved {
+                    file,
+                    trigger,
+                    joined,
+                    ..
+                } => Some((file, trigger, joined)),
                 _ => None,
             })
             .nth(n)
@@ -449,12 +452,34 @@ fn the_ring_keeps_the_seconds_around_a_restart_and_a_save_by_hand() {
         "record", "save", "--reason", "by-hand", "--wait", "20", "--run", d,
     ]);
     assert!(ok && out.contains("ring-002-by-hand.mcap"), "{out}{err}");
+    // the plant frozen for 0.75 s (under its 1 s heartbeat deadline: no hang, no restart):
+    // the stages it drives starve, a burst of deadline misses, a trigger (the transmitter's
+    // failsafe, with no command for as long, may come first: the burst then joins its save)
+    let plant = crate::util::pid_of(&dir, "plant").expect("the plant's pid");
+    // SAFETY: signals to a process of the set this test started.
+    assert_eq!(unsafe { libc::kill(plant as i32, libc::SIGSTOP) }, 0);
+    std::thread::sleep(std::time::Duration::from_millis(750));
+    // SAFETY: as above.
+    assert_eq!(unsafe { libc::kill(plant as i32, libc::SIGCONT) }, 0);
+    crate::util::wait_until(
+        std::time::Duration::from_secs(20),
+        "the deadline-miss burst's file",
+        || saved(2).is_some(),
+    );
     let (status, _) = up.stop(std::time::Duration::from_secs(30)).unwrap();
     assert!(status.success());
     assert_eq!(saved(0).unwrap().1, "restart-estimator");
     assert_eq!(saved(1).unwrap().1, "by-hand");
+    let third = saved(2).unwrap();
     assert!(
-        saved(2).is_none(),
+        std::iter::once(&third.1)
+            .chain(&third.2)
+            .any(|t| t.starts_with("deadline-misses-")),
+        "{third:?}"
+    );
+    assert!(third.0.contains("ring-003-"), "{third:?}");
+    assert!(
+        saved(3).is_none(),
         "the planned stop's landing is no trigger"
     );
     let ring: serde_json::Value =

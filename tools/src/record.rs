@@ -91,6 +91,7 @@ fn saves(dir: &std::path::Path) -> Vec<(String, String, u64)> {
                 file,
                 trigger,
                 messages,
+                ..
             } => Some((file, trigger, messages)),
             _ => None,
         })

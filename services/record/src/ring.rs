@@ -5,10 +5,12 @@
 //!
 //! Triggers ([`trigger_of_event`], [`Saver`]): a supervisor's event that is worth keeping
 //! (a restart, a hang, a stall, a standby promoted, a swap aborted or rolled back, the
-//! vehicle down, the firmware rebooted, a restart budget given up), the transmitter entering
-//! its failsafe (from its status), and a save asked for by hand (`dualcam record save`). A
-//! trigger while a save is pending joins it: the file then ends S seconds after the last
-//! one, at most [`MAX_AFTER_TRIGGERS`] triggers later, and is named by the first.
+//! vehicle down but for the mission's own landing, the firmware rebooted, a restart budget
+//! given up), a burst of deadline misses of a stage ([`MissBursts`]: a third of its
+//! wake-ups in a second missed deadlines), the transmitter entering its failsafe (from its
+//! status), and a save asked for by hand (`dualcam record save`). A trigger while a save is
+//! pending joins it (listed in the save as `joined`): the file then ends S seconds after the
+//! last one, at most [`MAX_AFTER_TRIGGERS`] triggers later, and is named by the first.
 
 use std::collections::VecDeque;
 
@@ -102,6 +104,14 @@ pub fn trigger_of_event(line: &str) -> Option<String> {
     };
     match kind {
         "restart" | "hung" | "stalled" | "promoted" | "give_up" => Some(named(kind)),
+        // the mission's own landing is the flight's planned end, no moment to keep
+        "vehicle_down"
+            if v["cause"]
+                .as_str()
+                .is_some_and(|c| c.starts_with("landed (the mission's landing)")) =>
+        {
+            None
+        }
         "vehicle_down" | "firmware_rebooted" => Some(kind.replace('_', "-")),
         "swap" => match v["phase"].as_str()? {
             "aborted" => Some(named("swap-aborted")),
@@ -124,8 +134,15 @@ pub struct Save {
     pub at_ns: u64,
     pub from_ns: u64,
     pub until_ns: u64,
-    /// The triggers it took in (the first included).
-    pub triggers: usize,
+    /// The later triggers it took in, in order (the first is `trigger`).
+    pub joined: Vec<String>,
+}
+
+impl Save {
+    /// The triggers it took in, the first included.
+    pub fn triggers(&self) -> usize {
+        1 + self.joined.len()
+    }
 }
 
 /// When to write: idle, or a save pending until its after-time is over.
@@ -165,9 +182,9 @@ impl Saver {
             return;
         }
         match &mut self.pending {
-            Some(p) if p.triggers < MAX_AFTER_TRIGGERS => {
+            Some(p) if p.triggers() < MAX_AFTER_TRIGGERS => {
                 p.until_ns = p.until_ns.max(t_ns + self.after_ns);
-                p.triggers += 1;
+                p.joined.push(name.to_string());
             }
             Some(_) => {}
             None => {
@@ -176,7 +193,7 @@ impl Saver {
                     at_ns: t_ns,
                     from_ns: t_ns.saturating_sub(self.span_ns),
                     until_ns: t_ns + self.after_ns,
-                    triggers: 1,
+                    joined: Vec::new(),
                 })
             }
         }
@@ -197,6 +214,77 @@ impl Saver {
         {
             self.written += 1;
             return self.pending.take();
+        }
+        None
+    }
+}
+
+/// The window over which a stage's deadline misses are judged.
+pub const MISS_WINDOW_NS: u64 = 1_000_000_000;
+/// Misses in the window below which nothing fires (a late frame or two is no burst).
+pub const MISS_MIN: u64 = 5;
+/// The share of the window's cycles that must be misses: a stage that starves (its wake-ups
+/// are deadlines passed with no input), not one that is busy and a little late. A stage of
+/// 30 Hz input and a 100 ms deadline reaches it with no input for about 0.56 s of the
+/// second; a loaded one with a late frame in every five stays below. A rate alone is not it:
+/// a fast stage misses more per second than a slow one for the same trouble.
+pub const MISS_SHARE: f64 = 0.3;
+/// After a burst, the same instance fires again only this much later (a stage starving for
+/// a minute is one moment to keep, not sixty).
+pub const MISS_QUIET_NS: u64 = 10_000_000_000;
+
+/// One instance's heartbeats in the window: (stamp, cycles, misses).
+#[derive(Debug, Default, Clone)]
+struct MissTrack {
+    pid: u32,
+    beats: VecDeque<(u64, u64, u64)>,
+    quiet_until_ns: u64,
+}
+
+/// Deadline-miss bursts, from the heartbeats' counters ([`MISS_MIN`], [`MISS_SHARE`] over
+/// [`MISS_WINDOW_NS`]), judged on the heartbeats' own stamps.
+#[derive(Debug, Default, Clone)]
+pub struct MissBursts {
+    tracks: std::collections::BTreeMap<String, MissTrack>,
+}
+
+impl MissBursts {
+    /// A heartbeat of `instance` (process `pid`) stamped `stamp_ns` with its counters since
+    /// the process started; the trigger's name when it shows a burst.
+    pub fn beat(
+        &mut self,
+        instance: &str,
+        pid: u32,
+        stamp_ns: u64,
+        cycles: u64,
+        misses: u64,
+    ) -> Option<String> {
+        let t = self.tracks.entry(instance.to_string()).or_default();
+        let restarted = t.pid != pid
+            || t
+                .beats
+                .back()
+                .is_some_and(|&(s, c, m)| stamp_ns < s || cycles < c || misses < m);
+        if restarted {
+            // a new process counts from zero: its history is not this one's
+            t.pid = pid;
+            t.beats.clear();
+        }
+        t.beats.push_back((stamp_ns, cycles, misses));
+        // keep the newest beat at or before the window's start as the baseline
+        let start = stamp_ns.saturating_sub(MISS_WINDOW_NS);
+        while t.beats.len() > 2 && t.beats[1].0 <= start {
+            t.beats.pop_front();
+        }
+        let &(s0, c0, m0) = t.beats.front()?;
+        if s0 > start || stamp_ns < t.quiet_until_ns {
+            // less than a window seen yet, or quiet after a burst
+            return None;
+        }
+        let (dc, dm) = (cycles - c0, misses - m0);
+        if dm >= MISS_MIN && dm as f64 >= MISS_SHARE * dc as f64 {
+            t.quiet_until_ns = stamp_ns + MISS_QUIET_NS;
+            return Some(format!("deadline-misses-{instance}"));
         }
         None
     }
@@ -287,6 +375,7 @@ mod tests {
             Some("vehicle-down")
         );
         for quiet in [
+            r#"{"t":1,"event":"vehicle_down","cause":"landed (the mission's landing): still"}"#,
             r#"{"t":1,"event":"ready","service":"x","after_ms":1}"#,
             r#"{"t":1,"event":"swap","service":"c","phase":"done","message":""}"#,
             "not json",
@@ -313,7 +402,7 @@ mod tests {
                 at_ns: 100 * S,
                 from_ns: 70 * S,
                 until_ns: 108 * S,
-                triggers: 2
+                joined: vec!["hung-controller".into()],
             }
         );
         assert_eq!(s.due(200 * S, false), None);
@@ -327,16 +416,80 @@ mod tests {
             s.trigger("b", k * S);
         }
         let save = s.due(u64::MAX, false).unwrap();
-        assert_eq!(save.triggers, MAX_AFTER_TRIGGERS);
+        assert_eq!(save.triggers(), MAX_AFTER_TRIGGERS);
         assert_eq!(save.until_ns, (MAX_AFTER_TRIGGERS as u64 - 1) * S + 5 * S);
         // a set stopping on purpose: its landing is no trigger, what is pending is written
         s.trigger("hung-x", 500 * S);
         s.close();
         s.trigger("vehicle-down", 501 * S);
         let save = s.due(600 * S, false).unwrap();
-        assert_eq!((save.trigger.as_str(), save.triggers), ("hung-x", 1));
+        assert_eq!((save.trigger.as_str(), save.triggers()), ("hung-x", 1));
         s.trigger("failsafe", 700 * S);
         assert_eq!(s.due(800 * S, true), None);
+    }
+
+    /// Heartbeats every 100 ms from `from_s` for `secs`, `cycles_per` and `misses_per`
+    /// more each; the triggers fired, with their beat's time in ms.
+    fn beats(
+        m: &mut MissBursts,
+        pid: u32,
+        start: (u64, u64, u64),
+        from_ms: u64,
+        n: u64,
+        per: (u64, u64),
+    ) -> (Vec<(u64, String)>, (u64, u64, u64)) {
+        let (mut c, mut k) = (start.1, start.2);
+        let mut fired = Vec::new();
+        let mut t = from_ms;
+        for _ in 0..n {
+            t += 100;
+            c += per.0;
+            k += per.1;
+            if let Some(name) = m.beat("estimator", pid, t * 1_000_000, c, k) {
+                fired.push((t, name));
+            }
+        }
+        (fired, (t, c, k))
+    }
+
+    #[test]
+    fn a_starving_stage_fires_once_and_a_busy_one_never() {
+        let mut m = MissBursts::default();
+        // 30 Hz of input, no miss, for 5 s: nothing
+        let (f, end) = beats(&mut m, 7, (0, 0, 0), 0, 50, (3, 0));
+        assert!(f.is_empty(), "{f:?}");
+        // loaded: 60 cycles a second and 10 of them late, for 5 s: a share of 17 %, nothing
+        let (f, end) = beats(&mut m, 7, end, end.0, 50, (6, 1));
+        assert!(f.is_empty(), "{f:?}");
+        // the input stops: every wake-up a deadline (10 a second), for 20 s
+        let (f, _) = beats(&mut m, 7, end, end.0, 200, (1, 1));
+        // fires within the window of its start, then once more after the quiet time
+        assert_eq!(f.len(), 2, "{f:?}");
+        assert_eq!(f[0].1, "deadline-misses-estimator");
+        assert!(f[0].0 - end.0 <= 1000, "{f:?}");
+        assert!(f[1].0 - f[0].0 >= 10_000, "{f:?}");
+    }
+
+    #[test]
+    fn a_fast_stage_missing_a_few_is_no_burst_and_a_restart_starts_over() {
+        let mut m = MissBursts::default();
+        // 500 Hz with 20 misses a second: a rate rule of 10/s would fire, the share (4 %) not
+        let (f, end) = beats(&mut m, 1, (0, 0, 0), 0, 100, (50, 2));
+        assert!(f.is_empty(), "{f:?}");
+        // a new process (its counters from zero) is no negative difference and no burst
+        let (f, end) = beats(&mut m, 2, (end.0, 0, 0), end.0, 30, (50, 0));
+        assert!(f.is_empty(), "{f:?}");
+        // a burst of 6 misses in a second of 12 cycles fires; 4 would not
+        let (f, end) = beats(&mut m, 2, end, end.0, 10, (1, 0));
+        assert!(f.is_empty());
+        let mut m2 = m.clone();
+        let (f4, _) = beats(&mut m2, 2, end, end.0, 4, (1, 1));
+        assert!(f4.is_empty(), "{f4:?}");
+        let (f6, _) = beats(&mut m, 2, end, end.0, 6, (1, 1));
+        assert_eq!(f6.len(), 1, "{f6:?}");
+        // the first beats of an instance never fire (no window yet)
+        let mut fresh = MissBursts::default();
+        assert_eq!(fresh.beat("x", 1, 1_000_000, 100, 100), None);
     }
 
     #[test]

@@ -271,6 +271,8 @@ pub struct RingSaved {
     pub trigger: String,
     /// Triggers it took in.
     pub triggers: usize,
+    /// The later triggers it took in, in order (the first is `trigger`).
+    pub joined: Vec<String>,
     pub messages: u64,
     pub bytes: u64,
     /// Seconds it holds before and after its trigger.
@@ -895,9 +897,10 @@ fn ring_loop(
     in_flight: Arc<AtomicUsize>,
     events: Option<PathBuf>,
 ) -> WriterEnd {
-    use crate::ring::{Ring, Saver, trigger_of_event};
+    use crate::ring::{MissBursts, Ring, Saver, trigger_of_event};
     let mut ring: Ring<RingItem> = Ring::new(setup.span_ns, setup.max_bytes);
     let mut saver = Saver::new(setup.span_ns, setup.after_ns);
+    let mut bursts = MissBursts::default();
     let mut follow = events.map(EventFollower::new);
     let mut report = RingReport {
         span_s: setup.span_ns as f64 * 1e-9,
@@ -921,6 +924,17 @@ fn ring_loop(
                     saver.trigger("failsafe", item.log_time);
                 }
                 failsafe = now;
+            }
+            if let Msg::Heartbeat(h) = &item.msg
+                && let Some(t) = bursts.beat(
+                    &dualcam_ipc::name_str(&h.instance),
+                    h.pid,
+                    h.stamp_ns,
+                    h.cycles,
+                    h.deadline_misses,
+                )
+            {
+                saver.trigger(&t, item.log_time);
             }
             let bytes = item_bytes(&item);
             ring.push(
@@ -1010,12 +1024,16 @@ fn write_save(
     let mut meta = BTreeMap::new();
     meta.insert("trigger".to_string(), save.trigger.clone());
     meta.insert("trigger_unix_ns".to_string(), save.at_ns.to_string());
-    meta.insert("triggers".to_string(), save.triggers.to_string());
+    meta.insert("triggers".to_string(), save.triggers().to_string());
+    if !save.joined.is_empty() {
+        meta.insert("joined".to_string(), save.joined.join(","));
+    }
     let bytes = file.finish(meta)?;
     Ok(RingSaved {
         file: path,
         trigger: save.trigger.clone(),
-        triggers: save.triggers,
+        triggers: save.triggers(),
+        joined: save.joined.clone(),
         messages,
         bytes,
         before_s: save.at_ns.saturating_sub(first) as f64 * 1e-9,
@@ -1036,6 +1054,7 @@ fn list_save(setup: &RingSetup, saved: &RingSaved) {
         "event": "ring_saved",
         "file": saved.file.display().to_string(),
         "trigger": saved.trigger,
+        "joined": saved.joined,
         "messages": saved.messages,
     }));
     let appended = std::fs::File::options()

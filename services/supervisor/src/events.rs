@@ -94,6 +94,9 @@ pub enum Event {
     RingSaved {
         file: String,
         trigger: String,
+        /// Later triggers the save took in (absent in runs before they were listed).
+        #[serde(default)]
+        joined: Vec<String>,
         messages: u64,
     },
     /// The set stops, and why (`duration`, `signal`, `dualcam stop`, `failure`).
@@ -275,8 +278,16 @@ impl Event {
             Event::RingSaved {
                 file,
                 trigger,
+                joined,
                 messages,
-            } => format!("ring saved {file} ({trigger}, {messages} messages)"),
+            } => {
+                let also = if joined.is_empty() {
+                    String::new()
+                } else {
+                    format!(", then {}", joined.join(", "))
+                };
+                format!("ring saved {file} ({trigger}{also}, {messages} messages)")
+            }
             Event::Stop { reason, detail } => match detail {
                 Some(d) => format!("stopping ({reason}): {d}"),
                 None => format!("stopping ({reason})"),
