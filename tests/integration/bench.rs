@@ -97,3 +97,61 @@ fn bench_pipeline_runs_both_modes_and_reports_the_bound_and_the_headroom() {
         assert!(md.contains(want), "{want:?} missing from\n{md}");
     }
 }
+
+/// `dualcam bench ring`: three sets in one run (without a ring, with one, without again),
+/// each measured from its own latency log; the ring's set reports the recorder's memory and
+/// what the ring held. The figures' sizes are the bench's to print, not this test's: it checks
+/// that each set was measured and the report is whole.
+#[test]
+fn bench_ring_measures_the_loop_with_and_without_a_ring_in_one_run() {
+    let _heavy = crate::util::heavy();
+    let runs = tempfile::tempdir().unwrap();
+    let (ok, out, err) = crate::util::dualcam_in(&[
+        "bench",
+        "ring",
+        "--ring",
+        "2",
+        "--seconds",
+        "3",
+        "--json",
+        "--runs",
+        runs.path().to_str().unwrap(),
+    ]);
+    assert!(ok, "{out}\n{err}");
+    let line = out
+        .lines()
+        .rev()
+        .find(|l| l.starts_with('{'))
+        .expect("a report");
+    let r: serde_json::Value = serde_json::from_str(line).unwrap();
+    let phases = r["phases"].as_array().unwrap();
+    let names: Vec<&str> = phases.iter().map(|p| p["name"].as_str().unwrap()).collect();
+    assert_eq!(
+        names,
+        ["without ring", "with ring", "without ring again"],
+        "{r}"
+    );
+    for p in phases {
+        // 3 s at 30 Hz, whole one-second intervals only
+        assert!(p["e2e"]["count"].as_u64().unwrap() >= 30, "{p}");
+        assert!(p["e2e"]["p50"].as_f64().unwrap() > 0.0, "{p}");
+    }
+    // three different runs, and only the second had a recorder
+    let dirs: std::collections::BTreeSet<&str> = phases
+        .iter()
+        .map(|p| p["run_dir"].as_str().unwrap())
+        .collect();
+    assert_eq!(dirs.len(), 3, "{r}");
+    assert!(phases[0]["recorder_rss_mb"].is_null() && phases[2]["recorder_rss_mb"].is_null());
+    assert!(phases[1]["recorder_rss_mb"].as_f64().unwrap() > 1.0, "{r}");
+    assert!(
+        std::path::Path::new(phases[1]["run_dir"].as_str().unwrap())
+            .join("ring.json")
+            .is_file()
+    );
+    assert!(r["ring_held_max_mb"].as_f64().unwrap() > 0.0, "{r}");
+    assert!(r["ring_missed"].as_u64().is_some(), "{r}");
+    for k in ["p50_ratio", "p99_ratio"] {
+        assert!(r[k].as_f64().unwrap().is_finite(), "{r}");
+    }
+}

@@ -740,7 +740,10 @@ fn with_the_flight_controller_on_board_a_cut_link_fails_safe_and_the_flight_resu
     // nothing restarted on either host (a bridge that died in the cut is a fault: its log)
     crate::util::assert_restarts(&v, &[]);
     crate::util::assert_restarts(&g, &[]);
-    assert!(!restarted_rows, "the ground saw a vehicle service restart: {status}");
+    assert!(
+        !restarted_rows,
+        "the ground saw a vehicle service restart: {status}"
+    );
     // the commands crossed, counted: what the ground sent is what the vehicle accounted for
     let (gb, vb) = (
         service_summary(&g, "bridge-ground"),

@@ -391,7 +391,11 @@ pub fn run_summary(dir: &std::path::Path) -> serde_json::Value {
 pub fn assert_restarts(dir: &std::path::Path, expected: &[(&str, u64)]) {
     let summary = run_summary(dir);
     let services = summary["services"].as_array().cloned().unwrap_or_default();
-    assert!(!services.is_empty(), "{}: no services in {summary}", dir.display());
+    assert!(
+        !services.is_empty(),
+        "{}: no services in {summary}",
+        dir.display()
+    );
     for s in &services {
         let name = s["name"].as_str().unwrap_or("?");
         let want = expected

@@ -13,6 +13,7 @@ mod bench_peers;
 mod bench_pipeline;
 mod bench_python;
 mod bench_recovery;
+mod bench_ring;
 mod bench_set;
 mod bench_sim;
 mod bench_supervisor;
@@ -175,6 +176,9 @@ enum BenchCmd {
     /// A controller written in Python against the Rust PD in one run: end to end and the
     /// controller's stage p50/p99, CPU, and the missed cycles of swaps Rust ↔ Python.
     Python(bench_python::BenchPythonArgs),
+    /// The flight recorder's ring: the hover's end-to-end p50/p99 with a ring against
+    /// without (sets before and after, same run), the recorder's memory and what it held.
+    Ring(bench_ring::BenchRingArgs),
     /// One stage of `bench peers` (started by it).
     #[command(hide = true)]
     PeerStage {
@@ -194,6 +198,7 @@ fn main() -> ExitCode {
         Cmd::Bench(BenchCmd::Ipc(a)) => bench_ipc::run(a),
         Cmd::Bench(BenchCmd::Bridge(a)) => bench_bridge::run(a),
         Cmd::Bench(BenchCmd::Python(a)) => bench_python::run(a),
+        Cmd::Bench(BenchCmd::Ring(a)) => bench_ring::run(a),
         Cmd::Bench(BenchCmd::Sim(a)) => bench_sim::run(a),
         Cmd::Bench(BenchCmd::Tracker(a)) => bench_tracker::run(a),
         Cmd::Bench(BenchCmd::Pose(a)) => pose_compare::bench(a),

@@ -261,8 +261,7 @@ impl MissBursts {
     ) -> Option<String> {
         let t = self.tracks.entry(instance.to_string()).or_default();
         let restarted = t.pid != pid
-            || t
-                .beats
+            || t.beats
                 .back()
                 .is_some_and(|&(s, c, m)| stamp_ns < s || cycles < c || misses < m);
         if restarted {
