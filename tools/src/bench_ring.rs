@@ -28,6 +28,9 @@ pub struct BenchRingArgs {
     /// The ring's span, seconds.
     #[arg(long, default_value_t = 30.0, value_parser = dualcam_runtime::args::finite_in(1.0, 600.0))]
     pub ring: f64,
+    /// Which frames' images the ring keeps: all, every:N, none.
+    #[arg(long, default_value = "every:3")]
+    pub frames: dualcam_record::policy::FramePolicy,
     /// Seconds measured per set.
     #[arg(long, default_value_t = 15.0, value_parser = dualcam_runtime::args::finite_in(3.0, 600.0))]
     pub seconds: f64,
@@ -102,7 +105,7 @@ pub fn run(a: BenchRingArgs) -> anyhow::Result<()> {
         let mut m = manifest::load(&hover.path, &bin).map_err(anyhow::Error::msg)?;
         if let Some(s) = ring {
             let rec = manifest::Record {
-                frames: dualcam_record::policy::FramePolicy::Every(3),
+                frames: a.frames,
                 compress: dualcam_record::policy::Compress::Lz4,
             };
             crate::up::with_recorder(
@@ -157,8 +160,8 @@ pub fn run(a: BenchRingArgs) -> anyhow::Result<()> {
         return Ok(());
     }
     println!(
-        "end to end, µs, {:.0} s measured per set, a {:.0} s ring in the second:",
-        a.seconds, a.ring
+        "end to end, µs, {:.0} s measured per set, a {:.0} s ring (images {}) in the second:",
+        a.seconds, a.ring, a.frames
     );
     for p in &r.phases {
         let rss = p
