@@ -96,7 +96,6 @@ fn hover_through_a_frozen_ground_camera(fused: bool, freeze: Duration) -> Freeze
     assert_eq!(unsafe { libc::kill(cam as i32, libc::SIGCONT) }, 0);
     collect(4.0, &mut after);
     // the test's own ports go before the set does (it removes its world at the end)
-    drop(collect);
     drop((truth, sent, node));
     up.stop(Duration::from_secs(15)).expect("the set stops");
     let mean = before.iter().fold(Vector3::zeros(), |a, p| a + p) / before.len() as f64;

@@ -392,6 +392,12 @@ fn a_hung_service_is_replaced_and_a_crash_loop_stops_the_set() {
     let dir = PathBuf::from(std::fs::read_to_string(runs.path().join("latest")).unwrap());
     let ipc = crate::util::ipc_of_run(&dir);
     assert!(dualcam_runtime::cleanup::shm_files(&ipc.iox_prefix).is_empty());
+    // a set that gave up on its restart budget leaves no iceoryx2 root either
+    assert!(
+        !ipc.iox_root.exists(),
+        "{} left behind",
+        ipc.iox_root.display()
+    );
 }
 
 #[test]

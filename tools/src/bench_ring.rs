@@ -17,6 +17,7 @@ use dualcam_runtime::latency::{Percentiles, read_log_between};
 use dualcam_supervisor::manifest;
 use serde::Serialize;
 
+use crate::bench_set::{rss_kb, unix_now};
 use crate::control::RunArg;
 
 /// Arguments of `dualcam bench ring`.
@@ -68,26 +69,6 @@ pub struct Report {
     pub ring_held_max_mb: Option<f64>,
     /// Messages the ring's queue missed, all topics (its `ring.json`).
     pub ring_missed: Option<u64>,
-}
-
-fn unix_now() -> f64 {
-    std::time::SystemTime::now()
-        .duration_since(std::time::UNIX_EPOCH)
-        .map_or(0.0, |d| d.as_secs_f64())
-}
-
-/// Resident memory of process `pid`, MB.
-fn rss_mb(pid: u32) -> Option<f64> {
-    let status = std::fs::read_to_string(format!("/proc/{pid}/status")).ok()?;
-    let kb: f64 = status
-        .lines()
-        .find_map(|l| l.strip_prefix("VmRSS:"))?
-        .trim()
-        .trim_end_matches("kB")
-        .trim()
-        .parse()
-        .ok()?;
-    Some(kb / 1e3)
 }
 
 /// Runs `dualcam bench ring`.
@@ -212,7 +193,11 @@ fn measure(
     let rss = if ring {
         let pid = crate::bench_set::newest_pid(dir, "recorder")
             .context("the ring's set has no recorder in its events")?;
-        Some(rss_mb(pid).with_context(|| format!("reading the recorder's (pid {pid}) memory"))?)
+        Some(
+            rss_kb(pid).with_context(|| format!("reading the recorder's (pid {pid}) memory"))?
+                as f64
+                / 1e3,
+        )
     } else {
         None
     };

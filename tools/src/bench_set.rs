@@ -59,6 +59,26 @@ pub fn with_mission(text: &str, mission: &str) -> String {
     out
 }
 
+/// Now, seconds since the Unix epoch (the latency log's interval stamps).
+pub fn unix_now() -> f64 {
+    std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map_or(0.0, |d| d.as_secs_f64())
+}
+
+/// Resident memory of process `pid`, kB (its `/proc/PID/status`), `None` when it is gone.
+pub fn rss_kb(pid: u32) -> Option<u64> {
+    let status = std::fs::read_to_string(format!("/proc/{pid}/status")).ok()?;
+    status
+        .lines()
+        .find_map(|l| l.strip_prefix("VmRSS:"))?
+        .trim()
+        .trim_end_matches("kB")
+        .trim()
+        .parse()
+        .ok()
+}
+
 /// The events of the run in `dir`, each with its CLOCK_MONOTONIC time (s).
 pub fn events_of(dir: &Path) -> Vec<(f64, Event)> {
     events::read_run(dir)

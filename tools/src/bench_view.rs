@@ -16,6 +16,7 @@ use dualcam_runtime::latency::{Percentiles, read_log_between};
 use dualcam_supervisor::manifest;
 use serde::Serialize;
 
+use crate::bench_set::unix_now;
 use crate::control::RunArg;
 use crate::view::{Client, ProbeReport};
 
@@ -58,12 +59,6 @@ pub struct Report {
     pub probe: ProbeReport,
     /// The run directory.
     pub run_dir: PathBuf,
-}
-
-fn unix_now() -> f64 {
-    std::time::SystemTime::now()
-        .duration_since(std::time::UNIX_EPOCH)
-        .map_or(0.0, |d| d.as_secs_f64())
 }
 
 /// Runs `dualcam bench view`.

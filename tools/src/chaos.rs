@@ -111,12 +111,7 @@ fn sample(supervisor: u32, prefix: &str, t_min: f64) -> Sample {
     pids.push(supervisor);
     let rss_kb: u64 = pids
         .iter()
-        .filter_map(|p| std::fs::read_to_string(format!("/proc/{p}/status")).ok())
-        .filter_map(|t| {
-            t.lines()
-                .find_map(|l| l.strip_prefix("VmRSS:"))
-                .and_then(|v| v.trim().trim_end_matches("kB").trim().parse::<u64>().ok())
-        })
+        .filter_map(|p| crate::bench_set::rss_kb(*p))
         .sum();
     let fds = pids
         .iter()
