@@ -233,19 +233,25 @@ pub const MISS_SHARE: f64 = 0.3;
 /// a minute is one moment to keep, not sixty).
 pub const MISS_QUIET_NS: u64 = 10_000_000_000;
 
-/// One instance's heartbeats in the window: (stamp, cycles, misses).
+/// One process's heartbeats in the window: (stamp, cycles, misses).
 #[derive(Debug, Default, Clone)]
 struct MissTrack {
-    pid: u32,
     beats: VecDeque<(u64, u64, u64)>,
     quiet_until_ns: u64,
+    /// When it was last heard from, in beats seen by [`MissBursts`].
+    heard: u64,
 }
 
+/// Processes followed at most.
+const MISS_TRACKS: usize = 256;
+
 /// Deadline-miss bursts, from the heartbeats' counters ([`MISS_MIN`], [`MISS_SHARE`] over
-/// [`MISS_WINDOW_NS`]), judged on the heartbeats' own stamps.
+/// [`MISS_WINDOW_NS`]), judged on the heartbeats' own stamps, per process (an instance's
+/// standby or its restarted successor beats beside it or after it with counters of its own).
 #[derive(Debug, Default, Clone)]
 pub struct MissBursts {
-    tracks: std::collections::BTreeMap<String, MissTrack>,
+    tracks: std::collections::BTreeMap<(String, u32), MissTrack>,
+    beats_seen: u64,
 }
 
 impl MissBursts {
@@ -259,16 +265,32 @@ impl MissBursts {
         cycles: u64,
         misses: u64,
     ) -> Option<String> {
-        let t = self.tracks.entry(instance.to_string()).or_default();
-        let restarted = t.pid != pid
-            || t.beats
-                .back()
-                .is_some_and(|&(s, c, m)| stamp_ns < s || cycles < c || misses < m);
-        if restarted {
-            // a new process counts from zero: its history is not this one's
-            t.pid = pid;
+        // bounded: past MISS_TRACKS processes, the one heard from longest ago goes (a
+        // restarted or promoted-away process beats no more; stamps of two hosts are not
+        // compared, only which process is the oldest of the map)
+        if self.tracks.len() >= MISS_TRACKS
+            && !self.tracks.contains_key(&(instance.to_string(), pid))
+        {
+            let oldest = self
+                .tracks
+                .iter()
+                .min_by_key(|(_, t)| t.heard)
+                .map(|(k, _)| k.clone());
+            if let Some(k) = oldest {
+                self.tracks.remove(&k);
+            }
+        }
+        self.beats_seen += 1;
+        let heard = self.beats_seen;
+        let t = self.tracks.entry((instance.to_string(), pid)).or_default();
+        if t.beats
+            .back()
+            .is_some_and(|&(s, c, m)| stamp_ns < s || cycles < c || misses < m)
+        {
+            // counters that went back are another process's (a reused pid): start over
             t.beats.clear();
         }
+        t.heard = heard;
         t.beats.push_back((stamp_ns, cycles, misses));
         // keep the newest beat at or before the window's start as the baseline
         let start = stamp_ns.saturating_sub(MISS_WINDOW_NS);
@@ -467,6 +489,29 @@ mod tests {
         assert_eq!(f[0].1, "deadline-misses-estimator");
         assert!(f[0].0 - end.0 <= 1000, "{f:?}");
         assert!(f[1].0 - f[0].0 >= 10_000, "{f:?}");
+    }
+
+    #[test]
+    fn two_processes_of_one_instance_are_judged_apart_and_the_map_is_bounded() {
+        let mut m = MissBursts::default();
+        let ms = 1_000_000;
+        let mut fired = Vec::new();
+        // an active (pid 1) fed at 30 Hz and its standby (pid 2) starving, beating in turn
+        for k in 1..=30u64 {
+            let t = k * 100 * ms;
+            if let Some(f) = m.beat("estimator", 1, t, 3 * k, 0) {
+                fired.push((1, f));
+            }
+            if let Some(f) = m.beat("estimator", 2, t + ms, k, k) {
+                fired.push((2, f));
+            }
+        }
+        assert_eq!(fired, vec![(2, "deadline-misses-estimator".to_string())]);
+        // a thousand short-lived processes: the map keeps at most MISS_TRACKS of them
+        for pid in 10..1010 {
+            m.beat("camera", pid, 4_000 * ms, 1, 0);
+        }
+        assert!(m.tracks.len() <= MISS_TRACKS, "{}", m.tracks.len());
     }
 
     #[test]
