@@ -141,6 +141,15 @@ fn a_recorded_run_reads_back_replays_bit_exact_and_damage_is_reported() {
         ("dualcam.PoseEstimate".into(), "jsonschema".into())
     );
     assert!(counts.get("/supervisor/events").copied().unwrap_or(0) > 5);
+    // the shipped Foxglove layout opens on the recording as on the live view: every topic
+    // it names is a channel of the file, with messages
+    for t in crate::util::layout_topics() {
+        assert!(
+            counts.get(t.as_str()).copied().unwrap_or(0) > 0,
+            "the layout names {t}, which the recording does not hold (channels: {:?})",
+            counts.keys().collect::<Vec<_>>()
+        );
+    }
     // attachments: the manifest and the files its arguments name
     let rec = dualcam_record::read::Recording::open(&file).unwrap();
     let extras = rec.extras();

@@ -718,3 +718,39 @@ pub fn service_report<'a>(summary: &'a serde_json::Value, service: &str) -> &'a 
         .and_then(|a| a.iter().find(|s| s["name"] == service))
         .unwrap_or_else(|| panic!("no service {service} in the summary {summary}"))
 }
+
+/// The topics a Foxglove layout names: image and annotation topics, transform topics (as
+/// keys), and the topic part of each plot path.
+fn collect_topics(v: &serde_json::Value, out: &mut Vec<String>) {
+    match v {
+        serde_json::Value::String(s) if s.starts_with('/') => {
+            let topic = s.split('.').next().unwrap().to_string();
+            if !out.contains(&topic) {
+                out.push(topic);
+            }
+        }
+        serde_json::Value::Object(m) => {
+            for (k, x) in m {
+                if k.starts_with('/') && !out.contains(k) {
+                    out.push(k.clone());
+                }
+                collect_topics(x, out);
+            }
+        }
+        serde_json::Value::Array(a) => a.iter().for_each(|x| collect_topics(x, out)),
+        _ => {}
+    }
+}
+
+/// The topics the shipped Foxglove layout (`deploy/foxglove/dualcam-layout.json`) names:
+/// what a live view and a recording must both serve for it to open on either.
+pub fn layout_topics() -> Vec<String> {
+    let layout: serde_json::Value = serde_json::from_str(
+        &std::fs::read_to_string(repo().join("deploy/foxglove/dualcam-layout.json")).unwrap(),
+    )
+    .expect("the layout is JSON");
+    let mut named = Vec::new();
+    collect_topics(&layout, &mut named);
+    assert!(named.len() >= 8, "{named:?}");
+    named
+}

@@ -295,13 +295,7 @@ fn the_live_view_serves_the_recorder_schemas_at_rate_and_leaves_the_loop_alone()
     }
     // every topic the shipped Foxglove layout names is served (a message path's topic is
     // what comes before its first `.`)
-    let layout: serde_json::Value = serde_json::from_str(
-        &std::fs::read_to_string(repo().join("deploy/foxglove/dualcam-layout.json")).unwrap(),
-    )
-    .expect("the layout is JSON");
-    let mut named = Vec::new();
-    collect_topics(&layout, &mut named);
-    assert!(named.len() >= 8, "{named:?}");
+    let named = crate::util::layout_topics();
     for t in &named {
         assert!(
             ch.get(t.as_str()).is_some(),
@@ -319,29 +313,6 @@ fn the_live_view_serves_the_recorder_schemas_at_rate_and_leaves_the_loop_alone()
             p["e2e"]["count"].as_u64().unwrap() >= 60,
             "a phase without samples: {p}"
         );
-    }
-}
-
-/// The topics a Foxglove layout names: image and annotation topics, transform topics (as
-/// keys), and the topic part of each plot path.
-fn collect_topics(v: &serde_json::Value, out: &mut Vec<String>) {
-    match v {
-        serde_json::Value::String(s) if s.starts_with('/') => {
-            let topic = s.split('.').next().unwrap().to_string();
-            if !out.contains(&topic) {
-                out.push(topic);
-            }
-        }
-        serde_json::Value::Object(m) => {
-            for (k, x) in m {
-                if k.starts_with('/') && !out.contains(k) {
-                    out.push(k.clone());
-                }
-                collect_topics(x, out);
-            }
-        }
-        serde_json::Value::Array(a) => a.iter().for_each(|x| collect_topics(x, out)),
-        _ => {}
     }
 }
 

@@ -270,6 +270,23 @@ impl McapFile {
                 let t = fox::truth_transform(&s, self.clock, log_time);
                 self.transform(fox::PLANT_TRANSFORM, &t, 0, log_time, publish)?;
             }
+            Msg::Actuation(a) => {
+                if let Some(l) = fox::LatencySample::of(&a.trace) {
+                    let id = self.channel_id(
+                        fox::LATENCY_CHANNEL,
+                        fox::LATENCY_SCHEMA,
+                        "jsonschema",
+                        &fox::latency_schema,
+                        "json",
+                    )?;
+                    self.buf = serde_json::to_vec(&l).map_err(|e| WriteError::Encode {
+                        path: self.path.clone(),
+                        what: fox::LATENCY_CHANNEL.into(),
+                        detail: e.to_string(),
+                    })?;
+                    self.put(id, l.seq, log_time, publish)?;
+                }
+            }
             _ => {}
         }
         Ok(())

@@ -33,7 +33,7 @@ use dualcam_ipc::{
     Actuation, BlobList, CameraId, ControlCommand, ControllerState, Frame, PlantState,
     PoseEstimate, TransmitterStatus, names,
 };
-use dualcam_record::fox;
+use dualcam_record::fox::{self, LatencySample};
 use dualcam_record::service::quiet;
 use dualcam_record::topics::{self, FrameHeader, Msg};
 use dualcam_record::writer::{Clock, realtime_ns};
@@ -42,7 +42,7 @@ use foxglove::messages as fg;
 use foxglove::{ChannelBuilder, Context, Encode, PartialMetadata, RawChannel, Schema};
 use serde::Serialize;
 
-use crate::policy::{Decimator, LatencySample};
+use crate::policy::Decimator;
 
 /// Arguments of `dualcam-viewer`.
 #[derive(Debug, Clone, clap::Args)]
@@ -387,12 +387,12 @@ impl ViewerService {
             Msg::Actuation(a) => {
                 if let Some(l) = LatencySample::of(&a.trace)
                     && let Some(c) = self.channel(
-                        policy::LATENCY_CHANNEL,
+                        fox::LATENCY_CHANNEL,
                         || {
                             Some(Schema::new(
-                                policy::LATENCY_SCHEMA,
+                                fox::LATENCY_SCHEMA,
                                 "jsonschema",
-                                policy::latency_schema(),
+                                fox::latency_schema(),
                             ))
                         },
                         "json",

@@ -1,54 +1,6 @@
 //! What the viewer decides without I/O: which frames' images are served (a rate limit on
-//! an injected clock), and the latency sample it makes of an actuation's trace.
-
-use dualcam_ipc::{Trace, stage};
-use serde::Serialize;
-
-/// The channel of the per-actuation latency samples.
-pub const LATENCY_CHANNEL: &str = "/latency";
-
-/// The schema name of [`LatencySample`].
-pub const LATENCY_SCHEMA: &str = "dualcam.LatencySample";
-
-/// One actuation's latency, µs: end to end and per stage (absent when a stamp is).
-#[derive(Debug, Clone, Copy, PartialEq, Serialize, schemars::JsonSchema)]
-pub struct LatencySample {
-    /// The frame's sequence number.
-    pub seq: u64,
-    /// Capture to the write to the vehicle link.
-    pub end_to_end_us: f64,
-    /// Capture to the camera's publish.
-    pub camera_us: Option<f64>,
-    /// Publish to the blob list.
-    pub tracker_us: Option<f64>,
-    /// Blobs to the pose.
-    pub estimator_us: Option<f64>,
-    /// Pose to the command.
-    pub controller_us: Option<f64>,
-    /// Command to the link.
-    pub transmitter_us: Option<f64>,
-}
-
-impl LatencySample {
-    /// The sample of `t`, when it has both ends (a failsafe tick has no capture).
-    pub fn of(t: &Trace) -> Option<Self> {
-        let us = |a, b| stage(a, b).map(|ns| ns as f64 / 1e3);
-        Some(Self {
-            seq: t.seq,
-            end_to_end_us: us(t.capture_ns, t.transmitted_ns)?,
-            camera_us: us(t.capture_ns, t.publish_ns),
-            tracker_us: us(t.publish_ns, t.tracked_ns),
-            estimator_us: us(t.tracked_ns, t.estimated_ns),
-            controller_us: us(t.estimated_ns, t.controlled_ns),
-            transmitter_us: us(t.controlled_ns, t.transmitted_ns),
-        })
-    }
-}
-
-/// The JSON Schema of [`LatencySample`].
-pub fn latency_schema() -> Vec<u8> {
-    serde_json::to_vec(&schemars::schema_for!(LatencySample)).unwrap_or_else(|_| b"{}".to_vec())
-}
+//! an injected clock). The latency sample it makes of an actuation's trace is the
+//! recorder's too ([`dualcam_record::fox::LatencySample`]).
 
 /// A rate limit: at most one item per `period` on average (two items may come closer than
 /// a period when the first was late), never a burst after a gap.
@@ -120,28 +72,6 @@ mod tests {
         assert!(!d.due(5_010_000_000));
         assert!(!d.due(5_090_000_000));
         assert!(d.due(5_100_000_000));
-    }
-
-    #[test]
-    fn a_sample_needs_both_ends_and_names_each_stage() {
-        let mut t = Trace::new(7, 1_000_000);
-        assert_eq!(LatencySample::of(&t), None);
-        t.publish_ns = 1_100_000;
-        t.tracked_ns = 1_300_000;
-        t.estimated_ns = 1_350_000;
-        t.controlled_ns = 1_360_000;
-        t.transmitted_ns = 1_400_000;
-        let s = LatencySample::of(&t).unwrap();
-        assert_eq!(s.seq, 7);
-        assert_eq!(s.end_to_end_us, 400.0);
-        assert_eq!(s.camera_us, Some(100.0));
-        assert_eq!(s.tracker_us, Some(200.0));
-        assert_eq!(s.transmitter_us, Some(40.0));
-        // a stamp out of order is no stage
-        t.estimated_ns = 1_200_000;
-        assert_eq!(LatencySample::of(&t).unwrap().estimator_us, None);
-        let schema = String::from_utf8(latency_schema()).unwrap();
-        assert!(schema.contains("end_to_end_us"), "{schema}");
     }
 
     proptest! {
