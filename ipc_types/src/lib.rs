@@ -766,7 +766,7 @@ wire_enum!(ControllerKind {
     serde::Deserialize,
     schemars::JsonSchema,
 )]
-#[type_name("dualcam::PlantState@1")]
+#[type_name("dualcam::PlantState@2")]
 #[repr(C)]
 pub struct PlantState {
     /// Simulated time in ns since the start of the simulation.
@@ -783,6 +783,10 @@ pub struct PlantState {
     pub body_rates: [f64; 3],
     /// Rotor forces being applied, N.
     pub forces: [f64; 4],
+    /// The publisher's count, 1 for its first state: a gap is a state lost (0 when not
+    /// counted: recordings made before `PlantState@2`).
+    #[serde(default)]
+    pub seq: u64,
 }
 
 /// The common camera trigger of the simulation: the plant publishes one per frame period,

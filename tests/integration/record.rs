@@ -92,6 +92,7 @@ fn a_recorded_run_reads_back_replays_bit_exact_and_damage_is_reported() {
     }
     for t in [
         "trigger",
+        "plant",
         "frames/ground",
         "frames/onboard",
         "blobs/ground",

@@ -83,6 +83,8 @@ fn parse_ground(s: &str) -> Result<f64, String> {
 #[derive(Debug, Default, Serialize)]
 pub struct PlantSummary {
     pub sim_time_s: f64,
+    /// Truth states published (the last one's seq).
+    pub truths: u64,
     pub triggers: u64,
     pub actuations: u64,
     pub imu_samples: u64,
@@ -261,8 +263,10 @@ impl PlantService {
             yaw_pitch_roll: ypr,
             body_rates: [st.body_rates.x, st.body_rates.y, st.body_rates.z],
             forces: self.plant.forces(),
+            seq: self.s.truths + 1,
         };
         ports.truth.send_copy(msg)?;
+        self.s.truths += 1;
         if self.ticks.is_multiple_of(self.every) {
             ports.trigger.send_copy(Trigger {
                 seq: self.s.triggers,

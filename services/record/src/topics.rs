@@ -73,7 +73,7 @@ pub const TOPICS: &[TopicInfo] = &[
     t(names::ACTUATION, Kind::Actuation, false),
     t(names::TRANSMITTER_STATUS, Kind::TxStatus, false),
     t(names::TRANSMITTER_CONTROL, Kind::TxControl, false),
-    t(names::PLANT, Kind::Plant, false),
+    t(names::PLANT, Kind::Plant, true),
     t(names::HEARTBEAT, Kind::Heartbeat, false),
 ];
 
@@ -200,6 +200,8 @@ impl Msg {
             Msg::Command(c) => Some(c.trace.seq),
             Msg::Trigger(t) => Some(t.seq),
             Msg::Actuation(a) => Some(a.trace.seq),
+            // counted since PlantState@2; an older recording's 0 is no seq
+            Msg::Plant(p) if p.seq > 0 => Some(p.seq),
             _ => None,
         }
     }
