@@ -478,7 +478,15 @@ fn the_ring_keeps_the_seconds_around_a_restart_and_a_save_by_hand() {
     );
     let (status, _) = up.stop(std::time::Duration::from_secs(30)).unwrap();
     assert!(status.success());
-    assert_eq!(saved(0).unwrap().1, "restart-estimator");
+    // the restart's file: on a loaded machine the transmitter's failsafe (no command while
+    // the estimator restarts) may be read first, and the restart then joins its save
+    let first = saved(0).unwrap();
+    assert!(
+        std::iter::once(&first.1)
+            .chain(&first.2)
+            .any(|t| t == "restart-estimator"),
+        "{first:?}"
+    );
     assert_eq!(saved(1).unwrap().1, "by-hand");
     let third = saved(2).unwrap();
     assert!(
