@@ -268,9 +268,8 @@ impl MissBursts {
         // bounded: past MISS_TRACKS processes, the one heard from longest ago goes (a
         // restarted or promoted-away process beats no more; stamps of two hosts are not
         // compared, only which process is the oldest of the map)
-        if self.tracks.len() >= MISS_TRACKS
-            && !self.tracks.contains_key(&(instance.to_string(), pid))
-        {
+        let key = (instance.to_string(), pid);
+        if self.tracks.len() >= MISS_TRACKS && !self.tracks.contains_key(&key) {
             let oldest = self
                 .tracks
                 .iter()
@@ -282,7 +281,7 @@ impl MissBursts {
         }
         self.beats_seen += 1;
         let heard = self.beats_seen;
-        let t = self.tracks.entry((instance.to_string(), pid)).or_default();
+        let t = self.tracks.entry(key).or_default();
         if t.beats
             .back()
             .is_some_and(|&(s, c, m)| stamp_ns < s || cycles < c || misses < m)
