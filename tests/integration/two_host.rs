@@ -216,7 +216,7 @@ fn blob_lists_cross_the_link_with_their_stamps_in_the_ground_clock() {
             "--peer",
             "ground",
             "--listen",
-            "tls/10.213.0.2:7447",
+            "quic/10.213.0.2:7447",
             "--keys",
             &k("vehicle"),
             "--send",
@@ -235,7 +235,7 @@ fn blob_lists_cross_the_link_with_their_stamps_in_the_ground_clock() {
             "--peer",
             "vehicle",
             "--connect",
-            "tls/10.213.0.2:7447",
+            "quic/10.213.0.2:7447",
             "--keys",
             &k("ground"),
             "--receive",
@@ -346,11 +346,11 @@ fn blob_lists_cross_the_link_with_their_stamps_in_the_ground_clock() {
     // the stamps come back into the ground's clock, within the estimate's uncertainty
     let g = summary(&ground);
     let v = summary(&vehicle);
-    // over mutual TLS, each end named by its certificate
+    // over mutual TLS (QUIC), each end named by its certificate
     for (s, peer) in [(&g, "vehicle"), (&v, "ground")] {
         let sec = &s["security"];
         assert!(
-            sec["transport"].as_str().unwrap().starts_with("tls"),
+            sec["transport"].as_str().unwrap().starts_with("quic"),
             "{sec}"
         );
         assert_eq!(sec["peer_identities"], serde_json::json!([peer]), "{sec}");
@@ -965,61 +965,22 @@ fn poses_into(
     })
 }
 
-/// A TLS client without a certificate knocking on the vehicle's listener from the
-/// stranger's namespace, `tries` times; what it saw.
-fn knock_without_certificate(prefix: &str, tries: u32) -> String {
-    let py = python();
+/// A Zenoh client that trusts the deployment's CA but has no certificate of its own,
+/// knocking on the vehicle's listener from the stranger's namespace `tries` times; what it
+/// saw.
+fn knock_without_certificate(prefix: &str, ca: &str, endpoint: &str, tries: u32) -> String {
     let out = Command::new(repo().join("deploy/two-host/netns.sh"))
         .args(["exec", "stranger", "--prefix", prefix, "--"])
-        .arg(py)
-        .arg("-c")
-        .arg(format!(
-            "import socket, ssl\n\
-             ctx = ssl.SSLContext(ssl.PROTOCOL_TLS_CLIENT)\n\
-             ctx.check_hostname = False\n\
-             ctx.verify_mode = ssl.CERT_NONE\n\
-             for _ in range({tries}):\n\
-             \x20   try:\n\
-             \x20       t = ctx.wrap_socket(socket.create_connection(('10.213.0.2', 7447), timeout=3))\n\
-             \x20       t.sendall(b'\\x00' * 16)\n\
-             \x20       print('read', len(t.recv(64)))\n\
-             \x20   except Exception as e:\n\
-             \x20       print('refused', type(e).__name__, e)\n"
-        ))
+        .arg(python())
+        .arg(repo().join("tests/integration/zenoh_peer.py"))
+        .args(["knock", ca, endpoint, &tries.to_string()])
         .output()
         .unwrap();
-    String::from_utf8_lossy(&out.stdout).into_owned()
-}
-
-/// The line of a bridge's log that says zenoh-link-tls's unsound stream (#2557) aborted it:
-/// rustls's error state, read by the writer while the reader wrote it, cloned into an
-/// allocation of absurd size (seen: 139 781 858 379 056 bytes).
-fn upstream_tls_abort(logs: &str) -> Option<String> {
-    logs.lines()
-        .find(|l| {
-            l.strip_prefix("memory allocation of ")
-                .and_then(|r| r.split(' ').next())
-                .and_then(|n| n.parse::<u64>().ok())
-                .is_some_and(|n| n > 1 << 40)
-        })
-        .map(str::to_string)
-}
-
-#[test]
-fn the_upstream_tls_abort_is_told_from_other_ends() {
-    let seen = "--- bridge.log ---\nWARN x\nmemory allocation of 139781858379056 bytes failed\nstack backtrace:";
-    assert_eq!(
-        upstream_tls_abort(seen).as_deref(),
-        Some("memory allocation of 139781858379056 bytes failed")
-    );
-    // an ordinary out-of-memory, a panic, a clean end: not it
-    for other in [
-        "memory allocation of 4096 bytes failed",
-        "thread 'main' panicked at src/main.rs:1:1",
-        "INFO actor loop ended",
-    ] {
-        assert_eq!(upstream_tls_abort(other), None, "{other}");
-    }
+    format!(
+        "{}{}",
+        String::from_utf8_lossy(&out.stdout),
+        String::from_utf8_lossy(&out.stderr)
+    )
 }
 
 #[test]
@@ -1039,7 +1000,7 @@ fn strangers_are_refused_and_the_peer_is_granted_only_its_half() {
     let k = make_keys(keys.path(), "ca", &["ground", "vehicle", "intruder"]);
     // another deployment's CA, and in it a host of the very name of the peer
     let other = make_keys(keys.path(), "other", &["ground"]);
-    let endpoint = "tls/10.213.0.2:7447";
+    let endpoint = "quic/10.213.0.2:7447";
 
     let run = |insecure: bool| {
         let tag = if insecure { 'i' } else { 't' };
@@ -1175,12 +1136,13 @@ fn strangers_are_refused_and_the_peer_is_granted_only_its_half() {
             std::thread::sleep(Duration::from_secs(1));
             // a client of no certificate; then a certified ground that puts on a key the
             // vehicle does not grant it (and on its pose, garbage)
-            let mut seen = knock_without_certificate(&prefix, 3);
+            let mut seen =
+                knock_without_certificate(&prefix, &format!("{}/ca.pem", k("ground")), endpoint, 3);
             let out = Command::new(repo().join("deploy/two-host/netns.sh"))
                 .args(["exec", "stranger", "--prefix", &prefix, "--"])
                 .arg(python())
                 .arg(repo().join("tests/integration/zenoh_peer.py"))
-                .args([&k("ground"), endpoint, "50"])
+                .args(["put", &k("ground"), endpoint, "50"])
                 .args([
                     format!("dualcam/{prefix}/topic/command"),
                     format!("dualcam/{prefix}/topic/pose"),
@@ -1213,27 +1175,23 @@ fn strangers_are_refused_and_the_peer_is_granted_only_its_half() {
         }
         end_bridge(&mut gb);
         end_bridge(&mut vb);
-        // a bridge that zenoh-link-tls's unsound stream aborted has no summary: said as the
-        // known upstream defect it is, not as a refusal that failed
-        if let Some(abort) = worlds.iter().find_map(|w| upstream_tls_abort(&w.logs())) {
-            return Err(abort);
-        }
-        let s: Vec<serde_json::Value> = worlds.iter().map(summary).collect();
-        Ok((s, knock))
+        // a bridge that died has no summary; its log says why
+        let s: Vec<serde_json::Value> = worlds
+            .iter()
+            .map(|w| {
+                assert!(
+                    !w.logs().contains("memory allocation of"),
+                    "a bridge aborted while strangers knocked:\n{}",
+                    w.logs()
+                );
+                summary(w)
+            })
+            .collect();
+        (s, knock)
     };
 
-    // ---- mutual TLS, the default ----
-    let (s, knock) = match run(false) {
-        Ok(r) => r,
-        Err(abort) => {
-            crate::util::skip(&format!(
-                "KNOWN DEFECT, not a pass: a bridge's process aborted inside zenoh-link-tls \
-                 (eclipse-zenoh/zenoh#2557, concurrent read and write on one rustls stream) \
-                 while strangers knocked: {abort}; the refusal checks did not run"
-            ));
-            return;
-        }
-    };
+    // ---- mutual TLS over QUIC, the default ----
+    let (s, knock) = run(false);
     let (v, g) = (&s[0], &s[1]);
     let sec = &v["security"];
     eprintln!("vehicle: {v}\nground: {g}\nknock: {knock}");
@@ -1248,10 +1206,10 @@ fn strangers_are_refused_and_the_peer_is_granted_only_its_half() {
     assert_eq!(pose["restarts"], 0, "{v}");
     assert_eq!(pose["replayed"], 0, "{v}");
     assert!(
-        sec["transport"].as_str().unwrap().starts_with("tls"),
+        sec["transport"].as_str().unwrap().starts_with("quic"),
         "{sec}"
     );
-    // every stranger read nothing
+    // every stranger read nothing (the plain-TCP one finds no TCP listener at all)
     for (i, name) in [(2, "another CA"), (3, "another name"), (4, "plain TCP")] {
         let got = received(&s[i], "blobs/onboard");
         assert_eq!(
@@ -1270,10 +1228,9 @@ fn strangers_are_refused_and_the_peer_is_granted_only_its_half() {
     let n = |k: &str| refused[k].as_u64().unwrap_or(0);
     assert!(n("certificate of another CA") >= 1, "{sec}");
     assert!(n("no certificate") >= 1, "{sec}\n{knock}");
-    assert!(n("not TLS") >= 1, "{sec}");
     assert!(
-        !knock.contains("read"),
-        "the certificate-less client read: {knock}"
+        knock.contains("refused") && !knock.contains("read"),
+        "the certificate-less client was not refused: {knock}"
     );
     // the intruder's name got through the handshake, was named, and granted nothing
     assert!(sec["wrong_identity"].as_u64().unwrap() >= 1, "{sec}");
@@ -1314,7 +1271,7 @@ fn strangers_are_refused_and_the_peer_is_granted_only_its_half() {
     );
 
     // ---- --insecure: the same strangers get in (so the checks above can fail) ----
-    let (s, _) = run(true).unwrap_or_else(|abort| panic!("plain TCP, yet {abort}"));
+    let (s, _) = run(true);
     let v = &s[0];
     eprintln!("insecure vehicle: {v}");
     assert!(

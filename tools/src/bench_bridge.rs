@@ -167,8 +167,8 @@ fn sleep_until(deadline: Instant) {
 /// How the bridges' link is secured on a path.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 enum Link {
-    /// Mutual TLS with keys of a CA made for the run (the default of every bridge).
-    Tls,
+    /// Mutual TLS over QUIC with keys of a CA made for the run (the default of every bridge).
+    Quic,
     /// Plain TCP (`--insecure`), the same transport as the raw Zenoh baseline.
     Tcp,
 }
@@ -213,7 +213,7 @@ fn bridged_in(
                 vec!["--insecure".to_string()],
             ],
         ),
-        Link::Tls => {
+        Link::Quic => {
             let ca = root.join("keys");
             dualcam_keys::init(&ca, "bench", 1)?;
             let key = |h: &str| -> anyhow::Result<Vec<String>> {
@@ -221,7 +221,7 @@ fn bridged_in(
                 Ok(vec!["--keys".into(), f.dir.display().to_string()])
             };
             (
-                format!("tls/10.213.0.2:{PORT}"),
+                format!("quic/10.213.0.2:{PORT}"),
                 [key("vehicle")?, key("ground")?],
             )
         }
@@ -592,15 +592,15 @@ struct RateReport {
     rate_hz: f64,
     /// The bridges over plain TCP (`--insecure`): the raw baseline's transport.
     bridge: PathReport,
-    /// The bridges over mutual TLS, as they run by default.
-    bridge_tls: PathReport,
+    /// The bridges over mutual TLS (QUIC), as they run by default.
+    bridge_quic: PathReport,
     raw_zenoh: PathReport,
-    /// TLS against plain TCP, the bridges' own Zenoh leg (medians of the rounds), p50 and
+    /// QUIC against plain TCP, the bridges' own Zenoh leg (medians of the rounds), p50 and
     /// p99, and service to service.
-    tls_leg_ratio_p50: f64,
-    tls_leg_ratio_p99: f64,
-    tls_ratio_p50: f64,
-    tls_ratio_p99: f64,
+    quic_leg_ratio_p50: f64,
+    quic_leg_ratio_p99: f64,
+    quic_ratio_p50: f64,
+    quic_ratio_p99: f64,
     /// Through both iceoryx2 worlds (bridge) against raw Zenoh, at p50 and p99.
     ratio_p50: f64,
     ratio_p99: f64,
@@ -750,7 +750,7 @@ fn measure(a: &BenchBridgeArgs) -> anyhow::Result<Report> {
     let mut rates = Vec::new();
     for &rate in &a.rates {
         let n = (rate * a.seconds).round().max(10.0) as u64;
-        let (mut bridged, mut tls, mut raw) = (Vec::new(), Vec::new(), Vec::new());
+        let (mut bridged, mut quic, mut raw) = (Vec::new(), Vec::new(), Vec::new());
         for round in 0..a.rounds {
             // rotate which path goes first
             for k in 0..3 {
@@ -759,28 +759,28 @@ fn measure(a: &BenchBridgeArgs) -> anyhow::Result<Report> {
                     "round {}/{}, {rate} Hz: {}",
                     round + 1,
                     a.rounds,
-                    ["bridge (tcp)", "bridge (tls)", "raw Zenoh"][path]
+                    ["bridge (tcp)", "bridge (quic)", "raw Zenoh"][path]
                 );
                 let tag = format!("{round}{path}");
                 match path {
                     0 => bridged.push(run_bridged(a, rate, n, &tag, Link::Tcp)?),
-                    1 => tls.push(run_bridged(a, rate, n, &tag, Link::Tls)?),
+                    1 => quic.push(run_bridged(a, rate, n, &tag, Link::Quic)?),
                     _ => raw.push(run_raw(a, rate, n)?),
                 }
             }
         }
         let (b, t, r) = (
             path_report(&bridged)?,
-            path_report(&tls)?,
+            path_report(&quic)?,
             path_report(&raw)?,
         );
         rates.push(RateReport {
             rate_hz: rate,
-            tls_leg_ratio_p50: t.leg_p50_us / b.leg_p50_us,
-            tls_leg_ratio_p99: t.leg_p99_us / b.leg_p99_us,
-            tls_ratio_p50: t.hop_us.p50 / b.hop_us.p50,
-            tls_ratio_p99: t.hop_us.p99 / b.hop_us.p99,
-            bridge_tls: t,
+            quic_leg_ratio_p50: t.leg_p50_us / b.leg_p50_us,
+            quic_leg_ratio_p99: t.leg_p99_us / b.leg_p99_us,
+            quic_ratio_p50: t.hop_us.p50 / b.hop_us.p50,
+            quic_ratio_p99: t.hop_us.p99 / b.hop_us.p99,
+            bridge_quic: t,
             ratio_p50: b.hop_us.p50 / r.hop_us.p50,
             ratio_p99: b.hop_us.p99 / r.hop_us.p99,
             leg_ratio_p50: b.leg_p50_us / r.leg_p50_us,
@@ -824,7 +824,7 @@ fn markdown(r: &Report) -> String {
     for x in &r.rates {
         for (name, p) in [
             ("dualcam bridge (tcp)", &x.bridge),
-            ("dualcam bridge (tls)", &x.bridge_tls),
+            ("dualcam bridge (quic)", &x.bridge_quic),
             ("raw Zenoh (tcp)", &x.raw_zenoh),
         ] {
             s.push_str(&format!(
@@ -843,12 +843,12 @@ fn markdown(r: &Report) -> String {
         }
     }
     s.push_str(
-        "\nbridge over mutual TLS / bridge over plain TCP, same run (goal ≤ 1.10 at p50):\n\n",
+        "\nbridge over mutual TLS (QUIC) / bridge over plain TCP, same run (goal ≤ 1.10 at p50):\n\n",
     );
     for x in &r.rates {
         s.push_str(&format!(
             "- {} Hz: the bridges' leg p50 {:.2}×, p99 {:.2}×; service to service p50 {:.2}×, p99 {:.2}×\n",
-            x.rate_hz, x.tls_leg_ratio_p50, x.tls_leg_ratio_p99, x.tls_ratio_p50, x.tls_ratio_p99
+            x.rate_hz, x.quic_leg_ratio_p50, x.quic_leg_ratio_p99, x.quic_ratio_p50, x.quic_ratio_p99
         ));
     }
     s.push_str("\nbridge (tcp) / raw Zenoh (goal ≤ 1.10 at p50):\n\n");
@@ -879,7 +879,7 @@ fn markdown(r: &Report) -> String {
     for x in &r.rates {
         for (name, p) in [
             ("through the bridges (tcp)", &x.bridge),
-            ("through the bridges (tls)", &x.bridge_tls),
+            ("through the bridges (quic)", &x.bridge_quic),
             ("raw Zenoh (tcp)", &x.raw_zenoh),
         ] {
             let h = &p.hop_us;

@@ -146,7 +146,7 @@ struct BridgeArgs {
     /// closed bench only.
     #[arg(long, conflicts_with = "keys")]
     insecure: bool,
-    /// Zenoh endpoints to listen on (e.g. tls/10.213.0.1:7447; tcp/… with --insecure).
+    /// Zenoh endpoints to listen on (e.g. quic/10.213.0.1:7447; tcp/… with --insecure).
     #[arg(long)]
     listen: Vec<String>,
     /// Zenoh endpoints to connect to (retried until the peer is there).
@@ -214,7 +214,7 @@ fn transport(a: &BridgeArgs) -> anyhow::Result<Transport> {
     let keys = dualcam_keys::load(&dir, &a.host).map_err(|e| {
         anyhow!("{e}\n(the link is mutual TLS by default; --insecure runs it as plain TCP, open to anyone on the network)")
     })?;
-    Ok(Transport::Tls(keys))
+    Ok(Transport::Quic(keys))
 }
 
 /// The checks across the arguments, the keys loaded and checked among them: the link's
@@ -227,7 +227,7 @@ fn checked(a: &BridgeArgs) -> anyhow::Result<Transport> {
         );
     }
     if a.listen.is_empty() && a.connect.is_empty() {
-        anyhow::bail!("give --listen or --connect (a Zenoh endpoint such as tls/10.213.0.1:7447)");
+        anyhow::bail!("give --listen or --connect (a Zenoh endpoint such as quic/10.213.0.1:7447)");
     }
     if a.send.is_empty() && a.receive.is_empty() {
         anyhow::bail!("nothing to carry: give --send KIND:TOPIC or --receive KIND:TOPIC");
@@ -644,10 +644,10 @@ impl Service for Bridge {
 
     fn init_logging() {
         use tracing_subscriber::Layer;
-        // the TLS listener's refusals are known only from its warnings
+        // the QUIC listener's refusals are known only from its warnings
         let refusals = security::RefusalLayer.with_filter(
             tracing_subscriber::filter::Targets::new()
-                .with_target("zenoh_link_tls", tracing::Level::WARN),
+                .with_targets(security::LISTENER_LOG_TARGETS.map(|t| (t, tracing::Level::WARN))),
         );
         dualcam_runtime::init_logging_with(refusals);
     }
@@ -663,7 +663,7 @@ impl Service for Bridge {
                 "INSECURE link (--insecure): plain TCP, no authentication, no encryption; anyone who reaches {:?} reads every topic and puts commands",
                 a.listen.iter().chain(&a.connect).collect::<Vec<_>>()
             ),
-            Transport::Tls(k) => {
+            Transport::Quic(k) => {
                 tracing::info!(peer = %a.peer, "mutual TLS with {}, certificate valid {:.0} more days", k.cert.display(), k.days_left());
                 if k.days_left() < 30.0 {
                     tracing::warn!(
@@ -707,10 +707,10 @@ impl Service for Bridge {
             .map_err(|e| anyhow!("opening the Zenoh session: {e}"))?;
         // who opens links: the peer's certificate name on each (a name of this deployment's
         // CA that is not the peer's is let through the handshake, granted nothing, counted)
-        let (peers, peer, tls) = (
+        let (peers, peer, secured) = (
             self.peers.clone(),
             self.a.peer.clone(),
-            matches!(self.transport, Transport::Tls(_)),
+            matches!(self.transport, Transport::Quic(_)),
         );
         self._link_events = Some(
             session
@@ -727,7 +727,7 @@ impl Service for Bridge {
                     if let Some(id) = &id {
                         p.identities.insert(id.clone());
                     }
-                    if tls && id.as_deref() != Some(peer.as_str()) {
+                    if secured && id.as_deref() != Some(peer.as_str()) {
                         p.wrong_identity += 1;
                         tracing::warn!(
                             "a link from {} presented `{}`, not the peer `{peer}`: the access control grants it nothing",
@@ -985,7 +985,7 @@ impl Bridge {
             },
         );
         let acl_dropped = match (&self.transport, &self.session) {
-            (Transport::Tls(_), Some(s)) => acl_dropped(s),
+            (Transport::Quic(_), Some(s)) => acl_dropped(s),
             _ => Default::default(),
         };
         let mut refused_samples = std::collections::BTreeMap::new();
@@ -1009,7 +1009,7 @@ impl Bridge {
             peer_expected: self.a.peer.clone(),
             peer_identities: identities,
             cert_days_left: match &self.transport {
-                Transport::Tls(k) => Some((k.days_left() * 10.0).round() / 10.0),
+                Transport::Quic(k) => Some((k.days_left() * 10.0).round() / 10.0),
                 Transport::Insecure => None,
             },
             links_opened,

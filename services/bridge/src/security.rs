@@ -1,8 +1,12 @@
 //! The link's security (issue 42): what a bridge's Zenoh session is opened with, and the
 //! accounting of what it refused.
 //!
-//! - **Mutual TLS.** Both ends present a certificate of the deployment's CA
+//! - **Mutual TLS, over QUIC.** Both ends present a certificate of the deployment's CA
 //!   ([`dualcam_keys`]); a peer without one, or with one of another CA, fails the handshake.
+//!   The link is Zenoh's QUIC link (TLS 1.3 inside QUIC, quinn's separate send and receive
+//!   streams), never its TLS-over-TCP link: that one reads and writes one rustls stream from
+//!   two tasks at once (eclipse-zenoh/zenoh#2557), and a stranger's knocks were seen to abort
+//!   the vehicle's bridge through it.
 //!   The listener asks for the client's certificate (`enable_mtls`). The server's name is not
 //!   matched against the address connected to (hosts change addresses; the certificate is
 //!   bound to a host's *name*): who the peer is, is its certificate's common name, and the
@@ -11,8 +15,8 @@
 //!   topics this host receives and subscribe to those it sends, query this host's clock and
 //!   answer for its own; nothing else, no other subject. Zenoh enforces it and counts what it
 //!   dropped (its `stats`), which [`acl_drops`] reads from the session's own admin space.
-//! - **Refused handshakes** are seen only in Zenoh's log of the TLS listener: [`RefusalLayer`]
-//!   counts them by cause.
+//! - **Refused handshakes** are seen only in Zenoh's log of the QUIC listener:
+//!   [`RefusalLayer`] counts them by cause.
 //! - `--insecure`: plain TCP, no authentication, no access control, said loudly.
 
 use std::collections::BTreeMap;
@@ -24,8 +28,8 @@ use serde_json::{Value, json};
 /// How the link is secured.
 #[derive(Debug, Clone)]
 pub enum Transport {
-    /// Mutual TLS with this host's checked keys.
-    Tls(dualcam_keys::HostKeys),
+    /// Mutual TLS (1.3, inside QUIC) with this host's checked keys.
+    Quic(dualcam_keys::HostKeys),
     /// Plain TCP, unauthenticated and unencrypted (`--insecure`).
     Insecure,
 }
@@ -33,7 +37,7 @@ pub enum Transport {
 impl Transport {
     pub fn label(&self) -> &'static str {
         match self {
-            Transport::Tls(_) => "tls (mutual, deployment CA)",
+            Transport::Quic(_) => "quic (mutual TLS 1.3, deployment CA)",
             Transport::Insecure => "tcp (INSECURE: unauthenticated, unencrypted)",
         }
     }
@@ -59,9 +63,9 @@ pub fn clock_key(link: &str, host: &str) -> String {
     format!("dualcam/{link}/clock/{host}")
 }
 
-/// An endpoint's scheme (`tls/10.0.0.1:7447` → `tls`).
-fn scheme(endpoint: &str) -> &str {
-    endpoint.split_once('/').map_or("", |(s, _)| s)
+/// An endpoint's scheme (`quic/10.0.0.1:7447` → `quic`) and address.
+fn scheme(endpoint: &str) -> (&str, &str) {
+    endpoint.split_once('/').unwrap_or(("", endpoint))
 }
 
 /// Refuses an endpoint the transport cannot speak, with what to write instead.
@@ -71,21 +75,25 @@ pub fn check_endpoints<'a>(
 ) -> Result<(), String> {
     for e in endpoints {
         match (transport, scheme(e)) {
-            (Transport::Tls(_), "tls") | (Transport::Insecure, "tcp") => {}
-            (Transport::Tls(_), "tcp") => {
+            (Transport::Quic(_), ("quic", _)) | (Transport::Insecure, ("tcp", _)) => {}
+            (Transport::Quic(_), ("tcp", a)) => {
                 return Err(format!(
-                    "endpoint `{e}` is plain TCP: write it tls/{} (the link is authenticated and encrypted), or run with --insecure",
-                    &e[4..]
+                    "endpoint `{e}` is plain TCP: write it quic/{a} (the link is authenticated and encrypted), or run with --insecure"
                 ));
             }
-            (Transport::Insecure, "tls") => {
+            (Transport::Quic(_), ("tls", a)) => {
                 return Err(format!(
-                    "endpoint `{e}` is TLS but the bridge runs --insecure: give its keys (--keys) instead of --insecure"
+                    "endpoint `{e}`: Zenoh's TLS-over-TCP link is not used (a peer's knocks can abort the process through it, eclipse-zenoh/zenoh#2557): write it quic/{a}, the same mutual TLS over QUIC"
                 ));
             }
-            (_, s) => {
+            (Transport::Insecure, ("quic" | "tls", _)) => {
                 return Err(format!(
-                    "endpoint `{e}`: the transport `{s}` is not one the bridge speaks (tls/HOST:PORT, or tcp/HOST:PORT with --insecure)"
+                    "endpoint `{e}` is secured but the bridge runs --insecure: give its keys (--keys) instead of --insecure"
+                ));
+            }
+            (_, (s, _)) => {
+                return Err(format!(
+                    "endpoint `{e}`: the transport `{s}` is not one the bridge speaks (quic/HOST:PORT, or tcp/HOST:PORT with --insecure)"
                 ));
             }
         }
@@ -157,11 +165,12 @@ pub fn acl(s: &Split) -> Value {
     })
 }
 
-/// Sets `c`'s transport: mutual TLS with `keys` and the split's access control, or nothing
+/// Sets `c`'s transport: mutual TLS with `keys` (Zenoh's QUIC link reads the keys of its TLS
+/// link) and the split's access control, or nothing
 /// for `--insecure`. The admin space answers this session's own queries (its drop counts),
 /// never the peer's (the access control grants no `@/**`).
 pub fn configure(c: &mut zenoh::Config, t: &Transport, split: &Split) -> Result<(), String> {
-    let Transport::Tls(k) = t else {
+    let Transport::Quic(k) = t else {
         return Ok(());
     };
     let path = |p: &std::path::Path| -> Result<String, String> {
@@ -227,7 +236,8 @@ pub fn acl_drops(metrics: &str) -> BTreeMap<String, u64> {
     out
 }
 
-/// A refused TLS handshake's cause, from the listener's log line.
+/// A refused handshake's cause, from the listener's log line (rustls's error, as quinn
+/// closed the connection with it).
 pub fn handshake_cause(message: &str) -> &'static str {
     let m = message.to_ascii_lowercase();
     if m.contains("no certificates") || m.contains("nocertificatespresented") {
@@ -262,6 +272,16 @@ pub fn handshake_cause(message: &str) -> &'static str {
     }
 }
 
+/// A refusal as the user reads it: Zenoh's line without its source location and its hint
+/// (about file limits, which a refused handshake has nothing to do with).
+pub fn refusal_text(line: &str) -> String {
+    let line = line.split(" Hint:").next().unwrap_or(line).trim_end();
+    match line.rfind(" at ") {
+        Some(i) if line[i..].contains(".rs:") => line[..i].to_string(),
+        _ => line.trim_end_matches('.').to_string(),
+    }
+}
+
 /// Refusals seen in Zenoh's log, by cause, and the last message of each.
 #[derive(Debug, Default, Clone, Serialize)]
 pub struct Refusals {
@@ -275,7 +295,11 @@ pub static REFUSED_HANDSHAKES: Mutex<Refusals> = Mutex::new(Refusals {
     last: BTreeMap::new(),
 });
 
-/// Counts the TLS listener's refused handshakes: Zenoh logs each as a warning of its TLS
+/// Where Zenoh's QUIC listener logs a refused handshake (its accept loop is in the link
+/// commons).
+pub const LISTENER_LOG_TARGETS: [&str; 2] = ["zenoh_link_commons::quic", "zenoh_link_quic"];
+
+/// Counts the QUIC listener's refused handshakes: Zenoh logs each as a warning of the
 /// link's accept loop (and nothing else says so).
 #[derive(Debug, Default)]
 pub struct RefusalLayer;
@@ -293,7 +317,11 @@ impl tracing::field::Visit for Message {
 impl<S: tracing::Subscriber> tracing_subscriber::Layer<S> for RefusalLayer {
     fn on_event(&self, event: &tracing::Event<'_>, _: tracing_subscriber::layer::Context<'_, S>) {
         let meta = event.metadata();
-        if *meta.level() > tracing::Level::WARN || !meta.target().starts_with("zenoh_link_tls") {
+        if *meta.level() > tracing::Level::WARN
+            || !LISTENER_LOG_TARGETS
+                .iter()
+                .any(|t| meta.target().starts_with(t))
+        {
             return;
         }
         let mut m = Message(String::new());
@@ -306,7 +334,7 @@ impl<S: tracing::Subscriber> tracing_subscriber::Layer<S> for RefusalLayer {
         let cause = handshake_cause(&m.0);
         if let Ok(mut r) = REFUSED_HANDSHAKES.lock() {
             *r.by_cause.entry(cause).or_insert(0) += 1;
-            r.last.insert(cause, m.0);
+            r.last.insert(cause, refusal_text(&m.0));
         }
     }
 }
@@ -405,19 +433,29 @@ mod tests {
         let d = tempfile::tempdir().unwrap();
         dualcam_keys::init(d.path(), "t", 10).unwrap();
         let h = dualcam_keys::host(d.path(), "vehicle", 10, &[]).unwrap();
-        let tls = Transport::Tls(dualcam_keys::load(&h.dir, "vehicle").unwrap());
+        let quic = Transport::Quic(dualcam_keys::load(&h.dir, "vehicle").unwrap());
         let e = |s: &str| vec![s.to_string()];
-        assert!(check_endpoints(&tls, &e("tls/10.0.0.1:7447")).is_ok());
-        let err = check_endpoints(&tls, &e("tcp/10.0.0.1:7447")).unwrap_err();
+        assert!(check_endpoints(&quic, &e("quic/10.0.0.1:7447")).is_ok());
+        let err = check_endpoints(&quic, &e("tcp/10.0.0.1:7447")).unwrap_err();
         assert!(
-            err.contains("tls/10.0.0.1:7447") && err.contains("--insecure"),
+            err.contains("quic/10.0.0.1:7447") && err.contains("--insecure"),
+            "{err}"
+        );
+        // the TLS-over-TCP link is refused by name, with the spelling to use
+        let err = check_endpoints(&quic, &e("tls/10.0.0.1:7447")).unwrap_err();
+        assert!(
+            err.contains("quic/10.0.0.1:7447") && err.contains("#2557"),
             "{err}"
         );
         assert!(check_endpoints(&Transport::Insecure, &e("tcp/10.0.0.1:7447")).is_ok());
-        assert!(check_endpoints(&Transport::Insecure, &e("tls/10.0.0.1:7447")).is_err());
-        assert!(check_endpoints(&tls, &e("udp/10.0.0.1:7447")).is_err());
+        for secured in ["quic/10.0.0.1:7447", "tls/10.0.0.1:7447"] {
+            let err = check_endpoints(&Transport::Insecure, &e(secured)).unwrap_err();
+            assert!(err.contains("--keys"), "{err}");
+        }
+        assert!(check_endpoints(&quic, &e("udp/10.0.0.1:7447")).is_err());
+        assert!(check_endpoints(&quic, &e("10.0.0.1:7447")).is_err());
         let mut c = zenoh::Config::default();
-        configure(&mut c, &tls, &split()).unwrap();
+        configure(&mut c, &quic, &split()).unwrap();
     }
 
     #[test]
@@ -455,5 +493,16 @@ zenoh_rx_network_message_bytes_count{local_id=\"a\",message=\"put\"} 1000
             "certificate of another CA"
         );
         assert_eq!(handshake_cause("something else. Hint:"), "other");
+        // as the QUIC listener logs them
+        let seen = "QUIC acceptor failed: TransportError(Error { code: Code::crypto(74), frame: None, reason: \"peer sent no certificates\" }) at /root/.cargo/registry/src/index.crates.io-1949cf8c6b5b557f/zenoh-link-commons-1.10.2/src/quic/unicast.rs:686. Hint: increase the system open file limit.";
+        assert_eq!(handshake_cause(seen), "no certificate");
+        assert_eq!(
+            refusal_text(seen),
+            "QUIC acceptor failed: TransportError(Error { code: Code::crypto(74), frame: None, reason: \"peer sent no certificates\" })"
+        );
+        let other_ca = "QUIC acceptor failed: ConnectionClosed(ConnectionClose { error_code: Code::crypto(33), frame_type: None, reason: b\"invalid peer certificate: BadSignature\" }) at /x/unicast.rs:686. Hint: increase the system open file limit.";
+        assert_eq!(handshake_cause(other_ca), "certificate of another CA");
+        assert!(refusal_text(other_ca).ends_with("BadSignature\" })"));
+        assert_eq!(refusal_text("plain words. Hint: x"), "plain words");
     }
 }
