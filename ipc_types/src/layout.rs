@@ -144,6 +144,7 @@ pub fn layouts() -> Vec<TypeLayout> {
             stamp_ns: u64,
             produced: u64,
             dropped: u64,
+            seq: u64,
         }),
         layout!(Promote {
             pid: u32,

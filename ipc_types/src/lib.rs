@@ -1409,7 +1409,7 @@ pub struct TransmitterStatus {
     serde::Deserialize,
     schemars::JsonSchema,
 )]
-#[type_name("dualcam::Heartbeat@1")]
+#[type_name("dualcam::Heartbeat@2")]
 #[repr(C)]
 pub struct Heartbeat {
     /// Service kind, NUL-padded UTF-8 (e.g. "camera").
@@ -1442,6 +1442,11 @@ pub struct Heartbeat {
     pub produced: u64,
     /// Service-specific loss counter (frames dropped, invalid inputs…).
     pub dropped: u64,
+    /// The process's count of its heartbeats, 1 for its first: a gap is a heartbeat lost
+    /// (0 when not counted: recordings made before `Heartbeat@2`). Many processes share
+    /// the topic, so a gap is one of a (instance, pid)'s.
+    #[serde(default)]
+    pub seq: u64,
 }
 
 impl Default for Heartbeat {
@@ -1460,6 +1465,7 @@ impl Default for Heartbeat {
             stamp_ns: 0,
             produced: 0,
             dropped: 0,
+            seq: 0,
         }
     }
 }

@@ -122,7 +122,7 @@ class ControllerState(_Message):
 class Heartbeat(_Message):
     """A service's heartbeat (``dualcam_ipc::Heartbeat``)."""
 
-    TYPE_NAME = "dualcam::Heartbeat@1"
+    TYPE_NAME = "dualcam::Heartbeat@2"
     _fields_ = [
         ("service", ctypes.c_uint8 * NAME_BYTES),
         ("instance", ctypes.c_uint8 * NAME_BYTES),
@@ -137,6 +137,7 @@ class Heartbeat(_Message):
         ("stamp_ns", ctypes.c_uint64),
         ("produced", ctypes.c_uint64),
         ("dropped", ctypes.c_uint64),
+        ("seq", ctypes.c_uint64),
     ]
 
 

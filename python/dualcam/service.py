@@ -377,7 +377,11 @@ def _run(svc: Service, a, log) -> int:
     svc.ports = Ports(opened)
     svc.opened()
 
+    beats = 0
+
     def beat() -> None:
+        nonlocal beats
+        beats += 1
         h = m.Heartbeat(
             service=m.fixed_name(svc.SERVICE),
             instance=m.fixed_name(instance),
@@ -392,6 +396,7 @@ def _run(svc: Service, a, log) -> int:
             stamp_ns=now_ns(),
             produced=svc.produced,
             dropped=svc.dropped,
+            seq=beats,
         )
         hb.send(h)
 

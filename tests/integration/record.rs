@@ -167,8 +167,31 @@ fn a_recorded_run_reads_back_replays_bit_exact_and_damage_is_reported() {
             assert_eq!(got, std::fs::read(repo().join(name)).unwrap(), "{name}");
         }
     }
-    // a decoded RawImage is the frame as captured: its size and the header's
     let scan = rec.scan();
+    // heartbeats are counted by each process that beats (Heartbeat@2): per instance and pid
+    // the seqs rise from 1, and their gaps are what the recorder counted as missed
+    let mut beats: BTreeMap<(String, u32), Vec<u64>> = BTreeMap::new();
+    for m in scan.messages.iter().filter(|m| m.channel == "/heartbeat") {
+        let h: dualcam_ipc::Heartbeat = m.decode().unwrap();
+        let name = dualcam_ipc::name_str(&h.instance);
+        beats.entry((name, h.pid)).or_default().push(h.seq);
+    }
+    assert!(beats.len() >= 8, "heartbeats of {} processes", beats.len());
+    let mut beat_gaps = 0;
+    for (who, s) in &beats {
+        assert!(s[0] >= 1, "{who:?}: heartbeats counted from 1 ({s:?})");
+        assert!(s.windows(2).all(|w| w[1] > w[0]), "{who:?}: {s:?}");
+        beat_gaps += s.windows(2).map(|w| w[1] - w[0] - 1).sum::<u64>();
+    }
+    let hb_missed = topics["heartbeat"]["missed"].as_u64().unwrap();
+    assert!(
+        beat_gaps <= hb_missed,
+        "{beat_gaps} heartbeats missing, {hb_missed} counted"
+    );
+    if hb_missed == 0 {
+        assert_eq!(beat_gaps, 0, "heartbeats contiguous per process");
+    }
+    // a decoded RawImage is the frame as captured: its size and the header's
     let img = scan
         .messages
         .iter()

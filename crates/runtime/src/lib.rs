@@ -620,6 +620,8 @@ pub struct Actor {
     spec: ActorSpec,
     rt: RtApplied,
     heartbeat: EventPublisher<Heartbeat>,
+    /// Heartbeats published (the next one's seq is one more).
+    beats: std::sync::atomic::AtomicU64,
     /// Counters of the loop (also readable after [`Actor::run`] returns).
     pub ctx: LoopCtx,
 }
@@ -691,6 +693,7 @@ impl Actor {
             spec,
             rt: applied,
             heartbeat,
+            beats: std::sync::atomic::AtomicU64::new(0),
             ctx: LoopCtx::default(),
         })
     }
@@ -738,6 +741,9 @@ impl Actor {
 
     /// Publishes one heartbeat now.
     pub fn beat(&self) {
+        let seq = 1 + self
+            .beats
+            .fetch_add(1, std::sync::atomic::Ordering::Relaxed);
         let hb = Heartbeat {
             service: fixed_name(&self.spec.service),
             instance: fixed_name(&self.spec.instance),
@@ -752,6 +758,7 @@ impl Actor {
             stamp_ns: now_ns(),
             produced: self.ctx.produced,
             dropped: self.ctx.dropped,
+            seq,
         };
         if let Err(e) = self.heartbeat.send_copy(hb) {
             tracing::warn!("heartbeat not sent: {e}");

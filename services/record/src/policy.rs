@@ -144,8 +144,18 @@ impl Tally {
     /// message. Gaps since the last one are counted as missed (a seq that goes back, a
     /// restarted publisher, starts afresh).
     pub fn arrived(&mut self, topic: &str, seq: Option<u64>) {
+        self.arrived_from(topic, None, seq);
+    }
+
+    /// As [`Tally::arrived`], where `source` (a process of many that share the topic, as
+    /// heartbeats do) counts the seq: gaps are a source's, counted to the topic.
+    pub fn arrived_from(&mut self, topic: &str, source: Option<&str>, seq: Option<u64>) {
         let Some(seq) = seq else { return };
-        let gap = match self.last_seq.insert(topic.to_string(), seq) {
+        let key = match source {
+            Some(s) => format!("{topic} {s}"),
+            None => topic.to_string(),
+        };
+        let gap = match self.last_seq.insert(key, seq) {
             Some(last) if seq > last => seq - last - 1,
             _ => 0,
         };
@@ -251,6 +261,22 @@ mod tests {
         let c = t.counts()["pose"];
         assert_eq!((c.seq_gaps, c.queue_full, c.missed), (2, 1, 3));
         assert!(!t.counts().contains_key("heartbeat"));
+    }
+
+    #[test]
+    fn a_shared_topics_gaps_are_each_sources_own() {
+        let mut t = Tally::default();
+        // two processes beat on one topic, interleaved: no gap
+        for s in 1..=3 {
+            t.arrived_from("heartbeat", Some("camera@ground 10"), Some(s));
+            t.arrived_from("heartbeat", Some("tracker@ground 11"), Some(s));
+        }
+        assert!(!t.counts().contains_key("heartbeat"));
+        // one of them loses two
+        t.arrived_from("heartbeat", Some("tracker@ground 11"), Some(6));
+        t.arrived_from("heartbeat", Some("camera@ground 10"), Some(4));
+        let c = t.counts()["heartbeat"];
+        assert_eq!((c.seq_gaps, c.missed), (2, 2));
     }
 
     #[test]

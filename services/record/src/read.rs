@@ -10,6 +10,7 @@ use serde::de::DeserializeOwned;
 
 use crate::policy::TopicCount;
 use crate::topics;
+use dualcam_ipc::{Heartbeat, names};
 
 /// Failures of reading, each naming the file.
 #[derive(Debug, thiserror::Error)]
@@ -681,7 +682,7 @@ pub struct ChannelStats {
 /// Per-channel figures of a list of messages.
 pub fn channel_stats(messages: &[Message]) -> BTreeMap<String, ChannelStats> {
     let mut out: BTreeMap<String, ChannelStats> = BTreeMap::new();
-    let mut last_seq: BTreeMap<String, u32> = BTreeMap::new();
+    let mut last_seq: BTreeMap<String, u64> = BTreeMap::new();
     for m in messages {
         let s = out.entry(m.channel.clone()).or_default();
         if s.count == 0 {
@@ -693,15 +694,26 @@ pub fn channel_stats(messages: &[Message]) -> BTreeMap<String, ChannelStats> {
         }
         s.last_ns = s.last_ns.max(m.log_time);
         s.count += 1;
-        let counted = m
-            .topic()
-            .and_then(topics::info)
-            .is_some_and(|i| i.seq_counted);
-        if counted
-            && let Some(prev) = last_seq.insert(m.channel.clone(), m.sequence)
-            && m.sequence > prev
+        let topic = m.topic();
+        // the channel's one publisher counts its seq; heartbeats are counted by each process
+        let counted = if topic == Some(names::HEARTBEAT) {
+            m.decode::<Heartbeat>().ok().filter(|h| h.seq > 0).map(|h| {
+                (
+                    format!("{} {}", m.channel, topics::heartbeat_source(&h)),
+                    h.seq,
+                )
+            })
+        } else {
+            topic
+                .and_then(topics::info)
+                .filter(|i| i.seq_counted)
+                .map(|_| (m.channel.clone(), u64::from(m.sequence)))
+        };
+        if let Some((key, seq)) = counted
+            && let Some(prev) = last_seq.insert(key, seq)
+            && seq > prev
         {
-            s.seq_missing += u64::from(m.sequence - prev - 1);
+            s.seq_missing += seq - prev - 1;
         }
     }
     for s in out.values_mut() {
@@ -958,5 +970,37 @@ mod tests {
         assert!((b.max_gap_s - 0.4).abs() < 1e-9);
         // poses are not seq-counted: a gap there is no loss
         assert_eq!(s["/pose"].seq_missing, 0);
+    }
+
+    #[test]
+    fn heartbeats_are_counted_by_the_process_that_beats() {
+        let beat = |instance: &str, pid: u32, seq: u64, t_ms: u64| {
+            let h = Heartbeat {
+                instance: dualcam_ipc::fixed_name(instance),
+                pid,
+                seq,
+                ..Default::default()
+            };
+            Message {
+                data: serde_json::to_vec(&h).unwrap(),
+                ..msg("/heartbeat", seq as u32, t_ms)
+            }
+        };
+        // two processes interleave on the one channel: no gap between them; the camera
+        // lost its 3rd; the camera restarted (a new pid, from 1): no gap; a recording of
+        // before Heartbeat@2 (seq 0) counts nothing
+        let m = vec![
+            beat("camera@ground", 10, 1, 0),
+            beat("tracker@ground", 11, 1, 10),
+            beat("camera@ground", 10, 2, 100),
+            beat("tracker@ground", 11, 2, 110),
+            beat("camera@ground", 10, 4, 300),
+            beat("tracker@ground", 11, 3, 310),
+            beat("camera@ground", 12, 1, 400),
+            beat("camera@ground", 12, 2, 500),
+            beat("estimator", 13, 0, 510),
+            beat("estimator", 13, 0, 900),
+        ];
+        assert_eq!(channel_stats(&m)["/heartbeat"].seq_missing, 1);
     }
 }

@@ -655,11 +655,13 @@ impl RecorderService {
 
     fn send(&mut self, topic: &'static str, msg: Msg, ctx: &mut LoopCtx) {
         self.note(topic, &msg);
-        self.tally.arrived(
+        // a topic's one publisher counts its seq, or each of the processes that share it
+        let source = msg.source();
+        let counted = source.is_some() || topics::info(topic).is_some_and(|i| i.seq_counted);
+        self.tally.arrived_from(
             topic,
-            topics::info(topic)
-                .filter(|i| i.seq_counted)
-                .and_then(|_| msg.seq()),
+            source.as_deref(),
+            counted.then(|| msg.seq()).flatten(),
         );
         let Some(tx) = &self.tx else { return };
         let image = matches!(msg, Msg::Frame(_, Some(_)));

@@ -85,6 +85,12 @@ const fn t(topic: &'static str, kind: Kind, seq_counted: bool) -> TopicInfo {
     }
 }
 
+/// A heartbeat's counting process, `instance pid` (a restarted or promoted process counts
+/// afresh under its own pid).
+pub fn heartbeat_source(h: &Heartbeat) -> String {
+    format!("{} {}", dualcam_ipc::name_str(&h.instance), h.pid)
+}
+
 /// The catalogue entry of `topic`.
 pub fn info(topic: &str) -> Option<&'static TopicInfo> {
     TOPICS.iter().find(|i| i.topic == topic)
@@ -202,6 +208,17 @@ impl Msg {
             Msg::Actuation(a) => Some(a.trace.seq),
             // counted since PlantState@2; an older recording's 0 is no seq
             Msg::Plant(p) if p.seq > 0 => Some(p.seq),
+            // counted since Heartbeat@2, a process's own count (see `source`)
+            Msg::Heartbeat(h) if h.seq > 0 => Some(h.seq),
+            _ => None,
+        }
+    }
+
+    /// Who counts the message's seq where many publishers share its topic (heartbeats: a
+    /// process, `instance pid`); `None` where the topic's one publisher counts it.
+    pub fn source(&self) -> Option<String> {
+        match self {
+            Msg::Heartbeat(h) if h.seq > 0 => Some(heartbeat_source(h)),
             _ => None,
         }
     }
