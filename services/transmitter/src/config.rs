@@ -200,53 +200,56 @@ impl Default for Config {
 /// Reads and checks `path`. The error names the file, the line and the key.
 pub fn load(path: &Path) -> Result<Config, ConfigError> {
     let (file, text): (ConfigFile, String) = dualcam_model::config::load(path)?;
-    let name = path.display().to_string();
-    file.check().map_err(|e| located(&name, &text, &e))
+    file.check()
+        .map_err(|e| e.located(&path.display().to_string(), &text))
 }
 
-/// A check's message (`serial[0] (/dev/x).baud = 7: …`, `arbiter.hold-s = -1: …`) placed at
-/// the line of its key.
-fn located(file: &str, text: &str, message: &str) -> ConfigError {
-    let head = message.split([' ', ':', '=']).next().unwrap_or("");
-    // serial[0] (/dev/x).baud → serial.baud; arbiter.rate-limit[2] → arbiter.rate-limit
-    let mut key = String::new();
-    let mut depth = 0;
-    for c in message[..message
-        .find(" =")
-        .or(message.find(": "))
-        .unwrap_or(head.len())]
-        .chars()
-    {
-        match c {
-            '[' | '(' => depth += 1,
-            ']' | ')' => depth -= 1,
-            ' ' => {}
-            c if depth == 0 => key.push(c),
-            _ => {}
+/// Parses and checks a configuration text (named "the text" in its errors).
+pub fn parse(text: &str) -> Result<Config, ConfigError> {
+    let file: ConfigFile = dualcam_model::config::parse(text, "the text")?;
+    file.check().map_err(|e| e.located("the text", text))
+}
+
+/// A value the check refused: the key of its line and the message, which names the key as
+/// written (`serial[0] (/dev/x).baud = 7: …`) and what to write instead.
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+#[error("{message}")]
+pub struct Refused {
+    /// The key as a dotted path of the file (`serial.baud`, `arbiter.rate-limit`).
+    pub key: &'static str,
+    pub message: String,
+}
+
+impl Refused {
+    fn new(key: &'static str, message: impl Into<String>) -> Self {
+        Self {
+            key,
+            message: message.into(),
         }
     }
-    let mut e = ConfigError::at(file, text, &key, message);
-    e.key = String::new();
-    e
+
+    /// The refusal placed at its key's line of `text`, read from `file`.
+    pub fn located(self, file: &str, text: &str) -> ConfigError {
+        let mut e = ConfigError::at(file, text, self.key, self.message);
+        // the message names the key as written already
+        e.key = String::new();
+        e
+    }
 }
 
-/// Parses and checks a configuration text.
-pub fn parse(text: &str) -> Result<Config, String> {
-    let file: ConfigFile =
-        dualcam_model::config::parse(text, "the text").map_err(|e| e.to_string())?;
-    file.check()
-}
-
-fn positive(field: &str, v: f64) -> Result<f64, String> {
+fn positive(key: &'static str, field: &str, v: f64) -> Result<f64, Refused> {
     if v.is_finite() && v > 0.0 {
         Ok(v)
     } else {
-        Err(format!("{field} = {v}: must be a positive number"))
+        Err(Refused::new(
+            key,
+            format!("{field} = {v}: must be a positive number"),
+        ))
     }
 }
 
 /// The firmware's sticks of an angle or acro output, checked; each bad value named.
-fn fc_sticks(at: &str, s: &SerialSection) -> Result<FcSticks, String> {
+fn fc_sticks(at: &str, s: &SerialSection) -> Result<FcSticks, Refused> {
     // an absent key is Betaflight's default
     let d = FcSticks::betaflight();
     let rad = |v: Option<f64>, default: f64| v.map_or(default, f64::to_radians);
@@ -264,28 +267,37 @@ fn fc_sticks(at: &str, s: &SerialSection) -> Result<FcSticks, String> {
     let checks = [
         (
             m.angle_limit > 0.0 && m.angle_limit < 1.5,
+            "serial.angle-limit-deg",
             "angle-limit-deg: must be in (0, 86)",
         ),
         (
             r.center > 0.0 && r.center < 35.0,
+            "serial.center-rate-dps",
             "center-rate-dps: must be in (0, 2000)",
         ),
         (
             r.max >= r.center && r.max < 35.0,
+            "serial.max-rate-dps",
             "max-rate-dps: must be at least center-rate-dps and below 2000",
         ),
-        ((0.0..=1.0).contains(&r.expo), "rate-expo: must be in 0..=1"),
+        (
+            (0.0..=1.0).contains(&r.expo),
+            "serial.rate-expo",
+            "rate-expo: must be in 0..=1",
+        ),
         (
             (0.0..0.5).contains(&m.motor_idle),
+            "serial.motor-idle",
             "motor-idle: must be in 0..0.5",
         ),
         (
             (1000..1500).contains(&m.min_check),
+            "serial.min-check",
             "min-check: must be in 1000..1500 µs",
         ),
     ];
-    match checks.iter().find(|(ok, _)| !ok) {
-        Some((_, what)) => Err(format!("{at}.{what}")),
+    match checks.iter().find(|(ok, ..)| !ok) {
+        Some((_, key, what)) => Err(Refused::new(key, format!("{at}.{what}"))),
         None => Ok(m),
     }
 }
@@ -295,18 +307,22 @@ fn mav_config(
     at: &str,
     protocol: Protocol,
     s: &SerialSection,
-) -> Result<Option<crate::mav::MavConfig>, String> {
+) -> Result<Option<crate::mav::MavConfig>, Refused> {
     let given = [
-        ("system-id", s.system_id.is_some()),
-        ("component-id", s.component_id.is_some()),
-        ("target-system", s.target_system.is_some()),
-        ("target-component", s.target_component.is_some()),
-        ("hover-thrust", s.hover_thrust.is_some()),
+        ("serial.system-id", s.system_id.is_some()),
+        ("serial.component-id", s.component_id.is_some()),
+        ("serial.target-system", s.target_system.is_some()),
+        ("serial.target-component", s.target_component.is_some()),
+        ("serial.hover-thrust", s.hover_thrust.is_some()),
     ];
     if protocol.mavlink().is_none() {
         if let Some((key, _)) = given.iter().find(|(_, g)| *g) {
-            return Err(format!(
-                "{at}.{key}: a MAVLink key, for protocol \"mavlink-rc\" or \"mavlink-attitude\" only"
+            let name = key.trim_start_matches("serial.");
+            return Err(Refused::new(
+                key,
+                format!(
+                    "{at}.{name}: a MAVLink key, for protocol \"mavlink-rc\" or \"mavlink-attitude\" only"
+                ),
             ));
         }
         return Ok(None);
@@ -320,15 +336,21 @@ fn mav_config(
         hover_thrust: s.hover_thrust.unwrap_or(d.hover_thrust),
     };
     if c.system_id == 0 {
-        return Err(format!(
-            "{at}.system-id = 0: MAVLink system ids are 1..=255 (ArduPilot's ground station is 255)"
+        return Err(Refused::new(
+            "serial.system-id",
+            format!(
+                "{at}.system-id = 0: MAVLink system ids are 1..=255 (ArduPilot's ground station is 255)"
+            ),
         ));
     }
     if !(c.hover_thrust > 0.0 && c.hover_thrust < 1.0) {
-        return Err(format!(
-            "{at}.hover-thrust = {}: the normalised thrust that hovers, between 0 and 1 \
-             (PX4's MPC_THR_HOVER)",
-            c.hover_thrust
+        return Err(Refused::new(
+            "serial.hover-thrust",
+            format!(
+                "{at}.hover-thrust = {}: the normalised thrust that hovers, between 0 and 1 \
+                 (PX4's MPC_THR_HOVER)",
+                c.hover_thrust
+            ),
         ));
     }
     Ok(Some(c))
@@ -336,32 +358,40 @@ fn mav_config(
 
 impl ConfigFile {
     /// Checks every value; the error names the key.
-    pub fn check(self) -> Result<Config, String> {
+    pub fn check(self) -> Result<Config, Refused> {
         let a = &self.arbiter;
-        let watchdog_ms = positive("arbiter.watchdog-ms", a.watchdog_ms)?;
+        let p = |key: &'static str, v: f64| positive(key, key, v);
+        let watchdog_ms = p("arbiter.watchdog-ms", a.watchdog_ms)?;
         if watchdog_ms > 10_000.0 {
-            return Err(format!(
-                "arbiter.watchdog-ms = {watchdog_ms}: at most 10000 ms (a longer watchdog does not protect the vehicle)"
+            return Err(Refused::new(
+                "arbiter.watchdog-ms",
+                format!(
+                    "arbiter.watchdog-ms = {watchdog_ms}: at most 10000 ms (a longer watchdog does not protect the vehicle)"
+                ),
             ));
         }
         let mut rate_limit = [0.0; 4];
         for (i, v) in a.rate_limit.iter().enumerate() {
-            rate_limit[i] = positive(&format!("arbiter.rate-limit[{i}]"), *v)?;
+            rate_limit[i] = positive(
+                "arbiter.rate-limit",
+                &format!("arbiter.rate-limit[{i}]"),
+                *v,
+            )?;
         }
         if !(a.ground_z.is_finite()) {
-            return Err(format!(
-                "arbiter.ground-z = {}: must be a number",
-                a.ground_z
+            return Err(Refused::new(
+                "arbiter.ground-z",
+                format!("arbiter.ground-z = {}: must be a number", a.ground_z),
             ));
         }
         let arbiter = ArbiterConfig {
             watchdog_s: watchdog_ms / 1e3,
-            hold_s: positive("arbiter.hold-s", a.hold_s)?,
-            descend_rate: positive("arbiter.descend-rate", a.descend_rate)?,
-            max_descend_s: positive("arbiter.max-descend-s", a.max_descend_s)?,
+            hold_s: p("arbiter.hold-s", a.hold_s)?,
+            descend_rate: p("arbiter.descend-rate", a.descend_rate)?,
+            max_descend_s: p("arbiter.max-descend-s", a.max_descend_s)?,
             ground_z: a.ground_z,
             rate_limit,
-            max_capture_age_s: positive("arbiter.max-capture-age-ms", a.max_capture_age_ms)? / 1e3,
+            max_capture_age_s: p("arbiter.max-capture-age-ms", a.max_capture_age_ms)? / 1e3,
         };
         let mut serial = Vec::new();
         for (i, s) in self.serial.into_iter().enumerate() {
@@ -369,43 +399,57 @@ impl ConfigFile {
             let protocol: Protocol = s
                 .protocol
                 .parse()
-                .map_err(|e| format!("{at}.protocol: {e}"))?;
+                .map_err(|e| Refused::new("serial.protocol", format!("{at}.protocol: {e}")))?;
             let baud = s.baud.unwrap_or(match protocol {
                 Protocol::Crsf => 420_000,
                 _ => 115_200,
             });
             if !BAUD_RATES.contains(&baud) {
-                return Err(format!(
-                    "{at}.baud = {baud}: not a rate serial ports accept; use one of {BAUD_RATES:?}"
+                return Err(Refused::new(
+                    "serial.baud",
+                    format!(
+                        "{at}.baud = {baud}: not a rate serial ports accept; use one of {BAUD_RATES:?}"
+                    ),
                 ));
             }
             if !(s.rate_hz.is_finite() && (5.0..=500.0).contains(&s.rate_hz)) {
-                return Err(format!(
-                    "{at}.rate-hz = {}: must be between 5 and 500 frames per second",
-                    s.rate_hz
+                return Err(Refused::new(
+                    "serial.rate-hz",
+                    format!(
+                        "{at}.rate-hz = {}: must be between 5 and 500 frames per second",
+                        s.rate_hz
+                    ),
                 ));
             }
             if s.write_timeout_ms == 0 || s.write_timeout_ms > 1000 {
-                return Err(format!(
-                    "{at}.write-timeout-ms = {}: must be 1..=1000",
-                    s.write_timeout_ms
+                return Err(Refused::new(
+                    "serial.write-timeout-ms",
+                    format!(
+                        "{at}.write-timeout-ms = {}: must be 1..=1000",
+                        s.write_timeout_ms
+                    ),
                 ));
             }
-            let mut map = ChannelMap::parse(&s.map).map_err(|e| format!("{at}.map: {e}"))?;
+            let mut map = ChannelMap::parse(&s.map)
+                .map_err(|e| Refused::new("serial.map", format!("{at}.map: {e}")))?;
             map.setpoints = match s.setpoints.as_deref() {
                 None | Some("rotor") => {
                     let stick_keys = [
-                        ("angle-limit-deg", s.angle_limit_deg.is_some()),
-                        ("center-rate-dps", s.center_rate_dps.is_some()),
-                        ("max-rate-dps", s.max_rate_dps.is_some()),
-                        ("rate-expo", s.rate_expo.is_some()),
-                        ("motor-idle", s.motor_idle.is_some()),
-                        ("min-check", s.min_check.is_some()),
+                        ("serial.angle-limit-deg", s.angle_limit_deg.is_some()),
+                        ("serial.center-rate-dps", s.center_rate_dps.is_some()),
+                        ("serial.max-rate-dps", s.max_rate_dps.is_some()),
+                        ("serial.rate-expo", s.rate_expo.is_some()),
+                        ("serial.motor-idle", s.motor_idle.is_some()),
+                        ("serial.min-check", s.min_check.is_some()),
                     ];
                     if let Some((key, _)) = stick_keys.iter().find(|(_, set)| *set) {
-                        return Err(format!(
-                            "{at}.{key}: describes a flight controller's sticks, for setpoints \
-                             = \"angle\" or \"acro\" only (this output sends the rotor inputs)"
+                        let name = key.trim_start_matches("serial.");
+                        return Err(Refused::new(
+                            key,
+                            format!(
+                                "{at}.{name}: describes a flight controller's sticks, for setpoints \
+                                 = \"angle\" or \"acro\" only (this output sends the rotor inputs)"
+                            ),
                         ));
                     }
                     Setpoints::Rotor
@@ -419,28 +463,37 @@ impl ConfigFile {
                     }
                 }
                 Some(other) => {
-                    return Err(format!(
-                        "{at}.setpoints = {other:?}: use \"rotor\" (the paper's inputs) or \
-                         \"angle\" or \"acro\" (a flight controller's angle or rate mode)"
+                    return Err(Refused::new(
+                        "serial.setpoints",
+                        format!(
+                            "{at}.setpoints = {other:?}: use \"rotor\" (the paper's inputs) or \
+                             \"angle\" or \"acro\" (a flight controller's angle or rate mode)"
+                        ),
                     ));
                 }
             };
             let mav = mav_config(&at, protocol, &s)?;
             if let Some(cal) = s.calibration {
-                map = map
-                    .with_calibration(cal)
-                    .map_err(|e| format!("{at}.calibration: {e}"))?;
+                map = map.with_calibration(cal).map_err(|e| {
+                    Refused::new("serial.calibration", format!("{at}.calibration: {e}"))
+                })?;
             }
             if protocol != Protocol::Crsf && map.roles.len() > 16 {
-                return Err(format!("{at}.map: MSP carries at most 16 channels"));
+                return Err(Refused::new(
+                    "serial.map",
+                    format!("{at}.map: MSP carries at most 16 channels"),
+                ));
             }
             let arming = match s.arming.as_deref() {
                 None | Some("switch") => Arming::Switch,
                 Some("fc-status") => Arming::FcStatus,
                 Some(other) => {
-                    return Err(format!(
-                        "{at}.arming = {other:?}: use \"switch\" (AUX1 follows the armed state) \
-                         or \"fc-status\" (the arm sequence, paced by dualcam-fc's fc/status)"
+                    return Err(Refused::new(
+                        "serial.arming",
+                        format!(
+                            "{at}.arming = {other:?}: use \"switch\" (AUX1 follows the armed state) \
+                             or \"fc-status\" (the arm sequence, paced by dualcam-fc's fc/status)"
+                        ),
                     ));
                 }
             };
@@ -456,15 +509,18 @@ impl ConfigFile {
             });
         }
         if a.active_generation == 0 {
-            return Err(
-                "arbiter.active-generation = 0: generations start at 1 (controllers send 1 and up)"
-                    .into(),
-            );
+            return Err(Refused::new(
+                "arbiter.active-generation",
+                "arbiter.active-generation = 0: generations start at 1 (controllers send 1 and up)",
+            ));
         }
         let mut ports: Vec<&str> = serial.iter().map(|s| s.port.as_str()).collect();
         ports.sort_unstable();
         if let Some(w) = ports.windows(2).find(|w| w[0] == w[1]) {
-            return Err(format!("serial port {} is listed twice", w[0]));
+            return Err(Refused::new(
+                "serial.port",
+                format!("serial port {} is listed twice", w[0]),
+            ));
         }
         Ok(Config {
             arbiter,
@@ -590,8 +646,48 @@ mod tests {
             ),
         ];
         for (text, want) in cases {
-            let e = parse(text).unwrap_err();
+            let e = parse(text).unwrap_err().to_string();
             assert!(e.contains(want), "{text:?}: {e}");
+        }
+    }
+
+    #[test]
+    fn a_refusal_carries_the_key_of_its_line() {
+        let serial = "[[serial]]\nport = \"/dev/x\"\nprotocol = \"crsf\"\n";
+        let cases = [
+            (
+                "[arbiter]\nhold-s = 1.0\nwatchdog-ms = -1".to_string(),
+                "arbiter.watchdog-ms",
+                3,
+            ),
+            (
+                "[arbiter]\n\nactive-generation = 0".into(),
+                "arbiter.active-generation",
+                3,
+            ),
+            (
+                format!("{serial}setpoints = \"angle\"\nrate-expo = 1.5"),
+                "serial.rate-expo",
+                5,
+            ),
+            (format!("{serial}arming = \"auto\""), "serial.arming", 4),
+            (format!("{serial}rate-hz = 900"), "serial.rate-hz", 4),
+            (
+                format!("{serial}write-timeout-ms = 0"),
+                "serial.write-timeout-ms",
+                4,
+            ),
+            (
+                format!("{serial}hover-thrust = 0.5"),
+                "serial.hover-thrust",
+                4,
+            ),
+        ];
+        for (text, key, line) in cases {
+            let file: ConfigFile = dualcam_model::config::parse(&text, "t").unwrap();
+            let r = file.check().unwrap_err();
+            assert_eq!(r.key, key, "{text:?}: {r}");
+            assert_eq!(parse(&text).unwrap_err().line, line, "{text:?}: {r}");
         }
     }
 
