@@ -154,4 +154,9 @@ fn bench_ring_measures_the_loop_with_and_without_a_ring_in_one_run() {
     for k in ["p50_ratio", "p99_ratio"] {
         assert!(r[k].as_f64().unwrap().is_finite(), "{r}");
     }
+    // one pair: its ratio is the report's; the baselines' spread is a ratio of at least 1
+    assert_eq!(r["pair_ratios"][0][0], r["p50_ratio"], "{r}");
+    for k in 0..2 {
+        assert!(r["baseline_spread"][k].as_f64().unwrap() >= 1.0, "{r}");
+    }
 }

@@ -1,12 +1,15 @@
 //! `dualcam bench ring`: what the flight recorder's ring costs the loop, and its memory.
 //!
-//! Three sets of the same hover manifest, one after the other in this run: without a
-//! ring, with `--ring SECONDS`, without again. Each flies, settles (the ring's set until its
-//! ring is full, SECONDS and two more), then is measured for `--seconds`: the loop's
-//! end-to-end p50/p99 from the run's own latency log (the supervisor's per-second
-//! HdrHistogram intervals wholly inside the window), and for the ring's set the recorder's
-//! resident memory and what its ring held. The figures are ratios against the mean of the
-//! two sets without a ring.
+//! Sets of the same hover manifest, one after the other in this run, alternating: without a
+//! ring, with `--ring SECONDS`, without, … (`--pairs N` ring sets, each between two without:
+//! 2N + 1 sets). Each flies, settles (every set as long as a ring takes to fill, SECONDS and
+//! two more: each is measured as far into the same flight), then is measured for `--seconds`: the loop's end-to-end p50/p99 from the run's own
+//! latency log (the supervisor's per-second HdrHistogram intervals wholly inside the
+//! window), and for a ring's set the recorder's resident memory and what its ring held. Each
+//! ring set's figure is a ratio against the mean of its two neighbours without a ring; the
+//! report gives the median of those ratios and their spread, and the spread of the sets
+//! without a ring among themselves: the resolution the run has (a ratio inside that spread
+//! is no measured cost).
 
 use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant};
@@ -32,6 +35,9 @@ pub struct BenchRingArgs {
     /// Which frames' images the ring keeps: all, every:N, none.
     #[arg(long, default_value = "every:3")]
     pub frames: dualcam_record::policy::FramePolicy,
+    /// Ring sets, each between two sets without a ring (2N + 1 sets in all).
+    #[arg(long, default_value_t = 1, value_parser = clap::value_parser!(u32).range(1..=10))]
+    pub pairs: u32,
     /// Seconds measured per set.
     #[arg(long, default_value_t = 15.0, value_parser = dualcam_runtime::args::finite_in(3.0, 600.0))]
     pub seconds: f64,
@@ -46,8 +52,10 @@ pub struct BenchRingArgs {
 /// One set's figures.
 #[derive(Debug, Clone, Serialize)]
 pub struct Phase {
-    /// `without ring`, `with ring`, `without ring again`.
+    /// `without ring`, `with ring`, `without ring again`, then `… 2`, `… 3` for more pairs.
     pub name: String,
+    /// A ring's set.
+    pub ring: bool,
     /// End to end over the measured window, µs.
     pub e2e: Percentiles,
     /// The recorder's resident memory at the window's end, MB (the ring's set only).
@@ -61,10 +69,16 @@ pub struct Phase {
 pub struct Report {
     pub ring_s: f64,
     pub phases: Vec<Phase>,
-    /// p50 with the ring / p50 without (mean of the sets before and after).
+    /// p50 with the ring / p50 without (the mean of the sets before and after): the median
+    /// over the pairs.
     pub p50_ratio: f64,
     /// Likewise for p99.
     pub p99_ratio: f64,
+    /// Each pair's p50 and p99 ratio.
+    pub pair_ratios: Vec<[f64; 2]>,
+    /// The sets without a ring among themselves: their largest p50 over their smallest, and
+    /// likewise p99 (1 + the run's resolution).
+    pub baseline_spread: [f64; 2],
     /// The most the ring held, MB (its `ring.json`).
     pub ring_held_max_mb: Option<f64>,
     /// Messages the ring's queue missed, all topics (its `ring.json`).
@@ -78,11 +92,7 @@ pub fn run(a: BenchRingArgs) -> anyhow::Result<()> {
     let workdir = std::env::current_dir()?;
     let mut known: Vec<PathBuf> = Vec::new();
     let mut phases = Vec::new();
-    for (name, ring) in [
-        ("without ring", None),
-        ("with ring", Some(a.ring)),
-        ("without ring again", None),
-    ] {
+    for (name, ring) in sets(a.pairs, a.ring) {
         let mut m = manifest::load(&hover.path, &bin).map_err(anyhow::Error::msg)?;
         if let Some(s) = ring {
             let rec = manifest::Record {
@@ -97,7 +107,9 @@ pub fn run(a: BenchRingArgs) -> anyhow::Result<()> {
                 &bin,
             )?;
         }
-        let settle = Duration::from_secs_f64(ring.unwrap_or(0.0) + 2.0);
+        // every set settles as long as a ring's takes to fill: the sets are measured at the
+        // same time into the same flight
+        let settle = Duration::from_secs_f64(a.ring + 2.0);
         let window = Duration::from_secs_f64(a.seconds);
         let ((from, to, rss), info) = crate::up::in_process(
             m,
@@ -115,21 +127,30 @@ pub fn run(a: BenchRingArgs) -> anyhow::Result<()> {
             .map(Percentiles::of)
             .with_context(|| format!("{}: no end-to-end samples in {name}", hlog.display()))?;
         phases.push(Phase {
-            name: name.to_string(),
+            name,
+            ring: ring.is_some(),
             e2e,
             recorder_rss_mb: rss,
             run_dir: info.dir,
         });
     }
+    // the ring's figures from the first ring set
     let ring_json: Option<serde_json::Value> =
         std::fs::read_to_string(phases[1].run_dir.join("ring.json"))
             .ok()
             .and_then(|t| serde_json::from_str(&t).ok());
-    let base = |f: fn(&Percentiles) -> f64| (f(&phases[0].e2e) + f(&phases[2].e2e)) / 2.0;
+    let (pair_ratios, baseline_spread) = ratios(&phases);
+    let median = |k: usize| {
+        let mut v: Vec<f64> = pair_ratios.iter().map(|r| r[k]).collect();
+        v.sort_by(f64::total_cmp);
+        v[v.len() / 2]
+    };
     let r = Report {
         ring_s: a.ring,
-        p50_ratio: phases[1].e2e.p50 / base(|p| p.p50).max(1e-9),
-        p99_ratio: phases[1].e2e.p99 / base(|p| p.p99).max(1e-9),
+        p50_ratio: median(0),
+        p99_ratio: median(1),
+        pair_ratios,
+        baseline_spread,
         ring_held_max_mb: ring_json
             .as_ref()
             .and_then(|v| v["ring"]["held_max_mb"].as_f64()),
@@ -154,8 +175,22 @@ pub fn run(a: BenchRingArgs) -> anyhow::Result<()> {
         );
     }
     println!(
-        "with the ring / without: p50 ×{:.3}, p99 ×{:.3}",
-        r.p50_ratio, r.p99_ratio
+        "with the ring / without (its neighbours; median of {} pairs): p50 ×{:.3}, p99 ×{:.3}",
+        r.pair_ratios.len(),
+        r.p50_ratio,
+        r.p99_ratio
+    );
+    if r.pair_ratios.len() > 1 {
+        let each: Vec<String> = r
+            .pair_ratios
+            .iter()
+            .map(|p| format!("×{:.3}/×{:.3}", p[0], p[1]))
+            .collect();
+        println!("  each pair (p50/p99): {}", each.join(", "));
+    }
+    println!(
+        "the sets without a ring among themselves: p50 ×{:.3}, p99 ×{:.3} (a cost inside that is not resolved)",
+        r.baseline_spread[0], r.baseline_spread[1]
     );
     if let Some(mb) = r.ring_held_max_mb {
         println!(
@@ -164,6 +199,50 @@ pub fn run(a: BenchRingArgs) -> anyhow::Result<()> {
         );
     }
     Ok(())
+}
+
+/// The sets of `pairs` pairs: without, with, without, … (2 pairs + 1), named.
+pub fn sets(pairs: u32, ring: f64) -> Vec<(String, Option<f64>)> {
+    let nth = |base: &str, i: u32| {
+        if i == 0 {
+            base.to_string()
+        } else {
+            format!("{base} {}", i + 1)
+        }
+    };
+    let mut out = vec![("without ring".to_string(), None)];
+    for i in 0..pairs {
+        out.push((nth("with ring", i), Some(ring)));
+        out.push((nth("without ring again", i), None));
+    }
+    out
+}
+
+/// Each ring set's p50 and p99 against the mean of its neighbours (the sets alternate, a
+/// ring's set at every odd place), and the baseline sets' largest over smallest.
+pub fn ratios(phases: &[Phase]) -> (Vec<[f64; 2]>, [f64; 2]) {
+    let pick = |p: &Phase, k: usize| if k == 0 { p.e2e.p50 } else { p.e2e.p99 };
+    let pairs = (1..phases.len().saturating_sub(1))
+        .step_by(2)
+        .map(|i| {
+            [0, 1].map(|k| {
+                let base = (pick(&phases[i - 1], k) + pick(&phases[i + 1], k)) / 2.0;
+                pick(&phases[i], k) / base.max(1e-9)
+            })
+        })
+        .collect();
+    let spread = [0, 1].map(|k| {
+        let v: Vec<f64> = phases
+            .iter()
+            .filter(|p| !p.ring)
+            .map(|p| pick(p, k))
+            .collect();
+        let (lo, hi) = v.iter().fold((f64::INFINITY, 0.0f64), |(lo, hi), &x| {
+            (lo.min(x), hi.max(x))
+        });
+        if lo > 0.0 { hi / lo } else { f64::NAN }
+    });
+    (pairs, spread)
 }
 
 /// Waits for the set to fly, settles, measures `window`; the window's unix times and, for
@@ -202,4 +281,56 @@ fn measure(
         None
     };
     Ok((t0, t1, rss))
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn phase(name: &str, ring: bool, p50: f64, p99: f64) -> Phase {
+        Phase {
+            name: name.into(),
+            ring,
+            e2e: Percentiles {
+                p50,
+                p99,
+                ..Default::default()
+            },
+            recorder_rss_mb: None,
+            run_dir: PathBuf::new(),
+        }
+    }
+
+    #[test]
+    fn sets_alternate_and_each_ring_set_is_judged_by_its_neighbours() {
+        let s = sets(2, 5.0);
+        let names: Vec<&str> = s.iter().map(|(n, _)| n.as_str()).collect();
+        assert_eq!(
+            names,
+            [
+                "without ring",
+                "with ring",
+                "without ring again",
+                "with ring 2",
+                "without ring again 2"
+            ]
+        );
+        assert_eq!(
+            s.iter().map(|(_, r)| r.is_some()).collect::<Vec<_>>(),
+            [false, true, false, true, false]
+        );
+        let p = [
+            phase("a", false, 100.0, 200.0),
+            phase("b", true, 110.0, 200.0),
+            phase("c", false, 100.0, 200.0),
+            phase("d", true, 90.0, 300.0),
+            phase("e", false, 80.0, 200.0),
+        ];
+        let (pairs, spread) = ratios(&p);
+        assert_eq!(pairs.len(), 2);
+        assert!((pairs[0][0] - 1.1).abs() < 1e-12 && (pairs[0][1] - 1.0).abs() < 1e-12);
+        assert!((pairs[1][0] - 1.0).abs() < 1e-12 && (pairs[1][1] - 1.5).abs() < 1e-12);
+        // the baselines 100, 100, 80: a spread of 1.25 at p50, none at p99
+        assert!((spread[0] - 1.25).abs() < 1e-12 && (spread[1] - 1.0).abs() < 1e-12);
+    }
 }

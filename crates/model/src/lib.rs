@@ -7,6 +7,7 @@
 //! - [`head`]: the ground camera's pan/tilt head: its geometry, its angles at a capture;
 //! - [`camera`]: the camera model (intrinsics, distortion, mounting) and the blob layout;
 //! - [`color`]: BT.601 colour conversions and relighting a pixel;
+//! - [`yuv`]: YUYV images to and from RGB/BGR (the frames' pixel format);
 //! - [`estimate`]: what a controller knows of the vehicle;
 //! - [`limits`]: the input limits of eq. (32);
 //! - [`filter`]: the α–β filter of the estimator's velocities;
@@ -27,6 +28,7 @@ pub mod limits;
 pub mod realism;
 pub mod rig;
 pub mod vehicle;
+pub mod yuv;
 
 pub use limits::InputLimits;
 pub use vehicle::QuadParams;

@@ -612,6 +612,15 @@ impl ActorSpec {
     }
 }
 
+/// The environment variable in which the supervisor gives every service its run directory.
+pub const RUN_DIR_ENV: &str = "DUALCAM_RUN_DIR";
+
+/// Consumes the event notifications of a polled subscriber (nobody waits on them; left to
+/// pile up they would fill its listener's queue).
+pub fn quiet<T: Debug + ZeroCopySend + 'static>(port: &EventSubscriber<T>) {
+    let _ = port.listener().try_wait(|_| {});
+}
+
 /// One service process: its iceoryx2 node, its heartbeat, and its loop.
 pub struct Actor {
     node: Node<ipc::Service>,

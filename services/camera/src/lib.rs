@@ -12,4 +12,5 @@ pub mod service;
 #[cfg(feature = "capture")]
 pub mod source;
 pub mod v4l2;
-pub mod yuv;
+/// The YUYV conversions, in the model (the live view uses them without the camera).
+pub use dualcam_model::yuv;

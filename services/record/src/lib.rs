@@ -2,10 +2,8 @@
 //!
 //! - [`service`]: `dualcam-recorder`, every topic of a set into one MCAP file, at background
 //!   priority, never blocking the loop (what it cannot keep up with it counts as missed);
-//! - [`topics`]: the channels and schemas of a recording (exact JSON messages with their
-//!   JSON Schema, Foxglove's well-known schemas for images, overlays and transforms);
-//! - [`fox`]: Foxglove's messages made from dualcam's (overlays, transforms), shared with the
-//!   live view;
+//! - [`topics`] and [`fox`]: the channels and schemas of a recording and Foxglove's forms
+//!   of dualcam's messages, from `dualcam-schemas` (the live view shares them);
 //! - [`policy`]: what is kept and how losses are counted (pure);
 //! - [`writer`]: the file;
 //! - [`read`]: reading one back, whole or damaged;
@@ -14,11 +12,11 @@
 //! - [`compare`]: a replay's messages against the recording's.
 
 pub mod compare;
-pub mod fox;
 pub mod player;
 pub mod policy;
 pub mod read;
 pub mod ring;
 pub mod service;
-pub mod topics;
 pub mod writer;
+
+pub use dualcam_schemas::{fox, topics};

@@ -44,8 +44,7 @@ use crate::policy::{Compress, FramePolicy, Tally, TopicCount};
 use crate::topics::{self, FrameHeader, Msg, TOPICS};
 use crate::writer::{Clock, FileOptions, McapFile, realtime_ns};
 
-/// The environment variable in which the supervisor gives every service its run directory.
-pub const RUN_DIR_ENV: &str = "DUALCAM_RUN_DIR";
+pub use dualcam_runtime::RUN_DIR_ENV;
 
 /// Arguments of `dualcam-recorder`.
 #[derive(Debug, Clone, clap::Args)]
@@ -341,6 +340,27 @@ struct WriterEnd {
     ring: Option<RingReport>,
 }
 
+/// Keeps the images' memory in the process: a kept image (600 KiB) is allocated by the
+/// receiver and freed by the writer or the ring. By default glibc maps each such block
+/// anew and trims freed memory back to the kernel, so every image costs fresh pages
+/// (faults, zeroing, a TLB flush at the unmap) on the loop's cores; here they come from the
+/// heap and freed ones are reused. The memory held is the ring's or the queue's, bounded as
+/// before; it is simply not handed back between images. Returns what glibc refused.
+fn keep_image_memory() -> Vec<&'static str> {
+    let mut refused = Vec::new();
+    // SAFETY: mallopt takes plain integers and changes only the allocator's thresholds.
+    unsafe {
+        // glibc's largest threshold (32 MiB on 64-bit): any image comes from the heap
+        if libc::mallopt(libc::M_MMAP_THRESHOLD, 32 << 20) == 0 {
+            refused.push("M_MMAP_THRESHOLD");
+        }
+        if libc::mallopt(libc::M_TRIM_THRESHOLD, i32::MAX) == 0 {
+            refused.push("M_TRIM_THRESHOLD");
+        }
+    }
+    refused
+}
+
 /// Puts the calling thread in the background: SCHED_IDLE, or the niceness `nice`.
 fn set_background(how: Background, nice: i32) -> Result<String, String> {
     match how {
@@ -376,6 +396,12 @@ impl Service for RecorderService {
     }
 
     fn start(a: &RecorderArgs) -> anyhow::Result<Self> {
+        let refused = keep_image_memory();
+        if !refused.is_empty() {
+            tracing::warn!(
+                "the allocator refused {refused:?}: each image's memory is mapped and returned anew"
+            );
+        }
         if a.ring.is_some() {
             return Self::start_ring(a);
         }
@@ -739,14 +765,7 @@ impl RecorderService {
     }
 }
 
-/// Consumes the event notifications of a polled subscriber (nobody waits on them; left to
-/// pile up they would fill its listener's queue).
-pub fn quiet<T: std::fmt::Debug + iceoryx2::prelude::ZeroCopySend + 'static>(
-    port: &EventSubscriber<T>,
-) {
-    use dualcam_runtime::Input;
-    let _ = port.listener().try_wait(|_| {});
-}
+pub use dualcam_runtime::quiet;
 
 /// The writer thread: messages to the file until the receiver hangs up, the event log
 /// followed every 200 ms.

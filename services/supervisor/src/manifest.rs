@@ -41,7 +41,7 @@
 use std::collections::{BTreeMap, BTreeSet};
 use std::path::{Path, PathBuf};
 
-use dualcam_record::policy::{Compress, FramePolicy};
+use dualcam_schemas::settings::{Compress, FramePolicy};
 use serde::Deserialize;
 
 /// `[deployment]`.

@@ -194,10 +194,7 @@ pub(crate) fn spawn(
             supervisor.to_string(),
         )
         // the run's directory (the recorder writes its file there)
-        .env(
-            dualcam_record::service::RUN_DIR_ENV,
-            logs.parent().unwrap_or(logs),
-        )
+        .env(dualcam_runtime::RUN_DIR_ENV, logs.parent().unwrap_or(logs))
         .env_remove("NOTIFY_SOCKET")
         .env_remove("WATCHDOG_USEC")
         .env_remove("WATCHDOG_PID")

@@ -1,6 +1,6 @@
 //! The live view: `dualcam-viewer` serves a running set over the Foxglove WebSocket protocol
 //! (the `foxglove` crate's server), on localhost by default, with the recorder's channels and
-//! schemas (see `dualcam_record::topics` and `dualcam_record::fox`):
+//! schemas (see `dualcam_schemas::topics` and `dualcam_schemas::fox`):
 //!
 //! - `/frames/<camera>`: `foxglove.RawImage`, decimated to `--image-hz` and converted to
 //!   half-size `rgb8` here, in the viewer (the loop never converts anything for it);
@@ -33,11 +33,11 @@ use dualcam_ipc::{
     Actuation, BlobList, CameraId, ControlCommand, ControllerState, Frame, PlantState,
     PoseEstimate, TransmitterStatus, names,
 };
-use dualcam_record::fox::{self, LatencySample};
-use dualcam_record::service::quiet;
-use dualcam_record::topics::{self, FrameHeader, Msg};
-use dualcam_record::writer::{Clock, realtime_ns};
+use dualcam_runtime::quiet;
 use dualcam_runtime::{ActorSpec, Event, EventSubscriber, Exit, Flow, LoopCtx, Qos, Service};
+use dualcam_schemas::clock::{Clock, realtime_ns};
+use dualcam_schemas::fox::{self, LatencySample};
+use dualcam_schemas::topics::{self, FrameHeader, Msg};
 use foxglove::messages as fg;
 use foxglove::{ChannelBuilder, Context, Encode, PartialMetadata, RawChannel, Schema};
 use serde::Serialize;
@@ -204,7 +204,7 @@ impl Service for ViewerService {
         })?;
         let address = format!("{}:{}", a.host, gate.addr().port());
         let file = a.address_file.clone().or_else(|| {
-            std::env::var_os(dualcam_record::service::RUN_DIR_ENV)
+            std::env::var_os(dualcam_runtime::RUN_DIR_ENV)
                 .map(|d| PathBuf::from(d).join("viewer.json"))
         });
         if let Some(f) = file {
@@ -449,13 +449,13 @@ impl ViewerService {
                 let (ow, oh) = if full {
                     // whole rows only: a padded stride is not converted as pixels
                     if f.stride as usize == w.saturating_mul(2) {
-                        dualcam_camera::yuv::yuyv_to_rgb(f.pixels(), rgb);
+                        dualcam_model::yuv::yuyv_to_rgb(f.pixels(), rgb);
                     } else {
                         rgb.clear();
                     }
                     (w, h)
                 } else {
-                    dualcam_camera::yuv::yuyv_to_rgb_half(f.pixels(), w, h, f.stride as usize, rgb);
+                    dualcam_model::yuv::yuyv_to_rgb_half(f.pixels(), w, h, f.stride as usize, rgb);
                     (w / 2, h / 2)
                 };
                 // served only when the pixels are the image the header claims (a peer's

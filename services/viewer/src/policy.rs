@@ -1,6 +1,6 @@
 //! What the viewer decides without I/O: which frames' images are served (a rate limit on
 //! an injected clock). The latency sample it makes of an actuation's trace is the
-//! recorder's too ([`dualcam_record::fox::LatencySample`]).
+//! recorder's too ([`dualcam_schemas::fox::LatencySample`]).
 
 /// A rate limit: at most one item per `period` on average (two items may come closer than
 /// a period when the first was late), never a burst after a gap.

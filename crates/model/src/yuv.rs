@@ -2,9 +2,9 @@
 //! encoding V4L2 cameras deliver in YUYV and the one OpenCV's `COLOR_YUV2BGR_YUYV` decodes.
 //! YUYV packs two pixels in four bytes: Y0 U Y1 V, the pair sharing U and V.
 
-pub use dualcam_model::color::{rgb_to_yuv, yuv_to_rgb};
+pub use crate::color::{rgb_to_yuv, yuv_to_rgb};
 
-use crate::model::Rgb;
+use crate::camera::Rgb;
 
 /// Converts a packed BGR image (`width`×`height`, rows of `3·width` bytes) to YUYV in `out`
 /// (`2·width·height` bytes). `width` must be even.

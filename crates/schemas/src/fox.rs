@@ -7,7 +7,7 @@ use dualcam_ipc::{BlobList, PlantState, PoseEstimate, Trace, stage};
 use foxglove::messages as fg;
 use serde::Serialize;
 
-use crate::writer::Clock;
+use crate::clock::Clock;
 
 /// The channel of a camera's blob overlays (`/blobs/ground/annotations`).
 pub fn annotations_channel(blobs_topic: &str) -> String {
