@@ -99,6 +99,21 @@ pub struct Arbiter {
     pub counters: Counters,
 }
 
+/// Why [`Arbiter::switch_at`] refused a switch (nothing changed).
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+pub enum SwitchRefused {
+    #[error("generation {generation} is already active")]
+    AlreadyActive { generation: u32 },
+    #[error(
+        "switch to generation {generation} at seq {from_seq}: frame {last} was already forwarded; name a later seq"
+    )]
+    InThePast {
+        generation: u32,
+        from_seq: u64,
+        last: u64,
+    },
+}
+
 impl Arbiter {
     /// An arbiter forwarding generation `active`, disarmed.
     pub fn new(p: QuadParams, cfg: ArbiterConfig, active: u32) -> Self {
@@ -184,21 +199,22 @@ impl Arbiter {
     /// a switch in the past could not be exact, so the requester must name a later frame.
     /// Naming the active generation while a switch is pending cancels that switch (an
     /// aborted swap), whatever `from_seq` says.
-    pub fn switch_at(&mut self, generation: u32, from_seq: u64) -> Result<(), String> {
+    pub fn switch_at(&mut self, generation: u32, from_seq: u64) -> Result<(), SwitchRefused> {
         if generation == self.active {
             // naming the active generation cancels a pending switch (an aborted swap)
             if self.pending.take().is_some() {
                 return Ok(());
             }
-            return Err(format!("generation {generation} is already active"));
+            return Err(SwitchRefused::AlreadyActive { generation });
         }
         if let Some(last) = self.last_seq
             && from_seq <= last
         {
-            return Err(format!(
-                "switch to generation {generation} at seq {from_seq}: frame {last} was already \
-                 forwarded; name a later seq"
-            ));
+            return Err(SwitchRefused::InThePast {
+                generation,
+                from_seq,
+                last,
+            });
         }
         self.pending = Some((generation, from_seq));
         Ok(())
@@ -391,8 +407,22 @@ mod tests {
         let u = [9.81, 0.0, 0.0, 0.0];
         a.on_command(&cmd(1, 7, u), 1.0).unwrap();
         let e = a.switch_at(2, 7).unwrap_err();
-        assert!(e.contains("seq 7") && e.contains("later"), "{e}");
-        assert!(a.switch_at(1, 100).is_err());
+        assert_eq!(
+            e,
+            SwitchRefused::InThePast {
+                generation: 2,
+                from_seq: 7,
+                last: 7
+            }
+        );
+        assert!(
+            e.to_string().contains("seq 7") && e.to_string().contains("later"),
+            "{e}"
+        );
+        assert_eq!(
+            a.switch_at(1, 100),
+            Err(SwitchRefused::AlreadyActive { generation: 1 })
+        );
         assert_eq!(a.pending(), None);
         a.switch_at(2, 8).unwrap();
         assert_eq!(a.pending(), Some((2, 8)));

@@ -329,6 +329,7 @@ impl Tx {
             Some(ControlOp::SwitchAt) => self
                 .arbiter
                 .switch_at(req.generation, req.from_seq)
+                .map_err(|e| e.to_string())
                 .inspect(|()| {
                     tracing::info!(
                         request = req.request_id,
