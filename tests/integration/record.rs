@@ -183,14 +183,19 @@ fn a_recorded_run_reads_back_replays_bit_exact_and_damage_is_reported() {
         assert!(s.windows(2).all(|w| w[1] > w[0]), "{who:?}: {s:?}");
         beat_gaps += s.windows(2).map(|w| w[1] - w[0] - 1).sum::<u64>();
     }
-    let hb_missed = topics["heartbeat"]["missed"].as_u64().unwrap();
-    assert!(
-        beat_gaps <= hb_missed,
-        "{beat_gaps} heartbeats missing, {hb_missed} counted"
+    // the file lacks what never arrived (the recorder's seq gaps) and what its queue could
+    // not take: no fewer than the first, no more than both (a tally keyed by the topic alone
+    // counted the processes' interleaving as gaps)
+    let hb = &topics["heartbeat"];
+    let (seq_gaps, hb_missed) = (
+        hb["seq_gaps"].as_u64().unwrap(),
+        hb["missed"].as_u64().unwrap(),
     );
-    if hb_missed == 0 {
-        assert_eq!(beat_gaps, 0, "heartbeats contiguous per process");
-    }
+    assert!(
+        seq_gaps <= beat_gaps && beat_gaps <= hb_missed,
+        "{beat_gaps} heartbeats missing from the file; the recorder counted {seq_gaps} never \
+         arrived and {hb_missed} missed in all"
+    );
     // a decoded RawImage is the frame as captured: its size and the header's
     let img = scan
         .messages

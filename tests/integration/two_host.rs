@@ -1229,7 +1229,7 @@ fn strangers_are_refused_and_the_peer_is_granted_only_its_half() {
     assert!(n("certificate of another CA") >= 1, "{sec}");
     assert!(n("no certificate") >= 1, "{sec}\n{knock}");
     assert!(
-        knock.contains("refused") && !knock.contains("read"),
+        knock.contains("refused") && !knock.contains("read: a session opened"),
         "the certificate-less client was not refused: {knock}"
     );
     // the intruder's name got through the handshake, was named, and granted nothing

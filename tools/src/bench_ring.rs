@@ -140,11 +140,7 @@ pub fn run(a: BenchRingArgs) -> anyhow::Result<()> {
             .ok()
             .and_then(|t| serde_json::from_str(&t).ok());
     let (pair_ratios, baseline_spread) = ratios(&phases);
-    let median = |k: usize| {
-        let mut v: Vec<f64> = pair_ratios.iter().map(|r| r[k]).collect();
-        v.sort_by(f64::total_cmp);
-        v[v.len() / 2]
-    };
+    let median = |k: usize| median(pair_ratios.iter().map(|r| r[k]).collect());
     let r = Report {
         ring_s: a.ring,
         p50_ratio: median(0),
@@ -199,6 +195,16 @@ pub fn run(a: BenchRingArgs) -> anyhow::Result<()> {
         );
     }
     Ok(())
+}
+
+/// The median (the mean of the middle two of an even count).
+pub fn median(mut v: Vec<f64>) -> f64 {
+    v.sort_by(f64::total_cmp);
+    match v.len() {
+        0 => f64::NAN,
+        n if n % 2 == 1 => v[n / 2],
+        n => (v[n / 2 - 1] + v[n / 2]) / 2.0,
+    }
 }
 
 /// The sets of `pairs` pairs: without, with, without, … (2 pairs + 1), named.
@@ -332,5 +338,8 @@ mod tests {
         assert!((pairs[1][0] - 1.0).abs() < 1e-12 && (pairs[1][1] - 1.5).abs() < 1e-12);
         // the baselines 100, 100, 80: a spread of 1.25 at p50, none at p99
         assert!((spread[0] - 1.25).abs() < 1e-12 && (spread[1] - 1.0).abs() < 1e-12);
+        // two pairs: the middle two's mean, never the larger
+        assert!((median(vec![1.5, 1.0]) - 1.25).abs() < 1e-12);
+        assert_eq!(median(vec![3.0, 1.0, 2.0]), 2.0);
     }
 }

@@ -210,7 +210,7 @@ impl Rigid {
     }
 }
 
-/// A blob colour in 8-bit sRGB; `dualcam_camera::yuv` converts it to the cameras' YUV.
+/// A blob colour in 8-bit sRGB; [`crate::yuv`] converts it to the cameras' YUV.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 pub struct Rgb(pub u8, pub u8, pub u8);
 

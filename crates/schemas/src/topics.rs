@@ -12,7 +12,8 @@
 //! are `/supervisor/events` (JSON, `dualcam.SupervisorEvent`).
 //!
 //! Each message's MCAP `sequence` is its seq where it has one (frames, blobs, poses,
-//! commands, triggers), its log time the recorder's receipt (CLOCK_REALTIME, ns) and its
+//! commands, triggers, actuations, the plant's truth; heartbeats carry each process's own,
+//! so theirs rises per process, not per channel), its log time the recorder's receipt (CLOCK_REALTIME, ns) and its
 //! publish time the publisher's stamp on the same clock.
 
 use dualcam_ipc::{

@@ -265,7 +265,10 @@ pub fn handshake_cause(message: &str) -> &'static str {
         || m.contains("invalidmessage")
     {
         "not TLS"
-    } else if m.contains("timed out") || m.contains("timeout") || m.contains("deadline") {
+    } else if ["timed out", "timedout", "timeout", "deadline"]
+        .iter()
+        .any(|k| m.contains(k))
+    {
         "handshake timed out"
     } else {
         "other"
@@ -504,5 +507,10 @@ zenoh_rx_network_message_bytes_count{local_id=\"a\",message=\"put\"} 1000
         assert_eq!(handshake_cause(other_ca), "certificate of another CA");
         assert!(refusal_text(other_ca).ends_with("BadSignature\" })"));
         assert_eq!(refusal_text("plain words. Hint: x"), "plain words");
+        // quinn's idle timeout, as the listener's Debug form says it
+        assert_eq!(
+            handshake_cause("QUIC acceptor failed: TimedOut at /x/unicast.rs:686. Hint: y"),
+            "handshake timed out"
+        );
     }
 }

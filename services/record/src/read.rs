@@ -675,7 +675,8 @@ pub struct ChannelStats {
     pub rate_hz: f64,
     /// Longest time between two messages, s.
     pub max_gap_s: f64,
-    /// Seq numbers missing (channels of seq-counted topics, from the MCAP sequence).
+    /// Seq numbers missing (channels of seq-counted topics, from the MCAP sequence;
+    /// heartbeats per process, from their decoded seq).
     pub seq_missing: u64,
 }
 

@@ -341,11 +341,12 @@ struct WriterEnd {
 }
 
 /// Keeps the images' memory in the process: a kept image (600 KiB) is allocated by the
-/// receiver and freed by the writer or the ring. By default glibc maps each such block
-/// anew and trims freed memory back to the kernel, so every image costs fresh pages
-/// (faults, zeroing, a TLB flush at the unmap) on the loop's cores; here they come from the
-/// heap and freed ones are reused. The memory held is the ring's or the queue's, bounded as
-/// before; it is simply not handed back between images. Returns what glibc refused.
+/// receiver and freed by the writer or the ring. glibc may map such a block anew (below its
+/// dynamic threshold's first rise) and trim freed memory back to the kernel, each time
+/// costing fresh pages (faults, zeroing) on the loop's cores; here the blocks always come
+/// from the heap and freed ones are reused. The memory held is the ring's or the queue's,
+/// bounded as before; it is simply not handed back between images. Called before any thread
+/// starts. Returns what glibc refused.
 fn keep_image_memory() -> Vec<&'static str> {
     let mut refused = Vec::new();
     // SAFETY: mallopt takes plain integers and changes only the allocator's thresholds.

@@ -215,29 +215,35 @@ pub fn parse(text: &str) -> Result<Config, ConfigError> {
 #[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
 #[error("{message}")]
 pub struct Refused {
-    /// The key as a dotted path of the file (`serial.baud`, `arbiter.rate-limit`).
-    pub key: &'static str,
+    /// The key as a dotted path of the file, an array of tables indexed (`serial[1].baud`,
+    /// `arbiter.rate-limit`).
+    pub key: String,
     pub message: String,
 }
 
 impl Refused {
-    fn new(key: &'static str, message: impl Into<String>) -> Self {
+    fn new(key: impl Into<String>, message: impl Into<String>) -> Self {
         Self {
-            key,
+            key: key.into(),
             message: message.into(),
         }
     }
 
     /// The refusal placed at its key's line of `text`, read from `file`.
     pub fn located(self, file: &str, text: &str) -> ConfigError {
-        let mut e = ConfigError::at(file, text, self.key, self.message);
+        let mut e = ConfigError::at(file, text, &self.key, self.message);
         // the message names the key as written already
         e.key = String::new();
         e
     }
 }
 
-fn positive(key: &'static str, field: &str, v: f64) -> Result<f64, Refused> {
+/// The dotted key of `name` in the `i`-th `[[serial]]` table.
+fn serial_key(i: usize, name: &str) -> String {
+    format!("serial[{i}].{name}")
+}
+
+fn positive(key: &str, field: &str, v: f64) -> Result<f64, Refused> {
     if v.is_finite() && v > 0.0 {
         Ok(v)
     } else {
@@ -249,7 +255,7 @@ fn positive(key: &'static str, field: &str, v: f64) -> Result<f64, Refused> {
 }
 
 /// The firmware's sticks of an angle or acro output, checked; each bad value named.
-fn fc_sticks(at: &str, s: &SerialSection) -> Result<FcSticks, Refused> {
+fn fc_sticks(at: &str, i: usize, s: &SerialSection) -> Result<FcSticks, Refused> {
     // an absent key is Betaflight's default
     let d = FcSticks::betaflight();
     let rad = |v: Option<f64>, default: f64| v.map_or(default, f64::to_radians);
@@ -267,37 +273,37 @@ fn fc_sticks(at: &str, s: &SerialSection) -> Result<FcSticks, Refused> {
     let checks = [
         (
             m.angle_limit > 0.0 && m.angle_limit < 1.5,
-            "serial.angle-limit-deg",
+            "angle-limit-deg",
             "angle-limit-deg: must be in (0, 86)",
         ),
         (
             r.center > 0.0 && r.center < 35.0,
-            "serial.center-rate-dps",
+            "center-rate-dps",
             "center-rate-dps: must be in (0, 2000)",
         ),
         (
             r.max >= r.center && r.max < 35.0,
-            "serial.max-rate-dps",
+            "max-rate-dps",
             "max-rate-dps: must be at least center-rate-dps and below 2000",
         ),
         (
             (0.0..=1.0).contains(&r.expo),
-            "serial.rate-expo",
+            "rate-expo",
             "rate-expo: must be in 0..=1",
         ),
         (
             (0.0..0.5).contains(&m.motor_idle),
-            "serial.motor-idle",
+            "motor-idle",
             "motor-idle: must be in 0..0.5",
         ),
         (
             (1000..1500).contains(&m.min_check),
-            "serial.min-check",
+            "min-check",
             "min-check: must be in 1000..1500 µs",
         ),
     ];
     match checks.iter().find(|(ok, ..)| !ok) {
-        Some((_, key, what)) => Err(Refused::new(key, format!("{at}.{what}"))),
+        Some((_, key, what)) => Err(Refused::new(serial_key(i, key), format!("{at}.{what}"))),
         None => Ok(m),
     }
 }
@@ -305,23 +311,23 @@ fn fc_sticks(at: &str, s: &SerialSection) -> Result<FcSticks, Refused> {
 /// A MAVLink output's ids and thrust scale, checked; the MAVLink keys elsewhere are errors.
 fn mav_config(
     at: &str,
+    i: usize,
     protocol: Protocol,
     s: &SerialSection,
 ) -> Result<Option<crate::mav::MavConfig>, Refused> {
     let given = [
-        ("serial.system-id", s.system_id.is_some()),
-        ("serial.component-id", s.component_id.is_some()),
-        ("serial.target-system", s.target_system.is_some()),
-        ("serial.target-component", s.target_component.is_some()),
-        ("serial.hover-thrust", s.hover_thrust.is_some()),
+        ("system-id", s.system_id.is_some()),
+        ("component-id", s.component_id.is_some()),
+        ("target-system", s.target_system.is_some()),
+        ("target-component", s.target_component.is_some()),
+        ("hover-thrust", s.hover_thrust.is_some()),
     ];
     if protocol.mavlink().is_none() {
         if let Some((key, _)) = given.iter().find(|(_, g)| *g) {
-            let name = key.trim_start_matches("serial.");
             return Err(Refused::new(
-                key,
+                serial_key(i, key),
                 format!(
-                    "{at}.{name}: a MAVLink key, for protocol \"mavlink-rc\" or \"mavlink-attitude\" only"
+                    "{at}.{key}: a MAVLink key, for protocol \"mavlink-rc\" or \"mavlink-attitude\" only"
                 ),
             ));
         }
@@ -337,7 +343,7 @@ fn mav_config(
     };
     if c.system_id == 0 {
         return Err(Refused::new(
-            "serial.system-id",
+            serial_key(i, "system-id"),
             format!(
                 "{at}.system-id = 0: MAVLink system ids are 1..=255 (ArduPilot's ground station is 255)"
             ),
@@ -345,7 +351,7 @@ fn mav_config(
     }
     if !(c.hover_thrust > 0.0 && c.hover_thrust < 1.0) {
         return Err(Refused::new(
-            "serial.hover-thrust",
+            serial_key(i, "hover-thrust"),
             format!(
                 "{at}.hover-thrust = {}: the normalised thrust that hovers, between 0 and 1 \
                  (PX4's MPC_THR_HOVER)",
@@ -396,17 +402,16 @@ impl ConfigFile {
         let mut serial = Vec::new();
         for (i, s) in self.serial.into_iter().enumerate() {
             let at = format!("serial[{i}] ({})", s.port);
-            let protocol: Protocol = s
-                .protocol
-                .parse()
-                .map_err(|e| Refused::new("serial.protocol", format!("{at}.protocol: {e}")))?;
+            let protocol: Protocol = s.protocol.parse().map_err(|e| {
+                Refused::new(serial_key(i, "protocol"), format!("{at}.protocol: {e}"))
+            })?;
             let baud = s.baud.unwrap_or(match protocol {
                 Protocol::Crsf => 420_000,
                 _ => 115_200,
             });
             if !BAUD_RATES.contains(&baud) {
                 return Err(Refused::new(
-                    "serial.baud",
+                    serial_key(i, "baud"),
                     format!(
                         "{at}.baud = {baud}: not a rate serial ports accept; use one of {BAUD_RATES:?}"
                     ),
@@ -414,7 +419,7 @@ impl ConfigFile {
             }
             if !(s.rate_hz.is_finite() && (5.0..=500.0).contains(&s.rate_hz)) {
                 return Err(Refused::new(
-                    "serial.rate-hz",
+                    serial_key(i, "rate-hz"),
                     format!(
                         "{at}.rate-hz = {}: must be between 5 and 500 frames per second",
                         s.rate_hz
@@ -423,7 +428,7 @@ impl ConfigFile {
             }
             if s.write_timeout_ms == 0 || s.write_timeout_ms > 1000 {
                 return Err(Refused::new(
-                    "serial.write-timeout-ms",
+                    serial_key(i, "write-timeout-ms"),
                     format!(
                         "{at}.write-timeout-ms = {}: must be 1..=1000",
                         s.write_timeout_ms
@@ -431,23 +436,22 @@ impl ConfigFile {
                 ));
             }
             let mut map = ChannelMap::parse(&s.map)
-                .map_err(|e| Refused::new("serial.map", format!("{at}.map: {e}")))?;
+                .map_err(|e| Refused::new(serial_key(i, "map"), format!("{at}.map: {e}")))?;
             map.setpoints = match s.setpoints.as_deref() {
                 None | Some("rotor") => {
                     let stick_keys = [
-                        ("serial.angle-limit-deg", s.angle_limit_deg.is_some()),
-                        ("serial.center-rate-dps", s.center_rate_dps.is_some()),
-                        ("serial.max-rate-dps", s.max_rate_dps.is_some()),
-                        ("serial.rate-expo", s.rate_expo.is_some()),
-                        ("serial.motor-idle", s.motor_idle.is_some()),
-                        ("serial.min-check", s.min_check.is_some()),
+                        ("angle-limit-deg", s.angle_limit_deg.is_some()),
+                        ("center-rate-dps", s.center_rate_dps.is_some()),
+                        ("max-rate-dps", s.max_rate_dps.is_some()),
+                        ("rate-expo", s.rate_expo.is_some()),
+                        ("motor-idle", s.motor_idle.is_some()),
+                        ("min-check", s.min_check.is_some()),
                     ];
                     if let Some((key, _)) = stick_keys.iter().find(|(_, set)| *set) {
-                        let name = key.trim_start_matches("serial.");
                         return Err(Refused::new(
-                            key,
+                            serial_key(i, key),
                             format!(
-                                "{at}.{name}: describes a flight controller's sticks, for setpoints \
+                                "{at}.{key}: describes a flight controller's sticks, for setpoints \
                                  = \"angle\" or \"acro\" only (this output sends the rotor inputs)"
                             ),
                         ));
@@ -455,7 +459,7 @@ impl ConfigFile {
                     Setpoints::Rotor
                 }
                 Some(mode @ ("angle" | "acro")) => {
-                    let m = fc_sticks(&at, &s)?;
+                    let m = fc_sticks(&at, i, &s)?;
                     if mode == "angle" {
                         Setpoints::Angle(m)
                     } else {
@@ -464,7 +468,7 @@ impl ConfigFile {
                 }
                 Some(other) => {
                     return Err(Refused::new(
-                        "serial.setpoints",
+                        serial_key(i, "setpoints"),
                         format!(
                             "{at}.setpoints = {other:?}: use \"rotor\" (the paper's inputs) or \
                              \"angle\" or \"acro\" (a flight controller's angle or rate mode)"
@@ -472,15 +476,18 @@ impl ConfigFile {
                     ));
                 }
             };
-            let mav = mav_config(&at, protocol, &s)?;
+            let mav = mav_config(&at, i, protocol, &s)?;
             if let Some(cal) = s.calibration {
                 map = map.with_calibration(cal).map_err(|e| {
-                    Refused::new("serial.calibration", format!("{at}.calibration: {e}"))
+                    Refused::new(
+                        serial_key(i, "calibration"),
+                        format!("{at}.calibration: {e}"),
+                    )
                 })?;
             }
             if protocol != Protocol::Crsf && map.roles.len() > 16 {
                 return Err(Refused::new(
-                    "serial.map",
+                    serial_key(i, "map"),
                     format!("{at}.map: MSP carries at most 16 channels"),
                 ));
             }
@@ -489,7 +496,7 @@ impl ConfigFile {
                 Some("fc-status") => Arming::FcStatus,
                 Some(other) => {
                     return Err(Refused::new(
-                        "serial.arming",
+                        serial_key(i, "arming"),
                         format!(
                             "{at}.arming = {other:?}: use \"switch\" (AUX1 follows the armed state) \
                              or \"fc-status\" (the arm sequence, paced by dualcam-fc's fc/status)"
@@ -514,13 +521,17 @@ impl ConfigFile {
                 "arbiter.active-generation = 0: generations start at 1 (controllers send 1 and up)",
             ));
         }
-        let mut ports: Vec<&str> = serial.iter().map(|s| s.port.as_str()).collect();
-        ports.sort_unstable();
-        if let Some(w) = ports.windows(2).find(|w| w[0] == w[1]) {
-            return Err(Refused::new(
-                "serial.port",
-                format!("serial port {} is listed twice", w[0]),
-            ));
+        // the second listing is the one refused
+        for (j, out) in serial.iter().enumerate() {
+            if let Some(k) = serial[..j].iter().position(|o| o.port == out.port) {
+                return Err(Refused::new(
+                    serial_key(j, "port"),
+                    format!(
+                        "serial port {} is listed twice (serial[{k}] and serial[{j}])",
+                        out.port
+                    ),
+                ));
+            }
         }
         Ok(Config {
             arbiter,
@@ -654,6 +665,8 @@ mod tests {
     #[test]
     fn a_refusal_carries_the_key_of_its_line() {
         let serial = "[[serial]]\nport = \"/dev/x\"\nprotocol = \"crsf\"\n";
+        // a second output, its own keys after the first's
+        let second = "[[serial]]\nport = \"/dev/y\"\nprotocol = \"crsf\"\nrate-hz = 100\n";
         let cases = [
             (
                 "[arbiter]\nhold-s = 1.0\nwatchdog-ms = -1".to_string(),
@@ -667,20 +680,31 @@ mod tests {
             ),
             (
                 format!("{serial}setpoints = \"angle\"\nrate-expo = 1.5"),
-                "serial.rate-expo",
+                "serial[0].rate-expo",
                 5,
             ),
-            (format!("{serial}arming = \"auto\""), "serial.arming", 4),
-            (format!("{serial}rate-hz = 900"), "serial.rate-hz", 4),
+            (format!("{serial}arming = \"auto\""), "serial[0].arming", 4),
+            (format!("{serial}rate-hz = 900"), "serial[0].rate-hz", 4),
             (
                 format!("{serial}write-timeout-ms = 0"),
-                "serial.write-timeout-ms",
+                "serial[0].write-timeout-ms",
                 4,
             ),
             (
                 format!("{serial}hover-thrust = 0.5"),
-                "serial.hover-thrust",
+                "serial[0].hover-thrust",
                 4,
+            ),
+            // the second table's value, at its own line, not the first table's
+            (
+                format!("{second}{serial}rate-hz = 900"),
+                "serial[1].rate-hz",
+                8,
+            ),
+            (
+                format!("{second}[[serial]]\nport = \"/dev/y\"\nprotocol = \"crsf\""),
+                "serial[1].port",
+                6,
             ),
         ];
         for (text, key, line) in cases {
