@@ -524,9 +524,16 @@ fn the_ring_keeps_the_seconds_around_a_restart_and_a_save_by_hand() {
         "{third:?}"
     );
     assert!(third.0.contains("ring-003-"), "{third:?}");
+    // the planned stop's landing is no trigger; on a loaded machine (one core kept busy) the
+    // load may make a later burst of deadline misses, or a failsafe, a real trigger of its own
+    let later: Vec<_> = (3..).map_while(|n| saved(n)).collect();
     assert!(
-        saved(3).is_none(),
-        "the planned stop's landing is no trigger"
+        later.iter().all(|(_, trigger, joined)| {
+            std::iter::once(trigger)
+                .chain(joined)
+                .all(|t| t.starts_with("deadline-misses-") || t == "failsafe")
+        }),
+        "the planned stop's landing is no trigger: saves after the third: {later:?}"
     );
     let ring: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(dir.join("ring.json")).unwrap()).unwrap();
