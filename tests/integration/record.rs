@@ -526,7 +526,7 @@ fn the_ring_keeps_the_seconds_around_a_restart_and_a_save_by_hand() {
     assert!(third.0.contains("ring-003-"), "{third:?}");
     // the planned stop's landing is no trigger; on a loaded machine (one core kept busy) the
     // load may make a later burst of deadline misses, or a failsafe, a real trigger of its own
-    let later: Vec<_> = (3..).map_while(|n| saved(n)).collect();
+    let later: Vec<_> = (3..).map_while(&saved).collect();
     assert!(
         later.iter().all(|(_, trigger, joined)| {
             std::iter::once(trigger)
