@@ -43,8 +43,7 @@ use serde::Serialize;
 use crate::policy::{Compress, FramePolicy, Tally, TopicCount};
 use crate::topics::{self, FrameHeader, Msg, TOPICS};
 use crate::writer::{Clock, FileOptions, McapFile, realtime_ns};
-
-pub use dualcam_runtime::RUN_DIR_ENV;
+use dualcam_runtime::{RUN_DIR_ENV, quiet};
 
 /// Arguments of `dualcam-recorder`.
 #[derive(Debug, Clone, clap::Args)]
@@ -765,8 +764,6 @@ impl RecorderService {
         }
     }
 }
-
-pub use dualcam_runtime::quiet;
 
 /// The writer thread: messages to the file until the receiver hangs up, the event log
 /// followed every 200 ms.
