@@ -240,6 +240,15 @@ pub struct Frame {
 }
 
 impl Frame {
+    /// An all-zero frame on the heap (a frame is megabytes: too big for a stack), for a
+    /// consumer's tests and for code that holds a frame of its own outside shared memory.
+    pub fn boxed() -> Box<Frame> {
+        let f: Box<std::mem::MaybeUninit<Frame>> = Box::new_zeroed();
+        // SAFETY: a frame is integers, floats and byte arrays (no references, no enums, no
+        // padding that needs a value): all zeroes is a valid frame.
+        unsafe { f.assume_init() }
+    }
+
     /// The used part of the payload, bounded by the capacity whatever `len` says.
     pub fn pixels(&self) -> &[u8] {
         &self.data[..(self.len as usize).min(FRAME_MAX_BYTES)]

@@ -121,7 +121,7 @@ pub fn run(a: BenchRingArgs) -> anyhow::Result<()> {
         )?;
         known.push(info.dir.clone());
         let hlog = info.dir.join("latency.hlog");
-        let h = read_log_between(&hlog, from, to).map_err(anyhow::Error::msg)?;
+        let h = read_log_between(&hlog, from, to)?;
         let e2e = h
             .get("end-to-end")
             .map(Percentiles::of)

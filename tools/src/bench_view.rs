@@ -83,7 +83,7 @@ pub fn run(a: BenchViewArgs) -> anyhow::Result<()> {
         .iter()
         .zip(windows)
     {
-        let h = read_log_between(&hlog, from, to).map_err(anyhow::Error::msg)?;
+        let h = read_log_between(&hlog, from, to)?;
         let e2e = h.get("end-to-end").map(Percentiles::of).with_context(|| {
             format!(
                 "{}: no end-to-end samples in the phase {name}",

@@ -22,7 +22,7 @@ pub struct LatencyArgs {
 /// Runs `dualcam latency`.
 pub fn run(a: LatencyArgs) -> anyhow::Result<()> {
     let dir = crate::control::run_dir(a.run.as_deref(), &a.runs)?;
-    let hists = read_log(&dir.join("latency.hlog")).map_err(anyhow::Error::msg)?;
+    let hists = read_log(&dir.join("latency.hlog"))?;
     println!(
         "{:<24} {:>8} {:>10} {:>10} {:>10} {:>10} {:>10}",
         "stage (µs)", "count", "p50", "p90", "p99", "p99.9", "max"

@@ -402,7 +402,7 @@ mod tests {
 
     #[test]
     fn a_frame_line_has_its_header_and_luma_not_its_bytes() {
-        let mut f: Box<Frame> = unsafe_zeroed_frame();
+        let mut f = Frame::boxed();
         f.camera = 1;
         f.width = 4;
         f.height = 1;
@@ -414,11 +414,5 @@ mod tests {
             line.contains("4x1") && line.contains("min 10 mean 25.0 max 40"),
             "{line}"
         );
-    }
-
-    fn unsafe_zeroed_frame() -> Box<Frame> {
-        // SAFETY: Frame is plain old data (integers and byte arrays): all zeros is a value
-        let f: Box<std::mem::MaybeUninit<Frame>> = Box::new_zeroed();
-        unsafe { f.assume_init() }
     }
 }

@@ -329,8 +329,31 @@ impl StageTimer {
     }
 }
 
+/// Why an interval log could not be read ([`read_log`]); each names the file.
+#[derive(Debug, thiserror::Error)]
+pub enum ReadLogError {
+    #[error("reading latency log {path}: {source}")]
+    Read {
+        path: String,
+        #[source]
+        source: std::io::Error,
+    },
+    #[error("latency log {path}: entry {entry} is not an interval-log line: {detail}")]
+    Entry {
+        path: String,
+        entry: usize,
+        detail: String,
+    },
+    #[error("latency log {path}: histogram of tag {tag} {detail}")]
+    Histogram {
+        path: String,
+        tag: String,
+        detail: String,
+    },
+}
+
 /// Reads an interval log and merges its histograms per tag. Errors name the file and line.
-pub fn read_log(path: &Path) -> Result<BTreeMap<String, Histogram<u64>>, String> {
+pub fn read_log(path: &Path) -> Result<BTreeMap<String, Histogram<u64>>, ReadLogError> {
     read_log_between(path, f64::NEG_INFINITY, f64::INFINITY)
 }
 
@@ -340,19 +363,20 @@ pub fn read_log_between(
     path: &Path,
     from_unix_s: f64,
     to_unix_s: f64,
-) -> Result<BTreeMap<String, Histogram<u64>>, String> {
-    let bytes =
-        std::fs::read(path).map_err(|e| format!("reading latency log {}: {e}", path.display()))?;
+) -> Result<BTreeMap<String, Histogram<u64>>, ReadLogError> {
+    let shown = || path.display().to_string();
+    let bytes = std::fs::read(path).map_err(|source| ReadLogError::Read {
+        path: shown(),
+        source,
+    })?;
     let mut out: BTreeMap<String, Histogram<u64>> = BTreeMap::new();
     let mut de = Deserializer::new();
     let mut log_start = 0.0;
     for (n, entry) in IntervalLogIterator::new(&bytes).enumerate() {
-        let entry = entry.map_err(|e| {
-            format!(
-                "latency log {}: entry {} is not an interval-log line: {e:?}",
-                path.display(),
-                n + 1
-            )
+        let entry = entry.map_err(|e| ReadLogError::Entry {
+            path: shown(),
+            entry: n + 1,
+            detail: format!("{e:?}"),
         })?;
         let iv = match entry {
             LogEntry::StartTime(t) => {
@@ -367,22 +391,20 @@ pub fn read_log_between(
             continue;
         }
         let tag = iv.tag().map_or("untagged", |t| t.as_str()).to_string();
-        let raw = base64_decode(iv.encoded_histogram()).ok_or_else(|| {
-            format!(
-                "latency log {}: histogram of tag {tag} is not base64",
-                path.display()
-            )
-        })?;
-        let h: Histogram<u64> = de.deserialize(&mut raw.as_slice()).map_err(|e| {
-            format!(
-                "latency log {}: histogram of tag {tag} does not decode: {e:?}",
-                path.display()
-            )
-        })?;
-        let merged = out.entry(tag).or_insert_with(histogram);
-        merged
+        let bad = |detail: String| ReadLogError::Histogram {
+            path: shown(),
+            tag: tag.clone(),
+            detail,
+        };
+        let raw =
+            base64_decode(iv.encoded_histogram()).ok_or_else(|| bad("is not base64".into()))?;
+        let h: Histogram<u64> = de
+            .deserialize(&mut raw.as_slice())
+            .map_err(|e| bad(format!("does not decode: {e:?}")))?;
+        out.entry(tag.clone())
+            .or_insert_with(histogram)
             .add(&h)
-            .map_err(|e| format!("latency log {}: {e:?}", path.display()))?;
+            .map_err(|e| bad(format!("does not merge: {e:?}")))?;
     }
     Ok(out)
 }
@@ -463,6 +485,15 @@ mod tests {
         let path = dir.path().join("bad.hlog");
         std::fs::write(&path, "Tag=x,0.0,1.0,2.0,!!!notbase64!!!\n").unwrap();
         let e = read_log(&path).unwrap_err();
-        assert!(e.contains("bad.hlog"), "{e}");
+        assert!(e.to_string().contains("bad.hlog"), "{e}");
+        assert!(
+            matches!(&e, ReadLogError::Histogram { tag, detail, .. } if tag == "x" && detail == "is not base64"),
+            "{e:?}"
+        );
+        let missing = dir.path().join("none.hlog");
+        assert!(matches!(
+            read_log(&missing),
+            Err(ReadLogError::Read { source, .. }) if source.kind() == std::io::ErrorKind::NotFound
+        ));
     }
 }

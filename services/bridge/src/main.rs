@@ -54,7 +54,7 @@ fn parse_route(s: &str) -> Result<Route, String> {
     let (kind, topic) = s
         .split_once(':')
         .ok_or_else(|| format!("`{s}`: expected KIND:TOPIC, e.g. blobs:blobs/onboard"))?;
-    let kind = Kind::parse(kind)?;
+    let kind = Kind::parse(kind).map_err(|e| e.to_string())?;
     if topic.is_empty() || topic.contains(['*', '$', '#', '?']) || topic.starts_with('/') {
         return Err(format!(
             "`{s}`: the topic must be a plain name relative to the deployment"
@@ -233,7 +233,7 @@ fn checked(a: &BridgeArgs) -> anyhow::Result<Transport> {
         anyhow::bail!("nothing to carry: give --send KIND:TOPIC or --receive KIND:TOPIC");
     }
     let t = transport(a)?;
-    security::check_endpoints(&t, a.listen.iter().chain(&a.connect)).map_err(|e| anyhow!(e))?;
+    security::check_endpoints(&t, a.listen.iter().chain(&a.connect))?;
     Ok(t)
 }
 
@@ -700,8 +700,7 @@ impl Service for Bridge {
     fn opened(&mut self, _: &BridgePorts, actor: &Actor) -> anyhow::Result<()> {
         let link = self.a.link.clone();
         let mut config = zenoh_config(&self.a.listen, &self.a.connect)?;
-        security::configure(&mut config, &self.transport, &split_of(&self.a))
-            .map_err(|e| anyhow!(e))?;
+        security::configure(&mut config, &self.transport, &split_of(&self.a))?;
         let session = zenoh::open(config)
             .wait()
             .map_err(|e| anyhow!("opening the Zenoh session: {e}"))?;

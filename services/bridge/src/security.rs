@@ -68,33 +68,50 @@ fn scheme(endpoint: &str) -> (&str, &str) {
     endpoint.split_once('/').unwrap_or(("", endpoint))
 }
 
+/// An endpoint the transport cannot speak ([`check_endpoints`]), with what to write instead.
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+pub enum EndpointRefused {
+    #[error(
+        "endpoint `{endpoint}` is plain TCP: write it quic/{address} (the link is authenticated and encrypted), or run with --insecure"
+    )]
+    PlainTcp { endpoint: String, address: String },
+    #[error(
+        "endpoint `{endpoint}`: Zenoh's TLS-over-TCP link is not used (a peer's knocks can abort the process through it, eclipse-zenoh/zenoh#2557): write it quic/{address}, the same mutual TLS over QUIC"
+    )]
+    TlsOverTcp { endpoint: String, address: String },
+    #[error(
+        "endpoint `{endpoint}` is secured but the bridge runs --insecure: give its keys (--keys) instead of --insecure"
+    )]
+    SecuredButInsecure { endpoint: String },
+    #[error(
+        "endpoint `{endpoint}`: the transport `{scheme}` is not one the bridge speaks (quic/HOST:PORT, or tcp/HOST:PORT with --insecure)"
+    )]
+    Unknown { endpoint: String, scheme: String },
+}
+
 /// Refuses an endpoint the transport cannot speak, with what to write instead.
 pub fn check_endpoints<'a>(
     transport: &Transport,
     endpoints: impl IntoIterator<Item = &'a String>,
-) -> Result<(), String> {
+) -> Result<(), EndpointRefused> {
     for e in endpoints {
+        let endpoint = e.clone();
         match (transport, scheme(e)) {
             (Transport::Quic(_), ("quic", _)) | (Transport::Insecure, ("tcp", _)) => {}
             (Transport::Quic(_), ("tcp", a)) => {
-                return Err(format!(
-                    "endpoint `{e}` is plain TCP: write it quic/{a} (the link is authenticated and encrypted), or run with --insecure"
-                ));
+                let address = a.to_string();
+                return Err(EndpointRefused::PlainTcp { endpoint, address });
             }
             (Transport::Quic(_), ("tls", a)) => {
-                return Err(format!(
-                    "endpoint `{e}`: Zenoh's TLS-over-TCP link is not used (a peer's knocks can abort the process through it, eclipse-zenoh/zenoh#2557): write it quic/{a}, the same mutual TLS over QUIC"
-                ));
+                let address = a.to_string();
+                return Err(EndpointRefused::TlsOverTcp { endpoint, address });
             }
             (Transport::Insecure, ("quic" | "tls", _)) => {
-                return Err(format!(
-                    "endpoint `{e}` is secured but the bridge runs --insecure: give its keys (--keys) instead of --insecure"
-                ));
+                return Err(EndpointRefused::SecuredButInsecure { endpoint });
             }
             (_, (s, _)) => {
-                return Err(format!(
-                    "endpoint `{e}`: the transport `{s}` is not one the bridge speaks (quic/HOST:PORT, or tcp/HOST:PORT with --insecure)"
-                ));
+                let scheme = s.to_string();
+                return Err(EndpointRefused::Unknown { endpoint, scheme });
             }
         }
     }
@@ -165,23 +182,43 @@ pub fn acl(s: &Split) -> Value {
     })
 }
 
+/// Why a Zenoh configuration could not carry the link's security ([`configure`]).
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+pub enum ConfigureError {
+    #[error("{}: the path is not UTF-8 (Zenoh takes its key files' paths as text)", .0.display())]
+    NotUtf8(std::path::PathBuf),
+    #[error("zenoh config {key} = {value}: {message}")]
+    Refused {
+        key: String,
+        value: String,
+        message: String,
+    },
+}
+
 /// Sets `c`'s transport: mutual TLS with `keys` (Zenoh's QUIC link reads the keys of its TLS
 /// link) and the split's access control, or nothing
 /// for `--insecure`. The admin space answers this session's own queries (its drop counts),
 /// never the peer's (the access control grants no `@/**`).
-pub fn configure(c: &mut zenoh::Config, t: &Transport, split: &Split) -> Result<(), String> {
+pub fn configure(
+    c: &mut zenoh::Config,
+    t: &Transport,
+    split: &Split,
+) -> Result<(), ConfigureError> {
     let Transport::Quic(k) = t else {
         return Ok(());
     };
-    let path = |p: &std::path::Path| -> Result<String, String> {
+    let path = |p: &std::path::Path| -> Result<String, ConfigureError> {
         let s = p
             .to_str()
-            .ok_or_else(|| format!("{}: the path is not UTF-8", p.display()))?;
-        serde_json::to_string(s).map_err(|e| e.to_string())
+            .ok_or_else(|| ConfigureError::NotUtf8(p.to_path_buf()))?;
+        Ok(serde_json::Value::String(s.to_string()).to_string())
     };
     let set = |c: &mut zenoh::Config, k: &str, v: String| {
-        c.insert_json5(k, &v)
-            .map_err(|e| format!("zenoh config {k} = {v}: {e}"))
+        c.insert_json5(k, &v).map_err(|e| ConfigureError::Refused {
+            key: k.to_string(),
+            message: e.to_string(),
+            value: v,
+        })
     };
     let tls = "transport/link/tls";
     set(c, &format!("{tls}/root_ca_certificate"), path(&k.ca)?)?;
@@ -439,20 +476,26 @@ mod tests {
         let quic = Transport::Quic(dualcam_keys::load(&h.dir, "vehicle").unwrap());
         let e = |s: &str| vec![s.to_string()];
         assert!(check_endpoints(&quic, &e("quic/10.0.0.1:7447")).is_ok());
-        let err = check_endpoints(&quic, &e("tcp/10.0.0.1:7447")).unwrap_err();
+        let err = check_endpoints(&quic, &e("tcp/10.0.0.1:7447"))
+            .unwrap_err()
+            .to_string();
         assert!(
             err.contains("quic/10.0.0.1:7447") && err.contains("--insecure"),
             "{err}"
         );
         // the TLS-over-TCP link is refused by name, with the spelling to use
         let err = check_endpoints(&quic, &e("tls/10.0.0.1:7447")).unwrap_err();
+        assert!(matches!(err, EndpointRefused::TlsOverTcp { .. }), "{err}");
+        let err = err.to_string();
         assert!(
             err.contains("quic/10.0.0.1:7447") && err.contains("#2557"),
             "{err}"
         );
         assert!(check_endpoints(&Transport::Insecure, &e("tcp/10.0.0.1:7447")).is_ok());
         for secured in ["quic/10.0.0.1:7447", "tls/10.0.0.1:7447"] {
-            let err = check_endpoints(&Transport::Insecure, &e(secured)).unwrap_err();
+            let err = check_endpoints(&Transport::Insecure, &e(secured))
+                .unwrap_err()
+                .to_string();
             assert!(err.contains("--keys"), "{err}");
         }
         assert!(check_endpoints(&quic, &e("udp/10.0.0.1:7447")).is_err());

@@ -109,16 +109,18 @@ impl Kind {
         Kind::Frames,
     ];
     /// Parses [`Kind::as_str`].
-    pub fn parse(s: &str) -> Result<Self, String> {
+    pub fn parse(s: &str) -> Result<Self, UnknownKind> {
         Self::ALL
             .into_iter()
             .find(|k| k.as_str() == s)
-            .ok_or_else(|| {
-                let names: Vec<&str> = Self::ALL.iter().map(|k| k.as_str()).collect();
-                format!("kind `{s}`: expected one of {}", names.join(", "))
-            })
+            .ok_or_else(|| UnknownKind(s.to_string()))
     }
 }
+
+/// A name that is not a [`Kind`]'s.
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+#[error("kind `{name}`: expected one of {}", Kind::ALL.map(Kind::as_str).join(", "), name = .0)]
+pub struct UnknownKind(pub String);
 
 /// The header of a message.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -512,7 +514,9 @@ mod tests {
     #[test]
     fn kinds_parse_and_the_answer_round_trips() {
         assert_eq!(Kind::parse("blobs"), Ok(Kind::Blobs));
-        assert!(Kind::parse("video").unwrap_err().contains("video"));
+        assert_eq!(Kind::parse("video"), Err(UnknownKind("video".into())));
+        let e = UnknownKind("video".into()).to_string();
+        assert!(e.contains("video") && e.contains("blobs, heartbeat"), "{e}");
         for k in Kind::ALL {
             assert_eq!(Kind::parse(k.as_str()), Ok(k));
             assert_eq!(Kind::from_code(k.code()), Some(k));
@@ -533,14 +537,9 @@ mod tests {
         assert_eq!(decode_answer(&encode_answer(7, 9)), Ok((7, 9)));
     }
 
-    fn zeroed_frame() -> Box<Frame> {
-        // SAFETY: a frame is integers, floats and bytes: all zeroes is a valid frame.
-        unsafe { Box::<Frame>::new_zeroed().assume_init() }
-    }
-
     #[test]
     fn a_frame_crosses_compressed_and_its_claims_are_checked() {
-        let mut f = zeroed_frame();
+        let mut f = Frame::boxed();
         f.camera = 1;
         f.pixel_format = dualcam_ipc::PIXEL_FORMAT_YUYV;
         (f.width, f.height, f.stride) = (640, 480, 1280);
@@ -574,7 +573,7 @@ mod tests {
             decode_frame(&blob, &mut back),
             Err(WireError::WrongKind { .. })
         ));
-        let mut big = zeroed_frame();
+        let mut big = Frame::boxed();
         (big.width, big.height, big.stride, big.len) = (640, 480, 1280, 1280 * 480);
         let mut lie = encode_frame(&h, &big, big.trace, 1).unwrap();
         // the fields say 480 rows; make them say 600

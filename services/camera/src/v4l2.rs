@@ -6,8 +6,6 @@
 //! The decisions are pure functions, tested without a device: [`choose_format`],
 //! [`capture_ns`], [`Sequence`] and [`plan_lock`]. [`V4l2Camera`] does the ioctls.
 
-use std::fmt::Write as _;
-
 /// V4L2 control ids (linux/v4l2-controls.h).
 pub mod cid {
     /// `V4L2_CID_AUTO_WHITE_BALANCE` (boolean).
@@ -109,7 +107,7 @@ fn fourcc_text(f: [u8; 4]) -> String {
 /// The format to ask for at `w`×`h`: YUYV when the device offers it at that size (no
 /// decoding, no compression artefacts on the blobs' edges), else MJPG; otherwise an error
 /// that lists what it offers.
-pub fn choose_format(offered: &[Offered], w: u32, h: u32) -> Result<Wire, String> {
+pub fn choose_format(offered: &[Offered], w: u32, h: u32) -> Result<Wire, NoFormat> {
     for wire in [Wire::Yuyv, Wire::Mjpg] {
         if offered
             .iter()
@@ -118,25 +116,46 @@ pub fn choose_format(offered: &[Offered], w: u32, h: u32) -> Result<Wire, String
             return Ok(wire);
         }
     }
-    let mut list = String::new();
-    for o in offered {
-        let _ = write!(
-            list,
-            "; {} ({}) at {}",
-            fourcc_text(o.fourcc),
-            o.description,
-            o.sizes_text()
-        );
-    }
-    Err(format!(
-        "offers neither YUYV nor MJPG at {w}x{h}{}",
-        if list.is_empty() {
-            String::from(": no capture format at all")
-        } else {
-            list
-        }
-    ))
+    Err(NoFormat {
+        width: w,
+        height: h,
+        offered: offered.to_vec(),
+    })
 }
+
+/// A device that offers neither YUYV nor MJPG at the size asked for ([`choose_format`]):
+/// the size, and what it offers instead.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct NoFormat {
+    pub width: u32,
+    pub height: u32,
+    pub offered: Vec<Offered>,
+}
+
+impl std::fmt::Display for NoFormat {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(
+            f,
+            "offers neither YUYV nor MJPG at {}x{}",
+            self.width, self.height
+        )?;
+        if self.offered.is_empty() {
+            return write!(f, ": no capture format at all");
+        }
+        for o in &self.offered {
+            write!(
+                f,
+                "; {} ({}) at {}",
+                fourcc_text(o.fourcc),
+                o.description,
+                o.sizes_text()
+            )?;
+        }
+        Ok(())
+    }
+}
+
+impl std::error::Error for NoFormat {}
 
 /// The capture stamp of a buffer, CLOCK_MONOTONIC ns: the driver's timestamp when it says
 /// it is monotonic (`V4L2_BUF_FLAG_TIMESTAMP_MONOTONIC`) and is not in the future nor more
@@ -507,11 +526,10 @@ mod device {
                 });
             }
             let offers = offered(&dev).map_err(|e| io(&what, e))?;
-            let wire =
-                choose_format(&offers, size.0, size.1).map_err(|reason| SourceError::Format {
-                    what: what.clone(),
-                    reason,
-                })?;
+            let wire = choose_format(&offers, size.0, size.1).map_err(|e| SourceError::Format {
+                what: what.clone(),
+                reason: e.to_string(),
+            })?;
             let mut fmt = dev.format().map_err(|e| io(&what, e))?;
             fmt.width = size.0;
             fmt.height = size.1;
@@ -692,6 +710,8 @@ mod tests {
             480,
         )
         .unwrap_err();
+        assert_eq!((e.width, e.height, e.offered.len()), (640, 480, 2));
+        let e = e.to_string();
         assert!(
             e.contains("neither YUYV nor MJPG at 640x480")
                 && e.contains("YUYV (YUYV) at 320x240;")
@@ -701,6 +721,7 @@ mod tests {
         assert!(
             choose_format(&[], 640, 480)
                 .unwrap_err()
+                .to_string()
                 .contains("no capture format")
         );
         // a stepwise range holds only the sizes on its steps

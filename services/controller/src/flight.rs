@@ -19,7 +19,7 @@ use dualcam_model::QuadParams;
 use nalgebra::Vector3;
 
 use crate::mission::{Mission, StepKind};
-use crate::{Controller, Estimate, Setpoint};
+use crate::{Controller, Estimate, RestoreError, Setpoint};
 
 /// Height above the landing surface under which a landing is complete, m.
 const GROUND_Z: f64 = 0.05;
@@ -237,7 +237,7 @@ impl Flight {
     /// Takes over from `state` (exported by this or another kind of controller). The
     /// controller's own slots are used when the kinds match; otherwise it is seeded with the
     /// last command. Refuses states with non-finite numbers or an out-of-range step.
-    pub fn restore(&mut self, state: &ControllerState) -> Result<(), String> {
+    pub fn restore(&mut self, state: &ControllerState) -> Result<(), RestoreError> {
         let finite = state
             .setpoint
             .iter()
@@ -245,19 +245,18 @@ impl Flight {
             .all(|v| v.is_finite())
             && state.step_elapsed_s.is_finite();
         if !finite {
-            return Err("controller state holds a non-finite number".into());
+            return Err(RestoreError::StateNotFinite);
         }
         if state.mission_step as usize > self.mission.steps.len() {
-            return Err(format!(
-                "controller state is at mission step {} but the mission has {}",
-                state.mission_step,
-                self.mission.steps.len()
-            ));
+            return Err(RestoreError::StepOutOfRange {
+                step: state.mission_step,
+                steps: self.mission.steps.len(),
+            });
         }
         let count = (state.slot_count as usize).clamp(1, CONTROLLER_STATE_SLOTS);
         let own = &state.slots[1..count];
         if ControllerKind::from_u8(state.kind) == Some(self.controller.kind()) {
-            self.controller.restore(own).map_err(|e| e.to_string())?;
+            self.controller.restore(own)?;
         } else {
             self.controller.seed(&state.last_u);
         }
@@ -272,5 +271,47 @@ impl Flight {
         self.mode = FlightMode::from_u8(state.mode).unwrap_or(FlightMode::Hover);
         self.last_u = state.last_u;
         Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn flight(kind: ControllerKind) -> Flight {
+        let mission = Mission::parse(
+            "[[step]]\nmode = \"take-off\"\nz = 1.0\n[[step]]\nmode = \"hover\"\nduration = 5.0\n",
+            "hover.toml",
+        )
+        .unwrap();
+        let p = QuadParams::default();
+        Flight::new(p, mission, crate::make(kind, p))
+    }
+
+    #[test]
+    fn a_state_is_refused_by_cause_and_a_good_one_is_taken_over() {
+        let from = flight(ControllerKind::Pd);
+        let good = from.export(1, 7);
+        let mut to = flight(ControllerKind::Backstepping);
+        let mut bad = good;
+        bad.setpoint[2] = f64::NAN;
+        assert_eq!(to.restore(&bad), Err(RestoreError::StateNotFinite));
+        let mut bad = good;
+        bad.mission_step = 3;
+        assert_eq!(
+            to.restore(&bad),
+            Err(RestoreError::StepOutOfRange { step: 3, steps: 2 })
+        );
+        // the same kind reads its own slots, which must be finite too
+        let mut same = flight(ControllerKind::Pd);
+        let mut bad = good;
+        bad.slot_count = 3;
+        bad.slots[2] = f64::INFINITY;
+        assert!(matches!(
+            same.restore(&bad),
+            Err(RestoreError::NotFinite(_))
+        ));
+        assert_eq!(to.restore(&good), Ok(()));
+        assert_eq!(same.restore(&good), Ok(()));
     }
 }

@@ -118,6 +118,12 @@ pub enum RestoreError {
     /// A slot holds NaN or infinity.
     #[error("exported state slot {0} is not finite")]
     NotFinite(usize),
+    /// The set-point, the last command or the step's time holds NaN or infinity.
+    #[error("controller state holds a non-finite number")]
+    StateNotFinite,
+    /// The state is at a mission step this controller's mission does not have.
+    #[error("controller state is at mission step {step} but the mission has {steps}")]
+    StepOutOfRange { step: u32, steps: usize },
 }
 
 /// A controller: a pure step plus exportable internal state.

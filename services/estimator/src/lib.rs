@@ -174,12 +174,26 @@ pub enum Method {
     PnpSqpnp,
 }
 
+/// A planar method given a rig whose body blobs are not in one plane ([`Method::check_rig`]).
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+#[error(
+    "the {method} method needs every body blob in one plane z_B = const; blob {blob} ({name}) is at z_B = {z} and blob 1 at {z1}"
+)]
+pub struct NotPlanar {
+    pub method: &'static str,
+    pub blob: u8,
+    pub name: String,
+    /// The blob's height in the body frame, and blob 1's, m.
+    pub z: f64,
+    pub z1: f64,
+}
+
 impl Method {
     /// Whether this method can use the rig's layout (the rig file's own checks have made
     /// sure blobs 1 and 2 ring the lenses and the body blobs span a plane): the linear and
     /// PnP methods need the body blobs in one plane z_B = const, the stereo method a second
     /// ground camera or the default baseline.
-    pub fn check_rig(self, rig: &Rig) -> Result<(), String> {
+    pub fn check_rig(self, rig: &Rig) -> Result<(), NotPlanar> {
         // the homography and both PnP solvers take the body blobs' plane as z = 0
         let planar = matches!(self, Self::Linear | Self::PnpIppe | Self::PnpSqpnp);
         if planar {
@@ -189,13 +203,13 @@ impl Method {
                 .body_blobs()
                 .find(|b| (b.centre.z - z1).abs() > 0.001)
             {
-                return Err(format!(
-                    "the {} method needs every body blob in one plane z_B = const; blob {} ({}) is at z_B = {} and blob 1 at {z1}",
-                    self.name(),
-                    b.number,
-                    b.name,
-                    b.centre.z
-                ));
+                return Err(NotPlanar {
+                    method: self.name(),
+                    blob: b.number,
+                    name: b.name.clone(),
+                    z: b.centre.z,
+                    z1,
+                });
             }
         }
         Ok(())
@@ -567,6 +581,27 @@ pub fn rigid_fit(from: &[Vector3<f64>], to: &[Vector3<f64>]) -> Result<Rigid, Es
 mod tests {
     use super::*;
     use dualcam_model::camera::body_pose;
+
+    #[test]
+    fn a_planar_method_refuses_a_body_blob_off_the_plane_and_names_it() {
+        let mut rig = Rig::default();
+        for m in [Method::Linear, Method::PnpIppe, Method::TwoCamera] {
+            assert_eq!(m.check_rig(&rig), Ok(()), "{}", m.name());
+        }
+        let z1 = rig.layout.body_point(1).unwrap().z;
+        let b = rig.layout.blobs.iter_mut().find(|b| b.number == 4).unwrap();
+        b.centre.z = z1 + 0.02;
+        let name = b.name.clone();
+        let e = Method::Linear.check_rig(&rig).unwrap_err();
+        assert_eq!(
+            (e.method, e.blob, e.name.as_str()),
+            ("linear", 4, name.as_str())
+        );
+        assert!((e.z - e.z1 - 0.02).abs() < 1e-12);
+        assert!(e.to_string().contains("blob 4"), "{e}");
+        // the two-camera method does not need the plane
+        assert_eq!(Method::TwoCamera.check_rig(&rig), Ok(()));
+    }
 
     #[test]
     fn rigid_fit_recovers_a_transform_and_refuses_a_line() {

@@ -64,13 +64,15 @@ pub struct Message {
 
 impl Message {
     /// The exact message of a JSON channel, decoded.
-    pub fn decode<T: DeserializeOwned>(&self) -> Result<T, String> {
-        serde_json::from_slice(&self.data).map_err(|e| e.to_string())
+    pub fn decode<T: DeserializeOwned>(&self) -> Result<T, serde_json::Error> {
+        serde_json::from_slice(&self.data)
     }
 
     /// The image of a `foxglove.RawImage` channel.
-    pub fn raw_image(&self) -> Result<foxglove::messages::RawImage, String> {
-        foxglove::messages::RawImage::decode(&self.data[..]).map_err(|e| e.to_string())
+    pub fn raw_image(
+        &self,
+    ) -> Result<foxglove::messages::RawImage, <foxglove::messages::RawImage as Decode>::Error> {
+        foxglove::messages::RawImage::decode(&self.data[..])
     }
 
     /// The dualcam topic of an exact channel.

@@ -160,7 +160,7 @@ impl Supervisor<'_> {
                     match (self.policy.find(&name), remote) {
                         (Some(i), _) => match self.policy.request_restart(i, now) {
                             Ok(m) => (true, m),
-                            Err(m) => (false, m),
+                            Err(e) => (false, e.to_string()),
                         },
                         (None, Some((Ok(ask), out))) => match out.send_copy(ask) {
                             Ok(()) => (
@@ -173,7 +173,7 @@ impl Supervisor<'_> {
                             ),
                             Err(e) => (false, format!("could not ask for the restart: {e}")),
                         },
-                        (None, Some((Err(m), _))) => (false, m),
+                        (None, Some((Err(e), _))) => (false, e.to_string()),
                         (None, None) => (false, format!("no service {name:?} in this set")),
                     }
                 }

@@ -7,7 +7,7 @@ use std::path::Path;
 use std::time::Instant;
 
 use dualcam_ipc::{Actuation, PlantState, PoseEstimate, ServiceStatus, fixed_name};
-use dualcam_runtime::latency::{Latency, Percentiles};
+use dualcam_runtime::latency::{Latency, LatencyLogError, Percentiles};
 
 use crate::policy::{Slot, StandbyState, State};
 
@@ -32,15 +32,14 @@ const TRUTH_RING: usize = 64;
 
 impl Metrics {
     /// Metrics for `services` services; the latency interval log goes to `hlog`.
-    pub fn new(services: usize, hlog: &Path, tag: &str) -> Result<Self, String> {
+    pub fn new(services: usize, hlog: &Path, tag: &str) -> Result<Self, LatencyLogError> {
         Ok(Self {
             truth: VecDeque::with_capacity(TRUTH_RING),
             err_sum: 0.0,
             err_max: 0.0,
             err_n: 0,
             window: Vec::new(),
-            latency: Latency::with_log(dualcam_runtime::now_ns(), hlog, tag)
-                .map_err(|e| e.to_string())?,
+            latency: Latency::with_log(dualcam_runtime::now_ns(), hlog, tag)?,
             last_e2e: (0.0, 0.0),
             loop_hz: vec![0.0; services],
             prev_cycles: vec![None; services],

@@ -93,6 +93,27 @@ impl ServicePlan {
     }
 }
 
+/// Why `dualcam restart NAME` was refused ([`Policy::request_restart`]).
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+pub enum RestartRefused {
+    #[error("the set is stopping")]
+    Stopping,
+    #[error("{0} is being swapped; restart it after the swap")]
+    Swapping(String),
+    #[error("{0} has no process")]
+    NoProcess(String),
+    #[error("{0} is not running yet (or already being replaced); try again in a moment")]
+    NotYet(String),
+}
+
+/// A process that could not be started: its program, and the operating system's reason.
+#[derive(Debug, thiserror::Error)]
+#[error("{program}: {reason}")]
+pub struct SpawnFailed {
+    pub program: String,
+    pub reason: std::io::Error,
+}
+
 /// Why a process is being stopped.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum StopWhy {
@@ -406,7 +427,7 @@ impl Policy {
     pub fn on_spawned(
         &mut self,
         i: usize,
-        result: Result<u32, String>,
+        result: Result<u32, SpawnFailed>,
         reason: Option<RestartReason>,
         now: Instant,
     ) {
@@ -446,7 +467,7 @@ impl Policy {
                 self.slots[i].state = State::Down;
                 self.log(Event::SpawnFailed {
                     service: name.clone(),
-                    error: error.clone(),
+                    error: error.to_string(),
                 });
                 self.fail(format!("starting {name}: {error}"));
             }
@@ -734,21 +755,19 @@ impl Policy {
     }
 
     /// `dualcam restart NAME`: SIGTERM now, SIGKILL after the grace, then a new process.
-    pub fn request_restart(&mut self, i: usize, now: Instant) -> Result<String, String> {
+    pub fn request_restart(&mut self, i: usize, now: Instant) -> Result<String, RestartRefused> {
         let s = &self.slots[i];
         let name = s.plan.name.clone();
         if self.stopping {
-            return Err("the set is stopping".into());
+            return Err(RestartRefused::Stopping);
         }
         if s.swapping {
-            return Err(format!(
-                "{name} is being swapped; restart it after the swap"
-            ));
+            return Err(RestartRefused::Swapping(name));
         }
         match s.state {
             State::Up | State::Starting { .. } => {
                 let Some(pid) = s.pid else {
-                    return Err(format!("{name} has no process"));
+                    return Err(RestartRefused::NoProcess(name));
                 };
                 self.slots[i].state = State::Stopping {
                     why: StopWhy::Requested,
@@ -771,9 +790,9 @@ impl Policy {
                 self.respawn(i, RestartReason::Requested);
                 Ok(format!("starting {name}"))
             }
-            State::Pending | State::Spawning | State::Stopping { .. } => Err(format!(
-                "{name} is not running yet (or already being replaced); try again in a moment"
-            )),
+            State::Pending | State::Spawning | State::Stopping { .. } => {
+                Err(RestartRefused::NotYet(name))
+            }
         }
     }
 
@@ -1233,10 +1252,9 @@ mod tests {
         }
         assert!(d.ready);
         d.p.set_swapping(1, true);
-        assert!(
-            d.p.request_restart(1, d.now)
-                .unwrap_err()
-                .contains("being swapped")
+        assert_eq!(
+            d.p.request_restart(1, d.now),
+            Err(RestartRefused::Swapping("controller".into()))
         );
         let old = d.p.slots[1].pid.unwrap();
         d.exit(1, false);

@@ -36,6 +36,18 @@ pub struct Change {
 }
 
 /// The other hosts of this host's split set.
+/// A restart for another host's service refused: that host's supervisor is not heard from,
+/// and the request would be lost with the link.
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+#[error(
+    "{service} runs on {host}, whose supervisor has not been heard from for {silent_ms} ms: is the link (its bridge) up?"
+)]
+pub struct Unreachable {
+    pub service: String,
+    pub host: String,
+    pub silent_ms: u128,
+}
+
 #[derive(Debug, Clone)]
 pub struct Remote {
     me: String,
@@ -156,13 +168,14 @@ impl Remote {
     /// The request that asks `name`'s host to restart it (`None` when `name` is not another
     /// host's service); refused while that host is unreachable, since the request would be
     /// lost with the link.
-    pub fn restart(&mut self, name: &str, now_ns: u64) -> Option<Result<HostRequest, String>> {
+    pub fn restart(&mut self, name: &str, now_ns: u64) -> Option<Result<HostRequest, Unreachable>> {
         let host = self.host_of(name)?.to_string();
         if !self.hosts[&host].reachable {
-            return Some(Err(format!(
-                "{name} runs on {host}, whose supervisor has not been heard from for {} ms: is the link (its bridge) up?",
-                self.stale_after.as_millis()
-            )));
+            return Some(Err(Unreachable {
+                service: name.to_string(),
+                host,
+                silent_ms: self.stale_after.as_millis(),
+            }));
         }
         let id = self.next_id;
         self.next_id += 1;
@@ -308,7 +321,12 @@ mod tests {
         );
         assert!(r.restart("estimator", 5).is_none(), "ours, not remote");
         let e = r.restart("camera-onboard", 5).unwrap().unwrap_err();
-        assert!(e.contains("vehicle") && e.contains("link"), "{e}");
+        assert_eq!(
+            (e.service.as_str(), e.host.as_str()),
+            ("camera-onboard", "vehicle")
+        );
+        let m = e.to_string();
+        assert!(m.contains("vehicle") && m.contains("link"), "{m}");
         r.on_status(&table("vehicle", 7, 0, &[]), t0);
         let req = r.restart("camera-onboard", 5).unwrap().unwrap();
         assert_eq!(

@@ -45,7 +45,7 @@ use crate::events::{Event, EventLog};
 use crate::manifest::{Manifest, Service};
 use crate::metrics::Metrics;
 use crate::notify::Notifier;
-use crate::policy::{Action, ExitInfo, Policy, ServicePlan};
+use crate::policy::{Action, ExitInfo, Policy, ServicePlan, SpawnFailed};
 
 /// How to run.
 #[derive(Debug, Clone)]
@@ -594,8 +594,7 @@ impl<'a> Supervisor<'a> {
             m.services.len(),
             &run_dir.join("latency.hlog"),
             &format!("dualcam up {}", m.path.display()),
-        )
-        .map_err(anyhow::Error::msg)?;
+        )?;
         let now = Instant::now();
         let policy = Policy::new(
             ServicePlan::of(m),
@@ -860,7 +859,7 @@ impl<'a> Supervisor<'a> {
             let (ok, message) = match self.policy.find(&service) {
                 Some(i) => match self.policy.request_restart(i, now) {
                     Ok(m) => (true, m),
-                    Err(m) => (false, m),
+                    Err(e) => (false, e.to_string()),
                 },
                 None => (false, format!("no service {service:?} on this host")),
             };
@@ -945,7 +944,10 @@ impl<'a> Supervisor<'a> {
                                 self.children[service] = Some(c);
                                 Ok(pid)
                             }
-                            Err(e) => Err(e.to_string()),
+                            Err(e) => Err(SpawnFailed {
+                                program: svc.program(),
+                                reason: e,
+                            }),
                         };
                         self.policy.on_spawned(service, r, reason, now);
                     }

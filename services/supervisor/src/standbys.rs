@@ -8,13 +8,14 @@ use dualcam_runtime::child::ChildGuard;
 
 use crate::events::Event;
 use crate::failover::{Failover, Step};
+use crate::policy::SpawnFailed;
 use crate::run::{Supervisor, spawn};
 
 impl Supervisor<'_> {
     /// Starts service `i`'s standby: a controller's as `generation`, restored from the active
     /// one; any other with `--standby` (muted until promoted). Its output goes to
     /// `logs/<name>.standby.log` (and stays there once promoted).
-    pub(crate) fn spawn_standby(&mut self, i: usize, generation: u32) -> Result<u32, String> {
+    pub(crate) fn spawn_standby(&mut self, i: usize, generation: u32) -> Result<u32, SpawnFailed> {
         let mut svc = self.services[i].clone();
         if svc.runs("dualcam-controller") {
             let active = self.policy.slots[i].beat.map_or(1, |b| b.generation.max(1));
@@ -29,8 +30,11 @@ impl Supervisor<'_> {
             svc.spec.args.push("--standby".into());
         }
         svc.spec.name = format!("{}.standby", svc.spec.name);
-        let child = spawn(&svc, self.ipc, &self.opt.workdir, &self.logs)
-            .map_err(|e| format!("{}: {e}", svc.program()))?;
+        let child =
+            spawn(&svc, self.ipc, &self.opt.workdir, &self.logs).map_err(|reason| SpawnFailed {
+                program: svc.program(),
+                reason,
+            })?;
         let pid = child.pid();
         if let Some(old) = self.standbys[i].replace(child) {
             // a standby the policy no longer knows (replaced after a swap): stop it

@@ -14,7 +14,7 @@ use dualcam_runtime::latency::{StageTimer, StageTimes};
 use dualcam_runtime::{ActorSpec, CameraArg, Event, Exit, Flow, LoopCtx, Qos, Service, now_ns};
 use serde::Serialize;
 
-use crate::cmvision::{Tracker, TrackerConfig};
+use crate::cmvision::{FrameError, Tracker, TrackerConfig};
 use crate::table::ColorTable;
 use dualcam_model::rig::RigArg;
 
@@ -83,6 +83,15 @@ pub struct TrackerService {
     s: TrackerSummary,
 }
 
+/// Why a frame could not be tracked ([`Lister::fill`]).
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+pub enum FrameRefused {
+    #[error("a frame of camera {camera} on {topic}'s topic")]
+    OtherCamera { camera: u8, topic: &'static str },
+    #[error(transparent)]
+    Frame(#[from] FrameError),
+}
+
 /// The pure part of a tracker: a table matched to a rig's blobs, frames to blob lists.
 pub struct Lister {
     camera: CameraId,
@@ -120,19 +129,17 @@ impl Lister {
 
     /// The blob list of one frame (`list` carries its trace, time and head angles and is
     /// filled in); an error says why the frame cannot be tracked (the list stays empty).
-    pub fn fill(&mut self, f: &Frame, list: &mut BlobList) -> Result<(), String> {
+    pub fn fill(&mut self, f: &Frame, list: &mut BlobList) -> Result<(), FrameRefused> {
         list.count = 0;
         let bytes = &f.data[..(f.len as usize).min(f.data.len())];
         if f.camera != self.camera as u8 {
-            return Err(format!(
-                "a frame of camera {} on {}'s topic",
-                f.camera,
-                self.camera.as_str()
-            ));
+            return Err(FrameRefused::OtherCamera {
+                camera: f.camera,
+                topic: self.camera.as_str(),
+            });
         }
-        Tracker::check_frame(f.pixel_format, f.width, f.height, f.stride, bytes.len())
-            .map_err(|e| e.to_string())?;
-        self.fill_bytes(bytes, f.width, f.height, f.stride, list)
+        Tracker::check_frame(f.pixel_format, f.width, f.height, f.stride, bytes.len())?;
+        Ok(self.fill_bytes(bytes, f.width, f.height, f.stride, list)?)
     }
 
     /// [`Self::fill`] for the bytes of a YUYV frame.
@@ -143,12 +150,9 @@ impl Lister {
         height: u32,
         stride: u32,
         list: &mut BlobList,
-    ) -> Result<(), String> {
+    ) -> Result<(), FrameError> {
         list.count = 0;
-        let regions = self
-            .tracker
-            .track(bytes, width, height, stride)
-            .map_err(|e| e.to_string())?;
+        let regions = self.tracker.track(bytes, width, height, stride)?;
         let mut n = 0;
         for r in regions {
             let Some(Some(class)) = self.wire.get(usize::from(r.class)) else {
@@ -285,5 +289,58 @@ impl TrackerService {
         self.timer.record(f.trace.publish_ns, t0, t1);
         self.s.track_us_max = self.s.track_us_max.max((t1 - t0) as f64 / 1e3);
         Ok(())
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use dualcam_ipc::PIXEL_FORMAT_YUYV;
+    use dualcam_model::rig::RigFile;
+
+    fn lister(camera: CameraId) -> Lister {
+        let text = include_str!("../../../deploy/colors/sim.txt");
+        let table = ColorTable::parse(text, "sim").unwrap();
+        Lister::new(
+            camera,
+            table,
+            "sim",
+            &RigFile::default(),
+            TrackerConfig::default(),
+        )
+        .unwrap()
+    }
+
+    #[test]
+    fn a_frame_is_refused_by_its_cause_and_the_list_stays_empty() {
+        let mut l = lister(CameraId::Ground);
+        let mut f = Frame::boxed();
+        f.camera = CameraId::Onboard as u8;
+        f.pixel_format = PIXEL_FORMAT_YUYV;
+        (f.width, f.height, f.stride) = (64, 48, 128);
+        f.len = 128 * 48;
+        let mut list = BlobList {
+            count: 3,
+            ..BlobList::default()
+        };
+        assert_eq!(
+            l.fill(&f, &mut list),
+            Err(FrameRefused::OtherCamera {
+                camera: CameraId::Onboard as u8,
+                topic: "ground"
+            })
+        );
+        assert_eq!(list.count, 0);
+        f.camera = CameraId::Ground as u8;
+        f.len = 128 * 47;
+        assert_eq!(
+            l.fill(&f, &mut list),
+            Err(FrameRefused::Frame(FrameError::Length {
+                len: 128 * 47,
+                need: 128 * 48
+            }))
+        );
+        f.len = 128 * 48;
+        assert_eq!(l.fill(&f, &mut list), Ok(()));
     }
 }

@@ -211,18 +211,37 @@ pub fn precise_timers() {
     unsafe { libc::prctl(libc::PR_SET_TIMERSLACK, 1 as libc::c_ulong) };
 }
 
+/// A thread that could not be pinned ([`pin`]): the core and the kernel's reason.
+#[derive(Debug)]
+pub struct PinError {
+    pub core: usize,
+    pub source: std::io::Error,
+}
+
+impl std::fmt::Display for PinError {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(f, "pinning to core {}: {}", self.core, self.source)
+    }
+}
+
+impl std::error::Error for PinError {
+    fn source(&self) -> Option<&(dyn std::error::Error + 'static)> {
+        Some(&self.source)
+    }
+}
+
 /// Pins the calling thread to `core`; the error names the core.
-pub fn pin(core: usize) -> Result<(), String> {
+pub fn pin(core: usize) -> Result<(), PinError> {
     // SAFETY: a zeroed cpu_set_t is the empty set; CPU_SET and sched_setaffinity read and
     // write only the set they are given.
     unsafe {
         let mut set: libc::cpu_set_t = std::mem::zeroed();
         libc::CPU_SET(core, &mut set);
         if libc::sched_setaffinity(0, std::mem::size_of::<libc::cpu_set_t>(), &set) != 0 {
-            return Err(format!(
-                "pinning to core {core}: {}",
-                std::io::Error::last_os_error()
-            ));
+            return Err(PinError {
+                core,
+                source: std::io::Error::last_os_error(),
+            });
         }
     }
     Ok(())
@@ -525,36 +544,34 @@ impl RunSpec {
     }
 
     /// The spec from `get` (the environment, or a map in tests); the error names the variable.
-    pub fn from_env(get: impl Fn(&str) -> Option<String>) -> Result<Self, String> {
-        let need = |k: &str| get(k).ok_or_else(|| format!("{k} is not set"));
-        let num = |k: &str| -> Result<f64, String> {
-            need(k)?
-                .parse::<f64>()
-                .map_err(|e| format!("{k}: {e}"))
-                .and_then(|v| {
-                    if v.is_finite() && v >= 0.0 {
-                        Ok(v)
-                    } else {
-                        Err(format!("{k}: {v} is not a non-negative number"))
-                    }
-                })
+    pub fn from_env(get: impl Fn(&str) -> Option<String>) -> Result<Self, EnvError> {
+        let bad = |var: &'static str, why: String| EnvError { var, why };
+        let need = |k: &'static str| get(k).ok_or_else(|| bad(k, "is not set".into()));
+        let num = |k: &'static str| -> Result<f64, EnvError> {
+            let text = need(k)?;
+            match text.parse::<f64>() {
+                Ok(v) if v.is_finite() && v >= 0.0 => Ok(v),
+                _ => Err(bad(k, format!("`{text}` is not a non-negative number"))),
+            }
         };
         let stage = need("DUALCAM_PEERS_STAGE")?
             .parse::<usize>()
             .ok()
             .filter(|s| *s < STAGES)
-            .ok_or_else(|| format!("DUALCAM_PEERS_STAGE: expected 0..{}", STAGES - 1))?;
+            .ok_or_else(|| bad("DUALCAM_PEERS_STAGE", format!("expected 0..{}", STAGES - 1)))?;
         let core = match get("DUALCAM_PEERS_CORE") {
             Some(c) => Some(
                 c.parse::<usize>()
-                    .map_err(|e| format!("DUALCAM_PEERS_CORE `{c}`: {e}"))?,
+                    .map_err(|e| bad("DUALCAM_PEERS_CORE", format!("`{c}`: {e}")))?,
             ),
             None => None,
         };
         Ok(Self {
             stage,
-            work: Work::parse(&need("DUALCAM_PEERS_WORK")?)?,
-            pace: Pace::parse(&need("DUALCAM_PEERS_PACE")?)?,
+            work: Work::parse(&need("DUALCAM_PEERS_WORK")?)
+                .map_err(|e| bad("DUALCAM_PEERS_WORK", e))?,
+            pace: Pace::parse(&need("DUALCAM_PEERS_PACE")?)
+                .map_err(|e| bad("DUALCAM_PEERS_PACE", e))?,
             duration_s: num("DUALCAM_PEERS_DURATION")?,
             settle_s: num("DUALCAM_PEERS_SETTLE")?,
             core,
@@ -562,6 +579,23 @@ impl RunSpec {
         })
     }
 }
+
+/// A variable of a stage's environment missing or not readable ([`RunSpec::from_env`]).
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct EnvError {
+    /// The variable.
+    pub var: &'static str,
+    /// What is wrong with it.
+    pub why: String,
+}
+
+impl std::fmt::Display for EnvError {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        write!(f, "{} {}", self.var, self.why)
+    }
+}
+
+impl std::error::Error for EnvError {}
 
 /// The camera's schedule: when each frame is due and when to stop, for a pace and a
 /// duration, from a start instant. Pure, so the three runtimes pace alike and the schedule
@@ -766,17 +800,19 @@ mod tests {
         assert_eq!(back.duration_s, 2.5);
         let mut bad = env.clone();
         bad.insert("DUALCAM_PEERS_STAGE".into(), "9".into());
+        let e = RunSpec::from_env(|k| bad.get(k).cloned()).unwrap_err();
+        assert_eq!(e.var, "DUALCAM_PEERS_STAGE");
         assert!(
-            RunSpec::from_env(|k| bad.get(k).cloned())
-                .unwrap_err()
-                .contains("DUALCAM_PEERS_STAGE")
+            e.to_string().contains("DUALCAM_PEERS_STAGE expected 0..4"),
+            "{e}"
         );
         let mut bad = env.clone();
         bad.remove("DUALCAM_PEERS_DIR");
-        assert!(
-            RunSpec::from_env(|k| bad.get(k).cloned())
-                .unwrap_err()
-                .contains("DUALCAM_PEERS_DIR")
-        );
+        let e = RunSpec::from_env(|k| bad.get(k).cloned()).unwrap_err();
+        assert_eq!(e.to_string(), "DUALCAM_PEERS_DIR is not set");
+        let mut bad = env.clone();
+        bad.insert("DUALCAM_PEERS_SETTLE".into(), "-1".into());
+        let e = RunSpec::from_env(|k| bad.get(k).cloned()).unwrap_err();
+        assert_eq!(e.var, "DUALCAM_PEERS_SETTLE");
     }
 }

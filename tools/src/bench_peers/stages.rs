@@ -113,7 +113,7 @@ pub fn run(common: CommonArgs, a: PeerStageArgs) -> anyhow::Result<()> {
         }
         (Runtime::Raw, _) => {
             if let Some(core) = common.rt.core {
-                dualcam_peers::pin(core).map_err(anyhow::Error::msg)?;
+                dualcam_peers::pin(core)?;
             }
             let r = raw(&common.ipc, &a)?;
             return write_report(&a.dir, &r).context("writing the stage's report");

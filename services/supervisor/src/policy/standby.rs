@@ -19,7 +19,7 @@ use std::time::Instant;
 
 use dualcam_ipc::Heartbeat;
 
-use super::{Action, ExitInfo, Policy, State};
+use super::{Action, ExitInfo, Policy, SpawnFailed, State};
 use crate::events::{Event, RestartReason};
 
 /// After a standby is promoted for a stall, a stall of the promoted process within this time
@@ -167,7 +167,7 @@ impl Policy {
     }
 
     /// The result of an [`Action::SpawnStandby`].
-    pub fn on_standby_spawned(&mut self, i: usize, result: Result<u32, String>, now: Instant) {
+    pub fn on_standby_spawned(&mut self, i: usize, result: Result<u32, SpawnFailed>, now: Instant) {
         let s = &mut self.slots[i];
         if s.standby.state != StandbyState::Spawning {
             return;
