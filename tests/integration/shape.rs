@@ -320,3 +320,32 @@ fn the_running_sets_topics_can_be_listed_timed_and_echoed() {
     assert!(!ok);
     assert!(err.contains("not running"), "{err}");
 }
+
+#[test]
+fn no_library_api_returns_a_string_error_and_the_house_measures_are_printed() {
+    let out = Command::new("python3")
+        .arg(repo().join("deploy/house.py"))
+        .output()
+        .expect("python3 runs deploy/house.py");
+    let text = String::from_utf8_lossy(&out.stdout);
+    assert!(
+        out.status.success(),
+        "{text}{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    // every crate of the workspace is a row, the command line's among them
+    assert!(
+        text.contains("| dualcam | ") && text.contains("| dualcam-supervisor | "),
+        "{text}"
+    );
+    let count = text
+        .lines()
+        .find(|l| l.contains("returning `Result<_, String>`"))
+        .and_then(|l| l.rsplit(": ").next())
+        .map(|n| n.trim_end_matches('.').to_string());
+    assert_eq!(
+        count.as_deref(),
+        Some("0"),
+        "a public library function returns Result<_, String>: give it a typed error (docs/CONTRIBUTING.md)\n{text}"
+    );
+}

@@ -239,13 +239,12 @@ struct Feeds {
 
 fn fly(a: &BenchPantiltArgs, follow: bool, earlier: &[PathBuf]) -> anyhow::Result<FlightReport> {
     let bin = manifest::binary_dir().context("locating the service binaries")?;
-    let mut m = manifest::load(&a.manifest, &bin).map_err(anyhow::Error::msg)?;
+    let mut m = manifest::load(&a.manifest, &bin)?;
     if !follow {
         fixed(&mut m)?;
     }
     let mission_path = mission_of(&m)?;
-    let steps = dualcam_controller::mission::Mission::load(&mission_path)
-        .map_err(|e| anyhow::anyhow!("{e}"))?
+    let steps = dualcam_controller::mission::Mission::load(&mission_path)?
         .steps
         .len();
     let ((seen, done, step, seconds, failsafe_at_s), info) = crate::up::in_process(

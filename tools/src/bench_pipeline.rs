@@ -283,7 +283,7 @@ fn run_one(
     let path = a.out.join(format!("{tag}.toml"));
     std::fs::write(&path, &text).with_context(|| format!("writing {}", path.display()))?;
     let bin_dir = manifest::binary_dir().context("locating the service binaries")?;
-    let mut m: Manifest = manifest::load(&path, &bin_dir).map_err(anyhow::Error::msg)?;
+    let mut m: Manifest = manifest::load(&path, &bin_dir)?;
     let workdir = std::env::current_dir()?;
     crate::up::with_recorder(&mut m, record, &[], &workdir, &bin_dir)?;
     println!(

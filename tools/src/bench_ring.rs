@@ -93,7 +93,7 @@ pub fn run(a: BenchRingArgs) -> anyhow::Result<()> {
     let mut known: Vec<PathBuf> = Vec::new();
     let mut phases = Vec::new();
     for (name, ring) in sets(a.pairs, a.ring) {
-        let mut m = manifest::load(&hover.path, &bin).map_err(anyhow::Error::msg)?;
+        let mut m = manifest::load(&hover.path, &bin)?;
         if let Some(s) = ring {
             let rec = manifest::Record {
                 frames: a.frames,

@@ -26,7 +26,7 @@ pub struct HoverSet {
 pub fn hover_manifest(manifest: &Path, runs: &Path) -> anyhow::Result<HoverSet> {
     let bin =
         dualcam_supervisor::manifest::binary_dir().context("locating the dualcam executable")?;
-    let m = dualcam_supervisor::manifest::load(manifest, &bin).map_err(anyhow::Error::msg)?;
+    let m = dualcam_supervisor::manifest::load(manifest, &bin)?;
     std::fs::create_dir_all(runs).with_context(|| format!("creating {}", runs.display()))?;
     let text = with_mission(&m.text, "deploy/missions/hover.toml");
     let path = runs.join("hover-set.toml");

@@ -91,7 +91,7 @@ fn signal(pid: u32, sig: i32, name: &str) -> anyhow::Result<f64> {
 /// Runs `dualcam bench supervisor`.
 pub fn run(a: BenchSupervisorArgs) -> anyhow::Result<()> {
     let bin = manifest::binary_dir().context("locating the dualcam executable")?;
-    let m = manifest::load(&a.manifest, &bin).map_err(anyhow::Error::msg)?;
+    let m = manifest::load(&a.manifest, &bin)?;
     let victims: Vec<&manifest::Service> = m
         .services
         .iter()

@@ -64,7 +64,7 @@ pub struct Report {
 /// Runs `dualcam bench view`.
 pub fn run(a: BenchViewArgs) -> anyhow::Result<()> {
     let bin = manifest::binary_dir().context("locating the service binaries")?;
-    let mut m = manifest::load(&a.manifest, &bin).map_err(anyhow::Error::msg)?;
+    let mut m = manifest::load(&a.manifest, &bin)?;
     let workdir = std::env::current_dir()?;
     crate::up::with_viewer(&mut m, Some(&("127.0.0.1".into(), 0)), &workdir, &bin)?;
     let phase = Duration::from_secs_f64(a.seconds);

@@ -558,8 +558,7 @@ impl Frames {
             Capture::images(vec![from.to_path_buf()])
         } else {
             Capture::file(from, None, false)
-        }
-        .map_err(|e| anyhow::anyhow!("{e}"))?;
+        }?;
         Ok(Self {
             src,
             buf: vec![0u8; 640 * 480 * 2],
@@ -570,11 +569,7 @@ impl Frames {
     /// The next frame as a grey image, `None` at the end of a file.
     fn next(&mut self) -> anyhow::Result<Option<Mat>> {
         let now = dualcam_runtime::now_ns();
-        let Some(c) = self
-            .src
-            .read(&mut self.buf, now)
-            .map_err(|e| anyhow::anyhow!("{e}"))?
-        else {
+        let Some(c) = self.src.read(&mut self.buf, now)? else {
             return Ok(None);
         };
         let (w, h) = (c.width as usize, c.height as usize);
@@ -933,7 +928,7 @@ pub fn write_ros_yaml(path: &Path, name: &str, k: &Intrinsics) -> anyhow::Result
 /// (`camera_matrix: {rows, cols, data}`), or the camera's section of a rig file (`.toml`).
 pub fn read_intrinsics(path: &Path, camera: CameraId) -> anyhow::Result<Intrinsics> {
     if path.extension().is_some_and(|e| e == "toml") {
-        let rig = dualcam_model::rig::load(path).map_err(|e| anyhow::anyhow!("{e}"))?;
+        let rig = dualcam_model::rig::load(path)?;
         return Ok(match camera {
             CameraId::Ground => rig.rig.ground,
             CameraId::Onboard => rig.rig.onboard,

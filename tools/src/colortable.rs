@@ -258,7 +258,7 @@ pub fn run(a: ColortableArgs) -> anyhow::Result<()> {
         interpolate: !a.no_interpolate,
         ..BuildOptions::default()
     };
-    let (table, report) = build(&samples, opt).map_err(anyhow::Error::msg)?;
+    let (table, report) = build(&samples, opt)?;
     print!("{}", describe(&samples, &report));
     if !background.is_empty() {
         let fp = background

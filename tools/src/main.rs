@@ -248,7 +248,7 @@ fn main() -> ExitCode {
     match result {
         Ok(()) => ExitCode::SUCCESS,
         Err(e) => {
-            eprintln!("dualcam: {e:#}");
+            eprintln!("dualcam: {}", dualcam_runtime::error_text(&e));
             ExitCode::FAILURE
         }
     }

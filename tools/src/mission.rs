@@ -81,7 +81,7 @@ pub fn plan(mission: &Mission, vehicle: &dualcam_model::QuadParams) -> serde_jso
 
 /// Runs `dualcam mission`.
 pub fn run(a: MissionArgs) -> anyhow::Result<()> {
-    let mission = Mission::load(&a.mission).map_err(|e| anyhow::anyhow!("{e}"))?;
+    let mission = Mission::load(&a.mission)?;
     let rig = a.rig.get();
     mission
         .check_view(&rig.rig, [0.0, 0.0])

@@ -200,7 +200,7 @@ fn replay(
     // the run directory is named after the manifest: replay-<time>-<pid>
     let mpath = inputs.join("replay.toml");
     std::fs::write(&mpath, &text)?;
-    let mut m = manifest::parse(&mpath, &text, bin).map_err(anyhow::Error::msg)?;
+    let mut m = manifest::parse(&mpath, &text, bin)?;
     let removed: Vec<String> = m
         .services
         .iter()

@@ -77,10 +77,9 @@ pub fn run(a: TrackArgs) -> anyhow::Result<()> {
             Capture::images(vec![input.clone()])
         } else {
             Capture::file(input, None, false)
-        }
-        .map_err(anyhow::Error::msg)?;
+        }?;
         let mut n = 0u64;
-        while let Some(f) = cap.read(&mut frame, 0).map_err(anyhow::Error::msg)? {
+        while let Some(f) = cap.read(&mut frame, 0)? {
             let len = (f.width * f.height * 2) as usize;
             let regions: Vec<Region> = if a.baseline {
                 base.track(&frame[..len], f.width, f.height, f.width * 2)?

@@ -121,7 +121,7 @@ pub fn with_viewer(
         "--topics".into(),
         topics.join(","),
     ];
-    m.add_viewer(args, bin).map_err(anyhow::Error::msg)
+    Ok(m.add_viewer(args, bin)?)
 }
 
 /// Recording a run (`--record`, or the manifest's `[record]`), or a flight recorder's ring
@@ -218,8 +218,7 @@ pub fn with_recorder(
         .map(|(t, _)| t.clone())
         .collect();
     let attach = file_args(m, workdir);
-    m.add_recorder(&rec, &topics, &attach, extra, bin)
-        .map_err(anyhow::Error::msg)
+    Ok(m.add_recorder(&rec, &topics, &attach, extra, bin)?)
 }
 
 /// The process graph of a manifest: every service's ports as its binary declares them for
@@ -295,9 +294,7 @@ pub fn run(a: UpArgs) -> anyhow::Result<()> {
     }
     let bin = manifest::binary_dir()
         .ok_or_else(|| anyhow::anyhow!("cannot locate the dualcam executable"))?;
-    let mut m = manifest::load(&a.manifest, &bin)
-        .and_then(|m| m.part(a.host.as_deref()))
-        .map_err(anyhow::Error::msg)?;
+    let mut m = manifest::load(&a.manifest, &bin).and_then(|m| m.part(a.host.as_deref()))?;
     let workdir = std::env::current_dir()?;
     a.record.check(&m)?;
     let rec = a.record.wanted(&m);

@@ -155,10 +155,27 @@ pub fn finish<T: serde::Serialize>(
             std::process::ExitCode::SUCCESS
         }
         Err(e) => {
-            eprintln!("{binary}: {e:#}");
+            eprintln!("{binary}: {}", error_text(&e));
             std::process::ExitCode::FAILURE
         }
     }
+}
+
+/// An error and its causes on one line, `outer: cause: cause`, leaving out a cause whose text
+/// the line already holds (the project's errors say their cause in their own message, and
+/// also give it as their `source()`; printed as anyhow's `{:#}` it would be said twice).
+pub fn error_text(e: &anyhow::Error) -> String {
+    let mut line = String::new();
+    for cause in e.chain() {
+        let text = cause.to_string();
+        if line.is_empty() {
+            line = text;
+        } else if !line.contains(&text) {
+            line.push_str(": ");
+            line.push_str(&text);
+        }
+    }
+    line
 }
 
 /// Queue and port sizes of a publish-subscribe service. Every opener of a service must ask
@@ -1067,6 +1084,23 @@ fn open_pair<T: Debug + ZeroCopySend + 'static, S: iceoryx2::service::Service>(
 
 #[cfg(test)]
 mod tests {
+    #[test]
+    fn an_error_line_says_each_cause_once() {
+        let io = std::io::Error::new(std::io::ErrorKind::NotFound, "no such file");
+        let e = anyhow::Error::new(crate::latency::LatencyLogError::Create {
+            path: "/x/latency.hlog".into(),
+            source: io,
+        })
+        .context("starting the set");
+        assert_eq!(
+            error_text(&e),
+            "starting the set: creating latency log /x/latency.hlog: no such file"
+        );
+        // a cause the message does not hold is kept
+        let e = anyhow::anyhow!("inner").context("outer");
+        assert_eq!(error_text(&e), "outer: inner");
+    }
+
     use super::*;
 
     #[test]

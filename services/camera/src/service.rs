@@ -412,14 +412,15 @@ fn open_capture(a: &CameraArgs, size: (u32, u32)) -> anyhow::Result<Box<dyn Fram
                 gain: a.gain,
                 white_balance: a.white_balance,
             };
-            Box::new(
-                Capture::v4l2(dev, size, a.rate.unwrap_or(30.0), locks, a.lock_after)
-                    .map_err(anyhow::Error::msg)?,
-            )
+            Box::new(Capture::v4l2(
+                dev,
+                size,
+                a.rate.unwrap_or(30.0),
+                locks,
+                a.lock_after,
+            )?)
         }
-        SourceSpec::File(path) => {
-            Box::new(Capture::file(path, a.rate, a.looping).map_err(anyhow::Error::msg)?)
-        }
+        SourceSpec::File(path) => Box::new(Capture::file(path, a.rate, a.looping)?),
         SourceSpec::Sim => bail!("the simulated camera has no capture source"),
     })
 }

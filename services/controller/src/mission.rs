@@ -162,6 +162,47 @@ impl Lines {
 /// four points (the linear resection of `joint.rs` and the PnP baselines).
 pub const MIN_GROUND_BLOBS: usize = 4;
 
+/// A set-point where the cameras would not see enough of the vehicle ([`Mission::check_view`]).
+#[derive(Debug, Clone, PartialEq)]
+pub struct OutOfView {
+    /// The step, from 1.
+    pub step: usize,
+    /// Where it holds the vehicle, m.
+    pub at: [f64; 3],
+    /// How many body blobs the ground camera would see, and the numbers of those it would not.
+    pub ground_seen: usize,
+    pub ground_unseen: Vec<u8>,
+    /// The ground camera rides a pan/tilt head (it was given every turn of it).
+    pub head: bool,
+    /// The on-board camera would see the ground blob.
+    pub onboard_sees: bool,
+}
+
+impl std::fmt::Display for OutOfView {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        let [x, y, z] = self.at;
+        write!(
+            f,
+            "step {} holds ({x:.2}, {y:.2}, {z:.2}) m, where the ground camera would see {} of the body blobs ({:?} out of view{}; {MIN_GROUND_BLOBS} are needed) and the on-board camera {} the ground blob: bring it within the cameras' view (a pan/tilt head widens the ground camera's)",
+            self.step,
+            self.ground_seen,
+            self.ground_unseen,
+            if self.head {
+                ", wherever its head turns"
+            } else {
+                ""
+            },
+            if self.onboard_sees {
+                "sees"
+            } else {
+                "does not see"
+            }
+        )
+    }
+}
+
+impl std::error::Error for OutOfView {}
+
 impl Mission {
     /// The set-points the mission holds, in order, each with its step's index and heading:
     /// from a take-off at `start` (x, y, the vehicle's place on the ground), every step's
@@ -196,29 +237,18 @@ impl Mission {
         &self,
         rig: &dualcam_model::camera::Rig,
         start: [f64; 2],
-    ) -> Result<(), String> {
+    ) -> Result<(), OutOfView> {
         for (i, p, yaw) in self.setpoints(start) {
             let v = rig.view_at(p, yaw);
             if v.ground_seen.len() < MIN_GROUND_BLOBS {
-                return Err(format!(
-                    "step {} holds ({:.2}, {:.2}, {:.2}) m, where the ground camera would see {} of the body blobs ({:?} out of view{}; {MIN_GROUND_BLOBS} are needed) and the on-board camera {} the ground blob: bring it within the cameras' view (a pan/tilt head widens the ground camera's)",
-                    i + 1,
-                    p[0],
-                    p[1],
-                    p[2],
-                    v.ground_seen.len(),
-                    v.ground_unseen,
-                    if rig.head.is_some() {
-                        ", wherever its head turns"
-                    } else {
-                        ""
-                    },
-                    if v.onboard_sees {
-                        "sees"
-                    } else {
-                        "does not see"
-                    }
-                ));
+                return Err(OutOfView {
+                    step: i + 1,
+                    at: p,
+                    ground_seen: v.ground_seen.len(),
+                    ground_unseen: v.ground_unseen,
+                    head: rig.head.is_some(),
+                    onboard_sees: v.onboard_sees,
+                });
             }
         }
         Ok(())
@@ -448,6 +478,8 @@ mod tests {
             [(0, [0.0, 0.0, 1.0], 0.0), (1, [0.0, 2.5, 1.0], 0.0)]
         );
         let e = far.check_view(&rig, [0.0, 0.0]).unwrap_err();
+        assert_eq!((e.step, e.at, e.ground_seen), (2, [0.0, 2.5, 1.0], 0));
+        let e = e.to_string();
         assert!(
             e.starts_with("step 2 holds (0.00, 2.50, 1.00) m") && e.contains("would see 0 of"),
             "{e}"

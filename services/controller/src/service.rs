@@ -284,7 +284,7 @@ impl ControllerService {
     /// The mission of `a`, refused when one of its set-points is out of the cameras' view
     /// (the take-off is from x = y = 0, over the ground camera, as the sets start).
     fn mission(a: &ControllerArgs) -> anyhow::Result<Mission> {
-        let mission = Mission::load(&a.mission).map_err(|e| anyhow::anyhow!("{e}"))?;
+        let mission = Mission::load(&a.mission)?;
         mission
             .check_view(&a.rig.get().rig, [0.0, 0.0])
             .map_err(|e| anyhow::anyhow!("--mission {}: {e}", a.mission.display()))?;

@@ -44,6 +44,27 @@ pub struct ColorTable {
     pub v: [u32; 256],
 }
 
+/// A blob of the rig whose colour the table has no class for ([`ColorTable::layout_classes`]).
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+#[error(
+    "blob {blob} of the rig is colour {colour:?}, which the table has no class for (its classes: {}); add a class of that name or change the rig",
+    classes.join(", ")
+)]
+pub struct NoClass {
+    pub blob: u8,
+    pub colour: String,
+    pub classes: Vec<String>,
+}
+
+/// Samples a table cannot be built from ([`build`]).
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+pub enum BuildError {
+    #[error("need 1 to {MAX_CLASSES} classes, got {0}")]
+    ClassCount(usize),
+    #[error("class {0:?} has no samples")]
+    NoSamples(String),
+}
+
 /// A table file that cannot be used.
 #[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
 #[error("{file}:{line}: {message}")]
@@ -144,19 +165,14 @@ impl ColorTable {
     /// `None` for a class the layout does not use. The order of the table's classes does not
     /// matter; a blob of the layout with no class of its name in the table is an error (the
     /// tracker could never report it).
-    pub fn layout_classes(&self, layout: &Layout) -> Result<Vec<Option<u8>>, String> {
+    pub fn layout_classes(&self, layout: &Layout) -> Result<Vec<Option<u8>>, NoClass> {
         for b in &layout.blobs {
             if !self.classes.iter().any(|c| c.name == b.name) {
-                return Err(format!(
-                    "blob {} of the rig is colour {:?}, which the table has no class for (its classes: {}); add a class of that name or change the rig",
-                    b.number,
-                    b.name,
-                    self.classes
-                        .iter()
-                        .map(|c| c.name.as_str())
-                        .collect::<Vec<_>>()
-                        .join(", ")
-                ));
+                return Err(NoClass {
+                    blob: b.number,
+                    colour: b.name.clone(),
+                    classes: self.classes.iter().map(|c| c.name.clone()).collect(),
+                });
             }
         }
         Ok(self
@@ -584,18 +600,15 @@ const RELIT_STEP: f64 = 0.02;
 pub fn build(
     samples: &[ClassSamples],
     opt: BuildOptions,
-) -> Result<(ColorTable, BuildReport), String> {
+) -> Result<(ColorTable, BuildReport), BuildError> {
     if samples.is_empty() || samples.len() > MAX_CLASSES {
-        return Err(format!(
-            "need 1 to {MAX_CLASSES} classes, got {}",
-            samples.len()
-        ));
+        return Err(BuildError::ClassCount(samples.len()));
     }
     let mut t = ColorTable::default();
     let (mut gaps, mut holes, mut light) = (Vec::new(), Vec::new(), Vec::new());
     for (i, s) in samples.iter().enumerate() {
         if s.is_empty() {
-            return Err(format!("class {:?} has no samples", s.name));
+            return Err(BuildError::NoSamples(s.name.clone()));
         }
         let bit = 1u32 << i;
         let mut levels: Vec<(&[Yuv], [f64; 3])> = s
@@ -823,6 +836,20 @@ mod tests {
     }
 
     #[test]
+    fn a_table_is_not_built_from_no_classes_or_a_class_without_samples() {
+        let opt = BuildOptions::default();
+        assert_eq!(build(&[], opt).unwrap_err(), BuildError::ClassCount(0));
+        let empty = ClassSamples {
+            name: "blue".into(),
+            levels: vec![Vec::new()],
+        };
+        assert_eq!(
+            build(&[empty], opt).unwrap_err(),
+            BuildError::NoSamples("blue".into())
+        );
+    }
+
+    #[test]
     fn classes_are_matched_to_the_layout_by_name_whatever_their_order() {
         let ok = ColorTable::load(Path::new(concat!(
             env!("CARGO_MANIFEST_DIR"),
@@ -844,6 +871,8 @@ mod tests {
         let mut extra = ok.clone();
         extra.classes[2].name = "orange".into();
         let e = extra.layout_classes(&layout).unwrap_err();
+        assert_eq!((e.blob, e.colour.as_str()), (3, "green"));
+        let e = e.to_string();
         assert!(e.contains("blob 3") && e.contains("\"green\""), "{e}");
         let mut more = ok.clone();
         let mut orange = more.classes[2].clone();

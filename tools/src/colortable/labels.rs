@@ -244,7 +244,7 @@ pub fn samples(labels: &[Label]) -> anyhow::Result<Vec<ClassSamples>> {
             );
         }
         for n in 0..=last {
-            let got = src.read(&mut buf, 0).map_err(|e| anyhow::anyhow!("{e}"))?;
+            let got = src.read(&mut buf, 0)?;
             let Some(c) = got else {
                 let l = frames[&last][0];
                 bail!(
