@@ -5,10 +5,6 @@
 //! `cargo build --release --workspace --bins && cargo test --release --workspace`.
 
 mod bench;
-/// The scenes and chessboards drawn with OpenCV (the `dualcam` crate's test images).
-#[allow(dead_code)]
-#[path = "../../tools/src/drawn.rs"]
-mod drawn;
 mod estimator;
 mod firmware;
 mod flight;

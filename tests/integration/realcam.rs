@@ -9,8 +9,8 @@ use nalgebra::{Matrix3, Rotation3, Vector3};
 use opencv::core::Vector;
 use rand::{Rng, SeedableRng};
 
-use crate::drawn::{Look, chessboard, layout_discs, scene, write_video};
 use crate::util::{dry_run, dualcam_stdout, repo, run_to_end};
+use dualcam_calibrate::drawn::{Look, chessboard, layout_discs, scene, write_video};
 use dualcam_model::camera::Intrinsics;
 
 const BOARD: (u32, u32) = (9, 6);
@@ -182,7 +182,7 @@ fn two_cameras_become_a_calibrated_rig_a_colour_table_and_a_hardware_set_that_pa
                 ..Look::even(1.0, 700 + i as u64)
             };
             // OpenCV's predefined dictionary 0: 4x4_50
-            crate::drawn::charuco(&wide, (7, 5), 0.03, 0.022, 0, &r, &t, look).unwrap()
+            dualcam_calibrate::drawn::charuco(&wide, (7, 5), 0.03, 0.022, 0, &r, &t, look).unwrap()
         })
         .collect();
     write_video(&d.join("charuco.avi"), &frames).unwrap();

@@ -322,9 +322,10 @@ fn the_running_sets_topics_can_be_listed_timed_and_echoed() {
 }
 
 #[test]
-fn no_library_api_returns_a_string_error_and_the_house_measures_are_printed() {
+fn no_crate_holds_a_fifth_of_the_code_nor_a_library_api_a_string_error() {
     let out = Command::new("python3")
         .arg(repo().join("deploy/house.py"))
+        .arg("--check")
         .output()
         .expect("python3 runs deploy/house.py");
     let text = String::from_utf8_lossy(&out.stdout);

@@ -39,7 +39,7 @@ use dualcam_supervisor::events::Event;
 use iceoryx2::prelude::*;
 use serde::Serialize;
 
-use crate::bench_set::{Truth, events_of, ipc_of_run, newest_pid, start_up_with, wait_standby};
+use dualcam_bench::set::{Truth, events_of, ipc_of_run, newest_pid, start_up_with, wait_standby};
 
 /// Arguments of `dualcam chaos`.
 #[derive(Debug, clap::Args)]
@@ -111,7 +111,7 @@ fn sample(supervisor: u32, prefix: &str, t_min: f64) -> Sample {
     pids.push(supervisor);
     let rss_kb: u64 = pids
         .iter()
-        .filter_map(|p| crate::bench_set::rss_kb(*p))
+        .filter_map(|p| dualcam_bench::set::rss_kb(*p))
         .sum();
     let fds = pids
         .iter()
@@ -475,7 +475,7 @@ fn recovery(dir: &Path, service: &str, old_pid: u32, t0: f64) -> Option<(f64, St
 
 /// Runs `dualcam chaos`.
 pub fn run(a: ChaosArgs) -> anyhow::Result<()> {
-    let set = crate::bench_set::hover_manifest(&a.manifest, &a.out)?;
+    let set = dualcam_bench::set::hover_manifest(&a.manifest, &a.out)?;
     let (hover, m) = (set.path, set.manifest);
     let faults: Vec<Fault> = if a.faults.is_empty() {
         let mut f = Vec::new();
@@ -611,7 +611,7 @@ pub fn run(a: ChaosArgs) -> anyhow::Result<()> {
             .unwrap_or(0);
         // every process of the set, read only for the supervisor's kill
         let pids = if *fault == Fault::KillSupervisor {
-            crate::bench_set::started_pids(&dir)
+            dualcam_bench::set::started_pids(&dir)
         } else {
             Vec::new()
         };

@@ -95,7 +95,8 @@ pub fn sim_samples(
     let mut rng = rand::rngs::StdRng::seed_from_u64(seed);
     let lo = lighting.iter().copied().fold(f64::INFINITY, f64::min);
     let hi = lighting.iter().copied().fold(f64::NEG_INFINITY, f64::max);
-    let pb = crate::util::progress((lighting.len() * 2 * poses) as u64, "rendering samples");
+    let pb =
+        dualcam_bench::util::progress((lighting.len() * 2 * poses) as u64, "rendering samples");
     for (li, &gain) in lighting.iter().enumerate() {
         for camera in [CameraId::Ground, CameraId::Onboard] {
             let cfg = RenderConfig {
@@ -285,7 +286,7 @@ pub fn run(a: ColortableArgs) -> anyhow::Result<()> {
 #[cfg(test)]
 mod drawn_tests {
     use super::*;
-    use crate::drawn::{DrawnDisc, Look, layout_discs, scene, write_video, yuyv};
+    use dualcam_calibrate::drawn::{DrawnDisc, Look, layout_discs, scene, write_video, yuyv};
     use dualcam_tracker::cmvision::{Region, Tracker, TrackerConfig};
     use dualcam_tracker::table::{BuildOptions, ColorTable, build};
     use rand::{Rng, SeedableRng};

@@ -10,7 +10,7 @@ use dualcam_ipc::{HeadCommand, HeadState, names};
 use dualcam_runtime::{Qos, open_publisher, open_subscriber};
 use iceoryx2::prelude::*;
 
-use crate::control::{RunArg, run_info};
+use dualcam_client::run::{RunArg, run_info};
 
 /// Arguments of `dualcam head`.
 #[derive(Debug, Args)]
@@ -54,7 +54,7 @@ pub fn run(a: HeadArgs) -> anyhow::Result<()> {
     r
 }
 
-fn talk(a: &HeadArgs, info: &crate::control::RunInfo) -> anyhow::Result<()> {
+fn talk(a: &HeadArgs, info: &dualcam_client::run::RunInfo) -> anyhow::Result<()> {
     let node = NodeBuilder::new()
         .config(&info.ipc.config()?)
         .create::<ipc::Service>()

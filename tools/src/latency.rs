@@ -21,7 +21,7 @@ pub struct LatencyArgs {
 
 /// Runs `dualcam latency`.
 pub fn run(a: LatencyArgs) -> anyhow::Result<()> {
-    let dir = crate::control::run_dir(a.run.as_deref(), &a.runs)?;
+    let dir = dualcam_client::run::run_dir(a.run.as_deref(), &a.runs)?;
     let hists = read_log(&dir.join("latency.hlog"))?;
     println!(
         "{:<24} {:>8} {:>10} {:>10} {:>10} {:>10} {:>10}",

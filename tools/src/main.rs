@@ -4,29 +4,12 @@ use std::process::ExitCode;
 
 use clap::{CommandFactory, Parser, Subcommand};
 
-mod bench_bridge;
-mod bench_dropout;
-mod bench_failover;
-mod bench_ipc;
-mod bench_pantilt;
-mod bench_peers;
-mod bench_pipeline;
-mod bench_python;
-mod bench_recovery;
-mod bench_ring;
-mod bench_set;
-mod bench_sim;
-mod bench_supervisor;
-mod bench_tracker;
-mod bench_view;
 mod calibrate;
 mod cameras;
 mod chaos;
 mod colortable;
 mod control;
 mod doctor;
-#[cfg(test)]
-mod drawn;
 mod estimate;
 mod head;
 mod inspect;
@@ -39,15 +22,12 @@ mod record;
 mod relay;
 mod replay;
 mod sim;
-mod sim_compare;
-mod sim_vision;
 mod swap;
 mod top;
 mod topic;
 mod track;
 mod tx;
 mod up;
-mod util;
 mod view;
 
 /// Vision-based control of a quadrotor from two cameras that see each other.
@@ -63,14 +43,14 @@ enum Cmd {
     /// Start the service set of a manifest (default deploy/sim.toml) and watch it.
     Up(up::UpArgs),
     /// Per service of the running set: pid, state, restarts, core and priority applied, loop rate, misses.
-    Status(control::RunArg),
+    Status(dualcam_client::run::RunArg),
     /// A full-screen dashboard of the running set: services, latency, flight, events; keys
     /// restart, swap and stop.
     Top(top::TopArgs),
     /// Restart one service of the running set.
     Restart(control::RestartArgs),
     /// Stop the running set.
-    Stop(control::RunArg),
+    Stop(dualcam_client::run::RunArg),
     /// Hot-swap a controller of the running set: shadow, switch at a frame, stop the old one.
     Swap(swap::SwapArgs),
     /// Per-stage and end-to-end latency percentiles of a run, and a percentile plot.
@@ -135,57 +115,57 @@ enum Cmd {
 #[derive(Debug, Subcommand)]
 enum BenchCmd {
     /// One hop (publish → woken by event → receive) through the harness and raw iceoryx2.
-    Ipc(bench_ipc::BenchIpcArgs),
+    Ipc(dualcam_bench::ipc::BenchIpcArgs),
     /// Plant and controller step cost, and simulator throughput against real time.
-    Sim(bench_sim::BenchSimArgs),
+    Sim(dualcam_bench::sim::BenchSimArgs),
     /// Our tracker against the OpenCV baseline and the memory-bandwidth bound.
-    Tracker(bench_tracker::BenchTrackerArgs),
+    Tracker(dualcam_bench::tracker::BenchTrackerArgs),
     /// µs per estimate of every pose method.
     Pose(pose_compare::BenchPoseArgs),
     /// The whole sim set: latency against its measured lower bound, unthrottled headroom,
     /// pinned + SCHED_FIFO against unpinned.
-    Pipeline(bench_pipeline::BenchPipelineArgs),
+    Pipeline(dualcam_bench::pipeline::BenchPipelineArgs),
     /// The supervisor's start-up time per service and its reaction to a hung (SIGSTOP) and a
     /// killed service, over repeated starts of a manifest.
-    Supervisor(bench_supervisor::BenchSupervisorArgs),
+    Supervisor(dualcam_bench::supervisor::BenchSupervisorArgs),
     /// Each service killed and frozen in turn while the vehicle hovers, then the supervisor:
     /// time to a flying replacement and the vehicle's deviation against the hover's own.
-    Recovery(bench_recovery::BenchRecoveryArgs),
+    Recovery(dualcam_bench::recovery::BenchRecoveryArgs),
     /// Warm standbys against cold restarts, same run: each of the controller, the estimator
     /// and the trackers killed N times; time to the first command after the kill, frames
     /// missed, the vehicle's deviation; the standbys' cost in latency and CPU.
-    Failover(bench_failover::BenchFailoverArgs),
+    Failover(dualcam_bench::failover::BenchFailoverArgs),
     /// The realism hover through vision dropouts (cameras frozen, a blob occluded), fused
     /// with the IMU against vision-only, same seeds, lock-step: failsafe entries, deviation
     /// against the hold's own, re-convergence, refusals.
-    Dropout(bench_dropout::BenchDropoutArgs),
+    Dropout(dualcam_bench::dropout::BenchDropoutArgs),
     /// The live view's cost to the loop: end-to-end p50/p99 with a Foxglove client
     /// attached against without, same run.
-    View(bench_view::BenchViewArgs),
+    View(dualcam_bench::view::BenchViewArgs),
     /// The pan/tilt set's mission flown with the head following and with it fixed: mission
     /// done or failsafe, the pose error with the head moving against still, the tracking
     /// error.
-    Pantilt(bench_pantilt::BenchPantiltArgs),
+    Pantilt(dualcam_bench::pantilt::BenchPantiltArgs),
     /// One synthetic five-stage pipeline (frame → blobs → pose → command → actuation) on
     /// dualcam's runtime, raw iceoryx2 and dora-rs in the same run: per hop and end to end,
     /// CPU per process, the ratios to dualcam.
-    Peers(bench_peers::BenchPeersArgs),
+    Peers(dualcam_bench::peers::BenchPeersArgs),
     /// The bridge's cross-host hop against raw Zenoh, and the two-host set's end to end
     /// against the one-host set's (root: between two network namespaces).
-    Bridge(bench_bridge::BenchBridgeArgs),
+    Bridge(dualcam_bench::bridge::BenchBridgeArgs),
     /// A controller written in Python against the Rust PD in one run: end to end and the
     /// controller's stage p50/p99, CPU, and the missed cycles of swaps Rust ↔ Python.
-    Python(bench_python::BenchPythonArgs),
+    Python(dualcam_bench::python::BenchPythonArgs),
     /// The flight recorder's ring: the hover's end-to-end p50/p99 with a ring against
     /// without (sets before and after, same run), the recorder's memory and what it held.
-    Ring(bench_ring::BenchRingArgs),
+    Ring(dualcam_bench::ring::BenchRingArgs),
     /// One stage of `bench peers` (started by it).
     #[command(hide = true)]
     PeerStage {
         #[command(flatten)]
         common: dualcam_runtime::service::CommonArgs,
         #[command(flatten)]
-        args: bench_peers::PeerStageArgs,
+        args: dualcam_bench::peers::PeerStageArgs,
     },
 }
 
@@ -195,22 +175,24 @@ fn main() -> ExitCode {
     let result = match cli.command {
         Cmd::Relay(a) => relay::run(a),
         Cmd::Keys(a) => keys::run(a),
-        Cmd::Bench(BenchCmd::Ipc(a)) => bench_ipc::run(a),
-        Cmd::Bench(BenchCmd::Bridge(a)) => bench_bridge::run(a),
-        Cmd::Bench(BenchCmd::Python(a)) => bench_python::run(a),
-        Cmd::Bench(BenchCmd::Ring(a)) => bench_ring::run(a),
-        Cmd::Bench(BenchCmd::Sim(a)) => bench_sim::run(a),
-        Cmd::Bench(BenchCmd::Tracker(a)) => bench_tracker::run(a),
+        Cmd::Bench(BenchCmd::Ipc(a)) => dualcam_bench::ipc::run(a),
+        Cmd::Bench(BenchCmd::Bridge(a)) => dualcam_bench::bridge::run(a),
+        Cmd::Bench(BenchCmd::Python(a)) => dualcam_bench::python::run(a),
+        Cmd::Bench(BenchCmd::Ring(a)) => dualcam_bench::ring::run(a),
+        Cmd::Bench(BenchCmd::Sim(a)) => dualcam_bench::sim::run(a),
+        Cmd::Bench(BenchCmd::Tracker(a)) => dualcam_bench::tracker::run(a),
         Cmd::Bench(BenchCmd::Pose(a)) => pose_compare::bench(a),
-        Cmd::Bench(BenchCmd::Pipeline(a)) => bench_pipeline::run(a),
-        Cmd::Bench(BenchCmd::Supervisor(a)) => bench_supervisor::run(a),
-        Cmd::Bench(BenchCmd::Recovery(a)) => bench_recovery::run(a),
-        Cmd::Bench(BenchCmd::Dropout(a)) => bench_dropout::run(a),
-        Cmd::Bench(BenchCmd::Failover(a)) => bench_failover::run(a),
-        Cmd::Bench(BenchCmd::View(a)) => bench_view::run(a),
-        Cmd::Bench(BenchCmd::Pantilt(a)) => bench_pantilt::run(a),
-        Cmd::Bench(BenchCmd::Peers(a)) => bench_peers::run(a),
-        Cmd::Bench(BenchCmd::PeerStage { common, args }) => bench_peers::run_stage(common, args),
+        Cmd::Bench(BenchCmd::Pipeline(a)) => dualcam_bench::pipeline::run(a),
+        Cmd::Bench(BenchCmd::Supervisor(a)) => dualcam_bench::supervisor::run(a),
+        Cmd::Bench(BenchCmd::Recovery(a)) => dualcam_bench::recovery::run(a),
+        Cmd::Bench(BenchCmd::Dropout(a)) => dualcam_bench::dropout::run(a),
+        Cmd::Bench(BenchCmd::Failover(a)) => dualcam_bench::failover::run(a),
+        Cmd::Bench(BenchCmd::View(a)) => dualcam_bench::view::run(a),
+        Cmd::Bench(BenchCmd::Pantilt(a)) => dualcam_bench::pantilt::run(a),
+        Cmd::Bench(BenchCmd::Peers(a)) => dualcam_bench::peers::run(a),
+        Cmd::Bench(BenchCmd::PeerStage { common, args }) => {
+            dualcam_bench::peers::run_stage(common, args)
+        }
         Cmd::View(a) => view::run(a),
         Cmd::Sim(a) => sim::main(a),
         Cmd::Tx(a) => tx::run(a),

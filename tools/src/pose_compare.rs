@@ -137,7 +137,7 @@ pub fn run(a: PoseCompareArgs) -> anyhow::Result<()> {
     )?;
     let t0 = Instant::now();
     let ratios = [0.5, 1.0, 2.0, 3.0, 4.0, 5.0, 6.0, 8.0, 10.0];
-    let pb = crate::util::progress(
+    let pb = dualcam_bench::util::progress(
         (a.steps + ratios.len() * (a.steps / 2)) as u64,
         "pose-compare",
     );

@@ -7,7 +7,7 @@ use anyhow::bail;
 use clap::{Args, Subcommand};
 use dualcam_supervisor::events::{Event, read_run};
 
-use crate::control::{RunArg, run_info};
+use dualcam_client::run::{RunArg, run_info};
 
 /// Arguments of `dualcam record`.
 #[derive(Debug, Args)]

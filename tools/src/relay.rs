@@ -10,7 +10,7 @@ use dualcam_relay::SinkSummary;
 use dualcam_runtime::child::ChildGuard;
 use dualcam_runtime::cleanup;
 
-use crate::util::{isolated_ipc, sibling_binary};
+use dualcam_bench::util::{isolated_ipc, sibling_binary};
 
 /// Arguments of `dualcam relay`.
 #[derive(Debug, clap::Args)]

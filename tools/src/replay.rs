@@ -240,7 +240,7 @@ fn replay(
     spec.after = m.services.iter().map(|s| s.spec.name.clone()).collect();
     let n = m.services.len();
     m.insert(n, spec, player_bin);
-    crate::up::with_recorder(
+    dualcam_client::set::with_recorder(
         &mut m,
         Some(manifest::Record {
             frames: FramePolicy::None,
@@ -326,7 +326,7 @@ fn replay(
     // exact when the replay makes none either
     let bit_exact =
         topics.iter().all(TopicComparison::exact) && topics.iter().any(|c| c.recorded > 0);
-    let player = crate::util::last_json_line(&s.run_dir.join("logs").join("player.log"));
+    let player = dualcam_bench::util::last_json_line(&s.run_dir.join("logs").join("player.log"));
     Ok(ReplayReport {
         recording: file.to_path_buf(),
         replay: replay_file,

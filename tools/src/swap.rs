@@ -14,7 +14,7 @@ use dualcam_ipc::{
     text_str,
 };
 
-use crate::control::{RunArg, request};
+use dualcam_client::run::{RunArg, request};
 
 /// `dualcam swap`.
 #[derive(Debug, Args)]

@@ -19,7 +19,7 @@ use dualcam_runtime::{EventSubscriber, Input, IpcArgs, PortDecl, open_subscriber
 use dualcam_supervisor::manifest;
 use iceoryx2::prelude::*;
 
-use crate::control::RunArg;
+use dualcam_client::run::RunArg;
 
 /// Arguments of `dualcam topic`.
 #[derive(Debug, Args)]
@@ -72,14 +72,14 @@ pub struct EchoArgs {
 
 /// The running set: its iceoryx2 world and its ports.
 struct Set {
-    info: crate::control::RunInfo,
+    info: dualcam_client::run::RunInfo,
     ipc: IpcArgs,
     graph: dualcam_supervisor::graph::Graph,
     ports: Vec<PortDecl>,
 }
 
 fn open_set(run: &RunArg) -> anyhow::Result<Set> {
-    let info = crate::control::run_info(run)?;
+    let info = dualcam_client::run::run_info(run)?;
     info.require_running()?;
     let dir = &info.dir;
     let workdir = info.workdir.clone().with_context(|| {
@@ -94,7 +94,7 @@ fn open_set(run: &RunArg) -> anyhow::Result<Set> {
     let bin = manifest::binary_dir()
         .ok_or_else(|| anyhow::anyhow!("cannot locate the dualcam executable"))?;
     let m = manifest::parse(&mpath, &text, &bin)?;
-    let (graph, nodes) = crate::up::process_graph(&m, &workdir)?;
+    let (graph, nodes) = dualcam_client::set::process_graph(&m, &workdir)?;
     let mut ports: Vec<PortDecl> = nodes.into_iter().flat_map(|n| n.ports).collect();
     ports.extend(dualcam_supervisor::graph::supervisor_node(false).ports);
     Ok(Set {

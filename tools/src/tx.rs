@@ -239,7 +239,7 @@ pub fn run(args: TxArgs) -> anyhow::Result<()> {
     let timeout = Duration::from_secs_f64(args.timeout_s);
     let ipc = match &args.run {
         Some(dir) => {
-            crate::control::run_info(&crate::control::RunArg {
+            dualcam_client::run::run_info(&dualcam_client::run::RunArg {
                 run: Some(dir.clone()),
                 runs: dir.clone(),
             })?

@@ -28,7 +28,7 @@ use dualcam_runtime::{EventSubscriber, Qos, open_subscriber};
 use iceoryx2::prelude::*;
 use ratatui::crossterm::event::{self, Event as TermEvent, KeyCode, KeyEventKind};
 
-use crate::control::{ControlClient, RunArg, RunInfo, request, run_info};
+use dualcam_client::run::{ControlClient, RunArg, RunInfo, request, run_info};
 use model::{Action, Dash, Key, Row};
 
 /// Arguments of `dualcam top`.
@@ -205,7 +205,7 @@ fn main_loop(
 
 /// A short request; its answer (or why there was none) as one line.
 fn ask(run: &RunArg, op: SupervisorOp, name: &str) -> String {
-    match crate::control::ask(run, op, name) {
+    match dualcam_client::run::ask(run, op, name) {
         Ok(r) => text_str(&r.message),
         Err(e) => format!("{e:#}"),
     }

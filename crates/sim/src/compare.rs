@@ -13,7 +13,7 @@ use std::sync::atomic::{AtomicUsize, Ordering};
 
 use nalgebra::Vector3;
 
-use crate::sim::{RunResult, Scenario, run_any};
+use crate::{RunResult, Scenario, run_any};
 
 /// The band about its own steady position a run must enter and stay in to have settled, m.
 pub const SETTLE_BAND: f64 = 0.05;
@@ -159,8 +159,16 @@ impl Row {
     }
 }
 
+/// What a long sweep tells as it goes: `(runs done, runs in all)` after each run, from any
+/// of its threads (a progress bar, or nothing).
+pub type Progress<'a> = &'a (dyn Fn(u64, u64) + Sync);
+
 /// Runs every (label, scenario) with each of `seeds`, on all cores.
-pub fn sweep(variants: &[(String, Scenario)], seeds: &[u64]) -> anyhow::Result<Vec<Row>> {
+pub fn sweep(
+    variants: &[(String, Scenario)],
+    seeds: &[u64],
+    progress: Progress,
+) -> anyhow::Result<Vec<Row>> {
     let jobs: Vec<(usize, Scenario)> = variants
         .iter()
         .enumerate()
@@ -174,7 +182,8 @@ pub fn sweep(variants: &[(String, Scenario)], seeds: &[u64]) -> anyhow::Result<V
         .collect();
     let next = AtomicUsize::new(0);
     let workers = std::thread::available_parallelism().map_or(1, |n| n.get());
-    let pb = crate::util::progress(jobs.len() as u64, "compare");
+    let done = AtomicUsize::new(0);
+    let total = jobs.len() as u64;
     let results: Vec<anyhow::Result<Vec<(usize, usize, Trial)>>> = std::thread::scope(|scope| {
         let handles: Vec<_> = (0..workers)
             .map(|_| {
@@ -186,7 +195,7 @@ pub fn sweep(variants: &[(String, Scenario)], seeds: &[u64]) -> anyhow::Result<V
                             break;
                         };
                         out.push((*i, k, Trial::of(&run_any(sc)?)));
-                        pb.inc(1);
+                        progress(done.fetch_add(1, Ordering::Relaxed) as u64 + 1, total);
                     }
                     Ok(out)
                 })
@@ -200,7 +209,6 @@ pub fn sweep(variants: &[(String, Scenario)], seeds: &[u64]) -> anyhow::Result<V
             })
             .collect()
     });
-    pb.finish_and_clear();
     let mut all = Vec::new();
     for r in results {
         all.extend(r?);
@@ -225,7 +233,7 @@ pub fn step(rig: Option<&dualcam_model::rig::RigFile>) -> anyhow::Result<Scenari
     let mut sc = Scenario::parse(STEP, "<built-in step>")?;
     sc.rig_file = match rig {
         Some(r) => r.clone(),
-        None => crate::sim::scenario_rig(sc.rig.as_deref().unwrap_or_default())?,
+        None => crate::scenario_rig(sc.rig.as_deref().unwrap_or_default())?,
     };
     sc.vehicle = sc.rig_file.vehicle;
     Ok(sc)
@@ -236,8 +244,9 @@ pub fn step(rig: Option<&dualcam_model::rig::RigFile>) -> anyhow::Result<Scenari
 pub fn compare(
     rig: Option<&dualcam_model::rig::RigFile>,
     seeds: usize,
+    progress: Progress,
 ) -> anyhow::Result<(Vec<Row>, Vec<Row>)> {
-    compare_with(rig, seeds, false)
+    compare_with(rig, seeds, false, progress)
 }
 
 /// [`compare`], every variant flown `fused` (the fusing estimator's state, the commands
@@ -246,6 +255,7 @@ pub fn compare_with(
     rig: Option<&dualcam_model::rig::RigFile>,
     seeds: usize,
     fused: bool,
+    progress: Progress,
 ) -> anyhow::Result<(Vec<Row>, Vec<Row>)> {
     let mut base = step(rig)?;
     base.fusion = fused;
@@ -273,7 +283,10 @@ pub fn compare_with(
             ((*m).to_string(), s)
         })
         .collect();
-    Ok((sweep(&controllers, &seeds)?, sweep(&methods, &seeds)?))
+    Ok((
+        sweep(&controllers, &seeds, progress)?,
+        sweep(&methods, &seeds, progress)?,
+    ))
 }
 
 fn cm_ci((m, ci): (f64, f64)) -> String {

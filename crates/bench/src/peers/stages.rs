@@ -16,7 +16,7 @@ use dualcam_runtime::service::{CommonArgs, Event, Service};
 use dualcam_runtime::{Actor, ActorSpec, Exit, Flow, IpcArgs, LoopCtx, Qos};
 use iceoryx2::prelude::*;
 
-use crate::bench_ipc::{event, full, node, raw_pubsub};
+use crate::ipc::{event, full, node, raw_pubsub};
 
 /// Each stage's output topic, by stage (the last stage's `done` answers the camera when
 /// unthrottled).

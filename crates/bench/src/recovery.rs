@@ -19,7 +19,7 @@ use dualcam_runtime::now_ns;
 use dualcam_supervisor::events::Event;
 use dualcam_supervisor::manifest::Restart;
 
-use crate::bench_set::{Truth, events_of, newest_pid};
+use crate::set::{Truth, events_of, newest_pid};
 
 /// Arguments of `dualcam bench recovery`.
 #[derive(Debug, clap::Args)]
@@ -44,12 +44,12 @@ struct Fault {
 
 /// Runs `dualcam bench recovery`.
 pub fn run(a: BenchRecoveryArgs) -> anyhow::Result<()> {
-    let set = crate::bench_set::hover_manifest(&a.manifest, &a.runs)?;
+    let set = crate::set::hover_manifest(&a.manifest, &a.runs)?;
     let (hover, m) = (set.path, set.manifest);
-    let start_up = |what: &str| crate::bench_set::start_up(&hover, &a.runs, what);
+    let start_up = |what: &str| crate::set::start_up(&hover, &a.runs, what);
     let (mut up, dir) = start_up("the first start")?;
     let truth = Truth::of_run(&dir)?;
-    let ipc = crate::bench_set::ipc_of_run(&dir)?;
+    let ipc = crate::set::ipc_of_run(&dir)?;
     let node = iceoryx2::prelude::NodeBuilder::new()
         .config(&ipc.config()?)
         .create::<iceoryx2::prelude::ipc::Service>()
@@ -156,7 +156,7 @@ pub fn run(a: BenchRecoveryArgs) -> anyhow::Result<()> {
         }
     }
     // the supervisor itself
-    let pids = crate::bench_set::started_pids(&dir);
+    let pids = crate::set::started_pids(&dir);
     drop(truth);
     drop(node);
     let t = Instant::now();

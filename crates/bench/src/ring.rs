@@ -20,8 +20,8 @@ use dualcam_runtime::latency::{Percentiles, read_log_between};
 use dualcam_supervisor::manifest;
 use serde::Serialize;
 
-use crate::bench_set::{rss_kb, unix_now};
-use crate::control::RunArg;
+use crate::set::{rss_kb, unix_now};
+use dualcam_client::run::RunArg;
 
 /// Arguments of `dualcam bench ring`.
 #[derive(Debug, Args)]
@@ -88,7 +88,7 @@ pub struct Report {
 /// Runs `dualcam bench ring`.
 pub fn run(a: BenchRingArgs) -> anyhow::Result<()> {
     let bin = manifest::binary_dir().context("locating the service binaries")?;
-    let hover = crate::bench_set::hover_manifest(&a.manifest, &a.runs)?;
+    let hover = crate::set::hover_manifest(&a.manifest, &a.runs)?;
     let workdir = std::env::current_dir()?;
     let mut known: Vec<PathBuf> = Vec::new();
     let mut phases = Vec::new();
@@ -99,7 +99,7 @@ pub fn run(a: BenchRingArgs) -> anyhow::Result<()> {
                 frames: a.frames,
                 compress: dualcam_record::policy::Compress::Lz4,
             };
-            crate::up::with_recorder(
+            dualcam_client::set::with_recorder(
                 &mut m,
                 Some(rec),
                 &["--ring".into(), s.to_string()],
@@ -111,7 +111,7 @@ pub fn run(a: BenchRingArgs) -> anyhow::Result<()> {
         // same time into the same flight
         let settle = Duration::from_secs_f64(a.ring + 2.0);
         let window = Duration::from_secs_f64(a.seconds);
-        let ((from, to, rss), info) = crate::up::in_process(
+        let ((from, to, rss), info) = dualcam_client::set::in_process(
             m,
             &a.runs,
             &known,
@@ -264,7 +264,7 @@ fn measure(
         run: Some(dir.to_path_buf()),
         runs: runs.to_path_buf(),
     };
-    crate::control::wait_for_set(
+    dualcam_client::run::wait_for_set(
         &run,
         Instant::now() + Duration::from_secs(90),
         Duration::from_millis(200),
@@ -276,7 +276,7 @@ fn measure(
     std::thread::sleep(window);
     let t1 = unix_now();
     let rss = if ring {
-        let pid = crate::bench_set::newest_pid(dir, "recorder")
+        let pid = crate::set::newest_pid(dir, "recorder")
             .context("the ring's set has no recorder in its events")?;
         Some(
             rss_kb(pid).with_context(|| format!("reading the recorder's (pid {pid}) memory"))?

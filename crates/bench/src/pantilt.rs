@@ -28,7 +28,7 @@ use dualcam_supervisor::manifest::{self, Manifest};
 use iceoryx2::prelude::*;
 use serde::Serialize;
 
-use crate::control::RunArg;
+use dualcam_client::run::RunArg;
 
 /// Which flights.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, clap::ValueEnum)]
@@ -247,7 +247,7 @@ fn fly(a: &BenchPantiltArgs, follow: bool, earlier: &[PathBuf]) -> anyhow::Resul
     let steps = dualcam_controller::mission::Mission::load(&mission_path)?
         .steps
         .len();
-    let ((seen, done, step, seconds, failsafe_at_s), info) = crate::up::in_process(
+    let ((seen, done, step, seconds, failsafe_at_s), info) = dualcam_client::set::in_process(
         m,
         &a.runs,
         earlier,
@@ -282,7 +282,7 @@ type Watched = (Seen, bool, u32, f64, Option<f64>);
 
 fn watch(
     a: &BenchPantiltArgs,
-    info: &crate::control::RunInfo,
+    info: &dualcam_client::run::RunInfo,
     steps: usize,
 ) -> anyhow::Result<Watched> {
     let run = RunArg {
@@ -290,7 +290,7 @@ fn watch(
         runs: a.runs.clone(),
     };
     // every service up: the plant (the last) is about to trigger the first frame
-    crate::control::wait_for_set(
+    dualcam_client::run::wait_for_set(
         &run,
         Instant::now() + Duration::from_secs(90),
         Duration::from_millis(100),

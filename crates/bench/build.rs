@@ -1,9 +1,9 @@
 //! Records what the reports name: the iceoryx2 version Cargo.lock resolved and the compiler.
 
 fn main() {
-    println!("cargo:rerun-if-changed=../Cargo.lock");
+    println!("cargo:rerun-if-changed=../../Cargo.lock");
     println!("cargo:rerun-if-env-changed=RUSTC");
-    let lock = std::fs::read_to_string("../Cargo.lock").unwrap_or_default();
+    let lock = std::fs::read_to_string("../../Cargo.lock").unwrap_or_default();
     let iceoryx2 = locked_version(&lock, "iceoryx2").unwrap_or_else(|| "unknown".into());
     println!("cargo:rustc-env=DUALCAM_ICEORYX2_VERSION={iceoryx2}");
     let rustc = std::env::var("RUSTC").unwrap_or_else(|_| "rustc".into());

@@ -22,8 +22,8 @@ use dualcam_ipc::{Actuation, names};
 use dualcam_runtime::{Qos, open_subscriber};
 use iceoryx2::prelude::*;
 
-use crate::bench_failover::percentile;
-use crate::bench_set::{Truth, hover_manifest, join_run, start_up};
+use crate::failover::percentile;
+use crate::set::{Truth, hover_manifest, join_run, start_up};
 
 /// Arguments of `dualcam bench python`.
 #[derive(Debug, clap::Args)]

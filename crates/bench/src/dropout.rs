@@ -20,8 +20,8 @@ use std::sync::atomic::{AtomicUsize, Ordering};
 use anyhow::Context;
 use nalgebra::Vector3;
 
-use crate::sim::{RunResult, Scenario, run_any};
-use crate::sim_vision::{Fault, FaultCamera, FaultKind};
+use dualcam_sim::vision::{Fault, FaultCamera, FaultKind};
+use dualcam_sim::{RunResult, Scenario, run_any};
 
 /// Arguments of `dualcam bench dropout`.
 #[derive(Debug, clap::Args)]
@@ -98,7 +98,7 @@ seed = {seed}
 "#
     );
     let mut sc = Scenario::parse(&text, "<bench dropout>")?;
-    sc.rig_file = crate::sim::scenario_rig("deploy/rigs/sim-real.toml")?;
+    sc.rig_file = dualcam_sim::scenario_rig("deploy/rigs/sim-real.toml")?;
     sc.vehicle = sc.rig_file.vehicle;
     Ok(sc)
 }
@@ -391,7 +391,7 @@ pub fn run(a: BenchDropoutArgs) -> anyhow::Result<()> {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::sim::{LinkCounts, Sample};
+    use dualcam_sim::{LinkCounts, Sample};
 
     /// A hold at (0, 0, 1.2) wobbling ±1 cm, knocked 6 cm off during a fault of `len` s at
     /// [`FAULT_AT`], back 1 s after it; the transmitter's failsafe at `failsafes`.

@@ -25,7 +25,7 @@ use dualcam_runtime::{Qos, now_ns, open_subscriber};
 use dualcam_supervisor::events::Event;
 use iceoryx2::prelude::*;
 
-use crate::bench_set::{Truth, events_of, join_run, newest_pid, start_up, wait_standby};
+use crate::set::{Truth, events_of, join_run, newest_pid, start_up, wait_standby};
 
 /// Arguments of `dualcam bench failover`.
 #[derive(Debug, clap::Args)]
@@ -334,7 +334,7 @@ fn fly(
 
 /// Runs `dualcam bench failover`.
 pub fn run(a: BenchFailoverArgs) -> anyhow::Result<()> {
-    let set = crate::bench_set::hover_manifest(&a.manifest, &a.runs)?;
+    let set = crate::set::hover_manifest(&a.manifest, &a.runs)?;
     let (plain, text) = (set.path, set.text);
     std::fs::write(&plain, with_lines(&text, &a.services, BUDGET)?)?;
     let kept = a.runs.join("hover-set-standby.toml");

@@ -285,7 +285,7 @@ fn run_one(
     let bin_dir = manifest::binary_dir().context("locating the service binaries")?;
     let mut m: Manifest = manifest::load(&path, &bin_dir)?;
     let workdir = std::env::current_dir()?;
-    crate::up::with_recorder(&mut m, record, &[], &workdir, &bin_dir)?;
+    dualcam_client::set::with_recorder(&mut m, record, &[], &workdir, &bin_dir)?;
     println!(
         "-- {tag}: {} services for {seconds:.0} s ({})",
         m.services.len(),
@@ -578,7 +578,7 @@ pub fn run(a: BenchPipelineArgs) -> anyhow::Result<()> {
     std::fs::create_dir_all(&a.out).with_context(|| format!("creating {}", a.out.display()))?;
     let cores = core_affinity::get_core_ids().map_or(1, |c| c.len());
     println!("raw iceoryx2 hops: {} per payload …", a.hops);
-    let hops = crate::bench_ipc::raw_hop_medians(a.hops, None)?;
+    let hops = crate::ipc::raw_hop_medians(a.hops, None)?;
     println!(
         "raw hop medians: frame {:.1} µs, message {:.1} µs",
         hops.0, hops.1

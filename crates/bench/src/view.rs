@@ -16,9 +16,9 @@ use dualcam_runtime::latency::{Percentiles, read_log_between};
 use dualcam_supervisor::manifest;
 use serde::Serialize;
 
-use crate::bench_set::unix_now;
-use crate::control::RunArg;
-use crate::view::{Client, ProbeReport};
+use crate::set::unix_now;
+use dualcam_client::run::RunArg;
+use dualcam_client::view::{Client, ProbeReport};
 
 /// Arguments of `dualcam bench view`.
 #[derive(Debug, Args)]
@@ -66,9 +66,9 @@ pub fn run(a: BenchViewArgs) -> anyhow::Result<()> {
     let bin = manifest::binary_dir().context("locating the service binaries")?;
     let mut m = manifest::load(&a.manifest, &bin)?;
     let workdir = std::env::current_dir()?;
-    crate::up::with_viewer(&mut m, Some(&("127.0.0.1".into(), 0)), &workdir, &bin)?;
+    dualcam_client::set::with_viewer(&mut m, Some(&("127.0.0.1".into(), 0)), &workdir, &bin)?;
     let phase = Duration::from_secs_f64(a.seconds);
-    let ((windows, probe), info) = crate::up::in_process(
+    let ((windows, probe), info) = dualcam_client::set::in_process(
         m,
         &a.runs,
         &[],
@@ -142,13 +142,13 @@ fn measure(
     phase: Duration,
 ) -> anyhow::Result<(Windows, ProbeReport)> {
     let start = Instant::now();
-    let addr = crate::view::wait_for_address(dir, Duration::from_secs(60))?;
+    let addr = dualcam_client::view::wait_for_address(dir, Duration::from_secs(60))?;
     // flying: every service up and the loop's latency measured
     let run = RunArg {
         run: Some(dir.to_path_buf()),
         runs: a.runs.clone(),
     };
-    crate::control::wait_for_set(
+    dualcam_client::run::wait_for_set(
         &run,
         start + Duration::from_secs(90),
         Duration::from_millis(200),

@@ -67,9 +67,9 @@ pub fn run(a: BenchSimArgs) -> anyhow::Result<()> {
         ctrl_ns = ctrl_ns.max(ns);
         println!("controller step {:<20} {ns:>8.1} ns", format!("{kind:?}:"));
     }
-    let sc = crate::sim::builtin("fig5")?;
+    let sc = dualcam_sim::builtin("fig5")?;
     let mut speedups: Vec<f64> = (0..a.reps.min(5))
-        .map(|_| crate::sim::run(&sc).speedup())
+        .map(|_| dualcam_sim::run(&sc).speedup())
         .collect();
     speedups.sort_by(f64::total_cmp);
     let s = speedups[speedups.len() / 2];
@@ -91,7 +91,7 @@ fn realistic_frames(reps: u64) -> anyhow::Result<()> {
     use dualcam_camera::model::{CameraId, body_pose};
     use dualcam_camera::render::{Exposure, Motion, RenderConfig, Renderer};
     use dualcam_camera::sensor::Sensor;
-    let rig = crate::sim::scenario_rig("deploy/rigs/sim-real.toml")?;
+    let rig = dualcam_sim::scenario_rig("deploy/rigs/sim-real.toml")?;
     let real = &rig.sim.camera;
     let body = body_pose([0.05, -0.03, 1.2], [0.2, 0.02, -0.01]);
     let motion = Motion {

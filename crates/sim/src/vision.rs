@@ -20,7 +20,7 @@ use dualcam_tracker::service::Lister;
 use dualcam_tracker::table::ColorTable;
 
 /// The shipped colour table of the simulated cameras.
-pub const SIM_TABLE: &str = include_str!("../../deploy/colors/sim.txt");
+pub const SIM_TABLE: &str = include_str!("../../../deploy/colors/sim.txt");
 
 /// Counts of a vision run.
 #[derive(Debug, Clone, Copy, Default, PartialEq)]

@@ -115,7 +115,7 @@ pub fn ipc_of_run(dir: &Path) -> anyhow::Result<IpcArgs> {
 /// A node in the iceoryx2 world of the run in `dir`, and that world.
 pub fn join_run(dir: &Path) -> anyhow::Result<(IpcArgs, Node<ipc::Service>)> {
     let ipc = ipc_of_run(dir)?;
-    let node = crate::bench_ipc::node(&ipc).context("joining the run's iceoryx2 world")?;
+    let node = crate::ipc::node(&ipc).context("joining the run's iceoryx2 world")?;
     Ok((ipc, node))
 }
 
