@@ -1,7 +1,12 @@
 #!/usr/bin/env bash
-# Installs the system packages dualcam needs (only those missing) and builds the workspace.
+# Installs the system packages dualcam needs (only those missing) and builds what `dualcam up`
+# needs first (the command line without the benchmarks, the simulator, calibration and the
+# two-host link; the services of the simulated set, the live view and the recorder), saying
+# when it can fly; then the tests' tools (Python packages, npm packages, Betaflight's SITL).
 # Idempotent: a second run installs nothing and only rebuilds what changed.
-# Usage: deploy/setup.sh [--no-build]
+# Usage: deploy/setup.sh [--all | --no-build]
+#   --all       also build every other command and service (deploy/test.sh does it too)
+#   --no-build  build nothing (deploy/test.sh, which builds everything itself)
 set -euo pipefail
 
 # linux-libc-dev: the kernel headers (videodev2.h) the v4l crate binds to
@@ -31,11 +36,32 @@ else
   echo "setup: system packages present: ${packages[*]}"
 fi
 
+mode=${1:-}
+case "$mode" in
+  "" | --all | --no-build) ;;
+  *)
+    echo "setup.sh: unknown argument '$mode'; use --all (build everything) or --no-build" >&2
+    exit 2
+    ;;
+esac
+cd "$(dirname "$0")/.."
+if ! command -v cargo >/dev/null 2>&1; then
+  echo "setup: cargo not found; install Rust (https://rustup.rs) and re-run" >&2
+  exit 1
+fi
+start=$(date +%s)
+if [ "$mode" != --no-build ]; then
+  echo "setup: building what dualcam up needs first"
+  cargo build --release --no-default-features -p dualcam --bin dualcam
+  cargo build --release -p dualcam-transmitter -p dualcam-controller -p dualcam-estimator \
+    -p dualcam-tracker -p dualcam-camera -p dualcam-plant -p dualcam-viewer -p dualcam-record --bins
+  echo "setup: dualcam up can fly the simulated set now ($(( $(date +%s) - start )) s since the build began): target/release/dualcam up"
+fi
+
 # the Python side of the tests: the `mcap` package from PyPI reads our recordings,
 # `pymavlink` our MAVLink stream and `eclipse-zenoh` (Zenoh's own binding, the version of
 # our Zenoh) plays a peer of the bridge that breaks its rules, as any other user's tools
 # would (a virtual environment of the repository's own, target/pyenv)
-cd "$(dirname "$0")/.."
 pyenv=target/pyenv
 # and the repository's own `dualcam` package (python/, editable) with iceoryx2's binding, on
 # which a controller written in Python runs (docs/python.md)
@@ -70,11 +96,10 @@ fi
 # Betaflight's own firmware, built for Linux (its SITL), for the firmware-in-the-loop set
 deploy/betaflight.sh
 
-if ! command -v cargo >/dev/null 2>&1; then
-  echo "setup: cargo not found; install Rust (https://rustup.rs) and re-run" >&2
-  exit 1
-fi
-
-if [ "${1:-}" != "--no-build" ]; then
+if [ "$mode" = --all ]; then
+  echo "setup: building every other command and service"
   cargo build --release --workspace --bins
+  echo "setup: everything is built ($(( $(date +%s) - start )) s since the build began)"
+elif [ "$mode" = "" ]; then
+  echo "setup: the other commands and services (benchmarks, simulator, calibration, firmware in the loop, the pan/tilt head, two hosts) are built by deploy/setup.sh --all or deploy/test.sh"
 fi

@@ -4,28 +4,40 @@ use std::process::ExitCode;
 
 use clap::{CommandFactory, Parser, Subcommand};
 
+#[cfg(feature = "full")]
 mod calibrate;
+#[cfg(feature = "full")]
 mod cameras;
+#[cfg(feature = "full")]
 mod chaos;
+#[cfg(feature = "full")]
 mod colortable;
 mod control;
+#[cfg(feature = "full")]
 mod doctor;
+#[cfg(feature = "full")]
 mod estimate;
 mod head;
 mod inspect;
+#[cfg(feature = "full")]
 mod keys;
 mod latency;
 mod mission;
 mod plot;
+#[cfg(feature = "full")]
 mod pose_compare;
 mod record;
+#[cfg(feature = "full")]
 mod relay;
 mod replay;
+#[cfg(feature = "full")]
 mod sim;
 mod swap;
 mod top;
 mod topic;
+#[cfg(feature = "full")]
 mod track;
+#[cfg(feature = "full")]
 mod tx;
 mod up;
 mod view;
@@ -38,6 +50,8 @@ struct Cli {
     command: Cmd,
 }
 
+// parsed once per process: a variant's size does not matter
+#[allow(clippy::large_enum_variant)]
 #[derive(Debug, Subcommand)]
 enum Cmd {
     /// Start the service set of a manifest (default deploy/sim.toml) and watch it.
@@ -55,24 +69,33 @@ enum Cmd {
     Swap(swap::SwapArgs),
     /// Per-stage and end-to-end latency percentiles of a run, and a percentile plot.
     Latency(latency::LatencyArgs),
+    #[cfg(feature = "full")]
     /// Run the two-process 30 Hz frame relay and print its latency summary.
     Relay(relay::RelayArgs),
+    #[cfg(feature = "full")]
     /// The deployment's keys for the link between two hosts: `init` a CA, a `host`'s key
     /// and certificate, `check` them.
     Keys(keys::KeysArgs),
+    #[cfg(feature = "full")]
     /// Offline lock-step simulation of the paper's scenarios (CSV + PNG).
     Sim(sim::SimArgs),
+    #[cfg(feature = "full")]
     /// Build a colour table from labelled samples (simulated frames or image rectangles).
     Colortable(colortable::ColortableArgs),
+    #[cfg(feature = "full")]
     /// Calibrate a camera from a chessboard: intrinsics (OpenCV and ROS YAML, the rig's
     /// section), its pose from a board at a known place, or read a calibration.
     Calibrate(calibrate::CalibrateArgs),
+    #[cfg(feature = "full")]
     /// The V4L2 cameras here: formats, frame sizes, controls and their values.
     Cameras(cameras::CamerasArgs),
+    #[cfg(feature = "full")]
     /// Track colour blobs in videos or images; one JSON line per frame.
     Track(track::TrackArgs),
+    #[cfg(feature = "full")]
     /// Reproduce Table 1 and Fig. 12: every pose method on the same noisy observations.
     PoseCompare(pose_compare::PoseCompareArgs),
+    #[cfg(feature = "full")]
     /// Estimate poses from `dualcam track` lines of both cameras; one JSON line per frame.
     Estimate(estimate::EstimateArgs),
     /// The running set's topics: list them, measure a rate (hz), print messages (echo).
@@ -84,19 +107,23 @@ enum Cmd {
     Replay(replay::ReplayArgs),
     /// The live view of a running set (`dualcam up --view`): probe its channels and rates.
     View(view::ViewArgs),
+    #[cfg(feature = "full")]
     /// Talk to the transmitter: arm, disarm, switch generation, status.
     Tx(tx::TxArgs),
     /// Point the pan/tilt head by hand (goto, drive, stop) or show where it is.
     Head(head::HeadArgs),
+    #[cfg(feature = "full")]
     /// A fault campaign while the set flies (kills, stops, a CPU hog), each fault judged
     /// against its expected outcome; a report in markdown and JSON, exit 1 on a failure.
     Chaos(chaos::ChaosArgs),
+    #[cfg(feature = "full")]
     /// Benchmarks that print ratios against a baseline measured in the same run.
     #[command(subcommand)]
     Bench(BenchCmd),
     /// The flight recorder's ring of a running set (`dualcam up --ring S`): `save` writes
     /// the seconds around now.
     Record(record::RecordArgs),
+    #[cfg(feature = "full")]
     /// What this machine allows before a real flight: real-time priorities, memory locks,
     /// the PM QoS device, cameras, serial ports, the SITL, /dev/shm, the clock source; each
     /// line a pass, a warning or a failure with its fix (exit 1 on a failure).
@@ -110,8 +137,14 @@ enum Cmd {
         /// bash, zsh, fish, elvish or powershell.
         shell: clap_complete::Shell,
     },
+    /// A command of the full build, in a build without it (`deploy/setup.sh` builds what
+    /// running a set needs first).
+    #[cfg(not(feature = "full"))]
+    #[command(external_subcommand)]
+    NotBuilt(Vec<String>),
 }
 
+#[cfg(feature = "full")]
 #[derive(Debug, Subcommand)]
 enum BenchCmd {
     /// One hop (publish → woken by event → receive) through the harness and raw iceoryx2.
@@ -173,34 +206,55 @@ fn main() -> ExitCode {
     dualcam_runtime::init_logging();
     let cli = Cli::parse();
     let result = match cli.command {
+        #[cfg(feature = "full")]
         Cmd::Relay(a) => relay::run(a),
+        #[cfg(feature = "full")]
         Cmd::Keys(a) => keys::run(a),
+        #[cfg(feature = "full")]
         Cmd::Bench(BenchCmd::Ipc(a)) => dualcam_bench::ipc::run(a),
+        #[cfg(feature = "full")]
         Cmd::Bench(BenchCmd::Bridge(a)) => dualcam_bench::bridge::run(a),
+        #[cfg(feature = "full")]
         Cmd::Bench(BenchCmd::Python(a)) => dualcam_bench::python::run(a),
+        #[cfg(feature = "full")]
         Cmd::Bench(BenchCmd::Ring(a)) => dualcam_bench::ring::run(a),
+        #[cfg(feature = "full")]
         Cmd::Bench(BenchCmd::Sim(a)) => dualcam_bench::sim::run(a),
+        #[cfg(feature = "full")]
         Cmd::Bench(BenchCmd::Tracker(a)) => dualcam_bench::tracker::run(a),
+        #[cfg(feature = "full")]
         Cmd::Bench(BenchCmd::Pose(a)) => pose_compare::bench(a),
+        #[cfg(feature = "full")]
         Cmd::Bench(BenchCmd::Pipeline(a)) => dualcam_bench::pipeline::run(a),
+        #[cfg(feature = "full")]
         Cmd::Bench(BenchCmd::Supervisor(a)) => dualcam_bench::supervisor::run(a),
+        #[cfg(feature = "full")]
         Cmd::Bench(BenchCmd::Recovery(a)) => dualcam_bench::recovery::run(a),
+        #[cfg(feature = "full")]
         Cmd::Bench(BenchCmd::Dropout(a)) => dualcam_bench::dropout::run(a),
+        #[cfg(feature = "full")]
         Cmd::Bench(BenchCmd::Failover(a)) => dualcam_bench::failover::run(a),
+        #[cfg(feature = "full")]
         Cmd::Bench(BenchCmd::View(a)) => dualcam_bench::view::run(a),
+        #[cfg(feature = "full")]
         Cmd::Bench(BenchCmd::Pantilt(a)) => dualcam_bench::pantilt::run(a),
+        #[cfg(feature = "full")]
         Cmd::Bench(BenchCmd::Peers(a)) => dualcam_bench::peers::run(a),
+        #[cfg(feature = "full")]
         Cmd::Bench(BenchCmd::PeerStage { common, args }) => {
             dualcam_bench::peers::run_stage(common, args)
         }
         Cmd::View(a) => view::run(a),
+        #[cfg(feature = "full")]
         Cmd::Sim(a) => sim::main(a),
+        #[cfg(feature = "full")]
         Cmd::Tx(a) => tx::run(a),
         Cmd::Head(a) => head::run(a),
         Cmd::Topic(a) => topic::run(a),
         Cmd::Inspect(a) => inspect::run(a),
         Cmd::Replay(a) => replay::run(a),
         Cmd::Up(a) => up::run(a),
+        #[cfg(feature = "full")]
         Cmd::Chaos(a) => chaos::run(a),
         Cmd::Latency(a) => latency::run(a),
         Cmd::Status(a) => control::status(a),
@@ -208,15 +262,27 @@ fn main() -> ExitCode {
         Cmd::Restart(a) => control::restart(a),
         Cmd::Stop(a) => control::stop(a),
         Cmd::Swap(a) => swap::run(a),
+        #[cfg(feature = "full")]
         Cmd::Estimate(a) => estimate::run(a),
+        #[cfg(feature = "full")]
         Cmd::PoseCompare(a) => pose_compare::run(a),
+        #[cfg(feature = "full")]
         Cmd::Track(a) => track::run(a),
+        #[cfg(feature = "full")]
         Cmd::Colortable(a) => colortable::run(a),
+        #[cfg(feature = "full")]
         Cmd::Calibrate(a) => calibrate::run(a),
+        #[cfg(feature = "full")]
         Cmd::Cameras(a) => cameras::run(a),
+        #[cfg(feature = "full")]
         Cmd::Doctor(a) => doctor::run(a),
         Cmd::Mission(a) => mission::run(a),
         Cmd::Record(a) => record::run(a),
+        #[cfg(not(feature = "full"))]
+        Cmd::NotBuilt(words) => Err(anyhow::anyhow!(
+            "`dualcam {}` is not in this build, which holds what running a set needs (deploy/setup.sh builds it first): build every command and service with deploy/setup.sh --all",
+            words.first().map_or("", String::as_str)
+        )),
         Cmd::Completions { shell } => {
             clap_complete::generate(
                 shell,

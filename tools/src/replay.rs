@@ -326,7 +326,7 @@ fn replay(
     // exact when the replay makes none either
     let bit_exact =
         topics.iter().all(TopicComparison::exact) && topics.iter().any(|c| c.recorded > 0);
-    let player = dualcam_bench::util::last_json_line(&s.run_dir.join("logs").join("player.log"));
+    let player = dualcam_client::run::last_json_line(&s.run_dir.join("logs").join("player.log"));
     Ok(ReplayReport {
         recording: file.to_path_buf(),
         replay: replay_file,

@@ -415,7 +415,7 @@ fn with_top(a: &UpArgs) -> anyhow::Result<()> {
 /// A bridge's link in the summary: its transport, who connected, what was refused (from
 /// the summary line at the end of its log).
 fn print_link(name: &str, log: &std::path::Path) {
-    let j = dualcam_bench::util::last_json_line(log);
+    let j = dualcam_client::run::last_json_line(log);
     let sec = &j["security"];
     let Some(transport) = sec["transport"].as_str() else {
         println!("link {name:<13} no summary in {}", log.display());

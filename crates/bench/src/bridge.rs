@@ -342,7 +342,7 @@ fn bridged_in(
     taker.join().map_err(|_| anyhow!("the taker panicked"))??;
     vb.stop(Duration::from_secs(5));
     gb.stop(Duration::from_secs(5));
-    let summary = crate::util::last_json_line(&root.join("bridge-ground.out"));
+    let summary = dualcam_client::run::last_json_line(&root.join("bridge-ground.out"));
     let through = &summary["received"][0]["through_us"];
     let arrival = &summary["received"][0]["latency_us"];
     let (p50, p99) = (through["p50"].as_f64(), through["p99"].as_f64());

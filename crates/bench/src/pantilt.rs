@@ -258,7 +258,7 @@ fn fly(a: &BenchPantiltArgs, follow: bool, earlier: &[PathBuf]) -> anyhow::Resul
     // the directory as the run's `latest` names it (what later flights pass over)
     let dir = info.dir;
     let logs = dir.join("logs");
-    let camera = crate::util::last_json_line(&logs.join("camera-ground.log"));
+    let camera = dualcam_client::run::last_json_line(&logs.join("camera-ground.log"));
     let (still, moving) = seen.errors(a.moving_deg_s);
     Ok(FlightReport {
         head: if follow { "follow" } else { "fixed" }.into(),
@@ -271,7 +271,7 @@ fn fly(a: &BenchPantiltArgs, follow: bool, earlier: &[PathBuf]) -> anyhow::Resul
         invalid_poses: seen.invalid,
         still,
         moving,
-        head_summary: crate::util::last_json_line(&logs.join("head.log")),
+        head_summary: dualcam_client::run::last_json_line(&logs.join("head.log")),
         head_angles: camera["head_angles"].clone(),
         head_pointing_error_deg: camera["head_pointing_error_deg"].clone(),
         run_dir: dir,

@@ -195,7 +195,8 @@ fn variant(
 
 /// A service's `times` from its summary line (the last JSON line of its log).
 fn stage_times(run_dir: &Path, service: &str) -> Option<dualcam_runtime::latency::StageTimes> {
-    let v = crate::util::last_json_line(&run_dir.join("logs").join(format!("{service}.log")));
+    let v =
+        dualcam_client::run::last_json_line(&run_dir.join("logs").join(format!("{service}.log")));
     serde_json::from_value(v.get("times")?.clone()).ok()
 }
 

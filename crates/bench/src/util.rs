@@ -31,18 +31,6 @@ pub fn isolated_ipc(kind: &str) -> dualcam_runtime::IpcArgs {
     dualcam_runtime::IpcArgs::isolated(&name, root)
 }
 
-/// The last line of a service's log that is a JSON object: its summary line (`Null` when
-/// there is none).
-pub fn last_json_line(log: &std::path::Path) -> serde_json::Value {
-    std::fs::read_to_string(log)
-        .unwrap_or_default()
-        .lines()
-        .rev()
-        .filter(|l| l.starts_with('{'))
-        .find_map(|l| serde_json::from_str::<serde_json::Value>(l).ok())
-        .unwrap_or_default()
-}
-
 /// A progress bar on stderr with the time elapsed and left, for a job of `len` steps;
 /// hidden (drawing nothing) when stderr is not a terminal, so logs and pipes stay clean.
 pub fn progress(len: u64, what: &str) -> indicatif::ProgressBar {

@@ -282,3 +282,15 @@ pub fn wait_for_set(
         std::thread::sleep(every);
     }
 }
+
+/// The last line of a service's log that is a JSON object: its summary line (`Null` when
+/// there is none).
+pub fn last_json_line(log: &std::path::Path) -> serde_json::Value {
+    std::fs::read_to_string(log)
+        .unwrap_or_default()
+        .lines()
+        .rev()
+        .filter(|l| l.starts_with('{'))
+        .find_map(|l| serde_json::from_str::<serde_json::Value>(l).ok())
+        .unwrap_or_default()
+}
