@@ -68,9 +68,9 @@ pyenv=target/pyenv
 if ! "$pyenv/bin/python" -c 'import mcap, pymavlink, zenoh, iceoryx2, dualcam.controller' >/dev/null 2>&1; then
   echo "setup: installing the mcap, pymavlink, eclipse-zenoh, iceoryx2 and dualcam Python packages into $pyenv"
   mkdir -p target
-  [ -x "$pyenv/bin/pip" ] || python3 -m venv "$pyenv"
-  "$pyenv/bin/pip" install -q 'mcap>=1.1,<2' 'pymavlink>=2.4.40,<3' 'eclipse-zenoh>=1.10,<1.11' 'iceoryx2==0.10.0'
-  "$pyenv/bin/pip" install -q -e python/
+  "$pyenv/bin/python" -m pip --version >/dev/null 2>&1 || python3 -m venv --clear "$pyenv"
+  "$pyenv/bin/python" -m pip install -q 'mcap>=1.1,<2' 'pymavlink>=2.4.40,<3' 'eclipse-zenoh>=1.10,<1.11' 'iceoryx2==0.10.0'
+  "$pyenv/bin/python" -m pip install -q -e python/
 else
   echo "setup: $pyenv has the mcap, pymavlink, eclipse-zenoh, iceoryx2 and dualcam Python packages"
 fi
