@@ -942,7 +942,7 @@ mod tests {
     #[test]
     fn the_one_host_manifest_drops_the_bridges_and_the_hosts() {
         let text = std::fs::read_to_string(
-            Path::new(env!("CARGO_MANIFEST_DIR")).join("../deploy/two-host/sim.toml"),
+            Path::new(env!("CARGO_MANIFEST_DIR")).join("../../deploy/two-host/sim.toml"),
         )
         .unwrap();
         let one = one_host_manifest(&text).unwrap();

@@ -654,7 +654,7 @@ mod tests {
     #[test]
     fn the_variants_pin_every_service_and_speed_up_the_trigger() {
         let base = std::fs::read_to_string(
-            Path::new(env!("CARGO_MANIFEST_DIR")).join("../deploy/sim.toml"),
+            Path::new(env!("CARGO_MANIFEST_DIR")).join("../../deploy/sim.toml"),
         )
         .unwrap();
         let t = variant(&base, Mode::Pinned, Some(400), 2).unwrap();
@@ -717,7 +717,7 @@ mod tests {
     fn the_shipped_rt_manifest_is_the_sim_set_on_the_pinned_plan() {
         let read = |f: &str| -> toml::Table {
             let p = Path::new(env!("CARGO_MANIFEST_DIR"))
-                .join("../deploy")
+                .join("../../deploy")
                 .join(f);
             toml::from_str(&std::fs::read_to_string(p).unwrap()).unwrap()
         };

@@ -1330,7 +1330,7 @@ mod tests {
         let rig = dir.path().join("rig.toml");
         let original = std::fs::read_to_string(concat!(
             env!("CARGO_MANIFEST_DIR"),
-            "/../deploy/rigs/sim.toml"
+            "/../../deploy/rigs/sim.toml"
         ))
         .unwrap();
         std::fs::write(&rig, &original).unwrap();
