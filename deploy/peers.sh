@@ -4,7 +4,7 @@
 # (tools/peers-dora, outside the workspace, built into target/release/dualcam-peers-dora).
 # The rest of dualcam never needs these; deploy/setup.sh and the tests do not build them.
 # Idempotent: a second run installs nothing and only rebuilds what changed.
-# Usage: deploy/peers.sh   (after deploy/setup.sh)
+# Usage: deploy/peers.sh   (after deploy/setup.sh --all)
 set -euo pipefail
 cd "$(dirname "$0")/.."
 

@@ -9,6 +9,19 @@
 #   --no-build  build nothing (deploy/test.sh, which builds everything itself)
 set -euo pipefail
 
+mode=${1:-}
+case "$mode" in
+  "" | --all | --no-build) ;;
+  *)
+    echo "setup.sh: unknown argument '$mode'; use --all (build everything) or --no-build" >&2
+    exit 2
+    ;;
+esac
+if [ $# -gt 1 ]; then
+  echo "setup.sh: one argument at most (got '$*'): --all or --no-build" >&2
+  exit 2
+fi
+
 # linux-libc-dev: the kernel headers (videodev2.h) the v4l crate binds to
 packages=(libopencv-dev clang libclang-dev libudev-dev pkg-config fonts-dejavu-core python3 python3-venv tmux gcc make libc6-dev linux-libc-dev)
 
@@ -36,23 +49,21 @@ else
   echo "setup: system packages present: ${packages[*]}"
 fi
 
-mode=${1:-}
-case "$mode" in
-  "" | --all | --no-build) ;;
-  *)
-    echo "setup.sh: unknown argument '$mode'; use --all (build everything) or --no-build" >&2
-    exit 2
-    ;;
-esac
 cd "$(dirname "$0")/.."
 if ! command -v cargo >/dev/null 2>&1; then
   echo "setup: cargo not found; install Rust (https://rustup.rs) and re-run" >&2
   exit 1
 fi
 start=$(date +%s)
-if [ "$mode" != --no-build ]; then
+if [ "$mode" = "" ]; then
   echo "setup: building what dualcam up needs first"
-  cargo build --release --no-default-features -p dualcam --bin dualcam
+  if target/release/dualcam bench --help >/dev/null 2>&1; then
+    # a full command line is there (deploy/test.sh or --all built it): kept full, not
+    # replaced by the lean one
+    cargo build --release -p dualcam --bin dualcam
+  else
+    cargo build --release --no-default-features -p dualcam --bin dualcam
+  fi
   cargo build --release -p dualcam-transmitter -p dualcam-controller -p dualcam-estimator \
     -p dualcam-tracker -p dualcam-camera -p dualcam-plant -p dualcam-viewer -p dualcam-record --bins
   echo "setup: dualcam up can fly the simulated set now ($(( $(date +%s) - start )) s since the build began): target/release/dualcam up"

@@ -46,8 +46,8 @@ if [ "$(id -u)" != 0 ]; then
 fi
 cd "$repo"
 dualcam=${DUALCAM:-$repo/target/release/dualcam}
-if [ ! -x "$dualcam" ]; then
-  echo "run.sh: $dualcam is missing: build it with cargo build --release --workspace --bins" >&2
+if ! "$dualcam" keys --help >/dev/null 2>&1; then
+  echo "run.sh: $dualcam is missing or lacks \`keys\` (the first, lean build): build everything with deploy/setup.sh --all" >&2
   exit 1
 fi
 # the bridges' keys (mutual TLS): made once, kept in keys/ (a CA and one directory a host)

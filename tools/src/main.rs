@@ -279,10 +279,7 @@ fn main() -> ExitCode {
         Cmd::Mission(a) => mission::run(a),
         Cmd::Record(a) => record::run(a),
         #[cfg(not(feature = "full"))]
-        Cmd::NotBuilt(words) => Err(anyhow::anyhow!(
-            "`dualcam {}` is not in this build, which holds what running a set needs (deploy/setup.sh builds it first): build every command and service with deploy/setup.sh --all",
-            words.first().map_or("", String::as_str)
-        )),
+        Cmd::NotBuilt(words) => not_built(words.first().map_or("", String::as_str)),
         Cmd::Completions { shell } => {
             clap_complete::generate(
                 shell,
@@ -300,6 +297,38 @@ fn main() -> ExitCode {
             ExitCode::FAILURE
         }
     }
+}
+
+/// In a build without the full feature: a command of the full build is refused with how to
+/// build it; any other word is clap's unknown subcommand (with its suggestion), as always.
+#[cfg(not(feature = "full"))]
+fn not_built(word: &str) -> anyhow::Result<()> {
+    const FULL_ONLY: [&str; 13] = [
+        "relay",
+        "keys",
+        "sim",
+        "colortable",
+        "calibrate",
+        "cameras",
+        "track",
+        "pose-compare",
+        "estimate",
+        "tx",
+        "chaos",
+        "bench",
+        "doctor",
+    ];
+    if FULL_ONLY.contains(&word) {
+        anyhow::bail!(
+            "`dualcam {word}` is not in this build, which holds what running a set needs (deploy/setup.sh builds it first): build every command and service with deploy/setup.sh --all"
+        );
+    }
+    Cli::command()
+        .error(
+            clap::error::ErrorKind::InvalidSubcommand,
+            format!("unrecognized subcommand '{word}'"),
+        )
+        .exit()
 }
 
 #[cfg(test)]
