@@ -13,7 +13,7 @@ ROOT = pathlib.Path(__file__).resolve().parent.parent
 # a function's signature through its opening brace (a `where` clause and a multi-line
 # argument list included)
 FN = re.compile(r"^\s*(pub(\([^)]*\))?\s+)?(const\s+)?(async\s+)?(unsafe\s+)?fn\s+(\w+)")
-STRING_ERR = re.compile(r"->\s*(Option<)?Result<[^{;]*,\s*String>", re.S)
+STRING_ERR = re.compile(r"->\s*(Option<)?Result<[^{;]*,\s*String\s*,?\s*>\s*(where|\{)", re.S)
 # clap value parsers and FromStr take and give strings by design
 PARSER = re.compile(r"fn\s+(parse\w*|from_str|\w+_s|\w+_cm|rate|seconds\w*|positive\w*|every_s|soak_minutes|finite_in)\b")
 
@@ -51,24 +51,29 @@ def functions(lines):
         if not m:
             i += 1
             continue
-        # find the body's opening brace (or a `;`: a declaration without a body)
-        j, depth, opened = i, 0, False
-        while j < len(lines):
-            code = re.sub(r'"([^"\\]|\\.)*"|//.*$', "", lines[j])
+        # find the body's opening brace, or a `;` outside brackets before it (a declaration
+        # without a body; a `;` in an array type such as [f64; 4] is inside brackets)
+        j, depth, nest, opened, ended = i, 0, 0, False, False
+        while j < len(lines) and not ended:
+            code = re.sub(r'"([^"\\]|\\.)*"|\'(\\.|[^\\\'])\'|//.*$', "", lines[j])
             for ch in code:
-                if ch == "{":
+                if ch in "([":
+                    nest += 1
+                elif ch in ")]":
+                    nest -= 1
+                elif ch == "{":
                     depth += 1
                     opened = True
                 elif ch == "}":
                     depth -= 1
-                elif ch == ";" and not opened and depth == 0:
+                    if opened and depth == 0:
+                        ended = True
+                        break
+                elif ch == ";" and not opened and nest == 0:
+                    ended = True
                     break
-            else:
-                if opened and depth <= 0:
-                    break
+            if not ended:
                 j += 1
-                continue
-            break
         if opened:
             out.append((m.group(6), i + 1, j - i + 1))
         i += 1
@@ -99,8 +104,10 @@ def main():
             if is_lib and "tests" not in rel.parts and f.name != "main.rs":
                 for m in STRING_ERR.finditer(text):
                     head = text.rfind("fn ", 0, m.start())
-                    sig = text[head - 12 : m.end()]
-                    if "pub" in sig.split("fn ")[0] and not PARSER.search(sig):
+                    line_start = text.rfind("\n", 0, head) + 1
+                    sig = text[line_start : m.end()]
+                    public = re.match(r"\s*pub\s", sig) is not None
+                    if public and not PARSER.search(sig):
                         line = text.count("\n", 0, head) + 1
                         string_errs.append(f"{rel}:{line}")
         rows.append((name, n))
