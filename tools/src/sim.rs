@@ -289,17 +289,7 @@ pub fn main(a: SimArgs) -> anyhow::Result<()> {
         return fly_mission(path, &a.controller, &a.out, vehicle);
     }
     if a.compare {
-        let pb = dualcam_bench::util::progress(0, "compare");
-        let (c, m) = dualcam_sim::compare::compare_with(
-            a.rig.rig.as_ref(),
-            a.seeds as usize,
-            a.fusion,
-            &|done, total| {
-                pb.set_length(total);
-                pb.set_position(done);
-            },
-        )?;
-        pb.finish_and_clear();
+        let (c, m) = compared(a.rig.rig.as_ref(), a.seeds as usize, a.fusion)?;
         if a.fusion {
             println!("Every variant flown fused (IMU and cameras) through the transmitter.\n");
         }
@@ -368,18 +358,30 @@ pub fn main(a: SimArgs) -> anyhow::Result<()> {
             }
         }
         md.push('\n');
-        let pb = dualcam_bench::util::progress(0, "compare");
-        let (c, m) =
-            dualcam_sim::compare::compare(a.rig.rig.as_ref(), a.seeds as usize, &|done, total| {
-                pb.set_length(total);
-                pb.set_position(done);
-            })?;
-        pb.finish_and_clear();
+        let (c, m) = compared(a.rig.rig.as_ref(), a.seeds as usize, false)?;
         md.push_str(&dualcam_sim::compare::markdown(&c, &m));
         std::fs::write(&path, md).with_context(|| format!("writing {}", path.display()))?;
         println!("wrote {}", path.display());
     }
     Ok(())
+}
+
+/// `dualcam_sim::compare::compare_with`, with a progress bar of its runs on a terminal.
+fn compared(
+    rig: Option<&dualcam_model::rig::RigFile>,
+    seeds: usize,
+    fused: bool,
+) -> anyhow::Result<(
+    Vec<dualcam_sim::compare::Row>,
+    Vec<dualcam_sim::compare::Row>,
+)> {
+    let pb = dualcam_bench::util::progress(0, "compare");
+    let rows = dualcam_sim::compare::compare_with(rig, seeds, fused, &|done, total| {
+        pb.set_length(total);
+        pb.set_position(done);
+    });
+    pb.finish_and_clear();
+    rows
 }
 
 /// Flies a mission file from the ground in lock-step (plant 1 kHz, controller 30 Hz on the

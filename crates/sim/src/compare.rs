@@ -240,17 +240,9 @@ pub fn step(rig: Option<&dualcam_model::rig::RigFile>) -> anyhow::Result<Scenari
 }
 
 /// The comparisons: the controllers on the two-camera method at the paper's 20 Hz and at
-/// the live set's 30 Hz, and the pose methods under backstepping.
-pub fn compare(
-    rig: Option<&dualcam_model::rig::RigFile>,
-    seeds: usize,
-    progress: Progress,
-) -> anyhow::Result<(Vec<Row>, Vec<Row>)> {
-    compare_with(rig, seeds, false, progress)
-}
-
-/// [`compare`], every variant flown `fused` (the fusing estimator's state, the commands
-/// through the transmitter's arbiter) when asked.
+/// the live set's 30 Hz, and the pose methods under backstepping; every variant flown
+/// `fused` (the fusing estimator's state, the commands through the transmitter's arbiter)
+/// when asked.
 pub fn compare_with(
     rig: Option<&dualcam_model::rig::RigFile>,
     seeds: usize,
