@@ -27,6 +27,7 @@ pub mod kind;
 pub mod limits;
 pub mod realism;
 pub mod rig;
+pub mod rover;
 pub mod vehicle;
 pub mod yuv;
 

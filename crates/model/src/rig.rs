@@ -37,6 +37,9 @@
 //! position = [0.0, 0.0, -0.04]   # in B for `body`, in W for `ground`
 //! rgb = [215, 35, 35]            # what the simulated cameras paint
 //!
+//! [rover]                        # optional: the ground camera rides a robot (see
+//! camera-height = 0.30           # `crate::rover`); W above is then its frame R
+//!
 //! [sim.camera]                   # optional: the simulated camera's imperfections, and
 //! exposure-ms = 8                # [sim.plant] the plant's (see `crate::realism`)
 //! ```
@@ -68,6 +71,8 @@ pub struct RigFile {
     /// How real the simulation of this rig is (`[sim.camera]`, `[sim.plant]`; all off when
     /// absent).
     pub sim: SimSection,
+    /// The ground robot that carries the ground camera (`[rover]`), if it rides one.
+    pub rover: Option<crate::rover::RoverSpec>,
     /// Where it came from (for messages).
     pub source: String,
 }
@@ -79,6 +84,7 @@ impl Default for RigFile {
             rig: Rig::default(),
             vehicle: QuadParams::PAPER,
             sim: SimSection::default(),
+            rover: None,
             source: "the built-in simulated rig".into(),
         }
     }
@@ -95,6 +101,7 @@ struct File {
     blobs: BlobsSection,
     #[serde(default)]
     sim: SimSection,
+    rover: Option<crate::rover::RoverSpec>,
 }
 
 #[derive(Debug, Deserialize)]
@@ -495,6 +502,9 @@ fn check(f: File, text: &str, name: &str) -> Result<RigFile, ConfigError> {
         ));
     }
     f.sim.check("sim", text, name)?;
+    if let Some(r) = &f.rover {
+        r.check("rover", text, name)?;
+    }
     Ok(RigFile {
         rig: Rig {
             ground,
@@ -507,6 +517,7 @@ fn check(f: File, text: &str, name: &str) -> Result<RigFile, ConfigError> {
         },
         vehicle: v,
         sim: f.sim,
+        rover: f.rover,
         source: name.into(),
     })
 }
