@@ -586,6 +586,10 @@ pub enum FlightMode {
     Land = 6,
     /// Transmitter failsafe (not produced by a controller).
     Failsafe = 7,
+    /// Holding a set-point in the ground robot's frame while it drives.
+    Follow = 8,
+    /// Landing on the ground robot's platform (align, descend, abort and climb, touch down).
+    LandOn = 9,
 }
 
 /// A command from a controller: the inputs u1..u4 of eq. (18) and the rotor forces they mean.
@@ -735,7 +739,9 @@ wire_enum!(FlightMode {
     LeftRight,
     ForwardReverse,
     Land,
-    Failsafe
+    Failsafe,
+    Follow,
+    LandOn
 });
 wire_enum!(TransmitterPhase {
     Waiting,

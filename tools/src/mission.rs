@@ -41,6 +41,13 @@ pub fn plan(mission: &Mission, vehicle: &dualcam_model::QuadParams) -> serde_jso
                     ("forward-reverse", FlightMode::ForwardReverse, Some(x), None)
                 }
                 StepKind::Land => ("land", FlightMode::Land, None, None),
+                StepKind::TakeOffFrom { z } => {
+                    ("take-off-from", FlightMode::TakeOff, Some(z), None)
+                }
+                StepKind::Follow { z, duration, .. } => {
+                    ("follow", FlightMode::Follow, Some(z), Some(duration))
+                }
+                StepKind::LandOn { .. } => ("land-on", FlightMode::LandOn, None, None),
             };
             serde_json::json!({
                 "mode": mode,

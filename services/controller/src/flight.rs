@@ -8,6 +8,10 @@
 //! - `hover`: done after `duration` seconds.
 //! - `land`: the z setpoint descends at `land-rate`; done (motors stopped, mode Idle) when the
 //!   vehicle is within 5 cm of the ground and slower than 0.2 m/s.
+//! - `take-off-from`: as `take-off`, off the robot's platform (set-points are in R).
+//! - `follow`: the set-point ramps to (x, y, z) of R; done after `duration` seconds.
+//! - `land-on`: see `crate::landing`; done when down (motors stopped) or given up (the
+//!   mission goes on with its next step, or past its timeout).
 //! - any move: past its `timeout`, the mission skips to its landing (a hover ends by its
 //!   duration, however long).
 //!
@@ -18,11 +22,16 @@ use dualcam_ipc::{CONTROLLER_STATE_SLOTS, ControllerKind, ControllerState, Fligh
 use dualcam_model::QuadParams;
 use nalgebra::Vector3;
 
+use crate::landing::{Landing, LandingConfig, Observed, Phase};
 use crate::mission::{Mission, StepKind};
 use crate::{Controller, Estimate, RestoreError, Setpoint};
 
 /// Height above the landing surface under which a landing is complete, m.
 const GROUND_Z: f64 = 0.05;
+
+/// The state slots the executor keeps before the controller's own: started, and the
+/// landing's phase, held time and aborts.
+const OWN_SLOTS: usize = 4;
 
 /// One step's output.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -48,6 +57,7 @@ pub struct Flight {
     mode: FlightMode,
     last_u: [f64; 4],
     started: bool,
+    landing: Landing,
 }
 
 impl Flight {
@@ -63,7 +73,13 @@ impl Flight {
             mode: FlightMode::Idle,
             last_u: [0.0; 4],
             started: false,
+            landing: Landing::default(),
         }
+    }
+
+    /// The `land-on` step's progress (its phase and aborts; `Align` and 0 before one).
+    pub fn landing(&self) -> &Landing {
+        &self.landing
     }
 
     /// The current flight mode.
@@ -95,12 +111,16 @@ impl Flight {
             StepKind::LeftRight { .. } => FlightMode::LeftRight,
             StepKind::ForwardReverse { .. } => FlightMode::ForwardReverse,
             StepKind::Land => FlightMode::Land,
+            StepKind::TakeOffFrom { .. } => FlightMode::TakeOff,
+            StepKind::Follow { .. } => FlightMode::Follow,
+            StepKind::LandOn { .. } => FlightMode::LandOn,
         }
     }
 
     fn next_step(&mut self) {
         self.step += 1;
         self.elapsed = 0.0;
+        self.landing = Landing::default();
     }
 
     /// Moves `cur` towards `target` by at most `rate·dt`; true when it has arrived.
@@ -138,7 +158,9 @@ impl Flight {
                     && est.velocity[axis].abs() < s.speed_tolerance
             };
             let done = match step.kind {
-                StepKind::TakeOff { z } | StepKind::ClimbDescend { z } => {
+                StepKind::TakeOff { z }
+                | StepKind::ClimbDescend { z }
+                | StepKind::TakeOffFrom { z } => {
                     Self::ramp(&mut self.setpoint.position.z, z, s.climb_rate, dt) && settled(2, z)
                 }
                 StepKind::LeftRight { y } => {
@@ -148,6 +170,34 @@ impl Flight {
                     Self::ramp(&mut self.setpoint.position.x, x, s.move_rate, dt) && settled(0, x)
                 }
                 StepKind::Hover { duration } => self.elapsed >= duration,
+                StepKind::Follow { x, y, z, duration } => {
+                    let sp = &mut self.setpoint.position;
+                    Self::ramp(&mut sp.x, x, s.move_rate, dt);
+                    Self::ramp(&mut sp.y, y, s.move_rate, dt);
+                    Self::ramp(&mut sp.z, z, s.climb_rate, dt);
+                    self.elapsed >= duration
+                }
+                StepKind::LandOn { x, y } => {
+                    let sp = &mut self.setpoint.position;
+                    Self::ramp(&mut sp.x, x, s.move_rate, dt);
+                    Self::ramp(&mut sp.y, y, s.move_rate, dt);
+                    let cfg = LandingConfig {
+                        surface_z: s.ground_z,
+                        approach_height: s.approach_height,
+                        abort_error: s.abort_error,
+                        touchdown_speed: s.touchdown_speed,
+                        descent_rate: s.land_rate,
+                        climb_rate: s.climb_rate,
+                        retries: s.retries,
+                    };
+                    let obs = Observed {
+                        horizontal_error: (est.position.x - x).hypot(est.position.y - y),
+                        height: est.position.z - s.ground_z,
+                        vertical_speed: est.velocity.z,
+                    };
+                    let phase = self.landing.step(&cfg, &obs, dt, &mut sp.z);
+                    matches!(phase, Phase::Down | Phase::GaveUp)
+                }
                 StepKind::Land => {
                     // aim a little below the landing surface so the vehicle settles onto it
                     Self::ramp(
@@ -161,8 +211,15 @@ impl Flight {
             };
             if done {
                 self.next_step();
+            } else if self.elapsed > step.timeout && matches!(step.kind, StepKind::LandOn { .. }) {
+                // a landing on the robot that never aligns gives up: the mission goes on
+                self.landing.phase = Phase::GaveUp;
+                self.next_step();
             } else if self.elapsed > step.timeout
-                && !matches!(step.kind, StepKind::Land | StepKind::Hover { .. })
+                && !matches!(
+                    step.kind,
+                    StepKind::Land | StepKind::Hover { .. } | StepKind::Follow { .. }
+                )
             {
                 // a move that does not converge: go straight to the landing (a hover ends by
                 // its duration, a landing on the ground: neither is a move that can stall)
@@ -212,9 +269,12 @@ impl Flight {
     /// Everything a successor needs, as a `ControllerState`.
     pub fn export(&self, generation: u32, last_seq: u64) -> ControllerState {
         let mut slots = [0.0; CONTROLLER_STATE_SLOTS];
-        // slot 0: started flag; 1..: the controller's own
+        // slot 0: started flag; 1..4: the landing; then the controller's own
         slots[0] = if self.started { 1.0 } else { 0.0 };
-        let n = self.controller.export(&mut slots[1..]);
+        slots[1] = self.landing.phase.code();
+        slots[2] = self.landing.held;
+        slots[3] = self.landing.aborts as f64;
+        let n = self.controller.export(&mut slots[OWN_SLOTS..]);
         ControllerState {
             generation,
             kind: self.controller.kind() as u8,
@@ -229,7 +289,7 @@ impl Flight {
                 self.setpoint.yaw,
             ],
             last_u: self.last_u,
-            slot_count: (n + 1) as u32,
+            slot_count: (n + OWN_SLOTS) as u32,
             slots,
         }
     }
@@ -253,14 +313,26 @@ impl Flight {
                 steps: self.mission.steps.len(),
             });
         }
-        let count = (state.slot_count as usize).clamp(1, CONTROLLER_STATE_SLOTS);
-        let own = &state.slots[1..count];
+        let count = (state.slot_count as usize).clamp(OWN_SLOTS, CONTROLLER_STATE_SLOTS);
+        let [_, code, held, aborts] = [0, 1, 2, 3].map(|i| state.slots[i]);
+        let bad = RestoreError::BadLanding(code, held, aborts);
+        let phase = Phase::from_code(code).ok_or(bad.clone())?;
+        if !(held.is_finite() && held >= 0.0 && (0.0..=1000.0).contains(&aborts)) {
+            return Err(bad);
+        }
+        let landing = Landing {
+            phase,
+            held,
+            aborts: aborts as u32,
+        };
+        let own = &state.slots[OWN_SLOTS..count];
         if ControllerKind::from_u8(state.kind) == Some(self.controller.kind()) {
             self.controller.restore(own)?;
         } else {
             self.controller.seed(&state.last_u);
         }
         self.started = state.slots[0] != 0.0;
+        self.landing = landing;
         self.step = state.mission_step as usize;
         self.elapsed = state.step_elapsed_s;
         self.setpoint = Setpoint {
@@ -305,13 +377,64 @@ mod tests {
         // the same kind reads its own slots, which must be finite too
         let mut same = flight(ControllerKind::Pd);
         let mut bad = good;
-        bad.slot_count = 3;
-        bad.slots[2] = f64::INFINITY;
+        bad.slot_count = OWN_SLOTS as u32 + 2;
+        bad.slots[OWN_SLOTS + 1] = f64::INFINITY;
         assert!(matches!(
             same.restore(&bad),
             Err(RestoreError::NotFinite(_))
         ));
+        let mut bad = good;
+        bad.slots[1] = 9.0;
+        assert_eq!(
+            to.restore(&bad),
+            Err(RestoreError::BadLanding(9.0, 0.0, 0.0))
+        );
         assert_eq!(to.restore(&good), Ok(()));
         assert_eq!(same.restore(&good), Ok(()));
+    }
+
+    #[test]
+    fn a_landing_on_the_robot_is_handed_over_in_its_phase() {
+        let mission = Mission::parse(
+            "[[step]]\nmode = \"take-off-from\"\nz = 0.6\n[[step]]\nmode = \"land-on\"\n",
+            "m.toml",
+        )
+        .unwrap();
+        let p = QuadParams::default();
+        let mut a = Flight::new(
+            p,
+            mission.clone(),
+            crate::make(ControllerKind::Backstepping, p),
+        );
+        // an ideal vehicle at its set-point: through the take-off into the landing's descent
+        let mut est = Estimate::at_rest(0.0, 0.0, 0.0);
+        let mut t = 0.0;
+        while a.landing().phase != Phase::Descend && t < 30.0 {
+            a.step(&est, 0.01);
+            est.position = a.setpoint().position;
+            t += 0.01;
+        }
+        assert_eq!(a.mode(), FlightMode::LandOn);
+        assert_eq!(a.landing().phase, Phase::Descend);
+        let mut b = Flight::new(p, mission, crate::make(ControllerKind::Pd, p));
+        b.restore(&a.export(2, 0)).unwrap();
+        assert_eq!(b.landing(), a.landing());
+        // both touch down, at the same step
+        let (mut ta, mut tb) = (0, 0);
+        let (mut ea, mut eb) = (est, est);
+        for i in 0..2000 {
+            if !a.done() {
+                a.step(&ea, 0.01);
+                ea.position = a.setpoint().position;
+                ta = i;
+            }
+            if !b.done() {
+                b.step(&eb, 0.01);
+                eb.position = b.setpoint().position;
+                tb = i;
+            }
+        }
+        assert!(a.done() && b.done());
+        assert_eq!(ta, tb);
     }
 }

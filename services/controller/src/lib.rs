@@ -30,6 +30,7 @@ pub mod backstepping;
 pub mod config;
 pub mod feedback_lin;
 pub mod flight;
+pub mod landing;
 pub mod mission;
 pub mod pd;
 pub mod service;
@@ -124,6 +125,9 @@ pub enum RestoreError {
     /// The state is at a mission step this controller's mission does not have.
     #[error("controller state is at mission step {step} but the mission has {steps}")]
     StepOutOfRange { step: u32, steps: usize },
+    /// The landing's slots hold no landing (a phase code that is none, a negative count).
+    #[error("controller state's landing slots [{0}, {1}, {2}] are no landing's")]
+    BadLanding(f64, f64, f64),
 }
 
 /// A controller: a pure step plus exportable internal state.

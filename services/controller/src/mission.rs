@@ -27,6 +27,27 @@
 //! mode = "land"              # descend at land-rate and stop the motors on the ground
 //! ```
 //!
+//! With a ground robot (the rig's `[rover]`), every set-point is in the robot's frame R and
+//! three more steps serve (see `crate::landing`):
+//!
+//! ```toml
+//! [settings]
+//! approach-height = 0.5      # m above the platform where a land-on aligns
+//! abort-error = 0.08         # m: a horizontal error over this aborts the descent: climb
+//! touchdown-speed = 0.15     # m/s: the descent's rate over the last 0.25 m
+//! retries = 3                # aborts before a land-on gives up
+//! [[step]]
+//! mode = "take-off-from"     # climb off the robot's platform to z
+//! z = 0.8
+//! [[step]]
+//! mode = "follow"            # hold (x, y, z) in R, as the robot drives, for `duration`
+//! z = 0.8                    # x, y default 0: over the platform
+//! duration = 20.0
+//! [[step]]
+//! mode = "land-on"           # align over the platform (x, y in R, default its centre),
+//!                            # descend, touch down; abort and climb when off
+//! ```
+//!
 //! Every step may also give `timeout` (s, default 60): a move that has not converged by then
 //! ends the mission with a landing (a hover lasts its duration, a landing until it is down). Errors name the file, the line and the field.
 
@@ -50,6 +71,17 @@ pub enum StepKind {
     ForwardReverse { x: f64 },
     /// Descend and stop on the ground.
     Land,
+    /// Climb off the robot's platform to `z` (in R).
+    TakeOffFrom { z: f64 },
+    /// Hold (x, y, z) in R for `duration` s while the robot drives.
+    Follow {
+        x: f64,
+        y: f64,
+        z: f64,
+        duration: f64,
+    },
+    /// Land on the robot's platform at (x, y) of R.
+    LandOn { x: f64, y: f64 },
 }
 
 /// A step with its optional heading and timeout.
@@ -77,6 +109,10 @@ pub struct Settings {
     pub bounds_x: [f64; 2],
     pub bounds_y: [f64; 2],
     pub bounds_z: [f64; 2],
+    pub approach_height: f64,
+    pub abort_error: f64,
+    pub touchdown_speed: f64,
+    pub retries: u32,
 }
 
 impl Default for Settings {
@@ -92,6 +128,10 @@ impl Default for Settings {
             bounds_x: [-3.0, 3.0],
             bounds_y: [-3.0, 3.0],
             bounds_z: [0.0, 3.0],
+            approach_height: 0.5,
+            abort_error: 0.08,
+            touchdown_speed: 0.15,
+            retries: 3,
         }
     }
 }
@@ -216,11 +256,14 @@ impl Mission {
                 yaw = y;
             }
             match step.kind {
-                StepKind::TakeOff { z } | StepKind::ClimbDescend { z } => p[2] = z,
+                StepKind::TakeOff { z }
+                | StepKind::ClimbDescend { z }
+                | StepKind::TakeOffFrom { z } => p[2] = z,
+                StepKind::Follow { x, y, z, .. } => p = [x, y, z],
                 StepKind::LeftRight { y } => p[1] = y,
                 StepKind::ForwardReverse { x } => p[0] = x,
                 StepKind::Hover { .. } => {}
-                StepKind::Land => continue,
+                StepKind::Land | StepKind::LandOn { .. } => continue,
             }
             out.push((i, p, yaw));
         }
@@ -289,6 +332,9 @@ impl Mission {
                 ("move-rate", settings.move_rate),
                 ("land-rate", settings.land_rate),
                 ("yaw-rate-deg", settings.yaw_rate_deg),
+                ("approach-height", settings.approach_height),
+                ("abort-error", settings.abort_error),
+                ("touchdown-speed", settings.touchdown_speed),
             ];
             for (name, v) in positive {
                 if !(v.is_finite() && v > 0.0 && v <= MAX_SETTING) {
@@ -299,6 +345,15 @@ impl Mission {
                         ),
                     ));
                 }
+            }
+            if settings.retries > 100 {
+                return Err(err(
+                    line,
+                    format!(
+                        "settings field \"retries\": {} aborts; at most 100",
+                        settings.retries
+                    ),
+                ));
             }
             if !(settings.ground_z.is_finite()
                 && settings.ground_z >= settings.bounds_z[0]
@@ -418,18 +473,33 @@ impl Mission {
                 "left-right" => StepKind::LeftRight { y: need("y", y)? },
                 "forward-reverse" => StepKind::ForwardReverse { x: need("x", x)? },
                 "land" => StepKind::Land,
+                "take-off-from" => StepKind::TakeOffFrom { z: need("z", z)? },
+                "follow" => StepKind::Follow {
+                    x: x.unwrap_or(0.0),
+                    y: y.unwrap_or(0.0),
+                    z: need("z", z)?,
+                    duration: need("duration", duration)?,
+                },
+                "land-on" => StepKind::LandOn {
+                    x: x.unwrap_or(0.0),
+                    y: y.unwrap_or(0.0),
+                },
                 other => {
                     return Err(err(
                         mode_line,
                         format!(
-                            "step {n} field \"mode\": unknown mode {other:?} (take-off, hover, climb-descend, left-right, forward-reverse, land)"
+                            "step {n} field \"mode\": unknown mode {other:?} (take-off, hover, climb-descend, left-right, forward-reverse, land; with a robot: take-off-from, follow, land-on)"
                         ),
                     ));
                 }
             };
             // a field the mode does not use is a mistake, not something to ignore silently
             let used: &[&str] = match kind {
-                StepKind::TakeOff { .. } | StepKind::ClimbDescend { .. } => &["z"],
+                StepKind::TakeOff { .. }
+                | StepKind::ClimbDescend { .. }
+                | StepKind::TakeOffFrom { .. } => &["z"],
+                StepKind::Follow { .. } => &["x", "y", "z", "duration"],
+                StepKind::LandOn { .. } => &["x", "y"],
                 StepKind::Hover { .. } => &["duration"],
                 StepKind::LeftRight { .. } => &["y"],
                 StepKind::ForwardReverse { .. } => &["x"],
@@ -561,6 +631,42 @@ mode = "land"
                 .message
                 .contains("does not apply")
         );
+    }
+
+    #[test]
+    fn the_robot_steps_parse_with_their_defaults_and_their_settings_are_checked() {
+        let m = Mission::parse(
+            "[settings]\nabort-error = 0.05\n[[step]]\nmode = \"take-off-from\"\nz = 0.8\n[[step]]\nmode = \"follow\"\nz = 0.8\nduration = 10\n[[step]]\nmode = \"land-on\"\ny = 0.1\n",
+            "m.toml",
+        )
+        .unwrap();
+        assert_eq!(m.settings.abort_error, 0.05);
+        assert_eq!(m.settings.retries, 3);
+        assert_eq!(
+            m.steps.iter().map(|s| s.kind).collect::<Vec<_>>(),
+            [
+                StepKind::TakeOffFrom { z: 0.8 },
+                StepKind::Follow {
+                    x: 0.0,
+                    y: 0.0,
+                    z: 0.8,
+                    duration: 10.0
+                },
+                StepKind::LandOn { x: 0.0, y: 0.1 },
+            ]
+        );
+        assert_eq!(
+            m.setpoints([0.0, 0.0]),
+            [(0, [0.0, 0.0, 0.8], 0.0), (1, [0.0, 0.0, 0.8], 0.0)]
+        );
+        let e = error_of("[[step]]\nmode = \"follow\"\nz = 0.8\n");
+        assert!(e.message.contains("needs field \"duration\""), "{e}");
+        let e = error_of("[[step]]\nmode = \"land-on\"\nz = 0.8\n");
+        assert!(e.message.contains("does not apply"), "{e}");
+        let e = error_of("[settings]\ntouchdown-speed = 0\n[[step]]\nmode = \"land\"\n");
+        assert!(e.message.contains("touchdown-speed"), "{e}");
+        let e = error_of("[settings]\nretries = 1000\n[[step]]\nmode = \"land\"\n");
+        assert!(e.message.contains("retries"), "{e}");
     }
 
     #[test]
