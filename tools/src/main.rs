@@ -172,6 +172,10 @@ enum BenchCmd {
     /// with the IMU against vision-only, same seeds, lock-step: failsafe entries, deviation
     /// against the hold's own, re-convergence, refusals.
     Dropout(dualcam_bench::dropout::BenchDropoutArgs),
+    /// The paper's §6 plan: the quadrotor follows the robot that carries the ground camera
+    /// and lands on it while it drives, over seeds at each speed against the still robot,
+    /// lock-step: following error, landing error, touchdown speed, landings, aborts.
+    Marsupial(dualcam_bench::marsupial::BenchMarsupialArgs),
     /// The live view's cost to the loop: end-to-end p50/p99 with a Foxglove client
     /// attached against without, same run.
     View(dualcam_bench::view::BenchViewArgs),
@@ -232,6 +236,7 @@ fn main() -> ExitCode {
         Cmd::Bench(BenchCmd::Recovery(a)) => dualcam_bench::recovery::run(a),
         #[cfg(feature = "full")]
         Cmd::Bench(BenchCmd::Dropout(a)) => dualcam_bench::dropout::run(a),
+        Cmd::Bench(BenchCmd::Marsupial(a)) => dualcam_bench::marsupial::run(a),
         #[cfg(feature = "full")]
         Cmd::Bench(BenchCmd::Failover(a)) => dualcam_bench::failover::run(a),
         #[cfg(feature = "full")]

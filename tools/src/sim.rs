@@ -281,6 +281,42 @@ fn print_summary(r: &RunResult, all: &[RunResult]) {
             cm(c.error_max)
         );
     }
+    if let Some(c) = &r.rover {
+        println!("  {}", rover_line(c));
+    }
+}
+
+/// The robot's line of a summary: the hold while following, the landing on it.
+pub fn rover_line(c: &dualcam_sim::marsupial::RoverCounts) -> String {
+    let landing = match c.touchdown {
+        Some(t) => format!(
+            "touched down {} at {} from the platform's centre at {:.2} m/s, {:.1} s after the land-on began",
+            if t.on_platform {
+                "on the platform"
+            } else {
+                "beside the platform"
+            },
+            cm(t.offset_m),
+            t.speed_m_s,
+            c.landing_time_s().unwrap_or(f64::NAN)
+        ),
+        None if c.gave_up => "gave the landing up".into(),
+        None => "never touched down".into(),
+    };
+    format!(
+        "robot: drove {:.1} m (its odometry {} off at the end); following: rms {} worst {} ({} samples); {landing}; {} abort(s){}",
+        c.distance_m,
+        cm(c.odometry_drift_m),
+        cm(c.follow_rms_m),
+        cm(c.follow_max_m),
+        c.follow_samples,
+        c.aborts,
+        if c.floor_contact {
+            "; the vehicle touched the floor"
+        } else {
+            ""
+        }
+    )
 }
 
 pub fn main(a: SimArgs) -> anyhow::Result<()> {
@@ -422,6 +458,9 @@ fn fly_mission(
         coast_s: default_coast(),
         transmitter: false,
         faults: Vec::new(),
+        mission: None,
+        route: None,
+        rover_speed: None,
         rig_file: Default::default(),
     };
     let kind = dualcam_model::kind::parse(&probe.controller)
@@ -470,6 +509,7 @@ fn fly_mission(
         max_limit_ratio: 0.0,
         vision: None,
         link: None,
+        rover: None,
     };
     let (csv, png) = write_outputs(&r, out)?;
     let end = plant.state().position;

@@ -15,13 +15,12 @@
 
 use std::fmt::Write as _;
 use std::path::PathBuf;
-use std::sync::atomic::{AtomicUsize, Ordering};
 
 use anyhow::Context;
 use nalgebra::Vector3;
 
 use dualcam_sim::vision::{Fault, FaultCamera, FaultKind};
-use dualcam_sim::{RunResult, Scenario, run_any};
+use dualcam_sim::{RunResult, Scenario};
 
 /// Arguments of `dualcam bench dropout`.
 #[derive(Debug, clap::Args)]
@@ -207,39 +206,6 @@ pub const SETTLE: f64 = 15.0;
 pub const LOST_OWN: f64 = 0.5;
 
 /// Runs `jobs` on every core, in order.
-fn run_all(jobs: &[Scenario]) -> anyhow::Result<Vec<RunResult>> {
-    let next = AtomicUsize::new(0);
-    let workers = std::thread::available_parallelism().map_or(1, |n| n.get());
-    let pb = crate::util::progress(jobs.len() as u64, "dropout");
-    let mut out: Vec<(usize, RunResult)> = std::thread::scope(|scope| {
-        let handles: Vec<_> = (0..workers)
-            .map(|_| {
-                scope.spawn(|| -> anyhow::Result<Vec<(usize, RunResult)>> {
-                    let mut out = Vec::new();
-                    loop {
-                        let k = next.fetch_add(1, Ordering::Relaxed);
-                        let Some(sc) = jobs.get(k) else { break };
-                        out.push((k, run_any(sc)?));
-                        pb.inc(1);
-                    }
-                    Ok(out)
-                })
-            })
-            .collect();
-        let mut all = Vec::new();
-        for h in handles {
-            all.extend(
-                h.join()
-                    .map_err(|_| anyhow::anyhow!("a simulation thread panicked"))??,
-            );
-        }
-        Ok::<_, anyhow::Error>(all)
-    })?;
-    pb.finish_and_clear();
-    out.sort_by_key(|x| x.0);
-    Ok(out.into_iter().map(|x| x.1).collect())
-}
-
 fn mean(v: impl Iterator<Item = f64>) -> f64 {
     let v: Vec<f64> = v.collect();
     v.iter().sum::<f64>() / v.len().max(1) as f64
@@ -300,7 +266,7 @@ pub fn run(a: BenchDropoutArgs) -> anyhow::Result<()> {
         }
     }
     let wall = std::time::Instant::now();
-    let results = run_all(&jobs)?;
+    let results = crate::util::run_scenarios(&jobs, "dropout")?;
     let mut md = String::new();
     let _ = writeln!(
         md,
@@ -424,6 +390,7 @@ mod tests {
             wall_s: 1.0,
             max_limit_ratio: 0.0,
             vision: None,
+            rover: None,
             link: Some(LinkCounts {
                 failsafe_entries: failsafes.len() as u64,
                 failsafe_at: failsafes,

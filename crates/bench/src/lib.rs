@@ -7,6 +7,7 @@ pub mod bridge;
 pub mod dropout;
 pub mod failover;
 pub mod ipc;
+pub mod marsupial;
 pub mod pantilt;
 pub mod peers;
 pub mod pipeline;

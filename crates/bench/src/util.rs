@@ -109,3 +109,42 @@ mod progress_tests {
         on.finish_and_clear();
     }
 }
+
+/// Runs lock-step scenarios on every core, a progress bar labelled `label` on a terminal;
+/// the results in the jobs' order.
+pub fn run_scenarios(
+    jobs: &[dualcam_sim::Scenario],
+    label: &str,
+) -> anyhow::Result<Vec<dualcam_sim::RunResult>> {
+    use std::sync::atomic::{AtomicUsize, Ordering};
+    let next = AtomicUsize::new(0);
+    let workers = std::thread::available_parallelism().map_or(1, |n| n.get());
+    let pb = progress(jobs.len() as u64, label);
+    let mut out: Vec<(usize, dualcam_sim::RunResult)> = std::thread::scope(|scope| {
+        let handles: Vec<_> = (0..workers)
+            .map(|_| {
+                scope.spawn(|| -> anyhow::Result<Vec<(usize, dualcam_sim::RunResult)>> {
+                    let mut out = Vec::new();
+                    loop {
+                        let k = next.fetch_add(1, Ordering::Relaxed);
+                        let Some(sc) = jobs.get(k) else { break };
+                        out.push((k, dualcam_sim::run_any(sc)?));
+                        pb.inc(1);
+                    }
+                    Ok(out)
+                })
+            })
+            .collect();
+        let mut all = Vec::new();
+        for h in handles {
+            all.extend(
+                h.join()
+                    .map_err(|_| anyhow::anyhow!("a simulation thread panicked"))??,
+            );
+        }
+        Ok::<_, anyhow::Error>(all)
+    })?;
+    pb.finish_and_clear();
+    out.sort_by_key(|x| x.0);
+    Ok(out.into_iter().map(|x| x.1).collect())
+}

@@ -12,6 +12,7 @@
 //! flight controller), continuous and noise-free.
 
 pub mod compare;
+pub mod marsupial;
 pub mod vision;
 
 use std::path::Path;
@@ -114,6 +115,18 @@ pub struct Scenario {
     /// With `vision`: faults the cameras meet (frozen, a blob occluded).
     #[serde(default)]
     pub faults: Vec<crate::vision::Fault>,
+    /// With `vision`: a mission file flown by the live controller's executor, instead of
+    /// holding `target` (its set-points are in the robot's frame R with a `route`).
+    #[serde(default)]
+    pub mission: Option<String>,
+    /// With `vision`, on a rig with a `[rover]`: the route the robot drives under the
+    /// vehicle (see [`marsupial`]); `start`, `target` and the mission are then in R.
+    #[serde(default)]
+    pub route: Option<String>,
+    /// Every moving segment of the route at this speed, m/s (0: the robot stands still, the
+    /// baseline of `dualcam bench marsupial`).
+    #[serde(default)]
+    pub rover_speed: Option<f64>,
     /// The rig flown: its vehicle is `vehicle`, its `[sim.plant]` disturbs the plant, its
     /// `[sim.camera]` the cameras (with `vision`).
     #[serde(skip)]
@@ -165,6 +178,17 @@ impl Scenario {
         self.kind().map_err(|e| ("controller", e))?;
         if !(self.coast_s.is_finite() && (0.0..=10.0).contains(&self.coast_s)) {
             return Err(("coast-s", format!("{}: 0 to 10 s", self.coast_s)));
+        }
+        if (self.mission.is_some() || self.route.is_some()) && !self.vision {
+            return Err((
+                "route",
+                "a mission and a route need vision = true (they fly the cameras' loop)".into(),
+            ));
+        }
+        if let Some(v) = self.rover_speed
+            && !(v.is_finite() && (0.0..=10.0).contains(&v))
+        {
+            return Err(("rover-speed", format!("{v}: 0 (standing) to 10 m/s")));
         }
         if (self.fusion || self.transmitter || !self.faults.is_empty()) && !self.vision {
             return Err((
@@ -320,7 +344,7 @@ impl Scenario {
         dualcam_model::kind::parse(&self.controller)
     }
 
-    fn controller(&self, p: QuadParams) -> Box<dyn Controller> {
+    fn controller(&self, p: QuadParams) -> Box<dyn Controller + Send> {
         match self.kind().unwrap_or(ControllerKind::Backstepping) {
             ControllerKind::Pd => Box::new(Pd::new(
                 p,
@@ -414,6 +438,26 @@ seed = 16
 "#,
     ),
     (
+        "marsupial",
+        r#"
+name = "marsupial"
+description = "the paper's §6 plan: the ground camera rides a robot driving a racetrack at 0.3 m/s; take off from its platform, follow it, land on it while it drives (backstepping on the fused estimate in the robot's frame, with the realism of deploy/rigs/sim-marsupial.toml)"
+controller = "backstepping"
+start = [0.0, 0.0, 0.4]
+target = [0.0, 0.0, 1.0]
+duration = 70.0
+position-rate = 20.0
+vision = true
+fusion = true
+rig = "deploy/rigs/sim-marsupial.toml"
+mission = "deploy/missions/marsupial.toml"
+route = "deploy/routes/marsupial.toml"
+rover-speed = 0.3
+backstepping-k = 2.0
+seed = 41
+"#,
+    ),
+    (
         "fl-drift",
         r#"
 name = "fl-drift"
@@ -436,6 +480,14 @@ pub const SIM_REAL_RIG: &str = include_str!("../../../deploy/rigs/sim-real.toml"
 /// `deploy/rigs/sim-real.toml` when that path is not there.
 pub fn scenario_rig(path: &str) -> anyhow::Result<dualcam_model::rig::RigFile> {
     let p = Path::new(path);
+    if !p.exists()
+        && let Some((_, text)) = SHIPPED.iter().find(|(n, _)| *n == path)
+    {
+        return Ok(dualcam_model::rig::parse(
+            text,
+            &format!("{path} (built in)"),
+        )?);
+    }
     if !p.exists() && path == "deploy/rigs/sim-real.toml" {
         return Ok(dualcam_model::rig::parse(
             SIM_REAL_RIG,
@@ -511,6 +563,8 @@ pub struct RunResult {
     /// What the fusing estimator and the transmitter did (`vision` runs with `fusion` or
     /// `transmitter`).
     pub link: Option<LinkCounts>,
+    /// What the robot and the landing on it did (runs with a `route`).
+    pub rover: Option<crate::marsupial::RoverCounts>,
 }
 
 /// The fusing estimator's and the transmitter's counts of a lock-step run.
@@ -607,13 +661,14 @@ pub fn run_any(sc: &Scenario) -> anyhow::Result<RunResult> {
     }
 }
 
-/// The plant of a scenario at its start.
-fn plant_of(sc: &Scenario) -> Plant {
+/// The plant of a scenario at its start (given in R when a robot carries the camera).
+fn plant_of(sc: &Scenario, rover: Option<&crate::marsupial::RoverRun>) -> Plant {
     let state = State::at(sc.start[0], sc.start[1], sc.start[2]).with_attitude(
         sc.start_yaw_deg.to_radians(),
         sc.start_pitch_deg.to_radians(),
         sc.start_roll_deg.to_radians(),
     );
+    let state = rover.map_or(state, |r| r.to_world(&state));
     let mut real = sc.rig_file.sim.plant.clone();
     // each seed of a scenario meets its own gusts
     real.seed ^= sc.seed.wrapping_mul(0x9E37_79B9_7F4A_7C15);
@@ -636,9 +691,19 @@ pub fn run_vision(
     let p = sc.vehicle;
     let limits = InputLimits::eq32(&p);
     let dt = 1.0 / sc.plant_rate;
-    let mut plant = plant_of(sc);
+    let mut rover = sc.rover_run()?;
+    let mut plant = plant_of(sc, rover.as_ref());
     let mut controller = sc.controller(p);
+    let mut flight = match &sc.mission {
+        Some(path) => Some(dualcam_controller::flight::Flight::new(
+            p,
+            shipped_mission(path)?,
+            sc.controller(p),
+        )),
+        None => None,
+    };
     let setpoint = sc.setpoint();
+    let mut flown = dualcam_model::estimate::Estimate::default();
     let method = sc.pose_method().map_err(anyhow::Error::msg)?;
     let mut vision = crate::vision::VisionLoop::new(
         &sc.rig_file,
@@ -686,7 +751,10 @@ pub fn run_vision(
     for i in 0..=total {
         let t = i as f64 * dt;
         let now_ns = crate::vision::ns(t);
-        let s = *plant.state();
+        let s_world = *plant.state();
+        // what the cameras see and the estimator measures: the state in R when a robot
+        // carries the ground camera
+        let s = rover.as_ref().map_or(s_world, |r| r.to_rover(&s_world));
         if t + 1e-12 >= next_trigger {
             vision.capture(t, &s);
             next_trigger += period;
@@ -697,10 +765,15 @@ pub fn run_vision(
             poses.extend(f.coast());
         }
         for pose in poses {
-            let est = dualcam_controller::service::estimate_of(&pose);
+            let mut est = dualcam_controller::service::estimate_of(&pose);
             if pose.valid != 1 || !est.is_finite() {
                 continue;
             }
+            if let Some(r) = &rover {
+                // the robot's own motion, from its odometry, fed forward
+                est.disturbance += r.feedforward(&est);
+            }
+            flown = est;
             let step = last_capture
                 .map(|c| pose.trace.capture_ns.saturating_sub(c) as f64 * 1e-9)
                 .filter(|d| *d > 0.0 && *d < 0.5)
@@ -716,7 +789,10 @@ pub fn run_vision(
             link.flown_error_max = link.flown_error_max.max(e);
             flown_sq += e * e;
             flown_n += 1;
-            let cmd = controller.step(&est, &setpoint, step);
+            let cmd = match flight.as_mut() {
+                Some(f) => f.step(&est, step).u,
+                None => controller.step(&est, &setpoint, step),
+            };
             max_ratio = max_ratio.max(limit_ratio(&cmd, &limits));
             let out = match arbiter.as_mut() {
                 Some(a) => a.on_command(
@@ -753,13 +829,41 @@ pub fn run_vision(
         if !s.is_finite() {
             bail!("{}: the vehicle's state diverged at t = {t:.2} s", sc.name);
         }
+        if let Some(r) = rover.as_mut() {
+            let (mode, sp, landing) = flight.as_ref().map_or(
+                (
+                    dualcam_ipc::FlightMode::Hover,
+                    setpoint.position,
+                    (dualcam_controller::landing::Phase::Align, 0),
+                ),
+                |f| {
+                    (
+                        f.mode(),
+                        f.setpoint().position,
+                        (f.landing().phase, f.landing().aborts),
+                    )
+                },
+            );
+            r.observe(t, &s_world, mode, &sp, landing);
+            // the platform is the ground when the vehicle is over it
+            let (z, v) = r.surface(&s_world);
+            plant.ground = Some(z);
+            plant.ground_velocity = v;
+        }
         if i < total {
             plant.step(forces);
+            if let Some(r) = rover.as_mut() {
+                r.step(dt);
+            }
             if let Some(f) = fuser.as_mut() {
                 let st = plant.state();
                 let applied = plant.forces();
                 let thrust: f64 = applied.iter().sum();
                 let (gyro, accel) = imu.sample(&st.body_rates, &plant.specific_force(), thrust);
+                let (gyro, accel) = match rover.as_mut() {
+                    Some(r) => r.imu_in_rover(&flown, gyro, accel, dt),
+                    None => (gyro, accel),
+                };
                 f.on_thrust(now_ns, thrust / p.mass);
                 f.on_imu(&dualcam_ipc::Imu {
                     stamp_ns: crate::vision::ns(t + dt),
@@ -789,7 +893,77 @@ pub fn run_vision(
         max_limit_ratio: max_ratio,
         vision: Some(vision.counts),
         link: (sc.fusion || sc.transmitter).then_some(link),
+        rover: rover.map(|r| r.counts),
     })
+}
+
+/// The shipped files a built-in scenario names, for a run away from the repository.
+const SHIPPED: &[(&str, &str)] = &[
+    (
+        "deploy/missions/marsupial.toml",
+        include_str!("../../../deploy/missions/marsupial.toml"),
+    ),
+    (
+        "deploy/routes/marsupial.toml",
+        include_str!("../../../deploy/routes/marsupial.toml"),
+    ),
+    (
+        "deploy/rigs/sim-marsupial.toml",
+        include_str!("../../../deploy/rigs/sim-marsupial.toml"),
+    ),
+];
+
+/// The text of `path`, or the shipped copy of it when that path is not there.
+fn shipped_text(path: &str) -> anyhow::Result<(String, String)> {
+    let p = Path::new(path);
+    if !p.exists()
+        && let Some((_, text)) = SHIPPED.iter().find(|(n, _)| *n == path)
+    {
+        return Ok((text.to_string(), format!("{path} (built in)")));
+    }
+    let text = std::fs::read_to_string(p)
+        .map_err(|e| anyhow::anyhow!("cannot read {path}: {e} (give a path from here)"))?;
+    Ok((text, path.to_string()))
+}
+
+fn shipped_mission(path: &str) -> anyhow::Result<dualcam_controller::mission::Mission> {
+    let (text, name) = shipped_text(path)?;
+    Ok(dualcam_controller::mission::Mission::parse(&text, &name)?)
+}
+
+impl Scenario {
+    /// The robot of a scenario with a `route`, on its rig's `[rover]`.
+    fn rover_run(&self) -> anyhow::Result<Option<crate::marsupial::RoverRun>> {
+        let Some(path) = &self.route else {
+            return Ok(None);
+        };
+        let Some(spec) = self.rig_file.rover else {
+            bail!(
+                "{}: route {path} needs a rig with a [rover] section ({} has none; see deploy/rigs/sim-marsupial.toml)",
+                self.name,
+                self.rig_file.source
+            );
+        };
+        let (text, name) = shipped_text(path)?;
+        let mut route = dualcam_rover::Route::parse(&text, &name)?;
+        match self.rover_speed {
+            Some(v) if v == 0.0 => route = dualcam_rover::Route::still(),
+            Some(v) => route = route.at_speed(v),
+            None => {}
+        }
+        let tau = self.fusion.then(|| {
+            dualcam_estimator::fused::FuserConfig::default()
+                .filter
+                .disturbance_tau_s
+        });
+        Ok(Some(crate::marsupial::RoverRun::new(
+            spec,
+            route,
+            self.seed,
+            self.vehicle,
+            tau,
+        )))
+    }
 }
 
 /// Runs a scenario of the noise model.
@@ -797,7 +971,7 @@ pub fn run(sc: &Scenario) -> RunResult {
     let p = sc.vehicle;
     let limits = InputLimits::eq32(&p);
     let dt = 1.0 / sc.plant_rate;
-    let mut plant = plant_of(sc);
+    let mut plant = plant_of(sc, None);
     let mut controller = sc.controller(p);
     let setpoint = sc.setpoint();
     let mut rng = rand::rngs::StdRng::seed_from_u64(sc.seed);
@@ -899,6 +1073,7 @@ pub fn run(sc: &Scenario) -> RunResult {
         max_limit_ratio: max_ratio,
         vision: None,
         link: None,
+        rover: None,
     }
 }
 

@@ -196,7 +196,10 @@ impl Flight {
                         vertical_speed: est.velocity.z,
                     };
                     let phase = self.landing.step(&cfg, &obs, dt, &mut sp.z);
-                    matches!(phase, Phase::Down | Phase::GaveUp)
+                    // a landing given up as the last step holds where it is: the motors must
+                    // not stop in the air
+                    let last = self.step + 1 == self.mission.steps.len();
+                    phase == Phase::Down || (phase == Phase::GaveUp && !last)
                 }
                 StepKind::Land => {
                     // aim a little below the landing surface so the vehicle settles onto it
@@ -212,9 +215,12 @@ impl Flight {
             if done {
                 self.next_step();
             } else if self.elapsed > step.timeout && matches!(step.kind, StepKind::LandOn { .. }) {
-                // a landing on the robot that never aligns gives up: the mission goes on
+                // a landing on the robot that never aligns gives up: the mission goes on (or,
+                // at its end, holds at the approach height)
                 self.landing.phase = Phase::GaveUp;
-                self.next_step();
+                if self.step + 1 < self.mission.steps.len() {
+                    self.next_step();
+                }
             } else if self.elapsed > step.timeout
                 && !matches!(
                     step.kind,
@@ -391,6 +397,32 @@ mod tests {
         );
         assert_eq!(to.restore(&good), Ok(()));
         assert_eq!(same.restore(&good), Ok(()));
+    }
+
+    #[test]
+    fn a_landing_given_up_at_the_missions_end_holds_in_the_air() {
+        let mission = Mission::parse(
+            "[[step]]\nmode = \"take-off-from\"\nz = 0.6\n[[step]]\nmode = \"land-on\"\ntimeout = 5.0\n",
+            "m.toml",
+        )
+        .unwrap();
+        let p = QuadParams::default();
+        let mut f = Flight::new(p, mission, crate::make(ControllerKind::Backstepping, p));
+        // the vehicle stays 0.5 m off its set-point: the landing never aligns
+        let mut est = Estimate::at_rest(0.0, 0.0, 0.0);
+        let mut out = None;
+        for _ in 0..3000 {
+            out = Some(f.step(&est, 0.01));
+            est.position = f.setpoint().position + Vector3::new(0.5, 0.0, 0.0);
+        }
+        assert_eq!(f.landing().phase, Phase::GaveUp);
+        assert!(!f.done());
+        assert_eq!(f.mode(), FlightMode::LandOn);
+        assert!(out.unwrap().u[0] > 1.0, "the motors still carry it");
+        assert!(
+            (f.setpoint().position.z - 0.5).abs() < 1e-9,
+            "at the approach height"
+        );
     }
 
     #[test]

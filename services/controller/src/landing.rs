@@ -9,9 +9,11 @@
 //!   the last [`FINAL_HEIGHT`]; a horizontal error over `abort-error` above
 //!   [`COMMIT_HEIGHT`] aborts: climb;
 //! - **climb**: back up to `approach-height` at `climb-rate`, then align again; after
-//!   `retries` aborts the step gives up (the mission goes on to its next step);
-//! - **down**: within [`TOUCH_HEIGHT`] of the platform and slower than `touchdown-speed`
-//!   twice over: the motors stop.
+//!   `retries` aborts the step gives up: it climbs back to `approach-height` and holds
+//!   there (the mission goes on to its next step, if it has one);
+//! - **down**: within [`TOUCH_HEIGHT`] of the platform and still (slower than
+//!   [`SETTLED_SPEED`]) for [`SETTLE_S`]: resting on it, the motors stop. (Stopping them
+//!   as soon as the height reads small would drop the vehicle the height estimate's error.)
 
 /// Height above the platform under which an abort is no longer possible (the skids touch), m.
 pub const COMMIT_HEIGHT: f64 = 0.06;
@@ -21,6 +23,10 @@ pub const FINAL_HEIGHT: f64 = 0.25;
 pub const TOUCH_HEIGHT: f64 = 0.05;
 /// How long the alignment must hold before the descent, s.
 pub const ALIGN_HOLD_S: f64 = 0.5;
+/// Vertical speed under which a vehicle at the platform rests on it, m/s.
+pub const SETTLED_SPEED: f64 = 0.05;
+/// How long it must rest before the motors stop, s.
+pub const SETTLE_S: f64 = 0.3;
 
 /// The numbers of a landing (from the mission's `[settings]`).
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -81,7 +87,7 @@ impl Phase {
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Landing {
     pub phase: Phase,
-    /// Time the alignment has held, s.
+    /// Time the alignment has held (aligning), or the vehicle has rested (descending), s.
     pub held: f64,
     /// Aborts so far.
     pub aborts: u32,
@@ -132,17 +138,22 @@ impl Landing {
                 }
                 if self.held >= ALIGN_HOLD_S {
                     self.phase = Phase::Descend;
+                    self.held = 0.0;
                 }
             }
             Phase::Descend => {
                 if obs.horizontal_error > cfg.abort_error && obs.height > COMMIT_HEIGHT {
                     self.aborts += 1;
                     self.phase = Phase::Climb;
-                } else if obs.height < TOUCH_HEIGHT
-                    && obs.vertical_speed.abs() < 2.0 * cfg.touchdown_speed
-                {
-                    self.phase = Phase::Down;
                 } else {
+                    if obs.height < TOUCH_HEIGHT && obs.vertical_speed.abs() < SETTLED_SPEED {
+                        self.held += dt;
+                    } else {
+                        self.held = 0.0;
+                    }
+                    if self.held >= SETTLE_S {
+                        self.phase = Phase::Down;
+                    }
                     // aim under the surface so that the vehicle settles on it; slow at the end
                     let rate = if *z_sp - cfg.surface_z > FINAL_HEIGHT {
                         cfg.descent_rate
@@ -162,7 +173,10 @@ impl Landing {
                     };
                 }
             }
-            Phase::Down | Phase::GaveUp => {}
+            Phase::GaveUp => {
+                toward(z_sp, approach, cfg.climb_rate);
+            }
+            Phase::Down => {}
         }
         self.phase
     }
@@ -217,8 +231,9 @@ mod tests {
         assert_eq!(phases, [Phase::Align, Phase::Descend, Phase::Down]);
         assert_eq!(l.aborts, 0);
         // from 0.8 m: down to 0.5 m at 0.5 m/s, aligned 0.5 s, 0.25 m at 0.3 and the last
-        // 0.25 − 0.05 m at 0.15 m/s
-        let expect = 0.3 / 0.5 + ALIGN_HOLD_S + 0.25 / 0.3 + 0.2 / 0.15;
+        // 0.25 m and the 0.1 m under the surface at 0.15 m/s (this ideal vehicle goes where
+        // its set-point is), and rests there
+        let expect = 0.3 / 0.5 + ALIGN_HOLD_S + 0.25 / 0.3 + 0.35 / 0.15 + SETTLE_S;
         assert!((t - expect).abs() < 0.2, "{t} vs {expect}");
     }
 
@@ -249,18 +264,28 @@ mod tests {
         let (seen, l, _) = fly(|t| if t % 3.0 < 1.2 { 0.0 } else { 0.2 }, 600.0);
         assert_eq!(seen.last().unwrap().0, Phase::GaveUp);
         assert_eq!(l.aborts, CFG.retries + 1);
-        // touching: an error no longer aborts
+        // touching: an error no longer aborts, and the motors stop only once it rests
         let mut l = Landing {
             phase: Phase::Descend,
             ..Landing::default()
         };
         let mut z = 0.0;
-        let obs = Observed {
+        let moving = Observed {
             horizontal_error: 0.5,
             height: 0.04,
             vertical_speed: -0.1,
         };
-        assert_eq!(l.step(&CFG, &obs, 0.01, &mut z), Phase::Down);
+        for _ in 0..100 {
+            assert_eq!(l.step(&CFG, &moving, 0.01, &mut z), Phase::Descend);
+        }
+        let resting = Observed {
+            vertical_speed: 0.01,
+            ..moving
+        };
+        let steps = (0..100)
+            .position(|_| l.step(&CFG, &resting, 0.01, &mut z) == Phase::Down)
+            .unwrap();
+        assert!((steps as f64 * 0.01 - SETTLE_S).abs() < 0.015, "{steps}");
     }
 
     #[test]

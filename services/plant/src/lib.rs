@@ -219,6 +219,8 @@ pub struct Plant {
     forces: [f64; 4],
     /// When true the vehicle rests on the ground plane z = `ground` (it cannot sink below).
     pub ground: Option<f64>,
+    /// The velocity of that ground in W (a moving platform carries what rests on it), m/s.
+    pub ground_velocity: Vector3<f64>,
     disturb: Option<Disturbances>,
     /// The wind and external force of the last step.
     env: Env,
@@ -234,6 +236,7 @@ impl Plant {
             time: 0.0,
             forces: [0.0; 4],
             ground: None,
+            ground_velocity: Vector3::zeros(),
             disturb: None,
             env: Env::CALM,
         }
@@ -268,20 +271,22 @@ impl Plant {
         {
             // resting contact: no penetration, no vertical speed into the ground
             let v = self.state.world_velocity();
-            if v.z < 0.0 {
-                let mut vw = v;
+            let gv = self.ground_velocity;
+            if v.z < gv.z {
+                let mut vw = v - gv;
                 vw.z = 0.0;
-                vw *= 0.5; // friction while in contact
+                vw = vw * 0.5 + gv; // friction while in contact
                 self.state.body_velocity = self.state.rotation().transpose() * vw;
             }
             if self.disturb.is_some() {
                 // a vehicle resting on its stand is held there by friction: a gust or the
-                // tether does not slide or turn it (the ideal plant has nothing to push it)
-                self.state.body_velocity = Vector3::zeros();
+                // tether does not slide or turn it (the ideal plant has nothing to push it);
+                // a moving stand carries it
+                self.state.body_velocity = self.state.rotation().transpose() * gv;
                 self.state.body_rates = Vector3::zeros();
                 self.state.euler = before.euler;
-                self.state.position.x = before.position.x;
-                self.state.position.y = before.position.y;
+                self.state.position.x = before.position.x + gv.x * self.dt;
+                self.state.position.y = before.position.y + gv.y * self.dt;
             }
             self.state.position.z = g;
         }
@@ -529,6 +534,29 @@ mod tests {
             plant.step([P.hover_force() * 1.2; 4]);
         }
         assert!(plant.state().position.z > 0.85 && plant.state().position.x > 0.01);
+    }
+
+    #[test]
+    fn a_moving_stand_carries_what_rests_on_it() {
+        let cfg = dualcam_model::realism::PlantRealism {
+            motor_time_constant_s: 0.05,
+            ..Default::default()
+        };
+        for realism in [false, true] {
+            let mut plant = Plant::new(P, State::at(0.0, 0.0, 0.6), 0.001);
+            if realism {
+                plant = plant.with_realism(&cfg);
+            }
+            plant.ground = Some(0.6);
+            plant.ground_velocity = Vector3::new(0.5, -0.2, 0.0);
+            for _ in 0..4000 {
+                plant.step([0.0; 4]);
+            }
+            let v = plant.state().world_velocity();
+            assert!((v - plant.ground_velocity).norm() < 1e-3, "{v:?}");
+            assert!((plant.state().position.x - 2.0).abs() < 0.05);
+            assert_eq!(plant.state().position.z, 0.6);
+        }
     }
 
     #[test]
