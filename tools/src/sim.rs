@@ -82,7 +82,7 @@ pub fn write_outputs(r: &RunResult, dir: &Path) -> anyhow::Result<(PathBuf, Path
 /// Arguments of `dualcam sim`.
 #[derive(Debug, clap::Args)]
 pub struct SimArgs {
-    /// A built-in scenario (fig3, fig5, fig7, fig8, fig16, fl-drift).
+    /// A built-in scenario (fig3, fig5, fig7, fig8, fig16, fl-drift, marsupial).
     #[arg(long, conflicts_with_all = ["file", "all"])]
     pub scenario: Option<String>,
     /// A scenario TOML file.
@@ -211,6 +211,29 @@ fn table_rows(r: &RunResult, all: &[RunResult]) -> Vec<(String, String, String)>
                     ),
                     "- (the paper's Table 1: simulation only)".into(),
                 ));
+            }
+        }
+        "marsupial" => {
+            let paper = "§6: future work (no figure)";
+            if let Some(c) = &r.rover {
+                v.push((
+                    "following: rms / worst (in R)".into(),
+                    format!("{} / {}", cm(c.follow_rms_m), cm(c.follow_max_m)),
+                    paper.into(),
+                ));
+                v.push((
+                    "landing: from the platform's centre / touchdown speed".into(),
+                    c.touchdown.map_or("never touched down".into(), |t| {
+                        format!(
+                            "{} / {:.2} m/s{}",
+                            cm(t.offset_m),
+                            t.speed_m_s,
+                            if t.on_platform { "" } else { " (beside it)" }
+                        )
+                    }),
+                    paper.into(),
+                ));
+                v.push(("land-on aborts".into(), c.aborts.to_string(), paper.into()));
             }
         }
         "fl-drift" => {
@@ -345,7 +368,7 @@ pub fn main(a: SimArgs) -> anyhow::Result<()> {
         vec![builtin(name)?]
     } else {
         bail!(
-            "say which: --scenario NAME, --file PATH, --compare or --all (built-in: fig3, fig5, fig7, fig8, fig16, fl-drift)"
+            "say which: --scenario NAME, --file PATH, --compare or --all (built-in: fig3, fig5, fig7, fig8, fig16, fl-drift, marsupial)"
         );
     };
     for s in &mut scenarios {

@@ -1178,6 +1178,56 @@ mod tests {
     }
 
     /// fig16 cut to `duration` s, with `seed`.
+    /// The marsupial flight, shortened: the robot drives from the start (the vehicle takes
+    /// off from a moving platform), a follow of 8 s, the landing on it while it drives.
+    #[test]
+    fn the_vehicle_takes_off_from_the_moving_robot_follows_it_and_lands_on_it() {
+        let dir = tempfile::tempdir().unwrap();
+        let mission = dir.path().join("m.toml");
+        let route = dir.path().join("r.toml");
+        std::fs::write(
+            &mission,
+            std::fs::read_to_string("../../deploy/missions/marsupial.toml")
+                .unwrap()
+                .replace("duration = 25.0", "duration = 8.0"),
+        )
+        .unwrap();
+        std::fs::write(
+            &route,
+            std::fs::read_to_string("../../deploy/routes/marsupial.toml")
+                .unwrap()
+                .replace("duration = 6.0", "duration = 0.0"),
+        )
+        .unwrap();
+        let mut sc = builtin("marsupial").unwrap();
+        sc.rig_file = scenario_rig("../../deploy/rigs/sim-marsupial.toml").unwrap();
+        sc.vehicle = sc.rig_file.vehicle;
+        sc.mission = Some(mission.display().to_string());
+        sc.route = Some(route.display().to_string());
+        sc.duration = 25.0;
+        let r = run_any(&sc).unwrap();
+        let c = r.rover.unwrap();
+        let t = c.touchdown.expect("it touched down");
+        assert!(c.landed() && t.on_platform && !c.floor_contact, "{c:?}");
+        assert!(t.offset_m < 0.05, "{c:?}");
+        assert!(t.speed_m_s < 0.3, "{c:?}");
+        // it followed the robot, which drove on (0.3 m/s for about 20 s)
+        assert!(c.distance_m > 4.0, "{c:?}");
+        assert!(c.follow_samples > 1000 && c.follow_rms_m < 0.08, "{c:?}");
+        // resting on the platform, it rides it: at the end it is where the platform is
+        let last = r.samples.last().unwrap();
+        assert!(
+            last.position.x.hypot(last.position.y) < 0.06 && (last.position.z - 0.4).abs() < 0.01,
+            "{:?}",
+            last.position
+        );
+        // a route on a rig without a robot is refused by name
+        let mut bare = sc.clone();
+        bare.rig_file = dualcam_model::rig::RigFile::default();
+        let e = run_any(&bare).err().unwrap().to_string();
+        assert!(e.contains("needs a rig with a [rover] section"), "{e}");
+    }
+
     fn fig16_for(duration: f64, seed: u64) -> Scenario {
         let mut sc = builtin("fig16").unwrap();
         sc.rig_file = scenario_rig(sc.rig.as_deref().unwrap()).unwrap();
@@ -1276,6 +1326,14 @@ mod tests {
             (
                 "name = \"a\"\ncontroller = \"pd\"\nstart = [0,0,1]\ntarget = [0,0,1]\nduration = 3\nmethod = \"magic\"\n",
                 "method",
+            ),
+            (
+                "name = \"a\"\ncontroller = \"pd\"\nstart = [0,0,1]\ntarget = [0,0,1]\nduration = 3\nroute = \"r.toml\"\n",
+                "need vision = true",
+            ),
+            (
+                "name = \"a\"\ncontroller = \"pd\"\nstart = [0,0,1]\ntarget = [0,0,1]\nduration = 3\nrover-speed = -1\n",
+                "rover-speed",
             ),
         ];
         for (text, expect) in cases {

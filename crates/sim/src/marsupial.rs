@@ -28,9 +28,10 @@ use dualcam_rover::{Motion, Planar, Route, Rover};
 pub struct Touchdown {
     /// Simulated time, s.
     pub t_s: f64,
-    /// Horizontal distance from the platform's centre, m.
+    /// Horizontal distance from the platform's centre where the vehicle rests when its motors
+    /// stop (at first contact if they never do), m.
     pub offset_m: f64,
-    /// Vertical speed into the surface at contact, m/s (positive down).
+    /// Vertical speed into the surface at first contact, m/s (positive down).
     pub speed_m_s: f64,
     /// It touched the platform (not the floor beside it).
     pub on_platform: bool,
@@ -84,6 +85,7 @@ pub struct RoverRun {
     /// The vehicle has been clear of every surface.
     airborne: bool,
     follow_since: Option<f64>,
+    last_mode: dualcam_ipc::FlightMode,
     /// With the fusing estimator: its disturbance's time constant, s, and the frame's
     /// acceleration through the same low-pass.
     fused_tau: Option<f64>,
@@ -107,6 +109,7 @@ impl RoverRun {
             counts: RoverCounts::default(),
             airborne: false,
             follow_since: None,
+            last_mode: dualcam_ipc::FlightMode::Idle,
             fused_tau,
             frame_lp: Vector3::zeros(),
             vehicle,
@@ -277,6 +280,15 @@ impl RoverRun {
                 on_platform: surface_z != 0.0,
             });
         }
+        if self.last_mode == FlightMode::LandOn
+            && mode == FlightMode::Idle
+            && let Some(t) = self.counts.touchdown.as_mut()
+        {
+            // the motors stopped: where it rests is where it landed
+            t.offset_m = rel.position.x.hypot(rel.position.y);
+            t.on_platform = surface_z != 0.0;
+        }
+        self.last_mode = mode;
         self.counts.distance_m = self.rover.distance();
         self.counts.odometry_drift_m = (self.truth().origin - self.odometry().origin).norm();
     }

@@ -6,8 +6,10 @@
 //! - **align**: hold `approach-height` above the platform's centre; when the horizontal
 //!   error has stayed under half of `abort-error` for [`ALIGN_HOLD_S`], descend;
 //! - **descend**: the height set-point falls at `land-rate`, and at `touchdown-speed` over
-//!   the last [`FINAL_HEIGHT`]; a horizontal error over `abort-error` above
-//!   [`COMMIT_HEIGHT`] aborts: climb;
+//!   the last [`FINAL_HEIGHT`]; it pauses while the horizontal error is over half of
+//!   `abort-error` (the platform moved under the vehicle: let it catch up rather than touch
+//!   down off centre), and an error over `abort-error`, both above [`COMMIT_HEIGHT`], aborts:
+//!   climb;
 //! - **climb**: back up to `approach-height` at `climb-rate`, then align again; after
 //!   `retries` aborts the step gives up: it climbs back to `approach-height` and holds
 //!   there (the mission goes on to its next step, if it has one);
@@ -154,13 +156,18 @@ impl Landing {
                     if self.held >= SETTLE_S {
                         self.phase = Phase::Down;
                     }
-                    // aim under the surface so that the vehicle settles on it; slow at the end
+                    // aim under the surface so that the vehicle settles on it; slow at the end;
+                    // pause while off centre
                     let rate = if *z_sp - cfg.surface_z > FINAL_HEIGHT {
                         cfg.descent_rate
                     } else {
                         cfg.touchdown_speed
                     };
-                    toward(z_sp, cfg.surface_z - 0.1, rate);
+                    let paused =
+                        obs.horizontal_error > cfg.abort_error / 2.0 && obs.height > COMMIT_HEIGHT;
+                    if !paused {
+                        toward(z_sp, cfg.surface_z - 0.1, rate);
+                    }
                 }
             }
             Phase::Climb => {
@@ -255,6 +262,30 @@ mod tests {
         );
         assert_eq!(l.aborts, 1);
         assert!((seen[2].1 - 2.0).abs() < 0.02, "aborted at {}", seen[2].1);
+    }
+
+    #[test]
+    fn an_error_under_the_abort_pauses_the_descent_until_the_platform_is_back() {
+        let mut l = Landing {
+            phase: Phase::Descend,
+            ..Landing::default()
+        };
+        let mut z = 0.4;
+        let off = Observed {
+            horizontal_error: 0.05,
+            height: 0.4,
+            vertical_speed: 0.0,
+        };
+        for _ in 0..100 {
+            assert_eq!(l.step(&CFG, &off, 0.01, &mut z), Phase::Descend);
+        }
+        assert_eq!(z, 0.4, "held while off centre");
+        let back = Observed {
+            horizontal_error: 0.01,
+            ..off
+        };
+        l.step(&CFG, &back, 0.01, &mut z);
+        assert!(z < 0.4 && l.aborts == 0);
     }
 
     #[test]
