@@ -96,20 +96,6 @@ pub fn versions() -> String {
     )
 }
 
-#[cfg(test)]
-mod progress_tests {
-    #[test]
-    fn a_bar_off_a_terminal_is_hidden_and_on_one_counts() {
-        let off = super::progress_on(10, "x", false);
-        assert!(off.is_hidden());
-        let on = super::progress_on(10, "x", true);
-        on.inc(3);
-        assert_eq!(on.position(), 3);
-        assert_eq!(on.length(), Some(10));
-        on.finish_and_clear();
-    }
-}
-
 /// Runs lock-step scenarios on every core, a progress bar labelled `label` on a terminal;
 /// the results in the jobs' order.
 pub fn run_scenarios(
@@ -147,4 +133,18 @@ pub fn run_scenarios(
     pb.finish_and_clear();
     out.sort_by_key(|x| x.0);
     Ok(out.into_iter().map(|x| x.1).collect())
+}
+
+#[cfg(test)]
+mod progress_tests {
+    #[test]
+    fn a_bar_off_a_terminal_is_hidden_and_on_one_counts() {
+        let off = super::progress_on(10, "x", false);
+        assert!(off.is_hidden());
+        let on = super::progress_on(10, "x", true);
+        on.inc(3);
+        assert_eq!(on.position(), 3);
+        assert_eq!(on.length(), Some(10));
+        on.finish_and_clear();
+    }
 }

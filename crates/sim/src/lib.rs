@@ -947,7 +947,7 @@ impl Scenario {
         let (text, name) = shipped_text(path)?;
         let mut route = dualcam_rover::Route::parse(&text, &name)?;
         match self.rover_speed {
-            Some(v) if v == 0.0 => route = dualcam_rover::Route::still(),
+            Some(0.0) => route = dualcam_rover::Route::still(),
             Some(v) => route = route.at_speed(v),
             None => {}
         }
