@@ -236,6 +236,7 @@ fn main() -> ExitCode {
         Cmd::Bench(BenchCmd::Recovery(a)) => dualcam_bench::recovery::run(a),
         #[cfg(feature = "full")]
         Cmd::Bench(BenchCmd::Dropout(a)) => dualcam_bench::dropout::run(a),
+        #[cfg(feature = "full")]
         Cmd::Bench(BenchCmd::Marsupial(a)) => dualcam_bench::marsupial::run(a),
         #[cfg(feature = "full")]
         Cmd::Bench(BenchCmd::Failover(a)) => dualcam_bench::failover::run(a),
