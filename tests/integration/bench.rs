@@ -160,3 +160,59 @@ fn bench_ring_measures_the_loop_with_and_without_a_ring_in_one_run() {
         assert!(r["baseline_spread"][k].as_f64().unwrap() >= 1.0, "{r}");
     }
 }
+
+/// The robot guide's commands (docs/robot.md), short: the marsupial flight and its bench fly
+/// the robot, land on it and say so. Lock-step (the same figures on any machine); it takes
+/// the heavy lock only to leave the live tests their cores.
+#[test]
+fn the_robot_guides_flight_and_bench_land_on_the_driving_robot() {
+    let _heavy = crate::util::heavy();
+    let out = tempfile::tempdir().unwrap();
+    let run = |args: &[&str]| {
+        let r = std::process::Command::new(bin("dualcam"))
+            .args(args)
+            .current_dir(repo())
+            .output()
+            .unwrap();
+        let stdout = String::from_utf8_lossy(&r.stdout).into_owned();
+        assert!(
+            r.status.success(),
+            "{args:?}: {stdout}\n{}",
+            String::from_utf8_lossy(&r.stderr)
+        );
+        stdout
+    };
+    let dir = out.path().to_str().unwrap();
+    let sim = run(&["sim", "--scenario", "marsupial", "--out", dir]);
+    assert!(
+        sim.contains("robot: drove") && sim.contains("touched down on the platform"),
+        "{sim}"
+    );
+    assert!(out.path().join("marsupial.csv").exists());
+    let report = out.path().join("r.md");
+    let bench = run(&[
+        "bench",
+        "marsupial",
+        "--seeds",
+        "1",
+        "--speeds",
+        "0.3",
+        "--report",
+        report.to_str().unwrap(),
+    ]);
+    let md = std::fs::read_to_string(&report).unwrap();
+    assert_eq!(md, bench, "the report is what was printed");
+    for row in ["| still (baseline) |", "| 0.3 m/s |"] {
+        let line = md
+            .lines()
+            .find(|l| l.starts_with(row))
+            .unwrap_or_else(|| panic!("{md}"));
+        // landed 1, failed 0
+        assert!(line.contains("| 1 / 0, "), "{line}");
+    }
+    assert!(
+        md.contains("within 5.0 cm of its centre at 0.3 m/s: met")
+            && md.contains("at 0.6 m/s: not flown"),
+        "{md}"
+    );
+}
