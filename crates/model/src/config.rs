@@ -180,6 +180,140 @@ pub fn line_of(text: &str, key: &str) -> usize {
     first_assign
 }
 
+/// A number's allowed range, declared once beside its key: a table of them replaces a
+/// hand-written validator (`Range::closed("duration", d, 0.0, 3600.0, "s")`).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Range {
+    /// The key, as the file spells it.
+    pub key: &'static str,
+    /// The number read.
+    pub value: f64,
+    /// The bounds, and whether each is excluded.
+    pub lo: f64,
+    pub hi: f64,
+    pub lo_open: bool,
+    pub hi_open: bool,
+    /// The unit (or "" for none), and what else to say.
+    pub unit: &'static str,
+    pub hint: &'static str,
+}
+
+impl Range {
+    /// `[lo, hi]`.
+    pub const fn closed(
+        key: &'static str,
+        value: f64,
+        lo: f64,
+        hi: f64,
+        unit: &'static str,
+    ) -> Self {
+        Self {
+            key,
+            value,
+            lo,
+            hi,
+            lo_open: false,
+            hi_open: false,
+            unit,
+            hint: "",
+        }
+    }
+
+    /// `(lo, hi]`.
+    pub const fn above(
+        key: &'static str,
+        value: f64,
+        lo: f64,
+        hi: f64,
+        unit: &'static str,
+    ) -> Self {
+        Self {
+            lo_open: true,
+            ..Self::closed(key, value, lo, hi, unit)
+        }
+    }
+
+    /// `[lo, hi)`.
+    pub const fn below(
+        key: &'static str,
+        value: f64,
+        lo: f64,
+        hi: f64,
+        unit: &'static str,
+    ) -> Self {
+        Self {
+            hi_open: true,
+            ..Self::closed(key, value, lo, hi, unit)
+        }
+    }
+
+    /// `(lo, hi)`.
+    pub const fn between(
+        key: &'static str,
+        value: f64,
+        lo: f64,
+        hi: f64,
+        unit: &'static str,
+    ) -> Self {
+        Self {
+            lo_open: true,
+            hi_open: true,
+            ..Self::closed(key, value, lo, hi, unit)
+        }
+    }
+
+    /// The same with `hint` said after the range.
+    pub const fn hint(self, hint: &'static str) -> Self {
+        Self { hint, ..self }
+    }
+
+    /// True when the value is a finite number inside.
+    pub fn contains(&self) -> bool {
+        let v = self.value;
+        v.is_finite()
+            && if self.lo_open {
+                v > self.lo
+            } else {
+                v >= self.lo
+            }
+            && if self.hi_open {
+                v < self.hi
+            } else {
+                v <= self.hi
+            }
+    }
+
+    /// What is wrong: the value and the range it must be in.
+    pub fn message(&self) -> String {
+        let unit = if self.unit.is_empty() {
+            String::new()
+        } else {
+            format!(" {}", self.unit)
+        };
+        let hint = if self.hint.is_empty() {
+            String::new()
+        } else {
+            format!(" ({})", self.hint)
+        };
+        format!(
+            "{}{unit}: must be in {}{}, {}{}{unit}{hint}",
+            self.value,
+            if self.lo_open { "(" } else { "[" },
+            self.lo,
+            self.hi,
+            if self.hi_open { ")" } else { "]" },
+        )
+    }
+}
+
+/// The first of `ranges` its value is out of, as (key, message).
+pub fn out_of_range(ranges: &[Range]) -> Option<(&'static str, String)> {
+    ranges
+        .iter()
+        .find(|r| !r.contains())
+        .map(|r| (r.key, r.message()))
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -243,5 +377,25 @@ mod tests {
             5,
             "not written: the header of that entry"
         );
+    }
+
+    #[test]
+    fn a_range_says_its_bounds_and_refuses_what_is_outside_or_not_a_number() {
+        let r = Range::above("duration", 0.0, 0.0, 3600.0, "s");
+        assert!(!r.contains());
+        assert_eq!(r.message(), "0 s: must be in (0, 3600] s");
+        assert!(Range::below("delay", 9.99, 0.0, 10.0, "s").contains());
+        assert!(!Range::below("delay", 10.0, 0.0, 10.0, "s").contains());
+        assert!(!Range::closed("k", f64::NAN, 0.0, 1.0, "").contains());
+        assert!(!Range::between("tilt", 90.0, 0.0, 90.0, "deg").contains());
+        let table = [
+            Range::closed("a", 1.0, 0.0, 2.0, "m"),
+            Range::closed("b", 3.0, 0.0, 2.0, "m").hint("the stand's height"),
+        ];
+        assert_eq!(
+            out_of_range(&table),
+            Some(("b", "3 m: must be in [0, 2] m (the stand's height)".into()))
+        );
+        assert_eq!(out_of_range(&table[..1]), None);
     }
 }

@@ -24,7 +24,7 @@
 
 use serde::Deserialize;
 
-use crate::config::ConfigError;
+use crate::config::{ConfigError, Range};
 
 /// The `[rover]` section of a rig, checked.
 #[derive(Debug, Clone, Copy, PartialEq, Deserialize)]
@@ -66,57 +66,56 @@ impl Default for RoverSpec {
 }
 
 impl RoverSpec {
-    /// Every number in its range, declared once: (key, value, lowest, highest, unit).
-    fn ranges(&self) -> [(&'static str, f64, f64, f64, &'static str); 14] {
+    /// Every number in its range, declared once.
+    fn ranges(&self) -> [Range; 14] {
+        let f = "(a fraction)";
         [
-            ("camera-height", self.camera_height, 0.0, 3.0, "m"),
-            ("camera-offset", self.camera_offset[0], -2.0, 2.0, "m"),
-            ("camera-offset", self.camera_offset[1], -2.0, 2.0, "m"),
-            ("platform-size", self.platform_size[0], 0.1, 5.0, "m"),
-            ("platform-size", self.platform_size[1], 0.1, 5.0, "m"),
-            ("platform-z", self.platform_z, -1.0, 1.0, "m"),
-            ("wheel-base", self.wheel_base, 0.05, 5.0, "m"),
-            ("max-speed", self.max_speed, 0.01, 10.0, "m/s"),
-            (
+            Range::closed("camera-height", self.camera_height, 0.0, 3.0, "m"),
+            Range::closed("camera-offset", self.camera_offset[0], -2.0, 2.0, "m"),
+            Range::closed("camera-offset", self.camera_offset[1], -2.0, 2.0, "m"),
+            Range::closed("platform-size", self.platform_size[0], 0.1, 5.0, "m"),
+            Range::closed("platform-size", self.platform_size[1], 0.1, 5.0, "m"),
+            Range::closed("platform-z", self.platform_z, -1.0, 1.0, "m"),
+            Range::closed("wheel-base", self.wheel_base, 0.05, 5.0, "m"),
+            Range::closed("max-speed", self.max_speed, 0.01, 10.0, "m/s"),
+            Range::closed(
                 "max-turn-rate-deg",
                 self.max_turn_rate_deg,
                 1.0,
                 720.0,
                 "deg/s",
             ),
-            ("max-accel", self.max_accel, 0.01, 20.0, "m/s²"),
-            (
+            Range::closed("max-accel", self.max_accel, 0.01, 20.0, "m/s²"),
+            Range::closed(
                 "max-turn-accel-deg",
                 self.max_turn_accel_deg,
                 1.0,
                 3600.0,
                 "deg/s²",
             ),
-            ("slip", self.slip, 0.0, 0.5, "(a fraction)"),
-            ("slip-noise", self.slip_noise, 0.0, 0.5, "(a fraction)"),
-            (
+            Range::closed("slip", self.slip, 0.0, 0.5, f),
+            Range::closed("slip-noise", self.slip_noise, 0.0, 0.5, f),
+            Range::closed(
                 "odometry-scale-error",
                 self.odometry_scale_error,
                 -0.2,
                 0.2,
-                "(a fraction)",
+                f,
             ),
         ]
     }
 
     /// Checks every number; errors name the file, the line and the key under `prefix`.
     pub fn check(&self, prefix: &str, text: &str, file: &str) -> Result<(), ConfigError> {
-        for (key, v, lo, hi, unit) in self.ranges() {
-            if !(v.is_finite() && (lo..=hi).contains(&v)) {
-                return Err(ConfigError::at(
-                    file,
-                    text,
-                    &format!("{prefix}.{key}"),
-                    format!("{v}: {lo} to {hi} {unit}"),
-                ));
-            }
+        match crate::config::out_of_range(&self.ranges()) {
+            Some((key, message)) => Err(ConfigError::at(
+                file,
+                text,
+                &format!("{prefix}.{key}"),
+                message,
+            )),
+            None => Ok(()),
         }
-        Ok(())
     }
 
     /// True when the point (x, y) of R is over the platform.
@@ -143,7 +142,7 @@ mod tests {
         };
         let e = spec.check("rover", text, "r.toml").unwrap_err();
         assert_eq!((e.line, e.key.as_str()), (3, "rover.max-speed"));
-        assert!(e.message.contains("0.01 to 10"), "{e}");
+        assert!(e.message.contains("[0.01, 10] m/s"), "{e}");
         assert!(RoverSpec::default().check("rover", "", "r.toml").is_ok());
     }
 

@@ -22,7 +22,7 @@
 
 use serde::Deserialize;
 
-use dualcam_model::config::{self, ConfigError};
+use dualcam_model::config::{self, ConfigError, Range};
 
 /// One segment of a route.
 #[derive(Debug, Clone, Copy, PartialEq, Deserialize)]
@@ -144,26 +144,26 @@ impl Route {
         }
         for (i, s) in self.segments.iter().enumerate() {
             // every number's range, declared once per segment kind
-            let ranges: &[(&str, f64, f64, f64)] = match *s {
-                Segment::Straight { length, speed } => &[
-                    ("length", length, 0.0, 1000.0),
-                    ("speed", speed, 0.01, 10.0),
+            let ranges = match *s {
+                Segment::Straight { length, speed } => vec![
+                    Range::closed("length", length, 0.0, 1000.0, "m"),
+                    Range::closed("speed", speed, 0.01, 10.0, "m/s"),
                 ],
                 Segment::Arc {
                     radius,
                     angle_deg,
                     speed,
-                } => &[
-                    ("radius", radius, 0.1, 1000.0),
-                    ("angle-deg", angle_deg, -3600.0, 3600.0),
-                    ("speed", speed, 0.01, 10.0),
+                } => vec![
+                    Range::closed("radius", radius, 0.1, 1000.0, "m"),
+                    Range::closed("angle-deg", angle_deg, -3600.0, 3600.0, "deg"),
+                    Range::closed("speed", speed, 0.01, 10.0, "m/s"),
                 ],
-                Segment::Stop { duration } => &[("duration", duration, 0.0, 86_400.0)],
-            };
-            for &(key, v, lo, hi) in ranges {
-                if !(v.is_finite() && (lo..=hi).contains(&v)) {
-                    return Err(bad(i, format!("{key} = {v}: {lo} to {hi}")));
+                Segment::Stop { duration } => {
+                    vec![Range::closed("duration", duration, 0.0, 86_400.0, "s")]
                 }
+            };
+            if let Some((key, msg)) = config::out_of_range(&ranges) {
+                return Err(bad(i, format!("{key} = {msg}")));
             }
         }
         Ok(())

@@ -176,19 +176,11 @@ impl Scenario {
 
     fn validate(&self) -> Result<(), (&'static str, String)> {
         self.kind().map_err(|e| ("controller", e))?;
-        if !(self.coast_s.is_finite() && (0.0..=10.0).contains(&self.coast_s)) {
-            return Err(("coast-s", format!("{}: 0 to 10 s", self.coast_s)));
-        }
         if (self.mission.is_some() || self.route.is_some()) && !self.vision {
             return Err((
                 "route",
                 "a mission and a route need vision = true (they fly the cameras' loop)".into(),
             ));
-        }
-        if let Some(v) = self.rover_speed
-            && !(v.is_finite() && (0.0..=10.0).contains(&v))
-        {
-            return Err(("rover-speed", format!("{v}: 0 (standing) to 10 m/s")));
         }
         if (self.fusion || self.transmitter || !self.faults.is_empty()) && !self.vision {
             return Err((
@@ -213,6 +205,44 @@ impl Scenario {
                     format!("blob {:?}: a blob's number, 1 to 6", f.blob),
                 ));
             }
+        }
+        // every number's range, declared once
+        use dualcam_model::config::Range;
+        let ranges = [
+            Range::closed("coast-s", self.coast_s, 0.0, 10.0, "s"),
+            Range::closed(
+                "rover-speed",
+                self.rover_speed.unwrap_or(0.0),
+                0.0,
+                10.0,
+                "m/s",
+            )
+            .hint("0: the robot stands"),
+            Range::above("duration", self.duration, 0.0, 3600.0, "s"),
+            Range::closed("plant-rate", self.plant_rate, 100.0, 100_000.0, "Hz")
+                .hint("≥ 1000 for the paper's dynamics"),
+            Range::above(
+                "control-rate",
+                self.control_rate,
+                0.0,
+                self.plant_rate,
+                "Hz",
+            )
+            .hint("at most plant-rate"),
+            Range::closed(
+                "position-rate",
+                self.position_rate,
+                0.0,
+                self.control_rate,
+                "Hz",
+            )
+            .hint("at most control-rate; 0: every control step"),
+            Range::below("delay", self.delay, 0.0, 10.0, "s"),
+            Range::above("backstepping-k", self.backstepping_k, 0.0, 1000.0, "1/s"),
+            Range::between("tilt-max-deg", self.tilt_max_deg, 0.0, 90.0, "deg"),
+        ];
+        if let Some(e) = dualcam_model::config::out_of_range(&ranges) {
+            return Err(e);
         }
         let finite3 = |v: &[f64; 3]| v.iter().all(|x| x.is_finite());
         if !finite3(&self.start) {
@@ -243,42 +273,6 @@ impl Scenario {
                 return Err((k, format!("{v} is not a finite number")));
             }
         }
-        if !(self.duration.is_finite() && self.duration > 0.0 && self.duration <= 3600.0) {
-            return Err((
-                "duration",
-                format!("{} s: a duration must be in (0, 3600]", self.duration),
-            ));
-        }
-        if !(self.plant_rate >= 100.0 && self.plant_rate <= 100_000.0) {
-            return Err((
-                "plant-rate",
-                format!(
-                    "{} Hz: use 100..=100000 (≥ 1000 for the paper's dynamics)",
-                    self.plant_rate
-                ),
-            ));
-        }
-        if !(self.control_rate > 0.0 && self.control_rate <= self.plant_rate) {
-            return Err((
-                "control-rate",
-                format!(
-                    "{} Hz: must be positive and at most plant-rate",
-                    self.control_rate
-                ),
-            ));
-        }
-        if !(self.position_rate >= 0.0 && self.position_rate <= self.control_rate) {
-            return Err((
-                "position-rate",
-                format!("{} Hz: must be in [0, control-rate]", self.position_rate),
-            ));
-        }
-        if !(self.delay >= 0.0 && self.delay < 10.0) {
-            return Err((
-                "delay",
-                format!("{} s: a delay must be in [0, 10)", self.delay),
-            ));
-        }
         let n = self.noise;
         if [n.x, n.y, n.z, n.yaw_deg]
             .iter()
@@ -287,12 +281,6 @@ impl Scenario {
             return Err((
                 "noise",
                 format!("{n:?}: standard deviations must be finite and ≥ 0"),
-            ));
-        }
-        if !(self.backstepping_k.is_finite() && self.backstepping_k > 0.0) {
-            return Err((
-                "backstepping-k",
-                format!("{} must be positive", self.backstepping_k),
             ));
         }
         if self.vision {
@@ -311,12 +299,6 @@ impl Scenario {
             }
         }
         self.pose_method().map_err(|e| ("method", e))?;
-        if !(self.tilt_max_deg > 0.0 && self.tilt_max_deg < 90.0) {
-            return Err((
-                "tilt-max-deg",
-                format!("{}°: a tilt limit must be in (0, 90)", self.tilt_max_deg),
-            ));
-        }
         Ok(())
     }
 
