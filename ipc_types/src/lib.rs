@@ -682,7 +682,9 @@ pub enum ControllerKind {
     serde::Deserialize,
     schemars::JsonSchema,
 )]
-#[type_name("dualcam::ControllerState@1")]
+// @2: slots 1..4 became the mission executor's (the land-on's phase, held time and aborts);
+// a controller's own slots start at 4
+#[type_name("dualcam::ControllerState@2")]
 #[repr(C)]
 pub struct ControllerState {
     /// Generation of the process that published this.
@@ -703,7 +705,9 @@ pub struct ControllerState {
     pub last_u: [f64; 4],
     /// Number of valid entries of `slots`.
     pub slot_count: u32,
-    /// Controller-specific internal state (filters, previous errors), documented per controller.
+    /// Slot 0: the mission has started (1) or not (0); 1..4: the land-on step's phase, held
+    /// time (s) and aborts; from 4: the controller's own internal state (filters, previous
+    /// errors), documented per controller.
     pub slots: [f64; CONTROLLER_STATE_SLOTS],
 }
 

@@ -18,6 +18,8 @@ CONTROLLER_STATE_SLOTS = 32
 
 # FlightMode (ipc_types: `FlightMode` as u8)
 IDLE, TAKE_OFF, HOVER, CLIMB_DESCEND, LEFT_RIGHT, FORWARD_REVERSE, LAND, FAILSAFE = range(8)
+# the ground robot's steps (a Rust controller flies them; a Python law's missions have none)
+FOLLOW, LAND_ON = 8, 9
 # ControllerKind (as u8); a Python law says it is none of these (`PYTHON`), so that a Rust
 # successor seeds its own law from the last command instead of reading foreign slots
 PD, BACKSTEPPING, FEEDBACK_LINEARISING = range(3)
@@ -104,7 +106,7 @@ class ControlCommand(_Message):
 class ControllerState(_Message):
     """What a successor takes over from (``dualcam_ipc::ControllerState``)."""
 
-    TYPE_NAME = "dualcam::ControllerState@1"
+    TYPE_NAME = "dualcam::ControllerState@2"
     _fields_ = [
         ("generation", ctypes.c_uint32),
         ("kind", ctypes.c_uint8),

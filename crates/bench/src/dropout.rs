@@ -205,7 +205,6 @@ pub const SETTLE: f64 = 15.0;
 /// left out of the means).
 pub const LOST_OWN: f64 = 0.5;
 
-/// Runs `jobs` on every core, in order.
 fn mean(v: impl Iterator<Item = f64>) -> f64 {
     let v: Vec<f64> = v.collect();
     v.iter().sum::<f64>() / v.len().max(1) as f64

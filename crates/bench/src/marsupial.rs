@@ -257,6 +257,7 @@ mod tests {
             }),
             aborts,
             land_started_s: Some(35.0),
+            rested: true,
             ..RoverCounts::default()
         }
     }
@@ -266,15 +267,19 @@ mod tests {
         let good = landed(0.02, 0.15, 1);
         let mut beside = landed(0.4, 0.2, 0);
         beside.touchdown.as_mut().unwrap().on_platform = false;
-        let f = figures(0.3, &[&good, &beside]);
-        assert_eq!((f.landed, f.failed, f.aborts), (1, 1, 1));
+        // touched the platform, climbed off and never came to rest: not a landing
+        let mut airborne = landed(0.01, 0.1, 4);
+        airborne.rested = false;
+        airborne.gave_up = true;
+        let f = figures(0.3, &[&good, &beside, &airborne]);
+        assert_eq!((f.landed, f.failed, f.aborts), (1, 2, 5));
         assert_eq!(f.offset_worst_m, 0.02);
         assert!((f.landing_time_s - 5.0).abs() < 1e-12);
         let still = figures(0.0, &[&good]);
         let md = markdown(&[still, f], 2);
         assert!(md.contains("| still (baseline) |"), "{md}");
         assert!(
-            md.contains("| 0.3 m/s | 2.0 / 5.0 (1.00) | 1 / 1, 1 |"),
+            md.contains("| 0.3 m/s | 2.0 / 5.0 (1.00) | 1 / 2, 5 |"),
             "{md}"
         );
         assert!(

@@ -107,6 +107,19 @@ impl RoverSpec {
 
     /// Checks every number; errors name the file, the line and the key under `prefix`.
     pub fn check(&self, prefix: &str, text: &str, file: &str) -> Result<(), ConfigError> {
+        if self.camera_height + self.platform_z < 0.05 {
+            return Err(ConfigError::at(
+                file,
+                text,
+                &format!("{prefix}.platform-z"),
+                format!(
+                    "{}: the platform's top would be {:.2} m above the floor (camera-height {} plus platform-z): put it at least 0.05 m above",
+                    self.platform_z,
+                    self.camera_height + self.platform_z,
+                    self.camera_height
+                ),
+            ));
+        }
         match crate::config::out_of_range(&self.ranges()) {
             Some((key, message)) => Err(ConfigError::at(
                 file,
@@ -144,6 +157,13 @@ mod tests {
         assert_eq!((e.line, e.key.as_str()), (3, "rover.max-speed"));
         assert!(e.message.contains("[0.01, 10] m/s"), "{e}");
         assert!(RoverSpec::default().check("rover", "", "r.toml").is_ok());
+        let floor = RoverSpec {
+            camera_height: 0.1,
+            platform_z: -0.1,
+            ..RoverSpec::default()
+        };
+        let e = floor.check("rover", text, "r.toml").unwrap_err();
+        assert!(e.message.contains("above the floor"), "{e}");
     }
 
     #[test]

@@ -254,7 +254,11 @@ impl Follower {
         let seg = self.route.segments[self.index];
         self.progress += match seg {
             Segment::Stop { .. } => dt,
-            Segment::Arc { radius, .. } => odometry_turn_rate.abs() * radius * dt,
+            // the turn in the arc's own direction (a turn left over from an arc the other
+            // way is no progress)
+            Segment::Arc {
+                radius, angle_deg, ..
+            } => (odometry_turn_rate * angle_deg.signum()).max(0.0) * radius * dt,
             Segment::Straight { .. } => odometry_speed.abs() * dt,
         };
         // skip every segment that is done (a zero-length one included)
@@ -287,7 +291,7 @@ impl Follower {
             let w_next = if self.index + 1 == n && !self.route.repeat {
                 0.0
             } else {
-                speed * next.curvature()
+                next.speed().min(speed) * next.curvature()
             };
             let left = (seg.extent() - self.progress).max(0.0) / radius;
             let w_max = (w_next * w_next + 2.0 * 0.8 * max_turn_accel * left).sqrt();

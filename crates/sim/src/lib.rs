@@ -828,9 +828,10 @@ pub fn run_vision(
             );
             r.observe(t, &s_world, mode, &sp, landing);
             // the platform is the ground when the vehicle is over it
-            let (z, v) = r.surface(&s_world);
-            plant.ground = Some(z);
-            plant.ground_velocity = v;
+            let under = r.surface(&s_world);
+            plant.ground = Some(under.z);
+            plant.ground_velocity = under.velocity;
+            plant.ground_yaw_rate = under.yaw_rate;
         }
         if i < total {
             plant.step(forces);
@@ -1159,7 +1160,6 @@ mod tests {
         }
     }
 
-    /// fig16 cut to `duration` s, with `seed`.
     /// The marsupial flight, shortened: the robot drives from the start (the vehicle takes
     /// off from a moving platform), a follow of 8 s, the landing on it while it drives.
     #[test]
@@ -1210,6 +1210,7 @@ mod tests {
         assert!(e.contains("needs a rig with a [rover] section"), "{e}");
     }
 
+    /// fig16 cut to `duration` s, with `seed`.
     fn fig16_for(duration: f64, seed: u64) -> Scenario {
         let mut sc = builtin("fig16").unwrap();
         sc.rig_file = scenario_rig(sc.rig.as_deref().unwrap()).unwrap();

@@ -57,6 +57,8 @@ pub struct RoverCounts {
     pub odometry_drift_m: f64,
     /// The vehicle touched the floor (fell off the platform, or landed beside it).
     pub floor_contact: bool,
+    /// The land-on ended with the motors stopped (the vehicle came to rest).
+    pub rested: bool,
     /// The sum of the squared hold errors, m² (for the rms).
     #[serde(skip)]
     pub follow_sq: f64,
@@ -65,13 +67,28 @@ pub struct RoverCounts {
 impl RoverCounts {
     /// The landing was on the platform.
     pub fn landed(&self) -> bool {
-        self.touchdown.is_some_and(|t| t.on_platform) && !self.floor_contact
+        self.rested
+            && !self.gave_up
+            && self.touchdown.is_some_and(|t| t.on_platform)
+            && !self.floor_contact
     }
 
     /// Time from the land-on step to touchdown, s.
     pub fn landing_time_s(&self) -> Option<f64> {
         Some(self.touchdown?.t_s - self.land_started_s?)
     }
+}
+
+/// What a vehicle would rest on.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Surface {
+    /// Its height in W, m.
+    pub z: f64,
+    /// Its velocity (W) and yaw rate there.
+    pub velocity: Vector3<f64>,
+    pub yaw_rate: f64,
+    /// The robot's platform (not the floor).
+    pub platform: bool,
 }
 
 /// Seconds of a follow step before its hold is measured (the set-point ramps there).
@@ -156,18 +173,25 @@ impl RoverRun {
     }
 
     /// The surface under a vehicle at `s` (W): the platform's top when over it and not
-    /// below it, else the floor; its height in W and its velocity there.
-    pub fn surface(&self, s: &State) -> (f64, Vector3<f64>) {
+    /// below it, else the floor.
+    pub fn surface(&self, s: &State) -> Surface {
         let m = self.truth();
         let p = m.point_to_rover(&s.position);
         if self.spec.over_platform(p.x, p.y) && p.z >= self.spec.platform_z - 0.05 {
             let top = Vector3::new(p.x, p.y, self.spec.platform_z);
-            (
-                m.point_to_world(&top).z,
-                m.velocity_to_world(&top, &Vector3::zeros()),
-            )
+            Surface {
+                z: m.point_to_world(&top).z,
+                velocity: m.velocity_to_world(&top, &Vector3::zeros()),
+                yaw_rate: m.yaw_rate,
+                platform: true,
+            }
         } else {
-            (0.0, Vector3::zeros())
+            Surface {
+                z: 0.0,
+                velocity: Vector3::zeros(),
+                yaw_rate: 0.0,
+                platform: false,
+            }
         }
     }
 
@@ -238,13 +262,13 @@ impl RoverRun {
     ) {
         use dualcam_ipc::FlightMode;
         let rel = self.to_rover(s);
-        let (surface_z, surface_v) = self.surface(s);
-        let clear = s.position.z - surface_z;
+        let surface = self.surface(s);
+        let clear = s.position.z - surface.z;
         if clear > 0.1 {
             self.airborne = true;
         }
         let touching = clear <= 1e-6;
-        if touching && surface_z == 0.0 && self.airborne {
+        if touching && !surface.platform && self.airborne {
             self.counts.floor_contact = true;
         }
         match mode {
@@ -272,12 +296,12 @@ impl RoverRun {
             && self.airborne
             && clear < 0.003
         {
-            let v = s.world_velocity() - surface_v;
+            let v = s.world_velocity() - surface.velocity;
             self.counts.touchdown = Some(Touchdown {
                 t_s: t,
                 offset_m: rel.position.x.hypot(rel.position.y),
                 speed_m_s: -v.z,
-                on_platform: surface_z != 0.0,
+                on_platform: surface.platform,
             });
         }
         if self.last_mode == FlightMode::LandOn
@@ -286,7 +310,8 @@ impl RoverRun {
         {
             // the motors stopped: where it rests is where it landed
             t.offset_m = rel.position.x.hypot(rel.position.y);
-            t.on_platform = surface_z != 0.0;
+            t.on_platform = surface.platform;
+            self.counts.rested = true;
         }
         self.last_mode = mode;
         self.counts.distance_m = self.rover.distance();
@@ -339,10 +364,11 @@ mod tests {
         let r = moving();
         let spec = RoverSpec::default();
         let on = r.to_world(&State::at(0.1, 0.0, spec.platform_z + 0.3));
-        let (z, v) = r.surface(&on);
-        assert!((z - (spec.camera_height + spec.platform_z)).abs() < 1e-12);
-        assert!(v.norm() > 0.3);
+        let top = r.surface(&on);
+        assert!((top.z - (spec.camera_height + spec.platform_z)).abs() < 1e-12);
+        assert!(top.velocity.norm() > 0.3 && top.platform && top.yaw_rate > 0.3);
         let beside = r.to_world(&State::at(1.0, 0.0, 0.2));
-        assert_eq!(r.surface(&beside), (0.0, Vector3::zeros()));
+        let floor = r.surface(&beside);
+        assert!(!floor.platform && floor.z == 0.0 && floor.velocity == Vector3::zeros());
     }
 }

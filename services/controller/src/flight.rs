@@ -229,11 +229,10 @@ impl Flight {
             {
                 // a move that does not converge: go straight to the landing (a hover ends by
                 // its duration, a landing on the ground: neither is a move that can stall)
-                let land = self
-                    .mission
-                    .steps
-                    .iter()
-                    .rposition(|st| st.kind == StepKind::Land);
+                let land =
+                    self.mission.steps.iter().rposition(|st| {
+                        matches!(st.kind, StepKind::Land | StepKind::LandOn { .. })
+                    });
                 match land {
                     Some(i) if i > self.step => {
                         self.step = i;
@@ -326,6 +325,18 @@ impl Flight {
         if !(held.is_finite() && held >= 0.0 && (0.0..=1000.0).contains(&aborts)) {
             return Err(bad);
         }
+        // a landing is only under way at a land-on step, and never down (the step after it
+        // would have begun)
+        let at_land_on = matches!(
+            self.mission
+                .steps
+                .get(state.mission_step as usize)
+                .map(|s| s.kind),
+            Some(StepKind::LandOn { .. })
+        );
+        if phase == Phase::Down || (phase != Phase::Align && !at_land_on) {
+            return Err(bad);
+        }
         let landing = Landing {
             phase,
             held,
@@ -395,6 +406,13 @@ mod tests {
             to.restore(&bad),
             Err(RestoreError::BadLanding(9.0, 0.0, 0.0))
         );
+        // a landing's phase outside a land-on step is no state a controller exported
+        let mut bad = good;
+        bad.slots[1] = Phase::Descend.code();
+        assert!(matches!(
+            to.restore(&bad),
+            Err(RestoreError::BadLanding(..))
+        ));
         assert_eq!(to.restore(&good), Ok(()));
         assert_eq!(same.restore(&good), Ok(()));
     }

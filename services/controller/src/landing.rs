@@ -10,12 +10,14 @@
 //!   `abort-error` (the platform moved under the vehicle: let it catch up rather than touch
 //!   down off centre), and an error over `abort-error`, both above [`COMMIT_HEIGHT`], aborts:
 //!   climb;
-//! - **climb**: back up to `approach-height` at `climb-rate`, then align again; after
-//!   `retries` aborts the step gives up: it climbs back to `approach-height` and holds
-//!   there (the mission goes on to its next step, if it has one);
-//! - **down**: within [`TOUCH_HEIGHT`] of the platform and still (slower than
-//!   [`SETTLED_SPEED`]) for [`SETTLE_S`]: resting on it, the motors stop. (Stopping them
-//!   as soon as the height reads small would drop the vehicle the height estimate's error.)
+//! - **climb**: back up to `approach-height` at `climb-rate`, then align again; the abort
+//!   after `retries` retries gives up: it climbs back to `approach-height` and holds there
+//!   (the mission goes on to its next step, if it has one);
+//! - **down**: within [`TOUCH_HEIGHT`] of the platform's top (above or below it) and still
+//!   (slower than [`SETTLED_SPEED`]) for [`SETTLE_S`]: resting on it, the motors stop.
+//!   (Stopping them as soon as the height reads small would drop the vehicle the height
+//!   estimate's error; a vehicle with no platform under it sinks past the top towards its
+//!   set-point, 0.1 m under it, and is never down.)
 
 /// Height above the platform under which an abort is no longer possible (the skids touch), m.
 pub const COMMIT_HEIGHT: f64 = 0.06;
@@ -148,7 +150,7 @@ impl Landing {
                     self.aborts += 1;
                     self.phase = Phase::Climb;
                 } else {
-                    if obs.height < TOUCH_HEIGHT && obs.vertical_speed.abs() < SETTLED_SPEED {
+                    if obs.height.abs() < TOUCH_HEIGHT && obs.vertical_speed.abs() < SETTLED_SPEED {
                         self.held += dt;
                     } else {
                         self.held = 0.0;
@@ -203,22 +205,24 @@ mod tests {
         retries: 2,
     };
 
-    /// Flies an ideal vehicle that is where its set-point is, with the horizontal error
-    /// `error(t)`; returns the phases seen with their first instants, and the final state.
+    /// Flies an ideal vehicle that is where its set-point is (but rests on the platform
+    /// when the set-point is under its top), with the horizontal error `error(t)`; returns
+    /// the phases seen with their first instants, and the final state.
     fn fly(error: impl Fn(f64) -> f64, until: f64) -> (Vec<(Phase, f64)>, Landing, f64) {
         let mut l = Landing::default();
-        let mut z = 0.8;
+        let mut z: f64 = 0.8;
         let mut seen = vec![(Phase::Align, 0.0)];
         let dt = 0.01;
         let mut t = 0.0;
         let mut prev_z = z;
         while t < until {
+            let at = z.max(CFG.surface_z);
             let obs = Observed {
                 horizontal_error: error(t),
-                height: z - CFG.surface_z,
-                vertical_speed: (z - prev_z) / dt,
+                height: at - CFG.surface_z,
+                vertical_speed: (at - prev_z) / dt,
             };
-            prev_z = z;
+            prev_z = at;
             let p = l.step(&CFG, &obs, dt, &mut z);
             if seen.last().map(|s| s.0) != Some(p) {
                 seen.push((p, t));
@@ -238,9 +242,8 @@ mod tests {
         assert_eq!(phases, [Phase::Align, Phase::Descend, Phase::Down]);
         assert_eq!(l.aborts, 0);
         // from 0.8 m: down to 0.5 m at 0.5 m/s, aligned 0.5 s, 0.25 m at 0.3 and the last
-        // 0.25 m and the 0.1 m under the surface at 0.15 m/s (this ideal vehicle goes where
-        // its set-point is), and rests there
-        let expect = 0.3 / 0.5 + ALIGN_HOLD_S + 0.25 / 0.3 + 0.35 / 0.15 + SETTLE_S;
+        // 0.25 m at 0.15 m/s, and rests on the platform
+        let expect = 0.3 / 0.5 + ALIGN_HOLD_S + 0.25 / 0.3 + 0.25 / 0.15 + SETTLE_S;
         assert!((t - expect).abs() < 0.2, "{t} vs {expect}");
     }
 
@@ -317,6 +320,20 @@ mod tests {
             .position(|_| l.step(&CFG, &resting, 0.01, &mut z) == Phase::Down)
             .unwrap();
         assert!((steps as f64 * 0.01 - SETTLE_S).abs() < 0.015, "{steps}");
+        // no platform under it: it sinks to its set-point under the top and rests there in
+        // the air; that is not down
+        let mut l = Landing {
+            phase: Phase::Descend,
+            ..Landing::default()
+        };
+        let sunk = Observed {
+            horizontal_error: 0.0,
+            height: -0.1,
+            vertical_speed: 0.0,
+        };
+        for _ in 0..1000 {
+            assert_eq!(l.step(&CFG, &sunk, 0.01, &mut z), Phase::Descend);
+        }
     }
 
     #[test]

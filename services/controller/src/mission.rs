@@ -35,7 +35,7 @@
 //! approach-height = 0.5      # m above the platform where a land-on aligns
 //! abort-error = 0.08         # m: a horizontal error over this aborts the descent: climb
 //! touchdown-speed = 0.15     # m/s: the descent's rate over the last 0.25 m
-//! retries = 3                # aborts before a land-on gives up
+//! retries = 3                # retries after an abort: the next abort gives up
 //! [[step]]
 //! mode = "take-off-from"     # climb off the robot's platform to z
 //! z = 0.8
@@ -49,7 +49,8 @@
 //! ```
 //!
 //! Every step may also give `timeout` (s, default 60): a move that has not converged by then
-//! ends the mission with a landing (a hover lasts its duration, a landing until it is down). Errors name the file, the line and the field.
+//! ends the mission with a landing (a hover or a follow lasts its duration, a landing until
+//! it is down; a land-on gives up at its timeout). Errors name the file, the line and the field.
 
 use std::path::Path;
 

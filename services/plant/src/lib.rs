@@ -219,8 +219,10 @@ pub struct Plant {
     forces: [f64; 4],
     /// When true the vehicle rests on the ground plane z = `ground` (it cannot sink below).
     pub ground: Option<f64>,
-    /// The velocity of that ground in W (a moving platform carries what rests on it), m/s.
+    /// The velocity of that ground in W (a moving platform carries what rests on it), m/s,
+    /// and its yaw rate, rad/s.
     pub ground_velocity: Vector3<f64>,
+    pub ground_yaw_rate: f64,
     disturb: Option<Disturbances>,
     /// The wind and external force of the last step.
     env: Env,
@@ -237,6 +239,7 @@ impl Plant {
             forces: [0.0; 4],
             ground: None,
             ground_velocity: Vector3::zeros(),
+            ground_yaw_rate: 0.0,
             disturb: None,
             env: Env::CALM,
         }
@@ -285,6 +288,7 @@ impl Plant {
                 self.state.body_velocity = self.state.rotation().transpose() * gv;
                 self.state.body_rates = Vector3::zeros();
                 self.state.euler = before.euler;
+                self.state.euler.z += self.ground_yaw_rate * self.dt;
                 self.state.position.x = before.position.x + gv.x * self.dt;
                 self.state.position.y = before.position.y + gv.y * self.dt;
             }

@@ -63,6 +63,7 @@ impl VehicleWatch {
     /// A state of the flying controller: whether it is landing.
     pub fn on_controller(&mut self, mode: u8) {
         self.landing = mode == dualcam_ipc::FlightMode::Land as u8
+            || mode == dualcam_ipc::FlightMode::LandOn as u8
             || (self.landing && mode == dualcam_ipc::FlightMode::Idle as u8);
     }
 
