@@ -58,6 +58,16 @@ impl QuadParams {
         }
     }
 
+    /// The drag of eq. (9) for a velocity through the air `air` in the body's axes, N in the
+    /// body's axes: C·V·|V| along each, opposing the motion (subtract it).
+    pub fn drag_force(&self, air: &nalgebra::Vector3<f64>) -> nalgebra::Vector3<f64> {
+        nalgebra::Vector3::new(
+            self.drag[0] * air.x * air.x.abs(),
+            self.drag[1] * air.y * air.y.abs(),
+            self.drag[2] * air.z * air.z.abs(),
+        )
+    }
+
     /// Thrust per rotor in hover, N.
     pub fn hover_force(&self) -> f64 {
         self.mass * self.g / 4.0

@@ -458,22 +458,14 @@ duration = 10.0
 /// scenario run away from the repository.
 pub const SIM_REAL_RIG: &str = include_str!("../../../deploy/rigs/sim-real.toml");
 
-/// Loads the rig a scenario names: the file, or the shipped copy of
-/// `deploy/rigs/sim-real.toml` when that path is not there.
+/// Loads the rig a scenario names: the file, or the shipped copy of it (the realism and
+/// marsupial rigs) when that path is not there.
 pub fn scenario_rig(path: &str) -> anyhow::Result<dualcam_model::rig::RigFile> {
     let p = Path::new(path);
-    if !p.exists()
-        && let Some((_, text)) = SHIPPED.iter().find(|(n, _)| *n == path)
-    {
+    if let Some(text) = shipped(path) {
         return Ok(dualcam_model::rig::parse(
             text,
             &format!("{path} (built in)"),
-        )?);
-    }
-    if !p.exists() && path == "deploy/rigs/sim-real.toml" {
-        return Ok(dualcam_model::rig::parse(
-            SIM_REAL_RIG,
-            "deploy/rigs/sim-real.toml (built in)",
         )?);
     }
     Ok(dualcam_model::rig::load(p)?)
@@ -882,6 +874,7 @@ pub fn run_vision(
 
 /// The shipped files a built-in scenario names, for a run away from the repository.
 const SHIPPED: &[(&str, &str)] = &[
+    ("deploy/rigs/sim-real.toml", SIM_REAL_RIG),
     (
         "deploy/missions/marsupial.toml",
         include_str!("../../../deploy/missions/marsupial.toml"),
@@ -896,15 +889,20 @@ const SHIPPED: &[(&str, &str)] = &[
     ),
 ];
 
+/// The shipped copy of `path`, when that path is not there and a copy is shipped.
+fn shipped(path: &str) -> Option<&'static str> {
+    if Path::new(path).exists() {
+        return None;
+    }
+    SHIPPED.iter().find(|(n, _)| *n == path).map(|(_, t)| *t)
+}
+
 /// The text of `path`, or the shipped copy of it when that path is not there.
 fn shipped_text(path: &str) -> anyhow::Result<(String, String)> {
-    let p = Path::new(path);
-    if !p.exists()
-        && let Some((_, text)) = SHIPPED.iter().find(|(n, _)| *n == path)
-    {
+    if let Some(text) = shipped(path) {
         return Ok((text.to_string(), format!("{path} (built in)")));
     }
-    let text = std::fs::read_to_string(p)
+    let text = std::fs::read_to_string(path)
         .map_err(|e| anyhow::anyhow!("cannot read {path}: {e} (give a path from here)"))?;
     Ok((text, path.to_string()))
 }

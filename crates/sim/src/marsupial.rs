@@ -14,7 +14,7 @@
 //! has not caught up with yet, so that the sum is the disturbance and the robot's part of
 //! now.
 
-use nalgebra::Vector3;
+use nalgebra::{Matrix3, Vector3};
 
 use dualcam_controller::landing::Phase;
 use dualcam_model::estimate::Estimate;
@@ -77,6 +77,11 @@ impl RoverCounts {
     pub fn landing_time_s(&self) -> Option<f64> {
         Some(self.touchdown?.t_s - self.land_started_s?)
     }
+}
+
+/// An estimate's attitude, body into R.
+fn attitude(est: &Estimate) -> Matrix3<f64> {
+    dualcam_model::frames::rotation(est.euler.z, est.euler.y, est.euler.x)
 }
 
 /// What a vehicle would rest on.
@@ -198,32 +203,32 @@ impl RoverRun {
     /// The robot's motion as the controller feeds it forward (from the odometry), for an
     /// estimate in R.
     pub fn feedforward(&self, est: &Estimate) -> Vector3<f64> {
-        let now = self.robot_acceleration(est);
+        let odo = self.odometry();
+        let (frame, drag) = self.robot_terms(&odo, &attitude(est), est);
+        let now = frame + drag;
         match self.fused_tau {
             Some(_) => now - self.frame_lp,
             None => now,
         }
     }
 
-    /// What the robot's motion adds to a vehicle's acceleration in R (from the odometry):
-    /// the frame's own acceleration, and the drag of flying at the robot's speed.
-    fn robot_acceleration(&self, est: &Estimate) -> Vector3<f64> {
-        let odo = self.odometry();
+    /// What the robot's motion (the odometry `odo`) adds to the acceleration in R of a
+    /// vehicle of estimate `est` and attitude `r_rb` (body into R): the frame's own
+    /// acceleration, and the extra drag of flying at the robot's speed.
+    fn robot_terms(
+        &self,
+        odo: &Motion,
+        r_rb: &Matrix3<f64>,
+        est: &Estimate,
+    ) -> (Vector3<f64>, Vector3<f64>) {
         let frame = odo.frame_acceleration(&est.position, &est.velocity);
         // the vehicle's velocity through still air, in R, then in the body's axes
         let v_w = odo.rotation().transpose() * odo.velocity_to_world(&est.position, &est.velocity);
-        let r_rb = dualcam_model::frames::rotation(est.euler.z, est.euler.y, est.euler.x);
         let drag_of = |v: &Vector3<f64>| {
-            let vb = r_rb.transpose() * v;
-            let c = self.vehicle.drag;
-            r_rb * Vector3::new(
-                c[0] * vb.x * vb.x.abs(),
-                c[1] * vb.y * vb.y.abs(),
-                c[2] * vb.z * vb.z.abs(),
-            ) / self.vehicle.mass
+            r_rb * self.vehicle.drag_force(&(r_rb.transpose() * v)) / self.vehicle.mass
         };
         // the drag the robot's motion adds: at the velocity in W less the one in R alone
-        frame - (drag_of(&v_w) - drag_of(&est.velocity))
+        (frame, drag_of(&est.velocity) - drag_of(&v_w))
     }
 
     /// The IMU's sample as the fusing estimator takes it in R: the specific force with the
@@ -238,11 +243,10 @@ impl RoverRun {
         dt: f64,
     ) -> (Vector3<f64>, Vector3<f64>) {
         let odo = self.odometry();
-        let r_rb = dualcam_model::frames::rotation(est.euler.z, est.euler.y, est.euler.x);
-        let frame = odo.frame_acceleration(&est.position, &est.velocity);
+        let r_rb = attitude(est);
+        let (frame, drag) = self.robot_terms(&odo, &r_rb, est);
         if let Some(tau) = self.fused_tau {
-            let robot = self.robot_acceleration(est);
-            self.frame_lp += (robot - self.frame_lp) * (dt / tau).min(1.0);
+            self.frame_lp += (frame + drag - self.frame_lp) * (dt / tau).min(1.0);
         }
         (
             gyro - r_rb.transpose() * Vector3::new(0.0, 0.0, odo.yaw_rate),

@@ -22,7 +22,7 @@ use dualcam_ipc::{CONTROLLER_STATE_SLOTS, ControllerKind, ControllerState, Fligh
 use dualcam_model::QuadParams;
 use nalgebra::Vector3;
 
-use crate::landing::{Landing, LandingConfig, Observed, Phase};
+use crate::landing::{Landing, LandingConfig, Observed, Phase, ramp};
 use crate::mission::{Mission, StepKind};
 use crate::{Controller, Estimate, RestoreError, Setpoint};
 
@@ -123,19 +123,6 @@ impl Flight {
         self.landing = Landing::default();
     }
 
-    /// Moves `cur` towards `target` by at most `rate·dt`; true when it has arrived.
-    fn ramp(cur: &mut f64, target: f64, rate: f64, dt: f64) -> bool {
-        let d = target - *cur;
-        let max = rate * dt;
-        if d.abs() <= max {
-            *cur = target;
-            true
-        } else {
-            *cur += max.copysign(d);
-            false
-        }
-    }
-
     /// One control step on estimate `est` taken `dt` after the previous one.
     pub fn step(&mut self, est: &Estimate, dt: f64) -> FlightOutput {
         if !self.started {
@@ -151,7 +138,7 @@ impl Flight {
             self.elapsed += dt;
             if let Some(yaw) = step.yaw {
                 let rate = s.yaw_rate_deg.to_radians();
-                Self::ramp(&mut self.setpoint.yaw, yaw, rate, dt);
+                ramp(&mut self.setpoint.yaw, yaw, rate, dt);
             }
             let settled = |axis: usize, target: f64| {
                 (est.position[axis] - target).abs() < s.position_tolerance
@@ -161,26 +148,26 @@ impl Flight {
                 StepKind::TakeOff { z }
                 | StepKind::ClimbDescend { z }
                 | StepKind::TakeOffFrom { z } => {
-                    Self::ramp(&mut self.setpoint.position.z, z, s.climb_rate, dt) && settled(2, z)
+                    ramp(&mut self.setpoint.position.z, z, s.climb_rate, dt) && settled(2, z)
                 }
                 StepKind::LeftRight { y } => {
-                    Self::ramp(&mut self.setpoint.position.y, y, s.move_rate, dt) && settled(1, y)
+                    ramp(&mut self.setpoint.position.y, y, s.move_rate, dt) && settled(1, y)
                 }
                 StepKind::ForwardReverse { x } => {
-                    Self::ramp(&mut self.setpoint.position.x, x, s.move_rate, dt) && settled(0, x)
+                    ramp(&mut self.setpoint.position.x, x, s.move_rate, dt) && settled(0, x)
                 }
                 StepKind::Hover { duration } => self.elapsed >= duration,
                 StepKind::Follow { x, y, z, duration } => {
                     let sp = &mut self.setpoint.position;
-                    Self::ramp(&mut sp.x, x, s.move_rate, dt);
-                    Self::ramp(&mut sp.y, y, s.move_rate, dt);
-                    Self::ramp(&mut sp.z, z, s.climb_rate, dt);
+                    ramp(&mut sp.x, x, s.move_rate, dt);
+                    ramp(&mut sp.y, y, s.move_rate, dt);
+                    ramp(&mut sp.z, z, s.climb_rate, dt);
                     self.elapsed >= duration
                 }
                 StepKind::LandOn { x, y } => {
                     let sp = &mut self.setpoint.position;
-                    Self::ramp(&mut sp.x, x, s.move_rate, dt);
-                    Self::ramp(&mut sp.y, y, s.move_rate, dt);
+                    ramp(&mut sp.x, x, s.move_rate, dt);
+                    ramp(&mut sp.y, y, s.move_rate, dt);
                     let cfg = LandingConfig {
                         surface_z: s.ground_z,
                         approach_height: s.approach_height,
@@ -203,7 +190,7 @@ impl Flight {
                 }
                 StepKind::Land => {
                     // aim a little below the landing surface so the vehicle settles onto it
-                    Self::ramp(
+                    ramp(
                         &mut self.setpoint.position.z,
                         s.ground_z - 0.2,
                         s.land_rate,

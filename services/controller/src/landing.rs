@@ -32,6 +32,20 @@ pub const SETTLED_SPEED: f64 = 0.05;
 /// How long it must rest before the motors stop, s.
 pub const SETTLE_S: f64 = 0.3;
 
+/// Moves `cur` towards `target` by at most `rate·dt`; true when it has arrived (every
+/// set-point ramp of the mission executor).
+pub fn ramp(cur: &mut f64, target: f64, rate: f64, dt: f64) -> bool {
+    let d = target - *cur;
+    let max = rate * dt;
+    if d.abs() <= max {
+        *cur = target;
+        true
+    } else {
+        *cur += max.copysign(d);
+        false
+    }
+}
+
 /// The numbers of a landing (from the mission's `[settings]`).
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct LandingConfig {
@@ -122,16 +136,7 @@ impl Landing {
     /// One step of `dt` s: moves the height set-point `z_sp` (in R) and returns the phase.
     pub fn step(&mut self, cfg: &LandingConfig, obs: &Observed, dt: f64, z_sp: &mut f64) -> Phase {
         let approach = cfg.surface_z + cfg.approach_height;
-        let toward = |cur: &mut f64, target: f64, rate: f64| {
-            let d = target - *cur;
-            if d.abs() <= rate * dt {
-                *cur = target;
-                true
-            } else {
-                *cur += (rate * dt).copysign(d);
-                false
-            }
-        };
+        let toward = |cur: &mut f64, target: f64, rate: f64| ramp(cur, target, rate, dt);
         match self.phase {
             Phase::Align => {
                 let there = toward(z_sp, approach, cfg.climb_rate.max(cfg.descent_rate));

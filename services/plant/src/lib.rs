@@ -140,11 +140,7 @@ pub fn derivative_in(p: &QuadParams, s: &State, f: [f64; 4], env: &Env) -> State
     let w = s.body_rates;
     // eq. (9): drag = C·V², opposing the motion through the air along each body axis
     let air = v - r.transpose() * env.wind;
-    let drag = Vector3::new(
-        p.drag[0] * air.x * air.x.abs(),
-        p.drag[1] * air.y * air.y.abs(),
-        p.drag[2] * air.z * air.z.abs(),
-    );
+    let drag = p.drag_force(&air);
     // eq. (6): gravity enters the body frame through Rᵀ (R maps body to world here)
     let gravity_body = r.transpose() * Vector3::new(0.0, 0.0, -p.mass * p.g);
     let f_ext = Vector3::new(0.0, 0.0, t) - drag + gravity_body + r.transpose() * env.force;
