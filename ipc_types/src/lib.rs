@@ -808,6 +808,70 @@ pub struct PlantState {
     pub seq: u64,
 }
 
+/// How the robot's frame R moves in W (see `dualcam_rover::Motion`): what
+/// [`RoverState`] carries twice, as the truth and as the wheel odometry.
+#[derive(
+    Debug,
+    Clone,
+    Copy,
+    PartialEq,
+    Default,
+    ZeroCopySend,
+    serde::Serialize,
+    serde::Deserialize,
+    schemars::JsonSchema,
+)]
+#[type_name("dualcam::RoverMotion@1")]
+#[repr(C)]
+pub struct RoverMotion {
+    /// R's origin (the ground camera's lens) in W, m.
+    pub origin: [f64; 3],
+    /// R's heading about W's z, rad.
+    pub yaw: f64,
+    /// The origin's velocity in W, m/s.
+    pub velocity: [f64; 3],
+    /// The heading's rate, rad/s.
+    pub yaw_rate: f64,
+    /// The origin's acceleration in W, m/s².
+    pub acceleration: [f64; 3],
+    /// The heading's acceleration, rad/s².
+    pub yaw_accel: f64,
+}
+
+/// The ground robot that carries the ground camera and the landing platform (the paper's
+/// §6): one per step of the robot, stepped by the plant's simulated time.
+#[derive(
+    Debug,
+    Clone,
+    Copy,
+    PartialEq,
+    Default,
+    ZeroCopySend,
+    serde::Serialize,
+    serde::Deserialize,
+    schemars::JsonSchema,
+)]
+#[type_name("dualcam::RoverState@1")]
+#[repr(C)]
+pub struct RoverState {
+    /// The publisher's count, 1 for its first state.
+    pub seq: u64,
+    /// Simulated time of the state, ns (the plant's clock).
+    pub sim_time_ns: u64,
+    /// CLOCK_MONOTONIC stamp at publication.
+    pub stamp_ns: u64,
+    /// Where R truly is (simulation only; zeros with `truth_known` 0).
+    pub truth: RoverMotion,
+    /// Where the robot's wheel odometry puts R: what the vehicle's estimator may use.
+    pub odometry: RoverMotion,
+    /// Metres driven (the truth).
+    pub distance_m: f64,
+    /// The landing platform: its size along R's x and y, and its top's height in R, m.
+    pub platform: [f64; 3],
+    /// 1 when `truth` is the truth (a simulated robot).
+    pub truth_known: u8,
+}
+
 /// The common camera trigger of the simulation: the plant publishes one per frame period,
 /// with the truth at that instant, and both simulated cameras render from it, so both
 /// frames of a seq show the same instant.

@@ -34,6 +34,8 @@ pub const TRANSMITTER_CONTROL: &str = "transmitter/control";
 pub const TRANSMITTER_STATUS: &str = "transmitter/status";
 /// Plant truth: [`crate::PlantState`].
 pub const PLANT: &str = "plant";
+/// The ground robot that carries the ground camera: [`crate::RoverState`].
+pub const ROVER: &str = "rover";
 /// The supervisor's control service (request-response).
 pub const SUPERVISOR_CONTROL: &str = "supervisor/control";
 /// A host's supervisor's table, for the other hosts of a split set: [`crate::HostStatus`].

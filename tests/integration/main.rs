@@ -21,6 +21,7 @@ mod realism;
 mod record;
 mod relay;
 mod rendered;
+mod robot;
 mod shape;
 mod simplex;
 mod standby;

@@ -2,31 +2,13 @@
 //! `deploy/rigs/sim-real.toml` at work in the running services, and the paper's Fig. 16
 //! hold flown and measured.
 
-use crate::util::{dualcam_in, heavy, repo, run_summary, service_summary};
+use crate::util::{dualcam_in, heavy, recorded_run, repo, run_summary, service_summary};
 
 #[test]
 fn the_real_sim_set_flies_the_fig16_hold_with_the_errors_of_real_cameras() {
     let _heavy = heavy();
     let runs = tempfile::tempdir().unwrap();
-    let runs_arg = runs.path().to_str().unwrap();
-    let (ok, out, err) = dualcam_in(&[
-        "up",
-        "deploy/sim-real.toml",
-        "--duration",
-        "62",
-        "--record",
-        "--frames",
-        "none",
-        "--runs",
-        runs_arg,
-    ]);
-    assert!(ok, "{out}{err}");
-    let run = std::fs::read_dir(runs.path())
-        .unwrap()
-        .filter_map(Result::ok)
-        .map(|e| e.path())
-        .find(|p| p.is_dir())
-        .expect("the run directory");
+    let (run, out) = recorded_run(runs.path(), "deploy/sim-real.toml", 62);
     let summary = run_summary(&run);
     // the vehicle came down by the mission's landing, and the summary says so
     assert!(

@@ -258,6 +258,31 @@ pub fn dualcam_in(args: &[&str]) -> (bool, String, String) {
     )
 }
 
+/// `dualcam up MANIFEST --duration SECONDS --record --frames none` from the repository,
+/// into its own runs directory `runs`, asserting success: the run's directory and stdout.
+pub fn recorded_run(runs: &std::path::Path, manifest: &str, seconds: u32) -> (PathBuf, String) {
+    let seconds = seconds.to_string();
+    let (ok, out, err) = dualcam_in(&[
+        "up",
+        manifest,
+        "--duration",
+        &seconds,
+        "--record",
+        "--frames",
+        "none",
+        "--runs",
+        runs.to_str().unwrap(),
+    ]);
+    assert!(ok, "{out}{err}");
+    let run = std::fs::read_dir(runs)
+        .unwrap()
+        .filter_map(Result::ok)
+        .map(|e| e.path())
+        .find(|p| p.is_dir())
+        .expect("the run directory");
+    (run, out)
+}
+
 /// [`dualcam_in`], asserting success; stdout and stderr together.
 pub fn dualcam_in_repo(args: &[&str]) -> String {
     let (ok, out, err) = dualcam_in(args);

@@ -213,6 +213,14 @@ fn replay(
             a.replace.as_str()
         );
     }
+    // the robot's odometry reaches the estimator beside the blobs, as the IMU does: the
+    // player does not interleave it, so only the poses replay a robot's set
+    if a.replace != Replace::Estimator && m.services.iter().any(|s| s.runs("dualcam-robot")) {
+        bail!(
+            "the recording's set has a robot (dualcam-robot) whose odometry its estimator reads; the player does not yet interleave the robot's states with the {} in the order the estimator took them, so this replay could not be bit-exact: replay it with --replace estimator (the controller and the transmitter on the recorded poses)",
+            a.replace.as_str()
+        );
+    }
     m.services.retain(|s| !removed.contains(&s.spec.name));
     for s in &mut m.services {
         s.spec.after.retain(|x| !removed.contains(x));

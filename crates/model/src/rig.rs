@@ -203,6 +203,11 @@ impl RigArg {
     pub fn get(&self) -> RigFile {
         self.rig.clone().unwrap_or_default()
     }
+
+    /// The rig given has a `[rover]`: a robot carries the ground camera.
+    pub fn has_rover(&self) -> bool {
+        self.rig.as_ref().is_some_and(|r| r.rover.is_some())
+    }
 }
 
 /// A point a camera looks at: the frame whose z axis aims at it and whose x axis is as near

@@ -88,9 +88,57 @@ impl Motion {
             - cross_z(w, &cross_z(w, p_r))
     }
 
+    /// R `dt` s on, its acceleration and turn acceleration held: where a state stamped a
+    /// little before an instant puts R at that instant.
+    pub fn advanced(&self, dt: f64) -> Self {
+        Self {
+            origin: self.origin + self.velocity * dt + self.acceleration * (dt * dt / 2.0),
+            yaw: self.yaw + self.yaw_rate * dt + self.yaw_accel * (dt * dt / 2.0),
+            velocity: self.velocity + self.acceleration * dt,
+            yaw_rate: self.yaw_rate + self.yaw_accel * dt,
+            ..*self
+        }
+    }
+
     /// A yaw of W as a yaw in R, wrapped to (−π, π].
     pub fn yaw_to_rover(&self, yaw_w: f64) -> f64 {
         dualcam_model::frames::wrap_angle(yaw_w - self.yaw)
+    }
+}
+
+impl From<Motion> for dualcam_ipc::RoverMotion {
+    fn from(m: Motion) -> Self {
+        Self {
+            origin: m.origin.into(),
+            yaw: m.yaw,
+            velocity: m.velocity.into(),
+            yaw_rate: m.yaw_rate,
+            acceleration: m.acceleration.into(),
+            yaw_accel: m.yaw_accel,
+        }
+    }
+}
+
+impl Motion {
+    /// The motion a message carries, or `None` when a field is not finite (a peer's bad
+    /// message is refused, never flown).
+    pub fn from_wire(m: &dualcam_ipc::RoverMotion) -> Option<Self> {
+        let all = [
+            m.origin.as_slice(),
+            &[m.yaw, m.yaw_rate, m.yaw_accel],
+            &m.velocity,
+            &m.acceleration,
+        ];
+        all.iter()
+            .all(|v| v.iter().all(|x| x.is_finite()))
+            .then(|| Self {
+                origin: m.origin.into(),
+                yaw: m.yaw,
+                velocity: m.velocity.into(),
+                yaw_rate: m.yaw_rate,
+                acceleration: m.acceleration.into(),
+                yaw_accel: m.yaw_accel,
+            })
     }
 }
 
@@ -152,6 +200,24 @@ mod tests {
             let dv = (rel(h) - rel(-h)) / (2.0 * h);
             prop_assert!((dv - v_r).norm() < 1e-5);
         }
+    }
+
+    #[test]
+    fn a_motion_crosses_the_wire_and_a_bad_one_is_refused() {
+        let m = motion([0.1, -0.2, 0.3, 0.4, -0.5, 0.6, 0.7, -0.8, 0.9]);
+        let w = dualcam_ipc::RoverMotion::from(m);
+        assert_eq!(Motion::from_wire(&w), Some(m));
+        let bad = dualcam_ipc::RoverMotion {
+            yaw_rate: f64::NAN,
+            ..w
+        };
+        assert_eq!(Motion::from_wire(&bad), None);
+        // carried on at its rates: a half second of a constant turn
+        let turning = Motion {
+            yaw_rate: 0.4,
+            ..Motion::still(Vector3::zeros(), 0.0)
+        };
+        assert!((turning.advanced(0.5).yaw - 0.2).abs() < 1e-12);
     }
 
     #[test]

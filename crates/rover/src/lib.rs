@@ -2,6 +2,8 @@
 //! system"): a differential-drive robot that carries the ground camera and a landing
 //! platform, drives a route, and knows where it is only from its wheels.
 //!
+//! - [`relative`]: flying in R: the surface under the vehicle, the feed-forward of R's
+//!   motion and the IMU as a filter in R takes it;
 //! - [`route`]: the route file and the follower that drives it from the odometry;
 //! - [`frames`]: the robot's frame R in W, and the transforms a relative pose needs;
 //! - [`Rover`]: the kinematics (speed, turn-rate and acceleration limits), wheel slip (the
@@ -10,6 +12,7 @@
 //! No I/O and no clock: the caller steps it with the time that passed.
 
 pub mod frames;
+pub mod relative;
 pub mod route;
 
 use nalgebra::Vector3;
@@ -19,6 +22,7 @@ use rand_distr::{Distribution, Normal};
 use dualcam_model::rover::RoverSpec;
 
 pub use frames::Motion;
+pub use relative::{InRover, Relative, Surface, surface};
 pub use route::{Command, Follower, Route, Segment};
 
 /// A planar pose: position of the axle's centre on the floor and heading.

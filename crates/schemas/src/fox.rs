@@ -3,7 +3,7 @@
 //! sample for plots. The recorder writes them into its files and the live view serves them,
 //! so a layout made on a recording works on a live set and the reverse.
 
-use dualcam_ipc::{BlobList, PlantState, PoseEstimate, Trace, stage};
+use dualcam_ipc::{BlobList, PlantState, PoseEstimate, RoverMotion, RoverState, Trace, stage};
 use foxglove::messages as fg;
 use serde::Serialize;
 
@@ -19,6 +19,21 @@ pub const POSE_TRANSFORM: &str = "/pose/transform";
 
 /// The channel of the plant's truth as a transform `world` → `body_truth`.
 pub const PLANT_TRANSFORM: &str = "/plant/transform";
+
+/// The channel of the robot's frames as transforms `world` → `rover` (its truth) and
+/// `world` → `rover_odometry` (where its wheels put it).
+pub const ROVER_TRANSFORM: &str = "/rover/transform";
+
+/// The channel of the robot and its landing platform as a scene in the `rover` frame.
+pub const ROVER_SCENE: &str = "/rover/scene";
+
+/// The robot's scene is sent with every this-many-th of its states (10 Hz of 240).
+pub const ROVER_SCENE_EVERY: u64 = 24;
+
+/// The frame a pose is in: `rover` when a robot carries the ground camera, else `world`.
+pub fn pose_frame(robot: bool) -> &'static str {
+    if robot { "rover" } else { "world" }
+}
 
 /// The channel of the per-actuation latency samples.
 pub const LATENCY_CHANNEL: &str = "/latency";
@@ -81,10 +96,21 @@ pub fn transform(
     p: [f64; 3],
     r: &nalgebra::Matrix3<f64>,
 ) -> fg::FrameTransform {
+    transform_in(unix_ns, "world", child, p, r)
+}
+
+/// `parent` → `child` at position `p` (m) and rotation `r` (child → parent).
+pub fn transform_in(
+    unix_ns: u64,
+    parent: &str,
+    child: &str,
+    p: [f64; 3],
+    r: &nalgebra::Matrix3<f64>,
+) -> fg::FrameTransform {
     let q = nalgebra::UnitQuaternion::from_matrix(r);
     fg::FrameTransform {
         timestamp: Some(timestamp(unix_ns)),
-        parent_frame_id: "world".into(),
+        parent_frame_id: parent.into(),
         child_frame_id: child.into(),
         translation: Some(fg::Vector3 {
             x: p[0],
@@ -100,15 +126,79 @@ pub fn transform(
     }
 }
 
-/// The estimated pose as a transform, stamped at its capture.
-pub fn pose_transform(p: &PoseEstimate, clock: Clock) -> fg::FrameTransform {
+/// The estimated pose as a transform from `parent` ([`pose_frame`]), stamped at its
+/// capture.
+pub fn pose_transform(p: &PoseEstimate, clock: Clock, parent: &str) -> fg::FrameTransform {
     let r = nalgebra::Matrix3::from_row_slice(&p.rotation);
-    transform(
+    transform_in(
         clock.unix(p.trace.capture_ns, 0),
+        parent,
         "body_estimate",
         p.position,
         &r,
     )
+}
+
+/// The robot's frames as transforms from `world`: `rover` (its truth, when known) and
+/// `rover_odometry`, stamped at its publication (`fallback` when unstamped).
+pub fn rover_transforms(r: &RoverState, clock: Clock, fallback: u64) -> Vec<fg::FrameTransform> {
+    let t = clock.unix(r.stamp_ns, fallback);
+    let of = |child: &str, m: &RoverMotion| {
+        let rz = nalgebra::Rotation3::from_axis_angle(&nalgebra::Vector3::z_axis(), m.yaw);
+        transform(t, child, m.origin, rz.matrix())
+    };
+    let mut out = Vec::with_capacity(2);
+    if r.truth_known == 1 {
+        out.push(of("rover", &r.truth));
+    }
+    out.push(of("rover_odometry", &r.odometry));
+    out
+}
+
+/// The robot as a scene in its frame `rover`: the landing platform (a 2 cm slab under its
+/// top) and the body under it down to the floor (the lens is R's origin, `truth`'s height
+/// above the floor).
+pub fn rover_scene(r: &RoverState, clock: Clock, fallback: u64) -> fg::SceneUpdate {
+    let ts = timestamp(clock.unix(r.stamp_ns, fallback));
+    let [sx, sy, top] = r.platform;
+    let floor = -r.truth.origin[2].max(0.0);
+    let cube = |z: f64, h: f64, shrink: f64, c: [f64; 4]| fg::CubePrimitive {
+        pose: Some(fg::Pose {
+            position: Some(fg::Vector3 { x: 0.0, y: 0.0, z }),
+            orientation: Some(fg::Quaternion {
+                x: 0.0,
+                y: 0.0,
+                z: 0.0,
+                w: 1.0,
+            }),
+        }),
+        size: Some(fg::Vector3 {
+            x: sx * shrink,
+            y: sy * shrink,
+            z: h,
+        }),
+        color: Some(fg::Color {
+            r: c[0],
+            g: c[1],
+            b: c[2],
+            a: c[3],
+        }),
+    };
+    let body_h = (top - 0.02 - floor).max(0.0);
+    fg::SceneUpdate {
+        deletions: Vec::new(),
+        entities: vec![fg::SceneEntity {
+            timestamp: Some(ts),
+            frame_id: "rover".into(),
+            id: "robot".into(),
+            frame_locked: true,
+            cubes: vec![
+                cube(top - 0.01, 0.02, 1.0, [0.2, 0.6, 0.9, 0.9]),
+                cube(floor + body_h / 2.0, body_h, 0.7, [0.3, 0.3, 0.3, 0.6]),
+            ],
+            ..Default::default()
+        }],
+    }
 }
 
 /// The plant's truth as a transform, stamped at its step (`fallback` when unstamped).

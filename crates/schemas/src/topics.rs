@@ -12,14 +12,14 @@
 //! are `/supervisor/events` (JSON, `dualcam.SupervisorEvent`).
 //!
 //! Each message's MCAP `sequence` is its seq where it has one (frames, blobs, poses,
-//! commands, triggers, actuations, the plant's truth; heartbeats carry each process's own,
+//! commands, triggers, actuations, the plant's truth, the robot's states; heartbeats carry each process's own,
 //! so theirs rises per process, not per channel), its log time the recorder's receipt (CLOCK_REALTIME, ns) and its
 //! publish time the publisher's stamp on the same clock.
 
 use dualcam_ipc::{
     Actuation, BlobList, ControlCommand, ControllerState, FRAME_MAX_BYTES, Frame, HeadAngles,
-    Heartbeat, PlantState, PoseEstimate, Trace, TransmitterControl, TransmitterStatus, Trigger,
-    names,
+    Heartbeat, PlantState, PoseEstimate, RoverState, Trace, TransmitterControl, TransmitterStatus,
+    Trigger, names,
 };
 use serde::{Deserialize, Serialize};
 
@@ -40,6 +40,8 @@ pub enum Kind {
     Plant,
     /// [`Trigger`]s.
     Trigger,
+    /// [`RoverState`]s.
+    Rover,
     /// [`Actuation`]s.
     Actuation,
     /// [`TransmitterStatus`].
@@ -75,6 +77,7 @@ pub const TOPICS: &[TopicInfo] = &[
     t(names::TRANSMITTER_STATUS, Kind::TxStatus, false),
     t(names::TRANSMITTER_CONTROL, Kind::TxControl, false),
     t(names::PLANT, Kind::Plant, true),
+    t(names::ROVER, Kind::Rover, true),
     t(names::HEARTBEAT, Kind::Heartbeat, false),
 ];
 
@@ -185,6 +188,8 @@ pub enum Msg {
     ControllerState(Box<ControllerState>),
     /// Plant truth.
     Plant(PlantState),
+    /// The robot carrying the ground camera.
+    Rover(RoverState),
     /// A camera trigger.
     Trigger(Trigger),
     /// An actuation.
@@ -209,6 +214,7 @@ impl Msg {
             Msg::Actuation(a) => Some(a.trace.seq),
             // counted since PlantState@2; an older recording's 0 is no seq
             Msg::Plant(p) if p.seq > 0 => Some(p.seq),
+            Msg::Rover(r) => Some(r.seq),
             // counted since Heartbeat@2, a process's own count (see `source`)
             Msg::Heartbeat(h) if h.seq > 0 => Some(h.seq),
             _ => None,
@@ -232,6 +238,7 @@ impl Msg {
             Msg::Pose(p) => p.trace.estimated_ns,
             Msg::Command(c) => c.trace.controlled_ns,
             Msg::Plant(p) => p.stamp_ns,
+            Msg::Rover(r) => r.stamp_ns,
             Msg::Trigger(t) => t.capture_ns,
             Msg::Actuation(a) => a.trace.transmitted_ns,
             Msg::TxStatus(s) => s.stamp_ns,
@@ -249,6 +256,7 @@ impl Msg {
             Msg::Command(_) => "dualcam.ControlCommand",
             Msg::ControllerState(_) => "dualcam.ControllerState",
             Msg::Plant(_) => "dualcam.PlantState",
+            Msg::Rover(_) => "dualcam.RoverState",
             Msg::Trigger(_) => "dualcam.Trigger",
             Msg::Actuation(_) => "dualcam.Actuation",
             Msg::TxStatus(_) => "dualcam.TransmitterStatus",
@@ -266,6 +274,7 @@ impl Msg {
             Msg::Command(m) => serde_json::to_vec(m)?,
             Msg::ControllerState(m) => serde_json::to_vec(m)?,
             Msg::Plant(m) => serde_json::to_vec(m)?,
+            Msg::Rover(m) => serde_json::to_vec(m)?,
             Msg::Trigger(m) => serde_json::to_vec(m)?,
             Msg::Actuation(m) => serde_json::to_vec(m)?,
             Msg::TxStatus(m) => serde_json::to_vec(m)?,
@@ -291,6 +300,7 @@ pub fn json_schema(name: &str) -> Option<Vec<u8>> {
         "dualcam.ControlCommand" => of::<ControlCommand>(name),
         "dualcam.ControllerState" => of::<ControllerState>(name),
         "dualcam.PlantState" => of::<PlantState>(name),
+        "dualcam.RoverState" => of::<RoverState>(name),
         "dualcam.Trigger" => of::<Trigger>(name),
         "dualcam.Actuation" => of::<Actuation>(name),
         "dualcam.TransmitterStatus" => of::<TransmitterStatus>(name),
@@ -323,6 +333,7 @@ mod tests {
             Msg::Command(ControlCommand::default()),
             Msg::ControllerState(Box::default()),
             Msg::Plant(PlantState::default()),
+            Msg::Rover(RoverState::default()),
             Msg::Trigger(Trigger::default()),
             Msg::Actuation(Actuation::default()),
             Msg::TxStatus(TransmitterStatus::default()),

@@ -14,14 +14,14 @@
 //! has not caught up with yet, so that the sum is the disturbance and the robot's part of
 //! now.
 
-use nalgebra::{Matrix3, Vector3};
+use nalgebra::Vector3;
 
 use dualcam_controller::landing::Phase;
 use dualcam_model::estimate::Estimate;
 use dualcam_model::rover::RoverSpec;
 use dualcam_model::vehicle::QuadParams;
 use dualcam_plant::State;
-use dualcam_rover::{Motion, Planar, Route, Rover};
+use dualcam_rover::{InRover, Motion, Planar, Relative, Route, Rover, Surface};
 
 /// The vehicle's touchdown on the platform (or beside it).
 #[derive(Debug, Clone, Copy, PartialEq, serde::Serialize)]
@@ -79,21 +79,13 @@ impl RoverCounts {
     }
 }
 
-/// An estimate's attitude, body into R.
-fn attitude(est: &Estimate) -> Matrix3<f64> {
-    dualcam_model::frames::rotation(est.euler.z, est.euler.y, est.euler.x)
-}
-
-/// What a vehicle would rest on.
-#[derive(Debug, Clone, Copy, PartialEq)]
-pub struct Surface {
-    /// Its height in W, m.
-    pub z: f64,
-    /// Its velocity (W) and yaw rate there.
-    pub velocity: Vector3<f64>,
-    pub yaw_rate: f64,
-    /// The robot's platform (not the floor).
-    pub platform: bool,
+/// An estimate in R as the robot's relative terms take it.
+fn in_rover(est: &Estimate) -> InRover {
+    InRover {
+        position: est.position,
+        velocity: est.velocity,
+        attitude: dualcam_model::frames::rotation(est.euler.z, est.euler.y, est.euler.x),
+    }
 }
 
 /// Seconds of a follow step before its hold is measured (the set-point ramps there).
@@ -108,11 +100,8 @@ pub struct RoverRun {
     airborne: bool,
     follow_since: Option<f64>,
     last_mode: dualcam_ipc::FlightMode,
-    /// With the fusing estimator: its disturbance's time constant, s, and the frame's
-    /// acceleration through the same low-pass.
-    fused_tau: Option<f64>,
-    frame_lp: Vector3<f64>,
-    vehicle: QuadParams,
+    /// The robot's part of the flight in R (the feed-forward, the IMU in R).
+    relative: Relative,
 }
 
 impl RoverRun {
@@ -132,9 +121,7 @@ impl RoverRun {
             airborne: false,
             follow_since: None,
             last_mode: dualcam_ipc::FlightMode::Idle,
-            fused_tau,
-            frame_lp: Vector3::zeros(),
-            vehicle,
+            relative: Relative::new(vehicle, fused_tau),
         }
     }
 
@@ -155,85 +142,26 @@ impl RoverRun {
 
     /// A state given in R (a scenario's start) as the state in W.
     pub fn to_world(&self, s: &State) -> State {
-        let m = self.truth();
-        let mut w = *s;
-        w.position = m.point_to_world(&s.position);
-        w.euler.z = dualcam_model::frames::wrap_angle(s.euler.z + m.yaw);
-        let v_w = m.velocity_to_world(&s.position, &(s.rotation() * s.body_velocity));
-        w.body_velocity = w.rotation().transpose() * v_w;
-        w.body_rates = s.body_rates + w.rotation().transpose() * Vector3::new(0.0, 0.0, m.yaw_rate);
-        w
+        dualcam_plant::carried::to_world(&self.truth(), s)
     }
 
     /// The state of W as R sees it: what the cameras on the robot measure.
     pub fn to_rover(&self, s: &State) -> State {
-        let m = self.truth();
-        let mut r = *s;
-        r.position = m.point_to_rover(&s.position);
-        r.euler.z = m.yaw_to_rover(s.euler.z);
-        let v_r = m.velocity_to_rover(&s.position, &s.world_velocity());
-        r.body_velocity = r.rotation().transpose() * v_r;
-        r.body_rates = s.body_rates - s.rotation().transpose() * Vector3::new(0.0, 0.0, m.yaw_rate);
-        r
+        dualcam_plant::carried::to_rover(&self.truth(), s)
     }
 
-    /// The surface under a vehicle at `s` (W): the platform's top when over it and not
-    /// below it, else the floor.
+    /// The surface under a vehicle at `s` (W).
     pub fn surface(&self, s: &State) -> Surface {
-        let m = self.truth();
-        let p = m.point_to_rover(&s.position);
-        if self.spec.over_platform(p.x, p.y) && p.z >= self.spec.platform_z - 0.05 {
-            let top = Vector3::new(p.x, p.y, self.spec.platform_z);
-            Surface {
-                z: m.point_to_world(&top).z,
-                velocity: m.velocity_to_world(&top, &Vector3::zeros()),
-                yaw_rate: m.yaw_rate,
-                platform: true,
-            }
-        } else {
-            Surface {
-                z: 0.0,
-                velocity: Vector3::zeros(),
-                yaw_rate: 0.0,
-                platform: false,
-            }
-        }
+        dualcam_rover::surface(&self.spec, &self.truth(), &s.position)
     }
 
     /// The robot's motion as the controller feeds it forward (from the odometry), for an
     /// estimate in R.
     pub fn feedforward(&self, est: &Estimate) -> Vector3<f64> {
-        let odo = self.odometry();
-        let (frame, drag) = self.robot_terms(&odo, &attitude(est), est);
-        let now = frame + drag;
-        match self.fused_tau {
-            Some(_) => now - self.frame_lp,
-            None => now,
-        }
+        self.relative.feedforward(&self.odometry(), &in_rover(est))
     }
 
-    /// What the robot's motion (the odometry `odo`) adds to the acceleration in R of a
-    /// vehicle of estimate `est` and attitude `r_rb` (body into R): the frame's own
-    /// acceleration, and the extra drag of flying at the robot's speed.
-    fn robot_terms(
-        &self,
-        odo: &Motion,
-        r_rb: &Matrix3<f64>,
-        est: &Estimate,
-    ) -> (Vector3<f64>, Vector3<f64>) {
-        let frame = odo.frame_acceleration(&est.position, &est.velocity);
-        // the vehicle's velocity through still air, in R, then in the body's axes
-        let v_w = odo.rotation().transpose() * odo.velocity_to_world(&est.position, &est.velocity);
-        let drag_of = |v: &Vector3<f64>| {
-            r_rb * self.vehicle.drag_force(&(r_rb.transpose() * v)) / self.vehicle.mass
-        };
-        // the drag the robot's motion adds: at the velocity in W less the one in R alone
-        (frame, drag_of(&est.velocity) - drag_of(&v_w))
-    }
-
-    /// The IMU's sample as the fusing estimator takes it in R: the specific force with the
-    /// acceleration of R's motion added, the gyro with R's turn taken out, both from the
-    /// odometry and expressed in the body through the estimate's attitude.
+    /// The IMU's sample as the fusing estimator takes it in R (see [`Relative::imu`]).
     /// `dt` is the time since the previous sample.
     pub fn imu_in_rover(
         &mut self,
@@ -243,15 +171,7 @@ impl RoverRun {
         dt: f64,
     ) -> (Vector3<f64>, Vector3<f64>) {
         let odo = self.odometry();
-        let r_rb = attitude(est);
-        let (frame, drag) = self.robot_terms(&odo, &r_rb, est);
-        if let Some(tau) = self.fused_tau {
-            self.frame_lp += (frame + drag - self.frame_lp) * (dt / tau).min(1.0);
-        }
-        (
-            gyro - r_rb.transpose() * Vector3::new(0.0, 0.0, odo.yaw_rate),
-            accel + r_rb.transpose() * frame,
-        )
+        self.relative.imu(&odo, &in_rover(est), gyro, accel, dt)
     }
 
     /// Counts what happened at `t`: the vehicle's true state `s` in W before the plant's
@@ -320,59 +240,5 @@ impl RoverRun {
         self.last_mode = mode;
         self.counts.distance_m = self.rover.distance();
         self.counts.odometry_drift_m = (self.truth().origin - self.odometry().origin).norm();
-    }
-}
-
-#[cfg(test)]
-mod tests {
-    use super::*;
-
-    fn moving() -> RoverRun {
-        let route = Route::parse(
-            "[[segment]]\nkind = \"arc\"\nradius = 1.0\nangle-deg = 720\nspeed = 0.5\n",
-            "r.toml",
-        )
-        .unwrap();
-        let mut r = RoverRun::new(RoverSpec::default(), route, 1, QuadParams::PAPER, None);
-        for _ in 0..3000 {
-            r.step(0.001);
-        }
-        r
-    }
-
-    #[test]
-    fn a_state_goes_to_the_robots_frame_and_back() {
-        let r = moving();
-        assert!(r.truth().yaw_rate > 0.3 && r.truth().velocity.norm() > 0.4);
-        let s = State::at(0.3, -0.2, 1.1).with_attitude(0.4, 0.05, -0.03);
-        let mut s = s;
-        s.body_velocity = Vector3::new(0.2, -0.1, 0.05);
-        s.body_rates = Vector3::new(0.1, 0.0, -0.2);
-        let back = r.to_world(&r.to_rover(&s));
-        assert!((back.position - s.position).norm() < 1e-12);
-        assert!((back.euler - s.euler).norm() < 1e-12);
-        assert!((back.body_velocity - s.body_velocity).norm() < 1e-12);
-        assert!((back.body_rates - s.body_rates).norm() < 1e-12);
-        // a vehicle held still in R moves in W as the robot does
-        let held = r.to_world(&State::at(0.0, 0.0, 0.5));
-        let v = held.world_velocity();
-        let m = r.truth();
-        assert!(
-            (v - m.velocity_to_world(&Vector3::new(0.0, 0.0, 0.5), &Vector3::zeros())).norm()
-                < 1e-12
-        );
-    }
-
-    #[test]
-    fn over_the_platform_the_ground_is_its_top_and_moves_with_it() {
-        let r = moving();
-        let spec = RoverSpec::default();
-        let on = r.to_world(&State::at(0.1, 0.0, spec.platform_z + 0.3));
-        let top = r.surface(&on);
-        assert!((top.z - (spec.camera_height + spec.platform_z)).abs() < 1e-12);
-        assert!(top.velocity.norm() > 0.3 && top.platform && top.yaw_rate > 0.3);
-        let beside = r.to_world(&State::at(1.0, 0.0, 0.2));
-        let floor = r.surface(&beside);
-        assert!(!floor.platform && floor.z == 0.0 && floor.velocity == Vector3::zeros());
     }
 }

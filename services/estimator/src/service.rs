@@ -26,13 +26,16 @@ use std::collections::VecDeque;
 use std::time::Duration;
 
 use dualcam_ipc::{
-    Actuation, BLOB_OCCLUDED, BlobList, CameraId, FusedState, Imu, PoseEstimate, PoseMethod, names,
+    Actuation, BLOB_OCCLUDED, BlobList, CameraId, FusedState, Imu, PoseEstimate, PoseMethod,
+    RoverState, names,
 };
 use dualcam_model::filter::AlphaBeta;
 use dualcam_model::rig::RigArg;
+use dualcam_rover::{InRover, Motion, Relative};
 use dualcam_runtime::args::finite_in;
 use dualcam_runtime::latency::{StageTimer, StageTimes};
 use dualcam_runtime::{ActorSpec, Event, Exit, Flow, LoopCtx, Qos, Service, now_ns};
+use nalgebra::Vector3;
 use serde::Serialize;
 
 use crate::fused::{Fuser, FuserConfig, FuserCounts};
@@ -102,6 +105,11 @@ pub struct EstimatorSummary {
     /// Ground lists of a camera on a pan/tilt head whose angles were not known (the head
     /// lost, or not answering yet): no pose is made from them.
     pub head_unknown: u64,
+    /// The robot's states taken (its odometry), and those refused (a field not finite).
+    #[serde(skip_serializing_if = "is_zero")]
+    pub rover_states: u64,
+    #[serde(skip_serializing_if = "is_zero")]
+    pub rover_refused: u64,
     pub estimate_us_max: f64,
     /// The fusing estimator's counts (with --fuse).
     #[serde(skip_serializing_if = "Option::is_none")]
@@ -115,6 +123,10 @@ pub struct EstimatorSummary {
     /// Wake: from the ground list's tracked stamp (the pairing wait included) to the start
     /// of the estimate; compute: to the pose's publish.
     pub times: StageTimes,
+}
+
+fn is_zero(v: &u64) -> bool {
+    *v == 0
 }
 
 /// Blob list → observations of one camera. Blobs the tracker flagged as partly occluded
@@ -439,6 +451,8 @@ dualcam_runtime::ports! {
             Imu => imu: Imu = names::IMU, Qos::IMU, when a.fuse;
             /// What the transmitter sent (with --fuse): the applied thrust and the lead.
             Transmitted => transmitted: Actuation = names::TRANSMITTED, Qos::STREAM, when a.fuse;
+            /// The robot that carries the ground camera (a rig with a `[rover]`): its odometry.
+            Rover => rover: RoverState = names::ROVER, Qos::STREAM, when a.rig.has_rover();
         }
         outputs {
             /// One pose per ground list (with --fuse also one per frame period while coasting).
@@ -462,6 +476,74 @@ pub struct EstimatorService {
     /// The newest pose made, sent or not (a standby's are suppressed until its promotion,
     /// when it is sent at once).
     last_pose: Option<PoseEstimate>,
+    /// The robot carrying the ground camera (a rig with a `[rover]`).
+    robot: Option<RobotView>,
+}
+
+/// The robot as the estimator knows it: its odometry, and its part of the flight in R.
+/// Its poses are in R already (the cameras ride the robot); what the robot's motion adds
+/// to the vehicle's acceleration in R goes into each pose's disturbance (a controller feeds
+/// it forward), and the IMU's samples reach the filter with R's motion taken out.
+struct RobotView {
+    relative: Relative,
+    /// The newest odometry (R at rest at W's origin before the first).
+    odometry: Motion,
+    /// The previous IMU sample's stamp, ns.
+    last_imu_ns: Option<u64>,
+}
+
+impl RobotView {
+    /// A pose's vehicle as the robot's terms take it.
+    fn vehicle(p: &PoseEstimate) -> InRover {
+        let [yaw, pitch, roll] = p.yaw_pitch_roll;
+        InRover {
+            position: Vector3::from(p.position),
+            velocity: Vector3::from(p.velocity),
+            attitude: dualcam_model::frames::rotation(yaw, pitch, roll),
+        }
+    }
+
+    /// `p` with the robot's motion fed forward in its disturbance.
+    fn fed_forward(&self, mut p: PoseEstimate) -> PoseEstimate {
+        if p.valid == 1 {
+            let ff = self
+                .relative
+                .feedforward(&self.odometry, &Self::vehicle(&p));
+            let d = Vector3::from(p.disturbance) + ff;
+            if d.iter().all(|v| v.is_finite()) {
+                p.disturbance = d.into();
+            }
+        }
+        p
+    }
+
+    /// An IMU sample as the filter in R takes it, for the vehicle of the newest pose.
+    fn imu(&mut self, s: &Imu, newest: Option<&PoseEstimate>) -> Imu {
+        let dt = self
+            .last_imu_ns
+            .map_or(0.0, |t| s.stamp_ns.saturating_sub(t) as f64 * 1e-9);
+        self.last_imu_ns = Some(s.stamp_ns);
+        let vehicle = newest.map_or(
+            InRover {
+                position: Vector3::zeros(),
+                velocity: Vector3::zeros(),
+                attitude: nalgebra::Matrix3::identity(),
+            },
+            Self::vehicle,
+        );
+        let (gyro, accel) = self.relative.imu(
+            &self.odometry,
+            &vehicle,
+            Vector3::from(s.gyro),
+            Vector3::from(s.accel),
+            dt,
+        );
+        Imu {
+            gyro: gyro.into(),
+            accel: accel.into(),
+            ..*s
+        }
+    }
 }
 
 impl Service for EstimatorService {
@@ -484,6 +566,15 @@ impl Service for EstimatorService {
         a.method
             .check_rig(&rig.rig)
             .map_err(|e| anyhow::anyhow!("rig {}: {e}", rig.source))?;
+        let robot = rig.rover.map(|_| RobotView {
+            relative: Relative::new(
+                rig.vehicle,
+                a.fuse
+                    .then(|| FuserConfig::default().filter.disturbance_tau_s),
+            ),
+            odometry: Motion::default(),
+            last_imu_ns: None,
+        });
         let fuser = a.fuse.then(|| {
             Fuser::new(
                 FuserConfig {
@@ -500,6 +591,7 @@ impl Service for EstimatorService {
             fuser,
             fusion_timer: StageTimer::default(),
             last_pose: None,
+            robot,
             imu_seen_wall: None,
             est: Estimator::new(
                 Setup::of_rig(rig.rig),
@@ -537,6 +629,18 @@ impl Service for EstimatorService {
         // its own timing is the wall clock's; the pairing's, fused, the IMU's stamps (so
         // that a replay gives the same poses)
         let wall = now_ns();
+        if event == Event::Input(EstimatorInput::Rover) {
+            if let (Some(robot), Some(port)) = (self.robot.as_mut(), ports.rover.as_ref()) {
+                port.drain(|m| match Motion::from_wire(&m.odometry) {
+                    Some(odo) => {
+                        robot.odometry = odo;
+                        self.est.summary.rover_states += 1;
+                    }
+                    None => self.est.summary.rover_refused += 1,
+                });
+            }
+            return Ok(Flow::Continue);
+        }
         // an IMU silent for 200 ms is not a clock (a set with --fuse and no IMU source must
         // still time its pairings out)
         let imu_live = self
@@ -551,8 +655,12 @@ impl Service for EstimatorService {
         if let Some(f) = self.fuser.as_mut() {
             match event {
                 Event::Input(EstimatorInput::Imu) => {
+                    let (robot, newest) = (&mut self.robot, self.last_pose.as_ref());
                     if let Some(imu) = ports.imu.as_ref()
-                        && imu.drain(|s| f.on_imu(s)) > 0
+                        && imu.drain(|s| match robot.as_mut() {
+                            Some(r) => f.on_imu(&r.imu(s, newest)),
+                            None => f.on_imu(s),
+                        }) > 0
                     {
                         self.imu_seen_wall = Some(wall);
                     }
@@ -560,6 +668,9 @@ impl Service for EstimatorService {
                         out.send_copy(state)?;
                     }
                     if let Some(mut p) = f.coast() {
+                        if let Some(r) = &self.robot {
+                            p = r.fed_forward(p);
+                        }
                         p.trace.estimated_ns = now_ns();
                         ctx.produced += 1;
                         self.last_pose = Some(p);
@@ -580,6 +691,7 @@ impl Service for EstimatorService {
         let mut fuser = self.fuser.as_mut();
         let fusion_timer = &mut self.fusion_timer;
         let last_pose = &mut self.last_pose;
+        let robot = self.robot.as_ref();
         // each pose is published the moment it is made (a pair released by an on-board list
         // does not wait for the ground lists queued behind it)
         let mut sent: Result<(), dualcam_runtime::RuntimeError> = Ok(());
@@ -597,6 +709,10 @@ impl Service for EstimatorService {
                         fusion_timer.record(0, t0, p.trace.estimated_ns);
                         p
                     }
+                    None => e,
+                };
+                let e = match robot {
+                    Some(r) => r.fed_forward(e),
                     None => e,
                 };
                 if e.fallback == 1 {

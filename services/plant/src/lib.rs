@@ -29,6 +29,7 @@ use nalgebra::{Matrix3, Vector3};
 
 pub use disturb::{Disturbances, Env};
 
+pub mod carried;
 pub mod disturb;
 pub mod imu;
 pub mod service;

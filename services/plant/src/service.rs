@@ -8,11 +8,19 @@
 //! simulated cameras render. Until the first armed actuation the vehicle rests on its
 //! launch stand at `--start` (it does not fall before anything flies it); disarmed later,
 //! the motors stop and it falls to the landing surface z = `--ground-z`.
+//!
+//! On a rig with a `[rover]` the ground camera rides a robot (`dualcam-robot`, whose
+//! `rover` truth the plant reads): `--start` is then in the robot's frame R, the vehicle
+//! rests on the robot's platform (carried and turned with it) until it flies off, the
+//! platform is the ground whenever the vehicle is over it, and the trigger carries the pose
+//! as the cameras on the robot see it, in R. The truth stays in W.
 
 use std::time::Duration;
 
 use anyhow::bail;
-use dualcam_ipc::{Actuation, Imu, PlantState, Trigger, names};
+use dualcam_ipc::{Actuation, Imu, PlantState, RoverState, Trigger, names};
+use dualcam_model::rover::RoverSpec;
+use dualcam_rover::Motion;
 use dualcam_runtime::{ActorSpec, Event, Exit, Flow, LoopCtx, Qos, Service};
 use serde::Serialize;
 
@@ -97,6 +105,8 @@ dualcam_runtime::ports! {
         inputs PlantInput {
             /// Rotor forces from the transmitter.
             Actuation => actuation: Actuation = names::ACTUATION, Qos::STREAM;
+            /// The robot that carries the ground camera (a rig with a `[rover]`).
+            Rover => rover: RoverState = names::ROVER, Qos::STREAM, when a.rig.has_rover();
         }
         outputs {
             /// The truth at the plant's rate.
@@ -122,7 +132,25 @@ pub struct PlantService {
     imu: ImuModel,
     /// One tick's IMU samples (reused: nothing allocates per tick).
     imu_batch: Vec<Imu>,
+    /// The robot carrying the ground camera and the platform (a rig with a `[rover]`).
+    robot: Option<Robot>,
     s: PlantSummary,
+}
+
+/// The robot as the plant knows it: its description and its newest truth.
+struct Robot {
+    spec: RoverSpec,
+    /// R's truth and the simulated instant it is of, ns.
+    truth: Motion,
+    at_ns: u64,
+}
+
+impl Robot {
+    /// Where R is at simulated time `t_s` (its newest truth carried on at its rates: the
+    /// robot's state is at most a tick older than the plant).
+    fn at(&self, t_s: f64) -> Motion {
+        self.truth.advanced(t_s - self.at_ns as f64 * 1e-9)
+    }
 }
 
 impl Service for PlantService {
@@ -149,14 +177,28 @@ impl Service for PlantService {
         }
         let [x, y, z] = a.start.position;
         let rig = a.rig.get();
+        // a robot carries the ground camera: --start is on it, in its frame R, and R starts
+        // where the robot does (at W's origin, heading along x)
+        let robot = rig.rover.map(|spec| Robot {
+            spec,
+            truth: dualcam_rover::Rover::new(
+                spec,
+                dualcam_rover::Route::still(),
+                dualcam_rover::Planar::default(),
+                0,
+            )
+            .truth(),
+            at_ns: 0,
+        });
         // the rig's [sim.plant]: wind, tether, rotor lag, battery (nothing when absent)
         // one dynamics step per IMU sample (1 ms at the default 1 kHz)
-        let mut plant = Plant::new(
-            rig.vehicle,
-            State::at(x, y, z).with_attitude(a.start.yaw_deg.to_radians(), 0.0, 0.0),
-            1.0 / rig.sim.imu.rate_hz,
-        )
-        .with_realism(&rig.sim.plant);
+        let start = State::at(x, y, z).with_attitude(a.start.yaw_deg.to_radians(), 0.0, 0.0);
+        let start = match &robot {
+            Some(r) => crate::carried::to_world(&r.truth, &start),
+            None => start,
+        };
+        let mut plant =
+            Plant::new(rig.vehicle, start, 1.0 / rig.sim.imu.rate_hz).with_realism(&rig.sim.plant);
         plant.ground = Some(a.ground_z);
         Ok(Self {
             plant,
@@ -169,6 +211,7 @@ impl Service for PlantService {
             ticks: 0,
             imu: ImuModel::new(&rig.sim.imu, rig.vehicle.mass * rig.vehicle.g),
             imu_batch: Vec::with_capacity(64),
+            robot,
             s: PlantSummary::default(),
         })
     }
@@ -199,6 +242,18 @@ impl Service for PlantService {
                     }
                 }
             }
+            Event::Input(PlantInput::Rover) => {
+                let newest = ports.rover.as_ref().and_then(|r| r.latest());
+                if let (Some(robot), Some(m)) = (self.robot.as_mut(), newest) {
+                    match Motion::from_wire(&m.truth) {
+                        Some(truth) if m.truth_known == 1 => {
+                            robot.truth = truth;
+                            robot.at_ns = m.sim_time_ns;
+                        }
+                        _ => ctx.dropped += 1,
+                    }
+                }
+            }
             Event::Tick => self.step(ports, ctx)?,
             Event::Missed(_) => {}
         }
@@ -223,13 +278,25 @@ impl PlantService {
         let dt = self.plant.dt();
         let g = self.plant.params().g;
         self.imu_batch.clear();
+        // on a robot the vehicle rests on its moving platform, carried, until it flies off
+        let stepping = self.flying || self.robot.is_some();
         while self.owed >= dt {
-            if self.flying {
+            if let Some(r) = &self.robot {
+                let under = dualcam_rover::surface(
+                    &r.spec,
+                    &r.at(self.plant.time()),
+                    &self.plant.state().position,
+                );
+                self.plant.ground = Some(under.z);
+                self.plant.ground_velocity = under.velocity;
+                self.plant.ground_yaw_rate = under.yaw_rate;
+            }
+            if stepping {
                 self.plant.step(self.forces);
             }
             self.owed -= dt;
             let st = self.plant.state();
-            let (rates, force) = if self.flying {
+            let (rates, force) = if stepping {
                 (st.body_rates, self.plant.specific_force())
             } else {
                 (nalgebra::Vector3::zeros(), imu::at_rest(st, g))
@@ -268,14 +335,20 @@ impl PlantService {
         ports.truth.send_copy(msg)?;
         self.s.truths += 1;
         if self.ticks.is_multiple_of(self.every) {
+            // the cameras see the vehicle from where they are: on a robot, in its frame R
+            let seen = match &self.robot {
+                Some(r) => crate::carried::to_rover(&r.at(self.plant.time()), &st),
+                None => st,
+            };
+            let v = seen.world_velocity();
             ports.trigger.send_copy(Trigger {
                 seq: self.s.triggers,
                 capture_ns: due,
                 sim_time_ns: sim_ns,
-                position: msg.position,
-                yaw_pitch_roll: ypr,
-                velocity: msg.velocity,
-                body_rates: msg.body_rates,
+                position: seen.position.into(),
+                yaw_pitch_roll: [seen.yaw(), seen.pitch(), seen.roll()],
+                velocity: v.into(),
+                body_rates: seen.body_rates.into(),
             })?;
             self.s.triggers += 1;
             ctx.produced += 1;

@@ -121,10 +121,18 @@ fn diff(path: &str, a: &Value, b: &Value) -> Option<(String, String, String)> {
 
 /// Compares the messages of one topic.
 pub fn compare(topic: &str, recorded: &[Message], replayed: &[Message]) -> TopicComparison {
-    let index = |ms: &[Message]| -> BTreeMap<(u64, u64), Value> {
+    // a seq may come more than once (a fused estimator's coasted poses carry the newest
+    // frame's trace, and so do their commands): the n-th of a seq is compared with the n-th
+    let index = |ms: &[Message]| -> BTreeMap<(u64, u64, u32), Value> {
+        let mut seen: BTreeMap<(u64, u64), u32> = BTreeMap::new();
         ms.iter()
             .filter_map(|m| serde_json::from_slice::<Value>(&m.data).ok())
-            .filter_map(|v| Some((key(&v)?, without_stamps(v))))
+            .filter_map(|v| {
+                let (seq, generation) = key(&v)?;
+                let n = seen.entry((seq, generation)).or_default();
+                *n += 1;
+                Some(((seq, generation, *n - 1), without_stamps(v)))
+            })
             .collect()
     };
     let (a, b) = (index(recorded), index(replayed));
@@ -235,6 +243,25 @@ mod tests {
             c.exact(),
             "what comes after the recording's end is no difference"
         );
+    }
+
+    #[test]
+    fn a_repeated_seq_is_compared_in_its_order() {
+        // coasted poses carry the newest frame's seq: three of seq 7
+        let rec = [pose(7, 1.0, 0), pose(7, 1.1, 0), pose(7, 1.2, 0)];
+        let c = compare("pose", &rec.map(|p| m(&p)), &rec.map(|p| m(&p)));
+        assert!(c.exact() && c.compared == 3, "{c:?}");
+        // the second one differs: found, not hidden behind the third
+        let off = [pose(7, 1.0, 0), pose(7, 1.15, 0), pose(7, 1.2, 0)];
+        let c = compare("pose", &rec.map(|p| m(&p)), &off.map(|p| m(&p)));
+        assert_eq!((c.compared, c.identical), (3, 2));
+        // one fewer in the replay is one missing
+        let c = compare(
+            "pose",
+            &rec.map(|p| m(&p)),
+            &rec[..2].iter().map(m).collect::<Vec<_>>(),
+        );
+        assert_eq!((c.missing, c.identical), (1, 2));
     }
 
     #[test]

@@ -52,14 +52,20 @@ impl Replace {
     }
 
     /// The binaries whose work the file stands in for: the replaced services and those
-    /// upstream of them (the plant drives the cameras).
+    /// upstream of them (the plant drives the cameras, the robot the plant).
     pub fn replaced_binaries(self) -> &'static [&'static str] {
         match self {
-            Self::Cameras => &["dualcam-camera", "dualcam-plant"],
-            Self::Trackers => &["dualcam-camera", "dualcam-plant", "dualcam-tracker"],
+            Self::Cameras => &["dualcam-camera", "dualcam-plant", "dualcam-robot"],
+            Self::Trackers => &[
+                "dualcam-camera",
+                "dualcam-plant",
+                "dualcam-robot",
+                "dualcam-tracker",
+            ],
             Self::Estimator => &[
                 "dualcam-camera",
                 "dualcam-plant",
+                "dualcam-robot",
                 "dualcam-tracker",
                 "dualcam-estimator",
             ],

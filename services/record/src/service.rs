@@ -33,7 +33,8 @@ use std::time::{Duration, Instant};
 use anyhow::Context;
 use dualcam_ipc::{
     Actuation, BlobList, ControlCommand, ControllerState, Frame, Heartbeat, PlantState,
-    PoseEstimate, RecorderProgress, TransmitterControl, TransmitterStatus, Trigger, names,
+    PoseEstimate, RecorderProgress, RoverState, TransmitterControl, TransmitterStatus, Trigger,
+    names,
 };
 use dualcam_runtime::{
     ActorSpec, Event, EventSubscriber, Exit, Flow, LoopCtx, Qos, Service, supervision,
@@ -196,6 +197,8 @@ dualcam_runtime::ports! {
                 Qos::MULTI, when a.wants(names::TRANSMITTER_CONTROL);
             /// Plant truth.
             plant: PlantState = names::PLANT, Qos::STREAM, when a.wants(names::PLANT);
+            /// The robot carrying the ground camera.
+            rover: RoverState = names::ROVER, Qos::STREAM, when a.wants(names::ROVER);
             /// Every service's heartbeat.
             heartbeat: Heartbeat = names::HEARTBEAT, Qos::HEARTBEAT,
                 when a.wants(names::HEARTBEAT);
@@ -459,6 +462,7 @@ impl Service for RecorderService {
             Msg::TxControl(*m)
         });
         self.take(&p.plant, names::PLANT, ctx, |m| Msg::Plant(*m));
+        self.take(&p.rover, names::ROVER, ctx, |m| Msg::Rover(*m));
         self.take(&p.heartbeat, names::HEARTBEAT, ctx, |m| Msg::Heartbeat(*m));
         if let Some(port) = &p.progress {
             let before = self.progress.messages;

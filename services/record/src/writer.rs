@@ -61,6 +61,8 @@ pub struct McapFile {
     pub tally: Tally,
     /// Supervisor events written.
     pub events: u64,
+    /// A robot carries the ground camera (its states came): the poses are in its frame.
+    robot: bool,
 }
 
 impl McapFile {
@@ -90,6 +92,7 @@ impl McapFile {
             buf: Vec::with_capacity(1 << 16),
             tally: Tally::default(),
             events: 0,
+            robot: false,
         };
         let mut run = opt.run.clone();
         run.insert(
@@ -232,12 +235,22 @@ impl McapFile {
             Msg::Frame(h, Some(px)) => self.image(topic, &h, px, log_time, publish)?,
             Msg::Blobs(b) => self.annotations(topic, &b, log_time, publish)?,
             Msg::Pose(p) if p.valid == 1 => {
-                let t = fox::pose_transform(&p, self.clock);
+                let t = fox::pose_transform(&p, self.clock, fox::pose_frame(self.robot));
                 self.transform(fox::POSE_TRANSFORM, &t, seq, log_time, publish)?;
             }
             Msg::Plant(s) => {
                 let t = fox::truth_transform(&s, self.clock, log_time);
                 self.transform(fox::PLANT_TRANSFORM, &t, 0, log_time, publish)?;
+            }
+            Msg::Rover(r) => {
+                self.robot = true;
+                for t in fox::rover_transforms(&r, self.clock, log_time) {
+                    self.transform(fox::ROVER_TRANSFORM, &t, r.seq, log_time, publish)?;
+                }
+                if r.seq % fox::ROVER_SCENE_EVERY == 1 {
+                    let scene = fox::rover_scene(&r, self.clock, log_time);
+                    self.scene(&scene, r.seq, log_time, publish)?;
+                }
             }
             Msg::Actuation(a) => {
                 if let Some(l) = fox::LatencySample::of(&a.trace) {
@@ -295,6 +308,18 @@ impl McapFile {
         let id = self.foxglove_channel::<fg::ImageAnnotations>(&fox::annotations_channel(topic))?;
         self.encode(&a, "ImageAnnotations")?;
         self.put(id, b.trace.seq, log, publish)
+    }
+
+    fn scene(
+        &mut self,
+        s: &fg::SceneUpdate,
+        seq: u64,
+        log: u64,
+        publish: u64,
+    ) -> Result<(), WriteError> {
+        let id = self.foxglove_channel::<fg::SceneUpdate>(fox::ROVER_SCENE)?;
+        self.encode(s, "SceneUpdate")?;
+        self.put(id, seq, log, publish)
     }
 
     fn transform(

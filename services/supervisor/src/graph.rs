@@ -16,7 +16,7 @@ use std::fmt::Write as _;
 
 use dualcam_ipc::{
     Actuation, ControlCommand, Heartbeat, HostRequest, HostStatus, PlantState, PoseEstimate,
-    TransmitterControl, TransmitterStatus, names,
+    RoverState, TransmitterControl, TransmitterStatus, names,
 };
 use dualcam_runtime::{Direction, PortDecl, Qos};
 
@@ -49,6 +49,7 @@ pub fn supervisor_node(split: bool) -> Node {
     let mut ports = vec![
         sub::<Heartbeat>(names::HEARTBEAT, Qos::HEARTBEAT),
         sub::<PlantState>(names::PLANT, Qos::STREAM),
+        sub::<RoverState>(names::ROVER, Qos::STREAM),
         sub::<PoseEstimate>(names::POSE, Qos::STREAM),
         sub::<Actuation>(names::TRANSMITTED, Qos::STREAM),
         sub::<ControlCommand>(names::COMMAND, Qos::MULTI),

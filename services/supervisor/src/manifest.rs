@@ -1009,6 +1009,7 @@ pub fn expected_instance(binary: &str, args: &[String]) -> Option<String> {
         "dualcam-transmitter" => Some(value("--instance").unwrap_or_else(|| "transmitter".into())),
         "dualcam-estimator" => Some("estimator".into()),
         "dualcam-plant" => Some("plant".into()),
+        "dualcam-robot" => Some("robot".into()),
         "dualcam-recorder" => Some("recorder".into()),
         "dualcam-player" => Some("player".into()),
         "dualcam-viewer" => Some("viewer".into()),

@@ -6,7 +6,8 @@ use std::collections::VecDeque;
 use std::path::Path;
 use std::time::Instant;
 
-use dualcam_ipc::{Actuation, PlantState, PoseEstimate, ServiceStatus, fixed_name};
+use dualcam_ipc::{Actuation, PlantState, PoseEstimate, RoverState, ServiceStatus, fixed_name};
+use dualcam_rover::Motion;
 use dualcam_runtime::latency::{Latency, LatencyLogError, Percentiles};
 
 use crate::policy::{Slot, StandbyState, State};
@@ -14,6 +15,8 @@ use crate::policy::{Slot, StandbyState, State};
 /// Truth and pose bookkeeping, latency, and per-service loop rates.
 pub struct Metrics {
     truth: VecDeque<PlantState>,
+    /// The newest truth of the robot carrying the ground camera, and its instant, ns.
+    rover: Option<(Motion, u64)>,
     err_sum: f64,
     err_max: f64,
     pub err_n: u64,
@@ -35,6 +38,7 @@ impl Metrics {
     pub fn new(services: usize, hlog: &Path, tag: &str) -> Result<Self, LatencyLogError> {
         Ok(Self {
             truth: VecDeque::with_capacity(TRUTH_RING),
+            rover: None,
             err_sum: 0.0,
             err_max: 0.0,
             err_n: 0,
@@ -44,6 +48,37 @@ impl Metrics {
             loop_hz: vec![0.0; services],
             prev_cycles: vec![None; services],
         })
+    }
+
+    /// A state of the robot carrying the ground camera (its truth; a bad one is left out).
+    pub fn on_rover(&mut self, r: &RoverState) {
+        if r.truth_known == 1
+            && let Some(m) = Motion::from_wire(&r.truth)
+        {
+            self.rover = Some((m, r.sim_time_ns));
+        }
+    }
+
+    /// The plant's truth `s` as the cameras see it: in the robot's frame R when a robot
+    /// carries them (R at the truth's instant, carried on from the robot's newest state),
+    /// else as it is.
+    pub fn seen(&self, s: &PlantState) -> PlantState {
+        let Some((m, at)) = self.rover else {
+            return *s;
+        };
+        let dt = (s.sim_time_ns as f64 - at as f64) * 1e-9;
+        let m = m.advanced(dt);
+        let (p, v) = (s.position.into(), s.velocity.into());
+        PlantState {
+            position: m.point_to_rover(&p).into(),
+            velocity: m.velocity_to_rover(&p, &v).into(),
+            yaw_pitch_roll: [
+                m.yaw_to_rover(s.yaw_pitch_roll[0]),
+                s.yaw_pitch_roll[1],
+                s.yaw_pitch_roll[2],
+            ],
+            ..*s
+        }
     }
 
     /// A truth state of the plant.
@@ -254,5 +289,63 @@ mod status_line_tests {
             "t=   3s | 2/3 up: camera-ground backoff (restarts 2), transmitter up (restarts 1) | no pose this second (the vehicle out of view?) | no command transmitted yet"
         );
         assert!(!line.contains("NaN"));
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use dualcam_ipc::RoverMotion;
+
+    #[test]
+    fn on_a_robot_the_truth_is_compared_where_the_poses_are_in_its_frame() {
+        let dir = tempfile::tempdir().unwrap();
+        let mut m = Metrics::new(1, &dir.path().join("l.hlog"), "t").unwrap();
+        let truth = PlantState {
+            sim_time_ns: 2_000_000_000,
+            position: [3.0, 1.0, 1.25],
+            velocity: [0.3, 0.0, 0.0],
+            yaw_pitch_roll: [0.1, 0.0, 0.0],
+            ..PlantState::default()
+        };
+        // no robot: as it is
+        assert_eq!(m.seen(&truth), truth);
+        // a robot at (2.9, 1, 0.25) driving along x at 0.3 m/s, its state 10 ms old
+        m.on_rover(&RoverState {
+            sim_time_ns: 1_990_000_000,
+            truth: RoverMotion {
+                origin: [2.897, 1.0, 0.25],
+                velocity: [0.3, 0.0, 0.0],
+                ..RoverMotion::default()
+            },
+            truth_known: 1,
+            ..RoverState::default()
+        });
+        let s = m.seen(&truth);
+        let want = [0.1, 0.0, 1.0];
+        assert!(
+            (0..3).all(|k| (s.position[k] - want[k]).abs() < 1e-9),
+            "{s:?}"
+        );
+        assert!(s.velocity.iter().all(|v| v.abs() < 1e-9), "{s:?}");
+        // a pose there is a millimetre-level match, not the metres to W's origin
+        m.on_truth(&s);
+        m.on_pose(&PoseEstimate {
+            sim_time_ns: truth.sim_time_ns,
+            position: [0.1, 0.0, 1.0],
+            valid: 1,
+            ..PoseEstimate::default()
+        });
+        assert!(m.tracking_error().1 < 1e-6);
+        // a robot's state that is not finite is left out
+        m.on_rover(&RoverState {
+            truth: RoverMotion {
+                yaw: f64::NAN,
+                ..RoverMotion::default()
+            },
+            truth_known: 1,
+            ..RoverState::default()
+        });
+        assert_eq!(m.seen(&truth), s);
     }
 }

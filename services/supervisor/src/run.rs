@@ -28,7 +28,7 @@ use std::time::{Duration, Instant};
 
 use dualcam_ipc::{
     Actuation, BlobList, CameraId, ControlCommand, ControllerState, FcStatus, Frame, Heartbeat,
-    HostRequest, HostStatus, PlantState, PoseEstimate, Promote, TransmitterControl,
+    HostRequest, HostStatus, PlantState, PoseEstimate, Promote, RoverState, TransmitterControl,
     TransmitterStatus, names,
 };
 use dualcam_runtime::child::ChildGuard;
@@ -254,6 +254,9 @@ pub fn resume_args(args: &[String], st: &TransmitterStatus) -> Vec<String> {
 pub(crate) struct Ports {
     pub beats: EventSubscriber<Heartbeat>,
     pub truth: EventSubscriber<PlantState>,
+    /// The robot carrying the ground camera (a marsupial set): its truth puts the plant's
+    /// in the robot's frame, where the poses are.
+    pub rover: EventSubscriber<RoverState>,
     pub poses: EventSubscriber<PoseEstimate>,
     pub acts: EventSubscriber<Actuation>,
     pub commands: EventSubscriber<ControlCommand>,
@@ -541,6 +544,7 @@ impl<'a> Supervisor<'a> {
         let ports = Ports {
             beats: open_subscriber(&node, d, names::HEARTBEAT, Qos::HEARTBEAT, None)?,
             truth: open_subscriber(&node, d, names::PLANT, Qos::STREAM, None)?,
+            rover: open_subscriber(&node, d, names::ROVER, Qos::STREAM, None)?,
             poses: open_subscriber(&node, d, names::POSE, Qos::STREAM, None)?,
             acts: open_subscriber(&node, d, names::TRANSMITTED, Qos::STREAM, None)?,
             commands: open_subscriber(&node, d, names::COMMAND, Qos::MULTI, None)?,
@@ -759,9 +763,12 @@ impl<'a> Supervisor<'a> {
         self.note_standby_lag();
         let metrics = &mut self.metrics;
         let vehicle = &mut self.vehicle;
+        self.ports.rover.drain(|r| metrics.on_rover(r));
         self.ports.truth.drain(|s| {
-            metrics.on_truth(s);
-            happened.extend(vehicle.on_truth(s));
+            // on a robot: the truth as the robot's cameras see it, in R
+            let s = metrics.seen(s);
+            metrics.on_truth(&s);
+            happened.extend(vehicle.on_truth(&s));
         });
         for h in happened {
             self.events.log(&match h {

@@ -31,7 +31,7 @@ use std::time::Duration;
 use anyhow::Context as _;
 use dualcam_ipc::{
     Actuation, BlobList, CameraId, ControlCommand, ControllerState, Frame, PlantState,
-    PoseEstimate, TransmitterStatus, names,
+    PoseEstimate, RoverState, TransmitterStatus, names,
 };
 use dualcam_runtime::quiet;
 use dualcam_runtime::{ActorSpec, Event, EventSubscriber, Exit, Flow, LoopCtx, Qos, Service};
@@ -130,6 +130,8 @@ dualcam_runtime::ports! {
             tx_status: TransmitterStatus = names::TRANSMITTER_STATUS, Qos::LATEST, when a.wants(names::TRANSMITTER_STATUS);
             /// The simulated plant's truth.
             plant: PlantState = names::PLANT, Qos::STREAM, when a.wants(names::PLANT);
+            /// The robot carrying the ground camera.
+            rover: RoverState = names::ROVER, Qos::STREAM, when a.wants(names::ROVER);
         }
         outputs {}
     }
@@ -167,6 +169,8 @@ pub struct ViewerService {
     buf: Vec<u8>,
     summary: ViewerSummary,
     poll: Duration,
+    /// A robot carries the ground camera (its states came): the poses are in its frame.
+    robot: bool,
 }
 
 impl Service for ViewerService {
@@ -235,6 +239,7 @@ impl Service for ViewerService {
                 ..ViewerSummary::default()
             },
             poll: Duration::from_secs_f64(a.poll_ms / 1e3),
+            robot: false,
         })
     }
 
@@ -269,6 +274,7 @@ impl Service for ViewerService {
             Msg::TxStatus(*m)
         });
         self.take(&p.plant, names::PLANT, ctx, |m| Msg::Plant(*m));
+        self.take(&p.rover, names::ROVER, ctx, |m| Msg::Rover(*m));
         Ok(Flow::Continue)
     }
 
@@ -377,12 +383,22 @@ impl ViewerService {
                 self.encode(&fox::annotations_channel(topic), &a, now);
             }
             Msg::Pose(p) if p.valid == 1 => {
-                let t = fox::pose_transform(p, self.clock);
+                let t = fox::pose_transform(p, self.clock, fox::pose_frame(self.robot));
                 self.encode(fox::POSE_TRANSFORM, &t, now);
             }
             Msg::Plant(s) => {
                 let t = fox::truth_transform(s, self.clock, now);
                 self.encode(fox::PLANT_TRANSFORM, &t, now);
+            }
+            Msg::Rover(r) => {
+                self.robot = true;
+                for t in fox::rover_transforms(r, self.clock, now) {
+                    self.encode(fox::ROVER_TRANSFORM, &t, now);
+                }
+                if r.seq % fox::ROVER_SCENE_EVERY == 1 {
+                    let scene = fox::rover_scene(r, self.clock, now);
+                    self.encode(fox::ROVER_SCENE, &scene, now);
+                }
             }
             Msg::Actuation(a) => {
                 if let Some(l) = LatencySample::of(&a.trace)

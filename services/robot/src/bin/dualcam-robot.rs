@@ -1,0 +1,3 @@
+fn main() -> std::process::ExitCode {
+    dualcam_runtime::service::main::<dualcam_robot::service::RobotService>()
+}
