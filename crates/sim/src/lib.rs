@@ -669,11 +669,22 @@ pub fn run_vision(
     let mut plant = plant_of(sc, rover.as_ref());
     let mut controller = sc.controller(p);
     let mut flight = match &sc.mission {
-        Some(path) => Some(dualcam_controller::flight::Flight::new(
-            p,
-            shipped_mission(path)?,
-            sc.controller(p),
-        )),
+        Some(path) => {
+            let mission = shipped_mission(path)?;
+            // flown on a robot: its take-off and landing are on the rig's platform
+            if rover.is_some()
+                && let Some(spec) = &sc.rig_file.rover
+            {
+                mission
+                    .check_platform(spec)
+                    .map_err(|e| anyhow::anyhow!("{}: mission {path}: {e}", sc.name))?;
+            }
+            Some(dualcam_controller::flight::Flight::new(
+                p,
+                mission,
+                sc.controller(p),
+            ))
+        }
         None => None,
     };
     let setpoint = sc.setpoint();

@@ -298,6 +298,38 @@ impl Mission {
         Ok(())
     }
 
+    /// Checks the mission against the robot whose platform it takes off from and lands on
+    /// (a rig with a `[rover]`): `ground-z` must be the platform's top (the height a land-on
+    /// comes down to and a take-off-from leaves), and every land-on's x, y over the platform.
+    /// The message names the step or the setting and what the rig says.
+    pub fn check_platform(&self, spec: &dualcam_model::rover::RoverSpec) -> Result<(), String> {
+        let on_robot = self.steps.iter().any(|s| {
+            matches!(
+                s.kind,
+                StepKind::LandOn { .. } | StepKind::TakeOffFrom { .. }
+            )
+        });
+        if on_robot && (self.settings.ground_z - spec.platform_z).abs() > 0.01 {
+            return Err(format!(
+                "settings field \"ground-z\" is {} m, but the rig's platform has its top at {} m in the robot's frame ([rover] platform-z): a land-on would come down to the wrong height; give ground-z = {}",
+                self.settings.ground_z, spec.platform_z, spec.platform_z
+            ));
+        }
+        for (i, step) in self.steps.iter().enumerate() {
+            if let StepKind::LandOn { x, y } = step.kind
+                && !spec.over_platform(x, y)
+            {
+                return Err(format!(
+                    "step {} lands on ({x:.2}, {y:.2}) m, off the rig's platform ({:.2} × {:.2} m centred on the robot's frame, [rover] platform-size): give an x, y inside it",
+                    i + 1,
+                    spec.platform_size[0],
+                    spec.platform_size[1]
+                ));
+            }
+        }
+        Ok(())
+    }
+
     /// Reads and validates a mission file.
     pub fn load(path: &Path) -> Result<Self, MissionError> {
         let text = std::fs::read_to_string(path).map_err(|e| MissionError {
@@ -668,6 +700,54 @@ mode = "land"
         assert!(e.message.contains("touchdown-speed"), "{e}");
         let e = error_of("[settings]\nretries = 1000\n[[step]]\nmode = \"land\"\n");
         assert!(e.message.contains("retries"), "{e}");
+    }
+
+    #[test]
+    fn a_robot_mission_is_checked_against_the_rigs_platform() {
+        let spec = dualcam_model::rover::RoverSpec {
+            platform_z: 0.4,
+            ..Default::default()
+        };
+        let mission = |settings: &str, land: &str| {
+            Mission::parse(
+                &format!(
+                    "[settings]\n{settings}\n[[step]]\nmode = \"take-off-from\"\nz = 1.0\n[[step]]\nmode = \"land-on\"\n{land}\n"
+                ),
+                "m.toml",
+            )
+            .unwrap()
+        };
+        // the shipped marsupial mission on its rig
+        let shipped = Mission::parse(
+            &std::fs::read_to_string("../../deploy/missions/marsupial.toml").unwrap(),
+            "marsupial.toml",
+        )
+        .unwrap();
+        let rig =
+            dualcam_model::rig::load(std::path::Path::new("../../deploy/rigs/sim-marsupial.toml"))
+                .unwrap();
+        assert_eq!(shipped.check_platform(&rig.rover.unwrap()), Ok(()));
+        assert_eq!(
+            mission("ground-z = 0.4", "x = 0.2").check_platform(&spec),
+            Ok(())
+        );
+        let e = mission("ground-z = 0.0", "")
+            .check_platform(&spec)
+            .unwrap_err();
+        assert!(
+            e.contains("ground-z") && e.contains("give ground-z = 0.4"),
+            "{e}"
+        );
+        let e = mission("ground-z = 0.4", "x = 0.35")
+            .check_platform(&spec)
+            .unwrap_err();
+        assert!(
+            e.contains("step 2 lands on (0.35, 0.00)") && e.contains("off the rig's platform"),
+            "{e}"
+        );
+        // a mission that neither takes off from nor lands on the robot is not its business
+        let hover = Mission::parse("[[step]]\nmode = \"take-off\"\nz = 1.0\n", "h.toml").unwrap();
+        assert_eq!(hover.check_platform(&spec), Ok(()));
     }
 
     #[test]

@@ -285,9 +285,19 @@ impl ControllerService {
     /// (the take-off is from x = y = 0, over the ground camera, as the sets start).
     fn mission(a: &ControllerArgs) -> anyhow::Result<Mission> {
         let mission = Mission::load(&a.mission)?;
+        let rig = a.rig.get();
         mission
-            .check_view(&a.rig.get().rig, [0.0, 0.0])
+            .check_view(&rig.rig, [0.0, 0.0])
             .map_err(|e| anyhow::anyhow!("--mission {}: {e}", a.mission.display()))?;
+        if let Some(spec) = &rig.rover {
+            mission.check_platform(spec).map_err(|e| {
+                anyhow::anyhow!(
+                    "--mission {} on rig {}: {e}",
+                    a.mission.display(),
+                    rig.source
+                )
+            })?;
+        }
         Ok(mission)
     }
 
