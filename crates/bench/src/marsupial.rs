@@ -215,8 +215,8 @@ pub fn run(a: BenchMarsupialArgs) -> anyhow::Result<()> {
          (its wheels slipping, its odometry drifting) stands 6 s, then drives the racetrack of \
          `deploy/routes/marsupial.toml` at each speed; the vehicle takes off from its platform, \
          follows it 0.6 m above the platform for 25 s and lands on it while it drives \
-         (`deploy/missions/marsupial.toml`), backstepping (k = 2) on the fused estimate in the \
-         robot's frame, through the rendered cameras with the realism of the rig. The hold is \
+         (`deploy/missions/marsupial.toml`), backstepping (k = 2.5) on the fused estimate of 30 Hz \
+         vision in the robot's frame, through the rendered cameras with the realism of the rig. The hold is \
          measured from 3 s into the follow step, against the truth in the robot's frame; a \
          landing is on the platform when the vehicle comes to rest on it and never touched the \
          floor.\n\n",

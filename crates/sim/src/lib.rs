@@ -428,14 +428,14 @@ controller = "backstepping"
 start = [0.0, 0.0, 0.4]
 target = [0.0, 0.0, 1.0]
 duration = 70.0
-position-rate = 20.0
+position-rate = 30.0
 vision = true
 fusion = true
 rig = "deploy/rigs/sim-marsupial.toml"
 mission = "deploy/missions/marsupial.toml"
 route = "deploy/routes/marsupial.toml"
 rover-speed = 0.3
-backstepping-k = 2.0
+backstepping-k = 2.5
 seed = 41
 "#,
     ),
