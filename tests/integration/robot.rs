@@ -88,3 +88,51 @@ fn the_live_set_lands_on_the_robot_driving_at_a_third_of_a_metre_a_second() {
     let (ok, text, err) = dualcam_in(&["replay", rec.to_str().unwrap(), "--runs", runs_arg]);
     assert!(!ok && err.contains("--replace estimator"), "{text}{err}");
 }
+
+#[test]
+fn the_live_view_shows_the_robot_its_two_frames_and_its_platform() {
+    let _heavy = heavy();
+    let runs = tempfile::tempdir().unwrap();
+    let (ok, out, err) = dualcam_in(&[
+        "bench",
+        "view",
+        "--manifest",
+        "deploy/sim-marsupial.toml",
+        "--seconds",
+        "4",
+        "--json",
+        "--runs",
+        runs.path().to_str().unwrap(),
+    ]);
+    assert!(ok, "dualcam bench view:\n{out}\n{err}");
+    let line = out
+        .lines()
+        .rev()
+        .find(|l| l.starts_with('{'))
+        .expect("a JSON report");
+    let r: serde_json::Value = serde_json::from_str(line).unwrap();
+    let ch = &r["probe"]["channels"];
+    for (topic, schema) in [
+        ("/rover", "dualcam.RoverState"),
+        ("/rover/transform", "foxglove.FrameTransform"),
+        ("/rover/scene", "foxglove.SceneUpdate"),
+    ] {
+        let c = &ch[topic];
+        assert_eq!(c["schema_name"], schema, "{topic}: {c}");
+        assert_eq!(c["undecodable"], 0, "{topic}: {c}");
+    }
+    // the robot's state at the plant's 240 Hz, two frames (truth and odometry) of each, and
+    // the platform's scene at 10 Hz
+    let hz = |t: &str| ch[t]["hz"].as_f64().unwrap_or(0.0);
+    assert!(hz("/rover") > 150.0, "{}", ch["/rover"]);
+    assert!(
+        hz("/rover/transform") > 1.8 * hz("/rover"),
+        "{}",
+        ch["/rover/transform"]
+    );
+    assert!(
+        (5.0..15.0).contains(&hz("/rover/scene")),
+        "{}",
+        ch["/rover/scene"]
+    );
+}

@@ -490,6 +490,9 @@ struct RobotView {
     odometry: Motion,
     /// The previous IMU sample's stamp, ns.
     last_imu_ns: Option<u64>,
+    /// The vehicle of the newest valid pose published (what the IMU's transform takes, as
+    /// the lock-step's flown estimate).
+    vehicle: Option<InRover>,
 }
 
 impl RobotView {
@@ -503,34 +506,37 @@ impl RobotView {
         }
     }
 
-    /// `p` with the robot's motion fed forward in its disturbance.
-    fn fed_forward(&self, mut p: PoseEstimate) -> PoseEstimate {
+    /// `p` with the robot's motion fed forward in its disturbance; a valid pose's vehicle
+    /// becomes the one the IMU's transform takes.
+    fn fed_forward(&mut self, mut p: PoseEstimate) -> PoseEstimate {
         if p.valid == 1 {
-            let ff = self
-                .relative
-                .feedforward(&self.odometry, &Self::vehicle(&p));
+            let v = Self::vehicle(&p);
+            let ff = self.relative.feedforward(&self.odometry, &v);
             let d = Vector3::from(p.disturbance) + ff;
-            if d.iter().all(|v| v.is_finite()) {
+            if d.iter().all(|x| x.is_finite()) {
                 p.disturbance = d.into();
+            }
+            let finite = v.position.iter().chain(&v.velocity).all(|x| x.is_finite())
+                && v.attitude.iter().all(|x| x.is_finite());
+            if finite {
+                self.vehicle = Some(v);
             }
         }
         p
     }
 
-    /// An IMU sample as the filter in R takes it, for the vehicle of the newest pose.
-    fn imu(&mut self, s: &Imu, newest: Option<&PoseEstimate>) -> Imu {
+    /// An IMU sample as the filter in R takes it, for the vehicle of the newest valid pose
+    /// (level at R's origin before the first).
+    fn imu(&mut self, s: &Imu) -> Imu {
         let dt = self
             .last_imu_ns
             .map_or(0.0, |t| s.stamp_ns.saturating_sub(t) as f64 * 1e-9);
         self.last_imu_ns = Some(s.stamp_ns);
-        let vehicle = newest.map_or(
-            InRover {
-                position: Vector3::zeros(),
-                velocity: Vector3::zeros(),
-                attitude: nalgebra::Matrix3::identity(),
-            },
-            Self::vehicle,
-        );
+        let vehicle = self.vehicle.unwrap_or(InRover {
+            position: Vector3::zeros(),
+            velocity: Vector3::zeros(),
+            attitude: nalgebra::Matrix3::identity(),
+        });
         let (gyro, accel) = self.relative.imu(
             &self.odometry,
             &vehicle,
@@ -574,6 +580,7 @@ impl Service for EstimatorService {
             ),
             odometry: Motion::default(),
             last_imu_ns: None,
+            vehicle: None,
         });
         let fuser = a.fuse.then(|| {
             Fuser::new(
@@ -655,10 +662,10 @@ impl Service for EstimatorService {
         if let Some(f) = self.fuser.as_mut() {
             match event {
                 Event::Input(EstimatorInput::Imu) => {
-                    let (robot, newest) = (&mut self.robot, self.last_pose.as_ref());
+                    let robot = &mut self.robot;
                     if let Some(imu) = ports.imu.as_ref()
                         && imu.drain(|s| match robot.as_mut() {
-                            Some(r) => f.on_imu(&r.imu(s, newest)),
+                            Some(r) => f.on_imu(&r.imu(s)),
                             None => f.on_imu(s),
                         }) > 0
                     {
@@ -668,7 +675,7 @@ impl Service for EstimatorService {
                         out.send_copy(state)?;
                     }
                     if let Some(mut p) = f.coast() {
-                        if let Some(r) = &self.robot {
+                        if let Some(r) = self.robot.as_mut() {
                             p = r.fed_forward(p);
                         }
                         p.trace.estimated_ns = now_ns();
@@ -691,7 +698,7 @@ impl Service for EstimatorService {
         let mut fuser = self.fuser.as_mut();
         let fusion_timer = &mut self.fusion_timer;
         let last_pose = &mut self.last_pose;
-        let robot = self.robot.as_ref();
+        let mut robot = self.robot.as_mut();
         // each pose is published the moment it is made (a pair released by an on-board list
         // does not wait for the ground lists queued behind it)
         let mut sent: Result<(), dualcam_runtime::RuntimeError> = Ok(());
@@ -711,7 +718,7 @@ impl Service for EstimatorService {
                     }
                     None => e,
                 };
-                let e = match robot {
+                let e = match robot.as_mut() {
                     Some(r) => r.fed_forward(e),
                     None => e,
                 };
@@ -803,6 +810,49 @@ mod tests {
             head,
             blobs,
         }
+    }
+
+    #[test]
+    fn on_a_robot_the_imu_is_taken_for_the_newest_valid_pose_and_poses_carry_the_feed_forward() {
+        let mut r = RobotView {
+            relative: Relative::new(dualcam_model::vehicle::QuadParams::PAPER, None),
+            // the robot turning at 0.5 rad/s and braking
+            odometry: Motion {
+                velocity: Vector3::new(0.4, 0.0, 0.0),
+                acceleration: Vector3::new(-0.3, 0.0, 0.0),
+                yaw_rate: 0.5,
+                ..Motion::default()
+            },
+            last_imu_ns: None,
+            vehicle: None,
+        };
+        let mut valid = PoseEstimate {
+            valid: 1,
+            position: [0.5, 0.0, 1.0],
+            ..PoseEstimate::default()
+        };
+        valid.yaw_pitch_roll = [0.0; 3];
+        let out = r.fed_forward(valid);
+        // braking pushes it forward in R, and so does the turn's centrifugal term
+        assert!(out.disturbance[0] != 0.0 && out.disturbance.iter().all(|v| v.is_finite()));
+        let imu = |r: &mut RobotView, t| {
+            r.imu(&Imu {
+                stamp_ns: t,
+                gyro: [0.0, 0.0, 0.5],
+                accel: [0.0, 0.0, 9.81],
+                ..Imu::default()
+            })
+        };
+        let a = imu(&mut r, 1_000_000);
+        // an invalid pose (all zeros) changes neither the vehicle nor the IMU's transform
+        let invalid = r.fed_forward(PoseEstimate::default());
+        assert_eq!(invalid.disturbance, [0.0; 3]);
+        let b = imu(&mut r, 2_000_000);
+        assert_eq!((a.gyro, a.accel), (b.gyro, b.accel));
+        // the gyro loses the robot's turn; the frame's acceleration at 0.5 m ahead is the
+        // braking's 0.3 and the centrifugal ω²·0.5 m
+        assert!(a.gyro[2].abs() < 1e-12, "{a:?}");
+        assert!((a.accel[0] - (0.3 + 0.25 * 0.5)).abs() < 1e-9, "{a:?}");
     }
 
     #[test]

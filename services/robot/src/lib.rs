@@ -18,6 +18,10 @@ use dualcam_rover::{Motion, Rover};
 /// The robot's step, ns (its kinematics' and slip's time step).
 pub const STEP_NS: u64 = 1_000_000;
 
+/// The longest time stepped at once, ns: a later instant (a peer's bad stamp) re-anchors the
+/// robot's clock there without driving the time between, and is counted.
+pub const MAX_JUMP_NS: u64 = 10_000_000_000;
+
 /// The robot, stepped to the instants it is given.
 pub struct Drive {
     rover: Rover,
@@ -25,6 +29,8 @@ pub struct Drive {
     at_ns: Option<u64>,
     /// Instants given that were older than the last (a plant restarted): held, counted.
     pub back_in_time: u64,
+    /// Instants more than [`MAX_JUMP_NS`] after the last: re-anchored, counted.
+    pub jumps: u64,
 }
 
 impl Drive {
@@ -34,6 +40,7 @@ impl Drive {
             rover,
             at_ns: None,
             back_in_time: 0,
+            jumps: 0,
         }
     }
 
@@ -45,6 +52,11 @@ impl Drive {
         };
         if t_ns < at {
             self.back_in_time += 1;
+            return 0;
+        }
+        if t_ns - at > MAX_JUMP_NS {
+            self.jumps += 1;
+            self.at_ns = Some(t_ns);
             return 0;
         }
         let steps = (t_ns - at) / STEP_NS;
@@ -220,6 +232,11 @@ mod tests {
         assert_eq!(d.at_ns(), Some(5_008_000_000));
         assert_eq!(d.advance_to(1_000), 0);
         assert_eq!(d.back_in_time, 1);
+        // a stamp years on is not driven to: the clock moves there, counted
+        assert_eq!(d.advance_to(u64::MAX / 2), 0);
+        assert_eq!((d.jumps, d.at_ns()), (1, Some(u64::MAX / 2)));
+        let mut d = Drive::new(driving());
+        d.advance_to(5_000_000_000);
         d.advance_to(15_000_000_000);
         let s = d.state(7, 42);
         assert_eq!((s.seq, s.stamp_ns, s.truth_known), (7, 42, 1));

@@ -53,6 +53,9 @@ pub struct RobotSummary {
     /// Truths refused (a field not finite) or older than the last (a plant restarted).
     pub truths_refused: u64,
     pub truths_back_in_time: u64,
+    /// Truths more than 10 s after the one before (a bad stamp): the robot's clock moved
+    /// there without driving the time between.
+    pub truths_jumped: u64,
     /// The vehicle as the robot last saw it.
     pub vehicle: Seen,
     /// It came down on the platform and rests there, motors stopped.
@@ -77,6 +80,8 @@ dualcam_runtime::ports! {
 pub struct RobotService {
     drive: Drive,
     watch: Watch,
+    /// One drain's truths (reused).
+    batch: Vec<PlantState>,
     s: RobotSummary,
 }
 
@@ -111,6 +116,7 @@ impl Service for RobotService {
         Ok(Self {
             drive: Drive::new(Rover::new(spec, route, Planar::default(), a.seed)),
             watch: Watch::new(spec),
+            batch: Vec::with_capacity(64),
             s: RobotSummary::default(),
         })
     }
@@ -122,28 +128,35 @@ impl Service for RobotService {
         ctx: &mut LoopCtx,
     ) -> anyhow::Result<Flow> {
         if let Event::Input(RobotInput::Truth) = event {
-            let mut newest: Option<PlantState> = None;
+            // every truth drives the robot to its instant and is watched (a first contact
+            // is not skipped when a loaded machine delivers several at once)
+            let mut batch = std::mem::take(&mut self.batch);
+            batch.clear();
             ports.truth.drain(|t| {
                 let finite = t.position.iter().chain(&t.velocity).all(|v| v.is_finite());
                 if finite {
-                    newest = Some(*t);
+                    batch.push(*t);
                 } else {
                     self.s.truths_refused += 1;
                 }
             });
-            let Some(t) = newest else {
+            for t in &batch {
+                self.drive.advance_to(t.sim_time_ns);
+                self.watch.observe(
+                    t.sim_time_ns as f64 * 1e-9,
+                    &self.drive.rover().truth(),
+                    &Vector3::from(t.position),
+                    &Vector3::from(t.velocity),
+                    &t.forces,
+                );
+            }
+            let any = !batch.is_empty();
+            self.batch = batch;
+            if !any {
                 return Ok(Flow::Continue);
-            };
-            self.drive.advance_to(t.sim_time_ns);
+            }
             self.s.truths_back_in_time = self.drive.back_in_time;
-            let truth = self.drive.rover().truth();
-            self.watch.observe(
-                t.sim_time_ns as f64 * 1e-9,
-                &truth,
-                &Vector3::from(t.position),
-                &Vector3::from(t.velocity),
-                &t.forces,
-            );
+            self.s.truths_jumped = self.drive.jumps;
             self.s.states += 1;
             ports
                 .rover
@@ -152,7 +165,7 @@ impl Service for RobotService {
             let r = self.drive.rover();
             self.s.sim_time_s = self.drive.at_ns().unwrap_or(0) as f64 * 1e-9;
             self.s.distance_m = r.distance();
-            self.s.odometry_drift_m = (truth.origin - r.odometry().origin).norm();
+            self.s.odometry_drift_m = (r.truth().origin - r.odometry().origin).norm();
         }
         Ok(Flow::Continue)
     }

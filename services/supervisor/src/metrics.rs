@@ -7,6 +7,7 @@ use std::path::Path;
 use std::time::Instant;
 
 use dualcam_ipc::{Actuation, PlantState, PoseEstimate, RoverState, ServiceStatus, fixed_name};
+use dualcam_model::rover::RoverSpec;
 use dualcam_rover::Motion;
 use dualcam_runtime::latency::{Latency, LatencyLogError, Percentiles};
 
@@ -15,8 +16,11 @@ use crate::policy::{Slot, StandbyState, State};
 /// Truth and pose bookkeeping, latency, and per-service loop rates.
 pub struct Metrics {
     truth: VecDeque<PlantState>,
-    /// The newest truth of the robot carrying the ground camera, and its instant, ns.
-    rover: Option<(Motion, u64)>,
+    /// The newest truth of the robot carrying the ground camera, its instant (ns) and its
+    /// platform (size x, y and top in R, m).
+    rover: Option<(Motion, u64, [f64; 3])>,
+    /// The set runs a robot: truths before its first state are not compared.
+    robot_expected: bool,
     err_sum: f64,
     err_max: f64,
     pub err_n: u64,
@@ -39,6 +43,7 @@ impl Metrics {
         Ok(Self {
             truth: VecDeque::with_capacity(TRUTH_RING),
             rover: None,
+            robot_expected: false,
             err_sum: 0.0,
             err_max: 0.0,
             err_n: 0,
@@ -50,35 +55,54 @@ impl Metrics {
         })
     }
 
+    /// The set runs a robot (`dualcam-robot`): the truth is seen from it, and not before its
+    /// first state.
+    pub fn expect_robot(&mut self) {
+        self.robot_expected = true;
+    }
+
     /// A state of the robot carrying the ground camera (its truth; a bad one is left out).
     pub fn on_rover(&mut self, r: &RoverState) {
         if r.truth_known == 1
+            && r.platform.iter().all(|v| v.is_finite())
             && let Some(m) = Motion::from_wire(&r.truth)
         {
-            self.rover = Some((m, r.sim_time_ns));
+            self.rover = Some((m, r.sim_time_ns, r.platform));
         }
     }
 
     /// The plant's truth `s` as the cameras see it: in the robot's frame R when a robot
     /// carries them (R at the truth's instant, carried on from the robot's newest state),
-    /// else as it is.
-    pub fn seen(&self, s: &PlantState) -> PlantState {
-        let Some((m, at)) = self.rover else {
-            return *s;
+    /// its velocity the one relative to what is under it (the platform's, or the floor's
+    /// in R's axes), so that a vehicle resting on either is still. `None` while a set with
+    /// a robot has had no state of it yet.
+    pub fn seen(&self, s: &PlantState) -> Option<PlantState> {
+        let Some((m, at, platform)) = self.rover else {
+            return (!self.robot_expected).then_some(*s);
         };
         let dt = (s.sim_time_ns as f64 - at as f64) * 1e-9;
-        let m = m.advanced(dt);
+        let m = m.advanced(dt.clamp(0.0, 0.05));
         let (p, v) = (s.position.into(), s.velocity.into());
-        PlantState {
+        let spec = RoverSpec {
+            platform_size: [platform[0], platform[1]],
+            platform_z: platform[2],
+            ..RoverSpec::default()
+        };
+        let velocity = if dualcam_rover::surface(&spec, &m, &p).platform {
+            m.velocity_to_rover(&p, &v)
+        } else {
+            m.vector_to_rover(&v)
+        };
+        Some(PlantState {
             position: m.point_to_rover(&p).into(),
-            velocity: m.velocity_to_rover(&p, &v).into(),
+            velocity: velocity.into(),
             yaw_pitch_roll: [
                 m.yaw_to_rover(s.yaw_pitch_roll[0]),
                 s.yaw_pitch_roll[1],
                 s.yaw_pitch_roll[2],
             ],
             ..*s
-        }
+        })
     }
 
     /// A truth state of the plant.
@@ -309,19 +333,25 @@ mod tests {
             ..PlantState::default()
         };
         // no robot: as it is
-        assert_eq!(m.seen(&truth), truth);
+        assert_eq!(m.seen(&truth), Some(truth));
         // a robot at (2.9, 1, 0.25) driving along x at 0.3 m/s, its state 10 ms old
-        m.on_rover(&RoverState {
+        let robot = RoverState {
             sim_time_ns: 1_990_000_000,
             truth: RoverMotion {
                 origin: [2.897, 1.0, 0.25],
                 velocity: [0.3, 0.0, 0.0],
                 ..RoverMotion::default()
             },
+            platform: [0.6, 0.6, 0.4],
             truth_known: 1,
             ..RoverState::default()
-        });
-        let s = m.seen(&truth);
+        };
+        // a set with a robot compares nothing before its first state
+        let mut waiting = Metrics::new(1, &dir.path().join("w.hlog"), "t").unwrap();
+        waiting.expect_robot();
+        assert_eq!(waiting.seen(&truth), None);
+        m.on_rover(&robot);
+        let s = m.seen(&truth).unwrap();
         let want = [0.1, 0.0, 1.0];
         assert!(
             (0..3).all(|k| (s.position[k] - want[k]).abs() < 1e-9),
@@ -346,6 +376,17 @@ mod tests {
             truth_known: 1,
             ..RoverState::default()
         });
-        assert_eq!(m.seen(&truth), s);
+        assert_eq!(m.seen(&truth), Some(s));
+        // fallen to the floor beside the driving robot: still, as the floor is
+        let fallen = PlantState {
+            position: [4.0, 1.0, 0.0],
+            velocity: [0.0; 3],
+            ..truth
+        };
+        let f = m.seen(&fallen).unwrap();
+        assert!(
+            f.velocity.iter().all(|v| v.abs() < 1e-12) && f.position[2] < -0.2,
+            "{f:?}"
+        );
     }
 }

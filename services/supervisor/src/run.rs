@@ -594,11 +594,14 @@ impl<'a> Supervisor<'a> {
             None => None,
         };
         let control = ControlServer::open(&node, d)?;
-        let metrics = Metrics::new(
+        let mut metrics = Metrics::new(
             m.services.len(),
             &run_dir.join("latency.hlog"),
             &format!("dualcam up {}", m.path.display()),
         )?;
+        if m.services.iter().any(|s| s.runs("dualcam-robot")) {
+            metrics.expect_robot();
+        }
         let now = Instant::now();
         let policy = Policy::new(
             ServicePlan::of(m),
@@ -766,9 +769,10 @@ impl<'a> Supervisor<'a> {
         self.ports.rover.drain(|r| metrics.on_rover(r));
         self.ports.truth.drain(|s| {
             // on a robot: the truth as the robot's cameras see it, in R
-            let s = metrics.seen(s);
-            metrics.on_truth(&s);
-            happened.extend(vehicle.on_truth(&s));
+            if let Some(s) = metrics.seen(s) {
+                metrics.on_truth(&s);
+                happened.extend(vehicle.on_truth(&s));
+            }
         });
         for h in happened {
             self.events.log(&match h {

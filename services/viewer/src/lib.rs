@@ -92,7 +92,7 @@ fn parse_topic(s: &str) -> Result<String, String> {
 }
 
 /// The topics the viewer can show.
-pub const TOPICS: [&str; 10] = [
+pub const TOPICS: [&str; 11] = [
     names::FRAMES_GROUND,
     names::FRAMES_ONBOARD,
     names::BLOBS_GROUND,
@@ -103,6 +103,7 @@ pub const TOPICS: [&str; 10] = [
     names::ACTUATION,
     names::TRANSMITTER_STATUS,
     names::PLANT,
+    names::ROVER,
 ];
 
 dualcam_runtime::ports! {
