@@ -100,6 +100,24 @@ impl Motion {
         }
     }
 
+    /// R `dt` s on from a state, for a state at most `limit` s away ([`Self::advanced`]);
+    /// further, R is carried `limit` s and then stands (no velocity, no turn): a robot gone
+    /// silent is not extrapolated without end.
+    pub fn carried(&self, dt: f64, limit: f64) -> Self {
+        let m = self.advanced(dt.clamp(-limit, limit));
+        if dt.abs() <= limit {
+            m
+        } else {
+            Self {
+                velocity: Vector3::zeros(),
+                yaw_rate: 0.0,
+                acceleration: Vector3::zeros(),
+                yaw_accel: 0.0,
+                ..m
+            }
+        }
+    }
+
     /// A yaw of W as a yaw in R, wrapped to (−π, π].
     pub fn yaw_to_rover(&self, yaw_w: f64) -> f64 {
         dualcam_model::frames::wrap_angle(yaw_w - self.yaw)
@@ -218,6 +236,10 @@ mod tests {
             ..Motion::still(Vector3::zeros(), 0.0)
         };
         assert!((turning.advanced(0.5).yaw - 0.2).abs() < 1e-12);
+        // within the limit carried on, back or forth; beyond it, carried to it and standing
+        assert!((turning.carried(-0.05, 0.1).yaw + 0.02).abs() < 1e-12);
+        let stood = turning.carried(10.0, 0.1);
+        assert!((stood.yaw - 0.04).abs() < 1e-12 && stood.yaw_rate == 0.0);
     }
 
     #[test]

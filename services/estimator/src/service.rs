@@ -517,7 +517,8 @@ impl RobotView {
                 p.disturbance = d.into();
             }
             let finite = v.position.iter().chain(&v.velocity).all(|x| x.is_finite())
-                && v.attitude.iter().all(|x| x.is_finite());
+                && v.attitude.iter().all(|x| x.is_finite())
+                && p.angular_velocity.iter().all(|x| x.is_finite());
             if finite {
                 self.vehicle = Some(v);
             }

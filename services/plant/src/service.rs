@@ -153,8 +153,8 @@ impl Robot {
     /// robot's state is a tick older than the plant), for at most [`ROBOT_CARRY_S`]; a robot
     /// gone silent stands where it was last carried to.
     fn at(&self, t_s: f64) -> Motion {
-        let dt = (t_s - self.at_ns as f64 * 1e-9).clamp(0.0, ROBOT_CARRY_S);
-        self.truth.advanced(dt)
+        self.truth
+            .carried(t_s - self.at_ns as f64 * 1e-9, ROBOT_CARRY_S)
     }
 }
 

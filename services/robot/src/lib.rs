@@ -29,8 +29,11 @@ pub struct Drive {
     at_ns: Option<u64>,
     /// Instants given that were older than the last (a plant restarted): held, counted.
     pub back_in_time: u64,
-    /// Instants more than [`MAX_JUMP_NS`] after the last: re-anchored, counted.
+    /// Instants more than [`MAX_JUMP_NS`] after the last, counted: one alone is refused,
+    /// two in a row re-anchor the clock.
     pub jumps: u64,
+    /// The last such instant, waiting for a second.
+    pending: Option<u64>,
 }
 
 impl Drive {
@@ -41,6 +44,7 @@ impl Drive {
             at_ns: None,
             back_in_time: 0,
             jumps: 0,
+            pending: None,
         }
     }
 
@@ -55,10 +59,20 @@ impl Drive {
             return 0;
         }
         if t_ns - at > MAX_JUMP_NS {
+            // one wild stamp is refused; a second that follows it on moves the clock there
+            // (a plant that truly jumped), without driving the time between
             self.jumps += 1;
-            self.at_ns = Some(t_ns);
+            let confirmed = self
+                .pending
+                .is_some_and(|c| t_ns >= c && t_ns - c <= MAX_JUMP_NS);
+            self.pending = Some(t_ns);
+            if confirmed {
+                self.at_ns = Some(t_ns);
+                self.pending = None;
+            }
             return 0;
         }
+        self.pending = None;
         let steps = (t_ns - at) / STEP_NS;
         let dt = STEP_NS as f64 * 1e-9;
         for _ in 0..steps {
@@ -232,9 +246,15 @@ mod tests {
         assert_eq!(d.at_ns(), Some(5_008_000_000));
         assert_eq!(d.advance_to(1_000), 0);
         assert_eq!(d.back_in_time, 1);
-        // a stamp years on is not driven to: the clock moves there, counted
+        // a stamp years on is refused, counted, and the robot goes on from where it was
         assert_eq!(d.advance_to(u64::MAX / 2), 0);
-        assert_eq!((d.jumps, d.at_ns()), (1, Some(u64::MAX / 2)));
+        assert_eq!((d.jumps, d.at_ns()), (1, Some(5_008_000_000)));
+        assert_eq!(d.advance_to(5_012_000_000), 4);
+        // two in a row (a plant that truly jumped) move the clock there
+        d.advance_to(100_000_000_000);
+        d.advance_to(100_004_000_000);
+        assert_eq!((d.jumps, d.at_ns()), (3, Some(100_004_000_000)));
+        assert_eq!(d.advance_to(100_008_000_000), 4);
         let mut d = Drive::new(driving());
         d.advance_to(5_000_000_000);
         d.advance_to(15_000_000_000);

@@ -53,8 +53,8 @@ pub struct RobotSummary {
     /// Truths refused (a field not finite) or older than the last (a plant restarted).
     pub truths_refused: u64,
     pub truths_back_in_time: u64,
-    /// Truths more than 10 s after the one before (a bad stamp): the robot's clock moved
-    /// there without driving the time between.
+    /// Truths more than 10 s after the one before (a bad stamp): one alone is refused, two in
+    /// a row move the robot's clock there without driving the time between.
     pub truths_jumped: u64,
     /// The vehicle as the robot last saw it.
     pub vehicle: Seen,
@@ -140,6 +140,8 @@ impl Service for RobotService {
                     self.s.truths_refused += 1;
                 }
             });
+            // one state per truth: the robot at each of the plant's instants
+            let mut sent = Ok(());
             for t in &batch {
                 self.drive.advance_to(t.sim_time_ns);
                 self.watch.observe(
@@ -149,19 +151,23 @@ impl Service for RobotService {
                     &Vector3::from(t.velocity),
                     &t.forces,
                 );
+                self.s.states += 1;
+                sent = ports
+                    .rover
+                    .send_copy(self.drive.state(self.s.states, dualcam_runtime::now_ns()));
+                if sent.is_err() {
+                    break;
+                }
+                ctx.produced += 1;
             }
             let any = !batch.is_empty();
             self.batch = batch;
+            sent?;
             if !any {
                 return Ok(Flow::Continue);
             }
             self.s.truths_back_in_time = self.drive.back_in_time;
             self.s.truths_jumped = self.drive.jumps;
-            self.s.states += 1;
-            ports
-                .rover
-                .send_copy(self.drive.state(self.s.states, dualcam_runtime::now_ns()))?;
-            ctx.produced += 1;
             let r = self.drive.rover();
             self.s.sim_time_s = self.drive.at_ns().unwrap_or(0) as f64 * 1e-9;
             self.s.distance_m = r.distance();

@@ -21,6 +21,9 @@ pub struct Metrics {
     rover: Option<(Motion, u64, [f64; 3])>,
     /// The set runs a robot: truths before its first state are not compared.
     robot_expected: bool,
+    /// The plant's first and newest simulated instants seen, ns.
+    truth_from_ns: Option<u64>,
+    truth_to_ns: Option<u64>,
     err_sum: f64,
     err_max: f64,
     pub err_n: u64,
@@ -34,6 +37,9 @@ pub struct Metrics {
     prev_cycles: Vec<Option<(u64, Instant)>>,
 }
 
+/// How long a robot set's truth waits for the robot's first state, ns of the plant's time.
+pub const ROBOT_GRACE_NS: u64 = 2_000_000_000;
+
 /// How many truth states are kept to match poses against (a pose is a few frames old).
 const TRUTH_RING: usize = 64;
 
@@ -44,6 +50,8 @@ impl Metrics {
             truth: VecDeque::with_capacity(TRUTH_RING),
             rover: None,
             robot_expected: false,
+            truth_from_ns: None,
+            truth_to_ns: None,
             err_sum: 0.0,
             err_max: 0.0,
             err_n: 0,
@@ -78,10 +86,10 @@ impl Metrics {
     /// a robot has had no state of it yet.
     pub fn seen(&self, s: &PlantState) -> Option<PlantState> {
         let Some((m, at, platform)) = self.rover else {
-            return (!self.robot_expected).then_some(*s);
+            return (!self.robot_expected || self.robot_missing()).then_some(*s);
         };
         let dt = (s.sim_time_ns as f64 - at as f64) * 1e-9;
-        let m = m.advanced(dt.clamp(0.0, 0.05));
+        let m = m.carried(dt, 0.05);
         let (p, v) = (s.position.into(), s.velocity.into());
         let spec = RoverSpec {
             platform_size: [platform[0], platform[1]],
@@ -103,6 +111,24 @@ impl Metrics {
             ],
             ..*s
         })
+    }
+
+    /// A set with a robot whose robot has published nothing through [`ROBOT_GRACE_NS`] of
+    /// the plant's time: its truth is compared as it is (in W), and the supervisor says so.
+    pub fn robot_missing(&self) -> bool {
+        self.robot_expected
+            && self.rover.is_none()
+            && self
+                .truth_from_ns
+                .zip(self.truth_to_ns)
+                .is_some_and(|(a, b)| b.saturating_sub(a) > ROBOT_GRACE_NS)
+    }
+
+    /// A truth state of the plant arrived (before [`Self::seen`]): its instant, for
+    /// [`Self::robot_missing`].
+    pub fn on_plant_time(&mut self, sim_time_ns: u64) {
+        self.truth_from_ns.get_or_insert(sim_time_ns);
+        self.truth_to_ns = Some(sim_time_ns);
     }
 
     /// A truth state of the plant.
@@ -349,7 +375,14 @@ mod tests {
         // a set with a robot compares nothing before its first state
         let mut waiting = Metrics::new(1, &dir.path().join("w.hlog"), "t").unwrap();
         waiting.expect_robot();
+        waiting.on_plant_time(0);
+        waiting.on_plant_time(truth.sim_time_ns);
         assert_eq!(waiting.seen(&truth), None);
+        // a robot that never publishes: after 2 s the truth is compared as it is, and said
+        assert!(!waiting.robot_missing());
+        waiting.on_plant_time(truth.sim_time_ns + 1);
+        assert!(waiting.robot_missing());
+        assert_eq!(waiting.seen(&truth), Some(truth));
         m.on_rover(&robot);
         let s = m.seen(&truth).unwrap();
         let want = [0.1, 0.0, 1.0];

@@ -767,13 +767,20 @@ impl<'a> Supervisor<'a> {
         let metrics = &mut self.metrics;
         let vehicle = &mut self.vehicle;
         self.ports.rover.drain(|r| metrics.on_rover(r));
+        let missing = metrics.robot_missing();
         self.ports.truth.drain(|s| {
+            metrics.on_plant_time(s.sim_time_ns);
             // on a robot: the truth as the robot's cameras see it, in R
             if let Some(s) = metrics.seen(s) {
                 metrics.on_truth(&s);
                 happened.extend(vehicle.on_truth(&s));
             }
         });
+        if !missing && metrics.robot_missing() {
+            self.events.log(&Event::Warning {
+                message: "the set runs a robot (dualcam-robot), but it has published no state through 2 s of the plant's time: the poses are compared with the truth in W, not in the robot's frame (see the robot's log)".into(),
+            });
+        }
         for h in happened {
             self.events.log(&match h {
                 crate::vehicle::Happened::Down { cause } => Event::VehicleDown { cause },
