@@ -244,6 +244,40 @@ impl std::fmt::Display for OutOfView {
 
 impl std::error::Error for OutOfView {}
 
+/// A mission that does not fit the robot's platform ([`Mission::check_platform`]).
+#[derive(Debug, Clone, PartialEq)]
+pub enum OffPlatform {
+    /// `ground-z` is not the platform's top.
+    GroundZ { ground_z: f64, platform_z: f64 },
+    /// A land-on step (from 1) comes down at `at` (x, y in R, m), off the platform of `size`.
+    LandOn {
+        step: usize,
+        at: [f64; 2],
+        size: [f64; 2],
+    },
+}
+
+impl std::fmt::Display for OffPlatform {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            Self::GroundZ {
+                ground_z,
+                platform_z,
+            } => write!(
+                f,
+                "settings field \"ground-z\" is {ground_z} m, but the rig's platform has its top at {platform_z} m in the robot's frame ([rover] platform-z): a land-on would come down to the wrong height; give ground-z = {platform_z}"
+            ),
+            Self::LandOn { step, at, size } => write!(
+                f,
+                "step {step} lands on ({:.2}, {:.2}) m, off the rig's platform ({:.2} × {:.2} m centred on the robot's frame, [rover] platform-size): give an x, y inside it",
+                at[0], at[1], size[0], size[1]
+            ),
+        }
+    }
+}
+
+impl std::error::Error for OffPlatform {}
+
 impl Mission {
     /// The set-points the mission holds, in order, each with its step's index and heading:
     /// from a take-off at `start` (x, y, the vehicle's place on the ground), every step's
@@ -301,8 +335,10 @@ impl Mission {
     /// Checks the mission against the robot whose platform it takes off from and lands on
     /// (a rig with a `[rover]`): `ground-z` must be the platform's top (the height a land-on
     /// comes down to and a take-off-from leaves), and every land-on's x, y over the platform.
-    /// The message names the step or the setting and what the rig says.
-    pub fn check_platform(&self, spec: &dualcam_model::rover::RoverSpec) -> Result<(), String> {
+    pub fn check_platform(
+        &self,
+        spec: &dualcam_model::rover::RoverSpec,
+    ) -> Result<(), OffPlatform> {
         let on_robot = self.steps.iter().any(|s| {
             matches!(
                 s.kind,
@@ -310,21 +346,20 @@ impl Mission {
             )
         });
         if on_robot && (self.settings.ground_z - spec.platform_z).abs() > 0.01 {
-            return Err(format!(
-                "settings field \"ground-z\" is {} m, but the rig's platform has its top at {} m in the robot's frame ([rover] platform-z): a land-on would come down to the wrong height; give ground-z = {}",
-                self.settings.ground_z, spec.platform_z, spec.platform_z
-            ));
+            return Err(OffPlatform::GroundZ {
+                ground_z: self.settings.ground_z,
+                platform_z: spec.platform_z,
+            });
         }
         for (i, step) in self.steps.iter().enumerate() {
             if let StepKind::LandOn { x, y } = step.kind
                 && !spec.over_platform(x, y)
             {
-                return Err(format!(
-                    "step {} lands on ({x:.2}, {y:.2}) m, off the rig's platform ({:.2} × {:.2} m centred on the robot's frame, [rover] platform-size): give an x, y inside it",
-                    i + 1,
-                    spec.platform_size[0],
-                    spec.platform_size[1]
-                ));
+                return Err(OffPlatform::LandOn {
+                    step: i + 1,
+                    at: [x, y],
+                    size: spec.platform_size,
+                });
             }
         }
         Ok(())
@@ -733,14 +768,16 @@ mode = "land"
         );
         let e = mission("ground-z = 0.0", "")
             .check_platform(&spec)
-            .unwrap_err();
+            .unwrap_err()
+            .to_string();
         assert!(
             e.contains("ground-z") && e.contains("give ground-z = 0.4"),
             "{e}"
         );
         let e = mission("ground-z = 0.4", "x = 0.35")
             .check_platform(&spec)
-            .unwrap_err();
+            .unwrap_err()
+            .to_string();
         assert!(
             e.contains("step 2 lands on (0.35, 0.00)") && e.contains("off the rig's platform"),
             "{e}"
