@@ -537,10 +537,13 @@ fn the_ring_keeps_the_seconds_around_a_restart_and_a_save_by_hand() {
     );
     let ring: serde_json::Value =
         serde_json::from_str(&std::fs::read_to_string(dir.join("ring.json")).unwrap()).unwrap();
-    for s in ring["ring"]["saves"].as_array().unwrap() {
-        // the seconds before (the ring was full by then) and after the trigger
+    for (i, s) in ring["ring"]["saves"].as_array().unwrap().iter().enumerate() {
+        // the seconds before (the ring was full by then) and after the trigger; a later save
+        // of the load's own may be cut short by the set's stop, and is only read
         assert!(s["before_s"].as_f64().unwrap() > 2.5, "{s}");
-        assert!(s["after_s"].as_f64().unwrap() > 2.5, "{s}");
+        if i < 3 {
+            assert!(s["after_s"].as_f64().unwrap() > 2.5, "{s}");
+        }
         let file = s["file"].as_str().unwrap();
         let (ok, out, err) = dualcam(&["inspect", file, "--json"]);
         assert!(ok, "{file} reads clean: {err}");
