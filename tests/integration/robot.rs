@@ -93,24 +93,7 @@ fn the_live_set_lands_on_the_robot_driving_at_a_third_of_a_metre_a_second() {
 fn the_live_view_shows_the_robot_its_two_frames_and_its_platform() {
     let _heavy = heavy();
     let runs = tempfile::tempdir().unwrap();
-    let (ok, out, err) = dualcam_in(&[
-        "bench",
-        "view",
-        "--manifest",
-        "deploy/sim-marsupial.toml",
-        "--seconds",
-        "4",
-        "--json",
-        "--runs",
-        runs.path().to_str().unwrap(),
-    ]);
-    assert!(ok, "dualcam bench view:\n{out}\n{err}");
-    let line = out
-        .lines()
-        .rev()
-        .find(|l| l.starts_with('{'))
-        .expect("a JSON report");
-    let r: serde_json::Value = serde_json::from_str(line).unwrap();
+    let r = crate::util::bench_view_report(runs.path(), Some("deploy/sim-marsupial.toml"), 4);
     let ch = &r["probe"]["channels"];
     for (topic, schema) in [
         ("/rover", "dualcam.RoverState"),

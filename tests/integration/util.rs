@@ -283,6 +283,29 @@ pub fn recorded_run(runs: &std::path::Path, manifest: &str, seconds: u32) -> (Pa
     (run, out)
 }
 
+/// `dualcam bench view --seconds SECONDS --json` (on `manifest`, or the default set) into
+/// the runs directory `runs`, asserting success: its JSON report.
+pub fn bench_view_report(
+    runs: &std::path::Path,
+    manifest: Option<&str>,
+    seconds: u32,
+) -> serde_json::Value {
+    let seconds = seconds.to_string();
+    let mut args = vec!["bench", "view", "--seconds", &seconds, "--json"];
+    if let Some(m) = manifest {
+        args.extend(["--manifest", m]);
+    }
+    args.extend(["--runs", runs.to_str().unwrap()]);
+    let (ok, out, err) = dualcam_in(&args);
+    assert!(ok, "dualcam bench view:\n{out}\n{err}");
+    let line = out
+        .lines()
+        .rev()
+        .find(|l| l.starts_with('{'))
+        .expect("a JSON report");
+    serde_json::from_str(line).unwrap()
+}
+
 /// [`dualcam_in`], asserting success; stdout and stderr together.
 pub fn dualcam_in_repo(args: &[&str]) -> String {
     let (ok, out, err) = dualcam_in(args);

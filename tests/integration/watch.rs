@@ -208,22 +208,7 @@ fn top_watches_a_live_set_restarts_a_service_survives_a_small_terminal_and_stops
 fn the_live_view_serves_the_recorder_schemas_at_rate_and_leaves_the_loop_alone() {
     let _heavy = heavy();
     let runs = tempfile::tempdir().unwrap();
-    let (ok, out, err) = dualcam_in(&[
-        "bench",
-        "view",
-        "--seconds",
-        "4",
-        "--json",
-        "--runs",
-        runs.path().to_str().unwrap(),
-    ]);
-    assert!(ok, "dualcam bench view:\n{out}\n{err}");
-    let line = out
-        .lines()
-        .rev()
-        .find(|l| l.starts_with('{'))
-        .expect("a JSON report");
-    let r: serde_json::Value = serde_json::from_str(line).unwrap();
+    let r = crate::util::bench_view_report(runs.path(), None, 4);
     let ch = &r["probe"]["channels"];
     let want = [
         (

@@ -31,6 +31,11 @@ pub struct Motion {
     pub yaw_accel: f64,
 }
 
+/// How long a robot's newest state is carried on to a later (or earlier) instant, s: a dozen
+/// of the plant's ticks. The plant (the platform it rests the vehicle on) and the supervisor
+/// (the truth it compares the poses with) carry the robot alike.
+pub const CARRY_S: f64 = 0.05;
+
 /// ω ẑ × v.
 fn cross_z(w: f64, v: &Vector3<f64>) -> Vector3<f64> {
     Vector3::new(-w * v.y, w * v.x, 0.0)

@@ -137,9 +137,6 @@ pub struct PlantService {
     s: PlantSummary,
 }
 
-/// The longest a robot's state is carried on, s (a dozen plant ticks).
-const ROBOT_CARRY_S: f64 = 0.05;
-
 /// The robot as the plant knows it: its description and its newest truth.
 struct Robot {
     spec: RoverSpec,
@@ -150,11 +147,13 @@ struct Robot {
 
 impl Robot {
     /// Where R is at simulated time `t_s`: its newest truth carried on at its rates (the
-    /// robot's state is a tick older than the plant), for at most [`ROBOT_CARRY_S`]; a robot
+    /// robot's state is a tick older than the plant), for at most [`dualcam_rover::frames::CARRY_S`]; a robot
     /// gone silent stands where it was last carried to.
     fn at(&self, t_s: f64) -> Motion {
-        self.truth
-            .carried(t_s - self.at_ns as f64 * 1e-9, ROBOT_CARRY_S)
+        self.truth.carried(
+            t_s - self.at_ns as f64 * 1e-9,
+            dualcam_rover::frames::CARRY_S,
+        )
     }
 }
 

@@ -89,7 +89,7 @@ impl Metrics {
             return (!self.robot_expected || self.robot_missing()).then_some(*s);
         };
         let dt = (s.sim_time_ns as f64 - at as f64) * 1e-9;
-        let m = m.carried(dt, 0.05);
+        let m = m.carried(dt, dualcam_rover::frames::CARRY_S);
         let (p, v) = (s.position.into(), s.velocity.into());
         let spec = RoverSpec {
             platform_size: [platform[0], platform[1]],
